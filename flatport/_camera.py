@@ -1,0 +1,139 @@
+"""The refractive camera: a pinhole with OpenCV distortion looking through a flat port.
+
+Conventions (stated once, for the whole project):
+  * Camera frame: OpenCV's, x right, y down, z forward (optical axis), camera centre at the origin, metres.
+  * Pixels: OpenCV's, (u, v) = (column, row), the centre of the top-left pixel at (0, 0).
+  * Lens: K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] and dist = (k1, k2, p1, p2[, k3[, k4, k5, k6]]) applied to
+    the normalised direction (x/z, y/z) of the ray in the camera-side medium, exactly as cv2.projectPoints.
+  * Port: the plane {X : n . X = d} with unit normal n from the camera into the water and d > 0, then optional
+    parallel slabs (see `FlatPort`). Ratios are n_medium / n_camera_side (1.333 for air to water).
+  * Stereo extrinsics (elsewhere): x_right = R x_left + t, as cv2.stereoCalibrate.
+  * Failures: a row that cannot exist (point on the camera side of the port or inside a slab, refrax behind the
+    camera, ray outside the distortion's valid range, total internal reflection, non-finite input) is NaN, and the
+    `*_with_mask` variants return the boolean validity mask. Structural mistakes (shapes, dtypes, non-positive
+    distance or ratio) raise ValueError/TypeError when the object is built or the method is called.
+
+Projection = refrax on the first interface (exact, see `_raysolve`) -> pinhole normalisation -> distortion -> K.
+Back-projection = K^-1 -> undistortion -> ray -> vector Snell at every interface.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from . import _config  # noqa: F401
+from ._distortion import _distort_raw, _valid_s, undistort, validate_dist
+from ._intrinsics import _check_points, validate_K
+from ._port import FlatPort, lateral_fractions, port_frame
+from ._port import _check_points as _check_points3
+from ._raysolve import DEFAULT_ITERATIONS
+
+
+def refract_direction(v, normal, mu):
+    """Vector Snell: unit direction v crossing a plane with unit normal `normal` (n . v > 0), index ratio
+    mu = n_from / n_to. Returns (direction (N, 3) unit, valid (N,)); invalid = total internal reflection."""
+    c1 = v @ normal
+    sin2 = mu * mu * (1.0 - c1 * c1)
+    ok = sin2 <= 1.0
+    c2 = jnp.sqrt(jnp.where(ok, 1.0 - sin2, 1.0))
+    out = mu * v + (c2 - mu * c1)[:, None] * normal
+    return out, ok
+
+
+class RefractiveCamera(eqx.Module):
+    """Pinhole + OpenCV distortion behind a `FlatPort`. See the module docstring for all conventions.
+
+    Args:
+        K: (3, 3) intrinsic matrix. dist: OpenCV coefficients of length 0, 4, 5 or 8 (or None).
+        port: a `FlatPort` in this camera's frame.
+    """
+
+    K: jax.Array
+    dist: jax.Array
+    port: FlatPort
+    iterations: int = eqx.field(static=True, default=DEFAULT_ITERATIONS)
+
+    def __init__(self, K, dist, port, iterations=DEFAULT_ITERATIONS):
+        if not isinstance(port, FlatPort):
+            raise TypeError(f"port must be a flatport.FlatPort, got {type(port).__name__}")
+        self.K = validate_K(K)
+        self.dist = validate_dist(dist)
+        self.port = port
+        self.iterations = int(iterations)
+
+    # ------------------------------------------------------------------ projection
+
+    def refrax(self, points_in_camera):
+        """(N, 3) refrax of each point on the first interface, and validity (N,)."""
+        points = _check_points3(points_in_camera)
+        h, rho, radial = port_frame(points, self.port)
+        frac = lateral_fractions(h, rho, self.port, self.iterations)
+        return self.port.distance * self.port.normal + frac[:, :1] * radial, h >= 0
+
+    def project_with_mask(self, points_in_camera):
+        """Pixels (N, 2) of `points_in_camera` (N, 3) seen through the port, NaN rows where invalid; mask."""
+        p1, ok = self.refrax(points_in_camera)
+        z = p1[:, 2]
+        ok = ok & (z > 0)
+        zs = jnp.where(ok, z, 1.0)
+        xy = p1[:, :2] / zs[:, None]
+        s_c = _valid_s(self.dist)
+        ok = ok & (jnp.sum(xy * xy, axis=-1) < s_c)
+        xy = jnp.where(ok[:, None], xy, 0.0)
+        xy_d = _distort_raw(xy, self.dist)
+        K = self.K
+        u = K[0, 0] * xy_d[:, 0] + K[0, 1] * xy_d[:, 1] + K[0, 2]
+        v = K[1, 1] * xy_d[:, 1] + K[1, 2]
+        uv = jnp.stack([u, v], axis=-1)
+        return jnp.where(ok[:, None], uv, jnp.nan), ok
+
+    def project(self, points_in_camera):
+        """(N, 2) pixels; NaN rows where the projection does not exist (see `project_with_mask`)."""
+        return self.project_with_mask(points_in_camera)[0]
+
+    __call__ = project
+
+    # ------------------------------------------------------------------ back-projection
+
+    def camera_rays(self, pixels):
+        """Unit ray directions (N, 3) in the camera-side medium for `pixels` (N, 2), and validity (N,)."""
+        uv = _check_points(pixels, "pixels")
+        K = self.K
+        yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
+        xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
+        xy, ok = undistort(jnp.stack([xn, yn], axis=-1), self.dist)
+        xy = jnp.where(ok[:, None], xy, 0.0)
+        ray = jnp.concatenate([xy, jnp.ones_like(xy[:, :1])], axis=-1)
+        return ray / jnp.linalg.norm(ray, axis=-1, keepdims=True), ok
+
+    def backproject_path(self, pixels):
+        """Interface crossings (N, n_layers + 1, 3), final unit directions (N, 3) in the points' medium, valid."""
+        v, ok = self.camera_rays(pixels)
+        port = self.port
+        n = port.normal
+        c = v @ n
+        ok = ok & (c > 0)
+        c = jnp.where(ok, c, 1.0)
+        p = (port.distance / c)[:, None] * v
+        crossings = [p]
+        indices = port.media_indices()
+        for k in range(port.n_layers + 1):
+            v, tir = refract_direction(v, n, indices[k] / indices[k + 1])
+            ok = ok & tir
+            if k < port.n_layers:
+                cn = jnp.where(ok, v @ n, 1.0)
+                p = p + (port.thicknesses[k] / cn)[:, None] * v
+                crossings.append(p)
+        path = jnp.stack(crossings, axis=1)
+        path = jnp.where(ok[:, None, None], path, jnp.nan)
+        return path, jnp.where(ok[:, None], v, jnp.nan), ok
+
+    def backproject_with_mask(self, pixels):
+        """(origins (N, 3) on the last interface, unit directions (N, 3) in the points' medium, valid (N,))."""
+        path, d, ok = self.backproject_path(pixels)
+        return path[:, -1, :], d, ok
+
+    def backproject(self, pixels):
+        """(origins, directions): rays in the points' medium that project to `pixels`; NaN rows if invalid."""
+        o, d, _ = self.backproject_with_mask(pixels)
+        return o, d

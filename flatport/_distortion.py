@@ -1,0 +1,337 @@
+"""OpenCV lens distortion on normalised image coordinates, its inverse and its valid range.
+
+Coefficients in OpenCV's order, dist = (k1, k2, p1, p2[, k3[, k4, k5, k6]]) (length 0, 4, 5 or 8;
+missing ones are zero). For undistorted normalised (x, y) (= X/Z, Y/Z in the camera frame),
+s = x^2 + y^2 and
+    R(s) = P(s) / Q(s) = (1 + k1 s + k2 s^2 + k3 s^3) / (1 + k4 s + k5 s^2 + k6 s^3)
+    x_d  = x R + 2 p1 x y + p2 (s + 2 x^2)
+    y_d  = y R + p1 (s + 2 y^2) + 2 p2 x y.
+This is cv2.projectPoints' formula (without thin prism / tilt terms).
+
+Valid range. The radial map g(rho) = rho R(rho^2) must be increasing. With s = rho^2,
+g'(rho) = N(s) / Q(s)^2, N = (P + 2 s P') Q - 2 s P Q', a degree-6 polynomial with N(0) = Q(0) = 1.
+The valid radius is sqrt(s_c), s_c the first s > 0 where N(s) <= 0 or Q(s) <= 0 (inf if none,
+searched up to s = 1e150, i.e. far beyond 90 degrees). A point is valid iff x^2 + y^2 < s_c.
+
+How s_c is found (jit-compatible, exact to one ulp, no eigenvalues, so also on GPU): by Rolle, the
+sign changes of p^(k+1) split [0, inf) into intervals on which p^(k) is monotone, so each holds at
+most one root of p^(k). Going from the 5th derivative (linear) down to p itself, each level's roots
+are found by bisection on the float64 bit pattern (64 halvings reach adjacent floats over any
+range), and the first interval where p ends <= 0 holds the first root (a touching double root sits
+on a breakpoint and is caught too). Polynomial roots via companion eigenvalues would be
+inaccurate for the near-double roots that matter here and are CPU-only in JAX.
+
+`distort` is plain (no masking, no NaN) so that the camera can mask once; `distort_with_mask` adds
+the validity mask and NaN rows. `undistort` inverts by a bracketed Newton solve of the radial map
+(start) followed by full 2D Newton with the exact Jacobian; its derivatives come from the implicit
+function theorem (custom_jvp), not from the iterations.
+"""
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from . import _config  # noqa: F401
+from ._intrinsics import _check_points
+
+_ACCEPTED_LENGTHS = (0, 4, 5, 8)
+# Upper end of the valid-radius search, in s = rho^2; polynomial values may overflow to +-inf
+# there, which keeps their sign (coefficients are finite and s > 0, so no inf - inf or 0 * inf).
+_S_MAX = 1e150
+# Convergence check of `undistort`, on |distort(x) - x_d| relative to max(1, |x_d|). Converged
+# solves reach ~1e-16; a failed solve is off by orders of magnitude more.
+_RESIDUAL_TOL = 1e-10
+
+
+def validate_dist(dist) -> jax.Array:
+    """Check OpenCV distortion coefficients; return them zero-padded to a float64 array (8,).
+
+    Accepts None or shapes (n,), (1, n), (n, 1) with n in (0, 4, 5, 8). Finiteness is checked
+    whenever dist is concrete (not inside jit/vmap/grad tracing).
+    """
+    if dist is None:
+        return jnp.zeros(8)
+    traced = isinstance(dist, jax.core.Tracer)
+    d = dist if traced else np.asarray(dist)
+    shape = d.shape
+    if d.ndim == 2 and 1 in shape:
+        d = d.reshape(-1)
+    if d.ndim != 1 or d.shape[0] not in _ACCEPTED_LENGTHS:
+        raise ValueError(
+            f"`dist` must be a vector of length 0, 4, 5 or 8 (k1, k2, p1, p2[, k3[, k4, k5, k6]]); "
+            f"got shape {shape}."
+        )
+    if not (jnp.issubdtype(d.dtype, jnp.floating) or jnp.issubdtype(d.dtype, jnp.integer)):
+        raise ValueError(f"`dist` must be a real (float) array; got dtype {d.dtype}.")
+    if not traced:
+        d = d.astype(np.float64)
+        if not np.all(np.isfinite(d)):
+            raise ValueError("`dist` must be finite.")
+    d = jnp.asarray(d, jnp.float64)
+    return jnp.concatenate([d, jnp.zeros(8 - d.shape[0])])
+
+
+def _radial(s, d):
+    """P(s), Q(s), P'(s), Q'(s) of the rational radial factor R = P / Q."""
+    k1, k2, k3, k4, k5, k6 = d[0], d[1], d[4], d[5], d[6], d[7]
+    p = 1.0 + s * (k1 + s * (k2 + s * k3))
+    q = 1.0 + s * (k4 + s * (k5 + s * k6))
+    dp = k1 + s * (2.0 * k2 + s * 3.0 * k3)
+    dq = k4 + s * (2.0 * k5 + s * 3.0 * k6)
+    return p, q, dp, dq
+
+
+@jax.jit
+def _distort_raw(xy, d):
+    x, y = xy[..., 0], xy[..., 1]
+    p1, p2 = d[2], d[3]
+    s = x * x + y * y
+    p, q, _, _ = _radial(s, d)
+    radial = p / q
+    a1 = 2.0 * x * y
+    xd = x * radial + p1 * a1 + p2 * (s + 2.0 * x * x)
+    yd = y * radial + p1 * (s + 2.0 * y * y) + p2 * a1
+    return jnp.stack([xd, yd], axis=-1)
+
+
+def _jacobian_raw(xy, d):
+    """The symmetric 2x2 Jacobian d(x_d, y_d)/d(x, y) as its entries (J00, J01, J11)."""
+    x, y = xy[..., 0], xy[..., 1]
+    p1, p2 = d[2], d[3]
+    s = x * x + y * y
+    p, q, dp, dq = _radial(s, d)
+    radial = p / q
+    radial_s = (dp * q - p * dq) / (q * q)
+    j00 = radial + 2.0 * x * x * radial_s + 2.0 * p1 * y + 6.0 * p2 * x
+    j01 = 2.0 * x * y * radial_s + 2.0 * p1 * x + 2.0 * p2 * y
+    j11 = radial + 2.0 * y * y * radial_s + 6.0 * p1 * y + 2.0 * p2 * x
+    return j00, j01, j11
+
+
+def distort(xy, dist) -> jax.Array:
+    """Undistorted normalised coordinates xy (N, 2) -> distorted normalised (N, 2).
+
+    Plain formula, no validity masking (see `distort_with_mask`). Differentiable in xy and dist.
+    """
+    return _distort_raw(_check_points(xy, "xy"), validate_dist(dist))
+
+
+# ---------------------------------------------------------------- valid radius
+
+
+def _valid_polys(d):
+    """Ascending coefficients (2, 7) of N(s) (sign of g') and Q(s) (denominator)."""
+    z = jnp.zeros(())
+    p = jnp.stack([jnp.ones(()), d[0], d[1], d[4]])
+    q = jnp.stack([jnp.ones(()), d[5], d[6], d[7]])
+    a = p * jnp.arange(1.0, 8.0, 2.0)  # P + 2 s P'
+    dq = jnp.stack([d[5], 2.0 * d[6], 3.0 * d[7]])
+    n = jnp.convolve(a, q) - 2.0 * jnp.concatenate([z[None], jnp.convolve(p, dq)])
+    return jnp.stack([n, jnp.concatenate([q, jnp.zeros(3)])])
+
+
+def _polyval(c, s):
+    acc = jnp.broadcast_to(c[-1], jnp.shape(s))
+    for ci in c[-2::-1]:
+        acc = acc * s + ci
+    return acc
+
+
+def _bisect(c, lo, hi):
+    """Per interval, the first float in (lo, hi] where sign(p) differs from sign(p(lo)).
+
+    Bisection on the int64 bit pattern of non-negative floats (ordered like the floats).
+    """
+    sign_lo = jnp.sign(_polyval(c, lo))
+    as_int = lambda v: lax.bitcast_convert_type(v, jnp.int64)
+    as_float = lambda v: lax.bitcast_convert_type(v, jnp.float64)
+
+    def step(_, state):
+        lo_b, hi_b = state
+        mid_b = lo_b + (hi_b - lo_b) // 2
+        same = jnp.sign(_polyval(c, as_float(mid_b))) == sign_lo
+        return jnp.where(same, mid_b, lo_b), jnp.where(same, hi_b, mid_b)
+
+    _, hi_b = lax.fori_loop(0, 64, step, (as_int(lo), as_int(hi)))
+    return as_float(hi_b)
+
+
+def _first_nonpositive(c):
+    """First s in (0, _S_MAX] with p(s) <= 0 for ascending coefficients c (7,), p(0) > 0; else inf."""
+    derivs = [c]
+    for _ in range(6):
+        prev = derivs[-1]
+        derivs.append(jnp.concatenate([prev[1:] * jnp.arange(1.0, 7.0), jnp.zeros(1)]))
+    breaks = jnp.zeros(0)
+    for k in range(5, -1, -1):  # p^(6) is constant: no breakpoints for p^(5)
+        ck = derivs[k]
+        lo = jnp.concatenate([jnp.zeros(1), breaks])
+        hi = jnp.concatenate([breaks, jnp.full(1, _S_MAX)])
+        if k > 0:
+            plo, phi = _polyval(ck, lo), _polyval(ck, hi)
+            # Extra breakpoints (a zero at an endpoint) are harmless; missing ones are not.
+            change = jnp.sign(plo) != jnp.sign(phi)
+            root = jnp.where(plo == 0, lo, _bisect(ck, lo, hi))
+            breaks = jnp.sort(jnp.where(change, root, _S_MAX))
+        else:
+            hit = _polyval(ck, hi) <= 0
+            return jnp.min(jnp.where(hit, _bisect(ck, lo, hi), jnp.inf))
+
+
+@jax.jit
+def _valid_s(d):
+    """s_c = (valid radius)^2 for padded coefficients d (8,); no gradient."""
+    d = lax.stop_gradient(d)
+    roots = jax.vmap(_first_nonpositive)(_valid_polys(d))
+    return jnp.min(roots)
+
+
+@jax.custom_jvp
+def _valid_radius(d):
+    return jnp.sqrt(_valid_s(d))
+
+
+@_valid_radius.defjvp
+def _valid_radius_jvp(primals, tangents):
+    # Implicit function theorem at the root: F(s_c; d) = 0  =>  ds_c = -F_d dd / F_s.
+    (d,), (dd,) = primals, tangents
+    polys = _valid_polys(d)
+    roots = jax.vmap(_first_nonpositive)(lax.stop_gradient(polys))
+    which = jnp.argmin(roots)
+    s = roots[which]
+    finite = jnp.isfinite(s)
+    s_safe = jnp.where(finite, s, 1.0)
+    f_d = jax.jvp(lambda dv: _polyval(_valid_polys(dv)[which], s_safe), (d,), (dd,))[1]
+    c = polys[which]
+    f_s = _polyval(c[1:] * jnp.arange(1.0, 7.0), s_safe)
+    ok = finite & (f_s != 0)
+    ds = jnp.where(ok, -f_d / jnp.where(ok, f_s, 1.0), 0.0)
+    return jnp.sqrt(s), ds / (2.0 * jnp.sqrt(s_safe))
+
+
+_valid_radius_jit = jax.jit(_valid_radius)
+
+
+def distortion_valid_radius(dist) -> jax.Array:
+    """First critical undistorted normalised radius rho_c of the radial map (scalar; inf if none).
+
+    Points with x^2 + y^2 < rho_c^2 are valid. Differentiable in dist (implicit function theorem).
+    """
+    return _valid_radius_jit(validate_dist(dist))
+
+
+def distort_with_mask(xy, dist, valid_radius=None):
+    """`distort` plus validity: returns (xy_d (N, 2) with NaN rows where invalid, valid (N,) bool).
+
+    valid_radius: optional precomputed `distortion_valid_radius(dist)` (saves the root search).
+    """
+    xy = _check_points(xy, "xy")
+    d = validate_dist(dist)
+    s_c = _valid_s(d) if valid_radius is None else jnp.asarray(valid_radius, jnp.float64) ** 2
+    s = jnp.sum(xy * xy, axis=-1)
+    valid = (s < s_c) & jnp.all(jnp.isfinite(xy), axis=-1)
+    xy_d = _distort_raw(jnp.where(valid[..., None], xy, 0.0), d)
+    return jnp.where(valid[..., None], xy_d, jnp.nan), valid
+
+
+# ---------------------------------------------------------------- inverse
+
+
+def _solve_radial(rho_d, d, s_c, steps):
+    """rho in [0, rho_c) with g(rho) = rho_d by Newton safeguarded with a bracket (rtsafe)."""
+    lo = jnp.zeros_like(rho_d)
+    hi = jnp.full_like(rho_d, jnp.sqrt(s_c))
+    rho = jnp.where(rho_d < hi, rho_d, 0.5 * hi)
+
+    def step(_, state):
+        rho, lo, hi = state
+        s = rho * rho
+        p, q, dp, dq = _radial(s, d)
+        radial = p / q
+        f = rho * radial - rho_d
+        fp = radial + 2.0 * s * (dp * q - p * dq) / (q * q)
+        lo = jnp.where(f < 0, rho, lo)
+        hi = jnp.where(f > 0, rho, hi)
+        newton = rho - f / jnp.where(fp > 0, fp, 1.0)
+        inside = (fp > 0) & (newton >= lo) & (newton <= hi)
+        # hi = inf only when g is increasing and unbounded: expand instead of bisecting.
+        fallback = jnp.where(jnp.isfinite(hi), 0.5 * (lo + hi), jnp.maximum(2.0 * rho, rho_d))
+        rho = jnp.where(f == 0, rho, jnp.where(inside, newton, fallback))
+        return rho, lo, hi
+
+    rho, _, _ = lax.fori_loop(0, steps, step, (rho, lo, hi))
+    return rho
+
+
+def _newton_step(x, xy_d, d):
+    j00, j01, j11 = _jacobian_raw(x, d)
+    r = _distort_raw(x, d) - xy_d
+    det = j00 * j11 - j01 * j01
+    dx = (j11 * r[..., 0] - j01 * r[..., 1]) / det
+    dy = (j00 * r[..., 1] - j01 * r[..., 0]) / det
+    return x - jnp.stack([dx, dy], axis=-1)
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(3, 4))
+def _undistort_core(xy_d, d, s_c, radial_steps, steps):
+    rho_d = jnp.sqrt(jnp.sum(xy_d * xy_d, axis=-1))
+    rho = _solve_radial(rho_d, d, s_c, radial_steps)
+    scale = jnp.where(rho_d > 0, rho / jnp.where(rho_d > 0, rho_d, 1.0), 1.0)
+    x = xy_d * scale[..., None]
+    return lax.fori_loop(0, steps, lambda _, x: _newton_step(x, xy_d, d), x)
+
+
+@_undistort_core.defjvp
+def _undistort_core_jvp(radial_steps, steps, primals, tangents):
+    # Implicit function theorem: distort(x; d) = x_d  =>  J dx = dx_d - (d distort / d d) dd.
+    xy_d, d, s_c = primals
+    dxy_d, dd, _ = tangents  # the solution does not depend on s_c (it only brackets)
+    x = _undistort_core(xy_d, d, s_c, radial_steps, steps)
+    ok = jnp.all(jnp.isfinite(x), axis=-1)
+    x_safe = jnp.where(ok[..., None], x, 0.0)
+    j00, j01, j11 = _jacobian_raw(x_safe, d)
+    det = j00 * j11 - j01 * j01
+    ok = ok & (det > 0)
+    det = jnp.where(ok, det, 1.0)
+    rhs = dxy_d - jax.jvp(lambda dv: _distort_raw(x_safe, dv), (d,), (dd,))[1]
+    dx = (j11 * rhs[..., 0] - j01 * rhs[..., 1]) / det
+    dy = (j00 * rhs[..., 1] - j01 * rhs[..., 0]) / det
+    return x, jnp.where(ok[..., None], jnp.stack([dx, dy], axis=-1), 0.0)
+
+
+def undistort(xy_d, dist, iterations: int = 4, radial_iterations: int = 24, valid_radius=None):
+    """Distorted normalised coordinates xy_d (N, 2) -> undistorted (N, 2), and validity (N,) bool.
+
+    Bracketed Newton on the radial map (radial_iterations steps) gives the start, then `iterations`
+    full 2D Newton steps with the exact Jacobian. A point is valid iff its preimage lies inside the
+    valid radius, the Jacobian there has positive determinant and the solve converged; invalid
+    rows are NaN. Gradients w.r.t. xy_d and dist are exact (implicit function theorem).
+    valid_radius: optional precomputed `distortion_valid_radius(dist)`.
+    """
+    xy_d = _check_points(xy_d, "xy_d")
+    d = validate_dist(dist)
+    s_c = _valid_s(d) if valid_radius is None else jnp.asarray(valid_radius, jnp.float64) ** 2
+    return _undistort_impl(xy_d, d, s_c, int(radial_iterations), int(iterations))
+
+
+@partial(jax.jit, static_argnums=(3, 4))
+def _undistort_impl(xy_d, d, s_c, radial_iterations, iterations):
+    s_c = lax.stop_gradient(s_c)
+    finite = jnp.all(jnp.isfinite(xy_d), axis=-1)
+    xy_d_safe = jnp.where(finite[..., None], xy_d, 0.0)
+    x = _undistort_core(xy_d_safe, d, s_c, radial_iterations, iterations)
+    # Validity from non-differentiated values.
+    xs, ds = lax.stop_gradient(x), lax.stop_gradient(d)
+    j00, j01, j11 = _jacobian_raw(xs, ds)
+    residual = jnp.max(jnp.abs(_distort_raw(xs, ds) - lax.stop_gradient(xy_d_safe)), axis=-1)
+    scale = jnp.maximum(1.0, jnp.max(jnp.abs(lax.stop_gradient(xy_d_safe)), axis=-1))
+    valid = (
+        finite
+        & (jnp.sum(xs * xs, axis=-1) < s_c)
+        & (j00 * j11 - j01 * j01 > 0)
+        & (residual <= _RESIDUAL_TOL * scale)
+    )
+    return jnp.where(valid[..., None], x, jnp.nan), valid

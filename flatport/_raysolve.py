@@ -1,0 +1,143 @@
+"""The monotone ray-parameter equation behind every refrax.
+
+A ray crossing parallel media j (thickness L_j, index n_j) keeps one invariant, n_j sin(theta_j). Iterating on
+z = tan(theta) in the optically rarest medium (index n_min) makes each medium's lateral travel
+
+    L_j tan(theta_j) = L_j z q_j,   q_j = 1 / sqrt(A_j + B_j z^2),   A_j = (n_j / n_min)^2 >= 1,  B_j = A_j - 1,
+
+so the total lateral offset F(z) = lin z + sum_j L_j z q_j is increasing and concave on z >= 0 (lin: the rarest
+media, where q = 1). Halley from a lower bound approaches the root from below, never crossing z < 0, and each
+medium's share of the offset comes out directly (no s - y cancellation). The paper's single interface is the
+case lin = e, one term; layered ports use one term per medium.
+"""
+
+import jax
+import jax.numpy as jnp
+
+from . import _config  # noqa: F401
+
+DEFAULT_ITERATIONS = 4
+
+
+def _terms(z, terms):
+    """F(z) - lin z, F'(z) - lin, F''(z) of the nonlinear terms."""
+    f = f1 = f2 = 0.0
+    for L, A, B in terms:
+        q = jax.lax.rsqrt(A + B * z * z)
+        q2 = q * q
+        lq3 = L * A * q * q2
+        f = f + L * z * q
+        f1 = f1 + lq3
+        f2 = f2 - 3.0 * B * z * q2 * lq3
+    return f, f1, f2
+
+
+def _halley(z, lin, terms, s):
+    f, f1, f2 = _terms(z, terms)
+    g = lin * z + f - s
+    g1 = lin + f1
+    return z - (2.0 * g * g1) / (2.0 * g1 * g1 - g * f2)
+
+
+def _lower_bound(lin, terms, s):
+    """Largest of two lower bounds: F(z) <= z (lin + sum L/sqrt(A)); F(z) <= z lin' + sum_{B>0} L/sqrt(B)."""
+    slope = lin + sum(L * jax.lax.rsqrt(A) for L, A, _ in terms)
+    z_a = s / slope
+    lin_all = lin + sum(jnp.where(B > 0, 0.0, L) for L, _, B in terms)
+    sat = sum(
+        jnp.where(B > 0, L * jax.lax.rsqrt(jnp.where(B > 0, B, 1.0)), 0.0) for L, _, B in terms
+    )
+    safe = jnp.where(lin_all > 0, lin_all, 1.0)
+    z_b = jnp.where(lin_all > 0, (s - sat) / safe, 0.0)
+    return jnp.maximum(z_a, z_b)
+
+
+def _halley_two_media(z, alpha, beta, A, B, s):
+    """One Halley step for alpha z + beta z / w = s, w = sqrt(A + B z^2), with one sqrt and one division.
+
+    Same root as G(z) = (alpha z - s) w + beta z (G is w times the offset residual); its derivatives are
+    cleared of 1/w: P = G, Q = G' w, R = G'' w^3, and Halley's step is 2 P Q w^2 / (2 Q^2 w - P R).
+    """
+    w = jnp.sqrt(A + B * z * z)
+    a = alpha * z - s
+    bz = B * z
+    p = a * w + beta * z
+    q = alpha * w * w + a * bz + beta * w
+    rr = 2.0 * alpha * bz * w * w + a * B * A
+    step = 2.0 * p * q * w * w / (2.0 * q * q * w - p * rr)
+    return z - step, step
+
+
+def _iterate(z, step_fn, iterations, tol, max_iterations):
+    """`iterations` fused steps; if any point still moved by more than tol (relative), the rest up to
+    max_iterations, as one more fused kernel (a lax.cond: XLA's CPU while loops cost far more per step)."""
+    dz = jnp.zeros_like(z)
+    for _ in range(iterations):
+        z, dz = step_fn(z)
+    if max_iterations <= iterations:
+        return z
+
+    def more(z):
+        for _ in range(max_iterations - iterations):
+            z, _ = step_fn(z)
+        return z
+
+    # Without the barrier XLA recomputes all the fused steps once for z and once for the test.
+    z, dz = jax.lax.optimization_barrier((z, dz))
+    unconverged = jnp.any(jnp.abs(dz) > tol * jnp.abs(z))
+    return jax.lax.cond(unconverged, more, lambda z: z, z)
+
+
+# After a Halley step of relative size tol the error is ~tol^3: 1e-6 leaves nothing at float64.
+CONVERGED_STEP = 1e-6
+MAX_ITERATIONS = 16
+
+
+def solve_ray_parameter(lin, terms, s, iterations=DEFAULT_ITERATIONS, adaptive=True):
+    """Root z >= 0 of lin z + sum_j L_j z / sqrt(A_j + B_j z^2) = s, differentiated implicitly.
+
+    lin: array (>= 0); terms: sequence of (L_j, A_j, B_j) arrays, A_j >= 1, B_j >= 0; s >= 0. All broadcast.
+    The caller guarantees a finite root (lin > 0, some B_j = 0 with L_j > 0, or s below sum L_j/sqrt(B_j)).
+    `iterations` Halley steps are fused into one kernel; with `adaptive`, further steps run (up to
+    MAX_ITERATIONS) only while some point has not converged. The derivative comes from the implicit
+    function theorem, not from the iterations.
+    """
+    n = len(terms)
+    flat = [lin, *(x for t in terms for x in t), s]
+    max_it = MAX_ITERATIONS if adaptive else iterations
+
+    def unpack(args):
+        return args[0], [tuple(args[1 + 3 * j : 4 + 3 * j]) for j in range(n)], args[-1]
+
+    @jax.custom_jvp
+    def solve(*args):
+        lin_, terms_, s_ = unpack(args)
+        z0 = _lower_bound(lin_, terms_, s_)
+        if n == 1:
+            ((L, A, B),) = terms_
+
+            def step_fn(z):
+                return _halley_two_media(z, lin_, L, A, B, s_)
+        else:
+
+            def step_fn(z):
+                z1 = _halley(z, lin_, terms_, s_)
+                return z1, z - z1
+
+        return _iterate(z0, step_fn, iterations, CONVERGED_STEP, max_it)
+
+    @solve.defjvp
+    def solve_jvp(primals, tangents):
+        z = solve(*primals)
+        lin_, terms_, _ = unpack(primals)
+        dlin, dterms, ds = unpack(tangents)
+        _, f1, _ = _terms(z, terms_)
+        # F(z; p) = s  =>  F_z dz = ds - F_p dp.
+        rhs = ds - z * dlin
+        for (L, A, B), (dL, dA, dB) in zip(terms_, dterms, strict=True):
+            q = jax.lax.rsqrt(A + B * z * z)
+            hq3 = 0.5 * L * z * q * q * q
+            rhs = rhs - z * q * dL + hq3 * dA + hq3 * z * z * dB
+        return z, rhs / (lin_ + f1)
+
+    return solve(*(jnp.asarray(a, jnp.float64) for a in flat))

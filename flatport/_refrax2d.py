@@ -1,0 +1,251 @@
+"""The refrax in the paper's 2D frame (Glaeser & Schröcker 2000, section 3).
+
+Frame: eye E = (e, 0) with e >= 0, refracting line x = 0, point S = (s_x, s_y); r = c_1/c_2 > 0 is the ratio of the
+point's medium to the eye's. The refrax is R = (0, y), y the unique root in [0, s_y] of the quartic (5), i.e. of
+t'(y) = 0 (Theorem 1, Lemma 1); u = s_y - y is the point's lateral offset beyond the refrax. The sign of s_x does
+not matter; y has the sign of s_y.
+
+Methods (all broadcast; all but "numpy_roots" jit):
+  "halley"       default. Halley on the ray parameter (see `_raysolve`): y and u computed without cancellation,
+                 within a few kappa*eps on every stress family, implicit (custom_jvp) derivatives.
+  "closed_form"  Ferrari's closed form for (5) with Theorem 1's root selection. Loses digits as r -> 1, where the
+                 leading coefficient N = 1/r^2 - 1 vanishes (the benchmark shows how much).
+  "newton"       the paper's Newton iteration (6) on the quartic, from the straight-line point.
+  "numpy_roots"  numpy.roots (companion matrix eigenvalues) per point: the baseline of the peers.
+  "bisection"    bisection on t' in [0, s_y].
+Every method returns the exact values at s_y = 0, s_x = 0, e = 0 and r = 1.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _config  # noqa: F401
+from ._quartic import refrax_quartic
+from ._raysolve import DEFAULT_ITERATIONS, solve_ray_parameter
+
+METHODS = ("halley", "closed_form", "newton", "numpy_roots", "bisection")
+
+
+def _check_method(method):
+    if method not in METHODS:
+        raise ValueError(f"method={method!r} is not one of {METHODS}")
+
+
+def _media(e, r, sx):
+    """(alpha, beta, A, B): s_y = alpha z + beta z / sqrt(A + B z^2), z the tangent in the rarer medium."""
+    ax = jnp.abs(sx)
+    dense = r >= 1.0
+    alpha = jnp.where(dense, e, ax)
+    beta = jnp.where(dense, ax, e * r)
+    A = jnp.where(dense, r * r, 1.0)
+    B = jnp.where(dense, (r - 1.0) * (r + 1.0), (1.0 - r) * (1.0 + r))
+    return dense, alpha, beta, A, B
+
+
+def _halley_yu(e, r, sx, sy, iterations):
+    s = jnp.abs(sy)
+    dense, alpha, beta, A, B = _media(e, r, sx)
+    # alpha = 0 (eye on the line, or point on it with r < 1): the rarer medium has zero length, the ray there may
+    # be grazing (z = inf), and the split is closed form: the other medium takes what it can, at most beta/sqrt(B).
+    degenerate = alpha <= 0.0
+    safe_alpha = jnp.where(degenerate, 1.0, alpha)
+    z = solve_ray_parameter(safe_alpha, ((beta, A, B),), s, iterations)
+    lin = safe_alpha * z
+    nonlin = beta * z * jax.lax.rsqrt(A + B * z * z)
+    safe_B = jnp.where(B > 0, B, 1.0)
+    sat = jnp.where(B > 0, beta * jax.lax.rsqrt(safe_B), jnp.inf)
+    lin_deg = jnp.where(beta > 0, jnp.maximum(0.0, s - sat), s)
+    lin = jnp.where(degenerate, lin_deg, lin)
+    nonlin = jnp.where(degenerate, s - lin_deg, nonlin)
+    y = jnp.where(dense, lin, nonlin)
+    u = jnp.where(dense, nonlin, lin)
+    sign = jnp.where(sy < 0, -1.0, 1.0)
+    return sign * y, sign * u
+
+
+def _special_cases(e, r, sx, sy):
+    """Exact (y, u) where a closed form exists, and the mask of those points (for the baseline methods)."""
+    y_exact, u_exact = _halley_yu(e, r, sx, sy, 1)
+    ax = jnp.abs(sx)
+    # r = 1: the straight line from E to S.
+    y_line = sy * e / (e + ax)
+    u_line = sy * ax / (e + ax)
+    is_line = (r == 1.0) & (e + ax > 0)
+    y_exact = jnp.where(is_line, y_line, y_exact)
+    u_exact = jnp.where(is_line, u_line, u_exact)
+    special = (sy == 0) | (sx == 0) | (e == 0) | is_line
+    return special, y_exact, u_exact
+
+
+def _t_prime(y, e, r, ax, sy):
+    return y / jnp.sqrt(e * e + y * y) + r * (y - sy) / jnp.sqrt(ax * ax + (y - sy) ** 2)
+
+
+def _bisection_y(e, r, sx, sy, steps=64):
+    ax = jnp.abs(sx)
+    lo = jnp.minimum(0.0, sy)
+    hi = jnp.maximum(0.0, sy)
+
+    # t' is increasing in y (t is strictly convex), negative at lo and positive at hi.
+    def body(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        pos = _t_prime(mid, e, r, ax, sy) > 0
+        return jnp.where(pos, lo, mid), jnp.where(pos, mid, hi)
+
+    lo, hi = jax.lax.fori_loop(0, steps, body, (lo, hi))
+    return 0.5 * (lo + hi)
+
+
+def _quartic_value_and_slope(y, c):
+    c4, c3, c2, c1, c0 = (c[..., k] for k in range(5))
+    f = (((c4 * y + c3) * y + c2) * y + c1) * y + c0
+    df = ((4.0 * c4 * y + 3.0 * c3) * y + 2.0 * c2) * y + c1
+    return f, df
+
+
+def _newton_y(e, r, sx, sy, steps=40):
+    """The paper's Newton iteration (6) on the quartic, kept inside the bracket f(0) <= 0 <= f(s_y).
+
+    Plain (6) from the straight-line point can cycle between the ends of [0, s_y] (a nearby root outside it
+    pulls the tangent); a step that leaves the current bracket is replaced by the midpoint.
+    """
+    c = refrax_quartic(e, r, sx, sy)
+    ax = jnp.abs(sx)
+    y = sy * e / jnp.where(e + ax > 0, e + ax, 1.0)
+    a, b = jnp.zeros_like(sy), sy
+
+    def body(_, state):
+        y, a, b = state
+        f, df = _quartic_value_and_slope(y, c)
+        a = jnp.where(f < 0, y, a)
+        b = jnp.where(f < 0, b, y)
+        cand = y - f / jnp.where(df != 0, df, 1.0)
+        inside = (df != 0) & ((cand - a) * (cand - b) <= 0)
+        nxt = jnp.where(inside, cand, 0.5 * (a + b))
+        return jnp.where(f == 0, y, nxt), a, b
+
+    return jax.lax.fori_loop(0, steps, body, (y, a, b))[0]
+
+
+def _ferrari_roots(c):
+    """All four roots (complex) of c4 y^4 + ... + c0 by Ferrari's resolvent cubic (textbook closed form)."""
+    c = c.astype(jnp.complex128)
+    a, b, cc, d = (c[..., k] / c[..., 0] for k in (1, 2, 3, 4))
+    # Depressed quartic w^4 + p w^2 + q w + rr = 0 with y = w - a/4.
+    p = b - 3.0 * a * a / 8.0
+    q = cc - a * b / 2.0 + a**3 / 8.0
+    rr = d - a * cc / 4.0 + a * a * b / 16.0 - 3.0 * a**4 / 256.0
+    # (w^2 + m)^2 = (2m - p) w^2 - q w + m^2 - rr is a square when m solves the resolvent cubic
+    # m^3 - (p/2) m^2 - rr m + (p rr/2 - q^2/8) = 0, solved by Cardano.
+    a2, a1, a0 = -p / 2.0, -rr, p * rr / 2.0 - q * q / 8.0
+    pp = a1 - a2 * a2 / 3.0
+    qq = 2.0 * a2**3 / 27.0 - a2 * a1 / 3.0 + a0
+    sd = jnp.sqrt(qq * qq / 4.0 + pp**3 / 27.0)
+    big = jnp.where(
+        jnp.abs(-qq / 2.0 + sd) >= jnp.abs(-qq / 2.0 - sd), -qq / 2.0 + sd, -qq / 2.0 - sd
+    )
+    cr = big ** (1.0 / 3.0)
+    omega = jnp.exp(2j * jnp.pi / 3.0)
+    ms = []
+    for k in range(3):
+        ck = cr * omega**k
+        ms.append(jnp.where(ck != 0, ck - pp / (3.0 * jnp.where(ck != 0, ck, 1.0)), 0.0) - a2 / 3.0)
+    ms = jnp.stack(ms, axis=-1)
+    # The cubic root with the largest |2m - p| keeps the division by s below well away from zero.
+    k = jnp.argmax(jnp.abs(2.0 * ms - p[..., None]), axis=-1)
+    m = jnp.take_along_axis(ms, k[..., None], axis=-1)[..., 0]
+    s = jnp.sqrt(2.0 * m - p)
+    h = q / (2.0 * jnp.where(s != 0, s, 1.0))
+    d1 = jnp.sqrt(s * s - 4.0 * (m + h))
+    d2 = jnp.sqrt(s * s - 4.0 * (m - h))
+    roots = jnp.stack([(s + d1) / 2.0, (s - d1) / 2.0, (-s + d2) / 2.0, (-s - d2) / 2.0], axis=-1)
+    return roots - (a / 4.0)[..., None]
+
+
+def _select_root(roots, sy):
+    """Theorem 1: the root in [0, s_y]; among near-real candidates take the one nearest that interval."""
+    re, im = jnp.real(roots), jnp.abs(jnp.imag(roots))
+    lo = jnp.minimum(0.0, sy)[..., None]
+    hi = jnp.maximum(0.0, sy)[..., None]
+    outside = jnp.maximum(lo - re, 0.0) + jnp.maximum(re - hi, 0.0)
+    score = outside + im
+    k = jnp.argmin(score, axis=-1)
+    best = jnp.take_along_axis(re, k[..., None], axis=-1)[..., 0]
+    return jnp.clip(best, lo[..., 0], hi[..., 0])
+
+
+def _closed_form_y(e, r, sx, sy):
+    c = refrax_quartic(e, r, sx, sy)
+    safe = jnp.where(r == 1.0, 1.5, r)[..., None]
+    c_safe = jnp.where(c[..., :1] == 0, refrax_quartic(e, safe[..., 0], sx, sy), c)
+    return _select_root(_ferrari_roots(c_safe), sy)
+
+
+def _numpy_roots_y(e, r, sx, sy):
+    e, r, sx, sy = np.broadcast_arrays(*(np.asarray(a, np.float64) for a in (e, r, sx, sy)))
+    coeffs = np.asarray(refrax_quartic(e, r, sx, sy)).reshape(-1, 5)
+    out = np.empty(coeffs.shape[0])
+    for i, ci in enumerate(coeffs):
+        with np.errstate(all="ignore"):
+            rts = np.roots(ci) if np.all(np.isfinite(ci)) else np.array([np.nan])
+        out[i] = (
+            np.asarray(_select_root(jnp.asarray(rts)[None], sy.reshape(-1)[i : i + 1]))[0]
+            if (rts.size)
+            else np.nan
+        )
+    return jnp.asarray(out.reshape(e.shape))
+
+
+def _inputs(e, r, sx, sy):
+    arrays = []
+    for name, a in (("e", e), ("r", r), ("sx", sx), ("sy", sy)):
+        a = jnp.asarray(a)
+        if not (jnp.issubdtype(a.dtype, jnp.floating) or jnp.issubdtype(a.dtype, jnp.integer)):
+            raise TypeError(f"{name} must be a real array, got dtype {a.dtype}")
+        arrays.append(a.astype(jnp.float64))
+    try:
+        return jnp.broadcast_arrays(*arrays)
+    except ValueError as err:
+        shapes = ", ".join(
+            f"{n}{a.shape}" for n, a in zip("e r sx sy".split(), arrays, strict=True)
+        )
+        raise ValueError(f"e, r, sx, sy must broadcast together; got {shapes}") from err
+
+
+def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
+    """(y, u): refrax coordinate y and the offset u = s_y - y, each computed directly.
+
+    Args broadcast together (float64). e >= 0 (eye to line), r > 0, any sx, sy. Entries with e < 0, r <= 0 or
+    non-finite input give NaN. `iterations` overrides the Halley step count (default 6).
+    """
+    _check_method(method)
+    e, r, sx, sy = _inputs(e, r, sx, sy)
+    if method == "halley":
+        k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
+        y, u = _halley_yu(e, r, sx, sy, k)
+    else:
+        if method == "numpy_roots":
+            y = _numpy_roots_y(e, r, sx, sy)
+        elif method == "closed_form":
+            y = _closed_form_y(e, r, sx, sy)
+        elif method == "newton":
+            y = _newton_y(e, r, sx, sy, 30 if iterations is None else int(iterations))
+        else:
+            y = _bisection_y(e, r, sx, sy, 64 if iterations is None else int(iterations))
+        u = sy - y
+        special, y_exact, u_exact = _special_cases(e, r, sx, sy)
+        y = jnp.where(special, y_exact, y)
+        u = jnp.where(special, u_exact, u)
+    bad = (
+        ~(jnp.isfinite(e) & jnp.isfinite(r) & jnp.isfinite(sx) & jnp.isfinite(sy))
+        | (e < 0)
+        | (r <= 0)
+    )
+    return jnp.where(bad, jnp.nan, y), jnp.where(bad, jnp.nan, u)
+
+
+def refrax_2d(e, r, sx, sy, method="halley", iterations=None):
+    """Refrax coordinate y (the root of eq. (5) in [0, s_y]); see `refrax_2d_yu` for arguments."""
+    return refrax_2d_yu(e, r, sx, sy, method=method, iterations=iterations)[0]
