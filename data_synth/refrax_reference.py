@@ -233,7 +233,7 @@ def reference_refrax(e, r, sx, sy, dps=50):
     """Reference refrax for float64 arrays e, r, sx, sy (broadcast together), in the paper's 2D frame.
 
     Returns dict(y, u, kappa_y, kappa_u, ok): float64 arrays of the broadcast shape (ok bool); y, u are the
-    50-digit values rounded to nearest float64; NaN where ok is False. Cost ~0.2-0.5 ms per generic point.
+    50-digit values rounded to nearest float64; NaN where ok is False. Cost ~0.4 ms of CPU per point (python mpmath).
     """
     e, r, sx, sy = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (e, r, sx, sy)))
     shape = e.shape

@@ -121,4 +121,6 @@ def stress_families(n=2000, seed=0):
     r = rng.uniform(0.7, 0.95, n)
     out["r_below_one"] = dict(e=e, r=r, sx=sx, sy=sy)
 
-    return {k: {c: np.ascontiguousarray(v, dtype=np.float64) for c, v in fam.items()} for k, fam in out.items()}
+    return {
+        k: {c: np.ascontiguousarray(v, dtype=np.float64) for c, v in fam.items()} for k, fam in out.items()
+    }

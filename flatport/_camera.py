@@ -72,6 +72,9 @@ class RefractiveCamera(eqx.Module):
 
     def project_with_mask(self, points_in_camera):
         """Pixels (N, 2) of `points_in_camera` (N, 3) seen through the port, NaN rows where invalid; mask."""
+        return _project_jit(self, _check_points3(points_in_camera))
+
+    def _project_with_mask(self, points_in_camera):
         p1, ok = self.refrax(points_in_camera)
         z = p1[:, 2]
         ok = ok & (z > 0)
@@ -108,6 +111,9 @@ class RefractiveCamera(eqx.Module):
 
     def backproject_path(self, pixels):
         """Interface crossings (N, n_layers + 1, 3), final unit directions (N, 3) in the points' medium, valid."""
+        return _backproject_jit(self, _check_points(pixels, "pixels"))
+
+    def _backproject_path(self, pixels):
         v, ok = self.camera_rays(pixels)
         port = self.port
         n = port.normal
@@ -137,3 +143,7 @@ class RefractiveCamera(eqx.Module):
         """(origins, directions): rays in the points' medium that project to `pixels`; NaN rows if invalid."""
         o, d, _ = self.backproject_with_mask(pixels)
         return o, d
+
+
+_project_jit = eqx.filter_jit(RefractiveCamera._project_with_mask)
+_backproject_jit = eqx.filter_jit(RefractiveCamera._backproject_path)

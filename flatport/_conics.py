@@ -31,10 +31,12 @@ About the OCR text of eqs. (12)/(13) (checked numerically in tests/test_conics.p
   real cusps lie at infinity (footnote 7's collineation).
 """
 
+import functools
 from fractions import Fraction
 from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -78,11 +80,12 @@ class Conic(eqx.Module):
 
     @property
     def kind_name(self):
-        """"ellipse" / "lines" / "hyperbola" (a str for a scalar, else an array of str)."""
+        """ "ellipse" / "lines" / "hyperbola" (a str for a scalar, else an array of str)."""
         names = np.asarray(KIND_NAMES)[np.asarray(self.kind)]
         return str(names) if names.ndim == 0 else names
 
 
+@jax.jit
 def characteristic_conic(e, r) -> Conic:
     """Characteristic conic (7) x² + (1 - r²) y² = e² r²: a = e r, b² = e² r² / (1 - r²), eq. (8).
 
@@ -96,12 +99,14 @@ def characteristic_conic(e, r) -> Conic:
     return Conic(a=a, b_squared=b2, kind=_kind(r))
 
 
+@jax.jit
 def characteristic_conic_eval(e, r, x, y) -> Array:
     """Implicit value x² + (1 - r²) y² - e² r² of eq. (7) (zero on the conic), shape (...)."""
     e, r, x, y = _f64(e, r, x, y)
     return x * x + _one_minus_r2(r) * y * y - (e * r) ** 2
 
 
+@jax.jit
 def involute_conic(e, r) -> Conic:
     """Involute conic (9) r²(1 - r²) x² + r² y² = e²(1 - r²): a = e/r, b² = e²(1 - r²)/r².
 
@@ -112,6 +117,7 @@ def involute_conic(e, r) -> Conic:
     return Conic(a=e / r, b_squared=(e / r) ** 2 * _one_minus_r2(r), kind=_kind(r))
 
 
+@jax.jit
 def involute_conic_eval(e, r, x, y) -> Array:
     """Implicit value r²(1 - r²) x² + r² y² - e²(1 - r²) of eq. (9), shape (...)."""
     e, r, x, y = _f64(e, r, x, y)
@@ -140,6 +146,7 @@ def _branches(x, y, valid):
     return jnp.stack([jnp.stack([x, y], -1), jnp.stack([-x, y], -1)], -2)
 
 
+@jax.jit
 def diacaustic_from_refrax(e, r, y) -> DiacausticPoints:
     """Diacaustic by the refrax coordinate y: D(y) = (±X³, (1 - r²) y³) / (e² r²), X² = e²r² + (r²-1)y².
 
@@ -150,13 +157,16 @@ def diacaustic_from_refrax(e, r, y) -> DiacausticPoints:
     a2 = (e * r) ** 2
     m = _one_minus_r2(r)
     x2 = a2 - m * y * y
-    valid = (x2 >= 0.0) & (e > 0.0) & (r > 0.0)
-    big_x = jnp.sqrt(jnp.where(valid, x2, 0.0))  # safe operand: finite gradients off the valid set
+    # At the cusps y = ±b, X² = 0 up to rounding: accept a few ulps below zero there instead of NaN.
+    slack = 8.0 * jnp.finfo(jnp.float64).eps * (a2 + jnp.abs(m) * y * y)
+    valid = (x2 >= -slack) & (e > 0.0) & (r > 0.0)
+    big_x = jnp.sqrt(jnp.where(valid, jnp.maximum(x2, 0.0), 0.0))  # safe operand: finite gradients
     safe_a2 = jnp.where(valid, a2, 1.0)
     pts = _branches(big_x**3 / safe_a2, m * y**3 / safe_a2, valid)
     return DiacausticPoints(points=pts, refrax_y=jnp.where(valid, y, jnp.nan), valid=valid)
 
 
+@functools.partial(jax.jit, static_argnames="form")
 def diacaustic(e, r, u, form: int = 12) -> DiacausticPoints:
     """Diacaustic by the paper's parameter u (not s_y - y here), corrected eq. (12) or eq. (13).
 
@@ -187,6 +197,7 @@ def diacaustic(e, r, u, form: int = 12) -> DiacausticPoints:
     )
 
 
+@jax.jit
 def diacaustic_cusps(e, r) -> tuple[Array, Array]:
     """Real finite cusps (a, 0), (-a, 0), (0, |b|), (0, -|b|): the vertices of the characteristic conic.
 
@@ -198,13 +209,12 @@ def diacaustic_cusps(e, r) -> tuple[Array, Array]:
     a, b, zero = conic.a, conic.b_abs, jnp.zeros_like(e)
     ell = conic.kind == ELLIPSE
     b = jnp.where(ell, b, jnp.nan)
-    pts = jnp.stack(
-        [jnp.stack(p, -1) for p in ((a, zero), (-a, zero), (zero, b), (zero, -b))], axis=-2
-    )
+    pts = jnp.stack([jnp.stack(p, -1) for p in ((a, zero), (-a, zero), (zero, b), (zero, -b))], axis=-2)
     ok = (e > 0.0) & (r > 0.0)
     return pts, jnp.stack([ok, ok, ok & ell, ok & ell], axis=-1)
 
 
+@jax.jit
 def diacaustic_implicit(e, r, x, y) -> Array:
     """g(x, y) = (x/a)^(2/3) + (y²/b²)^(1/3) - 1, zero on the diacaustic (dimensionless), shape (...).
 
@@ -215,6 +225,7 @@ def diacaustic_implicit(e, r, x, y) -> Array:
     return jnp.cbrt((x / a) ** 2) + jnp.cbrt(_one_minus_r2(r) * (y / a) ** 2) - 1.0
 
 
+@jax.jit
 def inside_diacaustic(e, r, sx, sy) -> Array:
     """True where S is in the diacaustic's interior (four real tangents, four real roots of (5)).
 

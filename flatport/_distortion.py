@@ -41,9 +41,9 @@ _ACCEPTED_LENGTHS = (0, 4, 5, 8)
 # Upper end of the valid-radius search, in s = rho^2; polynomial values may overflow to +-inf
 # there, which keeps their sign (coefficients are finite and s > 0, so no inf - inf or 0 * inf).
 _S_MAX = 1e150
-# Convergence check of `undistort`, on |distort(x) - x_d| relative to max(1, |x_d|). Converged
-# solves reach ~1e-16; a failed solve is off by orders of magnitude more.
-_RESIDUAL_TOL = 1e-10
+# Convergence check of `undistort`: the next Newton step (an estimate of the error in x) relative
+# to max(1, |x|). Converged solves reach ~1e-16 times the condition number of the Jacobian.
+_STEP_TOL = 1e-12
 
 
 def validate_dist(dist) -> jax.Array:
@@ -241,38 +241,59 @@ def distort_with_mask(xy, dist, valid_radius=None):
 
 
 def _solve_radial(rho_d, d, s_c, steps):
-    """rho in [0, rho_c) with g(rho) = rho_d by Newton safeguarded with a bracket (rtsafe)."""
+    """rho in [0, rho_c) with g(rho) = rho_d > 0, by Newton on log g(rho) = log rho_d in log rho.
+
+    log g is close to linear in log rho for polynomial-like R (one step is exact for a power law),
+    so far starts converge fast. Safeguards as in rtsafe: a bracket [lo, hi] on rho, and a
+    bisection whenever the Newton step leaves it or |log g - log rho_d| did not halve.
+    """
     lo = jnp.zeros_like(rho_d)
     hi = jnp.full_like(rho_d, jnp.sqrt(s_c))
     rho = jnp.where(rho_d < hi, rho_d, 0.5 * hi)
 
     def step(_, state):
-        rho, lo, hi = state
+        rho, lo, hi, err_prev = state
         s = rho * rho
         p, q, dp, dq = _radial(s, d)
         radial = p / q
         f = rho * radial - rho_d
-        fp = radial + 2.0 * s * (dp * q - p * dq) / (q * q)
+        slope = 1.0 + 2.0 * s * (dp * q - p * dq) / (p * q)  # d log g / d log rho
         lo = jnp.where(f < 0, rho, lo)
         hi = jnp.where(f > 0, rho, hi)
-        newton = rho - f / jnp.where(fp > 0, fp, 1.0)
-        inside = (fp > 0) & (newton >= lo) & (newton <= hi)
+        ok = (slope > 0) & (radial > 0)
+        log_ratio = jnp.log(jnp.where(ok, rho * radial / rho_d, 1.0))
+        newton = rho * jnp.exp(-log_ratio / jnp.where(ok, slope, 1.0))
+        err = jnp.where(ok, jnp.abs(log_ratio), jnp.inf)
+        accept = ok & (newton >= lo) & (newton <= hi) & (err <= 0.5 * err_prev)
         # hi = inf only when g is increasing and unbounded: expand instead of bisecting.
         fallback = jnp.where(jnp.isfinite(hi), 0.5 * (lo + hi), jnp.maximum(2.0 * rho, rho_d))
-        rho = jnp.where(f == 0, rho, jnp.where(inside, newton, fallback))
-        return rho, lo, hi
+        rho = jnp.where(f == 0, rho, jnp.where(accept, newton, fallback))
+        return rho, lo, hi, jnp.where(accept, err, jnp.inf)
 
-    rho, _, _ = lax.fori_loop(0, steps, step, (rho, lo, hi))
-    return rho
+    init = (rho, lo, hi, jnp.full_like(rho_d, jnp.inf))
+    return lax.fori_loop(0, steps, step, init)[0]
 
 
-def _newton_step(x, xy_d, d):
+def _newton_step(x, xy_d, d, s_c=None):
+    """One 2D Newton step. With s_c, a step that would leave the valid disk |x|^2 < s_c goes half
+    way to its edge instead, so iterates cannot jump across the fold to an outer preimage."""
     j00, j01, j11 = _jacobian_raw(x, d)
     r = _distort_raw(x, d) - xy_d
     det = j00 * j11 - j01 * j01
-    dx = (j11 * r[..., 0] - j01 * r[..., 1]) / det
-    dy = (j00 * r[..., 1] - j01 * r[..., 0]) / det
-    return x - jnp.stack([dx, dy], axis=-1)
+    delta = jnp.stack([j11 * r[..., 0] - j01 * r[..., 1], j00 * r[..., 1] - j01 * r[..., 0]], -1)
+    delta = delta / det[..., None]
+    new = x - delta
+    if s_c is None:
+        return new
+    outside = jnp.sum(new * new, axis=-1) >= s_c
+    # alpha with |x - alpha delta|^2 = s_c: a alpha^2 - 2 b alpha - c = 0, c > 0 (x inside).
+    a = jnp.sum(delta * delta, axis=-1)
+    b = jnp.sum(x * delta, axis=-1)
+    c = jnp.where(outside, s_c - jnp.sum(x * x, axis=-1), 1.0)
+    root = jnp.sqrt(b * b + a * c)
+    edge = jnp.where(b >= 0, (b + root) / jnp.where(a > 0, a, 1.0), c / (root - b))
+    alpha = jnp.where(outside, 0.5 * edge, 1.0)
+    return x - alpha[..., None] * delta
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(3, 4))
@@ -281,7 +302,7 @@ def _undistort_core(xy_d, d, s_c, radial_steps, steps):
     rho = _solve_radial(rho_d, d, s_c, radial_steps)
     scale = jnp.where(rho_d > 0, rho / jnp.where(rho_d > 0, rho_d, 1.0), 1.0)
     x = xy_d * scale[..., None]
-    return lax.fori_loop(0, steps, lambda _, x: _newton_step(x, xy_d, d), x)
+    return lax.fori_loop(0, steps, lambda _, x: _newton_step(x, xy_d, d, s_c), x)
 
 
 @_undistort_core.defjvp
@@ -302,7 +323,7 @@ def _undistort_core_jvp(radial_steps, steps, primals, tangents):
     return x, jnp.where(ok[..., None], jnp.stack([dx, dy], axis=-1), 0.0)
 
 
-def undistort(xy_d, dist, iterations: int = 4, radial_iterations: int = 24, valid_radius=None):
+def undistort(xy_d, dist, iterations: int = 10, radial_iterations: int = 12, valid_radius=None):
     """Distorted normalised coordinates xy_d (N, 2) -> undistorted (N, 2), and validity (N,) bool.
 
     Bracketed Newton on the radial map (radial_iterations steps) gives the start, then `iterations`
@@ -323,15 +344,12 @@ def _undistort_impl(xy_d, d, s_c, radial_iterations, iterations):
     finite = jnp.all(jnp.isfinite(xy_d), axis=-1)
     xy_d_safe = jnp.where(finite[..., None], xy_d, 0.0)
     x = _undistort_core(xy_d_safe, d, s_c, radial_iterations, iterations)
-    # Validity from non-differentiated values.
+    # Validity from non-differentiated values; the next Newton step estimates the error in x.
     xs, ds = lax.stop_gradient(x), lax.stop_gradient(d)
     j00, j01, j11 = _jacobian_raw(xs, ds)
-    residual = jnp.max(jnp.abs(_distort_raw(xs, ds) - lax.stop_gradient(xy_d_safe)), axis=-1)
-    scale = jnp.maximum(1.0, jnp.max(jnp.abs(lax.stop_gradient(xy_d_safe)), axis=-1))
+    step = jnp.max(jnp.abs(_newton_step(xs, lax.stop_gradient(xy_d_safe), ds) - xs), axis=-1)
+    scale = jnp.maximum(1.0, jnp.max(jnp.abs(xs), axis=-1))
     valid = (
-        finite
-        & (jnp.sum(xs * xs, axis=-1) < s_c)
-        & (j00 * j11 - j01 * j01 > 0)
-        & (residual <= _RESIDUAL_TOL * scale)
+        finite & (jnp.sum(xs * xs, axis=-1) < s_c) & (j00 * j11 - j01 * j01 > 0) & (step <= _STEP_TOL * scale)
     )
     return jnp.where(valid[..., None], x, jnp.nan), valid

@@ -36,12 +36,14 @@ def _check_positive_finite(name, value, hint):
 
 
 def _as_float(name, value):
-    arr = jnp.asarray(value)
-    if arr.dtype == jnp.bool_ or not (
-        jnp.issubdtype(arr.dtype, jnp.floating) or jnp.issubdtype(arr.dtype, jnp.integer)
-    ):
-        raise TypeError(f"{name} must be a real number/array, got dtype {arr.dtype}")
-    return arr.astype(jnp.float64)
+    if _is_concrete(value):
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "fiu":
+            raise TypeError(f"{name} must be real numbers (float), got dtype {arr.dtype}")
+        return jnp.asarray(arr, jnp.float64)
+    if not jnp.issubdtype(value.dtype, jnp.floating):
+        raise TypeError(f"{name} must be a float array, got dtype {value.dtype}")
+    return value.astype(jnp.float64)
 
 
 class FlatPort(eqx.Module):
@@ -68,9 +70,7 @@ class FlatPort(eqx.Module):
         if _is_concrete(normal):
             nrm = float(np.linalg.norm(np.asarray(normal)))
             if not np.isfinite(nrm) or nrm == 0.0:
-                raise ValueError(
-                    "normal must be a finite non-zero 3-vector (the port's unit normal)"
-                )
+                raise ValueError("normal must be a finite non-zero 3-vector (the port's unit normal)")
         self.normal = normal / jnp.linalg.norm(normal)
         self.distance = _as_float("distance", distance)
         _check_positive_finite("distance", distance, "it is the camera-to-port distance in metres")
@@ -160,9 +160,7 @@ def lateral_fractions(h, rho, port, iterations=DEFAULT_ITERATIONS):
         n_min = jnp.min(n)
         terms = []
         for j, L in enumerate(_media_lengths(port, h_safe)):
-            terms.append(
-                (L, (n[j] / n_min) ** 2, (n[j] - n_min) * (n[j] + n_min) / (n_min * n_min))
-            )
+            terms.append((L, (n[j] / n_min) ** 2, (n[j] - n_min) * (n[j] + n_min) / (n_min * n_min)))
         z = solve_ray_parameter(jnp.zeros_like(rho), terms, rho, iterations)
         offsets = jnp.stack([L * z * jax.lax.rsqrt(A + B * z * z) for L, A, B in terms], axis=-1)
     on_axis = rho <= 0
@@ -194,7 +192,11 @@ def refrax_path(points_in_camera, port, iterations=DEFAULT_ITERATIONS):
     For a single interface this is the refrax itself; with slabs, the later rows are where the ray enters each
     next medium. NaN rows where the point is not beyond the last interface.
     """
-    points = _check_points(points_in_camera)
+    return _refrax_path_jit(_check_points(points_in_camera), port, int(iterations))
+
+
+@eqx.filter_jit
+def _refrax_path_jit(points, port, iterations):
     h, rho, radial = port_frame(points, port)
     frac = lateral_fractions(h, rho, port, iterations)
     cum = jnp.cumsum(frac[:, :-1], axis=-1)  # share of the radial vector reached at each interface

@@ -11,6 +11,8 @@ medium's share of the offset comes out directly (no s - y cancellation). The pap
 case lin = e, one term; layered ports use one term per medium.
 """
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 
@@ -44,9 +46,7 @@ def _lower_bound(lin, terms, s):
     slope = lin + sum(L * jax.lax.rsqrt(A) for L, A, _ in terms)
     z_a = s / slope
     lin_all = lin + sum(jnp.where(B > 0, 0.0, L) for L, _, B in terms)
-    sat = sum(
-        jnp.where(B > 0, L * jax.lax.rsqrt(jnp.where(B > 0, B, 1.0)), 0.0) for L, _, B in terms
-    )
+    sat = sum(jnp.where(B > 0, L * jax.lax.rsqrt(jnp.where(B > 0, B, 1.0)), 0.0) for L, _, B in terms)
     safe = jnp.where(lin_all > 0, lin_all, 1.0)
     z_b = jnp.where(lin_all > 0, (s - sat) / safe, 0.0)
     return jnp.maximum(z_a, z_b)
@@ -93,51 +93,53 @@ CONVERGED_STEP = 1e-6
 MAX_ITERATIONS = 16
 
 
+def _unpack(n, args):
+    return args[0], [tuple(args[1 + 3 * j : 4 + 3 * j]) for j in range(n)], args[-1]
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
+def _solve(n, iterations, max_iterations, *args):
+    lin, terms, s = _unpack(n, args)
+    z0 = _lower_bound(lin, terms, s)
+    if n == 1:
+        ((L, A, B),) = terms
+
+        def step_fn(z):
+            return _halley_two_media(z, lin, L, A, B, s)
+    else:
+
+        def step_fn(z):
+            z1 = _halley(z, lin, terms, s)
+            return z1, z - z1
+
+    return _iterate(z0, step_fn, iterations, CONVERGED_STEP, max_iterations)
+
+
+@_solve.defjvp
+def _solve_jvp(n, iterations, max_iterations, primals, tangents):
+    z = _solve(n, iterations, max_iterations, *primals)
+    lin, terms, _ = _unpack(n, primals)
+    dlin, dterms, ds = _unpack(n, tangents)
+    _, f1, _ = _terms(z, terms)
+    # F(z; p) = s  =>  F_z dz = ds - F_p dp.
+    rhs = ds - z * dlin
+    for (L, A, B), (dL, dA, dB) in zip(terms, dterms, strict=True):
+        q = jax.lax.rsqrt(A + B * z * z)
+        hq3 = 0.5 * L * z * q * q * q
+        rhs = rhs - z * q * dL + hq3 * dA + hq3 * z * z * dB
+    return z, rhs / (lin + f1)
+
+
 def solve_ray_parameter(lin, terms, s, iterations=DEFAULT_ITERATIONS, adaptive=True):
     """Root z >= 0 of lin z + sum_j L_j z / sqrt(A_j + B_j z^2) = s, differentiated implicitly.
 
     lin: array (>= 0); terms: sequence of (L_j, A_j, B_j) arrays, A_j >= 1, B_j >= 0; s >= 0. All broadcast.
     The caller guarantees a finite root (lin > 0, some B_j = 0 with L_j > 0, or s below sum L_j/sqrt(B_j)).
-    `iterations` Halley steps are fused into one kernel; with `adaptive`, further steps run (up to
-    MAX_ITERATIONS) only while some point has not converged. The derivative comes from the implicit
-    function theorem, not from the iterations.
+    `iterations` Halley steps are fused into one kernel; with `adaptive`, if any point has not converged,
+    the remaining steps up to MAX_ITERATIONS run too. The derivative comes from the implicit function
+    theorem (custom_jvp), not from the iterations.
     """
-    n = len(terms)
     flat = [lin, *(x for t in terms for x in t), s]
-    max_it = MAX_ITERATIONS if adaptive else iterations
-
-    def unpack(args):
-        return args[0], [tuple(args[1 + 3 * j : 4 + 3 * j]) for j in range(n)], args[-1]
-
-    @jax.custom_jvp
-    def solve(*args):
-        lin_, terms_, s_ = unpack(args)
-        z0 = _lower_bound(lin_, terms_, s_)
-        if n == 1:
-            ((L, A, B),) = terms_
-
-            def step_fn(z):
-                return _halley_two_media(z, lin_, L, A, B, s_)
-        else:
-
-            def step_fn(z):
-                z1 = _halley(z, lin_, terms_, s_)
-                return z1, z - z1
-
-        return _iterate(z0, step_fn, iterations, CONVERGED_STEP, max_it)
-
-    @solve.defjvp
-    def solve_jvp(primals, tangents):
-        z = solve(*primals)
-        lin_, terms_, _ = unpack(primals)
-        dlin, dterms, ds = unpack(tangents)
-        _, f1, _ = _terms(z, terms_)
-        # F(z; p) = s  =>  F_z dz = ds - F_p dp.
-        rhs = ds - z * dlin
-        for (L, A, B), (dL, dA, dB) in zip(terms_, dterms, strict=True):
-            q = jax.lax.rsqrt(A + B * z * z)
-            hq3 = 0.5 * L * z * q * q * q
-            rhs = rhs - z * q * dL + hq3 * dA + hq3 * z * z * dB
-        return z, rhs / (lin_ + f1)
-
-    return solve(*(jnp.asarray(a, jnp.float64) for a in flat))
+    flat = jnp.broadcast_arrays(*(jnp.asarray(a, jnp.float64) for a in flat))
+    max_it = MAX_ITERATIONS if adaptive else int(iterations)
+    return _solve(len(terms), int(iterations), max_it, *flat)

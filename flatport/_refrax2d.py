@@ -56,8 +56,13 @@ def _halley_yu(e, r, sx, sy, iterations):
     safe_B = jnp.where(B > 0, B, 1.0)
     sat = jnp.where(B > 0, beta * jax.lax.rsqrt(safe_B), jnp.inf)
     lin_deg = jnp.where(beta > 0, jnp.maximum(0.0, s - sat), s)
+    nonlin_deg = jnp.where(beta > 0, jnp.minimum(s, sat), 0.0)
     lin = jnp.where(degenerate, lin_deg, lin)
-    nonlin = jnp.where(degenerate, s - lin_deg, nonlin)
+    nonlin = jnp.where(degenerate, nonlin_deg, nonlin)
+    # beta = 0 (point on the line, r >= 1): y = s_y exactly, not alpha * (s / alpha).
+    flat = beta <= 0.0
+    lin = jnp.where(flat, s, lin)
+    nonlin = jnp.where(flat, 0.0, nonlin)
     y = jnp.where(dense, lin, nonlin)
     u = jnp.where(dense, nonlin, lin)
     sign = jnp.where(sy < 0, -1.0, 1.0)
@@ -143,9 +148,7 @@ def _ferrari_roots(c):
     pp = a1 - a2 * a2 / 3.0
     qq = 2.0 * a2**3 / 27.0 - a2 * a1 / 3.0 + a0
     sd = jnp.sqrt(qq * qq / 4.0 + pp**3 / 27.0)
-    big = jnp.where(
-        jnp.abs(-qq / 2.0 + sd) >= jnp.abs(-qq / 2.0 - sd), -qq / 2.0 + sd, -qq / 2.0 - sd
-    )
+    big = jnp.where(jnp.abs(-qq / 2.0 + sd) >= jnp.abs(-qq / 2.0 - sd), -qq / 2.0 + sd, -qq / 2.0 - sd)
     cr = big ** (1.0 / 3.0)
     omega = jnp.exp(2j * jnp.pi / 3.0)
     ms = []
@@ -208,9 +211,7 @@ def _inputs(e, r, sx, sy):
     try:
         return jnp.broadcast_arrays(*arrays)
     except ValueError as err:
-        shapes = ", ".join(
-            f"{n}{a.shape}" for n, a in zip("e r sx sy".split(), arrays, strict=True)
-        )
+        shapes = ", ".join(f"{n}{a.shape}" for n, a in zip("e r sx sy".split(), arrays, strict=True))
         raise ValueError(f"e, r, sx, sy must broadcast together; got {shapes}") from err
 
 
@@ -222,6 +223,12 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
     """
     _check_method(method)
     e, r, sx, sy = _inputs(e, r, sx, sy)
+    if method == "numpy_roots":
+        return _refrax_2d_impl(e, r, sx, sy, method, iterations)
+    return _refrax_2d_jit(e, r, sx, sy, method, iterations)
+
+
+def _refrax_2d_impl(e, r, sx, sy, method, iterations):
     if method == "halley":
         k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
         y, u = _halley_yu(e, r, sx, sy, k)
@@ -238,12 +245,11 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
         special, y_exact, u_exact = _special_cases(e, r, sx, sy)
         y = jnp.where(special, y_exact, y)
         u = jnp.where(special, u_exact, u)
-    bad = (
-        ~(jnp.isfinite(e) & jnp.isfinite(r) & jnp.isfinite(sx) & jnp.isfinite(sy))
-        | (e < 0)
-        | (r <= 0)
-    )
+    bad = ~(jnp.isfinite(e) & jnp.isfinite(r) & jnp.isfinite(sx) & jnp.isfinite(sy)) | (e < 0) | (r <= 0)
     return jnp.where(bad, jnp.nan, y), jnp.where(bad, jnp.nan, u)
+
+
+_refrax_2d_jit = jax.jit(_refrax_2d_impl, static_argnums=(4, 5))
 
 
 def refrax_2d(e, r, sx, sy, method="halley", iterations=None):

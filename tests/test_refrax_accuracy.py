@@ -4,7 +4,8 @@ Tolerances used here (to merge into tests/tolerances.py):
 | name            | value  | meaning                                                                         |
 |-----------------|--------|---------------------------------------------------------------------------------|
 | KAPPA_EPS_MAX   | 4      | default method: max |y - y_ref| / |y_ref| / (kappa_y eps), same for u            |
-| SPECIAL_ULP     | 2      | every method at s_y = 0, s_x = 0, e = 0, r = 1: |y - y_ref| <= 2 ulp(y_ref)     |
+| SPECIAL_ULP     | 2      | every method at s_y = 0, s_x = 0, e = 0, r = 1: |y - y_ref| <= max(2 ulp(y_ref), |
+|                 |        | kappa_y eps |y_ref|); exactly 0 where y_ref = 0; same for u                      |
 | RESIDUAL_REL    | 1e-45  | reference: |t'(y)| / (|y|/a + r|u|/b) at 50 digits                            |
 | BRENTQ_REL      | 1e-13  | reference vs scipy brentq (float64) on benign points                            |
 | BENIGN_KAPPA    | 100    | "benign": kappa_y, kappa_u below this                                           |
@@ -99,6 +100,14 @@ def test_reference_residual_50_digits(name, families):
             assert abs(y + u - mpmath.mpf(sy)) <= mpmath.mpf(10) ** -55 * abs(sy), (name, i)
 
 
+def _tp_in_y(y, e, r, ax, s):
+    return y / np.hypot(e, y) - r * (s - y) / np.hypot(ax, s - y)
+
+
+def _tp_in_u(u, e, r, ax, s):
+    return r * u / np.hypot(ax, u) - (s - u) / np.hypot(e, s - u)
+
+
 @pytest.mark.parametrize("name", FAMILIES)
 def test_reference_agrees_with_brentq(name, families, references):
     fam, ref = families[name], references[name]
@@ -108,10 +117,8 @@ def test_reference_agrees_with_brentq(name, families, references):
     for i in idx:
         e, r, ax, s = (abs(float(fam[k][i])) for k in ("e", "r", "sx", "sy"))
         # Each unknown in its own variable so neither comes from a cancelling subtraction.
-        fy = lambda y: y / np.hypot(e, y) - r * (s - y) / np.hypot(ax, s - y)
-        fu = lambda u: r * u / np.hypot(ax, u) - (s - u) / np.hypot(e, s - u)
-        y = brentq(fy, 0.0, s, xtol=1e-300, rtol=4 * EPS)
-        u = brentq(fu, 0.0, s, xtol=1e-300, rtol=4 * EPS)
+        y = brentq(_tp_in_y, 0.0, s, args=(e, r, ax, s), xtol=1e-300, rtol=4 * EPS)
+        u = brentq(_tp_in_u, 0.0, s, args=(e, r, ax, s), xtol=1e-300, rtol=4 * EPS)
         assert relative_error(y, abs(ref["y"][i])) <= BRENTQ_REL, (name, i)
         assert relative_error(u, abs(ref["u"][i])) <= BRENTQ_REL, (name, i)
 
@@ -241,7 +248,15 @@ def test_every_method_exact_at_special_cases(method, case):
     y, u = (np.asarray(a) for a in refrax_2d_yu(*args, method=method))
     for k, approx in (("y", y), ("u", u)):
         exact = ref[k]
-        ulps = np.abs(approx - exact) / np.spacing(np.abs(exact))
-        ulps = np.where(exact == 0, np.where(approx == 0, 0.0, np.inf), ulps)
-        i = int(np.nanargmax(np.where(np.isnan(ulps), np.inf, ulps)))
-        assert ulps[i] <= SPECIAL_ULP, f"{method} {case} {k}: {approx[i]!r} vs {exact[i]!r}"
+        # Allowed: SPECIAL_ULP ulp, or kappa*eps where the closed form itself is ill-conditioned (e = 0,
+        # r > 1: y = s_y - |s_x|/sqrt(r² - 1) cancels, so no float64 evaluation can be within 2 ulp).
+        # Exact zeros must come out exactly zero.
+        allowed = np.maximum(SPECIAL_ULP * np.spacing(np.abs(exact)), ref[f"kappa_{k}"] * EPS * np.abs(exact))
+        excess = np.abs(approx - exact) / allowed
+        excess = np.where(exact == 0, np.where(approx == 0, 0.0, np.inf), excess)
+        excess = np.where(np.isnan(excess), np.inf, excess)
+        i = int(np.argmax(excess))
+        assert excess[i] <= 1.0, (
+            f"{method} {case} {k}: {approx[i]!r} vs {exact[i]!r} "
+            f"({abs(approx[i] - exact[i]) / np.spacing(abs(exact[i])):.3g} ulp, kappa {ref[f'kappa_{k}'][i]:.3g})"
+        )

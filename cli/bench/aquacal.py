@@ -6,6 +6,7 @@ interpreter and reads the outputs back. Input and output keys are documented in 
 in cli/bench/AQUACAL_NOTES.md.
 """
 
+import os
 import subprocess
 import tempfile
 from pathlib import Path
@@ -41,10 +42,16 @@ def _unpack(a: np.ndarray):
 
 
 def run_aquacal(
-    task: str, inputs: dict, python: str = str(DEFAULT_PYTHON), timeout: float = 600
+    task: str,
+    inputs: dict,
+    python: str = str(DEFAULT_PYTHON),
+    timeout: float = 600,
+    env: dict | None = None,
 ) -> dict:
     """Run AquaCal `task` on `inputs` (dict of array-likes) and return its outputs as a dict.
 
+    `env` adds environment variables for the run, e.g. {"OPENCV_IPP": "disabled"} (AquaCal's
+    per-point cv2.projectPoints is ~20x slower with IPP on in opencv-python 4.13; see notes).
     Raises ValueError for an unknown task, RuntimeError carrying AquaCal's stderr when the runner
     fails or times out. Scalars come back as Python floats/ints/bools/str.
     """
@@ -59,6 +66,7 @@ def run_aquacal(
                 capture_output=True,
                 text=True,
                 timeout=timeout,
+                env=None if env is None else {**os.environ, **env},
             )
         except subprocess.TimeoutExpired as e:
             err = e.stderr.decode() if isinstance(e.stderr, bytes) else (e.stderr or "")

@@ -122,14 +122,24 @@ def _aquacal_setup(cams, inp):
 
 
 def _median_time(fn, repeats):
-    """Median wall seconds of fn() over `repeats` runs after one warm-up; returns (time, out)."""
+    """Median wall and CPU seconds of fn() over `repeats` runs after one warm-up.
+
+    CPU time (process_time) is reported too because the benchmark machines are shared; returns
+    (wall, cpu, first output).
+    """
     out = fn()
-    ts = []
+    walls, cpus = [], []
     for _ in range(max(int(repeats), 1)):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts)), out
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return float(np.median(walls)), float(np.median(cpus)), out
+
+
+def _timing(n, wall, cpu):
+    """Timing outputs for n points."""
+    return {"seconds": wall, "cpu_seconds": cpu, "points_per_second": n / wall if wall > 0 else np.inf}
 
 
 def task_project(inp):
@@ -146,16 +156,11 @@ def task_project(inp):
     pts_a = pts if np.array_equal(Q, np.eye(3)) else pts @ Q.T
     reason = np.zeros(len(pts_a), np.int8)
     pix = refractive_project_batch(cam, iface, pts_a, nan_reason_out=reason)
-    sec, _ = _median_time(
+    wall, cpu, _ = _median_time(
         lambda: refractive_project_batch(cam, iface, pts_a), int(inp.get("repeats", 5))
     )
-    return {
-        "pixels": pix,
-        "nan_reason": reason,
-        "valid": np.all(np.isfinite(pix), axis=1),
-        "seconds": sec,
-        "points_per_second": len(pts) / sec if sec > 0 else np.inf,
-    }
+    out = {"pixels": pix, "nan_reason": reason, "valid": np.all(np.isfinite(pix), axis=1)}
+    return out | _timing(len(pts), wall, cpu)
 
 
 def _calibration_result(cameras, iface, board_config=None):
@@ -197,8 +202,7 @@ def task_triangulate(inp):
     c = len(cams["K"])
     if c < 2 or px.ndim != 3 or px.shape[0] != c or px.shape[2] != 2:
         raise ValueError(
-            f"inputs: 'pixels' has shape {px.shape}, expected (C,N,2) with C >= 2 "
-            f"cameras (C = {c} here)"
+            f"inputs: 'pixels' has shape {px.shape}, expected (C,N,2) with C >= 2 cameras (C = {c} here)"
         )
     cameras, iface, Q = _aquacal_setup(cams, inp)
     calib = _calibration_result(cameras, iface)
@@ -214,14 +218,9 @@ def task_triangulate(inp):
                 out[j] = X
         return out
 
-    sec, X_a = _median_time(run, int(inp.get("repeats", 1)))
+    wall, cpu, X_a = _median_time(run, int(inp.get("repeats", 1)))
     X = X_a if np.array_equal(Q, np.eye(3)) else X_a @ Q  # back to our world: Q^T x
-    return {
-        "points": X,
-        "valid": np.all(np.isfinite(X), axis=1),
-        "seconds": sec,
-        "points_per_second": len(obs) / sec if sec > 0 else np.inf,
-    }
+    return {"points": X, "valid": np.all(np.isfinite(X), axis=1)} | _timing(len(obs), wall, cpu)
 
 
 def _board(inp):
@@ -233,22 +232,16 @@ def _board(inp):
         bp = np.asarray(inp["board_points"], np.float64)
         if bp.ndim != 2 or bp.shape[1] != 3:
             raise ValueError(f"inputs: 'board_points' has shape {bp.shape}, expected (M,3)")
-        cfg = BoardConfig(
-            len(bp) + 1, 2, float(inp.get("board_square", 0.01)), 0.005, "DICT_4X4_50"
-        )
+        cfg = BoardConfig(len(bp) + 1, 2, float(inp.get("board_square", 0.01)), 0.005, "DICT_4X4_50")
         board = BoardGeometry(cfg)
         # AquaCal reads corners only through this table (get_corner_array, transform_corners).
         board._corner_positions = {i: p.copy() for i, p in enumerate(bp)}
         return board
     for k in ("board_cols", "board_rows", "board_square"):
         if k not in inp:
-            raise ValueError(
-                f"inputs: give 'board_points' (M,3) or board_cols/rows/square; missing {k!r}"
-            )
+            raise ValueError(f"inputs: give 'board_points' (M,3) or board_cols/rows/square; missing {k!r}")
     sq = float(inp["board_square"])
-    cfg = BoardConfig(
-        int(inp["board_cols"]) + 1, int(inp["board_rows"]) + 1, sq, 0.75 * sq, "DICT_4X4_50"
-    )
+    cfg = BoardConfig(int(inp["board_cols"]) + 1, int(inp["board_rows"]) + 1, sq, 0.75 * sq, "DICT_4X4_50")
     return BoardGeometry(cfg)
 
 
@@ -300,7 +293,7 @@ def task_calibrate(inp):
     estimate_tilt = bool(inp.get("estimate_tilt", True))
     wz0 = float(inp.get("initial_water_z", 0.15))  # AquaCal's own default seed, metres
 
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     graph = build_pose_graph(detections, min_cameras=2 if c >= 2 else 1)
     ext0 = estimate_extrinsics(graph, intr, board, ref)
     ext, wz, poses, rms_opt = optimize_interface(
@@ -319,7 +312,7 @@ def task_calibrate(inp):
         verbose=0,
         normal_fixed=not estimate_tilt,
     )
-    sec = time.perf_counter() - t0
+    sec, cpu = time.perf_counter() - t0, time.process_time() - c0
 
     # Reprojection RMS over corners, |detected - projected| (AquaCal's definition).
     pose_by_view = {bp.frame_idx: bp for bp in poses}
@@ -362,6 +355,7 @@ def task_calibrate(inp):
         "board_rvec": board_rvec,
         "board_tvec": board_tvec,
         "seconds": sec,
+        "cpu_seconds": cpu,
     }
 
 
@@ -376,7 +370,11 @@ def main(argv):
     with np.load(argv[2], allow_pickle=False) as f:
         inp = {k: f[k] for k in f.files}
     out = TASKS[argv[1]](inp)
+    import cv2  # AquaCal's own dependency; its IPP state sets AquaCal's speed (see notes)
+
     out["aquacal_version"] = version("aquacal")
+    out["opencv_version"] = cv2.__version__
+    out["opencv_ipp"] = bool(cv2.ipp.useIPP())
     np.savez(argv[3], **{k: np.asarray(v) for k, v in out.items()})
     return 0
 

@@ -1,0 +1,122 @@
+"""Start values that need no guess from the user: pinhole pose per view (linear, no OpenCV), then a coarse
+search over the port distance with the normal along the optical axis.
+
+Pinhole poses come from a normalised DLT on undistorted normalised coordinates: a homography for planar
+targets, a 3x4 projection for non-planar ones. Seen through a flat port the board looks closer by about the
+ratio r (paraxially the depths shrink by 1/r, the lateral positions do not), so tvec_z is multiplied by r.
+"""
+
+import jax.numpy as jnp
+import numpy as np
+
+from flatport import _config  # noqa: F401
+from flatport._distortion import undistort
+
+import flatport
+
+# A target is planar if its thinnest extent is below this fraction of its largest.
+PLANAR_RTOL = 1e-6
+
+
+def normalised_coords(image_points, K, dist):
+    """(M, 2) pixels -> undistorted normalised coordinates (x/z, y/z); NaN where undistortion fails."""
+    K = np.asarray(K, np.float64)
+    uv = np.asarray(image_points, np.float64)
+    yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
+    xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
+    xy, ok = undistort(jnp.asarray(np.stack([xn, yn], -1)), jnp.asarray(dist))
+    xy = np.asarray(xy)
+    xy[~np.asarray(ok)] = np.nan
+    return xy
+
+
+def plane_frame(obj):
+    """(centre (3,), basis (3, 3) with the two in-plane axes first, flatness) of a point set (M, 3)."""
+    c = obj.mean(axis=0)
+    _, s, vt = np.linalg.svd(obj - c, full_matrices=False)
+    B = vt.T.copy()
+    if np.linalg.det(B) < 0:
+        B[:, 2] *= -1
+    return c, B, s[-1] / max(s[0], 1e-300)
+
+
+def _normalise2(p):
+    c = p.mean(axis=0)
+    s = np.sqrt(2) / max(np.mean(np.linalg.norm(p - c, axis=1)), 1e-300)
+    T = np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1]])
+    return T, (p - c) * s
+
+
+def _nearest_rotation(M):
+    u, _, vt = np.linalg.svd(M)
+    R = u @ vt
+    if np.linalg.det(R) < 0:
+        R = u @ np.diag([1, 1, -1]) @ vt
+    return R
+
+
+def pinhole_pose(obj, xy):
+    """Board-to-camera (R, t) of points obj (M, 3) seen at normalised coordinates xy (M, 2), pinhole model."""
+    c, B, flat = plane_frame(obj)
+    if flat < PLANAR_RTOL:
+        q = (obj - c) @ B[:, :2]
+        Tq, qn = _normalise2(q)
+        Tx, xn = _normalise2(xy)
+        A = []
+        for (X, Y), (u, v) in zip(qn, xn, strict=True):
+            A.append([X, Y, 1, 0, 0, 0, -u * X, -u * Y, -u])
+            A.append([0, 0, 0, X, Y, 1, -v * X, -v * Y, -v])
+        H = np.linalg.svd(np.asarray(A))[2][-1].reshape(3, 3)
+        H = np.linalg.inv(Tx) @ H @ Tq
+        lam = 2.0 / (np.linalg.norm(H[:, 0]) + np.linalg.norm(H[:, 1]))
+        if H[2, 2] < 0:  # the board centre (q = 0) must be in front of the camera
+            lam = -lam
+        h1, h2, h3 = (H * lam).T
+        Rp = _nearest_rotation(np.stack([h1, h2, np.cross(h1, h2)], axis=1))
+        R = Rp @ B.T
+        return R, h3 - R @ c
+    # Non-planar: 3x4 DLT, P ~ [R | t] since the coordinates are already normalised.
+    Xc = obj - c
+    s = np.sqrt(3) / np.mean(np.linalg.norm(Xc, axis=1))
+    Tx, xn = _normalise2(xy)
+    A = []
+    for X, (u, v) in zip(Xc * s, xn, strict=True):
+        Xh = np.append(X, 1.0)
+        A.append(np.concatenate([Xh, np.zeros(4), -u * Xh]))
+        A.append(np.concatenate([np.zeros(4), Xh, -v * Xh]))
+    P = np.linalg.inv(Tx) @ np.linalg.svd(np.asarray(A))[2][-1].reshape(3, 4)
+    if P[2, 3] < 0:
+        P = -P
+    M = P[:, :3] * s
+    R = _nearest_rotation(M)
+    scale = np.mean(np.linalg.svd(M, compute_uv=False))
+    t_c = P[:, 3] / scale  # camera position of the centroid
+    return R, t_c - R @ c
+
+
+def initial_poses(objs, imgs, K, dist, ratio0):
+    """(V, 6) [rvec, tvec] per view from pinhole DLT, depth scaled by ratio0; and the board normals (V, 3)."""
+    poses, normals = [], []
+    for i, (obj, img) in enumerate(zip(objs, imgs, strict=True)):
+        xy = normalised_coords(img, K, dist)
+        ok = np.all(np.isfinite(xy), axis=1)
+        if ok.sum() < 6:
+            raise ValueError(
+                f"image_points[{i}]: only {int(ok.sum())} corners lie inside the lens model's valid range; "
+                "check K and dist (in-air intrinsics) or drop this view"
+            )
+        R, t = pinhole_pose(obj[ok], xy[ok])
+        t = t * np.array([1.0, 1.0, ratio0])
+        poses.append(np.concatenate([np.asarray(flatport.rvec_from_rotation(R)), t]))
+        normals.append(R @ plane_frame(obj)[1][:, 2])
+    return np.asarray(poses), np.asarray(normals)
+
+
+def distance_grid(poses, objs):
+    """Candidate port distances [m] for the coarse search: log-spaced, all in front of every corner."""
+    zmin = np.inf
+    for p, obj in zip(poses, objs, strict=True):
+        R = np.asarray(flatport.rotation_from_rvec(p[:3]))
+        zmin = min(zmin, float(np.min(obj @ R.T[:, 2] + p[5])))
+    hi = 0.5 * zmin if np.isfinite(zmin) and zmin > 0 else 0.3
+    return np.geomspace(min(0.005, hi / 4), hi, 4)

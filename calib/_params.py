@@ -1,0 +1,147 @@
+"""Flat parameter vector of a housing calibration, and the refractive reprojection residuals.
+
+One camera's block ("port block", length 8 + L for L layers):
+    [a, b, log d, log r, log tau_1..tau_L, k_fx, k_fy, k_cx, k_cy]
+  * normal n = (a, b, 1) / |(a, b, 1)|: a minimal 2-dof chart around the optical axis (smooth, a = b = 0 is
+    "normal along the axis"); valid for tilts well below 90 degrees.
+  * d, r and the thicknesses in log space, so no iterate can make them non-positive.
+  * intrinsics relative to the nominal K0: fx = fx0 (1 + k_fx), cx = cx0 + fx0 k_cx (so all entries are O(1)).
+Board poses follow, one (rvec, tvec) per view, board-to-camera (OpenCV): x_cam = R(rvec) x_board + tvec.
+
+Every parameter stays in the vector; a boolean mask says which are free. Held entries are replaced by their
+value in y0 (`jnp.where`), so their Jacobian columns vanish and one compiled solver serves every nested model.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import flatport
+from flatport import _config  # noqa: F401
+
+# Residual [px] of a corner whose projection does not exist at the current iterate (point behind the port,
+# total internal reflection): large and constant, so LM rejects steps that lose corners.
+INVALID_PENALTY_PX = 1e3
+# Thickness used for a layer "absent" in a nested test: its effect on the pixels is ~1e-9 of one layer's.
+ABSENT_THICKNESS = 1e-9
+
+
+def block_size(n_layers):
+    return 8 + n_layers
+
+
+def block_names(n_layers, prefix=""):
+    """Names of one port block's entries (internal coordinates)."""
+    names = ["normal_a", "normal_b", "log_distance", "log_ratio"]
+    names += [f"log_thickness{i}" for i in range(n_layers)]
+    names += ["k_fx", "k_fy", "k_cx", "k_cy"]
+    return [prefix + n for n in names]
+
+
+def group_indices(n_layers):
+    """Parameter groups of one port block -> indices, as used by `fix` and the model selection."""
+    g = {"normal": [0, 1], "distance": [2], "ratio": [3]}
+    for i in range(n_layers):
+        g[f"thickness{i}"] = [4 + i]
+    g["intrinsics"] = list(range(4 + n_layers, 8 + n_layers))
+    return g
+
+
+def pack_block(normal, distance, ratio, thicknesses):
+    """Port values -> block (intrinsics offsets zero). normal need not be unit; it must have n_z > 0."""
+    n = np.asarray(normal, np.float64)
+    if n[2] <= 0:
+        raise ValueError("normal must point forward (n_z > 0): the port is in front of the camera")
+    thick = np.maximum(np.asarray(thicknesses, np.float64).reshape(-1), ABSENT_THICKNESS)
+    head = [n[0] / n[2], n[1] / n[2], np.log(distance), np.log(ratio)]
+    return np.concatenate([head, np.log(thick), np.zeros(4)])
+
+
+def block_port(block, layer_ratios):
+    """FlatPort of a block (traceable)."""
+    L = layer_ratios.shape[0]
+    normal = jnp.stack([block[0], block[1], jnp.ones_like(block[0])])
+    thick = jnp.exp(block[4 : 4 + L])
+    layers = tuple((thick[i], layer_ratios[i]) for i in range(L))
+    return flatport.FlatPort(normal, jnp.exp(block[2]), jnp.exp(block[3]), layers=layers)
+
+
+def block_K(block, K0):
+    k = block[-4:]
+    fx0, fy0 = K0[0, 0], K0[1, 1]
+    return (
+        K0.at[0, 0]
+        .set(fx0 * (1 + k[0]))
+        .at[1, 1]
+        .set(fy0 * (1 + k[1]))
+        .at[0, 2]
+        .set(K0[0, 2] + fx0 * k[2])
+        .at[1, 2]
+        .set(K0[1, 2] + fy0 * k[3])
+    )
+
+
+def block_camera(block, K0, dist, layer_ratios):
+    """RefractiveCamera of a block (traceable)."""
+    return flatport.RefractiveCamera(block_K(block, K0), dist, block_port(block, layer_ratios))
+
+
+def pose_points(poses, obj):
+    """Board points (V, M, 3) to the camera frame with poses (V, 6) = (rvec, tvec) per view."""
+    R = jax.vmap(flatport.rotation_from_rvec)(poses[:, :3])
+    return jnp.einsum("vij,vmj->vmi", R, obj) + poses[:, None, 3:]
+
+
+def view_residuals(camera, pts_cam, img, w):
+    """Weighted pixel residuals (V, M, 2) of camera-frame points (V, M, 3) against pixels (V, M, 2)."""
+    V, M = img.shape[:2]
+    uv, ok = camera.project_with_mask(pts_cam.reshape(-1, 3))
+    uv, ok = uv.reshape(V, M, 2), ok.reshape(V, M)
+    r = jnp.where(ok[..., None], uv - img, INVALID_PENALTY_PX)
+    return r * w[..., None]
+
+
+def mono_residuals(y, args):
+    """Flat residuals (2 V M,) of a mono calibration; y = [block, poses (6 V)]; args see `mono_args`."""
+    y0, mask, obj, img, w, K0, dist, lr = args
+    y = jnp.where(mask, y, y0)
+    nb = block_size(lr.shape[0])
+    cam = block_camera(y[:nb], K0, dist, lr)
+    poses = y[nb:].reshape(-1, 6)
+    return view_residuals(cam, pose_points(poses, obj), img, w).reshape(-1)
+
+
+def stereo_residuals(y, args):
+    """Flat residuals of a rig: y = [left block, right block, right_from_left (rvec, t), poses (6 V)].
+
+    Poses are board-to-left-camera; the right camera sees x_right = R x_left + t.
+    """
+    y0, mask, obj, img_l, img_r, w_l, w_r, K1, d1, lr1, K2, d2, lr2 = args
+    y = jnp.where(mask, y, y0)
+    n1, n2 = block_size(lr1.shape[0]), block_size(lr2.shape[0])
+    cam1 = block_camera(y[:n1], K1, d1, lr1)
+    cam2 = block_camera(y[n1 : n1 + n2], K2, d2, lr2)
+    rig = y[n1 + n2 : n1 + n2 + 6]
+    poses = y[n1 + n2 + 6 :].reshape(-1, 6)
+    p_left = pose_points(poses, obj)
+    R = flatport.rotation_from_rvec(rig[:3])
+    p_right = jnp.einsum("ij,vmj->vmi", R, p_left) + rig[3:]
+    r1 = view_residuals(cam1, p_left, img_l, w_l).reshape(-1)
+    r2 = view_residuals(cam2, p_right, img_r, w_r).reshape(-1)
+    return jnp.concatenate([r1, r2])
+
+
+def natural_block(block):
+    """Block (internal) -> natural values [a, b, d, r, tau..., fx/fx0 - 1, ...] (traceable).
+
+    Only the logs change; the normal chart (a, b) and the intrinsics offsets stay as they are.
+    """
+    L = block.shape[0] - 8
+    return jnp.concatenate([block[:2], jnp.exp(block[2 : 4 + L]), block[4 + L :]])
+
+
+def natural_names(n_layers, prefix=""):
+    names = ["normal_a", "normal_b", "distance", "ratio"]
+    names += [f"thickness{i}" for i in range(n_layers)]
+    names += ["k_fx", "k_fy", "k_cx", "k_cy"]
+    return [prefix + n for n in names]

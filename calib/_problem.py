@@ -1,0 +1,101 @@
+"""Input checking and packing of per-view observations into padded arrays for the solver."""
+
+import jax.numpy as jnp
+import numpy as np
+
+from flatport import _config  # noqa: F401
+from flatport._distortion import validate_dist
+from flatport._intrinsics import validate_K
+
+MIN_VIEWS = 3
+MIN_CORNERS = 6
+
+
+def check_views(object_points, image_points, obj_name="object_points", img_name="image_points"):
+    """Validate lists of (M_i, 3) board points and (M_i, 2) pixels; return them as float64 numpy lists."""
+    if isinstance(object_points, np.ndarray) and object_points.ndim == 2:
+        raise ValueError(f"{obj_name} must be a list with one (M, 3) array per view, got one (M, 3) array")
+    objs, imgs = list(object_points), list(image_points)
+    if len(objs) != len(imgs):
+        raise ValueError(
+            f"{obj_name} has {len(objs)} views but {img_name} has {len(imgs)}; give one array per view in both"
+        )
+    if len(objs) < MIN_VIEWS:
+        raise ValueError(
+            f"{obj_name}: {len(objs)} views given, at least {MIN_VIEWS} are needed (20 or more, with the board "
+            "tilted up to 40 degrees and at several distances, determine the port well)"
+        )
+    out_o, out_i = [], []
+    for i, (o, p) in enumerate(zip(objs, imgs, strict=True)):
+        o = np.asarray(o, np.float64)
+        p = np.asarray(p, np.float64)
+        if o.ndim == 3 and o.shape[1] == 1:  # OpenCV's (M, 1, 3) layout
+            o = o[:, 0]
+        if p.ndim == 3 and p.shape[1] == 1:
+            p = p[:, 0]
+        if o.ndim != 2 or o.shape[1] != 3:
+            raise ValueError(f"{obj_name}[{i}] must have shape (M, 3), got {o.shape}")
+        if p.ndim != 2 or p.shape[1] != 2:
+            raise ValueError(f"{img_name}[{i}] must have shape (M, 2), got {p.shape}")
+        if len(o) != len(p):
+            raise ValueError(
+                f"view {i}: {obj_name}[{i}] has {len(o)} points but {img_name}[{i}] has {len(p)}; "
+                "they must correspond row by row"
+            )
+        if len(o) < MIN_CORNERS:
+            raise ValueError(f"view {i}: {len(o)} corners, at least {MIN_CORNERS} are needed per view")
+        for name, a in ((obj_name, o), (img_name, p)):
+            bad = ~np.all(np.isfinite(a), axis=1)
+            if bad.any():
+                raise ValueError(
+                    f"{name}[{i}] has {int(bad.sum())} non-finite rows (first: row {int(np.argmax(bad))}); "
+                    "drop corners that were not detected instead of marking them NaN"
+                )
+        out_o.append(o)
+        out_i.append(p)
+    return out_o, out_i
+
+
+def check_intrinsics(K, dist, name="K", dist_name="dist"):
+    try:
+        K = np.asarray(validate_K(K))
+    except (ValueError, TypeError) as err:
+        raise ValueError(f"{name}: {err}") from err
+    try:
+        dist = np.asarray(validate_dist(dist))
+    except (ValueError, TypeError) as err:
+        raise ValueError(f"{dist_name}: {err}") from err
+    return K, dist
+
+
+def check_layers(layers):
+    """layers -> (thicknesses (L,), ratios (L,)) numpy arrays."""
+    thick, rats = [], []
+    for i, layer in enumerate(layers):
+        try:
+            t, r = layer
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"layers[{i}] must be a (thickness [m], ratio) pair, got {layer!r}") from err
+        if not (np.isfinite(t) and t > 0 and np.isfinite(r) and r > 0):
+            raise ValueError(f"layers[{i}] = {layer!r}: thickness and ratio must be finite and > 0")
+        thick.append(float(t))
+        rats.append(float(r))
+    return np.asarray(thick, np.float64), np.asarray(rats, np.float64)
+
+
+def pad_views(objs, imgs):
+    """Pad ragged views to (V, M_max, ...) arrays plus weights (V, M_max) (1 real, 0 padding)."""
+    V, M = len(objs), max(len(o) for o in objs)
+    obj = np.zeros((V, M, 3))
+    img = np.zeros((V, M, 2))
+    w = np.zeros((V, M))
+    for v, (o, p) in enumerate(zip(objs, imgs, strict=True)):
+        obj[v, : len(o)] = o
+        obj[v, len(o) :] = o[0]  # a real point, so padded rows project like the others (weight 0)
+        img[v, : len(p)] = p
+        w[v, : len(o)] = 1.0
+    return obj, img, w
+
+
+def as_jnp(*arrays):
+    return tuple(jnp.asarray(a) for a in arrays)

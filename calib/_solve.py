@@ -1,0 +1,91 @@
+"""Levenberg–Marquardt (Optimistix) on the residuals of `_params`, and their exact Jacobians (JAX).
+
+Module-level jitted callables, so each problem shape compiles once per process; nested models differ only in
+the (traced) mask and reuse the compiled code.
+"""
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from flatport import _config  # noqa: F401
+
+from ._params import mono_residuals, stereo_residuals
+
+# Cauchy termination of optimistix (max-norm): steps and cost changes below atol + rtol * |value|. Tight,
+# because the tests ask for 1e-6 on noiseless data; LM converges quadratically near the optimum anyway.
+RTOL = 1e-10
+ATOL = 1e-12
+MAX_STEPS = 200
+
+
+def _make_solver():
+    return optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL)
+
+
+@jax.jit
+def _solve_mono(y0, args):
+    sol = optx.least_squares(
+        mono_residuals, _make_solver(), y0, args=args, throw=False, max_steps=MAX_STEPS
+    )
+    return sol.value, sol.result._value, sol.stats["num_steps"]
+
+
+@jax.jit
+def _solve_stereo(y0, args):
+    sol = optx.least_squares(
+        stereo_residuals, _make_solver(), y0, args=args, throw=False, max_steps=MAX_STEPS
+    )
+    return sol.value, sol.result._value, sol.stats["num_steps"]
+
+
+mono_jacobian = jax.jit(jax.jacfwd(mono_residuals))
+stereo_jacobian = jax.jit(jax.jacfwd(stereo_residuals))
+mono_residuals_jit = jax.jit(mono_residuals)
+stereo_residuals_jit = jax.jit(stereo_residuals)
+
+_SUCCESS = int(optx.RESULTS.successful._value)
+
+
+class Fit:
+    """Outcome of one LM run: y (full vector, held entries at their y0 value), residuals, result code."""
+
+    def __init__(self, y, residuals, code, steps, seconds):
+        self.y = y
+        self.residuals = residuals
+        self.code = code
+        self.steps = steps
+        self.seconds = seconds
+
+    @property
+    def success(self):
+        return self.code == _SUCCESS
+
+    @property
+    def ssr(self):
+        return float(self.residuals @ self.residuals)
+
+    @property
+    def result_name(self):
+        return "successful" if self.success else f"optimistix RESULTS code {self.code}"
+
+
+def run_lm(kind, y0, args):
+    """Solve with y0 as start and as the value of held entries; kind 'mono' or 'stereo'."""
+    solve, res = (_solve_mono, mono_residuals_jit) if kind == "mono" else (_solve_stereo, stereo_residuals_jit)
+    t0 = time.perf_counter()
+    y0 = jnp.asarray(y0)
+    args = (y0, *args[1:])
+    y, code, steps = solve(y0, args)
+    y = np.asarray(jnp.where(args[1], y, y0))
+    r = np.asarray(res(jnp.asarray(y), args))
+    return Fit(y, r, int(code), int(steps), time.perf_counter() - t0)
+
+
+def jacobian(kind, y, args):
+    """(n_residuals, n_params) exact Jacobian at y (held columns are zero)."""
+    jac = mono_jacobian if kind == "mono" else stereo_jacobian
+    return np.asarray(jac(jnp.asarray(y), args))

@@ -1,0 +1,1 @@
+"""Benchmarks behind `flatport bench` / `make bench` (error against run time, peers, scaling)."""

@@ -1,0 +1,87 @@
+"""Calibration benchmark: accuracy against the Cramér–Rao bound over seeds, speed, AquaCal side by side.
+
+`typical_scene` is the issue's scene (20 views of a 9x6 board with 30 mm squares at 0.5-2 m, tilts up to
+40 degrees, 0.2 px noise, port 50 mm from the centre tilted 1 degree); `run_calib_bench` runs the table.
+"""
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+import calib
+import flatport
+
+# The typical scene's camera: 1280 x 960 pixels, fx = fy = 1000 px (about 65 degrees across).
+TYPICAL_K = np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]])
+TYPICAL_SIZE = (1280, 960)
+
+
+def board_points(cols=9, rows=6, square=0.03):
+    """(cols*rows, 3) inner-corner coordinates [m] in the board frame (z = 0), row-major like OpenCV."""
+    j, i = np.mgrid[0:rows, 0:cols]
+    return np.stack([i.ravel() * square, j.ravel() * square, np.zeros(i.size)], axis=1)
+
+
+def _rot(axis, angle):
+    return np.asarray(flatport.rotation_from_rvec(np.asarray(axis) * angle))
+
+
+def typical_port(tilt_deg=1.0, distance=0.05, ratio=1.333, layers=()):
+    a = np.radians(tilt_deg)
+    return flatport.FlatPort([np.sin(a), 0.0, np.cos(a)], distance, ratio, layers=layers)
+
+
+def random_poses(rng, camera, obj, n_views, depth=(0.5, 2.0), max_tilt_deg=40.0, size=TYPICAL_SIZE):
+    """(rvecs, tvecs) of boards whose every corner projects inside the image (rejection sampling)."""
+    centre = obj.mean(axis=0)
+    rv, tv = [], []
+    while len(rv) < n_views:
+        tilt = np.radians(rng.uniform(0, max_tilt_deg))
+        phi = rng.uniform(0, 2 * np.pi)
+        R = _rot([np.cos(phi), np.sin(phi), 0.0], tilt) @ _rot([0, 0, 1.0], rng.uniform(-0.3, 0.3))
+        z = rng.uniform(*depth)
+        xy = rng.uniform(-0.35, 0.35, 2) * z
+        t = np.array([xy[0], xy[1], z]) - R @ centre
+        uv = np.asarray(camera.project(obj @ R.T + t))
+        margin = 10
+        if np.all(np.isfinite(uv)) and np.all((uv > margin) & (uv < np.array(size) - margin)):
+            rv.append(np.asarray(flatport.rvec_from_rotation(R)))
+            tv.append(t)
+    return np.asarray(rv), np.asarray(tv)
+
+
+def typical_scene(seed, n_views=20, sigma=0.2, max_tilt_deg=40.0, port=None, K=TYPICAL_K, outliers=0.0):
+    """Synthetic observations: dict with object_points, image_points (lists), K, dist, port, rvecs, tvecs,
+    sigma, outlier masks. Outliers: that fraction of corners moved by 20-40 px in a random direction."""
+    rng = np.random.default_rng(seed)
+    port = typical_port() if port is None else port
+    cam = flatport.RefractiveCamera(K, np.zeros(5), port)
+    obj = board_points()
+    rv, tv = random_poses(rng, cam, obj, n_views, max_tilt_deg=max_tilt_deg)
+    objs, imgs, outs = [], [], []
+    for r, t in zip(rv, tv, strict=True):
+        R = np.asarray(flatport.rotation_from_rvec(r))
+        uv = np.asarray(cam.project(obj @ R.T + t)) + rng.normal(0, sigma, (len(obj), 2))
+        out = rng.random(len(obj)) < outliers
+        ang = rng.uniform(0, 2 * np.pi, out.sum())
+        uv[out] += rng.uniform(20, 40, out.sum())[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
+        objs.append(obj.copy())
+        imgs.append(uv)
+        outs.append(out)
+    return dict(
+        object_points=objs, image_points=imgs, K=K, dist=np.zeros(5), port=port, rvecs=rv, tvecs=tv,
+        sigma=sigma, outliers=outs,
+    )
+
+
+def port_errors(port, truth):
+    """Errors of an estimated port: normal angle [deg], d [m], r, thicknesses [m]."""
+    c = float(np.clip(np.asarray(port.normal) @ np.asarray(truth.normal), -1, 1))
+    return dict(
+        normal_deg=float(np.degrees(np.arccos(c))),
+        distance=float(port.distance - truth.distance),
+        ratio=float(port.ratio - truth.ratio),
+        thickness=[float(a - b) for a, b in zip(port.thicknesses, truth.thicknesses, strict=True)],
+    )

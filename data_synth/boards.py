@@ -1,0 +1,157 @@
+"""Calibration boards: checkerboard inner corners, ChArUco boards, and a JSON-able `BoardSpec`.
+
+Board frame (metres): the board is the plane z = 0, x along a row of corners, y down the columns, z into the
+board (away from a camera that sees its printed face), so board-to-camera poses are OpenCV's (rvec, tvec).
+
+Checkerboard: `cols` x `rows` inner corners (OpenCV's pattern_size), the first at the origin, corner (i, j) at
+(i * square, j * square, 0), listed row by row with i fastest - the order cv2.findChessboardCorners returns for
+pattern_size (cols, rows) on images rendered by `data_synth.render` (checked in tests/test_data_synth.py). The
+printed squares span [-square, cols * square] x [-square, rows * square]; the square touching the origin corner
+from outside, [-square, 0]^2, is black.
+
+ChArUco: `cols` x `rows` squares (cv2.aruco.CharucoBoard's size), the board's outer corner at the origin and
+the printed area [0, cols * square] x [0, rows * square]; the corners are cv2's chessboard corners in id order.
+"""
+
+import dataclasses
+
+import numpy as np
+
+__all__ = ["BoardSpec", "CharucoBoard", "charuco_board", "checkerboard_points"]
+
+_KINDS = ("checkerboard", "charuco")
+
+
+def checkerboard_points(cols=9, rows=6, square=0.03):
+    """(cols * rows, 3) inner corners in the board frame [m], row by row (x fastest), z = 0."""
+    cols, rows = _check_count("cols", cols, 2), _check_count("rows", rows, 2)
+    square = _check_length("square", square)
+    i, j = np.meshgrid(np.arange(cols), np.arange(rows))
+    pts = np.stack([i.ravel(), j.ravel(), np.zeros(cols * rows)], axis=-1)
+    return pts * square
+
+
+@dataclasses.dataclass(frozen=True)
+class BoardSpec:
+    """A calibration board. Lengths in metres.
+
+    kind: "checkerboard" (cols x rows inner corners) or "charuco" (cols x rows squares, ArUco markers of side
+    `marker` from cv2 dictionary `dictionary`, e.g. "DICT_4X4_50").
+    """
+
+    kind: str = "checkerboard"
+    cols: int = 9
+    rows: int = 6
+    square: float = 0.03
+    marker: float | None = None
+    dictionary: str | None = None
+
+    def __post_init__(self):
+        if self.kind not in _KINDS:
+            raise ValueError(f"kind must be one of {_KINDS}, got {self.kind!r}")
+        minimum = 2 if self.kind == "checkerboard" else 3
+        object.__setattr__(self, "cols", _check_count("cols", self.cols, minimum))
+        object.__setattr__(self, "rows", _check_count("rows", self.rows, minimum))
+        object.__setattr__(self, "square", _check_length("square", self.square))
+        if self.kind == "charuco":
+            if self.marker is None or self.dictionary is None:
+                raise ValueError(
+                    "a charuco BoardSpec needs marker (side in metres) and dictionary "
+                    "(e.g. 'DICT_4X4_50')"
+                )
+            marker = _check_length("marker", self.marker)
+            if marker >= self.square:
+                raise ValueError(
+                    f"marker ({marker}) must be smaller than square ({self.square})"
+                )
+            object.__setattr__(self, "marker", marker)
+            object.__setattr__(self, "dictionary", str(self.dictionary))
+        elif self.marker is not None or self.dictionary is not None:
+            raise ValueError("marker and dictionary apply to charuco boards only; leave them None")
+
+    @property
+    def pattern_size(self):
+        """(cols, rows) of inner corners, as cv2.findChessboardCorners takes it."""
+        if self.kind == "checkerboard":
+            return (self.cols, self.rows)
+        return (self.cols - 1, self.rows - 1)
+
+    def object_points(self):
+        """(M, 3) corner points in the board frame [m] (checkerboard order, or ChArUco id order)."""
+        if self.kind == "checkerboard":
+            return checkerboard_points(self.cols, self.rows, self.square)
+        pts = checkerboard_points(self.cols - 1, self.rows - 1, self.square)
+        return pts + np.array([self.square, self.square, 0.0])
+
+    def extent(self):
+        """(x0, y0, x1, y1): the printed squares' area in the board frame [m]."""
+        s = self.square
+        if self.kind == "checkerboard":
+            return (-s, -s, self.cols * s, self.rows * s)
+        return (0.0, 0.0, self.cols * s, self.rows * s)
+
+    def outline_points(self, border_squares=1.0, per_edge=16):
+        """(4 * per_edge, 3) points along the edge of the physical board (printed area plus a white border of
+        `border_squares` squares): pass them to `random_board_poses` to keep the whole board in view."""
+        x0, y0, x1, y1 = self.extent()
+        b = float(border_squares) * self.square
+        x0, y0, x1, y1 = x0 - b, y0 - b, x1 + b, y1 + b
+        f = np.linspace(0.0, 1.0, int(per_edge), endpoint=False)
+        edges = [
+            np.stack([x0 + f * (x1 - x0), np.full_like(f, y0)], -1),
+            np.stack([np.full_like(f, x1), y0 + f * (y1 - y0)], -1),
+            np.stack([x1 - f * (x1 - x0), np.full_like(f, y1)], -1),
+            np.stack([np.full_like(f, x0), y1 - f * (y1 - y0)], -1),
+        ]
+        xy = np.concatenate(edges)
+        return np.concatenate([xy, np.zeros((xy.shape[0], 1))], axis=-1)
+
+    def to_dict(self):
+        """JSON-able dict (round-trips through `from_dict`)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data):
+        """Inverse of `to_dict`; unknown keys are an error (they are usually typos)."""
+        if not isinstance(data, dict):
+            raise ValueError(f"board spec must be a dict, got {type(data).__name__}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown board spec keys {unknown}; expected a subset of {sorted(names)}")
+        return cls(**data)
+
+
+@dataclasses.dataclass(frozen=True)
+class CharucoBoard:
+    """A ChArUco board: the adapter's board object, its spec, and its corners (M, 3) [m] with ids (M,)."""
+
+    board: object
+    spec: BoardSpec
+    corner_points: np.ndarray
+    corner_ids: np.ndarray
+
+
+def charuco_board(cols=5, rows=7, square=0.04, marker=0.03, dictionary="DICT_4X4_50"):
+    """A `CharucoBoard` of cols x rows squares, built by the OpenCV adapter (cv2.aruco)."""
+    from flatport import opencv_adapter
+
+    spec = BoardSpec("charuco", cols, rows, square, marker, dictionary)
+    board = opencv_adapter.make_charuco_board(
+        (spec.cols, spec.rows), spec.square, spec.marker, spec.dictionary
+    )
+    corners = np.asarray(opencv_adapter.charuco_corner_points(board), dtype=np.float64).reshape(-1, 3)
+    return CharucoBoard(board, spec, corners, np.arange(corners.shape[0]))
+
+
+def _check_count(name, value, minimum):
+    if isinstance(value, bool) or int(value) != value or int(value) < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _check_length(name, value):
+    v = float(value)
+    if not np.isfinite(v) or v <= 0:
+        raise ValueError(f"{name} must be a finite length > 0 in metres, got {value!r}")
+    return v

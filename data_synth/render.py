@@ -1,0 +1,226 @@
+"""8-bit images of a calibration board seen through a flat port, by per-pixel back-projection.
+
+For each sub-pixel sample (a supersample x supersample grid inside every pixel; pixel centres at integer
+(u, v), OpenCV's convention) the ray into the water is traced through the lens and the port, intersected with
+the board plane, and shaded by the board's pattern at that board-frame point: the printed squares (or the
+ChArUco texture), a white border `border_squares` squares wide around them, and grey background elsewhere
+(also for rays that miss the board or see its back). The samples of a pixel are averaged (a box filter), then
+an optional Gaussian blur (sigma in pixels) and Gaussian noise (grey levels) are applied and the result is
+rounded to uint8.
+
+The ray tracing is `RefractiveCamera.backproject`'s model (K^-1, OpenCV undistortion, vector Snell at every
+interface) written element-wise here: the camera's general undistortion (bracketed radial search + Newton in
+loops) costs microseconds per ray on CPU, too slow for ~1e7 rays. Here the undistortion is plain 2D Newton from
+the distorted point (5 steps; enough for mild lens distortion); a sample whose Newton residual did not
+converge, or lies outside the lens' valid radius, is treated as invalid (background). The test suite checks
+this tracer against `camera.backproject`.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy import ndimage
+
+import flatport
+from flatport._distortion import distortion_valid_radius
+
+from .boards import BoardSpec
+
+__all__ = ["backproject_fast", "render_board_image"]
+
+_NEWTON_STEPS = 5
+# Undistortion residual accepted as converged (normalised image units; ~1e-7 px at f = 1000 px).
+_RESIDUAL_TOL = 1e-10
+# Grey levels of the printed black and white and of the background.
+_BLACK, _WHITE, _BACKGROUND = 30.0, 225.0, 128.0
+
+
+def _distort_and_jacobian(x, y, d):
+    """OpenCV distortion of normalised (x, y) and its symmetric Jacobian entries (J00, J01, J11)."""
+    k1, k2, p1, p2, k3, k4, k5, k6 = (d[i] for i in range(8))
+    s = x * x + y * y
+    p = 1.0 + s * (k1 + s * (k2 + s * k3))
+    q = 1.0 + s * (k4 + s * (k5 + s * k6))
+    dp = k1 + s * (2.0 * k2 + s * 3.0 * k3)
+    dq = k4 + s * (2.0 * k5 + s * 3.0 * k6)
+    radial = p / q
+    radial_s = (dp * q - p * dq) / (q * q)
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (s + 2.0 * x * x)
+    yd = y * radial + p1 * (s + 2.0 * y * y) + 2.0 * p2 * x * y
+    j00 = radial + 2.0 * x * x * radial_s + 2.0 * p1 * y + 6.0 * p2 * x
+    j01 = 2.0 * x * y * radial_s + 2.0 * p1 * x + 2.0 * p2 * y
+    j11 = radial + 2.0 * y * y * radial_s + 6.0 * p1 * y + 2.0 * p2 * x
+    return xd, yd, j00, j01, j11
+
+
+def _trace(camera, u, v, s_c):
+    """Rays for pixel coordinates u, v (same shape): origins (..., 3) on the last interface, unit directions
+    (..., 3) in the points' medium, validity (...)."""
+    K, d = camera.K, camera.dist
+    yn = (v - K[1, 2]) / K[1, 1]
+    xn = (u - K[0, 2] - K[0, 1] * yn) / K[0, 0]
+    x, y = xn, yn
+    for _ in range(_NEWTON_STEPS):
+        xd, yd, a, b, c = _distort_and_jacobian(x, y, d)
+        rx, ry = xd - xn, yd - yn
+        det = a * c - b * b
+        x, y = x - (c * rx - b * ry) / det, y - (a * ry - b * rx) / det
+    xd, yd, a, b, c = _distort_and_jacobian(x, y, d)
+    ok = (jnp.maximum(jnp.abs(xd - xn), jnp.abs(yd - yn)) < _RESIDUAL_TOL) & (a * c - b * b > 0)
+    ok = ok & (x * x + y * y < s_c)
+    inv = jax.lax.rsqrt(x * x + y * y + 1.0)
+    ray = jnp.stack([x * inv, y * inv, inv], axis=-1)
+    port = camera.port
+    n = port.normal
+    cos = ray @ n
+    ok = ok & (cos > 0)
+    p = (port.distance / jnp.where(ok, cos, 1.0))[..., None] * ray
+    indices = port.media_indices()
+    shape = ray.shape
+    ray = ray.reshape(-1, 3)
+    p = p.reshape(-1, 3)
+    ok = ok.reshape(-1)
+    for k in range(port.n_layers + 1):
+        ray, no_tir = flatport.refract_direction(ray, n, indices[k] / indices[k + 1])
+        ok = ok & no_tir
+        if k < port.n_layers:
+            cn = jnp.where(ok, ray @ n, 1.0)
+            p = p + (port.thicknesses[k] / cn)[:, None] * ray
+    return p.reshape(shape), ray.reshape(shape), ok.reshape(shape[:-1])
+
+
+@eqx.filter_jit
+def _backproject_fast_jit(camera, pixels, s_c):
+    o, d, ok = _trace(camera, pixels[:, 0], pixels[:, 1], s_c)
+    return jnp.where(ok[:, None], o, jnp.nan), jnp.where(ok[:, None], d, jnp.nan), ok
+
+
+def backproject_fast(camera, pixels):
+    """`camera.backproject_with_mask` by the renderer's tracer: (origins (N, 3), directions (N, 3), valid (N,))
+    in the camera frame; NaN rows where invalid. Exposed so that tests can compare the two."""
+    pixels = jnp.asarray(pixels, jnp.float64)
+    if pixels.ndim != 2 or pixels.shape[1] != 2:
+        raise ValueError(f"pixels must have shape (N, 2), got {pixels.shape}")
+    return _backproject_fast_jit(camera, pixels, _valid_s(camera))
+
+
+def _valid_s(camera):
+    return jnp.asarray(distortion_valid_radius(camera.dist), jnp.float64) ** 2
+
+
+def _shade(x, y, geom, texture, kind):
+    """Grey level at board-frame points (x, y) [m]; geom = (square, x0, y0, x1, y1, border)."""
+    square, x0, y0, x1, y1, border = (geom[i] for i in range(6))
+    inside = (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
+    on_board = (x >= x0 - border) & (x < x1 + border) & (y >= y0 - border) & (y < y1 + border)
+    if kind == "checkerboard":
+        parity = jnp.mod(jnp.floor(x / square) + jnp.floor(y / square), 2.0)
+        pattern = jnp.where(parity == 0.0, _BLACK, _WHITE)
+    else:
+        h, w = texture.shape
+        # Texture pixel centres at integer coordinates; clamp at the edges (bilinear, no wrap).
+        tu = jnp.clip((x - x0) / (x1 - x0) * w - 0.5, 0.0, w - 1.0)
+        tv = jnp.clip((y - y0) / (y1 - y0) * h - 0.5, 0.0, h - 1.0)
+        iu = jnp.clip(jnp.floor(tu).astype(jnp.int32), 0, w - 2)
+        iv = jnp.clip(jnp.floor(tv).astype(jnp.int32), 0, h - 2)
+        fu, fv = tu - iu, tv - iv
+        top = texture[iv, iu] * (1 - fu) + texture[iv, iu + 1] * fu
+        bottom = texture[iv + 1, iu] * (1 - fu) + texture[iv + 1, iu + 1] * fu
+        value = (top * (1 - fv) + bottom * fv) / 255.0
+        pattern = _BLACK + (_WHITE - _BLACK) * value
+    return jnp.where(inside, pattern, jnp.where(on_board, _WHITE, _BACKGROUND))
+
+
+@eqx.filter_jit
+def _render_rows(camera, R, t, row0, geom, texture, s_c, width, n_rows, ss, kind):
+    """Mean grey level (n_rows, width) of image rows row0 .. row0 + n_rows - 1."""
+    offsets = (jnp.arange(ss) + 0.5) / ss - 0.5
+    v = (row0 + jnp.arange(n_rows))[:, None] + offsets[None, :]
+    u = jnp.arange(width)[:, None] + offsets[None, :]
+    vv = jnp.broadcast_to(v[:, :, None, None], (n_rows, ss, width, ss))
+    uu = jnp.broadcast_to(u[None, None, :, :], (n_rows, ss, width, ss))
+    o, d, ok = _trace(camera, uu, vv, s_c)
+    normal = R[:, 2]  # board z axis in the camera frame, pointing away from its printed face
+    den = d @ normal
+    lam = ((t - o) @ normal) / jnp.where(den > 0, den, 1.0)
+    ok = ok & (den > 0) & (lam > 0)
+    hit = o + lam[..., None] * d - t
+    xb, yb = hit @ R[:, 0], hit @ R[:, 1]
+    grey = jnp.where(ok, _shade(xb, yb, geom, texture, kind), _BACKGROUND)
+    return jnp.mean(grey, axis=(1, 3))
+
+
+def render_board_image(
+    camera,
+    board_spec,
+    rvec,
+    tvec,
+    image_size=(1280, 960),
+    supersample=3,
+    blur_px=0.0,
+    noise_std=0.0,
+    seed=0,
+    *,
+    border_squares=1.0,
+    texture=None,
+    rows_per_chunk=32,
+):
+    """uint8 image (H, W) of the board at pose (rvec, tvec) (board-to-camera, OpenCV) seen by `camera`.
+
+    image_size: (W, H) pixels. supersample: samples per pixel along each axis. blur_px: Gaussian sigma [px]
+    (0: none). noise_std: Gaussian noise [grey levels]. seed: noise seed. border_squares: white border width.
+    texture: for ChArUco, a grey (h, w) image of the printed area [0, cols*square] x [0, rows*square] (e.g.
+    the adapter's board image); None renders it with `charuco_texture`.
+    """
+    if not isinstance(board_spec, BoardSpec):
+        raise ValueError(f"board_spec must be a data_synth.BoardSpec, got {type(board_spec).__name__}")
+    width, height = (int(s) for s in image_size)
+    if width < 2 or height < 2:
+        raise ValueError(f"image_size must be (W, H) with W, H >= 2, got {image_size!r}")
+    ss = int(supersample)
+    if ss < 1:
+        raise ValueError(f"supersample must be an integer >= 1, got {supersample!r}")
+    R = flatport.rotation_from_rvec(jnp.asarray(rvec, jnp.float64).reshape(3))
+    t = jnp.asarray(tvec, jnp.float64).reshape(3)
+    x0, y0, x1, y1 = board_spec.extent()
+    geom = jnp.array([board_spec.square, x0, y0, x1, y1, border_squares * board_spec.square])
+    if board_spec.kind == "charuco":
+        tex = charuco_texture(board_spec) if texture is None else np.asarray(texture)
+        if tex.ndim != 2 or min(tex.shape) < 2:
+            raise ValueError(f"texture must be a grey (h, w) image, got shape {tex.shape}")
+        tex = jnp.asarray(tex, jnp.float64)
+    else:
+        tex = jnp.zeros((2, 2))
+    s_c = _valid_s(camera)
+    n_rows = int(min(rows_per_chunk, height))
+    chunks = []
+    for row0 in range(0, height, n_rows):
+        # The last chunk runs past the image (same shape, no recompilation); the extra rows are dropped.
+        chunks.append(
+            np.asarray(
+                _render_rows(
+                    camera, R, t, jnp.asarray(float(row0)), geom, tex, s_c, width, n_rows, ss, board_spec.kind
+                )
+            )
+        )
+    img = np.concatenate(chunks, axis=0)[:height]
+    if blur_px > 0:
+        img = ndimage.gaussian_filter(img, sigma=float(blur_px), mode="nearest")
+    if noise_std > 0:
+        img = img + np.random.default_rng(seed).normal(0.0, float(noise_std), img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def charuco_texture(board_spec, pixels_per_square=64):
+    """Grey (rows * pps, cols * pps) uint8 image of a ChArUco board's printed area, from the adapter."""
+    from flatport import opencv_adapter
+
+    board = opencv_adapter.make_charuco_board(
+        (board_spec.cols, board_spec.rows),
+        board_spec.square,
+        board_spec.marker,
+        board_spec.dictionary,
+    )
+    size = (board_spec.cols * pixels_per_square, board_spec.rows * pixels_per_square)
+    return np.asarray(opencv_adapter.charuco_board_image(board, size))

@@ -1,0 +1,53 @@
+"""Rigid transforms. Names say target-from-source: `cam_from_board` maps board-frame points to the camera frame.
+
+Rotation vectors are OpenCV's Rodrigues vectors (axis * angle, radians), so rvec/tvec from cv2 plug straight in:
+points_in_camera = R(rvec) @ points_in_board + tvec.
+"""
+
+import jax
+import jax.numpy as jnp
+
+from . import _config  # noqa: F401
+
+
+def rotation_from_rvec(rvec):
+    """(3, 3) rotation matrix of a Rodrigues vector (3,); smooth (finite derivatives) at rvec = 0."""
+    rvec = jnp.asarray(rvec, jnp.float64)
+    th2 = rvec @ rvec
+    small = th2 < 1e-12
+    th2_safe = jnp.where(small, 1.0, th2)
+    th = jnp.sqrt(th2_safe)
+    # sin(t)/t and (1 - cos(t))/t^2 by their Taylor series near 0, where the closed forms divide 0 by 0.
+    a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
+    b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / th2_safe)
+    x, y, z = rvec
+    W = jnp.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return jnp.eye(3) + a * W + b * (W @ W)
+
+
+def rvec_from_rotation(R):
+    """Rodrigues vector (3,) of a rotation matrix (3, 3) (inverse of `rotation_from_rvec`, angle in [0, pi])."""
+    R = jnp.asarray(R, jnp.float64)
+    w = jnp.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = 0.5 * jnp.linalg.norm(w)
+    c = jnp.clip(0.5 * (jnp.trace(R) - 1.0), -1.0, 1.0)
+    th = jnp.arctan2(s, c)
+    # Near pi the antisymmetric part vanishes: take the axis from the symmetric part instead.
+    near_pi = c < -0.99
+    B = 0.5 * (R + R.T) - c * jnp.eye(3)
+    k = jnp.argmax(jnp.diag(B))
+    axis_pi = B[k] / jnp.sqrt(jnp.maximum(B[k, k], 1e-300))
+    axis_pi = axis_pi * jnp.where(axis_pi @ w < 0, -1.0, 1.0)
+    scale = jnp.where(s > 1e-12, th / jnp.where(s > 1e-12, 2.0 * s, 1.0), 0.5 + th * th / 12.0)
+    return jnp.where(near_pi, th * axis_pi / jnp.linalg.norm(axis_pi), scale * w)
+
+
+def transform_points(R, t, points):
+    """R @ p + t for each row of points (N, 3)."""
+    return points @ jnp.asarray(R, jnp.float64).T + jnp.asarray(t, jnp.float64)
+
+
+def invert_transform(R, t):
+    """(R^T, -R^T t): the inverse of x' = R x + t."""
+    R = jnp.asarray(R, jnp.float64)
+    return R.T, -R.T @ jnp.asarray(t, jnp.float64)

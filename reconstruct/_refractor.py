@@ -1,0 +1,292 @@
+"""The refractor: where a viewer behind a flat port perceives a point (seed sections 7 and 9).
+
+Frame: the camera frame of `flatport` (the eye E at the origin, port plane n . X = d, optional slabs). Media
+j = 0 (camera side, index 1), 1..L (slabs), w (the points' medium) have thickness L_j along n (L_0 = d,
+L_w = h, the point's depth beyond the last interface), index n_j relative to the camera side and ray angle
+theta_j to n, with n_j sin(theta_j) = p = sin(theta_0) along the eye ray (direction v, from E to the refrax).
+
+Astigmatic pencil. The camera-side rays of the pencil refracted from S form a normal congruence (Malus-Dupin).
+Along the eye ray, measured from E, its two focal lines lie at (Coddington's plane-interface formulas, summed
+over the media; derived by differentiating the ray's lateral offset w.r.t. its angle)
+
+    t_T = sum_j L_j cos^2(theta_0) / (n_j cos^3(theta_j))   tangential (meridional) focus,
+    t_S = sum_j L_j / (n_j cos(theta_j))                     sagittal focus, on the normal line through S.
+
+For one interface: t_T = |ER| + |RS| cos^2(theta_0) / (r cos^2(theta_w)), t_S = |ER| + |RS| / r; at normal
+incidence both give the apparent depth h / r below the interface. t_T is the tangent point of the inverse
+diacaustic (Definition 4, the paper's plane refractor); the sagittal focus lies on the line through S parallel
+to n, at depth h cos(theta_0) / (r cos(theta_w)) below the interface (the tangential one at h cos^3(theta_0) /
+(r cos^3(theta_w))).
+
+Two-eye limit (the open problem of section 9). Near the eye ray, a ray of the congruence crossing the plane
+through E normal to v at x (transverse) has direction v + J x + O(x^2), J symmetric with eigenvectors e_T (in
+the meridional plane through E, S, n) and e_S = n x v / |n x v|, eigenvalues -1/t_T, -1/t_S. The second eye
+E + eps b sees the ray through x = eps b_perp (b_perp = b - (b . v) v); the two rays' separation at distance s
+along v is eps (I + s J) b_perp, so the common normal sits where |(I + s J) b_perp| is least, and its midpoint
+tends, as eps -> 0, to E + t* v with
+
+    t* = (beta_T^2 / t_T + beta_S^2 / t_S) / (beta_T^2 / t_T^2 + beta_S^2 / t_S^2),
+    beta_T = b . e_T,  beta_S = b . e_S:
+
+a weighted mean of the two focal distances, weights beta_i^2 / t_i^2. b in the meridional plane gives t_T (the
+plane refractor), b across it gives t_S; b along the eye ray has no limit (NaN). The finite-eps midpoint
+differs from the limit by O(eps) (measured order 1.00, tests/test_refractor.py).
+
+Layers are supported by the same sums. Per-point failures (point not beyond the last interface, total internal
+reflection, b along the eye ray) are NaN rows with a False mask; structural mistakes raise ValueError.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import flatport
+
+_BISECTION_STEPS = 64  # halves the bracket to below float64 resolution for any bracket width
+
+
+def _check_points(name, points):
+    points = jnp.asarray(points, dtype=jnp.float64)
+    if points.ndim != 2 or points.shape[-1] != 3:
+        raise ValueError(f"{name} must have shape (N, 3), got {points.shape}; reshape with .reshape(-1, 3)")
+    return points
+
+
+def _check_port(port):
+    if not isinstance(port, flatport.FlatPort):
+        raise ValueError(f"port must be a flatport.FlatPort, got {type(port).__name__}")
+
+
+def _check_baseline(baseline, n_points):
+    """None, or a (3,) / (N, 3) direction; its length does not matter (only its direction enters)."""
+    if baseline is None:
+        return None
+    b = jnp.asarray(baseline, dtype=jnp.float64)
+    if b.shape not in ((3,), (n_points, 3)):
+        raise ValueError(f"baseline must have shape (3,) or ({n_points}, 3), got {b.shape}")
+    if not isinstance(b, jax.core.Tracer):
+        bn = np.linalg.norm(np.asarray(b), axis=-1)
+        if not np.all(np.isfinite(bn)) or np.any(bn == 0.0):
+            raise ValueError("baseline must be a finite non-zero 3-vector (the direction E -> E2)")
+    return jnp.broadcast_to(b, (n_points, 3))
+
+
+def _safe_sqrt(x):
+    ok = x > 0
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, x, 1.0)), 0.0)
+
+
+def _angles(v, port):
+    """For unit eye-ray directions v (N, 3): cos(theta_0), p = sin(theta_0), the radial unit vector, and per
+    deeper medium (slabs..., points' medium) cos(theta_j) and tan(theta_j); valid (no TIR, v . n > 0)."""
+    n = port.normal
+    c0 = v @ n
+    radial = v - c0[:, None] * n
+    p = _safe_sqrt(jnp.sum(radial * radial, axis=-1))
+    e_lat = radial / jnp.where(p > 0, p, 1.0)[:, None]
+    ok = c0 > 0
+    cos_j, tan_j = [], []
+    for nj in list(port.layer_ratios) + [port.ratio]:
+        q = p / nj
+        cj2 = (1.0 - q) * (1.0 + q)  # factored: no cancellation near grazing
+        ok = ok & (cj2 > 0)
+        cj = _safe_sqrt(cj2)
+        cos_j.append(jnp.where(cj > 0, cj, 1.0))
+        tan_j.append(q / jnp.where(cj > 0, cj, 1.0))
+    return c0, p, e_lat, cos_j, tan_j, ok
+
+
+def _focal_parts(c0, cos_j, port):
+    """(t_T0, t_S0, a_T, a_S): the focal distances are t_T = t_T0 + a_T h, t_S = t_S0 + a_S h (h: depth of
+    the point beyond the last interface); t_T0, t_S0 collect the camera side and the slabs."""
+    safe_c0 = jnp.where(c0 > 0, c0, 1.0)
+    t_s0 = port.distance / safe_c0
+    t_t0 = t_s0
+    for k in range(port.n_layers):
+        L, nk, ck = port.thicknesses[k], port.layer_ratios[k], cos_j[k]
+        t_s0 = t_s0 + L / (nk * ck)
+        t_t0 = t_t0 + L * safe_c0 * safe_c0 / (nk * ck * ck * ck)
+    cw = cos_j[-1]
+    a_s = 1.0 / (port.ratio * cw)
+    a_t = safe_c0 * safe_c0 / (port.ratio * cw * cw * cw)
+    return t_t0, t_s0, a_t, a_s
+
+
+def _weights(v, port, baseline):
+    """(beta_T^2, beta_S^2, valid): squared components of the baseline on e_T and e_S (see module docstring)."""
+    n = port.normal
+    cross = jnp.cross(jnp.broadcast_to(n, v.shape), v)
+    sin0 = _safe_sqrt(jnp.sum(cross * cross, axis=-1))
+    # On the normal through E (sin0 = 0) the two foci coincide, so any basis across v will do.
+    fallback = jnp.cross(v, jnp.where(jnp.abs(v[:, :1]) < 0.9, jnp.eye(3)[0], jnp.eye(3)[1]))
+    e_s = jnp.where((sin0 > 0)[:, None], cross / jnp.where(sin0 > 0, sin0, 1.0)[:, None], fallback)
+    e_s = e_s / jnp.linalg.norm(e_s, axis=-1, keepdims=True)
+    e_t = jnp.cross(v, e_s)
+    bt = jnp.sum(baseline * e_t, axis=-1)
+    bs = jnp.sum(baseline * e_s, axis=-1)
+    bt2, bs2 = bt * bt, bs * bs
+    b2 = jnp.sum(baseline * baseline, axis=-1)
+    # b (nearly) along the eye ray: both eyes on one ray, the limit does not exist.
+    ok = bt2 + bs2 > 1e-24 * b2
+    return bt2, bs2, ok
+
+
+def _combine(t_t, t_s, bt2, bs2):
+    """t* = (bT^2/tT + bS^2/tS) / (bT^2/tT^2 + bS^2/tS^2), written without divisions by the t's."""
+    num = t_t * t_s * (bt2 * t_s + bs2 * t_t)
+    den = bt2 * t_s * t_s + bs2 * t_t * t_t
+    return num / jnp.where(den > 0, den, 1.0)
+
+
+def focal_distances(points_in_camera, port):
+    """(t_T (N,), t_S (N,), v (N, 3), valid (N,)): tangential and sagittal focal distances from the eye along
+    the unit eye ray v of each point (module docstring). Invalid rows NaN."""
+    _check_port(port)
+    points = _check_points("points_in_camera", points_in_camera)
+    return _focal_distances(points, port)
+
+
+def _focal_distances(points, port):
+    r0, ok = flatport.refrax_with_mask(points, port)
+    r0 = jnp.where(ok[:, None], r0, port.distance * port.normal)
+    v = r0 / jnp.linalg.norm(r0, axis=-1, keepdims=True)
+    c0, _, _, cos_j, _, ok_a = _angles(v, port)
+    h = points @ port.normal - port.far_distance
+    t_t0, t_s0, a_t, a_s = _focal_parts(c0, cos_j, port)
+    h = jnp.maximum(h, 0.0)
+    ok = ok & ok_a
+    t_t = jnp.where(ok, t_t0 + a_t * h, jnp.nan)
+    t_s = jnp.where(ok, t_s0 + a_s * h, jnp.nan)
+    return t_t, t_s, jnp.where(ok[:, None], v, jnp.nan), ok
+
+
+def refractor_with_mask(points_in_camera, port, baseline=None):
+    """Apparent points (N, 3) and validity (N,) of `points_in_camera` (N, 3, camera frame, metres).
+
+    baseline=None: the plane refractor (Definition 4), E + t_T v. baseline=b ((3,) or (N, 3), camera frame;
+    only its direction matters): the eps -> 0 limit of the common-normal midpoint of the eye rays from E and
+    E + eps b, E + t* v with t* the beta-weighted mean of t_T and t_S (module docstring). Layered ports are
+    supported. Invalid rows (point not beyond the last interface, b along the eye ray) are NaN.
+    """
+    _check_port(port)
+    points = _check_points("points_in_camera", points_in_camera)
+    b = _check_baseline(baseline, points.shape[0])
+    t_t, t_s, v, ok = _focal_distances(points, port)
+    if b is None:
+        t = t_t
+    else:
+        bt2, bs2, ok_b = _weights(jnp.where(ok[:, None], v, port.normal), port, b)
+        ok = ok & ok_b
+        t = _combine(t_t, t_s, bt2, bs2)
+    out = t[:, None] * v
+    return jnp.where(ok[:, None], out, jnp.nan), ok
+
+
+def refractor(points_in_camera, port, baseline=None):
+    """(N, 3) apparent points; NaN rows where invalid. See `refractor_with_mask`."""
+    return refractor_with_mask(points_in_camera, port, baseline)[0]
+
+
+def _shallowest_depth(tau, t_t0, t_s0, a_t, a_s, bt2, bs2, h_t, h_s):
+    """Smallest h >= 0 with t*(h) = tau (NaN if none). Every root lies between h_t and h_s (t* is a mean of
+    t_T and t_S). t*(h) - tau has the sign of the cubic G(h) = tT tS (bT2 tS + bS2 tT) - tau (bT2 tS^2 +
+    bS2 tT^2); the roots of G' split that bracket into at most three monotone pieces, each bisected."""
+
+    def g(hh):
+        return _combine(t_t0 + a_t * hh, t_s0 + a_s * hh, bt2, bs2) - tau
+
+    # G's coefficients (t_T = P + a h, t_S = Q + c h), from products of linear polynomials.
+    P, a, Q, c = t_t0, a_t, t_s0, a_s
+    m = (P * Q, P * c + a * Q, a * c)
+    w = (bt2 * Q + bs2 * P, bt2 * c + bs2 * a)
+    g1 = m[0] * w[1] + m[1] * w[0] - tau * (2.0 * bt2 * Q * c + 2.0 * bs2 * P * a)
+    g2 = m[1] * w[1] + m[2] * w[0] - tau * (bt2 * c * c + bs2 * a * a)
+    g3 = m[2] * w[1]
+    # Roots of G' = g1 + 2 g2 h + 3 g3 h^2 (g3 > 0), the stable quadratic formula.
+    disc = g2 * g2 - 3.0 * g3 * g1
+    sq = jnp.sqrt(jnp.where(disc > 0, disc, 0.0))
+    qq = -(g2 + jnp.where(g2 >= 0, sq, -sq))
+    r1 = qq / (3.0 * g3)
+    r2 = g1 / jnp.where(qq != 0, qq, 1.0)
+    lo = jnp.maximum(jnp.minimum(h_t, h_s), 0.0)
+    hi = jnp.maximum(h_t, h_s)
+    crit_a = jnp.where(disc > 0, jnp.minimum(r1, r2), hi)
+    crit_b = jnp.where(disc > 0, jnp.maximum(r1, r2), hi)
+    ends = [lo, jnp.clip(crit_a, lo, hi), jnp.clip(crit_b, lo, hi), hi]
+    a0 = jnp.stack(ends[:3])
+    b0 = jnp.stack(ends[1:])
+    g_a = g(a0)
+    has_root = (jnp.sign(g_a) != jnp.sign(g(b0))) | (g_a == 0)
+
+    def body(_, bounds):
+        lo_, hi_ = bounds
+        mid = 0.5 * (lo_ + hi_)
+        same = (jnp.sign(g(mid)) == jnp.sign(g_a)) & (g_a != 0)
+        return jnp.where(same, mid, lo_), jnp.where(same, hi_, mid)
+
+    lo_f, hi_f = jax.lax.fori_loop(0, _BISECTION_STEPS, body, (a0, b0))
+    roots = jnp.where(has_root & (hi >= lo), 0.5 * (lo_f + hi_f), jnp.inf)
+    best = jnp.min(roots, axis=0)
+    return jnp.where(jnp.isfinite(best), best, jnp.nan)
+
+
+def refractor_inverse_with_mask(apparent_points, port, baseline=None):
+    """True points (N, 3) and validity (N,) whose refractor image (same `port`, `baseline`) is `apparent_points`.
+
+    The apparent point fixes the eye ray v = A / |A|, hence every ray angle; the focal distances are affine in
+    the unknown depth h (t_i = t_i0 + a_i h), so t_T = |A| or t_S = |A| are solved in closed form; a general
+    baseline solves t*(h) = |A| by bisection between those two depths (t* lies between t_T and t_S). Invalid
+    rows: eye ray away from the port, total internal reflection, no depth h >= 0 (apparent point in front of
+    the apparent position of the last interface), b along the ray.
+    """
+    _check_port(port)
+    app = _check_points("apparent_points", apparent_points)
+    b = _check_baseline(baseline, app.shape[0])
+    tau = jnp.linalg.norm(app, axis=-1)
+    ok = tau > 0
+    v = app / jnp.where(ok, tau, 1.0)[:, None]
+    c0, p, e_lat, cos_j, tan_j, ok_a = _angles(v, port)
+    ok = ok & ok_a
+    t_t0, t_s0, a_t, a_s = _focal_parts(c0, cos_j, port)
+    h_t = (tau - t_t0) / a_t
+    if b is None:
+        h = h_t
+    else:
+        bt2, bs2, ok_b = _weights(v, port, b)
+        ok = ok & ok_b
+        h_s = (tau - t_s0) / a_s
+        h = _shallowest_depth(tau, t_t0, t_s0, a_t, a_s, bt2, bs2, h_t, h_s)
+        ok = ok & jnp.isfinite(h)
+        # Pure tangential / sagittal baselines: the closed forms are exact, the bisection only approximate.
+        h = jnp.where(bs2 == 0, h_t, jnp.where(bt2 == 0, h_s, h))
+    # h slightly below 0 is rounding for a point on the last interface.
+    ok = ok & (h >= -1e-12 * tau)
+    h = jnp.maximum(h, 0.0)
+    lateral = port.distance * p / jnp.where(c0 > 0, c0, 1.0)
+    for k in range(port.n_layers):
+        lateral = lateral + port.thicknesses[k] * tan_j[k]
+    lateral = lateral + h * tan_j[-1]
+    pts = (port.far_distance + h)[:, None] * port.normal + lateral[:, None] * e_lat
+    return jnp.where(ok[:, None], pts, jnp.nan), ok
+
+
+def refractor_inverse(apparent_points, port, baseline=None):
+    """(N, 3) true points; NaN rows where invalid. See `refractor_inverse_with_mask`."""
+    return refractor_inverse_with_mask(apparent_points, port, baseline)[0]
+
+
+def refractor_2d(e, r, sx, sy):
+    """Plane refractor (Definition 4) in the paper's 2D frame: eye (e, 0), line x = 0, S = (sx, sy), ratio r.
+
+    Returns (x, y) of S~ (arrays, broadcast), on the side of S: the tangential focus on the ray E -> refrax.
+    """
+    e, r, sx, sy = (jnp.asarray(a, jnp.float64) for a in (e, r, sx, sy))
+    y, u = flatport.refrax_2d_yu(e, r, sx, sy)
+    l0 = jnp.sqrt(e * e + y * y)
+    ax = jnp.abs(sx)
+    c0 = e / l0
+    l2sq = ax * ax + u * u
+    # |RS| cos^2(theta_0) / (r cos^2(theta_w)) with cos(theta_w) = |sx| / |RS|.
+    lam = jnp.sqrt(l2sq) * l2sq * c0 * c0 / (r * ax * ax)
+    lam = jnp.where(ax > 0, lam, 0.0)
+    return jnp.sign(sx) * lam * c0, y + lam * y / l0

@@ -1,0 +1,51 @@
+"""Running the batch functions over several devices: the point axis split over a 1-D mesh.
+
+JAX's jit follows its inputs' shardings, so a triangulation whose pixel arrays are sharded along the point
+axis (and whose cameras are replicated) runs on every device at once, each on its own rows, with no
+communication: the per-point problems are independent. `shard_rows` pads N up to a multiple of the device
+count (padding rows are NaN, hence invalid) so every device gets the same shape.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+AXIS = "points"
+
+
+def point_mesh(devices=None):
+    """1-D `Mesh` named "points" over `devices` (default: all of jax.devices())."""
+    devs = list(jax.devices() if devices is None else devices)
+    if not devs:
+        raise ValueError("devices must name at least one jax device (e.g. jax.devices())")
+    return Mesh(np.array(devs), (AXIS,))
+
+
+def shard_rows(*arrays, devices=None, fill=np.nan):
+    """Pad each (N, ...) array to a multiple of the device count with `fill` and split its rows over them.
+
+    Returns (tuple of sharded arrays, N). Slice results back with [:N].
+    """
+    mesh = point_mesh(devices)
+    k = mesh.size
+    if not arrays:
+        return (), 0
+    n = arrays[0].shape[0]
+    out = []
+    for a in arrays:
+        a = jnp.asarray(a)
+        if a.shape[0] != n:
+            raise ValueError(f"all arrays must have the same number of rows, got {a.shape[0]} and {n}")
+        pad = (-n) % k
+        if pad:
+            a = jnp.concatenate([a, jnp.full((pad,) + a.shape[1:], fill, a.dtype)], axis=0)
+        spec = PartitionSpec(AXIS, *([None] * (a.ndim - 1)))
+        out.append(jax.device_put(a, NamedSharding(mesh, spec)))
+    return tuple(out), n
+
+
+def replicate(tree, devices=None):
+    """Copy every array leaf of `tree` (cameras, R, t) to all devices of the mesh."""
+    sharding = NamedSharding(point_mesh(devices), PartitionSpec())
+    return jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding), tree)

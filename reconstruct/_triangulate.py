@@ -1,0 +1,351 @@
+"""Two-eye triangulation through flat ports: common-normal midpoints and refined (maximum-likelihood) points.
+
+Frames: `left` and `right` are `flatport.RefractiveCamera`s, each in its own camera frame (OpenCV axes,
+metres); (R, t) is right_from_left, x_right = R x_left + t (cv2.stereoCalibrate's convention). Every output
+point is in the LEFT camera frame. Pixels are (u, v) with the centre of the top-left pixel at (0, 0).
+
+midpoint: back-project both pixels (origins on each port's last interface, directions in water), express the
+    right ray in the left frame, and return the midpoint of the common normal of the two rays (closed form).
+    `gap` is the length of that common normal, metres.
+refined: from the midpoint, a fixed number of Gauss-Newton steps per point (3 unknowns, batched closed-form
+    3x3 solves, exact Jacobians by forward-mode differentiation of `project`) minimising the four pixel
+    residuals; a step that does not lower the cost is halved instead. `covariance` is sigma^2 (J^T J)^-1 at
+    the returned point (the Cramer-Rao bound of the point for pixel noise sigma; sigma_px=None means 1 px).
+
+Per-point failures (non-finite pixels, pixels outside the lens' valid range, rays that never meet or are
+parallel to within PARALLEL_SIN, a meeting point behind either port, a point that does not project) give
+valid = False and NaN rows, never an exception. Structural mistakes raise ValueError naming the argument.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import flatport
+
+# Rays whose directions differ by less than this angle [rad] are "parallel": their meeting point is further
+# than baseline / PARALLEL_SIN (1e5 km for a 0.1 m baseline), never a measurement.
+PARALLEL_SIN = 1e-9
+# A refined point's normal matrix J^T J must have det > this * (trace / 3)^3 (condition below ~1e13).
+SINGULAR_REL = 1e-13
+DEFAULT_ITERATIONS = 2
+METHODS = ("midpoint", "refined")
+
+
+class Triangulation(NamedTuple):
+    """Per-point results, N rows, left camera frame.
+
+    points (N, 3) [m]; gap (N,) length of the common normal of the two rays through the pixels [m];
+    err_left, err_right (N,) distance between the given pixel and the reprojected point [px] (NaN when not
+    computed); valid (N,) bool; covariance (N, 3, 3) [m^2] for "refined" (None for "midpoint").
+    """
+
+    points: jax.Array
+    gap: jax.Array
+    err_left: jax.Array
+    err_right: jax.Array
+    valid: jax.Array
+    covariance: jax.Array | None = None
+
+
+# ------------------------------------------------------------------ rays
+
+
+def _lens_free(cam):
+    """True when the camera's distortion is concretely zero: its rays skip the iterative undistortion."""
+    d = cam.dist
+    if isinstance(d, jax.core.Tracer):
+        return False
+    return bool(np.all(np.asarray(d) == 0.0))
+
+
+def _water_rays(cam, uv, lens_free):
+    """(origins (N, 3) on the last interface, unit directions (N, 3) in water, valid (N,)), finite rows.
+
+    With distortion this is `cam.backproject_with_mask`. Without, the camera ray is K^-1 uv directly:
+    the undistortion solve (its iterations cost ~100x the rest of the ray) would return its input.
+    """
+    finite = jnp.all(jnp.isfinite(uv), axis=-1)
+    uv = jnp.where(finite[:, None], uv, cam.K[:2, 2])
+    if not lens_free:
+        o, d, ok = cam.backproject_with_mask(uv)
+    else:
+        K, port = cam.K, cam.port
+        yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
+        xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
+        v = jnp.stack([xn, yn, jnp.ones_like(xn)], axis=-1)
+        v = v * jax.lax.rsqrt(jnp.sum(v * v, axis=-1, keepdims=True))
+        n = port.normal
+        c = v @ n
+        ok = c > 0
+        o = (port.distance / jnp.where(ok, c, 1.0))[:, None] * v
+        idx = port.media_indices()
+        d = v
+        for k in range(port.n_layers + 1):
+            d, no_tir = flatport.refract_direction(d, n, idx[k] / idx[k + 1])
+            ok = ok & no_tir
+            if k < port.n_layers:
+                o = o + (port.thicknesses[k] / jnp.where(ok, d @ n, 1.0))[:, None] * d
+    ok = ok & finite
+    return jnp.where(ok[:, None], o, 0.0), jnp.where(ok[:, None], d, 0.0), ok
+
+
+def common_normal(o1, d1, o2, d2):
+    """Closest points of two ray sets (origins o, unit directions d, (N, 3), one frame).
+
+    Returns (midpoint (N, 3), gap (N,), s1 (N,), s2 (N,), valid (N,)): the feet are o_i + s_i d_i, gap their
+    distance; valid when the rays are not parallel (sin of their angle > PARALLEL_SIN) and both feet lie
+    ahead of the origins (s_i > 0). Invalid rows are NaN.
+    """
+    w = o2 - o1
+    n = jnp.cross(d1, d2)
+    nn = jnp.sum(n * n, axis=-1)
+    ok = nn > PARALLEL_SIN * PARALLEL_SIN
+    inv = 1.0 / jnp.where(ok, nn, 1.0)
+    s1 = jnp.sum(jnp.cross(w, d2) * n, axis=-1) * inv
+    s2 = jnp.sum(jnp.cross(w, d1) * n, axis=-1) * inv
+    p1 = o1 + s1[:, None] * d1
+    p2 = o2 + s2[:, None] * d2
+    gap = jnp.abs(jnp.sum(w * n, axis=-1)) * jnp.sqrt(inv)
+    ok = ok & (s1 > 0) & (s2 > 0)
+    mid = jnp.where(ok[:, None], 0.5 * (p1 + p2), jnp.nan)
+    nan = jnp.nan
+    return mid, jnp.where(ok, gap, nan), jnp.where(ok, s1, nan), jnp.where(ok, s2, nan), ok
+
+
+def _midpoint_rays(left, right, R, t, uv_l, uv_r, lens_l, lens_r):
+    o1, d1, ok1 = _water_rays(left, uv_l, lens_l)
+    o2, d2, ok2 = _water_rays(right, uv_r, lens_r)
+    # Right rays into the left frame: x_left = R^T (x_right - t); row-vector form p @ R.
+    o2 = (o2 - t) @ R
+    d2 = d2 @ R
+    mid, gap, _, _, ok = common_normal(o1, d1, o2, d2)
+    ok = ok & ok1 & ok2
+    return jnp.where(ok[:, None], mid, jnp.nan), jnp.where(ok, gap, jnp.nan), ok
+
+
+# ------------------------------------------------------------------ projection, residuals, Jacobians
+
+
+def _project_pair(left, right, R, t, X):
+    """(N, 4) predicted pixels (u_l, v_l, u_r, v_r) of left-frame points X; NaN rows where invalid."""
+    return jnp.concatenate([left.project(X), right.project(X @ R.T + t)], axis=-1)
+
+
+def _residuals_and_jacobian(left, right, R, t, X, obs):
+    """Residuals obs - predicted (N, 4), Jacobian of the prediction (N, 4, 3), valid (N,); zeros if invalid."""
+    pred, lin = jax.linearize(lambda x: _project_pair(left, right, R, t, x), X)
+    basis = jnp.broadcast_to(jnp.eye(3)[:, None, :], (3,) + X.shape)
+    J = jnp.moveaxis(jax.vmap(lin)(basis), 0, -1)
+    res = obs - pred
+    ok = jnp.all(jnp.isfinite(res), axis=-1) & jnp.all(jnp.isfinite(J), axis=(-1, -2))
+    return jnp.where(ok[:, None], res, 0.0), jnp.where(ok[:, None, None], J, 0.0), ok
+
+
+def _sym3_inverse(H):
+    """Inverse (N, 3, 3) of symmetric 3x3 matrices by cofactors, and a well-conditioned mask (N,)."""
+    a, b, c = H[:, 0, 0], H[:, 0, 1], H[:, 0, 2]
+    d, e, f = H[:, 1, 1], H[:, 1, 2], H[:, 2, 2]
+    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
+    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * A + b * B + c * C
+    tr = (a + d + f) / 3.0
+    ok = det > SINGULAR_REL * tr * tr * tr
+    inv = 1.0 / jnp.where(ok, det, 1.0)
+    rows = [jnp.stack(r, axis=-1) for r in ((A, B, C), (B, D, E), (C, E, F))]
+    return jnp.stack(rows, axis=-2) * inv[:, None, None], ok
+
+
+def _normal_equations(res, J):
+    H = jnp.einsum("nki,nkj->nij", J, J)
+    g = jnp.einsum("nki,nk->ni", J, res)
+    Hinv, ok = _sym3_inverse(H)
+    return jnp.einsum("nij,nj->ni", Hinv, g), Hinv, ok
+
+
+def _refine(left, right, R, t, X0, valid0, obs, iterations):
+    """Fixed-count Gauss-Newton with step halving; returns (X, Hinv, res, valid) of the best iterate."""
+    X0 = jnp.where(valid0[:, None], X0, 1.0)  # any point that projects; those rows stay invalid
+    res, J, ok = _residuals_and_jacobian(left, right, R, t, X0, obs)
+    step, Hinv, ok_h = _normal_equations(res, J)
+    ok = valid0 & ok & ok_h
+    best = (X0, jnp.where(ok, jnp.sum(res * res, axis=-1), jnp.inf), Hinv, res, ok, step)
+    alpha = jnp.ones(X0.shape[:1])
+    for _ in range(iterations):
+        X_b, cost_b, Hinv_b, res_b, ok_b, step_b = best
+        trial = X_b + alpha[:, None] * step_b
+        res, J, ok = _residuals_and_jacobian(left, right, R, t, jnp.where(ok_b[:, None], trial, 1.0), obs)
+        step, Hinv, ok_h = _normal_equations(res, J)
+        cost = jnp.sum(res * res, axis=-1)
+        better = ok & ok_h & (cost <= cost_b)
+        # Accepted: restart with full steps from the new point. Rejected: halve the step from the best.
+        alpha = jnp.where(better, 1.0, 0.5 * alpha)
+        pick = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+        best = (
+            pick(trial, X_b),
+            pick(cost, cost_b),
+            pick(Hinv, Hinv_b),
+            pick(res, res_b),
+            ok_b,
+            pick(step, step_b),
+        )
+    X, _, Hinv, res, ok, _ = best
+    return X, Hinv, res, ok
+
+
+# ------------------------------------------------------------------ jitted batch kernels
+
+
+def _errors(res):
+    return jnp.hypot(res[:, 0], res[:, 1]), jnp.hypot(res[:, 2], res[:, 3])
+
+
+def _midpoint_kernel(left, right, R, t, uv_l, uv_r, lens_l, lens_r, reprojection):
+    X, gap, ok = _midpoint_rays(left, right, R, t, uv_l, uv_r, lens_l, lens_r)
+    nan = jnp.full_like(gap, jnp.nan)
+    if not reprojection:
+        return Triangulation(X, gap, nan, nan, ok)
+    pred = _project_pair(left, right, R, t, jnp.where(ok[:, None], X, 1.0))
+    el, er = _errors(jnp.concatenate([uv_l, uv_r], axis=-1) - pred)
+    ok = ok & jnp.isfinite(el) & jnp.isfinite(er)
+    X = jnp.where(ok[:, None], X, jnp.nan)
+    return Triangulation(X, jnp.where(ok, gap, jnp.nan), jnp.where(ok, el, nan), jnp.where(ok, er, nan), ok)
+
+
+def _refined_kernel(left, right, R, t, uv_l, uv_r, sigma, lens_l, lens_r, iterations):
+    X0, gap, ok0 = _midpoint_rays(left, right, R, t, uv_l, uv_r, lens_l, lens_r)
+    obs = jnp.concatenate([uv_l, uv_r], axis=-1)
+    X, Hinv, res, ok = _refine(left, right, R, t, X0, ok0, jnp.where(ok0[:, None], obs, 0.0), iterations)
+    el, er = _errors(res)
+    nan = jnp.nan
+    cov = jnp.where(ok[:, None, None], (sigma * sigma) * Hinv, nan)
+    return Triangulation(
+        jnp.where(ok[:, None], X, nan),
+        jnp.where(ok, gap, nan),
+        jnp.where(ok, el, nan),
+        jnp.where(ok, er, nan),
+        ok,
+        cov,
+    )
+
+
+def _covariance_kernel(left, right, R, t, X, sigma):
+    ok0 = jnp.all(jnp.isfinite(X), axis=-1)
+    Xs = jnp.where(ok0[:, None], X, 1.0)
+    _, J, ok = _residuals_and_jacobian(left, right, R, t, Xs, _project_pair(left, right, R, t, Xs))
+    _, Hinv, ok_h = _normal_equations(jnp.zeros(X.shape[:1] + (4,)), J)
+    ok = ok & ok_h & ok0
+    return jnp.where(ok[:, None, None], (sigma * sigma) * Hinv, jnp.nan), ok
+
+
+_midpoint_jit = jax.jit(_midpoint_kernel, static_argnums=(6, 7, 8))
+_refined_jit = jax.jit(_refined_kernel, static_argnums=(7, 8, 9))
+_covariance_jit = jax.jit(_covariance_kernel)
+
+
+# ------------------------------------------------------------------ public API
+
+
+def _check_camera(name, cam):
+    if not isinstance(cam, flatport.RefractiveCamera):
+        raise ValueError(f"{name} must be a flatport.RefractiveCamera, got {type(cam).__name__}")
+
+
+def _check_extrinsics(R, t):
+    R = jnp.asarray(R, jnp.float64)
+    t = jnp.asarray(t, jnp.float64).reshape(-1)
+    if R.shape != (3, 3):
+        raise ValueError(f"R must be a (3, 3) rotation matrix (right_from_left), got shape {R.shape}")
+    if t.shape != (3,):
+        raise ValueError(f"t must be a 3-vector (right_from_left translation, metres), got shape {t.shape}")
+    if not isinstance(R, jax.core.Tracer):
+        Rn = np.asarray(R)
+        if not np.all(np.isfinite(Rn)) or np.max(np.abs(Rn.T @ Rn - np.eye(3))) > 1e-6:
+            raise ValueError("R must be a finite rotation matrix (R^T R = I); convert a rvec first")
+    return R, t
+
+
+def _check_pixels(name, uv):
+    uv = jnp.asarray(uv)
+    if not (jnp.issubdtype(uv.dtype, jnp.floating) or jnp.issubdtype(uv.dtype, jnp.integer)):
+        raise ValueError(f"{name} must be a real (N, 2) pixel array, got dtype {uv.dtype}")
+    if uv.ndim != 2 or uv.shape[-1] != 2:
+        raise ValueError(f"{name} must have shape (N, 2) (u, v per row), got {uv.shape}")
+    return uv.astype(jnp.float64)
+
+
+def _split_args(args):
+    """(left, right, R, t, uv_left, uv_right) from either the 6 arguments or (rig, uv_left, uv_right)."""
+    if len(args) == 3 and all(hasattr(args[0], a) for a in ("left", "right", "R", "t")):
+        rig = args[0]
+        return rig.left, rig.right, rig.R, rig.t, args[1], args[2]
+    if len(args) != 6:
+        raise ValueError(
+            "triangulate takes (left, right, R, t, uv_left, uv_right) or (rig, uv_left, uv_right) with a rig "
+            f"having .left, .right, .R, .t; got {len(args)} positional arguments"
+        )
+    return args
+
+
+def triangulate(*args, method="midpoint", sigma_px=None, iterations=DEFAULT_ITERATIONS, reprojection=True,
+                devices=None):
+    """Triangulate pixel pairs seen by a stereo pair of refractive cameras.
+
+    Call as triangulate(left, right, R, t, uv_left, uv_right, ...) or triangulate(rig, uv_left, uv_right, ...)
+    with any rig object having .left, .right (RefractiveCamera), .R (3, 3), .t (3,) (right_from_left, e.g.
+    calib.calibrate_stereo's result).
+
+    Args:
+        uv_left, uv_right: (N, 2) pixels of the same N points in each image (row i with row i).
+        method: "midpoint" (closed form) or "refined" (maximum likelihood; adds `covariance`).
+        sigma_px: pixel noise standard deviation for the covariance (None: 1 px).
+        iterations: Gauss-Newton steps of "refined" after the midpoint start.
+        reprojection: "midpoint" only; False skips the reprojection errors (NaN) and their two projections.
+        devices: None (default placement) or a sequence of jax devices: the point axis is split over them
+            (see `reconstruct.shard_rows`).
+    Returns: `Triangulation` (left camera frame).
+    """
+    left, right, R, t, uv_l, uv_r = _split_args(args)
+    _check_camera("left", left)
+    _check_camera("right", right)
+    R, t = _check_extrinsics(R, t)
+    uv_l = _check_pixels("uv_left", uv_l)
+    uv_r = _check_pixels("uv_right", uv_r)
+    if uv_l.shape != uv_r.shape:
+        raise ValueError(f"uv_left {uv_l.shape} and uv_right {uv_r.shape} must have the same number of rows")
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    sigma = 1.0 if sigma_px is None else float(sigma_px)
+    if not np.isfinite(sigma) or sigma <= 0:
+        raise ValueError(f"sigma_px must be a positive pixel standard deviation, got {sigma_px!r}")
+    if int(iterations) < 0:
+        raise ValueError(f"iterations must be >= 0, got {iterations!r}")
+    n = uv_l.shape[0]
+    if devices is not None:
+        from ._sharding import replicate, shard_rows
+
+        (uv_l, uv_r), _ = shard_rows(uv_l, uv_r, devices=devices)
+        left, right, R, t = replicate((left, right, R, t), devices=devices)
+    lens = (_lens_free(left), _lens_free(right))
+    if method == "midpoint":
+        out = _midpoint_jit(left, right, R, t, uv_l, uv_r, *lens, bool(reprojection))
+    else:
+        out = _refined_jit(left, right, R, t, uv_l, uv_r, sigma, *lens, int(iterations))
+    if devices is not None:
+        out = Triangulation(*(None if a is None else a[:n] for a in out))
+    return out
+
+
+def triangulation_covariance(left, right, R, t, points, sigma_px=1.0):
+    """Covariance (N, 3, 3) [m^2] sigma^2 (J^T J)^-1 of the maximum-likelihood point at `points` (N, 3, left
+    frame), J the Jacobian of the four predicted pixels: at the true points this is the Cramer-Rao bound.
+    Returns (covariance, valid (N,)); invalid rows NaN."""
+    _check_camera("left", left)
+    _check_camera("right", right)
+    R, t = _check_extrinsics(R, t)
+    X = jnp.asarray(points, jnp.float64)
+    if X.ndim != 2 or X.shape[-1] != 3:
+        raise ValueError(f"points must have shape (N, 3) in the left camera frame, got {X.shape}")
+    return _covariance_jit(left, right, R, t, X, float(sigma_px))
