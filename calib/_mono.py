@@ -6,9 +6,9 @@ import numpy as np
 import flatport
 from flatport import _config  # noqa: F401
 
-from ._params import block_camera, block_size, group_indices, pack_block
+from ._params import block_camera, lens_valid_s, block_size, group_indices, pack_block
 from ._problem import as_jnp, check_intrinsics, check_layers, check_views, pad_views
-from ._solve import jacobian, run_lm
+from ._solve import jacobian, mono_residuals_jit, run_lm
 from ._uncertainty import covariance
 
 
@@ -28,12 +28,14 @@ class MonoProblem:
         self.layer_ratios = np.asarray(layer_ratios, np.float64)
         self.L = len(self.layer_ratios)
         self.nb = block_size(self.L)
-        self.V = len(objs)
+        self.V = len(objs)  # real views; the arrays hold V_pad >= V (padding: weight 0, pose held)
+        self.V_pad = self.obj.shape[0]
         self.groups = group_indices(self.L)
+        self.s_valid = lens_valid_s(self.dist)
 
     @property
     def n_params(self):
-        return self.nb + 6 * self.V
+        return self.nb + 6 * self.V_pad
 
     @property
     def n_obs(self):
@@ -44,19 +46,24 @@ class MonoProblem:
         m = np.zeros(self.n_params, bool)
         for g in free_groups:
             m[self.groups[g]] = True
-        m[self.nb :] = poses
+        m[self.nb : self.nb + 6 * self.V] = poses
         return m
 
     def args(self, y0, mask, weights=None):
         w = self.w if weights is None else weights
-        return as_jnp(y0, mask, self.obj, self.img, w, self.K, self.dist, self.layer_ratios)
+        return as_jnp(y0, mask, self.obj, self.img, w, self.K, self.dist, self.s_valid, self.layer_ratios)
 
     def fit(self, y0, mask, weights=None):
         return run_lm(self.kind, y0, self.args(y0, mask, weights))
 
     def residuals_per_corner(self, fit):
         """(V, M) residual norms [px] of a fit (weights applied), padding rows zero."""
-        return np.linalg.norm(fit.residuals.reshape(self.V, -1, 2), axis=-1)
+        return np.linalg.norm(fit.residuals.reshape(self.V_pad, -1, 2), axis=-1)[: self.V]
+
+    def raw_residual_norms(self, y):
+        """(V, M) unweighted residual norms [px] at y (padding rows zero)."""
+        r = np.asarray(mono_residuals_jit(jnp.asarray(y), self.args(y, self.mask([]))))
+        return np.linalg.norm(r.reshape(self.V_pad, -1, 2), axis=-1)[: self.V]
 
     def uncertainty(self, y, mask, sigma, weights=None):
         J = jacobian(self.kind, y, self.args(y, mask, weights))
@@ -74,8 +81,13 @@ class MonoProblem:
         return flatport.RefractiveCamera(np.asarray(cam.K), self.dist, port)
 
     def poses(self, y):
-        p = y[self.nb :].reshape(-1, 6)
+        p = y[self.nb :].reshape(-1, 6)[: self.V]
         return p[:, :3].copy(), p[:, 3:].copy()
+
+    def pack(self, block, poses):
+        """Full y from a block and (V, 6) poses of the real views (padding repeats them)."""
+        idx = np.arange(self.V_pad) % self.V
+        return np.concatenate([block, np.asarray(poses)[idx].reshape(-1)])
 
     def bound(self, sigma, y, mask):
         return self.uncertainty(y, mask, sigma)
@@ -94,7 +106,7 @@ def mono_problem(object_points, K, dist, port, rvecs, tvecs, free):
         raise ValueError(f"rvecs and tvecs must have shape ({len(objs)}, 3), got {rv.shape} and {tv.shape}")
     prob = MonoProblem(objs, imgs, K, dist, lr)
     block = pack_block(np.asarray(port.normal), float(port.distance), float(port.ratio), np.asarray(port.thicknesses))
-    y = np.concatenate([block, np.concatenate([rv, tv], axis=1).reshape(-1)])
+    y = prob.pack(block, np.concatenate([rv, tv], axis=1))
     groups = []
     for g in free:
         if g == "thickness":

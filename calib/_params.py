@@ -18,6 +18,7 @@ import numpy as np
 
 import flatport
 from flatport import _config  # noqa: F401
+from flatport._distortion import distort, distortion_valid_radius
 
 # Residual [px] of a corner whose projection does not exist at the current iterate (point behind the port,
 # total internal reflection): large and constant, so LM rejects steps that lose corners.
@@ -92,10 +93,31 @@ def pose_points(poses, obj):
     return jnp.einsum("vij,vmj->vmi", R, obj) + poses[:, None, 3:]
 
 
-def view_residuals(camera, pts_cam, img, w):
+def project(camera, points, s_valid):
+    """Pixels (N, 2) and validity (N,) of camera-frame points (N, 3): `RefractiveCamera.project_with_mask`
+    with the lens' valid range s_valid = (valid radius)^2 given, since the distortion is held during a
+    calibration and computing that range inside the residual makes compilation several times slower."""
+    p1, ok = camera.refrax(points)
+    z = p1[:, 2]
+    ok = ok & (z > 0)
+    xy = p1[:, :2] / jnp.where(ok, z, 1.0)[:, None]
+    ok = ok & (jnp.sum(xy * xy, axis=-1) < s_valid)
+    xy_d = distort(jnp.where(ok[:, None], xy, 0.0), camera.dist)
+    K = camera.K
+    u = K[0, 0] * xy_d[:, 0] + K[0, 1] * xy_d[:, 1] + K[0, 2]
+    v = K[1, 1] * xy_d[:, 1] + K[1, 2]
+    return jnp.stack([u, v], axis=-1), ok
+
+
+def lens_valid_s(dist):
+    """Squared valid radius of the lens model (inf when unlimited), computed once outside the solver."""
+    return jnp.asarray(float(distortion_valid_radius(jnp.asarray(dist))) ** 2)
+
+
+def view_residuals(camera, pts_cam, img, w, s_valid):
     """Weighted pixel residuals (V, M, 2) of camera-frame points (V, M, 3) against pixels (V, M, 2)."""
     V, M = img.shape[:2]
-    uv, ok = camera.project_with_mask(pts_cam.reshape(-1, 3))
+    uv, ok = project(camera, pts_cam.reshape(-1, 3), s_valid)
     uv, ok = uv.reshape(V, M, 2), ok.reshape(V, M)
     r = jnp.where(ok[..., None], uv - img, INVALID_PENALTY_PX)
     return r * w[..., None]
@@ -103,12 +125,12 @@ def view_residuals(camera, pts_cam, img, w):
 
 def mono_residuals(y, args):
     """Flat residuals (2 V M,) of a mono calibration; y = [block, poses (6 V)]; args see `mono_args`."""
-    y0, mask, obj, img, w, K0, dist, lr = args
+    y0, mask, obj, img, w, K0, dist, s_valid, lr = args
     y = jnp.where(mask, y, y0)
     nb = block_size(lr.shape[0])
     cam = block_camera(y[:nb], K0, dist, lr)
     poses = y[nb:].reshape(-1, 6)
-    return view_residuals(cam, pose_points(poses, obj), img, w).reshape(-1)
+    return view_residuals(cam, pose_points(poses, obj), img, w, s_valid).reshape(-1)
 
 
 def stereo_residuals(y, args):
@@ -116,7 +138,7 @@ def stereo_residuals(y, args):
 
     Poses are board-to-left-camera; the right camera sees x_right = R x_left + t.
     """
-    y0, mask, obj, img_l, img_r, w_l, w_r, K1, d1, lr1, K2, d2, lr2 = args
+    y0, mask, obj, img_l, img_r, w_l, w_r, K1, d1, s1, lr1, K2, d2, s2, lr2 = args
     y = jnp.where(mask, y, y0)
     n1, n2 = block_size(lr1.shape[0]), block_size(lr2.shape[0])
     cam1 = block_camera(y[:n1], K1, d1, lr1)
@@ -126,8 +148,8 @@ def stereo_residuals(y, args):
     p_left = pose_points(poses, obj)
     R = flatport.rotation_from_rvec(rig[:3])
     p_right = jnp.einsum("ij,vmj->vmi", R, p_left) + rig[3:]
-    r1 = view_residuals(cam1, p_left, img_l, w_l).reshape(-1)
-    r2 = view_residuals(cam2, p_right, img_r, w_r).reshape(-1)
+    r1 = view_residuals(cam1, p_left, img_l, w_l, s1).reshape(-1)
+    r2 = view_residuals(cam2, p_right, img_r, w_r, s2).reshape(-1)
     return jnp.concatenate([r1, r2])
 
 

@@ -83,17 +83,30 @@ def check_layers(layers):
     return np.asarray(thick, np.float64), np.asarray(rats, np.float64)
 
 
+def _round_up(n, q):
+    return -(-n // q) * q
+
+
+# Views and corners are padded up to multiples of these, so that scenes of similar size share one compiled
+# solver (compilation costs tens of seconds per shape; padding costs little at run time).
+VIEW_BUCKET = 4
+CORNER_BUCKET = 8
+
+
 def pad_views(objs, imgs):
-    """Pad ragged views to (V, M_max, ...) arrays plus weights (V, M_max) (1 real, 0 padding)."""
-    V, M = len(objs), max(len(o) for o in objs)
+    """Pad ragged views to (V_pad, M_pad, ...) arrays plus weights (V_pad, M_pad) (1 real, 0 padding)."""
+    V = _round_up(len(objs), VIEW_BUCKET)
+    M = _round_up(max(len(o) for o in objs), CORNER_BUCKET)
     obj = np.zeros((V, M, 3))
     img = np.zeros((V, M, 2))
     w = np.zeros((V, M))
-    for v, (o, p) in enumerate(zip(objs, imgs, strict=True)):
+    for v in range(V):
+        o, p = objs[v % len(objs)], imgs[v % len(imgs)]
         obj[v, : len(o)] = o
         obj[v, len(o) :] = o[0]  # a real point, so padded rows project like the others (weight 0)
         img[v, : len(p)] = p
-        w[v, : len(o)] = 1.0
+        if v < len(objs):
+            w[v, : len(o)] = 1.0
     return obj, img, w
 
 

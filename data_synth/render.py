@@ -132,14 +132,24 @@ def _shade(x, y, geom, texture, kind):
     return jnp.where(inside, pattern, jnp.where(on_board, _WHITE, _BACKGROUND))
 
 
+def _sample_offsets(ss):
+    """(du, dv), each (ss * ss,): an N-rooks pattern in the pixel [-0.5, 0.5)^2, ss x ss cells with one
+    sample each, no two sharing a sub-row or sub-column. A regular grid would give edges along the image axes
+    only ss distinct positions (a bias up to 1/(2 ss) px, the same at every corner of a fronto-parallel
+    board); this pattern gives them ss^2."""
+    i, j = np.meshgrid(np.arange(ss), np.arange(ss), indexing="ij")
+    du = (i * ss + j + 0.5) / (ss * ss) - 0.5
+    dv = (j * ss + i + 0.5) / (ss * ss) - 0.5
+    return jnp.asarray(du.ravel()), jnp.asarray(dv.ravel())
+
+
 @eqx.filter_jit
 def _render_rows(camera, R, t, row0, geom, texture, s_c, width, n_rows, ss, kind):
     """Mean grey level (n_rows, width) of image rows row0 .. row0 + n_rows - 1."""
-    offsets = (jnp.arange(ss) + 0.5) / ss - 0.5
-    v = (row0 + jnp.arange(n_rows))[:, None] + offsets[None, :]
-    u = jnp.arange(width)[:, None] + offsets[None, :]
-    vv = jnp.broadcast_to(v[:, :, None, None], (n_rows, ss, width, ss))
-    uu = jnp.broadcast_to(u[None, None, :, :], (n_rows, ss, width, ss))
+    du, dv = _sample_offsets(ss)
+    vv = (row0 + jnp.arange(n_rows))[:, None, None] + dv[None, None, :]
+    uu = jnp.arange(width)[None, :, None] + du[None, None, :]
+    vv, uu = jnp.broadcast_arrays(vv, uu)
     o, d, ok = _trace(camera, uu, vv, s_c)
     normal = R[:, 2]  # board z axis in the camera frame, pointing away from its printed face
     den = d @ normal
@@ -148,7 +158,7 @@ def _render_rows(camera, R, t, row0, geom, texture, s_c, width, n_rows, ss, kind
     hit = o + lam[..., None] * d - t
     xb, yb = hit @ R[:, 0], hit @ R[:, 1]
     grey = jnp.where(ok, _shade(xb, yb, geom, texture, kind), _BACKGROUND)
-    return jnp.mean(grey, axis=(1, 3))
+    return jnp.mean(grey, axis=-1)
 
 
 def render_board_image(

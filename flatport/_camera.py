@@ -68,7 +68,7 @@ class RefractiveCamera(eqx.Module):
         points = _check_points3(points_in_camera)
         h, rho, radial = port_frame(points, self.port)
         frac = lateral_fractions(h, rho, self.port, self.iterations)
-        return self.port.distance * self.port.normal + frac[:, :1] * radial, h >= 0
+        return self.port.distance * self.port.normal + frac[0][:, None] * radial, h >= 0
 
     def project_with_mask(self, points_in_camera):
         """Pixels (N, 2) of `points_in_camera` (N, 3) seen through the port, NaN rows where invalid; mask."""

@@ -27,8 +27,8 @@ About the OCR text of eqs. (12)/(13) (checked numerically in tests/test_conics.p
   y = ε |b| S(u) / C(u).
 - Also in that text: for r = 1 the conic (7) is the pair x = ±e (not y = ±e), and the degenerate catacaustic
   is E = (e, 0) and its mirror E* = (-e, 0) (not (0, -e)).
-- Theorem 2's four cusps: for r > 1 only (±a, 0) are real and finite; (0, ±b) are imaginary, and the other two
-  real cusps lie at infinity (footnote 7's collineation).
+- Theorem 2's four cusps: for r > 1 only (±a, 0) are real and finite; (0, ±b) are imaginary, and the
+  other two real cusps lie at infinity (footnote 7's collineation).
 """
 
 import functools
@@ -250,7 +250,7 @@ def _sturm_count(coeffs) -> int:
         num, den = list(seq[-2]), seq[-1]
         while len(num) >= len(den):  # polynomial remainder of num by den
             q = num[0] / den[0]
-            num = [x - q * y for x, y in zip(num[1:], den[1:] + [0] * (len(num) - len(den)))]
+            num = [x - q * y for x, y in zip(num[1:], den[1:] + [0] * (len(num) - len(den)), strict=True)]
         while num and num[0] == 0:
             num = num[1:]
         if not num:
@@ -259,7 +259,7 @@ def _sturm_count(coeffs) -> int:
 
     def changes(signs):
         s = [x for x in signs if x != 0]
-        return sum(1 for u, v in zip(s, s[1:]) if (u > 0) != (v > 0))
+        return sum(1 for u, v in zip(s[:-1], s[1:], strict=True) if (u > 0) != (v > 0))
 
     at_pos = [q[0] for q in seq]
     at_neg = [q[0] * (-1) ** (len(q) - 1) for q in seq]
@@ -272,7 +272,7 @@ def quartic_real_root_count(e, r, sx, sy, method: str = "eig", tol: float = 1e-6
     method="eig": eigenvalues of the companion matrix in the scaled variable y / L, L = max(e, |sx|, |sy|);
     a root counts as real when |Im| <= tol * max(|root|, L); counts with multiplicity (a double root's
     eigenvalues split by ~sqrt(eps), far below tol). method="sturm": exact Sturm count of the float64
-    coefficients in rational arithmetic; counts distinct roots (a double root once), ~0.1 ms per point.
+    coefficients in rational arithmetic; counts distinct roots (a double root once), ~0.3 ms per point.
     Exactly vanishing leading coefficients (r = 1) lower the degree: two roots are then at infinity.
     Returns an int array of the broadcast shape.
     """

@@ -134,9 +134,10 @@ def _valid_polys(d):
 
 
 def _polyval(c, s):
-    acc = jnp.broadcast_to(c[-1], jnp.shape(s))
-    for ci in c[-2::-1]:
-        acc = acc * s + ci
+    """Ascending coefficients c (..., 7) at s (..., m) -> (..., m), Horner."""
+    acc = jnp.broadcast_to(c[..., -1:], jnp.shape(s))
+    for i in range(c.shape[-1] - 2, -1, -1):
+        acc = acc * s + c[..., i : i + 1]
     return acc
 
 
@@ -160,33 +161,39 @@ def _bisect(c, lo, hi):
 
 
 def _first_nonpositive(c):
-    """First s in (0, _S_MAX] with p(s) <= 0 for ascending coefficients c (7,), p(0) > 0; else inf."""
+    """First s in (0, _S_MAX] with p(s) <= 0 for ascending coefficients c (B, 7), p(0) > 0; else inf.
+
+    Breakpoints are kept padded to 6 per polynomial (padding _S_MAX gives empty intervals).
+    """
     derivs = [c]
-    for _ in range(6):
-        prev = derivs[-1]
-        derivs.append(jnp.concatenate([prev[1:] * jnp.arange(1.0, 7.0), jnp.zeros(1)]))
-    breaks = jnp.zeros(0)
-    for k in range(5, -1, -1):  # p^(6) is constant: no breakpoints for p^(5)
-        ck = derivs[k]
-        lo = jnp.concatenate([jnp.zeros(1), breaks])
-        hi = jnp.concatenate([breaks, jnp.full(1, _S_MAX)])
-        if k > 0:
-            plo, phi = _polyval(ck, lo), _polyval(ck, hi)
-            # Extra breakpoints (a zero at an endpoint) are harmless; missing ones are not.
-            change = jnp.sign(plo) != jnp.sign(phi)
-            root = jnp.where(plo == 0, lo, _bisect(ck, lo, hi))
-            breaks = jnp.sort(jnp.where(change, root, _S_MAX))
-        else:
-            hit = _polyval(ck, hi) <= 0
-            return jnp.min(jnp.where(hit, _bisect(ck, lo, hi), jnp.inf))
+    for _ in range(5):
+        derivs.append(jnp.concatenate([derivs[-1][:, 1:] * jnp.arange(1.0, 7.0), derivs[-1][:, :1] * 0], 1))
+    derivs = jnp.stack(derivs)  # (6, B, 7): p, p', ..., p^(5)
+    zero = jnp.zeros((c.shape[0], 1))
+    top = jnp.full((c.shape[0], 1), _S_MAX)
+
+    def level(i, breaks):  # roots of p^(5 - i), isolated by those of p^(6 - i)
+        ck = derivs[5 - i]
+        lo = jnp.concatenate([zero, breaks], 1)
+        hi = jnp.concatenate([breaks, top], 1)
+        plo, phi = _polyval(ck, lo), _polyval(ck, hi)
+        # Extra breakpoints (a zero at an endpoint) are harmless; missing ones are not.
+        change = jnp.sign(plo) != jnp.sign(phi)
+        root = jnp.where(plo == 0, lo, _bisect(ck, lo, hi))
+        return jnp.sort(jnp.where(change, root, _S_MAX), axis=1)[:, :6]
+
+    breaks = lax.fori_loop(0, 5, level, jnp.full((c.shape[0], 6), _S_MAX))
+    lo = jnp.concatenate([zero, breaks], 1)
+    hi = jnp.concatenate([breaks, top], 1)
+    hit = _polyval(c, hi) <= 0
+    return jnp.min(jnp.where(hit, _bisect(c, lo, hi), jnp.inf), axis=1)
 
 
 @jax.jit
 def _valid_s(d):
     """s_c = (valid radius)^2 for padded coefficients d (8,); no gradient."""
     d = lax.stop_gradient(d)
-    roots = jax.vmap(_first_nonpositive)(_valid_polys(d))
-    return jnp.min(roots)
+    return jnp.min(_first_nonpositive(_valid_polys(d)))
 
 
 @jax.custom_jvp
@@ -199,14 +206,14 @@ def _valid_radius_jvp(primals, tangents):
     # Implicit function theorem at the root: F(s_c; d) = 0  =>  ds_c = -F_d dd / F_s.
     (d,), (dd,) = primals, tangents
     polys = _valid_polys(d)
-    roots = jax.vmap(_first_nonpositive)(lax.stop_gradient(polys))
+    roots = _first_nonpositive(lax.stop_gradient(polys))
     which = jnp.argmin(roots)
     s = roots[which]
     finite = jnp.isfinite(s)
     s_safe = jnp.where(finite, s, 1.0)
-    f_d = jax.jvp(lambda dv: _polyval(_valid_polys(dv)[which], s_safe), (d,), (dd,))[1]
+    f_d = jax.jvp(lambda dv: _polyval(_valid_polys(dv)[which], s_safe[None])[0], (d,), (dd,))[1]
     c = polys[which]
-    f_s = _polyval(c[1:] * jnp.arange(1.0, 7.0), s_safe)
+    f_s = _polyval(c[1:] * jnp.arange(1.0, 7.0), s_safe[None])[0]
     ok = finite & (f_s != 0)
     ds = jnp.where(ok, -f_d / jnp.where(ok, f_s, 1.0), 0.0)
     return jnp.sqrt(s), ds / (2.0 * jnp.sqrt(s_safe))
@@ -230,7 +237,7 @@ def distort_with_mask(xy, dist, valid_radius=None):
     """
     xy = _check_points(xy, "xy")
     d = validate_dist(dist)
-    s_c = _valid_s(d) if valid_radius is None else jnp.asarray(valid_radius, jnp.float64) ** 2
+    s_c = _valid_s(lax.stop_gradient(d)) if valid_radius is None else jnp.asarray(valid_radius) ** 2
     s = jnp.sum(xy * xy, axis=-1)
     valid = (s < s_c) & jnp.all(jnp.isfinite(xy), axis=-1)
     xy_d = _distort_raw(jnp.where(valid[..., None], xy, 0.0), d)
@@ -334,7 +341,7 @@ def undistort(xy_d, dist, iterations: int = 10, radial_iterations: int = 12, val
     """
     xy_d = _check_points(xy_d, "xy_d")
     d = validate_dist(dist)
-    s_c = _valid_s(d) if valid_radius is None else jnp.asarray(valid_radius, jnp.float64) ** 2
+    s_c = _valid_s(lax.stop_gradient(d)) if valid_radius is None else jnp.asarray(valid_radius) ** 2
     return _undistort_impl(xy_d, d, s_c, int(radial_iterations), int(iterations))
 
 

@@ -128,10 +128,13 @@ def _safe_norm(v):
 
 def port_frame(points, port):
     """(h, rho, radial): depth beyond the last interface, distance from the camera's axis along n, and the
-    radial vector (points minus their component along n; rho = |radial|)."""
-    along = points @ port.normal
-    radial = points - along[:, None] * port.normal
-    rho, _ = _safe_norm(radial)
+    radial vector (points minus their component along n; rho = |radial|). Written per component so XLA
+    fuses it with the solver (a matmul would not fuse)."""
+    n = port.normal
+    along = points[:, 0] * n[0] + points[:, 1] * n[1] + points[:, 2] * n[2]
+    radial = points - along[:, None] * n
+    sq = radial[:, 0] ** 2 + radial[:, 1] ** 2 + radial[:, 2] ** 2
+    rho = jnp.sqrt(jnp.where(sq > 0, sq, 0.0))
     return along - port.far_distance, rho, radial
 
 
@@ -144,7 +147,8 @@ def _media_lengths(port, h):
 
 
 def lateral_fractions(h, rho, port, iterations=DEFAULT_ITERATIONS):
-    """(N, n_layers + 2) share of rho travelled in each medium (camera side, slabs, points); rows sum to 1.
+    """List of n_layers + 2 arrays (N,): the share of rho travelled in each medium (camera side, slabs,
+    points); they sum to 1.
 
     h: depth of the point beyond the last interface (>= 0), rho: its distance from the camera's axis along
     n. On the axis (rho = 0) the paraxial limit (L_j / n_j normalised), so derivatives stay finite there.
@@ -154,21 +158,22 @@ def lateral_fractions(h, rho, port, iterations=DEFAULT_ITERATIONS):
     h_safe = jnp.where(valid, h, 0.0)
     n = port.media_indices()
     if port.n_layers == 0:
-        y, u = _halley_yu(port.distance, port.ratio, h_safe, rho, iterations)
-        offsets = jnp.stack([y, u], axis=-1)
+        offsets = _halley_yu(port.distance, port.ratio, h_safe, rho, iterations)
     else:
         n_min = jnp.min(n)
         terms = []
         for j, L in enumerate(_media_lengths(port, h_safe)):
             terms.append((L, (n[j] / n_min) ** 2, (n[j] - n_min) * (n[j] + n_min) / (n_min * n_min)))
         z = solve_ray_parameter(jnp.zeros_like(rho), terms, rho, iterations)
-        offsets = jnp.stack([L * z * jax.lax.rsqrt(A + B * z * z) for L, A, B in terms], axis=-1)
+        offsets = [L * z * jax.lax.rsqrt(A + B * z * z) for L, A, B in terms]
     on_axis = rho <= 0
-    frac = offsets / jnp.where(on_axis, 1.0, rho)[:, None]
-    par = jnp.stack([L / n[j] for j, L in enumerate(_media_lengths(port, h_safe))], axis=-1)
-    par = par / jnp.sum(par, axis=-1, keepdims=True)
-    frac = jnp.where(on_axis[:, None], par, frac)
-    return jnp.where(valid[:, None], frac, jnp.nan)
+    inv_rho = 1.0 / jnp.where(on_axis, 1.0, rho)
+    par = [L / n[j] for j, L in enumerate(_media_lengths(port, h_safe))]
+    par_sum = sum(par)
+    return [
+        jnp.where(valid, jnp.where(on_axis, p / par_sum, o * inv_rho), jnp.nan)
+        for o, p in zip(offsets, par, strict=True)
+    ]
 
 
 def refrax(points_in_camera, port, iterations=DEFAULT_ITERATIONS):
@@ -199,6 +204,10 @@ def refrax_path(points_in_camera, port, iterations=DEFAULT_ITERATIONS):
 def _refrax_path_jit(points, port, iterations):
     h, rho, radial = port_frame(points, port)
     frac = lateral_fractions(h, rho, port, iterations)
-    cum = jnp.cumsum(frac[:, :-1], axis=-1)  # share of the radial vector reached at each interface
+    cum, acc = [], 0.0
+    for f in frac[:-1]:  # share of the radial vector reached at each interface
+        acc = acc + f
+        cum.append(acc)
+    cum = jnp.stack(cum, axis=-1)
     dists = port.interface_distances()
     return dists[None, :, None] * port.normal + cum[:, :, None] * radial[:, None, :]

@@ -52,6 +52,19 @@ def _lower_bound(lin, terms, s):
     return jnp.maximum(z_a, z_b)
 
 
+def _upper_bound_two_media(alpha, beta, A, B, s):
+    """Root of alpha z + beta z / (sqrt(A) + sqrt(B) z) = s, an upper bound of the root (that term is below
+    beta z / sqrt(A + B z^2)); a quadratic, solved without cancellation."""
+    sa, sb = jnp.sqrt(A), jnp.sqrt(B)
+    a = alpha * sb
+    b = alpha * sa + beta - s * sb
+    c = s * sa
+    disc = jnp.sqrt(b * b + 4.0 * a * c)
+    return jnp.where(
+        b > 0, 2.0 * c / jnp.where(b > 0, b + disc, 1.0), (disc - b) / jnp.where(a > 0, 2.0 * a, 1.0)
+    )
+
+
 def _halley_two_media(z, alpha, beta, A, B, s):
     """One Halley step for alpha z + beta z / w = s, w = sqrt(A + B z^2), with one sqrt and one division.
 
@@ -103,6 +116,7 @@ def _solve(n, iterations, max_iterations, *args):
     z0 = _lower_bound(lin, terms, s)
     if n == 1:
         ((L, A, B),) = terms
+        z0 = jnp.sqrt(z0 * _upper_bound_two_media(lin, L, A, B, s))
 
         def step_fn(z):
             return _halley_two_media(z, lin, L, A, B, s)
@@ -112,7 +126,10 @@ def _solve(n, iterations, max_iterations, *args):
             z1 = _halley(z, lin, terms, s)
             return z1, z - z1
 
-    return _iterate(z0, step_fn, iterations, CONVERGED_STEP, max_iterations)
+    z = _iterate(z0, step_fn, iterations, CONVERGED_STEP, max_iterations)
+    # z feeds several outputs (each medium's offset, masks); without the barrier XLA fuses the whole
+    # iteration into every consumer and runs it once per output.
+    return jax.lax.optimization_barrier(z)
 
 
 @_solve.defjvp

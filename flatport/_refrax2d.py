@@ -43,14 +43,14 @@ def _media(e, r, sx):
     return dense, alpha, beta, A, B
 
 
-def _halley_yu(e, r, sx, sy, iterations):
+def _halley_yu(e, r, sx, sy, iterations, adaptive=True):
     s = jnp.abs(sy)
     dense, alpha, beta, A, B = _media(e, r, sx)
     # alpha = 0 (eye on the line, or point on it with r < 1): the rarer medium has zero length, the ray there may
     # be grazing (z = inf), and the split is closed form: the other medium takes what it can, at most beta/sqrt(B).
     degenerate = alpha <= 0.0
     safe_alpha = jnp.where(degenerate, 1.0, alpha)
-    z = solve_ray_parameter(safe_alpha, ((beta, A, B),), s, iterations)
+    z = solve_ray_parameter(safe_alpha, ((beta, A, B),), s, iterations, adaptive)
     lin = safe_alpha * z
     nonlin = beta * z * jax.lax.rsqrt(A + B * z * z)
     safe_B = jnp.where(B > 0, B, 1.0)
@@ -219,7 +219,11 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
     """(y, u): refrax coordinate y and the offset u = s_y - y, each computed directly.
 
     Args broadcast together (float64). e >= 0 (eye to line), r > 0, any sx, sy. Entries with e < 0, r <= 0 or
-    non-finite input give NaN. `iterations` overrides the Halley step count (default 6).
+    non-finite input give NaN.
+
+    iterations: for "halley", None (default) runs 4 fused steps and, only if some point has not converged,
+    the rest up to 16; an int runs exactly that many steps (the error-against-time knob). For "newton" and
+    "bisection" the step count (default 40 and 64).
     """
     _check_method(method)
     e, r, sx, sy = _inputs(e, r, sx, sy)
@@ -230,15 +234,17 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
 
 def _refrax_2d_impl(e, r, sx, sy, method, iterations):
     if method == "halley":
-        k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
-        y, u = _halley_yu(e, r, sx, sy, k)
+        if iterations is None:
+            y, u = _halley_yu(e, r, sx, sy, DEFAULT_ITERATIONS, True)
+        else:
+            y, u = _halley_yu(e, r, sx, sy, int(iterations), False)
     else:
         if method == "numpy_roots":
             y = _numpy_roots_y(e, r, sx, sy)
         elif method == "closed_form":
             y = _closed_form_y(e, r, sx, sy)
         elif method == "newton":
-            y = _newton_y(e, r, sx, sy, 30 if iterations is None else int(iterations))
+            y = _newton_y(e, r, sx, sy, 40 if iterations is None else int(iterations))
         else:
             y = _bisection_y(e, r, sx, sy, 64 if iterations is None else int(iterations))
         u = sy - y

@@ -30,7 +30,11 @@ tends, as eps -> 0, to E + t* v with
 
 a weighted mean of the two focal distances, weights beta_i^2 / t_i^2. b in the meridional plane gives t_T (the
 plane refractor), b across it gives t_S; b along the eye ray has no limit (NaN). The finite-eps midpoint
-differs from the limit by O(eps) (measured order 1.00, tests/test_refractor.py).
+differs from the limit by O(eps) (fitted order 0.98-1.02, tests/test_refractor.py).
+
+Inverse. Along a fixed eye ray t_T, t_S are affine in h, and t*(h) is increasing for every baseline when
+1/3.73 < cos(theta_w) / cos(theta_0) < 3.73 = sqrt(7 + sqrt(48)) (air to water: theta_0 below ~74 deg). Beyond that a
+mixed baseline can give up to three depths with one apparent point; the inverse returns the shallowest.
 
 Layers are supported by the same sums. Per-point failures (point not beyond the last interface, total internal
 reflection, b along the eye ray) are NaN rows with a False mask; structural mistakes raise ValueError.
@@ -48,7 +52,9 @@ _BISECTION_STEPS = 64  # halves the bracket to below float64 resolution for any 
 def _check_points(name, points):
     points = jnp.asarray(points, dtype=jnp.float64)
     if points.ndim != 2 or points.shape[-1] != 3:
-        raise ValueError(f"{name} must have shape (N, 3), got {points.shape}; reshape with .reshape(-1, 3)")
+        raise ValueError(
+            f"{name} must have shape (N, 3), got {points.shape}; reshape with .reshape(-1, 3)"
+        )
     return points
 
 

@@ -61,35 +61,80 @@ def _lens_free(cam):
     return bool(np.all(np.asarray(d) == 0.0))
 
 
+# Ray algebra on 3-tuples of (N,) arrays (structure of arrays): XLA fuses the whole midpoint into a few
+# elementwise loops, where (N, 3) dots and cross products each became a separate pass over memory (~10x).
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _axpy(s, a, b):
+    """s a + b for a scalar field s."""
+    return tuple(s * ai + bi for ai, bi in zip(a, b, strict=True))
+
+
+def _rows(x):
+    return tuple(x[:, k] for k in range(x.shape[1]))
+
+
 def _water_rays(cam, uv, lens_free):
-    """(origins (N, 3) on the last interface, unit directions (N, 3) in water, valid (N,)), finite rows.
+    """(origins, unit directions in water) as 3-tuples of (N,) arrays, and valid (N,); finite everywhere.
 
     With distortion this is `cam.backproject_with_mask`. Without, the camera ray is K^-1 uv directly:
     the undistortion solve (its iterations cost ~100x the rest of the ray) would return its input.
     """
-    finite = jnp.all(jnp.isfinite(uv), axis=-1)
-    uv = jnp.where(finite[:, None], uv, cam.K[:2, 2])
+    u, v = uv[:, 0], uv[:, 1]
+    finite = jnp.isfinite(u) & jnp.isfinite(v)
     if not lens_free:
-        o, d, ok = cam.backproject_with_mask(uv)
+        K = cam.K
+        safe = jnp.where(finite[:, None], uv, K[:2, 2])
+        o, d, ok = cam.backproject_with_mask(safe)
+        o, d = _rows(o), _rows(d)
     else:
         K, port = cam.K, cam.port
-        yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
-        xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
-        v = jnp.stack([xn, yn, jnp.ones_like(xn)], axis=-1)
-        v = v * jax.lax.rsqrt(jnp.sum(v * v, axis=-1, keepdims=True))
-        n = port.normal
-        c = v @ n
+        u = jnp.where(finite, u, K[0, 2])
+        v = jnp.where(finite, v, K[1, 2])
+        yn = (v - K[1, 2]) / K[1, 1]
+        xn = (u - K[0, 2] - K[0, 1] * yn) / K[0, 0]
+        inv = jax.lax.rsqrt(xn * xn + yn * yn + 1.0)
+        d = (xn * inv, yn * inv, inv)
+        n = tuple(port.normal[k] for k in range(3))
+        c = _dot(d, n)
         ok = c > 0
-        o = (port.distance / jnp.where(ok, c, 1.0))[:, None] * v
+        o = tuple((port.distance / jnp.where(ok, c, 1.0)) * dk for dk in d)
         idx = port.media_indices()
-        d = v
         for k in range(port.n_layers + 1):
-            d, no_tir = flatport.refract_direction(d, n, idx[k] / idx[k + 1])
-            ok = ok & no_tir
+            # Vector Snell, mu = n_from / n_to: d' = mu d + (cos_to - mu cos_from) n.
+            mu = idx[k] / idx[k + 1]
+            c = _dot(d, n)
+            sin2 = mu * mu * (1.0 - c * c)
+            ok = ok & (sin2 <= 1.0)
+            c2 = jnp.sqrt(jnp.where(sin2 <= 1.0, 1.0 - sin2, 1.0))
+            d = _axpy(c2 - mu * c, n, tuple(mu * dk for dk in d))
             if k < port.n_layers:
-                o = o + (port.thicknesses[k] / jnp.where(ok, d @ n, 1.0))[:, None] * d
+                o = _axpy(port.thicknesses[k] / jnp.where(ok, _dot(d, n), 1.0), d, o)
     ok = ok & finite
-    return jnp.where(ok[:, None], o, 0.0), jnp.where(ok[:, None], d, 0.0), ok
+    zero = lambda a: tuple(jnp.where(ok, ak, 0.0) for ak in a)
+    return zero(o), zero(d), ok
+
+
+def _common_normal(o1, d1, o2, d2):
+    """Tuple form of `common_normal`: (midpoint 3-tuple, gap, s1, s2, valid), no NaN masking."""
+    w = tuple(b - a for a, b in zip(o1, o2, strict=True))
+    n = _cross(d1, d2)
+    nn = _dot(n, n)
+    ok = nn > PARALLEL_SIN * PARALLEL_SIN
+    inv = 1.0 / jnp.where(ok, nn, 1.0)
+    s1 = _dot(_cross(w, d2), n) * inv
+    s2 = _dot(_cross(w, d1), n) * inv
+    mid = tuple(0.5 * (a + s1 * da + b + s2 * db) for a, da, b, db in zip(o1, d1, o2, d2, strict=True))
+    gap = jnp.abs(_dot(w, n)) * jnp.sqrt(inv)
+    return mid, gap, s1, s2, ok & (s1 > 0) & (s2 > 0)
 
 
 def common_normal(o1, d1, o2, d2):
@@ -99,31 +144,23 @@ def common_normal(o1, d1, o2, d2):
     distance; valid when the rays are not parallel (sin of their angle > PARALLEL_SIN) and both feet lie
     ahead of the origins (s_i > 0). Invalid rows are NaN.
     """
-    w = o2 - o1
-    n = jnp.cross(d1, d2)
-    nn = jnp.sum(n * n, axis=-1)
-    ok = nn > PARALLEL_SIN * PARALLEL_SIN
-    inv = 1.0 / jnp.where(ok, nn, 1.0)
-    s1 = jnp.sum(jnp.cross(w, d2) * n, axis=-1) * inv
-    s2 = jnp.sum(jnp.cross(w, d1) * n, axis=-1) * inv
-    p1 = o1 + s1[:, None] * d1
-    p2 = o2 + s2[:, None] * d2
-    gap = jnp.abs(jnp.sum(w * n, axis=-1)) * jnp.sqrt(inv)
-    ok = ok & (s1 > 0) & (s2 > 0)
-    mid = jnp.where(ok[:, None], 0.5 * (p1 + p2), jnp.nan)
-    nan = jnp.nan
-    return mid, jnp.where(ok, gap, nan), jnp.where(ok, s1, nan), jnp.where(ok, s2, nan), ok
+    mid, gap, s1, s2, ok = _common_normal(*(_rows(jnp.asarray(a, jnp.float64)) for a in (o1, d1, o2, d2)))
+    nan = lambda a: jnp.where(ok, a, jnp.nan)
+    return jnp.stack([nan(m) for m in mid], axis=-1), nan(gap), nan(s1), nan(s2), ok
 
 
 def _midpoint_rays(left, right, R, t, uv_l, uv_r, lens_l, lens_r):
     o1, d1, ok1 = _water_rays(left, uv_l, lens_l)
     o2, d2, ok2 = _water_rays(right, uv_r, lens_r)
-    # Right rays into the left frame: x_left = R^T (x_right - t); row-vector form p @ R.
-    o2 = (o2 - t) @ R
-    d2 = d2 @ R
-    mid, gap, _, _, ok = common_normal(o1, d1, o2, d2)
+    # Right rays into the left frame: x_left = R^T (x_right - t), component i = sum_j R[j, i] (x_j - t_j).
+    col = lambda a, i: R[0, i] * a[0] + R[1, i] * a[1] + R[2, i] * a[2]
+    w2 = tuple(o2[j] - t[j] for j in range(3))
+    o2 = tuple(col(w2, i) for i in range(3))
+    d2 = tuple(col(d2, i) for i in range(3))
+    mid, gap, _, _, ok = _common_normal(o1, d1, o2, d2)
     ok = ok & ok1 & ok2
-    return jnp.where(ok[:, None], mid, jnp.nan), jnp.where(ok, gap, jnp.nan), ok
+    X = jnp.stack([jnp.where(ok, m, jnp.nan) for m in mid], axis=-1)
+    return X, jnp.where(ok, gap, jnp.nan), ok
 
 
 # ------------------------------------------------------------------ projection, residuals, Jacobians

@@ -30,6 +30,7 @@ E = 1.0
 RATIOS = (0.75, 1.333)
 
 
+@jax.jit
 def snell_direction(e, r, y):
     """Unit direction (x, y) of the refracted ray r2 at R = (0, y) for the ray E -> R (reference model)."""
     norm = jnp.sqrt(e * e + y * y)
@@ -108,9 +109,9 @@ def test_involute_evolute_is_diacaustic(r):
         t = np.linspace(-2.0, 2.0, 301)
         curve = lambda s: jnp.stack([big_a * jnp.cosh(s), big_b * jnp.sinh(s)])
     t = t[np.abs(np.sin(t)) > 1e-2]  # the normal at a vertex is an axis: no refrax to compare with
-    d1 = jax.vmap(jax.jacfwd(curve))(t)
-    d2 = jax.vmap(jax.jacfwd(jax.jacfwd(curve)))(t)
-    p = jax.vmap(curve)(t)
+    d1 = jax.jit(jax.vmap(jax.jacfwd(curve)))(t)
+    d2 = jax.jit(jax.vmap(jax.jacfwd(jax.jacfwd(curve))))(t)
+    p = jax.jit(jax.vmap(curve))(t)
     assert np.max(np.abs(C.involute_conic_eval(E, r, p[:, 0], p[:, 1]))) < TOL_EXACT
     speed2 = jnp.sum(d1 * d1, -1)
     normal = jnp.stack([-d1[:, 1], d1[:, 0]], -1)
@@ -141,19 +142,20 @@ def test_diacaustic_is_the_envelope(r):
     y = refrax_range(r)
     pts = C.diacaustic_from_refrax(E, r, y)
     assert np.all(pts.valid)
-    dfam = jax.vmap(jax.grad(_line_family, argnums=1), in_axes=(0, 0, None, None, None))
-    fam = jax.vmap(_line_family, in_axes=(0, 0, None, None, None))
+    dfam = jax.jit(jax.vmap(jax.grad(_line_family, argnums=1), in_axes=(0, 0, None, None, None)))
+    fam = jax.jit(jax.vmap(_line_family, in_axes=(0, 0, None, None, None)))
     for branch in (0, 1):
         p = pts.points[:, branch]
         scale = 1.0 + jnp.linalg.norm(p, axis=-1)
         assert np.max(np.abs(fam(p, y, E, r, branch)) / scale) < TOL_ENVELOPE
         assert np.max(np.abs(dfam(p, y, E, r, branch)) / scale) < TOL_ENVELOPE
         # The condition is discriminating: elsewhere on the same ray dF/dy is far from zero.
-        d = jax.vmap(snell_direction, in_axes=(None, None, 0))(E, r, y)
+        d = snell_direction(E, r, y)
         d = d if branch == 0 else d * jnp.array([-1.0, 1.0])
         assert np.min(np.abs(dfam(p + 0.1 * d, y, E, r, branch))) > 1e-3
         # Tangency: the curve's velocity is along the ray.
-        vel = jax.vmap(jax.jacfwd(lambda s: C.diacaustic_from_refrax(E, r, s).points[branch]))(y)
+        point = lambda s, k: C.diacaustic_from_refrax(E, r, s).points[k]
+        vel = jax.jit(jax.vmap(jax.jacfwd(point), in_axes=(0, None)), static_argnums=1)(y, branch)
         ok = jnp.linalg.norm(vel, axis=-1) > 1e-3
         rel = jnp.abs(cross(vel, d)) / jnp.linalg.norm(vel, axis=-1)
         assert np.max(np.where(ok, rel, 0.0)) < TOL_ENVELOPE
@@ -261,7 +263,7 @@ def test_root_count_right_next_to_the_diacaustic(r):
     b = float(C.characteristic_conic(E, r).b_abs)
     y = y[(np.abs(y) > 0.05) & (np.abs(np.abs(y) - b) > 0.05 * b)]  # cusps: the normal is ill-defined
     d = np.asarray(C.diacaustic_from_refrax(E, r, y).points[:, 0])
-    n = np.asarray(jax.vmap(snell_direction, in_axes=(None, None, 0))(E, r, y)) @ [[0, 1], [-1, 0]]
+    n = np.asarray(snell_direction(E, r, y)) @ [[0, 1], [-1, 0]]
     sides = []
     for sign in (1.0, -1.0):
         p = d + sign * DELTA_NEAR * n
@@ -300,9 +302,16 @@ def test_axes_carry_double_roots(r):
     s = np.linspace(0.3, 2.7, 9)
     for coeffs, root in ((refrax_quartic(E, r, 0.0, s), s), (refrax_quartic(E, r, s, 0.0), 0 * s)):
         coeffs = np.asarray(coeffs)
-        f = np.array([np.polyval(c, y) for c, y in zip(coeffs, root)])
-        df = np.array([np.polyval(np.polyder(c), y) for c, y in zip(coeffs, root)])
-        assert np.max(np.abs(f)) < TOL_EXACT * 100 and np.max(np.abs(df)) < TOL_EXACT * 100
+        powers = root[:, None] ** np.arange(4, -1, -1)
+        rho = np.maximum(np.abs(root), E)[:, None] ** np.arange(4, -1, -1)
+        size = np.sum(np.abs(coeffs) * rho, axis=-1)  # rounding scale of f near the root
+        f = np.sum(coeffs * powers, axis=-1)
+        df = np.sum(coeffs[:, :4] * np.arange(4, 0, -1) * powers[:, 1:], axis=-1)
+        assert np.max(np.abs(f) / size) < TOL_EXACT
+        assert np.max(np.abs(df) * rho[:, 3] / size) < TOL_EXACT
+        # ... while f'' there is not small: a genuine double root, not a triple one
+        d2f = np.sum(coeffs[:, :3] * [12.0, 6.0, 2.0] * powers[:, 2:], axis=-1)
+        assert np.min(np.abs(d2f) * rho[:, 2] / size) > 1e-3
 
 
 def test_jit_vmap_and_bad_arguments():

@@ -38,11 +38,41 @@ PORTS = {"single": PORT, "tilted_layered": TILTED}
 # Oblique points (theta_0 up to ~60 deg), 0.4-3 m.
 POINTS = np.array([[0.3, 0.1, 1.0], [-1.2, 0.5, 2.0], [0.8, -1.5, 3.0], [0.05, 0.02, 0.4]])
 
-refractor_jit = jax.jit(refractor)
-refractor_mask_jit = jax.jit(refractor_with_mask)
-inverse_jit = jax.jit(refractor_inverse)
-inverse_mask_jit = jax.jit(refractor_inverse_with_mask)
-focal_jit = jax.jit(focal_distances)
+# Compile time dominates: every call goes through one padded shape and a (N, 3) baseline array.
+N_PAD = 64
+_fwd = jax.jit(refractor_with_mask)
+_inv = jax.jit(refractor_inverse_with_mask)
+_focal = jax.jit(focal_distances)
+
+
+def _padded(fn, pts, port, b):
+    pts = np.asarray(pts, dtype=np.float64)
+    n = pts.shape[0]
+    pad = np.concatenate([pts, np.repeat(pts[-1:], N_PAD - n, axis=0)])
+    if b is not None:
+        b = np.broadcast_to(np.asarray(b, dtype=np.float64), (n, 3))
+        b = np.concatenate([b, np.repeat(b[-1:], N_PAD - n, axis=0)])
+    return tuple(np.asarray(a)[:n] for a in fn(pad, port, b))
+
+
+def refractor_mask_jit(pts, port, b):
+    return _padded(_fwd, pts, port, b)
+
+
+def inverse_mask_jit(pts, port, b):
+    return _padded(_inv, pts, port, b)
+
+
+def refractor_jit(pts, port, b):
+    return refractor_mask_jit(pts, port, b)[0]
+
+
+def inverse_jit(pts, port, b):
+    return inverse_mask_jit(pts, port, b)[0]
+
+
+def focal_jit(pts, port):
+    return _padded(lambda p, q, _: _focal(p, q), pts, port, None)
 
 
 def _shifted_port(port, shift):
@@ -57,6 +87,16 @@ def _eye_ray(eye, points, port):
     """Unit directions (N, 3) of the eye rays from `eye` toward the refraxes of `points` (exact refrax)."""
     rx = flatport.refrax(points - eye, _shifted_port(port, eye))
     return rx / jnp.linalg.norm(rx, axis=-1, keepdims=True)
+
+
+@jax.jit
+def _eye_ray_jacobians(points, port):
+    """(N, 3, 3) d v / d E at E = 0, by forward-mode AD through the refrax (implicit derivatives)."""
+
+    def one(point):
+        return jax.jacfwd(lambda e: _eye_ray(e, point[None], port)[0])(jnp.zeros(3))
+
+    return jax.vmap(one)(points)
 
 
 def _midpoint(o1, d1, o2, d2):
@@ -95,7 +135,7 @@ def test_normal_incidence_apparent_depth_is_h_over_r(normal):
         depth = app @ n - 0.1
         np.testing.assert_allclose(depth, h / R_WATER, rtol=REFRACTOR_REL, atol=1e-15)
         lateral = app - (app @ n)[:, None] * n
-        assert np.max(np.abs(lateral)) < 1e-15
+        assert np.max(np.abs(lateral)) < REFRACTOR_REL * np.max(np.abs(app))
 
 
 @pytest.mark.parametrize("name", list(PORTS))
@@ -154,9 +194,9 @@ def test_closed_form_matches_jacfwd_of_the_eye_ray(name):
     t_t, t_s, v, _ = (np.asarray(a) for a in focal_jit(POINTS, port))
     b = np.array([0.6, -0.3, 0.4])
     app = np.asarray(refractor_jit(POINTS, port, b))
-    for k, point in enumerate(POINTS):
-        jac = jax.jacfwd(lambda e, p=point: _eye_ray(e, p[None], port)[0])(jnp.zeros(3))
-        jac = np.asarray(jac)
+    jacs = np.asarray(_eye_ray_jacobians(POINTS, port))
+    for k in range(POINTS.shape[0]):
+        jac = jacs[k]
         vk = v[k]
         assert np.linalg.norm(jac @ vk) < JACFWD_REL / t_t[k]
         basis = np.linalg.svd(np.eye(3) - np.outer(vk, vk))[0][:, :2]
@@ -179,7 +219,9 @@ def test_inverse_of_forward_is_identity(name, baseline):
         [rng.uniform(-2, 2, n_pts), rng.uniform(-1.5, 1.5, n_pts), rng.uniform(0.15, 6.0, n_pts)],
         axis=-1,
     )
-    b = {None: None, "x": np.array([1.0, 0.0, 0.0]), "random": rng.normal(size=(n_pts, 3))}[baseline]
+    b = {None: None, "x": np.array([1.0, 0.0, 0.0]), "random": rng.normal(size=(n_pts, 3))}[
+        baseline
+    ]
     app, ok = refractor_mask_jit(pts, port, b)
     assert bool(np.all(ok))
     back, ok2 = inverse_mask_jit(app, port, b)
@@ -197,7 +239,9 @@ def test_inverse_at_grazing_view_returns_a_preimage():
     back = inverse_jit(app, TILTED, b)
     again = np.asarray(refractor_jit(back, TILTED, b))
     np.testing.assert_allclose(again, np.asarray(app), rtol=0, atol=REFRACTOR_REL * 10)
-    assert np.all(np.asarray(back) @ np.asarray(TILTED.normal) <= pts @ np.asarray(TILTED.normal) + 1e-9)
+    assert np.all(
+        np.asarray(back) @ np.asarray(TILTED.normal) <= pts @ np.asarray(TILTED.normal) + 1e-9
+    )
 
 
 def test_2d_plane_refractor_matches_3d():

@@ -53,7 +53,9 @@ def _cams(inp):
         a = np.asarray(inp[key], np.float64)
         a = a.reshape((c,) + shape) if a.shape == shape and c == 1 else a
         if a.shape != (c,) + shape:
-            raise ValueError(f"inputs: {key!r} has shape {a.shape}, expected {(c,) + shape}")
+            raise ValueError(
+                f"inputs: {key!r} has shape {a.shape}, expected {(c,) + shape} (or {shape} for one camera)"
+            )
         cams[key] = a
     if K.shape[1:] != (3, 3):
         raise ValueError(f"inputs: 'K' has shape {K.shape}, expected (3,3) or (C,3,3)")

@@ -1,0 +1,219 @@
+"""`calibrate_housing`: the port (normal, distance, ratio, layer thicknesses) and the board poses of one camera
+from views of a known target, by Levenberg–Marquardt (Optimistix) on refractive reprojection residuals.
+
+Stages: pinhole DLT poses per view -> coarse search over d (normal on the axis, r nominal; poses and d free)
+-> full model -> [robust: Huber IRLS with a MAD scale, then rejection of corners beyond the chi^2(2) 99.99 %
+quantile] -> model selection (`_model_select`) -> uncertainties from the exact Jacobian.
+"""
+
+import time
+
+import numpy as np
+
+from flatport import _config  # noqa: F401
+
+from ._init import distance_grid, initial_poses, plane_frame
+from ._model_select import select_model
+from ._mono import views_and_problem
+from ._params import natural_block, pack_block
+from ._result import HousingResult
+
+NOMINAL_RATIO = 1.333  # sea or fresh water behind air
+# Minimum spread of the board orientations [deg]: with all boards parallel (to each other, hence to the
+# port in practice) d, r and the normal cannot be separated.
+MIN_ORIENTATION_SPREAD_DEG = 3.0
+HUBER_K = 2.0  # in units of sigma, on the per-corner residual norm
+REJECT_CHI2 = 18.42  # chi^2(2) quantile 0.9999: a clean corner is rejected once in 10^4
+IRLS_PASSES = 3
+RAYLEIGH_MEDIAN = 1.1774  # median of |N(0, I_2)|, to turn the median residual norm into sigma
+
+
+def _orientation_spread_deg(normals):
+    c = np.clip(np.abs(normals @ normals.T), -1.0, 1.0)
+    return float(np.degrees(np.arccos(c.min())))
+
+
+def _parse_fix(fix, n_layers, ratio):
+    names = {"normal", "distance", "ratio", "thickness", "intrinsics"} | {f"thickness{i}" for i in range(n_layers)}
+    out = set()
+    for f in fix:
+        if f not in names:
+            raise ValueError(f"fix: unknown parameter {f!r}; choose from {sorted(names)}")
+        out |= {f"thickness{i}" for i in range(n_layers)} if f == "thickness" else {f}
+    if ratio is not None:
+        out.add("ratio")
+    return out
+
+
+def _robust_weights(prob, fit, base_w):
+    """Huber IRLS weights (V, M) from a fit, and the MAD sigma (weights applied to residuals as sqrt)."""
+    e = prob.residuals_per_corner(fit) / np.where(base_w[: prob.V] > 0, base_w[: prob.V], 1.0)
+    real = prob.w[: prob.V] > 0
+    sigma = float(np.median(e[real])) / RAYLEIGH_MEDIAN
+    sigma = max(sigma, 1e-12)
+    wt = np.where(e <= HUBER_K * sigma, 1.0, HUBER_K * sigma / np.maximum(e, 1e-300))
+    w = prob.w.copy()
+    w[: prob.V] *= np.sqrt(wt)
+    return w, sigma, e
+
+
+def calibrate_housing(
+    object_points,
+    image_points,
+    K,
+    dist,
+    *,
+    ratio=None,
+    layers=(),
+    fix=(),
+    robust=False,
+    refine_intrinsics=False,
+    select=True,
+    nominal_ratio=NOMINAL_RATIO,
+    nominal_distance=None,
+    progress=None,
+):
+    """Calibrate one flat-port housing from views of a known target.
+
+    Args:
+        object_points: list of (M_i, 3) target points [m] per view (board frame; need not be planar).
+        image_points: list of (M_i, 2) detected pixels per view (OpenCV convention), row-matched.
+        K: (3, 3) in-air intrinsics; dist: OpenCV distortion (length 0, 4, 5 or 8) from the in-air step.
+        ratio: n_water / n_air if known (then held); None estimates it (start and nominal: `nominal_ratio`).
+        layers: ((thickness [m], ratio), ...) slabs between the first interface and the water, in order; the
+            thicknesses are estimated starting from these values, the ratios held.
+        fix: groups held at their start values: "normal" (along the optical axis), "distance", "ratio",
+            "thickness" or "thickness<i>", "intrinsics".
+        robust: down-weight and reject gross outliers (Huber IRLS + chi^2 rejection).
+        refine_intrinsics: also estimate fx, fy, cx, cy (distortion held).
+        select: run the model selection (hold what the views do not determine); False keeps every free group.
+        nominal_distance: value at which d is held if the views do not determine it (default: its estimate).
+        progress: optional callable(str) told about each stage.
+    Returns:
+        `HousingResult`.
+    Raises:
+        ValueError: too few views or corners, mismatched shapes, non-finite corners, all boards parallel.
+    """
+    say = progress or (lambda _msg: None)
+    timings = {}
+    t0 = time.perf_counter()
+    prob, thick0 = views_and_problem(object_points, image_points, K, dist, layers)
+    fixed = _parse_fix(fix, prob.L, ratio)
+    r0 = float(ratio) if ratio is not None else float(nominal_ratio)
+    poses0, normals = initial_poses(prob.objs, prob.imgs, prob.K, prob.dist, r0)
+    planar = all(plane_frame(o)[2] < 1e-6 for o in prob.objs)
+    spread = _orientation_spread_deg(normals)
+    if planar and spread < MIN_ORIENTATION_SPREAD_DEG:
+        raise ValueError(
+            f"degenerate views: all {prob.V} boards have the same orientation (spread {spread:.2f} deg < "
+            f"{MIN_ORIENTATION_SPREAD_DEG} deg), so distance, ratio and normal cannot be separated; tilt the "
+            "board by 20-40 degrees in different directions in some views"
+        )
+    timings["init_poses"] = time.perf_counter() - t0
+
+    # coarse search over d: normal on the axis, r nominal, only d and the poses free
+    t1 = time.perf_counter()
+    say("coarse search over the port distance")
+    best, steps = None, 0
+    for d in distance_grid(poses0, prob.objs):
+        fit = prob.fit(prob.pack(pack_block([0, 0, 1], d, r0, thick0), poses0), prob.mask(["distance"]))
+        steps += fit.steps
+        if np.isfinite(fit.ssr) and (best is None or fit.ssr < best.ssr):
+            best = fit
+    timings["coarse_search"] = time.perf_counter() - t1
+
+    candidates = ["normal", "distance", "ratio"] + [f"thickness{i}" for i in range(prob.L)]
+    if refine_intrinsics:
+        candidates.append("intrinsics")
+    free = [g for g in candidates if g not in fixed]
+    t2 = time.perf_counter()
+    say(f"full model: {', '.join(free)} and {prob.V} board poses")
+    fit = prob.fit(best.y, prob.mask(free))
+    steps += fit.steps
+    weights = prob.w
+    inl = prob.w[: prob.V] > 0
+    if robust:
+        for _ in range(IRLS_PASSES):
+            weights, sigma_r, e = _robust_weights(prob, fit, weights)
+            fit = prob.fit(fit.y, prob.mask(free), weights)
+            steps += fit.steps
+        _, sigma_r, e = _robust_weights(prob, fit, weights)
+        inl = (e <= np.sqrt(REJECT_CHI2) * sigma_r) & (prob.w[: prob.V] > 0)
+        weights = prob.w.copy()
+        weights[: prob.V] = inl
+        say(f"robust: {int((~inl & (prob.w[: prob.V] > 0)).sum())} corners rejected")
+        fit = prob.fit(fit.y, prob.mask(free), weights)
+        steps += fit.steps
+    timings["full_model"] = time.perf_counter() - t2
+
+    n_used = int(2 * weights[weights > 0].size)
+    sigma = np.sqrt(fit.ssr / max(n_used - int(prob.mask(free).sum()), 1))
+    held = {}
+    tests = []
+    nominal = fit.y[: prob.nb].copy()
+    nominal[:2] = 0.0
+    nominal[3] = np.log(r0)
+    if nominal_distance is not None:
+        nominal[2] = np.log(nominal_distance)
+    nominal[4 : 4 + prob.L] = np.log(np.maximum(thick0, 1e-300))
+    nominal[4 + prob.L :] = 0.0
+    if select:
+        t3 = time.perf_counter()
+        say("model selection")
+        nat = _natural(fit.y[: prob.nb], prob.L)
+        fit, free, reasons, tests = select_model(prob, fit, free, nominal, weights, sigma, nat)
+        sigma = np.sqrt(fit.ssr / max(n_used - int(prob.mask(free).sum()), 1))
+        nat_final = _natural(fit.y[: prob.nb], prob.L)
+        for g, why in reasons.items():
+            held[g] = (_group_value(g, nat_final), why)
+        timings["model_selection"] = time.perf_counter() - t3
+    for g in sorted(fixed):
+        held[g] = (_group_value(g, _natural(fit.y[: prob.nb], prob.L)), "fixed by the caller")
+
+    t4 = time.perf_counter()
+    unc = prob.uncertainty(fit.y, prob.mask(free), sigma, weights)
+    timings["uncertainty"] = time.perf_counter() - t4
+    timings["total"] = time.perf_counter() - t0
+    timings["lm_steps_before_selection"] = steps
+
+    raw = prob.raw_residual_norms(fit.y)
+    per_view = np.array([np.sqrt(np.mean(raw[v][inl[v]] ** 2)) for v in range(prob.V)])
+    rms = float(np.sqrt(np.sum(raw[inl] ** 2) / inl.sum()))
+    rvecs, tvecs = prob.poses(fit.y)
+    return HousingResult(
+        camera=prob.camera(fit.y),
+        rvecs=rvecs,
+        tvecs=tvecs,
+        rms=rms,
+        per_view_rms=per_view,
+        sigma_px=float(sigma),
+        std=dict(unc.std),
+        normal_std_deg=unc.normal_deg.get("", float("nan")),
+        corr_names=unc.names,
+        corr=unc.corr,
+        held=held,
+        determined=tuple(free),
+        model_tests=tests,
+        success=fit.success,
+        result=fit.result_name,
+        result_code=fit.code,
+        num_steps=fit.steps,
+        inliers=[inl[v][: len(prob.objs[v])] for v in range(prob.V)],
+        timings=timings,
+        uncertainty=unc,
+    )
+
+
+def _natural(block, L):
+    nat = np.asarray(natural_block(block))
+    out = dict(normal=np.array([nat[0], nat[1], 1.0]) / np.linalg.norm([nat[0], nat[1], 1.0]))
+    out["distance"], out["ratio"] = float(nat[2]), float(nat[3])
+    for i in range(L):
+        out[f"thickness{i}"] = float(nat[4 + i])
+    out["intrinsics"] = nat[4 + L :]
+    return out
+
+
+def _group_value(g, nat):
+    v = nat[g]
+    return v.tolist() if isinstance(v, np.ndarray) else v

@@ -1,0 +1,101 @@
+"""Result records of the housing and rig calibrations, with JSON-ready dictionaries."""
+
+import dataclasses
+
+import numpy as np
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        x = float(x)
+        return x if np.isfinite(x) else None  # JSON has no inf/NaN: null means "not determined"
+    if isinstance(x, (np.integer, np.bool_)):
+        return x.item()
+    return x
+
+
+def port_dict(port):
+    return dict(
+        normal=np.asarray(port.normal).tolist(),
+        distance=float(port.distance),
+        ratio=float(port.ratio),
+        layers=[[float(t), float(r)] for t, r in zip(port.thicknesses, port.layer_ratios, strict=True)],
+    )
+
+
+@dataclasses.dataclass
+class HousingResult:
+    """Outcome of `calibrate_housing`.
+
+    camera: the calibrated `RefractiveCamera` (port, K (refined if asked), dist); rvecs, tvecs: (V, 3)
+    board-to-camera poses (OpenCV); rms: reprojection RMS [px] over all corners (inliers only if robust);
+    per_view_rms: (V,) [px]; sigma_px: pixel noise estimated from the residuals; std: {name: std} of the free
+    port parameters in natural units (distance, thickness [m]; ratio; normal_a/b the chart n ~ (a, b, 1)),
+    normal_std_deg: angular std of the normal; corr_names, corr: their correlation matrix; held:
+    {group: (value, reason)} of parameters held at nominal; determined: free groups; model_tests: the
+    nested-model comparison; success/result/num_steps: the final solve (steps summed over all stages);
+    inliers: list of (M_i,) bool masks (all True unless robust); timings [s] per stage.
+    """
+
+    camera: object
+    rvecs: np.ndarray
+    tvecs: np.ndarray
+    rms: float
+    per_view_rms: np.ndarray
+    sigma_px: float
+    std: dict
+    normal_std_deg: float
+    corr_names: tuple
+    corr: np.ndarray
+    held: dict
+    determined: tuple
+    model_tests: list
+    success: bool
+    result: str
+    result_code: int
+    num_steps: int
+    inliers: list
+    timings: dict
+    uncertainty: object = dataclasses.field(repr=False, default=None)
+
+    @property
+    def port(self):
+        return self.camera.port
+
+    @property
+    def K(self):
+        return np.asarray(self.camera.K)
+
+    def correlation(self, a, b):
+        return float(self.corr[self.corr_names.index(a), self.corr_names.index(b)])
+
+    def to_dict(self):
+        return _jsonable(
+            dict(
+                port=port_dict(self.port),
+                K=self.K,
+                dist=np.asarray(self.camera.dist),
+                rvecs=self.rvecs,
+                tvecs=self.tvecs,
+                rms_px=self.rms,
+                per_view_rms_px=self.per_view_rms,
+                sigma_px=self.sigma_px,
+                std=self.std,
+                normal_std_deg=self.normal_std_deg,
+                correlation=dict(names=list(self.corr_names), matrix=self.corr),
+                held={k: dict(value=v[0], reason=v[1]) for k, v in self.held.items()},
+                determined=list(self.determined),
+                model_tests=self.model_tests,
+                solver=dict(
+                    success=self.success, result=self.result, code=self.result_code, steps=self.num_steps
+                ),
+                n_outliers=int(sum(int((~m).sum()) for m in self.inliers)),
+                timings_s=self.timings,
+            )
+        )

@@ -1,0 +1,59 @@
+"""Shared benchmark plumbing: the machine and versions, warm median timings."""
+
+import os
+import platform
+import time
+from importlib.metadata import PackageNotFoundError, version
+
+import jax
+import numpy as np
+
+
+def machine_info():
+    cpu = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    versions = {}
+    for pkg in ("flatport", "jax", "jaxlib", "equinox", "optimistix", "lineax", "numpy", "scipy"):
+        try:
+            versions[pkg] = version(pkg)
+        except PackageNotFoundError:
+            versions[pkg] = None
+    try:
+        versions["opencv"] = version("opencv-contrib-python-headless")
+    except PackageNotFoundError:
+        versions["opencv"] = None
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "jax_backend": jax.default_backend(),
+        "jax_devices": [str(d) for d in jax.devices()],
+        "x64": bool(jax.config.jax_enable_x64),
+        "XLA_FLAGS": os.environ.get("XLA_FLAGS", ""),
+        "versions": versions,
+        "load_average_at_start": os.getloadavg(),
+    }
+
+
+def median_time(fn, repeats=5, warmup=1):
+    """Median wall seconds of fn() (which must block until done) over `repeats` runs after `warmup`."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(max(repeats, 1)):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def block(x):
+    return jax.block_until_ready(x)

@@ -1,0 +1,157 @@
+"""`flatport bench`: run every benchmark section and write docs/benchmarks.md + docs/benchmarks.json.
+
+Each section is a function returning JSON-able rows; the markdown is generated from the same rows, so every
+number in the report comes from this command. Sections that need a missing component (AquaCal's environment)
+say so in the report instead of failing.
+"""
+
+import importlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+
+def add_parser(sub):
+    p = sub.add_parser("bench", help="run the benchmarks and write docs/benchmarks.md and .json")
+    p.add_argument("--out", default="docs", help="output folder (default: docs)")
+    p.add_argument("--quick", action="store_true", help="smaller N and fewer repeats (smoke run)")
+    p.add_argument("--aquacal-python", default=None, help="python of AquaCal's own venv (make bench sets it)")
+    p.add_argument("--only", default=None, help="comma-separated section names to run")
+    p.set_defaults(func=run)
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        if v == 0 or 1e-3 <= abs(v) < 1e5:
+            return f"{v:.4g}"
+        return f"{v:.3g}"
+    if isinstance(v, dict):
+        return ", ".join(f"{k}: {_fmt(x)}" for k, x in v.items())
+    return "" if v is None else str(v)
+
+
+def table(rows):
+    if not rows:
+        return "(no rows)\n"
+    cols = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    out += ["| " + " | ".join(_fmt(r.get(c)) for c in cols) + " |" for r in rows]
+    return "\n".join(out) + "\n"
+
+
+def _sections(args):
+    from cli.bench import refrax_bench as rb
+
+    n = 400_000 if args.quick else 4_000_000
+    reps = 3 if args.quick else 5
+    n_ref = 300 if args.quick else 2000
+    secs = [
+        (
+            "refrax_methods",
+            "Refrax: every method on every stress family",
+            "Errors in units of kappa*eps against a 50-digit mpmath reference (kappa: the root's relative "
+            f"condition number), {n_ref} points per family; failures: non-finite or > 1e-6 relative error. "
+            f"Speed: N = {n:,} points of the family (tiled), warm, median of {reps} runs; numpy_roots is timed on "
+            "2000 points (Python loop).",
+            lambda log: rb.refrax_methods(n_ref, n, reps, log=log),
+        ),
+        (
+            "refrax_scalar_port",
+            "Refrax with one port (scalar e, r), N points",
+            "The real-camera case: per-point e and r arrays cost memory traffic that a fixed port does not.",
+            lambda log: [rb.scalar_port_speed(n, reps)],
+        ),
+        (
+            "halley_pareto",
+            "Error against run time: Halley step count",
+            "Worst error over all stress families vs cost on the typical family.",
+            lambda log: rb.halley_pareto(n_ref, n, reps, log=log),
+        ),
+        (
+            "projection",
+            "RefractiveCamera.project, and AquaCal's refractive_project_batch on the same points",
+            "1280x960, f = 1000 px, k1 = -0.05, port 5 cm tilted 1 deg, points 1-3 m. AquaCal runs in its own "
+            "venv (it pins another OpenCV), IPP disabled as its notes advise, on the first 100k points.",
+            lambda log: [rb.projection(n, reps, args.aquacal_python, 20_000 if args.quick else 100_000, log)],
+        ),
+        (
+            "pinhole_cost",
+            "What ignoring refraction costs (pixels)",
+            "Points at the given depth seen through a 5 cm port; a pixel grid over the whole image.",
+            lambda log: rb.pinhole_cost(),
+        ),
+    ]
+    for modname, fname, key, title, note in (
+        ("cli.bench.calib_bench", "run_calib_bench", "calibration", "Calibration", ""),
+        ("cli.bench.triangulate_bench", "run_triangulate_bench", "triangulation", "Triangulation", ""),
+        ("cli.bench.refractor_bench", "run_refractor_bench", "refractor", "Refractor transform", ""),
+    ):
+        try:
+            mod = importlib.import_module(modname)
+        except ImportError:
+            continue
+        fn = getattr(mod, fname)
+        secs.append((key, title, note, lambda log, fn=fn: fn(args.out, quick=args.quick)))
+    return secs
+
+
+def _render(section_rows):
+    if isinstance(section_rows, dict):
+        parts = []
+        for k, v in section_rows.items():
+            if isinstance(v, list) and v and isinstance(v[0], dict):
+                parts.append(f"**{k}**\n\n" + table(v))
+            elif isinstance(v, str) and v.endswith(".png"):
+                parts.append(f"![{k}]({os.path.basename(v)})\n")
+            else:
+                parts.append(f"- {k}: {_fmt(v)}\n")
+        return "\n".join(parts)
+    return table(section_rows)
+
+
+def run(args):
+    from cli.bench._common import machine_info
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    only = set(args.only.split(",")) if args.only else None
+    report = {"machine": machine_info(), "command": " ".join(["flatport", *sys.argv[1:]]), "sections": {}}
+
+    def log(msg):
+        print(msg, flush=True)
+
+    md = [
+        "# flatport benchmarks\n",
+        "Generated by `make bench` (`flatport bench --aquacal-python .venv-aquacal/bin/python --out docs`); "
+        "do not edit by hand.\n",
+    ]
+    for key, title, note, fn in _sections(args):
+        if only and key not in only:
+            continue
+        log(f"[bench] {title}")
+        t0 = time.perf_counter()
+        rows = fn(log)
+        dt = time.perf_counter() - t0
+        report["sections"][key] = {"title": title, "note": note, "rows": rows, "seconds": dt}
+        md += [f"## {title}\n", f"{note}\n" if note else "", _render(rows), f"\n_section time {dt:.0f} s_\n"]
+    m = report["machine"]
+    md += [
+        "## Machine\n",
+        f"- CPU: {m['cpu']} ({m['cores']} cores), {m['platform']}, Python {m['python']}\n",
+        f"- JAX backend {m['jax_backend']}, x64 {m['x64']}, XLA_FLAGS '{m['XLA_FLAGS']}'\n",
+        f"- versions: {_fmt(m['versions'])}\n",
+        f"- load average at start: {m['load_average_at_start']}\n",
+    ]
+    suffix = "-quick" if args.quick else ""
+    tmp_json = out / f".benchmarks{suffix}.json.tmp"
+    tmp_md = out / f".benchmarks{suffix}.md.tmp"
+    tmp_json.write_text(json.dumps(report, indent=1, default=float))
+    tmp_md.write_text("\n".join(md))
+    tmp_json.replace(out / f"benchmarks{suffix}.json")
+    tmp_md.replace(out / f"benchmarks{suffix}.md")
+    print(f"[bench] wrote {out / f'benchmarks{suffix}.md'} and .json")
+    return 0

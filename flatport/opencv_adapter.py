@@ -1,0 +1,290 @@
+"""The one place flatport touches OpenCV (cv2 5.1): plain float64 numpy arrays in and out.
+
+Shapes: 3D points (N, 3), image points (N, 2) in pixels (centre of the top-left pixel at (0, 0)),
+rvec/tvec (3,) with x_cam = R(rvec) x_obj + tvec, K (3, 3), dist a vector of OpenCV length
+(0, 4, 5, 8, 12 or 14). image_size is (width, height), OpenCV's order. Stereo: x_2 = R x_1 + T.
+OpenCV's N x 1 x 2 layouts, float32 requirements and column vectors stay inside this module.
+"""
+
+import cv2
+import numpy as np
+
+_DIST_LENGTHS = (0, 4, 5, 8, 12, 14)
+_PNP_METHODS = {
+    "iterative": cv2.SOLVEPNP_ITERATIVE,
+    "sqpnp": cv2.SOLVEPNP_SQPNP,
+    "ippe": cv2.SOLVEPNP_IPPE,
+}
+_TIGHT = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-15)
+
+
+def _points(a, name, dim):
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim == 3 and a.shape[1] == 1:  # OpenCV's N x 1 x dim
+        a = a[:, 0, :]
+    if a.ndim != 2 or a.shape[1] != dim:
+        raise ValueError(f"`{name}` must have shape (N, {dim}); got {a.shape}.")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"`{name}` must be finite.")
+    return np.ascontiguousarray(a)
+
+
+def _vec3(a, name):
+    a = np.asarray(a, dtype=np.float64).reshape(-1)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"`{name}` must be a finite 3-vector; got shape {np.shape(a)}.")
+    return a
+
+
+def _K(K, name="K"):
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+        raise ValueError(f"`{name}` must be a finite (3, 3) matrix; got shape {K.shape}.")
+    if K[0, 1] != 0:
+        raise ValueError(f"`{name}` has skew K[0,1] = {K[0, 1]}; OpenCV ignores it. Use zero skew.")
+    return K
+
+
+def _dist(dist, name="dist"):
+    d = np.zeros(0) if dist is None else np.asarray(dist, dtype=np.float64).reshape(-1)
+    if d.shape[0] not in _DIST_LENGTHS or not np.all(np.isfinite(d)):
+        raise ValueError(f"`{name}` must be finite with length in {_DIST_LENGTHS}; got {d.shape}.")
+    return d
+
+
+def _out2(a):
+    return np.asarray(a, dtype=np.float64).reshape(-1, 2)
+
+
+def project_points(points, rvec, tvec, K, dist=None) -> np.ndarray:
+    """cv2.projectPoints: object points (N, 3) -> pixels (N, 2)."""
+    pts = _points(points, "points", 3)
+    uv, _ = cv2.projectPoints(pts, _vec3(rvec, "rvec"), _vec3(tvec, "tvec"), _K(K), _dist(dist))
+    return _out2(uv)
+
+
+def undistort_points(uv, K, dist=None, iterations: int = 100) -> np.ndarray:
+    """cv2.undistortPoints: pixels (N, 2) -> undistorted normalised coordinates (N, 2).
+
+    OpenCV's default is 5 fixed-point iterations; we pass `iterations` and eps 1e-15.
+    """
+    pts = _points(uv, "uv", 2).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, int(iterations), 1e-15)
+    out = cv2.undistortPoints(pts, _K(K), _dist(dist), None, None, None, crit)
+    return _out2(out)
+
+
+def rodrigues(a) -> np.ndarray:
+    """Rotation vector (3,) -> matrix (3, 3), or matrix (3, 3) -> rotation vector (3,)."""
+    a = np.asarray(a, dtype=np.float64)
+    if a.shape == (3, 3):
+        return cv2.Rodrigues(a)[0].reshape(3)
+    if a.size == 3:
+        return cv2.Rodrigues(a.reshape(3, 1))[0]
+    raise ValueError(f"`a` must be a rotation vector (3,) or matrix (3, 3); got {a.shape}.")
+
+
+def solve_pnp(object_points, image_points, K, dist=None, method="iterative", refine=True):
+    """Pose (rvec (3,), tvec (3,)) with image = project(R obj + t). method: iterative | sqpnp | ippe
+    (ippe: planar object with z = 0). refine: polish with solvePnPRefineLM (tight criteria)."""
+    obj = _points(object_points, "object_points", 3)
+    img = _points(image_points, "image_points", 2)
+    if obj.shape[0] != img.shape[0] or obj.shape[0] < 4:
+        raise ValueError("`object_points`, `image_points`: need the same number N >= 4 of points.")
+    if method not in _PNP_METHODS:
+        raise ValueError(f"`method` must be one of {sorted(_PNP_METHODS)}; got {method!r}.")
+    K, dist = _K(K), _dist(dist)
+    ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=_PNP_METHODS[method])
+    if not ok:
+        raise RuntimeError("cv2.solvePnP failed.")
+    if refine:
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec, tvec, _TIGHT)
+    return rvec.reshape(3).astype(np.float64), tvec.reshape(3).astype(np.float64)
+
+
+def calibrate_camera(object_points_list, image_points_list, image_size, flags=0, K=None, dist=None):
+    """cv2.calibrateCamera over views (lists of (N_i, 3) and (N_i, 2)).
+
+    Returns dict(rms, K (3, 3), dist (n,), rvecs (V, 3), tvecs (V, 3)). K, dist: initial guesses
+    (used with flags including cv2.CALIB_USE_INTRINSIC_GUESS). Note: OpenCV stores object points in
+    float32 internally.
+    """
+    obj = [_points(o, "object_points_list", 3).astype(np.float32) for o in object_points_list]
+    img = [_points(i, "image_points_list", 2).astype(np.float32) for i in image_points_list]
+    if len(obj) != len(img) or not obj:
+        raise ValueError("`object_points_list`, `image_points_list`: same non-zero number of views.")
+    K0 = np.eye(3) if K is None else _K(K).copy()
+    d0 = np.zeros(14) if dist is None else _dist(dist).copy()
+    size = tuple(int(v) for v in image_size)
+    rms, K1, d1, rv, tv = cv2.calibrateCamera(obj, img, size, K0, d0, flags=flags, criteria=_TIGHT)
+    return dict(
+        rms=float(rms),
+        K=np.asarray(K1, np.float64),
+        dist=np.asarray(d1, np.float64).reshape(-1),
+        rvecs=np.array([np.reshape(r, 3) for r in rv], np.float64),
+        tvecs=np.array([np.reshape(t, 3) for t in tv], np.float64),
+    )
+
+
+def stereo_calibrate(
+    object_points_list,
+    image_points_list1,
+    image_points_list2,
+    K1,
+    d1,
+    K2,
+    d2,
+    image_size,
+    flags=cv2.CALIB_FIX_INTRINSIC,
+):
+    """cv2.stereoCalibrate. Returns dict(rms, K1, d1, K2, d2, R (3, 3), T (3,), E, F), x_2 = R x_1 + T."""
+    obj = [_points(o, "object_points_list", 3).astype(np.float32) for o in object_points_list]
+    im1 = [_points(i, "image_points_list1", 2).astype(np.float32) for i in image_points_list1]
+    im2 = [_points(i, "image_points_list2", 2).astype(np.float32) for i in image_points_list2]
+    if not (len(obj) == len(im1) == len(im2)) or not obj:
+        raise ValueError("`object_points_list`, `image_points_list1/2`: same number of views.")
+    out = cv2.stereoCalibrate(
+        obj,
+        im1,
+        im2,
+        _K(K1, "K1").copy(),
+        _dist(d1, "d1").copy(),
+        _K(K2, "K2").copy(),
+        _dist(d2, "d2").copy(),
+        tuple(int(v) for v in image_size),
+        flags=flags,
+        criteria=_TIGHT,
+    )
+    rms, k1, dd1, k2, dd2, R, T, E, F = out
+    f64 = lambda a: np.asarray(a, np.float64)
+    return dict(
+        rms=float(rms), K1=f64(k1), d1=f64(dd1).reshape(-1), K2=f64(k2), d2=f64(dd2).reshape(-1),
+        R=f64(R), T=f64(T).reshape(3), E=f64(E), F=f64(F),
+    )  # fmt: skip
+
+
+def triangulate_points(P1, P2, uv1, uv2) -> np.ndarray:
+    """cv2.triangulatePoints (linear DLT) with projection matrices (3, 4): (N, 2) x 2 -> (N, 3)."""
+    P1, P2 = (np.asarray(P, np.float64) for P in (P1, P2))
+    for P, name in ((P1, "P1"), (P2, "P2")):
+        if P.shape != (3, 4):
+            raise ValueError(f"`{name}` must have shape (3, 4); got {P.shape}.")
+    a, b = _points(uv1, "uv1", 2), _points(uv2, "uv2", 2)
+    if a.shape != b.shape:
+        raise ValueError(f"`uv1` and `uv2` must have the same shape; got {a.shape}, {b.shape}.")
+    X = cv2.triangulatePoints(P1, P2, a.T.copy(), b.T.copy())
+    return (X[:3] / X[3]).T.astype(np.float64)
+
+
+def _gray(image):
+    img = np.asarray(image)
+    if img.ndim != 2 or img.dtype != np.uint8:
+        raise ValueError(f"`gray_image` must be a 2D uint8 array; got {img.shape}, {img.dtype}.")
+    return img
+
+
+def find_chessboard_corners(gray_image, pattern_size, window=(5, 5)):
+    """Inner chessboard corners (M, 2) in pixels, row by row, refined by cornerSubPix; or None.
+
+    pattern_size: (corners per row, corners per column), OpenCV's order.
+    """
+    img = _gray(gray_image)
+    ps = tuple(int(v) for v in pattern_size)
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
+    found, corners = cv2.findChessboardCorners(img, ps, flags=flags)
+    if not found:
+        return None
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-4)
+    corners = cv2.cornerSubPix(img, corners.astype(np.float32), tuple(window), (-1, -1), crit)
+    return _out2(corners)
+
+
+def _dictionary(name):
+    if not hasattr(cv2.aruco, name):
+        raise ValueError(f"`dictionary` must name a cv2.aruco dictionary like 'DICT_4X4_50'; got {name}.")
+    return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+
+
+def charuco_board(squares_x, squares_y, square_length, marker_length, dictionary="DICT_4X4_50"):
+    """A cv2.aruco.CharucoBoard (opaque handle) of squares_x by squares_y squares (lengths in m)."""
+    if not 0 < marker_length < square_length:
+        raise ValueError("`marker_length` must satisfy 0 < marker_length < square_length.")
+    size = (int(squares_x), int(squares_y))
+    return cv2.aruco.CharucoBoard(size, float(square_length), float(marker_length), _dictionary(dictionary))
+
+
+def charuco_corners_3d(board) -> np.ndarray:
+    """Board-frame (z = 0) positions (M, 3) of the ChArUco corners, indexed by corner id."""
+    return np.asarray(board.getChessboardCorners(), np.float64).reshape(-1, 3)
+
+
+def charuco_board_image(board, size_px, margin_px=0) -> np.ndarray:
+    """Printable uint8 image of the board, size_px = (width, height)."""
+    return board.generateImage(tuple(int(v) for v in size_px), marginSize=int(margin_px))
+
+
+def detect_charuco(gray_image, board):
+    """ChArUco corners: (ids (M,) int, corners (M, 2) pixels), or None if none found."""
+    det = cv2.aruco.CharucoDetector(board)
+    corners, ids, _, _ = det.detectBoard(_gray(gray_image))
+    if ids is None or len(ids) == 0:
+        return None
+    return np.asarray(ids).reshape(-1).astype(np.int64), _out2(corners)
+
+
+def detect_aruco_markers(gray_image, dictionary="DICT_4X4_50"):
+    """ArUco markers: (ids (M,) int, corners (M, 4, 2) pixels, clockwise from top-left), or None."""
+    det = cv2.aruco.ArucoDetector(_dictionary(dictionary), cv2.aruco.DetectorParameters())
+    corners, ids, _ = det.detectMarkers(_gray(gray_image))
+    if ids is None or len(ids) == 0:
+        return None
+    return np.asarray(ids).reshape(-1).astype(np.int64), np.asarray(corners, np.float64).reshape(-1, 4, 2)
+
+
+def write_yaml(path, data: dict) -> None:
+    """Write {name: 2D array | 1D array | int | float | str} with cv2.FileStorage (YAML)."""
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    try:
+        for key, value in data.items():
+            if isinstance(value, str):
+                fs.write(key, value)
+            elif isinstance(value, (bool, int, float, np.integer, np.floating)):
+                fs.write(key, value.item() if isinstance(value, np.generic) else value)
+            else:
+                a = np.asarray(value)
+                if a.ndim == 1:  # a YAML sequence, so it reads back as 1D
+                    fs.startWriteStruct(key, cv2.FILE_NODE_SEQ)
+                    for v in a.tolist():
+                        fs.write("", v)
+                    fs.endWriteStruct()
+                elif a.ndim == 2:
+                    fs.write(key, a)
+                else:
+                    raise ValueError(f"`data[{key!r}]` must be a scalar, str, 1D or 2D array.")
+    finally:
+        fs.release()
+
+
+def read_yaml(path) -> dict:
+    """Read back what write_yaml wrote: matrices (2D), sequences (1D float64), scalars, strings."""
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    if not fs.isOpened():
+        raise ValueError(f"`path` {path!s} could not be opened for reading.")
+    try:
+        root = fs.root()
+        out = {}
+        for key in root.keys():
+            node = root.getNode(key)
+            if node.isString():
+                out[key] = node.string()
+            elif node.isInt():
+                out[key] = int(node.real())
+            elif node.isReal():
+                out[key] = float(node.real())
+            elif node.isSeq():
+                out[key] = np.array([node.at(i).real() for i in range(node.size())], np.float64)
+            else:
+                out[key] = node.mat()
+        return out
+    finally:
+        fs.release()
