@@ -17,3 +17,15 @@ from ._transforms import invert_transform as invert_transform
 from ._transforms import rotation_from_rvec as rotation_from_rvec
 from ._transforms import rvec_from_rotation as rvec_from_rotation
 from ._transforms import transform_points as transform_points
+from ._conics import Conic as Conic
+from ._conics import DiacausticPoints as DiacausticPoints
+from ._conics import characteristic_conic as characteristic_conic
+from ._conics import characteristic_conic_eval as characteristic_conic_eval
+from ._conics import diacaustic as diacaustic
+from ._conics import diacaustic_cusps as diacaustic_cusps
+from ._conics import diacaustic_from_refrax as diacaustic_from_refrax
+from ._conics import diacaustic_implicit as diacaustic_implicit
+from ._conics import inside_diacaustic as inside_diacaustic
+from ._conics import involute_conic as involute_conic
+from ._conics import involute_conic_eval as involute_conic_eval
+from ._conics import quartic_real_root_count as quartic_real_root_count

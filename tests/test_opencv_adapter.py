@@ -3,7 +3,7 @@
 Tolerances (to be merged into tests/tolerances.py):
 | name             | value | what                                                                    |
 |------------------|-------|-------------------------------------------------------------------------|
-| RODRIGUES        | 1e-14 | rvec -> R -> rvec, radians                                              |
+| RODRIGUES        | 1e-13 | rvec -> R -> rvec, radians (cv2 re-orthogonalises R by SVD: ~100 eps)   |
 | PNP_POSE         | 1e-8  | solve_pnp on perfect data: rvec (rad) and tvec (scene units ~ 1 m)      |
 | TRIANGULATE      | 1e-9  | triangulate_points on noiseless pixels, scene units (depth 4-8)         |
 | UNDISTORT_CV     | 1e-10 | our undistort vs cv2.undistortPoints (100 iterations), normalised units |
@@ -19,7 +19,7 @@ from flatport import opencv_adapter as oa
 from flatport._distortion import undistort
 from flatport._intrinsics import apply_K_inverse
 
-RODRIGUES = 1e-14
+RODRIGUES = 1e-13
 PNP_POSE = 1e-8
 TRIANGULATE = 1e-9
 UNDISTORT_CV = 1e-10
