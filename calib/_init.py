@@ -25,7 +25,7 @@ def normalised_coords(image_points, K, dist):
     yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
     xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
     xy, ok = undistort(jnp.asarray(np.stack([xn, yn], -1)), jnp.asarray(dist))
-    xy = np.asarray(xy)
+    xy = np.array(xy)
     xy[~np.asarray(ok)] = np.nan
     return xy
 

@@ -137,10 +137,14 @@ def charuco_board(cols=5, rows=7, square=0.04, marker=0.03, dictionary="DICT_4X4
     from flatport import opencv_adapter
 
     spec = BoardSpec("charuco", cols, rows, square, marker, dictionary)
-    board = opencv_adapter.make_charuco_board(
-        (spec.cols, spec.rows), spec.square, spec.marker, spec.dictionary
+    board = opencv_adapter.charuco_board(
+        spec.cols, spec.rows, spec.square, spec.marker, spec.dictionary
     )
-    corners = np.asarray(opencv_adapter.charuco_corner_points(board), dtype=np.float64).reshape(-1, 3)
+    corners = spec.object_points()
+    # OpenCV's corners are float32: use the exact ones, after checking that both agree on the layout.
+    theirs = opencv_adapter.charuco_corners_3d(board)
+    if theirs.shape != corners.shape or np.max(np.abs(theirs - corners)) > 1e-6 * spec.square * spec.cols:
+        raise ValueError("cv2.aruco's ChArUco corner layout differs from BoardSpec.object_points()")
     return CharucoBoard(board, spec, corners, np.arange(corners.shape[0]))
 
 

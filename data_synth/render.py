@@ -226,11 +226,9 @@ def charuco_texture(board_spec, pixels_per_square=64):
     """Grey (rows * pps, cols * pps) uint8 image of a ChArUco board's printed area, from the adapter."""
     from flatport import opencv_adapter
 
-    board = opencv_adapter.make_charuco_board(
-        (board_spec.cols, board_spec.rows),
-        board_spec.square,
-        board_spec.marker,
-        board_spec.dictionary,
+    spec = board_spec
+    board = opencv_adapter.charuco_board(
+        spec.cols, spec.rows, spec.square, spec.marker, spec.dictionary
     )
     size = (board_spec.cols * pixels_per_square, board_spec.rows * pixels_per_square)
     return np.asarray(opencv_adapter.charuco_board_image(board, size))

@@ -29,3 +29,11 @@ from ._conics import inside_diacaustic as inside_diacaustic
 from ._conics import involute_conic as involute_conic
 from ._conics import involute_conic_eval as involute_conic_eval
 from ._conics import quartic_real_root_count as quartic_real_root_count
+from ._distortion import distort as distort
+from ._distortion import distort_with_mask as distort_with_mask
+from ._distortion import distortion_valid_radius as distortion_valid_radius
+from ._distortion import undistort as undistort
+from ._distortion import validate_dist as validate_dist
+from ._intrinsics import apply_K as apply_K
+from ._intrinsics import apply_K_inverse as apply_K_inverse
+from ._intrinsics import validate_K as validate_K

@@ -51,6 +51,7 @@ class RefractiveCamera(eqx.Module):
     K: jax.Array
     dist: jax.Array
     port: FlatPort
+    valid_radius_sq: jax.Array
     iterations: int = eqx.field(static=True, default=DEFAULT_ITERATIONS)
 
     def __init__(self, K, dist, port, iterations=DEFAULT_ITERATIONS):
@@ -60,6 +61,9 @@ class RefractiveCamera(eqx.Module):
         self.dist = validate_dist(dist)
         self.port = port
         self.iterations = int(iterations)
+        # The distortion's valid range is a root search on dist alone: once here, not on every projection.
+        # (A camera rebuilt from traced parameters recomputes it inside the trace.)
+        self.valid_radius_sq = _valid_s_jit(self.dist)
 
     # ------------------------------------------------------------------ projection
 
@@ -80,7 +84,7 @@ class RefractiveCamera(eqx.Module):
         ok = ok & (z > 0)
         zs = jnp.where(ok, z, 1.0)
         xy = p1[:, :2] / zs[:, None]
-        s_c = _valid_s(self.dist)
+        s_c = self.valid_radius_sq
         ok = ok & (jnp.sum(xy * xy, axis=-1) < s_c)
         xy = jnp.where(ok[:, None], xy, 0.0)
         xy_d = _distort_raw(xy, self.dist)
@@ -104,7 +108,9 @@ class RefractiveCamera(eqx.Module):
         K = self.K
         yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
         xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
-        xy, ok = undistort(jnp.stack([xn, yn], axis=-1), self.dist)
+        xy, ok = undistort(
+            jnp.stack([xn, yn], axis=-1), self.dist, valid_radius=jnp.sqrt(self.valid_radius_sq)
+        )
         xy = jnp.where(ok[:, None], xy, 0.0)
         ray = jnp.concatenate([xy, jnp.ones_like(xy[:, :1])], axis=-1)
         return ray / jnp.linalg.norm(ray, axis=-1, keepdims=True), ok
@@ -145,5 +151,6 @@ class RefractiveCamera(eqx.Module):
         return o, d
 
 
+_valid_s_jit = jax.jit(_valid_s)
 _project_jit = eqx.filter_jit(RefractiveCamera._project_with_mask)
 _backproject_jit = eqx.filter_jit(RefractiveCamera._backproject_path)

@@ -334,9 +334,12 @@ def undistort(xy_d, dist, iterations: int = 10, radial_iterations: int = 12, val
     """Distorted normalised coordinates xy_d (N, 2) -> undistorted (N, 2), and validity (N,) bool.
 
     Bracketed Newton on the radial map (radial_iterations steps) gives the start, then `iterations`
-    full 2D Newton steps with the exact Jacobian. A point is valid iff its preimage lies inside the
-    valid radius, the Jacobian there has positive determinant and the solve converged; invalid
-    rows are NaN. Gradients w.r.t. xy_d and dist are exact (implicit function theorem).
+    full 2D Newton steps with the exact Jacobian, kept inside the valid disk. A point is valid iff
+    its preimage lies inside the valid radius, the Jacobian there has positive determinant and the
+    next Newton step is <= 1e-12 max(1, |x|) (so valid points are accurate to ~1e-12); invalid
+    rows are NaN. Defaults converge everywhere in tests up to 0.99 of the valid radius (fewer
+    steps suffice well inside it). Gradients w.r.t. xy_d and dist are exact (implicit function
+    theorem), not propagated through the iterations.
     valid_radius: optional precomputed `distortion_valid_radius(dist)`.
     """
     xy_d = _check_points(xy_d, "xy_d")

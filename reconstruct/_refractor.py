@@ -32,9 +32,10 @@ a weighted mean of the two focal distances, weights beta_i^2 / t_i^2. b in the m
 plane refractor), b across it gives t_S; b along the eye ray has no limit (NaN). The finite-eps midpoint
 differs from the limit by O(eps) (fitted order 0.98-1.02, tests/test_refractor.py).
 
-Inverse. Along a fixed eye ray t_T, t_S are affine in h, and t*(h) is increasing for every baseline when
-1/3.73 < cos(theta_w) / cos(theta_0) < 3.73 = sqrt(7 + sqrt(48)) (air to water: theta_0 below ~74 deg). Beyond that a
-mixed baseline can give up to three depths with one apparent point; the inverse returns the shallowest.
+Inverse. Along a fixed eye ray t_T, t_S are affine in h, and t*(h) is increasing for every baseline
+when 1/3.73 < cos(theta_w) / cos(theta_0) < 3.73 = sqrt(7 + sqrt(48)) (air to water: theta_0 below
+~74 deg). Beyond that a mixed baseline can give up to three depths with one apparent point; the inverse
+returns the shallowest.
 
 Layers are supported by the same sums. Per-point failures (point not beyond the last interface, total internal
 reflection, b along the eye ray) are NaN rows with a False mask; structural mistakes raise ValueError.
@@ -119,7 +120,7 @@ def _focal_parts(c0, cos_j, port):
 
 
 def _weights(v, port, baseline):
-    """(beta_T^2, beta_S^2, valid): squared components of the baseline on e_T and e_S (see module docstring)."""
+    """(beta_T^2, beta_S^2, valid): squared components of the baseline on e_T and e_S."""
     n = port.normal
     cross = jnp.cross(jnp.broadcast_to(n, v.shape), v)
     sin0 = _safe_sqrt(jnp.sum(cross * cross, axis=-1))
@@ -237,7 +238,7 @@ def _shallowest_depth(tau, t_t0, t_s0, a_t, a_s, bt2, bs2, h_t, h_s):
 
 
 def refractor_inverse_with_mask(apparent_points, port, baseline=None):
-    """True points (N, 3) and validity (N,) whose refractor image (same `port`, `baseline`) is `apparent_points`.
+    """True points (N, 3) and validity (N,) whose refractor image (same port, baseline) is `apparent_points`.
 
     The apparent point fixes the eye ray v = A / |A|, hence every ray angle; the focal distances are affine in
     the unknown depth h (t_i = t_i0 + a_i h), so t_T = |A| or t_S = |A| are solved in closed form; a general

@@ -7,8 +7,8 @@ Tolerances used here (to merge into tests/tolerances.py):
 |                   |       | depth, 2D vs 3D, inverse o forward) relative to the point's distance           |
 | JACFWD_REL        | 1e-9  | focal distances / t* from the jacfwd Jacobian of the eye-ray direction w.r.t.  |
 |                   |       | the eye position vs the closed form (the refrax converges to ~1e-15; the       |
-|                   |       | implicit derivative of the iteration's fixed point is exact to rounding)        |
-| ORDER_WINDOW      | 0.05  | observed order of |midpoint(eps) - limit| in eps (fit over eps = 1e-2..1e-6     |
+|                   |       | implicit derivative of the fixed point is exact to rounding)                   |
+| ORDER_WINDOW      | 0.05  | fitted order of |midpoint(eps) - limit| in eps (eps = 1e-2..1e-6,             |
 |                   |       | relative to the scene size) within 1 +- this                                   |
 """
 
@@ -100,7 +100,7 @@ def _eye_ray_jacobians(points, port):
 
 
 def _midpoint(o1, d1, o2, d2):
-    """Midpoint of the common normal; cross-product form (no a*c - b^2 cancellation for near-parallel rays)."""
+    """Common-normal midpoint, cross-product form (no a*c - b^2 cancellation for near-parallel rays)."""
     nn = np.cross(d1, d2)
     n2 = np.sum(nn * nn, -1)
     w = o2 - o1

@@ -236,7 +236,10 @@ def _figure(out_dir):
 
 
 def run_refractor_bench(out_dir, quick=False):
-    """Run the benchmark; writes refractor_bench.json and refractor_fig16.png into out_dir; returns the dict."""
+    """Run the benchmark; writes refractor_bench.json and refractor_fig16.png into out_dir.
+
+    Returns the result dict (also the JSON): per scene and baseline direction, per baseline, errors [mm].
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(16)
@@ -273,5 +276,6 @@ if __name__ == "__main__":
             nf = row["noise_free"]
             print(
                 f"  B={row['baseline_m']:<6} naive {nf['naive_vs_truth']['median_mm']:.4g} mm"
-                f"  corrected {nf['corrected_vs_truth']['median_mm']:.4g}  exact {nf['exact_vs_truth']['median_mm']:.3g}"
+                f"  corrected {nf['corrected_vs_truth']['median_mm']:.4g}"
+                f"  exact {nf['exact_vs_truth']['median_mm']:.3g}"
             )

@@ -19,7 +19,9 @@ DIST = np.array([-0.05, 0.01, 0.0, 0.0, 0.0])
 
 
 def _errors(method, fam, ref, iterations=None):
-    y, u = flatport.refrax_2d_yu(fam["e"], fam["r"], fam["sx"], fam["sy"], method=method, iterations=iterations)
+    y, u = flatport.refrax_2d_yu(
+        fam["e"], fam["r"], fam["sx"], fam["sy"], method=method, iterations=iterations
+    )
     y, u = np.asarray(y), np.asarray(u)
     ok = ref["ok"]
     ey = relative_error(y, ref["y"]) / (np.maximum(ref["kappa_y"], 1.0) * EPS)

@@ -1,0 +1,288 @@
+"""A synthetic stereo rig of two housings, board views seen by both, scene points and fish.
+
+Frames: each camera has its own OpenCV camera frame and its own `FlatPort` in that frame; the rig's extrinsics
+map left to right, x_right = R x_left + t (cv2.stereoCalibrate's convention). Points, poses and fish are in the
+left camera's frame, metres; pixels (W, H) with the centre of the top-left pixel at (0, 0). Every sampler
+takes a `seed` and is deterministic given it.
+"""
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+import flatport
+
+from .views import (
+    TYPICAL_DIST,
+    TYPICAL_IMAGE_SIZE,
+    TYPICAL_K,
+    WATER_RATIO,
+    _backproject,
+    _check_board_points,
+    _check_range,
+    _project,
+    _rvec,
+    in_image,
+    observe,
+    pose_candidates,
+    tilted_normal,
+    visible,
+)
+
+__all__ = [
+    "Fish",
+    "StereoPoints",
+    "StereoRig",
+    "StereoViews",
+    "stereo_rig",
+    "stereo_scene_points",
+    "stereo_views",
+    "synthetic_fish",
+]
+
+_BATCH = 256  # candidate points per projection call (fixed shape: one compilation)
+_MAX_BATCHES = 400
+
+# A second lens, slightly different from the first, and two ports placed independently.
+RIGHT_K = np.array([[1003.5, 0.0, 636.2], [0.0, 1004.1, 483.6], [0.0, 0.0, 1.0]])
+RIGHT_DIST = np.array([-0.07, 0.04, -2e-4, 3e-4, 0.0])
+
+
+@dataclasses.dataclass(frozen=True)
+class StereoRig:
+    """Two refractive cameras (each port in its own frame) and right_from_left: x_right = R x_left + t."""
+
+    left: flatport.RefractiveCamera
+    right: flatport.RefractiveCamera
+    R: np.ndarray  # (3, 3)
+    t: np.ndarray  # (3,) [m]
+    image_size: tuple = TYPICAL_IMAGE_SIZE
+
+    def to_right(self, points_left):
+        """(N, 3) points in the left frame -> the right frame."""
+        return np.asarray(points_left, np.float64) @ self.R.T + self.t
+
+    def right_pose(self, rvec, tvec):
+        """Board-to-left pose -> board-to-right pose (rvec (3,), tvec (3,))."""
+        R_l = np.asarray(flatport.rotation_from_rvec(jnp.asarray(rvec, jnp.float64)))
+        return _rvec(self.R @ R_l), self.R @ np.asarray(tvec, np.float64) + self.t
+
+
+def stereo_rig(
+    baseline=0.2,
+    *,
+    convergence_deg=4.0,
+    K_left=TYPICAL_K,
+    dist_left=TYPICAL_DIST,
+    K_right=RIGHT_K,
+    dist_right=RIGHT_DIST,
+    port_left=None,
+    port_right=None,
+    image_size=TYPICAL_IMAGE_SIZE,
+):
+    """A side-by-side rig: the right camera `baseline` [m] along the left's +x, turned towards the left one
+    by convergence_deg about the y axis. Default ports: left 50 mm, tilted 1 deg; right 47 mm, 0.7 deg."""
+    if not float(baseline) > 0:
+        raise ValueError(f"baseline must be > 0 [m], got {baseline!r}")
+    if port_left is None:
+        port_left = flatport.FlatPort(tilted_normal(1.0, 30.0), 0.05, WATER_RATIO)
+    if port_right is None:
+        port_right = flatport.FlatPort(tilted_normal(0.7, 200.0), 0.047, WATER_RATIO)
+    g = np.radians(float(convergence_deg))
+    # The right camera's optical axis, in the left frame, is the third row of R: (-sin g, 0, cos g).
+    R = np.array([[np.cos(g), 0.0, np.sin(g)], [0.0, 1.0, 0.0], [-np.sin(g), 0.0, np.cos(g)]])
+    t = -R @ np.array([float(baseline), 0.0, 0.0])
+    left = flatport.RefractiveCamera(K_left, dist_left, port_left)
+    right = flatport.RefractiveCamera(K_right, dist_right, port_right)
+    return StereoRig(left, right, R, t, (int(image_size[0]), int(image_size[1])))
+
+
+@dataclasses.dataclass(frozen=True)
+class StereoViews:
+    """Synchronised board views; lists hold one entry per view. Poses are board-to-camera (rvec, tvec)."""
+
+    poses_left: list
+    poses_right: list
+    object_points: list  # (M, 3) board frame [m]
+    image_points_left: list  # (M, 2) noisy pixels
+    image_points_right: list
+    true_image_points_left: list  # (M, 2) noiseless
+    true_image_points_right: list
+    outlier_masks_left: list  # (M,) bool
+    outlier_masks_right: list
+    noise_px: float
+
+
+def stereo_views(
+    rig,
+    board_points,
+    n_views,
+    seed,
+    distance=(0.5, 2.0),
+    max_tilt_deg=40.0,
+    margin_px=20,
+    *,
+    noise_px=0.2,
+    outlier_fraction=0.0,
+    outlier_px=(20.0, 60.0),
+    max_roll_deg=30.0,
+    visibility_points=None,
+):
+    """n_views board poses with every point of `visibility_points` (default: board_points) inside both
+    images, and noisy observations of board_points (M, 3) in both cameras (see `views.observe`).
+    distance: board centroid's distance from the left camera centre [m]."""
+    pts = _check_board_points(board_points)
+    keep = pts if visibility_points is None else _check_board_points(visibility_points)
+    distance = _check_range("distance", distance)
+    pose_seed, left_seed, right_seed = np.random.SeedSequence(seed).spawn(3)
+    rng = np.random.default_rng(pose_seed)
+    size = rig.image_size
+    centroid = pts.mean(axis=0)
+    poses = []
+    for _ in range(_MAX_BATCHES):
+        Rs, ts = pose_candidates(
+            rng, rig.left, centroid, distance, max_tilt_deg, max_roll_deg, size, margin_px
+        )
+        Rr = np.einsum("ij,bjk->bik", rig.R, Rs)
+        tr = ts @ rig.R.T + rig.t
+        ok = visible(rig.left, keep, Rs, ts, size, margin_px)
+        ok &= visible(rig.right, keep, Rr, tr, size, margin_px)
+        for k in np.flatnonzero(ok):
+            poses.append((_rvec(Rs[k]), ts[k].copy()))
+            if len(poses) == n_views:
+                break
+        if len(poses) == n_views:
+            break
+    else:
+        raise ValueError(
+            f"found only {len(poses)} of {n_views} stereo views with the board in both images; "
+            "increase distance, reduce margin_px or the baseline"
+        )
+    poses_right = [rig.right_pose(r, t) for r, t in poses]
+    obs_l = observe(rig.left, pts, poses, noise_px, outlier_fraction, outlier_px, left_seed)
+    obs_r = observe(rig.right, pts, poses_right, noise_px, outlier_fraction, outlier_px, right_seed)
+    return StereoViews(
+        poses_left=poses,
+        poses_right=poses_right,
+        object_points=[pts.copy() for _ in poses],
+        image_points_left=obs_l.image_points,
+        image_points_right=obs_r.image_points,
+        true_image_points_left=obs_l.true_image_points,
+        true_image_points_right=obs_r.true_image_points,
+        outlier_masks_left=obs_l.outlier_masks,
+        outlier_masks_right=obs_r.outlier_masks,
+        noise_px=float(noise_px),
+    )
+
+
+def _visible_both(rig, points_left, margin_px):
+    """(N,) bool: points (N, 3) in the left frame project inside both images; and both pixel arrays."""
+    uv_l, ok_l = (np.asarray(a) for a in _project(rig.left, jnp.asarray(points_left)))
+    uv_r, ok_r = (np.asarray(a) for a in _project(rig.right, jnp.asarray(rig.to_right(points_left))))
+    ok = in_image(uv_l, ok_l, rig.image_size, margin_px) & in_image(uv_r, ok_r, rig.image_size, margin_px)
+    return ok & np.all(np.isfinite(points_left), axis=-1), uv_l, uv_r
+
+
+def _rays_left(rig, rng, margin_px):
+    w, h = rig.image_size
+    pix = rng.uniform([margin_px, margin_px], [w - 1 - margin_px, h - 1 - margin_px], (_BATCH, 2))
+    return (np.asarray(a) for a in _backproject(rig.left, jnp.asarray(pix)))
+
+
+@dataclasses.dataclass(frozen=True)
+class StereoPoints:
+    """Scene points (N, 3) in the left frame [m] and their pixels (N, 2) in each camera."""
+
+    points_left: np.ndarray
+    true_pixels_left: np.ndarray
+    true_pixels_right: np.ndarray
+    pixels_left: np.ndarray  # with Gaussian noise of std noise_px
+    pixels_right: np.ndarray
+    noise_px: float
+
+
+def stereo_scene_points(rig, n, depth=(0.5, 8.0), seed=0, *, noise_px=0.2, margin_px=0):
+    """n points visible in both cameras, depth z (left frame) uniform in `depth` [m], uniform over the left
+    image; their noiseless and noisy pixels in both images."""
+    depth = _check_range("depth", depth)
+    point_seed, noise_seed = np.random.SeedSequence(seed).spawn(2)
+    rng = np.random.default_rng(point_seed)
+    found = []
+    count = 0
+    for _ in range(_MAX_BATCHES):
+        o, d, ok = _rays_left(rig, rng, margin_px)
+        z = rng.uniform(depth[0], depth[1], _BATCH)
+        ok = ok & (d[:, 2] > 0)
+        lam = (z - o[:, 2]) / np.where(ok, d[:, 2], 1.0)
+        pts = o + lam[:, None] * d
+        good, _, _ = _visible_both(rig, np.where((ok & (lam > 0))[:, None], pts, np.nan), margin_px)
+        found.append(pts[good])
+        count += int(good.sum())
+        if count >= n:
+            break
+    else:
+        raise ValueError(f"found only {count} of {n} points visible in both cameras; check the rig")
+    points = np.concatenate(found)[: int(n)]
+    _, uv_l, uv_r = _visible_both(rig, points, margin_px)
+    noise = np.random.default_rng(noise_seed).normal(0.0, float(noise_px), (2,) + uv_l.shape)
+    return StereoPoints(points, uv_l, uv_r, uv_l + noise[0], uv_r + noise[1], float(noise_px))
+
+
+@dataclasses.dataclass(frozen=True)
+class Fish:
+    """Snout and tail points (N, 3) in the left frame [m]."""
+
+    snout: np.ndarray
+    tail: np.ndarray
+
+    @property
+    def points(self):
+        """(N, 2, 3): (snout, tail) pairs."""
+        return np.stack([self.snout, self.tail], axis=1)
+
+    @property
+    def length(self):
+        """(N,) snout-to-tail distance [m]."""
+        return np.linalg.norm(self.snout - self.tail, axis=-1)
+
+
+def synthetic_fish(
+    n_fish, length=(0.2, 1.5), distance=(1.0, 5.0), seed=0, *, rig=None, max_pitch_deg=30.0, margin_px=0
+):
+    """n_fish fish: length uniform in `length` [m], midpoint at a distance uniform in `distance` [m] from the
+    left camera centre, heading uniform in azimuth about the camera's vertical (y) axis with pitch up to
+    max_pitch_deg. Midpoints lie on rays through uniform pixels of the left image (of `rig`, if given, and
+    then snout and tail are both visible in both cameras; otherwise in a 30-degree cone about +z)."""
+    length = _check_range("length", length)
+    distance = _check_range("distance", distance)
+    rng = np.random.default_rng(seed)
+    snouts, tails, count = [], [], 0
+    for _ in range(_MAX_BATCHES):
+        if rig is not None:
+            o, d, ok = _rays_left(rig, rng, margin_px)
+        else:
+            polar = np.arccos(rng.uniform(np.cos(np.radians(30.0)), 1.0, _BATCH))
+            az = rng.uniform(0.0, 2.0 * np.pi, _BATCH)
+            d = np.stack([np.sin(polar) * np.cos(az), np.sin(polar) * np.sin(az), np.cos(polar)], -1)
+            o, ok = np.zeros_like(d), np.ones(_BATCH, bool)
+        dist = rng.uniform(distance[0], distance[1], _BATCH)
+        od = np.sum(o * d, axis=-1)
+        disc = np.where(ok, od * od - np.sum(o * o, axis=-1) + dist * dist, 0.0)
+        mid = o + (-od + np.sqrt(np.maximum(disc, 0.0)))[:, None] * d
+        yaw = rng.uniform(0.0, 2.0 * np.pi, _BATCH)
+        pitch = np.radians(rng.uniform(-max_pitch_deg, max_pitch_deg, _BATCH))
+        heading = np.stack(
+            [np.cos(pitch) * np.cos(yaw), np.sin(pitch), np.cos(pitch) * np.sin(yaw)], axis=-1
+        )
+        half = 0.5 * rng.uniform(length[0], length[1], _BATCH)[:, None] * heading
+        snout, tail = mid + half, mid - half
+        good = ok & (disc > 0)
+        if rig is not None:
+            good &= _visible_both(rig, snout, margin_px)[0] & _visible_both(rig, tail, margin_px)[0]
+        snouts.append(snout[good])
+        tails.append(tail[good])
+        count += int(good.sum())
+        if count >= n_fish:
+            return Fish(np.concatenate(snouts)[:n_fish], np.concatenate(tails)[:n_fish])
+    raise ValueError(f"found only {count} of {n_fish} fish in view of both cameras")

@@ -1,0 +1,315 @@
+"""Random plausible board views through a flat port, their noisy observations, and the typical scene.
+
+Poses are board-to-camera, OpenCV style: points_in_camera = R(rvec) @ points_in_board + tvec (metres).
+Images are (W, H) pixels with the centre of the top-left pixel at (0, 0). Every function takes a `seed`
+(anything numpy.random.default_rng accepts) and is deterministic given it.
+
+Pose sampling (`random_board_poses`): a pixel uniform over the image (inside the margin) is back-projected
+through the port; the board's centroid goes on that ray at a distance uniform in `distance` from the camera
+centre; the board normal is tilted from the optical axis by an angle uniform in [0, max_tilt_deg] towards a
+uniform azimuth, and the board is rolled about its normal by an angle uniform in [-max_roll_deg,
+max_roll_deg]. A candidate is kept iff every board point projects (refractively) inside the image with
+`margin_px` to spare; candidates are drawn in fixed-size batches and kept in order (rejection sampling).
+"""
+
+import dataclasses
+from typing import NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+import flatport
+
+from .boards import BoardSpec
+
+__all__ = ["Observations", "Scene", "observe", "random_board_poses", "typical_scene"]
+
+_BATCH = 64  # candidates per projection call (fixed, so each board size compiles once)
+_MAX_BATCHES = 400
+
+
+@eqx.filter_jit
+def _project(camera, points):
+    return camera.project_with_mask(points)
+
+
+@eqx.filter_jit
+def _backproject(camera, pixels):
+    return camera.backproject_with_mask(pixels)
+
+
+def _rng(seed):
+    return np.random.default_rng(seed)
+
+
+def _rotation_z(phi):
+    c, s = np.cos(phi), np.sin(phi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _rotation_axis_angle(axis, angle):
+    return np.asarray(flatport.rotation_from_rvec(jnp.asarray(np.asarray(axis) * angle)))
+
+
+def _check_range(name, value, lower=0.0):
+    lo, hi = (float(v) for v in value)
+    if not (np.isfinite(lo) and np.isfinite(hi) and lower <= lo <= hi):
+        raise ValueError(f"{name} must be a (low, high) pair with {lower} <= low <= high, got {value!r}")
+    return lo, hi
+
+
+def _check_board_points(board_points):
+    pts = np.asarray(board_points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 1 or not np.all(np.isfinite(pts)):
+        raise ValueError(f"board_points must be a finite (M, 3) array, got shape {pts.shape}")
+    return pts
+
+
+def in_image(pixels, valid, image_size, margin_px):
+    """(...,) bool: valid pixels (..., 2) inside [margin, W-1-margin] x [margin, H-1-margin]."""
+    w, h = image_size
+    uv = np.asarray(pixels)
+    with np.errstate(invalid="ignore"):
+        inside = (
+            (uv[..., 0] >= margin_px)
+            & (uv[..., 0] <= w - 1 - margin_px)
+            & (uv[..., 1] >= margin_px)
+            & (uv[..., 1] <= h - 1 - margin_px)
+        )
+    return np.asarray(valid) & inside
+
+
+def pose_candidates(rng, camera, centroid, distance, max_tilt_deg, max_roll_deg, image_size, margin_px):
+    """_BATCH candidate board-to-camera poses: (R (B, 3, 3), t (B, 3)). See the module docstring."""
+    w, h = image_size
+    pix = rng.uniform([margin_px, margin_px], [w - 1 - margin_px, h - 1 - margin_px], (_BATCH, 2))
+    dist = rng.uniform(distance[0], distance[1], _BATCH)
+    tilt = np.radians(rng.uniform(0.0, max_tilt_deg, _BATCH))
+    azimuth = rng.uniform(0.0, 2.0 * np.pi, _BATCH)
+    roll = np.radians(rng.uniform(-max_roll_deg, max_roll_deg, _BATCH))
+    o, d, ok = (np.asarray(a) for a in _backproject(camera, jnp.asarray(pix)))
+    # Point on the ray o + lam d at distance `dist` from the camera centre (|o| < dist: o is on the port).
+    od = np.sum(o * d, axis=-1)
+    disc = od * od - np.sum(o * o, axis=-1) + dist * dist
+    ok = ok & (disc > 0)
+    lam = -od + np.sqrt(np.where(ok, disc, 0.0))
+    target = o + lam[:, None] * d
+    Rs = np.empty((_BATCH, 3, 3))
+    for k in range(_BATCH):
+        axis = np.array([np.cos(azimuth[k]), np.sin(azimuth[k]), 0.0])
+        Rs[k] = _rotation_axis_angle(axis, tilt[k]) @ _rotation_z(roll[k])
+    ts = target - np.einsum("bij,j->bi", Rs, centroid)
+    ts[~ok] = np.nan
+    return Rs, ts
+
+
+def visible(camera, board_points, Rs, ts, image_size, margin_px):
+    """(B,) bool: every board point of each pose (Rs (B, 3, 3), ts (B, 3)) projects inside the image."""
+    pts = np.einsum("bij,mj->bmi", Rs, board_points) + ts[:, None, :]
+    b, m = pts.shape[:2]
+    uv, valid = (np.asarray(a) for a in _project(camera, jnp.asarray(pts.reshape(-1, 3))))
+    ok = in_image(uv, valid, image_size, margin_px).reshape(b, m)
+    return np.all(ok, axis=1) & np.all(np.isfinite(ts), axis=1)
+
+
+def _rvec(R):
+    return np.asarray(flatport.rvec_from_rotation(jnp.asarray(R)))
+
+
+def random_board_poses(
+    n_views,
+    camera,
+    board_points,
+    seed,
+    distance=(0.5, 2.0),
+    max_tilt_deg=40.0,
+    image_size=(1280, 960),
+    margin_px=20,
+    *,
+    max_roll_deg=30.0,
+):
+    """n_views board-to-camera poses [(rvec (3,), tvec (3,) [m])] with all `board_points` (M, 3) [m] in
+    view through the refractive `camera`. distance: range of the board centroid's distance from the camera
+    centre [m]; tilt from the optical axis up to max_tilt_deg; roll about the board normal up to
+    max_roll_deg. Raises ValueError if the constraints admit (almost) no pose."""
+    if int(n_views) != n_views or n_views < 1:
+        raise ValueError(f"n_views must be a positive integer, got {n_views!r}")
+    pts = _check_board_points(board_points)
+    distance = _check_range("distance", distance)
+    if distance[0] <= 0:
+        raise ValueError("distance must be > 0 (metres from the camera centre to the board)")
+    image_size = (int(image_size[0]), int(image_size[1]))
+    rng = _rng(seed)
+    centroid = pts.mean(axis=0)
+    poses = []
+    for _ in range(_MAX_BATCHES):
+        Rs, ts = pose_candidates(
+            rng, camera, centroid, distance, max_tilt_deg, max_roll_deg, image_size, margin_px
+        )
+        for k in np.flatnonzero(visible(camera, pts, Rs, ts, image_size, margin_px)):
+            poses.append((_rvec(Rs[k]), ts[k].copy()))
+            if len(poses) == n_views:
+                return poses
+    raise ValueError(
+        f"found only {len(poses)} of {n_views} poses with the board fully in view after "
+        f"{_MAX_BATCHES * _BATCH} candidates; increase distance, reduce margin_px or use a smaller board"
+    )
+
+
+class Observations(NamedTuple):
+    """Per view: (M, 2) noisy pixels, (M, 2) noiseless pixels, (M,) bool gross-outlier masks."""
+
+    image_points: list
+    true_image_points: list
+    outlier_masks: list
+
+
+def project_board(camera, board_points, poses):
+    """Noiseless pixels [(M, 2)] of the board at each pose; NaN rows where a point does not project."""
+    pts = _check_board_points(board_points)
+    out = []
+    for rvec, tvec in poses:
+        R = np.asarray(flatport.rotation_from_rvec(jnp.asarray(rvec, jnp.float64)))
+        cam_pts = pts @ R.T + np.asarray(tvec, np.float64)
+        out.append(np.asarray(_project(camera, jnp.asarray(cam_pts))[0]))
+    return out
+
+
+def observe(
+    camera,
+    board_points,
+    poses,
+    noise_px=0.2,
+    outlier_fraction=0.0,
+    outlier_px=(20.0, 60.0),
+    seed=0,
+):
+    """`Observations` of the board at `poses` through `camera`.
+
+    Every coordinate gets i.i.d. Gaussian noise of std noise_px [px]. Then round(outlier_fraction * N) of all
+    N points (chosen uniformly over all views) move by a distance uniform in outlier_px [px] in a uniform
+    direction. Points that do not project stay NaN (random_board_poses' poses have none).
+    """
+    if not 0.0 <= float(outlier_fraction) <= 1.0:
+        raise ValueError(f"outlier_fraction must be in [0, 1], got {outlier_fraction!r}")
+    if not float(noise_px) >= 0.0:
+        raise ValueError(f"noise_px must be >= 0 [px], got {noise_px!r}")
+    outlier_px = _check_range("outlier_px", outlier_px)
+    rng = _rng(seed)
+    clean = project_board(camera, board_points, poses)
+    noisy = [c + rng.normal(0.0, float(noise_px), c.shape) for c in clean]
+    sizes = [c.shape[0] for c in clean]
+    total = int(np.sum(sizes))
+    flat = np.zeros(total, bool)
+    flat[rng.choice(total, int(round(float(outlier_fraction) * total)), replace=False)] = True
+    masks = np.split(flat, np.cumsum(sizes)[:-1])
+    for pts, mask in zip(noisy, masks, strict=True):
+        k = int(mask.sum())
+        size = rng.uniform(outlier_px[0], outlier_px[1], k)
+        angle = rng.uniform(0.0, 2.0 * np.pi, k)
+        pts[mask] += size[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    return Observations(noisy, clean, list(masks))
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """A synthetic calibration data set with its truth. Lists hold one entry per view."""
+
+    camera: flatport.RefractiveCamera  # truth: K, dist and port
+    port: flatport.FlatPort
+    board: BoardSpec
+    image_size: tuple
+    object_points: list  # (M, 3) board-frame corners [m]
+    image_points: list  # (M, 2) observed pixels (noise and outliers added)
+    true_image_points: list  # (M, 2) noiseless pixels
+    outlier_masks: list  # (M,) bool
+    poses: list  # (rvec (3,), tvec (3,)) board-to-camera, truth
+    noise_px: float
+
+    @property
+    def K(self):
+        return np.asarray(self.camera.K)
+
+    @property
+    def dist(self):
+        return np.asarray(self.camera.dist)
+
+    @property
+    def rvecs(self):
+        return [p[0] for p in self.poses]
+
+    @property
+    def tvecs(self):
+        return [p[1] for p in self.poses]
+
+
+# The typical camera: 1280 x 960, fx ~ fy ~ 1000 px, principal point off centre, mild barrel distortion.
+TYPICAL_IMAGE_SIZE = (1280, 960)
+TYPICAL_K = np.array([[1000.0, 0.0, 641.7], [0.0, 1000.8, 478.9], [0.0, 0.0, 1.0]])
+TYPICAL_DIST = np.array([-0.08, 0.05, 4e-4, -3e-4, 0.0])
+TYPICAL_PORT_DISTANCE = 0.05  # [m]
+TYPICAL_PORT_TILT_DEG = 1.0
+TYPICAL_PORT_AZIMUTH_DEG = 30.0  # direction of the tilt in the image plane, from +x towards +y
+WATER_RATIO = 1.333
+
+
+def tilted_normal(tilt_deg, azimuth_deg):
+    """(3,) unit normal tilted from the optical axis by tilt_deg towards azimuth_deg (from +x to +y)."""
+    t, a = np.radians(tilt_deg), np.radians(azimuth_deg)
+    return np.array([np.sin(t) * np.cos(a), np.sin(t) * np.sin(a), np.cos(t)])
+
+
+def typical_camera(ratio=WATER_RATIO, layers=()):
+    """The typical truth camera: TYPICAL_K, TYPICAL_DIST, port 50 mm away tilted 1 degree."""
+    normal = tilted_normal(TYPICAL_PORT_TILT_DEG, TYPICAL_PORT_AZIMUTH_DEG)
+    port = flatport.FlatPort(normal, TYPICAL_PORT_DISTANCE, ratio, layers)
+    return flatport.RefractiveCamera(TYPICAL_K, TYPICAL_DIST, port)
+
+
+def typical_scene(
+    seed=0,
+    n_views=20,
+    *,
+    fronto_parallel=False,
+    noise_px=0.2,
+    outlier_fraction=0.0,
+    outlier_px=(20.0, 60.0),
+    board=None,
+    camera=None,
+    distance=(0.5, 2.0),
+    whole_board_in_view=True,
+):
+    """The issue's typical scene: n_views views of a 9 x 6 board (30 mm squares) at 0.5-2 m, tilts up to 40
+    degrees (10 with fronto_parallel=True), noise_px Gaussian noise, the `typical_camera()` (or `camera`).
+    whole_board_in_view: keep the printed board and a one-square white border in the image (needed to render
+    detectable images), not just the corners."""
+    board = BoardSpec() if board is None else board
+    camera = typical_camera() if camera is None else camera
+    pose_seed, noise_seed = np.random.SeedSequence(seed).spawn(2)
+    obj = board.object_points()
+    keep = np.concatenate([obj, board.outline_points(1.0)]) if whole_board_in_view else obj
+    poses = random_board_poses(
+        n_views,
+        camera,
+        keep,
+        pose_seed,
+        distance=distance,
+        max_tilt_deg=10.0 if fronto_parallel else 40.0,
+        image_size=TYPICAL_IMAGE_SIZE,
+    )
+    img, clean, masks = observe(
+        camera, obj, poses, noise_px, outlier_fraction, outlier_px, seed=noise_seed
+    )
+    return Scene(
+        camera=camera,
+        port=camera.port,
+        board=board,
+        image_size=TYPICAL_IMAGE_SIZE,
+        object_points=[obj.copy() for _ in poses],
+        image_points=img,
+        true_image_points=clean,
+        outlier_masks=masks,
+        poses=poses,
+        noise_px=float(noise_px),
+    )
