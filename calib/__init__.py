@@ -5,5 +5,10 @@ Public API (everything else is private).
 
 from ._housing import calibrate_housing as calibrate_housing
 from ._result import HousingResult as HousingResult
+from ._rig import StereoRig as StereoRig
+from ._rig import camera_from_dict as camera_from_dict
+from ._rig import camera_to_dict as camera_to_dict
+from ._stereo import StereoResult as StereoResult
+from ._stereo import calibrate_stereo as calibrate_stereo
 from ._uncertainty import Uncertainty as Uncertainty
 from ._uncertainty import cramer_rao_bound as cramer_rao_bound

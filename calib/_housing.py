@@ -34,7 +34,9 @@ def _orientation_spread_deg(normals):
 
 
 def _parse_fix(fix, n_layers, ratio):
-    names = {"normal", "distance", "ratio", "thickness", "intrinsics"} | {f"thickness{i}" for i in range(n_layers)}
+    names = {"normal", "distance", "ratio", "thickness", "intrinsics"} | {
+        f"thickness{i}" for i in range(n_layers)
+    }
     out = set()
     for f in fix:
         if f not in names:
@@ -116,7 +118,9 @@ def calibrate_housing(
     say("coarse search over the port distance")
     best, steps = None, 0
     for d in distance_grid(poses0, prob.objs):
-        fit = prob.fit(prob.pack(pack_block([0, 0, 1], d, r0, thick0), poses0), prob.mask(["distance"]))
+        fit = prob.fit(
+            prob.pack(pack_block([0, 0, 1], d, r0, thick0), poses0), prob.mask(["distance"]), loose=True
+        )
         steps += fit.steps
         if np.isfinite(fit.ssr) and (best is None or fit.ssr < best.ssr):
             best = fit
@@ -135,7 +139,7 @@ def calibrate_housing(
     if robust:
         for _ in range(IRLS_PASSES):
             weights, sigma_r, e = _robust_weights(prob, fit, weights)
-            fit = prob.fit(fit.y, prob.mask(free), weights)
+            fit = prob.fit(fit.y, prob.mask(free), weights, loose=True)
             steps += fit.steps
         _, sigma_r, e = _robust_weights(prob, fit, weights)
         inl = (e <= np.sqrt(REJECT_CHI2) * sigma_r) & (prob.w[: prob.V] > 0)

@@ -9,10 +9,9 @@ ratio r (paraxially the depths shrink by 1/r, the lateral positions do not), so 
 import jax.numpy as jnp
 import numpy as np
 
+import flatport
 from flatport import _config  # noqa: F401
 from flatport._distortion import undistort
-
-import flatport
 
 # A target is planar if its thinnest extent is below this fraction of its largest.
 PLANAR_RTOL = 1e-6
@@ -119,4 +118,4 @@ def distance_grid(poses, objs):
         R = np.asarray(flatport.rotation_from_rvec(p[:3]))
         zmin = min(zmin, float(np.min(obj @ R.T[:, 2] + p[5])))
     hi = 0.5 * zmin if np.isfinite(zmin) and zmin > 0 else 0.3
-    return np.geomspace(min(0.005, hi / 4), hi, 4)
+    return np.geomspace(min(0.005, hi / 4), hi, 3)

@@ -20,7 +20,9 @@ UNDETERMINED = {"distance": 0.5, "thickness": 0.5, "ratio": 0.1, "normal_deg": 1
 
 def _undetermined(group, unc, nat):
     if group == "normal":
-        return not np.isfinite(unc.normal_deg.get("", np.inf)) or unc.normal_deg[""] > UNDETERMINED["normal_deg"]
+        return (
+            not np.isfinite(unc.normal_deg.get("", np.inf)) or unc.normal_deg[""] > UNDETERMINED["normal_deg"]
+        )
     if group == "distance":
         return unc.std["distance"] > UNDETERMINED["distance"] * nat["distance"]
     if group == "ratio":
@@ -72,12 +74,18 @@ def select_model(prob, fit, free, nominal_block, weights, sigma, nat, tests=("no
             restricted[prob.groups[g]] = np.log(ABSENT_THICKNESS)
         y = _hold(prob, fit.y, g, restricted)
         others = [h for h in free if h != g]
-        fit_r = prob.fit(y, prob.mask(others), weights)
+        fit_r = prob.fit(y, prob.mask(others), weights, loose=True)
         dchi2 = (fit_r.ssr - fit.ssr) / sigma**2
         dof = len(prob.groups[g])
         keep = bool(dchi2 > dof * penalty_per_dof)
         records.append(
-            dict(group=g, test="BIC", delta_chi2=float(dchi2), threshold=float(dof * penalty_per_dof), kept=keep)
+            dict(
+                group=g,
+                test="BIC",
+                delta_chi2=float(dchi2),
+                threshold=float(dof * penalty_per_dof),
+                kept=keep,
+            )
         )
         if not keep:
             drop.append(g)

@@ -6,7 +6,7 @@ import numpy as np
 import flatport
 from flatport import _config  # noqa: F401
 
-from ._params import block_camera, lens_valid_s, block_size, group_indices, pack_block
+from ._params import block_camera, block_size, group_indices, lens_valid_s, pack_block
 from ._problem import as_jnp, check_intrinsics, check_layers, check_views, pad_views
 from ._solve import jacobian, mono_residuals_jit, run_lm
 from ._uncertainty import covariance
@@ -53,8 +53,8 @@ class MonoProblem:
         w = self.w if weights is None else weights
         return as_jnp(y0, mask, self.obj, self.img, w, self.K, self.dist, self.s_valid, self.layer_ratios)
 
-    def fit(self, y0, mask, weights=None):
-        return run_lm(self.kind, y0, self.args(y0, mask, weights))
+    def fit(self, y0, mask, weights=None, loose=False):
+        return run_lm(self.kind, y0, self.args(y0, mask, weights), loose)
 
     def residuals_per_corner(self, fit):
         """(V, M) residual norms [px] of a fit (weights applied), padding rows zero."""
@@ -105,7 +105,9 @@ def mono_problem(object_points, K, dist, port, rvecs, tvecs, free):
     if rv.shape != (len(objs), 3) or tv.shape != (len(objs), 3):
         raise ValueError(f"rvecs and tvecs must have shape ({len(objs)}, 3), got {rv.shape} and {tv.shape}")
     prob = MonoProblem(objs, imgs, K, dist, lr)
-    block = pack_block(np.asarray(port.normal), float(port.distance), float(port.ratio), np.asarray(port.thicknesses))
+    block = pack_block(
+        np.asarray(port.normal), float(port.distance), float(port.ratio), np.asarray(port.thicknesses)
+    )
     y = prob.pack(block, np.concatenate([rv, tv], axis=1))
     groups = []
     for g in free:

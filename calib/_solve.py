@@ -22,22 +22,29 @@ ATOL = 1e-12
 MAX_STEPS = 200
 
 
-def _make_solver():
-    return optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL)
+# Looser tolerances for the coarse search and the restricted fits of the model selection, which only need
+# the cost to ~1e-6 relative (the BIC threshold is several sigma^2).
+LOOSE_RTOL = 1e-6
+LOOSE_ATOL = 1e-8
+
+
+def _make_solver(tol):
+    # Tolerances enter as traced scalars, so tight and loose solves share one compilation.
+    return optx.LevenbergMarquardt(rtol=tol[0], atol=tol[1])
 
 
 @jax.jit
-def _solve_mono(y0, args):
+def _solve_mono(y0, args, tol):
     sol = optx.least_squares(
-        mono_residuals, _make_solver(), y0, args=args, throw=False, max_steps=MAX_STEPS
+        mono_residuals, _make_solver(tol), y0, args=args, throw=False, max_steps=MAX_STEPS
     )
     return sol.value, sol.result._value, sol.stats["num_steps"]
 
 
 @jax.jit
-def _solve_stereo(y0, args):
+def _solve_stereo(y0, args, tol):
     sol = optx.least_squares(
-        stereo_residuals, _make_solver(), y0, args=args, throw=False, max_steps=MAX_STEPS
+        stereo_residuals, _make_solver(tol), y0, args=args, throw=False, max_steps=MAX_STEPS
     )
     return sol.value, sol.result._value, sol.stats["num_steps"]
 
@@ -73,13 +80,16 @@ class Fit:
         return "successful" if self.success else f"optimistix RESULTS code {self.code}"
 
 
-def run_lm(kind, y0, args):
+def run_lm(kind, y0, args, loose=False):
     """Solve with y0 as start and as the value of held entries; kind 'mono' or 'stereo'."""
-    solve, res = (_solve_mono, mono_residuals_jit) if kind == "mono" else (_solve_stereo, stereo_residuals_jit)
+    solve, res = (
+        (_solve_mono, mono_residuals_jit) if kind == "mono" else (_solve_stereo, stereo_residuals_jit)
+    )
     t0 = time.perf_counter()
     y0 = jnp.asarray(y0)
     args = (y0, *args[1:])
-    y, code, steps = solve(y0, args)
+    tol = jnp.array([LOOSE_RTOL, LOOSE_ATOL] if loose else [RTOL, ATOL])
+    y, code, steps = solve(y0, args, tol)
     y = np.asarray(jnp.where(args[1], y, y0))
     r = np.asarray(res(jnp.asarray(y), args))
     return Fit(y, r, int(code), int(steps), time.perf_counter() - t0)

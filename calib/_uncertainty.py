@@ -62,9 +62,10 @@ def _scaled_inverse(info):
     return cov, undetermined, cond
 
 
-def covariance(J, mask, sigma, blocks):
+def covariance(J, mask, sigma, blocks, extra=()):
     """Uncertainty from a Jacobian J (n_res, n_params), free mask (n_params,), pixel sigma, and the port blocks
-    as a list of (prefix, start, n_layers, y_block) with y_block the block's internal values."""
+    as a list of (prefix, start, n_layers, y_block) with y_block the block's internal values; `extra` lists
+    (name, index) of further entries reported as they are (e.g. the rig's rvec and t)."""
     free = np.flatnonzero(mask)
     Jf = J[:, free]
     info = Jf.T @ Jf / sigma**2
@@ -92,6 +93,11 @@ def covariance(J, mask, sigma, blocks):
             C = cov[np.ix_([ia, ib], [ia, ib])]
             bad = undet[ia] or undet[ib]
             normal_deg[prefix] = np.inf if bad else float(np.degrees(np.sqrt(np.trace(Gn @ C @ Gn.T))))
+    for name, k in extra:
+        if k in pos:
+            names.append(name)
+            rows.append(pos[k])
+            grads.append(1.0)
     rows = np.asarray(rows, int)
     g = np.asarray(grads)
     C = cov[np.ix_(rows, rows)] * g[:, None] * g[None, :] if len(rows) else np.zeros((0, 0))

@@ -4,10 +4,13 @@ Board frame (metres): the board is the plane z = 0, x along a row of corners, y 
 board (away from a camera that sees its printed face), so board-to-camera poses are OpenCV's (rvec, tvec).
 
 Checkerboard: `cols` x `rows` inner corners (OpenCV's pattern_size), the first at the origin, corner (i, j) at
-(i * square, j * square, 0), listed row by row with i fastest - the order cv2.findChessboardCorners returns for
-pattern_size (cols, rows) on images rendered by `data_synth.render` (checked in tests/test_data_synth.py). The
-printed squares span [-square, cols * square] x [-square, rows * square]; the square touching the origin corner
-from outside, [-square, 0]^2, is black.
+(i * square, j * square, 0), listed row by row with i fastest. The printed squares span [-square, cols * square]
+x [-square, rows * square]; square (a, b) (from (a * square, b * square)) is black iff a + b is even, so the
+square outside the origin corner is black. When cols + rows is odd (9 x 6) the pattern has no half-turn
+symmetry and cv2.findChessboardCorners with pattern_size (cols, rows) returns exactly this order on images
+rendered by `data_synth.render`, whatever the board's roll (tests/test_data_synth.py checks it; rolls in 45 deg
+steps were checked by hand). When cols + rows is even the board looks the same turned half a turn and the
+detector's order depends on the view. (cv2.findChessboardCornersSB returned the reverse order.)
 
 ChArUco: `cols` x `rows` squares (cv2.aruco.CharucoBoard's size), the board's outer corner at the origin and
 the printed area [0, cols * square] x [0, rows * square]; the corners are cv2's chessboard corners in id order.
@@ -56,14 +59,11 @@ class BoardSpec:
         if self.kind == "charuco":
             if self.marker is None or self.dictionary is None:
                 raise ValueError(
-                    "a charuco BoardSpec needs marker (side in metres) and dictionary "
-                    "(e.g. 'DICT_4X4_50')"
+                    "a charuco BoardSpec needs marker (side in metres) and dictionary (e.g. 'DICT_4X4_50')"
                 )
             marker = _check_length("marker", self.marker)
             if marker >= self.square:
-                raise ValueError(
-                    f"marker ({marker}) must be smaller than square ({self.square})"
-                )
+                raise ValueError(f"marker ({marker}) must be smaller than square ({self.square})")
             object.__setattr__(self, "marker", marker)
             object.__setattr__(self, "dictionary", str(self.dictionary))
         elif self.marker is not None or self.dictionary is not None:
@@ -137,9 +137,7 @@ def charuco_board(cols=5, rows=7, square=0.04, marker=0.03, dictionary="DICT_4X4
     from flatport import opencv_adapter
 
     spec = BoardSpec("charuco", cols, rows, square, marker, dictionary)
-    board = opencv_adapter.charuco_board(
-        spec.cols, spec.rows, spec.square, spec.marker, spec.dictionary
-    )
+    board = opencv_adapter.charuco_board(spec.cols, spec.rows, spec.square, spec.marker, spec.dictionary)
     corners = spec.object_points()
     # OpenCV's corners are float32: use the exact ones, after checking that both agree on the layout.
     theirs = opencv_adapter.charuco_corners_3d(board)

@@ -1,6 +1,6 @@
 """8-bit images of a calibration board seen through a flat port, by per-pixel back-projection.
 
-For each sub-pixel sample (a supersample x supersample grid inside every pixel; pixel centres at integer
+For each sub-pixel sample (supersample^2 samples per pixel in an N-rooks pattern; pixel centres at integer
 (u, v), OpenCV's convention) the ray into the water is traced through the lens and the port, intersected with
 the board plane, and shaded by the board's pattern at that board-frame point: the printed squares (or the
 ChArUco texture), a white border `border_squares` squares wide around them, and grey background elsewhere
@@ -10,10 +10,11 @@ rounded to uint8.
 
 The ray tracing is `RefractiveCamera.backproject`'s model (K^-1, OpenCV undistortion, vector Snell at every
 interface) written element-wise here: the camera's general undistortion (bracketed radial search + Newton in
-loops) costs microseconds per ray on CPU, too slow for ~1e7 rays. Here the undistortion is plain 2D Newton from
-the distorted point (5 steps; enough for mild lens distortion); a sample whose Newton residual did not
-converge, or lies outside the lens' valid radius, is treated as invalid (background). The test suite checks
-this tracer against `camera.backproject`.
+loops) measured ~0.75 us per ray against ~0.13 us here (2-core CPU, 1e5-ray chunks), i.e. ~8 s instead of ~1 s
+for a 1280 x 960 image at 3 x 3 samples. Here the undistortion is plain 2D Newton from the distorted point (5
+steps; enough for mild lens distortion); a sample whose Newton residual did not converge, or that lies outside
+the lens' valid radius, is treated as invalid (background). tests/test_data_synth.py checks this tracer against
+`camera.backproject`.
 """
 
 import equinox as eqx
@@ -27,11 +28,13 @@ from flatport._distortion import distortion_valid_radius
 
 from .boards import BoardSpec
 
-__all__ = ["backproject_fast", "render_board_image"]
+__all__ = ["backproject_fast", "charuco_texture", "render_board_image"]
 
 _NEWTON_STEPS = 5
 # Undistortion residual accepted as converged (normalised image units; ~1e-7 px at f = 1000 px).
 _RESIDUAL_TOL = 1e-10
+# Samples traced per call: intermediates of ~1e5 float64 stay in cache; 1e6 made rendering 3-4x slower.
+_CHUNK_SAMPLES = 96_000
 # Grey levels of the printed black and white and of the background.
 _BLACK, _WHITE, _BACKGROUND = 30.0, 225.0, 128.0
 
@@ -174,12 +177,13 @@ def render_board_image(
     *,
     border_squares=1.0,
     texture=None,
-    rows_per_chunk=32,
+    rows_per_chunk=None,
 ):
     """uint8 image (H, W) of the board at pose (rvec, tvec) (board-to-camera, OpenCV) seen by `camera`.
 
     image_size: (W, H) pixels. supersample: samples per pixel along each axis. blur_px: Gaussian sigma [px]
     (0: none). noise_std: Gaussian noise [grey levels]. seed: noise seed. border_squares: white border width.
+    rows_per_chunk: image rows traced per call (default: about _CHUNK_SAMPLES samples, cache-sized).
     texture: for ChArUco, a grey (h, w) image of the printed area [0, cols*square] x [0, rows*square] (e.g.
     the adapter's board image); None renders it with `charuco_texture`.
     """
@@ -203,6 +207,8 @@ def render_board_image(
     else:
         tex = jnp.zeros((2, 2))
     s_c = _valid_s(camera)
+    if rows_per_chunk is None:
+        rows_per_chunk = max(1, _CHUNK_SAMPLES // (ss * ss * width))
     n_rows = int(min(rows_per_chunk, height))
     chunks = []
     for row0 in range(0, height, n_rows):
@@ -227,8 +233,6 @@ def charuco_texture(board_spec, pixels_per_square=64):
     from flatport import opencv_adapter
 
     spec = board_spec
-    board = opencv_adapter.charuco_board(
-        spec.cols, spec.rows, spec.square, spec.marker, spec.dictionary
-    )
+    board = opencv_adapter.charuco_board(spec.cols, spec.rows, spec.square, spec.marker, spec.dictionary)
     size = (board_spec.cols * pixels_per_square, board_spec.rows * pixels_per_square)
     return np.asarray(opencv_adapter.charuco_board_image(board, size))

@@ -8,7 +8,6 @@ takes a `seed` and is deterministic given it.
 
 import dataclasses
 
-import jax.numpy as jnp
 import numpy as np
 
 import flatport
@@ -22,6 +21,7 @@ from .views import (
     _check_board_points,
     _check_range,
     _project,
+    _rotation_from_rvec,
     _rvec,
     in_image,
     observe,
@@ -65,7 +65,7 @@ class StereoRig:
 
     def right_pose(self, rvec, tvec):
         """Board-to-left pose -> board-to-right pose (rvec (3,), tvec (3,))."""
-        R_l = np.asarray(flatport.rotation_from_rvec(jnp.asarray(rvec, jnp.float64)))
+        R_l = _rotation_from_rvec(rvec)
         return _rvec(self.R @ R_l), self.R @ np.asarray(tvec, np.float64) + self.t
 
 
@@ -178,8 +178,8 @@ def stereo_views(
 
 def _visible_both(rig, points_left, margin_px):
     """(N,) bool: points (N, 3) in the left frame project inside both images; and both pixel arrays."""
-    uv_l, ok_l = (np.asarray(a) for a in _project(rig.left, jnp.asarray(points_left)))
-    uv_r, ok_r = (np.asarray(a) for a in _project(rig.right, jnp.asarray(rig.to_right(points_left))))
+    uv_l, ok_l = _project(rig.left, points_left)
+    uv_r, ok_r = _project(rig.right, rig.to_right(points_left))
     ok = in_image(uv_l, ok_l, rig.image_size, margin_px) & in_image(uv_r, ok_r, rig.image_size, margin_px)
     return ok & np.all(np.isfinite(points_left), axis=-1), uv_l, uv_r
 
@@ -187,7 +187,7 @@ def _visible_both(rig, points_left, margin_px):
 def _rays_left(rig, rng, margin_px):
     w, h = rig.image_size
     pix = rng.uniform([margin_px, margin_px], [w - 1 - margin_px, h - 1 - margin_px], (_BATCH, 2))
-    return (np.asarray(a) for a in _backproject(rig.left, jnp.asarray(pix)))
+    return _backproject(rig.left, pix)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -272,9 +272,7 @@ def synthetic_fish(
         mid = o + (-od + np.sqrt(np.maximum(disc, 0.0)))[:, None] * d
         yaw = rng.uniform(0.0, 2.0 * np.pi, _BATCH)
         pitch = np.radians(rng.uniform(-max_pitch_deg, max_pitch_deg, _BATCH))
-        heading = np.stack(
-            [np.cos(pitch) * np.cos(yaw), np.sin(pitch), np.cos(pitch) * np.sin(yaw)], axis=-1
-        )
+        heading = np.stack([np.cos(pitch) * np.cos(yaw), np.sin(pitch), np.cos(pitch) * np.sin(yaw)], axis=-1)
         half = 0.5 * rng.uniform(length[0], length[1], _BATCH)[:, None] * heading
         snout, tail = mid + half, mid - half
         good = ok & (disc > 0)

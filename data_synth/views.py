@@ -23,20 +23,59 @@ import flatport
 
 from .boards import BoardSpec
 
-__all__ = ["Observations", "Scene", "observe", "random_board_poses", "typical_scene"]
+__all__ = [
+    "Observations",
+    "Scene",
+    "in_image",
+    "observe",
+    "project_board",
+    "random_board_poses",
+    "tilted_normal",
+    "typical_camera",
+    "typical_scene",
+]
 
-_BATCH = 64  # candidates per projection call (fixed, so each board size compiles once)
-_MAX_BATCHES = 400
+_BATCH = 64  # pose candidates drawn at a time
+_MAX_BATCHES = 400  # then give up: the constraints admit (almost) no pose
+_CHUNK = 4096  # points per projection call: every call has this shape, so it compiles once per camera type
 
 
 @eqx.filter_jit
-def _project(camera, points):
+def _project_chunk(camera, points):
     return camera.project_with_mask(points)
 
 
 @eqx.filter_jit
-def _backproject(camera, pixels):
+def _backproject_chunk(camera, pixels):
     return camera.backproject_with_mask(pixels)
+
+
+def _chunked(fn, camera, rows, fill):
+    rows = np.asarray(rows, np.float64)
+    n = rows.shape[0]
+    padded = np.full((-(-n // _CHUNK) * _CHUNK, rows.shape[1]), fill)
+    padded[:n] = rows
+    outs = [
+        [np.asarray(a) for a in fn(camera, jnp.asarray(padded[i : i + _CHUNK]))]
+        for i in range(0, padded.shape[0], _CHUNK)
+    ]
+    return tuple(np.concatenate(parts)[:n] for parts in zip(*outs, strict=True))
+
+
+def _project(camera, points):
+    """camera.project_with_mask on (N, 3) numpy points -> (uv (N, 2), valid (N,)) numpy."""
+    return _chunked(_project_chunk, camera, points, 1.0)
+
+
+def _backproject(camera, pixels):
+    """camera.backproject_with_mask on (N, 2) numpy pixels -> (origins, directions, valid) numpy."""
+    return _chunked(_backproject_chunk, camera, pixels, 0.0)
+
+
+def _rotation_from_rvec(rvec):
+    rvec = np.asarray(rvec, np.float64).reshape(3)
+    angle = np.linalg.norm(rvec)
+    return _rotation_axis_angle(rvec / angle if angle > 0 else np.array([0.0, 0.0, 1.0]), angle)
 
 
 def _rng(seed):
@@ -44,12 +83,20 @@ def _rng(seed):
 
 
 def _rotation_z(phi):
+    """(..., 3, 3) rotations by phi (...,) [rad] about z."""
     c, s = np.cos(phi), np.sin(phi)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    z, o = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
 
 
 def _rotation_axis_angle(axis, angle):
-    return np.asarray(flatport.rotation_from_rvec(jnp.asarray(np.asarray(axis) * angle)))
+    """Rodrigues' formula: (..., 3, 3) for unit axes (..., 3) and angles (...,) [rad] (numpy, batched)."""
+    axis, angle = np.asarray(axis, np.float64), np.asarray(angle, np.float64)
+    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
+    zero = np.zeros_like(x)
+    W = np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], -2)
+    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
+    return np.eye(3) + s * W + (1.0 - c) * (W @ W)
 
 
 def _check_range(name, value, lower=0.0):
@@ -88,17 +135,15 @@ def pose_candidates(rng, camera, centroid, distance, max_tilt_deg, max_roll_deg,
     tilt = np.radians(rng.uniform(0.0, max_tilt_deg, _BATCH))
     azimuth = rng.uniform(0.0, 2.0 * np.pi, _BATCH)
     roll = np.radians(rng.uniform(-max_roll_deg, max_roll_deg, _BATCH))
-    o, d, ok = (np.asarray(a) for a in _backproject(camera, jnp.asarray(pix)))
+    o, d, ok = _backproject(camera, pix)
     # Point on the ray o + lam d at distance `dist` from the camera centre (|o| < dist: o is on the port).
     od = np.sum(o * d, axis=-1)
     disc = od * od - np.sum(o * o, axis=-1) + dist * dist
     ok = ok & (disc > 0)
     lam = -od + np.sqrt(np.where(ok, disc, 0.0))
     target = o + lam[:, None] * d
-    Rs = np.empty((_BATCH, 3, 3))
-    for k in range(_BATCH):
-        axis = np.array([np.cos(azimuth[k]), np.sin(azimuth[k]), 0.0])
-        Rs[k] = _rotation_axis_angle(axis, tilt[k]) @ _rotation_z(roll[k])
+    axes = np.stack([np.cos(azimuth), np.sin(azimuth), np.zeros(_BATCH)], axis=-1)
+    Rs = _rotation_axis_angle(axes, tilt) @ _rotation_z(roll)
     ts = target - np.einsum("bij,j->bi", Rs, centroid)
     ts[~ok] = np.nan
     return Rs, ts
@@ -108,13 +153,18 @@ def visible(camera, board_points, Rs, ts, image_size, margin_px):
     """(B,) bool: every board point of each pose (Rs (B, 3, 3), ts (B, 3)) projects inside the image."""
     pts = np.einsum("bij,mj->bmi", Rs, board_points) + ts[:, None, :]
     b, m = pts.shape[:2]
-    uv, valid = (np.asarray(a) for a in _project(camera, jnp.asarray(pts.reshape(-1, 3))))
+    uv, valid = _project(camera, pts.reshape(-1, 3))
     ok = in_image(uv, valid, image_size, margin_px).reshape(b, m)
     return np.all(ok, axis=1) & np.all(np.isfinite(ts), axis=1)
 
 
 def _rvec(R):
-    return np.asarray(flatport.rvec_from_rotation(jnp.asarray(R)))
+    """Rodrigues vector (3,) of a rotation (3, 3); numpy, with flatport's version near 180 degrees."""
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s, c = 0.5 * np.linalg.norm(w), 0.5 * (np.trace(R) - 1.0)
+    if c < -0.9:  # the antisymmetric part vanishes at pi
+        return np.asarray(flatport.rvec_from_rotation(jnp.asarray(R)))
+    return w * (0.5 / np.sinc(np.arctan2(s, c) / np.pi))
 
 
 def random_board_poses(
@@ -168,12 +218,14 @@ class Observations(NamedTuple):
 def project_board(camera, board_points, poses):
     """Noiseless pixels [(M, 2)] of the board at each pose; NaN rows where a point does not project."""
     pts = _check_board_points(board_points)
-    out = []
+    if len(poses) == 0:
+        return []
+    cam_pts = []
     for rvec, tvec in poses:
-        R = np.asarray(flatport.rotation_from_rvec(jnp.asarray(rvec, jnp.float64)))
-        cam_pts = pts @ R.T + np.asarray(tvec, np.float64)
-        out.append(np.asarray(_project(camera, jnp.asarray(cam_pts))[0]))
-    return out
+        R = _rotation_from_rvec(rvec)
+        cam_pts.append(pts @ R.T + np.asarray(tvec, np.float64).reshape(3))
+    uv = _project(camera, np.concatenate(cam_pts))[0]
+    return np.split(uv, len(poses))
 
 
 def observe(
@@ -298,9 +350,7 @@ def typical_scene(
         max_tilt_deg=10.0 if fronto_parallel else 40.0,
         image_size=TYPICAL_IMAGE_SIZE,
     )
-    img, clean, masks = observe(
-        camera, obj, poses, noise_px, outlier_fraction, outlier_px, seed=noise_seed
-    )
+    img, clean, masks = observe(camera, obj, poses, noise_px, outlier_fraction, outlier_px, seed=noise_seed)
     return Scene(
         camera=camera,
         port=camera.port,

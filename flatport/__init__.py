@@ -6,17 +6,6 @@ Public API (everything else is private). Importing flatport enables float64 in J
 from . import _config  # noqa: F401
 from ._camera import RefractiveCamera as RefractiveCamera
 from ._camera import refract_direction as refract_direction
-from ._port import FlatPort as FlatPort
-from ._port import refrax as refrax
-from ._port import refrax_path as refrax_path
-from ._port import refrax_with_mask as refrax_with_mask
-from ._quartic import refrax_quartic as refrax_quartic
-from ._refrax2d import refrax_2d as refrax_2d
-from ._refrax2d import refrax_2d_yu as refrax_2d_yu
-from ._transforms import invert_transform as invert_transform
-from ._transforms import rotation_from_rvec as rotation_from_rvec
-from ._transforms import rvec_from_rotation as rvec_from_rotation
-from ._transforms import transform_points as transform_points
 from ._conics import Conic as Conic
 from ._conics import DiacausticPoints as DiacausticPoints
 from ._conics import characteristic_conic as characteristic_conic
@@ -37,3 +26,14 @@ from ._distortion import validate_dist as validate_dist
 from ._intrinsics import apply_K as apply_K
 from ._intrinsics import apply_K_inverse as apply_K_inverse
 from ._intrinsics import validate_K as validate_K
+from ._port import FlatPort as FlatPort
+from ._port import refrax as refrax
+from ._port import refrax_path as refrax_path
+from ._port import refrax_with_mask as refrax_with_mask
+from ._quartic import refrax_quartic as refrax_quartic
+from ._refrax2d import refrax_2d as refrax_2d
+from ._refrax2d import refrax_2d_yu as refrax_2d_yu
+from ._transforms import invert_transform as invert_transform
+from ._transforms import rotation_from_rvec as rotation_from_rvec
+from ._transforms import rvec_from_rotation as rvec_from_rotation
+from ._transforms import transform_points as transform_points

@@ -22,11 +22,12 @@ import jax
 import jax.numpy as jnp
 
 from . import _config  # noqa: F401
-from ._distortion import _distort_raw, _valid_s, undistort, validate_dist
+from ._distortion import _valid_s, undistort, validate_dist
 from ._intrinsics import _check_points, validate_K
 from ._port import FlatPort, lateral_fractions, port_frame
 from ._port import _check_points as _check_points3
 from ._raysolve import DEFAULT_ITERATIONS
+from ._refrax2d import _halley_yu
 
 
 def refract_direction(v, normal, mu):
@@ -79,20 +80,52 @@ class RefractiveCamera(eqx.Module):
         return _project_jit(self, _check_points3(points_in_camera))
 
     def _project_with_mask(self, points_in_camera):
-        p1, ok = self.refrax(points_in_camera)
-        z = p1[:, 2]
-        ok = ok & (z > 0)
-        zs = jnp.where(ok, z, 1.0)
-        xy = p1[:, :2] / zs[:, None]
-        s_c = self.valid_radius_sq
-        ok = ok & (jnp.sum(xy * xy, axis=-1) < s_c)
-        xy = jnp.where(ok[:, None], xy, 0.0)
-        xy_d = _distort_raw(xy, self.dist)
+        # Written for XLA's CPU fusion, which cuts a kernel at every expensive (divide, sqrt) value that has
+        # several users and then pays a memory pass per kernel: the refrax point is kept homogeneous
+        # (scaled by rho, no division), and the distortion is evaluated over a common denominator, so that
+        # after the solver one kernel reads the points and writes the pixels.
+        port = self.port
+        n = port.normal
+        # Columns first (one transpose pass): later kernels then read 8 bytes per point and column
+        # instead of whole (N, 3) rows.
+        px, py, pz = jnp.transpose(points_in_camera)
+        along = px * n[0] + py * n[1] + pz * n[2]
+        rx, ry, rz = px - along * n[0], py - along * n[1], pz - along * n[2]
+        rho = jnp.sqrt(rx * rx + ry * ry + rz * rz)
+        h = along - port.far_distance
+        valid = h >= 0
+        h0 = jnp.where(valid, h, 0.0)
+        if port.n_layers == 0:
+            y, _ = _halley_yu(port.distance, port.ratio, h0, rho, self.iterations)
+            # refrax = d n + (y / rho) radial, scaled by rho (the pinhole division removes the scale)
+            scale, share = rho, y
+        else:
+            scale, share = 1.0, lateral_fractions(h, rho, port, self.iterations)[0]
+        on_axis = rho <= 0
+        dn = port.distance * n
+        qx = jnp.where(on_axis, dn[0], scale * dn[0] + share * rx)
+        qy = jnp.where(on_axis, dn[1], scale * dn[1] + share * ry)
+        qz = jnp.where(on_axis, dn[2], scale * dn[2] + share * rz)
+        return self._pixels_from_homogeneous(qx, qy, qz, valid)
+
+    def _pixels_from_homogeneous(self, qx, qy, qz, ok):
+        """Pixels of the camera-side ray direction (qx, qy, qz), distortion over one common denominator."""
+        d = self.dist
+        k1, k2, p1, p2, k3, k4, k5, k6 = (d[i] for i in range(8))
+        w = qz * qz
+        S = qx * qx + qy * qy  # = s w, s the squared normalised radius
+        ok = ok & (qz > 0) & (S < self.valid_radius_sq * w)
+        # P(s) w^3 and Q(s) w^3 (Horner in S with powers of w)
+        Pw = w * (w * (w + k1 * S) + k2 * S * S) + k3 * S * S * S
+        Qw = w * (w * (w + k4 * S) + k5 * S * S) + k6 * S * S * S
+        # x_d = (qx qz Pw + (2 p1 qx qy + p2 (S + 2 qx^2)) Qw) / (w Qw), y_d likewise
+        nx = qx * qz * Pw + (2.0 * p1 * qx * qy + p2 * (S + 2.0 * qx * qx)) * Qw
+        ny = qy * qz * Pw + (p1 * (S + 2.0 * qy * qy) + 2.0 * p2 * qx * qy) * Qw
+        den = jnp.where(ok, w * Qw, 1.0)
         K = self.K
-        u = K[0, 0] * xy_d[:, 0] + K[0, 1] * xy_d[:, 1] + K[0, 2]
-        v = K[1, 1] * xy_d[:, 1] + K[1, 2]
-        uv = jnp.stack([u, v], axis=-1)
-        return jnp.where(ok[:, None], uv, jnp.nan), ok
+        u = jnp.where(ok, (K[0, 0] * nx + K[0, 1] * ny) / den + K[0, 2], jnp.nan)
+        v = jnp.where(ok, K[1, 1] * ny / den + K[1, 2], jnp.nan)
+        return jnp.stack([u, v], axis=-1), ok
 
     def project(self, points_in_camera):
         """(N, 2) pixels; NaN rows where the projection does not exist (see `project_with_mask`)."""

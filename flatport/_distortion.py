@@ -86,7 +86,11 @@ def _radial(s, d):
 
 @jax.jit
 def _distort_raw(xy, d):
-    x, y = xy[..., 0], xy[..., 1]
+    return jnp.stack(_distort_columns(xy[..., 0], xy[..., 1], d), axis=-1)
+
+
+def _distort_columns(x, y, d):
+    """The distortion on separate x and y columns (lets the camera keep one fused kernel)."""
     p1, p2 = d[2], d[3]
     s = x * x + y * y
     p, q, _, _ = _radial(s, d)
@@ -94,7 +98,7 @@ def _distort_raw(xy, d):
     a1 = 2.0 * x * y
     xd = x * radial + p1 * a1 + p2 * (s + 2.0 * x * x)
     yd = y * radial + p1 * (s + 2.0 * y * y) + p2 * a1
-    return jnp.stack([xd, yd], axis=-1)
+    return xd, yd
 
 
 def _jacobian_raw(xy, d):

@@ -155,7 +155,8 @@ def lateral_fractions(h, rho, port, iterations=DEFAULT_ITERATIONS):
     Invalid rows (h < 0) are NaN.
     """
     valid = h >= 0
-    h_safe = jnp.where(valid, h, 0.0)
+    # Materialised once: every Halley step reads them (as 8-byte columns, not the (N, 3) points again).
+    h_safe, rho = jax.lax.optimization_barrier((jnp.where(valid, h, 0.0), rho))
     n = port.media_indices()
     if port.n_layers == 0:
         offsets = _halley_yu(port.distance, port.ratio, h_safe, rho, iterations)

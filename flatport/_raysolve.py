@@ -112,6 +112,9 @@ def _unpack(n, args):
 
 @partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
 def _solve(n, iterations, max_iterations, *args):
+    # Materialise the inputs: XLA will not duplicate their (sqrt, divide) producers into every Halley step,
+    # and without this barrier it splits the steps into one kernel each, re-reading everything per step.
+    args = jax.lax.optimization_barrier(args)
     lin, terms, s = _unpack(n, args)
     z0 = _lower_bound(lin, terms, s)
     if n == 1:
@@ -147,16 +150,21 @@ def _solve_jvp(n, iterations, max_iterations, primals, tangents):
     return z, rhs / (lin + f1)
 
 
-def solve_ray_parameter(lin, terms, s, iterations=DEFAULT_ITERATIONS, adaptive=True):
+def solve_ray_parameter(lin, terms, s, iterations=DEFAULT_ITERATIONS, adaptive=None):
     """Root z >= 0 of lin z + sum_j L_j z / sqrt(A_j + B_j z^2) = s, differentiated implicitly.
 
     lin: array (>= 0); terms: sequence of (L_j, A_j, B_j) arrays, A_j >= 1, B_j >= 0; s >= 0. All broadcast.
     The caller guarantees a finite root (lin > 0, some B_j = 0 with L_j > 0, or s below sum L_j/sqrt(B_j)).
-    `iterations` Halley steps are fused into one kernel; with `adaptive`, if any point has not converged,
-    the remaining steps up to MAX_ITERATIONS run too. The derivative comes from the implicit function
+    `iterations` Halley steps are fused into one kernel. With `adaptive`, if any point has not converged,
+    the remaining steps up to MAX_ITERATIONS run too (a lax.cond, which costs memory passes). adaptive=None
+    picks: off for two media, whose start (geometric mean of a lower and an upper bound) converges in 3-4
+    steps on every stress family (docs/benchmarks.md); on for three or more media, which start from a
+    lower bound only. The derivative comes from the implicit function
     theorem (custom_jvp), not from the iterations.
     """
     flat = [lin, *(x for t in terms for x in t), s]
-    flat = jnp.broadcast_arrays(*(jnp.asarray(a, jnp.float64) for a in flat))
+    flat = [jnp.asarray(a, jnp.float64) for a in flat]  # no broadcasting: scalars stay scalars
+    if adaptive is None:
+        adaptive = len(terms) > 1
     max_it = MAX_ITERATIONS if adaptive else int(iterations)
     return _solve(len(terms), int(iterations), max_it, *flat)

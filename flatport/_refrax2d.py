@@ -43,7 +43,7 @@ def _media(e, r, sx):
     return dense, alpha, beta, A, B
 
 
-def _halley_yu(e, r, sx, sy, iterations, adaptive=True):
+def _halley_yu(e, r, sx, sy, iterations, adaptive=False):
     s = jnp.abs(sy)
     dense, alpha, beta, A, B = _media(e, r, sx)
     # alpha = 0 (eye on the line, or point on it with r < 1): the rarer medium has zero length, the ray there may
@@ -209,10 +209,14 @@ def _inputs(e, r, sx, sy):
             raise TypeError(f"{name} must be a real array, got dtype {a.dtype}")
         arrays.append(a.astype(jnp.float64))
     try:
-        return jnp.broadcast_arrays(*arrays)
+        shape = jnp.broadcast_shapes(*(a.shape for a in arrays))
     except ValueError as err:
         shapes = ", ".join(f"{n}{a.shape}" for n, a in zip("e r sx sy".split(), arrays, strict=True))
         raise ValueError(f"e, r, sx, sy must broadcast together; got {shapes}") from err
+    # Broadcast only sx and sy: a scalar port (e, r) must stay scalar, or XLA materialises per-point copies
+    # of everything derived from it.
+    e, r, sx, sy = arrays
+    return e, r, jnp.broadcast_to(sx, shape), jnp.broadcast_to(sy, shape)
 
 
 def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
@@ -221,9 +225,8 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
     Args broadcast together (float64). e >= 0 (eye to line), r > 0, any sx, sy. Entries with e < 0, r <= 0 or
     non-finite input give NaN.
 
-    iterations: for "halley", None (default) runs 4 fused steps and, only if some point has not converged,
-    the rest up to 16; an int runs exactly that many steps (the error-against-time knob). For "newton" and
-    "bisection" the step count (default 40 and 64).
+    iterations: the step count, the error-against-time knob. "halley": default 4 (3-4 reach full accuracy on
+    every stress family from its start; see docs/benchmarks.md), "newton" 40, "bisection" 64.
     """
     _check_method(method)
     e, r, sx, sy = _inputs(e, r, sx, sy)
@@ -234,10 +237,8 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
 
 def _refrax_2d_impl(e, r, sx, sy, method, iterations):
     if method == "halley":
-        if iterations is None:
-            y, u = _halley_yu(e, r, sx, sy, DEFAULT_ITERATIONS, True)
-        else:
-            y, u = _halley_yu(e, r, sx, sy, int(iterations), False)
+        k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
+        y, u = _halley_yu(e, r, sx, sy, k)
     else:
         if method == "numpy_roots":
             y = _numpy_roots_y(e, r, sx, sy)

@@ -4,7 +4,6 @@ Rotation vectors are OpenCV's Rodrigues vectors (axis * angle, radians), so rvec
 points_in_camera = R(rvec) @ points_in_board + tvec.
 """
 
-import jax
 import jax.numpy as jnp
 
 from . import _config  # noqa: F401

@@ -30,7 +30,7 @@ import flatport
 PARALLEL_SIN = 1e-9
 # A refined point's normal matrix J^T J must have det > this * (trace / 3)^3 (condition below ~1e13).
 SINGULAR_REL = 1e-13
-DEFAULT_ITERATIONS = 2
+DEFAULT_ITERATIONS = 1
 METHODS = ("midpoint", "refined")
 
 
@@ -203,43 +203,53 @@ def _normal_equations(res, J):
 
 
 def _refine(left, right, R, t, X0, valid0, obs, iterations):
-    """Fixed-count Gauss-Newton with step halving; returns (X, Hinv, res, valid) of the best iterate."""
+    """Gauss-Newton from X0: `iterations` evaluations with Jacobian, each followed by a step, then one
+    evaluation of the residuals alone at the last trial. A trial that does not lower the cost is rejected
+    and the step from the best point halved. Returns (X, Hinv, res, valid) of the best point; Hinv is
+    (J^T J)^-1 at the last point where J was evaluated (the final step moves by a fraction of the noise)."""
     X0 = jnp.where(valid0[:, None], X0, 1.0)  # any point that projects; those rows stay invalid
-    res, J, ok = _residuals_and_jacobian(left, right, R, t, X0, obs)
-    step, Hinv, ok_h = _normal_equations(res, J)
-    ok = valid0 & ok & ok_h
-    best = (X0, jnp.where(ok, jnp.sum(res * res, axis=-1), jnp.inf), Hinv, res, ok, step)
+    shape = lambda m, a: m.reshape((-1,) + (1,) * (a.ndim - 1))
+    best_X, best_cost = X0, jnp.full(X0.shape[:1], jnp.inf)
+    best_res = best_Hinv = best_step = None
+    ok = valid0
     alpha = jnp.ones(X0.shape[:1])
-    for _ in range(iterations):
-        X_b, cost_b, Hinv_b, res_b, ok_b, step_b = best
-        trial = X_b + alpha[:, None] * step_b
-        res, J, ok = _residuals_and_jacobian(left, right, R, t, jnp.where(ok_b[:, None], trial, 1.0), obs)
-        step, Hinv, ok_h = _normal_equations(res, J)
+    trial = X0
+    for i in range(iterations + 1):
+        if i < iterations:
+            res, J, ok_e = _residuals_and_jacobian(left, right, R, t, trial, obs)
+            step, Hinv, ok_h = _normal_equations(res, J)
+            ok_e = ok_e & ok_h
+        else:
+            res = obs - _project_pair(left, right, R, t, trial)
+            ok_e = jnp.all(jnp.isfinite(res), axis=-1)
+            res = jnp.where(ok_e[:, None], res, 0.0)
         cost = jnp.sum(res * res, axis=-1)
-        better = ok & ok_h & (cost <= cost_b)
-        # Accepted: restart with full steps from the new point. Rejected: halve the step from the best.
-        alpha = jnp.where(better, 1.0, 0.5 * alpha)
-        pick = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
-        best = (
-            pick(trial, X_b),
-            pick(cost, cost_b),
-            pick(Hinv, Hinv_b),
-            pick(res, res_b),
-            ok_b,
-            pick(step, step_b),
-        )
-    X, _, Hinv, res, ok, _ = best
-    return X, Hinv, res, ok
+        better = ok_e & (cost <= best_cost)
+        if i == 0:
+            ok = ok & better  # the start itself must be evaluable
+        pick = lambda new, old: jnp.where(shape(better, new), new, old) if old is not None else new
+        best_X, best_cost, best_res = pick(trial, best_X), pick(cost, best_cost), pick(res, best_res)
+        if i < iterations:
+            best_Hinv, best_step = pick(Hinv, best_Hinv), pick(step, best_step)
+            # Accepted: full steps from the new point. Rejected: halve the step from the best one.
+            alpha = jnp.where(better, 1.0, 0.5 * alpha)
+            trial = jnp.where(ok[:, None], best_X + alpha[:, None] * best_step, X0)
+    if best_Hinv is None:  # iterations == 0: the covariance still needs J at the start
+        _, J, ok_e = _residuals_and_jacobian(left, right, R, t, best_X, obs)
+        _, best_Hinv, ok_h = _normal_equations(best_res, J)
+        ok = ok & ok_e & ok_h
+    return best_X, best_Hinv, best_res, ok
 
 
-# ------------------------------------------------------------------ jitted batch kernels
+# ------------------------------------------------------------------ batch kernels
 
 
 def _errors(res):
     return jnp.hypot(res[:, 0], res[:, 1]), jnp.hypot(res[:, 2], res[:, 3])
 
 
-def _midpoint_kernel(left, right, R, t, uv_l, uv_r, lens_l, lens_r, reprojection):
+def _midpoint_kernel(left, right, R, t, uv_l, uv_r, sigma, lens_l, lens_r, reprojection):
+    del sigma
     X, gap, ok = _midpoint_rays(left, right, R, t, uv_l, uv_r, lens_l, lens_r)
     nan = jnp.full_like(gap, jnp.nan)
     if not reprojection:
@@ -277,8 +287,60 @@ def _covariance_kernel(left, right, R, t, X, sigma):
     return jnp.where(ok[:, None, None], (sigma * sigma) * Hinv, jnp.nan), ok
 
 
-_midpoint_jit = jax.jit(_midpoint_kernel, static_argnums=(6, 7, 8))
-_refined_jit = jax.jit(_refined_kernel, static_argnums=(7, 8, 9))
+# Rows per step of the batch loop: every intermediate of a chunk stays in cache. Unchunked, XLA:CPU writes
+# each of ~30 intermediate (N,) arrays to memory; measured 2-3x slower at N = 1M.
+CHUNK = 4096
+
+
+def _chunked(kernel, chunk):
+    """kernel(left, right, R, t, uv_l, uv_r, sigma) applied `chunk` rows at a time (lax.map); N padded with
+    NaN rows (invalid) to a multiple of chunk, and the padding cut off again."""
+
+    def run(left, right, R, t, uv_l, uv_r, sigma):
+        n = uv_l.shape[0]
+        if n <= chunk:
+            return kernel(left, right, R, t, uv_l, uv_r, sigma)
+        pad = (-n) % chunk
+        grow = lambda a: jnp.concatenate([a, jnp.full((pad, 2), jnp.nan)]) if pad else a
+        split = lambda a: grow(a).reshape(-1, chunk, 2)
+        out = jax.lax.map(lambda ab: kernel(left, right, R, t, ab[0], ab[1], sigma), (split(uv_l), split(uv_r)))
+        return jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:])[:n], out)
+
+    return run
+
+
+def padded_size(n, chunk, n_devices=1):
+    """Rows the batch runs on: per device, one chunk or a power-of-two number of chunks (so that inputs of
+    any size share a few compilations; at most 2x the work of n, ~5 % at n = 1M with the default chunk)."""
+    m = max(-(-n // n_devices), 1)
+    if m > chunk:
+        m = chunk * (1 << int(np.ceil(np.log2(-(-m // chunk)))))
+    else:
+        m = chunk
+    return m * n_devices
+
+
+def _pad_rows(a, size):
+    n = a.shape[0]
+    return a if n == size else jnp.concatenate([a, jnp.full((size - n,) + a.shape[1:], jnp.nan, a.dtype)])
+
+
+def _batch(method, lens_l, lens_r, option, chunk, mesh):
+    kernel = _midpoint_kernel if method == "midpoint" else _refined_kernel
+    fn = _chunked(lambda *a: kernel(*a, lens_l, lens_r, option), chunk)
+    if mesh is not None:
+        from ._sharding import sharded
+
+        fn = sharded(fn, mesh, n_replicated=4)
+    return fn
+
+
+_batch_jit = jax.jit(
+    lambda method, lens_l, lens_r, option, chunk, mesh, *args: _batch(method, lens_l, lens_r, option, chunk, mesh)(
+        *args
+    ),
+    static_argnums=(0, 1, 2, 3, 4, 5),
+)
 _covariance_jit = jax.jit(_covariance_kernel)
 
 
@@ -326,8 +388,15 @@ def _split_args(args):
     return args
 
 
-def triangulate(*args, method="midpoint", sigma_px=None, iterations=DEFAULT_ITERATIONS, reprojection=True,
-                devices=None):
+def triangulate(
+    *args,
+    method="midpoint",
+    sigma_px=None,
+    iterations=DEFAULT_ITERATIONS,
+    reprojection=True,
+    devices=None,
+    chunk=CHUNK,
+):
     """Triangulate pixel pairs seen by a stereo pair of refractive cameras.
 
     Call as triangulate(left, right, R, t, uv_left, uv_right, ...) or triangulate(rig, uv_left, uv_right, ...)
@@ -338,10 +407,12 @@ def triangulate(*args, method="midpoint", sigma_px=None, iterations=DEFAULT_ITER
         uv_left, uv_right: (N, 2) pixels of the same N points in each image (row i with row i).
         method: "midpoint" (closed form) or "refined" (maximum likelihood; adds `covariance`).
         sigma_px: pixel noise standard deviation for the covariance (None: 1 px).
-        iterations: Gauss-Newton steps of "refined" after the midpoint start.
+        iterations: Gauss-Newton steps of "refined" after the midpoint start (then one final residual
+            evaluation); one step leaves the points within 0.003 sigma of six steps (tests).
         reprojection: "midpoint" only; False skips the reprojection errors (NaN) and their two projections.
         devices: None (default placement) or a sequence of jax devices: the point axis is split over them
-            (see `reconstruct.shard_rows`).
+            (see `reconstruct.shard_rows`); each device loops over its own rows.
+        chunk: rows per step of the batch loop (memory locality; results do not depend on it).
     Returns: `Triangulation` (left camera frame).
     """
     left, right, R, t, uv_l, uv_r = _split_args(args)
@@ -357,21 +428,27 @@ def triangulate(*args, method="midpoint", sigma_px=None, iterations=DEFAULT_ITER
     sigma = 1.0 if sigma_px is None else float(sigma_px)
     if not np.isfinite(sigma) or sigma <= 0:
         raise ValueError(f"sigma_px must be a positive pixel standard deviation, got {sigma_px!r}")
+    if int(chunk) < 1:
+        raise ValueError(f"chunk must be a positive number of rows, got {chunk!r}")
     if int(iterations) < 0:
         raise ValueError(f"iterations must be >= 0, got {iterations!r}")
-    n = uv_l.shape[0]
+    mesh, k = None, 1
     if devices is not None:
-        from ._sharding import replicate, shard_rows
+        from ._sharding import point_mesh
+
+        mesh = point_mesh(devices)
+        k = mesh.size
+    n = uv_l.shape[0]
+    size = padded_size(n, int(chunk), k)
+    uv_l, uv_r = _pad_rows(uv_l, size), _pad_rows(uv_r, size)
+    if mesh is not None:
+        from ._sharding import shard_rows
 
         (uv_l, uv_r), _ = shard_rows(uv_l, uv_r, devices=devices)
-        left, right, R, t = replicate((left, right, R, t), devices=devices)
+    option = bool(reprojection) if method == "midpoint" else int(iterations)
     lens = (_lens_free(left), _lens_free(right))
-    if method == "midpoint":
-        out = _midpoint_jit(left, right, R, t, uv_l, uv_r, *lens, bool(reprojection))
-    else:
-        out = _refined_jit(left, right, R, t, uv_l, uv_r, sigma, *lens, int(iterations))
-    if devices is not None:
-        out = Triangulation(*(None if a is None else a[:n] for a in out))
+    out = _batch_jit(method, *lens, option, int(chunk), mesh, left, right, R, t, uv_l, uv_r, sigma)
+    out = Triangulation(*(None if a is None else a[:n] for a in out))
     return out
 
 
@@ -385,4 +462,6 @@ def triangulation_covariance(left, right, R, t, points, sigma_px=1.0):
     X = jnp.asarray(points, jnp.float64)
     if X.ndim != 2 or X.shape[-1] != 3:
         raise ValueError(f"points must have shape (N, 3) in the left camera frame, got {X.shape}")
-    return _covariance_jit(left, right, R, t, X, float(sigma_px))
+    n = X.shape[0]
+    cov, ok = _covariance_jit(left, right, R, t, _pad_rows(X, padded_size(n, CHUNK)), float(sigma_px))
+    return cov[:n], ok[:n]

@@ -4,13 +4,8 @@
 40 degrees, 0.2 px noise, port 50 mm from the centre tilted 1 degree); `run_calib_bench` runs the table.
 """
 
-import json
-import time
-from pathlib import Path
-
 import numpy as np
 
-import calib
 import flatport
 
 # The typical scene's camera: 1280 x 960 pixels, fx = fy = 1000 px (about 65 degrees across).
@@ -71,8 +66,15 @@ def typical_scene(seed, n_views=20, sigma=0.2, max_tilt_deg=40.0, port=None, K=T
         imgs.append(uv)
         outs.append(out)
     return dict(
-        object_points=objs, image_points=imgs, K=K, dist=np.zeros(5), port=port, rvecs=rv, tvecs=tv,
-        sigma=sigma, outliers=outs,
+        object_points=objs,
+        image_points=imgs,
+        K=K,
+        dist=np.zeros(5),
+        port=port,
+        rvecs=rv,
+        tvecs=tv,
+        sigma=sigma,
+        outliers=outs,
     )
 
 
@@ -84,4 +86,36 @@ def port_errors(port, truth):
         distance=float(port.distance - truth.distance),
         ratio=float(port.ratio - truth.ratio),
         thickness=[float(a - b) for a, b in zip(port.thicknesses, truth.thicknesses, strict=True)],
+    )
+
+
+def stereo_scene(seed, n_views=20, sigma=0.2):
+    """Synthetic rig: left/right cameras (each its own port), right_from_left R, t; boards seen whole by both."""
+    rng = np.random.default_rng(seed)
+    port_l = typical_port(1.0, 0.05)
+    port_r = flatport.FlatPort([0.0, np.sin(np.radians(-0.7)), np.cos(np.radians(-0.7))], 0.04, 1.333)
+    K2 = TYPICAL_K.copy()
+    K2[0, 0] = K2[1, 1] = 1050.0
+    cam_l = flatport.RefractiveCamera(TYPICAL_K, np.zeros(5), port_l)
+    cam_r = flatport.RefractiveCamera(K2, np.zeros(5), port_r)
+    R = _rot([0.0, 1.0, 0.0], np.radians(-4.0))
+    t = np.array([-0.12, 0.002, 0.004])
+    obj = board_points()
+    rv, tv, imgs_l, imgs_r = [], [], [], []
+    while len(rv) < n_views:
+        r1, t1 = random_poses(rng, cam_l, obj, 1)
+        R1 = np.asarray(flatport.rotation_from_rvec(r1[0]))
+        pl = obj @ R1.T + t1[0]
+        pr = pl @ R.T + t
+        ul, ur = np.asarray(cam_l.project(pl)), np.asarray(cam_r.project(pr))
+        if not (np.all(np.isfinite(ur)) and np.all((ur > 10) & (ur < np.array(TYPICAL_SIZE) - 10))):
+            continue
+        rv.append(r1[0])
+        tv.append(t1[0])
+        imgs_l.append(ul + rng.normal(0, sigma, ul.shape))
+        imgs_r.append(ur + rng.normal(0, sigma, ur.shape))
+    return dict(
+        object_points=[obj.copy() for _ in rv], image_points_left=imgs_l, image_points_right=imgs_r,
+        K1=TYPICAL_K, dist1=np.zeros(5), K2=K2, dist2=np.zeros(5), port_left=port_l, port_right=port_r,
+        R=R, t=t, rvecs=np.asarray(rv), tvecs=np.asarray(tv), sigma=sigma,
     )

@@ -75,11 +75,11 @@ def refrax_methods(n_ref=2000, n_speed=4_000_000, repeats=5, seed=0, log=print):
 
 
 def halley_pareto(n_ref=2000, n_speed=4_000_000, repeats=5, seed=0, log=print):
-    """Error against time for the Halley step count (fixed 2..8, and the default 4 + rescue)."""
+    """Error against time for the Halley step count (default 4)."""
     fams = stress_families(n=n_ref, seed=seed)
     refs = {k: reference_refrax(f["e"], f["r"], f["sx"], f["sy"]) for k, f in fams.items()}
     rows = []
-    for it in (2, 3, 4, 5, 6, 8, None):
+    for it in (1, 2, 3, 4, 5, 6, 8):
         worst = max(
             max(v for v in _errors("halley", fams[k], refs[k], it).values() if isinstance(v, float))
             for k in fams
@@ -88,7 +88,7 @@ def halley_pareto(n_ref=2000, n_speed=4_000_000, repeats=5, seed=0, log=print):
         ns, _ = _speed("halley", fams["typical"], n_speed, repeats, iterations=it)
         rows.append(
             {
-                "iterations": "4 + rescue (default)" if it is None else it,
+                "iterations": f"{it} (default)" if it == 4 else it,
                 "worst_err_kappa_eps_all_families": worst,
                 "failures_all_families": fails,
                 "ns_per_point_typical": ns,

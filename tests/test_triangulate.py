@@ -1,0 +1,206 @@
+"""Two-eye triangulation: exactness without noise, efficiency against the Cramer-Rao bound, lengths, bad input.
+
+Tolerances used here (to merge into tests/tolerances.py):
+    TRI_EXACT_REL = 1e-9     noise-free points recovered to this fraction of their depth (both methods);
+                             round trip through project/backproject is ~1e-12.
+    TRI_CRB_RATIO = 1.1      refined error vs the per-point CRB (median Mahalanobis ratio and RMS ratio),
+                             the issue's target; with 3000 points the sampling spread of either is ~2 %.
+    TRI_LENGTH_REL = 2e-3    median relative length error, broadside fish, b = 0.5 m, sigma = 0.2 px (the issue's
+                             0.2 %); fish lengths also checked against their covariance with TRI_CRB_RATIO.
+    TRI_CONVERGED_SIGMA = 1e-2   one Gauss-Newton step vs four, in units of the CRB sigma: a shift of
+                             0.01 sigma changes the error variance by < 1e-4 (measured max 3e-3).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+import flatport as fp
+import reconstruct as rc
+from data_synth.rig import stereo_rig, stereo_scene_points, synthetic_fish
+
+TRI_EXACT_REL = 1e-9
+TRI_CRB_RATIO = 1.1
+TRI_LENGTH_REL = 2e-3
+TRI_CONVERGED_SIGMA = 1e-2
+SIGMA = 0.2
+K = np.array([[1000.0, 0.0, 960.0], [0.0, 1000.0, 540.0], [0.0, 0.0, 1.0]])
+
+
+def _rig_direct():
+    """Built here, not in data_synth: a layered left port with distortion, a plain right port without."""
+    R = np.asarray(fp.rotation_from_rvec(jnp.array([0.01, -0.06, 0.02])))
+    t = -R @ np.array([0.3, 0.01, -0.005])
+    left = fp.RefractiveCamera(K, [-0.05, 0.01, 1e-4, -2e-4, 0.0], fp.FlatPort([0.02, 0.01, 1.0], 0.04, 1.333, ((0.01, 1.49),)))
+    right = fp.RefractiveCamera(K, None, fp.FlatPort([0.0, -0.02, 1.0], 0.06, 1.333))
+    return left, right, R, t
+
+
+def _points(left, right, R, t, n, seed):
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(0.5, 8.0, n)
+    X = np.stack([rng.uniform(-0.4, 0.4, n) * z, rng.uniform(-0.25, 0.25, n) * z, z], axis=1)
+    uv_l = np.asarray(left.project(jnp.asarray(X)))
+    uv_r = np.asarray(right.project(jnp.asarray(X @ R.T + t)))
+    ok = np.all(np.isfinite(uv_l), 1) & np.all(np.isfinite(uv_r), 1)
+    return X[ok], uv_l[ok], uv_r[ok]
+
+
+@pytest.fixture(scope="module")
+def direct():
+    left, right, R, t = _rig_direct()
+    return (left, right, R, t) + _points(left, right, R, t, 400, 0)
+
+
+@pytest.mark.parametrize("method", ["midpoint", "refined"])
+def test_noise_free_points_are_recovered(direct, method):
+    left, right, R, t, X, uv_l, uv_r = direct
+    out = rc.triangulate(left, right, R, t, uv_l, uv_r, method=method)
+    assert bool(np.all(out.valid))
+    err = np.linalg.norm(np.asarray(out.points) - X, axis=1) / X[:, 2]
+    assert err.max() < TRI_EXACT_REL
+    assert float(np.max(out.gap)) < TRI_EXACT_REL
+    assert float(np.max(out.err_left)) < 1e-6 and float(np.max(out.err_right)) < 1e-6
+
+
+def test_rig_object_and_chunking_give_the_same_answer(direct):
+    left, right, R, t, X, uv_l, uv_r = direct
+
+    class Rig:  # duck-typed, like calib.calibrate_stereo's result
+        pass
+
+    rig = Rig()
+    rig.left, rig.right, rig.R, rig.t = left, right, R, t
+    a = rc.triangulate(rig, uv_l, uv_r)
+    b = rc.triangulate(left, right, R, t, uv_l, uv_r, chunk=64)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12, atol=1e-15)
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    rig = stereo_rig(baseline=0.2)
+    sp = stereo_scene_points(rig, 3000, depth=(0.5, 8.0), seed=3, noise_px=SIGMA)
+    return rig, sp
+
+
+def test_refined_reaches_the_cramer_rao_bound(noisy):
+    rig, sp = noisy
+    X = sp.points_left
+    crb, ok = rc.triangulation_covariance(rig.left, rig.right, rig.R, rig.t, X, SIGMA)
+    assert bool(np.all(ok))
+    out = rc.triangulate(rig, sp.pixels_left, sp.pixels_right, method="refined", sigma_px=SIGMA)
+    assert bool(np.all(out.valid))
+    e = np.asarray(out.points) - X
+    crb = np.asarray(crb)
+    maha = np.einsum("ni,nij,nj->n", e, np.linalg.inv(crb), e)
+    median_ratio = np.sqrt(np.median(maha) / stats.chi2.median(3))
+    rms_ratio = np.sqrt(np.sum(e * e) / np.sum(np.trace(crb, axis1=1, axis2=2)))
+    assert 1 / TRI_CRB_RATIO < median_ratio < TRI_CRB_RATIO, median_ratio
+    assert rms_ratio < TRI_CRB_RATIO, rms_ratio
+    # The returned covariance (at the estimate) is the bound (at the truth) to first order.
+    cov = np.asarray(out.covariance)
+    rel = np.abs(np.trace(cov, axis1=1, axis2=2) / np.trace(crb, axis1=1, axis2=2) - 1)
+    assert np.median(rel) < 0.05
+    # One Gauss-Newton step has converged: three more move the points by a negligible fraction of sigma.
+    six = rc.triangulate(rig, sp.pixels_left, sp.pixels_right, method="refined", iterations=4)
+    d = np.asarray(six.points) - np.asarray(out.points)
+    shift = np.sqrt(np.einsum("ni,nij,nj->n", d, np.linalg.inv(crb), d))
+    assert shift.max() < TRI_CONVERGED_SIGMA
+    # The midpoint is a consistent but not efficient estimator: it is never better than the bound.
+    mid = rc.triangulate(rig, sp.pixels_left, sp.pixels_right)
+    em = np.asarray(mid.points) - X
+    assert np.sum(em * em) >= 0.98 * np.sum(e * e)
+
+
+def _fish_lengths(rig, snout, tail, seed):
+    """Refined lengths of noisy fish and their standard deviation from the returned covariances."""
+    rng = np.random.default_rng(seed)
+    pts = np.stack([snout, tail], axis=1).reshape(-1, 3)
+    uv_l = np.asarray(rig.left.project(jnp.asarray(pts))) + rng.normal(0, SIGMA, (len(pts), 2))
+    uv_r = np.asarray(rig.right.project(jnp.asarray(rig.to_right(pts)))) + rng.normal(0, SIGMA, (len(pts), 2))
+    out = rc.triangulate(rig, uv_l, uv_r, method="refined", sigma_px=SIGMA)
+    P = np.asarray(out.points).reshape(-1, 2, 3)
+    C = np.asarray(out.covariance).reshape(-1, 2, 3, 3)
+    d = P[:, 0] - P[:, 1]
+    est = np.linalg.norm(d, axis=-1)
+    g = d / est[:, None]
+    return est, np.sqrt(np.einsum("ni,nij,nj->n", g, C[:, 0] + C[:, 1], g))
+
+
+def test_fish_lengths():
+    """0.2-1.5 m fish at 1-5 m. Headings uniform in azimuth (some along the line of sight): length errors
+    are those the covariance predicts. Broadside fish with a 0.5 m baseline: median error within 0.2 %.
+    (Measured: random headings 0.35 % at b = 0.5 m, 0.75 % at 0.2 m; broadside 0.11 % at 0.5 m.)"""
+    rig = stereo_rig(baseline=0.5)
+    fish = synthetic_fish(500, length=(0.2, 1.5), distance=(1.0, 5.0), seed=5, rig=rig)
+    est, sd = _fish_lengths(rig, fish.snout, fish.tail, 9)
+    ratio = np.median(np.abs(est - fish.length) / sd) / stats.norm.ppf(0.75)
+    assert 1 / TRI_CRB_RATIO < ratio < TRI_CRB_RATIO, ratio
+    mid, half = 0.5 * (fish.snout + fish.tail), 0.5 * fish.length[:, None]
+    a = np.random.default_rng(2).uniform(0, 2 * np.pi, len(mid))
+    heading = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=1)  # in the image plane
+    est, _ = _fish_lengths(rig, mid + half * heading, mid - half * heading, 10)
+    rel = np.abs(est / fish.length - 1)
+    assert np.median(rel) < TRI_LENGTH_REL, np.median(rel)
+
+
+@pytest.mark.parametrize("method", ["midpoint", "refined"])
+def test_bad_rows_are_flagged_not_raised(direct, method):
+    left, right, R, t, X, uv_l, uv_r = direct
+    uv_l, uv_r = uv_l[:8].copy(), uv_r[:8].copy()
+    uv_l[0] = np.nan  # NaN pixel
+    uv_r[1, 1] = np.inf
+    # Rays that diverge: the meeting point of their lines lies behind both cameras.
+    uv_l[2] = [100.0, 540.0]
+    uv_r[2] = [1800.0, 540.0]
+    # Parallel rays: identical cameras, no rotation, same pixel.
+    same = rc.triangulate(left, left, np.eye(3), [-0.2, 0.0, 0.0], uv_l[3:5], uv_l[3:5], method=method)
+    assert not bool(np.any(same.valid))
+    assert bool(np.all(np.isnan(np.asarray(same.points))))
+    # Far outside the lens' valid range / the image.
+    uv_l[3] = [1e9, -1e9]
+    out = rc.triangulate(left, right, R, t, uv_l, uv_r, method=method)
+    valid = np.asarray(out.valid)
+    assert not valid[:4].any() and valid[4:].all()
+    assert np.all(np.isnan(np.asarray(out.points)[:4]))
+    assert np.all(np.isfinite(np.asarray(out.points)[4:]))
+    if method == "refined":
+        assert np.all(np.isfinite(np.asarray(out.covariance)[4:]))
+
+
+def test_common_normal_closed_form():
+    o1 = jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    d1 = jnp.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    o2 = jnp.array([[2.0, -1.0, 0.5], [0.0, 1.0, 0.0]])
+    d2 = jnp.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    mid, gap, s1, s2, ok = rc.common_normal(o1, d1, o2, d2)
+    np.testing.assert_allclose(np.asarray(mid[0]), [2.0, 0.0, 0.25], atol=1e-15)
+    assert float(gap[0]) == pytest.approx(0.5) and float(s1[0]) == 2.0 and float(s2[0]) == 1.0
+    assert list(np.asarray(ok)) == [True, False]  # the second pair is parallel
+
+
+def test_structural_errors_raise(direct):
+    left, right, R, t, X, uv_l, uv_r = direct
+    with pytest.raises(ValueError, match="uv_left"):
+        rc.triangulate(left, right, R, t, uv_l[:, :1], uv_r)
+    with pytest.raises(ValueError, match="same number of rows"):
+        rc.triangulate(left, right, R, t, uv_l[:3], uv_r[:4])
+    with pytest.raises(ValueError, match="method"):
+        rc.triangulate(left, right, R, t, uv_l, uv_r, method="dlt")
+    with pytest.raises(ValueError, match="R must be"):
+        rc.triangulate(left, right, 2 * R, t, uv_l, uv_r)
+    with pytest.raises(ValueError, match="rig"):
+        rc.triangulate(left, uv_l, uv_r)
+    with pytest.raises(ValueError, match="left must be"):
+        rc.triangulate(K, right, R, t, uv_l, uv_r)
+
+
+def test_jit_compatible_kernel(direct):
+    """The public function is a thin wrapper; its result pytree goes through jax transformations."""
+    left, right, R, t, X, uv_l, uv_r = direct
+    out = rc.triangulate(left, right, R, t, uv_l, uv_r, method="refined")
+    leaves = jax.tree_util.tree_leaves(out)
+    assert len(leaves) == 6 and out.covariance.shape == (len(X), 3, 3)
