@@ -20,11 +20,7 @@ from scipy.spatial import cKDTree
 
 from flatport import _conics as C
 from flatport._quartic import refrax_quartic
-
-TOL_EXACT = 1e-13
-TOL_ENVELOPE = 1e-12
-MARGIN_GRID = 1e-2
-DELTA_NEAR = 1e-8
+from tests.tolerances import DELTA_NEAR, MARGIN_GRID, TOL_ENVELOPE, TOL_EXACT
 
 E = 1.0
 RATIOS = (0.75, 1.333)

@@ -30,11 +30,7 @@ from data_synth.views import (
     typical_scene,
 )
 from flatport import opencv_adapter
-
-DETECT_RMS_PX = 0.1
-ORDER_MAX_PX = 0.5
-TRACE_ABS = 1e-12
-NOISE_STD_REL = 0.10
+from tests.tolerances import DETECT_RMS_PX, NOISE_STD_REL, ORDER_MAX_PX, TRACE_ABS
 
 IMAGE = (1280, 960)
 MARGIN = 20

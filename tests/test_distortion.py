@@ -25,12 +25,9 @@ from flatport._distortion import (
     validate_dist,
 )
 from flatport._intrinsics import apply_K, apply_K_inverse, validate_K
+from tests.tolerances import K_ROUND_TRIP, OPENCV_PX, RADIUS_RTOL, ROUND_TRIP_NORM
 
-OPENCV_PX = 1e-9
-ROUND_TRIP_NORM = 1e-12
-K_ROUND_TRIP = 1e-12
 FD_RTOL, FD_ATOL = 1e-6, 1e-9
-RADIUS_RTOL = 1e-14
 
 K_TEST = np.array([[800.0, 0.0, 320.0], [0.0, 780.0, 240.0], [0.0, 0.0, 1.0]])
 

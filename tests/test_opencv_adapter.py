@@ -18,13 +18,7 @@ import flatport  # noqa: F401
 from flatport import opencv_adapter as oa
 from flatport._distortion import undistort
 from flatport._intrinsics import apply_K_inverse
-
-RODRIGUES = 1e-13
-PNP_POSE = 1e-8
-TRIANGULATE = 1e-9
-UNDISTORT_CV = 1e-10
-CHARUCO_PX = 0.05
-CALIB_REL = 1e-4
+from tests.tolerances import CALIB_REL, CHARUCO_PX, PNP_POSE, RODRIGUES, TRIANGULATE, UNDISTORT_CV
 
 K = np.array([[800.0, 0.0, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
 DIST = np.array([-0.2, 0.05, 1e-3, -5e-4, 0.01])

@@ -26,10 +26,7 @@ from reconstruct._refractor import (
     refractor_inverse_with_mask,
     refractor_with_mask,
 )
-
-REFRACTOR_REL = 1e-12
-JACFWD_REL = 1e-9
-ORDER_WINDOW = 0.05
+from tests.tolerances import JACFWD_REL, ORDER_WINDOW, REFRACTOR_REL
 
 R_WATER = 1.333
 PORT = flatport.FlatPort([0.0, 0.0, 1.0], 0.08, R_WATER)
@@ -77,9 +74,7 @@ def focal_jit(pts, port):
 
 def _shifted_port(port, shift):
     """The port seen from an eye at `shift` (camera frame): same plane, n . X' = d - n . shift."""
-    return flatport.FlatPort(
-        port.normal, port.distance - port.normal @ shift, port.ratio, layers=port.layers
-    )
+    return flatport.FlatPort(port.normal, port.distance - port.normal @ shift, port.ratio, layers=port.layers)
 
 
 @jax.jit
@@ -173,9 +168,7 @@ def test_meridional_baseline_gives_the_plane_refractor_and_sagittal_a_different_
         np.testing.assert_allclose(app, plane, rtol=0, atol=REFRACTOR_REL * 3.0)
     # Tangential focus: depth h cos^3(theta_0) / (r cos^3(theta_w)) below the interface.
     n = np.asarray(PORT.normal)
-    np.testing.assert_allclose(
-        plane @ n - 0.08, h * c0**3 / (R_WATER * cw**3), rtol=REFRACTOR_REL * 10
-    )
+    np.testing.assert_allclose(plane @ n - 0.08, h * c0**3 / (R_WATER * cw**3), rtol=REFRACTOR_REL * 10)
     # b across the meridional plane: the sagittal focus, on the normal line through S, at depth
     # h cos(theta_0) / (r cos(theta_w)).
     sag = np.asarray(refractor_jit(POINTS, PORT, e_s))
@@ -219,9 +212,7 @@ def test_inverse_of_forward_is_identity(name, baseline):
         [rng.uniform(-2, 2, n_pts), rng.uniform(-1.5, 1.5, n_pts), rng.uniform(0.15, 6.0, n_pts)],
         axis=-1,
     )
-    b = {None: None, "x": np.array([1.0, 0.0, 0.0]), "random": rng.normal(size=(n_pts, 3))}[
-        baseline
-    ]
+    b = {None: None, "x": np.array([1.0, 0.0, 0.0]), "random": rng.normal(size=(n_pts, 3))}[baseline]
     app, ok = refractor_mask_jit(pts, port, b)
     assert bool(np.all(ok))
     back, ok2 = inverse_mask_jit(app, port, b)
@@ -239,9 +230,7 @@ def test_inverse_at_grazing_view_returns_a_preimage():
     back = inverse_jit(app, TILTED, b)
     again = np.asarray(refractor_jit(back, TILTED, b))
     np.testing.assert_allclose(again, np.asarray(app), rtol=0, atol=REFRACTOR_REL * 10)
-    assert np.all(
-        np.asarray(back) @ np.asarray(TILTED.normal) <= pts @ np.asarray(TILTED.normal) + 1e-9
-    )
+    assert np.all(np.asarray(back) @ np.asarray(TILTED.normal) <= pts @ np.asarray(TILTED.normal) + 1e-9)
 
 
 def test_2d_plane_refractor_matches_3d():

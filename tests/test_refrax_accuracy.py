@@ -21,14 +21,15 @@ from scipy.optimize import brentq
 import flatport
 from data_synth.refrax_reference import reference_refrax, refrax_mp, relative_error, tprime_mp
 from data_synth.stress import FAMILIES, stress_families
-
-KAPPA_EPS_MAX = 4.0
-SPECIAL_ULP = 2.0
-RESIDUAL_REL = 1e-45
-BRENTQ_REL = 1e-13
-BENIGN_KAPPA = 100.0
-LIMIT_REL = 1e-12
-FD_REL = 1e-12
+from tests.tolerances import (
+    BENIGN_KAPPA,
+    BRENTQ_REL,
+    FD_REL,
+    KAPPA_EPS_MAX,
+    LIMIT_REL,
+    RESIDUAL_REL,
+    SPECIAL_ULP,
+)
 
 EPS = np.finfo(np.float64).eps
 N_PER_FAMILY = 300

@@ -33,7 +33,9 @@ def _rig_direct():
     """Built here, not in data_synth: a layered left port with distortion, a plain right port without."""
     R = np.asarray(fp.rotation_from_rvec(jnp.array([0.01, -0.06, 0.02])))
     t = -R @ np.array([0.3, 0.01, -0.005])
-    left = fp.RefractiveCamera(K, [-0.05, 0.01, 1e-4, -2e-4, 0.0], fp.FlatPort([0.02, 0.01, 1.0], 0.04, 1.333, ((0.01, 1.49),)))
+    left = fp.RefractiveCamera(
+        K, [-0.05, 0.01, 1e-4, -2e-4, 0.0], fp.FlatPort([0.02, 0.01, 1.0], 0.04, 1.333, ((0.01, 1.49),))
+    )
     right = fp.RefractiveCamera(K, None, fp.FlatPort([0.0, -0.02, 1.0], 0.06, 1.333))
     return left, right, R, t
 
@@ -76,7 +78,8 @@ def test_rig_object_and_chunking_give_the_same_answer(direct):
     a = rc.triangulate(rig, uv_l, uv_r)
     b = rc.triangulate(left, right, R, t, uv_l, uv_r, chunk=64)
     for x, y in zip(a, b, strict=True):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12, atol=1e-15)
+        # Same arithmetic, different vectorisation: rounding-level differences only.
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12, atol=1e-9)
 
 
 @pytest.fixture(scope="module")

@@ -16,3 +16,43 @@ ROUND_TRIP_PX = 1e-8
 # Derivatives vs central finite differences (step h ~ 1e-6 relative): truncation ~h^2, rounding ~eps/h.
 FD_RTOL = 1e-6
 FD_ATOL = 1e-8
+
+# --- test_refrax_accuracy.py (see that file's header for what each bounds)
+KAPPA_EPS_MAX = 4.0
+SPECIAL_ULP = 2.0
+RESIDUAL_REL = 1e-45
+BRENTQ_REL = 1e-13
+BENIGN_KAPPA = 100.0
+LIMIT_REL = 1e-12
+FD_REL = 1e-12
+
+# --- test_conics.py (see that file's header for what each bounds)
+TOL_EXACT = 1e-13
+TOL_ENVELOPE = 1e-12
+MARGIN_GRID = 1e-2
+DELTA_NEAR = 1e-8
+
+# --- test_distortion.py (see that file's header for what each bounds)
+OPENCV_PX = 1e-9
+ROUND_TRIP_NORM = 1e-12
+K_ROUND_TRIP = 1e-12
+RADIUS_RTOL = 1e-14
+
+# --- test_opencv_adapter.py (see that file's header for what each bounds)
+RODRIGUES = 1e-13
+PNP_POSE = 1e-8
+TRIANGULATE = 1e-9
+UNDISTORT_CV = 1e-10
+CHARUCO_PX = 0.05
+CALIB_REL = 1e-4
+
+# --- test_data_synth.py (see that file's header for what each bounds)
+DETECT_RMS_PX = 0.1
+ORDER_MAX_PX = 0.5
+TRACE_ABS = 1e-12
+NOISE_STD_REL = 0.10
+
+# --- test_refractor.py (see that file's header for what each bounds)
+REFRACTOR_REL = 1e-12
+JACFWD_REL = 1e-9
+ORDER_WINDOW = 0.05
