@@ -4,6 +4,8 @@ Public API (everything else is private).
 """
 
 from ._housing import calibrate_housing as calibrate_housing
+from ._inair import calibrate_in_air as calibrate_in_air
+from ._inair import detect_chessboard as detect_chessboard
 from ._result import HousingResult as HousingResult
 from ._rig import StereoRig as StereoRig
 from ._rig import camera_from_dict as camera_from_dict

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from . import _config  # noqa: F401
-from ._distortion import _valid_s, undistort, validate_dist
+from ._distortion import _valid_s, undistort, undistort_columns, validate_dist
 from ._intrinsics import _check_points, validate_K
 from ._port import FlatPort, lateral_fractions, port_frame
 from ._port import _check_points as _check_points3
@@ -141,12 +141,24 @@ class RefractiveCamera(eqx.Module):
         K = self.K
         yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
         xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
-        xy, ok = undistort(
-            jnp.stack([xn, yn], axis=-1), self.dist, valid_radius=jnp.sqrt(self.valid_radius_sq)
-        )
-        xy = jnp.where(ok[:, None], xy, 0.0)
-        ray = jnp.concatenate([xy, jnp.ones_like(xy[:, :1])], axis=-1)
-        return ray / jnp.linalg.norm(ray, axis=-1, keepdims=True), ok
+        finite = jnp.isfinite(xn) & jnp.isfinite(yn)
+        xn, yn = jnp.where(finite, xn, 0.0), jnp.where(finite, yn, 0.0)
+        # Plain Newton from the distorted point converges for every usual lens in a few steps; only if some
+        # pixel did not converge does the bracketed solver (slower: loops, bisection) run, for the batch.
+        x, y, ok, converged = undistort_columns(xn, yn, self.dist, self.valid_radius_sq)
+
+        def robust(_):
+            xy, okr = undistort(
+                jnp.stack([xn, yn], axis=-1), self.dist, valid_radius=jnp.sqrt(self.valid_radius_sq)
+            )
+            keep = converged
+            return jnp.where(keep, x, xy[:, 0]), jnp.where(keep, y, xy[:, 1]), jnp.where(keep, ok, okr)
+
+        x, y, ok = jax.lax.cond(jnp.any(~converged), robust, lambda _: (x, y, ok), None)
+        ok = ok & finite
+        x, y = jnp.where(ok, x, 0.0), jnp.where(ok, y, 0.0)
+        inv = jax.lax.rsqrt(x * x + y * y + 1.0)
+        return jnp.stack([x * inv, y * inv, inv], axis=-1), ok
 
     def backproject_path(self, pixels):
         """Interface crossings (N, n_layers + 1, 3), final unit directions (N, 3) in the points' medium, valid."""

@@ -367,3 +367,50 @@ def _undistort_impl(xy_d, d, s_c, radial_iterations, iterations):
         finite & (jnp.sum(xs * xs, axis=-1) < s_c) & (j00 * j11 - j01 * j01 > 0) & (step <= _STEP_TOL * scale)
     )
     return jnp.where(valid[..., None], x, jnp.nan), valid
+
+
+# ---------------------------------------------------------------- fast inverse for the camera
+
+
+def _distort_and_jacobian(x, y, d):
+    k1, k2, p1, p2, k3, k4, k5, k6 = (d[i] for i in range(8))
+    s = x * x + y * y
+    p = 1.0 + s * (k1 + s * (k2 + s * k3))
+    q = 1.0 + s * (k4 + s * (k5 + s * k6))
+    dp = k1 + s * (2.0 * k2 + s * 3.0 * k3)
+    dq = k4 + s * (2.0 * k5 + s * 3.0 * k6)
+    inv_q = 1.0 / q
+    radial = p * inv_q
+    radial_s = (dp - radial * dq) * inv_q
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (s + 2.0 * x * x)
+    yd = y * radial + p1 * (s + 2.0 * y * y) + 2.0 * p2 * x * y
+    j00 = radial + 2.0 * x * x * radial_s + 2.0 * p1 * y + 6.0 * p2 * x
+    j01 = 2.0 * x * y * radial_s + 2.0 * p1 * x + 2.0 * p2 * y
+    j11 = radial + 2.0 * y * y * radial_s + 6.0 * p1 * y + 2.0 * p2 * x
+    return xd, yd, j00, j01, j11
+
+
+def _newton_columns(x, y, xn, yn, d):
+    xd, yd, a, b, c = _distort_and_jacobian(x, y, d)
+    rx, ry = xd - xn, yd - yn
+    det = a * c - b * b
+    inv = 1.0 / jnp.where(det != 0, det, 1.0)
+    return x - (c * rx - b * ry) * inv, y - (a * ry - b * rx) * inv, det
+
+
+def undistort_columns(xn, yn, d, s_c, steps=6):
+    """Undistort columns (xn, yn) by plain Newton from the distorted point, elementwise (no loops, no bracket):
+    (x, y, ok, converged). Derivatives: the last step starts from a stop-gradient solution, which gives the
+    implicit-function derivatives exactly. `converged` False marks points where this fast path is not to be
+    trusted (the caller falls back to `undistort`)."""
+    xs, ys, ds = lax.stop_gradient(xn), lax.stop_gradient(yn), lax.stop_gradient(d)
+    x, y = xs, ys
+    for _ in range(steps):
+        x, y, _ = _newton_columns(x, y, xs, ys, ds)
+    x0, y0 = lax.stop_gradient(x), lax.stop_gradient(y)
+    x, y, det = _newton_columns(x0, y0, xn, yn, d)
+    step = jnp.maximum(jnp.abs(lax.stop_gradient(x) - x0), jnp.abs(lax.stop_gradient(y) - y0))
+    scale = jnp.maximum(1.0, jnp.maximum(jnp.abs(x0), jnp.abs(y0)))
+    converged = (step <= _STEP_TOL * scale) & (det > 0)
+    ok = converged & (x0 * x0 + y0 * y0 < s_c)
+    return x, y, ok, converged

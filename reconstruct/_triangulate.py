@@ -174,7 +174,7 @@ def _project_pair(left, right, R, t, X):
 def _residuals_and_jacobian(left, right, R, t, X, obs):
     """Residuals obs - predicted (N, 4), Jacobian of the prediction (N, 4, 3), valid (N,); zeros if invalid."""
     pred, lin = jax.linearize(lambda x: _project_pair(left, right, R, t, x), X)
-    basis = jnp.broadcast_to(jnp.eye(3)[:, None, :], (3,) + X.shape)
+    basis = jnp.eye(3)[:, None, :] + jnp.zeros_like(X)[None]  # shaped (and sharded) like X
     J = jnp.moveaxis(jax.vmap(lin)(basis), 0, -1)
     res = obs - pred
     ok = jnp.all(jnp.isfinite(res), axis=-1) & jnp.all(jnp.isfinite(J), axis=(-1, -2))
@@ -227,7 +227,10 @@ def _refine(left, right, R, t, X0, valid0, obs, iterations):
         better = ok_e & (cost <= best_cost)
         if i == 0:
             ok = ok & better  # the start itself must be evaluable
-        pick = lambda new, old: jnp.where(shape(better, new), new, old) if old is not None else new
+
+        def pick(new, old, better=better):
+            return new if old is None else jnp.where(shape(better, new), new, old)
+
         best_X, best_cost, best_res = pick(trial, best_X), pick(cost, best_cost), pick(res, best_res)
         if i < iterations:
             best_Hinv, best_step = pick(Hinv, best_Hinv), pick(step, best_step)
@@ -303,7 +306,9 @@ def _chunked(kernel, chunk):
         pad = (-n) % chunk
         grow = lambda a: jnp.concatenate([a, jnp.full((pad, 2), jnp.nan)]) if pad else a
         split = lambda a: grow(a).reshape(-1, chunk, 2)
-        out = jax.lax.map(lambda ab: kernel(left, right, R, t, ab[0], ab[1], sigma), (split(uv_l), split(uv_r)))
+        out = jax.lax.map(
+            lambda ab: kernel(left, right, R, t, ab[0], ab[1], sigma), (split(uv_l), split(uv_r))
+        )
         return jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:])[:n], out)
 
     return run
@@ -336,9 +341,9 @@ def _batch(method, lens_l, lens_r, option, chunk, mesh):
 
 
 _batch_jit = jax.jit(
-    lambda method, lens_l, lens_r, option, chunk, mesh, *args: _batch(method, lens_l, lens_r, option, chunk, mesh)(
-        *args
-    ),
+    lambda method, lens_l, lens_r, option, chunk, mesh, *args: _batch(
+        method, lens_l, lens_r, option, chunk, mesh
+    )(*args),
     static_argnums=(0, 1, 2, 3, 4, 5),
 )
 _covariance_jit = jax.jit(_covariance_kernel)

@@ -4,8 +4,13 @@
 40 degrees, 0.2 px noise, port 50 mm from the centre tilted 1 degree); `run_calib_bench` runs the table.
 """
 
+import json
+import time
+from pathlib import Path
+
 import numpy as np
 
+import calib
 import flatport
 
 # The typical scene's camera: 1280 x 960 pixels, fx = fy = 1000 px (about 65 degrees across).
@@ -115,7 +120,148 @@ def stereo_scene(seed, n_views=20, sigma=0.2):
         imgs_l.append(ul + rng.normal(0, sigma, ul.shape))
         imgs_r.append(ur + rng.normal(0, sigma, ur.shape))
     return dict(
-        object_points=[obj.copy() for _ in rv], image_points_left=imgs_l, image_points_right=imgs_r,
-        K1=TYPICAL_K, dist1=np.zeros(5), K2=K2, dist2=np.zeros(5), port_left=port_l, port_right=port_r,
-        R=R, t=t, rvecs=np.asarray(rv), tvecs=np.asarray(tv), sigma=sigma,
+        object_points=[obj.copy() for _ in rv],
+        image_points_left=imgs_l,
+        image_points_right=imgs_r,
+        K1=TYPICAL_K,
+        dist1=np.zeros(5),
+        K2=K2,
+        dist2=np.zeros(5),
+        port_left=port_l,
+        port_right=port_r,
+        R=R,
+        t=t,
+        rvecs=np.asarray(rv),
+        tvecs=np.asarray(tv),
+        sigma=sigma,
     )
+
+
+def _scene(seed, **kw):
+    from data_synth.views import typical_scene as ds_typical_scene
+
+    return ds_typical_scene(seed, **kw)
+
+
+def _aquacal_row(scene):
+    """AquaCal's calibration of the same corners (one camera, ratio given, tilt estimated), or why not."""
+    from cli.bench.aquacal import aquacal_available, run_aquacal
+
+    if not aquacal_available():
+        return dict(method="aquacal", status="unavailable (.venv-aquacal missing)")
+    V = len(scene.image_points)
+    M = len(scene.object_points[0])
+    inputs = dict(
+        K=scene.K[None],
+        dist=scene.dist[None, :5],
+        board_points=scene.object_points[0],
+        det_cam=np.zeros(V * M, int),
+        det_view=np.repeat(np.arange(V), M),
+        det_corner=np.tile(np.arange(M), V),
+        det_px=np.concatenate(scene.image_points),
+        ratio=float(scene.port.ratio),
+        estimate_tilt=True,
+    )
+    try:
+        out = run_aquacal("calibrate", inputs, env={"OPENCV_IPP": "disabled"})
+    except RuntimeError as err:
+        return dict(method="aquacal", status=f"failed: {str(err)[:300]}")
+    n = np.asarray(out["port_n"]).reshape(-1, 3)[0]
+    c = float(np.clip(n @ np.asarray(scene.port.normal), -1, 1))
+    return dict(
+        method="aquacal",
+        status="ok",
+        seconds=float(out["seconds"]),
+        normal_err_deg=float(np.degrees(np.arccos(c))),
+        distance_err=float(np.asarray(out["port_d"]).reshape(-1)[0] - float(scene.port.distance)),
+        rms_px=float(out["rms_px"]),
+    )
+
+
+def run_calib_bench(out_dir, quick=False):
+    """Accuracy over seeds against the Cramér–Rao bound (typical scene, plain and with 5 % outliers),
+    speed (cold = first call in this process, warm = later calls) and AquaCal on the same corners.
+
+    Returns dict(rows=[...], summary={...}); writes out_dir/calib_bench.json only when everything ran.
+    """
+    seeds = range(5) if quick else range(30)
+    rows, errs, crbs, times = [], [], [], []
+    for k, seed in enumerate(seeds):
+        scene = _scene(seed)
+        t0 = time.perf_counter()
+        res = calib.calibrate_housing(
+            scene.object_points, scene.image_points, scene.K, scene.dist, select=False
+        )
+        dt = time.perf_counter() - t0
+        crb = calib.cramer_rao_bound(
+            scene.object_points,
+            scene.K,
+            scene.dist,
+            scene.port,
+            np.array(scene.rvecs),
+            np.array(scene.tvecs),
+            scene.noise_px,
+        )
+        e = port_errors(res.port, scene.port)
+        errs.append([e["normal_deg"], e["distance"], e["ratio"]])
+        crbs.append([crb.normal_deg[""], crb.std["distance"], crb.std["ratio"]])
+        times.append(dt)
+        rows.append(
+            dict(
+                case="typical",
+                seed=int(seed),
+                seconds=dt,
+                cold=k == 0,
+                **{f"err_{a}": v for a, v in zip(("normal_deg", "distance", "ratio"), errs[-1], strict=True)},
+                **{f"crb_{a}": v for a, v in zip(("normal_deg", "distance", "ratio"), crbs[-1], strict=True)},
+                stage_seconds=res.timings,
+            )
+        )
+    E, C = np.asarray(errs), np.asarray(crbs)
+    crb_rms = np.sqrt(np.mean(C**2, axis=0))
+    summary = dict(
+        n_seeds=len(E),
+        rmse_over_crb=dict(
+            zip(
+                ("normal", "distance", "ratio"),
+                (np.sqrt(np.mean(E**2, axis=0)) / crb_rms).tolist(),
+                strict=True,
+            )
+        ),
+        bias_over_crb=dict(
+            distance=float(E[:, 1].mean() / crb_rms[1]), ratio=float(E[:, 2].mean() / crb_rms[2])
+        ),
+        seconds_cold=float(times[0]),
+        seconds_warm_median=float(np.median(times[1:])) if len(times) > 1 else None,
+    )
+    rob = []
+    for seed in seeds[: 3 if quick else 10]:
+        scene = _scene(seed, outlier_fraction=0.05, outlier_px=(20.0, 60.0))
+        res = calib.calibrate_housing(
+            scene.object_points, scene.image_points, scene.K, scene.dist, robust=True, select=False
+        )
+        e = port_errors(res.port, scene.port)
+        rob.append([e["normal_deg"], e["distance"], e["ratio"]])
+        rows.append(
+            dict(
+                case="robust_5pct",
+                seed=int(seed),
+                err_normal_deg=e["normal_deg"],
+                err_distance=e["distance"],
+                err_ratio=e["ratio"],
+            )
+        )
+    R = np.asarray(rob)
+    summary["robust_rmse_over_crb"] = dict(
+        zip(("normal", "distance", "ratio"), (np.sqrt(np.mean(R**2, axis=0)) / crb_rms).tolist(), strict=True)
+    )
+    aq = _aquacal_row(_scene(0))
+    rows.append(aq)
+    summary["aquacal"] = aq
+    out = dict(rows=rows, summary=summary)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir / "calib_bench.json.tmp"
+    tmp.write_text(json.dumps(out, indent=2, default=float))
+    tmp.replace(out_dir / "calib_bench.json")
+    return out

@@ -1,0 +1,48 @@
+"""In-air intrinsics: a thin wrapper over cv2.calibrateCamera (through flatport.opencv_adapter), from
+corners or from images of a chessboard."""
+
+import numpy as np
+
+from ._problem import check_views
+
+
+def calibrate_in_air(object_points, image_points, image_size, flags=0):
+    """Pinhole + distortion calibration in air (no port) from views of a known target.
+
+    Args: object_points, image_points: lists of (M_i, 3) / (M_i, 2) per view; image_size: (width, height) px.
+    Returns: dict(rms [px], K (3, 3), dist (n,), rvecs (V, 3), tvecs (V, 3)).
+    """
+    from flatport import opencv_adapter
+
+    objs, imgs = check_views(object_points, image_points)
+    size = tuple(int(v) for v in image_size)
+    if len(size) != 2 or min(size) <= 0:
+        raise ValueError(f"image_size must be (width, height) in pixels, got {image_size!r}")
+    return opencv_adapter.calibrate_camera(objs, imgs, size, flags=flags)
+
+
+def detect_chessboard(images, pattern_size, square, names=None, progress=None):
+    """Detect inner chessboard corners (sub-pixel) in 8-bit grey images.
+
+    Args: images: iterable of (H, W) uint8 arrays; pattern_size: (cols, rows) inner corners; square [m].
+    Returns: (object_points list, image_points list, used names, skipped names). Views where the board is
+    not found are skipped and listed.
+    """
+    from flatport import opencv_adapter
+
+    cols, rows = (int(v) for v in pattern_size)
+    j, i = np.mgrid[0:rows, 0:cols]
+    board = np.stack([i.ravel() * square, j.ravel() * square, np.zeros(i.size)], axis=1)
+    objs, imgs, used, skipped = [], [], [], []
+    for k, img in enumerate(images):
+        name = names[k] if names is not None else str(k)
+        corners = opencv_adapter.find_chessboard_corners(img, (cols, rows))
+        if corners is None:
+            skipped.append(name)
+        else:
+            objs.append(board.copy())
+            imgs.append(corners)
+            used.append(name)
+        if progress:
+            progress(f"detect {k + 1}: {name}: {'found' if corners is not None else 'NOT found, skipped'}")
+    return objs, imgs, used, skipped

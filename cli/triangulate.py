@@ -1,0 +1,224 @@
+"""`flatport triangulate`: 3D points (and lengths) from matched pixels of a calibrated stereo rig.
+
+    flatport triangulate --rig rig.json --left L.csv --right R.csv [--pairs pairs.csv] --out points.csv|.ply
+
+Inputs
+  --rig     the JSON written by `flatport calibrate-stereo` (calib.StereoRig: schema "flatport.stereo_rig/1",
+            left/right {K, dist, port {normal, distance, ratio, layers}}, R, t with x_right = R x_left + t).
+  --left, --right   CSV, one observation per line: id,u,v (pixels, centre of the top-left pixel at (0, 0)).
+            An optional first line "id,u,v" is a header. Ids are any text without commas, unique per file;
+            a point is triangulated when its id appears in both files (in the left file's order). An empty,
+            "nan" or non-finite u/v marks a point unseen in that image (it comes out invalid). Blank lines
+            and lines starting with # are skipped.
+  --pairs   CSV id_a,id_b (optional header): lengths |P_a - P_b| with their standard deviation from the
+            refined covariances (the two points' errors taken as independent) for pixel noise --sigma-px.
+
+Outputs (written to a temporary file and renamed: a failure leaves no partial file)
+  --out points.csv   id,x,y,z,gap,err_left,err_right,valid  (left camera frame, metres; gap: length of the
+                     common normal of the two rays [m]; err_*: reprojection error [px]; valid: 1/0).
+  --out points.ply   ASCII PLY of the valid points: x y z gap err_left err_right.
+  --lengths (default: <out stem>_lengths.csv)  id_a,id_b,length,sigma,valid  [m].
+Large inputs run in chunks of --chunk-rows rows with a progress line on stderr.
+"""
+
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+import reconstruct
+from calib import StereoRig
+
+DEFAULT_CHUNK_ROWS = 1 << 18
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "triangulate",
+        help="3D points from matched pixels of a calibrated stereo rig",
+        description=__doc__,
+        formatter_class=__import__("argparse").RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--rig", required=True, help="rig JSON from `flatport calibrate-stereo`")
+    p.add_argument("--left", required=True, help="left-image CSV: id,u,v")
+    p.add_argument("--right", required=True, help="right-image CSV: id,u,v")
+    p.add_argument("--pairs", help="CSV id_a,id_b of point pairs to measure")
+    p.add_argument("--out", required=True, help="points.csv or points.ply")
+    p.add_argument("--lengths", help="lengths CSV (default: <out stem>_lengths.csv; needs --pairs)")
+    p.add_argument("--method", choices=reconstruct.METHODS, default="refined")
+    p.add_argument("--sigma-px", type=float, default=0.2, help="pixel noise std for the ± (default 0.2)")
+    p.add_argument("--chunk-rows", type=int, default=DEFAULT_CHUNK_ROWS, help="points per batch")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.set_defaults(func=run)
+    return p
+
+
+# ------------------------------------------------------------------ CSV input
+
+
+def _fields(path, names):
+    """Yield (line number, fields) of a CSV with len(names) columns; skips blanks, comments and a header."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    with path.open(newline="") as f:
+        for lineno, line in enumerate(f, start=1):
+            text = line.strip()
+            if not text or text.startswith("#"):
+                continue
+            parts = [x.strip() for x in text.split(",")]
+            if lineno == 1 and [x.lower() for x in parts] == list(names):
+                continue
+            if len(parts) != len(names):
+                raise ValueError(
+                    f"{path} line {lineno}: expected {len(names)} comma-separated fields "
+                    f"{','.join(names)}, got {len(parts)}: {text[:80]!r}"
+                )
+            yield lineno, parts
+
+
+def _number(path, lineno, name, text):
+    if text == "" or text.lower() == "nan":
+        return math.nan
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"{path} line {lineno}: {name} = {text!r} is not a number") from None
+
+
+def read_observations(path):
+    """(ids list, pixels (N, 2) float64) from an id,u,v CSV; ValueError with the line number if malformed."""
+    ids, uv, seen = [], [], {}
+    for lineno, (pid, u, v) in _fields(path, ("id", "u", "v")):
+        if pid == "":
+            raise ValueError(f"{path} line {lineno}: empty id")
+        if pid in seen:
+            raise ValueError(f"{path} line {lineno}: id {pid!r} already given on line {seen[pid]}")
+        seen[pid] = lineno
+        ids.append(pid)
+        uv.append((_number(path, lineno, "u", u), _number(path, lineno, "v", v)))
+    return ids, np.asarray(uv, np.float64).reshape(-1, 2)
+
+
+def read_pairs(path):
+    return [(a, b, lineno) for lineno, (a, b) in _fields(path, ("id_a", "id_b"))]
+
+
+# ------------------------------------------------------------------ output
+
+
+def _atomic_write(path, write):
+    """write(file) into a temporary file next to `path`, then rename it over `path`."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _fmt(x):
+    return "nan" if not np.isfinite(x) else repr(float(x))
+
+
+def _write_points_csv(f, ids, res):
+    f.write("id,x,y,z,gap,err_left,err_right,valid\n")
+    P, gap, el, er, ok = res
+    for i, pid in enumerate(ids):
+        row = [_fmt(P[i, 0]), _fmt(P[i, 1]), _fmt(P[i, 2]), _fmt(gap[i]), _fmt(el[i]), _fmt(er[i])]
+        f.write(f"{pid},{','.join(row)},{int(ok[i])}\n")
+
+
+def _write_points_ply(f, ids, res):
+    P, gap, el, er, ok = res
+    keep = np.flatnonzero(ok)
+    f.write("ply\nformat ascii 1.0\ncomment flatport triangulate, left camera frame, metres\n")
+    f.write(f"element vertex {len(keep)}\n")
+    for name in ("x", "y", "z", "gap", "err_left", "err_right"):
+        f.write(f"property double {name}\n")
+    f.write("end_header\n")
+    for i in keep:
+        f.write(" ".join(repr(float(x)) for x in (*P[i], gap[i], el[i], er[i])) + "\n")
+
+
+def _write_lengths(f, rows):
+    f.write("id_a,id_b,length,sigma,valid\n")
+    for a, b, length, sd, ok in rows:
+        f.write(f"{a},{b},{_fmt(length)},{_fmt(sd)},{int(ok)}\n")
+
+
+# ------------------------------------------------------------------ run
+
+
+def _triangulate_chunks(rig, uv_l, uv_r, args):
+    n = len(uv_l)
+    step = max(int(args.chunk_rows), 1)
+    outs = []
+    chunks = max(-(-n // step), 1)
+    for k in range(chunks):
+        sl = slice(k * step, min(n, (k + 1) * step))
+        res = reconstruct.triangulate(rig, uv_l[sl], uv_r[sl], method=args.method, sigma_px=args.sigma_px)
+        outs.append([None if a is None else np.asarray(a) for a in res])
+        if not args.quiet and chunks > 1:
+            print(f"\rtriangulate: {sl.stop}/{n} points ({k + 1}/{chunks} chunks)", end="", file=sys.stderr)
+    if not args.quiet and chunks > 1:
+        print(file=sys.stderr)
+    return [None if outs[0][j] is None else np.concatenate([o[j] for o in outs]) for j in range(6)]
+
+
+def run(args):
+    out = Path(args.out)
+    kind = out.suffix.lower()
+    if kind not in (".csv", ".ply"):
+        raise ValueError(f"--out {out}: the file name must end in .csv or .ply")
+    if args.lengths and not args.pairs:
+        raise ValueError("--lengths needs --pairs (the id_a,id_b list of point pairs to measure)")
+    if not args.sigma_px > 0:
+        raise ValueError(f"--sigma-px must be > 0, got {args.sigma_px}")
+    rig = StereoRig.load(args.rig)
+    ids_l, uv_l = read_observations(args.left)
+    ids_r, uv_r = read_observations(args.right)
+    pairs = read_pairs(args.pairs) if args.pairs else None
+    index_r = {pid: i for i, pid in enumerate(ids_r)}
+    both = [i for i, pid in enumerate(ids_l) if pid in index_r]
+    ids = [ids_l[i] for i in both]
+    uv_l = uv_l[both]
+    uv_r = uv_r[[index_r[pid] for pid in ids]]
+    if pairs is not None:
+        known = {pid: i for i, pid in enumerate(ids)}
+        for a, b, lineno in pairs:
+            for pid in (a, b):
+                if pid not in known:
+                    raise ValueError(
+                        f"{args.pairs} line {lineno}: id {pid!r} is not in both --left and --right"
+                    )
+    if pairs is not None and args.method != "refined":
+        raise ValueError("--pairs needs --method refined (the ± comes from the refined covariances)")
+
+    P, gap, el, er, ok, cov = _triangulate_chunks(rig, uv_l, uv_r, args)
+    res = (P, gap, el, er, ok)
+    lengths = []
+    if pairs is not None:
+        for a, b, _ in pairs:
+            i, j = known[a], known[b]
+            d = P[i] - P[j]
+            length = float(np.linalg.norm(d))
+            g = d / length if length > 0 else np.zeros(3)
+            sd = float(np.sqrt(g @ (cov[i] + cov[j]) @ g))
+            lengths.append((a, b, length, sd, bool(ok[i] and ok[j])))
+    _atomic_write(out, lambda f: (_write_points_ply if kind == ".ply" else _write_points_csv)(f, ids, res))
+    if pairs is not None:
+        lpath = Path(args.lengths) if args.lengths else out.with_name(out.stem + "_lengths.csv")
+        _atomic_write(lpath, lambda f: _write_lengths(f, lengths))
+    n_ok = int(np.sum(ok))
+    print(
+        f"triangulate: {n_ok}/{len(ids)} valid points -> {out}"
+        + (f" ({len(ids_l) - len(ids)} left ids not in the right file)" if len(ids) < len(ids_l) else "")
+    )
+    return 0

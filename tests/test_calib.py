@@ -1,0 +1,237 @@
+"""calib: housing calibration against its Cramér–Rao bound, model selection, robust loss, layers, stereo, errors.
+
+Tolerances used here (for tests/tolerances.py):
+| name                 | value | why                                                                  |
+|----------------------|-------|----------------------------------------------------------------------|
+| NOISELESS_ABS        | 1e-6  | noiseless views: normal [deg], d [m], r, thickness [m] (issue)       |
+| CRB_SIGMAS           | 4.0   | per-seed |error| < 4 sigma_CRB (p ~ 6e-5 per Gaussian component)     |
+| STD_VS_CRB           | 1.5   | reported std within a factor 1.5 of the bound at the truth          |
+| ROBUST_CRB_FACTOR    | 2.0   | robust with 5 % outliers: within 2x the bound (issue), times 4 sigma |
+| OUTLIER_RECALL       | 0.95  | share of the >= 20 px outliers the robust fit rejects               |
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+import calib
+import flatport
+from cli.bench.calib_bench import port_errors, stereo_scene
+from data_synth.views import typical_camera, typical_scene
+
+NOISELESS_ABS = 1e-6
+CRB_SIGMAS = 4.0
+STD_VS_CRB = 1.5
+ROBUST_CRB_FACTOR = 2.0
+OUTLIER_RECALL = 0.95
+
+
+def _calibrate(scene, **kw):
+    return calib.calibrate_housing(scene.object_points, scene.image_points, scene.K, scene.dist, **kw)
+
+
+def _crb(scene, **kw):
+    return calib.cramer_rao_bound(
+        scene.object_points,
+        scene.K,
+        scene.dist,
+        scene.port,
+        np.array(scene.rvecs),
+        np.array(scene.tvecs),
+        scene.noise_px,
+        **kw,
+    )
+
+
+def test_noiseless_exact_recovery():
+    scene = typical_scene(11, noise_px=0.0)
+    res = _calibrate(scene, select=False)
+    err = port_errors(res.port, scene.port)
+    assert res.success
+    assert err["normal_deg"] < NOISELESS_ABS
+    assert abs(err["distance"]) < NOISELESS_ABS
+    assert abs(err["ratio"]) < NOISELESS_ABS
+    assert res.rms < 1e-6
+    rv = np.array(scene.rvecs)
+    assert np.max(np.abs(res.rvecs - rv)) < 1e-6
+
+
+def test_noisy_errors_consistent_with_crb():
+    """Reduced version of the issue's >= 30-seed claim: 3 seeds, each error within 4 sigma of the bound."""
+    ratios = []
+    for seed in (1, 2, 3):
+        scene = typical_scene(seed)
+        res = _calibrate(scene, select=False)
+        crb = _crb(scene)
+        err = port_errors(res.port, scene.port)
+        assert res.success
+        assert abs(err["distance"]) < CRB_SIGMAS * crb.std["distance"]
+        assert abs(err["ratio"]) < CRB_SIGMAS * crb.std["ratio"]
+        assert err["normal_deg"] < CRB_SIGMAS * crb.normal_deg[""]
+        for name in ("distance", "ratio"):
+            assert 1 / STD_VS_CRB < res.std[name] / crb.std[name] < STD_VS_CRB
+        assert abs(res.sigma_px - scene.noise_px) < 0.1 * scene.noise_px
+        ratios.append(abs(err["distance"]) / crb.std["distance"])
+    print("|err_d| / sigma_CRB per seed:", np.round(ratios, 2))
+
+
+def test_model_selection_holds_ratio_at_nominal_when_true():
+    """Truth r = 1.333 = the nominal ratio: freeing r does not pay (BIC), so it is held, and reported so."""
+    scene = typical_scene(4)
+    res = _calibrate(scene)
+    assert "ratio" in res.held and res.held["ratio"][0] == pytest.approx(1.333)
+    assert "normal" in res.determined and "distance" in res.determined  # a 1 degree tilt is detected
+    assert "ratio" not in res.std
+    tests = {t["group"]: t for t in res.model_tests}
+    assert tests["normal"]["kept"] and tests["normal"]["delta_chi2"] > tests["normal"]["threshold"]
+
+
+def test_robust_with_outliers():
+    scene = typical_scene(5, outlier_fraction=0.05, outlier_px=(20.0, 40.0))
+    res = _calibrate(scene, robust=True, select=False)
+    crb = _crb(scene)
+    err = port_errors(res.port, scene.port)
+    lim = ROBUST_CRB_FACTOR * CRB_SIGMAS
+    assert abs(err["distance"]) < lim * crb.std["distance"]
+    assert abs(err["ratio"]) < lim * crb.std["ratio"]
+    assert err["normal_deg"] < lim * crb.normal_deg[""]
+    truth = np.concatenate(scene.outlier_masks)
+    rejected = ~np.concatenate(res.inliers)
+    assert rejected[truth].mean() >= OUTLIER_RECALL
+    assert rejected[~truth].mean() < 0.01
+
+
+def test_tank_thickness_recovered_distance_held():
+    """Water tank seen from air: a parallel slab shifts rays independently of where it is, so d is not
+    determined (held, reported), while the wall thickness tau is."""
+    tau = 0.2
+    cam = typical_camera(ratio=1.0, layers=((tau, 1.333),))
+    scene = typical_scene(6, camera=cam)
+    res = _calibrate(scene, ratio=1.0, layers=((0.15, 1.333),))
+    assert "distance" in res.held and "distance" not in res.determined
+    assert "thickness0" in res.determined
+    crb = _crb(scene, free=("normal", "thickness"))
+    err = float(res.port.thicknesses[0]) - tau
+    assert abs(err) < CRB_SIGMAS * crb.std["thickness0"]
+
+
+def test_glass_window_thickness():
+    t_glass = 0.012
+    cam = typical_camera(ratio=1.333, layers=((t_glass, 1.49),))
+    scene = typical_scene(7, camera=cam)
+    res = _calibrate(scene, ratio=1.333, layers=((0.008, 1.49),), select=False)
+    crb = _crb(scene, free=("normal", "distance", "thickness"))
+    err = float(res.port.thicknesses[0]) - t_glass
+    assert abs(err) < CRB_SIGMAS * crb.std["thickness0"]
+    assert abs(float(res.port.distance) - 0.05) < CRB_SIGMAS * crb.std["distance"]
+
+
+def test_stereo_rig_recovered_and_round_trip(tmp_path):
+    s = stereo_scene(8)
+    res = calib.calibrate_stereo(
+        s["object_points"],
+        s["image_points_left"],
+        s["image_points_right"],
+        s["K1"],
+        s["dist1"],
+        s["K2"],
+        s["dist2"],
+    )
+    dR = res.R @ s["R"].T
+    ang = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
+    assert ang < CRB_SIGMAS * res.rotation_std_deg
+    for i in range(3):
+        assert abs(res.t[i] - s["t"][i]) < CRB_SIGMAS * res.std[f"rig_t{i}"]
+    assert res.rms < 2 * s["sigma"]
+    path = tmp_path / "rig.json"
+    res.rig.save(path)
+    back = calib.StereoRig.load(path)
+    assert np.array_equal(back.R, res.rig.R) and np.array_equal(back.t, res.rig.t)
+    pts = np.array([[0.1, -0.05, 1.2], [0.0, 0.1, 0.8]])
+    assert np.allclose(back.left.project(pts), res.rig.left.project(pts), atol=1e-12)
+    assert np.allclose(back.right.project(pts), res.rig.right.project(pts), atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def small_scene():
+    return typical_scene(9, n_views=6)
+
+
+def test_bad_input_messages(small_scene):
+    s = small_scene
+    obj, img = s.object_points, s.image_points
+    with pytest.raises(ValueError, match="at least 3 are needed"):
+        calib.calibrate_housing(obj[:2], img[:2], s.K, s.dist)
+    with pytest.raises(ValueError, match="views but image_points has"):
+        calib.calibrate_housing(obj, img[:-1], s.K, s.dist)
+    bad = [i.copy() for i in img]
+    bad[2][5] = np.nan
+    with pytest.raises(ValueError, match=r"image_points\[2\] has 1 non-finite rows"):
+        calib.calibrate_housing(obj, bad, s.K, s.dist)
+    with pytest.raises(ValueError, match=r"object_points\[1\] has 54 points but image_points\[1\] has 53"):
+        calib.calibrate_housing(obj, [img[0], img[1][:-1], *img[2:]], s.K, s.dist)
+    with pytest.raises(ValueError, match=r"must have shape \(M, 2\)"):
+        calib.calibrate_housing(obj, [i[:, :1] for i in img], s.K, s.dist)
+    with pytest.raises(ValueError, match="fix: unknown parameter"):
+        calib.calibrate_housing(obj, img, s.K, s.dist, fix=("focal",))
+    with pytest.raises(ValueError, match=r"layers\[0\]"):
+        calib.calibrate_housing(obj, img, s.K, s.dist, layers=((0.01,),))
+
+
+def test_all_views_parallel_rejected():
+    cam = typical_camera()
+    board = typical_scene(10, n_views=1).object_points[0]
+    poses = [
+        (np.zeros(3), np.array([x, y, z])) for x, y, z in [(-0.1, 0, 0.8), (0, -0.05, 1.0), (-0.05, 0, 1.3)]
+    ]
+    imgs = []
+    for _rvec, tvec in poses:
+        imgs.append(np.asarray(cam.project(board + tvec)))
+    with pytest.raises(ValueError, match="degenerate views: all 3 boards have the same orientation"):
+        calib.calibrate_housing([board] * 3, imgs, cam.K, cam.dist)
+
+
+def test_cramer_rao_bound_typical_scene_matches_issue_scale():
+    """The bound at the typical scene: same order as the issue's figures (0.13 deg, 0.9 mm, 1.5e-3, 0.7)."""
+    scene = typical_scene(12)
+    crb = _crb(scene)
+    assert 0.05 < crb.normal_deg[""] < 0.4
+    assert 0.3e-3 < crb.std["distance"] < 4e-3
+    assert 0.5e-3 < crb.std["ratio"] < 4e-3
+    assert 0.3 < crb.correlation("distance", "ratio") < 0.95
+    fronto = typical_scene(12, fronto_parallel=True)
+    crb_f = _crb(fronto)
+    assert crb_f.correlation("distance", "ratio") > crb.correlation("distance", "ratio")
+    assert crb_f.std["distance"] > 2 * crb.std["distance"]
+
+
+def test_cli_calibrate_from_corners_json(tmp_path, small_scene):
+    from cli.main import main
+
+    s = typical_scene(13)
+    doc = dict(
+        K=s.K.tolist(),
+        dist=s.dist.tolist(),
+        views=[
+            dict(name=f"v{i}", object_points=o.tolist(), image_points=p.tolist())
+            for i, (o, p) in enumerate(zip(s.object_points, s.image_points, strict=True))
+        ],
+    )
+    corners = tmp_path / "corners.json"
+    corners.write_text(json.dumps(doc))
+    out = tmp_path / "result.json"
+    rc = main(["calibrate", "--corners", str(corners), "--ratio", "1.333", "--out", str(out)])
+    assert rc == 0
+    r = json.loads(out.read_text())
+    crb = _crb(s, free=("normal", "distance"))
+    assert abs(r["port"]["distance"] - 0.05) < CRB_SIGMAS * crb.std["distance"]
+    assert r["solver"]["success"]
+    # failure writes nothing
+    bad = tmp_path / "bad.json"
+    doc["views"] = doc["views"][:2]
+    bad.write_text(json.dumps(doc))
+    out2 = tmp_path / "nothing.json"
+    assert main(["calibrate", "--corners", str(bad), "--out", str(out2)]) == 1
+    assert not out2.exists()
+    assert flatport  # the package is importable alongside (keeps the import honest)
