@@ -1,9 +1,9 @@
 """`flatport demo`: the toolkit end to end on a built-in scene, no arguments.
 
-Stage 1 (always): a checkerboard at 1-3 m behind a 5 cm flat port; the pixel error of the pinhole
-approximation against exact refraction, and the projection speed. Later stages (when the calibration and
-reconstruction packages are present) render the board, detect it, calibrate, triangulate. Outputs go to
-./flatport-demo/ (or --out).
+A stereo rig of two housings (5 cm and 4.7 cm flat ports, slightly tilted); rendered 8-bit checkerboard images
+through the ports; OpenCV corner detection; mono and stereo housing calibration (port normal, distance,
+refraction ratio, rig pose) with uncertainties and the model verdict; refined triangulation of a test grid and of
+synthetic fish. Prints a compact summary and writes JSON, YAML, PLY and PNG outputs under ./flatport-demo/.
 """
 
 import json
@@ -12,18 +12,21 @@ from pathlib import Path
 
 import numpy as np
 
-K = np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]])
-DIST = np.array([-0.05, 0.01, 0.0, 0.0, 0.0])
+N_VIEWS = 10
+BOARD = (9, 6, 0.03)  # inner corners per row, per column, square [m]
 
 
 def add_parser(sub):
-    p = sub.add_parser("demo", help="run the toolkit on a built-in underwater scene")
+    p = sub.add_parser("demo", help="run the toolkit end to end on a built-in underwater scene")
     p.add_argument("--out", default="flatport-demo", help="output folder (default: ./flatport-demo)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--views", type=int, default=N_VIEWS, help=f"stereo board views (default {N_VIEWS})")
     p.set_defaults(func=run)
 
 
 class Stages:
+    """Times each stage and prints progress."""
+
     def __init__(self):
         self.times = {}
 
@@ -38,86 +41,231 @@ class Stages:
             def __exit__(self, *exc):
                 stages.times[name] = time.perf_counter() - self.t0
                 if exc[0] is None:
-                    print(f"[demo] {name}: {stages.times[name]:.2f} s", flush=True)
+                    print(f"[demo] {name}: {stages.times[name]:.1f} s", flush=True)
 
         return _Stage()
 
 
-def board_scene(rng):
-    """A 9x6 board (30 mm squares) at 1-3 m, tilted, behind a 5 cm port tilted 1 degree."""
-    import flatport
-
-    cols, rows, sq = 9, 6, 0.03
-    gx, gy = np.meshgrid(np.arange(cols) * sq, np.arange(rows) * sq)
-    board = np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)]
-    board -= board.mean(axis=0)
-    poses = []
-    for depth in np.linspace(1.0, 3.0, 5):
-        rvec = rng.uniform(-0.5, 0.5, 3)
-        tvec = np.array([rng.uniform(-0.3, 0.3) * depth, rng.uniform(-0.2, 0.2) * depth, depth])
-        poses.append((rvec, tvec))
-    tilt = np.radians(1.0)
-    port = flatport.FlatPort([np.sin(tilt), 0.0, np.cos(tilt)], 0.05, 1.333)
-    return board, poses, port
+def _angle_deg(a, b):
+    a, b = np.asarray(a) / np.linalg.norm(a), np.asarray(b) / np.linalg.norm(b)
+    return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), a @ b)))
 
 
-def stage_pinhole_error(stage, out, rng):
-    import jax
+def _rotation_deg(R):
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
 
-    import flatport
 
-    board, poses, port = board_scene(rng)
-    cam = flatport.RefractiveCamera(K, DIST, port)
-    air = flatport.RefractiveCamera(K, DIST, flatport.FlatPort(port.normal, 0.05, 1.0))
-    Kw = K.copy()
-    Kw[:2, :2] *= 1.333
-    wet = flatport.RefractiveCamera(Kw, DIST, flatport.FlatPort(port.normal, 0.05, 1.0))
-    rows = []
-    with stage("refractive projection vs pinhole"):
-        for rvec, tvec in poses:
-            pts = np.asarray(flatport.transform_points(flatport.rotation_from_rvec(rvec), tvec, board))
-            uv = np.asarray(cam.project(pts))
-            e_air = np.linalg.norm(np.asarray(air.project(pts)) - uv, axis=1)
-            e_wet = np.linalg.norm(np.asarray(wet.project(pts)) - uv, axis=1)
-            rows.append(
-                {
-                    "board_distance_m": float(tvec[2]),
-                    "pinhole_port_ignored_px_max": float(np.nanmax(e_air)),
-                    "pinhole_in_water_f_times_r_px_max": float(np.nanmax(e_wet)),
-                    "visible_corners": int(np.sum(np.isfinite(uv[:, 0]))),
-                }
+def _render_and_detect(rig, views, spec, stage, seed):
+    from data_synth import render_board_image
+    from flatport import opencv_adapter
+
+    found_l, found_r, idx = [], [], []
+    with stage(f"render {2 * len(views.poses_left)} images and detect corners"):
+        for i, (pl, pr) in enumerate(zip(views.poses_left, views.poses_right, strict=True)):
+            img_l = render_board_image(
+                rig.left,
+                spec,
+                *pl,
+                image_size=rig.image_size,
+                supersample=2,
+                blur_px=0.8,
+                noise_std=1.0,
+                seed=seed + i,
             )
-    print("  board at  | pinhole, port ignored | pinhole in water (f*r) | corners in view")
-    for r in rows:
-        print(
-            f"  {r['board_distance_m']:6.2f} m | {r['pinhole_port_ignored_px_max']:14.1f} px max"
-            f" | {r['pinhole_in_water_f_times_r_px_max']:14.2f} px max | {r['visible_corners']}"
-        )
-    with stage("projection speed (1M points, warm)"):
-        n = 1_000_000
-        z = rng.uniform(1.0, 3.0, n)
-        pts = np.c_[rng.uniform(-0.6, 0.6, n) * z, rng.uniform(-0.45, 0.45, n) * z, z]
-        fn = jax.jit(lambda p: cam.project(p))
-        jax.block_until_ready(fn(pts))
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(pts))
-        dt = time.perf_counter() - t0
-    print(f"  RefractiveCamera.project: {n / dt / 1e6:.1f} M points/s ({dt * 1e9 / n:.1f} ns/point)")
-    return {"pinhole_error": rows, "project_M_points_per_s": n / dt / 1e6}
+            img_r = render_board_image(
+                rig.right,
+                spec,
+                *pr,
+                image_size=rig.image_size,
+                supersample=2,
+                blur_px=0.8,
+                noise_std=1.0,
+                seed=seed + 100 + i,
+            )
+            cl = opencv_adapter.find_chessboard_corners(img_l, spec.pattern_size)
+            cr = opencv_adapter.find_chessboard_corners(img_r, spec.pattern_size)
+            if cl is None or cr is None:
+                print(f"  view {i}: board not found in {'left' if cl is None else 'right'} image, skipped")
+                continue
+            found_l.append(cl)
+            found_r.append(cr)
+            idx.append(i)
+            if i == 0:
+                _save_gray(stage.out / "view0_left.png", img_l)
+    return found_l, found_r, idx
+
+
+def _port_rows(name, true_port, est, result):
+    std = result.std
+    rows = [
+        (
+            f"{name} port distance d [mm]",
+            1e3 * float(true_port.distance),
+            1e3 * float(est.distance),
+            1e3 * std.get("distance", np.nan),
+        ),
+        (f"{name} ratio r", float(true_port.ratio), float(est.ratio), std.get("ratio", np.nan)),
+        (
+            f"{name} normal tilt [deg]",
+            _angle_deg(true_port.normal, [0, 0, 1]),
+            _angle_deg(est.normal, [0, 0, 1]),
+            result.normal_std_deg,
+        ),
+        (f"{name} normal error [deg]", 0.0, _angle_deg(true_port.normal, est.normal), result.normal_std_deg),
+    ]
+    return rows
 
 
 def run(args):
-    import flatport  # noqa: F401  (enables float64)
+    import calib
+    import reconstruct
+    from data_synth import BoardSpec, stereo_rig, stereo_views, synthetic_fish
+    from flatport import opencv_adapter
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(args.seed)
     stage = Stages()
-    summary = {"seed": args.seed}
-    summary |= stage_pinhole_error(stage, out, rng)
+    stage.out = out
+    summary = {"seed": args.seed, "views": args.views}
+
+    with stage("build the scene (stereo rig of two housings, board views)"):
+        rig = stereo_rig(baseline=0.2)
+        spec = BoardSpec(kind="checkerboard", cols=BOARD[0], rows=BOARD[1], square=BOARD[2])
+        views = stereo_views(rig, spec.object_points(), args.views, seed=args.seed, noise_px=0.0)
+    found_l, found_r, idx = _render_and_detect(rig, views, spec, stage, args.seed)
+    if len(idx) < 3:
+        raise ValueError(f"only {len(idx)} views detected in both images; need at least 3")
+    obj = [spec.object_points() for _ in idx]
+    det_err = np.concatenate(
+        [np.linalg.norm(found_l[k] - views.true_image_points_left[i], axis=1) for k, i in enumerate(idx)]
+    )
+    print(
+        f"  detected {len(idx)}/{args.views} views; corner error vs truth {np.sqrt(np.mean(det_err**2)):.3f} px RMS"
+    )
+    summary["detection_rms_px"] = float(np.sqrt(np.mean(det_err**2)))
+
+    with stage("stereo calibration (both housings + rig pose)"):
+        res = calib.calibrate_stereo(
+            obj, found_l, found_r, rig.left.K, rig.left.dist, rig.right.K, rig.right.dist
+        )
+    est = res.rig
+    rows = _port_rows("left", rig.left.port, est.left.port, res.left) + _port_rows(
+        "right", rig.right.port, est.right.port, res.right
+    )
+    dR = _rotation_deg(np.asarray(est.R) @ np.asarray(rig.R).T)
+    dt = 1e3 * float(np.linalg.norm(np.asarray(est.t) - np.asarray(rig.t)))
+    rows += [
+        ("rig rotation error [deg]", 0.0, dR, res.rotation_std_deg),
+        ("rig translation error [mm]", 0.0, dt, np.nan),
+    ]
+    print(
+        f"  RMS {res.rms:.3f} px (left {res.rms_left:.3f}, right {res.rms_right:.3f}), {res.num_steps} solver steps"
+    )
+    print(f"  {'parameter':32s} {'true':>10s} {'estimated':>10s} {'sigma':>9s}")
+    for name, true, value, sigma in rows:
+        print(f"  {name:32s} {true:10.4f} {value:10.4f} {sigma:9.4f}")
+    for side, r in (("left", res.left), ("right", res.right)):
+        for group, why in r.held.items():
+            print(f"  {side}: held {group}: {why[1] if isinstance(why, tuple) else why}")
+    summary["calibration"] = [
+        dict(zip(("parameter", "true", "estimated", "sigma"), r, strict=True)) for r in rows
+    ]
+    summary["calibration_rms_px"] = float(res.rms)
+    est.save(out / "rig.json")
+    opencv_adapter.write_yaml(
+        out / "rig.yaml",
+        {
+            "K1": np.asarray(est.left.K),
+            "dist1": np.asarray(est.left.dist),
+            "K2": np.asarray(est.right.K),
+            "dist2": np.asarray(est.right.dist),
+            "R": np.asarray(est.R),
+            "T": np.asarray(est.t).reshape(3, 1),
+            "port1_normal": np.asarray(est.left.port.normal).reshape(3, 1),
+            "port1_distance": float(est.left.port.distance),
+            "port1_ratio": float(est.left.port.ratio),
+            "port2_normal": np.asarray(est.right.port.normal).reshape(3, 1),
+            "port2_distance": float(est.right.port.distance),
+            "port2_ratio": float(est.right.port.ratio),
+        },
+    )
+
+    rng = np.random.default_rng(args.seed)
+    with stage("triangulate a test grid and synthetic fish (refined, with covariance)"):
+        gx, gy, gz = np.meshgrid(np.linspace(-0.6, 0.6, 7), np.linspace(-0.4, 0.4, 5), [1.0, 2.0, 3.0, 4.0])
+        grid = np.c_[gx.ravel() * gz.ravel() / 2, gy.ravel() * gz.ravel() / 2, gz.ravel()]
+        fish = synthetic_fish(40, seed=args.seed, rig=rig)
+        pts = np.concatenate([grid, fish.points.reshape(-1, 3)])
+        uv_l = np.asarray(rig.left.project(pts)) + rng.normal(0, 0.2, (len(pts), 2))
+        uv_r = np.asarray(rig.right.project(np.asarray(rig.to_right(pts)))) + rng.normal(
+            0, 0.2, (len(pts), 2)
+        )
+        tri = reconstruct.triangulate(est, uv_l, uv_r, method="refined", sigma_px=0.2)
+        naive = reconstruct.triangulate(est, uv_l, uv_r, method="midpoint")
+    P = np.asarray(tri.points)
+    err = np.linalg.norm(P - pts, axis=1)
+    g = len(grid)
+    for depth in (1.0, 2.0, 3.0, 4.0):
+        sel = np.isclose(grid[:, 2], depth)
+        print(f"  grid at {depth:.0f} m: 3D error median {1e3 * np.nanmedian(err[:g][sel]):6.2f} mm")
+    ends = P[g:].reshape(-1, 2, 3)
+    lengths = np.linalg.norm(ends[:, 0] - ends[:, 1], axis=1)
+    rel = np.abs(lengths - fish.length) / fish.length
+    print(
+        f"  fish lengths ({len(lengths)} fish, {fish.length.min():.2f}-{fish.length.max():.2f} m): median error {100 * np.nanmedian(rel):.2f} %"
+    )
+    summary["grid_error_mm_median"] = float(1e3 * np.nanmedian(err[:g]))
+    summary["fish_length_error_pct_median"] = float(100 * np.nanmedian(rel))
+    summary["midpoint_vs_refined_mm_median"] = float(
+        1e3 * np.nanmedian(np.linalg.norm(np.asarray(naive.points) - P, axis=1))
+    )
+    _write_ply(out / "points.ply", P[np.all(np.isfinite(P), axis=1)])
+    _plots(out, grid, err[:g], res)
     summary["stage_seconds"] = stage.times
+    summary["total_seconds"] = float(sum(stage.times.values()))
     tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1))
+    tmp.write_text(json.dumps(summary, indent=1, default=float))
     tmp.replace(out / "summary.json")
-    print(f"[demo] wrote {out / 'summary.json'}")
+    print(
+        f"[demo] total {summary['total_seconds']:.1f} s; wrote {out}/summary.json, rig.json, rig.yaml, points.ply, *.png"
+    )
     return 0
+
+
+def _save_gray(path, img):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.imsave(path, img, cmap="gray", vmin=0, vmax=255)
+
+
+def _write_ply(path, pts):
+    tmp = Path(str(path) + ".tmp")
+    with open(tmp, "w") as fh:
+        fh.write(
+            f"ply\nformat ascii 1.0\nelement vertex {len(pts)}\nproperty double x\nproperty double y\nproperty double z\nend_header\n"
+        )
+        for p in pts:
+            fh.write(f"{p[0]:.9f} {p[1]:.9f} {p[2]:.9f}\n")
+    tmp.replace(path)
+
+
+def _plots(out, grid, err, res):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    ax[0].plot(grid[:, 2], 1e3 * err, "o", ms=3)
+    ax[0].set(xlabel="depth [m]", ylabel="3D error [mm]", title="refined triangulation, 0.2 px noise")
+    pv = np.asarray(res.per_view_rms)
+    ax[1].bar(np.arange(len(pv)) - 0.2, pv[:, 0], 0.4, label="left")
+    ax[1].bar(np.arange(len(pv)) + 0.2, pv[:, 1], 0.4, label="right")
+    ax[1].set(xlabel="view", ylabel="RMS residual [px]", title="calibration residuals per view")
+    ax[1].legend()
+    fig.tight_layout()
+    fig.savefig(out / "demo.png", dpi=100)
+    plt.close(fig)

@@ -41,10 +41,7 @@ def mark_pareto(rows, err_key, time_key="ns_per_point"):
     for r in rows:
         e, t = r[err_key], r[time_key]
         dominated = any(
-            o is not r
-            and o[err_key] <= e
-            and o[time_key] <= t
-            and (o[err_key] < e or o[time_key] < t)
+            o is not r and o[err_key] <= e and o[time_key] <= t and (o[err_key] < e or o[time_key] < t)
             for o in rows
         )
         r["pareto"] = "yes" if not dominated and np.isfinite(e) else ""
@@ -186,7 +183,9 @@ def pareto_project(n=1_000_000, repeats=5, log=print):
                 "ns_per_point": t / len(pts) * 1e9,
             }
         )
-        log(f"  project {name} {dtype}: max {rows[-1]['max_px_err']:.2e} px, {rows[-1]['ns_per_point']:.1f} ns")
+        log(
+            f"  project {name} {dtype}: max {rows[-1]['max_px_err']:.2e} px, {rows[-1]['ns_per_point']:.1f} ns"
+        )
     return mark_pareto(rows, "max_px_err")
 
 
@@ -293,7 +292,9 @@ def pareto_calibration(n_views=20, seeds=(0,), rtols=(1e-3, 1e-5, 1e-7), log=pri
                 secs.append(time.perf_counter() - t0)
                 steps.append(res.num_steps)
                 p, q = res.port, sc.port
-                ang = np.degrees(np.arccos(np.clip(float(np.asarray(p.normal) @ np.asarray(q.normal)), -1, 1)))
+                ang = np.degrees(
+                    np.arccos(np.clip(float(np.asarray(p.normal) @ np.asarray(q.normal)), -1, 1))
+                )
                 errs.append((abs(float(p.distance - q.distance)) * 1e3, abs(float(p.ratio - q.ratio)), ang))
             e = np.max(np.asarray(errs), axis=0)
             rows.append(

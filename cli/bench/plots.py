@@ -47,7 +47,9 @@ def plot_error_vs_runtime(pareto, out_dir):
             y = max(r[col], floor)
             on = r.get("pareto") == "yes"
             ax.loglog(r["ns_per_point"], y, "o", mfc="C0" if on else "none", mec="C0")
-            ax.annotate(_label(r), (r["ns_per_point"], y), fontsize=6.5, xytext=(3, 3), textcoords="offset points")
+            ax.annotate(
+                _label(r), (r["ns_per_point"], y), fontsize=6.5, xytext=(3, 3), textcoords="offset points"
+            )
         front = sorted((r for r in rows if r.get("pareto") == "yes"), key=lambda r: r["ns_per_point"])
         ax.loglog([r["ns_per_point"] for r in front], [max(r[col], floor) for r in front], "C0-", lw=0.8)
         ax.set_xlabel("ns per point (warm, median)")

@@ -1,0 +1,137 @@
+"""Stability on stiff and extreme cases (issue 5, item 4), reduced size: the families of
+cli/bench/stability_bench.py. No NaN where a result exists, NaN + False mask where none does, errors within:
+
+| quantity                                        | tolerance     | why                                          |
+|-------------------------------------------------|---------------|----------------------------------------------|
+| refrax_2d vs 50-digit reference                 | 8 kappa*eps   | measured <= 1.8 on every family              |
+| project->backproject, point-to-ray / range      | 1e-10         | measured <= 5e-12 (grazing, wide lens)       |
+| same, tiny d = 1e-9 m, grazing points           | 1e-4          | measured 4e-5: d/|X| ~ 1e-12 loses digits   |
+| backproject->project, pixel grid                | 1e-9 px       | measured <= 7e-13 px                         |
+| triangulate noiseless, relative 3D error        | 1e-10         | measured <= 1.2e-12 at 1 km                  |
+| refractor round trip, relative                  | 1e-9          | measured <= 6e-11                            |
+"""
+
+import numpy as np
+import pytest
+
+from cli.bench import stability_bench as sb
+
+KNOWN_CAMERA = {
+    # project() accepts points on the port plane (h = 0) beyond the critical angle when r < 1, where
+    # backproject() reports total internal reflection: 86 of 1998 rows (open item for flatport/_camera).
+    "r_below_one_0.75/on_or_next_to_port",
+}
+KNOWN_REFRACTOR = {
+    # refractor_inverse returns NaN at r = 1 with a baseline (the refractor is the identity there), and a
+    # wrong root (round trip 3e17) for grazing points behind a 1e-9 m port: open items for reconstruct.
+    ("refractor/baseline_x", "r_exactly_one/typical_0.3-5m"),
+    ("refractor/baseline_x", "r_exactly_one/very_far_1e6m"),
+    ("refractor/baseline_x", "r_exactly_one/grazing_sideways"),
+    ("refractor/baseline_x", "r_1_plus_1e-12/typical_0.3-5m"),
+    ("refractor/plane", "tiny_d_1e-9/grazing_sideways"),
+}
+
+
+def test_refrax_2d_every_family():
+    rows = sb.check_refrax(n=120, seed=3)
+    assert len(rows) == 8
+    for r in rows:
+        assert r["failures"] == 0 and r["nan_unexpected"] == 0, r
+        assert r["max_error"] <= 8.0, r
+
+
+@pytest.fixture(scope="module")
+def camera_rows():
+    return sb.check_camera(n=600, seed=1)
+
+
+def test_camera_masks_agree_with_nan(camera_rows):
+    for r in camera_rows:
+        assert r["failures"] == 0, r  # a NaN row is exactly a False mask; no invalid point accepted
+
+
+def test_camera_round_trip_errors(camera_rows):
+    for r in camera_rows:
+        if r["entry_point"] == "backproject+project":
+            assert r["max_error"] <= 1e-9, r
+        elif r["family"] == "tiny_d_1e-9/grazing_sideways":
+            assert r["max_error"] <= 1e-4, r
+        else:
+            assert r["max_error"] <= 1e-10, r
+
+
+def test_camera_no_unexpected_nan(camera_rows):
+    bad = [r for r in camera_rows if r["nan_unexpected"] and r["family"] not in KNOWN_CAMERA]
+    assert not bad
+    known = [r for r in camera_rows if r["family"] in KNOWN_CAMERA]
+    if all(r["nan_unexpected"] == 0 for r in known):
+        pytest.fail("known r < 1 on-port inconsistency is fixed: remove it from KNOWN_CAMERA")
+
+
+def test_triangulate_truth_and_failures():
+    rows = sb.check_triangulate(n=60, seed=2)
+    for r in rows:
+        assert r["failures"] == 0 and r["nan_unexpected"] == 0, r
+        if r["max_error"] is not None:
+            assert r["max_error"] <= 1e-10, r
+    assert rows[-1]["nan_expected"] >= 2  # non-finite and out-of-range pixels give NaN rows, no exception
+
+
+def test_refractor_round_trip():
+    rows = sb.check_refractor(n=150, seed=4)
+    for r in rows:
+        assert r["failures"] == 0, r
+        if (r["entry_point"], r["family"]) in KNOWN_REFRACTOR:
+            continue
+        assert r["nan_unexpected"] == 0, r
+        assert r["max_error"] <= 1e-9, r
+
+
+def test_calibration_one_view_is_documented_value_error():
+    import calib
+    import data_synth
+
+    sc = data_synth.typical_scene(1, 1)
+    with pytest.raises(ValueError, match="views"):
+        calib.calibrate_housing(sc.object_points, sc.image_points, sc.K, sc.dist)
+
+
+def test_calibration_views_parallel_to_each_other_raise():
+    import calib
+    import data_synth
+
+    sc = sb._parallel(data_synth.typical_scene(1, 4, fronto_parallel=True))
+    # exactly parallel boards, noiseless: the orientation spread is 0 and the documented ValueError is raised
+    imgs = [
+        np.asarray(sc.camera.project(o + t)) for o, (_, t) in zip(sc.object_points, sc.poses, strict=True)
+    ]
+    with pytest.raises(ValueError, match="degenerate views"):
+        calib.calibrate_housing(sc.object_points, imgs, sc.K, sc.dist)
+
+
+# ------------------------------------------------------------------ the step-count rule (flatport/_tolerance)
+
+
+def test_choose_iterations_meets_tolerance_and_is_cheapest():
+    from cli.bench.pareto_bench import rule_check
+
+    rows = rule_check(n=4000, seed=11, log=lambda _m: None)  # a seed not used for the table
+    assert all(r["meets"] == "yes" for r in rows), [r for r in rows if r["meets"] != "yes"]
+    # conservative by at most one step (the safety margin), and exactly the cheapest in most cases
+    assert all(r["chosen_iterations"] - r["cheapest_meeting_tol"] <= 1 for r in rows)
+    assert sum(r["chosen_iterations"] == r["cheapest_meeting_tol"] for r in rows) >= 0.8 * len(rows)
+
+
+def test_iterations_for_camera_meets_pixel_tolerance():
+    import flatport
+    from cli.bench.pareto_bench import DIST, K, _port, scene_points
+    from flatport import _tolerance
+
+    pts, _ = scene_points(3000, seed=5)
+    ref = np.asarray(flatport.RefractiveCamera(K, DIST, _port(), iterations=8).project(pts))
+    for tol in (0.5, 1e-3, 1e-8):
+        k = _tolerance.iterations_for_camera(flatport.RefractiveCamera(K, DIST, _port()), tol, (1280, 960))
+        uv = np.asarray(flatport.RefractiveCamera(K, DIST, _port(), iterations=k).project(pts))
+        assert np.nanmax(np.linalg.norm(uv - ref, axis=1)) <= tol
+    with pytest.raises(ValueError, match="tol_rel"):
+        _tolerance.choose_iterations(0.0)
