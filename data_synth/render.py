@@ -24,7 +24,7 @@ import numpy as np
 from scipy import ndimage
 
 import flatport
-from flatport._distortion import distortion_valid_radius
+from flatport._distortion import _distort_and_jacobian, distortion_valid_radius
 
 from .boards import BoardSpec
 
@@ -37,24 +37,6 @@ _RESIDUAL_TOL = 1e-10
 _CHUNK_SAMPLES = 96_000
 # Grey levels of the printed black and white and of the background.
 _BLACK, _WHITE, _BACKGROUND = 30.0, 225.0, 128.0
-
-
-def _distort_and_jacobian(x, y, d):
-    """OpenCV distortion of normalised (x, y) and its symmetric Jacobian entries (J00, J01, J11)."""
-    k1, k2, p1, p2, k3, k4, k5, k6 = (d[i] for i in range(8))
-    s = x * x + y * y
-    p = 1.0 + s * (k1 + s * (k2 + s * k3))
-    q = 1.0 + s * (k4 + s * (k5 + s * k6))
-    dp = k1 + s * (2.0 * k2 + s * 3.0 * k3)
-    dq = k4 + s * (2.0 * k5 + s * 3.0 * k6)
-    radial = p / q
-    radial_s = (dp * q - p * dq) / (q * q)
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (s + 2.0 * x * x)
-    yd = y * radial + p1 * (s + 2.0 * y * y) + 2.0 * p2 * x * y
-    j00 = radial + 2.0 * x * x * radial_s + 2.0 * p1 * y + 6.0 * p2 * x
-    j01 = 2.0 * x * y * radial_s + 2.0 * p1 * x + 2.0 * p2 * y
-    j11 = radial + 2.0 * y * y * radial_s + 6.0 * p1 * y + 2.0 * p2 * x
-    return xd, yd, j00, j01, j11
 
 
 def _trace(camera, u, v, s_c):
