@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 
+import flatport
 from flatport import _config  # noqa: F401
 
 from ._init import distance_grid, initial_poses, plane_frame
@@ -102,15 +103,7 @@ def calibrate_housing(
     prob, thick0 = views_and_problem(object_points, image_points, K, dist, layers)
     fixed = _parse_fix(fix, prob.L, ratio)
     r0 = float(ratio) if ratio is not None else float(nominal_ratio)
-    poses0, normals = initial_poses(prob.objs, prob.imgs, prob.K, prob.dist, r0)
-    planar = all(plane_frame(o)[2] < 1e-6 for o in prob.objs)
-    spread = _orientation_spread_deg(normals)
-    if planar and spread < MIN_ORIENTATION_SPREAD_DEG:
-        raise ValueError(
-            f"degenerate views: all {prob.V} boards have the same orientation (spread {spread:.2f} deg < "
-            f"{MIN_ORIENTATION_SPREAD_DEG} deg), so distance, ratio and normal cannot be separated; tilt the "
-            "board by 20-40 degrees in different directions in some views"
-        )
+    poses0, _ = initial_poses(prob.objs, prob.imgs, prob.K, prob.dist, r0)
     timings["init_poses"] = time.perf_counter() - t0
 
     # coarse search over d: normal on the axis, r nominal, only d and the poses free
@@ -149,6 +142,7 @@ def calibrate_housing(
         fit = prob.fit(fit.y, prob.mask(free), weights)
         steps += fit.steps
     timings["full_model"] = time.perf_counter() - t2
+    _check_orientations(prob, fit.y)
 
     n_used = int(2 * weights[weights > 0].size)
     sigma = np.sqrt(fit.ssr / max(n_used - int(prob.mask(free).sum()), 1))
@@ -206,6 +200,27 @@ def calibrate_housing(
         timings=timings,
         uncertainty=unc,
     )
+
+
+def _check_orientations(prob, y):
+    """ValueError if every (planar) board has the same orientation in the refractive fit. Checked on the
+    fitted poses: pinhole poses of parallel boards seen through a port look tilted by several degrees."""
+    if not all(plane_frame(o)[2] < 1e-6 for o in prob.objs):
+        return
+    rvecs, _ = prob.poses(y)
+    normals = np.array(
+        [
+            np.asarray(flatport.rotation_from_rvec(r)) @ plane_frame(o)[1][:, 2]
+            for r, o in zip(rvecs, prob.objs, strict=True)
+        ]
+    )
+    spread = _orientation_spread_deg(normals)
+    if spread < MIN_ORIENTATION_SPREAD_DEG:
+        raise ValueError(
+            f"degenerate views: all {prob.V} boards have the same orientation (spread {spread:.2f} deg < "
+            f"{MIN_ORIENTATION_SPREAD_DEG} deg), so distance, ratio and normal cannot be separated; tilt the "
+            "board by 20-40 degrees in different directions in some views"
+        )
 
 
 def _natural(block, L):

@@ -94,7 +94,7 @@ def plot_diacaustic(out_dir, e=1.0, ratios=(1.333, 0.75), n=241):
 def pinhole_error_maps(depth=2.0, grid=(129, 97)):
     """(u, v, {model: pixel error (H, W)}) of the two pinhole approximations, for points at `depth` [m]
     seen at each pixel by the typical camera (1280x960, f 1000 px, 5 cm port tilted 1 deg, k1 = -0.05)."""
-    from .pareto_bench import DIST, K, SIZE, _port, _water_K
+    from .pareto_bench import DIST, SIZE, K, _port, _water_K
 
     cam = flatport.RefractiveCamera(K, DIST, _port())
     models = {
