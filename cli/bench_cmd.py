@@ -89,6 +89,21 @@ def _sections(args):
         ("cli.bench.calib_bench", "run_calib_bench", "calibration", "Calibration", ""),
         ("cli.bench.triangulate_bench", "run_triangulate_bench", "triangulation", "Triangulation", ""),
         ("cli.bench.refractor_bench", "run_refractor_bench", "refractor", "Refractor transform", ""),
+        (
+            "cli.bench.pareto_bench",
+            "run_pareto_bench",
+            "pareto",
+            "Error against run time (Pareto fronts)",
+            "",
+        ),
+        (
+            "cli.bench.stability_bench",
+            "run_stability_bench",
+            "stability",
+            "Stability on stiff and extreme cases",
+            "",
+        ),
+        ("cli.bench.plots", "run_plots", "plots", "Pictures", ""),
     ):
         try:
             mod = importlib.import_module(modname)

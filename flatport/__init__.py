@@ -33,6 +33,9 @@ from ._port import refrax_with_mask as refrax_with_mask
 from ._quartic import refrax_quartic as refrax_quartic
 from ._refrax2d import refrax_2d as refrax_2d
 from ._refrax2d import refrax_2d_yu as refrax_2d_yu
+from ._tolerance import choose_iterations as choose_iterations
+from ._tolerance import iteration_error_bound as iteration_error_bound
+from ._tolerance import iterations_for_camera as iterations_for_camera
 from ._transforms import invert_transform as invert_transform
 from ._transforms import rotation_from_rvec as rotation_from_rvec
 from ._transforms import rvec_from_rotation as rvec_from_rotation

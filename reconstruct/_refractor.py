@@ -53,9 +53,7 @@ _BISECTION_STEPS = 64  # halves the bracket to below float64 resolution for any 
 def _check_points(name, points):
     points = jnp.asarray(points, dtype=jnp.float64)
     if points.ndim != 2 or points.shape[-1] != 3:
-        raise ValueError(
-            f"{name} must have shape (N, 3), got {points.shape}; reshape with .reshape(-1, 3)"
-        )
+        raise ValueError(f"{name} must have shape (N, 3), got {points.shape}; reshape with .reshape(-1, 3)")
     return points
 
 

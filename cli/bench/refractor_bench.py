@@ -74,16 +74,12 @@ def _in_view(below, fwd, side, port, rng, n, half_angle_deg):
         a, c = rng.uniform(0.0, 6.0, 4 * n), rng.uniform(-4.0, 4.0, 4 * n)
         p = below + a[:, None] * fwd + c[:, None] * side
         ang = np.degrees(np.arccos(p[:, 2] / np.linalg.norm(p, axis=-1)))
-        out.append(
-            p[(ang < half_angle_deg) & (p @ np.asarray(port.normal) > float(port.far_distance))]
-        )
+        out.append(p[(ang < half_angle_deg) & (p @ np.asarray(port.normal) > float(port.far_distance))])
     return np.concatenate(out)[:n]
 
 
 def _shifted(port, shift):
-    return flatport.FlatPort(
-        port.normal, port.distance - port.normal @ shift, port.ratio, layers=port.layers
-    )
+    return flatport.FlatPort(port.normal, port.distance - port.normal @ shift, port.ratio, layers=port.layers)
 
 
 def _midpoint(o1, d1, o2, d2):
@@ -103,9 +99,7 @@ def _exact(left, right, shift, uv_l, uv_r):
     except ImportError:
         triangulate = None
     if triangulate is not None:
-        res = triangulate(
-            left, right, np.eye(3), -shift, uv_l, uv_r, method="midpoint", reprojection=False
-        )
+        res = triangulate(left, right, np.eye(3), -shift, uv_l, uv_r, method="midpoint", reprojection=False)
         return np.asarray(res.points)
     o1, d1 = (np.asarray(a) for a in left.backproject(uv_l))
     o2, d2 = (np.asarray(a) for a in right.backproject(uv_r))
@@ -195,9 +189,7 @@ def _figure(out_dir):
         strict=True,
     ):
         y = np.linspace(0.0, xmax, 200)
-        sx = -np.full_like(
-            y, depth
-        )  # paper frame: refracting line x = 0, eye at (e, 0), water at x < 0
+        sx = -np.full_like(y, depth)  # paper frame: refracting line x = 0, eye at (e, 0), water at x < 0
         xt, yt = (np.asarray(a) for a in refractor_2d(e, R_WATER, sx, y))
         # Sagittal limit (eyes side by side): on the vertical through S at depth h cos0 / (r cos_w).
         pts = np.stack([y, np.zeros_like(y), e + depth + 0 * y], axis=-1)
@@ -211,9 +203,7 @@ def _figure(out_dir):
         ax.axhline(0.0, color="tab:blue", lw=1, label="water surface / port")
         ax.plot(y, -depth + 0 * y, "k", lw=2, label="true bottom")
         ax.plot(yt, xt, "tab:red", label="plane refractor (Def. 4, b in the plane)")
-        ax.plot(
-            sag[:, 0], -(sag[:, 2] - e), "tab:green", ls="--", label="3D limit, b across (sagittal)"
-        )
+        ax.plot(sag[:, 0], -(sag[:, 2] - e), "tab:green", ls="--", label="3D limit, b across (sagittal)")
         ax.plot(
             two[:, 0],
             -(two[:, 2] - e),
@@ -267,9 +257,7 @@ def run_refractor_bench(out_dir, quick=False):
 if __name__ == "__main__":
     import sys
 
-    r = run_refractor_bench(
-        sys.argv[1] if len(sys.argv) > 1 else "bench_out", quick="--quick" in sys.argv
-    )
+    r = run_refractor_bench(sys.argv[1] if len(sys.argv) > 1 else "bench_out", quick="--quick" in sys.argv)
     for scene, res in r["scenes"].items():
         print(scene, "| refractor shift median", res["refractor_displacement"]["median_mm"], "mm")
         for row in res["by_baseline"]:
