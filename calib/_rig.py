@@ -80,6 +80,8 @@ class StereoRig:
 
     @classmethod
     def from_dict(cls, d):
+        if "schema" not in d and isinstance(d.get("rig"), dict):
+            d = d["rig"]  # the result JSON of `flatport calibrate-stereo` carries the rig under "rig"
         if d.get("schema") != SCHEMA:
             raise ValueError(f"not a stereo rig file: schema {d.get('schema')!r}, expected {SCHEMA!r}")
         return cls(camera_from_dict(d["left"], "left"), camera_from_dict(d["right"], "right"), d["R"], d["t"])
