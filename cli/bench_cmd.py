@@ -133,6 +133,9 @@ def run(args):
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.aquacal_python:
+        # the AquaCal bridge runs from a temporary folder: a relative interpreter path would not resolve there
+        args.aquacal_python = str(Path(args.aquacal_python).absolute())
     only = set(args.only.split(",")) if args.only else None
     report = {"machine": machine_info(), "command": " ".join(["flatport", *sys.argv[1:]]), "sections": {}}
 
@@ -145,7 +148,12 @@ def run(args):
         "do not edit by hand.\n",
     ]
     suffix = "-quick" if args.quick else ""
-    sections_md = []
+    previous = out / f"benchmarks{suffix}.json"
+    if only and previous.exists():
+        # --only reruns some sections and keeps the others from the last full run (their machine note stays).
+        old = json.loads(previous.read_text())
+        report["sections"] = old.get("sections", {})
+        report["machine_of_kept_sections"] = old.get("machine")
 
     def write():
         # After every section, atomically: an interrupted run keeps what it measured (and says so).
@@ -161,7 +169,11 @@ def run(args):
         tmp_json = out / f".benchmarks{suffix}.json.tmp"
         tmp_md = out / f".benchmarks{suffix}.md.tmp"
         tmp_json.write_text(json.dumps(report, indent=1, default=float))
-        tmp_md.write_text("\n".join(md + sections_md + tail))
+        body = []
+        for sec in report["sections"].values():
+            body += [f"## {sec['title']}\n", f"{sec['note']}\n" if sec["note"] else "", _render(sec["rows"])]
+            body.append(f"\n_section time {sec['seconds']:.0f} s_\n")
+        tmp_md.write_text("\n".join(md + body + tail))
         tmp_json.replace(out / f"benchmarks{suffix}.json")
         tmp_md.replace(out / f"benchmarks{suffix}.md")
 
@@ -173,12 +185,6 @@ def run(args):
         rows = fn(log)
         dt = time.perf_counter() - t0
         report["sections"][key] = {"title": title, "note": note, "rows": rows, "seconds": dt}
-        sections_md += [
-            f"## {title}\n",
-            f"{note}\n" if note else "",
-            _render(rows),
-            f"\n_section time {dt:.0f} s_\n",
-        ]
         write()
     print(f"[bench] wrote {out / f'benchmarks{suffix}.md'} and .json")
     return 0

@@ -187,17 +187,22 @@ def _closed_form_y(e, r, sx, sy):
 
 
 def _numpy_roots_y(e, r, sx, sy):
+    """numpy.roots per point (companion-matrix eigenvalues), Theorem 1's selection in numpy: the peers' way."""
     e, r, sx, sy = np.broadcast_arrays(*(np.asarray(a, np.float64) for a in (e, r, sx, sy)))
     coeffs = np.asarray(refrax_quartic(e, r, sx, sy)).reshape(-1, 5)
-    out = np.empty(coeffs.shape[0])
-    for i, ci in enumerate(coeffs):
-        with np.errstate(all="ignore"):
-            rts = np.roots(ci) if np.all(np.isfinite(ci)) else np.array([np.nan])
-        out[i] = (
-            np.asarray(_select_root(jnp.asarray(rts)[None], sy.reshape(-1)[i : i + 1]))[0]
-            if (rts.size)
-            else np.nan
-        )
+    sy_flat = sy.reshape(-1)
+    out = np.full(coeffs.shape[0], np.nan)
+    with np.errstate(all="ignore"):
+        for i, ci in enumerate(coeffs):
+            if not np.all(np.isfinite(ci)):
+                continue
+            rts = np.roots(ci)
+            if rts.size == 0:
+                continue
+            lo, hi = min(0.0, sy_flat[i]), max(0.0, sy_flat[i])
+            re, im = rts.real, np.abs(rts.imag)
+            score = np.maximum(lo - re, 0.0) + np.maximum(re - hi, 0.0) + im
+            out[i] = min(max(re[np.argmin(score)], lo), hi)
     return jnp.asarray(out.reshape(e.shape))
 
 

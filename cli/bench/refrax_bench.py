@@ -122,8 +122,24 @@ def projection(n=4_000_000, repeats=5, aquacal_python=None, n_aquacal=100_000, l
     pts = jnp.asarray(_scene_points(n))
     fn = jax.jit(lambda p: cam.project(p))
     t = median_time(lambda: block(fn(pts)), repeats=repeats)
-    out = {"N": n, "ns_per_point": t / n * 1e9, "M_points_per_s": n / t / 1e6}
+    out = {"N": n, "ns_per_point": t / n * 1e9, "M_points_per_s": n / t / 1e6, "iterations": cam.iterations}
     log(f"  RefractiveCamera.project: {out['M_points_per_s']:.1f} M points/s")
+    # The cheapest setting that meets a pixel tolerance over this image (flatport.iterations_for_camera),
+    # checked against the default here.
+    for tol_px in (1e-9, 1e-6):
+        k = flatport.iterations_for_camera(cam, tol_px, (1280, 960))
+        cam_k = flatport.RefractiveCamera(K, DIST, port, iterations=k)
+        fk = jax.jit(lambda p, c=cam_k: c.project(p))
+        tk = median_time(lambda fk=fk: block(fk(pts)), repeats=repeats)
+        err = float(jnp.nanmax(jnp.abs(fk(pts[:200_000]) - fn(pts[:200_000]))))
+        out[f"tol_{tol_px:g}px"] = {
+            "iterations": k,
+            "M_points_per_s": n / tk / 1e6,
+            "max_px_difference_to_default": err,
+        }
+        log(
+            f"  project at tol {tol_px:g} px: {k} steps, {n / tk / 1e6:.1f} M points/s, max diff {err:.2g} px"
+        )
     if aquacal_python:
         from .aquacal import aquacal_available, run_aquacal
 
