@@ -210,7 +210,8 @@ def stereo_scene_points(rig, n, depth=(0.5, 8.0), seed=0, *, noise_px=0.2, margi
     rng = np.random.default_rng(point_seed)
     found = []
     count = 0
-    for _ in range(_MAX_BATCHES):
+    # enough batches for large n too (about half of the candidates are seen by both cameras)
+    for _ in range(max(_MAX_BATCHES, 8 * n // _BATCH + 1)):
         o, d, ok = _rays_left(rig, rng, margin_px)
         z = rng.uniform(depth[0], depth[1], _BATCH)
         ok = ok & (d[:, 2] > 0)
