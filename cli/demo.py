@@ -163,7 +163,8 @@ def run(args):
     )
     print(f"  {'parameter':32s} {'true':>10s} {'estimated':>10s} {'sigma':>9s}")
     for name, true, value, sigma in rows:
-        print(f"  {name:32s} {true:10.4f} {value:10.4f} {sigma:9.4f}")
+        sig = f"{sigma:9.4f}" if np.isfinite(sigma) else "     held" if "ratio" in name else "        -"
+        print(f"  {name:32s} {true:10.4f} {value:10.4f} {sig}")
     for side, r in (("left", res.left), ("right", res.right)):
         for group, why in r.held.items():
             print(f"  {side}: held {group}: {why[1] if isinstance(why, tuple) else why}")
