@@ -209,10 +209,10 @@ def _numpy_roots_y(e, r, sx, sy):
 def _inputs(e, r, sx, sy):
     arrays = []
     for name, a in (("e", e), ("r", r), ("sx", sx), ("sy", sy)):
-        a = jnp.asarray(a)
-        if not (jnp.issubdtype(a.dtype, jnp.floating) or jnp.issubdtype(a.dtype, jnp.integer)):
-            raise TypeError(f"{name} must be a real array, got dtype {a.dtype}")
-        arrays.append(a.astype(jnp.float64))
+        dtype = a.dtype if isinstance(a, jax.Array) else np.asarray(a).dtype
+        if dtype == np.bool_ or not (np.issubdtype(dtype, np.floating) or np.issubdtype(dtype, np.integer)):
+            raise TypeError(f"{name} must be real numbers (float), got dtype {dtype}")
+        arrays.append(jnp.asarray(a).astype(jnp.float64))
     try:
         shape = jnp.broadcast_shapes(*(a.shape for a in arrays))
     except ValueError as err:
