@@ -103,6 +103,7 @@ def _sections(args):
             "Stability on stiff and extreme cases",
             "",
         ),
+        ("cli.bench.scaling_bench", "run_scaling_bench", "scaling", "How cost grows with N and with views", ""),
         ("cli.bench.plots", "run_plots", "plots", "Pictures", ""),
     ):
         try:
