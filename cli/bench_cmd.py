@@ -103,7 +103,13 @@ def _sections(args):
             "Stability on stiff and extreme cases",
             "",
         ),
-        ("cli.bench.scaling_bench", "run_scaling_bench", "scaling", "How cost grows with N and with views", ""),
+        (
+            "cli.bench.scaling_bench",
+            "run_scaling_bench",
+            "scaling",
+            "How cost grows with N and with views",
+            "",
+        ),
         ("cli.bench.plots", "run_plots", "plots", "Pictures", ""),
     ):
         try:
@@ -171,8 +177,14 @@ def run(args):
         tmp_md = out / f".benchmarks{suffix}.md.tmp"
         tmp_json.write_text(json.dumps(report, indent=1, default=float))
         body = []
-        for sec in report["sections"].values():
-            body += [f"## {sec['title']}\n", f"{sec['note']}\n" if sec["note"] else "", _render(sec["rows"])]
+        for key, sec in report["sections"].items():
+            body += [
+                f"## {sec['title']}\n",
+                f"_Reproduce: `flatport bench --only {key}` (add `--quick` for a smoke run); machine, versions "
+                "and flags at the end of this page._\n",
+                f"{sec['note']}\n" if sec["note"] else "",
+                _render(sec["rows"]),
+            ]
             body.append(f"\n_section time {sec['seconds']:.0f} s_\n")
         tmp_md.write_text("\n".join(md + body + tail))
         tmp_json.replace(out / f"benchmarks{suffix}.json")
