@@ -29,9 +29,6 @@ from pathlib import Path
 
 import numpy as np
 
-import reconstruct
-from calib import StereoRig
-
 DEFAULT_CHUNK_ROWS = 1 << 18
 
 
@@ -48,7 +45,7 @@ def add_parser(subparsers):
     p.add_argument("--pairs", help="CSV id_a,id_b of point pairs to measure")
     p.add_argument("--out", required=True, help="points.csv or points.ply")
     p.add_argument("--lengths", help="lengths CSV (default: <out stem>_lengths.csv; needs --pairs)")
-    p.add_argument("--method", choices=reconstruct.METHODS, default="refined")
+    p.add_argument("--method", choices=("midpoint", "refined"), default="refined")
     p.add_argument("--sigma-px", type=float, default=0.2, help="pixel noise std for the ± (default 0.2)")
     p.add_argument("--chunk-rows", type=int, default=DEFAULT_CHUNK_ROWS, help="points per batch")
     p.add_argument("--quiet", action="store_true", help="no progress display")
@@ -157,6 +154,8 @@ def _write_lengths(f, rows):
 
 
 def _triangulate_chunks(rig, uv_l, uv_r, args):
+    import reconstruct  # JAX loads only when a command needs it, not for `flatport --help`
+
     n = len(uv_l)
     step = max(int(args.chunk_rows), 1)
     outs = []
@@ -181,6 +180,8 @@ def run(args):
         raise ValueError("--lengths needs --pairs (the id_a,id_b list of point pairs to measure)")
     if not args.sigma_px > 0:
         raise ValueError(f"--sigma-px must be > 0, got {args.sigma_px}")
+    from calib import StereoRig
+
     rig = StereoRig.load(args.rig)
     ids_l, uv_l = read_observations(args.left)
     ids_r, uv_r = read_observations(args.right)
