@@ -10,10 +10,9 @@ import time
 
 import numpy as np
 
-import flatport
 from flatport import _config  # noqa: F401
 
-from ._init import distance_grid, initial_poses, plane_frame
+from ._init import distance_grid, initial_poses, plane_frame, rotations_from_rvecs
 from ._model_select import select_model
 from ._mono import views_and_problem
 from ._params import natural_block, pack_block
@@ -103,7 +102,7 @@ def calibrate_housing(
     prob, thick0 = views_and_problem(object_points, image_points, K, dist, layers)
     fixed = _parse_fix(fix, prob.L, ratio)
     r0 = float(ratio) if ratio is not None else float(nominal_ratio)
-    poses0, _ = initial_poses(prob.objs, prob.imgs, prob.K, prob.dist, r0)
+    poses0, _ = initial_poses(prob.objs, prob.imgs, prob.K, prob.dist, r0, np.sqrt(prob.s_valid))
     timings["init_poses"] = time.perf_counter() - t0
 
     # coarse search over d: normal on the axis, r nominal, only d and the poses free
@@ -208,12 +207,8 @@ def _check_orientations(prob, y):
     if not all(plane_frame(o)[2] < 1e-6 for o in prob.objs):
         return
     rvecs, _ = prob.poses(y)
-    normals = np.array(
-        [
-            np.asarray(flatport.rotation_from_rvec(r)) @ plane_frame(o)[1][:, 2]
-            for r, o in zip(rvecs, prob.objs, strict=True)
-        ]
-    )
+    Rs = np.asarray(rotations_from_rvecs(rvecs))
+    normals = np.array([R @ plane_frame(o)[1][:, 2] for R, o in zip(Rs, prob.objs, strict=True)])
     spread = _orientation_spread_deg(normals)
     if spread < MIN_ORIENTATION_SPREAD_DEG:
         raise ValueError(

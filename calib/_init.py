@@ -6,6 +6,7 @@ targets, a 3x4 projection for non-planar ones. Seen through a flat port the boar
 ratio r (paraxially the depths shrink by 1/r, the lateral positions do not), so tvec_z is multiplied by r.
 """
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -17,13 +18,14 @@ from flatport._distortion import undistort
 PLANAR_RTOL = 1e-6
 
 
-def normalised_coords(image_points, K, dist):
-    """(M, 2) pixels -> undistorted normalised coordinates (x/z, y/z); NaN where undistortion fails."""
+def normalised_coords(image_points, K, dist, valid_radius=None):
+    """(M, 2) pixels -> undistorted normalised coordinates (x/z, y/z); NaN where undistortion fails.
+    valid_radius: the lens' `distortion_valid_radius`, if already known."""
     K = np.asarray(K, np.float64)
     uv = np.asarray(image_points, np.float64)
     yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
     xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
-    xy, ok = undistort(jnp.asarray(np.stack([xn, yn], -1)), jnp.asarray(dist))
+    xy, ok = undistort(jnp.asarray(np.stack([xn, yn], -1)), jnp.asarray(dist), valid_radius=valid_radius)
     xy = np.array(xy)
     xy[~np.asarray(ok)] = np.nan
     return xy
@@ -93,11 +95,17 @@ def pinhole_pose(obj, xy):
     return R, t_c - R @ c
 
 
-def initial_poses(objs, imgs, K, dist, ratio0):
+_rvecs_from_rotations = jax.jit(jax.vmap(flatport.rvec_from_rotation))
+rotations_from_rvecs = jax.jit(jax.vmap(flatport.rotation_from_rvec))
+
+
+def initial_poses(objs, imgs, K, dist, ratio0, valid_radius=None):
     """(V, 6) [rvec, tvec] per view from pinhole DLT, depth scaled by ratio0; and the board normals (V, 3)."""
-    poses, normals = [], []
-    for i, (obj, img) in enumerate(zip(objs, imgs, strict=True)):
-        xy = normalised_coords(img, K, dist)
+    # one undistortion and one rotation conversion for all views: per-view JAX calls cost compile and dispatch
+    xy_all = normalised_coords(np.concatenate(imgs), K, dist, valid_radius)
+    splits = np.cumsum([len(img) for img in imgs])[:-1]
+    Rs, ts, normals = [], [], []
+    for i, (obj, xy) in enumerate(zip(objs, np.split(xy_all, splits), strict=True)):
         ok = np.all(np.isfinite(xy), axis=1)
         if ok.sum() < 6:
             raise ValueError(
@@ -105,17 +113,18 @@ def initial_poses(objs, imgs, K, dist, ratio0):
                 "check K and dist (in-air intrinsics) or drop this view"
             )
         R, t = pinhole_pose(obj[ok], xy[ok])
-        t = t * np.array([1.0, 1.0, ratio0])
-        poses.append(np.concatenate([np.asarray(flatport.rvec_from_rotation(R)), t]))
+        Rs.append(R)
+        ts.append(t * np.array([1.0, 1.0, ratio0]))
         normals.append(R @ plane_frame(obj)[1][:, 2])
-    return np.asarray(poses), np.asarray(normals)
+    rvecs = np.asarray(_rvecs_from_rotations(jnp.asarray(np.stack(Rs))))
+    return np.concatenate([rvecs, np.stack(ts)], axis=1), np.asarray(normals)
 
 
 def distance_grid(poses, objs):
     """Candidate port distances [m] for the coarse search: log-spaced, all in front of every corner."""
     zmin = np.inf
-    for p, obj in zip(poses, objs, strict=True):
-        R = np.asarray(flatport.rotation_from_rvec(p[:3]))
+    Rs = np.asarray(rotations_from_rvecs(jnp.asarray(np.asarray(poses)[:, :3])))
+    for p, obj, R in zip(poses, objs, Rs, strict=True):
         zmin = min(zmin, float(np.min(obj @ R.T[:, 2] + p[5])))
     hi = 0.5 * zmin if np.isfinite(zmin) and zmin > 0 else 0.3
     return np.geomspace(min(0.005, hi / 4), hi, 3)

@@ -6,7 +6,7 @@ import numpy as np
 import flatport
 from flatport import _config  # noqa: F401
 
-from ._params import block_camera, block_size, group_indices, lens_valid_s, pack_block
+from ._params import block_camera_numpy, block_size, group_indices, lens_valid_s, pack_block
 from ._problem import as_jnp, check_intrinsics, check_layers, check_views, pad_views
 from ._solve import jacobian, mono_residuals_jit, run_lm
 from ._uncertainty import covariance
@@ -70,15 +70,8 @@ class MonoProblem:
         return covariance(J, mask, sigma, [("", 0, self.L, y[: self.nb])])
 
     def camera(self, y):
-        cam = block_camera(jnp.asarray(y[: self.nb]), jnp.asarray(self.K), self.dist, self.layer_ratios)
-        port = cam.port
-        port = flatport.FlatPort(
-            np.asarray(port.normal),
-            float(port.distance),
-            float(port.ratio),
-            layers=[(float(t), float(r)) for t, r in zip(port.thicknesses, port.layer_ratios, strict=True)],
-        )
-        return flatport.RefractiveCamera(np.asarray(cam.K), self.dist, port)
+        """`RefractiveCamera` of y's port block (numpy: no JAX dispatch for a one-off conversion)."""
+        return block_camera_numpy(np.asarray(y[: self.nb]), self.K, self.dist, self.layer_ratios)
 
     def poses(self, y):
         p = y[self.nb :].reshape(-1, 6)[: self.V]

@@ -20,6 +20,8 @@ import flatport
 from flatport import _config  # noqa: F401
 from flatport._distortion import distort, distortion_valid_radius
 
+from ._blockjac import blockwise
+
 # Residual [px] of a corner whose projection does not exist at the current iterate (point behind the port,
 # total internal reflection): large and constant, so LM rejects steps that lose corners.
 INVALID_PENALTY_PX = 1e3
@@ -87,6 +89,25 @@ def block_camera(block, K0, dist, layer_ratios):
     return flatport.RefractiveCamera(block_K(block, K0), dist, block_port(block, layer_ratios))
 
 
+def block_camera_numpy(block, K0, dist, layer_ratios):
+    """Concrete `RefractiveCamera` of a block, computed in numpy (same formulas as `block_camera`)."""
+    block = np.asarray(block, np.float64)
+    L = len(layer_ratios)
+    thick = np.exp(block[4 : 4 + L])
+    port = flatport.FlatPort(
+        np.array([block[0], block[1], 1.0]),
+        float(np.exp(block[2])),
+        float(np.exp(block[3])),
+        layers=[(float(t), float(r)) for t, r in zip(thick, layer_ratios, strict=True)],
+    )
+    k = block[-4:]
+    K = np.array(K0, np.float64)
+    fx0, fy0 = K[0, 0], K[1, 1]
+    K[0, 0], K[1, 1] = fx0 * (1 + k[0]), fy0 * (1 + k[1])
+    K[0, 2], K[1, 2] = K[0, 2] + fx0 * k[2], K[1, 2] + fy0 * k[3]
+    return flatport.RefractiveCamera(K, dist, port)
+
+
 def pose_points(poses, obj):
     """Board points (V, M, 3) to the camera frame with poses (V, 6) = (rvec, tvec) per view."""
     R = jax.vmap(flatport.rotation_from_rvec)(poses[:, :3])
@@ -123,34 +144,54 @@ def view_residuals(camera, pts_cam, img, w, s_valid):
     return r * w[..., None]
 
 
+def _mono_core(block, poses, args):
+    obj, img, w, K0, dist, s_valid, lr = args
+    cam = block_camera(block, K0, dist, lr)
+    r = view_residuals(cam, pose_points(poses, obj), img, w, s_valid)
+    return r.reshape(r.shape[0], -1)
+
+
+_mono_blockwise = blockwise(_mono_core)
+
+
 def mono_residuals(y, args):
     """Flat residuals (2 V M,) of a mono calibration; y = [block, poses (6 V)]; args see `mono_args`."""
-    y0, mask, obj, img, w, K0, dist, s_valid, lr = args
+    y0, mask, *rest = args
     y = jnp.where(mask, y, y0)
-    nb = block_size(lr.shape[0])
-    cam = block_camera(y[:nb], K0, dist, lr)
-    poses = y[nb:].reshape(-1, 6)
-    return view_residuals(cam, pose_points(poses, obj), img, w, s_valid).reshape(-1)
+    nb = block_size(rest[-1].shape[0])
+    return _mono_blockwise(y[:nb], y[nb:].reshape(-1, 6), tuple(rest)).reshape(-1)
 
 
-def stereo_residuals(y, args):
-    """Flat residuals of a rig: y = [left block, right block, right_from_left (rvec, t), poses (6 V)].
-
-    Poses are board-to-left-camera; the right camera sees x_right = R x_left + t.
-    """
-    y0, mask, obj, img_l, img_r, w_l, w_r, K1, d1, s1, lr1, K2, d2, s2, lr2 = args
-    y = jnp.where(mask, y, y0)
+def _stereo_core(g, poses, args):
+    obj, img_l, img_r, w_l, w_r, K1, d1, s1, lr1, K2, d2, s2, lr2 = args
     n1, n2 = block_size(lr1.shape[0]), block_size(lr2.shape[0])
-    cam1 = block_camera(y[:n1], K1, d1, lr1)
-    cam2 = block_camera(y[n1 : n1 + n2], K2, d2, lr2)
-    rig = y[n1 + n2 : n1 + n2 + 6]
-    poses = y[n1 + n2 + 6 :].reshape(-1, 6)
+    cam1 = block_camera(g[:n1], K1, d1, lr1)
+    cam2 = block_camera(g[n1 : n1 + n2], K2, d2, lr2)
+    rig = g[n1 + n2 :]
     p_left = pose_points(poses, obj)
     R = flatport.rotation_from_rvec(rig[:3])
     p_right = jnp.einsum("ij,vmj->vmi", R, p_left) + rig[3:]
-    r1 = view_residuals(cam1, p_left, img_l, w_l, s1).reshape(-1)
-    r2 = view_residuals(cam2, p_right, img_r, w_r, s2).reshape(-1)
-    return jnp.concatenate([r1, r2])
+    V = poses.shape[0]
+    r1 = view_residuals(cam1, p_left, img_l, w_l, s1).reshape(V, -1)
+    r2 = view_residuals(cam2, p_right, img_r, w_r, s2).reshape(V, -1)
+    return jnp.concatenate([r1, r2], axis=1)
+
+
+_stereo_blockwise = blockwise(_stereo_core)
+
+
+def stereo_residuals(y, args):
+    """Flat residuals of a rig: y = [left block, right block, right_from_left (rvec, t), poses (6 V)];
+    [all left residuals, then all right ones].
+
+    Poses are board-to-left-camera; the right camera sees x_right = R x_left + t.
+    """
+    y0, mask, *rest = args
+    y = jnp.where(mask, y, y0)
+    n = block_size(rest[8].shape[0]) + block_size(rest[12].shape[0]) + 6
+    poses = y[n:].reshape(-1, 6)
+    r = _stereo_blockwise(y[:n], poses, tuple(rest))
+    return r.reshape(poses.shape[0], 2, -1).transpose(1, 0, 2).reshape(-1)
 
 
 def natural_block(block):

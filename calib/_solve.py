@@ -6,8 +6,10 @@ the (traced) mask and reuse the compiled code.
 
 import time
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
 import numpy as np
 import optimistix as optx
 
@@ -15,10 +17,11 @@ from flatport import _config  # noqa: F401
 
 from ._params import mono_residuals, stereo_residuals
 
-# Cauchy termination of optimistix (max-norm): steps and cost changes below atol + rtol * |value|. Tight,
-# because the tests ask for 1e-6 on noiseless data; LM converges quadratically near the optimum anyway.
-RTOL = 1e-10
-ATOL = 1e-12
+# Cauchy termination of optimistix (max-norm): steps and cost changes below atol + rtol * |value|. 1e-8 is
+# far below any parameter's uncertainty and above the cost's round-off floor: at 1e-10 LM spent a third of
+# its steps rejecting round-off-sized steps (bench: calibration, lm_rtol).
+RTOL = 1e-8
+ATOL = 1e-10
 MAX_STEPS = 200
 
 
@@ -26,11 +29,18 @@ MAX_STEPS = 200
 # the cost to ~1e-6 relative (the BIC threshold is several sigma^2).
 LOOSE_RTOL = 1e-6
 LOOSE_ATOL = 1e-8
+GROW_RATIO = 0.75
 
 
 def _make_solver(tol):
-    # Tolerances enter as traced scalars, so tight and loose solves share one compilation.
-    return optx.LevenbergMarquardt(rtol=tol[0], atol=tol[1])
+    # Tolerances enter as traced scalars, so tight and loose solves share one compilation. The damped step
+    # is solved by Cholesky on the normal equations: about 3x cheaper per step than lineax's default QR of
+    # the stacked [J; sqrt(lambda) I] (bench: calibration), and the damping keeps the system positive
+    # definite even with the zero columns of held parameters.
+    solver = optx.LevenbergMarquardt(rtol=tol[0], atol=tol[1], linear_solver=lx.Normal(lx.Cholesky()))
+    # Grow the step size (shrink the damping) once the cost falls by 3/4 of the predicted reduction, not
+    # optimistix's 0.99, which kept LM damped for ~10 steps after every start.
+    return eqx.tree_at(lambda s: s.search, solver, optx.ClassicalTrustRegion(high_cutoff=GROW_RATIO))
 
 
 @jax.jit

@@ -15,6 +15,7 @@ import flatport
 from flatport import _config  # noqa: F401
 
 from ._housing import calibrate_housing
+from ._init import rotations_from_rvecs
 from ._mono import MonoProblem
 from ._params import block_size, group_indices, pack_block
 from ._problem import as_jnp, check_intrinsics, check_layers, check_views
@@ -110,8 +111,8 @@ def calibrate_stereo(
     res_r = calibrate_housing(objs, imgs_r, K2, dist2, layers=layers_right, **kw)
     t_mono = time.perf_counter() - t0
 
-    Rl = [np.asarray(flatport.rotation_from_rvec(r)) for r in res_l.rvecs]
-    Rr = [np.asarray(flatport.rotation_from_rvec(r)) for r in res_r.rvecs]
+    Rl = np.asarray(rotations_from_rvecs(np.asarray(res_l.rvecs)))
+    Rr = np.asarray(rotations_from_rvecs(np.asarray(res_r.rvecs)))
     R = _average_rotation([b @ a.T for a, b in zip(Rl, Rr, strict=True)])
     t = np.mean([tr - R @ tl for tl, tr in zip(res_l.tvecs, res_r.tvecs, strict=True)], axis=0)
 

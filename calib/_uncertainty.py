@@ -9,14 +9,11 @@ plain, not in log space; the normal as its chart (a, b) and as an angle).
 
 import dataclasses
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-import flatport
 from flatport import _config  # noqa: F401
 
-from ._params import block_size, natural_block, natural_names
+from ._params import block_size, natural_names
 
 # Eigenvalues of the correlation-scaled information below this fraction of the largest count as zero: the
 # directions that carry them are not determined by the views (std reported as inf).
@@ -62,6 +59,23 @@ def _scaled_inverse(info):
     return cov, undetermined, cond
 
 
+def _natural_jacobian(block):
+    """d natural_block / d block: diagonal, exp() on the log entries (closed form; numpy, no dispatch)."""
+    block = np.asarray(block, np.float64)
+    L = block.shape[0] - 8
+    g = np.ones_like(block)
+    g[2 : 4 + L] = np.exp(block[2 : 4 + L])
+    return np.diag(g)
+
+
+def _normal_jacobian(ab):
+    """(3, 2) d n / d(a, b) for n = (a, b, 1) / |(a, b, 1)|: (I - n n^T) / |v| restricted to a, b."""
+    v = np.array([ab[0], ab[1], 1.0])
+    s = np.linalg.norm(v)
+    n = v / s
+    return ((np.eye(3) - np.outer(n, n)) / s)[:, :2]
+
+
 def covariance(J, mask, sigma, blocks, extra=()):
     """Uncertainty from a Jacobian J (n_res, n_params), free mask (n_params,), pixel sigma, and the port blocks
     as a list of (prefix, start, n_layers, y_block) with y_block the block's internal values; `extra` lists
@@ -75,7 +89,7 @@ def covariance(J, mask, sigma, blocks, extra=()):
     normal_deg = {}
     for prefix, start, L, yb in blocks:
         nb = block_size(L)
-        G = np.asarray(jax.jacfwd(natural_block)(jnp.asarray(yb)))  # diagonal
+        G = _natural_jacobian(yb)  # diagonal
         nat_names = natural_names(L, prefix)
         for j in range(nb):
             if start + j in pos:
@@ -85,11 +99,7 @@ def covariance(J, mask, sigma, blocks, extra=()):
         # angular std of the normal n = (a, b, 1)/|.|: sqrt(trace(G C G^T)) with G = dn/d(a, b)
         if start in pos and start + 1 in pos:
             ia, ib = pos[start], pos[start + 1]
-            Gn = np.asarray(
-                jax.jacfwd(lambda ab: flatport.FlatPort(jnp.append(ab, 1.0), 1.0, 1.0).normal)(
-                    jnp.asarray(yb[:2])
-                )
-            )
+            Gn = _normal_jacobian(yb[:2])
             C = cov[np.ix_([ia, ib], [ia, ib])]
             bad = undet[ia] or undet[ib]
             normal_deg[prefix] = np.inf if bad else float(np.degrees(np.sqrt(np.trace(Gn @ C @ Gn.T))))
