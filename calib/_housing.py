@@ -25,6 +25,7 @@ MIN_ORIENTATION_SPREAD_DEG = 3.0
 HUBER_K = 2.0  # in units of sigma, on the per-corner residual norm
 REJECT_CHI2 = 18.42  # chi^2(2) quantile 0.9999: a clean corner is rejected once in 10^4
 IRLS_PASSES = 3
+REJECT_PASSES = 4  # refit / re-test rounds of the chi^2 rejection (2 suffice in the tests)
 RAYLEIGH_MEDIAN = 1.1774  # median of |N(0, I_2)|, to turn the median residual norm into sigma
 
 
@@ -47,9 +48,10 @@ def _parse_fix(fix, n_layers, ratio):
     return out
 
 
-def _robust_weights(prob, fit, base_w):
-    """Huber IRLS weights (V, M) from a fit, and the MAD sigma (weights applied to residuals as sqrt)."""
-    e = prob.residuals_per_corner(fit) / np.where(base_w[: prob.V] > 0, base_w[: prob.V], 1.0)
+def _robust_weights(prob, fit):
+    """Huber IRLS weights (V, M) from a fit's unweighted residuals (every corner, whatever weights the fit
+    used), and the MAD sigma (weights applied to residuals as sqrt)."""
+    e = prob.raw_residual_norms(fit.y)
     real = prob.w[: prob.V] > 0
     sigma = float(np.median(e[real])) / RAYLEIGH_MEDIAN
     sigma = max(sigma, 1e-12)
@@ -102,7 +104,14 @@ def calibrate_housing(
     prob, thick0 = views_and_problem(object_points, image_points, K, dist, layers)
     fixed = _parse_fix(fix, prob.L, ratio)
     r0 = float(ratio) if ratio is not None else float(nominal_ratio)
-    poses0, _ = initial_poses(prob.objs, prob.imgs, prob.K, prob.dist, r0, np.sqrt(prob.s_valid))
+    poses0, _, kept = initial_poses(prob.objs, prob.imgs, prob.K, prob.dist, r0, np.sqrt(prob.s_valid))
+    # robust: the start (coarse search, first full fit) leaves out the pinhole fit's gross outliers; every
+    # corner is tested again against the refractive fit below
+    w_start = None
+    if robust:
+        w_start = prob.w.copy()
+        for v, k in enumerate(kept):
+            w_start[v, : len(k)] *= k
     timings["init_poses"] = time.perf_counter() - t0
 
     # coarse search over d: normal on the axis, r nominal, only d and the poses free
@@ -111,7 +120,10 @@ def calibrate_housing(
     best, steps = None, 0
     for d in distance_grid(poses0, prob.objs):
         fit = prob.fit(
-            prob.pack(pack_block([0, 0, 1], d, r0, thick0), poses0), prob.mask(["distance"]), loose=True
+            prob.pack(pack_block([0, 0, 1], d, r0, thick0), poses0),
+            prob.mask(["distance"]),
+            w_start,
+            loose=True,
         )
         steps += fit.steps
         if np.isfinite(fit.ssr) and (best is None or fit.ssr < best.ssr):
@@ -124,22 +136,32 @@ def calibrate_housing(
     free = [g for g in candidates if g not in fixed]
     t2 = time.perf_counter()
     say(f"full model: {', '.join(free)} and {prob.V} board poses")
-    fit = prob.fit(best.y, prob.mask(free))
+    fit = prob.fit(best.y, prob.mask(free), w_start)
     steps += fit.steps
     weights = prob.w
     inl = prob.w[: prob.V] > 0
     if robust:
         for _ in range(IRLS_PASSES):
-            weights, sigma_r, e = _robust_weights(prob, fit, weights)
+            weights, sigma_r, e = _robust_weights(prob, fit)
             fit = prob.fit(fit.y, prob.mask(free), weights, loose=True)
             steps += fit.steps
-        _, sigma_r, e = _robust_weights(prob, fit, weights)
-        inl = (e <= np.sqrt(REJECT_CHI2) * sigma_r) & (prob.w[: prob.V] > 0)
-        weights = prob.w.copy()
-        weights[: prob.V] = inl
-        say(f"robust: {int((~inl & (prob.w[: prob.V] > 0)).sum())} corners rejected")
-        fit = prob.fit(fit.y, prob.mask(free), weights)
-        steps += fit.steps
+        _, sigma_r, e = _robust_weights(prob, fit)
+        real = prob.w[: prob.V] > 0
+        inl = (e <= np.sqrt(REJECT_CHI2) * sigma_r) & real
+        # The Huber fit is still pulled by the outliers, so its threshold also catches clean corners; refit
+        # on the inliers and re-test every corner against the refit until the set stops changing.
+        for _ in range(REJECT_PASSES):
+            weights = prob.w.copy()
+            weights[: prob.V] = inl
+            fit = prob.fit(fit.y, prob.mask(free), weights)
+            steps += fit.steps
+            e = prob.raw_residual_norms(fit.y)
+            sigma_r = max(float(np.median(e[inl])) / RAYLEIGH_MEDIAN, 1e-12)
+            new = (e <= np.sqrt(REJECT_CHI2) * sigma_r) & real
+            if np.array_equal(new, inl):
+                break
+            inl = new
+        say(f"robust: {int((~inl & real).sum())} corners rejected")
     timings["full_model"] = time.perf_counter() - t2
     _check_orientations(prob, fit.y)
 

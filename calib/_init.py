@@ -16,6 +16,10 @@ from flatport._distortion import undistort
 
 # A target is planar if its thinnest extent is below this fraction of its largest.
 PLANAR_RTOL = 1e-6
+# Pose start: a corner is an outlier of the pinhole fit beyond this many median residuals, and never below
+# OUTLIER_FLOOR_PX (the pinhole model itself misfits a view through a port by a few pixels).
+OUTLIER_MEDIANS = 3.0
+OUTLIER_FLOOR_PX = 3.0
 
 
 def normalised_coords(image_points, K, dist, valid_radius=None):
@@ -95,16 +99,38 @@ def pinhole_pose(obj, xy):
     return R, t_c - R @ c
 
 
+def _pinhole_residuals(R, t, obj, xy):
+    p = obj @ R.T + t
+    return np.linalg.norm(p[:, :2] / p[:, 2:3] - xy, axis=1)
+
+
+def robust_pinhole_pose(obj, xy, floor):
+    """`pinhole_pose` that drops gross outliers: refit without the corners whose pinhole residual exceeds
+    max(OUTLIER_MEDIANS x the median residual, floor) (normalised units) until the set is stable. A corner
+    moved by tens of pixels otherwise tilts the DLT pose enough for LM to settle on a wrong pose of that view."""
+    keep = np.ones(len(obj), bool)
+    R, t = pinhole_pose(obj, xy)
+    for _ in range(8):
+        e = _pinhole_residuals(R, t, obj, xy)
+        new = e <= max(OUTLIER_MEDIANS * float(np.median(e[keep])), floor)
+        if new.sum() < 6 or np.array_equal(new, keep):
+            break
+        keep = new
+        R, t = pinhole_pose(obj[keep], xy[keep])
+    return R, t, keep
+
+
 _rvecs_from_rotations = jax.jit(jax.vmap(flatport.rvec_from_rotation))
 rotations_from_rvecs = jax.jit(jax.vmap(flatport.rotation_from_rvec))
 
 
 def initial_poses(objs, imgs, K, dist, ratio0, valid_radius=None):
-    """(V, 6) [rvec, tvec] per view from pinhole DLT, depth scaled by ratio0; and the board normals (V, 3)."""
+    """(V, 6) [rvec, tvec] per view from pinhole DLT, depth scaled by ratio0; the board normals (V, 3); and per
+    view a bool mask of the corners the DLT kept (False: gross outlier of the pinhole fit, or not undistortable)."""
     # one undistortion and one rotation conversion for all views: per-view JAX calls cost compile and dispatch
     xy_all = normalised_coords(np.concatenate(imgs), K, dist, valid_radius)
     splits = np.cumsum([len(img) for img in imgs])[:-1]
-    Rs, ts, normals = [], [], []
+    Rs, ts, normals, kept = [], [], [], []
     for i, (obj, xy) in enumerate(zip(objs, np.split(xy_all, splits), strict=True)):
         ok = np.all(np.isfinite(xy), axis=1)
         if ok.sum() < 6:
@@ -112,12 +138,15 @@ def initial_poses(objs, imgs, K, dist, ratio0, valid_radius=None):
                 f"image_points[{i}]: only {int(ok.sum())} corners lie inside the lens model's valid range; "
                 "check K and dist (in-air intrinsics) or drop this view"
             )
-        R, t = pinhole_pose(obj[ok], xy[ok])
+        R, t, keep = robust_pinhole_pose(obj[ok], xy[ok], OUTLIER_FLOOR_PX / float(np.asarray(K)[0, 0]))
+        k = np.zeros(len(obj), bool)
+        k[np.flatnonzero(ok)[keep]] = True
+        kept.append(k)
         Rs.append(R)
         ts.append(t * np.array([1.0, 1.0, ratio0]))
         normals.append(R @ plane_frame(obj)[1][:, 2])
     rvecs = np.asarray(_rvecs_from_rotations(jnp.asarray(np.stack(Rs))))
-    return np.concatenate([rvecs, np.stack(ts)], axis=1), np.asarray(normals)
+    return np.concatenate([rvecs, np.stack(ts)], axis=1), np.asarray(normals), kept
 
 
 def distance_grid(poses, objs):

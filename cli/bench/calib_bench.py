@@ -184,7 +184,8 @@ def run_calib_bench(out_dir, quick=False):
 
     Returns dict(rows=[...], summary={...}); writes out_dir/calib_bench.json only when everything ran.
     """
-    seeds = range(5) if quick else range(30)
+    # 50 seeds: the standard error of a mean bias is then 0.14 sigma (0.18 at 30), small against the 0.2 mark
+    seeds = range(5) if quick else range(50)
     rows, errs, crbs, times = [], [], [], []
     for k, seed in enumerate(seeds):
         scene = _scene(seed)
@@ -231,11 +232,24 @@ def run_calib_bench(out_dir, quick=False):
         bias_over_crb=dict(
             distance=float(E[:, 1].mean() / crb_rms[1]), ratio=float(E[:, 2].mean() / crb_rms[2])
         ),
+        # standard error of those means, in the same units: |bias| below ~2 of these is not distinguishable
+        bias_standard_error_over_crb=dict(
+            distance=float(E[:, 1].std(ddof=1) / np.sqrt(len(E)) / crb_rms[1]),
+            ratio=float(E[:, 2].std(ddof=1) / np.sqrt(len(E)) / crb_rms[2]),
+        ),
         seconds_cold=float(times[0]),
         seconds_warm_median=float(np.median(times[1:])) if len(times) > 1 else None,
     )
-    rob = []
+    # the default call (model selection on), as a user runs it: its warm time is the speed figure
+    default_times = []
     for seed in seeds[: 3 if quick else 10]:
+        scene = _scene(seed)
+        t0 = time.perf_counter()
+        calib.calibrate_housing(scene.object_points, scene.image_points, scene.K, scene.dist)
+        default_times.append(time.perf_counter() - t0)
+    summary["seconds_warm_median_default_call"] = float(np.median(default_times))
+    rob = []
+    for seed in seeds[: 3 if quick else 20]:
         scene = _scene(seed, outlier_fraction=0.05, outlier_px=(20.0, 60.0))
         res = calib.calibrate_housing(
             scene.object_points, scene.image_points, scene.K, scene.dist, robust=True, select=False
