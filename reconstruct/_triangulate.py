@@ -163,6 +163,83 @@ def _midpoint_rays(left, right, R, t, uv_l, uv_r, lens_l, lens_r):
     return X, jnp.where(ok, gap, jnp.nan), ok
 
 
+def _homogeneous_ok(left, right, lens_l, lens_r):
+    """The fast midpoint applies: both lenses distortion-free and both ports a single interface."""
+    return lens_l and lens_r and left.port.n_layers == 0 and right.port.n_layers == 0
+
+
+def _pixel_to_ray_matrix(K):
+    """K^-1 in closed form (scalars only): maps (u, v, 1) to the unnormalised ray (x_n, y_n, 1)."""
+    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    ifx, ify = 1.0 / fx, 1.0 / fy
+    return jnp.array(
+        [[ifx, -s * ifx * ify, (s * cy * ify - cx) * ifx], [0.0, ify, -cy * ify], [0.0, 0.0, 1.0]]
+    )
+
+
+def _linear_ray(M, uv):
+    """3-tuple M (u, v, 1): each component a linear form of the pixel, so XLA recomputes it where used
+    instead of storing it."""
+    u, v = jnp.transpose(uv)
+    return tuple(M[k, 0] * u + M[k, 1] * v + M[k, 2] for k in range(3))
+
+
+def _snell_unnormalised(a, c, q, n, mu):
+    """Vector Snell for an unnormalised direction a (|a|^2 = q, a . n = c): the refracted direction with the
+    same length sqrt(q), mu a + (sqrt(q - mu^2 (q - c^2)) - mu c) n, and the no-TIR mask; one sqrt."""
+    disc = q - mu * mu * (q - c * c)
+    ok = disc >= 0.0
+    k = jnp.sqrt(jnp.where(ok, disc, 0.0)) - mu * c
+    return tuple(mu * ai + k * ni for ai, ni in zip(a, n, strict=True)), ok
+
+
+def _midpoint_homogeneous(left, right, R, t, uv_l, uv_r):
+    """Common-normal midpoint for lens-free single-interface cameras, written without normalisations:
+    the water rays keep the length of (x_n, y_n, 1), the port crossings and the feet share one denominator
+    c1 c2 |d1 x d2|^2, so the whole pair costs two square roots and one reciprocal (XLA:CPU then fuses it
+    into a few loops instead of a memory pass per normalisation). Same results as `_midpoint_rays` to
+    rounding. Returns (X (N, 3), gap (N,), valid (N,)), NaN rows where invalid."""
+    # Non-finite pixels are not replaced up front (that costs a pass): they only enter the validity test.
+    finite = (
+        jnp.isfinite(uv_l[:, 0])
+        & jnp.isfinite(uv_l[:, 1])
+        & jnp.isfinite(uv_r[:, 0])
+        & jnp.isfinite(uv_r[:, 1])
+    )
+    # everything in the left frame: right-frame vectors v go to R^T v, the right centre sits at -R^T t
+    n1 = tuple(left.port.normal[k] for k in range(3))
+    n2_right = right.port.normal
+    n2 = tuple(R[0, k] * n2_right[0] + R[1, k] * n2_right[1] + R[2, k] * n2_right[2] for k in range(3))
+    T = tuple(R[0, k] * t[0] + R[1, k] * t[1] + R[2, k] * t[2] for k in range(3))
+    a1 = _linear_ray(_pixel_to_ray_matrix(left.K), uv_l)
+    a2 = _linear_ray(R.T @ _pixel_to_ray_matrix(right.K), uv_r)
+    q1, q2 = _dot(a1, a1), _dot(a2, a2)
+    c1, c2 = _dot(a1, n1), _dot(a2, n2)
+    d1, ok1 = _snell_unnormalised(a1, c1, q1, n1, 1.0 / left.port.ratio)
+    d2, ok2 = _snell_unnormalised(a2, c2, q2, n2, 1.0 / right.port.ratio)
+    # port crossings o1 = A1 / c1, o2 = (B2 - c2 T) / c2; w = o2 - o1 = W / (c1 c2)
+    A1 = tuple(left.port.distance * ak for ak in a1)
+    B2 = tuple(right.port.distance * ak for ak in a2)
+    g = c1 * c2
+    W = tuple(c1 * (b - c2 * tk) - c2 * a for a, b, tk in zip(A1, B2, T, strict=True))
+    nrm = _cross(d1, d2)
+    nn = _dot(nrm, nrm)
+    f1 = _dot(_cross(W, d2), nrm)  # s1 = f1 / (g nn)
+    f2 = _dot(_cross(W, d1), nrm)
+    ok = finite & ok1 & ok2 & (c1 > 0) & (c2 > 0) & (nn > (PARALLEL_SIN * PARALLEL_SIN) * q1 * q2)
+    ok = ok & (f1 > 0) & (f2 > 0)
+    den = jnp.where(ok, g * nn, 1.0)
+    inv = 1.0 / den
+    # midpoint = (nn (c2 A1 + c1 B2 - g T) + f1 d1 + f2 d2) / (2 g nn)
+    mid = tuple(
+        0.5 * inv * (nn * (c2 * a + c1 * b - g * tk) + f1 * e1 + f2 * e2)
+        for a, b, tk, e1, e2 in zip(A1, B2, T, d1, d2, strict=True)
+    )
+    gap = jnp.abs(_dot(W, nrm)) * inv * jnp.sqrt(nn)
+    X = jnp.stack([jnp.where(ok, m, jnp.nan) for m in mid], axis=-1)
+    return X, jnp.where(ok, gap, jnp.nan), ok
+
+
 # ------------------------------------------------------------------ projection, residuals, Jacobians
 
 
@@ -253,7 +330,7 @@ def _errors(res):
 
 def _midpoint_kernel(left, right, R, t, uv_l, uv_r, sigma, lens_l, lens_r, reprojection):
     del sigma
-    X, gap, ok = _midpoint_rays(left, right, R, t, uv_l, uv_r, lens_l, lens_r)
+    X, gap, ok = _midpoint(left, right, R, t, uv_l, uv_r, lens_l, lens_r)
     nan = jnp.full_like(gap, jnp.nan)
     if not reprojection:
         return Triangulation(X, gap, nan, nan, ok)
@@ -264,8 +341,14 @@ def _midpoint_kernel(left, right, R, t, uv_l, uv_r, sigma, lens_l, lens_r, repro
     return Triangulation(X, jnp.where(ok, gap, jnp.nan), jnp.where(ok, el, nan), jnp.where(ok, er, nan), ok)
 
 
+def _midpoint(left, right, R, t, uv_l, uv_r, lens_l, lens_r):
+    if _homogeneous_ok(left, right, lens_l, lens_r):
+        return _midpoint_homogeneous(left, right, R, t, uv_l, uv_r)
+    return _midpoint_rays(left, right, R, t, uv_l, uv_r, lens_l, lens_r)
+
+
 def _refined_kernel(left, right, R, t, uv_l, uv_r, sigma, lens_l, lens_r, iterations):
-    X0, gap, ok0 = _midpoint_rays(left, right, R, t, uv_l, uv_r, lens_l, lens_r)
+    X0, gap, ok0 = _midpoint(left, right, R, t, uv_l, uv_r, lens_l, lens_r)
     obs = jnp.concatenate([uv_l, uv_r], axis=-1)
     X, Hinv, res, ok = _refine(left, right, R, t, X0, ok0, jnp.where(ok0[:, None], obs, 0.0), iterations)
     el, er = _errors(res)
@@ -332,7 +415,12 @@ def _pad_rows(a, size):
 
 def _batch(method, lens_l, lens_r, option, chunk, mesh):
     kernel = _midpoint_kernel if method == "midpoint" else _refined_kernel
-    fn = _chunked(lambda *a: kernel(*a, lens_l, lens_r, option), chunk)
+    if method == "midpoint" and not option:
+        # The closed-form midpoint alone is a few fused loops: XLA:CPU runs those over all rows on every
+        # core, while the body of a chunk loop runs on one (bench: triangulation, ~2x).
+        fn = lambda *a: kernel(*a, lens_l, lens_r, option)
+    else:
+        fn = _chunked(lambda *a: kernel(*a, lens_l, lens_r, option), chunk)
     if mesh is not None:
         from ._sharding import sharded
 
@@ -444,16 +532,20 @@ def triangulate(
         mesh = point_mesh(devices)
         k = mesh.size
     n = uv_l.shape[0]
-    size = padded_size(n, int(chunk), k)
+    option = bool(reprojection) if method == "midpoint" else int(iterations)
+    # The unchunked midpoint needs no padding (each new N compiles once, in well under a second); padding
+    # and cutting the rows again would copy every input and output once more.
+    flat = method == "midpoint" and not option and mesh is None
+    size = n if flat else padded_size(n, int(chunk), k)
     uv_l, uv_r = _pad_rows(uv_l, size), _pad_rows(uv_r, size)
     if mesh is not None:
         from ._sharding import shard_rows
 
         (uv_l, uv_r), _ = shard_rows(uv_l, uv_r, devices=devices)
-    option = bool(reprojection) if method == "midpoint" else int(iterations)
     lens = (_lens_free(left), _lens_free(right))
     out = _batch_jit(method, *lens, option, int(chunk), mesh, left, right, R, t, uv_l, uv_r, sigma)
-    out = Triangulation(*(None if a is None else a[:n] for a in out))
+    if size != n:
+        out = Triangulation(*(None if a is None else a[:n] for a in out))
     return out
 
 

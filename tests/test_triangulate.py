@@ -7,6 +7,8 @@ Tolerances used here (to merge into tests/tolerances.py):
                              the issue's target; with 3000 points the sampling spread of either is ~2 %.
     TRI_LENGTH_REL = 2e-3    median relative length error, broadside fish, b = 0.5 m, sigma = 0.2 px (the issue's
                              0.2 %); fish lengths also checked against their covariance with TRI_CRB_RATIO.
+    TRI_PATHS_REL = 1e-12    the two closed forms of the midpoint differ by rounding only: eps times the
+                             conditioning of rays meeting at ~baseline/depth (>= 1/150 here), ~1e-13.
     TRI_CONVERGED_SIGMA = 1e-2   one Gauss-Newton step vs four, in units of the CRB sigma: a shift of
                              0.01 sigma changes the error variance by < 1e-4 (measured max 3e-3).
 """
@@ -25,6 +27,7 @@ TRI_EXACT_REL = 1e-9
 TRI_CRB_RATIO = 1.1
 TRI_LENGTH_REL = 2e-3
 TRI_CONVERGED_SIGMA = 1e-2
+TRI_PATHS_REL = 1e-12
 SIGMA = 0.2
 K = np.array([[1000.0, 0.0, 960.0], [0.0, 1000.0, 540.0], [0.0, 0.0, 1.0]])
 
@@ -207,3 +210,29 @@ def test_jit_compatible_kernel(direct):
     out = rc.triangulate(left, right, R, t, uv_l, uv_r, method="refined")
     leaves = jax.tree_util.tree_leaves(out)
     assert len(leaves) == 6 and out.covariance.shape == (len(X), 3, 3)
+
+
+def test_homogeneous_midpoint_equals_normalised_rays():
+    """The fast path (lens-free, single interfaces: no normalisations, one shared denominator) returns what
+    the general ray path returns, including which rows are invalid."""
+    from reconstruct import _triangulate as T
+
+    rig = stereo_rig(baseline=0.2, dist_left=None, dist_right=None)
+    sp = stereo_scene_points(rig, 2000, depth=(0.3, 30.0), seed=5, noise_px=SIGMA)
+    uv_l, uv_r = np.array(sp.pixels_left), np.array(sp.pixels_right)
+    uv_l[0] = np.nan  # non-finite
+    uv_r[1, 0] = np.inf
+    uv_r[2] = uv_l[2] + [4000.0, 0.0]  # rays that diverge: the feet lie behind the ports
+    uv_r[3] = 1e200  # overflow
+    args = (rig.left, rig.right, jnp.asarray(rig.R), jnp.asarray(rig.t), jnp.asarray(uv_l), jnp.asarray(uv_r))
+    assert T._homogeneous_ok(rig.left, rig.right, True, True)
+    X1, g1, ok1 = jax.jit(T._midpoint_homogeneous)(*args)
+    X0, g0, ok0 = jax.jit(lambda *a: T._midpoint_rays(*a, True, True))(*args)
+    np.testing.assert_array_equal(np.asarray(ok1), np.asarray(ok0))
+    assert not np.asarray(ok1)[:4].any() and np.asarray(ok1)[4:].all()
+    ok = np.asarray(ok0)
+    assert np.all(np.isnan(np.asarray(X1)[~ok])) and np.all(np.isnan(np.asarray(g1)[~ok]))
+    depth = np.linalg.norm(np.asarray(X0)[ok], axis=1)
+    assert np.max(np.linalg.norm(np.asarray(X1 - X0)[ok], axis=1) / depth) <= TRI_PATHS_REL
+    # the gap is a small difference of large terms in both forms: compare on the scale of the depth
+    assert np.max(np.abs(np.asarray(g1 - g0)[ok]) / depth) <= TRI_PATHS_REL
