@@ -86,15 +86,22 @@ class RefractiveCamera(eqx.Module):
         # after the solver one kernel reads the points and writes the pixels.
         port = self.port
         n = port.normal
-        # Columns first (one transpose pass): later kernels then read 8 bytes per point and column
-        # instead of whole (N, 3) rows.
-        px, py, pz = jnp.transpose(points_in_camera)
-        along = px * n[0] + py * n[1] + pz * n[2]
-        rx, ry, rz = px - along * n[0], py - along * n[1], pz - along * n[2]
+
+        def split(points):
+            px, py, pz = jnp.transpose(points)
+            along = px * n[0] + py * n[1] + pz * n[2]
+            return (px - along * n[0], py - along * n[1], pz - along * n[2]), along - port.far_distance
+
+        (rx, ry, rz), h = split(points_in_camera)
         rho = jnp.sqrt(rx * rx + ry * ry + rz * rz)
-        h = along - port.far_distance
+        h0 = jnp.where(h >= 0, h, 0.0)
+        # Memory traffic, not arithmetic, bounds this on CPU: store (h, rho) once for the solver's passes
+        # (16 bytes per point instead of re-reading the 24-byte point in each), and let the last pass
+        # recompute the radial vector from the points rather than store it. The barrier keeps XLA from
+        # merging the two computations of the radial vector.
+        h0, rho, points_in_camera = jax.lax.optimization_barrier((h0, rho, points_in_camera))
+        (rx, ry, rz), h = split(points_in_camera)
         valid = h >= 0
-        h0 = jnp.where(valid, h, 0.0)
         if port.n_layers == 0:
             y, _ = _halley_yu(port.distance, port.ratio, h0, rho, self.iterations)
             # refrax = d n + (y / rho) radial, scaled by rho (the pinhole division removes the scale)
