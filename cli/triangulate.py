@@ -206,13 +206,13 @@ def run(args):
     res = (P, gap, el, er, ok)
     lengths = []
     if pairs is not None:
-        for a, b, _ in pairs:
-            i, j = known[a], known[b]
-            d = P[i] - P[j]
-            length = float(np.linalg.norm(d))
-            g = d / length if length > 0 else np.zeros(3)
-            sd = float(np.sqrt(g @ (cov[i] + cov[j]) @ g))
-            lengths.append((a, b, length, sd, bool(ok[i] and ok[j])))
+        import reconstruct  # already loaded by the triangulation above
+
+        ia = np.array([known[a] for a, _, _ in pairs], int)
+        ib = np.array([known[b] for _, b, _ in pairs], int)
+        L, sd, okL = reconstruct.segment_lengths(P[ia], P[ib], cov[ia], cov[ib])
+        for k, (a, b, _) in enumerate(pairs):
+            lengths.append((a, b, float(L[k]), float(sd[k]), bool(okL[k] and ok[ia[k]] and ok[ib[k]])))
     _atomic_write(out, lambda f: (_write_points_ply if kind == ".ply" else _write_points_csv)(f, ids, res))
     if pairs is not None:
         lpath = Path(args.lengths) if args.lengths else out.with_name(out.stem + "_lengths.csv")

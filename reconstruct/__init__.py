@@ -1,5 +1,6 @@
 """reconstruct: two-eye triangulation through flat ports and the refractor transform."""
 
+from ._lengths import segment_lengths as segment_lengths
 from ._refractor import refractor as refractor
 from ._refractor import refractor_inverse as refractor_inverse
 from ._sharding import point_mesh as point_mesh

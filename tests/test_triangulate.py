@@ -236,3 +236,32 @@ def test_homogeneous_midpoint_equals_normalised_rays():
     assert np.max(np.linalg.norm(np.asarray(X1 - X0)[ok], axis=1) / depth) <= TRI_PATHS_REL
     # the gap is a small difference of large terms in both forms: compare on the scale of the depth
     assert np.max(np.abs(np.asarray(g1 - g0)[ok]) / depth) <= TRI_PATHS_REL
+
+
+def test_segment_lengths_sigma_matches_monte_carlo():
+    """sigma_L from the point covariances predicts the spread of |P_a - P_b| (first order, large length)."""
+    rng = np.random.default_rng(7)
+    a, b = np.array([[0.1, 0.0, 2.0]]), np.array([[0.9, 0.2, 2.5]])
+    A = rng.normal(size=(3, 3)) * 1e-3
+    ca, cb = A @ A.T, np.diag([1e-6, 4e-6, 9e-6])
+    L, sd, ok = rc.segment_lengths(a, b, ca[None], cb[None])
+    assert ok[0] and L[0] == pytest.approx(np.linalg.norm(a - b))
+    m = 200_000
+    pa = a + rng.multivariate_normal(np.zeros(3), ca, m)
+    pb = b + rng.multivariate_normal(np.zeros(3), cb, m)
+    spread = np.std(np.linalg.norm(pa - pb, axis=1))
+    # sampling error of a standard deviation from m draws: 1/sqrt(2 m) ~ 0.16 %; first-order error ~ (sd/L)^2
+    assert abs(spread / sd[0] - 1) < 5 / np.sqrt(2 * m)
+
+
+def test_segment_lengths_bad_rows_and_shapes():
+    P = np.array([[0.0, 0.0, 1.0], [np.nan, 0.0, 1.0], [1.0, 1.0, 1.0]])
+    Q = np.array([[0.5, 0.0, 1.0], [0.0, 0.0, 1.0], [1.0, 1.0, 1.0]])
+    C = np.broadcast_to(np.eye(3) * 1e-6, (3, 3, 3))
+    L, sd, ok = rc.segment_lengths(P, Q, C, C)
+    assert ok.tolist() == [True, False, False]  # NaN point; zero length
+    assert np.isnan(L[1:]).all() and np.isnan(sd[1:]).all()
+    with pytest.raises(ValueError, match="points_a and points_b"):
+        rc.segment_lengths(P[:, :2], Q, C, C)
+    with pytest.raises(ValueError, match="cov_a and cov_b"):
+        rc.segment_lengths(P, Q, C[:, :2], C)

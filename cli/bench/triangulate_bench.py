@@ -61,6 +61,10 @@ def _crb_stats(rig, n, seed):
     return dict(n=len(X), **out)
 
 
+# Stereo-video practice screens a length on its own predicted precision; this is the screen reported.
+FISH_SCREEN_REL_SIGMA = 0.002
+
+
 def _fish(rig, n, seed, broadside):
     fish = synthetic_fish(n, length=(0.2, 1.5), distance=(1.0, 5.0), seed=seed, rig=rig)
     sn, tl = fish.snout, fish.tail
@@ -76,17 +80,32 @@ def _fish(rig, n, seed, broadside):
     res = reconstruct.triangulate(rig, uv_l, uv_r, method="refined", sigma_px=SIGMA)
     P = np.asarray(res.points).reshape(-1, 2, 3)
     C = np.asarray(res.covariance).reshape(-1, 2, 3, 3)
-    d = P[:, 0] - P[:, 1]
-    est = np.linalg.norm(d, axis=1)
-    g = d / est[:, None]
-    sd = np.sqrt(np.einsum("ni,nij,nj->n", g, C[:, 0] + C[:, 1], g))
+    est, sd, ok = reconstruct.segment_lengths(P[:, 0], P[:, 1], C[:, 0], C[:, 1])
     true = np.linalg.norm(sn - tl, axis=1)
+    rel = np.abs(est / true - 1)
+    keep = ok & (sd / est <= FISH_SCREEN_REL_SIGMA)
     return dict(
         n=n,
         broadside=broadside,
-        median_rel_error=float(np.nanmedian(np.abs(est / true - 1))),
+        median_rel_error=float(np.nanmedian(rel)),
         error_over_sigma=float(np.nanmedian(np.abs(est - true) / sd) / stats.norm.ppf(0.75)),
+        # the precision screen: share of fish whose predicted sigma_L / L passes, and their median error
+        screened_fraction=float(keep.mean()),
+        screened_median_rel_error=float(np.median(rel[keep])) if keep.any() else None,
     )
+
+
+def _fish_rigs():
+    """(label, rig) for the fish table: the 1280x960, f = 1000 px rig at two baselines, and a 4K rig
+    (3840 x 2160, f = 2000 px, an action camera's ~88 degree field in air) at the same baselines."""
+    K4 = np.array([[2000.0, 0.0, 1919.5], [0.0, 2000.0, 1079.5], [0.0, 0.0, 1.0]])
+    out = []
+    for b in (0.2, 0.5):
+        out.append((f"1280x960 f=1000, b={b} m", b, stereo_rig(baseline=b)))
+    for b in (0.2, 0.5):
+        rig4 = stereo_rig(baseline=b, K_left=K4, K_right=K4, image_size=(3840, 2160))
+        out.append((f"3840x2160 f=2000, b={b} m", b, rig4))
+    return out
 
 
 def _pinhole_practice(rig, n_points, seed):
@@ -230,15 +249,24 @@ def _markdown(r):
         lines.append(f"| {m} | {x['median_ratio']:.3f} | {x['rms_ratio']:.3f} | {x['median_error_m']:.4f} |")
     lines += [
         "",
-        "## Fish lengths (0.2-1.5 m at 1-5 m, refined)",
+        "## Fish lengths (0.2-1.5 m at 1-5 m, refined, sigma = 0.2 px)",
         "",
-        "| baseline | headings | median rel. error | error / predicted sigma |",
-        "|---|---|---|---|",
+        "Error / predicted sigma near 1: the lengths are as precise as the pixels allow (no estimator does",
+        "better on one stereo pair). Screen: keep a length whose predicted sigma_L / L <= "
+        f"{100 * r.get('fish_screen_rel_sigma', FISH_SCREEN_REL_SIGMA):.1f} % (`reconstruct.segment_lengths`).",
+        "",
+        "| rig | headings | median rel. error | error / predicted sigma | passing the screen | their median error |",
+        "|---|---|---|---|---|---|",
     ]
     for f in r["fish"]:
         head = "broadside" if f["broadside"] else "any azimuth"
+        label = f.get("rig", f"b={f['baseline']} m")
+        frac = f.get("screened_fraction")
+        sm = f.get("screened_median_rel_error")
         lines.append(
-            f"| {f['baseline']} m | {head} | {100 * f['median_rel_error']:.3f} % | {f['error_over_sigma']:.3f} |"
+            f"| {label} | {head} | {100 * f['median_rel_error']:.3f} % | {f['error_over_sigma']:.3f} | "
+            + (f"{100 * frac:.0f} % | " if frac is not None else "- | ")
+            + (f"{100 * sm:.3f} % |" if sm is not None else "- |")
         )
     p = r["pinhole"]
     lines += ["", f"## Pinhole-in-water practice (calibration RMS {p['calib_rms_px']} px)", ""]
@@ -276,10 +304,10 @@ def run_triangulate_bench(out_dir, quick=False) -> dict:
     r = dict(machine=_common.machine_info(), speed_n=n_speed, repeats=repeats)
     r["accuracy"] = _crb_stats(rig, 2000 if quick else 12000, seed=21)
     r["fish"] = []
-    for b in (0.2, 0.5):
-        rb = stereo_rig(baseline=b)
+    for label, b, rb in _fish_rigs():
         for broadside in (False, True):
-            r["fish"].append(dict(baseline=b, **_fish(rb, 300 if quick else 2000, 31, broadside)))
+            r["fish"].append(dict(rig=label, baseline=b, **_fish(rb, 300 if quick else 2000, 31, broadside)))
+    r["fish_screen_rel_sigma"] = FISH_SCREEN_REL_SIGMA
     r["pinhole"] = _pinhole_practice(rig, 2000 if quick else 12000, seed=41)
     r["speed"] = _timings(n_speed, repeats)
     r["speed_sharded"] = _sharded_timings(n_speed, repeats, os.cpu_count() or 2)
