@@ -12,5 +12,6 @@ from ._rig import camera_from_dict as camera_from_dict
 from ._rig import camera_to_dict as camera_to_dict
 from ._stereo import StereoResult as StereoResult
 from ._stereo import calibrate_stereo as calibrate_stereo
+from ._stereo import stereo_cramer_rao_bound as stereo_cramer_rao_bound
 from ._uncertainty import Uncertainty as Uncertainty
 from ._uncertainty import cramer_rao_bound as cramer_rao_bound

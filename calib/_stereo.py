@@ -31,7 +31,9 @@ class StereoResult:
     rig: the `StereoRig` (left, right cameras; R, t with x_right = R x_left + t); rms, rms_left, rms_right [px];
     per_view_rms: (V, 2) [px]; sigma_px; std: {name: std} (left_*/right_* port parameters in natural units,
     rig_rvec0..2 [rad], rig_t0..2 [m]); rotation_std_deg; corr_names, corr; rvecs, tvecs: board-to-left;
-    left, right: the mono `HousingResult`s used as start (their model verdicts decide what is free here).
+    left, right: the mono `HousingResult`s used as start; determined: the groups free in the joint fit per
+    camera (the mono verdicts, plus any group the mono fit held as not significant that the joint BIC test
+    in `model_tests` keeps).
     """
 
     rig: StereoRig
@@ -52,6 +54,10 @@ class StereoResult:
     timings: dict
     left: object
     right: object
+    # groups free in the joint fit per camera ({"left": (...), "right": (...)}) and the joint BIC tests of
+    # the groups a mono fit had held as not significant
+    determined: dict = dataclasses.field(default_factory=dict)
+    model_tests: list = dataclasses.field(default_factory=list)
 
     @property
     def R(self):
@@ -125,27 +131,67 @@ def calibrate_stereo(
     )
     mask = np.zeros(len(y0), bool)
     g1, g2 = group_indices(len(lr1)), group_indices(len(lr2))
-    for g in res_l.determined:
-        mask[g1[g]] = True
-    for g in res_r.determined:
-        mask[[n1 + i for i in g2[g]]] = True
+    cols = {}  # (side, group) -> its columns in y
+    for side, res, groups, off in (("left", res_l, g1, 0), ("right", res_r, g2, n1)):
+        for g in res.determined:
+            mask[[off + i for i in groups[g]]] = True
+        # A group one camera alone could not show to matter (BIC) may matter for the rig: the joint views
+        # pin the ports several times better. It is freed here and tested again on the joint fit.
+        for g, (_, why) in res.held.items():
+            if why.startswith("not significant"):
+                cols[(side, g)] = [off + i for i in groups[g]]
     mask[n1 + n2 : n1 + n2 + 6 + 6 * pl.V] = True
     w_l = pl.w.copy()
     w_r = pr.w.copy()
     w_l[: pl.V] *= _pad_mask(res_l.inliers, pl.w.shape[1])
     w_r[: pr.V] *= _pad_mask(res_r.inliers, pr.w.shape[1])
 
-    def args(y, wl=w_l, wr=w_r):
+    def args(y, wl=w_l, wr=w_r, m=None):
         return as_jnp(
-            y, mask, pl.obj, pl.img, pr.img, wl, wr, K1, dist1, pl.s_valid, lr1, K2, dist2, pr.s_valid, lr2
+            y,
+            mask if m is None else m,
+            pl.obj,
+            pl.img,
+            pr.img,
+            wl,
+            wr,
+            K1,
+            dist1,
+            pl.s_valid,
+            lr1,
+            K2,
+            dist2,
+            pr.s_valid,
+            lr2,
         )
 
     say("joint refinement of both ports, the rig and the board poses")
     t1 = time.perf_counter()
-    fit = run_lm("stereo", y0, args(y0))
-    t_joint = time.perf_counter() - t1
     n_obs = 2 * (w_l.sum() + w_r.sum())
+    for c in cols.values():
+        mask[c] = True
+    fit = run_lm("stereo", y0, args(y0))
     sigma = float(np.sqrt(fit.ssr / max(n_obs - mask.sum(), 1)))
+    tests, drop = [], []
+    for (side, g), c in cols.items():
+        y = fit.y.copy()
+        y[c] = y0[c]  # back at the value the mono fit held it at (the nominal)
+        m = mask.copy()
+        m[c] = False
+        fit_r = run_lm("stereo", y, args(y, m=m), loose=True)
+        dchi2 = (fit_r.ssr - fit.ssr) / sigma**2
+        keep = bool(dchi2 > len(c) * np.log(n_obs))
+        tests.append(dict(camera=side, group=g, test="BIC (joint)", delta_chi2=float(dchi2), kept=keep))
+        if not keep:
+            drop.append(c)
+    if drop:
+        y = fit.y.copy()
+        for c in drop:
+            y[c] = y0[c]
+            mask[c] = False
+        fit = run_lm("stereo", y, args(y))
+        sigma = float(np.sqrt(fit.ssr / max(n_obs - mask.sum(), 1)))
+    t_joint = time.perf_counter() - t1
     J = jacobian("stereo", fit.y, args(fit.y))
     rig_idx = n1 + n2
     extra = [(f"rig_rvec{i}", rig_idx + i) for i in range(3)] + [
@@ -196,6 +242,15 @@ def calibrate_stereo(
         timings=dict(mono=t_mono, joint=t_joint, total=time.perf_counter() - t0),
         left=res_l,
         right=res_r,
+        determined={
+            side: tuple(
+                g
+                for g, idx in (g1 if side == "left" else g2).items()
+                if mask[(0 if side == "left" else n1) + idx[0]]
+            )
+            for side in ("left", "right")
+        },
+        model_tests=tests,
     )
 
 
@@ -220,3 +275,70 @@ def _pad_mask(inliers, M):
     for v, m in enumerate(inliers):
         out[v, : len(m)] = m
     return out
+
+
+def stereo_cramer_rao_bound(
+    object_points,
+    rig,
+    rvecs,
+    tvecs,
+    sigma_px,
+    *,
+    free_left=("normal", "distance", "ratio", "thickness"),
+    free_right=("normal", "distance", "ratio", "thickness"),
+):
+    """Cramér–Rao bound of a stereo calibration at the truth: both ports, right_from_left and the board poses
+    (nuisance) estimated jointly from views of one target, Gaussian pixel noise sigma_px on both images.
+
+    Args:
+        object_points: list of (M_i, 3) board points per view. rig: the true rig (.left, .right
+            RefractiveCamera; .R, .t with x_right = R x_left + t). rvecs, tvecs: (V, 3) true board-to-LEFT poses.
+        free_left, free_right: groups estimated for each camera, as in `cramer_rao_bound`.
+    Returns:
+        `Uncertainty` with names as `StereoResult.std` (left_*/right_* port parameters, rig_rvec0..2,
+        rig_t0..2) and normal_deg["left_"], normal_deg["right_"].
+    """
+    objs = [np.asarray(o, np.float64).reshape(-1, 3) for o in object_points]
+    imgs = [np.zeros((len(o), 2)) for o in objs]
+    cams = (rig.left, rig.right)
+    for name, cam in zip(("rig.left", "rig.right"), cams, strict=True):
+        if not isinstance(cam, flatport.RefractiveCamera):
+            raise ValueError(f"{name} must be a flatport.RefractiveCamera, got {type(cam).__name__}")
+    rv, tv = np.asarray(rvecs, np.float64), np.asarray(tvecs, np.float64)
+    if rv.shape != (len(objs), 3) or tv.shape != (len(objs), 3):
+        raise ValueError(f"rvecs and tvecs must have shape ({len(objs)}, 3), got {rv.shape} and {tv.shape}")
+    probs = []
+    for cam in cams:
+        K, dist = check_intrinsics(np.asarray(cam.K), np.asarray(cam.dist))
+        _, lr = check_layers(cam.port.layers)
+        probs.append(MonoProblem(objs, imgs, K, dist, lr))
+    pl, pr = probs
+    n1, n2 = pl.nb, pr.nb
+    blocks = [_block_of(cam, p.K) for cam, p in zip(cams, probs, strict=True)]
+    R = np.asarray(rig.R, np.float64)
+    y = np.concatenate(
+        [blocks[0], blocks[1], np.asarray(flatport.rvec_from_rotation(R)), np.asarray(rig.t, np.float64)]
+        + [pl.pack(blocks[0], np.concatenate([rv, tv], 1))[n1:]]
+    )
+    mask = np.zeros(len(y), bool)
+    for offset, p, free in ((0, pl, free_left), (n1, pr, free_right)):
+        for g in free:
+            names = [f"thickness{i}" for i in range(p.L)] if g == "thickness" else [g]
+            for h in names:
+                if h not in p.groups:
+                    raise ValueError(
+                        f"free: unknown group {g!r}; use normal, distance, ratio, thickness, intrinsics"
+                    )
+                mask[[offset + i for i in p.groups[h]]] = True
+    mask[n1 + n2 : n1 + n2 + 6 + 6 * pl.V] = True
+    args = as_jnp(
+        y, mask, pl.obj, pl.img, pr.img, pl.w, pr.w, pl.K, pl.dist, pl.s_valid, pl.layer_ratios,
+        pr.K, pr.dist, pr.s_valid, pr.layer_ratios,
+    )  # fmt: skip
+    J = jacobian("stereo", y, args)
+    extra = [(f"rig_rvec{i}", n1 + n2 + i) for i in range(3)] + [
+        (f"rig_t{i}", n1 + n2 + 3 + i) for i in range(3)
+    ]
+    return covariance(
+        J, mask, float(sigma_px), [("left_", 0, pl.L, y[:n1]), ("right_", n1, pr.L, y[n1 : n1 + n2])], extra
+    )

@@ -87,6 +87,13 @@ def _sections(args):
     ]
     for modname, fname, key, title, note in (
         ("cli.bench.calib_bench", "run_calib_bench", "calibration", "Calibration", ""),
+        (
+            "cli.bench.calib_bench",
+            "run_stereo_calib_bench",
+            "stereo_calibration",
+            "Stereo calibration against its Cramér–Rao bound",
+            "",
+        ),
         ("cli.bench.triangulate_bench", "run_triangulate_bench", "triangulation", "Triangulation", ""),
         ("cli.bench.refractor_bench", "run_refractor_bench", "refractor", "Refractor transform", ""),
         (

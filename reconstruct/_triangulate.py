@@ -333,7 +333,8 @@ def _midpoint_kernel(left, right, R, t, uv_l, uv_r, sigma, lens_l, lens_r, repro
     X, gap, ok = _midpoint(left, right, R, t, uv_l, uv_r, lens_l, lens_r)
     nan = jnp.full_like(gap, jnp.nan)
     if not reprojection:
-        return Triangulation(X, gap, nan, nan, ok)
+        # one NaN array for both error fields (`triangulate` shares it): a second would be another write pass
+        return Triangulation(X, gap, nan, None, ok)
     pred = _project_pair(left, right, R, t, jnp.where(ok[:, None], X, 1.0))
     el, er = _errors(jnp.concatenate([uv_l, uv_r], axis=-1) - pred)
     ok = ok & jnp.isfinite(el) & jnp.isfinite(er)
@@ -415,7 +416,7 @@ def _pad_rows(a, size):
 
 def _batch(method, lens_l, lens_r, option, chunk, mesh):
     kernel = _midpoint_kernel if method == "midpoint" else _refined_kernel
-    if method == "midpoint" and not option:
+    if method == "midpoint" and not option and mesh is None:
         # The closed-form midpoint alone is a few fused loops: XLA:CPU runs those over all rows on every
         # core, while the body of a chunk loop runs on one (bench: triangulation, ~2x).
         fn = lambda *a: kernel(*a, lens_l, lens_r, option)
@@ -533,7 +534,7 @@ def triangulate(
         k = mesh.size
     n = uv_l.shape[0]
     option = bool(reprojection) if method == "midpoint" else int(iterations)
-    # The unchunked midpoint needs no padding (each new N compiles once, in well under a second); padding
+    # The unchunked midpoint (one device) needs no padding (each new N compiles once, in well under a second); padding
     # and cutting the rows again would copy every input and output once more.
     flat = method == "midpoint" and not option and mesh is None
     size = n if flat else padded_size(n, int(chunk), k)
@@ -546,6 +547,8 @@ def triangulate(
     out = _batch_jit(method, *lens, option, int(chunk), mesh, left, right, R, t, uv_l, uv_r, sigma)
     if size != n:
         out = Triangulation(*(None if a is None else a[:n] for a in out))
+    if method == "midpoint" and out.err_right is None:
+        out = out._replace(err_right=out.err_left)
     return out
 
 

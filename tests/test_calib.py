@@ -145,6 +145,26 @@ def test_stereo_rig_recovered_and_round_trip(tmp_path):
     for i in range(3):
         assert abs(res.t[i] - s["t"][i]) < CRB_SIGMAS * res.std[f"rig_t{i}"]
     assert res.rms < 2 * s["sigma"]
+    # against the stereo Cramer-Rao bound at the truth, with the groups the fit kept free
+    truth = calib.StereoRig(
+        flatport.RefractiveCamera(s["K1"], s["dist1"], s["port_left"]),
+        flatport.RefractiveCamera(s["K2"], s["dist2"], s["port_right"]),
+        s["R"],
+        s["t"],
+    )
+    crb = calib.stereo_cramer_rao_bound(
+        s["object_points"], truth, s["rvecs"], s["tvecs"], s["sigma"],
+        free_left=res.determined["left"], free_right=res.determined["right"],
+    )  # fmt: skip
+    for side, port, true_port in (("left", res.rig.left.port, s["port_left"]), ("right", res.rig.right.port, s["port_right"])):  # fmt: skip
+        err = port_errors(port, true_port)
+        assert abs(err["distance"]) < CRB_SIGMAS * crb.std[f"{side}_distance"]
+        if "normal" in res.determined[side]:
+            assert err["normal_deg"] < CRB_SIGMAS * crb.normal_deg[f"{side}_"]
+        sd = res.std[f"{side}_distance"] / crb.std[f"{side}_distance"]
+        assert 1 / STD_VS_CRB < sd < STD_VS_CRB
+    for i in range(3):
+        assert 1 / STD_VS_CRB < res.std[f"rig_t{i}"] / crb.std[f"rig_t{i}"] < STD_VS_CRB
     path = tmp_path / "rig.json"
     res.rig.save(path)
     back = calib.StereoRig.load(path)

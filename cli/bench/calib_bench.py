@@ -279,3 +279,61 @@ def run_calib_bench(out_dir, quick=False):
     tmp.write_text(json.dumps(out, indent=2, default=float))
     tmp.replace(out_dir / "calib_bench.json")
     return out
+
+
+def run_stereo_calib_bench(out_dir, quick=False):
+    """Stereo calibration over seeds of `stereo_scene` against `calib.stereo_cramer_rao_bound` at the truth
+    (with the groups each fit kept free): RMSE / bound for both ports' d and normal and the rig's t."""
+    del out_dir
+    rows, errs, crbs = [], [], []
+    keys = (
+        "left_distance",
+        "right_distance",
+        "left_normal_deg",
+        "right_normal_deg",
+        "rig_t0",
+        "rig_t1",
+        "rig_t2",
+    )
+    for seed in range(2 if quick else 10):
+        s = stereo_scene(seed)
+        t0 = time.perf_counter()
+        res = calib.calibrate_stereo(
+            s["object_points"], s["image_points_left"], s["image_points_right"],
+            s["K1"], s["dist1"], s["K2"], s["dist2"],
+        )  # fmt: skip
+        dt = time.perf_counter() - t0
+        truth = calib.StereoRig(
+            flatport.RefractiveCamera(s["K1"], s["dist1"], s["port_left"]),
+            flatport.RefractiveCamera(s["K2"], s["dist2"], s["port_right"]),
+            s["R"],
+            s["t"],
+        )
+        crb = calib.stereo_cramer_rao_bound(
+            s["object_points"], truth, s["rvecs"], s["tvecs"], s["sigma"],
+            free_left=res.determined["left"], free_right=res.determined["right"],
+        )  # fmt: skip
+        el, er = (
+            port_errors(res.rig.left.port, s["port_left"]),
+            port_errors(res.rig.right.port, s["port_right"]),
+        )
+        e = [el["distance"], er["distance"], el["normal_deg"], er["normal_deg"], *(res.t - s["t"])]
+        c = [
+            crb.std.get("left_distance", np.nan),
+            crb.std.get("right_distance", np.nan),
+            crb.normal_deg.get("left_", np.nan),
+            crb.normal_deg.get("right_", np.nan),
+            *(crb.std[f"rig_t{i}"] for i in range(3)),
+        ]
+        errs.append(e)
+        crbs.append(c)
+        rows.append(dict(seed=seed, seconds=dt, **{f"err_{k}": v for k, v in zip(keys, e, strict=True)},
+                         **{f"crb_{k}": v for k, v in zip(keys, c, strict=True)}))  # fmt: skip
+    E, C = np.asarray(errs), np.asarray(crbs)
+    ratio = np.sqrt(np.nanmean(E**2, axis=0)) / np.sqrt(np.nanmean(C**2, axis=0))
+    summary = dict(
+        n_seeds=len(E),
+        rmse_over_crb=dict(zip(keys, ratio.tolist(), strict=True)),
+        seconds_warm_median=float(np.median([r["seconds"] for r in rows[1:]])) if len(rows) > 1 else None,
+    )
+    return dict(rows=rows, summary=summary)
