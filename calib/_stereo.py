@@ -2,7 +2,9 @@
 
 Each camera is first calibrated alone (`calibrate_housing`, with its model selection); the rig's (R, t) starts
 from the per-view relative poses (rotation average by SVD, mean translation); then one joint LM refines both
-ports (the groups each mono calibration determined), (R, t) and the board poses (board-to-left).
+ports (the groups each mono calibration determined, plus those it held only as not significant), (R, t) and
+the board poses (board-to-left); each such group is tested again by BIC on the joint fit and held if it still
+does not pay for itself.
 """
 
 import dataclasses

@@ -252,6 +252,8 @@ def run_stereo(args):
         rotation_std_deg=res.rotation_std_deg,
         std={k: (v if np.isfinite(v) else None) for k, v in res.std.items()},
         per_view_rms_px=np.asarray(res.per_view_rms).tolist(),
+        determined={k: list(v) for k, v in res.determined.items()},
+        model_tests=res.model_tests,
         timings_s=res.timings,
     )
     _write_atomic(args.out, json.dumps(out, indent=2))

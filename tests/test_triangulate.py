@@ -215,7 +215,7 @@ def test_jit_compatible_kernel(direct):
 def test_homogeneous_midpoint_equals_normalised_rays():
     """The fast path (lens-free, single interfaces: no normalisations, one shared denominator) returns what
     the general ray path returns, including which rows are invalid."""
-    from reconstruct import _triangulate as T
+    from reconstruct import _rays as T
 
     rig = stereo_rig(baseline=0.2, dist_left=None, dist_right=None)
     sp = stereo_scene_points(rig, 2000, depth=(0.3, 30.0), seed=5, noise_px=SIGMA)

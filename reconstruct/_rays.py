@@ -1,0 +1,200 @@
+"""Two-ray geometry of the triangulation: water rays from pixels, the common normal of two rays, and the
+midpoint in two forms (general, and a normalisation-free one for lens-free single-interface cameras).
+
+Frames and conventions as in `_triangulate` (left camera frame; x_right = R x_left + t).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+# Rays whose directions differ by less than this angle [rad] are "parallel": their meeting point is further
+# than baseline / PARALLEL_SIN (1e5 km for a 0.1 m baseline), never a measurement.
+PARALLEL_SIN = 1e-9
+
+
+def _lens_free(cam):
+    """True when the camera's distortion is concretely zero: its rays skip the iterative undistortion."""
+    d = cam.dist
+    if isinstance(d, jax.core.Tracer):
+        return False
+    return bool(np.all(np.asarray(d) == 0.0))
+
+
+# Ray algebra on 3-tuples of (N,) arrays (structure of arrays): XLA fuses the whole midpoint into a few
+# elementwise loops, where (N, 3) dots and cross products each became a separate pass over memory (~10x).
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _axpy(s, a, b):
+    """s a + b for a scalar field s."""
+    return tuple(s * ai + bi for ai, bi in zip(a, b, strict=True))
+
+
+def _rows(x):
+    return tuple(x[:, k] for k in range(x.shape[1]))
+
+
+def _water_rays(cam, uv, lens_free):
+    """(origins, unit directions in water) as 3-tuples of (N,) arrays, and valid (N,); finite everywhere.
+
+    With distortion this is `cam.backproject_with_mask`. Without, the camera ray is K^-1 uv directly:
+    the undistortion solve (its iterations cost ~100x the rest of the ray) would return its input.
+    """
+    u, v = uv[:, 0], uv[:, 1]
+    finite = jnp.isfinite(u) & jnp.isfinite(v)
+    if not lens_free:
+        K = cam.K
+        safe = jnp.where(finite[:, None], uv, K[:2, 2])
+        o, d, ok = cam.backproject_with_mask(safe)
+        o, d = _rows(o), _rows(d)
+    else:
+        K, port = cam.K, cam.port
+        u = jnp.where(finite, u, K[0, 2])
+        v = jnp.where(finite, v, K[1, 2])
+        yn = (v - K[1, 2]) / K[1, 1]
+        xn = (u - K[0, 2] - K[0, 1] * yn) / K[0, 0]
+        inv = jax.lax.rsqrt(xn * xn + yn * yn + 1.0)
+        d = (xn * inv, yn * inv, inv)
+        n = tuple(port.normal[k] for k in range(3))
+        c = _dot(d, n)
+        ok = c > 0
+        o = tuple((port.distance / jnp.where(ok, c, 1.0)) * dk for dk in d)
+        idx = port.media_indices()
+        for k in range(port.n_layers + 1):
+            # Vector Snell, mu = n_from / n_to: d' = mu d + (cos_to - mu cos_from) n.
+            mu = idx[k] / idx[k + 1]
+            c = _dot(d, n)
+            sin2 = mu * mu * (1.0 - c * c)
+            ok = ok & (sin2 <= 1.0)
+            c2 = jnp.sqrt(jnp.where(sin2 <= 1.0, 1.0 - sin2, 1.0))
+            d = _axpy(c2 - mu * c, n, tuple(mu * dk for dk in d))
+            if k < port.n_layers:
+                o = _axpy(port.thicknesses[k] / jnp.where(ok, _dot(d, n), 1.0), d, o)
+    ok = ok & finite
+    zero = lambda a: tuple(jnp.where(ok, ak, 0.0) for ak in a)
+    return zero(o), zero(d), ok
+
+
+def _common_normal(o1, d1, o2, d2):
+    """Tuple form of `common_normal`: (midpoint 3-tuple, gap, s1, s2, valid), no NaN masking."""
+    w = tuple(b - a for a, b in zip(o1, o2, strict=True))
+    n = _cross(d1, d2)
+    nn = _dot(n, n)
+    ok = nn > PARALLEL_SIN * PARALLEL_SIN
+    inv = 1.0 / jnp.where(ok, nn, 1.0)
+    s1 = _dot(_cross(w, d2), n) * inv
+    s2 = _dot(_cross(w, d1), n) * inv
+    mid = tuple(0.5 * (a + s1 * da + b + s2 * db) for a, da, b, db in zip(o1, d1, o2, d2, strict=True))
+    gap = jnp.abs(_dot(w, n)) * jnp.sqrt(inv)
+    return mid, gap, s1, s2, ok & (s1 > 0) & (s2 > 0)
+
+
+def common_normal(o1, d1, o2, d2):
+    """Closest points of two ray sets (origins o, unit directions d, (N, 3), one frame).
+
+    Returns (midpoint (N, 3), gap (N,), s1 (N,), s2 (N,), valid (N,)): the feet are o_i + s_i d_i, gap their
+    distance; valid when the rays are not parallel (sin of their angle > PARALLEL_SIN) and both feet lie
+    ahead of the origins (s_i > 0). Invalid rows are NaN.
+    """
+    mid, gap, s1, s2, ok = _common_normal(*(_rows(jnp.asarray(a, jnp.float64)) for a in (o1, d1, o2, d2)))
+    nan = lambda a: jnp.where(ok, a, jnp.nan)
+    return jnp.stack([nan(m) for m in mid], axis=-1), nan(gap), nan(s1), nan(s2), ok
+
+
+def _midpoint_rays(left, right, R, t, uv_l, uv_r, lens_l, lens_r):
+    o1, d1, ok1 = _water_rays(left, uv_l, lens_l)
+    o2, d2, ok2 = _water_rays(right, uv_r, lens_r)
+    # Right rays into the left frame: x_left = R^T (x_right - t), component i = sum_j R[j, i] (x_j - t_j).
+    col = lambda a, i: R[0, i] * a[0] + R[1, i] * a[1] + R[2, i] * a[2]
+    w2 = tuple(o2[j] - t[j] for j in range(3))
+    o2 = tuple(col(w2, i) for i in range(3))
+    d2 = tuple(col(d2, i) for i in range(3))
+    mid, gap, _, _, ok = _common_normal(o1, d1, o2, d2)
+    ok = ok & ok1 & ok2
+    X = jnp.stack([jnp.where(ok, m, jnp.nan) for m in mid], axis=-1)
+    return X, jnp.where(ok, gap, jnp.nan), ok
+
+
+def _homogeneous_ok(left, right, lens_l, lens_r):
+    """The fast midpoint applies: both lenses distortion-free and both ports a single interface."""
+    return lens_l and lens_r and left.port.n_layers == 0 and right.port.n_layers == 0
+
+
+def _pixel_to_ray_matrix(K):
+    """K^-1 in closed form (scalars only): maps (u, v, 1) to the unnormalised ray (x_n, y_n, 1)."""
+    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    ifx, ify = 1.0 / fx, 1.0 / fy
+    return jnp.array(
+        [[ifx, -s * ifx * ify, (s * cy * ify - cx) * ifx], [0.0, ify, -cy * ify], [0.0, 0.0, 1.0]]
+    )
+
+
+def _linear_ray(M, uv):
+    """3-tuple M (u, v, 1): each component a linear form of the pixel, so XLA recomputes it where used
+    instead of storing it."""
+    u, v = jnp.transpose(uv)
+    return tuple(M[k, 0] * u + M[k, 1] * v + M[k, 2] for k in range(3))
+
+
+def _snell_unnormalised(a, c, q, n, mu):
+    """Vector Snell for an unnormalised direction a (|a|^2 = q, a . n = c): the refracted direction with the
+    same length sqrt(q), mu a + (sqrt(q - mu^2 (q - c^2)) - mu c) n, and the no-TIR mask; one sqrt."""
+    disc = q - mu * mu * (q - c * c)
+    ok = disc >= 0.0
+    k = jnp.sqrt(jnp.where(ok, disc, 0.0)) - mu * c
+    return tuple(mu * ai + k * ni for ai, ni in zip(a, n, strict=True)), ok
+
+
+def _midpoint_homogeneous(left, right, R, t, uv_l, uv_r):
+    """Common-normal midpoint for lens-free single-interface cameras, written without normalisations:
+    the water rays keep the length of (x_n, y_n, 1), the port crossings and the feet share one denominator
+    c1 c2 |d1 x d2|^2, so the whole pair costs two square roots and one reciprocal (XLA:CPU then fuses it
+    into a few loops instead of a memory pass per normalisation). Same results as `_midpoint_rays` to
+    rounding. Returns (X (N, 3), gap (N,), valid (N,)), NaN rows where invalid."""
+    # Non-finite pixels are not replaced up front (that costs a pass): they only enter the validity test.
+    finite = (
+        jnp.isfinite(uv_l[:, 0])
+        & jnp.isfinite(uv_l[:, 1])
+        & jnp.isfinite(uv_r[:, 0])
+        & jnp.isfinite(uv_r[:, 1])
+    )
+    # everything in the left frame: right-frame vectors v go to R^T v, the right centre sits at -R^T t
+    n1 = tuple(left.port.normal[k] for k in range(3))
+    n2_right = right.port.normal
+    n2 = tuple(R[0, k] * n2_right[0] + R[1, k] * n2_right[1] + R[2, k] * n2_right[2] for k in range(3))
+    T = tuple(R[0, k] * t[0] + R[1, k] * t[1] + R[2, k] * t[2] for k in range(3))
+    a1 = _linear_ray(_pixel_to_ray_matrix(left.K), uv_l)
+    a2 = _linear_ray(R.T @ _pixel_to_ray_matrix(right.K), uv_r)
+    q1, q2 = _dot(a1, a1), _dot(a2, a2)
+    c1, c2 = _dot(a1, n1), _dot(a2, n2)
+    d1, ok1 = _snell_unnormalised(a1, c1, q1, n1, 1.0 / left.port.ratio)
+    d2, ok2 = _snell_unnormalised(a2, c2, q2, n2, 1.0 / right.port.ratio)
+    # port crossings o1 = A1 / c1, o2 = (B2 - c2 T) / c2; w = o2 - o1 = W / (c1 c2)
+    A1 = tuple(left.port.distance * ak for ak in a1)
+    B2 = tuple(right.port.distance * ak for ak in a2)
+    g = c1 * c2
+    W = tuple(c1 * (b - c2 * tk) - c2 * a for a, b, tk in zip(A1, B2, T, strict=True))
+    nrm = _cross(d1, d2)
+    nn = _dot(nrm, nrm)
+    f1 = _dot(_cross(W, d2), nrm)  # s1 = f1 / (g nn)
+    f2 = _dot(_cross(W, d1), nrm)
+    ok = finite & ok1 & ok2 & (c1 > 0) & (c2 > 0) & (nn > (PARALLEL_SIN * PARALLEL_SIN) * q1 * q2)
+    ok = ok & (f1 > 0) & (f2 > 0)
+    den = jnp.where(ok, g * nn, 1.0)
+    inv = 1.0 / den
+    # midpoint = (nn (c2 A1 + c1 B2 - g T) + f1 d1 + f2 d2) / (2 g nn)
+    mid = tuple(
+        0.5 * inv * (nn * (c2 * a + c1 * b - g * tk) + f1 * e1 + f2 * e2)
+        for a, b, tk, e1, e2 in zip(A1, B2, T, d1, d2, strict=True)
+    )
+    gap = jnp.abs(_dot(W, nrm)) * inv * jnp.sqrt(nn)
+    X = jnp.stack([jnp.where(ok, m, jnp.nan) for m in mid], axis=-1)
+    return X, jnp.where(ok, gap, jnp.nan), ok
