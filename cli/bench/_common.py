@@ -43,8 +43,8 @@ def machine_info():
     }
 
 
-def median_time(fn, repeats=5, warmup=1):
-    """Median wall seconds of fn() (which must block until done) over `repeats` runs after `warmup`."""
+def run_times(fn, repeats=5, warmup=1):
+    """Wall seconds of each of `repeats` runs of fn() (which must block until done) after `warmup`."""
     for _ in range(warmup):
         fn()
     times = []
@@ -52,7 +52,12 @@ def median_time(fn, repeats=5, warmup=1):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+    return times
+
+
+def median_time(fn, repeats=5, warmup=1):
+    """Median wall seconds of fn() (which must block until done) over `repeats` runs after `warmup`."""
+    return float(np.median(run_times(fn, repeats, warmup)))
 
 
 def block(x):

@@ -9,7 +9,7 @@ import flatport
 from data_synth.refrax_reference import reference_refrax, relative_error
 from data_synth.stress import stress_families
 
-from ._common import block, median_time
+from ._common import block, median_time, run_times
 
 EPS = 2.0**-52
 METHODS = ("halley", "closed_form", "newton", "bisection", "numpy_roots")
@@ -121,8 +121,11 @@ def projection(n=4_000_000, repeats=5, aquacal_python=None, n_aquacal=100_000, l
     cam = flatport.RefractiveCamera(K, DIST, port)
     pts = jnp.asarray(_scene_points(n))
     fn = jax.jit(lambda p: cam.project(p))
-    t = median_time(lambda: block(fn(pts)), repeats=repeats)
+    times = run_times(lambda: block(fn(pts)), repeats=repeats)
+    t = float(np.median(times))
     out = {"N": n, "ns_per_point": t / n * 1e9, "M_points_per_s": n / t / 1e6, "iterations": cam.iterations}
+    # this VM's run-to-run spread is large (another tenant's load): slowest and fastest run beside the median
+    out["M_points_per_s_slowest_fastest"] = [n / max(times) / 1e6, n / min(times) / 1e6]
     log(f"  RefractiveCamera.project: {out['M_points_per_s']:.1f} M points/s")
     # The cheapest setting that meets a pixel tolerance over this image (flatport.iterations_for_camera),
     # checked against the default here.
