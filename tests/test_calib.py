@@ -17,7 +17,7 @@ import pytest
 
 import calib
 import flatport
-from cli.bench.calib_bench import port_errors, stereo_scene
+from cli.bench.calib_bench import port_errors, stereo_scene, stereo_scene_bound
 from data_synth.views import typical_camera, typical_scene
 
 NOISELESS_ABS = 1e-6
@@ -146,16 +146,7 @@ def test_stereo_rig_recovered_and_round_trip(tmp_path):
         assert abs(res.t[i] - s["t"][i]) < CRB_SIGMAS * res.std[f"rig_t{i}"]
     assert res.rms < 2 * s["sigma"]
     # against the stereo Cramer-Rao bound at the truth, with the groups the fit kept free
-    truth = calib.StereoRig(
-        flatport.RefractiveCamera(s["K1"], s["dist1"], s["port_left"]),
-        flatport.RefractiveCamera(s["K2"], s["dist2"], s["port_right"]),
-        s["R"],
-        s["t"],
-    )
-    crb = calib.stereo_cramer_rao_bound(
-        s["object_points"], truth, s["rvecs"], s["tvecs"], s["sigma"],
-        free_left=res.determined["left"], free_right=res.determined["right"],
-    )  # fmt: skip
+    crb = stereo_scene_bound(s, res)
     for side, port, true_port in (("left", res.rig.left.port, s["port_left"]), ("right", res.rig.right.port, s["port_right"])):  # fmt: skip
         err = port_errors(port, true_port)
         assert abs(err["distance"]) < CRB_SIGMAS * crb.std[f"{side}_distance"]

@@ -281,6 +281,20 @@ def run_calib_bench(out_dir, quick=False):
     return out
 
 
+def stereo_scene_bound(s, res):
+    """`calib.stereo_cramer_rao_bound` of a `stereo_scene` at its truth, for the groups the fit `res` kept."""
+    truth = calib.StereoRig(
+        flatport.RefractiveCamera(s["K1"], s["dist1"], s["port_left"]),
+        flatport.RefractiveCamera(s["K2"], s["dist2"], s["port_right"]),
+        s["R"],
+        s["t"],
+    )
+    return calib.stereo_cramer_rao_bound(
+        s["object_points"], truth, s["rvecs"], s["tvecs"], s["sigma"],
+        free_left=res.determined["left"], free_right=res.determined["right"],
+    )  # fmt: skip
+
+
 def run_stereo_calib_bench(out_dir, quick=False):
     """Stereo calibration over seeds of `stereo_scene` against `calib.stereo_cramer_rao_bound` at the truth
     (with the groups each fit kept free): RMSE / bound for both ports' d and normal and the rig's t."""
@@ -304,16 +318,7 @@ def run_stereo_calib_bench(out_dir, quick=False):
             s["K1"], s["dist1"], s["K2"], s["dist2"],
         )  # fmt: skip
         dt = time.perf_counter() - t0
-        truth = calib.StereoRig(
-            flatport.RefractiveCamera(s["K1"], s["dist1"], s["port_left"]),
-            flatport.RefractiveCamera(s["K2"], s["dist2"], s["port_right"]),
-            s["R"],
-            s["t"],
-        )
-        crb = calib.stereo_cramer_rao_bound(
-            s["object_points"], truth, s["rvecs"], s["tvecs"], s["sigma"],
-            free_left=res.determined["left"], free_right=res.determined["right"],
-        )  # fmt: skip
+        crb = stereo_scene_bound(s, res)
         el, er = (
             port_errors(res.rig.left.port, s["port_left"]),
             port_errors(res.rig.right.port, s["port_right"]),
