@@ -185,8 +185,9 @@ def _covariance_kernel(left, right, R, t, X, sigma):
 
 
 # Rows per step of the batch loop: every intermediate of a chunk stays in cache. Unchunked, XLA:CPU writes
-# each of ~30 intermediate (N,) arrays to memory; measured 2-3x slower at N = 1M.
-CHUNK = 4096
+# each of ~30 intermediate (N,) arrays to memory; measured 2-3x slower at N = 1M. 16384 rather than 4096:
+# refined +12 %, distorted midpoint +25 % (interleaved medians, 1M pairs), the other cases equal.
+CHUNK = 16384
 
 
 def _chunked(kernel, chunk):
