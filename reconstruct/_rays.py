@@ -140,7 +140,7 @@ def _pixel_to_ray_matrix(K):
 def _linear_ray(M, uv):
     """3-tuple M (u, v, 1): each component a linear form of the pixel, so XLA recomputes it where used
     instead of storing it."""
-    u, v = jnp.transpose(uv)
+    u, v = uv[:, 0], uv[:, 1]
     return tuple(M[k, 0] * u + M[k, 1] * v + M[k, 2] for k in range(3))
 
 
@@ -188,13 +188,13 @@ def _midpoint_homogeneous(left, right, R, t, uv_l, uv_r):
     f2 = _dot(_cross(W, d1), nrm)
     ok = finite & ok1 & ok2 & (c1 > 0) & (c2 > 0) & (nn > (PARALLEL_SIN * PARALLEL_SIN) * q1 * q2)
     ok = ok & (f1 > 0) & (f2 > 0)
-    den = jnp.where(ok, g * nn, 1.0)
-    inv = 1.0 / den
-    # midpoint = (nn (c2 A1 + c1 B2 - g T) + f1 d1 + f2 d2) / (2 g nn)
+    den = 2.0 * jnp.where(ok, g * nn, 1.0)
+    # midpoint = (nn (c2 A1 + c1 B2 - g T) + f1 d1 + f2 d2) / (2 g nn). One division per output rather than a
+    # shared reciprocal: a shared one would be stored and read back (a memory pass), divisions are cheap here.
     mid = tuple(
-        0.5 * inv * (nn * (c2 * a + c1 * b - g * tk) + f1 * e1 + f2 * e2)
+        (nn * (c2 * a + c1 * b - g * tk) + f1 * e1 + f2 * e2) / den
         for a, b, tk, e1, e2 in zip(A1, B2, T, d1, d2, strict=True)
     )
-    gap = jnp.abs(_dot(W, nrm)) * inv * jnp.sqrt(nn)
+    gap = 2.0 * jnp.abs(_dot(W, nrm)) * jnp.sqrt(nn) / den
     X = jnp.stack([jnp.where(ok, m, jnp.nan) for m in mid], axis=-1)
     return X, jnp.where(ok, gap, jnp.nan), ok
