@@ -167,7 +167,13 @@ def run(args):
         print(f"  {name:32s} {true:10.4f} {value:10.4f} {sig}")
     for side, r in (("left", res.left), ("right", res.right)):
         for group, why in r.held.items():
-            print(f"  {side}: held {group}: {why[1] if isinstance(why, tuple) else why}")
+            if group not in res.determined.get(side, ()):
+                print(f"  {side}: held {group}: {why[1] if isinstance(why, tuple) else why}")
+    for t in res.model_tests:
+        verdict = "kept free" if t["kept"] else "held"
+        print(
+            f"  {t['camera']}: {t['group']} re-tested on the joint fit (delta chi2 {t['delta_chi2']:.1f}): {verdict}"
+        )
     summary["calibration"] = [
         dict(zip(("parameter", "true", "estimated", "sigma"), r, strict=True)) for r in rows
     ]

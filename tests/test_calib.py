@@ -147,6 +147,9 @@ def test_stereo_rig_recovered_and_round_trip(tmp_path):
     assert res.rms < 2 * s["sigma"]
     # against the stereo Cramer-Rao bound at the truth, with the groups the fit kept free
     crb = stereo_scene_bound(s, res)
+    # the right port's 0.7 deg tilt is below what one camera shows (its mono fit holds the normal) but far
+    # above the joint bound: the joint model selection must free it again
+    assert "normal" not in res.right.determined and "normal" in res.determined["right"]
     for side, port, true_port in (("left", res.rig.left.port, s["port_left"]), ("right", res.rig.right.port, s["port_right"])):  # fmt: skip
         err = port_errors(port, true_port)
         assert abs(err["distance"]) < CRB_SIGMAS * crb.std[f"{side}_distance"]
