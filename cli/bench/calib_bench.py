@@ -309,8 +309,8 @@ def run_stereo_calib_bench(out_dir, quick=False):
         "rig_t1",
         "rig_t2",
     )
-    # 20 seeds: an RMSE from n draws has a relative sampling spread of about 1/sqrt(2 n), 16 % here
-    for seed in range(2 if quick else 20):
+    # 40 seeds: an RMSE from n draws has a relative sampling spread of about 1/sqrt(2 n), 11 % here
+    for seed in range(2 if quick else 40):
         s = stereo_scene(seed)
         t0 = time.perf_counter()
         res = calib.calibrate_stereo(
