@@ -29,14 +29,19 @@ from ._port import _check_points as _check_points3
 from ._raysolve import DEFAULT_ITERATIONS
 from ._refrax2d import _halley_yu
 
+_EPS = float(jnp.finfo(jnp.float64).eps)
+GRAZING_ULPS = 8.0
+
 
 def refract_direction(v, normal, mu):
     """Vector Snell: unit direction v crossing a plane with unit normal `normal` (n . v > 0), index ratio
     mu = n_from / n_to. Returns (direction (N, 3) unit, valid (N,)); invalid = total internal reflection."""
     c1 = v @ normal
     sin2 = mu * mu * (1.0 - c1 * c1)
-    ok = sin2 <= 1.0
-    c2 = jnp.sqrt(jnp.where(ok, 1.0 - sin2, 1.0))
+    # sin2 carries a few ulps of rounding: a ray that is grazing in exact arithmetic (the image of a point
+    # next to the port beyond the critical angle) must not be lost to it, so it leaves at c2 = 0.
+    ok = sin2 <= 1.0 + GRAZING_ULPS * _EPS
+    c2 = jnp.sqrt(jnp.where(ok, jnp.maximum(1.0 - sin2, 0.0), 1.0))
     out = mu * v + (c2 - mu * c1)[:, None] * normal
     return out, ok
 
@@ -113,6 +118,13 @@ class RefractiveCamera(eqx.Module):
         qx = jnp.where(on_axis, dn[0], scale * dn[0] + share * rx)
         qy = jnp.where(on_axis, dn[1], scale * dn[1] + share * ry)
         qz = jnp.where(on_axis, dn[2], scale * dn[2] + share * rz)
+        # r < 1: a point on the port beyond the critical angle is seen along a camera ray with no continuation
+        # in the points' medium (back-projection reports total internal reflection), so it has no projection
+        # either. Snell's invariant of the camera-side ray q: (1 - r^2) |q|^2 <= (q . n)^2; always true for
+        # r >= 1, and for points off the port (their ray exists by construction).
+        qn = qx * n[0] + qy * n[1] + qz * n[2]
+        r = port.ratio
+        valid = valid & ((1.0 - r * r) * (qx * qx + qy * qy + qz * qz) <= qn * qn)
         return self._pixels_from_homogeneous(qx, qy, qz, valid)
 
     def _pixels_from_homogeneous(self, qx, qy, qz, ok):

@@ -17,11 +17,9 @@ import pytest
 
 from cli.bench import stability_bench as sb
 
-KNOWN_CAMERA = {
-    # project() accepts points on the port plane (h = 0) beyond the critical angle when r < 1, where
-    # backproject() reports total internal reflection: 86 of 1998 rows (open item for flatport/_camera).
-    "r_below_one_0.75/on_or_next_to_port",
-}
+# Families where project and backproject are known to disagree (none now: r < 1 points on the port beyond the
+# critical angle have no projection, and rays grazing by rounding leave at c = 0).
+KNOWN_CAMERA = set()
 KNOWN_REFRACTOR = (
     # refractor_inverse returns NaN rows for r = 1 and r = 1 + 1e-12 with a baseline (the refractor is about the
     # identity there), and a wrong root (round trip 3e17) for grazing points behind a 1e-9 m port: open items
@@ -67,7 +65,7 @@ def test_camera_no_unexpected_nan(camera_rows):
     bad = [r for r in camera_rows if r["nan_unexpected"] and r["family"] not in KNOWN_CAMERA]
     assert not bad
     known = [r for r in camera_rows if r["family"] in KNOWN_CAMERA]
-    if all(r["nan_unexpected"] == 0 for r in known):
+    if known and all(r["nan_unexpected"] == 0 for r in known):
         pytest.fail("known r < 1 on-port inconsistency is fixed: remove it from KNOWN_CAMERA")
 
 
