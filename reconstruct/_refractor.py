@@ -235,6 +235,10 @@ def _shallowest_depth(tau, t_t0, t_s0, a_t, a_s, bt2, bs2, h_t, h_s):
     return jnp.where(jnp.isfinite(best), best, jnp.nan)
 
 
+# Relative width (to the apparent distance) below which the depth bracket of a baseline is taken as its midpoint.
+NARROW_BRACKET_REL = 1e-10
+
+
 def refractor_inverse_with_mask(apparent_points, port, baseline=None):
     """True points (N, 3) and validity (N,) whose refractor image (same port, baseline) is `apparent_points`.
 
@@ -261,6 +265,11 @@ def refractor_inverse_with_mask(apparent_points, port, baseline=None):
         ok = ok & ok_b
         h_s = (tau - t_s0) / a_s
         h = _shallowest_depth(tau, t_t0, t_s0, a_t, a_s, bt2, bs2, h_t, h_s)
+        # At r -> 1 the tangential and sagittal depths merge and the bracket [h_t, h_s] shrinks below the
+        # rounding of t*(h) - tau, so the bisection sees no sign change. Any depth in so narrow a bracket is
+        # the answer to within its width.
+        narrow = jnp.abs(h_t - h_s) <= NARROW_BRACKET_REL * tau
+        h = jnp.where(narrow & ~jnp.isfinite(h), 0.5 * (h_t + h_s), h)
         ok = ok & jnp.isfinite(h)
         # Pure tangential / sagittal baselines: the closed forms are exact, the bisection only approximate.
         h = jnp.where(bs2 == 0, h_t, jnp.where(bt2 == 0, h_s, h))

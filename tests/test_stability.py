@@ -21,11 +21,8 @@ from cli.bench import stability_bench as sb
 # critical angle have no projection, and rays grazing by rounding leave at c = 0).
 KNOWN_CAMERA = set()
 KNOWN_REFRACTOR = (
-    # refractor_inverse returns NaN rows for r = 1 and r = 1 + 1e-12 with a baseline (the refractor is about the
-    # identity there), and a wrong root (round trip 3e17) for grazing points behind a 1e-9 m port: open items
-    # for reconstruct. (entry point, family prefix)
-    ("refractor/baseline_x", "r_exactly_one/"),
-    ("refractor/baseline_x", "r_1_plus_1e-12/"),
+    # refractor_inverse finds a wrong root (round trip 3e17) for grazing points behind a 1e-9 m port: an open
+    # item for reconstruct. (entry point, family prefix)
     ("refractor/plane", "tiny_d_1e-9/grazing_sideways"),
     # documented: beyond ~74 deg in air a mixed baseline gives up to three depths; the inverse returns the
     # shallowest, so the round trip is not the identity there (20 deg port tilt, 130 deg lens)
