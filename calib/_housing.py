@@ -25,7 +25,7 @@ MIN_ORIENTATION_SPREAD_DEG = 3.0
 HUBER_K = 2.0  # in units of sigma, on the per-corner residual norm
 REJECT_CHI2 = 18.42  # chi^2(2) quantile 0.9999: a clean corner is rejected once in 10^4
 IRLS_PASSES = 3
-REJECT_PASSES = 4  # refit / re-test rounds of the chi^2 rejection (2 suffice in the tests)
+REJECT_PASSES = 4  # at most this many refit / re-test rounds of the chi^2 rejection
 RAYLEIGH_MEDIAN = 1.1774  # median of |N(0, I_2)|, to turn the median residual norm into sigma
 
 
@@ -150,7 +150,7 @@ def calibrate_housing(
         inl = (e <= np.sqrt(REJECT_CHI2) * sigma_r) & real
         # The Huber fit is still pulled by the outliers, so its threshold also catches clean corners; refit
         # on the inliers and re-test every corner against the refit until the set stops changing.
-        for _ in range(REJECT_PASSES):
+        for k in range(REJECT_PASSES):
             weights = prob.w.copy()
             weights[: prob.V] = inl
             fit = prob.fit(fit.y, prob.mask(free), weights)
@@ -158,8 +158,8 @@ def calibrate_housing(
             e = prob.raw_residual_norms(fit.y)
             sigma_r = max(float(np.median(e[inl])) / RAYLEIGH_MEDIAN, 1e-12)
             new = (e <= np.sqrt(REJECT_CHI2) * sigma_r) & real
-            if np.array_equal(new, inl):
-                break
+            if np.array_equal(new, inl) or k == REJECT_PASSES - 1:
+                break  # inl stays the set the last fit used
             inl = new
         say(f"robust: {int((~inl & real).sum())} corners rejected")
     timings["full_model"] = time.perf_counter() - t2
