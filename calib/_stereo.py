@@ -309,6 +309,10 @@ def stereo_cramer_rao_bound(
     rv, tv = np.asarray(rvecs, np.float64), np.asarray(tvecs, np.float64)
     if rv.shape != (len(objs), 3) or tv.shape != (len(objs), 3):
         raise ValueError(f"rvecs and tvecs must have shape ({len(objs)}, 3), got {rv.shape} and {tv.shape}")
+    if not (np.all(np.isfinite(rv)) and np.all(np.isfinite(tv))):
+        raise ValueError("rvecs and tvecs must be finite (the true board-to-left poses)")
+    if not (np.isfinite(sigma_px) and sigma_px > 0):
+        raise ValueError(f"sigma_px must be a positive pixel standard deviation, got {sigma_px!r}")
     probs = []
     for cam in cams:
         K, dist = check_intrinsics(np.asarray(cam.K), np.asarray(cam.dist))

@@ -17,7 +17,7 @@ import pytest
 
 import calib
 import flatport
-from cli.bench.calib_bench import port_errors, stereo_scene, stereo_scene_bound
+from cli.bench.calib_bench import port_errors, scene_bound, stereo_scene, stereo_scene_bound
 from data_synth.views import typical_camera, typical_scene
 
 NOISELESS_ABS = 1e-6
@@ -32,16 +32,7 @@ def _calibrate(scene, **kw):
 
 
 def _crb(scene, **kw):
-    return calib.cramer_rao_bound(
-        scene.object_points,
-        scene.K,
-        scene.dist,
-        scene.port,
-        np.array(scene.rvecs),
-        np.array(scene.tvecs),
-        scene.noise_px,
-        **kw,
-    )
+    return scene_bound(scene, **kw)
 
 
 def test_noiseless_exact_recovery():
@@ -249,3 +240,30 @@ def test_cli_calibrate_from_corners_json(tmp_path, small_scene):
     assert main(["calibrate", "--corners", str(bad), "--out", str(out2)]) == 1
     assert not out2.exists()
     assert flatport  # the package is importable alongside (keeps the import honest)
+
+
+def test_stereo_bound_bad_input():
+    s = stereo_scene(8, n_views=4)
+    truth = calib.StereoRig(
+        flatport.RefractiveCamera(s["K1"], s["dist1"], s["port_left"]),
+        flatport.RefractiveCamera(s["K2"], s["dist2"], s["port_right"]),
+        s["R"],
+        s["t"],
+    )
+    obj, rv, tv = s["object_points"], s["rvecs"], s["tvecs"]
+    with pytest.raises(ValueError, match=r"rvecs and tvecs must have shape \(4, 3\)"):
+        calib.stereo_cramer_rao_bound(obj, truth, rv[:3], tv, 0.2)
+    bad = rv.copy()
+    bad[1, 0] = np.nan
+    with pytest.raises(ValueError, match="must be finite"):
+        calib.stereo_cramer_rao_bound(obj, truth, bad, tv, 0.2)
+    with pytest.raises(ValueError, match="sigma_px must be a positive"):
+        calib.stereo_cramer_rao_bound(obj, truth, rv, tv, -1.0)
+    with pytest.raises(ValueError, match="unknown group 'tilt'"):
+        calib.stereo_cramer_rao_bound(obj, truth, rv, tv, 0.2, free_left=("tilt",))
+
+    class Rig:  # duck-typed rig with a wrong left camera
+        left, right, R, t = "not a camera", truth.right, truth.R, truth.t
+
+    with pytest.raises(ValueError, match=r"rig.left must be a flatport.RefractiveCamera"):
+        calib.stereo_cramer_rao_bound(obj, Rig(), rv, tv, 0.2)

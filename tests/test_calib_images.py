@@ -6,7 +6,7 @@ import json
 import matplotlib
 import numpy as np
 
-import calib
+from cli.bench.calib_bench import scene_bound
 from cli.main import main
 from data_synth import BoardSpec, render_board_image
 from data_synth.views import typical_scene
@@ -56,16 +56,7 @@ def test_rendered_images_detection_calibration(tmp_path):
     assert rc == 0 and out.exists()
     res = json.loads(out.read_text())
     port = res["port"]
-    crb = calib.cramer_rao_bound(
-        scene.object_points,
-        scene.K,
-        scene.dist,
-        scene.port,
-        np.array(scene.rvecs),
-        np.array(scene.tvecs),
-        DETECTION_SIGMA_PX,
-        free=("normal", "distance"),
-    )
+    crb = scene_bound(scene, DETECTION_SIGMA_PX, free=("normal", "distance"))
     assert abs(port["distance"] - float(scene.port.distance)) < CRB_SIGMAS * crb.std["distance"]
     n_true = np.asarray(scene.port.normal)
     angle = np.degrees(np.arccos(np.clip(np.dot(port["normal"], n_true), -1.0, 1.0)))

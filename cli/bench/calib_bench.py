@@ -194,15 +194,7 @@ def run_calib_bench(out_dir, quick=False):
             scene.object_points, scene.image_points, scene.K, scene.dist, select=False
         )
         dt = time.perf_counter() - t0
-        crb = calib.cramer_rao_bound(
-            scene.object_points,
-            scene.K,
-            scene.dist,
-            scene.port,
-            np.array(scene.rvecs),
-            np.array(scene.tvecs),
-            scene.noise_px,
-        )
+        crb = scene_bound(scene)
         e = port_errors(res.port, scene.port)
         errs.append([e["normal_deg"], e["distance"], e["ratio"]])
         crbs.append([crb.normal_deg[""], crb.std["distance"], crb.std["ratio"]])
@@ -279,6 +271,20 @@ def run_calib_bench(out_dir, quick=False):
     tmp.write_text(json.dumps(out, indent=2, default=float))
     tmp.replace(out_dir / "calib_bench.json")
     return out
+
+
+def scene_bound(scene, sigma_px=None, **kw):
+    """`calib.cramer_rao_bound` of a data_synth scene at its truth (pixel noise: the scene's, unless given)."""
+    return calib.cramer_rao_bound(
+        scene.object_points,
+        scene.K,
+        scene.dist,
+        scene.port,
+        np.array(scene.rvecs),
+        np.array(scene.tvecs),
+        scene.noise_px if sigma_px is None else sigma_px,
+        **kw,
+    )
 
 
 def stereo_scene_bound(s, res):
