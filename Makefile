@@ -32,7 +32,7 @@ test: $(STAMP) lint
 	$(PY) -m pytest -q -n 2
 
 bench: $(STAMP) $(AQUACAL_STAMP)
-	$(VENV)/bin/flatport bench --aquacal-python $(AQUACAL_VENV)/bin/python --out docs
+	$(PY) -m benchmarks --aquacal-python $(AQUACAL_VENV)/bin/python --out docs
 
 clean:
 	rm -rf $(VENV) $(AQUACAL_VENV) flatport-demo

@@ -16,10 +16,10 @@ import json
 import numpy as np
 import pytest
 
-import calib
 import flatport
-from cli.bench.calib_bench import port_errors, scene_bound, stereo_scene, stereo_scene_bound
-from data_synth.views import typical_camera, typical_scene
+from benchmarks.calib_bench import port_errors, scene_bound, stereo_scene, stereo_scene_bound
+from flatport import calib
+from flatport.data_synth.views import typical_camera, typical_scene
 
 NOISELESS_ABS = 1e-6
 CRB_SIGMAS = 4.0
@@ -215,7 +215,7 @@ def test_cramer_rao_bound_fronto_parallel_views_correlate_d_and_r():
 
 
 def test_cli_calibrate_from_corners_json(tmp_path, small_scene):
-    from cli.main import main
+    from flatport.cli.main import main
 
     s = typical_scene(13)
     doc = dict(

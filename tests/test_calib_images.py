@@ -6,10 +6,10 @@ import json
 import matplotlib
 import numpy as np
 
-from cli.bench.calib_bench import scene_bound
-from cli.main import main
-from data_synth import BoardSpec, render_board_image
-from data_synth.views import typical_scene
+from benchmarks.calib_bench import scene_bound
+from flatport.cli.main import main
+from flatport.data_synth import BoardSpec, render_board_image
+from flatport.data_synth.views import typical_scene
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402

@@ -9,11 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from calib import _params
-from calib._mono import views_and_problem
-from calib._params import block_size, pack_block
-from calib._problem import as_jnp
-from data_synth.views import typical_scene
+from flatport.calib import _params
+from flatport.calib._mono import views_and_problem
+from flatport.calib._params import block_size, pack_block
+from flatport.calib._problem import as_jnp
+from flatport.data_synth.views import typical_scene
 from tests.tolerances import JACFWD_REL
 
 

@@ -6,9 +6,9 @@ Tolerances: CLI_POINT_M = 1e-9 (noise-free points through the CSV round trip, re
 import numpy as np
 import pytest
 
-from calib import StereoRig
-from cli.main import main
-from data_synth.rig import stereo_rig, stereo_scene_points
+from flatport.calib import StereoRig
+from flatport.cli.main import main
+from flatport.data_synth.rig import stereo_rig, stereo_scene_points
 
 CLI_POINT_M = 1e-9
 

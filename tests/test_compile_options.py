@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import flatport
-import reconstruct
-from data_synth.rig import stereo_rig, stereo_scene_points
+from flatport import reconstruct
+from flatport.data_synth.rig import stereo_rig, stereo_scene_points
 from tests import tolerances as tol
 
 K = np.array([[1000.0, 0.0, 640.0], [0.0, 1000.0, 480.0], [0.0, 0.0, 1.0]])
@@ -53,7 +53,7 @@ def test_gradients_through_the_optioned_jit():
 
 
 def test_triangulation_matches_a_plain_jit():
-    from reconstruct import _triangulate as T
+    from flatport.reconstruct import _triangulate as T
 
     rig = stereo_rig(baseline=0.2)
     sp = stereo_scene_points(rig, 300, depth=(0.5, 8.0), seed=3, noise_px=0.2)

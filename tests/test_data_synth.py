@@ -17,10 +17,11 @@ import numpy as np
 import pytest
 
 import flatport
-from data_synth.boards import BoardSpec, charuco_board, checkerboard_points
-from data_synth.render import backproject_fast, render_board_image
-from data_synth.rig import stereo_rig, stereo_scene_points, stereo_views, synthetic_fish
-from data_synth.views import (
+from flatport import opencv_adapter
+from flatport.data_synth.boards import BoardSpec, charuco_board, checkerboard_points
+from flatport.data_synth.render import backproject_fast, render_board_image
+from flatport.data_synth.rig import stereo_rig, stereo_scene_points, stereo_views, synthetic_fish
+from flatport.data_synth.views import (
     _backproject,
     _project,
     _rotation_from_rvec,
@@ -29,7 +30,6 @@ from data_synth.views import (
     typical_camera,
     typical_scene,
 )
-from flatport import opencv_adapter
 from tests.tolerances import DETECT_RMS_PX, NOISE_STD_REL, ORDER_MAX_PX, TRACE_ABS
 
 IMAGE = (1280, 960)

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 import flatport
-from reconstruct import (
+from flatport.reconstruct import (
     focal_distances,
     refractor,
     refractor_2d,

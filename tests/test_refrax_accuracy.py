@@ -19,8 +19,8 @@ import pytest
 from scipy.optimize import brentq
 
 import flatport
-from data_synth.refrax_reference import reference_refrax, refrax_mp, relative_error, tprime_mp
-from data_synth.stress import FAMILIES, stress_families
+from flatport.data_synth.refrax_reference import reference_refrax, refrax_mp, relative_error, tprime_mp
+from flatport.data_synth.stress import FAMILIES, stress_families
 from tests.tolerances import (
     BENIGN_KAPPA,
     BRENTQ_REL,

@@ -1,5 +1,5 @@
 """Stability on stiff and extreme cases (issue 5, item 4), reduced size: the families of
-cli/bench/stability_bench.py. No NaN where a result exists, NaN + False mask where none does, errors within:
+benchmarks/stability_bench.py. No NaN where a result exists, NaN + False mask where none does, errors within:
 
 | quantity                                        | tolerance     | why                                          |
 |-------------------------------------------------|---------------|----------------------------------------------|
@@ -23,7 +23,7 @@ cli/bench/stability_bench.py. No NaN where a result exists, NaN + False mask whe
 import numpy as np
 import pytest
 
-from cli.bench import stability_bench as sb
+from benchmarks import stability_bench as sb
 
 # Families where project and backproject are known to disagree (none now: r < 1 points on the port beyond the
 # critical angle have no projection, and rays grazing by rounding leave at c = 0).
@@ -100,8 +100,7 @@ def test_refractor_round_trip():
 
 
 def test_calibration_one_view_is_documented_value_error():
-    import calib
-    import data_synth
+    from flatport import calib, data_synth
 
     sc = data_synth.typical_scene(1, 1)
     with pytest.raises(ValueError, match="views"):
@@ -112,7 +111,7 @@ def test_calibration_one_view_is_documented_value_error():
 
 
 def test_choose_iterations_meets_tolerance_and_is_cheapest():
-    from cli.bench.pareto_bench import rule_check
+    from benchmarks.pareto_bench import rule_check
 
     rows = rule_check(n=4000, seed=11, log=lambda _m: None)  # a seed not used for the table
     assert all(r["meets"] == "yes" for r in rows), [r for r in rows if r["meets"] != "yes"]
@@ -123,7 +122,7 @@ def test_choose_iterations_meets_tolerance_and_is_cheapest():
 
 def test_iterations_for_camera_meets_pixel_tolerance():
     import flatport
-    from cli.bench.pareto_bench import DIST, K, _port, scene_points
+    from benchmarks.pareto_bench import DIST, K, _port, scene_points
     from flatport import _tolerance
 
     pts, _ = scene_points(3000, seed=5)

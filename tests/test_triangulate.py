@@ -20,8 +20,8 @@ import pytest
 from scipy import stats
 
 import flatport as fp
-import reconstruct as rc
-from data_synth.rig import stereo_rig, stereo_scene_points, synthetic_fish
+import flatport.reconstruct as rc
+from flatport.data_synth.rig import stereo_rig, stereo_scene_points, synthetic_fish
 
 TRI_EXACT_REL = 1e-9
 TRI_CRB_RATIO = 1.1
@@ -213,7 +213,7 @@ def test_jit_compatible_kernel(direct):
 
 
 def _layered_rig(ratio, layers, distorted=False):
-    from data_synth.rig import tilted_normal
+    from flatport.data_synth.rig import tilted_normal
 
     kw = {} if distorted else dict(dist_left=None, dist_right=None)
     return stereo_rig(
@@ -239,7 +239,7 @@ def test_homogeneous_midpoint_equals_normalised_rays(case):
     """The fast path (no normalisations, one shared denominator; slabs fold into it; a distorted lens enters
     through its undistorted coordinates) returns what the normalised-ray path returns, including which rows
     are invalid."""
-    from reconstruct import _rays as T
+    from flatport.reconstruct import _rays as T
 
     rig = {
         "lens_free": lambda: stereo_rig(baseline=0.2, dist_left=None, dist_right=None),

@@ -13,8 +13,8 @@ from pathlib import Path
 SCRIPT = textwrap.dedent(
     """
     import jax, numpy as np
-    import reconstruct as rc
-    from data_synth.rig import stereo_rig, stereo_scene_points
+    import flatport.reconstruct as rc
+    from flatport.data_synth.rig import stereo_rig, stereo_scene_points
     assert len(jax.devices()) == 2, jax.devices()
     rig = stereo_rig(baseline=0.25)
     sp = stereo_scene_points(rig, 301, seed=4)  # odd: exercises the padding

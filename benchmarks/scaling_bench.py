@@ -8,9 +8,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import calib
 import flatport
-from data_synth.views import typical_scene
+from flatport import calib
+from flatport.data_synth.views import typical_scene
 
 from ._common import block, median_time
 

@@ -6,7 +6,7 @@ import importlib
 import sys
 
 # One module per sub-command, in the order `flatport --help` lists them.
-_COMMAND_MODULES = ("cli.demo", "cli.bench_cmd", "cli.calibrate", "cli.triangulate")
+_COMMAND_MODULES = ("flatport.cli.demo", "flatport.cli.calibrate", "flatport.cli.triangulate")
 
 
 def build_parser():

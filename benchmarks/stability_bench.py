@@ -11,8 +11,8 @@ for the refractor; the truth (and the documented ValueError) for calibration.
 import numpy as np
 
 import flatport
-from data_synth.refrax_reference import reference_refrax, relative_error
-from data_synth.stress import stress_families
+from flatport.data_synth.refrax_reference import reference_refrax, relative_error
+from flatport.data_synth.stress import stress_families
 
 K = np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]])
 K_WIDE = np.array([[300.0, 0.0, 639.5], [0.0, 300.0, 479.5], [0.0, 0.0, 1.0]])  # 130 deg across
@@ -184,8 +184,7 @@ def check_camera(n=2000, seed=0):
 
 def check_triangulate(n=500, seed=0):
     """Triangulation of noiseless pixels against the truth, relative 3D error, near (0.2-0.5 m) to far (1 km)."""
-    import data_synth
-    import reconstruct
+    from flatport import data_synth, reconstruct
 
     rig = data_synth.stereo_rig()
     rows = []
@@ -249,7 +248,7 @@ def check_refractor(n=2000, seed=0):
     Each row also gives the error over the inverse's own estimate (`reconstruct.refractor_inverse_error`: what
     rounding of the apparent point alone costs), the rows the inverse flags as undetermined (estimate above its
     max_rel_error: NaN by design, counted in nan_expected), and the backward error."""
-    import reconstruct
+    from flatport import reconstruct
 
     rows = []
     for cname, cam in camera_families().items():
@@ -295,8 +294,7 @@ def check_refractor(n=2000, seed=0):
 
 def check_calibration(quick=False):
     """Degenerate and near-degenerate calibration scenes: the documented ValueError, or errors vs truth."""
-    import calib
-    import data_synth
+    from flatport import calib, data_synth
 
     from .calib_bench import scene_bound
 

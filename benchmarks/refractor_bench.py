@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 import flatport
-from reconstruct import refractor, refractor_2d, refractor_inverse
+from flatport.reconstruct import refractor, refractor_2d, refractor_inverse
 
 BASELINES_M = (0.3, 0.1, 0.03, 0.01, 0.003, 0.001)
 K = np.array([[1000.0, 0.0, 960.0], [0.0, 1000.0, 540.0], [0.0, 0.0, 1.0]])
@@ -95,7 +95,7 @@ def _midpoint(o1, d1, o2, d2):
 def _exact(left, right, shift, uv_l, uv_r):
     """Refractive triangulation, left frame: reconstruct.triangulate if there, else the water-ray midpoint."""
     try:
-        from reconstruct import triangulate
+        from flatport.reconstruct import triangulate
     except ImportError:
         triangulate = None
     if triangulate is not None:

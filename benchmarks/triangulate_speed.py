@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-import reconstruct
-from data_synth.rig import stereo_rig, stereo_scene_points
+from flatport import reconstruct
+from flatport.data_synth.rig import stereo_rig, stereo_scene_points
 
 from . import _common
 
@@ -90,7 +90,7 @@ def _compile_option_ratios(rig, uv_l, uv_r, n, repeats):
     """Midpoint and refined with flatport.COMPILER_OPTIONS against XLA's defaults, interleaved run by run."""
     import jax
 
-    from reconstruct import _triangulate as T
+    from flatport.reconstruct import _triangulate as T
 
     ours, plain = T._batch_jit, jax.jit(T._batch_call, static_argnums=T.BATCH_STATIC)
 
@@ -122,11 +122,11 @@ def _compile_option_ratios(rig, uv_l, uv_r, n, repeats):
 
 def _sharded_timings(n, repeats, n_devices):
     code = (
-        "import json,jax,sys; from cli.bench.triangulate_speed import _timings; "
+        "import json,jax,sys; from benchmarks.triangulate_speed import _timings; "
         f"print('JSON'+json.dumps(_timings({n},{repeats},jax.devices())))"
     )
     env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n_devices}")
-    root = Path(__file__).resolve().parents[2]
+    root = Path(__file__).resolve().parents[1]
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root)
     line = [x for x in r.stdout.splitlines() if x.startswith("JSON")]
     return json.loads(line[0][4:]) if line else {"error": r.stderr[-2000:]}

@@ -14,9 +14,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import flatport
-from data_synth.refrax_reference import reference_refrax, relative_error
-from data_synth.stress import stress_families
 from flatport import _tolerance
+from flatport.data_synth.refrax_reference import reference_refrax, relative_error
+from flatport.data_synth.stress import stress_families
 
 from ._common import block, median_time
 
@@ -233,8 +233,7 @@ def pareto_backproject(n=1_000_000, repeats=5, log=print):
 
 def pareto_triangulate(n=200_000, repeats=5, log=print):
     """triangulate: midpoint vs refined (Gauss-Newton steps), noiseless and 0.2 px pixels; 3D error vs truth."""
-    import data_synth
-    import reconstruct
+    from flatport import data_synth, reconstruct
 
     rig = data_synth.stereo_rig()
     sp = data_synth.stereo_scene_points(rig, n, depth=(0.5, 4.0), seed=3, noise_px=0.2)
@@ -271,9 +270,8 @@ def pareto_triangulate(n=200_000, repeats=5, log=print):
 def pareto_calibration(n_views=20, seeds=(0,), rtols=(1e-3, 1e-5, 1e-7), log=print):
     """calibrate_housing: the LM stopping tolerance (rtol, atol = rtol/100; last row: the defaults) vs port
     errors and seconds."""
-    import calib
-    import calib._solve as solve
-    import data_synth
+    import flatport.calib._solve as solve
+    from flatport import calib, data_synth
 
     saved = solve.RTOL, solve.ATOL
     rows = []

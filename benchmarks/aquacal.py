@@ -1,9 +1,9 @@
 """Bridge to AquaCal (the peer), which lives in its own virtual environment.
 
 AquaCal pins opencv-python 4.13, so it cannot share our .venv. This module (numpy only, no
-flatport) writes the task inputs to an npz file, runs cli/bench/aquacal_runner.py under AquaCal's
+flatport) writes the task inputs to an npz file, runs benchmarks/aquacal_runner.py under AquaCal's
 interpreter and reads the outputs back. Input and output keys are documented in the runner and
-in cli/bench/AQUACAL_NOTES.md.
+in benchmarks/AQUACAL_NOTES.md.
 """
 
 import os
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 RUNNER = Path(__file__).resolve().with_name("aquacal_runner.py")
-REPO_ROOT = RUNNER.parents[2]
+REPO_ROOT = RUNNER.parents[1]
 DEFAULT_PYTHON = REPO_ROOT / ".venv-aquacal" / "bin" / "python"
 TASKS = ("project", "triangulate", "calibrate")
 

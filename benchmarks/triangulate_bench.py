@@ -15,10 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-import reconstruct
-from data_synth.boards import checkerboard_points
-from data_synth.rig import stereo_rig, stereo_scene_points, stereo_views, synthetic_fish
 from flatport import opencv_adapter as cvad
+from flatport import reconstruct
+from flatport.data_synth.boards import checkerboard_points
+from flatport.data_synth.rig import stereo_rig, stereo_scene_points, stereo_views, synthetic_fish
 
 from . import _common
 from .aquacal import aquacal_available, run_aquacal

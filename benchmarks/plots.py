@@ -129,8 +129,7 @@ def plot_residual_maps(out_dir, depth=2.0):
 
 def calibration_spread(seeds=range(8), n_views=12, noise_px=0.2):
     """Per seed: estimated minus true (d [mm], r, normal angle [deg]) and the CRB std at the truth."""
-    import calib
-    import data_synth
+    from flatport import calib, data_synth
 
     errs, crb = [], None
     for seed in seeds:

@@ -154,7 +154,7 @@ def _write_lengths(f, rows):
 
 
 def _triangulate_chunks(rig, uv_l, uv_r, args):
-    import reconstruct  # JAX loads only when a command needs it, not for `flatport --help`
+    from flatport import reconstruct  # JAX loads only when a command needs it, not for `flatport --help`
 
     n = len(uv_l)
     step = max(int(args.chunk_rows), 1)
@@ -180,7 +180,7 @@ def run(args):
         raise ValueError("--lengths needs --pairs (the id_a,id_b list of point pairs to measure)")
     if not args.sigma_px > 0:
         raise ValueError(f"--sigma-px must be > 0, got {args.sigma_px}")
-    from calib import StereoRig
+    from flatport.calib import StereoRig
 
     rig = StereoRig.load(args.rig)
     ids_l, uv_l = read_observations(args.left)
@@ -206,7 +206,7 @@ def run(args):
     res = (P, gap, el, er, ok)
     lengths = []
     if pairs is not None:
-        import reconstruct  # already loaded by the triangulation above
+        from flatport import reconstruct  # already loaded by the triangulation above
 
         ia = np.array([known[a] for a, _, _ in pairs], int)
         ib = np.array([known[b] for _, b, _ in pairs], int)

@@ -64,7 +64,7 @@ def _read_json(path, what):
 
 
 def _images_views(args, say, stereo):
-    import calib
+    from flatport import calib
 
     if not (args.board and args.square):
         raise ValueError("--images needs --board COLSxROWS and --square METRES")
@@ -142,7 +142,7 @@ def _plots(folder, per_view, title):
 
 
 def run(args):
-    import calib
+    from flatport import calib
 
     say = _say(args)
     layers = [_layer(s) for s in args.layer]
@@ -207,7 +207,7 @@ def run(args):
 
 
 def run_stereo(args):
-    import calib
+    from flatport import calib
 
     say = _say(args)
     layers = [_layer(s) for s in args.layer]

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import flatport
-from data_synth.refrax_reference import reference_refrax, relative_error
-from data_synth.stress import stress_families
+from flatport.data_synth.refrax_reference import reference_refrax, relative_error
+from flatport.data_synth.stress import stress_families
 
 from ._common import block, interleaved_times, median_time
 

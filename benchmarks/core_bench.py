@@ -21,13 +21,13 @@ def _child_main(case, n, repeats):
     import jax
 
     import flatport
-    import reconstruct
-    from cli.bench import _common
-    from cli.bench.triangulate_speed import SIGMA, _speed_inputs
+    from benchmarks import _common
+    from benchmarks.triangulate_speed import SIGMA, _speed_inputs
+    from flatport import reconstruct
 
     if case == "project":
         # the scaling section's camera and points
-        from cli.bench.scaling_bench import DIST, K, _points
+        from benchmarks.scaling_bench import DIST, K, _points
 
         tilt = np.radians(1.0)
         cam = flatport.RefractiveCamera(
@@ -48,13 +48,13 @@ def _run_child(case, cores, n, repeats):
     threaded process must not run Python before exec), or (None, the tail of its stderr) if it failed."""
     code = (
         f"import os; os.sched_setaffinity(0, {sorted(cores)!r}); "
-        f"from cli.bench.core_bench import _child_main; _child_main({case!r}, {n}, {repeats})"
+        f"from benchmarks.core_bench import _child_main; _child_main({case!r}, {n}, {repeats})"
     )
     out = subprocess.run(
         [sys.executable, "-c", code],
         capture_output=True,
         text=True,
-        cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
     )
     if out.returncode != 0:
         return None, out.stderr[-500:]

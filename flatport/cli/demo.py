@@ -56,8 +56,8 @@ def _rotation_deg(R):
 
 
 def _render_and_detect(rig, views, spec, stage, seed):
-    from data_synth import render_board_image
     from flatport import opencv_adapter
+    from flatport.data_synth import render_board_image
 
     found_l, found_r, idx = [], [], []
     with stage(f"render {2 * len(views.poses_left)} images and detect corners"):
@@ -117,10 +117,8 @@ def _port_rows(name, true_port, est, result):
 
 
 def run(args):
-    import calib
-    import reconstruct
-    from data_synth import BoardSpec, stereo_rig, stereo_views, synthetic_fish
-    from flatport import opencv_adapter
+    from flatport import calib, opencv_adapter, reconstruct
+    from flatport.data_synth import BoardSpec, stereo_rig, stereo_views, synthetic_fish
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-import calib
 import flatport
+from flatport import calib
 
 # The typical scene's camera: 1280 x 960 pixels, fx = fy = 1000 px (about 65 degrees across).
 TYPICAL_K = np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]])
@@ -138,14 +138,14 @@ def stereo_scene(seed, n_views=20, sigma=0.2):
 
 
 def _scene(seed, **kw):
-    from data_synth.views import typical_scene as ds_typical_scene
+    from flatport.data_synth.views import typical_scene as ds_typical_scene
 
     return ds_typical_scene(seed, **kw)
 
 
 def _aquacal_row(scene):
     """AquaCal's calibration of the same corners (one camera, ratio given, tilt estimated), or why not."""
-    from cli.bench.aquacal import aquacal_available, run_aquacal
+    from benchmarks.aquacal import aquacal_available, run_aquacal
 
     if not aquacal_available():
         return dict(method="aquacal", status="unavailable (.venv-aquacal missing)")

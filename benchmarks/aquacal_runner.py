@@ -2,10 +2,10 @@
 
 Usage (inside AquaCal's own environment, numpy + aquacal only, never flatport/jax):
 
-    .venv-aquacal/bin/python cli/bench/aquacal_runner.py TASK in.npz out.npz
+    .venv-aquacal/bin/python benchmarks/aquacal_runner.py TASK in.npz out.npz
 
 TASK is ``project``, ``triangulate`` or ``calibrate``. Cameras are described in our conventions
-(cli/bench/AQUACAL_NOTES.md): per camera C, K (C,3,3), dist (C,5) OpenCV k1 k2 p1 p2 k3,
+(benchmarks/AQUACAL_NOTES.md): per camera C, K (C,3,3), dist (C,5) OpenCV k1 k2 p1 p2 k3,
 R_cam_from_world (C,3,3), t_cam_from_world (C,3) with x_cam = R x_world + t, and the flat port
 {X : port_n . X = port_d} in that camera's frame (port_n unit, camera -> water; port_d > 0, m);
 ``ratio`` = n_water / n_air. A single camera may drop the leading C axis. AquaCal needs one world
@@ -19,7 +19,7 @@ import sys
 import time
 from importlib.metadata import version
 
-# This script's folder holds our bridge module cli/bench/aquacal.py, which would shadow the
+# This script's folder holds our bridge module benchmarks/aquacal.py, which would shadow the
 # aquacal package (Python puts the script's folder first on sys.path): drop that entry.
 _HERE = os.path.dirname(os.path.realpath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.realpath(p or os.curdir) != _HERE]

@@ -1,1 +1,0 @@
-"""The `flatport` command line: calibration, triangulation, benchmarks and the demo."""

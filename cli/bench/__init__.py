@@ -1,1 +1,0 @@
-"""Benchmarks behind `flatport bench` / `make bench` (error against run time, peers, scaling)."""

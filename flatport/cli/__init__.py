@@ -1,0 +1,1 @@
+"""The `flatport` command line: calibration, triangulation and the demo."""
