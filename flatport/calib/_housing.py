@@ -12,11 +12,12 @@ import numpy as np
 
 from flatport import _config  # noqa: F401
 
-from ._init import distance_grid, initial_poses, plane_frame, rotations_from_rvecs
+from ._init import distance_grid, initial_poses, normalised_coords, plane_frame, rotations_from_rvecs
 from ._model_select import select_model
 from ._mono import views_and_problem
-from ._params import natural_block, pack_block
+from ._params import distance_chart, natural_block, pack_block
 from ._result import HousingResult
+from ._start import axis_from_coplanarity, port_start, start_schedule
 
 NOMINAL_RATIO = 1.333  # sea or fresh water behind air
 # Minimum spread of the board orientations [deg]: with all boards parallel (to each other, hence to the
@@ -118,20 +119,11 @@ def calibrate_housing(
             w_start[v, : len(k)] *= k
     timings["init_poses"] = time.perf_counter() - t0
 
-    # coarse search over d: normal on the axis, r nominal, only d and the poses free
+    # start: the port axis from coplanarity and short fits from several normals and distances (`_start`)
     t1 = time.perf_counter()
-    say("coarse search over the port distance")
-    best, steps = None, 0
-    for d in distance_grid(poses0, prob.objs):
-        fit = prob.fit(
-            prob.pack(pack_block([0, 0, 1], d, r0, thick0), poses0),
-            prob.mask(["distance"]),
-            w_start,
-            loose=True,
-        )
-        steps += fit.steps
-        if np.isfinite(fit.ssr) and (best is None or fit.ssr < best.ssr):
-            best = fit
+    say("start: port axis from coplanarity, short fits over normals and distances")
+    start, steps = _port_start(prob, poses0, r0, thick0, w_start, "normal" not in fixed)
+    best = start.payload
     timings["coarse_search"] = time.perf_counter() - t1
 
     candidates = ["normal", "distance", "ratio"] + [f"thickness{i}" for i in range(prob.L)]
@@ -177,7 +169,7 @@ def calibrate_housing(
     nominal[:2] = 0.0
     nominal[3] = np.log(r0)
     if nominal_distance is not None:
-        nominal[2] = np.log(nominal_distance)
+        nominal[2] = distance_chart(nominal_distance)
     nominal[4 : 4 + prob.L] = np.log(np.maximum(thick0, 1e-300))
     nominal[4 + prob.L :] = 0.0
     if select:
@@ -224,7 +216,25 @@ def calibrate_housing(
         inliers=[inl[v][: len(prob.objs[v])] for v in range(prob.V)],
         timings=timings,
         uncertainty=unc,
+        start=start.summary(),
     )
+
+
+def _port_start(prob, poses0, r0, thick0, w_start, free_normal):
+    """Multi-start of `_start.port_start` on this problem: each start frees d, the poses and (unless the caller
+    holds it) the normal; r and the layers stay at their start values. Returns (PortStart, LM steps)."""
+    xys = [normalised_coords(img, prob.K, prob.dist) for img in prob.imgs]
+    axis = axis_from_coplanarity(prob.objs, xys) if free_normal else None
+    groups = ["normal", "distance"] if free_normal else ["distance"]
+    steps = [0]
+
+    def fit_start(normal, d):
+        fit = prob.fit(prob.pack(pack_block(normal, d, r0, thick0), poses0), prob.mask(groups), w_start, True)
+        steps[0] += fit.steps
+        return fit.ssr, float(natural_block(fit.y[: prob.nb])[2]), fit
+
+    schedule = start_schedule(axis, distance_grid(poses0, prob.objs), free_normal)
+    return port_start(fit_start, schedule, prob.n_obs, axis), steps[0]
 
 
 def _check_orientations(prob, y):

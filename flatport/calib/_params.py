@@ -1,10 +1,11 @@
 """Flat parameter vector of a housing calibration, and the refractive reprojection residuals.
 
 One camera's block ("port block", length 8 + L for L layers):
-    [a, b, log d, log r, log tau_1..tau_L, k_fx, k_fy, k_cx, k_cy]
+    [a, b, u, log r, log tau_1..tau_L, k_fx, k_fy, k_cx, k_cy]
   * normal n = (a, b, 1) / |(a, b, 1)|: a minimal 2-dof chart around the optical axis (smooth, a = b = 0 is
     "normal along the axis"); valid for tilts well below 90 degrees.
-  * d, r and the thicknesses in log space, so no iterate can make them non-positive.
+  * r and the thicknesses in log space, so no iterate can make them non-positive; d as u [m] with
+    d = sqrt(u^2 + DISTANCE_FLOOR^2) (see there why not in log space).
   * intrinsics relative to the nominal K0: fx = fx0 (1 + k_fx), cx = cx0 + fx0 k_cx (so all entries are O(1)).
 Board poses follow, one (rvec, tvec) per view, board-to-camera (OpenCV): x_cam = R(rvec) x_board + tvec.
 
@@ -27,6 +28,13 @@ from ._blockjac import blockwise
 INVALID_PENALTY_PX = 1e3
 # Thickness used for a layer "absent" in a nested test: its effect on the pixels is ~1e-9 of one layer's.
 ABSENT_THICKNESS = 1e-9
+# d enters the vector as u [m] with d = sqrt(u^2 + DISTANCE_FLOOR^2): d itself for d >> 1 um, and never below
+# the floor. In log d the cost flattens as d -> 0: when the views' best d is the bound, LM crawled toward it
+# (200 steps, ending at d ~ 1e-14 m), and a start that went there never came back. A hard clamp max(u, floor)
+# traps instead (a zero Jacobian column below the floor). This chart reflects at 0: the slope in u stays
+# finite except within 1 um of the bound, so LM reaches the bound in a few steps and can leave it again. An
+# estimate at the floor is "at the bound d = 0" (`_verdicts`).
+DISTANCE_FLOOR = 1e-6
 
 
 def block_size(n_layers):
@@ -35,7 +43,7 @@ def block_size(n_layers):
 
 def block_names(n_layers, prefix=""):
     """Names of one port block's entries (internal coordinates)."""
-    names = ["normal_a", "normal_b", "log_distance", "log_ratio"]
+    names = ["normal_a", "normal_b", "distance_u", "log_ratio"]
     names += [f"log_thickness{i}" for i in range(n_layers)]
     names += ["k_fx", "k_fy", "k_cx", "k_cy"]
     return [prefix + n for n in names]
@@ -50,13 +58,19 @@ def group_indices(n_layers):
     return g
 
 
+def distance_chart(distance):
+    """The vector's entry u for a port distance d [m] (inverse of d = sqrt(u^2 + DISTANCE_FLOOR^2), u >= 0)."""
+    d = float(distance)
+    return float(np.sqrt(max(d * d - DISTANCE_FLOOR**2, 0.0)))
+
+
 def pack_block(normal, distance, ratio, thicknesses):
     """Port values -> block (intrinsics offsets zero). normal need not be unit; it must have n_z > 0."""
     n = np.asarray(normal, np.float64)
     if n[2] <= 0:
         raise ValueError("normal must point forward (n_z > 0): the port is in front of the camera")
     thick = np.maximum(np.asarray(thicknesses, np.float64).reshape(-1), ABSENT_THICKNESS)
-    head = [n[0] / n[2], n[1] / n[2], np.log(distance), np.log(ratio)]
+    head = [n[0] / n[2], n[1] / n[2], distance_chart(distance), np.log(ratio)]
     return np.concatenate([head, np.log(thick), np.zeros(4)])
 
 
@@ -66,7 +80,8 @@ def block_port(block, layer_ratios):
     normal = jnp.stack([block[0], block[1], jnp.ones_like(block[0])])
     thick = jnp.exp(block[4 : 4 + L])
     layers = tuple((thick[i], layer_ratios[i]) for i in range(L))
-    return flatport.FlatPort(normal, jnp.exp(block[2]), jnp.exp(block[3]), layers=layers)
+    d = jnp.sqrt(block[2] ** 2 + DISTANCE_FLOOR**2)
+    return flatport.FlatPort(normal, d, jnp.exp(block[3]), layers=layers)
 
 
 def block_K(block, K0):
@@ -96,7 +111,7 @@ def block_camera_numpy(block, K0, dist, layer_ratios):
     thick = np.exp(block[4 : 4 + L])
     port = flatport.FlatPort(
         np.array([block[0], block[1], 1.0]),
-        float(np.exp(block[2])),
+        float(np.hypot(block[2], DISTANCE_FLOOR)),
         float(np.exp(block[3])),
         layers=[(float(t), float(r)) for t, r in zip(thick, layer_ratios, strict=True)],
     )
@@ -197,10 +212,12 @@ def stereo_residuals(y, args):
 def natural_block(block):
     """Block (internal) -> natural values [a, b, d, r, tau..., fx/fx0 - 1, ...] (traceable).
 
-    Only the logs change; the normal chart (a, b) and the intrinsics offsets stay as they are.
+    Only the logs and d's chart change; the normal chart (a, b) and the intrinsics offsets
+    stay as they are.
     """
     L = block.shape[0] - 8
-    return jnp.concatenate([block[:2], jnp.exp(block[2 : 4 + L]), block[4 + L :]])
+    d = jnp.sqrt(block[2:3] ** 2 + DISTANCE_FLOOR**2)
+    return jnp.concatenate([block[:2], d, jnp.exp(block[3 : 4 + L]), block[4 + L :]])
 
 
 def natural_names(n_layers, prefix=""):

@@ -40,7 +40,8 @@ class HousingResult:
     normal_std_deg: angular std of the normal; corr_names, corr: their correlation matrix; held:
     {group: (value, reason)} of parameters held at nominal; determined: free groups; model_tests: the
     nested-model comparison; success/result/num_steps: the final solve (steps summed over all stages);
-    inliers: list of (M_i,) bool masks (all True unless robust); timings [s] per stage.
+    inliers: list of (M_i,) bool masks (all True unless robust); timings [s] per stage; start: the
+    multi-start's record (which start won, each start's cost and final d).
     """
 
     camera: object
@@ -63,6 +64,7 @@ class HousingResult:
     inliers: list
     timings: dict
     uncertainty: object = dataclasses.field(repr=False, default=None)
+    start: dict = dataclasses.field(repr=False, default=None)  # `_start.PortStart.summary()`
 
     @property
     def port(self):
@@ -97,5 +99,6 @@ class HousingResult:
                 ),
                 n_outliers=int(sum(int((~m).sum()) for m in self.inliers)),
                 timings_s=self.timings,
+                start=self.start,
             )
         )

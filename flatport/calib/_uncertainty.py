@@ -13,7 +13,7 @@ import numpy as np
 
 from flatport import _config  # noqa: F401
 
-from ._params import block_size, natural_names
+from ._params import DISTANCE_FLOOR, block_size, natural_names
 
 # Eigenvalues of the correlation-scaled information below this fraction of the largest count as zero: the
 # directions that carry them are not determined by the views (std reported as inf).
@@ -60,11 +60,12 @@ def _scaled_inverse(info):
 
 
 def _natural_jacobian(block):
-    """d natural_block / d block: diagonal, exp() on the log entries (closed form; numpy, no dispatch)."""
+    """d natural_block / d block: diagonal, exp() on the log entries, u / d on d's chart (closed form; numpy, no dispatch)."""
     block = np.asarray(block, np.float64)
     L = block.shape[0] - 8
     g = np.ones_like(block)
-    g[2 : 4 + L] = np.exp(block[2 : 4 + L])
+    g[3 : 4 + L] = np.exp(block[3 : 4 + L])
+    g[2] = block[2] / np.hypot(block[2], DISTANCE_FLOOR)  # d = sqrt(u^2 + floor^2)
     return np.diag(g)
 
 
