@@ -97,6 +97,15 @@ def _sections(args):
             "Stereo calibration against its Cramér–Rao bound",
             "",
         ),
+        (
+            "benchmarks.robust_bench",
+            "run_robust_bench",
+            "robust_calibration",
+            "Calibration without a lucky start: calibmar's flat-port test and hard ports",
+            "calibmar: their BasicHousingCalibrationFlat rebuilt from its parameters (our noise draws); ML from "
+            "28 tight fits. hard_ports: tilt 0-15 deg, glass 5-20 mm, d 5-100 mm (every sixth seed 1 mm), "
+            "normal, d and r free; z = error / CRB sigma.",
+        ),
         ("benchmarks.triangulate_bench", "run_triangulate_bench", "triangulation", "Triangulation", ""),
         ("benchmarks.refractor_bench", "run_refractor_bench", "refractor", "Refractor transform", ""),
         (

@@ -170,8 +170,8 @@ def small_scene():
 def test_bad_input_messages(small_scene):
     s = small_scene
     obj, img = s.object_points, s.image_points
-    with pytest.raises(ValueError, match="at least 3 are needed"):
-        calib.calibrate_housing(obj[:2], img[:2], s.K, s.dist)
+    with pytest.raises(ValueError, match="no views given"):
+        calib.calibrate_housing([], [], s.K, s.dist)
     with pytest.raises(ValueError, match="views but image_points has"):
         calib.calibrate_housing(obj, img[:-1], s.K, s.dist)
     bad = [i.copy() for i in img]
@@ -188,7 +188,9 @@ def test_bad_input_messages(small_scene):
         calib.calibrate_housing(obj, img, s.K, s.dist, layers=((0.01,),))
 
 
-def test_all_views_parallel_rejected():
+def test_all_views_parallel_warned():
+    """Parallel boards are no longer refused by rule: their information decides what is held (issue 11, 3),
+    and a warning says why the views are weak."""
     cam = typical_camera()
     board = typical_scene(10, n_views=1).object_points[0]
     poses = [
@@ -197,8 +199,9 @@ def test_all_views_parallel_rejected():
     imgs = []
     for _rvec, tvec in poses:
         imgs.append(np.asarray(cam.project(board + tvec)))
-    with pytest.raises(ValueError, match="degenerate views: all 3 boards have the same orientation"):
-        calib.calibrate_housing([board] * 3, imgs, cam.K, cam.dist)
+    res = calib.calibrate_housing([board] * 3, imgs, cam.K, cam.dist)
+    assert any("degenerate views: all 3 boards have the same orientation" in w for w in res.warnings)
+    assert set(res.verdicts) == {"normal", "distance", "ratio"}
 
 
 def test_cramer_rao_bound_fronto_parallel_views_correlate_d_and_r():
@@ -237,7 +240,7 @@ def test_cli_calibrate_from_corners_json(tmp_path, small_scene):
     assert r["solver"]["success"]
     # failure writes nothing
     bad = tmp_path / "bad.json"
-    doc["views"] = doc["views"][:2]
+    doc["views"] = []
     bad.write_text(json.dumps(doc))
     out2 = tmp_path / "nothing.json"
     assert main(["calibrate", "--corners", str(bad), "--out", str(out2)]) == 1

@@ -1,9 +1,11 @@
 """`calibrate_housing`: the port (normal, distance, ratio, layer thicknesses) and the board poses of one camera
 from views of a known target, by Levenberg–Marquardt (Optimistix) on refractive reprojection residuals.
 
-Stages: pinhole DLT poses per view -> coarse search over d (normal on the axis, r nominal; poses and d free)
--> full model -> [robust: Huber IRLS with a MAD scale, then rejection of corners beyond the chi^2(2) 99.99 %
-quantile] -> model selection (`_model_select`) -> uncertainties from the exact Jacobian.
+Stages: pinhole DLT poses per view -> start (`_start`: the coplanarity axis and the optical axis at several
+distances; poses, then normal and d free, r nominal) -> identifiability of the poses (`_identify`) -> full
+model -> [robust: Huber IRLS with a MAD scale, then rejection of corners beyond the chi^2(2) 99.99 %
+quantile] -> model selection (`_model_select`) -> uncertainties from the exact Jacobian -> verdicts and
+warnings (`_verdicts`).
 """
 
 import time
@@ -12,12 +14,13 @@ import numpy as np
 
 from flatport import _config  # noqa: F401
 
+from ._identify import check_model_determined, check_poses_determined
 from ._init import distance_grid, initial_poses, normalised_coords, plane_frame, rotations_from_rvecs
-from ._model_select import select_model
+from ._model_select import assess, select_model
 from ._mono import views_and_problem
-from ._params import distance_chart, natural_block, pack_block
+from ._params import DISTANCE_FLOOR, distance_chart, natural_block, pack_block
 from ._result import HousingResult
-from ._start import axis_from_coplanarity, port_start, start_schedule
+from ._start import axis_from_coplanarity, fit_off_the_floor, port_start, start_schedule
 
 NOMINAL_RATIO = 1.333  # sea or fresh water behind air
 # Minimum spread of the board orientations [deg]: with all boards parallel (to each other, hence to the
@@ -101,7 +104,9 @@ def calibrate_housing(
     Returns:
         `HousingResult`.
     Raises:
-        ValueError: too few views or corners, mismatched shapes, non-finite corners, all boards parallel.
+        ValueError: no views, too few corners, mismatched shapes, non-finite corners; views whose information
+            does not determine the board poses, or (select=False) the free groups (the message names the
+            rank, the condition and what is missing). One view of a non-planar target is enough.
     """
     say = progress or (lambda _msg: None)
     timings = {}
@@ -124,6 +129,7 @@ def calibrate_housing(
     say("start: port axis from coplanarity, short fits over normals and distances")
     start, steps = _port_start(prob, poses0, r0, thick0, w_start, "normal" not in fixed)
     best = start.payload
+    check_poses_determined(prob, best.y, w_start)
     timings["coarse_search"] = time.perf_counter() - t1
 
     candidates = ["normal", "distance", "ratio"] + [f"thickness{i}" for i in range(prob.L)]
@@ -132,7 +138,7 @@ def calibrate_housing(
     free = [g for g in candidates if g not in fixed]
     t2 = time.perf_counter()
     say(f"full model: {', '.join(free)} and {prob.V} board poses")
-    fit = prob.fit(best.y, prob.mask(free), w_start)
+    fit = _fit_floor(prob, best.y, free, w_start, False, start.best.distance0)
     steps += fit.steps
     weights = prob.w
     inl = prob.w[: prob.V] > 0
@@ -159,7 +165,7 @@ def calibrate_housing(
             inl = new
         say(f"robust: {int((~inl & real).sum())} corners rejected")
     timings["full_model"] = time.perf_counter() - t2
-    _check_orientations(prob, fit.y)
+    parallel = _check_orientations(prob, fit.y)
 
     n_used = int(2 * weights[weights > 0].size)
     sigma = np.sqrt(fit.ssr / max(n_used - int(prob.mask(free).sum()), 1))
@@ -176,7 +182,9 @@ def calibrate_housing(
         t3 = time.perf_counter()
         say("model selection")
         nat = _natural(fit.y[: prob.nb], prob.L)
-        fit, free, reasons, tests = select_model(prob, fit, free, nominal, weights, sigma, nat)
+        fit, free, reasons, tests = select_model(
+            prob, fit, free, nominal, weights, sigma, nat, natural=lambda y: _natural(y[: prob.nb], prob.L)
+        )
         sigma = np.sqrt(fit.ssr / max(n_used - int(prob.mask(free).sum()), 1))
         nat_final = _natural(fit.y[: prob.nb], prob.L)
         for g, why in reasons.items():
@@ -187,7 +195,18 @@ def calibrate_housing(
 
     t4 = time.perf_counter()
     unc = prob.uncertainty(fit.y, prob.mask(free), sigma, weights)
+    if any(not np.isfinite(unc.std.get(k, 0.0)) for k in unc.names) or not np.isfinite(
+        unc.normal_deg.get("", 0.0)
+    ):
+        check_model_determined(prob, fit.y, free, weights)
     timings["uncertainty"] = time.perf_counter() - t4
+    t5 = time.perf_counter()
+    nat = _natural(fit.y[: prob.nb], prob.L)
+    verdicts, warnings = assess(prob, fit, free, held, weights, sigma, unc, nat, thick0, r0)
+    warnings = [parallel, *warnings] if parallel else warnings
+    for w in warnings:
+        say(f"warning: {w}")
+    timings["verdicts"] = time.perf_counter() - t5
     timings["total"] = time.perf_counter() - t0
     timings["lm_steps_before_selection"] = steps
 
@@ -217,20 +236,42 @@ def calibrate_housing(
         timings=timings,
         uncertainty=unc,
         start=start.summary(),
+        verdicts=verdicts,
+        warnings=warnings,
     )
 
 
+def _fit_floor(prob, y0, groups, weights, loose, restart_distance):
+    """prob.fit from y0 with `groups` free, restarted above the distance floor if it lands there by mistake
+    (`_start.fit_off_the_floor`)."""
+    mask = prob.mask(groups)
+    if "distance" not in groups:
+        return prob.fit(y0, mask, weights, loose)
+    (k,) = prob.groups["distance"]
+    return fit_off_the_floor(
+        lambda y: prob.fit(y, mask, weights, loose),
+        y0,
+        k,
+        DISTANCE_FLOOR,
+        restart_distance,
+        lambda y: prob.weighted_ssr(y, weights),
+    )[0]
+
+
 def _port_start(prob, poses0, r0, thick0, w_start, free_normal):
-    """Multi-start of `_start.port_start` on this problem: each start frees d, the poses and (unless the caller
-    holds it) the normal; r and the layers stay at their start values. Returns (PortStart, LM steps)."""
+    """Multi-start of `_start.port_start` on this problem: each start first fits the poses alone (the pinhole
+    poses are too poor to move d with), then frees d and (unless the caller holds it) the normal; r and the
+    layers stay at their start values. Returns (PortStart, LM steps)."""
     xys = [normalised_coords(img, prob.K, prob.dist) for img in prob.imgs]
     axis = axis_from_coplanarity(prob.objs, xys) if free_normal else None
     groups = ["normal", "distance"] if free_normal else ["distance"]
     steps = [0]
 
     def fit_start(normal, d):
-        fit = prob.fit(prob.pack(pack_block(normal, d, r0, thick0), poses0), prob.mask(groups), w_start, True)
-        steps[0] += fit.steps
+        y0 = prob.pack(pack_block(normal, d, r0, thick0), poses0)
+        poses_only = prob.fit(y0, prob.mask([]), w_start, True)
+        fit = _fit_floor(prob, poses_only.y, groups, w_start, True, d)
+        steps[0] += poses_only.steps + fit.steps
         return fit.ssr, float(natural_block(fit.y[: prob.nb])[2]), fit
 
     schedule = start_schedule(axis, distance_grid(poses0, prob.objs), free_normal)
@@ -238,20 +279,23 @@ def _port_start(prob, poses0, r0, thick0, w_start, free_normal):
 
 
 def _check_orientations(prob, y):
-    """ValueError if every (planar) board has the same orientation in the refractive fit. Checked on the
-    fitted poses: pinhole poses of parallel boards seen through a port look tilted by several degrees."""
-    if not all(plane_frame(o)[2] < 1e-6 for o in prob.objs):
-        return
+    """A warning (or None) if two or more (planar) boards all have the same orientation in the refractive fit:
+    then d, r and the normal are nearly inseparable (the information decides what is held; see the
+    verdicts). Checked on the fitted poses: pinhole poses of parallel boards seen through a port look tilted
+    by several degrees."""
+    if prob.V < 2 or not all(plane_frame(o)[2] < 1e-6 for o in prob.objs):
+        return None
     rvecs, _ = prob.poses(y)
     Rs = np.asarray(rotations_from_rvecs(rvecs))
     normals = np.array([R @ plane_frame(o)[1][:, 2] for R, o in zip(Rs, prob.objs, strict=True)])
     spread = _orientation_spread_deg(normals)
-    if spread < MIN_ORIENTATION_SPREAD_DEG:
-        raise ValueError(
-            f"degenerate views: all {prob.V} boards have the same orientation (spread {spread:.2f} deg < "
-            f"{MIN_ORIENTATION_SPREAD_DEG} deg), so distance, ratio and normal cannot be separated; tilt the "
-            "board by 20-40 degrees in different directions in some views"
-        )
+    if spread >= MIN_ORIENTATION_SPREAD_DEG:
+        return None
+    return (
+        f"degenerate views: all {prob.V} boards have the same orientation (spread {spread:.2f} deg < "
+        f"{MIN_ORIENTATION_SPREAD_DEG} deg), so distance, ratio and normal are nearly inseparable; tilt the "
+        "board by 20-40 degrees in different directions in some views"
+    )
 
 
 def _natural(block, L):

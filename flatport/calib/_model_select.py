@@ -1,24 +1,94 @@
-"""Which port parameters do the views determine? Identifiability checks, then nested-model tests.
+"""Which port parameters do the views determine? Identifiability checks, then nested-model tests, then verdicts.
 
 1. Identifiability (condition/correlation check): from the covariance of the full model, a group whose
    marginal std is infinite (a null direction of the information, e.g. the wall distance of a tank seen from
-   air) or larger than `UNDETERMINED` below is held at its nominal value and the model refitted.
+   air) or larger than `UNDETERMINED` below is held at its nominal value and the model refitted. For d a
+   large std is not enough: its profile likelihood decides (`_profile`). If the profile rises by the one-sided
+   95 % threshold somewhere above the estimate, d is kept (its verdict is "at a bound" when the bound d = 0
+   is inside that region, else "determined"); only a profile flat up to the nearest board point holds it.
 2. Nested models: for the normal (tilted vs along the optical axis), the ratio (free vs nominal) and each layer
    (present vs absent), the restricted model is fitted and the increase of chi^2 = SSR / sigma^2 compared with
    BIC's penalty dof * ln(n_obs). A group whose freedom does not pay for itself is held at its nominal value.
 Held groups are reported with their value; a held parameter is never returned as a noisy estimate.
+3. `assess`: one `_verdicts.Verdict` per group, and the plausibility warnings.
 """
 
 import numpy as np
 
-from ._params import ABSENT_THICKNESS
+from ._init import rotations_from_rvecs
+from ._params import ABSENT_THICKNESS, DISTANCE_FLOOR, distance_chart, natural_block
+from ._profile import ONE_SIDED_95_CHI2, profile_upper_limit
+from ._verdicts import Verdict, plausibility_warnings
+
+# An estimate within this many floors of its lower bound sits on it (LM stops within ~1 floor of it).
+AT_BOUND_FLOORS = 10.0
+# Profiles of d stop at this fraction of the nearest board point's depth along the normal (beyond it
+# corners fall behind the port).
+PROFILE_MAX_FRACTION = 0.95
 
 # A group counts as undetermined above these marginal standard deviations (relative to the value for
 # distance and thickness): beyond them the estimate says nothing useful about the housing.
 UNDETERMINED = {"distance": 0.5, "thickness": 0.5, "ratio": 0.1, "normal_deg": 10.0, "intrinsics": 0.05}
 
 
-def _undetermined(group, unc, nat):
+class Profiles:
+    """The profile likelihood of the bounded groups (d, thicknesses) at one fit, computed on demand and kept.
+
+    delta(v) = (SSR with the group held at v, the other free groups refitted - SSR of the fit) / sigma^2.
+    """
+
+    def __init__(self, prob, fit, free, weights, sigma):
+        self.prob, self.fit, self.free, self.weights, self.sigma = prob, fit, list(free), weights, sigma
+        self.done = {}
+
+    def _delta(self, group, v):
+        prob = self.prob
+        y = self.fit.y.copy()
+        (k,) = prob.groups[group]
+        y[k] = distance_chart(v) if group == "distance" else np.log(max(v, ABSENT_THICKNESS))
+        others = [g for g in self.free if g != group]
+        fit_v = prob.fit(y, prob.mask(others), self.weights, loose=True)
+        return (fit_v.ssr - self.fit.ssr) / self.sigma**2
+
+    def _max_value(self, group, value):
+        """Largest value worth profiling: for d the nearest corner's depth along the normal (times
+        PROFILE_MAX_FRACTION) minus the layers; for a thickness 100x the larger of value and d."""
+        nat = np.asarray(natural_block(self.fit.y[: self.prob.nb]))
+        n = np.array([nat[0], nat[1], 1.0]) / np.linalg.norm([nat[0], nat[1], 1.0])
+        rvecs, tvecs = self.prob.poses(self.fit.y)
+        Rs = np.asarray(rotations_from_rvecs(rvecs))
+        depth = min(float(np.min((o @ R.T + t) @ n)) for o, R, t in zip(self.prob.objs, Rs, tvecs, strict=True))
+        layers = float(np.sum(nat[4 : 4 + self.prob.L]))
+        if group == "distance":
+            return max(PROFILE_MAX_FRACTION * depth - layers, 2 * value)
+        return 100.0 * max(value, float(nat[2]))
+
+    def limit(self, group, value, std):
+        """`_profile.ProfileLimit` of group (value: its estimate [m], std: its sigma or inf)."""
+        if group not in self.done:
+            step = std if np.isfinite(std) and std > 0 else max(value, 1e-3)
+            self.done[group] = profile_upper_limit(
+                lambda v: self._delta(group, v), value, 0.0, step, self._max_value(group, value)
+            )
+        return self.done[group]
+
+
+def _at_bound(group, nat):
+    if group == "distance":
+        return nat["distance"] <= AT_BOUND_FLOORS * DISTANCE_FLOOR
+    return group.startswith("thickness") and nat[group] <= AT_BOUND_FLOORS * DISTANCE_FLOOR
+
+
+def _undetermined(group, unc, nat, profiles=None):
+    if group == "distance" and profiles is not None:
+        # on the floor d's column is zero (the bound is active, not a lack of information): its profile says
+        # whether the views bound it from above
+        on_floor = _at_bound(group, nat)
+        if not on_floor and not np.isfinite(unc.std["distance"]):
+            return True  # a null direction (a tank seen from air)
+        if unc.std["distance"] <= UNDETERMINED["distance"] * nat["distance"] and not on_floor:
+            return False
+        return not np.isfinite(profiles.limit(group, nat["distance"], unc.std["distance"]).limit)
     if group == "normal":
         return (
             not np.isfinite(unc.normal_deg.get("", np.inf)) or unc.normal_deg[""] > UNDETERMINED["normal_deg"]
@@ -39,13 +109,16 @@ def _hold(prob, y, group, nominal_block):
     return y
 
 
-def select_model(prob, fit, free, nominal_block, weights, sigma, nat, tests=("normal", "ratio", "thickness")):
+def select_model(
+    prob, fit, free, nominal_block, weights, sigma, nat, tests=("normal", "ratio", "thickness"), natural=None
+):
     """Decide which of the `free` groups the views determine.
 
     Args:
         prob: the `MonoProblem`; fit: the fit of the full model (all `free` groups free); nominal_block: port
         block with the nominal values; weights: solver weights; sigma: pixel noise estimate of the full fit;
-        nat: dict of natural values of the full fit (distance, thickness_i) for the relative checks.
+        nat: dict of natural values of the full fit (distance, thickness_i) for the relative checks;
+        natural: callable y -> such a dict (to refresh it after a refit).
     Returns:
         (fit of the selected model, free groups kept, held {group: reason}, tests: list of dicts).
     """
@@ -54,7 +127,8 @@ def select_model(prob, fit, free, nominal_block, weights, sigma, nat, tests=("no
     # 1. identifiability, one group at a time (the worst first), refitting after each
     for _ in range(len(free)):
         unc = prob.uncertainty(fit.y, prob.mask(free), sigma, weights)
-        bad = [g for g in free if _undetermined(g, unc, nat)]
+        profiles = Profiles(prob, fit, free, weights, sigma)
+        bad = [g for g in free if _undetermined(g, unc, nat, profiles)]
         if not bad:
             break
         g = bad[0]
@@ -63,6 +137,7 @@ def select_model(prob, fit, free, nominal_block, weights, sigma, nat, tests=("no
         records.append(dict(group=g, test="identifiability", kept=False))
         y = _hold(prob, fit.y, g, nominal_block)
         fit = prob.fit(y, prob.mask(free), weights)
+        nat = natural(fit.y) if natural is not None else nat
     # 2. nested tests against the full model that remains
     penalty_per_dof = np.log(prob.n_obs)
     drop = []
@@ -98,3 +173,55 @@ def select_model(prob, fit, free, nominal_block, weights, sigma, nat, tests=("no
             y = _hold(prob, y, g, nominal_block)
         fit = prob.fit(y, prob.mask(free), weights)
     return fit, free, held, records
+
+
+def _held_kind(reason):
+    return "not_determined" if reason.startswith("undetermined") else "held"
+
+
+def assess(prob, fit, free, held, weights, sigma, unc, nat, nominal_thicknesses, nominal_ratio):
+    """Verdicts and warnings for the final fit.
+
+    Args:
+        prob: the problem; fit: the final fit; free: its free groups; held: {group: (value, reason)};
+        weights, sigma: as in the fit; unc: its `Uncertainty`; nat: natural values of the fit (dict as in
+        `_housing._natural`); nominal_thicknesses: the caller's layers (L,) [m]; nominal_ratio: r's nominal.
+    Returns:
+        ({group: `Verdict`} in the order normal, distance, ratio, thickness<i>, intrinsics; [warning str]).
+    """
+    order = ["normal", "distance", "ratio"] + [f"thickness{i}" for i in range(prob.L)] + ["intrinsics"]
+    profiles = Profiles(prob, fit, free, weights, sigma)
+    K = np.asarray(prob.camera(fit.y).K)
+    nat = dict(nat, intrinsics_values=[float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])])
+    out = {}
+    for g in order:
+        if g in held:
+            value, why = held[g]
+            out[g] = Verdict(g, _held_kind(why), value, reason=why)
+        elif g in free:
+            out[g] = _free_verdict(g, nat, unc, profiles)
+    scalars = {k: v for k, v in nat.items() if isinstance(v, float)}
+    warnings = plausibility_warnings(scalars, nominal_thicknesses, nominal_ratio, list(free))
+    return out, warnings
+
+
+def _free_verdict(g, nat, unc, profiles):
+    if g == "normal":
+        return Verdict(g, "determined", nat["normal"].tolist(), std=float(unc.normal_deg.get("", np.inf)))
+    if g == "intrinsics":
+        std = max(unc.std.get(k, np.inf) for k in ("k_fx", "k_fy", "k_cx", "k_cy"))
+        return Verdict(g, "determined", nat["intrinsics_values"], std=float(std))
+    std = float(unc.std.get(g, np.inf))
+    value = float(nat[g])
+    if g == "distance" or g.startswith("thickness"):
+        near = _at_bound(g, nat) or not np.isfinite(std) or std > UNDETERMINED["distance"] * value
+        if near:
+            lim = profiles.limit(g, value, std)
+            if lim.delta_at_bound < ONE_SIDED_95_CHI2 or _at_bound(g, nat):
+                why = (
+                    "the estimate sits on the bound"
+                    if _at_bound(g, nat)
+                    else f"the bound is inside the 95 % region (delta chi^2 at 0: {lim.delta_at_bound:.2f})"
+                )
+                return Verdict(g, "at_bound", value, std=std, bound=0.0, limit=lim.limit, reason=why)
+    return Verdict(g, "determined", value, std=std)

@@ -65,6 +65,11 @@ class MonoProblem:
         r = np.asarray(mono_residuals_jit(jnp.asarray(y), self.args(y, self.mask([]))))
         return np.linalg.norm(r.reshape(self.V_pad, -1, 2), axis=-1)[: self.V]
 
+    def weighted_ssr(self, y, weights=None):
+        """Sum of squared weighted residuals [px^2] at y (no fit)."""
+        r = np.asarray(mono_residuals_jit(jnp.asarray(y), self.args(y, self.mask([]), weights)))
+        return float(r @ r)
+
     def uncertainty(self, y, mask, sigma, weights=None):
         J = jacobian(self.kind, y, self.args(y, mask, weights))
         return covariance(J, mask, sigma, [("", 0, self.L, y[: self.nb])])

@@ -1,11 +1,11 @@
 """Flat parameter vector of a housing calibration, and the refractive reprojection residuals.
 
 One camera's block ("port block", length 8 + L for L layers):
-    [a, b, u, log r, log tau_1..tau_L, k_fx, k_fy, k_cx, k_cy]
+    [a, b, d, log r, log tau_1..tau_L, k_fx, k_fy, k_cx, k_cy]
   * normal n = (a, b, 1) / |(a, b, 1)|: a minimal 2-dof chart around the optical axis (smooth, a = b = 0 is
     "normal along the axis"); valid for tilts well below 90 degrees.
-  * r and the thicknesses in log space, so no iterate can make them non-positive; d as u [m] with
-    d = sqrt(u^2 + DISTANCE_FLOOR^2) (see there why not in log space).
+  * r and the thicknesses in log space, so no iterate can make them non-positive; d in metres, clamped at
+    DISTANCE_FLOOR (see there why not in log space).
   * intrinsics relative to the nominal K0: fx = fx0 (1 + k_fx), cx = cx0 + fx0 k_cx (so all entries are O(1)).
 Board poses follow, one (rvec, tvec) per view, board-to-camera (OpenCV): x_cam = R(rvec) x_board + tvec.
 
@@ -28,12 +28,14 @@ from ._blockjac import blockwise
 INVALID_PENALTY_PX = 1e3
 # Thickness used for a layer "absent" in a nested test: its effect on the pixels is ~1e-9 of one layer's.
 ABSENT_THICKNESS = 1e-9
-# d enters the vector as u [m] with d = sqrt(u^2 + DISTANCE_FLOOR^2): d itself for d >> 1 um, and never below
-# the floor. In log d the cost flattens as d -> 0: when the views' best d is the bound, LM crawled toward it
-# (200 steps, ending at d ~ 1e-14 m), and a start that went there never came back. A hard clamp max(u, floor)
-# traps instead (a zero Jacobian column below the floor). This chart reflects at 0: the slope in u stays
-# finite except within 1 um of the bound, so LM reaches the bound in a few steps and can leave it again. An
-# estimate at the floor is "at the bound d = 0" (`_verdicts`).
+# d enters the vector in metres, clamped: d = max(u, DISTANCE_FLOOR). In log d the cost flattens as d -> 0:
+# when the views' best d is the bound, LM crawled toward it (200 steps, ending at d ~ 1e-14 m), and a start
+# that went there never came back. A smooth reflecting chart sqrt(u^2 + floor^2) reaches the bound, but
+# slowly (~120 LM steps: the Gauss-Newton model misses the kink). In metres LM steps onto the floor in a few
+# steps; there d's Jacobian column is zero and the fit stops. A fit can also land there by mistake (a first
+# step with bad poses), so every fit that ends on the floor is checked (`_start.fit_off_the_floor`): if the
+# cost falls as d rises from the floor it restarts above it. 1 um is no different from 0 for any housing:
+# an estimate on the floor is "at the bound d = 0" (`_verdicts`).
 DISTANCE_FLOOR = 1e-6
 
 
@@ -43,7 +45,7 @@ def block_size(n_layers):
 
 def block_names(n_layers, prefix=""):
     """Names of one port block's entries (internal coordinates)."""
-    names = ["normal_a", "normal_b", "distance_u", "log_ratio"]
+    names = ["normal_a", "normal_b", "distance", "log_ratio"]
     names += [f"log_thickness{i}" for i in range(n_layers)]
     names += ["k_fx", "k_fy", "k_cx", "k_cy"]
     return [prefix + n for n in names]
@@ -59,9 +61,20 @@ def group_indices(n_layers):
 
 
 def distance_chart(distance):
-    """The vector's entry u for a port distance d [m] (inverse of d = sqrt(u^2 + DISTANCE_FLOOR^2), u >= 0)."""
-    d = float(distance)
-    return float(np.sqrt(max(d * d - DISTANCE_FLOOR**2, 0.0)))
+    """The vector's entry for a port distance d [m] (see DISTANCE_FLOOR)."""
+    return float(distance)
+
+
+def distance_from_chart(u):
+    """d [m] of the vector's entry u: max(u, DISTANCE_FLOOR) (traceable; a float in, a float out)."""
+    if isinstance(u, (float, np.floating)):
+        return max(float(u), DISTANCE_FLOOR)
+    return jnp.maximum(u, DISTANCE_FLOOR)
+
+
+def distance_chart_slope(u):
+    """dd/du at u (numpy): 1 above the floor, 0 on it."""
+    return 1.0 if float(u) > DISTANCE_FLOOR else 0.0
 
 
 def pack_block(normal, distance, ratio, thicknesses):
@@ -80,8 +93,7 @@ def block_port(block, layer_ratios):
     normal = jnp.stack([block[0], block[1], jnp.ones_like(block[0])])
     thick = jnp.exp(block[4 : 4 + L])
     layers = tuple((thick[i], layer_ratios[i]) for i in range(L))
-    d = jnp.sqrt(block[2] ** 2 + DISTANCE_FLOOR**2)
-    return flatport.FlatPort(normal, d, jnp.exp(block[3]), layers=layers)
+    return flatport.FlatPort(normal, distance_from_chart(block[2]), jnp.exp(block[3]), layers=layers)
 
 
 def block_K(block, K0):
@@ -111,7 +123,7 @@ def block_camera_numpy(block, K0, dist, layer_ratios):
     thick = np.exp(block[4 : 4 + L])
     port = flatport.FlatPort(
         np.array([block[0], block[1], 1.0]),
-        float(np.hypot(block[2], DISTANCE_FLOOR)),
+        float(distance_from_chart(block[2])),
         float(np.exp(block[3])),
         layers=[(float(t), float(r)) for t, r in zip(thick, layer_ratios, strict=True)],
     )
@@ -216,7 +228,7 @@ def natural_block(block):
     stay as they are.
     """
     L = block.shape[0] - 8
-    d = jnp.sqrt(block[2:3] ** 2 + DISTANCE_FLOOR**2)
+    d = distance_from_chart(block[2:3])
     return jnp.concatenate([block[:2], d, jnp.exp(block[3 : 4 + L]), block[4 + L :]])
 
 

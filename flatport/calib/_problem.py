@@ -7,7 +7,7 @@ from flatport import _config  # noqa: F401
 from flatport._distortion import validate_dist
 from flatport._intrinsics import validate_K
 
-MIN_VIEWS = 3
+MIN_VIEWS = 1  # what the views determine is decided by their information (`_identify`), not counted
 MIN_CORNERS = 6
 
 
@@ -22,7 +22,7 @@ def check_views(object_points, image_points, obj_name="object_points", img_name=
         )
     if len(objs) < MIN_VIEWS:
         raise ValueError(
-            f"{obj_name}: {len(objs)} views given, at least {MIN_VIEWS} are needed (20 or more, with the board "
+            f"{obj_name}: no views given; give one (M, 3) array per view (20 or more views, with the board "
             "tilted up to 40 degrees and at several distances, determine the port well)"
         )
     out_o, out_i = [], []

@@ -41,7 +41,8 @@ class HousingResult:
     {group: (value, reason)} of parameters held at nominal; determined: free groups; model_tests: the
     nested-model comparison; success/result/num_steps: the final solve (steps summed over all stages);
     inliers: list of (M_i,) bool masks (all True unless robust); timings [s] per stage; start: the
-    multi-start's record (which start won, each start's cost and final d).
+    multi-start's record (which start won, each start's cost and final d); verdicts: {group: Verdict}
+    (determined / at_bound / not_determined / held, see `_verdicts`); warnings: implausible estimates.
     """
 
     camera: object
@@ -65,6 +66,14 @@ class HousingResult:
     timings: dict
     uncertainty: object = dataclasses.field(repr=False, default=None)
     start: dict = dataclasses.field(repr=False, default=None)  # `_start.PortStart.summary()`
+    verdicts: dict = dataclasses.field(default_factory=dict)  # group -> `_verdicts.Verdict`
+    warnings: list = dataclasses.field(default_factory=list)  # physically implausible estimates
+
+    def verdict_table(self):
+        """Plain-text table: one row per parameter group with its verdict, then the warnings."""
+        from ._verdicts import verdict_table
+
+        return verdict_table(self.verdicts, self.warnings)
 
     @property
     def port(self):
@@ -100,5 +109,7 @@ class HousingResult:
                 n_outliers=int(sum(int((~m).sum()) for m in self.inliers)),
                 timings_s=self.timings,
                 start=self.start,
+                verdicts={k: v.to_dict() for k, v in self.verdicts.items()},
+                warnings=list(self.warnings),
             )
         )

@@ -21,6 +21,10 @@ import numpy as np
 # Tilted normals tried after the linear axis and the optical axis: a ring at this tilt [deg], this many.
 RING_TILT_DEG = 20.0
 RING_SIZE = 4
+# A fit that ends on the distance floor is checked by the slope of its cost as d rises by FLOOR_PROBE_M:
+# a negative slope means it landed there by mistake; it restarts with d raised, at most MAX_ESCAPES times.
+FLOOR_PROBE_M = 1e-5
+MAX_ESCAPES = 2
 # Two starts reached the same minimum when their costs differ by less than this chi^2 (cost / sigma^2,
 # sigma estimated from the best cost; floored at SIGMA_FLOOR_PX so that noiseless views agree too).
 AGREE_CHI2 = 0.1
@@ -146,9 +150,17 @@ class PortStart:
             chosen=self.best.name,
             axis=None
             if self.axis is None
-            else dict(normal=self.axis.normal.tolist(), strength=self.axis.strength, residual=self.axis.residual),
+            else dict(
+                normal=self.axis.normal.tolist(), strength=self.axis.strength, residual=self.axis.residual
+            ),
             starts=[
-                dict(name=t.name, normal=t.normal.tolist(), distance0=t.distance0, cost=t.cost, distance=t.distance)
+                dict(
+                    name=t.name,
+                    normal=t.normal.tolist(),
+                    distance0=t.distance0,
+                    cost=t.cost,
+                    distance=t.distance,
+                )
                 for t in self.tried
             ],
         )
@@ -191,7 +203,9 @@ def port_start(fit_start, schedule, n_obs, axis=None):
     tried = []
     for name, normal, d0 in schedule:
         cost, d, payload = fit_start(np.asarray(normal, np.float64), float(d0))
-        tried.append(StartFit(name, np.asarray(normal, np.float64), float(d0), float(cost), float(d), payload))
+        tried.append(
+            StartFit(name, np.asarray(normal, np.float64), float(d0), float(cost), float(d), payload)
+        )
         ok = [t for t in tried if np.isfinite(t.cost)]
         if len(ok) >= 2:
             best = min(ok, key=lambda t: t.cost)
@@ -202,3 +216,29 @@ def port_start(fit_start, schedule, n_obs, axis=None):
     if not pool:
         raise ValueError("no start gave a finite cost: check K, dist and that the corners match the target")
     return PortStart(min(pool, key=lambda t: t.cost), tuple(tried), axis)
+
+
+def fit_off_the_floor(fit, y0, distance_index, floor, restart_distance, cost_at):
+    """`fit(y0)`, and if it ends with d on its floor while the cost falls as d rises (a fit that stepped onto
+    the floor with a bad start, not a minimum on the bound), again from that fit with d = restart_distance.
+
+    Args:
+        fit: callable y -> an object with .y (the fitted vector) and .ssr; y0: the start; distance_index: d's
+            entry in the vector; floor: d's floor [m]; restart_distance: d [m] to restart from (> floor);
+        cost_at: callable y -> weighted SSR at y (no fit).
+    Returns:
+        (the last fit, the number of restarts).
+    """
+    out = fit(y0)
+    for k in range(MAX_ESCAPES):
+        if out.y[distance_index] > floor:
+            return out, k
+        y = np.array(out.y, np.float64)
+        y[distance_index] = floor
+        c0 = cost_at(y)
+        y[distance_index] = floor + FLOOR_PROBE_M
+        if cost_at(y) >= c0:
+            return out, k  # a minimum on the bound
+        y[distance_index] = restart_distance
+        out = fit(y)
+    return out, MAX_ESCAPES

@@ -13,7 +13,7 @@ import numpy as np
 
 from flatport import _config  # noqa: F401
 
-from ._params import DISTANCE_FLOOR, block_size, natural_names
+from ._params import block_size, distance_chart_slope, natural_names
 
 # Eigenvalues of the correlation-scaled information below this fraction of the largest count as zero: the
 # directions that carry them are not determined by the views (std reported as inf).
@@ -65,7 +65,7 @@ def _natural_jacobian(block):
     L = block.shape[0] - 8
     g = np.ones_like(block)
     g[3 : 4 + L] = np.exp(block[3 : 4 + L])
-    g[2] = block[2] / np.hypot(block[2], DISTANCE_FLOOR)  # d = sqrt(u^2 + floor^2)
+    g[2] = distance_chart_slope(block[2])
     return np.diag(g)
 
 

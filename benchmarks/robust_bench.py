@@ -1,0 +1,196 @@
+"""Calibration that does not depend on a lucky start: peers' published tests and hard ports, against the
+maximum-likelihood point and the Cramér–Rao bound.
+
+* calibmar: Calibmar's `BasicHousingCalibrationFlat` rebuilt from its parameters (`data_synth.peers`):
+  normal and d estimated, glass and indices held as theirs. Their bar: normal < 0.04 deg, |d - 20 mm| < 10 mm.
+  The ML point comes from a many-start search (the truth, and rings of tilted normals at three distances,
+  each a full tight fit); the estimate's distance from it is in units of the bound's sigma.
+* hard_ports: `data_synth.hard_ports` scenes (tilt 0-15 deg, glass 5-20 mm held at its nominal thickness,
+  d 5-100 mm, every sixth seed a window 1 mm from the lens), normal, d and r estimated, no model selection.
+  Per seed the error over the bound's sigma (z); the summary's RMS of z is the RMSE / CRB. "vs truth fit":
+  the cost of a tight fit started at the truth minus the estimate's, in sigma^2 (>= 0: the start found
+  the truth's basin or a better one).
+"""
+
+import time
+
+import numpy as np
+
+from flatport import calib
+from flatport.calib._init import initial_poses
+from flatport.calib._mono import views_and_problem
+from flatport.calib._params import natural_block, pack_block
+from flatport.calib._start import angle_deg, tilted_ring
+from flatport.data_synth.hard_ports import hard_port_scene
+from flatport.data_synth.peers import CALIBMAR_FLAT, calibmar_flat_scene
+
+CALIBMAR_RATIO = CALIBMAR_FLAT["n_water"] / CALIBMAR_FLAT["n_air"]
+CALIBMAR_LAYERS = ((CALIBMAR_FLAT["glass_thickness"], CALIBMAR_FLAT["n_glass"] / CALIBMAR_FLAT["n_air"]),)
+
+
+def scene_crb(scene, free):
+    return calib.cramer_rao_bound(
+        scene.object_points,
+        scene.K,
+        scene.dist,
+        scene.port,
+        np.array(scene.rvecs),
+        np.array(scene.tvecs),
+        scene.noise_px,
+        free=free,
+    )
+
+
+def _problem(scene, layers):
+    return views_and_problem(scene.object_points, scene.image_points, scene.K, scene.dist, layers)
+
+
+def _port_of(prob, y):
+    nat = np.asarray(natural_block(y[: prob.nb]))
+    n = np.array([nat[0], nat[1], 1.0])
+    return n / np.linalg.norm(n), float(nat[2]), float(nat[3])
+
+
+def truth_start(prob, scene):
+    """The full vector at the truth (port and poses)."""
+    p = scene.port
+    block = pack_block(np.asarray(p.normal), float(p.distance), float(p.ratio), np.asarray(p.thicknesses))
+    return prob.pack(block, np.concatenate([np.array(scene.rvecs), np.array(scene.tvecs)], axis=1))
+
+
+ML_TILTS_DEG = (5.0, 15.0)
+ML_DISTANCES = (0.005, 0.02, 0.08)
+
+
+def ml_point(scene, layers, free, ratio0, tilts_deg=ML_TILTS_DEG, distances=ML_DISTANCES):
+    """The lowest-cost tight fit over many starts: the truth, and the optical axis plus rings of four normals
+    at each tilt in tilts_deg, each at every distance [m], from the pinhole poses (distances=(): the truth
+    only). Returns dict(normal, distance, ratio, cost, starts)."""
+    prob, thick0 = _problem(scene, layers)
+    mask = prob.mask(free)
+    ys = [truth_start(prob, scene)]
+    if distances:
+        poses0, _, _ = initial_poses(prob.objs, prob.imgs, prob.K, prob.dist, ratio0)
+        normals = [np.array([0.0, 0.0, 1.0])] + [n for t in tilts_deg for n in tilted_ring(t)]
+        ys += [prob.pack(pack_block(n, d, ratio0, thick0), poses0) for n in normals for d in distances]
+    best = None
+    for y in ys:
+        fit = prob.fit(y, mask)
+        if np.isfinite(fit.ssr) and (best is None or fit.ssr < best.ssr):
+            best = fit
+    n, d, r = _port_of(prob, best.y)
+    return dict(normal=n, distance=d, ratio=r, cost=best.ssr, starts=len(ys))
+
+
+def calibmar_rows(seeds):
+    rows = []
+    for seed in seeds:
+        scene = calibmar_flat_scene(seed)
+        t0 = time.perf_counter()
+        res = calib.calibrate_housing(
+            scene.object_points,
+            scene.image_points,
+            scene.K,
+            scene.dist,
+            ratio=CALIBMAR_RATIO,
+            layers=CALIBMAR_LAYERS,
+            fix=("thickness",),
+        )
+        dt = time.perf_counter() - t0
+        crb = scene_crb(scene, ("normal", "distance"))
+        ml = ml_point(scene, CALIBMAR_LAYERS, ["normal", "distance"], CALIBMAR_RATIO)
+        n_err = angle_deg(res.port.normal, scene.port.normal)
+        d = float(res.port.distance)
+        rows.append(
+            dict(
+                case="calibmar",
+                seed=int(seed),
+                normal_err_deg=n_err,
+                d_mm=d * 1e3,
+                d_err_mm=(d - 0.02) * 1e3,
+                passes_their_bar=bool(
+                    n_err < CALIBMAR_FLAT["bar_normal_deg"] and abs(d - 0.02) < CALIBMAR_FLAT["bar_distance"]
+                ),
+                crb_normal_deg=crb.normal_deg[""],
+                crb_d_mm=crb.std["distance"] * 1e3,
+                ml_normal_err_deg=angle_deg(ml["normal"], scene.port.normal),
+                ml_d_mm=ml["distance"] * 1e3,
+                vs_ml_normal_sigma=angle_deg(res.port.normal, ml["normal"]) / crb.normal_deg[""],
+                vs_ml_d_sigma=abs(d - ml["distance"]) / crb.std["distance"],
+                ml_starts=ml["starts"],
+                verdict_distance=res.held.get("distance", ("determined",))[-1][:40],
+                start=res.start["chosen"],
+                starts_run=len(res.start["starts"]),
+                rms_px=res.rms,
+                seconds=dt,
+            )
+        )
+    return rows
+
+
+FREE = ("normal", "distance", "ratio")
+
+
+def hard_port_rows(seeds, log=print):
+    rows = []
+    for seed in seeds:
+        hp, scene = hard_port_scene(seed)
+        layers = ((hp.glass, hp.port.layer_ratios[0]),)
+        t0 = time.perf_counter()
+        res = calib.calibrate_housing(
+            scene.object_points,
+            scene.image_points,
+            scene.K,
+            scene.dist,
+            layers=layers,
+            fix=("thickness",),
+            select=False,
+        )
+        dt = time.perf_counter() - t0
+        crb = scene_crb(scene, FREE)
+        tr = ml_point(scene, layers, list(FREE), 1.333, distances=())
+        sigma2 = scene.noise_px**2
+        d = float(res.port.distance)
+        row = dict(
+            seed=int(seed),
+            tilt_deg=hp.tilt_deg,
+            d_mm=hp.distance * 1e3,
+            glass_mm=hp.glass * 1e3,
+            z_normal=angle_deg(res.port.normal, scene.port.normal) / crb.normal_deg[""],
+            z_d=(d - hp.distance) / crb.std["distance"],
+            z_r=(float(res.port.ratio) - float(scene.port.ratio)) / crb.std["ratio"],
+            crb_normal_deg=crb.normal_deg[""],
+            crb_d_mm=crb.std["distance"] * 1e3,
+            crb_r=crb.std["ratio"],
+            d_hat_mm=d * 1e3,
+            vs_truth_fit_chi2=(tr["cost"] - (res.rms**2) * sum(len(o) for o in scene.object_points)) / sigma2,
+            start=res.start["chosen"],
+            starts_run=len(res.start["starts"]),
+            lm_steps=int(res.timings["lm_steps_before_selection"]),
+            seconds=dt,
+        )
+        log(
+            f"[robust] hard port seed {seed}: "
+            + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items())
+        )
+        rows.append(row)
+    return rows
+
+
+def summarise(rows):
+    z = {k: np.array([r[f"z_{k}"] for r in rows]) for k in ("normal", "d", "r")}
+    return dict(
+        n_seeds=len(rows),
+        rmse_over_crb={k: float(np.sqrt(np.mean(v**2))) for k, v in z.items()},
+        max_abs_z={k: float(np.max(np.abs(v))) for k, v in z.items()},
+        mean_z={k: float(np.mean(z[k])) for k in ("d", "r")},
+        worst_vs_truth_fit_chi2=float(min(r["vs_truth_fit_chi2"] for r in rows)),
+        seconds_median=float(np.median([r["seconds"] for r in rows[1:]] or [rows[0]["seconds"]])),
+    )
+
+
+def run_robust_bench(out_dir, quick=False, log=print):
+    del out_dir
+    cm = calibmar_rows(range(2) if quick else range(5))
+    hp = hard_port_rows(range(4) if quick else range(30), log=log)
+    return dict(calibmar=cm, hard_ports_summary=[summarise(hp)], hard_ports=hp)

@@ -1,0 +1,131 @@
+"""Identifiability from the geometry: does the information matrix of the views determine the parameters?
+
+The Fisher information J^T J / sigma^2 (J: the exact Jacobian of the residuals) is scaled to unit diagonal
+(so that metres, radians and log-ratios compare) and decomposed. A null direction (eigenvalue below
+`NULL_RTOL` of the largest) is a combination of parameters the views cannot see at all: one view of a line
+of corners leaves the rotation about the line free; a water tank seen from air leaves the wall's distance
+free. The message names the parameters that carry the null direction, the rank and the condition number,
+instead of counting views: one view of a non-planar target determines a pose and a port.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from flatport import _config  # noqa: F401
+
+from ._params import DISTANCE_FLOOR
+from ._solve import jacobian
+
+NULL_RTOL = 1e-12
+# Report a parameter in a null direction when its share of the (unit) direction exceeds this.
+SHARE = 0.05
+
+
+@dataclasses.dataclass(frozen=True)
+class Identifiability:
+    """rank and n (number of free parameters) of the scaled information; condition: largest over smallest
+    eigenvalue (inf with null directions); null: one dict per null direction, {group: share} (shares sum to
+    1, the largest first); zero: groups whose columns are identically zero (the residuals do not depend on
+    them at all)."""
+
+    rank: int
+    n: int
+    condition: float
+    null: tuple
+    zero: tuple
+
+    @property
+    def determined(self):
+        return self.rank == self.n
+
+    def describe(self):
+        """Words for what is missing, e.g. 'information rank 127 of 128 (condition inf); not determined:
+        distance (0.99), view 0 pose (0.01)'."""
+        head = f"information rank {self.rank} of {self.n} (condition {self.condition:.3g})"
+        parts = []
+        if self.zero:
+            parts.append("no effect on the pixels: " + ", ".join(self.zero))
+        for d in self.null:
+            parts.append(" + ".join(f"{g} ({w:.2f})" for g, w in d.items()))
+        return head + ("; not determined: " + "; ".join(parts) if parts else "")
+
+
+def analyse_information(J, groups):
+    """`Identifiability` of the free columns of J.
+
+    Args:
+        J: (n_residuals, n) Jacobian of the free parameters only.
+        groups: (n,) group name per column (e.g. "distance", "view 3 pose"), used in the report.
+    """
+    J = np.asarray(J, np.float64)
+    groups = list(groups)
+    if J.shape[1] != len(groups):
+        raise ValueError(f"groups has {len(groups)} names for {J.shape[1]} columns")
+    info = J.T @ J
+    dg = np.sqrt(np.clip(np.diag(info), 0.0, None))
+    zero_col = dg <= 1e-300 * max(float(dg.max(initial=0.0)), 1e-300)
+    zero = tuple(dict.fromkeys(g for g, z in zip(groups, zero_col, strict=True) if z))
+    keep = ~zero_col
+    S = info[np.ix_(keep, keep)] / dg[keep][:, None] / dg[keep][None, :]
+    w, V = np.linalg.eigh(S) if S.size else (np.zeros(0), np.zeros((0, 0)))
+    wmax = max(float(w.max(initial=0.0)), 1e-300)
+    null_mask = w <= NULL_RTOL * wmax
+    names = [g for g, k in zip(groups, keep, strict=True) if k]
+    null = []
+    for v in V[:, null_mask].T:
+        share = {}
+        for g, c in zip(names, v * v, strict=True):
+            share[g] = share.get(g, 0.0) + float(c)
+        null.append({g: s for g, s in sorted(share.items(), key=lambda kv: -kv[1]) if s > SHARE})
+    rank = int((~null_mask).sum())
+    if null_mask.any() or zero_col.any() or rank == 0:
+        cond = float("inf")
+    else:
+        cond = float(wmax / w.min())
+    return Identifiability(rank, len(groups), cond, tuple(null), zero)
+
+
+def column_groups(block_groups, n_block, n_views):
+    """Group name per parameter of a [port block (n_block), poses (6 per view)] vector: the block's groups
+    (dict group -> indices) and "view <v> pose"."""
+    names = ["port"] * n_block
+    for g, idx in block_groups.items():
+        for i in idx:
+            names[i] = g
+    return names + [f"view {v} pose" for v in range(n_views) for _ in range(6)]
+
+
+def _free_report(prob, y, groups, weights):
+    mask = prob.mask(groups)
+    J = jacobian(prob.kind, y, prob.args(y, mask, weights))[:, mask]
+    names = np.asarray(column_groups(prob.groups, prob.nb, prob.V_pad))[mask]
+    return analyse_information(J, names)
+
+
+def check_poses_determined(prob, y, weights=None):
+    """ValueError unless the views determine every board pose with the port held at y (the least a
+    calibration needs); the message names what is missing (rank, condition, the views' poses involved)."""
+    ident = _free_report(prob, y, [], weights)
+    if not ident.determined:
+        raise ValueError(
+            f"the views do not determine the board poses, even with the port held: {ident.describe()}. Each "
+            "view needs corners that span a plane (not a line), or a non-planar target"
+        )
+
+
+def check_model_determined(prob, y, groups, weights=None):
+    """ValueError if the information of the free groups (and the poses) at y has a null direction; the
+    message names the groups it involves and how to hold them. A d on its floor is left out: there its
+    column is zero by construction (the bound is active; its verdict says so)."""
+    (k,) = prob.groups["distance"]
+    if y[k] <= DISTANCE_FLOOR:
+        groups = [g for g in groups if g != "distance"]
+    ident = _free_report(prob, y, groups, weights)
+    if not ident.determined:
+        involved = [g for d in ident.null for g in d if not g.startswith("view")] + list(ident.zero)
+        hint = ", ".join(dict.fromkeys(involved)) or "the poses"
+        raise ValueError(
+            f"the views do not determine the model: {ident.describe()}. Hold {hint} (fix=...), or let the "
+            "model selection hold what the views do not determine (select=True)"
+        )
