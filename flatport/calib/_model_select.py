@@ -57,7 +57,9 @@ class Profiles:
         n = np.array([nat[0], nat[1], 1.0]) / np.linalg.norm([nat[0], nat[1], 1.0])
         rvecs, tvecs = self.prob.poses(self.fit.y)
         Rs = np.asarray(rotations_from_rvecs(rvecs))
-        depth = min(float(np.min((o @ R.T + t) @ n)) for o, R, t in zip(self.prob.objs, Rs, tvecs, strict=True))
+        depth = min(
+            float(np.min((o @ R.T + t) @ n)) for o, R, t in zip(self.prob.objs, Rs, tvecs, strict=True)
+        )
         layers = float(np.sum(nat[4 : 4 + self.prob.L]))
         if group == "distance":
             return max(PROFILE_MAX_FRACTION * depth - layers, 2 * value)

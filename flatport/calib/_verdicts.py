@@ -46,12 +46,16 @@ class Verdict:
         if self.kind == "determined":
             return f"{sym} = {_fmt_value(self.parameter, self.value)} ± {_fmt_std(self.parameter, self.std)}"
         if self.kind == "at_bound":
-            lim = "no upper limit" if not np.isfinite(self.limit) else f"{sym} < {self.limit * scale:.3g}{unit}"
+            lim = (
+                "no upper limit" if not np.isfinite(self.limit) else f"{sym} < {self.limit * scale:.3g}{unit}"
+            )
             return (
                 f"{lim} (95 %, one-sided; estimate {_fmt_value(self.parameter, self.value)}, bound "
                 f"{self.bound * scale:.3g}{unit})"
             )
-        return f"{sym} = {_fmt_value(self.parameter, self.value)} ({self.kind.replace('_', ' ')}: {self.reason})"
+        return (
+            f"{sym} = {_fmt_value(self.parameter, self.value)} ({self.kind.replace('_', ' ')}: {self.reason})"
+        )
 
     def to_dict(self):
         return dict(
@@ -122,7 +126,12 @@ def plausibility_warnings(values, nominal_thicknesses, nominal_ratio, estimated)
     for i, t0 in enumerate(nominal_thicknesses):
         key = f"thickness{i}"
         t = values.get(key)
-        if key in estimated and t is not None and t0 > 0 and not t0 / THICKNESS_FACTOR <= t <= t0 * THICKNESS_FACTOR:
+        if (
+            key in estimated
+            and t is not None
+            and t0 > 0
+            and not t0 / THICKNESS_FACTOR <= t <= t0 * THICKNESS_FACTOR
+        ):
             out.append(
                 f"layer {i} is {t * 1e3:.3g} mm thick, more than {THICKNESS_FACTOR:g}x away from its nominal "
                 f"{t0 * 1e3:.3g} mm: the views probably do not separate it from d; hold it (fix thickness{i}) "
