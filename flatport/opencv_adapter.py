@@ -199,6 +199,24 @@ def find_chessboard_corners(gray_image, pattern_size, window=(5, 5)):
     return _out2(corners)
 
 
+def find_circles_grid(gray_image, pattern_size, asymmetric=True, max_area_fraction=0.05):
+    """Centres (M, 2) of a circle grid's dark circles, in cv2.findCirclesGrid's order; or None.
+
+    pattern_size: (circles per row, rows), OpenCV's order. The blob detector's area limits are widened from
+    OpenCV's defaults (25..5000 px^2) to 6 px^2 .. `max_area_fraction` of the image, so small and large views
+    both detect.
+    """
+    img = _gray(gray_image)
+    params = cv2.SimpleBlobDetector_Params()
+    params.minArea = 6.0
+    params.maxArea = float(max_area_fraction) * img.size
+    blobs = cv2.SimpleBlobDetector_create(params)
+    flags = cv2.CALIB_CB_ASYMMETRIC_GRID if asymmetric else cv2.CALIB_CB_SYMMETRIC_GRID
+    ps = tuple(int(v) for v in pattern_size)
+    found, centres = cv2.findCirclesGrid(img, ps, flags=flags, blobDetector=blobs)
+    return _out2(centres) if found else None
+
+
 def _dictionary(name):
     if not hasattr(cv2.aruco, name):
         raise ValueError(f"`dictionary` must name a cv2.aruco dictionary like 'DICT_4X4_50'; got {name}.")
@@ -241,6 +259,106 @@ def detect_aruco_markers(gray_image, dictionary="DICT_4X4_50"):
     return np.asarray(ids).reshape(-1).astype(np.int64), np.asarray(corners, np.float64).reshape(-1, 4, 2)
 
 
+def can_read_image(path) -> bool:
+    """True iff OpenCV has a decoder for the file (it looks at the content's signature, not the suffix)."""
+    try:
+        return bool(cv2.haveImageReader(str(path)))
+    except cv2.error:
+        return False
+
+
+def read_image_gray(path) -> np.ndarray:
+    """Any image cv2.imread reads (png, jpg, bmp, tif, pgm, ...; 8/16-bit or float; grey, colour or with
+    alpha) as an 8-bit grey (H, W) array for the corner detectors.
+
+    Colour goes through cv2.cvtColor (BGR[A] -> grey). Deeper images are stretched linearly from their own
+    minimum and maximum onto 0..255: a 12-bit sensor saved as 16-bit would otherwise use 16 of the 256 levels.
+    EXIF orientation is ignored (the calibration is of the sensor's pixel grid).
+    """
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"{path}: OpenCV could not read it as an image")
+    if img.ndim == 3:
+        channels = img.shape[2]
+        if channels == 1:
+            img = img[..., 0]
+        elif channels in (3, 4):
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if channels == 3 else cv2.COLOR_BGRA2GRAY)
+        else:
+            raise ValueError(f"{path}: {channels} channels; expected grey, BGR or BGRA")
+    if img.dtype == np.uint8:
+        return np.ascontiguousarray(img)
+    a = img.astype(np.float64)
+    lo, hi = float(np.min(a)), float(np.max(a))
+    scale = 255.0 / (hi - lo) if hi > lo else 0.0
+    return np.clip(np.rint((a - lo) * scale), 0, 255).astype(np.uint8)
+
+
+def write_image(path, image, jpeg_quality=95) -> None:
+    """Write a uint8/uint16 (H, W) grey or (H, W, 3) RGB image; the format follows the suffix (cv2.imwrite).
+
+    jpeg_quality: 0..100, used by .jpg/.jpeg only.
+    """
+    a = np.asarray(image)
+    if a.dtype not in (np.uint8, np.uint16) or not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 3)):
+        raise ValueError(f"`image` must be uint8/uint16 (H, W) or (H, W, 3) RGB; got {a.shape}, {a.dtype}.")
+    if a.ndim == 3:
+        a = cv2.cvtColor(a, cv2.COLOR_RGB2BGR)
+    q = int(jpeg_quality)
+    if not 0 <= q <= 100:
+        raise ValueError(f"`jpeg_quality` must be in 0..100; got {jpeg_quality}.")
+    jpeg = str(path).lower().endswith((".jpg", ".jpeg", ".jpe"))
+    if not cv2.imwrite(str(path), a, [cv2.IMWRITE_JPEG_QUALITY, q] if jpeg else []):
+        raise ValueError(f"`path` {path!s}: OpenCV could not write an image there (unknown suffix?)")
+
+
+def draw_detections(gray_image, detected, reprojected=None, residual_scale=20.0, text=""):
+    """RGB overlay (H, W, 3) uint8 of a grey image: detected points (M, 2) as green rings, residual vectors
+    (reprojected - detected) scaled by `residual_scale` as red lines from each detection, and a text line.
+    Drawn with 4x sub-pixel precision (cv2's `shift`)."""
+    img = cv2.cvtColor(_gray(gray_image), cv2.COLOR_GRAY2RGB)
+    shift, f = 2, 4.0
+    h, w = img.shape[:2]
+    radius = max(2, int(round(min(h, w) / 160)))
+    if detected is not None and len(detected):
+        det = _points(detected, "detected", 2)
+        for p in det:
+            cv2.circle(
+                img, tuple(int(round(c * f)) for c in p), radius * 4, (0, 220, 0), 1, cv2.LINE_AA, shift
+            )
+        if reprojected is not None:
+            rep = _points(reprojected, "reprojected", 2)
+            if rep.shape != det.shape:
+                raise ValueError(f"`reprojected` must have shape {det.shape}; got {rep.shape}.")
+            ends = det + float(residual_scale) * (rep - det)
+            for a, b in zip(det, ends, strict=True):
+                pa = tuple(int(round(c * f)) for c in a)
+                pb = tuple(int(round(c * f)) for c in b)
+                cv2.line(img, pa, pb, (255, 40, 40), 1, cv2.LINE_AA, shift)
+    if text:
+        scale = max(0.4, min(h, w) / 1000.0)
+        y = int(24 * scale / 0.6)
+        cv2.putText(img, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(img, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 0), 1, cv2.LINE_AA)
+    return img
+
+
+def calibration_flags(n_dist=5):
+    """cv2.calibrateCamera flags for a distortion model of n_dist coefficients: 0 (none), 4 (k1 k2 p1 p2),
+    5 (+ k3, OpenCV's default), 8 (rational), 12 (+ thin prism), 14 (+ tilt)."""
+    table = {
+        0: cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
+        4: cv2.CALIB_FIX_K3,
+        5: 0,
+        8: cv2.CALIB_RATIONAL_MODEL,
+        12: cv2.CALIB_RATIONAL_MODEL | cv2.CALIB_THIN_PRISM_MODEL,
+        14: cv2.CALIB_RATIONAL_MODEL | cv2.CALIB_THIN_PRISM_MODEL | cv2.CALIB_TILTED_MODEL,
+    }
+    if n_dist not in table:
+        raise ValueError(f"`n_dist` must be one of {sorted(table)}; got {n_dist!r}.")
+    return int(table[n_dist])
+
+
 def write_yaml(path, data: dict) -> None:
     """Write {name: 2D array | 1D array | int | float | str} with cv2.FileStorage (YAML)."""
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
@@ -266,8 +384,14 @@ def write_yaml(path, data: dict) -> None:
 
 
 def read_yaml(path) -> dict:
-    """Read back what write_yaml wrote: matrices (2D), sequences (1D float64), scalars, strings."""
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    """Read an OpenCV FileStorage file (YAML or XML; what write_yaml or OpenCV's calibration tools write):
+    top-level matrices (2D), sequences (1D float64), scalars and strings; other nodes (maps) are left out."""
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as err:  # cv2 raises SystemError wrapping cv2.error on a parse error
+        cause = err.__cause__ if err.__cause__ is not None else err
+        msg = str(cause).strip().splitlines()[-1] if str(cause).strip() else type(cause).__name__
+        raise ValueError(f"`path` {path!s} is not a valid OpenCV FileStorage YAML/XML file: {msg}") from err
     if not fs.isOpened():
         raise ValueError(f"`path` {path!s} could not be opened for reading.")
     try:
@@ -283,8 +407,10 @@ def read_yaml(path) -> dict:
                 out[key] = float(node.real())
             elif node.isSeq():
                 out[key] = np.array([node.at(i).real() for i in range(node.size())], np.float64)
-            else:
-                out[key] = node.mat()
+            elif node.isMap():
+                m = node.mat()
+                if m is not None:
+                    out[key] = np.asarray(m, np.float64)
         return out
     finally:
         fs.release()

@@ -4,6 +4,9 @@ from .boards import BoardSpec as BoardSpec
 from .boards import CharucoBoard as CharucoBoard
 from .boards import charuco_board as charuco_board
 from .boards import checkerboard_points as checkerboard_points
+from .capture import CaptureEffects as CaptureEffects
+from .capture import Hand as Hand
+from .capture import apply_capture_effects as apply_capture_effects
 from .render import backproject_fast as backproject_fast
 from .render import charuco_texture as charuco_texture
 from .render import render_board_image as render_board_image

@@ -12,6 +12,13 @@ rendered by `data_synth.render`, whatever the board's roll (tests/test_data_synt
 steps were checked by hand). When cols + rows is even the board looks the same turned half a turn and the
 detector's order depends on the view. (cv2.findChessboardCornersSB returned the reverse order.)
 
+Asymmetric circle grid ("acircles", OpenCV's CALIB_CB_ASYMMETRIC_GRID): `cols` circles per row, `rows` rows;
+circle (i, j) at ((2 i + j mod 2) * square, j * square, 0), listed row by row with i fastest (OpenCV's
+sample layout), so `square` is the spacing between rows and half the spacing along a row. `marker` is the
+circle diameter (default 0.7 * square; at most sqrt(2) * square, when diagonal neighbours touch). The printed
+area is [-square, 2 cols * square] x [-square, rows * square], white with black circles. An odd `rows` gives
+the grid no half-turn symmetry, so the detector's order does not depend on the view.
+
 ChArUco: `cols` x `rows` squares (cv2.aruco.CharucoBoard's size), the board's outer corner at the origin and
 the printed area [0, cols * square] x [0, rows * square]; the corners are cv2's chessboard corners in id order.
 """
@@ -22,7 +29,8 @@ import numpy as np
 
 __all__ = ["BoardSpec", "CharucoBoard", "charuco_board", "checkerboard_points"]
 
-_KINDS = ("checkerboard", "charuco")
+_KINDS = ("checkerboard", "charuco", "acircles")
+ACIRCLES_DIAMETER = 0.7  # default circle diameter, in squares
 
 
 def checkerboard_points(cols=9, rows=6, square=0.03):
@@ -38,8 +46,9 @@ def checkerboard_points(cols=9, rows=6, square=0.03):
 class BoardSpec:
     """A calibration board. Lengths in metres.
 
-    kind: "checkerboard" (cols x rows inner corners) or "charuco" (cols x rows squares, ArUco markers of side
-    `marker` from cv2 dictionary `dictionary`, e.g. "DICT_4X4_50").
+    kind: "checkerboard" (cols x rows inner corners), "charuco" (cols x rows squares, ArUco markers of side
+    `marker` from cv2 dictionary `dictionary`, e.g. "DICT_4X4_50") or "acircles" (asymmetric circle grid of
+    cols x rows circles, `marker` their diameter; see the module docstring for the layout).
     """
 
     kind: str = "checkerboard"
@@ -66,13 +75,26 @@ class BoardSpec:
                 raise ValueError(f"marker ({marker}) must be smaller than square ({self.square})")
             object.__setattr__(self, "marker", marker)
             object.__setattr__(self, "dictionary", str(self.dictionary))
+        elif self.kind == "acircles":
+            if self.dictionary is not None:
+                raise ValueError("dictionary applies to charuco boards only; leave it None")
+            diameter = ACIRCLES_DIAMETER * self.square if self.marker is None else self.marker
+            diameter = _check_length("marker (circle diameter)", diameter)
+            if diameter >= np.sqrt(2.0) * self.square:
+                raise ValueError(
+                    f"marker (circle diameter {diameter}) must be below sqrt(2) * square ({self.square}), "
+                    "or diagonal neighbours overlap"
+                )
+            object.__setattr__(self, "marker", diameter)
         elif self.marker is not None or self.dictionary is not None:
-            raise ValueError("marker and dictionary apply to charuco boards only; leave them None")
+            raise ValueError(
+                "marker and dictionary apply to charuco and acircles boards only; leave them None"
+            )
 
     @property
     def pattern_size(self):
-        """(cols, rows) of inner corners, as cv2.findChessboardCorners takes it."""
-        if self.kind == "checkerboard":
+        """(cols, rows) of inner corners (or circles), as cv2.findChessboardCorners/findCirclesGrid take it."""
+        if self.kind in ("checkerboard", "acircles"):
             return (self.cols, self.rows)
         return (self.cols - 1, self.rows - 1)
 
@@ -80,6 +102,10 @@ class BoardSpec:
         """(M, 3) corner points in the board frame [m] (checkerboard order, or ChArUco id order)."""
         if self.kind == "checkerboard":
             return checkerboard_points(self.cols, self.rows, self.square)
+        if self.kind == "acircles":
+            i, j = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
+            x, y = (2 * i + j % 2).ravel(), j.ravel()
+            return np.stack([x, y, np.zeros(x.size)], axis=-1) * self.square
         pts = checkerboard_points(self.cols - 1, self.rows - 1, self.square)
         return pts + np.array([self.square, self.square, 0.0])
 
@@ -88,6 +114,8 @@ class BoardSpec:
         s = self.square
         if self.kind == "checkerboard":
             return (-s, -s, self.cols * s, self.rows * s)
+        if self.kind == "acircles":
+            return (-s, -s, 2 * self.cols * s, self.rows * s)
         return (0.0, 0.0, self.cols * s, self.rows * s)
 
     def outline_points(self, border_squares=1.0, per_edge=16):

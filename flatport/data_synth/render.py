@@ -4,7 +4,7 @@ For each sub-pixel sample (supersample^2 samples per pixel in an N-rooks pattern
 (u, v), OpenCV's convention) the ray into the water is traced through the lens and the port, intersected with
 the board plane, and shaded by the board's pattern at that board-frame point: the printed squares (or the
 ChArUco texture), a white border `border_squares` squares wide around them, and grey background elsewhere
-(also for rays that miss the board or see its back). The samples of a pixel are averaged (a box filter), then
+(also for rays that miss the board or see its back); an asymmetric circle grid is white with black circles. The samples of a pixel are averaged (a box filter), then
 an optional Gaussian blur (sigma in pixels) and Gaussian noise (grey levels) are applied and the result is
 rounded to uint8.
 
@@ -27,6 +27,7 @@ import flatport
 from flatport._distortion import _distort_and_jacobian, distortion_valid_radius
 
 from .boards import BoardSpec
+from .capture import apply_capture_effects
 
 __all__ = ["backproject_fast", "charuco_texture", "render_board_image"]
 
@@ -99,7 +100,11 @@ def _shade(x, y, geom, texture, kind):
     square, x0, y0, x1, y1, border = (geom[i] for i in range(6))
     inside = (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
     on_board = (x >= x0 - border) & (x < x1 + border) & (y >= y0 - border) & (y < y1 + border)
-    if kind == "checkerboard":
+    if kind == "acircles":
+        pattern = jnp.where(
+            _in_circle(x / square, y / square, geom[6], geom[7], geom[8] / square), _BLACK, _WHITE
+        )
+    elif kind == "checkerboard":
         parity = jnp.mod(jnp.floor(x / square) + jnp.floor(y / square), 2.0)
         pattern = jnp.where(parity == 0.0, _BLACK, _WHITE)
     else:
@@ -115,6 +120,19 @@ def _shade(x, y, geom, texture, kind):
         value = (top * (1 - fv) + bottom * fv) / 255.0
         pattern = _BLACK + (_WHITE - _BLACK) * value
     return jnp.where(inside, pattern, jnp.where(on_board, _WHITE, _BACKGROUND))
+
+
+def _in_circle(x, y, cols, rows, diameter):
+    """Whether (x, y) (in squares) lies in a circle of an asymmetric grid (circle (i, j) at (2 i + j mod 2, j)):
+    the nearest circle is in the row just above or below, at the nearest centre of that row's parity."""
+    hit = jnp.zeros(x.shape, bool)
+    for j in (jnp.floor(y), jnp.floor(y) + 1.0):
+        offset = jnp.mod(j, 2.0)
+        i = jnp.round((x - offset) / 2.0)
+        ok = (i >= 0) & (i < cols) & (j >= 0) & (j < rows)
+        dx, dy = x - (2.0 * i + offset), y - j
+        hit = hit | (ok & (dx * dx + dy * dy < 0.25 * diameter * diameter))
+    return hit
 
 
 def _sample_offsets(ss):
@@ -160,6 +178,7 @@ def render_board_image(
     border_squares=1.0,
     texture=None,
     rows_per_chunk=None,
+    effects=None,
 ):
     """uint8 image (H, W) of the board at pose (rvec, tvec) (board-to-camera, OpenCV) seen by `camera`.
 
@@ -168,6 +187,8 @@ def render_board_image(
     rows_per_chunk: image rows traced per call (default: about _CHUNK_SAMPLES samples, cache-sized).
     texture: for ChArUco, a grey (h, w) image of the printed area [0, cols*square] x [0, rows*square] (e.g.
     the adapter's board image); None renders it with `charuco_texture`.
+    effects: a `capture.CaptureEffects` (vignetting, a hand, colour, haze, sensor grain), applied after the blur
+    and noise_std; with a colour the image is (H, W, 3) RGB.
     """
     if not isinstance(board_spec, BoardSpec):
         raise ValueError(f"board_spec must be a data_synth.BoardSpec, got {type(board_spec).__name__}")
@@ -180,7 +201,11 @@ def render_board_image(
     R = flatport.rotation_from_rvec(jnp.asarray(rvec, jnp.float64).reshape(3))
     t = jnp.asarray(tvec, jnp.float64).reshape(3)
     x0, y0, x1, y1 = board_spec.extent()
-    geom = jnp.array([board_spec.square, x0, y0, x1, y1, border_squares * board_spec.square])
+    diameter = board_spec.marker if board_spec.kind == "acircles" else 0.0
+    geom = jnp.array(
+        [board_spec.square, x0, y0, x1, y1, border_squares * board_spec.square]
+        + [board_spec.cols, board_spec.rows, diameter]
+    )
     if board_spec.kind == "charuco":
         tex = charuco_texture(board_spec) if texture is None else np.asarray(texture)
         if tex.ndim != 2 or min(tex.shape) < 2:
@@ -207,6 +232,8 @@ def render_board_image(
         img = ndimage.gaussian_filter(img, sigma=float(blur_px), mode="nearest")
     if noise_std > 0:
         img = img + np.random.default_rng(seed).normal(0.0, float(noise_std), img.shape)
+    if effects is not None:
+        return apply_capture_effects(img, effects, seed=(seed, 1))
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
