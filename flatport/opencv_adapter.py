@@ -337,9 +337,9 @@ def draw_detections(gray_image, detected, reprojected=None, residual_scale=20.0,
                 cv2.line(img, pa, pb, (255, 40, 40), 1, cv2.LINE_AA, shift)
     if text:
         scale = max(0.4, min(h, w) / 1000.0)
-        y = int(24 * scale / 0.6)
-        cv2.putText(img, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(img, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 0), 1, cv2.LINE_AA)
+        (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+        cv2.rectangle(img, (0, 0), (tw + 12, th + base + 10), (0, 0, 0), -1)
+        cv2.putText(img, text, (6, th + 5), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 0), 1, cv2.LINE_AA)
     return img
 
 

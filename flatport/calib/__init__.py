@@ -3,9 +3,13 @@
 Public API (everything else is private).
 """
 
+from ._detect import ViewDetection as ViewDetection
+from ._detect import detect_board as detect_board
+from ._detect import detect_views as detect_views
 from ._housing import calibrate_housing as calibrate_housing
 from ._inair import calibrate_in_air as calibrate_in_air
 from ._inair import detect_chessboard as detect_chessboard
+from ._lens import refine_distortion as refine_distortion
 from ._result import HousingResult as HousingResult
 from ._rig import StereoRig as StereoRig
 from ._rig import camera_from_dict as camera_from_dict

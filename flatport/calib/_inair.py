@@ -6,11 +6,13 @@ import numpy as np
 from ._problem import check_views
 
 
-def calibrate_in_air(object_points, image_points, image_size, flags=0):
+def calibrate_in_air(object_points, image_points, image_size, flags=0, n_dist=None):
     """Pinhole + distortion calibration in air (no port) from views of a known target.
 
-    Args: object_points, image_points: lists of (M_i, 3) / (M_i, 2) per view; image_size: (width, height) px.
-    Returns: dict(rms [px], K (3, 3), dist (n,), rvecs (V, 3), tvecs (V, 3)).
+    Args: object_points, image_points: lists of (M_i, 3) / (M_i, 2) per view; image_size: (width, height) px;
+    flags: cv2.calibrateCamera flags (through the adapter); n_dist: distortion model by its number of
+    coefficients (0, 4, 5, 8, 12, 14; None: OpenCV's default 5 unless `flags` say otherwise).
+    Returns: dict(rms [px], K (3, 3), dist (n,), rvecs (V, 3), tvecs (V, 3), per_view_rms (V,) [px]).
     """
     from flatport import opencv_adapter
 
@@ -18,7 +20,19 @@ def calibrate_in_air(object_points, image_points, image_size, flags=0):
     size = tuple(int(v) for v in image_size)
     if len(size) != 2 or min(size) <= 0:
         raise ValueError(f"image_size must be (width, height) in pixels, got {image_size!r}")
-    return opencv_adapter.calibrate_camera(objs, imgs, size, flags=flags)
+    if n_dist is not None:
+        flags = int(flags) | opencv_adapter.calibration_flags(n_dist)
+    out = opencv_adapter.calibrate_camera(objs, imgs, size, flags=flags)
+    keep = 5 if n_dist is None else int(n_dist)
+    if n_dist is None and out["dist"].size > 5 and np.any(out["dist"][5:] != 0):
+        keep = out["dist"].size  # flags asked for a longer model
+    out["dist"] = out["dist"][:keep]
+    per_view = []
+    for o, p, r, t in zip(objs, imgs, out["rvecs"], out["tvecs"], strict=True):
+        uv = opencv_adapter.project_points(o, r, t, out["K"], out["dist"])
+        per_view.append(float(np.sqrt(np.mean(np.sum((uv - p) ** 2, axis=1)))))
+    out["per_view_rms"] = np.asarray(per_view)
+    return out
 
 
 def detect_chessboard(images, pattern_size, square, names=None, progress=None):

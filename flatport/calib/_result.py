@@ -40,7 +40,8 @@ class HousingResult:
     normal_std_deg: angular std of the normal; corr_names, corr: their correlation matrix; held:
     {group: (value, reason)} of parameters held at nominal; determined: free groups; model_tests: the
     nested-model comparison; success/result/num_steps: the final solve (steps summed over all stages);
-    inliers: list of (M_i,) bool masks (all True unless robust); timings [s] per stage.
+    inliers: list of (M_i,) bool masks (all True unless robust); timings [s] per stage; lens: the report of
+    `refine_distortion` (which coefficients the views determine, and the couplings that limit them) or None.
     """
 
     camera: object
@@ -63,6 +64,7 @@ class HousingResult:
     inliers: list
     timings: dict
     uncertainty: object = dataclasses.field(repr=False, default=None)
+    lens: dict | None = None  # `refine_distortion`'s report, when it ran
 
     @property
     def port(self):
@@ -97,5 +99,6 @@ class HousingResult:
                 ),
                 n_outliers=int(sum(int((~m).sum()) for m in self.inliers)),
                 timings_s=self.timings,
+                **({} if self.lens is None else dict(lens=self.lens)),
             )
         )

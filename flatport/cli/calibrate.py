@@ -1,18 +1,33 @@
-"""`flatport calibrate` and `flatport calibrate-stereo`: housing calibration from a corners JSON or images.
+"""`flatport calibrate` and `flatport calibrate-stereo`: housing calibration from a corners JSON, from images
+of a board, or from a known 3D target.
 
-Corners JSON (input), mono: {"K": 3x3, "dist": [..], "views": [{"name", "object_points": Mx3,
-"image_points": Mx2}, ...]}; stereo: {"K1", "dist1", "K2", "dist2", "views": [{"name", "object_points",
-"image_points_left", "image_points_right"}]}. With --images, K and dist come from --intrinsics (a JSON with
-K, dist, or K1/dist1/K2/dist2) and the board from --board COLSxROWS --square METRES.
-Outputs: --out JSON (the result's to_dict(); stereo: {"rig": StereoRig.to_dict(), ...}), optional --yaml
-(OpenCV FileStorage) and --plots DIR (residual plots). Written only after a successful solve, atomically.
+Inputs (one of):
+  --corners FILE  mono: {"K": 3x3, "dist": [..], "views": [{"name", "object_points": Mx3, "image_points": Mx2}]};
+                  stereo: {"K1", "dist1", "K2", "dist2", "views": [{"name", "object_points",
+                  "image_points_left", "image_points_right"}]}.
+  --images DIR    board images in any format cv2.imread reads (png, jpg, bmp, tif, 8/16-bit, grey or colour);
+                  stereo: DIR/left and DIR/right, views matched by file name. The board: --board
+                  [chessboard:]COLSxROWS | charuco:COLSxROWS (--marker, --dictionary; partly hidden views use
+                  the corner ids) | acircles:COLSxROWS, with --square.
+  --target FILE --pixels FILE|DIR ...   a known 3D target: FILE rows "x y z" or "id x y z" [m]; one pixel
+                  file per view, rows "u v" (one per target point, nan if unseen) or "id u v".
+With --images or --target, K and dist come from --intrinsics: a JSON ({K, dist} or {K1, dist1, K2, dist2}) or
+an OpenCV FileStorage YAML/XML (camera_matrix, distortion_coefficients; what `flatport calibrate-in-air` and
+OpenCV's calibration sample write).
+Outputs: --out JSON (the result's to_dict(), the view names and the detection report; stereo: {"rig":
+StereoRig.to_dict(), ...}), optional --yaml (OpenCV FileStorage), --report (the per-view detection report:
+found or not, corners, reason), --overlays DIR (per view: detections and residual vectors), --plots DIR.
+Written only after a successful solve, atomically.
 """
 
+import argparse
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from . import _inputs, _overlays
 
 
 def _layer(text):
@@ -24,28 +39,40 @@ def _layer(text):
 
 
 def _common(p):
-    p.add_argument("--corners", type=Path, help="corners JSON (see `flatport calibrate --help` schema)")
-    p.add_argument("--images", type=Path, help="folder of board images (png/jpg), instead of --corners")
-    p.add_argument("--board", help="inner corners COLSxROWS, e.g. 9x6 (with --images)")
-    p.add_argument("--square", type=float, help="square size [m] (with --images)")
-    p.add_argument("--intrinsics", type=Path, help="JSON with in-air K and dist (with --images)")
+    p.add_argument("--corners", type=Path, help="corners JSON (see the schema above)")
+    p.add_argument("--images", type=Path, help="folder of board images (any format cv2.imread reads)")
+    _inputs.add_board_arguments(p)
+    p.add_argument("--target", type=Path, help="known 3D target: points file, rows 'x y z' or 'id x y z' [m]")
+    p.add_argument(
+        "--pixels", type=Path, nargs="+", help="with --target: one pixel file per view, or a folder"
+    )
+    p.add_argument("--intrinsics", type=Path, help="in-air K and dist: JSON, or OpenCV YAML/XML")
     p.add_argument("--ratio", type=float, help="hold r = n_water / n_air at this value (default: estimate)")
     p.add_argument("--layer", action="append", default=[], help="slab THICKNESS_M:RATIO (repeatable)")
     p.add_argument("--fix", action="append", default=[], help="hold a group: normal, distance, ratio, ...")
     p.add_argument("--robust", action="store_true", help="Huber IRLS + outlier rejection")
     p.add_argument("--out", type=Path, required=True, help="result JSON")
     p.add_argument("--yaml", type=Path, help="also write an OpenCV FileStorage YAML")
+    p.add_argument("--report", type=Path, help="per-view detection report JSON (found, corners, reason)")
+    p.add_argument("--overlays", type=Path, help="folder for per-view overlays (detections, residuals)")
+    p.add_argument("--overlay-scale", type=float, default=20.0, help="residual vector magnification (20)")
     p.add_argument("--plots", type=Path, help="folder for residual plots")
     p.add_argument("--quiet", action="store_true")
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser("calibrate", help="calibrate one flat-port housing")
+    fmt = argparse.RawDescriptionHelpFormatter
+    p = subparsers.add_parser(
+        "calibrate", help="calibrate one flat-port housing", description=__doc__, formatter_class=fmt
+    )
     _common(p)
     p.add_argument("--refine-intrinsics", action="store_true", help="also estimate fx, fy, cx, cy")
     p.add_argument("--no-select", action="store_true", help="keep every group free (no model selection)")
     p.set_defaults(func=run)
-    q = subparsers.add_parser("calibrate-stereo", help="calibrate a rig of two flat-port housings")
+    q = subparsers.add_parser(
+        "calibrate-stereo", help="calibrate a rig of two flat-port housings", description=__doc__,
+        formatter_class=fmt,
+    )  # fmt: skip
     _common(q)
     q.set_defaults(func=run_stereo)
 
@@ -63,55 +90,52 @@ def _read_json(path, what):
         raise ValueError(f"{path}: not valid JSON ({err})") from err
 
 
-def _images_views(args, say, stereo):
-    from flatport import calib
-
-    if not (args.board and args.square):
-        raise ValueError("--images needs --board COLSxROWS and --square METRES")
-    try:
-        cols, rows = (int(v) for v in args.board.lower().split("x"))
-    except ValueError as err:
-        raise ValueError(f"--board {args.board!r}: expected COLSxROWS, e.g. 9x6") from err
-
-    def load(folder):
-        if not Path(folder).is_dir():
-            raise ValueError(f"--images {folder}: not a folder")
-        files = sorted(f for f in Path(folder).iterdir() if f.suffix.lower() == ".png")
-        if not files:
-            raise ValueError(f"{folder}: no .png images found")
-        return files, [_grey_u8(f) for f in files]
-
-    if not stereo:
-        files, ims = load(args.images)
-        objs, imgs, used, skipped = calib.detect_chessboard(
-            ims, (cols, rows), args.square, [f.name for f in files], say
-        )
-        if skipped:
-            say(f"board not found in {len(skipped)} image(s), skipped: {', '.join(skipped)}")
-        return objs, imgs, used
-    fl, il = load(args.images / "left")
-    fr, ir = load(args.images / "right")
-    ol, pl, ul, _ = calib.detect_chessboard(il, (cols, rows), args.square, [f.name for f in fl], say)
-    _, pr, ur, _ = calib.detect_chessboard(ir, (cols, rows), args.square, [f.name for f in fr], say)
-    both = sorted(set(ul) & set(ur))
-    say(f"{len(both)} synchronised views with the board found in both cameras")
-    return (
-        [ol[ul.index(n)] for n in both],
-        ([pl[ul.index(n)] for n in both], [pr[ur.index(n)] for n in both]),
-        both,
-    )
+def _check_sources(args, stereo):
+    given = [o for o, v in (("--corners", args.corners), ("--images", args.images), ("--target", args.target))
+             if v is not None]  # fmt: skip
+    if len(given) != 1:
+        what = "--corners FILE, --images DIR or --target FILE --pixels ..."
+        raise ValueError(f"give exactly one of {what}" + (f"; got {', '.join(given)}" if given else ""))
+    if stereo and args.target is not None:
+        raise ValueError("--target is for `flatport calibrate` (one camera); use --corners for a rig")
+    if args.target is not None and not args.pixels:
+        raise ValueError("--target needs --pixels (one pixel file per view, or a folder of them)")
+    if args.pixels and args.target is None:
+        raise ValueError("--pixels goes with --target POINTS_FILE")
+    if args.overlays is not None and args.images is None:
+        raise ValueError("--overlays needs --images (it draws on them)")
 
 
-def _grey_u8(path):
-    """8-bit grey image from a PNG (matplotlib reads PNG natively; OpenCV is kept behind the adapter)."""
-    import matplotlib.image
+class _Views:
+    """What the input gave: views, names, the detection report, and for images where to find them."""
 
-    a = np.asarray(matplotlib.image.imread(str(path)))
-    if a.ndim == 3:
-        a = a[..., :3].mean(axis=-1)
-    if a.dtype != np.uint8:
-        a = np.clip(np.round(a * 255.0), 0, 255).astype(np.uint8)
-    return a
+    def __init__(self, objs, imgs, names, detections=None, files=None, others=(), image_size=None):
+        self.objs, self.imgs, self.names = objs, imgs, names
+        self.detections, self.files, self.others = detections, files, others
+        self.image_size = image_size
+
+    def report(self):
+        return None if self.detections is None else _inputs.report_dict(self.detections, self.others)
+
+
+def _mono_views(args, say):
+    if args.images is not None:
+        board = _inputs.board_from_args(args)
+        dets, files, others = _inputs.detect_folder(args.images, board, say)
+        objs, imgs, names = _inputs.used(dets)
+        n_bad = len(dets) - len(names)
+        if n_bad:
+            say(f"board not used in {n_bad} of {len(dets)} image(s): "
+                + "; ".join(f"{d.name}: {d.reason}" for d in dets if not d.found))  # fmt: skip
+        return _Views(objs, imgs, names, dets, files, others, dets[0].image_size)
+    objs, imgs, names, dets = _inputs.read_target(args.target, args.pixels)
+    return _Views(objs, imgs, names, dets)
+
+
+def _check_image_size(intr, views, option="--intrinsics"):
+    if intr.get("image_size") and views.image_size and tuple(intr["image_size"]) != tuple(views.image_size):
+        (a, b), (c, d) = intr["image_size"], views.image_size
+        raise ValueError(f"{option} are for {a}x{b} images but the images are {c}x{d}")
 
 
 def _write_atomic(path, text):
@@ -146,6 +170,7 @@ def run(args):
 
     say = _say(args)
     layers = [_layer(s) for s in args.layer]
+    _check_sources(args, stereo=False)
     if args.corners is not None:
         doc = _read_json(args.corners, "--corners")
         try:
@@ -156,17 +181,16 @@ def run(args):
             raise ValueError(
                 f"{args.corners}: missing key {err}; see the schema in `flatport calibrate --help`"
             ) from err
-        names = [v.get("name", str(i)) for i, v in enumerate(doc["views"])]
-    elif args.images is not None:
-        intr = _read_json(args.intrinsics, "--intrinsics (in-air K and dist) with --images")
-        K, dist = intr["K"], intr.get("dist", [])
-        objs, imgs, names = _images_views(args, say, stereo=False)
+        views = _Views(objs, imgs, [v.get("name", str(i)) for i, v in enumerate(doc["views"])])
     else:
-        raise ValueError("give --corners FILE or --images DIR")
-    say(f"{len(objs)} views")
+        intr = _inputs.read_intrinsics(args.intrinsics)
+        views = _mono_views(args, say)
+        _check_image_size(intr, views)
+        K, dist = intr["K"], intr["dist"]
+    say(f"{len(views.objs)} views")
     res = calib.calibrate_housing(
-        objs,
-        imgs,
+        views.objs,
+        views.imgs,
         K,
         dist,
         ratio=args.ratio,
@@ -180,8 +204,21 @@ def run(args):
     if not res.success:
         raise ValueError(f"the solver did not converge ({res.result}); nothing written")
     out = res.to_dict()
-    out["views"] = names
+    out["views"] = views.names
+    if views.detections is not None:
+        out["detection"] = views.report()
+    _write_outputs(args, res, out, views)
+    say(
+        f"rms {res.rms:.3f} px; port d = {float(res.port.distance) * 1e3:.2f} mm, r = {float(res.port.ratio):.4f}; "
+        f"held: {', '.join(res.held) or 'none'}; written {args.out}"
+    )
+    return 0
+
+
+def _write_outputs(args, res, out, views):
     _write_atomic(args.out, json.dumps(out, indent=2))
+    if args.report and views.detections is not None:
+        _write_atomic(args.report, json.dumps(views.report(), indent=2))
     if args.yaml:
         from flatport import opencv_adapter
 
@@ -197,13 +234,58 @@ def run(args):
                 rms=res.rms,
             ),
         )
+    if args.overlays:
+        reproj = _overlays.reprojections(res.camera, res.rvecs, res.tvecs, views.objs)
+        args.overlays.mkdir(parents=True, exist_ok=True)
+        _overlays.write_overlays(
+            args.overlays,
+            views.detections,
+            views.files,
+            views.names,
+            reproj,
+            args.overlay_scale,
+            _write_image,
+        )
     if args.plots:
         _plots(args.plots, res.per_view_rms, "per-view reprojection RMS")
-    say(
-        f"rms {res.rms:.3f} px; port d = {float(res.port.distance) * 1e3:.2f} mm, r = {float(res.port.ratio):.4f}; "
-        f"held: {', '.join(res.held) or 'none'}; written {args.out}"
+
+
+def _write_image(path, image):
+    from flatport import opencv_adapter
+
+    path = Path(path)
+    tmp = path.with_name("." + path.stem + ".tmp" + path.suffix)
+    opencv_adapter.write_image(tmp, image)
+    tmp.replace(path)
+
+
+def _stereo_image_views(args, say):
+    """Views seen by both cameras (same file name in DIR/left and DIR/right); with ChArUco, the corners both
+    detected. Returns (objs, image points left, right, report)."""
+    board = _inputs.board_from_args(args)
+    left, _, o1 = _inputs.detect_folder(args.images / "left", board, say, "--images (left/)")
+    right, _, o2 = _inputs.detect_folder(args.images / "right", board, say, "--images (right/)")
+    by_name = {d.name: d for d in right if d.found}
+    objs, il, ir, names = [], [], [], []
+    for d in left:
+        e = by_name.get(d.name)
+        if not d.found or e is None:
+            continue
+        common, a, b = np.intersect1d(d.ids, e.ids, return_indices=True)
+        if len(common) < _inputs.MIN_POINTS:
+            say(f"{d.name}: only {len(common)} corners seen by both cameras, not used")
+            continue
+        objs.append(d.object_points[a])
+        il.append(d.image_points[a])
+        ir.append(e.image_points[b])
+        names.append(d.name)
+    say(f"{len(names)} synchronised views with the board found in both cameras")
+    report = dict(
+        left=_inputs.report_dict(left, o1), right=_inputs.report_dict(right, o2), used_in_both=names
     )
-    return 0
+    if args.overlays is not None:
+        raise ValueError("--overlays is for `flatport calibrate` (one camera) for now")
+    return objs, il, ir, report
 
 
 def run_stereo(args):
@@ -211,6 +293,8 @@ def run_stereo(args):
 
     say = _say(args)
     layers = [_layer(s) for s in args.layer]
+    _check_sources(args, stereo=True)
+    report = None
     if args.corners is not None:
         doc = _read_json(args.corners, "--corners")
         try:
@@ -220,12 +304,10 @@ def run_stereo(args):
             K1, d1, K2, d2 = doc["K1"], doc.get("dist1", []), doc["K2"], doc.get("dist2", [])
         except (KeyError, TypeError) as err:
             raise ValueError(f"{args.corners}: missing key {err}") from err
-    elif args.images is not None:
-        intr = _read_json(args.intrinsics, "--intrinsics with --images")
-        K1, d1, K2, d2 = intr["K1"], intr.get("dist1", []), intr["K2"], intr.get("dist2", [])
-        objs, (il, ir), _ = _images_views(args, say, stereo=True)
     else:
-        raise ValueError("give --corners FILE or --images DIR (with left/ and right/ sub-folders)")
+        intr = _inputs.read_intrinsics(args.intrinsics, stereo=True)
+        K1, d1, K2, d2 = intr["K1"], intr["dist1"], intr["K2"], intr["dist2"]
+        objs, il, ir, report = _stereo_image_views(args, say)
     res = calib.calibrate_stereo(
         objs,
         il,
@@ -256,7 +338,11 @@ def run_stereo(args):
         model_tests=res.model_tests,
         timings_s=res.timings,
     )
+    if report is not None:
+        out["detection"] = report
     _write_atomic(args.out, json.dumps(out, indent=2))
+    if args.report and report is not None:
+        _write_atomic(args.report, json.dumps(report, indent=2))
     if args.yaml:
         from flatport import opencv_adapter
 

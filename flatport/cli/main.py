@@ -6,7 +6,12 @@ import importlib
 import sys
 
 # One module per sub-command, in the order `flatport --help` lists them.
-_COMMAND_MODULES = ("flatport.cli.demo", "flatport.cli.calibrate", "flatport.cli.triangulate")
+_COMMAND_MODULES = (
+    "flatport.cli.demo",
+    "flatport.cli.calibrate",
+    "flatport.cli.calibrate_in_air",
+    "flatport.cli.triangulate",
+)
 
 
 def build_parser():

@@ -9,7 +9,9 @@ from .capture import Hand as Hand
 from .capture import apply_capture_effects as apply_capture_effects
 from .render import backproject_fast as backproject_fast
 from .render import charuco_texture as charuco_texture
+from .render import hand_over_board as hand_over_board
 from .render import render_board_image as render_board_image
+from .render import render_capture_views as render_capture_views
 from .rig import Fish as Fish
 from .rig import StereoPoints as StereoPoints
 from .rig import StereoRig as StereoRig

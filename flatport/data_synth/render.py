@@ -17,6 +17,8 @@ the lens' valid radius, is treated as invalid (background). tests/test_data_synt
 `camera.backproject`.
 """
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -27,9 +29,15 @@ import flatport
 from flatport._distortion import _distort_and_jacobian, distortion_valid_radius
 
 from .boards import BoardSpec
-from .capture import apply_capture_effects
+from .capture import Hand, apply_capture_effects
 
-__all__ = ["backproject_fast", "charuco_texture", "render_board_image"]
+__all__ = [
+    "backproject_fast",
+    "charuco_texture",
+    "hand_over_board",
+    "render_board_image",
+    "render_capture_views",
+]
 
 _NEWTON_STEPS = 5
 # Undistortion residual accepted as converged (normalised image units; ~1e-7 px at f = 1000 px).
@@ -233,7 +241,7 @@ def render_board_image(
     if noise_std > 0:
         img = img + np.random.default_rng(seed).normal(0.0, float(noise_std), img.shape)
     if effects is not None:
-        return apply_capture_effects(img, effects, seed=(seed, 1))
+        return apply_capture_effects(img, effects, seed=np.random.SeedSequence([int(seed), 1]))
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
@@ -245,3 +253,37 @@ def charuco_texture(board_spec, pixels_per_square=64):
     board = opencv_adapter.charuco_board(spec.cols, spec.rows, spec.square, spec.marker, spec.dictionary)
     size = (board_spec.cols * pixels_per_square, board_spec.rows * pixels_per_square)
     return np.asarray(opencv_adapter.charuco_board_image(board, size))
+
+
+def hand_over_board(camera, board_spec, rvec, tvec, cover=0.35, angle_deg=-60.0):
+    """A `capture.Hand` over one side of the board as `camera` sees it at (rvec, tvec): the palm on the
+    board's projected outline, `cover` of the outline's size long, fingers reaching in."""
+    R = np.asarray(flatport.rotation_from_rvec(jnp.asarray(rvec, jnp.float64).reshape(3)))
+    pts = board_spec.outline_points(border_squares=0.0) @ R.T + np.asarray(tvec, np.float64).reshape(3)
+    uv = np.asarray(camera.project(jnp.asarray(pts)))
+    uv = uv[np.all(np.isfinite(uv), axis=1)]
+    if len(uv) < 3:
+        raise ValueError("the board is not in view at this pose")
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    size = float(cover * np.max(hi - lo))
+    a = np.radians(angle_deg)
+    centre = (lo + hi) / 2.0 - 0.55 * np.array([np.cos(a), np.sin(a)]) * (hi - lo) / 2.0
+    return Hand(tuple(float(c) for c in centre), size, angle_deg)
+
+
+def render_capture_views(
+    camera, board_spec, poses, image_size, effects, *, hand_view=None, blur_px=0.8, supersample=3, seed=0
+):
+    """Images (list of uint8 arrays) of the board at each (rvec, tvec) in `poses`, with the same
+    `CaptureEffects` in every view (grain drawn per view) and a hand over the board in view `hand_view`."""
+    out = []
+    for k, (rvec, tvec) in enumerate(poses):
+        eff = effects
+        if k == hand_view:
+            eff = dataclasses.replace(effects, hand=hand_over_board(camera, board_spec, rvec, tvec))
+        img = render_board_image(
+            camera, board_spec, rvec, tvec, image_size, supersample, blur_px, seed=int(seed) * 1000 + k,
+            effects=eff,
+        )  # fmt: skip
+        out.append(img)
+    return out
