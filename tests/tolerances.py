@@ -61,3 +61,8 @@ ORDER_WINDOW = 0.05
 # their order per element, so results agree to rounding of reassociated reductions at most.
 COMPILE_OPTIONS_PX = 1e-9
 COMPILE_OPTIONS_M = 1e-12
+
+# --- test_capture.py / test_cli_capture.py (see those files' headers)
+CIRCLES_PX = 0.1
+CAPTURE_GRAIN = 0.15
+CHARUCO_CAPTURE_PX = 0.2

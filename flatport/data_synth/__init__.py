@@ -5,8 +5,10 @@ from .boards import CharucoBoard as CharucoBoard
 from .boards import charuco_board as charuco_board
 from .boards import checkerboard_points as checkerboard_points
 from .capture import CaptureEffects as CaptureEffects
+from .capture import CaptureScene as CaptureScene
 from .capture import Hand as Hand
 from .capture import apply_capture_effects as apply_capture_effects
+from .capture import window_scene as window_scene
 from .render import backproject_fast as backproject_fast
 from .render import charuco_texture as charuco_texture
 from .render import hand_over_board as hand_over_board

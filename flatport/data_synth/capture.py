@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-__all__ = ["CaptureEffects", "Hand", "apply_capture_effects"]
+__all__ = ["CaptureEffects", "CaptureScene", "Hand", "apply_capture_effects", "window_scene"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,3 +116,66 @@ def apply_capture_effects(image, effects, seed=0):
         rgb = rgb + rng.normal(0.0, effects.read_noise, rgb.shape)
     out = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
     return out[..., 0] if effects.colour is None else out
+
+
+@dataclasses.dataclass(frozen=True)
+class CaptureScene:
+    """A rendered-capture scene: the true camera (lens and port), board, poses [(rvec, tvec)], image size
+    (W, H), effects, and the view with a hand over the board (or None)."""
+
+    camera: object
+    board: object
+    poses: list
+    image_size: tuple
+    effects: CaptureEffects
+    hand_view: int | None
+    blur_px: float = 0.8
+
+    def truth_dict(self):
+        """JSON-able truth: K, dist, port (normal, distance, ratio, layers), rvecs, tvecs, board, image size."""
+        port = self.camera.port
+        return dict(
+            K=np.asarray(self.camera.K).tolist(),
+            dist=np.asarray(self.camera.dist).tolist(),
+            port=dict(
+                normal=np.asarray(port.normal).tolist(),
+                distance=float(port.distance),
+                ratio=float(port.ratio),
+                layers=[
+                    [float(t), float(r)] for t, r in zip(port.thicknesses, port.layer_ratios, strict=True)
+                ],
+            ),
+            rvecs=[np.asarray(r).tolist() for r, _ in self.poses],
+            tvecs=[np.asarray(t).tolist() for _, t in self.poses],
+            board=self.board.to_dict(),
+            image_size=list(self.image_size),
+            hand_view=self.hand_view,
+        )
+
+
+WINDOW_K = np.array([[760.0, 0.0, 323.5], [0.0, 760.0, 242.5], [0.0, 0.0, 1.0]])
+WINDOW_DIST = np.array([-0.18, 0.12, 0.0, 0.0, 0.0])
+WATER_TINT = CaptureEffects(
+    vignetting=0.3, colour=(0.55, 0.85, 1.0), haze=0.12, full_well=1500.0, read_noise=1.5
+)
+
+
+def window_scene(n_views=14, glass=(0.005, 1.49), seed=5, hand_view=2, effects=WATER_TINT):
+    """A 648 x 486 camera behind a window into water, as in public real-image sets: lens WINDOW_K/WINDOW_DIST
+    (known from an in-air step), the port 15 mm away tilted 3 degrees, `glass` (thickness [m], ratio) or None,
+    a 9 x 6 chessboard of 25 mm squares at 0.35-0.8 m tilted up to 40 degrees, a hand in `hand_view`."""
+    import flatport
+
+    from .boards import BoardSpec
+    from .views import random_board_poses, tilted_normal
+
+    layers = () if glass is None else (tuple(glass),)
+    port = flatport.FlatPort(tilted_normal(3.0, 30.0), 0.015, 1.333, layers=layers)
+    camera = flatport.RefractiveCamera(WINDOW_K, WINDOW_DIST, port)
+    board = BoardSpec("checkerboard", 9, 6, 0.025)
+    size = (648, 486)
+    poses = random_board_poses(
+        n_views, camera, board.outline_points(), seed, distance=(0.35, 0.8), max_tilt_deg=40.0, image_size=size,
+        margin_px=12,
+    )  # fmt: skip
+    return CaptureScene(camera, board, list(poses), size, effects, hand_view)
