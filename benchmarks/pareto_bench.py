@@ -14,21 +14,25 @@ import jax.numpy as jnp
 import numpy as np
 
 import flatport
-from flatport import _tolerance
 from flatport.data_synth.refrax_reference import reference_refrax, relative_error
+from flatport.data_synth.stability import (
+    RULE_DIST,
+    RULE_SIZE,
+    pinhole_in_water_K,
+    rule_check,
+    scene_points,
+    tilted_port,
+)
 from flatport.data_synth.stress import stress_families
+from flatport.data_synth.views import TYPICAL_K
 
 from ._common import block, median_time
+from .plots import plot_error_vs_runtime
 
-K = np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]])
-DIST = np.array([-0.05, 0.01, 0.0, 0.0, 0.0])
-SIZE = (1280, 960)
+K = TYPICAL_K  # the typical camera (flatport.data_synth.views)
+DIST = RULE_DIST
+SIZE = RULE_SIZE
 RATIO = 1.333
-
-
-def _port(ratio=RATIO):
-    a = np.radians(1.0)
-    return flatport.FlatPort([np.sin(a), 0.0, np.cos(a)], 0.05, ratio)
 
 
 def _x32():
@@ -114,48 +118,35 @@ def pareto_refrax(n_ref=500, n=1_000_000, repeats=5, log=print):
 # ------------------------------------------------------------------ project / backproject
 
 
-def scene_points(n, seed=0, depth=(0.3, 5.0)):
-    """(n, 3) points at depth z in `depth` [m] seen inside the image by the typical camera (camera frame)."""
-    cam = flatport.RefractiveCamera(K, DIST, _port())
-    rng = np.random.default_rng(seed)
-    pix = rng.uniform([0, 0], [SIZE[0] - 1, SIZE[1] - 1], (n, 2))
-    o, d, ok = (np.asarray(a) for a in cam.backproject_with_mask(pix))
-    z = rng.uniform(*depth, n)
-    s = (z - o[:, 2]) / d[:, 2]
-    return (o + s[:, None] * d)[ok], pix[ok]
-
-
-def _water_K():
-    Kw = K.copy()
-    Kw[0, 0] *= RATIO
-    Kw[1, 1] *= RATIO
-    return Kw
-
-
 def _models():
     """(name, iterations, dtype, camera factory): the exact camera and its approximations."""
     out = [(f"refractive, {k} steps", k, "float64", None) for k in (1, 2, 3, 4)]
     out += [("refractive, 2 steps", 2, "float32", None), ("refractive, 4 steps", 4, "float32", None)]
     out += [
-        ("pinhole (port ignored)", 4, "float64", lambda it: flatport.RefractiveCamera(K, DIST, _port(1.0))),
+        (
+            "pinhole (port ignored)",
+            4,
+            "float64",
+            lambda it: flatport.RefractiveCamera(K, DIST, tilted_port(1.0)),
+        ),
         (
             "pinhole in water (f x r)",
             4,
             "float64",
-            lambda it: flatport.RefractiveCamera(_water_K(), DIST, _port(1.0)),
+            lambda it: flatport.RefractiveCamera(pinhole_in_water_K(RATIO), DIST, tilted_port(1.0)),
         ),
     ]
     return out
 
 
 def _camera(factory, it):
-    return factory(it) if factory else flatport.RefractiveCamera(K, DIST, _port(), iterations=it)
+    return factory(it) if factory else flatport.RefractiveCamera(K, DIST, tilted_port(), iterations=it)
 
 
 def pareto_project(n=1_000_000, repeats=5, log=print):
     """RefractiveCamera.project: max / median pixel error vs the converged float64 camera (8 steps)."""
     pts, _ = scene_points(n)
-    ref = np.asarray(flatport.RefractiveCamera(K, DIST, _port(), iterations=8).project(pts))
+    ref = np.asarray(flatport.RefractiveCamera(K, DIST, tilted_port(), iterations=8).project(pts))
     rows = []
     for name, it, dtype, factory in _models():
         if dtype == "float32":
@@ -192,7 +183,7 @@ def pareto_project(n=1_000_000, repeats=5, log=print):
 def pareto_backproject(n=1_000_000, repeats=5, log=print):
     """backproject: 3D error [mm] of the point on the returned ray at the true depth (points 0.3-5 m)."""
     pts, _ = scene_points(n, seed=1)
-    exact = flatport.RefractiveCamera(K, DIST, _port(), iterations=8)
+    exact = flatport.RefractiveCamera(K, DIST, tilted_port(), iterations=8)
     pix = np.asarray(exact.project(pts))
     models = [("refractive", "float64", None), ("refractive", "float32", None)]
     models += [(n_, "float64", f) for n_, _, d_, f in _models()[-2:]]
@@ -317,53 +308,6 @@ def pareto_calibration(n_views=20, seeds=(0,), rtols=(1e-3, 1e-5, 1e-7), log=pri
 # ------------------------------------------------------------------ the rule
 
 
-def rule_check(n=100_000, seed=7, log=print):
-    """choose_iterations against a fresh sample (seed not used for the table): per tolerance and angle class,
-    the chosen step count, the measured worst error with it and with one step fewer, and whether it is the
-    cheapest count meeting the tolerance."""
-    fams = stress_families(n=n, seed=seed)
-    cols = ("e", "r", "sx", "sy")
-    errs, angles = {k: [] for k in range(0, 7)}, []
-    for f in fams.values():
-        a = [f[c] for c in cols]
-        y8, u8 = (np.asarray(x) for x in flatport.refrax_2d_yu(*a, iterations=8))
-        with np.errstate(all="ignore"):
-            ang = np.where(
-                f["r"] >= 1,
-                np.degrees(np.arctan2(np.abs(y8), f["e"])),
-                np.degrees(np.arctan2(np.abs(u8), np.abs(f["sx"]))),
-            )
-        angles.append(ang)
-        for k in errs:
-            y, u = (np.asarray(x) for x in flatport.refrax_2d_yu(*a, iterations=k))
-            with np.errstate(all="ignore"):
-                e = np.fmax(np.abs(y - y8) / np.abs(y8), np.abs(u - u8) / np.abs(u8))
-            errs[k].append(np.where((y8 == 0) | (u8 == 0), 0.0, np.nan_to_num(e, nan=0.0)))
-    ang = np.concatenate(angles)
-    errs = {k: np.concatenate(v) for k, v in errs.items()}
-    rows = []
-    for max_angle in (30.0, 45.0, 60.0, 80.0, 90.0):
-        sel = ang <= max_angle
-        worst = {k: float(np.max(v[sel], initial=0.0)) for k, v in errs.items()}
-        for tol in (1e-1, 1e-2, 1e-3, 1e-6, 1e-9, 1e-12):
-            k = _tolerance.choose_iterations(tol, max_angle)
-            cheapest = min((j for j in worst if worst[j] <= max(tol, _tolerance.FLOAT64_FLOOR)), default=None)
-            rows.append(
-                {
-                    "max_angle_deg": max_angle,
-                    "tol_rel": tol,
-                    "chosen_iterations": k,
-                    "worst_err_chosen": worst[k],
-                    "worst_err_one_fewer": worst[k - 1] if k > 0 else None,
-                    "cheapest_meeting_tol": cheapest,
-                    "meets": "yes" if worst[k] <= max(tol, _tolerance.FLOAT64_FLOOR) else "NO",
-                }
-            )
-    n_cheapest = sum(r["chosen_iterations"] == r["cheapest_meeting_tol"] for r in rows)
-    log(f"  rule: meets in {sum(r['meets'] == 'yes' for r in rows)}/{len(rows)}, cheapest in {n_cheapest}")
-    return rows
-
-
 def run_pareto_bench(out_dir, quick=False, log=print):
     """All operations; dict name -> rows, plus the PNG of error against run time."""
     n = 200_000 if quick else 1_000_000
@@ -385,7 +329,5 @@ def run_pareto_bench(out_dir, quick=False, log=print):
             out["calibration"] = pareto_calibration(20, (0, 1), log=log)
     except ImportError as err:
         out["calibration"] = [{"skipped": str(err)}]
-    from .plots import plot_error_vs_runtime
-
     out["error_vs_runtime_png"] = plot_error_vs_runtime(out, out_dir)
     return out

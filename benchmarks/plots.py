@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import flatport  # noqa: E402
+from flatport.data_synth.stability import RULE_DIST, RULE_SIZE, K, pinhole_in_water_K, tilted_port  # noqa: E402
 
 # (section, error column, axis label) of the Pareto tables
 _PARETO_AXES = (
@@ -94,14 +95,15 @@ def plot_diacaustic(out_dir, e=1.0, ratios=(1.333, 0.75), n=241):
 def pinhole_error_maps(depth=2.0, grid=(129, 97)):
     """(u, v, {model: pixel error (H, W)}) of the two pinhole approximations, for points at `depth` [m]
     seen at each pixel by the typical camera (1280x960, f 1000 px, 5 cm port tilted 1 deg, k1 = -0.05)."""
-    from .pareto_bench import DIST, SIZE, K, _port, _water_K
 
-    cam = flatport.RefractiveCamera(K, DIST, _port())
+    cam = flatport.RefractiveCamera(K, RULE_DIST, tilted_port())
     models = {
-        "pinhole (port ignored)": flatport.RefractiveCamera(K, DIST, _port(1.0)),
-        "pinhole in water (f x r)": flatport.RefractiveCamera(_water_K(), DIST, _port(1.0)),
+        "pinhole (port ignored)": flatport.RefractiveCamera(K, RULE_DIST, tilted_port(1.0)),
+        "pinhole in water (f x r)": flatport.RefractiveCamera(
+            pinhole_in_water_K(), RULE_DIST, tilted_port(1.0)
+        ),
     }
-    u, v = np.meshgrid(np.linspace(0, SIZE[0] - 1, grid[0]), np.linspace(0, SIZE[1] - 1, grid[1]))
+    u, v = np.meshgrid(np.linspace(0, RULE_SIZE[0] - 1, grid[0]), np.linspace(0, RULE_SIZE[1] - 1, grid[1]))
     pix = np.c_[u.ravel(), v.ravel()]
     o, d, _ = (np.asarray(a) for a in cam.backproject_with_mask(pix))
     pts = o + ((depth - o[:, 2]) / d[:, 2])[:, None] * d

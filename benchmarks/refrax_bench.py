@@ -8,13 +8,14 @@ import numpy as np
 import flatport
 from flatport.data_synth.refrax_reference import reference_refrax, relative_error
 from flatport.data_synth.stress import stress_families
+from flatport.data_synth.views import TYPICAL_K
 
 from ._common import block, interleaved_times, median_time
 
 EPS = 2.0**-52
 METHODS = ("halley", "closed_form", "newton", "bisection", "numpy_roots")
 # The typical housing of the demo and the tests: 1280x960, f = 1000 px, 5 cm flat port.
-K = np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]])
+K = TYPICAL_K  # the typical camera (flatport.data_synth.views), undistorted here
 DIST = np.array([-0.05, 0.01, 0.0, 0.0, 0.0])
 
 

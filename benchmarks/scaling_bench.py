@@ -10,11 +10,11 @@ import numpy as np
 
 import flatport
 from flatport import calib
-from flatport.data_synth.views import typical_scene
+from flatport.data_synth.views import TYPICAL_K, typical_scene
 
 from ._common import block, median_time
 
-K = np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]])
+K = TYPICAL_K  # the typical camera (flatport.data_synth.views), undistorted here
 DIST = np.array([-0.05, 0.01, 0.0, 0.0, 0.0])
 
 

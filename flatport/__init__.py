@@ -36,6 +36,7 @@ from ._port import refrax_with_mask as refrax_with_mask
 from ._quartic import refrax_quartic as refrax_quartic
 from ._refrax2d import refrax_2d as refrax_2d
 from ._refrax2d import refrax_2d_yu as refrax_2d_yu
+from ._tolerance import FLOAT64_FLOOR as FLOAT64_FLOOR
 from ._tolerance import choose_iterations as choose_iterations
 from ._tolerance import iteration_error_bound as iteration_error_bound
 from ._tolerance import iterations_for_camera as iterations_for_camera

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 import flatport
-from benchmarks.calib_bench import port_errors, scene_bound, stereo_scene, stereo_scene_bound
 from flatport import calib
+from flatport.data_synth.calib_scenes import port_errors, scene_bound, stereo_scene, stereo_scene_bound
 from flatport.data_synth.views import typical_camera, typical_scene
 
 NOISELESS_ABS = 1e-6
@@ -123,7 +123,9 @@ def test_glass_window_thickness():
 
 
 def test_stereo_rig_recovered_and_round_trip(tmp_path):
-    s = stereo_scene(8)
+    # seed 4: a draw whose right mono fit cannot show the right port's 0.7 deg tilt (the case asserted below;
+    # in most draws of data_synth's stereo_scene the mono fit already sees it)
+    s = stereo_scene(4)
     res = calib.calibrate_stereo(
         s["object_points"],
         s["image_points_left"],

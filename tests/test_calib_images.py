@@ -6,9 +6,9 @@ import json
 import matplotlib
 import numpy as np
 
-from benchmarks.calib_bench import scene_bound
 from flatport.cli.main import main
 from flatport.data_synth import BoardSpec, render_board_image
+from flatport.data_synth.calib_scenes import scene_bound
 from flatport.data_synth.views import typical_scene
 
 matplotlib.use("Agg")

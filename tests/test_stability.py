@@ -1,5 +1,5 @@
 """Stability on stiff and extreme cases (issue 5, item 4), reduced size: the families of
-benchmarks/stability_bench.py. No NaN where a result exists, NaN + False mask where none does, errors within:
+flatport/data_synth/stability.py (full size: `python -m benchmarks --only stability`). No NaN where a result exists, NaN + False mask where none does, errors within:
 
 | quantity                                        | tolerance     | why                                          |
 |-------------------------------------------------|---------------|----------------------------------------------|
@@ -23,7 +23,7 @@ benchmarks/stability_bench.py. No NaN where a result exists, NaN + False mask wh
 import numpy as np
 import pytest
 
-from benchmarks import stability_bench as sb
+from flatport.data_synth import stability as sb
 
 # Families where project and backproject are known to disagree (none now: r < 1 points on the port beyond the
 # critical angle have no projection, and rays grazing by rounding leave at c = 0).
@@ -111,9 +111,8 @@ def test_calibration_one_view_is_documented_value_error():
 
 
 def test_choose_iterations_meets_tolerance_and_is_cheapest():
-    from benchmarks.pareto_bench import rule_check
 
-    rows = rule_check(n=4000, seed=11, log=lambda _m: None)  # a seed not used for the table
+    rows = sb.rule_check(n=4000, seed=11, log=lambda _m: None)  # a seed not used for the table
     assert all(r["meets"] == "yes" for r in rows), [r for r in rows if r["meets"] != "yes"]
     # conservative by at most one step (the safety margin), and exactly the cheapest in most cases
     assert all(r["chosen_iterations"] - r["cheapest_meeting_tol"] <= 1 for r in rows)
@@ -122,10 +121,10 @@ def test_choose_iterations_meets_tolerance_and_is_cheapest():
 
 def test_iterations_for_camera_meets_pixel_tolerance():
     import flatport
-    from benchmarks.pareto_bench import DIST, K, _port, scene_points
     from flatport import _tolerance
 
-    pts, _ = scene_points(3000, seed=5)
+    K, DIST, _port = sb.K, sb.RULE_DIST, sb.tilted_port
+    pts, _ = sb.scene_points(3000, seed=5)
     ref = np.asarray(flatport.RefractiveCamera(K, DIST, _port(), iterations=8).project(pts))
     for tol in (0.5, 1e-3, 1e-8):
         k = _tolerance.iterations_for_camera(flatport.RefractiveCamera(K, DIST, _port()), tol, (1280, 960))
