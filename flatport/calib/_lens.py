@@ -8,8 +8,9 @@ is kept iff the views ask for it (its chi^2 drop beats BIC's dof * ln(n_obs), as
 and the information determines it (finite std). Held ones keep their in-air value.
 
 The report says, for fx, fy, cx, cy and the kept coefficients: the std, the std the views would give if the port
-were known (the information with the port's parameters held), their correlations with d and r, and which port
-parameters limit them (|corr| > 0.5, strongest first); and the port's std with the distortion held and freed.
+were known (the information with the port's parameters held), their correlations with the port's parameters
+(d, r, the normal's chart, thicknesses), and which of them limit it (|corr| > 0.5, strongest first); and the
+port's std of d and r with the distortion held and freed.
 
 Parameters (this module's own layout, built from public flatport pieces so that it does not depend on the
 solver's internals): z = [a, b, log d, log r, log tau_1..tau_L, k_fx, k_fy, k_cx, k_cy, k1, k2, p1, p2, k3,
@@ -28,6 +29,7 @@ import optimistix as optx
 import flatport
 from flatport import _config  # noqa: F401
 
+from ._blockjac import blockwise
 from ._problem import pad_views
 
 DIST_NAMES = ("k1", "k2", "p1", "p2", "k3")
@@ -39,22 +41,20 @@ NULL_RTOL = 1e-12  # eigenvalues of the scaled information below this fraction o
 RTOL, ATOL, MAX_STEPS = 1e-8, 1e-6, 200  # the housing fit's termination
 
 
-def _residuals(z, args):
-    z0, mask, obj, img, w, K0, extra, lr, s_valid = args
-    z = jnp.where(mask, z, z0)
+def _core(g, poses, args):
+    """Residuals (V, 2 M) of the views for the shared parameters g (13 + L) and the poses (V, 6)."""
+    obj, img, w, K0, extra, lr, s_valid = args
     L = lr.shape[0]
-    nb = 13 + L
-    normal = jnp.stack([z[0], z[1], jnp.ones_like(z[0])])
-    layers = tuple((jnp.exp(z[4 + i]), lr[i]) for i in range(L))
-    port = flatport.FlatPort(normal, jnp.exp(z[2]), jnp.exp(z[3]), layers=layers)
-    k = z[4 + L : 8 + L]
+    normal = jnp.stack([g[0], g[1], jnp.ones_like(g[0])])
+    layers = tuple((jnp.exp(g[4 + i]), lr[i]) for i in range(L))
+    port = flatport.FlatPort(normal, jnp.exp(g[2]), jnp.exp(g[3]), layers=layers)
+    k = g[4 + L : 8 + L]
     fx, fy = K0[0, 0] * (1 + k[0]), K0[1, 1] * (1 + k[1])
     cx, cy = K0[0, 2] + K0[0, 0] * k[2], K0[1, 2] + K0[1, 1] * k[3]
-    dist = jnp.concatenate([z[8 + L : nb], extra])
+    dist = jnp.concatenate([g[8 + L : 13 + L], extra])
     K = jnp.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
     K = K.at[0, 0].set(fx).at[1, 1].set(fy).at[0, 2].set(cx).at[1, 2].set(cy)
     cam = flatport.RefractiveCamera(K, dist, port)
-    poses = z[nb:].reshape(-1, 6)
     R = jax.vmap(flatport.rotation_from_rvec)(poses[:, :3])
     pts = jnp.einsum("vij,vmj->vmi", R, obj) + poses[:, None, 3:]
     p1, ok = cam.refrax(pts.reshape(-1, 3))
@@ -64,7 +64,19 @@ def _residuals(z, args):
     xd = flatport.distort(jnp.where(ok[:, None], xy, 0.0), dist)
     uv = jnp.stack([fx * xd[:, 0] + cx, fy * xd[:, 1] + cy], axis=-1)
     r = jnp.where(ok[:, None], uv - img.reshape(-1, 2), INVALID_PENALTY_PX)
-    return (r * w.reshape(-1)[:, None]).reshape(-1)
+    return (r * w.reshape(-1)[:, None]).reshape(obj.shape[0], -1)
+
+
+# A view's residuals depend on the shared parameters and its own pose only: the block-arrow Jacobian takes
+# 13 + L + 6 tangents, not one per parameter (as the housing fit's).
+_core_blockwise = blockwise(_core)
+
+
+def _residuals(z, args):
+    z0, mask, *rest = args
+    z = jnp.where(mask, z, z0)
+    nb = 13 + rest[5].shape[0]
+    return _core_blockwise(z[:nb], z[nb:].reshape(-1, 6), tuple(rest)).reshape(-1)
 
 
 @jax.jit
@@ -76,6 +88,7 @@ def _solve(z0, args):
 
 
 _jacobian = jax.jit(jax.jacfwd(_residuals))
+_residuals_jit = jax.jit(_residuals)
 
 
 @dataclasses.dataclass
@@ -123,6 +136,9 @@ class _Problem:
         z, r, ok = _solve(jnp.asarray(z0), self.args(z0, mask))
         return np.asarray(z), np.asarray(r), bool(ok)
 
+    def residuals(self, z):
+        return np.asarray(_residuals_jit(jnp.asarray(z), self.args(z, self.mask([]))))
+
     def information(self, z, free, sigma):
         mask = self.mask(free)
         J = np.asarray(_jacobian(jnp.asarray(z), self.args(z, mask)))
@@ -159,7 +175,9 @@ def refine_distortion(result, object_points, image_points, progress=None):
     """Free the distortion coefficients the underwater views determine, starting from a housing fit.
 
     Args:
-        result: the `HousingResult` of `calibrate_housing` on these views (usually with refine_intrinsics).
+        result: the `HousingResult` of `calibrate_housing` on these views (usually with refine_intrinsics); if
+            its solve did not converge (a wrong distortion can leave f and r sliding along their valley), the
+            fit with the distortion held is continued here first.
         object_points, image_points: the views it was fitted to (lists of (M_i, 3) [m] and (M_i, 2) [px]).
         progress: optional callable(str).
     Returns:
@@ -190,7 +208,10 @@ def refine_distortion(result, object_points, image_points, progress=None):
     def sigma_of(r, free_):
         return float(np.sqrt(r @ r / max(n_obs - int(prob.mask(free_).sum()), 1)))
 
-    z, r, ok = prob.fit(z, free)
+    if result.success:  # the housing fit is this model's optimum with the distortion held (same model)
+        r, ok = prob.residuals(z), True
+    else:  # e.g. it ran out of steps along the f-r valley a wrong distortion opens: go on from where it was
+        z, r, ok = prob.fit(z, free)
     tests, held = [], {}
     for name, entries in CANDIDATES:
         names = [DIST_NAMES[i] for i in entries]
@@ -280,9 +301,7 @@ def _couplings(prob, z, free, sigma, base_free):
     for n in lens_names:
         k = where_known[pos[n]]
         entry = dict(std=std(n), std_port_known=float(np.sqrt(max(cov_known[k, k], 0.0)) * scale[n]))
-        for p in ("distance", "ratio"):
-            if p in pos:
-                entry[f"corr_{p}"] = corr(n, p)
+        entry["corr"] = {p: corr(n, p) for p in port_names}
         limiting = sorted(
             ((abs(corr(n, p)), p) for p in port_names if abs(corr(n, p)) > COUPLING), reverse=True
         )

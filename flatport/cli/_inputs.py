@@ -193,6 +193,19 @@ def read_intrinsics(path, stereo=False, option="--intrinsics"):
     return dict(K=K, dist=d, image_size=size)
 
 
+def nominal_intrinsics(args, image_size):
+    """K from --focal-px (principal point at the image centre, no distortion), for underwater-only images."""
+    if not args.refine_intrinsics:
+        raise ValueError("--focal-px needs --refine-intrinsics (a nominal K must be refined)")
+    if image_size is None:
+        raise ValueError("--focal-px needs --images (the principal point starts at the image centre)")
+    if not args.focal_px > 0:
+        raise ValueError(f"--focal-px must be > 0, got {args.focal_px}")
+    w, h = image_size
+    K = np.array([[args.focal_px, 0.0, (w - 1) / 2.0], [0.0, args.focal_px, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
+    return dict(K=K, dist=np.zeros(5), image_size=None)
+
+
 # ------------------------------------------------------------------ a known 3D target
 
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _inputs, _overlays
+from . import _inputs, _outputs
 
 
 def _layer(text):
@@ -66,7 +66,17 @@ def add_parser(subparsers):
         "calibrate", help="calibrate one flat-port housing", description=__doc__, formatter_class=fmt
     )
     _common(p)
-    p.add_argument("--refine-intrinsics", action="store_true", help="also estimate fx, fy, cx, cy")
+    p.add_argument(
+        "--refine-intrinsics",
+        action="store_true",
+        help="also estimate fx, fy, cx, cy, and the distortion coefficients the views determine",
+    )
+    p.add_argument(
+        "--focal-px",
+        type=float,
+        help="with only underwater images (no --intrinsics): nominal focal length [px]; principal point at the "
+        "image centre, no distortion; needs --refine-intrinsics",
+    )
     p.add_argument("--no-select", action="store_true", help="keep every group free (no model selection)")
     p.set_defaults(func=run)
     q = subparsers.add_parser(
@@ -146,25 +156,6 @@ def _write_atomic(path, text):
     tmp.replace(path)
 
 
-def _plots(folder, per_view, title):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    folder.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(6, 3))
-    pv = np.atleast_2d(np.asarray(per_view).T)
-    for k, row in enumerate(pv):
-        ax.bar(np.arange(len(row)) + 0.4 * k, row, width=0.4)
-    ax.set_xlabel("view")
-    ax.set_ylabel("RMS [px]")
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(folder / "per_view_rms.png", dpi=100)
-    plt.close(fig)
-
-
 def run(args):
     from flatport import calib
 
@@ -183,8 +174,12 @@ def run(args):
             ) from err
         views = _Views(objs, imgs, [v.get("name", str(i)) for i, v in enumerate(doc["views"])])
     else:
-        intr = _inputs.read_intrinsics(args.intrinsics)
+        if args.focal_px is not None and args.intrinsics is not None:
+            raise ValueError("give --intrinsics FILE or --focal-px F, not both")
+        intr = _inputs.read_intrinsics(args.intrinsics) if args.focal_px is None else None
         views = _mono_views(args, say)
+        if intr is None:
+            intr = _inputs.nominal_intrinsics(args, views.image_size)
         _check_image_size(intr, views)
         K, dist = intr["K"], intr["dist"]
     say(f"{len(views.objs)} views")
@@ -201,6 +196,13 @@ def run(args):
         select=not args.no_select,
         progress=say,
     )
+    if args.refine_intrinsics:
+        # the distortion stage continues a fit that did not converge with the distortion held
+        say("distortion: freeing the coefficients the views determine")
+        res = calib.refine_distortion(res, views.objs, views.imgs, progress=say)
+        if res.success:
+            for line in _outputs.lens_summary(res):
+                say(line)
     if not res.success:
         raise ValueError(f"the solver did not converge ({res.result}); nothing written")
     out = res.to_dict()
@@ -235,9 +237,9 @@ def _write_outputs(args, res, out, views):
             ),
         )
     if args.overlays:
-        reproj = _overlays.reprojections(res.camera, res.rvecs, res.tvecs, views.objs)
+        reproj = _outputs.reprojections(res.camera, res.rvecs, res.tvecs, views.objs)
         args.overlays.mkdir(parents=True, exist_ok=True)
-        _overlays.write_overlays(
+        _outputs.write_overlays(
             args.overlays,
             views.detections,
             views.files,
@@ -247,7 +249,7 @@ def _write_outputs(args, res, out, views):
             _write_image,
         )
     if args.plots:
-        _plots(args.plots, res.per_view_rms, "per-view reprojection RMS")
+        _outputs.plots(args.plots, res.per_view_rms, "per-view reprojection RMS")
 
 
 def _write_image(path, image):
@@ -359,6 +361,6 @@ def run_stereo(args):
             ),
         )
     if args.plots:
-        _plots(args.plots, res.per_view_rms, "per-view reprojection RMS (left, right)")
+        _outputs.plots(args.plots, res.per_view_rms, "per-view reprojection RMS (left, right)")
     say(f"rms {res.rms:.3f} px; baseline {res.rig.baseline * 1e3:.1f} mm; written {args.out}")
     return 0

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _inputs, _overlays
+from . import _inputs, _outputs
 from .calibrate import _write_atomic, _write_image
 
 MIN_VIEWS = 3
@@ -94,7 +94,7 @@ def run(args):
             for o, r, t in zip(objs, res["rvecs"], res["tvecs"], strict=True)
         ]
         args.overlays.mkdir(parents=True, exist_ok=True)
-        _overlays.write_overlays(args.overlays, dets, files, names, reproj, args.overlay_scale, _write_image)
+        _outputs.write_overlays(args.overlays, dets, files, names, reproj, args.overlay_scale, _write_image)
     say(
         f"{len(names)} of {len(dets)} views; rms {res['rms']:.3f} px; fx {K[0, 0]:.2f}, fy {K[1, 1]:.2f}, "
         f"cx {K[0, 2]:.2f}, cy {K[1, 2]:.2f} px; dist {np.array2string(dist, precision=4)}; written {args.out}"

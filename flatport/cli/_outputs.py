@@ -1,4 +1,5 @@
-"""Per-view overlay images of a calibration: the detections, and the residual vectors of the fit."""
+"""Outputs of the calibration commands beyond the JSON: per-view overlays (detections and residual vectors),
+the residual plot, and the lens summary of --refine-intrinsics."""
 
 from pathlib import Path
 
@@ -48,3 +49,43 @@ def write_overlays(folder, detections, files, used_names, reprojected, scale, wr
         write_image(path, img)
         written.append(path)
     return written
+
+
+def plots(folder, per_view, title):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(6, 3))
+    pv = np.atleast_2d(np.asarray(per_view).T)
+    for k, row in enumerate(pv):
+        ax.bar(np.arange(len(row)) + 0.4 * k, row, width=0.4)
+    ax.set_xlabel("view")
+    ax.set_ylabel("RMS [px]")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(folder / "per_view_rms.png", dpi=100)
+    plt.close(fig)
+
+
+_DIST_NAMES = ("k1", "k2", "p1", "p2", "k3")
+
+
+def lens_summary(res):
+    """Lines for the user: which coefficients are free, and what limits the focal length and them."""
+    rep = res.lens
+    held = ", ".join(f"{k} ({why.split(': ', 1)[-1]})" for k, (_, why) in rep["held"].items())
+    lines = [f"distortion freed: {', '.join(rep['kept']) or 'none'}; held: {held or 'none'}"]
+    for name in ("fx", *rep["kept"]):
+        e = rep["lens"].get(name)
+        if e is None:
+            continue
+        value = res.K[0, 0] if name == "fx" else float(np.asarray(res.camera.dist)[_DIST_NAMES.index(name)])
+        limits = ", ".join(f"{p} (corr {e['corr'][p]:+.2f})" for p in e["limited_by"])
+        lines.append(
+            f"{name} = {value:.6g} +- {e['std']:.3g} (+- {e['std_port_known']:.3g} if the port were known)"
+            + (f"; limited by its coupling with {limits}" if limits else "")
+        )
+    return lines
