@@ -97,6 +97,15 @@ def _sections(args):
             "Stereo calibration against its Cramér–Rao bound",
             "",
         ),
+        (
+            "benchmarks.capture_bench",
+            "run_capture_bench",
+            "capture",
+            "Calibration on real-capture renders (`flatport calibrate --images`)",
+            "648 x 486 renders with water colour and haze, vignetting, sensor grain, blur and a hand over the "
+            "board in one view, through the real command; d and the normal against the truth and their "
+            "Cramér–Rao bound at the truth (for the groups the fit kept free, at the pixel noise it estimated).",
+        ),
         ("benchmarks.triangulate_bench", "run_triangulate_bench", "triangulation", "Triangulation", ""),
         ("benchmarks.refractor_bench", "run_refractor_bench", "refractor", "Refractor transform", ""),
         (
