@@ -3,6 +3,8 @@
 Public API (everything else is private).
 """
 
+from ._bounds import cramer_rao_bound as cramer_rao_bound
+from ._bounds import stereo_cramer_rao_bound as stereo_cramer_rao_bound
 from ._housing import calibrate_housing as calibrate_housing
 from ._inair import calibrate_in_air as calibrate_in_air
 from ._inair import detect_chessboard as detect_chessboard
@@ -12,6 +14,4 @@ from ._rig import camera_from_dict as camera_from_dict
 from ._rig import camera_to_dict as camera_to_dict
 from ._stereo import StereoResult as StereoResult
 from ._stereo import calibrate_stereo as calibrate_stereo
-from ._stereo import stereo_cramer_rao_bound as stereo_cramer_rao_bound
 from ._uncertainty import Uncertainty as Uncertainty
-from ._uncertainty import cramer_rao_bound as cramer_rao_bound

@@ -11,12 +11,14 @@ einsums instead of one tangent pass per parameter (about 9x fewer passes for 20 
 import jax
 import jax.numpy as jnp
 from jax.custom_derivatives import SymbolicZero
+from jax.flatten_util import ravel_pytree
 
 
 def blockwise(core):
-    """core(g (G,), poses (V, 6), args) -> residuals (V, S). Returns the same function with a JVP that
-    evaluates core's Jacobian with G + 6 tangents. Tangents of args are honoured too (plain forward mode),
-    and skipped when symbolically zero, as they are inside the solver."""
+    """core(g, poses (V, 6), args) -> residuals (V, S), g a pytree of G entries in all (the shared
+    parameters). Returns the same function with a JVP that evaluates core's Jacobian with G + 6 tangents
+    (g flattened in leaf order). Tangents of args are honoured too (plain forward mode), and skipped when
+    symbolically zero, as they are inside the solver."""
 
     @jax.custom_jvp
     def f(g, poses, args):
@@ -26,14 +28,17 @@ def blockwise(core):
         g, poses, args = primals
         tg, tp, targs = tangents
 
+        g_flat, unravel = ravel_pytree(g)
+
         def shifted(g_, d6):
-            return core(g_, poses + d6[None, :], args)
+            return core(unravel(g_), poses + d6[None, :], args)
 
         out = core(g, poses, args)
-        jg, jp = jax.jacfwd(shifted, argnums=(0, 1))(g, jnp.zeros(6, poses.dtype))  # (V,S,G), (V,S,6)
+        jg, jp = jax.jacfwd(shifted, argnums=(0, 1))(g_flat, jnp.zeros(6, poses.dtype))  # (V,S,G), (V,S,6)
         t_out = jnp.zeros_like(out)
-        if not isinstance(tg, SymbolicZero):
-            t_out = t_out + jnp.einsum("vsg,g->vs", jg, tg)
+        tg_flat = _flat_tangent(g, tg)
+        if tg_flat is not None:
+            t_out = t_out + jnp.einsum("vsg,g->vs", jg, tg_flat)
         if not isinstance(tp, SymbolicZero):
             t_out = t_out + jnp.einsum("vsk,vk->vs", jp, tp)
         t_out = t_out + _args_jvp(core, g, poses, args, targs)
@@ -45,6 +50,16 @@ def blockwise(core):
 
 def _is_zero(x):
     return isinstance(x, SymbolicZero)
+
+
+def _flat_tangent(g, tg):
+    """The tangent of the pytree g flattened like g (zeros for symbolically zero leaves); None if all are."""
+    t_leaves = jax.tree_util.tree_leaves(tg, is_leaf=_is_zero)
+    if all(_is_zero(t) for t in t_leaves):
+        return None
+    g_leaves = jax.tree_util.tree_leaves(g)
+    parts = [jnp.zeros_like(p) if _is_zero(t) else t for p, t in zip(g_leaves, t_leaves, strict=True)]
+    return ravel_pytree(parts)[0]
 
 
 def _args_jvp(core, g, poses, args, targs):

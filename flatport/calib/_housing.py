@@ -8,14 +8,13 @@ quantile] -> model selection (`_model_select`) -> uncertainties from the exact J
 
 import time
 
+import equinox as eqx
 import numpy as np
 
-from flatport import _config  # noqa: F401
-
+from ._calib_problem import views_and_problem
 from ._init import distance_grid, initial_poses, plane_frame, rotations_from_rvecs
 from ._model_select import select_model
-from ._mono import views_and_problem
-from ._params import natural_block, pack_block
+from ._params import CameraParams, PortParams, flatten, natural_values
 from ._result import HousingResult
 
 NOMINAL_RATIO = 1.333  # sea or fresh water behind air
@@ -56,11 +55,11 @@ def _mad_sigma(e, mask):
 def _robust_weights(prob, fit):
     """Huber IRLS weights (V, M) from a fit's unweighted residuals (every corner, whatever weights the fit
     used), and the MAD sigma (weights applied to residuals as sqrt)."""
-    e = prob.raw_residual_norms(fit.y)
-    real = prob.w[: prob.V] > 0
+    e = prob.raw_residual_norms(fit.params)[0]
+    real = prob.w[0][: prob.V] > 0
     sigma = _mad_sigma(e, real)
     wt = np.where(e <= HUBER_K * sigma, 1.0, HUBER_K * sigma / np.maximum(e, 1e-300))
-    w = prob.w.copy()
+    w = prob.w[0].copy()
     w[: prob.V] *= np.sqrt(wt)
     return w, sigma, e
 
@@ -106,14 +105,17 @@ def calibrate_housing(
     timings = {}
     t0 = time.perf_counter()
     prob, thick0 = views_and_problem(object_points, image_points, K, dist, layers)
-    fixed = _parse_fix(fix, prob.L, ratio)
+    L = prob.n_layers()
+    fixed = _parse_fix(fix, L, ratio)
     r0 = float(ratio) if ratio is not None else float(nominal_ratio)
-    poses0, _, kept = initial_poses(prob.objs, prob.imgs, prob.K, prob.dist, r0, np.sqrt(prob.s_valid))
+    poses0, _, kept = initial_poses(
+        prob.objs, prob.imgs[0], prob.K[0], prob.dist[0], r0, np.sqrt(prob.s_valid[0])
+    )
     # robust: the start (coarse search, first full fit) leaves out the pinhole fit's gross outliers; every
     # corner is tested again against the refractive fit below
     w_start = None
     if robust:
-        w_start = prob.w.copy()
+        w_start = prob.w[0].copy()
         for v, k in enumerate(kept):
             w_start[v, : len(k)] *= k
     timings["init_poses"] = time.perf_counter() - t0
@@ -124,7 +126,7 @@ def calibrate_housing(
     best, steps = None, 0
     for d in distance_grid(poses0, prob.objs):
         fit = prob.fit(
-            prob.pack(pack_block([0, 0, 1], d, r0, thick0), poses0),
+            prob.params([PortParams.from_values([0, 0, 1], d, r0, thick0)], poses0),
             prob.mask(["distance"]),
             w_start,
             loose=True,
@@ -134,32 +136,32 @@ def calibrate_housing(
             best = fit
     timings["coarse_search"] = time.perf_counter() - t1
 
-    candidates = ["normal", "distance", "ratio"] + [f"thickness{i}" for i in range(prob.L)]
+    candidates = ["normal", "distance", "ratio"] + [f"thickness{i}" for i in range(L)]
     if refine_intrinsics:
         candidates.append("intrinsics")
     free = [g for g in candidates if g not in fixed]
     t2 = time.perf_counter()
     say(f"full model: {', '.join(free)} and {prob.V} board poses")
-    fit = prob.fit(best.y, prob.mask(free), w_start)
+    fit = prob.fit(best.params, prob.mask(free), w_start)
     steps += fit.steps
-    weights = prob.w
-    inl = prob.w[: prob.V] > 0
+    weights = prob.w[0]
+    inl = prob.w[0][: prob.V] > 0
     if robust:
         for _ in range(IRLS_PASSES):
             weights, sigma_r, e = _robust_weights(prob, fit)
-            fit = prob.fit(fit.y, prob.mask(free), weights, loose=True)
+            fit = prob.fit(fit.params, prob.mask(free), weights, loose=True)
             steps += fit.steps
         _, sigma_r, e = _robust_weights(prob, fit)
-        real = prob.w[: prob.V] > 0
+        real = prob.w[0][: prob.V] > 0
         inl = (e <= np.sqrt(REJECT_CHI2) * sigma_r) & real
         # The Huber fit is still pulled by the outliers, so its threshold also catches clean corners; refit
         # on the inliers and re-test every corner against the refit until the set stops changing.
         for k in range(REJECT_PASSES):
-            weights = prob.w.copy()
+            weights = prob.w[0].copy()
             weights[: prob.V] = inl
-            fit = prob.fit(fit.y, prob.mask(free), weights)
+            fit = prob.fit(fit.params, prob.mask(free), weights)
             steps += fit.steps
-            e = prob.raw_residual_norms(fit.y)
+            e = prob.raw_residual_norms(fit.params)[0]
             sigma_r = _mad_sigma(e, inl)
             new = (e <= np.sqrt(REJECT_CHI2) * sigma_r) & real
             if np.array_equal(new, inl) or k == REJECT_PASSES - 1:
@@ -167,44 +169,42 @@ def calibrate_housing(
             inl = new
         say(f"robust: {int((~inl & real).sum())} corners rejected")
     timings["full_model"] = time.perf_counter() - t2
-    _check_orientations(prob, fit.y)
+    _check_orientations(prob, fit.params)
 
     n_used = int(2 * weights[weights > 0].size)
-    sigma = np.sqrt(fit.ssr / max(n_used - int(prob.mask(free).sum()), 1))
+    sigma = np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1))
     held = {}
     tests = []
-    nominal = fit.y[: prob.nb].copy()
-    nominal[:2] = 0.0
-    nominal[3] = np.log(r0)
-    if nominal_distance is not None:
-        nominal[2] = np.log(nominal_distance)
-    nominal[4 : 4 + prob.L] = np.log(np.maximum(thick0, 1e-300))
-    nominal[4 + prob.L :] = 0.0
+    # the nominal model: normal on the axis, r nominal, d as fitted (or nominal_distance), the start's
+    # thicknesses, K0
+    log_d = np.log(nominal_distance) if nominal_distance is not None else fit.params.port_of(0).log_distance
+    nominal_port = PortParams(np.zeros(2), np.array(log_d), np.log(r0), np.log(np.maximum(thick0, 1e-300)))
+    nominal = eqx.tree_at(lambda p: p.cameras[0], fit.params, CameraParams(nominal_port, np.zeros(4)))
     if select:
         t3 = time.perf_counter()
         say("model selection")
-        nat = _natural(fit.y[: prob.nb], prob.L)
+        nat = natural_values(fit.params)
         fit, free, reasons, tests = select_model(prob, fit, free, nominal, weights, sigma, nat)
-        sigma = np.sqrt(fit.ssr / max(n_used - int(prob.mask(free).sum()), 1))
-        nat_final = _natural(fit.y[: prob.nb], prob.L)
+        sigma = np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1))
+        nat_final = natural_values(fit.params)
         for g, why in reasons.items():
             held[g] = (_group_value(g, nat_final), why)
         timings["model_selection"] = time.perf_counter() - t3
     for g in sorted(fixed):
-        held[g] = (_group_value(g, _natural(fit.y[: prob.nb], prob.L)), "fixed by the caller")
+        held[g] = (_group_value(g, natural_values(fit.params)), "fixed by the caller")
 
     t4 = time.perf_counter()
-    unc = prob.uncertainty(fit.y, prob.mask(free), sigma, weights)
+    unc = prob.uncertainty(fit.params, prob.mask(free), sigma, weights)
     timings["uncertainty"] = time.perf_counter() - t4
     timings["total"] = time.perf_counter() - t0
     timings["lm_steps_before_selection"] = steps
 
-    raw = prob.raw_residual_norms(fit.y)
+    raw = prob.raw_residual_norms(fit.params)[0]
     per_view = np.array([np.sqrt(np.mean(raw[v][inl[v]] ** 2)) for v in range(prob.V)])
     rms = float(np.sqrt(np.sum(raw[inl] ** 2) / inl.sum()))
-    rvecs, tvecs = prob.poses(fit.y)
+    rvecs, tvecs = prob.poses(fit.params)
     return HousingResult(
-        camera=prob.camera(fit.y),
+        camera=prob.camera(fit.params),
         rvecs=rvecs,
         tvecs=tvecs,
         rms=rms,
@@ -227,12 +227,12 @@ def calibrate_housing(
     )
 
 
-def _check_orientations(prob, y):
+def _check_orientations(prob, params):
     """ValueError if every (planar) board has the same orientation in the refractive fit. Checked on the
     fitted poses: pinhole poses of parallel boards seen through a port look tilted by several degrees."""
     if not all(plane_frame(o)[2] < 1e-6 for o in prob.objs):
         return
-    rvecs, _ = prob.poses(y)
+    rvecs, _ = prob.poses(params)
     Rs = np.asarray(rotations_from_rvecs(rvecs))
     normals = np.array([R @ plane_frame(o)[1][:, 2] for R, o in zip(Rs, prob.objs, strict=True)])
     spread = _orientation_spread_deg(normals)
@@ -242,16 +242,6 @@ def _check_orientations(prob, y):
             f"{MIN_ORIENTATION_SPREAD_DEG} deg), so distance, ratio and normal cannot be separated; tilt the "
             "board by 20-40 degrees in different directions in some views"
         )
-
-
-def _natural(block, L):
-    nat = np.asarray(natural_block(block))
-    out = dict(normal=np.array([nat[0], nat[1], 1.0]) / np.linalg.norm([nat[0], nat[1], 1.0]))
-    out["distance"], out["ratio"] = float(nat[2]), float(nat[3])
-    for i in range(L):
-        out[f"thickness{i}"] = float(nat[4 + i])
-    out["intrinsics"] = nat[4 + L :]
-    return out
 
 
 def _group_value(g, nat):

@@ -11,7 +11,7 @@ Held groups are reported with their value; a held parameter is never returned as
 
 import numpy as np
 
-from ._params import ABSENT_THICKNESS
+from ._params import ABSENT_THICKNESS, group_size, with_group
 
 # A group counts as undetermined above these marginal standard deviations (relative to the value for
 # distance and thickness): beyond them the estimate says nothing useful about the housing.
@@ -32,19 +32,16 @@ def _undetermined(group, unc, nat):
     return any(unc.std[k] > UNDETERMINED["intrinsics"] for k in ("k_fx", "k_fy", "k_cx", "k_cy"))
 
 
-def _hold(prob, y, group, nominal_block):
-    y = y.copy()
-    idx = prob.groups[group]
-    y[idx] = nominal_block[idx]
-    return y
+def _hold(prob, params, group, nominal):
+    return prob.hold(params, [group], nominal)
 
 
 def select_model(prob, fit, free, nominal_block, weights, sigma, nat, tests=("normal", "ratio", "thickness")):
     """Decide which of the `free` groups the views determine.
 
     Args:
-        prob: the `MonoProblem`; fit: the fit of the full model (all `free` groups free); nominal_block: port
-        block with the nominal values; weights: solver weights; sigma: pixel noise estimate of the full fit;
+        prob: the one-camera `CalibProblem`; fit: the fit of the full model (all `free` groups free);
+        nominal_block: a `RigParams` with the nominal values of the groups; weights: solver weights; sigma: pixel noise estimate of the full fit;
         nat: dict of natural values of the full fit (distance, thickness_i) for the relative checks.
     Returns:
         (fit of the selected model, free groups kept, held {group: reason}, tests: list of dicts).
@@ -53,7 +50,7 @@ def select_model(prob, fit, free, nominal_block, weights, sigma, nat, tests=("no
     held, records = {}, []
     # 1. identifiability, one group at a time (the worst first), refitting after each
     for _ in range(len(free)):
-        unc = prob.uncertainty(fit.y, prob.mask(free), sigma, weights)
+        unc = prob.uncertainty(fit.params, prob.mask(free), sigma, weights)
         bad = [g for g in free if _undetermined(g, unc, nat)]
         if not bad:
             break
@@ -61,7 +58,7 @@ def select_model(prob, fit, free, nominal_block, weights, sigma, nat, tests=("no
         free.remove(g)
         held[g] = "undetermined: the views do not constrain it (std above the limit or infinite)"
         records.append(dict(group=g, test="identifiability", kept=False))
-        y = _hold(prob, fit.y, g, nominal_block)
+        y = _hold(prob, fit.params, g, nominal_block)
         fit = prob.fit(y, prob.mask(free), weights)
     # 2. nested tests against the full model that remains
     penalty_per_dof = np.log(prob.n_obs)
@@ -69,14 +66,14 @@ def select_model(prob, fit, free, nominal_block, weights, sigma, nat, tests=("no
     for g in list(free):
         if not any(g.startswith(t) for t in tests):
             continue
-        restricted = nominal_block.copy()
+        restricted = nominal_block
         if g.startswith("thickness"):
-            restricted[prob.groups[g]] = np.log(ABSENT_THICKNESS)
-        y = _hold(prob, fit.y, g, restricted)
+            restricted = with_group(nominal_block, g, np.log(ABSENT_THICKNESS))
+        y = _hold(prob, fit.params, g, restricted)
         others = [h for h in free if h != g]
         fit_r = prob.fit(y, prob.mask(others), weights, loose=True)
         dchi2 = (fit_r.ssr - fit.ssr) / sigma**2
-        dof = len(prob.groups[g])
+        dof = group_size(g)
         keep = bool(dchi2 > dof * penalty_per_dof)
         records.append(
             dict(
@@ -93,7 +90,7 @@ def select_model(prob, fit, free, nominal_block, weights, sigma, nat, tests=("no
         free.remove(g)
         held[g] = "not significant: the restricted model explains the views as well (BIC)"
     if drop:
-        y = fit.y
+        y = fit.params
         for g in drop:
             y = _hold(prob, y, g, nominal_block)
         fit = prob.fit(y, prob.mask(free), weights)

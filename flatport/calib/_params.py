@@ -1,76 +1,134 @@
-"""Flat parameter vector of a housing calibration, and the refractive reprojection residuals.
+"""The parameters of a calibration as one pytree: ports, layers, intrinsics, rig poses and board poses.
 
-One camera's block ("port block", length 8 + L for L layers):
-    [a, b, log d, log r, log tau_1..tau_L, k_fx, k_fy, k_cx, k_cy]
-  * normal n = (a, b, 1) / |(a, b, 1)|: a minimal 2-dof chart around the optical axis (smooth, a = b = 0 is
-    "normal along the axis"); valid for tilts well below 90 degrees.
-  * d, r and the thicknesses in log space, so no iterate can make them non-positive.
-  * intrinsics relative to the nominal K0: fx = fx0 (1 + k_fx), cx = cx0 + fx0 k_cx (so all entries are O(1)).
-Board poses follow, one (rvec, tvec) per view, board-to-camera (OpenCV): x_cam = R(rvec) x_board + tvec.
+`RigParams` describes a rig of C >= 1 cameras that see one target in V synchronised frames:
 
-Every parameter stays in the vector; a boolean mask says which are free. Held entries are replaced by their
-value in y0 (`jnp.where`), so their Jacobian columns vanish and one compiled solver serves every nested model.
+    RigParams
+      cameras: (CameraParams, ...)       one per camera
+        port: PortParams | None          the camera's own port, in its frame (None: it looks through the
+                                         rig's shared port)
+        intrinsics: (4,)                 k_fx, k_fy, k_cx, k_cy relative to the nominal K0
+      shared_port: PortParams | None     one interface stack in front of every camera, in the reference
+                                         frame (camera 0's), or None when each camera has its own
+      cam_from_ref: (C - 1, 6)           (rvec, t) of cameras 1.. : x_cam = R x_ref + t (x_right = R x_left
+                                         + t for a stereo pair); camera 0 is the reference
+      ref_from_board: (V, 6)             (rvec, tvec) of the board per frame: x_ref = R x_board + tvec
+
+    PortParams (internal coordinates, all O(1) and unconstrained)
+      normal_ab: (2,)    n = (a, b, 1) / |(a, b, 1)|: a smooth 2-dof chart around the optical axis, valid for
+                         tilts well below 90 degrees
+      log_distance: ()   log d [m]; log space, so no iterate makes d non-positive
+      log_ratio: ()      log r
+      log_thickness: (L,) log of each layer's thickness [m] (the layers' ratios are data, held)
+
+A mono calibration is the case C = 1 (`cam_from_ref` has no rows). Free and held parameters are a mask: a
+pytree of the same structure with bool leaves (`held_mask`, `with_group`). Named groups address it:
+port groups "normal", "distance", "ratio", "thickness<i>" and "intrinsics" of a camera (the port groups of a
+camera without its own port address the shared port), and the rig leaves `cam_from_ref`, `ref_from_board`.
+The solver sees the flattened tree (`flatten`, leaf order as above), so its columns follow from the structure
+and no module writes offsets by hand.
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import flatport
-from flatport import _config  # noqa: F401
-from flatport._distortion import distort, distortion_valid_radius
 
-from ._blockjac import blockwise
-
-# Residual [px] of a corner whose projection does not exist at the current iterate (point behind the port,
-# total internal reflection): large and constant, so LM rejects steps that lose corners.
-INVALID_PENALTY_PX = 1e3
 # Thickness used for a layer "absent" in a nested test: its effect on the pixels is ~1e-9 of one layer's.
 ABSENT_THICKNESS = 1e-9
+INTRINSICS_NAMES = ("k_fx", "k_fy", "k_cx", "k_cy")
 
 
-def block_size(n_layers):
-    return 8 + n_layers
+class PortParams(eqx.Module):
+    """A flat port's stack of interfaces in internal coordinates (see the module docstring)."""
+
+    normal_ab: jax.Array
+    log_distance: jax.Array
+    log_ratio: jax.Array
+    log_thickness: jax.Array
+
+    @classmethod
+    def from_values(cls, normal, distance, ratio, thicknesses=()):
+        """From natural values (numpy). normal need not be unit; it must have n_z > 0. Thicknesses below
+        `ABSENT_THICKNESS` are raised to it (a layer the start says is absent)."""
+        n = np.asarray(normal, np.float64)
+        if n[2] <= 0:
+            raise ValueError("normal must point forward (n_z > 0): the port is in front of the camera")
+        thick = np.maximum(np.asarray(thicknesses, np.float64).reshape(-1), ABSENT_THICKNESS)
+        return cls(
+            np.array([n[0] / n[2], n[1] / n[2]]),
+            np.log(np.float64(distance)),
+            np.log(np.float64(ratio)),
+            np.log(thick),
+        )
+
+    @classmethod
+    def from_port(cls, port):
+        """From a `flatport.FlatPort` (numpy)."""
+        return cls.from_values(
+            np.asarray(port.normal), float(port.distance), float(port.ratio), np.asarray(port.thicknesses)
+        )
+
+    @property
+    def n_layers(self):
+        return self.log_thickness.shape[0]
+
+    def to_port(self, layer_ratios):
+        """`flatport.FlatPort` (traceable); layer_ratios (L,) are the slabs' held ratios."""
+        a, b = self.normal_ab[0], self.normal_ab[1]
+        normal = jnp.stack([a, b, jnp.ones_like(a)])
+        thick = jnp.exp(self.log_thickness)
+        layers = tuple((thick[i], layer_ratios[i]) for i in range(layer_ratios.shape[0]))
+        return flatport.FlatPort(normal, jnp.exp(self.log_distance), jnp.exp(self.log_ratio), layers=layers)
+
+    def to_port_numpy(self, layer_ratios):
+        """The same `FlatPort` with concrete values computed in numpy (no JAX dispatch for a one-off)."""
+        ab = np.asarray(self.normal_ab, np.float64)
+        thick = np.exp(np.asarray(self.log_thickness, np.float64))
+        return flatport.FlatPort(
+            np.array([ab[0], ab[1], 1.0]),
+            float(np.exp(self.log_distance)),
+            float(np.exp(self.log_ratio)),
+            layers=[(float(t), float(r)) for t, r in zip(thick, layer_ratios, strict=True)],
+        )
 
 
-def block_names(n_layers, prefix=""):
-    """Names of one port block's entries (internal coordinates)."""
-    names = ["normal_a", "normal_b", "log_distance", "log_ratio"]
-    names += [f"log_thickness{i}" for i in range(n_layers)]
-    names += ["k_fx", "k_fy", "k_cx", "k_cy"]
-    return [prefix + n for n in names]
+class CameraParams(eqx.Module):
+    """One camera's parameters: its port (None: the rig's shared port) and intrinsics offsets (4,)."""
+
+    port: PortParams | None
+    intrinsics: jax.Array
 
 
-def group_indices(n_layers):
-    """Parameter groups of one port block -> indices, as used by `fix` and the model selection."""
-    g = {"normal": [0, 1], "distance": [2], "ratio": [3]}
-    for i in range(n_layers):
-        g[f"thickness{i}"] = [4 + i]
-    g["intrinsics"] = list(range(4 + n_layers, 8 + n_layers))
-    return g
+class RigParams(eqx.Module):
+    """All parameters of a calibration of C cameras over V frames (see the module docstring)."""
+
+    cameras: tuple
+    shared_port: PortParams | None
+    cam_from_ref: jax.Array
+    ref_from_board: jax.Array
+
+    @property
+    def n_cameras(self):
+        return len(self.cameras)
+
+    def port_of(self, camera):
+        """The PortParams that camera `camera` looks through (its own, or the shared one)."""
+        own = self.cameras[camera].port
+        return self.shared_port if own is None else own
+
+    def without_board_poses(self):
+        """The same tree with an empty (0, 6) `ref_from_board`: the parameters every view shares."""
+        return eqx.tree_at(lambda p: p.ref_from_board, self, jnp.zeros((0, 6)))
 
 
-def pack_block(normal, distance, ratio, thicknesses):
-    """Port values -> block (intrinsics offsets zero). normal need not be unit; it must have n_z > 0."""
-    n = np.asarray(normal, np.float64)
-    if n[2] <= 0:
-        raise ValueError("normal must point forward (n_z > 0): the port is in front of the camera")
-    thick = np.maximum(np.asarray(thicknesses, np.float64).reshape(-1), ABSENT_THICKNESS)
-    head = [n[0] / n[2], n[1] / n[2], np.log(distance), np.log(ratio)]
-    return np.concatenate([head, np.log(thick), np.zeros(4)])
+# ----------------------------------------------------------------------------------------- intrinsics
 
 
-def block_port(block, layer_ratios):
-    """FlatPort of a block (traceable)."""
-    L = layer_ratios.shape[0]
-    normal = jnp.stack([block[0], block[1], jnp.ones_like(block[0])])
-    thick = jnp.exp(block[4 : 4 + L])
-    layers = tuple((thick[i], layer_ratios[i]) for i in range(L))
-    return flatport.FlatPort(normal, jnp.exp(block[2]), jnp.exp(block[3]), layers=layers)
-
-
-def block_K(block, K0):
-    k = block[-4:]
+def intrinsics_K(offsets, K0):
+    """K from offsets (4,) relative to K0 (traceable): fx = fx0 (1 + k_fx), cx = cx0 + fx0 k_cx, ..."""
+    k = offsets
     fx0, fy0 = K0[0, 0], K0[1, 1]
     return (
         K0.at[0, 0]
@@ -84,127 +142,180 @@ def block_K(block, K0):
     )
 
 
-def block_camera(block, K0, dist, layer_ratios):
-    """RefractiveCamera of a block (traceable)."""
-    return flatport.RefractiveCamera(block_K(block, K0), dist, block_port(block, layer_ratios))
-
-
-def block_camera_numpy(block, K0, dist, layer_ratios):
-    """Concrete `RefractiveCamera` of a block, computed in numpy (same formulas as `block_camera`)."""
-    block = np.asarray(block, np.float64)
-    L = len(layer_ratios)
-    thick = np.exp(block[4 : 4 + L])
-    port = flatport.FlatPort(
-        np.array([block[0], block[1], 1.0]),
-        float(np.exp(block[2])),
-        float(np.exp(block[3])),
-        layers=[(float(t), float(r)) for t, r in zip(thick, layer_ratios, strict=True)],
-    )
-    k = block[-4:]
+def intrinsics_K_numpy(offsets, K0):
+    k = np.asarray(offsets, np.float64)
     K = np.array(K0, np.float64)
     fx0, fy0 = K[0, 0], K[1, 1]
     K[0, 0], K[1, 1] = fx0 * (1 + k[0]), fy0 * (1 + k[1])
     K[0, 2], K[1, 2] = K[0, 2] + fx0 * k[2], K[1, 2] + fy0 * k[3]
-    return flatport.RefractiveCamera(K, dist, port)
+    return K
 
 
-def pose_points(poses, obj):
-    """Board points (V, M, 3) to the camera frame with poses (V, 6) = (rvec, tvec) per view."""
-    R = jax.vmap(flatport.rotation_from_rvec)(poses[:, :3])
-    return jnp.einsum("vij,vmj->vmi", R, obj) + poses[:, None, 3:]
+def intrinsics_offsets(K, K0):
+    """Offsets (4,) of a calibrated K relative to the nominal K0 (inverse of `intrinsics_K_numpy`)."""
+    K, K0 = np.asarray(K, np.float64), np.asarray(K0, np.float64)
+    return np.array(
+        [
+            K[0, 0] / K0[0, 0] - 1,
+            K[1, 1] / K0[1, 1] - 1,
+            (K[0, 2] - K0[0, 2]) / K0[0, 0],
+            (K[1, 2] - K0[1, 2]) / K0[1, 1],
+        ]
+    )
 
 
-def project(camera, points, s_valid):
-    """Pixels (N, 2) and validity (N,) of camera-frame points (N, 3): `RefractiveCamera.project_with_mask`
-    with the lens' valid range s_valid = (valid radius)^2 given, since the distortion is held during a
-    calibration and computing that range inside the residual makes compilation several times slower."""
-    p1, ok = camera.refrax(points)
-    z = p1[:, 2]
-    ok = ok & (z > 0)
-    xy = p1[:, :2] / jnp.where(ok, z, 1.0)[:, None]
-    ok = ok & (jnp.sum(xy * xy, axis=-1) < s_valid)
-    xy_d = distort(jnp.where(ok[:, None], xy, 0.0), camera.dist)
-    K = camera.K
-    u = K[0, 0] * xy_d[:, 0] + K[0, 1] * xy_d[:, 1] + K[0, 2]
-    v = K[1, 1] * xy_d[:, 1] + K[1, 2]
-    return jnp.stack([u, v], axis=-1), ok
+# ------------------------------------------------------------------------------------------- shared port
 
 
-def lens_valid_s(dist):
-    """Squared valid radius of the lens model (inf when unlimited), computed once outside the solver."""
-    return jnp.asarray(float(distortion_valid_radius(jnp.asarray(dist))) ** 2)
+def port_in_camera(port, rvec_t):
+    """A port given in the reference frame, seen from a camera with cam_from_ref (rvec, t) (6,): the plane
+    {n . x_ref = d} is {(R n) . x_cam = d + (R n) . t} (traceable)."""
+    R = flatport.rotation_from_rvec(rvec_t[:3])
+    n = R @ port.normal
+    return flatport.FlatPort(n, port.distance + n @ rvec_t[3:], port.ratio, layers=port.layers)
 
 
-def view_residuals(camera, pts_cam, img, w, s_valid):
-    """Weighted pixel residuals (V, M, 2) of camera-frame points (V, M, 3) against pixels (V, M, 2)."""
-    V, M = img.shape[:2]
-    uv, ok = project(camera, pts_cam.reshape(-1, 3), s_valid)
-    uv, ok = uv.reshape(V, M, 2), ok.reshape(V, M)
-    r = jnp.where(ok[..., None], uv - img, INVALID_PENALTY_PX)
-    return r * w[..., None]
+# ----------------------------------------------------------------------------------------- flattening
 
 
-def _mono_core(block, poses, args):
-    obj, img, w, K0, dist, s_valid, lr = args
-    cam = block_camera(block, K0, dist, lr)
-    r = view_residuals(cam, pose_points(poses, obj), img, w, s_valid)
-    return r.reshape(r.shape[0], -1)
+def flatten(tree):
+    """Leaves of a parameter tree (or mask) concatenated in tree order: the solver's vector (numpy)."""
+    leaves = jax.tree_util.tree_leaves(tree)
+    return np.concatenate([np.ravel(np.asarray(x)) for x in leaves]) if leaves else np.zeros(0)
 
 
-_mono_blockwise = blockwise(_mono_core)
+def unflatten(like, flat):
+    """Inverse of `flatten`: a tree shaped like `like` from a vector (numpy)."""
+    leaves, treedef = jax.tree_util.tree_flatten(like)
+    out, k = [], 0
+    for x in leaves:
+        x = np.asarray(x)
+        out.append(np.asarray(flat[k : k + x.size]).astype(x.dtype).reshape(x.shape))
+        k += x.size
+    return jax.tree_util.tree_unflatten(treedef, out)
 
 
-def mono_residuals(y, args):
-    """Flat residuals (2 V M,) of a mono calibration; y = [block, poses (6 V)]; args see `mono_args`."""
-    y0, mask, *rest = args
-    y = jnp.where(mask, y, y0)
-    nb = block_size(rest[-1].shape[0])
-    return _mono_blockwise(y[:nb], y[nb:].reshape(-1, 6), tuple(rest)).reshape(-1)
+def column_indices(params):
+    """The tree of the columns each entry has in the flattened vector (int arrays shaped like the leaves)."""
+    n = flatten(params).size
+    leaves, treedef = jax.tree_util.tree_flatten(params)
+    out, k = [], 0
+    for x in leaves:
+        size = np.asarray(x).size
+        out.append(np.arange(k, k + size).reshape(np.shape(x)))
+        k += size
+    assert k == n
+    return jax.tree_util.tree_unflatten(treedef, out)
 
 
-def _stereo_core(g, poses, args):
-    obj, img_l, img_r, w_l, w_r, K1, d1, s1, lr1, K2, d2, s2, lr2 = args
-    n1, n2 = block_size(lr1.shape[0]), block_size(lr2.shape[0])
-    cam1 = block_camera(g[:n1], K1, d1, lr1)
-    cam2 = block_camera(g[n1 : n1 + n2], K2, d2, lr2)
-    rig = g[n1 + n2 :]
-    p_left = pose_points(poses, obj)
-    R = flatport.rotation_from_rvec(rig[:3])
-    p_right = jnp.einsum("ij,vmj->vmi", R, p_left) + rig[3:]
-    V = poses.shape[0]
-    r1 = view_residuals(cam1, p_left, img_l, w_l, s1).reshape(V, -1)
-    r2 = view_residuals(cam2, p_right, img_r, w_r, s2).reshape(V, -1)
-    return jnp.concatenate([r1, r2], axis=1)
+def tree_where(mask, a, b):
+    """Leafwise where(mask, a, b) of two parameter trees (traceable)."""
+    return jax.tree_util.tree_map(jnp.where, mask, a, b)
 
 
-_stereo_blockwise = blockwise(_stereo_core)
+def tree_where_numpy(mask, a, b):
+    return jax.tree_util.tree_map(lambda m, x, y: np.where(m, x, y), mask, a, b)
 
 
-def stereo_residuals(y, args):
-    """Flat residuals of a rig: y = [left block, right block, right_from_left (rvec, t), poses (6 V)];
-    [all left residuals, then all right ones].
-
-    Poses are board-to-left-camera; the right camera sees x_right = R x_left + t.
-    """
-    y0, mask, *rest = args
-    y = jnp.where(mask, y, y0)
-    n = block_size(rest[8].shape[0]) + block_size(rest[12].shape[0]) + 6
-    poses = y[n:].reshape(-1, 6)
-    r = _stereo_blockwise(y[:n], poses, tuple(rest))
-    return r.reshape(poses.shape[0], 2, -1).transpose(1, 0, 2).reshape(-1)
+def copy_tree(tree):
+    return jax.tree_util.tree_map(lambda x: np.array(x, copy=True), tree)
 
 
-def natural_block(block):
-    """Block (internal) -> natural values [a, b, d, r, tau..., fx/fx0 - 1, ...] (traceable).
-
-    Only the logs change; the normal chart (a, b) and the intrinsics offsets stay as they are.
-    """
-    L = block.shape[0] - 8
-    return jnp.concatenate([block[:2], jnp.exp(block[2 : 4 + L]), block[4 + L :]])
+# ------------------------------------------------------------------------------------ groups and masks
 
 
-def natural_names(n_layers, prefix=""):
-    names = ["normal_a", "normal_b", "distance", "ratio"]
-    names += [f"thickness{i}" for i in range(n_layers)]
-    names += ["k_fx", "k_fy", "k_cx", "k_cy"]
-    return [prefix + n for n in names]
+def port_group_names(n_layers):
+    return ("normal", "distance", "ratio") + tuple(f"thickness{i}" for i in range(n_layers))
+
+
+def camera_group_names(n_layers):
+    """The named groups of one camera with an n_layers port, in parameter order."""
+    return port_group_names(n_layers) + ("intrinsics",)
+
+
+def group_size(group):
+    return {"normal": 2, "intrinsics": 4}.get(group, 1)
+
+
+def _locate(params, group, camera):
+    """(where, index) of a group: `where(tree)` is the leaf holding it, index the entries (None: all)."""
+    if group == "intrinsics":
+        return (lambda p: p.cameras[camera].intrinsics), None
+    if group in ("cam_from_ref", "ref_from_board"):
+        return (lambda p: getattr(p, group)), None
+    own = params.cameras[camera].port is not None
+
+    def port(p):
+        return p.cameras[camera].port if own else p.shared_port
+
+    if group == "normal":
+        return (lambda p: port(p).normal_ab), None
+    if group == "distance":
+        return (lambda p: port(p).log_distance), None
+    if group == "ratio":
+        return (lambda p: port(p).log_ratio), None
+    if group.startswith("thickness") and group[9:].isdigit():
+        i = int(group[9:])
+        if i < params.port_of(camera).n_layers:
+            return (lambda p: port(p).log_thickness), i
+    raise ValueError(
+        f"unknown group {group!r}; use normal, distance, ratio, thickness<i>, intrinsics, cam_from_ref or "
+        "ref_from_board"
+    )
+
+
+def get_group(tree, group, camera=0):
+    """The entries of `group` of `camera` (numpy): an array (or a scalar for one entry of a leaf)."""
+    where, i = _locate(tree, group, camera)
+    leaf = np.asarray(where(tree))
+    return leaf if i is None else leaf[i]
+
+
+def with_group(tree, group, value, camera=0):
+    """A copy of the tree (numpy leaves) with `group` of `camera` set to value (broadcast to its shape)."""
+    where, i = _locate(tree, group, camera)
+    leaf = np.array(where(tree), copy=True)
+    if i is None:
+        leaf[...] = value
+    else:
+        leaf[i] = value
+    return eqx.tree_at(where, tree, leaf)
+
+
+def held_mask(params):
+    """The all-held mask of a parameter tree: every leaf False."""
+    return jax.tree_util.tree_map(lambda x: np.zeros(np.shape(x), bool), params)
+
+
+def natural_values(params, camera=0):
+    """Natural values of a camera's groups: normal (unit (3,)), distance, ratio, thickness<i> [m] and
+    intrinsics (the 4 offsets), as floats and numpy arrays."""
+    port = params.port_of(camera)
+    v = np.array([*np.asarray(port.normal_ab, np.float64), 1.0])
+    out = dict(normal=v / np.linalg.norm(v))
+    out["distance"] = float(np.exp(port.log_distance))
+    out["ratio"] = float(np.exp(port.log_ratio))
+    for i, lt in enumerate(np.asarray(port.log_thickness)):
+        out[f"thickness{i}"] = float(np.exp(lt))
+    out["intrinsics"] = np.asarray(params.cameras[camera].intrinsics, np.float64).copy()
+    return out
+
+
+def reported_entries(params, prefix="", camera=0):
+    """The entries of a camera's port and intrinsics reported in natural units, in parameter order: a list
+    of (name, column, d natural / d internal), and the columns of the normal chart (a, b)."""
+    cols = column_indices(params)
+    port, pcol = params.port_of(camera), cols.port_of(camera)
+    entries = [
+        (prefix + "normal_a", int(pcol.normal_ab[0]), 1.0),
+        (prefix + "normal_b", int(pcol.normal_ab[1]), 1.0),
+    ]
+    entries.append((prefix + "distance", int(pcol.log_distance), float(np.exp(port.log_distance))))
+    entries.append((prefix + "ratio", int(pcol.log_ratio), float(np.exp(port.log_ratio))))
+    for i, (c, lt) in enumerate(
+        zip(np.ravel(pcol.log_thickness), np.asarray(port.log_thickness), strict=True)
+    ):
+        entries.append((f"{prefix}thickness{i}", int(c), float(np.exp(lt))))
+    for name, c in zip(INTRINSICS_NAMES, np.ravel(cols.cameras[camera].intrinsics), strict=True):
+        entries.append((prefix + name, int(c), 1.0))
+    return entries, (int(pcol.normal_ab[0]), int(pcol.normal_ab[1]))

@@ -1,11 +1,8 @@
 """Input checking and packing of per-view observations into padded arrays for the solver."""
 
-import jax.numpy as jnp
 import numpy as np
 
-from flatport import _config  # noqa: F401
-from flatport._distortion import validate_dist
-from flatport._intrinsics import validate_K
+from flatport import validate_dist, validate_K
 
 MIN_VIEWS = 3
 MIN_CORNERS = 6
@@ -108,7 +105,3 @@ def pad_views(objs, imgs):
         if v < len(objs):
             w[v, : len(o)] = 1.0
     return obj, img, w
-
-
-def as_jnp(*arrays):
-    return tuple(jnp.asarray(a) for a in arrays)

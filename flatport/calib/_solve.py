@@ -1,7 +1,8 @@
-"""Levenberg–Marquardt (Optimistix) on the residuals of `_params`, and their exact Jacobians (JAX).
+"""Levenberg–Marquardt (Optimistix) on the residuals of `_residuals`, and their exact Jacobians (JAX).
 
 Module-level jitted callables, so each problem shape compiles once per process; nested models differ only in
-the (traced) mask and reuse the compiled code.
+the (traced) mask and reuse the compiled code. The solver works on the flattened `RigParams` (leaf order, see
+`_params`): LM's damped normal equations are one dense system over all parameters.
 """
 
 import time
@@ -12,10 +13,10 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 import optimistix as optx
+from jax.flatten_util import ravel_pytree
 
-from flatport import _config  # noqa: F401
-
-from ._params import mono_residuals, stereo_residuals
+from ._params import tree_where_numpy
+from ._residuals import ResidualArgs, rig_residuals
 
 # Cauchy termination of optimistix (max-norm): every parameter step below atol + rtol |y_j| and every
 # residual's change below atol + rtol |r_i|. rtol 1e-8 is far below any parameter's uncertainty and above
@@ -47,43 +48,44 @@ def _make_solver(tol):
     return eqx.tree_at(lambda s: s.search, solver, optx.ClassicalTrustRegion(high_cutoff=GROW_RATIO))
 
 
-@jax.jit
-def _solve_mono(y0, args, tol):
-    sol = optx.least_squares(
-        mono_residuals, _make_solver(tol), y0, args=args, throw=False, max_steps=MAX_STEPS
-    )
-    return sol.value, sol.result._value, sol.stats["num_steps"]
+def _flat_residuals(args):
+    """(y, args) -> residuals on the flattened parameters, and the flat start y0."""
+    y0, unravel = ravel_pytree(args.start)
+    return (lambda y, a: rig_residuals(unravel(y), a)), y0, unravel
 
 
 @jax.jit
-def _solve_stereo(y0, args, tol):
-    sol = optx.least_squares(
-        stereo_residuals, _make_solver(tol), y0, args=args, throw=False, max_steps=MAX_STEPS
-    )
-    return sol.value, sol.result._value, sol.stats["num_steps"]
+def _solve(args, tol):
+    fn, y0, unravel = _flat_residuals(args)
+    sol = optx.least_squares(fn, _make_solver(tol), y0, args=args, throw=False, max_steps=MAX_STEPS)
+    return unravel(sol.value), sol.result, sol.stats["num_steps"]
 
 
-mono_jacobian = jax.jit(jax.jacfwd(mono_residuals))
-stereo_jacobian = jax.jit(jax.jacfwd(stereo_residuals))
-mono_residuals_jit = jax.jit(mono_residuals)
-stereo_residuals_jit = jax.jit(stereo_residuals)
+@jax.jit
+def _jacobian(params, args):
+    fn, _, _ = _flat_residuals(args)
+    return jax.jacfwd(fn)(ravel_pytree(params)[0], args)
 
-_SUCCESS = int(optx.RESULTS.successful._value)
+
+residuals_jit = jax.jit(rig_residuals)
 
 
 class Fit:
-    """Outcome of one LM run: y (full vector, held entries at their y0 value), residuals, result code."""
+    """Outcome of one LM run: params (a `RigParams` with numpy leaves; held entries at their start value),
+    residuals (flat, weighted), success, the solver's message, steps and seconds."""
 
-    def __init__(self, y, residuals, code, steps, seconds):
-        self.y = y
+    def __init__(self, params, residuals, success, message, steps, seconds):
+        self.params = params
         self.residuals = residuals
-        self.code = code
+        self.success = success
+        self.message = message
         self.steps = steps
         self.seconds = seconds
 
     @property
-    def success(self):
-        return self.code == _SUCCESS
+    def code(self):
+        """0 when LM converged, 1 otherwise (`message` says why)."""
+        return 0 if self.success else 1
 
     @property
     def ssr(self):
@@ -91,25 +93,24 @@ class Fit:
 
     @property
     def result_name(self):
-        return "successful" if self.success else f"optimistix RESULTS code {self.code}"
+        return "successful" if self.success else f"optimistix: {self.message}"
 
 
-def run_lm(kind, y0, args, loose=False):
-    """Solve with y0 as start and as the value of held entries; kind 'mono' or 'stereo'."""
-    solve, res = (
-        (_solve_mono, mono_residuals_jit) if kind == "mono" else (_solve_stereo, stereo_residuals_jit)
-    )
+def run_lm(args: ResidualArgs, loose=False):
+    """Solve from args.start, which also holds the value of every held entry (args.free False)."""
     t0 = time.perf_counter()
-    y0 = jnp.asarray(y0)
-    args = (y0, *args[1:])
+    args = jax.tree_util.tree_map(jnp.asarray, args)
     tol = jnp.array([LOOSE_RTOL, LOOSE_ATOL] if loose else [RTOL, ATOL])
-    y, code, steps = solve(y0, args, tol)
-    y = np.asarray(jnp.where(args[1], y, y0))
-    r = np.asarray(res(jnp.asarray(y), args))
-    return Fit(y, r, int(code), int(steps), time.perf_counter() - t0)
+    params, result, steps = _solve(args, tol)
+    to_np = lambda t: jax.tree_util.tree_map(np.asarray, t)  # noqa: E731
+    params = tree_where_numpy(to_np(args.free), to_np(params), to_np(args.start))
+    r = np.asarray(residuals_jit(jax.tree_util.tree_map(jnp.asarray, params), args))
+    success = bool(result == optx.RESULTS.successful)
+    message = "" if success else optx.RESULTS[result]
+    return Fit(params, r, success, message, int(steps), time.perf_counter() - t0)
 
 
-def jacobian(kind, y, args):
-    """(n_residuals, n_params) exact Jacobian at y (held columns are zero)."""
-    jac = mono_jacobian if kind == "mono" else stereo_jacobian
-    return np.asarray(jac(jnp.asarray(y), args))
+def jacobian(params, args):
+    """(n_residuals, n_params) exact Jacobian at params, columns in flattened order (held columns zero)."""
+    args = jax.tree_util.tree_map(jnp.asarray, args)
+    return np.asarray(_jacobian(jax.tree_util.tree_map(jnp.asarray, params), args))

@@ -11,10 +11,6 @@ import dataclasses
 
 import numpy as np
 
-from flatport import _config  # noqa: F401
-
-from ._params import block_size, natural_names
-
 # Eigenvalues of the correlation-scaled information below this fraction of the largest count as zero: the
 # directions that carry them are not determined by the views (std reported as inf).
 NULL_RTOL = 1e-12
@@ -59,15 +55,6 @@ def _scaled_inverse(info):
     return cov, undetermined, cond
 
 
-def _natural_jacobian(block):
-    """d natural_block / d block: diagonal, exp() on the log entries (closed form; numpy, no dispatch)."""
-    block = np.asarray(block, np.float64)
-    L = block.shape[0] - 8
-    g = np.ones_like(block)
-    g[2 : 4 + L] = np.exp(block[2 : 4 + L])
-    return np.diag(g)
-
-
 def _normal_jacobian(ab):
     """(3, 2) d n / d(a, b) for n = (a, b, 1) / |(a, b, 1)|: (I - n n^T) / |v| restricted to a, b."""
     v = np.array([ab[0], ab[1], 1.0])
@@ -76,38 +63,30 @@ def _normal_jacobian(ab):
     return ((np.eye(3) - np.outer(n, n)) / s)[:, :2]
 
 
-def covariance(J, mask, sigma, blocks, extra=()):
-    """Uncertainty from a Jacobian J (n_res, n_params), free mask (n_params,), pixel sigma, and the port blocks
-    as a list of (prefix, start, n_layers, y_block) with y_block the block's internal values; `extra` lists
-    (name, index) of further entries reported as they are (e.g. the rig's rvec and t)."""
-    free = np.flatnonzero(mask)
-    Jf = J[:, free]
+def covariance(J, free, sigma, entries, normals=()):
+    """Uncertainty from a Jacobian J (n_res, n_params), the free columns (bool (n_params,)) and the pixel
+    sigma. entries: (name, column, d natural / d internal) of the parameters to report, in report order;
+    normals: (prefix, column a, column b, (a, b)) of each port normal chart, reported as an angle."""
+    free_cols = np.flatnonzero(free)
+    Jf = J[:, free_cols]
     info = Jf.T @ Jf / sigma**2
     cov, undet, cond = _scaled_inverse(info)
-    pos = {int(k): i for i, k in enumerate(free)}
+    pos = {int(k): i for i, k in enumerate(free_cols)}
     names, rows, grads, std = [], [], [], {}
+    for name, col, grad in entries:
+        if col in pos:
+            names.append(name)
+            rows.append(pos[col])
+            grads.append(grad)
     normal_deg = {}
-    for prefix, start, L, yb in blocks:
-        nb = block_size(L)
-        G = _natural_jacobian(yb)  # diagonal
-        nat_names = natural_names(L, prefix)
-        for j in range(nb):
-            if start + j in pos:
-                names.append(nat_names[j])
-                rows.append(pos[start + j])
-                grads.append(G[j, j])
+    for prefix, col_a, col_b, ab in normals:
         # angular std of the normal n = (a, b, 1)/|.|: sqrt(trace(G C G^T)) with G = dn/d(a, b)
-        if start in pos and start + 1 in pos:
-            ia, ib = pos[start], pos[start + 1]
-            Gn = _normal_jacobian(yb[:2])
+        if col_a in pos and col_b in pos:
+            ia, ib = pos[col_a], pos[col_b]
+            Gn = _normal_jacobian(ab)
             C = cov[np.ix_([ia, ib], [ia, ib])]
             bad = undet[ia] or undet[ib]
             normal_deg[prefix] = np.inf if bad else float(np.degrees(np.sqrt(np.trace(Gn @ C @ Gn.T))))
-    for name, k in extra:
-        if k in pos:
-            names.append(name)
-            rows.append(pos[k])
-            grads.append(1.0)
     rows = np.asarray(rows, int)
     g = np.asarray(grads)
     C = cov[np.ix_(rows, rows)] * g[:, None] * g[None, :] if len(rows) else np.zeros((0, 0))
@@ -117,30 +96,3 @@ def covariance(J, mask, sigma, blocks, extra=()):
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = C / sd[:, None] / sd[None, :]
     return Uncertainty(tuple(names), std, corr, normal_deg, float(cond), C)
-
-
-def cramer_rao_bound(
-    object_points,
-    K,
-    dist,
-    port,
-    rvecs,
-    tvecs,
-    sigma_px,
-    *,
-    free=("normal", "distance", "ratio", "thickness"),
-):
-    """Cramér–Rao bound of the port parameters of one camera at the truth.
-
-    Args:
-        object_points: list of (M_i, 3) board points per view. K (3, 3), dist: the camera's lens.
-        port: the true `flatport.FlatPort`. rvecs, tvecs: (V, 3) true board-to-camera poses.
-        sigma_px: standard deviation of the pixel noise per coordinate.
-        free: parameter groups estimated ("normal", "distance", "ratio", "thickness" (all layers),
-            "intrinsics"); the poses are always estimated.
-    Returns:
-        `Uncertainty` (std in natural units: distance/thickness [m], ratio, normal chart; normal_deg[""]).
-    """
-    from ._mono import mono_problem  # late import: _mono builds on this module
-
-    return mono_problem(object_points, K, dist, port, rvecs, tvecs, free).bound(sigma_px)

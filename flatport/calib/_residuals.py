@@ -1,0 +1,138 @@
+"""Refractive reprojection residuals of a rig calibration, as a function of the `RigParams` tree.
+
+Held parameters are replaced by their start value (`tree_where` with the free mask), so their Jacobian
+columns vanish and one compiled solver serves every nested model. Residuals are [camera 0's, camera 1's,
+...], each (V, M, 2) weighted pixel differences flattened.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+import flatport
+
+from ._blockjac import blockwise
+from ._params import RigParams, intrinsics_K, port_in_camera, tree_where
+
+# Residual [px] of a corner whose projection does not exist at the current iterate (point behind the port,
+# total internal reflection): large and constant, so LM rejects steps that lose corners.
+INVALID_PENALTY_PX = 1e3
+
+
+class CameraData(NamedTuple):
+    """One camera's fixed inputs: nominal K0 (3, 3), distortion (held), the lens' valid range s_valid
+    (squared radius), its port's layer ratios (L,) (unused with a shared port), and its observations
+    image_points (V, M, 2) with weights (V, M) (1 real, 0 padding or rejected, fractional when robust)."""
+
+    K0: jax.Array
+    dist: jax.Array
+    s_valid: jax.Array
+    layer_ratios: jax.Array
+    image_points: jax.Array
+    weights: jax.Array
+
+
+class RigData(NamedTuple):
+    """Board points (V, M, 3) per frame, each camera's `CameraData`, and the shared port's layer ratios
+    (None when every camera has its own port)."""
+
+    object_points: jax.Array
+    cameras: tuple
+    shared_layer_ratios: jax.Array | None = None
+
+
+class ResidualArgs(NamedTuple):
+    """The solver's args: start (also the value of every held entry), free (bool tree), and the data."""
+
+    start: RigParams
+    free: RigParams
+    data: RigData
+
+
+def pose_points(poses, obj):
+    """Board points (V, M, 3) to the reference frame with poses (V, 6) = (rvec, tvec) per view."""
+    R = jax.vmap(flatport.rotation_from_rvec)(poses[:, :3])
+    return jnp.einsum("vij,vmj->vmi", R, obj) + poses[:, None, 3:]
+
+
+def project(camera, points, s_valid):
+    """Pixels (N, 2) and validity (N,) of camera-frame points (N, 3): `RefractiveCamera.project_with_mask`
+    with the lens' valid range s_valid = (valid radius)^2 given, since the distortion is held during a
+    calibration and computing that range inside the residual makes compilation several times slower."""
+    p1, ok = camera.refrax(points)
+    z = p1[:, 2]
+    ok = ok & (z > 0)
+    xy = p1[:, :2] / jnp.where(ok, z, 1.0)[:, None]
+    ok = ok & (jnp.sum(xy * xy, axis=-1) < s_valid)
+    xy_d = flatport.distort(jnp.where(ok[:, None], xy, 0.0), camera.dist)
+    K = camera.K
+    u = K[0, 0] * xy_d[:, 0] + K[0, 1] * xy_d[:, 1] + K[0, 2]
+    v = K[1, 1] * xy_d[:, 1] + K[1, 2]
+    return jnp.stack([u, v], axis=-1), ok
+
+
+def lens_valid_s(dist):
+    """Squared valid radius of the lens model (inf when unlimited), computed once outside the solver."""
+    return jnp.asarray(float(flatport.distortion_valid_radius(jnp.asarray(dist))) ** 2)
+
+
+def view_residuals(camera, pts_cam, img, w, s_valid):
+    """Weighted pixel residuals (V, M, 2) of camera-frame points (V, M, 3) against pixels (V, M, 2)."""
+    V, M = img.shape[:2]
+    uv, ok = project(camera, pts_cam.reshape(-1, 3), s_valid)
+    uv, ok = uv.reshape(V, M, 2), ok.reshape(V, M)
+    r = jnp.where(ok[..., None], uv - img, INVALID_PENALTY_PX)
+    return r * w[..., None]
+
+
+def rig_camera(params, camera, data):
+    """`RefractiveCamera` of camera `camera` (traceable), its port in its own frame."""
+    cam_data = data.cameras[camera]
+    own = params.cameras[camera].port
+    if own is not None:
+        port = own.to_port(cam_data.layer_ratios)
+    else:
+        port = params.shared_port.to_port(data.shared_layer_ratios)
+        if camera > 0:
+            port = port_in_camera(port, params.cam_from_ref[camera - 1])
+    K = intrinsics_K(params.cameras[camera].intrinsics, cam_data.K0)
+    return flatport.RefractiveCamera(K, cam_data.dist, port)
+
+
+def _rig_core(shared, poses, data):
+    """Residuals (V, C S) of all cameras, grouped by view (the block structure `blockwise` uses)."""
+    points_in_ref = pose_points(poses, data.object_points)
+    V = poses.shape[0]
+    out = []
+    for c, cam_data in enumerate(data.cameras):
+        pts = points_in_ref
+        if c > 0:
+            rig = shared.cam_from_ref[c - 1]
+            R = flatport.rotation_from_rvec(rig[:3])
+            pts = jnp.einsum("ij,vmj->vmi", R, points_in_ref) + rig[3:]
+        cam = rig_camera(shared, c, data)
+        r = view_residuals(cam, pts, cam_data.image_points, cam_data.weights, cam_data.s_valid)
+        out.append(r.reshape(V, -1))
+    return out[0] if len(out) == 1 else jnp.concatenate(out, axis=1)
+
+
+_rig_blockwise = blockwise(_rig_core)
+
+
+def rig_residuals(params, args):
+    """Flat residuals (2 C V M,) at params (held entries taken from args.start); args a `ResidualArgs`."""
+    params = tree_where(args.free, params, args.start)
+    poses = params.ref_from_board
+    r = _rig_blockwise(params.without_board_poses(), poses, args.data)
+    C = len(args.data.cameras)
+    return r.reshape(poses.shape[0], C, -1).transpose(1, 0, 2).reshape(-1)
+
+
+def plain_rig_residuals(params, args):
+    """`rig_residuals` without the block-structured JVP (the reference its tests compare with)."""
+    params = tree_where(args.free, params, args.start)
+    poses = params.ref_from_board
+    r = _rig_core(params.without_board_poses(), poses, args.data)
+    C = len(args.data.cameras)
+    return r.reshape(poses.shape[0], C, -1).transpose(1, 0, 2).reshape(-1)
