@@ -12,6 +12,7 @@ from ._result import HousingResult as HousingResult
 from ._rig import StereoRig as StereoRig
 from ._rig import camera_from_dict as camera_from_dict
 from ._rig import camera_to_dict as camera_to_dict
+from ._solve import LMTolerances as LMTolerances
 from ._stereo import StereoResult as StereoResult
 from ._stereo import calibrate_stereo as calibrate_stereo
 from ._uncertainty import Uncertainty as Uncertainty

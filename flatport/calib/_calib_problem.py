@@ -23,7 +23,7 @@ from ._params import (
 )
 from ._problem import check_intrinsics, check_layers, check_views, pad_views
 from ._residuals import CameraData, ResidualArgs, RigData, lens_valid_s
-from ._solve import jacobian, residuals_jit, run_lm
+from ._solve import LMTolerances, jacobian, residuals_jit, run_lm
 from ._uncertainty import covariance
 
 
@@ -35,9 +35,11 @@ class CalibProblem:
             per frame, row-matched to objs. Ks, dists: per camera, nominal intrinsics and (held) distortion.
         layer_ratios: per camera, the (L,) ratios of its port's slabs (with shared_port: one (L,) array).
         shared_port: every camera looks through one interface stack given in camera 0's frame.
+        tolerances: the `LMTolerances` of every fit (default: LMTolerances()).
     """
 
-    def __init__(self, objs, imgs, Ks, dists, layer_ratios, *, shared_port=False):
+    def __init__(self, objs, imgs, Ks, dists, layer_ratios, *, shared_port=False, tolerances=None):
+        self.tolerances = LMTolerances() if tolerances is None else LMTolerances(*tolerances)
         self.objs = objs
         self.imgs = tuple(imgs)
         self.C = len(self.imgs)
@@ -142,7 +144,7 @@ class CalibProblem:
         return ResidualArgs(start, free, RigData(jnp.asarray(self.obj), cams, shared))
 
     def fit(self, start, free, weights=None, loose=False):
-        return run_lm(self.args(start, free, weights), loose)
+        return run_lm(self.args(start, free, weights), loose, self.tolerances)
 
     def raw_residual_norms(self, params):
         """(C, V, M) unweighted residual norms [px] at params (padding rows zero)."""
@@ -181,13 +183,9 @@ class CalibProblem:
         return p[:, :3].copy(), p[:, 3:].copy()
 
 
-def mono_problem(objs, imgs, K, dist, layer_ratios):
-    return CalibProblem(objs, (imgs,), (K,), (dist,), (layer_ratios,))
-
-
-def views_and_problem(object_points, image_points, K, dist, layers, names=("object_points", "image_points")):
+def views_and_problem(object_points, image_points, K, dist, layers, tolerances=None):
     """Validate the inputs and build a one-camera problem; returns (problem, initial thicknesses)."""
-    objs, imgs = check_views(object_points, image_points, *names)
+    objs, imgs = check_views(object_points, image_points)
     K, dist = check_intrinsics(K, dist)
     thick, lr = check_layers(layers)
-    return mono_problem(objs, imgs, K, dist, lr), thick
+    return CalibProblem(objs, (imgs,), (K,), (dist,), (lr,), tolerances=tolerances), thick

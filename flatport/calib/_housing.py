@@ -79,6 +79,7 @@ def calibrate_housing(
     nominal_ratio=NOMINAL_RATIO,
     nominal_distance=None,
     progress=None,
+    lm_tolerances=None,
 ):
     """Calibrate one flat-port housing from views of a known target.
 
@@ -96,6 +97,7 @@ def calibrate_housing(
         select: run the model selection (hold what the views do not determine); False keeps every free group.
         nominal_distance: value at which d is held if the views do not determine it (default: its estimate).
         progress: optional callable(str) told about each stage.
+        lm_tolerances: `LMTolerances` of the solver's stopping test (default: the measured defaults).
     Returns:
         `HousingResult`.
     Raises:
@@ -104,7 +106,7 @@ def calibrate_housing(
     say = progress or (lambda _msg: None)
     timings = {}
     t0 = time.perf_counter()
-    prob, thick0 = views_and_problem(object_points, image_points, K, dist, layers)
+    prob, thick0 = views_and_problem(object_points, image_points, K, dist, layers, lm_tolerances)
     L = prob.n_layers()
     fixed = _parse_fix(fix, L, ratio)
     r0 = float(ratio) if ratio is not None else float(nominal_ratio)

@@ -11,8 +11,6 @@ import jax.numpy as jnp
 import numpy as np
 
 import flatport
-from flatport import _config  # noqa: F401
-from flatport._distortion import undistort
 
 # A target is planar if its thinnest extent is below this fraction of its largest.
 PLANAR_RTOL = 1e-6
@@ -29,7 +27,9 @@ def normalised_coords(image_points, K, dist, valid_radius=None):
     uv = np.asarray(image_points, np.float64)
     yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
     xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
-    xy, ok = undistort(jnp.asarray(np.stack([xn, yn], -1)), jnp.asarray(dist), valid_radius=valid_radius)
+    xy, ok = flatport.undistort(
+        jnp.asarray(np.stack([xn, yn], -1)), jnp.asarray(dist), valid_radius=valid_radius
+    )
     xy = np.array(xy)
     xy[~np.asarray(ok)] = np.nan
     return xy

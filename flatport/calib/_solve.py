@@ -6,6 +6,7 @@ the (traced) mask and reuse the compiled code. The solver works on the flattened
 """
 
 import time
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -35,6 +36,18 @@ MAX_STEPS = 200
 LOOSE_RTOL = 1e-6
 LOOSE_ATOL = 1e-6
 GROW_RATIO = 0.75
+
+
+class LMTolerances(NamedTuple):
+    """Stopping tolerances of the calibration's Levenberg–Marquardt runs (optimistix's Cauchy test, max-norm
+    over parameters and residuals): rtol/atol for the fits that give the estimate, loose_rtol/loose_atol for
+    the coarse search and the restricted fits of the model selection. The defaults are the measured choice
+    (see the constants above)."""
+
+    rtol: float = RTOL
+    atol: float = ATOL
+    loose_rtol: float = LOOSE_RTOL
+    loose_atol: float = LOOSE_ATOL
 
 
 def _make_solver(tol):
@@ -96,11 +109,13 @@ class Fit:
         return "successful" if self.success else f"optimistix: {self.message}"
 
 
-def run_lm(args: ResidualArgs, loose=False):
-    """Solve from args.start, which also holds the value of every held entry (args.free False)."""
+def run_lm(args: ResidualArgs, loose=False, tolerances=None):
+    """Solve from args.start, which also holds the value of every held entry (args.free False).
+    tolerances: `LMTolerances` (default: LMTolerances())."""
     t0 = time.perf_counter()
     args = jax.tree_util.tree_map(jnp.asarray, args)
-    tol = jnp.array([LOOSE_RTOL, LOOSE_ATOL] if loose else [RTOL, ATOL])
+    tl = LMTolerances() if tolerances is None else tolerances
+    tol = jnp.array([tl.loose_rtol, tl.loose_atol] if loose else [tl.rtol, tl.atol])
     params, result, steps = _solve(args, tol)
     to_np = lambda t: jax.tree_util.tree_map(np.asarray, t)  # noqa: E731
     params = tree_where_numpy(to_np(args.free), to_np(params), to_np(args.start))
