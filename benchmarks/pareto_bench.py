@@ -261,47 +261,40 @@ def pareto_triangulate(n=200_000, repeats=5, log=print):
 def pareto_calibration(n_views=20, seeds=(0,), rtols=(1e-3, 1e-5, 1e-7), log=print):
     """calibrate_housing: the LM stopping tolerance (rtol, atol = rtol/100; last row: the defaults) vs port
     errors and seconds."""
-    import flatport.calib._solve as solve
     from flatport import calib, data_synth
 
-    saved = solve.RTOL, solve.ATOL
+    saved = calib.LMTolerances().rtol, calib.LMTolerances().atol
     rows = []
     scenes = [data_synth.typical_scene(seed, n_views) for seed in seeds]
     sc = scenes[0]
     # one untimed run compiles the solver (the tolerances are traced: no recompilation per setting)
     calib.calibrate_housing(sc.object_points, sc.image_points, sc.K, sc.dist, select=False)
-    try:
-        for rtol, atol in (*((r, r * 1e-2) for r in rtols), saved):
-            solve.RTOL, solve.ATOL = rtol, atol
-            errs, secs, steps = [], [], []
-            for sc in scenes:
-                kw = dict(select=False)
-                cam = sc.camera
-                t0 = time.perf_counter()
-                res = calib.calibrate_housing(sc.object_points, sc.image_points, cam.K, cam.dist, **kw)
-                secs.append(time.perf_counter() - t0)
-                steps.append(res.num_steps)
-                p, q = res.port, sc.port
-                ang = np.degrees(
-                    np.arccos(np.clip(float(np.asarray(p.normal) @ np.asarray(q.normal)), -1, 1))
-                )
-                errs.append((abs(float(p.distance - q.distance)) * 1e3, abs(float(p.ratio - q.ratio)), ang))
-            e = np.max(np.asarray(errs), axis=0)
-            rows.append(
-                {
-                    "lm_rtol": rtol,
-                    "lm_atol": atol,
-                    "default": "yes" if (rtol, atol) == saved else "",
-                    "d_err_mm": float(e[0]),
-                    "r_err": float(e[1]),
-                    "normal_err_deg": float(e[2]),
-                    "lm_steps": int(np.max(steps)),
-                    "seconds": float(np.median(secs)),
-                }
-            )
-            log(f"  calibration rtol={rtol:g}: d err {e[0]:.3g} mm, {rows[-1]['seconds']:.2f} s")
-    finally:
-        solve.RTOL, solve.ATOL = saved
+    for rtol, atol in (*((r, r * 1e-2) for r in rtols), saved):
+        errs, secs, steps = [], [], []
+        for sc in scenes:
+            kw = dict(select=False, lm_tolerances=calib.LMTolerances(rtol, atol))
+            cam = sc.camera
+            t0 = time.perf_counter()
+            res = calib.calibrate_housing(sc.object_points, sc.image_points, cam.K, cam.dist, **kw)
+            secs.append(time.perf_counter() - t0)
+            steps.append(res.num_steps)
+            p, q = res.port, sc.port
+            ang = np.degrees(np.arccos(np.clip(float(np.asarray(p.normal) @ np.asarray(q.normal)), -1, 1)))
+            errs.append((abs(float(p.distance - q.distance)) * 1e3, abs(float(p.ratio - q.ratio)), ang))
+        e = np.max(np.asarray(errs), axis=0)
+        rows.append(
+            {
+                "lm_rtol": rtol,
+                "lm_atol": atol,
+                "default": "yes" if (rtol, atol) == saved else "",
+                "d_err_mm": float(e[0]),
+                "r_err": float(e[1]),
+                "normal_err_deg": float(e[2]),
+                "lm_steps": int(np.max(steps)),
+                "seconds": float(np.median(secs)),
+            }
+        )
+        log(f"  calibration rtol={rtol:g}: d err {e[0]:.3g} mm, {rows[-1]['seconds']:.2f} s")
     return mark_pareto(rows, "d_err_mm", "seconds")
 
 
