@@ -21,12 +21,12 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from . import _checks as checks
 from . import _config
 from ._distortion import _valid_s, undistort, undistort_columns, validate_dist
-from ._intrinsics import _check_points, validate_K
+from ._intrinsics import validate_K
 from ._port import FlatPort, lateral_fractions, port_frame
-from ._port import _check_points as _check_points3
-from ._raysolve import DEFAULT_ITERATIONS
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations
 from ._refrax2d import _halley_yu
 
 _EPS = float(jnp.finfo(jnp.float64).eps)
@@ -61,12 +61,10 @@ class RefractiveCamera(eqx.Module):
     iterations: int = eqx.field(static=True, default=DEFAULT_ITERATIONS)
 
     def __init__(self, K, dist, port, iterations=DEFAULT_ITERATIONS):
-        if not isinstance(port, FlatPort):
-            raise TypeError(f"port must be a flatport.FlatPort, got {type(port).__name__}")
+        self.port = checks.instance(port, "port", FlatPort, "flatport.FlatPort")
         self.K = validate_K(K)
         self.dist = validate_dist(dist)
-        self.port = port
-        self.iterations = int(iterations)
+        self.iterations = check_iterations(iterations)
         # The distortion's valid range is a root search on dist alone: once here, not on every projection.
         # (A camera rebuilt from traced parameters recomputes it inside the trace.)
         self.valid_radius_sq = _valid_s_jit(self.dist)
@@ -75,14 +73,14 @@ class RefractiveCamera(eqx.Module):
 
     def refrax(self, points_in_camera):
         """(N, 3) refrax of each point on the first interface, and validity (N,)."""
-        points = _check_points3(points_in_camera)
+        points = checks.points(points_in_camera, "points_in_camera")
         h, rho, radial = port_frame(points, self.port)
         frac = lateral_fractions(h, rho, self.port, self.iterations)
         return self.port.distance * self.port.normal + frac[0][:, None] * radial, h >= 0
 
     def project_with_mask(self, points_in_camera):
         """Pixels (N, 2) of `points_in_camera` (N, 3) seen through the port, NaN rows where invalid; mask."""
-        return _project_jit(self, _check_points3(points_in_camera))
+        return _project_jit(self, checks.points(points_in_camera, "points_in_camera"))
 
     def _project_with_mask(self, points_in_camera):
         # Written for XLA's CPU fusion, which cuts a kernel at every expensive (divide, sqrt) value that has
@@ -163,7 +161,7 @@ class RefractiveCamera(eqx.Module):
     def normalized_coordinates(self, pixels):
         """Undistorted normalised coordinates (x, y) = (X/Z, Y/Z) of the camera-side rays through `pixels`
         (N, 2), each (N,), and validity (N,); invalid rows are 0."""
-        uv = _check_points(pixels, "pixels")
+        uv = checks.points(pixels, "pixels", 2)
         K = self.K
         yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
         xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
@@ -186,7 +184,7 @@ class RefractiveCamera(eqx.Module):
 
     def backproject_path(self, pixels):
         """Interface crossings (N, n_layers + 1, 3), final unit directions (N, 3) in the points' medium, valid."""
-        return _backproject_jit(self, _check_points(pixels, "pixels"))
+        return _backproject_jit(self, checks.points(pixels, "pixels", 2))
 
     def _backproject_path(self, pixels):
         v, ok = self.camera_rays(pixels)

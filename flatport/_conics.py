@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from . import _checks as checks
 from . import _config  # noqa: F401
 from ._quartic import refrax_quartic
 
@@ -48,8 +49,15 @@ ELLIPSE, LINES, HYPERBOLA = 0, 1, 2
 KIND_NAMES = ("ellipse", "lines", "hyperbola")
 
 
-def _f64(*args):
-    return jnp.broadcast_arrays(*(jnp.asarray(a, jnp.float64) for a in args))
+def _f64(names, *args):
+    """The checked float64 arguments (named by the space-separated `names`), broadcast together."""
+    names = names.split()
+    arrays = [checks.real(a, n) for n, a in zip(names, args, strict=True)]
+    try:
+        return jnp.broadcast_arrays(*arrays)
+    except ValueError:
+        shapes = ", ".join(f"{n}{a.shape}" for n, a in zip(names, arrays, strict=True))
+        raise ValueError(f"{', '.join(names)} must broadcast together; got {shapes}") from None
 
 
 def _one_minus_r2(r):
@@ -85,13 +93,16 @@ class Conic(eqx.Module):
         return str(names) if names.ndim == 0 else names
 
 
-@jax.jit
 def characteristic_conic(e, r) -> Conic:
     """Characteristic conic (7) x² + (1 - r²) y² = e² r²: a = e r, b² = e² r² / (1 - r²), eq. (8).
 
     r < 1 ellipse, r > 1 hyperbola, r = 1 the lines x = ±e (b² = +inf).
     """
-    e, r = _f64(e, r)
+    return _characteristic_conic(*_f64("e r", e, r))
+
+
+@jax.jit
+def _characteristic_conic(e, r) -> Conic:
     a = e * r
     m = _one_minus_r2(r)
     safe_m = jnp.where(m == 0.0, 1.0, m)
@@ -99,28 +110,37 @@ def characteristic_conic(e, r) -> Conic:
     return Conic(a=a, b_squared=b2, kind=_kind(r))
 
 
-@jax.jit
 def characteristic_conic_eval(e, r, x, y) -> Array:
     """Implicit value x² + (1 - r²) y² - e² r² of eq. (7) (zero on the conic), shape (...)."""
-    e, r, x, y = _f64(e, r, x, y)
+    return _characteristic_conic_eval(*_f64("e r x y", e, r, x, y))
+
+
+@jax.jit
+def _characteristic_conic_eval(e, r, x, y) -> Array:
     return x * x + _one_minus_r2(r) * y * y - (e * r) ** 2
 
 
-@jax.jit
 def involute_conic(e, r) -> Conic:
     """Involute conic (9) r²(1 - r²) x² + r² y² = e²(1 - r²): a = e/r, b² = e²(1 - r²)/r².
 
     E is a focus (a² - b² = e²). Its normals are the refracted rays; its evolute is the diacaustic.
     r = 1 degenerates to the double line y = 0 (b² = 0, kind LINES).
     """
-    e, r = _f64(e, r)
-    return Conic(a=e / r, b_squared=(e / r) ** 2 * _one_minus_r2(r), kind=_kind(r))
+    return _involute_conic(*_f64("e r", e, r))
 
 
 @jax.jit
+def _involute_conic(e, r) -> Conic:
+    return Conic(a=e / r, b_squared=(e / r) ** 2 * _one_minus_r2(r), kind=_kind(r))
+
+
 def involute_conic_eval(e, r, x, y) -> Array:
     """Implicit value r²(1 - r²) x² + r² y² - e²(1 - r²) of eq. (9), shape (...)."""
-    e, r, x, y = _f64(e, r, x, y)
+    return _involute_conic_eval(*_f64("e r x y", e, r, x, y))
+
+
+@jax.jit
+def _involute_conic_eval(e, r, x, y) -> Array:
     m = _one_minus_r2(r)
     return r * r * (m * x * x + y * y) - e * e * m
 
@@ -146,14 +166,17 @@ def _branches(x, y, valid):
     return jnp.stack([jnp.stack([x, y], -1), jnp.stack([-x, y], -1)], -2)
 
 
-@jax.jit
 def diacaustic_from_refrax(e, r, y) -> DiacausticPoints:
     """Diacaustic by the refrax coordinate y: D(y) = (±X³, (1 - r²) y³) / (e² r²), X² = e²r² + (r²-1)y².
 
     The envelope of the refracted lines through (0, y) and (±X(y), 0): the point of each line where the
     line family's derivative in y is parallel to the line. Valid where X² >= 0 (all y for r >= 1).
     """
-    e, r, y = _f64(e, r, y)
+    return _diacaustic_from_refrax(*_f64("e r y", e, r, y))
+
+
+@jax.jit
+def _diacaustic_from_refrax(e, r, y) -> DiacausticPoints:
     a2 = (e * r) ** 2
     m = _one_minus_r2(r)
     x2 = a2 - m * y * y
@@ -166,7 +189,6 @@ def diacaustic_from_refrax(e, r, y) -> DiacausticPoints:
     return DiacausticPoints(points=pts, refrax_y=jnp.where(valid, y, jnp.nan), valid=valid)
 
 
-@functools.partial(jax.jit, static_argnames="form")
 def diacaustic(e, r, u, form: int = 12) -> DiacausticPoints:
     """Diacaustic by the paper's parameter u (not s_y - y here), corrected eq. (12) or eq. (13).
 
@@ -174,10 +196,14 @@ def diacaustic(e, r, u, form: int = 12) -> DiacausticPoints:
     (C, S) per form and conic type as in the module docstring; ε = +1 for r < 1, -1 for r > 1. Undefined
     (valid False) at r = 1, where |b| is infinite, and for form 13 where C = 0 (cusps at infinity).
     """
-    if form not in (12, 13):
+    if isinstance(form, bool) or form not in (12, 13):
         raise ValueError(f"form must be 12 or 13 (the paper's equation number), got {form!r}")
-    e, r, u = _f64(e, r, u)
-    conic = characteristic_conic(e, r)
+    return _diacaustic(*_f64("e r u", e, r, u), int(form))
+
+
+@functools.partial(jax.jit, static_argnames="form")
+def _diacaustic(e, r, u, form):
+    conic = _characteristic_conic(e, r)
     ell = conic.kind == ELLIPSE
     hyp = conic.kind == HYPERBOLA
     trig = ell if form == 12 else hyp  # which type uses (cos, sin) in this form
@@ -197,15 +223,18 @@ def diacaustic(e, r, u, form: int = 12) -> DiacausticPoints:
     )
 
 
-@jax.jit
 def diacaustic_cusps(e, r) -> tuple[Array, Array]:
     """Real finite cusps (a, 0), (-a, 0), (0, |b|), (0, -|b|): the vertices of the characteristic conic.
 
     Returns (points (..., 4, 2), valid (..., 4)). The last two are valid only for r < 1 (imaginary for
     r > 1, at infinity for r = 1): NaN there. For r > 1 two more real cusps lie at infinity.
     """
-    e, r = _f64(e, r)
-    conic = characteristic_conic(e, r)
+    return _diacaustic_cusps(*_f64("e r", e, r))
+
+
+@jax.jit
+def _diacaustic_cusps(e, r) -> tuple[Array, Array]:
+    conic = _characteristic_conic(e, r)
     a, b, zero = conic.a, conic.b_abs, jnp.zeros_like(e)
     ell = conic.kind == ELLIPSE
     b = jnp.where(ell, b, jnp.nan)
@@ -214,26 +243,32 @@ def diacaustic_cusps(e, r) -> tuple[Array, Array]:
     return pts, jnp.stack([ok, ok, ok & ell, ok & ell], axis=-1)
 
 
-@jax.jit
 def diacaustic_implicit(e, r, x, y) -> Array:
     """g(x, y) = (x/a)^(2/3) + (y²/b²)^(1/3) - 1, zero on the diacaustic (dimensionless), shape (...).
 
     (y²/b²)^(1/3) = cbrt(1 - r²) (y/a)^(2/3), the real cube root carrying the sign of b².
     """
-    e, r, x, y = _f64(e, r, x, y)
+    return _diacaustic_implicit(*_f64("e r x y", e, r, x, y))
+
+
+@jax.jit
+def _diacaustic_implicit(e, r, x, y) -> Array:
     a = e * r
     return jnp.cbrt((x / a) ** 2) + jnp.cbrt(_one_minus_r2(r) * (y / a) ** 2) - 1.0
 
 
-@jax.jit
 def inside_diacaustic(e, r, sx, sy) -> Array:
     """True where S is in the diacaustic's interior (four real tangents, four real roots of (5)).
 
     r < 1: g < 0 (inside the affine astroid); r > 1: g > 0 (beyond the hyperbola evolute's branches, on the
     side of its cusps); r = 1: never. g from `diacaustic_implicit`.
     """
-    e, r, sx, sy = _f64(e, r, sx, sy)
-    g = diacaustic_implicit(e, r, sx, sy)
+    return _inside_diacaustic(*_f64("e r sx sy", e, r, sx, sy))
+
+
+@jax.jit
+def _inside_diacaustic(e, r, sx, sy) -> Array:
+    g = _diacaustic_implicit(e, r, sx, sy)
     return jnp.where(r < 1.0, g < 0.0, jnp.where(r > 1.0, g > 0.0, False))
 
 
@@ -269,26 +304,32 @@ def _sturm_count(coeffs) -> int:
 def quartic_real_root_count(e, r, sx, sy, method: str = "eig", tol: float = 1e-6) -> np.ndarray:
     """Number of real roots of the refrax quartic (5) at S = (sx, sy) (numpy diagnostic, not jittable).
 
-    method="eig": eigenvalues of the companion matrix in the scaled variable y / L, L = max(e, |sx|, |sy|);
+    Both count the roots of the quartic in the scaled variable z = y / L, L = max(e, |sx|, |sy|).
+    method="eig": eigenvalues of the companion matrix;
     a root counts as real when |Im| <= tol * max(|root|, L); counts with multiplicity (a double root's
     eigenvalues split by ~sqrt(eps), far below tol). method="sturm": exact Sturm count of the float64
     coefficients in rational arithmetic; counts distinct roots (a double root once), ~0.3 ms per point.
     Exactly vanishing leading coefficients (r = 1) lower the degree: two roots are then at infinity.
-    Returns an int array of the broadcast shape.
+    Returns an int array of the broadcast shape; -1 where the input (or a coefficient) is not finite.
     """
-    if method not in ("eig", "sturm"):
-        raise ValueError(f"method must be 'eig' or 'sturm', got {method!r}")
-    e, r, sx, sy = (np.asarray(v, np.float64) for v in np.broadcast_arrays(e, r, sx, sy))
-    coeffs = np.asarray(refrax_quartic(e, r, sx, sy)).reshape(-1, 5)
+    checks.choice(method, "method", ("eig", "sturm"))
+    tol = checks.positive_float(tol, "tol", "relative size of an imaginary part that counts as real")
+    e, r, sx, sy = (np.asarray(v) for v in _f64("e r sx sy", e, r, sx, sy))
+    # Coefficients of the quartic in z = y / L from the inputs over L: the same roots, and no overflow of
+    # L^4 (e = 1e100) or underflow (1e-100) in the coefficients.
+    with np.errstate(all="ignore"):
+        scale = np.maximum.reduce([np.abs(e), np.abs(sx), np.abs(sy)])
+        scale = np.where((scale > 0.0) & np.isfinite(scale), scale, 1.0)
+        scaled = np.asarray(refrax_quartic(e / scale, r, sx / scale, sy / scale)).reshape(-1, 5)
+    # A row with non-finite coefficients (NaN input, r = 0) has no count: -1, not an error for the batch.
+    finite = np.all(np.isfinite(scaled), axis=1)
+    scaled = np.where(finite[:, None], scaled, 0.0)
     if method == "sturm":
-        out = np.array([_sturm_count(c) for c in coeffs.tolist()], dtype=np.int64)
-        return out.reshape(e.shape)
-    scale = np.maximum.reduce([np.abs(e), np.abs(sx), np.abs(sy)]).reshape(-1)
-    scale = np.where(scale > 0.0, scale, 1.0)
-    scaled = coeffs * scale[:, None] ** np.arange(4, -1, -1)  # coefficients in z = y / L
+        out = np.array([_sturm_count(c) if ok else -1 for c, ok in zip(scaled.tolist(), finite, strict=True)])
+        return out.astype(np.int64).reshape(e.shape)
     nz = scaled != 0.0
     lead = np.where(nz.any(axis=1), nz.argmax(axis=1), 5)  # index of the leading nonzero coefficient
-    out = np.zeros(len(coeffs), dtype=np.int64)
+    out = np.zeros(len(scaled), dtype=np.int64)
     for first in range(4):  # degree 4 - first
         rows = np.nonzero(lead == first)[0]
         if rows.size == 0:
@@ -301,4 +342,4 @@ def quartic_real_root_count(e, r, sx, sy, method: str = "eig", tol: float = 1e-6
         z = np.linalg.eigvals(comp)
         real = np.abs(z.imag) <= tol * np.maximum(np.abs(z), 1.0)
         out[rows] = real.sum(axis=1)
-    return out.reshape(e.shape)
+    return np.where(finite, out, -1).reshape(e.shape)

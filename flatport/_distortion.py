@@ -34,8 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from . import _checks as checks
 from . import _config  # noqa: F401
-from ._intrinsics import _check_points
 
 _ACCEPTED_LENGTHS = (0, 4, 5, 8)
 # Upper end of the valid-radius search, in s = rho^2; polynomial values may overflow to +-inf
@@ -44,6 +44,8 @@ _S_MAX = 1e150
 # Convergence check of `undistort`: the next Newton step (an estimate of the error in x) relative
 # to max(1, |x|). Converged solves reach ~1e-16 times the condition number of the Jacobian.
 _STEP_TOL = 1e-12
+# Upper end of undistort's step counts (they run in a loop; beyond ~20 nothing changes).
+MAX_UNDISTORT_STEPS = 1000
 
 
 def validate_dist(dist) -> jax.Array:
@@ -54,23 +56,18 @@ def validate_dist(dist) -> jax.Array:
     """
     if dist is None:
         return jnp.zeros(8)
-    traced = isinstance(dist, jax.core.Tracer)
-    d = dist if traced else np.asarray(dist)
+    d = checks.real(dist, "dist")
     shape = d.shape
     if d.ndim == 2 and 1 in shape:
         d = d.reshape(-1)
     if d.ndim != 1 or d.shape[0] not in _ACCEPTED_LENGTHS:
         raise ValueError(
-            f"`dist` must be a vector of length 0, 4, 5 or 8 (k1, k2, p1, p2[, k3[, k4, k5, k6]]); "
-            f"got shape {shape}."
+            f"dist must be a vector of length 0, 4, 5 or 8 (k1, k2, p1, p2[, k3[, k4, k5, k6]]); "
+            f"got shape {shape}"
         )
-    if not (jnp.issubdtype(d.dtype, jnp.floating) or jnp.issubdtype(d.dtype, jnp.integer)):
-        raise ValueError(f"`dist` must be a real (float) array; got dtype {d.dtype}.")
-    if not traced:
-        d = d.astype(np.float64)
-        if not np.all(np.isfinite(d)):
-            raise ValueError("`dist` must be finite.")
-    d = jnp.asarray(d, jnp.float64)
+    v = checks.concrete_values(d)
+    if v is not None and not np.all(np.isfinite(v)):
+        raise ValueError(f"dist must be finite, got {v.tolist()}")
     return jnp.concatenate([d, jnp.zeros(8 - d.shape[0])])
 
 
@@ -120,7 +117,7 @@ def distort(xy, dist) -> jax.Array:
 
     Plain formula, no validity masking (see `distort_with_mask`). Differentiable in xy and dist.
     """
-    return _distort_raw(_check_points(xy, "xy"), validate_dist(dist))
+    return _distort_raw(checks.points(xy, "xy", 2), validate_dist(dist))
 
 
 # ---------------------------------------------------------------- valid radius
@@ -239,9 +236,9 @@ def distort_with_mask(xy, dist, valid_radius=None):
 
     valid_radius: optional precomputed `distortion_valid_radius(dist)` (saves the root search).
     """
-    xy = _check_points(xy, "xy")
+    xy = checks.points(xy, "xy", 2)
     d = validate_dist(dist)
-    s_c = _valid_s(lax.stop_gradient(d)) if valid_radius is None else jnp.asarray(valid_radius) ** 2
+    s_c = _valid_s_arg(d, valid_radius)
     s = jnp.sum(xy * xy, axis=-1)
     valid = (s < s_c) & jnp.all(jnp.isfinite(xy), axis=-1)
     xy_d = _distort_raw(jnp.where(valid[..., None], xy, 0.0), d)
@@ -346,10 +343,27 @@ def undistort(xy_d, dist, iterations: int = 10, radial_iterations: int = 12, val
     theorem), not propagated through the iterations.
     valid_radius: optional precomputed `distortion_valid_radius(dist)`.
     """
-    xy_d = _check_points(xy_d, "xy_d")
+    xy_d = checks.points(xy_d, "xy_d", 2)
     d = validate_dist(dist)
-    s_c = _valid_s(lax.stop_gradient(d)) if valid_radius is None else jnp.asarray(valid_radius) ** 2
-    return _undistort_impl(xy_d, d, s_c, int(radial_iterations), int(iterations))
+    s_c = _valid_s_arg(d, valid_radius)
+    steps = checks.integer(iterations, "iterations", 0, MAX_UNDISTORT_STEPS)
+    radial = checks.integer(radial_iterations, "radial_iterations", 1, MAX_UNDISTORT_STEPS)
+    return _undistort_impl(xy_d, d, s_c, radial, steps)
+
+
+def _valid_s_arg(d, valid_radius):
+    """s_c = valid radius squared: from the argument (a scalar > 0, inf for none) or searched from d."""
+    if valid_radius is None:
+        return _valid_s(lax.stop_gradient(d))
+    r = checks.real(valid_radius, "valid_radius")
+    if r.shape != ():
+        raise ValueError(
+            f"valid_radius must be a scalar (distortion_valid_radius(dist)), got shape {r.shape}"
+        )
+    v = checks.concrete_values(r)
+    if v is not None and not v > 0:
+        raise ValueError(f"valid_radius must be > 0 (inf: no limit), got {float(v)!r}")
+    return r * r
 
 
 @partial(jax.jit, static_argnums=(3, 4))

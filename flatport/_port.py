@@ -15,35 +15,15 @@ its distance from the axis through the camera along n plays s_y.
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
+from . import _checks as checks
 from . import _config
-from ._raysolve import DEFAULT_ITERATIONS, solve_ray_parameter
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter
 from ._refrax2d import _halley_yu
 
 
-def _is_concrete(x):
-    return not isinstance(x, jax.core.Tracer)
-
-
-def _check_positive_finite(name, value, hint):
-    if _is_concrete(value):
-        v = np.asarray(value, dtype=np.float64)
-        if v.shape != ():
-            raise ValueError(f"{name} must be a scalar, got shape {v.shape}")
-        if not np.isfinite(v) or v <= 0:
-            raise ValueError(f"{name} must be finite and > 0, got {float(v)!r}; {hint}")
-
-
-def _as_float(name, value):
-    if _is_concrete(value):
-        arr = np.asarray(value)
-        if arr.dtype.kind not in "fiu":
-            raise TypeError(f"{name} must be real numbers (float), got dtype {arr.dtype}")
-        return jnp.asarray(arr, jnp.float64)
-    if not jnp.issubdtype(value.dtype, jnp.floating):
-        raise TypeError(f"{name} must be a float array, got dtype {value.dtype}")
-    return value.astype(jnp.float64)
+def _length_or_ratio(value, name, hint):
+    return checks.scalar(value, name, positive=True, hint=hint)
 
 
 class FlatPort(eqx.Module):
@@ -64,28 +44,26 @@ class FlatPort(eqx.Module):
     layer_ratios: jax.Array
 
     def __init__(self, normal, distance, ratio, layers=()):
-        normal = _as_float("normal", normal)
-        if normal.shape != (3,):
-            raise ValueError(f"normal must have shape (3,), got {normal.shape}")
-        if _is_concrete(normal):
-            nrm = float(np.linalg.norm(np.asarray(normal)))
-            if not np.isfinite(nrm) or nrm == 0.0:
-                raise ValueError("normal must be a finite non-zero 3-vector (the port's unit normal)")
+        normal = checks.vector(normal, "normal", 3, "the port's normal, from the camera into the water")
+        nrm = checks.concrete_values(jnp.linalg.norm(normal))
+        if nrm is not None and not nrm > 0:
+            raise ValueError("normal must be a finite non-zero 3-vector (the port's normal), got [0, 0, 0]")
         self.normal = normal / jnp.linalg.norm(normal)
-        self.distance = _as_float("distance", distance)
-        _check_positive_finite("distance", distance, "it is the camera-to-port distance in metres")
-        self.ratio = _as_float("ratio", ratio)
-        _check_positive_finite("ratio", ratio, "it is n_medium / n_camera_side, e.g. 1.333")
-        layers = tuple(layers)
+        self.distance = _length_or_ratio(distance, "distance", "it is the camera-to-port distance in metres")
+        self.ratio = _length_or_ratio(ratio, "ratio", "it is n_medium / n_camera_side, e.g. 1.333")
+        try:
+            layers = tuple(layers)
+        except TypeError:
+            raise TypeError(
+                f"layers must be a sequence of (thickness, ratio) pairs, got {layers!r}"
+            ) from None
         thick, rats = [], []
         for i, layer in enumerate(layers):
-            if len(layer) != 2:
+            if isinstance(layer, str) or not hasattr(layer, "__len__") or len(layer) != 2:
                 raise ValueError(f"layers[{i}] must be a (thickness, ratio) pair, got {layer!r}")
             t, lr = layer
-            _check_positive_finite(f"layers[{i}] thickness", t, "slab thickness in metres")
-            _check_positive_finite(f"layers[{i}] ratio", lr, "slab index / camera-side index")
-            thick.append(_as_float(f"layers[{i}] thickness", t))
-            rats.append(_as_float(f"layers[{i}] ratio", lr))
+            thick.append(_length_or_ratio(t, f"layers[{i}] thickness", "slab thickness in metres"))
+            rats.append(_length_or_ratio(lr, f"layers[{i}] ratio", "slab index / camera-side index"))
         self.thicknesses = jnp.stack(thick) if thick else jnp.zeros((0,))
         self.layer_ratios = jnp.stack(rats) if rats else jnp.zeros((0,))
 
@@ -109,15 +87,6 @@ class FlatPort(eqx.Module):
     def media_indices(self):
         """(n_layers + 2,) refractive indices relative to the camera side: camera side, slabs, points."""
         return jnp.concatenate([jnp.ones(1), self.layer_ratios, self.ratio[None]])
-
-
-def _check_points(points):
-    points = _as_float("points_in_camera", points)
-    if points.ndim != 2 or points.shape[-1] != 3:
-        raise ValueError(
-            f"points_in_camera must have shape (N, 3), got {points.shape}; reshape with .reshape(-1, 3)"
-        )
-    return points
 
 
 def _safe_norm(v):
@@ -198,7 +167,9 @@ def refrax_path(points_in_camera, port, iterations=DEFAULT_ITERATIONS):
     For a single interface this is the refrax itself; with slabs, the later rows are where the ray enters each
     next medium. NaN rows where the point is not beyond the last interface.
     """
-    return _refrax_path_jit(_check_points(points_in_camera), port, int(iterations))
+    points = checks.points(points_in_camera, "points_in_camera")
+    checks.instance(port, "port", FlatPort, "flatport.FlatPort")
+    return _refrax_path_jit(points, port, check_iterations(iterations))
 
 
 @_config.filter_jit

@@ -16,9 +16,18 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
+from . import _checks as checks
 from . import _config  # noqa: F401
 
 DEFAULT_ITERATIONS = 4
+# Upper end of the `iterations` knob: the steps are unrolled at compile time, and beyond a few the iterate is
+# converged to the float64 floor (docs/benchmarks.md), so more only lengthens the compilation.
+ITERATION_LIMIT = 32
+
+
+def check_iterations(iterations, name="iterations"):
+    """The Halley step count of a public entry point: an integer in [1, ITERATION_LIMIT]."""
+    return checks.integer(iterations, name, 1, ITERATION_LIMIT, f"the default is {DEFAULT_ITERATIONS}")
 
 
 def _terms(z, terms):

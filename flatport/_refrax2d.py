@@ -20,16 +20,25 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _checks as checks
 from . import _config
 from ._quartic import refrax_quartic
-from ._raysolve import DEFAULT_ITERATIONS, solve_ray_parameter
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter
 
 METHODS = ("halley", "closed_form", "newton", "numpy_roots", "bisection")
 
 
-def _check_method(method):
-    if method not in METHODS:
-        raise ValueError(f"method={method!r} is not one of {METHODS}")
+# Loop lengths of the iterative baselines (fori_loops, not unrolled): far beyond what changes their result.
+MAX_LOOP_ITERATIONS = 1000
+
+
+def _check_method(method, iterations):
+    checks.choice(method, "method", METHODS)
+    if iterations is None:
+        return None
+    if method == "halley":
+        return check_iterations(iterations)
+    return checks.integer(iterations, "iterations", 1, MAX_LOOP_ITERATIONS)
 
 
 def _media(e, r, sx, dense=None):
@@ -232,12 +241,7 @@ def _numpy_roots_y(e, r, sx, sy):
 
 
 def _inputs(e, r, sx, sy):
-    arrays = []
-    for name, a in (("e", e), ("r", r), ("sx", sx), ("sy", sy)):
-        dtype = a.dtype if isinstance(a, jax.Array) else np.asarray(a).dtype
-        if dtype == np.bool_ or not (np.issubdtype(dtype, np.floating) or np.issubdtype(dtype, np.integer)):
-            raise TypeError(f"{name} must be real numbers (float), got dtype {dtype}")
-        arrays.append(jnp.asarray(a).astype(jnp.float64))
+    arrays = [checks.real(a, name) for name, a in (("e", e), ("r", r), ("sx", sx), ("sy", sy))]
     try:
         shape = jnp.broadcast_shapes(*(a.shape for a in arrays))
     except ValueError as err:
@@ -258,7 +262,7 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
     iterations: the step count, the error-against-time knob. "halley": default 4 (3-4 reach full accuracy on
     every stress family from its start; see docs/benchmarks.md), "newton" 40, "bisection" 64.
     """
-    _check_method(method)
+    iterations = _check_method(method, iterations)
     e, r, sx, sy = _inputs(e, r, sx, sy)
     if method == "numpy_roots":
         return _refrax_2d_impl(e, r, sx, sy, method, iterations)

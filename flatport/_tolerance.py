@@ -26,7 +26,9 @@ lateral share moves the pixel by at most `pixel_sensitivity(camera, image_size)`
 import jax.numpy as jnp
 import numpy as np
 
+from . import _checks as checks
 from . import _config  # noqa: F401
+from ._camera import RefractiveCamera
 
 ANGLE_CLASSES_DEG = (20.0, 30.0, 40.0, 45.0, 50.0, 60.0, 70.0, 80.0, 85.0, 89.0, 90.0)
 # Measured worst relative errors after 1 and 2 Halley steps (module docstring), per angle class.
@@ -38,8 +40,8 @@ MAX_ITERATIONS = 6
 
 
 def _angle_class(max_angle_deg):
-    a = float(max_angle_deg)
-    if not np.isfinite(a) or a < 0 or a > 90:
+    a = float(np.asarray(checks.scalar(max_angle_deg, "max_angle_deg")))
+    if a < 0 or a > 90:
         raise ValueError(f"max_angle_deg must be an angle in [0, 90] degrees, got {max_angle_deg!r}")
     return int(np.searchsorted(ANGLE_CLASSES_DEG, a - 1e-12))
 
@@ -47,9 +49,7 @@ def _angle_class(max_angle_deg):
 def iteration_error_bound(k, max_angle_deg=90.0):
     """Bound on the solver's relative error after k Halley steps for rays up to max_angle_deg (rarer medium)."""
     j = _angle_class(max_angle_deg)
-    k = int(k)
-    if k < 0:
-        raise ValueError(f"k must be >= 0 Halley steps, got {k!r}")
+    k = checks.integer(k, "k", 0, 1000, "k is a number of Halley steps")
     if k == 0:
         return 2.0  # the start lies within a factor ~2 of the root (measured e_0 <= 1.9)
     b = MARGIN * (MEASURED_E1[j] if k == 1 else MEASURED_E2[j])
@@ -64,9 +64,7 @@ def choose_iterations(tol_rel, max_angle_deg=90.0):
     max_angle_deg: the largest ray angle to the port normal in the rarer medium that the scene contains (90:
     anything). tol_rel at or below FLOAT64_FLOOR returns the step count that reaches the floor.
     """
-    tol = float(tol_rel)
-    if not np.isfinite(tol) or tol <= 0:
-        raise ValueError(f"tol_rel must be a positive relative tolerance, got {tol_rel!r}")
+    tol = checks.positive_float(tol_rel, "tol_rel", "a positive relative tolerance, e.g. 1e-12")
     tol = max(tol, FLOAT64_FLOOR)
     for k in range(1, MAX_ITERATIONS + 1):
         if iteration_error_bound(k, max_angle_deg) <= tol:
@@ -113,18 +111,17 @@ def pixel_sensitivity(camera, image_size, rel=1e-7):
 def iterations_for_camera(camera, tol_px, image_size):
     """Fewest Halley steps (the `iterations` of `RefractiveCamera`) whose projection error is <= tol_px for
     points seen anywhere in an image of image_size = (width, height) pixels."""
-    tol = float(tol_px)
-    if not np.isfinite(tol) or tol <= 0:
-        raise ValueError(f"tol_px must be a positive pixel tolerance, got {tol_px!r}")
+    checks.instance(camera, "camera", RefractiveCamera, "flatport.RefractiveCamera")
+    tol = checks.positive_float(tol_px, "tol_px", "a positive pixel tolerance, e.g. 0.01")
     angle = camera_max_angle_deg(camera, image_size)
     return choose_iterations(tol / pixel_sensitivity(camera, image_size), angle)
 
 
 def _check_size(image_size):
     try:
-        w, h = (int(x) for x in image_size)
+        w, h = (checks.integer(x, "image_size", 2, 1 << 20) for x in image_size)
     except (TypeError, ValueError) as err:
-        raise ValueError(f"image_size must be (width, height) in pixels, got {image_size!r}") from err
+        raise ValueError(f"image_size must be (width, height) >= (2, 2) pixels, got {image_size!r}") from err
     if w < 2 or h < 2:
         raise ValueError(f"image_size must be (width, height) >= (2, 2) pixels, got {image_size!r}")
     return w, h

@@ -6,12 +6,13 @@ points_in_camera = R(rvec) @ points_in_board + tvec.
 
 import jax.numpy as jnp
 
+from . import _checks as checks
 from . import _config  # noqa: F401
 
 
 def rotation_from_rvec(rvec):
     """(3, 3) rotation matrix of a Rodrigues vector (3,); smooth (finite derivatives) at rvec = 0."""
-    rvec = jnp.asarray(rvec, jnp.float64)
+    rvec = checks.vector(rvec, "rvec", 3, "a Rodrigues vector: axis times angle in radians")
     th2 = rvec @ rvec
     small = th2 < 1e-12
     th2_safe = jnp.where(small, 1.0, th2)
@@ -26,7 +27,7 @@ def rotation_from_rvec(rvec):
 
 def rvec_from_rotation(R):
     """Rodrigues vector (3,) of a rotation matrix (3, 3) (inverse of `rotation_from_rvec`, angle in [0, pi])."""
-    R = jnp.asarray(R, jnp.float64)
+    R = checks.rotation(R, "R", "a (3, 3) rotation matrix")
     w = jnp.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     s = 0.5 * jnp.linalg.norm(w)
     c = jnp.clip(0.5 * (jnp.trace(R) - 1.0), -1.0, 1.0)
@@ -42,11 +43,14 @@ def rvec_from_rotation(R):
 
 
 def transform_points(R, t, points):
-    """R @ p + t for each row of points (N, 3)."""
-    return points @ jnp.asarray(R, jnp.float64).T + jnp.asarray(t, jnp.float64)
+    """R @ p + t for each row of points (N, 3); R a rotation (3, 3), t (3,)."""
+    R = checks.rotation(R, "R", "a (3, 3) rotation matrix")
+    t = checks.vector(t, "t", 3, "the translation, metres")
+    return checks.points(points, "points") @ R.T + t
 
 
 def invert_transform(R, t):
     """(R^T, -R^T t): the inverse of x' = R x + t."""
-    R = jnp.asarray(R, jnp.float64)
-    return R.T, -R.T @ jnp.asarray(t, jnp.float64)
+    R = checks.rotation(R, "R", "a (3, 3) rotation matrix")
+    t = checks.vector(t, "t", 3, "the translation, metres")
+    return R.T, -R.T @ t

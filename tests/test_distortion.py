@@ -201,19 +201,19 @@ def test_jit_and_vmap():
 
 
 def test_bad_inputs_name_the_argument():
-    with pytest.raises(ValueError, match="`dist`"):
+    with pytest.raises(ValueError, match="dist"):
         validate_dist(np.zeros(6))
-    with pytest.raises(ValueError, match="`dist`"):
+    with pytest.raises(ValueError, match="dist"):
         validate_dist([np.nan, 0, 0, 0])
-    with pytest.raises(ValueError, match="`dist`"):
+    with pytest.raises(ValueError, match="dist"):
         validate_dist(np.zeros((2, 4)))
-    with pytest.raises(ValueError, match="`xy`"):
+    with pytest.raises(ValueError, match="xy"):
         distort(np.zeros((3, 3)), np.zeros(4))
-    with pytest.raises(ValueError, match="`xy_d`"):
+    with pytest.raises(ValueError, match="xy_d"):
         undistort(np.zeros(3), np.zeros(4))
     bad_K = [K_TEST[:2], K_TEST * [[1, 1, 1], [1, -1, 1], [1, 1, 1]], K_TEST + np.diag([0, 0, 1])]
     for K in bad_K + [np.where(np.eye(3) > 0, np.inf, K_TEST)]:
-        with pytest.raises(ValueError, match="`K`"):
+        with pytest.raises(ValueError, match="K"):
             validate_K(K)
     assert validate_dist(None).shape == (8,) and validate_dist(np.zeros((1, 5))).shape == (8,)
 
