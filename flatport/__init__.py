@@ -3,6 +3,7 @@
 Public API (everything else is private). Importing flatport enables float64 in JAX.
 """
 
+from . import _checks as checks  # noqa: F401  (the input contract of the entry points)
 from . import _config  # noqa: F401
 from ._camera import RefractiveCamera as RefractiveCamera
 from ._camera import refract_direction as refract_direction

@@ -6,6 +6,7 @@ point's medium to the eye's (r ≈ 1.333 for an eye in air looking into water). 
 
 import jax.numpy as jnp
 
+from . import _checks as checks
 from . import _config  # noqa: F401
 
 
@@ -17,7 +18,12 @@ def refrax_quartic(e, r, sx, sy):
 
     Args broadcast against each other. Returns an array of shape (*broadcast, 5).
     """
-    e, r, sx, sy = jnp.broadcast_arrays(*(jnp.asarray(a, jnp.float64) for a in (e, r, sx, sy)))
+    args = [checks.real(a, n) for n, a in zip(("e", "r", "sx", "sy"), (e, r, sx, sy), strict=True)]
+    try:
+        e, r, sx, sy = jnp.broadcast_arrays(*args)
+    except ValueError:
+        shapes = ", ".join(f"{n}{a.shape}" for n, a in zip(("e", "r", "sx", "sy"), args, strict=True))
+        raise ValueError(f"e, r, sx, sy must broadcast together; got {shapes}") from None
     n = (1.0 - r) * (1.0 + r) / (r * r)
     e2 = e * e
     c4 = n

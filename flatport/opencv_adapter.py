@@ -183,13 +183,34 @@ def _gray(image):
     return img
 
 
+# cv2.findChessboardCorners needs >= 3 inner corners per side, and an image of at least 15 px per side.
+_MIN_PATTERN = 3
+_MIN_BOARD_IMAGE_PX = 16
+
+
+def pattern_size_arg(pattern_size, name="pattern_size"):
+    """(cols, rows) inner corners as two ints >= 3 (what cv2's detector accepts); ValueError otherwise."""
+    try:
+        cols, rows = pattern_size
+        ok = all(not isinstance(v, bool) and int(v) == v for v in (cols, rows))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or min(int(cols), int(rows)) < _MIN_PATTERN:
+        raise ValueError(
+            f"`{name}` must be (cols, rows) inner corners, two integers >= {_MIN_PATTERN}; got {pattern_size!r}"
+        )
+    return int(cols), int(rows)
+
+
 def find_chessboard_corners(gray_image, pattern_size, window=(5, 5)):
     """Inner chessboard corners (M, 2) in pixels, row by row, refined by cornerSubPix; or None.
 
     pattern_size: (corners per row, corners per column), OpenCV's order.
     """
     img = _gray(gray_image)
-    ps = tuple(int(v) for v in pattern_size)
+    ps = pattern_size_arg(pattern_size)
+    if min(img.shape) < _MIN_BOARD_IMAGE_PX:
+        return None  # too small to hold a board (and below what cv2's adaptive threshold accepts)
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
     found, corners = cv2.findChessboardCorners(img, ps, flags=flags)
     if not found:

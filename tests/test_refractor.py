@@ -273,7 +273,7 @@ def test_invalid_rows_and_bad_input():
         refractor(pts, PORT, baseline=np.zeros(3))
     with pytest.raises(ValueError, match="baseline"):
         refractor(pts, PORT, baseline=np.ones((2, 3)))
-    with pytest.raises(ValueError, match="port"):
+    with pytest.raises(TypeError, match="port"):
         refractor_inverse(pts, "port")
 
 
@@ -415,7 +415,7 @@ def test_inverse_error_and_focal_distances_bad_input():
         refractor_inverse_error(np.zeros((4, 2)), PORT)
     with pytest.raises(ValueError, match="points_in_camera"):
         focal_distances(np.zeros(3), PORT)
-    with pytest.raises(ValueError, match="port"):
+    with pytest.raises(TypeError, match="port"):
         refractor_inverse_error(app, "port")
     with pytest.raises(ValueError, match="baseline"):
         refractor_inverse_error(app, PORT, baseline=np.zeros(3))

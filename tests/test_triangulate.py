@@ -200,7 +200,7 @@ def test_structural_errors_raise(direct):
         rc.triangulate(left, right, 2 * R, t, uv_l, uv_r)
     with pytest.raises(ValueError, match="rig"):
         rc.triangulate(left, uv_l, uv_r)
-    with pytest.raises(ValueError, match="left must be"):
+    with pytest.raises(TypeError, match="left must be"):
         rc.triangulate(K, right, R, t, uv_l, uv_r)
 
 

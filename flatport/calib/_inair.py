@@ -3,6 +3,8 @@ corners or from images of a chessboard."""
 
 import numpy as np
 
+import flatport
+
 from ._problem import check_views
 
 
@@ -30,7 +32,13 @@ def detect_chessboard(images, pattern_size, square, names=None, progress=None):
     """
     from flatport import opencv_adapter
 
-    cols, rows = (int(v) for v in pattern_size)
+    cols, rows = opencv_adapter.pattern_size_arg(pattern_size)
+    square = flatport.checks.positive_float(square, "square", "the board's square size in metres")
+    if isinstance(images, np.ndarray) and images.ndim == 2:
+        raise ValueError("images must be a sequence of (H, W) uint8 images, got one image; wrap it in a list")
+    images = list(images)
+    if names is not None and len(names) != len(images):
+        raise ValueError(f"names has {len(names)} entries for {len(images)} images")
     j, i = np.mgrid[0:rows, 0:cols]
     board = np.stack([i.ravel() * square, j.ravel() * square, np.zeros(i.size)], axis=1)
     objs, imgs, used, skipped = [], [], [], []

@@ -6,6 +6,8 @@ the rig (attributes left, right, R, t).
 
 import dataclasses
 import json
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -31,18 +33,25 @@ def camera_to_dict(camera):
 
 
 def camera_from_dict(d, name="camera"):
+    """RefractiveCamera from `camera_to_dict`'s dict; ValueError naming the key for anything that cannot be
+    right (missing keys, non-numbers, NaN, a zero normal, a distance or ratio <= 0). dist and port.layers may
+    be left out (no distortion, no slabs)."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{name}: expected an object with K, dist, port, got {type(d).__name__}")
+    keys = "needs K, dist, port{normal, distance, ratio, layers}"
     try:
         p = d["port"]
-        port = flatport.FlatPort(
-            p["normal"], p["distance"], p["ratio"], layers=[tuple(x) for x in p["layers"]]
-        )
-        return flatport.RefractiveCamera(
-            np.asarray(d["K"], np.float64), np.asarray(d["dist"], np.float64), port
-        )
+        if not isinstance(p, dict):
+            raise ValueError(f"port must be an object, got {type(p).__name__}")
+        layers = p.get("layers", [])
+        if not isinstance(layers, list | tuple) or not all(isinstance(x, list | tuple) for x in layers):
+            raise ValueError(f"port.layers must be a list of [thickness, ratio] pairs, got {layers!r}")
+        port = flatport.FlatPort(p["normal"], p["distance"], p["ratio"], layers=[tuple(x) for x in layers])
+        return flatport.RefractiveCamera(d["K"], d.get("dist", []), port)
     except KeyError as err:
-        raise ValueError(
-            f"{name}: missing key {err} (needs K, dist, port{{normal, distance, ratio, layers}})"
-        ) from err
+        raise ValueError(f"{name}: missing key {err} ({keys})") from None
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}: {err}") from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,12 +64,7 @@ class StereoRig:
     t: np.ndarray
 
     def __post_init__(self):
-        R = np.asarray(self.R, np.float64)
-        t = np.asarray(self.t, np.float64).reshape(-1)
-        if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) <= 0:
-            raise ValueError(f"R must be a (3, 3) rotation matrix, got {R!r}")
-        if t.shape != (3,):
-            raise ValueError(f"t must have shape (3,), got {t.shape}")
+        R, t = flatport.checks.stereo_rig(self.left, self.right, self.R, self.t)
         object.__setattr__(self, "R", R)
         object.__setattr__(self, "t", t)
 
@@ -80,19 +84,46 @@ class StereoRig:
 
     @classmethod
     def from_dict(cls, d):
+        """StereoRig from `to_dict`'s dict (or a calibrate-stereo result with the rig under "rig"); ValueError
+        for anything that cannot be a rig."""
+        if not isinstance(d, dict):
+            raise ValueError(f"not a stereo rig: expected a JSON object, got {type(d).__name__}")
         if "schema" not in d and isinstance(d.get("rig"), dict):
             d = d["rig"]  # the result JSON of `flatport calibrate-stereo` carries the rig under "rig"
         if d.get("schema") != SCHEMA:
             raise ValueError(f"not a stereo rig file: schema {d.get('schema')!r}, expected {SCHEMA!r}")
-        return cls(camera_from_dict(d["left"], "left"), camera_from_dict(d["right"], "right"), d["R"], d["t"])
+        missing = [k for k in ("left", "right", "R", "t") if k not in d]
+        if missing:
+            raise ValueError(f"stereo rig: missing key(s) {', '.join(missing)} (needs left, right, R, t)")
+        left, right = camera_from_dict(d["left"], "left"), camera_from_dict(d["right"], "right")
+        try:
+            return cls(left, right, d["R"], d["t"])
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"stereo rig: {err}") from None
 
     def save(self, path):
         """Write the rig as JSON (atomically: a temporary file renamed, so a failure leaves no half file)."""
         path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=2))
-        tmp.replace(path)
+        text = json.dumps(self.to_dict(), indent=2)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
 
     @classmethod
     def load(cls, path):
-        return cls.from_dict(json.loads(Path(path).read_text()))
+        """StereoRig from a JSON file; ValueError (naming the file) if it cannot be a rig."""
+        try:
+            doc = json.loads(Path(path).read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path}: not valid JSON ({err})") from None
+        except UnicodeDecodeError:
+            raise ValueError(f"{path}: not a text (JSON) file") from None
+        try:
+            return cls.from_dict(doc)
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from None

@@ -20,6 +20,8 @@ import dataclasses
 
 import numpy as np
 
+import flatport
+
 __all__ = ["BoardSpec", "CharucoBoard", "charuco_board", "checkerboard_points"]
 
 _KINDS = ("checkerboard", "charuco")
@@ -147,13 +149,14 @@ def charuco_board(cols=5, rows=7, square=0.04, marker=0.03, dictionary="DICT_4X4
 
 
 def _check_count(name, value, minimum):
-    if isinstance(value, bool) or int(value) != value or int(value) < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
+    try:
+        return flatport.checks.integer(value, name, minimum, 10_000)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}") from None
 
 
 def _check_length(name, value):
-    v = float(value)
-    if not np.isfinite(v) or v <= 0:
-        raise ValueError(f"{name} must be a finite length > 0 in metres, got {value!r}")
-    return v
+    try:
+        return flatport.checks.positive_float(value, name)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite length > 0 in metres, got {value!r}") from None

@@ -59,6 +59,11 @@ class StereoRig:
     t: np.ndarray  # (3,) [m]
     image_size: tuple = TYPICAL_IMAGE_SIZE
 
+    def __post_init__(self):
+        R, t = flatport.checks.stereo_rig(self.left, self.right, self.R, self.t)
+        object.__setattr__(self, "R", R)
+        object.__setattr__(self, "t", t)
+
     def to_right(self, points_left):
         """(N, 3) points in the left frame -> the right frame."""
         return np.asarray(points_left, np.float64) @ self.R.T + self.t

@@ -9,6 +9,8 @@ can apply such a rule, e.g. keep sigma_L / L <= 0.2 %.
 
 import numpy as np
 
+from flatport import checks
+
 
 def segment_lengths(points_a, points_b, cov_a, cov_b):
     """Lengths |P_a - P_b| (N,) [m], their standard deviations (N,) [m], and validity (N,).
@@ -16,14 +18,20 @@ def segment_lengths(points_a, points_b, cov_a, cov_b):
     Args:
         points_a, points_b: (N, 3) points in one frame (rows paired), NaN rows allowed.
         cov_a, cov_b: (N, 3, 3) covariances of those points (e.g. `Triangulation.covariance`).
-    Rows with a non-finite point or covariance, or a zero length, are invalid (NaN length and sigma).
+    Rows with a non-finite point or covariance, or a zero length, are invalid (NaN length and sigma). A finite
+    covariance that is not symmetric positive semi-definite is a ValueError naming its row.
     """
-    pa, pb = (np.asarray(p, np.float64) for p in (points_a, points_b))
-    ca, cb = (np.asarray(c, np.float64) for c in (cov_a, cov_b))
+    pa, pb = (checks.real_numpy(p, name) for p, name in ((points_a, "points_a"), (points_b, "points_b")))
     if pa.ndim != 2 or pa.shape[1] != 3 or pb.shape != pa.shape:
         raise ValueError(f"points_a and points_b must both be (N, 3), got {pa.shape} and {pb.shape}")
-    if ca.shape != pa.shape + (3,) or cb.shape != ca.shape:
-        raise ValueError(f"cov_a and cov_b must both be ({pa.shape[0]}, 3, 3), got {ca.shape} and {cb.shape}")
+    try:
+        ca, cb = (
+            checks.covariances(c, name, pa.shape[0]) for c, name in ((cov_a, "cov_a"), (cov_b, "cov_b"))
+        )
+    except ValueError as err:
+        if "must have shape" not in str(err):
+            raise
+        raise ValueError(f"cov_a and cov_b must both be ({pa.shape[0]}, 3, 3): {err}") from None
     d = pa - pb
     length = np.linalg.norm(d, axis=1)
     ok = np.isfinite(length) & (length > 0)

@@ -46,22 +46,18 @@ import flatport
 
 
 def _check_points(name, points):
-    points = jnp.asarray(points, dtype=jnp.float64)
-    if points.ndim != 2 or points.shape[-1] != 3:
-        raise ValueError(f"{name} must have shape (N, 3), got {points.shape}; reshape with .reshape(-1, 3)")
-    return points
+    return flatport.checks.points(points, name)
 
 
 def _check_port(port):
-    if not isinstance(port, flatport.FlatPort):
-        raise ValueError(f"port must be a flatport.FlatPort, got {type(port).__name__}")
+    flatport.checks.instance(port, "port", flatport.FlatPort, "flatport.FlatPort")
 
 
 def _check_baseline(baseline, n_points):
     """None, or a (3,) / (N, 3) direction; its length does not matter (only its direction enters)."""
     if baseline is None:
         return None
-    b = jnp.asarray(baseline, dtype=jnp.float64)
+    b = flatport.checks.real(baseline, "baseline")
     if b.shape not in ((3,), (n_points, 3)):
         raise ValueError(f"baseline must have shape (3,) or ({n_points}, 3), got {b.shape}")
     if not isinstance(b, jax.core.Tracer):
@@ -214,8 +210,8 @@ def refractor_2d(e, r, sx, sy):
 
     Returns (x, y) of S~ (arrays, broadcast), on the side of S: the tangential focus on the ray E -> refrax.
     """
+    y, u = flatport.refrax_2d_yu(e, r, sx, sy)  # checks the arguments
     e, r, sx, sy = (jnp.asarray(a, jnp.float64) for a in (e, r, sx, sy))
-    y, u = flatport.refrax_2d_yu(e, r, sx, sy)
     l0 = jnp.sqrt(e * e + y * y)
     ax = jnp.abs(sx)
     c0 = e / l0

@@ -171,7 +171,11 @@ def _inverse(apparent_points, port, baseline):
 
 def _check_max_rel_error(max_rel_error):
     if isinstance(max_rel_error, jax.core.Tracer):
-        return max_rel_error  # traced: the comparison below works as it is; nothing to check
+        if not jnp.issubdtype(max_rel_error.dtype, jnp.floating) or max_rel_error.shape != ():
+            raise TypeError(
+                f"max_rel_error must be a real scalar, got {max_rel_error.dtype}{max_rel_error.shape}"
+            )
+        return max_rel_error  # traced: the comparison below works as it is
     if isinstance(max_rel_error, bool) or not isinstance(
         max_rel_error, (int, float, np.floating, np.integer)
     ):

@@ -16,9 +16,21 @@ AXIS = "points"
 
 def point_mesh(devices=None):
     """1-D `Mesh` named "points" over `devices` (default: all of jax.devices())."""
-    devs = list(jax.devices() if devices is None else devices)
+    if devices is None:
+        devs = list(jax.devices())
+    elif isinstance(devices, str) or not hasattr(devices, "__iter__"):
+        raise TypeError(f"devices must be a sequence of jax devices (e.g. jax.devices()), got {devices!r}")
+    else:
+        devs = list(devices)
     if not devs:
         raise ValueError("devices must name at least one jax device (e.g. jax.devices())")
+    for d in devs:
+        if not isinstance(d, jax.Device):
+            raise TypeError(
+                f"devices must be jax devices (e.g. jax.devices('cpu')), got {d!r} ({type(d).__name__})"
+            )
+    if len(set(devs)) != len(devs):
+        raise ValueError(f"devices must not repeat a device, got {devs}")
     return Mesh(np.array(devs), (AXIS,))
 
 

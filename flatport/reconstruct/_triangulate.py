@@ -252,31 +252,19 @@ _covariance_jit = flatport.jit(_covariance_kernel)
 
 
 def _check_camera(name, cam):
-    if not isinstance(cam, flatport.RefractiveCamera):
-        raise ValueError(f"{name} must be a flatport.RefractiveCamera, got {type(cam).__name__}")
+    flatport.checks.instance(cam, name, flatport.RefractiveCamera, "flatport.RefractiveCamera")
 
 
 def _check_extrinsics(R, t):
-    R = jnp.asarray(R, jnp.float64)
-    t = jnp.asarray(t, jnp.float64).reshape(-1)
-    if R.shape != (3, 3):
-        raise ValueError(f"R must be a (3, 3) rotation matrix (right_from_left), got shape {R.shape}")
-    if t.shape != (3,):
-        raise ValueError(f"t must be a 3-vector (right_from_left translation, metres), got shape {t.shape}")
-    if not isinstance(R, jax.core.Tracer):
-        Rn = np.asarray(R)
-        if not np.all(np.isfinite(Rn)) or np.max(np.abs(Rn.T @ Rn - np.eye(3))) > 1e-6:
-            raise ValueError("R must be a finite rotation matrix (R^T R = I); convert a rvec first")
-    return R, t
+    return flatport.checks.extrinsics(R, t)
 
 
 def _check_pixels(name, uv):
-    uv = jnp.asarray(uv)
-    if not (jnp.issubdtype(uv.dtype, jnp.floating) or jnp.issubdtype(uv.dtype, jnp.integer)):
-        raise ValueError(f"{name} must be a real (N, 2) pixel array, got dtype {uv.dtype}")
-    if uv.ndim != 2 or uv.shape[-1] != 2:
-        raise ValueError(f"{name} must have shape (N, 2) (u, v per row), got {uv.shape}")
-    return uv.astype(jnp.float64)
+    return flatport.checks.points(uv, name, 2)
+
+
+# Gauss-Newton steps of "refined" are unrolled at compile time; one already reaches the noise (docstring).
+MAX_REFINE_ITERATIONS = 16
 
 
 def _split_args(args):
@@ -327,15 +315,10 @@ def triangulate(
     uv_r = _check_pixels("uv_right", uv_r)
     if uv_l.shape != uv_r.shape:
         raise ValueError(f"uv_left {uv_l.shape} and uv_right {uv_r.shape} must have the same number of rows")
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    sigma = 1.0 if sigma_px is None else float(sigma_px)
-    if not np.isfinite(sigma) or sigma <= 0:
-        raise ValueError(f"sigma_px must be a positive pixel standard deviation, got {sigma_px!r}")
-    if int(chunk) < 1:
-        raise ValueError(f"chunk must be a positive number of rows, got {chunk!r}")
-    if int(iterations) < 0:
-        raise ValueError(f"iterations must be >= 0, got {iterations!r}")
+    flatport.checks.choice(method, "method", METHODS)
+    sigma = 1.0 if sigma_px is None else flatport.checks.positive_float(sigma_px, "sigma_px", "pixels")
+    chunk = flatport.checks.integer(chunk, "chunk", 1, 1 << 26, "rows per step of the batch loop")
+    iterations = flatport.checks.integer(iterations, "iterations", 0, MAX_REFINE_ITERATIONS, "default 1")
     mesh, k = None, 1
     if devices is not None:
         from ._sharding import point_mesh
@@ -367,9 +350,8 @@ def triangulation_covariance(left, right, R, t, points, sigma_px=1.0):
     _check_camera("left", left)
     _check_camera("right", right)
     R, t = _check_extrinsics(R, t)
-    X = jnp.asarray(points, jnp.float64)
-    if X.ndim != 2 or X.shape[-1] != 3:
-        raise ValueError(f"points must have shape (N, 3) in the left camera frame, got {X.shape}")
+    X = flatport.checks.points(points, "points")
+    sigma = flatport.checks.positive_float(sigma_px, "sigma_px", "pixels")
     n = X.shape[0]
-    cov, ok = _covariance_jit(left, right, R, t, _pad_rows(X, padded_size(n, CHUNK)), float(sigma_px))
+    cov, ok = _covariance_jit(left, right, R, t, _pad_rows(X, padded_size(n, CHUNK)), sigma)
     return cov[:n], ok[:n]
