@@ -26,7 +26,7 @@ from . import _config
 from ._distortion import _valid_s, undistort, undistort_columns, validate_dist
 from ._intrinsics import validate_K
 from ._port import FlatPort, lateral_fractions, port_frame
-from ._raysolve import DEFAULT_ITERATIONS, check_iterations
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale
 from ._refrax2d import _halley_yu
 
 _EPS = float(jnp.finfo(jnp.float64).eps)
@@ -73,49 +73,103 @@ class RefractiveCamera(eqx.Module):
 
     def refrax(self, points_in_camera):
         """(N, 3) refrax of each point on the first interface, and validity (N,)."""
+        # The calibration's residuals run through here (traced cameras): the plain kernel, without the per-point
+        # rescaling of `flatport.refrax` (points beyond ~1e150 m come back invalid here, not wrong).
         points = checks.points(points_in_camera, "points_in_camera")
         h, rho, radial = port_frame(points, self.port)
         frac = lateral_fractions(h, rho, self.port, self.iterations)
-        return self.port.distance * self.port.normal + frac[0][:, None] * radial, h >= 0
+        first = self.port.distance * self.port.normal + frac[0][:, None] * radial
+        return first, (h >= 0) & jnp.all(jnp.isfinite(first), axis=-1)
 
     def project_with_mask(self, points_in_camera):
-        """Pixels (N, 2) of `points_in_camera` (N, 3) seen through the port, NaN rows where invalid; mask."""
-        return _project_jit(self, checks.points(points_in_camera, "points_in_camera"))
+        """Pixels (N, 2) of `points_in_camera` (N, 3) seen through the port, NaN rows where invalid; mask.
+
+        Exact for coordinates from 1e-300 to 1e300 m, on and near the axis included: rows outside the fast
+        kernel's range (a coordinate beyond 2^60 m; within 2^-90 m of the axis yet off its paraxial region, i.e.
+        also next to the last interface; a port length outside [2^-60, 2^60] m) are computed again by a kernel
+        that rescales each point's problem. Inside a jax transformation (jit, grad, vmap) that second pass
+        cannot be chosen, and such rows come back invalid (NaN, mask False) instead.
+        """
+        points = checks.points(points_in_camera, "points_in_camera")
+        uv, ok, extreme = _project_jit(self, points)
+        if not checks.is_traced((self, points, extreme)) and bool(extreme):
+            uv, ok = _project_robust_jit(self, points)
+        return uv, ok
 
     def _project_with_mask(self, points_in_camera):
+        """(pixels, mask) of the fast kernel (extreme rows invalid): what jitted callers (triangulation) run."""
+        return self._project_kernel(points_in_camera, robust=False)[:2]
+
+    def _project_kernel(self, points_in_camera, robust):
         # Written for XLA's CPU fusion, which cuts a kernel at every expensive (divide, sqrt) value that has
         # several users and then pays a memory pass per kernel: the refrax point is kept homogeneous
         # (scaled by rho, no division), and the distortion is evaluated over a common denominator, so that
-        # after the solver one kernel reads the points and writes the pixels.
+        # after the solver one kernel reads the points and writes the pixels. robust: the rescaled kernel for
+        # extreme inputs (1.6x slower; the fast one tests for them in its first pass, at no measurable cost).
         port = self.port
         n = port.normal
+        # shortest port length: the paraxial region is rho < 2^-35 min(its lengths, h) (see below)
+        lengths = jnp.concatenate([port.distance[None], port.thicknesses])
+        shortest = jnp.min(lengths)
+        extreme_port = jnp.any((lengths < _SMALL) | (lengths > _LARGE))
 
         def split(points):
             px, py, pz = jnp.transpose(points)
-            along = px * n[0] + py * n[1] + pz * n[2]
-            return (px - along * n[0], py - along * n[1], pz - along * n[2]), along - port.far_distance
+            m = jnp.maximum(jnp.maximum(jnp.abs(px), jnp.abs(py)), jnp.abs(pz))
+            if not robust:
+                return *_split(n, px, py, pz, port.far_distance), 1.0, m
+            # Every length of the point's problem, the port's included, times a power of two that brings the
+            # largest coordinate into [1, 2): exact (the problem is homogeneous in them), and the squares and
+            # the solver's degree-2 products then neither overflow nor underflow.
+            c = power_of_two_scale(m)
+            return *_split(n, px * c, py * c, pz * c, port.far_distance * c), c, m
 
-        (rx, ry, rz), h = split(points_in_camera)
-        rho = jnp.sqrt(rx * rx + ry * ry + rz * rz)
+        def axis_region(sq, h0, c):
+            # Paraxial: rho < 2^-35 of the shortest length (the port's and the point's depth), where the
+            # refrax's lateral fraction equals its axis limit to ~1e-21 relative, derivatives included. The
+            # limit is used there: exact, and q stays of the size of d^2 (no underflow near the axis).
+            short = jnp.minimum(h0, shortest * c)
+            on_axis = sq * _PARAXIAL < short * short
+            # Out of the fast kernel's range: far points, or tiny rho off the paraxial region (the point next
+            # to the last interface too), where q ~ rho d would underflow in the degree-8 denominator.
+            return on_axis, (sq < _SMALL_RHO_SQ) & ~on_axis
+
+        (rx, ry, rz), h, c, m = split(points_in_camera)
+        sq = rx * rx + ry * ry + rz * rz
+        # rho is a safe 1 where sq vanishes (on the axis), so no derivative meets sqrt(0).
+        rho = jnp.sqrt(jnp.where(sq > 0, sq, 1.0))
         h0 = jnp.where(h >= 0, h, 0.0)
+        on_axis, tiny = axis_region(sq, h0, c)
+        extreme = jnp.any((m > _LARGE) | tiny)
         # Memory traffic, not arithmetic, bounds this on CPU: store (h, rho) once for the solver's passes
         # (16 bytes per point instead of re-reading the 24-byte point in each), and let the last pass
         # recompute the radial vector from the points rather than store it. The barrier keeps XLA from
         # merging the two computations of the radial vector.
         h0, rho, points_in_camera = jax.lax.optimization_barrier((h0, rho, points_in_camera))
-        (rx, ry, rz), h = split(points_in_camera)
+        (rx, ry, rz), h, c, m = split(points_in_camera)
+        sq = rx * rx + ry * ry + rz * rz
+        on_axis, tiny = axis_region(sq, h0, c)
         valid = h >= 0
+        if not robust:
+            valid = valid & ~((m > _LARGE) | tiny | extreme_port)
+        d = port.distance * c
         if port.n_layers == 0:
-            y, _ = _halley_yu(port.distance, port.ratio, h0, rho, self.iterations)
-            # refrax = d n + (y / rho) radial, scaled by rho (the pinhole division removes the scale)
-            scale, share = rho, y
+            y, _ = _halley_yu(d, port.ratio, h0, rho, self.iterations)
+            # refrax = d n + (y / rho) radial, scaled by rho (the pinhole division removes the scale). In the
+            # paraxial region the limit d n + d / (d + h / r) radial, scaled by d + h / r: its value is d n on
+            # the axis and its derivative the limit's (the where of a constant would give 0).
+            scale = jnp.where(on_axis, d + h0 * (1.0 / port.ratio), rho)
+            share = jnp.where(on_axis, d, y)
         else:
-            scale, share = 1.0, lateral_fractions(h, rho, port, self.iterations)[0]
-        on_axis = rho <= 0
-        dn = port.distance * n
-        qx = jnp.where(on_axis, dn[0], scale * dn[0] + share * rx)
-        qy = jnp.where(on_axis, dn[1], scale * dn[1] + share * ry)
-        qz = jnp.where(on_axis, dn[2], scale * dn[2] + share * rz)
+            # the fractions' own paraxial limit (at rho = 0: share * radial is 0 there, derivative included)
+            frac = lateral_fractions(h, jnp.where(on_axis, 0.0, rho), port, self.iterations, length_scale=c)
+            scale, share = 1.0, frac[0]
+        qx = scale * (d * n[0]) + share * rx
+        qy = scale * (d * n[1]) + share * ry
+        qz = scale * (d * n[2]) + share * rz
+        if robust:
+            # largest component to [1, 2) (exact): the distortion's common denominator has degree 8 in q
+            qx, qy, qz = _normalised(qx, qy, qz)
         # r < 1: a point on the port beyond the critical angle is seen along a camera ray with no continuation
         # in the points' medium (back-projection reports total internal reflection), so it has no projection
         # either. Snell's invariant of the camera-side ray q: (1 - r^2) |q|^2 <= (q . n)^2; always true for
@@ -123,10 +177,13 @@ class RefractiveCamera(eqx.Module):
         qn = qx * n[0] + qy * n[1] + qz * n[2]
         r = port.ratio
         valid = valid & ((1.0 - r * r) * (qx * qx + qy * qy + qz * qz) <= qn * qn)
-        return self._pixels_from_homogeneous(qx, qy, qz, valid)
+        uv, ok = self._pixels_from_homogeneous(qx, qy, qz, valid, robust)
+        return uv, ok, extreme | extreme_port
 
-    def _pixels_from_homogeneous(self, qx, qy, qz, ok):
-        """Pixels of the camera-side ray direction (qx, qy, qz), distortion over one common denominator."""
+    def _pixels_from_homogeneous(self, qx, qy, qz, ok, robust=True):
+        """Pixels of the camera-side ray direction (qx, qy, qz), distortion over one common denominator.
+        The denominator has degree 8 in q: |q| should lie in ~[1e-30, 1e30] (`_normalised`). robust: a ray so
+        oblique that it underflows even then (qz < ~1e-40 |q|, a pixel beyond ~1e40) is invalid."""
         d = self.dist
         k1, k2, p1, p2, k3, k4, k5, k6 = (d[i] for i in range(8))
         w = qz * qz
@@ -140,8 +197,12 @@ class RefractiveCamera(eqx.Module):
         ny = qy * qz * Pw + (p1 * (S + 2.0 * qy * qy) + 2.0 * p2 * qx * qy) * Qw
         den = jnp.where(ok, w * Qw, 1.0)
         K = self.K
-        u = jnp.where(ok, (K[0, 0] * nx + K[0, 1] * ny) / den + K[0, 2], jnp.nan)
-        v = jnp.where(ok, K[1, 1] * ny / den + K[1, 2], jnp.nan)
+        u = (K[0, 0] * nx + K[0, 1] * ny) / den + K[0, 2]
+        v = K[1, 1] * ny / den + K[1, 2]
+        if robust:
+            ok = ok & (den > _TINY) & jnp.isfinite(u) & jnp.isfinite(v)
+        u = jnp.where(ok, u, jnp.nan)
+        v = jnp.where(ok, v, jnp.nan)
         return jnp.stack([u, v], axis=-1), ok
 
     def project(self, points_in_camera):
@@ -218,6 +279,27 @@ class RefractiveCamera(eqx.Module):
         return o, d
 
 
+# The fast kernel's range (module comment in `_project_with_mask`); _TINY: the smallest normal float64.
+_LARGE = 2.0**60
+_SMALL = 2.0**-60
+_SMALL_RHO_SQ = 2.0**-180
+_PARAXIAL = 2.0**70
+_TINY = float(jnp.finfo(jnp.float64).tiny)
+
+
+def _split(n, px, py, pz, far_distance):
+    """(radial vector as three columns, depth beyond the last interface) of points given as columns."""
+    along = px * n[0] + py * n[1] + pz * n[2]
+    return (px - along * n[0], py - along * n[1], pz - along * n[2]), along - far_distance
+
+
+def _normalised(qx, qy, qz):
+    """(qx, qy, qz) times the power of two that brings its largest component into [1, 2) (exact)."""
+    c = power_of_two_scale(jnp.maximum(jnp.maximum(jnp.abs(qx), jnp.abs(qy)), jnp.abs(qz)))
+    return qx * c, qy * c, qz * c
+
+
 _valid_s_jit = jax.jit(_valid_s)
-_project_jit = _config.filter_jit(RefractiveCamera._project_with_mask)
+_project_jit = _config.filter_jit(lambda cam, points: cam._project_kernel(points, robust=False))
+_project_robust_jit = _config.filter_jit(lambda cam, points: cam._project_kernel(points, robust=True)[:2])
 _backproject_jit = _config.filter_jit(RefractiveCamera._backproject_path)

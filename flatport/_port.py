@@ -18,8 +18,8 @@ import jax.numpy as jnp
 
 from . import _checks as checks
 from . import _config
-from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter
-from ._refrax2d import _halley_yu
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale, solve_ray_parameter
+from ._refrax2d import _SATURATED, _halley_yu
 
 
 def _length_or_ratio(value, name, hint):
@@ -95,55 +95,87 @@ def _safe_norm(v):
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0), pos
 
 
-def port_frame(points, port):
+def port_frame(points, port, length_scale=1.0):
     """(h, rho, radial): depth beyond the last interface, distance from the camera's axis along n, and the
     radial vector (points minus their component along n; rho = |radial|). Written per component so XLA
-    fuses it with the solver (a matmul would not fuse)."""
+    fuses it with the solver (a matmul would not fuse). length_scale: the points were scaled by it (per point),
+    the port's distance is scaled alike. rho has a safe operand at 0: derivatives stay finite on the axis."""
     n = port.normal
     along = points[:, 0] * n[0] + points[:, 1] * n[1] + points[:, 2] * n[2]
     radial = points - along[:, None] * n
     sq = radial[:, 0] ** 2 + radial[:, 1] ** 2 + radial[:, 2] ** 2
-    rho = jnp.sqrt(jnp.where(sq > 0, sq, 0.0))
-    return along - port.far_distance, rho, radial
+    pos = sq > 0
+    rho = jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+    return along - port.far_distance * length_scale, rho, radial
 
 
-def _media_lengths(port, h):
+def _media_lengths(port, h, length_scale=1.0):
     return [
-        jnp.broadcast_to(port.distance, h.shape),
-        *(port.thicknesses[k] + 0 * h for k in range(port.n_layers)),
+        jnp.broadcast_to(port.distance * length_scale, h.shape),
+        *(port.thicknesses[k] * length_scale + 0 * h for k in range(port.n_layers)),
         h,
     ]
 
 
-def lateral_fractions(h, rho, port, iterations=DEFAULT_ITERATIONS):
+def lateral_fractions(h, rho, port, iterations=DEFAULT_ITERATIONS, length_scale=1.0, saturate=False):
     """List of n_layers + 2 arrays (N,): the share of rho travelled in each medium (camera side, slabs,
     points); they sum to 1.
 
     h: depth of the point beyond the last interface (>= 0), rho: its distance from the camera's axis along
-    n. On the axis (rho = 0) the paraxial limit (L_j / n_j normalised), so derivatives stay finite there.
-    Invalid rows (h < 0) are NaN.
+    n; both in the port's lengths times `length_scale` (a per-point scale the caller applied to them). On the
+    axis (rho = 0) the paraxial limit (L_j / n_j normalised), so derivatives stay finite there.
+    Invalid rows (h < 0; with slabs, a point on the last interface that no ray reaches, see below) are NaN.
+    saturate: also the closed form of rays grazing in every denser medium (see `_refrax2d._halley_yu`).
     """
     valid = h >= 0
     # Materialised once: every Halley step reads them (as 8-byte columns, not the (N, 3) points again).
     h_safe, rho = jax.lax.optimization_barrier((jnp.where(valid, h, 0.0), rho))
     n = port.media_indices()
     if port.n_layers == 0:
-        offsets = _halley_yu(port.distance, port.ratio, h_safe, rho, iterations)
+        offsets = _halley_yu(
+            port.distance * length_scale, port.ratio, h_safe, rho, iterations, saturate=saturate
+        )
     else:
         n_min = jnp.min(n)
         terms = []
-        for j, L in enumerate(_media_lengths(port, h_safe)):
+        for j, L in enumerate(_media_lengths(port, h_safe, length_scale)):
             terms.append((L, (n[j] / n_min) ** 2, (n[j] - n_min) * (n[j] + n_min) / (n_min * n_min)))
-        z = solve_ray_parameter(jnp.zeros_like(rho), terms, rho, iterations)
-        offsets = [L * z * jax.lax.rsqrt(A + B * z * z) for L, A, B in terms]
+        # No finite root: r below every slab's ratio and the point on the last interface (h = 0) beyond the
+        # reach of the critical ray (rho >= sum L_j / sqrt(B_j)); its only "ray" grazes along the interface.
+        # NaN, as for one interface (`RefractiveCamera`: no projection beyond the critical angle).
+        lin_all = sum(jnp.where(B > 0, 0.0, L) for L, _, B in terms)
+        reach = sum(jnp.where(B > 0, L * jax.lax.rsqrt(jnp.where(B > 0, B, 1.0)), 0.0) for L, _, B in terms)
+        valid = valid & ((lin_all > 0) | (rho < reach))
+        if saturate:
+            offsets = _saturated_offsets(terms, rho, valid, lin_all, reach, iterations)
+        else:
+            z = solve_ray_parameter(jnp.zeros_like(rho), terms, jnp.where(valid, rho, 0.0), iterations)
+            offsets = [L * z * jax.lax.rsqrt(A + B * z * z) for L, A, B in terms]
     on_axis = rho <= 0
     inv_rho = 1.0 / jnp.where(on_axis, 1.0, rho)
-    par = [L / n[j] for j, L in enumerate(_media_lengths(port, h_safe))]
+    par = [L / n[j] for j, L in enumerate(_media_lengths(port, h_safe, length_scale))]
     par_sum = sum(par)
     return [
         jnp.where(valid, jnp.where(on_axis, p / par_sum, o * inv_rho), jnp.nan)
         for o, p in zip(offsets, par, strict=True)
     ]
+
+
+def _saturated_offsets(terms, rho, valid, lin_all, reach, iterations):
+    """Each medium's offset, with the closed form where the ray grazes in every denser medium (the point 1e200 m
+    out at 1 m depth): there each denser medium's offset is L / sqrt(B) to float64 and z^2 would overflow; the
+    rarest media share the rest in proportion to their lengths."""
+    grazing = jnp.inf
+    for _, A, B in terms:
+        grazing = jnp.minimum(grazing, jnp.where(B > 0, jnp.sqrt(B / A), jnp.inf))
+    saturated = (lin_all > 0) & ((rho - reach) * grazing > _SATURATED * lin_all)
+    rest = jnp.where(saturated, rho - reach, 0.0) / jnp.where(lin_all > 0, lin_all, 1.0)
+    z = solve_ray_parameter(jnp.zeros_like(rho), terms, jnp.where(valid & ~saturated, rho, 0.0), iterations)
+    out = []
+    for L, A, B in terms:
+        closed = jnp.where(B > 0, L * jax.lax.rsqrt(jnp.where(B > 0, B, 1.0)), L * rest)
+        out.append(jnp.where(saturated, closed, L * z * jax.lax.rsqrt(A + B * z * z)))
+    return out
 
 
 def refrax(points_in_camera, port, iterations=DEFAULT_ITERATIONS):
@@ -174,8 +206,11 @@ def refrax_path(points_in_camera, port, iterations=DEFAULT_ITERATIONS):
 
 @_config.filter_jit
 def _refrax_path_jit(points, port, iterations):
-    h, rho, radial = port_frame(points, port)
-    frac = lateral_fractions(h, rho, port, iterations)
+    # each point's lengths (the port's included) scaled by a power of two, exactly: no overflow at 1e300 m
+    c = power_of_two_scale(jnp.max(jnp.abs(points), axis=-1))
+    h, rho, radial = port_frame(points * c[:, None], port, c)
+    frac = lateral_fractions(h, rho, port, iterations, length_scale=c, saturate=True)
+    radial = radial / c[:, None]
     cum, acc = [], 0.0
     for f in frac[:-1]:  # share of the radial vector reached at each interface
         acc = acc + f

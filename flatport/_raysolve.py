@@ -30,6 +30,14 @@ def check_iterations(iterations, name="iterations"):
     return checks.integer(iterations, name, 1, ITERATION_LIMIT, f"the default is {DEFAULT_ITERATIONS}")
 
 
+def power_of_two_scale(m):
+    """2^-floor(log2 m) for m >= 0, so that m times it lies in [1, 2): an exact scale (no rounding) for every
+    length of a problem that is homogeneous in them. 2^1023 for m = 0 or subnormal, 2^-1022 for inf / NaN."""
+    exponent = (jax.lax.bitcast_convert_type(m, jnp.int64) >> 52) & 0x7FF
+    inverse = jnp.clip(2046 - exponent, 1, 2046)
+    return jax.lax.stop_gradient(jax.lax.bitcast_convert_type(inverse << 52, jnp.float64))
+
+
 def _terms(z, terms):
     """F(z) - lin z, F'(z) - lin, F''(z) of the nonlinear terms."""
     f = f1 = f2 = 0.0
@@ -163,6 +171,8 @@ def solve_ray_parameter(lin, terms, s, iterations=DEFAULT_ITERATIONS, adaptive=N
     """Root z >= 0 of lin z + sum_j L_j z / sqrt(A_j + B_j z^2) = s, differentiated implicitly.
 
     lin: array (>= 0); terms: sequence of (L_j, A_j, B_j) arrays, A_j >= 1, B_j >= 0; s >= 0. All broadcast.
+    Halley's products have degree 2 in the lengths: callers keep them near 1 (a per-point power-of-two scale,
+    `power_of_two_scale`, which is exact), so nothing overflows for lengths up to 1e300 m.
     The caller guarantees a finite root (lin > 0, some B_j = 0 with L_j > 0, or s below sum L_j/sqrt(B_j)).
     `iterations` Halley steps are fused into one kernel. With `adaptive`, if any point has not converged,
     the remaining steps up to MAX_ITERATIONS run too (a lax.cond, which costs memory passes). adaptive=None

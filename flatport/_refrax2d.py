@@ -23,7 +23,7 @@ import numpy as np
 from . import _checks as checks
 from . import _config
 from ._quartic import refrax_quartic
-from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale, solve_ray_parameter
 
 METHODS = ("halley", "closed_form", "newton", "numpy_roots", "bisection")
 
@@ -57,38 +57,53 @@ def _media(e, r, sx, dense=None):
     return dense, alpha, beta, A, B
 
 
-def _halley_yu(e, r, sx, sy, iterations, adaptive=False):
-    """(y, u) by the ray-parameter Halley solver (see `_raysolve`)."""
+# z beyond this times sqrt(A / B) is "saturated": the nonlinear medium's offset has reached beta / sqrt(B).
+_SATURATED = 1e16
+
+
+def _halley_yu(e, r, sx, sy, iterations, adaptive=False, saturate=False):
+    """(y, u) by the ray-parameter Halley solver (see `_raysolve`). Lengths should be O(1) (callers scale
+    them); saturate: also the closed form where the ray grazes in the denser medium (refrax_2d's points 1e200
+    m along the line, whose z^2 would overflow; a camera's such rays lie ~1e-40 rad from the image plane)."""
     if jnp.ndim(r) == 0:
         if not isinstance(r, jax.core.Tracer):
-            return _halley_yu_media(e, r, sx, sy, iterations, adaptive, bool(np.asarray(r) >= 1.0))
+            dense = bool(np.asarray(r) >= 1.0)
+            return _halley_yu_media(e, r, sx, sy, iterations, adaptive, dense, saturate)
         # One port with a traced ratio (a camera passed to a jitted function, calibration): which medium is
         # the rarer one is a single branch for all points, not a per-point select. The select form made XLA
         # carry both media through every Halley step and ran 3x slower (bench: projection).
         return jax.lax.cond(
             r >= 1.0,
-            lambda *a: _halley_yu_media(*a, iterations, adaptive, True),
-            lambda *a: _halley_yu_media(*a, iterations, adaptive, False),
+            lambda *a: _halley_yu_media(*a, iterations, adaptive, True, saturate),
+            lambda *a: _halley_yu_media(*a, iterations, adaptive, False, saturate),
             e,
             r,
             sx,
             sy,
         )
-    return _halley_yu_media(e, r, sx, sy, iterations, adaptive, None)
+    return _halley_yu_media(e, r, sx, sy, iterations, adaptive, None, saturate)
 
 
-def _halley_yu_media(e, r, sx, sy, iterations, adaptive, dense):
+def _halley_yu_media(e, r, sx, sy, iterations, adaptive, dense, saturate):
     s = jnp.abs(sy)
     dense, alpha, beta, A, B = _media(e, r, sx, dense)
     # alpha = 0 (eye on the line, or point on it with r < 1): the rarer medium has zero length, the ray there may
     # be grazing (z = inf), and the split is closed form: the other medium takes what it can, at most beta/sqrt(B).
-    degenerate = alpha <= 0.0
-    safe_alpha = jnp.where(degenerate, 1.0, alpha)
-    z = solve_ray_parameter(safe_alpha, ((beta, A, B),), s, iterations, adaptive)
-    lin = safe_alpha * z
-    nonlin = beta * z * jax.lax.rsqrt(A + B * z * z)
     safe_B = jnp.where(B > 0, B, 1.0)
     sat = jnp.where(B > 0, beta * jax.lax.rsqrt(safe_B), jnp.inf)
+    degenerate = alpha <= 0.0
+    if saturate:
+        # z so large (grazing in the denser medium) that its offset is beta / sqrt(B) to float64 (A / (B z^2) <
+        # 1e-32) and z^2 would overflow: the closed form of the degenerate case below.
+        saturated = (s - sat) * jnp.sqrt(safe_B / A) > _SATURATED * alpha
+        degenerate = degenerate | saturated
+        s_solve = jnp.where(saturated, 0.0, s)
+    else:
+        s_solve = s
+    safe_alpha = jnp.where(degenerate, 1.0, alpha)
+    z = solve_ray_parameter(safe_alpha, ((beta, A, B),), s_solve, iterations, adaptive)
+    lin = safe_alpha * z
+    nonlin = beta * z * jax.lax.rsqrt(A + B * z * z)
     lin_deg = jnp.where(beta > 0, jnp.maximum(0.0, s - sat), s)
     nonlin_deg = jnp.where(beta > 0, jnp.minimum(s, sat), 0.0)
     lin = jnp.where(degenerate, lin_deg, lin)
@@ -272,7 +287,10 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
 def _refrax_2d_impl(e, r, sx, sy, method, iterations):
     if method == "halley":
         k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
-        y, u = _halley_yu(e, r, sx, sy, k)
+        # lengths scaled per point by a power of two (exact) so the largest is ~1: no overflow at 1e300
+        c = power_of_two_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)))
+        y, u = _halley_yu(e * c, r, sx * c, sy * c, k, saturate=True)
+        y, u = y / c, u / c
     else:
         if method == "numpy_roots":
             y = _numpy_roots_y(e, r, sx, sy)
