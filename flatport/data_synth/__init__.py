@@ -15,6 +15,14 @@ from .rig import stereo_rig as stereo_rig
 from .rig import stereo_scene_points as stereo_scene_points
 from .rig import stereo_views as stereo_views
 from .rig import synthetic_fish as synthetic_fish
+from .scenes import StereoPair as StereoPair
+from .scenes import TexturedScene as TexturedScene
+from .scenes import fish_scene as fish_scene
+from .scenes import render_stereo_pair as render_stereo_pair
+from .scenes import scaled_rig as scaled_rig
+from .scenes import scene_points as scene_points
+from .scenes import terrain_scene as terrain_scene
+from .scenes import textured_plane as textured_plane
 from .views import Observations as Observations
 from .views import Scene as Scene
 from .views import observe as observe

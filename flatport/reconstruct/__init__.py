@@ -1,5 +1,11 @@
 """reconstruct: two-eye triangulation through flat ports and the refractor transform."""
 
+from ._dense import DenseStereo as DenseStereo
+from ._dense import dense_stereo as dense_stereo
+from ._epipolar import EpipolarResidual as EpipolarResidual
+from ._epipolar import epipolar_curve as epipolar_curve
+from ._epipolar import epipolar_departure as epipolar_departure
+from ._epipolar import epipolar_distance as epipolar_distance
 from ._lengths import segment_lengths as segment_lengths
 from ._refractor import focal_distances as focal_distances
 from ._refractor import refractor as refractor

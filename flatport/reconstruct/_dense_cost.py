@@ -1,0 +1,183 @@
+"""Kernels of the dense plane sweep: exact warps of the right image, windowed ZNCC costs, semi-global
+aggregation.
+
+A hypothesis is an inverse depth w = 1 / z per left pixel (z in the left camera frame): the point on the
+pixel's exact water ray at that depth, projected by the right camera's exact refractive projection, gives the
+right-image position whose grey level is compared. Images are float32 (values about [-0.5, 0.5]); geometry is
+float64. Level l of the pyramid holds 2^l x 2^l means of the full image, so its pixel (u, v) is the full-image
+position 2^l (u + 0.5) - 0.5 (centre of the top-left pixel at (0, 0) on both).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import flatport
+
+# A window counts when at least this share of it has valid right samples (and lies inside the image).
+MIN_WINDOW_SHARE = 0.6
+# Variance floor of a window, per pixel, in units of the [0, 1] grey scale squared: (1 grey level)^2.
+MIN_VARIANCE = (1.0 / 255.0) ** 2
+INVALID_COST = 2.0  # 1 - ZNCC lies in [0, 2]
+
+
+def box_sum(a, window):
+    """Sum over the window x window neighbourhood of each pixel of a (..., H, W); zeros beyond the image."""
+    r = window // 2
+    nd = a.ndim
+    pad = [(0, 0)] * (nd - 2)
+    dims = (1,) * (nd - 2)
+    a = jax.lax.reduce_window(
+        jnp.pad(a, pad + [(r, r), (0, 0)]), 0.0, jax.lax.add, dims + (window, 1), (1,) * nd, "valid"
+    )
+    return jax.lax.reduce_window(
+        jnp.pad(a, pad + [(0, 0), (r, r)]), 0.0, jax.lax.add, dims + (1, window), (1,) * nd, "valid"
+    )
+
+
+def _bilinear(img, u, v):
+    """Samples of img (H, W) at (u, v) (any shape) and a mask of those inside [0, W-1] x [0, H-1]."""
+    h, w = img.shape
+    ok = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    u = jnp.clip(jnp.where(ok, u, 0.0), 0.0, w - 1.0)
+    v = jnp.clip(jnp.where(ok, v, 0.0), 0.0, h - 1.0)
+    u0 = jnp.minimum(jnp.floor(u), w - 2.0)
+    v0 = jnp.minimum(jnp.floor(v), h - 2.0)
+    fu, fv = (u - u0).astype(img.dtype), (v - v0).astype(img.dtype)
+    i = v0.astype(jnp.int32) * w + u0.astype(jnp.int32)
+    flat = img.reshape(-1)
+    top = flat[i] * (1 - fu) + flat[i + 1] * fu
+    bottom = flat[i + w] * (1 - fu) + flat[i + w + 1] * fu
+    return jnp.where(ok, top * (1 - fv) + bottom * fv, 0.0), ok
+
+
+def _right_uv(right, R, t, o, d, w):
+    """Flat right pixels u, v (N,) of the points at inverse depth w (N,) on rays o, d (N, 3), and valid."""
+    dz = d[:, 2]
+    lam = (1.0 / w - o[:, 2]) / dz
+    ok = (lam >= 0) & (dz > 0) & (w > 0)
+    X = [o[:, k] + lam * d[:, k] for k in range(3)]
+    # per component (a matmul would be its own pass over memory), invalid rows replaced by a visible point
+    Xr = [jnp.where(ok, R[i, 0] * X[0] + R[i, 1] * X[1] + R[i, 2] * X[2] + t[i], 1.0) for i in range(3)]
+    uv, okp = right.project_with_mask(jnp.stack(Xr, axis=-1))
+    return uv[:, 0], uv[:, 1], ok & okp
+
+
+_right_uv_jit = flatport.filter_jit(_right_uv)
+CHUNK = 1 << 16  # rows per call of the geometry helpers below: one compiled shape for every image size
+
+
+def _chunks(fn, n, *arrays):
+    """fn over rows of (N, ...) numpy arrays, CHUNK rows at a time (the last chunk padded by repetition)."""
+    outs = []
+    for k in range(0, max(n, 1), CHUNK):
+        part = [a[k : k + CHUNK] for a in arrays]
+        m = part[0].shape[0]
+        if m < CHUNK:
+            part = [np.concatenate([a, np.repeat(a[-1:], CHUNK - m, 0)]) for a in part]
+        outs.append([np.asarray(x)[:m] for x in fn(*part)])
+    return [np.concatenate(c) for c in zip(*outs, strict=True)]
+
+
+def right_pixels(right, R, t, o, d, w):
+    """Full-image right pixels (..., 2) of the points at inverse depth w (...) on rays o, d (..., 3) (left
+    frame; broadcast against each other); NaN where the point is not beyond the left port or the right camera
+    cannot see it. numpy in and out."""
+    shape = np.broadcast_shapes(np.shape(o)[:-1], np.shape(w))
+    flat = lambda a, k: np.broadcast_to(np.asarray(a, np.float64), shape + k).reshape((-1,) + k)
+    o, d, w = flat(o, (3,)), flat(d, (3,)), flat(w, ())
+    if o.shape[0] == 0:
+        return np.zeros(shape + (2,))
+    fn = lambda o, d, w: _right_uv_jit(right, R, t, o, d, w)
+    u, v, ok = _chunks(fn, o.shape[0], o, d, w)
+    return np.where(ok[:, None], np.stack([u, v], -1), np.nan).reshape(shape + (2,))
+
+
+def backproject(camera, pixels):
+    """camera.backproject_with_mask on (N, 2) numpy pixels in fixed-size chunks (one compilation for all
+    sizes): origins (N, 3), directions (N, 3), valid (N,), numpy."""
+    pixels = np.asarray(pixels, np.float64)
+    return _chunks(lambda p: _backproject_jit(camera, p), pixels.shape[0], pixels)
+
+
+_backproject_jit = flatport.filter_jit(lambda camera, p: camera.backproject_with_mask(p))
+
+
+def _zncc_costs(right, R, t, o, d, w, left_img, right_img, scale, window):
+    """Costs 1 - ZNCC (B, H, W) float32 of hypotheses w (B, H, W) for the left level image (H, W); rays o, d
+    (H, W, 3) of the level's pixels. INVALID_COST where the window has too few valid samples or no texture."""
+    B, H, W = w.shape
+    tile = lambda a: jnp.broadcast_to(a[None], (B, H, W, 3)).reshape(-1, 3)
+    u, v, ok = _right_uv(right, R, t, tile(o), tile(d), w.reshape(-1))
+    u = jnp.where(ok, (u + 0.5) / scale - 0.5, -1.0)
+    v = jnp.where(ok, (v + 0.5) / scale - 0.5, -1.0)
+    # the sampling and the windows fuse badly into the projection's loop: hand them u, v from memory
+    u, v = jax.lax.optimization_barrier((u, v))
+    Rw, m = _bilinear(right_img, u, v)
+    Rw, m = Rw.reshape(B, H, W), m.reshape(B, H, W)
+    mf = m.astype(left_img.dtype)
+    L = left_img[None] * mf
+    Rw = Rw * mf
+    n = box_sum(mf, window)
+    SL, SR = box_sum(L, window), box_sum(Rw, window)
+    SLL, SRR, SLR = box_sum(L * L, window), box_sum(Rw * Rw, window), box_sum(L * Rw, window)
+    inv_n = 1.0 / jnp.maximum(n, 1.0)
+    varL = SLL - SL * SL * inv_n
+    varR = SRR - SR * SR * inv_n
+    cov = SLR - SL * SR * inv_n
+    floor = MIN_VARIANCE * n
+    ok = (n >= MIN_WINDOW_SHARE * window * window) & (varL > floor) & (varR > floor) & m
+    zncc = cov * jax.lax.rsqrt(jnp.where(ok, varL * varR, 1.0))
+    return jnp.where(ok, 1.0 - zncc, INVALID_COST).astype(jnp.float32)
+
+
+zncc_costs = flatport.filter_jit(_zncc_costs)
+
+
+def _sgm_forward(C, p1, p2):
+    """One aggregation path along the last axis of C (D, H, W), from index 0 upwards (Hirschmuller's
+    recursion, with neighbouring hypotheses k +- 1 costing p1 and any larger jump p2)."""
+    inf = jnp.asarray(jnp.inf, C.dtype)
+
+    def step(prev, c):
+        m = jnp.min(prev, axis=0)
+        up = jnp.concatenate([prev[1:], jnp.full_like(prev[:1], inf)], axis=0)
+        dn = jnp.concatenate([jnp.full_like(prev[:1], inf), prev[:-1]], axis=0)
+        best = jnp.minimum(jnp.minimum(prev, jnp.minimum(up, dn) + p1), m + p2)
+        cur = c + best - m
+        return cur, cur
+
+    cols = jnp.moveaxis(C, -1, 0)
+    _, out = jax.lax.scan(step, cols[0], cols[1:])
+    return jnp.moveaxis(jnp.concatenate([cols[:1], out], axis=0), 0, -1)
+
+
+def _sgm(C, p1, p2):
+    """Sum of the four axis-aligned aggregation paths of costs C (D, H, W)."""
+    total = _sgm_forward(C, p1, p2) + jnp.flip(_sgm_forward(jnp.flip(C, -1), p1, p2), -1)
+    Ct = jnp.swapaxes(C, -1, -2)
+    total_t = _sgm_forward(Ct, p1, p2) + jnp.flip(_sgm_forward(jnp.flip(Ct, -1), p1, p2), -1)
+    return total + jnp.swapaxes(total_t, -1, -2)
+
+
+sgm = jax.jit(_sgm)
+
+
+def winner(S, uniqueness=0.0):
+    """Best hypothesis (H, W) of costs S (D, H, W) (numpy) with its sub-hypothesis offset (parabola through
+    the neighbours), the uniqueness test (the best beats every hypothesis outside +-1 of it by the factor
+    1 - uniqueness) and interior (the best is not an end of the range)."""
+    S = np.asarray(S)
+    D = S.shape[0]
+    k = np.argmin(S, axis=0)
+    take = lambda j: np.take_along_axis(S, np.clip(j, 0, D - 1)[None], 0)[0].astype(np.float64)
+    c0, cm, cp = take(k), take(k - 1), take(k + 1)
+    den = cm - 2.0 * c0 + cp
+    interior = (k > 0) & (k < D - 1)
+    frac = np.where(interior & (den > 0), 0.5 * (cm - cp) / np.where(den > 0, den, 1.0), 0.0)
+    unique = np.ones(k.shape, bool)
+    if uniqueness > 0:
+        far = np.abs(np.arange(D)[:, None, None] - k[None]) > 1
+        second = np.min(np.where(far, S, np.inf), axis=0)
+        unique = c0 < (1.0 - uniqueness) * second
+    return k, np.clip(frac, -0.5, 0.5), unique, interior, c0
