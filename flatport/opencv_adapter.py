@@ -288,3 +288,122 @@ def read_yaml(path) -> dict:
         return out
     finally:
         fs.release()
+
+
+# ------------------------------------------------------------------ images, features, pinhole stereo
+# (flatport.reconstruct's matching and the dense benchmark's pinhole baseline)
+
+
+def read_image(path, grey=False) -> np.ndarray:
+    """Image file -> uint8 (H, W) grey or (H, W, 3) RGB (16-bit files keep uint16). ValueError if unreadable."""
+    flag = cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_UNCHANGED
+    img = cv2.imread(str(path), flag)
+    if img is None:
+        raise ValueError(f"{path}: not a readable image file")
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+    return img
+
+
+def write_image(path, image) -> None:
+    """Write a uint8/uint16 (H, W) grey or (H, W, 3) RGB image; the format follows the file name."""
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    if not cv2.imwrite(str(path), img):
+        raise ValueError(f"{path}: could not write the image (unknown extension or unwritable folder)")
+
+
+_FEATURES = ("sift", "orb")
+
+
+def detect_features(gray_image, method="sift", max_features=4000):
+    """Keypoints (N, 2) [px] and descriptors (N, D) (float32 for SIFT, uint8 for ORB) of a grey image."""
+    img = _gray(gray_image)
+    if method not in _FEATURES:
+        raise ValueError(f"`method` must be one of {_FEATURES}; got {method!r}.")
+    n = int(max_features)
+    det = cv2.SIFT_create(nfeatures=n) if method == "sift" else cv2.ORB_create(nfeatures=n)
+    kps, desc = det.detectAndCompute(img, None)
+    if desc is None or not kps:
+        width = 128 if method == "sift" else 32
+        return np.zeros((0, 2)), np.zeros((0, width), np.float32 if method == "sift" else np.uint8)
+    return np.array([k.pt for k in kps], np.float64).reshape(-1, 2), np.asarray(desc)
+
+
+def match_knn(descriptors_query, descriptors_train, k=2):
+    """Brute-force k nearest neighbours (L2 for float descriptors, Hamming for uint8): (indices (N, k) into
+    the train set, distances (N, k)); rows with fewer than k neighbours padded with -1 and inf."""
+    q, t = np.asarray(descriptors_query), np.asarray(descriptors_train)
+    n = q.shape[0]
+    idx, dist = np.full((n, k), -1, np.int64), np.full((n, k), np.inf)
+    if n == 0 or t.shape[0] == 0:
+        return idx, dist
+    norm = cv2.NORM_HAMMING if q.dtype == np.uint8 else cv2.NORM_L2
+    for row in cv2.BFMatcher(norm).knnMatch(q, t, k=k):
+        for j, m in enumerate(row):
+            idx[m.queryIdx, j], dist[m.queryIdx, j] = m.trainIdx, m.distance
+    return idx, dist
+
+
+def find_fundamental_ransac(uv1, uv2, threshold_px=1.0, confidence=0.999, max_iters=5000, seed=0):
+    """cv2.findFundamentalMat with RANSAC (x2^T F x1 = 0): (F (3, 3) or None, inlier mask (N,)). Seeded."""
+    a, b = _points(uv1, "uv1", 2), _points(uv2, "uv2", 2)
+    if a.shape != b.shape:
+        raise ValueError(f"`uv1` and `uv2` must have the same shape; got {a.shape}, {b.shape}.")
+    if a.shape[0] < 8:
+        return None, np.zeros(a.shape[0], bool)
+    cv2.setRNGSeed(int(seed))
+    F, mask = cv2.findFundamentalMat(
+        a, b, cv2.FM_RANSAC, float(threshold_px), float(confidence), int(max_iters)
+    )
+    if F is None or mask is None:
+        return None, np.zeros(a.shape[0], bool)
+    return np.asarray(F[:3], np.float64), mask.reshape(-1).astype(bool)
+
+
+def undistort_pixels(uv, K, dist=None) -> np.ndarray:
+    """cv2.undistortPoints with P = K: pixels (N, 2) -> undistorted pixels (N, 2) of the same camera."""
+    pts = _points(uv, "uv", 2).reshape(-1, 1, 2)
+    return _out2(cv2.undistortPoints(pts, _K(K), _dist(dist), None, _K(K)))
+
+
+def stereo_rectify(K1, d1, K2, d2, image_size, R, T, alpha=0.0):
+    """cv2.stereoRectify (CALIB_ZERO_DISPARITY): dict(R1, R2 (3, 3), P1, P2 (3, 4), Q (4, 4)); rectified
+    frame_i = R_i camera_i frame, x_2 = R x_1 + T."""
+    size = tuple(int(v) for v in image_size)
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
+        _K(K1, "K1"), _dist(d1, "d1"), _K(K2, "K2"), _dist(d2, "d2"), size,
+        np.asarray(R, np.float64), _vec3(T, "T"), flags=cv2.CALIB_ZERO_DISPARITY, alpha=float(alpha),
+    )  # fmt: skip
+    f64 = lambda a: np.asarray(a, np.float64)
+    return dict(R1=f64(R1), R2=f64(R2), P1=f64(P1), P2=f64(P2), Q=f64(Q))
+
+
+def rectify_maps(K, dist, R_rect, P_rect, image_size):
+    """cv2.initUndistortRectifyMap: (map_u, map_v) float32 (H, W), the source pixel of each rectified one."""
+    size = tuple(int(v) for v in image_size)
+    mu, mv = cv2.initUndistortRectifyMap(
+        _K(K), _dist(dist), np.asarray(R_rect, np.float64), np.asarray(P_rect, np.float64), size, cv2.CV_32FC1
+    )
+    return mu, mv
+
+
+def remap(image, map_u, map_v) -> np.ndarray:
+    """cv2.remap with bilinear interpolation; pixels mapped outside the source are 0."""
+    return cv2.remap(np.asarray(image), map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
+def stereo_sgbm(left, right, min_disparity, num_disparities, block_size=5, uniqueness=10, speckle_window=100):
+    """cv2.StereoSGBM on rectified uint8 images: disparity (H, W) [px] (left u - right u), NaN where invalid.
+    num_disparities is rounded up to a multiple of 16; P1, P2 = 8, 32 x channels x block_size^2."""
+    a, b = _gray(left), _gray(right)
+    nd = 16 * max(1, -(-int(num_disparities) // 16))
+    bs = int(block_size)
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=int(min_disparity), numDisparities=nd, blockSize=bs, P1=8 * bs * bs, P2=32 * bs * bs,
+        uniquenessRatio=int(uniqueness), speckleWindowSize=int(speckle_window), speckleRange=2,
+        disp12MaxDiff=1, mode=cv2.STEREO_SGBM_MODE_SGBM,
+    )  # fmt: skip
+    d = sgbm.compute(a, b).astype(np.float64) / 16.0
+    return np.where(d >= min_disparity, d, np.nan)

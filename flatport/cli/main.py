@@ -6,7 +6,13 @@ import importlib
 import sys
 
 # One module per sub-command, in the order `flatport --help` lists them.
-_COMMAND_MODULES = ("flatport.cli.demo", "flatport.cli.calibrate", "flatport.cli.triangulate")
+_COMMAND_MODULES = (
+    "flatport.cli.demo",
+    "flatport.cli.calibrate",
+    "flatport.cli.triangulate",
+    "flatport.cli.match",
+    "flatport.cli.dense",
+)
 
 
 def build_parser():

@@ -7,6 +7,8 @@ from ._epipolar import epipolar_curve as epipolar_curve
 from ._epipolar import epipolar_departure as epipolar_departure
 from ._epipolar import epipolar_distance as epipolar_distance
 from ._lengths import segment_lengths as segment_lengths
+from ._matching import Matches as Matches
+from ._matching import match_features as match_features
 from ._refractor import focal_distances as focal_distances
 from ._refractor import refractor as refractor
 from ._refractor import refractor_2d as refractor_2d

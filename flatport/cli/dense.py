@@ -1,0 +1,206 @@
+"""`flatport dense`: a depth map and a coloured point cloud from a stereo pair through flat ports.
+
+    flatport dense --rig rig.json --left L.png --right R.png --out cloud.ply [--depth depth.png]
+                   [--depth-range 0.5 8] [--window 9] [--min-confidence 0.5] [--npz result.npz] [--quiet]
+
+Inputs
+  --rig      the JSON written by `flatport calibrate-stereo` (calib.StereoRig, x_right = R x_left + t).
+  --left, --right   the two images (any format OpenCV reads; grey or colour, one size, the rig's resolution).
+  --depth-range     z_near z_far [m] in the left camera frame (z_near beyond the port).
+
+Outputs (computed first, then each written to a temporary file and renamed: a failure writes nothing)
+  --out cloud.ply   binary little-endian PLY of the valid pixels: x y z (float, left camera frame, metres),
+                    red green blue (uchar, the left image's colour), confidence (float, ZNCC).
+  --depth depth.png the depth map in colour with a colour bar [m] (needs matplotlib: flatport[plots]).
+  --npz result.npz  depth (H, W) [m, NaN where no match] and confidence (H, W) as numpy arrays.
+Progress goes to stderr (--quiet: none); one summary line to stdout.
+"""
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "dense",
+        help="depth map and coloured point cloud from a stereo pair (exact refractive plane sweep)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--rig", required=True, help="rig JSON from `flatport calibrate-stereo`")
+    p.add_argument("--left", required=True, help="left image")
+    p.add_argument("--right", required=True, help="right image")
+    p.add_argument("--out", required=True, help="point cloud, .ply")
+    p.add_argument("--depth", help="depth picture with colour bar, .png")
+    p.add_argument("--npz", help="depth and confidence arrays, .npz")
+    p.add_argument(
+        "--depth-range", nargs=2, type=float, default=(0.5, 8.0), metavar=("NEAR", "FAR"), help="[m]"
+    )
+    p.add_argument("--window", type=int, default=9, help="ZNCC window side [px] (odd, default 9)")
+    p.add_argument("--min-confidence", type=float, default=0.5, help="ZNCC a match needs (default 0.5)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=run)
+    return p
+
+
+# ------------------------------------------------------------------ outputs
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def atomic_outputs(writers):
+    """writers: {path: write(tmp_path)}. Every file is written to a temporary name next to its target first;
+    only when all succeeded are they renamed into place (on failure the temporaries are removed)."""
+    tmps = {}
+    try:
+        for path, write in writers.items():
+            path = Path(path)
+            fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp" + path.suffix, dir=path.parent)
+            os.close(fd)
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; outputs get the usual mode
+            tmps[path] = Path(tmp)
+            write(tmps[path])
+        for path, tmp in tmps.items():
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp in tmps.values():
+            tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_ply_cloud(path, points, colors, confidence):
+    """Binary little-endian PLY: x y z float32, red green blue uchar, confidence float32."""
+    n = len(points)
+    rec = np.zeros(
+        n,
+        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1"), ("c", "<f4")],
+    )
+    for k, name in enumerate("xyz"):
+        rec[name] = points[:, k]
+    for k, name in enumerate("rgb"):
+        rec[name] = colors[:, k]
+    rec["c"] = confidence
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment flatport dense, left camera frame, metres\n"
+        f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty float confidence\nend_header\n"
+    )
+    with open(path, "wb") as f:
+        f.write(header.encode("ascii"))
+        f.write(rec.tobytes())
+
+
+def read_ply_cloud(path):
+    """(points (N, 3), colors (N, 3) uint8, confidence (N,)) of a cloud written by `write_ply_cloud`."""
+    data = Path(path).read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    n = int(next(x for x in data[:end].decode().splitlines() if x.startswith("element vertex")).split()[2])
+    dt = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1"), ("c", "<f4")]
+    rec = np.frombuffer(data[end:], dtype=dt, count=n)
+    return (
+        np.stack([rec["x"], rec["y"], rec["z"]], -1).astype(np.float64),
+        np.stack([rec["r"], rec["g"], rec["b"]], -1),
+        rec["c"].astype(np.float64),
+    )
+
+
+def save_depth_picture(path, depth, depth_range=None, title="depth z [m], left camera frame"):
+    """The depth map in colour (invalid pixels black) with a colour bar, as a PNG."""
+    try:
+        import matplotlib
+    except ImportError:
+        raise ValueError("--depth needs matplotlib (pip install 'flatport[plots]')") from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    h, w = depth.shape
+    finite = depth[np.isfinite(depth)]
+    lo, hi = depth_range if depth_range else (0.0, 1.0)
+    if finite.size:
+        lo, hi = np.percentile(finite, [1, 99])
+    cmap = matplotlib.colormaps["turbo"].copy()
+    cmap.set_bad("black")
+    fig, ax = plt.subplots(figsize=(8, 8 * h / w * 0.92 + 0.4), dpi=max(100, w // 8))
+    im = ax.imshow(np.ma.masked_invalid(depth), cmap=cmap, vmin=lo, vmax=hi)
+    ax.set_axis_off()
+    ax.set_title(title)
+    fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02, label="m")
+    fig.savefig(path, format="png", bbox_inches="tight")
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------ run
+
+
+def load_pair(args):
+    """(rig, left image, right image) of a CLI call; errors name the argument."""
+    from flatport import opencv_adapter
+    from flatport.calib import StereoRig
+
+    rig = StereoRig.load(args.rig)
+    images = []
+    for name in ("left", "right"):
+        path = Path(getattr(args, name))
+        if not path.is_file():
+            raise FileNotFoundError(f"--{name} {path}: no such file")
+        img = opencv_adapter.read_image(path)
+        images.append(img)
+    return rig, images[0], images[1]
+
+
+def _colors(image):
+    img = np.asarray(image)
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    img = img.astype(np.uint8) if img.dtype != np.uint8 else img
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    return img[..., :3]
+
+
+def run(args):
+    out = Path(args.out)
+    if out.suffix.lower() != ".ply":
+        raise ValueError(f"--out {out}: the point cloud's file name must end in .ply")
+    if args.depth and Path(args.depth).suffix.lower() != ".png":
+        raise ValueError(f"--depth {args.depth}: the depth picture's file name must end in .png")
+    if args.npz and Path(args.npz).suffix.lower() != ".npz":
+        raise ValueError(f"--npz {args.npz}: the file name must end in .npz")
+    if args.depth:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise ValueError("--depth needs matplotlib (pip install 'flatport[plots]')") from None
+    rig, img_l, img_r = load_pair(args)
+    from flatport import reconstruct
+
+    progress = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    res = reconstruct.dense_stereo(
+        rig,
+        img_l,
+        img_r,
+        tuple(args.depth_range),
+        window=args.window,
+        min_confidence=args.min_confidence,
+        progress=progress,
+    )
+    colors = _colors(img_l)[res.valid]
+    writers = {out: lambda p: write_ply_cloud(p, res.points, colors, res.confidence[res.valid])}
+    if args.depth:
+        writers[Path(args.depth)] = lambda p: save_depth_picture(p, res.depth, tuple(args.depth_range))
+    if args.npz:
+        writers[Path(args.npz)] = lambda p: np.savez_compressed(p, depth=res.depth, confidence=res.confidence)
+    atomic_outputs(writers)
+    finite = res.depth[res.valid]
+    span = f", depth {finite.min():.3f}-{finite.max():.3f} m" if finite.size else ""
+    print(f"dense: {int(res.valid.sum())}/{res.valid.size} pixels matched{span} -> {out}")
+    return 0
