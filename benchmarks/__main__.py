@@ -129,6 +129,16 @@ def _sections(args):
             "a loop evenly over its threads, so on a VM whose vCPUs do not scale one pinned core can beat all "
             "of them: compare these rows before reading the other speed tables against a target.",
         ),
+        (
+            "benchmarks.dense_bench",
+            "run_dense_bench",
+            "dense",
+            "From image pairs to 3D: epipolar curves, feature matching, dense stereo",
+            "Rendered textured scenes with exact depth (benchmarks/dense_bench.py's docstring defines every "
+            "column); the rig is the typical 1280x960 one (--quick: 640x480, three scenes). Targets (issue 14): "
+            "flatport's median depth error <= 0.3 % at 1-3 m on the textured plane, |bias| within its standard "
+            "error, <= 30 s per 1280x960 pair on 2 cores.",
+        ),
         ("benchmarks.plots", "run_plots", "plots", "Pictures", ""),
     ):
         try:

@@ -374,7 +374,7 @@ def stereo_rectify(K1, d1, K2, d2, image_size, R, T, alpha=0.0):
     size = tuple(int(v) for v in image_size)
     R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
         _K(K1, "K1"), _dist(d1, "d1"), _K(K2, "K2"), _dist(d2, "d2"), size,
-        np.asarray(R, np.float64), _vec3(T, "T"), flags=cv2.CALIB_ZERO_DISPARITY, alpha=float(alpha),
+        np.asarray(R, np.float64), _vec3(T, "T").reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY, alpha=float(alpha),
     )  # fmt: skip
     f64 = lambda a: np.asarray(a, np.float64)
     return dict(R1=f64(R1), R2=f64(R2), P1=f64(P1), P2=f64(P2), Q=f64(Q))
@@ -396,14 +396,15 @@ def remap(image, map_u, map_v) -> np.ndarray:
 
 def stereo_sgbm(left, right, min_disparity, num_disparities, block_size=5, uniqueness=10, speckle_window=100):
     """cv2.StereoSGBM on rectified uint8 images: disparity (H, W) [px] (left u - right u), NaN where invalid.
-    num_disparities is rounded up to a multiple of 16; P1, P2 = 8, 32 x channels x block_size^2."""
+    num_disparities is rounded up to a multiple of 16; P1, P2 = 8, 32 x channels x block_size^2. Mode
+    SGBM_3WAY: the full mode keeps W x H x D costs (1.3 GB at 1280 x 960 x 528) and runs on one thread."""
     a, b = _gray(left), _gray(right)
     nd = 16 * max(1, -(-int(num_disparities) // 16))
     bs = int(block_size)
     sgbm = cv2.StereoSGBM_create(
         minDisparity=int(min_disparity), numDisparities=nd, blockSize=bs, P1=8 * bs * bs, P2=32 * bs * bs,
         uniquenessRatio=int(uniqueness), speckleWindowSize=int(speckle_window), speckleRange=2,
-        disp12MaxDiff=1, mode=cv2.STEREO_SGBM_MODE_SGBM,
+        disp12MaxDiff=1, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
     )  # fmt: skip
     d = sgbm.compute(a, b).astype(np.float64) / 16.0
     return np.where(d >= min_disparity, d, np.nan)

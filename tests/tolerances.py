@@ -61,3 +61,17 @@ ORDER_WINDOW = 0.05
 # their order per element, so results agree to rounding of reassociated reductions at most.
 COMPILE_OPTIONS_PX = 1e-9
 COMPILE_OPTIONS_M = 1e-12
+
+# --- test_epipolar.py / test_dense.py / test_scenes.py (issue 14)
+# The curve at a point's true depth against the point's projection [px]: the same float64 projection of a
+# point rebuilt from its ray (rounding of ~1e-16 relative on metres, times ~1e3 px/m).
+EPIPOLAR_PX = 1e-9
+# Depth of the residual's closest point against the truth (relative): Gauss-Newton on 1/z converges
+# quadratically from the polyline foot; 3 steps leave rounding.
+EPIPOLAR_DEPTH_REL = 1e-9
+# Scene intersections: a traced point satisfies its surface's equation to rounding [m].
+SCENE_SURFACE_M = 1e-9
+# Dense stereo at 160 x 120 (f = 125 px, 0.2 m baseline): one pixel of disparity is ~1.5 % of depth at 2 m.
+# The median error measured 0.34 % (textured plane); the bound leaves 1.5x for other seeds.
+DENSE_MEDIAN_REL_160 = 0.005
+DENSE_VALID_SHARE_160 = 0.85

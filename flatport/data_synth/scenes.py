@@ -43,7 +43,8 @@ __all__ = [
 ]
 
 _CHUNK_SAMPLES = 96_000  # samples traced per call (cache-sized intermediates; see render.py)
-_TERRAIN_NEWTON = 8
+_TERRAIN_SAMPLES = 10  # samples across the relief's slab before the bracketed root search
+_TERRAIN_FALSI = 12
 _TERRAIN_TOL = 1e-9  # [m] residual of the height-field intersection accepted as a hit
 
 
@@ -170,17 +171,42 @@ class HeightField(eqx.Module):
         return jnp.sin(arg) @ self.amplitudes, (jnp.cos(arg) * self.amplitudes) @ self.wavevectors
 
     def intersect(self, o, d):
+        # The surface lies in the slab |c| <= sum |amp|: sample f(lam) = c(lam) - h(ab(lam)) across it (f > 0
+        # on the camera's side), take the first sign change, then Illinois regula falsi on that bracket
+        # (Newton from the mean plane lost grazing rays and rays meeting a bump's near side).
         p = (o - self.origin) @ self.frame
         e = d @ self.frame
-        # Newton on f(lam) = p_c + lam e_c - h(p_ab + lam e_ab), started on the mean plane
-        lam = -p[..., 2] / jnp.where(e[..., 2] != 0, e[..., 2], 1.0)
-        for _ in range(_TERRAIN_NEWTON):
-            h, grad = self._height(p[..., :2] + lam[..., None] * e[..., :2])
-            f = p[..., 2] + lam * e[..., 2] - h
-            df = e[..., 2] - jnp.sum(grad * e[..., :2], -1)
-            lam = lam - f / jnp.where(df != 0, df, 1.0)
-        h, _ = self._height(p[..., :2] + lam[..., None] * e[..., :2])
-        ok = (jnp.abs(p[..., 2] + lam * e[..., 2] - h) < _TERRAIN_TOL) & (lam > 0)
+        top = jnp.sum(jnp.abs(self.amplitudes))
+        ec = jnp.where(e[..., 2] != 0, e[..., 2], 1e-300)
+        l0 = jnp.maximum((top - p[..., 2]) / ec, 0.0)
+        l1 = jnp.maximum((-top - p[..., 2]) / ec, 0.0)
+        f = lambda lam: (
+            p[..., 2] + lam * e[..., 2] - self._height(p[..., :2] + lam[..., None] * e[..., :2])[0]
+        )
+        lo, f_lo = l0, f(l0)
+        found = f_lo <= 0
+        hi, f_hi = lo, f_lo
+        for k in range(1, _TERRAIN_SAMPLES + 1):
+            lam = l0 + (l1 - l0) * (k / _TERRAIN_SAMPLES)
+            fk = f(lam)
+            first = ~found & (fk <= 0)
+            hi, f_hi = jnp.where(first, lam, hi), jnp.where(first, fk, f_hi)
+            found = found | first
+            lo, f_lo = jnp.where(found, lo, lam), jnp.where(found, f_lo, fk)
+        side = jnp.zeros(lo.shape)
+        for _ in range(_TERRAIN_FALSI):
+            den = f_lo - f_hi
+            m = jnp.where(den != 0, (lo * -f_hi + hi * f_lo) / jnp.where(den != 0, den, 1.0), lo)
+            fm = f(m)
+            left = fm > 0  # the root lies in [m, hi]
+            # Illinois: halve the end value that stays twice in a row, so the bracket shrinks from both sides
+            f_hi = jnp.where(left & (side > 0), 0.5 * f_hi, f_hi)
+            f_lo = jnp.where(~left & (side < 0), 0.5 * f_lo, f_lo)
+            lo, f_lo = jnp.where(left, m, lo), jnp.where(left, fm, f_lo)
+            hi, f_hi = jnp.where(left, hi, m), jnp.where(left, f_hi, fm)
+            side = jnp.where(left, 1.0, -1.0)
+        lam = jnp.where(jnp.abs(f_lo) < jnp.abs(f_hi), lo, hi)
+        ok = found & (jnp.abs(f(lam)) < _TERRAIN_TOL) & (lam > 0)
         return jnp.where(ok, lam, jnp.inf)
 
 

@@ -1,0 +1,87 @@
+"""`flatport dense` and `flatport match`: outputs written, and nothing written when the input is wrong."""
+
+import numpy as np
+import pytest
+
+from flatport import opencv_adapter
+from flatport.calib import StereoRig
+from flatport.cli.dense import read_ply_cloud
+from flatport.cli.main import main
+from flatport.data_synth import fish_scene, render_stereo_pair, scaled_rig, stereo_rig
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("dense")
+    syn = scaled_rig(stereo_rig(baseline=0.2), 0.125)
+    StereoRig(syn.left, syn.right, syn.R, syn.t).save(d / "rig.json")
+    StereoRig(*(lambda r: (r.left, r.right, r.R, r.t))(stereo_rig(0.2))).save(d / "rig_full.json")
+    pair = render_stereo_pair(syn, fish_scene(seed=2), supersample=2, noise_std=1.0)
+    opencv_adapter.write_image(d / "L.png", pair.left)
+    opencv_adapter.write_image(d / "R.png", pair.right)
+    opencv_adapter.write_image(d / "R_small.png", pair.right[:100])
+    return d, pair
+
+
+def _args(d, **kw):
+    a = dict(rig="rig.json", left="L.png", right="R.png", out="cloud.ply")
+    a.update(kw)
+    out = []
+    for k, v in a.items():
+        if v is None:
+            continue
+        out += [f"--{k.replace('_', '-')}"] + (v.split() if k == "depth_range" else [str(d / v)])
+    return out
+
+
+def test_dense_writes_cloud_depth_and_arrays(files, capsys):
+    d, pair = files
+    rc = main(["dense", *_args(d, depth="depth.png", npz="res.npz", depth_range="0.5 4")])
+    assert rc == 0
+    cap = capsys.readouterr()
+    assert "pixels matched" in cap.out and "level 0" in cap.err  # summary on stdout, progress on stderr
+    pts, rgb, conf = read_ply_cloud(d / "cloud.ply")
+    arr = np.load(d / "res.npz")
+    valid = np.isfinite(arr["depth"])
+    assert len(pts) == valid.sum() > 0.7 * valid.size
+    np.testing.assert_allclose(pts[:, 2], arr["depth"][valid], rtol=1e-6)  # float32 in the PLY
+    np.testing.assert_array_equal(rgb[:, 0], pair.left[valid])
+    np.testing.assert_allclose(conf, arr["confidence"][valid], rtol=1e-6)
+    png = opencv_adapter.read_image(d / "depth.png")
+    assert png.ndim == 3 and png.shape[1] > 160  # a picture with a colour bar, not the raw map
+    assert not list(d.glob("*.tmp*"))
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        (dict(right="R_small.png"), "one size"),
+        (dict(rig="rig_full.json"), "calibrated|principal point"),
+        (dict(depth_range="0.01 4"), "camera side of the left port"),
+        (dict(out="cloud.txt"), "must end in .ply"),
+        (dict(left="missing.png"), "no such file"),
+    ],
+)
+def test_dense_bad_input_writes_nothing(files, capsys, kw, message):
+    d, _ = files
+    target = d / "bad"
+    target.mkdir(exist_ok=True)
+    kw.setdefault("out", "bad/cloud.ply")
+    kw["out"] = kw["out"] if "/" in kw["out"] else "bad/" + kw["out"]
+    rc = main(["dense", *_args(d, depth="bad/depth.png", **kw)])
+    assert rc == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len([x for x in err if "error" in x]) == 1
+    assert __import__("re").search(message, err[-1])
+    assert list(target.iterdir()) == []
+
+
+def test_match_writes_points(files, capsys):
+    d, _ = files
+    rc = main(["match", *_args(d, out="pts.csv", ratio=None)])
+    assert rc == 0
+    assert "epipolar test" in capsys.readouterr().out
+    t = np.genfromtxt(d / "pts.csv", delimiter=",", names=True)
+    assert t.size > 20 and np.all(t["epipolar_px"] <= 3.0 * np.sqrt(2.0)) and np.all(t["z"] > 0.5)
+    rc = main(["match", *_args(d, out="bad/pts.ply", right="R_small.png")])
+    assert rc == 1 and not (d / "bad" / "pts.ply").exists()

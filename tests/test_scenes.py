@@ -1,0 +1,96 @@
+"""Textured ground-truth scenes: exact depth, surface equations, seeded renders, water optics.
+
+Tolerances (tests/tolerances.py): SCENE_SURFACE_M, a traced point satisfies its surface's equation.
+"""
+
+import numpy as np
+import pytest
+
+from flatport.data_synth import (
+    fish_scene,
+    render_stereo_pair,
+    scaled_rig,
+    scene_points,
+    stereo_rig,
+    terrain_scene,
+    textured_plane,
+)
+from tests.tolerances import SCENE_SURFACE_M
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return scaled_rig(stereo_rig(baseline=0.2), 0.125)  # 160 x 120
+
+
+def _grid(rig, step=7):
+    w, h = rig.image_size
+    vv, uu = np.mgrid[0:h:step, 0:w:step].astype(float)
+    return np.c_[uu.ravel(), vv.ravel()]
+
+
+def test_plane_points_lie_on_the_plane_and_match_the_depth_map(rig):
+    scene = textured_plane(2.0, 40.0)
+    pair = render_stereo_pair(rig, scene, supersample=1)
+    plane = scene.surfaces[0]
+    pix = _grid(rig)
+    X, hit = scene_points(rig, scene, pix, "left")
+    assert hit.all()
+    np.testing.assert_allclose(X @ np.asarray(plane.normal), float(plane.offset), atol=SCENE_SURFACE_M)
+    u, v = pix.astype(int).T
+    np.testing.assert_allclose(pair.depth_left[v, u], X[:, 2], rtol=1e-12)
+    # the right camera sees the same surface: its depth map holds z in its own frame
+    Xr, hit_r = scene_points(rig, scene, pix, "right")
+    assert hit_r.all()
+    z_right = (Xr @ rig.R.T + rig.t)[:, 2]
+    np.testing.assert_allclose(pair.depth_right[v, u], z_right, rtol=1e-12)
+    lo, hi = np.nanmin(pair.depth_left), np.nanmax(pair.depth_left)
+    assert 1.2 < lo < 2.0 < hi < 4.0  # slanted 40 deg about the image's vertical
+
+
+def test_fish_in_front_of_the_background(rig):
+    scene = fish_scene(1.2, 2.6, length=0.5, seed=1)
+    fish, back = scene.surfaces
+    X, hit = scene_points(rig, scene, _grid(rig, 3), "left")
+    assert hit.all()
+    body = ((X - np.asarray(fish.centre)) @ np.asarray(fish.rotation)) / np.asarray(fish.semi_axes)
+    on_fish = np.abs(np.sum(body**2, 1) - 1) < 1e-9
+    on_back = np.abs(X @ np.asarray(back.normal) - float(back.offset)) < SCENE_SURFACE_M
+    assert np.all(on_fish | on_back) and 0.02 < on_fish.mean() < 0.5
+    assert np.all(X[on_fish, 2] < 1.5) and np.all(X[on_back, 2] > 2.0)
+
+
+def test_terrain_points_satisfy_the_height_field(rig):
+    scene = terrain_scene(2.0, seed=2)
+    hf = scene.surfaces[0]
+    X, hit = scene_points(rig, scene, _grid(rig), "left")
+    assert hit.mean() > 0.99
+    p = (X[hit] - np.asarray(hf.origin)) @ np.asarray(hf.frame)
+    h = np.sin(p[:, :2] @ np.asarray(hf.wavevectors).T + np.asarray(hf.phases)) @ np.asarray(hf.amplitudes)
+    np.testing.assert_allclose(p[:, 2], h, atol=SCENE_SURFACE_M)
+
+
+def test_seeded_and_optics(rig):
+    scene = textured_plane(2.0, 40.0)
+    a = render_stereo_pair(rig, scene, supersample=1, noise_std=2.0, seed=4)
+    b = render_stereo_pair(rig, scene, supersample=1, noise_std=2.0, seed=4)
+    c = render_stereo_pair(rig, scene, supersample=1, noise_std=2.0, seed=5)
+    assert np.array_equal(a.left, b.left) and np.array_equal(a.right, b.right)
+    assert not np.array_equal(a.left, c.left)
+    assert a.left.dtype == np.uint8 and a.left.shape == (120, 160)
+    clear = render_stereo_pair(rig, scene, supersample=1)
+    hazy = render_stereo_pair(rig, scene, supersample=1, attenuation_per_m=0.5, haze=200.0)
+    # the texture fades with range towards the haze level: less contrast, brighter, more so far away
+    assert hazy.left.std() < 0.5 * clear.left.std() and hazy.left.mean() > clear.left.mean() + 30
+    near, far = hazy.depth_left < 1.8, hazy.depth_left > 2.8
+    assert hazy.left[near].std() > 1.5 * hazy.left[far].std()
+
+
+def test_bad_render_arguments(rig):
+    scene = textured_plane()
+    with pytest.raises(TypeError, match="scene"):
+        render_stereo_pair(rig, object())
+    with pytest.raises(ValueError, match="haze"):
+        render_stereo_pair(rig, scene, haze=300)
+    with pytest.raises(ValueError, match="attenuation_per_m"):
+        render_stereo_pair(rig, scene, attenuation_per_m=-1)
