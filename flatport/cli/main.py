@@ -11,6 +11,8 @@ _COMMAND_MODULES = (
     "flatport.cli.calibrate",
     "flatport.cli.calibrate_in_air",
     "flatport.cli.triangulate",
+    "flatport.cli.match",
+    "flatport.cli.dense",
 )
 
 
