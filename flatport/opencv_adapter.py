@@ -442,23 +442,16 @@ def read_yaml(path) -> dict:
 
 
 def read_image(path, grey=False) -> np.ndarray:
-    """Image file -> uint8 (H, W) grey or (H, W, 3) RGB (16-bit files keep uint16). ValueError if unreadable."""
-    flag = cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_UNCHANGED
-    img = cv2.imread(str(path), flag)
+    """Image file -> uint8 (H, W) grey (as `read_image_gray`) or (H, W, 3) RGB (16-bit files keep uint16).
+    ValueError if unreadable."""
+    if grey:
+        return read_image_gray(path)
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ValueError(f"{path}: not a readable image file")
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
     return img
-
-
-def write_image(path, image) -> None:
-    """Write a uint8/uint16 (H, W) grey or (H, W, 3) RGB image; the format follows the file name."""
-    img = np.asarray(image)
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
-    if not cv2.imwrite(str(path), img):
-        raise ValueError(f"{path}: could not write the image (unknown extension or unwritable folder)")
 
 
 _FEATURES = ("sift", "orb")
