@@ -3,6 +3,8 @@
 Public API (everything else is private).
 """
 
+from ._bounds import cramer_rao_bound as cramer_rao_bound
+from ._bounds import stereo_cramer_rao_bound as stereo_cramer_rao_bound
 from ._detect import ViewDetection as ViewDetection
 from ._detect import detect_board as detect_board
 from ._detect import detect_views as detect_views
@@ -14,8 +16,7 @@ from ._result import HousingResult as HousingResult
 from ._rig import StereoRig as StereoRig
 from ._rig import camera_from_dict as camera_from_dict
 from ._rig import camera_to_dict as camera_to_dict
+from ._solve import LMTolerances as LMTolerances
 from ._stereo import StereoResult as StereoResult
 from ._stereo import calibrate_stereo as calibrate_stereo
-from ._stereo import stereo_cramer_rao_bound as stereo_cramer_rao_bound
 from ._uncertainty import Uncertainty as Uncertainty
-from ._uncertainty import cramer_rao_bound as cramer_rao_bound
