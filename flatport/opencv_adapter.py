@@ -431,7 +431,7 @@ def read_yaml(path) -> dict:
             elif node.isMap():
                 m = node.mat()
                 if m is not None:
-                    out[key] = np.asarray(m, np.float64)
+                    out[key] = m
         return out
     finally:
         fs.release()
