@@ -145,3 +145,75 @@ def test_calibrate_in_air_charuco_16bit(tmp_path):
     np.testing.assert_allclose(back["K"], Kg, rtol=1e-12)
     np.testing.assert_allclose(back["dist"], got["dist"], rtol=1e-12)
     assert back["image_size"] == (648, 486)
+
+
+def test_known_3d_target_files(tmp_path):
+    """A known non-planar target (two planes 60 mm apart) as a points file with ids, one pixel file per view
+    ('id u v' rows, a few points unseen): `flatport calibrate --target --pixels`, the port within the bound."""
+    scene = window_scene(glass=None, n_views=13)
+    board = scene.board.object_points()
+    target = board + np.where(board[:, :1] > 0.1, 0.06, 0.0) * np.array([0.0, 0.0, 1.0])
+    ids = np.arange(1000, 1000 + len(target))
+    np.savetxt(tmp_path / "target.txt", np.c_[ids, target], header="id x y z [m]")
+    pix = tmp_path / "pixels"
+    pix.mkdir()
+    rng = np.random.default_rng(4)
+    objs, rv, tv = [], [], []
+    for k, (rvec, tvec) in enumerate(scene.poses):
+        R = np.asarray(flatport.rotation_from_rvec(np.asarray(rvec)))
+        uv = np.asarray(scene.camera.project(target @ R.T + np.asarray(tvec)))
+        uv = uv + rng.normal(0.0, 0.1, uv.shape)
+        seen = np.all(np.isfinite(uv), axis=1) & (rng.uniform(size=len(uv)) > 0.1)
+        np.savetxt(pix / f"view{k:02d}.txt", np.c_[ids[seen], uv[seen]])
+        objs.append(target[seen])
+        rv.append(rvec)
+        tv.append(tvec)
+    intr = tmp_path / "intr.json"
+    intr.write_text(
+        json.dumps(dict(K=np.asarray(scene.camera.K).tolist(), dist=list(np.asarray(scene.camera.dist))))
+    )
+    out = tmp_path / "r.json"
+    argv = ["calibrate", "--target", str(tmp_path / "target.txt"), "--pixels", str(pix), "--intrinsics",
+            str(intr), "--out", str(out), "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    res = json.loads(out.read_text())
+    assert res["detection"]["n_found"] == 13 and res["views"][0] == "view00.txt"
+    free = tuple(g for g in res["determined"] if g in ("normal", "distance", "ratio"))
+    crb = calib.cramer_rao_bound(objs, scene.camera.K, scene.camera.dist, scene.camera.port, np.asarray(rv),
+                                 np.asarray(tv), 0.1, free=free)  # fmt: skip
+    assert "distance" in free and "normal" in free
+    assert abs(res["port"]["distance"] - float(scene.camera.port.distance)) < CRB_SIGMAS * crb.std["distance"]
+    n_true = np.asarray(scene.camera.port.normal)
+    angle = np.degrees(np.arccos(np.clip(np.dot(res["port"]["normal"], n_true), -1.0, 1.0)))
+    assert angle < CRB_SIGMAS * crb.normal_deg[""]
+
+
+def test_stereo_charuco_views_pair_by_name_and_id(tmp_path):
+    """calibrate-stereo's image pairing: views matched by file name, ChArUco corners by the ids both cameras
+    saw (a hand hides part of the board in the right camera only)."""
+    from flatport.cli import calibrate as cli_calibrate
+
+    spec = BoardSpec("charuco", 7, 5, 0.03, 0.022, "DICT_4X4_50")
+    cam = flatport.RefractiveCamera(np.asarray(window_scene(n_views=1).camera.K), np.zeros(5),
+                                    flatport.FlatPort([0.0, 0.0, 1.0], 0.02, 1.333))  # fmt: skip
+    poses = random_board_poses(2, cam, spec.outline_points(), 9, distance=(0.5, 0.7), image_size=(648, 486))
+    eff = CaptureEffects(full_well=3000.0)
+    left = render_capture_views(cam, spec, poses, (648, 486), eff, supersample=2)
+    right = render_capture_views(cam, spec, poses, (648, 486), eff, hand_view=1, supersample=2, seed=1)
+    for side, imgs, names in (("left", left, ("a.png", "b.png")), ("right", right, ("a.jpg", "b.png"))):
+        (tmp_path / side).mkdir()
+        for img, name in zip(imgs, names, strict=True):
+            oa.write_image(tmp_path / side / name, img)
+    args = _inputs_namespace(tmp_path)
+    objs, il, ir, report = cli_calibrate._stereo_image_views(args, lambda _m: None)
+    assert report["used_in_both"] == ["b.png"]  # a.png has no right partner
+    det_r = report["right"]["views"][1]
+    assert det_r["found"] and det_r["note"].startswith("partial")
+    assert len(objs[0]) == det_r["corners"] and il[0].shape == ir[0].shape == (len(objs[0]), 2)
+
+
+def _inputs_namespace(folder):
+    import types
+
+    return types.SimpleNamespace(images=folder, board="charuco:7x5", square=0.03, marker=0.022,
+                                 dictionary=None, overlays=None)  # fmt: skip
