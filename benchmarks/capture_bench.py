@@ -7,7 +7,8 @@ Cases (`data_synth.window_scene`: 648 x 486, lens known from an in-air step, por
 14 views of a 9 x 6 board at 0.35-0.8 m):
 - window, no glass, JPG q85 and BMP: the model the calibration fits;
 - tests/data (5 mm glass, JPG q70): the glass held at its thickness (`--layer 0.005:1.49 --fix thickness`);
-- the same with the glass thickness free: the public real-image case that once returned a 355 mm slab.
+- the same with the glass thickness free, and a 12-view BMP render through the 5 mm window with the glass free:
+  the public real-image case that once returned a 355 mm slab and flagged nothing.
 """
 
 import json
@@ -94,6 +95,19 @@ def run_capture_bench(out_dir, quick=False):
             res, dt = _calibrate(tmp / fmt, intr, tmp / f"{fmt}.json")
             name = f"window, no glass, {fmt.upper()}{f' q{quality}' if quality else ''}"
             rows.append(_row(name, res, truth, used, dt) if res else dict(case=name, status="failed"))
+        # the public real-image case as it was run: 12 views through a 5 mm window, BMP, the glass free
+        glass = window_scene(n_views=12)
+        images = render_capture_views(glass.camera, glass.board, glass.poses, glass.image_size, glass.effects,
+                                      hand_view=glass.hand_view, supersample=2, seed=1)  # fmt: skip
+        (tmp / "glass").mkdir()
+        for k, img in enumerate(images):
+            oa.write_image(tmp / "glass" / f"view{k:02d}.bmp", img)
+        res, dt = _calibrate(tmp / "glass", intr, tmp / "glass.json", "--layer", "0.005:1.49")
+        used = [k for k in range(len(images)) if k != glass.hand_view]
+        name = "window 5 mm glass, 12 views BMP, glass thickness free"
+        rows.append(
+            _row(name, res, glass.truth_dict(), used, dt) if res else dict(case=name, status="failed")
+        )
         data_truth = json.loads((DATA / "truth.json").read_text())
         used = [k for k in range(len(data_truth["rvecs"])) if k != data_truth["hand_view"]]
         for name, extra in (

@@ -114,6 +114,14 @@ def test_tests_data_window_set(tmp_path):
     assert res["views"] == [f"view{k:02d}.jpg" for k in used]
     assert res["rms_px"] < CAPTURE_RMS_PX
     _check_port(res, truth, used)
+    # The glass free, as the public real-image case was run (it once came back a 355 mm slab, unflagged): an
+    # estimate far from the nominal 5 mm must be held or come with a warning that names the layer.
+    free = _calibrate(tmp_path, DATA / "images", DATA / "intrinsics.yaml", "--layer", "0.005:1.49")
+    thickness = free["port"]["layers"][0][0]
+    plausible = 0.5 * 0.005 < thickness < 3 * 0.005
+    held = "thickness0" in free["held"]
+    warned = any("thickness" in w or "layer" in w for w in free.get("warnings", []))
+    assert plausible or held or warned, (thickness, free["held"], free.get("warnings"))
 
 
 def test_calibrate_in_air_charuco_16bit(tmp_path):
