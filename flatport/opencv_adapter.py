@@ -116,7 +116,10 @@ def calibrate_camera(object_points_list, image_points_list, image_size, flags=0,
     K0 = np.eye(3) if K is None else _K(K).copy()
     d0 = np.zeros(14) if dist is None else _dist(dist).copy()
     size = tuple(int(v) for v in image_size)
-    rms, K1, d1, rv, tv = cv2.calibrateCamera(obj, img, size, K0, d0, flags=flags, criteria=_TIGHT)
+    try:
+        rms, K1, d1, rv, tv = cv2.calibrateCamera(obj, img, size, K0, d0, flags=flags, criteria=_TIGHT)
+    except cv2.error as err:  # e.g. too few or degenerate views: say so in one line
+        raise ValueError(f"cv2.calibrateCamera failed: {str(err).strip().splitlines()[-1]}") from err
     return dict(
         rms=float(rms),
         K=np.asarray(K1, np.float64),

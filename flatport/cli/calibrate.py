@@ -218,24 +218,7 @@ def run(args):
 
 
 def _write_outputs(args, res, out, views):
-    _write_atomic(args.out, json.dumps(out, indent=2))
-    if args.report and views.detections is not None:
-        _write_atomic(args.report, json.dumps(views.report(), indent=2))
-    if args.yaml:
-        from flatport import opencv_adapter
-
-        p = res.port
-        opencv_adapter.write_yaml(
-            args.yaml,
-            dict(
-                K=res.K,
-                dist=np.asarray(res.camera.dist),
-                port_normal=np.asarray(p.normal),
-                port_distance=float(p.distance),
-                port_ratio=float(p.ratio),
-                rms=res.rms,
-            ),
-        )
+    """Overlays, plots, YAML and report first, the result JSON last: the JSON appears only when the rest did."""
     if args.overlays:
         reproj = _outputs.reprojections(res.camera, res.rvecs, res.tvecs, views.objs)
         args.overlays.mkdir(parents=True, exist_ok=True)
@@ -250,6 +233,32 @@ def _write_outputs(args, res, out, views):
         )
     if args.plots:
         _outputs.plots(args.plots, res.per_view_rms, "per-view reprojection RMS")
+    if args.yaml:
+        p = res.port
+        _write_yaml_atomic(
+            args.yaml,
+            dict(
+                K=res.K,
+                dist=np.asarray(res.camera.dist),
+                port_normal=np.asarray(p.normal),
+                port_distance=float(p.distance),
+                port_ratio=float(p.ratio),
+                rms=res.rms,
+            ),
+        )
+    if args.report and views.detections is not None:
+        _write_atomic(args.report, json.dumps(views.report(), indent=2))
+    _write_atomic(args.out, json.dumps(out, indent=2))
+
+
+def _write_yaml_atomic(path, data):
+    from flatport import opencv_adapter
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name("." + path.stem + ".tmp" + path.suffix)  # the suffix picks YAML or XML
+    opencv_adapter.write_yaml(tmp, data)
+    tmp.replace(path)
 
 
 def _write_image(path, image):

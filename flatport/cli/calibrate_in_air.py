@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _inputs, _outputs
-from .calibrate import _write_atomic, _write_image
+from .calibrate import _write_atomic, _write_image, _write_yaml_atomic
 
 MIN_VIEWS = 3
 
@@ -73,9 +73,15 @@ def run(args):
         views=names,
         detection=report,
     )
-    _write_atomic(args.out, json.dumps(out, indent=2))
+    if args.overlays:
+        reproj = [
+            opencv_adapter.project_points(o, r, t, K, dist)
+            for o, r, t in zip(objs, res["rvecs"], res["tvecs"], strict=True)
+        ]
+        args.overlays.mkdir(parents=True, exist_ok=True)
+        _outputs.write_overlays(args.overlays, dets, files, names, reproj, args.overlay_scale, _write_image)
     if args.yaml:
-        opencv_adapter.write_yaml(
+        _write_yaml_atomic(
             args.yaml,
             dict(
                 image_width=int(size[0]),
@@ -88,13 +94,7 @@ def run(args):
         )
     if args.report:
         _write_atomic(args.report, json.dumps(report, indent=2))
-    if args.overlays:
-        reproj = [
-            opencv_adapter.project_points(o, r, t, K, dist)
-            for o, r, t in zip(objs, res["rvecs"], res["tvecs"], strict=True)
-        ]
-        args.overlays.mkdir(parents=True, exist_ok=True)
-        _outputs.write_overlays(args.overlays, dets, files, names, reproj, args.overlay_scale, _write_image)
+    _write_atomic(args.out, json.dumps(out, indent=2))  # last: it appears only when the rest did
     say(
         f"{len(names)} of {len(dets)} views; rms {res['rms']:.3f} px; fx {K[0, 0]:.2f}, fy {K[1, 1]:.2f}, "
         f"cx {K[0, 2]:.2f}, cy {K[1, 2]:.2f} px; dist {np.array2string(dist, precision=4)}; written {args.out}"
