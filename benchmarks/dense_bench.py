@@ -22,7 +22,9 @@ practice, on rendered textured scenes with exact depth.
   Per depth band of the truth: median and 90th percentile of |z - z_true| / z_true, the bias (mean signed
   relative error) and its standard error (from the means of 32 x 32 pixel blocks, as neighbouring pixels
   share windows), the share of the band's pixels with a valid depth. Time per pair: wall clock in this
-  process; flatport's first call includes its compilation (cold), later calls reuse it (warm).
+  process; flatport's first call includes its compilation (cold), later calls reuse it (warm); the CPU
+  seconds of the process beside it (on a shared machine the wall clock waits for the cores; on 2 free
+  cores the wall time of a parallel kernel approaches CPU / 2). sgbm_exact's time includes the SGBM.
 """
 
 import os
@@ -231,32 +233,39 @@ def _rows_for(scene_name, method, rel, z_true, u, v, gt_map):
 
 
 def dense_rows(rig, pairs, pin):
-    rows, times = [], {"pinhole_sgbm": [], "sgbm_exact": [], "flatport": []}
+    rows = []
+    times = {"pinhole_sgbm": [], "sgbm_exact": [], "flatport": []}
+    cpu = {k: [] for k in times}
     for name, scene, pair in pairs:
         gt = pair.depth_left
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         disp = pin.disparity(pair.left, pair.right)
         Xp, ur, vr, d = pin.pinhole_points(disp)
-        t_sgbm = time.perf_counter() - t0
+        t_sgbm, c_sgbm = time.perf_counter() - t0, time.process_time() - c0
         uv_l, uv_r = pin.raw_pixels(ur, vr, d)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         tri = reconstruct.triangulate(rig, uv_l, uv_r, method="refined")
-        t_exact = t_sgbm + time.perf_counter() - t1
+        tri.points.block_until_ready()
+        t_exact, c_exact = t_sgbm + time.perf_counter() - t1, c_sgbm + time.process_time() - c1
         X_true, hit = scene_points(rig, scene, uv_l, "left")
         z_true = np.where(hit, X_true[:, 2], np.nan)
         ul, vl = np.rint(uv_l[:, 0]).astype(int), np.rint(uv_l[:, 1]).astype(int)
         rows += _rows_for(name, "pinhole_sgbm", Xp[:, 2] / z_true - 1, z_true, ul, vl, gt)
         z_exact = np.where(np.asarray(tri.valid), np.asarray(tri.points)[:, 2], np.nan)
         rows += _rows_for(name, "sgbm_exact", z_exact / z_true - 1, z_true, ul, vl, gt)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         res = reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTH_RANGE)
-        t_fp = time.perf_counter() - t2
+        t_fp, c_fp = time.perf_counter() - t2, time.process_time() - c2
         vv, uu = np.mgrid[0 : gt.shape[0], 0 : gt.shape[1]]
         rel = (res.depth / gt - 1).ravel()
         rows += _rows_for(name, "flatport", rel, gt.ravel(), uu.ravel(), vv.ravel(), gt)
-        times["pinhole_sgbm"].append(t_sgbm)
-        times["sgbm_exact"].append(t_exact)
-        times["flatport"].append(t_fp)
+        for key, wall, used in (
+            ("pinhole_sgbm", t_sgbm, c_sgbm),
+            ("sgbm_exact", t_exact, c_exact),
+            ("flatport", t_fp, c_fp),
+        ):
+            times[key].append(wall)
+            cpu[key].append(used)
     size = f"{rig.image_size[0]}x{rig.image_size[1]}"
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     speed = [
@@ -266,6 +275,7 @@ def dense_rows(rig, pairs, pin):
             cores=cores,
             first_pair_s=t[0],
             median_later_pairs_s=float(np.median(t[1:])) if len(t) > 1 else None,
+            median_later_pairs_cpu_s=float(np.median(cpu[m][1:])) if len(t) > 1 else None,
             load_average=os.getloadavg()[0],
         )
         for m, t in times.items()

@@ -397,7 +397,10 @@ def remap(image, map_u, map_v) -> np.ndarray:
 def stereo_sgbm(left, right, min_disparity, num_disparities, block_size=5, uniqueness=10, speckle_window=100):
     """cv2.StereoSGBM on rectified uint8 images: disparity (H, W) [px] (left u - right u), NaN where invalid.
     num_disparities is rounded up to a multiple of 16; P1, P2 = 8, 32 x channels x block_size^2. Mode
-    SGBM_3WAY: the full mode keeps W x H x D costs (1.3 GB at 1280 x 960 x 528) and runs on one thread."""
+    SGBM_3WAY: the full mode keeps W x H x D costs (1.3 GB at 1280 x 960 x 528) and runs on one thread.
+    OpenCV leaves the first min_disparity + num_disparities columns without a disparity; both images are
+    padded on the left by that many columns (edge values) and the padding cut off again, so every column
+    whose match lies inside the right image can get one. Disparities at either end of the range are NaN."""
     a, b = _gray(left), _gray(right)
     nd = 16 * max(1, -(-int(num_disparities) // 16))
     bs = int(block_size)
@@ -406,5 +409,8 @@ def stereo_sgbm(left, right, min_disparity, num_disparities, block_size=5, uniqu
         uniquenessRatio=int(uniqueness), speckleWindowSize=int(speckle_window), speckleRange=2,
         disp12MaxDiff=1, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
     )  # fmt: skip
-    d = sgbm.compute(a, b).astype(np.float64) / 16.0
-    return np.where(d >= min_disparity, d, np.nan)
+    pad = max(0, int(min_disparity)) + nd
+    a, b = (np.pad(x, ((0, 0), (pad, 0)), mode="edge") for x in (a, b))
+    d = sgbm.compute(a, b)[:, pad:].astype(np.float64) / 16.0
+    # a winner at either end of the search range is where the true disparity lies outside it
+    return np.where((d > min_disparity) & (d < min_disparity + nd - 1), d, np.nan)

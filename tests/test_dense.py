@@ -48,7 +48,7 @@ def test_points_are_the_depths_on_the_exact_rays(rig, result):
     np.testing.assert_allclose(np.asarray(rig.left.project(result.points)), pix, atol=1e-6)
     conf = result.confidence
     assert np.all((conf >= 0) & (conf <= 1)) and np.all(conf[~result.valid] == 0)
-    assert np.all(conf[result.valid] >= 0.5)
+    assert np.all(conf[result.valid] >= 0.7)
 
 
 def test_colour_and_float_images_give_the_same_depth(rig, pair, result):

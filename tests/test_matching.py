@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 
 from flatport import reconstruct
-from flatport.data_synth import render_stereo_pair, scaled_rig, scene_points, stereo_rig, terrain_scene
+from flatport.data_synth import render_stereo_pair, scaled_rig, scene_points, stereo_rig, textured_plane
 
 
 @pytest.fixture(scope="module")
 def setup():
     rig = scaled_rig(stereo_rig(baseline=0.2), 0.25)
-    scene = terrain_scene(2.0, seed=7)
+    scene = textured_plane(2.0, 40.0, seed=7)
     pair = render_stereo_pair(rig, scene, supersample=1, noise_std=1.0, seed=2)
     return rig, scene, pair, reconstruct.match_features(rig, pair.left, pair.right, ratio=0.9)
 
@@ -28,9 +28,12 @@ def test_kept_matches_are_true_and_triangulate_onto_the_scene(setup):
     good = m.valid & right_ok & hit
     rel = np.linalg.norm(m.points[good] - X[good], axis=1) / X[good, 2]
     assert np.median(rel) < 0.01  # 320 x 240, keypoints to ~0.3 px
-    # the covariance is positive definite and of the size of the errors
-    sd = np.sqrt(np.einsum("nii->n", m.covariance[good]))
-    assert np.all(sd > 0) and 0.1 < np.median(np.linalg.norm(m.points[good] - X[good], axis=1) / sd) < 3
+    # the covariance is the Cramer-Rao bound for sigma_px = 1 at the point (evaluated at the truth here)
+    crb, ok = reconstruct.triangulation_covariance(rig.left, rig.right, rig.R, rig.t, X[good], 1.0)
+    assert np.all(np.asarray(ok))
+    ratio = np.einsum("nii->n", m.covariance[good]) / np.einsum("nii->n", np.asarray(crb))
+    # (it moves with the point: the estimate's error of ~0.5 % of depth changes it by a few %)
+    assert np.median(np.abs(ratio - 1)) < 0.03 and np.all(np.abs(ratio - 1) < 0.3)
 
 
 def test_wrong_pairs_fail_the_epipolar_test(setup):

@@ -3,7 +3,8 @@
 A stereo rig of two housings (5 cm and 4.7 cm flat ports, slightly tilted); rendered 8-bit checkerboard images
 through the ports; OpenCV corner detection; mono and stereo housing calibration (port normal, distance,
 refraction ratio, rig pose) with uncertainties and the model verdict; refined triangulation of a test grid and of
-synthetic fish. Prints a compact summary and writes JSON, YAML, PLY and PNG outputs under ./flatport-demo/.
+synthetic fish; dense stereo of a rendered fish scene with the calibrated rig. Prints a compact summary and writes
+JSON, YAML, PLY and PNG outputs under ./flatport-demo/.
 """
 
 import json
@@ -226,15 +227,54 @@ def run(args):
     )
     _write_ply(out / "points.ply", P[np.all(np.isfinite(P), axis=1)])
     _plots(out, grid, err[:g], res)
+    summary["dense"] = _dense_step(rig, est, stage, out, args.seed)
     summary["stage_seconds"] = stage.times
     summary["total_seconds"] = float(sum(stage.times.values()))
     tmp = out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=1, default=float))
     tmp.replace(out / "summary.json")
     print(
-        f"[demo] total {summary['total_seconds']:.1f} s; wrote {out}/summary.json, rig.json, rig.yaml, points.ply, *.png"
+        f"[demo] total {summary['total_seconds']:.1f} s; wrote {out}/summary.json, rig.json, rig.yaml, points.ply, "
+        "dense_cloud.ply, *.png"
     )
     return 0
+
+
+DENSE_SCALE = 0.5  # the dense step runs on a 640 x 480 pair: a few seconds, not a minute
+DENSE_RANGE = (0.5, 4.0)
+
+
+def _dense_step(rig, est, stage, out, seed):
+    """Render a fish in front of a textured background through both ports and reconstruct it densely with
+    the rig the demo just calibrated; the truth is the render's exact depth."""
+    from flatport import reconstruct
+    from flatport.data_synth import fish_scene, render_stereo_pair, scaled_rig
+
+    from .dense import save_depth_picture, write_ply_cloud
+
+    with stage("dense stereo of a rendered fish scene (640x480, calibrated rig)"):
+        true_half = scaled_rig(rig, DENSE_SCALE)
+        est_half = scaled_rig(est, DENSE_SCALE, image_size=rig.image_size)
+        pair = render_stereo_pair(
+            true_half, fish_scene(1.2, 2.6, seed=seed), supersample=1, blur_px=0.5, noise_std=1.0, seed=seed
+        )
+        res = reconstruct.dense_stereo(est_half, pair.left, pair.right, DENSE_RANGE)
+    rel = np.abs(res.depth[res.valid] / pair.depth_left[res.valid] - 1)
+    print(
+        f"  dense: {res.valid.mean():.0%} of {res.valid.size} pixels matched; depth error vs truth median "
+        f"{100 * np.median(rel):.2f} %, 90th percentile {100 * np.percentile(rel, 90):.2f} %"
+    )
+    save_depth_picture(out / "dense_depth.png", res.depth, DENSE_RANGE)
+    tmp = out / "dense_cloud.ply.tmp"
+    grey = np.repeat(pair.left[res.valid][:, None], 3, axis=1)
+    write_ply_cloud(tmp, res.points, grey, res.confidence[res.valid])
+    tmp.replace(out / "dense_cloud.ply")
+    _save_gray(out / "dense_left.png", pair.left)
+    return dict(
+        valid_share=float(res.valid.mean()),
+        median_error_pct=float(100 * np.median(rel)),
+        p90_error_pct=float(100 * np.percentile(rel, 90)),
+    )
 
 
 def _save_gray(path, img):

@@ -1,7 +1,7 @@
 """`flatport dense`: a depth map and a coloured point cloud from a stereo pair through flat ports.
 
     flatport dense --rig rig.json --left L.png --right R.png --out cloud.ply [--depth depth.png]
-                   [--depth-range 0.5 8] [--window 9] [--min-confidence 0.5] [--npz result.npz] [--quiet]
+                   [--depth-range 0.5 8] [--window 9] [--min-confidence 0.7] [--npz result.npz] [--quiet]
 
 Inputs
   --rig      the JSON written by `flatport calibrate-stereo` (calib.StereoRig, x_right = R x_left + t).
@@ -42,7 +42,7 @@ def add_parser(subparsers):
         "--depth-range", nargs=2, type=float, default=(0.5, 8.0), metavar=("NEAR", "FAR"), help="[m]"
     )
     p.add_argument("--window", type=int, default=9, help="ZNCC window side [px] (odd, default 9)")
-    p.add_argument("--min-confidence", type=float, default=0.5, help="ZNCC a match needs (default 0.5)")
+    p.add_argument("--min-confidence", type=float, default=0.7, help="ZNCC a match needs (default 0.7)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run)
     return p
@@ -127,8 +127,7 @@ def save_depth_picture(path, depth, depth_range=None, title="depth z [m], left c
     lo, hi = depth_range if depth_range else (0.0, 1.0)
     if finite.size:
         lo, hi = np.percentile(finite, [1, 99])
-    cmap = matplotlib.colormaps["turbo"].copy()
-    cmap.set_bad("black")
+    cmap = matplotlib.colormaps["turbo"].with_extremes(bad="black")
     fig, ax = plt.subplots(figsize=(8, 8 * h / w * 0.92 + 0.4), dpi=max(100, w // 8))
     im = ax.imshow(np.ma.masked_invalid(depth), cmap=cmap, vmin=lo, vmax=hi)
     ax.set_axis_off()

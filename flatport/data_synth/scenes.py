@@ -425,9 +425,11 @@ def render_stereo_pair(
     )
 
 
-def scaled_rig(rig, scale):
-    """The data_synth rig with both images resized by `scale` (K scaled about the pixel-centre convention:
-    f -> s f, c -> s (c + 0.5) - 0.5); same ports, lenses' distortion and extrinsics."""
+def scaled_rig(rig, scale, image_size=None):
+    """The rig with both images resized by `scale` (K scaled about the pixel-centre convention:
+    f -> s f, c -> s (c + 0.5) - 0.5); same ports, lens distortion and extrinsics. Any rig with .left, .right,
+    .R, .t (a data_synth or a calib StereoRig); image_size (W, H) of the unscaled images when the rig carries
+    none. Returns a data_synth StereoRig (with the scaled image_size)."""
     import flatport
 
     from .rig import StereoRig
@@ -435,6 +437,9 @@ def scaled_rig(rig, scale):
     s = float(scale)
     if not s > 0:
         raise ValueError(f"scale must be > 0, got {scale!r}")
+    size = image_size if image_size is not None else getattr(rig, "image_size", None)
+    if size is None:
+        raise ValueError("image_size is required: the rig carries no image_size")
 
     def cam(c):
         K = np.asarray(c.K, np.float64).copy()
@@ -442,5 +447,7 @@ def scaled_rig(rig, scale):
         K[:2, 2] = s * (K[:2, 2] + 0.5) - 0.5
         return flatport.RefractiveCamera(K, c.dist, c.port)
 
-    w, h = rig.image_size
-    return StereoRig(cam(rig.left), cam(rig.right), rig.R, rig.t, (round(w * s), round(h * s)))
+    w, h = size
+    return StereoRig(
+        cam(rig.left), cam(rig.right), np.asarray(rig.R), np.asarray(rig.t), (round(w * s), round(h * s))
+    )

@@ -266,7 +266,7 @@ def dense_stereo(
     *,
     window=9,
     levels=None,
-    min_confidence=0.5,
+    min_confidence=0.7,
     uniqueness=0.02,
     lr_check_px=1.0,
     subsample=4,
@@ -283,7 +283,8 @@ def dense_stereo(
         depth_range: (z_near, z_far) [m], z in the left camera frame; z_near beyond the left port.
         window: odd side of the ZNCC window [px]. levels: pyramid levels below full resolution (None: the
             fewest that bring the coarsest sweep to <= MAX_SWEEP hypotheses). min_confidence: ZNCC a match
-            needs. uniqueness: margin of the coarse winner over any hypothesis beyond its neighbours.
+            needs (0.7: on the fish scene most gross errors, at depth edges, score below it, correct matches
+            of clean renders above 0.95). uniqueness: margin of the coarse winner over any hypothesis beyond its neighbours.
             lr_check_px: left-right tolerance of the coarse sweep [coarse px] (None: no check). subsample:
             steps per pixel of the last pass, which searches +-final_px [px] about the upsampled estimate. p1, p2: SGM penalties (cost units: 1 - ZNCC).
         progress: None or a callable receiving one line of text per stage.

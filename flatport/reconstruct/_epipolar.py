@@ -28,6 +28,21 @@ DEFAULT_SAMPLES = 64
 _GN_STEPS = 3
 
 
+def _bucket(n):
+    """Rows a batch is padded to: 4096 or the next power of two, so that each new N does not recompile (a
+    compilation costs seconds, 4096 rows of the residual a few milliseconds)."""
+    return max(4096, 1 << int(np.ceil(np.log2(max(n, 1)))))
+
+
+def _pad(a, size):
+    """Pad rows with copies of the first row (or ones when empty) up to `size`."""
+    n = a.shape[0]
+    if n == size:
+        return a
+    fill = a[:1] if n else jnp.ones((1,) + a.shape[1:], a.dtype)
+    return jnp.concatenate([a, jnp.broadcast_to(fill, (size - n,) + a.shape[1:])])
+
+
 def _rig_parts(rig):
     for name in ("left", "right", "R", "t"):
         if not hasattr(rig, name):
@@ -89,7 +104,8 @@ def epipolar_curve(rig, uv_left, depths):
         z = jnp.broadcast_to(z, (uv.shape[0], z.shape[0]))
     if z.ndim != 2 or z.shape[0] != uv.shape[0]:
         raise ValueError(f"depths must have shape (D,) or (N, D) with N = {uv.shape[0]}, got {z.shape}")
-    return _curve_jit(left, right, R, t, uv, z)
+    n = uv.shape[0]
+    return _curve_jit(left, right, R, t, _pad(uv, _bucket(n)), _pad(z, _bucket(n)))[:n]
 
 
 class EpipolarResidual(NamedTuple):
@@ -155,7 +171,12 @@ def epipolar_distance(rig, uv_left, uv_right, depth_range=DEFAULT_DEPTH_RANGE, s
     z0, z1 = _check_depth_range(depth_range)
     if int(samples) < 2:
         raise ValueError(f"samples must be >= 2, got {samples!r}")
-    return _residual_jit(left, right, R, t, uv_l, uv_r, 1.0 / z1, 1.0 / z0, int(samples))
+    n = uv_l.shape[0]
+    size = _bucket(n)
+    out = _residual_jit(
+        left, right, R, t, _pad(uv_l, size), _pad(uv_r, size), 1.0 / z1, 1.0 / z0, int(samples)
+    )
+    return EpipolarResidual(*(a[:n] for a in out))
 
 
 def _undistorted_pixels(camera, uv):
