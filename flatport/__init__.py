@@ -3,6 +3,7 @@
 Public API (everything else is private). Importing flatport enables float64 in JAX.
 """
 
+from . import _checks as checks  # noqa: F401  (the input contract of the entry points)
 from . import _config  # noqa: F401
 from ._camera import RefractiveCamera as RefractiveCamera
 from ._camera import refract_direction as refract_direction
@@ -36,6 +37,7 @@ from ._port import refrax_with_mask as refrax_with_mask
 from ._quartic import refrax_quartic as refrax_quartic
 from ._refrax2d import refrax_2d as refrax_2d
 from ._refrax2d import refrax_2d_yu as refrax_2d_yu
+from ._tolerance import FLOAT64_FLOOR as FLOAT64_FLOOR
 from ._tolerance import choose_iterations as choose_iterations
 from ._tolerance import iteration_error_bound as iteration_error_bound
 from ._tolerance import iterations_for_camera as iterations_for_camera

@@ -62,6 +62,14 @@ ORDER_WINDOW = 0.05
 COMPILE_OPTIONS_PX = 1e-9
 COMPILE_OPTIONS_M = 1e-12
 
+# --- test_capture.py / test_cli_capture.py (see those files' headers)
+CIRCLES_PX = 0.1
+CAPTURE_GRAIN = 0.15
+CHARUCO_CAPTURE_PX = 0.2
+CRB_SIGMAS = 4.0
+CAPTURE_RMS_PX = 0.2
+INAIR_F_REL = 5e-3
+
 # --- test_epipolar.py / test_dense.py / test_scenes.py (issue 14)
 # The curve at a point's true depth against the point's projection [px]: the same float64 projection of a
 # point rebuilt from its ray (rounding of ~1e-16 relative on metres, times ~1e3 px/m).

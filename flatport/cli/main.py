@@ -9,6 +9,7 @@ import sys
 _COMMAND_MODULES = (
     "flatport.cli.demo",
     "flatport.cli.calibrate",
+    "flatport.cli.calibrate_in_air",
     "flatport.cli.triangulate",
     "flatport.cli.match",
     "flatport.cli.dense",
