@@ -24,17 +24,16 @@ pixel (u, v) = (column, row) with the centre of the top-left pixel at (0, 0). Th
 import time
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import ndimage
 
-from ._dense_cost import INVALID_COST, backproject, right_pixels, sgm, winner, zncc_costs
+from flatport import checks
+
+from ._dense_cost import backproject
+from ._dense_levels import Options, View, coarse_sweep, pyramid, refine, sweep_span
 from ._epipolar import _check_depth_range, _rig_parts
 
 MAX_SWEEP = 128  # hypotheses of the coarsest sweep at most (about one per right pixel)
-SEARCH_PX = 3  # half-width of the local search on the intermediate levels [level px]
-BATCH_PIXELS = 1 << 20  # hypotheses x pixels evaluated per kernel call (memory, and both cores busy)
 
 
 class DenseStereo(NamedTuple):
@@ -120,144 +119,6 @@ def check_depth_range_side(camera, image_size, depth_range):
 # ------------------------------------------------------------------ pyramid and rays
 
 
-def _pyramid(img, levels):
-    out = [img]
-    for _ in range(levels):
-        a = out[-1]
-        h, w = a.shape[0] // 2, a.shape[1] // 2
-        out.append(a[: 2 * h, : 2 * w].reshape(h, 2, w, 2).mean(axis=(1, 3)))
-    return out
-
-
-def _level_rays(camera, shape, scale):
-    """Water rays (H, W, 3) origins and directions of the level's pixels, and valid (H, W)."""
-    h, w = shape
-    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
-    pix = np.stack([uu.ravel(), vv.ravel()], -1) * scale + (scale - 1) / 2.0
-    o, d, ok = backproject(camera, pix)
-    o = np.where(ok[:, None], o, 0.0).reshape(h, w, 3)
-    d = np.where(ok[:, None], d, [0.0, 0.0, 1.0]).reshape(h, w, 3)
-    return o, d, ok.reshape(h, w)
-
-
-def _sweep_span(rig_parts, image_size, w_lo, w_hi):
-    """Largest right-image distance [full px] between the ends of an epipolar curve over the inverse-depth
-    range, over a grid of left pixels."""
-    left, right, R, t = rig_parts
-    w, h = image_size
-    gu, gv = np.meshgrid(np.linspace(0, w - 1, 9), np.linspace(0, h - 1, 7))
-    o, d, ok = backproject(left, np.c_[gu.ravel(), gv.ravel()])
-    ends = [right_pixels(right, R, t, o, d, np.full(o.shape[0], x)) for x in (w_lo, w_hi)]
-    span = np.linalg.norm(ends[1] - ends[0], axis=-1)
-    span = span[ok & np.isfinite(span)]
-    if span.size == 0:
-        raise ValueError("no left pixel's epipolar curve is seen by the right camera over depth_range")
-    return float(np.max(span))
-
-
-class _View(NamedTuple):
-    """One camera as the reference of a sweep: itself, the other camera, other_from_this (R, t)."""
-
-    ref: object
-    other: object
-    R: jax.Array
-    t: jax.Array
-
-
-def _costs(view, rays, w, left_img, right_img, scale, window):
-    """Costs (K, H, W) numpy float32 of hypotheses w (K, H, W), in batches of about BATCH_PIXELS."""
-    o, d = (jnp.asarray(a) for a in rays)
-    n = max(1, BATCH_PIXELS // (w.shape[1] * w.shape[2]))
-    out = []
-    for k in range(0, w.shape[0], n):
-        wk = w[k : k + n]
-        if wk.shape[0] < n:  # keep one compiled shape per level
-            wk = np.concatenate([wk, np.repeat(wk[-1:], n - wk.shape[0], 0)])
-        c = zncc_costs(
-            view.other, view.R, view.t, o, d, jnp.asarray(wk), left_img, right_img, float(scale), window
-        )
-        out.append(np.asarray(c))
-    return np.concatenate(out)[: w.shape[0]]
-
-
-def _sweep(view, rays, ok_rays, imgs, scale, w_lo, dw, n_hyp, window, p1, p2, uniqueness):
-    """Coarse sweep: inverse depth (H, W) and valid (H, W) from SGM-aggregated fronto-parallel costs."""
-    h, w = ok_rays.shape
-    hyp = w_lo + dw * np.arange(n_hyp)
-    C = _costs(view, rays, np.broadcast_to(hyp[:, None, None], (n_hyp, h, w)), *imgs, scale, window)
-    S = np.asarray(sgm(jnp.asarray(C), p1, p2))
-    k, frac, unique, interior, _ = winner(S, uniqueness)
-    raw = np.take_along_axis(C, k[None], 0)[0]
-    ok = unique & interior & (raw < INVALID_COST) & ok_rays
-    return w_lo + dw * (k + frac), ok
-
-
-def _lr_consistent(views, rays, inv, shapes, scale, tol_px):
-    """Left pixels whose sweep point, seen from the right camera, leads back (through the right sweep's
-    depth at the nearest right pixel) to within tol_px [level px] of themselves."""
-    (vl, vr), (rays_l, rays_r), (inv_l, inv_r), (h, w) = views, rays, inv, shapes
-    uv = right_pixels(vl.other, vl.R, vl.t, rays_l[0], rays_l[1], inv_l)
-    q = np.rint((uv + 0.5) / scale - 0.5)
-    inside = np.all(np.isfinite(q), -1) & (q[..., 0] >= 0) & (q[..., 0] < w) & (q[..., 1] >= 0)
-    inside &= q[..., 1] < h
-    qi = np.where(inside[..., None], q, 0).astype(int)
-    w_r = inv_r[qi[..., 1], qi[..., 0]]
-    o_r, d_r = (a[qi[..., 1], qi[..., 0]] for a in rays_r)
-    back = right_pixels(vr.other, vr.R, vr.t, o_r, d_r, w_r)
-    vv, uu = np.mgrid[0:h, 0:w]
-    err = np.hypot((back[..., 0] + 0.5) / scale - 0.5 - uu, (back[..., 1] + 0.5) / scale - 0.5 - vv)
-    return inside & np.isfinite(err) & (err <= tol_px)
-
-
-def _fill(inv, ok):
-    """Invalid entries replaced by the nearest valid one (the finer levels need a centre everywhere)."""
-    if not ok.any():
-        return inv
-    idx = ndimage.distance_transform_edt(~ok, return_distances=False, return_indices=True)
-    return inv[tuple(idx)]
-
-
-def _upsample(a, shape, order):
-    """Level l+1 map (h, w) onto level l (shape): pixel u of level l sits at (u + 0.5) / 2 - 0.5 above."""
-    h, w = shape
-    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
-    coords = np.stack([(vv + 0.5) / 2 - 0.5, (uu + 0.5) / 2 - 0.5])
-    return ndimage.map_coordinates(a.astype(np.float64), coords, order=order, mode="nearest")
-
-
-def _step_per_px(view, rays, inv, scale):
-    """Inverse-depth step (H, W) that moves each pixel's right match by one level pixel."""
-    eps = 1e-4 * inv
-    a = right_pixels(view.other, view.R, view.t, rays[0], rays[1], inv)
-    b = right_pixels(view.other, view.R, view.t, rays[0], rays[1], inv + eps)
-    g = np.linalg.norm(b - a, axis=-1) / (eps * scale)
-    fallback = np.nanmedian(g) if np.any(np.isfinite(g)) else 1.0
-    return 1.0 / np.where(np.isfinite(g) & (g > 0), g, fallback)
-
-
-def _local(view, rays, imgs, scale, centre, step, offsets, window):
-    """Best offset of a local search: inverse depth (H, W), its cost, and interior (best not at an end)."""
-    w = centre[None] + offsets[:, None, None] * step[None]
-    C = _costs(view, rays, w, *imgs, scale, window)
-    k, frac, _, interior, cost = winner(C)
-    dk = offsets[1] - offsets[0]
-    return centre + (offsets[k] + dk * frac) * step, cost, interior
-
-
-def _right_depth_range(vl, image_size, z0, z1):
-    """Depth range in the right camera's frame covering the left one's over the image."""
-    w, h = image_size
-    gu, gv = np.meshgrid(np.linspace(0, w - 1, 9), np.linspace(0, h - 1, 7))
-    o, d, ok = backproject(vl.ref, np.c_[gu.ravel(), gv.ravel()])
-    o, d = o[ok], d[ok]
-    zs = []
-    for z in (z0, z1):
-        X = o + ((z - o[:, 2]) / d[:, 2])[:, None] * d
-        zs.append((X @ np.asarray(vl.R).T + np.asarray(vl.t))[:, 2])
-    zs = np.concatenate(zs)
-    return max(float(zs.min()), 0.5 * z0), float(zs.max())
-
-
 def dense_stereo(
     rig,
     image_left,
@@ -297,73 +158,52 @@ def dense_stereo(
     check_images_match_rig(rig, img_l.shape, img_r.shape)
     h, w = img_l.shape
     z0, z1 = check_depth_range_side(left, (w, h), depth_range)
-    window = int(window)
-    if window < 3 or window % 2 == 0:
-        raise ValueError(f"window must be an odd number of pixels >= 3, got {window!r}")
-    if int(subsample) < 1:
-        raise ValueError(f"subsample must be >= 1, got {subsample!r}")
-    w_lo, w_hi = 1.0 / z1, 1.0 / z0
-    span = _sweep_span(parts, (w, h), w_lo, w_hi)
+    opt = _options(window, min_confidence, uniqueness, lr_check_px, subsample, final_px, p1, p2)
+    if levels is not None:
+        levels = checks.integer(levels, "levels", 0, 8, "pyramid levels below full resolution")
+    span = sweep_span(parts, (w, h), 1.0 / z1, 1.0 / z0)
     if levels is None:
         levels = max(0, int(np.ceil(np.log2(span / MAX_SWEEP))))
-        while levels > 0 and min(h, w) >> levels < 4 * window:
+        while levels > 0 and min(h, w) >> levels < 4 * opt.window:
             levels -= 1
-    levels = int(levels)
-    vl = _View(left, right, jnp.asarray(R), jnp.asarray(t))
-    vr = _View(right, left, jnp.asarray(R).T, -jnp.asarray(R).T @ jnp.asarray(t))
-    pyr_l, pyr_r = _pyramid(img_l, levels), _pyramid(img_r, levels)
+    views = (View(left, right, jnp.asarray(R), jnp.asarray(t)), View(right, left, *_inverse(R, t)))
+    pyramids = (pyramid(img_l, levels), pyramid(img_r, levels))
     info = {"levels": levels, "span_px": span, "seconds": {}}
-    top = levels
-    scale = 2.0**top
-    shape = pyr_l[top].shape
-    n_hyp = int(np.ceil(1.1 * span / scale)) + 2  # 10 % spare: the right sweep shares the count
-    dw = (w_hi - w_lo) / (n_hyp - 1)
-    info["coarse_hypotheses"] = n_hyp
-    say(f"dense: level {top} ({shape[1]}x{shape[0]}), sweep of {n_hyp} depths from {z0:g} to {z1:g} m")
-    rays_l = _level_rays(left, shape, scale)
-    imgs = (jnp.asarray(pyr_l[top]), jnp.asarray(pyr_r[top]))
-    inv, ok = _sweep(vl, rays_l[:2], rays_l[2], imgs, scale, w_lo, dw, n_hyp, window, p1, p2, uniqueness)
-    if lr_check_px is not None:
-        rz0, rz1 = _right_depth_range(vl, (w, h), z0, z1)
-        rays_r = _level_rays(right, shape, scale)
-        n_r = n_hyp  # the same cost-volume shape: no second compilation
-        dw_r = (1 / rz0 - 1 / rz1) / (n_r - 1)
-        imgs_r = (imgs[1], imgs[0])
-        inv_r, ok_r = _sweep(
-            vr, rays_r[:2], rays_r[2], imgs_r, scale, 1 / rz1, dw_r, n_r, window, p1, p2, uniqueness
-        )
-        inv_r = np.where(ok_r, inv_r, np.nan)
-        ok &= _lr_consistent((vl, vr), (rays_l[:2], rays_r[:2]), (inv, inv_r), shape, scale, lr_check_px)
-    info["seconds"][f"level {top} sweep"] = time.perf_counter() - t_start
-    say(f"dense: level {top}: {ok.mean():.0%} of pixels matched")
-    for lev in range(top, -1, -1):
-        t0 = time.perf_counter()
-        scale = 2.0**lev
-        shape = pyr_l[lev].shape
-        centre = ndimage.median_filter(_fill(inv, ok), 3)
-        if lev < top:
-            centre = _upsample(centre, shape, 1)
-            ok = _upsample(ok.astype(np.float64), shape, 0) > 0.5
-            rays_l = _level_rays(left, shape, scale)
-            ok &= rays_l[2]
-        elif lev > 0:
-            continue  # the sweep was this level's search
-        imgs = (jnp.asarray(pyr_l[lev]), jnp.asarray(pyr_r[lev]))
-        step = _step_per_px(vl, rays_l[:2], centre, scale)
-        if lev > 0:
-            offsets = np.arange(-SEARCH_PX, SEARCH_PX + 1, dtype=np.float64)
-        else:  # the last pass: sub-pixel steps
-            s = int(subsample)
-            offsets = np.arange(-round(final_px * s), round(final_px * s) + 1, dtype=np.float64) / s
-        inv, cost, interior = _local(vl, rays_l[:2], imgs, scale, centre, step, offsets, window)
-        say(f"dense: level {lev} ({shape[1]}x{shape[0]}), local search of {len(offsets)} depths")
-        info["seconds"][f"level {lev} search"] = time.perf_counter() - t0
+    inv, ok, info["coarse_hypotheses"] = coarse_sweep(views, pyramids, (w, h), (z0, z1), span, opt, say)
+    info["seconds"][f"level {levels} sweep"] = time.perf_counter() - t_start
+    inv, cost, ok, (o, d, _) = refine(views[0], pyramids, inv, ok, opt, say, info["seconds"])
     conf = np.clip(1.0 - cost, 0.0, 1.0)
-    ok &= interior & (conf >= min_confidence) & (inv >= w_lo) & (inv <= w_hi)
+    ok &= (conf >= opt.min_confidence) & (inv >= 1.0 / z1) & (inv <= 1.0 / z0)
     depth = np.where(ok, 1.0 / np.where(ok, inv, 1.0), np.nan)
-    o, d = rays_l[:2]
     lam = (depth - o[..., 2]) / d[..., 2]
     points = (o + lam[..., None] * d)[ok]
     info["seconds"]["total"] = time.perf_counter() - t_start
     say(f"dense: {ok.mean():.0%} of pixels valid, {info['seconds']['total']:.1f} s")
     return DenseStereo(depth, np.where(ok, conf, 0.0), points, ok, info)
+
+
+def _inverse(R, t):
+    """left_from_right of right_from_left (R, t)."""
+    R, t = jnp.asarray(R), jnp.asarray(t)
+    return R.T, -R.T @ t
+
+
+def _options(window, min_confidence, uniqueness, lr_check_px, subsample, final_px, p1, p2):
+    window = checks.integer(window, "window", 3, 63, "the side of the ZNCC window in pixels, odd")
+    if window % 2 == 0:
+        raise ValueError(f"window must be an odd number of pixels (the window is centred), got {window}")
+    for name, value in (("min_confidence", min_confidence), ("uniqueness", uniqueness)):
+        if not (np.isfinite(value) and 0 <= value < 1):
+            raise ValueError(f"{name} must lie in [0, 1), got {value!r}")
+    if lr_check_px is not None:
+        lr_check_px = checks.positive_float(lr_check_px, "lr_check_px", "left-right tolerance [coarse px]")
+    return Options(
+        window,
+        float(min_confidence),
+        float(uniqueness),
+        lr_check_px,
+        checks.integer(subsample, "subsample", 1, 16, "steps per pixel of the last pass"),
+        checks.positive_float(final_px, "final_px", "half-range of the last pass [px]"),
+        checks.positive_float(p1, "p1", "SGM penalty of a one-step change"),
+        checks.positive_float(p2, "p2", "SGM penalty of a larger jump"),
+    )

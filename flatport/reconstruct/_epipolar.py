@@ -19,7 +19,7 @@ import numpy as np
 
 import flatport
 
-from ._triangulate import _check_camera, _check_extrinsics, _check_pixels
+from ._triangulate import _check_pixels
 
 # Default depth range of the residual [m]: from just beyond a typical port to where the curve has converged
 # on its vanishing point to well below a pixel.
@@ -47,10 +47,8 @@ def _rig_parts(rig):
     for name in ("left", "right", "R", "t"):
         if not hasattr(rig, name):
             raise ValueError(f"rig must have .left, .right, .R, .t (a calib.StereoRig); it has no .{name}")
-    _check_camera("rig.left", rig.left)
-    _check_camera("rig.right", rig.right)
-    R, t = _check_extrinsics(rig.R, rig.t)
-    return rig.left, rig.right, R, t
+    R, t = flatport.checks.stereo_rig(rig.left, rig.right, rig.R, rig.t)
+    return rig.left, rig.right, jnp.asarray(R), jnp.asarray(t)
 
 
 def _check_depth_range(depth_range):
@@ -169,8 +167,7 @@ def epipolar_distance(rig, uv_left, uv_right, depth_range=DEFAULT_DEPTH_RANGE, s
     if uv_l.shape != uv_r.shape:
         raise ValueError(f"uv_left {uv_l.shape} and uv_right {uv_r.shape} must have the same number of rows")
     z0, z1 = _check_depth_range(depth_range)
-    if int(samples) < 2:
-        raise ValueError(f"samples must be >= 2, got {samples!r}")
+    samples = flatport.checks.integer(samples, "samples", 2, 4096, "curve samples of the polyline start")
     n = uv_l.shape[0]
     size = _bucket(n)
     out = _residual_jit(

@@ -1,0 +1,228 @@
+"""The stages of `dense_stereo` (see `_dense`): pyramid, rays of a level, the coarse sweep with its left-right
+check, and the local searches of the finer levels. Arrays are numpy on the host; the kernels in `_dense_cost`
+run in JAX. Frames and pixel conventions as in `_dense`."""
+
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy import ndimage
+
+from ._dense_cost import INVALID_COST, backproject, right_pixels, sgm, winner, zncc_costs
+
+SEARCH_PX = 3  # half-width of the local search on the intermediate levels [level px]
+BATCH_PIXELS = 1 << 20  # hypotheses x pixels evaluated per kernel call (memory, and both cores busy)
+
+
+def pyramid(img, levels):
+    out = [img]
+    for _ in range(levels):
+        a = out[-1]
+        h, w = a.shape[0] // 2, a.shape[1] // 2
+        out.append(a[: 2 * h, : 2 * w].reshape(h, 2, w, 2).mean(axis=(1, 3)))
+    return out
+
+
+def level_rays(camera, shape, scale):
+    """Water rays (H, W, 3) origins and directions of the level's pixels, and valid (H, W)."""
+    h, w = shape
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    pix = np.stack([uu.ravel(), vv.ravel()], -1) * scale + (scale - 1) / 2.0
+    o, d, ok = backproject(camera, pix)
+    o = np.where(ok[:, None], o, 0.0).reshape(h, w, 3)
+    d = np.where(ok[:, None], d, [0.0, 0.0, 1.0]).reshape(h, w, 3)
+    return o, d, ok.reshape(h, w)
+
+
+def sweep_span(rig_parts, image_size, w_lo, w_hi):
+    """Largest right-image distance [full px] between the ends of an epipolar curve over the inverse-depth
+    range, over a grid of left pixels."""
+    left, right, R, t = rig_parts
+    w, h = image_size
+    gu, gv = np.meshgrid(np.linspace(0, w - 1, 9), np.linspace(0, h - 1, 7))
+    o, d, ok = backproject(left, np.c_[gu.ravel(), gv.ravel()])
+    ends = [right_pixels(right, R, t, o, d, np.full(o.shape[0], x)) for x in (w_lo, w_hi)]
+    span = np.linalg.norm(ends[1] - ends[0], axis=-1)
+    span = span[ok & np.isfinite(span)]
+    if span.size == 0:
+        raise ValueError("no left pixel's epipolar curve is seen by the right camera over depth_range")
+    return float(np.max(span))
+
+
+class View(NamedTuple):
+    """One camera as the reference of a sweep: itself, the other camera, other_from_this (R, t)."""
+
+    ref: object
+    other: object
+    R: jax.Array
+    t: jax.Array
+
+
+def _costs(view, rays, w, left_img, right_img, scale, window):
+    """Costs (K, H, W) numpy float32 of hypotheses w (K, H, W), in batches of about BATCH_PIXELS."""
+    o, d = (jnp.asarray(a) for a in rays)
+    n = max(1, BATCH_PIXELS // (w.shape[1] * w.shape[2]))
+    out = []
+    for k in range(0, w.shape[0], n):
+        wk = w[k : k + n]
+        if wk.shape[0] < n:  # keep one compiled shape per level
+            wk = np.concatenate([wk, np.repeat(wk[-1:], n - wk.shape[0], 0)])
+        c = zncc_costs(
+            view.other, view.R, view.t, o, d, jnp.asarray(wk), left_img, right_img, float(scale), window
+        )
+        out.append(np.asarray(c))
+    return np.concatenate(out)[: w.shape[0]]
+
+
+def _sweep(view, rays, ok_rays, imgs, scale, w_lo, dw, n_hyp, window, p1, p2, uniqueness):
+    """Coarse sweep: inverse depth (H, W) and valid (H, W) from SGM-aggregated fronto-parallel costs."""
+    h, w = ok_rays.shape
+    hyp = w_lo + dw * np.arange(n_hyp)
+    C = _costs(view, rays, np.broadcast_to(hyp[:, None, None], (n_hyp, h, w)), *imgs, scale, window)
+    S = np.asarray(sgm(jnp.asarray(C), p1, p2))
+    k, frac, unique, interior, _ = winner(S, uniqueness)
+    raw = np.take_along_axis(C, k[None], 0)[0]
+    ok = unique & interior & (raw < INVALID_COST) & ok_rays
+    return w_lo + dw * (k + frac), ok
+
+
+def _lr_consistent(views, rays, inv, shapes, scale, tol_px):
+    """Left pixels whose sweep point, seen from the right camera, leads back (through the right sweep's
+    depth at the nearest right pixel) to within tol_px [level px] of themselves."""
+    (vl, vr), (rays_l, rays_r), (inv_l, inv_r), (h, w) = views, rays, inv, shapes
+    uv = right_pixels(vl.other, vl.R, vl.t, rays_l[0], rays_l[1], inv_l)
+    q = np.rint((uv + 0.5) / scale - 0.5)
+    inside = np.all(np.isfinite(q), -1) & (q[..., 0] >= 0) & (q[..., 0] < w) & (q[..., 1] >= 0)
+    inside &= q[..., 1] < h
+    qi = np.where(inside[..., None], q, 0).astype(int)
+    w_r = inv_r[qi[..., 1], qi[..., 0]]
+    o_r, d_r = (a[qi[..., 1], qi[..., 0]] for a in rays_r)
+    back = right_pixels(vr.other, vr.R, vr.t, o_r, d_r, w_r)
+    vv, uu = np.mgrid[0:h, 0:w]
+    err = np.hypot((back[..., 0] + 0.5) / scale - 0.5 - uu, (back[..., 1] + 0.5) / scale - 0.5 - vv)
+    return inside & np.isfinite(err) & (err <= tol_px)
+
+
+def _fill(inv, ok):
+    """Invalid entries replaced by the nearest valid one (the finer levels need a centre everywhere)."""
+    if not ok.any():
+        return inv
+    idx = ndimage.distance_transform_edt(~ok, return_distances=False, return_indices=True)
+    return inv[tuple(idx)]
+
+
+def _upsample(a, shape, order):
+    """Level l+1 map (h, w) onto level l (shape): pixel u of level l sits at (u + 0.5) / 2 - 0.5 above."""
+    h, w = shape
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    coords = np.stack([(vv + 0.5) / 2 - 0.5, (uu + 0.5) / 2 - 0.5])
+    return ndimage.map_coordinates(a.astype(np.float64), coords, order=order, mode="nearest")
+
+
+def _step_per_px(view, rays, inv, scale):
+    """Inverse-depth step (H, W) that moves each pixel's right match by one level pixel."""
+    eps = 1e-4 * inv
+    a = right_pixels(view.other, view.R, view.t, rays[0], rays[1], inv)
+    b = right_pixels(view.other, view.R, view.t, rays[0], rays[1], inv + eps)
+    g = np.linalg.norm(b - a, axis=-1) / (eps * scale)
+    fallback = np.nanmedian(g) if np.any(np.isfinite(g)) else 1.0
+    return 1.0 / np.where(np.isfinite(g) & (g > 0), g, fallback)
+
+
+def _local(view, rays, imgs, scale, centre, step, offsets, window):
+    """Best offset of a local search: inverse depth (H, W), its cost, and interior (best not at an end)."""
+    w = centre[None] + offsets[:, None, None] * step[None]
+    C = _costs(view, rays, w, *imgs, scale, window)
+    k, frac, _, interior, cost = winner(C)
+    dk = offsets[1] - offsets[0]
+    return centre + (offsets[k] + dk * frac) * step, cost, interior
+
+
+def right_depth_range(vl, image_size, z0, z1):
+    """Depth range in the right camera's frame covering the left one's over the image."""
+    w, h = image_size
+    gu, gv = np.meshgrid(np.linspace(0, w - 1, 9), np.linspace(0, h - 1, 7))
+    o, d, ok = backproject(vl.ref, np.c_[gu.ravel(), gv.ravel()])
+    o, d = o[ok], d[ok]
+    zs = []
+    for z in (z0, z1):
+        X = o + ((z - o[:, 2]) / d[:, 2])[:, None] * d
+        zs.append((X @ np.asarray(vl.R).T + np.asarray(vl.t))[:, 2])
+    zs = np.concatenate(zs)
+    return max(float(zs.min()), 0.5 * z0), float(zs.max())
+
+
+class Options(NamedTuple):
+    """The checked options of `dense_stereo` (see its docstring)."""
+
+    window: int
+    min_confidence: float
+    uniqueness: float
+    lr_check_px: float | None
+    subsample: int
+    final_px: float
+    p1: float
+    p2: float
+
+
+def coarse_sweep(views, pyramids, image_size, depth_range, span, opt, say):
+    """The coarsest level: SGM sweep from the left camera, checked against the same sweep from the right one.
+    Returns (inverse depth (H, W), valid (H, W), hypotheses)."""
+    vl, vr = views
+    (pyr_l, pyr_r), top = pyramids, len(pyramids[0]) - 1
+    z0, z1 = depth_range
+    w_lo, w_hi = 1.0 / z1, 1.0 / z0
+    scale = 2.0**top
+    shape = pyr_l[top].shape
+    n_hyp = int(np.ceil(1.1 * span / scale)) + 2  # 10 % spare: the right sweep shares the count
+    dw = (w_hi - w_lo) / (n_hyp - 1)
+    say(f"dense: level {top} ({shape[1]}x{shape[0]}), sweep of {n_hyp} depths from {z0:g} to {z1:g} m")
+    rays_l = level_rays(vl.ref, shape, scale)
+    imgs = (jnp.asarray(pyr_l[top]), jnp.asarray(pyr_r[top]))
+    sgm_opts = (opt.window, opt.p1, opt.p2, opt.uniqueness)
+    inv, ok = _sweep(vl, rays_l[:2], rays_l[2], imgs, scale, w_lo, dw, n_hyp, *sgm_opts)
+    if opt.lr_check_px is not None:
+        rz0, rz1 = right_depth_range(vl, image_size, z0, z1)
+        rays_r = level_rays(vr.ref, shape, scale)
+        dw_r = (1 / rz0 - 1 / rz1) / (n_hyp - 1)  # the same cost-volume shape: no second compilation
+        inv_r, ok_r = _sweep(vr, rays_r[:2], rays_r[2], imgs[::-1], scale, 1 / rz1, dw_r, n_hyp, *sgm_opts)
+        inv_r = np.where(ok_r, inv_r, np.nan)
+        ok &= _lr_consistent(views, (rays_l[:2], rays_r[:2]), (inv, inv_r), shape, scale, opt.lr_check_px)
+    say(f"dense: level {top}: {ok.mean():.0%} of pixels matched")
+    return inv, ok, n_hyp
+
+
+def refine(view, pyramids, inv, ok, opt, say, seconds):
+    """Local searches from the level below the sweep down to full resolution (at the sweep's own level only
+    when it is the full one), the last with sub-pixel steps. Returns (inverse depth, ZNCC cost, valid, rays)
+    at full resolution."""
+    pyr_l, pyr_r = pyramids
+    top = len(pyr_l) - 1
+    rays = None
+    for lev in range(top, -1, -1):
+        if lev == top and lev > 0:
+            continue  # the sweep was this level's search
+        t0 = time.perf_counter()
+        scale = 2.0**lev
+        shape = pyr_l[lev].shape
+        centre = ndimage.median_filter(_fill(inv, ok), 3)
+        if lev < top:
+            centre = _upsample(centre, shape, 1)
+            ok = _upsample(ok.astype(np.float64), shape, 0) > 0.5
+        rays = level_rays(view.ref, shape, scale)
+        ok &= rays[2]
+        imgs = (jnp.asarray(pyr_l[lev]), jnp.asarray(pyr_r[lev]))
+        step = _step_per_px(view, rays[:2], centre, scale)
+        if lev > 0:
+            offsets = np.arange(-SEARCH_PX, SEARCH_PX + 1, dtype=np.float64)
+        else:  # the last pass: sub-pixel steps
+            s = opt.subsample
+            offsets = np.arange(-round(opt.final_px * s), round(opt.final_px * s) + 1, dtype=np.float64) / s
+        inv, cost, interior = _local(view, rays[:2], imgs, scale, centre, step, offsets, opt.window)
+        if lev == 0:
+            ok &= interior  # a best at the end of the last range: the match lies beyond it
+        say(f"dense: level {lev} ({shape[1]}x{shape[0]}), local search of {len(offsets)} depths")
+        seconds[f"level {lev} search"] = time.perf_counter() - t0
+    return inv, cost, ok, rays
