@@ -213,11 +213,21 @@ def test_stereo_charuco_views_pair_by_name_and_id(tmp_path):
         for img, name in zip(imgs, names, strict=True):
             oa.write_image(tmp_path / side / name, img)
     args = _inputs_namespace(tmp_path)
-    objs, il, ir, report = cli_calibrate._stereo_image_views(args, lambda _m: None)
+    objs, il, ir, report, sides = cli_calibrate._stereo_image_views(args, lambda _m: None)
     assert report["used_in_both"] == ["b.png"]  # a.png has no right partner
     det_r = report["right"]["views"][1]
     assert det_r["found"] and det_r["note"].startswith("partial")
     assert len(objs[0]) == det_r["corners"] and il[0].shape == ir[0].shape == (len(objs[0]), 2)
+    cut = sides["detections"]["left"][1]  # the used left view, cut to the corners both cameras saw
+    assert cut.name == "b.png" and np.array_equal(cut.image_points, il[0])
+    # overlays of a rig (here the truth: both renders share the camera and the poses, R = I, t = 0)
+    import types
+
+    rig = types.SimpleNamespace(left=cam, right=cam)
+    res = types.SimpleNamespace(rig=rig, R=np.eye(3), t=np.zeros(3), rvecs=[poses[1][0]], tvecs=[poses[1][1]])
+    cli_calibrate._stereo_overlays(tmp_path / "ov", res, objs, sides, 20.0)
+    names = {p.relative_to(tmp_path / "ov").as_posix() for p in (tmp_path / "ov").rglob("*.png")}
+    assert names == {"left/a_png.png", "left/b_png.png", "right/a_jpg.png", "right/b_png.png"}
 
 
 def _inputs_namespace(folder):

@@ -272,12 +272,16 @@ def _write_image(path, image):
 
 def _stereo_image_views(args, say):
     """Views seen by both cameras (same file name in DIR/left and DIR/right); with ChArUco, the corners both
-    detected. Returns (objs, image points left, right, report)."""
+    detected. Returns (objs, image points left, right, report, sides) with sides = {"left"/"right": (the
+    detections, the used ones cut to the common corners, {name: path})} for the overlays."""
+    import dataclasses
+
     board = _inputs.board_from_args(args)
-    left, _, o1 = _inputs.detect_folder(args.images / "left", board, say, "--images (left/)")
-    right, _, o2 = _inputs.detect_folder(args.images / "right", board, say, "--images (right/)")
+    left, f1, o1 = _inputs.detect_folder(args.images / "left", board, say, "--images (left/)")
+    right, f2, o2 = _inputs.detect_folder(args.images / "right", board, say, "--images (right/)")
     by_name = {d.name: d for d in right if d.found}
     objs, il, ir, names = [], [], [], []
+    cut = {"left": {}, "right": {}}
     for d in left:
         e = by_name.get(d.name)
         if not d.found or e is None:
@@ -290,13 +294,39 @@ def _stereo_image_views(args, say):
         il.append(d.image_points[a])
         ir.append(e.image_points[b])
         names.append(d.name)
+        for side, det, k in (("left", d, a), ("right", e, b)):
+            cut[side][d.name] = dataclasses.replace(
+                det, object_points=det.object_points[k], image_points=det.image_points[k], ids=det.ids[k]
+            )
     say(f"{len(names)} synchronised views with the board found in both cameras")
     report = dict(
         left=_inputs.report_dict(left, o1), right=_inputs.report_dict(right, o2), used_in_both=names
     )
-    if args.overlays is not None:
-        raise ValueError("--overlays is for `flatport calibrate` (one camera) for now")
-    return objs, il, ir, report
+    sides = {
+        side: [cut[side].get(d.name, d) for d in dets] for side, dets in (("left", left), ("right", right))
+    }
+    files = {"left": f1, "right": f2}
+    return objs, il, ir, report, dict(names=names, detections=sides, files=files)
+
+
+def _stereo_overlays(folder, res, objs, sides, scale):
+    """Overlays in folder/left and folder/right: detections and the rig's residual vectors."""
+    import flatport
+
+    R, t = np.asarray(res.R), np.asarray(res.t)
+    rv_r, tv_r = [], []
+    for rvec, tvec in zip(res.rvecs, res.tvecs, strict=True):
+        Rb = np.asarray(flatport.rotation_from_rvec(np.asarray(rvec, np.float64)))
+        rv_r.append(np.asarray(flatport.rvec_from_rotation(R @ Rb)))
+        tv_r.append(R @ np.asarray(tvec) + t)
+    for side, cam, rv, tv in (
+        ("left", res.rig.left, res.rvecs, res.tvecs),
+        ("right", res.rig.right, rv_r, tv_r),
+    ):
+        reproj = _outputs.reprojections(cam, rv, tv, objs)
+        (folder / side).mkdir(parents=True, exist_ok=True)
+        _outputs.write_overlays(folder / side, sides["detections"][side], sides["files"][side], sides["names"],
+                                reproj, scale, _write_image)  # fmt: skip
 
 
 def run_stereo(args):
@@ -305,7 +335,7 @@ def run_stereo(args):
     say = _say(args)
     layers = [_layer(s) for s in args.layer]
     _check_sources(args, stereo=True)
-    report = None
+    report = sides = None
     if args.corners is not None:
         doc = _read_json(args.corners, "--corners")
         try:
@@ -318,7 +348,7 @@ def run_stereo(args):
     else:
         intr = _inputs.read_intrinsics(args.intrinsics, stereo=True)
         K1, d1, K2, d2 = intr["K1"], intr["dist1"], intr["K2"], intr["dist2"]
-        objs, il, ir, report = _stereo_image_views(args, say)
+        objs, il, ir, report, sides = _stereo_image_views(args, say)
     res = calib.calibrate_stereo(
         objs,
         il,
@@ -351,13 +381,12 @@ def run_stereo(args):
     )
     if report is not None:
         out["detection"] = report
-    _write_atomic(args.out, json.dumps(out, indent=2))
+    if args.overlays:
+        _stereo_overlays(args.overlays, res, objs, sides, args.overlay_scale)
     if args.report and report is not None:
         _write_atomic(args.report, json.dumps(report, indent=2))
     if args.yaml:
-        from flatport import opencv_adapter
-
-        opencv_adapter.write_yaml(
+        _write_yaml_atomic(
             args.yaml,
             dict(
                 K1=np.asarray(res.rig.left.K),
@@ -371,5 +400,6 @@ def run_stereo(args):
         )
     if args.plots:
         _outputs.plots(args.plots, res.per_view_rms, "per-view reprojection RMS (left, right)")
+    _write_atomic(args.out, json.dumps(out, indent=2))  # last: it appears only when the rest did
     say(f"rms {res.rms:.3f} px; baseline {res.rig.baseline * 1e3:.1f} mm; written {args.out}")
     return 0
