@@ -540,7 +540,8 @@ def stereo_sgbm(left, right, min_disparity, num_disparities, block_size=5, uniqu
     SGBM_3WAY: the full mode keeps W x H x D costs (1.3 GB at 1280 x 960 x 528) and runs on one thread.
     OpenCV leaves the first min_disparity + num_disparities columns without a disparity; both images are
     padded on the left by that many columns (edge values) and the padding cut off again, so every column
-    whose match lies inside the right image can get one. Disparities at either end of the range are NaN."""
+    whose match lies inside the right image can get one; matches into the padding are NaN, and so are
+    disparities at either end of the range."""
     a, b = _gray(left), _gray(right)
     nd = 16 * max(1, -(-int(num_disparities) // 16))
     bs = int(block_size)
@@ -552,5 +553,8 @@ def stereo_sgbm(left, right, min_disparity, num_disparities, block_size=5, uniqu
     pad = max(0, int(min_disparity)) + nd
     a, b = (np.pad(x, ((0, 0), (pad, 0)), mode="edge") for x in (a, b))
     d = sgbm.compute(a, b)[:, pad:].astype(np.float64) / 16.0
-    # a winner at either end of the search range is where the true disparity lies outside it
-    return np.where((d > min_disparity) & (d < min_disparity + nd - 1), d, np.nan)
+    # a winner at either end of the search range is where the true disparity lies outside it; a match whose
+    # window reaches into the padding is a match with the repeated edge, not with the scene
+    u = np.arange(d.shape[1])[None, :]
+    ok = (d > min_disparity) & (d < min_disparity + nd - 1) & (u - d >= bs // 2)
+    return np.where(ok, d, np.nan)

@@ -5,6 +5,13 @@ No rectification: rectifying assumes pinholes, and behind flat ports the match o
 right camera's exact projection puts it; the final depth is that hypothesis itself, so it comes from the exact
 model by construction.
 
+Why a sweep and not rectification + StereoSGBM + an exact refinement: on the typical rig the exact curve
+leaves its best straight line by up to 3.8 px over 0.5-4 m (benchmark section "dense", table epipolar), so a
+pinhole rectification puts matches off its rows and SGBM's windows compare shifted patches; refining along the
+true curve afterwards is a per-pixel search along the curve, i.e. this sweep's last pass anyway. Coarse to
+fine keeps the exact projections affordable (about 13 hypotheses per full-resolution pixel), and the kernels
+are JAX, so the same code runs on a GPU.
+
 1. Pyramid of 2 x 2 means, coarsest level chosen so that the depth range spans at most MAX_SWEEP pixels of
    the right image there.
 2. Coarsest level: fronto-parallel sweep over inverse depth (steps of at most one right pixel), windowed ZNCC

@@ -103,19 +103,46 @@ def backproject(camera, pixels):
 _backproject_jit = flatport.filter_jit(lambda camera, p: camera.backproject_with_mask(p))
 
 
-def _zncc_costs(right, R, t, o, d, w, left_img, right_img, scale, window):
-    """Costs 1 - ZNCC (B, H, W) float32 of hypotheses w (B, H, W) for the left level image (H, W); rays o, d
-    (H, W, 3) of the level's pixels. INVALID_COST where the window has too few valid samples or no texture."""
-    B, H, W = w.shape
-    tile = lambda a: jnp.broadcast_to(a[None], (B, H, W, 3)).reshape(-1, 3)
-    u, v, ok = _right_uv(right, R, t, tile(o), tile(d), w.reshape(-1))
-    u = jnp.where(ok, (u + 0.5) / scale - 0.5, -1.0)
-    v = jnp.where(ok, (v + 0.5) / scale - 0.5, -1.0)
-    # the sampling and the windows fuse badly into the projection's loop: hand them u, v from memory
-    u, v = jax.lax.optimization_barrier((u, v))
-    Rw, m = _bilinear(right_img, u, v)
-    Rw, m = Rw.reshape(B, H, W), m.reshape(B, H, W)
-    mf = m.astype(left_img.dtype)
+BLOCK = 1 << 14  # pixels per call of the warp kernel: one compiled shape for every level and image size
+
+
+def _uv_block(right, R, t, o, d, w, scale):
+    u, v, ok = _right_uv(right, R, t, o, d, w)
+    level = lambda x: jnp.where(ok, (x + 0.5) / scale - 0.5, jnp.nan).astype(jnp.float32)
+    return level(u), level(v)
+
+
+_uv_block_jit = flatport.jit(_uv_block)
+
+
+def hypothesis_uv(right, R, t, o, d, w, scale):
+    """Right-image positions of hypotheses, in a level's pixels: o, d (N, 3) rays of the level's pixels
+    (numpy), w (K, N) inverse depths; returns u, v (K, N) float32 numpy, NaN where invalid.
+
+    The exact projection runs here, BLOCK pixels and one hypothesis per call, so it compiles once per process
+    (the projection is most of a kernel's compile time; the ZNCC part below compiles per level, quickly)."""
+    n = o.shape[0]
+    pad = (-n) % BLOCK
+    grow = lambda a: np.concatenate([a, np.repeat(a[-1:], pad, 0)]) if pad else a
+    o, d = grow(np.asarray(o, np.float64)), grow(np.asarray(d, np.float64))
+    w = np.concatenate([w, np.repeat(w[:, -1:], pad, 1)], 1) if pad else w
+    parts = []
+    for c in range(0, o.shape[0], BLOCK):
+        oc, dc = jnp.asarray(o[c : c + BLOCK]), jnp.asarray(d[c : c + BLOCK])
+        wc = jnp.asarray(w[:, c : c + BLOCK])
+        parts.append([_uv_block_jit(right, R, t, oc, dc, wc[k], scale) for k in range(w.shape[0])])
+    u = np.concatenate([np.stack([np.asarray(x[0]) for x in p]) for p in parts], 1)[:, :n]
+    v = np.concatenate([np.stack([np.asarray(x[1]) for x in p]) for p in parts], 1)[:, :n]
+    return u, v
+
+
+def _zncc_from_uv(u, v, left_img, right_img, window):
+    """Costs 1 - ZNCC (B, H, W) float32 of the left level image (H, W) against the right level image sampled
+    at u, v (B, H, W) (level pixels, NaN: invalid). INVALID_COST where the window has too few valid samples
+    or no texture."""
+    ok = jnp.isfinite(u) & jnp.isfinite(v)
+    Rw, m = _bilinear(right_img, jnp.where(ok, u, -1.0), jnp.where(ok, v, -1.0))
+    mf = (m & ok).astype(left_img.dtype)
     L = left_img[None] * mf
     Rw = Rw * mf
     n = box_sum(mf, window)
@@ -126,12 +153,12 @@ def _zncc_costs(right, R, t, o, d, w, left_img, right_img, scale, window):
     varR = SRR - SR * SR * inv_n
     cov = SLR - SL * SR * inv_n
     floor = MIN_VARIANCE * n
-    ok = (n >= MIN_WINDOW_SHARE * window * window) & (varL > floor) & (varR > floor) & m
-    zncc = cov * jax.lax.rsqrt(jnp.where(ok, varL * varR, 1.0))
-    return jnp.where(ok, 1.0 - zncc, INVALID_COST).astype(jnp.float32)
+    good = (n >= MIN_WINDOW_SHARE * window * window) & (varL > floor) & (varR > floor) & (mf > 0)
+    zncc = cov * jax.lax.rsqrt(jnp.where(good, varL * varR, 1.0))
+    return jnp.where(good, 1.0 - zncc, INVALID_COST).astype(jnp.float32)
 
 
-zncc_costs = flatport.filter_jit(_zncc_costs)
+zncc_from_uv = jax.jit(_zncc_from_uv, static_argnums=4)
 
 
 def _sgm_forward(C, p1, p2):

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import ndimage
 
-from ._dense_cost import INVALID_COST, backproject, right_pixels, sgm, winner, zncc_costs
+from ._dense_cost import INVALID_COST, backproject, hypothesis_uv, right_pixels, sgm, winner, zncc_from_uv
 
 SEARCH_PX = 3  # half-width of the local search on the intermediate levels [level px]
 BATCH_PIXELS = 1 << 20  # hypotheses x pixels evaluated per kernel call (memory, and both cores busy)
@@ -61,19 +61,20 @@ class View(NamedTuple):
 
 
 def _costs(view, rays, w, left_img, right_img, scale, window):
-    """Costs (K, H, W) numpy float32 of hypotheses w (K, H, W), in batches of about BATCH_PIXELS."""
-    o, d = (jnp.asarray(a) for a in rays)
-    n = max(1, BATCH_PIXELS // (w.shape[1] * w.shape[2]))
+    """Costs (K, H, W) numpy float32 of hypotheses w (K, H, W), the ZNCC in batches of about BATCH_PIXELS."""
+    K, h, wd = w.shape
+    o, d = (np.asarray(a).reshape(-1, 3) for a in rays)
+    u, v = hypothesis_uv(view.other, view.R, view.t, o, d, w.reshape(K, -1), float(scale))
+    u, v = u.reshape(K, h, wd), v.reshape(K, h, wd)
+    n = max(1, BATCH_PIXELS // (h * wd))
     out = []
-    for k in range(0, w.shape[0], n):
-        wk = w[k : k + n]
-        if wk.shape[0] < n:  # keep one compiled shape per level
-            wk = np.concatenate([wk, np.repeat(wk[-1:], n - wk.shape[0], 0)])
-        c = zncc_costs(
-            view.other, view.R, view.t, o, d, jnp.asarray(wk), left_img, right_img, float(scale), window
-        )
-        out.append(np.asarray(c))
-    return np.concatenate(out)[: w.shape[0]]
+    for k in range(0, K, n):
+        uk, vk = u[k : k + n], v[k : k + n]
+        if uk.shape[0] < n:  # keep one compiled shape per level
+            fill = np.full((n - uk.shape[0], h, wd), np.nan, np.float32)
+            uk, vk = np.concatenate([uk, fill]), np.concatenate([vk, fill])
+        out.append(np.asarray(zncc_from_uv(jnp.asarray(uk), jnp.asarray(vk), left_img, right_img, window)))
+    return np.concatenate(out)[:K]
 
 
 def _sweep(view, rays, ok_rays, imgs, scale, w_lo, dw, n_hyp, window, p1, p2, uniqueness):

@@ -15,8 +15,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from flatport import opencv_adapter
-
 from ._dense import _grey, check_images_match_rig
 from ._epipolar import _check_depth_range, _rig_parts, epipolar_distance
 from ._triangulate import triangulate
@@ -55,6 +53,8 @@ def _uint8(image, name):
 def ratio_test(desc_left, desc_right, ratio):
     """Candidate pairs (C, 2) (left index, right index) whose nearest right descriptor is closer than
     `ratio` times the second nearest (Lowe's test), each right keypoint used at most once (the closest)."""
+    from flatport import opencv_adapter  # cv2 loads when matching runs, not with the package
+
     idx, dist = opencv_adapter.match_knn(desc_left, desc_right, k=2)
     ok = (idx[:, 0] >= 0) & (dist[:, 0] < ratio * dist[:, 1])
     left = np.flatnonzero(ok)
@@ -90,6 +90,8 @@ def match_features(
         depth_range: (z_near, z_far) [m, left frame] over which the curve is taken.
     Returns: `Matches`.
     """
+    from flatport import opencv_adapter
+
     _rig_parts(rig)
     if detector not in DETECTORS:
         raise ValueError(f"detector must be one of {DETECTORS}, got {detector!r}")
