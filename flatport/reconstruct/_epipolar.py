@@ -102,8 +102,11 @@ def epipolar_curve(rig, uv_left, depths):
         z = jnp.broadcast_to(z, (uv.shape[0], z.shape[0]))
     if z.ndim != 2 or z.shape[0] != uv.shape[0]:
         raise ValueError(f"depths must have shape (D,) or (N, D) with N = {uv.shape[0]}, got {z.shape}")
-    n = uv.shape[0]
-    return _curve_jit(left, right, R, t, _pad(uv, _bucket(n)), _pad(z, _bucket(n)))[:n]
+    n, m = z.shape
+    # depths padded to a power of two >= 8 (repeating the last), rows to a bucket: few compiled shapes
+    mb = max(8, 1 << int(np.ceil(np.log2(max(m, 1)))))
+    z = jnp.concatenate([z, jnp.repeat(z[:, -1:], mb - m, axis=1)], axis=1) if mb > m else z
+    return _curve_jit(left, right, R, t, _pad(uv, _bucket(n)), _pad(z, _bucket(n)))[:n, :m]
 
 
 class EpipolarResidual(NamedTuple):
@@ -170,9 +173,8 @@ def epipolar_distance(rig, uv_left, uv_right, depth_range=DEFAULT_DEPTH_RANGE, s
     samples = flatport.checks.integer(samples, "samples", 2, 4096, "curve samples of the polyline start")
     n = uv_l.shape[0]
     size = _bucket(n)
-    out = _residual_jit(
-        left, right, R, t, _pad(uv_l, size), _pad(uv_r, size), 1.0 / z1, 1.0 / z0, int(samples)
-    )
+    w_range = jnp.asarray(1.0 / z1), jnp.asarray(1.0 / z0)  # traced: a new range is not a new compilation
+    out = _residual_jit(left, right, R, t, _pad(uv_l, size), _pad(uv_r, size), *w_range, samples)
     return EpipolarResidual(*(a[:n] for a in out))
 
 
