@@ -67,6 +67,11 @@ def test_bad_input(rig, pair):
     calib_rig = StereoRig(stereo_rig(0.2).left, stereo_rig(0.2).right, rig.R, rig.t)
     with pytest.raises(ValueError, match="principal point"):
         reconstruct.dense_stereo(calib_rig, pair.left, pair.right, DEPTHS)
+    # ... nor do images of twice the rig's resolution
+    small = StereoRig(rig.left, rig.right, rig.R, rig.t)
+    double = [np.repeat(np.repeat(a, 2, 0), 2, 1) for a in (pair.left, pair.right)]
+    with pytest.raises(ValueError, match="principal point"):
+        reconstruct.dense_stereo(small, *double, DEPTHS)
     with pytest.raises(ValueError, match="camera side of the left port"):
         reconstruct.dense_stereo(rig, pair.left, pair.right, (0.03, 4.0))
     with pytest.raises(ValueError, match="0 < z_near < z_far"):

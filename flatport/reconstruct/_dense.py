@@ -79,7 +79,7 @@ def _grey(image, name):
 
 def check_images_match_rig(rig, shape_left, shape_right):
     """ValueError unless both images have one size (H, W) that fits the rig: the rig's image_size if it has
-    one, else both principal points in the middle half of the image."""
+    one, else both principal points within 20 % of the image size from its centre."""
     if tuple(shape_left[:2]) != tuple(shape_right[:2]):
         raise ValueError(
             f"image_left is {shape_left[1]}x{shape_left[0]} but image_right is {shape_right[1]}x"
@@ -91,7 +91,9 @@ def check_images_match_rig(rig, shape_left, shape_right):
         raise ValueError(f"the images are {w}x{h} but the rig was calibrated for {size[0]}x{size[1]} (W x H)")
     for name, cam in (("left", rig.left), ("right", rig.right)):
         cx, cy = float(cam.K[0, 2]), float(cam.K[1, 2])
-        if not (0.25 * w <= cx <= 0.75 * w and 0.25 * h <= cy <= 0.75 * h):
+        # a principal point further than 20 % of the size from the centre: calibrated at another resolution
+        # (half or double size puts it at the edge or a quarter in)
+        if abs(cx - (w - 1) / 2) > 0.2 * w or abs(cy - (h - 1) / 2) > 0.2 * h:
             raise ValueError(
                 f"the rig does not match the {w}x{h} images: the {name} camera's principal point "
                 f"({cx:.1f}, {cy:.1f}) is not near their centre; use the rig calibrated at this resolution"
