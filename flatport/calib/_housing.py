@@ -15,6 +15,7 @@ from ._calib_problem import views_and_problem
 from ._init import distance_grid, initial_poses, plane_frame, rotations_from_rvecs
 from ._model_select import select_model
 from ._params import CameraParams, PortParams, flatten, natural_values
+from ._problem import check_positive
 from ._result import HousingResult
 
 NOMINAL_RATIO = 1.333  # sea or fresh water behind air
@@ -104,6 +105,9 @@ def calibrate_housing(
         ValueError: too few views or corners, mismatched shapes, non-finite corners, all boards parallel.
     """
     say = progress or (lambda _msg: None)
+    ratio = check_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
+    nominal_ratio = check_positive(nominal_ratio, "nominal_ratio", "e.g. 1.333", optional=False)
+    nominal_distance = check_positive(nominal_distance, "nominal_distance", "metres")
     timings = {}
     t0 = time.perf_counter()
     prob, thick0 = views_and_problem(object_points, image_points, K, dist, layers, lm_tolerances)

@@ -2,6 +2,7 @@
 
 import numpy as np
 
+import flatport
 from flatport import validate_dist, validate_K
 
 MIN_VIEWS = 3
@@ -65,6 +66,16 @@ def check_intrinsics(K, dist, name="K", dist_name="dist"):
     return K, dist
 
 
+def check_positive(value, name, hint, optional=True):
+    """A finite number > 0 as a float (None passes when optional); ValueError naming `name` otherwise."""
+    if value is None and optional:
+        return None
+    try:
+        return flatport.checks.positive_float(value, name, hint)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number > 0 ({hint}), got {value!r}") from None
+
+
 def check_layers(layers):
     """layers -> (thicknesses (L,), ratios (L,)) numpy arrays."""
     thick, rats = [], []
@@ -73,10 +84,13 @@ def check_layers(layers):
             t, r = layer
         except (TypeError, ValueError) as err:
             raise ValueError(f"layers[{i}] must be a (thickness [m], ratio) pair, got {layer!r}") from err
-        if not (np.isfinite(t) and t > 0 and np.isfinite(r) and r > 0):
-            raise ValueError(f"layers[{i}] = {layer!r}: thickness and ratio must be finite and > 0")
-        thick.append(float(t))
-        rats.append(float(r))
+        try:
+            t = flatport.checks.positive_float(t, f"layers[{i}] thickness")
+            r = flatport.checks.positive_float(r, f"layers[{i}] ratio")
+        except (TypeError, ValueError):
+            raise ValueError(f"layers[{i}] = {layer!r}: thickness and ratio must be finite and > 0") from None
+        thick.append(t)
+        rats.append(r)
     return np.asarray(thick, np.float64), np.asarray(rats, np.float64)
 
 

@@ -18,7 +18,7 @@ from ._calib_problem import CalibProblem
 from ._housing import calibrate_housing
 from ._init import rotations_from_rvecs
 from ._params import PortParams, flatten, get_group, group_size, intrinsics_offsets, with_group
-from ._problem import check_intrinsics, check_layers, check_views
+from ._problem import check_intrinsics, check_layers, check_positive, check_views
 from ._rig import StereoRig
 
 SIDES = ("left", "right")
@@ -107,6 +107,7 @@ def calibrate_stereo(
     """
     say = progress or (lambda _msg: None)
     t0 = time.perf_counter()
+    ratio = check_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
     objs, imgs_l = check_views(object_points, image_points_left, "object_points", "image_points_left")
     _, imgs_r = check_views(object_points, image_points_right, "object_points", "image_points_right")
     K1, dist1 = check_intrinsics(K1, dist1, "K1", "dist1")

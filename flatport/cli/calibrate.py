@@ -5,14 +5,18 @@ Corners JSON (input), mono: {"K": 3x3, "dist": [..], "views": [{"name", "object_
 "image_points_left", "image_points_right"}]}. With --images, K and dist come from --intrinsics (a JSON with
 K, dist, or K1/dist1/K2/dist2) and the board from --board COLSxROWS --square METRES.
 Outputs: --out JSON (the result's to_dict(); stereo: {"rig": StereoRig.to_dict(), ...}), optional --yaml
-(OpenCV FileStorage) and --plots DIR (residual plots). Written only after a successful solve, atomically.
+(OpenCV FileStorage) and --plots DIR (residual plots). Output paths are checked before the work starts, input
+files when they are read; the outputs are written together after a successful solve (none if anything fails).
 """
 
 import json
+import math
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from . import _io
 
 
 def _layer(text):
@@ -20,7 +24,95 @@ def _layer(text):
         t, r = (float(v) for v in text.split(":"))
     except ValueError as err:
         raise ValueError(f"--layer {text!r}: expected THICKNESS_M:RATIO, e.g. 0.01:1.49") from err
+    if not (math.isfinite(t) and t > 0 and math.isfinite(r) and r > 0):
+        raise ValueError(f"--layer {text!r}: thickness and ratio must be finite and > 0, e.g. 0.01:1.49")
     return (t, r)
+
+
+def _check_args(args):
+    """What can be checked before the work: option values, the input paths, the output paths."""
+    if args.ratio is not None and not (math.isfinite(args.ratio) and args.ratio > 0):
+        raise ValueError(f"--ratio must be n_water / n_air > 0 (e.g. 1.333), got {args.ratio}")
+    if args.square is not None and not (math.isfinite(args.square) and args.square > 0):
+        raise ValueError(f"--square must be the square size in metres (> 0), got {args.square}")
+    layers = [_layer(s) for s in args.layer]
+    for option in ("corners", "intrinsics"):
+        if getattr(args, option) is not None:
+            _io.check_input(getattr(args, option), f"--{option}")
+    outs = [_io.check_output(args.out, "--out")]
+    if args.yaml is not None:
+        outs.append(_io.check_output(args.yaml, "--yaml", (".yaml", ".yml", ".xml")))
+    if args.plots is not None:
+        _io.check_output_folder(args.plots, "--plots")
+    if len({p.resolve() for p in outs}) < len(outs):
+        raise ValueError("--out and --yaml name the same file; give two names")
+    return layers
+
+
+def _board(text):
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--board {text!r}: expected COLSxROWS inner corners, e.g. 9x6") from None
+    if min(cols, rows) < 3:
+        raise ValueError(f"--board {text!r}: needs at least 3 inner corners per side, e.g. 9x6")
+    return cols, rows
+
+
+def _intrinsics(doc, path, names):
+    """(K, dist) pairs named `names` (e.g. ("K", "dist")) from a JSON document, checked when read."""
+    from flatport import validate_dist, validate_K
+
+    if not isinstance(doc, dict):
+        keys = ", ".join(k for pair in names for k in pair)
+        raise ValueError(f"{path}: expected a JSON object with {keys}, got {type(doc).__name__}")
+    out = []
+    for k_name, d_name in names:
+        if k_name not in doc:
+            raise ValueError(f"{path}: missing key {k_name!r} (in-air intrinsics: {k_name}, {d_name})")
+        try:
+            K = np.asarray(validate_K(doc[k_name]))
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{path}: {k_name}: {err}") from None
+        try:
+            dist = np.asarray(validate_dist(doc.get(d_name) or []))
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{path}: {d_name}: {err}") from None
+        out += [K, dist]
+    return out
+
+
+def _views(doc, path, keys):
+    """Per-view arrays of a corners JSON: {key: list of float arrays} for `keys`, and the view names."""
+    if not isinstance(doc, dict) or not isinstance(doc.get("views"), list):
+        raise ValueError(f"{path}: expected an object with a list 'views'; see `flatport calibrate --help`")
+    out = {k: [] for k in keys}
+    names = []
+    for i, v in enumerate(doc["views"]):
+        if not isinstance(v, dict):
+            raise ValueError(f"{path}: views[{i}] must be an object with {', '.join(keys)}")
+        for k in keys:
+            if k not in v:
+                raise ValueError(f"{path}: views[{i}]: missing key {k!r}")
+            try:
+                out[k].append(np.asarray(v[k], np.float64))
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}: views[{i}].{k} must be a list of number rows") from None
+        names.append(str(v.get("name", i)))
+    return out, names
+
+
+def _outputs(args, result_doc, yaml_doc, per_view, title):
+    """The command's outputs, written together."""
+    outputs = _io.Outputs()
+    outputs.add_text(args.out, json.dumps(result_doc, indent=2))
+    if args.yaml:
+        from flatport import opencv_adapter
+
+        outputs.add_file(args.yaml, lambda tmp: opencv_adapter.write_yaml(tmp, yaml_doc))
+    if args.plots:
+        outputs.add_file(Path(args.plots) / "per_view_rms.png", lambda tmp: _plot(tmp, per_view, title))
+    outputs.commit()
 
 
 def _common(p):
@@ -57,10 +149,13 @@ def _say(args):
 def _read_json(path, what):
     if path is None:
         raise ValueError(f"{what} is required")
+    _io.check_input(path, what.split()[0])
     try:
-        return json.loads(Path(path).read_text())
+        return json.loads(Path(path).read_text(encoding="utf-8"))
     except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from err
+        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text (JSON) file") from None
 
 
 def _images_views(args, say, stereo):
@@ -68,10 +163,7 @@ def _images_views(args, say, stereo):
 
     if not (args.board and args.square):
         raise ValueError("--images needs --board COLSxROWS and --square METRES")
-    try:
-        cols, rows = (int(v) for v in args.board.lower().split("x"))
-    except ValueError as err:
-        raise ValueError(f"--board {args.board!r}: expected COLSxROWS, e.g. 9x6") from err
+    cols, rows = _board(args.board)
 
     def load(folder):
         if not Path(folder).is_dir():
@@ -106,7 +198,12 @@ def _grey_u8(path):
     """8-bit grey image from a PNG (matplotlib reads PNG natively; OpenCV is kept behind the adapter)."""
     import matplotlib.image
 
-    a = np.asarray(matplotlib.image.imread(str(path)))
+    try:
+        a = np.asarray(matplotlib.image.imread(str(path)))
+    except (OSError, ValueError, SyntaxError) as err:  # PIL's errors for corrupt or truncated files
+        raise ValueError(f"{path}: not a readable PNG image ({_first_line(err)})") from None
+    if a.ndim not in (2, 3) or a.dtype.kind not in "fiu":
+        raise ValueError(f"{path}: not a grey or colour image (array {a.shape}, {a.dtype})")
     if a.ndim == 3:
         a = a[..., :3].mean(axis=-1)
     if a.dtype != np.uint8:
@@ -114,21 +211,16 @@ def _grey_u8(path):
     return a
 
 
-def _write_atomic(path, text):
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+def _first_line(err):
+    return (str(err).splitlines() or [type(err).__name__])[0]
 
 
-def _plots(folder, per_view, title):
+def _plot(path, per_view, title):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    folder.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(6, 3))
     pv = np.atleast_2d(np.asarray(per_view).T)
     for k, row in enumerate(pv):
@@ -137,7 +229,7 @@ def _plots(folder, per_view, title):
     ax.set_ylabel("RMS [px]")
     ax.set_title(title)
     fig.tight_layout()
-    fig.savefig(folder / "per_view_rms.png", dpi=100)
+    fig.savefig(path, dpi=100, format="png")
     plt.close(fig)
 
 
@@ -145,21 +237,15 @@ def run(args):
     from flatport import calib
 
     say = _say(args)
-    layers = [_layer(s) for s in args.layer]
+    layers = _check_args(args)
     if args.corners is not None:
         doc = _read_json(args.corners, "--corners")
-        try:
-            objs = [np.asarray(v["object_points"], float) for v in doc["views"]]
-            imgs = [np.asarray(v["image_points"], float) for v in doc["views"]]
-            K, dist = doc["K"], doc.get("dist", [])
-        except (KeyError, TypeError) as err:
-            raise ValueError(
-                f"{args.corners}: missing key {err}; see the schema in `flatport calibrate --help`"
-            ) from err
-        names = [v.get("name", str(i)) for i, v in enumerate(doc["views"])]
+        arrays, names = _views(doc, args.corners, ("object_points", "image_points"))
+        objs, imgs = arrays["object_points"], arrays["image_points"]
+        K, dist = _intrinsics(doc, args.corners, [("K", "dist")])
     elif args.images is not None:
         intr = _read_json(args.intrinsics, "--intrinsics (in-air K and dist) with --images")
-        K, dist = intr["K"], intr.get("dist", [])
+        K, dist = _intrinsics(intr, args.intrinsics, [("K", "dist")])
         objs, imgs, names = _images_views(args, say, stereo=False)
     else:
         raise ValueError("give --corners FILE or --images DIR")
@@ -181,24 +267,16 @@ def run(args):
         raise ValueError(f"the solver did not converge ({res.result}); nothing written")
     out = res.to_dict()
     out["views"] = names
-    _write_atomic(args.out, json.dumps(out, indent=2))
-    if args.yaml:
-        from flatport import opencv_adapter
-
-        p = res.port
-        opencv_adapter.write_yaml(
-            args.yaml,
-            dict(
-                K=res.K,
-                dist=np.asarray(res.camera.dist),
-                port_normal=np.asarray(p.normal),
-                port_distance=float(p.distance),
-                port_ratio=float(p.ratio),
-                rms=res.rms,
-            ),
-        )
-    if args.plots:
-        _plots(args.plots, res.per_view_rms, "per-view reprojection RMS")
+    p = res.port
+    yaml_doc = dict(
+        K=res.K,
+        dist=np.asarray(res.camera.dist),
+        port_normal=np.asarray(p.normal),
+        port_distance=float(p.distance),
+        port_ratio=float(p.ratio),
+        rms=res.rms,
+    )
+    _outputs(args, out, yaml_doc, res.per_view_rms, "per-view reprojection RMS")
     say(
         f"rms {res.rms:.3f} px; port d = {float(res.port.distance) * 1e3:.2f} mm, r = {float(res.port.ratio):.4f}; "
         f"held: {', '.join(res.held) or 'none'}; written {args.out}"
@@ -210,19 +288,16 @@ def run_stereo(args):
     from flatport import calib
 
     say = _say(args)
-    layers = [_layer(s) for s in args.layer]
+    layers = _check_args(args)
     if args.corners is not None:
         doc = _read_json(args.corners, "--corners")
-        try:
-            objs = [np.asarray(v["object_points"], float) for v in doc["views"]]
-            il = [np.asarray(v["image_points_left"], float) for v in doc["views"]]
-            ir = [np.asarray(v["image_points_right"], float) for v in doc["views"]]
-            K1, d1, K2, d2 = doc["K1"], doc.get("dist1", []), doc["K2"], doc.get("dist2", [])
-        except (KeyError, TypeError) as err:
-            raise ValueError(f"{args.corners}: missing key {err}") from err
+        keys = ("object_points", "image_points_left", "image_points_right")
+        arrays, _ = _views(doc, args.corners, keys)
+        objs, il, ir = (arrays[k] for k in keys)
+        K1, d1, K2, d2 = _intrinsics(doc, args.corners, [("K1", "dist1"), ("K2", "dist2")])
     elif args.images is not None:
         intr = _read_json(args.intrinsics, "--intrinsics with --images")
-        K1, d1, K2, d2 = intr["K1"], intr.get("dist1", []), intr["K2"], intr.get("dist2", [])
+        K1, d1, K2, d2 = _intrinsics(intr, args.intrinsics, [("K1", "dist1"), ("K2", "dist2")])
         objs, (il, ir), _ = _images_views(args, say, stereo=True)
     else:
         raise ValueError("give --corners FILE or --images DIR (with left/ and right/ sub-folders)")
@@ -256,23 +331,15 @@ def run_stereo(args):
         model_tests=res.model_tests,
         timings_s=res.timings,
     )
-    _write_atomic(args.out, json.dumps(out, indent=2))
-    if args.yaml:
-        from flatport import opencv_adapter
-
-        opencv_adapter.write_yaml(
-            args.yaml,
-            dict(
-                K1=np.asarray(res.rig.left.K),
-                dist1=np.asarray(res.rig.left.dist),
-                K2=np.asarray(res.rig.right.K),
-                dist2=np.asarray(res.rig.right.dist),
-                R=res.R,
-                T=res.t,
-                rms=res.rms,
-            ),
-        )
-    if args.plots:
-        _plots(args.plots, res.per_view_rms, "per-view reprojection RMS (left, right)")
+    yaml_doc = dict(
+        K1=np.asarray(res.rig.left.K),
+        dist1=np.asarray(res.rig.left.dist),
+        K2=np.asarray(res.rig.right.K),
+        dist2=np.asarray(res.rig.right.dist),
+        R=res.R,
+        T=res.t,
+        rms=res.rms,
+    )
+    _outputs(args, out, yaml_doc, res.per_view_rms, "per-view reprojection RMS (left, right)")
     say(f"rms {res.rms:.3f} px; baseline {res.rig.baseline * 1e3:.1f} mm; written {args.out}")
     return 0

@@ -1,22 +1,42 @@
 """Entry point of the `flatport` command. Each sub-command lives in its own module exposing
-`add_parser(subparsers)` (registers its name, help and options, and sets `func`) and is listed below."""
+`add_parser(subparsers)` (registers its name, help and options, and sets `func`) and is listed below.
+
+Failures: what a command expects to go wrong (bad input files or values, paths that cannot be written, a solver
+that does not converge: ValueError, OSError) is one line on stderr and exit status 1; usage mistakes are
+argparse's exit status 2. Anything else is a bug in flatport: one line saying so and exit status 3, with the
+traceback under --debug. Commands write their outputs together (`_io.Outputs`): a failure leaves nothing behind.
+"""
 
 import argparse
 import importlib
 import sys
+import traceback
 
 # One module per sub-command, in the order `flatport --help` lists them.
 _COMMAND_MODULES = ("flatport.cli.demo", "flatport.cli.calibrate", "flatport.cli.triangulate")
+
+EXIT_FAILURE = 1  # an expected failure (its message says what to change)
+EXIT_BUG = 3  # an unexpected exception: a bug
 
 
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="flatport", description="Exact flat-port refraction for underwater cameras."
     )
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an unexpected error")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in _COMMAND_MODULES:
         importlib.import_module(name).add_parser(sub)
+    for command in sub.choices.values():  # `flatport COMMAND ... --debug` works too
+        command.add_argument(
+            "--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS
+        )
     return parser
+
+
+def _one_line(err):
+    text = " ".join(str(err).split())
+    return text or type(err).__name__
 
 
 def main(argv=None):
@@ -27,9 +47,23 @@ def main(argv=None):
         return 2
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"flatport {args.command}: error: {err}", file=sys.stderr)
-        return 1
+    except (ValueError, OSError) as err:
+        if args.debug:
+            traceback.print_exc()
+        print(f"flatport {args.command}: error: {_one_line(err)}", file=sys.stderr)
+        return EXIT_FAILURE
+    except KeyboardInterrupt:
+        print(f"flatport {args.command}: interrupted; nothing written", file=sys.stderr)
+        return 130
+    except Exception as err:  # a bug: say so, in one line unless --debug
+        if args.debug:
+            traceback.print_exc()
+        print(
+            f"flatport {args.command}: internal error ({type(err).__name__}: {_one_line(err)[:300]}); this is a "
+            "bug in flatport, please report it with the output of the same command run with --debug",
+            file=sys.stderr,
+        )
+        return EXIT_BUG
 
 
 if __name__ == "__main__":

@@ -22,12 +22,12 @@ Large inputs run in chunks of --chunk-rows rows with a progress line on stderr.
 """
 
 import math
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from . import _io
 
 DEFAULT_CHUNK_ROWS = 1 << 18
 
@@ -57,24 +57,29 @@ def add_parser(subparsers):
 
 
 def _fields(path, names):
-    """Yield (line number, fields) of a CSV with len(names) columns; skips blanks, comments and a header."""
+    """(line number, fields) of a CSV with len(names) columns; skips blanks, comments and a header."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
-    with path.open(newline="") as f:
-        for lineno, line in enumerate(f, start=1):
-            text = line.strip()
-            if not text or text.startswith("#"):
-                continue
-            parts = [x.strip() for x in text.split(",")]
-            if lineno == 1 and [x.lower() for x in parts] == list(names):
-                continue
-            if len(parts) != len(names):
-                raise ValueError(
-                    f"{path} line {lineno}: expected {len(names)} comma-separated fields "
-                    f"{','.join(names)}, got {len(parts)}: {text[:80]!r}"
-                )
-            yield lineno, parts
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not a UTF-8 text (CSV) file ({err.reason} at byte {err.start})") from None
+    rows = []
+    for lineno, line in enumerate(lines, start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        parts = [x.strip() for x in text.split(",")]
+        if lineno == 1 and [x.lower().lstrip("\ufeff") for x in parts] == list(names):
+            continue
+        if len(parts) != len(names):
+            raise ValueError(
+                f"{path} line {lineno}: expected {len(names)} comma-separated fields "
+                f"{','.join(names)}, got {len(parts)}: {text[:80]!r}"
+            )
+        rows.append((lineno, parts))
+    return rows
 
 
 def _number(path, lineno, name, text):
@@ -105,19 +110,6 @@ def read_pairs(path):
 
 
 # ------------------------------------------------------------------ output
-
-
-def _atomic_write(path, write):
-    """write(file) into a temporary file next to `path`, then rename it over `path`."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _fmt(x):
@@ -157,7 +149,7 @@ def _triangulate_chunks(rig, uv_l, uv_r, args):
     from flatport import reconstruct  # JAX loads only when a command needs it, not for `flatport --help`
 
     n = len(uv_l)
-    step = max(int(args.chunk_rows), 1)
+    step = int(args.chunk_rows)
     outs = []
     chunks = max(-(-n // step), 1)
     for k in range(chunks):
@@ -171,17 +163,34 @@ def _triangulate_chunks(rig, uv_l, uv_r, args):
     return [None if outs[0][j] is None else np.concatenate([o[j] for o in outs]) for j in range(6)]
 
 
-def run(args):
-    out = Path(args.out)
-    kind = out.suffix.lower()
-    if kind not in (".csv", ".ply"):
-        raise ValueError(f"--out {out}: the file name must end in .csv or .ply")
+def _check_args(args):
+    """Everything that can be checked before the work: option values, input files, output paths."""
+    out = _io.check_output(args.out, "--out", (".csv", ".ply"))
     if args.lengths and not args.pairs:
-        raise ValueError("--lengths needs --pairs (the id_a,id_b list of point pairs to measure)")
-    if not args.sigma_px > 0:
-        raise ValueError(f"--sigma-px must be > 0, got {args.sigma_px}")
+        raise _io.CommandError("--lengths needs --pairs (the id_a,id_b list of point pairs to measure)")
+    if not (math.isfinite(args.sigma_px) and args.sigma_px > 0):
+        raise _io.CommandError(f"--sigma-px must be a positive pixel standard deviation, got {args.sigma_px}")
+    if args.chunk_rows < 1:
+        raise _io.CommandError(f"--chunk-rows must be >= 1, got {args.chunk_rows}")
+    if args.pairs and args.method != "refined":
+        raise _io.CommandError("--pairs needs --method refined (the ± comes from the refined covariances)")
+    for option, path in (("--rig", args.rig), ("--left", args.left), ("--right", args.right)):
+        _io.check_input(path, option)
+    lpath = None
+    if args.pairs:
+        _io.check_input(args.pairs, "--pairs")
+        lpath = Path(args.lengths) if args.lengths else out.with_name(out.stem + "_lengths.csv")
+        lpath = _io.check_output(lpath, "--lengths", (".csv",))
+        if lpath.resolve() == out.resolve():
+            raise _io.CommandError(f"--lengths {lpath} is the --out file; give another name")
+    return out, lpath
+
+
+def run(args):
     from flatport.calib import StereoRig
 
+    out, lpath = _check_args(args)
+    kind = out.suffix.lower()
     rig = StereoRig.load(args.rig)
     ids_l, uv_l = read_observations(args.left)
     ids_r, uv_r = read_observations(args.right)
@@ -199,24 +208,24 @@ def run(args):
                     raise ValueError(
                         f"{args.pairs} line {lineno}: id {pid!r} is not in both --left and --right"
                     )
-    if pairs is not None and args.method != "refined":
-        raise ValueError("--pairs needs --method refined (the ± comes from the refined covariances)")
 
     P, gap, el, er, ok, cov = _triangulate_chunks(rig, uv_l, uv_r, args)
     res = (P, gap, el, er, ok)
-    lengths = []
+    outputs = _io.Outputs()
+    outputs.add_stream(
+        out, lambda f: (_write_points_ply if kind == ".ply" else _write_points_csv)(f, ids, res)
+    )
     if pairs is not None:
         from flatport import reconstruct  # already loaded by the triangulation above
 
         ia = np.array([known[a] for a, _, _ in pairs], int)
         ib = np.array([known[b] for _, b, _ in pairs], int)
         L, sd, okL = reconstruct.segment_lengths(P[ia], P[ib], cov[ia], cov[ib])
+        lengths = []
         for k, (a, b, _) in enumerate(pairs):
             lengths.append((a, b, float(L[k]), float(sd[k]), bool(okL[k] and ok[ia[k]] and ok[ib[k]])))
-    _atomic_write(out, lambda f: (_write_points_ply if kind == ".ply" else _write_points_csv)(f, ids, res))
-    if pairs is not None:
-        lpath = Path(args.lengths) if args.lengths else out.with_name(out.stem + "_lengths.csv")
-        _atomic_write(lpath, lambda f: _write_lengths(f, lengths))
+        outputs.add_stream(lpath, lambda f: _write_lengths(f, lengths))
+    outputs.commit()
     n_ok = int(np.sum(ok))
     print(
         f"triangulate: {n_ok}/{len(ids)} valid points -> {out}"
