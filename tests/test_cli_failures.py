@@ -189,11 +189,13 @@ def test_calibrate_refuses_bad_options_before_the_work(scene, tmp_path, capsys, 
 @pytest.mark.parametrize(
     "doc, fragment",
     [
-        ({"dist": []}, "missing key 'K'"),
+        ({"dist": []}, "no camera matrix"),
         ({"K": [[1, 0], [0, 1]]}, "K must have shape (3, 3)"),
         ({"K": "K"}, "K"),
         ({"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "dist": [0.1, 0.2]}, "dist"),
-        ([1, 2], "JSON object"),
+        ([1, 2], "expected a mapping"),
+        ({"K": [[500, 0, 320], [0, float("nan"), 240], [0, 0, 1]]}, "finite"),
+        ({"K": [[-500, 0, 320], [0, 500, 240], [0, 0, 1]]}, "fx"),
     ],
 )
 def test_calibrate_refuses_intrinsics_that_cannot_be_right(scene, tmp_path, capsys, doc, fragment):

@@ -123,6 +123,20 @@ class Outputs:
         self._queue = []
 
 
+def write_all(writers):
+    """{path: write(temporary_path)}: `Outputs.add_file` for each, then commit."""
+    outputs = Outputs()
+    for path, write in writers.items():
+        outputs.add_file(path, write)
+    outputs.commit()
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _make_folder(folder):
     """Create `folder` (and missing parents); return the folders created, outermost first."""
     missing = []

@@ -13,7 +13,14 @@ import sys
 import traceback
 
 # One module per sub-command, in the order `flatport --help` lists them.
-_COMMAND_MODULES = ("flatport.cli.demo", "flatport.cli.calibrate", "flatport.cli.triangulate")
+_COMMAND_MODULES = (
+    "flatport.cli.demo",
+    "flatport.cli.calibrate",
+    "flatport.cli.calibrate_in_air",
+    "flatport.cli.triangulate",
+    "flatport.cli.match",
+    "flatport.cli.dense",
+)
 
 EXIT_FAILURE = 1  # an expected failure (its message says what to change)
 EXIT_BUG = 3  # an unexpected exception: a bug
