@@ -25,8 +25,8 @@ from . import _checks as checks
 from . import _config
 from ._distortion import _valid_s, undistort, undistort_columns, validate_dist
 from ._intrinsics import validate_K
-from ._port import FlatPort, lateral_fractions, port_frame
-from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale
+from ._port import PARAXIAL_SQ, FlatPort, lateral_fractions, port_frame
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale, window_scale
 from ._refrax2d import _halley_yu
 
 _EPS = float(jnp.finfo(jnp.float64).eps)
@@ -84,11 +84,12 @@ class RefractiveCamera(eqx.Module):
     def project_with_mask(self, points_in_camera):
         """Pixels (N, 2) of `points_in_camera` (N, 3) seen through the port, NaN rows where invalid; mask.
 
-        Exact for coordinates from 1e-300 to 1e300 m, on and near the axis included: rows outside the fast
-        kernel's range (a coordinate beyond 2^60 m; within 2^-90 m of the axis yet off its paraxial region, i.e.
-        also next to the last interface; a port length outside [2^-60, 2^60] m) are computed again by a kernel
-        that rescales each point's problem. Inside a jax transformation (jit, grad, vmap) that second pass
-        cannot be chosen, and such rows come back invalid (NaN, mask False) instead.
+        Exact for coordinates from 1e-300 to 1e300 m, on and near the axis included (within 2^-14 of the
+        port's length scale of it, the second-order paraxial expansion: exact, derivatives too). Inputs outside
+        the fast kernel's range (a coordinate beyond 2^24 m, a port length outside [2^-16, 2^16] m) are computed
+        again by a kernel that rescales each point's problem. Inside a jax transformation (jit, grad, vmap)
+        that second pass cannot be chosen, and such rows come back invalid (NaN, mask False) instead. A ray
+        within ~1e-40 rad of the image plane (a pixel beyond ~1e40) is invalid.
         """
         points = checks.points(points_in_camera, "points_in_camera")
         uv, ok, extreme = _project_jit(self, points)
@@ -108,10 +109,8 @@ class RefractiveCamera(eqx.Module):
         # extreme inputs (1.6x slower; the fast one tests for them in its first pass, at no measurable cost).
         port = self.port
         n = port.normal
-        # shortest port length: the paraxial region is rho < 2^-35 min(its lengths, h) (see below)
         lengths = jnp.concatenate([port.distance[None], port.thicknesses])
-        shortest = jnp.min(lengths)
-        extreme_port = jnp.any((lengths < _SMALL) | (lengths > _LARGE))
+        extreme_port = jnp.any((lengths < _PORT_RANGE[0]) | (lengths > _PORT_RANGE[1]))
 
         def split(points):
             px, py, pz = jnp.transpose(points)
@@ -119,28 +118,19 @@ class RefractiveCamera(eqx.Module):
             if not robust:
                 return *_split(n, px, py, pz, port.far_distance), 1.0, m
             # Every length of the point's problem, the port's included, times a power of two that brings the
-            # largest coordinate into [1, 2): exact (the problem is homogeneous in them), and the squares and
-            # the solver's degree-2 products then neither overflow nor underflow.
-            c = power_of_two_scale(m)
+            # largest coordinate into [2^150, 2^151): exact (the problem is homogeneous in them), and the
+            # squares, the solver's degree-2 products and the paraxial q's degree 5 stay finite.
+            c = window_scale(m, 150, 150)
             return *_split(n, px * c, py * c, pz * c, port.far_distance * c), c, m
-
-        def axis_region(sq, h0, c):
-            # Paraxial: rho < 2^-35 of the shortest length (the port's and the point's depth), where the
-            # refrax's lateral fraction equals its axis limit to ~1e-21 relative, derivatives included. The
-            # limit is used there: exact, and q stays of the size of d^2 (no underflow near the axis).
-            short = jnp.minimum(h0, shortest * c)
-            on_axis = sq * _PARAXIAL < short * short
-            # Out of the fast kernel's range: far points, or tiny rho off the paraxial region (the point next
-            # to the last interface too), where q ~ rho d would underflow in the degree-8 denominator.
-            return on_axis, (sq < _SMALL_RHO_SQ) & ~on_axis
 
         (rx, ry, rz), h, c, m = split(points_in_camera)
         sq = rx * rx + ry * ry + rz * rz
         # rho is a safe 1 where sq vanishes (on the axis), so no derivative meets sqrt(0).
         rho = jnp.sqrt(jnp.where(sq > 0, sq, 1.0))
         h0 = jnp.where(h >= 0, h, 0.0)
-        on_axis, tiny = axis_region(sq, h0, c)
-        extreme = jnp.any((m > _LARGE) | tiny)
+        # Out of the fast kernel's range (see _LARGE): points beyond 2^24 m, ports outside [2^-16, 2^16] m. Near
+        # the axis nothing underflows: rho < 2^-14 a1 is the paraxial region.
+        extreme = jnp.any(m > _LARGE)
         # Memory traffic, not arithmetic, bounds this on CPU: store (h, rho) once for the solver's passes
         # (16 bytes per point instead of re-reading the 24-byte point in each), and let the last pass
         # recompute the radial vector from the points rather than store it. The barrier keeps XLA from
@@ -148,21 +138,27 @@ class RefractiveCamera(eqx.Module):
         h0, rho, points_in_camera = jax.lax.optimization_barrier((h0, rho, points_in_camera))
         (rx, ry, rz), h, c, m = split(points_in_camera)
         sq = rx * rx + ry * ry + rz * rz
-        on_axis, tiny = axis_region(sq, h0, c)
         valid = h >= 0
-        if not robust:
-            valid = valid & ~((m > _LARGE) | tiny | extreme_port)
         d = port.distance * c
         if port.n_layers == 0:
+            if not robust:
+                valid = valid & ~((m > _LARGE) | extreme_port)
             y, _ = _halley_yu(d, port.ratio, h0, rho, self.iterations)
-            # refrax = d n + (y / rho) radial, scaled by rho (the pinhole division removes the scale). In the
-            # paraxial region the limit d n + d / (d + h / r) radial, scaled by d + h / r: its value is d n on
-            # the axis and its derivative the limit's (the where of a constant would give 0).
-            scale = jnp.where(on_axis, d + h0 * (1.0 / port.ratio), rho)
-            share = jnp.where(on_axis, d, y)
+            # refrax = d n + (y / rho) radial, scaled by rho (the pinhole division removes the scale). Near the
+            # axis (rho < 2^-14 a1) the fraction's second-order expansion f = d / a1 + rho^2 d h (1/r - 1/r^3)
+            # / (2 a1^4) (`_port.paraxial_shares`), a1 = d + h / r, scaled by a1^4: exact there, no division,
+            # and its derivatives lose no digits (the rho-scaled form's cancel as eps a1 / rho).
+            inv_r = 1.0 / port.ratio
+            a1 = d + h0 * inv_r
+            a1_cubed = a1 * a1 * a1
+            on_axis = sq * PARAXIAL_SQ < a1 * a1
+            scale = jnp.where(on_axis, a1_cubed * a1, rho)
+            share = jnp.where(on_axis, d * (a1_cubed + (0.5 * (inv_r - inv_r**3)) * h0 * sq), y)
         else:
-            # the fractions' own paraxial limit (at rho = 0: share * radial is 0 there, derivative included)
-            frac = lateral_fractions(h, jnp.where(on_axis, 0.0, rho), port, self.iterations, length_scale=c)
+            # the fractions (scale 1) lose no digits near the axis; lateral_fractions expands there itself
+            if not robust:
+                valid = valid & ~((m > _LARGE) | extreme_port)
+            frac = lateral_fractions(h, jnp.where(sq > 0, rho, 0.0), port, self.iterations, length_scale=c)
             scale, share = 1.0, frac[0]
         qx = scale * (d * n[0]) + share * rx
         qy = scale * (d * n[1]) + share * ry
@@ -280,10 +276,10 @@ class RefractiveCamera(eqx.Module):
 
 
 # The fast kernel's range (module comment in `_project_with_mask`); _TINY: the smallest normal float64.
-_LARGE = 2.0**60
-_SMALL = 2.0**-60
-_SMALL_RHO_SQ = 2.0**-180
-_PARAXIAL = 2.0**70
+# Inside it the paraxial q (degree 5 in the lengths) and the regular q (degree 2) keep the distortion's degree-8
+# denominator within 2^-700..2^930: points within 2^24 m (17,000 km), port lengths in [2^-16, 2^16] m.
+_LARGE = 2.0**24
+_PORT_RANGE = (2.0**-16, 2.0**16)
 _TINY = float(jnp.finfo(jnp.float64).tiny)
 
 

@@ -63,7 +63,7 @@ def real(value, name):
     arr, dtype = _dtype_of(value, name)
     _check_real_dtype(name, dtype)
     if isinstance(arr, jax.Array):
-        return arr.astype(jnp.float64)
+        return arr if dtype == np.float64 else arr.astype(jnp.float64)
     return jnp.asarray(np.asarray(arr, np.float64))
 
 

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from . import _checks as checks
 from . import _config
-from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale, solve_ray_parameter
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter, window_scale
 from ._refrax2d import _SATURATED, _halley_yu
 
 
@@ -117,13 +117,32 @@ def _media_lengths(port, h, length_scale=1.0):
     ]
 
 
+# The paraxial region: rho < 2^-14 A1 (A1 = sum L_j / n_j, the lateral travel per unit of Snell's invariant),
+# where the fractions' second-order expansion is exact to (rho / A1)^4 < 2^-56 and the exact forms would lose
+# digits in their derivatives (they divide by rho).
+PARAXIAL_SQ = 2.0**28
+
+
+def paraxial_shares(h, rho_sq, port, length_scale=1.0):
+    """(A1, [A1 f_j]) near the axis: each medium's lateral fraction f_j to second order in rho, times
+    A1 = sum_j L_j / n_j. From tan and asin to third order in Snell's invariant p = rho / A1 - A3 rho^3 / A1^4:
+    f_j = (L_j / n_j) / A1 + rho^2 L_j (A1 / n_j^3 - 2 A3 / n_j) / (2 A1^4), A3 = sum_j L_j / (2 n_j^3); the
+    next term is O((rho / A1)^4). h, rho_sq: depth and squared distance from the axis (times length_scale)."""
+    n = port.media_indices()
+    lengths = _media_lengths(port, h, length_scale)
+    a1 = sum(L * (1.0 / n[j]) for j, L in enumerate(lengths))
+    a3 = sum(L * (0.5 / n[j] ** 3) for j, L in enumerate(lengths))
+    k = rho_sq / (2.0 * a1 * a1 * a1)
+    return a1, [L * (1.0 / n[j]) + k * L * (a1 / n[j] ** 3 - 2.0 * a3 / n[j]) for j, L in enumerate(lengths)]
+
+
 def lateral_fractions(h, rho, port, iterations=DEFAULT_ITERATIONS, length_scale=1.0, saturate=False):
     """List of n_layers + 2 arrays (N,): the share of rho travelled in each medium (camera side, slabs,
     points); they sum to 1.
 
     h: depth of the point beyond the last interface (>= 0), rho: its distance from the camera's axis along
-    n; both in the port's lengths times `length_scale` (a per-point scale the caller applied to them). On the
-    axis (rho = 0) the paraxial limit (L_j / n_j normalised), so derivatives stay finite there.
+    n; both in the port's lengths times `length_scale` (a per-point scale the caller applied to them). Near the
+    axis (rho < 2^-14 A1, `paraxial_shares`) the second-order expansion: exact there, and its derivatives too.
     Invalid rows (h < 0; with slabs, a point on the last interface that no ray reaches, see below) are NaN.
     saturate: also the closed form of rays grazing in every denser medium (see `_refrax2d._halley_yu`).
     """
@@ -151,13 +170,12 @@ def lateral_fractions(h, rho, port, iterations=DEFAULT_ITERATIONS, length_scale=
         else:
             z = solve_ray_parameter(jnp.zeros_like(rho), terms, jnp.where(valid, rho, 0.0), iterations)
             offsets = [L * z * jax.lax.rsqrt(A + B * z * z) for L, A, B in terms]
-    on_axis = rho <= 0
+    a1, shares = paraxial_shares(h_safe, rho * rho, port, length_scale)
+    on_axis = rho * rho * PARAXIAL_SQ < a1 * a1
     inv_rho = 1.0 / jnp.where(on_axis, 1.0, rho)
-    par = [L / n[j] for j, L in enumerate(_media_lengths(port, h_safe, length_scale))]
-    par_sum = sum(par)
     return [
-        jnp.where(valid, jnp.where(on_axis, p / par_sum, o * inv_rho), jnp.nan)
-        for o, p in zip(offsets, par, strict=True)
+        jnp.where(valid, jnp.where(on_axis, p / a1, o * inv_rho), jnp.nan)
+        for o, p in zip(offsets, shares, strict=True)
     ]
 
 
@@ -207,7 +225,7 @@ def refrax_path(points_in_camera, port, iterations=DEFAULT_ITERATIONS):
 @_config.filter_jit
 def _refrax_path_jit(points, port, iterations):
     # each point's lengths (the port's included) scaled by a power of two, exactly: no overflow at 1e300 m
-    c = power_of_two_scale(jnp.max(jnp.abs(points), axis=-1))
+    c = window_scale(jnp.max(jnp.abs(points), axis=-1), 300, 300)
     h, rho, radial = port_frame(points * c[:, None], port, c)
     frac = lateral_fractions(h, rho, port, iterations, length_scale=c, saturate=True)
     radial = radial / c[:, None]

@@ -38,6 +38,17 @@ def power_of_two_scale(m):
     return jax.lax.stop_gradient(jax.lax.bitcast_convert_type(inverse << 52, jnp.float64))
 
 
+def window_scale(m, low=-300, high=300):
+    """An exact power of two c with m c in [2^low, 2^(high + 1)) (c = 1 when m already is), for every length of
+    a problem homogeneous in them. With the largest length at 2^300 its degree-2 products stay below 2^720 and
+    a length 2^-600 of it (its products with the largest above 2^-300) keeps its digits; scaling the largest
+    to 1 would push results 1e-200 of it out of the normal range. Exact: results are bit-identical wherever
+    the unscaled problem neither overflows nor underflows."""
+    exponent = ((jax.lax.bitcast_convert_type(m, jnp.int64) >> 52) & 0x7FF) - 1023
+    shift = jnp.clip(jnp.clip(exponent, low, high) - exponent, -1022, 1023)
+    return jax.lax.stop_gradient(jax.lax.bitcast_convert_type((shift + 1023) << 52, jnp.float64))
+
+
 def _terms(z, terms):
     """F(z) - lin z, F'(z) - lin, F''(z) of the nonlinear terms."""
     f = f1 = f2 = 0.0
@@ -172,7 +183,7 @@ def solve_ray_parameter(lin, terms, s, iterations=DEFAULT_ITERATIONS, adaptive=N
 
     lin: array (>= 0); terms: sequence of (L_j, A_j, B_j) arrays, A_j >= 1, B_j >= 0; s >= 0. All broadcast.
     Halley's products have degree 2 in the lengths: callers keep them near 1 (a per-point power-of-two scale,
-    `power_of_two_scale`, which is exact), so nothing overflows for lengths up to 1e300 m.
+    `window_scale`, which is exact), so nothing overflows for lengths up to 1e300 m.
     The caller guarantees a finite root (lin > 0, some B_j = 0 with L_j > 0, or s below sum L_j/sqrt(B_j)).
     `iterations` Halley steps are fused into one kernel. With `adaptive`, if any point has not converged,
     the remaining steps up to MAX_ITERATIONS run too (a lax.cond, which costs memory passes). adaptive=None

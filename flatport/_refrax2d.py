@@ -23,7 +23,7 @@ import numpy as np
 from . import _checks as checks
 from . import _config
 from ._quartic import refrax_quartic
-from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale, solve_ray_parameter
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter, window_scale
 
 METHODS = ("halley", "closed_form", "newton", "numpy_roots", "bisection")
 
@@ -288,7 +288,7 @@ def _refrax_2d_impl(e, r, sx, sy, method, iterations):
     if method == "halley":
         k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
         # lengths scaled per point by a power of two (exact) so the largest is ~1: no overflow at 1e300
-        c = power_of_two_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)))
+        c = window_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)), 300, 300)
         y, u = _halley_yu(e * c, r, sx * c, sy * c, k, saturate=True)
         y, u = y / c, u / c
     else:

@@ -83,3 +83,9 @@ SCENE_SURFACE_M = 1e-9
 # The median error measured 0.34 % (textured plane); the bound leaves 1.5x for other seeds.
 DENSE_MEDIAN_REL_160 = 0.005
 DENSE_VALID_SHARE_160 = 0.85
+
+# --- test_extremes.py: projection at 1e-300..1e300 m against 50-digit mpmath, relative to |pixel - c| + fx
+# (a few eps of the ray direction times the magnification, the refrax's kappa included); derivatives
+# against the mpmath derivative, relative to the largest entry.
+EXTREME_PX_REL = 1e-13
+EXTREME_JAC_REL = 1e-9
