@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _inputs, _io, _overlays
+from . import _inputs, _io, _outputs
 
 
 def _layer(text):
@@ -123,7 +123,17 @@ def add_parser(subparsers):
         "calibrate", help="calibrate one flat-port housing", description=__doc__, formatter_class=fmt
     )
     _common(p)
-    p.add_argument("--refine-intrinsics", action="store_true", help="also estimate fx, fy, cx, cy")
+    p.add_argument(
+        "--refine-intrinsics",
+        action="store_true",
+        help="also estimate fx, fy, cx, cy, and the distortion coefficients the views determine",
+    )
+    p.add_argument(
+        "--focal-px",
+        type=float,
+        help="with only underwater images (no --intrinsics): nominal focal length [px]; principal point at the "
+        "image centre, no distortion; needs --refine-intrinsics",
+    )
     p.add_argument("--no-select", action="store_true", help="keep every group free (no model selection)")
     p.set_defaults(func=run)
     q = subparsers.add_parser(
@@ -200,24 +210,6 @@ def _check_image_size(intr, views, option="--intrinsics"):
         raise ValueError(f"{option} are for {a}x{b} images but the images are {c}x{d}")
 
 
-def _plot(path, per_view, title):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3))
-    pv = np.atleast_2d(np.asarray(per_view).T)
-    for k, row in enumerate(pv):
-        ax.bar(np.arange(len(row)) + 0.4 * k, row, width=0.4)
-    ax.set_xlabel("view")
-    ax.set_ylabel("RMS [px]")
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100, format="png")
-    plt.close(fig)
-
-
 def run(args):
     from flatport import calib
 
@@ -230,8 +222,12 @@ def run(args):
         K, dist = _corners_intrinsics(doc, args.corners, [("K", "dist")])
         views = _Views(arrays["object_points"], arrays["image_points"], names)
     else:
-        intr = _inputs.read_intrinsics(args.intrinsics)
+        if args.focal_px is not None and args.intrinsics is not None:
+            raise ValueError("give --intrinsics FILE or --focal-px F, not both")
+        intr = _inputs.read_intrinsics(args.intrinsics) if args.focal_px is None else None
         views = _mono_views(args, say)
+        if intr is None:
+            intr = _inputs.nominal_intrinsics(args, views.image_size)
         _check_image_size(intr, views)
         K, dist = intr["K"], intr["dist"]
     say(f"{len(views.objs)} views")
@@ -248,6 +244,13 @@ def run(args):
         select=not args.no_select,
         progress=say,
     )
+    if args.refine_intrinsics:
+        # the distortion stage continues a fit that did not converge with the distortion held
+        say("distortion: freeing the coefficients the views determine")
+        res = calib.refine_distortion(res, views.objs, views.imgs, progress=say)
+        if res.success:
+            for line in _outputs.lens_summary(res):
+                say(line)
     if not res.success:
         raise ValueError(f"the solver did not converge ({res.result}); nothing written")
     out = res.to_dict()
@@ -282,12 +285,12 @@ def _write_outputs(args, res, out, views):
         )
         outputs.add_file(args.yaml, lambda tmp: opencv_adapter.write_yaml(tmp, doc))
     if args.overlays:
-        reproj = _overlays.reprojections(res.camera, res.rvecs, res.tvecs, views.objs)
+        reproj = _outputs.reprojections(res.camera, res.rvecs, res.tvecs, views.objs)
 
         def queue(path, image):
             outputs.add_file(path, lambda tmp: opencv_adapter.write_image(tmp, image))
 
-        _overlays.write_overlays(
+        _outputs.write_overlays(
             args.overlays, views.detections, views.files, views.names, reproj, args.overlay_scale, queue
         )
     if args.plots:
@@ -296,7 +299,9 @@ def _write_outputs(args, res, out, views):
 
 
 def _queue_plot(outputs, folder, per_view, title):
-    outputs.add_file(Path(folder) / "per_view_rms.png", lambda tmp: _plot(tmp, per_view, title))
+    outputs.add_file(
+        Path(folder) / "per_view_rms.png", lambda tmp: _outputs.plot_per_view(tmp, per_view, title)
+    )
 
 
 def _stereo_image_views(args, say):

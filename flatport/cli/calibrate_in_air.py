@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _inputs, _io, _overlays
+from . import _inputs, _io, _outputs
 
 MIN_VIEWS = 3
 
@@ -111,7 +111,7 @@ def run(args):
         def queue(path, image):
             outputs.add_file(path, lambda tmp: opencv_adapter.write_image(tmp, image))
 
-        _overlays.write_overlays(args.overlays, dets, files, names, reproj, args.overlay_scale, queue)
+        _outputs.write_overlays(args.overlays, dets, files, names, reproj, args.overlay_scale, queue)
     outputs.commit()
     say(
         f"{len(names)} of {len(dets)} views; rms {res['rms']:.3f} px; fx {K[0, 0]:.2f}, fy {K[1, 1]:.2f}, "
