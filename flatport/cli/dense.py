@@ -17,12 +17,12 @@ Progress goes to stderr (--quiet: none); one summary line to stdout.
 """
 
 import argparse
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from . import _io
 
 
 def add_parser(subparsers):
@@ -51,30 +51,10 @@ def add_parser(subparsers):
 # ------------------------------------------------------------------ outputs
 
 
-def _umask():
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def atomic_outputs(writers):
-    """writers: {path: write(tmp_path)}. Every file is written to a temporary name next to its target first;
-    only when all succeeded are they renamed into place (on failure the temporaries are removed)."""
-    tmps = {}
-    try:
-        for path, write in writers.items():
-            path = Path(path)
-            fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp" + path.suffix, dir=path.parent)
-            os.close(fd)
-            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; outputs get the usual mode
-            tmps[path] = Path(tmp)
-            write(tmps[path])
-        for path, tmp in tmps.items():
-            os.replace(tmp, path)
-    except BaseException:
-        for tmp in tmps.values():
-            tmp.unlink(missing_ok=True)
-        raise
+    """writers: {path: write(tmp_path)}, written together (`_io.write_all`): temporary files renamed into place
+    only when all succeeded."""
+    _io.write_all(writers)
 
 
 def write_ply_cloud(path, points, colors, confidence):
@@ -167,13 +147,14 @@ def _colors(image):
 
 
 def run(args):
-    out = Path(args.out)
-    if out.suffix.lower() != ".ply":
-        raise ValueError(f"--out {out}: the point cloud's file name must end in .ply")
-    if args.depth and Path(args.depth).suffix.lower() != ".png":
-        raise ValueError(f"--depth {args.depth}: the depth picture's file name must end in .png")
-    if args.npz and Path(args.npz).suffix.lower() != ".npz":
-        raise ValueError(f"--npz {args.npz}: the file name must end in .npz")
+    out = _io.check_output(args.out, "--out", (".ply",))
+    outs = [out]
+    if args.depth:
+        outs.append(_io.check_output(args.depth, "--depth", (".png",)))
+    if args.npz:
+        outs.append(_io.check_output(args.npz, "--npz", (".npz",)))
+    if len({p.resolve() for p in outs}) < len(outs):
+        raise ValueError("--out, --depth and --npz must name different files")
     if args.depth:
         try:
             import matplotlib  # noqa: F401

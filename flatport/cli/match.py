@@ -15,10 +15,10 @@ triangulation succeeded, left camera frame, metres:
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 
+from . import _io
 from .dense import atomic_outputs, load_pair
 
 COLUMNS = (
@@ -83,10 +83,8 @@ def _write_csv(path, rows):
 
 
 def run(args):
-    out = Path(args.out)
+    out = _io.check_output(args.out, "--out", (".ply", ".csv"))
     kind = out.suffix.lower()
-    if kind not in (".ply", ".csv"):
-        raise ValueError(f"--out {out}: the file name must end in .ply or .csv")
     rig, img_l, img_r = load_pair(args)
     from flatport import reconstruct
 
