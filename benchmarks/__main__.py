@@ -98,6 +98,15 @@ def _sections(args):
             "",
         ),
         (
+            "benchmarks.capture_bench",
+            "run_capture_bench",
+            "capture",
+            "Calibration on real-capture renders (`flatport calibrate --images`)",
+            "648 x 486 renders with water colour and haze, vignetting, sensor grain, blur and a hand over the "
+            "board in one view, through the real command; d and the normal against the truth and their "
+            "Cramér–Rao bound at the truth (for the groups the fit kept free, at the pixel noise it estimated).",
+        ),
+        (
             "benchmarks.robust_bench",
             "run_robust_bench",
             "robust_calibration",
@@ -137,6 +146,16 @@ def _sections(args):
             "N = 1M; each row a child process pinned with os.sched_setaffinity before JAX starts. XLA:CPU splits "
             "a loop evenly over its threads, so on a VM whose vCPUs do not scale one pinned core can beat all "
             "of them: compare these rows before reading the other speed tables against a target.",
+        ),
+        (
+            "benchmarks.dense_bench",
+            "run_dense_bench",
+            "dense",
+            "From image pairs to 3D: epipolar curves, feature matching, dense stereo",
+            "Rendered textured scenes with exact depth (benchmarks/dense_bench.py's docstring defines every "
+            "column); the rig is the typical 1280x960 one (--quick: 640x480, three scenes). Targets (issue 14): "
+            "flatport's median depth error <= 0.3 % at 1-3 m on the textured plane, |bias| within its standard "
+            "error, <= 30 s per 1280x960 pair on 2 cores.",
         ),
         ("benchmarks.plots", "run_plots", "plots", "Pictures", ""),
     ):

@@ -17,9 +17,9 @@ import time
 import numpy as np
 
 from flatport import calib
+from flatport.calib._calib_problem import views_and_problem
 from flatport.calib._init import initial_poses
-from flatport.calib._mono import views_and_problem
-from flatport.calib._params import natural_block, pack_block
+from flatport.calib._params import PortParams, natural_values
 from flatport.calib._start import angle_deg, tilted_ring
 from flatport.data_synth.hard_ports import hard_port_scene
 from flatport.data_synth.peers import CALIBMAR_FLAT, calibmar_flat_scene
@@ -45,17 +45,15 @@ def _problem(scene, layers):
     return views_and_problem(scene.object_points, scene.image_points, scene.K, scene.dist, layers)
 
 
-def _port_of(prob, y):
-    nat = np.asarray(natural_block(y[: prob.nb]))
-    n = np.array([nat[0], nat[1], 1.0])
-    return n / np.linalg.norm(n), float(nat[2]), float(nat[3])
+def _port_of(params):
+    nat = natural_values(params)
+    return nat["normal"], nat["distance"], nat["ratio"]
 
 
 def truth_start(prob, scene):
     """The full vector at the truth (port and poses)."""
-    p = scene.port
-    block = pack_block(np.asarray(p.normal), float(p.distance), float(p.ratio), np.asarray(p.thicknesses))
-    return prob.pack(block, np.concatenate([np.array(scene.rvecs), np.array(scene.tvecs)], axis=1))
+    poses = np.concatenate([np.array(scene.rvecs), np.array(scene.tvecs)], axis=1)
+    return prob.params([PortParams.from_port(scene.port)], poses)
 
 
 ML_TILTS_DEG = (5.0, 15.0)
@@ -70,15 +68,19 @@ def ml_point(scene, layers, free, ratio0, tilts_deg=ML_TILTS_DEG, distances=ML_D
     mask = prob.mask(free)
     ys = [truth_start(prob, scene)]
     if distances:
-        poses0, _, _ = initial_poses(prob.objs, prob.imgs, prob.K, prob.dist, ratio0)
+        poses0, _, _ = initial_poses(prob.objs, prob.imgs[0], prob.K[0], prob.dist[0], ratio0)
         normals = [np.array([0.0, 0.0, 1.0])] + [n for t in tilts_deg for n in tilted_ring(t)]
-        ys += [prob.pack(pack_block(n, d, ratio0, thick0), poses0) for n in normals for d in distances]
+        ys += [
+            prob.params([PortParams.from_values(n, d, ratio0, thick0)], poses0)
+            for n in normals
+            for d in distances
+        ]
     best = None
     for y in ys:
         fit = prob.fit(y, mask)
         if np.isfinite(fit.ssr) and (best is None or fit.ssr < best.ssr):
             best = fit
-    n, d, r = _port_of(prob, best.y)
+    n, d, r = _port_of(best.params)
     return dict(normal=n, distance=d, ratio=r, cost=best.ssr, starts=len(ys))
 
 

@@ -10,17 +10,17 @@ warnings (`_verdicts`).
 
 import time
 
+import equinox as eqx
 import numpy as np
 
-from flatport import _config  # noqa: F401
-
+from ._calib_problem import views_and_problem
 from ._identify import check_model_determined, check_poses_determined
-from ._init import distance_grid, initial_poses, normalised_coords, plane_frame, rotations_from_rvecs
+from ._init import initial_poses, plane_frame, rotations_from_rvecs
 from ._model_select import assess, select_model
-from ._mono import views_and_problem
-from ._params import DISTANCE_FLOOR, distance_chart, natural_block, pack_block
+from ._params import CameraParams, PortParams, flatten, natural_values
+from ._problem import check_positive
 from ._result import HousingResult
-from ._start import axis_from_coplanarity, fit_off_the_floor, port_start, start_schedule
+from ._start_fit import fit_floor, start_port
 
 NOMINAL_RATIO = 1.333  # sea or fresh water behind air
 # Minimum spread of the board orientations [deg]: with all boards parallel (to each other, hence to the
@@ -60,11 +60,11 @@ def _mad_sigma(e, mask):
 def _robust_weights(prob, fit):
     """Huber IRLS weights (V, M) from a fit's unweighted residuals (every corner, whatever weights the fit
     used), and the MAD sigma (weights applied to residuals as sqrt)."""
-    e = prob.raw_residual_norms(fit.y)
-    real = prob.w[: prob.V] > 0
+    e = prob.raw_residual_norms(fit.params)[0]
+    real = prob.w[0][: prob.V] > 0
     sigma = _mad_sigma(e, real)
     wt = np.where(e <= HUBER_K * sigma, 1.0, HUBER_K * sigma / np.maximum(e, 1e-300))
-    w = prob.w.copy()
+    w = prob.w[0].copy()
     w[: prob.V] *= np.sqrt(wt)
     return w, sigma, e
 
@@ -84,6 +84,7 @@ def calibrate_housing(
     nominal_ratio=NOMINAL_RATIO,
     nominal_distance=None,
     progress=None,
+    lm_tolerances=None,
 ):
     """Calibrate one flat-port housing from views of a known target.
 
@@ -101,6 +102,7 @@ def calibrate_housing(
         select: run the model selection (hold what the views do not determine); False keeps every free group.
         nominal_distance: value at which d is held if the views do not determine it (default: its estimate).
         progress: optional callable(str) told about each stage.
+        lm_tolerances: `LMTolerances` of the solver's stopping test (default: the measured defaults).
     Returns:
         `HousingResult`.
     Raises:
@@ -109,17 +111,23 @@ def calibrate_housing(
             rank, the condition and what is missing). One view of a non-planar target is enough.
     """
     say = progress or (lambda _msg: None)
+    ratio = check_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
+    nominal_ratio = check_positive(nominal_ratio, "nominal_ratio", "e.g. 1.333", optional=False)
+    nominal_distance = check_positive(nominal_distance, "nominal_distance", "metres")
     timings = {}
     t0 = time.perf_counter()
-    prob, thick0 = views_and_problem(object_points, image_points, K, dist, layers)
-    fixed = _parse_fix(fix, prob.L, ratio)
+    prob, thick0 = views_and_problem(object_points, image_points, K, dist, layers, lm_tolerances)
+    L = prob.n_layers()
+    fixed = _parse_fix(fix, L, ratio)
     r0 = float(ratio) if ratio is not None else float(nominal_ratio)
-    poses0, _, kept = initial_poses(prob.objs, prob.imgs, prob.K, prob.dist, r0, np.sqrt(prob.s_valid))
+    poses0, _, kept = initial_poses(
+        prob.objs, prob.imgs[0], prob.K[0], prob.dist[0], r0, np.sqrt(prob.s_valid[0])
+    )
     # robust: the start (coarse search, first full fit) leaves out the pinhole fit's gross outliers; every
     # corner is tested again against the refractive fit below
     w_start = None
     if robust:
-        w_start = prob.w.copy()
+        w_start = prob.w[0].copy()
         for v, k in enumerate(kept):
             w_start[v, : len(k)] *= k
     timings["init_poses"] = time.perf_counter() - t0
@@ -127,37 +135,37 @@ def calibrate_housing(
     # start: the port axis from coplanarity and short fits from several normals and distances (`_start`)
     t1 = time.perf_counter()
     say("start: port axis from coplanarity, short fits over normals and distances")
-    start, steps = _port_start(prob, poses0, r0, thick0, w_start, "normal" not in fixed)
+    start, steps = start_port(prob, poses0, r0, thick0, w_start, "normal" not in fixed)
     best = start.payload
-    check_poses_determined(prob, best.y, w_start)
+    check_poses_determined(prob, best.params, w_start)
     timings["coarse_search"] = time.perf_counter() - t1
 
-    candidates = ["normal", "distance", "ratio"] + [f"thickness{i}" for i in range(prob.L)]
+    candidates = ["normal", "distance", "ratio"] + [f"thickness{i}" for i in range(L)]
     if refine_intrinsics:
         candidates.append("intrinsics")
     free = [g for g in candidates if g not in fixed]
     t2 = time.perf_counter()
     say(f"full model: {', '.join(free)} and {prob.V} board poses")
-    fit = _fit_floor(prob, best.y, free, w_start, False, start.best.distance0)
+    fit = fit_floor(prob, best.params, free, w_start, False, start.best.distance0)
     steps += fit.steps
-    weights = prob.w
-    inl = prob.w[: prob.V] > 0
+    weights = prob.w[0]
+    inl = prob.w[0][: prob.V] > 0
     if robust:
         for _ in range(IRLS_PASSES):
             weights, sigma_r, e = _robust_weights(prob, fit)
-            fit = prob.fit(fit.y, prob.mask(free), weights, loose=True)
+            fit = prob.fit(fit.params, prob.mask(free), weights, loose=True)
             steps += fit.steps
         _, sigma_r, e = _robust_weights(prob, fit)
-        real = prob.w[: prob.V] > 0
+        real = prob.w[0][: prob.V] > 0
         inl = (e <= np.sqrt(REJECT_CHI2) * sigma_r) & real
         # The Huber fit is still pulled by the outliers, so its threshold also catches clean corners; refit
         # on the inliers and re-test every corner against the refit until the set stops changing.
         for k in range(REJECT_PASSES):
-            weights = prob.w.copy()
+            weights = prob.w[0].copy()
             weights[: prob.V] = inl
-            fit = prob.fit(fit.y, prob.mask(free), weights)
+            fit = prob.fit(fit.params, prob.mask(free), weights)
             steps += fit.steps
-            e = prob.raw_residual_norms(fit.y)
+            e = prob.raw_residual_norms(fit.params)[0]
             sigma_r = _mad_sigma(e, inl)
             new = (e <= np.sqrt(REJECT_CHI2) * sigma_r) & real
             if np.array_equal(new, inl) or k == REJECT_PASSES - 1:
@@ -165,43 +173,41 @@ def calibrate_housing(
             inl = new
         say(f"robust: {int((~inl & real).sum())} corners rejected")
     timings["full_model"] = time.perf_counter() - t2
-    parallel = _check_orientations(prob, fit.y)
+    parallel = _check_orientations(prob, fit.params)
 
     n_used = int(2 * weights[weights > 0].size)
-    sigma = np.sqrt(fit.ssr / max(n_used - int(prob.mask(free).sum()), 1))
+    sigma = np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1))
     held = {}
     tests = []
-    nominal = fit.y[: prob.nb].copy()
-    nominal[:2] = 0.0
-    nominal[3] = np.log(r0)
-    if nominal_distance is not None:
-        nominal[2] = distance_chart(nominal_distance)
-    nominal[4 : 4 + prob.L] = np.log(np.maximum(thick0, 1e-300))
-    nominal[4 + prob.L :] = 0.0
+    # the nominal model: normal on the axis, r nominal, d as fitted (or nominal_distance), the start's
+    # thicknesses, K0
+    d_nom = nominal_distance if nominal_distance is not None else fit.params.port_of(0).distance
+    nominal_port = PortParams(np.zeros(2), np.array(d_nom), np.log(r0), np.log(np.maximum(thick0, 1e-300)))
+    nominal = eqx.tree_at(lambda p: p.cameras[0], fit.params, CameraParams(nominal_port, np.zeros(4)))
     if select:
         t3 = time.perf_counter()
         say("model selection")
-        nat = _natural(fit.y[: prob.nb], prob.L)
+        nat = natural_values(fit.params)
         fit, free, reasons, tests = select_model(
-            prob, fit, free, nominal, weights, sigma, nat, natural=lambda y: _natural(y[: prob.nb], prob.L)
+            prob, fit, free, nominal, weights, sigma, nat, natural=natural_values
         )
-        sigma = np.sqrt(fit.ssr / max(n_used - int(prob.mask(free).sum()), 1))
-        nat_final = _natural(fit.y[: prob.nb], prob.L)
+        sigma = np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1))
+        nat_final = natural_values(fit.params)
         for g, why in reasons.items():
             held[g] = (_group_value(g, nat_final), why)
         timings["model_selection"] = time.perf_counter() - t3
     for g in sorted(fixed):
-        held[g] = (_group_value(g, _natural(fit.y[: prob.nb], prob.L)), "fixed by the caller")
+        held[g] = (_group_value(g, natural_values(fit.params)), "fixed by the caller")
 
     t4 = time.perf_counter()
-    unc = prob.uncertainty(fit.y, prob.mask(free), sigma, weights)
+    unc = prob.uncertainty(fit.params, prob.mask(free), sigma, weights)
     if any(not np.isfinite(unc.std.get(k, 0.0)) for k in unc.names) or not np.isfinite(
         unc.normal_deg.get("", 0.0)
     ):
-        check_model_determined(prob, fit.y, free, weights)
+        check_model_determined(prob, fit.params, free, weights)
     timings["uncertainty"] = time.perf_counter() - t4
     t5 = time.perf_counter()
-    nat = _natural(fit.y[: prob.nb], prob.L)
+    nat = natural_values(fit.params)
     verdicts, warnings = assess(prob, fit, free, held, weights, sigma, unc, nat, thick0, r0)
     warnings = [parallel, *warnings] if parallel else warnings
     for w in warnings:
@@ -210,12 +216,12 @@ def calibrate_housing(
     timings["total"] = time.perf_counter() - t0
     timings["lm_steps_before_selection"] = steps
 
-    raw = prob.raw_residual_norms(fit.y)
+    raw = prob.raw_residual_norms(fit.params)[0]
     per_view = np.array([np.sqrt(np.mean(raw[v][inl[v]] ** 2)) for v in range(prob.V)])
     rms = float(np.sqrt(np.sum(raw[inl] ** 2) / inl.sum()))
-    rvecs, tvecs = prob.poses(fit.y)
+    rvecs, tvecs = prob.poses(fit.params)
     return HousingResult(
-        camera=prob.camera(fit.y),
+        camera=prob.camera(fit.params),
         rvecs=rvecs,
         tvecs=tvecs,
         rms=rms,
@@ -241,51 +247,14 @@ def calibrate_housing(
     )
 
 
-def _fit_floor(prob, y0, groups, weights, loose, restart_distance):
-    """prob.fit from y0 with `groups` free, restarted above the distance floor if it lands there by mistake
-    (`_start.fit_off_the_floor`)."""
-    mask = prob.mask(groups)
-    if "distance" not in groups:
-        return prob.fit(y0, mask, weights, loose)
-    (k,) = prob.groups["distance"]
-    return fit_off_the_floor(
-        lambda y: prob.fit(y, mask, weights, loose),
-        y0,
-        k,
-        DISTANCE_FLOOR,
-        restart_distance,
-        lambda y: prob.weighted_ssr(y, weights),
-    )[0]
-
-
-def _port_start(prob, poses0, r0, thick0, w_start, free_normal):
-    """Multi-start of `_start.port_start` on this problem: each start first fits the poses alone (the pinhole
-    poses are too poor to move d with), then frees d and (unless the caller holds it) the normal; r and the
-    layers stay at their start values. Returns (PortStart, LM steps)."""
-    xys = [normalised_coords(img, prob.K, prob.dist) for img in prob.imgs]
-    axis = axis_from_coplanarity(prob.objs, xys) if free_normal else None
-    groups = ["normal", "distance"] if free_normal else ["distance"]
-    steps = [0]
-
-    def fit_start(normal, d):
-        y0 = prob.pack(pack_block(normal, d, r0, thick0), poses0)
-        poses_only = prob.fit(y0, prob.mask([]), w_start, True)
-        fit = _fit_floor(prob, poses_only.y, groups, w_start, True, d)
-        steps[0] += poses_only.steps + fit.steps
-        return fit.ssr, float(natural_block(fit.y[: prob.nb])[2]), fit
-
-    schedule = start_schedule(axis, distance_grid(poses0, prob.objs), free_normal)
-    return port_start(fit_start, schedule, prob.n_obs, axis), steps[0]
-
-
-def _check_orientations(prob, y):
+def _check_orientations(prob, params):
     """A warning (or None) if two or more (planar) boards all have the same orientation in the refractive fit:
     then d, r and the normal are nearly inseparable (the information decides what is held; see the
     verdicts). Checked on the fitted poses: pinhole poses of parallel boards seen through a port look tilted
     by several degrees."""
     if prob.V < 2 or not all(plane_frame(o)[2] < 1e-6 for o in prob.objs):
         return None
-    rvecs, _ = prob.poses(y)
+    rvecs, _ = prob.poses(params)
     Rs = np.asarray(rotations_from_rvecs(rvecs))
     normals = np.array([R @ plane_frame(o)[1][:, 2] for R, o in zip(Rs, prob.objs, strict=True)])
     spread = _orientation_spread_deg(normals)
@@ -296,16 +265,6 @@ def _check_orientations(prob, y):
         f"{MIN_ORIENTATION_SPREAD_DEG} deg), so distance, ratio and normal are nearly inseparable; tilt the "
         "board by 20-40 degrees in different directions in some views"
     )
-
-
-def _natural(block, L):
-    nat = np.asarray(natural_block(block))
-    out = dict(normal=np.array([nat[0], nat[1], 1.0]) / np.linalg.norm([nat[0], nat[1], 1.0]))
-    out["distance"], out["ratio"] = float(nat[2]), float(nat[3])
-    for i in range(L):
-        out[f"thickness{i}"] = float(nat[4 + i])
-    out["intrinsics"] = nat[4 + L :]
-    return out
 
 
 def _group_value(g, nat):

@@ -14,7 +14,7 @@ import numpy as np
 
 from flatport import _config  # noqa: F401
 
-from ._params import DISTANCE_FLOOR
+from ._params import DISTANCE_FLOOR, column_indices, flatten, get_group
 from ._solve import jacobian
 
 NULL_RTOL = 1e-12
@@ -86,27 +86,29 @@ def analyse_information(J, groups):
     return Identifiability(rank, len(groups), cond, tuple(null), zero)
 
 
-def column_groups(block_groups, n_block, n_views):
-    """Group name per parameter of a [port block (n_block), poses (6 per view)] vector: the block's groups
-    (dict group -> indices) and "view <v> pose"."""
-    names = ["port"] * n_block
-    for g, idx in block_groups.items():
-        for i in idx:
-            names[i] = g
-    return names + [f"view {v} pose" for v in range(n_views) for _ in range(6)]
+def column_groups(prob, params):
+    """Group name per column of the flattened parameter vector of a one-camera problem: camera 0's groups
+    ("normal", "distance", ...), "view <v> pose" for the board poses, "rig" for cam_from_ref."""
+    cols = column_indices(params)
+    names = np.array(["rig"] * flatten(params).size, dtype=object)
+    for g in prob.group_names(0):
+        names[np.ravel(get_group(cols, g))] = g
+    for v, row in enumerate(np.asarray(cols.ref_from_board)):
+        names[row] = f"view {v} pose"
+    return names
 
 
-def _free_report(prob, y, groups, weights):
-    mask = prob.mask(groups)
-    J = jacobian(prob.kind, y, prob.args(y, mask, weights))[:, mask]
-    names = np.asarray(column_groups(prob.groups, prob.nb, prob.V_pad))[mask]
-    return analyse_information(J, names)
+def _free_report(prob, params, groups, weights):
+    free = prob.mask(groups)
+    m = flatten(free).astype(bool)
+    J = jacobian(params, prob.args(params, free, weights))[:, m]
+    return analyse_information(J, column_groups(prob, params)[m])
 
 
-def check_poses_determined(prob, y, weights=None):
-    """ValueError unless the views determine every board pose with the port held at y (the least a
+def check_poses_determined(prob, params, weights=None):
+    """ValueError unless the views determine every board pose with the port held at params (the least a
     calibration needs); the message names what is missing (rank, condition, the views' poses involved)."""
-    ident = _free_report(prob, y, [], weights)
+    ident = _free_report(prob, params, [], weights)
     if not ident.determined:
         raise ValueError(
             f"the views do not determine the board poses, even with the port held: {ident.describe()}. Each "
@@ -114,14 +116,13 @@ def check_poses_determined(prob, y, weights=None):
         )
 
 
-def check_model_determined(prob, y, groups, weights=None):
-    """ValueError if the information of the free groups (and the poses) at y has a null direction; the
-    message names the groups it involves and how to hold them. A d on its floor is left out: there its
+def check_model_determined(prob, params, groups, weights=None):
+    """ValueError if the information of the free groups (and the poses) at params has a null direction;
+    the message names the groups it involves and how to hold them. A d on its floor is left out: there its
     column is zero by construction (the bound is active; its verdict says so)."""
-    (k,) = prob.groups["distance"]
-    if y[k] <= DISTANCE_FLOOR:
+    if float(get_group(params, "distance")) <= DISTANCE_FLOOR:
         groups = [g for g in groups if g != "distance"]
-    ident = _free_report(prob, y, groups, weights)
+    ident = _free_report(prob, params, groups, weights)
     if not ident.determined:
         involved = [g for d in ident.null for g in d if not g.startswith("view")] + list(ident.zero)
         hint = ", ".join(dict.fromkeys(involved)) or "the poses"

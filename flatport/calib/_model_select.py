@@ -16,7 +16,7 @@ Held groups are reported with their value; a held parameter is never returned as
 import numpy as np
 
 from ._init import rotations_from_rvecs
-from ._params import ABSENT_THICKNESS, DISTANCE_FLOOR, distance_chart, natural_block
+from ._params import ABSENT_THICKNESS, DISTANCE_FLOOR, group_size, natural_values, with_group
 from ._profile import ONE_SIDED_95_CHI2, profile_upper_limit
 from ._verdicts import Verdict, plausibility_warnings
 
@@ -43,27 +43,26 @@ class Profiles:
 
     def _delta(self, group, v):
         prob = self.prob
-        y = self.fit.y.copy()
-        (k,) = prob.groups[group]
-        y[k] = distance_chart(v) if group == "distance" else np.log(max(v, ABSENT_THICKNESS))
+        value = float(v) if group == "distance" else np.log(max(v, ABSENT_THICKNESS))
+        params = with_group(self.fit.params, group, value)
         others = [g for g in self.free if g != group]
-        fit_v = prob.fit(y, prob.mask(others), self.weights, loose=True)
+        fit_v = prob.fit(params, prob.mask(others), self.weights, loose=True)
         return (fit_v.ssr - self.fit.ssr) / self.sigma**2
 
     def _max_value(self, group, value):
         """Largest value worth profiling: for d the nearest corner's depth along the normal (times
         PROFILE_MAX_FRACTION) minus the layers; for a thickness 100x the larger of value and d."""
-        nat = np.asarray(natural_block(self.fit.y[: self.prob.nb]))
-        n = np.array([nat[0], nat[1], 1.0]) / np.linalg.norm([nat[0], nat[1], 1.0])
-        rvecs, tvecs = self.prob.poses(self.fit.y)
+        nat = natural_values(self.fit.params)
+        n = nat["normal"]
+        rvecs, tvecs = self.prob.poses(self.fit.params)
         Rs = np.asarray(rotations_from_rvecs(rvecs))
         depth = min(
             float(np.min((o @ R.T + t) @ n)) for o, R, t in zip(self.prob.objs, Rs, tvecs, strict=True)
         )
-        layers = float(np.sum(nat[4 : 4 + self.prob.L]))
+        layers = sum(v for k, v in nat.items() if k.startswith("thickness"))
         if group == "distance":
             return max(PROFILE_MAX_FRACTION * depth - layers, 2 * value)
-        return 100.0 * max(value, float(nat[2]))
+        return 100.0 * max(value, nat["distance"])
 
     def limit(self, group, value, std):
         """`_profile.ProfileLimit` of group (value: its estimate [m], std: its sigma or inf)."""
@@ -104,11 +103,8 @@ def _undetermined(group, unc, nat, profiles=None):
     return any(unc.std[k] > UNDETERMINED["intrinsics"] for k in ("k_fx", "k_fy", "k_cx", "k_cy"))
 
 
-def _hold(prob, y, group, nominal_block):
-    y = y.copy()
-    idx = prob.groups[group]
-    y[idx] = nominal_block[idx]
-    return y
+def _hold(prob, params, group, nominal):
+    return prob.hold(params, [group], nominal)
 
 
 def select_model(
@@ -117,10 +113,11 @@ def select_model(
     """Decide which of the `free` groups the views determine.
 
     Args:
-        prob: the `MonoProblem`; fit: the fit of the full model (all `free` groups free); nominal_block: port
-        block with the nominal values; weights: solver weights; sigma: pixel noise estimate of the full fit;
+        prob: the one-camera `CalibProblem`; fit: the fit of the full model (all `free` groups free);
+        nominal_block: a `RigParams` with the nominal values of the groups; weights: solver weights;
+        sigma: pixel noise estimate of the full fit;
         nat: dict of natural values of the full fit (distance, thickness_i) for the relative checks;
-        natural: callable y -> such a dict (to refresh it after a refit).
+        natural: callable params -> such a dict (to refresh it after a refit).
     Returns:
         (fit of the selected model, free groups kept, held {group: reason}, tests: list of dicts).
     """
@@ -128,7 +125,7 @@ def select_model(
     held, records = {}, []
     # 1. identifiability, one group at a time (the worst first), refitting after each
     for _ in range(len(free)):
-        unc = prob.uncertainty(fit.y, prob.mask(free), sigma, weights)
+        unc = prob.uncertainty(fit.params, prob.mask(free), sigma, weights)
         profiles = Profiles(prob, fit, free, weights, sigma)
         bad = [g for g in free if _undetermined(g, unc, nat, profiles)]
         if not bad:
@@ -137,23 +134,23 @@ def select_model(
         free.remove(g)
         held[g] = "undetermined: the views do not constrain it (std above the limit or infinite)"
         records.append(dict(group=g, test="identifiability", kept=False))
-        y = _hold(prob, fit.y, g, nominal_block)
+        y = _hold(prob, fit.params, g, nominal_block)
         fit = prob.fit(y, prob.mask(free), weights)
-        nat = natural(fit.y) if natural is not None else nat
+        nat = natural(fit.params) if natural is not None else nat
     # 2. nested tests against the full model that remains
     penalty_per_dof = np.log(prob.n_obs)
     drop = []
     for g in list(free):
         if not any(g.startswith(t) for t in tests):
             continue
-        restricted = nominal_block.copy()
+        restricted = nominal_block
         if g.startswith("thickness"):
-            restricted[prob.groups[g]] = np.log(ABSENT_THICKNESS)
-        y = _hold(prob, fit.y, g, restricted)
+            restricted = with_group(nominal_block, g, np.log(ABSENT_THICKNESS))
+        y = _hold(prob, fit.params, g, restricted)
         others = [h for h in free if h != g]
         fit_r = prob.fit(y, prob.mask(others), weights, loose=True)
         dchi2 = (fit_r.ssr - fit.ssr) / sigma**2
-        dof = len(prob.groups[g])
+        dof = group_size(g)
         keep = bool(dchi2 > dof * penalty_per_dof)
         records.append(
             dict(
@@ -170,7 +167,7 @@ def select_model(
         free.remove(g)
         held[g] = "not significant: the restricted model explains the views as well (BIC)"
     if drop:
-        y = fit.y
+        y = fit.params
         for g in drop:
             y = _hold(prob, y, g, nominal_block)
         fit = prob.fit(y, prob.mask(free), weights)
@@ -191,9 +188,11 @@ def assess(prob, fit, free, held, weights, sigma, unc, nat, nominal_thicknesses,
     Returns:
         ({group: `Verdict`} in the order normal, distance, ratio, thickness<i>, intrinsics; [warning str]).
     """
-    order = ["normal", "distance", "ratio"] + [f"thickness{i}" for i in range(prob.L)] + ["intrinsics"]
+    order = (
+        ["normal", "distance", "ratio"] + [f"thickness{i}" for i in range(prob.n_layers())] + ["intrinsics"]
+    )
     profiles = Profiles(prob, fit, free, weights, sigma)
-    K = np.asarray(prob.camera(fit.y).K)
+    K = np.asarray(prob.camera(fit.params).K)
     nat = dict(nat, intrinsics_values=[float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])])
     out = {}
     for g in order:

@@ -1,11 +1,9 @@
 """Input checking and packing of per-view observations into padded arrays for the solver."""
 
-import jax.numpy as jnp
 import numpy as np
 
-from flatport import _config  # noqa: F401
-from flatport._distortion import validate_dist
-from flatport._intrinsics import validate_K
+import flatport
+from flatport import validate_dist, validate_K
 
 MIN_VIEWS = 1  # what the views determine is decided by their information (`_identify`), not counted
 MIN_CORNERS = 6
@@ -68,6 +66,16 @@ def check_intrinsics(K, dist, name="K", dist_name="dist"):
     return K, dist
 
 
+def check_positive(value, name, hint, optional=True):
+    """A finite number > 0 as a float (None passes when optional); ValueError naming `name` otherwise."""
+    if value is None and optional:
+        return None
+    try:
+        return flatport.checks.positive_float(value, name, hint)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number > 0 ({hint}), got {value!r}") from None
+
+
 def check_layers(layers):
     """layers -> (thicknesses (L,), ratios (L,)) numpy arrays."""
     thick, rats = [], []
@@ -76,10 +84,13 @@ def check_layers(layers):
             t, r = layer
         except (TypeError, ValueError) as err:
             raise ValueError(f"layers[{i}] must be a (thickness [m], ratio) pair, got {layer!r}") from err
-        if not (np.isfinite(t) and t > 0 and np.isfinite(r) and r > 0):
-            raise ValueError(f"layers[{i}] = {layer!r}: thickness and ratio must be finite and > 0")
-        thick.append(float(t))
-        rats.append(float(r))
+        try:
+            t = flatport.checks.positive_float(t, f"layers[{i}] thickness")
+            r = flatport.checks.positive_float(r, f"layers[{i}] ratio")
+        except (TypeError, ValueError):
+            raise ValueError(f"layers[{i}] = {layer!r}: thickness and ratio must be finite and > 0") from None
+        thick.append(t)
+        rats.append(r)
     return np.asarray(thick, np.float64), np.asarray(rats, np.float64)
 
 
@@ -108,7 +119,3 @@ def pad_views(objs, imgs):
         if v < len(objs):
             w[v, : len(o)] = 1.0
     return obj, img, w
-
-
-def as_jnp(*arrays):
-    return tuple(jnp.asarray(a) for a in arrays)

@@ -40,9 +40,10 @@ class HousingResult:
     normal_std_deg: angular std of the normal; corr_names, corr: their correlation matrix; held:
     {group: (value, reason)} of parameters held at nominal; determined: free groups; model_tests: the
     nested-model comparison; success/result/num_steps: the final solve (steps summed over all stages);
-    inliers: list of (M_i,) bool masks (all True unless robust); timings [s] per stage; start: the
-    multi-start's record (which start won, each start's cost and final d); verdicts: {group: Verdict}
-    (determined / at_bound / not_determined / held, see `_verdicts`); warnings: implausible estimates.
+    inliers: list of (M_i,) bool masks (all True unless robust); timings [s] per stage; lens: the report of
+    `refine_distortion` (which coefficients the views determine, and the couplings that limit them) or None;
+    start: the multi-start's record (which start won, each start's cost and final d); verdicts: {group:
+    Verdict} (determined / at_bound / not_determined / held, see `_verdicts`); warnings: implausible estimates.
     """
 
     camera: object
@@ -65,6 +66,7 @@ class HousingResult:
     inliers: list
     timings: dict
     uncertainty: object = dataclasses.field(repr=False, default=None)
+    lens: dict | None = None  # `refine_distortion`'s report, when it ran
     start: dict = dataclasses.field(repr=False, default=None)  # `_start.PortStart.summary()`
     verdicts: dict = dataclasses.field(default_factory=dict)  # group -> `_verdicts.Verdict`
     warnings: list = dataclasses.field(default_factory=list)  # physically implausible estimates
@@ -111,5 +113,6 @@ class HousingResult:
                 start=self.start,
                 verdicts={k: v.to_dict() for k, v in self.verdicts.items()},
                 warnings=list(self.warnings),
+                **({} if self.lens is None else dict(lens=self.lens)),
             )
         )

@@ -218,27 +218,25 @@ def port_start(fit_start, schedule, n_obs, axis=None):
     return PortStart(min(pool, key=lambda t: t.cost), tuple(tried), axis)
 
 
-def fit_off_the_floor(fit, y0, distance_index, floor, restart_distance, cost_at):
-    """`fit(y0)`, and if it ends with d on its floor while the cost falls as d rises (a fit that stepped onto
-    the floor with a bad start, not a minimum on the bound), again from that fit with d = restart_distance.
+def fit_off_the_floor(fit, start, distance_of, with_distance, floor, restart_distance, cost_at):
+    """`fit(start)`, and if it ends with d on its floor while the cost falls as d rises (a fit that stepped
+    onto the floor from a bad start, not a minimum on the bound), again from that fit with d =
+    restart_distance, at most MAX_ESCAPES times.
 
     Args:
-        fit: callable y -> an object with .y (the fitted vector) and .ssr; y0: the start; distance_index: d's
-            entry in the vector; floor: d's floor [m]; restart_distance: d [m] to restart from (> floor);
-        cost_at: callable y -> weighted SSR at y (no fit).
+        fit: callable params -> an object with .params (the fitted parameters) and .ssr; start: the start;
+        distance_of: callable params -> the stored d [m]; with_distance: callable (params, d) -> params;
+        floor: d's floor [m]; restart_distance: d [m] to restart from (> floor); cost_at: callable params ->
+        weighted SSR (no fit).
     Returns:
         (the last fit, the number of restarts).
     """
-    out = fit(y0)
+    out = fit(start)
     for k in range(MAX_ESCAPES):
-        if out.y[distance_index] > floor:
+        if distance_of(out.params) > floor:
             return out, k
-        y = np.array(out.y, np.float64)
-        y[distance_index] = floor
-        c0 = cost_at(y)
-        y[distance_index] = floor + FLOOR_PROBE_M
-        if cost_at(y) >= c0:
+        c0 = cost_at(with_distance(out.params, floor))
+        if cost_at(with_distance(out.params, floor + FLOOR_PROBE_M)) >= c0:
             return out, k  # a minimum on the bound
-        y[distance_index] = restart_distance
-        out = fit(y)
+        out = fit(with_distance(out.params, restart_distance))
     return out, MAX_ESCAPES

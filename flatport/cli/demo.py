@@ -3,14 +3,16 @@
 A stereo rig of two housings (5 cm and 4.7 cm flat ports, slightly tilted); rendered 8-bit checkerboard images
 through the ports; OpenCV corner detection; mono and stereo housing calibration (port normal, distance,
 refraction ratio, rig pose) with uncertainties and the model verdict; refined triangulation of a test grid and of
-synthetic fish. Prints a compact summary and writes JSON, YAML, PLY and PNG outputs under ./flatport-demo/.
+synthetic fish; dense stereo of a rendered fish scene with the calibrated rig. Prints a compact summary and writes
+JSON, YAML, PLY and PNG outputs under ./flatport-demo/.
 """
 
 import json
 import time
-from pathlib import Path
 
 import numpy as np
+
+from . import _io
 
 N_VIEWS = 10
 BOARD = (9, 6, 0.03)  # inner corners per row, per column, square [m]
@@ -91,7 +93,9 @@ def _render_and_detect(rig, views, spec, stage, seed):
             found_r.append(cr)
             idx.append(i)
             if i == 0:
-                _save_gray(stage.out / "view0_left.png", img_l)
+                stage.outputs.add_file(
+                    stage.out / "view0_left.png", lambda tmp, im=img_l: _save_gray(tmp, im)
+                )
     return found_l, found_r, idx
 
 
@@ -120,10 +124,13 @@ def run(args):
     from flatport import calib, opencv_adapter, reconstruct
     from flatport.data_synth import BoardSpec, stereo_rig, stereo_views, synthetic_fish
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _io.check_output_folder(args.out, "--out")
+    if args.views < 3:
+        raise ValueError(f"--views must be >= 3 (the calibration needs 3 views or more), got {args.views}")
     stage = Stages()
     stage.out = out
+    # every file is written at the end, together (a failure on the way leaves nothing half written)
+    stage.outputs = outputs = _io.Outputs()
     summary = {"seed": args.seed, "views": args.views}
 
     with stage("build the scene (stereo rig of two housings, board views)"):
@@ -176,24 +183,22 @@ def run(args):
         dict(zip(("parameter", "true", "estimated", "sigma"), r, strict=True)) for r in rows
     ]
     summary["calibration_rms_px"] = float(res.rms)
-    est.save(out / "rig.json")
-    opencv_adapter.write_yaml(
-        out / "rig.yaml",
-        {
-            "K1": np.asarray(est.left.K),
-            "dist1": np.asarray(est.left.dist),
-            "K2": np.asarray(est.right.K),
-            "dist2": np.asarray(est.right.dist),
-            "R": np.asarray(est.R),
-            "T": np.asarray(est.t).reshape(3, 1),
-            "port1_normal": np.asarray(est.left.port.normal).reshape(3, 1),
-            "port1_distance": float(est.left.port.distance),
-            "port1_ratio": float(est.left.port.ratio),
-            "port2_normal": np.asarray(est.right.port.normal).reshape(3, 1),
-            "port2_distance": float(est.right.port.distance),
-            "port2_ratio": float(est.right.port.ratio),
-        },
-    )
+    outputs.add_text(out / "rig.json", json.dumps(est.to_dict(), indent=2))
+    rig_yaml = {
+        "K1": np.asarray(est.left.K),
+        "dist1": np.asarray(est.left.dist),
+        "K2": np.asarray(est.right.K),
+        "dist2": np.asarray(est.right.dist),
+        "R": np.asarray(est.R),
+        "T": np.asarray(est.t).reshape(3, 1),
+        "port1_normal": np.asarray(est.left.port.normal).reshape(3, 1),
+        "port1_distance": float(est.left.port.distance),
+        "port1_ratio": float(est.left.port.ratio),
+        "port2_normal": np.asarray(est.right.port.normal).reshape(3, 1),
+        "port2_distance": float(est.right.port.distance),
+        "port2_ratio": float(est.right.port.ratio),
+    }
+    outputs.add_file(out / "rig.yaml", lambda tmp: opencv_adapter.write_yaml(tmp, rig_yaml))
 
     rng = np.random.default_rng(args.seed)
     with stage("triangulate a test grid and synthetic fish (refined, with covariance)"):
@@ -224,17 +229,56 @@ def run(args):
     summary["midpoint_vs_refined_mm_median"] = float(
         1e3 * np.nanmedian(np.linalg.norm(np.asarray(naive.points) - P, axis=1))
     )
-    _write_ply(out / "points.ply", P[np.all(np.isfinite(P), axis=1)])
-    _plots(out, grid, err[:g], res)
+    outputs.add_stream(out / "points.ply", lambda f: _write_ply(f, P[np.all(np.isfinite(P), axis=1)]))
+    outputs.add_file(out / "demo.png", lambda tmp: _plots(tmp, grid, err[:g], res))
+    summary["dense"] = _dense_step(rig, est, stage, out, args.seed)
     summary["stage_seconds"] = stage.times
     summary["total_seconds"] = float(sum(stage.times.values()))
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1, default=float))
-    tmp.replace(out / "summary.json")
+    outputs.add_text(out / "summary.json", json.dumps(summary, indent=1, default=float))
+    outputs.commit()
     print(
-        f"[demo] total {summary['total_seconds']:.1f} s; wrote {out}/summary.json, rig.json, rig.yaml, points.ply, *.png"
+        f"[demo] total {summary['total_seconds']:.1f} s; wrote {out}/summary.json, rig.json, rig.yaml, points.ply, "
+        "dense_cloud.ply, *.png"
     )
     return 0
+
+
+DENSE_SCALE = 0.5  # the dense step runs on a 640 x 480 pair: a few seconds, not a minute
+DENSE_RANGE = (0.5, 4.0)
+
+
+def _dense_step(rig, est, stage, out, seed):
+    """Render a fish in front of a textured background through both ports and reconstruct it densely with
+    the rig the demo just calibrated; the truth is the render's exact depth."""
+    from flatport import reconstruct
+    from flatport.data_synth import fish_scene, render_stereo_pair, scaled_rig
+
+    from .dense import save_depth_picture, write_ply_cloud
+
+    with stage("dense stereo of a rendered fish scene (640x480, calibrated rig)"):
+        true_half = scaled_rig(rig, DENSE_SCALE)
+        est_half = scaled_rig(est, DENSE_SCALE, image_size=rig.image_size)
+        pair = render_stereo_pair(
+            true_half, fish_scene(1.2, 2.6, seed=seed), supersample=1, blur_px=0.5, noise_std=1.0, seed=seed
+        )
+        res = reconstruct.dense_stereo(est_half, pair.left, pair.right, DENSE_RANGE)
+    rel = np.abs(res.depth[res.valid] / pair.depth_left[res.valid] - 1)
+    print(
+        f"  dense: {res.valid.mean():.0%} of {res.valid.size} pixels matched; depth error vs truth median "
+        f"{100 * np.median(rel):.2f} %, 90th percentile {100 * np.percentile(rel, 90):.2f} %"
+    )
+    outputs = stage.outputs
+    outputs.add_file(out / "dense_depth.png", lambda tmp: save_depth_picture(tmp, res.depth, DENSE_RANGE))
+    grey = np.repeat(pair.left[res.valid][:, None], 3, axis=1)
+    outputs.add_file(
+        out / "dense_cloud.ply", lambda tmp: write_ply_cloud(tmp, res.points, grey, res.confidence[res.valid])
+    )
+    outputs.add_file(out / "dense_left.png", lambda tmp: _save_gray(tmp, pair.left))
+    return dict(
+        valid_share=float(res.valid.mean()),
+        median_error_pct=float(100 * np.median(rel)),
+        p90_error_pct=float(100 * np.percentile(rel, 90)),
+    )
 
 
 def _save_gray(path, img):
@@ -243,21 +287,18 @@ def _save_gray(path, img):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    plt.imsave(path, img, cmap="gray", vmin=0, vmax=255)
+    plt.imsave(path, img, cmap="gray", vmin=0, vmax=255, format="png")
 
 
-def _write_ply(path, pts):
-    tmp = Path(str(path) + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(
-            f"ply\nformat ascii 1.0\nelement vertex {len(pts)}\nproperty double x\nproperty double y\nproperty double z\nend_header\n"
-        )
-        for p in pts:
-            fh.write(f"{p[0]:.9f} {p[1]:.9f} {p[2]:.9f}\n")
-    tmp.replace(path)
+def _write_ply(fh, pts):
+    fh.write(
+        f"ply\nformat ascii 1.0\nelement vertex {len(pts)}\nproperty double x\nproperty double y\nproperty double z\nend_header\n"
+    )
+    for p in pts:
+        fh.write(f"{p[0]:.9f} {p[1]:.9f} {p[2]:.9f}\n")
 
 
-def _plots(out, grid, err, res):
+def _plots(path, grid, err, res):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -272,5 +313,5 @@ def _plots(out, grid, err, res):
     ax[1].set(xlabel="view", ylabel="RMS residual [px]", title="calibration residuals per view")
     ax[1].legend()
     fig.tight_layout()
-    fig.savefig(out / "demo.png", dpi=100)
+    fig.savefig(path, dpi=100, format="png")
     plt.close(fig)

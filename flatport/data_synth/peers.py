@@ -14,17 +14,38 @@ tests/calibrators/housing_calibrator_test.cpp). What the test states, and how it
   * pass bar: normal within 0.04 deg, |d - 0.02| < 0.01 ("distance is not estimated well"); Calibmar
     estimates the normal and d, holding the thickness and the indices.
 Their draw comes from C++'s default_random_engine; ours from numpy with `seed` (same distribution).
+
+`tank_two_plane_scene`: the kind of data Agrawal et al. (CVPR 2012) calibrate from: one view of a non-planar
+target through a water tank seen from air (air | water | air, 260 mm of water; their real test's tank). Ours:
+two 8 x 9 boards (40 mm squares, 144 corners) meeting at a right angle, 0.8 m away, a tank wall 0.1 m from
+the camera tilted 3 deg, the typical camera, Gaussian noise. Flatport's port: ratio 1 (air behind the tank),
+one layer (the water, 1.333). A slab between two equal media shifts rays independent of where it is, so the
+tank's distance is not determined by any views; its thickness and the normal are.
 """
 
 import numpy as np
 
 import flatport
 
-from .views import Scene, _rvec, in_image, project_board
+from .boards import BoardSpec, checkerboard_points
+from .views import (
+    TYPICAL_DIST,
+    TYPICAL_IMAGE_SIZE,
+    TYPICAL_K,
+    Scene,
+    _rotation_axis_angle,
+    _rvec,
+    in_image,
+    observe,
+    project_board,
+    tilted_normal,
+)
 
 __all__ = [
     "CALIBMAR_FLAT",
+    "TANK",
     "calibmar_flat_scene",
+    "tank_two_plane_scene",
 ]
 
 # (qx, qy, qz, qw, tx, ty, tz) per view, as listed in the test.
@@ -105,8 +126,6 @@ def calibmar_flat_scene(seed=0, noise_px=None):
         objs.append(board[keep])
         imgs.append(noisy[keep])
         trues.append(uv[keep])
-    from .boards import BoardSpec
-
     return Scene(
         camera=camera,
         port=camera.port,
@@ -118,4 +137,44 @@ def calibmar_flat_scene(seed=0, noise_px=None):
         outlier_masks=[np.zeros(len(o), bool) for o in objs],
         poses=poses,
         noise_px=noise / np.sqrt(2.0),
+    )
+
+
+TANK = dict(water=0.26, wall_distance=0.1, tilt_deg=3.0, azimuth_deg=30.0, target_distance=0.8, square=0.04)
+
+
+def tank_target():
+    """(144, 3) corners of two 8 x 9 boards (TANK["square"]) meeting at a right angle along their 9-corner
+    edges, centred on their centroid [m]."""
+    b = checkerboard_points(8, 9, TANK["square"])
+    y = np.array([0.0, 1.0, 0.0])
+    a = _rotation_axis_angle(y, np.radians(45.0))
+    c = _rotation_axis_angle(y, np.radians(-45.0))
+    w = 8 * TANK["square"]
+    target = np.concatenate([(b - [w, 0.0, 0.0]) @ a.T, (b + [TANK["square"], 0.0, 0.0]) @ c.T])
+    return target - target.mean(axis=0)
+
+
+def tank_two_plane_scene(seed=0, noise_px=0.2):
+    """One view of `tank_target()` through the tank (see the module docstring) as a `Scene`."""
+    t = TANK
+    port = flatport.FlatPort(
+        tilted_normal(t["tilt_deg"], t["azimuth_deg"]), t["wall_distance"], 1.0, layers=((t["water"], 1.333),)
+    )
+    camera = flatport.RefractiveCamera(TYPICAL_K, TYPICAL_DIST, port)
+    target = tank_target()
+    R = _rotation_axis_angle(np.array([1.0, 0.3, 0.0]) / np.hypot(1.0, 0.3), np.radians(15.0))
+    poses = [(_rvec(R), np.array([0.02, -0.01, t["target_distance"]]))]
+    img, clean, masks = observe(camera, target, poses, noise_px, seed=seed)
+    return Scene(
+        camera=camera,
+        port=port,
+        board=BoardSpec("checkerboard", 8, 9, t["square"]),
+        image_size=TYPICAL_IMAGE_SIZE,
+        object_points=[target],
+        image_points=img,
+        true_image_points=clean,
+        outlier_masks=masks,
+        poses=poses,
+        noise_px=float(noise_px),
     )

@@ -1,0 +1,218 @@
+"""Dense stereo through flat ports: a coarse-to-fine plane sweep in the exact refractive geometry.
+
+No rectification: rectifying assumes pinholes, and behind flat ports the match of a left pixel lies on a curve
+(`epipolar_curve`). Every hypothesis is instead a depth on the left pixel's exact water ray, seen where the
+right camera's exact projection puts it; the final depth is that hypothesis itself, so it comes from the exact
+model by construction.
+
+Why a sweep and not rectification + StereoSGBM + an exact refinement: on the typical rig the exact curve
+leaves its best straight line by up to 3.8 px over 0.5-4 m (benchmark section "dense", table epipolar), so a
+pinhole rectification puts matches off its rows and SGBM's windows compare shifted patches; refining along the
+true curve afterwards is a per-pixel search along the curve, i.e. this sweep's last pass anyway. Coarse to
+fine keeps the exact projections affordable (about 13 hypotheses per full-resolution pixel), and the kernels
+are JAX, so the same code runs on a GPU.
+
+1. Pyramid of 2 x 2 means, coarsest level chosen so that the depth range spans at most MAX_SWEEP pixels of
+   the right image there.
+2. Coarsest level: fronto-parallel sweep over inverse depth (steps of at most one right pixel), windowed ZNCC
+   cost, semi-global aggregation (4 paths), winner with a uniqueness test, and a left-right check against the
+   same sweep from the right camera.
+3. Each finer level: a local search of +-SEARCH_PX pixels around the (median-smoothed) upsampled estimate;
+   the windows follow that surface (each pixel of a window is warped at its own depth), so slanted surfaces
+   keep matching.
+4. Finest level: a last pass at 1/subsample pixel steps, then a parabola through the best cost and its
+   neighbours (sub-hypothesis refinement).
+
+Frames: depth is z of the point in the LEFT camera frame [m]; points (M, 3) in the left frame; images (H, W),
+pixel (u, v) = (column, row) with the centre of the top-left pixel at (0, 0). The rig: .left, .right, .R, .t
+(x_right = R x_left + t), optionally .image_size (W, H).
+"""
+
+import time
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from flatport import checks
+
+from ._dense_cost import backproject
+from ._dense_levels import Options, View, coarse_sweep, pyramid, refine, sweep_span
+from ._epipolar import _check_depth_range, _rig_parts
+
+MAX_SWEEP = 128  # hypotheses of the coarsest sweep at most (about one per right pixel)
+
+
+class DenseStereo(NamedTuple):
+    """depth (H, W) z in the left camera frame [m], NaN where no match; confidence (H, W) in [0, 1] (the
+    ZNCC of the match window, 0 where invalid); points (M, 3) left frame [m] of the valid pixels in
+    row-major order; valid (H, W) bool; info: levels, hypotheses and seconds per stage."""
+
+    depth: np.ndarray
+    confidence: np.ndarray
+    points: np.ndarray
+    valid: np.ndarray
+    info: dict
+
+
+# ------------------------------------------------------------------ input checks
+
+
+def _grey(image, name):
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        img = img[..., :3].mean(axis=2)
+    elif img.ndim == 3 and img.shape[2] == 1:
+        img = img[..., 0]
+    if img.ndim != 2:
+        raise ValueError(f"{name} must be a grey (H, W) or colour (H, W, 3) image, got shape {img.shape}")
+    if img.dtype.kind not in "uif":
+        raise TypeError(f"{name} must hold numbers, got dtype {img.dtype}")
+    scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(img.dtype, 1.0)
+    img = img.astype(np.float64) / scale
+    if not np.all(np.isfinite(img)):
+        raise ValueError(f"{name} has non-finite values")
+    if min(img.shape) < 8:
+        raise ValueError(f"{name} is too small ({img.shape}); dense stereo needs at least 8 x 8 pixels")
+    return (img - 0.5).astype(np.float32)
+
+
+def check_images_match_rig(rig, shape_left, shape_right):
+    """ValueError unless both images have one size (H, W) that fits the rig: the rig's image_size if it has
+    one, else both principal points within 20 % of the image size from its centre."""
+    if tuple(shape_left[:2]) != tuple(shape_right[:2]):
+        raise ValueError(
+            f"image_left is {shape_left[1]}x{shape_left[0]} but image_right is {shape_right[1]}x"
+            f"{shape_right[0]} (W x H); the pair must be two images of one size"
+        )
+    h, w = shape_left[:2]
+    size = getattr(rig, "image_size", None)
+    if size is not None and tuple(int(s) for s in size) != (w, h):
+        raise ValueError(f"the images are {w}x{h} but the rig was calibrated for {size[0]}x{size[1]} (W x H)")
+    for name, cam in (("left", rig.left), ("right", rig.right)):
+        cx, cy = float(cam.K[0, 2]), float(cam.K[1, 2])
+        # a principal point further than 20 % of the size from the centre: calibrated at another resolution
+        # (half or double size puts it at the edge or a quarter in)
+        if abs(cx - (w - 1) / 2) > 0.2 * w or abs(cy - (h - 1) / 2) > 0.2 * h:
+            raise ValueError(
+                f"the rig does not match the {w}x{h} images: the {name} camera's principal point "
+                f"({cx:.1f}, {cy:.1f}) is not near their centre; use the rig calibrated at this resolution"
+            )
+
+
+def _border_pixels(w, h, n=16):
+    s = np.linspace(0, 1, n)
+    u, v = (w - 1) * s, (h - 1) * s
+    return np.concatenate(
+        [np.c_[u, 0 * u], np.c_[u, 0 * u + h - 1], np.c_[0 * v, v], np.c_[0 * v + w - 1, v]]
+    )
+
+
+def check_depth_range_side(camera, image_size, depth_range):
+    """ValueError unless depth_range lies beyond the left port over the whole image (z of the port's last
+    interface on the image's rays); returns (z_near, z_far)."""
+    z0, z1 = _check_depth_range(depth_range)
+    w, h = image_size
+    o, _, ok = backproject(camera, _border_pixels(w, h))
+    z_port = float(np.max(np.where(ok, o[:, 2], -np.inf)))
+    if not np.isfinite(z_port):
+        raise ValueError("no ray of the left camera crosses its port; check the rig")
+    if z0 <= z_port:
+        raise ValueError(
+            f"depth_range {depth_range!r} starts on the camera side of the left port (the port reaches "
+            f"z = {z_port:.4f} m over the image); use z_near > {z_port:.4f} m"
+        )
+    return z0, z1
+
+
+# ------------------------------------------------------------------ pyramid and rays
+
+
+def dense_stereo(
+    rig,
+    image_left,
+    image_right,
+    depth_range,
+    *,
+    window=9,
+    levels=None,
+    min_confidence=0.7,
+    uniqueness=0.02,
+    lr_check_px=1.0,
+    subsample=4,
+    final_px=1.5,
+    p1=0.1,
+    p2=0.8,
+    progress=None,
+):
+    """Depth of every left pixel from a rectification-free plane sweep in the exact refractive geometry.
+
+    Args:
+        rig: .left, .right (RefractiveCamera), .R, .t (x_right = R x_left + t), optionally .image_size.
+        image_left, image_right: (H, W) grey or (H, W, 3) colour images of one size (uint8, uint16 or float).
+        depth_range: (z_near, z_far) [m], z in the left camera frame; z_near beyond the left port.
+        window: odd side of the ZNCC window [px]. levels: pyramid levels below full resolution (None: the
+            fewest that bring the coarsest sweep to <= MAX_SWEEP hypotheses). min_confidence: ZNCC a match
+            needs (0.7: on the fish scene most gross errors, at depth edges, score below it, correct matches
+            of clean renders above 0.95). uniqueness: margin of the coarse winner over any hypothesis beyond its neighbours.
+            lr_check_px: left-right tolerance of the coarse sweep [coarse px] (None: no check). subsample:
+            steps per pixel of the last pass, which searches +-final_px [px] about the upsampled estimate. p1, p2: SGM penalties (cost units: 1 - ZNCC).
+        progress: None or a callable receiving one line of text per stage.
+    Returns: `DenseStereo`.
+    """
+    t_start = time.perf_counter()
+    say = progress or (lambda msg: None)
+    left, right, R, t = parts = _rig_parts(rig)
+    img_l, img_r = _grey(image_left, "image_left"), _grey(image_right, "image_right")
+    check_images_match_rig(rig, img_l.shape, img_r.shape)
+    h, w = img_l.shape
+    z0, z1 = check_depth_range_side(left, (w, h), depth_range)
+    opt = _options(window, min_confidence, uniqueness, lr_check_px, subsample, final_px, p1, p2)
+    if levels is not None:
+        levels = checks.integer(levels, "levels", 0, 8, "pyramid levels below full resolution")
+    span = sweep_span(parts, (w, h), 1.0 / z1, 1.0 / z0)
+    if levels is None:
+        levels = max(0, int(np.ceil(np.log2(span / MAX_SWEEP))))
+        while levels > 0 and min(h, w) >> levels < 4 * opt.window:
+            levels -= 1
+    views = (View(left, right, jnp.asarray(R), jnp.asarray(t)), View(right, left, *_inverse(R, t)))
+    pyramids = (pyramid(img_l, levels), pyramid(img_r, levels))
+    info = {"levels": levels, "span_px": span, "seconds": {}}
+    inv, ok, info["coarse_hypotheses"] = coarse_sweep(views, pyramids, (w, h), (z0, z1), span, opt, say)
+    info["seconds"][f"level {levels} sweep"] = time.perf_counter() - t_start
+    inv, cost, ok, (o, d, _) = refine(views[0], pyramids, inv, ok, opt, say, info["seconds"])
+    conf = np.clip(1.0 - cost, 0.0, 1.0)
+    ok &= (conf >= opt.min_confidence) & (inv >= 1.0 / z1) & (inv <= 1.0 / z0)
+    depth = np.where(ok, 1.0 / np.where(ok, inv, 1.0), np.nan)
+    lam = (depth - o[..., 2]) / d[..., 2]
+    points = (o + lam[..., None] * d)[ok]
+    info["seconds"]["total"] = time.perf_counter() - t_start
+    say(f"dense: {ok.mean():.0%} of pixels valid, {info['seconds']['total']:.1f} s")
+    return DenseStereo(depth, np.where(ok, conf, 0.0), points, ok, info)
+
+
+def _inverse(R, t):
+    """left_from_right of right_from_left (R, t)."""
+    R, t = jnp.asarray(R), jnp.asarray(t)
+    return R.T, -R.T @ t
+
+
+def _options(window, min_confidence, uniqueness, lr_check_px, subsample, final_px, p1, p2):
+    window = checks.integer(window, "window", 3, 63, "the side of the ZNCC window in pixels, odd")
+    if window % 2 == 0:
+        raise ValueError(f"window must be an odd number of pixels (the window is centred), got {window}")
+    for name, value in (("min_confidence", min_confidence), ("uniqueness", uniqueness)):
+        if not (np.isfinite(value) and 0 <= value < 1):
+            raise ValueError(f"{name} must lie in [0, 1), got {value!r}")
+    if lr_check_px is not None:
+        lr_check_px = checks.positive_float(lr_check_px, "lr_check_px", "left-right tolerance [coarse px]")
+    return Options(
+        window,
+        float(min_confidence),
+        float(uniqueness),
+        lr_check_px,
+        checks.integer(subsample, "subsample", 1, 16, "steps per pixel of the last pass"),
+        checks.positive_float(final_px, "final_px", "half-range of the last pass [px]"),
+        checks.positive_float(p1, "p1", "SGM penalty of a one-step change"),
+        checks.positive_float(p2, "p2", "SGM penalty of a larger jump"),
+    )
