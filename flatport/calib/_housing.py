@@ -210,8 +210,6 @@ def calibrate_housing(
     nat = natural_values(fit.params)
     verdicts, warnings = assess(prob, fit, free, held, weights, sigma, unc, nat, thick0, r0)
     warnings = [parallel, *warnings] if parallel else warnings
-    for w in warnings:
-        say(f"warning: {w}")
     timings["verdicts"] = time.perf_counter() - t5
     timings["total"] = time.perf_counter() - t0
     timings["lm_steps_before_selection"] = steps

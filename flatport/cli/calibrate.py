@@ -258,6 +258,8 @@ def run(args):
     if views.detections is not None:
         out["detection"] = views.report()
     _write_outputs(args, res, out, views)
+    for line in res.verdict_table().splitlines():  # what the views say about each parameter, and warnings
+        say(line)
     say(
         f"rms {res.rms:.3f} px; port d = {float(res.port.distance) * 1e3:.2f} mm, r = {float(res.port.ratio):.4f}; "
         f"held: {', '.join(res.held) or 'none'}; written {args.out}"
