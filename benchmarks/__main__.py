@@ -112,8 +112,9 @@ def _sections(args):
             "robust_calibration",
             "Calibration without a lucky start: calibmar's flat-port test and hard ports",
             "calibmar: their BasicHousingCalibrationFlat rebuilt from its parameters (our noise draws); ML from "
-            "28 tight fits. hard_ports: tilt 0-15 deg, glass 5-20 mm, d 5-100 mm (every sixth seed 1 mm), "
-            "normal, d and r free; z = error / CRB sigma.",
+            "28 tight fits. single_view: one view of 144 corners on two planes through a 260 mm tank. "
+            "hard_ports: tilt 0-15 deg, glass 5-20 mm, d 5-100 mm (every sixth seed 1 mm), normal, d and r "
+            "free; z = error / CRB sigma.",
         ),
         ("benchmarks.triangulate_bench", "run_triangulate_bench", "triangulation", "Triangulation", ""),
         ("benchmarks.refractor_bench", "run_refractor_bench", "refractor", "Refractor transform", ""),

@@ -5,6 +5,7 @@ maximum-likelihood point and the Cramér–Rao bound.
   normal and d estimated, glass and indices held as theirs. Their bar: normal < 0.04 deg, |d - 20 mm| < 10 mm.
   The ML point comes from a many-start search (the truth, and rings of tilted normals at three distances,
   each a full tight fit); the estimate's distance from it is in units of the bound's sigma.
+* single_view: one view of a two-plane target through a 260 mm tank (`data_synth.peers.tank_two_plane_scene`).
 * hard_ports: `data_synth.hard_ports` scenes (tilt 0-15 deg, glass 5-20 mm held at its nominal thickness,
   d 5-100 mm, every sixth seed a window 1 mm from the lens), normal, d and r estimated, no model selection.
   Per seed the error over the bound's sigma (z); the summary's RMS of z is the RMSE / CRB. "vs truth fit":
@@ -22,7 +23,7 @@ from flatport.calib._init import initial_poses
 from flatport.calib._params import PortParams, natural_values
 from flatport.calib._start import angle_deg, tilted_ring
 from flatport.data_synth.hard_ports import hard_port_scene
-from flatport.data_synth.peers import CALIBMAR_FLAT, calibmar_flat_scene
+from flatport.data_synth.peers import CALIBMAR_FLAT, calibmar_flat_scene, tank_two_plane_scene
 
 CALIBMAR_RATIO = CALIBMAR_FLAT["n_water"] / CALIBMAR_FLAT["n_air"]
 CALIBMAR_LAYERS = ((CALIBMAR_FLAT["glass_thickness"], CALIBMAR_FLAT["n_glass"] / CALIBMAR_FLAT["n_air"]),)
@@ -191,8 +192,41 @@ def summarise(rows):
     )
 
 
+def single_view_rows(seeds):
+    """One view of the two-plane target through the 260 mm tank (`tank_two_plane_scene`): the water's
+    thickness against its bound, and the verdicts."""
+    rows = []
+    for seed in seeds:
+        scene = tank_two_plane_scene(seed)
+        t0 = time.perf_counter()
+        res = calib.calibrate_housing(
+            scene.object_points, scene.image_points, scene.K, scene.dist, ratio=1.0, layers=((0.2, 1.333),)
+        )
+        dt = time.perf_counter() - t0
+        crb = scene_crb(scene, ("normal", "thickness"))
+        tau = float(scene.port.thicknesses[0])
+        rows.append(
+            dict(
+                case="tank, one view, 144 corners on two planes",
+                seed=int(seed),
+                water_mm=tau * 1e3,
+                water_err_mm=(float(res.port.thicknesses[0]) - tau) * 1e3,
+                crb_water_mm=crb.std["thickness0"] * 1e3,
+                z_normal=angle_deg(res.port.normal, scene.port.normal) / crb.normal_deg[""],
+                verdicts="; ".join(f"{k}: {v.kind}" for k, v in res.verdicts.items()),
+                seconds=dt,
+            )
+        )
+    return rows
+
+
+# 40 seeds: an RMSE over n draws has a relative sampling spread of about 1 / sqrt(2 n), 11 % here
+HARD_SEEDS = 40
+
+
 def run_robust_bench(out_dir, quick=False, log=print):
     del out_dir
     cm = calibmar_rows(range(2) if quick else range(5))
-    hp = hard_port_rows(range(4) if quick else range(30), log=log)
-    return dict(calibmar=cm, hard_ports_summary=[summarise(hp)], hard_ports=hp)
+    sv = single_view_rows(range(1) if quick else range(3))
+    hp = hard_port_rows(range(4) if quick else range(HARD_SEEDS), log=log)
+    return dict(calibmar=cm, single_view=sv, hard_ports_summary=[summarise(hp)], hard_ports=hp)
