@@ -27,11 +27,12 @@ from flatport.data_synth import calibmar_flat_scene, hard_port_scene, tank_two_p
 from flatport.data_synth.boards import BoardSpec
 from flatport.data_synth.peers import CALIBMAR_FLAT
 from flatport.data_synth.views import typical_camera
+from tests import tolerances as tol
 
-ML_SIGMAS = 0.1
-CRB_SIGMAS = 4.0
-SAME_MINIMUM = 1e-3
-PROFILE_REL = 0.02
+ML_SIGMAS = tol.ROBUST_ML_SIGMAS
+CRB_SIGMAS = tol.CRB_SIGMAS
+SAME_MINIMUM = tol.ROBUST_SAME_MINIMUM
+PROFILE_REL = tol.ROBUST_PROFILE_REL
 
 
 def _normalised(scene):

@@ -89,3 +89,11 @@ DENSE_VALID_SHARE_160 = 0.85
 # against the mpmath derivative, relative to the largest entry.
 EXTREME_PX_REL = 1e-13
 EXTREME_JAC_REL = 1e-9
+
+# --- test_robust_calib.py (issue 11, items 1-3; see that file's header)
+# The estimate's distance from the many-start ML point, in sigma of the bound (the issue's bar).
+ROBUST_ML_SIGMAS = 0.1
+# chi^2 by which a tight fit started at the truth may beat the estimate (loose start fits stop at 1e-6 rel).
+ROBUST_SAME_MINIMUM = 1e-3
+# Profile limit of a quadratic profile against its closed form (the bisection stops at 2 % of the bracket).
+ROBUST_PROFILE_REL = 0.02
