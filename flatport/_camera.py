@@ -36,6 +36,9 @@ GRAZING_ULPS = 8.0
 def refract_direction(v, normal, mu):
     """Vector Snell: unit direction v crossing a plane with unit normal `normal` (n . v > 0), index ratio
     mu = n_from / n_to. Returns (direction (N, 3) unit, valid (N,)); invalid = total internal reflection."""
+    v = checks.points(v, "v")
+    normal = checks.vector(normal, "normal", 3, "the plane's unit normal, along v")
+    mu = checks.scalar(mu, "mu", positive=True, hint="n_from / n_to")
     c1 = v @ normal
     sin2 = mu * mu * (1.0 - c1 * c1)
     # sin2 carries a few ulps of rounding: a ray that is grazing in exact arithmetic (the image of a point
@@ -210,10 +213,11 @@ class RefractiveCamera(eqx.Module):
     # ------------------------------------------------------------------ back-projection
 
     def camera_rays(self, pixels):
-        """Unit ray directions (N, 3) in the camera-side medium for `pixels` (N, 2), and validity (N,)."""
+        """Unit ray directions (N, 3) in the camera-side medium for `pixels` (N, 2), and validity (N,); invalid
+        rows NaN."""
         x, y, ok = self.normalized_coordinates(pixels)
         inv = jax.lax.rsqrt(x * x + y * y + 1.0)
-        return jnp.stack([x * inv, y * inv, inv], axis=-1), ok
+        return jnp.where(ok[:, None], jnp.stack([x * inv, y * inv, inv], axis=-1), jnp.nan), ok
 
     def normalized_coordinates(self, pixels):
         """Undistorted normalised coordinates (x, y) = (X/Z, Y/Z) of the camera-side rays through `pixels`

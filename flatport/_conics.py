@@ -217,7 +217,11 @@ def _diacaustic(e, r, u, form):
     else:
         valid = valid & (c != 0.0)
         inv_c = 1.0 / jnp.where(valid, c, 1.0)
-        x, y_d, y_r = conic.a * inv_c**3, b * (s * inv_c) ** 3, eps * b * s * inv_c
+        # S / C as tan or tanh itself: sinh / cosh is inf / inf beyond |u| ~ 710
+        s_c = jnp.where(trig, jnp.tan(u), jnp.tanh(u))
+        x, y_d, y_r = conic.a * inv_c**3, b * s_c**3, eps * b * s_c
+    # a point beyond float64 (cosh^3 of a large u: the branch runs off to infinity) is not a point
+    valid = valid & jnp.isfinite(x) & jnp.isfinite(y_d) & jnp.isfinite(y_r)
     return DiacausticPoints(
         points=_branches(x, y_d, valid), refrax_y=jnp.where(valid, y_r, jnp.nan), valid=valid
     )

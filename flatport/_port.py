@@ -19,11 +19,17 @@ import jax.numpy as jnp
 from . import _checks as checks
 from . import _config
 from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter, window_scale
-from ._refrax2d import _SATURATED, _halley_yu
+from ._refrax2d import _SATURATED, RATIO_RANGE, _halley_yu
 
 
-def _length_or_ratio(value, name, hint):
-    return checks.scalar(value, name, positive=True, hint=hint)
+def _length_or_ratio(value, name, hint, limits=None):
+    v = checks.scalar(value, name, positive=True, hint=hint)
+    c = checks.concrete_values(v)
+    if limits is not None and c is not None and not limits[0] <= c <= limits[1]:
+        raise ValueError(
+            f"{name} must be in [{limits[0]:g}, {limits[1]:g}] (no media are further apart), got {c:g}"
+        )
+    return v
 
 
 class FlatPort(eqx.Module):
@@ -50,7 +56,9 @@ class FlatPort(eqx.Module):
             raise ValueError("normal must be a finite non-zero 3-vector (the port's normal), got [0, 0, 0]")
         self.normal = normal / jnp.linalg.norm(normal)
         self.distance = _length_or_ratio(distance, "distance", "it is the camera-to-port distance in metres")
-        self.ratio = _length_or_ratio(ratio, "ratio", "it is n_medium / n_camera_side, e.g. 1.333")
+        self.ratio = _length_or_ratio(
+            ratio, "ratio", "it is n_medium / n_camera_side, e.g. 1.333", RATIO_RANGE
+        )
         try:
             layers = tuple(layers)
         except TypeError:
@@ -63,7 +71,9 @@ class FlatPort(eqx.Module):
                 raise ValueError(f"layers[{i}] must be a (thickness, ratio) pair, got {layer!r}")
             t, lr = layer
             thick.append(_length_or_ratio(t, f"layers[{i}] thickness", "slab thickness in metres"))
-            rats.append(_length_or_ratio(lr, f"layers[{i}] ratio", "slab index / camera-side index"))
+            rats.append(
+                _length_or_ratio(lr, f"layers[{i}] ratio", "slab index / camera-side index", RATIO_RANGE)
+            )
         self.thicknesses = jnp.stack(thick) if thick else jnp.zeros((0,))
         self.layer_ratios = jnp.stack(rats) if rats else jnp.zeros((0,))
 

@@ -26,6 +26,8 @@ from ._quartic import refrax_quartic
 from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter, window_scale
 
 METHODS = ("halley", "closed_form", "newton", "numpy_roots", "bisection")
+# Index ratios the solvers take: far beyond any pair of media (air/water 1.333, vacuum/diamond 2.4).
+RATIO_RANGE = (1e-8, 1e8)
 
 
 # Loop lengths of the iterative baselines (fori_loops, not unrolled): far beyond what changes their result.
@@ -271,7 +273,8 @@ def _inputs(e, r, sx, sy):
 def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
     """(y, u): refrax coordinate y and the offset u = s_y - y, each computed directly.
 
-    Args broadcast together (float64). e >= 0 (eye to line), r > 0, any sx, sy. Entries with e < 0, r <= 0 or
+    Args broadcast together (float64). e >= 0 (eye to line), r > 0, any sx, sy. Entries with e < 0, r outside
+    RATIO_RANGE (no such media; r^2 enters the solver's products) or
     non-finite input give NaN.
 
     iterations: the step count, the error-against-time knob. "halley": default 4 (3-4 reach full accuracy on
@@ -304,7 +307,8 @@ def _refrax_2d_impl(e, r, sx, sy, method, iterations):
         special, y_exact, u_exact = _special_cases(e, r, sx, sy)
         y = jnp.where(special, y_exact, y)
         u = jnp.where(special, u_exact, u)
-    bad = ~(jnp.isfinite(e) & jnp.isfinite(r) & jnp.isfinite(sx) & jnp.isfinite(sy)) | (e < 0) | (r <= 0)
+    bad = ~(jnp.isfinite(e) & jnp.isfinite(r) & jnp.isfinite(sx) & jnp.isfinite(sy)) | (e < 0)
+    bad = bad | (r < RATIO_RANGE[0]) | (r > RATIO_RANGE[1])
     return jnp.where(bad, jnp.nan, y), jnp.where(bad, jnp.nan, u)
 
 

@@ -9,10 +9,18 @@ import jax.numpy as jnp
 from . import _checks as checks
 from . import _config  # noqa: F401
 
+# Beyond this angle [rad] float64 keeps no digit of the angle modulo 2 pi (and |rvec|^2 overflows at 1e154).
+MAX_ANGLE = 1e12
+
 
 def rotation_from_rvec(rvec):
     """(3, 3) rotation matrix of a Rodrigues vector (3,); smooth (finite derivatives) at rvec = 0."""
     rvec = checks.vector(rvec, "rvec", 3, "a Rodrigues vector: axis times angle in radians")
+    angle = checks.concrete_values(jnp.linalg.norm(rvec))
+    if angle is not None and angle > MAX_ANGLE:
+        raise ValueError(
+            f"rvec's angle |rvec| = {float(angle):.3g} rad has no digits left; reduce it modulo 2 pi"
+        )
     th2 = rvec @ rvec
     small = th2 < 1e-12
     th2_safe = jnp.where(small, 1.0, th2)

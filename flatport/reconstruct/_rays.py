@@ -8,6 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import flatport
+
 # Rays whose directions differ by less than this angle [rad] are "parallel": their meeting point is further
 # than baseline / PARALLEL_SIN (1e5 km for a 0.1 m baseline), never a measurement.
 PARALLEL_SIN = 1e-9
@@ -105,7 +107,10 @@ def common_normal(o1, d1, o2, d2):
     distance; valid when the rays are not parallel (sin of their angle > PARALLEL_SIN) and both feet lie
     ahead of the origins (s_i > 0). Invalid rows are NaN.
     """
-    mid, gap, s1, s2, ok = _common_normal(*(_rows(jnp.asarray(a, jnp.float64)) for a in (o1, d1, o2, d2)))
+    arrays = [flatport.checks.points(a, n) for a, n in ((o1, "o1"), (d1, "d1"), (o2, "o2"), (d2, "d2"))]
+    if len({a.shape[0] for a in arrays}) != 1:
+        raise ValueError(f"o1, d1, o2, d2 must have the same number of rows, got {[a.shape[0] for a in arrays]}")
+    mid, gap, s1, s2, ok = _common_normal(*(_rows(a) for a in arrays))
     nan = lambda a: jnp.where(ok, a, jnp.nan)
     return jnp.stack([nan(m) for m in mid], axis=-1), nan(gap), nan(s1), nan(s2), ok
 
