@@ -106,3 +106,29 @@ def check_mask(values, mask, name):
     v = v.reshape(m.shape[0], int(np.prod(v.shape[1:])))
     assert np.all(np.isfinite(v[m])), f"{name}: a row marked valid is not finite"
     assert np.all(np.isnan(v[~m])), f"{name}: a row marked invalid is not NaN"
+
+
+@st.composite
+def rig_docs(draw, rig):
+    """A stereo rig dict with up to three random edits: a key dropped, a value replaced by any JSON value."""
+    from flatport import calib
+
+    doc = calib.StereoRig(rig.left, rig.right, rig.R, rig.t).to_dict()
+    junk = st.one_of(
+        st.none(), st.booleans(), st.text(max_size=4), MAGNITUDE, st.lists(MODERATE, max_size=4),
+        st.just([[1.0, 0.0], [0.0, 1.0]]), st.just({}),
+    )  # fmt: skip
+    paths = [("R",), ("t",), ("schema",), ("left",), ("right",), ("left", "K"), ("left", "dist"), ("left", "port"),
+             ("right", "port", "normal"), ("right", "port", "distance"), ("left", "port", "ratio"),
+             ("left", "port", "layers")]  # fmt: skip
+    for _ in range(draw(st.integers(0, 3))):
+        path = draw(st.sampled_from(paths))
+        node = doc
+        for k in path[:-1]:
+            node = node.get(k) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            if draw(st.booleans()):
+                node.pop(path[-1], None)
+            else:
+                node[path[-1]] = draw(junk)
+    return doc if draw(st.floats(0, 1)) < 0.95 else [doc]

@@ -11,7 +11,17 @@ import flatport
 from flatport import calib, data_synth, reconstruct
 from flatport.data_synth.rig import stereo_rig
 
-from .fuzz_strategies import MAGNITUDE, MODERATE, REFUSED, arrays, check_mask, fuzz, outcome, scalars
+from .fuzz_strategies import (
+    MAGNITUDE,
+    MODERATE,
+    REFUSED,
+    arrays,
+    check_mask,
+    fuzz,
+    outcome,
+    rig_docs,
+    scalars,
+)
 
 K = np.array([[1000.0, 0.0, 640.0], [0.0, 1000.0, 480.0], [0.0, 0.0, 1.0]])
 RIG = stereo_rig(baseline=0.2)
@@ -328,30 +338,6 @@ test_refractor, test_refractor_slow = fuzz(
 )
 
 
-@st.composite
-def rig_docs(draw):
-    """A stereo rig dict with up to three random edits: a key dropped, a value replaced by any JSON value."""
-    doc = calib.StereoRig(RIG.left, RIG.right, RIG.R, RIG.t).to_dict()
-    junk = st.one_of(
-        st.none(), st.booleans(), st.text(max_size=4), MAGNITUDE, st.lists(MODERATE, max_size=4),
-        st.just([[1.0, 0.0], [0.0, 1.0]]), st.just({}),
-    )  # fmt: skip
-    paths = [("R",), ("t",), ("schema",), ("left",), ("right",), ("left", "K"), ("left", "dist"), ("left", "port"),
-             ("right", "port", "normal"), ("right", "port", "distance"), ("left", "port", "ratio"),
-             ("left", "port", "layers")]  # fmt: skip
-    for _ in range(draw(st.integers(0, 3))):
-        path = draw(st.sampled_from(paths))
-        node = doc
-        for k in path[:-1]:
-            node = node.get(k) if isinstance(node, dict) else None
-        if isinstance(node, dict):
-            if draw(st.booleans()):
-                node.pop(path[-1], None)
-            else:
-                node[path[-1]] = draw(junk)
-    return doc if draw(st.floats(0, 1)) < 0.95 else [doc]
-
-
 def _rig_body(doc):
     res = outcome(lambda: calib.StereoRig.from_dict(doc))
     if res is not REFUSED:
@@ -361,7 +347,7 @@ def _rig_body(doc):
         outcome(lambda: calib.camera_from_dict(doc.get("left"), "left"))
 
 
-test_rig_documents, test_rig_documents_slow = fuzz(_rig_body, rig_docs())
+test_rig_documents, test_rig_documents_slow = fuzz(_rig_body, rig_docs(RIG))
 
 
 def _rig_objects_body(left, right, R, t):
