@@ -231,9 +231,10 @@ def test_axis_derivatives_and_covariance_straight_ahead(cam, syn):
     straight ahead came back NaN."""
     f = lambda X: cam.project(X[None])[0]
     expected = 1000.0 / (0.05 + 0.95 / 1.333)  # fx / (d + h / r): the paraxial magnification
+    jacfwd, jacrev = jax.jit(jax.jacfwd(f)), jax.jit(jax.jacrev(f))
     for x in (0.0, 1e-300, 1e-13, 1e-12, 1e-9):
         X = jnp.array([x, 0.0, 1.0])
-        jf, jr = np.asarray(jax.jacfwd(f)(X)), np.asarray(jax.jacrev(f)(X))
+        jf, jr = np.asarray(jacfwd(X)), np.asarray(jacrev(X))
         assert np.all(np.isfinite(jf)) and np.allclose(jf, jr, rtol=1e-13, atol=1e-9)
         assert jf[0, 0] == pytest.approx(expected, rel=1e-9) and jf[1, 1] == pytest.approx(expected, rel=1e-9)
     left = flatport.RefractiveCamera(K, None, flatport.FlatPort([0.0, 0.0, 1.0], 0.05, 1.333))
@@ -263,10 +264,12 @@ def test_point_on_the_last_interface_with_r_below_one(layers):
 
 def test_ratio_below_zero_names_ratio_not_nan():
     """calibrate_housing(ratio=-1.333) reported "got nan"."""
-    scene = data_synth.typical_scene(n_views=3)
+    objs, imgs = [np.zeros((6, 3))] * 3, [np.zeros((6, 2))] * 3  # the ratio is checked first
     for bad in (-1.333, 0.0, np.nan, "1.333"):
         with pytest.raises(ValueError, match=r"^ratio must be a finite number > 0"):
-            calib.calibrate_housing(scene.object_points, scene.image_points, scene.K, scene.dist, ratio=bad)
+            calib.calibrate_housing(objs, imgs, K, None, ratio=bad)
+        with pytest.raises(ValueError, match=r"^ratio must be a finite number > 0"):
+            calib.calibrate_stereo(objs, imgs, imgs, K, None, K, None, ratio=bad)
 
 
 def test_validation_adds_no_compilation_for_a_new_camera(cam):

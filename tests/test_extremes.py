@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import mpmath
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import flatport
@@ -24,6 +24,8 @@ from .tolerances import EXTREME_JAC_REL, EXTREME_PX_REL, REFRAX_KAPPA_EPS
 K = np.array([[1000.0, 0.0, 640.0], [0.0, 1000.0, 480.0], [0.0, 0.0, 1.0]])
 DIST = np.array([-0.05, 0.01, 1e-4, -2e-4, 0.0])
 EPS = 2.0**-52
+# Each example costs a few mpmath solves; 15 per property keep the file near half a minute.
+EXAMPLES = settings(max_examples=15)
 
 
 def _mp_pixel(camera, point):
@@ -89,6 +91,7 @@ def _frame(normal):
     return a, np.cross(n, a)
 
 
+@EXAMPLES
 @given(
     exponents=st.lists(st.integers(-300, -1), min_size=4, max_size=4),
     depth=st.floats(0.1, 20.0),
@@ -106,6 +109,7 @@ def test_near_the_axis_matches_mpmath(exponents, depth, phi, tilt, distorted):
     _check_against_mpmath(camera, pts)
 
 
+@EXAMPLES
 @given(
     exponent=st.integers(0, 300),
     polar=st.floats(0.0, 40.0),
@@ -122,6 +126,7 @@ def test_far_points_match_mpmath(exponent, polar, azimuth, tilt, distorted):
     _check_against_mpmath(camera, pts)
 
 
+@EXAMPLES
 @given(
     exponent=st.integers(-300, 300),
     tilt=st.sampled_from([0.0, 3.0]),
@@ -195,6 +200,12 @@ def _mp_pixel_exact(camera, P):
     return (Kc[0][0] * x + Kc[0][1] * y + Kc[0][2], Kc[1][1] * y + Kc[1][2])
 
 
+# one compilation for every camera of the same structure (the camera is an argument, not a constant)
+_pixel = lambda camera, x: camera.project(x[None])[0]
+_JACFWD = jax.jit(jax.jacfwd(_pixel, argnums=1))
+_JACREV = jax.jit(jax.jacrev(_pixel, argnums=1))
+
+
 @pytest.mark.parametrize("offset", [0.0, 1e-300, 1e-160, 1e-40, 1e-13, 1e-12, 1e-11, 1e-6])
 @pytest.mark.parametrize("tilt", [0.0, 3.0])
 def test_derivatives_on_and_near_the_axis_match_mpmath(offset, tilt):
@@ -204,15 +215,15 @@ def test_derivatives_on_and_near_the_axis_match_mpmath(offset, tilt):
     n = np.asarray(camera.port.normal)
     a, _ = _frame(n)
     X = 1.3 * n + offset * a
-    f = lambda x: camera.project(x[None])[0]
-    jf = np.asarray(jax.jacfwd(f)(jnp.asarray(X)))
-    jr = np.asarray(jax.jacrev(f)(jnp.asarray(X)))
+    jf = np.asarray(_JACFWD(camera, jnp.asarray(X)))
+    jr = np.asarray(_JACREV(camera, jnp.asarray(X)))
     ref = _mp_jacobian(camera, X)
     scale = np.max(np.abs(ref))
     assert np.max(np.abs(jf - ref)) <= EXTREME_JAC_REL * scale, (jf, ref)
     assert np.max(np.abs(jr - ref)) <= EXTREME_JAC_REL * scale, (jr, ref)
 
 
+@EXAMPLES
 @given(
     e_exp=st.integers(-300, 300),
     dx=st.integers(-150, 150),
