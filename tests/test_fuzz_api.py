@@ -228,7 +228,8 @@ def extrinsics(draw):
 
 def _triangulate_body(uv_l, uv_r, Rt, method, sigma_px, iterations, reprojection):
     R, t = Rt
-    uv_r = uv_r if len(np.shape(uv_r)) != 2 or np.shape(uv_r) != np.shape(uv_l) else uv_l + 30.0
+    if np.shape(uv_r) == np.shape(uv_l) and np.asarray(uv_l).dtype == np.float64:
+        uv_r = uv_l + 30.0  # a disparity, so that some pairs triangulate
     res = outcome(
         lambda: reconstruct.triangulate(
             RIG.left,
