@@ -225,7 +225,15 @@ def test_stereo_charuco_views_pair_by_name_and_id(tmp_path):
 
     rig = types.SimpleNamespace(left=cam, right=cam)
     res = types.SimpleNamespace(rig=rig, R=np.eye(3), t=np.zeros(3), rvecs=[poses[1][0]], tvecs=[poses[1][1]])
-    cli_calibrate._stereo_overlays(tmp_path / "ov", res, objs, sides, 20.0)
+    from flatport.cli import _io
+
+    outputs = _io.Outputs()  # the command queues the overlays with its other outputs and writes them together
+
+    def queue(path, image):
+        outputs.add_file(path, lambda tmp: oa.write_image(tmp, image))
+
+    cli_calibrate._stereo_overlays(tmp_path / "ov", res, objs, sides, 20.0, queue)
+    outputs.commit()
     names = {p.relative_to(tmp_path / "ov").as_posix() for p in (tmp_path / "ov").rglob("*.png")}
     assert names == {"left/a_png.png", "left/b_png.png", "right/a_jpg.png", "right/b_png.png"}
 
