@@ -9,9 +9,10 @@ from ._housing import calibrate_housing as calibrate_housing
 from ._inair import calibrate_in_air as calibrate_in_air
 from ._inair import detect_chessboard as detect_chessboard
 from ._result import HousingResult as HousingResult
+from ._rig import Rig as Rig
 from ._rig import StereoRig as StereoRig
-from ._rig import camera_from_dict as camera_from_dict
-from ._rig import camera_to_dict as camera_to_dict
+from ._serial import camera_from_dict as camera_from_dict
+from ._serial import camera_to_dict as camera_to_dict
 from ._solve import LMTolerances as LMTolerances
 from ._stereo import StereoResult as StereoResult
 from ._stereo import calibrate_stereo as calibrate_stereo

@@ -1,32 +1,10 @@
-"""Result records of the housing and rig calibrations, with JSON-ready dictionaries."""
+"""The result record of a housing calibration, with its JSON-ready dictionary."""
 
 import dataclasses
 
 import numpy as np
 
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        x = float(x)
-        return x if np.isfinite(x) else None  # JSON has no inf/NaN: null means "not determined"
-    if isinstance(x, (np.integer, np.bool_)):
-        return x.item()
-    return x
-
-
-def port_dict(port):
-    return dict(
-        normal=np.asarray(port.normal).tolist(),
-        distance=float(port.distance),
-        ratio=float(port.ratio),
-        layers=[[float(t), float(r)] for t, r in zip(port.thicknesses, port.layer_ratios, strict=True)],
-    )
+from ._serial import jsonable, port_to_dict
 
 
 @dataclasses.dataclass
@@ -76,9 +54,9 @@ class HousingResult:
         return float(self.corr[self.corr_names.index(a), self.corr_names.index(b)])
 
     def to_dict(self):
-        return _jsonable(
+        return jsonable(
             dict(
-                port=port_dict(self.port),
+                port=port_to_dict(self.port),
                 K=self.K,
                 dist=np.asarray(self.camera.dist),
                 rvecs=self.rvecs,

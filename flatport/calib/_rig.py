@@ -1,90 +1,121 @@
-"""A calibrated stereo rig of two refractive cameras, and JSON (de)serialisation of cameras and rigs.
+"""A rig of refractive cameras: `Rig` (C cameras) and `StereoRig` (its two-camera case), with JSON files.
 
-Extrinsics: x_right = R x_left + t (cv2.stereoCalibrate's convention), metres. `reconstruct.triangulate` takes
-the rig (attributes left, right, R, t).
+Each camera has its own OpenCV camera frame and its own `FlatPort` in that frame. A `Rig` holds every
+camera's pose cam_from_ref: x_cam = rotations[c] @ x_ref + translations[c] (metres); a `StereoRig` is a Rig
+whose reference is the left camera, so x_right = R x_left + t (cv2.stereoCalibrate's convention).
+`reconstruct.triangulate` takes a stereo rig (attributes left, right, R, t).
 """
 
 import dataclasses
 import json
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 import flatport
 
+from ._serial import camera_from_dict, camera_to_dict
+
+RIG_SCHEMA = "flatport.rig/1"
 SCHEMA = "flatport.stereo_rig/1"
+ROTATION_ATOL = 1e-9
 
 
-def camera_to_dict(camera):
-    """JSON-ready dict of a RefractiveCamera: K, dist, port (normal, distance, ratio, layers)."""
-    port = camera.port
-    return dict(
-        K=np.asarray(camera.K).tolist(),
-        dist=np.asarray(camera.dist).tolist(),
-        port=dict(
-            normal=np.asarray(port.normal).tolist(),
-            distance=float(port.distance),
-            ratio=float(port.ratio),
-            layers=[[float(t), float(r)] for t, r in zip(port.thicknesses, port.layer_ratios, strict=True)],
-        ),
-    )
+def _check_pose(name, R, t):
+    R = np.asarray(R, np.float64)
+    t = np.asarray(t, np.float64).reshape(-1)
+    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=ROTATION_ATOL) or np.linalg.det(R) <= 0:
+        raise ValueError(f"{name}R must be a (3, 3) rotation matrix, got {R!r}")
+    if t.shape != (3,):
+        raise ValueError(f"{name}t must have shape (3,), got {t.shape}")
+    return R, t
 
 
-def camera_from_dict(d, name="camera"):
-    try:
-        p = d["port"]
-        port = flatport.FlatPort(
-            p["normal"], p["distance"], p["ratio"], layers=[tuple(x) for x in p["layers"]]
-        )
-        return flatport.RefractiveCamera(
-            np.asarray(d["K"], np.float64), np.asarray(d["dist"], np.float64), port
-        )
-    except KeyError as err:
-        raise ValueError(
-            f"{name}: missing key {err} (needs K, dist, port{{normal, distance, ratio, layers}})"
-        ) from err
+@dataclasses.dataclass(frozen=True, init=False, eq=False)
+class Rig:
+    """C >= 1 refractive cameras and their poses cam_from_ref, (C, 3, 3) rotations and (C, 3) translations
+    [m]: x_cam = rotations[c] @ x_ref + translations[c]. image_size: (width, height) [px] if known."""
 
+    cameras: tuple
+    rotations: np.ndarray
+    translations: np.ndarray
+    image_size: tuple | None
 
-@dataclasses.dataclass(frozen=True)
-class StereoRig:
-    """Two refractive cameras and right_from_left: x_right = R @ x_left + t."""
-
-    left: flatport.RefractiveCamera
-    right: flatport.RefractiveCamera
-    R: np.ndarray
-    t: np.ndarray
-
-    def __post_init__(self):
-        R = np.asarray(self.R, np.float64)
-        t = np.asarray(self.t, np.float64).reshape(-1)
-        if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) <= 0:
-            raise ValueError(f"R must be a (3, 3) rotation matrix, got {R!r}")
-        if t.shape != (3,):
-            raise ValueError(f"t must have shape (3,), got {t.shape}")
-        object.__setattr__(self, "R", R)
-        object.__setattr__(self, "t", t)
+    def __init__(self, cameras, rotations, translations, image_size=None):
+        cameras = tuple(cameras)
+        if not cameras:
+            raise ValueError("cameras must hold at least one flatport.RefractiveCamera")
+        for i, cam in enumerate(cameras):
+            if not isinstance(cam, flatport.RefractiveCamera):
+                raise ValueError(
+                    f"cameras[{i}] must be a flatport.RefractiveCamera, got {type(cam).__name__}"
+                )
+        if len(rotations) != len(cameras) or len(translations) != len(cameras):
+            raise ValueError(
+                f"{len(cameras)} cameras need {len(cameras)} rotations and translations, got "
+                f"{len(rotations)} and {len(translations)}"
+            )
+        poses = [
+            _check_pose(f"rotations[{c}] / translations[{c}]: ", R, t)
+            for c, (R, t) in enumerate(zip(rotations, translations, strict=True))
+        ]
+        object.__setattr__(self, "cameras", cameras)
+        object.__setattr__(self, "rotations", np.stack([p[0] for p in poses]))
+        object.__setattr__(self, "translations", np.stack([p[1] for p in poses]))
+        size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+        object.__setattr__(self, "image_size", size)
 
     @property
-    def baseline(self):
-        """Distance between the camera centres [m]."""
-        return float(np.linalg.norm(self.t))
+    def n_cameras(self):
+        return len(self.cameras)
+
+    def cam_from_cam(self, dst, src):
+        """(R, t) with x_dst = R x_src + t between cameras `src` and `dst`."""
+        R = self.rotations[dst] @ self.rotations[src].T
+        return R, self.translations[dst] - R @ self.translations[src]
+
+    def points_in_camera(self, points_in_ref, camera):
+        """(N, 3) points in the reference frame -> camera `camera`'s frame (numpy)."""
+        return np.asarray(points_in_ref, np.float64) @ self.rotations[camera].T + self.translations[camera]
+
+    def board_pose_in_camera(self, rvec, tvec, camera):
+        """A board-to-reference pose (rvec (3,), tvec (3,)) -> the board-to-camera pose (numpy)."""
+        R_ref = np.asarray(flatport.rotation_from_rvec(jnp.asarray(rvec, jnp.float64)))
+        R = self.rotations[camera] @ R_ref
+        t = self.rotations[camera] @ np.asarray(tvec, np.float64) + self.translations[camera]
+        return np.asarray(flatport.rvec_from_rotation(jnp.asarray(R))), t
+
+    def pair(self, left, right):
+        """The `StereoRig` of cameras `left` and `right` (its R, t: right_from_left)."""
+        R, t = self.cam_from_cam(right, left)
+        return StereoRig(self.cameras[left], self.cameras[right], R, t, self.image_size)
 
     def to_dict(self):
-        return dict(
-            schema=SCHEMA,
-            left=camera_to_dict(self.left),
-            right=camera_to_dict(self.right),
-            R=self.R.tolist(),
-            t=self.t.tolist(),
+        d = dict(
+            schema=RIG_SCHEMA,
+            cameras=[camera_to_dict(c) for c in self.cameras],
+            rotations=self.rotations.tolist(),
+            translations=self.translations.tolist(),
         )
+        if self.image_size is not None:
+            d["image_size"] = list(self.image_size)
+        return d
 
     @classmethod
     def from_dict(cls, d):
+        """A Rig from `Rig.to_dict` or `StereoRig.to_dict` (also nested under "rig", as in the result JSON of
+        `flatport calibrate-stereo`): a stereo file gives a `StereoRig`."""
         if "schema" not in d and isinstance(d.get("rig"), dict):
-            d = d["rig"]  # the result JSON of `flatport calibrate-stereo` carries the rig under "rig"
-        if d.get("schema") != SCHEMA:
-            raise ValueError(f"not a stereo rig file: schema {d.get('schema')!r}, expected {SCHEMA!r}")
-        return cls(camera_from_dict(d["left"], "left"), camera_from_dict(d["right"], "right"), d["R"], d["t"])
+            d = d["rig"]
+        if d.get("schema") == SCHEMA:
+            return StereoRig.from_dict(d)
+        if d.get("schema") != RIG_SCHEMA:
+            raise ValueError(
+                f"not a rig file: schema {d.get('schema')!r}, expected {RIG_SCHEMA!r} or {SCHEMA!r}"
+            )
+        cams = [camera_from_dict(c, f"cameras[{i}]") for i, c in enumerate(d["cameras"])]
+        return Rig(cams, d["rotations"], d["translations"], d.get("image_size"))
 
     def save(self, path):
         """Write the rig as JSON (atomically: a temporary file renamed, so a failure leaves no half file)."""
@@ -96,3 +127,62 @@ class StereoRig:
     @classmethod
     def load(cls, path):
         return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+@dataclasses.dataclass(frozen=True, init=False, eq=False)
+class StereoRig(Rig):
+    """Two refractive cameras and right_from_left: x_right = R @ x_left + t (the left camera is the reference)."""
+
+    def __init__(self, left, right, R, t, image_size=None):
+        R, t = _check_pose("", R, t)
+        super().__init__((left, right), (np.eye(3), R), (np.zeros(3), t), image_size)
+
+    @property
+    def left(self):
+        return self.cameras[0]
+
+    @property
+    def right(self):
+        return self.cameras[1]
+
+    @property
+    def R(self):
+        return self.rotations[1]
+
+    @property
+    def t(self):
+        return self.translations[1]
+
+    @property
+    def baseline(self):
+        """Distance between the camera centres [m]."""
+        return float(np.linalg.norm(self.t))
+
+    def to_right(self, points_left):
+        """(N, 3) points in the left frame -> the right frame."""
+        return self.points_in_camera(points_left, 1)
+
+    def right_pose(self, rvec, tvec):
+        """Board-to-left pose -> board-to-right pose (rvec (3,), tvec (3,))."""
+        return self.board_pose_in_camera(rvec, tvec, 1)
+
+    def to_dict(self):
+        d = dict(
+            schema=SCHEMA,
+            left=camera_to_dict(self.left),
+            right=camera_to_dict(self.right),
+            R=self.R.tolist(),
+            t=self.t.tolist(),
+        )
+        if self.image_size is not None:
+            d["image_size"] = list(self.image_size)
+        return d
+
+    @classmethod
+    def from_dict(cls, d):
+        if "schema" not in d and isinstance(d.get("rig"), dict):
+            d = d["rig"]  # the result JSON of `flatport calibrate-stereo` carries the rig under "rig"
+        if d.get("schema") != SCHEMA:
+            raise ValueError(f"not a stereo rig file: schema {d.get('schema')!r}, expected {SCHEMA!r}")
+        left, right = camera_from_dict(d["left"], "left"), camera_from_dict(d["right"], "right")
+        return cls(left, right, d["R"], d["t"], d.get("image_size"))

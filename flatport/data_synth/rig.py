@@ -1,4 +1,5 @@
-"""A synthetic stereo rig of two housings, board views seen by both, scene points and fish.
+"""A synthetic stereo rig of two housings (a `flatport.calib.StereoRig` with its image size), board views
+seen by both, scene points and fish.
 
 Frames: each camera has its own OpenCV camera frame and its own `FlatPort` in that frame; the rig's extrinsics
 map left to right, x_right = R x_left + t (cv2.stereoCalibrate's convention). Points, poses and fish are in the
@@ -11,6 +12,7 @@ import dataclasses
 import numpy as np
 
 import flatport
+from flatport.calib import StereoRig
 
 from .views import (
     TYPICAL_DIST,
@@ -21,7 +23,6 @@ from .views import (
     _check_board_points,
     _check_range,
     _project,
-    _rotation_from_rvec,
     _rvec,
     in_image,
     observe,
@@ -47,26 +48,6 @@ _MAX_BATCHES = 400
 # A second lens, slightly different from the first, and two ports placed independently.
 RIGHT_K = np.array([[1003.5, 0.0, 636.2], [0.0, 1004.1, 483.6], [0.0, 0.0, 1.0]])
 RIGHT_DIST = np.array([-0.07, 0.04, -2e-4, 3e-4, 0.0])
-
-
-@dataclasses.dataclass(frozen=True)
-class StereoRig:
-    """Two refractive cameras (each port in its own frame) and right_from_left: x_right = R x_left + t."""
-
-    left: flatport.RefractiveCamera
-    right: flatport.RefractiveCamera
-    R: np.ndarray  # (3, 3)
-    t: np.ndarray  # (3,) [m]
-    image_size: tuple = TYPICAL_IMAGE_SIZE
-
-    def to_right(self, points_left):
-        """(N, 3) points in the left frame -> the right frame."""
-        return np.asarray(points_left, np.float64) @ self.R.T + self.t
-
-    def right_pose(self, rvec, tvec):
-        """Board-to-left pose -> board-to-right pose (rvec (3,), tvec (3,))."""
-        R_l = _rotation_from_rvec(rvec)
-        return _rvec(self.R @ R_l), self.R @ np.asarray(tvec, np.float64) + self.t
 
 
 def stereo_rig(
@@ -137,7 +118,7 @@ def stereo_views(
     distance = _check_range("distance", distance)
     pose_seed, left_seed, right_seed = np.random.SeedSequence(seed).spawn(3)
     rng = np.random.default_rng(pose_seed)
-    size = rig.image_size
+    size = _image_size(rig)
     centroid = pts.mean(axis=0)
     poses = []
     for _ in range(_MAX_BATCHES):
@@ -176,16 +157,23 @@ def stereo_views(
     )
 
 
+def _image_size(rig):
+    if getattr(rig, "image_size", None) is None:
+        raise ValueError("rig.image_size is None: build the rig with image_size=(width, height) [px]")
+    return rig.image_size
+
+
 def _visible_both(rig, points_left, margin_px):
     """(N,) bool: points (N, 3) in the left frame project inside both images; and both pixel arrays."""
     uv_l, ok_l = _project(rig.left, points_left)
     uv_r, ok_r = _project(rig.right, rig.to_right(points_left))
-    ok = in_image(uv_l, ok_l, rig.image_size, margin_px) & in_image(uv_r, ok_r, rig.image_size, margin_px)
+    size = _image_size(rig)
+    ok = in_image(uv_l, ok_l, size, margin_px) & in_image(uv_r, ok_r, size, margin_px)
     return ok & np.all(np.isfinite(points_left), axis=-1), uv_l, uv_r
 
 
 def _rays_left(rig, rng, margin_px):
-    w, h = rig.image_size
+    w, h = _image_size(rig)
     pix = rng.uniform([margin_px, margin_px], [w - 1 - margin_px, h - 1 - margin_px], (_BATCH, 2))
     return _backproject(rig.left, pix)
 

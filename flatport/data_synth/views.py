@@ -16,6 +16,7 @@ import dataclasses
 from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -72,10 +73,19 @@ def _backproject(camera, pixels):
     return _chunked(_backproject_chunk, camera, pixels, 0.0)
 
 
+# One Rodrigues: flatport's, batched and jitted (one compilation per batch shape).
+_rotations_from_rvecs = jax.jit(jax.vmap(flatport.rotation_from_rvec))
+_rvecs_from_rotations = jax.jit(jax.vmap(flatport.rvec_from_rotation))
+
+
 def _rotation_from_rvec(rvec):
-    rvec = np.asarray(rvec, np.float64).reshape(3)
-    angle = np.linalg.norm(rvec)
-    return _rotation_axis_angle(rvec / angle if angle > 0 else np.array([0.0, 0.0, 1.0]), angle)
+    """(3, 3) rotation of a Rodrigues vector (3,) (numpy in and out; `flatport.rotation_from_rvec`)."""
+    return np.asarray(_rotations_from_rvecs(jnp.asarray(rvec, jnp.float64).reshape(1, 3)))[0]
+
+
+def _rvec(R):
+    """Rodrigues vector (3,) of a rotation (3, 3) (numpy in and out; `flatport.rvec_from_rotation`)."""
+    return np.asarray(_rvecs_from_rotations(jnp.asarray(R, jnp.float64).reshape(1, 3, 3)))[0]
 
 
 def _rng(seed):
@@ -87,16 +97,6 @@ def _rotation_z(phi):
     c, s = np.cos(phi), np.sin(phi)
     z, o = np.zeros_like(c), np.ones_like(c)
     return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
-
-
-def _rotation_axis_angle(axis, angle):
-    """Rodrigues' formula: (..., 3, 3) for unit axes (..., 3) and angles (...,) [rad] (numpy, batched)."""
-    axis, angle = np.asarray(axis, np.float64), np.asarray(angle, np.float64)
-    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
-    zero = np.zeros_like(x)
-    W = np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], -2)
-    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
-    return np.eye(3) + s * W + (1.0 - c) * (W @ W)
 
 
 def _check_range(name, value, lower=0.0):
@@ -143,7 +143,7 @@ def pose_candidates(rng, camera, centroid, distance, max_tilt_deg, max_roll_deg,
     lam = -od + np.sqrt(np.where(ok, disc, 0.0))
     target = o + lam[:, None] * d
     axes = np.stack([np.cos(azimuth), np.sin(azimuth), np.zeros(_BATCH)], axis=-1)
-    Rs = _rotation_axis_angle(axes, tilt) @ _rotation_z(roll)
+    Rs = np.asarray(_rotations_from_rvecs(jnp.asarray(axes * tilt[:, None]))) @ _rotation_z(roll)
     ts = target - np.einsum("bij,j->bi", Rs, centroid)
     ts[~ok] = np.nan
     return Rs, ts
@@ -156,15 +156,6 @@ def visible(camera, board_points, Rs, ts, image_size, margin_px):
     uv, valid = _project(camera, pts.reshape(-1, 3))
     ok = in_image(uv, valid, image_size, margin_px).reshape(b, m)
     return np.all(ok, axis=1) & np.all(np.isfinite(ts), axis=1)
-
-
-def _rvec(R):
-    """Rodrigues vector (3,) of a rotation (3, 3); numpy, with flatport's version near 180 degrees."""
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    s, c = 0.5 * np.linalg.norm(w), 0.5 * (np.trace(R) - 1.0)
-    if c < -0.9:  # the antisymmetric part vanishes at pi
-        return np.asarray(flatport.rvec_from_rotation(jnp.asarray(R)))
-    return w * (0.5 / np.sinc(np.arctan2(s, c) / np.pi))
 
 
 def random_board_poses(
