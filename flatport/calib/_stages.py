@@ -1,0 +1,221 @@
+"""The stages of a housing calibration, each a function of the problem and the stage before it.
+
+start -> coarse -> full -> robust -> select -> uncertainty -> result (`calibrate_housing` runs them in this
+order; `robust` and `select` are optional):
+
+* `start`: pinhole DLT pose per view (depth scaled by the nominal ratio), and for a robust fit the start
+  weights without the pinhole fit's gross outliers.
+* `coarse`: a search over the port distance d with the normal on the optical axis and r nominal (only d and
+  the poses free); the best of a few log-spaced starts.
+* `full`: every free group and the poses from the coarse fit.
+* `robust`: Huber IRLS with a MAD scale, then rejection of corners beyond the chi^2(2) 99.99 % quantile,
+  refitting on the inliers until the set stops changing.
+* `select`: hold what the views do not determine (`_model_select`), against the `nominal` model.
+* `uncertainty`: covariance of the free parameters from the exact Jacobian.
+* `result`: the `HousingResult` record.
+"""
+
+from typing import NamedTuple
+
+import equinox as eqx
+import numpy as np
+
+from ._init import distance_grid, initial_poses, plane_frame, rotations_from_rvecs
+from ._model_select import select_model
+from ._params import CameraParams, PortParams, flatten, natural_values
+from ._result import HousingResult
+
+# Minimum spread of the board orientations [deg]: with all boards parallel (to each other, hence to the
+# port in practice) d, r and the normal cannot be separated.
+MIN_ORIENTATION_SPREAD_DEG = 3.0
+HUBER_K = 2.0  # in units of sigma, on the per-corner residual norm
+REJECT_CHI2 = 18.42  # chi^2(2) quantile 0.9999: a clean corner is rejected once in 10^4
+IRLS_PASSES = 3
+REJECT_PASSES = 4  # at most this many refit / re-test rounds of the chi^2 rejection
+RAYLEIGH_MEDIAN = 1.1774  # median of |N(0, I_2)|, to turn the median residual norm into sigma
+
+
+class Start(NamedTuple):
+    """Board poses (V, 6) (rvec, tvec) of the real views, and the start's corner weights (V_pad, M) (None:
+    the problem's own; robust: the pinhole fit's gross outliers at 0)."""
+
+    poses: np.ndarray
+    weights: np.ndarray | None
+
+
+class RobustFit(NamedTuple):
+    """The robust stage's fit, its weights (V_pad, M), the inliers (V, M) bool and the LM steps it took."""
+
+    fit: object
+    weights: np.ndarray
+    inliers: np.ndarray
+    steps: int
+
+
+class Selection(NamedTuple):
+    """The selected model's fit, its free groups, the held ones {group: reason} and the tests' records."""
+
+    fit: object
+    free: list
+    held: dict
+    tests: list
+
+
+def start(prob, ratio, robust=False):
+    """`Start` of a one-camera problem: pinhole poses with depths scaled by `ratio`."""
+    poses, _, kept = initial_poses(
+        prob.objs, prob.imgs[0], prob.K[0], prob.dist[0], ratio, np.sqrt(prob.s_valid[0])
+    )
+    if not robust:
+        return Start(poses, None)
+    # the start (coarse search, first full fit) leaves out the pinhole fit's gross outliers; every corner is
+    # tested again against the refractive fit in `robust`
+    w = prob.w[0].copy()
+    for v, k in enumerate(kept):
+        w[v, : len(k)] *= k
+    return Start(poses, w)
+
+
+def coarse(prob, start, ratio, thicknesses):
+    """Best fit over the `distance_grid` with the normal on the axis and r = ratio held (d and the poses
+    free, loose tolerances), and the LM steps of all its fits."""
+    best, steps = None, 0
+    for d in distance_grid(start.poses, prob.objs):
+        fit = prob.fit(
+            prob.params([PortParams.from_values([0, 0, 1], d, ratio, thicknesses)], start.poses),
+            prob.mask(["distance"]),
+            start.weights,
+            loose=True,
+        )
+        steps += fit.steps
+        if np.isfinite(fit.ssr) and (best is None or fit.ssr < best.ssr):
+            best = fit
+    return best, steps
+
+
+def full(prob, fit, free, weights=None):
+    """The model with the groups `free` (and the poses) free, from a previous fit."""
+    return prob.fit(fit.params, prob.mask(free), weights)
+
+
+def _mad_sigma(e, mask):
+    """Per-coordinate pixel sigma from the median residual norm of the masked corners."""
+    return max(float(np.median(e[mask])) / RAYLEIGH_MEDIAN, 1e-12)
+
+
+def _robust_weights(prob, fit):
+    """Huber IRLS weights (V, M) from a fit's unweighted residuals (every corner, whatever weights the fit
+    used), and the MAD sigma (weights applied to residuals as sqrt)."""
+    e = prob.raw_residual_norms(fit.params)[0]
+    real = prob.w[0][: prob.V] > 0
+    sigma = _mad_sigma(e, real)
+    wt = np.where(e <= HUBER_K * sigma, 1.0, HUBER_K * sigma / np.maximum(e, 1e-300))
+    w = prob.w[0].copy()
+    w[: prob.V] *= np.sqrt(wt)
+    return w, sigma, e
+
+
+def robust(prob, fit, free):
+    """`RobustFit` from the full model's fit: IRLS passes, then chi^2 rejection refitted to a stable set."""
+    steps = 0
+    for _ in range(IRLS_PASSES):
+        weights, _, _ = _robust_weights(prob, fit)
+        fit = prob.fit(fit.params, prob.mask(free), weights, loose=True)
+        steps += fit.steps
+    _, sigma, e = _robust_weights(prob, fit)
+    real = prob.w[0][: prob.V] > 0
+    inliers = (e <= np.sqrt(REJECT_CHI2) * sigma) & real
+    # The Huber fit is still pulled by the outliers, so its threshold also catches clean corners; refit on the
+    # inliers and re-test every corner against the refit until the set stops changing.
+    for k in range(REJECT_PASSES):
+        weights = prob.w[0].copy()
+        weights[: prob.V] = inliers
+        fit = prob.fit(fit.params, prob.mask(free), weights)
+        steps += fit.steps
+        e = prob.raw_residual_norms(fit.params)[0]
+        sigma = _mad_sigma(e, inliers)
+        new = (e <= np.sqrt(REJECT_CHI2) * sigma) & real
+        if np.array_equal(new, inliers) or k == REJECT_PASSES - 1:
+            break  # the inliers stay the set the last fit used
+        inliers = new
+    return RobustFit(fit, weights, inliers, steps)
+
+
+def check_orientations(prob, params):
+    """ValueError if every (planar) board has the same orientation in the refractive fit. Checked on the
+    fitted poses: pinhole poses of parallel boards seen through a port look tilted by several degrees."""
+    if not all(plane_frame(o)[2] < 1e-6 for o in prob.objs):
+        return
+    rvecs, _ = prob.poses(params)
+    Rs = np.asarray(rotations_from_rvecs(rvecs))
+    normals = np.array([R @ plane_frame(o)[1][:, 2] for R, o in zip(Rs, prob.objs, strict=True)])
+    c = np.clip(np.abs(normals @ normals.T), -1.0, 1.0)
+    spread = float(np.degrees(np.arccos(c.min())))
+    if spread < MIN_ORIENTATION_SPREAD_DEG:
+        raise ValueError(
+            f"degenerate views: all {prob.V} boards have the same orientation (spread {spread:.2f} deg < "
+            f"{MIN_ORIENTATION_SPREAD_DEG} deg), so distance, ratio and normal cannot be separated; tilt the "
+            "board by 20-40 degrees in different directions in some views"
+        )
+
+
+def noise_sigma(prob, fit, free, weights):
+    """Pixel sigma per coordinate from a fit's SSR over the corners `weights` uses, less the free parameters."""
+    n_used = int(2 * weights[weights > 0].size)
+    return np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1))
+
+
+def nominal(params, ratio, thicknesses, distance=None):
+    """The nominal model a held group returns to: normal on the axis, r = ratio, the start's thicknesses, K0
+    (intrinsics offsets 0), and d as in params unless `distance` is given."""
+    log_d = np.log(distance) if distance is not None else params.port_of(0).log_distance
+    port = PortParams(np.zeros(2), np.array(log_d), np.log(ratio), np.log(np.maximum(thicknesses, 1e-300)))
+    return eqx.tree_at(lambda p: p.cameras[0], params, CameraParams(port, np.zeros(4)))
+
+
+def select(prob, fit, free, nominal_params, weights, sigma):
+    """`Selection`: `select_model` on the full fit, against the nominal model."""
+    fit, free, held, tests = select_model(
+        prob, fit, free, nominal_params, weights, sigma, natural_values(fit.params)
+    )
+    return Selection(fit, free, held, tests)
+
+
+def uncertainty(prob, fit, free, sigma, weights):
+    """`Uncertainty` of the free parameters at the fit (marginal over the poses)."""
+    return prob.uncertainty(fit.params, prob.mask(free), sigma, weights)
+
+
+def _group_value(group, nat):
+    v = nat[group]
+    return v.tolist() if isinstance(v, np.ndarray) else v
+
+
+def result(prob, fit, free, held, tests, sigma, inliers, unc, timings):
+    """The `HousingResult` of the final fit; held: {group: reason}, reported with the fit's (held) values."""
+    nat = natural_values(fit.params)
+    raw = prob.raw_residual_norms(fit.params)[0]
+    per_view = np.array([np.sqrt(np.mean(raw[v][inliers[v]] ** 2)) for v in range(prob.V)])
+    rvecs, tvecs = prob.poses(fit.params)
+    return HousingResult(
+        camera=prob.camera(fit.params),
+        rvecs=rvecs,
+        tvecs=tvecs,
+        rms=float(np.sqrt(np.sum(raw[inliers] ** 2) / inliers.sum())),
+        per_view_rms=per_view,
+        sigma_px=float(sigma),
+        std=dict(unc.std),
+        normal_std_deg=unc.normal_deg.get("", float("nan")),
+        corr_names=unc.names,
+        corr=unc.corr,
+        held={g: (_group_value(g, nat), why) for g, why in held.items()},
+        determined=tuple(free),
+        model_tests=tests,
+        success=fit.success,
+        result=fit.result_name,
+        result_code=fit.code,
+        num_steps=fit.steps,
+        inliers=[inliers[v][: len(prob.objs[v])] for v in range(prob.V)],
+        timings=timings,
+        uncertainty=unc,
+    )

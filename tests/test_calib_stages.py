@@ -1,0 +1,208 @@
+"""calib's stages one at a time: start -> coarse -> full -> robust -> select -> uncertainty -> result, and the
+stereo stages rig_start and joint_start. `tests/test_calib.py` runs the pipelines end to end; these check what
+each stage hands to the next.
+
+Tolerances here:
+| name                | value | why                                                                        |
+|---------------------|-------|----------------------------------------------------------------------------|
+| START_DIR_DEG       | 2.0   | the start puts each board on its image's pinhole ray; refraction moves the |
+|                     |       | true board off that ray by about a degree at these view angles             |
+| START_DEPTH_REL     | 0.1   | distance x r approximates the refractive depth (paraxially exact) to ~8 %  |
+| COARSE_D_REL        | 0.3   | d with the normal on the axis: the 1 deg tilt moves it by ~10 %            |
+| NOISELESS_ABS       | 1e-6  | noiseless views: normal [deg], d [m], r (as tests/test_calib.py)           |
+| START_OUTLIER_SHARE | 0.9   | outliers of 20-40 px the pinhole start leaves out (its floor is 3 px)      |
+| RIG_ABS             | 1e-12 | rig start from exact relative poses: rounding of a few products            |
+"""
+
+import types
+
+import numpy as np
+import pytest
+
+import flatport
+from flatport.calib import _stages as stages
+from flatport.calib._calib_problem import CalibProblem, views_and_problem
+from flatport.calib._params import PortParams, flatten, get_group
+from flatport.calib._stereo import joint_start, rig_start
+from flatport.data_synth.calib_scenes import port_errors, scene_bound
+from flatport.data_synth.views import typical_scene
+
+START_DIR_DEG = 2.0
+START_DEPTH_REL = 0.1
+COARSE_D_REL = 0.3
+NOISELESS_ABS = 1e-6
+START_OUTLIER_SHARE = 0.9
+RIG_ABS = 1e-12
+# as in tests/test_calib.py
+STD_VS_CRB = 1.5
+OUTLIER_RECALL = 0.95
+CLEAN_REJECTED_MAX = 3
+R0 = 1.333
+FREE = ["normal", "distance", "ratio"]
+
+
+def _problem(scene):
+    return views_and_problem(scene.object_points, scene.image_points, scene.K, scene.dist, ())[0]
+
+
+def _truth(prob, scene):
+    poses = np.array([np.concatenate(p) for p in scene.poses])
+    return prob.params([PortParams.from_port(scene.port)], poses)
+
+
+def _centroid_in_camera(rvec, tvec, obj):
+    return np.asarray(flatport.rotation_from_rvec(np.asarray(rvec))) @ obj.mean(axis=0) + tvec
+
+
+@pytest.fixture(scope="module")
+def noiseless():
+    """A noiseless scene and its chain start -> coarse -> full (each stage's output kept)."""
+    scene = typical_scene(11, noise_px=0.0)
+    prob = _problem(scene)
+    start = stages.start(prob, R0)
+    coarse, steps = stages.coarse(prob, start, R0, np.zeros(0))
+    full = stages.full(prob, coarse, FREE, start.weights)
+    return types.SimpleNamespace(scene=scene, prob=prob, start=start, coarse=coarse, steps=steps, full=full)
+
+
+def test_start_poses_near_truth(noiseless):
+    s = noiseless
+    assert s.start.weights is None and s.start.poses.shape == (s.prob.V, 6)
+    # (the pinhole DLT's board tilt is off by up to ~20 deg through the port: the coarse search and the full
+    # fit correct it, so only where the board is is checked)
+    for pose, (rvec, tvec), obj in zip(s.start.poses, s.scene.poses, s.scene.object_points, strict=True):
+        a, b = _centroid_in_camera(pose[:3], pose[3:], obj), _centroid_in_camera(rvec, tvec, obj)
+        assert np.degrees(np.arccos(a @ b / np.linalg.norm(a) / np.linalg.norm(b))) < START_DIR_DEG
+        assert abs(np.linalg.norm(a) / np.linalg.norm(b) - 1) < START_DEPTH_REL
+
+
+def test_start_robust_weights_drop_gross_outliers():
+    scene = typical_scene(5, outlier_fraction=0.05, outlier_px=(20.0, 40.0))
+    prob = _problem(scene)
+    start = stages.start(prob, R0, robust=True)
+    dropped = np.concatenate([start.weights[v, : len(m)] == 0 for v, m in enumerate(scene.outlier_masks)])
+    truth = np.concatenate(scene.outlier_masks)
+    assert dropped[truth].mean() >= START_OUTLIER_SHARE
+    assert np.all(start.weights[prob.V :] == 0)  # padding views stay out
+
+
+def test_coarse_holds_the_axis_and_ratio(noiseless):
+    s = noiseless
+    port = s.coarse.params.port_of(0)
+    assert np.array_equal(port.normal_ab, [0.0, 0.0]) and np.exp(port.log_ratio) == pytest.approx(
+        R0, abs=1e-15
+    )
+    assert abs(np.exp(port.log_distance) / float(s.scene.port.distance) - 1) < COARSE_D_REL
+    assert s.steps >= s.coarse.steps > 0 and np.isfinite(s.coarse.ssr)
+
+
+def test_full_recovers_noiseless_truth(noiseless):
+    s = noiseless
+    err = port_errors(s.prob.camera(s.full.params).port, s.scene.port)
+    assert s.full.success and err["normal_deg"] < NOISELESS_ABS
+    assert abs(err["distance"]) < NOISELESS_ABS and abs(err["ratio"]) < NOISELESS_ABS
+    stages.check_orientations(s.prob, s.full.params)  # tilted boards: no error
+
+
+def test_robust_rejects_outliers_from_a_good_fit():
+    scene = typical_scene(5, outlier_fraction=0.05, outlier_px=(20.0, 40.0))
+    prob = _problem(scene)
+    rob = stages.robust(prob, types.SimpleNamespace(params=_truth(prob, scene)), FREE)
+    truth = np.concatenate(scene.outlier_masks)
+    rejected = ~np.concatenate([rob.inliers[v, : len(m)] for v, m in enumerate(scene.outlier_masks)])
+    assert rejected[truth].mean() >= OUTLIER_RECALL and rejected[~truth].sum() <= CLEAN_REJECTED_MAX
+    assert np.array_equal(rob.weights[: prob.V] > 0, rob.inliers) and np.all(rob.weights[prob.V :] == 0)
+    assert rob.fit.success and rob.steps >= rob.fit.steps
+
+
+@pytest.fixture(scope="module")
+def noisy_full():
+    """Scene 4 (r = the nominal 1.333) fitted from its truth with normal, distance and ratio free."""
+    scene = typical_scene(4)
+    prob = _problem(scene)
+    full = stages.full(prob, types.SimpleNamespace(params=_truth(prob, scene)), FREE)
+    return scene, prob, full
+
+
+def test_nominal_and_noise_sigma(noisy_full):
+    scene, prob, full = noisy_full
+    nom = stages.nominal(full.params, R0, np.zeros(0), distance=0.06)
+    port = nom.port_of(0)
+    assert np.array_equal(port.normal_ab, [0, 0]) and np.exp(port.log_distance) == pytest.approx(0.06)
+    assert np.array_equal(nom.ref_from_board, full.params.ref_from_board)  # only the camera's groups move
+    sigma = stages.noise_sigma(prob, full, FREE, prob.w[0])
+    assert abs(sigma - scene.noise_px) < 0.1 * scene.noise_px
+
+
+def test_select_holds_the_nominal_ratio(noisy_full):
+    scene, prob, full = noisy_full
+    sigma = stages.noise_sigma(prob, full, FREE, prob.w[0])
+    nom = stages.nominal(full.params, R0, np.zeros(0))
+    sel = stages.select(prob, full, FREE, nom, prob.w[0], sigma)
+    assert sel.free == ["normal", "distance"] and sel.held["ratio"].startswith("not significant")
+    assert get_group(sel.fit.params, "ratio") == np.log(R0)  # held at the nominal, exactly
+    assert [t["group"] for t in sel.tests] == ["normal", "ratio"]
+
+
+def test_uncertainty_and_result(noisy_full):
+    scene, prob, full = noisy_full
+    free = ["normal", "distance"]
+    held_at_nominal = prob.hold(full.params, ["ratio"], stages.nominal(full.params, R0, np.zeros(0)))
+    fit = stages.full(prob, types.SimpleNamespace(params=held_at_nominal), free)
+    sigma = stages.noise_sigma(prob, fit, free, prob.w[0])
+    unc = stages.uncertainty(prob, fit, free, sigma, prob.w[0])
+    crb = scene_bound(scene, free=("normal", "distance"))
+    assert set(unc.names) == {"normal_a", "normal_b", "distance"}
+    assert 1 / STD_VS_CRB < unc.std["distance"] / crb.std["distance"] < STD_VS_CRB
+    inliers = prob.w[0][: prob.V] > 0
+    res = stages.result(prob, fit, free, {"ratio": "fixed by the caller"}, [], sigma, inliers, unc, {})
+    raw = prob.raw_residual_norms(fit.params)[0]
+    assert res.rms == pytest.approx(np.sqrt(np.mean(raw[inliers] ** 2)), rel=1e-12)
+    assert res.held["ratio"] == (pytest.approx(R0), "fixed by the caller") and res.determined == (
+        "normal",
+        "distance",
+    )
+    assert [len(m) for m in res.inliers] == [len(o) for o in scene.object_points]
+    assert res.to_dict()["solver"]["success"] is True
+
+
+def _mono_result(camera, rvecs, tvecs, determined, held, n_corners):
+    return types.SimpleNamespace(
+        camera=camera,
+        rvecs=rvecs,
+        tvecs=tvecs,
+        determined=determined,
+        held=held,
+        inliers=[np.ones(n, bool) for n in n_corners],
+    )
+
+
+def test_rig_start_and_joint_start():
+    scene = typical_scene(3, n_views=4)
+    R = np.asarray(flatport.rotation_from_rvec(np.array([0.0, -0.07, 0.01])))
+    t = np.array([-0.12, 0.002, 0.004])
+    rv = np.array([p[0] for p in scene.poses])
+    tv = np.array([p[1] for p in scene.poses])
+    Rl = [np.asarray(flatport.rotation_from_rvec(r)) for r in rv]
+    rv_r = np.array([np.asarray(flatport.rvec_from_rotation(R @ Ra)) for Ra in Rl])
+    tv_r = tv @ R.T + t
+    n = [len(o) for o in scene.object_points]
+    held = {"ratio": (R0, "not significant: ..."), "intrinsics": (0, "fixed by the caller")}
+    left = _mono_result(scene.camera, rv, tv, ("normal", "distance"), held, n)
+    right = _mono_result(scene.camera, rv_r, tv_r, ("distance",), {"normal": (0, "undetermined: ...")}, n)
+    R0_, t0_ = rig_start(left, right)
+    assert np.allclose(R0_, R, atol=RIG_ABS) and np.allclose(t0_, t, atol=RIG_ABS)
+
+    imgs = scene.image_points
+    prob = CalibProblem(
+        scene.object_points, (imgs, imgs), (scene.K,) * 2, (scene.dist,) * 2, (np.zeros(0),) * 2
+    )
+    joint = joint_start(prob, (left, right), R0_, t0_)
+    assert joint.free == {0: ["normal", "distance", "ratio"], 1: ["distance"]} and joint.retest == [
+        (0, "ratio")
+    ]
+    assert np.allclose(joint.y0.cam_from_ref[0, 3:], t, atol=RIG_ABS)
+    assert np.array_equal(joint.y0.ref_from_board[: prob.V, :3], rv)
+    assert joint.n_obs == 2 * 2 * sum(n)
+    mask = prob.mask(joint.free)
+    assert flatten(mask).sum() == 4 + 1 + 6 + 6 * prob.V  # left a, b, d, r; right d; rig; poses
