@@ -15,35 +15,15 @@ its distance from the axis through the camera along n plays s_y.
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
+from . import _checks as checks
 from . import _config
-from ._raysolve import DEFAULT_ITERATIONS, solve_ray_parameter
-from ._refrax2d import _halley_yu
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter, window_scale
+from ._refrax2d import _SATURATED, _halley_yu
 
 
-def _is_concrete(x):
-    return not isinstance(x, jax.core.Tracer)
-
-
-def _check_positive_finite(name, value, hint):
-    if _is_concrete(value):
-        v = np.asarray(value, dtype=np.float64)
-        if v.shape != ():
-            raise ValueError(f"{name} must be a scalar, got shape {v.shape}")
-        if not np.isfinite(v) or v <= 0:
-            raise ValueError(f"{name} must be finite and > 0, got {float(v)!r}; {hint}")
-
-
-def _as_float(name, value):
-    if _is_concrete(value):
-        arr = np.asarray(value)
-        if arr.dtype.kind not in "fiu":
-            raise TypeError(f"{name} must be real numbers (float), got dtype {arr.dtype}")
-        return jnp.asarray(arr, jnp.float64)
-    if not jnp.issubdtype(value.dtype, jnp.floating):
-        raise TypeError(f"{name} must be a float array, got dtype {value.dtype}")
-    return value.astype(jnp.float64)
+def _length_or_ratio(value, name, hint):
+    return checks.scalar(value, name, positive=True, hint=hint)
 
 
 class FlatPort(eqx.Module):
@@ -64,28 +44,26 @@ class FlatPort(eqx.Module):
     layer_ratios: jax.Array
 
     def __init__(self, normal, distance, ratio, layers=()):
-        normal = _as_float("normal", normal)
-        if normal.shape != (3,):
-            raise ValueError(f"normal must have shape (3,), got {normal.shape}")
-        if _is_concrete(normal):
-            nrm = float(np.linalg.norm(np.asarray(normal)))
-            if not np.isfinite(nrm) or nrm == 0.0:
-                raise ValueError("normal must be a finite non-zero 3-vector (the port's unit normal)")
+        normal = checks.vector(normal, "normal", 3, "the port's normal, from the camera into the water")
+        nrm = checks.concrete_values(jnp.linalg.norm(normal))
+        if nrm is not None and not nrm > 0:
+            raise ValueError("normal must be a finite non-zero 3-vector (the port's normal), got [0, 0, 0]")
         self.normal = normal / jnp.linalg.norm(normal)
-        self.distance = _as_float("distance", distance)
-        _check_positive_finite("distance", distance, "it is the camera-to-port distance in metres")
-        self.ratio = _as_float("ratio", ratio)
-        _check_positive_finite("ratio", ratio, "it is n_medium / n_camera_side, e.g. 1.333")
-        layers = tuple(layers)
+        self.distance = _length_or_ratio(distance, "distance", "it is the camera-to-port distance in metres")
+        self.ratio = _length_or_ratio(ratio, "ratio", "it is n_medium / n_camera_side, e.g. 1.333")
+        try:
+            layers = tuple(layers)
+        except TypeError:
+            raise TypeError(
+                f"layers must be a sequence of (thickness, ratio) pairs, got {layers!r}"
+            ) from None
         thick, rats = [], []
         for i, layer in enumerate(layers):
-            if len(layer) != 2:
+            if isinstance(layer, str) or not hasattr(layer, "__len__") or len(layer) != 2:
                 raise ValueError(f"layers[{i}] must be a (thickness, ratio) pair, got {layer!r}")
             t, lr = layer
-            _check_positive_finite(f"layers[{i}] thickness", t, "slab thickness in metres")
-            _check_positive_finite(f"layers[{i}] ratio", lr, "slab index / camera-side index")
-            thick.append(_as_float(f"layers[{i}] thickness", t))
-            rats.append(_as_float(f"layers[{i}] ratio", lr))
+            thick.append(_length_or_ratio(t, f"layers[{i}] thickness", "slab thickness in metres"))
+            rats.append(_length_or_ratio(lr, f"layers[{i}] ratio", "slab index / camera-side index"))
         self.thicknesses = jnp.stack(thick) if thick else jnp.zeros((0,))
         self.layer_ratios = jnp.stack(rats) if rats else jnp.zeros((0,))
 
@@ -111,70 +89,111 @@ class FlatPort(eqx.Module):
         return jnp.concatenate([jnp.ones(1), self.layer_ratios, self.ratio[None]])
 
 
-def _check_points(points):
-    points = _as_float("points_in_camera", points)
-    if points.ndim != 2 or points.shape[-1] != 3:
-        raise ValueError(
-            f"points_in_camera must have shape (N, 3), got {points.shape}; reshape with .reshape(-1, 3)"
-        )
-    return points
-
-
 def _safe_norm(v):
     sq = jnp.sum(v * v, axis=-1)
     pos = sq > 0
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0), pos
 
 
-def port_frame(points, port):
+def port_frame(points, port, length_scale=1.0):
     """(h, rho, radial): depth beyond the last interface, distance from the camera's axis along n, and the
     radial vector (points minus their component along n; rho = |radial|). Written per component so XLA
-    fuses it with the solver (a matmul would not fuse)."""
+    fuses it with the solver (a matmul would not fuse). length_scale: the points were scaled by it (per point),
+    the port's distance is scaled alike. rho has a safe operand at 0: derivatives stay finite on the axis."""
     n = port.normal
     along = points[:, 0] * n[0] + points[:, 1] * n[1] + points[:, 2] * n[2]
     radial = points - along[:, None] * n
     sq = radial[:, 0] ** 2 + radial[:, 1] ** 2 + radial[:, 2] ** 2
-    rho = jnp.sqrt(jnp.where(sq > 0, sq, 0.0))
-    return along - port.far_distance, rho, radial
+    pos = sq > 0
+    rho = jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+    return along - port.far_distance * length_scale, rho, radial
 
 
-def _media_lengths(port, h):
+def _media_lengths(port, h, length_scale=1.0):
     return [
-        jnp.broadcast_to(port.distance, h.shape),
-        *(port.thicknesses[k] + 0 * h for k in range(port.n_layers)),
+        jnp.broadcast_to(port.distance * length_scale, h.shape),
+        *(port.thicknesses[k] * length_scale + 0 * h for k in range(port.n_layers)),
         h,
     ]
 
 
-def lateral_fractions(h, rho, port, iterations=DEFAULT_ITERATIONS):
+# The paraxial region: rho < 2^-14 A1 (A1 = sum L_j / n_j, the lateral travel per unit of Snell's invariant),
+# where the fractions' second-order expansion is exact to (rho / A1)^4 < 2^-56 and the exact forms would lose
+# digits in their derivatives (they divide by rho).
+PARAXIAL_SQ = 2.0**28
+
+
+def paraxial_shares(h, rho_sq, port, length_scale=1.0):
+    """(A1, [A1 f_j]) near the axis: each medium's lateral fraction f_j to second order in rho, times
+    A1 = sum_j L_j / n_j. From tan and asin to third order in Snell's invariant p = rho / A1 - A3 rho^3 / A1^4:
+    f_j = (L_j / n_j) / A1 + rho^2 L_j (A1 / n_j^3 - 2 A3 / n_j) / (2 A1^4), A3 = sum_j L_j / (2 n_j^3); the
+    next term is O((rho / A1)^4). h, rho_sq: depth and squared distance from the axis (times length_scale)."""
+    n = port.media_indices()
+    lengths = _media_lengths(port, h, length_scale)
+    a1 = sum(L * (1.0 / n[j]) for j, L in enumerate(lengths))
+    a3 = sum(L * (0.5 / n[j] ** 3) for j, L in enumerate(lengths))
+    k = rho_sq / (2.0 * a1 * a1 * a1)
+    return a1, [L * (1.0 / n[j]) + k * L * (a1 / n[j] ** 3 - 2.0 * a3 / n[j]) for j, L in enumerate(lengths)]
+
+
+def lateral_fractions(h, rho, port, iterations=DEFAULT_ITERATIONS, length_scale=1.0, saturate=False):
     """List of n_layers + 2 arrays (N,): the share of rho travelled in each medium (camera side, slabs,
     points); they sum to 1.
 
     h: depth of the point beyond the last interface (>= 0), rho: its distance from the camera's axis along
-    n. On the axis (rho = 0) the paraxial limit (L_j / n_j normalised), so derivatives stay finite there.
-    Invalid rows (h < 0) are NaN.
+    n; both in the port's lengths times `length_scale` (a per-point scale the caller applied to them). Near the
+    axis (rho < 2^-14 A1, `paraxial_shares`) the second-order expansion: exact there, and its derivatives too.
+    Invalid rows (h < 0; with slabs, a point on the last interface that no ray reaches, see below) are NaN.
+    saturate: also the closed form of rays grazing in every denser medium (see `_refrax2d._halley_yu`).
     """
     valid = h >= 0
     # Materialised once: every Halley step reads them (as 8-byte columns, not the (N, 3) points again).
     h_safe, rho = jax.lax.optimization_barrier((jnp.where(valid, h, 0.0), rho))
     n = port.media_indices()
     if port.n_layers == 0:
-        offsets = _halley_yu(port.distance, port.ratio, h_safe, rho, iterations)
+        offsets = _halley_yu(
+            port.distance * length_scale, port.ratio, h_safe, rho, iterations, saturate=saturate
+        )
     else:
         n_min = jnp.min(n)
         terms = []
-        for j, L in enumerate(_media_lengths(port, h_safe)):
+        for j, L in enumerate(_media_lengths(port, h_safe, length_scale)):
             terms.append((L, (n[j] / n_min) ** 2, (n[j] - n_min) * (n[j] + n_min) / (n_min * n_min)))
-        z = solve_ray_parameter(jnp.zeros_like(rho), terms, rho, iterations)
-        offsets = [L * z * jax.lax.rsqrt(A + B * z * z) for L, A, B in terms]
-    on_axis = rho <= 0
+        # No finite root: r below every slab's ratio and the point on the last interface (h = 0) beyond the
+        # reach of the critical ray (rho >= sum L_j / sqrt(B_j)); its only "ray" grazes along the interface.
+        # NaN, as for one interface (`RefractiveCamera`: no projection beyond the critical angle).
+        lin_all = sum(jnp.where(B > 0, 0.0, L) for L, _, B in terms)
+        reach = sum(jnp.where(B > 0, L * jax.lax.rsqrt(jnp.where(B > 0, B, 1.0)), 0.0) for L, _, B in terms)
+        valid = valid & ((lin_all > 0) | (rho < reach))
+        if saturate:
+            offsets = _saturated_offsets(terms, rho, valid, lin_all, reach, iterations)
+        else:
+            z = solve_ray_parameter(jnp.zeros_like(rho), terms, jnp.where(valid, rho, 0.0), iterations)
+            offsets = [L * z * jax.lax.rsqrt(A + B * z * z) for L, A, B in terms]
+    a1, shares = paraxial_shares(h_safe, rho * rho, port, length_scale)
+    on_axis = rho * rho * PARAXIAL_SQ < a1 * a1
     inv_rho = 1.0 / jnp.where(on_axis, 1.0, rho)
-    par = [L / n[j] for j, L in enumerate(_media_lengths(port, h_safe))]
-    par_sum = sum(par)
     return [
-        jnp.where(valid, jnp.where(on_axis, p / par_sum, o * inv_rho), jnp.nan)
-        for o, p in zip(offsets, par, strict=True)
+        jnp.where(valid, jnp.where(on_axis, p / a1, o * inv_rho), jnp.nan)
+        for o, p in zip(offsets, shares, strict=True)
     ]
+
+
+def _saturated_offsets(terms, rho, valid, lin_all, reach, iterations):
+    """Each medium's offset, with the closed form where the ray grazes in every denser medium (the point 1e200 m
+    out at 1 m depth): there each denser medium's offset is L / sqrt(B) to float64 and z^2 would overflow; the
+    rarest media share the rest in proportion to their lengths."""
+    grazing = jnp.inf
+    for _, A, B in terms:
+        grazing = jnp.minimum(grazing, jnp.where(B > 0, jnp.sqrt(B / A), jnp.inf))
+    saturated = (lin_all > 0) & ((rho - reach) * grazing > _SATURATED * lin_all)
+    rest = jnp.where(saturated, rho - reach, 0.0) / jnp.where(lin_all > 0, lin_all, 1.0)
+    z = solve_ray_parameter(jnp.zeros_like(rho), terms, jnp.where(valid & ~saturated, rho, 0.0), iterations)
+    out = []
+    for L, A, B in terms:
+        closed = jnp.where(B > 0, L * jax.lax.rsqrt(jnp.where(B > 0, B, 1.0)), L * rest)
+        out.append(jnp.where(saturated, closed, L * z * jax.lax.rsqrt(A + B * z * z)))
+    return out
 
 
 def refrax(points_in_camera, port, iterations=DEFAULT_ITERATIONS):
@@ -198,13 +217,18 @@ def refrax_path(points_in_camera, port, iterations=DEFAULT_ITERATIONS):
     For a single interface this is the refrax itself; with slabs, the later rows are where the ray enters each
     next medium. NaN rows where the point is not beyond the last interface.
     """
-    return _refrax_path_jit(_check_points(points_in_camera), port, int(iterations))
+    points = checks.points(points_in_camera, "points_in_camera")
+    checks.instance(port, "port", FlatPort, "flatport.FlatPort")
+    return _refrax_path_jit(points, port, check_iterations(iterations))
 
 
 @_config.filter_jit
 def _refrax_path_jit(points, port, iterations):
-    h, rho, radial = port_frame(points, port)
-    frac = lateral_fractions(h, rho, port, iterations)
+    # each point's lengths (the port's included) scaled by a power of two, exactly: no overflow at 1e300 m
+    c = window_scale(jnp.max(jnp.abs(points), axis=-1), 300, 300)
+    h, rho, radial = port_frame(points * c[:, None], port, c)
+    frac = lateral_fractions(h, rho, port, iterations, length_scale=c, saturate=True)
+    radial = radial / c[:, None]
     cum, acc = [], 0.0
     for f in frac[:-1]:  # share of the radial vector reached at each interface
         acc = acc + f

@@ -61,13 +61,17 @@ def test_json_round_trips(tmp_path, three):
 
 def test_bad_input(three):
     cam = three.cameras[0]
-    with pytest.raises(ValueError, match=r"R must be a \(3, 3\) rotation matrix"):
+    with pytest.raises(ValueError, match="R must be a rotation matrix"):
         calib.StereoRig(cam, cam, 2 * np.eye(3), np.zeros(3))
-    with pytest.raises(ValueError, match=r"t must have shape \(3,\)"):
+    with pytest.raises(ValueError, match="t must have shape"):
         calib.StereoRig(cam, cam, np.eye(3), np.zeros(2))
-    with pytest.raises(ValueError, match=r"cameras\[1\] must be a flatport.RefractiveCamera"):
+    with pytest.raises(TypeError, match=r"cameras\[1\] must be a flatport.RefractiveCamera"):
         calib.Rig([cam, "camera"], [np.eye(3)] * 2, [np.zeros(3)] * 2)
     with pytest.raises(ValueError, match="2 cameras need 2 rotations"):
         calib.Rig([cam, cam], [np.eye(3)], [np.zeros(3)] * 2)
+    with pytest.raises(ValueError, match="reflection"):
+        calib.Rig([cam, cam], [np.eye(3), np.diag([1.0, 1.0, -1.0])], [np.zeros(3)] * 2)
     with pytest.raises(ValueError, match="not a rig file"):
         calib.Rig.from_dict({"schema": "other"})
+    with pytest.raises(ValueError, match=r"rig: missing key\(s\) translations"):
+        calib.Rig.from_dict({k: v for k, v in three.to_dict().items() if k != "translations"})

@@ -10,6 +10,7 @@ import time
 
 from . import _stages as stages
 from ._calib_problem import views_and_problem
+from ._problem import check_positive
 
 NOMINAL_RATIO = 1.333  # sea or fresh water behind air
 
@@ -82,6 +83,9 @@ def calibrate_housing(
         ValueError: too few views or corners, mismatched shapes, non-finite corners, all boards parallel.
     """
     say = progress or (lambda _msg: None)
+    ratio = check_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
+    nominal_ratio = check_positive(nominal_ratio, "nominal_ratio", "e.g. 1.333", optional=False)
+    nominal_distance = check_positive(nominal_distance, "nominal_distance", "metres")
     timings = {}
     t0 = time.perf_counter()
     prob, thick0 = views_and_problem(object_points, image_points, K, dist, layers, lm_tolerances)

@@ -8,6 +8,8 @@ whose reference is the left camera, so x_right = R x_left + t (cv2.stereoCalibra
 
 import dataclasses
 import json
+import os
+import tempfile
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -19,17 +21,43 @@ from ._serial import camera_from_dict, camera_to_dict
 
 RIG_SCHEMA = "flatport.rig/1"
 SCHEMA = "flatport.stereo_rig/1"
-ROTATION_ATOL = 1e-9
 
 
-def _check_pose(name, R, t):
-    R = np.asarray(R, np.float64)
-    t = np.asarray(t, np.float64).reshape(-1)
-    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=ROTATION_ATOL) or np.linalg.det(R) <= 0:
-        raise ValueError(f"{name}R must be a (3, 3) rotation matrix, got {R!r}")
-    if t.shape != (3,):
-        raise ValueError(f"{name}t must have shape (3,), got {t.shape}")
-    return R, t
+def _write_atomically(path, text):
+    """Write text to path through a temporary file in its folder, renamed when complete (no half file)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _read_json(path):
+    try:
+        return json.loads(Path(path).read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text (JSON) file") from None
+
+
+def _unnest(d, what):
+    """The rig's dict: d itself, or d["rig"] for the result JSON of `flatport calibrate-stereo`."""
+    if not isinstance(d, dict):
+        raise ValueError(f"not a {what}: expected a JSON object, got {type(d).__name__}")
+    if "schema" not in d and isinstance(d.get("rig"), dict):
+        d = d["rig"]
+    return d
+
+
+def _require(d, keys, what):
+    missing = [k for k in keys if k not in d]
+    if missing:
+        raise ValueError(f"{what}: missing key(s) {', '.join(missing)} (needs {', '.join(keys)})")
 
 
 @dataclasses.dataclass(frozen=True, init=False, eq=False)
@@ -47,22 +75,21 @@ class Rig:
         if not cameras:
             raise ValueError("cameras must hold at least one flatport.RefractiveCamera")
         for i, cam in enumerate(cameras):
-            if not isinstance(cam, flatport.RefractiveCamera):
-                raise ValueError(
-                    f"cameras[{i}] must be a flatport.RefractiveCamera, got {type(cam).__name__}"
-                )
+            flatport.checks.instance(
+                cam, f"cameras[{i}]", flatport.RefractiveCamera, "flatport.RefractiveCamera"
+            )
         if len(rotations) != len(cameras) or len(translations) != len(cameras):
             raise ValueError(
                 f"{len(cameras)} cameras need {len(cameras)} rotations and translations, got "
                 f"{len(rotations)} and {len(translations)}"
             )
         poses = [
-            _check_pose(f"rotations[{c}] / translations[{c}]: ", R, t)
+            flatport.checks.extrinsics(R, t, f"cam_from_ref of camera {c} (x_cam = R x_ref + t)")
             for c, (R, t) in enumerate(zip(rotations, translations, strict=True))
         ]
         object.__setattr__(self, "cameras", cameras)
-        object.__setattr__(self, "rotations", np.stack([p[0] for p in poses]))
-        object.__setattr__(self, "translations", np.stack([p[1] for p in poses]))
+        object.__setattr__(self, "rotations", np.stack([np.asarray(R) for R, _ in poses]))
+        object.__setattr__(self, "translations", np.stack([np.asarray(t) for _, t in poses]))
         size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         object.__setattr__(self, "image_size", size)
 
@@ -105,28 +132,33 @@ class Rig:
     @classmethod
     def from_dict(cls, d):
         """A Rig from `Rig.to_dict` or `StereoRig.to_dict` (also nested under "rig", as in the result JSON of
-        `flatport calibrate-stereo`): a stereo file gives a `StereoRig`."""
-        if "schema" not in d and isinstance(d.get("rig"), dict):
-            d = d["rig"]
+        `flatport calibrate-stereo`): a stereo file gives a `StereoRig`. ValueError for what cannot be a rig."""
+        d = _unnest(d, "rig")
         if d.get("schema") == SCHEMA:
             return StereoRig.from_dict(d)
         if d.get("schema") != RIG_SCHEMA:
             raise ValueError(
                 f"not a rig file: schema {d.get('schema')!r}, expected {RIG_SCHEMA!r} or {SCHEMA!r}"
             )
+        _require(d, ("cameras", "rotations", "translations"), "rig")
         cams = [camera_from_dict(c, f"cameras[{i}]") for i, c in enumerate(d["cameras"])]
-        return Rig(cams, d["rotations"], d["translations"], d.get("image_size"))
+        try:
+            return Rig(cams, d["rotations"], d["translations"], d.get("image_size"))
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"rig: {err}") from None
 
     def save(self, path):
         """Write the rig as JSON (atomically: a temporary file renamed, so a failure leaves no half file)."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=2))
-        tmp.replace(path)
+        _write_atomically(path, json.dumps(self.to_dict(), indent=2))
 
     @classmethod
     def load(cls, path):
-        return cls.from_dict(json.loads(Path(path).read_text()))
+        """The rig of a JSON file; ValueError (naming the file) if it cannot be a rig."""
+        doc = _read_json(path)
+        try:
+            return cls.from_dict(doc)
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from None
 
 
 @dataclasses.dataclass(frozen=True, init=False, eq=False)
@@ -134,7 +166,7 @@ class StereoRig(Rig):
     """Two refractive cameras and right_from_left: x_right = R @ x_left + t (the left camera is the reference)."""
 
     def __init__(self, left, right, R, t, image_size=None):
-        R, t = _check_pose("", R, t)
+        R, t = flatport.checks.stereo_rig(left, right, R, t)
         super().__init__((left, right), (np.eye(3), R), (np.zeros(3), t), image_size)
 
     @property
@@ -180,9 +212,14 @@ class StereoRig(Rig):
 
     @classmethod
     def from_dict(cls, d):
-        if "schema" not in d and isinstance(d.get("rig"), dict):
-            d = d["rig"]  # the result JSON of `flatport calibrate-stereo` carries the rig under "rig"
+        """StereoRig from `to_dict`'s dict (or a calibrate-stereo result with the rig under "rig"); ValueError
+        for anything that cannot be a rig."""
+        d = _unnest(d, "stereo rig")
         if d.get("schema") != SCHEMA:
             raise ValueError(f"not a stereo rig file: schema {d.get('schema')!r}, expected {SCHEMA!r}")
+        _require(d, ("left", "right", "R", "t"), "stereo rig")
         left, right = camera_from_dict(d["left"], "left"), camera_from_dict(d["right"], "right")
-        return cls(left, right, d["R"], d["t"], d.get("image_size"))
+        try:
+            return cls(left, right, d["R"], d["t"], d.get("image_size"))
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"stereo rig: {err}") from None

@@ -33,8 +33,14 @@ def port_to_dict(port):
     )
 
 
-def port_from_dict(d):
-    return flatport.FlatPort(d["normal"], d["distance"], d["ratio"], layers=[tuple(x) for x in d["layers"]])
+def port_from_dict(p):
+    """Inverse of `port_to_dict`; layers may be left out (no slabs)."""
+    if not isinstance(p, dict):
+        raise ValueError(f"port must be an object, got {type(p).__name__}")
+    layers = p.get("layers", [])
+    if not isinstance(layers, list | tuple) or not all(isinstance(x, list | tuple) for x in layers):
+        raise ValueError(f"port.layers must be a list of [thickness, ratio] pairs, got {layers!r}")
+    return flatport.FlatPort(p["normal"], p["distance"], p["ratio"], layers=[tuple(x) for x in layers])
 
 
 def camera_to_dict(camera):
@@ -45,13 +51,16 @@ def camera_to_dict(camera):
 
 
 def camera_from_dict(d, name="camera"):
-    """Inverse of `camera_to_dict`; a missing key is a ValueError naming `name` and what is needed."""
+    """RefractiveCamera from `camera_to_dict`'s dict; ValueError naming the key for anything that cannot be
+    right (missing keys, non-numbers, NaN, a zero normal, a distance or ratio <= 0). dist and port.layers may
+    be left out (no distortion, no slabs)."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{name}: expected an object with K, dist, port, got {type(d).__name__}")
+    keys = "needs K, dist, port{normal, distance, ratio, layers}"
     try:
         port = port_from_dict(d["port"])
-        return flatport.RefractiveCamera(
-            np.asarray(d["K"], np.float64), np.asarray(d["dist"], np.float64), port
-        )
+        return flatport.RefractiveCamera(d["K"], d.get("dist", []), port)
     except KeyError as err:
-        raise ValueError(
-            f"{name}: missing key {err} (needs K, dist, port{{normal, distance, ratio, layers}})"
-        ) from err
+        raise ValueError(f"{name}: missing key {err} ({keys})") from None
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}: {err}") from None
