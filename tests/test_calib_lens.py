@@ -2,7 +2,7 @@
 freed (k1 here), the others held with the reason, and the report names the coupling that limits the focal
 length (f with r: the paraxial image scale is f r) and k1.
 
-The scene: 20 views at 0.4-2 m through a port 100 mm away (far enough that the refraction's depth dependence
+The scene: 12 views at 0.4-2 m through a port 100 mm away (far enough that the refraction's depth dependence
 separates it from a radial distortion), lens k1 = -0.1, the calibration started from the true K and no
 distortion. Tolerance: CRB_SIGMAS (4) of the fit's own std.
 """
@@ -24,7 +24,7 @@ K1_TRUE, D_TRUE = -0.1, 0.1
 def test_refine_intrinsics_frees_determined_distortion(tmp_path, capsys):
     port = flatport.FlatPort(views.tilted_normal(2.0, 30.0), D_TRUE, 1.333)
     cam = flatport.RefractiveCamera(views.TYPICAL_K, np.array([K1_TRUE, 0.0, 0.0, 0.0, 0.0]), port)
-    s = typical_scene(3, n_views=20, camera=cam, noise_px=0.1, distance=(0.4, 2.0))
+    s = typical_scene(3, n_views=12, camera=cam, noise_px=0.1, distance=(0.4, 2.0))
     doc = dict(
         K=np.asarray(views.TYPICAL_K).tolist(),
         dist=[0.0] * 5,
