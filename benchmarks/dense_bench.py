@@ -25,6 +25,8 @@ practice, on rendered textured scenes with exact depth.
   process; flatport's first call includes its compilation (cold), later calls reuse it (warm); the CPU
   seconds of the process beside it (on a shared machine the wall clock waits for the cores; on 2 free
   cores the wall time of a parallel kernel approaches CPU / 2). sgbm_exact's time includes the SGBM.
+- dense_bias_over_seeds: flatport's bias on the target plane over independent texture and noise seeds, its
+  standard error from the spread across seeds.
 """
 
 import os
@@ -283,6 +285,35 @@ def dense_rows(rig, pairs, pin):
     return rows, speed
 
 
+def bias_seed_rows(rig, n_seeds):
+    """flatport's bias on the target plane (1.4-3.6 m) over independent texture and noise seeds: the mean
+    signed relative error per seed and band, then their mean and its standard error across seeds (seeds are
+    independent, whatever the spatial correlation of the errors within one image)."""
+    bands = ((1.0, 2.0), (2.0, 3.0), (1.0, 3.0))
+    per = {b: [] for b in bands}
+    for k in range(n_seeds):
+        pair = render_stereo_pair(rig, textured_plane(2.0, 45.0, seed=100 + k), seed=200 + k, **OPTICS)
+        res = reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTH_RANGE)
+        rel = res.depth / pair.depth_left - 1
+        for b in bands:
+            sel = res.valid & (pair.depth_left >= b[0]) & (pair.depth_left < b[1])
+            per[b].append(float(np.mean(rel[sel])))
+    rows = []
+    for b, m in per.items():
+        mean, se = float(np.mean(m)), float(np.std(m, ddof=1) / np.sqrt(len(m)))
+        rows.append(
+            dict(
+                depth_m=f"{b[0]}-{b[1]}",
+                seeds=len(m),
+                bias_pct=100 * mean,
+                se_pct=100 * se,
+                bias_over_se=mean / se if se > 0 else None,
+                per_seed_pct=", ".join(f"{100 * x:+.5f}" for x in m),
+            )
+        )
+    return rows
+
+
 def run_dense_bench(out_dir=None, quick=False) -> dict:
     del out_dir
     full = stereo_rig(baseline=0.2)
@@ -293,4 +324,5 @@ def run_dense_bench(out_dir=None, quick=False) -> dict:
     out["matching"] = matching_rows(rig, [p for p in pairs if "haze" not in p[0]][: 3 if not quick else 2])
     pin = PinholeSGBM(pinhole_rig(rig), rig.image_size)
     out["dense"], out["dense_speed"] = dense_rows(rig, pairs, pin)
+    out["dense_bias_over_seeds"] = bias_seed_rows(rig, 3 if quick else 6)
     return out
