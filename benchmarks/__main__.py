@@ -52,7 +52,21 @@ def _sections(args):
     n = 400_000 if args.quick else 4_000_000
     reps = 3 if args.quick else 5
     n_ref = 300 if args.quick else 2000
+    from benchmarks import public_speed
+
     secs = [
+        (
+            "public_speed",
+            "The speed a user gets: public calls, numpy in and out",
+            "Every row calls the function as the README shows it (`as_written`), numpy in and numpy out, "
+            f"N = {4_000_000 if not args.quick else 1 << 18:,} points or pairs; rows interleaved round by round, "
+            "median of the rounds; each row's baseline is numpy.hypot over the same input arrays, timed just "
+            "before it in the same round (`ratio_to_hypot`: call time / baseline time, median over rounds). "
+            "Rows whose `pattern` is not the public call are other ways to call the same kernels, for "
+            "comparison only. Cameras: 1280x960, f = 1000 px, k1 = -0.05, k2 = 0.01; the rig of the "
+            "triangulation section. The VM is shared with other jobs: compare ratios before absolute rates.",
+            lambda log: public_speed.run_public_speed(quick=args.quick),
+        ),
         (
             "refrax_methods",
             "Refrax: every method on every stress family",

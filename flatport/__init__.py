@@ -4,9 +4,13 @@ Public API (everything else is private). Importing flatport enables float64 in J
 """
 
 from . import _config  # noqa: F401
+from ._blocks import BLOCK_ROWS as BLOCK_ROWS
+from ._blocks import map_row_blocks as map_row_blocks
 from ._camera import RefractiveCamera as RefractiveCamera
 from ._camera import refract_direction as refract_direction
 from ._config import COMPILER_OPTIONS as COMPILER_OPTIONS
+from ._config import compilation_cache_dir as compilation_cache_dir
+from ._config import enable_compilation_cache as enable_compilation_cache
 from ._config import filter_jit as filter_jit
 from ._config import jit as jit
 from ._conics import Conic as Conic

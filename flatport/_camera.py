@@ -20,8 +20,9 @@ Back-projection = K^-1 -> undistortion -> ray -> vector Snell at every interface
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from . import _config
+from . import _blocks, _config
 from ._distortion import _valid_s, undistort, undistort_columns, validate_dist
 from ._intrinsics import _check_points, validate_K
 from ._port import FlatPort, lateral_fractions, port_frame
@@ -30,6 +31,10 @@ from ._raysolve import DEFAULT_ITERATIONS
 from ._refrax2d import _halley_yu
 
 _EPS = float(jnp.finfo(jnp.float64).eps)
+# Newton steps of the undistortion before its convergence test, and after a failed test (see
+# `normalized_coordinates`).
+FAST_UNDISTORT_STEPS = 3
+FULL_UNDISTORT_STEPS = 6
 GRAZING_ULPS = 8.0
 
 
@@ -82,9 +87,9 @@ class RefractiveCamera(eqx.Module):
 
     def project_with_mask(self, points_in_camera):
         """Pixels (N, 2) of `points_in_camera` (N, 3) seen through the port, NaN rows where invalid; mask."""
-        return _project_jit(self, _check_points3(points_in_camera))
+        return self._project(points_in_camera, True)
 
-    def _project_with_mask(self, points_in_camera):
+    def _project_with_mask(self, points_in_camera, dense=None, with_mask=True):
         # Written for XLA's CPU fusion, which cuts a kernel at every expensive (divide, sqrt) value that has
         # several users and then pays a memory pass per kernel: the refrax point is kept homogeneous
         # (scaled by rho, no division), and the distortion is evaluated over a common denominator, so that
@@ -108,7 +113,7 @@ class RefractiveCamera(eqx.Module):
         (rx, ry, rz), h = split(points_in_camera)
         valid = h >= 0
         if port.n_layers == 0:
-            y, _ = _halley_yu(port.distance, port.ratio, h0, rho, self.iterations)
+            y, _ = _halley_yu(port.distance, port.ratio, h0, rho, self.iterations, dense=dense)
             # refrax = d n + (y / rho) radial, scaled by rho (the pinhole division removes the scale)
             scale, share = rho, y
         else:
@@ -124,8 +129,10 @@ class RefractiveCamera(eqx.Module):
         # r >= 1, and for points off the port (their ray exists by construction).
         qn = qx * n[0] + qy * n[1] + qz * n[2]
         r = port.ratio
-        valid = valid & ((1.0 - r * r) * (qx * qx + qy * qy + qz * qz) <= qn * qn)
-        return self._pixels_from_homogeneous(qx, qy, qz, valid)
+        if dense is not True:  # always true for r >= 1
+            valid = valid & ((1.0 - r * r) * (qx * qx + qy * qy + qz * qz) <= qn * qn)
+        pixels, valid = self._pixels_from_homogeneous(qx, qy, qz, valid)
+        return pixels, (valid if with_mask else None)
 
     def _pixels_from_homogeneous(self, qx, qy, qz, ok):
         """Pixels of the camera-side ray direction (qx, qy, qz), distortion over one common denominator."""
@@ -148,7 +155,16 @@ class RefractiveCamera(eqx.Module):
 
     def project(self, points_in_camera):
         """(N, 2) pixels; NaN rows where the projection does not exist (see `project_with_mask`)."""
-        return self.project_with_mask(points_in_camera)[0]
+        return self._project(points_in_camera, False)[0]
+
+    def _project(self, points_in_camera, with_mask):
+        dense = _ratio_at_least_one(self.port)
+        points = _host_rows(points_in_camera, 3)
+        if points is not None:
+            out = _blocks.map_row_blocks(lambda p: _project_jit(self, p, dense, with_mask), [points])
+            if out is not None:
+                return out
+        return _project_jit(self, _check_points3(points_in_camera), dense, with_mask)
 
     __call__ = project
 
@@ -169,50 +185,83 @@ class RefractiveCamera(eqx.Module):
         xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
         finite = jnp.isfinite(xn) & jnp.isfinite(yn)
         xn, yn = jnp.where(finite, xn, 0.0), jnp.where(finite, yn, 0.0)
-        # Plain Newton from the distorted point converges for every usual lens in a few steps; only if some
-        # pixel did not converge does the bracketed solver (slower: loops, bisection) run, for the batch.
-        x, y, ok, converged = undistort_columns(xn, yn, self.dist, self.valid_radius_sq)
+        # Plain Newton from the distorted point converges quadratically: FAST_UNDISTORT_STEPS reach the
+        # convergence test for usual lenses (k1 ~ -0.05: the error goes 2e-2, 4e-5, 2e-10, 1e-20). Only if
+        # some pixel did not converge do more steps run, for the batch, and if that is not enough either,
+        # the bracketed solver (slower: loops, bisection).
+        dist, s_c = self.dist, self.valid_radius_sq
+        fast = undistort_columns(xn, yn, dist, s_c, FAST_UNDISTORT_STEPS)
 
-        def robust(_):
-            xy, okr = undistort(
-                jnp.stack([xn, yn], axis=-1), self.dist, valid_radius=jnp.sqrt(self.valid_radius_sq)
-            )
-            keep = converged
-            return jnp.where(keep, x, xy[:, 0]), jnp.where(keep, y, xy[:, 1]), jnp.where(keep, ok, okr)
+        def more_steps(_):
+            x, y, ok, converged = undistort_columns(xn, yn, dist, s_c, FULL_UNDISTORT_STEPS)
 
-        x, y, ok = jax.lax.cond(jnp.any(~converged), robust, lambda _: (x, y, ok), None)
+            def robust(_):
+                xy, okr = undistort(jnp.stack([xn, yn], axis=-1), dist, valid_radius=jnp.sqrt(s_c))
+                keep = converged
+                return jnp.where(keep, x, xy[:, 0]), jnp.where(keep, y, xy[:, 1]), jnp.where(keep, ok, okr)
+
+            return jax.lax.cond(jnp.any(~converged), robust, lambda _: (x, y, ok), None)
+
+        x, y, ok = jax.lax.cond(jnp.any(~fast[3]), more_steps, lambda _: fast[:3], None)
         ok = ok & finite
         return jnp.where(ok, x, 0.0), jnp.where(ok, y, 0.0), ok
 
     def backproject_path(self, pixels):
         """Interface crossings (N, n_layers + 1, 3), final unit directions (N, 3) in the points' medium, valid."""
-        return _backproject_jit(self, _check_points(pixels, "pixels"))
+        crossings, d, ok = self._backproject_call(pixels, True)
+        path = jnp.stack(crossings, axis=1) if len(crossings) > 1 else crossings[0][:, None, :]
+        return path, d, ok
 
-    def _backproject_path(self, pixels):
-        v, ok = self.camera_rays(pixels)
+    def _backproject(self, pixels, all_crossings):
+        """(crossings: list of (N, 3), NaN rows where invalid; directions (N, 3); valid (N,)). Written on
+        columns: (N, 3) dot products are a memory pass each on XLA:CPU, columns fuse into one loop."""
+        x, y, ok = self.normalized_coordinates(pixels)
+        inv = jax.lax.rsqrt(x * x + y * y + 1.0)
+        v = (x * inv, y * inv, inv)
         port = self.port
-        n = port.normal
-        c = v @ n
+        n = tuple(port.normal[k] for k in range(3))
+        dot = lambda a: a[0] * n[0] + a[1] * n[1] + a[2] * n[2]
+        c = dot(v)
         ok = ok & (c > 0)
-        c = jnp.where(ok, c, 1.0)
-        p = (port.distance / c)[:, None] * v
+        scale = port.distance / jnp.where(ok, c, 1.0)
+        p = tuple(scale * vk for vk in v)
         crossings = [p]
         indices = port.media_indices()
         for k in range(port.n_layers + 1):
-            v, tir = refract_direction(v, n, indices[k] / indices[k + 1])
-            ok = ok & tir
+            # vector Snell, as `refract_direction`
+            mu = indices[k] / indices[k + 1]
+            c1 = dot(v)
+            sin2 = mu * mu * (1.0 - c1 * c1)
+            tir_free = sin2 <= 1.0 + GRAZING_ULPS * _EPS
+            c2 = jnp.sqrt(jnp.where(tir_free, jnp.maximum(1.0 - sin2, 0.0), 1.0))
+            v = tuple(mu * vk + (c2 - mu * c1) * nk for vk, nk in zip(v, n, strict=True))
+            ok = ok & tir_free
             if k < port.n_layers:
-                cn = jnp.where(ok, v @ n, 1.0)
-                p = p + (port.thicknesses[k] / cn)[:, None] * v
+                step = port.thicknesses[k] / jnp.where(ok, dot(v), 1.0)
+                p = tuple(pk + step * vk for pk, vk in zip(p, v, strict=True))
                 crossings.append(p)
-        path = jnp.stack(crossings, axis=1)
-        path = jnp.where(ok[:, None, None], path, jnp.nan)
-        return path, jnp.where(ok[:, None], v, jnp.nan), ok
+        nan_rows = lambda a: jnp.stack([jnp.where(ok, ak, jnp.nan) for ak in a], axis=-1)
+        kept = crossings if all_crossings else crossings[-1:]
+        return [nan_rows(c) for c in kept], nan_rows(v), ok
 
     def backproject_with_mask(self, pixels):
         """(origins (N, 3) on the last interface, unit directions (N, 3) in the points' medium, valid (N,))."""
-        path, d, ok = self.backproject_path(pixels)
-        return path[:, -1, :], d, ok
+        (o,), d, ok = self._backproject_call(pixels, False)
+        return o, d, ok
+
+    def _backproject_call(self, pixels, all_crossings):
+        rows = _host_rows(pixels, 2)
+        if rows is not None:
+            n_out = self.port.n_layers + 1 if all_crossings else 1
+
+            def kernel(uv):
+                crossings, d, ok = _backproject_jit(self, uv, all_crossings)
+                return (*crossings, d, ok)
+
+            out = _blocks.map_row_blocks(kernel, [rows])
+            if out is not None:
+                return list(out[:n_out]), out[n_out], out[n_out + 1]
+        return _backproject_jit(self, _check_points(pixels, "pixels"), all_crossings)
 
     def backproject(self, pixels):
         """(origins, directions): rays in the points' medium that project to `pixels`; NaN rows if invalid."""
@@ -220,6 +269,25 @@ class RefractiveCamera(eqx.Module):
         return o, d
 
 
+def _host_rows(a, width):
+    """Host input (numpy, lists) as a float64 numpy (N, width) array after the checks of the jax path; None
+    for jax arrays and tracers (they take the one-call path and its checks)."""
+    if isinstance(a, jax.Array) or isinstance(a, jax.core.Tracer):
+        return None
+    arr = np.asarray(a)
+    if arr.dtype.kind not in "fiu" or arr.ndim != 2 or arr.shape[-1] != width:
+        return None  # the jax path raises the error that names the argument
+    return arr.astype(np.float64, copy=False)
+
+
+def _ratio_at_least_one(port):
+    """r >= 1 read on the host when the port is concrete (then one branch of the solver is compiled and the
+    camera's values stay runtime arguments); None inside a trace (the solver then branches with lax.cond)."""
+    if isinstance(port.ratio, jax.core.Tracer):
+        return None
+    return bool(np.asarray(port.ratio) >= 1.0)
+
+
 _valid_s_jit = jax.jit(_valid_s)
 _project_jit = _config.filter_jit(RefractiveCamera._project_with_mask)
-_backproject_jit = _config.filter_jit(RefractiveCamera._backproject_path)
+_backproject_jit = _config.filter_jit(RefractiveCamera._backproject)

@@ -13,6 +13,8 @@ compiles everything inside it with the outer jit's options.
 """
 
 import functools
+import os
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -53,3 +55,42 @@ def filter_jit(fun, **jit_kwargs):
     options = {**COMPILER_OPTIONS, **jit_kwargs.pop("compiler_options", {})}
     fast = eqx.filter_jit(fun, compiler_options=options, **jit_kwargs)
     return _top_level(fast, eqx.filter_jit(fun, **jit_kwargs))
+
+
+# ---------------------------------------------------------------- persistent compilation cache
+
+CACHE_ENV = "FLATPORT_CACHE_DIR"
+_CACHE_OFF = ("", "0", "off", "none", "false")
+
+
+def compilation_cache_dir():
+    """Where flatport keeps JAX's persistent compilation cache: $FLATPORT_CACHE_DIR if set, else
+    $XDG_CACHE_HOME/flatport/jax, else ~/.cache/flatport/jax. None when FLATPORT_CACHE_DIR is "off" (or
+    empty, "0", "none", "false")."""
+    env = os.environ.get(CACHE_ENV)
+    if env is not None:
+        return None if env.strip().lower() in _CACHE_OFF else Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base).expanduser() / "flatport" / "jax"
+
+
+def enable_compilation_cache(path=None):
+    """Turn on JAX's persistent compilation cache in `path` (default `compilation_cache_dir()`), for every
+    compilation of this process, however short: a new process then loads flatport's kernels instead of
+    compiling them (the `flatport` command does this by default). Returns the folder, or None if disabled.
+
+    The cache holds XLA executables keyed by the program, the JAX/XLA versions, the compile options and the
+    device; an upgrade or another machine simply misses. Safe to delete at any time.
+    """
+    folder = compilation_cache_dir() if path is None else Path(path).expanduser()
+    if folder is None:
+        return None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None  # a read-only home: run without the cache rather than fail
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    # JAX by default skips compilations under 1 s; flatport's cold start is dozens of shorter ones.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return folder

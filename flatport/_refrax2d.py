@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _config
+from . import _blocks, _config
 from ._quartic import refrax_quartic
 from ._raysolve import DEFAULT_ITERATIONS, solve_ray_parameter
 
@@ -48,8 +48,11 @@ def _media(e, r, sx, dense=None):
     return dense, alpha, beta, A, B
 
 
-def _halley_yu(e, r, sx, sy, iterations, adaptive=False):
-    """(y, u) by the ray-parameter Halley solver (see `_raysolve`)."""
+def _halley_yu(e, r, sx, sy, iterations, adaptive=False, dense=None):
+    """(y, u) by the ray-parameter Halley solver (see `_raysolve`). dense: r >= 1 as a Python bool when the
+    caller read it on the host (a traced r then costs no branch), else None."""
+    if dense is not None:
+        return _halley_yu_media(e, r, sx, sy, iterations, adaptive, bool(dense))
     if jnp.ndim(r) == 0:
         if not isinstance(r, jax.core.Tracer):
             return _halley_yu_media(e, r, sx, sy, iterations, adaptive, bool(np.asarray(r) >= 1.0))
@@ -231,22 +234,85 @@ def _numpy_roots_y(e, r, sx, sy):
     return jnp.asarray(out.reshape(e.shape))
 
 
+def _check_real(name, a):
+    dtype = a.dtype if isinstance(a, jax.Array | np.ndarray) else np.asarray(a).dtype
+    if dtype == np.bool_ or not (np.issubdtype(dtype, np.floating) or np.issubdtype(dtype, np.integer)):
+        raise TypeError(f"{name} must be real numbers (float), got dtype {dtype}")
+
+
+def _broadcast_shape(named):
+    try:
+        return jnp.broadcast_shapes(*(np.shape(a) for _, a in named))
+    except ValueError as err:
+        shapes = ", ".join(f"{n}{np.shape(a)}" for n, a in named)
+        raise ValueError(f"e, r, sx, sy must broadcast together; got {shapes}") from err
+
+
 def _inputs(e, r, sx, sy):
     arrays = []
     for name, a in (("e", e), ("r", r), ("sx", sx), ("sy", sy)):
-        dtype = a.dtype if isinstance(a, jax.Array) else np.asarray(a).dtype
-        if dtype == np.bool_ or not (np.issubdtype(dtype, np.floating) or np.issubdtype(dtype, np.integer)):
-            raise TypeError(f"{name} must be real numbers (float), got dtype {dtype}")
+        _check_real(name, a)
         arrays.append(jnp.asarray(a).astype(jnp.float64))
-    try:
-        shape = jnp.broadcast_shapes(*(a.shape for a in arrays))
-    except ValueError as err:
-        shapes = ", ".join(f"{n}{a.shape}" for n, a in zip("e r sx sy".split(), arrays, strict=True))
-        raise ValueError(f"e, r, sx, sy must broadcast together; got {shapes}") from err
+    shape = _broadcast_shape(list(zip(("e", "r", "sx", "sy"), arrays, strict=True)))
     # Broadcast only sx and sy: a scalar port (e, r) must stay scalar, or XLA materialises per-point copies
     # of everything derived from it.
     e, r, sx, sy = arrays
     return e, r, jnp.broadcast_to(sx, shape), jnp.broadcast_to(sy, shape)
+
+
+def _host_scalar(a):
+    """float(a) for a concrete real scalar (Python number, numpy or jax 0-d array), else None."""
+    if isinstance(a, jax.core.Tracer) or isinstance(a, bool | np.bool_) or np.ndim(a) != 0:
+        return None
+    if isinstance(a, int | float):
+        return float(a)
+    dtype = getattr(a, "dtype", None)
+    if dtype is None or not (np.issubdtype(dtype, np.floating) or np.issubdtype(dtype, np.integer)):
+        return None
+    return float(a)
+
+
+def _as_points(a):
+    """sx or sy as float64 without a device round trip: numpy stays numpy (the jit copies it once)."""
+    if isinstance(a, jax.Array):
+        return a if a.dtype == jnp.float64 else a.astype(jnp.float64)
+    return np.asarray(a, np.float64)
+
+
+def _one_port_impl(e, r, sx, sy, dense, iterations, with_u):
+    shape = jnp.broadcast_shapes(sx.shape, sy.shape)
+    sx, sy = jnp.broadcast_to(sx, shape), jnp.broadcast_to(sy, shape)
+    y, u = _halley_yu(e, r, sx, sy, iterations, dense=dense)
+    bad = ~(jnp.isfinite(sx) & jnp.isfinite(sy))
+    y = jnp.where(bad, jnp.nan, y)
+    return y, (jnp.where(bad, jnp.nan, u) if with_u else None)
+
+
+# e and r are runtime scalars (a new port value reuses the compilation); which medium is the rarer one
+# (r >= 1) is read on the host and is static, so the kernel holds one branch and no select between media.
+_one_port_jit = _config.jit(_one_port_impl, static_argnums=(4, 5, 6))
+
+
+def _one_port(e, r, sx, sy, iterations, with_u):
+    """The fast path of the default method for one port (concrete scalar e and r): the call a camera makes."""
+    _check_real("sx", sx)
+    _check_real("sy", sy)
+    _broadcast_shape([("e", e), ("r", r), ("sx", sx), ("sy", sy)])
+    sx, sy = _as_points(sx), _as_points(sy)
+    k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
+    if not (np.isfinite(e) and np.isfinite(r) and e >= 0 and r > 0):
+        nan = jnp.full(jnp.broadcast_shapes(sx.shape, sy.shape), jnp.nan)
+        return nan, (nan if with_u else None)
+    e, r, dense = np.float64(e), np.float64(r), bool(r >= 1.0)
+    if isinstance(sx, np.ndarray) and isinstance(sy, np.ndarray):
+        shape = np.broadcast_shapes(sx.shape, sy.shape)
+        rows = [
+            np.broadcast_to(a, shape).reshape(-1) for a in (sx, sy)
+        ]  # a view where no broadcast is needed
+        out = _blocks.map_row_blocks(lambda a, b: _one_port_jit(e, r, a, b, dense, k, with_u), rows)
+        if out is not None:
+            return tuple(None if o is None else o.reshape(shape) for o in out)
+    return _one_port_jit(e, r, sx, sy, dense, k, with_u)
 
 
 def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
@@ -259,6 +325,9 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
     every stress family from its start; see docs/benchmarks.md), "newton" 40, "bisection" 64.
     """
     _check_method(method)
+    e_host, r_host = _host_scalar(e), _host_scalar(r)
+    if method == "halley" and e_host is not None and r_host is not None:
+        return _one_port(e_host, r_host, sx, sy, iterations, True)
     e, r, sx, sy = _inputs(e, r, sx, sy)
     if method == "numpy_roots":
         return _refrax_2d_impl(e, r, sx, sy, method, iterations)
@@ -290,5 +359,12 @@ _refrax_2d_jit = _config.jit(_refrax_2d_impl, static_argnums=(4, 5))
 
 
 def refrax_2d(e, r, sx, sy, method="halley", iterations=None):
-    """Refrax coordinate y (the root of eq. (5) in [0, s_y]); see `refrax_2d_yu` for arguments."""
+    """Refrax coordinate y (the root of eq. (5) in [0, s_y]); see `refrax_2d_yu` for arguments.
+
+    With one port (scalar e and r) and the default method this computes y alone, in one pass over the points.
+    """
+    _check_method(method)
+    e_host, r_host = _host_scalar(e), _host_scalar(r)
+    if method == "halley" and e_host is not None and r_host is not None:
+        return _one_port(e_host, r_host, sx, sy, iterations, False)[0]
     return refrax_2d_yu(e, r, sx, sy, method=method, iterations=iterations)[0]

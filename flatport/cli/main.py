@@ -11,7 +11,16 @@ _COMMAND_MODULES = ("flatport.cli.demo", "flatport.cli.calibrate", "flatport.cli
 
 def build_parser():
     parser = argparse.ArgumentParser(
-        prog="flatport", description="Exact flat-port refraction for underwater cameras."
+        prog="flatport",
+        description="Exact flat-port refraction for underwater cameras.",
+        epilog="Compiled kernels are kept in JAX's persistent compilation cache, by default in "
+        "$XDG_CACHE_HOME/flatport/jax (~/.cache/flatport/jax); FLATPORT_CACHE_DIR=DIR moves it, "
+        "FLATPORT_CACHE_DIR=off or --no-compile-cache turns it off.",
+    )
+    parser.add_argument(
+        "--no-compile-cache",
+        action="store_true",
+        help="compile every kernel afresh instead of loading it from the persistent compilation cache",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in _COMMAND_MODULES:
@@ -25,6 +34,10 @@ def main(argv=None):
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    if not args.no_compile_cache:
+        import flatport
+
+        flatport.enable_compilation_cache()
     try:
         return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError) as err:

@@ -271,6 +271,11 @@ def _check_extrinsics(R, t):
 
 
 def _check_pixels(name, uv):
+    if not isinstance(uv, jax.Array):
+        # host pixels stay numpy: the batch then runs in cache-sized blocks (flatport.map_row_blocks)
+        host = np.asarray(uv)
+        if host.dtype.kind in "fiu" and host.ndim == 2 and host.shape[-1] == 2:
+            return host.astype(np.float64, copy=False)
     uv = jnp.asarray(uv)
     if not (jnp.issubdtype(uv.dtype, jnp.floating) or jnp.issubdtype(uv.dtype, jnp.integer)):
         raise ValueError(f"{name} must be a real (N, 2) pixel array, got dtype {uv.dtype}")
@@ -344,6 +349,20 @@ def triangulate(
         k = mesh.size
     n = uv_l.shape[0]
     option = bool(reprojection) if method == "midpoint" else int(iterations)
+    lens = (_lens_free(left), _lens_free(right))
+    if mesh is None:
+        # numpy in, numpy out, one cache-sized block at a time; each block is one chunk (its loops run on all
+        # cores, where a chunk loop's body runs on one). The refined kernel's Jacobians need smaller blocks.
+        block = flatport.BLOCK_ROWS if method == "midpoint" else CHUNK
+
+        def kernel(a, b):
+            out = _batch_jit(method, *lens, option, block, None, left, right, R, t, a, b, sigma)
+            return tuple(out)
+
+        out = flatport.map_row_blocks(kernel, [uv_l, uv_r], block=block)
+        if out is not None:
+            return _finish(method, Triangulation(*out))
+        uv_l, uv_r = jnp.asarray(uv_l), jnp.asarray(uv_r)
     # padding and cutting the rows again would copy every input and output once more
     size = n if _unchunked(method, option, mesh) else padded_size(n, int(chunk), k)
     uv_l, uv_r = _pad_rows(uv_l, size), _pad_rows(uv_r, size)
@@ -351,10 +370,13 @@ def triangulate(
         from ._sharding import shard_rows
 
         (uv_l, uv_r), _ = shard_rows(uv_l, uv_r, devices=devices)
-    lens = (_lens_free(left), _lens_free(right))
     out = _batch_jit(method, *lens, option, int(chunk), mesh, left, right, R, t, uv_l, uv_r, sigma)
     if size != n:
         out = Triangulation(*(None if a is None else a[:n] for a in out))
+    return _finish(method, out)
+
+
+def _finish(method, out):
     if method == "midpoint" and out.err_right is None:
         out = out._replace(err_right=out.err_left)
     return out

@@ -1,0 +1,71 @@
+"""Running a row-wise kernel over numpy inputs in cache-sized blocks: the public calls' CPU fast path.
+
+XLA:CPU writes every intermediate that it does not fuse (each Halley or Newton step of the solvers, for one)
+to memory, a pass over all N rows each. Called on blocks of BLOCK_ROWS rows, those intermediates stay in the
+cache, and the outputs go straight into preallocated numpy arrays (numpy in, numpy out: no device copies of
+the whole input or output). Blocks are dispatched one ahead of the copy-out (JAX dispatch is asynchronous), so
+copying overlaps the next block's kernel. The last block is padded to a power of two (at least MIN_ROWS) with
+`fill`, so any N runs on a few compiled shapes: a new N does not recompile. Only for concrete numpy inputs on
+the CPU backend; jax arrays (device-resident, or on a GPU) and traced values take the one-call path.
+"""
+
+import jax
+import numpy as np
+
+# 65536 rows: fastest on the 2-core development VM against 16k, 32k, 128k and 256k (bench, interleaved runs:
+# smaller blocks pay per-call dispatch, larger ones leave the cache).
+BLOCK_ROWS = 1 << 16
+MIN_ROWS = 1 << 8
+
+
+def _traced(tree):
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
+
+
+def padded_rows(n):
+    """Rows a final block of n rows runs on: n up to the next power of two, at least MIN_ROWS."""
+    return max(MIN_ROWS, 1 << max(int(n) - 1, 0).bit_length())
+
+
+def _pad(a, rows, fill):
+    if a.shape[0] == rows:
+        return a
+    out = np.full((rows,) + a.shape[1:], fill, a.dtype)
+    out[: a.shape[0]] = a
+    return out
+
+
+def map_row_blocks(kernel, arrays, fill=np.nan, block=BLOCK_ROWS):
+    """kernel(*row_blocks) -> tuple of arrays (rows first, or None entries) on blocks of `arrays` (numpy, equal
+    row counts, rows independent of each other); returns the tuple of numpy outputs over all rows.
+
+    Returns None where blocks do not apply, and the caller makes its one call instead: an input is not a
+    numpy array, the default backend is not the CPU, or the call is inside a trace (the kernel returned
+    tracers). Padding rows hold `fill`; their outputs are dropped.
+    """
+    if not all(isinstance(a, np.ndarray) for a in arrays) or jax.default_backend() != "cpu":
+        return None
+    n = arrays[0].shape[0]
+    starts = list(range(0, n, block)) or [0]
+    outs = None
+    pending = None
+
+    def collect(start, stop, result):
+        nonlocal outs
+        if outs is None:
+            outs = [None if r is None else np.empty((n,) + r.shape[1:], np.dtype(r.dtype)) for r in result]
+        for o, r in zip(outs, result, strict=True):
+            if o is not None:
+                o[start:stop] = np.asarray(r)[: stop - start]
+
+    for start in starts:
+        stop = min(n, start + block)
+        rows = block if stop - start == block else padded_rows(stop - start)
+        result = kernel(*(_pad(a[start:stop], rows, fill) for a in arrays))
+        if outs is None and pending is None and _traced(result):
+            return None  # called inside a trace (e.g. closed-over numpy in a jit): the caller stages one call
+        if pending is not None:
+            collect(*pending)
+        pending = (start, stop, result)
+    collect(*pending)
+    return tuple(outs)
