@@ -25,6 +25,8 @@ from ._conics import inside_diacaustic as inside_diacaustic
 from ._conics import involute_conic as involute_conic
 from ._conics import involute_conic_eval as involute_conic_eval
 from ._conics import quartic_real_root_count as quartic_real_root_count
+from ._dask_rows import is_dask_collection as is_dask_collection
+from ._dask_rows import map_dask_rows as map_dask_rows
 from ._distortion import distort as distort
 from ._distortion import distort_with_mask as distort_with_mask
 from ._distortion import distortion_valid_radius as distortion_valid_radius

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _blocks, _config
+from ._dask_rows import is_dask_collection, map_dask_rows
 from ._distortion import _valid_s, undistort, undistort_columns, validate_dist
 from ._intrinsics import _check_points, validate_K
 from ._port import FlatPort, lateral_fractions, port_frame
@@ -158,6 +159,11 @@ class RefractiveCamera(eqx.Module):
         return self._project(points_in_camera, False)[0]
 
     def _project(self, points_in_camera, with_mask):
+        if is_dask_collection(points_in_camera):  # lazy, one task per row chunk
+            kernel = lambda p: self._project(p, with_mask)
+            return map_dask_rows(
+                kernel, [points_in_camera], [(2,), ()], [np.float64, bool if with_mask else None]
+            )
         dense = _ratio_at_least_one(self.port)
         points = _host_rows(points_in_camera, 3)
         if points is not None:
@@ -246,6 +252,10 @@ class RefractiveCamera(eqx.Module):
 
     def backproject_with_mask(self, pixels):
         """(origins (N, 3) on the last interface, unit directions (N, 3) in the points' medium, valid (N,))."""
+        if is_dask_collection(pixels):  # lazy, one task per row chunk
+            return map_dask_rows(
+                self.backproject_with_mask, [pixels], [(3,), (3,), ()], [np.float64] * 2 + [bool]
+            )
         (o,), d, ok = self._backproject_call(pixels, False)
         return o, d, ok
 

@@ -94,3 +94,9 @@ def enable_compilation_cache(path=None):
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return folder
+
+
+def cache_from_environment():
+    """Enable the cache if FLATPORT_CACHE_DIR names a folder (how a dask worker inherits the CLI's cache)."""
+    if os.environ.get(CACHE_ENV) and jax.config.jax_compilation_cache_dir is None:
+        enable_compilation_cache()

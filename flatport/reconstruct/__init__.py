@@ -1,5 +1,6 @@
 """reconstruct: two-eye triangulation through flat ports and the refractor transform."""
 
+from ._dask import triangulate_frame as triangulate_frame
 from ._lengths import segment_lengths as segment_lengths
 from ._refractor import focal_distances as focal_distances
 from ._refractor import refractor as refractor

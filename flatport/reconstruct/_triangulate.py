@@ -25,6 +25,7 @@ import numpy as np
 
 import flatport
 
+from ._dask import triangulate_dask
 from ._rays import _lens_free, _midpoint_homogeneous
 from ._rays import common_normal as common_normal
 
@@ -328,6 +329,9 @@ def triangulate(
     _check_camera("left", left)
     _check_camera("right", right)
     R, t = _check_extrinsics(R, t)
+    if flatport.is_dask_collection(uv_l) or flatport.is_dask_collection(uv_r):
+        kw = dict(method=method, sigma_px=sigma_px, iterations=iterations, reprojection=reprojection)
+        return triangulate_dask(triangulate, left, right, R, t, uv_l, uv_r, **kw)
     uv_l = _check_pixels("uv_left", uv_l)
     uv_r = _check_pixels("uv_right", uv_r)
     if uv_l.shape != uv_r.shape:
