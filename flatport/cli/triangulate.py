@@ -19,6 +19,13 @@ Outputs (written to a temporary file and renamed: a failure leaves no partial fi
   --out points.ply   ASCII PLY of the valid points: x y z gap err_left err_right.
   --lengths (default: <out stem>_lengths.csv)  id_a,id_b,length,sigma,valid  [m].
 Large inputs run in chunks of --chunk-rows rows with a progress line on stderr.
+
+Many files (needs the dask extra: pip install 'flatport[dask]')
+  --left 'left/*.parquet' --right 'right/*.parquet' (quoted globs of .csv or .parquet files with id,u,v)
+            pair the i-th left file with the i-th right file by sorted name (one file per video segment,
+            say); ids match within a pair. Pairs stream through Dask a few at a time into one --out .csv or
+            .parquet (same columns as above), so memory holds a few file pairs, not the archive.
+  --scheduler ADDRESS   run the pairs on a dask.distributed cluster (the workers must see the files).
 """
 
 import math
@@ -40,8 +47,14 @@ def add_parser(subparsers):
         formatter_class=__import__("argparse").RawDescriptionHelpFormatter,
     )
     p.add_argument("--rig", required=True, help="rig JSON from `flatport calibrate-stereo`")
-    p.add_argument("--left", required=True, help="left-image CSV: id,u,v")
-    p.add_argument("--right", required=True, help="right-image CSV: id,u,v")
+    p.add_argument(
+        "--left", required=True, help="left-image CSV (id,u,v), or a quoted glob of CSV/Parquet files"
+    )
+    p.add_argument("--right", required=True, help="right-image CSV (id,u,v), or a glob pairing with --left's")
+    p.add_argument(
+        "--scheduler",
+        help="dask.distributed scheduler ADDRESS (e.g. tcp://10.0.0.5:8786) to run the file pairs on",
+    )
     p.add_argument("--pairs", help="CSV id_a,id_b of point pairs to measure")
     p.add_argument("--out", required=True, help="points.csv or points.ply")
     p.add_argument("--lengths", help="lengths CSV (default: <out stem>_lengths.csv; needs --pairs)")
@@ -172,14 +185,20 @@ def _triangulate_chunks(rig, uv_l, uv_r, args):
 
 
 def run(args):
+    from . import triangulate_stream
+
+    if not args.sigma_px > 0:
+        raise ValueError(f"--sigma-px must be > 0, got {args.sigma_px}")
+    if triangulate_stream.is_many(args):
+        from flatport.calib import StereoRig
+
+        return triangulate_stream.run_many(args, StereoRig.load(args.rig))
     out = Path(args.out)
     kind = out.suffix.lower()
     if kind not in (".csv", ".ply"):
         raise ValueError(f"--out {out}: the file name must end in .csv or .ply")
     if args.lengths and not args.pairs:
         raise ValueError("--lengths needs --pairs (the id_a,id_b list of point pairs to measure)")
-    if not args.sigma_px > 0:
-        raise ValueError(f"--sigma-px must be > 0, got {args.sigma_px}")
     from flatport.calib import StereoRig
 
     rig = StereoRig.load(args.rig)
