@@ -52,7 +52,7 @@ def _sections(args):
     n = 400_000 if args.quick else 4_000_000
     reps = 3 if args.quick else 5
     n_ref = 300 if args.quick else 2000
-    from benchmarks import public_speed
+    from benchmarks import dask_stream, public_speed
 
     secs = [
         (
@@ -66,6 +66,24 @@ def _sections(args):
             "comparison only. Cameras: 1280x960, f = 1000 px, k1 = -0.05, k2 = 0.01; the rig of the "
             "triangulation section. The VM is shared with other jobs: compare ratios before absolute rates.",
             lambda log: public_speed.run_public_speed(quick=args.quick),
+        ),
+        (
+            "cli_cold_start",
+            "Cold starts: each CLI command as a new process, without and with the compilation cache",
+            "Each command runs twice as a subprocess with a compilation cache folder of its own "
+            "(FLATPORT_CACHE_DIR): the first process starts from an empty cache (the first run on a machine), "
+            "the second loads what the first compiled (every later run). Wall and CPU seconds of each process "
+            "(CPU: user + system of the child, getrusage); the VM is shared, so wall time includes waiting.",
+            lambda log: __import__("benchmarks.cli_bench", fromlist=["x"]).run_cli_bench(
+                quick=args.quick, log=log
+            ),
+        ),
+        (
+            "dask_stream",
+            "An archive larger than memory through the CLI on Dask: peak memory",
+            "The rows stream file pair by file pair (a window of 2 x cores pairs in flight), so the peak resident "
+            "memory of the process stays near a few pairs' worth, not the archive's.",
+            lambda log: dask_stream.run_dask_stream(quick=args.quick, log=log),
         ),
         (
             "refrax_methods",
@@ -142,6 +160,16 @@ def _sections(args):
             "N = 1M; each row a child process pinned with os.sched_setaffinity before JAX starts. XLA:CPU splits "
             "a loop evenly over its threads, so on a VM whose vCPUs do not scale one pinned core can beat all "
             "of them: compare these rows before reading the other speed tables against a target.",
+        ),
+        (
+            "benchmarks.dense_bench",
+            "run_dense_bench",
+            "dense",
+            "From image pairs to 3D: epipolar curves, feature matching, dense stereo",
+            "Rendered textured scenes with exact depth (benchmarks/dense_bench.py's docstring defines every "
+            "column); the rig is the typical 1280x960 one (--quick: 640x480, three scenes). Targets (issue 14): "
+            "flatport's median depth error <= 0.3 % at 1-3 m on the textured plane, |bias| within its standard "
+            "error, <= 30 s per 1280x960 pair on 2 cores.",
         ),
         ("benchmarks.plots", "run_plots", "plots", "Pictures", ""),
     ):

@@ -35,13 +35,15 @@ def _pad(a, rows, fill):
     return out
 
 
-def map_row_blocks(kernel, arrays, fill=np.nan, block=BLOCK_ROWS):
+def map_row_blocks(kernel, arrays, fill=np.nan, block=BLOCK_ROWS, finish=None):
     """kernel(*row_blocks) -> tuple of arrays (rows first, or None entries) on blocks of `arrays` (numpy, equal
     row counts, rows independent of each other); returns the tuple of numpy outputs over all rows.
 
     Returns None where blocks do not apply, and the caller makes its one call instead: an input is not a
     numpy array, the default backend is not the CPU, or the call is inside a trace (the kernel returned
-    tracers). Padding rows hold `fill`; their outputs are dropped.
+    tracers). Padding rows hold `fill`; their outputs are dropped. finish(block_arrays, result) -> result, if
+    given, runs on each block's result when it is collected (after the next block is dispatched): a second
+    pass where the first one flags rows out of its range, say; entries it returns as None are dropped.
     """
     if not all(isinstance(a, np.ndarray) for a in arrays) or jax.default_backend() != "cpu":
         return None
@@ -50,8 +52,10 @@ def map_row_blocks(kernel, arrays, fill=np.nan, block=BLOCK_ROWS):
     outs = None
     pending = None
 
-    def collect(start, stop, result):
+    def collect(start, stop, blocks, result):
         nonlocal outs
+        if finish is not None:
+            result = finish(blocks, result)
         if outs is None:
             outs = [None if r is None else np.empty((n,) + r.shape[1:], np.dtype(r.dtype)) for r in result]
         for o, r in zip(outs, result, strict=True):
@@ -61,11 +65,12 @@ def map_row_blocks(kernel, arrays, fill=np.nan, block=BLOCK_ROWS):
     for start in starts:
         stop = min(n, start + block)
         rows = block if stop - start == block else padded_rows(stop - start)
-        result = kernel(*(_pad(a[start:stop], rows, fill) for a in arrays))
+        blocks = [_pad(a[start:stop], rows, fill) for a in arrays]
+        result = kernel(*blocks)
         if outs is None and pending is None and _traced(result):
             return None  # called inside a trace (e.g. closed-over numpy in a jit): the caller stages one call
         if pending is not None:
             collect(*pending)
-        pending = (start, stop, result)
+        pending = (start, stop, blocks, result)
     collect(*pending)
     return tuple(outs)

@@ -21,15 +21,24 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _blocks, _config
+from . import _checks as checks
 from ._quartic import refrax_quartic
-from ._raysolve import DEFAULT_ITERATIONS, solve_ray_parameter
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale, solve_ray_parameter
 
 METHODS = ("halley", "closed_form", "newton", "numpy_roots", "bisection")
 
 
-def _check_method(method):
-    if method not in METHODS:
-        raise ValueError(f"method={method!r} is not one of {METHODS}")
+# Loop lengths of the iterative baselines (fori_loops, not unrolled): far beyond what changes their result.
+MAX_LOOP_ITERATIONS = 1000
+
+
+def _check_method(method, iterations):
+    checks.choice(method, "method", METHODS)
+    if iterations is None:
+        return None
+    if method == "halley":
+        return check_iterations(iterations)
+    return checks.integer(iterations, "iterations", 1, MAX_LOOP_ITERATIONS)
 
 
 def _media(e, r, sx, dense=None):
@@ -48,41 +57,56 @@ def _media(e, r, sx, dense=None):
     return dense, alpha, beta, A, B
 
 
-def _halley_yu(e, r, sx, sy, iterations, adaptive=False, dense=None):
-    """(y, u) by the ray-parameter Halley solver (see `_raysolve`). dense: r >= 1 as a Python bool when the
-    caller read it on the host (a traced r then costs no branch), else None."""
+# z beyond this times sqrt(A / B) is "saturated": the nonlinear medium's offset has reached beta / sqrt(B).
+_SATURATED = 1e16
+
+
+def _halley_yu(e, r, sx, sy, iterations, adaptive=False, saturate=False, dense=None):
+    """(y, u) by the ray-parameter Halley solver (see `_raysolve`). Lengths should be O(1) (callers scale
+    them); saturate: also the closed form where the ray grazes in the denser medium (refrax_2d's points 1e200
+    m along the line, whose z^2 would overflow; a camera's such rays lie ~1e-40 rad from the image plane).
+    dense: r >= 1 as a Python bool when the caller read it on the host (a traced r then costs no branch)."""
     if dense is not None:
-        return _halley_yu_media(e, r, sx, sy, iterations, adaptive, bool(dense))
+        return _halley_yu_media(e, r, sx, sy, iterations, adaptive, bool(dense), saturate)
     if jnp.ndim(r) == 0:
         if not isinstance(r, jax.core.Tracer):
-            return _halley_yu_media(e, r, sx, sy, iterations, adaptive, bool(np.asarray(r) >= 1.0))
+            dense = bool(np.asarray(r) >= 1.0)
+            return _halley_yu_media(e, r, sx, sy, iterations, adaptive, dense, saturate)
         # One port with a traced ratio (a camera passed to a jitted function, calibration): which medium is
         # the rarer one is a single branch for all points, not a per-point select. The select form made XLA
         # carry both media through every Halley step and ran 3x slower (bench: projection).
         return jax.lax.cond(
             r >= 1.0,
-            lambda *a: _halley_yu_media(*a, iterations, adaptive, True),
-            lambda *a: _halley_yu_media(*a, iterations, adaptive, False),
+            lambda *a: _halley_yu_media(*a, iterations, adaptive, True, saturate),
+            lambda *a: _halley_yu_media(*a, iterations, adaptive, False, saturate),
             e,
             r,
             sx,
             sy,
         )
-    return _halley_yu_media(e, r, sx, sy, iterations, adaptive, None)
+    return _halley_yu_media(e, r, sx, sy, iterations, adaptive, None, saturate)
 
 
-def _halley_yu_media(e, r, sx, sy, iterations, adaptive, dense):
+def _halley_yu_media(e, r, sx, sy, iterations, adaptive, dense, saturate):
     s = jnp.abs(sy)
     dense, alpha, beta, A, B = _media(e, r, sx, dense)
     # alpha = 0 (eye on the line, or point on it with r < 1): the rarer medium has zero length, the ray there may
     # be grazing (z = inf), and the split is closed form: the other medium takes what it can, at most beta/sqrt(B).
-    degenerate = alpha <= 0.0
-    safe_alpha = jnp.where(degenerate, 1.0, alpha)
-    z = solve_ray_parameter(safe_alpha, ((beta, A, B),), s, iterations, adaptive)
-    lin = safe_alpha * z
-    nonlin = beta * z * jax.lax.rsqrt(A + B * z * z)
     safe_B = jnp.where(B > 0, B, 1.0)
     sat = jnp.where(B > 0, beta * jax.lax.rsqrt(safe_B), jnp.inf)
+    degenerate = alpha <= 0.0
+    if saturate:
+        # z so large (grazing in the denser medium) that its offset is beta / sqrt(B) to float64 (A / (B z^2) <
+        # 1e-32) and z^2 would overflow: the closed form of the degenerate case below.
+        saturated = (s - sat) * jnp.sqrt(safe_B / A) > _SATURATED * alpha
+        degenerate = degenerate | saturated
+        s_solve = jnp.where(saturated, 0.0, s)
+    else:
+        s_solve = s
+    safe_alpha = jnp.where(degenerate, 1.0, alpha)
+    z = solve_ray_parameter(safe_alpha, ((beta, A, B),), s_solve, iterations, adaptive)
+    lin = safe_alpha * z
+    nonlin = beta * z * jax.lax.rsqrt(A + B * z * z)
     lin_deg = jnp.where(beta > 0, jnp.maximum(0.0, s - sat), s)
     nonlin_deg = jnp.where(beta > 0, jnp.minimum(s, sat), 0.0)
     lin = jnp.where(degenerate, lin_deg, lin)
@@ -234,26 +258,13 @@ def _numpy_roots_y(e, r, sx, sy):
     return jnp.asarray(out.reshape(e.shape))
 
 
-def _check_real(name, a):
-    dtype = a.dtype if isinstance(a, jax.Array | np.ndarray) else np.asarray(a).dtype
-    if dtype == np.bool_ or not (np.issubdtype(dtype, np.floating) or np.issubdtype(dtype, np.integer)):
-        raise TypeError(f"{name} must be real numbers (float), got dtype {dtype}")
-
-
-def _broadcast_shape(named):
-    try:
-        return jnp.broadcast_shapes(*(np.shape(a) for _, a in named))
-    except ValueError as err:
-        shapes = ", ".join(f"{n}{np.shape(a)}" for n, a in named)
-        raise ValueError(f"e, r, sx, sy must broadcast together; got {shapes}") from err
-
-
 def _inputs(e, r, sx, sy):
-    arrays = []
-    for name, a in (("e", e), ("r", r), ("sx", sx), ("sy", sy)):
-        _check_real(name, a)
-        arrays.append(jnp.asarray(a).astype(jnp.float64))
-    shape = _broadcast_shape(list(zip(("e", "r", "sx", "sy"), arrays, strict=True)))
+    arrays = [checks.real(a, name) for name, a in (("e", e), ("r", r), ("sx", sx), ("sy", sy))]
+    try:
+        shape = jnp.broadcast_shapes(*(a.shape for a in arrays))
+    except ValueError as err:
+        shapes = ", ".join(f"{n}{a.shape}" for n, a in zip("e r sx sy".split(), arrays, strict=True))
+        raise ValueError(f"e, r, sx, sy must broadcast together; got {shapes}") from err
     # Broadcast only sx and sy: a scalar port (e, r) must stay scalar, or XLA materialises per-point copies
     # of everything derived from it.
     e, r, sx, sy = arrays
@@ -267,48 +278,50 @@ def _host_scalar(a):
     if isinstance(a, int | float):
         return float(a)
     dtype = getattr(a, "dtype", None)
-    if dtype is None or not (np.issubdtype(dtype, np.floating) or np.issubdtype(dtype, np.integer)):
+    if dtype is None or np.dtype(dtype).kind not in "fiu":
         return None
     return float(a)
 
 
-def _as_points(a):
-    """sx or sy as float64 without a device round trip: numpy stays numpy (the jit copies it once)."""
+def _as_points(a, name):
+    """sx or sy as float64 without a device round trip: numpy stays numpy (the kernel copies blocks of it)."""
     if isinstance(a, jax.Array):
-        return a if a.dtype == jnp.float64 else a.astype(jnp.float64)
-    return np.asarray(a, np.float64)
+        return checks.real(a, name)
+    return checks.real_numpy(a, name)
 
 
 def _one_port_impl(e, r, sx, sy, dense, iterations, with_u):
     shape = jnp.broadcast_shapes(sx.shape, sy.shape)
     sx, sy = jnp.broadcast_to(sx, shape), jnp.broadcast_to(sy, shape)
-    y, u = _halley_yu(e, r, sx, sy, iterations, dense=dense)
-    bad = ~(jnp.isfinite(sx) & jnp.isfinite(sy))
-    y = jnp.where(bad, jnp.nan, y)
-    return y, (jnp.where(bad, jnp.nan, u) if with_u else None)
+    # as `_refrax_2d_impl`: lengths scaled per point by a power of two (exact)
+    c = power_of_two_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)))
+    y, u = _halley_yu(e * c, r, sx * c, sy * c, iterations, saturate=True, dense=dense)
+    bad = ~(jnp.isfinite(sx) & jnp.isfinite(sy))  # e and r were checked on the host
+    y = jnp.where(bad, jnp.nan, y / c)
+    return y, (jnp.where(bad, jnp.nan, u / c) if with_u else None)
 
 
 # e and r are runtime scalars (a new port value reuses the compilation); which medium is the rarer one
-# (r >= 1) is read on the host and is static, so the kernel holds one branch and no select between media.
+# (r >= 1) is read on the host and is static, so the kernel holds one branch: with r traced, the lax.cond
+# between the media ran ~2x slower than the jit-with-constants pattern (bench: public_speed).
 _one_port_jit = _config.jit(_one_port_impl, static_argnums=(4, 5, 6))
 
 
 def _one_port(e, r, sx, sy, iterations, with_u):
-    """The fast path of the default method for one port (concrete scalar e and r): the call a camera makes."""
-    _check_real("sx", sx)
-    _check_real("sy", sy)
-    _broadcast_shape([("e", e), ("r", r), ("sx", sx), ("sy", sy)])
-    sx, sy = _as_points(sx), _as_points(sy)
+    """The default method for one port (concrete scalar e and r), as `_refrax_2d_impl` computes it; numpy
+    points run in cache-sized blocks (numpy in, numpy out)."""
+    sx, sy = _as_points(sx, "sx"), _as_points(sy, "sy")
+    try:
+        shape = np.broadcast_shapes(sx.shape, sy.shape)
+    except ValueError as err:
+        raise ValueError(f"e, r, sx, sy must broadcast together; got sx{sx.shape}, sy{sy.shape}") from err
     k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
     if not (np.isfinite(e) and np.isfinite(r) and e >= 0 and r > 0):
-        nan = jnp.full(jnp.broadcast_shapes(sx.shape, sy.shape), jnp.nan)
+        nan = jnp.full(shape, jnp.nan)
         return nan, (nan if with_u else None)
     e, r, dense = np.float64(e), np.float64(r), bool(r >= 1.0)
     if isinstance(sx, np.ndarray) and isinstance(sy, np.ndarray):
-        shape = np.broadcast_shapes(sx.shape, sy.shape)
-        rows = [
-            np.broadcast_to(a, shape).reshape(-1) for a in (sx, sy)
-        ]  # a view where no broadcast is needed
+        rows = [np.broadcast_to(a, shape).reshape(-1) for a in (sx, sy)]  # views where no broadcast is needed
         out = _blocks.map_row_blocks(lambda a, b: _one_port_jit(e, r, a, b, dense, k, with_u), rows)
         if out is not None:
             return tuple(None if o is None else o.reshape(shape) for o in out)
@@ -324,7 +337,7 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
     iterations: the step count, the error-against-time knob. "halley": default 4 (3-4 reach full accuracy on
     every stress family from its start; see docs/benchmarks.md), "newton" 40, "bisection" 64.
     """
-    _check_method(method)
+    iterations = _check_method(method, iterations)
     e_host, r_host = _host_scalar(e), _host_scalar(r)
     if method == "halley" and e_host is not None and r_host is not None:
         return _one_port(e_host, r_host, sx, sy, iterations, True)
@@ -337,7 +350,10 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
 def _refrax_2d_impl(e, r, sx, sy, method, iterations):
     if method == "halley":
         k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
-        y, u = _halley_yu(e, r, sx, sy, k)
+        # lengths scaled per point by a power of two (exact) so the largest is ~1: no overflow at 1e300
+        c = power_of_two_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)))
+        y, u = _halley_yu(e * c, r, sx * c, sy * c, k, saturate=True)
+        y, u = y / c, u / c
     else:
         if method == "numpy_roots":
             y = _numpy_roots_y(e, r, sx, sy)
@@ -363,7 +379,7 @@ def refrax_2d(e, r, sx, sy, method="halley", iterations=None):
 
     With one port (scalar e and r) and the default method this computes y alone, in one pass over the points.
     """
-    _check_method(method)
+    iterations = _check_method(method, iterations)
     e_host, r_host = _host_scalar(e), _host_scalar(r)
     if method == "halley" and e_host is not None and r_host is not None:
         return _one_port(e_host, r_host, sx, sy, iterations, False)[0]

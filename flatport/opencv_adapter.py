@@ -183,13 +183,34 @@ def _gray(image):
     return img
 
 
+# cv2.findChessboardCorners needs >= 3 inner corners per side, and an image of at least 15 px per side.
+_MIN_PATTERN = 3
+_MIN_BOARD_IMAGE_PX = 16
+
+
+def pattern_size_arg(pattern_size, name="pattern_size"):
+    """(cols, rows) inner corners as two ints >= 3 (what cv2's detector accepts); ValueError otherwise."""
+    try:
+        cols, rows = pattern_size
+        ok = all(not isinstance(v, bool) and int(v) == v for v in (cols, rows))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or min(int(cols), int(rows)) < _MIN_PATTERN:
+        raise ValueError(
+            f"`{name}` must be (cols, rows) inner corners, two integers >= {_MIN_PATTERN}; got {pattern_size!r}"
+        )
+    return int(cols), int(rows)
+
+
 def find_chessboard_corners(gray_image, pattern_size, window=(5, 5)):
     """Inner chessboard corners (M, 2) in pixels, row by row, refined by cornerSubPix; or None.
 
     pattern_size: (corners per row, corners per column), OpenCV's order.
     """
     img = _gray(gray_image)
-    ps = tuple(int(v) for v in pattern_size)
+    ps = pattern_size_arg(pattern_size)
+    if min(img.shape) < _MIN_BOARD_IMAGE_PX:
+        return None  # too small to hold a board (and below what cv2's adaptive threshold accepts)
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
     found, corners = cv2.findChessboardCorners(img, ps, flags=flags)
     if not found:
@@ -197,6 +218,24 @@ def find_chessboard_corners(gray_image, pattern_size, window=(5, 5)):
     crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-4)
     corners = cv2.cornerSubPix(img, corners.astype(np.float32), tuple(window), (-1, -1), crit)
     return _out2(corners)
+
+
+def find_circles_grid(gray_image, pattern_size, asymmetric=True, max_area_fraction=0.05):
+    """Centres (M, 2) of a circle grid's dark circles, in cv2.findCirclesGrid's order; or None.
+
+    pattern_size: (circles per row, rows), OpenCV's order. The blob detector's area limits are widened from
+    OpenCV's defaults (25..5000 px^2) to 6 px^2 .. `max_area_fraction` of the image, so small and large views
+    both detect.
+    """
+    img = _gray(gray_image)
+    params = cv2.SimpleBlobDetector_Params()
+    params.minArea = 6.0
+    params.maxArea = float(max_area_fraction) * img.size
+    blobs = cv2.SimpleBlobDetector_create(params)
+    flags = cv2.CALIB_CB_ASYMMETRIC_GRID if asymmetric else cv2.CALIB_CB_SYMMETRIC_GRID
+    ps = tuple(int(v) for v in pattern_size)
+    found, centres = cv2.findCirclesGrid(img, ps, flags=flags, blobDetector=blobs)
+    return _out2(centres) if found else None
 
 
 def _dictionary(name):
@@ -241,6 +280,106 @@ def detect_aruco_markers(gray_image, dictionary="DICT_4X4_50"):
     return np.asarray(ids).reshape(-1).astype(np.int64), np.asarray(corners, np.float64).reshape(-1, 4, 2)
 
 
+def can_read_image(path) -> bool:
+    """True iff OpenCV has a decoder for the file (it looks at the content's signature, not the suffix)."""
+    try:
+        return bool(cv2.haveImageReader(str(path)))
+    except cv2.error:
+        return False
+
+
+def read_image_gray(path) -> np.ndarray:
+    """Any image cv2.imread reads (png, jpg, bmp, tif, pgm, ...; 8/16-bit or float; grey, colour or with
+    alpha) as an 8-bit grey (H, W) array for the corner detectors.
+
+    Colour goes through cv2.cvtColor (BGR[A] -> grey). Deeper images are stretched linearly from their own
+    minimum and maximum onto 0..255: a 12-bit sensor saved as 16-bit would otherwise use 16 of the 256 levels.
+    EXIF orientation is ignored (the calibration is of the sensor's pixel grid).
+    """
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"{path}: OpenCV could not read it as an image")
+    if img.ndim == 3:
+        channels = img.shape[2]
+        if channels == 1:
+            img = img[..., 0]
+        elif channels in (3, 4):
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if channels == 3 else cv2.COLOR_BGRA2GRAY)
+        else:
+            raise ValueError(f"{path}: {channels} channels; expected grey, BGR or BGRA")
+    if img.dtype == np.uint8:
+        return np.ascontiguousarray(img)
+    a = img.astype(np.float64)
+    lo, hi = float(np.min(a)), float(np.max(a))
+    scale = 255.0 / (hi - lo) if hi > lo else 0.0
+    return np.clip(np.rint((a - lo) * scale), 0, 255).astype(np.uint8)
+
+
+def write_image(path, image, jpeg_quality=95) -> None:
+    """Write a uint8/uint16 (H, W) grey or (H, W, 3) RGB image; the format follows the suffix (cv2.imwrite).
+
+    jpeg_quality: 0..100, used by .jpg/.jpeg only.
+    """
+    a = np.asarray(image)
+    if a.dtype not in (np.uint8, np.uint16) or not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 3)):
+        raise ValueError(f"`image` must be uint8/uint16 (H, W) or (H, W, 3) RGB; got {a.shape}, {a.dtype}.")
+    if a.ndim == 3:
+        a = cv2.cvtColor(a, cv2.COLOR_RGB2BGR)
+    q = int(jpeg_quality)
+    if not 0 <= q <= 100:
+        raise ValueError(f"`jpeg_quality` must be in 0..100; got {jpeg_quality}.")
+    jpeg = str(path).lower().endswith((".jpg", ".jpeg", ".jpe"))
+    if not cv2.imwrite(str(path), a, [cv2.IMWRITE_JPEG_QUALITY, q] if jpeg else []):
+        raise ValueError(f"`path` {path!s}: OpenCV could not write an image there (unknown suffix?)")
+
+
+def draw_detections(gray_image, detected, reprojected=None, residual_scale=20.0, text=""):
+    """RGB overlay (H, W, 3) uint8 of a grey image: detected points (M, 2) as green rings, residual vectors
+    (reprojected - detected) scaled by `residual_scale` as red lines from each detection, and a text line.
+    Drawn with 4x sub-pixel precision (cv2's `shift`)."""
+    img = cv2.cvtColor(_gray(gray_image), cv2.COLOR_GRAY2RGB)
+    shift, f = 2, 4.0
+    h, w = img.shape[:2]
+    radius = max(2, int(round(min(h, w) / 160)))
+    if detected is not None and len(detected):
+        det = _points(detected, "detected", 2)
+        for p in det:
+            cv2.circle(
+                img, tuple(int(round(c * f)) for c in p), radius * 4, (0, 220, 0), 1, cv2.LINE_AA, shift
+            )
+        if reprojected is not None:
+            rep = _points(reprojected, "reprojected", 2)
+            if rep.shape != det.shape:
+                raise ValueError(f"`reprojected` must have shape {det.shape}; got {rep.shape}.")
+            ends = det + float(residual_scale) * (rep - det)
+            for a, b in zip(det, ends, strict=True):
+                pa = tuple(int(round(c * f)) for c in a)
+                pb = tuple(int(round(c * f)) for c in b)
+                cv2.line(img, pa, pb, (255, 40, 40), 1, cv2.LINE_AA, shift)
+    if text:
+        scale = max(0.4, min(h, w) / 1000.0)
+        (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+        cv2.rectangle(img, (0, 0), (tw + 12, th + base + 10), (0, 0, 0), -1)
+        cv2.putText(img, text, (6, th + 5), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 0), 1, cv2.LINE_AA)
+    return img
+
+
+def calibration_flags(n_dist=5):
+    """cv2.calibrateCamera flags for a distortion model of n_dist coefficients: 0 (none), 4 (k1 k2 p1 p2),
+    5 (+ k3, OpenCV's default), 8 (rational), 12 (+ thin prism), 14 (+ tilt)."""
+    table = {
+        0: cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
+        4: cv2.CALIB_FIX_K3,
+        5: 0,
+        8: cv2.CALIB_RATIONAL_MODEL,
+        12: cv2.CALIB_RATIONAL_MODEL | cv2.CALIB_THIN_PRISM_MODEL,
+        14: cv2.CALIB_RATIONAL_MODEL | cv2.CALIB_THIN_PRISM_MODEL | cv2.CALIB_TILTED_MODEL,
+    }
+    if n_dist not in table:
+        raise ValueError(f"`n_dist` must be one of {sorted(table)}; got {n_dist!r}.")
+    return int(table[n_dist])
+
+
 def write_yaml(path, data: dict) -> None:
     """Write {name: 2D array | 1D array | int | float | str} with cv2.FileStorage (YAML)."""
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
@@ -266,8 +405,14 @@ def write_yaml(path, data: dict) -> None:
 
 
 def read_yaml(path) -> dict:
-    """Read back what write_yaml wrote: matrices (2D), sequences (1D float64), scalars, strings."""
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    """Read an OpenCV FileStorage file (YAML or XML; what write_yaml or OpenCV's calibration tools write):
+    top-level matrices (2D), sequences (1D float64), scalars and strings; other nodes (maps) are left out."""
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as err:  # cv2 raises SystemError wrapping cv2.error on a parse error
+        cause = err.__cause__ if err.__cause__ is not None else err
+        msg = str(cause).strip().splitlines()[-1] if str(cause).strip() else type(cause).__name__
+        raise ValueError(f"`path` {path!s} is not a valid OpenCV FileStorage YAML/XML file: {msg}") from err
     if not fs.isOpened():
         raise ValueError(f"`path` {path!s} could not be opened for reading.")
     try:
@@ -283,8 +428,123 @@ def read_yaml(path) -> dict:
                 out[key] = float(node.real())
             elif node.isSeq():
                 out[key] = np.array([node.at(i).real() for i in range(node.size())], np.float64)
-            else:
-                out[key] = node.mat()
+            elif node.isMap():
+                m = node.mat()
+                if m is not None:
+                    out[key] = np.asarray(m, np.float64)
         return out
     finally:
         fs.release()
+
+
+# ------------------------------------------------------------------ images, features, pinhole stereo
+# (flatport.reconstruct's matching and the dense benchmark's pinhole baseline)
+
+
+def read_image(path, grey=False) -> np.ndarray:
+    """Image file -> uint8 (H, W) grey (as `read_image_gray`) or (H, W, 3) RGB (16-bit files keep uint16).
+    ValueError if unreadable."""
+    if grey:
+        return read_image_gray(path)
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"{path}: not a readable image file")
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+    return img
+
+
+_FEATURES = ("sift", "orb")
+
+
+def detect_features(gray_image, method="sift", max_features=4000):
+    """Keypoints (N, 2) [px] and descriptors (N, D) (float32 for SIFT, uint8 for ORB) of a grey image."""
+    img = _gray(gray_image)
+    if method not in _FEATURES:
+        raise ValueError(f"`method` must be one of {_FEATURES}; got {method!r}.")
+    n = int(max_features)
+    det = cv2.SIFT_create(nfeatures=n) if method == "sift" else cv2.ORB_create(nfeatures=n)
+    kps, desc = det.detectAndCompute(img, None)
+    if desc is None or not kps:
+        width = 128 if method == "sift" else 32
+        return np.zeros((0, 2)), np.zeros((0, width), np.float32 if method == "sift" else np.uint8)
+    return np.array([k.pt for k in kps], np.float64).reshape(-1, 2), np.asarray(desc)
+
+
+def match_knn(descriptors_query, descriptors_train, k=2):
+    """Brute-force k nearest neighbours (L2 for float descriptors, Hamming for uint8): (indices (N, k) into
+    the train set, distances (N, k)); rows with fewer than k neighbours padded with -1 and inf."""
+    q, t = np.asarray(descriptors_query), np.asarray(descriptors_train)
+    n = q.shape[0]
+    idx, dist = np.full((n, k), -1, np.int64), np.full((n, k), np.inf)
+    if n == 0 or t.shape[0] == 0:
+        return idx, dist
+    norm = cv2.NORM_HAMMING if q.dtype == np.uint8 else cv2.NORM_L2
+    for row in cv2.BFMatcher(norm).knnMatch(q, t, k=k):
+        for j, m in enumerate(row):
+            idx[m.queryIdx, j], dist[m.queryIdx, j] = m.trainIdx, m.distance
+    return idx, dist
+
+
+def find_fundamental_ransac(uv1, uv2, threshold_px=1.0, confidence=0.999, max_iters=5000, seed=0):
+    """cv2.findFundamentalMat with RANSAC (x2^T F x1 = 0): (F (3, 3) or None, inlier mask (N,)). Seeded."""
+    a, b = _points(uv1, "uv1", 2), _points(uv2, "uv2", 2)
+    if a.shape != b.shape:
+        raise ValueError(f"`uv1` and `uv2` must have the same shape; got {a.shape}, {b.shape}.")
+    if a.shape[0] < 8:
+        return None, np.zeros(a.shape[0], bool)
+    cv2.setRNGSeed(int(seed))
+    F, mask = cv2.findFundamentalMat(
+        a, b, cv2.FM_RANSAC, float(threshold_px), float(confidence), int(max_iters)
+    )
+    if F is None or mask is None:
+        return None, np.zeros(a.shape[0], bool)
+    return np.asarray(F[:3], np.float64), mask.reshape(-1).astype(bool)
+
+
+def undistort_pixels(uv, K, dist=None) -> np.ndarray:
+    """cv2.undistortPoints with P = K: pixels (N, 2) -> undistorted pixels (N, 2) of the same camera."""
+    pts = _points(uv, "uv", 2).reshape(-1, 1, 2)
+    return _out2(cv2.undistortPoints(pts, _K(K), _dist(dist), None, _K(K)))
+
+
+def stereo_rectify(K1, d1, K2, d2, image_size, R, T, alpha=0.0):
+    """cv2.stereoRectify (CALIB_ZERO_DISPARITY): dict(R1, R2 (3, 3), P1, P2 (3, 4), Q (4, 4)); rectified
+    frame_i = R_i camera_i frame, x_2 = R x_1 + T."""
+    size = tuple(int(v) for v in image_size)
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
+        _K(K1, "K1"), _dist(d1, "d1"), _K(K2, "K2"), _dist(d2, "d2"), size,
+        np.asarray(R, np.float64), _vec3(T, "T").reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY, alpha=float(alpha),
+    )  # fmt: skip
+    f64 = lambda a: np.asarray(a, np.float64)
+    return dict(R1=f64(R1), R2=f64(R2), P1=f64(P1), P2=f64(P2), Q=f64(Q))
+
+
+def rectify_maps(K, dist, R_rect, P_rect, image_size):
+    """cv2.initUndistortRectifyMap: (map_u, map_v) float32 (H, W), the source pixel of each rectified one."""
+    size = tuple(int(v) for v in image_size)
+    mu, mv = cv2.initUndistortRectifyMap(
+        _K(K), _dist(dist), np.asarray(R_rect, np.float64), np.asarray(P_rect, np.float64), size, cv2.CV_32FC1
+    )
+    return mu, mv
+
+
+def remap(image, map_u, map_v) -> np.ndarray:
+    """cv2.remap with bilinear interpolation; pixels mapped outside the source are 0."""
+    return cv2.remap(np.asarray(image), map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
+def stereo_sgbm(left, right, min_disparity, num_disparities, block_size=5, uniqueness=10, speckle_window=100):
+    """cv2.StereoSGBM on rectified uint8 images: disparity (H, W) [px] (left u - right u), NaN where invalid.
+    num_disparities is rounded up to a multiple of 16; P1, P2 = 8, 32 x channels x block_size^2. Mode
+    SGBM_3WAY: the full mode keeps W x H x D costs (1.3 GB at 1280 x 960 x 528) and runs on one thread."""
+    a, b = _gray(left), _gray(right)
+    nd = 16 * max(1, -(-int(num_disparities) // 16))
+    bs = int(block_size)
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=int(min_disparity), numDisparities=nd, blockSize=bs, P1=8 * bs * bs, P2=32 * bs * bs,
+        uniquenessRatio=int(uniqueness), speckleWindowSize=int(speckle_window), speckleRange=2,
+        disp12MaxDiff=1, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )  # fmt: skip
+    d = sgbm.compute(a, b).astype(np.float64) / 16.0
+    return np.where(d >= min_disparity, d, np.nan)
