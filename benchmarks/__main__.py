@@ -52,7 +52,39 @@ def _sections(args):
     n = 400_000 if args.quick else 4_000_000
     reps = 3 if args.quick else 5
     n_ref = 300 if args.quick else 2000
+    from benchmarks import dask_stream, public_speed
+
     secs = [
+        (
+            "public_speed",
+            "The speed a user gets: public calls, numpy in and out",
+            "Every row calls the function as the README shows it (`as_written`), numpy in and numpy out, "
+            f"N = {4_000_000 if not args.quick else 1 << 18:,} points or pairs; rows interleaved round by round, "
+            "median of the rounds; each row's baseline is numpy.hypot over the same input arrays, timed just "
+            "before it in the same round (`ratio_to_hypot`: call time / baseline time, median over rounds). "
+            "Rows whose `pattern` is not the public call are other ways to call the same kernels, for "
+            "comparison only. Cameras: 1280x960, f = 1000 px, k1 = -0.05, k2 = 0.01; the rig of the "
+            "triangulation section. The VM is shared with other jobs: compare ratios before absolute rates.",
+            lambda log: public_speed.run_public_speed(quick=args.quick),
+        ),
+        (
+            "cli_cold_start",
+            "Cold starts: each CLI command as a new process, without and with the compilation cache",
+            "Each command runs twice as a subprocess with a compilation cache folder of its own "
+            "(FLATPORT_CACHE_DIR): the first process starts from an empty cache (the first run on a machine), "
+            "the second loads what the first compiled (every later run). Wall and CPU seconds of each process "
+            "(CPU: user + system of the child, getrusage); the VM is shared, so wall time includes waiting.",
+            lambda log: __import__("benchmarks.cli_bench", fromlist=["x"]).run_cli_bench(
+                quick=args.quick, log=log
+            ),
+        ),
+        (
+            "dask_stream",
+            "An archive larger than memory through the CLI on Dask: peak memory",
+            "The rows stream file pair by file pair (a window of 2 x cores pairs in flight), so the peak resident "
+            "memory of the process stays near a few pairs' worth, not the archive's.",
+            lambda log: dask_stream.run_dask_stream(quick=args.quick, log=log),
+        ),
         (
             "refrax_methods",
             "Refrax: every method on every stress family",

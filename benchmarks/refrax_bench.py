@@ -41,20 +41,20 @@ def _errors(method, fam, ref, iterations=None):
 
 
 def _tile(a, n):
-    return jnp.asarray(np.resize(np.asarray(a, np.float64), n))
+    return np.resize(np.asarray(a, np.float64), n)
 
 
 def _speed(method, fam, n, repeats, iterations=None):
+    """ns per point of the public call flatport.refrax_2d(e, r, sx, sy, method=...) on numpy arrays (per-point
+    e and r, as the stress families have them), numpy out."""
     if method == "numpy_roots":
         m = min(2000, fam["e"].size)
         args = [np.asarray(fam[k][:m]) for k in ("e", "r", "sx", "sy")]
         t = median_time(lambda: flatport.refrax_2d(*args, method=method), repeats=1, warmup=0)
         return t / m * 1e9, m
     args = [_tile(fam[k], n) for k in ("e", "r", "sx", "sy")]
-    fn = flatport.jit(
-        lambda e, r, sx, sy: flatport.refrax_2d(e, r, sx, sy, method=method, iterations=iterations)
-    )
-    t = median_time(lambda: block(fn(*args)), repeats=repeats)
+    call = lambda: np.asarray(flatport.refrax_2d(*args, method=method, iterations=iterations))
+    t = median_time(call, repeats=repeats)
     return t / n * 1e9, n
 
 
@@ -110,52 +110,80 @@ def _scene_points(n, seed=0, depth=(1.0, 3.0)):
 
 
 def scalar_port_speed(n=4_000_000, repeats=5):
-    """refrax_2d with one port (scalar e, r) and N points: the case of a real camera."""
+    """refrax_2d with one port (scalar e, r) and N points, the case of a real camera: the public call on numpy
+    arrays, interleaved with its hypot baseline and, labelled, the flatport.jit-with-constants pattern."""
     pts = _scene_points(n)
-    sx = jnp.asarray(pts[:, 2] - 0.05)
-    sy = jnp.asarray(np.hypot(pts[:, 0], pts[:, 1]))
+    sx, sy = pts[:, 2] - 0.05, np.hypot(pts[:, 0], pts[:, 1])
     fn = flatport.jit(lambda sx, sy: flatport.refrax_2d(0.05, 1.333, sx, sy))
-    t = median_time(lambda: block(fn(sx, sy)), repeats=repeats)
-    return {"N": n, "ns_per_point": t / n * 1e9, "M_points_per_s": n / t / 1e6}
+    t_pub, t_base, t_jit = interleaved_times(
+        [
+            lambda: np.asarray(flatport.refrax_2d(0.05, 1.333, sx, sy)),
+            lambda: np.hypot(sx, sy),
+            lambda: np.asarray(fn(sx, sy)),
+        ],
+        repeats=repeats,
+    )
+    t = float(np.median(t_pub))
+    return {
+        "call": "flatport.refrax_2d(0.05, 1.333, sx, sy), numpy in/out",
+        "N": n,
+        "ns_per_point": t / n * 1e9,
+        "M_points_per_s": n / t / 1e6,
+        "hypot_baseline_M_per_s": n / float(np.median(t_base)) / 1e6,
+        "ratio_to_hypot": float(np.median(np.array(t_pub) / np.array(t_base))),
+        "pattern flatport.jit with e, r as constants: M_points_per_s": n / float(np.median(t_jit)) / 1e6,
+    }
 
 
 def projection(n=4_000_000, repeats=5, aquacal_python=None, n_aquacal=100_000, log=print):
     port = flatport.FlatPort(np.array([np.sin(np.radians(1.0)), 0.0, np.cos(np.radians(1.0))]), 0.05, 1.333)
     cam = flatport.RefractiveCamera(K, DIST, port)
-    pts = jnp.asarray(_scene_points(n))
+    pts_np = _scene_points(n)
+    pts = jnp.asarray(pts_np)
+    # Labelled patterns beside the public call: a flatport.jit wrapper (camera as constants, device-resident
+    # jax arrays), and the same kernel compiled with XLA's default options (256-bit vectors), interleaved run
+    # by run: that ratio is what flatport.COMPILER_OPTIONS buys on this machine.
     fn = flatport.jit(lambda p: cam.project(p))
-    # The same kernel compiled with XLA's default options (256-bit vectors), interleaved with ours run by run:
-    # the ratio is what flatport.COMPILER_OPTIONS buys on this machine.
     fn_default = jax.jit(lambda p: cam.project(p))
-    # The eager call, camera passed as an argument (its parameters are runtime values, not constants).
-    times, times_default, times_eager = interleaved_times(
-        [lambda: block(fn(pts)), lambda: block(fn_default(pts)), lambda: block(cam.project(pts))],
+    times, times_base, times_jit, times_default = interleaved_times(
+        [
+            lambda: np.asarray(cam.project(pts_np)),
+            lambda: np.hypot(pts_np[:, 0], pts_np[:, 1]),
+            lambda: block(fn(pts)),
+            lambda: block(fn_default(pts)),
+        ],
         repeats=max(repeats, 7),
     )
-    t, t_default = float(np.median(times)), float(np.median(times_default))
-    out = {"N": n, "ns_per_point": t / n * 1e9, "M_points_per_s": n / t / 1e6, "iterations": cam.iterations}
+    t, t_jit, t_default = (float(np.median(x)) for x in (times, times_jit, times_default))
+    out = {
+        "call": "cam.project(points), numpy in/out",
+        "N": n,
+        "ns_per_point": t / n * 1e9,
+        "M_points_per_s": n / t / 1e6,
+        "iterations": cam.iterations,
+        "hypot_baseline_M_per_s": n / float(np.median(times_base)) / 1e6,
+        "ratio_to_hypot": float(np.median(np.array(times) / np.array(times_base))),
+    }
     # this VM's run-to-run spread is large (another tenant's load): slowest and fastest run beside the median
     out["M_points_per_s_slowest_fastest"] = [n / max(times) / 1e6, n / min(times) / 1e6]
     out["compiler_options"] = dict(flatport.COMPILER_OPTIONS)
-    out["xla_default_options_M_points_per_s"] = n / t_default / 1e6
-    out["speedup_over_xla_default_options"] = t_default / t
-    out["eager_call_M_points_per_s"] = n / float(np.median(times_eager)) / 1e6
+    out["pattern flatport.jit, jax arrays: M_points_per_s"] = n / t_jit / 1e6
+    out["pattern jax.jit (XLA default options), jax arrays: M_points_per_s"] = n / t_default / 1e6
+    out["speedup_of_compile_options"] = t_default / t_jit
     out["max_px_difference_to_xla_default_options"] = float(
         jnp.nanmax(jnp.abs(fn(pts[:200_000]) - fn_default(pts[:200_000])))
     )
     log(
-        f"  RefractiveCamera.project: {out['M_points_per_s']:.1f} M points/s "
-        f"({out['xla_default_options_M_points_per_s']:.1f} with XLA's default compile options, "
-        f"{out['eager_call_M_points_per_s']:.1f} as an eager call)"
+        f"  RefractiveCamera.project: {out['M_points_per_s']:.1f} M points/s public "
+        f"({n / t_jit / 1e6:.1f} flatport.jit, {n / t_default / 1e6:.1f} with XLA's default compile options)"
     )
     # The cheapest setting that meets a pixel tolerance over this image (flatport.iterations_for_camera),
     # checked against the default here.
     for tol_px in (1e-9, 1e-6):
         k = flatport.iterations_for_camera(cam, tol_px, (1280, 960))
         cam_k = flatport.RefractiveCamera(K, DIST, port, iterations=k)
-        fk = flatport.jit(lambda p, c=cam_k: c.project(p))
-        tk = median_time(lambda fk=fk: block(fk(pts)), repeats=repeats)
-        err = float(jnp.nanmax(jnp.abs(fk(pts[:200_000]) - fn(pts[:200_000]))))
+        tk = median_time(lambda c=cam_k: np.asarray(c.project(pts_np)), repeats=repeats)
+        err = float(np.nanmax(np.abs(cam_k.project(pts_np[:200_000]) - cam.project(pts_np[:200_000]))))
         out[f"tol_{tol_px:g}px"] = {
             "iterations": k,
             "M_points_per_s": n / tk / 1e6,

@@ -25,6 +25,7 @@ import numpy as np
 
 import flatport
 
+from ._dask import triangulate_dask
 from ._rays import _lens_free, _midpoint_homogeneous
 from ._rays import common_normal as common_normal
 
@@ -260,7 +261,14 @@ def _check_extrinsics(R, t):
 
 
 def _check_pixels(name, uv):
-    return flatport.checks.points(uv, name, 2)
+    if isinstance(uv, jax.Array | jax.core.Tracer):
+        return flatport.checks.points(uv, name, 2)
+    # host pixels stay numpy: the batch then runs in cache-sized blocks (flatport.map_row_blocks)
+    arr = flatport.checks.real_numpy(uv, name)
+    flatport.checks.shape_of(
+        arr, name, (None, 2), "one row per point; reshape a single point with .reshape(-1, 2)"
+    )
+    return arr
 
 
 # Gauss-Newton steps of "refined" are unrolled at compile time; one already reaches the noise (docstring).
@@ -304,13 +312,19 @@ def triangulate(
         reprojection: "midpoint" only; False skips the reprojection errors (NaN) and their two projections.
         devices: None (default placement) or a sequence of jax devices: the point axis is split over them
             (see `reconstruct.shard_rows`); each device loops over its own rows.
-        chunk: rows per step of the batch loop (memory locality; results do not depend on it).
-    Returns: `Triangulation` (left camera frame).
+        chunk: rows per step of the batch loop (memory locality; results do not depend on it); numpy
+            inputs run in blocks of flatport.BLOCK_ROWS rows (16384 for "refined") instead.
+    Returns: `Triangulation` (left camera frame): numpy arrays for numpy pixels, jax arrays for jax arrays,
+    lazy dask arrays for dask arrays (or dask DataFrame columns; one task per row chunk, see
+    `triangulate_frame` for a table of observations).
     """
     left, right, R, t, uv_l, uv_r = _split_args(args)
     _check_camera("left", left)
     _check_camera("right", right)
     R, t = _check_extrinsics(R, t)
+    if flatport.is_dask_collection(uv_l) or flatport.is_dask_collection(uv_r):
+        kw = dict(method=method, sigma_px=sigma_px, iterations=iterations, reprojection=reprojection)
+        return triangulate_dask(triangulate, left, right, R, t, uv_l, uv_r, **kw)
     uv_l = _check_pixels("uv_left", uv_l)
     uv_r = _check_pixels("uv_right", uv_r)
     if uv_l.shape != uv_r.shape:
@@ -327,6 +341,19 @@ def triangulate(
         k = mesh.size
     n = uv_l.shape[0]
     option = bool(reprojection) if method == "midpoint" else int(iterations)
+    lens = (_lens_free(left), _lens_free(right))
+    if mesh is None:
+        # numpy in, numpy out, one cache-sized block at a time; each block is one chunk (its loops run on all
+        # cores, where a chunk loop's body runs on one). The refined kernel's Jacobians need smaller blocks.
+        block = flatport.BLOCK_ROWS if method == "midpoint" else CHUNK
+
+        def kernel(a, b):
+            return tuple(_batch_jit(method, *lens, option, block, None, left, right, R, t, a, b, sigma))
+
+        out = flatport.map_row_blocks(kernel, [uv_l, uv_r], block=block)
+        if out is not None:
+            return _finish(method, Triangulation(*out))
+        uv_l, uv_r = jnp.asarray(uv_l), jnp.asarray(uv_r)
     # padding and cutting the rows again would copy every input and output once more
     size = n if _unchunked(method, option, mesh) else padded_size(n, int(chunk), k)
     uv_l, uv_r = _pad_rows(uv_l, size), _pad_rows(uv_r, size)
@@ -334,10 +361,13 @@ def triangulate(
         from ._sharding import shard_rows
 
         (uv_l, uv_r), _ = shard_rows(uv_l, uv_r, devices=devices)
-    lens = (_lens_free(left), _lens_free(right))
     out = _batch_jit(method, *lens, option, int(chunk), mesh, left, right, R, t, uv_l, uv_r, sigma)
     if size != n:
         out = Triangulation(*(None if a is None else a[:n] for a in out))
+    return _finish(method, out)
+
+
+def _finish(method, out):
     if method == "midpoint" and out.err_right is None:
         out = out._replace(err_right=out.err_left)
     return out
