@@ -297,7 +297,13 @@ def task_calibrate(inp):
 
     c0, t0 = time.process_time(), time.perf_counter()
     graph = build_pose_graph(detections, min_cameras=2 if c >= 2 else 1)
-    ext0 = estimate_extrinsics(graph, intr, board, ref)
+    # AquaCal's own synthetic pipeline (datasets.pipelines.calibrate_synthetic) gives Stage 2 the interface
+    # height for a refractive PnP; `pnp_water_z` does the same (default: plain PnP, as calibrate_from_detections)
+    pnp_wz = {nm: float(inp["pnp_water_z"]) for nm in names} if "pnp_water_z" in inp else None
+    ext0 = estimate_extrinsics(
+        graph, intr, board, ref, water_zs=pnp_wz, interface_normal=AQUACAL_NORMAL.copy(), n_air=n_air,
+        n_water=n_air * ratio,
+    )  # fmt: skip
     ext, wz, poses, rms_opt = optimize_interface(
         detections=detections,
         intrinsics=intr,
