@@ -1,4 +1,4 @@
-"""calib: calibration of flat-port housings (mono and stereo) from views of a known target.
+"""calib: calibration of flat-port housings (mono, stereo and rigs of N cameras) from views of a known target.
 
 Public API (everything else is private).
 """
@@ -12,6 +12,8 @@ from ._result import HousingResult as HousingResult
 from ._rig import StereoRig as StereoRig
 from ._rig import camera_from_dict as camera_from_dict
 from ._rig import camera_to_dict as camera_to_dict
+from ._rig_fit import calibrate_rig as calibrate_rig
+from ._rig_result import RigResult as RigResult
 from ._stereo import StereoResult as StereoResult
 from ._stereo import calibrate_stereo as calibrate_stereo
 from ._uncertainty import Uncertainty as Uncertainty

@@ -1,0 +1,240 @@
+"""`calibrate_rig`: N cameras, each behind its own flat port or all behind one shared interface, and the rig's
+poses, from synchronised views of one target, in one fit.
+
+Stages: pinhole poses per camera and frame -> the rig's poses from the frames cameras share -> coarse search
+over the port distance (normals on the axes, r at its start; distances, board poses and rig free) -> the full
+model (every port's normal, distance, ratio and layers, the rig, one board pose per frame) -> [robust: Huber
+IRLS with a MAD scale, then rejection of corners beyond the chi^2(2) 99.99 % quantile] -> model selection over
+every port (`_rig_select`) -> uncertainties from the exact Jacobian. One compiled solver serves every stage.
+"""
+
+import time
+
+import equinox as eqx
+import numpy as np
+
+import flatport
+
+from ._housing import HUBER_K, IRLS_PASSES, NOMINAL_RATIO, REJECT_CHI2, REJECT_PASSES, _mad_sigma
+from ._params import PortParams, flatten, port_group_names
+from ._rig_input import RigProblem, check_rig_inputs
+from ._rig_result import RigResult
+from ._rig_select import group_value, port_labels, prefixes, select_rig_model, uncertainty
+from ._rig_start import coarse_search, pinhole_views
+
+
+def _parse_fix(fix, prob, ratio):
+    """{port index: set of held groups}: a group name holds it in every port, "<camera>:<group>" in one."""
+    labels = port_labels(prob)
+    out = {k: set() for k in range(len(labels))}
+    for f in fix:
+        cam, sep, group = str(f).rpartition(":")
+        ports = [labels.index(cam)] if sep and cam in labels else range(len(labels))
+        for k in ports:
+            names = set(port_group_names(prob.n_layers(k))) | {"thickness"}
+            if (sep and cam not in labels) or group not in names:
+                raise ValueError(
+                    f"fix: unknown parameter {f!r}; give normal, distance, ratio, thickness or thickness<i> "
+                    f"for every port, or '<port>:<group>' for one port (ports: {', '.join(labels)})"
+                )
+            L = prob.n_layers(k)
+            out[k] |= {f"thickness{i}" for i in range(L)} if group == "thickness" else {group}
+    if ratio is not None:
+        for k in out:
+            out[k].add("ratio")
+    return out
+
+
+def _robust_weights(prob, params):
+    """Huber IRLS weights per camera from the unweighted residuals, and the MAD sigma over every camera."""
+    e = prob.raw_residual_norms(params)  # (C, V, M)
+    real = np.stack([w[: prob.V] > 0 for w in prob.w])
+    sigma = _mad_sigma(e, real)
+    wt = np.where(e <= HUBER_K * sigma, 1.0, HUBER_K * sigma / np.maximum(e, 1e-300))
+    out = []
+    for c, w in enumerate(prob.w):
+        w = w.copy()
+        w[: prob.V] *= np.sqrt(wt[c])
+        out.append(w)
+    return tuple(out), sigma, e, real
+
+
+def _robust(prob, fit, mask):
+    """Huber IRLS, then chi^2 rejection re-tested against each refit until the inlier set is stable; returns
+    (fit, weights, inliers (C, V, M), LM steps)."""
+    steps = 0
+    for _ in range(IRLS_PASSES):
+        weights, *_ = _robust_weights(prob, fit.params)
+        fit = prob.fit(fit.params, mask, weights, loose=True)
+        steps += fit.steps
+    _, sigma, e, real = _robust_weights(prob, fit.params)
+    inl = (e <= np.sqrt(REJECT_CHI2) * sigma) & real
+    for k in range(REJECT_PASSES):
+        weights = tuple(
+            np.concatenate([m, np.zeros_like(w[prob.V :])]) for m, w in zip(inl, prob.w, strict=True)
+        )
+        fit = prob.fit(fit.params, mask, weights)
+        steps += fit.steps
+        e = prob.raw_residual_norms(fit.params)
+        new = (e <= np.sqrt(REJECT_CHI2) * _mad_sigma(e, inl)) & real
+        if np.array_equal(new, inl) or k == REJECT_PASSES - 1:
+            break
+        inl = new
+    return fit, weights, inl, steps
+
+
+def _nominal(prob, params, r0, thicknesses):
+    """Each port's nominal values: normal on its camera's axis, r at r0, the start thicknesses, d as fitted."""
+    out = params
+    for k in range(1 if prob.shared_port else prob.C):
+        port = params.port_of(k)
+        nominal = PortParams(
+            np.zeros(2), np.asarray(port.log_distance), np.log(r0), np.log(np.maximum(thicknesses[k], 1e-300))
+        )
+        if prob.shared_port:
+            out = eqx.tree_at(lambda p: p.shared_port, out, nominal)
+        else:
+            out = eqx.tree_at(lambda p, k=k: p.cameras[k].port, out, nominal)
+    return out
+
+
+def calibrate_rig(
+    cameras,
+    frames,
+    *,
+    shared_port=False,
+    ratio=None,
+    layers=(),
+    fix=(),
+    robust=False,
+    select=True,
+    nominal_ratio=NOMINAL_RATIO,
+    progress=None,
+):
+    """Calibrate a rig of flat-port cameras from synchronised views of one target.
+
+    Args:
+        cameras: dict name -> in-air (K (3, 3), dist); the first camera is the reference frame.
+        frames: list, one dict per synchronised frame, mapping the name of each camera that saw the board to
+            (object_points (M, 3) [m] in the board frame, image_points (M, 2) [px]), row-matched; cameras may
+            see different corners of one frame (e.g. ChArUco ids).
+        shared_port: one interface (stack) in front of every camera, a plane {n . X = d} in the reference
+            frame (cameras above one water surface, behind one aquarium wall); else one port per camera.
+        ratio: n_water / n_air if known (held), None to estimate it (start: nominal_ratio).
+        layers: ((thickness [m], ratio), ...) slabs of every port (a dict name -> slabs for per-camera ports);
+            thicknesses estimated from these starts, ratios held.
+        fix: groups held at their start: "normal" (on the axis), "distance", "ratio", "thickness[<i>]", for
+            every port, or "<camera>:<group>" for one camera's port.
+        robust: down-weight and reject gross outliers (Huber IRLS + chi^2 rejection) over every camera.
+        select: run the model selection; False keeps every free group.
+        progress: optional callable(str) told about each stage.
+    Returns:
+        `RigResult`.
+    Raises:
+        ValueError: malformed cameras or frames (naming the entry), a camera no shared frame links to the
+            reference, unknown `fix` names.
+    """
+    say = progress or (lambda _msg: None)
+    t0 = time.perf_counter()
+    timings = {}
+    inputs = check_rig_inputs(cameras, frames, layers, shared_port)
+    prob = RigProblem(inputs)
+    fixed = _parse_fix(fix, prob, ratio)
+    r0 = float(ratio) if ratio is not None else float(nominal_ratio)
+    views = pinhole_views(inputs)
+    timings["init_poses"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    say("coarse search over the port distance")
+    best, steps = coarse_search(prob, views, r0, inputs.thicknesses)
+    timings["coarse_search"] = time.perf_counter() - t1
+
+    free = {
+        k: [g for g in port_group_names(prob.n_layers(k)) if g not in fixed[k]]
+        for k in range(1 if prob.shared_port else prob.C)
+    }
+    t2 = time.perf_counter()
+    say(f"full model: {prob.C} cameras, {prob.V} frames")
+    mask = prob.mask(free)
+    fit = prob.fit(best.params, mask)
+    steps += fit.steps
+    weights = prob.w
+    inliers = np.stack([w[: prob.V] > 0 for w in prob.w])
+    if robust:
+        fit, weights, inliers, s = _robust(prob, fit, mask)
+        steps += s
+        say(f"robust: {int((~inliers & np.stack([w[: prob.V] > 0 for w in prob.w])).sum())} corners rejected")
+    timings["full_model"] = time.perf_counter() - t2
+
+    n_used = int(2 * sum((w > 0).sum() for w in weights))
+    sigma = float(np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1)))
+    held, tests = {}, []
+    if select:
+        t3 = time.perf_counter()
+        say("model selection")
+        nominal = _nominal(prob, fit.params, r0, inputs.thicknesses)
+        fit, free, reasons, tests = select_rig_model(prob, fit, free, nominal, weights, sigma)
+        sigma = float(np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1)))
+        held = {key: (group_value(fit.params, *key), why) for key, why in reasons.items()}
+        timings["model_selection"] = time.perf_counter() - t3
+    for k, gs in fixed.items():
+        for g in sorted(gs):
+            held[(k, g)] = (group_value(fit.params, k, g), "fixed by the caller")
+
+    t4 = time.perf_counter()
+    unc = uncertainty(prob, fit.params, free, sigma, weights)
+    timings["uncertainty"] = time.perf_counter() - t4
+    timings["total"] = time.perf_counter() - t0
+    timings["lm_steps_before_selection"] = steps
+    return _result(prob, fit, unc, sigma, free, held, tests, inliers, timings)
+
+
+def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings):
+    names, labels = prob.inputs.names, port_labels(prob)
+    raw = prob.raw_residual_norms(fit.params)  # (C, V, M), unit weights
+    with np.errstate(invalid="ignore"):
+        per_frame = np.sqrt(np.sum(raw**2 * inliers, axis=2) / inliers.sum(axis=2)).T  # NaN: frame unseen
+    cams = {n: prob.camera(fit.params, c) for c, n in enumerate(names)}
+    rig = [(np.eye(3), np.zeros(3))] + [
+        (np.asarray(flatport.rotation_from_rvec(p[:3])), np.asarray(p[3:]).copy())
+        for p in np.asarray(fit.params.cam_from_ref)
+    ]
+    interface = None
+    if prob.shared_port:
+        interface = fit.params.shared_port.to_port_numpy(prob.shared_layer_ratios)
+    rvecs, tvecs = prob.poses(fit.params)
+    return RigResult(
+        names=names,
+        cameras=cams,
+        cam_from_ref=dict(zip(names, rig, strict=True)),
+        shared_port=prob.shared_port,
+        interface=interface,
+        rms=float(np.sqrt(np.sum(raw[inliers] ** 2) / inliers.sum())),
+        rms_per_camera={n: float(np.sqrt(np.mean(raw[c][inliers[c]] ** 2))) for c, n in enumerate(names)},
+        per_frame_rms=per_frame,
+        sigma_px=sigma,
+        std=dict(unc.std),
+        normal_std_deg={labels[k]: unc.normal_deg.get(p, float("nan")) for k, p in enumerate(prefixes(prob))},
+        corr_names=unc.names,
+        corr=unc.corr,
+        held={labels[k]: {g: v for (kk, g), v in held.items() if kk == k} for k in range(len(labels))},
+        determined={labels[k]: tuple(gs) for k, gs in free.items()},
+        model_tests=tests,
+        rvecs=rvecs,
+        tvecs=tvecs,
+        success=fit.success,
+        result=fit.result_name,
+        result_code=fit.code,
+        num_steps=fit.steps,
+        inliers=_inliers_per_camera(prob, inliers),
+        timings=timings,
+        uncertainty=unc,
+    )
+
+
+def _inliers_per_camera(prob, inliers):
+    """name -> per frame the (M,) inlier mask in that camera's own corner order (None: frame not seen)."""
+    out = {}
+    for c, n in enumerate(prob.inputs.names):
+        out[n] = [None if rows is None else inliers[c][v][rows] for v, rows in enumerate(prob.inputs.rows[c])]
+    return out

@@ -1,0 +1,111 @@
+"""The result of `calibrate_rig`, with a JSON-ready dictionary and the stereo pair of any two cameras."""
+
+import dataclasses
+
+import numpy as np
+
+from ._result import _jsonable, port_dict
+from ._rig import StereoRig, camera_to_dict
+
+
+@dataclasses.dataclass
+class RigResult:
+    """Outcome of `calibrate_rig`.
+
+    names: camera names, the first the reference; cameras: name -> calibrated `RefractiveCamera` (its port in
+    its own frame); ports (property): name -> `FlatPort`; cam_from_ref: name -> (R (3, 3), t (3,)) with
+    x_cam = R x_ref + t; shared_port: whether one interface serves every camera, then `interface` is that
+    `FlatPort` in the reference frame (else None); rms [px] over all inlier corners, rms_per_camera,
+    per_frame_rms (V, C) (NaN where a camera missed a frame); sigma_px: the pixel noise estimated from the
+    residuals; std: {name: std} in natural units: the shared port's normal_a/b, distance, ratio,
+    thickness<i> unprefixed, a camera's own port's prefixed "<name>_", the rig's "<name>_rvec0..2" [rad] and
+    "<name>_t0..2" [m]; normal_std_deg: port -> angular std of its normal; corr_names, corr: their
+    correlation; determined: port -> free groups; held: port -> {group: (value, reason)} (ports are "shared"
+    or the camera names); model_tests; rvecs, tvecs (V, 3): ref_from_board, x_ref = R(rvec) x_board + tvec;
+    inliers: name -> per frame its (M,) mask in that camera's corner order (None: it missed the frame);
+    success/result/result_code/num_steps: the final solve; timings [s].
+    """
+
+    names: tuple
+    cameras: dict
+    cam_from_ref: dict
+    shared_port: bool
+    interface: object
+    rms: float
+    rms_per_camera: dict
+    per_frame_rms: np.ndarray
+    sigma_px: float
+    std: dict
+    normal_std_deg: dict
+    corr_names: tuple
+    corr: np.ndarray
+    held: dict
+    determined: dict
+    model_tests: list
+    rvecs: np.ndarray
+    tvecs: np.ndarray
+    success: bool
+    result: str
+    result_code: int
+    num_steps: int
+    inliers: dict
+    timings: dict
+    uncertainty: object = dataclasses.field(repr=False, default=None)
+
+    @property
+    def ports(self):
+        """name -> the camera's `FlatPort` in its own frame."""
+        return {n: c.port for n, c in self.cameras.items()}
+
+    def stereo_rig(self, left, right):
+        """`StereoRig` of two of the cameras (x_right = R x_left + t), for `reconstruct.triangulate`."""
+        for name in (left, right):
+            if name not in self.cameras:
+                raise ValueError(
+                    f"no camera {name!r} in this rig (cameras: {', '.join(map(str, self.names))})"
+                )
+        R_l, t_l = self.cam_from_ref[left]
+        R_r, t_r = self.cam_from_ref[right]
+        R = R_r @ R_l.T
+        return StereoRig(self.cameras[left], self.cameras[right], R, t_r - R @ t_l)
+
+    def correlation(self, a, b):
+        return float(self.corr[self.corr_names.index(a), self.corr_names.index(b)])
+
+    def to_dict(self):
+        return _jsonable(
+            dict(
+                cameras={
+                    n: dict(
+                        camera_to_dict(c),
+                        R_from_ref=self.cam_from_ref[n][0],
+                        t_from_ref=self.cam_from_ref[n][1],
+                        rms_px=self.rms_per_camera[n],
+                    )
+                    for n, c in self.cameras.items()
+                },
+                reference=self.names[0],
+                shared_port=self.shared_port,
+                interface=None if self.interface is None else port_dict(self.interface),
+                rms_px=self.rms,
+                per_frame_rms_px=self.per_frame_rms,
+                sigma_px=self.sigma_px,
+                std=self.std,
+                normal_std_deg=self.normal_std_deg,
+                correlation=dict(names=list(self.corr_names), matrix=self.corr),
+                determined={k: list(v) for k, v in self.determined.items()},
+                held={
+                    p: {g: dict(value=v[0], reason=v[1]) for g, v in h.items()} for p, h in self.held.items()
+                },
+                model_tests=self.model_tests,
+                rvecs=self.rvecs,
+                tvecs=self.tvecs,
+                solver=dict(
+                    success=self.success, result=self.result, code=self.result_code, steps=self.num_steps
+                ),
+                n_outliers=int(
+                    sum(int((~m).sum()) for masks in self.inliers.values() for m in masks if m is not None)
+                ),
+                timings_s=self.timings,
+            )
+        )

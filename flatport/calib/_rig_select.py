@@ -1,0 +1,120 @@
+"""Model selection of a rig calibration: which groups of which port the views determine, as in a mono
+calibration (`_model_select`), over every port of the rig at once.
+
+A port is addressed by the camera whose groups reach it: the shared port by camera 0, else camera k's own.
+1. Identifiability: from the covariance of the full model, a group whose marginal std is infinite or above
+   `_model_select.UNDETERMINED` is held at its nominal value (the worst first, refitting after each).
+2. Nested models (BIC): the normal (tilted vs on the camera's axis), the ratio (free vs nominal) and each layer
+   (present vs absent) of each port; the restricted model is fitted and kept when the increase of chi^2 is
+   below dof * ln(n_obs).
+"""
+
+import numpy as np
+
+from ._model_select import UNDETERMINED
+from ._params import ABSENT_THICKNESS, group_size, natural_values, with_group
+
+NESTED_TESTS = ("normal", "ratio", "thickness")
+
+
+def port_labels(prob):
+    """Label of each port (index = the camera that addresses it): "shared" or the camera names."""
+    return ("shared",) if prob.shared_port else tuple(prob.inputs.names)
+
+
+def prefixes(prob):
+    """Name prefix of each port's entries in the reported uncertainty."""
+    return ("",) if prob.shared_port else tuple(f"{n}_" for n in prob.inputs.names)
+
+
+def rig_names(prob):
+    """Names of cam_from_ref's (rvec, t) per camera 1.. in the reported uncertainty."""
+    return [
+        [f"{n}_rvec{i}" for i in range(3)] + [f"{n}_t{i}" for i in range(3)] for n in prob.inputs.names[1:]
+    ]
+
+
+def uncertainty(prob, params, free, sigma, weights):
+    return prob.uncertainty(params, prob.mask(free), sigma, weights, prefixes(prob), rig_names(prob))
+
+
+def _undetermined(group, unc, nat, prefix):
+    std = unc.std
+    if group == "normal":
+        deg = unc.normal_deg.get(prefix, np.inf)
+        return not np.isfinite(deg) or deg > UNDETERMINED["normal_deg"]
+    if group == "distance":
+        return std[prefix + "distance"] > UNDETERMINED["distance"] * nat["distance"]
+    if group == "ratio":
+        return std[prefix + "ratio"] > UNDETERMINED["ratio"]
+    if group.startswith("thickness"):
+        return std[prefix + group] > UNDETERMINED["thickness"] * nat[group]
+    return False
+
+
+def _drop(free, k, g):
+    return {c: [h for h in gs if not (c == k and h == g)] for c, gs in free.items()}
+
+
+def select_rig_model(prob, fit, free, nominal, weights, sigma):
+    """Decide which groups of `free` ({port index: [groups]}) the views determine.
+
+    nominal: a `RigParams` holding each group's nominal value. Returns (fit of the selected model, free kept,
+    held {(port index, group): reason}, tests: list of dicts).
+    """
+    free = {k: list(gs) for k, gs in free.items()}
+    held, records = {}, []
+    pre = prefixes(prob)
+    labels = port_labels(prob)
+    n_free = sum(len(gs) for gs in free.values())
+    for _ in range(n_free):
+        unc = uncertainty(prob, fit.params, free, sigma, weights)
+        bad = [
+            (k, g)
+            for k, gs in free.items()
+            for g in gs
+            if _undetermined(g, unc, natural_values(fit.params, k), pre[k])
+        ]
+        if not bad:
+            break
+        k, g = bad[0]
+        free = _drop(free, k, g)
+        held[(k, g)] = "undetermined: the views do not constrain it (std above the limit or infinite)"
+        records.append(dict(port=labels[k], group=g, test="identifiability", kept=False))
+        fit = prob.fit(prob.hold(fit.params, [g], nominal, k), prob.mask(free), weights)
+    penalty = np.log(prob.n_obs)
+    drop = []
+    for k, gs in free.items():
+        for g in gs:
+            if not g.startswith(NESTED_TESTS):
+                continue
+            source = nominal
+            if g.startswith("thickness"):
+                source = with_group(nominal, g, np.log(ABSENT_THICKNESS), k)
+            fit_r = prob.fit(
+                prob.hold(fit.params, [g], source, k), prob.mask(_drop(free, k, g)), weights, True
+            )
+            dchi2 = (fit_r.ssr - fit.ssr) / sigma**2
+            threshold = group_size(g) * penalty
+            keep = bool(dchi2 > threshold)
+            records.append(
+                dict(port=labels[k], group=g, test="BIC", delta_chi2=float(dchi2), threshold=float(threshold),
+                     kept=keep)
+            )  # fmt: skip
+            if not keep:
+                drop.append((k, g))
+    for k, g in drop:
+        free = _drop(free, k, g)
+        held[(k, g)] = "not significant: the restricted model explains the views as well (BIC)"
+    if drop:
+        params = fit.params
+        for k, g in drop:
+            params = prob.hold(params, [g], nominal, k)
+        fit = prob.fit(params, prob.mask(free), weights)
+    return fit, free, held, records
+
+
+def group_value(params, k, g):
+    """Natural value of group g of port k (JSON-able)."""
+    v = natural_values(params, k)[g]
+    return v.tolist() if isinstance(v, np.ndarray) else float(v)

@@ -1,0 +1,178 @@
+"""Start values of a rig calibration: pinhole poses per camera and frame, the rig's poses from them, the board
+poses in the reference frame, and a coarse search over the port distance.
+
+Seen through a flat port at distance d with ratio r, a point at depth h > d along the normal looks (paraxially)
+as far as d + (h - d) / r, with its lateral position kept; so a pinhole pose is moved back along the camera's
+axis to h = d + r (h_app - d) for each candidate d, before the rig's poses are averaged from the frames two
+cameras share. Cameras that share no frame with the reference are reached through the camera that shares the
+most frames with the ones already placed.
+"""
+
+import numpy as np
+
+from ._init import normalised_coords, robust_pinhole_pose
+from ._params import PortParams
+
+OUTLIER_FLOOR_PX = 3.0  # as `_init.initial_poses`: the pinhole misfits a view through a port by a few px
+# Candidate port distances for the coarse search, as fractions of the nearest apparent corner depth: a
+# housing window (d << the board) to a water surface close above the board (d ~ the board's depth).
+DISTANCE_FRACTIONS = (0.03, 0.2, 0.6, 0.9)
+
+
+# ------------------------------------------------------------------------------ rotations (numpy)
+
+
+def rotation(rvec):
+    """Rodrigues: (3, 3) rotation of a rotation vector (3,)."""
+    rvec = np.asarray(rvec, np.float64)
+    th = np.linalg.norm(rvec)
+    if th < 1e-300:
+        return np.eye(3)
+    k = rvec / th
+    W = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * W + (1 - np.cos(th)) * (W @ W)
+
+
+def rvec_of(R):
+    """Rotation vector (3,) of a rotation (3, 3), also near a half turn."""
+    R = np.asarray(R, np.float64)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    c = float(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0))
+    th = np.arctan2(0.5 * np.linalg.norm(w), c)
+    if c > -0.9:
+        return 0.5 * w / np.sinc(th / np.pi)
+    # near pi the antisymmetric part vanishes: the axis from the symmetric part, R + R^T = 2c I + 2(1-c) a a^T
+    aa = (0.5 * (R + R.T) - c * np.eye(3)) / (1.0 - c)
+    i = int(np.argmax(np.diag(aa)))
+    a = aa[:, i] / np.sqrt(max(aa[i, i], 1e-300))
+    if a @ w < 0:
+        a = -a
+    return th * a
+
+
+def average_rotation(Rs):
+    """The rotation nearest (Frobenius) to the mean of rotations (k, 3, 3)."""
+    u, _, vt = np.linalg.svd(np.sum(Rs, axis=0))
+    R = u @ vt
+    if np.linalg.det(R) < 0:
+        R = u @ np.diag([1.0, 1.0, -1.0]) @ vt
+    return R
+
+
+# ------------------------------------------------------------------------------------- poses
+
+
+def pinhole_views(inputs):
+    """Per camera, {frame: (R, t, centroid)}: the pinhole board-to-camera pose of each frame it saw (DLT on
+    its corners, gross pinhole outliers dropped) and its corners' centroid in the board frame."""
+    views = []
+    for c in range(inputs.C):
+        K, frames = inputs.Ks[c], inputs.frames_of(c)
+        objs = [inputs.objs[v][inputs.seen[c][v]] for v in frames]
+        imgs = [inputs.imgs[c][v][inputs.seen[c][v]] for v in frames]
+        xy_all = normalised_coords(np.concatenate(imgs), K, inputs.dists[c])
+        xys = np.split(xy_all, np.cumsum([len(i) for i in imgs])[:-1])
+        out = {}
+        for v, obj, xy in zip(frames, objs, xys, strict=True):
+            ok = np.all(np.isfinite(xy), axis=1)
+            if ok.sum() < 6:
+                raise ValueError(
+                    f"frames[{v}][{inputs.names[c]!r}]: only {int(ok.sum())} corners lie inside the lens "
+                    "model's valid range; check that camera's K and dist (in-air intrinsics)"
+                )
+            R, t, _ = robust_pinhole_pose(obj[ok], xy[ok], OUTLIER_FLOOR_PX / float(K[0, 0]))
+            out[v] = (R, t, obj.mean(axis=0))
+        views.append(out)
+    return views
+
+
+def nearest_depth(views):
+    """Smallest apparent depth (along each camera's axis) of any board centroid [m]."""
+    return min(float((R @ cb + t)[2]) for cam in views for R, t, cb in cam.values())
+
+
+def through_port(views, distance, ratio):
+    """The pinhole poses moved back as a port at `distance` (along each camera's axis) with `ratio` says."""
+    out = []
+    for cam in views:
+        moved = {}
+        for v, (R, t, cb) in cam.items():
+            centre = R @ cb + t
+            h = max(centre[2] - distance, 0.0)
+            moved[v] = (R, t + np.array([0.0, 0.0, (ratio - 1.0) * h]), cb)
+        out.append(moved)
+    return out
+
+
+def _relative(views, a, b, frames):
+    """cam_b_from_cam_a (R, t) averaged over frames both saw."""
+    Rs = [views[b][v][0] @ views[a][v][0].T for v in frames]
+    R = average_rotation(Rs)
+    t = np.mean([views[b][v][1] - R @ views[a][v][1] for v in frames], axis=0)
+    return R, t
+
+
+def rig_poses(views, names):
+    """cam_from_ref (R, t) per camera (camera 0 the identity), each new camera placed from the placed camera
+    it shares the most frames with. ValueError naming a camera no chain of shared frames reaches."""
+    placed = {0: (np.eye(3), np.zeros(3))}
+    while len(placed) < len(views):
+        best = None
+        for a in placed:
+            for b in range(len(views)):
+                if b in placed:
+                    continue
+                shared = sorted(set(views[a]) & set(views[b]))
+                if shared and (best is None or len(shared) > len(best[2])):
+                    best = (a, b, shared)
+        if best is None:
+            lost = [names[b] for b in range(len(views)) if b not in placed]
+            raise ValueError(
+                f"frames: camera {lost[0]!r} shares no frame with the reference camera {names[0]!r}, directly "
+                "or through other cameras, so its pose in the rig cannot be found; add frames it sees together "
+                "with a camera of the rig"
+            )
+        a, b, shared = best
+        R_ba, t_ba = _relative(views, a, b, shared)
+        R_a, t_a = placed[a]
+        placed[b] = (R_ba @ R_a, R_ba @ t_a + t_ba)
+    return [placed[c] for c in range(len(views))]
+
+
+def board_poses(views, rig, inputs):
+    """(V, 6) ref_from_board (rvec, tvec) per frame, from the camera that saw the most of its corners."""
+    out = []
+    for v in range(len(inputs.objs)):
+        c = max((c for c in range(inputs.C) if v in views[c]), key=lambda c: inputs.seen[c][v].sum())
+        R_cb, t_cb, _ = views[c][v]
+        R_cr, t_cr = rig[c]
+        out.append(np.concatenate([rvec_of(R_cr.T @ R_cb), R_cr.T @ (t_cb - t_cr)]))
+    return np.asarray(out)
+
+
+def start_params(prob, views, distance, ratio, thicknesses):
+    """A `RigParams` for one candidate distance: ports on their cameras' axes (the shared one on the
+    reference camera's), pinhole poses moved back through that port, the rig from them."""
+    moved = through_port(views, distance, ratio)
+    rig = rig_poses(moved, prob.inputs.names)
+    n_ports = 1 if prob.shared_port else prob.C
+    ports = [PortParams.from_values([0.0, 0.0, 1.0], distance, ratio, thicknesses[k]) for k in range(n_ports)]
+    cam_from_ref = [np.concatenate([rvec_of(R), t]) for R, t in rig[1:]]
+    return prob.params(ports, board_poses(moved, rig, prob.inputs), cam_from_ref)
+
+
+def coarse_search(prob, views, ratio, thicknesses, weights=None):
+    """Fit each candidate distance with only the distances, board poses and rig free (normal on the axis, r at
+    its start); return the best fit and the LM steps spent."""
+    zmin = nearest_depth(views)
+    if not zmin > 0:
+        raise ValueError("frames: a board lies behind a camera in its pinhole pose; check the in-air K")
+    free = {c: ["distance"] for c in range(1 if prob.shared_port else prob.C)}
+    mask = prob.mask(free)
+    best, steps = None, 0
+    for f in DISTANCE_FRACTIONS:
+        fit = prob.fit(start_params(prob, views, f * zmin, ratio, thicknesses), mask, weights, loose=True)
+        steps += fit.steps
+        if np.isfinite(fit.ssr) and (best is None or fit.ssr < best.ssr):
+            best = fit
+    return best, steps
