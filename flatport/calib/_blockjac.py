@@ -33,8 +33,13 @@ def blockwise(core):
         def shifted(g_, d6):
             return core(unravel(g_), poses + d6[None, :], args)
 
-        out = core(g, poses, args)
-        jg, jp = jax.jacfwd(shifted, argnums=(0, 1))(g_flat, jnp.zeros(6, poses.dtype))  # (V,S,G), (V,S,6)
+        # the value comes out of the same forward pass as the Jacobian (has_aux): a separate core() call
+        # would put a second copy of the residual graph into every solver and Jacobian that uses this JVP
+        value_twice = lambda g_, d6: (shifted(g_, d6),) * 2  # noqa: E731
+        (jg, jp), out = jax.jacfwd(value_twice, argnums=(0, 1), has_aux=True)(
+            g_flat, jnp.zeros(6, poses.dtype)
+        )
+        # jg (V, S, G), jp (V, S, 6)
         t_out = jnp.zeros_like(out)
         tg_flat = _flat_tangent(g, tg)
         if tg_flat is not None:

@@ -2,6 +2,7 @@
 trees and masks, fit them, and analyse the fits. A mono calibration is C = 1, a stereo pair C = 2."""
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -128,18 +129,12 @@ class CalibProblem:
     def args(self, start, free, weights=None):
         w = self.weights(weights)
         cams = tuple(
-            CameraData(
-                jnp.asarray(self.K[c]),
-                jnp.asarray(self.dist[c]),
-                self.s_valid[c],
-                jnp.asarray(self.layer_ratios[c]),
-                jnp.asarray(self.img[c]),
-                jnp.asarray(w[c]),
-            )
+            CameraData(self.K[c], self.dist[c], self.s_valid[c], self.layer_ratios[c], self.img[c], w[c])
             for c in range(self.C)
         )
-        shared = None if self.shared_layer_ratios is None else jnp.asarray(self.shared_layer_ratios)
-        return ResidualArgs(start, free, RigData(jnp.asarray(self.obj), cams, shared))
+        data = RigData(self.obj, cams, self.shared_layer_ratios)
+        # device_put, not jnp.asarray: that compiles a copy program for every new shape (0.1 s each)
+        return jax.device_put(ResidualArgs(start, free, data))
 
     def fit(self, start, free, weights=None, loose=False):
         return run_lm(self.args(start, free, weights), loose)
@@ -149,10 +144,11 @@ class CalibProblem:
         r = np.asarray(residuals_jit(params, self.args(params, held_mask(params))))
         return np.linalg.norm(r.reshape(self.C, self.V_pad, -1, 2), axis=-1)[:, : self.V]
 
-    def uncertainty(self, params, free, sigma, weights=None, prefixes=None, rig_names=None):
+    def uncertainty(self, params, free, sigma, weights=None, prefixes=None, rig_names=None, jac=None):
         """`Uncertainty` of the ports and intrinsics (prefixes per camera: "" for a single camera) and of
-        cam_from_ref (rig_names: a list of 6 names per camera 1..)."""
-        J = jacobian(params, self.args(params, free, weights))
+        cam_from_ref (rig_names: a list of 6 names per camera 1..). jac: the Jacobian at params with these
+        weights, if known (a fit's `jacobian`), else computed."""
+        J = jacobian(params, self.args(params, free, weights)) if jac is None else jac
         prefixes = ("",) if prefixes is None else prefixes
         entries, normals = [], []
         for c, prefix in enumerate(prefixes):

@@ -71,7 +71,9 @@ def pinhole_pose(obj, xy):
         for (X, Y), (u, v) in zip(qn, xn, strict=True):
             A.append([X, Y, 1, 0, 0, 0, -u * X, -u * Y, -u])
             A.append([0, 0, 0, X, Y, 1, -v * X, -v * Y, -v])
-        H = np.linalg.svd(np.asarray(A))[2][-1].reshape(3, 3)
+        # full_matrices=False: the (2M, 2M) U is not needed, and computing it took 100+ ms per view with
+        # OpenBLAS threads on a busy machine (0.03 ms without)
+        H = np.linalg.svd(np.asarray(A), full_matrices=False)[2][-1].reshape(3, 3)
         H = np.linalg.inv(Tx) @ H @ Tq
         lam = 2.0 / (np.linalg.norm(H[:, 0]) + np.linalg.norm(H[:, 1]))
         if H[2, 2] < 0:  # the board centre (q = 0) must be in front of the camera
@@ -89,7 +91,7 @@ def pinhole_pose(obj, xy):
         Xh = np.append(X, 1.0)
         A.append(np.concatenate([Xh, np.zeros(4), -u * Xh]))
         A.append(np.concatenate([np.zeros(4), Xh, -v * Xh]))
-    P = np.linalg.inv(Tx) @ np.linalg.svd(np.asarray(A))[2][-1].reshape(3, 4)
+    P = np.linalg.inv(Tx) @ np.linalg.svd(np.asarray(A), full_matrices=False)[2][-1].reshape(3, 4)
     if P[2, 3] < 0:
         P = -P
     M = P[:, :3] * s

@@ -100,8 +100,55 @@ def rig_camera(params, camera, data):
     return flatport.RefractiveCamera(K, cam_data.dist, port)
 
 
+def _signature(tree):
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple(jnp.shape(x) for x in leaves)
+
+
+def _stackable(shared, data):
+    """Whether every camera's parameters and data have one shape (then one vmapped camera serves all)."""
+    if len(data.cameras) < 2:
+        return False
+    ports = [c.port for c in shared.cameras]
+    if shared.shared_port is not None:
+        return all(p is None for p in ports)
+    if any(p is None for p in ports):
+        return False
+    return len({_signature((p, d)) for p, d in zip(ports, data.cameras, strict=True)}) == 1
+
+
+def _stacked_core(shared, poses, data):
+    """`_rig_core` with the cameras vmapped: the projection is traced and compiled once, not once per camera
+    (a rig of C cameras compiles about as fast as one camera). Camera 0 gets the identity pose, which
+    rotation_from_rvec and port_in_camera map to exactly the identity."""
+    points_in_ref = pose_points(poses, data.object_points)
+    V = poses.shape[0]
+    stack = lambda *xs: jnp.stack(xs)  # noqa: E731
+    rigs = jnp.concatenate([jnp.zeros((1, 6), poses.dtype), shared.cam_from_ref])
+    intrinsics = jnp.stack([c.intrinsics for c in shared.cameras])
+    cams = jax.tree_util.tree_map(stack, *data.cameras)
+    own = shared.shared_port is None
+    ports = jax.tree_util.tree_map(stack, *[c.port for c in shared.cameras]) if own else shared.shared_port
+
+    def one(rig, intr, port, cam_data):
+        R = flatport.rotation_from_rvec(rig[:3])
+        pts = jnp.einsum("ij,vmj->vmi", R, points_in_ref) + rig[3:]
+        if own:
+            fp = port.to_port(cam_data.layer_ratios)
+        else:
+            fp = port_in_camera(port.to_port(data.shared_layer_ratios), rig)
+        cam = flatport.RefractiveCamera(intrinsics_K(intr, cam_data.K0), cam_data.dist, fp)
+        r = view_residuals(cam, pts, cam_data.image_points, cam_data.weights, cam_data.s_valid)
+        return r.reshape(V, -1)
+
+    r = jax.vmap(one, in_axes=(0, 0, 0 if own else None, 0))(rigs, intrinsics, ports, cams)  # (C, V, S)
+    return jnp.transpose(r, (1, 0, 2)).reshape(V, -1)
+
+
 def _rig_core(shared, poses, data):
     """Residuals (V, C S) of all cameras, grouped by view (the block structure `blockwise` uses)."""
+    if _stackable(shared, data):
+        return _stacked_core(shared, poses, data)
     points_in_ref = pose_points(poses, data.object_points)
     V = poses.shape[0]
     out = []

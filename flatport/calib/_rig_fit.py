@@ -16,11 +16,11 @@ import numpy as np
 import flatport
 
 from ._housing import HUBER_K, IRLS_PASSES, NOMINAL_RATIO, REJECT_CHI2, REJECT_PASSES, _mad_sigma
-from ._params import PortParams, flatten, port_group_names
+from ._params import PortParams, flatten, held_mask, intrinsics_K_numpy, port_group_names
 from ._rig_input import RigProblem, check_rig_inputs
 from ._rig_result import RigResult
 from ._rig_select import group_value, port_labels, prefixes, select_rig_model, uncertainty
-from ._rig_start import coarse_search, pinhole_views
+from ._rig_start import coarse_search, pinhole_views, rotation
 
 
 def _parse_fix(fix, prob, ratio):
@@ -45,9 +45,31 @@ def _parse_fix(fix, prob, ratio):
     return out
 
 
+def raw_residual_norms(prob, params):
+    """(C, V, M) unweighted residual norms [px] at params (0 where a camera missed a corner), from the
+    solver's program with nothing free: one compiled program serves the whole calibration."""
+    r = prob.fit(params, held_mask(params)).residuals
+    return np.linalg.norm(r.reshape(prob.C, prob.V_pad, -1, 2), axis=-1)[:, : prob.V]
+
+
+def _camera(prob, params, c):
+    """Concrete `RefractiveCamera` of camera c (numpy: no JAX dispatch for a one-off conversion)."""
+    if prob.shared_port:
+        port = params.shared_port.to_port_numpy(prob.shared_layer_ratios)
+        if c > 0:
+            rt = np.asarray(params.cam_from_ref[c - 1])
+            n = rotation(rt[:3]) @ np.asarray(port.normal)
+            layers = list(zip(np.asarray(port.thicknesses), np.asarray(port.layer_ratios), strict=True))
+            port = flatport.FlatPort(n, float(port.distance) + float(n @ rt[3:]), float(port.ratio), layers)
+    else:
+        port = params.cameras[c].port.to_port_numpy(prob.layer_ratios[c])
+    K = intrinsics_K_numpy(params.cameras[c].intrinsics, prob.K[c])
+    return flatport.RefractiveCamera(K, prob.dist[c], port)
+
+
 def _robust_weights(prob, params):
     """Huber IRLS weights per camera from the unweighted residuals, and the MAD sigma over every camera."""
-    e = prob.raw_residual_norms(params)  # (C, V, M)
+    e = raw_residual_norms(prob, params)  # (C, V, M)
     real = np.stack([w[: prob.V] > 0 for w in prob.w])
     sigma = _mad_sigma(e, real)
     wt = np.where(e <= HUBER_K * sigma, 1.0, HUBER_K * sigma / np.maximum(e, 1e-300))
@@ -75,7 +97,7 @@ def _robust(prob, fit, mask):
         )
         fit = prob.fit(fit.params, mask, weights)
         steps += fit.steps
-        e = prob.raw_residual_norms(fit.params)
+        e = raw_residual_norms(prob, fit.params)
         new = (e <= np.sqrt(REJECT_CHI2) * _mad_sigma(e, inl)) & real
         if np.array_equal(new, inl) or k == REJECT_PASSES - 1:
             break
@@ -141,7 +163,7 @@ def calibrate_rig(
     prob = RigProblem(inputs)
     fixed = _parse_fix(fix, prob, ratio)
     r0 = float(ratio) if ratio is not None else float(nominal_ratio)
-    views = pinhole_views(inputs)
+    views = pinhole_views(inputs, [np.sqrt(float(sv)) for sv in prob.s_valid])
     timings["init_poses"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
@@ -182,7 +204,7 @@ def calibrate_rig(
             held[(k, g)] = (group_value(fit.params, k, g), "fixed by the caller")
 
     t4 = time.perf_counter()
-    unc = uncertainty(prob, fit.params, free, sigma, weights)
+    unc = uncertainty(prob, fit, free, sigma)
     timings["uncertainty"] = time.perf_counter() - t4
     timings["total"] = time.perf_counter() - t0
     timings["lm_steps_before_selection"] = steps
@@ -191,13 +213,12 @@ def calibrate_rig(
 
 def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings):
     names, labels = prob.inputs.names, port_labels(prob)
-    raw = prob.raw_residual_norms(fit.params)  # (C, V, M), unit weights
+    raw = raw_residual_norms(prob, fit.params)
     with np.errstate(invalid="ignore"):
         per_frame = np.sqrt(np.sum(raw**2 * inliers, axis=2) / inliers.sum(axis=2)).T  # NaN: frame unseen
-    cams = {n: prob.camera(fit.params, c) for c, n in enumerate(names)}
+    cams = {n: _camera(prob, fit.params, c) for c, n in enumerate(names)}
     rig = [(np.eye(3), np.zeros(3))] + [
-        (np.asarray(flatport.rotation_from_rvec(p[:3])), np.asarray(p[3:]).copy())
-        for p in np.asarray(fit.params.cam_from_ref)
+        (rotation(p[:3]), p[3:].copy()) for p in np.asarray(fit.params.cam_from_ref)
     ]
     interface = None
     if prob.shared_port:

@@ -34,8 +34,10 @@ def rig_names(prob):
     ]
 
 
-def uncertainty(prob, params, free, sigma, weights):
-    return prob.uncertainty(params, prob.mask(free), sigma, weights, prefixes(prob), rig_names(prob))
+def uncertainty(prob, fit, free, sigma):
+    """`Uncertainty` of every port and the rig at a fit whose free groups were `free` (its own Jacobian)."""
+    mask = prob.mask(free)
+    return prob.uncertainty(fit.params, mask, sigma, None, prefixes(prob), rig_names(prob), jac=fit.jacobian)
 
 
 def _undetermined(group, unc, nat, prefix):
@@ -68,7 +70,7 @@ def select_rig_model(prob, fit, free, nominal, weights, sigma):
     labels = port_labels(prob)
     n_free = sum(len(gs) for gs in free.values())
     for _ in range(n_free):
-        unc = uncertainty(prob, fit.params, free, sigma, weights)
+        unc = uncertainty(prob, fit, free, sigma)
         bad = [
             (k, g)
             for k, gs in free.items()

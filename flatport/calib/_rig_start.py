@@ -11,12 +11,13 @@ most frames with the ones already placed.
 import numpy as np
 
 from ._init import normalised_coords, robust_pinhole_pose
-from ._params import PortParams
+from ._params import PortParams, held_mask
 
 OUTLIER_FLOOR_PX = 3.0  # as `_init.initial_poses`: the pinhole misfits a view through a port by a few px
 # Candidate port distances for the coarse search, as fractions of the nearest apparent corner depth: a
 # housing window (d << the board) to a water surface close above the board (d ~ the board's depth).
-DISTANCE_FRACTIONS = (0.03, 0.2, 0.6, 0.9)
+DISTANCE_FRACTIONS = (0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.65, 0.8, 0.9, 0.95)
+COARSE_FITS = 2  # candidates fitted, the cheapest starts first
 
 
 # ------------------------------------------------------------------------------ rotations (numpy)
@@ -62,15 +63,24 @@ def average_rotation(Rs):
 # ------------------------------------------------------------------------------------- poses
 
 
-def pinhole_views(inputs):
+def _normalised(pixels, K, dist, valid_radius):
+    """Undistorted normalised coordinates (M, 2) of pixels; in numpy without distortion (no compilation)."""
+    if np.any(dist):
+        return normalised_coords(pixels, K, dist, valid_radius)
+    y = (pixels[:, 1] - K[1, 2]) / K[1, 1]
+    return np.stack([(pixels[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0], y], axis=-1)
+
+
+def pinhole_views(inputs, valid_radius):
     """Per camera, {frame: (R, t, centroid)}: the pinhole board-to-camera pose of each frame it saw (DLT on
-    its corners, gross pinhole outliers dropped) and its corners' centroid in the board frame."""
+    its corners, gross pinhole outliers dropped) and its corners' centroid in the board frame. valid_radius:
+    each lens' valid range (`distortion_valid_radius`)."""
     views = []
     for c in range(inputs.C):
         K, frames = inputs.Ks[c], inputs.frames_of(c)
         objs = [inputs.objs[v][inputs.seen[c][v]] for v in frames]
         imgs = [inputs.imgs[c][v][inputs.seen[c][v]] for v in frames]
-        xy_all = normalised_coords(np.concatenate(imgs), K, inputs.dists[c])
+        xy_all = _normalised(np.concatenate(imgs), K, inputs.dists[c], valid_radius[c])
         xys = np.split(xy_all, np.cumsum([len(i) for i in imgs])[:-1])
         out = {}
         for v, obj, xy in zip(frames, objs, xys, strict=True):
@@ -162,16 +172,26 @@ def start_params(prob, views, distance, ratio, thicknesses):
 
 
 def coarse_search(prob, views, ratio, thicknesses, weights=None):
-    """Fit each candidate distance with only the distances, board poses and rig free (normal on the axis, r at
-    its start); return the best fit and the LM steps spent."""
+    """Screen candidate distances by the cost of their start (the pinhole poses moved back through that port,
+    nothing fitted), then fit the best `COARSE_FITS` with only the distances, board poses and rig free
+    (normals on the axes, r at its start); return the best fit and the LM steps spent.
+
+    The screen costs one residual evaluation per candidate, where a fit costs 6-50 LM steps; on the AquaCal
+    scene every candidate's fit reached the same minimum, and the start's cost fell monotonically towards it.
+    """
     zmin = nearest_depth(views)
     if not zmin > 0:
         raise ValueError("frames: a board lies behind a camera in its pinhole pose; check the in-air K")
     free = {c: ["distance"] for c in range(1 if prob.shared_port else prob.C)}
+    starts = [start_params(prob, views, f * zmin, ratio, thicknesses) for f in DISTANCE_FRACTIONS]
+    costs = []
+    for p in starts:
+        ssr = prob.fit(p, held_mask(p), weights).ssr
+        costs.append(ssr if np.isfinite(ssr) else np.inf)
     mask = prob.mask(free)
     best, steps = None, 0
-    for f in DISTANCE_FRACTIONS:
-        fit = prob.fit(start_params(prob, views, f * zmin, ratio, thicknesses), mask, weights, loose=True)
+    for i in np.argsort(costs)[:COARSE_FITS]:
+        fit = prob.fit(starts[i], mask, weights, loose=True)
         steps += fit.steps
         if np.isfinite(fit.ssr) and (best is None or fit.ssr < best.ssr):
             best = fit

@@ -6,6 +6,7 @@ the (traced) mask and reuse the compiled code. The solver works on the flattened
 """
 
 import time
+from functools import partial
 
 import equinox as eqx
 import jax
@@ -54,29 +55,39 @@ def _flat_residuals(args):
     return (lambda y, a: rig_residuals(unravel(y), a)), y0, unravel
 
 
-@jax.jit
+# XLA:CPU's fusion emitters took 1.5-2x longer to compile these programs, and compilation is most of a
+# calibration's cold start (rig of 2 cameras: Jacobian 4.4 -> 2.6-3.1 s CPU, same run time within noise).
+CALIB_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+@partial(jax.jit, compiler_options=CALIB_COMPILER_OPTIONS)
 def _solve(args, tol):
     fn, y0, unravel = _flat_residuals(args)
     sol = optx.least_squares(fn, _make_solver(tol), y0, args=args, throw=False, max_steps=MAX_STEPS)
-    return unravel(sol.value), sol.result, sol.stats["num_steps"]
+    # LM's state holds the residuals and the linearisation at the solution: returning them spares a residual
+    # and a Jacobian program (a compilation each) in every calibration
+    f_info = sol.state.f_info
+    return unravel(sol.value), sol.result, sol.stats["num_steps"], f_info.residual, f_info.jac.as_matrix()
 
 
-@jax.jit
+@partial(jax.jit, compiler_options=CALIB_COMPILER_OPTIONS)
 def _jacobian(params, args):
     fn, _, _ = _flat_residuals(args)
     return jax.jacfwd(fn)(ravel_pytree(params)[0], args)
 
 
-residuals_jit = jax.jit(rig_residuals)
+residuals_jit = jax.jit(rig_residuals, compiler_options=CALIB_COMPILER_OPTIONS)
 
 
 class Fit:
     """Outcome of one LM run: params (a `RigParams` with numpy leaves; held entries at their start value),
-    residuals (flat, weighted), success, the solver's message, steps and seconds."""
+    residuals (flat, weighted), jacobian (n_residuals, n_params) at params (held columns zero), success, the
+    solver's message, steps and seconds."""
 
-    def __init__(self, params, residuals, success, message, steps, seconds):
+    def __init__(self, params, residuals, success, message, steps, seconds, jacobian=None):
         self.params = params
         self.residuals = residuals
+        self.jacobian = jacobian
         self.success = success
         self.message = message
         self.steps = steps
@@ -99,15 +110,14 @@ class Fit:
 def run_lm(args: ResidualArgs, loose=False):
     """Solve from args.start, which also holds the value of every held entry (args.free False)."""
     t0 = time.perf_counter()
-    args = jax.tree_util.tree_map(jnp.asarray, args)
-    tol = jnp.array([LOOSE_RTOL, LOOSE_ATOL] if loose else [RTOL, ATOL])
-    params, result, steps = _solve(args, tol)
+    args = jax.device_put(args)  # (jnp.asarray per leaf compiles a copy program per new shape)
+    tol = np.array([LOOSE_RTOL, LOOSE_ATOL] if loose else [RTOL, ATOL])
+    params, result, steps, r, J = _solve(args, tol)
     to_np = lambda t: jax.tree_util.tree_map(np.asarray, t)  # noqa: E731
     params = tree_where_numpy(to_np(args.free), to_np(params), to_np(args.start))
-    r = np.asarray(residuals_jit(jax.tree_util.tree_map(jnp.asarray, params), args))
     success = bool(result == optx.RESULTS.successful)
     message = "" if success else optx.RESULTS[result]
-    return Fit(params, r, success, message, int(steps), time.perf_counter() - t0)
+    return Fit(params, np.asarray(r), success, message, int(steps), time.perf_counter() - t0, np.asarray(J))
 
 
 def jacobian(params, args):
