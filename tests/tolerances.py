@@ -61,3 +61,7 @@ ORDER_WINDOW = 0.05
 # their order per element, so results agree to rounding of reassociated reductions at most.
 COMPILE_OPTIONS_PX = 1e-9
 COMPILE_OPTIONS_M = 1e-12
+
+# --- test_rig.py: a rig calibration's estimate against the Cramér–Rao bound at the truth
+RIG_CRB_SIGMAS = 4.0  # per-scene |error| < 4 sigma_CRB (p ~ 6e-5 per Gaussian component)
+RIG_STD_VS_CRB = 1.5  # reported std within a factor 1.5 of the bound at the truth

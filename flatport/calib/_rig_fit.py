@@ -31,7 +31,8 @@ def _parse_fix(fix, prob, ratio):
         cam, sep, group = str(f).rpartition(":")
         ports = [labels.index(cam)] if sep and cam in labels else range(len(labels))
         for k in ports:
-            names = set(port_group_names(prob.n_layers(k))) | {"thickness"}
+            # intrinsics are never estimated by a rig fit: fixing them is allowed and changes nothing
+            names = set(port_group_names(prob.n_layers(k))) | {"thickness", "intrinsics"}
             if (sep and cam not in labels) or group not in names:
                 raise ValueError(
                     f"fix: unknown parameter {f!r}; give normal, distance, ratio, thickness or thickness<i> "

@@ -82,7 +82,9 @@ def select_rig_model(prob, fit, free, nominal, weights, sigma):
         k, g = bad[0]
         free = _drop(free, k, g)
         held[(k, g)] = "undetermined: the views do not constrain it (std above the limit or infinite)"
-        records.append(dict(port=labels[k], group=g, test="identifiability", kept=False))
+        records.append(
+            dict(port=labels[k], group=g, test="identifiability", delta_chi2=float("nan"), kept=False)
+        )
         fit = prob.fit(prob.hold(fit.params, [g], nominal, k), prob.mask(free), weights)
     penalty = np.log(prob.n_obs)
     drop = []

@@ -1,30 +1,27 @@
-"""`calibrate_stereo`: two housings and right_from_left from synchronised views of one target.
+"""`calibrate_stereo`: two housings and right_from_left from synchronised views of one target, the two-camera
+case of `calibrate_rig` (cameras "left" and "right", a port each, one joint fit and model selection).
 
-Each camera is first calibrated alone (`calibrate_housing`, with its model selection); the rig's (R, t) starts
-from the per-view relative poses (rotation average by SVD, mean translation); then one joint LM refines both
-ports (the groups each mono calibration determined, plus those it held only as not significant), (R, t) and
-the board poses (board-to-left); each such group is tested again by BIC on the joint fit and held if it still
-does not pay for itself.
+Each camera calibrated alone (`calibrate_housing`) is still available as `StereoResult.left` / `.right`,
+computed when first read: the joint fit no longer needs them.
 """
 
 import dataclasses
-import time
+import functools
 
 import numpy as np
 
-import flatport
-
-from ._calib_problem import CalibProblem
 from ._housing import calibrate_housing
-from ._init import rotations_from_rvecs
-from ._params import PortParams, flatten, get_group, group_size, intrinsics_offsets, with_group
 from ._problem import check_intrinsics, check_layers, check_views
 from ._rig import StereoRig
+from ._rig_fit import calibrate_rig
 
 SIDES = ("left", "right")
 PREFIXES = ("left_", "right_")
 # names of right_from_left's (rvec, t) in the reported uncertainty
 RIG_NAMES = tuple(f"rig_rvec{i}" for i in range(3)) + tuple(f"rig_t{i}" for i in range(3))
+_RIG_KEYS = dict(
+    zip([f"right_rvec{i}" for i in range(3)] + [f"right_t{i}" for i in range(3)], RIG_NAMES, strict=True)
+)
 
 
 @dataclasses.dataclass
@@ -34,9 +31,9 @@ class StereoResult:
     rig: the `StereoRig` (left, right cameras; R, t with x_right = R x_left + t); rms, rms_left, rms_right [px];
     per_view_rms: (V, 2) [px]; sigma_px; std: {name: std} (left_*/right_* port parameters in natural units,
     rig_rvec0..2 [rad], rig_t0..2 [m]); rotation_std_deg; corr_names, corr; rvecs, tvecs: board-to-left;
-    left, right: the mono `HousingResult`s used as start; determined: the groups free in the joint fit per
-    camera (the mono verdicts, plus any group the mono fit held as not significant that the joint BIC test
-    in `model_tests` keeps).
+    determined: the groups free in the joint fit per camera; held: per camera {group: (value, reason)};
+    model_tests: the joint model selection's tests; rig_result: the `RigResult` of the joint fit; left,
+    right (properties): each camera calibrated alone, computed on first access.
     """
 
     rig: StereoRig
@@ -55,12 +52,11 @@ class StereoResult:
     result: str
     num_steps: int
     timings: dict
-    left: object
-    right: object
-    # groups free in the joint fit per camera ({"left": (...), "right": (...)}) and the joint BIC tests of
-    # the groups a mono fit had held as not significant
     determined: dict = dataclasses.field(default_factory=dict)
+    held: dict = dataclasses.field(default_factory=dict)
     model_tests: list = dataclasses.field(default_factory=list)
+    rig_result: object = dataclasses.field(default=None, repr=False)
+    _alone: object = dataclasses.field(default=None, repr=False)
 
     @property
     def R(self):
@@ -70,13 +66,19 @@ class StereoResult:
     def t(self):
         return self.rig.t
 
+    @functools.cached_property
+    def _alone_results(self):
+        return self._alone()
 
-def _average_rotation(Rs):
-    u, _, vt = np.linalg.svd(np.sum(Rs, axis=0))
-    R = u @ vt
-    if np.linalg.det(R) < 0:
-        R = u @ np.diag([1, 1, -1]) @ vt
-    return R
+    @property
+    def left(self):
+        """The left camera calibrated alone (`HousingResult`), computed on first access."""
+        return self._alone_results[0]
+
+    @property
+    def right(self):
+        """The right camera calibrated alone (`HousingResult`), computed on first access."""
+        return self._alone_results[1]
 
 
 def calibrate_stereo(
@@ -105,125 +107,52 @@ def calibrate_stereo(
     Returns:
         `StereoResult` (its `.rig` can be saved and given to the triangulation).
     """
-    say = progress or (lambda _msg: None)
-    t0 = time.perf_counter()
     objs, imgs_l = check_views(object_points, image_points_left, "object_points", "image_points_left")
     _, imgs_r = check_views(object_points, image_points_right, "object_points", "image_points_right")
     K1, dist1 = check_intrinsics(K1, dist1, "K1", "dist1")
     K2, dist2 = check_intrinsics(K2, dist2, "K2", "dist2")
-    _, lr1 = check_layers(layers_left)
-    _, lr2 = check_layers(layers_right)
-    kw = dict(ratio=ratio, fix=fix, robust=robust)
-    say("left camera alone")
-    res_l = calibrate_housing(objs, imgs_l, K1, dist1, layers=layers_left, **kw)
-    say("right camera alone")
-    res_r = calibrate_housing(objs, imgs_r, K2, dist2, layers=layers_right, **kw)
-    t_mono = time.perf_counter() - t0
-
-    Rl = np.asarray(rotations_from_rvecs(np.asarray(res_l.rvecs)))
-    Rr = np.asarray(rotations_from_rvecs(np.asarray(res_r.rvecs)))
-    R = _average_rotation([b @ a.T for a, b in zip(Rl, Rr, strict=True)])
-    t = np.mean([tr - R @ tl for tl, tr in zip(res_l.tvecs, res_r.tvecs, strict=True)], axis=0)
-
-    prob = CalibProblem(objs, (imgs_l, imgs_r), (K1, K2), (dist1, dist2), (lr1, lr2))
-    monos = (res_l, res_r)
-    y0 = prob.params(
-        [PortParams.from_port(r.camera.port) for r in monos],
-        np.concatenate([res_l.rvecs, res_l.tvecs], 1),
-        cam_from_ref=[np.concatenate([np.asarray(flatport.rvec_from_rotation(R)), t])],
-        intrinsics=[intrinsics_offsets(r.camera.K, K) for r, K in zip(monos, (K1, K2), strict=True)],
+    check_layers(layers_left)
+    check_layers(layers_right)
+    res = calibrate_rig(
+        {"left": (K1, dist1), "right": (K2, dist2)},
+        [{"left": (o, a), "right": (o, b)} for o, a, b in zip(objs, imgs_l, imgs_r, strict=True)],
+        layers={"left": layers_left, "right": layers_right},
+        ratio=ratio,
+        fix=fix,
+        robust=robust,
+        progress=progress,
     )
-    free = {c: list(r.determined) for c, r in enumerate(monos)}
-    # A group one camera alone could not show to matter (BIC) may matter for the rig: the joint views pin the
-    # ports several times better. It is freed here and tested again on the joint fit.
-    retest = [
-        (c, g)
-        for c, r in enumerate(monos)
-        for g, (_, why) in r.held.items()
-        if why.startswith("not significant")
-    ]
-    weights = tuple(_inlier_weights(w, r.inliers, prob.V) for w, r in zip(prob.w, monos, strict=True))
 
-    say("joint refinement of both ports, the rig and the board poses")
-    t1 = time.perf_counter()
-    n_obs = 2 * sum(w.sum() for w in weights)
-    for c, g in retest:
-        free[c].append(g)
-    mask = prob.mask(free)
-    fit = prob.fit(y0, mask, weights)
-    sigma = float(np.sqrt(fit.ssr / max(n_obs - flatten(mask).sum(), 1)))
-    tests, drop = [], []
-    for c, g in retest:
-        # back at the value the mono fit held it at (the nominal)
-        y = prob.hold(fit.params, [g], y0, c)
-        m = with_group(mask, g, False, c)
-        fit_r = prob.fit(y, m, weights, loose=True)
-        dchi2 = (fit_r.ssr - fit.ssr) / sigma**2
-        keep = bool(dchi2 > group_size(g) * np.log(n_obs))
-        tests.append(dict(camera=SIDES[c], group=g, test="BIC (joint)", delta_chi2=float(dchi2), kept=keep))
-        if not keep:
-            drop.append((c, g))
-    if drop:
-        y = fit.params
-        for c, g in drop:
-            y = prob.hold(y, [g], y0, c)
-            mask = with_group(mask, g, False, c)
-        fit = prob.fit(y, mask, weights)
-        sigma = float(np.sqrt(fit.ssr / max(n_obs - flatten(mask).sum(), 1)))
-    t_joint = time.perf_counter() - t1
-    unc = prob.uncertainty(fit.params, mask, sigma, weights, PREFIXES, [RIG_NAMES])
-    rot = [unc.names.index(f"rig_rvec{i}") for i in range(3)]
-    rot_std = float(np.degrees(np.sqrt(np.trace(unc.covariance[np.ix_(rot, rot)]))))
+    def alone():
+        kw = dict(ratio=ratio, fix=fix, robust=robust)
+        return (
+            calibrate_housing(objs, imgs_l, K1, dist1, layers=layers_left, **kw),
+            calibrate_housing(objs, imgs_r, K2, dist2, layers=layers_right, **kw),
+        )
 
-    rig_pose = np.asarray(fit.params.cam_from_ref[0])
-    rig = StereoRig(
-        prob.camera(fit.params, 0),
-        prob.camera(fit.params, 1),
-        np.asarray(flatport.rotation_from_rvec(rig_pose[:3])),
-        rig_pose[3:].copy(),
-    )
-    V = prob.V
-    raw = prob.raw_residual_norms(fit.params)  # unit weights on real corners, for the RMS figures
-    inl = np.stack([w[:V] > 0 for w in weights])
-    per_view = np.sqrt(np.sum(raw**2 * inl, axis=2) / np.maximum(inl.sum(axis=2), 1)).T
-    rms_lr = [float(np.sqrt(np.sum(raw[k][inl[k]] ** 2) / inl[k].sum())) for k in range(2)]
-    rvecs, tvecs = prob.poses(fit.params)
+    names = tuple(_RIG_KEYS.get(n, n) for n in res.corr_names)
+    rot = [names.index(f"rig_rvec{i}") for i in range(3)]
+    cov = res.uncertainty.covariance
     return StereoResult(
-        rig=rig,
-        rms=float(np.sqrt(np.sum(raw[inl] ** 2) / inl.sum())),
-        rms_left=rms_lr[0],
-        rms_right=rms_lr[1],
-        per_view_rms=per_view,
-        sigma_px=sigma,
-        std=dict(unc.std),
-        rotation_std_deg=rot_std,
-        corr_names=unc.names,
-        corr=unc.corr,
-        rvecs=rvecs,
-        tvecs=tvecs,
-        success=fit.success,
-        result=fit.result_name,
-        num_steps=fit.steps,
-        timings=dict(mono=t_mono, joint=t_joint, total=time.perf_counter() - t0),
-        left=res_l,
-        right=res_r,
-        determined={
-            SIDES[c]: tuple(g for g in prob.group_names(c) if np.ravel(get_group(mask, g, c))[0])
-            for c in range(2)
-        },
-        model_tests=tests,
+        rig=res.stereo_rig("left", "right"),
+        rms=res.rms,
+        rms_left=res.rms_per_camera["left"],
+        rms_right=res.rms_per_camera["right"],
+        per_view_rms=res.per_frame_rms,
+        sigma_px=res.sigma_px,
+        std={_RIG_KEYS.get(k, k): v for k, v in res.std.items()},
+        rotation_std_deg=float(np.degrees(np.sqrt(np.trace(cov[np.ix_(rot, rot)])))),
+        corr_names=names,
+        corr=res.corr,
+        rvecs=res.rvecs,
+        tvecs=res.tvecs,
+        success=res.success,
+        result=res.result,
+        num_steps=res.num_steps,
+        timings=res.timings,
+        determined=dict(res.determined),
+        held=dict(res.held),
+        model_tests=[dict(t, camera=t["port"]) for t in res.model_tests],
+        rig_result=res,
+        _alone=alone,
     )
-
-
-def _inlier_weights(w, inliers, V):
-    """Padding weights (V_pad, M) times a camera's inlier masks (one (M_i,) bool per real view)."""
-    w = w.copy()
-    w[:V] *= _pad_mask(inliers, w.shape[1])
-    return w
-
-
-def _pad_mask(inliers, M):
-    out = np.zeros((len(inliers), M))
-    for v, m in enumerate(inliers):
-        out[v, : len(m)] = m
-    return out

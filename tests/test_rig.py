@@ -1,0 +1,145 @@
+"""calib.calibrate_rig: N cameras behind one shared interface or a port each, against the Cramér–Rao bound at
+the truth (calib.rig_cramer_rao_bound); partial views; bad input.
+
+Scenes: three cameras above one water surface (AquaCal's geometry, data_synth.multicam), and a stereo pair of
+housings (data_synth.rig) where one camera misses a frame and sees only part of the board in another.
+Tolerances: RIG_CRB_SIGMAS, RIG_STD_VS_CRB (tests/tolerances.py).
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from flatport import calib
+from flatport.data_synth import checkerboard_points, multicam
+from flatport.data_synth.rig import stereo_rig, stereo_views
+from flatport.data_synth.views import TYPICAL_K
+from tests.tolerances import RIG_CRB_SIGMAS, RIG_STD_VS_CRB
+
+
+@pytest.fixture(scope="module")
+def water_scene():
+    """Three cameras 0.15 m apart, 1.03 m above the water, 8 ChArUco frames, 0.3 px."""
+    cams, rig, normal, d = multicam.water_surface_rig(3, seed=5)
+    frames, ids, _, poses = multicam.charuco_frames(cams, rig, 8, water_distance=d, seed=5)
+    return dict(cams=cams, rig=rig, normal=normal, d=d, frames=frames, ids=ids, poses=poses)
+
+
+def test_shared_interface_recovers_the_water_plane(water_scene):
+    s = water_scene
+    in_air = {n: (np.asarray(c.K), np.asarray(c.dist)) for n, c in s["cams"].items()}
+    res = calib.calibrate_rig(in_air, s["frames"], shared_port=True, ratio=1.333)
+    assert res.success and res.shared_port and set(res.determined) == {"shared"}
+    free = res.determined["shared"]
+    assert "distance" in free and "ratio" in res.held["shared"]
+    crb = calib.rig_cramer_rao_bound(
+        s["cams"], s["rig"], s["frames"], s["poses"], 0.3, shared_port=True, free=free
+    )
+    err = float(res.interface.distance) - s["d"]
+    assert abs(err) < RIG_CRB_SIGMAS * crb.std["distance"]
+    assert 1 / RIG_STD_VS_CRB < res.std["distance"] / crb.std["distance"] < RIG_STD_VS_CRB
+    # every camera's port is the one plane seen from that camera
+    for name in s["cams"]:
+        R, t = res.cam_from_ref[name]
+        n = R @ np.asarray(res.interface.normal)
+        assert np.allclose(np.asarray(res.ports[name].normal), n, atol=1e-12)
+        assert abs(float(res.ports[name].distance) - (float(res.interface.distance) + n @ t)) < 1e-12
+        R_true, t_true = s["rig"][name]
+        assert np.linalg.norm(t - t_true) < 0.01  # rig translations to < 1 cm
+    for name in list(s["cams"])[1:]:
+        for i in range(3):
+            e = res.cam_from_ref[name][1][i] - s["rig"][name][1][i]
+            assert abs(e) < RIG_CRB_SIGMAS * crb.std[f"{name}_t{i}"]
+    assert res.rms < 2 * 0.3 and res.per_frame_rms.shape == (8, 3)
+    json.dumps(res.to_dict())  # JSON-ready
+
+
+@pytest.fixture(scope="module")
+def pair_scene():
+    rig = stereo_rig(0.2)
+    board = checkerboard_points(7, 5, 0.04)
+    views = stereo_views(rig, board, 6, seed=3, noise_px=0.2)
+    frames = []
+    for v, obj in enumerate(views.object_points):
+        left = (obj, views.image_points_left[v])
+        right = (obj, views.image_points_right[v])
+        if v == 0:
+            frames.append({"left": left})  # the right camera missed this frame
+        elif v == 1:
+            keep = np.arange(len(obj)) % 3 != 0  # the left camera saw two thirds of the board
+            frames.append({"left": (obj[keep], left[1][keep]), "right": right})
+        else:
+            frames.append({"left": left, "right": right})
+    return rig, views, frames
+
+
+def test_port_per_camera_with_partial_views(pair_scene):
+    rig, views, frames = pair_scene
+    in_air = {"left": (rig.left.K, rig.left.dist), "right": (rig.right.K, rig.right.dist)}
+    res = calib.calibrate_rig(in_air, frames, ratio=1.333)
+    assert res.success and not res.shared_port and res.interface is None
+    assert np.isnan(res.per_frame_rms[0, 1]) and np.isfinite(res.per_frame_rms[0, 0])
+    assert res.inliers["right"][0] is None and len(res.inliers["left"][1]) == sum(np.arange(35) % 3 != 0)
+    truth = {"left": rig.left.port, "right": rig.right.port}
+    for name in ("left", "right"):  # the fit's own std (the bound is checked on the shared scene)
+        err = float(res.ports[name].distance) - float(truth[name].distance)
+        assert abs(err) < RIG_CRB_SIGMAS * res.std[f"{name}_distance"]
+    pair = res.stereo_rig("left", "right")
+    assert np.degrees(np.arccos(np.clip((np.trace(pair.R @ rig.R.T) - 1) / 2, -1, 1))) < 0.1
+    assert np.linalg.norm(pair.t - rig.t) < 0.002
+
+
+def _frames_ok():
+    obj = np.c_[np.random.default_rng(0).uniform(0, 0.2, (8, 2)), np.zeros(8)]
+    px = np.random.default_rng(1).uniform(100, 900, (8, 2))
+    return obj, px
+
+
+CAMS = {"a": (TYPICAL_K, np.zeros(5)), "b": (TYPICAL_K, np.zeros(5))}
+
+
+@pytest.mark.parametrize(
+    "cameras, frames, match",
+    [
+        ({}, [{"a": _frames_ok()}], "cameras must be a non-empty dict"),
+        ({"a": TYPICAL_K}, [{"a": _frames_ok()}], r"cameras\['a'\] must be a \(K, dist\) pair"),
+        (CAMS, [], "frames must be a non-empty list"),
+        (
+            CAMS,
+            [{"a": _frames_ok(), "b": _frames_ok()}, {"c": _frames_ok()}],
+            r"frames\[1\] names camera 'c'",
+        ),
+        (CAMS, [{"a": _frames_ok(), "b": _frames_ok()}, {}], r"frames\[1\] has no camera"),
+        (
+            CAMS,
+            [{"a": (np.zeros((8, 2)), np.zeros((8, 2)))}],
+            r"frames\[0\]\['a'\] object_points must have shape",
+        ),
+        (
+            CAMS,
+            [{"a": (np.zeros((8, 3)), np.zeros((8, 3)))}],
+            r"frames\[0\]\['a'\] image_points must have shape",
+        ),
+        (
+            CAMS,
+            [{"a": (_frames_ok()[0], _frames_ok()[1][:7])}],
+            "object_points has 8 rows but image_points has 7",
+        ),
+        (CAMS, [{"a": _frames_ok()}], r"cameras\['b'\] appears in no frame"),
+        (CAMS, [{"a": _frames_ok()}, {"b": _frames_ok()}], "camera 'b' shares no frame with the reference"),
+    ],
+)
+def test_bad_input_names_the_argument(cameras, frames, match):
+    with pytest.raises(ValueError, match=match):
+        calib.calibrate_rig(cameras, frames)
+
+
+def test_bad_options_name_the_argument():
+    frames = [{"a": _frames_ok(), "b": _frames_ok()}]
+    with pytest.raises(ValueError, match="fix: unknown parameter 'tilt'"):
+        calib.calibrate_rig(CAMS, frames, fix=("tilt",))
+    with pytest.raises(ValueError, match="layers: with shared_port=True give one sequence"):
+        calib.calibrate_rig(CAMS, frames, shared_port=True, layers={"a": ((0.01, 1.5),)})
+    with pytest.raises(ValueError, match="layers names camera 'z'"):
+        calib.calibrate_rig(CAMS, frames, layers={"z": ((0.01, 1.5),)})
