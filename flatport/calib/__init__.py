@@ -9,12 +9,14 @@ from ._housing import calibrate_housing as calibrate_housing
 from ._inair import calibrate_in_air as calibrate_in_air
 from ._inair import detect_chessboard as detect_chessboard
 from ._result import HousingResult as HousingResult
+from ._rig import Rig as Rig
 from ._rig import StereoRig as StereoRig
-from ._rig import camera_from_dict as camera_from_dict
-from ._rig import camera_to_dict as camera_to_dict
 from ._rig_bounds import rig_cramer_rao_bound as rig_cramer_rao_bound
 from ._rig_fit import calibrate_rig as calibrate_rig
 from ._rig_result import RigResult as RigResult
+from ._serial import camera_from_dict as camera_from_dict
+from ._serial import camera_to_dict as camera_to_dict
+from ._solve import LMTolerances as LMTolerances
 from ._stereo import StereoResult as StereoResult
 from ._stereo import calibrate_stereo as calibrate_stereo
 from ._uncertainty import Uncertainty as Uncertainty

@@ -9,7 +9,7 @@ import flatport
 from ._params import PortParams
 from ._rig_input import RigProblem, check_rig_inputs
 from ._rig_select import port_labels, prefixes, rig_names
-from ._rig_start import rvec_of
+from ._rig_start import rvecs_of
 
 FREE_DEFAULT = ("normal", "distance", "ratio", "thickness")
 
@@ -61,7 +61,8 @@ def rig_cramer_rao_bound(
         raise ValueError(
             f"cam_from_ref[{names[0]!r}] must be the identity: the first camera is the reference"
         )
-    rig = [np.concatenate([rvec_of(cam_from_ref[n][0]), np.ravel(cam_from_ref[n][1])]) for n in names[1:]]
+    rv = rvecs_of([cam_from_ref[n][0] for n in names[1:]])
+    rig = [np.concatenate([r, np.ravel(cam_from_ref[n][1])]) for r, n in zip(rv, names[1:], strict=True)]
     params = prob.params([PortParams.from_port(p) for p in ports], poses, rig)
     groups = {}
     for k in range(len(port_labels(prob))):

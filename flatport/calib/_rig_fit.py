@@ -20,7 +20,7 @@ from ._params import PortParams, flatten, held_mask, intrinsics_K_numpy, port_gr
 from ._rig_input import RigProblem, check_rig_inputs
 from ._rig_result import RigResult
 from ._rig_select import group_value, port_labels, prefixes, select_rig_model, uncertainty
-from ._rig_start import coarse_search, pinhole_views, rotation
+from ._rig_start import coarse_search, pinhole_views, rotations
 
 
 def _parse_fix(fix, prob, ratio):
@@ -53,19 +53,23 @@ def raw_residual_norms(prob, params):
     return np.linalg.norm(r.reshape(prob.C, prob.V_pad, -1, 2), axis=-1)[:, : prob.V]
 
 
-def _camera(prob, params, c):
-    """Concrete `RefractiveCamera` of camera c (numpy: no JAX dispatch for a one-off conversion)."""
-    if prob.shared_port:
-        port = params.shared_port.to_port_numpy(prob.shared_layer_ratios)
-        if c > 0:
-            rt = np.asarray(params.cam_from_ref[c - 1])
-            n = rotation(rt[:3]) @ np.asarray(port.normal)
-            layers = list(zip(np.asarray(port.thicknesses), np.asarray(port.layer_ratios), strict=True))
-            port = flatport.FlatPort(n, float(port.distance) + float(n @ rt[3:]), float(port.ratio), layers)
-    else:
-        port = params.cameras[c].port.to_port_numpy(prob.layer_ratios[c])
-    K = intrinsics_K_numpy(params.cameras[c].intrinsics, prob.K[c])
-    return flatport.RefractiveCamera(K, prob.dist[c], port)
+def _cameras(prob, params):
+    """Concrete `RefractiveCamera` of every camera (numpy: no JAX dispatch per conversion)."""
+    Rs = rotations(np.asarray(params.cam_from_ref)[:, :3])
+    out = []
+    for c in range(prob.C):
+        if prob.shared_port:
+            port = params.shared_port.to_port_numpy(prob.shared_layer_ratios)
+            if c > 0:
+                n = Rs[c - 1] @ np.asarray(port.normal)
+                d = float(port.distance) + float(n @ np.asarray(params.cam_from_ref[c - 1])[3:])
+                layers = list(zip(np.asarray(port.thicknesses), np.asarray(port.layer_ratios), strict=True))
+                port = flatport.FlatPort(n, d, float(port.ratio), layers)
+        else:
+            port = params.cameras[c].port.to_port_numpy(prob.layer_ratios[c])
+        K = intrinsics_K_numpy(params.cameras[c].intrinsics, prob.K[c])
+        out.append(flatport.RefractiveCamera(K, prob.dist[c], port))
+    return out, Rs
 
 
 def _robust_weights(prob, params):
@@ -217,9 +221,10 @@ def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings):
     raw = raw_residual_norms(prob, fit.params)
     with np.errstate(invalid="ignore"):
         per_frame = np.sqrt(np.sum(raw**2 * inliers, axis=2) / inliers.sum(axis=2)).T  # NaN: frame unseen
-    cams = {n: _camera(prob, fit.params, c) for c, n in enumerate(names)}
+    cam_list, Rs = _cameras(prob, fit.params)
+    cams = dict(zip(names, cam_list, strict=True))
     rig = [(np.eye(3), np.zeros(3))] + [
-        (rotation(p[:3]), p[3:].copy()) for p in np.asarray(fit.params.cam_from_ref)
+        (R, p[3:].copy()) for R, p in zip(Rs, np.asarray(fit.params.cam_from_ref), strict=True)
     ]
     interface = None
     if prob.shared_port:

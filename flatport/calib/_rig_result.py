@@ -4,15 +4,15 @@ import dataclasses
 
 import numpy as np
 
-from ._result import _jsonable, port_dict
-from ._rig import StereoRig, camera_to_dict
+from ._rig import Rig
+from ._serial import camera_to_dict, jsonable, port_to_dict
 
 
 @dataclasses.dataclass
 class RigResult:
     """Outcome of `calibrate_rig`.
 
-    names: camera names, the first the reference; cameras: name -> calibrated `RefractiveCamera` (its port in
+    names: camera names, the first the reference; rig (property): the `calib.Rig`; cameras: name -> calibrated `RefractiveCamera` (its port in
     its own frame); ports (property): name -> `FlatPort`; cam_from_ref: name -> (R (3, 3), t (3,)) with
     x_cam = R x_ref + t; shared_port: whether one interface serves every camera, then `interface` is that
     `FlatPort` in the reference frame (else None); rms [px] over all inlier corners, rms_per_camera,
@@ -57,6 +57,15 @@ class RigResult:
         """name -> the camera's `FlatPort` in its own frame."""
         return {n: c.port for n, c in self.cameras.items()}
 
+    @property
+    def rig(self):
+        """The calibrated `calib.Rig` (cameras in `names` order, cam_from_ref poses); save it with `.save`."""
+        return Rig(
+            [self.cameras[n] for n in self.names],
+            [self.cam_from_ref[n][0] for n in self.names],
+            [self.cam_from_ref[n][1] for n in self.names],
+        )
+
     def stereo_rig(self, left, right):
         """`StereoRig` of two of the cameras (x_right = R x_left + t), for `reconstruct.triangulate`."""
         for name in (left, right):
@@ -64,16 +73,13 @@ class RigResult:
                 raise ValueError(
                     f"no camera {name!r} in this rig (cameras: {', '.join(map(str, self.names))})"
                 )
-        R_l, t_l = self.cam_from_ref[left]
-        R_r, t_r = self.cam_from_ref[right]
-        R = R_r @ R_l.T
-        return StereoRig(self.cameras[left], self.cameras[right], R, t_r - R @ t_l)
+        return self.rig.pair(self.names.index(left), self.names.index(right))
 
     def correlation(self, a, b):
         return float(self.corr[self.corr_names.index(a), self.corr_names.index(b)])
 
     def to_dict(self):
-        return _jsonable(
+        return jsonable(
             dict(
                 cameras={
                     n: dict(
@@ -86,7 +92,7 @@ class RigResult:
                 },
                 reference=self.names[0],
                 shared_port=self.shared_port,
-                interface=None if self.interface is None else port_dict(self.interface),
+                interface=None if self.interface is None else port_to_dict(self.interface),
                 rms_px=self.rms,
                 per_frame_rms_px=self.per_frame_rms,
                 sigma_px=self.sigma_px,

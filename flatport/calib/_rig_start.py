@@ -8,9 +8,10 @@ cameras share. Cameras that share no frame with the reference are reached throug
 most frames with the ones already placed.
 """
 
+import jax.numpy as jnp
 import numpy as np
 
-from ._init import normalised_coords, robust_pinhole_pose
+from ._init import _rvecs_from_rotations, normalised_coords, robust_pinhole_pose, rotations_from_rvecs
 from ._params import PortParams, held_mask
 
 OUTLIER_FLOOR_PX = 3.0  # as `_init.initial_poses`: the pinhole misfits a view through a port by a few px
@@ -20,35 +21,19 @@ DISTANCE_FRACTIONS = (0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.65, 0.8, 0.9, 0.95)
 COARSE_FITS = 2  # candidates fitted, the cheapest starts first
 
 
-# ------------------------------------------------------------------------------ rotations (numpy)
+# ----------------------------------------------------------------------------------- rotations
 
 
-def rotation(rvec):
-    """Rodrigues: (3, 3) rotation of a rotation vector (3,)."""
-    rvec = np.asarray(rvec, np.float64)
-    th = np.linalg.norm(rvec)
-    if th < 1e-300:
-        return np.eye(3)
-    k = rvec / th
-    W = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(th) * W + (1 - np.cos(th)) * (W @ W)
+def rotations(rvecs):
+    """(k, 3, 3) rotations of rotation vectors (k, 3) (flatport.rotation_from_rvec, batched; numpy out)."""
+    rvecs = np.asarray(rvecs, np.float64).reshape(-1, 3)
+    return np.asarray(rotations_from_rvecs(jnp.asarray(rvecs))) if len(rvecs) else np.zeros((0, 3, 3))
 
 
-def rvec_of(R):
-    """Rotation vector (3,) of a rotation (3, 3), also near a half turn."""
-    R = np.asarray(R, np.float64)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    c = float(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0))
-    th = np.arctan2(0.5 * np.linalg.norm(w), c)
-    if c > -0.9:
-        return 0.5 * w / np.sinc(th / np.pi)
-    # near pi the antisymmetric part vanishes: the axis from the symmetric part, R + R^T = 2c I + 2(1-c) a a^T
-    aa = (0.5 * (R + R.T) - c * np.eye(3)) / (1.0 - c)
-    i = int(np.argmax(np.diag(aa)))
-    a = aa[:, i] / np.sqrt(max(aa[i, i], 1e-300))
-    if a @ w < 0:
-        a = -a
-    return th * a
+def rvecs_of(Rs):
+    """(k, 3) rotation vectors of rotations (k, 3, 3) (flatport.rvec_from_rotation, batched; numpy out)."""
+    Rs = np.asarray(Rs, np.float64).reshape(-1, 3, 3)
+    return np.asarray(_rvecs_from_rotations(jnp.asarray(Rs))) if len(Rs) else np.zeros((0, 3))
 
 
 def average_rotation(Rs):
@@ -150,14 +135,15 @@ def rig_poses(views, names):
 
 
 def board_poses(views, rig, inputs):
-    """(V, 6) ref_from_board (rvec, tvec) per frame, from the camera that saw the most of its corners."""
-    out = []
+    """ref_from_board (R (V, 3, 3), t (V, 3)) per frame, from the camera that saw the most of its corners."""
+    Rs, ts = [], []
     for v in range(len(inputs.objs)):
         c = max((c for c in range(inputs.C) if v in views[c]), key=lambda c: inputs.seen[c][v].sum())
         R_cb, t_cb, _ = views[c][v]
         R_cr, t_cr = rig[c]
-        out.append(np.concatenate([rvec_of(R_cr.T @ R_cb), R_cr.T @ (t_cb - t_cr)]))
-    return np.asarray(out)
+        Rs.append(R_cr.T @ R_cb)
+        ts.append(R_cr.T @ (t_cb - t_cr))
+    return np.asarray(Rs), np.asarray(ts)
 
 
 def start_params(prob, views, distance, ratio, thicknesses):
@@ -167,8 +153,11 @@ def start_params(prob, views, distance, ratio, thicknesses):
     rig = rig_poses(moved, prob.inputs.names)
     n_ports = 1 if prob.shared_port else prob.C
     ports = [PortParams.from_values([0.0, 0.0, 1.0], distance, ratio, thicknesses[k]) for k in range(n_ports)]
-    cam_from_ref = [np.concatenate([rvec_of(R), t]) for R, t in rig[1:]]
-    return prob.params(ports, board_poses(moved, rig, prob.inputs), cam_from_ref)
+    R_board, t_board = board_poses(moved, rig, prob.inputs)
+    rv = rvecs_of(np.concatenate([R_board, np.asarray([R for R, _ in rig[1:]]).reshape(-1, 3, 3)]))
+    V = len(t_board)
+    cam_from_ref = [np.concatenate([rv[V + c], t]) for c, (_, t) in enumerate(rig[1:])]
+    return prob.params(ports, np.concatenate([rv[:V], t_board], axis=1), cam_from_ref)
 
 
 def coarse_search(prob, views, ratio, thicknesses, weights=None):

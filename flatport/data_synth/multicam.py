@@ -17,12 +17,13 @@ generator (2.1.0) differ from these by at most 6e-13 px, with the same corner id
 
 import dataclasses
 
+import jax.numpy as jnp
 import numpy as np
 
 import flatport
 
 from .boards import BoardSpec
-from .views import WATER_RATIO, _project, _rotation_axis_angle, _rotation_z
+from .views import WATER_RATIO, _project, _rotation_from_rvec, _rotation_z, _rotations_from_rvecs
 
 __all__ = [
     "MulticamScene",
@@ -155,8 +156,7 @@ def corner_rise(board_points, max_tilt_deg, n_tilt=41, n_spin=180):
         np.linspace(-a, a, n_tilt), np.linspace(-a, a, n_tilt), np.linspace(-np.pi, np.pi, n_spin, False)
     )
     rv = np.stack([rx.ravel(), ry.ravel(), rz.ravel()], -1)
-    angle = np.linalg.norm(rv, axis=-1)
-    R = _rotation_axis_angle(rv / np.maximum(angle, 1e-300)[:, None], angle)
+    R = np.asarray(_rotations_from_rvecs(jnp.asarray(rv)))
     return float(np.max(-(R[:, 2, :] @ p.T)))  # +z is down: a rise is a negative z offset
 
 
@@ -170,8 +170,7 @@ def _board_poses(rng, n_frames, centre_xy, xy_extent, depth, max_tilt_deg, centr
         y = centre_xy[1] + rng.uniform(-xy_extent, xy_extent)
         z = rng.uniform(*depth)
         rvec = np.array([rng.uniform(-a, a), rng.uniform(-a, a), rng.uniform(-np.pi, np.pi)])
-        angle = np.linalg.norm(rvec)
-        R = _rotation_axis_angle(rvec / angle, angle)
+        R = _rotation_from_rvec(rvec)
         poses.append((rvec, np.array([x, y, z]) - R @ centroid))
     return poses
 
@@ -217,7 +216,7 @@ def charuco_frames(
     w, h = image_size
     frames, ids, clean = [], [], []
     for rvec, tvec in poses:
-        R = _rotation_axis_angle(rvec / np.linalg.norm(rvec), np.linalg.norm(rvec))
+        R = _rotation_from_rvec(rvec)
         in_ref = pts @ R.T + tvec
         frame, frame_ids, frame_clean = {}, {}, {}
         for name, cam in cameras.items():
@@ -238,12 +237,13 @@ def charuco_frames(
     return frames, ids, clean, poses
 
 
-def aquacal_minimal_scene(seed=42, *, n_cameras=2, n_frames=10, noise_px=0.3, layout="line"):
+def aquacal_minimal_scene(seed=42, *, n_cameras=2, n_frames=10, noise_px=0.3, layout="line", noise_seed=None):
     """AquaCal's "minimal" scenario (2 cameras, 10 frames, 0.3 px; module docstring) as a `MulticamScene`.
-    Other n_cameras/n_frames/layout keep the rest of its parameters."""
+    Other n_cameras/n_frames/layout keep the rest of its parameters; noise_seed draws other noise on the same
+    geometry (default: seed, AquaCal's own draw)."""
     cameras, cam_from_ref, normal, d = water_surface_rig(n_cameras, layout=layout, seed=seed)
     frames, ids, clean, poses = charuco_frames(
-        cameras, cam_from_ref, n_frames, noise_px=noise_px, water_distance=d, seed=seed
+        cameras, cam_from_ref, n_frames, noise_px=noise_px, water_distance=d, seed=seed, noise_seed=noise_seed
     )
     return MulticamScene(
         cameras=cameras,
