@@ -15,12 +15,13 @@ import numpy as np
 
 import flatport
 
-from ._housing import HUBER_K, IRLS_PASSES, NOMINAL_RATIO, REJECT_CHI2, REJECT_PASSES, _mad_sigma
+from ._housing import NOMINAL_RATIO
 from ._params import PortParams, flatten, held_mask, intrinsics_K_numpy, port_group_names
 from ._rig_input import RigProblem, check_rig_inputs
 from ._rig_result import RigResult
 from ._rig_select import group_value, port_labels, prefixes, select_rig_model, uncertainty
 from ._rig_start import coarse_search, pinhole_views, rotations
+from ._stages import HUBER_K, IRLS_PASSES, REJECT_CHI2, REJECT_PASSES, mad_sigma
 
 
 def _parse_fix(fix, prob, ratio):
@@ -76,7 +77,7 @@ def _robust_weights(prob, params):
     """Huber IRLS weights per camera from the unweighted residuals, and the MAD sigma over every camera."""
     e = raw_residual_norms(prob, params)  # (C, V, M)
     real = np.stack([w[: prob.V] > 0 for w in prob.w])
-    sigma = _mad_sigma(e, real)
+    sigma = mad_sigma(e, real)
     wt = np.where(e <= HUBER_K * sigma, 1.0, HUBER_K * sigma / np.maximum(e, 1e-300))
     out = []
     for c, w in enumerate(prob.w):
@@ -103,7 +104,7 @@ def _robust(prob, fit, mask):
         fit = prob.fit(fit.params, mask, weights)
         steps += fit.steps
         e = raw_residual_norms(prob, fit.params)
-        new = (e <= np.sqrt(REJECT_CHI2) * _mad_sigma(e, inl)) & real
+        new = (e <= np.sqrt(REJECT_CHI2) * mad_sigma(e, inl)) & real
         if np.array_equal(new, inl) or k == REJECT_PASSES - 1:
             break
         inl = new

@@ -98,7 +98,7 @@ def full(prob, fit, free, weights=None):
     return prob.fit(fit.params, prob.mask(free), weights)
 
 
-def _mad_sigma(e, mask):
+def mad_sigma(e, mask):
     """Per-coordinate pixel sigma from the median residual norm of the masked corners."""
     return max(float(np.median(e[mask])) / RAYLEIGH_MEDIAN, 1e-12)
 
@@ -108,7 +108,7 @@ def _robust_weights(prob, fit):
     used), and the MAD sigma (weights applied to residuals as sqrt)."""
     e = prob.raw_residual_norms(fit.params)[0]
     real = prob.w[0][: prob.V] > 0
-    sigma = _mad_sigma(e, real)
+    sigma = mad_sigma(e, real)
     wt = np.where(e <= HUBER_K * sigma, 1.0, HUBER_K * sigma / np.maximum(e, 1e-300))
     w = prob.w[0].copy()
     w[: prob.V] *= np.sqrt(wt)
@@ -133,7 +133,7 @@ def robust(prob, fit, free):
         fit = prob.fit(fit.params, prob.mask(free), weights)
         steps += fit.steps
         e = prob.raw_residual_norms(fit.params)[0]
-        sigma = _mad_sigma(e, inliers)
+        sigma = mad_sigma(e, inliers)
         new = (e <= np.sqrt(REJECT_CHI2) * sigma) & real
         if np.array_equal(new, inliers) or k == REJECT_PASSES - 1:
             break  # the inliers stay the set the last fit used
