@@ -171,8 +171,51 @@ def _child_main(config, repeats, noise_seeds):
     print(json.dumps(dict(row=row, seeds=seeds, crb=extra), default=float), flush=True)
 
 
+def _wall_child_main(repeats):
+    """In a fresh process: three cameras behind one aquarium wall (glass + water), the shared-interface fit
+    against the truth and the bound for the groups it kept; prints one JSON line."""
+    from flatport import calib
+    from flatport.data_synth.multicam import aquarium_wall_scene
+
+    scene = aquarium_wall_scene(3, seed=1)
+    kw = dict(shared_port=True, layers=((0.008, 1.49),))
+    t1 = time.perf_counter()
+    res = calib.calibrate_rig(scene.in_air, scene.frames, **kw)
+    cold = time.perf_counter() - t1
+    warm = []
+    for _ in range(repeats):
+        t2 = time.perf_counter()
+        calib.calibrate_rig(scene.in_air, scene.frames, **kw)
+        warm.append(time.perf_counter() - t2)
+    free = res.determined["shared"]
+    crb = calib.rig_cramer_rao_bound(
+        scene.cameras, scene.cam_from_ref, scene.frames, scene.ref_from_board, scene.noise_px,
+        shared_port=True, free=[g for g in free if not g.startswith("thickness")] + (["thickness"] if any(
+            g.startswith("thickness") for g in free) else []),
+    )  # fmt: skip
+    port = res.interface
+    row = dict(
+        method="flatport, 3 cameras behind one aquarium wall (10 mm glass, start 8 mm), r estimated",
+        plane_d_err_mm=1e3 * (float(port.distance) - scene.interface_distance),
+        sigma_d_mm=1e3 * res.std["distance"],
+        crb_d_mm=1e3 * crb.std["distance"],
+        normal_err_deg=_angle_deg(port.normal, scene.interface_normal),
+        normal_std_deg=res.normal_std_deg["shared"],
+        crb_normal_deg=crb.normal_deg.get(""),
+        determined="/".join(free),
+        held=", ".join(f"{g} ({v[1].split(':')[0]})" for g, v in res.held["shared"].items()),
+        rms_px=res.rms,
+        seconds_cold=cold,
+        seconds_warm=float(np.median(warm)) if warm else None,
+    )
+    print(json.dumps(dict(row=row, seeds=[], crb={}), default=float), flush=True)
+
+
 def _run_child(config, repeats, noise_seeds):
-    code = f"from benchmarks.rig_bench import _child_main; _child_main({config}, {repeats}, {list(noise_seeds)!r})"
+    if config == "wall":
+        code = f"from benchmarks.rig_bench import _wall_child_main; _wall_child_main({repeats})"
+    else:
+        code = f"from benchmarks.rig_bench import _child_main; _child_main({config}, {repeats}, {list(noise_seeds)!r})"
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root)
     if out.returncode != 0:
@@ -209,7 +252,10 @@ def run_rig_bench(out_dir=None, quick=False, log=print):
             log(f"[rig] AquaCal, noise draw {s}")
             r = aquacal_row(aquacal_minimal_scene(SEED, noise_seed=s), "defaults")
             seed_rows.append(dict(noise_seed=s, **r))
-    return dict(rows=rows, bound=crb, noise_draws=seed_rows, summary=_summary(rows, seed_rows, crb))
+    log("[rig] flatport, aquarium wall")
+    wall = _run_child("wall", repeats, ())["row"]
+    return dict(rows=rows, bound=crb, noise_draws=seed_rows, aquarium_wall=[wall],
+                summary=_summary(rows, seed_rows, crb))  # fmt: skip
 
 
 def _summary(rows, seed_rows, crb):

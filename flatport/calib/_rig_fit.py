@@ -100,7 +100,7 @@ def _robust(prob, fit, mask):
         weights = tuple(
             np.concatenate([m, np.zeros_like(w[prob.V :])]) for m, w in zip(inl, prob.w, strict=True)
         )
-        fit = prob.fit(fit.params, mask, weights)
+        fit = prob.fit(fit.params, mask, weights, loose=True)
         steps += fit.steps
         e = raw_residual_norms(prob, fit.params)
         new = (e <= np.sqrt(REJECT_CHI2) * _mad_sigma(e, inl)) & real
@@ -183,7 +183,9 @@ def calibrate_rig(
     t2 = time.perf_counter()
     say(f"full model: {prob.C} cameras, {prob.V} frames")
     mask = prob.mask(free)
-    fit = prob.fit(best.params, mask)
+    # every fit before the last is loose: a near-degenerate model (a glass slab next to d) crawled for 179
+    # tight LM steps here before the model selection could hold what the views do not determine
+    fit = prob.fit(best.params, mask, loose=True)
     steps += fit.steps
     weights = prob.w
     inliers = np.stack([w[: prob.V] > 0 for w in prob.w])
@@ -201,16 +203,17 @@ def calibrate_rig(
         say("model selection")
         nominal = _nominal(prob, fit.params, r0, inputs.thicknesses)
         fit, free, reasons, tests = select_rig_model(prob, fit, free, nominal, weights, sigma)
-        sigma = float(np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1)))
-        held = {key: (group_value(fit.params, *key), why) for key, why in reasons.items()}
         timings["model_selection"] = time.perf_counter() - t3
+    t4 = time.perf_counter()
+    fit = prob.fit(fit.params, prob.mask(free), weights)  # the selected model, to the full tolerance
+    sigma = float(np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1)))
+    held = {key: (group_value(fit.params, *key), why) for key, why in reasons.items()} if select else {}
     for k, gs in fixed.items():
         for g in sorted(gs):
             held[(k, g)] = (group_value(fit.params, k, g), "fixed by the caller")
 
-    t4 = time.perf_counter()
     unc = uncertainty(prob, fit, free, sigma)
-    timings["uncertainty"] = time.perf_counter() - t4
+    timings["final_fit_and_uncertainty"] = time.perf_counter() - t4
     timings["total"] = time.perf_counter() - t0
     timings["lm_steps_before_selection"] = steps
     return _result(prob, fit, unc, sigma, free, held, tests, inliers, timings)

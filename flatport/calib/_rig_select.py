@@ -61,8 +61,9 @@ def _drop(free, k, g):
 def select_rig_model(prob, fit, free, nominal, weights, sigma):
     """Decide which groups of `free` ({port index: [groups]}) the views determine.
 
-    nominal: a `RigParams` holding each group's nominal value. Returns (fit of the selected model, free kept,
-    held {(port index, group): reason}, tests: list of dicts).
+    nominal: a `RigParams` holding each group's nominal value. Every fit here is loose (the caller polishes the
+    selected model). Returns (fit of the selected model, free kept, held {(port index, group): reason},
+    tests: list of dicts).
     """
     free = {k: list(gs) for k, gs in free.items()}
     held, records = {}, []
@@ -85,7 +86,7 @@ def select_rig_model(prob, fit, free, nominal, weights, sigma):
         records.append(
             dict(port=labels[k], group=g, test="identifiability", delta_chi2=float("nan"), kept=False)
         )
-        fit = prob.fit(prob.hold(fit.params, [g], nominal, k), prob.mask(free), weights)
+        fit = prob.fit(prob.hold(fit.params, [g], nominal, k), prob.mask(free), weights, loose=True)
     penalty = np.log(prob.n_obs)
     drop = []
     for k, gs in free.items():
@@ -114,7 +115,7 @@ def select_rig_model(prob, fit, free, nominal, weights, sigma):
         params = fit.params
         for k, g in drop:
             params = prob.hold(params, [g], nominal, k)
-        fit = prob.fit(params, prob.mask(free), weights)
+        fit = prob.fit(params, prob.mask(free), weights, loose=True)
     return fit, free, held, records
 
 

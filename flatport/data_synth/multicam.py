@@ -28,6 +28,7 @@ from .views import WATER_RATIO, _project, _rotation_from_rvec, _rotation_z, _rot
 __all__ = [
     "MulticamScene",
     "aquacal_minimal_scene",
+    "aquarium_wall_scene",
     "charuco_frames",
     "water_surface_rig",
 ]
@@ -257,5 +258,97 @@ def aquacal_minimal_scene(seed=42, *, n_cameras=2, n_frames=10, noise_px=0.3, la
         corner_ids=ids,
         true_image_points=clean,
         ref_from_board=[(np.asarray(r), np.asarray(t)) for r, t in poses],
+        noise_px=float(noise_px),
+    )
+
+
+def aquarium_wall_scene(
+    n_cameras=3,
+    seed=0,
+    *,
+    n_frames=12,
+    spacing=0.12,
+    yaw_deg=4.0,
+    wall_tilt_deg=8.0,
+    wall_distance=0.08,
+    glass=(0.01, 1.49),
+    ratio=WATER_RATIO,
+    board=None,
+    distance=(0.5, 1.5),
+    noise_px=0.2,
+    min_corners=AQUACAL_MIN_CORNERS,
+):
+    """Cameras side by side behind one aquarium wall (a glass slab, then water), as a `MulticamScene`.
+
+    Camera c sits `spacing` [m] along the reference camera's x axis per index, turned about its y axis by
+    yaw_deg * (-1)^c (camera 0 not turned); the wall is the plane at wall_distance [m] from camera 0 whose
+    normal is tilted by wall_tilt_deg, with the glass slab (thickness [m], ratio) behind it. Frames: board
+    poses drawn around camera 0's view (`views.pose_candidates`, distance from camera 0 [m], tilts up to 40
+    degrees) that camera 0 sees whole and at least one other camera sees `min_corners` of; each camera lists
+    the corners inside its image.
+    """
+    from .boards import BoardSpec as _Spec
+    from .views import _check_range, in_image, pose_candidates, tilted_normal
+
+    board = _Spec() if board is None else board
+    pts = board.object_points()
+    distance = _check_range("distance", distance)
+    rng = np.random.default_rng(seed)
+    normal = tilted_normal(wall_tilt_deg, 60.0)
+    K = np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]])
+    size = (1280, 960)
+    cameras, cam_from_ref = {}, {}
+    for c in range(int(n_cameras)):
+        yaw = np.radians(0.0 if c == 0 else yaw_deg * (-1) ** c)
+        R = np.array([[np.cos(yaw), 0.0, np.sin(yaw)], [0.0, 1.0, 0.0], [-np.sin(yaw), 0.0, np.cos(yaw)]])
+        t = -R @ np.array([c * spacing, 0.0, 0.0])
+        n_cam = R @ normal
+        port = flatport.FlatPort(n_cam, wall_distance + n_cam @ t, ratio, layers=(tuple(glass),))
+        cameras[f"cam{c}"] = flatport.RefractiveCamera(K, np.zeros(5), port)
+        cam_from_ref[f"cam{c}"] = (R, t)
+    names = list(cameras)
+    frames, ids, clean, poses = [], [], [], []
+    noise = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+    for _ in range(400):
+        Rs, ts = pose_candidates(rng, cameras["cam0"], pts.mean(axis=0), distance, 40.0, 30.0, size, 20)
+        for R, t in zip(Rs, ts, strict=True):
+            if not np.all(np.isfinite(t)):
+                continue
+            in_ref = pts @ R.T + t
+            seen = {}
+            for n in names:
+                Rc, tc = cam_from_ref[n]
+                uv, ok = _project(cameras[n], in_ref @ Rc.T + tc)
+                ok = in_image(uv, ok, size, 0)
+                if ok.sum() >= min_corners:
+                    seen[n] = (uv, ok)
+            if "cam0" not in seen or not seen["cam0"][1].all() or len(seen) < 2:
+                continue
+            frame, frame_ids, frame_clean = {}, {}, {}
+            for n, (uv, ok) in seen.items():
+                frame[n] = (pts[ok].copy(), uv[ok] + noise.normal(0.0, noise_px, (int(ok.sum()), 2)))
+                frame_ids[n], frame_clean[n] = np.flatnonzero(ok), uv[ok]
+            frames.append(frame)
+            ids.append(frame_ids)
+            clean.append(frame_clean)
+            poses.append((np.asarray(flatport.rvec_from_rotation(jnp.asarray(R))), t.copy()))
+            if len(frames) == n_frames:
+                break
+        if len(frames) == n_frames:
+            break
+    else:
+        raise ValueError(f"found only {len(frames)} of {n_frames} frames; widen distance or reduce spacing")
+    return MulticamScene(
+        cameras=cameras,
+        cam_from_ref=cam_from_ref,
+        interface_normal=normal,
+        interface_distance=float(wall_distance),
+        ratio=float(ratio),
+        board=board,
+        image_size=size,
+        frames=frames,
+        corner_ids=ids,
+        true_image_points=clean,
+        ref_from_board=poses,
         noise_px=float(noise_px),
     )
