@@ -225,7 +225,11 @@ def test_stereo_charuco_views_pair_by_name_and_id(tmp_path):
 
     rig = types.SimpleNamespace(left=cam, right=cam)
     res = types.SimpleNamespace(rig=rig, R=np.eye(3), t=np.zeros(3), rvecs=[poses[1][0]], tvecs=[poses[1][1]])
-    cli_calibrate._stereo_overlays(tmp_path / "ov", res, objs, sides, 20.0)
+    def write(path, image):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        oa.write_image(path, image)
+
+    cli_calibrate._stereo_overlays(tmp_path / "ov", res, objs, sides, 20.0, write)
     names = {p.relative_to(tmp_path / "ov").as_posix() for p in (tmp_path / "ov").rglob("*.png")}
     assert names == {"left/a_png.png", "left/b_png.png", "right/a_jpg.png", "right/b_png.png"}
 
