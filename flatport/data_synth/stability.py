@@ -331,7 +331,7 @@ def rule_check(n=100_000, seed=7, log=print):
     cheapest count meeting the tolerance."""
     fams = stress_families(n=n, seed=seed)
     cols = ("e", "r", "sx", "sy")
-    errs, angles = {k: [] for k in range(0, 7)}, []
+    errs, angles = {k: [] for k in range(1, 7)}, []  # step counts the public call accepts (1..)
     for f in fams.values():
         a = [f[c] for c in cols]
         y8, u8 = (np.asarray(x) for x in flatport.refrax_2d_yu(*a, iterations=8))
@@ -362,7 +362,7 @@ def rule_check(n=100_000, seed=7, log=print):
                     "tol_rel": tol,
                     "chosen_iterations": k,
                     "worst_err_chosen": worst[k],
-                    "worst_err_one_fewer": worst[k - 1] if k > 0 else None,
+                    "worst_err_one_fewer": worst[k - 1] if k > 1 else None,
                     "cheapest_meeting_tol": cheapest,
                     "meets": "yes" if worst[k] <= max(tol, flatport.FLOAT64_FLOOR) else "NO",
                 }
