@@ -70,17 +70,27 @@ def _timings(n, repeats, devices=None):
 
         def fn(rig=rig, kw=kw, name=name):
             c0 = time.process_time()
-            jax.block_until_ready(reconstruct.triangulate(rig, uv_l, uv_r, **kw))
+            # the public call, numpy in; np.asarray of every output is what a numpy caller does next
+            res = reconstruct.triangulate(rig, uv_l, uv_r, **kw)
+            [np.asarray(a) for a in jax.block_until_ready(res) if a is not None]
             cpu[name].append(time.process_time() - c0)
 
-        fns.append(fn)
+        # each case's streaming baseline, just before it: numpy hypot over the same pixel array
+        fns += [lambda: np.hypot(uv_l[:, 0], uv_l[:, 1]), fn]
     # interleaved, run by run: a slow spell of the shared VM hits every case alike (run in sequence, one
     # bench run measured the same kernel at 6.7 and 13 M pairs/s as two cases)
     walls = _common.interleaved_times(fns, repeats=repeats, warmup=1)
-    for (name, _, _), w in zip(cases, walls, strict=True):
+    for k, (name, _, _) in enumerate(cases):
+        base, w = np.array(walls[2 * k]), np.array(walls[2 * k + 1])
         wall = float(np.median(w))
         # cpu[name][0] is the warm-up call (compilation included)
-        out[name] = dict(pairs_per_s=n / wall, wall_s=wall, cpu_s_per_run=float(np.median(cpu[name][1:])))
+        out[name] = dict(
+            pairs_per_s=n / wall,
+            wall_s=wall,
+            cpu_s_per_run=float(np.median(cpu[name][1:])),
+            hypot_baseline_M_per_s=n / float(np.median(base)) / 1e6,
+            ratio_to_hypot=float(np.median(w / base)),
+        )
     if devices is None:
         out["compile_options"] = _compile_option_ratios(rig0, uv_l, uv_r, n, repeats)
     return out

@@ -20,8 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _blocks, _config
 from . import _checks as checks
-from . import _config
 from ._quartic import refrax_quartic
 from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter, window_scale
 
@@ -63,30 +63,36 @@ def _media(e, r, sx, dense=None):
 _SATURATED = 1e16
 
 
-def _halley_yu(e, r, sx, sy, iterations, adaptive=False, saturate=False):
-    """(y, u) by the ray-parameter Halley solver (see `_raysolve`). Lengths should be O(1) (callers scale
-    them); saturate: also the closed form where the ray grazes in the denser medium (refrax_2d's points 1e200
-    m along the line, whose z^2 would overflow; a camera's such rays lie ~1e-40 rad from the image plane)."""
+def _halley_yu(e, r, sx, sy, iterations, adaptive=False, saturate=False, dense=None, length_scale=None):
+    """(y, u) by the ray-parameter Halley solver (see `_raysolve`). The solver's lengths must keep its degree-2
+    products finite: length_scale, a per-point power of two (`window_scale`), scales them for the solve alone
+    (the ray parameter z is scale-free; y and u come from the unscaled lengths times z, so results far below
+    the inputs keep their digits). saturate: also the closed form where the ray grazes in the denser medium
+    (refrax_2d's points 1e200 m along the line, whose z^2 would overflow; a camera's such rays lie ~1e-40 rad
+    from the image plane). dense: r >= 1 as a Python bool when the caller read it on the host."""
+    kw = dict(saturate=saturate, length_scale=length_scale)
+    if dense is not None:
+        return _halley_yu_media(e, r, sx, sy, iterations, adaptive, bool(dense), **kw)
     if jnp.ndim(r) == 0:
         if not isinstance(r, jax.core.Tracer):
             dense = bool(np.asarray(r) >= 1.0)
-            return _halley_yu_media(e, r, sx, sy, iterations, adaptive, dense, saturate)
+            return _halley_yu_media(e, r, sx, sy, iterations, adaptive, dense, **kw)
         # One port with a traced ratio (a camera passed to a jitted function, calibration): which medium is
         # the rarer one is a single branch for all points, not a per-point select. The select form made XLA
         # carry both media through every Halley step and ran 3x slower (bench: projection).
         return jax.lax.cond(
             r >= 1.0,
-            lambda *a: _halley_yu_media(*a, iterations, adaptive, True, saturate),
-            lambda *a: _halley_yu_media(*a, iterations, adaptive, False, saturate),
+            lambda *a: _halley_yu_media(*a, iterations, adaptive, True, **kw),
+            lambda *a: _halley_yu_media(*a, iterations, adaptive, False, **kw),
             e,
             r,
             sx,
             sy,
         )
-    return _halley_yu_media(e, r, sx, sy, iterations, adaptive, None, saturate)
+    return _halley_yu_media(e, r, sx, sy, iterations, adaptive, None, **kw)
 
 
-def _halley_yu_media(e, r, sx, sy, iterations, adaptive, dense, saturate):
+def _halley_yu_media(e, r, sx, sy, iterations, adaptive, dense, saturate=False, length_scale=None):
     s = jnp.abs(sy)
     dense, alpha, beta, A, B = _media(e, r, sx, dense)
     # alpha = 0 (eye on the line, or point on it with r < 1): the rarer medium has zero length, the ray there may
@@ -103,7 +109,11 @@ def _halley_yu_media(e, r, sx, sy, iterations, adaptive, dense, saturate):
     else:
         s_solve = s
     safe_alpha = jnp.where(degenerate, 1.0, alpha)
-    z = solve_ray_parameter(safe_alpha, ((beta, A, B),), s_solve, iterations, adaptive)
+    if length_scale is None:
+        z = solve_ray_parameter(safe_alpha, ((beta, A, B),), s_solve, iterations, adaptive)
+    else:
+        c = length_scale
+        z = solve_ray_parameter(safe_alpha * c, ((beta * c, A, B),), s_solve * c, iterations, adaptive)
     lin = safe_alpha * z
     nonlin = beta * z * jax.lax.rsqrt(A + B * z * z)
     lin_deg = jnp.where(beta > 0, jnp.maximum(0.0, s - sat), s)
@@ -270,6 +280,63 @@ def _inputs(e, r, sx, sy):
     return e, r, jnp.broadcast_to(sx, shape), jnp.broadcast_to(sy, shape)
 
 
+def _host_scalar(a):
+    """float(a) for a concrete real scalar (Python number, numpy or jax 0-d array), else None."""
+    if isinstance(a, jax.core.Tracer) or isinstance(a, bool | np.bool_) or np.ndim(a) != 0:
+        return None
+    if isinstance(a, int | float):
+        return float(a)
+    dtype = getattr(a, "dtype", None)
+    if dtype is None or np.dtype(dtype).kind not in "fiu":
+        return None
+    return float(a)
+
+
+def _as_points(a, name):
+    """sx or sy as float64 without a device round trip: numpy stays numpy (the kernel copies blocks of it)."""
+    if isinstance(a, jax.Array):
+        return checks.real(a, name)
+    return checks.real_numpy(a, name)
+
+
+def _one_port_impl(e, r, sx, sy, dense, iterations, with_u):
+    shape = jnp.broadcast_shapes(sx.shape, sy.shape)
+    sx, sy = jnp.broadcast_to(sx, shape), jnp.broadcast_to(sy, shape)
+    # as `_refrax_2d_impl`: lengths scaled per point by a power of two (exact), into the window of 1e300
+    c = window_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)), 300, 300)
+    y, u = _halley_yu(e, r, sx, sy, iterations, saturate=True, dense=dense, length_scale=c)
+    bad = ~(jnp.isfinite(sx) & jnp.isfinite(sy))  # e and r were checked on the host
+    y = jnp.where(bad, jnp.nan, y)
+    return y, (jnp.where(bad, jnp.nan, u) if with_u else None)
+
+
+# e and r are runtime scalars (a new port value reuses the compilation); which medium is the rarer one
+# (r >= 1) is read on the host and is static, so the kernel holds one branch: with r traced, the lax.cond
+# between the media ran ~2x slower than the jit-with-constants pattern (bench: public_speed).
+_one_port_jit = _config.jit(_one_port_impl, static_argnums=(4, 5, 6))
+
+
+def _one_port(e, r, sx, sy, iterations, with_u):
+    """The default method for one port (concrete scalar e and r), as `_refrax_2d_impl` computes it; numpy
+    points run in cache-sized blocks (numpy in, numpy out)."""
+    sx, sy = _as_points(sx, "sx"), _as_points(sy, "sy")
+    try:
+        shape = np.broadcast_shapes(sx.shape, sy.shape)
+    except ValueError as err:
+        raise ValueError(f"e, r, sx, sy must broadcast together; got sx{sx.shape}, sy{sy.shape}") from err
+    k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
+    if not (np.isfinite(e) and np.isfinite(r) and e >= 0 and r > 0):
+        nan = jnp.full(shape, jnp.nan)
+        return nan, (nan if with_u else None)
+    e, r, dense = np.float64(e), np.float64(r), bool(r >= 1.0)
+    if isinstance(sx, np.ndarray) and isinstance(sy, np.ndarray):
+        rows = [np.broadcast_to(a, shape).reshape(-1) for a in (sx, sy)]  # views where no broadcast is needed
+        out = _blocks.map_row_blocks(lambda a, b: _one_port_jit(e, r, a, b, dense, k, with_u), rows)
+        if out is not None:
+            return tuple(None if o is None else o.reshape(shape) for o in out)
+    return _one_port_jit(e, r, sx, sy, dense, k, with_u)
+
+
 def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
     """(y, u): refrax coordinate y and the offset u = s_y - y, each computed directly.
 
@@ -281,6 +348,9 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
     every stress family from its start; see docs/benchmarks.md), "newton" 40, "bisection" 64.
     """
     iterations = _check_method(method, iterations)
+    e_host, r_host = _host_scalar(e), _host_scalar(r)
+    if method == "halley" and e_host is not None and r_host is not None:
+        return _one_port(e_host, r_host, sx, sy, iterations, True)
     e, r, sx, sy = _inputs(e, r, sx, sy)
     if method == "numpy_roots":
         return _refrax_2d_impl(e, r, sx, sy, method, iterations)
@@ -290,10 +360,9 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
 def _refrax_2d_impl(e, r, sx, sy, method, iterations):
     if method == "halley":
         k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
-        # lengths scaled per point by a power of two (exact) so the largest is ~1: no overflow at 1e300
+        # the solve's lengths scaled per point by a power of two (exact): no overflow at 1e300
         c = window_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)), 300, 300)
-        y, u = _halley_yu(e * c, r, sx * c, sy * c, k, saturate=True)
-        y, u = y / c, u / c
+        y, u = _halley_yu(e, r, sx, sy, k, saturate=True, length_scale=c)
     else:
         if method == "numpy_roots":
             y = _numpy_roots_y(e, r, sx, sy)
@@ -316,5 +385,12 @@ _refrax_2d_jit = _config.jit(_refrax_2d_impl, static_argnums=(4, 5))
 
 
 def refrax_2d(e, r, sx, sy, method="halley", iterations=None):
-    """Refrax coordinate y (the root of eq. (5) in [0, s_y]); see `refrax_2d_yu` for arguments."""
+    """Refrax coordinate y (the root of eq. (5) in [0, s_y]); see `refrax_2d_yu` for arguments.
+
+    With one port (scalar e and r) and the default method this computes y alone, in one pass over the points.
+    """
+    iterations = _check_method(method, iterations)
+    e_host, r_host = _host_scalar(e), _host_scalar(r)
+    if method == "halley" and e_host is not None and r_host is not None:
+        return _one_port(e_host, r_host, sx, sy, iterations, False)[0]
     return refrax_2d_yu(e, r, sx, sy, method=method, iterations=iterations)[0]

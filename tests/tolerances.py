@@ -89,3 +89,6 @@ DENSE_VALID_SHARE_160 = 0.85
 # against the mpmath derivative, relative to the largest entry.
 EXTREME_PX_REL = 1e-13
 EXTREME_JAC_REL = 1e-9
+# --- test_rig.py: a rig calibration's estimate against the Cramér–Rao bound at the truth
+RIG_CRB_SIGMAS = 4.0  # per-scene |error| < 4 sigma_CRB (p ~ 6e-5 per Gaussian component)
+RIG_STD_VS_CRB = 1.5  # reported std within a factor 1.5 of the bound at the truth

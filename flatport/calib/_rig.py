@@ -1,7 +1,9 @@
-"""A calibrated stereo rig of two refractive cameras, and JSON (de)serialisation of cameras and rigs.
+"""A rig of refractive cameras: `Rig` (C cameras) and `StereoRig` (its two-camera case), with JSON files.
 
-Extrinsics: x_right = R x_left + t (cv2.stereoCalibrate's convention), metres. `reconstruct.triangulate` takes
-the rig (attributes left, right, R, t).
+Each camera has its own OpenCV camera frame and its own `FlatPort` in that frame. A `Rig` holds every
+camera's pose cam_from_ref: x_cam = rotations[c] @ x_ref + translations[c] (metres); a `StereoRig` is a Rig
+whose reference is the left camera, so x_right = R x_left + t (cv2.stereoCalibrate's convention).
+`reconstruct.triangulate` takes a stereo rig (attributes left, right, R, t).
 """
 
 import dataclasses
@@ -10,120 +12,214 @@ import os
 import tempfile
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 import flatport
 
+from ._serial import camera_from_dict, camera_to_dict
+
+RIG_SCHEMA = "flatport.rig/1"
 SCHEMA = "flatport.stereo_rig/1"
 
 
-def camera_to_dict(camera):
-    """JSON-ready dict of a RefractiveCamera: K, dist, port (normal, distance, ratio, layers)."""
-    port = camera.port
-    return dict(
-        K=np.asarray(camera.K).tolist(),
-        dist=np.asarray(camera.dist).tolist(),
-        port=dict(
-            normal=np.asarray(port.normal).tolist(),
-            distance=float(port.distance),
-            ratio=float(port.ratio),
-            layers=[[float(t), float(r)] for t, r in zip(port.thicknesses, port.layer_ratios, strict=True)],
-        ),
-    )
-
-
-def camera_from_dict(d, name="camera"):
-    """RefractiveCamera from `camera_to_dict`'s dict; ValueError naming the key for anything that cannot be
-    right (missing keys, non-numbers, NaN, a zero normal, a distance or ratio <= 0). dist and port.layers may
-    be left out (no distortion, no slabs)."""
-    if not isinstance(d, dict):
-        raise ValueError(f"{name}: expected an object with K, dist, port, got {type(d).__name__}")
-    keys = "needs K, dist, port{normal, distance, ratio, layers}"
+def _write_atomically(path, text):
+    """Write text to path through a temporary file in its folder, renamed when complete (no half file)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        p = d["port"]
-        if not isinstance(p, dict):
-            raise ValueError(f"port must be an object, got {type(p).__name__}")
-        layers = p.get("layers", [])
-        if not isinstance(layers, list | tuple) or not all(isinstance(x, list | tuple) for x in layers):
-            raise ValueError(f"port.layers must be a list of [thickness, ratio] pairs, got {layers!r}")
-        port = flatport.FlatPort(p["normal"], p["distance"], p["ratio"], layers=[tuple(x) for x in layers])
-        return flatport.RefractiveCamera(d["K"], d.get("dist", []), port)
-    except KeyError as err:
-        raise ValueError(f"{name}: missing key {err} ({keys})") from None
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{name}: {err}") from None
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
-@dataclasses.dataclass(frozen=True)
-class StereoRig:
-    """Two refractive cameras and right_from_left: x_right = R @ x_left + t."""
+def _read_json(path):
+    try:
+        return json.loads(Path(path).read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text (JSON) file") from None
 
-    left: flatport.RefractiveCamera
-    right: flatport.RefractiveCamera
-    R: np.ndarray
-    t: np.ndarray
 
-    def __post_init__(self):
-        R, t = flatport.checks.stereo_rig(self.left, self.right, self.R, self.t)
-        object.__setattr__(self, "R", R)
-        object.__setattr__(self, "t", t)
+def _unnest(d, what):
+    """The rig's dict: d itself, or d["rig"] for the result JSON of `flatport calibrate-stereo`."""
+    if not isinstance(d, dict):
+        raise ValueError(f"not a {what}: expected a JSON object, got {type(d).__name__}")
+    if "schema" not in d and isinstance(d.get("rig"), dict):
+        d = d["rig"]
+    return d
+
+
+def _require(d, keys, what):
+    missing = [k for k in keys if k not in d]
+    if missing:
+        raise ValueError(f"{what}: missing key(s) {', '.join(missing)} (needs {', '.join(keys)})")
+
+
+@dataclasses.dataclass(frozen=True, init=False, eq=False)
+class Rig:
+    """C >= 1 refractive cameras and their poses cam_from_ref, (C, 3, 3) rotations and (C, 3) translations
+    [m]: x_cam = rotations[c] @ x_ref + translations[c]. image_size: (width, height) [px] if known."""
+
+    cameras: tuple
+    rotations: np.ndarray
+    translations: np.ndarray
+    image_size: tuple | None
+
+    def __init__(self, cameras, rotations, translations, image_size=None):
+        cameras = tuple(cameras)
+        if not cameras:
+            raise ValueError("cameras must hold at least one flatport.RefractiveCamera")
+        for i, cam in enumerate(cameras):
+            flatport.checks.instance(
+                cam, f"cameras[{i}]", flatport.RefractiveCamera, "flatport.RefractiveCamera"
+            )
+        if len(rotations) != len(cameras) or len(translations) != len(cameras):
+            raise ValueError(
+                f"{len(cameras)} cameras need {len(cameras)} rotations and translations, got "
+                f"{len(rotations)} and {len(translations)}"
+            )
+        poses = [
+            flatport.checks.extrinsics(R, t, f"cam_from_ref of camera {c} (x_cam = R x_ref + t)")
+            for c, (R, t) in enumerate(zip(rotations, translations, strict=True))
+        ]
+        object.__setattr__(self, "cameras", cameras)
+        object.__setattr__(self, "rotations", np.stack([np.asarray(R) for R, _ in poses]))
+        object.__setattr__(self, "translations", np.stack([np.asarray(t) for _, t in poses]))
+        size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+        object.__setattr__(self, "image_size", size)
+
+    @property
+    def n_cameras(self):
+        return len(self.cameras)
+
+    def cam_from_cam(self, dst, src):
+        """(R, t) with x_dst = R x_src + t between cameras `src` and `dst`."""
+        R = self.rotations[dst] @ self.rotations[src].T
+        return R, self.translations[dst] - R @ self.translations[src]
+
+    def points_in_camera(self, points_in_ref, camera):
+        """(N, 3) points in the reference frame -> camera `camera`'s frame (numpy)."""
+        return np.asarray(points_in_ref, np.float64) @ self.rotations[camera].T + self.translations[camera]
+
+    def board_pose_in_camera(self, rvec, tvec, camera):
+        """A board-to-reference pose (rvec (3,), tvec (3,)) -> the board-to-camera pose (numpy)."""
+        R_ref = np.asarray(flatport.rotation_from_rvec(jnp.asarray(rvec, jnp.float64)))
+        R = self.rotations[camera] @ R_ref
+        t = self.rotations[camera] @ np.asarray(tvec, np.float64) + self.translations[camera]
+        return np.asarray(flatport.rvec_from_rotation(jnp.asarray(R))), t
+
+    def pair(self, left, right):
+        """The `StereoRig` of cameras `left` and `right` (its R, t: right_from_left)."""
+        R, t = self.cam_from_cam(right, left)
+        return StereoRig(self.cameras[left], self.cameras[right], R, t, self.image_size)
+
+    def to_dict(self):
+        d = dict(
+            schema=RIG_SCHEMA,
+            cameras=[camera_to_dict(c) for c in self.cameras],
+            rotations=self.rotations.tolist(),
+            translations=self.translations.tolist(),
+        )
+        if self.image_size is not None:
+            d["image_size"] = list(self.image_size)
+        return d
+
+    @classmethod
+    def from_dict(cls, d):
+        """A Rig from `Rig.to_dict` or `StereoRig.to_dict` (also nested under "rig", as in the result JSON of
+        `flatport calibrate-stereo`): a stereo file gives a `StereoRig`. ValueError for what cannot be a rig."""
+        d = _unnest(d, "rig")
+        if d.get("schema") == SCHEMA:
+            return StereoRig.from_dict(d)
+        if d.get("schema") != RIG_SCHEMA:
+            raise ValueError(
+                f"not a rig file: schema {d.get('schema')!r}, expected {RIG_SCHEMA!r} or {SCHEMA!r}"
+            )
+        _require(d, ("cameras", "rotations", "translations"), "rig")
+        cams = [camera_from_dict(c, f"cameras[{i}]") for i, c in enumerate(d["cameras"])]
+        try:
+            return Rig(cams, d["rotations"], d["translations"], d.get("image_size"))
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"rig: {err}") from None
+
+    def save(self, path):
+        """Write the rig as JSON (atomically: a temporary file renamed, so a failure leaves no half file)."""
+        _write_atomically(path, json.dumps(self.to_dict(), indent=2))
+
+    @classmethod
+    def load(cls, path):
+        """The rig of a JSON file; ValueError (naming the file) if it cannot be a rig."""
+        doc = _read_json(path)
+        try:
+            return cls.from_dict(doc)
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from None
+
+
+@dataclasses.dataclass(frozen=True, init=False, eq=False)
+class StereoRig(Rig):
+    """Two refractive cameras and right_from_left: x_right = R @ x_left + t (the left camera is the reference)."""
+
+    def __init__(self, left, right, R, t, image_size=None):
+        R, t = flatport.checks.stereo_rig(left, right, R, t)
+        super().__init__((left, right), (np.eye(3), R), (np.zeros(3), t), image_size)
+
+    @property
+    def left(self):
+        return self.cameras[0]
+
+    @property
+    def right(self):
+        return self.cameras[1]
+
+    @property
+    def R(self):
+        return self.rotations[1]
+
+    @property
+    def t(self):
+        return self.translations[1]
 
     @property
     def baseline(self):
         """Distance between the camera centres [m]."""
         return float(np.linalg.norm(self.t))
 
+    def to_right(self, points_left):
+        """(N, 3) points in the left frame -> the right frame."""
+        return self.points_in_camera(points_left, 1)
+
+    def right_pose(self, rvec, tvec):
+        """Board-to-left pose -> board-to-right pose (rvec (3,), tvec (3,))."""
+        return self.board_pose_in_camera(rvec, tvec, 1)
+
     def to_dict(self):
-        return dict(
+        d = dict(
             schema=SCHEMA,
             left=camera_to_dict(self.left),
             right=camera_to_dict(self.right),
             R=self.R.tolist(),
             t=self.t.tolist(),
         )
+        if self.image_size is not None:
+            d["image_size"] = list(self.image_size)
+        return d
 
     @classmethod
     def from_dict(cls, d):
         """StereoRig from `to_dict`'s dict (or a calibrate-stereo result with the rig under "rig"); ValueError
         for anything that cannot be a rig."""
-        if not isinstance(d, dict):
-            raise ValueError(f"not a stereo rig: expected a JSON object, got {type(d).__name__}")
-        if "schema" not in d and isinstance(d.get("rig"), dict):
-            d = d["rig"]  # the result JSON of `flatport calibrate-stereo` carries the rig under "rig"
+        d = _unnest(d, "stereo rig")
         if d.get("schema") != SCHEMA:
             raise ValueError(f"not a stereo rig file: schema {d.get('schema')!r}, expected {SCHEMA!r}")
-        missing = [k for k in ("left", "right", "R", "t") if k not in d]
-        if missing:
-            raise ValueError(f"stereo rig: missing key(s) {', '.join(missing)} (needs left, right, R, t)")
+        _require(d, ("left", "right", "R", "t"), "stereo rig")
         left, right = camera_from_dict(d["left"], "left"), camera_from_dict(d["right"], "right")
         try:
-            return cls(left, right, d["R"], d["t"])
+            return cls(left, right, d["R"], d["t"], d.get("image_size"))
         except (TypeError, ValueError) as err:
             raise ValueError(f"stereo rig: {err}") from None
-
-    def save(self, path):
-        """Write the rig as JSON (atomically: a temporary file renamed, so a failure leaves no half file)."""
-        path = Path(path)
-        text = json.dumps(self.to_dict(), indent=2)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w") as f:
-                f.write(text)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-
-    @classmethod
-    def load(cls, path):
-        """StereoRig from a JSON file; ValueError (naming the file) if it cannot be a rig."""
-        try:
-            doc = json.loads(Path(path).read_text())
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{path}: not valid JSON ({err})") from None
-        except UnicodeDecodeError:
-            raise ValueError(f"{path}: not a text (JSON) file") from None
-        try:
-            return cls.from_dict(doc)
-        except ValueError as err:
-            raise ValueError(f"{path}: {err}") from None

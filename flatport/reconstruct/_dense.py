@@ -5,6 +5,13 @@ No rectification: rectifying assumes pinholes, and behind flat ports the match o
 right camera's exact projection puts it; the final depth is that hypothesis itself, so it comes from the exact
 model by construction.
 
+Why a sweep and not rectification + StereoSGBM + an exact refinement: on the typical rig the exact curve
+leaves its best straight line by up to 3.8 px over 0.5-4 m (benchmark section "dense", table epipolar), so a
+pinhole rectification puts matches off its rows and SGBM's windows compare shifted patches; refining along the
+true curve afterwards is a per-pixel search along the curve, i.e. this sweep's last pass anyway. Coarse to
+fine keeps the exact projections affordable (about 13 hypotheses per full-resolution pixel), and the kernels
+are JAX, so the same code runs on a GPU.
+
 1. Pyramid of 2 x 2 means, coarsest level chosen so that the depth range spans at most MAX_SWEEP pixels of
    the right image there.
 2. Coarsest level: fronto-parallel sweep over inverse depth (steps of at most one right pixel), windowed ZNCC
@@ -72,7 +79,7 @@ def _grey(image, name):
 
 def check_images_match_rig(rig, shape_left, shape_right):
     """ValueError unless both images have one size (H, W) that fits the rig: the rig's image_size if it has
-    one, else both principal points in the middle half of the image."""
+    one, else both principal points within 20 % of the image size from its centre."""
     if tuple(shape_left[:2]) != tuple(shape_right[:2]):
         raise ValueError(
             f"image_left is {shape_left[1]}x{shape_left[0]} but image_right is {shape_right[1]}x"
@@ -84,7 +91,9 @@ def check_images_match_rig(rig, shape_left, shape_right):
         raise ValueError(f"the images are {w}x{h} but the rig was calibrated for {size[0]}x{size[1]} (W x H)")
     for name, cam in (("left", rig.left), ("right", rig.right)):
         cx, cy = float(cam.K[0, 2]), float(cam.K[1, 2])
-        if not (0.25 * w <= cx <= 0.75 * w and 0.25 * h <= cy <= 0.75 * h):
+        # a principal point further than 20 % of the size from the centre: calibrated at another resolution
+        # (half or double size puts it at the edge or a quarter in)
+        if abs(cx - (w - 1) / 2) > 0.2 * w or abs(cy - (h - 1) / 2) > 0.2 * h:
             raise ValueError(
                 f"the rig does not match the {w}x{h} images: the {name} camera's principal point "
                 f"({cx:.1f}, {cy:.1f}) is not near their centre; use the rig calibrated at this resolution"

@@ -109,7 +109,9 @@ def common_normal(o1, d1, o2, d2):
     """
     arrays = [flatport.checks.points(a, n) for a, n in ((o1, "o1"), (d1, "d1"), (o2, "o2"), (d2, "d2"))]
     if len({a.shape[0] for a in arrays}) != 1:
-        raise ValueError(f"o1, d1, o2, d2 must have the same number of rows, got {[a.shape[0] for a in arrays]}")
+        raise ValueError(
+            f"o1, d1, o2, d2 must have the same number of rows, got {[a.shape[0] for a in arrays]}"
+        )
     mid, gap, s1, s2, ok = _common_normal(*(_rows(a) for a in arrays))
     nan = lambda a: jnp.where(ok, a, jnp.nan)
     return jnp.stack([nan(m) for m in mid], axis=-1), nan(gap), nan(s1), nan(s2), ok
