@@ -185,7 +185,9 @@ def _diacaustic_from_refrax(e, r, y) -> DiacausticPoints:
     valid = (x2 >= -slack) & (e > 0.0) & (r > 0.0)
     big_x = jnp.sqrt(jnp.where(valid, jnp.maximum(x2, 0.0), 0.0))  # safe operand: finite gradients
     safe_a2 = jnp.where(valid, a2, 1.0)
-    pts = _branches(big_x**3 / safe_a2, m * y**3 / safe_a2, valid)
+    px, py = big_x**3 / safe_a2, m * y**3 / safe_a2
+    valid = valid & jnp.isfinite(px) & jnp.isfinite(py)  # a point beyond float64 is not a point
+    pts = _branches(px, py, valid)
     return DiacausticPoints(points=pts, refrax_y=jnp.where(valid, y, jnp.nan), valid=valid)
 
 

@@ -61,6 +61,8 @@ def _media(e, r, sx, dense=None):
 
 # z beyond this times sqrt(A / B) is "saturated": the nonlinear medium's offset has reached beta / sqrt(B).
 _SATURATED = 1e16
+# z below this: the refrax's first-order split is exact (its relative error is ~z^2).
+_PARAXIAL_Z = 2.0**-27
 
 
 def _halley_yu(e, r, sx, sy, iterations, adaptive=False, saturate=False, dense=None, length_scale=None):
@@ -120,6 +122,15 @@ def _halley_yu_media(e, r, sx, sy, iterations, adaptive, dense, saturate=False, 
     nonlin_deg = jnp.where(beta > 0, jnp.minimum(s, sat), 0.0)
     lin = jnp.where(degenerate, lin_deg, lin)
     nonlin = jnp.where(degenerate, nonlin_deg, nonlin)
+    if saturate:
+        # Closed forms where z leaves the float64 range the solver works in. r = 1 exactly (B = 0): the straight
+        # line (its z, s / (alpha + beta), may be 1e241). z below 2^-27 (S 1e-140 off the line at 1e308): the
+        # first-order split, exact to z^2 < 2^-54, with no z formed (it may underflow: 1e-449).
+        slope = alpha + beta * jax.lax.rsqrt(A)
+        straight = ((B <= 0) | (s <= _PARAXIAL_Z * slope)) & ~degenerate
+        total = jnp.where(straight, slope, 1.0)
+        lin = jnp.where(straight, s * (alpha / total), lin)
+        nonlin = jnp.where(straight, s * ((beta * jax.lax.rsqrt(A)) / total), nonlin)
     # beta = 0 (point on the line, r >= 1): y = s_y exactly, not alpha * (s / alpha).
     flat = beta <= 0.0
     lin = jnp.where(flat, s, lin)

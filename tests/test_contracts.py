@@ -264,12 +264,14 @@ def test_point_on_the_last_interface_with_r_below_one(layers):
 
 def test_ratio_below_zero_names_ratio_not_nan():
     """calibrate_housing(ratio=-1.333) reported "got nan"."""
-    objs, imgs = [np.zeros((6, 3))] * 3, [np.zeros((6, 2))] * 3  # the ratio is checked first
+    objs, imgs = [np.c_[np.arange(6.0), np.arange(6.0) % 2, np.zeros(6)]] * 3, [np.zeros((6, 2))] * 3
     for bad in (-1.333, 0.0, np.nan, "1.333"):
         with pytest.raises(ValueError, match=r"^ratio must be a finite number > 0"):
             calib.calibrate_housing(objs, imgs, K, None, ratio=bad)
         with pytest.raises(ValueError, match=r"^ratio must be a finite number > 0"):
             calib.calibrate_stereo(objs, imgs, imgs, K, None, K, None, ratio=bad)
+        with pytest.raises(ValueError, match=r"^ratio must be a finite number > 0"):
+            calib.calibrate_rig({"a": (K, None)}, [{"a": (objs[0], imgs[0])}] * 3, ratio=bad)
 
 
 def test_validation_adds_no_compilation_for_a_new_camera(cam):

@@ -17,6 +17,7 @@ import flatport
 
 from ._housing import NOMINAL_RATIO
 from ._params import PortParams, flatten, held_mask, intrinsics_K_numpy, port_group_names
+from ._problem import check_positive
 from ._rig_input import RigProblem, check_rig_inputs
 from ._rig_result import RigResult
 from ._rig_select import group_value, port_labels, prefixes, select_rig_model, uncertainty
@@ -163,6 +164,8 @@ def calibrate_rig(
             reference, unknown `fix` names.
     """
     say = progress or (lambda _msg: None)
+    ratio = check_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
+    nominal_ratio = check_positive(nominal_ratio, "nominal_ratio", "e.g. 1.333", optional=False)
     t0 = time.perf_counter()
     timings = {}
     inputs = check_rig_inputs(cameras, frames, layers, shared_port)

@@ -11,7 +11,7 @@ import functools
 import numpy as np
 
 from ._housing import calibrate_housing
-from ._problem import check_intrinsics, check_layers, check_views
+from ._problem import check_intrinsics, check_layers, check_positive, check_views
 from ._rig import StereoRig
 from ._rig_fit import calibrate_rig
 
@@ -107,6 +107,7 @@ def calibrate_stereo(
     Returns:
         `StereoResult` (its `.rig` can be saved and given to the triangulation).
     """
+    ratio = check_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
     objs, imgs_l = check_views(object_points, image_points_left, "object_points", "image_points_left")
     _, imgs_r = check_views(object_points, image_points_right, "object_points", "image_points_right")
     K1, dist1 = check_intrinsics(K1, dist1, "K1", "dist1")

@@ -172,9 +172,11 @@ def _focal_distances(points, port):
     h = points @ port.normal - port.far_distance
     t_t0, t_s0, a_t, a_s = _focal_parts(c0, cos_j, port)
     h = jnp.maximum(h, 0.0)
-    ok = ok & ok_a
-    t_t = jnp.where(ok, t_t0 + a_t * h, jnp.nan)
-    t_s = jnp.where(ok, t_s0 + a_s * h, jnp.nan)
+    t_t, t_s = t_t0 + a_t * h, t_s0 + a_s * h
+    # beyond float64 (lengths near 1e308, or their products): not a focal distance
+    ok = ok & ok_a & jnp.isfinite(t_t) & jnp.isfinite(t_s) & jnp.all(jnp.isfinite(v), axis=-1)
+    t_t = jnp.where(ok, t_t, jnp.nan)
+    t_s = jnp.where(ok, t_s, jnp.nan)
     return t_t, t_s, jnp.where(ok[:, None], v, jnp.nan), ok
 
 
@@ -197,6 +199,7 @@ def refractor_with_mask(points_in_camera, port, baseline=None):
         ok = ok & ok_b
         t = _combine(t_t, t_s, bt2, bs2)
     out = t[:, None] * v
+    ok = ok & jnp.all(jnp.isfinite(out), axis=-1)
     return jnp.where(ok[:, None], out, jnp.nan), ok
 
 

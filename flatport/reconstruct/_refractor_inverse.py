@@ -166,6 +166,7 @@ def _inverse(apparent_points, port, baseline):
     h = jnp.maximum(h, 0.0)
     lateral = _lateral(c0, p, tan_j, h, port)
     pts = (port.far_distance + h)[:, None] * port.normal + lateral[:, None] * e_lat
+    ok = ok & jnp.all(jnp.isfinite(pts), axis=-1)  # beyond float64 is not a point
     return pts, ok, jnp.where(ok, err, jnp.nan)
 
 
