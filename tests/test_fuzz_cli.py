@@ -13,6 +13,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from hypothesis import event
 from hypothesis import strategies as st
 
 from flatport.cli import main as cli
@@ -41,6 +42,7 @@ def _run(folder, argv):
             rc = stop.code
     text = err.getvalue()
     after = _snapshot(folder)
+    event(f"{argv[0]}: exit {rc}")
     assert rc in (0, 1, 2), f"exit {rc}: {text}"
     assert "Traceback" not in text, text
     assert not [p for p in after if ".tmp" in p], f"temporary files left: {sorted(after)}"
