@@ -4,8 +4,9 @@ XLA:CPU writes every intermediate that it does not fuse (each Halley or Newton s
 to memory, a pass over all N rows each. Called on blocks of BLOCK_ROWS rows, those intermediates stay in the
 cache, and the outputs go straight into preallocated numpy arrays (numpy in, numpy out: no device copies of
 the whole input or output). Blocks are dispatched one ahead of the copy-out (JAX dispatch is asynchronous), so
-copying overlaps the next block's kernel. The last block is padded to a power of two (at least MIN_ROWS) with
-`fill`, so any N runs on a few compiled shapes: a new N does not recompile. Only for concrete numpy inputs on
+copying overlaps the next block's kernel. Blocks are padded with `fill`: the last one of an input of more than
+BLOCK_ROWS rows to a full block, an input of fewer rows to a power of two (at least MIN_ROWS), so any N runs on
+a few compiled shapes: a new N does not recompile. Only for concrete numpy inputs on
 the CPU backend; jax arrays (device-resident, or on a GPU) and traced values take the one-call path.
 """
 
@@ -64,7 +65,9 @@ def map_row_blocks(kernel, arrays, fill=np.nan, block=BLOCK_ROWS, finish=None):
 
     for start in starts:
         stop = min(n, start + block)
-        rows = block if stop - start == block else padded_rows(stop - start)
+        # one shape for every block of a large input (a compilation costs seconds, a padded block milliseconds);
+        # a small input runs on its own power of two
+        rows = block if n >= block else padded_rows(n)
         blocks = [_pad(a[start:stop], rows, fill) for a in arrays]
         result = kernel(*blocks)
         if outs is None and pending is None and _traced(result):

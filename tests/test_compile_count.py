@@ -69,6 +69,16 @@ def test_new_camera_and_new_values_do_not_recompile():
     assert np.isfinite(uv2).all()
 
 
+def test_large_inputs_share_one_block_shape():
+    rng = np.random.default_rng(4)
+    sx, sy = rng.uniform(0.1, 3.0, (2, 2 * flatport.BLOCK_ROWS + 123))
+    flatport.refrax_2d(0.05, 1.333, sx[: flatport.BLOCK_ROWS + 7], sy[: flatport.BLOCK_ROWS + 7])
+    with compile_events() as seen:
+        y = flatport.refrax_2d(0.05, 1.333, sx, sy)  # three blocks, the last one padded to a full block
+    assert seen == [], seen
+    assert np.array_equal(y[:100], flatport.refrax_2d(0.05, 1.333, sx[:100], sy[:100]))
+
+
 @pytest.mark.parametrize("method, kw", [("midpoint", dict(reprojection=False)), ("refined", {})])
 def test_new_rig_does_not_recompile(method, kw):
     rig = stereo_rig(baseline=0.2)
