@@ -129,6 +129,26 @@ def _sections(args):
             "Stereo calibration against its Cramér–Rao bound",
             "",
         ),
+        (
+            "benchmarks.capture_bench",
+            "run_capture_bench",
+            "capture",
+            "Calibration on real-capture renders (`flatport calibrate --images`)",
+            "648 x 486 renders with water colour and haze, vignetting, sensor grain, blur and a hand over the "
+            "board in one view, through the real command; d and the normal against the truth and their "
+            "Cramér–Rao bound at the truth (for the groups the fit kept free, at the pixel noise it estimated).",
+        ),
+        (
+            "benchmarks.rig_bench",
+            "run_rig_bench",
+            "rig_calibration",
+            "Rig calibration: cameras above one water surface (AquaCal's scenario), flatport and AquaCal",
+            "AquaCal 2.1.0's 'minimal' preset regenerated from its parameters (its own detections to 6e-13 px): 2 "
+            "cameras 1.03 m above the water, 10 ChArUco frames, 0.3 px. flatport in fresh child processes: cold = "
+            "first calibration of the process, compilation included (imports apart), warm = median of later calls. "
+            "AquaCal (own venv, OPENCV_IPP disabled): its Stages 2 + 3. plane_d_err: the water plane's distance "
+            "from the reference camera minus the truth; bound: Cramér–Rao of that distance at the truth.",
+        ),
         ("benchmarks.triangulate_bench", "run_triangulate_bench", "triangulation", "Triangulation", ""),
         ("benchmarks.refractor_bench", "run_refractor_bench", "refractor", "Refractor transform", ""),
         (

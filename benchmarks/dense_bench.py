@@ -22,7 +22,11 @@ practice, on rendered textured scenes with exact depth.
   Per depth band of the truth: median and 90th percentile of |z - z_true| / z_true, the bias (mean signed
   relative error) and its standard error (from the means of 32 x 32 pixel blocks, as neighbouring pixels
   share windows), the share of the band's pixels with a valid depth. Time per pair: wall clock in this
-  process; flatport's first call includes its compilation (cold), later calls reuse it (warm).
+  process; flatport's first call includes its compilation (cold), later calls reuse it (warm); the CPU
+  seconds of the process beside it (on a shared machine the wall clock waits for the cores; on 2 free
+  cores the wall time of a parallel kernel approaches CPU / 2). sgbm_exact's time includes the SGBM.
+- dense_bias_over_seeds: flatport's bias on the target plane over independent texture and noise seeds, its
+  standard error from the spread across seeds.
 """
 
 import os
@@ -231,32 +235,39 @@ def _rows_for(scene_name, method, rel, z_true, u, v, gt_map):
 
 
 def dense_rows(rig, pairs, pin):
-    rows, times = [], {"pinhole_sgbm": [], "sgbm_exact": [], "flatport": []}
+    rows = []
+    times = {"pinhole_sgbm": [], "sgbm_exact": [], "flatport": []}
+    cpu = {k: [] for k in times}
     for name, scene, pair in pairs:
         gt = pair.depth_left
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         disp = pin.disparity(pair.left, pair.right)
         Xp, ur, vr, d = pin.pinhole_points(disp)
-        t_sgbm = time.perf_counter() - t0
+        t_sgbm, c_sgbm = time.perf_counter() - t0, time.process_time() - c0
         uv_l, uv_r = pin.raw_pixels(ur, vr, d)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         tri = reconstruct.triangulate(rig, uv_l, uv_r, method="refined")
-        t_exact = t_sgbm + time.perf_counter() - t1
+        tri.points.block_until_ready()
+        t_exact, c_exact = t_sgbm + time.perf_counter() - t1, c_sgbm + time.process_time() - c1
         X_true, hit = scene_points(rig, scene, uv_l, "left")
         z_true = np.where(hit, X_true[:, 2], np.nan)
         ul, vl = np.rint(uv_l[:, 0]).astype(int), np.rint(uv_l[:, 1]).astype(int)
         rows += _rows_for(name, "pinhole_sgbm", Xp[:, 2] / z_true - 1, z_true, ul, vl, gt)
         z_exact = np.where(np.asarray(tri.valid), np.asarray(tri.points)[:, 2], np.nan)
         rows += _rows_for(name, "sgbm_exact", z_exact / z_true - 1, z_true, ul, vl, gt)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         res = reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTH_RANGE)
-        t_fp = time.perf_counter() - t2
+        t_fp, c_fp = time.perf_counter() - t2, time.process_time() - c2
         vv, uu = np.mgrid[0 : gt.shape[0], 0 : gt.shape[1]]
         rel = (res.depth / gt - 1).ravel()
         rows += _rows_for(name, "flatport", rel, gt.ravel(), uu.ravel(), vv.ravel(), gt)
-        times["pinhole_sgbm"].append(t_sgbm)
-        times["sgbm_exact"].append(t_exact)
-        times["flatport"].append(t_fp)
+        for key, wall, used in (
+            ("pinhole_sgbm", t_sgbm, c_sgbm),
+            ("sgbm_exact", t_exact, c_exact),
+            ("flatport", t_fp, c_fp),
+        ):
+            times[key].append(wall)
+            cpu[key].append(used)
     size = f"{rig.image_size[0]}x{rig.image_size[1]}"
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     speed = [
@@ -266,11 +277,41 @@ def dense_rows(rig, pairs, pin):
             cores=cores,
             first_pair_s=t[0],
             median_later_pairs_s=float(np.median(t[1:])) if len(t) > 1 else None,
+            median_later_pairs_cpu_s=float(np.median(cpu[m][1:])) if len(t) > 1 else None,
             load_average=os.getloadavg()[0],
         )
         for m, t in times.items()
     ]
     return rows, speed
+
+
+def bias_seed_rows(rig, n_seeds):
+    """flatport's bias on the target plane (1.4-3.6 m) over independent texture and noise seeds: the mean
+    signed relative error per seed and band, then their mean and its standard error across seeds (seeds are
+    independent, whatever the spatial correlation of the errors within one image)."""
+    bands = ((1.0, 2.0), (2.0, 3.0), (1.0, 3.0))
+    per = {b: [] for b in bands}
+    for k in range(n_seeds):
+        pair = render_stereo_pair(rig, textured_plane(2.0, 45.0, seed=100 + k), seed=200 + k, **OPTICS)
+        res = reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTH_RANGE)
+        rel = res.depth / pair.depth_left - 1
+        for b in bands:
+            sel = res.valid & (pair.depth_left >= b[0]) & (pair.depth_left < b[1])
+            per[b].append(float(np.mean(rel[sel])))
+    rows = []
+    for b, m in per.items():
+        mean, se = float(np.mean(m)), float(np.std(m, ddof=1) / np.sqrt(len(m)))
+        rows.append(
+            dict(
+                depth_m=f"{b[0]}-{b[1]}",
+                seeds=len(m),
+                bias_pct=100 * mean,
+                se_pct=100 * se,
+                bias_over_se=mean / se if se > 0 else None,
+                per_seed_pct=", ".join(f"{100 * x:+.5f}" for x in m),
+            )
+        )
+    return rows
 
 
 def run_dense_bench(out_dir=None, quick=False) -> dict:
@@ -283,4 +324,5 @@ def run_dense_bench(out_dir=None, quick=False) -> dict:
     out["matching"] = matching_rows(rig, [p for p in pairs if "haze" not in p[0]][: 3 if not quick else 2])
     pin = PinholeSGBM(pinhole_rig(rig), rig.image_size)
     out["dense"], out["dense_speed"] = dense_rows(rig, pairs, pin)
+    out["dense_bias_over_seeds"] = bias_seed_rows(rig, 3 if quick else 6)
     return out

@@ -23,7 +23,7 @@ import numpy as np
 from . import _blocks, _config
 from . import _checks as checks
 from ._quartic import refrax_quartic
-from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale, solve_ray_parameter
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter, window_scale
 
 METHODS = ("halley", "closed_form", "newton", "numpy_roots", "bisection")
 
@@ -293,8 +293,8 @@ def _as_points(a, name):
 def _one_port_impl(e, r, sx, sy, dense, iterations, with_u):
     shape = jnp.broadcast_shapes(sx.shape, sy.shape)
     sx, sy = jnp.broadcast_to(sx, shape), jnp.broadcast_to(sy, shape)
-    # as `_refrax_2d_impl`: lengths scaled per point by a power of two (exact)
-    c = power_of_two_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)))
+    # as `_refrax_2d_impl`: lengths scaled per point by a power of two (exact), into the window of 1e300
+    c = window_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)), 300, 300)
     y, u = _halley_yu(e * c, r, sx * c, sy * c, iterations, saturate=True, dense=dense)
     bad = ~(jnp.isfinite(sx) & jnp.isfinite(sy))  # e and r were checked on the host
     y = jnp.where(bad, jnp.nan, y / c)
@@ -351,7 +351,7 @@ def _refrax_2d_impl(e, r, sx, sy, method, iterations):
     if method == "halley":
         k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
         # lengths scaled per point by a power of two (exact) so the largest is ~1: no overflow at 1e300
-        c = power_of_two_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)))
+        c = window_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)), 300, 300)
         y, u = _halley_yu(e * c, r, sx * c, sy * c, k, saturate=True)
         y, u = y / c, u / c
     else:

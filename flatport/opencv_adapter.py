@@ -116,7 +116,10 @@ def calibrate_camera(object_points_list, image_points_list, image_size, flags=0,
     K0 = np.eye(3) if K is None else _K(K).copy()
     d0 = np.zeros(14) if dist is None else _dist(dist).copy()
     size = tuple(int(v) for v in image_size)
-    rms, K1, d1, rv, tv = cv2.calibrateCamera(obj, img, size, K0, d0, flags=flags, criteria=_TIGHT)
+    try:
+        rms, K1, d1, rv, tv = cv2.calibrateCamera(obj, img, size, K0, d0, flags=flags, criteria=_TIGHT)
+    except cv2.error as err:  # e.g. too few or degenerate views: say so in one line
+        raise ValueError(f"cv2.calibrateCamera failed: {str(err).strip().splitlines()[-1]}") from err
     return dict(
         rms=float(rms),
         K=np.asarray(K1, np.float64),
@@ -431,7 +434,7 @@ def read_yaml(path) -> dict:
             elif node.isMap():
                 m = node.mat()
                 if m is not None:
-                    out[key] = np.asarray(m, np.float64)
+                    out[key] = m
         return out
     finally:
         fs.release()
@@ -537,7 +540,11 @@ def remap(image, map_u, map_v) -> np.ndarray:
 def stereo_sgbm(left, right, min_disparity, num_disparities, block_size=5, uniqueness=10, speckle_window=100):
     """cv2.StereoSGBM on rectified uint8 images: disparity (H, W) [px] (left u - right u), NaN where invalid.
     num_disparities is rounded up to a multiple of 16; P1, P2 = 8, 32 x channels x block_size^2. Mode
-    SGBM_3WAY: the full mode keeps W x H x D costs (1.3 GB at 1280 x 960 x 528) and runs on one thread."""
+    SGBM_3WAY: the full mode keeps W x H x D costs (1.3 GB at 1280 x 960 x 528) and runs on one thread.
+    OpenCV leaves the first min_disparity + num_disparities columns without a disparity; both images are
+    padded on the left by that many columns (edge values) and the padding cut off again, so every column
+    whose match lies inside the right image can get one; matches into the padding are NaN, and so are
+    disparities at either end of the range."""
     a, b = _gray(left), _gray(right)
     nd = 16 * max(1, -(-int(num_disparities) // 16))
     bs = int(block_size)
@@ -546,5 +553,11 @@ def stereo_sgbm(left, right, min_disparity, num_disparities, block_size=5, uniqu
         uniquenessRatio=int(uniqueness), speckleWindowSize=int(speckle_window), speckleRange=2,
         disp12MaxDiff=1, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
     )  # fmt: skip
-    d = sgbm.compute(a, b).astype(np.float64) / 16.0
-    return np.where(d >= min_disparity, d, np.nan)
+    pad = max(0, int(min_disparity)) + nd
+    a, b = (np.pad(x, ((0, 0), (pad, 0)), mode="edge") for x in (a, b))
+    d = sgbm.compute(a, b)[:, pad:].astype(np.float64) / 16.0
+    # a winner at either end of the search range is where the true disparity lies outside it; a match whose
+    # window reaches into the padding is a match with the repeated edge, not with the scene
+    u = np.arange(d.shape[1])[None, :]
+    ok = (d > min_disparity) & (d < min_disparity + nd - 1) & (u - d >= bs // 2)
+    return np.where(ok, d, np.nan)

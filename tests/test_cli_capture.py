@@ -114,6 +114,14 @@ def test_tests_data_window_set(tmp_path):
     assert res["views"] == [f"view{k:02d}.jpg" for k in used]
     assert res["rms_px"] < CAPTURE_RMS_PX
     _check_port(res, truth, used)
+    # The glass free, as the public real-image case was run (it once came back a 355 mm slab, unflagged): an
+    # estimate far from the nominal 5 mm must be held or come with a warning that names the layer.
+    free = _calibrate(tmp_path, DATA / "images", DATA / "intrinsics.yaml", "--layer", "0.005:1.49")
+    thickness = free["port"]["layers"][0][0]
+    plausible = 0.5 * 0.005 < thickness < 3 * 0.005
+    held = "thickness0" in free["held"]
+    warned = any("thickness" in w or "layer" in w for w in free.get("warnings", []))
+    assert plausible or held or warned, (thickness, free["held"], free.get("warnings"))
 
 
 def test_calibrate_in_air_charuco_16bit(tmp_path):
@@ -145,3 +153,93 @@ def test_calibrate_in_air_charuco_16bit(tmp_path):
     np.testing.assert_allclose(back["K"], Kg, rtol=1e-12)
     np.testing.assert_allclose(back["dist"], got["dist"], rtol=1e-12)
     assert back["image_size"] == (648, 486)
+
+
+def test_known_3d_target_files(tmp_path):
+    """A known non-planar target (two planes 60 mm apart) as a points file with ids, one pixel file per view
+    ('id u v' rows, a few points unseen): `flatport calibrate --target --pixels`, the port within the bound."""
+    scene = window_scene(glass=None, n_views=13)
+    board = scene.board.object_points()
+    target = board + np.where(board[:, :1] > 0.1, 0.06, 0.0) * np.array([0.0, 0.0, 1.0])
+    ids = np.arange(1000, 1000 + len(target))
+    np.savetxt(tmp_path / "target.txt", np.c_[ids, target], header="id x y z [m]")
+    pix = tmp_path / "pixels"
+    pix.mkdir()
+    rng = np.random.default_rng(4)
+    objs, rv, tv = [], [], []
+    for k, (rvec, tvec) in enumerate(scene.poses):
+        R = np.asarray(flatport.rotation_from_rvec(np.asarray(rvec)))
+        uv = np.asarray(scene.camera.project(target @ R.T + np.asarray(tvec)))
+        uv = uv + rng.normal(0.0, 0.1, uv.shape)
+        seen = np.all(np.isfinite(uv), axis=1) & (rng.uniform(size=len(uv)) > 0.1)
+        np.savetxt(pix / f"view{k:02d}.txt", np.c_[ids[seen], uv[seen]])
+        objs.append(target[seen])
+        rv.append(rvec)
+        tv.append(tvec)
+    intr = tmp_path / "intr.json"
+    intr.write_text(
+        json.dumps(dict(K=np.asarray(scene.camera.K).tolist(), dist=list(np.asarray(scene.camera.dist))))
+    )
+    out = tmp_path / "r.json"
+    argv = ["calibrate", "--target", str(tmp_path / "target.txt"), "--pixels", str(pix), "--intrinsics",
+            str(intr), "--out", str(out), "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    res = json.loads(out.read_text())
+    assert res["detection"]["n_found"] == 13 and res["views"][0] == "view00.txt"
+    free = tuple(g for g in res["determined"] if g in ("normal", "distance", "ratio"))
+    crb = calib.cramer_rao_bound(objs, scene.camera.K, scene.camera.dist, scene.camera.port, np.asarray(rv),
+                                 np.asarray(tv), 0.1, free=free)  # fmt: skip
+    assert "distance" in free and "normal" in free
+    assert abs(res["port"]["distance"] - float(scene.camera.port.distance)) < CRB_SIGMAS * crb.std["distance"]
+    n_true = np.asarray(scene.camera.port.normal)
+    angle = np.degrees(np.arccos(np.clip(np.dot(res["port"]["normal"], n_true), -1.0, 1.0)))
+    assert angle < CRB_SIGMAS * crb.normal_deg[""]
+
+
+def test_stereo_charuco_views_pair_by_name_and_id(tmp_path):
+    """calibrate-stereo's image pairing: views matched by file name, ChArUco corners by the ids both cameras
+    saw (a hand hides part of the board in the right camera only)."""
+    from flatport.cli import calibrate as cli_calibrate
+
+    spec = BoardSpec("charuco", 7, 5, 0.03, 0.022, "DICT_4X4_50")
+    cam = flatport.RefractiveCamera(np.asarray(window_scene(n_views=1).camera.K), np.zeros(5),
+                                    flatport.FlatPort([0.0, 0.0, 1.0], 0.02, 1.333))  # fmt: skip
+    poses = random_board_poses(2, cam, spec.outline_points(), 9, distance=(0.5, 0.7), image_size=(648, 486))
+    eff = CaptureEffects(full_well=3000.0)
+    left = render_capture_views(cam, spec, poses, (648, 486), eff, supersample=2)
+    right = render_capture_views(cam, spec, poses, (648, 486), eff, hand_view=1, supersample=2, seed=1)
+    for side, imgs, names in (("left", left, ("a.png", "b.png")), ("right", right, ("a.jpg", "b.png"))):
+        (tmp_path / side).mkdir()
+        for img, name in zip(imgs, names, strict=True):
+            oa.write_image(tmp_path / side / name, img)
+    args = _inputs_namespace(tmp_path)
+    objs, il, ir, report, sides = cli_calibrate._stereo_image_views(args, lambda _m: None)
+    assert report["used_in_both"] == ["b.png"]  # a.png has no right partner
+    det_r = report["right"]["views"][1]
+    assert det_r["found"] and det_r["note"].startswith("partial")
+    assert len(objs[0]) == det_r["corners"] and il[0].shape == ir[0].shape == (len(objs[0]), 2)
+    cut = sides["detections"]["left"][1]  # the used left view, cut to the corners both cameras saw
+    assert cut.name == "b.png" and np.array_equal(cut.image_points, il[0])
+    # overlays of a rig (here the truth: both renders share the camera and the poses, R = I, t = 0)
+    import types
+
+    rig = types.SimpleNamespace(left=cam, right=cam)
+    res = types.SimpleNamespace(rig=rig, R=np.eye(3), t=np.zeros(3), rvecs=[poses[1][0]], tvecs=[poses[1][1]])
+    from flatport.cli import _io
+
+    outputs = _io.Outputs()  # the command queues the overlays with its other outputs and writes them together
+
+    def queue(path, image):
+        outputs.add_file(path, lambda tmp: oa.write_image(tmp, image))
+
+    cli_calibrate._stereo_overlays(tmp_path / "ov", res, objs, sides, 20.0, queue)
+    outputs.commit()
+    names = {p.relative_to(tmp_path / "ov").as_posix() for p in (tmp_path / "ov").rglob("*.png")}
+    assert names == {"left/a_png.png", "left/b_png.png", "right/a_jpg.png", "right/b_png.png"}
+
+
+def _inputs_namespace(folder):
+    import types
+
+    return types.SimpleNamespace(images=folder, board="charuco:7x5", square=0.03, marker=0.022,
+                                 dictionary=None, overlays=None)  # fmt: skip

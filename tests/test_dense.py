@@ -48,7 +48,7 @@ def test_points_are_the_depths_on_the_exact_rays(rig, result):
     np.testing.assert_allclose(np.asarray(rig.left.project(result.points)), pix, atol=1e-6)
     conf = result.confidence
     assert np.all((conf >= 0) & (conf <= 1)) and np.all(conf[~result.valid] == 0)
-    assert np.all(conf[result.valid] >= 0.5)
+    assert np.all(conf[result.valid] >= 0.7)
 
 
 def test_colour_and_float_images_give_the_same_depth(rig, pair, result):
@@ -67,6 +67,11 @@ def test_bad_input(rig, pair):
     calib_rig = StereoRig(stereo_rig(0.2).left, stereo_rig(0.2).right, rig.R, rig.t)
     with pytest.raises(ValueError, match="principal point"):
         reconstruct.dense_stereo(calib_rig, pair.left, pair.right, DEPTHS)
+    # ... nor do images of twice the rig's resolution
+    small = StereoRig(rig.left, rig.right, rig.R, rig.t)
+    double = [np.repeat(np.repeat(a, 2, 0), 2, 1) for a in (pair.left, pair.right)]
+    with pytest.raises(ValueError, match="principal point"):
+        reconstruct.dense_stereo(small, *double, DEPTHS)
     with pytest.raises(ValueError, match="camera side of the left port"):
         reconstruct.dense_stereo(rig, pair.left, pair.right, (0.03, 4.0))
     with pytest.raises(ValueError, match="0 < z_near < z_far"):

@@ -17,17 +17,19 @@ OpenCV's calibration sample write).
 Outputs: --out JSON (the result's to_dict(), the view names and the detection report; stereo: {"rig":
 StereoRig.to_dict(), ...}), optional --yaml (OpenCV FileStorage), --report (the per-view detection report:
 found or not, corners, reason), --overlays DIR (per view: detections and residual vectors), --plots DIR.
-Written only after a successful solve, atomically.
+Output paths are checked before the work starts and input files when they are read; the outputs are written
+together after a successful solve (`_io.Outputs`: none of them if anything fails).
 """
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from . import _inputs, _overlays
+from . import _inputs, _io, _outputs
 
 
 def _layer(text):
@@ -35,7 +37,62 @@ def _layer(text):
         t, r = (float(v) for v in text.split(":"))
     except ValueError as err:
         raise ValueError(f"--layer {text!r}: expected THICKNESS_M:RATIO, e.g. 0.01:1.49") from err
+    if not (math.isfinite(t) and t > 0 and math.isfinite(r) and r > 0):
+        raise ValueError(f"--layer {text!r}: thickness and ratio must be finite and > 0, e.g. 0.01:1.49")
     return (t, r)
+
+
+def _check_args(args):
+    """What can be checked before the work: option values, input paths, output paths. Returns the layers."""
+    for option in ("ratio", "square", "marker", "overlay_scale"):
+        v = getattr(args, option, None)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ValueError(f"--{option.replace('_', '-')} must be a finite number > 0, got {v}")
+    layers = [_layer(s) for s in args.layer]
+    for option in ("corners", "intrinsics", "target"):
+        if getattr(args, option, None) is not None:
+            _io.check_input(getattr(args, option), f"--{option}")
+    outs = [_io.check_output(args.out, "--out")]
+    if args.yaml is not None:
+        outs.append(_io.check_output(args.yaml, "--yaml", (".yaml", ".yml", ".xml")))
+    if args.report is not None:
+        outs.append(_io.check_output(args.report, "--report"))
+    for option in ("overlays", "plots"):
+        if getattr(args, option) is not None:
+            _io.check_output_folder(getattr(args, option), f"--{option}")
+    if len({p.resolve() for p in outs}) < len(outs):
+        raise ValueError("--out, --yaml and --report must name different files")
+    return layers
+
+
+def _views(doc, path, keys):
+    """Per-view arrays of a corners JSON: {key: list of float arrays} for `keys`, and the view names."""
+    if not isinstance(doc, dict) or not isinstance(doc.get("views"), list):
+        raise ValueError(f"{path}: expected an object with a list 'views'; see `flatport calibrate --help`")
+    out = {k: [] for k in keys}
+    names = []
+    for i, v in enumerate(doc["views"]):
+        if not isinstance(v, dict):
+            raise ValueError(f"{path}: views[{i}] must be an object with {', '.join(keys)}")
+        for k in keys:
+            if k not in v:
+                raise ValueError(f"{path}: views[{i}]: missing key {k!r}")
+            try:
+                out[k].append(np.asarray(v[k], np.float64))
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}: views[{i}].{k} must be a list of number rows") from None
+        names.append(str(v.get("name", i)))
+    return out, names
+
+
+def _corners_intrinsics(doc, path, names):
+    """[K, dist, ...] for the (K, dist) key pairs `names` of a corners JSON, checked when read."""
+    out = []
+    for k_name, d_name in names:
+        if k_name not in doc:
+            raise ValueError(f"{path}: missing key {k_name!r} (the in-air {k_name} and {d_name})")
+        out += _inputs.checked_intrinsics(doc[k_name], doc.get(d_name) or [], f"{path}: {k_name}/{d_name}")
+    return out
 
 
 def _common(p):
@@ -66,7 +123,17 @@ def add_parser(subparsers):
         "calibrate", help="calibrate one flat-port housing", description=__doc__, formatter_class=fmt
     )
     _common(p)
-    p.add_argument("--refine-intrinsics", action="store_true", help="also estimate fx, fy, cx, cy")
+    p.add_argument(
+        "--refine-intrinsics",
+        action="store_true",
+        help="also estimate fx, fy, cx, cy, and the distortion coefficients the views determine",
+    )
+    p.add_argument(
+        "--focal-px",
+        type=float,
+        help="with only underwater images (no --intrinsics): nominal focal length [px]; principal point at the "
+        "image centre, no distortion; needs --refine-intrinsics",
+    )
     p.add_argument("--no-select", action="store_true", help="keep every group free (no model selection)")
     p.set_defaults(func=run)
     q = subparsers.add_parser(
@@ -84,10 +151,13 @@ def _say(args):
 def _read_json(path, what):
     if path is None:
         raise ValueError(f"{what} is required")
+    _io.check_input(path, what.split()[0])
     try:
-        return json.loads(Path(path).read_text())
+        return json.loads(Path(path).read_text(encoding="utf-8"))
     except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from err
+        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text (JSON) file") from None
 
 
 def _check_sources(args, stereo):
@@ -104,6 +174,8 @@ def _check_sources(args, stereo):
         raise ValueError("--pixels goes with --target POINTS_FILE")
     if args.overlays is not None and args.images is None:
         raise ValueError("--overlays needs --images (it draws on them)")
+    if stereo and args.overlays is not None:
+        raise ValueError("--overlays is for `flatport calibrate` (one camera) for now")
 
 
 class _Views:
@@ -138,53 +210,24 @@ def _check_image_size(intr, views, option="--intrinsics"):
         raise ValueError(f"{option} are for {a}x{b} images but the images are {c}x{d}")
 
 
-def _write_atomic(path, text):
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
-def _plots(folder, per_view, title):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    folder.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(6, 3))
-    pv = np.atleast_2d(np.asarray(per_view).T)
-    for k, row in enumerate(pv):
-        ax.bar(np.arange(len(row)) + 0.4 * k, row, width=0.4)
-    ax.set_xlabel("view")
-    ax.set_ylabel("RMS [px]")
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(folder / "per_view_rms.png", dpi=100)
-    plt.close(fig)
-
-
 def run(args):
     from flatport import calib
 
     say = _say(args)
-    layers = [_layer(s) for s in args.layer]
     _check_sources(args, stereo=False)
+    layers = _check_args(args)
     if args.corners is not None:
         doc = _read_json(args.corners, "--corners")
-        try:
-            objs = [np.asarray(v["object_points"], float) for v in doc["views"]]
-            imgs = [np.asarray(v["image_points"], float) for v in doc["views"]]
-            K, dist = doc["K"], doc.get("dist", [])
-        except (KeyError, TypeError) as err:
-            raise ValueError(
-                f"{args.corners}: missing key {err}; see the schema in `flatport calibrate --help`"
-            ) from err
-        views = _Views(objs, imgs, [v.get("name", str(i)) for i, v in enumerate(doc["views"])])
+        arrays, names = _views(doc, args.corners, ("object_points", "image_points"))
+        K, dist = _corners_intrinsics(doc, args.corners, [("K", "dist")])
+        views = _Views(arrays["object_points"], arrays["image_points"], names)
     else:
-        intr = _inputs.read_intrinsics(args.intrinsics)
+        if args.focal_px is not None and args.intrinsics is not None:
+            raise ValueError("give --intrinsics FILE or --focal-px F, not both")
+        intr = _inputs.read_intrinsics(args.intrinsics) if args.focal_px is None else None
         views = _mono_views(args, say)
+        if intr is None:
+            intr = _inputs.nominal_intrinsics(args, views.image_size)
         _check_image_size(intr, views)
         K, dist = intr["K"], intr["dist"]
     say(f"{len(views.objs)} views")
@@ -201,6 +244,13 @@ def run(args):
         select=not args.no_select,
         progress=say,
     )
+    if args.refine_intrinsics:
+        # the distortion stage continues a fit that did not converge with the distortion held
+        say("distortion: freeing the coefficients the views determine")
+        res = calib.refine_distortion(res, views.objs, views.imgs, progress=say)
+        if res.success:
+            for line in _outputs.lens_summary(res):
+                say(line)
     if not res.success:
         raise ValueError(f"the solver did not converge ({res.result}); nothing written")
     out = res.to_dict()
@@ -216,57 +266,56 @@ def run(args):
 
 
 def _write_outputs(args, res, out, views):
-    _write_atomic(args.out, json.dumps(out, indent=2))
-    if args.report and views.detections is not None:
-        _write_atomic(args.report, json.dumps(views.report(), indent=2))
-    if args.yaml:
-        from flatport import opencv_adapter
-
-        p = res.port
-        opencv_adapter.write_yaml(
-            args.yaml,
-            dict(
-                K=res.K,
-                dist=np.asarray(res.camera.dist),
-                port_normal=np.asarray(p.normal),
-                port_distance=float(p.distance),
-                port_ratio=float(p.ratio),
-                rms=res.rms,
-            ),
-        )
-    if args.overlays:
-        reproj = _overlays.reprojections(res.camera, res.rvecs, res.tvecs, views.objs)
-        args.overlays.mkdir(parents=True, exist_ok=True)
-        _overlays.write_overlays(
-            args.overlays,
-            views.detections,
-            views.files,
-            views.names,
-            reproj,
-            args.overlay_scale,
-            _write_image,
-        )
-    if args.plots:
-        _plots(args.plots, res.per_view_rms, "per-view reprojection RMS")
-
-
-def _write_image(path, image):
+    """All outputs of `calibrate`, written together."""
     from flatport import opencv_adapter
 
-    path = Path(path)
-    tmp = path.with_name("." + path.stem + ".tmp" + path.suffix)
-    opencv_adapter.write_image(tmp, image)
-    tmp.replace(path)
+    outputs = _io.Outputs()
+    outputs.add_text(args.out, json.dumps(out, indent=2))
+    if args.report and views.detections is not None:
+        outputs.add_text(args.report, json.dumps(views.report(), indent=2))
+    if args.yaml:
+        p = res.port
+        doc = dict(
+            K=res.K,
+            dist=np.asarray(res.camera.dist),
+            port_normal=np.asarray(p.normal),
+            port_distance=float(p.distance),
+            port_ratio=float(p.ratio),
+            rms=res.rms,
+        )
+        outputs.add_file(args.yaml, lambda tmp: opencv_adapter.write_yaml(tmp, doc))
+    if args.overlays:
+        reproj = _outputs.reprojections(res.camera, res.rvecs, res.tvecs, views.objs)
+
+        def queue(path, image):
+            outputs.add_file(path, lambda tmp: opencv_adapter.write_image(tmp, image))
+
+        _outputs.write_overlays(
+            args.overlays, views.detections, views.files, views.names, reproj, args.overlay_scale, queue
+        )
+    if args.plots:
+        _queue_plot(outputs, args.plots, res.per_view_rms, "per-view reprojection RMS")
+    outputs.commit()
+
+
+def _queue_plot(outputs, folder, per_view, title):
+    outputs.add_file(
+        Path(folder) / "per_view_rms.png", lambda tmp: _outputs.plot_per_view(tmp, per_view, title)
+    )
 
 
 def _stereo_image_views(args, say):
     """Views seen by both cameras (same file name in DIR/left and DIR/right); with ChArUco, the corners both
-    detected. Returns (objs, image points left, right, report)."""
+    detected. Returns (objs, image points left, right, report, sides) with sides = {"left"/"right": (the
+    detections, the used ones cut to the common corners, {name: path})} for the overlays."""
+    import dataclasses
+
     board = _inputs.board_from_args(args)
-    left, _, o1 = _inputs.detect_folder(args.images / "left", board, say, "--images (left/)")
-    right, _, o2 = _inputs.detect_folder(args.images / "right", board, say, "--images (right/)")
+    left, f1, o1 = _inputs.detect_folder(args.images / "left", board, say, "--images (left/)")
+    right, f2, o2 = _inputs.detect_folder(args.images / "right", board, say, "--images (right/)")
     by_name = {d.name: d for d in right if d.found}
     objs, il, ir, names = [], [], [], []
+    cut = {"left": {}, "right": {}}
     for d in left:
         e = by_name.get(d.name)
         if not d.found or e is None:
@@ -279,35 +328,57 @@ def _stereo_image_views(args, say):
         il.append(d.image_points[a])
         ir.append(e.image_points[b])
         names.append(d.name)
+        for side, det, k in (("left", d, a), ("right", e, b)):
+            cut[side][d.name] = dataclasses.replace(
+                det, object_points=det.object_points[k], image_points=det.image_points[k], ids=det.ids[k]
+            )
     say(f"{len(names)} synchronised views with the board found in both cameras")
     report = dict(
         left=_inputs.report_dict(left, o1), right=_inputs.report_dict(right, o2), used_in_both=names
     )
-    if args.overlays is not None:
-        raise ValueError("--overlays is for `flatport calibrate` (one camera) for now")
-    return objs, il, ir, report
+    sides = {
+        side: [cut[side].get(d.name, d) for d in dets] for side, dets in (("left", left), ("right", right))
+    }
+    files = {"left": f1, "right": f2}
+    return objs, il, ir, report, dict(names=names, detections=sides, files=files)
+
+
+def _stereo_overlays(folder, res, objs, sides, scale, write_image):
+    """Overlays in folder/left and folder/right: detections and the rig's residual vectors."""
+    import flatport
+
+    R, t = np.asarray(res.R), np.asarray(res.t)
+    rv_r, tv_r = [], []
+    for rvec, tvec in zip(res.rvecs, res.tvecs, strict=True):
+        Rb = np.asarray(flatport.rotation_from_rvec(np.asarray(rvec, np.float64)))
+        rv_r.append(np.asarray(flatport.rvec_from_rotation(R @ Rb)))
+        tv_r.append(R @ np.asarray(tvec) + t)
+    for side, cam, rv, tv in (
+        ("left", res.rig.left, res.rvecs, res.tvecs),
+        ("right", res.rig.right, rv_r, tv_r),
+    ):
+        reproj = _outputs.reprojections(cam, rv, tv, objs)
+        _outputs.write_overlays(folder / side, sides["detections"][side], sides["files"][side], sides["names"],
+                                reproj, scale, write_image)  # fmt: skip
 
 
 def run_stereo(args):
     from flatport import calib
 
     say = _say(args)
-    layers = [_layer(s) for s in args.layer]
     _check_sources(args, stereo=True)
-    report = None
+    layers = _check_args(args)
+    report = sides = None
     if args.corners is not None:
         doc = _read_json(args.corners, "--corners")
-        try:
-            objs = [np.asarray(v["object_points"], float) for v in doc["views"]]
-            il = [np.asarray(v["image_points_left"], float) for v in doc["views"]]
-            ir = [np.asarray(v["image_points_right"], float) for v in doc["views"]]
-            K1, d1, K2, d2 = doc["K1"], doc.get("dist1", []), doc["K2"], doc.get("dist2", [])
-        except (KeyError, TypeError) as err:
-            raise ValueError(f"{args.corners}: missing key {err}") from err
+        keys = ("object_points", "image_points_left", "image_points_right")
+        arrays, _ = _views(doc, args.corners, keys)
+        objs, il, ir = (arrays[k] for k in keys)
+        K1, d1, K2, d2 = _corners_intrinsics(doc, args.corners, [("K1", "dist1"), ("K2", "dist2")])
     else:
         intr = _inputs.read_intrinsics(args.intrinsics, stereo=True)
         K1, d1, K2, d2 = intr["K1"], intr["dist1"], intr["K2"], intr["dist2"]
-        objs, il, ir, report = _stereo_image_views(args, say)
+        objs, il, ir, report, sides = _stereo_image_views(args, say)
     res = calib.calibrate_stereo(
         objs,
         il,
@@ -340,25 +411,31 @@ def run_stereo(args):
     )
     if report is not None:
         out["detection"] = report
-    _write_atomic(args.out, json.dumps(out, indent=2))
-    if args.report and report is not None:
-        _write_atomic(args.report, json.dumps(report, indent=2))
-    if args.yaml:
-        from flatport import opencv_adapter
+    from flatport import opencv_adapter
 
-        opencv_adapter.write_yaml(
-            args.yaml,
-            dict(
-                K1=np.asarray(res.rig.left.K),
-                dist1=np.asarray(res.rig.left.dist),
-                K2=np.asarray(res.rig.right.K),
-                dist2=np.asarray(res.rig.right.dist),
-                R=res.R,
-                T=res.t,
-                rms=res.rms,
-            ),
+    outputs = _io.Outputs()
+    outputs.add_text(args.out, json.dumps(out, indent=2))
+    if args.report and report is not None:
+        outputs.add_text(args.report, json.dumps(report, indent=2))
+    if args.yaml:
+        doc = dict(
+            K1=np.asarray(res.rig.left.K),
+            dist1=np.asarray(res.rig.left.dist),
+            K2=np.asarray(res.rig.right.K),
+            dist2=np.asarray(res.rig.right.dist),
+            R=res.R,
+            T=res.t,
+            rms=res.rms,
         )
+        outputs.add_file(args.yaml, lambda tmp: opencv_adapter.write_yaml(tmp, doc))
+    if args.overlays:
+
+        def queue(path, image):
+            outputs.add_file(path, lambda tmp: opencv_adapter.write_image(tmp, image))
+
+        _stereo_overlays(args.overlays, res, objs, sides, args.overlay_scale, queue)
     if args.plots:
-        _plots(args.plots, res.per_view_rms, "per-view reprojection RMS (left, right)")
+        _queue_plot(outputs, args.plots, res.per_view_rms, "per-view reprojection RMS (left, right)")
+    outputs.commit()
     say(f"rms {res.rms:.3f} px; baseline {res.rig.baseline * 1e3:.1f} mm; written {args.out}")
     return 0

@@ -1,7 +1,7 @@
 """`flatport dense`: a depth map and a coloured point cloud from a stereo pair through flat ports.
 
     flatport dense --rig rig.json --left L.png --right R.png --out cloud.ply [--depth depth.png]
-                   [--depth-range 0.5 8] [--window 9] [--min-confidence 0.5] [--npz result.npz] [--quiet]
+                   [--depth-range 0.5 8] [--window 9] [--min-confidence 0.7] [--npz result.npz] [--quiet]
 
 Inputs
   --rig      the JSON written by `flatport calibrate-stereo` (calib.StereoRig, x_right = R x_left + t).
@@ -17,12 +17,12 @@ Progress goes to stderr (--quiet: none); one summary line to stdout.
 """
 
 import argparse
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from . import _io
 
 
 def add_parser(subparsers):
@@ -42,7 +42,7 @@ def add_parser(subparsers):
         "--depth-range", nargs=2, type=float, default=(0.5, 8.0), metavar=("NEAR", "FAR"), help="[m]"
     )
     p.add_argument("--window", type=int, default=9, help="ZNCC window side [px] (odd, default 9)")
-    p.add_argument("--min-confidence", type=float, default=0.5, help="ZNCC a match needs (default 0.5)")
+    p.add_argument("--min-confidence", type=float, default=0.7, help="ZNCC a match needs (default 0.7)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run)
     return p
@@ -51,30 +51,10 @@ def add_parser(subparsers):
 # ------------------------------------------------------------------ outputs
 
 
-def _umask():
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def atomic_outputs(writers):
-    """writers: {path: write(tmp_path)}. Every file is written to a temporary name next to its target first;
-    only when all succeeded are they renamed into place (on failure the temporaries are removed)."""
-    tmps = {}
-    try:
-        for path, write in writers.items():
-            path = Path(path)
-            fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp" + path.suffix, dir=path.parent)
-            os.close(fd)
-            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; outputs get the usual mode
-            tmps[path] = Path(tmp)
-            write(tmps[path])
-        for path, tmp in tmps.items():
-            os.replace(tmp, path)
-    except BaseException:
-        for tmp in tmps.values():
-            tmp.unlink(missing_ok=True)
-        raise
+    """writers: {path: write(tmp_path)}, written together (`_io.write_all`): temporary files renamed into place
+    only when all succeeded."""
+    _io.write_all(writers)
 
 
 def write_ply_cloud(path, points, colors, confidence):
@@ -127,8 +107,7 @@ def save_depth_picture(path, depth, depth_range=None, title="depth z [m], left c
     lo, hi = depth_range if depth_range else (0.0, 1.0)
     if finite.size:
         lo, hi = np.percentile(finite, [1, 99])
-    cmap = matplotlib.colormaps["turbo"].copy()
-    cmap.set_bad("black")
+    cmap = matplotlib.colormaps["turbo"].with_extremes(bad="black")
     fig, ax = plt.subplots(figsize=(8, 8 * h / w * 0.92 + 0.4), dpi=max(100, w // 8))
     im = ax.imshow(np.ma.masked_invalid(depth), cmap=cmap, vmin=lo, vmax=hi)
     ax.set_axis_off()
@@ -168,13 +147,14 @@ def _colors(image):
 
 
 def run(args):
-    out = Path(args.out)
-    if out.suffix.lower() != ".ply":
-        raise ValueError(f"--out {out}: the point cloud's file name must end in .ply")
-    if args.depth and Path(args.depth).suffix.lower() != ".png":
-        raise ValueError(f"--depth {args.depth}: the depth picture's file name must end in .png")
-    if args.npz and Path(args.npz).suffix.lower() != ".npz":
-        raise ValueError(f"--npz {args.npz}: the file name must end in .npz")
+    out = _io.check_output(args.out, "--out", (".ply",))
+    outs = [out]
+    if args.depth:
+        outs.append(_io.check_output(args.depth, "--depth", (".png",)))
+    if args.npz:
+        outs.append(_io.check_output(args.npz, "--npz", (".npz",)))
+    if len({p.resolve() for p in outs}) < len(outs):
+        raise ValueError("--out, --depth and --npz must name different files")
     if args.depth:
         try:
             import matplotlib  # noqa: F401

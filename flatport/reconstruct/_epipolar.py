@@ -19,7 +19,7 @@ import numpy as np
 
 import flatport
 
-from ._triangulate import _check_camera, _check_extrinsics, _check_pixels
+from ._triangulate import _check_pixels
 
 # Default depth range of the residual [m]: from just beyond a typical port to where the curve has converged
 # on its vanishing point to well below a pixel.
@@ -28,14 +28,27 @@ DEFAULT_SAMPLES = 64
 _GN_STEPS = 3
 
 
+def _bucket(n):
+    """Rows a batch is padded to: 4096 or the next power of two, so that each new N does not recompile (a
+    compilation costs seconds, 4096 rows of the residual a few milliseconds)."""
+    return max(4096, 1 << int(np.ceil(np.log2(max(n, 1)))))
+
+
+def _pad(a, size):
+    """Pad rows with copies of the first row (or ones when empty) up to `size`."""
+    n = a.shape[0]
+    if n == size:
+        return a
+    fill = a[:1] if n else jnp.ones((1,) + a.shape[1:], a.dtype)
+    return jnp.concatenate([a, jnp.broadcast_to(fill, (size - n,) + a.shape[1:])])
+
+
 def _rig_parts(rig):
     for name in ("left", "right", "R", "t"):
         if not hasattr(rig, name):
             raise ValueError(f"rig must have .left, .right, .R, .t (a calib.StereoRig); it has no .{name}")
-    _check_camera("rig.left", rig.left)
-    _check_camera("rig.right", rig.right)
-    R, t = _check_extrinsics(rig.R, rig.t)
-    return rig.left, rig.right, R, t
+    R, t = flatport.checks.stereo_rig(rig.left, rig.right, rig.R, rig.t)
+    return rig.left, rig.right, jnp.asarray(R), jnp.asarray(t)
 
 
 def _check_depth_range(depth_range):
@@ -89,7 +102,11 @@ def epipolar_curve(rig, uv_left, depths):
         z = jnp.broadcast_to(z, (uv.shape[0], z.shape[0]))
     if z.ndim != 2 or z.shape[0] != uv.shape[0]:
         raise ValueError(f"depths must have shape (D,) or (N, D) with N = {uv.shape[0]}, got {z.shape}")
-    return _curve_jit(left, right, R, t, uv, z)
+    n, m = z.shape
+    # depths padded to a power of two >= 8 (repeating the last), rows to a bucket: few compiled shapes
+    mb = max(8, 1 << int(np.ceil(np.log2(max(m, 1)))))
+    z = jnp.concatenate([z, jnp.repeat(z[:, -1:], mb - m, axis=1)], axis=1) if mb > m else z
+    return _curve_jit(left, right, R, t, _pad(uv, _bucket(n)), _pad(z, _bucket(n)))[:n, :m]
 
 
 class EpipolarResidual(NamedTuple):
@@ -153,9 +170,12 @@ def epipolar_distance(rig, uv_left, uv_right, depth_range=DEFAULT_DEPTH_RANGE, s
     if uv_l.shape != uv_r.shape:
         raise ValueError(f"uv_left {uv_l.shape} and uv_right {uv_r.shape} must have the same number of rows")
     z0, z1 = _check_depth_range(depth_range)
-    if int(samples) < 2:
-        raise ValueError(f"samples must be >= 2, got {samples!r}")
-    return _residual_jit(left, right, R, t, uv_l, uv_r, 1.0 / z1, 1.0 / z0, int(samples))
+    samples = flatport.checks.integer(samples, "samples", 2, 4096, "curve samples of the polyline start")
+    n = uv_l.shape[0]
+    size = _bucket(n)
+    w_range = jnp.asarray(1.0 / z1), jnp.asarray(1.0 / z0)  # traced: a new range is not a new compilation
+    out = _residual_jit(left, right, R, t, _pad(uv_l, size), _pad(uv_r, size), *w_range, samples)
+    return EpipolarResidual(*(a[:n] for a in out))
 
 
 def _undistorted_pixels(camera, uv):
