@@ -87,7 +87,7 @@ class RefractiveCamera(eqx.Module):
         first = self.port.distance * self.port.normal + frac[0][:, None] * radial
         return first, (h >= 0) & jnp.all(jnp.isfinite(first), axis=-1)
 
-    def project_with_mask(self, points_in_camera):
+    def project_with_mask(self, points_in_camera, *, structure=None):
         """Pixels (N, 2) of `points_in_camera` (N, 3) seen through the port, NaN rows where invalid; mask.
 
         Exact for coordinates from 1e-300 to 1e300 m, on and near the axis included (within 2^-14 of the
@@ -97,14 +97,14 @@ class RefractiveCamera(eqx.Module):
         that second pass cannot be chosen, and such rows come back invalid (NaN, mask False) instead. A ray
         within ~1e-40 rad of the image plane (a pixel beyond ~1e40) is invalid.
         """
-        return self._project(points_in_camera, True)
+        return self._project(points_in_camera, True, structure)
 
-    def _project(self, points_in_camera, with_mask):
+    def _project(self, points_in_camera, with_mask, structure=None):
         if is_dask_collection(points_in_camera):  # lazy, one task per row chunk
-            kernel = lambda p: self._project(p, with_mask)
+            kernel = lambda p: self._project(p, with_mask, structure)
             mask_dtype = bool if with_mask else None
             return map_dask_rows(kernel, [points_in_camera], [(2,), ()], [np.float64, mask_dtype])
-        dense = _ratio_at_least_one(self.port)
+        dense, lens = _unpack_structure(self.structure() if structure is None else structure)
 
         def finish(points, result):
             uv, ok, extreme = result
@@ -114,18 +114,19 @@ class RefractiveCamera(eqx.Module):
 
         host = _host_rows(points_in_camera, "points_in_camera", 3)
         if host is not None:  # numpy in, numpy out, in cache-sized blocks
-            kernel = lambda p: _project_jit(self, p, dense, with_mask)
+            kernel = lambda p: _project_jit(self, p, dense, with_mask, lens)
             out = _blocks.map_row_blocks(kernel, [host], finish=lambda blk, res: finish(blk[0], res))
             if out is not None:
                 return out[:2]
         points = checks.points(points_in_camera, "points_in_camera")
-        return finish(points, _project_jit(self, points, dense, with_mask))[:2]
+        return finish(points, _project_jit(self, points, dense, with_mask, lens))[:2]
 
     def _project_with_mask(self, points_in_camera):
         """(pixels, mask) of the fast kernel (extreme rows invalid): what jitted callers (triangulation) run."""
-        return self._project_kernel(points_in_camera, robust=False, dense=_ratio_at_least_one(self.port))[:2]
+        dense, lens = _unpack_structure(self.structure())
+        return self._project_kernel(points_in_camera, False, dense, True, lens)[:2]
 
-    def _project_kernel(self, points_in_camera, robust, dense=None, with_mask=True):
+    def _project_kernel(self, points_in_camera, robust, dense=None, with_mask=True, lens=None):
         # Written for XLA's CPU fusion, which cuts a kernel at every expensive (divide, sqrt) value that has
         # several users and then pays a memory pass per kernel: the refrax point is kept homogeneous
         # (scaled by rho, no division), and the distortion is evaluated over a common denominator, so that
@@ -133,19 +134,27 @@ class RefractiveCamera(eqx.Module):
         # extreme inputs (1.6x slower; the fast one tests for them in its first pass, at no measurable cost).
         port = self.port
         n = port.normal
-        lengths = jnp.concatenate([port.distance[None], port.thicknesses])
-        extreme_port = jnp.any((lengths < _PORT_RANGE[0]) | (lengths > _PORT_RANGE[1]))
+        # Port scalars without reductions for a single interface: a reduction over the (empty) slab arrays,
+        # fused into the per-point loop, kept LLVM from vectorising it (3x slower than a camera closed over as
+        # constants, where it folds away; bench: public_speed).
+        if port.n_layers == 0:
+            far = port.distance
+            extreme_port = (port.distance < _PORT_RANGE[0]) | (port.distance > _PORT_RANGE[1])
+        else:
+            far = port.far_distance
+            lengths = jnp.concatenate([port.distance[None], port.thicknesses])
+            extreme_port = jnp.any((lengths < _PORT_RANGE[0]) | (lengths > _PORT_RANGE[1]))
 
         def split(points):
             px, py, pz = jnp.transpose(points)
             m = jnp.maximum(jnp.maximum(jnp.abs(px), jnp.abs(py)), jnp.abs(pz))
             if not robust:
-                return *_split(n, px, py, pz, port.far_distance), 1.0, m
+                return *_split(n, px, py, pz, far), 1.0, m
             # Every length of the point's problem, the port's included, times a power of two that brings the
             # largest coordinate into [2^150, 2^151): exact (the problem is homogeneous in them), and the
             # squares, the solver's degree-2 products and the paraxial q's degree 5 stay finite.
             c = window_scale(m, 150, 150)
-            return *_split(n, px * c, py * c, pz * c, port.far_distance * c), c, m
+            return *_split(n, px * c, py * c, pz * c, far * c), c, m
 
         (rx, ry, rz), h, c, m = split(points_in_camera)
         sq = rx * rx + ry * ry + rz * rz
@@ -198,39 +207,63 @@ class RefractiveCamera(eqx.Module):
         r = port.ratio
         if dense is not True:  # always true for r >= 1
             valid = valid & ((1.0 - r * r) * (qx * qx + qy * qy + qz * qz) <= qn * qn)
-        uv, ok = self._pixels_from_homogeneous(qx, qy, qz, valid, robust)
+        uv, ok = self._pixels_from_homogeneous(qx, qy, qz, valid, robust, lens)
         return uv, (ok if with_mask else None), extreme | extreme_port
 
-    def _pixels_from_homogeneous(self, qx, qy, qz, ok, robust=True):
+    def _pixels_from_homogeneous(self, qx, qy, qz, ok, robust=True, lens=None):
         """Pixels of the camera-side ray direction (qx, qy, qz), distortion over one common denominator.
         The denominator has degree 8 in q: |q| should lie in ~[1e-30, 1e30] (`_normalised`). robust: a ray so
-        oblique that it underflows even then (qz < ~1e-40 |q|, a pixel beyond ~1e40) is invalid."""
-        d = self.dist
-        k1, k2, p1, p2, k3, k4, k5, k6 = (d[i] for i in range(8))
+        oblique that it underflows even then (qz < ~1e-40 |q|, a pixel beyond ~1e40) is invalid.
+        lens: `self.structure()` or None; the terms of coefficients it marks zero are left out (the same
+        numbers: they add exact zeros)."""
+        K = self.K
+        coef = [self.dist[i] for i in range(8)] + [K[0, 1]]
+        if lens is not None:
+            coef = [None if zero else c for c, zero in zip(coef, lens, strict=True)]
+        k1, k2, p1, p2, k3, k4, k5, k6, skew = coef
+        fx, cx, fy, cy = K[0, 0], K[0, 2], K[1, 1], K[1, 2]
         w = qz * qz
         S = qx * qx + qy * qy  # = s w, s the squared normalised radius
         ok = ok & (qz > 0) & (S < self.valid_radius_sq * w)
         # P(s) w^3 and Q(s) w^3 (Horner in S with powers of w)
-        Pw = w * (w * (w + k1 * S) + k2 * S * S) + k3 * S * S * S
-        Qw = w * (w * (w + k4 * S) + k5 * S * S) + k6 * S * S * S
+        Pw, Qw = _cubic_in_S(w, S, k1, k2, k3), _cubic_in_S(w, S, k4, k5, k6)
         # x_d = (qx qz Pw + (2 p1 qx qy + p2 (S + 2 qx^2)) Qw) / (w Qw), y_d likewise
-        nx = qx * qz * Pw + (2.0 * p1 * qx * qy + p2 * (S + 2.0 * qx * qx)) * Qw
-        ny = qy * qz * Pw + (p1 * (S + 2.0 * qy * qy) + 2.0 * p2 * qx * qy) * Qw
+        nx, ny = qx * qz * Pw, qy * qz * Pw
+        if p1 is not None or p2 is not None:
+            p1 = 0.0 if p1 is None else p1
+            p2 = 0.0 if p2 is None else p2
+            nx = nx + (2.0 * p1 * qx * qy + p2 * (S + 2.0 * qx * qx)) * Qw
+            ny = ny + (p1 * (S + 2.0 * qy * qy) + 2.0 * p2 * qx * qy) * Qw
         den = jnp.where(ok, w * Qw, 1.0)
-        K = self.K
-        u = (K[0, 0] * nx + K[0, 1] * ny) / den + K[0, 2]
-        v = K[1, 1] * ny / den + K[1, 2]
+        u = (fx * nx if skew is None else fx * nx + skew * ny) / den + cx
+        v = fy * ny / den + cy
         if robust:
             ok = ok & (den > _TINY) & jnp.isfinite(u) & jnp.isfinite(v)
         u = jnp.where(ok, u, jnp.nan)
         v = jnp.where(ok, v, jnp.nan)
         return jnp.stack([u, v], axis=-1), ok
 
-    def project(self, points_in_camera):
-        """(N, 2) pixels; NaN rows where the projection does not exist (see `project_with_mask`)."""
-        return self._project(points_in_camera, False)[0]
+    def project(self, points_in_camera, *, structure=None):
+        """(N, 2) pixels; NaN rows where the projection does not exist (see `project_with_mask`; structure: see
+        `structure()`)."""
+        return self._project(points_in_camera, False, structure)[0]
 
     __call__ = project
+
+    def structure(self):
+        """What the kernels compile for, read on the host: (r >= 1, zeros), zeros a tuple of 9 bools (which of
+        k1, k2, p1, p2, k3, k4, k5, k6 and the skew K[0, 1] are zero); None for a traced camera.
+
+        The public methods read it themselves. A jitted function that takes cameras as arguments (so their
+        values are runtime data) can read it outside and pass it in as `structure=` (static): the solver then
+        compiles one medium's branch and the lens polynomials leave out the zero terms, as for a camera closed
+        over as constants, while another camera with the same structure reuses the compilation."""
+        if checks.is_traced((self.dist, self.K, self.port.ratio)):
+            return None
+        zeros = tuple(bool(x == 0.0) for x in np.asarray(self.dist)) + (
+            bool(np.asarray(self.K)[0, 1] == 0.0),
+        )
+        return bool(np.asarray(self.port.ratio) >= 1.0), zeros
 
     # ------------------------------------------------------------------ back-projection
 
@@ -240,9 +273,10 @@ class RefractiveCamera(eqx.Module):
         inv = jax.lax.rsqrt(x * x + y * y + 1.0)
         return jnp.stack([x * inv, y * inv, inv], axis=-1), ok
 
-    def normalized_coordinates(self, pixels):
+    def normalized_coordinates(self, pixels, *, structure=None):
         """Undistorted normalised coordinates (x, y) = (X/Z, Y/Z) of the camera-side rays through `pixels`
-        (N, 2), each (N,), and validity (N,); invalid rows are 0."""
+        (N, 2), each (N,), and validity (N,); invalid rows are 0. structure: see `structure()` (the Newton
+        steps leave out the terms of zero coefficients: the same numbers, fewer operations)."""
         uv = checks.points(pixels, "pixels", 2)
         K = self.K
         yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
@@ -254,10 +288,12 @@ class RefractiveCamera(eqx.Module):
         # some pixel did not converge do more steps run, for the batch, and if that is not enough either,
         # the bracketed solver (slower: loops, bisection).
         dist, s_c = self.dist, self.valid_radius_sq
-        fast = undistort_columns(xn, yn, dist, s_c, FAST_UNDISTORT_STEPS)
+        zeros = _unpack_structure(self.structure() if structure is None else structure)[1]
+        zeros = None if zeros is None else zeros[:8]
+        fast = undistort_columns(xn, yn, dist, s_c, FAST_UNDISTORT_STEPS, zeros)
 
         def more_steps(_):
-            x, y, ok, converged = undistort_columns(xn, yn, dist, s_c, FULL_UNDISTORT_STEPS)
+            x, y, ok, converged = undistort_columns(xn, yn, dist, s_c, FULL_UNDISTORT_STEPS, zeros)
 
             def robust(_):
                 xy, okr = undistort(jnp.stack([xn, yn], axis=-1), dist, valid_radius=jnp.sqrt(s_c))
@@ -276,10 +312,10 @@ class RefractiveCamera(eqx.Module):
         path = jnp.stack(crossings, axis=1) if len(crossings) > 1 else crossings[0][:, None, :]
         return path, d, ok
 
-    def _backproject(self, pixels, all_crossings):
+    def _backproject(self, pixels, all_crossings, structure=None):
         """(crossings: list of (N, 3), NaN rows where invalid; directions (N, 3); valid (N,)). Written on
         columns: (N, 3) dot products are a memory pass each on XLA:CPU, columns fuse into one loop."""
-        x, y, ok = self.normalized_coordinates(pixels)
+        x, y, ok = self.normalized_coordinates(pixels, structure=structure)
         inv = jax.lax.rsqrt(x * x + y * y + 1.0)
         v = (x * inv, y * inv, inv)
         port = self.port
@@ -309,18 +345,19 @@ class RefractiveCamera(eqx.Module):
         return [nan_rows(c) for c in kept], nan_rows(v), ok
 
     def _backproject_call(self, pixels, all_crossings):
+        structure = self.structure()
         host = _host_rows(pixels, "pixels", 2)
         if host is not None:  # numpy in, numpy out, in cache-sized blocks
             n_out = self.port.n_layers + 1 if all_crossings else 1
 
             def kernel(uv):
-                crossings, d, ok = _backproject_jit(self, uv, all_crossings)
+                crossings, d, ok = _backproject_jit(self, uv, all_crossings, structure)
                 return (*crossings, d, ok)
 
             out = _blocks.map_row_blocks(kernel, [host])
             if out is not None:
                 return list(out[:n_out]), out[n_out], out[n_out + 1]
-        return _backproject_jit(self, checks.points(pixels, "pixels", 2), all_crossings)
+        return _backproject_jit(self, checks.points(pixels, "pixels", 2), all_crossings, structure)
 
     def backproject_with_mask(self, pixels):
         """(origins (N, 3) on the last interface, unit directions (N, 3) in the points' medium, valid (N,))."""
@@ -348,12 +385,10 @@ def _host_rows(a, name, dim):
     return arr
 
 
-def _ratio_at_least_one(port):
-    """r >= 1 read on the host when the port is concrete (then one branch of the solver is compiled and the
-    camera's values stay runtime arguments); None inside a trace (the solver then branches with lax.cond)."""
-    if isinstance(port.ratio, jax.core.Tracer):
-        return None
-    return bool(np.asarray(port.ratio) >= 1.0)
+def _unpack_structure(structure):
+    """(r >= 1 or None, zeros or None) of a `RefractiveCamera.structure()`; None: both unknown (a traced
+    camera: the solver branches with lax.cond and the lens keeps every term)."""
+    return (None, None) if structure is None else structure
 
 
 # The fast kernel's range (module comment in `_project_with_mask`); _TINY: the smallest normal float64.
@@ -362,6 +397,14 @@ def _ratio_at_least_one(port):
 _LARGE = 2.0**24
 _PORT_RANGE = (2.0**-16, 2.0**16)
 _TINY = float(jnp.finfo(jnp.float64).tiny)
+
+
+def _cubic_in_S(w, S, a, b, c):
+    """w (w (w + a S) + b S^2) + c S^3, the terms of coefficients given as None left out (Horner)."""
+    acc = w if a is None else w + a * S
+    acc = w * acc if b is None else w * acc + b * S * S
+    acc = w * acc if c is None else w * acc + c * S * S * S
+    return acc
 
 
 def _split(n, px, py, pz, far_distance):
@@ -378,7 +421,8 @@ def _normalised(qx, qy, qz):
 
 _valid_s_jit = jax.jit(_valid_s)
 _project_jit = _config.filter_jit(
-    lambda cam, points, dense, with_mask: cam._project_kernel(points, False, dense, with_mask)
+    lambda cam, points, dense, with_mask, lens: cam._project_kernel(points, False, dense, with_mask, lens),
+    compiler_options=_config.PROJECTION_OPTIONS,
 )
 _project_robust_jit = _config.filter_jit(lambda cam, points: cam._project_kernel(points, robust=True)[:2])
 _backproject_jit = _config.filter_jit(RefractiveCamera._backproject)

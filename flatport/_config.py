@@ -22,6 +22,11 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 COMPILER_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
+# XLA:CPU's newer fusion emitter splits a large loop into sub-functions per shared subexpression and calls
+# them per element; in the projection's last loop that left LLVM unable to vectorise it (measured: 122 vs 47
+# ms CPU per 1M points, 2.6x, numpy in/out; the midpoint and refined kernels ran ~2x slower with the older
+# emitter, so only the projection asks for it). Results differ by rounding only (<= 7e-13 px).
+PROJECTION_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
 def _top_level(fast, plain):

@@ -386,33 +386,58 @@ def _undistort_impl(xy_d, d, s_c, radial_iterations, iterations):
 # ---------------------------------------------------------------- fast inverse for the camera
 
 
-def _distort_and_jacobian(x, y, d):
-    k1, k2, p1, p2, k3, k4, k5, k6 = (d[i] for i in range(8))
+def _poly3(s, a, b, c, one):
+    """one + s (a + s (b + s c)) and its derivative a + s (2 b + 3 s c), the terms of coefficients given as
+    None left out (they would add exact zeros); (one, None) when all are None."""
+    if a is None and b is None and c is None:
+        return one, None
+    z = lambda v: 0.0 if v is None else v
+    inner = z(b) if c is None else z(b) + s * c
+    value = one + s * (z(a) + s * inner)
+    slope = 2.0 * z(b) if c is None else 2.0 * z(b) + s * 3.0 * c
+    return value, z(a) + s * slope
+
+
+def _distort_and_jacobian(x, y, d, zeros=None):
+    """Distorted point and the Jacobian's entries. zeros: which of the 8 coefficients are known to be zero
+    (static; a camera reads it from its concrete dist): their terms are left out, with the same results."""
+    k = [d[i] for i in range(8)]
+    if zeros is not None:
+        k = [None if zero else c for c, zero in zip(k, zeros, strict=True)]
+    k1, k2, p1, p2, k3, k4, k5, k6 = k
     s = x * x + y * y
-    p = 1.0 + s * (k1 + s * (k2 + s * k3))
-    q = 1.0 + s * (k4 + s * (k5 + s * k6))
-    dp = k1 + s * (2.0 * k2 + s * 3.0 * k3)
-    dq = k4 + s * (2.0 * k5 + s * 3.0 * k6)
-    inv_q = 1.0 / q
-    radial = p * inv_q
-    radial_s = (dp - radial * dq) * inv_q
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (s + 2.0 * x * x)
-    yd = y * radial + p1 * (s + 2.0 * y * y) + 2.0 * p2 * x * y
-    j00 = radial + 2.0 * x * x * radial_s + 2.0 * p1 * y + 6.0 * p2 * x
-    j01 = 2.0 * x * y * radial_s + 2.0 * p1 * x + 2.0 * p2 * y
-    j11 = radial + 2.0 * y * y * radial_s + 6.0 * p1 * y + 2.0 * p2 * x
+    p, dp = _poly3(s, k1, k2, k3, 1.0)
+    q, dq = _poly3(s, k4, k5, k6, 1.0)
+    if dq is None:  # no denominator (k4 = k5 = k6 = 0): R = P
+        radial, radial_s = p, (0.0 if dp is None else dp)
+    else:
+        inv_q = 1.0 / q
+        radial = p * inv_q
+        radial_s = ((0.0 if dp is None else dp) - radial * dq) * inv_q
+    xd, yd = x * radial, y * radial
+    j00 = radial + 2.0 * x * x * radial_s
+    j01 = 2.0 * x * y * radial_s
+    j11 = radial + 2.0 * y * y * radial_s
+    if p1 is not None or p2 is not None:
+        p1 = 0.0 if p1 is None else p1
+        p2 = 0.0 if p2 is None else p2
+        xd = xd + 2.0 * p1 * x * y + p2 * (s + 2.0 * x * x)
+        yd = yd + p1 * (s + 2.0 * y * y) + 2.0 * p2 * x * y
+        j00 = j00 + 2.0 * p1 * y + 6.0 * p2 * x
+        j01 = j01 + 2.0 * p1 * x + 2.0 * p2 * y
+        j11 = j11 + 6.0 * p1 * y + 2.0 * p2 * x
     return xd, yd, j00, j01, j11
 
 
-def _newton_columns(x, y, xn, yn, d):
-    xd, yd, a, b, c = _distort_and_jacobian(x, y, d)
+def _newton_columns(x, y, xn, yn, d, zeros=None):
+    xd, yd, a, b, c = _distort_and_jacobian(x, y, d, zeros)
     rx, ry = xd - xn, yd - yn
     det = a * c - b * b
     inv = 1.0 / jnp.where(det != 0, det, 1.0)
     return x - (c * rx - b * ry) * inv, y - (a * ry - b * rx) * inv, det
 
 
-def undistort_columns(xn, yn, d, s_c, steps=6):
+def undistort_columns(xn, yn, d, s_c, steps=6, zeros=None):
     """Undistort columns (xn, yn) by plain Newton from the distorted point, elementwise (no loops, no bracket):
     (x, y, ok, converged). Derivatives: the last step starts from a stop-gradient solution, which gives the
     implicit-function derivatives exactly. `converged` False marks points where this fast path is not to be
@@ -420,9 +445,9 @@ def undistort_columns(xn, yn, d, s_c, steps=6):
     xs, ys, ds = lax.stop_gradient(xn), lax.stop_gradient(yn), lax.stop_gradient(d)
     x, y = xs, ys
     for _ in range(steps):
-        x, y, _ = _newton_columns(x, y, xs, ys, ds)
+        x, y, _ = _newton_columns(x, y, xs, ys, ds, zeros)
     x0, y0 = lax.stop_gradient(x), lax.stop_gradient(y)
-    x, y, det = _newton_columns(x0, y0, xn, yn, d)
+    x, y, det = _newton_columns(x0, y0, xn, yn, d, zeros)
     step = jnp.maximum(jnp.abs(lax.stop_gradient(x) - x0), jnp.abs(lax.stop_gradient(y) - y0))
     scale = jnp.maximum(1.0, jnp.maximum(jnp.abs(x0), jnp.abs(y0)))
     converged = (step <= _STEP_TOL * scale) & (det > 0)

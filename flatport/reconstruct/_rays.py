@@ -13,6 +13,16 @@ import numpy as np
 PARALLEL_SIN = 1e-9
 
 
+def lens_kind(lens):
+    """(lens-free, structure) of a lens argument: a bool (`_lens_free`'s answer) or a camera's
+    `structure()` (read on the host before the jit; None: unknown, the general path)."""
+    if isinstance(lens, bool):
+        return lens, None
+    if lens is None:
+        return False, None
+    return all(lens[1][:8]), lens
+
+
 def _lens_free(cam):
     """True when the camera's distortion is concretely zero: its rays skip the iterative undistortion."""
     d = cam.dist
@@ -42,7 +52,7 @@ def _rows(x):
     return tuple(x[:, k] for k in range(x.shape[1]))
 
 
-def _water_rays(cam, uv, lens_free):
+def _water_rays(cam, uv, lens):
     """(origins, unit directions in water) as 3-tuples of (N,) arrays, and valid (N,); finite everywhere.
     With `_midpoint_rays`, the normalised reference the tests hold the fast midpoint to.
 
@@ -51,7 +61,7 @@ def _water_rays(cam, uv, lens_free):
     """
     u, v = uv[:, 0], uv[:, 1]
     finite = jnp.isfinite(u) & jnp.isfinite(v)
-    if not lens_free:
+    if not lens_kind(lens)[0]:
         K = cam.K
         safe = jnp.where(finite[:, None], uv, K[:2, 2])
         o, d, ok = cam.backproject_with_mask(safe)
@@ -172,13 +182,14 @@ def _port_crossing(port, a, c, q, n):
     return P, G, d, ok & (G > 0)
 
 
-def _camera_ray(cam, uv, lens_free, M):
+def _camera_ray(cam, uv, lens, M):
     """Unnormalised camera-side ray (x_n, y_n, 1) through each pixel, mapped by M (3x3 on the left), and a
     validity mask (None: the caller tests finiteness). Lens-free: linear in the pixel, M K^-1 (u, v, 1).
     With distortion: the undistorted normalised coordinates (`RefractiveCamera.normalized_coordinates`)."""
+    lens_free, structure = lens_kind(lens)
     if lens_free:
         return _linear_ray(M @ _pixel_to_ray_matrix(cam.K), uv), None
-    x, y, ok = cam.normalized_coordinates(uv)
+    x, y, ok = cam.normalized_coordinates(uv, structure=structure)
     return tuple(M[k, 0] * x + M[k, 1] * y + M[k, 2] for k in range(3)), ok
 
 

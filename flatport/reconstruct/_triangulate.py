@@ -26,7 +26,7 @@ import numpy as np
 import flatport
 
 from ._dask import triangulate_dask
-from ._rays import _lens_free, _midpoint_homogeneous
+from ._rays import _lens_free, _midpoint_homogeneous  # noqa: F401  (_lens_free: tests)
 from ._rays import common_normal as common_normal
 
 # A refined point's normal matrix J^T J must have det > this * (trace / 3)^3 (condition below ~1e13).
@@ -56,6 +56,9 @@ class Triangulation(NamedTuple):
 
 def _project_pair(left, right, R, t, X):
     """(N, 4) predicted pixels (u_l, v_l, u_r, v_r) of left-frame points X; NaN rows where invalid."""
+    # The cameras' structures (RefractiveCamera.structure) are not passed here: with the solver's branch and the
+    # lens known, XLA fused the projections inside the triangulation kernels into larger loops that ran slower
+    # (refined 361 vs 331 ms, midpoint with reprojection errors 179 vs 99 ms CPU per 500k pairs).
     return jnp.concatenate([left.project(X), right.project(X @ R.T + t)], axis=-1)
 
 
@@ -341,7 +344,8 @@ def triangulate(
         k = mesh.size
     n = uv_l.shape[0]
     option = bool(reprojection) if method == "midpoint" else int(iterations)
-    lens = (_lens_free(left), _lens_free(right))
+    # what each camera compiles for (r >= 1, zero lens terms), read here: the cameras are runtime arguments
+    lens = (left.structure(), right.structure())
     if mesh is None:
         # numpy in, numpy out, one cache-sized block at a time; each block is one chunk (its loops run on all
         # cores, where a chunk loop's body runs on one). The refined kernel's Jacobians need smaller blocks.
