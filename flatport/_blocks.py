@@ -3,12 +3,14 @@
 XLA:CPU writes every intermediate that it does not fuse (each Halley or Newton step of the solvers, for one)
 to memory, a pass over all N rows each. Called on blocks of BLOCK_ROWS rows, those intermediates stay in the
 cache, and the outputs go straight into preallocated numpy arrays (numpy in, numpy out: no device copies of
-the whole input or output). Blocks are dispatched one ahead of the copy-out (JAX dispatch is asynchronous), so
-copying overlaps the next block's kernel. Blocks are padded with `fill`: the last one of an input of more than
-BLOCK_ROWS rows to a full block, an input of fewer rows to a power of two (at least MIN_ROWS), so any N runs on
-a few compiled shapes: a new N does not recompile. Only for concrete numpy inputs on
-the CPU backend; jax arrays (device-resident, or on a GPU) and traced values take the one-call path.
+the whole input or output). Blocks are dispatched AHEAD blocks before their copy-out (JAX dispatch is
+asynchronous), so copying overlaps the next blocks' kernels. Blocks are padded with `fill`: the last one of an
+input of more than BLOCK_ROWS rows to a full block, an input of fewer rows to a power of two (at least
+MIN_ROWS), so any N runs on a few compiled shapes: a new N does not recompile. Only for concrete numpy inputs
+on the CPU backend; jax arrays (device-resident, or on a GPU) and traced values take the one-call path.
 """
+
+import collections
 
 import jax
 import numpy as np
@@ -17,6 +19,9 @@ import numpy as np
 # smaller blocks pay per-call dispatch, larger ones leave the cache).
 BLOCK_ROWS = 1 << 16
 MIN_ROWS = 1 << 8
+# Blocks dispatched ahead of the one being copied out: the Python thread then waits (and, on a loaded machine,
+# waits to be scheduled again) once per AHEAD blocks rather than once per block.
+AHEAD = 4
 
 
 def _traced(tree):
@@ -43,15 +48,14 @@ def map_row_blocks(kernel, arrays, fill=np.nan, block=BLOCK_ROWS, finish=None):
     Returns None where blocks do not apply, and the caller makes its one call instead: an input is not a
     numpy array, the default backend is not the CPU, or the call is inside a trace (the kernel returned
     tracers). Padding rows hold `fill`; their outputs are dropped. finish(block_arrays, result) -> result, if
-    given, runs on each block's result when it is collected (after the next block is dispatched): a second
+    given, runs on each block's result when it is collected (after the next blocks are dispatched): a second
     pass where the first one flags rows out of its range, say; entries it returns as None are dropped.
     """
     if not all(isinstance(a, np.ndarray) for a in arrays) or jax.default_backend() != "cpu":
         return None
     n = arrays[0].shape[0]
-    starts = list(range(0, n, block)) or [0]
     outs = None
-    pending = None
+    pending = collections.deque()
 
     def collect(start, stop, blocks, result):
         nonlocal outs
@@ -63,17 +67,18 @@ def map_row_blocks(kernel, arrays, fill=np.nan, block=BLOCK_ROWS, finish=None):
             if o is not None:
                 o[start:stop] = np.asarray(r)[: stop - start]
 
-    for start in starts:
+    for start in range(0, max(n, 1), block):
         stop = min(n, start + block)
         # one shape for every block of a large input (a compilation costs seconds, a padded block milliseconds);
         # a small input runs on its own power of two
         rows = block if n >= block else padded_rows(n)
         blocks = [_pad(a[start:stop], rows, fill) for a in arrays]
         result = kernel(*blocks)
-        if outs is None and pending is None and _traced(result):
+        if outs is None and not pending and _traced(result):
             return None  # called inside a trace (e.g. closed-over numpy in a jit): the caller stages one call
-        if pending is not None:
-            collect(*pending)
-        pending = (start, stop, blocks, result)
-    collect(*pending)
+        pending.append((start, stop, blocks, result))
+        if len(pending) > AHEAD:
+            collect(*pending.popleft())
+    while pending:
+        collect(*pending.popleft())
     return tuple(outs)

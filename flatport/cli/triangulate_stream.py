@@ -36,7 +36,8 @@ def expand(pattern, flag):
 
 
 def read_table(path):
-    """(ids as str array, pixels (N, 2)) of an id,u,v CSV or Parquet file; ValueError naming the file."""
+    """(ids, pixels (N, 2)) of an id,u,v CSV or Parquet file; ValueError naming the file. Ids are text from
+    a CSV; a Parquet file's integer ids stay integers (joining on them is much faster than on strings)."""
     import pandas as pd
 
     if path.lower().endswith(".parquet"):
@@ -62,12 +63,14 @@ def read_table(path):
             raise ValueError(f"{path}: {err}") from err
         if len(t) and str(t.iloc[0, 0]).strip().lower() == "id":
             t = t.iloc[1:]
-    ids = t["id"].astype(str).str.strip().to_numpy()
+    ids = t["id"].to_numpy()
+    if ids.dtype.kind not in "iu":
+        ids = t["id"].astype(str).str.strip().to_numpy()
     try:
         uv = t[["u", "v"]].astype(np.float64).to_numpy()
     except ValueError as err:
         raise ValueError(f"{path}: u and v must be numbers ({err})") from err
-    if len(ids) and (ids == "").any():
+    if ids.dtype.kind not in "iu" and len(ids) and (ids == "").any():
         raise ValueError(f"{path}: empty id in row {int(np.argmax(ids == '')) + 1}")
     dup = pd.Index(ids).duplicated()
     if dup.any():
@@ -80,13 +83,17 @@ def read_pair(pair):
     import pandas as pd
 
     (ids_l, uv_l), (ids_r, uv_r) = read_table(pair[0]), read_table(pair[1])
+    if (ids_l.dtype.kind in "iu") != (ids_r.dtype.kind in "iu"):  # one file's ids are text: compare as text
+        ids_l, ids_r = ids_l.astype(str), ids_r.astype(str)
     index_r = pd.Index(ids_r).get_indexer(ids_l)
     both = index_r >= 0
     r = index_r[both]
     cols = dict(
         id=ids_l[both], u_left=uv_l[both, 0], v_left=uv_l[both, 1], u_right=uv_r[r, 0], v_right=uv_r[r, 1]
     )
-    return pd.DataFrame(cols)
+    table = pd.DataFrame(cols)
+    table["id"] = table["id"].astype(object)  # one id type across pairs (the declared meta)
+    return table
 
 
 def _meta():
@@ -111,7 +118,15 @@ def _write_parts(out, parts_iter):
             writer = None
             for part in parts_iter:
                 table = pa.Table.from_pandas(part, preserve_index=False)
-                writer = writer or pq.ParquetWriter(tmp, table.schema)
+                if writer is None:
+                    writer = pq.ParquetWriter(tmp, table.schema)
+                elif table.schema != writer.schema:
+                    try:
+                        table = table.cast(writer.schema)
+                    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, ValueError) as err:
+                        raise ValueError(
+                            f"the files' ids are of different types (numbers and text): {err}"
+                        ) from err
                 writer.write_table(table)
                 n, n_ok = n + len(part), n_ok + int(part["valid"].sum())
             if writer is not None:
