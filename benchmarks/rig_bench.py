@@ -14,6 +14,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -135,12 +136,17 @@ def _calibrate(scene, kw):
     return calib.calibrate_rig(scene.in_air, scene.frames, **kw)
 
 
-def _child_main(config, repeats, noise_seeds):
+def _child_main(config, repeats, noise_seeds, cache_dir=None):
     """In a fresh process: time the first (cold) and later (warm) calibrations of the scene with CONFIGS[config],
-    then the errors over the noise seeds; prints one JSON line."""
+    then the errors over the noise seeds; prints one JSON line. cache_dir: use flatport's persistent
+    compilation cache there (`flatport.enable_compilation_cache`, the CLI's default)."""
     t0 = time.perf_counter()
+    import flatport
     from flatport import calib
     from flatport.data_synth.multicam import aquacal_minimal_scene
+
+    if cache_dir is not None:
+        flatport.enable_compilation_cache(cache_dir)
 
     t_import = time.perf_counter() - t0
     scene = aquacal_minimal_scene(SEED)
@@ -211,11 +217,12 @@ def _wall_child_main(repeats):
     print(json.dumps(dict(row=row, seeds=[], crb={}), default=float), flush=True)
 
 
-def _run_child(config, repeats, noise_seeds):
+def _run_child(config, repeats, noise_seeds, cache_dir=None):
     if config == "wall":
         code = f"from benchmarks.rig_bench import _wall_child_main; _wall_child_main({repeats})"
     else:
-        code = f"from benchmarks.rig_bench import _child_main; _child_main({config}, {repeats}, {list(noise_seeds)!r})"
+        args = f"{config}, {repeats}, {list(noise_seeds)!r}, {cache_dir!r}"
+        code = f"from benchmarks.rig_bench import _child_main; _child_main({args})"
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root)
     if out.returncode != 0:
@@ -241,6 +248,12 @@ def run_rig_bench(out_dir=None, quick=False, log=print):
         rows.append(child["row"])
         seed_rows += [dict(method=label, **r) for r in child["seeds"]]
         crb.update(child["crb"])
+    with tempfile.TemporaryDirectory(prefix="rig-bench-cache-") as cache:
+        log("[rig] flatport with the compile cache: a first process fills it, a second one is timed")
+        _run_child(1, 0, (), cache)
+        again = _run_child(1, repeats, (), cache)["row"]
+        again["method"] = f"{CONFIGS[1][0]}, new process, compile cache filled by an earlier run"
+        rows.append(again)
     log("[rig] AquaCal, its defaults")
     rows.append(aquacal_row(scene, "defaults: tilt estimated, water seeded at 0.15 m"))
     if not quick:
@@ -269,6 +282,9 @@ def _summary(rows, seed_rows, crb):
     if aq and "seconds_cold" in fp:
         out["aquacal_over_flatport_cold"] = aq["seconds"] / fp["seconds_cold"]
         out["aquacal_over_flatport_warm"] = aq["seconds"] / fp["seconds_warm"]
+    cached = next((r for r in rows if "compile cache" in r["method"] and "seconds_cold" in r), None)
+    if aq and cached:
+        out["aquacal_over_flatport_cold_with_compile_cache"] = aq["seconds"] / cached["seconds_cold"]
     for prefix in (CONFIGS[1][0], "AquaCal"):
         e = [r["plane_d_err_mm"] for r in seed_rows if r.get("method", "").startswith(prefix) and
              "plane_d_err_mm" in r]  # fmt: skip
