@@ -234,60 +234,78 @@ def _run_child(config, repeats, noise_seeds, cache_dir=None):
 
 def run_rig_bench(out_dir=None, quick=False, log=print):
     """Water-plane errors and times of flatport's rig calibration and AquaCal's on AquaCal's scenario, the
-    bound, and (full run) errors over further noise draws of the same geometry."""
+    bound, and (full run) errors over further noise draws of the same geometry.
+
+    Speed: flatport's cold child (shared plane, r given: AquaCal's model) and AquaCal on the same corners run
+    in turns, `timing_runs` times, so both see the same load on the shared machine; the ratio is of medians.
+    """
     from flatport.data_synth.multicam import aquacal_minimal_scene
 
     del out_dir
     noise_seeds = () if quick else tuple(range(1, 6))
     repeats = 2 if quick else 3
+    timing_runs = 1 if quick else 3
     scene = aquacal_minimal_scene(SEED)
-    rows, seed_rows, crb = [], [], {}
+    rows, seed_rows, crb, timing = [], [], {}, []
     for k, (label, _) in enumerate(CONFIGS):
         log(f"[rig] {label}")
         child = _run_child(k, repeats, noise_seeds if k == 1 else ())
         rows.append(child["row"])
         seed_rows += [dict(method=label, **r) for r in child["seeds"]]
         crb.update(child["crb"])
+    aq_label = "defaults: tilt estimated, water seeded at 0.15 m"
     with tempfile.TemporaryDirectory(prefix="rig-bench-cache-") as cache:
-        log("[rig] flatport with the compile cache: a first process fills it, a second one is timed")
-        _run_child(1, 0, (), cache)
-        again = _run_child(1, repeats, (), cache)["row"]
-        again["method"] = f"{CONFIGS[1][0]}, new process, compile cache filled by an earlier run"
-        rows.append(again)
-    log("[rig] AquaCal, its defaults")
-    rows.append(aquacal_row(scene, "defaults: tilt estimated, water seeded at 0.15 m"))
+        _run_child(1, 0, (), cache)  # fills the compile cache
+        for i in range(timing_runs):
+            log(f"[rig] speed, run {i + 1} of {timing_runs}: flatport cold, with the compile cache, AquaCal")
+            cold = _run_child(1, repeats, ())["row"]
+            cached = _run_child(1, 0, (), cache)["row"]
+            aq = aquacal_row(scene, aq_label)
+            timing.append(dict(run=i + 1, flatport_cold_s=cold.get("seconds_cold"),
+                               flatport_warm_s=cold.get("seconds_warm"),
+                               flatport_cold_compile_cache_s=cached.get("seconds_cold"),
+                               aquacal_s=aq.get("seconds"), aquacal_status=aq.get("status")))  # fmt: skip
+    rows.append(aq)
     if not quick:
         log("[rig] AquaCal, its synthetic pipeline's settings")
         rows.append(aquacal_row(scene, "its synthetic pipeline: no tilt, seeded at the truth",
                                 estimate_tilt=False, initial_water_z=scene.interface_distance,
                                 pnp_water_z=scene.interface_distance))  # fmt: skip
-        for s in noise_seeds:
-            log(f"[rig] AquaCal, noise draw {s}")
-            r = aquacal_row(aquacal_minimal_scene(SEED, noise_seed=s), "defaults")
-            seed_rows.append(dict(noise_seed=s, **r))
+        for s_ in noise_seeds:
+            log(f"[rig] AquaCal, noise draw {s_}")
+            r = aquacal_row(aquacal_minimal_scene(SEED, noise_seed=s_), "defaults")
+            seed_rows.append(dict(noise_seed=s_, **r))
     log("[rig] flatport, aquarium wall")
     wall = _run_child("wall", repeats, ())["row"]
-    return dict(rows=rows, bound=crb, noise_draws=seed_rows, aquarium_wall=[wall],
-                summary=_summary(rows, seed_rows, crb))  # fmt: skip
+    return dict(rows=rows, bound=crb, speed=timing, noise_draws=seed_rows, aquarium_wall=[wall],
+                summary=_summary(rows, seed_rows, crb, timing))  # fmt: skip
 
 
-def _summary(rows, seed_rows, crb):
-    """Speed ratios (AquaCal's time over flatport's, same run) and RMS plane errors over the noise draws."""
-    by = {r["method"]: r for r in rows}
-    aq = next(
-        (r for r in rows if r["method"].startswith("AquaCal (defaults") and r.get("status") == "ok"), None
-    )
-    fp = by.get(CONFIGS[1][0], {})
+def _median(rows, key):
+    v = [r[key] for r in rows if isinstance(r.get(key), float)]
+    return float(np.median(v)) if v else None
+
+
+def _summary(rows, seed_rows, crb, timing):
+    """Speed ratios (medians of AquaCal's time over flatport's, run in turns) and RMS plane errors over the
+    noise draws (AquaCal's own draw and the further ones)."""
     out = {}
-    if aq and "seconds_cold" in fp:
-        out["aquacal_over_flatport_cold"] = aq["seconds"] / fp["seconds_cold"]
-        out["aquacal_over_flatport_warm"] = aq["seconds"] / fp["seconds_warm"]
-    cached = next((r for r in rows if "compile cache" in r["method"] and "seconds_cold" in r), None)
-    if aq and cached:
-        out["aquacal_over_flatport_cold_with_compile_cache"] = aq["seconds"] / cached["seconds_cold"]
-    for prefix in (CONFIGS[1][0], "AquaCal"):
+    aq = _median(timing, "aquacal_s")
+    for key, name in (("flatport_cold_s", "cold"), ("flatport_cold_compile_cache_s", "cold_compile_cache"),
+                      ("flatport_warm_s", "warm")):  # fmt: skip
+        fp = _median(timing, key)
+        if aq and fp:
+            out[f"aquacal_over_flatport_{name} (medians)"] = aq / fp
+    first = {r["method"]: r for r in rows}
+    own = [
+        first.get(CONFIGS[1][0], {}),
+        next((r for r in rows if r["method"].startswith("AquaCal (defaults")), {}),
+    ]
+    for prefix, r0 in zip((CONFIGS[1][0], "AquaCal"), own, strict=True):
         e = [r["plane_d_err_mm"] for r in seed_rows if r.get("method", "").startswith(prefix) and
              "plane_d_err_mm" in r]  # fmt: skip
+        if "plane_d_err_mm" in r0:
+            e.append(r0["plane_d_err_mm"])
         if e:
             out[f"rms_plane_d_err_mm over {len(e)} noise draws ({prefix})"] = float(
                 np.sqrt(np.mean(np.square(e)))
