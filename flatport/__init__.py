@@ -5,9 +5,13 @@ Public API (everything else is private). Importing flatport enables float64 in J
 
 from . import _checks as checks  # noqa: F401  (the input contract of the entry points)
 from . import _config  # noqa: F401
+from ._blocks import BLOCK_ROWS as BLOCK_ROWS
+from ._blocks import map_row_blocks as map_row_blocks
 from ._camera import RefractiveCamera as RefractiveCamera
 from ._camera import refract_direction as refract_direction
 from ._config import COMPILER_OPTIONS as COMPILER_OPTIONS
+from ._config import compilation_cache_dir as compilation_cache_dir
+from ._config import enable_compilation_cache as enable_compilation_cache
 from ._config import filter_jit as filter_jit
 from ._config import jit as jit
 from ._conics import Conic as Conic
@@ -22,6 +26,8 @@ from ._conics import inside_diacaustic as inside_diacaustic
 from ._conics import involute_conic as involute_conic
 from ._conics import involute_conic_eval as involute_conic_eval
 from ._conics import quartic_real_root_count as quartic_real_root_count
+from ._dask_rows import is_dask_collection as is_dask_collection
+from ._dask_rows import map_dask_rows as map_dask_rows
 from ._distortion import distort as distort
 from ._distortion import distort_with_mask as distort_with_mask
 from ._distortion import distortion_valid_radius as distortion_valid_radius

@@ -20,17 +20,23 @@ Back-projection = K^-1 -> undistortion -> ray -> vector Snell at every interface
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from . import _blocks, _config
 from . import _checks as checks
-from . import _config
+from ._dask_rows import is_dask_collection, map_dask_rows
 from ._distortion import _valid_s, undistort, undistort_columns, validate_dist
 from ._intrinsics import validate_K
-from ._port import FlatPort, lateral_fractions, port_frame
-from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale
+from ._port import PARAXIAL_SQ, FlatPort, lateral_fractions, port_frame
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale, window_scale
 from ._refrax2d import _halley_yu
 
 _EPS = float(jnp.finfo(jnp.float64).eps)
 GRAZING_ULPS = 8.0
+# Newton steps of the undistortion before its convergence test, and after a failed test (see
+# `normalized_coordinates`).
+FAST_UNDISTORT_STEPS = 3
+FULL_UNDISTORT_STEPS = 6
 
 
 def refract_direction(v, normal, mu):
@@ -84,23 +90,42 @@ class RefractiveCamera(eqx.Module):
     def project_with_mask(self, points_in_camera):
         """Pixels (N, 2) of `points_in_camera` (N, 3) seen through the port, NaN rows where invalid; mask.
 
-        Exact for coordinates from 1e-300 to 1e300 m, on and near the axis included: rows outside the fast
-        kernel's range (a coordinate beyond 2^60 m; within 2^-90 m of the axis yet off its paraxial region, i.e.
-        also next to the last interface; a port length outside [2^-60, 2^60] m) are computed again by a kernel
-        that rescales each point's problem. Inside a jax transformation (jit, grad, vmap) that second pass
-        cannot be chosen, and such rows come back invalid (NaN, mask False) instead.
+        Exact for coordinates from 1e-300 to 1e300 m, on and near the axis included (within 2^-14 of the
+        port's length scale of it, the second-order paraxial expansion: exact, derivatives too). Inputs outside
+        the fast kernel's range (a coordinate beyond 2^24 m, a port length outside [2^-16, 2^16] m) are computed
+        again by a kernel that rescales each point's problem. Inside a jax transformation (jit, grad, vmap)
+        that second pass cannot be chosen, and such rows come back invalid (NaN, mask False) instead. A ray
+        within ~1e-40 rad of the image plane (a pixel beyond ~1e40) is invalid.
         """
+        return self._project(points_in_camera, True)
+
+    def _project(self, points_in_camera, with_mask):
+        if is_dask_collection(points_in_camera):  # lazy, one task per row chunk
+            kernel = lambda p: self._project(p, with_mask)
+            mask_dtype = bool if with_mask else None
+            return map_dask_rows(kernel, [points_in_camera], [(2,), ()], [np.float64, mask_dtype])
+        dense = _ratio_at_least_one(self.port)
+
+        def finish(points, result):
+            uv, ok, extreme = result
+            if not checks.is_traced((self, points, extreme)) and bool(extreme):
+                uv, ok = _project_robust_jit(self, points)
+            return uv, (ok if with_mask else None), None
+
+        host = _host_rows(points_in_camera, "points_in_camera", 3)
+        if host is not None:  # numpy in, numpy out, in cache-sized blocks
+            kernel = lambda p: _project_jit(self, p, dense, with_mask)
+            out = _blocks.map_row_blocks(kernel, [host], finish=lambda blk, res: finish(blk[0], res))
+            if out is not None:
+                return out[:2]
         points = checks.points(points_in_camera, "points_in_camera")
-        uv, ok, extreme = _project_jit(self, points)
-        if not checks.is_traced((self, points, extreme)) and bool(extreme):
-            uv, ok = _project_robust_jit(self, points)
-        return uv, ok
+        return finish(points, _project_jit(self, points, dense, with_mask))[:2]
 
     def _project_with_mask(self, points_in_camera):
         """(pixels, mask) of the fast kernel (extreme rows invalid): what jitted callers (triangulation) run."""
-        return self._project_kernel(points_in_camera, robust=False)[:2]
+        return self._project_kernel(points_in_camera, robust=False, dense=_ratio_at_least_one(self.port))[:2]
 
-    def _project_kernel(self, points_in_camera, robust):
+    def _project_kernel(self, points_in_camera, robust, dense=None, with_mask=True):
         # Written for XLA's CPU fusion, which cuts a kernel at every expensive (divide, sqrt) value that has
         # several users and then pays a memory pass per kernel: the refrax point is kept homogeneous
         # (scaled by rho, no division), and the distortion is evaluated over a common denominator, so that
@@ -108,10 +133,8 @@ class RefractiveCamera(eqx.Module):
         # extreme inputs (1.6x slower; the fast one tests for them in its first pass, at no measurable cost).
         port = self.port
         n = port.normal
-        # shortest port length: the paraxial region is rho < 2^-35 min(its lengths, h) (see below)
         lengths = jnp.concatenate([port.distance[None], port.thicknesses])
-        shortest = jnp.min(lengths)
-        extreme_port = jnp.any((lengths < _SMALL) | (lengths > _LARGE))
+        extreme_port = jnp.any((lengths < _PORT_RANGE[0]) | (lengths > _PORT_RANGE[1]))
 
         def split(points):
             px, py, pz = jnp.transpose(points)
@@ -119,28 +142,19 @@ class RefractiveCamera(eqx.Module):
             if not robust:
                 return *_split(n, px, py, pz, port.far_distance), 1.0, m
             # Every length of the point's problem, the port's included, times a power of two that brings the
-            # largest coordinate into [1, 2): exact (the problem is homogeneous in them), and the squares and
-            # the solver's degree-2 products then neither overflow nor underflow.
-            c = power_of_two_scale(m)
+            # largest coordinate into [2^150, 2^151): exact (the problem is homogeneous in them), and the
+            # squares, the solver's degree-2 products and the paraxial q's degree 5 stay finite.
+            c = window_scale(m, 150, 150)
             return *_split(n, px * c, py * c, pz * c, port.far_distance * c), c, m
-
-        def axis_region(sq, h0, c):
-            # Paraxial: rho < 2^-35 of the shortest length (the port's and the point's depth), where the
-            # refrax's lateral fraction equals its axis limit to ~1e-21 relative, derivatives included. The
-            # limit is used there: exact, and q stays of the size of d^2 (no underflow near the axis).
-            short = jnp.minimum(h0, shortest * c)
-            on_axis = sq * _PARAXIAL < short * short
-            # Out of the fast kernel's range: far points, or tiny rho off the paraxial region (the point next
-            # to the last interface too), where q ~ rho d would underflow in the degree-8 denominator.
-            return on_axis, (sq < _SMALL_RHO_SQ) & ~on_axis
 
         (rx, ry, rz), h, c, m = split(points_in_camera)
         sq = rx * rx + ry * ry + rz * rz
         # rho is a safe 1 where sq vanishes (on the axis), so no derivative meets sqrt(0).
         rho = jnp.sqrt(jnp.where(sq > 0, sq, 1.0))
         h0 = jnp.where(h >= 0, h, 0.0)
-        on_axis, tiny = axis_region(sq, h0, c)
-        extreme = jnp.any((m > _LARGE) | tiny)
+        # Out of the fast kernel's range (see _LARGE): points beyond 2^24 m, ports outside [2^-16, 2^16] m. Near
+        # the axis nothing underflows: rho < 2^-14 a1 is the paraxial region.
+        extreme = jnp.any(m > _LARGE)
         # Memory traffic, not arithmetic, bounds this on CPU: store (h, rho) once for the solver's passes
         # (16 bytes per point instead of re-reading the 24-byte point in each), and let the last pass
         # recompute the radial vector from the points rather than store it. The barrier keeps XLA from
@@ -148,21 +162,27 @@ class RefractiveCamera(eqx.Module):
         h0, rho, points_in_camera = jax.lax.optimization_barrier((h0, rho, points_in_camera))
         (rx, ry, rz), h, c, m = split(points_in_camera)
         sq = rx * rx + ry * ry + rz * rz
-        on_axis, tiny = axis_region(sq, h0, c)
         valid = h >= 0
-        if not robust:
-            valid = valid & ~((m > _LARGE) | tiny | extreme_port)
         d = port.distance * c
         if port.n_layers == 0:
-            y, _ = _halley_yu(d, port.ratio, h0, rho, self.iterations)
-            # refrax = d n + (y / rho) radial, scaled by rho (the pinhole division removes the scale). In the
-            # paraxial region the limit d n + d / (d + h / r) radial, scaled by d + h / r: its value is d n on
-            # the axis and its derivative the limit's (the where of a constant would give 0).
-            scale = jnp.where(on_axis, d + h0 * (1.0 / port.ratio), rho)
-            share = jnp.where(on_axis, d, y)
+            if not robust:
+                valid = valid & ~((m > _LARGE) | extreme_port)
+            y, _ = _halley_yu(d, port.ratio, h0, rho, self.iterations, dense=dense)
+            # refrax = d n + (y / rho) radial, scaled by rho (the pinhole division removes the scale). Near the
+            # axis (rho < 2^-14 a1) the fraction's second-order expansion f = d / a1 + rho^2 d h (1/r - 1/r^3)
+            # / (2 a1^4) (`_port.paraxial_shares`), a1 = d + h / r, scaled by a1^4: exact there, no division,
+            # and its derivatives lose no digits (the rho-scaled form's cancel as eps a1 / rho).
+            inv_r = 1.0 / port.ratio
+            a1 = d + h0 * inv_r
+            a1_cubed = a1 * a1 * a1
+            on_axis = sq * PARAXIAL_SQ < a1 * a1
+            scale = jnp.where(on_axis, a1_cubed * a1, rho)
+            share = jnp.where(on_axis, d * (a1_cubed + (0.5 * (inv_r - inv_r**3)) * h0 * sq), y)
         else:
-            # the fractions' own paraxial limit (at rho = 0: share * radial is 0 there, derivative included)
-            frac = lateral_fractions(h, jnp.where(on_axis, 0.0, rho), port, self.iterations, length_scale=c)
+            # the fractions (scale 1) lose no digits near the axis; lateral_fractions expands there itself
+            if not robust:
+                valid = valid & ~((m > _LARGE) | extreme_port)
+            frac = lateral_fractions(h, jnp.where(sq > 0, rho, 0.0), port, self.iterations, length_scale=c)
             scale, share = 1.0, frac[0]
         qx = scale * (d * n[0]) + share * rx
         qy = scale * (d * n[1]) + share * ry
@@ -176,9 +196,10 @@ class RefractiveCamera(eqx.Module):
         # r >= 1, and for points off the port (their ray exists by construction).
         qn = qx * n[0] + qy * n[1] + qz * n[2]
         r = port.ratio
-        valid = valid & ((1.0 - r * r) * (qx * qx + qy * qy + qz * qz) <= qn * qn)
+        if dense is not True:  # always true for r >= 1
+            valid = valid & ((1.0 - r * r) * (qx * qx + qy * qy + qz * qz) <= qn * qn)
         uv, ok = self._pixels_from_homogeneous(qx, qy, qz, valid, robust)
-        return uv, ok, extreme | extreme_port
+        return uv, (ok if with_mask else None), extreme | extreme_port
 
     def _pixels_from_homogeneous(self, qx, qy, qz, ok, robust=True):
         """Pixels of the camera-side ray direction (qx, qy, qz), distortion over one common denominator.
@@ -207,7 +228,7 @@ class RefractiveCamera(eqx.Module):
 
     def project(self, points_in_camera):
         """(N, 2) pixels; NaN rows where the projection does not exist (see `project_with_mask`)."""
-        return self.project_with_mask(points_in_camera)[0]
+        return self._project(points_in_camera, False)[0]
 
     __call__ = project
 
@@ -228,50 +249,86 @@ class RefractiveCamera(eqx.Module):
         xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
         finite = jnp.isfinite(xn) & jnp.isfinite(yn)
         xn, yn = jnp.where(finite, xn, 0.0), jnp.where(finite, yn, 0.0)
-        # Plain Newton from the distorted point converges for every usual lens in a few steps; only if some
-        # pixel did not converge does the bracketed solver (slower: loops, bisection) run, for the batch.
-        x, y, ok, converged = undistort_columns(xn, yn, self.dist, self.valid_radius_sq)
+        # Plain Newton from the distorted point converges quadratically: FAST_UNDISTORT_STEPS reach the
+        # convergence test for usual lenses (k1 ~ -0.05: the error goes 2e-2, 4e-5, 2e-10, 1e-20). Only if
+        # some pixel did not converge do more steps run, for the batch, and if that is not enough either,
+        # the bracketed solver (slower: loops, bisection).
+        dist, s_c = self.dist, self.valid_radius_sq
+        fast = undistort_columns(xn, yn, dist, s_c, FAST_UNDISTORT_STEPS)
 
-        def robust(_):
-            xy, okr = undistort(
-                jnp.stack([xn, yn], axis=-1), self.dist, valid_radius=jnp.sqrt(self.valid_radius_sq)
-            )
-            keep = converged
-            return jnp.where(keep, x, xy[:, 0]), jnp.where(keep, y, xy[:, 1]), jnp.where(keep, ok, okr)
+        def more_steps(_):
+            x, y, ok, converged = undistort_columns(xn, yn, dist, s_c, FULL_UNDISTORT_STEPS)
 
-        x, y, ok = jax.lax.cond(jnp.any(~converged), robust, lambda _: (x, y, ok), None)
+            def robust(_):
+                xy, okr = undistort(jnp.stack([xn, yn], axis=-1), dist, valid_radius=jnp.sqrt(s_c))
+                keep = converged
+                return jnp.where(keep, x, xy[:, 0]), jnp.where(keep, y, xy[:, 1]), jnp.where(keep, ok, okr)
+
+            return jax.lax.cond(jnp.any(~converged), robust, lambda _: (x, y, ok), None)
+
+        x, y, ok = jax.lax.cond(jnp.any(~fast[3]), more_steps, lambda _: fast[:3], None)
         ok = ok & finite
         return jnp.where(ok, x, 0.0), jnp.where(ok, y, 0.0), ok
 
     def backproject_path(self, pixels):
         """Interface crossings (N, n_layers + 1, 3), final unit directions (N, 3) in the points' medium, valid."""
-        return _backproject_jit(self, checks.points(pixels, "pixels", 2))
+        crossings, d, ok = self._backproject_call(pixels, True)
+        path = jnp.stack(crossings, axis=1) if len(crossings) > 1 else crossings[0][:, None, :]
+        return path, d, ok
 
-    def _backproject_path(self, pixels):
-        v, ok = self.camera_rays(pixels)
+    def _backproject(self, pixels, all_crossings):
+        """(crossings: list of (N, 3), NaN rows where invalid; directions (N, 3); valid (N,)). Written on
+        columns: (N, 3) dot products are a memory pass each on XLA:CPU, columns fuse into one loop."""
+        x, y, ok = self.normalized_coordinates(pixels)
+        inv = jax.lax.rsqrt(x * x + y * y + 1.0)
+        v = (x * inv, y * inv, inv)
         port = self.port
-        n = port.normal
-        c = v @ n
+        n = tuple(port.normal[k] for k in range(3))
+        dot = lambda a: a[0] * n[0] + a[1] * n[1] + a[2] * n[2]
+        c = dot(v)
         ok = ok & (c > 0)
-        c = jnp.where(ok, c, 1.0)
-        p = (port.distance / c)[:, None] * v
+        scale = port.distance / jnp.where(ok, c, 1.0)
+        p = tuple(scale * vk for vk in v)
         crossings = [p]
         indices = port.media_indices()
         for k in range(port.n_layers + 1):
-            v, tir = refract_direction(v, n, indices[k] / indices[k + 1])
-            ok = ok & tir
+            # vector Snell, as `refract_direction`
+            mu = indices[k] / indices[k + 1]
+            c1 = dot(v)
+            sin2 = mu * mu * (1.0 - c1 * c1)
+            tir_free = sin2 <= 1.0 + GRAZING_ULPS * _EPS
+            c2 = jnp.sqrt(jnp.where(tir_free, jnp.maximum(1.0 - sin2, 0.0), 1.0))
+            v = tuple(mu * vk + (c2 - mu * c1) * nk for vk, nk in zip(v, n, strict=True))
+            ok = ok & tir_free
             if k < port.n_layers:
-                cn = jnp.where(ok, v @ n, 1.0)
-                p = p + (port.thicknesses[k] / cn)[:, None] * v
+                step = port.thicknesses[k] / jnp.where(ok, dot(v), 1.0)
+                p = tuple(pk + step * vk for pk, vk in zip(p, v, strict=True))
                 crossings.append(p)
-        path = jnp.stack(crossings, axis=1)
-        path = jnp.where(ok[:, None, None], path, jnp.nan)
-        return path, jnp.where(ok[:, None], v, jnp.nan), ok
+        nan_rows = lambda a: jnp.stack([jnp.where(ok, ak, jnp.nan) for ak in a], axis=-1)
+        kept = crossings if all_crossings else crossings[-1:]
+        return [nan_rows(c) for c in kept], nan_rows(v), ok
+
+    def _backproject_call(self, pixels, all_crossings):
+        host = _host_rows(pixels, "pixels", 2)
+        if host is not None:  # numpy in, numpy out, in cache-sized blocks
+            n_out = self.port.n_layers + 1 if all_crossings else 1
+
+            def kernel(uv):
+                crossings, d, ok = _backproject_jit(self, uv, all_crossings)
+                return (*crossings, d, ok)
+
+            out = _blocks.map_row_blocks(kernel, [host])
+            if out is not None:
+                return list(out[:n_out]), out[n_out], out[n_out + 1]
+        return _backproject_jit(self, checks.points(pixels, "pixels", 2), all_crossings)
 
     def backproject_with_mask(self, pixels):
         """(origins (N, 3) on the last interface, unit directions (N, 3) in the points' medium, valid (N,))."""
-        path, d, ok = self.backproject_path(pixels)
-        return path[:, -1, :], d, ok
+        if is_dask_collection(pixels):  # lazy, one task per row chunk
+            outs = [(3,), (3,), ()], [np.float64, np.float64, bool]
+            return map_dask_rows(self.backproject_with_mask, [pixels], *outs)
+        (o,), d, ok = self._backproject_call(pixels, False)
+        return o, d, ok
 
     def backproject(self, pixels):
         """(origins, directions): rays in the points' medium that project to `pixels`; NaN rows if invalid."""
@@ -279,11 +336,31 @@ class RefractiveCamera(eqx.Module):
         return o, d
 
 
+def _host_rows(a, name, dim):
+    """Host input (numpy, lists) as a float64 numpy (N, dim) array, checked as `checks.points` checks; None for
+    jax arrays and tracers (they take the one-call path and its checks)."""
+    if isinstance(a, jax.Array | jax.core.Tracer) or is_dask_collection(a):
+        return None
+    arr = checks.real_numpy(a, name)
+    checks.shape_of(
+        arr, name, (None, dim), f"one row per point; reshape a single point with .reshape(-1, {dim})"
+    )
+    return arr
+
+
+def _ratio_at_least_one(port):
+    """r >= 1 read on the host when the port is concrete (then one branch of the solver is compiled and the
+    camera's values stay runtime arguments); None inside a trace (the solver then branches with lax.cond)."""
+    if isinstance(port.ratio, jax.core.Tracer):
+        return None
+    return bool(np.asarray(port.ratio) >= 1.0)
+
+
 # The fast kernel's range (module comment in `_project_with_mask`); _TINY: the smallest normal float64.
-_LARGE = 2.0**60
-_SMALL = 2.0**-60
-_SMALL_RHO_SQ = 2.0**-180
-_PARAXIAL = 2.0**70
+# Inside it the paraxial q (degree 5 in the lengths) and the regular q (degree 2) keep the distortion's degree-8
+# denominator within 2^-700..2^930: points within 2^24 m (17,000 km), port lengths in [2^-16, 2^16] m.
+_LARGE = 2.0**24
+_PORT_RANGE = (2.0**-16, 2.0**16)
 _TINY = float(jnp.finfo(jnp.float64).tiny)
 
 
@@ -300,6 +377,8 @@ def _normalised(qx, qy, qz):
 
 
 _valid_s_jit = jax.jit(_valid_s)
-_project_jit = _config.filter_jit(lambda cam, points: cam._project_kernel(points, robust=False))
+_project_jit = _config.filter_jit(
+    lambda cam, points, dense, with_mask: cam._project_kernel(points, False, dense, with_mask)
+)
 _project_robust_jit = _config.filter_jit(lambda cam, points: cam._project_kernel(points, robust=True)[:2])
-_backproject_jit = _config.filter_jit(RefractiveCamera._backproject_path)
+_backproject_jit = _config.filter_jit(RefractiveCamera._backproject)

@@ -20,10 +20,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _blocks, _config
 from . import _checks as checks
-from . import _config
 from ._quartic import refrax_quartic
-from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale, solve_ray_parameter
+from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter, window_scale
 
 METHODS = ("halley", "closed_form", "newton", "numpy_roots", "bisection")
 
@@ -61,10 +61,13 @@ def _media(e, r, sx, dense=None):
 _SATURATED = 1e16
 
 
-def _halley_yu(e, r, sx, sy, iterations, adaptive=False, saturate=False):
+def _halley_yu(e, r, sx, sy, iterations, adaptive=False, saturate=False, dense=None):
     """(y, u) by the ray-parameter Halley solver (see `_raysolve`). Lengths should be O(1) (callers scale
     them); saturate: also the closed form where the ray grazes in the denser medium (refrax_2d's points 1e200
-    m along the line, whose z^2 would overflow; a camera's such rays lie ~1e-40 rad from the image plane)."""
+    m along the line, whose z^2 would overflow; a camera's such rays lie ~1e-40 rad from the image plane).
+    dense: r >= 1 as a Python bool when the caller read it on the host (a traced r then costs no branch)."""
+    if dense is not None:
+        return _halley_yu_media(e, r, sx, sy, iterations, adaptive, bool(dense), saturate)
     if jnp.ndim(r) == 0:
         if not isinstance(r, jax.core.Tracer):
             dense = bool(np.asarray(r) >= 1.0)
@@ -268,6 +271,63 @@ def _inputs(e, r, sx, sy):
     return e, r, jnp.broadcast_to(sx, shape), jnp.broadcast_to(sy, shape)
 
 
+def _host_scalar(a):
+    """float(a) for a concrete real scalar (Python number, numpy or jax 0-d array), else None."""
+    if isinstance(a, jax.core.Tracer) or isinstance(a, bool | np.bool_) or np.ndim(a) != 0:
+        return None
+    if isinstance(a, int | float):
+        return float(a)
+    dtype = getattr(a, "dtype", None)
+    if dtype is None or np.dtype(dtype).kind not in "fiu":
+        return None
+    return float(a)
+
+
+def _as_points(a, name):
+    """sx or sy as float64 without a device round trip: numpy stays numpy (the kernel copies blocks of it)."""
+    if isinstance(a, jax.Array):
+        return checks.real(a, name)
+    return checks.real_numpy(a, name)
+
+
+def _one_port_impl(e, r, sx, sy, dense, iterations, with_u):
+    shape = jnp.broadcast_shapes(sx.shape, sy.shape)
+    sx, sy = jnp.broadcast_to(sx, shape), jnp.broadcast_to(sy, shape)
+    # as `_refrax_2d_impl`: lengths scaled per point by a power of two (exact), into the window of 1e300
+    c = window_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)), 300, 300)
+    y, u = _halley_yu(e * c, r, sx * c, sy * c, iterations, saturate=True, dense=dense)
+    bad = ~(jnp.isfinite(sx) & jnp.isfinite(sy))  # e and r were checked on the host
+    y = jnp.where(bad, jnp.nan, y / c)
+    return y, (jnp.where(bad, jnp.nan, u / c) if with_u else None)
+
+
+# e and r are runtime scalars (a new port value reuses the compilation); which medium is the rarer one
+# (r >= 1) is read on the host and is static, so the kernel holds one branch: with r traced, the lax.cond
+# between the media ran ~2x slower than the jit-with-constants pattern (bench: public_speed).
+_one_port_jit = _config.jit(_one_port_impl, static_argnums=(4, 5, 6))
+
+
+def _one_port(e, r, sx, sy, iterations, with_u):
+    """The default method for one port (concrete scalar e and r), as `_refrax_2d_impl` computes it; numpy
+    points run in cache-sized blocks (numpy in, numpy out)."""
+    sx, sy = _as_points(sx, "sx"), _as_points(sy, "sy")
+    try:
+        shape = np.broadcast_shapes(sx.shape, sy.shape)
+    except ValueError as err:
+        raise ValueError(f"e, r, sx, sy must broadcast together; got sx{sx.shape}, sy{sy.shape}") from err
+    k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
+    if not (np.isfinite(e) and np.isfinite(r) and e >= 0 and r > 0):
+        nan = jnp.full(shape, jnp.nan)
+        return nan, (nan if with_u else None)
+    e, r, dense = np.float64(e), np.float64(r), bool(r >= 1.0)
+    if isinstance(sx, np.ndarray) and isinstance(sy, np.ndarray):
+        rows = [np.broadcast_to(a, shape).reshape(-1) for a in (sx, sy)]  # views where no broadcast is needed
+        out = _blocks.map_row_blocks(lambda a, b: _one_port_jit(e, r, a, b, dense, k, with_u), rows)
+        if out is not None:
+            return tuple(None if o is None else o.reshape(shape) for o in out)
+    return _one_port_jit(e, r, sx, sy, dense, k, with_u)
+
+
 def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
     """(y, u): refrax coordinate y and the offset u = s_y - y, each computed directly.
 
@@ -278,6 +338,9 @@ def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
     every stress family from its start; see docs/benchmarks.md), "newton" 40, "bisection" 64.
     """
     iterations = _check_method(method, iterations)
+    e_host, r_host = _host_scalar(e), _host_scalar(r)
+    if method == "halley" and e_host is not None and r_host is not None:
+        return _one_port(e_host, r_host, sx, sy, iterations, True)
     e, r, sx, sy = _inputs(e, r, sx, sy)
     if method == "numpy_roots":
         return _refrax_2d_impl(e, r, sx, sy, method, iterations)
@@ -288,7 +351,7 @@ def _refrax_2d_impl(e, r, sx, sy, method, iterations):
     if method == "halley":
         k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
         # lengths scaled per point by a power of two (exact) so the largest is ~1: no overflow at 1e300
-        c = power_of_two_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)))
+        c = window_scale(jnp.maximum(jnp.maximum(jnp.abs(e), jnp.abs(sx)), jnp.abs(sy)), 300, 300)
         y, u = _halley_yu(e * c, r, sx * c, sy * c, k, saturate=True)
         y, u = y / c, u / c
     else:
@@ -312,5 +375,12 @@ _refrax_2d_jit = _config.jit(_refrax_2d_impl, static_argnums=(4, 5))
 
 
 def refrax_2d(e, r, sx, sy, method="halley", iterations=None):
-    """Refrax coordinate y (the root of eq. (5) in [0, s_y]); see `refrax_2d_yu` for arguments."""
+    """Refrax coordinate y (the root of eq. (5) in [0, s_y]); see `refrax_2d_yu` for arguments.
+
+    With one port (scalar e and r) and the default method this computes y alone, in one pass over the points.
+    """
+    iterations = _check_method(method, iterations)
+    e_host, r_host = _host_scalar(e), _host_scalar(r)
+    if method == "halley" and e_host is not None and r_host is not None:
+        return _one_port(e_host, r_host, sx, sy, iterations, False)[0]
     return refrax_2d_yu(e, r, sx, sy, method=method, iterations=iterations)[0]

@@ -128,6 +128,21 @@ def report_dict(detections, others=()):
 
 # ------------------------------------------------------------------ intrinsics
 
+
+def checked_intrinsics(K, dist, where):
+    """(K (3, 3), dist (n,)) as float64 numpy, refused when read if they cannot be right (not numbers, not 3x3,
+    NaN, fx <= 0, a dist of another length); the message starts with `where` (the option and file)."""
+    from flatport import checks, validate_dist, validate_K
+
+    try:
+        K = np.asarray(validate_K(checks.real_numpy(K, "K")))
+        d = checks.real_numpy(dist, "dist").reshape(-1)
+        validate_dist(d)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{where}: {err}") from None
+    return K, d
+
+
 _K_KEYS = ("K", "camera_matrix", "cameraMatrix", "M", "intrinsic_matrix")
 _D_KEYS = ("dist", "distortion_coefficients", "dist_coeffs", "distCoeffs", "D", "distortion")
 
@@ -176,10 +191,7 @@ def read_intrinsics(path, stereo=False, option="--intrinsics"):
                 f"{option} {path}: no camera matrix{' ' + suffix if suffix else ''} (looked for "
                 f"{', '.join(k + suffix for k in _K_KEYS)})"
             )
-        K = np.asarray(K, np.float64)
-        if K.shape != (3, 3):
-            raise ValueError(f"{option} {path}: the camera matrix must be 3x3, got shape {K.shape}")
-        return K, (np.zeros(0) if d is None else np.asarray(d, np.float64).reshape(-1))
+        return checked_intrinsics(K, [] if d is None else d, f"{option} {path}")
 
     if stereo:
         K1, d1 = pick("1", "1")

@@ -52,12 +52,19 @@ def write_overlays(folder, detections, files, used_names, reprojected, scale, wr
 
 
 def plots(folder, per_view, title):
+    """per_view_rms.png in `folder` (created)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    plot_per_view(folder / "per_view_rms.png", per_view, title)
+
+
+def plot_per_view(path, per_view, title):
+    """The per-view RMS bar chart as a PNG file at `path` (any name: the format is given)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    folder.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(6, 3))
     pv = np.atleast_2d(np.asarray(per_view).T)
     for k, row in enumerate(pv):
@@ -66,7 +73,7 @@ def plots(folder, per_view, title):
     ax.set_ylabel("RMS [px]")
     ax.set_title(title)
     fig.tight_layout()
-    fig.savefig(folder / "per_view_rms.png", dpi=100)
+    fig.savefig(path, dpi=100, format="png")
     plt.close(fig)
 
 

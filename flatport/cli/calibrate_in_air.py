@@ -20,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _inputs, _outputs
-from .calibrate import _write_atomic, _write_image
+from . import _inputs, _io, _outputs
 
 MIN_VIEWS = 3
 
@@ -46,10 +45,26 @@ def add_parser(subparsers):
     return p
 
 
+def _check_outputs(args):
+    """The output paths, checked before the detection and the calibration."""
+    outs = [_io.check_output(args.out, "--out")]
+    if args.yaml:
+        outs.append(_io.check_output(args.yaml, "--yaml", (".yaml", ".yml", ".xml")))
+    if args.report:
+        outs.append(_io.check_output(args.report, "--report"))
+    if args.overlays:
+        _io.check_output_folder(args.overlays, "--overlays")
+    if len({p.resolve() for p in outs}) < len(outs):
+        raise ValueError("--out, --yaml and --report must name different files")
+    if not (args.overlay_scale > 0 and np.isfinite(args.overlay_scale)):
+        raise ValueError(f"--overlay-scale must be a finite number > 0, got {args.overlay_scale}")
+
+
 def run(args):
     from flatport import calib, opencv_adapter
 
     say = (lambda _m: None) if args.quiet else (lambda m: print(f"[calibrate-in-air] {m}", file=sys.stderr))
+    _check_outputs(args)
     board = _inputs.board_from_args(args)
     dets, files, others = _inputs.detect_folder(args.images, board, say)
     objs, imgs, names = _inputs.used(dets)
@@ -73,28 +88,31 @@ def run(args):
         views=names,
         detection=report,
     )
-    _write_atomic(args.out, json.dumps(out, indent=2))
+    outputs = _io.Outputs()
+    outputs.add_text(args.out, json.dumps(out, indent=2))
     if args.yaml:
-        opencv_adapter.write_yaml(
-            args.yaml,
-            dict(
-                image_width=int(size[0]),
-                image_height=int(size[1]),
-                camera_matrix=K,
-                # zero coefficients are written as five zeros, which every reader takes as "no distortion"
-                distortion_coefficients=dist.reshape(1, -1) if dist.size else np.zeros((1, 5)),
-                avg_reprojection_error=float(res["rms"]),
-            ),
+        doc = dict(
+            image_width=int(size[0]),
+            image_height=int(size[1]),
+            camera_matrix=K,
+            # zero coefficients are written as five zeros, which every reader takes as "no distortion"
+            distortion_coefficients=dist.reshape(1, -1) if dist.size else np.zeros((1, 5)),
+            avg_reprojection_error=float(res["rms"]),
         )
+        outputs.add_file(args.yaml, lambda tmp: opencv_adapter.write_yaml(tmp, doc))
     if args.report:
-        _write_atomic(args.report, json.dumps(report, indent=2))
+        outputs.add_text(args.report, json.dumps(report, indent=2))
     if args.overlays:
         reproj = [
             opencv_adapter.project_points(o, r, t, K, dist)
             for o, r, t in zip(objs, res["rvecs"], res["tvecs"], strict=True)
         ]
-        args.overlays.mkdir(parents=True, exist_ok=True)
-        _outputs.write_overlays(args.overlays, dets, files, names, reproj, args.overlay_scale, _write_image)
+
+        def queue(path, image):
+            outputs.add_file(path, lambda tmp: opencv_adapter.write_image(tmp, image))
+
+        _outputs.write_overlays(args.overlays, dets, files, names, reproj, args.overlay_scale, queue)
+    outputs.commit()
     say(
         f"{len(names)} of {len(dets)} views; rms {res['rms']:.3f} px; fx {K[0, 0]:.2f}, fy {K[1, 1]:.2f}, "
         f"cx {K[0, 2]:.2f}, cy {K[1, 2]:.2f} px; dist {np.array2string(dist, precision=4)}; written {args.out}"
