@@ -97,3 +97,6 @@ ROBUST_ML_SIGMAS = 0.1
 ROBUST_SAME_MINIMUM = 1e-3
 # Profile limit of a quadratic profile against its closed form (the bisection stops at 2 % of the bracket).
 ROBUST_PROFILE_REL = 0.02
+# --- test_rig.py: a rig calibration's estimate against the Cramér–Rao bound at the truth
+RIG_CRB_SIGMAS = 4.0  # per-scene |error| < 4 sigma_CRB (p ~ 6e-5 per Gaussian component)
+RIG_STD_VS_CRB = 1.5  # reported std within a factor 1.5 of the bound at the truth

@@ -1,4 +1,4 @@
-"""calib: calibration of flat-port housings (mono and stereo) from views of a known target.
+"""calib: calibration of flat-port housings (mono, stereo and rigs of N cameras) from views of a known target.
 
 Public API (everything else is private).
 """
@@ -13,9 +13,13 @@ from ._inair import calibrate_in_air as calibrate_in_air
 from ._inair import detect_chessboard as detect_chessboard
 from ._lens import refine_distortion as refine_distortion
 from ._result import HousingResult as HousingResult
+from ._rig import Rig as Rig
 from ._rig import StereoRig as StereoRig
-from ._rig import camera_from_dict as camera_from_dict
-from ._rig import camera_to_dict as camera_to_dict
+from ._rig_bounds import rig_cramer_rao_bound as rig_cramer_rao_bound
+from ._rig_fit import calibrate_rig as calibrate_rig
+from ._rig_result import RigResult as RigResult
+from ._serial import camera_from_dict as camera_from_dict
+from ._serial import camera_to_dict as camera_to_dict
 from ._solve import LMTolerances as LMTolerances
 from ._stereo import StereoResult as StereoResult
 from ._stereo import calibrate_stereo as calibrate_stereo

@@ -21,6 +21,10 @@ import numpy as np
 # Tilted normals tried after the linear axis and the optical axis: a ring at this tilt [deg], this many.
 RING_TILT_DEG = 20.0
 RING_SIZE = 4
+# The coplanarity axis is tried only when tilted less than this from the optical axis [deg]: the normal's
+# chart n ~ (a, b, 1) needs n_z > 0, and an axis near the image plane comes from views that do not show it
+# (e.g. a line of corners, whose E is degenerate).
+MAX_AXIS_TILT_DEG = 60.0
 # A fit that ends on the distance floor is checked by the slope of its cost as d rises by FLOOR_PROBE_M:
 # a negative slope means it landed there by mistake; it restarts with d raised, at most MAX_ESCAPES times.
 FLOOR_PROBE_M = 1e-5
@@ -169,12 +173,12 @@ class PortStart:
 def start_schedule(axis, distances, free_normal=True):
     """Ordered (name, normal, distance) starts: the linear axis (if any) and the optical axis at the middle
     distance, then both at the other distances, then the tilted ring. free_normal=False: the optical axis
-    only (the caller holds the normal there)."""
+    only (the caller holds the normal there). An axis tilted MAX_AXIS_TILT_DEG or more is left out."""
     optical = np.array([0.0, 0.0, 1.0])
     d = list(np.asarray(distances, np.float64))
     order = [d[len(d) // 2]] + [x for k, x in enumerate(d) if k != len(d) // 2]
     normals = [("optical axis", optical)]
-    if free_normal and axis is not None:
+    if free_normal and axis is not None and angle_deg(axis.normal, optical) < MAX_AXIS_TILT_DEG:
         normals.insert(0, ("coplanarity axis", axis.normal))
     out = [(name, n, x) for x in order for name, n in normals]
     if free_normal:

@@ -33,7 +33,7 @@ from .views import (
     TYPICAL_IMAGE_SIZE,
     TYPICAL_K,
     Scene,
-    _rotation_axis_angle,
+    _rotation_from_rvec,
     _rvec,
     in_image,
     observe,
@@ -75,6 +75,11 @@ CALIBMAR_FLAT = dict(
     bar_normal_deg=0.04,
     bar_distance=0.01,
 )
+
+
+def _rotation_axis_angle(axis, angle):
+    """(3, 3) rotation by angle [rad] about the unit axis (3,)."""
+    return _rotation_from_rvec(np.asarray(axis, np.float64) * angle)
 
 
 def _rotation_from_quaternion(qx, qy, qz, qw):
