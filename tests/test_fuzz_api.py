@@ -393,8 +393,8 @@ def scene_inputs(draw):
         imgs[1][2] = np.nan
     elif broken == "shape":
         objs[0] = objs[0][:, :2]
-    elif broken == "views":
-        objs, imgs = objs[:2], imgs[:2]
+    elif broken == "views":  # no views (two views of a board are accepted since issue 11's item 3: the
+        objs, imgs = [], []  # information, not a view count, decides what they determine)
     else:
         imgs[2] = imgs[2][:-1]
     return objs, imgs, args

@@ -140,16 +140,17 @@ test_triangulate_command, test_triangulate_command_slow = fuzz(_triangulate_body
 
 @st.composite
 def corners_doc(draw, stereo):
-    """A corners document of two views (so an intact one is refused for its view count: no example runs the
-    calibration) with random damage to its structure, K and dist."""
+    """A corners document of two views of 5 corners (so an intact one is refused for its corner count, below
+    MIN_CORNERS = 6: no example runs the calibration; since issue 11's item 3 two views are not refused for
+    their number) with random damage to its structure, K and dist."""
     rng = np.random.default_rng(draw(st.integers(0, 5)))
     view = lambda k: {
         "name": f"v{k}",
-        "object_points": np.c_[rng.uniform(0, 0.2, (8, 2)), np.zeros(8)].tolist(),
+        "object_points": np.c_[rng.uniform(0, 0.2, (5, 2)), np.zeros(5)].tolist(),
         **(
-            {"image_points_left": rng.uniform(0, 900, (8, 2)).tolist(), "image_points_right": rng.uniform(0, 900, (8, 2)).tolist()}
+            {"image_points_left": rng.uniform(0, 900, (5, 2)).tolist(), "image_points_right": rng.uniform(0, 900, (5, 2)).tolist()}
             if stereo
-            else {"image_points": rng.uniform(0, 900, (8, 2)).tolist()}
+            else {"image_points": rng.uniform(0, 900, (5, 2)).tolist()}
         ),
     }  # fmt: skip
     K = [[1000.0, 0.0, 640.0], [0.0, 1000.0, 480.0], [0.0, 0.0, 1.0]]
