@@ -21,9 +21,16 @@ def build_parser():
     p.add_argument("--out", default="docs", help="output folder (default: docs)")
     p.add_argument("--quick", action="store_true", help="smaller N and fewer repeats (smoke run)")
     p.add_argument("--aquacal-python", default=None, help="python of AquaCal's own venv (make bench sets it)")
-    p.add_argument("--only", default=None, help="comma-separated section names to run")
     p.add_argument(
-        "--render", action="store_true", help="rewrite the .md from the .json without running anything (after a merge)"
+        "--only",
+        default=None,
+        help="comma-separated section names to run; a name also selects the sections it prefixes up to an "
+        "underscore (robust: robust_calibration)",
+    )
+    p.add_argument(
+        "--render",
+        action="store_true",
+        help="rewrite the .md from the .json without running anything (after a merge)",
     )
     return p
 
@@ -148,8 +155,9 @@ def _sections(args):
             "Calibration without a lucky start: calibmar's flat-port test and hard ports",
             "calibmar: their BasicHousingCalibrationFlat rebuilt from its parameters (our noise draws); ML from "
             "28 tight fits. single_view: one view of 144 corners on two planes through a 260 mm tank. "
-            "hard_ports: tilt 0-15 deg, glass 5-20 mm, d 5-100 mm (every sixth seed 1 mm), normal, d and r "
-            "free; z = error / CRB sigma.",
+            "planar_once: one view of the 9 x 6 board (0.8 m, tilted 30 deg). hard_ports: tilt 0-15 deg, glass "
+            "5-20 mm, d 5-100 mm (every sixth seed 1 mm), normal, d and r free; z = error / CRB sigma; the "
+            "summary's rmse_over_crb per parameter against the issue's bar 1.25.",
         ),
         (
             "benchmarks.rig_bench",
@@ -300,7 +308,7 @@ def run(args):
         return 0
 
     for key, title, note, fn in _sections(args):
-        if only and key not in only:
+        if only and not any(key == name or key.startswith(name + "_") for name in only):
             continue
         log(f"[bench] {title}")
         t0 = time.perf_counter()

@@ -6,9 +6,12 @@ maximum-likelihood point and the Cramér–Rao bound.
   The ML point comes from a many-start search (the truth, and rings of tilted normals at three distances,
   each a full tight fit); the estimate's distance from it is in units of the bound's sigma.
 * single_view: one view of a two-plane target through a 260 mm tank (`data_synth.peers.tank_two_plane_scene`).
+* planar_once: one view of the typical 9 x 6 board, 0.8 m away and tilted 30 deg, through the typical port
+  (accepted since its information has full rank; a view count refused it before issue 11).
 * hard_ports: `data_synth.hard_ports` scenes (tilt 0-15 deg, glass 5-20 mm held at its nominal thickness,
   d 5-100 mm, every sixth seed a window 1 mm from the lens), normal, d and r estimated, no model selection.
-  Per seed the error over the bound's sigma (z); the summary's RMS of z is the RMSE / CRB. "vs truth fit":
+  Per seed the error over the bound's sigma (z; for the normal its angle over the angular sigma); the summary's
+  RMS of z per parameter is the RMSE / CRB, against the issue's bar of 1.25 (`CRB_BAR`). "vs truth fit":
   the cost of a tight fit started at the truth minus the estimate's, in sigma^2 (>= 0: the start found
   the truth's basin or a better one).
 """
@@ -17,13 +20,16 @@ import time
 
 import numpy as np
 
+import flatport
 from flatport import calib
 from flatport.calib._calib_problem import views_and_problem
 from flatport.calib._init import initial_poses
 from flatport.calib._params import PortParams, natural_values
 from flatport.calib._start import angle_deg, tilted_ring
+from flatport.data_synth.boards import BoardSpec
 from flatport.data_synth.hard_ports import hard_port_scene
 from flatport.data_synth.peers import CALIBMAR_FLAT, calibmar_flat_scene, tank_two_plane_scene
+from flatport.data_synth.views import typical_camera
 
 CALIBMAR_RATIO = CALIBMAR_FLAT["n_water"] / CALIBMAR_FLAT["n_air"]
 CALIBMAR_LAYERS = ((CALIBMAR_FLAT["glass_thickness"], CALIBMAR_FLAT["n_glass"] / CALIBMAR_FLAT["n_air"]),)
@@ -181,11 +187,19 @@ def hard_port_rows(seeds, log=print):
     return rows
 
 
+# The issue's bar over the sweep: RMS error within 1.25x the CRB sigma, per parameter.
+CRB_BAR = 1.25
+
+
 def summarise(rows):
     z = {k: np.array([r[f"z_{k}"] for r in rows]) for k in ("normal", "d", "r")}
+    ratio = {k: float(np.sqrt(np.mean(v**2))) for k, v in z.items()}
     return dict(
         n_seeds=len(rows),
-        rmse_over_crb={k: float(np.sqrt(np.mean(v**2))) for k, v in z.items()},
+        rmse_over_crb=ratio,
+        bar=CRB_BAR,
+        within_bar={k: bool(v <= CRB_BAR) for k, v in ratio.items()},
+        n_touching=int(sum(r["d_mm"] < 2.0 for r in rows)),
         max_abs_z={k: float(np.max(np.abs(v))) for k, v in z.items()},
         mean_z={k: float(np.mean(z[k])) for k in ("d", "r")},
         worst_vs_truth_fit_chi2=float(min(r["vs_truth_fit_chi2"] for r in rows)),
@@ -221,6 +235,47 @@ def single_view_rows(seeds):
     return rows
 
 
+PLANAR_ONCE_NOISE_PX = 0.2
+
+
+def planar_once_rows(seeds):
+    """One view of the typical board (centred, 0.8 m, tilted 30 deg about (1, 0.5, 0)) through the typical
+    port, one noise draw per seed: the normal against its bound, the verdicts."""
+    cam = typical_camera()
+    board = BoardSpec().object_points()
+    board = board - board.mean(axis=0)
+    rvec = np.radians(30.0) * np.array([1.0, 0.5, 0.0]) / np.hypot(1.0, 0.5)
+    R = np.asarray(flatport.rotation_from_rvec(rvec))
+    t = np.array([0.0, 0.0, 0.8])
+    clean = np.asarray(cam.project(board @ R.T + t))
+    crb = calib.cramer_rao_bound(
+        [board], cam.K, cam.dist, cam.port, rvec[None], t[None], PLANAR_ONCE_NOISE_PX, free=FREE
+    )
+    rows = []
+    for seed in seeds:
+        img = clean + np.random.default_rng(seed).normal(0.0, PLANAR_ONCE_NOISE_PX, clean.shape)
+        t0 = time.perf_counter()
+        res = calib.calibrate_housing([board], [img], cam.K, cam.dist)
+        dt = time.perf_counter() - t0
+        rows.append(
+            dict(
+                case="planar board, one view, 54 corners",
+                seed=int(seed),
+                normal_err_deg=angle_deg(res.port.normal, cam.port.normal),
+                crb_normal_deg=crb.normal_deg[""],
+                z_normal=angle_deg(res.port.normal, cam.port.normal) / crb.normal_deg[""],
+                d_mm=float(res.port.distance) * 1e3,
+                true_d_mm=float(cam.port.distance) * 1e3,
+                crb_d_mm=crb.std["distance"] * 1e3,
+                verdicts="; ".join(f"{k}: {v.text()}" for k, v in res.verdicts.items()),
+                warnings="; ".join(res.warnings),
+                rms_px=res.rms,
+                seconds=dt,
+            )
+        )
+    return rows
+
+
 # 40 seeds: an RMSE over n draws has a relative sampling spread of about 1 / sqrt(2 n), 11 % here
 HARD_SEEDS = 40
 
@@ -229,5 +284,8 @@ def run_robust_bench(out_dir, quick=False, log=print):
     del out_dir
     cm = calibmar_rows(range(2) if quick else range(5))
     sv = single_view_rows(range(1) if quick else range(3))
+    po = planar_once_rows(range(1) if quick else range(3))
     hp = hard_port_rows(range(4) if quick else range(HARD_SEEDS), log=log)
-    return dict(calibmar=cm, single_view=sv, hard_ports_summary=[summarise(hp)], hard_ports=hp)
+    return dict(
+        calibmar=cm, single_view=sv, planar_once=po, hard_ports_summary=[summarise(hp)], hard_ports=hp
+    )
