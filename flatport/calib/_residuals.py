@@ -167,19 +167,19 @@ def _rig_core(shared, poses, data):
 _rig_blockwise = blockwise(_rig_core)
 
 
-def rig_residuals(params, args):
-    """Flat residuals (2 C V M,) at params (held entries taken from args.start); args a `ResidualArgs`."""
+def _rig_residuals_with(core, params, args):
+    # core's rows are frame-major; the flat residual vector is camera-major (2 C V M,)
     params = tree_where(args.free, params, args.start)
     poses = params.ref_from_board
-    r = _rig_blockwise(params.without_board_poses(), poses, args.data)
-    C = len(args.data.cameras)
-    return r.reshape(poses.shape[0], C, -1).transpose(1, 0, 2).reshape(-1)
+    r = core(params.without_board_poses(), poses, args.data)
+    return r.reshape(poses.shape[0], len(args.data.cameras), -1).transpose(1, 0, 2).reshape(-1)
+
+
+def rig_residuals(params, args):
+    """Flat residuals (2 C V M,) at params (held entries taken from args.start); args a `ResidualArgs`."""
+    return _rig_residuals_with(_rig_blockwise, params, args)
 
 
 def plain_rig_residuals(params, args):
     """`rig_residuals` without the block-structured JVP (the reference its tests compare with)."""
-    params = tree_where(args.free, params, args.start)
-    poses = params.ref_from_board
-    r = _rig_core(params.without_board_poses(), poses, args.data)
-    C = len(args.data.cameras)
-    return r.reshape(poses.shape[0], C, -1).transpose(1, 0, 2).reshape(-1)
+    return _rig_residuals_with(_rig_core, params, args)

@@ -18,6 +18,23 @@ DEFAULT_DICTIONARY = "DICT_4X4_50"
 MIN_POINTS = 6  # per view, as the calibration asks (calib's MIN_CORNERS)
 
 
+def add_command(subparsers, name, help, doc):
+    """A sub-command's parser: its one-line help, and its module docstring shown as written under --help."""
+    import argparse
+
+    return subparsers.add_parser(
+        name, help=help, description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+
+
+def add_image_pair_arguments(p, out_help):
+    """--rig, --left, --right and --out of the commands that read a stereo pair of images."""
+    p.add_argument("--rig", required=True, help="rig JSON from `flatport calibrate-stereo`")
+    p.add_argument("--left", required=True, help="left image")
+    p.add_argument("--right", required=True, help="right image")
+    p.add_argument("--out", required=True, help=out_help)
+
+
 def add_board_arguments(p):
     p.add_argument("--board", help=BOARD_HELP)
     p.add_argument("--square", type=float, help="square size (acircles: row spacing) [m]")

@@ -13,7 +13,6 @@ image_height, avg_reprojection_error (as OpenCV's calibration sample writes it).
 residual vectors per view. Written only after a successful calibration.
 """
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -26,11 +25,8 @@ MIN_VIEWS = 3
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(
-        "calibrate-in-air",
-        help="lens intrinsics (K, distortion) from board images in air",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+    p = _inputs.add_command(
+        subparsers, "calibrate-in-air", "lens intrinsics (K, distortion) from board images in air", __doc__
     )
     p.add_argument("--images", type=Path, required=True, help="folder of board images")
     _inputs.add_board_arguments(p)

@@ -64,25 +64,19 @@ def _render_and_detect(rig, views, spec, stage, seed):
     found_l, found_r, idx = [], [], []
     with stage(f"render {2 * len(views.poses_left)} images and detect corners"):
         for i, (pl, pr) in enumerate(zip(views.poses_left, views.poses_right, strict=True)):
-            img_l = render_board_image(
-                rig.left,
-                spec,
-                *pl,
-                image_size=rig.image_size,
-                supersample=2,
-                blur_px=0.8,
-                noise_std=1.0,
-                seed=seed + i,
-            )
-            img_r = render_board_image(
-                rig.right,
-                spec,
-                *pr,
-                image_size=rig.image_size,
-                supersample=2,
-                blur_px=0.8,
-                noise_std=1.0,
-                seed=seed + 100 + i,
+            # a real capture's blur and sensor noise; each image its own noise draw
+            img_l, img_r = (
+                render_board_image(
+                    cam,
+                    spec,
+                    *pose,
+                    image_size=rig.image_size,
+                    supersample=2,
+                    blur_px=0.8,
+                    noise_std=1.0,
+                    seed=s,
+                )
+                for cam, pose, s in ((rig.left, pl, seed + i), (rig.right, pr, seed + 100 + i))
             )
             cl = opencv_adapter.find_chessboard_corners(img_l, spec.pattern_size)
             cr = opencv_adapter.find_chessboard_corners(img_r, spec.pattern_size)

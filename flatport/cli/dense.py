@@ -16,26 +16,22 @@ Outputs (computed first, then each written to a temporary file and renamed: a fa
 Progress goes to stderr (--quiet: none); one summary line to stdout.
 """
 
-import argparse
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from . import _io
+from . import _inputs, _io
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(
+    p = _inputs.add_command(
+        subparsers,
         "dense",
-        help="depth map and coloured point cloud from a stereo pair (exact refractive plane sweep)",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        "depth map and coloured point cloud from a stereo pair (exact refractive plane sweep)",
+        __doc__,
     )
-    p.add_argument("--rig", required=True, help="rig JSON from `flatport calibrate-stereo`")
-    p.add_argument("--left", required=True, help="left image")
-    p.add_argument("--right", required=True, help="right image")
-    p.add_argument("--out", required=True, help="point cloud, .ply")
+    _inputs.add_image_pair_arguments(p, "point cloud, .ply")
     p.add_argument("--depth", help="depth picture with colour bar, .png")
     p.add_argument("--npz", help="depth and confidence arrays, .npz")
     p.add_argument(

@@ -13,12 +13,11 @@ triangulation succeeded, left camera frame, metres:
   .csv  the same columns with a header line.
 """
 
-import argparse
 import sys
 
 import numpy as np
 
-from . import _io
+from . import _inputs, _io
 from .dense import atomic_outputs, load_pair
 
 COLUMNS = (
@@ -37,16 +36,13 @@ COLUMNS = (
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(
+    p = _inputs.add_command(
+        subparsers,
         "match",
-        help="feature matches of a stereo pair with the refractive epipolar test, triangulated",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        "feature matches of a stereo pair with the refractive epipolar test, triangulated",
+        __doc__,
     )
-    p.add_argument("--rig", required=True, help="rig JSON from `flatport calibrate-stereo`")
-    p.add_argument("--left", required=True, help="left image")
-    p.add_argument("--right", required=True, help="right image")
-    p.add_argument("--out", required=True, help="points.ply or points.csv")
+    _inputs.add_image_pair_arguments(p, "points.ply or points.csv")
     p.add_argument("--detector", choices=("sift", "orb"), default="sift")
     p.add_argument("--max-features", type=int, default=4000, help="per image (default 4000)")
     p.add_argument("--ratio", type=float, default=0.8, help="Lowe's ratio test (default 0.8)")

@@ -34,17 +34,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _io
+from . import _inputs, _io
 
 DEFAULT_CHUNK_ROWS = 1 << 18
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(
-        "triangulate",
-        help="3D points from matched pixels of a calibrated stereo rig",
-        description=__doc__,
-        formatter_class=__import__("argparse").RawDescriptionHelpFormatter,
+    p = _inputs.add_command(
+        subparsers, "triangulate", "3D points from matched pixels of a calibrated stereo rig", __doc__
     )
     p.add_argument("--rig", required=True, help="rig JSON from `flatport calibrate-stereo`")
     p.add_argument(
