@@ -45,10 +45,6 @@ import numpy as np
 import flatport
 
 
-def _check_points(name, points):
-    return flatport.checks.points(points, name)
-
-
 def _check_port(port):
     flatport.checks.instance(port, "port", flatport.FlatPort, "flatport.FlatPort")
 
@@ -160,7 +156,7 @@ def focal_distances(points_in_camera, port):
     """(t_T (N,), t_S (N,), v (N, 3), valid (N,)): tangential and sagittal focal distances from the eye along
     the unit eye ray v of each point (module docstring). Invalid rows NaN."""
     _check_port(port)
-    points = _check_points("points_in_camera", points_in_camera)
+    points = flatport.checks.points(points_in_camera, "points_in_camera")
     return _focal_distances(points, port)
 
 
@@ -189,7 +185,7 @@ def refractor_with_mask(points_in_camera, port, baseline=None):
     supported. Invalid rows (point not beyond the last interface, b along the eye ray) are NaN.
     """
     _check_port(port)
-    points = _check_points("points_in_camera", points_in_camera)
+    points = flatport.checks.points(points_in_camera, "points_in_camera")
     b = _check_baseline(baseline, points.shape[0])
     t_t, t_s, v, ok = _focal_distances(points, port)
     if b is None:

@@ -17,10 +17,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import flatport
+
 from ._refractor import (
     _angles,
     _check_baseline,
-    _check_points,
     _check_port,
     _combine,
     _focal_parts,
@@ -128,7 +129,7 @@ def _inverse_error(tau, theta, h, port, bt2, bs2, b_over_cross, dh_extra):
 def _inverse(apparent_points, port, baseline):
     """(true points, valid, estimated relative error) before any max_rel_error screen."""
     _check_port(port)
-    app = _check_points("apparent_points", apparent_points)
+    app = flatport.checks.points(apparent_points, "apparent_points")
     b = _check_baseline(baseline, app.shape[0])
     tau = jnp.linalg.norm(app, axis=-1)
     ok = tau > 0
