@@ -42,7 +42,7 @@ def refract_direction(v, normal, mu):
     # next to the port beyond the critical angle) must not be lost to it, so it leaves at c2 = 0.
     ok = sin2 <= 1.0 + GRAZING_ULPS * _EPS
     c2 = jnp.sqrt(jnp.where(ok, jnp.maximum(1.0 - sin2, 0.0), 1.0))
-    out = mu * v + (c2 - mu * c1)[:, None] * normal
+    out = mu * v + (c2 - mu * c1)[:, None] * normal[None, :]
     return out, ok
 
 
@@ -78,7 +78,7 @@ class RefractiveCamera(eqx.Module):
         points = checks.points(points_in_camera, "points_in_camera")
         h, rho, radial = port_frame(points, self.port)
         frac = lateral_fractions(h, rho, self.port, self.iterations)
-        first = self.port.distance * self.port.normal + frac[0][:, None] * radial
+        first = self.port.distance * self.port.normal[None, :] + frac[0][:, None] * radial
         return first, (h >= 0) & jnp.all(jnp.isfinite(first), axis=-1)
 
     def project_with_mask(self, points_in_camera):

@@ -168,7 +168,9 @@ def _first_nonpositive(c):
     """
     derivs = [c]
     for _ in range(5):
-        derivs.append(jnp.concatenate([derivs[-1][:, 1:] * jnp.arange(1.0, 7.0), derivs[-1][:, :1] * 0], 1))
+        derivs.append(
+            jnp.concatenate([derivs[-1][:, 1:] * jnp.arange(1.0, 7.0)[None, :], derivs[-1][:, :1] * 0], 1)
+        )
     derivs = jnp.stack(derivs)  # (6, B, 7): p, p', ..., p^(5)
     zero = jnp.zeros((c.shape[0], 1))
     top = jnp.full((c.shape[0], 1), _S_MAX)

@@ -102,7 +102,7 @@ def port_frame(points, port, length_scale=1.0):
     the port's distance is scaled alike. rho has a safe operand at 0: derivatives stay finite on the axis."""
     n = port.normal
     along = points[:, 0] * n[0] + points[:, 1] * n[1] + points[:, 2] * n[2]
-    radial = points - along[:, None] * n
+    radial = points - along[:, None] * n[None, :]
     sq = radial[:, 0] ** 2 + radial[:, 1] ** 2 + radial[:, 2] ** 2
     pos = sq > 0
     rho = jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
@@ -235,4 +235,4 @@ def _refrax_path_jit(points, port, iterations):
         cum.append(acc)
     cum = jnp.stack(cum, axis=-1)
     dists = port.interface_distances()
-    return dists[None, :, None] * port.normal + cum[:, :, None] * radial[:, None, :]
+    return dists[None, :, None] * port.normal[None, None, :] + cum[:, :, None] * radial[:, None, :]

@@ -1,14 +1,6 @@
 """calib: housing calibration against its Cramér–Rao bound, model selection, robust loss, layers, stereo, errors.
 
-Tolerances used here (for tests/tolerances.py):
-| name                 | value | why                                                                  |
-|----------------------|-------|----------------------------------------------------------------------|
-| NOISELESS_ABS        | 1e-6  | noiseless views: normal [deg], d [m], r, thickness [m] (issue)       |
-| CRB_SIGMAS           | 4.0   | per-seed |error| < 4 sigma_CRB (p ~ 6e-5 per Gaussian component)     |
-| STD_VS_CRB           | 1.5   | reported std within a factor 1.5 of the bound at the truth          |
-| ROBUST_CRB_FACTOR    | 2.0   | robust with 5 % outliers: within 2x the bound (issue), times 4 sigma |
-| OUTLIER_RECALL       | 0.95  | share of the >= 20 px outliers the robust fit rejects               |
-| CLEAN_REJECTED_MAX   | 3     | clean corners the robust fit rejects (chi^2 alone: ~0.1 of ~1000)   |
+Tolerances: tests/tolerances.py (the calibration block).
 """
 
 import json
@@ -20,13 +12,14 @@ import flatport
 from flatport import calib
 from flatport.data_synth.calib_scenes import port_errors, scene_bound, stereo_scene, stereo_scene_bound
 from flatport.data_synth.views import typical_camera, typical_scene
-
-NOISELESS_ABS = 1e-6
-CRB_SIGMAS = 4.0
-STD_VS_CRB = 1.5
-ROBUST_CRB_FACTOR = 2.0
-OUTLIER_RECALL = 0.95
-CLEAN_REJECTED_MAX = 3
+from tests.tolerances import (
+    CLEAN_REJECTED_MAX,
+    CRB_SIGMAS,
+    NOISELESS_ABS,
+    OUTLIER_RECALL,
+    ROBUST_CRB_FACTOR,
+    STD_VS_CRB,
+)
 
 
 def _calibrate(scene, **kw):

@@ -10,13 +10,10 @@ from flatport.cli.main import main
 from flatport.data_synth import BoardSpec, render_board_image
 from flatport.data_synth.calib_scenes import scene_bound
 from flatport.data_synth.views import typical_scene
+from tests.tolerances import CRB_SIGMAS, DETECTION_SIGMA_PX
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-
-# Detection noise is ~0.06 px RMS (tests/test_data_synth.py); the bound below is computed for 0.1 px.
-DETECTION_SIGMA_PX = 0.1
-CRB_SIGMAS = 4.0
 
 
 def test_rendered_images_detection_calibration(tmp_path):

@@ -26,10 +26,8 @@ from flatport.calib._params import (
 )
 from flatport.calib._residuals import plain_rig_residuals, rig_residuals
 from flatport.data_synth.views import typical_scene
-from tests.tolerances import JACFWD_REL
-
-# Residuals at the truth of noiseless pixels [px]: projection and reprojection evaluate the same formulas.
-TRUTH_RESIDUAL_PX = 1e-9
+from tests.helpers import scene_poses
+from tests.tolerances import JACFWD_REL, TRUTH_RESIDUAL_PX
 
 
 def _rel(a, b):
@@ -45,8 +43,7 @@ def _mono_setup(layers=()):
     sc = typical_scene(3, n_views=5)
     prob, thick = views_and_problem(sc.object_points, sc.image_points, sc.camera.K, sc.camera.dist, layers)
     rng = np.random.default_rng(0)
-    poses = np.array([np.concatenate([np.ravel(a) for a in p]) for p in sc.poses])
-    poses = poses + rng.normal(0, 1e-3, poses.shape)
+    poses = scene_poses(sc) + rng.normal(0, 1e-3, (len(sc.poses), 6))
     port = PortParams.from_values([0.02, -0.01, 1.0], 0.047, 1.31, thick)
     params = prob.params([port], poses, intrinsics=[rng.normal(0, 1e-3, 4)])  # intrinsics away from zero
     return prob, params, prob.mask(prob.group_names())
@@ -144,8 +141,7 @@ def test_shared_port_rig_residuals_vanish_at_truth():
     prob = CalibProblem(
         sc.object_points, imgs, (cam0.K,) * 2, (cam0.dist,) * 2, np.zeros(0), shared_port=True
     )
-    poses = np.array([np.concatenate(p) for p in sc.poses])
-    params = prob.params([window], poses, cam_from_ref=[rig])
+    params = prob.params([window], scene_poses(sc), cam_from_ref=[rig])
     assert params.cameras[1].port is None and params.shared_port is not None
     norms = prob.raw_residual_norms(params)
     assert norms.shape[:2] == (2, 4) and norms.max() < TRUTH_RESIDUAL_PX

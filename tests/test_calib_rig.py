@@ -1,5 +1,5 @@
 """calib.Rig (C cameras) and calib.StereoRig (its two-camera case): poses between cameras, JSON round trips,
-bad input. Exact algebra up to rounding: RIG_ABS."""
+bad input. Exact algebra up to rounding: RIG_ABS (tests/tolerances.py)."""
 
 import numpy as np
 import pytest
@@ -8,8 +8,7 @@ import flatport
 from flatport import calib
 from flatport.data_synth import stereo_rig
 from flatport.data_synth.views import typical_camera
-
-RIG_ABS = 1e-12  # [m] and rotation-matrix entries: a few products of O(1) numbers
+from tests.tolerances import RIG_ABS
 
 
 def _rotation(rvec):

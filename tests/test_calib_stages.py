@@ -2,16 +2,7 @@
 stereo stages rig_start and joint_start. `tests/test_calib.py` runs the pipelines end to end; these check what
 each stage hands to the next.
 
-Tolerances here:
-| name                | value | why                                                                        |
-|---------------------|-------|----------------------------------------------------------------------------|
-| START_DIR_DEG       | 2.0   | the start puts each board on its image's pinhole ray; refraction moves the |
-|                     |       | true board off that ray by about a degree at these view angles             |
-| START_DEPTH_REL     | 0.1   | distance x r approximates the refractive depth (paraxially exact) to ~8 %  |
-| COARSE_D_REL        | 0.3   | d with the normal on the axis: the 1 deg tilt moves it by ~10 %            |
-| NOISELESS_ABS       | 1e-6  | noiseless views: normal [deg], d [m], r (as tests/test_calib.py)           |
-| START_OUTLIER_SHARE | 0.9   | outliers of 20-40 px the pinhole start leaves out (its floor is 3 px)      |
-| RIG_ABS             | 1e-12 | rig start from exact relative poses: rounding of a few products            |
+Tolerances: tests/tolerances.py (the calibration block).
 """
 
 import types
@@ -22,32 +13,29 @@ import pytest
 import flatport
 from flatport.calib import _stages as stages
 from flatport.calib._calib_problem import CalibProblem, views_and_problem
-from flatport.calib._params import PortParams, flatten, get_group
+from flatport.calib._params import flatten, get_group
 from flatport.calib._stereo import joint_start, rig_start
 from flatport.data_synth.calib_scenes import port_errors, scene_bound
 from flatport.data_synth.views import typical_scene
+from tests.helpers import truth_params
+from tests.tolerances import (
+    CLEAN_REJECTED_MAX,
+    COARSE_D_REL,
+    NOISELESS_ABS,
+    OUTLIER_RECALL,
+    RIG_ABS,
+    START_DEPTH_REL,
+    START_DIR_DEG,
+    START_OUTLIER_SHARE,
+    STD_VS_CRB,
+)
 
-START_DIR_DEG = 2.0
-START_DEPTH_REL = 0.1
-COARSE_D_REL = 0.3
-NOISELESS_ABS = 1e-6
-START_OUTLIER_SHARE = 0.9
-RIG_ABS = 1e-12
-# as in tests/test_calib.py
-STD_VS_CRB = 1.5
-OUTLIER_RECALL = 0.95
-CLEAN_REJECTED_MAX = 3
 R0 = 1.333
 FREE = ["normal", "distance", "ratio"]
 
 
 def _problem(scene):
     return views_and_problem(scene.object_points, scene.image_points, scene.K, scene.dist, ())[0]
-
-
-def _truth(prob, scene):
-    poses = np.array([np.concatenate(p) for p in scene.poses])
-    return prob.params([PortParams.from_port(scene.port)], poses)
 
 
 def _centroid_in_camera(rvec, tvec, obj):
@@ -107,7 +95,7 @@ def test_full_recovers_noiseless_truth(noiseless):
 def test_robust_rejects_outliers_from_a_good_fit():
     scene = typical_scene(5, outlier_fraction=0.05, outlier_px=(20.0, 40.0))
     prob = _problem(scene)
-    rob = stages.robust(prob, types.SimpleNamespace(params=_truth(prob, scene)), FREE)
+    rob = stages.robust(prob, types.SimpleNamespace(params=truth_params(prob, scene)), FREE)
     truth = np.concatenate(scene.outlier_masks)
     rejected = ~np.concatenate([rob.inliers[v, : len(m)] for v, m in enumerate(scene.outlier_masks)])
     assert rejected[truth].mean() >= OUTLIER_RECALL and rejected[~truth].sum() <= CLEAN_REJECTED_MAX
@@ -120,7 +108,7 @@ def noisy_full():
     """Scene 4 (r = the nominal 1.333) fitted from its truth with normal, distance and ratio free."""
     scene = typical_scene(4)
     prob = _problem(scene)
-    full = stages.full(prob, types.SimpleNamespace(params=_truth(prob, scene)), FREE)
+    full = stages.full(prob, types.SimpleNamespace(params=truth_params(prob, scene)), FREE)
     return scene, prob, full
 
 

@@ -14,6 +14,7 @@ try:
 except ImportError:  # the adapter lands with the lens work
     opencv_adapter = None
 from tests import tolerances as tol
+from tests.helpers import central_difference, tilted_normal
 
 K = np.array([[1000.0, 0.0, 640.0], [0.0, 1005.0, 480.0], [0.0, 0.0, 1.0]])
 DISTS = {
@@ -22,11 +23,6 @@ DISTS = {
     8: np.array([0.3, -0.1, 4e-4, -3e-4, 0.01, 0.45, -0.08, 0.03]),
 }
 IMAGE = (1280, 960)
-
-
-def tilted_normal(deg, azimuth_deg=30.0):
-    t, a = np.radians(deg), np.radians(azimuth_deg)
-    return np.array([np.sin(t) * np.cos(a), np.sin(t) * np.sin(a), np.cos(t)])
 
 
 def pixel_grid(nx=17, ny=13):
@@ -178,18 +174,6 @@ def _project(params, pts):
     return flatport.RefractiveCamera(Kp, DISTS[5], port).project(pts)
 
 
-def _central_difference(f, x, h):
-    x = np.asarray(x, dtype=np.float64)
-    cols = []
-    for k in range(x.size):
-        e = np.zeros(x.size)
-        e[k] = h * max(1.0, abs(x.ravel()[k]))
-        hi = np.asarray(f(jnp.asarray((x.ravel() + e).reshape(x.shape))))
-        lo = np.asarray(f(jnp.asarray((x.ravel() - e).reshape(x.shape))))
-        cols.append((hi - lo) / (2 * e[k]))
-    return np.stack(cols, axis=-1).reshape(cols[0].shape + x.shape)
-
-
 def test_gradients_match_finite_differences_forward_and_reverse():
     pts = jnp.asarray(np.vstack([random_points(4, seed=5), [[0.0, 0.0, 1.5]]]))  # incl. a point on the axis
     params = (jnp.asarray(tilted_normal(8.0)), 0.05, 1.333, 1000.0, 1005.0, 640.0, 480.0, 0.01)
@@ -203,13 +187,13 @@ def test_gradients_match_finite_differences_forward_and_reverse():
             p[k] = v
             return _project(tuple(p), pts)
 
-        fd = _central_difference(f, params[k], 1e-6)
+        fd = central_difference(f, params[k], 1e-6, relative=True)
         scale = np.max(np.abs(fd)) + 1.0
         assert np.all(np.isfinite(np.asarray(jf[k])))
         np.testing.assert_allclose(np.asarray(jf[k]), fd, rtol=tol.FD_RTOL, atol=tol.FD_RTOL * scale)
         np.testing.assert_allclose(np.asarray(jr[k]), np.asarray(jf[k]), rtol=1e-10, atol=1e-10 * scale)
     jp = jax.jacfwd(lambda p: _project(params, p))(pts)
-    fd = _central_difference(lambda p: _project(params, p), pts, 1e-7)
+    fd = central_difference(lambda p: _project(params, p), pts, 1e-7, relative=True)
     np.testing.assert_allclose(np.asarray(jp), fd, rtol=1e-5, atol=1e-5 * np.max(np.abs(fd)))
 
 

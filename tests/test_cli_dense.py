@@ -4,18 +4,18 @@ import numpy as np
 import pytest
 
 from flatport import opencv_adapter
-from flatport.calib import StereoRig
 from flatport.cli.dense import read_ply_cloud
 from flatport.cli.main import main
 from flatport.data_synth import fish_scene, render_stereo_pair, scaled_rig, stereo_rig
+from tests.helpers import calibrated_rig
 
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("dense")
     syn = scaled_rig(stereo_rig(baseline=0.2), 0.125)
-    StereoRig(syn.left, syn.right, syn.R, syn.t).save(d / "rig.json")
-    StereoRig(*(lambda r: (r.left, r.right, r.R, r.t))(stereo_rig(0.2))).save(d / "rig_full.json")
+    calibrated_rig(syn).save(d / "rig.json")
+    calibrated_rig(stereo_rig(0.2)).save(d / "rig_full.json")
     pair = render_stereo_pair(syn, fish_scene(seed=2), supersample=2, noise_std=1.0)
     opencv_adapter.write_image(d / "L.png", pair.left)
     opencv_adapter.write_image(d / "R.png", pair.right)

@@ -9,9 +9,9 @@ import json
 import numpy as np
 import pytest
 
-from flatport.calib import StereoRig
 from flatport.cli import main as cli
 from flatport.data_synth.rig import stereo_rig, stereo_scene_points
+from tests.helpers import calibrated_rig
 
 EXIT_FAILURE, EXIT_BUG = 1, 3
 
@@ -24,7 +24,7 @@ def _files_in(folder):
 def scene(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
     syn = stereo_rig(baseline=0.3)
-    StereoRig(syn.left, syn.right, syn.R, syn.t).save(d / "rig.json")
+    calibrated_rig(syn).save(d / "rig.json")
     sp = stereo_scene_points(syn, 6, depth=(1.0, 3.0), seed=2, noise_px=0.0)
     for name, uv in (("L.csv", sp.true_pixels_left), ("R.csv", sp.true_pixels_right)):
         (d / name).write_text(

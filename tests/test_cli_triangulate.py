@@ -6,9 +6,9 @@ Tolerances: CLI_POINT_M = 1e-9 (noise-free points through the CSV round trip, re
 import numpy as np
 import pytest
 
-from flatport.calib import StereoRig
 from flatport.cli.main import main
 from flatport.data_synth.rig import stereo_rig, stereo_scene_points
+from tests.helpers import calibrated_rig
 
 CLI_POINT_M = 1e-9
 
@@ -17,7 +17,7 @@ CLI_POINT_M = 1e-9
 def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("tri")
     syn = stereo_rig(baseline=0.3)
-    rig = StereoRig(syn.left, syn.right, syn.R, syn.t)
+    rig = calibrated_rig(syn)
     rig.save(d / "rig.json")
     sp = stereo_scene_points(syn, 40, depth=(1.0, 4.0), seed=1, noise_px=0.0)
     ids = [f"p{i}" for i in range(40)]

@@ -147,7 +147,7 @@ def test_diacaustic_is_the_envelope(r):
         assert np.max(np.abs(dfam(p, y, E, r, branch)) / scale) < TOL_ENVELOPE
         # The condition is discriminating: elsewhere on the same ray dF/dy is far from zero.
         d = snell_direction(E, r, y)
-        d = d if branch == 0 else d * jnp.array([-1.0, 1.0])
+        d = d if branch == 0 else d * jnp.array([[-1.0, 1.0]])
         assert np.min(np.abs(dfam(p + 0.1 * d, y, E, r, branch))) > 1e-3
         # Tangency: the curve's velocity is along the ray.
         point = lambda s, k: C.diacaustic_from_refrax(E, r, s).points[k]

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from flatport import reconstruct
-from flatport.calib import StereoRig
 from flatport.data_synth import render_stereo_pair, scaled_rig, stereo_rig, textured_plane
+from tests.helpers import calibrated_rig
 from tests.tolerances import DENSE_MEDIAN_REL_160, DENSE_VALID_SHARE_160
 
 DEPTHS = (0.5, 4.0)
@@ -64,11 +64,11 @@ def test_bad_input(rig, pair):
     with pytest.raises(ValueError, match="calibrated for 1280x960"):
         reconstruct.dense_stereo(stereo_rig(0.2), pair.left, pair.right, DEPTHS)
     # a rig without image_size (calib.StereoRig) calibrated at 1280 x 960: its principal points do not fit
-    calib_rig = StereoRig(stereo_rig(0.2).left, stereo_rig(0.2).right, rig.R, rig.t)
+    calib_rig = calibrated_rig(stereo_rig(0.2))
     with pytest.raises(ValueError, match="principal point"):
         reconstruct.dense_stereo(calib_rig, pair.left, pair.right, DEPTHS)
     # ... nor do images of twice the rig's resolution
-    small = StereoRig(rig.left, rig.right, rig.R, rig.t)
+    small = calibrated_rig(rig)
     double = [np.repeat(np.repeat(a, 2, 0), 2, 1) for a in (pair.left, pair.right)]
     with pytest.raises(ValueError, match="principal point"):
         reconstruct.dense_stereo(small, *double, DEPTHS)

@@ -25,6 +25,7 @@ from flatport._distortion import (
     validate_dist,
 )
 from flatport._intrinsics import apply_K, apply_K_inverse, validate_K
+from tests.helpers import central_difference
 from tests.tolerances import K_ROUND_TRIP, OPENCV_PX, RADIUS_RTOL, ROUND_TRIP_NORM
 
 FD_RTOL, FD_ATOL = 1e-6, 1e-9
@@ -148,26 +149,17 @@ def test_valid_radius_gradient_matches_finite_differences():
     np.testing.assert_allclose(grad, fd, rtol=FD_RTOL, atol=FD_ATOL)
 
 
-def central_fd(f, x, h=1e-6):
-    x = np.asarray(x, np.float64)
-    cols = []
-    for i in range(x.size):
-        e = np.zeros_like(x).reshape(-1)
-        e[i] = h
-        e = e.reshape(x.shape)
-        cols.append((np.asarray(f(x + e)) - np.asarray(f(x - e))) / (2 * h))
-    return np.stack(cols, axis=-1)
-
-
 def test_distort_jacobians_match_finite_differences():
     rng = np.random.default_rng(7)
     d = random_dist(rng, 8)
     xy = disk_points(rng, 5, 0.6)
     j_xy = np.asarray(jax.jacfwd(lambda v: distort(v, d))(jnp.asarray(xy)))  # (5, 2, 5, 2)
-    fd_xy = central_fd(lambda v: distort(v, d), xy).reshape(5, 2, 5, 2)
+    fd_xy = central_difference(lambda v: distort(v, d), xy).reshape(5, 2, 5, 2)
     np.testing.assert_allclose(j_xy, fd_xy, rtol=FD_RTOL, atol=FD_ATOL)
     j_d = np.asarray(jax.jacfwd(lambda v: distort(xy, v))(jnp.asarray(d)))
-    np.testing.assert_allclose(j_d, central_fd(lambda v: distort(xy, v), d), rtol=FD_RTOL, atol=FD_ATOL)
+    np.testing.assert_allclose(
+        j_d, central_difference(lambda v: distort(xy, v), d), rtol=FD_RTOL, atol=FD_ATOL
+    )
     j_rev = np.asarray(jax.jacrev(lambda v: distort(xy, v))(jnp.asarray(d)))
     np.testing.assert_allclose(j_rev, j_d, rtol=1e-12, atol=1e-15)
 
@@ -184,7 +176,7 @@ def test_undistort_gradients_are_exact():
     for i in range(5):
         np.testing.assert_allclose(j_u[i, :, i, :] @ j_d[i, :, i, :], np.eye(2), atol=1e-12)
     j_p = np.asarray(jax.jacrev(lambda dv: und(xy_d, dv))(d))
-    fd = central_fd(lambda dv: und(xy_d, dv), np.asarray(d))
+    fd = central_difference(lambda dv: und(xy_d, dv), np.asarray(d))
     np.testing.assert_allclose(j_p, fd, rtol=FD_RTOL, atol=FD_ATOL)
 
 

@@ -92,7 +92,7 @@ def _shifted_port(port, shift):
 @jax.jit
 def _eye_ray(eye, points, port):
     """Unit directions (N, 3) of the eye rays from `eye` toward the refraxes of `points` (exact refrax)."""
-    rx = flatport.refrax(points - eye, _shifted_port(port, eye))
+    rx = flatport.refrax(points - eye[None, :], _shifted_port(port, eye))
     return rx / jnp.linalg.norm(rx, axis=-1, keepdims=True)
 
 

@@ -89,3 +89,23 @@ DENSE_VALID_SHARE_160 = 0.85
 # against the mpmath derivative, relative to the largest entry.
 EXTREME_PX_REL = 1e-13
 EXTREME_JAC_REL = 1e-9
+
+# --- test_calib.py / test_calib_stages.py / test_calib_images.py / test_calib_jacobian.py / test_calib_rig.py:
+# housing and rig calibration. CRB_SIGMAS (above) bounds each seed's |error| by 4 sigma of the Cramér–Rao
+# bound (p ~ 6e-5 per Gaussian component).
+NOISELESS_ABS = 1e-6  # noiseless views: normal [deg], d [m], r, thickness [m] (issue)
+STD_VS_CRB = 1.5  # reported std within a factor 1.5 of the bound at the truth
+ROBUST_CRB_FACTOR = 2.0  # robust with 5 % outliers: within 2x the bound (issue), times CRB_SIGMAS
+OUTLIER_RECALL = 0.95  # share of the >= 20 px outliers the robust fit rejects
+CLEAN_REJECTED_MAX = 3  # clean corners the robust fit rejects (chi^2 alone: ~0.1 of ~1000)
+DETECTION_SIGMA_PX = 0.1  # rendered-image detection noise is ~0.06 px RMS; the bound is computed for 0.1 px
+TRUTH_RESIDUAL_PX = 1e-9  # residuals of noiseless pixels at the truth: the same float64 projection twice
+RIG_ABS = 1e-12  # rig algebra (poses between cameras, rig start from exact poses): a few O(1) products
+# The stages: the start puts each board on its image's pinhole ray, and refraction moves the true board off
+# that ray by about a degree at these view angles; distance x r approximates the refractive depth
+# (paraxially exact) to ~8 %; the coarse fit's d, with the normal on the axis, is off by ~10 % for a 1 deg
+# tilt; the pinhole start's 3 px floor leaves out most outliers of 20-40 px.
+START_DIR_DEG = 2.0
+START_DEPTH_REL = 0.1
+COARSE_D_REL = 0.3
+START_OUTLIER_SHARE = 0.9

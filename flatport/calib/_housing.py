@@ -82,6 +82,7 @@ def calibrate_housing(
     Raises:
         ValueError: too few views or corners, mismatched shapes, non-finite corners, all boards parallel.
     """
+    # (Long for its 13 documented arguments only: the body is the stage pipeline, read top to bottom.)
     say = progress or (lambda _msg: None)
     ratio = check_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
     nominal_ratio = check_positive(nominal_ratio, "nominal_ratio", "e.g. 1.333", optional=False)

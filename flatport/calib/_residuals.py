@@ -110,7 +110,7 @@ def _rig_core(shared, poses, data):
         if c > 0:
             rig = shared.cam_from_ref[c - 1]
             R = flatport.rotation_from_rvec(rig[:3])
-            pts = jnp.einsum("ij,vmj->vmi", R, points_in_ref) + rig[3:]
+            pts = jnp.einsum("ij,vmj->vmi", R, points_in_ref) + rig[None, None, 3:]
         cam = rig_camera(shared, c, data)
         r = view_residuals(cam, pts, cam_data.image_points, cam_data.weights, cam_data.s_valid)
         out.append(r.reshape(V, -1))

@@ -163,6 +163,7 @@ def _render_rows(camera, R, t, row0, geom, texture, s_c, width, n_rows, ss, kind
     vv, uu = jnp.broadcast_arrays(vv, uu)
     o, d, ok = _trace(camera, uu, vv, s_c)
     normal = R[:, 2]  # board z axis in the camera frame, pointing away from its printed face
+    t = t[None, None, None, :]  # o, d are (rows, width, samples, 3)
     den = d @ normal
     lam = ((t - o) @ normal) / jnp.where(den > 0, den, 1.0)
     ok = ok & (den > 0) & (lam > 0)

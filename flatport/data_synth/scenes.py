@@ -48,6 +48,11 @@ _TERRAIN_FALSI = 12
 _TERRAIN_TOL = 1e-9  # [m] residual of the height-field intersection accepted as a hit
 
 
+def _lift(v, x):
+    """v (k,) reshaped to broadcast against x (..., k') (explicitly: the tests make rank promotion an error)."""
+    return jnp.reshape(v, (1,) * (x.ndim - 1) + (-1,))
+
+
 def _rotation(rvec):
     rvec = np.asarray(rvec, np.float64)
     a = np.linalg.norm(rvec)
@@ -90,7 +95,7 @@ class SolidTexture(eqx.Module):
         g = self.lattices.shape[-1]
         total = 0.0
         for o in range(self.lattices.shape[0]):
-            q = points @ self.rotations[o].T / self.cells[o] + self.offsets[o]
+            q = points @ self.rotations[o].T / _lift(self.cells[o], points) + _lift(self.offsets[o], points)
             f = jnp.floor(q)
             w = q - f
             i = f.astype(jnp.int32) % g
@@ -146,8 +151,8 @@ class Ellipsoid(eqx.Module):
     semi_axes: jax.Array
 
     def intersect(self, o, d):
-        p = ((o - self.centre) @ self.rotation) / self.semi_axes
-        e = (d @ self.rotation) / self.semi_axes
+        p = ((o - _lift(self.centre, o)) @ self.rotation) / _lift(self.semi_axes, o)
+        e = (d @ self.rotation) / _lift(self.semi_axes, d)
         a, b, c = jnp.sum(e * e, -1), jnp.sum(p * e, -1), jnp.sum(p * p, -1) - 1.0
         disc = b * b - a * c
         root = jnp.sqrt(jnp.where(disc > 0, disc, 0.0))
@@ -167,14 +172,14 @@ class HeightField(eqx.Module):
     phases: jax.Array
 
     def _height(self, ab):
-        arg = ab @ self.wavevectors.T + self.phases
-        return jnp.sin(arg) @ self.amplitudes, (jnp.cos(arg) * self.amplitudes) @ self.wavevectors
+        arg = ab @ self.wavevectors.T + _lift(self.phases, ab)
+        return jnp.sin(arg) @ self.amplitudes, (jnp.cos(arg) * _lift(self.amplitudes, arg)) @ self.wavevectors
 
     def intersect(self, o, d):
         # The surface lies in the slab |c| <= sum |amp|: sample f(lam) = c(lam) - h(ab(lam)) across it (f > 0
         # on the camera's side), take the first sign change, then Illinois regula falsi on that bracket
         # (Newton from the mean plane lost grazing rays and rays meeting a bump's near side).
-        p = (o - self.origin) @ self.frame
+        p = (o - _lift(self.origin, o)) @ self.frame
         e = d @ self.frame
         top = jnp.sum(jnp.abs(self.amplitudes))
         ec = jnp.where(e[..., 2] != 0, e[..., 2], 1e-300)
@@ -283,7 +288,7 @@ def _rays_in_left(camera, left_from_cam, u, v, s_c):
     valid; left_from_cam = (R, c) with x_left = R x_cam + c."""
     o, d, ok = _trace(camera, u, v, s_c)
     Rm, c = left_from_cam
-    return o @ Rm.T + c, d @ Rm.T, ok
+    return o @ Rm.T + _lift(c, o), d @ Rm.T, ok
 
 
 @eqx.filter_jit

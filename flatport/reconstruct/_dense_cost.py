@@ -167,7 +167,7 @@ def _sgm_forward(C, p1, p2):
     inf = jnp.asarray(jnp.inf, C.dtype)
 
     def step(prev, c):
-        m = jnp.min(prev, axis=0)
+        m = jnp.min(prev, axis=0, keepdims=True)
         up = jnp.concatenate([prev[1:], jnp.full_like(prev[:1], inf)], axis=0)
         dn = jnp.concatenate([jnp.full_like(prev[:1], inf), prev[:-1]], axis=0)
         best = jnp.minimum(jnp.minimum(prev, jnp.minimum(up, dn) + p1), m + p2)

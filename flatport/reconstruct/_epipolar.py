@@ -75,7 +75,7 @@ def _curve(left, right, R, t, uv, z):
     o, d, ok = left.backproject_with_mask(uv)
     X, okx = _point_at_depth(o, d, z)
     n, m = z.shape
-    Xr = X.reshape(-1, 3) @ R.T + t
+    Xr = X.reshape(-1, 3) @ R.T + t[None, :]
     px, okp = right.project_with_mask(jnp.where(okx.reshape(-1, 1), Xr, 1.0))
     good = okp.reshape(n, m) & okx & ok[:, None]
     return jnp.where(good[..., None], px.reshape(n, m, 2), jnp.nan)
@@ -127,7 +127,7 @@ def _residual(left, right, R, t, uv_l, uv_r, w_lo, w_hi, samples):
 
     def pixel(w):  # (N,) inverse depths -> (N, 2) right pixels
         X, okx = _point_at_depth(o, d, 1.0 / w[:, None])
-        return right.project(X[:, 0] @ R.T + t), okx[:, 0]
+        return right.project(X[:, 0] @ R.T + t[None, :]), okx[:, 0]
 
     ws = jnp.linspace(w_lo, w_hi, samples)
     C = jax.vmap(lambda w: pixel(jnp.full(uv_l.shape[0], w))[0], out_axes=1)(ws)  # (N, S, 2)

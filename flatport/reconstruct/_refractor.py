@@ -84,7 +84,7 @@ def _angles(v, port):
     deeper medium (slabs..., points' medium) cos(theta_j) and tan(theta_j); valid (no TIR, v . n > 0)."""
     n = port.normal
     c0 = v @ n
-    radial = v - c0[:, None] * n
+    radial = v - c0[:, None] * n[None, :]
     p = _safe_sqrt(jnp.sum(radial * radial, axis=-1))
     e_lat = radial / jnp.where(p > 0, p, 1.0)[:, None]
     cos_j, tan_j, ok = _media(c0, p, port)

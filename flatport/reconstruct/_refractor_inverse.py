@@ -44,8 +44,9 @@ def _shallowest_depth(tau, t_t0, t_s0, a_t, a_s, bt2, bs2, h_t, h_s):
     t_T and t_S). t*(h) - tau has the sign of the cubic G(h) = tT tS (bT2 tS + bS2 tT) - tau (bT2 tS^2 +
     bS2 tT^2); the roots of G' split that bracket into at most three monotone pieces, each bisected."""
 
-    def g(hh):
-        return _combine(t_t0 + a_t * hh, t_s0 + a_s * hh, bt2, bs2) - tau
+    def g(hh):  # hh (k, N): a value of h per piece and row; the row's coefficients broadcast over pieces
+        row = lambda x: x[None]  # noqa: E731
+        return _combine(row(t_t0) + row(a_t) * hh, row(t_s0) + row(a_s) * hh, row(bt2), row(bs2)) - row(tau)
 
     # G's coefficients (t_T = P + a h, t_S = Q + c h), from products of linear polynomials.
     P, a, Q, c = t_t0, a_t, t_s0, a_s
@@ -71,7 +72,7 @@ def _shallowest_depth(tau, t_t0, t_s0, a_t, a_s, bt2, bs2, h_t, h_s):
     change = jnp.sign(g_a) != jnp.sign(g_b)
     # A root on an end of a piece (a nearly pure tangential or sagittal baseline puts it at h_t or h_s) can
     # round to either sign there: within the rounding of t* - tau, the end is the root.
-    tol = _END_ROOT_EPS * _EPS * tau
+    tol = (_END_ROOT_EPS * _EPS * tau)[None]
     at_a, at_b = jnp.abs(g_a) <= tol, jnp.abs(g_b) <= tol
 
     def body(_, bounds):

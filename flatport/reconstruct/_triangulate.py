@@ -55,7 +55,7 @@ class Triangulation(NamedTuple):
 
 def _project_pair(left, right, R, t, X):
     """(N, 4) predicted pixels (u_l, v_l, u_r, v_r) of left-frame points X; NaN rows where invalid."""
-    return jnp.concatenate([left.project(X), right.project(X @ R.T + t)], axis=-1)
+    return jnp.concatenate([left.project(X), right.project(X @ R.T + t[None, :])], axis=-1)
 
 
 def _residuals_and_jacobian(left, right, R, t, X, obs):

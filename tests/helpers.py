@@ -1,0 +1,42 @@
+"""What the tests share: finite differences, tilted normals, rigs and the truth of synthetic scenes."""
+
+import numpy as np
+
+from flatport import calib
+from flatport.calib._params import PortParams
+from flatport.data_synth import views
+
+
+def central_difference(f, x, h=1e-6, relative=False):
+    """Jacobian of f at x by central differences, shaped f(x).shape + x.shape. The step along x_k is h, or
+    h * max(1, |x_k|) with relative=True (truncation ~ step^2, rounding ~ eps / step)."""
+    x = np.asarray(x, np.float64)
+    flat = x.reshape(-1)
+    cols = []
+    for k in range(x.size):
+        e = np.zeros(x.size)
+        e[k] = h * max(1.0, abs(flat[k])) if relative else h
+        hi = np.asarray(f((flat + e).reshape(x.shape)))
+        lo = np.asarray(f((flat - e).reshape(x.shape)))
+        cols.append((hi - lo) / (2 * e[k]))
+    return np.stack(cols, axis=-1).reshape(cols[0].shape + x.shape)
+
+
+def tilted_normal(tilt_deg, azimuth_deg=30.0):
+    """(3,) unit normal tilted from the optical axis by tilt_deg towards azimuth_deg (data_synth's)."""
+    return views.tilted_normal(tilt_deg, azimuth_deg)
+
+
+def calibrated_rig(rig):
+    """The `calib.StereoRig` a calibration writes for a synthetic rig: the same cameras and pose, no image size."""
+    return calib.StereoRig(rig.left, rig.right, rig.R, rig.t)
+
+
+def scene_poses(scene):
+    """(V, 6) true board-to-camera poses (rvec, tvec) of a data_synth scene."""
+    return np.array([np.concatenate([np.ravel(r), np.ravel(t)]) for r, t in scene.poses])
+
+
+def truth_params(prob, scene):
+    """The one-camera `RigParams` of a problem at the scene's truth (port, poses; intrinsics offsets 0)."""
+    return prob.params([PortParams.from_port(scene.port)], scene_poses(scene))
