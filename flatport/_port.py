@@ -19,11 +19,17 @@ import jax.numpy as jnp
 from . import _checks as checks
 from . import _config
 from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter, window_scale
-from ._refrax2d import _SATURATED, _halley_yu
+from ._refrax2d import _SATURATED, RATIO_RANGE, _halley_yu
 
 
-def _length_or_ratio(value, name, hint):
-    return checks.scalar(value, name, positive=True, hint=hint)
+def _length_or_ratio(value, name, hint, limits=None):
+    v = checks.scalar(value, name, positive=True, hint=hint)
+    c = checks.concrete_values(v)
+    if limits is not None and c is not None and not limits[0] <= c <= limits[1]:
+        raise ValueError(
+            f"{name} must be in [{limits[0]:g}, {limits[1]:g}] (no media are further apart), got {c:g}"
+        )
+    return v
 
 
 class FlatPort(eqx.Module):
@@ -50,7 +56,9 @@ class FlatPort(eqx.Module):
             raise ValueError("normal must be a finite non-zero 3-vector (the port's normal), got [0, 0, 0]")
         self.normal = normal / jnp.linalg.norm(normal)
         self.distance = _length_or_ratio(distance, "distance", "it is the camera-to-port distance in metres")
-        self.ratio = _length_or_ratio(ratio, "ratio", "it is n_medium / n_camera_side, e.g. 1.333")
+        self.ratio = _length_or_ratio(
+            ratio, "ratio", "it is n_medium / n_camera_side, e.g. 1.333", RATIO_RANGE
+        )
         try:
             layers = tuple(layers)
         except TypeError:
@@ -63,7 +71,9 @@ class FlatPort(eqx.Module):
                 raise ValueError(f"layers[{i}] must be a (thickness, ratio) pair, got {layer!r}")
             t, lr = layer
             thick.append(_length_or_ratio(t, f"layers[{i}] thickness", "slab thickness in metres"))
-            rats.append(_length_or_ratio(lr, f"layers[{i}] ratio", "slab index / camera-side index"))
+            rats.append(
+                _length_or_ratio(lr, f"layers[{i}] ratio", "slab index / camera-side index", RATIO_RANGE)
+            )
         self.thicknesses = jnp.stack(thick) if thick else jnp.zeros((0,))
         self.layer_ratios = jnp.stack(rats) if rats else jnp.zeros((0,))
 
@@ -150,10 +160,16 @@ def lateral_fractions(h, rho, port, iterations=DEFAULT_ITERATIONS, length_scale=
     # Materialised once: every Halley step reads them (as 8-byte columns, not the (N, 3) points again).
     h_safe, rho = jax.lax.optimization_barrier((jnp.where(valid, h, 0.0), rho))
     n = port.media_indices()
+    # Each medium's offset in the caller's unscaled lengths (times 1 / length_scale, exact): a fraction far
+    # below 1 (a refrax 1e-255 m off the axis of a point 1e144 m out) keeps its digits; the solve scales itself.
+    scaled = not (isinstance(length_scale, float) and length_scale == 1.0)
+    unscale = 1.0 / length_scale
+    rho_unscaled = rho * unscale if scaled else rho
     if port.n_layers == 0:
         offsets = _halley_yu(
-            port.distance * length_scale, port.ratio, h_safe, rho, iterations, saturate=saturate
-        )
+            port.distance, port.ratio, h_safe * unscale if scaled else h_safe, rho_unscaled, iterations,
+            saturate=saturate, length_scale=length_scale if scaled else None,
+        )  # fmt: skip
     else:
         n_min = jnp.min(n)
         terms = []
@@ -165,24 +181,25 @@ def lateral_fractions(h, rho, port, iterations=DEFAULT_ITERATIONS, length_scale=
         lin_all = sum(jnp.where(B > 0, 0.0, L) for L, _, B in terms)
         reach = sum(jnp.where(B > 0, L * jax.lax.rsqrt(jnp.where(B > 0, B, 1.0)), 0.0) for L, _, B in terms)
         valid = valid & ((lin_all > 0) | (rho < reach))
+        unscale = unscale if scaled else 1.0
         if saturate:
-            offsets = _saturated_offsets(terms, rho, valid, lin_all, reach, iterations)
+            offsets = _saturated_offsets(terms, rho, valid, lin_all, reach, iterations, unscale)
         else:
             z = solve_ray_parameter(jnp.zeros_like(rho), terms, jnp.where(valid, rho, 0.0), iterations)
-            offsets = [L * z * jax.lax.rsqrt(A + B * z * z) for L, A, B in terms]
+            offsets = [(L * unscale) * z * jax.lax.rsqrt(A + B * z * z) for L, A, B in terms]
     a1, shares = paraxial_shares(h_safe, rho * rho, port, length_scale)
     on_axis = rho * rho * PARAXIAL_SQ < a1 * a1
-    inv_rho = 1.0 / jnp.where(on_axis, 1.0, rho)
+    inv_rho = 1.0 / jnp.where(on_axis, 1.0, rho_unscaled)
     return [
         jnp.where(valid, jnp.where(on_axis, p / a1, o * inv_rho), jnp.nan)
         for o, p in zip(offsets, shares, strict=True)
     ]
 
 
-def _saturated_offsets(terms, rho, valid, lin_all, reach, iterations):
+def _saturated_offsets(terms, rho, valid, lin_all, reach, iterations, unscale=1.0):
     """Each medium's offset, with the closed form where the ray grazes in every denser medium (the point 1e200 m
     out at 1 m depth): there each denser medium's offset is L / sqrt(B) to float64 and z^2 would overflow; the
-    rarest media share the rest in proportion to their lengths."""
+    rarest media share the rest in proportion to their lengths. Offsets in lengths times `unscale`."""
     grazing = jnp.inf
     for _, A, B in terms:
         grazing = jnp.minimum(grazing, jnp.where(B > 0, jnp.sqrt(B / A), jnp.inf))
@@ -191,6 +208,7 @@ def _saturated_offsets(terms, rho, valid, lin_all, reach, iterations):
     z = solve_ray_parameter(jnp.zeros_like(rho), terms, jnp.where(valid & ~saturated, rho, 0.0), iterations)
     out = []
     for L, A, B in terms:
+        L = L * unscale
         closed = jnp.where(B > 0, L * jax.lax.rsqrt(jnp.where(B > 0, B, 1.0)), L * rest)
         out.append(jnp.where(saturated, closed, L * z * jax.lax.rsqrt(A + B * z * z)))
     return out

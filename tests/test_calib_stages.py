@@ -1,5 +1,5 @@
-"""calib's stages one at a time: start -> coarse -> full -> robust -> select -> uncertainty -> result, and the
-stereo stages rig_start and joint_start. `tests/test_calib.py` runs the pipelines end to end; these check what
+"""calib's stages one at a time: start -> coarse -> full -> robust -> select -> uncertainty -> result.
+`tests/test_calib.py` runs the pipelines end to end; these check what
 each stage hands to the next.
 
 Tolerances: tests/tolerances.py (the calibration block).
@@ -12,9 +12,8 @@ import pytest
 
 import flatport
 from flatport.calib import _stages as stages
-from flatport.calib._calib_problem import CalibProblem, views_and_problem
-from flatport.calib._params import flatten, get_group
-from flatport.calib._stereo import joint_start, rig_start
+from flatport.calib._calib_problem import views_and_problem
+from flatport.calib._params import get_group
 from flatport.data_synth.calib_scenes import port_errors, scene_bound
 from flatport.data_synth.views import typical_scene
 from tests.helpers import truth_params
@@ -23,7 +22,6 @@ from tests.tolerances import (
     COARSE_D_REL,
     NOISELESS_ABS,
     OUTLIER_RECALL,
-    RIG_ABS,
     START_DEPTH_REL,
     START_DIR_DEG,
     START_OUTLIER_SHARE,
@@ -163,34 +161,3 @@ def _mono_result(camera, rvecs, tvecs, determined, held, n_corners):
         held=held,
         inliers=[np.ones(n, bool) for n in n_corners],
     )
-
-
-def test_rig_start_and_joint_start():
-    scene = typical_scene(3, n_views=4)
-    R = np.asarray(flatport.rotation_from_rvec(np.array([0.0, -0.07, 0.01])))
-    t = np.array([-0.12, 0.002, 0.004])
-    rv = np.array([p[0] for p in scene.poses])
-    tv = np.array([p[1] for p in scene.poses])
-    Rl = [np.asarray(flatport.rotation_from_rvec(r)) for r in rv]
-    rv_r = np.array([np.asarray(flatport.rvec_from_rotation(R @ Ra)) for Ra in Rl])
-    tv_r = tv @ R.T + t
-    n = [len(o) for o in scene.object_points]
-    held = {"ratio": (R0, "not significant: ..."), "intrinsics": (0, "fixed by the caller")}
-    left = _mono_result(scene.camera, rv, tv, ("normal", "distance"), held, n)
-    right = _mono_result(scene.camera, rv_r, tv_r, ("distance",), {"normal": (0, "undetermined: ...")}, n)
-    R0_, t0_ = rig_start(left, right)
-    assert np.allclose(R0_, R, atol=RIG_ABS) and np.allclose(t0_, t, atol=RIG_ABS)
-
-    imgs = scene.image_points
-    prob = CalibProblem(
-        scene.object_points, (imgs, imgs), (scene.K,) * 2, (scene.dist,) * 2, (np.zeros(0),) * 2
-    )
-    joint = joint_start(prob, (left, right), R0_, t0_)
-    assert joint.free == {0: ["normal", "distance", "ratio"], 1: ["distance"]} and joint.retest == [
-        (0, "ratio")
-    ]
-    assert np.allclose(joint.y0.cam_from_ref[0, 3:], t, atol=RIG_ABS)
-    assert np.array_equal(joint.y0.ref_from_board[: prob.V, :3], rv)
-    assert joint.n_obs == 2 * 2 * sum(n)
-    mask = prob.mask(joint.free)
-    assert flatten(mask).sum() == 4 + 1 + 6 + 6 * prob.V  # left a, b, d, r; right d; rig; poses

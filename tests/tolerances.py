@@ -109,3 +109,6 @@ START_DIR_DEG = 2.0
 START_DEPTH_REL = 0.1
 COARSE_D_REL = 0.3
 START_OUTLIER_SHARE = 0.9
+# --- test_rig.py: a rig calibration's estimate against the Cramér–Rao bound at the truth
+RIG_CRB_SIGMAS = 4.0  # per-scene |error| < 4 sigma_CRB (p ~ 6e-5 per Gaussian component)
+RIG_STD_VS_CRB = 1.5  # reported std within a factor 1.5 of the bound at the truth
