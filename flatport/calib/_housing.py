@@ -85,6 +85,7 @@ def calibrate_housing(
             names the rank, the condition and what is missing). One view of a non-planar target is enough;
             boards all parallel are a warning in the result, not an error.
     """
+    # (Long for its 13 documented arguments only: the body is the stage pipeline, read top to bottom.)
     say = progress or (lambda _msg: None)
     ratio = check_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
     nominal_ratio = check_positive(nominal_ratio, "nominal_ratio", "e.g. 1.333", optional=False)
