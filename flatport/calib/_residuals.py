@@ -132,7 +132,7 @@ def _stacked_core(shared, poses, data):
 
     def one(rig, intr, port, cam_data):
         R = flatport.rotation_from_rvec(rig[:3])
-        pts = jnp.einsum("ij,vmj->vmi", R, points_in_ref) + rig[3:]
+        pts = jnp.einsum("ij,vmj->vmi", R, points_in_ref) + rig[None, None, 3:]
         if own:
             fp = port.to_port(cam_data.layer_ratios)
         else:

@@ -111,7 +111,7 @@ def _port_points(cam, n, seed=0):
     a /= np.linalg.norm(a)
     b = np.cross(nrm, a)
     xy = rng.uniform(-0.05, 0.05, (n, 2))
-    base = cam.port.far_distance * nrm + xy[:, :1] * a + xy[:, 1:] * b
+    base = float(cam.port.far_distance) * nrm + xy[:, :1] * a + xy[:, 1:] * b
     pts = np.concatenate([base, base + 1e-12 * nrm, base - 1e-9 * nrm])
     expect = np.r_[np.ones(2 * n, bool), np.zeros(n, bool)]
     return pts, expect

@@ -167,7 +167,7 @@ def _inverse(apparent_points, port, baseline):
     ok = ok & (h >= -jnp.maximum(4.0 * dh, 1e-12 * tau))
     h = jnp.maximum(h, 0.0)
     lateral = _lateral(c0, p, tan_j, h, port)
-    pts = (port.far_distance + h)[:, None] * port.normal + lateral[:, None] * e_lat
+    pts = (port.far_distance + h)[:, None] * port.normal[None, :] + lateral[:, None] * e_lat
     ok = ok & jnp.all(jnp.isfinite(pts), axis=-1)  # beyond float64 is not a point
     return pts, ok, jnp.where(ok, err, jnp.nan)
 

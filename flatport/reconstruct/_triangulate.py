@@ -59,7 +59,7 @@ def _project_pair(left, right, R, t, X):
     # The cameras' structures (RefractiveCamera.structure) are not passed here: with the solver's branch and the
     # lens known, XLA fused the projections inside the triangulation kernels into larger loops that ran slower
     # (refined 361 vs 331 ms, midpoint with reprojection errors 179 vs 99 ms CPU per 500k pairs).
-    return jnp.concatenate([left.project(X), right.project(X @ R.T + t)], axis=-1)
+    return jnp.concatenate([left.project(X), right.project(X @ R.T + t[None, :])], axis=-1)
 
 
 def _residuals_and_jacobian(left, right, R, t, X, obs):
