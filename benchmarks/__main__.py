@@ -23,7 +23,9 @@ def build_parser():
     p.add_argument("--aquacal-python", default=None, help="python of AquaCal's own venv (make bench sets it)")
     p.add_argument("--only", default=None, help="comma-separated section names to run")
     p.add_argument(
-        "--render", action="store_true", help="rewrite the .md from the .json without running anything (after a merge)"
+        "--render",
+        action="store_true",
+        help="rewrite the .md from the .json without running anything (after a merge)",
     )
     return p
 
