@@ -9,8 +9,7 @@ import pytest
 from flatport.cli.main import main
 from flatport.data_synth.rig import stereo_rig, stereo_scene_points
 from tests.helpers import calibrated_rig
-
-CLI_POINT_M = 1e-9
+from tests.tolerances import CLI_POINT_M
 
 
 @pytest.fixture(scope="module")

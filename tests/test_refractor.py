@@ -31,14 +31,13 @@ from flatport.reconstruct import (
     refractor_with_mask,
 )
 from tests import tolerances as tol
-from tests.tolerances import JACFWD_REL, ORDER_WINDOW, REFRACTOR_REL
-
-# Sensitivity of the inverse over its estimate (random directions, per row): at most 1.5 (the estimate adds
-# the magnitudes of the angle, distance and weight paths; random directions reach ~1 of that, and 1.5 leaves
-# room for the second-order term at delta), and a median of at least 0.05 (an estimate 20x too pessimistic
-# would flag good rows).
-SENSITIVITY_OVER_ESTIMATE_MAX = 1.5
-SENSITIVITY_OVER_ESTIMATE_MEDIAN_MIN = 0.05
+from tests.tolerances import (  # noqa: E402
+    JACFWD_REL,
+    ORDER_WINDOW,
+    REFRACTOR_REL,
+    SENSITIVITY_OVER_ESTIMATE_MAX,
+    SENSITIVITY_OVER_ESTIMATE_MEDIAN_MIN,
+)
 
 R_WATER = 1.333
 PORT = flatport.FlatPort([0.0, 0.0, 1.0], 0.08, R_WATER)

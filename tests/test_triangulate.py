@@ -1,16 +1,6 @@
 """Two-eye triangulation: exactness without noise, efficiency against the Cramer-Rao bound, lengths, bad input.
 
-Tolerances used here (to merge into tests/tolerances.py):
-    TRI_EXACT_REL = 1e-9     noise-free points recovered to this fraction of their depth (both methods);
-                             round trip through project/backproject is ~1e-12.
-    TRI_CRB_RATIO = 1.1      refined error vs the per-point CRB (median Mahalanobis ratio and RMS ratio),
-                             the issue's target; with 3000 points the sampling spread of either is ~2 %.
-    TRI_LENGTH_REL = 2e-3    median relative length error, broadside fish, b = 0.5 m, sigma = 0.2 px (the issue's
-                             0.2 %); fish lengths also checked against their covariance with TRI_CRB_RATIO.
-    TRI_PATHS_REL = 1e-12    the two closed forms of the midpoint differ by rounding only: eps times the
-                             conditioning of rays meeting at ~baseline/depth (>= 1/150 here), ~1e-13.
-    TRI_CONVERGED_SIGMA = 1e-2   one Gauss-Newton step vs four, in units of the CRB sigma: a shift of
-                             0.01 sigma changes the error variance by < 1e-4 (measured max 3e-3).
+Tolerances: tests/tolerances.py (the triangulation block).
 """
 
 import jax
@@ -22,12 +12,8 @@ from scipy import stats
 import flatport as fp
 import flatport.reconstruct as rc
 from flatport.data_synth.rig import stereo_rig, stereo_scene_points, synthetic_fish
+from tests.tolerances import TRI_CONVERGED_SIGMA, TRI_CRB_RATIO, TRI_EXACT_REL, TRI_LENGTH_REL, TRI_PATHS_REL
 
-TRI_EXACT_REL = 1e-9
-TRI_CRB_RATIO = 1.1
-TRI_LENGTH_REL = 2e-3
-TRI_CONVERGED_SIGMA = 1e-2
-TRI_PATHS_REL = 1e-12
 SIGMA = 0.2
 K = np.array([[1000.0, 0.0, 960.0], [0.0, 1000.0, 540.0], [0.0, 0.0, 1.0]])
 

@@ -112,3 +112,25 @@ START_OUTLIER_SHARE = 0.9
 # --- test_rig.py: a rig calibration's estimate against the Cramér–Rao bound at the truth
 RIG_CRB_SIGMAS = 4.0  # per-scene |error| < 4 sigma_CRB (p ~ 6e-5 per Gaussian component)
 RIG_STD_VS_CRB = 1.5  # reported std within a factor 1.5 of the bound at the truth
+
+# --- test_triangulate.py: two-eye triangulation
+TRI_EXACT_REL = 1e-9  # noise-free points recovered to this fraction of their depth (round trip is ~1e-12)
+TRI_CRB_RATIO = 1.1  # refined error vs the per-point CRB (the target; 3000 points spread ~2 %)
+TRI_LENGTH_REL = (
+    2e-3  # median relative length error, broadside fish, b = 0.5 m, sigma = 0.2 px (issue's 0.2 %)
+)
+TRI_PATHS_REL = (
+    1e-12  # the midpoint's two closed forms differ by rounding: eps x conditioning (>= 1/150), ~1e-13
+)
+TRI_CONVERGED_SIGMA = 1e-2  # one Gauss-Newton step vs four, in CRB sigma (variance changes by < 1e-4)
+
+# --- test_refractor.py: the inverse's sensitivity over its error estimate (random directions, per row): at most
+# 1.5 (the estimate adds the magnitudes of the angle, distance and weight paths; random directions reach ~1 of
+# that, 1.5 leaves room for the second-order term), and a median of at least 0.05 (an estimate 20x too
+# pessimistic would flag good rows).
+SENSITIVITY_OVER_ESTIMATE_MAX = 1.5
+SENSITIVITY_OVER_ESTIMATE_MEDIAN_MIN = 0.05
+
+# --- test_cli_triangulate.py: the CLI's points against the library call on the same pixels [m] (CSV text with
+# 17 significant digits: a round trip at rounding level)
+CLI_POINT_M = 1e-9
