@@ -324,5 +324,5 @@ def run_dense_bench(out_dir=None, quick=False) -> dict:
     out["matching"] = matching_rows(rig, [p for p in pairs if "haze" not in p[0]][: 3 if not quick else 2])
     pin = PinholeSGBM(pinhole_rig(rig), rig.image_size)
     out["dense"], out["dense_speed"] = dense_rows(rig, pairs, pin)
-    out["dense_bias_over_seeds"] = bias_seed_rows(rig, 3 if quick else 6)
+    out["dense_bias_over_seeds"] = bias_seed_rows(rig, 3 if quick else 12)
     return out
