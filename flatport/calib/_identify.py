@@ -20,6 +20,9 @@ from ._solve import jacobian
 NULL_RTOL = 1e-12
 # Report a parameter in a null direction when its share of the (unit) direction exceeds this.
 SHARE = 0.05
+# A view's target points are collinear when the second singular value of their spread is below this fraction
+# of the first (rounding of coordinates given to ~1e-16 relative; a real board spans ~1).
+COLLINEAR_RTOL = 1e-9
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,15 +108,48 @@ def _free_report(prob, params, groups, weights):
     return analyse_information(J, column_groups(prob, params)[m])
 
 
+def collinear_views(objs):
+    """Indices of the views whose target points all lie on one line (or one point): such a view leaves the
+    rotation about that line free, so it does not fix the board's pose. objs: list of (M_i, 3) [m]."""
+    out = []
+    for v, o in enumerate(objs):
+        o = np.asarray(o, np.float64)
+        s = np.linalg.svd(o - o.mean(axis=0), compute_uv=False) if len(o) > 1 else np.zeros(1)
+        if len(s) < 2 or s[1] <= COLLINEAR_RTOL * max(float(s[0]), 1e-300):
+            out.append(v)
+    return out
+
+
+def _views_text(views):
+    return f"view {views[0]}" if len(views) == 1 else "views " + ", ".join(map(str, views))
+
+
 def check_poses_determined(prob, params, weights=None):
     """ValueError unless the views determine every board pose with the port held at params (the least a
-    calibration needs); the message names what is missing (rank, condition, the views' poses involved)."""
+    calibration needs); the message says which views do not fix their board's pose and why (corners on a
+    line), what to do (drop them or use non-degenerate views), and the rank and condition of the
+    information."""
     ident = _free_report(prob, params, [], weights)
-    if not ident.determined:
-        raise ValueError(
-            f"the views do not determine the board poses, even with the port held: {ident.describe()}. Each "
-            "view needs corners that span a plane (not a line), or a non-planar target"
+    if ident.determined:
+        return
+    line = collinear_views(prob.objs)
+    named = [g for d in ident.null for g in d] + list(ident.zero)
+    loose = sorted({int(g.split()[1]) for g in named if g.startswith("view ")} - set(line))
+    why = []
+    if line:
+        why.append(
+            f"the corners of {_views_text(line)} are collinear (all on one line), so "
+            f"{'that view does' if len(line) == 1 else 'those views do'} not fix the board's pose (the "
+            "rotation about the line is free)"
         )
+    if loose:
+        why.append(f"the board's pose in {_views_text(loose)} is not fixed by the view's corners")
+    todo = _views_text(line + loose) if line or loose else "the degenerate views"
+    raise ValueError(
+        f"the views do not determine the board poses, even with the port held: {'; '.join(why) or 'a view'}. "
+        f"Drop {todo}, or replace {'it with a view' if len(line + loose) == 1 else 'them with views'} whose "
+        f"corners span a plane (a board seen whole, not edge-on) or of a non-planar target [{ident.describe()}]"
+    )
 
 
 def check_model_determined(prob, params, groups, weights=None):

@@ -31,36 +31,42 @@ PROFILE_MAX_FRACTION = 0.95
 UNDETERMINED = {"distance": 0.5, "thickness": 0.5, "ratio": 0.1, "normal_deg": 10.0, "intrinsics": 0.05}
 
 
+def port_free(free, camera=0):
+    """The free groups of port `camera` from a mono list of groups or a rig's {port index: [groups]}."""
+    return list(free) if all(isinstance(g, str) for g in free) else list(free.get(camera, ()))
+
+
 class Profiles:
-    """The profile likelihood of the bounded groups (d, thicknesses) at one fit, computed on demand and kept.
+    """The profile likelihood of the bounded groups (d, thicknesses) of one port at one fit, computed on
+    demand and kept.
 
     delta(v) = (SSR with the group held at v, the other free groups refitted - SSR of the fit) / sigma^2.
+    free: a mono fit's groups, or a rig's {port index: [groups]}; camera: the port (index of the camera
+    whose groups address it: 0 for a mono or a shared port).
     """
 
-    def __init__(self, prob, fit, free, weights, sigma):
-        self.prob, self.fit, self.free, self.weights, self.sigma = prob, fit, list(free), weights, sigma
+    def __init__(self, prob, fit, free, weights, sigma, camera=0):
+        self.prob, self.fit, self.weights, self.sigma = prob, fit, weights, sigma
+        self.free = {0: list(free)} if all(isinstance(g, str) for g in free) else dict(free)
+        self.camera = camera
         self.done = {}
 
     def _delta(self, group, v):
-        prob = self.prob
+        prob, k = self.prob, self.camera
         value = float(v) if group == "distance" else np.log(max(v, ABSENT_THICKNESS))
-        params = with_group(self.fit.params, group, value)
-        others = [g for g in self.free if g != group]
+        params = with_group(self.fit.params, group, value, k)
+        others = {c: [g for g in gs if not (c == k and g == group)] for c, gs in self.free.items()}
         fit_v = prob.fit(params, prob.mask(others), self.weights, loose=True)
         return (fit_v.ssr - self.fit.ssr) / self.sigma**2
 
     def _max_value(self, group, value):
         """Largest value worth profiling: for d the nearest corner's depth along the normal (times
-        PROFILE_MAX_FRACTION) minus the layers; for a thickness 100x the larger of value and d."""
-        nat = natural_values(self.fit.params)
-        n = nat["normal"]
-        rvecs, tvecs = self.prob.poses(self.fit.params)
-        Rs = np.asarray(rotations_from_rvecs(rvecs))
-        depth = min(
-            float(np.min((o @ R.T + t) @ n)) for o, R, t in zip(self.prob.objs, Rs, tvecs, strict=True)
-        )
+        PROFILE_MAX_FRACTION) minus the layers; for a thickness 100x the larger of value and d. Depths are
+        of the corners the port's camera saw, in its frame (a shared port: every corner, reference frame)."""
+        nat = natural_values(self.fit.params, self.camera)
         layers = sum(v for k, v in nat.items() if k.startswith("thickness"))
         if group == "distance":
+            depth = nearest_corner_depth(self.prob, self.fit.params, self.camera, nat["normal"])
             return max(PROFILE_MAX_FRACTION * depth - layers, 2 * value)
         return 100.0 * max(value, nat["distance"])
 
@@ -74,33 +80,54 @@ class Profiles:
         return self.done[group]
 
 
+def nearest_corner_depth(prob, params, camera, normal):
+    """Smallest depth n . x [m] of the corners camera `camera` saw (weight > 0), in the frame its port is
+    given in: its own (camera > 0 with its own port) or the reference frame."""
+    rvecs, tvecs = prob.poses(params)
+    Rs = np.asarray(rotations_from_rvecs(rvecs))
+    R_c, t_c = np.eye(3), np.zeros(3)
+    if camera > 0 and params.cameras[camera].port is not None:
+        rig = np.asarray(params.cam_from_ref, np.float64)  # every camera at once: one compiled shape
+        R_c, t_c = np.asarray(rotations_from_rvecs(rig[:, :3]))[camera - 1], rig[camera - 1, 3:]
+    depth = np.inf
+    for v, (o, R, t) in enumerate(zip(prob.objs, Rs, tvecs, strict=True)):
+        seen = np.asarray(prob.w[camera])[v, : len(o)] > 0
+        if seen.any():
+            x = (o[seen] @ R.T + t) @ R_c.T + t_c
+            depth = min(depth, float(np.min(x @ normal)))
+    return depth
+
+
 def _at_bound(group, nat):
     if group == "distance":
         return nat["distance"] <= AT_BOUND_FLOORS * DISTANCE_FLOOR
     return group.startswith("thickness") and nat[group] <= AT_BOUND_FLOORS * DISTANCE_FLOOR
 
 
-def _undetermined(group, unc, nat, profiles=None):
+def undetermined(group, unc, nat, profiles=None, prefix=""):
+    """Whether the views leave `group` undetermined at a fit: its std (unc.std[prefix + name]; the normal's
+    angle unc.normal_deg[prefix]) infinite or above `UNDETERMINED`; for d with `profiles`, a profile flat
+    up to the nearest corner (see the module docstring). prefix: the port's names in a rig ("" mono)."""
+    std = {k[len(prefix) :]: v for k, v in unc.std.items() if k.startswith(prefix)}
     if group == "distance" and profiles is not None:
         # on the floor d's column is zero (the bound is active, not a lack of information): its profile says
         # whether the views bound it from above
         on_floor = _at_bound(group, nat)
-        if not on_floor and not np.isfinite(unc.std["distance"]):
+        if not on_floor and not np.isfinite(std["distance"]):
             return True  # a null direction (a tank seen from air)
-        if unc.std["distance"] <= UNDETERMINED["distance"] * nat["distance"] and not on_floor:
+        if std["distance"] <= UNDETERMINED["distance"] * nat["distance"] and not on_floor:
             return False
-        return not np.isfinite(profiles.limit(group, nat["distance"], unc.std["distance"]).limit)
+        return not np.isfinite(profiles.limit(group, nat["distance"], std["distance"]).limit)
     if group == "normal":
-        return (
-            not np.isfinite(unc.normal_deg.get("", np.inf)) or unc.normal_deg[""] > UNDETERMINED["normal_deg"]
-        )
+        deg = unc.normal_deg.get(prefix, np.inf)
+        return not np.isfinite(deg) or deg > UNDETERMINED["normal_deg"]
     if group == "distance":
-        return unc.std["distance"] > UNDETERMINED["distance"] * nat["distance"]
+        return std["distance"] > UNDETERMINED["distance"] * nat["distance"]
     if group == "ratio":
-        return unc.std["ratio"] > UNDETERMINED["ratio"]
+        return std["ratio"] > UNDETERMINED["ratio"]
     if group.startswith("thickness"):
-        return unc.std[group] > UNDETERMINED["thickness"] * nat[group]
-    return any(unc.std[k] > UNDETERMINED["intrinsics"] for k in ("k_fx", "k_fy", "k_cx", "k_cy"))
+        return std[group] > UNDETERMINED["thickness"] * nat[group]
+    return any(std[k] > UNDETERMINED["intrinsics"] for k in ("k_fx", "k_fy", "k_cx", "k_cy"))
 
 
 def _hold(prob, params, group, nominal):
@@ -127,7 +154,7 @@ def select_model(
     for _ in range(len(free)):
         unc = prob.uncertainty(fit.params, prob.mask(free), sigma, weights)
         profiles = Profiles(prob, fit, free, weights, sigma)
-        bad = [g for g in free if _undetermined(g, unc, nat, profiles)]
+        bad = [g for g in free if undetermined(g, unc, nat, profiles)]
         if not bad:
             break
         g = bad[0]
@@ -178,41 +205,50 @@ def _held_kind(reason):
     return "not_determined" if reason.startswith("undetermined") else "held"
 
 
-def assess(prob, fit, free, held, weights, sigma, unc, nat, nominal_thicknesses, nominal_ratio):
-    """Verdicts and warnings for the final fit.
+def assess(
+    prob, fit, free, held, weights, sigma, unc, nat, nominal_thicknesses, nominal_ratio, camera=0, prefix=""
+):
+    """Verdicts and warnings of one port at the final fit.
 
     Args:
-        prob: the problem; fit: the final fit; free: its free groups; held: {group: (value, reason)};
-        weights, sigma: as in the fit; unc: its `Uncertainty`; nat: natural values of the fit (dict as in
-        `_housing._natural`); nominal_thicknesses: the caller's layers (L,) [m]; nominal_ratio: r's nominal.
+        prob: the problem; fit: the final fit; free: its free groups (a rig's: {port index: [groups]});
+        held: {group: (value, reason)} of this port; weights, sigma: as in the fit; unc: its `Uncertainty`;
+        nat: natural values of the port at the fit (`_params.natural_values`); nominal_thicknesses: the
+        caller's layers (L,) [m]; nominal_ratio: r's nominal; camera: the port's index (0: mono or a shared
+        port); prefix: its names in `unc` ("" mono or shared, "<camera>_" a rig camera's own port).
     Returns:
         ({group: `Verdict`} in the order normal, distance, ratio, thickness<i>, intrinsics; [warning str]).
     """
     order = (
-        ["normal", "distance", "ratio"] + [f"thickness{i}" for i in range(prob.n_layers())] + ["intrinsics"]
+        ["normal", "distance", "ratio"]
+        + [f"thickness{i}" for i in range(prob.n_layers(camera))]
+        + ["intrinsics"]
     )
-    profiles = Profiles(prob, fit, free, weights, sigma)
-    K = np.asarray(prob.camera(fit.params).K)
-    nat = dict(nat, intrinsics_values=[float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])])
+    own = port_free(free, camera)
+    profiles = Profiles(prob, fit, free, weights, sigma, camera)
+    if "intrinsics" in own:
+        K = np.asarray(prob.camera(fit.params, camera).K)
+        nat = dict(nat, intrinsics_values=[float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])])
     out = {}
     for g in order:
         if g in held:
             value, why = held[g]
             out[g] = Verdict(g, _held_kind(why), value, reason=why)
-        elif g in free:
-            out[g] = _free_verdict(g, nat, unc, profiles)
+        elif g in own:
+            out[g] = _free_verdict(g, nat, unc, profiles, prefix)
     scalars = {k: v for k, v in nat.items() if isinstance(v, float)}
-    warnings = plausibility_warnings(scalars, nominal_thicknesses, nominal_ratio, list(free))
+    warnings = plausibility_warnings(scalars, nominal_thicknesses, nominal_ratio, own)
     return out, warnings
 
 
-def _free_verdict(g, nat, unc, profiles):
+def _free_verdict(g, nat, unc, profiles, prefix=""):
     if g == "normal":
-        return Verdict(g, "determined", nat["normal"].tolist(), std=float(unc.normal_deg.get("", np.inf)))
+        std = unc.normal_deg.get(prefix, np.inf)
+        return Verdict(g, "determined", nat["normal"].tolist(), std=float(std))
     if g == "intrinsics":
-        std = max(unc.std.get(k, np.inf) for k in ("k_fx", "k_fy", "k_cx", "k_cy"))
+        std = max(unc.std.get(prefix + k, np.inf) for k in ("k_fx", "k_fy", "k_cx", "k_cy"))
         return Verdict(g, "determined", nat["intrinsics_values"], std=float(std))
-    std = float(unc.std.get(g, np.inf))
+    std = float(unc.std.get(prefix + g, np.inf))
     value = float(nat[g])
     if g == "distance" or g.startswith("thickness"):
         near = _at_bound(g, nat) or not np.isfinite(std) or std > UNDETERMINED["distance"] * value

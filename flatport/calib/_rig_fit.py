@@ -5,7 +5,8 @@ Stages: pinhole poses per camera and frame -> the rig's poses from the frames ca
 over the port distance (normals on the axes, r at its start; distances, board poses and rig free) -> the full
 model (every port's normal, distance, ratio and layers, the rig, one board pose per frame) -> [robust: Huber
 IRLS with a MAD scale, then rejection of corners beyond the chi^2(2) 99.99 % quantile] -> model selection over
-every port (`_rig_select`) -> uncertainties from the exact Jacobian. One compiled solver serves every stage.
+every port (`_rig_select`) -> uncertainties from the exact Jacobian -> verdicts per port, as in mono
+(`_rig_select.rig_verdicts`). One compiled solver serves every stage.
 """
 
 import time
@@ -20,7 +21,14 @@ from ._params import PortParams, flatten, held_mask, intrinsics_K_numpy, port_gr
 from ._problem import check_positive
 from ._rig_input import RigProblem, check_rig_inputs
 from ._rig_result import RigResult
-from ._rig_select import group_value, port_labels, prefixes, select_rig_model, uncertainty
+from ._rig_select import (
+    group_value,
+    port_labels,
+    prefixes,
+    rig_verdicts,
+    select_rig_model,
+    uncertainty,
+)
 from ._rig_start import coarse_search, pinhole_views, rotations
 from ._stages import HUBER_K, IRLS_PASSES, REJECT_CHI2, REJECT_PASSES, mad_sigma
 
@@ -218,12 +226,15 @@ def calibrate_rig(
 
     unc = uncertainty(prob, fit, free, sigma)
     timings["final_fit_and_uncertainty"] = time.perf_counter() - t4
+    t5 = time.perf_counter()
+    verdicts = rig_verdicts(prob, fit, free, held, weights, sigma, unc, inputs.thicknesses, r0)
+    timings["verdicts"] = time.perf_counter() - t5
     timings["total"] = time.perf_counter() - t0
     timings["lm_steps_before_selection"] = steps
-    return _result(prob, fit, unc, sigma, free, held, tests, inliers, timings)
+    return _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts)
 
 
-def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings):
+def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts):
     names, labels = prob.inputs.names, port_labels(prob)
     raw = raw_residual_norms(prob, fit.params)
     with np.errstate(invalid="ignore"):
@@ -263,6 +274,8 @@ def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings):
         inliers=_inliers_per_camera(prob, inliers),
         timings=timings,
         uncertainty=unc,
+        verdicts=verdicts[0],
+        warnings=verdicts[1],
     )
 
 

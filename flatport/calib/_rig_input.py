@@ -12,6 +12,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from ._calib_problem import CalibProblem
+from ._identify import collinear_views
 from ._problem import MIN_CORNERS, check_intrinsics, check_layers
 
 
@@ -141,6 +142,12 @@ def _check_frames(frames, names):
                 f"{', '.join(map(str, names))})"
             )
         union, im, se, ro = _frame_union(v, frame, names)
+        if collinear_views([union]):
+            raise ValueError(
+                f"frames[{v}]: the corners its cameras saw are collinear (all on one line), so the frame does "
+                f"not fix the board's pose (the rotation about the line is free); drop frames[{v}] or replace "
+                "it with a frame whose corners span a plane"
+            )
         objs.append(union)
         for c in range(len(names)):
             imgs[c].append(im[c])

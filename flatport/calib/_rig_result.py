@@ -6,6 +6,7 @@ import numpy as np
 
 from ._rig import Rig
 from ._serial import camera_to_dict, jsonable, port_to_dict
+from ._verdicts import verdict_table
 
 
 @dataclasses.dataclass
@@ -23,7 +24,9 @@ class RigResult:
     correlation; determined: port -> free groups; held: port -> {group: (value, reason)} (ports are "shared"
     or the camera names); model_tests; rvecs, tvecs (V, 3): ref_from_board, x_ref = R(rvec) x_board + tvec;
     inliers: name -> per frame its (M,) mask in that camera's corner order (None: it missed the frame);
-    success/result/result_code/num_steps: the final solve; timings [s].
+    success/result/result_code/num_steps: the final solve; timings [s]; verdicts: port -> {group: `Verdict`}
+    (determined / at_bound / not_determined / held, as in mono: `_verdicts`), the ports keyed as in `held`;
+    warnings: implausible estimates, each naming its port ("<port>: ...").
     """
 
     names: tuple
@@ -51,6 +54,12 @@ class RigResult:
     inliers: dict
     timings: dict
     uncertainty: object = dataclasses.field(repr=False, default=None)
+    verdicts: dict = dataclasses.field(default_factory=dict)  # port -> {group: `_verdicts.Verdict`}
+    warnings: list = dataclasses.field(default_factory=list)  # physically implausible estimates
+
+    def verdict_table(self):
+        """Plain-text table: one row per port and group ("cam1 distance") with its verdict, then the warnings."""
+        return verdict_table(self.verdicts, self.warnings)
 
     @property
     def ports(self):
@@ -113,5 +122,7 @@ class RigResult:
                     sum(int((~m).sum()) for masks in self.inliers.values() for m in masks if m is not None)
                 ),
                 timings_s=self.timings,
+                verdicts={p: {g: v.to_dict() for g, v in vs.items()} for p, vs in self.verdicts.items()},
+                warnings=list(self.warnings),
             )
         )

@@ -3,7 +3,8 @@ calibration (`_model_select`), over every port of the rig at once.
 
 A port is addressed by the camera whose groups reach it: the shared port by camera 0, else camera k's own.
 1. Identifiability: from the covariance of the full model, a group whose marginal std is infinite or above
-   `_model_select.UNDETERMINED` is held at its nominal value (the worst first, refitting after each).
+   `_model_select.UNDETERMINED` is held at its nominal value (the worst first, refitting after each); for d
+   on its floor or with a large std, its profile likelihood decides (`_model_select.undetermined`).
 2. Nested models (BIC): the normal (tilted vs on the camera's axis), the ratio (free vs nominal) and each layer
    (present vs absent) of each port; the restricted model is fitted and kept when the increase of chi^2 is
    below dof * ln(n_obs).
@@ -11,7 +12,7 @@ A port is addressed by the camera whose groups reach it: the shared port by came
 
 import numpy as np
 
-from ._model_select import UNDETERMINED
+from ._model_select import Profiles, assess, undetermined
 from ._params import ABSENT_THICKNESS, group_size, natural_values, with_group
 
 NESTED_TESTS = ("normal", "ratio", "thickness")
@@ -40,20 +41,6 @@ def uncertainty(prob, fit, free, sigma):
     return prob.uncertainty(fit.params, mask, sigma, None, prefixes(prob), rig_names(prob), jac=fit.jacobian)
 
 
-def _undetermined(group, unc, nat, prefix):
-    std = unc.std
-    if group == "normal":
-        deg = unc.normal_deg.get(prefix, np.inf)
-        return not np.isfinite(deg) or deg > UNDETERMINED["normal_deg"]
-    if group == "distance":
-        return std[prefix + "distance"] > UNDETERMINED["distance"] * nat["distance"]
-    if group == "ratio":
-        return std[prefix + "ratio"] > UNDETERMINED["ratio"]
-    if group.startswith("thickness"):
-        return std[prefix + group] > UNDETERMINED["thickness"] * nat[group]
-    return False
-
-
 def _drop(free, k, g):
     return {c: [h for h in gs if not (c == k and h == g)] for c, gs in free.items()}
 
@@ -72,11 +59,14 @@ def select_rig_model(prob, fit, free, nominal, weights, sigma):
     n_free = sum(len(gs) for gs in free.values())
     for _ in range(n_free):
         unc = uncertainty(prob, fit, free, sigma)
+        # d's profile decides for a d on its floor or with a large std (as in mono: `_model_select`)
         bad = [
             (k, g)
             for k, gs in free.items()
             for g in gs
-            if _undetermined(g, unc, natural_values(fit.params, k), pre[k])
+            if undetermined(
+                g, unc, natural_values(fit.params, k), Profiles(prob, fit, free, weights, sigma, k), pre[k]
+            )
         ]
         if not bad:
             break
@@ -123,3 +113,19 @@ def group_value(params, k, g):
     """Natural value of group g of port k (JSON-able)."""
     v = natural_values(params, k)[g]
     return v.tolist() if isinstance(v, np.ndarray) else float(v)
+
+
+def rig_verdicts(prob, fit, free, held, weights, sigma, unc, thicknesses, ratio):
+    """({port label: {group: `_verdicts.Verdict`}}, [warning]) of a rig's final fit, per port as in mono
+    (`_model_select.assess`: determined with sigma, at a bound with the one-sided 95 % profile limit, not
+    determined or held at a value). held: {(port index, group): (value, reason)}; thicknesses: the start
+    layers [m] of each port; ratio: r's nominal. Each warning names its port ("<label>: ...")."""
+    labels, pre = port_labels(prob), prefixes(prob)
+    verdicts, warnings = {}, []
+    for k, label in enumerate(labels):
+        own = {g: v for (kk, g), v in held.items() if kk == k}
+        nat = natural_values(fit.params, k)
+        out, warn = assess(prob, fit, free, own, weights, sigma, unc, nat, thicknesses[k], ratio, k, pre[k])
+        verdicts[label] = out
+        warnings += [f"{label}: {w}" for w in warn]
+    return verdicts, warnings

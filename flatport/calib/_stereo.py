@@ -14,6 +14,7 @@ from ._housing import calibrate_housing
 from ._problem import check_intrinsics, check_layers, check_positive, check_views
 from ._rig import StereoRig
 from ._rig_fit import calibrate_rig
+from ._verdicts import verdict_table
 
 SIDES = ("left", "right")
 PREFIXES = ("left_", "right_")
@@ -32,8 +33,10 @@ class StereoResult:
     per_view_rms: (V, 2) [px]; sigma_px; std: {name: std} (left_*/right_* port parameters in natural units,
     rig_rvec0..2 [rad], rig_t0..2 [m]); rotation_std_deg; corr_names, corr; rvecs, tvecs: board-to-left;
     determined: the groups free in the joint fit per camera; held: per camera {group: (value, reason)};
-    model_tests: the joint model selection's tests; rig_result: the `RigResult` of the joint fit; left,
-    right (properties): each camera calibrated alone, computed on first access.
+    model_tests: the joint model selection's tests; verdicts: {"left"/"right": {group: `Verdict`}} of the
+    joint fit (as in mono: determined, at_bound, not_determined, held); warnings: implausible estimates
+    ("left: ..."); rig_result: the `RigResult` of the joint fit; left, right (properties): each camera
+    calibrated alone, computed on first access.
     """
 
     rig: StereoRig
@@ -55,8 +58,14 @@ class StereoResult:
     determined: dict = dataclasses.field(default_factory=dict)
     held: dict = dataclasses.field(default_factory=dict)
     model_tests: list = dataclasses.field(default_factory=list)
+    verdicts: dict = dataclasses.field(default_factory=dict)
+    warnings: list = dataclasses.field(default_factory=list)
     rig_result: object = dataclasses.field(default=None, repr=False)
     _alone: object = dataclasses.field(default=None, repr=False)
+
+    def verdict_table(self):
+        """Plain-text table: one row per camera and group ("left distance") with its verdict, then warnings."""
+        return verdict_table(self.verdicts, self.warnings)
 
     @property
     def R(self):
@@ -154,6 +163,8 @@ def calibrate_stereo(
         determined=dict(res.determined),
         held=dict(res.held),
         model_tests=[dict(t, camera=t["port"]) for t in res.model_tests],
+        verdicts=dict(res.verdicts),
+        warnings=list(res.warnings),
         rig_result=res,
         _alone=alone,
     )

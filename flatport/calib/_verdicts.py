@@ -15,6 +15,8 @@ import dataclasses
 
 import numpy as np
 
+from ._serial import jsonable
+
 KINDS = ("determined", "at_bound", "not_determined", "held")
 # Plausibility: water's ratio to air lies in [1.30, 1.36] (fresh to sea water, 0-30 C, visible light; with
 # n_air = 1.0003); a layer more than this factor away from its nominal thickness is suspect.
@@ -58,16 +60,10 @@ class Verdict:
         )
 
     def to_dict(self):
-        return dict(
-            parameter=self.parameter,
-            verdict=self.kind,
-            value=self.value,
-            std=self.std,
-            bound=self.bound,
-            limit=self.limit,
-            reason=self.reason,
-            text=self.text(),
-        )
+        """JSON-ready {parameter, verdict (the kind), value, std, bound, limit, reason, text} (inf and NaN as
+        None, numpy values as Python numbers)."""
+        d = {("verdict" if k == "kind" else k): v for k, v in dataclasses.asdict(self).items()}
+        return jsonable(dict(d, text=self.text()))
 
 
 def _symbol(parameter):
@@ -141,9 +137,12 @@ def plausibility_warnings(values, nominal_thicknesses, nominal_ratio, estimated)
 
 
 def verdict_table(verdicts, warnings=()):
-    """Plain-text table of the verdicts (one row per parameter) and the warnings below it."""
+    """Plain-text table of the verdicts (one row per parameter) and the warnings below it. verdicts:
+    {group: Verdict}, or a rig's {port: {group: Verdict}} (rows "<port> <group>", e.g. "cam1 distance")."""
     rows = [("parameter", "verdict", "what the views say")]
-    rows += [(v.parameter, v.kind.replace("_", " "), v.text()) for v in verdicts.values()]
+    for key, v in verdicts.items():
+        labelled = [(f"{key} {u.parameter}", u) for u in v.values()] if isinstance(v, dict) else [(key, v)]
+        rows += [(name, u.kind.replace("_", " "), u.text()) for name, u in labelled]
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
     lines = [f"{a:<{w0}}  {b:<{w1}}  {c}" for a, b, c in rows]

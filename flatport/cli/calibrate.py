@@ -409,6 +409,8 @@ def run_stereo(args):
         per_view_rms_px=np.asarray(res.per_view_rms).tolist(),
         determined={k: list(v) for k, v in res.determined.items()},
         model_tests=res.model_tests,
+        verdicts={c: {g: v.to_dict() for g, v in vs.items()} for c, vs in res.verdicts.items()},
+        warnings=list(res.warnings),
         timings_s=res.timings,
     )
     if report is not None:
@@ -439,5 +441,7 @@ def run_stereo(args):
     if args.plots:
         _queue_plot(outputs, args.plots, res.per_view_rms, "per-view reprojection RMS (left, right)")
     outputs.commit()
+    for line in res.verdict_table().splitlines():  # per camera: what the views say, and the warnings
+        say(line)
     say(f"rms {res.rms:.3f} px; baseline {res.rig.baseline * 1e3:.1f} mm; written {args.out}")
     return 0
