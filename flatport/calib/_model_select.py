@@ -81,17 +81,19 @@ class Profiles:
 
 
 def nearest_corner_depth(prob, params, camera, normal):
-    """Smallest depth n . x [m] of the corners camera `camera` saw (weight > 0), in the frame its port is
-    given in: its own (camera > 0 with its own port) or the reference frame."""
+    """Smallest depth n . x [m] of the corners seen through port `camera` (weight > 0), in the frame the
+    port is given in: its camera's own, or for a shared port the reference frame (any camera's corners)."""
     rvecs, tvecs = prob.poses(params)
     Rs = np.asarray(rotations_from_rvecs(rvecs))
     R_c, t_c = np.eye(3), np.zeros(3)
-    if camera > 0 and params.cameras[camera].port is not None:
+    own = params.cameras[camera].port is not None
+    if camera > 0 and own:
         rig = np.asarray(params.cam_from_ref, np.float64)  # every camera at once: one compiled shape
         R_c, t_c = np.asarray(rotations_from_rvecs(rig[:, :3]))[camera - 1], rig[camera - 1, 3:]
+    w = np.asarray(prob.w[camera]) if own else np.max(np.stack(prob.w), axis=0)
     depth = np.inf
     for v, (o, R, t) in enumerate(zip(prob.objs, Rs, tvecs, strict=True)):
-        seen = np.asarray(prob.w[camera])[v, : len(o)] > 0
+        seen = w[v, : len(o)] > 0
         if seen.any():
             x = (o[seen] @ R.T + t) @ R_c.T + t_c
             depth = min(depth, float(np.min(x @ normal)))
