@@ -5,7 +5,8 @@ one-sided 95 % profile-likelihood limit, not determined or held at a value) and 
 Scenes (data_synth.multicam): AquaCal's minimal scene (2 cameras above one water surface) and three cameras
 behind one aquarium wall whose glass starts off-nominal (8 mm, truth 10 mm); a stereo pair whose windows
 almost touch the lenses (d = 1 mm, the hard-port draw 6); two cameras above a liquid with r = 1.25.
-Tolerances: STD_VS_CRB (tests/tolerances.py): the reported sigma against `calib.rig_cramer_rao_bound`.
+Tolerances (tests/tolerances.py): STD_VS_CRB, the reported sigma against `calib.rig_cramer_rao_bound`;
+RIG_CRB_SIGMAS, an estimate's error in its own sigma.
 """
 
 import json
@@ -20,7 +21,7 @@ from flatport.cli import main as cli
 from flatport.data_synth import checkerboard_points, multicam
 from flatport.data_synth.hard_ports import GLASS_RATIO, hard_port
 from flatport.data_synth.rig import stereo_rig, stereo_views
-from tests.tolerances import STD_VS_CRB
+from tests.tolerances import RIG_CRB_SIGMAS, STD_VS_CRB
 
 
 def _crb(scene, free):
@@ -75,8 +76,10 @@ def _touching_pair():
 
 
 def test_windows_touching_the_lenses_are_at_the_bound_in_calibrate_stereo(tmp_path, capsys):
-    """d of each camera runs to its bound 0: at_bound with a one-sided 95 % limit above the true 1 mm, in
-    the JSON of `flatport calibrate-stereo` and its table."""
+    """Both windows 1 mm from their lenses (sigma_d ~ 1 mm): the right camera's d runs to its bound 0 (a
+    minimum on the bound: the fit checks that the cost rises as d does), at_bound with a one-sided 95 %
+    limit above the true 1 mm; the left one's comes out determined, within its sigma of the truth. In the
+    JSON of `flatport calibrate-stereo` and its table."""
     hp, rig, views = _touching_pair()
     doc = dict(
         K1=np.asarray(rig.left.K).tolist(), dist1=np.asarray(rig.left.dist).tolist(),
@@ -94,11 +97,12 @@ def test_windows_touching_the_lenses_are_at_the_bound_in_calibrate_stereo(tmp_pa
             "--ratio", "1.333", "--layer", f"{hp.glass}:{GLASS_RATIO}", "--fix", "thickness"]  # fmt: skip
     assert cli.main([str(a) for a in argv]) == 0
     out = json.loads((tmp_path / "rig.json").read_text())
-    for side in ("left", "right"):
-        d = out["verdicts"][side]["distance"]
-        assert d["verdict"] == "at_bound" and d["bound"] == 0.0 and d["text"].startswith("d < ")
-        assert hp.distance < d["limit"] < np.inf
-        assert out["verdicts"][side]["thickness0"]["verdict"] == "held"
+    d = out["verdicts"]["right"]["distance"]
+    assert d["verdict"] == "at_bound" and d["bound"] == 0.0 and d["text"].startswith("d < ")
+    assert hp.distance < d["limit"] < np.inf
+    d = out["verdicts"]["left"]["distance"]
+    assert d["verdict"] == "determined" and abs(d["value"] - hp.distance) < RIG_CRB_SIGMAS * d["std"]
+    assert all(out["verdicts"][s]["thickness0"]["verdict"] == "held" for s in ("left", "right"))
     err = capsys.readouterr().err
     assert "left distance" in err and "right distance" in err and "at bound" in err
 

@@ -17,7 +17,16 @@ import numpy as np
 import flatport
 
 from ._housing import NOMINAL_RATIO
-from ._params import PortParams, flatten, held_mask, intrinsics_K_numpy, port_group_names
+from ._params import (
+    DISTANCE_FLOOR,
+    PortParams,
+    flatten,
+    get_group,
+    held_mask,
+    intrinsics_K_numpy,
+    port_group_names,
+    with_group,
+)
 from ._problem import check_positive
 from ._rig_input import RigProblem, check_rig_inputs
 from ._rig_result import RigResult
@@ -31,6 +40,14 @@ from ._rig_select import (
 )
 from ._rig_start import coarse_search, pinhole_views, rotations
 from ._stages import HUBER_K, IRLS_PASSES, REJECT_CHI2, REJECT_PASSES, mad_sigma
+from ._start import fit_off_the_floor
+from ._start_fit import weighted_ssr
+
+# A fit whose d ends on its floor while the cost falls as d rises restarts from d = 1 mm: there the cost's
+# slope leads LM up. From the coarse start's d (0.42 m on a pair of windows 1 and 47 mm from the lenses) LM
+# stepped back through the floor, where d's column is zero; from 1 mm both came up (to 1.3 and 47.2 mm, chi^2
+# 942 lower).
+FLOOR_RESTART_M = 1e-3
 
 
 def _parse_fix(fix, prob, ratio):
@@ -197,7 +214,7 @@ def calibrate_rig(
     mask = prob.mask(free)
     # every fit before the last is loose: a near-degenerate model (a glass slab next to d) crawled for 179
     # tight LM steps here before the model selection could hold what the views do not determine
-    fit = prob.fit(best.params, mask, loose=True)
+    fit = _fit_above_floor(prob, best.params, free, None, True)
     steps += fit.steps
     weights = prob.w
     inliers = np.stack([w[: prob.V] > 0 for w in prob.w])
@@ -217,7 +234,7 @@ def calibrate_rig(
         fit, free, reasons, tests = select_rig_model(prob, fit, free, nominal, weights, sigma)
         timings["model_selection"] = time.perf_counter() - t3
     t4 = time.perf_counter()
-    fit = prob.fit(fit.params, prob.mask(free), weights)  # the selected model, to the full tolerance
+    fit = _fit_above_floor(prob, fit.params, free, weights, False)  # the selected model, tight
     sigma = float(np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1)))
     held = {key: (group_value(fit.params, *key), why) for key, why in reasons.items()} if select else {}
     for k, gs in fixed.items():
@@ -232,6 +249,30 @@ def calibrate_rig(
     timings["total"] = time.perf_counter() - t0
     timings["lm_steps_before_selection"] = steps
     return _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts)
+
+
+def _fit_above_floor(prob, start, free, weights, loose):
+    """prob.fit with the groups `free` ({port: groups}); a port whose d ends on its floor while the cost falls
+    as d rises (a fit that stepped there from a poor start, not a minimum on the bound) is refitted from d =
+    `FLOOR_RESTART_M` (`_start.fit_off_the_floor`, as mono's `_start_fit.fit_floor`)."""
+    mask = prob.mask(free)
+
+    def fit_fn(p):
+        return prob.fit(p, mask, weights, loose)
+
+    fit = None
+    for k, gs in free.items():
+        if "distance" in gs:
+            fit, _ = fit_off_the_floor(
+                fit_fn,
+                start if fit is None else fit.params,
+                lambda p, k=k: float(get_group(p, "distance", k)),
+                lambda p, d, k=k: with_group(p, "distance", d, k),
+                DISTANCE_FLOOR,
+                FLOOR_RESTART_M,
+                lambda p: weighted_ssr(prob, p, weights),
+            )
+    return fit_fn(start) if fit is None else fit
 
 
 def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts):
