@@ -199,7 +199,7 @@ def test_known_3d_target_files(tmp_path):
 def test_stereo_charuco_views_pair_by_name_and_id(tmp_path):
     """calibrate-stereo's image pairing: views matched by file name, ChArUco corners by the ids both cameras
     saw (a hand hides part of the board in the right camera only)."""
-    from flatport.cli import calibrate as cli_calibrate
+    from flatport.cli import calibrate_stereo as cli_calibrate
 
     spec = BoardSpec("charuco", 7, 5, 0.03, 0.022, "DICT_4X4_50")
     cam = flatport.RefractiveCamera(np.asarray(window_scene(n_views=1).camera.K), np.zeros(5),

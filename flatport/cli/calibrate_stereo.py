@@ -1,0 +1,157 @@
+"""`flatport calibrate-stereo`: a rig of two flat-port housings (its options and inputs: see `calibrate`)."""
+
+import json
+
+import numpy as np
+
+from . import _inputs, _io, _outputs
+from .calibrate import (
+    _check_args,
+    _check_sources,
+    _corners_intrinsics,
+    _queue_plot,
+    _read_json,
+    _say,
+    _views,
+)
+
+
+def _stereo_image_views(args, say):
+    """Views seen by both cameras (same file name in DIR/left and DIR/right); with ChArUco, the corners both
+    detected. Returns (objs, image points left, right, report, sides) with sides = {"left"/"right": (the
+    detections, the used ones cut to the common corners, {name: path})} for the overlays."""
+    import dataclasses
+
+    board = _inputs.board_from_args(args)
+    left, f1, o1 = _inputs.detect_folder(args.images / "left", board, say, "--images (left/)")
+    right, f2, o2 = _inputs.detect_folder(args.images / "right", board, say, "--images (right/)")
+    by_name = {d.name: d for d in right if d.found}
+    objs, il, ir, names = [], [], [], []
+    cut = {"left": {}, "right": {}}
+    for d in left:
+        e = by_name.get(d.name)
+        if not d.found or e is None:
+            continue
+        common, a, b = np.intersect1d(d.ids, e.ids, return_indices=True)
+        if len(common) < _inputs.MIN_POINTS:
+            say(f"{d.name}: only {len(common)} corners seen by both cameras, not used")
+            continue
+        objs.append(d.object_points[a])
+        il.append(d.image_points[a])
+        ir.append(e.image_points[b])
+        names.append(d.name)
+        for side, det, k in (("left", d, a), ("right", e, b)):
+            cut[side][d.name] = dataclasses.replace(
+                det, object_points=det.object_points[k], image_points=det.image_points[k], ids=det.ids[k]
+            )
+    say(f"{len(names)} synchronised views with the board found in both cameras")
+    report = dict(
+        left=_inputs.report_dict(left, o1), right=_inputs.report_dict(right, o2), used_in_both=names
+    )
+    sides = {
+        side: [cut[side].get(d.name, d) for d in dets] for side, dets in (("left", left), ("right", right))
+    }
+    files = {"left": f1, "right": f2}
+    return objs, il, ir, report, dict(names=names, detections=sides, files=files)
+
+
+def _stereo_overlays(folder, res, objs, sides, scale, write_image):
+    """Overlays in folder/left and folder/right: detections and the rig's residual vectors."""
+    import flatport
+
+    R, t = np.asarray(res.R), np.asarray(res.t)
+    rv_r, tv_r = [], []
+    for rvec, tvec in zip(res.rvecs, res.tvecs, strict=True):
+        Rb = np.asarray(flatport.rotation_from_rvec(np.asarray(rvec, np.float64)))
+        rv_r.append(np.asarray(flatport.rvec_from_rotation(R @ Rb)))
+        tv_r.append(R @ np.asarray(tvec) + t)
+    for side, cam, rv, tv in (
+        ("left", res.rig.left, res.rvecs, res.tvecs),
+        ("right", res.rig.right, rv_r, tv_r),
+    ):
+        reproj = _outputs.reprojections(cam, rv, tv, objs)
+        _outputs.write_overlays(folder / side, sides["detections"][side], sides["files"][side], sides["names"],
+                                reproj, scale, write_image)  # fmt: skip
+
+
+def run(args):
+    from flatport import calib
+
+    say = _say(args)
+    _check_sources(args, stereo=True)
+    layers = _check_args(args)
+    report = sides = None
+    if args.corners is not None:
+        doc = _read_json(args.corners, "--corners")
+        keys = ("object_points", "image_points_left", "image_points_right")
+        arrays, _ = _views(doc, args.corners, keys)
+        objs, il, ir = (arrays[k] for k in keys)
+        K1, d1, K2, d2 = _corners_intrinsics(doc, args.corners, [("K1", "dist1"), ("K2", "dist2")])
+    else:
+        intr = _inputs.read_intrinsics(args.intrinsics, stereo=True)
+        K1, d1, K2, d2 = intr["K1"], intr["dist1"], intr["K2"], intr["dist2"]
+        objs, il, ir, report, sides = _stereo_image_views(args, say)
+    res = calib.calibrate_stereo(
+        objs,
+        il,
+        ir,
+        K1,
+        d1,
+        K2,
+        d2,
+        ratio=args.ratio,
+        layers_left=layers,
+        layers_right=layers,
+        fix=tuple(args.fix),
+        robust=args.robust,
+        progress=say,
+    )
+    if not res.success:
+        raise ValueError(f"the solver did not converge ({res.result}); nothing written")
+    out = dict(
+        rig=res.rig.to_dict(),
+        rms_px=res.rms,
+        rms_left_px=res.rms_left,
+        rms_right_px=res.rms_right,
+        sigma_px=res.sigma_px,
+        rotation_std_deg=res.rotation_std_deg,
+        std={k: (v if np.isfinite(v) else None) for k, v in res.std.items()},
+        per_view_rms_px=np.asarray(res.per_view_rms).tolist(),
+        determined={k: list(v) for k, v in res.determined.items()},
+        model_tests=res.model_tests,
+        verdicts={c: {g: v.to_dict() for g, v in vs.items()} for c, vs in res.verdicts.items()},
+        warnings=list(res.warnings),
+        timings_s=res.timings,
+    )
+    if report is not None:
+        out["detection"] = report
+    from flatport import opencv_adapter
+
+    outputs = _io.Outputs()
+    outputs.add_text(args.out, json.dumps(out, indent=2))
+    if args.report and report is not None:
+        outputs.add_text(args.report, json.dumps(report, indent=2))
+    if args.yaml:
+        doc = dict(
+            K1=np.asarray(res.rig.left.K),
+            dist1=np.asarray(res.rig.left.dist),
+            K2=np.asarray(res.rig.right.K),
+            dist2=np.asarray(res.rig.right.dist),
+            R=res.R,
+            T=res.t,
+            rms=res.rms,
+        )
+        outputs.add_file(args.yaml, lambda tmp: opencv_adapter.write_yaml(tmp, doc))
+    if args.overlays:
+
+        def queue(path, image):
+            outputs.add_file(path, lambda tmp: opencv_adapter.write_image(tmp, image))
+
+        _stereo_overlays(args.overlays, res, objs, sides, args.overlay_scale, queue)
+    if args.plots:
+        _queue_plot(outputs, args.plots, res.per_view_rms, "per-view reprojection RMS (left, right)")
+    outputs.commit()
+    for line in res.verdict_table().splitlines():  # per camera: what the views say, and the warnings
+        say(line)
+    say(f"rms {res.rms:.3f} px; baseline {res.rig.baseline * 1e3:.1f} mm; written {args.out}")
+    return 0
