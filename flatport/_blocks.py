@@ -22,6 +22,9 @@ MIN_ROWS = 1 << 8
 # Blocks dispatched ahead of the one being copied out: the Python thread then waits (and, on a loaded machine,
 # waits to be scheduled again) once per AHEAD blocks rather than once per block.
 AHEAD = 4
+# The rows that the native kernels flag for the JAX kernels (flatport/_native.py) run in blocks of this one
+# shape, whatever their count (none included: the first call compiles it, later calls do not).
+FLAGGED_BLOCK_ROWS = 1 << 12
 
 
 def _traced(tree):
@@ -41,7 +44,7 @@ def _pad(a, rows, fill):
     return out
 
 
-def map_row_blocks(kernel, arrays, fill=np.nan, block=BLOCK_ROWS, finish=None):
+def map_row_blocks(kernel, arrays, fill=np.nan, block=BLOCK_ROWS, finish=None, fixed=False):
     """kernel(*row_blocks) -> tuple of arrays (rows first, or None entries) on blocks of `arrays` (numpy, equal
     row counts, rows independent of each other); returns the tuple of numpy outputs over all rows.
 
@@ -50,6 +53,7 @@ def map_row_blocks(kernel, arrays, fill=np.nan, block=BLOCK_ROWS, finish=None):
     tracers). Padding rows hold `fill`; their outputs are dropped. finish(block_arrays, result) -> result, if
     given, runs on each block's result when it is collected (after the next blocks are dispatched): a second
     pass where the first one flags rows out of its range, say; entries it returns as None are dropped.
+    fixed: every block has `block` rows, however few the inputs have (none: one block of padding).
     """
     if not all(isinstance(a, np.ndarray) for a in arrays) or jax.default_backend() != "cpu":
         return None
@@ -71,7 +75,7 @@ def map_row_blocks(kernel, arrays, fill=np.nan, block=BLOCK_ROWS, finish=None):
         stop = min(n, start + block)
         # one shape for every block of a large input (a compilation costs seconds, a padded block milliseconds);
         # a small input runs on its own power of two
-        rows = block if n >= block else padded_rows(n)
+        rows = block if (fixed or n >= block) else padded_rows(n)
         blocks = [_pad(a[start:stop], rows, fill) for a in arrays]
         result = kernel(*blocks)
         if outs is None and not pending and _traced(result):

@@ -22,10 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _blocks, _config
+from . import _blocks, _config, _native
 from . import _checks as checks
 from ._dask_rows import is_dask_collection, map_dask_rows
-from ._distortion import _valid_s, undistort, undistort_columns, validate_dist
+from ._distortion import _STEP_TOL, _valid_s, undistort, undistort_columns, validate_dist
 from ._intrinsics import validate_K
 from ._port import PARAXIAL_SQ, FlatPort, lateral_fractions, port_frame
 from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale, window_scale
@@ -116,13 +116,29 @@ class RefractiveCamera(eqx.Module):
             return uv, (ok if with_mask else None), None
 
         host = _host_rows(points_in_camera, "points_in_camera", 3)
-        if host is not None:  # numpy in, numpy out, in cache-sized blocks
-            kernel = lambda p: _project_jit(self, p, dense, with_mask, lens)
-            out = _blocks.map_row_blocks(kernel, [host], finish=lambda blk, res: finish(blk[0], res))
+        params = None if host is None else _native_project_params(self, dense, lens)
+        if params is not None:  # numpy in, numpy out: one native loop; the rows it flags by the JAX kernels
+            uv, ok, flag = _native.project(host, params, with_mask)
+            redo = np.flatnonzero(flag)
+            fixed = self._project_host(host[redo], with_mask, dense, lens, finish, _blocks.FLAGGED_BLOCK_ROWS)
+            uv[redo] = fixed[0]
+            if with_mask:
+                ok[redo] = fixed[1]
+            return uv, ok
+        if host is not None:
+            out = self._project_host(host, with_mask, dense, lens, finish)
             if out is not None:
-                return out[:2]
+                return out
         points = checks.points(points_in_camera, "points_in_camera")
         return finish(points, _project_jit(self, points, dense, with_mask, lens))[:2]
+
+    def _project_host(self, host, with_mask, dense, lens, finish, fixed_block=None):
+        """The JAX kernels on numpy rows, in cache-sized blocks (None where blocks do not apply);
+        fixed_block: in blocks of that many rows, however few there are."""
+        kernel = lambda p: _project_jit(self, p, dense, with_mask, lens)
+        blocks = {} if fixed_block is None else dict(block=fixed_block, fixed=True)
+        out = _blocks.map_row_blocks(kernel, [host], finish=lambda blk, res: finish(blk[0], res), **blocks)
+        return None if out is None else out[:2]
 
     def _project_with_mask(self, points_in_camera):
         """(pixels, mask) of the fast kernel (extreme rows invalid): what jitted callers (triangulation) run."""
@@ -351,17 +367,32 @@ class RefractiveCamera(eqx.Module):
     def _backproject_call(self, pixels, all_crossings):
         structure = self.structure()
         host = _host_rows(pixels, "pixels", 2)
-        if host is not None:  # numpy in, numpy out, in cache-sized blocks
-            n_out = self.port.n_layers + 1 if all_crossings else 1
-
-            def kernel(uv):
-                crossings, d, ok = _backproject_jit(self, uv, all_crossings, structure)
-                return (*crossings, d, ok)
-
-            out = _blocks.map_row_blocks(kernel, [host])
+        params = None if host is None else _native_backproject_params(self, structure)
+        if params is not None:  # numpy in, numpy out: one native loop; the rows it flags by the JAX kernels
+            origin, direction, ok, flag = _native.backproject(host, params, True)
+            redo = np.flatnonzero(flag)
+            block = _blocks.FLAGGED_BLOCK_ROWS
+            (o,), d, okr = self._backproject_host(host[redo], all_crossings, structure, block)
+            origin[redo], direction[redo], ok[redo] = o, d, okr
+            return [origin], direction, ok
+        if host is not None:
+            out = self._backproject_host(host, all_crossings, structure)
             if out is not None:
-                return list(out[:n_out]), out[n_out], out[n_out + 1]
+                return out
         return _backproject_jit(self, checks.points(pixels, "pixels", 2), all_crossings, structure)
+
+    def _backproject_host(self, host, all_crossings, structure, fixed_block=None):
+        """The JAX kernels on numpy rows, in cache-sized blocks (None where blocks do not apply);
+        fixed_block: in blocks of that many rows, however few there are."""
+        n_out = self.port.n_layers + 1 if all_crossings else 1
+
+        def kernel(uv):
+            crossings, d, ok = _backproject_jit(self, uv, all_crossings, structure)
+            return (*crossings, d, ok)
+
+        blocks = {} if fixed_block is None else dict(block=fixed_block, fixed=True)
+        out = _blocks.map_row_blocks(kernel, [host], **blocks)
+        return None if out is None else (list(out[:n_out]), out[n_out], out[n_out + 1])
 
     def backproject_with_mask(self, pixels):
         """(origins (N, 3) on the last interface, unit directions (N, 3) in the points' medium, valid (N,))."""
@@ -421,6 +452,50 @@ def _normalised(qx, qy, qz):
     """(qx, qy, qz) times the power of two that brings its largest component into [1, 2) (exact)."""
     c = power_of_two_scale(jnp.maximum(jnp.maximum(jnp.abs(qx), jnp.abs(qy)), jnp.abs(qz)))
     return qx * c, qy * c, qz * c
+
+
+def _native_ready(cam):
+    """The camera's port and lens as host floats if the native kernels take this camera (one interface,
+    concrete values, CPU backend), else None."""
+    if not _native.ENABLED or jax.default_backend() != "cpu" or cam.port.n_layers != 0:
+        return None
+    leaves = (cam.K, cam.dist, cam.valid_radius_sq, cam.port.normal, cam.port.distance, cam.port.ratio)
+    if checks.is_traced(leaves):
+        return None
+    K, dist = np.asarray(cam.K, np.float64), np.asarray(cam.dist, np.float64)
+    normal = np.asarray(cam.port.normal, np.float64)
+    d, r = float(cam.port.distance), float(cam.port.ratio)
+    return K, dist, float(cam.valid_radius_sq), normal, d, r
+
+
+def _native_project_params(cam, dense, lens):
+    """The native projection's parameters (see _native.cpp), or None where the JAX kernels run: r < 1 or
+    r = 1 (the solver's other branches), a port length outside the fast kernel's range."""
+    ready = _native_ready(cam)
+    if ready is None or dense is not True:
+        return None
+    K, dist, s_c, n, d, r = ready
+    if not (_PORT_RANGE[0] <= d <= _PORT_RANGE[1]) or not (r > 1.0) or not np.isfinite(r):
+        return None
+    zeros = lens if lens is not None else (False,) * 9
+    A, B = r * r, (r - 1.0) * (r + 1.0)
+    inv_r = 1.0 / r
+    head = [n[0], n[1], n[2], d, A, B, 1.0 / np.sqrt(A), 1.0 / np.sqrt(B), np.sqrt(A), np.sqrt(B), inv_r]
+    head += [0.5 * (inv_r - inv_r * inv_r * inv_r), PARAXIAL_SQ, _LARGE, d * n[0], d * n[1], d * n[2]]
+    lens_params = [K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], *dist, s_c]
+    return np.array(head + lens_params + [float(z) for z in zeros] + [float(cam.iterations)], np.float64)
+
+
+def _native_backproject_params(cam, structure):
+    """The native back-projection's parameters (see _native.cpp), or None where the JAX kernels run."""
+    ready = _native_ready(cam)
+    if ready is None:
+        return None
+    K, dist, s_c, n, d, r = ready
+    zeros = _unpack_structure(structure)[1] or (False,) * 9
+    params = [K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], *dist, s_c, _STEP_TOL]
+    params += [n[0], n[1], n[2], d, 1.0 / r, 1.0 + GRAZING_ULPS * _EPS]
+    return np.array(params + [float(z) for z in zeros] + [float(FAST_UNDISTORT_STEPS)], np.float64)
 
 
 _valid_s_jit = jax.jit(_valid_s)

@@ -92,3 +92,8 @@ EXTREME_JAC_REL = 1e-9
 # --- test_rig.py: a rig calibration's estimate against the Cramér–Rao bound at the truth
 RIG_CRB_SIGMAS = 4.0  # per-scene |error| < 4 sigma_CRB (p ~ 6e-5 per Gaussian component)
 RIG_STD_VS_CRB = 1.5  # reported std within a factor 1.5 of the bound at the truth
+
+# --- test_native.py: the native kernels (flatport/_native.cpp) against the JAX kernels they mirror. Same
+# formulas and operation order; XLA:CPU contracts multiply-adds into FMAs and has its own rsqrt, so single
+# operations differ by an ulp and the results by a few ulps of each row's largest value.
+NATIVE_REL = 64 * EPS
