@@ -15,7 +15,16 @@ else:
     # No fast-math and no FMA contraction: the same IEEE operations as the JAX reference kernels.
     # -fno-math-errno and -fno-trapping-math let sqrt and the selects vectorise (they change no result:
     # errno and floating-point exception flags only).
-    args = ["-O3", "-std=c++17", "-fno-math-errno", "-fno-trapping-math", "-ffp-contract=off", "-fopenmp-simd"]
+    args = [
+        "-O3",
+        "-std=c++17",
+        "-fno-math-errno",
+        "-fno-trapping-math",
+        "-ffp-contract=off",
+        "-fopenmp-simd",
+    ]
 
-native = Extension("flatport._native_kernels", ["flatport/_native.cpp"], extra_compile_args=args, optional=True)
+native = Extension(
+    "flatport._native_kernels", ["flatport/_native.cpp"], extra_compile_args=args, optional=True
+)
 setup(ext_modules=[] if os.environ.get("FLATPORT_NO_NATIVE_BUILD") else [native])

@@ -5,7 +5,9 @@ carries its own streaming baseline from the same round: numpy.hypot over the sam
 the input, one write), timed just before the call. `ratio_to_hypot` is the median over rounds of
 call time / baseline time: on a quiet machine and a loaded one alike it says how many streaming passes the call
 costs. Other call patterns (a flatport.jit wrapper with the port as compile-time constants, device-resident
-jax arrays in and out) are their own rows, labelled in `pattern`, never the headline.
+jax arrays in and out) are their own rows, labelled in `pattern`, never the headline. `path` says which
+kernels ran: "native" (flatport/_native.cpp: refrax_2d with one port, project / backproject with one
+interface, numpy rows) or "JAX" (XLA:CPU).
 """
 
 import time
@@ -15,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import flatport
-from flatport import reconstruct
+from flatport import _native, reconstruct
 from flatport.data_synth.rig import stereo_rig, stereo_scene_points
 
 # The issue-13 targets at N = 4M (points or pairs per second, numpy in and out, this machine).
@@ -27,6 +29,8 @@ TARGETS = {
     "triangulate midpoint, points only, distorted": 10e6,
     "triangulate refined, distorted": 2e6,
 }
+# The calls that run flatport/_native.cpp on numpy rows where it is built (flatport._native.ENABLED).
+NATIVE_CALLS = ("refrax_2d", "project (k1, k2 distortion)", "backproject (k1, k2 distortion)")
 K = np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]])
 DIST = np.array([-0.05, 0.01, 0.0, 0.0, 0.0])
 
@@ -182,9 +186,11 @@ def run_public_speed(out_dir=None, quick=False):
     for (name, pattern, _, _, readme), tc, tb in zip(rows, t_call, t_base, strict=True):
         tc, tb = np.array(tc), np.array(tb)
         rate = n / float(np.median(tc))
+        native_call = name in NATIVE_CALLS and pattern.endswith("numpy in/out") and "jit" not in pattern
         row = {
             "call": name,
             "pattern": pattern,
+            "path": "native" if (_native.ENABLED and native_call) else "JAX",
             "N": n,
             "M_per_s": rate / 1e6,
             "M_per_s_runs": [round(float(n / t / 1e6), 2) for t in tc],

@@ -489,7 +489,7 @@ def _native_project_params(cam, dense, lens):
 def _native_backproject_params(cam, structure):
     """The native back-projection's parameters (see _native.cpp), or None where the JAX kernels run."""
     ready = _native_ready(cam)
-    if ready is None:
+    if ready is None or FAST_UNDISTORT_STEPS != 3:  # the native loop is compiled for 3 steps
         return None
     K, dist, s_c, n, d, r = ready
     zeros = _unpack_structure(structure)[1] or (False,) * 9

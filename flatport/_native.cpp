@@ -356,17 +356,7 @@ FLATPORT_CLONES void backproject_rows(const double* uv, double* origin, double* 
   bool rp = !(P.zero[0] && P.zero[1] && P.zero[4]);
   bool rq = !(P.zero[5] && P.zero[6] && P.zero[7]);
   bool tg = !(P.zero[2] && P.zero[3]);
-#define FLATPORT_BACK(a, b, c)                                                    \
-  do {                                                                            \
-    if (P.steps == 3 && mask)                                                     \
-      backproject_loop<a, b, c, 3, true>(uv, origin, direction, mask, flag, n, P); \
-    else if (P.steps == 3)                                                        \
-      backproject_loop<a, b, c, 3, false>(uv, origin, direction, mask, flag, n, P); \
-    else if (mask)                                                                \
-      backproject_loop<a, b, c, 0, true>(uv, origin, direction, mask, flag, n, P); \
-    else                                                                          \
-      backproject_loop<a, b, c, 0, false>(uv, origin, direction, mask, flag, n, P); \
-  } while (0)
+#define FLATPORT_BACK(a, b, c) backproject_loop<a, b, c, 3, true>(uv, origin, direction, mask, flag, n, P)
   if (rp) {
     if (rq) {
       if (tg) FLATPORT_BACK(true, true, true); else FLATPORT_BACK(true, true, false);
@@ -493,6 +483,10 @@ PyObject* py_backproject(PyObject*, PyObject* args) {
   P.n0 = *f++; P.n1 = *f++; P.n2 = *f++; P.d = *f++; P.mu = *f++; P.grazing = *f++;
   for (int j = 0; j < 9; j++) P.zero[j] = (int)*f++;
   P.steps = (int)*f++;
+  if (P.steps != 3 || !mask.held) {
+    PyErr_SetString(PyExc_ValueError, "backproject: compiled for 3 undistortion steps and a mask only");
+    return nullptr;
+  }
   Py_BEGIN_ALLOW_THREADS backproject_rows(uv.ptr<double>(), origin.ptr<double>(), direction.ptr<double>(),
                                           mask.ptr<uint8_t>(), flag.ptr<uint8_t>(), n, P);
   Py_END_ALLOW_THREADS Py_RETURN_NONE;
