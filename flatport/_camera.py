@@ -121,10 +121,11 @@ class RefractiveCamera(eqx.Module):
             uv, ok, flag = _native.project(host, params, with_mask)
             redo = np.flatnonzero(flag)
             fixed = self._project_host(host[redo], with_mask, dense, lens, finish, _blocks.FLAGGED_BLOCK_ROWS)
-            uv[redo] = fixed[0]
-            if with_mask:
-                ok[redo] = fixed[1]
-            return uv, ok
+            if fixed is not None:  # (None: inside a trace after all; the one staged call below)
+                uv[redo] = fixed[0]
+                if with_mask:
+                    ok[redo] = fixed[1]
+                return uv, ok
         if host is not None:
             out = self._project_host(host, with_mask, dense, lens, finish)
             if out is not None:
@@ -372,9 +373,11 @@ class RefractiveCamera(eqx.Module):
             origin, direction, ok, flag = _native.backproject(host, params, True)
             redo = np.flatnonzero(flag)
             block = _blocks.FLAGGED_BLOCK_ROWS
-            (o,), d, okr = self._backproject_host(host[redo], all_crossings, structure, block)
-            origin[redo], direction[redo], ok[redo] = o, d, okr
-            return [origin], direction, ok
+            fixed = self._backproject_host(host[redo], all_crossings, structure, block)
+            if fixed is not None:  # (None: inside a trace after all; the one staged call below)
+                (o,), d, okr = fixed
+                origin[redo], direction[redo], ok[redo] = o, d, okr
+                return [origin], direction, ok
         if host is not None:
             out = self._backproject_host(host, all_crossings, structure)
             if out is not None:
@@ -458,6 +461,8 @@ def _native_ready(cam):
     """The camera's port and lens as host floats if the native kernels take this camera (one interface,
     concrete values, CPU backend), else None."""
     if not _native.ENABLED or jax.default_backend() != "cpu" or cam.port.n_layers != 0:
+        return None
+    if not _native.top_level():
         return None
     leaves = (cam.K, cam.dist, cam.valid_radius_sq, cam.port.normal, cam.port.distance, cam.port.ratio)
     if checks.is_traced(leaves):

@@ -37,6 +37,17 @@ TASK_ROWS = 1 << 17
 _pool = None
 
 
+def top_level():
+    """Not inside a jax trace (jit, vmap, grad): there a call with closed-over numpy stages into the trace
+    as before, through the JAX kernels."""
+    try:
+        from jax._src import core
+
+        return core.trace_ctx.is_top_level()
+    except (ImportError, AttributeError):  # another JAX: the callers also fall back when a block is traced
+        return True
+
+
 def threads():
     """Worker threads: the cores this process may run on."""
     try:

@@ -343,16 +343,18 @@ def _one_port(e, r, sx, sy, iterations, with_u):
     if isinstance(sx, np.ndarray) and isinstance(sy, np.ndarray):
         rows = [np.broadcast_to(a, shape).reshape(-1) for a in (sx, sy)]  # views where no broadcast is needed
         kernel = lambda a, b: _one_port_jit(e, r, a, b, dense, k, with_u)
-        if _native.ENABLED and e > 0 and r != 1.0 and jax.default_backend() == "cpu":
+        native = _native.ENABLED and e > 0 and r != 1.0 and jax.default_backend() == "cpu"
+        if native and _native.top_level():
             # one fused native loop; the rows it flags (closed-form branches, non-finite) by the JAX kernel
             y, u, flag = _native.refrax(e, r, dense, k, rows[0], rows[1], with_u)
             redo = np.flatnonzero(flag)
             block = _blocks.FLAGGED_BLOCK_ROWS
             fixed = _blocks.map_row_blocks(kernel, [rows[0][redo], rows[1][redo]], block=block, fixed=True)
-            y[redo] = fixed[0]
-            if with_u:
-                u[redo] = fixed[1]
-            return y.reshape(shape), (u.reshape(shape) if with_u else None)
+            if fixed is not None:
+                y[redo] = fixed[0]
+                if with_u:
+                    u[redo] = fixed[1]
+                return y.reshape(shape), (u.reshape(shape) if with_u else None)
         out = _blocks.map_row_blocks(kernel, rows)
         if out is not None:
             return tuple(None if o is None else o.reshape(shape) for o in out)
