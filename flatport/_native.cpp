@@ -98,12 +98,12 @@ struct RefraxParams {
 
 // _refrax2d._one_port_impl for scalar e > 0, r != 1: y (and u) of each row; flag 1 where the row needs the
 // JAX kernel (non-finite, s_x = 0, s_y = 0 or paraxial, saturated).
-template <int ITERATIONS, bool WITH_U>
+template <int ITERATIONS, bool WITH_U, bool DENSE>
 FLATPORT_INLINE void refrax_loop(const double* __restrict__ sx, const double* __restrict__ sy,
                                  double* __restrict__ y_out, double* __restrict__ u_out, uint8_t* __restrict__ flag, int64_t n, const RefraxParams& P, int iterations) {
   const int its = ITERATIONS > 0 ? ITERATIONS : iterations;
   const double e = P.e, A = P.A, B = P.B, rsA = P.rsA, rsB = P.rsB, sA = P.sA, sB = P.sB;
-  const bool dense = P.dense != 0;
+  const bool dense = DENSE;
   const double er = P.e * P.r, sat_factor = P.sat_factor, saturated_limit = P.saturated_limit;
   const double paraxial = P.paraxial;
 #pragma omp simd
@@ -121,28 +121,32 @@ FLATPORT_INLINE void refrax_loop(const double* __restrict__ sx, const double* __
     double c = window_scale_300(max2(max2(e, ax), s));
     double z = solve_two_media(alpha * c, beta * c, A, B, rsA, rsB, sA, sB, s * c, its);
     double lin = alpha * z;
-    double nonlin = beta * z * (1.0 / sqrt(A + B * z * z));
     double sign = yv < 0 ? -1.0 : 1.0;
-    double yy = dense ? lin : nonlin, uu = dense ? nonlin : lin;
-    y_out[i] = sign * yy;
-    if (WITH_U) u_out[i] = sign * uu;
+    if (WITH_U || !DENSE) {  // the other medium's share: one more sqrt and division
+      double nonlin = beta * z * (1.0 / sqrt(A + B * z * z));
+      double yy = dense ? lin : nonlin, uu = dense ? nonlin : lin;
+      y_out[i] = sign * yy;
+      if (WITH_U) u_out[i] = sign * uu;
+    } else {
+      y_out[i] = sign * lin;
+    }
     flag[i] = regular ? 0 : 1;
   }
 }
 
 FLATPORT_CLONES void refrax_rows(const double* sx, const double* sy, double* y, double* u, uint8_t* flag,
                                  int64_t n, const RefraxParams& P) {
+#define FLATPORT_REFRAX(w, d)                                              \
+  if (P.iterations == 4)                                                   \
+    refrax_loop<4, w, d>(sx, sy, y, u, flag, n, P, 4);                     \
+  else                                                                     \
+    refrax_loop<0, w, d>(sx, sy, y, u, flag, n, P, P.iterations)
   if (u) {
-    if (P.iterations == 4)
-      refrax_loop<4, true>(sx, sy, y, u, flag, n, P, 4);
-    else
-      refrax_loop<0, true>(sx, sy, y, u, flag, n, P, P.iterations);
+    if (P.dense) { FLATPORT_REFRAX(true, true); } else { FLATPORT_REFRAX(true, false); }
   } else {
-    if (P.iterations == 4)
-      refrax_loop<4, false>(sx, sy, y, u, flag, n, P, 4);
-    else
-      refrax_loop<0, false>(sx, sy, y, u, flag, n, P, P.iterations);
+    if (P.dense) { FLATPORT_REFRAX(false, true); } else { FLATPORT_REFRAX(false, false); }
   }
+#undef FLATPORT_REFRAX
 }
 
 // ------------------------------------------------------------------------------------------------ project
