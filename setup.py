@@ -12,7 +12,8 @@ from setuptools import Extension, setup
 if sys.platform == "win32":
     args = ["/O2", "/fp:precise"]
 else:
-    # No fast-math and no FMA contraction: the same IEEE operations as the JAX reference kernels.
+    # No fast-math and no FMA contraction: the operations of the JAX reference kernels as written (XLA:CPU
+    # itself contracts some into FMAs: the paths agree to a few ulps, tests/test_native.py).
     # -fno-math-errno and -fno-trapping-math let sqrt and the selects vectorise (they change no result:
     # errno and floating-point exception flags only).
     args = [
