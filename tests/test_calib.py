@@ -1,14 +1,6 @@
 """calib: housing calibration against its Cramér–Rao bound, model selection, robust loss, layers, stereo, errors.
 
-Tolerances used here (for tests/tolerances.py):
-| name                 | value | why                                                                  |
-|----------------------|-------|----------------------------------------------------------------------|
-| NOISELESS_ABS        | 1e-6  | noiseless views: normal [deg], d [m], r, thickness [m] (issue)       |
-| CRB_SIGMAS           | 4.0   | per-seed |error| < 4 sigma_CRB (p ~ 6e-5 per Gaussian component)     |
-| STD_VS_CRB           | 1.5   | reported std within a factor 1.5 of the bound at the truth          |
-| ROBUST_CRB_FACTOR    | 2.0   | robust with 5 % outliers: within 2x the bound (issue), times 4 sigma |
-| OUTLIER_RECALL       | 0.95  | share of the >= 20 px outliers the robust fit rejects               |
-| CLEAN_REJECTED_MAX   | 3     | clean corners the robust fit rejects (chi^2 alone: ~0.1 of ~1000)   |
+Tolerances: tests/tolerances.py (the calibration block).
 """
 
 import json
@@ -20,13 +12,14 @@ import flatport
 from flatport import calib
 from flatport.data_synth.calib_scenes import port_errors, scene_bound, stereo_scene, stereo_scene_bound
 from flatport.data_synth.views import typical_camera, typical_scene
-
-NOISELESS_ABS = 1e-6
-CRB_SIGMAS = 4.0
-STD_VS_CRB = 1.5
-ROBUST_CRB_FACTOR = 2.0
-OUTLIER_RECALL = 0.95
-CLEAN_REJECTED_MAX = 3
+from tests.tolerances import (
+    CLEAN_REJECTED_MAX,
+    CRB_SIGMAS,
+    NOISELESS_ABS,
+    OUTLIER_RECALL,
+    ROBUST_CRB_FACTOR,
+    STD_VS_CRB,
+)
 
 
 def _calibrate(scene, **kw):
@@ -172,8 +165,8 @@ def small_scene():
 def test_bad_input_messages(small_scene):
     s = small_scene
     obj, img = s.object_points, s.image_points
-    with pytest.raises(ValueError, match="at least 3 are needed"):
-        calib.calibrate_housing(obj[:2], img[:2], s.K, s.dist)
+    with pytest.raises(ValueError, match="no views given"):
+        calib.calibrate_housing([], [], s.K, s.dist)
     with pytest.raises(ValueError, match="views but image_points has"):
         calib.calibrate_housing(obj, img[:-1], s.K, s.dist)
     bad = [i.copy() for i in img]
@@ -190,7 +183,9 @@ def test_bad_input_messages(small_scene):
         calib.calibrate_housing(obj, img, s.K, s.dist, layers=((0.01,),))
 
 
-def test_all_views_parallel_rejected():
+def test_all_views_parallel_warned():
+    """Parallel boards are no longer refused by rule: their information decides what is held (issue 11, 3),
+    and a warning says why the views are weak."""
     cam = typical_camera()
     board = typical_scene(10, n_views=1).object_points[0]
     poses = [
@@ -199,8 +194,9 @@ def test_all_views_parallel_rejected():
     imgs = []
     for _rvec, tvec in poses:
         imgs.append(np.asarray(cam.project(board + tvec)))
-    with pytest.raises(ValueError, match="degenerate views: all 3 boards have the same orientation"):
-        calib.calibrate_housing([board] * 3, imgs, cam.K, cam.dist)
+    res = calib.calibrate_housing([board] * 3, imgs, cam.K, cam.dist)
+    assert any("degenerate views: all 3 boards have the same orientation" in w for w in res.warnings)
+    assert set(res.verdicts) == {"normal", "distance", "ratio"}
 
 
 def test_cramer_rao_bound_fronto_parallel_views_correlate_d_and_r():
@@ -239,7 +235,7 @@ def test_cli_calibrate_from_corners_json(tmp_path, small_scene):
     assert r["solver"]["success"]
     # failure writes nothing
     bad = tmp_path / "bad.json"
-    doc["views"] = doc["views"][:2]
+    doc["views"] = []
     bad.write_text(json.dumps(doc))
     out2 = tmp_path / "nothing.json"
     assert main(["calibrate", "--corners", str(bad), "--out", str(out2)]) == 1

@@ -26,10 +26,8 @@ from flatport.calib._params import (
 )
 from flatport.calib._residuals import plain_rig_residuals, rig_residuals
 from flatport.data_synth.views import typical_scene
-from tests.tolerances import JACFWD_REL
-
-# Residuals at the truth of noiseless pixels [px]: projection and reprojection evaluate the same formulas.
-TRUTH_RESIDUAL_PX = 1e-9
+from tests.helpers import scene_poses
+from tests.tolerances import JACFWD_REL, TRUTH_RESIDUAL_PX
 
 
 def _rel(a, b):
@@ -45,8 +43,7 @@ def _mono_setup(layers=()):
     sc = typical_scene(3, n_views=5)
     prob, thick = views_and_problem(sc.object_points, sc.image_points, sc.camera.K, sc.camera.dist, layers)
     rng = np.random.default_rng(0)
-    poses = np.array([np.concatenate([np.ravel(a) for a in p]) for p in sc.poses])
-    poses = poses + rng.normal(0, 1e-3, poses.shape)
+    poses = scene_poses(sc) + rng.normal(0, 1e-3, (len(sc.poses), 6))
     port = PortParams.from_values([0.02, -0.01, 1.0], 0.047, 1.31, thick)
     params = prob.params([port], poses, intrinsics=[rng.normal(0, 1e-3, 4)])  # intrinsics away from zero
     return prob, params, prob.mask(prob.group_names())
@@ -105,12 +102,12 @@ def test_stereo_block_jacobian_matches_forward_mode():
 
 
 def test_layout_columns_and_groups():
-    """The flat vector is the tree's leaves in order: [normal a, b, log d, log r, log tau_i, intrinsics (4),
+    """The flat vector is the tree's leaves in order: [normal a, b, d, log r, log tau_i, intrinsics (4),
     cam_from_ref, ref_from_board]; groups address entries, masks are the same tree with bool leaves."""
     prob, params, _ = _mono_setup(((0.01, 1.49), (0.02, 1.4)))
     cols = column_indices(params)
     port = cols.cameras[0].port
-    assert list(port.normal_ab) == [0, 1] and port.log_distance == 2 and port.log_ratio == 3
+    assert list(port.normal_ab) == [0, 1] and port.distance == 2 and port.log_ratio == 3
     assert list(port.log_thickness) == [4, 5] and list(cols.cameras[0].intrinsics) == [6, 7, 8, 9]
     assert cols.ref_from_board[0, 0] == 10 and cols.cam_from_ref.shape == (0, 6)
     flat = flatten(params)
@@ -118,9 +115,9 @@ def test_layout_columns_and_groups():
     assert flat[5] == np.log(0.02) and get_group(params, "thickness1") == np.log(0.02)
     mask = prob.mask(["thickness1", "ratio"], poses=False)
     assert list(np.flatnonzero(flatten(mask))) == [3, 5]
-    moved = with_group(params, "distance", np.log(0.1))
-    assert float(np.exp(moved.port_of(0).log_distance)) == pytest.approx(0.1)
-    assert float(np.exp(params.port_of(0).log_distance)) == pytest.approx(0.047)  # the source is unchanged
+    moved = with_group(params, "distance", 0.1)
+    assert float(moved.port_of(0).distance) == pytest.approx(0.1)
+    assert float(params.port_of(0).distance) == pytest.approx(0.047)  # the source is unchanged
     with pytest.raises(ValueError, match="unknown group 'thickness2'"):
         prob.mask(["thickness2"])
 
@@ -144,8 +141,7 @@ def test_shared_port_rig_residuals_vanish_at_truth():
     prob = CalibProblem(
         sc.object_points, imgs, (cam0.K,) * 2, (cam0.dist,) * 2, np.zeros(0), shared_port=True
     )
-    poses = np.array([np.concatenate(p) for p in sc.poses])
-    params = prob.params([window], poses, cam_from_ref=[rig])
+    params = prob.params([window], scene_poses(sc), cam_from_ref=[rig])
     assert params.cameras[1].port is None and params.shared_port is not None
     norms = prob.raw_residual_norms(params)
     assert norms.shape[:2] == (2, 4) and norms.max() < TRUTH_RESIDUAL_PX

@@ -2,16 +2,7 @@
 `tests/test_calib.py` runs the pipelines end to end; these check what
 each stage hands to the next.
 
-Tolerances here:
-| name                | value | why                                                                        |
-|---------------------|-------|----------------------------------------------------------------------------|
-| START_DIR_DEG       | 2.0   | the start puts each board on its image's pinhole ray; refraction moves the |
-|                     |       | true board off that ray by about a degree at these view angles             |
-| START_DEPTH_REL     | 0.1   | distance x r approximates the refractive depth (paraxially exact) to ~8 %  |
-| COARSE_D_REL        | 0.3   | d with the normal on the axis: the 1 deg tilt moves it by ~10 %            |
-| NOISELESS_ABS       | 1e-6  | noiseless views: normal [deg], d [m], r (as tests/test_calib.py)           |
-| START_OUTLIER_SHARE | 0.9   | outliers of 20-40 px the pinhole start leaves out (its floor is 3 px)      |
-| RIG_ABS             | 1e-12 | rig start from exact relative poses: rounding of a few products            |
+Tolerances: tests/tolerances.py (the calibration block).
 """
 
 import types
@@ -22,31 +13,27 @@ import pytest
 import flatport
 from flatport.calib import _stages as stages
 from flatport.calib._calib_problem import views_and_problem
-from flatport.calib._params import PortParams, get_group
+from flatport.calib._params import get_group
 from flatport.data_synth.calib_scenes import port_errors, scene_bound
 from flatport.data_synth.views import typical_scene
+from tests.helpers import truth_params
+from tests.tolerances import (
+    CLEAN_REJECTED_MAX,
+    COARSE_D_REL,
+    NOISELESS_ABS,
+    OUTLIER_RECALL,
+    START_DEPTH_REL,
+    START_DIR_DEG,
+    START_OUTLIER_SHARE,
+    STD_VS_CRB,
+)
 
-START_DIR_DEG = 2.0
-START_DEPTH_REL = 0.1
-COARSE_D_REL = 0.3
-NOISELESS_ABS = 1e-6
-START_OUTLIER_SHARE = 0.9
-RIG_ABS = 1e-12
-# as in tests/test_calib.py
-STD_VS_CRB = 1.5
-OUTLIER_RECALL = 0.95
-CLEAN_REJECTED_MAX = 3
 R0 = 1.333
 FREE = ["normal", "distance", "ratio"]
 
 
 def _problem(scene):
     return views_and_problem(scene.object_points, scene.image_points, scene.K, scene.dist, ())[0]
-
-
-def _truth(prob, scene):
-    poses = np.array([np.concatenate(p) for p in scene.poses])
-    return prob.params([PortParams.from_port(scene.port)], poses)
 
 
 def _centroid_in_camera(rvec, tvec, obj):
@@ -59,9 +46,17 @@ def noiseless():
     scene = typical_scene(11, noise_px=0.0)
     prob = _problem(scene)
     start = stages.start(prob, R0)
-    coarse, steps = stages.coarse(prob, start, R0, np.zeros(0))
-    full = stages.full(prob, coarse, FREE, start.weights)
-    return types.SimpleNamespace(scene=scene, prob=prob, start=start, coarse=coarse, steps=steps, full=full)
+    coarse = stages.coarse(prob, start, R0, np.zeros(0))
+    full = stages.full(prob, coarse.fit, FREE, start.weights, restart_distance=coarse.restart_distance)
+    return types.SimpleNamespace(
+        scene=scene,
+        prob=prob,
+        start=start,
+        coarse=coarse.fit,
+        steps=coarse.steps,
+        port_start=coarse.port_start,
+        full=full,
+    )
 
 
 def test_start_poses_near_truth(noiseless):
@@ -85,14 +80,16 @@ def test_start_robust_weights_drop_gross_outliers():
     assert np.all(start.weights[prob.V :] == 0)  # padding views stay out
 
 
-def test_coarse_holds_the_axis_and_ratio(noiseless):
+def test_coarse_holds_the_ratio_and_frees_the_normal(noiseless):
+    """The multi-start frees d and the normal (r held at its start); it records every start it ran."""
     s = noiseless
     port = s.coarse.params.port_of(0)
-    assert np.array_equal(port.normal_ab, [0.0, 0.0]) and np.exp(port.log_ratio) == pytest.approx(
-        R0, abs=1e-15
-    )
-    assert abs(np.exp(port.log_distance) / float(s.scene.port.distance) - 1) < COARSE_D_REL
+    assert np.exp(port.log_ratio) == pytest.approx(R0, abs=1e-15)
+    assert abs(float(port.distance) / float(s.scene.port.distance) - 1) < COARSE_D_REL
     assert s.steps >= s.coarse.steps > 0 and np.isfinite(s.coarse.ssr)
+    summary = s.port_start.summary()
+    assert summary["chosen"] == s.port_start.best.name and len(summary["starts"]) >= 2
+    assert min(t["cost"] for t in summary["starts"]) == pytest.approx(s.coarse.ssr)
 
 
 def test_full_recovers_noiseless_truth(noiseless):
@@ -100,13 +97,13 @@ def test_full_recovers_noiseless_truth(noiseless):
     err = port_errors(s.prob.camera(s.full.params).port, s.scene.port)
     assert s.full.success and err["normal_deg"] < NOISELESS_ABS
     assert abs(err["distance"]) < NOISELESS_ABS and abs(err["ratio"]) < NOISELESS_ABS
-    stages.check_orientations(s.prob, s.full.params)  # tilted boards: no error
+    assert stages.check_orientations(s.prob, s.full.params) is None  # tilted boards: no warning
 
 
 def test_robust_rejects_outliers_from_a_good_fit():
     scene = typical_scene(5, outlier_fraction=0.05, outlier_px=(20.0, 40.0))
     prob = _problem(scene)
-    rob = stages.robust(prob, types.SimpleNamespace(params=_truth(prob, scene)), FREE)
+    rob = stages.robust(prob, types.SimpleNamespace(params=truth_params(prob, scene)), FREE)
     truth = np.concatenate(scene.outlier_masks)
     rejected = ~np.concatenate([rob.inliers[v, : len(m)] for v, m in enumerate(scene.outlier_masks)])
     assert rejected[truth].mean() >= OUTLIER_RECALL and rejected[~truth].sum() <= CLEAN_REJECTED_MAX
@@ -119,7 +116,7 @@ def noisy_full():
     """Scene 4 (r = the nominal 1.333) fitted from its truth with normal, distance and ratio free."""
     scene = typical_scene(4)
     prob = _problem(scene)
-    full = stages.full(prob, types.SimpleNamespace(params=_truth(prob, scene)), FREE)
+    full = stages.full(prob, types.SimpleNamespace(params=truth_params(prob, scene)), FREE)
     return scene, prob, full
 
 
@@ -127,7 +124,7 @@ def test_nominal_and_noise_sigma(noisy_full):
     scene, prob, full = noisy_full
     nom = stages.nominal(full.params, R0, np.zeros(0), distance=0.06)
     port = nom.port_of(0)
-    assert np.array_equal(port.normal_ab, [0, 0]) and np.exp(port.log_distance) == pytest.approx(0.06)
+    assert np.array_equal(port.normal_ab, [0, 0]) and float(port.distance) == pytest.approx(0.06)
     assert np.array_equal(nom.ref_from_board, full.params.ref_from_board)  # only the camera's groups move
     sigma = stages.noise_sigma(prob, full, FREE, prob.w[0])
     assert abs(sigma - scene.noise_px) < 0.1 * scene.noise_px

@@ -89,9 +89,59 @@ DENSE_VALID_SHARE_160 = 0.85
 # against the mpmath derivative, relative to the largest entry.
 EXTREME_PX_REL = 1e-13
 EXTREME_JAC_REL = 1e-9
+
+# --- test_calib.py / test_calib_stages.py / test_calib_images.py / test_calib_jacobian.py / test_calib_rig.py:
+# housing and rig calibration. CRB_SIGMAS (above) bounds each seed's |error| by 4 sigma of the Cramér–Rao
+# bound (p ~ 6e-5 per Gaussian component).
+NOISELESS_ABS = 1e-6  # noiseless views: normal [deg], d [m], r, thickness [m] (issue)
+STD_VS_CRB = 1.5  # reported std within a factor 1.5 of the bound at the truth
+ROBUST_CRB_FACTOR = 2.0  # robust with 5 % outliers: within 2x the bound (issue), times CRB_SIGMAS
+OUTLIER_RECALL = 0.95  # share of the >= 20 px outliers the robust fit rejects
+CLEAN_REJECTED_MAX = 3  # clean corners the robust fit rejects (chi^2 alone: ~0.1 of ~1000)
+DETECTION_SIGMA_PX = 0.1  # rendered-image detection noise is ~0.06 px RMS; the bound is computed for 0.1 px
+TRUTH_RESIDUAL_PX = 1e-9  # residuals of noiseless pixels at the truth: the same float64 projection twice
+RIG_ABS = 1e-12  # rig algebra (poses between cameras, rig start from exact poses): a few O(1) products
+# The stages: the start puts each board on its image's pinhole ray, and refraction moves the true board off
+# that ray by about a degree at these view angles; distance x r approximates the refractive depth
+# (paraxially exact) to ~8 %; the coarse fit's d (the multi-start's loose short fits; the bound dates from
+# when it held the normal on the axis, ~10 % off for a 1 deg tilt); the pinhole start's 3 px floor leaves
+# out most outliers of 20-40 px.
+START_DIR_DEG = 2.0
+START_DEPTH_REL = 0.1
+COARSE_D_REL = 0.3
+START_OUTLIER_SHARE = 0.9
+# --- test_robust_calib.py (issue 11, items 1-3; see that file's header)
+# The estimate's distance from the many-start ML point, in sigma of the bound (the issue's bar).
+ROBUST_ML_SIGMAS = 0.1
+# chi^2 by which a tight fit started at the truth may beat the estimate (loose start fits stop at 1e-6 rel).
+ROBUST_SAME_MINIMUM = 1e-3
+# Profile limit of a quadratic profile against its closed form (the bisection stops at 2 % of the bracket).
+ROBUST_PROFILE_REL = 0.02
 # --- test_rig.py: a rig calibration's estimate against the Cramér–Rao bound at the truth
 RIG_CRB_SIGMAS = 4.0  # per-scene |error| < 4 sigma_CRB (p ~ 6e-5 per Gaussian component)
 RIG_STD_VS_CRB = 1.5  # reported std within a factor 1.5 of the bound at the truth
+
+# --- test_triangulate.py: two-eye triangulation
+TRI_EXACT_REL = 1e-9  # noise-free points recovered to this fraction of their depth (round trip is ~1e-12)
+TRI_CRB_RATIO = 1.1  # refined error vs the per-point CRB (the issue's target; 3000 points spread ~2 %)
+TRI_LENGTH_REL = (
+    2e-3  # median relative length error, broadside fish, b = 0.5 m, sigma = 0.2 px (issue's 0.2 %)
+)
+TRI_PATHS_REL = (
+    1e-12  # the midpoint's two closed forms differ by rounding: eps x conditioning (>= 1/150), ~1e-13
+)
+TRI_CONVERGED_SIGMA = 1e-2  # one Gauss-Newton step vs four, in CRB sigma (variance changes by < 1e-4)
+
+# --- test_refractor.py: the inverse's sensitivity over its error estimate (random directions, per row): at most
+# 1.5 (the estimate adds the magnitudes of the angle, distance and weight paths; random directions reach ~1 of
+# that, 1.5 leaves room for the second-order term), and a median of at least 0.05 (an estimate 20x too
+# pessimistic would flag good rows).
+SENSITIVITY_OVER_ESTIMATE_MAX = 1.5
+SENSITIVITY_OVER_ESTIMATE_MEDIAN_MIN = 0.05
+
+# --- test_cli_triangulate.py: the CLI's points against the library call on the same pixels [m] (CSV text with
+# 17 significant digits: a round trip at rounding level)
+CLI_POINT_M = 1e-9
 
 # --- test_native.py: the native kernels (flatport/_native.cpp) against the JAX kernels they mirror. Same
 # formulas and operation order; XLA:CPU contracts multiply-adds into FMAs and has its own rsqrt, so single

@@ -1,8 +1,8 @@
 """`calibrate_housing`: the port (normal, distance, ratio, layer thicknesses) and the board poses of one camera
 from views of a known target, by Levenberg–Marquardt (Optimistix) on refractive reprojection residuals.
 
-A pipeline of the stages in `_stages`: start -> coarse -> full -> [robust] -> [select] -> uncertainty ->
-result.
+A pipeline of the stages in `_stages`: start -> coarse (the multi-start over the coplanarity axis, the
+optical axis and tilted normals) -> full -> [robust] -> [select] -> uncertainty -> verdicts -> result.
 """
 
 import contextlib
@@ -80,8 +80,12 @@ def calibrate_housing(
     Returns:
         `HousingResult`.
     Raises:
-        ValueError: too few views or corners, mismatched shapes, non-finite corners, all boards parallel.
+        ValueError: no views, too few corners, mismatched shapes, non-finite corners; views whose information
+            does not determine the board poses, or the free groups left after the selection (the message
+            names the rank, the condition and what is missing). One view of a non-planar target is enough;
+            boards all parallel are a warning in the result, not an error.
     """
+    # (Long for its 13 documented arguments only: the body is the stage pipeline, read top to bottom.)
     say = progress or (lambda _msg: None)
     ratio = check_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
     nominal_ratio = check_positive(nominal_ratio, "nominal_ratio", "e.g. 1.333", optional=False)
@@ -94,19 +98,20 @@ def calibrate_housing(
     start = stages.start(prob, r0, robust)
     timings["init_poses"] = time.perf_counter() - t0
     with _timed(timings, "coarse_search"):
-        say("coarse search over the port distance")
-        fit, steps = stages.coarse(prob, start, r0, thick0)
+        say("start: port axis from coplanarity, short fits over normals and distances")
+        coarse = stages.coarse(prob, start, r0, thick0, free_normal="normal" not in fixed)
+        fit, steps = coarse.fit, coarse.steps
     free = _free_groups(prob.n_layers(), fixed, refine_intrinsics)
     with _timed(timings, "full_model"):
         say(f"full model: {', '.join(free)} and {prob.V} board poses")
-        fit = stages.full(prob, fit, free, start.weights)
+        fit = stages.full(prob, fit, free, start.weights, restart_distance=coarse.restart_distance)
         steps += fit.steps
         weights, inliers = prob.w[0], prob.w[0][: prob.V] > 0
         if robust:
             fit, weights, inliers, robust_steps = stages.robust(prob, fit, free)
             steps += robust_steps
             say(f"robust: {int((~inliers & (prob.w[0][: prob.V] > 0)).sum())} corners rejected")
-    stages.check_orientations(prob, fit.params)
+    parallel = stages.check_orientations(prob, fit.params)
     sigma = stages.noise_sigma(prob, fit, free, weights)
     held, tests = {}, []
     if select:
@@ -118,6 +123,12 @@ def calibrate_housing(
     held.update((g, "fixed by the caller") for g in sorted(fixed))
     with _timed(timings, "uncertainty"):
         unc = stages.uncertainty(prob, fit, free, sigma, weights)
+    with _timed(timings, "verdicts"):
+        verdicts, warnings = stages.verdicts(
+            prob, fit, free, held, weights, sigma, unc, thick0, r0, extra_warnings=[parallel]
+        )
     timings["total"] = time.perf_counter() - t0
     timings["lm_steps_before_selection"] = steps
-    return stages.result(prob, fit, free, held, tests, sigma, inliers, unc, timings)
+    return stages.result(
+        prob, fit, free, held, tests, sigma, inliers, unc, timings, coarse.port_start, verdicts, warnings
+    )

@@ -16,7 +16,7 @@
     PortParams (internal coordinates, all O(1) and unconstrained)
       normal_ab: (2,)    n = (a, b, 1) / |(a, b, 1)|: a smooth 2-dof chart around the optical axis, valid for
                          tilts well below 90 degrees
-      log_distance: ()   log d [m]; log space, so no iterate makes d non-positive
+      distance: ()       d [m], used as max(distance, DISTANCE_FLOOR) (see there why not log d)
       log_ratio: ()      log r
       log_thickness: (L,) log of each layer's thickness [m] (the layers' ratios are data, held)
 
@@ -37,14 +37,35 @@ import flatport
 
 # Thickness used for a layer "absent" in a nested test: its effect on the pixels is ~1e-9 of one layer's.
 ABSENT_THICKNESS = 1e-9
+# d is stored in metres and used clamped: d = max(distance, DISTANCE_FLOOR). In log d the cost flattens as
+# d -> 0: when the views' best d is the bound, LM crawled toward it (200 steps, ending at d ~ 1e-14 m), and a
+# start that went there never came back. A smooth reflecting chart sqrt(u^2 + floor^2) reaches the bound,
+# but slowly (~120 LM steps: the Gauss-Newton model misses the kink). In metres LM steps onto the floor in a
+# few steps; there d's Jacobian column is zero and the fit stops. A fit can also land there by mistake (a
+# first step with bad poses), so fits that end on the floor are checked (`_start.fit_off_the_floor`): if the
+# cost falls as d rises from the floor they restart above it. 1 um is no different from 0 for any housing: an
+# estimate on the floor is "at the bound d = 0" (`_verdicts`).
+DISTANCE_FLOOR = 1e-6
 INTRINSICS_NAMES = ("k_fx", "k_fy", "k_cx", "k_cy")
+
+
+def distance_from_chart(distance):
+    """d [m] of the stored entry: max(distance, DISTANCE_FLOOR) (traceable; a float in, a float out)."""
+    if isinstance(distance, (float, np.floating)):
+        return max(float(distance), DISTANCE_FLOOR)
+    return jnp.maximum(distance, DISTANCE_FLOOR)
+
+
+def distance_chart_slope(distance):
+    """d d / d (stored entry) (numpy): 1 above the floor, 0 on it."""
+    return 1.0 if float(distance) > DISTANCE_FLOOR else 0.0
 
 
 class PortParams(eqx.Module):
     """A flat port's stack of interfaces in internal coordinates (see the module docstring)."""
 
     normal_ab: jax.Array
-    log_distance: jax.Array
+    distance: jax.Array
     log_ratio: jax.Array
     log_thickness: jax.Array
 
@@ -58,7 +79,7 @@ class PortParams(eqx.Module):
         thick = np.maximum(np.asarray(thicknesses, np.float64).reshape(-1), ABSENT_THICKNESS)
         return cls(
             np.array([n[0] / n[2], n[1] / n[2]]),
-            np.log(np.float64(distance)),
+            np.float64(distance),
             np.log(np.float64(ratio)),
             np.log(thick),
         )
@@ -80,7 +101,8 @@ class PortParams(eqx.Module):
         normal = jnp.stack([a, b, jnp.ones_like(a)])
         thick = jnp.exp(self.log_thickness)
         layers = tuple((thick[i], layer_ratios[i]) for i in range(layer_ratios.shape[0]))
-        return flatport.FlatPort(normal, jnp.exp(self.log_distance), jnp.exp(self.log_ratio), layers=layers)
+        d = distance_from_chart(self.distance)
+        return flatport.FlatPort(normal, d, jnp.exp(self.log_ratio), layers=layers)
 
     def to_port_numpy(self, layer_ratios):
         """The same `FlatPort` with concrete values computed in numpy (no JAX dispatch for a one-off)."""
@@ -88,7 +110,7 @@ class PortParams(eqx.Module):
         thick = np.exp(np.asarray(self.log_thickness, np.float64))
         return flatport.FlatPort(
             np.array([ab[0], ab[1], 1.0]),
-            float(np.exp(self.log_distance)),
+            distance_from_chart(float(self.distance)),
             float(np.exp(self.log_ratio)),
             layers=[(float(t), float(r)) for t, r in zip(thick, layer_ratios, strict=True)],
         )
@@ -251,7 +273,7 @@ def _locate(params, group, camera):
     if group == "normal":
         return (lambda p: port(p).normal_ab), None
     if group == "distance":
-        return (lambda p: port(p).log_distance), None
+        return (lambda p: port(p).distance), None
     if group == "ratio":
         return (lambda p: port(p).log_ratio), None
     if group.startswith("thickness") and group[9:].isdigit():
@@ -293,7 +315,7 @@ def natural_values(params, camera=0):
     port = params.port_of(camera)
     v = np.array([*np.asarray(port.normal_ab, np.float64), 1.0])
     out = dict(normal=v / np.linalg.norm(v))
-    out["distance"] = float(np.exp(port.log_distance))
+    out["distance"] = distance_from_chart(float(port.distance))
     out["ratio"] = float(np.exp(port.log_ratio))
     for i, lt in enumerate(np.asarray(port.log_thickness)):
         out[f"thickness{i}"] = float(np.exp(lt))
@@ -310,7 +332,7 @@ def reported_entries(params, prefix="", camera=0):
         (prefix + "normal_a", int(pcol.normal_ab[0]), 1.0),
         (prefix + "normal_b", int(pcol.normal_ab[1]), 1.0),
     ]
-    entries.append((prefix + "distance", int(pcol.log_distance), float(np.exp(port.log_distance))))
+    entries.append((prefix + "distance", int(pcol.distance), distance_chart_slope(port.distance)))
     entries.append((prefix + "ratio", int(pcol.log_ratio), float(np.exp(port.log_ratio))))
     for i, (c, lt) in enumerate(
         zip(np.ravel(pcol.log_thickness), np.asarray(port.log_thickness), strict=True)

@@ -118,7 +118,7 @@ def _nominal(prob, params, r0, thicknesses):
     for k in range(1 if prob.shared_port else prob.C):
         port = params.port_of(k)
         nominal = PortParams(
-            np.zeros(2), np.asarray(port.log_distance), np.log(r0), np.log(np.maximum(thicknesses[k], 1e-300))
+            np.zeros(2), np.asarray(port.distance), np.log(r0), np.log(np.maximum(thicknesses[k], 1e-300))
         )
         if prob.shared_port:
             out = eqx.tree_at(lambda p: p.shared_port, out, nominal)

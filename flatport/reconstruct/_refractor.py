@@ -45,10 +45,6 @@ import numpy as np
 import flatport
 
 
-def _check_points(name, points):
-    return flatport.checks.points(points, name)
-
-
 def _check_port(port):
     flatport.checks.instance(port, "port", flatport.FlatPort, "flatport.FlatPort")
 
@@ -84,7 +80,7 @@ def _angles(v, port):
     deeper medium (slabs..., points' medium) cos(theta_j) and tan(theta_j); valid (no TIR, v . n > 0)."""
     n = port.normal
     c0 = v @ n
-    radial = v - c0[:, None] * n
+    radial = v - c0[:, None] * n[None, :]
     p = _safe_sqrt(jnp.sum(radial * radial, axis=-1))
     e_lat = radial / jnp.where(p > 0, p, 1.0)[:, None]
     cos_j, tan_j, ok = _media(c0, p, port)
@@ -160,7 +156,7 @@ def focal_distances(points_in_camera, port):
     """(t_T (N,), t_S (N,), v (N, 3), valid (N,)): tangential and sagittal focal distances from the eye along
     the unit eye ray v of each point (module docstring). Invalid rows NaN."""
     _check_port(port)
-    points = _check_points("points_in_camera", points_in_camera)
+    points = flatport.checks.points(points_in_camera, "points_in_camera")
     return _focal_distances(points, port)
 
 
@@ -189,7 +185,7 @@ def refractor_with_mask(points_in_camera, port, baseline=None):
     supported. Invalid rows (point not beyond the last interface, b along the eye ray) are NaN.
     """
     _check_port(port)
-    points = _check_points("points_in_camera", points_in_camera)
+    points = flatport.checks.points(points_in_camera, "points_in_camera")
     b = _check_baseline(baseline, points.shape[0])
     t_t, t_s, v, ok = _focal_distances(points, port)
     if b is None:
