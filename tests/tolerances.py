@@ -142,3 +142,8 @@ SENSITIVITY_OVER_ESTIMATE_MEDIAN_MIN = 0.05
 # --- test_cli_triangulate.py: the CLI's points against the library call on the same pixels [m] (CSV text with
 # 17 significant digits: a round trip at rounding level)
 CLI_POINT_M = 1e-9
+
+# --- test_native.py: the native kernels (flatport/_native.cpp) against the JAX kernels they mirror. Same
+# formulas and operation order; XLA:CPU contracts multiply-adds into FMAs and has its own rsqrt, so single
+# operations differ by an ulp and the results by a few ulps of each row's largest value.
+NATIVE_REL = 64 * EPS
