@@ -8,7 +8,7 @@ AQUACAL_STAMP := $(AQUACAL_VENV)/.installed-stamp
 
 .PHONY: demo test bench lint clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py flatport/_native.cpp
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e ".[test]"

@@ -336,15 +336,15 @@ def _one_port(e, r, sx, sy, iterations, with_u):
     except ValueError as err:
         raise ValueError(f"e, r, sx, sy must broadcast together; got sx{sx.shape}, sy{sy.shape}") from err
     k = DEFAULT_ITERATIONS if iterations is None else int(iterations)
-    if not (np.isfinite(e) and np.isfinite(r) and e >= 0 and r > 0):
+    if not (np.isfinite(e) and np.isfinite(r) and e >= 0 and RATIO_RANGE[0] <= r <= RATIO_RANGE[1]):
+        # as the general path: NaN for no such port (r outside RATIO_RANGE: no such media)
         nan = jnp.full(shape, jnp.nan)
         return nan, (nan if with_u else None)
     e, r, dense = np.float64(e), np.float64(r), bool(r >= 1.0)
     if isinstance(sx, np.ndarray) and isinstance(sy, np.ndarray):
         rows = [np.broadcast_to(a, shape).reshape(-1) for a in (sx, sy)]  # views where no broadcast is needed
         kernel = lambda a, b: _one_port_jit(e, r, a, b, dense, k, with_u)
-        in_range = RATIO_RANGE[0] <= r <= RATIO_RANGE[1]  # beyond it the JAX kernel decides, as before
-        native = _native.ENABLED and e > 0 and r != 1.0 and in_range and jax.default_backend() == "cpu"
+        native = _native.ENABLED and e > 0 and r != 1.0 and jax.default_backend() == "cpu"
         if native and _native.top_level():
             # one fused native loop; the rows it flags (closed-form branches, non-finite) by the JAX kernel
             y, u, flag = _native.refrax(e, r, dense, k, rows[0], rows[1], with_u)

@@ -72,7 +72,9 @@ def _camera_body(make, points, pixels):
 
 def _round_trip(cam, points, uv, ok):
     """A valid pixel's back-projected ray passes through its point (well-conditioned rows: moderate sizes)."""
-    size = np.linalg.norm(points, axis=1) if points.size else np.zeros(0)
+    # the draws reach 1.7e308, where the size overflows to inf: such rows are left out below anyway
+    with np.errstate(over="ignore"):
+        size = np.linalg.norm(points, axis=1) if points.size else np.zeros(0)
     keep = ok & (size > 1e-3) & (size < 1e3)
     if not keep.any():
         return
