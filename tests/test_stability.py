@@ -99,12 +99,16 @@ def test_refractor_round_trip():
     assert tiny["flagged_undetermined"] > 0
 
 
-def test_calibration_one_view_is_documented_value_error():
+def test_calibration_without_views_or_corners_is_a_documented_value_error():
+    # one view is enough where its information fixes the model (issue 11; tests/test_robust_calib.py); none,
+    # or a view of fewer corners than a pose needs, is refused naming what is missing
     from flatport import calib, data_synth
 
     sc = data_synth.typical_scene(1, 1)
-    with pytest.raises(ValueError, match="views"):
-        calib.calibrate_housing(sc.object_points, sc.image_points, sc.K, sc.dist)
+    with pytest.raises(ValueError, match="no views given"):
+        calib.calibrate_housing([], [], sc.K, sc.dist)
+    with pytest.raises(ValueError, match="view 0: 1 corners, at least 6"):
+        calib.calibrate_housing([sc.object_points[0][:1]], [sc.image_points[0][:1]], sc.K, sc.dist)
 
 
 # ------------------------------------------------------------------ the step-count rule (flatport/_tolerance)
