@@ -32,6 +32,7 @@ practice, on rendered textured scenes with exact depth.
 import os
 import time
 
+import jax
 import numpy as np
 
 from flatport import opencv_adapter as cvad
@@ -247,7 +248,7 @@ def dense_rows(rig, pairs, pin):
         uv_l, uv_r = pin.raw_pixels(ur, vr, d)
         t1, c1 = time.perf_counter(), time.process_time()
         tri = reconstruct.triangulate(rig, uv_l, uv_r, method="refined")
-        tri.points.block_until_ready()
+        jax.block_until_ready(tri.points)  # numpy in, numpy out: already there; jax arrays: wait
         t_exact, c_exact = t_sgbm + time.perf_counter() - t1, c_sgbm + time.process_time() - c1
         X_true, hit = scene_points(rig, scene, uv_l, "left")
         z_true = np.where(hit, X_true[:, 2], np.nan)

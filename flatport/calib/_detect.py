@@ -11,6 +11,9 @@ A view counts as found with at least `min_corners` corners that span the board's
 """
 
 import dataclasses
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -138,15 +141,26 @@ def detect_board(gray_image, board, name="", min_corners=MIN_CORNERS):
 
 def detect_views(images, board, names=None, progress=None, min_corners=MIN_CORNERS):
     """Detect `board` in each of `images` (iterable of 8-bit grey (H, W) arrays, or callables returning one,
-    so that a folder is read one image at a time). Returns a list of `ViewDetection`, one per image."""
-    det = _Detector(board, min_corners)
+    so that a folder is read one image at a time). Returns a list of `ViewDetection`, one per image.
+
+    The images are read and searched on one thread per core (OpenCV releases the GIL in both), each thread
+    with its own detector; results and progress lines keep the images' order."""
+    _Detector(board, min_corners)  # a board that cannot be detected is refused before any image is read
+    images = list(images)
+    local = threading.local()
+
+    def one(k):
+        det = getattr(local, "detector", None)
+        if det is None:
+            det = local.detector = _Detector(board, min_corners)
+        img = images[k]() if callable(images[k]) else images[k]
+        return det(_gray(img, f"images[{k}]"), names[k] if names is not None else str(k))
+
     out = []
-    for k, img in enumerate(images):
-        name = names[k] if names is not None else str(k)
-        img = img() if callable(img) else img
-        d = det(_gray(img, f"images[{k}]"), name)
-        out.append(d)
-        if progress:
-            state = f"found {d.n_corners} corners" + (f" ({d.note})" if d.note else "")
-            progress(f"detect {k + 1}: {name}: {state if d.found else 'NOT used: ' + d.reason}")
+    with ThreadPoolExecutor(max_workers=max(1, min(len(images), os.cpu_count() or 1))) as pool:
+        for k, d in enumerate(pool.map(one, range(len(images)))):
+            out.append(d)
+            if progress:
+                state = f"found {d.n_corners} corners" + (f" ({d.note})" if d.note else "")
+                progress(f"detect {k + 1}: {d.name}: {state if d.found else 'NOT used: ' + d.reason}")
     return out

@@ -101,10 +101,12 @@ def column_groups(prob, params):
     return names
 
 
-def _free_report(prob, params, groups, weights):
+def _free_report(prob, params, groups, weights, jac=None):
+    # jac: a fit's Jacobian at params with these weights, whose free columns include `groups` and the poses
+    # (held columns are zero, so the free ones are the same numbers): no Jacobian program to trace
     free = prob.mask(groups)
     m = flatten(free).astype(bool)
-    J = jacobian(params, prob.args(params, free, weights))[:, m]
+    J = (jacobian(params, prob.args(params, free, weights)) if jac is None else np.asarray(jac))[:, m]
     return analyse_information(J, column_groups(prob, params)[m])
 
 
@@ -124,12 +126,12 @@ def _views_text(views):
     return f"view {views[0]}" if len(views) == 1 else "views " + ", ".join(map(str, views))
 
 
-def check_poses_determined(prob, params, weights=None):
+def check_poses_determined(prob, params, weights=None, jac=None):
     """ValueError unless the views determine every board pose with the port held at params (the least a
     calibration needs); the message says which views do not fix their board's pose and why (corners on a
     line), what to do (drop them or use non-degenerate views), and the rank and condition of the
     information."""
-    ident = _free_report(prob, params, [], weights)
+    ident = _free_report(prob, params, [], weights, jac)
     if ident.determined:
         return
     line = collinear_views(prob.objs)

@@ -154,7 +154,7 @@ def select_model(
     held, records = {}, []
     # 1. identifiability, one group at a time (the worst first), refitting after each
     for _ in range(len(free)):
-        unc = prob.uncertainty(fit.params, prob.mask(free), sigma, weights)
+        unc = prob.uncertainty(fit.params, prob.mask(free), sigma, weights, jac=fit.jacobian)
         profiles = Profiles(prob, fit, free, weights, sigma)
         bad = [g for g in free if undetermined(g, unc, nat, profiles)]
         if not bad:

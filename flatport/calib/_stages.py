@@ -104,7 +104,8 @@ def coarse(prob, start, ratio, thicknesses, free_normal=True):
     held; d and (free_normal) the normal free. ValueError if the views do not determine the board poses
     even with the port held (the message names the rank and what is missing)."""
     port_start, steps = start_port(prob, start.poses, ratio, thicknesses, start.weights, free_normal)
-    check_poses_determined(prob, port_start.payload.params, start.weights)
+    fit = port_start.payload
+    check_poses_determined(prob, fit.params, start.weights, jac=fit.jacobian)
     return Coarse(port_start.payload, steps, port_start)
 
 
@@ -206,7 +207,7 @@ def select(prob, fit, free, nominal_params, weights, sigma):
 def uncertainty(prob, fit, free, sigma, weights):
     """`Uncertainty` of the free parameters at the fit (marginal over the poses). ValueError if a std is not
     finite because the information has a null direction (the message names the rank and the groups)."""
-    unc = prob.uncertainty(fit.params, prob.mask(free), sigma, weights)
+    unc = prob.uncertainty(fit.params, prob.mask(free), sigma, weights, jac=fit.jacobian)
     stds = [unc.std.get(k, 0.0) for k in unc.names] + [unc.normal_deg.get("", 0.0)]
     if not all(np.isfinite(stds)):
         check_model_determined(prob, fit.params, free, weights)
