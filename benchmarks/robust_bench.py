@@ -22,73 +22,23 @@ import numpy as np
 
 import flatport
 from flatport import calib
-from flatport.calib._calib_problem import views_and_problem
-from flatport.calib._init import initial_poses
-from flatport.calib._params import PortParams, natural_values
-from flatport.calib._start import angle_deg, tilted_ring
+from flatport.calib._ml_reference import ml_point
+from flatport.calib._start import angle_deg
 from flatport.data_synth.boards import BoardSpec
+from flatport.data_synth.calib_scenes import scene_bound
 from flatport.data_synth.hard_ports import hard_port_scene
-from flatport.data_synth.peers import CALIBMAR_FLAT, calibmar_flat_scene, tank_two_plane_scene
+from flatport.data_synth.peers import (
+    CALIBMAR_FLAT,
+    CALIBMAR_LAYERS,
+    CALIBMAR_RATIO,
+    calibmar_flat_scene,
+    tank_two_plane_scene,
+)
 from flatport.data_synth.views import typical_camera
-
-CALIBMAR_RATIO = CALIBMAR_FLAT["n_water"] / CALIBMAR_FLAT["n_air"]
-CALIBMAR_LAYERS = ((CALIBMAR_FLAT["glass_thickness"], CALIBMAR_FLAT["n_glass"] / CALIBMAR_FLAT["n_air"]),)
 
 
 def scene_crb(scene, free):
-    return calib.cramer_rao_bound(
-        scene.object_points,
-        scene.K,
-        scene.dist,
-        scene.port,
-        np.array(scene.rvecs),
-        np.array(scene.tvecs),
-        scene.noise_px,
-        free=free,
-    )
-
-
-def _problem(scene, layers):
-    return views_and_problem(scene.object_points, scene.image_points, scene.K, scene.dist, layers)
-
-
-def _port_of(params):
-    nat = natural_values(params)
-    return nat["normal"], nat["distance"], nat["ratio"]
-
-
-def truth_start(prob, scene):
-    """The full vector at the truth (port and poses)."""
-    poses = np.concatenate([np.array(scene.rvecs), np.array(scene.tvecs)], axis=1)
-    return prob.params([PortParams.from_port(scene.port)], poses)
-
-
-ML_TILTS_DEG = (5.0, 15.0)
-ML_DISTANCES = (0.005, 0.02, 0.08)
-
-
-def ml_point(scene, layers, free, ratio0, tilts_deg=ML_TILTS_DEG, distances=ML_DISTANCES):
-    """The lowest-cost tight fit over many starts: the truth, and the optical axis plus rings of four normals
-    at each tilt in tilts_deg, each at every distance [m], from the pinhole poses (distances=(): the truth
-    only). Returns dict(normal, distance, ratio, cost, starts)."""
-    prob, thick0 = _problem(scene, layers)
-    mask = prob.mask(free)
-    ys = [truth_start(prob, scene)]
-    if distances:
-        poses0, _, _ = initial_poses(prob.objs, prob.imgs[0], prob.K[0], prob.dist[0], ratio0)
-        normals = [np.array([0.0, 0.0, 1.0])] + [n for t in tilts_deg for n in tilted_ring(t)]
-        ys += [
-            prob.params([PortParams.from_values(n, d, ratio0, thick0)], poses0)
-            for n in normals
-            for d in distances
-        ]
-    best = None
-    for y in ys:
-        fit = prob.fit(y, mask)
-        if np.isfinite(fit.ssr) and (best is None or fit.ssr < best.ssr):
-            best = fit
-    n, d, r = _port_of(best.params)
-    return dict(normal=n, distance=d, ratio=r, cost=best.ssr, starts=len(ys))
+    return scene_bound(scene, free=free)
 
 
 def calibmar_rows(seeds):

@@ -17,18 +17,20 @@ import numpy as np
 import pytest
 
 import flatport
-from benchmarks.robust_bench import CALIBMAR_LAYERS, CALIBMAR_RATIO, FREE, ml_point, scene_crb
 from flatport import calib
 from flatport.calib._identify import analyse_information
+from flatport.calib._ml_reference import ml_point
 from flatport.calib._profile import ONE_SIDED_95_CHI2, profile_upper_limit
 from flatport.calib._start import angle_deg, axis_from_coplanarity, port_start, start_schedule
 from flatport.calib._verdicts import Verdict, plausibility_warnings, verdict_table
 from flatport.data_synth import calibmar_flat_scene, hard_port_scene, tank_two_plane_scene
 from flatport.data_synth.boards import BoardSpec
-from flatport.data_synth.peers import CALIBMAR_FLAT
+from flatport.data_synth.calib_scenes import scene_bound
+from flatport.data_synth.peers import CALIBMAR_FLAT, CALIBMAR_LAYERS, CALIBMAR_RATIO
 from flatport.data_synth.views import typical_camera
 from tests import tolerances as tol
 
+FREE = ("normal", "distance", "ratio")  # the hard ports' estimated groups, as the bench
 ML_SIGMAS = tol.ROBUST_ML_SIGMAS
 CRB_SIGMAS = tol.CRB_SIGMAS
 SAME_MINIMUM = tol.ROBUST_SAME_MINIMUM
@@ -85,7 +87,7 @@ def test_calibmar_flat_port_meets_their_bar_at_the_ml_point():
         layers=CALIBMAR_LAYERS,
         fix=("thickness",),
     )
-    crb = scene_crb(scene, ("normal", "distance"))
+    crb = scene_bound(scene, free=("normal", "distance"))
     d = float(res.port.distance)
     assert angle_deg(res.port.normal, scene.port.normal) < CALIBMAR_FLAT["bar_normal_deg"]
     assert abs(d - CALIBMAR_FLAT["distance"]) < CALIBMAR_FLAT["bar_distance"]
@@ -110,7 +112,7 @@ def test_hard_ports_within_the_bound(seed):
         fix=("thickness",),
         select=False,
     )
-    crb = scene_crb(scene, FREE)
+    crb = scene_bound(scene, free=FREE)
     assert angle_deg(res.port.normal, scene.port.normal) < CRB_SIGMAS * crb.normal_deg[""]
     assert abs(float(res.port.distance) - hp.distance) < CRB_SIGMAS * crb.std["distance"]
     assert abs(float(res.port.ratio) - float(scene.port.ratio)) < CRB_SIGMAS * crb.std["ratio"]
@@ -182,7 +184,7 @@ def test_one_view_of_a_two_plane_target_through_a_tank():
     res = calib.calibrate_housing(
         scene.object_points, scene.image_points, scene.K, scene.dist, ratio=1.0, layers=((0.2, 1.333),)
     )
-    crb = scene_crb(scene, ("normal", "thickness"))
+    crb = scene_bound(scene, free=("normal", "thickness"))
     assert res.verdicts["thickness0"].kind == "determined"
     assert abs(float(res.port.thicknesses[0]) - 0.26) < CRB_SIGMAS * crb.std["thickness0"]
     assert angle_deg(res.port.normal, scene.port.normal) < CRB_SIGMAS * crb.normal_deg[""]

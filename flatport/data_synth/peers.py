@@ -43,6 +43,8 @@ from .views import (
 
 __all__ = [
     "CALIBMAR_FLAT",
+    "CALIBMAR_LAYERS",
+    "CALIBMAR_RATIO",
     "TANK",
     "calibmar_flat_scene",
     "tank_two_plane_scene",
@@ -75,6 +77,11 @@ CALIBMAR_FLAT = dict(
     bar_normal_deg=0.04,
     bar_distance=0.01,
 )
+
+
+# the ratios calibmar's test holds, as flatport's arguments: water over air, and its glass layer [m]
+CALIBMAR_RATIO = CALIBMAR_FLAT["n_water"] / CALIBMAR_FLAT["n_air"]
+CALIBMAR_LAYERS = ((CALIBMAR_FLAT["glass_thickness"], CALIBMAR_FLAT["n_glass"] / CALIBMAR_FLAT["n_air"]),)
 
 
 def _rotation_axis_angle(axis, angle):
