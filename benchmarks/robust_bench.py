@@ -29,6 +29,7 @@ from flatport.data_synth.calib_scenes import scene_bound
 from flatport.data_synth.hard_ports import hard_port_scene
 from flatport.data_synth.peers import (
     CALIBMAR_FLAT,
+    CALIBMAR_HELD,
     CALIBMAR_LAYERS,
     CALIBMAR_RATIO,
     calibmar_flat_scene,
@@ -47,13 +48,7 @@ def calibmar_rows(seeds):
         scene = calibmar_flat_scene(seed)
         t0 = time.perf_counter()
         res = calib.calibrate_housing(
-            scene.object_points,
-            scene.image_points,
-            scene.K,
-            scene.dist,
-            ratio=CALIBMAR_RATIO,
-            layers=CALIBMAR_LAYERS,
-            fix=("thickness",),
+            scene.object_points, scene.image_points, scene.K, scene.dist, **CALIBMAR_HELD
         )
         dt = time.perf_counter() - t0
         crb = scene_crb(scene, ("normal", "distance"))

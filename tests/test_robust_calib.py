@@ -26,7 +26,7 @@ from flatport.calib._verdicts import Verdict, plausibility_warnings, verdict_tab
 from flatport.data_synth import calibmar_flat_scene, hard_port_scene, tank_two_plane_scene
 from flatport.data_synth.boards import BoardSpec
 from flatport.data_synth.calib_scenes import scene_bound
-from flatport.data_synth.peers import CALIBMAR_FLAT, CALIBMAR_LAYERS, CALIBMAR_RATIO
+from flatport.data_synth.peers import CALIBMAR_FLAT, CALIBMAR_HELD, CALIBMAR_LAYERS, CALIBMAR_RATIO
 from flatport.data_synth.views import typical_camera
 from tests import tolerances as tol
 
@@ -79,13 +79,7 @@ def test_calibmar_flat_port_meets_their_bar_at_the_ml_point():
     drove to d = 1e-14 m. Their bar holds, and the estimate is the many-start ML point (within 0.1 sigma)."""
     scene = calibmar_flat_scene(0)
     res = calib.calibrate_housing(
-        scene.object_points,
-        scene.image_points,
-        scene.K,
-        scene.dist,
-        ratio=CALIBMAR_RATIO,
-        layers=CALIBMAR_LAYERS,
-        fix=("thickness",),
+        scene.object_points, scene.image_points, scene.K, scene.dist, **CALIBMAR_HELD
     )
     crb = scene_bound(scene, free=("normal", "distance"))
     d = float(res.port.distance)

@@ -43,6 +43,7 @@ from .views import (
 
 __all__ = [
     "CALIBMAR_FLAT",
+    "CALIBMAR_HELD",
     "CALIBMAR_LAYERS",
     "CALIBMAR_RATIO",
     "TANK",
@@ -82,6 +83,8 @@ CALIBMAR_FLAT = dict(
 # the ratios calibmar's test holds, as flatport's arguments: water over air, and its glass layer [m]
 CALIBMAR_RATIO = CALIBMAR_FLAT["n_water"] / CALIBMAR_FLAT["n_air"]
 CALIBMAR_LAYERS = ((CALIBMAR_FLAT["glass_thickness"], CALIBMAR_FLAT["n_glass"] / CALIBMAR_FLAT["n_air"]),)
+# calibrate_housing's keywords that hold what their test holds (ratios and the glass), d and the normal free
+CALIBMAR_HELD = dict(ratio=CALIBMAR_RATIO, layers=CALIBMAR_LAYERS, fix=("thickness",))
 
 
 def _rotation_axis_angle(axis, angle):
