@@ -8,6 +8,7 @@ from . import _config  # noqa: F401
 from ._blocks import BLOCK_ROWS as BLOCK_ROWS
 from ._blocks import map_row_blocks as map_row_blocks
 from ._camera import RefractiveCamera as RefractiveCamera
+from ._camera import project_numpy as project_numpy
 from ._camera import refract_direction as refract_direction
 from ._config import COMPILER_OPTIONS as COMPILER_OPTIONS
 from ._config import compilation_cache_dir as compilation_cache_dir
@@ -36,6 +37,7 @@ from ._distortion import validate_dist as validate_dist
 from ._intrinsics import apply_K as apply_K
 from ._intrinsics import apply_K_inverse as apply_K_inverse
 from ._intrinsics import validate_K as validate_K
+from ._native import native_kernels_enabled as native_kernels_enabled
 from ._port import FlatPort as FlatPort
 from ._port import refrax as refrax
 from ._port import refrax_path as refrax_path
@@ -49,5 +51,7 @@ from ._tolerance import iteration_error_bound as iteration_error_bound
 from ._tolerance import iterations_for_camera as iterations_for_camera
 from ._transforms import invert_transform as invert_transform
 from ._transforms import rotation_from_rvec as rotation_from_rvec
+from ._transforms import rotations_from_rvecs as rotations_from_rvecs
 from ._transforms import rvec_from_rotation as rvec_from_rotation
+from ._transforms import rvecs_from_rotations as rvecs_from_rotations
 from ._transforms import transform_points as transform_points

@@ -17,6 +17,8 @@ Projection = refrax on the first interface (exact, see `_raysolve`) -> pinhole n
 Back-projection = K^-1 -> undistortion -> ray -> vector Snell at every interface.
 """
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -25,7 +27,7 @@ import numpy as np
 from . import _blocks, _config, _native
 from . import _checks as checks
 from ._dask_rows import is_dask_collection, map_dask_rows
-from ._distortion import _STEP_TOL, _valid_s, undistort, undistort_columns, validate_dist
+from ._distortion import _STEP_TOL, _valid_s, undistort, undistort_columns, valid_s_host, validate_dist
 from ._intrinsics import validate_K
 from ._port import PARAXIAL_SQ, FlatPort, lateral_fractions, port_frame
 from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale, window_scale
@@ -76,7 +78,8 @@ class RefractiveCamera(eqx.Module):
         self.iterations = check_iterations(iterations)
         # The distortion's valid range is a root search on dist alone: once here, not on every projection.
         # (A camera rebuilt from traced parameters recomputes it inside the trace.)
-        self.valid_radius_sq = _valid_s_jit(self.dist)
+        d = checks.concrete_values(self.dist)
+        self.valid_radius_sq = _valid_s_jit(self.dist) if d is None else jax.device_put(_valid_s_cached(*d))
 
     # ------------------------------------------------------------------ projection
 
@@ -120,6 +123,8 @@ class RefractiveCamera(eqx.Module):
         if params is not None:  # numpy in, numpy out: one native loop; the rows it flags by the JAX kernels
             uv, ok, flag = _native.project(host, params, with_mask)
             redo = np.flatnonzero(flag)
+            if redo.size == 0:  # (no JAX call: its first use would compile a block for nothing)
+                return uv, ok
             fixed = self._project_host(host[redo], with_mask, dense, lens, finish, _blocks.FLAGGED_BLOCK_ROWS)
             if fixed is not None:  # (None: inside a trace after all; the one staged call below)
                 uv[redo] = fixed[0]
@@ -372,6 +377,8 @@ class RefractiveCamera(eqx.Module):
         if params is not None:  # numpy in, numpy out: one native loop; the rows it flags by the JAX kernels
             origin, direction, ok, flag = _native.backproject(host, params, True)
             redo = np.flatnonzero(flag)
+            if redo.size == 0:
+                return [origin], direction, ok
             block = _blocks.FLAGGED_BLOCK_ROWS
             fixed = self._backproject_host(host[redo], all_crossings, structure, block)
             if fixed is not None:  # (None: inside a trace after all; the one staged call below)
@@ -480,15 +487,20 @@ def _native_project_params(cam, dense, lens):
     if ready is None or dense is not True:
         return None
     K, dist, s_c, n, d, r = ready
+    return _project_params_of(
+        K, dist, s_c, n, d, r, lens if lens is not None else (False,) * 9, cam.iterations
+    )
+
+
+def _project_params_of(K, dist, s_c, n, d, r, zeros, iterations):
     if not (_PORT_RANGE[0] <= d <= _PORT_RANGE[1]) or not (r > 1.0) or not np.isfinite(r):
         return None
-    zeros = lens if lens is not None else (False,) * 9
     A, B = r * r, (r - 1.0) * (r + 1.0)
     inv_r = 1.0 / r
     head = [n[0], n[1], n[2], d, A, B, 1.0 / np.sqrt(A), 1.0 / np.sqrt(B), np.sqrt(A), np.sqrt(B), inv_r]
     head += [0.5 * (inv_r - inv_r * inv_r * inv_r), PARAXIAL_SQ, _LARGE, d * n[0], d * n[1], d * n[2]]
     lens_params = [K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], *dist, s_c]
-    return np.array(head + lens_params + [float(z) for z in zeros] + [float(cam.iterations)], np.float64)
+    return np.array(head + lens_params + [float(z) for z in zeros] + [float(iterations)], np.float64)
 
 
 def _native_backproject_params(cam, structure):
@@ -504,6 +516,39 @@ def _native_backproject_params(cam, structure):
 
 
 _valid_s_jit = jax.jit(_valid_s)
+
+
+@functools.lru_cache(maxsize=256)
+def _valid_s_cached(*dist):
+    # cameras of one lens share it: the host search (~10 ms) runs once per lens
+    return np.float64(valid_s_host(np.array(dist)))
+
+
+def project_numpy(K, dist, normal, distance, ratio, points_in_camera, iterations=DEFAULT_ITERATIONS):
+    """`RefractiveCamera(K, dist, FlatPort(normal, distance, ratio)).project_with_mask(points_in_camera)` for
+    numpy values, without building the modules (their checks and transfers cost ~1 ms a call): for loops that
+    project the same rows through many cameras, such as a finite-difference Jacobian. One interface; the
+    values must be valid (they are not checked). Rows the native kernels cannot take, and the whole call when
+    the native kernels are off or unavailable, go through the JAX kernels."""
+    K, dist = np.asarray(K, np.float64), np.zeros(8) + np.pad(np.ravel(dist), (0, 8 - np.size(dist)))
+    n = np.asarray(normal, np.float64)
+    n = n / np.sqrt(np.sum(n * n))
+    d, r = float(distance), float(ratio)
+    points = np.ascontiguousarray(points_in_camera, np.float64)
+    camera = lambda: RefractiveCamera(K, dist, FlatPort(n, d, r), iterations)  # noqa: E731
+    if not _native.ENABLED or jax.default_backend() != "cpu":
+        return camera().project_with_mask(points)
+    zeros = tuple(bool(x == 0.0) for x in dist) + (bool(K[0, 1] == 0.0),)
+    params = _project_params_of(K, dist, float(_valid_s_cached(*dist)), n, d, r, zeros, iterations)
+    if params is None:
+        return camera().project_with_mask(points)
+    uv, ok, flag = _native.project(points, params, True)
+    redo = np.flatnonzero(flag)
+    if redo.size:
+        uv[redo], ok[redo] = camera().project_with_mask(points[redo])
+    return uv, ok
+
+
 _project_jit = _config.filter_jit(
     lambda cam, points, dense, with_mask, lens: cam._project_kernel(points, False, dense, with_mask, lens),
     compiler_options=_config.PROJECTION_OPTIONS,

@@ -64,7 +64,7 @@ def real(value, name):
     _check_real_dtype(name, dtype)
     if isinstance(arr, jax.Array):
         return arr if dtype == np.float64 else arr.astype(jnp.float64)
-    return jnp.asarray(np.asarray(arr, np.float64))
+    return jax.device_put(np.asarray(arr, np.float64))  # (jnp.asarray compiles a copy per new shape)
 
 
 def real_numpy(value, name):

@@ -55,7 +55,7 @@ def validate_dist(dist) -> jax.Array:
     whenever dist is concrete (not inside jit/vmap/grad tracing).
     """
     if dist is None:
-        return jnp.zeros(8)
+        return jax.device_put(np.zeros(8))
     d = checks.real(dist, "dist")
     shape = d.shape
     if d.ndim == 2 and 1 in shape:
@@ -68,6 +68,8 @@ def validate_dist(dist) -> jax.Array:
     v = checks.concrete_values(d)
     if v is not None and not np.all(np.isfinite(v)):
         raise ValueError(f"dist must be finite, got {v.tolist()}")
+    if v is not None:  # concrete: padded on the host, no JAX dispatch
+        return jax.device_put(np.concatenate([v.reshape(-1), np.zeros(8 - d.shape[0])]))
     return jnp.concatenate([d, jnp.zeros(8 - d.shape[0])])
 
 
@@ -123,73 +125,110 @@ def distort(xy, dist) -> jax.Array:
 # ---------------------------------------------------------------- valid radius
 
 
-def _valid_polys(d):
+class _Ops:
+    """The array library of the valid-radius search: jax.numpy and lax for the kernels, numpy and Python loops
+    on the host (`valid_s_host`: the same search without a compilation, for one-off concrete lenses)."""
+
+    def __init__(self, xp, fori_loop, as_int, as_float):
+        self.xp, self.fori_loop, self.as_int, self.as_float = xp, fori_loop, as_int, as_float
+
+
+def _host_fori(lo, hi, body, init):
+    for i in range(lo, hi):
+        init = body(i, init)
+    return init
+
+
+_JAX = _Ops(
+    jnp,
+    lax.fori_loop,
+    lambda v: lax.bitcast_convert_type(v, jnp.int64),
+    lambda v: lax.bitcast_convert_type(v, jnp.float64),
+)
+_HOST = _Ops(
+    np,
+    _host_fori,
+    lambda v: np.asarray(v, np.float64).view(np.int64),
+    lambda v: np.asarray(v, np.int64).view(np.float64),
+)
+
+
+def _valid_polys(d, xp=jnp):
     """Ascending coefficients (2, 7) of N(s) (sign of g') and Q(s) (denominator)."""
-    z = jnp.zeros(())
-    p = jnp.stack([jnp.ones(()), d[0], d[1], d[4]])
-    q = jnp.stack([jnp.ones(()), d[5], d[6], d[7]])
-    a = p * jnp.arange(1.0, 8.0, 2.0)  # P + 2 s P'
-    dq = jnp.stack([d[5], 2.0 * d[6], 3.0 * d[7]])
-    n = jnp.convolve(a, q) - 2.0 * jnp.concatenate([z[None], jnp.convolve(p, dq)])
-    return jnp.stack([n, jnp.concatenate([q, jnp.zeros(3)])])
+    z = xp.zeros(())
+    p = xp.stack([xp.ones(()), d[0], d[1], d[4]])
+    q = xp.stack([xp.ones(()), d[5], d[6], d[7]])
+    a = p * xp.arange(1.0, 8.0, 2.0)  # P + 2 s P'
+    dq = xp.stack([d[5], 2.0 * d[6], 3.0 * d[7]])
+    n = xp.convolve(a, q) - 2.0 * xp.concatenate([z[None], xp.convolve(p, dq)])
+    return xp.stack([n, xp.concatenate([q, xp.zeros(3)])])
 
 
-def _polyval(c, s):
+def _polyval(c, s, xp=jnp):
     """Ascending coefficients c (..., 7) at s (..., m) -> (..., m), Horner."""
-    acc = jnp.broadcast_to(c[..., -1:], jnp.shape(s))
+    acc = xp.broadcast_to(c[..., -1:], xp.shape(s))
     for i in range(c.shape[-1] - 2, -1, -1):
         acc = acc * s + c[..., i : i + 1]
     return acc
 
 
-def _bisect(c, lo, hi):
+def _bisect(c, lo, hi, ops=_JAX):
     """Per interval, the first float in (lo, hi] where sign(p) differs from sign(p(lo)).
 
     Bisection on the int64 bit pattern of non-negative floats (ordered like the floats).
     """
-    sign_lo = jnp.sign(_polyval(c, lo))
-    as_int = lambda v: lax.bitcast_convert_type(v, jnp.int64)
-    as_float = lambda v: lax.bitcast_convert_type(v, jnp.float64)
+    xp = ops.xp
+    sign_lo = xp.sign(_polyval(c, lo, xp))
 
     def step(_, state):
         lo_b, hi_b = state
         mid_b = lo_b + (hi_b - lo_b) // 2
-        same = jnp.sign(_polyval(c, as_float(mid_b))) == sign_lo
-        return jnp.where(same, mid_b, lo_b), jnp.where(same, hi_b, mid_b)
+        same = xp.sign(_polyval(c, ops.as_float(mid_b), xp)) == sign_lo
+        return xp.where(same, mid_b, lo_b), xp.where(same, hi_b, mid_b)
 
-    _, hi_b = lax.fori_loop(0, 64, step, (as_int(lo), as_int(hi)))
-    return as_float(hi_b)
+    _, hi_b = ops.fori_loop(0, 64, step, (ops.as_int(lo), ops.as_int(hi)))
+    return ops.as_float(hi_b)
 
 
-def _first_nonpositive(c):
+def _first_nonpositive(c, ops=_JAX):
     """First s in (0, _S_MAX] with p(s) <= 0 for ascending coefficients c (B, 7), p(0) > 0; else inf.
 
     Breakpoints are kept padded to 6 per polynomial (padding _S_MAX gives empty intervals).
     """
+    xp = ops.xp
     derivs = [c]
     for _ in range(5):
         derivs.append(
-            jnp.concatenate([derivs[-1][:, 1:] * jnp.arange(1.0, 7.0)[None, :], derivs[-1][:, :1] * 0], 1)
+            xp.concatenate([derivs[-1][:, 1:] * xp.arange(1.0, 7.0)[None, :], derivs[-1][:, :1] * 0], 1)
         )
-    derivs = jnp.stack(derivs)  # (6, B, 7): p, p', ..., p^(5)
-    zero = jnp.zeros((c.shape[0], 1))
-    top = jnp.full((c.shape[0], 1), _S_MAX)
+    derivs = xp.stack(derivs)  # (6, B, 7): p, p', ..., p^(5)
+    zero = xp.zeros((c.shape[0], 1))
+    top = xp.full((c.shape[0], 1), _S_MAX)
 
     def level(i, breaks):  # roots of p^(5 - i), isolated by those of p^(6 - i)
         ck = derivs[5 - i]
-        lo = jnp.concatenate([zero, breaks], 1)
-        hi = jnp.concatenate([breaks, top], 1)
-        plo, phi = _polyval(ck, lo), _polyval(ck, hi)
+        lo = xp.concatenate([zero, breaks], 1)
+        hi = xp.concatenate([breaks, top], 1)
+        plo, phi = _polyval(ck, lo, xp), _polyval(ck, hi, xp)
         # Extra breakpoints (a zero at an endpoint) are harmless; missing ones are not.
-        change = jnp.sign(plo) != jnp.sign(phi)
-        root = jnp.where(plo == 0, lo, _bisect(ck, lo, hi))
-        return jnp.sort(jnp.where(change, root, _S_MAX), axis=1)[:, :6]
+        change = xp.sign(plo) != xp.sign(phi)
+        root = xp.where(plo == 0, lo, _bisect(ck, lo, hi, ops))
+        return xp.sort(xp.where(change, root, _S_MAX), axis=1)[:, :6]
 
-    breaks = lax.fori_loop(0, 5, level, jnp.full((c.shape[0], 6), _S_MAX))
-    lo = jnp.concatenate([zero, breaks], 1)
-    hi = jnp.concatenate([breaks, top], 1)
-    hit = _polyval(c, hi) <= 0
-    return jnp.min(jnp.where(hit, _bisect(c, lo, hi), jnp.inf), axis=1)
+    breaks = ops.fori_loop(0, 5, level, xp.full((c.shape[0], 6), _S_MAX))
+    lo = xp.concatenate([zero, breaks], 1)
+    hi = xp.concatenate([breaks, top], 1)
+    hit = _polyval(c, hi, xp) <= 0
+    return xp.min(xp.where(hit, _bisect(c, lo, hi, ops), xp.inf), axis=1)
+
+
+def valid_s_host(dist):
+    """`_valid_s` of concrete coefficients (any length validate_dist takes) on the host: a float, no JAX."""
+    d = np.zeros(8)
+    flat = np.asarray(dist if dist is not None else (), np.float64).reshape(-1)
+    d[: flat.size] = flat
+    with np.errstate(over="ignore", invalid="ignore"):  # polynomials at _S_MAX, as in the kernels
+        return float(np.min(_first_nonpositive(_valid_polys(d, np), _HOST)))
 
 
 @jax.jit
@@ -230,7 +269,11 @@ def distortion_valid_radius(dist) -> jax.Array:
 
     Points with x^2 + y^2 < rho_c^2 are valid. Differentiable in dist (implicit function theorem).
     """
-    return _valid_radius_jit(validate_dist(dist))
+    d = validate_dist(dist)
+    v = checks.concrete_values(d)
+    if v is not None:  # concrete: the same search on the host, no compilation
+        return jax.device_put(np.sqrt(np.float64(valid_s_host(v))))
+    return _valid_radius_jit(d)
 
 
 def distort_with_mask(xy, dist, valid_radius=None):

@@ -37,6 +37,11 @@ TASK_ROWS = 1 << 17
 _pool = None
 
 
+def native_kernels_enabled():
+    """Whether the public calls use the native kernels now (`ENABLED`, read at each call)."""
+    return ENABLED
+
+
 def top_level():
     """Not inside a jax trace (jit, vmap, grad): there a call with closed-over numpy stages into the trace
     as before, through the JAX kernels."""

@@ -15,6 +15,7 @@ its distance from the axis through the camera along n plays s_y.
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import _checks as checks
 from . import _config
@@ -51,10 +52,16 @@ class FlatPort(eqx.Module):
 
     def __init__(self, normal, distance, ratio, layers=()):
         normal = checks.vector(normal, "normal", 3, "the port's normal, from the camera into the water")
-        nrm = checks.concrete_values(jnp.linalg.norm(normal))
-        if nrm is not None and not nrm > 0:
-            raise ValueError("normal must be a finite non-zero 3-vector (the port's normal), got [0, 0, 0]")
-        self.normal = normal / jnp.linalg.norm(normal)
+        v = checks.concrete_values(normal)
+        if v is None:
+            self.normal = normal / jnp.linalg.norm(normal)
+        else:  # on the host: a concrete port costs no JAX dispatch (nor, the first time, a compilation)
+            nrm = np.sqrt(np.sum(v * v))
+            if not nrm > 0:
+                raise ValueError(
+                    "normal must be a finite non-zero 3-vector (the port's normal), got [0, 0, 0]"
+                )
+            self.normal = jax.device_put(v / nrm)
         self.distance = _length_or_ratio(distance, "distance", "it is the camera-to-port distance in metres")
         self.ratio = _length_or_ratio(
             ratio, "ratio", "it is n_medium / n_camera_side, e.g. 1.333", RATIO_RANGE
@@ -74,8 +81,9 @@ class FlatPort(eqx.Module):
             rats.append(
                 _length_or_ratio(lr, f"layers[{i}] ratio", "slab index / camera-side index", RATIO_RANGE)
             )
-        self.thicknesses = jnp.stack(thick) if thick else jnp.zeros((0,))
-        self.layer_ratios = jnp.stack(rats) if rats else jnp.zeros((0,))
+        empty = jax.device_put(np.zeros(0))  # (jnp.zeros compiles a program the first time)
+        self.thicknesses = jnp.stack(thick) if thick else empty
+        self.layer_ratios = jnp.stack(rats) if rats else empty
 
     @property
     def n_layers(self) -> int:

@@ -5,12 +5,48 @@ points_in_camera = R(rvec) @ points_in_board + tvec.
 """
 
 import jax.numpy as jnp
+import numpy as np
 
 from . import _checks as checks
 from . import _config  # noqa: F401
 
 # Beyond this angle [rad] float64 keeps no digit of the angle modulo 2 pi (and |rvec|^2 overflows at 1e154).
 MAX_ANGLE = 1e12
+
+
+def _rotations(rvec, xp):
+    """(..., 3, 3) rotations of Rodrigues vectors (..., 3) in the array library xp (numpy or jax.numpy)."""
+    th2 = xp.sum(rvec * rvec, axis=-1)[..., None, None]
+    small = th2 < 1e-12
+    th2_safe = xp.where(small, 1.0, th2)
+    th = xp.sqrt(th2_safe)
+    # sin(t)/t and (1 - cos(t))/t^2 by their Taylor series near 0, where the closed forms divide 0 by 0.
+    a = xp.where(small, 1.0 - th2 / 6.0, xp.sin(th) / th)
+    b = xp.where(small, 0.5 - th2 / 24.0, (1.0 - xp.cos(th)) / th2_safe)
+    x, y, z = rvec[..., 0], rvec[..., 1], rvec[..., 2]
+    o = xp.zeros_like(x)
+    W = xp.stack([xp.stack([o, -z, y], -1), xp.stack([z, o, -x], -1), xp.stack([-y, x, o], -1)], -2)
+    return xp.eye(3) + a * W + b * (W @ W)
+
+
+def _rvecs(R, xp):
+    """(..., 3) Rodrigues vectors of rotations (..., 3, 3) in xp (angle in [0, pi])."""
+    w = xp.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    s = 0.5 * xp.sqrt(xp.sum(w * w, axis=-1))
+    c = xp.clip(0.5 * (xp.trace(R, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0)
+    th = xp.arctan2(s, c)
+    # Near pi the antisymmetric part vanishes: take the axis from the symmetric part instead.
+    near_pi = c < -0.99
+    B = 0.5 * (R + xp.swapaxes(R, -1, -2)) - c[..., None, None] * xp.eye(3)
+    k = xp.argmax(xp.diagonal(B, axis1=-2, axis2=-1), axis=-1)
+    row = xp.take_along_axis(B, k[..., None, None], axis=-2)[..., 0, :]
+    axis_pi = row / xp.sqrt(xp.maximum(xp.take_along_axis(row, k[..., None], axis=-1), 1e-300))
+    axis_pi = axis_pi * xp.where(xp.sum(axis_pi * w, axis=-1) < 0, -1.0, 1.0)[..., None]
+    big = s > 1e-12
+    scale = xp.where(big, th / xp.where(big, 2.0 * s, 1.0), 0.5 + th * th / 12.0)
+    norm_pi = xp.sqrt(xp.sum(axis_pi * axis_pi, axis=-1))[..., None]
+    unit_pi = axis_pi / xp.where(norm_pi > 0, norm_pi, 1.0)
+    return xp.where(near_pi[..., None], th[..., None] * unit_pi, scale[..., None] * w)
 
 
 def rotation_from_rvec(rvec):
@@ -21,33 +57,26 @@ def rotation_from_rvec(rvec):
         raise ValueError(
             f"rvec's angle |rvec| = {float(angle):.3g} rad has no digits left; reduce it modulo 2 pi"
         )
-    th2 = rvec @ rvec
-    small = th2 < 1e-12
-    th2_safe = jnp.where(small, 1.0, th2)
-    th = jnp.sqrt(th2_safe)
-    # sin(t)/t and (1 - cos(t))/t^2 by their Taylor series near 0, where the closed forms divide 0 by 0.
-    a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
-    b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / th2_safe)
-    x, y, z = rvec
-    W = jnp.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    return jnp.eye(3) + a * W + b * (W @ W)
+    return _rotations(rvec, jnp)
 
 
 def rvec_from_rotation(R):
     """Rodrigues vector (3,) of a rotation matrix (3, 3) (inverse of `rotation_from_rvec`, angle in [0, pi])."""
     R = checks.rotation(R, "R", "a (3, 3) rotation matrix")
-    w = jnp.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    s = 0.5 * jnp.linalg.norm(w)
-    c = jnp.clip(0.5 * (jnp.trace(R) - 1.0), -1.0, 1.0)
-    th = jnp.arctan2(s, c)
-    # Near pi the antisymmetric part vanishes: take the axis from the symmetric part instead.
-    near_pi = c < -0.99
-    B = 0.5 * (R + R.T) - c * jnp.eye(3)
-    k = jnp.argmax(jnp.diag(B))
-    axis_pi = B[k] / jnp.sqrt(jnp.maximum(B[k, k], 1e-300))
-    axis_pi = axis_pi * jnp.where(axis_pi @ w < 0, -1.0, 1.0)
-    scale = jnp.where(s > 1e-12, th / jnp.where(s > 1e-12, 2.0 * s, 1.0), 0.5 + th * th / 12.0)
-    return jnp.where(near_pi, th * axis_pi / jnp.linalg.norm(axis_pi), scale * w)
+    return _rvecs(R, jnp)
+
+
+def rotations_from_rvecs(rvecs):
+    """(k, 3, 3) rotations of (k, 3) Rodrigues vectors: `rotation_from_rvec`'s formula on the host (numpy,
+    no JAX dispatch or compilation; for start values and one-off conversions)."""
+    rvecs = np.asarray(rvecs, np.float64).reshape(-1, 3)
+    return _rotations(rvecs, np)
+
+
+def rvecs_from_rotations(Rs):
+    """(k, 3) Rodrigues vectors of (k, 3, 3) rotations: `rvec_from_rotation`'s formula on the host (numpy)."""
+    Rs = np.asarray(Rs, np.float64).reshape(-1, 3, 3)
+    return _rvecs(Rs, np)
 
 
 def transform_points(R, t, points):

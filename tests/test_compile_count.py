@@ -58,6 +58,10 @@ def test_new_camera_and_new_values_do_not_recompile():
     pts = _points(700, 0)
     uv = cam.project(pts)
     cam.backproject(uv)
+    # the rows the native kernels hand back to JAX (here undistortions that did not converge) compile their
+    # block on first use: a first camera with that much distortion warms it
+    warm = _camera(0.06, 1.335, -0.11, 0.025, fx=1050.0)
+    warm.backproject(warm.project(_points(900, 2)))
     flatport.refrax_2d(0.05, 1.333, pts[:, 2], pts[:, 0])
     with compile_events() as seen:
         other = _camera(0.07, 1.34, -0.12, 0.03, fx=1100.0)  # same structure, every value different

@@ -147,3 +147,12 @@ CLI_POINT_M = 1e-9
 # formulas and operation order; XLA:CPU contracts multiply-adds into FMAs and has its own rsqrt, so single
 # operations differ by an ulp and the results by a few ulps of each row's largest value.
 NATIVE_REL = 64 * EPS
+
+# --- test_host_fit.py: the host LM (forward-difference Jacobian, numpy, native projection) against the traced
+# optimistix solve on the same problem. Both stop at the Cauchy test (rtol 1e-8): estimates agree to far below
+# their sigma (measured ~1e-6 sigma), and the sigmas, from Jacobians accurate to ~1e-7 relative, to ~1e-7.
+HOST_FIT_SIGMAS = 1e-3
+HOST_FIT_STD_REL = 1e-5
+# The host twins of the Rodrigues formulas and the lens' valid-radius search: same operations, without XLA's
+# fused multiply-adds (an ulp per operation).
+HOST_TWIN_REL = 16 * EPS

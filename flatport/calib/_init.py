@@ -6,7 +6,6 @@ targets, a 3x4 projection for non-planar ones. Seen through a flat port the boar
 ratio r (paraxially the depths shrink by 1/r, the lateral positions do not), so tvec_z is multiplied by r.
 """
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -122,8 +121,9 @@ def robust_pinhole_pose(obj, xy, floor):
     return R, t, keep
 
 
-_rvecs_from_rotations = jax.jit(jax.vmap(flatport.rvec_from_rotation))
-rotations_from_rvecs = jax.jit(jax.vmap(flatport.rotation_from_rvec))
+# flatport's Rodrigues formulas on the host: start values need no compilation
+_rvecs_from_rotations = flatport.rvecs_from_rotations
+rotations_from_rvecs = flatport.rotations_from_rvecs
 
 
 def initial_poses(objs, imgs, K, dist, ratio0, valid_radius=None):

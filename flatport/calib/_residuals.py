@@ -9,6 +9,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import flatport
 
@@ -74,7 +75,8 @@ def project(camera, points, s_valid):
 
 def lens_valid_s(dist):
     """Squared valid radius of the lens model (inf when unlimited), computed once outside the solver."""
-    return jnp.asarray(float(flatport.distortion_valid_radius(jnp.asarray(dist))) ** 2)
+    # device_put, not jnp.asarray: that compiles a copy program the first time
+    return jax.device_put(np.float64(float(flatport.distortion_valid_radius(np.asarray(dist))) ** 2))
 
 
 def view_residuals(camera, pts_cam, img, w, s_valid):

@@ -8,7 +8,6 @@ cameras share. Cameras that share no frame with the reference are reached throug
 most frames with the ones already placed.
 """
 
-import jax.numpy as jnp
 import numpy as np
 
 from ._init import _rvecs_from_rotations, normalised_coords, robust_pinhole_pose, rotations_from_rvecs
@@ -25,15 +24,15 @@ COARSE_FITS = 2  # candidates fitted, the cheapest starts first
 
 
 def rotations(rvecs):
-    """(k, 3, 3) rotations of rotation vectors (k, 3) (flatport.rotation_from_rvec, batched; numpy out)."""
+    """(k, 3, 3) rotations of rotation vectors (k, 3) (flatport.rotations_from_rvecs)."""
     rvecs = np.asarray(rvecs, np.float64).reshape(-1, 3)
-    return np.asarray(rotations_from_rvecs(jnp.asarray(rvecs))) if len(rvecs) else np.zeros((0, 3, 3))
+    return rotations_from_rvecs(rvecs)
 
 
 def rvecs_of(Rs):
-    """(k, 3) rotation vectors of rotations (k, 3, 3) (flatport.rvec_from_rotation, batched; numpy out)."""
+    """(k, 3) rotation vectors of rotations (k, 3, 3) (flatport.rvecs_from_rotations)."""
     Rs = np.asarray(Rs, np.float64).reshape(-1, 3, 3)
-    return np.asarray(_rvecs_from_rotations(jnp.asarray(Rs))) if len(Rs) else np.zeros((0, 3))
+    return _rvecs_from_rotations(Rs)
 
 
 def average_rotation(Rs):

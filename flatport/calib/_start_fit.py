@@ -1,17 +1,14 @@
 """The start of a one-camera calibration on a `CalibProblem`: `_start`'s multi-start with its fits, and the
 check that a fit did not land on the distance floor by mistake."""
 
-import numpy as np
-
 from ._init import distance_grid, normalised_coords
-from ._params import DISTANCE_FLOOR, PortParams, get_group, held_mask, with_group
-from ._solve import residuals_jit
+from ._params import DISTANCE_FLOOR, PortParams, get_group, with_group
 from ._start import axis_from_coplanarity, fit_off_the_floor, port_start, start_schedule
 
 
 def weighted_ssr(prob, params, weights=None):
     """Sum of squared weighted residuals [px^2] of camera 0 at params (no fit)."""
-    r = np.asarray(residuals_jit(params, prob.args(params, held_mask(params), weights)))
+    r = prob.residuals(params, weights)
     return float(r @ r)
 
 

@@ -63,13 +63,31 @@ def _normal_jacobian(ab):
     return ((np.eye(3) - np.outer(n, n)) / s)[:, :2]
 
 
+GRAM_BLOCK_ROWS = 512
+
+
+def gram(J):
+    """J^T J of a Jacobian (n_res, n): by blocks of rows, each over the columns it touches. A calibration's
+    Jacobian is block-sparse (a frame's rows touch its own pose columns and the shared ones); the small
+    products also keep OpenBLAS single-threaded, where its threads made the one large product 5-30x slower
+    on a loaded 2-core machine."""
+    A = np.zeros((J.shape[1], J.shape[1]))
+    for lo in range(0, J.shape[0], GRAM_BLOCK_ROWS):
+        B = J[lo : lo + GRAM_BLOCK_ROWS]
+        nz = np.flatnonzero(np.any(B != 0, axis=0))
+        if nz.size:
+            Bn = B[:, nz]
+            A[np.ix_(nz, nz)] += Bn.T @ Bn
+    return A
+
+
 def covariance(J, free, sigma, entries, normals=()):
     """Uncertainty from a Jacobian J (n_res, n_params), the free columns (bool (n_params,)) and the pixel
     sigma. entries: (name, column, d natural / d internal) of the parameters to report, in report order;
     normals: (prefix, column a, column b, (a, b)) of each port normal chart, reported as an angle."""
     free_cols = np.flatnonzero(free)
     Jf = J[:, free_cols]
-    info = Jf.T @ Jf / sigma**2
+    info = gram(Jf) / sigma**2
     cov, undet, cond = _scaled_inverse(info)
     pos = {int(k): i for i, k in enumerate(free_cols)}
     names, rows, grads, std = [], [], [], {}

@@ -16,7 +16,6 @@ import dataclasses
 from typing import NamedTuple
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -73,9 +72,9 @@ def _backproject(camera, pixels):
     return _chunked(_backproject_chunk, camera, pixels, 0.0)
 
 
-# One Rodrigues: flatport's, batched and jitted (one compilation per batch shape).
-_rotations_from_rvecs = jax.jit(jax.vmap(flatport.rotation_from_rvec))
-_rvecs_from_rotations = jax.jit(jax.vmap(flatport.rvec_from_rotation))
+# One Rodrigues: flatport's formulas, batched on the host (numpy, no compilation).
+_rotations_from_rvecs = flatport.rotations_from_rvecs
+_rvecs_from_rotations = flatport.rvecs_from_rotations
 
 
 def _rotation_from_rvec(rvec):

@@ -1,0 +1,100 @@
+"""The calibration's host path (flatport/calib/_host_fit.py) against the traced reference it replaces, and the
+host twins it runs on: `flatport.rotations_from_rvecs` / `rvecs_from_rotations`, the lens' valid-radius search,
+`flatport.project_numpy`."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import flatport
+from flatport import _native, calib
+from flatport._distortion import _valid_s, valid_s_host
+from flatport.data_synth.multicam import aquacal_minimal_scene
+from tests.test_compile_count import compile_events
+from tests.tolerances import HOST_FIT_SIGMAS, HOST_FIT_STD_REL, HOST_TWIN_REL
+
+needs_native = pytest.mark.skipif(not _native.AVAILABLE, reason="flatport._native_kernels was not built")
+
+
+def _both(fn):
+    saved = _native.ENABLED
+    try:
+        _native.ENABLED = True
+        host = fn()
+        _native.ENABLED = False
+        reference = fn()
+    finally:
+        _native.ENABLED = saved
+    return host, reference
+
+
+@needs_native
+@pytest.mark.parametrize("shared_port", [True, False])
+def test_host_fit_matches_the_traced_solve(shared_port):
+    scene = aquacal_minimal_scene(42, noise_seed=3)
+    host, ref = _both(lambda: calib.calibrate_rig(scene.in_air, scene.frames, shared_port=shared_port))
+    assert host.determined == ref.determined and host.held.keys() == ref.held.keys()
+    assert abs(host.rms - ref.rms) <= HOST_FIT_SIGMAS * ref.rms
+    for name in ref.ports:
+        d_host, d_ref = float(host.ports[name].distance), float(ref.ports[name].distance)
+        sigma = ref.std["distance" if shared_port else f"{name}_distance"]
+        assert abs(d_host - d_ref) <= HOST_FIT_SIGMAS * sigma, name
+    for key, s_ref in ref.std.items():
+        assert abs(host.std[key] / s_ref - 1.0) <= HOST_FIT_STD_REL, key
+    for name, (_R, t) in ref.cam_from_ref.items():
+        t_sigma = max(ref.std.get(f"{name}_t{k}", 0.0) for k in range(3)) or 1e-4
+        assert (
+            np.max(np.abs(np.asarray(host.cam_from_ref[name][1]) - np.asarray(t)))
+            <= HOST_FIT_SIGMAS * t_sigma
+        )
+
+
+@needs_native
+def test_calibrate_rig_compiles_nothing():
+    scene = aquacal_minimal_scene(42, noise_seed=5)
+    with compile_events() as seen:
+        calib.calibrate_rig(scene.in_air, scene.frames, shared_port=True, ratio=1.333)
+    assert seen == [], seen
+
+
+def test_rodrigues_host_twins_match_flatport():
+    rng = np.random.default_rng(7)
+    rvecs = np.concatenate(
+        [
+            rng.normal(size=(40, 3)),
+            1e-9 * rng.normal(size=(5, 3)),
+            np.zeros((1, 3)),
+            [[np.pi - 1e-4, 0.0, 0.0]],
+        ]
+    )
+    Rs = flatport.rotations_from_rvecs(rvecs)
+    ref = np.stack([np.asarray(flatport.rotation_from_rvec(v)) for v in rvecs])
+    assert np.max(np.abs(Rs - ref)) <= HOST_TWIN_REL
+    back = flatport.rvecs_from_rotations(Rs)
+    ref_back = np.stack([np.asarray(flatport.rvec_from_rotation(R)) for R in Rs])
+    assert np.max(np.abs(back - ref_back)) <= HOST_TWIN_REL * np.pi
+    assert flatport.rotations_from_rvecs(np.zeros((0, 3))).shape == (0, 3, 3)
+
+
+def test_valid_radius_host_search_matches_the_kernel():
+    rng = np.random.default_rng(11)
+    for i in range(60):
+        d = np.zeros(8)
+        n = (4, 5, 8)[i % 3]
+        d[:n] = rng.normal(size=n) * (0.01, 0.1, 0.5, 2.0)[i % 4]
+        ref, host = float(_valid_s(jnp.asarray(d))), valid_s_host(d)
+        assert (np.isinf(ref) and np.isinf(host)) or abs(host - ref) <= HOST_TWIN_REL * ref, (d, ref, host)
+    assert np.isinf(valid_s_host(np.zeros(5)))
+
+
+@needs_native
+def test_project_numpy_is_the_cameras_projection():
+    K = np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]])
+    dist = np.array([-0.12, 0.03, 1e-3, -5e-4, 0.0])
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([rng.normal(size=(500, 3)) * [1.0, 1.0, 0.2] + [0, 0, 1.5], [[0.0, 0.0, 1.0]]])
+    cam = flatport.RefractiveCamera(K, dist, flatport.FlatPort([0.05, -0.02, 1.0], 0.03, 1.333))
+    uv, ok = flatport.project_numpy(K, dist, [0.05, -0.02, 1.0], 0.03, 1.333, pts)
+    uv_ref, ok_ref = cam.project_with_mask(pts)
+    assert np.array_equal(ok, ok_ref) and not ok.all()
+    np.testing.assert_array_equal(uv[ok], np.asarray(uv_ref)[ok])
