@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from flatport import calib
+from flatport import _native, calib
 from flatport.calib._params import PortParams
 from flatport.data_synth import views
 
@@ -40,3 +40,16 @@ def scene_poses(scene):
 def truth_params(prob, scene):
     """The one-camera `RigParams` of a problem at the scene's truth (port, poses; intrinsics offsets 0)."""
     return prob.params([PortParams.from_port(scene.port)], scene_poses(scene))
+
+
+def native_and_reference(fn):
+    """fn() with the native kernels on (flatport._native.ENABLED), then with them off (the JAX reference)."""
+    saved = _native.ENABLED
+    try:
+        _native.ENABLED = True
+        native = fn()
+        _native.ENABLED = False
+        reference = fn()
+    finally:
+        _native.ENABLED = saved
+    return native, reference

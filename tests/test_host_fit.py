@@ -10,29 +10,20 @@ import flatport
 from flatport import _native, calib
 from flatport._distortion import _valid_s, valid_s_host
 from flatport.data_synth.multicam import aquacal_minimal_scene
+from tests.helpers import native_and_reference
 from tests.test_compile_count import compile_events
 from tests.tolerances import HOST_FIT_SIGMAS, HOST_FIT_STD_REL, HOST_TWIN_REL
 
 needs_native = pytest.mark.skipif(not _native.AVAILABLE, reason="flatport._native_kernels was not built")
 
 
-def _both(fn):
-    saved = _native.ENABLED
-    try:
-        _native.ENABLED = True
-        host = fn()
-        _native.ENABLED = False
-        reference = fn()
-    finally:
-        _native.ENABLED = saved
-    return host, reference
-
-
 @needs_native
 @pytest.mark.parametrize("shared_port", [True, False])
 def test_host_fit_matches_the_traced_solve(shared_port):
     scene = aquacal_minimal_scene(42, noise_seed=3)
-    host, ref = _both(lambda: calib.calibrate_rig(scene.in_air, scene.frames, shared_port=shared_port))
+    host, ref = native_and_reference(
+        lambda: calib.calibrate_rig(scene.in_air, scene.frames, shared_port=shared_port)
+    )
     assert host.determined == ref.determined and host.held.keys() == ref.held.keys()
     assert abs(host.rms - ref.rms) <= HOST_FIT_SIGMAS * ref.rms
     for name in ref.ports:

@@ -12,24 +12,12 @@ import pytest
 
 import flatport
 from flatport import _native
+from tests.helpers import native_and_reference
 from tests.tolerances import NATIVE_REL
 
 pytestmark = pytest.mark.skipif(not _native.AVAILABLE, reason="flatport._native_kernels was not built")
 
 K = np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]])
-
-
-def both(fn):
-    """fn() with the native kernels, then with the JAX kernels."""
-    saved = _native.ENABLED
-    try:
-        _native.ENABLED = True
-        native = fn()
-        _native.ENABLED = False
-        reference = fn()
-    finally:
-        _native.ENABLED = saved
-    return native, reference
 
 
 def assert_close(a, b, scale):
@@ -90,12 +78,14 @@ def _refrax_rows(seed=0):
 @pytest.mark.parametrize("iterations", [None, 2, 7])
 def test_refrax_native_matches_jax(e, r, iterations):
     sx, sy = _refrax_rows()
-    (yn, un), (yj, uj) = both(lambda: flatport.refrax_2d_yu(e, r, sx, sy, iterations=iterations))
+    (yn, un), (yj, uj) = native_and_reference(
+        lambda: flatport.refrax_2d_yu(e, r, sx, sy, iterations=iterations)
+    )
     # y may be ill-conditioned where u is not (kappa_y ~ 1e4 for a tiny e): the scale is max(|y|, |u|) ~ |s_y|
     scale = np.maximum(np.abs(yj), np.abs(uj))
     assert_close(yn, yj, scale)
     assert_close(un, uj, scale)
-    y_only, y_ref = both(lambda: flatport.refrax_2d(e, r, sx, sy, iterations=iterations))
+    y_only, y_ref = native_and_reference(lambda: flatport.refrax_2d(e, r, sx, sy, iterations=iterations))
     assert_close(y_only, y_ref, scale)
     assert isinstance(yn, np.ndarray) and yn.dtype == np.float64
 
@@ -103,7 +93,7 @@ def test_refrax_native_matches_jax(e, r, iterations):
 def test_refrax_native_broadcasts_and_keeps_shapes():
     rng = np.random.default_rng(3)
     sx, sy = rng.uniform(0.1, 2.0, (40, 1)), rng.uniform(-1.0, 1.0, (1, 30))
-    yn, yj = both(lambda: flatport.refrax_2d(0.05, 1.333, sx, sy))
+    yn, yj = native_and_reference(lambda: flatport.refrax_2d(0.05, 1.333, sx, sy))
     assert yn.shape == (40, 30)
     assert_close(yn, yj, np.abs(np.broadcast_to(sy, yj.shape)))
 
@@ -150,19 +140,19 @@ def test_camera_native_matches_jax(dist, port, skew):
     Kc[0, 1] = skew
     cam = flatport.RefractiveCamera(Kc, dist, flatport.FlatPort(*port))
     pts = _scene(30000, 1)
-    (uvn, okn), (uvj, okj) = both(lambda: cam.project_with_mask(pts))
+    (uvn, okn), (uvj, okj) = native_and_reference(lambda: cam.project_with_mask(pts))
     np.testing.assert_array_equal(okn, okj)
     # pixels: measured from the image corner, so the scale is at least the focal length (a pixel at (1, 2)
     # is not a small number, it is the corner of a 1000 px projection)
     px_scale = np.maximum(row_scale(uvj), Kc[0, 0])
     assert_close(uvn, uvj, px_scale)
-    uv_only, uv_ref = both(lambda: cam.project(pts))
+    uv_only, uv_ref = native_and_reference(lambda: cam.project(pts))
     assert_close(uv_only, uv_ref, px_scale)
     pixels = uvj[okj]
-    (on, dn, bn), (oj, dj, bj) = both(lambda: cam.backproject_with_mask(pixels))
+    (on, dn, bn), (oj, dj, bj) = native_and_reference(lambda: cam.backproject_with_mask(pixels))
     np.testing.assert_array_equal(bn, bj)
     assert_close(on, oj, row_scale(oj))
     assert_close(dn, dj, row_scale(dj))
-    (pn, qn), (pj, qj) = both(lambda: cam.backproject(pixels))
+    (pn, qn), (pj, qj) = native_and_reference(lambda: cam.backproject(pixels))
     assert_close(pn, pj, row_scale(oj))
     assert_close(qn, qj, row_scale(dj))

@@ -13,6 +13,7 @@ from ._calib_problem import CalibProblem
 from ._params import PortParams
 from ._problem import check_intrinsics, check_layers
 from ._stereo import PREFIXES, RIG_NAMES
+from ._threads import single_threaded_blas
 
 FREE_DEFAULT = ("normal", "distance", "ratio", "thickness")
 
@@ -54,6 +55,7 @@ def _truth_problem(object_points, cameras):
     return prob, [PortParams.from_port(cam.port) for cam in cameras]
 
 
+@single_threaded_blas
 def cramer_rao_bound(
     object_points,
     K,
@@ -85,6 +87,7 @@ def cramer_rao_bound(
     return prob.uncertainty(params, mask, float(sigma_px))
 
 
+@single_threaded_blas
 def stereo_cramer_rao_bound(
     object_points,
     rig,

@@ -27,6 +27,11 @@ from ._solve import MAX_STEPS, Fit
 # the O(eps / h) rounding of pixel coordinates ~1e3 px (Jacobian entries to ~1e-7 relative: the LM steps and
 # the sigmas need a few digits; central differences cost twice the projections for digits nobody reads).
 FD_STEP = 1.5e-8
+# Initial damping, relative to the largest diagonal entry of J^T J: Madsen & Nielsen's tau for a start believed
+# good (1e-6; they give 1e-3 for a poor one). Every fit here starts from a pinhole or an earlier fit: on the
+# AquaCal scene (3 noise draws, shared and per-camera ports) 1e-3 took 548 LM steps in all, 1e-6 about 300 and
+# optimistix 539.
+LAMBDA_START = 1e-6
 
 
 def host_ready(prob, params):
@@ -164,23 +169,70 @@ class _Layout:
         return J
 
     def normal_equations(self, J, r, m):
-        """J^T J and J^T r over the free columns m, frame by frame (each frame's rows touch its own pose
-        columns and the shared ones)."""
-        free_pos = -np.ones(J.shape[1], int)
-        free_pos[m] = np.arange(int(m.sum()))
-        shared = [k for k in np.flatnonzero(m) if k in self.movers]
-        A, g = np.zeros((m.sum(), m.sum())), np.zeros(m.sum())
-        n = self.per_camera
-        for v, rows in enumerate(self.frame_rows):
-            cols = [int(k) for k in self.pose_cols[v] if m[k]] + shared
-            if not cols:
-                continue
-            all_rows = np.concatenate([c * n + rows for c in range(self.prob.C)])
-            B = J[np.ix_(all_rows, cols)]
-            pos = free_pos[cols]
-            A[np.ix_(pos, pos)] += B.T @ B
-            g[pos] += B.T @ r[all_rows]
-        return A, g
+        """The damped normal equations over the free columns m, as `_Normal` blocks."""
+        return _Normal(self, J, r, m)
+
+
+class _Normal:
+    """J^T J and J^T r over the free columns, block-arrow: per frame its pose block U (6, 6) and its coupling
+    W (6, S) to the S columns every frame shares (ports, rig poses, intrinsics), and their block Vs (S, S).
+    A damped step eliminates the pose blocks (the Schur complement, as in bundle adjustment): only 6x6 and
+    S x S systems, no large product or solve (OpenBLAS's threads made those 5-30x slower on a loaded 2-core
+    machine)."""
+
+    def __init__(self, layout, J, r, m):
+        n = layout.per_camera
+        C = layout.prob.C
+        self.m = m
+        self.shared = np.array([k for k in np.flatnonzero(m) if k in layout.movers], int)
+        frames = [v for v in range(len(layout.frame_rows)) if m[layout.pose_cols[v]].any()]
+        self.frames = frames
+        self.pose_cols = layout.pose_cols[frames] if frames else np.zeros((0, 6), int)
+        self.pose_free = m[self.pose_cols]
+        S = self.shared.size
+        Fn = len(frames)
+        self.U, self.W = np.zeros((Fn, 6, 6)), np.zeros((Fn, 6, S))
+        self.gv, self.Vs, self.gs = np.zeros((Fn, 6)), np.zeros((S, S)), np.zeros(S)
+        for i, v in enumerate(frames):
+            rows = np.concatenate([c * n + layout.frame_rows[v] for c in range(C)])
+            P = J[np.ix_(rows, self.pose_cols[i])] * self.pose_free[i]
+            Q = J[np.ix_(rows, self.shared)]
+            rv = r[rows]
+            self.U[i], self.W[i], self.gv[i] = P.T @ P, P.T @ Q, P.T @ rv
+            self.Vs += Q.T @ Q
+            self.gs += Q.T @ rv
+        # pose entries without a free column (none in practice: a frame's pose is free or held whole) get an
+        # identity row, so their step is zero
+        held = ~self.pose_free
+        self.U[held[:, :, None] & np.eye(6, dtype=bool)[None]] = 1.0
+
+    def max_diagonal(self):
+        diag = [np.diagonal(self.U, axis1=1, axis2=2)[self.pose_free], np.diag(self.Vs)]
+        return max((float(np.max(d)) for d in diag if d.size), default=1.0)
+
+    def gradient(self):
+        """J^T r in the order of the free flat columns."""
+        return self._scatter(self.gv, self.gs)
+
+    def _scatter(self, per_frame, shared):
+        out = np.zeros(self.m.size)
+        out[self.pose_cols[self.pose_free]] = per_frame[self.pose_free]
+        out[self.shared] = shared
+        return out[self.m]
+
+    def step(self, lam):
+        """The damped Gauss-Newton step -(J^T J + lam I)^-1 J^T r (free columns), and delta^T J^T J delta."""
+        Ud = self.U + lam * np.eye(6)[None]
+        X = np.linalg.solve(Ud, np.concatenate([self.W, self.gv[..., None]], axis=2))  # (F, 6, S + 1)
+        Uw, Ug = X[..., :-1], X[..., -1]
+        red = self.Vs + lam * np.eye(self.shared.size) - np.einsum("fis,fit->st", self.W, Uw)
+        rhs = -self.gs + np.einsum("fis,fi->s", self.W, Ug)
+        ds = np.linalg.solve(red, rhs) if self.shared.size else np.zeros(0)
+        dv = -Ug - np.einsum("fis,s->fi", Uw, ds)
+        dv = dv * self.pose_free
+        quad = np.einsum("fi,fij,fj->", dv, self.U * self.pose_free[:, None, :], dv)
+        quad += 2.0 * np.einsum("fi,fis,s->", dv, self.W, ds) + ds @ self.Vs @ ds
+        return self._scatter(dv, ds), float(quad)
 
 
 def run_lm_host(prob, start, free, weights=None, loose=False, tolerances=None):
@@ -199,11 +251,12 @@ def run_lm_host(prob, start, free, weights=None, loose=False, tolerances=None):
     success, steps = False, 0
     while steps < MAX_STEPS and m.any():
         steps += 1
-        A, g = P.normal_equations(J, r, m)
+        normal = P.normal_equations(J, r, m)
+        g = normal.gradient()
         if lam is None:
-            lam = 1e-3 * max(float(np.max(np.diag(A))), 1e-300)
+            lam = LAMBDA_START * max(normal.max_diagonal(), 1e-300)
         try:
-            step = -np.linalg.solve(A + lam * np.eye(A.shape[0]), g)
+            step, quad = normal.step(lam)
         except np.linalg.LinAlgError:
             lam, nu = lam * nu, nu * 2.0
             continue
@@ -211,7 +264,7 @@ def run_lm_host(prob, start, free, weights=None, loose=False, tolerances=None):
         x_new[m] += step
         r_new, ok_new = P.residuals(x_new)
         cost_new = r_new @ r_new
-        predicted = -(2.0 * g @ step + step @ A @ step)
+        predicted = -(2.0 * g @ step + quad)
         small_step = bool(np.all(np.abs(step) <= atol + rtol * np.abs(x[m])))
         rho = (cost - cost_new) / predicted if predicted > 0 else -1.0
         if np.isfinite(cost_new) and rho > 0:

@@ -11,6 +11,7 @@ import time
 from . import _stages as stages
 from ._calib_problem import views_and_problem
 from ._problem import check_positive
+from ._threads import single_threaded_blas
 
 NOMINAL_RATIO = 1.333  # sea or fresh water behind air
 
@@ -43,6 +44,7 @@ def _timed(timings, name):
     timings[name] = time.perf_counter() - t0
 
 
+@single_threaded_blas
 def calibrate_housing(
     object_points,
     image_points,

@@ -31,6 +31,7 @@ from flatport import _config  # noqa: F401
 
 from ._blockjac import blockwise
 from ._problem import pad_views
+from ._threads import single_threaded_blas
 
 DIST_NAMES = ("k1", "k2", "p1", "p2", "k3")
 # Freed in this order, each given the ones kept before (k2 only means something with k1, k3 with k2).
@@ -171,6 +172,7 @@ def _start(result):
     return np.asarray(block), L, d_in[5:], d5
 
 
+@single_threaded_blas
 def refine_distortion(result, object_points, image_points, progress=None):
     """Free the distortion coefficients the underwater views determine, starting from a housing fit.
 

@@ -10,10 +10,12 @@ from ._params import PortParams
 from ._rig_input import RigProblem, check_rig_inputs
 from ._rig_select import port_labels, prefixes, rig_names
 from ._rig_start import rvecs_of
+from ._threads import single_threaded_blas
 
 FREE_DEFAULT = ("normal", "distance", "ratio", "thickness")
 
 
+@single_threaded_blas
 def rig_cramer_rao_bound(
     cameras, cam_from_ref, frames, ref_from_board, sigma_px, *, shared_port=False, interface=None,
     free=FREE_DEFAULT,

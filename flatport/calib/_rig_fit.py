@@ -42,6 +42,7 @@ from ._rig_start import coarse_search, pinhole_views, rotations
 from ._stages import HUBER_K, IRLS_PASSES, REJECT_CHI2, REJECT_PASSES, mad_sigma
 from ._start import fit_off_the_floor
 from ._start_fit import weighted_ssr
+from ._threads import single_threaded_blas
 
 # A fit whose d ends on its floor while the cost falls as d rises restarts from d = 1 mm: there the cost's
 # slope leads LM up. From the coarse start's d (0.42 m on a pair of windows 1 and 47 mm from the lenses) LM
@@ -152,6 +153,7 @@ def _nominal(prob, params, r0, thicknesses):
     return out
 
 
+@single_threaded_blas
 def calibrate_rig(
     cameras,
     frames,

@@ -14,6 +14,7 @@ from ._housing import calibrate_housing
 from ._problem import check_intrinsics, check_layers, check_positive, check_views
 from ._rig import StereoRig
 from ._rig_fit import calibrate_rig
+from ._threads import single_threaded_blas
 from ._verdicts import verdict_table
 
 SIDES = ("left", "right")
@@ -90,6 +91,7 @@ class StereoResult:
         return self._alone_results[1]
 
 
+@single_threaded_blas
 def calibrate_stereo(
     object_points,
     image_points_left,
