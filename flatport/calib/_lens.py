@@ -334,7 +334,28 @@ def _result(result, prob, z, r, ok, free, sigma, report):
     res = np.linalg.norm(r.reshape(prob.obj.shape[0], -1, 2), axis=-1)[: prob.V]
     real = prob.w[: prob.V] > 0
     per_view = np.array([np.sqrt(np.mean(res[v][real[v]] ** 2)) for v in range(prob.V)])
-    cov, pos, scale, undet = (report.pop(k) for k in ("_cov", "_pos", "_scale", "_undet"))
+    uncertainty = _uncertainty(z, *(report.pop(k) for k in ("_cov", "_pos", "_scale", "_undet")))
+    kept = report["kept"]
+    say_free = tuple(dict.fromkeys([*result.determined, *(["distortion"] if kept else [])]))
+    return dataclasses.replace(
+        result,
+        camera=camera,
+        rvecs=poses[:, :3].copy(),
+        tvecs=poses[:, 3:].copy(),
+        rms=float(np.sqrt(np.sum(res[real] ** 2) / real.sum())),
+        per_view_rms=per_view,
+        sigma_px=sigma,
+        **uncertainty,
+        determined=say_free,
+        success=bool(ok),
+        result="successful" if ok else "distortion refinement did not converge",
+        lens=report,
+    )
+
+
+def _uncertainty(z, cov, pos, scale, undet):
+    """HousingResult's std, normal_std_deg, corr_names and corr of the joint fit: cov over the parameters at
+    positions pos (name -> index), scale (name -> factor to natural units), undet: per index, whether the views leave it undetermined."""
     names = tuple(pos)
     idx = [pos[n] for n in names]
     g = np.array([scale[n] for n in names])
@@ -350,22 +371,4 @@ def _result(result, prob, z, r, ok, free, sigma, report):
         Gn = ((np.eye(3) - np.outer(n, n)) / np.linalg.norm(v))[:, :2]
         Cn = cov[np.ix_([pos["normal_a"], pos["normal_b"]], [pos["normal_a"], pos["normal_b"]])]
         normal_deg = float(np.degrees(np.sqrt(np.trace(Gn @ Cn @ Gn.T))))
-    kept = report["kept"]
-    say_free = tuple(dict.fromkeys([*result.determined, *(["distortion"] if kept else [])]))
-    return dataclasses.replace(
-        result,
-        camera=camera,
-        rvecs=poses[:, :3].copy(),
-        tvecs=poses[:, 3:].copy(),
-        rms=float(np.sqrt(np.sum(res[real] ** 2) / real.sum())),
-        per_view_rms=per_view,
-        sigma_px=sigma,
-        std=std,
-        normal_std_deg=normal_deg,
-        corr_names=names,
-        corr=corr,
-        determined=say_free,
-        success=bool(ok),
-        result="successful" if ok else "distortion refinement did not converge",
-        lens=report,
-    )
+    return dict(std=std, normal_std_deg=normal_deg, corr_names=names, corr=corr)

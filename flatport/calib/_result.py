@@ -4,11 +4,12 @@ import dataclasses
 
 import numpy as np
 
+from ._report import FitReport
 from ._serial import jsonable, port_to_dict
 
 
 @dataclasses.dataclass
-class HousingResult:
+class HousingResult(FitReport):
     """Outcome of `calibrate_housing`.
 
     camera: the calibrated `RefractiveCamera` (port, K (refined if asked), dist); rvecs, tvecs: (V, 3)
@@ -49,12 +50,6 @@ class HousingResult:
     verdicts: dict = dataclasses.field(default_factory=dict)  # group -> `_verdicts.Verdict`
     warnings: list = dataclasses.field(default_factory=list)  # physically implausible estimates
 
-    def verdict_table(self):
-        """Plain-text table: one row per parameter group with its verdict, then the warnings."""
-        from ._verdicts import verdict_table
-
-        return verdict_table(self.verdicts, self.warnings)
-
     @property
     def port(self):
         return self.camera.port
@@ -62,9 +57,6 @@ class HousingResult:
     @property
     def K(self):
         return np.asarray(self.camera.K)
-
-    def correlation(self, a, b):
-        return float(self.corr[self.corr_names.index(a), self.corr_names.index(b)])
 
     def to_dict(self):
         return jsonable(
@@ -76,16 +68,11 @@ class HousingResult:
                 tvecs=self.tvecs,
                 rms_px=self.rms,
                 per_view_rms_px=self.per_view_rms,
-                sigma_px=self.sigma_px,
-                std=self.std,
-                normal_std_deg=self.normal_std_deg,
-                correlation=dict(names=list(self.corr_names), matrix=self.corr),
+                **self._uncertainty_dict(),
                 held={k: dict(value=v[0], reason=v[1]) for k, v in self.held.items()},
                 determined=list(self.determined),
                 model_tests=self.model_tests,
-                solver=dict(
-                    success=self.success, result=self.result, code=self.result_code, steps=self.num_steps
-                ),
+                solver=self._solver_dict(),
                 n_outliers=int(sum(int((~m).sum()) for m in self.inliers)),
                 timings_s=self.timings,
                 start=self.start,

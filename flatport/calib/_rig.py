@@ -60,6 +60,11 @@ def _require(d, keys, what):
         raise ValueError(f"{what}: missing key(s) {', '.join(missing)} (needs {', '.join(keys)})")
 
 
+def entry(field, index, doc):
+    """A read-only property: item `index` of the attribute `field` (a stereo pair's side of a pair of them)."""
+    return property(lambda self: getattr(self, field)[index], doc=doc)
+
+
 @dataclasses.dataclass(frozen=True, init=False, eq=False)
 class Rig:
     """C >= 1 refractive cameras and their poses cam_from_ref, (C, 3, 3) rotations and (C, 3) translations
@@ -118,13 +123,17 @@ class Rig:
         R, t = self.cam_from_cam(right, left)
         return StereoRig(self.cameras[left], self.cameras[right], R, t, self.image_size)
 
-    def to_dict(self):
-        d = dict(
+    def _layout(self):
+        """to_dict's schema, cameras and poses (a StereoRig writes its own), without the image size."""
+        return dict(
             schema=RIG_SCHEMA,
             cameras=[camera_to_dict(c) for c in self.cameras],
             rotations=self.rotations.tolist(),
             translations=self.translations.tolist(),
         )
+
+    def to_dict(self):
+        d = self._layout()
         if self.image_size is not None:
             d["image_size"] = list(self.image_size)
         return d
@@ -169,21 +178,10 @@ class StereoRig(Rig):
         R, t = flatport.checks.stereo_rig(left, right, R, t)
         super().__init__((left, right), (np.eye(3), R), (np.zeros(3), t), image_size)
 
-    @property
-    def left(self):
-        return self.cameras[0]
-
-    @property
-    def right(self):
-        return self.cameras[1]
-
-    @property
-    def R(self):
-        return self.rotations[1]
-
-    @property
-    def t(self):
-        return self.translations[1]
+    left = entry("cameras", 0, "The left camera (the reference).")
+    right = entry("cameras", 1, "The right camera.")
+    R = entry("rotations", 1, "right_from_left's rotation: x_right = R x_left + t.")
+    t = entry("translations", 1, "right_from_left's translation [m].")
 
     @property
     def baseline(self):
@@ -198,17 +196,14 @@ class StereoRig(Rig):
         """Board-to-left pose -> board-to-right pose (rvec (3,), tvec (3,))."""
         return self.board_pose_in_camera(rvec, tvec, 1)
 
-    def to_dict(self):
-        d = dict(
+    def _layout(self):
+        return dict(
             schema=SCHEMA,
             left=camera_to_dict(self.left),
             right=camera_to_dict(self.right),
             R=self.R.tolist(),
             t=self.t.tolist(),
         )
-        if self.image_size is not None:
-            d["image_size"] = list(self.image_size)
-        return d
 
     @classmethod
     def from_dict(cls, d):

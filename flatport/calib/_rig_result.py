@@ -4,13 +4,13 @@ import dataclasses
 
 import numpy as np
 
+from ._report import FitReport
 from ._rig import Rig
 from ._serial import camera_to_dict, jsonable, port_to_dict
-from ._verdicts import verdict_table
 
 
 @dataclasses.dataclass
-class RigResult:
+class RigResult(FitReport):
     """Outcome of `calibrate_rig`.
 
     names: camera names, the first the reference; rig (property): the `calib.Rig`; cameras: name -> calibrated `RefractiveCamera` (its port in
@@ -57,10 +57,6 @@ class RigResult:
     verdicts: dict = dataclasses.field(default_factory=dict)  # port -> {group: `_verdicts.Verdict`}
     warnings: list = dataclasses.field(default_factory=list)  # physically implausible estimates
 
-    def verdict_table(self):
-        """Plain-text table: one row per port and group ("cam1 distance") with its verdict, then the warnings."""
-        return verdict_table(self.verdicts, self.warnings)
-
     @property
     def ports(self):
         """name -> the camera's `FlatPort` in its own frame."""
@@ -84,9 +80,6 @@ class RigResult:
                 )
         return self.rig.pair(self.names.index(left), self.names.index(right))
 
-    def correlation(self, a, b):
-        return float(self.corr[self.corr_names.index(a), self.corr_names.index(b)])
-
     def to_dict(self):
         return jsonable(
             dict(
@@ -104,10 +97,7 @@ class RigResult:
                 interface=None if self.interface is None else port_to_dict(self.interface),
                 rms_px=self.rms,
                 per_frame_rms_px=self.per_frame_rms,
-                sigma_px=self.sigma_px,
-                std=self.std,
-                normal_std_deg=self.normal_std_deg,
-                correlation=dict(names=list(self.corr_names), matrix=self.corr),
+                **self._uncertainty_dict(),
                 determined={k: list(v) for k, v in self.determined.items()},
                 held={
                     p: {g: dict(value=v[0], reason=v[1]) for g, v in h.items()} for p, h in self.held.items()
@@ -115,9 +105,7 @@ class RigResult:
                 model_tests=self.model_tests,
                 rvecs=self.rvecs,
                 tvecs=self.tvecs,
-                solver=dict(
-                    success=self.success, result=self.result, code=self.result_code, steps=self.num_steps
-                ),
+                solver=self._solver_dict(),
                 n_outliers=int(
                     sum(int((~m).sum()) for masks in self.inliers.values() for m in masks if m is not None)
                 ),

@@ -12,9 +12,9 @@ import numpy as np
 
 from ._housing import calibrate_housing
 from ._problem import check_intrinsics, check_layers, check_positive, check_views
-from ._rig import StereoRig
+from ._report import FitReport
+from ._rig import StereoRig, entry
 from ._rig_fit import calibrate_rig
-from ._verdicts import verdict_table
 
 SIDES = ("left", "right")
 PREFIXES = ("left_", "right_")
@@ -23,10 +23,12 @@ RIG_NAMES = tuple(f"rig_rvec{i}" for i in range(3)) + tuple(f"rig_t{i}" for i in
 _RIG_KEYS = dict(
     zip([f"right_rvec{i}" for i in range(3)] + [f"right_t{i}" for i in range(3)], RIG_NAMES, strict=True)
 )
+# StereoResult's fields that are the joint fit's (`RigResult`'s) own, under the same names
+_AS_FITTED = ("rms", "sigma_px", "corr", "rvecs", "tvecs", "success", "result", "num_steps", "timings")
 
 
 @dataclasses.dataclass
-class StereoResult:
+class StereoResult(FitReport):
     """Outcome of `calibrate_stereo`.
 
     rig: the `StereoRig` (left, right cameras; R, t with x_right = R x_left + t); rms, rms_left, rms_right [px];
@@ -63,10 +65,6 @@ class StereoResult:
     rig_result: object = dataclasses.field(default=None, repr=False)
     _alone: object = dataclasses.field(default=None, repr=False)
 
-    def verdict_table(self):
-        """Plain-text table: one row per camera and group ("left distance") with its verdict, then warnings."""
-        return verdict_table(self.verdicts, self.warnings)
-
     @property
     def R(self):
         return self.rig.R
@@ -79,15 +77,12 @@ class StereoResult:
     def _alone_results(self):
         return self._alone()
 
-    @property
-    def left(self):
-        """The left camera calibrated alone (`HousingResult`), computed on first access."""
-        return self._alone_results[0]
-
-    @property
-    def right(self):
-        """The right camera calibrated alone (`HousingResult`), computed on first access."""
-        return self._alone_results[1]
+    left = entry(
+        "_alone_results", 0, "The left camera calibrated alone (`HousingResult`), computed on first access."
+    )
+    right = entry(
+        "_alone_results", 1, "The right camera calibrated alone (`HousingResult`), computed on first access."
+    )
 
 
 def calibrate_stereo(
@@ -145,21 +140,12 @@ def calibrate_stereo(
     cov = res.uncertainty.covariance
     return StereoResult(
         rig=res.stereo_rig("left", "right"),
-        rms=res.rms,
         rms_left=res.rms_per_camera["left"],
         rms_right=res.rms_per_camera["right"],
         per_view_rms=res.per_frame_rms,
-        sigma_px=res.sigma_px,
         std={_RIG_KEYS.get(k, k): v for k, v in res.std.items()},
         rotation_std_deg=float(np.degrees(np.sqrt(np.trace(cov[np.ix_(rot, rot)])))),
         corr_names=names,
-        corr=res.corr,
-        rvecs=res.rvecs,
-        tvecs=res.tvecs,
-        success=res.success,
-        result=res.result,
-        num_steps=res.num_steps,
-        timings=res.timings,
         determined=dict(res.determined),
         held=dict(res.held),
         model_tests=[dict(t, camera=t["port"]) for t in res.model_tests],
@@ -167,4 +153,5 @@ def calibrate_stereo(
         warnings=list(res.warnings),
         rig_result=res,
         _alone=alone,
+        **{f: getattr(res, f) for f in _AS_FITTED},
     )
