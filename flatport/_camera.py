@@ -462,8 +462,6 @@ def _native_ready(cam):
     concrete values, CPU backend), else None."""
     if not _native.ENABLED or jax.default_backend() != "cpu" or cam.port.n_layers != 0:
         return None
-    if not _native.top_level():
-        return None
     leaves = (cam.K, cam.dist, cam.valid_radius_sq, cam.port.normal, cam.port.distance, cam.port.ratio)
     if checks.is_traced(leaves):
         return None

@@ -8,6 +8,11 @@ branches of the refrax, points beyond the fast projection's range, undistortions
 recomputed by the JAX kernels, which stay the reference and run everything else: jax arrays, traced calls,
 other methods, layered ports.
 
+Inside a jax trace (jit, vmap, grad) numpy input is a constant, and the callers still stage the JAX kernels
+into the trace as before: their pass over the flagged rows always runs (on one padded block when no row is
+flagged), returns tracers there (`_blocks.map_row_blocks` checks with `jax.core.Tracer`), and the caller then
+makes its one staged call; the native rows computed while tracing are dropped.
+
 `AVAILABLE`: the extension was built and imported. `ENABLED`: the public calls use it (AVAILABLE, and the
 environment variable FLATPORT_NATIVE is not "0"/"off"); tests switch it to compare both paths.
 """
@@ -35,17 +40,6 @@ ENABLED = AVAILABLE and os.environ.get("FLATPORT_NATIVE", "1").strip().lower() n
 TASK_ROWS = 1 << 17
 
 _pool = None
-
-
-def top_level():
-    """Not inside a jax trace (jit, vmap, grad): there a call with closed-over numpy stages into the trace
-    as before, through the JAX kernels."""
-    try:
-        from jax._src import core
-
-        return core.trace_ctx.is_top_level()
-    except (ImportError, AttributeError):  # another JAX: the callers also fall back when a block is traced
-        return True
 
 
 def threads():

@@ -344,8 +344,7 @@ def _one_port(e, r, sx, sy, iterations, with_u):
     if isinstance(sx, np.ndarray) and isinstance(sy, np.ndarray):
         rows = [np.broadcast_to(a, shape).reshape(-1) for a in (sx, sy)]  # views where no broadcast is needed
         kernel = lambda a, b: _one_port_jit(e, r, a, b, dense, k, with_u)
-        native = _native.ENABLED and e > 0 and r != 1.0 and jax.default_backend() == "cpu"
-        if native and _native.top_level():
+        if _native.ENABLED and e > 0 and r != 1.0 and jax.default_backend() == "cpu":
             # one fused native loop; the rows it flags (closed-form branches, non-finite) by the JAX kernel
             y, u, flag = _native.refrax(e, r, dense, k, rows[0], rows[1], with_u)
             redo = np.flatnonzero(flag)
