@@ -411,6 +411,15 @@ bool read_params(PyObject* obj, double* out, Py_ssize_t count) {
   return true;
 }
 
+// The row count of a call: the length of obj's buffer in items of itemsize bytes; -1 with the Python error set.
+Py_ssize_t row_count(PyObject* obj, Py_ssize_t itemsize) {
+  Py_buffer probe;
+  if (PyObject_GetBuffer(obj, &probe, PyBUF_SIMPLE) != 0) return -1;
+  Py_ssize_t n = probe.len / itemsize;
+  PyBuffer_Release(&probe);
+  return n;
+}
+
 // refrax(sx, sy, y, u or None, flag, params: float64[13]) with params
 // (e, r, A, B, rsA, rsB, sA, sB, sat_factor, saturated_limit, paraxial, dense, iterations)
 PyObject* py_refrax(PyObject*, PyObject* args) {
@@ -418,11 +427,9 @@ PyObject* py_refrax(PyObject*, PyObject* args) {
   if (!PyArg_ParseTuple(args, "OOOOOO", &o_sx, &o_sy, &o_y, &o_u, &o_flag, &o_p)) return nullptr;
   double p[13];
   if (!read_params(o_p, p, 13)) return nullptr;
+  Py_ssize_t n = row_count(o_sx, sizeof(double));
+  if (n < 0) return nullptr;
   Buffer sx, sy, y, u, flag;
-  Py_buffer probe;
-  if (PyObject_GetBuffer(o_sx, &probe, PyBUF_SIMPLE) != 0) return nullptr;
-  Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
-  PyBuffer_Release(&probe);
   if (!sx.get(o_sx, false, n, 8, "sx") || !sy.get(o_sy, false, n, 8, "sy") || !y.get(o_y, true, n, 8, "y") ||
       !u.get(o_u, true, n, 8, "u", true) || !flag.get(o_flag, true, n, 1, "flag"))
     return nullptr;
@@ -440,10 +447,8 @@ PyObject* py_project(PyObject*, PyObject* args) {
   if (!PyArg_ParseTuple(args, "OOOOO", &o_pts, &o_uv, &o_mask, &o_flag, &o_p)) return nullptr;
   double p[41];
   if (!read_params(o_p, p, 41)) return nullptr;
-  Py_buffer probe;
-  if (PyObject_GetBuffer(o_flag, &probe, PyBUF_SIMPLE) != 0) return nullptr;
-  Py_ssize_t n = probe.len;
-  PyBuffer_Release(&probe);
+  Py_ssize_t n = row_count(o_flag, 1);
+  if (n < 0) return nullptr;
   Buffer pts, uv, mask, flag;
   if (!pts.get(o_pts, false, 3 * n, 8, "points") || !uv.get(o_uv, true, 2 * n, 8, "uv") ||
       !mask.get(o_mask, true, n, 1, "mask", true) || !flag.get(o_flag, true, n, 1, "flag"))
@@ -470,10 +475,8 @@ PyObject* py_backproject(PyObject*, PyObject* args) {
   if (!PyArg_ParseTuple(args, "OOOOOO", &o_uv, &o_o, &o_d, &o_mask, &o_flag, &o_p)) return nullptr;
   double p[31];
   if (!read_params(o_p, p, 31)) return nullptr;
-  Py_buffer probe;
-  if (PyObject_GetBuffer(o_flag, &probe, PyBUF_SIMPLE) != 0) return nullptr;
-  Py_ssize_t n = probe.len;
-  PyBuffer_Release(&probe);
+  Py_ssize_t n = row_count(o_flag, 1);
+  if (n < 0) return nullptr;
   Buffer uv, origin, direction, mask, flag;
   if (!uv.get(o_uv, false, 2 * n, 8, "uv") || !origin.get(o_o, true, 3 * n, 8, "origin") ||
       !direction.get(o_d, true, 3 * n, 8, "direction") || !mask.get(o_mask, true, n, 1, "mask", true) ||
