@@ -399,6 +399,9 @@ def undistort(xy_d, dist, iterations: int = 10, radial_iterations: int = 12, val
 def _valid_s_arg(d, valid_radius):
     """s_c = valid radius squared: from the argument (a scalar > 0, inf for none) or searched from d."""
     if valid_radius is None:
+        v = checks.concrete_values(d)
+        if v is not None:  # concrete: the search on the host (no compilation)
+            return jax.device_put(np.float64(valid_s_host(v)))
         return _valid_s(lax.stop_gradient(d))
     r = checks.real(valid_radius, "valid_radius")
     if r.shape != ():
