@@ -233,7 +233,8 @@ def calibrate_rig(
         t3 = time.perf_counter()
         say("model selection")
         nominal = _nominal(prob, fit.params, r0, inputs.thicknesses)
-        fit, free, reasons, tests = select_rig_model(prob, fit, free, nominal, weights, sigma)
+        refit = lambda start, groups: _fit_above_floor(prob, start, groups, weights, True)  # noqa: E731
+        fit, free, reasons, tests = select_rig_model(prob, fit, free, nominal, weights, sigma, refit)
         timings["model_selection"] = time.perf_counter() - t3
     t4 = time.perf_counter()
     fit = _fit_above_floor(prob, fit.params, free, weights, False)  # the selected model, tight

@@ -45,13 +45,16 @@ def _drop(free, k, g):
     return {c: [h for h in gs if not (c == k and h == g)] for c, gs in free.items()}
 
 
-def select_rig_model(prob, fit, free, nominal, weights, sigma):
+def select_rig_model(prob, fit, free, nominal, weights, sigma, refit=None):
     """Decide which groups of `free` ({port index: [groups]}) the views determine.
 
-    nominal: a `RigParams` holding each group's nominal value. Every fit here is loose (the caller polishes the
-    selected model). Returns (fit of the selected model, free kept, held {(port index, group): reason},
-    tests: list of dicts).
+    nominal: a `RigParams` holding each group's nominal value. refit(start, free): the loose fit of a model
+    (default prob.fit; the rig passes its fit with the distance-floor check, so that a restricted model that
+    steps onto d's floor by mistake does not look worse than it is). The caller polishes the selected model.
+    Returns (fit of the selected model, free kept, held {(port index, group): reason}, tests: list of dicts).
     """
+    if refit is None:
+        refit = lambda start, groups: prob.fit(start, prob.mask(groups), weights, loose=True)  # noqa: E731
     free = {k: list(gs) for k, gs in free.items()}
     held, records = {}, []
     pre = prefixes(prob)
@@ -76,7 +79,7 @@ def select_rig_model(prob, fit, free, nominal, weights, sigma):
         records.append(
             dict(port=labels[k], group=g, test="identifiability", delta_chi2=float("nan"), kept=False)
         )
-        fit = prob.fit(prob.hold(fit.params, [g], nominal, k), prob.mask(free), weights, loose=True)
+        fit = refit(prob.hold(fit.params, [g], nominal, k), free)
     penalty = np.log(prob.n_obs)
     drop = []
     for k, gs in free.items():
@@ -86,9 +89,7 @@ def select_rig_model(prob, fit, free, nominal, weights, sigma):
             source = nominal
             if g.startswith("thickness"):
                 source = with_group(nominal, g, np.log(ABSENT_THICKNESS), k)
-            fit_r = prob.fit(
-                prob.hold(fit.params, [g], source, k), prob.mask(_drop(free, k, g)), weights, True
-            )
+            fit_r = refit(prob.hold(fit.params, [g], source, k), _drop(free, k, g))
             dchi2 = (fit_r.ssr - fit.ssr) / sigma**2
             threshold = group_size(g) * penalty
             keep = bool(dchi2 > threshold)
@@ -105,7 +106,7 @@ def select_rig_model(prob, fit, free, nominal, weights, sigma):
         params = fit.params
         for k, g in drop:
             params = prob.hold(params, [g], nominal, k)
-        fit = prob.fit(params, prob.mask(free), weights, loose=True)
+        fit = refit(params, free)
     return fit, free, held, records
 
 
