@@ -6,6 +6,7 @@ targets, a 3x4 projection for non-planar ones. Seen through a flat port the boar
 ratio r (paraxially the depths shrink by 1/r, the lateral positions do not), so tvec_z is multiplied by r.
 """
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -17,6 +18,7 @@ PLANAR_RTOL = 1e-6
 # OUTLIER_FLOOR_PX (the pinhole model itself misfits a view through a port by a few pixels).
 OUTLIER_MEDIANS = 3.0
 OUTLIER_FLOOR_PX = 3.0
+UNDISTORT_BLOCK_ROWS = 1024
 
 
 def normalised_coords(image_points, K, dist, valid_radius=None):
@@ -26,12 +28,20 @@ def normalised_coords(image_points, K, dist, valid_radius=None):
     uv = np.asarray(image_points, np.float64)
     yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
     xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
-    xy, ok = flatport.undistort(
-        jnp.asarray(np.stack([xn, yn], -1)), jnp.asarray(dist), valid_radius=valid_radius
-    )
-    xy = np.array(xy)
-    xy[~np.asarray(ok)] = np.nan
-    return xy
+    xn = np.stack([xn, yn], -1)
+    out = np.empty_like(xn)
+    # in blocks of one shape: one compilation serves every view and the stacked views (each new shape cost
+    # ~3 s of XLA compilation in a first calibration)
+    for lo in range(0, len(xn), UNDISTORT_BLOCK_ROWS):
+        blk = xn[lo : lo + UNDISTORT_BLOCK_ROWS]
+        padded = np.zeros((UNDISTORT_BLOCK_ROWS, 2))
+        padded[: len(blk)] = blk
+        xy, ok = flatport.undistort(jax.device_put(padded), jax.device_put(np.asarray(dist, np.float64)),
+                                    valid_radius=valid_radius)  # fmt: skip
+        xy = np.array(xy)[: len(blk)]
+        xy[~np.asarray(ok)[: len(blk)]] = np.nan
+        out[lo : lo + len(blk)] = xy
+    return out
 
 
 def plane_frame(obj):
