@@ -4,8 +4,8 @@
 The residuals are `_residuals.rig_residuals`'s, computed with `flatport.project_numpy` (one C++ loop per
 camera and batch); the Jacobian is by forward differences: the board poses' columns six at a time (a frame's
 pose moves only that frame's corners), all six perturbations in one projection per camera, and each other
-column through the cameras it moves. The damped normal equations are assembled frame by frame (small
-products: OpenBLAS's threads made the one large product 5-30x slower on a loaded 2-core machine).
+column through the cameras it moves. The damped normal equations are kept as frame blocks and solved by the
+Schur complement over the board poses (`_Normal`): only small products and solves.
 
 This replaces the traced optimistix solve, whose tracing and compilation (~3 s) were most of a calibration's
 first call, by code that needs neither; `_solve` stays the reference and runs every other problem (and all
