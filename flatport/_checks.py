@@ -15,6 +15,8 @@ Every check here costs O(1) Python work, or one pass of numpy over a structural 
 and none changes what a jitted function is compiled for.
 """
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -155,6 +157,25 @@ def instance(value, name, cls, what):
     if not isinstance(value, cls):
         raise TypeError(f"{name} must be a {what}, got {type(value).__name__}")
     return value
+
+
+def options(value, overrides, cls, where, default=None):
+    """An options record (a NamedTuple or a frozen dataclass of type `cls`, COLMAP / OpenCV style) for a call of
+    `where`: `value` (None: `default`, else `cls()`) with the keyword `overrides` (field names of `cls`) put in.
+    So `f(x, window=7)` and `f(x, Options(window=7))` are one call. TypeError for another type or an unknown
+    keyword (naming it and the valid ones); the values are the record's to check."""
+    value = (cls() if default is None else default) if value is None else value
+    instance(value, "options", cls, cls.__name__)
+    names = cls._fields if hasattr(cls, "_fields") else tuple(f.name for f in dataclasses.fields(cls))
+    unknown = [k for k in overrides if k not in names]
+    if unknown:
+        raise TypeError(
+            f"{where}() got an unexpected keyword argument {unknown[0]!r}; its options ({cls.__name__}) are: "
+            + ", ".join(names)
+        )
+    if not overrides:
+        return value
+    return value._replace(**overrides) if hasattr(cls, "_fields") else dataclasses.replace(value, **overrides)
 
 
 def vector(value, name, n, hint=""):

@@ -80,3 +80,21 @@ def test_bad_input(rig, pair):
         reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, window=8)
     with pytest.raises(ValueError, match="image_left"):
         reconstruct.dense_stereo(rig, np.zeros((120, 160, 2)), pair.right, DEPTHS)
+    with pytest.raises(ValueError, match="window"):
+        reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, reconstruct.DenseOptions(window=8))
+    # an unknown keyword names itself and the options there are, before any work
+    with pytest.raises(TypeError, match="'windows'.*window, levels, min_confidence"):
+        reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, windows=7)
+    with pytest.raises(TypeError, match="options must be a DenseOptions"):
+        reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, {"window": 7})
+
+
+def test_options_and_keywords_are_one_call(rig, pair):
+    """DenseOptions(...) and the same fields as keywords (on top of an options object) give one result."""
+    opts = reconstruct.DenseOptions(window=7, subsample=2)
+    a = reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, opts, min_confidence=0.6)
+    b = reconstruct.dense_stereo(
+        rig, pair.left, pair.right, DEPTHS, window=7, subsample=2, min_confidence=0.6
+    )
+    np.testing.assert_array_equal(a.depth, b.depth)
+    np.testing.assert_array_equal(a.confidence, b.confidence)

@@ -1,7 +1,7 @@
 """`flatport dense`: a depth map and a coloured point cloud from a stereo pair through flat ports.
 
     flatport dense --rig rig.json --left L.png --right R.png --out cloud.ply [--depth depth.png]
-                   [--depth-range 0.5 8] [--window 9] [--min-confidence 0.7] [--npz result.npz] [--quiet]
+                   [--depth-range 0.5 8] [--window N] [--min-confidence C] [--npz result.npz] [--quiet]
 
 Inputs
   --rig      the JSON written by `flatport calibrate-stereo` (calib.StereoRig, x_right = R x_left + t).
@@ -23,6 +23,11 @@ import numpy as np
 
 from . import _inputs, _io
 
+# The sweep's options the command line takes (--window, --min-confidence); one left out keeps dense_stereo's
+# default (flatport.reconstruct.DenseOptions, defined there once; not imported here, so that building the
+# parser of every command does not import the reconstruction).
+OPTIONS = ("window", "min_confidence")
+
 
 def add_parser(subparsers):
     p = _inputs.add_command(
@@ -37,8 +42,9 @@ def add_parser(subparsers):
     p.add_argument(
         "--depth-range", nargs=2, type=float, default=(0.5, 8.0), metavar=("NEAR", "FAR"), help="[m]"
     )
-    p.add_argument("--window", type=int, default=9, help="ZNCC window side [px] (odd, default 9)")
-    p.add_argument("--min-confidence", type=float, default=0.7, help="ZNCC a match needs (default 0.7)")
+    defaults = "default: flatport.reconstruct.DenseOptions"
+    p.add_argument("--window", type=int, help=f"ZNCC window side [px], odd ({defaults})")
+    p.add_argument("--min-confidence", type=float, help=f"ZNCC a match needs ({defaults})")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run)
     return p
@@ -165,9 +171,8 @@ def run(args):
         img_l,
         img_r,
         tuple(args.depth_range),
-        window=args.window,
-        min_confidence=args.min_confidence,
         progress=progress,
+        **{name: getattr(args, name) for name in OPTIONS if getattr(args, name) is not None},
     )
     colors = _colors(img_l)[res.valid]
     writers = {out: lambda p: write_ply_cloud(p, res.points, colors, res.confidence[res.valid])}

@@ -1,6 +1,7 @@
 """reconstruct: two-eye triangulation through flat ports and the refractor transform."""
 
 from ._dask import triangulate_frame as triangulate_frame
+from ._dense import DenseOptions as DenseOptions
 from ._dense import DenseStereo as DenseStereo
 from ._dense import dense_stereo as dense_stereo
 from ._epipolar import EpipolarResidual as EpipolarResidual

@@ -37,7 +37,7 @@ import numpy as np
 from flatport import checks
 
 from ._dense_cost import backproject
-from ._dense_levels import Options, View, coarse_sweep, pyramid, refine, sweep_span
+from ._dense_levels import View, coarse_sweep, pyramid, refine, sweep_span
 from ._epipolar import _check_depth_range, _rig_parts
 
 MAX_SWEEP = 128  # hypotheses of the coarsest sweep at most (about one per right pixel)
@@ -53,6 +53,28 @@ class DenseStereo(NamedTuple):
     points: np.ndarray
     valid: np.ndarray
     info: dict
+
+
+class DenseOptions(NamedTuple):
+    """The tuning knobs of `dense_stereo`, its defaults defined here once (the CLI takes them from here).
+
+    window: odd side of the ZNCC window [px]. levels: pyramid levels below full resolution (None: the fewest
+    that bring the coarsest sweep to <= MAX_SWEEP hypotheses). min_confidence: ZNCC a match needs (0.7: on the
+    fish scene most gross errors, at depth edges, score below it, correct matches of clean renders above 0.95).
+    uniqueness: margin of the coarse winner over any hypothesis beyond its neighbours. lr_check_px: left-right
+    tolerance of the coarse sweep [coarse px] (None: no check). subsample: steps per pixel of the last pass,
+    which searches +-final_px [px] about the upsampled estimate. p1, p2: SGM penalties (cost units: 1 - ZNCC).
+    """
+
+    window: int = 9
+    levels: int | None = None
+    min_confidence: float = 0.7
+    uniqueness: float = 0.02
+    lr_check_px: float | None = 1.0
+    subsample: int = 4
+    final_px: float = 1.5
+    p1: float = 0.1
+    p2: float = 0.8
 
 
 # ------------------------------------------------------------------ input checks
@@ -128,38 +150,19 @@ def check_depth_range_side(camera, image_size, depth_range):
 # ------------------------------------------------------------------ pyramid and rays
 
 
-def dense_stereo(
-    rig,
-    image_left,
-    image_right,
-    depth_range,
-    *,
-    window=9,
-    levels=None,
-    min_confidence=0.7,
-    uniqueness=0.02,
-    lr_check_px=1.0,
-    subsample=4,
-    final_px=1.5,
-    p1=0.1,
-    p2=0.8,
-    progress=None,
-):
+def dense_stereo(rig, image_left, image_right, depth_range, options=None, *, progress=None, **overrides):
     """Depth of every left pixel from a rectification-free plane sweep in the exact refractive geometry.
 
     Args:
         rig: .left, .right (RefractiveCamera), .R, .t (x_right = R x_left + t), optionally .image_size.
         image_left, image_right: (H, W) grey or (H, W, 3) colour images of one size (uint8, uint16 or float).
         depth_range: (z_near, z_far) [m], z in the left camera frame; z_near beyond the left port.
-        window: odd side of the ZNCC window [px]. levels: pyramid levels below full resolution (None: the
-            fewest that bring the coarsest sweep to <= MAX_SWEEP hypotheses). min_confidence: ZNCC a match
-            needs (0.7: on the fish scene most gross errors, at depth edges, score below it, correct matches
-            of clean renders above 0.95). uniqueness: margin of the coarse winner over any hypothesis beyond its neighbours.
-            lr_check_px: left-right tolerance of the coarse sweep [coarse px] (None: no check). subsample:
-            steps per pixel of the last pass, which searches +-final_px [px] about the upsampled estimate. p1, p2: SGM penalties (cost units: 1 - ZNCC).
+        options: a `DenseOptions` (None: its defaults); **overrides: its fields by name (`window=7`), put in
+            on top of `options`.
         progress: None or a callable receiving one line of text per stage.
     Returns: `DenseStereo`.
     """
+    opt = checks.options(options, overrides, DenseOptions, "dense_stereo")
     t_start = time.perf_counter()
     say = progress or (lambda msg: None)
     left, right, R, t = parts = _rig_parts(rig)
@@ -167,9 +170,8 @@ def dense_stereo(
     check_images_match_rig(rig, img_l.shape, img_r.shape)
     h, w = img_l.shape
     z0, z1 = check_depth_range_side(left, (w, h), depth_range)
-    opt = _options(window, min_confidence, uniqueness, lr_check_px, subsample, final_px, p1, p2)
-    if levels is not None:
-        levels = checks.integer(levels, "levels", 0, 8, "pyramid levels below full resolution")
+    opt = _checked(opt)
+    levels = opt.levels
     span = sweep_span(parts, (w, h), 1.0 / z1, 1.0 / z0)
     if levels is None:
         levels = max(0, int(np.ceil(np.log2(span / MAX_SWEEP))))
@@ -197,22 +199,28 @@ def _inverse(R, t):
     return R.T, -R.T @ t
 
 
-def _options(window, min_confidence, uniqueness, lr_check_px, subsample, final_px, p1, p2):
-    window = checks.integer(window, "window", 3, 63, "the side of the ZNCC window in pixels, odd")
+def _checked(opt):
+    """`opt` with its values checked (ValueError / TypeError naming the field) and made plain numbers."""
+    window = checks.integer(opt.window, "window", 3, 63, "the side of the ZNCC window in pixels, odd")
     if window % 2 == 0:
         raise ValueError(f"window must be an odd number of pixels (the window is centred), got {window}")
-    for name, value in (("min_confidence", min_confidence), ("uniqueness", uniqueness)):
+    levels = opt.levels
+    if levels is not None:
+        levels = checks.integer(levels, "levels", 0, 8, "pyramid levels below full resolution")
+    for name, value in (("min_confidence", opt.min_confidence), ("uniqueness", opt.uniqueness)):
         if not (np.isfinite(value) and 0 <= value < 1):
             raise ValueError(f"{name} must lie in [0, 1), got {value!r}")
+    lr_check_px = opt.lr_check_px
     if lr_check_px is not None:
         lr_check_px = checks.positive_float(lr_check_px, "lr_check_px", "left-right tolerance [coarse px]")
-    return Options(
+    return DenseOptions(
         window,
-        float(min_confidence),
-        float(uniqueness),
+        levels,
+        float(opt.min_confidence),
+        float(opt.uniqueness),
         lr_check_px,
-        checks.integer(subsample, "subsample", 1, 16, "steps per pixel of the last pass"),
-        checks.positive_float(final_px, "final_px", "half-range of the last pass [px]"),
-        checks.positive_float(p1, "p1", "SGM penalty of a one-step change"),
-        checks.positive_float(p2, "p2", "SGM penalty of a larger jump"),
+        checks.integer(opt.subsample, "subsample", 1, 16, "steps per pixel of the last pass"),
+        checks.positive_float(opt.final_px, "final_px", "half-range of the last pass [px]"),
+        checks.positive_float(opt.p1, "p1", "SGM penalty of a one-step change"),
+        checks.positive_float(opt.p2, "p2", "SGM penalty of a larger jump"),
     )

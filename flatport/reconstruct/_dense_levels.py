@@ -155,19 +155,6 @@ def right_depth_range(vl, image_size, z0, z1):
     return max(float(zs.min()), 0.5 * z0), float(zs.max())
 
 
-class Options(NamedTuple):
-    """The checked options of `dense_stereo` (see its docstring)."""
-
-    window: int
-    min_confidence: float
-    uniqueness: float
-    lr_check_px: float | None
-    subsample: int
-    final_px: float
-    p1: float
-    p2: float
-
-
 def coarse_sweep(views, pyramids, image_size, depth_range, span, opt, say):
     """The coarsest level: SGM sweep from the left camera, checked against the same sweep from the right one.
     Returns (inverse depth (H, W), valid (H, W), hypotheses)."""
