@@ -19,7 +19,7 @@ import pytest
 import flatport
 from flatport import opencv_adapter
 from flatport.data_synth.boards import BoardSpec, charuco_board, checkerboard_points
-from flatport.data_synth.render import backproject_fast, render_board_image
+from flatport.data_synth.render import Optics, backproject_fast, render_board_image
 from flatport.data_synth.rig import stereo_rig, stereo_scene_points, stereo_views, synthetic_fish
 from flatport.data_synth.views import (
     _backproject,
@@ -282,6 +282,13 @@ def test_render_deterministic_noise():
     c = render_board_image(cam, spec, *pose, (320, 240), supersample=1, noise_std=3.0, seed=2)
     np.testing.assert_array_equal(a, b)
     assert np.any(a != c)
+    # the same optics as one record
+    d = render_board_image(cam, spec, *pose, (320, 240), 1, Optics(noise_std=3.0, seed=1))
+    np.testing.assert_array_equal(a, d)
+    with pytest.raises(ValueError, match="no water path"):
+        render_board_image(cam, spec, *pose, (320, 240), supersample=1, haze=100.0)
+    with pytest.raises(TypeError, match="'blur'"):
+        render_board_image(cam, spec, *pose, (320, 240), supersample=1, blur=1.0)
 
 
 def test_rendered_charuco_detection():

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from flatport.data_synth import (
+    Optics,
     fish_scene,
     render_stereo_pair,
     scaled_rig,
@@ -94,3 +95,13 @@ def test_bad_render_arguments(rig):
         render_stereo_pair(rig, scene, haze=300)
     with pytest.raises(ValueError, match="attenuation_per_m"):
         render_stereo_pair(rig, scene, attenuation_per_m=-1)
+    with pytest.raises(TypeError, match="'nosie_std'.*blur_px, noise_std"):
+        render_stereo_pair(rig, scene, nosie_std=1.0)
+
+
+def test_optics_and_keywords_are_one_call(rig):
+    """An Optics record and its fields as keywords (on top of it) render the same pair."""
+    scene = textured_plane()
+    a = render_stereo_pair(rig, scene, Optics(noise_std=2.0, haze=150.0), supersample=1, seed=3)
+    b = render_stereo_pair(rig, scene, supersample=1, noise_std=2.0, haze=150.0, seed=3)
+    assert np.array_equal(a.left, b.left) and np.array_equal(a.right, b.right)

@@ -14,6 +14,7 @@ from .hard_ports import hard_port as hard_port
 from .hard_ports import hard_port_scene as hard_port_scene
 from .peers import calibmar_flat_scene as calibmar_flat_scene
 from .peers import tank_two_plane_scene as tank_two_plane_scene
+from .render import Optics as Optics
 from .render import backproject_fast as backproject_fast
 from .render import charuco_texture as charuco_texture
 from .render import hand_over_board as hand_over_board

@@ -26,12 +26,14 @@ import numpy as np
 from scipy import ndimage
 
 import flatport
+from flatport import checks
 from flatport._distortion import _distort_and_jacobian, distortion_valid_radius
 
 from .boards import BoardSpec
 from .capture import Hand, apply_capture_effects
 
 __all__ = [
+    "Optics",
     "backproject_fast",
     "charuco_texture",
     "hand_over_board",
@@ -173,6 +175,41 @@ def _render_rows(camera, R, t, row0, geom, texture, s_c, width, n_rows, ss, kind
     return jnp.mean(grey, axis=-1)
 
 
+@dataclasses.dataclass(frozen=True)
+class Optics:
+    """What the renderers do to the traced radiance on its way to a pixel (besides the box filter of
+    `supersample`), one record for `render_board_image`, `render_capture_views` and `render_stereo_pair`.
+
+    blur_px: Gaussian sigma [px] (0: none). noise_std: Gaussian noise [grey levels] (0: none), drawn from
+    `seed` (anything numpy.random.default_rng takes). attenuation_per_m: c [1/m] of exp(-c L) along the water
+    path L from the port to the surface; haze: the grey level [0, 255] backscatter tends to with range (0: none):
+    the single-scattering model of `scenes` (the board renderer traces no water path: both 0 there; a board
+    image's haze is `capture.CaptureEffects.haze`).
+    """
+
+    blur_px: float = 0.0
+    noise_std: float = 0.0
+    attenuation_per_m: float = 0.0
+    haze: float = 0.0
+    seed: object = 0
+
+    def __post_init__(self):
+        for name in ("blur_px", "noise_std", "attenuation_per_m"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if not (0 <= self.haze <= 255):
+            raise ValueError(f"haze must be a grey level in [0, 255], got {self.haze!r}")
+
+    def finish(self, img, rng):
+        """The blur, then the noise (from `rng`), of a float image (H, W) [grey levels]; not rounded."""
+        if self.blur_px > 0:
+            img = ndimage.gaussian_filter(img, sigma=float(self.blur_px), mode="nearest")
+        if self.noise_std > 0:
+            img = img + rng.normal(0.0, float(self.noise_std), img.shape)
+        return img
+
+
 def render_board_image(
     camera,
     board_spec,
@@ -180,25 +217,30 @@ def render_board_image(
     tvec,
     image_size=(1280, 960),
     supersample=3,
-    blur_px=0.0,
-    noise_std=0.0,
-    seed=0,
+    optics=None,
     *,
     border_squares=1.0,
     texture=None,
     rows_per_chunk=None,
     effects=None,
+    **overrides,
 ):
     """uint8 image (H, W) of the board at pose (rvec, tvec) (board-to-camera, OpenCV) seen by `camera`.
 
-    image_size: (W, H) pixels. supersample: samples per pixel along each axis. blur_px: Gaussian sigma [px]
-    (0: none). noise_std: Gaussian noise [grey levels]. seed: noise seed. border_squares: white border width.
-    rows_per_chunk: image rows traced per call (default: about _CHUNK_SAMPLES samples, cache-sized).
+    image_size: (W, H) pixels. supersample: samples per pixel along each axis. optics: an `Optics` (blur_px,
+    noise_std, seed; None: none), **overrides its fields by name (`blur_px=0.8`). border_squares: white border
+    width. rows_per_chunk: image rows traced per call (default: about _CHUNK_SAMPLES samples, cache-sized).
     texture: for ChArUco, a grey (h, w) image of the printed area [0, cols*square] x [0, rows*square] (e.g.
     the adapter's board image); None renders it with `charuco_texture`.
     effects: a `capture.CaptureEffects` (vignetting, a hand, colour, haze, sensor grain), applied after the blur
     and noise_std; with a colour the image is (H, W, 3) RGB.
     """
+    optics = checks.options(optics, overrides, Optics, "render_board_image")
+    if optics.attenuation_per_m or optics.haze:
+        raise ValueError(
+            "render_board_image traces no water path: attenuation_per_m and haze must be 0 (a board image's "
+            "haze is effects=CaptureEffects(haze=...))"
+        )
     if not isinstance(board_spec, BoardSpec):
         raise ValueError(f"board_spec must be a data_synth.BoardSpec, got {type(board_spec).__name__}")
     width, height = (int(s) for s in image_size)
@@ -236,13 +278,9 @@ def render_board_image(
                 )
             )
         )
-    img = np.concatenate(chunks, axis=0)[:height]
-    if blur_px > 0:
-        img = ndimage.gaussian_filter(img, sigma=float(blur_px), mode="nearest")
-    if noise_std > 0:
-        img = img + np.random.default_rng(seed).normal(0.0, float(noise_std), img.shape)
+    img = optics.finish(np.concatenate(chunks, axis=0)[:height], np.random.default_rng(optics.seed))
     if effects is not None:
-        return apply_capture_effects(img, effects, seed=np.random.SeedSequence([int(seed), 1]))
+        return apply_capture_effects(img, effects, seed=np.random.SeedSequence([int(optics.seed), 1]))
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
@@ -272,19 +310,24 @@ def hand_over_board(camera, board_spec, rvec, tvec, cover=0.35, angle_deg=-60.0)
     return Hand(tuple(float(c) for c in centre), size, angle_deg)
 
 
+CAPTURE_OPTICS = Optics(blur_px=0.8)  # render_capture_views' default: a real lens' blur
+
+
 def render_capture_views(
-    camera, board_spec, poses, image_size, effects, *, hand_view=None, blur_px=0.8, supersample=3, seed=0
+    camera, board_spec, poses, image_size, effects, *, hand_view=None, supersample=3, optics=None, **overrides
 ):
     """Images (list of uint8 arrays) of the board at each (rvec, tvec) in `poses`, with the same
-    `CaptureEffects` in every view (grain drawn per view) and a hand over the board in view `hand_view`."""
+    `CaptureEffects` in every view (grain drawn per view) and a hand over the board in view `hand_view`.
+    optics / **overrides: as `render_board_image`'s, on top of CAPTURE_OPTICS; view k draws its noise and grain
+    from seed * 1000 + k."""
+    optics = checks.options(optics, overrides, Optics, "render_capture_views", CAPTURE_OPTICS)
     out = []
     for k, (rvec, tvec) in enumerate(poses):
         eff = effects
         if k == hand_view:
             eff = dataclasses.replace(effects, hand=hand_over_board(camera, board_spec, rvec, tvec))
-        img = render_board_image(
-            camera, board_spec, rvec, tvec, image_size, supersample, blur_px, seed=int(seed) * 1000 + k,
-            effects=eff,
-        )  # fmt: skip
-        out.append(img)
+        view = dataclasses.replace(optics, seed=int(optics.seed) * 1000 + k)
+        out.append(
+            render_board_image(camera, board_spec, rvec, tvec, image_size, supersample, view, effects=eff)
+        )
     return out

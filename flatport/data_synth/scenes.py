@@ -10,11 +10,11 @@ of it repeats), which makes every surface matchable at every scale and needs no 
 surface it meets in front of its origin on the port; rays that meet nothing see the open water (grey
 `water_grey`).
 
-Rendering: supersample^2 samples per pixel (the renderer's N-rooks pattern), averaged; then optional optics of
-water along the path from the port to the surface of length L [m] (attenuation c [1/m] and backscatter haze:
-I = albedo exp(-c L) + haze (1 - exp(-c L)), the single-scattering model of underwater imaging), Gaussian blur
-and noise, rounded to uint8. The exact depth of a pixel is the z (in that camera's frame) of the surface
-point its centre ray meets; NaN where it meets nothing. Every constructor takes a `seed`.
+Rendering: supersample^2 samples per pixel (the renderer's N-rooks pattern), averaged; then the optional
+`render.Optics`: optics of water along the path from the port to the surface of length L [m] (attenuation c
+[1/m] and backscatter haze: I = albedo exp(-c L) + haze (1 - exp(-c L)), the single-scattering model of
+underwater imaging), Gaussian blur and noise, rounded to uint8. The exact depth of a pixel is the z (in that
+camera's frame) of the surface point its centre ray meets; NaN where it meets nothing. Every constructor takes a `seed`.
 """
 
 import dataclasses
@@ -23,9 +23,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import ndimage
 
-from .render import _sample_offsets, _trace, _valid_s
+from flatport import checks
+
+from .render import Optics, _sample_offsets, _trace, _valid_s
 
 __all__ = [
     "Ellipsoid",
@@ -374,24 +375,13 @@ class StereoPair:
     scene: TexturedScene
 
 
-def render_stereo_pair(
-    rig,
-    scene,
-    *,
-    image_size=None,
-    supersample=2,
-    blur_px=0.0,
-    noise_std=0.0,
-    attenuation_per_m=0.0,
-    haze=0.0,
-    seed=0,
-):
+def render_stereo_pair(rig, scene, optics=None, *, image_size=None, supersample=2, **overrides):
     """Render `scene` through both cameras of `rig` (left, right, R, t; image_size from the rig if it has one).
 
-    supersample: samples per pixel along each axis. blur_px: Gaussian sigma [px]. noise_std: Gaussian noise
-    [grey levels] (seeded). attenuation_per_m: c [1/m] of exp(-c L) along the water path L. haze: the grey
-    level backscatter tends to with range (0: none).
+    supersample: samples per pixel along each axis. optics: a `render.Optics` (blur, noise, water attenuation
+    and haze; the seed of the noise; None: none), **overrides its fields by name (`noise_std=1.0`).
     """
+    optics = checks.options(optics, overrides, Optics, "render_stereo_pair")
     if not isinstance(scene, TexturedScene):
         raise TypeError(f"scene must be a data_synth TexturedScene, got {type(scene).__name__}")
     size = image_size if image_size is not None else getattr(rig, "image_size", None)
@@ -403,24 +393,11 @@ def render_stereo_pair(
     ss = int(supersample)
     if ss < 1:
         raise ValueError(f"supersample must be an integer >= 1, got {supersample!r}")
-    for name, value in (
-        ("blur_px", blur_px),
-        ("noise_std", noise_std),
-        ("attenuation_per_m", attenuation_per_m),
-    ):
-        if not (np.isfinite(value) and value >= 0):
-            raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
-    if not (0 <= haze <= 255):
-        raise ValueError(f"haze must be a grey level in [0, 255], got {haze!r}")
-    noise_l, noise_r = np.random.default_rng(seed).spawn(2)
+    noise_l, noise_r = np.random.default_rng(optics.seed).spawn(2)
     images = []
     for which, rng in (("left", noise_l), ("right", noise_r)):
-        img = _render(rig, scene, which, size, ss, float(attenuation_per_m), float(haze))
-        if blur_px > 0:
-            img = ndimage.gaussian_filter(img, sigma=float(blur_px), mode="nearest")
-        if noise_std > 0:
-            img = img + rng.normal(0.0, float(noise_std), img.shape)
-        images.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+        img = _render(rig, scene, which, size, ss, float(optics.attenuation_per_m), float(optics.haze))
+        images.append(np.clip(np.rint(optics.finish(img, rng)), 0, 255).astype(np.uint8))
     return StereoPair(
         images[0],
         images[1],
