@@ -10,7 +10,7 @@ import time
 
 from . import _stages as stages
 from ._calib_problem import views_and_problem
-from ._problem import check_positive
+from ._problem import check_positive, check_ratios
 from ._threads import single_threaded_blas
 
 NOMINAL_RATIO = 1.333  # sea or fresh water behind air
@@ -89,14 +89,12 @@ def calibrate_housing(
     """
     # (Long for its 13 documented arguments only: the body is the stage pipeline, read top to bottom.)
     say = progress or (lambda _msg: None)
-    ratio = check_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
-    nominal_ratio = check_positive(nominal_ratio, "nominal_ratio", "e.g. 1.333", optional=False)
+    ratio, r0 = check_ratios(ratio, nominal_ratio)
     nominal_distance = check_positive(nominal_distance, "nominal_distance", "metres")
     timings = {}
     t0 = time.perf_counter()
     prob, thick0 = views_and_problem(object_points, image_points, K, dist, layers, lm_tolerances)
     fixed = _parse_fix(fix, prob.n_layers(), ratio)
-    r0 = float(ratio) if ratio is not None else float(nominal_ratio)
     start = stages.start(prob, r0, robust)
     timings["init_poses"] = time.perf_counter() - t0
     with _timed(timings, "coarse_search"):

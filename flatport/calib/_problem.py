@@ -76,6 +76,14 @@ def check_positive(value, name, hint, optional=True):
         raise ValueError(f"{name} must be a finite number > 0 ({hint}), got {value!r}") from None
 
 
+def check_ratios(ratio, nominal_ratio):
+    """(ratio, start ratio) of a calibration call: `ratio` n_water / n_air checked (None: estimated) and the ratio
+    the fit starts from, `ratio` if given, else `nominal_ratio` (checked, required)."""
+    ratio = check_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
+    nominal_ratio = check_positive(nominal_ratio, "nominal_ratio", "e.g. 1.333", optional=False)
+    return ratio, (ratio if ratio is not None else nominal_ratio)
+
+
 def check_layers(layers):
     """layers -> (thicknesses (L,), ratios (L,)) numpy arrays."""
     thick, rats = [], []

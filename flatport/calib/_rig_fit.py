@@ -27,7 +27,7 @@ from ._params import (
     port_group_names,
     with_group,
 )
-from ._problem import check_positive
+from ._problem import check_ratios
 from ._rig_input import RigProblem, check_rig_inputs
 from ._rig_result import RigResult
 from ._rig_select import (
@@ -191,14 +191,12 @@ def calibrate_rig(
             reference, unknown `fix` names.
     """
     say = progress or (lambda _msg: None)
-    ratio = check_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
-    nominal_ratio = check_positive(nominal_ratio, "nominal_ratio", "e.g. 1.333", optional=False)
+    ratio, r0 = check_ratios(ratio, nominal_ratio)
     t0 = time.perf_counter()
     timings = {}
     inputs = check_rig_inputs(cameras, frames, layers, shared_port)
     prob = RigProblem(inputs)
     fixed = _parse_fix(fix, prob, ratio)
-    r0 = float(ratio) if ratio is not None else float(nominal_ratio)
     views = pinhole_views(inputs, [np.sqrt(float(sv)) for sv in prob.s_valid])
     timings["init_poses"] = time.perf_counter() - t0
 
