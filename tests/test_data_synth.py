@@ -22,6 +22,7 @@ from flatport.data_synth.boards import BoardSpec, charuco_board, checkerboard_po
 from flatport.data_synth.render import Optics, backproject_fast, render_board_image
 from flatport.data_synth.rig import stereo_rig, stereo_scene_points, stereo_views, synthetic_fish
 from flatport.data_synth.views import (
+    ViewSpec,
     _backproject,
     _project,
     _rotation_from_rvec,
@@ -146,13 +147,26 @@ def test_noise_and_outlier_statistics(scene):
         assert abs(resid.mean()) < 4 * noise / np.sqrt(resid.size)
         assert not np.any(np.concatenate(masks))
     img, clean, masks = observe(
-        scene.camera, obj, scene.poses, 0.2, outlier_fraction=0.05, outlier_px=(20, 60), seed=6
+        scene.camera, obj, scene.poses, noise_px=0.2, outlier_fraction=0.05, outlier_px=(20, 60), seed=6
     )
     mask = np.concatenate(masks)
     assert mask.sum() == round(0.05 * mask.size)
     dist = np.linalg.norm(np.concatenate(img) - np.concatenate(clean), axis=-1)
     assert np.all(dist[mask] > 20 - 2.0) and np.all(dist[mask] < 60 + 2.0)
     assert np.all(dist[~mask] < 2.0)
+
+
+def test_view_spec_and_keywords_are_one_call():
+    """A ViewSpec and its fields as keywords (on top of it) draw the same scene; unknown keywords are named."""
+    a = typical_scene(3, 3, ViewSpec(noise_px=0.3, distance=(0.6, 1.5)), outlier_fraction=0.1)
+    b = typical_scene(3, 3, noise_px=0.3, distance=(0.6, 1.5), outlier_fraction=0.1)
+    for x, y in zip(a.image_points + a.outlier_masks, b.image_points + b.outlier_masks, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert a.noise_px == 0.3
+    with pytest.raises(TypeError, match="'noise'.*distance, max_tilt_deg"):
+        typical_scene(3, 3, noise=0.3)
+    with pytest.raises(TypeError, match="options must be a ViewSpec"):
+        observe(a.camera, a.object_points[0], a.poses, 0.2)
 
 
 def test_pose_sampler_rejects_impossible_constraints():

@@ -38,6 +38,7 @@ from .scenes import terrain_scene as terrain_scene
 from .scenes import textured_plane as textured_plane
 from .views import Observations as Observations
 from .views import Scene as Scene
+from .views import ViewSpec as ViewSpec
 from .views import observe as observe
 from .views import project_board as project_board
 from .views import random_board_poses as random_board_poses

@@ -23,7 +23,7 @@ import numpy as np
 import flatport
 
 from .boards import BoardSpec
-from .views import WATER_RATIO, _project, _rotation_from_rvec, _rotation_z, _rotations_from_rvecs
+from .views import WATER_RATIO, ViewSpec, _project, _rotation_from_rvec, _rotation_z, _rotations_from_rvecs
 
 __all__ = [
     "MulticamScene",
@@ -42,6 +42,8 @@ AQUACAL_MAX_DEPTH = 2.0  # [m] deepest board centre (z in the reference frame)
 AQUACAL_TILT_DEG = 15.0  # board rvec x and y components uniform in +-15 degrees
 AQUACAL_DEPTH_MARGIN = 0.1  # the shallowest board centre keeps corners 10 % of their rise below the water
 AQUACAL_MIN_CORNERS = 8
+# aquarium_wall_scene's board views: 0.5-1.5 m from camera 0, otherwise the ViewSpec defaults
+AQUARIUM_VIEWS = ViewSpec(distance=(0.5, 1.5))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -274,25 +276,25 @@ def aquarium_wall_scene(
     glass=(0.01, 1.49),
     ratio=WATER_RATIO,
     board=None,
-    distance=(0.5, 1.5),
-    noise_px=0.2,
+    spec=None,
     min_corners=AQUACAL_MIN_CORNERS,
+    **overrides,
 ):
     """Cameras side by side behind one aquarium wall (a glass slab, then water), as a `MulticamScene`.
 
     Camera c sits `spacing` [m] along the reference camera's x axis per index, turned about its y axis by
     yaw_deg * (-1)^c (camera 0 not turned); the wall is the plane at wall_distance [m] from camera 0 whose
     normal is tilted by wall_tilt_deg, with the glass slab (thickness [m], ratio) behind it. Frames: board
-    poses drawn around camera 0's view (`views.pose_candidates`, distance from camera 0 [m], tilts up to 40
-    degrees) that camera 0 sees whole and at least one other camera sees `min_corners` of; each camera lists
-    the corners inside its image.
+    poses drawn around camera 0's view by `spec` (a `views.ViewSpec`, distance from camera 0 [m]; None:
+    AQUARIUM_VIEWS; **overrides its fields by name) that camera 0 sees whole and at least one other camera
+    sees `min_corners` of; each camera lists the corners inside its image, with spec.noise_px of noise.
     """
     from .boards import BoardSpec as _Spec
-    from .views import _check_range, in_image, pose_candidates, tilted_normal
+    from .views import in_image, pose_candidates, tilted_normal, view_spec
 
+    spec = view_spec(spec, overrides, "aquarium_wall_scene", AQUARIUM_VIEWS)
     board = _Spec() if board is None else board
     pts = board.object_points()
-    distance = _check_range("distance", distance)
     rng = np.random.default_rng(seed)
     normal = tilted_normal(wall_tilt_deg, 60.0)
     K = np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]])
@@ -310,7 +312,7 @@ def aquarium_wall_scene(
     frames, ids, clean, poses = [], [], [], []
     noise = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
     for _ in range(400):
-        Rs, ts = pose_candidates(rng, cameras["cam0"], pts.mean(axis=0), distance, 40.0, 30.0, size, 20)
+        Rs, ts = pose_candidates(rng, cameras["cam0"], pts.mean(axis=0), spec, size)
         for R, t in zip(Rs, ts, strict=True):
             if not np.all(np.isfinite(t)):
                 continue
@@ -326,7 +328,7 @@ def aquarium_wall_scene(
                 continue
             frame, frame_ids, frame_clean = {}, {}, {}
             for n, (uv, ok) in seen.items():
-                frame[n] = (pts[ok].copy(), uv[ok] + noise.normal(0.0, noise_px, (int(ok.sum()), 2)))
+                frame[n] = (pts[ok].copy(), uv[ok] + noise.normal(0.0, spec.noise_px, (int(ok.sum()), 2)))
                 frame_ids[n], frame_clean[n] = np.flatnonzero(ok), uv[ok]
             frames.append(frame)
             ids.append(frame_ids)
@@ -350,5 +352,5 @@ def aquarium_wall_scene(
         corner_ids=ids,
         true_image_points=clean,
         ref_from_board=poses,
-        noise_px=float(noise_px),
+        noise_px=float(spec.noise_px),
     )

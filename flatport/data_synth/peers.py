@@ -180,7 +180,7 @@ def tank_two_plane_scene(seed=0, noise_px=0.2):
     target = tank_target()
     R = _rotation_axis_angle(np.array([1.0, 0.3, 0.0]) / np.hypot(1.0, 0.3), np.radians(15.0))
     poses = [(_rvec(R), np.array([0.02, -0.01, t["target_distance"]]))]
-    img, clean, masks = observe(camera, target, poses, noise_px, seed=seed)
+    img, clean, masks = observe(camera, target, poses, noise_px=noise_px, seed=seed)
     return Scene(
         camera=camera,
         port=port,

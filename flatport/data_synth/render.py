@@ -221,7 +221,6 @@ def render_board_image(
     *,
     border_squares=1.0,
     texture=None,
-    rows_per_chunk=None,
     effects=None,
     **overrides,
 ):
@@ -229,8 +228,7 @@ def render_board_image(
 
     image_size: (W, H) pixels. supersample: samples per pixel along each axis. optics: an `Optics` (blur_px,
     noise_std, seed; None: none), **overrides its fields by name (`blur_px=0.8`). border_squares: white border
-    width. rows_per_chunk: image rows traced per call (default: about _CHUNK_SAMPLES samples, cache-sized).
-    texture: for ChArUco, a grey (h, w) image of the printed area [0, cols*square] x [0, rows*square] (e.g.
+    width. texture: for ChArUco, a grey (h, w) image of the printed area [0, cols*square] x [0, rows*square] (e.g.
     the adapter's board image); None renders it with `charuco_texture`.
     effects: a `capture.CaptureEffects` (vignetting, a hand, colour, haze, sensor grain), applied after the blur
     and noise_std; with a colour the image is (H, W, 3) RGB.
@@ -265,9 +263,7 @@ def render_board_image(
     else:
         tex = jnp.zeros((2, 2))
     s_c = _valid_s(camera)
-    if rows_per_chunk is None:
-        rows_per_chunk = max(1, _CHUNK_SAMPLES // (ss * ss * width))
-    n_rows = int(min(rows_per_chunk, height))
+    n_rows = int(min(max(1, _CHUNK_SAMPLES // (ss * ss * width)), height))  # rows traced per call
     chunks = []
     for row0 in range(0, height, n_rows):
         # The last chunk runs past the image (same shape, no recompilation); the extra rows are dropped.

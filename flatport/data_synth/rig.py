@@ -28,6 +28,7 @@ from .views import (
     observe,
     pose_candidates,
     tilted_normal,
+    view_spec,
     visible,
 )
 
@@ -95,40 +96,25 @@ class StereoViews:
     noise_px: float
 
 
-def stereo_views(
-    rig,
-    board_points,
-    n_views,
-    seed,
-    distance=(0.5, 2.0),
-    max_tilt_deg=40.0,
-    margin_px=20,
-    *,
-    noise_px=0.2,
-    outlier_fraction=0.0,
-    outlier_px=(20.0, 60.0),
-    max_roll_deg=30.0,
-    visibility_points=None,
-):
+def stereo_views(rig, board_points, n_views, seed, spec=None, *, visibility_points=None, **overrides):
     """n_views board poses with every point of `visibility_points` (default: board_points) inside both
-    images, and noisy observations of board_points (M, 3) in both cameras (see `views.observe`).
-    distance: board centroid's distance from the left camera centre [m]."""
+    images, and noisy observations of board_points (M, 3) in both cameras, drawn and observed by `spec` (a
+    `views.ViewSpec`, distance from the left camera centre; None: its defaults), **overrides its fields by
+    name (`noise_px=0.3`)."""
+    spec = view_spec(spec, overrides, "stereo_views")
     pts = _check_board_points(board_points)
     keep = pts if visibility_points is None else _check_board_points(visibility_points)
-    distance = _check_range("distance", distance)
     pose_seed, left_seed, right_seed = np.random.SeedSequence(seed).spawn(3)
     rng = np.random.default_rng(pose_seed)
     size = _image_size(rig)
     centroid = pts.mean(axis=0)
     poses = []
     for _ in range(_MAX_BATCHES):
-        Rs, ts = pose_candidates(
-            rng, rig.left, centroid, distance, max_tilt_deg, max_roll_deg, size, margin_px
-        )
+        Rs, ts = pose_candidates(rng, rig.left, centroid, spec, size)
         Rr = np.einsum("ij,bjk->bik", rig.R, Rs)
         tr = ts @ rig.R.T + rig.t
-        ok = visible(rig.left, keep, Rs, ts, size, margin_px)
-        ok &= visible(rig.right, keep, Rr, tr, size, margin_px)
+        ok = visible(rig.left, keep, Rs, ts, size, spec.margin_px)
+        ok &= visible(rig.right, keep, Rr, tr, size, spec.margin_px)
         for k in np.flatnonzero(ok):
             poses.append((_rvec(Rs[k]), ts[k].copy()))
             if len(poses) == n_views:
@@ -141,8 +127,8 @@ def stereo_views(
             "increase distance, reduce margin_px or the baseline"
         )
     poses_right = [rig.right_pose(r, t) for r, t in poses]
-    obs_l = observe(rig.left, pts, poses, noise_px, outlier_fraction, outlier_px, left_seed)
-    obs_r = observe(rig.right, pts, poses_right, noise_px, outlier_fraction, outlier_px, right_seed)
+    obs_l = observe(rig.left, pts, poses, spec, left_seed)
+    obs_r = observe(rig.right, pts, poses_right, spec, right_seed)
     return StereoViews(
         poses_left=poses,
         poses_right=poses_right,
@@ -153,7 +139,7 @@ def stereo_views(
         true_image_points_right=obs_r.true_image_points,
         outlier_masks_left=obs_l.outlier_masks,
         outlier_masks_right=obs_r.outlier_masks,
-        noise_px=float(noise_px),
+        noise_px=float(spec.noise_px),
     )
 
 

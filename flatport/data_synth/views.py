@@ -20,12 +20,14 @@ import jax.numpy as jnp
 import numpy as np
 
 import flatport
+from flatport import checks
 
 from .boards import BoardSpec
 
 __all__ = [
     "Observations",
     "Scene",
+    "ViewSpec",
     "in_image",
     "observe",
     "project_board",
@@ -112,6 +114,33 @@ def _check_board_points(board_points):
     return pts
 
 
+@dataclasses.dataclass(frozen=True)
+class ViewSpec:
+    """How synthetic board views are drawn and observed: one record, its defaults defined here once, for
+    `random_board_poses`, `observe`, `typical_scene`, `rig.stereo_views` and `multicam.aquarium_wall_scene`
+    (each takes it as `spec` or its fields as keywords, and uses the fields it has).
+
+    Poses (module docstring): the board centroid at a distance in `distance` (low, high) [m] from the camera
+    centre, tilted up to max_tilt_deg from the optical axis, rolled up to max_roll_deg about its normal, every
+    kept point margin_px [px] inside the image. Observations (`observe`): i.i.d. Gaussian noise of std noise_px
+    [px] per coordinate, then outlier_fraction of the points moved by a distance in outlier_px (low, high) [px].
+    """
+
+    distance: tuple = (0.5, 2.0)
+    max_tilt_deg: float = 40.0
+    max_roll_deg: float = 30.0
+    margin_px: float = 20
+    noise_px: float = 0.2
+    outlier_fraction: float = 0.0
+    outlier_px: tuple = (20.0, 60.0)
+
+
+def view_spec(spec, overrides, where, default=None):
+    """`checks.options` for a `ViewSpec`, with its distance checked ((low, high), 0 <= low <= high)."""
+    spec = checks.options(spec, overrides, ViewSpec, where, default)
+    return dataclasses.replace(spec, distance=_check_range("distance", spec.distance))
+
+
 def in_image(pixels, valid, image_size, margin_px):
     """(...,) bool: valid pixels (..., 2) inside [margin, W-1-margin] x [margin, H-1-margin]."""
     w, h = image_size
@@ -126,14 +155,16 @@ def in_image(pixels, valid, image_size, margin_px):
     return np.asarray(valid) & inside
 
 
-def pose_candidates(rng, camera, centroid, distance, max_tilt_deg, max_roll_deg, image_size, margin_px):
-    """_BATCH candidate board-to-camera poses: (R (B, 3, 3), t (B, 3)). See the module docstring."""
+def pose_candidates(rng, camera, centroid, spec, image_size):
+    """_BATCH candidate board-to-camera poses: (R (B, 3, 3), t (B, 3)) by the `ViewSpec`. See the module
+    docstring."""
     w, h = image_size
-    pix = rng.uniform([margin_px, margin_px], [w - 1 - margin_px, h - 1 - margin_px], (_BATCH, 2))
-    dist = rng.uniform(distance[0], distance[1], _BATCH)
-    tilt = np.radians(rng.uniform(0.0, max_tilt_deg, _BATCH))
+    m = spec.margin_px
+    pix = rng.uniform([m, m], [w - 1 - m, h - 1 - m], (_BATCH, 2))
+    dist = rng.uniform(spec.distance[0], spec.distance[1], _BATCH)
+    tilt = np.radians(rng.uniform(0.0, spec.max_tilt_deg, _BATCH))
     azimuth = rng.uniform(0.0, 2.0 * np.pi, _BATCH)
-    roll = np.radians(rng.uniform(-max_roll_deg, max_roll_deg, _BATCH))
+    roll = np.radians(rng.uniform(-spec.max_roll_deg, spec.max_roll_deg, _BATCH))
     o, d, ok = _backproject(camera, pix)
     # Point on the ray o + lam d at distance `dist` from the camera centre (|o| < dist: o is on the port).
     od = np.sum(o * d, axis=-1)
@@ -157,37 +188,24 @@ def visible(camera, board_points, Rs, ts, image_size, margin_px):
     return np.all(ok, axis=1) & np.all(np.isfinite(ts), axis=1)
 
 
-def random_board_poses(
-    n_views,
-    camera,
-    board_points,
-    seed,
-    distance=(0.5, 2.0),
-    max_tilt_deg=40.0,
-    image_size=(1280, 960),
-    margin_px=20,
-    *,
-    max_roll_deg=30.0,
-):
+def random_board_poses(n_views, camera, board_points, seed, spec=None, image_size=(1280, 960), **overrides):
     """n_views board-to-camera poses [(rvec (3,), tvec (3,) [m])] with all `board_points` (M, 3) [m] in
-    view through the refractive `camera`. distance: range of the board centroid's distance from the camera
-    centre [m]; tilt from the optical axis up to max_tilt_deg; roll about the board normal up to
-    max_roll_deg. Raises ValueError if the constraints admit (almost) no pose."""
+    view through the refractive `camera`, drawn by the pose fields of `spec` (a `ViewSpec`; None: its
+    defaults), **overrides its fields by name (`distance=(0.6, 1.2)`). Raises ValueError if the constraints
+    admit (almost) no pose."""
+    spec = view_spec(spec, overrides, "random_board_poses")
     if int(n_views) != n_views or n_views < 1:
         raise ValueError(f"n_views must be a positive integer, got {n_views!r}")
     pts = _check_board_points(board_points)
-    distance = _check_range("distance", distance)
-    if distance[0] <= 0:
+    if spec.distance[0] <= 0:
         raise ValueError("distance must be > 0 (metres from the camera centre to the board)")
     image_size = (int(image_size[0]), int(image_size[1]))
     rng = _rng(seed)
     centroid = pts.mean(axis=0)
     poses = []
     for _ in range(_MAX_BATCHES):
-        Rs, ts = pose_candidates(
-            rng, camera, centroid, distance, max_tilt_deg, max_roll_deg, image_size, margin_px
-        )
-        for k in np.flatnonzero(visible(camera, pts, Rs, ts, image_size, margin_px)):
+        Rs, ts = pose_candidates(rng, camera, centroid, spec, image_size)
+        for k in np.flatnonzero(visible(camera, pts, Rs, ts, image_size, spec.margin_px)):
             poses.append((_rvec(Rs[k]), ts[k].copy()))
             if len(poses) == n_views:
                 return poses
@@ -218,26 +236,21 @@ def project_board(camera, board_points, poses):
     return np.split(uv, len(poses))
 
 
-def observe(
-    camera,
-    board_points,
-    poses,
-    noise_px=0.2,
-    outlier_fraction=0.0,
-    outlier_px=(20.0, 60.0),
-    seed=0,
-):
-    """`Observations` of the board at `poses` through `camera`.
+def observe(camera, board_points, poses, spec=None, seed=0, **overrides):
+    """`Observations` of the board at `poses` through `camera`, with the errors of `spec` (a `ViewSpec`; None:
+    its defaults), **overrides its fields by name (`noise_px=0.5`).
 
     Every coordinate gets i.i.d. Gaussian noise of std noise_px [px]. Then round(outlier_fraction * N) of all
     N points (chosen uniformly over all views) move by a distance uniform in outlier_px [px] in a uniform
     direction. Points that do not project stay NaN (random_board_poses' poses have none).
     """
+    spec = checks.options(spec, overrides, ViewSpec, "observe")
+    noise_px, outlier_fraction = spec.noise_px, spec.outlier_fraction
     if not 0.0 <= float(outlier_fraction) <= 1.0:
         raise ValueError(f"outlier_fraction must be in [0, 1], got {outlier_fraction!r}")
     if not float(noise_px) >= 0.0:
         raise ValueError(f"noise_px must be >= 0 [px], got {noise_px!r}")
-    outlier_px = _check_range("outlier_px", outlier_px)
+    outlier_px = _check_range("outlier_px", spec.outlier_px)
     rng = _rng(seed)
     clean = project_board(camera, board_points, poses)
     noisy = [c + rng.normal(0.0, float(noise_px), c.shape) for c in clean]
@@ -312,35 +325,29 @@ def typical_camera(ratio=WATER_RATIO, layers=()):
 def typical_scene(
     seed=0,
     n_views=20,
+    spec=None,
     *,
     fronto_parallel=False,
-    noise_px=0.2,
-    outlier_fraction=0.0,
-    outlier_px=(20.0, 60.0),
     board=None,
     camera=None,
-    distance=(0.5, 2.0),
     whole_board_in_view=True,
+    **overrides,
 ):
-    """The issue's typical scene: n_views views of a 9 x 6 board (30 mm squares) at 0.5-2 m, tilts up to 40
-    degrees (10 with fronto_parallel=True), noise_px Gaussian noise, the `typical_camera()` (or `camera`).
+    """The issue's typical scene: n_views views of a 9 x 6 board (30 mm squares) drawn and observed by `spec`
+    (a `ViewSpec`: 0.5-2 m, tilts up to 40 degrees, 0.2 px noise; **overrides its fields by name), tilts up to
+    10 degrees with fronto_parallel=True, the `typical_camera()` (or `camera`).
     whole_board_in_view: keep the printed board and a one-square white border in the image (needed to render
     detectable images), not just the corners."""
+    spec = view_spec(spec, overrides, "typical_scene")
+    if fronto_parallel:
+        spec = dataclasses.replace(spec, max_tilt_deg=10.0)
     board = BoardSpec() if board is None else board
     camera = typical_camera() if camera is None else camera
     pose_seed, noise_seed = np.random.SeedSequence(seed).spawn(2)
     obj = board.object_points()
     keep = np.concatenate([obj, board.outline_points(1.0)]) if whole_board_in_view else obj
-    poses = random_board_poses(
-        n_views,
-        camera,
-        keep,
-        pose_seed,
-        distance=distance,
-        max_tilt_deg=10.0 if fronto_parallel else 40.0,
-        image_size=TYPICAL_IMAGE_SIZE,
-    )
-    img, clean, masks = observe(camera, obj, poses, noise_px, outlier_fraction, outlier_px, seed=noise_seed)
+    poses = random_board_poses(n_views, camera, keep, pose_seed, spec, TYPICAL_IMAGE_SIZE)
+    img, clean, masks = observe(camera, obj, poses, spec, seed=noise_seed)
     return Scene(
         camera=camera,
         port=camera.port,
@@ -351,5 +358,5 @@ def typical_scene(
         true_image_points=clean,
         outlier_masks=masks,
         poses=poses,
-        noise_px=float(noise_px),
+        noise_px=float(spec.noise_px),
     )
