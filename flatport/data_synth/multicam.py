@@ -352,5 +352,5 @@ def aquarium_wall_scene(
         corner_ids=ids,
         true_image_points=clean,
         ref_from_board=poses,
-        noise_px=float(spec.noise_px),
+        noise_px=spec.noise_px,
     )

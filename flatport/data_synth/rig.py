@@ -139,7 +139,7 @@ def stereo_views(rig, board_points, n_views, seed, spec=None, *, visibility_poin
         true_image_points_right=obs_r.true_image_points,
         outlier_masks_left=obs_l.outlier_masks,
         outlier_masks_right=obs_r.outlier_masks,
-        noise_px=float(spec.noise_px),
+        noise_px=spec.noise_px,
     )
 
 

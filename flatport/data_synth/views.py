@@ -136,9 +136,12 @@ class ViewSpec:
 
 
 def view_spec(spec, overrides, where, default=None):
-    """`checks.options` for a `ViewSpec`, with its distance checked ((low, high), 0 <= low <= high)."""
+    """`checks.options` for a `ViewSpec`, with its distance checked ((low, high), 0 <= low <= high) and noise_px
+    a float (the scenes record it)."""
     spec = checks.options(spec, overrides, ViewSpec, where, default)
-    return dataclasses.replace(spec, distance=_check_range("distance", spec.distance))
+    return dataclasses.replace(
+        spec, distance=_check_range("distance", spec.distance), noise_px=float(spec.noise_px)
+    )
 
 
 def in_image(pixels, valid, image_size, margin_px):
@@ -358,5 +361,5 @@ def typical_scene(
         true_image_points=clean,
         outlier_masks=masks,
         poses=poses,
-        noise_px=float(spec.noise_px),
+        noise_px=spec.noise_px,
     )
