@@ -19,9 +19,10 @@ import pytest
 import flatport
 from flatport import opencv_adapter
 from flatport.data_synth.boards import BoardSpec, charuco_board, checkerboard_points
-from flatport.data_synth.render import backproject_fast, render_board_image
+from flatport.data_synth.render import Optics, backproject_fast, render_board_image
 from flatport.data_synth.rig import stereo_rig, stereo_scene_points, stereo_views, synthetic_fish
 from flatport.data_synth.views import (
+    ViewSpec,
     _backproject,
     _project,
     _rotation_from_rvec,
@@ -146,13 +147,26 @@ def test_noise_and_outlier_statistics(scene):
         assert abs(resid.mean()) < 4 * noise / np.sqrt(resid.size)
         assert not np.any(np.concatenate(masks))
     img, clean, masks = observe(
-        scene.camera, obj, scene.poses, 0.2, outlier_fraction=0.05, outlier_px=(20, 60), seed=6
+        scene.camera, obj, scene.poses, noise_px=0.2, outlier_fraction=0.05, outlier_px=(20, 60), seed=6
     )
     mask = np.concatenate(masks)
     assert mask.sum() == round(0.05 * mask.size)
     dist = np.linalg.norm(np.concatenate(img) - np.concatenate(clean), axis=-1)
     assert np.all(dist[mask] > 20 - 2.0) and np.all(dist[mask] < 60 + 2.0)
     assert np.all(dist[~mask] < 2.0)
+
+
+def test_view_spec_and_keywords_are_one_call():
+    """A ViewSpec and its fields as keywords (on top of it) draw the same scene; unknown keywords are named."""
+    a = typical_scene(3, 3, ViewSpec(noise_px=0.3, distance=(0.6, 1.5)), outlier_fraction=0.1)
+    b = typical_scene(3, 3, noise_px=0.3, distance=(0.6, 1.5), outlier_fraction=0.1)
+    for x, y in zip(a.image_points + a.outlier_masks, b.image_points + b.outlier_masks, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert a.noise_px == 0.3
+    with pytest.raises(TypeError, match="'noise'.*distance, max_tilt_deg"):
+        typical_scene(3, 3, noise=0.3)
+    with pytest.raises(TypeError, match="options must be a ViewSpec"):
+        observe(a.camera, a.object_points[0], a.poses, 0.2)
 
 
 def test_pose_sampler_rejects_impossible_constraints():
@@ -282,6 +296,13 @@ def test_render_deterministic_noise():
     c = render_board_image(cam, spec, *pose, (320, 240), supersample=1, noise_std=3.0, seed=2)
     np.testing.assert_array_equal(a, b)
     assert np.any(a != c)
+    # the same optics as one record
+    d = render_board_image(cam, spec, *pose, (320, 240), 1, Optics(noise_std=3.0, seed=1))
+    np.testing.assert_array_equal(a, d)
+    with pytest.raises(ValueError, match="no water path"):
+        render_board_image(cam, spec, *pose, (320, 240), supersample=1, haze=100.0)
+    with pytest.raises(TypeError, match="'blur'"):
+        render_board_image(cam, spec, *pose, (320, 240), supersample=1, blur=1.0)
 
 
 def test_rendered_charuco_detection():

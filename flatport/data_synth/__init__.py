@@ -14,6 +14,7 @@ from .hard_ports import hard_port as hard_port
 from .hard_ports import hard_port_scene as hard_port_scene
 from .peers import calibmar_flat_scene as calibmar_flat_scene
 from .peers import tank_two_plane_scene as tank_two_plane_scene
+from .render import Optics as Optics
 from .render import backproject_fast as backproject_fast
 from .render import charuco_texture as charuco_texture
 from .render import hand_over_board as hand_over_board
@@ -37,6 +38,7 @@ from .scenes import terrain_scene as terrain_scene
 from .scenes import textured_plane as textured_plane
 from .views import Observations as Observations
 from .views import Scene as Scene
+from .views import ViewSpec as ViewSpec
 from .views import observe as observe
 from .views import project_board as project_board
 from .views import random_board_poses as random_board_poses
