@@ -151,11 +151,16 @@ FLATPORT_CLONES void refrax_rows(const double* sx, const double* sy, double* y, 
 
 // ------------------------------------------------------------------------------------------------ project
 
-struct ProjectParams {
-  double n0, n1, n2, d, A, B, rsA, rsB, sA, sB, inv_r, paraxial_coef, paraxial_sq, large;
-  double dn0, dn1, dn2;
+// The lens of a camera: K's entries, the 8 distortion coefficients, the valid range, and which of k[8] and the
+// skew are zero (their terms are left out, as in the JAX kernels).
+struct Lens {
   double fx, fy, cx, cy, skew, k[8], valid_radius_sq;
   int zero[9];
+};
+
+struct ProjectParams : Lens {
+  double n0, n1, n2, d, A, B, rsA, rsB, sA, sB, inv_r, paraxial_coef, paraxial_sq, large;
+  double dn0, dn1, dn2;
   int iterations;
 };
 
@@ -247,10 +252,9 @@ FLATPORT_CLONES void project_rows(const double* pts, double* uv, uint8_t* mask, 
 
 // ------------------------------------------------------------------------------------------------ backproject
 
-struct BackParams {
-  double fx, fy, cx, cy, skew, k[8], valid_radius_sq, step_tol;
+struct BackParams : Lens {
+  double step_tol;
   double n0, n1, n2, d, mu, grazing;
-  int zero[9];
   int steps;
 };
 
@@ -411,6 +415,20 @@ bool read_params(PyObject* obj, double* out, Py_ssize_t count) {
   return true;
 }
 
+// A params vector's lens block (fx, fy, cx, cy, skew, k[8], valid_radius_sq) and, apart, its 9 zero flags;
+// each returns the next entry.
+const double* read_lens(const double* f, Lens& L) {
+  L.fx = *f++; L.fy = *f++; L.cx = *f++; L.cy = *f++; L.skew = *f++;
+  for (int j = 0; j < 8; j++) L.k[j] = *f++;
+  L.valid_radius_sq = *f++;
+  return f;
+}
+
+const double* read_zeros(const double* f, Lens& L) {
+  for (int j = 0; j < 9; j++) L.zero[j] = (int)*f++;
+  return f;
+}
+
 // The row count of a call: the length of obj's buffer in items of itemsize bytes; -1 with the Python error set.
 Py_ssize_t row_count(PyObject* obj, Py_ssize_t itemsize) {
   Py_buffer probe;
@@ -420,14 +438,20 @@ Py_ssize_t row_count(PyObject* obj, Py_ssize_t itemsize) {
   return n;
 }
 
+// A call's params vector (count float64, copied to p) and its row count (obj's buffer in items of itemsize
+// bytes); -1 with the Python error set.
+Py_ssize_t read_call(PyObject* o_params, double* p, Py_ssize_t count, PyObject* o_rows, Py_ssize_t itemsize) {
+  if (!read_params(o_params, p, count)) return -1;
+  return row_count(o_rows, itemsize);
+}
+
 // refrax(sx, sy, y, u or None, flag, params: float64[13]) with params
 // (e, r, A, B, rsA, rsB, sA, sB, sat_factor, saturated_limit, paraxial, dense, iterations)
 PyObject* py_refrax(PyObject*, PyObject* args) {
   PyObject *o_sx, *o_sy, *o_y, *o_u, *o_flag, *o_p;
   if (!PyArg_ParseTuple(args, "OOOOOO", &o_sx, &o_sy, &o_y, &o_u, &o_flag, &o_p)) return nullptr;
   double p[13];
-  if (!read_params(o_p, p, 13)) return nullptr;
-  Py_ssize_t n = row_count(o_sx, sizeof(double));
+  Py_ssize_t n = read_call(o_p, p, 13, o_sx, sizeof(double));
   if (n < 0) return nullptr;
   Buffer sx, sy, y, u, flag;
   if (!sx.get(o_sx, false, n, 8, "sx") || !sy.get(o_sy, false, n, 8, "sy") || !y.get(o_y, true, n, 8, "y") ||
@@ -446,22 +470,18 @@ PyObject* py_project(PyObject*, PyObject* args) {
   PyObject *o_pts, *o_uv, *o_mask, *o_flag, *o_p;
   if (!PyArg_ParseTuple(args, "OOOOO", &o_pts, &o_uv, &o_mask, &o_flag, &o_p)) return nullptr;
   double p[41];
-  if (!read_params(o_p, p, 41)) return nullptr;
-  Py_ssize_t n = row_count(o_flag, 1);
+  Py_ssize_t n = read_call(o_p, p, 41, o_flag, 1);
   if (n < 0) return nullptr;
   Buffer pts, uv, mask, flag;
   if (!pts.get(o_pts, false, 3 * n, 8, "points") || !uv.get(o_uv, true, 2 * n, 8, "uv") ||
       !mask.get(o_mask, true, n, 1, "mask", true) || !flag.get(o_flag, true, n, 1, "flag"))
     return nullptr;
   ProjectParams P;
-  double* f = p;
+  const double* f = p;
   P.n0 = *f++; P.n1 = *f++; P.n2 = *f++; P.d = *f++; P.A = *f++; P.B = *f++; P.rsA = *f++; P.rsB = *f++;
   P.sA = *f++; P.sB = *f++; P.inv_r = *f++; P.paraxial_coef = *f++; P.paraxial_sq = *f++; P.large = *f++;
   P.dn0 = *f++; P.dn1 = *f++; P.dn2 = *f++;
-  P.fx = *f++; P.fy = *f++; P.cx = *f++; P.cy = *f++; P.skew = *f++;
-  for (int j = 0; j < 8; j++) P.k[j] = *f++;
-  P.valid_radius_sq = *f++;
-  for (int j = 0; j < 9; j++) P.zero[j] = (int)*f++;
+  f = read_zeros(read_lens(f, P), P);
   P.iterations = (int)*f++;
   Py_BEGIN_ALLOW_THREADS project_rows(pts.ptr<double>(), uv.ptr<double>(), mask.ptr<uint8_t>(),
                                       flag.ptr<uint8_t>(), n, P);
@@ -474,8 +494,7 @@ PyObject* py_backproject(PyObject*, PyObject* args) {
   PyObject *o_uv, *o_o, *o_d, *o_mask, *o_flag, *o_p;
   if (!PyArg_ParseTuple(args, "OOOOOO", &o_uv, &o_o, &o_d, &o_mask, &o_flag, &o_p)) return nullptr;
   double p[31];
-  if (!read_params(o_p, p, 31)) return nullptr;
-  Py_ssize_t n = row_count(o_flag, 1);
+  Py_ssize_t n = read_call(o_p, p, 31, o_flag, 1);
   if (n < 0) return nullptr;
   Buffer uv, origin, direction, mask, flag;
   if (!uv.get(o_uv, false, 2 * n, 8, "uv") || !origin.get(o_o, true, 3 * n, 8, "origin") ||
@@ -483,12 +502,10 @@ PyObject* py_backproject(PyObject*, PyObject* args) {
       !flag.get(o_flag, true, n, 1, "flag"))
     return nullptr;
   BackParams P;
-  double* f = p;
-  P.fx = *f++; P.fy = *f++; P.cx = *f++; P.cy = *f++; P.skew = *f++;
-  for (int j = 0; j < 8; j++) P.k[j] = *f++;
-  P.valid_radius_sq = *f++; P.step_tol = *f++;
+  const double* f = read_lens(p, P);
+  P.step_tol = *f++;
   P.n0 = *f++; P.n1 = *f++; P.n2 = *f++; P.d = *f++; P.mu = *f++; P.grazing = *f++;
-  for (int j = 0; j < 9; j++) P.zero[j] = (int)*f++;
+  f = read_zeros(f, P);
   P.steps = (int)*f++;
   if (P.steps != 3 || !mask.held) {
     PyErr_SetString(PyExc_ValueError, "backproject: compiled for 3 undistortion steps and a mask only");
