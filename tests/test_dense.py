@@ -1,15 +1,19 @@
 """Dense stereo through flat ports on a rendered 160 x 120 pair with exact depth, and its bad input.
 
-Tolerances (tests/tolerances.py): DENSE_MEDIAN_REL_160, DENSE_VALID_SHARE_160 (what 160 x 120 allows).
+Tolerances (tests/tolerances.py): DENSE_MEDIAN_REL_160, DENSE_VALID_SHARE_160 (what 160 x 120 allows),
+DENSE_BORDER_BIAS_PX (the last pass beside an invalid strip).
 """
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from flatport import reconstruct
 from flatport.data_synth import render_stereo_pair, scaled_rig, stereo_rig, textured_plane
+from flatport.reconstruct import _dense_levels
+from flatport.reconstruct._dense import _grey
 from tests.helpers import calibrated_rig
-from tests.tolerances import DENSE_MEDIAN_REL_160, DENSE_VALID_SHARE_160
+from tests.tolerances import DENSE_BORDER_BIAS_PX, DENSE_MEDIAN_REL_160, DENSE_VALID_SHARE_160
 
 DEPTHS = (0.5, 4.0)
 
@@ -56,6 +60,43 @@ def test_colour_and_float_images_give_the_same_depth(rig, pair, result):
     res = reconstruct.dense_stereo(rig, colour, pair.right.astype(np.float64) / 255.0, DEPTHS)
     np.testing.assert_array_equal(res.valid, result.valid)
     np.testing.assert_allclose(res.depth[res.valid], result.depth[result.valid], rtol=1e-6)
+
+
+def test_last_pass_is_unbiased_beside_an_invalid_strip():
+    """The last pass from exact centres on a 45 deg plane, with 12 invalid columns at each side whose centres
+    are `_fill`'s copies (as the level above leaves them): the valid pixels beside the strips must match the
+    interior's (tiny) mean error. Their windows reach into the strips; when the strips' copied centres lent
+    their samples (the pass before the fix) the depth was pulled towards the copy, by about -0.05 px on the
+    far side and +0.05 px on the near one (the full-size dense bench: +300 ppm in the 8 valid columns beside
+    the far border). Errors in pixels along the curve, + = nearer."""
+    rig = scaled_rig(stereo_rig(baseline=0.2), 0.25)
+    scene = textured_plane(2.0, 45.0, seed=3)
+    pair = render_stereo_pair(rig, scene, supersample=2, noise_std=1.0, seed=3)
+    view = _dense_levels.View(rig.left, rig.right, jnp.asarray(rig.R), jnp.asarray(rig.t))
+    imgs = tuple(jnp.asarray(_grey(a, "image")) for a in (pair.left, pair.right))
+    h, w = pair.left.shape
+    rays = _dense_levels.level_rays(rig.left, (h, w), 1.0)
+    w_true = 1.0 / pair.depth_left
+    use = np.isfinite(w_true) & rays[2]
+    strip = 12
+    use[:, :strip] = use[:, -strip:] = False
+    centre = _dense_levels._fill(np.where(use, w_true, 0.0), use)
+    step = _dense_levels._step_per_px(view, rays[:2], centre, 1.0)
+    offsets = np.arange(-6, 7) / 4.0  # the last pass's defaults: +-1.5 px in quarter pixels
+
+    def errors(lend):
+        inv, cost, interior = _dense_levels._local(view, rays[:2], imgs, 1.0, centre, step, offsets, 9, lend)
+        px = (inv - w_true) / step
+        ok = use & interior & (cost < 0.3)
+        mean = lambda cols: float(np.mean(px[:, cols][ok[:, cols]]))
+        inner = mean(slice(strip + 20, w - strip - 20))
+        return mean(slice(strip, strip + 4)) - inner, mean(slice(w - strip - 4, w - strip)) - inner
+
+    far, near = errors(use)
+    assert abs(far) < DENSE_BORDER_BIAS_PX and abs(near) < DENSE_BORDER_BIAS_PX, (far, near)
+    # the mechanism: the strips' copied centres, lending their samples, bias the pixels beside them
+    far_old, near_old = errors(None)
+    assert far_old < -2 * DENSE_BORDER_BIAS_PX and near_old > 2 * DENSE_BORDER_BIAS_PX, (far_old, near_old)
 
 
 def test_bad_input(rig, pair):

@@ -83,6 +83,11 @@ SCENE_SURFACE_M = 1e-9
 # The median error measured 0.34 % (textured plane); the bound leaves 1.5x for other seeds.
 DENSE_MEDIAN_REL_160 = 0.005
 DENSE_VALID_SHARE_160 = 0.85
+# The last pass beside an invalid strip (test_dense.py, 320 x 240, 45 deg plane, exact centres) [px along the
+# curve]: the strip's mean error minus the interior's. Measured within 0.004 px on two seeds (about 700
+# pixels, SE ~0.002 px, x3 for the windows' correlation); the copied centres of the strip, when they lend
+# their samples, gave -0.048 and +0.053 px (far and near side), so the bound separates the two by 3x.
+DENSE_BORDER_BIAS_PX = 0.015
 
 # --- test_extremes.py: projection at 1e-300..1e300 m against 50-digit mpmath, relative to |pixel - c| + fx
 # (a few eps of the ray direction times the magnification, the refrax's kappa included); derivatives

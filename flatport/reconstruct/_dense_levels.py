@@ -60,12 +60,16 @@ class View(NamedTuple):
     t: jax.Array
 
 
-def _costs(view, rays, w, left_img, right_img, scale, window):
-    """Costs (K, H, W) numpy float32 of hypotheses w (K, H, W), the ZNCC in batches of about BATCH_PIXELS."""
+def _costs(view, rays, w, left_img, right_img, scale, window, use=None):
+    """Costs (K, H, W) numpy float32 of hypotheses w (K, H, W), the ZNCC in batches of about BATCH_PIXELS.
+    use (H, W) bool or None: pixels whose samples enter the windows (the others' samples are left out, as
+    outside the image; their own costs are then INVALID_COST)."""
     K, h, wd = w.shape
     o, d = (np.asarray(a).reshape(-1, 3) for a in rays)
     u, v = hypothesis_uv(view.other, view.R, view.t, o, d, w.reshape(K, -1), float(scale))
     u, v = u.reshape(K, h, wd), v.reshape(K, h, wd)
+    if use is not None:
+        u, v = np.where(use, u, np.nan), np.where(use, v, np.nan)
     n = max(1, BATCH_PIXELS // (h * wd))
     out = []
     for k in range(0, K, n):
@@ -132,10 +136,19 @@ def _step_per_px(view, rays, inv, scale):
     return 1.0 / np.where(np.isfinite(g) & (g > 0), g, fallback)
 
 
-def _local(view, rays, imgs, scale, centre, step, offsets, window):
-    """Best offset of a local search: inverse depth (H, W), its cost, and interior (best not at an end)."""
+def _local(view, rays, imgs, scale, centre, step, offsets, window, use):
+    """Best offset of a local search: inverse depth (H, W), its cost, and interior (best not at an end).
+
+    use (H, W) bool or None: the pixels that lend their samples to the windows. A window follows the surface
+    through each of its pixels' own centres, but the centre of a pixel without an estimate from the level
+    above is a copy of its nearest valid neighbour's (`_fill`), which does not follow the surface: beside an
+    invalid region (the border strip, a hole) such samples are misaligned and pull the depth towards the
+    copied one. The last pass passes the valid pixels (on the 45 deg plane of the dense bench this removed a
+    bias of about +300 ppm in the 8 valid columns beside the far border); the intermediate levels pass None,
+    as their estimates only centre the next search and their truncated windows near a border gave gross
+    errors that the last pass's +-final_px range could not recover."""
     w = centre[None] + offsets[:, None, None] * step[None]
-    C = _costs(view, rays, w, *imgs, scale, window)
+    C = _costs(view, rays, w, *imgs, scale, window, use)
     k, frac, _, interior, cost = winner(C)
     dk = offsets[1] - offsets[0]
     return centre + (offsets[k] + dk * frac) * step, cost, interior
@@ -221,7 +234,9 @@ def refine(view, pyramids, inv, ok, opt, say, seconds):
         else:  # the last pass: sub-pixel steps
             s = opt.subsample
             offsets = np.arange(-round(opt.final_px * s), round(opt.final_px * s) + 1, dtype=np.float64) / s
-        inv, cost, interior = _local(view, rays[:2], imgs, scale, centre, step, offsets, opt.window)
+        inv, cost, interior = _local(
+            view, rays[:2], imgs, scale, centre, step, offsets, opt.window, ok if lev == 0 else None
+        )
         if lev == 0:
             ok &= interior  # a best at the end of the last range: the match lies beyond it
         say(f"dense: level {lev} ({shape[1]}x{shape[0]}), local search of {len(offsets)} depths")
