@@ -90,6 +90,17 @@ def test_robust_with_outliers():
     assert rejected[~truth].sum() <= CLEAN_REJECTED_MAX
 
 
+def test_robust_fit_leaves_a_floor_the_outliers_made():
+    """With these outliers (the calibration bench's seed 14) the full model's best d is the floor (cost 5921.9
+    px^2 there against 5924.5 at the start's 46 mm); the reweighted fits must not stay there, where d's
+    Jacobian column is zero (they did: d = 1 um, truth 50 mm): each is fitted again from above."""
+    scene = typical_scene(14, outlier_fraction=0.05, outlier_px=(20.0, 60.0))
+    res = _calibrate(scene, robust=True, select=False)
+    assert res.verdicts["distance"].kind == "determined"
+    err = port_errors(res.port, scene.port)
+    assert abs(err["distance"]) < ROBUST_CRB_FACTOR * CRB_SIGMAS * _crb(scene).std["distance"]
+
+
 def test_tank_thickness_recovered_distance_held():
     """Water tank seen from air: a parallel slab shifts rays independently of where it is, so d is not
     determined (held, reported), while the wall thickness tau is."""

@@ -108,7 +108,7 @@ def calibrate_housing(
         steps += fit.steps
         weights, inliers = prob.w[0], prob.w[0][: prob.V] > 0
         if robust:
-            fit, weights, inliers, robust_steps = stages.robust(prob, fit, free)
+            fit, weights, inliers, robust_steps = stages.robust(prob, fit, free, coarse.restart_distance)
             steps += robust_steps
             say(f"robust: {int((~inliers & (prob.w[0][: prob.V] > 0)).sum())} corners rejected")
     parallel = stages.check_orientations(prob, fit.params)

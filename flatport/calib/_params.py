@@ -42,8 +42,8 @@ ABSENT_THICKNESS = 1e-9
 # start that went there never came back. A smooth reflecting chart sqrt(u^2 + floor^2) reaches the bound,
 # but slowly (~120 LM steps: the Gauss-Newton model misses the kink). In metres LM steps onto the floor in a
 # few steps; there d's Jacobian column is zero and the fit stops. A fit can also land there by mistake (a
-# first step with bad poses), so fits that end on the floor are checked (`_start.fit_off_the_floor`): if the
-# cost falls as d rises from the floor they restart above it. 1 um is no different from 0 for any housing: an
+# first step with bad poses), so fits that end on the floor are fitted again from above and the lower kept
+# (`_start.fit_off_the_floor`). 1 um is no different from 0 for any housing: an
 # estimate on the floor is "at the bound d = 0" (`_verdicts`).
 DISTANCE_FLOOR = 1e-6
 INTRINSICS_NAMES = ("k_fx", "k_fy", "k_cx", "k_cy")

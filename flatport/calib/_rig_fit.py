@@ -41,10 +41,9 @@ from ._rig_select import (
 from ._rig_start import coarse_search, pinhole_views, rotations
 from ._stages import HUBER_K, IRLS_PASSES, REJECT_CHI2, REJECT_PASSES, mad_sigma
 from ._start import fit_off_the_floor
-from ._start_fit import weighted_ssr
 from ._threads import single_threaded_blas
 
-# A fit whose d ends on its floor while the cost falls as d rises restarts from d = 1 mm: there the cost's
+# A fit whose d ends on its floor is fitted again from d = 1 mm (kept if lower): there the cost's
 # slope leads LM up. From the coarse start's d (0.42 m on a pair of windows 1 and 47 mm from the lenses) LM
 # stepped back through the floor, where d's column is zero; from 1 mm both came up (to 1.3 and 47.2 mm, chi^2
 # 942 lower).
@@ -253,9 +252,9 @@ def calibrate_rig(
 
 
 def _fit_above_floor(prob, start, free, weights, loose):
-    """prob.fit with the groups `free` ({port: groups}); a port whose d ends on its floor while the cost falls
-    as d rises (a fit that stepped there from a poor start, not a minimum on the bound) is refitted from d =
-    `FLOOR_RESTART_M` (`_start.fit_off_the_floor`, as mono's `_start_fit.fit_floor`)."""
+    """prob.fit with the groups `free` ({port: groups}); a port whose d ends on its floor is refitted from d =
+    `FLOOR_RESTART_M`, kept if lower (a fit that stepped there from a poor start, not a minimum on the bound:
+    `_start.fit_off_the_floor`, as mono's `_start_fit.fit_floor`)."""
     mask = prob.mask(free)
 
     def fit_fn(p):
@@ -271,7 +270,6 @@ def _fit_above_floor(prob, start, free, weights, loose):
                 lambda p, d, k=k: with_group(p, "distance", d, k),
                 DISTANCE_FLOOR,
                 FLOOR_RESTART_M,
-                lambda p: weighted_ssr(prob, p, weights),
             )
     return fit_fn(start) if fit is None else fit
 

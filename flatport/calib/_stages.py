@@ -111,7 +111,7 @@ def coarse(prob, start, ratio, thicknesses, free_normal=True):
 
 def full(prob, fit, free, weights=None, restart_distance=None):
     """The model with the groups `free` (and the poses) free, from a previous fit. With restart_distance
-    [m], a fit that ends on the distance floor while the cost falls as d rises restarts from there."""
+    [m], a fit that ends on the distance floor is fitted again from there, the lower kept."""
     if restart_distance is None:
         return prob.fit(fit.params, prob.mask(free), weights)
     return fit_floor(prob, fit.params, free, weights, False, restart_distance)
@@ -134,12 +134,22 @@ def _robust_weights(prob, fit):
     return w, sigma, e
 
 
-def robust(prob, fit, free):
-    """`RobustFit` from the full model's fit: IRLS passes, then chi^2 rejection refitted to a stable set."""
+def robust(prob, fit, free, restart_distance=None):
+    """`RobustFit` from the full model's fit: IRLS passes, then chi^2 rejection refitted to a stable set. With
+    restart_distance [m], each refit that ends on the distance floor is fitted again from there, the lower
+    kept: the outliers can make the floor the unweighted minimum (a 5 % outlier scene: 5921.9 px^2 at
+    d = 0 against 5924.5 at 46 mm, truth 50 mm), and there d's Jacobian column is zero, so a reweighted fit
+    started on the floor would never leave it."""
+
+    def refit(params, weights, loose):
+        if restart_distance is None:
+            return prob.fit(params, prob.mask(free), weights, loose)
+        return fit_floor(prob, params, free, weights, loose, restart_distance)
+
     steps = 0
     for _ in range(IRLS_PASSES):
         weights, _, _ = _robust_weights(prob, fit)
-        fit = prob.fit(fit.params, prob.mask(free), weights, loose=True)
+        fit = refit(fit.params, weights, True)
         steps += fit.steps
     _, sigma, e = _robust_weights(prob, fit)
     real = prob.w[0][: prob.V] > 0
@@ -149,7 +159,7 @@ def robust(prob, fit, free):
     for k in range(REJECT_PASSES):
         weights = prob.w[0].copy()
         weights[: prob.V] = inliers
-        fit = prob.fit(fit.params, prob.mask(free), weights)
+        fit = refit(fit.params, weights, False)
         steps += fit.steps
         e = prob.raw_residual_norms(fit.params)[0]
         sigma = mad_sigma(e, inliers)

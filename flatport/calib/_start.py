@@ -25,9 +25,10 @@ RING_SIZE = 4
 # chart n ~ (a, b, 1) needs n_z > 0, and an axis near the image plane comes from views that do not show it
 # (e.g. a line of corners, whose E is degenerate).
 MAX_AXIS_TILT_DEG = 60.0
-# A fit that ends on the distance floor is checked by the slope of its cost as d rises by FLOOR_PROBE_M:
-# a negative slope means it landed there by mistake; it restarts with d raised, at most MAX_ESCAPES times.
-FLOOR_PROBE_M = 1e-5
+# A fit that ends on the distance floor is fitted again from a raised d, and the lower of the two kept, at most
+# MAX_ESCAPES times. (The slope of the cost at the floor, the poses held, does not tell: with 5 % outliers in
+# the typical scene the floor was a local minimum, its slope rising, and a fit from 46 mm reached 64 mm with a
+# lower cost; truth 50 mm.)
 MAX_ESCAPES = 2
 # Two starts reached the same minimum when their costs differ by less than this chi^2 (cost / sigma^2,
 # sigma estimated from the best cost; floored at SIGMA_FLOOR_PX so that noiseless views agree too).
@@ -222,16 +223,15 @@ def port_start(fit_start, schedule, n_obs, axis=None):
     return PortStart(min(pool, key=lambda t: t.cost), tuple(tried), axis)
 
 
-def fit_off_the_floor(fit, start, distance_of, with_distance, floor, restart_distance, cost_at):
-    """`fit(start)`, and if it ends with d on its floor while the cost falls as d rises (a fit that stepped
-    onto the floor from a bad start, not a minimum on the bound), again from that fit with d =
-    restart_distance, at most MAX_ESCAPES times.
+def fit_off_the_floor(fit, start, distance_of, with_distance, floor, restart_distance):
+    """`fit(start)`, and if it ends with d on its floor, again from that fit with d = restart_distance; the
+    restart is kept if its cost is lower (the floor was a minimum the fit stepped into from a poor start, not
+    the views' best d), at most MAX_ESCAPES times.
 
     Args:
         fit: callable params -> an object with .params (the fitted parameters) and .ssr; start: the start;
         distance_of: callable params -> the stored d [m]; with_distance: callable (params, d) -> params;
-        floor: d's floor [m]; restart_distance: d [m] to restart from (> floor); cost_at: callable params ->
-        weighted SSR (no fit).
+        floor: d's floor [m]; restart_distance: d [m] to restart from (> floor).
     Returns:
         (the last fit, the number of restarts).
     """
@@ -239,8 +239,8 @@ def fit_off_the_floor(fit, start, distance_of, with_distance, floor, restart_dis
     for k in range(MAX_ESCAPES):
         if distance_of(out.params) > floor:
             return out, k
-        c0 = cost_at(with_distance(out.params, floor))
-        if cost_at(with_distance(out.params, floor + FLOOR_PROBE_M)) >= c0:
-            return out, k  # a minimum on the bound
-        out = fit(with_distance(out.params, restart_distance))
+        alt = fit(with_distance(out.params, restart_distance))
+        if not alt.ssr < out.ssr:
+            return out, k  # the views' best d is on the bound: from above the fit comes back no lower
+        out = alt
     return out, MAX_ESCAPES

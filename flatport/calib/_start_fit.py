@@ -6,12 +6,6 @@ from ._params import DISTANCE_FLOOR, PortParams, get_group, with_group
 from ._start import axis_from_coplanarity, fit_off_the_floor, port_start, start_schedule
 
 
-def weighted_ssr(prob, params, weights=None):
-    """Sum of squared weighted residuals [px^2] of camera 0 at params (no fit)."""
-    r = prob.residuals(params, weights)
-    return float(r @ r)
-
-
 def fit_floor(prob, start, groups, weights, loose, restart_distance):
     """prob.fit from `start` with `groups` free, restarted above the distance floor if it lands there by
     mistake (`_start.fit_off_the_floor`)."""
@@ -25,7 +19,6 @@ def fit_floor(prob, start, groups, weights, loose, restart_distance):
         lambda p, d: with_group(p, "distance", d),
         DISTANCE_FLOOR,
         restart_distance,
-        lambda p: weighted_ssr(prob, p, weights),
     )[0]
 
 
