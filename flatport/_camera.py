@@ -525,14 +525,13 @@ def _valid_s_cached(*dist):
 def project_numpy(K, dist, normal, distance, ratio, points_in_camera, iterations=DEFAULT_ITERATIONS):
     """`RefractiveCamera(K, dist, FlatPort(normal, distance, ratio)).project_with_mask(points_in_camera)` for
     numpy values, without building the modules (their checks and transfers cost ~1 ms a call): for loops that
-    project the same rows through many cameras, such as a finite-difference Jacobian. One interface; the
-    values must be valid (they are not checked). Rows the native kernels cannot take, and the whole call when
-    the native kernels are off or unavailable, go through the JAX kernels."""
-    K, dist = np.asarray(K, np.float64), np.zeros(8) + np.pad(np.ravel(dist), (0, 8 - np.size(dist)))
-    n = np.asarray(normal, np.float64)
-    n = n / np.sqrt(np.sum(n * n))
-    d, r = float(distance), float(ratio)
-    points = np.ascontiguousarray(points_in_camera, np.float64)
+    project the same rows through many cameras, such as a finite-difference Jacobian. One interface. The
+    camera's values are checked on the host (shapes, finite, fx, fy, d, r > 0: ValueError naming the argument);
+    a point row with NaN comes back NaN with mask False. Rows the native kernels cannot take, and the whole
+    call when the native kernels are off or unavailable, go through the JAX kernels."""
+    K, dist, n, d, r = _host_camera_values(K, dist, normal, distance, ratio)
+    points = np.ascontiguousarray(checks.real_numpy(points_in_camera, "points_in_camera"))
+    checks.shape_of(points, "points_in_camera", (None, 3), "one row per point")
     camera = lambda: RefractiveCamera(K, dist, FlatPort(n, d, r), iterations)  # noqa: E731
     if not _native.ENABLED or jax.default_backend() != "cpu":
         return camera().project_with_mask(points)
@@ -545,6 +544,39 @@ def project_numpy(K, dist, normal, distance, ratio, points_in_camera, iterations
     if redo.size:
         uv[redo], ok[redo] = camera().project_with_mask(points[redo])
     return uv, ok
+
+
+def _host_camera_values(K, dist, normal, distance, ratio):
+    """K (3, 3), dist padded to (8,), the unit normal, d and r as checked host values (`project_numpy`)."""
+    K = checks.real_numpy(K, "K")
+    checks.shape_of(K, "K", (3, 3), "K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] in pixels")
+    if not (np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError(f"K must be finite with fx, fy > 0 (pixels); got {K.tolist()}")
+    d8 = np.zeros(8)
+    if dist is not None:
+        flat = checks.real_numpy(dist, "dist").reshape(-1)
+        if flat.size not in (0, 4, 5, 8) or not np.all(np.isfinite(flat)):
+            raise ValueError(f"dist must be 0, 4, 5 or 8 finite OpenCV coefficients, got {flat.tolist()}")
+        d8[: flat.size] = flat
+    n = checks.real_numpy(normal, "normal")
+    checks.shape_of(n, "normal", (3,), "the port's normal, from the camera into the water")
+    norm = np.sqrt(np.sum(n * n))
+    if not (np.isfinite(norm) and norm > 0):
+        raise ValueError(f"normal must be a finite non-zero 3-vector, got {n.tolist()}")
+    d = _host_positive(distance, "distance", "the camera-to-port distance in metres")
+    r = _host_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333")
+    return K, d8, n / norm, d, r
+
+
+def _host_positive(value, name, hint):
+    # checks.positive_float without its JAX transfer (this runs per call of a loop)
+    v = checks.real_numpy(value, name)
+    if v.shape != ():
+        raise ValueError(f"{name} must be a scalar, got shape {v.shape}")
+    v = float(v)
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be finite and > 0, got {v!r}; {hint}")
+    return float(v)
 
 
 _project_jit = _config.filter_jit(

@@ -69,14 +69,23 @@ def rvec_from_rotation(R):
 def rotations_from_rvecs(rvecs):
     """(k, 3, 3) rotations of (k, 3) Rodrigues vectors: `rotation_from_rvec`'s formula on the host (numpy,
     no JAX dispatch or compilation; for start values and one-off conversions)."""
-    rvecs = np.asarray(rvecs, np.float64).reshape(-1, 3)
+    rvecs = checks.real_numpy(rvecs, "rvecs")
+    if rvecs.ndim > 2 or rvecs.shape[-1:] != (3,):
+        raise ValueError(f"rvecs must have shape (k, 3) (or one (3,) vector), got {rvecs.shape}")
+    rvecs = rvecs.reshape(-1, 3)
+    if np.any(np.sum(rvecs * rvecs, axis=1) > MAX_ANGLE**2):
+        raise ValueError(
+            f"rvecs: an angle above {MAX_ANGLE:.0e} rad has no digits left; reduce it modulo 2 pi"
+        )
     return _rotations(rvecs, np)
 
 
 def rvecs_from_rotations(Rs):
     """(k, 3) Rodrigues vectors of (k, 3, 3) rotations: `rvec_from_rotation`'s formula on the host (numpy)."""
-    Rs = np.asarray(Rs, np.float64).reshape(-1, 3, 3)
-    return _rvecs(Rs, np)
+    Rs = checks.real_numpy(Rs, "Rs")
+    if Rs.ndim not in (2, 3) or Rs.shape[-2:] != (3, 3):
+        raise ValueError(f"Rs must have shape (k, 3, 3) (or one (3, 3) matrix), got {Rs.shape}")
+    return _rvecs(Rs.reshape(-1, 3, 3), np)
 
 
 def transform_points(R, t, points):

@@ -89,3 +89,59 @@ def test_project_numpy_is_the_cameras_projection():
     uv_ref, ok_ref = cam.project_with_mask(pts)
     assert np.array_equal(ok, ok_ref) and not ok.all()
     np.testing.assert_array_equal(uv[ok], np.asarray(uv_ref)[ok])
+
+
+_K = np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]])
+_GOOD = dict(
+    K=_K, dist=None, normal=[0.0, 0.0, 1.0], distance=0.05, ratio=1.333, points=np.array([[0.0, 0.0, 1.0]])
+)
+
+
+@pytest.mark.parametrize(
+    ("bad", "error", "names"),
+    [
+        (dict(K=np.eye(2)), ValueError, "K"),
+        (dict(K=np.diag([-1.0, 1.0, 1.0])), ValueError, "K"),
+        (dict(dist=[0.1, 0.2, 0.3]), ValueError, "dist"),
+        (dict(dist=[np.nan, 0.0, 0.0, 0.0]), ValueError, "dist"),
+        (dict(normal=[0.0, 0.0, 0.0]), ValueError, "normal"),
+        (dict(normal=[0.0, 1.0]), ValueError, "normal"),
+        (dict(distance=-0.01), ValueError, "distance"),
+        (dict(distance=True), TypeError, "distance"),
+        (dict(ratio=np.nan), ValueError, "ratio"),
+        (dict(points=np.ones((4, 2))), ValueError, "points_in_camera"),
+        (dict(points=np.ones((4, 3), complex)), TypeError, "points_in_camera"),
+    ],
+)
+def test_project_numpy_refuses_bad_camera_values_by_name(bad, error, names):
+    a = {**_GOOD, **bad}
+    with pytest.raises(error, match=names):
+        flatport.project_numpy(a["K"], a["dist"], a["normal"], a["distance"], a["ratio"], a["points"])
+
+
+def test_project_numpy_nan_rows_are_nan_with_mask_false():
+    pts = np.array([[0.0, 0.0, 1.0], [np.nan, 0.0, 1.0], [0.1, 0.0, -1.0]])
+    uv, ok = flatport.project_numpy(_K, None, [0.0, 0.0, 1.0], 0.05, 1.333, pts)
+    assert ok.tolist() == [True, False, False]
+    assert np.all(np.isfinite(uv[0])) and np.all(np.isnan(uv[1:]))
+
+
+@pytest.mark.parametrize(
+    ("fn", "value", "error"),
+    [
+        (flatport.rotations_from_rvecs, np.ones((4, 2)), ValueError),
+        (flatport.rotations_from_rvecs, np.ones((2, 2, 3)), ValueError),
+        (flatport.rotations_from_rvecs, np.ones((1, 3), complex), TypeError),
+        (flatport.rotations_from_rvecs, np.full((1, 3), 1e13), ValueError),
+        (flatport.rvecs_from_rotations, np.ones((2, 3)), ValueError),
+        (flatport.rvecs_from_rotations, np.ones((1, 3, 3), complex), TypeError),
+    ],
+)
+def test_rodrigues_host_twins_refuse_bad_input(fn, value, error):
+    with pytest.raises(error, match="rvecs|Rs"):
+        fn(value)
+
+
+def test_rodrigues_host_twins_keep_nan_rows_to_themselves():
+    R = flatport.rotations_from_rvecs(np.array([[np.nan, 0.0, 0.0], [0.1, 0.2, 0.3]]))
+    assert np.all(np.isnan(R[0])) and np.all(np.isfinite(R[1]))
