@@ -17,8 +17,6 @@ Projection = refrax on the first interface (exact, see `_raysolve`) -> pinhole n
 Back-projection = K^-1 -> undistortion -> ray -> vector Snell at every interface.
 """
 
-import functools
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -79,7 +77,9 @@ class RefractiveCamera(eqx.Module):
         # The distortion's valid range is a root search on dist alone: once here, not on every projection.
         # (A camera rebuilt from traced parameters recomputes it inside the trace.)
         d = checks.concrete_values(self.dist)
-        self.valid_radius_sq = _valid_s_jit(self.dist) if d is None else jax.device_put(_valid_s_cached(*d))
+        self.valid_radius_sq = (
+            _valid_s_jit(self.dist) if d is None else jax.device_put(np.float64(valid_s_host(d)))
+        )
 
     # ------------------------------------------------------------------ projection
 
@@ -516,12 +516,6 @@ def _native_backproject_params(cam, structure):
 _valid_s_jit = jax.jit(_valid_s)
 
 
-@functools.lru_cache(maxsize=256)
-def _valid_s_cached(*dist):
-    # cameras of one lens share it: the host search (~10 ms) runs once per lens
-    return np.float64(valid_s_host(np.array(dist)))
-
-
 def project_numpy(K, dist, normal, distance, ratio, points_in_camera, iterations=DEFAULT_ITERATIONS):
     """`RefractiveCamera(K, dist, FlatPort(normal, distance, ratio)).project_with_mask(points_in_camera)` for
     numpy values, without building the modules (their checks and transfers cost ~1 ms a call): for loops that
@@ -536,7 +530,7 @@ def project_numpy(K, dist, normal, distance, ratio, points_in_camera, iterations
     if not _native.ENABLED or jax.default_backend() != "cpu":
         return camera().project_with_mask(points)
     zeros = tuple(bool(x == 0.0) for x in dist) + (bool(K[0, 1] == 0.0),)
-    params = _project_params_of(K, dist, float(_valid_s_cached(*dist)), n, d, r, zeros, iterations)
+    params = _project_params_of(K, dist, valid_s_host(dist), n, d, r, zeros, iterations)
     if params is None:
         return camera().project_with_mask(points)
     uv, ok, flag = _native.project(points, params, True)

@@ -27,7 +27,7 @@ the validity mask and NaN rows. `undistort` inverts by a bracketed Newton solve 
 function theorem (custom_jvp), not from the iterations.
 """
 
-from functools import partial
+from functools import lru_cache, partial
 
 import jax
 import jax.numpy as jnp
@@ -223,12 +223,18 @@ def _first_nonpositive(c, ops=_JAX):
 
 
 def valid_s_host(dist):
-    """`_valid_s` of concrete coefficients (any length validate_dist takes) on the host: a float, no JAX."""
+    """`_valid_s` of concrete coefficients (any length validate_dist takes) on the host: a float, no JAX.
+    Cached per lens (the search takes ~10 ms; cameras, undistortions and fits of one lens share it)."""
     d = np.zeros(8)
     flat = np.asarray(dist if dist is not None else (), np.float64).reshape(-1)
     d[: flat.size] = flat
+    return _valid_s_of(*d.tolist())
+
+
+@lru_cache(maxsize=256)
+def _valid_s_of(*coefficients):
     with np.errstate(over="ignore", invalid="ignore"):  # polynomials at _S_MAX, as in the kernels
-        return float(np.min(_first_nonpositive(_valid_polys(d, np), _HOST)))
+        return float(np.min(_first_nonpositive(_valid_polys(np.array(coefficients), np), _HOST)))
 
 
 @jax.jit
