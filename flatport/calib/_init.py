@@ -7,7 +7,6 @@ ratio r (paraxially the depths shrink by 1/r, the lateral positions do not), so 
 """
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import flatport
@@ -131,11 +130,6 @@ def robust_pinhole_pose(obj, xy, floor):
     return R, t, keep
 
 
-# flatport's Rodrigues formulas on the host: start values need no compilation
-_rvecs_from_rotations = flatport.rvecs_from_rotations
-rotations_from_rvecs = flatport.rotations_from_rvecs
-
-
 def initial_poses(objs, imgs, K, dist, ratio0, valid_radius=None):
     """(V, 6) [rvec, tvec] per view from pinhole DLT, depth scaled by ratio0; the board normals (V, 3); and per
     view a bool mask of the corners the DLT kept (False: gross outlier of the pinhole fit, or not undistortable)."""
@@ -157,14 +151,14 @@ def initial_poses(objs, imgs, K, dist, ratio0, valid_radius=None):
         Rs.append(R)
         ts.append(t * np.array([1.0, 1.0, ratio0]))
         normals.append(R @ plane_frame(obj)[1][:, 2])
-    rvecs = np.asarray(_rvecs_from_rotations(jnp.asarray(np.stack(Rs))))
+    rvecs = flatport.rvecs_from_rotations(np.stack(Rs))
     return np.concatenate([rvecs, np.stack(ts)], axis=1), np.asarray(normals), kept
 
 
 def distance_grid(poses, objs):
     """Candidate port distances [m] for the coarse search: log-spaced, all in front of every corner."""
     zmin = np.inf
-    Rs = np.asarray(rotations_from_rvecs(jnp.asarray(np.asarray(poses)[:, :3])))
+    Rs = flatport.rotations_from_rvecs(np.asarray(poses)[:, :3])
     for p, obj, R in zip(poses, objs, Rs, strict=True):
         zmin = min(zmin, float(np.min(obj @ R.T[:, 2] + p[5])))
     hi = 0.5 * zmin if np.isfinite(zmin) and zmin > 0 else 0.3

@@ -15,7 +15,8 @@ Held groups are reported with their value; a held parameter is never returned as
 
 import numpy as np
 
-from ._init import rotations_from_rvecs
+import flatport
+
 from ._params import ABSENT_THICKNESS, DISTANCE_FLOOR, group_size, natural_values, with_group
 from ._profile import ONE_SIDED_95_CHI2, profile_upper_limit
 from ._verdicts import Verdict, plausibility_warnings
@@ -84,12 +85,12 @@ def nearest_corner_depth(prob, params, camera, normal):
     """Smallest depth n . x [m] of the corners seen through port `camera` (weight > 0), in the frame the
     port is given in: its camera's own, or for a shared port the reference frame (any camera's corners)."""
     rvecs, tvecs = prob.poses(params)
-    Rs = np.asarray(rotations_from_rvecs(rvecs))
+    Rs = flatport.rotations_from_rvecs(rvecs)
     R_c, t_c = np.eye(3), np.zeros(3)
     own = params.cameras[camera].port is not None
     if camera > 0 and own:
         rig = np.asarray(params.cam_from_ref, np.float64)  # every camera at once: one compiled shape
-        R_c, t_c = np.asarray(rotations_from_rvecs(rig[:, :3]))[camera - 1], rig[camera - 1, 3:]
+        R_c, t_c = flatport.rotations_from_rvecs(rig[:, :3])[camera - 1], rig[camera - 1, 3:]
     w = np.asarray(prob.w[camera]) if own else np.max(np.stack(prob.w), axis=0)
     depth = np.inf
     for v, (o, R, t) in enumerate(zip(prob.objs, Rs, tvecs, strict=True)):

@@ -9,7 +9,6 @@ import flatport
 from ._params import PortParams
 from ._rig_input import RigProblem, check_rig_inputs
 from ._rig_select import port_labels, prefixes, rig_names
-from ._rig_start import rvecs_of
 from ._threads import single_threaded_blas
 
 FREE_DEFAULT = ("normal", "distance", "ratio", "thickness")
@@ -63,7 +62,7 @@ def rig_cramer_rao_bound(
         raise ValueError(
             f"cam_from_ref[{names[0]!r}] must be the identity: the first camera is the reference"
         )
-    rv = rvecs_of([cam_from_ref[n][0] for n in names[1:]])
+    rv = flatport.rvecs_from_rotations([cam_from_ref[n][0] for n in names[1:]])
     rig = [np.concatenate([r, np.ravel(cam_from_ref[n][1])]) for r, n in zip(rv, names[1:], strict=True)]
     params = prob.params([PortParams.from_port(p) for p in ports], poses, rig)
     groups = {}

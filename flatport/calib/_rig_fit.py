@@ -38,7 +38,7 @@ from ._rig_select import (
     select_rig_model,
     uncertainty,
 )
-from ._rig_start import coarse_search, pinhole_views, rotations
+from ._rig_start import coarse_search, pinhole_views
 from ._stages import HUBER_K, IRLS_PASSES, REJECT_CHI2, REJECT_PASSES, mad_sigma
 from ._start import fit_off_the_floor
 from ._threads import single_threaded_blas
@@ -82,7 +82,7 @@ def raw_residual_norms(prob, params):
 
 def _cameras(prob, params):
     """Concrete `RefractiveCamera` of every camera (numpy: no JAX dispatch per conversion)."""
-    Rs = rotations(np.asarray(params.cam_from_ref)[:, :3])
+    Rs = flatport.rotations_from_rvecs(np.asarray(params.cam_from_ref)[:, :3])
     out = []
     for c in range(prob.C):
         if prob.shared_port:

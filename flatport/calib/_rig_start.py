@@ -10,7 +10,9 @@ most frames with the ones already placed.
 
 import numpy as np
 
-from ._init import _rvecs_from_rotations, normalised_coords, robust_pinhole_pose, rotations_from_rvecs
+import flatport
+
+from ._init import normalised_coords, robust_pinhole_pose
 from ._params import PortParams, held_mask
 
 OUTLIER_FLOOR_PX = 3.0  # as `_init.initial_poses`: the pinhole misfits a view through a port by a few px
@@ -21,18 +23,6 @@ COARSE_FITS = 2  # candidates fitted, the cheapest starts first
 
 
 # ----------------------------------------------------------------------------------- rotations
-
-
-def rotations(rvecs):
-    """(k, 3, 3) rotations of rotation vectors (k, 3) (flatport.rotations_from_rvecs)."""
-    rvecs = np.asarray(rvecs, np.float64).reshape(-1, 3)
-    return rotations_from_rvecs(rvecs)
-
-
-def rvecs_of(Rs):
-    """(k, 3) rotation vectors of rotations (k, 3, 3) (flatport.rvecs_from_rotations)."""
-    Rs = np.asarray(Rs, np.float64).reshape(-1, 3, 3)
-    return _rvecs_from_rotations(Rs)
 
 
 def average_rotation(Rs):
@@ -153,7 +143,9 @@ def start_params(prob, views, distance, ratio, thicknesses):
     n_ports = 1 if prob.shared_port else prob.C
     ports = [PortParams.from_values([0.0, 0.0, 1.0], distance, ratio, thicknesses[k]) for k in range(n_ports)]
     R_board, t_board = board_poses(moved, rig, prob.inputs)
-    rv = rvecs_of(np.concatenate([R_board, np.asarray([R for R, _ in rig[1:]]).reshape(-1, 3, 3)]))
+    rv = flatport.rvecs_from_rotations(
+        np.concatenate([R_board, np.asarray([R for R, _ in rig[1:]]).reshape(-1, 3, 3)])
+    )
     V = len(t_board)
     cam_from_ref = [np.concatenate([rv[V + c], t]) for c, (_, t) in enumerate(rig[1:])]
     return prob.params(ports, np.concatenate([rv[:V], t_board], axis=1), cam_from_ref)

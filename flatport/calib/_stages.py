@@ -26,8 +26,10 @@ from typing import NamedTuple
 import equinox as eqx
 import numpy as np
 
+import flatport
+
 from ._identify import check_model_determined, check_poses_determined
-from ._init import initial_poses, plane_frame, rotations_from_rvecs
+from ._init import initial_poses, plane_frame
 from ._model_select import assess, select_model
 from ._params import CameraParams, PortParams, flatten, natural_values
 from ._result import HousingResult
@@ -177,7 +179,7 @@ def check_orientations(prob, params):
     if prob.V < 2 or not all(plane_frame(o)[2] < 1e-6 for o in prob.objs):
         return None
     rvecs, _ = prob.poses(params)
-    Rs = np.asarray(rotations_from_rvecs(rvecs))
+    Rs = flatport.rotations_from_rvecs(rvecs)
     normals = np.array([R @ plane_frame(o)[1][:, 2] for R, o in zip(Rs, prob.objs, strict=True)])
     c = np.clip(np.abs(normals @ normals.T), -1.0, 1.0)
     spread = float(np.degrees(np.arccos(c.min())))

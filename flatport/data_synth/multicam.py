@@ -23,7 +23,7 @@ import numpy as np
 import flatport
 
 from .boards import BoardSpec
-from .views import WATER_RATIO, ViewSpec, _project, _rotation_from_rvec, _rotation_z, _rotations_from_rvecs
+from .views import WATER_RATIO, ViewSpec, _project, _rotation_from_rvec, _rotation_z
 
 __all__ = [
     "MulticamScene",
@@ -159,7 +159,7 @@ def corner_rise(board_points, max_tilt_deg, n_tilt=41, n_spin=180):
         np.linspace(-a, a, n_tilt), np.linspace(-a, a, n_tilt), np.linspace(-np.pi, np.pi, n_spin, False)
     )
     rv = np.stack([rx.ravel(), ry.ravel(), rz.ravel()], -1)
-    R = np.asarray(_rotations_from_rvecs(jnp.asarray(rv)))
+    R = flatport.rotations_from_rvecs(rv)
     return float(np.max(-(R[:, 2, :] @ p.T)))  # +z is down: a rise is a negative z offset
 
 

@@ -74,19 +74,14 @@ def _backproject(camera, pixels):
     return _chunked(_backproject_chunk, camera, pixels, 0.0)
 
 
-# One Rodrigues: flatport's formulas, batched on the host (numpy, no compilation).
-_rotations_from_rvecs = flatport.rotations_from_rvecs
-_rvecs_from_rotations = flatport.rvecs_from_rotations
-
-
 def _rotation_from_rvec(rvec):
     """(3, 3) rotation of a Rodrigues vector (3,) (numpy in and out; `flatport.rotation_from_rvec`)."""
-    return np.asarray(_rotations_from_rvecs(jnp.asarray(rvec, jnp.float64).reshape(1, 3)))[0]
+    return flatport.rotations_from_rvecs(rvec)[0]
 
 
 def _rvec(R):
     """Rodrigues vector (3,) of a rotation (3, 3) (numpy in and out; `flatport.rvec_from_rotation`)."""
-    return np.asarray(_rvecs_from_rotations(jnp.asarray(R, jnp.float64).reshape(1, 3, 3)))[0]
+    return flatport.rvecs_from_rotations(R)[0]
 
 
 def _rng(seed):
@@ -176,7 +171,7 @@ def pose_candidates(rng, camera, centroid, spec, image_size):
     lam = -od + np.sqrt(np.where(ok, disc, 0.0))
     target = o + lam[:, None] * d
     axes = np.stack([np.cos(azimuth), np.sin(azimuth), np.zeros(_BATCH)], axis=-1)
-    Rs = np.asarray(_rotations_from_rvecs(jnp.asarray(axes * tilt[:, None]))) @ _rotation_z(roll)
+    Rs = flatport.rotations_from_rvecs(axes * tilt[:, None]) @ _rotation_z(roll)
     ts = target - np.einsum("bij,j->bi", Rs, centroid)
     ts[~ok] = np.nan
     return Rs, ts
