@@ -72,7 +72,10 @@ class _Layout:
         self.intr_cols = [np.asarray(c.intrinsics) for c in cols.cameras]
         V_pad, M = prob.obj.shape[:2]
         self.per_camera = V_pad * M * 2
-        self.frame_rows = [np.arange(V_pad * M * 2).reshape(V_pad, -1)[v] for v in range(V_pad)]
+        self.frame_rows = np.arange(V_pad * M * 2).reshape(V_pad, -1)  # (V_pad, 2 M): frame v's rows
+        # frame v's rows in every camera's block of the flat residuals
+        self.frame_rows_all = np.arange(prob.C)[:, None, None] * self.per_camera + self.frame_rows[None]
+        self.frame_rows_all = self.frame_rows_all.transpose(1, 0, 2).reshape(V_pad, -1)
         # the cameras each non-pose column moves
         self.movers = {}
         for c in range(prob.C):
@@ -181,8 +184,6 @@ class _Normal:
     machine)."""
 
     def __init__(self, layout, J, r, m):
-        n = layout.per_camera
-        C = layout.prob.C
         self.m = m
         self.shared = np.array([k for k in np.flatnonzero(m) if k in layout.movers], int)
         frames = [v for v in range(len(layout.frame_rows)) if m[layout.pose_cols[v]].any()]
@@ -194,7 +195,7 @@ class _Normal:
         self.U, self.W = np.zeros((Fn, 6, 6)), np.zeros((Fn, 6, S))
         self.gv, self.Vs, self.gs = np.zeros((Fn, 6)), np.zeros((S, S)), np.zeros(S)
         for i, v in enumerate(frames):
-            rows = np.concatenate([c * n + layout.frame_rows[v] for c in range(C)])
+            rows = layout.frame_rows_all[v]
             P = J[np.ix_(rows, self.pose_cols[i])] * self.pose_free[i]
             Q = J[np.ix_(rows, self.shared)]
             rv = r[rows]
