@@ -33,6 +33,8 @@ from ._refrax2d import _halley_yu
 
 _EPS = float(jnp.finfo(jnp.float64).eps)
 GRAZING_ULPS = 8.0
+# r < 1: relative margin of Snell's invariant below which a camera ray counts as critical (`_project_kernel`).
+CRITICAL_MARGIN = 2.0**-40
 # Newton steps of the undistortion before its convergence test, and after a failed test (see
 # `normalized_coordinates`).
 FAST_UNDISTORT_STEPS = 3
@@ -227,11 +229,16 @@ class RefractiveCamera(eqx.Module):
         # r < 1: a point on the port beyond the critical angle is seen along a camera ray with no continuation
         # in the points' medium (back-projection reports total internal reflection), so it has no projection
         # either. Snell's invariant of the camera-side ray q: (1 - r^2) |q|^2 <= (q . n)^2; always true for
-        # r >= 1, and for points off the port (their ray exists by construction).
+        # r >= 1, and for points off the port (their ray exists by construction). Beyond the critical ray's
+        # reach the solver returns that ray itself, where the two sides are equal and rounding (which differs
+        # between CPUs) would decide: the margin CRITICAL_MARGIN puts it out (a ray sub-critical by less leaves
+        # at ~1e-6 rad from grazing, water-side slopes beyond ~1e6).
         qn = qx * n[0] + qy * n[1] + qz * n[2]
         r = port.ratio
         if dense is not True:  # always true for r >= 1
-            valid = valid & ((1.0 - r * r) * (qx * qx + qy * qy + qz * qz) <= qn * qn)
+            valid = valid & (
+                (1.0 - r * r) * (qx * qx + qy * qy + qz * qz) < qn * qn * (1.0 - CRITICAL_MARGIN)
+            )
         uv, ok = self._pixels_from_homogeneous(qx, qy, qz, valid, robust, lens)
         return uv, (ok if with_mask else None), extreme | extreme_port
 
