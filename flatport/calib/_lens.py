@@ -40,6 +40,7 @@ INVALID_PENALTY_PX = 1e3  # as the housing fit: a corner that loses its projecti
 COUPLING = 0.5  # |correlation| above which a port parameter is named as limiting a lens parameter
 NULL_RTOL = 1e-12  # eigenvalues of the scaled information below this fraction of the largest are zero
 RTOL, ATOL, MAX_STEPS = 1e-8, 1e-6, 200  # the housing fit's termination
+CONTINUATIONS = 4  # further MAX_STEPS runs of a fit that ran out of steps (`_Problem.fit`)
 
 
 def _core(g, poses, args):
@@ -85,7 +86,12 @@ def _solve(z0, args):
     solver = optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL, linear_solver=lx.Normal(lx.Cholesky()))
     sol = optx.least_squares(_residuals, solver, z0, args=args, throw=False, max_steps=MAX_STEPS)
     z = jnp.where(args[1], sol.value, z0)
-    return z, _residuals(z, args), sol.result == optx.RESULTS.successful
+    return (
+        z,
+        _residuals(z, args),
+        sol.result == optx.RESULTS.successful,
+        sol.result == optx.RESULTS.nonlinear_max_steps_reached,
+    )
 
 
 _jacobian = jax.jit(jax.jacfwd(_residuals))
@@ -133,8 +139,15 @@ class _Problem:
         )
 
     def fit(self, z0, free):
+        # A trial that frees the right coefficient may have to slide far along the f-r valley that the held
+        # distortion opened (from r = 1.16 back to 1.333 in test_calib_lens): out of steps, it goes on from
+        # where it stopped, up to CONTINUATIONS times (a fit cut short there was held by rounding's luck).
         mask = self.mask(free)
-        z, r, ok = _solve(jnp.asarray(z0), self.args(z0, mask))
+        z = jnp.asarray(z0)
+        for _ in range(1 + CONTINUATIONS):
+            z, r, ok, out_of_steps = _solve(z, self.args(np.asarray(z), mask))
+            if not bool(out_of_steps):
+                break
         return np.asarray(z), np.asarray(r), bool(ok)
 
     def residuals(self, z):
