@@ -12,6 +12,7 @@ from ._housing import calibrate_housing as calibrate_housing
 from ._inair import calibrate_in_air as calibrate_in_air
 from ._inair import detect_chessboard as detect_chessboard
 from ._lens import refine_distortion as refine_distortion
+from ._options import CalibOptions as CalibOptions
 from ._result import HousingResult as HousingResult
 from ._rig import Rig as Rig
 from ._rig import StereoRig as StereoRig

@@ -10,10 +10,9 @@ import time
 
 from . import _stages as stages
 from ._calib_problem import views_and_problem
+from ._options import calib_options
 from ._problem import check_positive, check_ratios
 from ._threads import single_threaded_blas
-
-NOMINAL_RATIO = 1.333  # sea or fresh water behind air
 
 
 def _parse_fix(fix, n_layers, ratio):
@@ -45,40 +44,16 @@ def _timed(timings, name):
 
 
 @single_threaded_blas
-def calibrate_housing(
-    object_points,
-    image_points,
-    K,
-    dist,
-    *,
-    ratio=None,
-    layers=(),
-    fix=(),
-    robust=False,
-    refine_intrinsics=False,
-    select=True,
-    nominal_ratio=NOMINAL_RATIO,
-    nominal_distance=None,
-    progress=None,
-    lm_tolerances=None,
-):
+def calibrate_housing(object_points, image_points, K, dist, options=None, **overrides):
     """Calibrate one flat-port housing from views of a known target.
 
     Args:
         object_points: list of (M_i, 3) target points [m] per view (board frame; need not be planar).
         image_points: list of (M_i, 2) detected pixels per view (OpenCV convention), row-matched.
         K: (3, 3) in-air intrinsics; dist: OpenCV distortion (length 0, 4, 5 or 8) from the in-air step.
-        ratio: n_water / n_air if known (then held); None estimates it (start and nominal: `nominal_ratio`).
-        layers: ((thickness [m], ratio), ...) slabs between the first interface and the water, in order; the
-            thicknesses are estimated starting from these values, the ratios held.
-        fix: groups held at their start values: "normal" (along the optical axis), "distance", "ratio",
-            "thickness" or "thickness<i>", "intrinsics".
-        robust: down-weight and reject gross outliers (Huber IRLS + chi^2 rejection).
-        refine_intrinsics: also estimate fx, fy, cx, cy (distortion held).
-        select: run the model selection (hold what the views do not determine); False keeps every free group.
-        nominal_distance: value at which d is held if the views do not determine it (default: its estimate).
-        progress: optional callable(str) told about each stage.
-        lm_tolerances: `LMTolerances` of the solver's stopping test (default: the measured defaults).
+        options: a `CalibOptions` (None: its defaults): ratio, layers, fix, robust, select, nominal_ratio,
+            progress, refine_intrinsics, nominal_distance, lm_tolerances, described there; **overrides: its
+            fields by name (`ratio=1.333, fix=("normal",)`), put in on top of `options`.
     Returns:
         `HousingResult`.
     Raises:
@@ -86,35 +61,37 @@ def calibrate_housing(
             does not determine the board poses, or the free groups left after the selection (the message
             names the rank, the condition and what is missing). One view of a non-planar target is enough;
             boards all parallel are a warning in the result, not an error.
+        TypeError: a keyword that is not a `CalibOptions` field (naming it), `options` of another type.
     """
-    # (Long for its 13 documented arguments only: the body is the stage pipeline, read top to bottom.)
-    say = progress or (lambda _msg: None)
-    ratio, r0 = check_ratios(ratio, nominal_ratio)
-    nominal_distance = check_positive(nominal_distance, "nominal_distance", "metres")
+    # (The body is the stage pipeline, read top to bottom.)
+    opt = calib_options(options, overrides, "calibrate_housing")
+    say = opt.progress or (lambda _msg: None)
+    ratio, r0 = check_ratios(opt.ratio, opt.nominal_ratio)
+    nominal_distance = check_positive(opt.nominal_distance, "nominal_distance", "metres")
     timings = {}
     t0 = time.perf_counter()
-    prob, thick0 = views_and_problem(object_points, image_points, K, dist, layers, lm_tolerances)
-    fixed = _parse_fix(fix, prob.n_layers(), ratio)
-    start = stages.start(prob, r0, robust)
+    prob, thick0 = views_and_problem(object_points, image_points, K, dist, opt.layers, opt.lm_tolerances)
+    fixed = _parse_fix(opt.fix, prob.n_layers(), ratio)
+    start = stages.start(prob, r0, opt.robust)
     timings["init_poses"] = time.perf_counter() - t0
     with _timed(timings, "coarse_search"):
         say("start: port axis from coplanarity, short fits over normals and distances")
         coarse = stages.coarse(prob, start, r0, thick0, free_normal="normal" not in fixed)
         fit, steps = coarse.fit, coarse.steps
-    free = _free_groups(prob.n_layers(), fixed, refine_intrinsics)
+    free = _free_groups(prob.n_layers(), fixed, opt.refine_intrinsics)
     with _timed(timings, "full_model"):
         say(f"full model: {', '.join(free)} and {prob.V} board poses")
         fit = stages.full(prob, fit, free, start.weights, restart_distance=coarse.restart_distance)
         steps += fit.steps
         weights, inliers = prob.w[0], prob.w[0][: prob.V] > 0
-        if robust:
+        if opt.robust:
             fit, weights, inliers, robust_steps = stages.robust(prob, fit, free, coarse.restart_distance)
             steps += robust_steps
             say(f"robust: {int((~inliers & (prob.w[0][: prob.V] > 0)).sum())} corners rejected")
     parallel = stages.check_orientations(prob, fit.params)
     sigma = stages.noise_sigma(prob, fit, free, weights)
     held, tests = {}, []
-    if select:
+    if opt.select:
         with _timed(timings, "model_selection"):
             say("model selection")
             nominal = stages.nominal(fit.params, r0, thick0, nominal_distance)

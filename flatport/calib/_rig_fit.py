@@ -16,7 +16,7 @@ import numpy as np
 
 import flatport
 
-from ._housing import NOMINAL_RATIO
+from ._options import calib_options
 from ._params import (
     DISTANCE_FLOOR,
     PortParams,
@@ -153,19 +153,7 @@ def _nominal(prob, params, r0, thicknesses):
 
 
 @single_threaded_blas
-def calibrate_rig(
-    cameras,
-    frames,
-    *,
-    shared_port=False,
-    ratio=None,
-    layers=(),
-    fix=(),
-    robust=False,
-    select=True,
-    nominal_ratio=NOMINAL_RATIO,
-    progress=None,
-):
+def calibrate_rig(cameras, frames, options=None, *, shared_port=False, **overrides):
     """Calibrate a rig of flat-port cameras from synchronised views of one target.
 
     Args:
@@ -173,29 +161,28 @@ def calibrate_rig(
         frames: list, one dict per synchronised frame, mapping the name of each camera that saw the board to
             (object_points (M, 3) [m] in the board frame, image_points (M, 2) [px]), row-matched; cameras may
             see different corners of one frame (e.g. ChArUco ids).
+        options: a `CalibOptions` (None: its defaults); calibrate_rig reads ratio, layers (of every port, or a
+            dict name -> slabs for per-camera ports), fix (a group for every port, or "<camera>:<group>" for
+            one camera's port), robust (over every camera), select, nominal_ratio and progress, described
+            there; **overrides: those fields by name (`ratio=1.333`), put in on top of `options`.
         shared_port: one interface (stack) in front of every camera, a plane {n . X = d} in the reference
             frame (cameras above one water surface, behind one aquarium wall); else one port per camera.
-        ratio: n_water / n_air if known (held), None to estimate it (start: nominal_ratio).
-        layers: ((thickness [m], ratio), ...) slabs of every port (a dict name -> slabs for per-camera ports);
-            thicknesses estimated from these starts, ratios held.
-        fix: groups held at their start: "normal" (on the axis), "distance", "ratio", "thickness[<i>]", for
-            every port, or "<camera>:<group>" for one camera's port.
-        robust: down-weight and reject gross outliers (Huber IRLS + chi^2 rejection) over every camera.
-        select: run the model selection; False keeps every free group.
-        progress: optional callable(str) told about each stage.
     Returns:
         `RigResult`.
     Raises:
         ValueError: malformed cameras or frames (naming the entry), a camera no shared frame links to the
             reference, unknown `fix` names.
+        TypeError: a keyword, or a setting of the record, calibrate_rig does not read (naming it); `options`
+            of another type.
     """
-    say = progress or (lambda _msg: None)
-    ratio, r0 = check_ratios(ratio, nominal_ratio)
+    opt = calib_options(options, overrides, "calibrate_rig")
+    say = opt.progress or (lambda _msg: None)
+    ratio, r0 = check_ratios(opt.ratio, opt.nominal_ratio)
     t0 = time.perf_counter()
     timings = {}
-    inputs = check_rig_inputs(cameras, frames, layers, shared_port)
+    inputs = check_rig_inputs(cameras, frames, opt.layers, shared_port)
     prob = RigProblem(inputs)
-    fixed = _parse_fix(fix, prob, ratio)
+    fixed = _parse_fix(opt.fix, prob, ratio)
     views = pinhole_views(inputs, [np.sqrt(float(sv)) for sv in prob.s_valid])
     timings["init_poses"] = time.perf_counter() - t0
 
@@ -217,7 +204,7 @@ def calibrate_rig(
     steps += fit.steps
     weights = prob.w
     inliers = np.stack([w[: prob.V] > 0 for w in prob.w])
-    if robust:
+    if opt.robust:
         fit, weights, inliers, s = _robust(prob, fit, mask)
         steps += s
         say(f"robust: {int((~inliers & np.stack([w[: prob.V] > 0 for w in prob.w])).sum())} corners rejected")
@@ -226,7 +213,7 @@ def calibrate_rig(
     n_used = int(2 * sum((w > 0).sum() for w in weights))
     sigma = float(np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1)))
     held, tests = {}, []
-    if select:
+    if opt.select:
         t3 = time.perf_counter()
         say("model selection")
         nominal = _nominal(prob, fit.params, r0, inputs.thicknesses)
@@ -236,7 +223,7 @@ def calibrate_rig(
     t4 = time.perf_counter()
     fit = _fit_above_floor(prob, fit.params, free, weights, False)  # the selected model, tight
     sigma = float(np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1)))
-    held = {key: (group_value(fit.params, *key), why) for key, why in reasons.items()} if select else {}
+    held = {key: (group_value(fit.params, *key), why) for key, why in reasons.items()} if opt.select else {}
     for k, gs in fixed.items():
         for g in sorted(gs):
             held[(k, g)] = (group_value(fit.params, k, g), "fixed by the caller")

@@ -11,6 +11,7 @@ import functools
 import numpy as np
 
 from ._housing import calibrate_housing
+from ._options import calib_options
 from ._problem import check_intrinsics, check_layers, check_positive, check_views
 from ._report import FitReport
 from ._rig import StereoRig, entry
@@ -95,13 +96,11 @@ def calibrate_stereo(
     dist1,
     K2,
     dist2,
+    options=None,
     *,
-    ratio=None,
     layers_left=(),
     layers_right=(),
-    fix=(),
-    robust=False,
-    progress=None,
+    **overrides,
 ):
     """Calibrate a rig of two flat-port housings.
 
@@ -109,11 +108,14 @@ def calibrate_stereo(
         object_points: list of (M_i, 3) target points per view, seen by both cameras.
         image_points_left, image_points_right: lists of (M_i, 2) pixels per view, row-matched to object_points.
         K1, dist1, K2, dist2: in-air intrinsics of the left and right camera.
-        ratio, fix, robust: as in `calibrate_housing`, for both cameras. layers_left/right: their slabs.
+        options: a `CalibOptions` (None: its defaults); calibrate_stereo reads ratio, fix, robust and progress,
+            for both cameras, described there; **overrides: those fields by name, put in on top of `options`.
+        layers_left, layers_right: each camera's slabs ((thickness [m], ratio), ...), as `CalibOptions.layers`.
     Returns:
         `StereoResult` (its `.rig` can be saved and given to the triangulation).
     """
-    ratio = check_positive(ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
+    opt = calib_options(options, overrides, "calibrate_stereo")
+    ratio = check_positive(opt.ratio, "ratio", "n_water / n_air, e.g. 1.333; None estimates it")
     objs, imgs_l = check_views(object_points, image_points_left, "object_points", "image_points_left")
     _, imgs_r = check_views(object_points, image_points_right, "object_points", "image_points_right")
     K1, dist1 = check_intrinsics(K1, dist1, "K1", "dist1")
@@ -123,18 +125,16 @@ def calibrate_stereo(
     res = calibrate_rig(
         {"left": (K1, dist1), "right": (K2, dist2)},
         [{"left": (o, a), "right": (o, b)} for o, a, b in zip(objs, imgs_l, imgs_r, strict=True)],
+        opt,
         layers={"left": layers_left, "right": layers_right},
         ratio=ratio,
-        fix=fix,
-        robust=robust,
-        progress=progress,
     )
 
     def alone():
-        kw = dict(ratio=ratio, fix=fix, robust=robust)
+        quiet = dataclasses.replace(opt, ratio=ratio, progress=None)  # (each camera alone is not reported)
         return (
-            calibrate_housing(objs, imgs_l, K1, dist1, layers=layers_left, **kw),
-            calibrate_housing(objs, imgs_r, K2, dist2, layers=layers_right, **kw),
+            calibrate_housing(objs, imgs_l, K1, dist1, quiet, layers=layers_left),
+            calibrate_housing(objs, imgs_r, K2, dist2, quiet, layers=layers_right),
         )
 
     names = tuple(_RIG_KEYS.get(n, n) for n in res.corr_names)

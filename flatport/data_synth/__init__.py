@@ -20,6 +20,7 @@ from .render import charuco_texture as charuco_texture
 from .render import hand_over_board as hand_over_board
 from .render import render_board_image as render_board_image
 from .render import render_capture_views as render_capture_views
+from .rig import CameraSpec as CameraSpec
 from .rig import Fish as Fish
 from .rig import StereoPoints as StereoPoints
 from .rig import StereoRig as StereoRig

@@ -55,6 +55,9 @@ class MulticamScene:
     first camera's); ratio: n_water / n_air; frames: one dict per frame, name -> (object_points (m, 3),
     image_points (m, 2) noisy) for the cameras that saw the board; corner_ids / true_image_points: the same
     layout with the corner ids (m,) and the noiseless pixels; ref_from_board: (rvec, tvec) per frame.
+    The scenes build it from two runs of fields in this order: the rig (cameras .. interface_distance), as
+    `water_surface_rig` returns it, and the observations (frames .. ref_from_board), as `charuco_frames`
+    returns them.
     """
 
     cameras: dict
@@ -248,20 +251,9 @@ def aquacal_minimal_scene(seed=42, *, n_cameras=2, n_frames=10, noise_px=0.3, la
     frames, ids, clean, poses = charuco_frames(
         cameras, cam_from_ref, n_frames, noise_px=noise_px, water_distance=d, seed=seed, noise_seed=noise_seed
     )
-    return MulticamScene(
-        cameras=cameras,
-        cam_from_ref=cam_from_ref,
-        interface_normal=normal,
-        interface_distance=d,
-        ratio=WATER_RATIO,
-        board=AQUACAL_BOARD,
-        image_size=AQUACAL_IMAGE_SIZE,
-        frames=frames,
-        corner_ids=ids,
-        true_image_points=clean,
-        ref_from_board=[(np.asarray(r), np.asarray(t)) for r, t in poses],
-        noise_px=float(noise_px),
-    )
+    poses = [(np.asarray(r), np.asarray(t)) for r, t in poses]
+    rig, observed = (cameras, cam_from_ref, normal, d), (frames, ids, clean, poses)
+    return MulticamScene(*rig, WATER_RATIO, AQUACAL_BOARD, AQUACAL_IMAGE_SIZE, *observed, float(noise_px))
 
 
 def aquarium_wall_scene(
@@ -340,17 +332,5 @@ def aquarium_wall_scene(
             break
     else:
         raise ValueError(f"found only {len(frames)} of {n_frames} frames; widen distance or reduce spacing")
-    return MulticamScene(
-        cameras=cameras,
-        cam_from_ref=cam_from_ref,
-        interface_normal=normal,
-        interface_distance=float(wall_distance),
-        ratio=float(ratio),
-        board=board,
-        image_size=size,
-        frames=frames,
-        corner_ids=ids,
-        true_image_points=clean,
-        ref_from_board=poses,
-        noise_px=spec.noise_px,
-    )
+    rig, observed = (cameras, cam_from_ref, normal, float(wall_distance)), (frames, ids, clean, poses)
+    return MulticamScene(*rig, float(ratio), board, size, *observed, spec.noise_px)

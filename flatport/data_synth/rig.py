@@ -12,6 +12,7 @@ import dataclasses
 import numpy as np
 
 import flatport
+from flatport import checks
 from flatport.calib import StereoRig
 
 from .views import (
@@ -33,6 +34,7 @@ from .views import (
 )
 
 __all__ = [
+    "CameraSpec",
     "Fish",
     "StereoPoints",
     "StereoRig",
@@ -51,32 +53,64 @@ RIGHT_K = np.array([[1003.5, 0.0, 636.2], [0.0, 1004.1, 483.6], [0.0, 0.0, 1.0]]
 RIGHT_DIST = np.array([-0.07, 0.04, -2e-4, 3e-4, 0.0])
 
 
+@dataclasses.dataclass(frozen=True)
+class CameraSpec:
+    """One camera of `stereo_rig`: its in-air intrinsics K (3, 3), OpenCV distortion dist (None: none) and its
+    `flatport.FlatPort` (None: the side's default port)."""
+
+    K: np.ndarray
+    dist: np.ndarray | None
+    port: object = None
+
+
+# The sides' defaults: the typical camera on the left, the second lens on the right; their ports (left 50 mm
+# tilted 1 deg, right 47 mm tilted 0.7 deg) are built per call (`_default_port`).
+LEFT = CameraSpec(TYPICAL_K, TYPICAL_DIST)
+RIGHT = CameraSpec(RIGHT_K, RIGHT_DIST)
+_SIDES = {"left": LEFT, "right": RIGHT}
+
+
+def _default_port(side):
+    if side == "left":
+        return flatport.FlatPort(tilted_normal(1.0, 30.0), 0.05, WATER_RATIO)
+    return flatport.FlatPort(tilted_normal(0.7, 200.0), 0.047, WATER_RATIO)
+
+
+def _side_camera(side, spec, overrides):
+    """The `RefractiveCamera` of one side: `spec` (None: the side's default) with the keywords
+    "<field>_<side>" of `overrides` (`K_left=...`) put in."""
+    if spec is not None:
+        checks.instance(spec, side, CameraSpec, "data_synth.CameraSpec (K, dist, port)")
+    mine = {k.removesuffix(f"_{side}"): v for k, v in overrides.items() if k.endswith(f"_{side}")}
+    spec = checks.options(spec, mine, CameraSpec, "stereo_rig", _SIDES[side])
+    port = _default_port(side) if spec.port is None else spec.port
+    return flatport.RefractiveCamera(spec.K, spec.dist, port)
+
+
 def stereo_rig(
-    baseline=0.2,
-    *,
-    convergence_deg=4.0,
-    K_left=TYPICAL_K,
-    dist_left=TYPICAL_DIST,
-    K_right=RIGHT_K,
-    dist_right=RIGHT_DIST,
-    port_left=None,
-    port_right=None,
-    image_size=TYPICAL_IMAGE_SIZE,
+    baseline=0.2, *, left=None, right=None, convergence_deg=4.0, image_size=TYPICAL_IMAGE_SIZE, **overrides
 ):
     """A side-by-side rig: the right camera `baseline` [m] along the left's +x, turned towards the left one
-    by convergence_deg about the y axis. Default ports: left 50 mm, tilted 1 deg; right 47 mm, 0.7 deg."""
+    by convergence_deg about the y axis, images of image_size (W, H) [px].
+
+    left, right: a `CameraSpec` each (None: LEFT, the typical camera, and RIGHT, a second lens); **overrides:
+    their fields by name and side (K_left, dist_left, port_left, K_right, dist_right, port_right), put in on
+    top. Default ports: left 50 mm, tilted 1 deg; right 47 mm, 0.7 deg."""
     if not float(baseline) > 0:
         raise ValueError(f"baseline must be > 0 [m], got {baseline!r}")
-    if port_left is None:
-        port_left = flatport.FlatPort(tilted_normal(1.0, 30.0), 0.05, WATER_RATIO)
-    if port_right is None:
-        port_right = flatport.FlatPort(tilted_normal(0.7, 200.0), 0.047, WATER_RATIO)
+    names = [f"{f.name}_{side}" for side in _SIDES for f in dataclasses.fields(CameraSpec)]
+    unknown = [k for k in overrides if k not in names]
+    if unknown:
+        raise TypeError(
+            f"stereo_rig() got an unexpected keyword argument {unknown[0]!r}; its options are: "
+            + ", ".join(["left", "right", "convergence_deg", "image_size", *names])
+        )
+    left = _side_camera("left", left, overrides)
+    right = _side_camera("right", right, overrides)
     g = np.radians(float(convergence_deg))
     # The right camera's optical axis, in the left frame, is the third row of R: (-sin g, 0, cos g).
     R = np.array([[np.cos(g), 0.0, np.sin(g)], [0.0, 1.0, 0.0], [-np.sin(g), 0.0, np.cos(g)]])
     t = -R @ np.array([float(baseline), 0.0, 0.0])
-    left = flatport.RefractiveCamera(K_left, dist_left, port_left)
-    right = flatport.RefractiveCamera(K_right, dist_right, port_right)
     return StereoRig(left, right, R, t, (int(image_size[0]), int(image_size[1])))
 
 

@@ -1,0 +1,90 @@
+"""`CalibOptions`: the settings of a calibration call, their defaults defined here once for
+`calibrate_housing`, `calibrate_rig` and `calibrate_stereo` (each takes the record as `options`, its fields
+as keywords on top, and reads the fields it has: `READ_BY`).
+
+The values are checked where each call reads them (`_problem.check_ratios`, `check_positive`, the `fix`
+parsers, the layer checks), with the messages those calls have always given.
+"""
+
+import dataclasses
+
+from flatport import checks
+
+NOMINAL_RATIO = 1.333  # sea or fresh water behind air
+
+
+@dataclasses.dataclass(frozen=True)
+class CalibOptions:
+    """How a flat-port calibration is run: one record, its defaults defined here once. `calibrate_housing`,
+    `calibrate_rig` and `calibrate_stereo` take it as `options` (None: these defaults) and its fields as
+    keywords on top (`calibrate_housing(obj, img, K, dist, ratio=1.333)` is
+    `calibrate_housing(obj, img, K, dist, CalibOptions(ratio=1.333))`). Each call reads the fields marked for
+    it: [h] calibrate_housing, [r] calibrate_rig, [s] calibrate_stereo (for both cameras); another field as a
+    keyword, or set away from its default in the record, is a TypeError there.
+
+    ratio [h r s]: n_water / n_air if known (then held); None estimates it, starting from `nominal_ratio`.
+    layers [h r]: ((thickness [m], ratio), ...) slabs between the first interface and the water, in order;
+        the thicknesses are estimated starting from these values, the ratios held. calibrate_rig: the slabs of
+        every port, or a dict camera name -> slabs for per-camera ports (calibrate_stereo takes
+        layers_left / layers_right instead).
+    fix [h r s]: groups held at their start values: "normal" (along the optical axis), "distance", "ratio",
+        "thickness" or "thickness<i>", "intrinsics" (calibrate_housing); calibrate_rig: these for every port,
+        or "<camera>:<group>" for one camera's port.
+    robust [h r s]: down-weight and reject gross outliers (Huber IRLS + chi^2 rejection), over every camera.
+    select [h r]: run the model selection (hold what the views do not determine); False keeps every free group.
+    nominal_ratio [h r]: the ratio's start and nominal value when `ratio` is None.
+    progress [h r s]: optional callable(str) told about each stage.
+    refine_intrinsics [h]: also estimate fx, fy, cx, cy (distortion held).
+    nominal_distance [h]: value [m] at which d is held if the views do not determine it (default: its
+        estimate).
+    lm_tolerances [h]: `LMTolerances` of the solver's stopping test (None: the measured defaults).
+    """
+
+    ratio: float | None = None
+    layers: tuple | dict = ()
+    fix: tuple = ()
+    robust: bool = False
+    select: bool = True
+    nominal_ratio: float = NOMINAL_RATIO
+    progress: object = None
+    refine_intrinsics: bool = False
+    nominal_distance: float | None = None
+    lm_tolerances: object = None
+
+
+_FIELDS = tuple(f.name for f in dataclasses.fields(CalibOptions))
+# The fields each call reads (the record's docstring marks them).
+READ_BY = {
+    "calibrate_housing": _FIELDS,
+    "calibrate_rig": ("ratio", "layers", "fix", "robust", "select", "nominal_ratio", "progress"),
+    "calibrate_stereo": ("ratio", "fix", "robust", "progress"),
+}
+
+
+def _is_default(value, default):
+    # `is` first: the defaults are None, bools, () and a float; a caller's array is never taken for one
+    return value is default or (type(value) is type(default) and value == default)
+
+
+def calib_options(options, overrides, where):
+    """The `CalibOptions` of a call of `where` (a key of READ_BY): `options` (None: the defaults) with the
+    keyword `overrides` put in (`checks.options`). TypeError for another type of `options`, for a keyword
+    that is not a field `where` reads (naming it and the fields it reads), and for a record with such a field
+    set away from its default (naming the field and the calls that read it)."""
+    fields = READ_BY[where]
+    unknown = [k for k in overrides if k not in fields]
+    if unknown:
+        raise TypeError(
+            f"{where}() got an unexpected keyword argument {unknown[0]!r}; its options (CalibOptions) are: "
+            + ", ".join(fields)
+        )
+    opt = checks.options(options, overrides, CalibOptions, where)
+    default = CalibOptions()
+    for name in _FIELDS:
+        if name not in fields and not _is_default(getattr(opt, name), getattr(default, name)):
+            readers = ", ".join(w for w, fs in READ_BY.items() if name in fs)
+            raise TypeError(
+                f"{where}() does not read CalibOptions.{name} (a setting of {readers}); leave it at its "
+                f"default {getattr(default, name)!r}"
+            )
+    return opt
