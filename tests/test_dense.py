@@ -1,7 +1,8 @@
 """Dense stereo through flat ports on a rendered 160 x 120 pair with exact depth, and its bad input.
 
 Tolerances (tests/tolerances.py): DENSE_MEDIAN_REL_160, DENSE_VALID_SHARE_160 (what 160 x 120 allows),
-DENSE_BORDER_BIAS_PX (the last pass beside an invalid strip).
+DENSE_BORDER_BIAS_PX (the last pass beside an invalid strip and where its windows cross the right image's
+border).
 """
 
 import jax.numpy as jnp
@@ -12,6 +13,7 @@ from flatport import reconstruct
 from flatport.data_synth import render_stereo_pair, scaled_rig, stereo_rig, textured_plane
 from flatport.reconstruct import _dense_levels
 from flatport.reconstruct._dense import _grey
+from flatport.reconstruct._dense_cost import right_pixels
 from tests.helpers import calibrated_rig
 from tests.tolerances import DENSE_BORDER_BIAS_PX, DENSE_MEDIAN_REL_160, DENSE_VALID_SHARE_160
 
@@ -97,6 +99,41 @@ def test_last_pass_is_unbiased_beside_an_invalid_strip():
     # the mechanism: the strips' copied centres, lending their samples, bias the pixels beside them
     far_old, near_old = errors(None)
     assert far_old < -2 * DENSE_BORDER_BIAS_PX and near_old > 2 * DENSE_BORDER_BIAS_PX, (far_old, near_old)
+
+
+def test_last_pass_is_unbiased_where_the_windows_cross_the_right_border():
+    """The last pass from exact centres on a fronto-parallel plane at 2 m (640 x 480): the left pixels whose
+    match lies within 6 px of the right image's border have windows that cross it. When each hypothesis kept
+    the samples it found inside, the set changed with the hypothesis and those pixels matched about -0.19 px
+    along the curve off (the full-size dense bench: -1e-3 px, ~10 ppm of depth, over the whole plane); with
+    one set for all hypotheses they are within DENSE_BORDER_BIAS_PX of the interior. Errors in pixels along
+    the curve."""
+    rig = scaled_rig(stereo_rig(baseline=0.2), 0.5)
+    pair = render_stereo_pair(rig, textured_plane(2.0, 0.0, seed=3), supersample=2, noise_std=1.0, seed=3)
+    view = _dense_levels.View(rig.left, rig.right, jnp.asarray(rig.R), jnp.asarray(rig.t))
+    imgs = tuple(jnp.asarray(_grey(a, "image")) for a in (pair.left, pair.right))
+    h, w = pair.left.shape
+    rays = _dense_levels.level_rays(rig.left, (h, w), 1.0)
+    w_true = 1.0 / pair.depth_left
+    use = np.isfinite(w_true) & rays[2]
+    step = _dense_levels._step_per_px(view, rays[:2], w_true, 1.0)
+    u_right = right_pixels(rig.right, np.asarray(rig.R), np.asarray(rig.t), rays[0], rays[1], w_true)[..., 0]
+    offsets = np.arange(-6, 7) / 4.0
+    frame = np.zeros_like(use)
+    frame[6:-6, 6:-6] = True  # the left image's own border is not this test's
+    beside = (u_right < 6) | (u_right > w - 7)
+    inner = (u_right > 20) & (u_right < w - 21)
+
+    def offset(lend):
+        inv, cost, interior = _dense_levels._local(view, rays[:2], imgs, 1.0, w_true, step, offsets, 9, lend)
+        px = (inv - w_true) / step
+        ok = use & interior & (cost < 0.3) & frame
+        assert (ok & beside).sum() > 500
+        return float(np.mean(px[ok & beside]) - np.mean(px[ok & inner]))
+
+    assert abs(offset(use)) < DENSE_BORDER_BIAS_PX
+    # the mechanism: without `use` (the intermediate levels' search) each hypothesis keeps its own samples
+    assert offset(None) < -2 * DENSE_BORDER_BIAS_PX
 
 
 def test_bad_input(rig, pair):

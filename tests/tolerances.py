@@ -87,6 +87,8 @@ DENSE_VALID_SHARE_160 = 0.85
 # curve]: the strip's mean error minus the interior's. Measured within 0.004 px on two seeds (about 700
 # pixels, SE ~0.002 px, x3 for the windows' correlation); the copied centres of the strip, when they lend
 # their samples, gave -0.048 and +0.053 px (far and near side), so the bound separates the two by 3x.
+# The same bound serves the pixels whose windows cross the right image's border (640 x 480, fronto plane):
+# +0.006 px with one sample set for all hypotheses, -0.19 px when each hypothesis kept its own.
 DENSE_BORDER_BIAS_PX = 0.015
 
 # --- test_extremes.py: projection at 1e-300..1e300 m against 50-digit mpmath, relative to |pixel - c| + fx

@@ -63,12 +63,18 @@ class View(NamedTuple):
 def _costs(view, rays, w, left_img, right_img, scale, window, use=None):
     """Costs (K, H, W) numpy float32 of hypotheses w (K, H, W), the ZNCC in batches of about BATCH_PIXELS.
     use (H, W) bool or None: pixels whose samples enter the windows (the others' samples are left out, as
-    outside the image; their own costs are then INVALID_COST)."""
+    outside the image; their own costs are then INVALID_COST). With `use`, a pixel also lends its samples only
+    if every hypothesis puts them inside the right image, so that all hypotheses of a window compare one set
+    of samples (`_local`)."""
     K, h, wd = w.shape
     o, d = (np.asarray(a).reshape(-1, 3) for a in rays)
     u, v = hypothesis_uv(view.other, view.R, view.t, o, d, w.reshape(K, -1), float(scale))
     u, v = u.reshape(K, h, wd), v.reshape(K, h, wd)
     if use is not None:
+        rh, rw = right_img.shape
+        with np.errstate(invalid="ignore"):
+            inside = (u >= 0) & (u <= rw - 1) & (v >= 0) & (v <= rh - 1)  # NaN: False
+        use = use & np.all(inside, axis=0)
         u, v = np.where(use, u, np.nan), np.where(use, v, np.nan)
     n = max(1, BATCH_PIXELS // (h * wd))
     out = []
@@ -146,7 +152,13 @@ def _local(view, rays, imgs, scale, centre, step, offsets, window, use):
     copied one. The last pass passes the valid pixels (on the 45 deg plane of the dense bench this removed a
     bias of about +300 ppm in the 8 valid columns beside the far border); the intermediate levels pass None,
     as their estimates only centre the next search and their truncated windows near a border gave gross
-    errors that the last pass's +-final_px range could not recover."""
+    errors that the last pass's +-final_px range could not recover.
+
+    The same holds at the right image's border: a window whose right samples cross it keeps a different share
+    of its samples at each hypothesis, and the ZNCC of a changing set is biased (-0.07 px along the curve for
+    the pixels matched within 6 px of the border; on a fronto-parallel plane at 2 m that was -1e-3 px, ~10
+    ppm of depth, over the whole image). So with `use` the set is fixed: samples that some hypothesis puts
+    outside the right image are left out of every hypothesis (`_costs`)."""
     w = centre[None] + offsets[:, None, None] * step[None]
     C = _costs(view, rays, w, *imgs, scale, window, use)
     k, frac, _, interior, cost = winner(C)
