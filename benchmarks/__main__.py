@@ -212,6 +212,14 @@ def _sections(args):
             "flatport's median depth error <= 0.3 % at 1-3 m on the textured plane, |bias| within its standard "
             "error, <= 30 s per 1280x960 pair on 2 cores.",
         ),
+        (
+            "benchmarks.dense_last_pass",
+            "run_dense_last_pass",
+            "dense_last_pass",
+            "The dense last pass from exact centres: where its bias comes from",
+            "benchmarks/dense_last_pass.py's docstring defines the rows. Errors along the epipolar curve [px, + = "
+            "nearer] and of depth [ppm]; means over held-out seeds with their standard error across seeds.",
+        ),
         ("benchmarks.plots", "run_plots", "plots", "Pictures", ""),
     ):
         try:

@@ -9,6 +9,7 @@ import pytest
 from flatport.data_synth import (
     Optics,
     fish_scene,
+    render_at,
     render_stereo_pair,
     scaled_rig,
     scene_points,
@@ -85,6 +86,25 @@ def test_seeded_and_optics(rig):
     assert hazy.left.std() < 0.5 * clear.left.std() and hazy.left.mean() > clear.left.mean() + 30
     near, far = hazy.depth_left < 1.8, hazy.depth_left > 2.8
     assert hazy.left[near].std() > 1.5 * hazy.left[far].std()
+
+
+def test_render_at_is_the_renderer_anywhere(rig):
+    """render_at at the pixel centres is the rendered image before rounding (within the rounding's 0.5 grey
+    level), for both cameras; between them it is a value of the same footprint, not an interpolation: it
+    differs from the bilinear blend of the neighbours (the texture is finer than a pixel at 2 m)."""
+    scene = textured_plane(2.0, 40.0, seed=3)
+    pair = render_stereo_pair(rig, scene, supersample=2)
+    pix = _grid(rig, 5)
+    i, j = pix[:, 1].astype(int), pix[:, 0].astype(int)
+    for camera, img in (("left", pair.left), ("right", pair.right)):
+        grey = render_at(rig, scene, pix, camera)
+        assert np.max(np.abs(grey - img[i, j])) <= 0.5
+    half = pix[(pix[:, 0] < rig.image_size[0] - 1)] + [0.5, 0.0]
+    ii, jj = half[:, 1].astype(int), half[:, 0].astype(int)
+    blend = 0.5 * (pair.right[ii, jj].astype(float) + pair.right[ii, jj + 1])
+    assert np.mean(np.abs(render_at(rig, scene, half) - blend)) > 1.0
+    with pytest.raises(ValueError, match="pixels"):
+        render_at(rig, scene, np.zeros(3))
 
 
 def test_bad_render_arguments(rig):

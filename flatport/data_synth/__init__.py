@@ -32,6 +32,7 @@ from .rig import synthetic_fish as synthetic_fish
 from .scenes import StereoPair as StereoPair
 from .scenes import TexturedScene as TexturedScene
 from .scenes import fish_scene as fish_scene
+from .scenes import render_at as render_at
 from .scenes import render_stereo_pair as render_stereo_pair
 from .scenes import scaled_rig as scaled_rig
 from .scenes import scene_points as scene_points

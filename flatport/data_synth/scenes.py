@@ -36,6 +36,7 @@ __all__ = [
     "StereoPair",
     "TexturedScene",
     "fish_scene",
+    "render_at",
     "render_stereo_pair",
     "scaled_rig",
     "scene_points",
@@ -297,7 +298,17 @@ def _render_rows(camera, left_from_cam, scene, row0, s_c, width, n_rows, ss, att
     du, dv = _sample_offsets(ss)
     vv = (row0 + jnp.arange(n_rows))[:, None, None] + dv[None, None, :]
     uu = jnp.arange(width)[None, :, None] + du[None, None, :]
-    vv, uu = jnp.broadcast_arrays(vv, uu)
+    return _shade(camera, left_from_cam, scene, *jnp.broadcast_arrays(uu, vv), s_c, att, haze)
+
+
+@eqx.filter_jit
+def _render_at(camera, left_from_cam, scene, u, v, s_c, ss):
+    du, dv = _sample_offsets(ss)
+    return _shade(camera, left_from_cam, scene, u[:, None] + du[None], v[:, None] + dv[None], s_c, 0.0, 0.0)
+
+
+def _shade(camera, left_from_cam, scene, uu, vv, s_c, att, haze):
+    """Mean grey level over the last axis of the samples at pixel coordinates uu, vv (..., S)."""
     o, d, ok = _rays_in_left(camera, left_from_cam, uu, vv, s_c)
     lam = scene.intersect(jnp.where(ok[..., None], o, 0.0), jnp.where(ok[..., None], d, 1.0))
     hit = ok & jnp.isfinite(lam)
@@ -335,6 +346,26 @@ def scene_points(rig, scene, pixels, camera="left"):
         raise ValueError(f"pixels must have shape (N, 2), got {pix.shape}")
     X, hit = _depth_rows(cam, left_from_cam, scene, pix[:, 0], pix[:, 1], _valid_s(cam))
     return np.asarray(X), np.asarray(hit)
+
+
+def render_at(rig, scene, pixels, camera="right", supersample=2):
+    """The grey levels (N,) float64 that `render_stereo_pair` (without `Optics`, before rounding) gives a pixel
+    of `camera` ("left" or "right") centred at each of `pixels` (N, 2), anywhere in the image plane: the same
+    supersample^2 samples about each centre. What an interpolation of the rendered image estimates."""
+    cam, left_from_cam, _ = _frames(rig, camera)
+    pix = np.asarray(pixels, np.float64)
+    if pix.ndim != 2 or pix.shape[1] != 2:
+        raise ValueError(f"pixels must have shape (N, 2), got {pix.shape}")
+    ss = int(supersample)
+    n = max(1, _CHUNK_SAMPLES // (ss * ss))
+    out = np.empty(pix.shape[0])
+    for k in range(0, pix.shape[0], n):  # fixed-size chunks: one compilation
+        part = pix[k : k + n]
+        m = part.shape[0]
+        part = np.concatenate([part, np.zeros((n - m, 2))]) if m < n else part
+        u, v = jnp.asarray(part[:, 0]), jnp.asarray(part[:, 1])
+        out[k : k + m] = np.asarray(_render_at(cam, left_from_cam, scene, u, v, _valid_s(cam), ss))[:m]
+    return out
 
 
 def _depth_map(rig, scene, which, size):

@@ -142,7 +142,13 @@ def _zncc_from_uv(u, v, left_img, right_img, window):
     or no texture."""
     ok = jnp.isfinite(u) & jnp.isfinite(v)
     Rw, m = _bilinear(right_img, jnp.where(ok, u, -1.0), jnp.where(ok, v, -1.0))
-    mf = (m & ok).astype(left_img.dtype)
+    return _zncc_of_samples(Rw, m & ok, left_img, window)
+
+
+def _zncc_of_samples(Rw, valid, left_img, window):
+    """Costs 1 - ZNCC (B, H, W) float32 of the left level image (H, W) against right samples Rw (B, H, W),
+    those where valid (B, H, W) entering the windows; INVALID_COST as `zncc_from_uv`."""
+    mf = valid.astype(left_img.dtype)
     L = left_img[None] * mf
     Rw = Rw * mf
     n = box_sum(mf, window)
@@ -159,6 +165,7 @@ def _zncc_from_uv(u, v, left_img, right_img, window):
 
 
 zncc_from_uv = jax.jit(_zncc_from_uv, static_argnums=4)
+zncc_of_samples = jax.jit(_zncc_of_samples, static_argnums=3)
 
 
 def _sgm_forward(C, p1, p2):

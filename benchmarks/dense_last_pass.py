@@ -1,0 +1,116 @@
+"""The dense last pass alone, from exact centres: where its remaining depth bias comes from.
+
+`run_dense_last_pass(out_dir=None, quick=False) -> dict` (the `dense_last_pass` section of python -m benchmarks).
+
+On the typical rig (stereo_rig(0.2), 1280 x 960), textured planes at 2 m (fronto-parallel, and 45 deg slanted
+towards azimuths 0, 90 and 180 deg), rendered with the dense bench's optics (supersample 2, blur 0.5 px, noise
+1 grey level), held-out seeds 1000 + k (not the dense bench's registered ones). Every left pixel's search is
+centred on its true inverse depth, with the last pass's hypotheses (+-1.5 px in quarter pixels), and scored
+three ways:
+- flatport: the last pass as `dense_stereo` runs it (bilinear samples of the right image, one sample set for
+  all hypotheses);
+- moving sample set: the same, but each hypothesis keeps the samples it finds inside the right image (the pass
+  before 2026-12-22; the intermediate levels still search this way);
+- exact right samples: the right image's value at each hypothesis's position rendered by the renderer itself
+  (`data_synth.render_at`, no optics) instead of interpolated, on flatport's sample set.
+Rows 240-720 (the middle half, every column), minus 6 px at the edges of that band; pixels whose best
+hypothesis is interior with ZNCC above 0.7. Per seed the mean error along the curve [px] (+ = nearer) and the
+mean relative depth error [ppm]; then their mean over seeds and its standard error from the spread across
+seeds, and the mean over the pixels matched within 6 px of the right image's left or right border (beside).
+"""
+
+import jax.numpy as jnp
+import numpy as np
+
+from flatport.data_synth import render_at, render_stereo_pair, stereo_rig, textured_plane
+from flatport.reconstruct import _dense_cost, _dense_levels
+from flatport.reconstruct._dense import _grey
+
+OPTICS = dict(supersample=2, blur_px=0.5, noise_std=1.0)
+PLANES = (("fronto-parallel", 0.0, 0.0), ("45 deg, azimuth 0", 45.0, 0.0), ("45 deg, azimuth 90", 45.0, 90.0))
+PLANES += (("45 deg, azimuth 180", 45.0, 180.0),)
+ROWS = slice(240, 720)
+OFFSETS = np.arange(-6, 7) / 4.0
+WINDOW = 9
+EDGE = 6
+
+
+def _exact_costs(rig, scene, view, o, d, w, use, left):
+    """Costs (K, h, w) of hypotheses w (K, h, w) with the right samples rendered at their positions."""
+    K, h, wd = w.shape
+    u, v = _dense_cost.hypothesis_uv(view.other, view.R, view.t, o, d, w.reshape(K, -1), 1.0)
+    u, v = u.reshape(K, h, wd), v.reshape(K, h, wd)
+    rw, rh = rig.image_size
+    with np.errstate(invalid="ignore"):
+        inside = np.all((u >= 0) & (u <= rw - 1) & (v >= 0) & (v <= rh - 1), axis=0) & use
+    samples = np.zeros((K, h, wd), np.float32)
+    for k in range(K):
+        pix = np.c_[u[k][inside], v[k][inside]].astype(np.float64)
+        samples[k][inside] = render_at(rig, scene, pix, "right") / 255.0 - 0.5
+    valid = jnp.asarray(np.broadcast_to(inside, (K, h, wd)))
+    return np.asarray(_dense_cost.zncc_of_samples(jnp.asarray(samples), valid, left, WINDOW))
+
+
+def _seed_errors(rig, scene, k):
+    pair = render_stereo_pair(rig, scene, seed=2000 + k, **OPTICS)
+    view = _dense_levels.View(rig.left, rig.right, jnp.asarray(rig.R), jnp.asarray(rig.t))
+    W, H = rig.image_size
+    left_full, right = (jnp.asarray(_grey(a, "image")) for a in (pair.left, pair.right))
+    left = left_full[ROWS]
+    vv, uu = np.mgrid[ROWS, 0:W].astype(np.float64)
+    o, d, ok = _dense_cost.backproject(rig.left, np.c_[uu.ravel(), vv.ravel()])
+    h = vv.shape[0]
+    o = np.where(ok[:, None], o, 0.0).reshape(h, W, 3)
+    d = np.where(ok[:, None], d, [0.0, 0.0, 1.0]).reshape(h, W, 3)
+    w_true = 1.0 / pair.depth_left[ROWS]
+    use = np.isfinite(w_true) & ok.reshape(h, W)
+    step = _dense_levels._step_per_px(view, (o, d), w_true, 1.0)
+    frame = np.zeros_like(use)
+    frame[EDGE:-EDGE, EDGE:-EDGE] = True
+    u_right = _dense_cost.right_pixels(rig.right, np.asarray(rig.R), np.asarray(rig.t), o, d, w_true)[..., 0]
+    beside = (u_right < EDGE) | (u_right > W - 1 - EDGE)
+    hyp = w_true[None] + OFFSETS[:, None, None] * step[None]
+    dk = OFFSETS[1] - OFFSETS[0]
+
+    def score(C):
+        kk, frac, _, interior, cost = _dense_cost.winner(C)
+        inv = w_true + (OFFSETS[kk] + dk * frac) * step
+        good = use & frame & interior & (cost < 0.3)
+        px, ppm = (inv - w_true) / step, 1e6 * (w_true / inv - 1.0)
+        return float(np.mean(px[good])), float(np.mean(ppm[good])), float(np.mean(px[good & beside]))
+
+    out = {}
+    for name, lend in (("flatport", use), ("moving sample set", None)):
+        out[name] = score(_dense_levels._costs(view, (o, d), hyp, left, right, 1.0, WINDOW, lend))
+    out["exact right samples"] = score(_exact_costs(rig, scene, view, o, d, hyp, use, left))
+    return out
+
+
+def run_dense_last_pass(out_dir=None, quick=False) -> dict:
+    del out_dir
+    rig = stereo_rig(baseline=0.2)
+    n_seeds = 1 if quick else 4
+    rows = []
+    for plane, slant, azimuth in PLANES[:2] if quick else PLANES:
+        per = {}
+        for k in range(n_seeds):
+            scene = textured_plane(2.0, slant, azimuth, seed=1000 + k)
+            for method, vals in _seed_errors(rig, scene, k).items():
+                per.setdefault(method, []).append(vals)
+        for method, vals in per.items():
+            a = np.asarray(vals)
+            se = a.std(axis=0, ddof=1) / np.sqrt(len(a)) if len(a) > 1 else np.full(3, np.nan)
+            rows.append(
+                dict(
+                    plane=plane,
+                    method=method,
+                    seeds=len(a),
+                    bias_px=float(a[:, 0].mean()),
+                    se_px=float(se[0]),
+                    bias_ppm=float(a[:, 1].mean()),
+                    se_ppm=float(se[1]),
+                    bias_over_se=float(a[:, 1].mean() / se[1]) if len(a) > 1 and se[1] > 0 else None,
+                    beside_border_px=float(a[:, 2].mean()),
+                )
+            )
+    return {"dense_last_pass": rows}
