@@ -6,13 +6,16 @@ On the typical rig (stereo_rig(0.2), 1280 x 960), textured planes at 2 m (fronto
 towards azimuths 0, 90 and 180 deg), rendered with the dense bench's optics (supersample 2, blur 0.5 px, noise
 1 grey level), held-out seeds 1000 + k (not the dense bench's registered ones). Every left pixel's search is
 centred on its true inverse depth, with the last pass's hypotheses (+-1.5 px in quarter pixels), and scored
-three ways:
+four ways:
 - flatport: the last pass as `dense_stereo` runs it (bilinear samples of the right image, one sample set for
   all hypotheses);
 - moving sample set: the same, but each hypothesis keeps the samples it finds inside the right image (the pass
   before 2026-12-22; the intermediate levels still search this way);
-- exact right samples: the right image's value at each hypothesis's position rendered by the renderer itself
-  (`data_synth.render_at`, no optics) instead of interpolated, on flatport's sample set.
+- flatport, clean renders: the last pass on renders without optics and rounding (`data_synth.render_at` at
+  the pixel centres: the same supersample^2 footprint);
+- exact right samples, clean renders: the same left image, but each hypothesis's right sample is rendered at
+  its position (`render_at`) instead of interpolated from the right image, on flatport's sample set. Against
+  the row above it isolates the interpolation of the right image.
 Rows 240-720 (the middle half, every column), minus 6 px at the edges of that band; pixels whose best
 hypothesis is interior with ZNCC above 0.7. Per seed the mean error along the curve [px] (+ = nearer) and the
 mean relative depth error [ppm]; then their mean over seeds and its standard error from the spread across
@@ -38,6 +41,7 @@ EDGE = 6
 def _exact_costs(rig, scene, view, o, d, w, use, left):
     """Costs (K, h, w) of hypotheses w (K, h, w) with the right samples rendered at their positions."""
     K, h, wd = w.shape
+    o, d = o.reshape(-1, 3), d.reshape(-1, 3)
     u, v = _dense_cost.hypothesis_uv(view.other, view.R, view.t, o, d, w.reshape(K, -1), 1.0)
     u, v = u.reshape(K, h, wd), v.reshape(K, h, wd)
     rw, rh = rig.image_size
@@ -82,8 +86,21 @@ def _seed_errors(rig, scene, k):
     out = {}
     for name, lend in (("flatport", use), ("moving sample set", None)):
         out[name] = score(_dense_levels._costs(view, (o, d), hyp, left, right, 1.0, WINDOW, lend))
-    out["exact right samples"] = score(_exact_costs(rig, scene, view, o, d, hyp, use, left))
+    clean_left = _clean(rig, scene, "left", vv, uu)
+    clean_right = _clean(rig, scene, "right", *np.mgrid[0:H, 0:W].astype(np.float64))
+    C = _dense_levels._costs(view, (o, d), hyp, clean_left, clean_right, 1.0, WINDOW, use)
+    out["flatport, clean renders"] = score(C)
+    out["exact right samples, clean renders"] = score(
+        _exact_costs(rig, scene, view, o, d, hyp, use, clean_left)
+    )
     return out
+
+
+def _clean(rig, scene, camera, vv, uu):
+    """The level image (values about [-0.5, 0.5], float32 JAX) of `camera` rendered without optics at the
+    pixel centres (vv, uu) (2-D grids)."""
+    grey = render_at(rig, scene, np.c_[uu.ravel(), vv.ravel()], camera).reshape(vv.shape)
+    return jnp.asarray((grey / 255.0 - 0.5).astype(np.float32))
 
 
 def run_dense_last_pass(out_dir=None, quick=False) -> dict:
