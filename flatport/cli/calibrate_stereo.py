@@ -74,12 +74,9 @@ def _stereo_overlays(folder, res, objs, sides, scale, write_image):
                                 reproj, scale, write_image)  # fmt: skip
 
 
-def run(args):
-    from flatport import calib
-
-    say = _say(args)
-    _check_sources(args, stereo=True)
-    layers = _check_args(args)
+def _stereo_inputs(args, say):
+    """(object points, left and right image points, K1, d1, K2, d2, detection report, image sides) from
+    --corners or from the image folders and --intrinsics."""
     report = sides = None
     if args.corners is not None:
         doc = _read_json(args.corners, "--corners")
@@ -91,23 +88,11 @@ def run(args):
         intr = _inputs.read_intrinsics(args.intrinsics, stereo=True)
         K1, d1, K2, d2 = intr["K1"], intr["dist1"], intr["K2"], intr["dist2"]
         objs, il, ir, report, sides = _stereo_image_views(args, say)
-    res = calib.calibrate_stereo(
-        objs,
-        il,
-        ir,
-        K1,
-        d1,
-        K2,
-        d2,
-        ratio=args.ratio,
-        layers_left=layers,
-        layers_right=layers,
-        fix=tuple(args.fix),
-        robust=args.robust,
-        progress=say,
-    )
-    if not res.success:
-        raise ValueError(f"the solver did not converge ({res.result}); nothing written")
+    return objs, il, ir, K1, d1, K2, d2, report, sides
+
+
+def _stereo_document(res, report):
+    """The --out JSON of a stereo calibration result (and the detection report, if any)."""
     out = dict(
         rig=res.rig.to_dict(),
         rms_px=res.rms,
@@ -125,6 +110,11 @@ def run(args):
     )
     if report is not None:
         out["detection"] = report
+    return out
+
+
+def _stereo_outputs(args, res, out, report, objs, sides):
+    """Every file the command writes, queued (written together by commit)."""
     from flatport import opencv_adapter
 
     outputs = _io.Outputs()
@@ -150,7 +140,34 @@ def run(args):
         _stereo_overlays(args.overlays, res, objs, sides, args.overlay_scale, queue)
     if args.plots:
         _queue_plot(outputs, args.plots, res.per_view_rms, "per-view reprojection RMS (left, right)")
-    outputs.commit()
+    return outputs
+
+
+def run(args):
+    from flatport import calib
+
+    say = _say(args)
+    _check_sources(args, stereo=True)
+    layers = _check_args(args)
+    objs, il, ir, K1, d1, K2, d2, report, sides = _stereo_inputs(args, say)
+    res = calib.calibrate_stereo(
+        objs,
+        il,
+        ir,
+        K1,
+        d1,
+        K2,
+        d2,
+        ratio=args.ratio,
+        layers_left=layers,
+        layers_right=layers,
+        fix=tuple(args.fix),
+        robust=args.robust,
+        progress=say,
+    )
+    if not res.success:
+        raise ValueError(f"the solver did not converge ({res.result}); nothing written")
+    _stereo_outputs(args, res, _stereo_document(res, report), report, objs, sides).commit()
     for line in res.verdict_table().splitlines():  # per camera: what the views say, and the warnings
         say(line)
     say(f"rms {res.rms:.3f} px; baseline {res.rig.baseline * 1e3:.1f} mm; written {args.out}")

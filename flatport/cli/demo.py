@@ -114,35 +114,12 @@ def _port_rows(name, true_port, est, result):
     return rows
 
 
-def run(args):
-    from flatport import calib, opencv_adapter, reconstruct
-    from flatport.data_synth import BoardSpec, stereo_rig, stereo_views, synthetic_fish
+def _calibration_step(rig, obj, found_l, found_r, stage, summary):
+    """Stereo calibration of the detected corners: prints the truth against the estimates, queues rig.json and
+    rig.yaml. Returns (the estimated rig, the calibration result)."""
+    from flatport import calib, opencv_adapter
 
-    out = _io.check_output_folder(args.out, "--out")
-    if args.views < 3:
-        raise ValueError(f"--views must be >= 3 (the calibration needs 3 views or more), got {args.views}")
-    stage = Stages()
-    stage.out = out
-    # every file is written at the end, together (a failure on the way leaves nothing half written)
-    stage.outputs = outputs = _io.Outputs()
-    summary = {"seed": args.seed, "views": args.views}
-
-    with stage("build the scene (stereo rig of two housings, board views)"):
-        rig = stereo_rig(baseline=0.2)
-        spec = BoardSpec(kind="checkerboard", cols=BOARD[0], rows=BOARD[1], square=BOARD[2])
-        views = stereo_views(rig, spec.object_points(), args.views, seed=args.seed, noise_px=0.0)
-    found_l, found_r, idx = _render_and_detect(rig, views, spec, stage, args.seed)
-    if len(idx) < 3:
-        raise ValueError(f"only {len(idx)} views detected in both images; need at least 3")
-    obj = [spec.object_points() for _ in idx]
-    det_err = np.concatenate(
-        [np.linalg.norm(found_l[k] - views.true_image_points_left[i], axis=1) for k, i in enumerate(idx)]
-    )
-    print(
-        f"  detected {len(idx)}/{args.views} views; corner error vs truth {np.sqrt(np.mean(det_err**2)):.3f} px RMS"
-    )
-    summary["detection_rms_px"] = float(np.sqrt(np.mean(det_err**2)))
-
+    out, outputs = stage.out, stage.outputs
     with stage("stereo calibration (both housings + rig pose)"):
         res = calib.calibrate_stereo(
             obj, found_l, found_r, rig.left.K, rig.left.dist, rig.right.K, rig.right.dist
@@ -194,11 +171,21 @@ def run(args):
     }
     outputs.add_file(out / "rig.yaml", lambda tmp: opencv_adapter.write_yaml(tmp, rig_yaml))
 
-    rng = np.random.default_rng(args.seed)
+    return est, res
+
+
+def _triangulation_step(rig, est, res, seed, stage, summary):
+    """Refined triangulation of a test grid and synthetic fish seen with 0.2 px noise: prints the errors
+    against the truth, queues points.ply and demo.png."""
+    from flatport import reconstruct
+    from flatport.data_synth import synthetic_fish
+
+    out, outputs = stage.out, stage.outputs
+    rng = np.random.default_rng(seed)
     with stage("triangulate a test grid and synthetic fish (refined, with covariance)"):
         gx, gy, gz = np.meshgrid(np.linspace(-0.6, 0.6, 7), np.linspace(-0.4, 0.4, 5), [1.0, 2.0, 3.0, 4.0])
         grid = np.c_[gx.ravel() * gz.ravel() / 2, gy.ravel() * gz.ravel() / 2, gz.ravel()]
-        fish = synthetic_fish(40, seed=args.seed, rig=rig)
+        fish = synthetic_fish(40, seed=seed, rig=rig)
         pts = np.concatenate([grid, fish.points.reshape(-1, 3)])
         uv_l = np.asarray(rig.left.project(pts)) + rng.normal(0, 0.2, (len(pts), 2))
         uv_r = np.asarray(rig.right.project(np.asarray(rig.to_right(pts)))) + rng.normal(
@@ -225,6 +212,38 @@ def run(args):
     )
     outputs.add_stream(out / "points.ply", lambda f: _write_ply(f, P[np.all(np.isfinite(P), axis=1)]))
     outputs.add_file(out / "demo.png", lambda tmp: _plots(tmp, grid, err[:g], res))
+
+
+def run(args):
+    from flatport.data_synth import BoardSpec, stereo_rig, stereo_views
+
+    out = _io.check_output_folder(args.out, "--out")
+    if args.views < 3:
+        raise ValueError(f"--views must be >= 3 (the calibration needs 3 views or more), got {args.views}")
+    stage = Stages()
+    stage.out = out
+    # every file is written at the end, together (a failure on the way leaves nothing half written)
+    stage.outputs = outputs = _io.Outputs()
+    summary = {"seed": args.seed, "views": args.views}
+
+    with stage("build the scene (stereo rig of two housings, board views)"):
+        rig = stereo_rig(baseline=0.2)
+        spec = BoardSpec(kind="checkerboard", cols=BOARD[0], rows=BOARD[1], square=BOARD[2])
+        views = stereo_views(rig, spec.object_points(), args.views, seed=args.seed, noise_px=0.0)
+    found_l, found_r, idx = _render_and_detect(rig, views, spec, stage, args.seed)
+    if len(idx) < 3:
+        raise ValueError(f"only {len(idx)} views detected in both images; need at least 3")
+    obj = [spec.object_points() for _ in idx]
+    det_err = np.concatenate(
+        [np.linalg.norm(found_l[k] - views.true_image_points_left[i], axis=1) for k, i in enumerate(idx)]
+    )
+    print(
+        f"  detected {len(idx)}/{args.views} views; corner error vs truth {np.sqrt(np.mean(det_err**2)):.3f} px RMS"
+    )
+    summary["detection_rms_px"] = float(np.sqrt(np.mean(det_err**2)))
+
+    est, res = _calibration_step(rig, obj, found_l, found_r, stage, summary)
+    _triangulation_step(rig, est, res, args.seed, stage, summary)
     summary["dense"] = _dense_step(rig, est, stage, out, args.seed)
     summary["stage_seconds"] = stage.times
     summary["total_seconds"] = float(sum(stage.times.values()))
