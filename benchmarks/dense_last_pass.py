@@ -6,16 +6,18 @@ On the typical rig (stereo_rig(0.2), 1280 x 960), textured planes at 2 m (fronto
 towards azimuths 0, 90 and 180 deg), rendered with the dense bench's optics (supersample 2, blur 0.5 px, noise
 1 grey level), held-out seeds 1000 + k (not the dense bench's registered ones). Every left pixel's search is
 centred on its true inverse depth, with the last pass's hypotheses (+-1.5 px in quarter pixels), and scored
-four ways:
-- flatport: the last pass as `dense_stereo` runs it (bilinear samples of the right image, one sample set for
-  all hypotheses);
-- moving sample set: the same, but each hypothesis keeps the samples it finds inside the right image (the pass
-  before 2026-12-22; the intermediate levels still search this way);
-- flatport, clean renders: the last pass on renders without optics and rounding (`data_synth.render_at` at
-  the pixel centres: the same supersample^2 footprint);
+six ways:
+- flatport (cubic): the last pass as `dense_stereo` runs it (cubic B-spline samples of the right image, one
+  sample set for all hypotheses);
+- bilinear: the same with bilinear samples (DenseOptions(interpolation="bilinear"), the default until
+  2026-12-22);
+- bilinear, moving sample set: and each hypothesis keeping the samples it finds inside the right image (the
+  pass before 2026-12-22; the intermediate levels still search this way);
+- cubic / bilinear, clean renders: the last pass on renders without optics and rounding
+  (`data_synth.render_at` at the pixel centres: the same supersample^2 footprint);
 - exact right samples, clean renders: the same left image, but each hypothesis's right sample is rendered at
   its position (`render_at`) instead of interpolated from the right image, on flatport's sample set. Against
-  the row above it isolates the interpolation of the right image.
+  the clean rows it isolates the interpolation of the right image.
 Rows 240-720 (the middle half, every column), minus 6 px at the edges of that band; pixels whose best
 hypothesis is interior with ZNCC above 0.7. Per seed the mean error along the curve [px] (+ = nearer) and the
 mean relative depth error [ppm]; then their mean over seeds and its standard error from the spread across
@@ -83,13 +85,20 @@ def _seed_errors(rig, scene, k):
         px, ppm = (inv - w_true) / step, 1e6 * (w_true / inv - 1.0)
         return float(np.mean(px[good])), float(np.mean(ppm[good])), float(np.mean(px[good & beside]))
 
-    out = {}
-    for name, lend in (("flatport", use), ("moving sample set", None)):
-        out[name] = score(_dense_levels._costs(view, (o, d), hyp, left, right, 1.0, WINDOW, lend))
+    def costs(left_img, right_img, lend, cubic):
+        if cubic:
+            right_img = _dense_cost.spline_coefficients(right_img)
+        return _dense_levels._costs(view, (o, d), hyp, left_img, right_img, 1.0, WINDOW, lend, cubic)
+
+    out = {
+        "flatport (cubic)": score(costs(left, right, use, True)),
+        "bilinear": score(costs(left, right, use, False)),
+        "bilinear, moving sample set": score(costs(left, right, None, False)),
+    }
     clean_left = _clean(rig, scene, "left", vv, uu)
     clean_right = _clean(rig, scene, "right", *np.mgrid[0:H, 0:W].astype(np.float64))
-    C = _dense_levels._costs(view, (o, d), hyp, clean_left, clean_right, 1.0, WINDOW, use)
-    out["flatport, clean renders"] = score(C)
+    out["cubic, clean renders"] = score(costs(clean_left, clean_right, use, True))
+    out["bilinear, clean renders"] = score(costs(clean_left, clean_right, use, False))
     out["exact right samples, clean renders"] = score(
         _exact_costs(rig, scene, view, o, d, hyp, use, clean_left)
     )

@@ -8,14 +8,20 @@ border).
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from flatport import reconstruct
 from flatport.data_synth import render_stereo_pair, scaled_rig, stereo_rig, textured_plane
-from flatport.reconstruct import _dense_levels
+from flatport.reconstruct import _dense_cost, _dense_levels
 from flatport.reconstruct._dense import _grey
 from flatport.reconstruct._dense_cost import right_pixels
 from tests.helpers import calibrated_rig
-from tests.tolerances import DENSE_BORDER_BIAS_PX, DENSE_MEDIAN_REL_160, DENSE_VALID_SHARE_160
+from tests.tolerances import (
+    DENSE_BORDER_BIAS_PX,
+    DENSE_MEDIAN_REL_160,
+    DENSE_SPLINE_ATOL,
+    DENSE_VALID_SHARE_160,
+)
 
 DEPTHS = (0.5, 4.0)
 
@@ -136,6 +142,25 @@ def test_last_pass_is_unbiased_where_the_windows_cross_the_right_border():
     assert offset(None) < -2 * DENSE_BORDER_BIAS_PX
 
 
+def test_cubic_sampling_is_the_spline_of_the_image():
+    """The last pass's cubic B-spline sampling of the right image: scipy's order-3 spline (mirrored border)
+    at random points, the image itself at its pixels, a zero with mask False outside."""
+    rng = np.random.default_rng(0)
+    img = ndimage.gaussian_filter(rng.normal(size=(60, 80)), 1.0)
+    img = (img / np.abs(img).max()).astype(np.float32)
+    coef = _dense_cost.spline_coefficients(img)
+    u, v = rng.uniform(0, 79, 4000), rng.uniform(0, 59, 4000)
+    got, ok = _dense_cost._bspline3(coef, jnp.asarray(u), jnp.asarray(v))
+    want = ndimage.map_coordinates(img.astype(np.float64), [v, u], order=3, mode="mirror")
+    assert np.all(np.asarray(ok))
+    np.testing.assert_allclose(np.asarray(got), want, atol=DENSE_SPLINE_ATOL)
+    ui, vi = rng.integers(0, 80, 500), rng.integers(0, 60, 500)
+    got, _ = _dense_cost._bspline3(coef, jnp.asarray(ui, jnp.float64), jnp.asarray(vi, jnp.float64))
+    np.testing.assert_allclose(np.asarray(got), img[vi, ui], atol=DENSE_SPLINE_ATOL)
+    got, ok = _dense_cost._bspline3(coef, jnp.asarray([-0.1, 79.5, 3.0]), jnp.asarray([3.0, 3.0, 59.2]))
+    assert not np.any(np.asarray(ok)) and np.all(np.asarray(got) == 0)
+
+
 def test_bad_input(rig, pair):
     with pytest.raises(ValueError, match="one size"):
         reconstruct.dense_stereo(rig, pair.left, pair.right[:, :-2], DEPTHS)
@@ -160,6 +185,8 @@ def test_bad_input(rig, pair):
         reconstruct.dense_stereo(rig, np.zeros((120, 160, 2)), pair.right, DEPTHS)
     with pytest.raises(ValueError, match="window"):
         reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, reconstruct.DenseOptions(window=8))
+    with pytest.raises(ValueError, match="interpolation must be 'cubic' or 'bilinear'"):
+        reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, interpolation="nearest")
     # an unknown keyword names itself and the options there are, before any work
     with pytest.raises(TypeError, match="'windows'.*window, levels, min_confidence"):
         reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, windows=7)

@@ -91,6 +91,10 @@ DENSE_VALID_SHARE_160 = 0.85
 # +0.006 px with one sample set for all hypotheses, -0.19 px when each hypothesis kept its own.
 DENSE_BORDER_BIAS_PX = 0.015
 
+# The last pass's cubic B-spline sampling (float32) against scipy.ndimage.map_coordinates (order 3, mirror) in
+# float64, on an image of values in [-1, 1]: 16 float32 products and sums, ~16 eps32 = 2e-6 (measured 2e-7).
+DENSE_SPLINE_ATOL = 2e-6
+
 # --- test_extremes.py: projection at 1e-300..1e300 m against 50-digit mpmath, relative to |pixel - c| + fx
 # (a few eps of the ray direction times the magnification, the refrax's kappa included); derivatives
 # against the mpmath derivative, relative to the largest entry.

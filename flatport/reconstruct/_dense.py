@@ -64,6 +64,10 @@ class DenseOptions(NamedTuple):
     uniqueness: margin of the coarse winner over any hypothesis beyond its neighbours. lr_check_px: left-right
     tolerance of the coarse sweep [coarse px] (None: no check). subsample: steps per pixel of the last pass,
     which searches +-final_px [px] about the upsampled estimate. p1, p2: SGM penalties (cost units: 1 - ZNCC).
+    interpolation: how the last pass samples the right image between its pixels, "cubic" (B-spline of the
+    prefiltered image) or "bilinear" (the other levels always bilinear). Bilinear sampling biases the match
+    along the curve, by up to 2.5e-4 px (1.7 ppm of depth) on clean renders of a 45 deg plane at 2 m
+    (benchmark section dense_last_pass); the cubic spline reduces it (same section) at ~1 s more per pair.
     """
 
     window: int = 9
@@ -75,6 +79,7 @@ class DenseOptions(NamedTuple):
     final_px: float = 1.5
     p1: float = 0.1
     p2: float = 0.8
+    interpolation: str = "cubic"
 
 
 # ------------------------------------------------------------------ input checks
@@ -223,4 +228,11 @@ def _checked(opt):
         checks.positive_float(opt.final_px, "final_px", "half-range of the last pass [px]"),
         checks.positive_float(opt.p1, "p1", "SGM penalty of a one-step change"),
         checks.positive_float(opt.p2, "p2", "SGM penalty of a larger jump"),
+        _interpolation(opt.interpolation),
     )
+
+
+def _interpolation(value):
+    if value not in ("cubic", "bilinear"):
+        raise ValueError(f"interpolation must be 'cubic' or 'bilinear', got {value!r}")
+    return value

@@ -11,6 +11,7 @@ position 2^l (u + 0.5) - 0.5 (centre of the top-left pixel at (0, 0) on both).
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import ndimage
 
 import flatport
 
@@ -49,6 +50,44 @@ def _bilinear(img, u, v):
     top = flat[i] * (1 - fu) + flat[i + 1] * fu
     bottom = flat[i + w] * (1 - fu) + flat[i + w + 1] * fu
     return jnp.where(ok, top * (1 - fv) + bottom * fv, 0.0), ok
+
+
+def _mirror(i, n):
+    """Indices reflected about the first and last sample (scipy.ndimage's "mirror": d c b | a b c d | c b a)."""
+    i = jnp.abs(i)
+    return jnp.where(i > n - 1, 2 * (n - 1) - i, i)
+
+
+def _bspline3(coef, u, v):
+    """Cubic B-spline interpolation at (u, v) (any shape) of the image whose spline coefficients (H, W) are
+    `coef` (`spline_coefficients`), and a mask of the points inside [0, W-1] x [0, H-1]; 4 x 4 taps, the
+    image mirrored at its border."""
+    h, w = coef.shape
+    ok = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    u, v = jnp.where(ok, u, 0.0), jnp.where(ok, v, 0.0)
+    iu, iv = jnp.floor(u), jnp.floor(v)
+
+    def weights(t):
+        t = t.astype(coef.dtype)
+        t2, t3, s = t * t, t * t * t, 1 - t
+        return (s * s * s / 6, (3 * t3 - 6 * t2 + 4) / 6, (-3 * t3 + 3 * t2 + 3 * t + 1) / 6, t3 / 6)
+
+    wu, wv = weights(u - iu), weights(v - iv)
+    iu, iv = iu.astype(jnp.int32), iv.astype(jnp.int32)
+    cols = [_mirror(iu + k - 1, w) for k in range(4)]
+    flat = coef.reshape(-1)
+    out = 0.0
+    for a in range(4):
+        row = _mirror(iv + a - 1, h) * w
+        out = out + wv[a] * sum(wu[b] * flat[row + cols[b]] for b in range(4))
+    return jnp.where(ok, out, 0.0), ok
+
+
+def spline_coefficients(img):
+    """Cubic B-spline coefficients (H, W) float32 of a level image (numpy or JAX), for `zncc_from_uv(...,
+    cubic=True)`: interpolating them reproduces the image at its pixels."""
+    coef = ndimage.spline_filter(np.asarray(img, np.float64), order=3, mode="mirror")
+    return jnp.asarray(coef.astype(np.float32))
 
 
 def _right_uv(right, R, t, o, d, w):
@@ -136,12 +175,14 @@ def hypothesis_uv(right, R, t, o, d, w, scale):
     return u, v
 
 
-def _zncc_from_uv(u, v, left_img, right_img, window):
+def _zncc_from_uv(u, v, left_img, right_img, window, cubic=False):
     """Costs 1 - ZNCC (B, H, W) float32 of the left level image (H, W) against the right level image sampled
     at u, v (B, H, W) (level pixels, NaN: invalid). INVALID_COST where the window has too few valid samples
-    or no texture."""
+    or no texture. cubic: right_img holds `spline_coefficients` and is sampled by cubic B-spline, else it is
+    the image, sampled bilinearly."""
     ok = jnp.isfinite(u) & jnp.isfinite(v)
-    Rw, m = _bilinear(right_img, jnp.where(ok, u, -1.0), jnp.where(ok, v, -1.0))
+    sample = _bspline3 if cubic else _bilinear
+    Rw, m = sample(right_img, jnp.where(ok, u, -1.0), jnp.where(ok, v, -1.0))
     return _zncc_of_samples(Rw, m & ok, left_img, window)
 
 
@@ -164,7 +205,7 @@ def _zncc_of_samples(Rw, valid, left_img, window):
     return jnp.where(good, 1.0 - zncc, INVALID_COST).astype(jnp.float32)
 
 
-zncc_from_uv = jax.jit(_zncc_from_uv, static_argnums=4)
+zncc_from_uv = jax.jit(_zncc_from_uv, static_argnums=(4, 5))
 zncc_of_samples = jax.jit(_zncc_of_samples, static_argnums=3)
 
 

@@ -10,7 +10,16 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import ndimage
 
-from ._dense_cost import INVALID_COST, backproject, hypothesis_uv, right_pixels, sgm, winner, zncc_from_uv
+from ._dense_cost import (
+    INVALID_COST,
+    backproject,
+    hypothesis_uv,
+    right_pixels,
+    sgm,
+    spline_coefficients,
+    winner,
+    zncc_from_uv,
+)
 
 SEARCH_PX = 3  # half-width of the local search on the intermediate levels [level px]
 BATCH_PIXELS = 1 << 20  # hypotheses x pixels evaluated per kernel call (memory, and both cores busy)
@@ -60,7 +69,7 @@ class View(NamedTuple):
     t: jax.Array
 
 
-def _costs(view, rays, w, left_img, right_img, scale, window, use=None):
+def _costs(view, rays, w, left_img, right_img, scale, window, use=None, cubic=False):
     """Costs (K, H, W) numpy float32 of hypotheses w (K, H, W), the ZNCC in batches of about BATCH_PIXELS.
     use (H, W) bool or None: pixels whose samples enter the windows (the others' samples are left out, as
     outside the image; their own costs are then INVALID_COST). With `use`, a pixel also lends its samples only
@@ -83,7 +92,9 @@ def _costs(view, rays, w, left_img, right_img, scale, window, use=None):
         if uk.shape[0] < n:  # keep one compiled shape per level
             fill = np.full((n - uk.shape[0], h, wd), np.nan, np.float32)
             uk, vk = np.concatenate([uk, fill]), np.concatenate([vk, fill])
-        out.append(np.asarray(zncc_from_uv(jnp.asarray(uk), jnp.asarray(vk), left_img, right_img, window)))
+        out.append(
+            np.asarray(zncc_from_uv(jnp.asarray(uk), jnp.asarray(vk), left_img, right_img, window, cubic))
+        )
     return np.concatenate(out)[:K]
 
 
@@ -142,7 +153,7 @@ def _step_per_px(view, rays, inv, scale):
     return 1.0 / np.where(np.isfinite(g) & (g > 0), g, fallback)
 
 
-def _local(view, rays, imgs, scale, centre, step, offsets, window, use):
+def _local(view, rays, imgs, scale, centre, step, offsets, window, use, cubic=False):
     """Best offset of a local search: inverse depth (H, W), its cost, and interior (best not at an end).
 
     use (H, W) bool or None: the pixels that lend their samples to the windows. A window follows the surface
@@ -160,7 +171,7 @@ def _local(view, rays, imgs, scale, centre, step, offsets, window, use):
     ppm of depth, over the whole image). So with `use` the set is fixed: samples that some hypothesis puts
     outside the right image are left out of every hypothesis (`_costs`)."""
     w = centre[None] + offsets[:, None, None] * step[None]
-    C = _costs(view, rays, w, *imgs, scale, window, use)
+    C = _costs(view, rays, w, *imgs, scale, window, use, cubic)
     k, frac, _, interior, cost = winner(C)
     dk = offsets[1] - offsets[0]
     return centre + (offsets[k] + dk * frac) * step, cost, interior
@@ -233,8 +244,11 @@ def refine(view, pyramids, inv, ok, opt, say, seconds):
         else:  # the last pass: sub-pixel steps
             s = opt.subsample
             offsets = np.arange(-round(opt.final_px * s), round(opt.final_px * s) + 1, dtype=np.float64) / s
+        cubic = lev == 0 and opt.interpolation == "cubic"
+        if cubic:  # the last pass samples the right image by cubic B-spline (DenseOptions.interpolation)
+            imgs = (imgs[0], spline_coefficients(pyr_r[0]))
         inv, cost, interior = _local(
-            view, rays[:2], imgs, scale, centre, step, offsets, opt.window, ok if lev == 0 else None
+            view, rays[:2], imgs, scale, centre, step, offsets, opt.window, ok if lev == 0 else None, cubic
         )
         if lev == 0:
             ok &= interior  # a best at the end of the last range: the match lies beyond it
