@@ -70,6 +70,20 @@ def test_colour_and_float_images_give_the_same_depth(rig, pair, result):
     np.testing.assert_allclose(res.depth[res.valid], result.depth[result.valid], rtol=1e-6)
 
 
+def _exact_inputs(scale, slant_deg):
+    """What the last pass from exact centres needs on a textured plane at 2 m (seed 3) seen by the typical rig
+    scaled by `scale`: (rig, view, level images, rays, true inverse depth, pixels with a truth)."""
+    rig = scaled_rig(stereo_rig(baseline=0.2), scale)
+    pair = render_stereo_pair(
+        rig, textured_plane(2.0, slant_deg, seed=3), supersample=2, noise_std=1.0, seed=3
+    )
+    view = _dense_levels.View(rig.left, rig.right, jnp.asarray(rig.R), jnp.asarray(rig.t))
+    imgs = tuple(jnp.asarray(_grey(a, "image")) for a in (pair.left, pair.right))
+    rays = _dense_levels.level_rays(rig.left, pair.left.shape, 1.0)
+    w_true = 1.0 / pair.depth_left
+    return rig, view, imgs, rays, w_true, np.isfinite(w_true) & rays[2]
+
+
 def test_last_pass_is_unbiased_beside_an_invalid_strip():
     """The last pass from exact centres on a 45 deg plane, with 12 invalid columns at each side whose centres
     are `_fill`'s copies (as the level above leaves them): the valid pixels beside the strips must match the
@@ -77,15 +91,8 @@ def test_last_pass_is_unbiased_beside_an_invalid_strip():
     their samples (the pass before the fix) the depth was pulled towards the copy, by about -0.05 px on the
     far side and +0.05 px on the near one (the full-size dense bench: +300 ppm in the 8 valid columns beside
     the far border). Errors in pixels along the curve, + = nearer."""
-    rig = scaled_rig(stereo_rig(baseline=0.2), 0.25)
-    scene = textured_plane(2.0, 45.0, seed=3)
-    pair = render_stereo_pair(rig, scene, supersample=2, noise_std=1.0, seed=3)
-    view = _dense_levels.View(rig.left, rig.right, jnp.asarray(rig.R), jnp.asarray(rig.t))
-    imgs = tuple(jnp.asarray(_grey(a, "image")) for a in (pair.left, pair.right))
-    h, w = pair.left.shape
-    rays = _dense_levels.level_rays(rig.left, (h, w), 1.0)
-    w_true = 1.0 / pair.depth_left
-    use = np.isfinite(w_true) & rays[2]
+    rig, view, imgs, rays, w_true, use = _exact_inputs(0.25, 45.0)
+    h, w = w_true.shape
     strip = 12
     use[:, :strip] = use[:, -strip:] = False
     centre = _dense_levels._fill(np.where(use, w_true, 0.0), use)
@@ -114,14 +121,8 @@ def test_last_pass_is_unbiased_where_the_windows_cross_the_right_border():
     along the curve off (the full-size dense bench: -1e-3 px, ~10 ppm of depth, over the whole plane); with
     one set for all hypotheses they are within DENSE_BORDER_BIAS_PX of the interior. Errors in pixels along
     the curve."""
-    rig = scaled_rig(stereo_rig(baseline=0.2), 0.5)
-    pair = render_stereo_pair(rig, textured_plane(2.0, 0.0, seed=3), supersample=2, noise_std=1.0, seed=3)
-    view = _dense_levels.View(rig.left, rig.right, jnp.asarray(rig.R), jnp.asarray(rig.t))
-    imgs = tuple(jnp.asarray(_grey(a, "image")) for a in (pair.left, pair.right))
-    h, w = pair.left.shape
-    rays = _dense_levels.level_rays(rig.left, (h, w), 1.0)
-    w_true = 1.0 / pair.depth_left
-    use = np.isfinite(w_true) & rays[2]
+    rig, view, imgs, rays, w_true, use = _exact_inputs(0.5, 0.0)
+    h, w = w_true.shape
     step = _dense_levels._step_per_px(view, rays[:2], w_true, 1.0)
     u_right = right_pixels(rig.right, np.asarray(rig.R), np.asarray(rig.t), rays[0], rays[1], w_true)[..., 0]
     offsets = np.arange(-6, 7) / 4.0
