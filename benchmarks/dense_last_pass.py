@@ -83,7 +83,12 @@ def _seed_errors(rig, scene, k):
         inv = w_true + (OFFSETS[kk] + dk * frac) * step
         good = use & frame & interior & (cost < 0.3)
         px, ppm = (inv - w_true) / step, 1e6 * (w_true / inv - 1.0)
-        return float(np.mean(px[good])), float(np.mean(ppm[good])), float(np.mean(px[good & beside]))
+        near = px[good & beside]  # none where no match falls beside the border (nan)
+        return (
+            float(np.mean(px[good])),
+            float(np.mean(ppm[good])),
+            float(np.mean(near)) if near.size else np.nan,
+        )
 
     def costs(left_img, right_img, lend, cubic):
         if cubic:
