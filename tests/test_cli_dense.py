@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from flatport import opencv_adapter
+from flatport import opencv_adapter, reconstruct
 from flatport.cli.dense import read_ply_cloud
 from flatport.cli.main import main
 from flatport.data_synth import fish_scene, render_stereo_pair, scaled_rig, stereo_rig
@@ -85,3 +85,20 @@ def test_match_writes_points(files, capsys):
     assert t.size > 20 and np.all(t["epipolar_px"] <= 3.0 * np.sqrt(2.0)) and np.all(t["z"] > 0.5)
     rc = main(["match", *_args(d, out="bad/pts.ply", right="R_small.png")])
     assert rc == 1 and not (d / "bad" / "pts.ply").exists()
+
+
+def test_dense_interpolation_option_reaches_the_sweep(files, capsys):
+    """--interpolation bilinear is dense_stereo(..., interpolation="bilinear") on the same pair; the default
+    (cubic) gives other depths."""
+    d, pair = files
+    rig = calibrated_rig(scaled_rig(stereo_rig(baseline=0.2), 0.125))
+    base = _args(d, out="interp.ply", npz="interp.npz", depth_range="0.5 4")
+    assert main(["dense", *base, "--interpolation", "bilinear", "--quiet"]) == 0
+    got = np.load(d / "interp.npz")["depth"]
+    want = reconstruct.dense_stereo(rig, pair.left, pair.right, (0.5, 4.0), interpolation="bilinear").depth
+    np.testing.assert_array_equal(got, want)
+    cubic = reconstruct.dense_stereo(rig, pair.left, pair.right, (0.5, 4.0)).depth
+    assert not np.array_equal(cubic, want, equal_nan=True)
+    with pytest.raises(SystemExit):
+        main(["dense", *base, "--interpolation", "nearest"])
+    capsys.readouterr()

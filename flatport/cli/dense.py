@@ -26,7 +26,7 @@ from . import _inputs, _io
 # The sweep's options the command line takes (--window, --min-confidence); one left out keeps dense_stereo's
 # default (flatport.reconstruct.DenseOptions, defined there once; not imported here, so that building the
 # parser of every command does not import the reconstruction).
-OPTIONS = ("window", "min_confidence")
+OPTIONS = ("window", "min_confidence", "interpolation")
 
 
 def add_parser(subparsers):
@@ -45,6 +45,11 @@ def add_parser(subparsers):
     defaults = "default: flatport.reconstruct.DenseOptions"
     p.add_argument("--window", type=int, help=f"ZNCC window side [px], odd ({defaults})")
     p.add_argument("--min-confidence", type=float, help=f"ZNCC a match needs ({defaults})")
+    p.add_argument(
+        "--interpolation",
+        choices=("cubic", "bilinear"),
+        help=f"how the last pass samples the right image between pixels ({defaults})",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run)
     return p
