@@ -21,7 +21,9 @@ are JAX, so the same code runs on a GPU.
    the windows follow that surface (each pixel of a window is warped at its own depth), so slanted surfaces
    keep matching.
 4. Finest level: a last pass at 1/subsample pixel steps, then a parabola through the best cost and its
-   neighbours (sub-hypothesis refinement).
+   neighbours (sub-hypothesis refinement). It samples the right image by cubic B-spline (bilinear sampling
+   biased the match along the curve by up to ~2.5e-4 px; benchmark section dense_last_pass) and compares one
+   set of window samples for all its hypotheses.
 
 Frames: depth is z of the point in the LEFT camera frame [m]; points (M, 3) in the left frame; images (H, W),
 pixel (u, v) = (column, row) with the centre of the top-left pixel at (0, 0). The rig: .left, .right, .R, .t

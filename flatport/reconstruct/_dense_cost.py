@@ -85,7 +85,8 @@ def _bspline3(coef, u, v):
 
 def spline_coefficients(img):
     """Cubic B-spline coefficients (H, W) float32 of a level image (numpy or JAX), for `zncc_from_uv(...,
-    cubic=True)`: interpolating them reproduces the image at its pixels."""
+    cubic=True)`: interpolating them reproduces the image at its pixels. scipy's recursive prefilter, on the
+    host, once per pair (tens of milliseconds at 1280 x 960)."""
     coef = ndimage.spline_filter(np.asarray(img, np.float64), order=3, mode="mirror")
     return jnp.asarray(coef.astype(np.float32))
 
