@@ -190,6 +190,15 @@ def test_board_patterns_that_cannot_be_detected(pattern):
         calib.detect_chessboard([img], pattern, 0.03)
 
 
+def test_a_board_square_whose_corners_overflow_is_refused():
+    """square = 1.7e308 m (the slow detection fuzz found it) overflowed into a RuntimeWarning."""
+    img = np.zeros((64, 64), np.uint8)
+    with pytest.raises(ValueError, match="square .* too large"):
+        calib.detect_chessboard([img], (3, 3), 1.7e308)
+    with pytest.raises(ValueError, match="square .* too large"):
+        data_synth.checkerboard_points(2, 3, 1.7e308)
+
+
 def test_a_tiny_image_holds_no_board():
     from flatport import opencv_adapter
 

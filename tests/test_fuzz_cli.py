@@ -160,10 +160,13 @@ def corners_doc(draw, stereo):
     )
     for _ in range(draw(st.integers(0, 2))):
         key = draw(st.sampled_from(["views", "K", "K1", "dist", "K2", "view", "points"]))
+        views = doc.get("views")
+        if key in ("view", "points") and not (isinstance(views, list) and len(views) == 2):
+            continue  # the views were already removed or replaced
         if key == "view":
-            doc["views"][0] = draw(junk)
+            views[0] = draw(junk)
         elif key == "points":
-            v = doc["views"][1]
+            v = views[1]
             if isinstance(v, dict):
                 v[draw(st.sampled_from(sorted(v)))] = draw(junk)
         elif draw(st.booleans()):

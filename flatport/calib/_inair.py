@@ -48,6 +48,8 @@ def detect_chessboard(images, pattern_size, square, names=None, progress=None):
 
     cols, rows = opencv_adapter.pattern_size_arg(pattern_size)
     square = flatport.checks.positive_float(square, "square", "the board's square size in metres")
+    if not np.isfinite(square * max(cols, rows)):
+        raise ValueError(f"square {square!r} m is too large: the board's corners overflow")
     if isinstance(images, np.ndarray) and images.ndim == 2:
         raise ValueError("images must be a sequence of (H, W) uint8 images, got one image; wrap it in a list")
     images = list(images)

@@ -39,6 +39,8 @@ def checkerboard_points(cols=9, rows=6, square=0.03):
     """(cols * rows, 3) inner corners in the board frame [m], row by row (x fastest), z = 0."""
     cols, rows = _check_count("cols", cols, 2), _check_count("rows", rows, 2)
     square = _check_length("square", square)
+    if not np.isfinite(square * max(cols, rows)):  # (a Python float: inf, no warning)
+        raise ValueError(f"square {square!r} m is too large: the board's corners overflow")
     i, j = np.meshgrid(np.arange(cols), np.arange(rows))
     pts = np.stack([i.ravel(), j.ravel(), np.zeros(cols * rows)], axis=-1)
     return pts * square
