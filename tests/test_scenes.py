@@ -105,6 +105,14 @@ def test_render_at_is_the_renderer_anywhere(rig):
     assert np.mean(np.abs(render_at(rig, scene, half) - blend)) > 1.0
     with pytest.raises(ValueError, match="pixels"):
         render_at(rig, scene, np.zeros(3))
+    with pytest.raises(ValueError, match="camera must be"):
+        render_at(rig, scene, pix[:2], camera="middle")
+    with pytest.raises(ValueError, match="camera must be"):  # it was the right camera, silently
+        scene_points(rig, scene, pix[:2], camera="middle")
+    with pytest.raises(ValueError, match="supersample"):
+        render_at(rig, scene, pix[:2], supersample=0)
+    grey = render_at(rig, scene, np.array([[np.nan, 3.0], [5.0, np.inf], [5.0, 5.0]]))
+    assert np.all(np.isnan(grey[:2])) and np.isfinite(grey[2])
 
 
 def test_bad_render_arguments(rig):

@@ -331,6 +331,8 @@ def _depth_rows(camera, left_from_cam, scene, u, v, s_c):
 
 
 def _frames(rig, which):
+    if which not in ("left", "right"):
+        raise ValueError(f'camera must be "left" or "right", got {which!r}')
     if which == "left":
         return rig.left, (jnp.eye(3), jnp.zeros(3)), jnp.eye(3)
     R, t = jnp.asarray(rig.R, jnp.float64), jnp.asarray(rig.t, jnp.float64)
@@ -351,12 +353,16 @@ def scene_points(rig, scene, pixels, camera="left"):
 def render_at(rig, scene, pixels, camera="right", supersample=2):
     """The grey levels (N,) float64 that `render_stereo_pair` (without `Optics`, before rounding) gives a pixel
     of `camera` ("left" or "right") centred at each of `pixels` (N, 2), anywhere in the image plane: the same
-    supersample^2 samples about each centre. What an interpolation of the rendered image estimates."""
+    supersample^2 samples about each centre. What an interpolation of the rendered image estimates. A pixel
+    whose rays do not exist (beyond the lens' valid radius) sees the open water, as in the renders; NaN for a
+    non-finite pixel."""
     cam, left_from_cam, _ = _frames(rig, camera)
     pix = np.asarray(pixels, np.float64)
     if pix.ndim != 2 or pix.shape[1] != 2:
         raise ValueError(f"pixels must have shape (N, 2), got {pix.shape}")
-    ss = int(supersample)
+    ss = _check_supersample(supersample)
+    finite = np.all(np.isfinite(pix), axis=1)
+    pix = np.where(finite[:, None], pix, 0.0)
     n = max(1, _CHUNK_SAMPLES // (ss * ss))
     out = np.empty(pix.shape[0])
     for k in range(0, pix.shape[0], n):  # fixed-size chunks: one compilation
@@ -365,7 +371,14 @@ def render_at(rig, scene, pixels, camera="right", supersample=2):
         part = np.concatenate([part, np.zeros((n - m, 2))]) if m < n else part
         u, v = jnp.asarray(part[:, 0]), jnp.asarray(part[:, 1])
         out[k : k + m] = np.asarray(_render_at(cam, left_from_cam, scene, u, v, _valid_s(cam), ss))[:m]
-    return out
+    return np.where(finite, out, np.nan)
+
+
+def _check_supersample(supersample):
+    ss = int(supersample)
+    if ss < 1:
+        raise ValueError(f"supersample must be an integer >= 1, got {supersample!r}")
+    return ss
 
 
 def _depth_map(rig, scene, which, size):
@@ -421,9 +434,7 @@ def render_stereo_pair(rig, scene, optics=None, *, image_size=None, supersample=
     size = (int(size[0]), int(size[1]))
     if min(size) < 2:
         raise ValueError(f"image_size must be (W, H) with W, H >= 2, got {size!r}")
-    ss = int(supersample)
-    if ss < 1:
-        raise ValueError(f"supersample must be an integer >= 1, got {supersample!r}")
+    ss = _check_supersample(supersample)
     noise_l, noise_r = np.random.default_rng(optics.seed).spawn(2)
     images = []
     for which, rng in (("left", noise_l), ("right", noise_r)):
