@@ -46,9 +46,7 @@ def _exact_costs(rig, scene, view, o, d, w, use, left):
     o, d = o.reshape(-1, 3), d.reshape(-1, 3)
     u, v = _dense_cost.hypothesis_uv(view.other, view.R, view.t, o, d, w.reshape(K, -1), 1.0)
     u, v = u.reshape(K, h, wd), v.reshape(K, h, wd)
-    rw, rh = rig.image_size
-    with np.errstate(invalid="ignore"):
-        inside = np.all((u >= 0) & (u <= rw - 1) & (v >= 0) & (v <= rh - 1), axis=0) & use
+    inside = _dense_levels.one_sample_set(u, v, rig.image_size[::-1], use)
     samples = np.zeros((K, h, wd), np.float32)
     for k in range(K):
         pix = np.c_[u[k][inside], v[k][inside]].astype(np.float64)

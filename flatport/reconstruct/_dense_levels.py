@@ -69,6 +69,15 @@ class View(NamedTuple):
     t: jax.Array
 
 
+def one_sample_set(u, v, shape, use):
+    """The pixels of `use` (H, W) whose right samples u, v (K, H, W) every hypothesis puts inside an image of
+    `shape` (H, W) (NaN: outside)."""
+    rh, rw = shape
+    with np.errstate(invalid="ignore"):
+        inside = (u >= 0) & (u <= rw - 1) & (v >= 0) & (v <= rh - 1)
+    return use & np.all(inside, axis=0)
+
+
 def _costs(view, rays, w, left_img, right_img, scale, window, use=None, cubic=False):
     """Costs (K, H, W) numpy float32 of hypotheses w (K, H, W), the ZNCC in batches of about BATCH_PIXELS.
     use (H, W) bool or None: pixels whose samples enter the windows (the others' samples are left out, as
@@ -80,10 +89,7 @@ def _costs(view, rays, w, left_img, right_img, scale, window, use=None, cubic=Fa
     u, v = hypothesis_uv(view.other, view.R, view.t, o, d, w.reshape(K, -1), float(scale))
     u, v = u.reshape(K, h, wd), v.reshape(K, h, wd)
     if use is not None:
-        rh, rw = right_img.shape
-        with np.errstate(invalid="ignore"):
-            inside = (u >= 0) & (u <= rw - 1) & (v >= 0) & (v <= rh - 1)  # NaN: False
-        use = use & np.all(inside, axis=0)
+        use = one_sample_set(u, v, right_img.shape, use)
         u, v = np.where(use, u, np.nan), np.where(use, v, np.nan)
     n = max(1, BATCH_PIXELS // (h * wd))
     out = []
@@ -166,10 +172,10 @@ def _local(view, rays, imgs, scale, centre, step, offsets, window, use, cubic=Fa
     errors that the last pass's +-final_px range could not recover.
 
     The same holds at the right image's border: a window whose right samples cross it keeps a different share
-    of its samples at each hypothesis, and the ZNCC of a changing set is biased (-0.07 px along the curve for
-    the pixels matched within 6 px of the border; on a fronto-parallel plane at 2 m that was -1e-3 px, ~10
-    ppm of depth, over the whole image). So with `use` the set is fixed: samples that some hypothesis puts
-    outside the right image are left out of every hypothesis (`_costs`)."""
+    of its samples at each hypothesis, and the ZNCC of a changing set is biased (-0.15 px along the curve for
+    the pixels matched within 6 px of the border; on a fronto-parallel plane at 2 m, 6 ppm of depth over the
+    image: benchmark section dense_last_pass). So with `use` the set is fixed: samples that some hypothesis
+    puts outside the right image are left out of every hypothesis (`_costs`)."""
     w = centre[None] + offsets[:, None, None] * step[None]
     C = _costs(view, rays, w, *imgs, scale, window, use, cubic)
     k, frac, _, interior, cost = winner(C)
