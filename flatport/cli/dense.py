@@ -23,9 +23,9 @@ import numpy as np
 
 from . import _inputs, _io
 
-# The sweep's options the command line takes (--window, --min-confidence); one left out keeps dense_stereo's
-# default (flatport.reconstruct.DenseOptions, defined there once; not imported here, so that building the
-# parser of every command does not import the reconstruction).
+# The sweep's options the command line takes (--window, --min-confidence, --interpolation); one left out
+# keeps dense_stereo's default (flatport.reconstruct.DenseOptions, defined there once; not imported here, so
+# that building the parser of every command does not import the reconstruction).
 OPTIONS = ("window", "min_confidence", "interpolation")
 
 
