@@ -1,4 +1,4 @@
-"""The calibration's host path (flatport/calib/_host_fit.py) against the traced reference it replaces, and the
+"""The calibration's host path (calib/_host_fit.py) against the traced reference it replaces, and the
 host twins it runs on: `flatport.rotations_from_rvecs` / `rvecs_from_rotations`, the lens' valid-radius search,
 `flatport.project_numpy`."""
 

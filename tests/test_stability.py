@@ -1,5 +1,5 @@
 """Stability on stiff and extreme cases (issue 5, item 4), reduced size: the families of
-flatport/data_synth/stability.py (full size: `python -m benchmarks --only stability`). No NaN where a result exists, NaN + False mask where none does, errors within:
+data_synth/stability.py (full size: `python -m benchmarks --only stability`). No NaN where a result exists, NaN + False mask where none does, errors within:
 
 | quantity                                        | tolerance     | why                                          |
 |-------------------------------------------------|---------------|----------------------------------------------|
