@@ -167,3 +167,14 @@ HOST_FIT_STD_REL = 1e-5
 # The host twins of the Rodrigues formulas and the lens' valid-radius search: same operations, without XLA's
 # fused multiply-adds (an ulp per operation).
 HOST_TWIN_REL = 16 * EPS
+
+# --- test_io_*.py (flatport.io: files of other tools)
+# A peer whose model is flatport's projects a point to the same pixel within this [px] (issue 22's bar; the
+# conversions are closed-form, measured at most ~1e-9 px: see the tests).
+PEER_SAME_MODEL_PX = 1e-6
+# Write then read a rig in a peer's format: the same pixels to this [px] (numbers are written to the last
+# bit; what remains is the rounding of the unit and axis conversions, measured below 1e-10 px).
+IO_ROUND_TRIP_PX = 1e-8
+# A fitted lens conversion's stated error (its worst over a 41 x 31 grid of the image) may be exceeded between
+# the grid's nodes: the measured worst on scene points stays within this factor of it.
+IO_STATED_ERROR_MARGIN = 1.25

@@ -1,0 +1,108 @@
+"""The formats by name: which reader and which files writer, and whether a format is a folder or a file.
+
+A writer gives {path: text | write(temporary_path)}; `write_rig` writes them one by one (each atomically), the
+CLI queues them in its `Outputs` (all or nothing).
+"""
+
+import dataclasses
+import json
+from pathlib import Path
+
+from flatport.calib import Rig
+
+from . import aquacal, calibmar, colmap, opencv_yaml, openptv
+from ._common import save_files
+
+
+@dataclasses.dataclass(frozen=True)
+class Format:
+    name: str
+    folder: bool  # a folder of files (else one file)
+    suffixes: tuple  # of a file format's path
+    read: object  # read(path, **options) -> Rig
+    files: object  # files(rig, path, **options) -> {Path: text | write(tmp)}
+    about: str
+
+
+def _read_flatport(path, notes=None):
+    return Rig.load(path)
+
+
+def _flatport_files(rig, path):
+    return {Path(path): json.dumps(rig.to_dict(), indent=2)}
+
+
+def _aquacal_files(rig, path, board=None, names=None):
+    return {Path(path): json.dumps(aquacal.aquacal_document(rig, board=board, names=names), indent=2)}
+
+
+FORMATS = {
+    f.name: f
+    for f in (
+        Format(
+            "flatport", False, (".json",), _read_flatport, _flatport_files, "flatport's rig JSON (Rig.save)"
+        ),
+        Format(
+            "openptv",
+            True,
+            (),
+            openptv.read_openptv,
+            openptv.openptv_files,
+            "OpenPTV project folder (parameters/ptv.par, cal/*.ori, *.addpar)",
+        ),
+        Format(
+            "colmap",
+            True,
+            (),
+            colmap.read_colmap,
+            colmap.colmap_files,
+            "refractive COLMAP text model folder (cameras.txt FLATPORT, images.txt)",
+        ),
+        Format(
+            "calibmar",
+            False,
+            (".yaml", ".yml"),
+            calibmar.read_calibmar,
+            lambda rig, path: {Path(path): calibmar.calibmar_text(rig)},
+            "calibmar's housing calibration YAML (one camera)",
+        ),
+        Format(
+            "aquacal",
+            False,
+            (".json",),
+            aquacal.read_aquacal,
+            _aquacal_files,
+            "AquaCal's calibration.json (one water surface)",
+        ),
+        Format(
+            "opencv",
+            False,
+            (".yaml", ".yml", ".xml"),
+            opencv_yaml.read_opencv_stereo,
+            lambda rig, path: {Path(path): opencv_yaml.opencv_stereo_writer(rig)},
+            "stereoCalibrate-style FileStorage YAML with the ports",
+        ),
+    )
+}
+
+
+def _format(name):
+    if name not in FORMATS:
+        raise ValueError(f"unknown format {name!r}: one of {', '.join(FORMATS)}")
+    return FORMATS[name]
+
+
+def read_rig(path, format, **options):
+    """The `Rig` held at `path` (a file or folder) in `format` (a name of FORMATS); options go to its reader
+    (notes=list collects what a conversion states, max_error_px for OpenPTV's lenses)."""
+    return _format(format).read(path, **options)
+
+
+def rig_files(rig, format, path, **options):
+    """{path: text | write(temporary_path)} of `rig` in `format` at `path` (nothing written yet)."""
+    return _format(format).files(rig, path, **options)
+
+
+def write_rig(rig, path, format, **options):
+    """Write `rig` in `format` at `path` (each file through a temporary file renamed into place)."""
+    save_files(rig_files(rig, format, path, **options))

@@ -1,0 +1,199 @@
+"""AquaCal's calibration.json: cameras above one water surface, to and from a `Rig` whose ports are that one
+surface (the same plane of the reference frame in front of every camera).
+
+Facts of the format, from AquaCal's own source (tlancaster6/AquaCal):
+  * src/aquacal/io/serialization.py (save_calibration / load_calibration): a JSON object with "version" ("1.0",
+    checked on loading), "cameras" (name -> {"name", "intrinsics": {"K" 3 x 3, "dist_coeffs", "image_size"
+    [w, h], optional "is_fisheye"}, "extrinsics": {"R" 3 x 3, "t" 3}, "water_z", optional "is_auxiliary"}),
+    "interface" ({"normal", "n_air", "n_water"}), "board" ({"squares_x", "squares_y", "square_size",
+    "marker_size", "dictionary"}), "diagnostics" and "metadata"; its loader reads all of them.
+  * src/aquacal/core/interface_model.py: the normal is the unit vector from the water towards the air
+    ([0, 0, -1] in its world frame, +z down into the water); water_z is the world z of the water surface for
+    each camera; the interface point of a camera is (C_x, C_y, water_z), C its centre; the camera-to-water gap
+    is water_z - C_z.
+  * docs/guide/coordinates.md (and core/camera.py): extrinsics are world-to-camera, x_cam = R x_world + t, in
+    OpenCV's camera frame; K and dist_coeffs are OpenCV's (pixel centre of the top-left pixel at 0, 0).
+
+Mapping: the rig's reference frame is AquaCal's world frame; camera c's port is the plane through
+(C_x, C_y, water_z_c) with the normal -normal (into the water), ratio n_water / n_air, no slab (AquaCal has
+none: a port with slabs cannot be written). The writer needs one normal for all cameras and its z > 0 (AquaCal's
+world has +z into the water); each camera's water_z is where its vertical meets its port's plane, so a tilted
+shared surface is written exactly. AquaCal's loader needs the ChArUco board, which a rig does not hold: pass it.
+"""
+
+import datetime
+import json
+from pathlib import Path
+
+import numpy as np
+
+import flatport
+from flatport.calib import Rig
+from flatport.calib._rig import _read_json
+
+from ._common import camera_centre, layers_of, port_in_reference
+
+VERSION = "1.0"
+BOARD_KEYS = ("squares_x", "squares_y", "square_size", "marker_size", "dictionary")
+
+
+def _get(d, key, path, where, expected):
+    if not isinstance(d, dict) or key not in d:
+        raise ValueError(f"{path}, {where}: missing key {key!r} (expected {expected})")
+    return d[key]
+
+
+def _array(value, shape, path, where):
+    try:
+        a = np.asarray(value, np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}, {where}: expected numbers of shape {shape}, got {value!r}") from None
+    if a.shape != shape or not np.all(np.isfinite(a)):
+        raise ValueError(f"{path}, {where}: expected finite numbers of shape {shape}, got shape {a.shape}")
+    return a
+
+
+def read_aquacal(path, *, notes=None):
+    """The `Rig` of an AquaCal calibration.json (cameras in the file's order; names in `notes`)."""
+    path = Path(path)
+    doc = _read_json(path)
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path}: expected a JSON object (AquaCal's calibration.json)")
+    version = _get(doc, "version", path, "top level", f'"{VERSION}"')
+    if version != VERSION:
+        raise ValueError(f"{path}, key 'version': expected {VERSION!r} (AquaCal's format), got {version!r}")
+    iface = _get(doc, "interface", path, "top level", "{normal, n_air, n_water}")
+    normal = _array(
+        _get(iface, "normal", path, "interface", "a unit 3-vector"), (3,), path, "interface.normal"
+    )
+    n_air, n_water = (
+        float(_get(iface, k, path, "interface", "a refractive index")) for k in ("n_air", "n_water")
+    )
+    if not (n_air > 0 and n_water > 0) or not np.linalg.norm(normal) > 0:
+        raise ValueError(f"{path}, interface: expected indices > 0 and a non-zero normal")
+    into_water = -normal / np.linalg.norm(normal)
+    cams = _get(doc, "cameras", path, "top level", "an object name -> camera")
+    if not isinstance(cams, dict) or not cams:
+        raise ValueError(f"{path}, key 'cameras': expected a non-empty object name -> camera")
+    cameras, Rs, ts, sizes = [], [], [], set()
+    for name, cam in cams.items():
+        where = f"cameras.{name}"
+        intr = _get(cam, "intrinsics", path, where, "{K, dist_coeffs, image_size}")
+        if intr.get("is_fisheye", False) if isinstance(intr, dict) else False:
+            raise ValueError(
+                f"{path}, {where}.intrinsics.is_fisheye: a fisheye lens; flatport models OpenCV's pinhole lens"
+            )
+        K = _array(
+            _get(intr, "K", path, where + ".intrinsics", "a 3 x 3 matrix"),
+            (3, 3),
+            path,
+            where + ".intrinsics.K",
+        )
+        dist = np.asarray(
+            _get(intr, "dist_coeffs", path, where + ".intrinsics", "OpenCV's coefficients"), np.float64
+        ).ravel()
+        size = _get(intr, "image_size", path, where + ".intrinsics", "[width, height]")
+        ext = _get(cam, "extrinsics", path, where, "{R, t}")
+        R = _array(
+            _get(ext, "R", path, where + ".extrinsics", "a 3 x 3 rotation"),
+            (3, 3),
+            path,
+            where + ".extrinsics.R",
+        )
+        t = _array(
+            _get(ext, "t", path, where + ".extrinsics", "a 3-vector [m]"), (3,), path, where + ".extrinsics.t"
+        ).ravel()
+        water_z = float(_get(cam, "water_z", path, where, "the water surface's world z [m]"))
+        C = -R.T @ t
+        d = float(into_water @ (np.array([C[0], C[1], water_z]) - C))
+        if not d > 0:
+            raise ValueError(
+                f"{path}, {where}.water_z: expected the water surface beyond the camera (gap {d:.6g} m)"
+            )
+        try:
+            port = flatport.FlatPort(R @ into_water, d, n_water / n_air)
+            cameras.append(flatport.RefractiveCamera(K, dist, port))
+        except ValueError as err:
+            raise ValueError(f"{path}, {where}: {err}") from None
+        Rs.append(R)
+        ts.append(t)
+        sizes.add(tuple(int(v) for v in np.asarray(size).ravel()[:2]))
+    if notes is not None:
+        notes.append(f"{path}: cameras {', '.join(cams)} (rig cameras 0..{len(cams) - 1})")
+    try:
+        return Rig(cameras, Rs, ts, sizes.pop() if len(sizes) == 1 else None)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
+
+
+def aquacal_document(rig, *, board, names=None):
+    """AquaCal's calibration.json of `rig` (a dict). board: {squares_x, squares_y, square_size [m],
+    marker_size [m], dictionary} of the ChArUco board (AquaCal's loader reads it; a rig does not hold it)."""
+    if not isinstance(board, dict) or any(k not in board for k in BOARD_KEYS):
+        raise ValueError(
+            f"AquaCal's calibration.json needs the ChArUco board ({', '.join(BOARD_KEYS)}), which a rig does not "
+            "hold: pass board=dict(squares_x=12, squares_y=9, square_size=0.06, marker_size=0.045, "
+            "dictionary='DICT_5X5_100') (the CLI: --aquacal-board 12x9,0.06,0.045,DICT_5X5_100)"
+        )
+    if rig.image_size is None:
+        raise ValueError("the rig has no image_size; AquaCal's intrinsics need image_size")
+    names = [f"cam{c}" for c in range(rig.n_cameras)] if names is None else list(names)
+    m0, _ = port_in_reference(rig, 0)
+    ratio0 = float(rig.cameras[0].port.ratio)
+    cams = {}
+    for c, cam in enumerate(rig.cameras):
+        if layers_of(cam.port):
+            raise ValueError(
+                f"camera {c}'s port has slabs {layers_of(cam.port)}; AquaCal models one air-water surface: they would be lost"
+            )
+        m, D = port_in_reference(rig, c)
+        if not np.allclose(m, m0, rtol=0, atol=1e-12) or not np.isclose(
+            float(cam.port.ratio), ratio0, rtol=1e-12
+        ):
+            raise ValueError(
+                f"camera {c}'s port (normal {np.round(m, 9).tolist()}, ratio {float(cam.port.ratio):g} in the reference "
+                f"frame) differs from camera 0's ({np.round(m0, 9).tolist()}, {ratio0:g}); AquaCal has one water normal and index"
+            )
+        if not m[2] > 0:
+            raise ValueError(
+                f"the port normal {np.round(m, 9).tolist()} has z <= 0 in the reference frame; AquaCal's world has +z "
+                "down into the water: choose a reference frame (e.g. a camera looking down) whose z points into the water"
+            )
+        C = camera_centre(rig, c)
+        water_z = (D - m[0] * C[0] - m[1] * C[1]) / m[2]
+        cams[names[c]] = dict(
+            name=names[c],
+            intrinsics=dict(
+                K=np.asarray(cam.K).tolist(),
+                dist_coeffs=np.asarray(cam.dist).tolist(),
+                image_size=list(rig.image_size),
+            ),
+            extrinsics=dict(R=rig.rotations[c].tolist(), t=rig.translations[c].tolist()),
+            water_z=float(water_z),
+        )
+    return dict(
+        version=VERSION,
+        cameras=cams,
+        interface=dict(normal=(-m0).tolist(), n_air=1.0, n_water=ratio0),
+        board={k: board[k] for k in BOARD_KEYS},
+        diagnostics=dict(
+            reprojection_error_rms=None,
+            reprojection_error_per_camera={},
+            validation_3d_error_mean=None,
+            validation_3d_error_std=None,
+        ),
+        metadata=dict(
+            calibration_date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            software_version="flatport (converted; not an AquaCal calibration)",
+            config_hash="",
+            num_frames_used=0,
+            num_frames_holdout=0,
+        ),
+    )
+
+
+def write_aquacal(rig, path, *, board, names=None):
+    """Write `aquacal_document(rig, board=board, names=names)` as JSON (atomically)."""
+    from ._common import save_files
+
+    save_files({Path(path): json.dumps(aquacal_document(rig, board=board, names=names), indent=2)})
