@@ -87,30 +87,35 @@ def opencv_distort(x, y, d):
 
 
 def snell_planar_offset(depths, indices, r):
-    """The ray through parallel layers (vertical extents `depths`, indices `indices`, first = camera side):
-    the ray invariant p = n_j sin(theta_j) with sum_j depth_j tan(theta_j) = r, by bisection then Newton in
-    float64 (to the last bit), and the first layer's tan(theta)."""
+    """The ray through parallel layers (vertical extents `depths` (..., L), indices `indices` (L,), first = camera
+    side) that advances r (...) sideways: the ray invariant p = n_j sin(theta_j) with sum_j depth_j tan(theta_j)
+    = r, by bisection then Newton in float64 (to the last bit), for all rows at once; the first layer's
+    tan(theta) (...)."""
     depths, indices = np.asarray(depths, np.float64), np.asarray(indices, np.float64)
+    r = np.asarray(r, np.float64)
 
     def f(p):
-        return np.sum(depths * p / np.sqrt(indices**2 - p * p)) - r
+        return np.sum(depths * p[..., None] / np.sqrt(indices**2 - p[..., None] ** 2), axis=-1) - r
 
-    lo, hi = 0.0, float(indices.min()) * (1 - 1e-15)
-    for _ in range(200):
+    lo = np.zeros(np.broadcast_shapes(depths.shape[:-1], r.shape))
+    hi = np.full(lo.shape, float(indices.min()) * (1 - 1e-15))
+    for _ in range(80):  # the bracket [0, n_min) halves to below an ulp of p
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if f(mid) < 0 else (lo, mid)
+        below = f(mid) < 0
+        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
     p = 0.5 * (lo + hi)
     for _ in range(3):
-        fp = np.sum(depths * indices**2 / (indices**2 - p * p) ** 1.5)
-        p -= f(p) / fp
+        fp = np.sum(depths * indices**2 / (indices**2 - p[..., None] ** 2) ** 1.5, axis=-1)
+        p = p - f(p) / fp
     return p / np.sqrt(indices[0] ** 2 - p * p)
 
 
 def vector_snell(v, normal, n_from, n_to):
-    """Unit direction after refraction of unit v at a plane with unit normal along the propagation."""
+    """Unit directions (N, 3) after refraction of unit rows v (N, 3) at a plane with unit normal (3,) along the
+    propagation."""
     r = n_from / n_to
-    c = float(normal @ v)
-    return r * v + (np.sqrt(1.0 - r * r * (1.0 - c * c)) - r * c) * normal
+    c = (v @ normal)[:, None]
+    return r * v + (np.sqrt(1.0 - r * r * (1.0 - c * c)) - r * c) * normal[None, :]
 
 
 def down_rig(distorted=True):

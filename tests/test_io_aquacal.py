@@ -27,18 +27,17 @@ def aquacal_project(doc, name, X):
     P0 = np.array([C[0], C[1], cam["water_z"]])
     m = -n / np.linalg.norm(n)
     hc = m @ (P0 - C)
-    out = []
-    for x in X:
-        hp = m @ (x - P0)
-        foot_c, foot_p = C + m * hc, x - m * hp
-        v = foot_p - foot_c
-        r = np.linalg.norm(v)
-        tan_air = h.snell_planar_offset([hc, hp], [n_air, n_water], r)
-        interface = foot_c + (v / r) * hc * tan_air
-        q = R @ interface + t
-        xd, yd = h.opencv_distort(q[0] / q[2], q[1] / q[2], d)
-        out.append([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]])
-    return np.asarray(out)
+    X = np.asarray(X, np.float64)
+    hp = (X - P0[None, :]) @ m
+    foot_c, foot_p = C + m * hc, X - hp[:, None] * m[None, :]
+    v = foot_p - foot_c[None, :]
+    r = np.linalg.norm(v, axis=1)
+    depths = np.stack([np.full_like(hp, hc), hp], axis=1)
+    tan_air = h.snell_planar_offset(depths, [n_air, n_water], r)
+    interface = foot_c[None, :] + v / r[:, None] * (hc * tan_air)[:, None]
+    q = interface @ R.T + t[None, :]
+    xd, yd = h.opencv_distort(q[:, 0] / q[:, 2], q[:, 1] / q[:, 2], d)
+    return np.stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=1)
 
 
 @pytest.fixture(scope="module")

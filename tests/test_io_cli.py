@@ -1,9 +1,6 @@
 """`flatport convert` end to end, its one-line failures with nothing written, and the layering of flatport.io."""
 
 import ast
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -182,28 +179,32 @@ def test_convert_aquacal_and_targets(tmp_path, capsys):
     )
 
 
+def _imported(path):
+    """The absolute module names that the file at `path` (a module of the package flatport) imports."""
+    rel = path.relative_to(ROOT).with_suffix("").parts
+    package = ["flatport", *rel[1:]] if rel[0] == "flatport" else ["flatport", *rel]
+    package = package[:-1]  # a module's package, or an __init__'s own
+    names = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            module = ".".join([*base, *([node.module] if node.module else [])])
+            names += [module, *(f"{module}.{a.name}" for a in node.names)]
+    return names
+
+
 def test_flatport_io_is_a_layer_above_calib():
-    """Nothing in the core or in calib imports flatport.io, and `import flatport` does not load it."""
-    for folder in ("flatport", "calib"):
-        for path in (ROOT / folder).rglob("*.py"):
-            if "io" in path.relative_to(ROOT).parts[1:2]:
-                continue
-            for node in ast.walk(ast.parse(path.read_text())):
-                names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
-                if isinstance(node, ast.ImportFrom):
-                    names = [f"{node.module}.{a.name}" if node.module else a.name for a in node.names]
-                assert not any(n.startswith("flatport.io") or n == "flatport.io" for n in names), (
-                    path,
-                    names,
-                )
-    code = "import sys, flatport, flatport.calib; print('flatport.io' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "False"
-    assert json.loads(json.dumps(list(io.FORMATS))) == [
-        "flatport",
-        "openptv",
-        "colmap",
-        "calibmar",
-        "aquacal",
-        "opencv",
-    ]
+    """Nothing in the core or in calib imports flatport.io (absolute or relative), so `import flatport` and
+    `import flatport.calib` do not load it."""
+    files = [p for folder in ("flatport", "calib") for p in (ROOT / folder).rglob("*.py")]
+    files = [p for p in files if p.relative_to(ROOT).parts[:2] != ("flatport", "io")]
+    assert len(files) > 20
+    for path in files:
+        bad = [n for n in _imported(path) if n == "flatport.io" or n.startswith("flatport.io.")]
+        assert not bad, (path, bad)
+    assert "flatport.io._common.bad" in _imported(
+        ROOT / "flatport" / "io" / "colmap.py"
+    )  # relative, resolved
+    assert list(io.FORMATS) == ["flatport", "openptv", "colmap", "calibmar", "aquacal", "opencv"]

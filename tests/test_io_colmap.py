@@ -13,56 +13,46 @@ from tests import tolerances as tol
 
 
 def _colmap_ray(params, refrac, uv):
-    """COLMAP's CamFromImg of an OPENCV camera with FLATPORT: pixel (COLMAP's, centre of the upper-left pixel
-    at 0.5) -> (origin, direction) of the ray in the water."""
+    """COLMAP's CamFromImg of an OPENCV camera with FLATPORT, for pixels uv (N, 2) (COLMAP's, centre of the
+    upper-left pixel at 0.5): (origins, directions) (N, 3) of the rays in the water."""
     fx, fy, cx, cy, *d = params
-    xd, yd = (uv[0] - cx) / fx, (uv[1] - cy) / fy
-    x, y = xd, yd
-    for _ in range(50):  # undistort: Newton with a central-difference Jacobian
-        fx0, fy0 = h.opencv_distort(x, y, d)
-        e = 1e-7
-        J = np.array(
-            [
-                [
-                    (h.opencv_distort(x + e, y, d)[0] - h.opencv_distort(x - e, y, d)[0]) / (2 * e),
-                    (h.opencv_distort(x, y + e, d)[0] - h.opencv_distort(x, y - e, d)[0]) / (2 * e),
-                ],
-                [
-                    (h.opencv_distort(x + e, y, d)[1] - h.opencv_distort(x - e, y, d)[1]) / (2 * e),
-                    (h.opencv_distort(x, y + e, d)[1] - h.opencv_distort(x, y - e, d)[1]) / (2 * e),
-                ],
-            ]
+    xd, yd = (uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy
+    x, y, e = xd.copy(), yd.copy(), 1e-7
+    for _ in range(12):  # undistort: Newton with a central-difference Jacobian (converged well before 12)
+        gx, gy = h.opencv_distort(x, y, d)
+        ax, ay = h.opencv_distort(x + e, y, d), h.opencv_distort(x - e, y, d)
+        bx, by = h.opencv_distort(x, y + e, d), h.opencv_distort(x, y - e, d)
+        J = np.stack(
+            [np.stack([ax[0] - ay[0], bx[0] - by[0]], -1), np.stack([ax[1] - ay[1], bx[1] - by[1]], -1)], 1
         )
-        step = np.linalg.solve(J, [fx0 - xd, fy0 - yd])
-        x, y = x - step[0], y - step[1]
-    v = np.array([x, y, 1.0]) / np.linalg.norm([x, y, 1.0])
+        step = np.linalg.solve(J / (2 * e), np.stack([gx - xd, gy - yd], -1)[..., None])[..., 0]
+        x, y = x - step[:, 0], y - step[:, 1]
+    v = np.stack([x, y, np.ones_like(x)], -1)
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
     N, dist, thick, na, ng, nw = np.asarray(refrac[:3]), *refrac[3:]
-    o = np.zeros(3)
-    o = o + (dist - N @ o) / (N @ v) * v
+    o = (dist / (v @ N))[:, None] * v  # the camera centre at the origin
     v = h.vector_snell(v, N, na, ng)
-    o = o + (dist + thick - N @ o) / (N @ v) * v
+    o = o + ((dist + thick - o @ N) / (v @ N))[:, None] * v
     return o, h.vector_snell(v, N, ng, nw)
 
 
 def colmap_project(params, refrac, X, start):
-    """The COLMAP pixel of camera-frame point X: Gauss-Newton on the pixel until its ray passes through X."""
-    uv = np.asarray(start, np.float64)
+    """COLMAP pixels (N, 2) of camera-frame points X (N, 3): Gauss-Newton on each pixel until its ray passes
+    through its point (COLMAP's IterativeProjection), from the pixels `start`."""
+    uv = np.asarray(start, np.float64).copy()
 
     def residual(p):
         o, v = _colmap_ray(params, refrac, p)
         w = X - o
-        return w - (w @ v) * v
+        return w - np.sum(w * v, axis=1, keepdims=True) * v
 
     for _ in range(30):
         r = residual(uv)
         J = np.stack(
-            [
-                (residual(uv + e) - residual(uv - e)) / 2e-4
-                for e in (np.array([1e-4, 0]), np.array([0, 1e-4]))
-            ],
-            axis=1,
+            [(residual(uv + e) - residual(uv - e)) / 2e-4 for e in ([1e-4, 0.0], [0.0, 1e-4])], axis=2
         )
-        step = np.linalg.lstsq(J, r, rcond=None)[0]
+        JT = np.swapaxes(J, 1, 2)
+        step = np.linalg.solve(JT @ J, (JT @ r[..., None]))[..., 0]
         uv = uv - step
         if np.abs(step).max() < 1e-13:
             break
@@ -102,9 +92,10 @@ def test_colmap_round_trip_and_colmap_equations(tmp_path, tank):
         assert np.abs(h.pixels(back, c, pts) - uv).max() < tol.IO_ROUND_TRIP_PX
         model, params, refrac = lines[c]
         assert model == "OPENCV" and len(params) == 8 and len(refrac) == 8
-        for X, want in zip(rig.points_in_camera(pts[:6], c), uv[:6], strict=True):
-            got = colmap_project(params, refrac, X, want + 0.5 + 0.7) - 0.5  # COLMAP pixels -> OpenCV's
-            assert np.abs(got - want).max() < tol.PEER_SAME_MODEL_PX
+        got = (
+            colmap_project(params, refrac, rig.points_in_camera(pts, c), uv + 0.5 + 0.7) - 0.5
+        )  # -> OpenCV's
+        assert np.abs(got - uv).max() < tol.PEER_SAME_MODEL_PX
     assert np.allclose(back.rotations, rig.rotations, rtol=0, atol=1e-15)
     assert np.allclose(back.translations, rig.translations, rtol=0, atol=1e-15)
 
@@ -221,9 +212,8 @@ def test_calibmar_reads_its_own_layout_and_round_trips(tmp_path):
     norm = np.linalg.norm(refrac[:3])
     refrac = [*(np.array(refrac[:3]) / norm), refrac[3] / norm, *refrac[4:]]  # flatport reads N/|N|, d/|N|
     uv = np.asarray(cam.project(pts))
-    for X, want in zip(pts, uv, strict=True):
-        got = colmap_project([864.91, 864.91, 640.0, 512.0], refrac, X, want + 1.0) - 0.5
-        assert np.abs(got - want).max() < tol.PEER_SAME_MODEL_PX
+    got = colmap_project([864.91, 864.91, 640.0, 512.0], refrac, pts, uv + 1.0) - 0.5
+    assert np.abs(got - uv).max() < tol.PEER_SAME_MODEL_PX
     out = tmp_path / "out.yaml"
     io.write_calibmar(rig, out)
     assert out.read_text().startswith(

@@ -33,26 +33,27 @@ def openptv_project(folder, c, X_mm):
         ]
     )
     g = G / np.linalg.norm(G)
+    X = np.asarray(X_mm, np.float64)
     z0 = g @ x0 - np.linalg.norm(G)  # camera above the glass's water side
-    out = []
-    for X in X_mm:
-        Z = g @ X - np.linalg.norm(G)  # < 0: in the water
-        foot_c, foot_p = x0 - g * z0, X - g * Z
-        v = foot_p - foot_c
-        r = np.linalg.norm(v)
-        tan1 = h.snell_planar_offset([z0 - d, d, -Z], [n1, n2, n3], r)
-        P = foot_c + g * Z + (v / r) * (z0 - Z) * tan1 if r > 0 else X
-        q = dm.T @ (P - x0)
-        x, y = -cc * q[0] / q[2] + xh, -cc * q[1] / q[2] + yh
-        r2 = x * x + y * y
-        rad = k1 * r2 + k2 * r2**2 + k3 * r2**3
-        x, y = (
-            x + x * rad + p1 * (r2 + 2 * x * x) + 2 * p2 * x * y,
-            y + y * rad + p2 * (r2 + 2 * y * y) + 2 * p1 * x * y,
-        )
-        x1, y1 = scx * x - np.sin(she) * y, np.cos(she) * y
-        out.append([x1 / pix_x + imx / 2, imy / 2 - y1 / pix_y])
-    return np.asarray(out)
+    Z = X @ g - np.linalg.norm(G)  # < 0: in the water
+    foot_c, foot_p = x0 - g * z0, X - Z[:, None] * g[None, :]
+    v = foot_p - foot_c[None, :]
+    r = np.linalg.norm(v, axis=1)
+    depths = np.stack([np.full_like(Z, z0 - d), np.full_like(Z, d), -Z], axis=1)
+    tan1 = h.snell_planar_offset(depths, [n1, n2, n3], r)
+    safe = np.where(r > 0, r, 1.0)
+    P = foot_c[None, :] + Z[:, None] * g[None, :] + (v / safe[:, None]) * ((z0 - Z) * tan1)[:, None]
+    P = np.where((r > 0)[:, None], P, X)
+    q = (P - x0[None, :]) @ dm  # dm^T (P - x0), row-wise
+    x, y = -cc * q[:, 0] / q[:, 2] + xh, -cc * q[:, 1] / q[:, 2] + yh
+    r2 = x * x + y * y
+    rad = k1 * r2 + k2 * r2**2 + k3 * r2**3
+    x, y = (
+        x + x * rad + p1 * (r2 + 2 * x * x) + 2 * p2 * x * y,
+        y + y * rad + p2 * (r2 + 2 * y * y) + 2 * p1 * x * y,
+    )
+    x1, y1 = scx * x - np.sin(she) * y, np.cos(she) * y
+    return np.stack([x1 / pix_x + imx / 2, imy / 2 - y1 / pix_y], axis=1)
 
 
 @pytest.fixture(scope="module")
