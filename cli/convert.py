@@ -179,7 +179,7 @@ def run(args):
         if args.max_error_px is not None:
             write_opts["max_error_px"] = args.max_error_px
     if dst_fmt == "aquacal":
-        write_opts = dict(board=board)
+        write_opts = dict(board=board, notes=notes)
     files = io.rig_files(rig, dst_fmt, dst, **write_opts)
     out = _io.Outputs()
     for path, content in files.items():

@@ -51,27 +51,55 @@ def _pts(rig):
 
 def test_aquacal_round_trip_and_aquacal_model(tmp_path, rig):
     path = tmp_path / "calibration.json"
-    io.write_aquacal(rig, path, board=BOARD, names=["a", "b", "c"])
+    notes = []
+    io.write_aquacal(rig, path, board=BOARD, names=["a", "b", "c"], notes=notes)
     doc = json.loads(path.read_text())
     assert doc["version"] == "1.0" and list(doc["cameras"]) == ["a", "b", "c"] and doc["board"] == BOARD
+    assert doc["interface"]["normal"] == [0.0, 0.0, -1.0]  # the only normal AquaCal's projector takes
+    assert len(notes) == 1 and "turned by 2.06" in notes[0]  # the surface's tilt: atan(|(0.03, -0.02)|)
     wz = [doc["cameras"][k]["water_z"] for k in "abc"]
-    assert len({round(w, 12) for w in wz}) == 3  # a tilted surface: each camera's vertical meets it elsewhere
+    assert np.allclose(wz, wz[0], rtol=0, atol=1e-15)  # one surface: one water_z
+    Q = io.aquacal.aquacal_world_from_reference(rig)
     notes = []
     back = io.read_aquacal(path, notes=notes)
     assert "cameras a, b, c" in notes[0]
     pts = _pts(rig)
     assert len(pts) > 60
+    pts_aquacal = pts @ Q.T  # the same points in AquaCal's world
     for c, name in enumerate("abc"):
         uv = h.pixels(rig, c, pts)
+        assert np.abs(h.pixels(back, c, pts_aquacal) - uv).max() < tol.IO_ROUND_TRIP_PX
+        assert np.abs(aquacal_project(doc, name, pts_aquacal) - uv).max() < tol.PEER_SAME_MODEL_PX
+
+
+def test_aquacal_reads_a_tilted_normal_and_the_legacy_key(tmp_path, rig):
+    """AquaCal's loader takes any normal and 'interface_distance' for water_z: a file in the rig's own
+    (tilted-surface) frame, each camera's water_z where its vertical meets the surface."""
+    m, D = io._common.port_in_reference(rig, 0)
+    cams = {}
+    for c in range(3):
+        C = -rig.rotations[c].T @ rig.translations[c]
+        cams[f"cam{c}"] = dict(
+            name=f"cam{c}",
+            intrinsics=dict(
+                K=np.asarray(rig.cameras[c].K).tolist(),
+                dist_coeffs=np.asarray(rig.cameras[c].dist).tolist(),
+                image_size=list(rig.image_size),
+            ),
+            extrinsics=dict(R=rig.rotations[c].tolist(), t=rig.translations[c].tolist()),
+            interface_distance=float((D - m[0] * C[0] - m[1] * C[1]) / m[2]),
+        )
+    doc = dict(version="1.0", cameras=cams, interface=dict(normal=(-m).tolist(), n_air=1.0, n_water=1.333))
+    path = tmp_path / "tilted.json"
+    path.write_text(json.dumps(doc))
+    back = io.read_aquacal(path)
+    for k in cams.values():
+        k["water_z"] = k.pop("interface_distance")
+    pts = _pts(rig)[:40]
+    for c in range(3):
+        uv = h.pixels(rig, c, pts)
         assert np.abs(h.pixels(back, c, pts) - uv).max() < tol.IO_ROUND_TRIP_PX
-        assert np.abs(aquacal_project(doc, name, pts) - uv).max() < tol.PEER_SAME_MODEL_PX
-    m0 = [back.rotations[c].T @ np.asarray(back.cameras[c].port.normal) for c in range(3)]
-    d0 = [
-        float(back.cameras[c].port.distance)
-        - float(np.asarray(back.cameras[c].port.normal) @ back.translations[c])
-        for c in range(3)
-    ]
-    assert np.allclose(m0, m0[0], atol=1e-14) and np.allclose(d0, d0[0], atol=1e-14)  # one shared plane
+        assert np.abs(aquacal_project(doc, f"cam{c}", pts) - uv).max() < tol.PEER_SAME_MODEL_PX
 
 
 def test_aquacal_writer_refuses(tmp_path, rig):
@@ -95,8 +123,12 @@ def test_aquacal_writer_refuses(tmp_path, rig):
     up = h.rig_behind_plane(
         [0, 0, -1], 1.0, 1.333, (), [rig.cameras[0].K], [[]], [[0, 0, 0]], [[np.pi, 0, 0]], rig.image_size
     )
-    with pytest.raises(ValueError, match=r"has z <= 0 in the reference frame; AquaCal's world has \+z down"):
-        io.aquacal.aquacal_document(up, board=BOARD)
+    doc = io.aquacal.aquacal_document(
+        up, board=BOARD
+    )  # the reference frame's z up: AquaCal's world turned over
+    assert np.allclose(doc["cameras"]["cam0"]["extrinsics"]["R"], np.eye(3), atol=1e-15)
+    with pytest.raises(ValueError, match="names must be 1 distinct camera names"):
+        io.aquacal.aquacal_document(up, board=BOARD, names=["a", "b"])
     other = h.rig_behind_plane(
         [0.2, 0, 1], 1.0, 1.333, (), [rig.cameras[0].K], [[]], [[0, 0, 0]], [[0, 0, 0]], rig.image_size
     )

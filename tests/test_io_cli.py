@@ -145,8 +145,9 @@ def test_convert_aquacal_and_targets(tmp_path, capsys):
     assert main(["convert", "--from", str(src), "--to", str(tmp_path / "rig.json")]) == 0  # its keys: aquacal
     back = io.read_rig(tmp_path / "rig.json", "flatport")
     pts = h.scene_points(rig, n=40, centre=(0.0, 0.0, 1.6), half=(0.3, 0.2, 0.4))
+    in_aquacal = pts @ io.aquacal.aquacal_world_from_reference(rig).T  # its world: +z the water normal
     assert (
-        max(np.abs(h.pixels(back, c, pts) - h.pixels(rig, c, pts)).max() for c in range(3))
+        max(np.abs(h.pixels(back, c, in_aquacal) - h.pixels(rig, c, pts)).max() for c in range(3))
         < tol.IO_ROUND_TRIP_PX
     )
     block = tmp_path / "calblock.txt"

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flatport import rotations_from_rvecs
 from flatport.calib._rig import _write_atomically
 
 
@@ -127,6 +128,18 @@ def quaternion_wxyz_from_rotation(R):
         q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4])
     q /= np.linalg.norm(q)
     return q if q[0] >= 0 else -q
+
+
+def rotation_onto_z(m):
+    """The smallest rotation Q (3, 3) with Q m = +e_z for a unit vector m (exactly the identity when m is
+    +e_z; a half turn about x when m is -e_z)."""
+    m = np.asarray(m, np.float64) / np.linalg.norm(m)
+    axis = np.cross(m, [0.0, 0.0, 1.0])
+    s = float(np.linalg.norm(axis))
+    if s == 0.0:
+        return np.eye(3) if m[2] > 0 else np.diag([1.0, -1.0, -1.0])
+    angle = np.arctan2(s, m[2])
+    return rotations_from_rvecs((axis * (angle / s))[None, :])[0]
 
 
 def camera_centre(rig, c):

@@ -32,8 +32,9 @@ def _flatport_files(rig, path):
     return {Path(path): json.dumps(rig.to_dict(), indent=2)}
 
 
-def _aquacal_files(rig, path, board=None, names=None):
-    return {Path(path): json.dumps(aquacal.aquacal_document(rig, board=board, names=names), indent=2)}
+def _aquacal_files(rig, path, board=None, names=None, notes=None):
+    doc = aquacal.aquacal_document(rig, board=board, names=names, notes=notes)
+    return {Path(path): json.dumps(doc, indent=2)}
 
 
 FORMATS = {

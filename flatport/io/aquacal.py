@@ -14,11 +14,18 @@ Facts of the format, from AquaCal's own source (tlancaster6/AquaCal):
   * docs/guide/coordinates.md (and core/camera.py): extrinsics are world-to-camera, x_cam = R x_world + t, in
     OpenCV's camera frame; K and dist_coeffs are OpenCV's (pixel centre of the top-left pixel at 0, 0).
 
-Mapping: the rig's reference frame is AquaCal's world frame; camera c's port is the plane through
-(C_x, C_y, water_z_c) with the normal -normal (into the water), ratio n_water / n_air, no slab (AquaCal has
-none: a port with slabs cannot be written). The writer needs one normal for all cameras and its z > 0 (AquaCal's
-world has +z into the water); each camera's water_z is where its vertical meets its port's plane, so a tilted
-shared surface is written exactly. AquaCal's loader needs the ChArUco board, which a rig does not hold: pass it.
+AquaCal's projector takes only the normal [0, 0, -1] (core/refractive_geometry.py, refractive_project_batch,
+refuses any other; a tilt is its cameras' rotation, never the surface's), and its loader also reads the legacy
+key "interface_distance" for water_z (serialization.py).
+
+Mapping: reading, the rig's reference frame is AquaCal's world frame; camera c's port is the plane through
+(C_x, C_y, water_z_c) with the normal -normal (into the water), ratio n_water / n_air, no slab. Writing, the
+cameras must share one normal m (in the reference frame) and index, and have no slab (AquaCal has none: the
+writer refuses and names what would be lost); AquaCal's world is the reference frame turned by the smallest
+rotation Q with Q m = +e_z (`aquacal_world_from_reference`; Q = I, no rounding, when m is already +e_z):
+R' = R Q^T, t' = t, water_z_c = D_c of the camera's plane {m . X = D_c}. The cameras' frames, hence every
+pixel, are unchanged; the rotation is stated in `notes`. AquaCal's loader needs the ChArUco board, which a rig
+does not hold: pass it.
 """
 
 import datetime
@@ -31,7 +38,7 @@ import flatport
 from flatport.calib import Rig
 from flatport.calib._rig import _read_json
 
-from ._common import camera_centre, layers_of, port_in_reference
+from ._common import layers_of, port_in_reference, rotation_onto_z
 
 VERSION = "1.0"
 BOARD_KEYS = ("squares_x", "squares_y", "square_size", "marker_size", "dictionary")
@@ -103,7 +110,9 @@ def read_aquacal(path, *, notes=None):
         t = _array(
             _get(ext, "t", path, where + ".extrinsics", "a 3-vector [m]"), (3,), path, where + ".extrinsics.t"
         ).ravel()
-        water_z = float(_get(cam, "water_z", path, where, "the water surface's world z [m]"))
+        legacy = isinstance(cam, dict) and "water_z" not in cam and "interface_distance" in cam
+        key = "interface_distance" if legacy else "water_z"  # AquaCal's loader reads either
+        water_z = float(_get(cam, key, path, where, "the water surface's world z [m]"))
         C = -R.T @ t
         d = float(into_water @ (np.array([C[0], C[1], water_z]) - C))
         if not d > 0:
@@ -126,9 +135,17 @@ def read_aquacal(path, *, notes=None):
         raise ValueError(f"{path}: {err}") from None
 
 
-def aquacal_document(rig, *, board, names=None):
+def aquacal_world_from_reference(rig):
+    """Q (3, 3): AquaCal's world frame (+z into the water) from the rig's reference frame, the smallest
+    rotation taking camera 0's port normal onto +z (the identity when it is +z already)."""
+    return rotation_onto_z(port_in_reference(rig, 0)[0])
+
+
+def aquacal_document(rig, *, board, names=None, notes=None):
     """AquaCal's calibration.json of `rig` (a dict). board: {squares_x, squares_y, square_size [m],
-    marker_size [m], dictionary} of the ChArUco board (AquaCal's loader reads it; a rig does not hold it)."""
+    marker_size [m], dictionary} of the ChArUco board (AquaCal's loader reads it; a rig does not hold it).
+    Its world frame is `aquacal_world_from_reference(rig)` times the reference frame (see the module
+    docstring); `notes` gets the angle of that rotation when it is not the identity."""
     if not isinstance(board, dict) or any(k not in board for k in BOARD_KEYS):
         raise ValueError(
             f"AquaCal's calibration.json needs the ChArUco board ({', '.join(BOARD_KEYS)}), which a rig does not "
@@ -138,29 +155,27 @@ def aquacal_document(rig, *, board, names=None):
     if rig.image_size is None:
         raise ValueError("the rig has no image_size; AquaCal's intrinsics need image_size")
     names = [f"cam{c}" for c in range(rig.n_cameras)] if names is None else list(names)
+    if len(names) != rig.n_cameras or len(set(names)) != len(names):
+        raise ValueError(f"names must be {rig.n_cameras} distinct camera names, got {names!r}")
     m0, _ = port_in_reference(rig, 0)
     ratio0 = float(rig.cameras[0].port.ratio)
+    Q = aquacal_world_from_reference(rig)
     cams = {}
     for c, cam in enumerate(rig.cameras):
         if layers_of(cam.port):
             raise ValueError(
-                f"camera {c}'s port has slabs {layers_of(cam.port)}; AquaCal models one air-water surface: they would be lost"
+                f"camera {c}'s port has slabs {layers_of(cam.port)}; AquaCal models one air-water surface: "
+                "they would be lost"
             )
         m, D = port_in_reference(rig, c)
         if not np.allclose(m, m0, rtol=0, atol=1e-12) or not np.isclose(
             float(cam.port.ratio), ratio0, rtol=1e-12
         ):
             raise ValueError(
-                f"camera {c}'s port (normal {np.round(m, 9).tolist()}, ratio {float(cam.port.ratio):g} in the reference "
-                f"frame) differs from camera 0's ({np.round(m0, 9).tolist()}, {ratio0:g}); AquaCal has one water normal and index"
+                f"camera {c}'s port (normal {np.round(m, 9).tolist()}, ratio {float(cam.port.ratio):g} in the "
+                f"reference frame) differs from camera 0's ({np.round(m0, 9).tolist()}, {ratio0:g}); AquaCal has "
+                "one water normal and index"
             )
-        if not m[2] > 0:
-            raise ValueError(
-                f"the port normal {np.round(m, 9).tolist()} has z <= 0 in the reference frame; AquaCal's world has +z "
-                "down into the water: choose a reference frame (e.g. a camera looking down) whose z points into the water"
-            )
-        C = camera_centre(rig, c)
-        water_z = (D - m[0] * C[0] - m[1] * C[1]) / m[2]
         cams[names[c]] = dict(
             name=names[c],
             intrinsics=dict(
@@ -168,13 +183,19 @@ def aquacal_document(rig, *, board, names=None):
                 dist_coeffs=np.asarray(cam.dist).tolist(),
                 image_size=list(rig.image_size),
             ),
-            extrinsics=dict(R=rig.rotations[c].tolist(), t=rig.translations[c].tolist()),
-            water_z=float(water_z),
+            extrinsics=dict(R=(rig.rotations[c] @ Q.T).tolist(), t=rig.translations[c].tolist()),
+            water_z=float(D),
+        )
+    if notes is not None and not np.array_equal(Q, np.eye(3)):
+        angle = np.degrees(np.arccos(np.clip(m0[2], -1.0, 1.0)))
+        notes.append(
+            f"AquaCal's world is the rig's reference frame turned by {angle:.6g} deg, so that its +z is the water "
+            "normal (AquaCal's projector takes only the normal [0, 0, -1]); the cameras and pixels are unchanged"
         )
     return dict(
         version=VERSION,
         cameras=cams,
-        interface=dict(normal=(-m0).tolist(), n_air=1.0, n_water=ratio0),
+        interface=dict(normal=[0.0, 0.0, -1.0], n_air=1.0, n_water=ratio0),
         board={k: board[k] for k in BOARD_KEYS},
         diagnostics=dict(
             reprojection_error_rms=None,
@@ -192,8 +213,9 @@ def aquacal_document(rig, *, board, names=None):
     )
 
 
-def write_aquacal(rig, path, *, board, names=None):
-    """Write `aquacal_document(rig, board=board, names=names)` as JSON (atomically)."""
+def write_aquacal(rig, path, *, board, names=None, notes=None):
+    """Write `aquacal_document(rig, board=board, names=names, notes=notes)` as JSON (atomically)."""
     from ._common import save_files
 
-    save_files({Path(path): json.dumps(aquacal_document(rig, board=board, names=names), indent=2)})
+    doc = aquacal_document(rig, board=board, names=names, notes=notes)
+    save_files({Path(path): json.dumps(doc, indent=2)})
