@@ -5,6 +5,9 @@ Public API (everything else is private). Importing flatport enables float64 in J
 
 from . import _checks as checks  # noqa: F401  (the input contract of the entry points)
 from . import _config  # noqa: F401
+from ._advise import Advice as Advice
+from ._advise import AdviceRow as AdviceRow
+from ._advise import advise as advise
 from ._blocks import BLOCK_ROWS as BLOCK_ROWS
 from ._blocks import map_row_blocks as map_row_blocks
 from ._camera import RefractiveCamera as RefractiveCamera

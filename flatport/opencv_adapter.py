@@ -129,6 +129,22 @@ def calibrate_camera(object_points_list, image_points_list, image_size, flags=0,
     )
 
 
+def fit_pinhole(object_points, image_points, image_size, K, dist):
+    """The best pinhole with distortion for one non-planar set of points: cv2.calibrateCamera on it as a single
+    view, started from K and dist (CALIB_USE_INTRINSIC_GUESS, which a non-planar view needs). K (3, 3), dist
+    (k1, k2, p1, p2, k3) and the pose rvec, tvec (3,) of the points (x_cam = R(rvec) x + tvec) are fitted.
+    Returns calibrate_camera's dict with rvec and tvec."""
+    d0 = _dist(dist)
+    if d0.size != 5:
+        raise ValueError(f"`dist` must be the 5 coefficients (k1, k2, p1, p2, k3); got {d0.size}.")
+    fit = calibrate_camera(
+        [object_points], [image_points], image_size, flags=cv2.CALIB_USE_INTRINSIC_GUESS, K=K, dist=d0
+    )
+    fit["dist"] = fit["dist"][:5]
+    fit["rvec"], fit["tvec"] = fit["rvecs"][0], fit["tvecs"][0]
+    return fit
+
+
 def stereo_calibrate(
     object_points_list,
     image_points_list1,

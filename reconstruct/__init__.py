@@ -1,5 +1,7 @@
 """reconstruct: two-eye triangulation through flat ports and the refractor transform."""
 
+from ._advise import StereoAdvice as StereoAdvice
+from ._advise import advise_stereo as advise_stereo
 from ._dask import triangulate_frame as triangulate_frame
 from ._dense import DenseOptions as DenseOptions
 from ._dense import DenseStereo as DenseStereo

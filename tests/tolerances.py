@@ -167,3 +167,10 @@ HOST_FIT_STD_REL = 1e-5
 # The host twins of the Rodrigues formulas and the lens' valid-radius search: same operations, without XLA's
 # fused multiply-adds (an ulp per operation).
 HOST_TWIN_REL = 16 * EPS
+
+# --- test_advise.py (flatport.advise). The exact model's own reprojection error [px]: the refrax round trip,
+# measured <= 6e-13 px over 1280 x 960 at 1-3 m; 1e-9 as the other round-trip tests.
+ADVISE_EXACT_PX = 1e-9
+# The best pinhole's largest error per depth, a camera centred on the interface (d = 1 um): central but for d,
+# so the error varies with depth by ~(r - 1) d / z relative; measured 0.0085 (1 to 3 m).
+ADVISE_CENTRAL_SPREAD = 0.02

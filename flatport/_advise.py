@@ -1,0 +1,806 @@
+"""What a scene needs (issue 24): the error and the time each simplification of its model costs, and the
+cheapest model that meets a tolerance. `advise(rig_or_camera, depth_range, ...)`.
+
+Layering. `flatport.advise` is a core name, but a rig's 3D rows need the triangulation, which lives in
+`reconstruct`, above the core. So the core does everything it can itself (the sampled scene, every simplified
+model and its fit, reprojection errors, projection times), and the rows that need a triangulation (3D and length
+errors against the Cramér–Rao floor, the midpoint row) come from one function of `reconstruct`,
+`flatport.reconstruct.advise_stereo`, passed as `stereo`. Its default (None) is that function, imported when a
+rig is advised: the core's one run-time import of a layer above it, made inside `_stereo_default` only (no
+module of the core imports reconstruct at import time, so importing flatport stays cycle-free, and
+reconstruct, which imports the core, is loaded by then). stereo=False: no 3D rows.
+
+The scene. A grid of GRID pixels over the image (borders and corners included) is back-projected exactly through
+each camera and cut at N_DEPTHS depths evenly spaced over depth_range (depth: z in the camera's frame, metres,
+the optical axis' coordinate): those points and their exact pixels are the truth. Each simplified model is
+evaluated on the same points: its reprojection error |model pixel - exact pixel| over the image and the depth
+range (median, 95th percentile, maximum, px; for a rig both cameras pooled), per depth, and per pixel (the map,
+worst over depth, of the first camera).
+
+The rows (those that apply; e.g. no glass row for a port without glass):
+  exact          the model itself (the reference: error 0).
+  pinhole_water  the pinhole "in water": K with fx, fy times r (the points' medium), the lens' own distortion,
+                 the camera centre kept. Not fitted: the practice's shortcut.
+  pinhole_dist   the best pinhole with OpenCV distortion (k1, k2, p1, p2, k3) over the depth range: K, dist and
+                 the camera's pose fitted to the synthetic projections by cv2.calibrateCamera (through
+                 `opencv_adapter`; all points as one non-planar view, so the pose is one rigid motion of the
+                 camera, what a calibration in water converges to on perfect data: the rig's extrinsics absorb
+                 it). The centre moves to where the pinhole fits best (behind the real one, by about (r-1) d).
+  one_interface  the glass absorbed into a single interface (normal, distance, ratio refitted with the pose;
+                 K and the lens held, as a housing calibration holds the in-air intrinsics).
+  normal_on_axis the port's normal held on the optical axis (distance refitted with the pose; r and the
+                 glass kept).
+  steps_k        the exact model with k < its solver steps (no fit): the refrax solver stopped early.
+  midpoint       (rig) the exact model, triangulated by the common-normal midpoint instead of the refined
+                 (maximum-likelihood) point.
+
+Errors in 3D (rig, with `stereo`): the left camera's sample points that the right camera sees, triangulated from
+their exact pixels with each model (refined, or the midpoint), give each model's bias b; the pixel noise sigma_px
+gives its covariance C (the refined point's Cramér–Rao bound, or the midpoint's propagated covariance). The error
+at sigma_px is sqrt(|b|^2 + tr C), the floor sqrt(tr C) of the exact model refined, the excess
+sqrt(error^2 - floor^2) (what the simplification adds; it is what tol_mm bounds), in % of the point's distance
+(3D) or of the length (segments between points SEGMENT_COLUMNS grid columns apart at one depth: a quarter of the
+field of view, 0.3 m at 1 m with f = 1000 px).
+
+Tolerance. tol_px bounds the largest reprojection error over the image and the depth range, tol_mm the largest
+3D excess. With neither, tol_px = sigma_px / 3 (DEFAULT_TOL_FRACTION): a systematic error a third of the pixel
+noise adds 5 % to the total error, sqrt(1 + 1/9). The midpoint meets tol_px when its error stays within the
+same factor of the floor, sqrt(1 + (tol_px / sigma_px)^2), at the 95th percentile of the points.
+
+Cost. Each row's time is the public call with that model, measured in this run: `RefractiveCamera.project` of
+TIME_POINTS points for a camera (for the pinhole rows the same call with r = 1, flatport's pinhole), and for a
+rig `reconstruct.triangulate` of TIME_POINTS pairs (refined; the midpoint row: method="midpoint"). The
+recommendation is the cheapest model that meets the tolerance; a simplification counts as cheaper than the exact
+model only when it is at least MIN_SPEEDUP faster (a smaller difference is within the timing noise and buys
+nothing). Errors come from noise-free data: they are the model's, not a noise draw's.
+"""
+
+import dataclasses
+import time
+
+import numpy as np
+
+from . import _checks as checks
+from ._camera import RefractiveCamera
+from ._port import FlatPort
+from ._transforms import rotation_from_rvec
+
+GRID = (17, 13)  # pixels across and down the image (corners and borders included)
+N_DEPTHS = 9
+SEGMENT_COLUMNS = 4
+TIME_POINTS = 50_000
+TIME_ROUNDS = 3
+DEFAULT_TOL_FRACTION = 1.0 / 3.0
+MIN_SPEEDUP = 0.9  # a simplification is cheaper only if its time <= this x the exact model's
+PINHOLE_PORT_M = 2.0**-10
+_AXIS = np.array([0.0, 0.0, 1.0])
+_TILT_FREE = 1e-12  # |n - axis| below this: the normal is already on the axis (no row)
+
+NAMES = {
+    "exact": "refractive (exact)",
+    "pinhole_water": "pinhole in water (f x r)",
+    "pinhole_dist": "best pinhole + distortion",
+    "one_interface": "glass absorbed (one interface)",
+    "normal_on_axis": "normal on the optical axis",
+    "midpoint": "midpoint triangulation",
+}
+
+
+def _name(key):
+    if key.startswith("steps_"):
+        k = int(key.split("_")[1])
+        return f"{k} solver step" + ("s" if k > 1 else "")
+    return NAMES[key]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class AdviceRow:
+    """One simplification. Pixel errors [px] over the image and the depth range (a rig: both cameras); for a rig
+    with `stereo`, 3D and length errors [%] at sigma_px (see the module docstring), else NaN. time_s: the public
+    call with this model on `time_points` points or pairs [s]. by_depth_max_px (D,): worst error per depth;
+    map_px (rows, cols): worst error over depth per grid pixel, first camera. params: what was fitted."""
+
+    key: str
+    name: str
+    kind: str  # "camera" (a model of the cameras) or "triangulation"
+    fitted: bool
+    median_px: float
+    p95_px: float
+    max_px: float
+    err3d_pct: float = float("nan")  # median over points of the 3D error at sigma_px, % of the distance
+    floor3d_pct: float = float("nan")  # median of the exact model's Cramér–Rao floor, % of the distance
+    excess3d_mm: float = float("nan")  # largest excess over the floor [mm]
+    ratio3d_p95: float = float("nan")  # 95th percentile over points of error / floor
+    len_err_pct: float = float("nan")  # median over segments of the length error at sigma_px, % of the length
+    len_floor_pct: float = float("nan")
+    time_s: float = float("nan")
+    meets: bool = False
+    by_depth_max_px: np.ndarray = None
+    map_px: np.ndarray = None
+    params: dict = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Advice:
+    """advise's result: rows (exact model first), the recommendation (`recommended`: a row key; `triangulation`
+    for a rig with `stereo`: "refined" or "midpoint"), the tolerance used and how it was chosen, the depths (D,)
+    [m], the grid pixels (rows, cols, 2) of the first camera, timings and notes. `table()` and `summary()` give
+    them as text."""
+
+    rows: tuple
+    recommended: str
+    triangulation: str | None
+    tol_px: float | None
+    tol_mm: float | None
+    tol_note: str
+    depths: np.ndarray
+    grid_pixels: np.ndarray
+    image_size: tuple
+    sigma_px: float
+    is_rig: bool
+    time_points: int
+    fit_time_s: float
+    total_time_s: float
+    notes: tuple
+
+    def row(self, key):
+        for r in self.rows:
+            if r.key == key:
+                return r
+        raise KeyError(f"no row {key!r}; rows: {', '.join(r.key for r in self.rows)}")
+
+    @property
+    def keys(self):
+        return tuple(r.key for r in self.rows)
+
+    def to_dict(self):
+        """JSON-able: every row's numbers (not the maps) and the recommendation."""
+        skip = ("map_px",)
+        rows = []
+        for r in self.rows:
+            d = {f.name: getattr(r, f.name) for f in dataclasses.fields(r) if f.name not in skip}
+            d["by_depth_max_px"] = None if r.by_depth_max_px is None else r.by_depth_max_px.tolist()
+            rows.append({k: _jsonable(v) for k, v in d.items()})
+        return dict(
+            recommended=self.recommended,
+            triangulation=self.triangulation,
+            tol_px=self.tol_px,
+            tol_mm=self.tol_mm,
+            tol_note=self.tol_note,
+            depths_m=self.depths.tolist(),
+            image_size=list(self.image_size),
+            sigma_px=self.sigma_px,
+            time_points=self.time_points,
+            fit_time_s=self.fit_time_s,
+            total_time_s=self.total_time_s,
+            rows=rows,
+            notes=list(self.notes),
+            summary=self.summary(),
+        )
+
+    def table(self):
+        """The rows as a fixed-width text table."""
+        head = ["model", "median px", "p95 px", "max px"]
+        if self.is_rig:
+            head += ["3D err %", "CR floor %", "excess mm", "length err %", "floor %"]
+        head += [f"time ms ({self.time_points // 1000}k)", "meets"]
+        lines = []
+        for r in self.rows:
+            cells = [r.name, _g(r.median_px), _g(r.p95_px), _g(r.max_px)]
+            if self.is_rig:
+                cells += [_g(r.err3d_pct), _g(r.floor3d_pct), _g(r.excess3d_mm)]
+                cells += [_g(r.len_err_pct), _g(r.len_floor_pct)]
+            cells += [_g(1e3 * r.time_s), "yes" if r.meets else "no"]
+            lines.append(cells)
+        widths = [max(len(str(x)) for x in col) for col in zip(head, *lines, strict=True)]
+        fmt = lambda cells: "  ".join(  # noqa: E731
+            str(c).ljust(w) if i == 0 else str(c).rjust(w)
+            for i, (c, w) in enumerate(zip(cells, widths, strict=True))
+        )
+        return "\n".join([fmt(head), fmt(["-" * w for w in widths])] + [fmt(c) for c in lines])
+
+    def summary(self):
+        """The recommendation in words: what meets the tolerance, where each simplification stays within it."""
+        lo, hi = float(self.depths[0]), float(self.depths[-1])
+        span = f"{lo:g} m" if lo == hi else f"{lo:g} to {hi:g} m"
+        out = [f"Tolerance: {self.tol_note}."]
+        for r in self.rows:
+            if r.key == "exact":
+                continue
+            if r.kind == "triangulation":
+                if np.isfinite(r.ratio3d_p95):
+                    verdict = "is enough" if r.meets else "is not enough"
+                    out.append(
+                        f"The midpoint triangulation {verdict}: its 3D error is {r.ratio3d_p95:.3g}x the "
+                        f"Cramér–Rao floor (95th percentile of the points; refined: 1x)."
+                    )
+                continue
+            if self.tol_px is not None and r.by_depth_max_px is not None:
+                within = _spans(self.depths, r.by_depth_max_px <= self.tol_px)
+                if r.meets:
+                    out.append(
+                        f"The {r.name} stays within {self.tol_px:g} px over {span} (max {_g(r.max_px)} px)."
+                    )
+                elif within:
+                    out.append(
+                        f"The {r.name} stays within {self.tol_px:g} px {within} only (max {_g(r.max_px)} px "
+                        f"over {span})."
+                    )
+                else:
+                    out.append(
+                        f"The {r.name} exceeds {self.tol_px:g} px at every depth of {span} (max {_g(r.max_px)} px)."
+                    )
+            elif r.meets:
+                out.append(f"The {r.name} meets the tolerance over {span}.")
+        best = self.row(self.recommended)
+        if self.recommended == "exact":
+            out.append(
+                f"Over {span} the refractive model is needed (no simplification meets the tolerance more cheaply)."
+            )
+        else:
+            ex = self.row("exact")
+            out.append(
+                f"Recommended: the {best.name}, the cheapest model that meets the tolerance over {span} "
+                f"({1e3 * best.time_s:.3g} ms vs the exact model's {1e3 * ex.time_s:.3g} ms)."
+            )
+        if self.triangulation is not None:
+            out.append(f"Triangulation: {self.triangulation}.")
+        out += list(self.notes)
+        return "\n".join(out)
+
+
+def _jsonable(v):
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    return v
+
+
+def _g(v):
+    if v is None or not np.isfinite(v):
+        return "-"
+    return f"{v:.3g}"
+
+
+def _spans(depths, ok):
+    """'from a to b m' (and more spans, joined) where ok holds, '' if nowhere."""
+    parts, i = [], 0
+    while i < len(ok):
+        if ok[i]:
+            j = i
+            while j + 1 < len(ok) and ok[j + 1]:
+                j += 1
+            a, b = depths[i], depths[j]
+            parts.append(f"at {a:.3g} m" if i == j else f"from {a:.3g} to {b:.3g} m")
+            i = j + 1
+        else:
+            i += 1
+    return ", ".join(parts)
+
+
+# ------------------------------------------------------------------ inputs
+
+
+def _subject(rig_or_camera):
+    """(cameras, (R, t) or None): a camera alone, or a stereo rig's two cameras and right_from_left."""
+    if isinstance(rig_or_camera, RefractiveCamera):
+        return (rig_or_camera,), None
+    if all(hasattr(rig_or_camera, a) for a in ("left", "right", "R", "t")):
+        R, t = checks.stereo_rig(rig_or_camera.left, rig_or_camera.right, rig_or_camera.R, rig_or_camera.t)
+        return (rig_or_camera.left, rig_or_camera.right), (R, t)
+    if hasattr(rig_or_camera, "cameras") and hasattr(rig_or_camera, "pair"):
+        raise ValueError(
+            f"rig_or_camera is a rig of {len(rig_or_camera.cameras)} cameras: pass one stereo pair of it, "
+            "rig.pair(i, j), or one camera, rig.cameras[i]"
+        )
+    raise TypeError(
+        "rig_or_camera must be a flatport.RefractiveCamera or a stereo rig (.left, .right, .R, .t, e.g. "
+        f"calib.StereoRig), got {type(rig_or_camera).__name__}"
+    )
+
+
+def _depths(depth_range):
+    try:
+        lo, hi = depth_range
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"depth_range must be (near, far) in metres, e.g. (0.5, 5.0); got {depth_range!r}"
+        ) from None
+    lo = float(np.asarray(checks.scalar(lo, "depth_range[0]", positive=True, hint="depths are z > 0 [m]")))
+    hi = float(np.asarray(checks.scalar(hi, "depth_range[1]", positive=True, hint="depths are z > 0 [m]")))
+    if hi < lo:
+        raise ValueError(f"depth_range must be (near, far) with near <= far; got ({lo:g}, {hi:g}): swap them")
+    return np.array([lo]) if hi == lo else np.linspace(lo, hi, N_DEPTHS)
+
+
+def _image_size(image_size, rig_or_camera):
+    size = image_size if image_size is not None else getattr(rig_or_camera, "image_size", None)
+    if size is None:
+        raise ValueError(
+            "image_size must be given as (width, height) [px]: the camera does not know the image it sees"
+        )
+    try:
+        w, h = size
+        w, h = (checks.integer(x, "image_size", 2, 1 << 20) for x in (w, h))
+    except (TypeError, ValueError):
+        raise ValueError(f"image_size must be (width, height) >= (2, 2) pixels, got {size!r}") from None
+    return w, h
+
+
+def _tolerances(tol_px, tol_mm, sigma_px):
+    sigma = checks.positive_float(sigma_px, "sigma_px", "the pixel noise, e.g. 0.3")
+    if tol_px is not None:
+        tol_px = checks.positive_float(tol_px, "tol_px", "the largest reprojection error allowed, e.g. 0.1")
+    if tol_mm is not None:
+        tol_mm = checks.positive_float(tol_mm, "tol_mm", "the largest 3D error added, in mm, e.g. 1")
+    if tol_px is None and tol_mm is None:
+        tol_px = DEFAULT_TOL_FRACTION * sigma
+        note = (
+            f"largest reprojection error <= {tol_px:.3g} px over the image and the depths (the default, "
+            f"sigma_px / 3: a bias a third of the {sigma:g} px noise adds 5 % to the error)"
+        )
+    else:
+        parts = []
+        if tol_px is not None:
+            parts.append(f"largest reprojection error <= {tol_px:g} px over the image and the depths")
+        if tol_mm is not None:
+            parts.append(f"largest 3D error added <= {tol_mm:g} mm")
+        note = " and ".join(parts)
+    return tol_px, tol_mm, sigma, note
+
+
+# ------------------------------------------------------------------ the scene
+
+
+def _grid(image_size):
+    w, h = image_size
+    u, v = np.meshgrid(np.linspace(0.0, w - 1.0, GRID[0]), np.linspace(0.0, h - 1.0, GRID[1]))
+    return np.stack([u, v], axis=-1)  # (rows, cols, 2)
+
+
+def _scene(cam, pixels, depths):
+    """Points (D, P, 3) in the camera frame at each depth z seen at `pixels` (P, 2), and validity (D, P)."""
+    o, d, ok = (np.asarray(a) for a in cam.backproject_with_mask(pixels))
+    far = float(np.max(o[ok, 2])) if np.any(ok) else np.inf
+    if not np.isfinite(far):
+        raise ValueError("no pixel of the image has a valid ray (check image_size and the lens' dist)")
+    if depths[0] <= far:
+        raise ValueError(
+            f"depth_range starts at {depths[0]:g} m, not beyond the port (its last interface reaches "
+            f"z = {far:.4g} m): start the range beyond it"
+        )
+    s = (depths[:, None] - o[None, :, 2]) / np.where(ok, d[:, 2], 1.0)[None, :]
+    pts = o[None] + s[..., None] * d[None]
+    return pts, np.broadcast_to(ok, s.shape) & (s > 0)
+
+
+# ------------------------------------------------------------------ models
+
+
+@dataclasses.dataclass(frozen=True)
+class _Model:
+    """A camera model and the rigid pose of the truth's camera frame in its own: x_model = R x + t."""
+
+    camera: RefractiveCamera
+    R: np.ndarray
+    t: np.ndarray
+    params: dict
+
+    def project(self, points):
+        return np.asarray(self.camera.project(points @ self.R.T + self.t))
+
+
+def _identity(camera, params=None):
+    return _Model(camera, np.eye(3), np.zeros(3), params or {})
+
+
+def _pinhole(K, dist):
+    """flatport's pinhole: a camera behind a port of ratio 1 (no refraction). The port's distance only bounds
+    the points it sees (z > d): PINHOLE_PORT_M, 1 mm, far nearer than any scene."""
+    return RefractiveCamera(K, dist, FlatPort(_AXIS, PINHOLE_PORT_M, 1.0))
+
+
+def _water_K(cam):
+    K = np.array(cam.K, np.float64)
+    r = float(cam.port.ratio)
+    K[0, :2] *= r
+    K[1, 1] *= r
+    return K
+
+
+def _pinhole_water(cam):
+    return _identity(_pinhole(_water_K(cam), np.asarray(cam.dist)), {"K": _water_K(cam).tolist()})
+
+
+def _pinhole_dist(cam, points, pixels, image_size):
+    """The best pinhole with (k1, k2, p1, p2, k3): cv2.calibrateCamera on all points as one non-planar view."""
+    from . import opencv_adapter  # (cv2 loads only when a fit needs it, not on `import flatport`)
+
+    d0 = np.zeros(5)
+    d0[: min(5, np.asarray(cam.dist).size)] = np.asarray(cam.dist)[:5]
+    fit = opencv_adapter.fit_pinhole(points, pixels, image_size, _water_K(cam), d0)
+    K, dist = fit["K"], fit["dist"][:5]
+    R = np.asarray(rotation_from_rvec(fit["rvecs"][0]))
+    params = {"K": K.tolist(), "dist": dist.tolist(), "rvec": fit["rvecs"][0].tolist()}
+    params["tvec"] = fit["tvecs"][0].tolist()
+    return _Model(_pinhole(K, dist), R, fit["tvecs"][0], params)
+
+
+def _least_squares(residual, x0):
+    from scipy.optimize import least_squares
+
+    sol = least_squares(residual, x0, method="lm", x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    return sol.x
+
+
+def _pose(x):
+    return np.asarray(rotation_from_rvec(x[:3])), np.asarray(x[3:6])
+
+
+def _tangent_basis(n):
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(n, a)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
+
+
+def _refit(cam, points, pixels, build, x0):
+    """Least squares of build(x) (a camera) and the pose (last 6 entries of x) on the exact pixels."""
+
+    def residual(x):
+        try:
+            model = build(x[:-6])
+        except ValueError:  # a trial outside the domain (d <= 0): a large residual
+            return np.full(2 * len(points), 1e6)
+        R, t = _pose(x[-6:])
+        uv = np.asarray(model.project(points @ R.T + t))
+        return np.nan_to_num((uv - pixels).ravel(), nan=1e6)
+
+    x = _least_squares(residual, np.r_[x0, np.zeros(6)])
+    R, t = _pose(x[-6:])
+    return build(x[:-6]), R, t, x
+
+
+def _one_interface(cam, points, pixels):
+    port = cam.port
+    n = np.asarray(port.normal)
+    e1, e2 = _tangent_basis(n)
+    K, dist = cam.K, cam.dist
+
+    def build(p):
+        normal = n + p[0] * e1 + p[1] * e2
+        return RefractiveCamera(K, dist, FlatPort(normal, p[2], p[3]), cam.iterations)
+
+    x0 = np.array([0.0, 0.0, float(port.distance), float(port.ratio)])
+    model, R, t, x = _refit(cam, points, pixels, build, x0)
+    params = {
+        "normal": np.asarray(model.port.normal).tolist(),
+        "distance_m": float(x[2]),
+        "ratio": float(x[3]),
+        "rvec": x[-6:-3].tolist(),
+        "tvec": x[-3:].tolist(),
+    }
+    return _Model(model, R, t, params)
+
+
+def _normal_on_axis(cam, points, pixels):
+    port = cam.port
+    layers = [(float(a), float(b)) for a, b in port.layers]
+
+    def build(p):
+        return RefractiveCamera(cam.K, cam.dist, FlatPort(_AXIS, p[0], port.ratio, layers), cam.iterations)
+
+    model, R, t, x = _refit(cam, points, pixels, build, np.array([float(port.distance)]))
+    params = {"distance_m": float(x[0]), "rvec": x[-6:-3].tolist(), "tvec": x[-3:].tolist()}
+    return _Model(model, R, t, params)
+
+
+def _models(cams, points, pixels, image_size):
+    """{key: [model per camera]} for every row that applies, in the table's order; and the fit time [s]."""
+    out = {"exact": [_identity(c) for c in cams], "pinhole_water": [_pinhole_water(c) for c in cams]}
+    t0 = time.perf_counter()
+    out["pinhole_dist"] = [
+        _pinhole_dist(c, p, q, image_size) for c, p, q in zip(cams, points, pixels, strict=True)
+    ]
+    if any(c.port.n_layers > 0 for c in cams):
+        out["one_interface"] = [
+            _one_interface(c, p, q) if c.port.n_layers else _identity(c)
+            for c, p, q in zip(cams, points, pixels, strict=True)
+        ]
+    tilted = lambda c: float(np.linalg.norm(np.asarray(c.port.normal) - _AXIS)) > _TILT_FREE  # noqa: E731
+    if any(tilted(c) for c in cams):
+        out["normal_on_axis"] = [
+            _normal_on_axis(c, p, q) if tilted(c) else _identity(c)
+            for c, p, q in zip(cams, points, pixels, strict=True)
+        ]
+    fit_s = time.perf_counter() - t0
+    for k in range(1, min(c.iterations for c in cams)):
+        out[f"steps_{k}"] = [_identity(RefractiveCamera(c.K, c.dist, c.port, iterations=k)) for c in cams]
+    return out, fit_s
+
+
+# ------------------------------------------------------------------ errors and times
+
+
+def _pixel_errors(model, points, valid, pixels):
+    """(D, P) reprojection errors [px]; inf where the truth has a point and the model no pixel."""
+    D, P = valid.shape
+    err = np.full((D, P), np.nan)
+    flat = points.reshape(-1, 3)[valid.ravel()]
+    uv = model.project(flat)
+    e = np.linalg.norm(uv - np.broadcast_to(pixels, (D, P, 2))[valid], axis=1)
+    err[valid] = np.where(np.isfinite(e), e, np.inf)
+    return err
+
+
+def _time_call(fn, rounds=TIME_ROUNDS):
+    fn()  # warm: compilation and caches are not the call's cost
+    times = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def _tile(a, n):
+    return np.ascontiguousarray(np.resize(a, (n,) + a.shape[1:]))
+
+
+@dataclasses.dataclass(frozen=True)
+class _StereoModel:
+    """The duck-typed stereo rig `reconstruct.triangulate` takes."""
+
+    left: RefractiveCamera
+    right: RefractiveCamera
+    R: np.ndarray
+    t: np.ndarray
+
+
+def _model_rig(models, R, t):
+    """A model's stereo rig in its own left frame: x_right' = R' x_left' + t'."""
+    ml, mr = models
+    Rm = mr.R @ R @ ml.R.T
+    tm = mr.R @ t + mr.t - Rm @ ml.t
+    return _StereoModel(ml.camera, mr.camera, Rm, tm)
+
+
+def _stereo_scene(cams, R, t, points, valid, image_size):
+    """The left camera's sample points that the right camera sees: points (N, 3), left and right pixels, their
+    flat index into (D, P), and segments (M, 2) of rows SEGMENT_COLUMNS grid columns apart at one depth."""
+    D, P = valid.shape
+    flat = points.reshape(-1, 3)
+    ok = valid.ravel().copy()
+    uv_r = np.full((D * P, 2), np.nan)
+    uv_r[ok] = np.asarray(cams[1].project(flat[ok] @ R.T + t))
+    w, h = image_size
+    ok &= np.all(np.isfinite(uv_r), axis=1) & (uv_r[:, 0] >= 0) & (uv_r[:, 0] <= w - 1)
+    ok &= (uv_r[:, 1] >= 0) & (uv_r[:, 1] <= h - 1)
+    idx = np.flatnonzero(ok)
+    pos = np.full(D * P, -1)
+    pos[idx] = np.arange(idx.size)
+    cols = GRID[0]
+    a = np.arange(D * P).reshape(D, GRID[1], cols)[:, :, :-SEGMENT_COLUMNS].ravel()
+    b = a + SEGMENT_COLUMNS
+    keep = ok[a] & ok[b]
+    segments = np.stack([pos[a[keep]], pos[b[keep]]], axis=1)
+    return flat[idx], uv_r[idx], idx, segments
+
+
+def _stereo_stats(out, model, truth_points, floor, segments, L_true, sigma):
+    """3D and length statistics of one row from `stereo`'s result in the model's left frame."""
+    Rl, tl = model.R, model.t
+    X = (np.asarray(out.points) - tl) @ Rl  # back to the truth's left frame
+    C = np.einsum("ji,njk,kl->nil", Rl, np.asarray(out.covariance), Rl)
+    bias2 = np.sum((X - truth_points) ** 2, axis=1)
+    err = np.sqrt(bias2 + np.trace(C, axis1=1, axis2=2))
+    dist = np.linalg.norm(truth_points, axis=1)
+    excess = np.sqrt(np.clip(err**2 - floor**2, 0.0, None))
+    lengths, sig_len = np.asarray(out.lengths), np.asarray(out.sigma_lengths)
+    len_err = np.sqrt((lengths - L_true) ** 2 + sig_len**2) / L_true
+    ok = np.isfinite(err)
+    if not np.all(ok):  # a point the model cannot triangulate: the model fails there
+        err = np.where(ok, err, np.inf)
+        excess = np.where(ok, excess, np.inf)
+    return dict(
+        err3d_pct=float(np.median(100 * err / dist)),
+        excess3d_mm=float(np.max(1e3 * excess)),
+        ratio3d_p95=float(np.percentile(err / floor, 95, method="higher")),
+        len_err_pct=float(np.median(100 * np.where(np.isfinite(len_err), len_err, np.inf))),
+    )
+
+
+# ------------------------------------------------------------------ the call
+
+
+def advise(
+    rig_or_camera,
+    depth_range,
+    *,
+    tol_px=None,
+    tol_mm=None,
+    image_size=None,
+    sigma_px=0.3,
+    stereo=None,
+    time_points=TIME_POINTS,
+):
+    """The error and the time each simplification of a camera's or a stereo rig's model costs over a depth
+    range, and the cheapest model that meets the tolerance. See the module docstring for what each row is.
+
+    Args:
+        rig_or_camera: a `flatport.RefractiveCamera`, or a stereo rig (.left, .right, .R, .t as
+            `reconstruct.triangulate` takes, e.g. `calib.StereoRig`; x_right = R x_left + t).
+        depth_range: (near, far) [m], depths z in the (left) camera frame, beyond the port; near == far: one depth.
+        tol_px: the largest reprojection error allowed [px]; tol_mm: the largest 3D error a simplification may
+            add [mm] (a rig with `stereo`). Neither: tol_px = sigma_px / 3.
+        image_size: (width, height) [px]; None: the rig's own (`StereoRig.image_size`).
+        sigma_px: pixel noise [px] of the Cramér–Rao floor.
+        stereo: for a rig, the function that triangulates with each model; None: `flatport.reconstruct.
+            advise_stereo`, imported at the call (see the module docstring); False: no 3D rows, no midpoint row.
+        time_points: points (pairs) per timed call.
+    Returns: `Advice`.
+    """
+    t_start = time.perf_counter()
+    cams, extr = _subject(rig_or_camera)
+    depths = _depths(depth_range)
+    size = _image_size(image_size, rig_or_camera)
+    tol_px, tol_mm, sigma, tol_note = _tolerances(tol_px, tol_mm, sigma_px)
+    time_points = checks.integer(time_points, "time_points", 1000, 1 << 24, "points per timed call")
+    is_rig = extr is not None
+    if stereo is None:
+        stereo = _stereo_default() if is_rig else False
+    if stereo is not False and not callable(stereo):
+        raise TypeError(
+            f"stereo must be a function (flatport.reconstruct.advise_stereo) or False, got {stereo!r}"
+        )
+    if stereo is False:
+        stereo = None
+    notes = []
+    if tol_mm is not None and not (is_rig and stereo is not None):
+        raise ValueError(
+            "tol_mm needs 3D errors: a stereo rig (and stereo not False); for one camera give tol_px"
+        )
+    grid = _grid(size)
+    pixels = grid.reshape(-1, 2)
+    scenes = [_scene(c, pixels, depths) for c in cams]
+    fit_points = [s[0][s[1]] for s in scenes]
+    fit_pixels = [np.broadcast_to(pixels, s[1].shape + (2,))[s[1]] for s in scenes]
+    models, fit_s = _models(cams, fit_points, fit_pixels, size)
+
+    rows = {}
+    for key, per_cam in models.items():
+        errs = [_pixel_errors(m, s[0], s[1], pixels) for m, s in zip(per_cam, scenes, strict=True)]
+        pooled = np.concatenate([e[np.isfinite(e) | np.isinf(e)] for e in errs])
+        by_depth = np.max(np.stack([np.nanmax(e, axis=1) for e in errs]), axis=0)
+        worst = np.nanmax(errs[0], axis=0).reshape(GRID[1], GRID[0])
+        tiled = [_tile(p, time_points) for p in fit_points]
+        t_call = _time_call(lambda per_cam=per_cam, tiled=tiled: per_cam[0].camera.project(tiled[0]))
+        params = (
+            per_cam[0].params
+            if len(per_cam) == 1
+            else {f"camera_{i}": m.params for i, m in enumerate(per_cam)}
+        )
+        rows[key] = dict(
+            key=key,
+            name=_name(key),
+            kind="camera",
+            fitted=key in ("pinhole_dist", "one_interface", "normal_on_axis"),
+            median_px=float(np.median(pooled)),
+            p95_px=float(np.percentile(pooled, 95, method="higher")),  # (no interpolation between infs)
+            max_px=float(np.max(pooled)),
+            time_s=t_call,
+            by_depth_max_px=by_depth,
+            map_px=worst,
+            params=params,
+        )
+
+    triangulation = None
+    if is_rig and stereo is None:
+        notes.append("3D and length errors (and the midpoint row) were left out (stereo=False).")
+    if is_rig and stereo is not None:
+        triangulation = _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points)
+
+    _judge(rows, tol_px, tol_mm, sigma)
+    ordered = [AdviceRow(**rows[k]) for k in rows]
+    recommended = _cheapest([r for r in ordered if r.kind == "camera"])
+    if triangulation is not None:
+        mid, ref = rows["midpoint"], rows["exact"]
+        fast = mid["time_s"] <= MIN_SPEEDUP * ref["time_s"]
+        triangulation = "midpoint" if mid["meets"] and fast else "refined"
+    return Advice(
+        rows=tuple(ordered),
+        recommended=recommended,
+        triangulation=triangulation,
+        tol_px=tol_px,
+        tol_mm=tol_mm,
+        tol_note=tol_note,
+        depths=depths,
+        grid_pixels=grid,
+        image_size=size,
+        sigma_px=sigma,
+        is_rig=is_rig,
+        time_points=time_points,
+        fit_time_s=fit_s,
+        total_time_s=time.perf_counter() - t_start,
+        notes=tuple(notes),
+    )
+
+
+def _stereo_default():
+    """`flatport.reconstruct.advise_stereo`, imported here at the call: the core's one reach into a layer above
+    it (see the module docstring), kept out of import time so that `import flatport` has no cycle."""
+    import importlib
+
+    return importlib.import_module("flatport.reconstruct").advise_stereo
+
+
+def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points):
+    """Fill the 3D columns of every camera row (refined triangulation with that model) and add the midpoint row;
+    times become the triangulation's. Returns True."""
+    R, t = extr
+    pts, valid = scenes[0]
+    X, uv_r, idx, segments = _stereo_scene(cams, R, t, pts, valid, size)
+    if X.shape[0] < 2 or segments.shape[0] < 1:
+        raise ValueError("the right camera sees too few of the left camera's points over depth_range")
+    pixels = _grid(size).reshape(-1, 2)
+    D = valid.shape[0]
+    uv_l = np.broadcast_to(pixels, (D,) + pixels.shape).reshape(-1, 2)[idx]
+    L_true = np.linalg.norm(X[segments[:, 0]] - X[segments[:, 1]], axis=1)
+    exact = _model_rig(models["exact"], R, t)
+    base = stereo(exact, uv_l, uv_r, segments, method="refined", sigma_px=sigma, time_pairs=time_points)
+    floor = np.sqrt(np.trace(np.asarray(base.covariance), axis1=1, axis2=2))
+    floor_len = np.asarray(base.sigma_lengths) / L_true
+    dist = np.linalg.norm(X, axis=1)
+    common = dict(
+        floor3d_pct=float(np.median(100 * floor / dist)), len_floor_pct=float(np.median(100 * floor_len))
+    )
+    for key, per_cam in models.items():
+        rig = exact if key == "exact" else _model_rig(per_cam, R, t)
+        out = (
+            base
+            if key == "exact"
+            else stereo(rig, uv_l, uv_r, segments, method="refined", sigma_px=sigma, time_pairs=time_points)
+        )
+        rows[key].update(_stereo_stats(out, per_cam[0], X, floor, segments, L_true, sigma), **common)
+        rows[key]["time_s"] = out.time_s
+    mid = stereo(exact, uv_l, uv_r, segments, method="midpoint", sigma_px=sigma, time_pairs=time_points)
+    rows["midpoint"] = dict(
+        key="midpoint",
+        name=_name("midpoint"),
+        kind="triangulation",
+        fitted=False,
+        median_px=float("nan"),
+        p95_px=float("nan"),
+        max_px=float("nan"),
+        time_s=mid.time_s,
+        **_stereo_stats(mid, models["exact"][0], X, floor, segments, L_true, sigma),
+        **common,
+    )
+    return True
+
+
+def _judge(rows, tol_px, tol_mm, sigma):
+    for r in rows.values():
+        ok = True
+        if r["kind"] == "camera":
+            if tol_px is not None:
+                ok &= r["max_px"] <= tol_px
+            if tol_mm is not None:
+                ok &= r.get("excess3d_mm", np.inf) <= tol_mm
+        else:
+            if tol_px is not None:
+                ok &= r["ratio3d_p95"] <= np.sqrt(1.0 + (tol_px / sigma) ** 2)
+            if tol_mm is not None:
+                ok &= r["excess3d_mm"] <= tol_mm
+        r["meets"] = bool(ok)
+
+
+def _cheapest(rows):
+    exact = next(r for r in rows if r.key == "exact")
+    ok = [r for r in rows if r.meets and (r.key == "exact" or r.time_s <= MIN_SPEEDUP * exact.time_s)]
+    return min(ok, key=lambda r: r.time_s).key if ok else "exact"
