@@ -21,6 +21,7 @@ _COMMAND_MODULES = (
     "flatport.cli.match",
     "flatport.cli.dense",
     "flatport.cli.convert",
+    "flatport.cli.advise",
 )
 
 EXIT_FAILURE = 1  # an expected failure (its message says what to change)

@@ -178,3 +178,9 @@ IO_ROUND_TRIP_PX = 1e-8
 # A fitted lens conversion's stated error (its worst over a 41 x 31 grid of the image) may be exceeded between
 # the grid's nodes: the measured worst on scene points stays within this factor of it.
 IO_STATED_ERROR_MARGIN = 1.25
+# --- test_advise.py (flatport.advise). The exact model's own reprojection error [px]: the refrax round trip,
+# measured <= 6e-13 px over 1280 x 960 at 1-3 m; 1e-9 as the other round-trip tests.
+ADVISE_EXACT_PX = 1e-9
+# The best pinhole's largest error per depth, a camera centred on the interface (d = 1 um): central but for d,
+# so the error varies with depth by ~(r - 1) d / z relative; measured 0.0085 (1 to 3 m).
+ADVISE_CENTRAL_SPREAD = 0.02
