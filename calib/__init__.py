@@ -21,6 +21,7 @@ from ._rig_fit import calibrate_rig as calibrate_rig
 from ._rig_result import RigResult as RigResult
 from ._serial import camera_from_dict as camera_from_dict
 from ._serial import camera_to_dict as camera_to_dict
+from ._serial import jsonable as jsonable
 from ._solve import LMTolerances as LMTolerances
 from ._stereo import StereoResult as StereoResult
 from ._stereo import calibrate_stereo as calibrate_stereo

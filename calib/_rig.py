@@ -8,8 +8,6 @@ whose reference is the left camera, so x_right = R x_left + t (cv2.stereoCalibra
 
 import dataclasses
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -21,19 +19,6 @@ from ._serial import camera_from_dict, camera_to_dict
 
 RIG_SCHEMA = "flatport.rig/1"
 SCHEMA = "flatport.stereo_rig/1"
-
-
-def _write_atomically(path, text):
-    """Write text to path through a temporary file in its folder, renamed when complete (no half file)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _read_json(path):
@@ -158,7 +143,7 @@ class Rig:
 
     def save(self, path):
         """Write the rig as JSON (atomically: a temporary file renamed, so a failure leaves no half file)."""
-        _write_atomically(path, json.dumps(self.to_dict(), indent=2))
+        flatport.atomic.write_text(path, json.dumps(self.to_dict(), indent=2, allow_nan=False))
 
     @classmethod
     def load(cls, path):

@@ -13,8 +13,8 @@ def jsonable(x):
         return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return [jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return jsonable(x.tolist())
+    if isinstance(x, np.ndarray) or (hasattr(x, "__array__") and hasattr(x, "dtype")):  # numpy, jax
+        return jsonable(np.asarray(x).tolist())
     if isinstance(x, (np.floating, float)):
         x = float(x)
         return x if np.isfinite(x) else None

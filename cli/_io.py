@@ -9,8 +9,8 @@ files are removed and nothing that was there before changes.
 """
 
 import contextlib
+import json
 import os
-import tempfile
 from pathlib import Path
 
 
@@ -78,6 +78,13 @@ class Outputs:
 
         self._queue.append((Path(path), write, False))
 
+    def add_json(self, path, doc):
+        """A JSON document: numpy and jax arrays as lists, and every value that is not finite (NaN, inf) as
+        null, which JSON has (it has no NaN): readers take null as "not determined"."""
+        from flatport.calib import jsonable
+
+        self.add_text(path, json.dumps(jsonable(doc), indent=2, allow_nan=False))
+
     def add_stream(self, path, write_to):
         """write_to(file object) writes the file's text (large outputs, written row by row)."""
 
@@ -96,14 +103,14 @@ class Outputs:
     def commit(self):
         """Write every queued file to a temporary file next to its target, then rename all of them; on any
         failure remove the temporary files (and folders this call created) and re-raise."""
+        from flatport import atomic
+
         temps, made = [], []
         try:
             for path, write, external in self._queue:
                 made += _make_folder(path.parent)
-                fd, tmp = tempfile.mkstemp(
-                    prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent
-                )
-                os.close(fd)
+                # the umask's mode, a name that says which process made it (a killed run's is removed here)
+                tmp = atomic.temporary_beside(path)
                 temps.append((tmp, path))
                 write(tmp)
                 # cv2's FileStorage reports some failures only by not writing
@@ -129,12 +136,6 @@ def write_all(writers):
     for path, write in writers.items():
         outputs.add_file(path, write)
     outputs.commit()
-
-
-def _umask():
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _make_folder(folder):

@@ -274,9 +274,9 @@ def _write_outputs(args, res, out, views):
     from flatport import opencv_adapter
 
     outputs = _io.Outputs()
-    outputs.add_text(args.out, json.dumps(out, indent=2))
+    outputs.add_json(args.out, out)
     if args.report and views.detections is not None:
-        outputs.add_text(args.report, json.dumps(views.report(), indent=2))
+        outputs.add_json(args.report, views.report())
     if args.yaml:
         p = res.port
         doc = dict(

@@ -13,7 +13,6 @@ image_height, avg_reprojection_error (as OpenCV's calibration sample writes it).
 residual vectors per view. Written only after a successful calibration.
 """
 
-import json
 import sys
 from pathlib import Path
 
@@ -85,7 +84,7 @@ def run(args):
         detection=report,
     )
     outputs = _io.Outputs()
-    outputs.add_text(args.out, json.dumps(out, indent=2))
+    outputs.add_json(args.out, out)
     if args.yaml:
         doc = dict(
             image_width=int(size[0]),
@@ -97,7 +96,7 @@ def run(args):
         )
         outputs.add_file(args.yaml, lambda tmp: opencv_adapter.write_yaml(tmp, doc))
     if args.report:
-        outputs.add_text(args.report, json.dumps(report, indent=2))
+        outputs.add_json(args.report, report)
     if args.overlays:
         reproj = [
             opencv_adapter.project_points(o, r, t, K, dist)

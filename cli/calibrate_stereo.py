@@ -1,6 +1,5 @@
 """`flatport calibrate-stereo`: a rig of two flat-port housings (its options and inputs: see `calibrate`)."""
 
-import json
 
 import numpy as np
 
@@ -118,9 +117,9 @@ def _stereo_outputs(args, res, out, report, objs, sides):
     from flatport import opencv_adapter
 
     outputs = _io.Outputs()
-    outputs.add_text(args.out, json.dumps(out, indent=2))
+    outputs.add_json(args.out, out)
     if args.report and report is not None:
-        outputs.add_text(args.report, json.dumps(report, indent=2))
+        outputs.add_json(args.report, report)
     if args.yaml:
         doc = dict(
             K1=np.asarray(res.rig.left.K),

@@ -7,7 +7,6 @@ synthetic fish; dense stereo of a rendered fish scene with the calibrated rig. P
 JSON, YAML, PLY and PNG outputs under ./flatport-demo/.
 """
 
-import json
 import time
 
 import numpy as np
@@ -154,7 +153,7 @@ def _calibration_step(rig, obj, found_l, found_r, stage, summary):
         dict(zip(("parameter", "true", "estimated", "sigma"), r, strict=True)) for r in rows
     ]
     summary["calibration_rms_px"] = float(res.rms)
-    outputs.add_text(out / "rig.json", json.dumps(est.to_dict(), indent=2))
+    outputs.add_json(out / "rig.json", est.to_dict())
     rig_yaml = {
         "K1": np.asarray(est.left.K),
         "dist1": np.asarray(est.left.dist),
@@ -247,7 +246,7 @@ def run(args):
     summary["dense"] = _dense_step(rig, est, stage, out, args.seed)
     summary["stage_seconds"] = stage.times
     summary["total_seconds"] = float(sum(stage.times.values()))
-    outputs.add_text(out / "summary.json", json.dumps(summary, indent=1, default=float))
+    outputs.add_json(out / "summary.json", summary)
     outputs.commit()
     print(
         f"[demo] total {summary['total_seconds']:.1f} s; wrote {out}/summary.json, rig.json, rig.yaml, points.ply, "

@@ -10,7 +10,6 @@ cluster (every worker must see the files); otherwise on this machine's threads.
 import glob
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -106,9 +105,10 @@ def _meta():
 
 def _write_parts(out, parts_iter):
     """Write pandas result tables, in order, to `out` (.csv or .parquet) via a temporary file + rename."""
+    from flatport import atomic
+
     out = Path(out)
-    fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out.parent or ".")
-    os.close(fd)
+    tmp = atomic.temporary_beside(out)
     n = n_ok = 0
     try:
         if out.suffix.lower() == ".parquet":

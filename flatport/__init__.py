@@ -3,6 +3,7 @@
 Public API (everything else is private). Importing flatport enables float64 in JAX.
 """
 
+from . import _atomic as atomic  # noqa: F401  (files written whole, with the umask's mode)
 from . import _checks as checks  # noqa: F401  (the input contract of the entry points)
 from . import _config  # noqa: F401
 from ._blocks import BLOCK_ROWS as BLOCK_ROWS

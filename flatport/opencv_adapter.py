@@ -6,7 +6,15 @@ rvec/tvec (3,) with x_cam = R(rvec) x_obj + tvec, K (3, 3), dist a vector of Ope
 OpenCV's N x 1 x 2 layouts, float32 requirements and column vectors stay inside this module.
 """
 
+import contextlib
+import os
+import re
+import sys
+import tempfile
+import threading
+
 import cv2
+import cv2.utils.logging as _cv_logging
 import numpy as np
 
 _DIST_LENGTHS = (0, 4, 5, 8, 12, 14)
@@ -291,6 +299,63 @@ def can_read_image(path) -> bool:
         return False
 
 
+# The decoders' own complaints: OpenCV's logging (its [ERROR]/[ WARN] lines) and the codec libraries', which
+# write straight to the process's stderr (libjpeg's "Premature end of JPEG file" for a truncated JPEG, whose
+# missing part it paints grey and returns as an image). Neither may reach the user's terminal: a bad image is
+# the one ValueError line of the caller. Messages that mean the file is damaged make the read a failure.
+_DECODE_LOCK = threading.Lock()  # fd 2 is the process's: one decode at a time captures it
+_DAMAGED = re.compile(r"premature end|corrupt|truncat|unexpected end|bad huffman|not a jpeg|error", re.I)
+
+
+@contextlib.contextmanager
+def _quiet_decoder(messages):
+    """OpenCV's logging silenced and the C-level stderr captured around a decode; what the codec libraries
+    wrote is appended to `messages` (one string, whitespace collapsed). Where fd 2 cannot be redirected
+    (no such descriptor), only the logging is silenced."""
+    with _DECODE_LOCK:
+        level = _cv_logging.getLogLevel()
+        _cv_logging.setLogLevel(_cv_logging.LOG_LEVEL_SILENT)
+        try:
+            with contextlib.suppress(ValueError, OSError):
+                sys.stderr.flush()
+            try:
+                saved = os.dup(2)
+            except OSError:
+                yield
+                return
+            with tempfile.TemporaryFile() as captured:
+                os.dup2(captured.fileno(), 2)
+                try:
+                    yield
+                finally:
+                    os.dup2(saved, 2)
+                    os.close(saved)
+                    captured.seek(0)
+                    text = " ".join(captured.read().decode("utf-8", "replace").split())
+                    if text:
+                        messages.append(text)
+        finally:
+            _cv_logging.setLogLevel(level)
+
+
+def _imread(path, flags=cv2.IMREAD_UNCHANGED):
+    """cv2.imread without a word on stderr; ValueError naming the file if it cannot be decoded or the decoder
+    says it is damaged (truncated, corrupt)."""
+    messages = []
+    with _quiet_decoder(messages):
+        try:
+            img = cv2.imread(str(path), flags)
+        except cv2.error as err:  # a decoder that throws instead of returning None
+            messages.insert(0, " ".join(str(err).split()))
+            img = None
+    said = f" (decoder: {messages[0][:200]})" if messages else ""
+    if img is None:
+        raise ValueError(f"{path}: OpenCV could not read it as an image{said}")
+    if messages and _DAMAGED.search(messages[0]):
+        raise ValueError(f"{path}: the image file is damaged (truncated or corrupt){said}")
+    return img
+
+
 def read_image_gray(path) -> np.ndarray:
     """Any image cv2.imread reads (png, jpg, bmp, tif, pgm, ...; 8/16-bit or float; grey, colour or with
     alpha) as an 8-bit grey (H, W) array for the corner detectors.
@@ -299,9 +364,7 @@ def read_image_gray(path) -> np.ndarray:
     minimum and maximum onto 0..255: a 12-bit sensor saved as 16-bit would otherwise use 16 of the 256 levels.
     EXIF orientation is ignored (the calibration is of the sensor's pixel grid).
     """
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError(f"{path}: OpenCV could not read it as an image")
+    img = _imread(path)
     if img.ndim == 3:
         channels = img.shape[2]
         if channels == 1:
@@ -449,9 +512,7 @@ def read_image(path, grey=False) -> np.ndarray:
     ValueError if unreadable."""
     if grey:
         return read_image_gray(path)
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError(f"{path}: not a readable image file")
+    img = _imread(path)
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
     return img

@@ -283,6 +283,17 @@ def _split_args(args):
     if len(args) == 3 and all(hasattr(args[0], a) for a in ("left", "right", "R", "t")):
         rig = args[0]
         return rig.left, rig.right, rig.R, rig.t, args[1], args[2]
+    if args and hasattr(args[0], "stereo_rig") and hasattr(args[0], "names"):  # a calib.RigResult
+        names = ", ".join(repr(n) for n in args[0].names)
+        raise ValueError(
+            f"triangulate takes two cameras; got a calibration result of {len(args[0].names)} cameras ({names}): "
+            "pass result.stereo_rig(a, b) for the cameras a and b that saw the points"
+        )
+    if args and hasattr(args[0], "pair") and not hasattr(args[0], "left"):  # a calib.Rig of C cameras
+        raise ValueError(
+            f"triangulate takes two cameras; got a Rig of {len(args[0].cameras)} cameras: pass rig.pair(i, j), "
+            "the StereoRig of cameras i and j (x_j = R x_i + t), for the two that saw the points"
+        )
     if len(args) != 6:
         raise ValueError(
             "triangulate takes (left, right, R, t, uv_left, uv_right) or (rig, uv_left, uv_right) with a rig "

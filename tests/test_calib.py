@@ -223,6 +223,10 @@ def test_cramer_rao_bound_fronto_parallel_views_correlate_d_and_r():
     assert crb_f.std["distance"] > 2 * crb.std["distance"]
 
 
+def _not_json(token):
+    raise ValueError(f"{token} is not JSON")
+
+
 def test_cli_calibrate_from_corners_json(tmp_path, small_scene):
     from flatport.cli.main import main
 
@@ -240,7 +244,7 @@ def test_cli_calibrate_from_corners_json(tmp_path, small_scene):
     out = tmp_path / "result.json"
     rc = main(["calibrate", "--corners", str(corners), "--ratio", "1.333", "--out", str(out)])
     assert rc == 0
-    r = json.loads(out.read_text())
+    r = json.loads(out.read_text(), parse_constant=_not_json)  # null where a value is not finite, never NaN
     crb = _crb(s, free=("normal", "distance"))
     assert abs(r["port"]["distance"] - 0.05) < CRB_SIGMAS * crb.std["distance"]
     assert r["solver"]["success"]

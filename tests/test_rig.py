@@ -11,7 +11,7 @@ import json
 import numpy as np
 import pytest
 
-from flatport import calib
+from flatport import calib, reconstruct
 from flatport.data_synth import checkerboard_points, multicam
 from flatport.data_synth.rig import stereo_rig, stereo_views
 from flatport.data_synth.views import TYPICAL_K
@@ -52,7 +52,14 @@ def test_shared_interface_recovers_the_water_plane(water_scene):
             e = res.cam_from_ref[name][1][i] - s["rig"][name][1][i]
             assert abs(e) < RIG_CRB_SIGMAS * crb.std[f"{name}_t{i}"]
     assert res.rms < 2 * 0.3 and res.per_frame_rms.shape == (8, 3)
-    json.dumps(res.to_dict())  # JSON-ready
+    json.dumps(res.to_dict(), allow_nan=False)  # JSON-ready (null, never NaN)
+    # three cameras are not a stereo pair: triangulate names the way to one (it said "got 3 positional arguments")
+    uv = np.zeros((2, 2))
+    with pytest.raises(ValueError, match=r"3 cameras \('cam0', 'cam1', 'cam2'\).*result\.stereo_rig\(a, b\)"):
+        reconstruct.triangulate(res, uv, uv)
+    with pytest.raises(ValueError, match=r"Rig of 3 cameras: pass rig\.pair\(i, j\)"):
+        reconstruct.triangulate(res.rig, uv, uv)
+    reconstruct.triangulate(res.stereo_rig("cam0", "cam2"), uv, uv)  # the way it names works
 
 
 @pytest.fixture(scope="module")
