@@ -44,6 +44,8 @@ def check_output_folder(path, option):
 
 def _check_folder(folder, option, path):
     folder = folder if str(folder) else Path(".")
+    if folder.exists() and not folder.is_dir():
+        raise CommandError(f"{option} {path}: {folder} is a file, not a folder")
     if not folder.is_dir():
         raise CommandError(f"{option} {path}: folder {folder} does not exist")
     if not os.access(folder, os.W_OK | os.X_OK):

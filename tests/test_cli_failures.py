@@ -5,6 +5,7 @@ read. Every case runs the real command (`flatport.cli.main.main`) in a temporary
 """
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -80,6 +81,18 @@ def test_out_naming_a_folder_leaves_no_temporary_file(scene, tmp_path, capsys):
     assert _files_in(tmp_path) == ["here.csv"]
 
 
+def test_out_under_a_regular_file(scene, tmp_path, capsys):
+    """The output check as any user, root included (no permission bit stops root): a folder that is a file."""
+    (tmp_path / "afile").write_text("x")
+    rc, err = _run(capsys, *_tri(scene, tmp_path / "afile" / "p.csv"))
+    _one_line_failure(rc, err, "is a file, not a folder")
+    assert _files_in(tmp_path) == ["afile"] and (tmp_path / "afile").read_text() == "x"
+
+
+@pytest.mark.skipif(
+    hasattr(os, "geteuid") and os.geteuid() == 0,
+    reason="root writes through permission bits; test_out_under_a_regular_file runs the output check as root",
+)
 def test_out_in_a_folder_that_cannot_be_written(scene, tmp_path, capsys):
     ro = tmp_path / "ro"
     ro.mkdir()
@@ -88,8 +101,6 @@ def test_out_in_a_folder_that_cannot_be_written(scene, tmp_path, capsys):
         rc, err = _run(capsys, *_tri(scene, ro / "p.csv"))
     finally:
         ro.chmod(0o700)
-    if rc == 0:  # running as root: permissions are not enforced
-        pytest.skip("the folder is writable for this user (root)")
     _one_line_failure(rc, err, "not writable")
 
 

@@ -34,8 +34,7 @@ from tests.tolerances import (
 EPS = np.finfo(np.float64).eps
 N_PER_FAMILY = 300
 METHODS = ("halley", "closed_form", "newton", "numpy_roots", "bisection")
-refrax_2d_yu = getattr(flatport, "refrax_2d_yu", None)
-needs_solver = pytest.mark.skipif(refrax_2d_yu is None, reason="flatport.refrax_2d_yu not there yet")
+refrax_2d_yu = flatport.refrax_2d_yu  # a missing export fails the module, it does not skip it
 
 
 @pytest.fixture(scope="module")
@@ -210,7 +209,6 @@ def test_relative_error_zeros():
 # (a) default method within a few kappa*eps; (b) every method exact at the special cases
 
 
-@needs_solver
 @pytest.mark.parametrize("name", FAMILIES)
 def test_default_method_within_kappa_eps(name, families, references):
     fam, ref = families[name], references[name]
@@ -239,7 +237,6 @@ def _special_sets():
     }
 
 
-@needs_solver
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("case", list(_special_sets()))
 def test_every_method_exact_at_special_cases(method, case):
