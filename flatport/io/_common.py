@@ -1,14 +1,12 @@
 """What the readers and writers share: errors that name the file and the line or key, whitespace-token
 readers that remember line numbers, full-precision numbers, the files a writer produces, and rotations."""
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from flatport import rotations_from_rvecs
-from flatport.calib._rig import _write_atomically
+from flatport._atomic import write_text, writing
 
 
 def bad(path, where, expected, got=None):
@@ -83,16 +81,10 @@ def save_files(files):
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         if isinstance(content, str):
-            _write_atomically(path, content)
+            write_text(path, content)
             continue
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
-        os.close(fd)
-        try:
-            content(tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with writing(path) as tmp:
+            content(str(tmp))
 
 
 def rotation_from_quaternion_wxyz(q):
