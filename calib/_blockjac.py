@@ -8,8 +8,11 @@ on that; Optimistix's linearisation and `jax.jacfwd` then materialise the full J
 einsums instead of one tangent pass per parameter (about 9x fewer passes for 20 views).
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
+import numpy as np
 from jax.custom_derivatives import SymbolicZero
 from jax.flatten_util import ravel_pytree
 
@@ -82,3 +85,85 @@ def _args_jvp(core, g, poses, args, targs):
         return core(g, poses, jax.tree_util.tree_unflatten(treedef, full))
 
     return jax.jvp(of_live, [leaves[i] for i in live], [t_leaves[i] for i in live])[1]
+
+
+# ------------------------------------------------------------------------- the damped step, frame by frame
+
+
+class FrameSchur(lx.AbstractLinearSolver):
+    """Lineax solver for the damped Gauss-Newton step of a frame-structured least squares, by the Schur
+    complement over the frames (as in bundle adjustment).
+
+    The operator is the one Optimistix's Levenberg–Marquardt builds, y -> (J y, sqrt(lambda) y) (a plain J
+    is taken too), on a flat parameter vector y = [G shared entries, then (V, 6) board poses row by row], and
+    the residuals are (C, V, R): camera-major, frame v's rows in each camera's block, as `rig_residuals` and
+    `_lens` lay them out. A pose moves only its own frame's rows, so J is read with G + 6 products (one per
+    shared column, one per pose component for every frame at once: column compression) and the normal
+    equations are per frame a pose block U_v (6, 6) and a coupling W_v (6, G), and one shared block (G, G).
+    The step eliminates the poses: (G, G) and V (6, 6) Cholesky factors, work linear in V where the dense
+    normal equations grow as V^2 to form and V^3 to solve.
+    """
+
+    n_frames: int = eqx.field(static=True)
+    n_cameras: int = eqx.field(static=True)
+
+    @staticmethod
+    def _parts(out):
+        return out if isinstance(out, tuple) else (out, None)
+
+    def _by_frame(self, rows):
+        """Rows (C V R, ...) -> (V, C R, ...): each frame's rows over all cameras."""
+        V, C = self.n_frames, self.n_cameras
+        r = rows.reshape((C, V, -1) + rows.shape[1:])
+        return jnp.swapaxes(r, 0, 1).reshape((V, -1) + rows.shape[1:])
+
+    def init(self, operator, options):
+        del options
+        n = operator.in_structure().shape[0]
+        V = self.n_frames
+        G = n - 6 * V
+        basis = np.zeros((G + 6, n))
+        basis[:G, :G] = np.eye(G)
+        basis[G:, G:] = np.tile(np.eye(6), V)  # row k: component k of every frame's pose
+        Jb, Db = self._parts(jax.vmap(operator.mv)(jnp.asarray(basis)))
+        Jf = self._by_frame(Jb.T)  # (V, C R, G + 6)
+        Jg, Jp = Jf[..., :G], Jf[..., G:]
+        if Db is None:
+            dg2, dp2 = jnp.zeros(G), jnp.zeros((V, 6))
+        else:  # the damping rows: a diagonal, read off the same products
+            dg2 = jnp.diagonal(Db[:G, :G]) ** 2
+            dp2 = jnp.einsum("kvk->vk", Db[G:, G:].reshape(6, V, 6)) ** 2
+        U = jnp.einsum("vrk,vrl->vkl", Jp, Jp) + jax.vmap(jnp.diag)(dp2)
+        W = jnp.einsum("vrk,vrg->vkg", Jp, Jg)
+        Lu = jnp.linalg.cholesky(U)
+        UiW = jax.vmap(lambda L, B: jax.scipy.linalg.cho_solve((L, True), B))(Lu, W)
+        S = jnp.einsum("vrg,vrh->gh", Jg, Jg) + jnp.diag(dg2) - jnp.einsum("vkg,vkh->gh", W, UiW)
+        Ls = jnp.linalg.cholesky(S)
+        return Jg, Jp, jnp.sqrt(dg2), jnp.sqrt(dp2), Lu, UiW, Ls
+
+    def compute(self, state, vector, options):
+        del options
+        Jg, Jp, dg, dp, Lu, UiW, Ls = state
+        res, z = self._parts(vector)
+        rv = self._by_frame(res)  # (V, C R)
+        gp = jnp.einsum("vrk,vr->vk", Jp, rv)
+        gg = jnp.einsum("vrg,vr->g", Jg, rv)
+        G = gg.shape[0]
+        if z is not None:  # A^T b for b = (residual, z): the damping rows add D z
+            gg = gg + dg * z[:G]
+            gp = gp + dp * z[G:].reshape(-1, 6)
+        Uig = jax.vmap(lambda L, b: jax.scipy.linalg.cho_solve((L, True), b))(Lu, gp)  # U_v^-1 g_v
+        xg = jax.scipy.linalg.cho_solve((Ls, True), gg - jnp.einsum("vkg,vk->g", UiW, gp))
+        xp = Uig - jnp.einsum("vkg,g->vk", UiW, xg)
+        x = jnp.concatenate([xg, xp.reshape(-1)])
+        ok = jnp.all(jnp.isfinite(x))
+        return x, lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.singular), {}
+
+    def transpose(self, state, options):
+        raise NotImplementedError("FrameSchur solves the damped LM step only (nothing differentiates it)")
+
+    def conj(self, state, options):
+        raise NotImplementedError("FrameSchur solves the damped LM step only (nothing differentiates it)")
+
+    def assume_full_rank(self):
+        return True

@@ -8,7 +8,6 @@ import numpy as np
 
 import flatport
 
-from ._host_fit import host_ready, residuals_and_valid, run_lm_host
 from ._params import (
     CameraParams,
     PortParams,
@@ -140,16 +139,11 @@ class CalibProblem:
         return jax.device_put(ResidualArgs(start, free, data))
 
     def fit(self, start, free, weights=None, loose=False):
-        """LM from `start` with the entries of the bool tree `free` free: a `Fit`. On the host (`_host_fit`)
-        when the native kernels take the problem, else the traced optimistix solve (`_solve`)."""
-        if host_ready(self, start):
-            return run_lm_host(self, start, free, weights, loose, self.tolerances)
+        """LM from `start` with the entries of the bool tree `free` free: a `Fit` (`_solve.run_lm`)."""
         return run_lm(self.args(start, free, weights), loose, self.tolerances)
 
     def residuals(self, params, weights=None):
         """Flat weighted residuals (`_residuals.rig_residuals`) at params, numpy."""
-        if host_ready(self, params):
-            return residuals_and_valid(self, params, self.weights(weights))[0]
         return np.asarray(residuals_jit(params, self.args(params, held_mask(params), weights)))
 
     def raw_residual_norms(self, params):

@@ -22,7 +22,6 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import lineax as lx
 import numpy as np
 import optimistix as optx
 
@@ -31,6 +30,7 @@ from flatport import _config  # noqa: F401
 
 from ._blockjac import blockwise
 from ._problem import pad_views
+from ._solve import make_solver
 from ._threads import single_threaded_blas
 
 DIST_NAMES = ("k1", "k2", "p1", "p2", "k3")
@@ -83,7 +83,7 @@ def _residuals(z, args):
 
 @jax.jit
 def _solve(z0, args):
-    solver = optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL, linear_solver=lx.Normal(lx.Cholesky()))
+    solver = make_solver(jnp.array([RTOL, ATOL]), args[2].shape[0])  # the calibration's one engine
     sol = optx.least_squares(_residuals, solver, z0, args=args, throw=False, max_steps=MAX_STEPS)
     z = jnp.where(args[1], sol.value, z0)
     return (

@@ -102,20 +102,29 @@ def check_layers(layers):
     return np.asarray(thick, np.float64), np.asarray(rats, np.float64)
 
 
-def _round_up(n, q):
-    return -(-n // q) * q
+def bucket(n, quantum):
+    """n rounded up to the next size of the series quantum * {1, 2, 3, ...} up to 8 quanta, then four sizes
+    per doubling (8, 10, 12, 14, 16, 20, 24, 28, 32, ... quanta): padding adds at most 25 % (12.5 % on
+    average) and data sets of similar size share one shape, so one compiled solver (loaded from the persistent
+    compilation cache in a new process) serves them."""
+    q = -(-int(n) // quantum)
+    if q <= 8:
+        return max(q, 1) * quantum
+    step = 1 << (q.bit_length() - 3)  # a quarter of the largest power of two <= q
+    return -(-q // step) * step * quantum
 
 
-# Views and corners are padded up to multiples of these, so that scenes of similar size share one compiled
-# solver (compilation costs tens of seconds per shape; padding costs little at run time).
+# Views and corners are padded up to these buckets (`bucket`) with zero-weight rows, so that scenes of similar
+# size share one compiled solver. The damped step is solved frame by frame (`_blockjac.FrameSchur`), so a
+# padded frame costs what a real one costs, no more.
 VIEW_BUCKET = 4
 CORNER_BUCKET = 8
 
 
 def pad_views(objs, imgs):
     """Pad ragged views to (V_pad, M_pad, ...) arrays plus weights (V_pad, M_pad) (1 real, 0 padding)."""
-    V = _round_up(len(objs), VIEW_BUCKET)
-    M = _round_up(max(len(o) for o in objs), CORNER_BUCKET)
+    V = bucket(len(objs), VIEW_BUCKET)
+    M = bucket(max(len(o) for o in objs), CORNER_BUCKET)
     obj = np.zeros((V, M, 3))
     img = np.zeros((V, M, 2))
     w = np.zeros((V, M))

@@ -175,7 +175,7 @@ class StereoRig(Rig):
     """Two refractive cameras and right_from_left: x_right = R @ x_left + t (the left camera is the reference)."""
 
     def __init__(self, left, right, R, t, image_size=None):
-        R, t = flatport.checks.stereo_rig(left, right, R, t)
+        R, t = flatport.stereo_rig_parts(left, right, R, t)
         super().__init__((left, right), (np.eye(3), R), (np.zeros(3), t), image_size)
 
     left = entry("cameras", 0, "The left camera (the reference).")

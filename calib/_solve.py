@@ -12,11 +12,11 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import lineax as lx
 import numpy as np
 import optimistix as optx
 from jax.flatten_util import ravel_pytree
 
+from ._blockjac import FrameSchur
 from ._params import tree_where_numpy
 from ._residuals import ResidualArgs, rig_residuals
 
@@ -51,12 +51,15 @@ class LMTolerances(NamedTuple):
     loose_atol: float = LOOSE_ATOL
 
 
-def _make_solver(tol):
+def make_solver(tol, n_frames, n_cameras=1):
+    """Optimistix's Levenberg–Marquardt with the damped step solved frame by frame (`FrameSchur`), on a flat
+    vector [shared entries, (n_frames, 6) board poses] and residuals (n_cameras, n_frames, R)."""
     # Tolerances enter as traced scalars, so tight and loose solves share one compilation. The damped step
-    # is solved by Cholesky on the normal equations: about 3x cheaper per step than lineax's default QR of
-    # the stacked [J; sqrt(lambda) I] (bench: calibration), and the damping keeps the system positive
-    # definite even with the zero columns of held parameters.
-    solver = optx.LevenbergMarquardt(rtol=tol[0], atol=tol[1], linear_solver=lx.Normal(lx.Cholesky()))
+    # eliminates the board poses (Schur complement): the damping keeps every block positive definite even
+    # with the zero columns of held parameters, and the work grows linearly with the views.
+    solver = optx.LevenbergMarquardt(
+        rtol=tol[0], atol=tol[1], linear_solver=FrameSchur(n_frames=n_frames, n_cameras=n_cameras)
+    )
     # Grow the step size (shrink the damping) once the cost falls by 3/4 of the predicted reduction, not
     # optimistix's 0.99, which kept LM damped for ~10 steps after every start.
     return eqx.tree_at(lambda s: s.search, solver, optx.ClassicalTrustRegion(high_cutoff=GROW_RATIO))
@@ -65,6 +68,8 @@ def _make_solver(tol):
 def _flat_residuals(args):
     """(y, args) -> residuals on the flattened parameters, and the flat start y0."""
     y0, unravel = ravel_pytree(args.start)
+    # `FrameSchur` reads the flat vector as [shared entries, board poses]: ref_from_board is the last leaf
+    assert jax.tree_util.tree_leaves(args.start)[-1] is args.start.ref_from_board
     return (lambda y, a: rig_residuals(unravel(y), a)), y0, unravel
 
 
@@ -76,7 +81,8 @@ CALIB_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 @partial(jax.jit, compiler_options=CALIB_COMPILER_OPTIONS)
 def _solve(args, tol):
     fn, y0, unravel = _flat_residuals(args)
-    sol = optx.least_squares(fn, _make_solver(tol), y0, args=args, throw=False, max_steps=MAX_STEPS)
+    solver = make_solver(tol, args.start.ref_from_board.shape[0], len(args.data.cameras))
+    sol = optx.least_squares(fn, solver, y0, args=args, throw=False, max_steps=MAX_STEPS)
     # LM's state holds the residuals and the linearisation at the solution: returning them spares a residual
     # and a Jacobian program (a compilation each) in every calibration
     f_info = sol.state.f_info

@@ -10,6 +10,7 @@ from ._blocks import map_row_blocks as map_row_blocks
 from ._camera import RefractiveCamera as RefractiveCamera
 from ._camera import project_numpy as project_numpy
 from ._camera import refract_direction as refract_direction
+from ._camera import stereo_rig_parts as stereo_rig_parts
 from ._config import COMPILER_OPTIONS as COMPILER_OPTIONS
 from ._config import compilation_cache_dir as compilation_cache_dir
 from ._config import enable_compilation_cache as enable_compilation_cache

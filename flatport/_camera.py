@@ -586,3 +586,15 @@ _project_jit = _config.filter_jit(
 )
 _project_robust_jit = _config.filter_jit(lambda cam, points: cam._project_kernel(points, robust=True)[:2])
 _backproject_jit = _config.filter_jit(RefractiveCamera._backproject)
+
+
+def stereo_rig_parts(left, right, R, t):
+    """The parts of a stereo rig, checked: two `RefractiveCamera`s and right_from_left (x_right = R x_left + t;
+    R a rotation, t a finite (3,) [m]). Returns (R, t) as float64 numpy arrays; ValueError/TypeError naming
+    the part otherwise."""
+    checks.instance(left, "left", RefractiveCamera, "flatport.RefractiveCamera")
+    checks.instance(right, "right", RefractiveCamera, "flatport.RefractiveCamera")
+    if checks.is_traced((R, t)):
+        raise TypeError("R and t of a stereo rig must be concrete arrays, not traced values")
+    R, t = checks.extrinsics(R, t)
+    return np.asarray(R), np.asarray(t)

@@ -248,16 +248,3 @@ def covariances(value, name, n):
                 f"{lam[np.argmax(bad)]:.3g}; mark an unknown covariance with NaN instead"
             )
     return cov
-
-
-def stereo_rig(left, right, R, t):
-    """The parts of a stereo rig: two `RefractiveCamera`s and right_from_left (x_right = R x_left + t; R a
-    rotation, t a finite (3,) [m]). Returns (R, t) as float64 numpy arrays."""
-    from ._camera import RefractiveCamera  # here, not at the top: the camera module imports this one
-
-    instance(left, "left", RefractiveCamera, "flatport.RefractiveCamera")
-    instance(right, "right", RefractiveCamera, "flatport.RefractiveCamera")
-    if is_traced((R, t)):
-        raise TypeError("R and t of a stereo rig must be concrete arrays, not traced values")
-    R, t = extrinsics(R, t)
-    return np.asarray(R), np.asarray(t)

@@ -1,6 +1,5 @@
 """reconstruct: two-eye triangulation through flat ports and the refractor transform."""
 
-from ._dask import triangulate_frame as triangulate_frame
 from ._dense import DenseOptions as DenseOptions
 from ._dense import DenseStereo as DenseStereo
 from ._dense import dense_stereo as dense_stereo
@@ -8,6 +7,7 @@ from ._epipolar import EpipolarResidual as EpipolarResidual
 from ._epipolar import epipolar_curve as epipolar_curve
 from ._epipolar import epipolar_departure as epipolar_departure
 from ._epipolar import epipolar_distance as epipolar_distance
+from ._frame import triangulate_frame as triangulate_frame
 from ._lengths import segment_lengths as segment_lengths
 from ._matching import Matches as Matches
 from ._matching import match_features as match_features

@@ -47,7 +47,7 @@ def _rig_parts(rig):
     for name in ("left", "right", "R", "t"):
         if not hasattr(rig, name):
             raise ValueError(f"rig must have .left, .right, .R, .t (a calib.StereoRig); it has no .{name}")
-    R, t = flatport.checks.stereo_rig(rig.left, rig.right, rig.R, rig.t)
+    R, t = flatport.stereo_rig_parts(rig.left, rig.right, rig.R, rig.t)
     return rig.left, rig.right, jnp.asarray(R), jnp.asarray(t)
 
 

@@ -278,21 +278,39 @@ def _check_pixels(name, uv):
 MAX_REFINE_ITERATIONS = 16
 
 
-def _split_args(args):
-    """(left, right, R, t, uv_left, uv_right) from either the 6 arguments or (rig, uv_left, uv_right)."""
-    if len(args) == 3 and all(hasattr(args[0], a) for a in ("left", "right", "R", "t")):
-        rig = args[0]
-        return rig.left, rig.right, rig.R, rig.t, args[1], args[2]
-    if len(args) != 6:
+_RIG_ATTRS = ("left", "right", "R", "t")
+
+
+def _split_args(left, right, R, t, uv_left, uv_right):
+    """(left, right, R, t, uv_left, uv_right) from either call form: the six parts, or (rig, uv_left, uv_right)
+    with the pixels by position (in `right`, `R`) or by name."""
+    if all(hasattr(left, a) for a in _RIG_ATTRS):
+        rig, pixels = left, [a for a in (right, R, t) if a is not None]
+        if uv_left is not None or uv_right is not None:
+            pixels += [uv_left, uv_right]
+        if len(pixels) != 2 or any(a is None for a in pixels):
+            raise ValueError(
+                "triangulate(rig, uv_left, uv_right): give the rig and the two (N, 2) pixel arrays, got the rig "
+                f"and {len(pixels)} more arguments"
+            )
+        return (rig.left, rig.right, rig.R, rig.t, *pixels)
+    parts = (left, right, R, t, uv_left, uv_right)
+    if any(a is None for a in parts):
         raise ValueError(
             "triangulate takes (left, right, R, t, uv_left, uv_right) or (rig, uv_left, uv_right) with a rig "
-            f"having .left, .right, .R, .t; got {len(args)} positional arguments"
+            f"having .left, .right, .R, .t; got {sum(a is not None for a in parts)} of the six parts"
         )
-    return args
+    return parts
 
 
 def triangulate(
-    *args,
+    left,
+    right=None,
+    R=None,
+    t=None,
+    uv_left=None,
+    uv_right=None,
+    *,
     method="midpoint",
     sigma_px=None,
     iterations=DEFAULT_ITERATIONS,
@@ -304,9 +322,12 @@ def triangulate(
 
     Call as triangulate(left, right, R, t, uv_left, uv_right, ...) or triangulate(rig, uv_left, uv_right, ...)
     with any rig object having .left, .right (RefractiveCamera), .R (3, 3), .t (3,) (right_from_left, e.g.
-    calib.calibrate_stereo's result).
+    calib.calibrate_stereo's result); the pixels may be given by name in both forms.
 
     Args:
+        left, right: `flatport.RefractiveCamera`s, each in its own frame; or `left` a rig (then `right` and
+            `R` are the pixels, when given by position).
+        R, t: right_from_left, x_right = R x_left + t (t in metres).
         uv_left, uv_right: (N, 2) pixels of the same N points in each image (row i with row i).
         method: "midpoint" (closed form) or "refined" (maximum likelihood; adds `covariance`).
         sigma_px: pixel noise standard deviation for the covariance (None: 1 px).
@@ -321,13 +342,13 @@ def triangulate(
     lazy dask arrays for dask arrays (or dask DataFrame columns; one task per row chunk, see
     `triangulate_frame` for a table of observations).
     """
-    left, right, R, t, uv_l, uv_r = _split_args(args)
+    left, right, R, t, uv_l, uv_r = _split_args(left, right, R, t, uv_left, uv_right)
     _check_camera("left", left)
     _check_camera("right", right)
     R, t = _check_extrinsics(R, t)
     if flatport.is_dask_collection(uv_l) or flatport.is_dask_collection(uv_r):
         kw = dict(method=method, sigma_px=sigma_px, iterations=iterations, reprojection=reprojection)
-        return triangulate_dask(triangulate, left, right, R, t, uv_l, uv_r, **kw)
+        return Triangulation(*triangulate_dask(triangulate, left, right, R, t, uv_l, uv_r, **kw))
     uv_l = _check_pixels("uv_left", uv_l)
     uv_r = _check_pixels("uv_right", uv_r)
     if uv_l.shape != uv_r.shape:

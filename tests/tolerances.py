@@ -159,11 +159,11 @@ CLI_POINT_M = 1e-9
 # operations differ by an ulp and the results by a few ulps of each row's largest value.
 NATIVE_REL = 64 * EPS
 
-# --- test_host_fit.py: the host LM (forward-difference Jacobian, numpy, native projection) against the traced
-# optimistix solve on the same problem. Both stop at the Cauchy test (rtol 1e-8): estimates agree to far below
-# their sigma (measured ~1e-6 sigma), and the sigmas, from Jacobians accurate to ~1e-7 relative, to ~1e-7.
-HOST_FIT_SIGMAS = 1e-3
-HOST_FIT_STD_REL = 1e-5
-# The host twins of the Rodrigues formulas and the lens' valid-radius search: same operations, without XLA's
+# --- test_host_twins.py: the host twins of the Rodrigues formulas and the lens' valid-radius search: same operations, without XLA's
 # fused multiply-adds (an ulp per operation).
 HOST_TWIN_REL = 16 * EPS
+
+# --- test_engine.py: the frame-by-frame Schur step (calib/_blockjac.FrameSchur) against a dense solve of the
+# damped normal equations of a random block-arrow Jacobian (condition ~1e2): both are Cholesky-based in float64,
+# so they agree to round-off times the condition (measured ~1e-14 of the largest entry).
+SCHUR_STEP_REL = 1e-10

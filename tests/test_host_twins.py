@@ -1,51 +1,16 @@
-"""The calibration's host path (calib/_host_fit.py) against the traced reference it replaces, and the
-host twins it runs on: `flatport.rotations_from_rvecs` / `rvecs_from_rotations`, the lens' valid-radius search,
-`flatport.project_numpy`."""
+"""The core's host twins of its JAX kernels: `flatport.rotations_from_rvecs` / `rvecs_from_rotations`, the
+lens' valid-radius search, `flatport.project_numpy`."""
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import flatport
-from flatport import _native, calib
+from flatport import _native
 from flatport._distortion import _valid_s, valid_s_host
-from flatport.data_synth.multicam import aquacal_minimal_scene
-from tests.helpers import native_and_reference
-from tests.test_compile_count import compile_events
-from tests.tolerances import HOST_FIT_SIGMAS, HOST_FIT_STD_REL, HOST_TWIN_REL
+from tests.tolerances import HOST_TWIN_REL
 
 needs_native = pytest.mark.skipif(not _native.AVAILABLE, reason="flatport._native_kernels was not built")
-
-
-@needs_native
-@pytest.mark.parametrize("shared_port", [True, False])
-def test_host_fit_matches_the_traced_solve(shared_port):
-    scene = aquacal_minimal_scene(42, noise_seed=3)
-    host, ref = native_and_reference(
-        lambda: calib.calibrate_rig(scene.in_air, scene.frames, shared_port=shared_port)
-    )
-    assert host.determined == ref.determined and host.held.keys() == ref.held.keys()
-    assert abs(host.rms - ref.rms) <= HOST_FIT_SIGMAS * ref.rms
-    for name in ref.ports:
-        d_host, d_ref = float(host.ports[name].distance), float(ref.ports[name].distance)
-        sigma = ref.std["distance" if shared_port else f"{name}_distance"]
-        assert abs(d_host - d_ref) <= HOST_FIT_SIGMAS * sigma, name
-    for key, s_ref in ref.std.items():
-        assert abs(host.std[key] / s_ref - 1.0) <= HOST_FIT_STD_REL, key
-    for name, (_R, t) in ref.cam_from_ref.items():
-        t_sigma = max(ref.std.get(f"{name}_t{k}", 0.0) for k in range(3)) or 1e-4
-        assert (
-            np.max(np.abs(np.asarray(host.cam_from_ref[name][1]) - np.asarray(t)))
-            <= HOST_FIT_SIGMAS * t_sigma
-        )
-
-
-@needs_native
-def test_calibrate_rig_compiles_nothing():
-    scene = aquacal_minimal_scene(42, noise_seed=5)
-    with compile_events() as seen:
-        calib.calibrate_rig(scene.in_air, scene.frames, shared_port=True, ratio=1.333)
-    assert seen == [], seen
 
 
 def test_rodrigues_host_twins_match_flatport():

@@ -1,0 +1,85 @@
+"""The calibration's one engine (calib/_solve.py): Optimistix's Levenberg–Marquardt on exact JAX Jacobians, the
+damped step solved frame by frame (`_blockjac.FrameSchur`, the Schur complement over the board poses), compiled
+once per bucket of shapes and not retraced for other masks, tolerances or data sets of the same bucket."""
+
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import pytest
+
+from flatport import calib
+from flatport.calib._blockjac import FrameSchur
+from flatport.calib._problem import bucket
+from flatport.data_synth.boards import BoardSpec
+from flatport.data_synth.views import typical_scene
+from tests.test_compile_count import compile_events
+from tests.tolerances import SCHUR_STEP_REL
+
+
+def _block_arrow(rng, C, V, R, G):
+    """A dense (C V R, G + 6 V) Jacobian of the engine's layout: rows camera-major (C, V, R), columns
+    [G shared, (V, 6) poses]; frame v's rows touch the shared columns and frame v's pose only."""
+    J = np.zeros((C, V, R, G + 6 * V))
+    J[..., :G] = rng.normal(size=(C, V, R, G))
+    for v in range(V):
+        J[:, v, :, G + 6 * v : G + 6 * v + 6] = rng.normal(size=(C, R, 6))
+    return J.reshape(C * V * R, -1)
+
+
+@pytest.mark.parametrize("damped", [True, False])
+def test_frame_schur_step_is_the_damped_normal_equations(damped):
+    rng = np.random.default_rng(0)
+    C, V, R, G = 2, 5, 8, 7
+    J = _block_arrow(rng, C, V, R, G)
+    lam = 0.3 if damped else 0.0
+    if damped:  # held columns are zero; the damping keeps the step defined
+        J[:, 3] = 0.0  # a held shared column
+        J[:, G + 12 : G + 18] = 0.0  # a held (padding) frame's pose
+    r = rng.normal(size=J.shape[0])
+    n = J.shape[1]
+    struct = jax.ShapeDtypeStruct((n,), jnp.float64)
+    Jj = jnp.asarray(J)
+    if damped:
+        op = lx.FunctionLinearOperator(lambda y: (Jj @ y, jnp.sqrt(lam) * y), struct)
+        vector = (jnp.asarray(r), jnp.zeros(n))
+    else:
+        op = lx.FunctionLinearOperator(lambda y: Jj @ y, struct)
+        vector = jnp.asarray(r)
+    sol = lx.linear_solve(op, vector, FrameSchur(n_frames=V, n_cameras=C))
+    ref = np.linalg.solve(J.T @ J + lam * np.eye(n), J.T @ r)
+    assert sol.result == lx.RESULTS.successful
+    np.testing.assert_allclose(np.asarray(sol.value), ref, rtol=0, atol=SCHUR_STEP_REL * np.max(np.abs(ref)))
+
+
+def test_buckets_pad_by_at_most_a_quarter():
+    for q in (4, 8):
+        sizes = [bucket(n, q) for n in range(1, 400)]
+        assert all(s >= n and s % q == 0 for n, s in zip(range(1, 400), sizes, strict=True))
+        assert all(s <= max(1.25 * n, 8 * q) for n, s in zip(range(1, 400), sizes, strict=True))
+        assert len(set(sizes)) < 40  # few shapes: similar data sets share one compiled solver
+
+
+# A board used by no other test (5 x 4 corners: bucket 24), so that the first calibration below is the first
+# of its shapes in the process whatever ran before.
+_BOARD = BoardSpec(cols=5, rows=4, square=0.05)
+
+
+def _scene(seed, n_views):
+    return typical_scene(seed, n_views=n_views, board=_BOARD)
+
+
+def test_refits_do_not_retrace_and_a_new_data_set_in_the_bucket_does_not_recompile():
+    s1 = _scene(1, 9)
+    with compile_events() as first:
+        res = calib.calibrate_housing(s1.object_points, s1.image_points, s1.camera.K, s1.camera.dist)
+    # the model selection refits with other free groups (masks) and loose tolerances: all data, one trace
+    solves = [f for e, f in first if e == "jaxpr_trace_duration" and f == "_solve"]
+    assert len(solves) == 1, first
+    assert res.num_steps > 0 and res.rms < 3 * s1.noise_px
+    s2 = _scene(2, 11)  # another data set of the same bucket (12 views, 24 corners)
+    assert bucket(9, 4) == bucket(11, 4)
+    with compile_events() as second:
+        res2 = calib.calibrate_housing(s2.object_points, s2.image_points, s2.camera.K, s2.camera.dist)
+    assert second == [], second
+    assert res2.rms < 3 * s2.noise_px
