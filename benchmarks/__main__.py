@@ -170,6 +170,16 @@ def _sections(args):
             "AquaCal (own venv, OPENCV_IPP disabled): its Stages 2 + 3. plane_d_err: the water plane's distance "
             "from the reference camera minus the truth; bound: Cramér–Rao of that distance at the truth.",
         ),
+        (
+            "benchmarks.lab_rig_bench",
+            "run_lab_rig_bench",
+            "lab_rig",
+            "A lab's tank rig: four cameras behind two glass walls, port groups, against the Cramér–Rao bound",
+            "data_synth.lab_rig_scene (issue 25): 4 cameras, 2 walls of 6 mm glass 60 deg apart, one view each of "
+            "a 12 x 9 dot target on three depths (16 mm) at 0.45 m, 0.7-1 px, a third of the target hidden from "
+            "cam2 and cam4; 50 seeds. cost_over_truth <= 1: no fit in a worse basin; rmse_over_crb per group "
+            "over the seeds where the fit determined it, against the bar 1.25.",
+        ),
         ("benchmarks.triangulate_bench", "run_triangulate_bench", "triangulation", "Triangulation", ""),
         ("benchmarks.refractor_bench", "run_refractor_bench", "refractor", "Refractor transform", ""),
         (

@@ -117,10 +117,13 @@ class PortParams(eqx.Module):
 
 
 class CameraParams(eqx.Module):
-    """One camera's parameters: its port (None: the rig's shared port) and intrinsics offsets (4,)."""
+    """One camera's parameters: its port (None: the rig's shared port, or its group's) and intrinsics offsets
+    (4,). leader (static): for a camera without its own port in a port group, the index of the group's first
+    camera, whose port it looks through (the port given in that camera's frame); -1 otherwise."""
 
     port: PortParams | None
     intrinsics: jax.Array
+    leader: int = eqx.field(static=True, default=-1)
 
 
 class RigParams(eqx.Module):
@@ -136,9 +139,11 @@ class RigParams(eqx.Module):
         return len(self.cameras)
 
     def port_of(self, camera):
-        """The PortParams that camera `camera` looks through (its own, or the shared one)."""
-        own = self.cameras[camera].port
-        return self.shared_port if own is None else own
+        """The PortParams that camera `camera` looks through (its own, its group's, or the shared one)."""
+        cam = self.cameras[camera]
+        if cam.port is None and cam.leader >= 0:
+            return self.cameras[cam.leader].port
+        return self.shared_port if cam.port is None else cam.port
 
     def without_board_poses(self):
         """The same tree with an empty (0, 6) `ref_from_board`: the parameters every view shares."""
@@ -195,6 +200,27 @@ def port_in_camera(port, rvec_t):
     R = flatport.rotation_from_rvec(rvec_t[:3])
     n = R @ port.normal
     return flatport.FlatPort(n, port.distance + n @ rvec_t[3:], port.ratio, layers=port.layers)
+
+
+def port_from_leader(port, rig_leader, rig_camera):
+    """A group's port given in its leader camera's frame, seen from another camera of the group; rig_*: the
+    (6,) cam_from_ref (rvec, t) of each (zeros for the reference camera) (traceable). The plane {n_l . x_l =
+    d_l} is {(R_l^T n_l) . x_ref = d_l - n_l . t_l} in the reference frame, then `port_in_camera`."""
+    R_l = flatport.rotation_from_rvec(rig_leader[:3])
+    in_ref = flatport.FlatPort(
+        R_l.T @ port.normal, port.distance - port.normal @ rig_leader[3:], port.ratio, layers=port.layers
+    )
+    return port_in_camera(in_ref, rig_camera)
+
+
+def group_port(params, camera, layer_ratios):
+    """`FlatPort` (traceable) of a camera that looks through its group's port (`CameraParams.leader`),
+    layer_ratios: the group's slabs' ratios."""
+    leader = params.cameras[camera].leader
+    zero = jnp.zeros(6, params.cam_from_ref.dtype)
+    rig = lambda c: zero if c == 0 else params.cam_from_ref[c - 1]  # noqa: E731
+    port = params.cameras[leader].port.to_port(layer_ratios)
+    return port_from_leader(port, rig(leader), rig(camera))
 
 
 # ----------------------------------------------------------------------------------------- flattening
@@ -266,6 +292,9 @@ def _locate(params, group, camera):
     if group in ("cam_from_ref", "ref_from_board"):
         return (lambda p: getattr(p, group)), None
     own = params.cameras[camera].port is not None
+    leader = params.cameras[camera].leader
+    if not own and leader >= 0:  # a port group: its leader's port
+        own, camera = True, leader
 
     def port(p):
         return p.cameras[camera].port if own else p.shared_port

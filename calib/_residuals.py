@@ -14,7 +14,8 @@ import numpy as np
 import flatport
 
 from ._blockjac import blockwise
-from ._params import RigParams, intrinsics_K, port_in_camera, tree_where
+from ._params import RigParams, group_port, intrinsics_K, port_in_camera, tree_where
+from ._priors import prior_residuals, with_prior_rows
 
 # Residual [px] of a corner whose projection does not exist at the current iterate (point behind the port,
 # total internal reflection): large and constant, so LM rejects steps that lose corners.
@@ -41,6 +42,7 @@ class RigData(NamedTuple):
     object_points: jax.Array
     cameras: tuple
     shared_layer_ratios: jax.Array | None = None
+    priors: object = None  # `_priors.PriorRows`: Gaussian prior terms, rows in frame 0's block (issue 25)
 
 
 class ResidualArgs(NamedTuple):
@@ -94,6 +96,8 @@ def rig_camera(params, camera, data):
     own = params.cameras[camera].port
     if own is not None:
         port = own.to_port(cam_data.layer_ratios)
+    elif params.cameras[camera].leader >= 0:  # a port group: its leader's port (rigs, issue 25)
+        port = group_port(params, camera, data.cameras[params.cameras[camera].leader].layer_ratios)
     else:
         port = params.shared_port.to_port(data.shared_layer_ratios)
         if camera > 0:
@@ -174,7 +178,10 @@ def _rig_residuals_with(core, params, args):
     params = tree_where(args.free, params, args.start)
     poses = params.ref_from_board
     r = core(params.without_board_poses(), poses, args.data)
-    return r.reshape(poses.shape[0], len(args.data.cameras), -1).transpose(1, 0, 2).reshape(-1)
+    r = r.reshape(poses.shape[0], len(args.data.cameras), -1)
+    if args.data.priors is not None:
+        r = with_prior_rows(r, prior_residuals(params, args.data.priors))
+    return r.transpose(1, 0, 2).reshape(-1)
 
 
 def rig_residuals(params, args):

@@ -60,6 +60,27 @@ def _require(d, keys, what):
         raise ValueError(f"{what}: missing key(s) {', '.join(missing)} (needs {', '.join(keys)})")
 
 
+def _check_groups(groups, n):
+    """{port name: tuple of camera indices} covering each of n cameras once, or None; ValueError otherwise."""
+    if groups is None:
+        return None
+    if not isinstance(groups, dict) or not groups:
+        raise ValueError(f"port_groups must be a dict port name -> camera indices, got {groups!r}")
+    out, seen = {}, []
+    for name, members in groups.items():
+        try:
+            members = tuple(int(m) for m in members)
+        except (TypeError, ValueError):
+            raise ValueError(f"port_groups[{name!r}] must list camera indices, got {members!r}") from None
+        if not members or any(not 0 <= m < n for m in members):
+            raise ValueError(f"port_groups[{name!r}] = {list(members)}: give indices of the {n} cameras")
+        out[str(name)] = members
+        seen += members
+    if sorted(seen) != list(range(n)):
+        raise ValueError(f"port_groups must put each of the {n} cameras behind exactly one port, got {out}")
+    return out
+
+
 def entry(field, index, doc):
     """A read-only property: item `index` of the attribute `field` (a stereo pair's side of a pair of them)."""
     return property(lambda self: getattr(self, field)[index], doc=doc)
@@ -68,14 +89,21 @@ def entry(field, index, doc):
 @dataclasses.dataclass(frozen=True, init=False, eq=False)
 class Rig:
     """C >= 1 refractive cameras and their poses cam_from_ref, (C, 3, 3) rotations and (C, 3) translations
-    [m]: x_cam = rotations[c] @ x_ref + translations[c]. image_size: (width, height) [px] if known."""
+    [m]: x_cam = rotations[c] @ x_ref + translations[c]. image_size: (width, height) [px] if known.
+    port_groups: port name -> the indices of the cameras behind it (every camera in one group), if known
+    (each camera's `port` is then its group's interface seen from that camera); camera_names: the cameras'
+    names, if known."""
 
     cameras: tuple
     rotations: np.ndarray
     translations: np.ndarray
     image_size: tuple | None
+    port_groups: dict | None = None
+    camera_names: tuple | None = None
 
-    def __init__(self, cameras, rotations, translations, image_size=None):
+    def __init__(
+        self, cameras, rotations, translations, image_size=None, port_groups=None, camera_names=None
+    ):
         cameras = tuple(cameras)
         if not cameras:
             raise ValueError("cameras must hold at least one flatport.RefractiveCamera")
@@ -97,6 +125,14 @@ class Rig:
         object.__setattr__(self, "translations", np.stack([np.asarray(t) for _, t in poses]))
         size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         object.__setattr__(self, "image_size", size)
+        object.__setattr__(self, "port_groups", _check_groups(port_groups, len(cameras)))
+        if camera_names is not None:
+            camera_names = tuple(str(n) for n in camera_names)
+            if len(camera_names) != len(cameras) or len(set(camera_names)) != len(cameras):
+                raise ValueError(
+                    f"camera_names must give {len(cameras)} distinct names, got {camera_names!r}"
+                )
+        object.__setattr__(self, "camera_names", camera_names)
 
     @property
     def n_cameras(self):
@@ -136,6 +172,10 @@ class Rig:
         d = self._layout()
         if self.image_size is not None:
             d["image_size"] = list(self.image_size)
+        if self.port_groups is not None:
+            d["port_groups"] = {p: list(m) for p, m in self.port_groups.items()}
+        if self.camera_names is not None:
+            d["camera_names"] = list(self.camera_names)
         return d
 
     @classmethod
@@ -152,7 +192,10 @@ class Rig:
         _require(d, ("cameras", "rotations", "translations"), "rig")
         cams = [camera_from_dict(c, f"cameras[{i}]") for i, c in enumerate(d["cameras"])]
         try:
-            return Rig(cams, d["rotations"], d["translations"], d.get("image_size"))
+            return Rig(
+                cams, d["rotations"], d["translations"], d.get("image_size"), d.get("port_groups"),
+                d.get("camera_names"),
+            )  # fmt: skip
         except (TypeError, ValueError) as err:
             raise ValueError(f"rig: {err}") from None
 

@@ -7,8 +7,8 @@ import numpy as np
 import flatport
 
 from ._params import PortParams
-from ._rig_input import RigProblem, check_rig_inputs
-from ._rig_select import port_labels, prefixes, rig_names
+from ._rig_input import RigProblem, check_ports, check_rig_inputs
+from ._rig_select import prefixes, rig_names
 from ._threads import single_threaded_blas
 
 FREE_DEFAULT = ("normal", "distance", "ratio", "thickness")
@@ -17,7 +17,7 @@ FREE_DEFAULT = ("normal", "distance", "ratio", "thickness")
 @single_threaded_blas
 def rig_cramer_rao_bound(
     cameras, cam_from_ref, frames, ref_from_board, sigma_px, *, shared_port=False, interface=None,
-    free=FREE_DEFAULT,
+    free=FREE_DEFAULT, ports=None,
 ):  # fmt: skip
     """Cramér–Rao bound of `calibrate_rig`'s estimate at the truth, for Gaussian pixel noise.
 
@@ -29,6 +29,7 @@ def rig_cramer_rao_bound(
         sigma_px: pixel noise per coordinate. shared_port: one interface for every camera, then `interface`
             is its true `FlatPort` in the reference frame (default: the first camera's port).
         free: groups estimated in every port ("normal", "distance", "ratio", "thickness").
+        ports: port groups as `calibrate_rig` takes them (each group's port is its first camera's).
     Returns:
         `Uncertainty` with names as `RigResult.std`.
     """
@@ -42,18 +43,21 @@ def rig_cramer_rao_bound(
     missing = [n for n in names if n not in cam_from_ref]
     if missing:
         raise ValueError(f"cam_from_ref has no pose for camera {missing[0]!r}")
-    ports = [cameras[n].port for n in names]
-    if shared_port:
+    in_air = {n: (np.asarray(c.K), np.asarray(c.dist)) for n, c in cameras.items()}
+    groups = ports
+    pnames, members = check_ports(groups, names, bool(shared_port))
+    shared = bool(shared_port) or (len(pnames) == 1 and len(names) > 1)
+    ports = [cameras[names[m[0]]].port for m in members]
+    if shared:
         interface = ports[0] if interface is None else interface
         ports = [interface]
-    in_air = {n: (np.asarray(c.K), np.asarray(c.dist)) for n, c in cameras.items()}
     layers = list(zip(np.asarray(ports[0].thicknesses), np.asarray(ports[0].layer_ratios), strict=True))
-    if not shared_port:
+    if not shared:
         layers = {
             n: list(zip(np.asarray(p.thicknesses), np.asarray(p.layer_ratios), strict=True))
-            for n, p in zip(names, ports, strict=True)
+            for n, p in zip(pnames, ports, strict=True)
         }
-    prob = RigProblem(check_rig_inputs(in_air, frames, layers, shared_port))
+    prob = RigProblem(check_rig_inputs(in_air, frames, layers, shared_port, groups))
     poses = np.asarray([np.concatenate([np.ravel(r), np.ravel(t)]) for r, t in ref_from_board], np.float64)
     if poses.shape != (prob.V, 6):
         raise ValueError(f"ref_from_board must hold one (rvec, tvec) per frame ({prob.V}), got {len(poses)}")
@@ -66,7 +70,7 @@ def rig_cramer_rao_bound(
     rig = [np.concatenate([r, np.ravel(cam_from_ref[n][1])]) for r, n in zip(rv, names[1:], strict=True)]
     params = prob.params([PortParams.from_port(p) for p in ports], poses, rig)
     groups = {}
-    for k in range(len(port_labels(prob))):
+    for k in prob.port_cameras:
         L = prob.n_layers(k)
         gs = []
         for g in free:

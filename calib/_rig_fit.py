@@ -14,8 +14,6 @@ import time
 import equinox as eqx
 import numpy as np
 
-import flatport
-
 from ._options import calib_options
 from ._params import (
     DISTANCE_FLOOR,
@@ -23,12 +21,13 @@ from ._params import (
     flatten,
     get_group,
     held_mask,
-    intrinsics_K_numpy,
     port_group_names,
     with_group,
 )
+from ._priors import check_priors, prior_rows
 from ._problem import check_ratios
-from ._rig_input import RigProblem, check_rig_inputs
+from ._rig_global import fit_warnings, global_search, mark_priors, settle_floors
+from ._rig_input import RigProblem, check_rig_inputs, rig_cameras
 from ._rig_result import RigResult
 from ._rig_select import (
     group_value,
@@ -51,16 +50,19 @@ FLOOR_RESTART_M = 1e-3
 
 
 def _parse_fix(fix, prob, ratio):
-    """{port index: set of held groups}: a group name holds it in every port, "<camera>:<group>" in one."""
+    """{port (its leader camera's index): set of held groups}: a group name holds it in every port,
+    "<port>:<group>" in one (a port of one camera is also named by its camera)."""
     labels = port_labels(prob)
-    out = {k: set() for k in range(len(labels))}
+    alias = {prob.inputs.names[k]: i for i, k in enumerate(prob.port_cameras)}
+    out = {k: set() for k in prob.port_cameras}
     for f in fix:
-        cam, sep, group = str(f).rpartition(":")
-        ports = [labels.index(cam)] if sep and cam in labels else range(len(labels))
+        name, sep, group = str(f).rpartition(":")
+        i = labels.index(name) if name in labels else alias.get(name)
+        ports = [prob.port_cameras[i]] if sep and i is not None else prob.port_cameras
         for k in ports:
             # intrinsics are never estimated by a rig fit: fixing them is allowed and changes nothing
             names = set(port_group_names(prob.n_layers(k))) | {"thickness", "intrinsics"}
-            if (sep and cam not in labels) or group not in names:
+            if (sep and i is None) or group not in names:
                 raise ValueError(
                     f"fix: unknown parameter {f!r}; give normal, distance, ratio, thickness or thickness<i> "
                     f"for every port, or '<port>:<group>' for one port (ports: {', '.join(labels)})"
@@ -76,27 +78,8 @@ def _parse_fix(fix, prob, ratio):
 def raw_residual_norms(prob, params):
     """(C, V, M) unweighted residual norms [px] at params (0 where a camera missed a corner), from the
     solver's program with nothing free: one compiled program serves the whole calibration."""
-    r = prob.fit(params, held_mask(params)).residuals
+    r = prob.pixel_rows(prob.fit(params, held_mask(params)).residuals)  # (no prior rows)
     return np.linalg.norm(r.reshape(prob.C, prob.V_pad, -1, 2), axis=-1)[:, : prob.V]
-
-
-def _cameras(prob, params):
-    """Concrete `RefractiveCamera` of every camera (numpy: no JAX dispatch per conversion)."""
-    Rs = flatport.rotations_from_rvecs(np.asarray(params.cam_from_ref)[:, :3])
-    out = []
-    for c in range(prob.C):
-        if prob.shared_port:
-            port = params.shared_port.to_port_numpy(prob.shared_layer_ratios)
-            if c > 0:
-                n = Rs[c - 1] @ np.asarray(port.normal)
-                d = float(port.distance) + float(n @ np.asarray(params.cam_from_ref[c - 1])[3:])
-                layers = list(zip(np.asarray(port.thicknesses), np.asarray(port.layer_ratios), strict=True))
-                port = flatport.FlatPort(n, d, float(port.ratio), layers)
-        else:
-            port = params.cameras[c].port.to_port_numpy(prob.layer_ratios[c])
-        K = intrinsics_K_numpy(params.cameras[c].intrinsics, prob.K[c])
-        out.append(flatport.RefractiveCamera(K, prob.dist[c], port))
-    return out, Rs
 
 
 def _robust_weights(prob, params):
@@ -140,10 +123,10 @@ def _robust(prob, fit, mask):
 def _nominal(prob, params, r0, thicknesses):
     """Each port's nominal values: normal on its camera's axis, r at r0, the start thicknesses, d as fitted."""
     out = params
-    for k in range(1 if prob.shared_port else prob.C):
+    for i, k in enumerate(prob.port_cameras):
         port = params.port_of(k)
         nominal = PortParams(
-            np.zeros(2), np.asarray(port.distance), np.log(r0), np.log(np.maximum(thicknesses[k], 1e-300))
+            np.zeros(2), np.asarray(port.distance), np.log(r0), np.log(np.maximum(thicknesses[i], 1e-300))
         )
         if prob.shared_port:
             out = eqx.tree_at(lambda p: p.shared_port, out, nominal)
@@ -153,7 +136,7 @@ def _nominal(prob, params, r0, thicknesses):
 
 
 @single_threaded_blas
-def calibrate_rig(cameras, frames, options=None, *, shared_port=False, **overrides):
+def calibrate_rig(cameras, frames, options=None, *, shared_port=False, ports=None, priors=None, **overrides):
     """Calibrate a rig of flat-port cameras from synchronised views of one target.
 
     Args:
@@ -162,16 +145,22 @@ def calibrate_rig(cameras, frames, options=None, *, shared_port=False, **overrid
             (object_points (M, 3) [m] in the board frame, image_points (M, 2) [px]), row-matched; cameras may
             see different corners of one frame (e.g. ChArUco ids).
         options: a `CalibOptions` (None: its defaults); calibrate_rig reads ratio, layers (of every port, or a
-            dict name -> slabs for per-camera ports), fix (a group for every port, or "<camera>:<group>" for
-            one camera's port), robust (over every camera), select, nominal_ratio and progress, described
-            there; **overrides: those fields by name (`ratio=1.333`), put in on top of `options`.
+            dict port name -> slabs), fix (a group for every port, or "<port>:<group>" for one port), robust
+            (over every camera), select, nominal_ratio and progress, described there; **overrides: those
+            fields by name (`ratio=1.333`), put in on top of `options`.
         shared_port: one interface (stack) in front of every camera, a plane {n . X = d} in the reference
-            frame (cameras above one water surface, behind one aquarium wall); else one port per camera.
+            frame (cameras above one water surface, behind one aquarium wall), named "shared"; the shortcut
+            for ports={"shared": every camera}.
+        ports: dict port name -> the names of the cameras behind it, e.g. {"wall_a": ("cam1", "cam2"),
+            "wall_b": ("cam3", "cam4")}; None: one port per camera, named as the camera. A port is given in
+            the frame of its first camera (in `cameras` order): its distance is from that camera's centre.
+        priors: {port name: {group: (mean, sd)}} for what was measured (groups "distance" [m], "ratio",
+            "thickness<i>" or "thickness" [m]): Gaussian terms in the same least squares (`_priors`).
     Returns:
-        `RigResult`.
+        `RigResult`; its `warnings` say when the fit is poor (`_rig_global.fit_warnings`).
     Raises:
-        ValueError: malformed cameras or frames (naming the entry), a camera no shared frame links to the
-            reference, unknown `fix` names.
+        ValueError: malformed cameras, frames, ports or priors (naming the entry), a camera no shared frame
+            links to the reference, unknown `fix` names.
         TypeError: a keyword, or a setting of the record, calibrate_rig does not read (naming it); `options`
             of another type.
     """
@@ -180,20 +169,20 @@ def calibrate_rig(cameras, frames, options=None, *, shared_port=False, **overrid
     ratio, r0 = check_ratios(opt.ratio, opt.nominal_ratio)
     t0 = time.perf_counter()
     timings = {}
-    inputs = check_rig_inputs(cameras, frames, opt.layers, shared_port)
+    inputs = check_rig_inputs(cameras, frames, opt.layers, shared_port, ports)
     prob = RigProblem(inputs)
     fixed = _parse_fix(opt.fix, prob, ratio)
+    checked_priors = check_priors(priors, prob.port_names, [prob.n_layers(k) for k in prob.port_cameras])
     views = pinhole_views(inputs, [np.sqrt(float(sv)) for sv in prob.s_valid])
     timings["init_poses"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
     say("coarse search over the port distance")
-    best, steps = coarse_search(prob, views, r0, inputs.thicknesses)
+    best, steps, start_rig = coarse_search(prob, views, r0, inputs.thicknesses)
     timings["coarse_search"] = time.perf_counter() - t1
 
     free = {
-        k: [g for g in port_group_names(prob.n_layers(k)) if g not in fixed[k]]
-        for k in range(1 if prob.shared_port else prob.C)
+        k: [g for g in port_group_names(prob.n_layers(k)) if g not in fixed[k]] for k in prob.port_cameras
     }
     t2 = time.perf_counter()
     say(f"full model: {prob.C} cameras, {prob.V} frames")
@@ -202,27 +191,39 @@ def calibrate_rig(cameras, frames, options=None, *, shared_port=False, **overrid
     # tight LM steps here before the model selection could hold what the views do not determine
     fit = _fit_above_floor(prob, best.params, free, None, True)
     steps += fit.steps
+    say("multi-start over each port's distance and normal")
+    fit, s = global_search(prob, fit, free, None, lambda p, g: _fit_above_floor(prob, p, g, None, True))
+    steps += s
     weights = prob.w
     inliers = np.stack([w[: prob.V] > 0 for w in prob.w])
     if opt.robust:
         fit, weights, inliers, s = _robust(prob, fit, mask)
         steps += s
         say(f"robust: {int((~inliers & np.stack([w[: prob.V] > 0 for w in prob.w])).sum())} corners rejected")
-    timings["full_model"] = time.perf_counter() - t2
-
     n_used = int(2 * sum((w > 0).sum() for w in weights))
     sigma = float(np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1)))
-    held, tests = {}, []
+    if checked_priors:
+        # the prior rows are scaled by the pixel noise of the fit without them (`_priors`)
+        prob.prior_rows = prior_rows(fit.params, prob.port_cameras, checked_priors, sigma)
+        fit = _fit_above_floor(prob, fit.params, free, weights, True)
+        steps += fit.steps
+    timings["full_model"] = time.perf_counter() - t2
+
+    held, tests, reasons = {}, [], {}
     if opt.select:
         t3 = time.perf_counter()
         say("model selection")
         nominal = _nominal(prob, fit.params, r0, inputs.thicknesses)
+        # a group with a prior is never held by the selection: the prior determines it
+        keep = {(prob.port_cameras[i], g) for i, g, _, _ in checked_priors}
         refit = lambda start, groups: _fit_above_floor(prob, start, groups, weights, True)  # noqa: E731
-        fit, free, reasons, tests = select_rig_model(prob, fit, free, nominal, weights, sigma, refit)
+        fit, free, reasons, tests = select_rig_model(prob, fit, free, nominal, weights, sigma, refit, keep)
         timings["model_selection"] = time.perf_counter() - t3
     t4 = time.perf_counter()
     fit = _fit_above_floor(prob, fit.params, free, weights, False)  # the selected model, tight
     sigma = float(np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1)))
+    floor_notes = {}
+    fit, floor_notes = settle_floors(prob, fit, free, weights, sigma)
     held = {key: (group_value(fit.params, *key), why) for key, why in reasons.items()} if opt.select else {}
     for k, gs in fixed.items():
         for g in sorted(gs):
@@ -232,6 +233,11 @@ def calibrate_rig(cameras, frames, options=None, *, shared_port=False, **overrid
     timings["final_fit_and_uncertainty"] = time.perf_counter() - t4
     t5 = time.perf_counter()
     verdicts = rig_verdicts(prob, fit, free, held, weights, sigma, unc, inputs.thicknesses, r0)
+    verdicts = mark_priors(prob, verdicts, checked_priors, unc, fit, floor_notes)
+    raw = raw_residual_norms(prob, fit.params)
+    verdicts[1].extend(
+        fit_warnings(prob, fit, raw, inliers, start_rig, checked_priors, floor_notes, opt.robust)
+    )
     timings["verdicts"] = time.perf_counter() - t5
     timings["total"] = time.perf_counter() - t0
     timings["lm_steps_before_selection"] = steps
@@ -263,10 +269,11 @@ def _fit_above_floor(prob, start, free, weights, loose):
 
 def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts):
     names, labels = prob.inputs.names, port_labels(prob)
+    index = {k: i for i, k in enumerate(prob.port_cameras)}
     raw = raw_residual_norms(prob, fit.params)
     with np.errstate(invalid="ignore"):
         per_frame = np.sqrt(np.sum(raw**2 * inliers, axis=2) / inliers.sum(axis=2)).T  # NaN: frame unseen
-    cam_list, Rs = _cameras(prob, fit.params)
+    cam_list, Rs = rig_cameras(prob, fit.params)
     cams = dict(zip(names, cam_list, strict=True))
     rig = [(np.eye(3), np.zeros(3))] + [
         (R, p[3:].copy()) for R, p in zip(Rs, np.asarray(fit.params.cam_from_ref), strict=True)
@@ -286,11 +293,14 @@ def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts
         per_frame_rms=per_frame,
         sigma_px=sigma,
         std=dict(unc.std),
-        normal_std_deg={labels[k]: unc.normal_deg.get(p, float("nan")) for k, p in enumerate(prefixes(prob))},
+        normal_std_deg={labels[i]: unc.normal_deg.get(p, float("nan")) for i, p in enumerate(prefixes(prob))},
         corr_names=unc.names,
         corr=unc.corr,
-        held={labels[k]: {g: v for (kk, g), v in held.items() if kk == k} for k in range(len(labels))},
-        determined={labels[k]: tuple(gs) for k, gs in free.items()},
+        held={labels[index[k]]: {g: v for (kk, g), v in held.items() if kk == k} for k in prob.port_cameras},
+        determined={labels[index[k]]: tuple(gs) for k, gs in free.items()},
+        port_groups={
+            p: tuple(names[c] for c in m) for p, m in zip(labels, prob.inputs.port_members, strict=True)
+        },
         model_tests=tests,
         rvecs=rvecs,
         tvecs=tvecs,

@@ -26,7 +26,10 @@ class RigResult(FitReport):
     inliers: name -> per frame its (M,) mask in that camera's corner order (None: it missed the frame);
     success/result/result_code/num_steps: the final solve; timings [s]; verdicts: port -> {group: `Verdict`}
     (determined / at_bound / not_determined / held, as in mono: `_verdicts`), the ports keyed as in `held`;
-    warnings: implausible estimates, each naming its port ("<port>: ...").
+    warnings: implausible estimates, each naming its port ("<port>: ..."), and a poor fit (RMS far above
+    the noise, a port on its floor, a baseline far from its start, a contradicted prior; `_rig_global`);
+    port_groups: port name -> the cameras behind it (ports are keyed by these names in determined, held,
+    verdicts; a port of one camera is named as its camera, the single shared one "shared").
     """
 
     names: tuple
@@ -55,7 +58,8 @@ class RigResult(FitReport):
     timings: dict
     uncertainty: object = dataclasses.field(repr=False, default=None)
     verdicts: dict = dataclasses.field(default_factory=dict)  # port -> {group: `_verdicts.Verdict`}
-    warnings: list = dataclasses.field(default_factory=list)  # physically implausible estimates
+    warnings: list = dataclasses.field(default_factory=list)  # implausible estimates, a poor fit
+    port_groups: dict = dataclasses.field(default_factory=dict)  # port name -> the names of its cameras
 
     @property
     def ports(self):
@@ -65,10 +69,13 @@ class RigResult(FitReport):
     @property
     def rig(self):
         """The calibrated `calib.Rig` (cameras in `names` order, cam_from_ref poses); save it with `.save`."""
+        groups = {p: tuple(self.names.index(n) for n in ns) for p, ns in self.port_groups.items()}
         return Rig(
             [self.cameras[n] for n in self.names],
             [self.cam_from_ref[n][0] for n in self.names],
             [self.cam_from_ref[n][1] for n in self.names],
+            port_groups=groups or None,
+            camera_names=self.names,
         )
 
     def stereo_rig(self, left, right):
@@ -94,6 +101,7 @@ class RigResult(FitReport):
                 },
                 reference=self.names[0],
                 shared_port=self.shared_port,
+                port_groups={p: list(ns) for p, ns in self.port_groups.items()},
                 interface=None if self.interface is None else port_to_dict(self.interface),
                 rms_px=self.rms,
                 per_frame_rms_px=self.per_frame_rms,

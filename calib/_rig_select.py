@@ -19,13 +19,20 @@ NESTED_TESTS = ("normal", "ratio", "thickness")
 
 
 def port_labels(prob):
-    """Label of each port (index = the camera that addresses it): "shared" or the camera names."""
-    return ("shared",) if prob.shared_port else tuple(prob.inputs.names)
+    """Name of each port, in `prob.port_cameras` order: "shared" (or the one group's name), the camera names
+    (one port per camera) or the names of `calibrate_rig`'s ports."""
+    return tuple(prob.port_names)
 
 
 def prefixes(prob):
     """Name prefix of each port's entries in the reported uncertainty."""
-    return ("",) if prob.shared_port else tuple(f"{n}_" for n in prob.inputs.names)
+    return ("",) if prob.shared_port else tuple(f"{n}_" for n in prob.port_names)
+
+
+def label_of(prob, k):
+    """(name, prefix) of the port addressed by camera k (its leader)."""
+    i = prob.port_cameras.index(k)
+    return port_labels(prob)[i], prefixes(prob)[i]
 
 
 def rig_names(prob):
@@ -45,20 +52,19 @@ def _drop(free, k, g):
     return {c: [h for h in gs if not (c == k and h == g)] for c, gs in free.items()}
 
 
-def select_rig_model(prob, fit, free, nominal, weights, sigma, refit=None):
+def select_rig_model(prob, fit, free, nominal, weights, sigma, refit=None, keep=()):
     """Decide which groups of `free` ({port index: [groups]}) the views determine.
 
     nominal: a `RigParams` holding each group's nominal value. refit(start, free): the loose fit of a model
     (default prob.fit; the rig passes its fit with the distance-floor check, so that a restricted model that
-    steps onto d's floor by mistake does not look worse than it is). The caller polishes the selected model.
+    steps onto d's floor by mistake does not look worse than it is). keep: {(port index, group)} never held
+    (a group with a prior: the prior determines it). The caller polishes the selected model.
     Returns (fit of the selected model, free kept, held {(port index, group): reason}, tests: list of dicts).
     """
     if refit is None:
         refit = lambda start, groups: prob.fit(start, prob.mask(groups), weights, loose=True)  # noqa: E731
     free = {k: list(gs) for k, gs in free.items()}
     held, records = {}, []
-    pre = prefixes(prob)
-    labels = port_labels(prob)
     n_free = sum(len(gs) for gs in free.values())
     for _ in range(n_free):
         unc = uncertainty(prob, fit, free, sigma)
@@ -67,8 +73,13 @@ def select_rig_model(prob, fit, free, nominal, weights, sigma, refit=None):
             (k, g)
             for k, gs in free.items()
             for g in gs
-            if undetermined(
-                g, unc, natural_values(fit.params, k), Profiles(prob, fit, free, weights, sigma, k), pre[k]
+            if (k, g) not in keep
+            and undetermined(
+                g,
+                unc,
+                natural_values(fit.params, k),
+                Profiles(prob, fit, free, weights, sigma, k),
+                label_of(prob, k)[1],
             )
         ]
         if not bad:
@@ -77,14 +88,20 @@ def select_rig_model(prob, fit, free, nominal, weights, sigma, refit=None):
         free = _drop(free, k, g)
         held[(k, g)] = "undetermined: the views do not constrain it (std above the limit or infinite)"
         records.append(
-            dict(port=labels[k], group=g, test="identifiability", delta_chi2=float("nan"), kept=False)
+            dict(
+                port=label_of(prob, k)[0],
+                group=g,
+                test="identifiability",
+                delta_chi2=float("nan"),
+                kept=False,
+            )
         )
         fit = refit(prob.hold(fit.params, [g], nominal, k), free)
     penalty = np.log(prob.n_obs)
     drop = []
     for k, gs in free.items():
         for g in gs:
-            if not g.startswith(NESTED_TESTS):
+            if not g.startswith(NESTED_TESTS) or (k, g) in keep:
                 continue
             source = nominal
             if g.startswith("thickness"):
@@ -92,12 +109,12 @@ def select_rig_model(prob, fit, free, nominal, weights, sigma, refit=None):
             fit_r = refit(prob.hold(fit.params, [g], source, k), _drop(free, k, g))
             dchi2 = (fit_r.ssr - fit.ssr) / sigma**2
             threshold = group_size(g) * penalty
-            keep = bool(dchi2 > threshold)
+            kept = bool(dchi2 > threshold)
             records.append(
-                dict(port=labels[k], group=g, test="BIC", delta_chi2=float(dchi2), threshold=float(threshold),
-                     kept=keep)
+                dict(port=label_of(prob, k)[0], group=g, test="BIC", delta_chi2=float(dchi2), threshold=float(threshold),
+                     kept=kept)
             )  # fmt: skip
-            if not keep:
+            if not kept:
                 drop.append((k, g))
     for k, g in drop:
         free = _drop(free, k, g)
@@ -123,10 +140,10 @@ def rig_verdicts(prob, fit, free, held, weights, sigma, unc, thicknesses, ratio)
     layers [m] of each port; ratio: r's nominal. Each warning names its port ("<label>: ...")."""
     labels, pre = port_labels(prob), prefixes(prob)
     verdicts, warnings = {}, []
-    for k, label in enumerate(labels):
+    for i, (k, label) in enumerate(zip(prob.port_cameras, labels, strict=True)):
         own = {g: v for (kk, g), v in held.items() if kk == k}
         nat = natural_values(fit.params, k)
-        out, warn = assess(prob, fit, free, own, weights, sigma, unc, nat, thicknesses[k], ratio, k, pre[k])
+        out, warn = assess(prob, fit, free, own, weights, sigma, unc, nat, thicknesses[i], ratio, k, pre[i])
         verdicts[label] = out
         warnings += [f"{label}: {w}" for w in warn]
     return verdicts, warnings

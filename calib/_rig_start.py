@@ -14,6 +14,7 @@ import flatport
 
 from ._init import normalised_coords, robust_pinhole_pose
 from ._params import PortParams, held_mask
+from ._rig_input import camera_plane
 
 OUTLIER_FLOOR_PX = 3.0  # as `_init.initial_poses`: the pinhole misfits a view through a port by a few px
 # Candidate port distances for the coarse search, as fractions of the nearest apparent corner depth: a
@@ -140,8 +141,10 @@ def start_params(prob, views, distance, ratio, thicknesses):
     reference camera's), pinhole poses moved back through that port, the rig from them."""
     moved = through_port(views, distance, ratio)
     rig = rig_poses(moved, prob.inputs.names)
-    n_ports = 1 if prob.shared_port else prob.C
-    ports = [PortParams.from_values([0.0, 0.0, 1.0], distance, ratio, thicknesses[k]) for k in range(n_ports)]
+    ports = [
+        PortParams.from_values([0.0, 0.0, 1.0], distance, ratio, thicknesses[i])
+        for i in range(len(prob.port_cameras))
+    ]
     R_board, t_board = board_poses(moved, rig, prob.inputs)
     rv = flatport.rvecs_from_rotations(
         np.concatenate([R_board, np.asarray([R for R, _ in rig[1:]]).reshape(-1, 3, 3)])
@@ -154,25 +157,73 @@ def start_params(prob, views, distance, ratio, thicknesses):
 def coarse_search(prob, views, ratio, thicknesses, weights=None):
     """Screen candidate distances by the cost of their start (the pinhole poses moved back through that port,
     nothing fitted), then fit the best `COARSE_FITS` with only the distances, board poses and rig free
-    (normals on the axes, r at its start); return the best fit and the LM steps spent.
+    (normals on the axes, r at its start); return the best fit, the LM steps spent and the start's
+    cam_from_ref translations (C - 1, 3) of the candidate that gave it (for `_rig_global.fit_warnings`).
 
+    A candidate that puts a camera on the wrong side of an interface (`feasible`) is skipped, and so is a fit
+    the solver could not run; the search fails only when no candidate is left (ValueError).
     The screen costs one residual evaluation per candidate, where a fit costs 6-50 LM steps; on the AquaCal
     scene every candidate's fit reached the same minimum, and the start's cost fell monotonically towards it.
     """
     zmin = nearest_depth(views)
     if not zmin > 0:
         raise ValueError("frames: a board lies behind a camera in its pinhole pose; check the in-air K")
-    free = {c: ["distance"] for c in range(1 if prob.shared_port else prob.C)}
+    free = {c: ["distance"] for c in prob.port_cameras}
     starts = [start_params(prob, views, f * zmin, ratio, thicknesses) for f in DISTANCE_FRACTIONS]
     costs = []
     for p in starts:
-        ssr = prob.fit(p, held_mask(p), weights).ssr
+        ssr = try_fit(prob, p, held_mask(p), weights) if feasible(prob, p) else None
+        ssr = np.inf if ssr is None else ssr.ssr
         costs.append(ssr if np.isfinite(ssr) else np.inf)
     mask = prob.mask(free)
-    best, steps = None, 0
+    best, steps, rig = None, 0, None
     for i in np.argsort(costs)[:COARSE_FITS]:
-        fit = prob.fit(starts[i], mask, weights, loose=True)
+        if not np.isfinite(costs[i]):
+            continue
+        fit = try_fit(prob, starts[i], mask, weights, loose=True)
+        if fit is None:
+            continue
         steps += fit.steps
-        if np.isfinite(fit.ssr) and (best is None or fit.ssr < best.ssr):
-            best = fit
-    return best, steps
+        if np.isfinite(fit.ssr) and feasible(prob, fit.params) and (best is None or fit.ssr < best.ssr):
+            best, rig = fit, np.asarray(starts[i].cam_from_ref, np.float64)[:, 3:].copy()
+    if best is None:
+        raise ValueError(
+            "frames: no start puts every camera in front of its port (each camera's interface between it and "
+            "the target); check that ports= groups cameras that look through one interface"
+        )
+    return best, steps, rig
+
+
+def try_fit(prob, start, mask, weights=None, loose=False):
+    """prob.fit, or None where the solver refused the iterate (a camera on the wrong side of its port
+    raises in the host kernels): an infeasible candidate, skipped by the caller."""
+    try:
+        return prob.fit(start, mask, weights, loose=loose)
+    except ValueError:
+        return None
+
+
+def feasible(prob, params):
+    """Whether every camera is on the camera side of its port's first interface (d > 0 in its own frame)
+    and every corner it saw lies beyond the port's last interface (a rig the model can be)."""
+    rvecs, tvecs = prob.poses(params)
+    R_b = flatport.rotations_from_rvecs(rvecs)
+    rig = np.asarray(params.cam_from_ref, np.float64)
+    R_c = flatport.rotations_from_rvecs(rig[:, :3]) if len(rig) else np.zeros((0, 3, 3))
+    leaders = getattr(prob, "leaders", tuple(range(prob.C)))
+    for c in range(prob.C):
+        n, d = camera_plane(params, c, leaders, prob.shared_port)
+        if not (np.isfinite(d) and d > 0):
+            return False
+        stack = d + float(np.sum(np.exp(np.asarray(params.port_of(c).log_thickness, np.float64))))
+        w = np.asarray(prob.w[c])
+        for v, (o, R, t) in enumerate(zip(prob.objs, R_b, tvecs, strict=True)):
+            seen = w[v, : len(o)] > 0
+            if not seen.any():
+                continue
+            x = o[seen] @ R.T + t
+            if c > 0:
+                x = x @ R_c[c - 1].T + rig[c - 1, 3:]
+            if not np.min(x @ n) > stack:
+                return False
+    return True

@@ -100,6 +100,8 @@ def calibrate_stereo(
     *,
     layers_left=(),
     layers_right=(),
+    shared_port=False,
+    priors=None,
     **overrides,
 ):
     """Calibrate a rig of two flat-port housings.
@@ -111,6 +113,10 @@ def calibrate_stereo(
         options: a `CalibOptions` (None: its defaults); calibrate_stereo reads ratio, fix, robust and progress,
             for both cameras, described there; **overrides: those fields by name, put in on top of `options`.
         layers_left, layers_right: each camera's slabs ((thickness [m], ratio), ...), as `CalibOptions.layers`.
+        shared_port: both cameras behind one interface (one photo pair through a tank wall), the port
+            "shared" in the left camera's frame, its slabs layers_left (layers_right must then be the same or
+            empty); else a port each ("left", "right").
+        priors: {port: {group: (mean, sd)}} as `calibrate_rig` takes them (ports "left"/"right" or "shared").
     Returns:
         `StereoResult` (its `.rig` can be saved and given to the triangulation).
     """
@@ -120,14 +126,20 @@ def calibrate_stereo(
     _, imgs_r = check_views(object_points, image_points_right, "object_points", "image_points_right")
     K1, dist1 = check_intrinsics(K1, dist1, "K1", "dist1")
     K2, dist2 = check_intrinsics(K2, dist2, "K2", "dist2")
-    check_layers(layers_left)
-    check_layers(layers_right)
+    tl, rl = check_layers(layers_left)
+    tr, rr = check_layers(layers_right)
+    if shared_port and len(tr) and not (np.array_equal(tl, tr) and np.array_equal(rl, rr)):
+        raise ValueError(
+            "layers_right: with shared_port=True both cameras look through one stack; give it as layers_left"
+        )
     res = calibrate_rig(
         {"left": (K1, dist1), "right": (K2, dist2)},
         [{"left": (o, a), "right": (o, b)} for o, a, b in zip(objs, imgs_l, imgs_r, strict=True)],
         opt,
-        layers={"left": layers_left, "right": layers_right},
+        layers=layers_left if shared_port else {"left": layers_left, "right": layers_right},
         ratio=ratio,
+        shared_port=bool(shared_port),
+        priors=priors,
     )
 
     def alone():

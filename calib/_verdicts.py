@@ -28,7 +28,9 @@ THICKNESS_FACTOR = 2.0
 class Verdict:
     """One parameter group's verdict (see the module docstring). value: float, or a list (normal: unit
     vector; intrinsics: [fx, fy, cx, cy]); std: float (normal: angular [deg]) or None; bound, limit: floats for
-    at_bound (limit inf: the profile never excluded larger values); reason: why, in words."""
+    at_bound (limit inf: the profile never excluded larger values); reason: why, in words; source: "views", or
+    "prior" when the value comes from the caller's prior rather than from the views (its posterior sigma
+    within 10 % of the prior's, `_priors.FROM_PRIOR_RTOL`)."""
 
     parameter: str
     kind: str
@@ -37,6 +39,7 @@ class Verdict:
     bound: float | None = None
     limit: float | None = None
     reason: str = ""
+    source: str = "views"
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -46,7 +49,8 @@ class Verdict:
         """One line: e.g. 'd = 20.3 ± 4.1 mm', 'd < 6.0 mm (95 %, at the bound 0)', 'r = 1.333 (held)'."""
         sym, unit, scale = _symbol(self.parameter)
         if self.kind == "determined":
-            return f"{sym} = {_fmt_value(self.parameter, self.value)} ± {_fmt_std(self.parameter, self.std)}"
+            text = f"{sym} = {_fmt_value(self.parameter, self.value)} ± {_fmt_std(self.parameter, self.std)}"
+            return text + (" (from its prior: the views add little)" if self.source == "prior" else "")
         if self.kind == "at_bound":
             lim = (
                 "no upper limit" if not np.isfinite(self.limit) else f"{sym} < {self.limit * scale:.3g}{unit}"

@@ -141,9 +141,26 @@ def add_parser(subparsers):
         formatter_class=fmt,
     )  # fmt: skip
     _common(q)
+    q.add_argument(
+        "--shared-port",
+        action="store_true",
+        help="both cameras behind one interface (e.g. two photos through one tank wall); its port: 'shared'",
+    )
+    add_prior_argument(q, "left, right (or shared with --shared-port)")
     from . import calibrate_stereo  # it builds on this module's input helpers
 
     q.set_defaults(func=calibrate_stereo.run)
+
+
+def add_prior_argument(p, ports):
+    p.add_argument(
+        "--prior",
+        action="append",
+        default=[],
+        metavar="PORT.GROUP=MEAN:SD|FILE",
+        help=f"a measured value as a Gaussian prior, e.g. wall_a.distance=0.44:0.01 (groups distance [m], "
+        f"ratio, thickness<i> [m]; ports: {ports}), or a JSON file {{port: {{group: [mean, sd]}}}}; repeatable",
+    )
 
 
 def _say(args):

@@ -143,6 +143,13 @@ def _stereo_outputs(args, res, out, report, objs, sides):
     return outputs
 
 
+def _priors(args):
+    """--prior items as `calibrate_rig`'s priors (None: none given)."""
+    from flatport.calib._priors import parse_prior_args
+
+    return parse_prior_args(args.prior) or None
+
+
 def run(args):
     from flatport import calib
 
@@ -164,6 +171,8 @@ def run(args):
         fix=tuple(args.fix),
         robust=args.robust,
         progress=say,
+        shared_port=args.shared_port,
+        priors=_priors(args),
     )
     if not res.success:
         raise ValueError(f"the solver did not converge ({res.result}); nothing written")

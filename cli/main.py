@@ -17,6 +17,7 @@ _COMMAND_MODULES = (
     "flatport.cli.demo",
     "flatport.cli.calibrate",
     "flatport.cli.calibrate_in_air",
+    "flatport.cli.calibrate_rig",
     "flatport.cli.triangulate",
     "flatport.cli.match",
     "flatport.cli.dense",

@@ -12,6 +12,8 @@ from .capture import window_scene as window_scene
 from .hard_ports import HardPort as HardPort
 from .hard_ports import hard_port as hard_port
 from .hard_ports import hard_port_scene as hard_port_scene
+from .lab_rig import LabRig as LabRig
+from .lab_rig import lab_rig_scene as lab_rig_scene
 from .peers import calibmar_flat_scene as calibmar_flat_scene
 from .peers import tank_two_plane_scene as tank_two_plane_scene
 from .render import Optics as Optics

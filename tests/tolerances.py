@@ -167,3 +167,10 @@ HOST_FIT_STD_REL = 1e-5
 # The host twins of the Rodrigues formulas and the lens' valid-radius search: same operations, without XLA's
 # fused multiply-adds (an ulp per operation).
 HOST_TWIN_REL = 16 * EPS
+
+# --- test_lab_rig.py (issue 25): a fit's cost (SSR [px^2]) against the same model's cost at the truth. A fit
+# in the right basin ends below the truth (it fits the noise: by ~dof x sigma^2, here ~40 of ~700 px^2); the
+# rtol only absorbs LM's stopping test (cost changes < 1e-6 relative). A worse basin was 15-35 % above it.
+LAB_TRUTH_COST_RTOL = 1e-6
+# The two camera orders of one scene: the same minimum up to LM's stopping test (measured below 1e-8).
+ORDER_COST_RTOL = 1e-5
