@@ -183,3 +183,9 @@ ADVISE_CENTRAL_SPREAD = 0.02
 # damped normal equations of a random block-arrow Jacobian (condition ~1e2): both are Cholesky-based in float64,
 # so they agree to round-off times the condition (measured ~1e-14 of the largest entry).
 SCHUR_STEP_REL = 1e-10
+# --- test_lab_rig.py (issue 25): a fit's cost (SSR [px^2]) against the same model's cost at the truth. A fit
+# in the right basin ends below the truth (it fits the noise: by ~dof x sigma^2, here ~40 of ~700 px^2); the
+# rtol only absorbs LM's stopping test (cost changes < 1e-6 relative). A worse basin was 15-35 % above it.
+LAB_TRUTH_COST_RTOL = 1e-6
+# The two camera orders of one scene: the same minimum up to LM's stopping test (measured below 1e-8).
+ORDER_COST_RTOL = 1e-5
