@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed-stamp
 AQUACAL_VENV := .venv-aquacal
 AQUACAL_STAMP := $(AQUACAL_VENV)/.installed-stamp
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test bench lint clean browser test-browser
 
 $(STAMP): pyproject.toml setup.py flatport/_native.cpp
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +30,16 @@ lint: $(STAMP)
 
 test: $(STAMP) lint
 	$(PY) -m pytest -q -n 2
+
+# `flatport measure`'s page in a real browser: Debian's headless Chromium and its driver (apt, when missing).
+browser:
+	@if [ ! -x /usr/bin/chromium ] || [ ! -x /usr/bin/chromedriver ]; then \
+		SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); $$SUDO apt-get update -q && \
+		DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q chromium chromium-driver; \
+	fi
+
+test-browser: $(STAMP) browser
+	$(PY) -m tests.measure_browser
 
 bench: $(STAMP) $(AQUACAL_STAMP)
 	$(PY) -m benchmarks --aquacal-python $(AQUACAL_VENV)/bin/python --out docs

@@ -220,6 +220,14 @@ def _sections(args):
             "benchmarks/dense_last_pass.py's docstring defines the rows. Errors along the epipolar curve [px, + = "
             "nearer] and of depth [ppm]; means over held-out seeds with their standard error across seeds.",
         ),
+        (
+            "benchmarks.measure_bench",
+            "run_measure_bench",
+            "measure",
+            "`flatport measure`: the endpoints a click waits for",
+            "HTTP round trips to the local server on the rendered fish video (benchmarks/measure_bench.py's "
+            "docstring defines the rows); targets (issue 21): curve <= 50 ms, snap <= 200 ms on 2 cores.",
+        ),
         ("benchmarks.plots", "run_plots", "plots", "Pictures", ""),
     ):
         try:

@@ -20,6 +20,7 @@ _COMMAND_MODULES = (
     "flatport.cli.triangulate",
     "flatport.cli.match",
     "flatport.cli.dense",
+    "flatport.cli.measure",
 )
 
 EXIT_FAILURE = 1  # an expected failure (its message says what to change)

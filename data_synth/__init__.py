@@ -9,6 +9,8 @@ from .capture import CaptureScene as CaptureScene
 from .capture import Hand as Hand
 from .capture import apply_capture_effects as apply_capture_effects
 from .capture import window_scene as window_scene
+from .fish_video import FishVideo as FishVideo
+from .fish_video import fish_video as fish_video
 from .hard_ports import HardPort as HardPort
 from .hard_ports import hard_port as hard_port
 from .hard_ports import hard_port_scene as hard_port_scene

@@ -561,3 +561,102 @@ def stereo_sgbm(left, right, min_disparity, num_disparities, block_size=5, uniqu
     u = np.arange(d.shape[1])[None, :]
     ok = (d > min_disparity) & (d < min_disparity + nd - 1) & (u - d >= bs // 2)
     return np.where(ok, d, np.nan)
+
+
+# ------------------------------------------------------------------ video (flatport measure)
+
+
+class VideoReader:
+    """Frames of a video file through cv2.VideoCapture, by index, with frame-accurate seeking.
+
+    `frame_count` is the decoder's own count (CAP_PROP_FRAME_COUNT); `read(i)` returns frame i (0-based) as
+    uint8 RGB (H, W, 3). Sequential reads decode on; any other index seeks (CAP_PROP_POS_FRAMES) and then checks
+    the decoder's position: where the container's seek lands elsewhere, the reader decodes forward from the
+    start instead, so frame i is always the i-th decoded frame. ValueError (one line) for a file OpenCV cannot
+    open or decode, and for an index outside 0..frame_count-1.
+    """
+
+    def __init__(self, path):
+        self.path = str(path)
+        self._cap = cv2.VideoCapture(self.path)
+        if not self._cap.isOpened():
+            raise ValueError(f"{path}: OpenCV cannot open this video (unknown container or codec)")
+        fourcc = int(self._cap.get(cv2.CAP_PROP_FOURCC))
+        self.fourcc = "".join(chr((fourcc >> (8 * k)) & 255) for k in range(4)).strip("\0 ") or "?"
+        self.frame_count = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        self.fps = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        ok, frame = self._cap.read()
+        if not ok or frame is None:
+            raise ValueError(
+                f"{path}: OpenCV cannot decode this video (codec {self.fourcc!r}); convert it to H.264 or "
+                "MJPEG (e.g. ffmpeg -i IN -c:v libx264 OUT.mp4) or pass a folder of images"
+            )
+        if self.frame_count <= 0:
+            raise ValueError(f"{path}: the decoder reports no frame count; pass a folder of images instead")
+        self.size = (int(frame.shape[1]), int(frame.shape[0]))
+        self._next = 1  # index of the frame the next plain read() returns
+        self._first = frame
+
+    def read(self, index):
+        i = int(index)
+        if not 0 <= i < self.frame_count:
+            raise ValueError(f"{self.path}: frame {i} is outside 0..{self.frame_count - 1}")
+        if i == 0:
+            frame = self._first
+        else:
+            if i != self._next:
+                self._cap.set(cv2.CAP_PROP_POS_FRAMES, i)
+                if int(round(self._cap.get(cv2.CAP_PROP_POS_FRAMES))) != i:
+                    self._rewind_to(i)
+            ok, frame = self._cap.read()
+            if not ok or frame is None:
+                raise ValueError(f"{self.path}: the decoder could not return frame {i} of {self.frame_count}")
+            self._next = i + 1
+        return cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+
+    def _rewind_to(self, i):
+        self._cap.release()
+        self._cap = cv2.VideoCapture(self.path)
+        for k in range(i):
+            if not self._cap.grab():
+                raise ValueError(f"{self.path}: the decoder stopped at frame {k} of {self.frame_count}")
+
+    def close(self):
+        self._cap.release()
+
+
+def write_video(path, frames, fps=25.0, fourcc="mp4v"):
+    """Write uint8 frames (N, H, W) grey or (N, H, W, 3) RGB as a video (cv2.VideoWriter; MP4 with 'mp4v')."""
+    a = np.asarray(frames)
+    if a.dtype != np.uint8 or a.ndim not in (3, 4) or (a.ndim == 4 and a.shape[3] != 3) or len(a) == 0:
+        raise ValueError(
+            f"frames must be uint8 (N, H, W) or (N, H, W, 3) with N >= 1; got {a.shape}, {a.dtype}"
+        )
+    h, w = a.shape[1:3]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), float(fps), (int(w), int(h)))
+    if not writer.isOpened():
+        raise ValueError(f"{path}: OpenCV cannot write a {fourcc!r} video there")
+    try:
+        for f in a:
+            writer.write(cv2.cvtColor(f, cv2.COLOR_GRAY2BGR if f.ndim == 2 else cv2.COLOR_RGB2BGR))
+    finally:
+        writer.release()
+
+
+def encode_jpeg(image, quality=92) -> bytes:
+    """uint8 (H, W) grey or (H, W, 3) RGB -> JPEG bytes (cv2.imencode)."""
+    a = np.asarray(image)
+    if a.dtype != np.uint8 or not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 3)):
+        raise ValueError(f"image must be uint8 (H, W) or (H, W, 3); got {a.shape}, {a.dtype}")
+    if a.ndim == 3:
+        a = cv2.cvtColor(a, cv2.COLOR_RGB2BGR)
+    ok, buf = cv2.imencode(".jpg", a, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError("OpenCV could not encode the frame as JPEG")
+    return buf.tobytes()
+
+
+def rgb_to_gray(image) -> np.ndarray:
+    """uint8 RGB (H, W, 3) -> grey (H, W) (cv2.cvtColor); grey passes through."""
+    a = np.asarray(image)
+    return a if a.ndim == 2 else cv2.cvtColor(a, cv2.COLOR_RGB2GRAY)

@@ -167,3 +167,15 @@ HOST_FIT_STD_REL = 1e-5
 # The host twins of the Rodrigues formulas and the lens' valid-radius search: same operations, without XLA's
 # fused multiply-adds (an ulp per operation).
 HOST_TWIN_REL = 16 * EPS
+
+# --- test_measure.py (`flatport measure` on the rendered fish video, 320 x 240, MP4 by OpenCV's mp4v):
+# the codec's loss, mean |decoded grey - rendered grey| per frame (measured at most 4.1 grey levels);
+MEASURE_VIDEO_GREY = 6.0
+# the true match's distance from the drawn epipolar curve (a polyline of <= 800 of its exact vertices):
+# the chord error of the polyline (bound set a priori; measured value to follow);
+MEASURE_CURVE_PX = 0.05
+# a length from the exact pixels lies within this many of its own sigmas of the truth (the issue's bar: one);
+MEASURE_LENGTH_SIGMAS = 1.0
+# the snap (ZNCC along the curve, 15 x 15 px patches on the codec's frames) from the true match: measured
+# (bound set a priori; measured value to follow).
+MEASURE_SNAP_PX = 1.0

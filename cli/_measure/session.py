@@ -1,0 +1,237 @@
+"""The measuring session: rig, videos, sync offset, points and lengths, saved as one JSON file.
+
+Every change goes through `Session.apply(change)`, which validates it, keeps the previous state for undo, and
+saves the whole file atomically (written to a temporary file in the same folder, then renamed: cli/_io's
+writer), so a crash or a full disk never leaves half a session. Running the command again with the same
+--session resumes it. Schema "flatport.measure_session/1":
+
+  rig, left, right       the inputs as given (paths)
+  offset                 right frame = left frame + offset (the videos' sync, set by hand)
+  frame                  the left frame last shown
+  depth_range, sigma_px  the epipolar curve's depth range [m] and the click noise of the sigmas [px]
+  rules                  the measurement rules (geometry.DEFAULT_RULES)
+  opcode                 the OpCode the EventMeasure-style exports carry
+  species                the label given to new lengths
+  points   [{id, label, frame_left, frame_right, uv_left, uv_right, result}]   (result: geometry.point)
+  lengths  [{id, a, b, label, comment, result, rules}]                        (a, b: point ids)
+"""
+
+import copy
+import json
+import re
+from pathlib import Path
+
+from .. import _io
+from . import geometry
+
+SCHEMA = "flatport.measure_session/1"
+UNDO_DEPTH = 200
+_OPCODE = re.compile(r"^[A-Za-z0-9_.\- ]{1,64}$")
+
+
+class NotFound(ValueError):
+    """An id that is not in the session (the server's 404)."""
+
+
+def _text(v, name, limit=500):
+    if not isinstance(v, str):
+        raise ValueError(f"{name} must be a string, got {type(v).__name__}")
+    if len(v) > limit or any(c in v for c in "\t\r\n"):
+        raise ValueError(f"{name} must be one line of at most {limit} characters, without tabs")
+    return v
+
+
+class Session:
+    def __init__(self, path, state, measurer, sources):
+        self.path = Path(path)
+        self.state = state
+        self.m = measurer
+        self.sources = sources  # {"left": FrameSource, "right": FrameSource}
+        self._undo = []
+
+    @classmethod
+    def open(cls, path, measurer, sources, rig_path, left_spec, right_spec, opcode):
+        """Resume the session at `path` if it exists (its inputs must be the same), else start one."""
+        path = Path(path)
+        if path.exists():
+            try:
+                state = json.loads(path.read_text(encoding="utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError) as err:
+                raise ValueError(f"--session {path}: not a session JSON file ({err})") from None
+            if not isinstance(state, dict) or state.get("schema") != SCHEMA:
+                raise ValueError(f"--session {path}: not a flatport measure session (schema {SCHEMA})")
+            state["rules"] = geometry.check_rules(state.get("rules"))
+        else:
+            state = {
+                "schema": SCHEMA,
+                "rig": str(rig_path),
+                "left": str(left_spec),
+                "right": str(right_spec),
+                "offset": 0,
+                "frame": 0,
+                "depth_range": list(measurer.depth_range),
+                "sigma_px": measurer.sigma_px,
+                "rules": dict(geometry.DEFAULT_RULES),
+                "opcode": opcode,
+                "species": "",
+                "points": [],
+                "lengths": [],
+                "next_id": 1,
+            }
+        s = cls(path, state, measurer, sources)
+        if not path.exists():
+            s.save()
+        return s
+
+    # ------------------------------------------------------------------ persistence
+
+    def save(self):
+        out = _io.Outputs()
+        out.add_text(self.path, json.dumps(self.state, indent=1, allow_nan=False) + "\n")
+        out.commit()
+
+    def _commit(self, before):
+        self._undo.append(before)
+        del self._undo[:-UNDO_DEPTH]
+        self.save()
+
+    def undo(self):
+        if not self._undo:
+            raise ValueError("nothing to undo")
+        self.state = self._undo.pop()
+        self.save()
+
+    # ------------------------------------------------------------------ look-ups
+
+    def _find(self, kind, pid):
+        for item in self.state[kind]:
+            if item["id"] == pid:
+                return item
+        raise NotFound(f"no {kind[:-1]} with id {pid!r}")
+
+    def _frames(self, frame_left, frame_right):
+        fl = self.sources["left"].check_index(frame_left)
+        fr = self.sources["right"].check_index(frame_right)
+        return fl, fr
+
+    def _new_id(self):
+        i = self.state["next_id"]
+        self.state["next_id"] = i + 1
+        return i
+
+    # ------------------------------------------------------------------ changes
+
+    def _recompute_lengths(self, point_ids=None):
+        rules = self.state["rules"]
+        pts = {p["id"]: p for p in self.state["points"]}
+        for ln in self.state["lengths"]:
+            if point_ids is None or ln["a"] in point_ids or ln["b"] in point_ids:
+                ln["result"] = _clean(self.m.length(pts[ln["a"]]["result"], pts[ln["b"]]["result"]))
+            ln["rules"] = geometry.apply_rules(ln["result"], rules)
+
+    def add_point(self, uv_left, uv_right, frame_left, frame_right, label=""):
+        fl, fr = self._frames(frame_left, frame_right)
+        label = _text(label, "label", 100)
+        result = _clean(self.m.point(uv_left, uv_right))  # validates the pixels before any change
+        before = copy.deepcopy(self.state)
+        p = {
+            "id": self._new_id(),
+            "label": label,
+            "frame_left": fl,
+            "frame_right": fr,
+            "uv_left": [float(x) for x in uv_left],
+            "uv_right": [float(x) for x in uv_right],
+            "result": result,
+        }
+        self.state["points"].append(p)
+        self._commit(before)
+        return p
+
+    def update_point(self, pid, uv_left=None, uv_right=None, label=None):
+        p = self._find("points", pid)
+        new_l = p["uv_left"] if uv_left is None else [float(x) for x in uv_left]
+        new_r = p["uv_right"] if uv_right is None else [float(x) for x in uv_right]
+        result = _clean(self.m.point(new_l, new_r))
+        label = p["label"] if label is None else _text(label, "label", 100)
+        before = copy.deepcopy(self.state)
+        p = self._find("points", pid)
+        p.update(uv_left=new_l, uv_right=new_r, label=label, result=result)
+        self._recompute_lengths({pid})
+        self._commit(before)
+        return p
+
+    def delete_point(self, pid):
+        self._find("points", pid)
+        before = copy.deepcopy(self.state)
+        self.state["points"] = [p for p in self.state["points"] if p["id"] != pid]
+        self.state["lengths"] = [ln for ln in self.state["lengths"] if pid not in (ln["a"], ln["b"])]
+        self._commit(before)
+
+    def add_length(self, a, b, label=None, comment=""):
+        if a == b:
+            raise ValueError("a length needs two different points")
+        pa, pb = self._find("points", a), self._find("points", b)
+        label = self.state["species"] if label is None else _text(label, "label", 100)
+        comment = _text(comment, "comment")
+        before = copy.deepcopy(self.state)
+        result = _clean(self.m.length(pa["result"], pb["result"]))
+        ln = {"id": self._new_id(), "a": a, "b": b, "label": label, "comment": comment, "result": result,
+              "rules": geometry.apply_rules(result, self.state["rules"])}  # fmt: skip
+        self.state["lengths"].append(ln)
+        self._commit(before)
+        return ln
+
+    def update_length(self, lid, label=None, comment=None):
+        self._find("lengths", lid)
+        label = None if label is None else _text(label, "label", 100)
+        comment = None if comment is None else _text(comment, "comment")
+        before = copy.deepcopy(self.state)
+        ln = self._find("lengths", lid)
+        if label is not None:
+            ln["label"] = label
+        if comment is not None:
+            ln["comment"] = comment
+        self._commit(before)
+        return ln
+
+    def delete_length(self, lid):
+        self._find("lengths", lid)
+        before = copy.deepcopy(self.state)
+        self.state["lengths"] = [ln for ln in self.state["lengths"] if ln["id"] != lid]
+        self._commit(before)
+
+    def settings(self, offset=None, frame=None, rules=None, opcode=None, species=None):
+        before = copy.deepcopy(self.state)
+        if offset is not None:
+            if isinstance(offset, bool) or not isinstance(offset, int):
+                raise ValueError(f"offset must be an integer number of frames, got {offset!r}")
+            n = max(self.sources["left"].frame_count, self.sources["right"].frame_count)
+            if abs(offset) >= n:
+                raise ValueError(f"offset {offset} is larger than the videos ({n} frames)")
+        if frame is not None:
+            frame = self.sources["left"].check_index(frame)
+        new_rules = None if rules is None else geometry.check_rules({**self.state["rules"], **rules})
+        if opcode is not None and not _OPCODE.match(str(opcode)):
+            raise ValueError(f"opcode {opcode!r}: use 1-64 letters, digits, space, '_', '-' or '.'")
+        species = None if species is None else _text(species, "species", 100)
+        for key, v in (("offset", offset), ("frame", frame), ("opcode", opcode), ("species", species)):
+            if v is not None:
+                self.state[key] = v
+        if new_rules is not None:
+            self.state["rules"] = new_rules
+            self._recompute_lengths(set())
+        if frame is not None and offset is None and rules is None and opcode is None and species is None:
+            self.save()  # the frame shown is remembered, but stepping is not an undoable action
+        else:
+            self._commit(before)
+
+
+def _clean(d):
+    """NaN and inf -> None, recursively (the session is strict JSON)."""
+    if isinstance(d, dict):
+        return {k: _clean(v) for k, v in d.items()}
+    if isinstance(d, (list, tuple)):
+        return [_clean(v) for v in d]
+    if isinstance(d, float) and not (d == d and abs(d) != float("inf")):
+        return None
+    return d

@@ -1,0 +1,134 @@
+"""`flatport measure`: measure fish (or anything) in stereo video, in a local browser page.
+
+    flatport measure --rig rig.json --left L.mp4 --right R.mp4 [--session S.json] [--export-dir DIR]
+                     [--depth-range 0.3 20] [--sigma-px 0.5] [--port 0] [--no-browser]
+
+--left/--right are video files (anything OpenCV's video I/O decodes), folders of images, or quoted globs
+('left/*.png'). Frames must have the rig's image_size. The command serves a page on 127.0.0.1 at a free port
+(printed; opened in the browser when one is found); Ctrl+C stops it. Nothing on the page comes from the
+network: it works offline.
+
+On the page: click a point in the left view and the right view draws its exact refractive epipolar curve over
+--depth-range; click its match on the curve, or press S to snap (a ZNCC search along the curve, refined to a
+fraction of a pixel). The point's 3D position, sigma (the axes of its covariance ellipsoid, for click noise
+--sigma-px), reprojection errors, RMS and range show at once. In length mode every two points make a length
+(snout-fork, say) with its precision sigma_L, RMS, range and direction, checked against the field's
+measurement rules (defaults: range <= 8 m, RMS <= 20 mm, precision/length <= 10 %; direction <= 45 deg and
+precision <= 10 mm optional), each with a species/label and a comment. Keys: the page's "?" lists them.
+
+The session (--session, default <left stem>_measure.json beside the left video) is saved on every change
+(atomically) and resumed when the command runs again. Export (button or E) writes, into --export-dir (default:
+the session's folder): <stem>_lengths.csv, <stem>_points.csv, <stem>_export.json, and EventMeasure-style
+<OpCode>_Lengths.txt and <OpCode>_3DPoints.txt (tab-separated, millimetres), which CheckEM reads.
+"""
+
+import sys
+from pathlib import Path
+
+from . import _inputs, _io
+
+
+def add_parser(subparsers):
+    p = _inputs.add_command(
+        subparsers, "measure", "measure lengths in stereo video in a local browser page", __doc__
+    )
+    p.add_argument("--rig", required=True, help="rig JSON from `flatport calibrate-stereo`")
+    p.add_argument("--left", required=True, help="left video, image folder or quoted glob")
+    p.add_argument("--right", required=True, help="right video, image folder or quoted glob")
+    p.add_argument("--session", help="session JSON (default: <left stem>_measure.json beside the left input)")
+    p.add_argument("--export-dir", help="folder of the exports (default: the session's folder)")
+    p.add_argument("--opcode", help="EventMeasure OpCode of the exports (default: the left input's stem)")
+    p.add_argument(
+        "--depth-range", nargs=2, type=float, default=(0.3, 20.0), metavar=("NEAR", "FAR"),
+        help="depths [m, left camera z] the epipolar curve and the snap cover (default 0.3 20)",
+    )  # fmt: skip
+    p.add_argument("--sigma-px", type=float, default=0.5, help="click noise [px] of the sigmas (default 0.5)")
+    p.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default 0: a free one)")
+    p.add_argument("--no-browser", action="store_true", help="print the address only")
+    p.set_defaults(func=run)
+    return p
+
+
+def _default_stem(spec):
+    path = Path(spec)
+    if path.is_dir():
+        return path, path.name or "measure"
+    if path.is_file():
+        return path.parent, path.stem
+    return Path(str(spec)).parent, Path(str(spec)).parent.name or "measure"
+
+
+def prepare(args):
+    """Everything before serving: options and inputs checked, the session opened. Returns the server's App."""
+    import math
+
+    from ._measure import frames, geometry, server, session
+
+    if not (math.isfinite(args.sigma_px) and args.sigma_px > 0):
+        raise _io.CommandError(f"--sigma-px must be a positive pixel standard deviation, got {args.sigma_px}")
+    if not 0 <= args.port <= 65535:
+        raise _io.CommandError(f"--port must be 0..65535, got {args.port}")
+    _io.check_input(args.rig, "--rig")
+    folder, stem = _default_stem(args.left)
+    spath = _io.check_output(args.session or folder / f"{stem}_measure.json", "--session", (".json",))
+    export_dir = _io.check_output_folder(args.export_dir or spath.parent, "--export-dir")
+    from flatport.calib import StereoRig
+
+    rig = StereoRig.load(args.rig)
+    size = rig.image_size
+    sources = {
+        "left": frames.FrameSource(args.left, "--left", size),
+        "right": frames.FrameSource(args.right, "--right", size),
+    }
+    if size is None:
+        size = sources["left"].size
+        if sources["right"].size != size:
+            raise _io.CommandError(
+                f"--left frames are {size[0]}x{size[1]} px, --right frames {sources['right'].size[0]}x"
+                f"{sources['right'].size[1]}; the rig carries no image_size to say which is right"
+            )
+    measurer = geometry.Measurer(rig, args.depth_range, args.sigma_px, size)
+    opcode = args.opcode or stem
+    sess = session.Session.open(spath, measurer, sources, Path(args.rig), args.left, args.right, opcode)
+    return server.App(sess, Path(export_dir), spath.stem.removesuffix("_measure"))
+
+
+def warm_up(app):
+    """Compile the curve and the triangulation once, so that the first click answers at once."""
+    w, h = app.s.m.image_size
+    uv = [w / 2, h / 2]
+    c, _ = app.s.m.curve(uv)
+    app.s.m.point(uv, c[len(c) // 2].tolist() if len(c) else uv)
+
+
+def run(args):
+    import threading
+    import webbrowser
+
+    from ._measure import server
+
+    app = prepare(args)
+    httpd = server.serve(app, args.port)
+    url = f"http://127.0.0.1:{httpd.server_address[1]}/"
+    print(f"measure: session {app.s.path}; exports to {app.export_dir}", file=sys.stderr)
+    print("measure: warming up (compiling the geometry kernels) ...", file=sys.stderr)
+    warm_up(app)
+    print(f"measure: serving {url}  (Ctrl+C stops)", flush=True)
+    if not args.no_browser:
+        try:
+            opened = webbrowser.get() is not None and webbrowser.open(url)
+        except webbrowser.Error:
+            opened = False
+        if not opened:
+            print("measure: no browser found; open the address above", file=sys.stderr)
+    thread = threading.Thread(target=httpd.serve_forever, daemon=True)
+    thread.start()
+    try:
+        thread.join()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
+    print("measure: stopped; the session is saved", file=sys.stderr)
+    return 0
