@@ -172,10 +172,11 @@ HOST_TWIN_REL = 16 * EPS
 # the codec's loss, mean |decoded grey - rendered grey| per frame (measured at most 4.1 grey levels);
 MEASURE_VIDEO_GREY = 6.0
 # the true match's distance from the drawn epipolar curve (a polyline of <= 800 of its exact vertices):
-# the chord error of the polyline (bound set a priori; measured value to follow);
-MEASURE_CURVE_PX = 0.05
+# measured <= 9.2e-9 px at the snout and tail of frame 15 (the full 4096-sample curve: 1.5e-9 px), the chord
+# error of the polyline; 1e-6 px leaves room for rounding and still fails a curve one depth sample off;
+MEASURE_CURVE_PX = 1e-6
 # a length from the exact pixels lies within this many of its own sigmas of the truth (the bar: one);
 MEASURE_LENGTH_SIGMAS = 1.0
 # the snap (ZNCC along the curve, 15 x 15 px patches on the codec's frames) from the true match: measured
-# (bound set a priori; measured value to follow).
-MEASURE_SNAP_PX = 1.0
+# median 0.09 px, at most 0.21 px, over 15 pixels along the body in frames 5, 15, 25 (scores 0.94-0.99).
+MEASURE_SNAP_PX = 0.5
