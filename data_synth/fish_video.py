@@ -39,17 +39,22 @@ _SURFACE_SAMPLES = (48, 96)  # latitude x longitude samples of the ellipsoid for
 
 @dataclasses.dataclass(frozen=True)
 class FishVideo:
-    """left, right (N, H, W) uint8 frames; snout, tail (N, 3) [m, left frame]; *_px (N, 2) their exact pixels in
-    each camera; length [m]; scenes: the `TexturedScene` of each frame (for `scenes.scene_points`)."""
+    """left, right (N, H, W) uint8 frames; snout, tail (N, 3) [m, left frame]; flank (N, 3): the point of the body
+    surface midway between them on the side facing the cameras (seen by both, on the fish's texture: a pixel to
+    match); *_px (N, 2) their exact pixels in each camera; length [m]; scenes: the `TexturedScene` of each frame
+    (for `scenes.scene_points`)."""
 
     left: np.ndarray
     right: np.ndarray
     snout: np.ndarray
     tail: np.ndarray
+    flank: np.ndarray
     snout_left_px: np.ndarray
     snout_right_px: np.ndarray
     tail_left_px: np.ndarray
     tail_right_px: np.ndarray
+    flank_left_px: np.ndarray
+    flank_right_px: np.ndarray
     length: float
     scenes: tuple
 
@@ -92,11 +97,19 @@ def fish_video(
     surface = centres[:, None, :] + (unit * semi) @ R.T  # (n, S, 3), left frame
     Rr, t = np.asarray(rig.R, np.float64), np.asarray(rig.t, np.float64)
     vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
+    snout = centres + R[:, 0] * L / 2
+    tail = centres - R[:, 0] * L / 2
+    flank = centres - R[:, 2] * semi[2]  # the third body axis points away from the cameras (yaw < 90 deg)
+    # one projection per camera: the ground truth's points (3 n), then the surface samples (n x S)
+    points = np.concatenate([snout, tail, flank, surface.reshape(-1, 3)])
+    truth_px = {}
     views = {}
     for which in ("left", "right"):
         cam, left_from_cam, _ = _frames(rig, which)
-        pts = surface.reshape(-1, 3) if which == "left" else surface.reshape(-1, 3) @ Rr.T + t
-        px = np.asarray(cam.project(jnp.asarray(pts))).reshape(n, -1, 2)
+        pts = points if which == "left" else points @ Rr.T + t
+        proj = np.asarray(cam.project(jnp.asarray(pts)))
+        truth_px[which] = proj[: 3 * n].reshape(3, n, 2)
+        px = proj[3 * n :].reshape(n, -1, 2)
         lo = np.clip(np.floor(np.nanmin(px, axis=1)) - BOX_MARGIN_PX, 0, [W - 1, H - 1]).astype(int)
         hi = np.clip(np.ceil(np.nanmax(px, axis=1)) + BOX_MARGIN_PX, 0, [W - 1, H - 1]).astype(int)
         views[which] = (cam, left_from_cam, _valid_s(cam), lo, hi)
@@ -123,14 +136,5 @@ def fish_video(
             bv, bu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1].astype(np.float64)
             imgs[i, v0 : v1 + 1, u0 : u1 + 1] = shade(scenes[i], bu.ravel(), bv.ravel()).reshape(bu.shape)
         frames[which] = imgs
-    snout = centres + R[:, 0] * L / 2
-    tail = centres - R[:, 0] * L / 2
-
-    def px(P):
-        return np.asarray(rig.left.project(jnp.asarray(P))), np.asarray(
-            rig.right.project(jnp.asarray(P @ Rr.T + t))
-        )
-
-    sl, sr = px(snout)
-    tl, tr = px(tail)
-    return FishVideo(frames["left"], frames["right"], snout, tail, sl, sr, tl, tr, L, scenes)
+    (sl, tl, fl), (sr, tr, fr) = truth_px["left"], truth_px["right"]
+    return FishVideo(frames["left"], frames["right"], snout, tail, flank, sl, sr, tl, tr, fl, fr, L, scenes)

@@ -2,7 +2,7 @@
 `make browser` installs them) driven over the W3C WebDriver protocol by chromedriver, with the standard
 library's HTTP client (no driver library, nothing downloaded).
 
-    python -m tests.measure_browser [--screenshot docs/measure.png] [--keep DIR]
+    python -m tests.measure_browser [--screenshot docs/measure.jpg] [--keep DIR]
 
 Renders the fish video (tests/measure_data.py), starts `flatport measure` on it, opens the page, goes to frame
 15, clicks the snout and the tail in the left view and then in the right view at their true pixels (zoomed in,
@@ -181,9 +181,13 @@ def run(folder, screenshot=None):
         wd.wait(
             "return document.getElementById('status').textContent.startsWith('exported')", what="the export"
         )
-        if screenshot:
-            png = base64.b64decode(wd.cmd("GET", "/screenshot"))
-            Path(screenshot).write_bytes(png)
+        if screenshot:  # with a pending point on the body, so that its epipolar curve shows on the right
+            mid = 0.5 * (video.snout_left_px[FRAME] + video.tail_left_px[FRAME]) + [0.0, 6.0]
+            p = wd.js("return window.flatportMeasure.clientPoint('left', arguments[0], arguments[1])", *mid)
+            wd.click_at(p["x"], p["y"])
+            wd.wait("return document.getElementById('status').textContent.includes('epipolar curve')",
+                    what="the screenshot's epipolar curve")  # fmt: skip
+            _save_screenshot(base64.b64decode(wd.cmd("GET", "/screenshot")), Path(screenshot))
         failures += check_exports(folder / "exports", length_mm, sigma_mm)
     finally:
         if wd is not None:
@@ -198,6 +202,22 @@ def run(folder, screenshot=None):
         shutil.rmtree(profile, ignore_errors=True)
     print(f"browser: {time.time() - t0:.1f} s in all ({t_render:.1f} s rendering the video)")
     return failures
+
+
+def _save_screenshot(png, path):
+    """The PNG as given, or re-encoded as JPEG (OpenCV) when `path` ends in .jpg (the README's picture: the
+    frames' texture makes a PNG of the page ~750 kB)."""
+    if path.suffix.lower() not in (".jpg", ".jpeg"):
+        path.write_bytes(png)
+        return
+    from flatport import opencv_adapter
+
+    tmp = path.with_suffix(".tmp.png")
+    tmp.write_bytes(png)
+    try:
+        opencv_adapter.write_image(path, opencv_adapter.read_image(tmp), jpeg_quality=85)
+    finally:
+        tmp.unlink()
 
 
 def check_exports(folder, length_mm, sigma_mm):

@@ -212,13 +212,8 @@ def test_length_from_true_pixels_is_within_its_sigma(client, inputs):
 
 
 def test_snap_finds_the_match_on_the_fish(client, inputs):
-    from flatport.data_synth import scene_points
-
-    _, _, video, rig = inputs
-    uv_l = (0.5 * (video.snout_left_px[FRAME] + video.tail_left_px[FRAME])).round(1)  # the body's middle
-    X, hit = scene_points(rig, video.scenes[FRAME], uv_l[None])
-    assert hit[0]
-    truth = np.asarray(rig.right.project(X @ np.asarray(rig.R).T + np.asarray(rig.t)))[0]
+    _, _, video, _ = inputs
+    uv_l, truth = video.flank_left_px[FRAME], video.flank_right_px[FRAME]  # the body's middle, near side
     r = client.post("/api/snap", {"uv_left": uv_l.tolist(), "frame_left": FRAME, "frame_right": FRAME})
     assert r["score"] > 0.8
     assert np.linalg.norm(np.asarray(r["uv_right"]) - truth) < tol.MEASURE_SNAP_PX

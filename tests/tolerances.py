@@ -177,6 +177,7 @@ MEASURE_VIDEO_GREY = 6.0
 MEASURE_CURVE_PX = 1e-6
 # a length from the exact pixels lies within this many of its own sigmas of the truth (the bar: one);
 MEASURE_LENGTH_SIGMAS = 1.0
-# the snap (ZNCC along the curve, 15 x 15 px patches on the codec's frames) from the true match: measured
-# median 0.09 px, at most 0.21 px, over 15 pixels along the body in frames 5, 15, 25 (scores 0.94-0.99).
+# the snap (ZNCC along the curve, 15 x 15 px patches on the codec's frames) from the true match of the flank
+# pixel (FishVideo.flank): measured median 0.071 px, at most 0.225 px over the 30 frames (0.054 px in frame
+# 15, the test's; ZNCC scores 0.95-0.99); the bound, 0.5 px, is twice the worst frame's error.
 MEASURE_SNAP_PX = 0.5

@@ -6,8 +6,11 @@ Frames and units: points in the LEFT camera frame (OpenCV axes: x right, y down,
 (u, v) with the centre of the top-left pixel at (0, 0). Range and direction are measured from the rig's centre
 (the midpoint of the two camera centres) and against the left camera's optical axis, as the field reads them:
 direction is the angle between the line of sight to the point (or a length's midpoint) and that axis.
-RMS of a point: the root mean square of its distances to the two water rays through its pixels (what a
-mis-click or a wrong match inflates); of a length: over the four rays of its two points.
+RMS of a point: the root mean square of the distances from the two water rays through its pixels of the point
+midway between them, i.e. half their gap (`Triangulation.gap`, the length of their common normal: what a
+mis-click or a wrong match inflates, and zero for a perfect match); of a length: over the four rays of its two
+points. A diagnostic of the clicks, as VidSync's point-to-line distance is, not the measurement's error (that
+is sigma).
 """
 
 import math
@@ -129,21 +132,6 @@ class Measurer:
 
     # ------------------------------------------------------------------ points and lengths
 
-    def _ray_distances(self, uv_l, uv_r, P):
-        """Distances (2,) [m] of P from the left and right water rays of the pixels."""
-        import jax.numpy as jnp
-
-        o_l, d_l, _ = self.rig.left.backproject_with_mask(jnp.asarray(uv_l[None]))
-        o_r, d_r, _ = self.rig.right.backproject_with_mask(jnp.asarray(uv_r[None]))
-        R, t = self._R, self._t
-        o_r = (np.asarray(o_r)[0] - t) @ R  # R^T (x - t): right frame to left frame
-        d_r = np.asarray(d_r)[0] @ R
-        out = []
-        for o, d in ((np.asarray(o_l)[0], np.asarray(d_l)[0]), (o_r, d_r)):
-            v = P - o
-            out.append(float(np.linalg.norm(v - (v @ d) * d / (d @ d))))
-        return np.asarray(out)
-
     def point(self, uv_left, uv_right):
         """The triangulated point of a pixel pair: a dict of JSON-able values (NaN -> None)."""
         uv_l = self._check_uv(uv_left, "uv_left")
@@ -155,7 +143,7 @@ class Measurer:
         if not valid:
             return {"valid": False, "xyz": None, "cov": None}
         evals, evecs = np.linalg.eigh(0.5 * (cov + cov.T))
-        dist = self._ray_distances(uv_l, uv_r, P)
+        gap = float(np.asarray(res.gap)[0])
         rel = P - self.centre
         return {
             "valid": True,
@@ -166,8 +154,8 @@ class Measurer:
             "sigma_xyz": np.sqrt(np.clip(np.diag(cov), 0, None)).tolist(),
             "err_left_px": float(np.asarray(res.err_left)[0]),
             "err_right_px": float(np.asarray(res.err_right)[0]),
-            "rms": float(np.sqrt(np.mean(dist**2))),
-            "ray_dist": dist.tolist(),
+            "rms": 0.5 * gap,  # the RMS distance of the rays' midpoint from the two rays
+            "gap": gap,
             "range": float(np.linalg.norm(rel)),
             "direction_deg": _angle_from_axis(rel),
         }
@@ -184,7 +172,7 @@ class Measurer:
         mid = 0.5 * (Pa[0] + Pb[0])
         rel = mid - self.centre
         d = Pa[0] - Pb[0]
-        rms = float(np.sqrt(np.mean(np.concatenate([a["ray_dist"], b["ray_dist"]]) ** 2)))
+        rms = math.sqrt(0.5 * (a["rms"] ** 2 + b["rms"] ** 2))  # over the four ray distances
         return {
             "valid": True,
             "length": float(L[0]),
