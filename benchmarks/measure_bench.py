@@ -24,6 +24,7 @@ TARGET_MS = {"curve": 50.0, "snap": 200.0}
 
 def _post(base, path, body):
     req = urllib.request.Request(base + path, data=json.dumps(body).encode(), method="POST")
+    req.add_header("Content-Type", "application/json")  # as the page sends it (the server refuses others)
     t0 = time.perf_counter()
     with urllib.request.urlopen(req, timeout=120) as r:
         out = json.loads(r.read())

@@ -48,10 +48,13 @@ class Client:
         self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
         self.thread.start()
 
-    def raw(self, path, body=None, data=None):
+    def raw(self, path, body=None, data=None, headers=None):
         if body is not None:
             data = json.dumps(body).encode()
         req = urllib.request.Request(self.base + path, data=data, method="GET" if data is None else "POST")
+        req.add_header("Content-Type", "application/json")
+        for k, v in (headers or {}).items():
+            req.add_header(k, v)
         try:
             with urllib.request.urlopen(req, timeout=120) as r:
                 return r.status, r.headers.get("Content-Type"), r.read()
@@ -68,8 +71,8 @@ class Client:
         assert code == 200, data
         return json.loads(data)
 
-    def error(self, path, body=None, data=None):
-        code, ctype, raw = self.raw(path, body, data)
+    def error(self, path, body=None, data=None, headers=None):
+        code, ctype, raw = self.raw(path, body, data, headers)
         assert 400 <= code < 500, (code, raw)
         assert ctype == "application/json"
         return code, json.loads(raw)["error"]
@@ -262,6 +265,11 @@ def test_bad_requests_are_4xx_with_a_message(client):
     assert "opcode" in e("/api/settings", {"opcode": "../../etc/x"})[1]
     assert "unknown settings" in e("/api/settings", {"path": "/tmp/x"})[1]
     assert "one line" in e("/api/length/update", {"id": 3, "comment": "a\tb"})[1]
+    # only the page's own requests: another site's form post (not JSON) or a page reached by another name
+    assert e("/api/point/delete", {"id": 1}, headers={"Content-Type": "text/plain"})[0] == 415
+    assert e("/api/session", headers={"Host": "attacker.example:80"})[0] == 403
+    assert e("/api/point/delete", {"id": 1}, headers={"Host": "attacker.example"})[0] == 403
+    assert [p["id"] for p in client.get("/api/session")["state"]["points"]][:1] == [1]  # nothing deleted
 
 
 def test_session_is_saved_resumed_and_exports_read_as_eventmeasure(client, inputs):

@@ -95,8 +95,8 @@ class Measurer:
 
     def snap(self, uv_left, grey_left, grey_right):
         """The right pixel on the curve whose patch best matches the left pixel's (ZNCC), refined to a fraction
-        of a pixel (a parabola through the scores about the best candidate, then the exact curve at that inverse
-        depth). Returns (uv_right (2,), score in [-1, 1]); ValueError if the curve misses the right image."""
+        of a pixel (a parabola through the scores about the best candidate, in inverse depth, and the curve at
+        that inverse depth). Returns (uv_right (2,), score in [-1, 1]); ValueError if the curve misses the right image."""
         uv = self._check_uv(uv_left, "uv_left")
         c, w = self.curve(uv)
         hw = SNAP_HALF
@@ -125,9 +125,10 @@ class Measurer:
             if den < 0:
                 off = float(np.clip(0.5 * (a - d) / den, -0.5, 0.5))
                 wk_best = wk[k] + off * (wk[k + 1] - wk[k - 1]) / 2
-        # the exact curve at the refined inverse depth (one call, the same compiled shape)
-        w_all = np.full(CURVE_ROWS * CURVE_DEPTHS, wk_best)
-        uv_r = self._curve_at(uv, w_all)[0]
+        # the curve at the refined inverse depth, between its two exact samples about it: they lie a fraction of
+        # a pixel apart on a curve that bends by far less, so the chord is the curve to ~1e-8 px (the tests
+        # bound the drawn curve's chords, a tenth as dense, at 1e-6 px)
+        uv_r = np.array([np.interp(wk_best, w, c[:, 0]), np.interp(wk_best, w, c[:, 1])])
         return uv_r, float(score[k])
 
     # ------------------------------------------------------------------ points and lengths

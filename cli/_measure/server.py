@@ -11,7 +11,10 @@ POST /api/length   {a, b[, label][, comment]}  a new length;  /api/length/update
 POST /api/length/delete {id};  /api/settings {[offset][, frame][, rules][, opcode][, species]}
 POST /api/undo;  POST /api/export              writes the exports into the export folder
 
-Answers are JSON; a bad request is a 4xx with {"error": message}. Requests are served one at a time (a lock:
+Answers are JSON; a bad request is a 4xx with {"error": message}. Only the page's own requests are served:
+the Host header must name 127.0.0.1 or localhost at the server's port (403 otherwise: another site's page
+that a DNS name points here), and a POST must say Content-Type: application/json (415 otherwise), which a
+page of another origin cannot send without a CORS preflight that this server never grants. Requests are served one at a time (a lock:
 the session and JAX are not shared between threads). The server writes nothing but the session file and the
 files of /api/export in the export folder, whose names it makes itself.
 """
@@ -202,7 +205,17 @@ def make_handler(app):
             except OSError as err:
                 self._error(500, f"could not write: {err}")
 
+        def _foreign(self):
+            """An error answered for a request that is not the page's own (see the module docstring)."""
+            port = self.server.server_address[1]
+            if self.headers.get("Host", "") not in (f"127.0.0.1:{port}", f"localhost:{port}"):
+                self._error(403, f"the Host header must be 127.0.0.1:{port} or localhost:{port}")
+                return True
+            return False
+
         def do_GET(self):
+            if self._foreign():
+                return
             url = urllib.parse.urlsplit(self.path)
             if url.path in ("/", "/index.html"):
                 return self._static("index.html")
@@ -222,6 +235,13 @@ def make_handler(app):
             self._send(200, data, _STATIC[name])
 
         def do_POST(self):
+            if self._foreign():
+                return
+            ctype = self.headers.get("Content-Type", "").split(";")[0].strip().lower()
+            if ctype != "application/json":
+                return self._error(
+                    415, f"the body must be sent as application/json, not {ctype or 'untyped'}"
+                )
             url = urllib.parse.urlsplit(self.path)
             try:
                 n = int(self.headers.get("Content-Length") or 0)
