@@ -309,3 +309,6 @@ def test_session_is_saved_resumed_and_exports_read_as_eventmeasure(client, input
     # resumed: a new App over the same session file has the same state
     again = measure.prepare(_args(paths, session=str(app.s.path), export_dir=str(out)))
     assert again.s.state == app.s.state
+    # and a session belongs to its videos
+    with pytest.raises(ValueError, match="holds the measurements of --right 'right.mp4', not of 'left.mp4'"):
+        measure.prepare(_args(paths, right=str(paths["left"]), session=str(app.s.path), export_dir=str(out)))

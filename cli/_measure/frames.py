@@ -14,6 +14,7 @@ import numpy as np
 from flatport import opencv_adapter
 
 CACHE_FRAMES = 16
+GREY_FRAMES = 4
 
 
 class _Images:
@@ -66,6 +67,7 @@ class FrameSource:
                 f"{w}x{h}; measure the videos the rig was calibrated for (or recalibrate at this size)"
             )
         self._cache = collections.OrderedDict()
+        self._grey = collections.OrderedDict()
 
     def check_index(self, i):
         """The frame index as an int, or ValueError when outside the decoder's count."""
@@ -91,4 +93,11 @@ class FrameSource:
         return img
 
     def grey(self, i):
-        return opencv_adapter.rgb_to_gray(self.read(i)).astype(np.float64)
+        """Frame i as float64 grey (H, W), kept for the last few frames (each snap reads two)."""
+        k = self.check_index(i)
+        if k not in self._grey:
+            self._grey[k] = opencv_adapter.rgb_to_gray(self.read(k)).astype(np.float64)
+            while len(self._grey) > GREY_FRAMES:
+                self._grey.popitem(last=False)
+        self._grey.move_to_end(k)
+        return self._grey[k]

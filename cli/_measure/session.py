@@ -51,7 +51,8 @@ class Session:
 
     @classmethod
     def open(cls, path, measurer, sources, rig_path, left_spec, right_spec, opcode):
-        """Resume the session at `path` if it exists (its inputs must be the same), else start one."""
+        """Resume the session at `path` if it exists, else start one. A session belongs to its videos: resuming
+        it with a left or right input of another file name is a ValueError (the folder may have moved)."""
         path = Path(path)
         if path.exists():
             try:
@@ -61,6 +62,13 @@ class Session:
             if not isinstance(state, dict) or state.get("schema") != SCHEMA:
                 raise ValueError(f"--session {path}: not a flatport measure session (schema {SCHEMA})")
             state["rules"] = geometry.check_rules(state.get("rules"))
+            for key, spec in (("left", left_spec), ("right", right_spec)):
+                made_for = Path(str(state.get(key, ""))).name
+                if made_for != Path(str(spec)).name:
+                    raise ValueError(
+                        f"--session {path} holds the measurements of --{key} {made_for!r}, not of "
+                        f"{Path(str(spec)).name!r}; give those videos, or another --session"
+                    )
         else:
             state = {
                 "schema": SCHEMA,
