@@ -45,7 +45,7 @@ def _time_endpoints(folder, scale, n_frames, rounds):
     finally:
         measure_data.SCALE = old
     args = argparse.Namespace(rig=str(paths["rig"]), left=str(paths["left"]), right=str(paths["right"]),
-                              session=str(folder / "bench_measure.json"), export_dir=str(folder), opcode=None,
+                              session=str(folder / "bench_measure.json"), export_dir=str(folder), opcode=None, campaign=None,
                               depth_range=(0.3, 20.0), sigma_px=0.5, port=0, no_browser=True)  # fmt: skip
     app = measure.prepare(args)
     measure.warm_up(app)

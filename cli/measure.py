@@ -19,7 +19,10 @@ precision <= 10 mm optional), each with a species/label and a comment. Keys: the
 The session (--session, default <left stem>_measure.json beside the left video) is saved on every change
 (atomically) and resumed when the command runs again. Export (button or E) writes, into --export-dir (default:
 the session's folder): <stem>_lengths.csv, <stem>_points.csv, <stem>_export.json, and EventMeasure-style
-<OpCode>_Lengths.txt and <OpCode>_3DPoints.txt (tab-separated, millimetres), which CheckEM reads.
+<OpCode>_Lengths.txt and <OpCode>_3DPoints.txt (tab-separated, millimetres), which CheckEM reads (its
+campaignid is the file name's stem, its sample the OpCode). With --campaign NAME they are NAME_Lengths.txt and
+NAME_3DPoints.txt, and every session of the campaign exports into the same two files: an export replaces the
+rows of its own OpCode and keeps the others'.
 """
 
 import sys
@@ -38,6 +41,11 @@ def add_parser(subparsers):
     p.add_argument("--session", help="session JSON (default: <left stem>_measure.json beside the left input)")
     p.add_argument("--export-dir", help="folder of the exports (default: the session's folder)")
     p.add_argument("--opcode", help="EventMeasure OpCode of the exports (default: the left input's stem)")
+    p.add_argument(
+        "--campaign",
+        help="name the EventMeasure-style files <campaign>_Lengths.txt / _3DPoints.txt, shared by the sessions "
+        "of one campaign: an export replaces its own OpCode's rows and keeps the others' (default: <OpCode>_...)",
+    )
     p.add_argument(
         "--depth-range", nargs=2, type=float, default=(0.3, 20.0), metavar=("NEAR", "FAR"),
         help="depths [m, left camera z] the epipolar curve and the snap cover (default 0.3 20)",
@@ -90,6 +98,9 @@ def prepare(args):
     measurer = geometry.Measurer(rig, args.depth_range, args.sigma_px, size)
     opcode = args.opcode or stem
     sess = session.Session.open(spath, measurer, sources, Path(args.rig), args.left, args.right, opcode)
+    given = {k: v for k, v in (("opcode", args.opcode), ("campaign", args.campaign)) if v is not None}
+    if any(sess.state.get(k) != v for k, v in given.items()):  # options given again on resuming: they win
+        sess.settings(**given)
     return server.App(sess, Path(export_dir), spath.stem.removesuffix("_measure"))
 
 

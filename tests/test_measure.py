@@ -35,7 +35,7 @@ def inputs(tmp_path_factory):
 
 def _args(paths, **kw):
     a = dict(rig=str(paths["rig"]), left=str(paths["left"]), right=str(paths["right"]), session=None,
-             export_dir=None, opcode=None, depth_range=(0.3, 20.0), sigma_px=0.5, port=0, no_browser=True)  # fmt: skip
+             export_dir=None, opcode=None, campaign=None, depth_range=(0.3, 20.0), sigma_px=0.5, port=0, no_browser=True)  # fmt: skip
     a.update(kw)
     return argparse.Namespace(**a)
 
@@ -309,6 +309,19 @@ def test_session_is_saved_resumed_and_exports_read_as_eventmeasure(client, input
     # resumed: a new App over the same session file has the same state
     again = measure.prepare(_args(paths, session=str(app.s.path), export_dir=str(out)))
     assert again.s.state == app.s.state
+    # a campaign: the sessions of its deployments (OpCodes) export into one pair of files, each its own rows
+    client.post("/api/settings", {"campaign": "BRUV2026"})
+    n_len = len(rows)
+    for opcode in ("FISH01", "FISH02", "FISH02"):
+        client.post("/api/settings", {"opcode": opcode})
+        client.post("/api/export", {})
+    with open(out / "BRUV2026_Lengths.txt", newline="") as f:
+        ops = [r["OpCode"] for r in csv.DictReader(f, delimiter="\t")]
+    assert ops == ["FISH01"] * n_len + ["FISH02"] * n_len  # FISH02 exported twice: replaced, not repeated
+    (out / "BRUV2026_3DPoints.txt").write_text("not\tours\n")
+    before = (out / "BRUV2026_Lengths.txt").read_text()
+    assert "not a flatport EventMeasure-style file" in client.error("/api/export", {})[1]
+    assert (out / "BRUV2026_Lengths.txt").read_text() == before  # all or nothing
     # and a session belongs to its videos
     with pytest.raises(ValueError, match="holds the measurements of --right 'right.mp4', not of 'left.mp4'"):
         measure.prepare(_args(paths, right=str(paths["left"]), session=str(app.s.path), export_dir=str(out)))

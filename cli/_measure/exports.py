@@ -8,6 +8,9 @@ Stage, Activity, Comment, Attribute9, Attribute10), millimetres and degrees, so 
 from the rig's centre (the midpoint of the camera centres), axes of the left camera (x right, y down, z
 forward). A label "Family Genus species" (three words) fills the three columns; other labels go to Species.
 _3DPoints.txt holds the points that are not ends of a length (EventMeasure's single-point measurements).
+CheckEM takes its campaignid from the file name (the stem before _Lengths.txt) and its sample from OpCode: the
+files are named <OpCode>_..., or <campaign>_... when the session names a campaign, and then each export
+merges into the campaign's files, replacing the rows of its own OpCode and keeping the other deployments'.
 Time is the left frame over the video's frame rate in minutes, when the rate is known.
 
 Every file goes through cli/_io.Outputs: all written, or none.
@@ -61,8 +64,8 @@ def _time_min(frame, fps):
 
 
 def export_files(session, folder, stem):
-    """Paths written: {stem}_lengths.csv, {stem}_points.csv, {stem}_export.json, {opcode}_Lengths.txt,
-    {opcode}_3DPoints.txt in `folder`."""
+    """Paths written: {stem}_lengths.csv, {stem}_points.csv, {stem}_export.json, {name}_Lengths.txt,
+    {name}_3DPoints.txt in `folder` (name: the campaign, else the OpCode)."""
     st = session.state
     pts = {p["id"]: p for p in st["points"]}
     centre = session.m.centre
@@ -121,6 +124,7 @@ def export_files(session, folder, stem):
         "schema": "flatport.measure_export/1",
         "units": "metres, degrees, pixels; points in the left camera frame",
         "opcode": op,
+        "campaign": st.get("campaign"),
         "left": names[0],
         "right": names[1],
         "offset": st["offset"],
@@ -132,14 +136,30 @@ def export_files(session, folder, stem):
         folder / f"{stem}_lengths.csv": "\n".join(csv_len) + "\n",
         folder / f"{stem}_points.csv": "\n".join(csv_pts) + "\n",
         folder / f"{stem}_export.json": json.dumps(doc, indent=1, allow_nan=False) + "\n",
-        folder / f"{op}_Lengths.txt": "\n".join(em_len) + "\n",
-        folder / f"{op}_3DPoints.txt": "\n".join(em_pts) + "\n",
     }
+    name = st.get("campaign") or op
+    for suffix, rows in (("_Lengths.txt", em_len), ("_3DPoints.txt", em_pts)):
+        path = folder / f"{name}{suffix}"
+        files[path] = "\n".join([rows[0], *_others(path, rows[0], op), *rows[1:]]) + "\n"
     out = _io.Outputs()
     for path, text in files.items():
         out.add_text(path, text)
     out.commit()
     return [str(p) for p in files]
+
+
+def _others(path, header, opcode):
+    """The rows of other OpCodes already in the EventMeasure-style file at `path` (none if it does not exist);
+    ValueError if it is not one of these files (another header: nothing is overwritten)."""
+    if not path.exists():
+        return []
+    lines = path.read_text(encoding="utf-8").splitlines()
+    if not lines or lines[0] != header:
+        raise ValueError(
+            f"{path} exists and is not a flatport EventMeasure-style file of these columns; move it or export "
+            "elsewhere"
+        )
+    return [ln for ln in lines[1:] if ln and ln.split("\t", 1)[0] != opcode]
 
 
 def _flag(v):

@@ -8,7 +8,7 @@ POST /api/snap     {uv_left, frame_left, frame_right}   ZNCC match along the cur
 POST /api/point    {uv_left, uv_right, frame_left, frame_right[, label]}  a new point (triangulated)
 POST /api/point/update {id[, uv_left][, uv_right][, label]}   /api/point/delete {id}
 POST /api/length   {a, b[, label][, comment]}  a new length;  /api/length/update {id[, label][, comment]}
-POST /api/length/delete {id};  /api/settings {[offset][, frame][, rules][, opcode][, species]}
+POST /api/length/delete {id};  /api/settings {[offset][, frame][, rules][, opcode][, species][, campaign]}
 POST /api/undo;  POST /api/export              writes the exports into the export folder
 
 Answers are JSON; a bad request is a 4xx with {"error": message}. Only the page's own requests are served:
@@ -154,7 +154,7 @@ class App:
             s.delete_length(_field(body, "id", "int"))
             return {"ok": True}
         if path == "/api/settings":
-            known = {"offset", "frame", "rules", "opcode", "species"}
+            known = {"offset", "frame", "rules", "opcode", "species", "campaign"}
             unknown = set(body) - known
             if unknown:
                 raise BadRequest(f"unknown settings {sorted(unknown)}; known: {sorted(known)}")
@@ -164,6 +164,7 @@ class App:
                 rules=_field(body, "rules", "dict", False),
                 opcode=_field(body, "opcode", "str", False),
                 species=_field(body, "species", "str", False),
+                campaign=_field(body, "campaign", "str", False),
             )
             return self.info()
         if path == "/api/undo":

@@ -10,7 +10,9 @@ writer), so a crash or a full disk never leaves half a session. Running the comm
   frame                  the left frame last shown
   depth_range, sigma_px  the epipolar curve's depth range [m] and the click noise of the sigmas [px]
   rules                  the measurement rules (geometry.DEFAULT_RULES)
-  opcode                 the OpCode the EventMeasure-style exports carry
+  opcode                 the OpCode the EventMeasure-style exports carry (CheckEM's `sample`)
+  campaign               the campaign the EventMeasure-style files are named by (CheckEM's `campaignid`), or
+                         null: the files are then named by the OpCode
   species                the label given to new lengths
   points   [{id, label, frame_left, frame_right, uv_left, uv_right, result}]   (result: geometry.point)
   lengths  [{id, a, b, label, comment, result, rules}]                        (a, b: point ids)
@@ -81,6 +83,7 @@ class Session:
                 "sigma_px": measurer.sigma_px,
                 "rules": dict(geometry.DEFAULT_RULES),
                 "opcode": opcode,
+                "campaign": None,
                 "species": "",
                 "points": [],
                 "lengths": [],
@@ -208,7 +211,7 @@ class Session:
         self.state["lengths"] = [ln for ln in self.state["lengths"] if ln["id"] != lid]
         self._commit(before)
 
-    def settings(self, offset=None, frame=None, rules=None, opcode=None, species=None):
+    def settings(self, offset=None, frame=None, rules=None, opcode=None, species=None, campaign=None):
         before = copy.deepcopy(self.state)
         if offset is not None:
             if isinstance(offset, bool) or not isinstance(offset, int):
@@ -221,14 +224,18 @@ class Session:
         new_rules = None if rules is None else geometry.check_rules({**self.state["rules"], **rules})
         if opcode is not None and not _OPCODE.match(str(opcode)):
             raise ValueError(f"opcode {opcode!r}: use 1-64 letters, digits, space, '_', '-' or '.'")
+        if campaign is not None and not _OPCODE.match(str(campaign)):
+            raise ValueError(f"campaign {campaign!r}: use 1-64 letters, digits, space, '_', '-' or '.'")
         species = None if species is None else _text(species, "species", 100)
-        for key, v in (("offset", offset), ("frame", frame), ("opcode", opcode), ("species", species)):
+        changes = (("offset", offset), ("frame", frame), ("opcode", opcode), ("species", species),
+                   ("campaign", campaign))  # fmt: skip
+        for key, v in changes:
             if v is not None:
                 self.state[key] = v
         if new_rules is not None:
             self.state["rules"] = new_rules
             self._recompute_lengths(set())
-        if frame is not None and offset is None and rules is None and opcode is None and species is None:
+        if frame is not None and rules is None and all(v is None for k, v in changes if k != "frame"):
             self.save()  # the frame shown is remembered, but stepping is not an undoable action
         else:
             self._commit(before)
