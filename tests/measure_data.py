@@ -9,15 +9,29 @@ N_FRAMES = 30
 FISH_LENGTH = 0.4  # [m]
 
 
+def demo_rig(scale=None):
+    """The demo rig (data_synth.stereo_rig, 0.2 m baseline) scaled to SCALE."""
+    from flatport import data_synth
+
+    return data_synth.scaled_rig(data_synth.stereo_rig(baseline=0.2), SCALE if scale is None else scale)
+
+
+def save_rig(rig, path):
+    """The rig as the JSON `flatport calibrate-stereo` writes."""
+    from flatport import calib
+
+    calib.StereoRig(rig.left, rig.right, rig.R, rig.t, rig.image_size).save(path)
+
+
 def make_inputs(folder, n_frames=N_FRAMES):
     """Write rig.json, left.mp4, right.mp4 into `folder`; return (paths dict, data_synth.FishVideo, rig)."""
-    from flatport import calib, data_synth, opencv_adapter
+    from flatport import data_synth, opencv_adapter
 
     folder = Path(folder)
-    rig = data_synth.scaled_rig(data_synth.stereo_rig(baseline=0.2), SCALE)
+    rig = demo_rig()
     video = data_synth.fish_video(rig, n_frames=n_frames, length=FISH_LENGTH)
     paths = {"rig": folder / "rig.json", "left": folder / "left.mp4", "right": folder / "right.mp4"}
-    calib.StereoRig(rig.left, rig.right, rig.R, rig.t, rig.image_size).save(paths["rig"])
+    save_rig(rig, paths["rig"])
     opencv_adapter.write_video(paths["left"], video.left, fps=25.0)
     opencv_adapter.write_video(paths["right"], video.right, fps=25.0)
     return paths, video, rig

@@ -2,7 +2,10 @@
 frames, MP4 written by OpenCV), the video input, the session file and the exports.
 
 The server runs in this process on a free port (the same App and handler the command serves); requests go
-through urllib like the page's fetch calls.
+through urllib like the page's fetch calls. The endpoints are checked in ONE test, step by step (the _check_*
+functions, in order: each builds on the session the previous ones left), so that pytest-xdist runs them in one
+worker: the video is rendered, and each kernel (curve, refined triangulation) compiled, once in the suite. The
+video input's tests need no rendering: a pattern drifting across 30 frames.
 """
 
 import argparse
@@ -21,7 +24,7 @@ from flatport.cli import main as cli_main
 from flatport.cli import measure
 from flatport.cli._measure import frames, server
 from tests import tolerances as tol
-from tests.measure_data import FISH_LENGTH, N_FRAMES, make_inputs
+from tests.measure_data import FISH_LENGTH, N_FRAMES, demo_rig, make_inputs, save_rig
 
 FRAME = 15
 
@@ -31,6 +34,27 @@ def inputs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("measure")
     paths, video, rig = make_inputs(folder)
     return folder, paths, video, rig
+
+
+@pytest.fixture(scope="module")
+def plain(tmp_path_factory):
+    """rig.json and left.mp4 = right.mp4: a smooth random pattern drifting 2 px per frame (no rendering); the
+    frames written (N, 240, 320) uint8."""
+    from scipy import ndimage
+
+    from flatport import opencv_adapter
+
+    folder = tmp_path_factory.mktemp("measure_plain")
+    rig = demo_rig()
+    w, h = rig.image_size
+    base = ndimage.gaussian_filter(np.random.default_rng(0).uniform(0, 255, (h, w + 2 * N_FRAMES)), 2.0)
+    base = 255 * (base - base.min()) / np.ptp(base)
+    written = np.stack([base[:, 2 * i : 2 * i + w] for i in range(N_FRAMES)]).round().astype(np.uint8)
+    paths = {"rig": folder / "rig.json", "left": folder / "left.mp4", "right": folder / "right.mp4"}
+    save_rig(rig, paths["rig"])
+    for view in ("left", "right"):
+        opencv_adapter.write_video(paths[view], written, fps=25.0)
+    return paths, written, rig
 
 
 def _args(paths, **kw):
@@ -104,8 +128,8 @@ def _polyline_distance(poly, p):
 # ------------------------------------------------------------------ video input
 
 
-def test_video_frames_seek_exactly_and_match_the_render(inputs):
-    _, paths, video, rig = inputs
+def test_video_frames_seek_exactly(plain):
+    paths, written, rig = plain
     src = frames.FrameSource(paths["left"], "--left", rig.image_size)
     assert src.frame_count == N_FRAMES and src.size == rig.image_size
     order = [17, 3, 29, 0, 18, 18, 5, 28]
@@ -115,8 +139,8 @@ def test_video_frames_seek_exactly_and_match_the_render(inputs):
     for i, img in zip(order, jumped, strict=True):
         assert np.array_equal(img, seq[i])  # the same decoded frame whichever way it was reached
         grey = opencv_adapter.rgb_to_gray(img).astype(float)
-        err = np.abs(grey - video.left[i]).mean()
-        others = [np.abs(grey - video.left[j]).mean() for j in (i - 1, i + 1) if 0 <= j < N_FRAMES]
+        err = np.abs(grey - written[i]).mean()
+        others = [np.abs(grey - written[j]).mean() for j in (i - 1, i + 1) if 0 <= j < N_FRAMES]
         assert err < tol.MEASURE_VIDEO_GREY  # the codec's loss
         assert all(err < o for o in others)  # and frame i is frame i, not its neighbour
     with pytest.raises(ValueError, match=r"frame 30 is outside 0\.\.29"):
@@ -125,8 +149,8 @@ def test_video_frames_seek_exactly_and_match_the_render(inputs):
         src.read(-1)
 
 
-def test_video_of_another_size_and_unreadable_video_are_refused(inputs, tmp_path):
-    _, paths, _, rig = inputs
+def test_video_of_another_size_and_unreadable_video_are_refused(plain, tmp_path):
+    paths, _, _ = plain
     with pytest.raises(ValueError, match=r"frames are 320x240 px but the rig's image_size is 640x480"):
         frames.FrameSource(paths["left"], "--left", (640, 480))
     bad = tmp_path / "bad.mp4"
@@ -138,8 +162,8 @@ def test_video_of_another_size_and_unreadable_video_are_refused(inputs, tmp_path
         frames.FrameSource(tmp_path / "missing.mp4", "--left")
 
 
-def test_cli_failure_is_one_line_and_writes_nothing(inputs, tmp_path, capsys):
-    _, paths, _, _ = inputs
+def test_cli_failure_is_one_line_and_writes_nothing(plain, tmp_path, capsys):
+    paths, _, _ = plain
     small = tmp_path / "rig640.json"
     doc = json.loads(paths["rig"].read_text())
     doc["image_size"] = [640, 480]
@@ -159,7 +183,7 @@ def test_cli_failure_is_one_line_and_writes_nothing(inputs, tmp_path, capsys):
 # ------------------------------------------------------------------ endpoints
 
 
-def test_frame_endpoint(client, inputs):
+def _check_frame_endpoint(client, inputs):
     _, _, video, _ = inputs
     code, ctype, data = client.raw(f"/api/frame?view=right&index={FRAME}")
     assert code == 200 and ctype == "image/jpeg" and data[:2] == b"\xff\xd8"
@@ -174,7 +198,7 @@ def test_frame_endpoint(client, inputs):
     assert client.raw("/static/../server.py")[0] == 404
 
 
-def test_curve_passes_through_the_true_match(client, inputs):
+def _check_curve_passes_through_the_true_match(client, inputs):
     _, _, video, _ = inputs
     for uv_l, uv_r in ((video.snout_left_px[FRAME], video.snout_right_px[FRAME]),
                        (video.tail_left_px[FRAME], video.tail_right_px[FRAME])):  # fmt: skip
@@ -185,7 +209,7 @@ def test_curve_passes_through_the_true_match(client, inputs):
         assert min(c["depths"]) >= 0.3 and max(c["depths"]) <= 20.0
 
 
-def test_length_from_true_pixels_is_within_its_sigma(client, inputs):
+def _check_length_from_true_pixels_is_within_its_sigma(client, inputs):
     _, _, video, _ = inputs
     ids = []
     for uv_l, uv_r in ((video.snout_left_px[FRAME], video.snout_right_px[FRAME]),
@@ -214,7 +238,7 @@ def test_length_from_true_pixels_is_within_its_sigma(client, inputs):
     client.app.test_ids = ids
 
 
-def test_snap_finds_the_match_on_the_fish(client, inputs):
+def _check_snap_finds_the_match_on_the_fish(client, inputs):
     _, _, video, _ = inputs
     uv_l, truth = video.flank_left_px[FRAME], video.flank_right_px[FRAME]  # the body's middle, near side
     r = client.post("/api/snap", {"uv_left": uv_l.tolist(), "frame_left": FRAME, "frame_right": FRAME})
@@ -225,7 +249,7 @@ def test_snap_finds_the_match_on_the_fish(client, inputs):
     assert _polyline_distance(c, np.asarray(r["uv_right"])) < tol.MEASURE_CURVE_PX
 
 
-def test_points_move_relabel_delete_and_undo(client, inputs):
+def _check_points_move_relabel_delete_and_undo(client, inputs):
     _, _, video, _ = inputs
     a, b = client.app.test_ids
     before = client.get("/api/session")["state"]["lengths"][-1]["result"]["length"]
@@ -245,7 +269,7 @@ def test_points_move_relabel_delete_and_undo(client, inputs):
     assert len(client.get("/api/session")["state"]["lengths"]) == n_len
 
 
-def test_bad_requests_are_4xx_with_a_message(client):
+def _check_bad_requests_are_4xx_with_a_message(client, inputs):
     e = client.error
     assert "missing field 'uv_left'" in e("/api/curve", {})[1]
     assert "[u, v]" in e("/api/curve", {"uv_left": [1, 2, 3]})[1]
@@ -272,7 +296,7 @@ def test_bad_requests_are_4xx_with_a_message(client):
     assert [p["id"] for p in client.get("/api/session")["state"]["points"]][:1] == [1]  # nothing deleted
 
 
-def test_session_is_saved_resumed_and_exports_read_as_eventmeasure(client, inputs):
+def _check_session_is_saved_resumed_and_exports_read_as_eventmeasure(client, inputs):
     folder, paths, video, _ = inputs
     app = client.app
     client.post("/api/settings", {"offset": 0, "species": "Labridae Coris auricularis", "opcode": "FISH01"})
@@ -325,3 +349,16 @@ def test_session_is_saved_resumed_and_exports_read_as_eventmeasure(client, input
     # and a session belongs to its videos
     with pytest.raises(ValueError, match="holds the measurements of --right 'right.mp4', not of 'left.mp4'"):
         measure.prepare(_args(paths, right=str(paths["left"]), session=str(app.s.path), export_dir=str(out)))
+
+
+def test_endpoints_on_the_rendered_fish_video(client, inputs):
+    for check in (
+        _check_frame_endpoint,
+        _check_curve_passes_through_the_true_match,
+        _check_length_from_true_pixels_is_within_its_sigma,
+        _check_snap_finds_the_match_on_the_fish,
+        _check_points_move_relabel_delete_and_undo,
+        _check_bad_requests_are_4xx_with_a_message,
+        _check_session_is_saved_resumed_and_exports_read_as_eventmeasure,
+    ):
+        check(client, inputs)

@@ -168,8 +168,10 @@ HOST_FIT_STD_REL = 1e-5
 # fused multiply-adds (an ulp per operation).
 HOST_TWIN_REL = 16 * EPS
 
-# --- test_measure.py (`flatport measure` on the rendered fish video, 320 x 240, MP4 by OpenCV's mp4v):
-# the codec's loss, mean |decoded grey - rendered grey| per frame (measured at most 4.1 grey levels);
+# --- test_measure.py (`flatport measure`; 320 x 240 MP4 by OpenCV's mp4v):
+# the codec's loss, mean |decoded grey - written grey| per frame: measured at most 2.58 grey levels on the
+# drifting pattern of the video tests (4.1 on the rendered fish video); its frames differ from their
+# neighbours by >= 15.9, so the bound still tells frame i from frame i +- 1;
 MEASURE_VIDEO_GREY = 6.0
 # the true match's distance from the drawn epipolar curve (a polyline of <= 800 of its exact vertices):
 # measured <= 9.2e-9 px at the snout and tail of frame 15 (the full 4096-sample curve: 1.5e-9 px), the chord
