@@ -90,7 +90,7 @@ class App:
             },
             "image_size": list(self.s.m.image_size),
             "depth_range": list(self.s.m.depth_range),
-            "can_undo": bool(self.s._undo),
+            "can_undo": self.s.can_undo,
         }
 
     def frame(self, query):

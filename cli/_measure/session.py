@@ -18,9 +18,9 @@ writer), so a crash or a full disk never leaves half a session. Running the comm
   lengths  [{id, a, b, label, comment, result, rules}]                        (a, b: point ids)
 """
 
-import copy
 import json
 import re
+import zlib
 from pathlib import Path
 
 from .. import _io
@@ -49,7 +49,8 @@ class Session:
         self.state = state
         self.m = measurer
         self.sources = sources  # {"left": FrameSource, "right": FrameSource}
-        self._undo = []
+        self._undo = []  # zlib-compressed texts of the session file before each change
+        self._saved = None  # the session file's text as last saved (or read)
 
     @classmethod
     def open(cls, path, measurer, sources, rig_path, left_spec, right_spec, opcode):
@@ -58,7 +59,8 @@ class Session:
         path = Path(path)
         if path.exists():
             try:
-                state = json.loads(path.read_text(encoding="utf-8"))
+                text = path.read_text(encoding="utf-8")
+                state = json.loads(text)
             except (UnicodeDecodeError, json.JSONDecodeError) as err:
                 raise ValueError(f"--session {path}: not a session JSON file ({err})") from None
             if not isinstance(state, dict) or state.get("schema") != SCHEMA:
@@ -90,27 +92,38 @@ class Session:
                 "next_id": 1,
             }
         s = cls(path, state, measurer, sources)
-        if not path.exists():
+        if path.exists():
+            s._saved = text
+        else:
             s.save()
         return s
 
     # ------------------------------------------------------------------ persistence
 
     def save(self):
+        text = json.dumps(self.state, indent=1, allow_nan=False) + "\n"
         out = _io.Outputs()
-        out.add_text(self.path, json.dumps(self.state, indent=1, allow_nan=False) + "\n")
+        out.add_text(self.path, text)
         out.commit()
+        self._saved = text
 
-    def _commit(self, before):
-        self._undo.append(before)
-        del self._undo[:-UNDO_DEPTH]
+    def _commit(self):
+        """Save the changed state; the text saved before it goes onto the undo stack, compressed (a session of
+        a thousand fish is megabytes of JSON, and 200 undo steps of it as Python objects would be gigabytes)."""
+        if self._saved is not None:
+            self._undo.append(zlib.compress(self._saved.encode("utf-8"), 1))
+            del self._undo[:-UNDO_DEPTH]
         self.save()
 
     def undo(self):
         if not self._undo:
             raise ValueError("nothing to undo")
-        self.state = self._undo.pop()
+        self.state = json.loads(zlib.decompress(self._undo.pop()).decode("utf-8"))
         self.save()
+
+    @property
+    def can_undo(self):
+        return bool(self._undo)
 
     # ------------------------------------------------------------------ look-ups
 
@@ -144,7 +157,6 @@ class Session:
         fl, fr = self._frames(frame_left, frame_right)
         label = _text(label, "label", 100)
         result = _clean(self.m.point(uv_left, uv_right))  # validates the pixels before any change
-        before = copy.deepcopy(self.state)
         p = {
             "id": self._new_id(),
             "label": label,
@@ -155,7 +167,7 @@ class Session:
             "result": result,
         }
         self.state["points"].append(p)
-        self._commit(before)
+        self._commit()
         return p
 
     def update_point(self, pid, uv_left=None, uv_right=None, label=None):
@@ -164,19 +176,17 @@ class Session:
         new_r = p["uv_right"] if uv_right is None else [float(x) for x in uv_right]
         result = _clean(self.m.point(new_l, new_r))
         label = p["label"] if label is None else _text(label, "label", 100)
-        before = copy.deepcopy(self.state)
         p = self._find("points", pid)
         p.update(uv_left=new_l, uv_right=new_r, label=label, result=result)
         self._recompute_lengths({pid})
-        self._commit(before)
+        self._commit()
         return p
 
     def delete_point(self, pid):
         self._find("points", pid)
-        before = copy.deepcopy(self.state)
         self.state["points"] = [p for p in self.state["points"] if p["id"] != pid]
         self.state["lengths"] = [ln for ln in self.state["lengths"] if pid not in (ln["a"], ln["b"])]
-        self._commit(before)
+        self._commit()
 
     def add_length(self, a, b, label=None, comment=""):
         if a == b:
@@ -184,35 +194,31 @@ class Session:
         pa, pb = self._find("points", a), self._find("points", b)
         label = self.state["species"] if label is None else _text(label, "label", 100)
         comment = _text(comment, "comment")
-        before = copy.deepcopy(self.state)
         result = _clean(self.m.length(pa["result"], pb["result"]))
         ln = {"id": self._new_id(), "a": a, "b": b, "label": label, "comment": comment, "result": result,
               "rules": geometry.apply_rules(result, self.state["rules"])}  # fmt: skip
         self.state["lengths"].append(ln)
-        self._commit(before)
+        self._commit()
         return ln
 
     def update_length(self, lid, label=None, comment=None):
         self._find("lengths", lid)
         label = None if label is None else _text(label, "label", 100)
         comment = None if comment is None else _text(comment, "comment")
-        before = copy.deepcopy(self.state)
         ln = self._find("lengths", lid)
         if label is not None:
             ln["label"] = label
         if comment is not None:
             ln["comment"] = comment
-        self._commit(before)
+        self._commit()
         return ln
 
     def delete_length(self, lid):
         self._find("lengths", lid)
-        before = copy.deepcopy(self.state)
         self.state["lengths"] = [ln for ln in self.state["lengths"] if ln["id"] != lid]
-        self._commit(before)
+        self._commit()
 
     def settings(self, offset=None, frame=None, rules=None, opcode=None, species=None, campaign=None):
-        before = copy.deepcopy(self.state)
         if offset is not None:
             if isinstance(offset, bool) or not isinstance(offset, int):
                 raise ValueError(f"offset must be an integer number of frames, got {offset!r}")
@@ -238,7 +244,7 @@ class Session:
         if frame is not None and rules is None and all(v is None for k, v in changes if k != "frame"):
             self.save()  # the frame shown is remembered, but stepping is not an undoable action
         else:
-            self._commit(before)
+            self._commit()
 
 
 def _clean(d):
