@@ -30,6 +30,9 @@ from pathlib import Path
 
 from . import _inputs, _io
 
+DEFAULT_SIGMA_PX = 0.5
+DEFAULT_DEPTH_RANGE = (0.3, 20.0)
+
 
 def add_parser(subparsers):
     p = _inputs.add_command(
@@ -47,10 +50,13 @@ def add_parser(subparsers):
         "of one campaign: an export replaces its own OpCode's rows and keeps the others' (default: <OpCode>_...)",
     )
     p.add_argument(
-        "--depth-range", nargs=2, type=float, default=(0.3, 20.0), metavar=("NEAR", "FAR"),
-        help="depths [m, left camera z] the epipolar curve and the snap cover (default 0.3 20)",
+        "--depth-range", nargs=2, type=float, metavar=("NEAR", "FAR"),
+        help="depths [m, left camera z] the epipolar curve and the snap cover (default: the session's, or 0.3 20)",
     )  # fmt: skip
-    p.add_argument("--sigma-px", type=float, default=0.5, help="click noise [px] of the sigmas (default 0.5)")
+    p.add_argument(
+        "--sigma-px", type=float,
+        help="click noise [px] of the sigmas (default: the session's, or 0.5; a session keeps the one it began with)",
+    )  # fmt: skip
     p.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default 0: a free one)")
     p.add_argument("--no-browser", action="store_true", help="print the address only")
     p.set_defaults(func=run)
@@ -72,13 +78,14 @@ def prepare(args):
 
     from ._measure import frames, geometry, server, session
 
-    if not (math.isfinite(args.sigma_px) and args.sigma_px > 0):
+    if args.sigma_px is not None and not (math.isfinite(args.sigma_px) and args.sigma_px > 0):
         raise _io.CommandError(f"--sigma-px must be a positive pixel standard deviation, got {args.sigma_px}")
     if not 0 <= args.port <= 65535:
         raise _io.CommandError(f"--port must be 0..65535, got {args.port}")
     _io.check_input(args.rig, "--rig")
     folder, stem = _default_stem(args.left)
     spath = _io.check_output(args.session or folder / f"{stem}_measure.json", "--session", (".json",))
+    sigma_px, depth_range = _resumed_options(spath, args.sigma_px, args.depth_range)
     export_dir = _io.check_output_folder(args.export_dir or spath.parent, "--export-dir")
     from flatport.calib import StereoRig
 
@@ -95,13 +102,37 @@ def prepare(args):
                 f"--left frames are {size[0]}x{size[1]} px, --right frames {sources['right'].size[0]}x"
                 f"{sources['right'].size[1]}; the rig carries no image_size to say which is right"
             )
-    measurer = geometry.Measurer(rig, args.depth_range, args.sigma_px, size)
+    measurer = geometry.Measurer(rig, depth_range, sigma_px, size)
     opcode = args.opcode or stem
     sess = session.Session.open(spath, measurer, sources, Path(args.rig), args.left, args.right, opcode)
     given = {k: v for k, v in (("opcode", args.opcode), ("campaign", args.campaign)) if v is not None}
     if any(sess.state.get(k) != v for k, v in given.items()):  # options given again on resuming: they win
         sess.settings(**given)
     return server.App(sess, Path(export_dir), spath.stem.removesuffix("_measure"))
+
+
+def _resumed_options(spath, sigma_px, depth_range):
+    """--sigma-px and --depth-range: as given, else the session's (when it exists), else the defaults. A session's
+    sigmas belong to its sigma_px: another one is refused. (A malformed session file is Session.open's error.)"""
+    import json
+
+    stored = {}
+    if spath.is_file():
+        try:
+            doc = json.loads(spath.read_text(encoding="utf-8"))
+            stored = doc if isinstance(doc, dict) else {}
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            pass
+    old_sigma = stored.get("sigma_px")
+    if sigma_px is not None and old_sigma is not None and sigma_px != old_sigma:
+        raise _io.CommandError(
+            f"--sigma-px {sigma_px}: the session {spath} was measured with {old_sigma} px (its sigmas are for "
+            "that); leave --sigma-px out to resume it, or start another --session"
+        )
+    sigma_px = sigma_px if sigma_px is not None else old_sigma if old_sigma is not None else DEFAULT_SIGMA_PX
+    if depth_range is None:
+        depth_range = stored.get("depth_range") or DEFAULT_DEPTH_RANGE
+    return sigma_px, tuple(depth_range)
 
 
 def warm_up(app):

@@ -346,6 +346,15 @@ def _check_session_is_saved_resumed_and_exports_read_as_eventmeasure(client, inp
     before = (out / "BRUV2026_Lengths.txt").read_text()
     assert "not a flatport EventMeasure-style file" in client.error("/api/export", {})[1]
     assert (out / "BRUV2026_Lengths.txt").read_text() == before  # all or nothing
+    # its sigmas belong to its sigma_px: resuming with another is refused, leaving it out resumes
+    with pytest.raises(ValueError, match="was measured with 0.5 px"):
+        measure.prepare(_args(paths, sigma_px=0.3, session=str(app.s.path), export_dir=str(out)))
+    assert (
+        measure.prepare(
+            _args(paths, sigma_px=None, session=str(app.s.path), export_dir=str(out))
+        ).s.m.sigma_px
+        == 0.5
+    )
     # and a session belongs to its videos
     with pytest.raises(ValueError, match="holds the measurements of --right 'right.mp4', not of 'left.mp4'"):
         measure.prepare(_args(paths, right=str(paths["left"]), session=str(app.s.path), export_dir=str(out)))

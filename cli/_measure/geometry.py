@@ -13,6 +13,7 @@ points. A diagnostic of the clicks, as VidSync's point-to-line distance is, not 
 is sigma).
 """
 
+import collections
 import math
 
 import numpy as np
@@ -21,6 +22,7 @@ CURVE_ROWS = 512  # rows x depths per row: 4096 samples in one call (epipolar_cu
 CURVE_DEPTHS = 8
 SNAP_HALF = 7  # ZNCC patch (2 * 7 + 1)^2 px
 SNAP_STEP_PX = 0.5  # spacing of the candidates along the curve
+CURVES_KEPT = 8
 
 
 def _bilinear(img, x, y):
@@ -63,6 +65,7 @@ class Measurer:
         self.centre = 0.5 * (-R.T @ t)  # midpoint of the camera centres, left frame
         w = np.linspace(1.0 / far, 1.0 / near, CURVE_ROWS * CURVE_DEPTHS)
         self._inv_depths = w  # the curve's samples, uniform in inverse depth (even in pixels, roughly)
+        self._curves = collections.OrderedDict()
 
     # ------------------------------------------------------------------ epipolar curve and snap
 
@@ -85,13 +88,24 @@ class Measurer:
 
     def curve(self, uv_left):
         """The right-image curve of a left pixel over the depth range: (M, 2) pixels inside the image (far to
-        near), and their inverse depths (M,) [1/m]."""
+        near), and their inverse depths (M,) [1/m]. The last few are kept: the snap after a click reuses its
+        curve. Read-only arrays."""
         uv = self._check_uv(uv_left, "uv_left")
+        key = tuple(uv.tolist())
+        if key in self._curves:
+            self._curves.move_to_end(key)
+            return self._curves[key]
         c = self._curve_at(uv, self._inv_depths)
         w, h = self.image_size
         inside = np.all(np.isfinite(c), axis=1)
         inside &= (c[:, 0] >= -0.5) & (c[:, 0] <= w - 0.5) & (c[:, 1] >= -0.5) & (c[:, 1] <= h - 0.5)
-        return c[inside], self._inv_depths[inside]
+        out = c[inside], self._inv_depths[inside]
+        for a in out:
+            a.flags.writeable = False
+        self._curves[key] = out
+        while len(self._curves) > CURVES_KEPT:
+            self._curves.popitem(last=False)
+        return out
 
     def snap(self, uv_left, grey_left, grey_right):
         """The right pixel on the curve whose patch best matches the left pixel's (ZNCC), refined to a fraction

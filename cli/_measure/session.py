@@ -66,6 +66,7 @@ class Session:
             if not isinstance(state, dict) or state.get("schema") != SCHEMA:
                 raise ValueError(f"--session {path}: not a flatport measure session (schema {SCHEMA})")
             state["rules"] = geometry.check_rules(state.get("rules"))
+            state["depth_range"] = list(measurer.depth_range)  # the curve's range may change between runs
             for key, spec in (("left", left_spec), ("right", right_spec)):
                 made_for = Path(str(state.get(key, ""))).name
                 if made_for != Path(str(spec)).name:
