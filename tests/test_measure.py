@@ -149,6 +149,20 @@ def test_video_frames_seek_exactly(plain):
         src.read(-1)
 
 
+def test_image_folders_and_globs_are_frame_sources(plain, tmp_path):
+    _, written, rig = plain
+    for i in (2, 0, 1):  # names sort as frames 0, 1, 2 whatever order they were written in
+        opencv_adapter.write_image(tmp_path / f"f{i:03d}.png", written[i])
+    (tmp_path / "notes.txt").write_text("not an image")
+    for spec in (tmp_path, str(tmp_path / "f*.png")):
+        src = frames.FrameSource(spec, "--left", rig.image_size)
+        assert src.frame_count == 3 and src.size == rig.image_size
+        for i in (2, 0, 1):
+            assert np.array_equal(src.read(i)[..., 0], written[i])  # PNG: lossless, grey as RGB
+    with pytest.raises(ValueError, match="matches no images"):
+        frames.FrameSource(str(tmp_path / "g*.png"), "--left")
+
+
 def test_video_of_another_size_and_unreadable_video_are_refused(plain, tmp_path):
     paths, _, _ = plain
     with pytest.raises(ValueError, match=r"frames are 320x240 px but the rig's image_size is 640x480"):
