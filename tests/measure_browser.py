@@ -8,7 +8,8 @@ Renders the fish video (tests/measure_data.py), starts `flatport measure` on it,
 15, clicks the snout and the tail in the left view and then in the right view at their true pixels (zoomed in,
 so that a CSS pixel is a quarter of an image pixel), reads the length and its sigma off the page, presses
 Export and checks the files: the length in `_Lengths.txt` is the page's, within the page's sigma of the true
-length, and the CSV and JSON agree. Exit status 0 when every check passes; one line per failure otherwise.
+length, and the CSV and JSON agree. Then it clicks the fish's flank in the left view and presses S: the
+snapped match must lie within tests/tolerances.py's MEASURE_SNAP_PX of the clicked pixel's true match. Exit status 0 when every check passes; one line per failure otherwise.
 """
 
 import argparse
@@ -120,11 +121,15 @@ def _click_pixel(wd, view, u, v):
 
 def run(folder, screenshot=None):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    import numpy as np
+
+    from flatport import data_synth
+    from tests import tolerances as tol
     from tests.measure_data import make_inputs
 
     failures = []
     t0 = time.time()
-    paths, video, _ = make_inputs(folder)
+    paths, video, rig = make_inputs(folder)
     t_render = time.time() - t0
     exe = Path(sys.executable).with_name("flatport")
     cmd = [str(exe), "measure", "--rig", str(paths["rig"]), "--left", str(paths["left"]), "--right",
@@ -181,13 +186,29 @@ def run(folder, screenshot=None):
         wd.wait(
             "return document.getElementById('status').textContent.startsWith('exported')", what="the export"
         )
-        if screenshot:  # with a pending point on the body, so that its epipolar curve shows on the right
-            mid = 0.5 * (video.snout_left_px[FRAME] + video.tail_left_px[FRAME]) + [0.0, 6.0]
-            p = wd.js("return window.flatportMeasure.clientPoint('left', arguments[0], arguments[1])", *mid)
-            wd.click_at(p["x"], p["y"])
-            wd.wait("return document.getElementById('status').textContent.includes('epipolar curve')",
-                    what="the screenshot's epipolar curve")  # fmt: skip
+        # a pending point on the flank (its epipolar curve shows on the right: the screenshot), then S snaps it
+        n0 = wd.js("return window.flatportMeasure.state().state.points.length")
+        p = wd.js("return window.flatportMeasure.clientPoint('left', arguments[0], arguments[1])",
+                  *map(float, video.flank_left_px[FRAME]))  # fmt: skip
+        wd.click_at(p["x"], p["y"])
+        wd.wait("return document.getElementById('status').textContent.includes('epipolar curve')",
+                what="the flank's epipolar curve")  # fmt: skip
+        if screenshot:
             _save_screenshot(base64.b64decode(wd.cmd("GET", "/screenshot")), Path(screenshot))
+        clicked = wd.js("return window.flatportMeasure.pending()")
+        wd.keys("s")
+        wd.wait(f"return window.flatportMeasure.state().state.points.length > {n0}", what="the snapped point")
+        snapped = wd.js("return window.flatportMeasure.state().state.points.slice(-1)[0]")
+        # the click lands on a whole CSS pixel, a fraction of an image pixel off the flank: the truth is the
+        # exact match of the pixel clicked (the scene's surface point there, projected into the right camera)
+        X, hit = data_synth.scene_points(rig, video.scenes[FRAME], np.asarray([clicked]))
+        truth = np.asarray(rig.right.project(X @ np.asarray(rig.R).T + np.asarray(rig.t)))[0]
+        err = float(np.hypot(*(np.asarray(snapped["uv_right"]) - truth)))
+        print(f"browser: S snapped the pending point {err:.3f} px from its true match")
+        if not (hit[0] and err <= tol.MEASURE_SNAP_PX):
+            failures.append(
+                f"the snap landed {err:.3f} px from the true match (bound {tol.MEASURE_SNAP_PX} px)"
+            )
         failures += check_exports(folder / "exports", length_mm, sigma_mm)
     finally:
         if wd is not None:

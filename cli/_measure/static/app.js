@@ -454,6 +454,7 @@ window.flatportMeasure = {
     draw(v);
   },
   timings: () => ({ curve_ms: S.lastCurveMs, snap_ms: S.lastSnapMs }),
+  pending: () => (S.pending ? S.pending.uv_left : null),
   state: () => S.info,
 };
 
