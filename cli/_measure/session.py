@@ -102,7 +102,7 @@ class Session:
     # ------------------------------------------------------------------ persistence
 
     def save(self):
-        text = json.dumps(self.state, indent=1, allow_nan=False) + "\n"
+        text = _dumps(self.state)
         out = _io.Outputs()
         out.add_text(self.path, text)
         out.commit()
@@ -246,6 +246,20 @@ class Session:
             self.save()  # the frame shown is remembered, but stepping is not an undoable action
         else:
             self._commit()
+
+
+def _dumps(state):
+    """The session file's text: one key per line, and each point and length on a line of its own (readable and
+    diffable, and written by json's C encoder: json.dumps(indent=...) runs the pure-Python one, about 3x slower,
+    which a session of a thousand fish, megabytes of JSON, would pay on every click)."""
+    lines = []
+    for k, v in state.items():
+        if isinstance(v, list) and v and isinstance(v[0], dict):
+            items = ",\n  ".join(json.dumps(x, allow_nan=False) for x in v)
+            lines.append(f"{json.dumps(k)}: [\n  {items}\n ]")
+        else:
+            lines.append(f"{json.dumps(k)}: {json.dumps(v, allow_nan=False)}")
+    return "{\n " + ",\n ".join(lines) + "\n}\n"
 
 
 def _clean(d):
