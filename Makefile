@@ -10,7 +10,7 @@ CONSTRAINTS := constraints.txt
 # make test-oldest: the lower bounds of those ranges, in a venv of their own
 OLDEST_VENV := .venv-oldest
 
-.PHONY: demo test test-oldest bench lint clean
+.PHONY: demo test test-oldest bench lint clean browser test-browser
 
 $(STAMP): pyproject.toml setup.py flatport/_native.cpp $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
@@ -44,6 +44,15 @@ test-oldest:
 	$(PYTHON) .ci/lower_bounds.py > $(OLDEST_VENV)/lower-bounds.txt
 	$(OLDEST_VENV)/bin/python -m pip install -q -c $(OLDEST_VENV)/lower-bounds.txt -e ".[test]"
 	FLATPORT_LOWER_BOUNDS=$(OLDEST_VENV)/lower-bounds.txt $(OLDEST_VENV)/bin/python -m pytest -q -n 2
+# `flatport measure`'s page in a real browser: Debian's headless Chromium and its driver (apt, when missing).
+browser:
+	@if [ ! -x /usr/bin/chromium ] || [ ! -x /usr/bin/chromedriver ]; then \
+		SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); $$SUDO apt-get update -q && \
+		DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q chromium chromium-driver; \
+	fi
+
+test-browser: $(STAMP) browser
+	$(PY) -m tests.measure_browser
 
 bench: $(STAMP) $(AQUACAL_STAMP)
 	$(PY) -m benchmarks --aquacal-python $(AQUACAL_VENV)/bin/python --out docs

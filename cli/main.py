@@ -23,6 +23,7 @@ _COMMAND_MODULES = (
     "flatport.cli.dense",
     "flatport.cli.convert",
     "flatport.cli.advise",
+    "flatport.cli.measure",
 )
 
 EXIT_FAILURE = 1  # an expected failure (its message says what to change)

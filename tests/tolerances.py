@@ -189,3 +189,18 @@ SCHUR_STEP_REL = 1e-10
 LAB_TRUTH_COST_RTOL = 1e-6
 # The two camera orders of one scene: the same minimum up to LM's stopping test (measured below 1e-8).
 ORDER_COST_RTOL = 1e-5
+# --- test_measure.py (`flatport measure`; 320 x 240 MP4 by OpenCV's mp4v):
+# the codec's loss, mean |decoded grey - written grey| per frame: measured at most 2.58 grey levels on the
+# drifting pattern of the video tests (4.1 on the rendered fish video); its frames differ from their
+# neighbours by >= 15.9, so the bound still tells frame i from frame i +- 1;
+MEASURE_VIDEO_GREY = 6.0
+# the true match's distance from the drawn epipolar curve (a polyline of <= 800 of its exact vertices):
+# measured <= 9.2e-9 px at the snout and tail of frame 15 (the full 4096-sample curve: 1.5e-9 px), the chord
+# error of the polyline; 1e-6 px leaves room for rounding and still fails a curve one depth sample off;
+MEASURE_CURVE_PX = 1e-6
+# a length from the exact pixels lies within this many of its own sigmas of the truth (the bar: one);
+MEASURE_LENGTH_SIGMAS = 1.0
+# the snap (ZNCC along the curve, 15 x 15 px patches on the codec's frames) from the true match of the flank
+# pixel (FishVideo.flank): measured median 0.071 px, at most 0.225 px over the 30 frames (0.054 px in frame
+# 15, the test's; ZNCC scores 0.95-0.99); the bound, 0.5 px, is twice the worst frame's error.
+MEASURE_SNAP_PX = 0.5
