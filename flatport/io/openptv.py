@@ -296,13 +296,44 @@ def _openptv_lens(cam, image_size, p, max_error_px, notes, c):
     return dict(xh=xh, yh=yh, cc=cc), (*brown, scx, she)
 
 
+WATER_MARGIN_M = 0.1  # where a moved origin goes: this far beyond the water side of the farthest glass [m]
+
+
+def _origin_in_the_water(rig, thickness, notes):
+    """`rig`, or the same rig in its reference frame moved along the shared wall normal so that the origin is
+    WATER_MARGIN_M beyond every camera's glass (OpenPTV's glass vector needs the origin in the water)."""
+    planes = [port_in_reference(rig, c) for c in range(rig.n_cameras)]
+    water_sides = [D + thickness for _, D in planes]  # {m . X = water side}, m into the water
+    if all(w < 0 for w in water_sides):
+        return rig
+    m0 = planes[0][0]
+    if not all(np.allclose(m, m0, rtol=0, atol=1e-9) for m, _ in planes):
+        c = next(c for c, w in enumerate(water_sides) if not w < 0)
+        raise ValueError(
+            f"camera {c}: the reference frame's origin is {water_sides[c] * 1000:.6g} mm on the camera side of "
+            "its glass, and the cameras look through walls of different normals; OpenPTV's glass vector (normal "
+            "times distance from the origin) needs the origin in the water: move the rig's reference frame"
+        )
+    shift = (max(water_sides) + WATER_MARGIN_M) * m0  # the new origin, in the old frame [m]
+    if notes is not None:
+        notes.append(
+            f"OpenPTV needs its origin in the water: the written frame is the rig's moved by "
+            f"{np.linalg.norm(shift) * 1000:.6g} mm along the wall normal {np.round(m0, 9).tolist()}, to "
+            f"{WATER_MARGIN_M * 1000:g} mm beyond the glass (X_openptv = 1000 (X - {np.round(shift, 9).tolist()}))"
+        )
+    ts = [t + R @ shift for R, t in zip(rig.rotations, rig.translations, strict=True)]
+    return Rig(rig.cameras, rig.rotations, ts, rig.image_size)
+
+
 def openptv_files(
     rig, folder, *, pixel_size_mm=DEFAULT_PIXEL_SIZE_MM, max_error_px=_lens.DEFAULT_MAX_ERROR_PX, notes=None
 ):
     """{path: text} of the OpenPTV project that holds `rig`: folder/parameters/ptv.par and folder/cal/camN.tif.ori
     and .addpar (N = 1, 2, ...). pixel_size_mm: the sensor's pixel size (OpenPTV works in mm on the sensor;
-    flatport's pixels do not say it). The reference frame must have its origin on the water side of every
-    camera's glass (OpenPTV's glass vector is the wall's normal times its distance from the origin)."""
+    flatport's pixels do not say it). OpenPTV's glass vector is the wall's normal times its distance from the
+    origin, so the origin must lie on the water side of every camera's glass: where the rig's does not and the
+    cameras share one wall normal, the written frame is the rig's moved along that normal to 100 mm beyond the
+    farthest glass (a translation; stated in `notes`; the pixels are unchanged); otherwise ValueError."""
     if rig.image_size is None:
         raise ValueError(
             "the rig has no image_size; OpenPTV's ptv.par needs imx and imy (set Rig(..., image_size=(W, H)))"
@@ -311,6 +342,7 @@ def openptv_files(
         raise ValueError(f"pixel_size_mm must be > 0 [mm], got {pixel_size_mm!r}")
     ratio, layers = _common_medium(rig)
     thick_mm, n2 = (layers[0][0] * 1000.0, layers[0][1]) if layers else (0.0, 1.0)
+    rig = _origin_in_the_water(rig, layers[0][0] if layers else 0.0, notes)
     folder = Path(folder)
     files = {}
     for c, cam in enumerate(rig.cameras):
@@ -318,13 +350,7 @@ def openptv_files(
         m, D = port_in_reference(rig, c)  # first interface {m . X = D}, m into the water [m]
         water_side = D + (layers[0][0] if layers else 0.0)
         g = -m  # from the water towards the camera
-        dist_origin = -water_side  # the water side is {g . X = -water_side}
-        if not dist_origin > 0:
-            raise ValueError(
-                f"camera {c}: the reference frame's origin is {abs(dist_origin) * 1000:.6g} mm on the camera side of "
-                "its glass; OpenPTV's glass vector (normal times distance from the origin) needs the origin in the "
-                "water: move the rig's reference frame"
-            )
+        dist_origin = -water_side  # the water side is {g . X = -water_side}; > 0 (_origin_in_the_water)
         dm = rig.rotations[c].T @ FLIP  # OpenPTV's X - X0 = dm X_camera
         x0 = -rig.rotations[c].T @ rig.translations[c] * 1000.0
         omega, phi, kappa = angles_from_rotation(dm)
