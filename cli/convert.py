@@ -138,6 +138,15 @@ def run(args):
     dst_fmt, dst = _split(args.target, "--to")
     src_fmt = _infer(src_fmt, src, "--from", True)
     dst_fmt = _infer(dst_fmt, dst, "--to", False)
+    for option, value, applies in (
+        ("--pixel-size-mm", args.pixel_size_mm, dst_fmt == "openptv"),
+        ("--max-error-px", args.max_error_px, "openptv" in (src_fmt, dst_fmt)),
+        ("--aquacal-board", args.aquacal_board, dst_fmt == "aquacal"),
+    ):
+        if value is not None and not applies:
+            raise _io.CommandError(
+                f"{option} applies to {'--to aquacal' if 'board' in option else 'OpenPTV'} only"
+            )
     say = (lambda _m: None) if args.quiet else print
     if src_fmt in TARGET_FORMATS or dst_fmt in TARGET_FORMATS:
         if src_fmt not in TARGET_FORMATS:

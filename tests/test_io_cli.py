@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from flatport import io
+from flatport.calib import Rig
 from flatport.cli.main import main
 from tests import io_helpers as h
 from tests import tolerances as tol
@@ -177,6 +178,84 @@ def test_convert_aquacal_and_targets(tmp_path, capsys):
         ["convert", "--from", "openptv-target", str(block), "--to", str(tmp_path / "r.json")],
         capsys,
         "a target converts to",
+    )
+
+
+def _same_cameras(a, b, pts_cam):
+    """The same lenses and ports (the pixels of camera-frame points) and the same relative poses: what a
+    conversion keeps when it moves the reference frame (AquaCal's world, OpenPTV's origin in the water)."""
+    for c in range(a.n_cameras):
+        uv = np.asarray(a.cameras[c].project(pts_cam))
+        assert (
+            np.all(np.isfinite(uv))
+            and np.abs(np.asarray(b.cameras[c].project(pts_cam)) - uv).max() < tol.IO_ROUND_TRIP_PX
+        )
+    for c in range(1, a.n_cameras):
+        pa, pb = a.pair(0, c), b.pair(0, c)
+        assert np.allclose(pa.R, pb.R, rtol=0, atol=1e-12) and np.allclose(pa.t, pb.t, rtol=0, atol=1e-12)
+
+
+def test_convert_through_every_format(tmp_path, capsys):
+    """opencv -> aquacal -> openptv -> colmap -> flatport -> opencv, and calibmar -> flatport -> colmap ->
+    calibmar: each reader and each writer once through the CLI, the cameras unchanged at the end."""
+    K = [
+        np.array([[1200.0, 0.0, 640.0 + c], [0.0, 1201.0, 512.0 - c], [0.0, 0.0, 1.0]]) for c in range(2)
+    ]  # lens 0 distorted about the sensor centre (OpenPTV: exact)
+    rig = h.rig_behind_plane(
+        [0.0, 0.0, 1.0],
+        0.08,
+        1.333,
+        (),
+        K,
+        [[-0.1, 0.03, 1e-4, -2e-4], []],
+        [[0, 0, 0], [0.12, 0, 0]],
+        [[0, 0, 0], [0.0, -0.05, 0.01]],
+        (1280, 1024),
+    )
+    src = tmp_path / "stereo.yaml"
+    io.write_opencv_stereo(rig, src)
+    board = ["--aquacal-board", "12x9,0.06,0.045,DICT_5X5_100"]
+    for source, target in (
+        ([str(src)], ["aquacal", "a.json"]),
+        (["a.json"], ["openptv", "ptv"]),
+        (["openptv", "ptv"], ["colmap", "model"]),
+        (["colmap", "model"], ["flatport", "rig.json"]),
+        (["rig.json"], ["opencv", "back.yaml"]),
+    ):
+        paths = [*source[:-1], str(tmp_path / source[-1])], [target[0], str(tmp_path / target[1])]
+        extra = board if target[0] == "aquacal" else []
+        assert main(["convert", "--from", *paths[0], "--to", *paths[1], *extra]) == 0, capsys.readouterr().err
+    said = capsys.readouterr().out
+    assert "AquaCal's world is the rig's reference frame turned" not in said  # the normal is +z already
+    assert "OpenPTV needs its origin in the water" in said
+    pts_cam = np.c_[np.linspace(-0.3, 0.3, 15), np.linspace(0.2, -0.25, 15), np.linspace(0.6, 2.5, 15)]
+    _same_cameras(rig, io.read_opencv_stereo(tmp_path / "back.yaml"), pts_cam)
+    one = tmp_path / "one.yaml"
+    io.write_calibmar(Rig(rig.cameras[:1], [np.eye(3)], [np.zeros(3)], rig.image_size), one)
+    for args in (
+        ["--from", "calibmar", str(one), "--to", str(tmp_path / "one.json")],
+        ["--from", str(tmp_path / "one.json"), "--to", "colmap", str(tmp_path / "one_model")],
+        [
+            "--from",
+            "colmap",
+            str(tmp_path / "one_model"),
+            "--to",
+            "calibmar",
+            str(tmp_path / "one_back.yaml"),
+        ],
+    ):
+        assert main(["convert", *args]) == 0, capsys.readouterr().err
+    _same_cameras(io.read_calibmar(one), io.read_calibmar(tmp_path / "one_back.yaml"), pts_cam)
+    capsys.readouterr()
+    _fails(
+        ["convert", "--from", str(one), "--to", str(tmp_path / "x.json"), *board],
+        capsys,
+        "applies to --to aquacal",
+    )
+    _fails(
+        ["convert", "--from", str(tmp_path / "rig.json"), "--to", "calibmar", str(tmp_path / "c.yaml")],
+        capsys,
+        "holds one camera; the rig has 2",
     )
 
 
