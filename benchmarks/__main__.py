@@ -129,6 +129,16 @@ def _sections(args):
             "Points at the given depth seen through a 5 cm port; a pixel grid over the whole image.",
             lambda log: rb.pinhole_cost(),
         ),
+        (
+            "io_aquacal",
+            "flatport.io against AquaCal's own loader and projector",
+            "A calibration.json written by flatport.io.write_aquacal (three cameras above one water surface, "
+            "distorted lenses, a reference frame tilted 2.1 deg), read by AquaCal's load_calibration and "
+            "projected by its refractive_project_batch; max |AquaCal - flatport| over the points seen by all.",
+            lambda log: __import__("benchmarks.io_bench", fromlist=["x"]).run_io_aquacal(
+                args.aquacal_python, log
+            ),
+        ),
     ]
     for modname, fname, key, title, note in (
         ("benchmarks.calib_bench", "run_calib_bench", "calibration", "Calibration", ""),

@@ -16,7 +16,7 @@ import numpy as np
 RUNNER = Path(__file__).resolve().with_name("aquacal_runner.py")
 REPO_ROOT = RUNNER.parents[1]
 DEFAULT_PYTHON = REPO_ROOT / ".venv-aquacal" / "bin" / "python"
-TASKS = ("project", "triangulate", "calibrate")
+TASKS = ("project", "triangulate", "calibrate", "load_project")
 
 
 def aquacal_available(python: str = str(DEFAULT_PYTHON)) -> bool:

@@ -4,7 +4,8 @@ Usage (inside AquaCal's own environment, numpy + aquacal only, never flatport/ja
 
     .venv-aquacal/bin/python benchmarks/aquacal_runner.py TASK in.npz out.npz
 
-TASK is ``project``, ``triangulate`` or ``calibrate``. Cameras are described in our conventions
+TASK is ``project``, ``triangulate``, ``calibrate`` or ``load_project`` (a calibration.json through
+AquaCal's own loader and projector). Cameras are described in our conventions
 (benchmarks/AQUACAL_NOTES.md): per camera C, K (C,3,3), dist (C,5) OpenCV k1 k2 p1 p2 k3,
 R_cam_from_world (C,3,3), t_cam_from_world (C,3) with x_cam = R x_world + t, and the flat port
 {X : port_n . X = port_d} in that camera's frame (port_n unit, camera -> water; port_d > 0, m);
@@ -367,7 +368,35 @@ def task_calibrate(inp):
     }
 
 
-TASKS = {"project": task_project, "triangulate": task_triangulate, "calibrate": task_calibrate}
+def task_load_project(inp):
+    """A calibration.json read by AquaCal's own loader, then points (N,3) of its world projected by each of
+    its cameras (the file's order) with AquaCal's projector -> pixels (C,N,2), names (C,)."""
+    from aquacal.core.camera import Camera
+    from aquacal.core.interface_model import Interface
+    from aquacal.core.refractive_geometry import refractive_project_batch
+    from aquacal.io.serialization import load_calibration
+
+    result = load_calibration(str(inp["calibration_json"]))
+    pts = np.asarray(inp["points"], np.float64)
+    iface = Interface(
+        normal=np.asarray(result.interface.normal, np.float64),
+        camera_distances={name: cam.water_z for name, cam in result.cameras.items()},
+        n_air=result.interface.n_air,
+        n_water=result.interface.n_water,
+    )
+    pix = [
+        refractive_project_batch(Camera(name, cam.intrinsics, cam.extrinsics), iface, pts)
+        for name, cam in result.cameras.items()
+    ]
+    return {"pixels": np.stack(pix), "names": np.array(list(result.cameras))}
+
+
+TASKS = {
+    "project": task_project,
+    "triangulate": task_triangulate,
+    "calibrate": task_calibrate,
+    "load_project": task_load_project,
+}
 
 
 def main(argv):
