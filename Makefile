@@ -5,6 +5,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 AQUACAL_VENV := .venv-aquacal
 AQUACAL_STAMP := $(AQUACAL_VENV)/.installed-stamp
+OPTV_VENV := .venv-optv
+OPTV_STAMP := $(OPTV_VENV)/.installed-stamp
 
 .PHONY: demo test bench lint clean
 
@@ -31,7 +33,13 @@ lint: $(STAMP)
 test: $(STAMP) lint
 	$(PY) -m pytest -q -n 2
 
-bench: $(STAMP) $(AQUACAL_STAMP)
+# OpenPTV's own library (optv), for the io_openptv bench section only.
+$(OPTV_STAMP):
+	$(PYTHON) -m venv $(OPTV_VENV)
+	$(OPTV_VENV)/bin/python -m pip install -q "optv==0.3.2"
+	touch $(OPTV_STAMP)
+
+bench: $(STAMP) $(AQUACAL_STAMP) $(OPTV_STAMP)
 	$(PY) -m benchmarks --aquacal-python $(AQUACAL_VENV)/bin/python --out docs
 
 clean:

@@ -139,6 +139,16 @@ def _sections(args):
                 args.aquacal_python, log
             ),
         ),
+        (
+            "io_openptv",
+            "flatport.io against OpenPTV's own library (optv)",
+            "An OpenPTV folder written by flatport.io.write_openptv (three cameras before a tilted aquarium wall, "
+            "lenses distorted about the sensor centre), read and projected by optv (.venv-optv): max |optv - "
+            "flatport|. In water, optv's multimedia iteration stops at |dr| < 1e-3 mm (multimed_r_nlay), which "
+            "is the difference; in air nothing iterates. reread: optv's own writer rewrites the files (angles "
+            "and addpar to 8 decimals, xh, yh, cc to 4) and flatport reads them: optv's rounding.",
+            lambda log: __import__("benchmarks.io_bench", fromlist=["x"]).run_io_openptv(None, log),
+        ),
     ]
     for modname, fname, key, title, note in (
         ("benchmarks.calib_bench", "run_calib_bench", "calibration", "Calibration", ""),

@@ -82,3 +82,91 @@ def run_io_aquacal(aquacal_python=None, log=print):
             }
         )
     return rows
+
+
+OPTV_RUNNER = Path(__file__).resolve().with_name("optv_runner.py")
+DEFAULT_OPTV_PYTHON = OPTV_RUNNER.parents[1] / ".venv-optv" / "bin" / "python"
+
+
+def tank_rig(ratio=1.333, glass=(0.01, 1.49)):
+    """Three cameras 0.5-0.55 m before an aquarium wall (the plane z = -0.25 m of the reference frame, tilted
+    1.3 deg, then `glass` (thickness [m], ratio), then water of `ratio`), the origin in the water as OpenPTV
+    places it; lenses distorted about the sensor centre (OpenPTV's Brown model about its sensor centre holds
+    them exactly)."""
+    W, H = 1280, 1024
+    m = np.array([0.02, -0.01, 1.0]) / np.linalg.norm([0.02, -0.01, 1.0])
+    cams, Rs, ts = [], [], []
+    for c, (C, rvec) in enumerate(
+        (
+            ([-0.2, 0.02, -0.8], [0.02, -0.25, 0.01]),
+            ([0.0, -0.03, -0.75], [-0.03, 0.0, 0.02]),
+            ([0.21, 0.0, -0.78], [0.01, 0.26, -0.01]),
+        )
+    ):
+        R = np.asarray(flatport.rotation_from_rvec(np.array(rvec)))
+        K = np.array([[1400.0 + 10 * c, 0.0, W / 2], [0.0, 1400.0 + 10 * c, H / 2], [0.0, 0.0, 1.0]])
+        port = flatport.FlatPort(R @ m, -0.25 - m @ np.array(C), ratio, layers=(glass,))
+        cams.append(flatport.RefractiveCamera(K, [-0.12, 0.07, 3e-4, -2e-4, 0.01], port))
+        Rs.append(R)
+        ts.append(-R @ np.array(C))
+    return Rig(cams, Rs, ts, (W, H))
+
+
+def _in_all_images(rig, pts):
+    W, H = rig.image_size
+    keep = np.ones(len(pts), bool)
+    for c, cam in enumerate(rig.cameras):
+        uv = np.asarray(cam.project(rig.points_in_camera(pts, c)))
+        keep &= np.all(np.isfinite(uv), axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1)
+        keep &= (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+    return pts[keep]
+
+
+def run_io_openptv(optv_python=None, log=print):
+    """Per medium (water behind glass; air) and camera: |optv - flatport| on the OpenPTV folder flatport.io
+    wrote, and |flatport - flatport| after optv read and rewrote the calibration files (its writer's layout)."""
+    import subprocess
+
+    python = optv_python or str(DEFAULT_OPTV_PYTHON)
+    if not Path(python).exists():
+        return [{"peer": "OpenPTV (optv)", "note": f"optv's environment ({python}) not available: not run"}]
+    rows = []
+    rng = np.random.default_rng(0)
+    for medium, rig in (
+        ("water behind 10 mm glass", tank_rig()),
+        ("air (ratio 1)", tank_rig(1.0, (0.01, 1.0))),
+    ):
+        pts = _in_all_images(rig, rng.uniform(-1.0, 1.0, (2000, 3)) * [0.12, 0.1, 0.15])
+        with tempfile.TemporaryDirectory(prefix="flatport-io-") as tmp:
+            folder, again = Path(tmp) / "ptv", Path(tmp) / "again"
+            io.write_openptv(rig, folder)
+            fin, fout = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
+            np.savez(
+                fin, folder=str(folder), num_cams=rig.n_cameras, points_mm=pts * 1000.0, rewrite_to=str(again)
+            )
+            r = subprocess.run(
+                [python, str(OPTV_RUNNER), str(fin), str(fout)], capture_output=True, text=True
+            )
+            if r.returncode != 0:
+                raise RuntimeError(f"optv runner failed (exit {r.returncode}):\n{r.stderr}")
+            with np.load(fout) as f:
+                theirs, ver = f["pixels"], str(f["optv_version"])
+            reread = io.read_openptv(again)
+        for c in range(rig.n_cameras):
+            ours = np.asarray(rig.cameras[c].project(rig.points_in_camera(pts, c)))
+            rows.append(
+                {
+                    "peer": f"OpenPTV (optv {ver})",
+                    "medium": medium,
+                    "camera": c + 1,
+                    "points": len(pts),
+                    "max_diff_px": float(np.abs(theirs[c] - ours).max()),
+                    "reread_after_optv_write_px": float(
+                        np.abs(
+                            np.asarray(reread.cameras[c].project(reread.points_in_camera(pts, c))) - ours
+                        ).max()
+                    ),
+                }
+            )
+        log(f"io_openptv: {medium}: {len(pts)} points")
+    return rows
