@@ -169,12 +169,14 @@ HOST_FIT_STD_REL = 1e-5
 HOST_TWIN_REL = 16 * EPS
 
 # --- test_io_*.py (flatport.io: files of other tools)
-# A peer whose model is flatport's projects a point to the same pixel within this [px] (issue 22's bar; the
-# conversions are closed-form, measured at most ~1e-9 px: see the tests).
+# A peer whose model is flatport's projects a point to the same pixel within this [px]: issue 22's bar. The
+# conversions are closed-form; measured at most 4.6e-13 px against the peers' equations (OpenPTV, COLMAP's
+# FLATPORT, AquaCal, cv2.projectPoints), and 6.8e-13 px against AquaCal's own code (bench io_aquacal).
 PEER_SAME_MODEL_PX = 1e-6
-# Write then read a rig in a peer's format: the same pixels to this [px] (numbers are written to the last
-# bit; what remains is the rounding of the unit and axis conversions, measured below 1e-10 px).
-IO_ROUND_TRIP_PX = 1e-8
-# A fitted lens conversion's stated error (its worst over a 41 x 31 grid of the image) may be exceeded between
-# the grid's nodes: the measured worst on scene points stays within this factor of it.
+# Write then read a rig in a peer's format: the same pixels to this [px]. Numbers are written to the last bit;
+# what remains is the rounding of the unit and axis conversions: measured at most 4.6e-13 px per format, and
+# every io test, the five conversions in a row of test_io_cli included, passes with 1e-12 here (100x margin).
+IO_ROUND_TRIP_PX = 1e-10
+# A fitted lens conversion states its worst error over a 41 x 31 grid spanning the image (corners included);
+# points between the nodes may exceed it by a little. Measured on scene points: at most 0.13 x the stated error.
 IO_STATED_ERROR_MARGIN = 1.25
