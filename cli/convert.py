@@ -12,7 +12,9 @@ openptv-target calblock.txt --to target target.txt (flatport's `--target` file, 
 A conversion that cannot be exact is refused with what would be lost, or (OpenPTV's off-centre lens
 distortion) done with its worst error over the image printed, up to --max-error-px (default 0.001).
 --pixel-size-mm: the sensor pixel size written to OpenPTV (default 0.01); --aquacal-board
-COLSxROWS,SQUARE,MARKER,DICTIONARY: the ChArUco board AquaCal's loader needs. Every output is written
+COLSxROWS,SQUARE,MARKER,DICTIONARY: the ChArUco board AquaCal's loader needs; --image-size WxH: the image size
+where the input holds none (flatport's own rig files, OpenCV's YAML); --cameras I[,J...]: only these cameras of
+the input (calibmar holds one, OpenCV's YAML two). Every output is written
 together, after the whole conversion: a failure writes nothing.
 """
 
@@ -41,6 +43,10 @@ def add_parser(subparsers):
     p.add_argument(
         "--aquacal-board", default=None, help="COLSxROWS,SQUARE,MARKER,DICTIONARY (AquaCal output)"
     )
+    p.add_argument(
+        "--image-size", default=None, metavar="WxH", help="image size [px], where the input holds none"
+    )
+    p.add_argument("--cameras", default=None, metavar="I[,J...]", help="convert these cameras (0-based) only")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=run)
     return p
@@ -100,6 +106,66 @@ def _board(spec):
             f"--aquacal-board {spec!r}: expected positive sizes, the marker smaller than the square"
         )
     return board
+
+
+def _image_size(spec):
+    try:
+        w, h = (int(v) for v in spec.lower().split("x"))
+    except ValueError:
+        raise _io.CommandError(f"--image-size {spec!r}: expected WxH in pixels, e.g. 1280x1024") from None
+    if not (w > 0 and h > 0):
+        raise _io.CommandError(f"--image-size {spec!r}: expected positive WxH")
+    return w, h
+
+
+def _camera_list(spec):
+    try:
+        idx = [int(v) for v in spec.split(",")]
+    except ValueError:
+        raise _io.CommandError(
+            f"--cameras {spec!r}: expected camera indices I[,J...] (0-based), e.g. 0,2"
+        ) from None
+    if len(set(idx)) != len(idx):
+        raise _io.CommandError(f"--cameras {spec!r}: a camera is named twice")
+    return idx
+
+
+def _select(rig, args):
+    """The rig with --image-size set where it had none, and only the --cameras given (in their order)."""
+    from flatport.calib import Rig, StereoRig
+
+    size = rig.image_size
+    if args.image_size is not None:
+        given = _image_size(args.image_size)
+        if size is not None and tuple(size) != given:
+            raise _io.CommandError(f"--image-size {args.image_size}: the input says {size[0]}x{size[1]}")
+        size = given
+    idx = list(range(rig.n_cameras)) if args.cameras is None else _camera_list(args.cameras)
+    bad = [i for i in idx if not 0 <= i < rig.n_cameras]
+    if bad:
+        raise _io.CommandError(f"--cameras {args.cameras}: the input has cameras 0..{rig.n_cameras - 1}")
+    if isinstance(rig, StereoRig) and idx == [0, 1]:
+        return StereoRig(rig.left, rig.right, rig.R, rig.t, size)
+    return Rig(
+        [rig.cameras[i] for i in idx],
+        [rig.rotations[i] for i in idx],
+        [rig.translations[i] for i in idx],
+        size,
+    )
+
+
+def _check_fits(rig, dst_fmt):
+    """One-line errors, with the option that fixes them, for what the output format needs of the rig."""
+    need = {"calibmar": 1, "opencv": 2}.get(dst_fmt)
+    if need is not None and rig.n_cameras != need:
+        raise _io.CommandError(
+            f"--to {dst_fmt} holds {need} camera{'s' if need > 1 else ''}; the input has {rig.n_cameras}: "
+            f"pick {'them' if need > 1 else 'one'} with --cameras {','.join(map(str, range(need)))} (0-based)"
+        )
+    if rig.image_size is None and dst_fmt in ("openptv", "colmap", "calibmar", "aquacal"):
+        raise _io.CommandError(
+            f"--to {dst_fmt} needs the image size, which the input does not hold: give --image-size WxH"
+        )
 
 
 def _check_options(args):
@@ -179,7 +245,8 @@ def run(args):
     read_opts = dict(notes=notes)
     if src_fmt == "openptv" and args.max_error_px is not None:
         read_opts["max_error_px"] = args.max_error_px
-    rig = io.read_rig(src, src_fmt, **read_opts)
+    rig = _select(io.read_rig(src, src_fmt, **read_opts), args)
+    _check_fits(rig, dst_fmt)
     write_opts = {}
     if dst_fmt == "openptv":
         write_opts = dict(notes=notes)

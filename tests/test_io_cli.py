@@ -52,7 +52,11 @@ def test_convert_chain_openptv_json_colmap_openptv(tmp_path, tank_folder, capsys
         main(["convert", "--from", str(tmp_path / "rig.json"), "--to", "opencv", str(tmp_path / "s.yaml")])
         == 1
     )
-    assert "holds two cameras; the rig has 3" in capsys.readouterr().err
+    assert "holds 2 cameras; the input has 3: pick them with --cameras 0,1" in capsys.readouterr().err
+    args = ["convert", "--from", str(tmp_path / "rig.json"), "--to", "opencv", str(tmp_path / "s.yaml")]
+    assert main([*args, "--cameras", "2,0"]) == 0
+    pair = io.read_opencv_stereo(tmp_path / "s.yaml")
+    assert np.allclose(pair.R, rig.pair(2, 0).R, rtol=0, atol=1e-15) and pair.image_size == rig.image_size
 
 
 def _fails(args, capsys, match):
@@ -252,10 +256,38 @@ def test_convert_through_every_format(tmp_path, capsys):
         capsys,
         "applies to --to aquacal",
     )
+    sizeless = tmp_path / "sizeless.json"
+    Rig(rig.cameras, rig.rotations, rig.translations).save(sizeless)
+    to_colmap = ["convert", "--from", str(sizeless), "--to", "colmap", str(tmp_path / "m2")]
+    _fails(
+        to_colmap,
+        capsys,
+        "--to colmap needs the image size, which the input does not hold: give --image-size",
+    )
+    _fails([*to_colmap, "--image-size", "12x"], capsys, "--image-size '12x': expected WxH")
+    _fails([*to_colmap, "--cameras", "0,5"], capsys, "--cameras 0,5: the input has cameras 0..1")
+    assert main([*to_colmap, "--image-size", "1280x1024", "--cameras", "1"]) == 0
+    one_back = io.read_colmap(tmp_path / "m2")
+    assert one_back.image_size == (1280, 1024) and one_back.n_cameras == 1
+    _same_cameras(Rig(rig.cameras[1:], rig.rotations[1:], rig.translations[1:]), one_back, pts_cam)
+    _fails(
+        [
+            "convert",
+            "--from",
+            str(tmp_path / "rig.json"),
+            "--to",
+            "colmap",
+            str(tmp_path / "m3"),
+            "--image-size",
+            "640x480",
+        ],
+        capsys,
+        "--image-size 640x480: the input says 1280x1024",
+    )
     _fails(
         ["convert", "--from", str(tmp_path / "rig.json"), "--to", "calibmar", str(tmp_path / "c.yaml")],
         capsys,
-        "holds one camera; the rig has 2",
+        "--to calibmar holds 1 camera; the input has 2: pick one with --cameras 0",
     )
 
 
