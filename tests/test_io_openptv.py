@@ -209,10 +209,10 @@ def test_openptv_writer_refuses_what_it_cannot_hold(tmp_path, centred_rig):
         h.rig_behind_plane(
             m, 0.3, 1.333, ((0.01, 1.49),), [rig.cameras[0].K], [[]], [[0, 0, 0]], [[0, 0, 0]], None
         )
-        for m in ([0, 0, 1], [1, 0, 0])
+        for m in ([1, 0, 0.05], [-1, 0, 0.05])  # two opposite walls of a tank
     ]
     two_walls = Rig([w.cameras[0] for w in walls], [np.eye(3)] * 2, [np.zeros(3)] * 2, (640, 480))
-    with pytest.raises(ValueError, match="origin is 310 mm on the camera side .* walls of different normals"):
+    with pytest.raises(ValueError, match="origin is 310 mm on the camera side .* walls face apart"):
         io.openptv.openptv_files(two_walls, tmp_path)
     with pytest.raises(ValueError, match="no image_size"):
         io.openptv.openptv_files(Rig(rig.cameras, rig.rotations, rig.translations), tmp_path)
@@ -223,33 +223,44 @@ def test_openptv_writer_refuses_what_it_cannot_hold(tmp_path, centred_rig):
 
 
 def test_openptv_moves_an_origin_out_of_the_water(tmp_path):
-    """A rig whose origin is a camera (AquaCal's, calibmar's): written with the frame moved along the wall
-    normal into the water, the move stated; the same pixels for the moved points, through OpenPTV's equations."""
+    """A rig whose origin is a camera (AquaCal's, calibmar's, flatport's): written with the frame moved along the
+    wall normal into the water, the move stated; the same pixels for the moved points through OpenPTV's
+    equations. One wall, then two housings whose ports differ by 6 degrees."""
     K = np.array([[1400.0, 0.0, 640.0], [0.0, 1400.0, 512.0], [0.0, 0.0, 1.0]])
     m = np.array([0.02, -0.01, 1.0]) / np.linalg.norm([0.02, -0.01, 1.0])
-    rig = h.rig_behind_plane(
-        m,
-        0.3,
-        1.333,
-        ((0.01, 1.49),),
-        [K, K],
-        [[], []],
-        [[0, 0, 0], [0.1, 0, 0.01]],
-        [[0, 0, 0], [0, 0.1, 0]],
-        (1280, 1024),
-    )
-    notes = []
-    folder = _write(rig, tmp_path / "ptv", notes=notes)
-    assert (
-        len(notes) == 1 and "moved by 410 mm" in notes[0]
-    )  # 0.3 m to the glass, 10 mm of glass, 100 mm more
-    pts = h.scene_points(rig, n=60, centre=(0.05, 0.0, 0.9), half=(0.1, 0.08, 0.15))
-    moved = pts - 0.41 * m[None, :]
-    back = io.read_openptv(folder)
-    for c in range(2):
-        uv = h.pixels(rig, c, pts)
-        assert np.abs(h.pixels(back, c, moved) - uv).max() < tol.IO_ROUND_TRIP_PX
-        assert np.abs(openptv_project(folder, c + 1, moved * 1000.0) - uv).max() < tol.PEER_SAME_MODEL_PX
+    args = (((0.01, 1.49),), [K], [[]])
+    one_wall = [
+        h.rig_behind_plane(m, 0.3, 1.333, *args, [C], [rv], None)
+        for C, rv in (([0, 0, 0], [0, 0, 0]), ([0.1, 0, 0.01], [0, 0.1, 0]))
+    ]
+    housings = [
+        h.rig_behind_plane(n, 0.05 + 0.05 * k, 1.333, *args, [[0.12 * k, 0, 0]], [[0, 0.05 * k, 0]], None)
+        for k, n in enumerate(([0.05, 0, 1], [-0.05, 0, 1]))
+    ]
+    for parts, moved_mm in (
+        (one_wall, "410 mm"),
+        (housings, "210.262 mm"),
+    ):  # 300 + 10 + 100 mm; 100 mm beyond the farther glass
+        rig = Rig(
+            [p.cameras[0] for p in parts],
+            [p.rotations[0] for p in parts],
+            [p.translations[0] for p in parts],
+            (1280, 1024),
+        )
+        notes = []
+        folder = _write(rig, tmp_path / moved_mm, notes=notes)
+        assert len(notes) == 1 and f"moved by {moved_mm}" in notes[0], notes
+        back = io.read_openptv(folder)
+        shift = rig.rotations[0].T @ (back.translations[0] - rig.translations[0])  # the new origin, old frame
+        pts = h.scene_points(rig, n=60, centre=(0.05, 0.0, 0.9), half=(0.1, 0.08, 0.15))
+        assert len(pts) > 20
+        for c in range(2):
+            uv = h.pixels(rig, c, pts)
+            assert np.abs(h.pixels(back, c, pts - shift) - uv).max() < tol.IO_ROUND_TRIP_PX
+            assert (
+                np.abs(openptv_project(folder, c + 1, (pts - shift) * 1000.0) - uv).max()
+                < tol.PEER_SAME_MODEL_PX
+            )
 
 
 def test_openptv_target_round_trip_and_bad_lines(tmp_path):

@@ -296,30 +296,36 @@ def _openptv_lens(cam, image_size, p, max_error_px, notes, c):
     return dict(xh=xh, yh=yh, cc=cc), (*brown, scx, she)
 
 
-WATER_MARGIN_M = 0.1  # where a moved origin goes: this far beyond the water side of the farthest glass [m]
+WATER_MARGIN_M = 0.1  # where a moved origin goes: at least this far beyond the water side of every glass [m]
 
 
 def _origin_in_the_water(rig, thickness, notes):
-    """`rig`, or the same rig in its reference frame moved along the shared wall normal so that the origin is
-    WATER_MARGIN_M beyond every camera's glass (OpenPTV's glass vector needs the origin in the water)."""
+    """`rig`, or the same rig in its reference frame moved (a translation) so that the origin lies at least
+    WATER_MARGIN_M beyond every camera's glass (OpenPTV's glass vector needs the origin in the water): along the
+    cameras' mean wall normal u, as little as that takes. ValueError where the walls face apart (a normal more
+    than 60 degrees from u: cameras on different sides of a tank; move the frame yourself)."""
     planes = [port_in_reference(rig, c) for c in range(rig.n_cameras)]
-    water_sides = [D + thickness for _, D in planes]  # {m . X = water side}, m into the water
-    if all(w < 0 for w in water_sides):
+    water_sides = np.array([D + thickness for _, D in planes])  # {m . X = water side}, m into the water
+    if np.all(water_sides < 0):
         return rig
-    m0 = planes[0][0]
-    if not all(np.allclose(m, m0, rtol=0, atol=1e-9) for m, _ in planes):
-        c = next(c for c, w in enumerate(water_sides) if not w < 0)
+    normals = np.array([m for m, _ in planes])
+    total = normals.sum(axis=0)
+    u = total / max(float(np.linalg.norm(total)), np.finfo(np.float64).tiny)
+    cos = normals @ u
+    if not np.all(cos > 0.5):
+        c = int(np.argmax(water_sides >= 0))
         raise ValueError(
             f"camera {c}: the reference frame's origin is {water_sides[c] * 1000:.6g} mm on the camera side of "
-            "its glass, and the cameras look through walls of different normals; OpenPTV's glass vector (normal "
-            "times distance from the origin) needs the origin in the water: move the rig's reference frame"
+            "its glass, and the cameras' walls face apart (normals more than 60 deg from their mean); OpenPTV's "
+            "glass vector (normal times distance from the origin) needs the origin in the water: move the rig's "
+            "reference frame there"
         )
-    shift = (max(water_sides) + WATER_MARGIN_M) * m0  # the new origin, in the old frame [m]
+    shift = float(np.max((water_sides + WATER_MARGIN_M) / cos)) * u  # the new origin, in the old frame [m]
     if notes is not None:
         notes.append(
             f"OpenPTV needs its origin in the water: the written frame is the rig's moved by "
-            f"{np.linalg.norm(shift) * 1000:.6g} mm along the wall normal {np.round(m0, 9).tolist()}, to "
-            f"{WATER_MARGIN_M * 1000:g} mm beyond the glass (X_openptv = 1000 (X - {np.round(shift, 9).tolist()}))"
+            f"{np.linalg.norm(shift) * 1000:.6g} mm along {np.round(u, 9).tolist()} (the wall normal), to at least "
+            f"{WATER_MARGIN_M * 1000:g} mm beyond every glass: X_openptv = 1000 (X - {np.round(shift, 9).tolist()})"
         )
     ts = [t + R @ shift for R, t in zip(rig.rotations, rig.translations, strict=True)]
     return Rig(rig.cameras, rig.rotations, ts, rig.image_size)
@@ -331,9 +337,9 @@ def openptv_files(
     """{path: text} of the OpenPTV project that holds `rig`: folder/parameters/ptv.par and folder/cal/camN.tif.ori
     and .addpar (N = 1, 2, ...). pixel_size_mm: the sensor's pixel size (OpenPTV works in mm on the sensor;
     flatport's pixels do not say it). OpenPTV's glass vector is the wall's normal times its distance from the
-    origin, so the origin must lie on the water side of every camera's glass: where the rig's does not and the
-    cameras share one wall normal, the written frame is the rig's moved along that normal to 100 mm beyond the
-    farthest glass (a translation; stated in `notes`; the pixels are unchanged); otherwise ValueError."""
+    origin, so the origin must lie on the water side of every camera's glass: where the rig's does not, the
+    written frame is the rig's moved along the cameras' mean wall normal to at least 100 mm beyond every glass
+    (a translation, stated in `notes`; the pixels are unchanged); walls that face apart: ValueError."""
     if rig.image_size is None:
         raise ValueError(
             "the rig has no image_size; OpenPTV's ptv.par needs imx and imy (set Rig(..., image_size=(W, H)))"
