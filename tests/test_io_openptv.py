@@ -240,7 +240,7 @@ def test_openptv_moves_an_origin_out_of_the_water(tmp_path):
     for parts, moved_mm in (
         (one_wall, "410 mm"),
         (housings, "210.262 mm"),
-    ):  # 300 + 10 + 100 mm; 100 mm beyond the farther glass
+    ):
         rig = Rig(
             [p.cameras[0] for p in parts],
             [p.rotations[0] for p in parts],
