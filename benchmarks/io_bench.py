@@ -40,14 +40,7 @@ def scene_points(rig, ref_from_level, n=2000, seed=0):
     """Points 0.3-1.0 m under the surface, seen inside every camera's image, in the rig's reference frame."""
     rng = np.random.default_rng(seed)
     level = np.c_[rng.uniform(-0.35, 0.5, (n, 2)), rng.uniform(1.35, 2.05, n)]
-    pts = level @ ref_from_level.T
-    W, H = rig.image_size
-    keep = np.ones(n, bool)
-    for c, cam in enumerate(rig.cameras):
-        uv = np.asarray(cam.project(rig.points_in_camera(pts, c)))
-        keep &= np.all(np.isfinite(uv), axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1)
-        keep &= (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
-    return pts[keep]
+    return _in_all_images(rig, level @ ref_from_level.T)
 
 
 def run_io_aquacal(aquacal_python=None, log=print):

@@ -12,14 +12,8 @@ from flatport.calib import Rig
 
 
 def rotation(rvec):
-    """Rodrigues, written out (numpy)."""
-    r = np.asarray(rvec, np.float64)
-    th = np.linalg.norm(r)
-    if th == 0:
-        return np.eye(3)
-    k = r / th
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * Kx @ Kx
+    """The rotation of a Rodrigues vector (3,), as a numpy array."""
+    return flatport.rotations_from_rvecs(np.asarray(rvec, np.float64)[None, :])[0]
 
 
 def rig_behind_plane(m, D, ratio, layers, Ks, dists, centres, rvecs, image_size):

@@ -67,75 +67,21 @@ def _fails(args, capsys, match):
 
 
 def test_convert_failures_are_one_line_and_write_nothing(tmp_path, tank_folder, capsys):
-    out = tmp_path / "out"
-    _fails(
-        ["convert", "--from", "openptv", str(tank_folder), "--to", "aquacal", str(out / "c.json")],
-        capsys,
-        "--aquacal-board",
-    )
-    _fails(
-        [
-            "convert",
-            "--from",
-            "openptv",
-            str(tank_folder),
-            "--to",
-            "aquacal",
-            str(tmp_path / "c.json"),
-            "--aquacal-board",
-            "12x9,0.06,0.045,DICT_5X5_100",
-        ],
-        capsys,
-        "slabs",
-    )
-    _fails(
-        ["convert", "--from", "openptv", str(tmp_path / "nowhere"), "--to", str(tmp_path / "r.json")],
-        capsys,
-        "not a folder",
-    )
-    _fails(
-        ["convert", "--from", "openptv", str(tank_folder), "--to", str(tmp_path / "r.txt")],
-        capsys,
-        "name the format",
-    )
-    _fails(
-        ["convert", "--from", "nosuch", str(tank_folder), "--to", str(tmp_path / "r.json")],
-        capsys,
-        "unknown format",
-    )
-    _fails(
-        [
-            "convert",
-            "--from",
-            "openptv",
-            str(tank_folder),
-            "--to",
-            "openptv",
-            str(tmp_path / "p"),
-            "--pixel-size-mm",
-            "-1",
-        ],
-        capsys,
-        "--pixel-size-mm must be",
-    )
-    _fails(
-        [
-            "convert",
-            "--from",
-            "openptv",
-            str(tank_folder),
-            "--to",
-            "openptv",
-            str(tmp_path / "p"),
-            "--max-error-px",
-            "nan",
-        ],
-        capsys,
-        "--max-error-px must be",
-    )
     bad = tmp_path / "bad.json"
     bad.write_text("{")
-    _fails(["convert", "--from", str(bad), "--to", "colmap", str(tmp_path / "m")], capsys, "not valid JSON")
+    ptv, out = ["--from", "openptv", str(tank_folder)], str(tmp_path / "p")
+    board = ["--aquacal-board", "12x9,0.06,0.045,DICT_5X5_100"]
+    for args, match in (
+        ([*ptv, "--to", "aquacal", str(tmp_path / "out" / "c.json")], "--aquacal-board"),
+        ([*ptv, "--to", "aquacal", str(tmp_path / "c.json"), *board], "slabs"),
+        (["--from", "openptv", str(tmp_path / "nowhere"), "--to", str(tmp_path / "r.json")], "not a folder"),
+        ([*ptv, "--to", str(tmp_path / "r.txt")], "name the format"),
+        (["--from", "nosuch", str(tank_folder), "--to", str(tmp_path / "r.json")], "unknown format"),
+        ([*ptv, "--to", "openptv", out, "--pixel-size-mm", "-1"], "--pixel-size-mm must be"),
+        ([*ptv, "--to", "openptv", out, "--max-error-px", "nan"], "--max-error-px must be"),
+        (["--from", str(bad), "--to", "colmap", str(tmp_path / "m")], "not valid JSON"),
+    ):
+        _fails(["convert", *args], capsys, match)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json"]  # nothing partial written
 
 

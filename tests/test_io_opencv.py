@@ -47,43 +47,19 @@ def test_opencv_plain_stereo_file_is_the_pinhole_rig(tmp_path):
 
 def test_opencv_bad_input_and_refusals(tmp_path):
     path = tmp_path / "s.yaml"
-    opencv_adapter.write_yaml(
-        path, dict(K1=np.eye(3), D1=np.zeros((1, 5)), K2=np.eye(3), R=np.eye(3), T=np.zeros((3, 1)))
+    good = dict(
+        K1=np.eye(3), D1=np.zeros((1, 5)), K2=np.eye(3), D2=np.zeros((1, 5)), R=np.eye(3), T=np.zeros((3, 1))
     )
-    with pytest.raises(ValueError, match="missing key D2 .*expected OpenCV's distortion"):
-        io.read_opencv_stereo(path)
-    opencv_adapter.write_yaml(
-        path, dict(K1=np.eye(3), D1=np.zeros((1, 5)), K2=np.eye(3), D2=np.zeros((1, 5)), T=np.zeros((3, 1)))
-    )
-    with pytest.raises(ValueError, match=r"missing key R \(the 3 x 3 rotation"):
-        io.read_opencv_stereo(path)
-    opencv_adapter.write_yaml(
-        path,
-        dict(
-            K1=np.eye(3),
-            D1=np.zeros((1, 5)),
-            K2=np.eye(3),
-            D2=np.zeros((1, 5)),
-            R=np.eye(3) * 2,
-            T=np.zeros((3, 1)),
-        ),
-    )
-    with pytest.raises(ValueError, match="R/T"):
-        io.read_opencv_stereo(path)
-    opencv_adapter.write_yaml(
-        path,
-        dict(
-            K1=np.eye(3),
-            D1=np.zeros((1, 5)),
-            K2=np.eye(3),
-            D2=np.zeros((1, 5)),
-            R=np.eye(3),
-            T=np.zeros((3, 1)),
-            port1_normal=np.array([[0.0], [0], [1]]),
-        ),
-    )
-    with pytest.raises(ValueError, match="missing key.*port1_distance"):
-        io.read_opencv_stereo(path)
+    for change, match in (
+        (dict(D2=None), "missing key D2 .*expected OpenCV's distortion"),
+        (dict(R=None), r"missing key R \(the 3 x 3 rotation"),
+        (dict(R=np.eye(3) * 2), "R/T"),
+        (dict(port1_normal=np.array([[0.0], [0], [1]])), "missing key.*port1_distance"),
+    ):
+        doc = {k: v for k, v in {**good, **change}.items() if v is not None}
+        opencv_adapter.write_yaml(path, doc)
+        with pytest.raises(ValueError, match=match):
+            io.read_opencv_stereo(path)
     path.write_text("%YAML:1.0\n---\nK1: [unclosed\n")
     with pytest.raises(ValueError, match="not a valid OpenCV FileStorage"):
         io.read_opencv_stereo(path)
