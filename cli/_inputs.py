@@ -265,20 +265,25 @@ def _numbers(path, option):
     return np.asarray(rows, np.float64)
 
 
+def target_points(points_path, option="--target"):
+    """(ids (N,) int, points (N, 3) [m]) of a target file: rows "x y z" (ids 0..N-1) or "id x y z"."""
+    pts = _numbers(points_path, option)
+    if pts.ndim != 2 or pts.shape[1] not in (3, 4):
+        raise ValueError(
+            f"{option} {points_path}: rows must be 'x y z' or 'id x y z', got {pts.shape[-1]} values"
+        )
+    ids = pts[:, 0].astype(np.int64) if pts.shape[1] == 4 else np.arange(len(pts))
+    if len(set(ids.tolist())) != len(ids):
+        raise ValueError(f"{option} {points_path}: point ids must be unique")
+    return ids, pts[:, -3:]
+
+
 def read_target(points_path, pixel_paths):
     """A known 3D target: `points_path` rows "x y z" or "id x y z" [m]; each pixel file rows "u v" (one per
     target point, in its order; nan for unseen) or "id u v". Returns (objs, imgs, names, detections)."""
     from flatport import calib
 
-    pts = _numbers(points_path, "--target")
-    if pts.ndim != 2 or pts.shape[1] not in (3, 4):
-        raise ValueError(
-            f"--target {points_path}: rows must be 'x y z' or 'id x y z', got {pts.shape[-1]} values"
-        )
-    ids = pts[:, 0].astype(np.int64) if pts.shape[1] == 4 else np.arange(len(pts))
-    xyz = pts[:, -3:]
-    if len(set(ids.tolist())) != len(ids):
-        raise ValueError(f"--target {points_path}: point ids must be unique")
+    ids, xyz = target_points(points_path)
     index = {int(i): k for k, i in enumerate(ids)}
     paths = []
     for p in pixel_paths:

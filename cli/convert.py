@@ -185,10 +185,7 @@ def _convert_target(src_fmt, src, dst_fmt, dst):
     if src_fmt == "openptv-target":
         ids, pts = io.read_openptv_target(src)
     else:
-        rows = _inputs._numbers(src, "--from")
-        if rows.ndim != 2 or rows.shape[1] != 4:
-            raise ValueError(f"--from {src}: rows must be 'id x y z' [m]")
-        ids, pts = rows[:, 0].astype(np.int64), rows[:, 1:]
+        ids, pts = _inputs.target_points(src, "--from")
     if dst_fmt == "openptv-target":
         return openptv.openptv_target_text(pts, ids), len(ids)
     return "".join(
