@@ -220,6 +220,14 @@ def test_calibmar_reads_its_own_layout_and_round_trips(tmp_path):
         "model: PINHOLE\n# fx, fy, cx, cy\nparameters: [864.91, 864.91, 640.0, 512.0]\n"
     )
     assert np.abs(np.asarray(io.read_calibmar(out).cameras[0].project(pts)) - uv).max() < tol.IO_ROUND_TRIP_PX
+    # calibmar's in-air calibration: "non_svp_model: NONE", "non_svp_parameters: []" (report.cpp): a pinhole
+    air = CALIBMAR_YAML.replace("non_svp_model: FLATPORT", "non_svp_model: NONE")
+    path.write_text(air.replace("[0.099015, 0.099015, 0.990148, 0.02, 0.014, 1.003, 1.473, 1.333]", "[]"))
+    notes = []
+    pinhole = io.read_calibmar(path, notes=notes).cameras[0]
+    assert "a camera in air" in notes[0]
+    want = 864.91 * pts[:, :2] / pts[:, 2:] + [639.5, 511.5]  # the centre of the top-left pixel at 0 here
+    assert np.abs(np.asarray(pinhole.project(pts)) - want).max() < tol.PEER_SAME_MODEL_PX
 
 
 def test_calibmar_bad_input_and_refusals(tmp_path, tank):

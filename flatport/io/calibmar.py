@@ -5,7 +5,7 @@ GenerateCalibrationYaml and ImportedParameters::ImportFromYaml): lines
     model: <COLMAP camera model name>
     parameters: [p1, p2, ...]
     non_svp_model: FLATPORT | DOMEPORT | NONE
-    non_svp_parameters: [Nx, Ny, Nz, int_dist, int_thick, na, ng, nw]
+    non_svp_parameters: [Nx, Ny, Nz, int_dist, int_thick, na, ng, nw]   ([] for NONE)
     width: <px>
     height: <px>
 with comment lines ('#') between them (parameter names, standard deviations, RMS, the target). The camera and
@@ -61,12 +61,17 @@ def read_calibmar(path, *, notes=None):
     params = _list(doc["parameters"][1], path, doc["parameters"][0], "parameters")
     K, dist = colmap.lens_from_params(model, params, (path, f"line {k} (model)"))
     k, housing = doc["non_svp_model"]
-    if housing != "FLATPORT":
-        raise bad(path, f"line {k} (non_svp_model)", "FLATPORT (flatport models flat ports)", housing)
     kp, text = doc["non_svp_parameters"]
-    port = colmap.port_from_params(
-        _list(text, path, kp, "non_svp_parameters"), (path, f"line {kp} (non_svp_parameters)")
-    )
+    if housing == "NONE":  # an in-air calibration: a pinhole camera, as a port that refracts nothing
+        port = flatport.FlatPort([0.0, 0.0, 1.0], 1.0, 1.0)
+        if notes is not None:
+            notes.append(f"{path}: non_svp_model NONE: a camera in air (a port of ratio 1)")
+    elif housing != "FLATPORT":
+        raise bad(path, f"line {k} (non_svp_model)", "FLATPORT or NONE (flatport models flat ports)", housing)
+    else:
+        port = colmap.port_from_params(
+            _list(text, path, kp, "non_svp_parameters"), (path, f"line {kp} (non_svp_parameters)")
+        )
     size = []
     for key in ("width", "height"):
         k, v = doc[key]
