@@ -244,7 +244,7 @@ def run(args):
         read_opts["max_error_px"] = args.max_error_px
     rig = _select(io.read_rig(src, src_fmt, **read_opts), args)
     _check_fits(rig, dst_fmt)
-    write_opts = {}
+    write_opts = dict(notes=notes)
     if dst_fmt == "openptv":
         write_opts = dict(notes=notes)
         if args.pixel_size_mm is not None:

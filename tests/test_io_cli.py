@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from flatport import io
-from flatport.calib import Rig
+from flatport.calib import Rig, StereoRig
 from flatport.cli.main import main
 from tests import io_helpers as h
 from tests import tolerances as tol
@@ -178,6 +178,8 @@ def test_convert_through_every_format(tmp_path, capsys):
     said = capsys.readouterr().out
     assert "AquaCal's world is the rig's reference frame turned" not in said  # the normal is +z already
     assert "OpenPTV needs its origin in the water" in said
+    assert "two cameras: written as a stereo rig" in said  # what triangulate, match and dense read
+    _same_cameras(rig, StereoRig.load(tmp_path / "rig.json"), np.c_[[0.1, -0.1], [0.05, 0.02], [1.0, 1.5]])
     pts_cam = np.c_[np.linspace(-0.3, 0.3, 15), np.linspace(0.2, -0.25, 15), np.linspace(0.6, 2.5, 15)]
     _same_cameras(rig, io.read_opencv_stereo(tmp_path / "back.yaml"), pts_cam)
     one = tmp_path / "one.yaml"

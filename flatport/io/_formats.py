@@ -8,7 +8,7 @@ import dataclasses
 import json
 from pathlib import Path
 
-from flatport.calib import Rig
+from flatport.calib import Rig, StereoRig
 
 from . import aquacal, calibmar, colmap, opencv_yaml, openptv
 from ._common import save_files
@@ -28,7 +28,13 @@ def _read_flatport(path, notes=None):
     return Rig.load(path)
 
 
-def _flatport_files(rig, path):
+def _flatport_files(rig, path, notes=None):
+    """A two-camera rig is written as flatport's stereo rig (what triangulate, match and dense read), its
+    reference frame camera 0's; any other as a rig."""
+    if rig.n_cameras == 2 and not isinstance(rig, StereoRig):
+        rig = rig.pair(0, 1)
+        if notes is not None:
+            notes.append("two cameras: written as a stereo rig, camera 0 (left) the reference frame")
     return {Path(path): json.dumps(rig.to_dict(), indent=2)}
 
 
@@ -64,7 +70,7 @@ FORMATS = {
             False,
             (".yaml", ".yml"),
             calibmar.read_calibmar,
-            lambda rig, path: {Path(path): calibmar.calibmar_text(rig)},
+            lambda rig, path, notes=None: {Path(path): calibmar.calibmar_text(rig)},
             "calibmar's housing calibration YAML (one camera)",
         ),
         Format(
@@ -80,7 +86,7 @@ FORMATS = {
             False,
             (".yaml", ".yml", ".xml"),
             opencv_yaml.read_opencv_stereo,
-            lambda rig, path: {Path(path): opencv_yaml.opencv_stereo_writer(rig)},
+            lambda rig, path, notes=None: {Path(path): opencv_yaml.opencv_stereo_writer(rig)},
             "stereoCalibrate-style FileStorage YAML with the ports",
         ),
     )
@@ -100,7 +106,9 @@ def read_rig(path, format, **options):
 
 
 def rig_files(rig, format, path, **options):
-    """{path: text | write(temporary_path)} of `rig` in `format` at `path` (nothing written yet)."""
+    """{path: text | write(temporary_path)} of `rig` in `format` at `path` (nothing written yet); options go
+    to its writer (notes=list, every writer: what it states; pixel_size_mm and max_error_px: OpenPTV's; board
+    and names: AquaCal's; names: COLMAP's)."""
     return _format(format).files(rig, path, **options)
 
 
