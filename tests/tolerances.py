@@ -159,12 +159,7 @@ CLI_POINT_M = 1e-9
 # operations differ by an ulp and the results by a few ulps of each row's largest value.
 NATIVE_REL = 64 * EPS
 
-# --- test_host_fit.py: the host LM (forward-difference Jacobian, numpy, native projection) against the traced
-# optimistix solve on the same problem. Both stop at the Cauchy test (rtol 1e-8): estimates agree to far below
-# their sigma (measured ~1e-6 sigma), and the sigmas, from Jacobians accurate to ~1e-7 relative, to ~1e-7.
-HOST_FIT_SIGMAS = 1e-3
-HOST_FIT_STD_REL = 1e-5
-# The host twins of the Rodrigues formulas and the lens' valid-radius search: same operations, without XLA's
+# --- test_host_twins.py: the host twins of the Rodrigues formulas and the lens' valid-radius search: same operations, without XLA's
 # fused multiply-adds (an ulp per operation).
 HOST_TWIN_REL = 16 * EPS
 
@@ -180,3 +175,19 @@ IO_ROUND_TRIP_PX = 1e-10
 # A fitted lens conversion states its worst error over a 41 x 31 grid spanning the image (corners included);
 # points between the nodes may exceed it by a little. Measured on scene points: at most 0.13 x the stated error.
 IO_STATED_ERROR_MARGIN = 1.25
+# --- test_advise.py (flatport.advise). The exact model's own reprojection error [px]: the refrax round trip,
+# measured <= 6e-13 px over 1280 x 960 at 1-3 m; 1e-9 as the other round-trip tests.
+ADVISE_EXACT_PX = 1e-9
+# The best pinhole's largest error per depth, a camera centred on the interface (d = 1 um): central but for d,
+# so the error varies with depth by ~(r - 1) d / z relative; measured 0.0085 (1 to 3 m).
+ADVISE_CENTRAL_SPREAD = 0.02
+# --- test_engine.py: the frame-by-frame Schur step (calib/_blockjac.FrameSchur) against a dense solve of the
+# damped normal equations of a random block-arrow Jacobian (condition ~1e2): both are Cholesky-based in float64,
+# so they agree to round-off times the condition (measured ~1e-14 of the largest entry).
+SCHUR_STEP_REL = 1e-10
+# --- test_lab_rig.py (issue 25): a fit's cost (SSR [px^2]) against the same model's cost at the truth. A fit
+# in the right basin ends below the truth (it fits the noise: by ~dof x sigma^2, here ~40 of ~700 px^2); the
+# rtol only absorbs LM's stopping test (cost changes < 1e-6 relative). A worse basin was 15-35 % above it.
+LAB_TRUTH_COST_RTOL = 1e-6
+# The two camera orders of one scene: the same minimum up to LM's stopping test (measured below 1e-8).
+ORDER_COST_RTOL = 1e-5
