@@ -35,12 +35,7 @@ def _flatport_files(rig, path, notes=None):
         rig = rig.pair(0, 1)
         if notes is not None:
             notes.append("two cameras: written as a stereo rig, camera 0 (left) the reference frame")
-    return {Path(path): json.dumps(rig.to_dict(), indent=2)}
-
-
-def _aquacal_files(rig, path, board=None, names=None, notes=None):
-    doc = aquacal.aquacal_document(rig, board=board, names=names, notes=notes)
-    return {Path(path): json.dumps(doc, indent=2)}
+    return {Path(path): json.dumps(rig.to_dict(), indent=2, allow_nan=False)}
 
 
 FORMATS = {
@@ -78,7 +73,7 @@ FORMATS = {
             False,
             (".json",),
             aquacal.read_aquacal,
-            _aquacal_files,
+            aquacal.aquacal_files,
             "AquaCal's calibration.json (one water surface)",
         ),
         Format(

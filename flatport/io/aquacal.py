@@ -213,9 +213,14 @@ def aquacal_document(rig, *, board, names=None, notes=None):
     )
 
 
+def aquacal_files(rig, path, *, board=None, names=None, notes=None):
+    """{path: text} of `aquacal_document(rig, board=board, names=names, notes=notes)` as JSON."""
+    doc = aquacal_document(rig, board=board, names=names, notes=notes)
+    return {Path(path): json.dumps(doc, indent=2, allow_nan=False)}
+
+
 def write_aquacal(rig, path, *, board, names=None, notes=None):
-    """Write `aquacal_document(rig, board=board, names=names, notes=notes)` as JSON (atomically)."""
+    """Write `aquacal_files(rig, path, ...)` (atomically)."""
     from ._common import save_files
 
-    doc = aquacal_document(rig, board=board, names=names, notes=notes)
-    save_files({Path(path): json.dumps(doc, indent=2)})
+    save_files(aquacal_files(rig, path, board=board, names=names, notes=notes))
