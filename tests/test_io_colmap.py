@@ -100,6 +100,24 @@ def test_colmap_round_trip_and_colmap_equations(tmp_path, tank):
     assert np.allclose(back.translations, rig.translations, rtol=0, atol=1e-15)
 
 
+def test_colmap_hand_written_model_follows_colmaps_documentation(tmp_path):
+    """COLMAP's format documentation: images.txt's QW QX QY QZ TX TY TZ is cam_from_world (x_cam = R(q) x + T,
+    the centre -R^T T; Hamilton quaternion), the camera frame x right, y down, z forward; the upper-left pixel
+    centre at (0.5, 0.5). A FLATPORT of ratio 1 (na = ng = nw) refracts nothing: the pinhole's pixels."""
+    (tmp_path / "cameras.txt").write_text(
+        "# Camera list\n1 PINHOLE 640 480 500 510 320 240 FLATPORT 0 0 1 0.05 0.004 1 1 1\n"
+    )
+    c, s = np.cos(np.pi / 8), np.sin(np.pi / 8)  # 45 degrees about z
+    (tmp_path / "images.txt").write_text(f"# Image list\n7 {c} 0 0 {s} 0.1 -0.2 2.0 1 a.png\n\n")
+    rig = io.read_colmap(tmp_path)
+    R = np.array([[np.sqrt(0.5), -np.sqrt(0.5), 0.0], [np.sqrt(0.5), np.sqrt(0.5), 0.0], [0.0, 0.0, 1.0]])
+    assert np.allclose(rig.rotations[0], R, rtol=0, atol=1e-15) and rig.image_size == (640, 480)
+    X = np.array([[0.3, 0.1, 1.0], [-0.2, 0.25, 2.5]])
+    q = X @ R.T + [0.1, -0.2, 2.0]
+    want = np.c_[500 * q[:, 0] / q[:, 2] + 320, 510 * q[:, 1] / q[:, 2] + 240] - 0.5  # COLMAP's -> OpenCV's
+    assert np.abs(h.pixels(rig, 0, X) - want).max() < tol.PEER_SAME_MODEL_PX
+
+
 def test_colmap_models_and_refusals(tmp_path, tank):
     full = _with_dist(tank, [-0.12, 0.07, 3e-4, -2e-4, 0.01, 0.001, 0.0, 0.0])
     io.write_colmap(full, tmp_path / "full")
