@@ -8,14 +8,14 @@
 refractive COLMAP text model folder), calibmar (its YAML), aquacal (its calibration.json), opencv (a
 stereoCalibrate-style YAML with the ports); left out, it follows the path: .json is flatport's rig document
 (an input .json holding AquaCal's keys is read as aquacal), .yaml/.yml/.xml opencv. Targets: --from
-openptv-target calblock.txt --to target target.txt (flatport's `--target` file, "id x y z" [m]), and back.
+openptv-target calblock.txt --to target target.txt (flatport's `--target` file, "[id] x y z" [m]), and back.
 A conversion that cannot be exact is refused with what would be lost, or (OpenPTV's off-centre lens
 distortion) done with its worst error over the image printed, up to --max-error-px (default 0.001).
 --pixel-size-mm: the sensor pixel size written to OpenPTV (default 0.01); --aquacal-board
 COLSxROWS,SQUARE,MARKER,DICTIONARY: the ChArUco board AquaCal's loader needs; --image-size WxH: the image size
 where the input holds none (flatport's own rig files, OpenCV's YAML); --cameras I[,J...]: only these cameras of
-the input (calibmar holds one, OpenCV's YAML two). Every output is written
-together, after the whole conversion: a failure writes nothing.
+the input (calibmar holds one, OpenCV's YAML two). Every output is written together, after the whole
+conversion: a failure writes nothing.
 """
 
 import json
