@@ -7,6 +7,8 @@ AQUACAL_VENV := .venv-aquacal
 AQUACAL_STAMP := $(AQUACAL_VENV)/.installed-stamp
 OPTV_VENV := .venv-optv
 OPTV_STAMP := $(OPTV_VENV)/.installed-stamp
+PYCOLMAP_VENV := .venv-pycolmap
+PYCOLMAP_STAMP := $(PYCOLMAP_VENV)/.installed-stamp
 # The exact set that make test and CI install (the tested upper ends of pyproject.toml's ranges)
 CONSTRAINTS := constraints.txt
 # make test-oldest: the lower bounds of those ranges, in a venv of their own
@@ -43,6 +45,12 @@ $(OPTV_STAMP):
 	$(OPTV_VENV)/bin/python -m pip install -q "optv==0.3.2"
 	touch $(OPTV_STAMP)
 
+# COLMAP's own library (pycolmap), for the io_colmap bench section only.
+$(PYCOLMAP_STAMP):
+	$(PYTHON) -m venv $(PYCOLMAP_VENV)
+	$(PYCOLMAP_VENV)/bin/python -m pip install -q "pycolmap==4.2.1"
+	touch $(PYCOLMAP_STAMP)
+
 # Once before each release: the suite on the lower bounds of every declared range (.ci/lower_bounds.py),
 # installed afresh into .venv-oldest (other packages resolve to their newest compatible versions).
 test-oldest:
@@ -53,7 +61,7 @@ test-oldest:
 	$(OLDEST_VENV)/bin/python -m pip install -q -c $(OLDEST_VENV)/lower-bounds.txt -e ".[test]"
 	FLATPORT_LOWER_BOUNDS=$(OLDEST_VENV)/lower-bounds.txt $(OLDEST_VENV)/bin/python -m pytest -q -n 2
 
-bench: $(STAMP) $(AQUACAL_STAMP) $(OPTV_STAMP)
+bench: $(STAMP) $(AQUACAL_STAMP) $(OPTV_STAMP) $(PYCOLMAP_STAMP)
 	$(PY) -m benchmarks --aquacal-python $(AQUACAL_VENV)/bin/python --out docs
 
 clean:

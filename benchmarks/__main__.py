@@ -149,6 +149,16 @@ def _sections(args):
             "and addpar to 8 decimals, xh, yh, cc to 4) and flatport reads them: optv's rounding.",
             lambda log: __import__("benchmarks.io_bench", fromlist=["x"]).run_io_openptv(None, log),
         ),
+        (
+            "io_colmap",
+            "flatport.io against COLMAP's own library (pycolmap)",
+            "A COLMAP text model written by flatport.io.write_colmap (three cameras: FULL_OPENCV, OPENCV, PINHOLE), "
+            "read by pycolmap (.venv-pycolmap) and projected by its Image.project_point for world points: max "
+            "|COLMAP - flatport| (COLMAP's pixels less 0.5). COLMAP has no FLATPORT (colmap_underwater adds it): "
+            "the ports refract nothing (ratio 1) and the FLATPORT part is cut, so this checks the lens models, the "
+            "pixel convention and the poses; the flat port itself is checked against its equations in the tests.",
+            lambda log: __import__("benchmarks.io_bench", fromlist=["x"]).run_io_colmap(None, log),
+        ),
     ]
     for modname, fname, key, title, note in (
         ("benchmarks.calib_bench", "run_calib_bench", "calibration", "Calibration", ""),

@@ -115,11 +115,23 @@ def _in_all_images(rig, pts):
     return pts[keep]
 
 
+def _run_peer(python, runner, inputs):
+    """Run `runner` (a script: in.npz out.npz) under `python`, a peer's own environment; its outputs."""
+    import subprocess
+
+    with tempfile.TemporaryDirectory(prefix="flatport-peer-") as tmp:
+        fin, fout = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
+        np.savez(fin, **inputs)
+        r = subprocess.run([python, str(runner), str(fin), str(fout)], capture_output=True, text=True)
+        if r.returncode != 0:
+            raise RuntimeError(f"{runner.name} failed (exit {r.returncode}):\n{r.stderr}")
+        with np.load(fout) as f:
+            return {k: f[k] for k in f.files}
+
+
 def run_io_openptv(optv_python=None, log=print):
     """Per medium (water behind glass; air) and camera: |optv - flatport| on the OpenPTV folder flatport.io
     wrote, and |flatport - flatport| after optv read and rewrote the calibration files (its writer's layout)."""
-    import subprocess
-
     python = optv_python or str(DEFAULT_OPTV_PYTHON)
     if not Path(python).exists():
         return [{"peer": "OpenPTV (optv)", "note": f"optv's environment ({python}) not available: not run"}]
@@ -133,17 +145,14 @@ def run_io_openptv(optv_python=None, log=print):
         with tempfile.TemporaryDirectory(prefix="flatport-io-") as tmp:
             folder, again = Path(tmp) / "ptv", Path(tmp) / "again"
             io.write_openptv(rig, folder)
-            fin, fout = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
-            np.savez(
-                fin, folder=str(folder), num_cams=rig.n_cameras, points_mm=pts * 1000.0, rewrite_to=str(again)
+            out = _run_peer(
+                python,
+                OPTV_RUNNER,
+                dict(
+                    folder=str(folder), num_cams=rig.n_cameras, points_mm=pts * 1000.0, rewrite_to=str(again)
+                ),
             )
-            r = subprocess.run(
-                [python, str(OPTV_RUNNER), str(fin), str(fout)], capture_output=True, text=True
-            )
-            if r.returncode != 0:
-                raise RuntimeError(f"optv runner failed (exit {r.returncode}):\n{r.stderr}")
-            with np.load(fout) as f:
-                theirs, ver = f["pixels"], str(f["optv_version"])
+            theirs, ver = out["pixels"], str(out["optv_version"])
             reread = io.read_openptv(again)
         for c in range(rig.n_cameras):
             ours = np.asarray(rig.cameras[c].project(rig.points_in_camera(pts, c)))
@@ -162,4 +171,46 @@ def run_io_openptv(optv_python=None, log=print):
                 }
             )
         log(f"io_openptv: {medium}: {len(pts)} points")
+    return rows
+
+
+PYCOLMAP_RUNNER = OPTV_RUNNER.with_name("pycolmap_runner.py")
+DEFAULT_PYCOLMAP_PYTHON = OPTV_RUNNER.parents[1] / ".venv-pycolmap" / "bin" / "python"
+
+
+def run_io_colmap(pycolmap_python=None, log=print):
+    """Per camera: |COLMAP - flatport| for world points, COLMAP (pycolmap, its Python bindings) reading the text
+    model flatport.io wrote. COLMAP itself has no FLATPORT model (colmap_underwater does): the rig's ports are
+    of ratio 1 (no refraction), so the model without its FLATPORT part is the same camera; what this checks is
+    the lens models (FULL_OPENCV, OPENCV, PINHOLE), the pixel convention and the poses of images.txt."""
+    import re
+
+    python = pycolmap_python or str(DEFAULT_PYCOLMAP_PYTHON)
+    if not Path(python).exists():
+        return [
+            {"peer": "COLMAP (pycolmap)", "note": f"pycolmap's environment ({python}) not available: not run"}
+        ]
+    air = tank_rig(1.0, (0.01, 1.0))
+    dists = ([-0.12, 0.07, 3e-4, -2e-4, 0.01, 0.001, -0.002, 5e-4], [-0.12, 0.07, 3e-4, -2e-4], [])
+    cams = [flatport.RefractiveCamera(c.K, d, c.port) for c, d in zip(air.cameras, dists, strict=True)]
+    rig = Rig(cams, air.rotations, air.translations, air.image_size)
+    pts = _in_all_images(rig, np.random.default_rng(0).uniform(-1.0, 1.0, (2000, 3)) * [0.12, 0.1, 0.15])
+    with tempfile.TemporaryDirectory(prefix="flatport-io-") as tmp:
+        io.write_colmap(rig, Path(tmp))
+        cams_txt = Path(tmp) / "cameras.txt"
+        cams_txt.write_text(re.sub(r" FLATPORT[^\n]*", "", cams_txt.read_text()))
+        out = _run_peer(python, PYCOLMAP_RUNNER, dict(folder=tmp, points=pts))
+    rows = []
+    for c in range(rig.n_cameras):
+        ours = np.asarray(rig.cameras[c].project(rig.points_in_camera(pts, c)))
+        rows.append(
+            {
+                "peer": f"COLMAP (pycolmap {out['pycolmap_version']})",
+                "camera": c + 1,
+                "model": str(out["models"][c]),
+                "points": len(pts),
+                "max_diff_px": float(np.abs(out["pixels"][c] - 0.5 - ours).max()),  # its pixel centres at 0.5
+            }
+        )
+    log(f"io_colmap: {len(pts)} points")
     return rows
