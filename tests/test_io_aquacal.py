@@ -173,6 +173,15 @@ def test_aquacal_bad_input_names_key(tmp_path, rig):
         lambda d: d["cameras"]["cam0"].update(water_z=-5.0),
         r"cameras.cam0.water_z: expected the water surface beyond the camera",
     )
+    case(
+        lambda d: d["cameras"]["cam0"]["intrinsics"].update(dist_coeffs="x"),
+        r"cameras.cam0.intrinsics.dist_coeffs: expected numbers, got 'x'",
+    )
+    case(lambda d: d["interface"].update(n_air="one"), r"interface.n_air: expected a number, got 'one'")
+    case(
+        lambda d: d["cameras"]["cam1"]["intrinsics"].update(image_size=[10.5, 3]),
+        r"cameras.cam1.intrinsics.image_size: expected \[width, height\] > 0",
+    )
     path.write_text("{")
     with pytest.raises(ValueError, match="not valid JSON"):
         io.read_aquacal(path)

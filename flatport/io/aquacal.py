@@ -51,12 +51,14 @@ def _get(d, key, path, where, expected):
 
 
 def _array(value, shape, path, where):
+    """value as finite float64 numbers of `shape` (None: any shape); ValueError naming the key otherwise."""
+    what = {None: "numbers", (): "a number"}.get(shape, f"numbers of shape {shape}")
     try:
         a = np.asarray(value, np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"{path}, {where}: expected numbers of shape {shape}, got {value!r}") from None
-    if a.shape != shape or not np.all(np.isfinite(a)):
-        raise ValueError(f"{path}, {where}: expected finite numbers of shape {shape}, got shape {a.shape}")
+        raise ValueError(f"{path}, {where}: expected {what}, got {value!r}") from None
+    if (shape is not None and a.shape != shape) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{path}, {where}: expected finite {what}, got {value!r}")
     return a
 
 
@@ -74,7 +76,8 @@ def read_aquacal(path, *, notes=None):
         _get(iface, "normal", path, "interface", "a unit 3-vector"), (3,), path, "interface.normal"
     )
     n_air, n_water = (
-        float(_get(iface, k, path, "interface", "a refractive index")) for k in ("n_air", "n_water")
+        float(_array(_get(iface, k, path, "interface", "a refractive index"), (), path, f"interface.{k}"))
+        for k in ("n_air", "n_water")
     )
     if not (n_air > 0 and n_water > 0) or not np.linalg.norm(normal) > 0:
         raise ValueError(f"{path}, interface: expected indices > 0 and a non-zero normal")
@@ -96,10 +99,22 @@ def read_aquacal(path, *, notes=None):
             path,
             where + ".intrinsics.K",
         )
-        dist = np.asarray(
-            _get(intr, "dist_coeffs", path, where + ".intrinsics", "OpenCV's coefficients"), np.float64
+        dist = _array(
+            _get(intr, "dist_coeffs", path, where + ".intrinsics", "OpenCV's coefficients"),
+            None,
+            path,
+            where + ".intrinsics.dist_coeffs",
         ).ravel()
-        size = _get(intr, "image_size", path, where + ".intrinsics", "[width, height]")
+        size = _array(
+            _get(intr, "image_size", path, where + ".intrinsics", "[width, height]"),
+            (2,),
+            path,
+            where + ".intrinsics.image_size",
+        )
+        if not np.all((size > 0) & (size == np.round(size))):
+            raise ValueError(
+                f"{path}, {where}.intrinsics.image_size: expected [width, height] > 0 [px], got {size}"
+            )
         ext = _get(cam, "extrinsics", path, where, "{R, t}")
         R = _array(
             _get(ext, "R", path, where + ".extrinsics", "a 3 x 3 rotation"),
@@ -112,7 +127,9 @@ def read_aquacal(path, *, notes=None):
         ).ravel()
         legacy = isinstance(cam, dict) and "water_z" not in cam and "interface_distance" in cam
         key = "interface_distance" if legacy else "water_z"  # AquaCal's loader reads either
-        water_z = float(_get(cam, key, path, where, "the water surface's world z [m]"))
+        water_z = float(
+            _array(_get(cam, key, path, where, "the water surface's world z [m]"), (), path, f"{where}.{key}")
+        )
         C = -R.T @ t
         d = float(into_water @ (np.array([C[0], C[1], water_z]) - C))
         if not d > 0:
@@ -126,7 +143,7 @@ def read_aquacal(path, *, notes=None):
             raise ValueError(f"{path}, {where}: {err}") from None
         Rs.append(R)
         ts.append(t)
-        sizes.add(tuple(int(v) for v in np.asarray(size).ravel()[:2]))
+        sizes.add((int(size[0]), int(size[1])))
     if notes is not None:
         notes.append(f"{path}: cameras {', '.join(cams)} (rig cameras 0..{len(cams) - 1})")
     try:
