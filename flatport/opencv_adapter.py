@@ -511,7 +511,13 @@ def read_yaml(path) -> dict:
             elif node.isSeq():
                 out[key] = np.array([node.at(i).real() for i in range(node.size())], np.float64)
             elif node.isMap():
-                m = node.mat()
+                try:
+                    m = node.mat()
+                except cv2.error as err:  # a matrix whose data does not fill its rows x cols
+                    msg = str(err).strip().splitlines()[-1]
+                    raise ValueError(
+                        f"`path` {path!s}, key {key}: not a valid OpenCV matrix: {msg}"
+                    ) from None
                 if m is not None:
                     out[key] = m
         return out

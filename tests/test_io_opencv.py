@@ -60,6 +60,15 @@ def test_opencv_bad_input_and_refusals(tmp_path):
         opencv_adapter.write_yaml(path, doc)
         with pytest.raises(ValueError, match=match):
             io.read_opencv_stereo(path)
+    opencv_adapter.write_yaml(path, {**good, "image_width": 640, "image_height": -3})
+    with pytest.raises(
+        ValueError, match=r"image_width/image_height: expected integers > 0 \[px\], got \(640, -3\)"
+    ):
+        io.read_opencv_stereo(path)
+    text = path.read_text()
+    path.write_text(text.replace("data: [ 1.", "data: [ 1., 7.", 1))  # more data than rows x cols
+    with pytest.raises(ValueError, match="key K1: not a valid OpenCV matrix"):
+        io.read_opencv_stereo(path)
     path.write_text("%YAML:1.0\n---\nK1: [unclosed\n")
     with pytest.raises(ValueError, match="not a valid OpenCV FileStorage"):
         io.read_opencv_stereo(path)

@@ -82,7 +82,9 @@ def read_opencv_stereo(path, *, notes=None):
             raise ValueError(f"{path}: missing key {key} ({what}: x_2 = R x_1 + T)")
     size = None
     if "image_width" in doc and "image_height" in doc:
-        size = (int(doc["image_width"]), int(doc["image_height"]))
+        size = (doc["image_width"], doc["image_height"])
+        if not all(isinstance(v, int) and v > 0 for v in size):
+            raise ValueError(f"{path}, image_width/image_height: expected integers > 0 [px], got {size}")
     try:
         return StereoRig(
             cams[0], cams[1], np.asarray(doc["R"], np.float64), np.asarray(doc["T"], np.float64).ravel(), size
