@@ -179,6 +179,14 @@ def test_colmap_bad_input_names_file_and_line(tmp_path, tank):
         ),
     ]
     parts = line.split()
+    parts[3] = "-1024"
+    cases.append(
+        (
+            good.replace(line, " ".join(parts)),
+            "line 3: expected WIDTH and HEIGHT > 0 \\[px\\], got '1280 -1024'",
+        )
+    )
+    parts = line.split()
     parts[-8:-5] = ["0", "0", "0"]
     cases.append((good.replace(line, " ".join(parts)), "expected a non-zero interface normal"))
     parts = line.split()

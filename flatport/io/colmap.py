@@ -144,6 +144,8 @@ def _camera_line(path, k, line):
         cam_id, width, height = int(parts[0]), int(parts[2]), int(parts[3])
     except ValueError:
         raise bad(path, f"line {k}", "integers CAMERA_ID, WIDTH and HEIGHT", " ".join(parts[:4])) from None
+    if not (width > 0 and height > 0):
+        raise bad(path, f"line {k}", "WIDTH and HEIGHT > 0 [px]", f"{width} {height}")
     model = parts[1]
     if model not in MODELS:
         raise bad(path, f"line {k}", f"a camera model of {', '.join(MODELS)}", model)
