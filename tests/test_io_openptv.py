@@ -251,7 +251,10 @@ def test_openptv_moves_an_origin_out_of_the_water(tmp_path):
         folder = _write(rig, tmp_path / moved_mm, notes=notes)
         assert len(notes) == 1 and f"moved by {moved_mm}" in notes[0], notes
         back = io.read_openptv(folder)
-        shift = rig.rotations[0].T @ (back.translations[0] - rig.translations[0])  # the new origin, old frame
+        shift = io.openptv_origin(rig)
+        assert np.allclose(
+            shift, rig.rotations[0].T @ (back.translations[0] - rig.translations[0]), atol=1e-12
+        )
         pts = h.scene_points(rig, n=60, centre=(0.05, 0.0, 0.9), half=(0.1, 0.08, 0.15))
         assert len(pts) > 20
         for c in range(2):

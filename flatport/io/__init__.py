@@ -20,13 +20,16 @@ Formats (each module's docstring says which peer file or document each fact come
 Every reader raises ValueError naming the file, the line or key, and what was expected. A writer whose format
 cannot hold the rig exactly either refuses (ValueError naming what would be lost) or converts with the error it
 makes stated in pixels over the image (the lens conversions of OpenPTV, `max_error_px`); such statements are
-appended to `notes` (a list) where the caller passes one.
+appended to `notes` (a list) where the caller passes one. Two formats fix the reference frame, so their writers
+move it (the cameras and pixels unchanged), said in `notes` and given by a function: AquaCal's world
+(`aquacal_world_from_reference`: a rotation) and OpenPTV's origin in the water (`openptv_origin`: a translation).
 """
 
 from ._formats import FORMATS as FORMATS
 from ._formats import read_rig as read_rig
 from ._formats import rig_files as rig_files
 from ._formats import write_rig as write_rig
+from .aquacal import aquacal_world_from_reference as aquacal_world_from_reference
 from .aquacal import read_aquacal as read_aquacal
 from .aquacal import write_aquacal as write_aquacal
 from .calibmar import read_calibmar as read_calibmar
@@ -35,6 +38,7 @@ from .colmap import read_colmap as read_colmap
 from .colmap import write_colmap as write_colmap
 from .opencv_yaml import read_opencv_stereo as read_opencv_stereo
 from .opencv_yaml import write_opencv_stereo as write_opencv_stereo
+from .openptv import openptv_origin as openptv_origin
 from .openptv import read_openptv as read_openptv
 from .openptv import read_openptv_target as read_openptv_target
 from .openptv import write_openptv as write_openptv

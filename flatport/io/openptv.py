@@ -299,15 +299,17 @@ def _openptv_lens(cam, image_size, p, max_error_px, notes, c):
 WATER_MARGIN_M = 0.1  # where a moved origin goes: at least this far beyond the water side of every glass [m]
 
 
-def _origin_in_the_water(rig, thickness, notes):
-    """`rig`, or the same rig in its reference frame moved (a translation) so that the origin lies at least
-    WATER_MARGIN_M beyond every camera's glass (OpenPTV's glass vector needs the origin in the water): along the
-    cameras' mean wall normal u, as little as that takes. ValueError where the walls face apart (a normal more
-    than 60 degrees from u: cameras on different sides of a tank; move the frame yourself)."""
+def openptv_origin(rig):
+    """The origin [m] (3,), in the rig's reference frame, of the frame `openptv_files` writes the rig in:
+    X_openptv = 1000 (X - origin) [mm]. Zero where the rig's own origin lies in the water (on the water side of
+    every camera's glass, as OpenPTV's glass vector needs); else the rig's origin moved along the cameras' mean
+    wall normal u, as little as puts it WATER_MARGIN_M beyond every glass. ValueError where the walls face apart
+    (a normal more than 60 degrees from u: cameras on different sides of a tank; move the frame yourself)."""
+    thickness = layers_of(rig.cameras[0].port)[0][0] if layers_of(rig.cameras[0].port) else 0.0
     planes = [port_in_reference(rig, c) for c in range(rig.n_cameras)]
     water_sides = np.array([D + thickness for _, D in planes])  # {m . X = water side}, m into the water
     if np.all(water_sides < 0):
-        return rig
+        return np.zeros(3)
     normals = np.array([m for m, _ in planes])
     total = normals.sum(axis=0)
     u = total / max(float(np.linalg.norm(total)), np.finfo(np.float64).tiny)
@@ -320,8 +322,16 @@ def _origin_in_the_water(rig, thickness, notes):
             "glass vector (normal times distance from the origin) needs the origin in the water: move the rig's "
             "reference frame there"
         )
-    shift = float(np.max((water_sides + WATER_MARGIN_M) / cos)) * u  # the new origin, in the old frame [m]
+    return float(np.max((water_sides + WATER_MARGIN_M) / cos)) * u
+
+
+def _origin_in_the_water(rig, notes):
+    """`rig` in the frame of `openptv_origin` (a translation), the move stated in `notes`."""
+    shift = openptv_origin(rig)
+    if not shift.any():
+        return rig
     if notes is not None:
+        u = shift / np.linalg.norm(shift)
         notes.append(
             f"OpenPTV needs its origin in the water: the written frame is the rig's moved by "
             f"{np.linalg.norm(shift) * 1000:.6g} mm along {np.round(u, 9).tolist()} (the wall normal), to at least "
@@ -348,7 +358,7 @@ def openptv_files(
         raise ValueError(f"pixel_size_mm must be > 0 [mm], got {pixel_size_mm!r}")
     ratio, layers = _common_medium(rig)
     thick_mm, n2 = (layers[0][0] * 1000.0, layers[0][1]) if layers else (0.0, 1.0)
-    rig = _origin_in_the_water(rig, layers[0][0] if layers else 0.0, notes)
+    rig = _origin_in_the_water(rig, notes)
     folder = Path(folder)
     files = {}
     for c, cam in enumerate(rig.cameras):
