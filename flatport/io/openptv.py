@@ -24,7 +24,7 @@ Facts of the format, each from OpenPTV's own source (OpenPTV/openptv, liboptv):
   * calibration target (sortgrid.c, read_calblock): lines "id X Y Z" [mm].
 
 Mapping to flatport (metres, OpenCV camera frame): the rig's reference frame is OpenPTV's world frame scaled
-by 1/1000; cam_from_ref R = diag(1, -1, -1) dm^T, t = -R x0 / 1000. K = [[scx cc / pix_x, sin(she) cc / pix_x,
+by 1/1000 (writing, moved first to `openptv_origin` where the rig's origin is not in the water); cam_from_ref R = diag(1, -1, -1) dm^T, t = -R x0 / 1000. K = [[scx cc / pix_x, sin(she) cc / pix_x,
 imx / 2 + (scx xh - sin(she) yh) / pix_x], [0, cos(she) cc / pix_y, imy / 2 - cos(she) yh / pix_y], [0, 0, 1]]
 (exact: the same pixels). OpenPTV's pixel coordinates are taken as OpenCV's (the centre of the top-left pixel at
 0, 0; its targets are centroids of pixel indices). The distortion is exact when the principal point is the
