@@ -146,6 +146,42 @@ def test_openptv_hand_written_project(tmp_path):
         assert err <= stated[c] * tol.IO_STATED_ERROR_MARGIN
 
 
+# cam1.tif.ori and .addpar as OpenPTV's own writer (liboptv's write_ori, through optv 0.3.2's
+# Calibration.write) wrote them for a camera of tests/io_helpers.tank_rig: its layout and its rounding.
+OPTV_ORI = """-200.00000000 20.00000000 -800.00000000
+    3.12244879  -0.25008130  0.00764636
+
+     0.9688640 -0.0074084 -0.2474827
+    -0.0123822 -0.9997513 -0.0185472
+    -0.2472838  0.0210341 -0.9687148
+
+      0.0000   0.0000
+     14.0000
+
+      -4.798800449812579    2.399400224906292  -239.940022490629190
+"""
+OPTV_ADDPAR = "-0.00061224 0.00000182 0.00000000 -0.00001429 -0.00002143 1.00000000 0.00000000"
+
+
+def test_openptv_reads_the_files_openptvs_own_writer_writes(tmp_path):
+    (tmp_path / "parameters").mkdir()
+    (tmp_path / "cal").mkdir()
+    (tmp_path / "parameters" / "ptv.par").write_text(
+        "1\nimg/cam1.\ncal/cam1.tif\n1\n0\n1\n1280\n1024\n0.01\n0.01\n0\n1.0\n1.49\n1.333\n10.0\n"
+    )
+    (tmp_path / "cal" / "cam1.tif.ori").write_text(OPTV_ORI)
+    (tmp_path / "cal" / "cam1.tif.addpar").write_text(OPTV_ADDPAR)
+    rig = io.read_openptv(tmp_path)
+    cam = rig.cameras[0]
+    assert np.allclose(
+        cam.K, [[1400.0, 0.0, 640.0], [0.0, 1400.0, 512.0], [0.0, 0.0, 1.0]], rtol=0, atol=1e-9
+    )
+    assert np.allclose(cam.port.layers, [(0.01, 1.49)]) and np.isclose(float(cam.port.ratio), 1.333)
+    pts = h.scene_points(h.tank_rig(distorted=True, centred=True), n=80)
+    want = openptv_project(tmp_path, 1, pts * 1000.0)
+    assert np.abs(h.pixels(rig, 0, pts) - want).max() < tol.PEER_SAME_MODEL_PX
+
+
 def test_openptv_bad_input_names_file_and_line(tmp_path, centred_rig):
     with pytest.raises(ValueError, match="no parameters/ptv.par"):
         io.read_openptv(tmp_path)
