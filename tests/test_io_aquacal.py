@@ -210,3 +210,33 @@ def test_aquacal_scene_of_data_synth_reads_as_one_surface(tmp_path):
             float(a.port.distance), float(b.port.distance), rtol=1e-14
         )
     assert isinstance(back.cameras[0], flatport.RefractiveCamera)
+
+
+# A calibration.json written by AquaCal 2.1.0's own save_calibration (two cameras, one rolled 0.05 rad), and the
+# pixels AquaCal's refractive_project_batch gives for four points of its world (50 Newton steps, 1e-15 m).
+AQUACAL_WRITTEN = '{"version": "1.0", "cameras": {"cam0": {"name": "cam0", "intrinsics": {"K": [[1662.8, 0.0, 959.5], [0.0, 1662.8, 539.5], [0.0, 0.0, 1.0]], "dist_coeffs": [-0.05, 0.02, 0.0001, -0.0002, 0.003], "image_size": [1920, 1080]}, "extrinsics": {"R": [[1.0, -0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "t": [0.0, 0.0, 0.0]}, "water_z": 1.031}, "cam1": {"name": "cam1", "intrinsics": {"K": [[1662.8, 0.0, 959.5], [0.0, 1662.8, 539.5], [0.0, 0.0, 1.0]], "dist_coeffs": [-0.05, 0.02, 0.0001, -0.0002, 0.003], "image_size": [1920, 1080]}, "extrinsics": {"R": [[0.9987502603949663, -0.04997916927067833, 0.0], [0.04997916927067833, 0.9987502603949663, 0.0], [0.0, 0.0, 1.0]], "t": [-0.14981253905924494, -0.007496875390601749, 0.004]}, "water_z": 1.031}}, "interface": {"normal": [0.0, 0.0, -1.0], "n_air": 1.0, "n_water": 1.333}, "board": {"squares_x": 12, "squares_y": 9, "square_size": 0.06, "marker_size": 0.045, "dictionary": "DICT_5X5_100"}, "diagnostics": {"reprojection_error_rms": 0.41, "reprojection_error_per_camera": {"cam0": 0.4, "cam1": 0.42}, "validation_3d_error_mean": 0.8, "validation_3d_error_std": 0.3}, "metadata": {"calibration_date": "2026-12-25T02:30:00", "software_version": "2.1.0", "config_hash": "abc", "num_frames_used": 40, "num_frames_holdout": 10, "seed": null}}'
+AQUACAL_POINTS = [[0.1, 0.05, 1.5], [-0.2, 0.1, 1.8], [0.3, -0.15, 1.4], [0.05, 0.2, 2.0]]
+AQUACAL_PIXELS = {
+    "cam0": [
+        [1079.7451162781529, 599.6247336078644],
+        [752.5372901381701, 642.981354930915],
+        [1340.7774896358087, 348.86125518209565],
+        [1006.8164574773414, 728.7864621202484],
+    ],
+    "cam1": [
+        [896.6262383949922, 596.3806774070321],
+        [593.160532665258, 624.6237393720202],
+        [1158.8557859441428, 359.14203460593336],
+        [855.7333871470473, 723.4251859849645],
+    ],
+}
+
+
+def test_aquacal_reads_the_file_aquacals_own_writer_writes(tmp_path):
+    path = tmp_path / "calibration.json"
+    path.write_text(AQUACAL_WRITTEN)
+    rig = io.read_aquacal(path)
+    assert rig.image_size == (1920, 1080) and rig.n_cameras == 2
+    for c, name in enumerate(("cam0", "cam1")):
+        uv = h.pixels(rig, c, np.array(AQUACAL_POINTS))
+        assert np.abs(uv - np.array(AQUACAL_PIXELS[name])).max() < tol.PEER_SAME_MODEL_PX
