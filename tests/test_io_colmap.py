@@ -118,6 +118,50 @@ def test_colmap_hand_written_model_follows_colmaps_documentation(tmp_path):
     assert np.abs(h.pixels(rig, 0, X) - want).max() < tol.PEER_SAME_MODEL_PX
 
 
+# Two cameras and images as COLMAP 4.2.1's own writer (pycolmap's Reconstruction.write_text) wrote them (no
+# refractive part: COLMAP's cameras are in air), and the pixels its Image.project_point gave for three world
+# points (COLMAP's pixels: the upper-left pixel centre at 0.5).
+COLMAP_CAMERAS = """# Camera list with one line of data per camera:
+#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]
+# Number of cameras: 2
+1 FULL_OPENCV 1280 1024 1400 1400 647.79999999999995 508.39999999999998 -0.12 0.070000000000000007 0.00029999999999999997 -0.00020000000000000001 0.01 0.001 -0.002 0.00050000000000000001
+2 OPENCV 1280 1024 1410 1410 644.79999999999995 509.39999999999998 -0.12 0.070000000000000007 0.00029999999999999997 -0.00020000000000000001
+"""
+COLMAP_IMAGES = """# Image list with two lines of data per image:
+#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME
+#   POINTS2D[] as (X, Y, POINT3D_ID)
+# Number of images: 2, mean observations per image: 0
+1 0.99213533051265868 0.0099737706641247429 -0.12467213330155928 0.0049868853320623715 -0.0038065834883630745 -0.035340630069877706 0.82409741522978353 1 cam1
+
+2 0.99983750440099406 -0.014999187513203026 0 0.0099994583421353506 -0.00082484563450596583 0.052475627429273655 0.74876273154824102 2 cam2
+
+"""
+COLMAP_POINTS = [[0.02, 0.01, 0.05], [-0.05, 0.03, -0.1], [0.08, -0.04, 0.12]]
+COLMAP_PIXELS = [
+    [
+        [652.7164123604024, 466.53880670891493],
+        [593.2248320161796, 501.3274018299923],
+        [712.6967811722408, 395.7840428072235],
+    ],
+    [
+        [678.2468719965076, 622.98379274276],
+        [533.2374915572456, 679.7395707195762],
+        [774.2049278429072, 538.0635341180322],
+    ],
+]
+
+
+def test_colmap_reads_the_model_colmaps_own_writer_writes(tmp_path):
+    (tmp_path / "cameras.txt").write_text(COLMAP_CAMERAS)
+    (tmp_path / "images.txt").write_text(COLMAP_IMAGES)
+    notes = []
+    rig = io.read_colmap(tmp_path, notes=notes)
+    assert len(notes) == 2 and "has no FLATPORT: a camera in air" in notes[0]
+    for c in range(2):
+        want = np.array(COLMAP_PIXELS[c]) - 0.5  # COLMAP's pixels -> OpenCV's
+        assert np.abs(h.pixels(rig, c, np.array(COLMAP_POINTS)) - want).max() < tol.PEER_SAME_MODEL_PX
+
+
 def test_colmap_models_and_refusals(tmp_path, tank):
     full = _with_dist(tank, [-0.12, 0.07, 3e-4, -2e-4, 0.01, 0.001, 0.0, 0.0])
     io.write_colmap(full, tmp_path / "full")
@@ -172,10 +216,6 @@ def test_colmap_bad_input_names_file_and_line(tmp_path, tank):
         (
             good.replace(line, line.rsplit(" ", 1)[0]),
             r"line 3: expected 8 FLATPORT parameters .*, got '7 values'",
-        ),
-        (
-            good.replace(line, line.split(" FLATPORT")[0]),
-            "line 3: expected the refractive model FLATPORT and its 8",
         ),
     ]
     parts = line.split()

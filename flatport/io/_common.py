@@ -5,7 +5,9 @@ from pathlib import Path
 
 import numpy as np
 
+import flatport
 from flatport import rotations_from_rvecs
+from flatport._advise import PINHOLE_PORT_M
 from flatport._atomic import write_text, writing
 
 
@@ -132,6 +134,12 @@ def rotation_onto_z(m):
         return np.eye(3) if m[2] > 0 else np.diag([1.0, -1.0, -1.0])
     angle = np.arctan2(s, m[2])
     return rotations_from_rvecs((axis * (angle / s))[None, :])[0]
+
+
+def air_port():
+    """The port of a camera in air (a file without one): flatport's pinhole, a port of ratio 1 that refracts
+    nothing, PINHOLE_PORT_M (1 mm) ahead on the axis, so that it bounds no point of a scene (flatport.advise's)."""
+    return flatport.FlatPort([0.0, 0.0, 1.0], PINHOLE_PORT_M, 1.0)
 
 
 def camera_centre(rig, c):

@@ -24,7 +24,7 @@ import flatport
 from flatport.calib import Rig
 
 from . import colmap
-from ._common import bad, num, read_text
+from ._common import air_port, bad, num, read_text
 
 
 def _list(text, path, k, key):
@@ -63,7 +63,7 @@ def read_calibmar(path, *, notes=None):
     k, housing = doc["non_svp_model"]
     kp, text = doc["non_svp_parameters"]
     if housing == "NONE":  # an in-air calibration: a pinhole camera, as a port that refracts nothing
-        port = flatport.FlatPort([0.0, 0.0, 1.0], 1.0, 1.0)
+        port = air_port()
         if notes is not None:
             notes.append(f"{path}: non_svp_model NONE: a camera in air (a port of ratio 1)")
     elif housing != "FLATPORT":

@@ -4,7 +4,8 @@ cameras carry its FLATPORT parameters, to and from a `Rig` (one rig camera per i
 Facts of the format, from the peers' own files:
   * cameras.txt (hendrick404/clomp_underwater, src/colmap/scene/reconstruction.cc, ReadCamerasText): one line
     per camera, space-separated: CAMERA_ID MODEL WIDTH HEIGHT, the model's parameters, then optionally the
-    refractive model's name and its parameters; lines starting with '#' are comments.
+    refractive model's name and its parameters; lines starting with '#' are comments. A line without a
+    refractive model (COLMAP's own) is a camera in air: read as a port of ratio 1 (stated in `notes`).
   * FLATPORT's 8 parameters (src/colmap/sensor/models_refrac.h, FlatPort::CamFromImg): Nx Ny Nz (the
     interface normal in the camera frame), int_dist (camera centre to the first interface, along the normal),
     int_thick (glass thickness), na, ng, nw (indices of air, glass, water); the ray refracts na -> ng at
@@ -32,6 +33,7 @@ import flatport
 from flatport.calib import Rig
 
 from ._common import (
+    air_port,
     bad,
     layers_of,
     num,
@@ -135,7 +137,7 @@ def params_from_port(port, c):
     return [*np.asarray(port.normal, np.float64), float(port.distance), thick, 1.0, ng, float(port.ratio)]
 
 
-def _camera_line(path, k, line):
+def _camera_line(path, k, line, notes):
     parts = line.split()
     where = (path, f"line {k}")
     if len(parts) < 4:
@@ -157,15 +159,18 @@ def _camera_line(path, k, line):
     except ValueError as err:
         raise bad(path, f"line {k}", "numbers for the parameters", str(err)) from None
     K, dist = lens_from_params(model, params, where)
-    if not rest:
-        raise bad(
-            path, f"line {k}", "the refractive model FLATPORT and its 8 parameters after the camera's", "none"
-        )
-    if rest[0] != "FLATPORT":
+    if not rest:  # COLMAP's own camera line: a camera in air, as a port that refracts nothing
+        port = air_port()
+        if notes is not None:
+            notes.append(
+                f"{path}, line {k}: camera {cam_id} has no FLATPORT: a camera in air (a port of ratio 1)"
+            )
+    elif rest[0] != "FLATPORT":
         raise bad(
             path, f"line {k}", "the refractive model FLATPORT (flatport models flat ports only)", rest[0]
         )
-    port = port_from_params(refrac, where)
+    else:
+        port = port_from_params(refrac, where)
     try:
         camera = flatport.RefractiveCamera(K, dist, port)
     except ValueError as err:
@@ -190,7 +195,7 @@ def read_colmap(folder, *, notes=None):
     cameras = {}
     for k, line in _data_lines(cams_path):
         if line and not line.startswith("#"):
-            cam_id, camera, size = _camera_line(cams_path, k, line)
+            cam_id, camera, size = _camera_line(cams_path, k, line, notes)
             if cam_id in cameras:
                 raise bad(cams_path, f"line {k}", "unique CAMERA_IDs", cam_id)
             cameras[cam_id] = (camera, size)

@@ -7,7 +7,7 @@ cv2.FileStorage under these names (the sample writes M1/D1/M2/D2 for the intrins
 for the size. The ports are flatport's, in each camera's frame: port1_normal (3 x 1), port1_distance [m],
 port1_ratio, port1_layers (n x 2 rows thickness [m], ratio; absent without slabs), and port2_* (the keys the
 demo writes). A file without port keys is a pinhole rig: read as ports of ratio 1, which refract nothing
-(1 m away; the distance of a ratio-1 port changes no pixel). Only flatport/opencv_adapter.py calls OpenCV.
+(`_common.air_port`: 1 mm ahead, bounding no scene point). Only flatport/opencv_adapter.py calls OpenCV.
 """
 
 from pathlib import Path
@@ -18,7 +18,7 @@ import flatport
 from flatport import opencv_adapter
 from flatport.calib import StereoRig
 
-from ._common import layers_of
+from ._common import air_port, layers_of
 
 _K_NAMES = ("K{}", "M{}", "cameraMatrix{}")
 _D_NAMES = ("D{}", "dist{}", "distCoeffs{}")
@@ -40,7 +40,7 @@ def _port(doc, i, path, notes):
     if not present:
         if notes is not None:
             notes.append(f"{path}: no port{i}_* keys: camera {i} is a pinhole camera (a port of ratio 1)")
-        return flatport.FlatPort([0.0, 0.0, 1.0], 1.0, 1.0)
+        return air_port()
     if len(present) < 3:
         missing = sorted(set(keys) - set(present))
         raise ValueError(f"{path}: missing key(s) {', '.join(missing)} (a port needs {', '.join(keys)})")

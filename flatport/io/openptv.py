@@ -43,7 +43,7 @@ import flatport
 from flatport.calib import Rig
 
 from . import _lens
-from ._common import Tokens, bad, layers_of, num, port_in_reference
+from ._common import Tokens, air_port, bad, layers_of, num, port_in_reference
 
 FLIP = np.diag([1.0, -1.0, -1.0])  # OpenCV's camera axes from OpenPTV's (y up, looking along -z)
 DEFAULT_PIXEL_SIZE_MM = 0.01  # OpenPTV's own example value (parameters.c: "0.010 = 10 micron pixel")
@@ -193,7 +193,7 @@ def _port(ori, par, R, path):
     c = float(np.linalg.norm(G))
     if c == 0.0:
         if n1 == n2 == n3:  # no refraction: any plane in front of the camera
-            return flatport.FlatPort([0.0, 0.0, 1.0], 1.0, 1.0)
+            return air_port()
         raise bad(
             path,
             "glass vector",
