@@ -15,10 +15,7 @@ import shutil
 import sys
 from importlib.metadata import version
 
-_HERE = os.path.dirname(os.path.realpath(__file__))
-sys.path[:] = [p for p in sys.path if os.path.realpath(p or os.curdir) != _HERE]
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 def main(argv):

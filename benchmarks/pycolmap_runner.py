@@ -9,14 +9,10 @@ pixels (images, N, 2) by Image.project_point (COLMAP's pixels: the upper-left pi
 the order of the image ids, with each image's camera model name.
 """
 
-import os
 import sys
 from importlib.metadata import version
 
-_HERE = os.path.dirname(os.path.realpath(__file__))
-sys.path[:] = [p for p in sys.path if os.path.realpath(p or os.curdir) != _HERE]
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 def main(argv):
