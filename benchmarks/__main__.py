@@ -129,6 +129,36 @@ def _sections(args):
             "Points at the given depth seen through a 5 cm port; a pixel grid over the whole image.",
             lambda log: rb.pinhole_cost(),
         ),
+        (
+            "io_aquacal",
+            "flatport.io against AquaCal's own loader and projector",
+            "A calibration.json written by flatport.io.write_aquacal (three cameras above one water surface, "
+            "distorted lenses, a reference frame tilted 2.1 deg), read by AquaCal's load_calibration and "
+            "projected by its refractive_project_batch; max |AquaCal - flatport| over the points seen by all.",
+            lambda log: __import__("benchmarks.io_bench", fromlist=["x"]).run_io_aquacal(
+                args.aquacal_python, log
+            ),
+        ),
+        (
+            "io_openptv",
+            "flatport.io against OpenPTV's own library (optv)",
+            "An OpenPTV folder written by flatport.io.write_openptv (three cameras before a tilted aquarium wall, "
+            "lenses distorted about the sensor centre), read and projected by optv (.venv-optv): max |optv - "
+            "flatport|. In water, optv's multimedia iteration stops at |dr| < 1e-3 mm (multimed_r_nlay), which "
+            "is the difference; in air nothing iterates. reread: optv's own writer rewrites the files (angles "
+            "and addpar to 8 decimals, xh, yh, cc to 4) and flatport reads them: optv's rounding.",
+            lambda log: __import__("benchmarks.io_bench", fromlist=["x"]).run_io_openptv(None, log),
+        ),
+        (
+            "io_colmap",
+            "flatport.io against COLMAP's own library (pycolmap)",
+            "A COLMAP text model written by flatport.io.write_colmap (three cameras: FULL_OPENCV, OPENCV, PINHOLE), "
+            "read by pycolmap (.venv-pycolmap) and projected by its Image.project_point for world points: max "
+            "|COLMAP - flatport| (COLMAP's pixels less 0.5). COLMAP has no FLATPORT (colmap_underwater adds it): "
+            "the ports refract nothing (ratio 1) and the FLATPORT part is cut, so this checks the lens models, the "
+            "pixel convention and the poses; the flat port itself is checked against its equations in the tests.",
+            lambda log: __import__("benchmarks.io_bench", fromlist=["x"]).run_io_colmap(None, log),
+        ),
     ]
     for modname, fname, key, title, note in (
         ("benchmarks.calib_bench", "run_calib_bench", "calibration", "Calibration", ""),

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from flatport import io
+from flatport.calib import Rig, StereoRig
 from flatport.cli.main import main
 from tests import io_helpers as h
 from tests import tolerances as tol
@@ -51,7 +52,11 @@ def test_convert_chain_openptv_json_colmap_openptv(tmp_path, tank_folder, capsys
         main(["convert", "--from", str(tmp_path / "rig.json"), "--to", "opencv", str(tmp_path / "s.yaml")])
         == 1
     )
-    assert "holds two cameras; the rig has 3" in capsys.readouterr().err
+    assert "holds 2 cameras; the input has 3: pick them with --cameras 0,1" in capsys.readouterr().err
+    args = ["convert", "--from", str(tmp_path / "rig.json"), "--to", "opencv", str(tmp_path / "s.yaml")]
+    assert main([*args, "--cameras", "2,0"]) == 0
+    pair = io.read_opencv_stereo(tmp_path / "s.yaml")
+    assert np.allclose(pair.R, rig.pair(2, 0).R, rtol=0, atol=1e-15) and pair.image_size == rig.image_size
 
 
 def _fails(args, capsys, match):
@@ -62,75 +67,21 @@ def _fails(args, capsys, match):
 
 
 def test_convert_failures_are_one_line_and_write_nothing(tmp_path, tank_folder, capsys):
-    out = tmp_path / "out"
-    _fails(
-        ["convert", "--from", "openptv", str(tank_folder), "--to", "aquacal", str(out / "c.json")],
-        capsys,
-        "--aquacal-board",
-    )
-    _fails(
-        [
-            "convert",
-            "--from",
-            "openptv",
-            str(tank_folder),
-            "--to",
-            "aquacal",
-            str(tmp_path / "c.json"),
-            "--aquacal-board",
-            "12x9,0.06,0.045,DICT_5X5_100",
-        ],
-        capsys,
-        "slabs",
-    )
-    _fails(
-        ["convert", "--from", "openptv", str(tmp_path / "nowhere"), "--to", str(tmp_path / "r.json")],
-        capsys,
-        "not a folder",
-    )
-    _fails(
-        ["convert", "--from", "openptv", str(tank_folder), "--to", str(tmp_path / "r.txt")],
-        capsys,
-        "name the format",
-    )
-    _fails(
-        ["convert", "--from", "nosuch", str(tank_folder), "--to", str(tmp_path / "r.json")],
-        capsys,
-        "unknown format",
-    )
-    _fails(
-        [
-            "convert",
-            "--from",
-            "openptv",
-            str(tank_folder),
-            "--to",
-            "openptv",
-            str(tmp_path / "p"),
-            "--pixel-size-mm",
-            "-1",
-        ],
-        capsys,
-        "--pixel-size-mm must be",
-    )
-    _fails(
-        [
-            "convert",
-            "--from",
-            "openptv",
-            str(tank_folder),
-            "--to",
-            "openptv",
-            str(tmp_path / "p"),
-            "--max-error-px",
-            "nan",
-        ],
-        capsys,
-        "--max-error-px must be",
-    )
     bad = tmp_path / "bad.json"
     bad.write_text("{")
-    _fails(["convert", "--from", str(bad), "--to", "colmap", str(tmp_path / "m")], capsys, "not valid JSON")
+    ptv, out = ["--from", "openptv", str(tank_folder)], str(tmp_path / "p")
+    board = ["--aquacal-board", "12x9,0.06,0.045,DICT_5X5_100"]
+    for args, match in (
+        ([*ptv, "--to", "aquacal", str(tmp_path / "out" / "c.json")], "--aquacal-board"),
+        ([*ptv, "--to", "aquacal", str(tmp_path / "c.json"), *board], "slabs"),
+        (["--from", "openptv", str(tmp_path / "nowhere"), "--to", str(tmp_path / "r.json")], "not a folder"),
+        ([*ptv, "--to", str(tmp_path / "r.txt")], "name the format"),
+        (["--from", "nosuch", str(tank_folder), "--to", str(tmp_path / "r.json")], "unknown format"),
+        ([*ptv, "--to", "openptv", out, "--pixel-size-mm", "-1"], "--pixel-size-mm must be"),
+        ([*ptv, "--to", "openptv", out, "--max-error-px", "nan"], "--max-error-px must be"),
+        (["--from", str(bad), "--to", "colmap", str(tmp_path / "m")], "not valid JSON"),
+    ):
+        _fails(["convert", *args], capsys, match)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json"]  # nothing partial written
 
 
@@ -177,6 +128,114 @@ def test_convert_aquacal_and_targets(tmp_path, capsys):
         ["convert", "--from", "openptv-target", str(block), "--to", str(tmp_path / "r.json")],
         capsys,
         "a target converts to",
+    )
+
+
+def _same_cameras(a, b, pts_cam):
+    """The same lenses and ports (the pixels of camera-frame points) and the same relative poses: what a
+    conversion keeps when it moves the reference frame (AquaCal's world, OpenPTV's origin in the water)."""
+    for c in range(a.n_cameras):
+        uv = np.asarray(a.cameras[c].project(pts_cam))
+        assert (
+            np.all(np.isfinite(uv))
+            and np.abs(np.asarray(b.cameras[c].project(pts_cam)) - uv).max() < tol.IO_ROUND_TRIP_PX
+        )
+    for c in range(1, a.n_cameras):
+        pa, pb = a.pair(0, c), b.pair(0, c)
+        assert np.allclose(pa.R, pb.R, rtol=0, atol=1e-12) and np.allclose(pa.t, pb.t, rtol=0, atol=1e-12)
+
+
+def test_convert_through_every_format(tmp_path, capsys):
+    """opencv -> aquacal -> openptv -> colmap -> flatport -> opencv, and calibmar -> flatport -> colmap ->
+    calibmar: each reader and each writer once through the CLI, the cameras unchanged at the end."""
+    K = [
+        np.array([[1200.0, 0.0, 640.0 + c], [0.0, 1201.0, 512.0 - c], [0.0, 0.0, 1.0]]) for c in range(2)
+    ]  # lens 0 distorted about the sensor centre (OpenPTV: exact)
+    rig = h.rig_behind_plane(
+        [0.0, 0.0, 1.0],
+        0.08,
+        1.333,
+        (),
+        K,
+        [[-0.1, 0.03, 1e-4, -2e-4], []],
+        [[0, 0, 0], [0.12, 0, 0]],
+        [[0, 0, 0], [0.0, -0.05, 0.01]],
+        (1280, 1024),
+    )
+    src = tmp_path / "stereo.yaml"
+    io.write_opencv_stereo(rig, src)
+    board = ["--aquacal-board", "12x9,0.06,0.045,DICT_5X5_100"]
+    for source, target in (
+        ([str(src)], ["aquacal", "a.json"]),
+        (["a.json"], ["openptv", "ptv"]),
+        (["openptv", "ptv"], ["colmap", "model"]),
+        (["colmap", "model"], ["flatport", "rig.json"]),
+        (["rig.json"], ["opencv", "back.yaml"]),
+    ):
+        paths = [*source[:-1], str(tmp_path / source[-1])], [target[0], str(tmp_path / target[1])]
+        extra = board if target[0] == "aquacal" else []
+        assert main(["convert", "--from", *paths[0], "--to", *paths[1], *extra]) == 0, capsys.readouterr().err
+    said = capsys.readouterr().out
+    assert "AquaCal's world is the rig's reference frame turned" not in said  # the normal is +z already
+    assert "OpenPTV needs its origin in the water" in said
+    assert "two cameras: written as a stereo rig" in said  # what triangulate, match and dense read
+    _same_cameras(rig, StereoRig.load(tmp_path / "rig.json"), np.c_[[0.1, -0.1], [0.05, 0.02], [1.0, 1.5]])
+    pts_cam = np.c_[np.linspace(-0.3, 0.3, 15), np.linspace(0.2, -0.25, 15), np.linspace(0.6, 2.5, 15)]
+    _same_cameras(rig, io.read_opencv_stereo(tmp_path / "back.yaml"), pts_cam)
+    one = tmp_path / "one.yaml"
+    io.write_calibmar(Rig(rig.cameras[:1], [np.eye(3)], [np.zeros(3)], rig.image_size), one)
+    for args in (
+        ["--from", "calibmar", str(one), "--to", str(tmp_path / "one.json")],
+        ["--from", str(tmp_path / "one.json"), "--to", "colmap", str(tmp_path / "one_model")],
+        [
+            "--from",
+            "colmap",
+            str(tmp_path / "one_model"),
+            "--to",
+            "calibmar",
+            str(tmp_path / "one_back.yaml"),
+        ],
+    ):
+        assert main(["convert", *args]) == 0, capsys.readouterr().err
+    _same_cameras(io.read_calibmar(one), io.read_calibmar(tmp_path / "one_back.yaml"), pts_cam)
+    capsys.readouterr()
+    _fails(
+        ["convert", "--from", str(one), "--to", str(tmp_path / "x.json"), *board],
+        capsys,
+        "applies to --to aquacal",
+    )
+    sizeless = tmp_path / "sizeless.json"
+    Rig(rig.cameras, rig.rotations, rig.translations).save(sizeless)
+    to_colmap = ["convert", "--from", str(sizeless), "--to", "colmap", str(tmp_path / "m2")]
+    _fails(
+        to_colmap,
+        capsys,
+        "--to colmap needs the image size, which the input does not hold: give --image-size",
+    )
+    _fails([*to_colmap, "--image-size", "12x"], capsys, "--image-size '12x': expected WxH")
+    _fails([*to_colmap, "--cameras", "0,5"], capsys, "--cameras 0,5: the input has cameras 0..1")
+    assert main([*to_colmap, "--image-size", "1280x1024", "--cameras", "1"]) == 0
+    one_back = io.read_colmap(tmp_path / "m2")
+    assert one_back.image_size == (1280, 1024) and one_back.n_cameras == 1
+    _same_cameras(Rig(rig.cameras[1:], rig.rotations[1:], rig.translations[1:]), one_back, pts_cam)
+    _fails(
+        [
+            "convert",
+            "--from",
+            str(tmp_path / "rig.json"),
+            "--to",
+            "colmap",
+            str(tmp_path / "m3"),
+            "--image-size",
+            "640x480",
+        ],
+        capsys,
+        "--image-size 640x480: the input says 1280x1024",
+    )
+    _fails(
+        ["convert", "--from", str(tmp_path / "rig.json"), "--to", "calibmar", str(tmp_path / "c.yaml")],
+        capsys,
+        "--to calibmar holds 1 camera; the input has 2: pick one with --cameras 0",
     )
 
 

@@ -100,6 +100,68 @@ def test_colmap_round_trip_and_colmap_equations(tmp_path, tank):
     assert np.allclose(back.translations, rig.translations, rtol=0, atol=1e-15)
 
 
+def test_colmap_hand_written_model_follows_colmaps_documentation(tmp_path):
+    """COLMAP's format documentation: images.txt's QW QX QY QZ TX TY TZ is cam_from_world (x_cam = R(q) x + T,
+    the centre -R^T T; Hamilton quaternion), the camera frame x right, y down, z forward; the upper-left pixel
+    centre at (0.5, 0.5). A FLATPORT of ratio 1 (na = ng = nw) refracts nothing: the pinhole's pixels."""
+    (tmp_path / "cameras.txt").write_text(
+        "# Camera list\n1 PINHOLE 640 480 500 510 320 240 FLATPORT 0 0 1 0.05 0.004 1 1 1\n"
+    )
+    c, s = np.cos(np.pi / 8), np.sin(np.pi / 8)  # 45 degrees about z
+    (tmp_path / "images.txt").write_text(f"# Image list\n7 {c} 0 0 {s} 0.1 -0.2 2.0 1 a.png\n\n")
+    rig = io.read_colmap(tmp_path)
+    R = np.array([[np.sqrt(0.5), -np.sqrt(0.5), 0.0], [np.sqrt(0.5), np.sqrt(0.5), 0.0], [0.0, 0.0, 1.0]])
+    assert np.allclose(rig.rotations[0], R, rtol=0, atol=1e-15) and rig.image_size == (640, 480)
+    X = np.array([[0.3, 0.1, 1.0], [-0.2, 0.25, 2.5]])
+    q = X @ R.T + [0.1, -0.2, 2.0]
+    want = np.c_[500 * q[:, 0] / q[:, 2] + 320, 510 * q[:, 1] / q[:, 2] + 240] - 0.5  # COLMAP's -> OpenCV's
+    assert np.abs(h.pixels(rig, 0, X) - want).max() < tol.PEER_SAME_MODEL_PX
+
+
+# Two cameras and images as COLMAP 4.2.1's own writer (pycolmap's Reconstruction.write_text) wrote them (no
+# refractive part: COLMAP's cameras are in air), and the pixels its Image.project_point gave for three world
+# points (COLMAP's pixels: the upper-left pixel centre at 0.5).
+COLMAP_CAMERAS = """# Camera list with one line of data per camera:
+#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]
+# Number of cameras: 2
+1 FULL_OPENCV 1280 1024 1400 1400 647.79999999999995 508.39999999999998 -0.12 0.070000000000000007 0.00029999999999999997 -0.00020000000000000001 0.01 0.001 -0.002 0.00050000000000000001
+2 OPENCV 1280 1024 1410 1410 644.79999999999995 509.39999999999998 -0.12 0.070000000000000007 0.00029999999999999997 -0.00020000000000000001
+"""
+COLMAP_IMAGES = """# Image list with two lines of data per image:
+#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME
+#   POINTS2D[] as (X, Y, POINT3D_ID)
+# Number of images: 2, mean observations per image: 0
+1 0.99213533051265868 0.0099737706641247429 -0.12467213330155928 0.0049868853320623715 -0.0038065834883630745 -0.035340630069877706 0.82409741522978353 1 cam1
+
+2 0.99983750440099406 -0.014999187513203026 0 0.0099994583421353506 -0.00082484563450596583 0.052475627429273655 0.74876273154824102 2 cam2
+
+"""
+COLMAP_POINTS = [[0.02, 0.01, 0.05], [-0.05, 0.03, -0.1], [0.08, -0.04, 0.12]]
+COLMAP_PIXELS = [
+    [
+        [652.7164123604024, 466.53880670891493],
+        [593.2248320161796, 501.3274018299923],
+        [712.6967811722408, 395.7840428072235],
+    ],
+    [
+        [678.2468719965076, 622.98379274276],
+        [533.2374915572456, 679.7395707195762],
+        [774.2049278429072, 538.0635341180322],
+    ],
+]
+
+
+def test_colmap_reads_the_model_colmaps_own_writer_writes(tmp_path):
+    (tmp_path / "cameras.txt").write_text(COLMAP_CAMERAS)
+    (tmp_path / "images.txt").write_text(COLMAP_IMAGES)
+    notes = []
+    rig = io.read_colmap(tmp_path, notes=notes)
+    assert len(notes) == 2 and "has no FLATPORT: a camera in air" in notes[0]
+    for c in range(2):
+        want = np.array(COLMAP_PIXELS[c]) - 0.5  # COLMAP's pixels -> OpenCV's
+        assert np.abs(h.pixels(rig, c, np.array(COLMAP_POINTS)) - want).max() < tol.PEER_SAME_MODEL_PX
+
+
 def test_colmap_models_and_refusals(tmp_path, tank):
     full = _with_dist(tank, [-0.12, 0.07, 3e-4, -2e-4, 0.01, 0.001, 0.0, 0.0])
     io.write_colmap(full, tmp_path / "full")
@@ -155,11 +217,15 @@ def test_colmap_bad_input_names_file_and_line(tmp_path, tank):
             good.replace(line, line.rsplit(" ", 1)[0]),
             r"line 3: expected 8 FLATPORT parameters .*, got '7 values'",
         ),
-        (
-            good.replace(line, line.split(" FLATPORT")[0]),
-            "line 3: expected the refractive model FLATPORT and its 8",
-        ),
     ]
+    parts = line.split()
+    parts[3] = "-1024"
+    cases.append(
+        (
+            good.replace(line, " ".join(parts)),
+            "line 3: expected WIDTH and HEIGHT > 0 \\[px\\], got '1280 -1024'",
+        )
+    )
     parts = line.split()
     parts[-8:-5] = ["0", "0", "0"]
     cases.append((good.replace(line, " ".join(parts)), "expected a non-zero interface normal"))
@@ -220,6 +286,14 @@ def test_calibmar_reads_its_own_layout_and_round_trips(tmp_path):
         "model: PINHOLE\n# fx, fy, cx, cy\nparameters: [864.91, 864.91, 640.0, 512.0]\n"
     )
     assert np.abs(np.asarray(io.read_calibmar(out).cameras[0].project(pts)) - uv).max() < tol.IO_ROUND_TRIP_PX
+    # calibmar's in-air calibration: "non_svp_model: NONE", "non_svp_parameters: []" (report.cpp): a pinhole
+    air = CALIBMAR_YAML.replace("non_svp_model: FLATPORT", "non_svp_model: NONE")
+    path.write_text(air.replace("[0.099015, 0.099015, 0.990148, 0.02, 0.014, 1.003, 1.473, 1.333]", "[]"))
+    notes = []
+    pinhole = io.read_calibmar(path, notes=notes).cameras[0]
+    assert "a camera in air" in notes[0]
+    want = 864.91 * pts[:, :2] / pts[:, 2:] + [639.5, 511.5]  # the centre of the top-left pixel at 0 here
+    assert np.abs(np.asarray(pinhole.project(pts)) - want).max() < tol.PEER_SAME_MODEL_PX
 
 
 def test_calibmar_bad_input_and_refusals(tmp_path, tank):

@@ -146,6 +146,42 @@ def test_openptv_hand_written_project(tmp_path):
         assert err <= stated[c] * tol.IO_STATED_ERROR_MARGIN
 
 
+# cam1.tif.ori and .addpar as OpenPTV's own writer (liboptv's write_ori, through optv 0.3.2's
+# Calibration.write) wrote them for a camera of tests/io_helpers.tank_rig: its layout and its rounding.
+OPTV_ORI = """-200.00000000 20.00000000 -800.00000000
+    3.12244879  -0.25008130  0.00764636
+
+     0.9688640 -0.0074084 -0.2474827
+    -0.0123822 -0.9997513 -0.0185472
+    -0.2472838  0.0210341 -0.9687148
+
+      0.0000   0.0000
+     14.0000
+
+      -4.798800449812579    2.399400224906292  -239.940022490629190
+"""
+OPTV_ADDPAR = "-0.00061224 0.00000182 0.00000000 -0.00001429 -0.00002143 1.00000000 0.00000000"
+
+
+def test_openptv_reads_the_files_openptvs_own_writer_writes(tmp_path):
+    (tmp_path / "parameters").mkdir()
+    (tmp_path / "cal").mkdir()
+    (tmp_path / "parameters" / "ptv.par").write_text(
+        "1\nimg/cam1.\ncal/cam1.tif\n1\n0\n1\n1280\n1024\n0.01\n0.01\n0\n1.0\n1.49\n1.333\n10.0\n"
+    )
+    (tmp_path / "cal" / "cam1.tif.ori").write_text(OPTV_ORI)
+    (tmp_path / "cal" / "cam1.tif.addpar").write_text(OPTV_ADDPAR)
+    rig = io.read_openptv(tmp_path)
+    cam = rig.cameras[0]
+    assert np.allclose(
+        cam.K, [[1400.0, 0.0, 640.0], [0.0, 1400.0, 512.0], [0.0, 0.0, 1.0]], rtol=0, atol=1e-9
+    )
+    assert np.allclose(cam.port.layers, [(0.01, 1.49)]) and np.isclose(float(cam.port.ratio), 1.333)
+    pts = h.scene_points(h.tank_rig(distorted=True, centred=True), n=80)
+    want = openptv_project(tmp_path, 1, pts * 1000.0)
+    assert np.abs(h.pixels(rig, 0, pts) - want).max() < tol.PEER_SAME_MODEL_PX
+
+
 def test_openptv_bad_input_names_file_and_line(tmp_path, centred_rig):
     with pytest.raises(ValueError, match="no parameters/ptv.par"):
         io.read_openptv(tmp_path)
@@ -205,17 +241,65 @@ def test_openptv_writer_refuses_what_it_cannot_hold(tmp_path, centred_rig):
     mixed = Rig([rig.cameras[0], two.cameras[0]], rig.rotations[:2], rig.translations[:2], rig.image_size)
     with pytest.raises(ValueError, match="camera 1's port"):
         io.openptv.openptv_files(mixed, tmp_path)
-    camera_side = h.rig_behind_plane(
-        [0, 0, 1], 0.3, 1.333, ((0.01, 1.49),), [rig.cameras[0].K], [[]], [[0, 0, 0]], [[0, 0, 0]], (640, 480)
-    )
-    with pytest.raises(ValueError, match="origin is 310 mm on the camera side of its glass"):
-        io.openptv.openptv_files(camera_side, tmp_path)
+    walls = [
+        h.rig_behind_plane(
+            m, 0.3, 1.333, ((0.01, 1.49),), [rig.cameras[0].K], [[]], [[0, 0, 0]], [[0, 0, 0]], None
+        )
+        for m in ([1, 0, 0.05], [-1, 0, 0.05])  # two opposite walls of a tank
+    ]
+    two_walls = Rig([w.cameras[0] for w in walls], [np.eye(3)] * 2, [np.zeros(3)] * 2, (640, 480))
+    with pytest.raises(ValueError, match="origin is 310 mm on the camera side .* walls face apart"):
+        io.openptv.openptv_files(two_walls, tmp_path)
     with pytest.raises(ValueError, match="no image_size"):
         io.openptv.openptv_files(Rig(rig.cameras, rig.rotations, rig.translations), tmp_path)
     for bad in (0.0, -1.0, np.nan):
         with pytest.raises(ValueError, match="pixel_size_mm must be > 0"):
             io.openptv.openptv_files(rig, tmp_path, pixel_size_mm=bad)
     assert not any(tmp_path.iterdir())  # nothing written by a refusal
+
+
+def test_openptv_moves_an_origin_out_of_the_water(tmp_path):
+    """A rig whose origin is a camera (AquaCal's, calibmar's, flatport's): written with the frame moved along the
+    wall normal into the water, the move stated; the same pixels for the moved points through OpenPTV's
+    equations. One wall, then two housings whose ports differ by 6 degrees."""
+    K = np.array([[1400.0, 0.0, 640.0], [0.0, 1400.0, 512.0], [0.0, 0.0, 1.0]])
+    m = np.array([0.02, -0.01, 1.0]) / np.linalg.norm([0.02, -0.01, 1.0])
+    args = (((0.01, 1.49),), [K], [[]])
+    one_wall = [
+        h.rig_behind_plane(m, 0.3, 1.333, *args, [C], [rv], None)
+        for C, rv in (([0, 0, 0], [0, 0, 0]), ([0.1, 0, 0.01], [0, 0.1, 0]))
+    ]
+    housings = [
+        h.rig_behind_plane(n, 0.05 + 0.05 * k, 1.333, *args, [[0.12 * k, 0, 0]], [[0, 0.05 * k, 0]], None)
+        for k, n in enumerate(([0.05, 0, 1], [-0.05, 0, 1]))
+    ]
+    for parts, moved_mm in (
+        (one_wall, "410 mm"),
+        (housings, "210.262 mm"),
+    ):
+        rig = Rig(
+            [p.cameras[0] for p in parts],
+            [p.rotations[0] for p in parts],
+            [p.translations[0] for p in parts],
+            (1280, 1024),
+        )
+        notes = []
+        folder = _write(rig, tmp_path / moved_mm, notes=notes)
+        assert len(notes) == 1 and f"moved by {moved_mm}" in notes[0], notes
+        back = io.read_openptv(folder)
+        shift = io.openptv_origin(rig)
+        assert np.allclose(
+            shift, rig.rotations[0].T @ (back.translations[0] - rig.translations[0]), atol=1e-12
+        )
+        pts = h.scene_points(rig, n=60, centre=(0.05, 0.0, 0.9), half=(0.1, 0.08, 0.15))
+        assert len(pts) > 20
+        for c in range(2):
+            uv = h.pixels(rig, c, pts)
+            assert np.abs(h.pixels(back, c, pts - shift) - uv).max() < tol.IO_ROUND_TRIP_PX
+            assert (
+                np.abs(openptv_project(folder, c + 1, (pts - shift) * 1000.0) - uv).max()
+                < tol.PEER_SAME_MODEL_PX
+            )
 
 
 def test_openptv_target_round_trip_and_bad_lines(tmp_path):

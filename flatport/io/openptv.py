@@ -24,7 +24,7 @@ Facts of the format, each from OpenPTV's own source (OpenPTV/openptv, liboptv):
   * calibration target (sortgrid.c, read_calblock): lines "id X Y Z" [mm].
 
 Mapping to flatport (metres, OpenCV camera frame): the rig's reference frame is OpenPTV's world frame scaled
-by 1/1000; cam_from_ref R = diag(1, -1, -1) dm^T, t = -R x0 / 1000. K = [[scx cc / pix_x, sin(she) cc / pix_x,
+by 1/1000 (writing, moved first to `openptv_origin` where the rig's origin is not in the water); cam_from_ref R = diag(1, -1, -1) dm^T, t = -R x0 / 1000. K = [[scx cc / pix_x, sin(she) cc / pix_x,
 imx / 2 + (scx xh - sin(she) yh) / pix_x], [0, cos(she) cc / pix_y, imy / 2 - cos(she) yh / pix_y], [0, 0, 1]]
 (exact: the same pixels). OpenPTV's pixel coordinates are taken as OpenCV's (the centre of the top-left pixel at
 0, 0; its targets are centroids of pixel indices). The distortion is exact when the principal point is the
@@ -43,7 +43,7 @@ import flatport
 from flatport.calib import Rig
 
 from . import _lens
-from ._common import Tokens, bad, layers_of, num, port_in_reference
+from ._common import Tokens, air_port, bad, layers_of, num, port_in_reference
 
 FLIP = np.diag([1.0, -1.0, -1.0])  # OpenCV's camera axes from OpenPTV's (y up, looking along -z)
 DEFAULT_PIXEL_SIZE_MM = 0.01  # OpenPTV's own example value (parameters.c: "0.010 = 10 micron pixel")
@@ -193,7 +193,7 @@ def _port(ori, par, R, path):
     c = float(np.linalg.norm(G))
     if c == 0.0:
         if n1 == n2 == n3:  # no refraction: any plane in front of the camera
-            return flatport.FlatPort([0.0, 0.0, 1.0], 1.0, 1.0)
+            return air_port()
         raise bad(
             path,
             "glass vector",
@@ -296,13 +296,60 @@ def _openptv_lens(cam, image_size, p, max_error_px, notes, c):
     return dict(xh=xh, yh=yh, cc=cc), (*brown, scx, she)
 
 
+WATER_MARGIN_M = 0.1  # where a moved origin goes: at least this far beyond the water side of every glass [m]
+
+
+def openptv_origin(rig):
+    """The origin [m] (3,), in the rig's reference frame, of the frame `openptv_files` writes the rig in:
+    X_openptv = 1000 (X - origin) [mm]. Zero where the rig's own origin lies in the water (on the water side of
+    every camera's glass, as OpenPTV's glass vector needs); else the rig's origin moved along the cameras' mean
+    wall normal u, as little as puts it WATER_MARGIN_M beyond every glass. ValueError where the walls face apart
+    (a normal more than 60 degrees from u: cameras on different sides of a tank; move the frame yourself)."""
+    thickness = layers_of(rig.cameras[0].port)[0][0] if layers_of(rig.cameras[0].port) else 0.0
+    planes = [port_in_reference(rig, c) for c in range(rig.n_cameras)]
+    water_sides = np.array([D + thickness for _, D in planes])  # {m . X = water side}, m into the water
+    if np.all(water_sides < 0):
+        return np.zeros(3)
+    normals = np.array([m for m, _ in planes])
+    total = normals.sum(axis=0)
+    u = total / max(float(np.linalg.norm(total)), np.finfo(np.float64).tiny)
+    cos = normals @ u
+    if not np.all(cos > 0.5):
+        c = int(np.argmax(water_sides >= 0))
+        raise ValueError(
+            f"camera {c}: the reference frame's origin is {water_sides[c] * 1000:.6g} mm on the camera side of "
+            "its glass, and the cameras' walls face apart (normals more than 60 deg from their mean); OpenPTV's "
+            "glass vector (normal times distance from the origin) needs the origin in the water: move the rig's "
+            "reference frame there"
+        )
+    return float(np.max((water_sides + WATER_MARGIN_M) / cos)) * u
+
+
+def _origin_in_the_water(rig, notes):
+    """`rig` in the frame of `openptv_origin` (a translation), the move stated in `notes`."""
+    shift = openptv_origin(rig)
+    if not shift.any():
+        return rig
+    if notes is not None:
+        u = shift / np.linalg.norm(shift)
+        notes.append(
+            f"OpenPTV needs its origin in the water: the written frame is the rig's moved by "
+            f"{np.linalg.norm(shift) * 1000:.6g} mm along {np.round(u, 9).tolist()} (the wall normal), to at least "
+            f"{WATER_MARGIN_M * 1000:g} mm beyond every glass: X_openptv = 1000 (X - {np.round(shift, 9).tolist()})"
+        )
+    ts = [t + R @ shift for R, t in zip(rig.rotations, rig.translations, strict=True)]
+    return Rig(rig.cameras, rig.rotations, ts, rig.image_size)
+
+
 def openptv_files(
     rig, folder, *, pixel_size_mm=DEFAULT_PIXEL_SIZE_MM, max_error_px=_lens.DEFAULT_MAX_ERROR_PX, notes=None
 ):
     """{path: text} of the OpenPTV project that holds `rig`: folder/parameters/ptv.par and folder/cal/camN.tif.ori
     and .addpar (N = 1, 2, ...). pixel_size_mm: the sensor's pixel size (OpenPTV works in mm on the sensor;
-    flatport's pixels do not say it). The reference frame must have its origin on the water side of every
-    camera's glass (OpenPTV's glass vector is the wall's normal times its distance from the origin)."""
+    flatport's pixels do not say it). OpenPTV's glass vector is the wall's normal times its distance from the
+    origin, so the origin must lie on the water side of every camera's glass: where the rig's does not, the
+    written frame is the rig's moved along the cameras' mean wall normal to at least 100 mm beyond every glass
+    (a translation, stated in `notes`; the pixels are unchanged); walls that face apart: ValueError."""
     if rig.image_size is None:
         raise ValueError(
             "the rig has no image_size; OpenPTV's ptv.par needs imx and imy (set Rig(..., image_size=(W, H)))"
@@ -311,6 +358,7 @@ def openptv_files(
         raise ValueError(f"pixel_size_mm must be > 0 [mm], got {pixel_size_mm!r}")
     ratio, layers = _common_medium(rig)
     thick_mm, n2 = (layers[0][0] * 1000.0, layers[0][1]) if layers else (0.0, 1.0)
+    rig = _origin_in_the_water(rig, notes)
     folder = Path(folder)
     files = {}
     for c, cam in enumerate(rig.cameras):
@@ -318,13 +366,7 @@ def openptv_files(
         m, D = port_in_reference(rig, c)  # first interface {m . X = D}, m into the water [m]
         water_side = D + (layers[0][0] if layers else 0.0)
         g = -m  # from the water towards the camera
-        dist_origin = -water_side  # the water side is {g . X = -water_side}
-        if not dist_origin > 0:
-            raise ValueError(
-                f"camera {c}: the reference frame's origin is {abs(dist_origin) * 1000:.6g} mm on the camera side of "
-                "its glass; OpenPTV's glass vector (normal times distance from the origin) needs the origin in the "
-                "water: move the rig's reference frame"
-            )
+        dist_origin = -water_side  # the water side is {g . X = -water_side}; > 0 (_origin_in_the_water)
         dm = rig.rotations[c].T @ FLIP  # OpenPTV's X - X0 = dm X_camera
         x0 = -rig.rotations[c].T @ rig.translations[c] * 1000.0
         omega, phi, kappa = angles_from_rotation(dm)
