@@ -63,17 +63,20 @@ import numpy as np
 from . import _checks as checks
 from ._camera import RefractiveCamera
 from ._port import FlatPort
-from ._transforms import rotation_from_rvec
+from ._transforms import rotation_from_rvec, rvec_from_rotation
 
-GRID = (17, 13)  # pixels across and down the image (corners and borders included)
+GRID = (17, 13)  # pixels across and down the image (corners and borders included): the evaluation
+FIT_GRID = (16, 12)  # cells across and down the image, sampled at their centres: the fits
 N_DEPTHS = 9
 SEGMENT_COLUMNS = 4
-TIME_POINTS = 50_000
+TIME_POINTS = 1 << 14  # one block of the refined triangulation (reconstruct.CHUNK): one compiled shape
 TIME_ROUNDS = 3
 DEFAULT_TOL_FRACTION = 1.0 / 3.0
 MIN_SPEEDUP = 0.9  # a simplification is cheaper only if its time <= this x the exact model's
 PINHOLE_PORT_M = 2.0**-10
 _AXIS = np.array([0.0, 0.0, 1.0])
+FD_STEP_REL = 1e-6
+CHORD_STEPS = 3
 _TILT_FREE = 1e-12  # |n - axis| below this: the normal is already on the axis (no row)
 
 NAMES = {
@@ -82,6 +85,7 @@ NAMES = {
     "pinhole_dist": "best pinhole + distortion",
     "one_interface": "glass absorbed (one interface)",
     "normal_on_axis": "normal on the optical axis",
+    "refined": "refined triangulation",
     "midpoint": "midpoint triangulation",
 }
 
@@ -208,7 +212,7 @@ class Advice:
             if r.key == "exact":
                 continue
             if r.kind == "triangulation":
-                if np.isfinite(r.ratio3d_p95):
+                if r.key == "midpoint" and np.isfinite(r.ratio3d_p95):
                     verdict = "is enough" if r.meets else "is not enough"
                     out.append(
                         f"The midpoint triangulation {verdict}: its 3D error is {r.ratio3d_p95:.3g}x the "
@@ -233,16 +237,20 @@ class Advice:
             elif r.meets:
                 out.append(f"The {r.name} meets the tolerance over {span}.")
         best = self.row(self.recommended)
-        if self.recommended == "exact":
-            out.append(
-                f"Over {span} the refractive model is needed (no simplification meets the tolerance more cheaply)."
-            )
+        pinholes = [r for r in self.rows if r.key.startswith("pinhole") and r.meets]
+        if not pinholes:
+            out.append(f"Over {span} the refractive model is needed: no pinhole model meets the tolerance.")
         else:
+            names = " and the ".join(r.name for r in pinholes)
+            out.append(f"Over {span} the refractive model is not needed: the {names} meet(s) the tolerance.")
+        if self.recommended != "exact":
             ex = self.row("exact")
             out.append(
-                f"Recommended: the {best.name}, the cheapest model that meets the tolerance over {span} "
-                f"({1e3 * best.time_s:.3g} ms vs the exact model's {1e3 * ex.time_s:.3g} ms)."
+                f"Cheapest: the {best.name}, the fastest model that meets the tolerance over {span} "
+                f"({1e3 * best.time_s:.3g} ms vs the exact model's {1e3 * ex.time_s:.3g} ms, measured in this run)."
             )
+        else:
+            out.append("Cheapest: the exact model (no model that meets the tolerance is faster in this run).")
         if self.triangulation is not None:
             out.append(f"Triangulation: {self.triangulation}.")
         out += list(self.notes)
@@ -363,6 +371,23 @@ def _grid(image_size):
     return np.stack([u, v], axis=-1)  # (rows, cols, 2)
 
 
+def _cell_grid(image_size):
+    """The centres of FIT_GRID cells over the image (P, 2): an even sample of the image area, which the fits
+    weigh alike (the evaluation grid, corners and borders included, over-weighs the borders ~4x)."""
+    w, h = image_size
+    cu = (np.arange(FIT_GRID[0]) + 0.5) * (w - 1.0) / FIT_GRID[0]
+    cv = (np.arange(FIT_GRID[1]) + 0.5) * (h - 1.0) / FIT_GRID[1]
+    u, v = np.meshgrid(cu, cv)
+    return np.stack([u.ravel(), v.ravel()], axis=-1)
+
+
+def _fit_sample(cams, image_size, depths):
+    """Per camera: the points (M, 3) and their exact pixels (M, 2) that the simplified models are fitted to."""
+    pixels = _cell_grid(image_size)
+    out = [_scene(c, pixels, depths) for c in cams]
+    return [p[ok] for p, ok in out], [np.broadcast_to(pixels, ok.shape + (2,))[ok] for _, ok in out]
+
+
 def _scene(cam, pixels, depths):
     """Points (D, P, 3) in the camera frame at each depth z seen at `pixels` (P, 2), and validity (D, P)."""
     o, d, ok = (np.asarray(a) for a in cam.backproject_with_mask(pixels))
@@ -384,15 +409,31 @@ def _scene(cam, pixels, depths):
 
 @dataclasses.dataclass(frozen=True)
 class _Model:
-    """A camera model and the rigid pose of the truth's camera frame in its own: x_model = R x + t."""
+    """A camera model and the rigid pose of the truth's camera frame in its own: x_model = R x + t. A pinhole
+    (pinhole=True) projects through cv2.projectPoints (`opencv_adapter`), the call a pinhole's user makes: it
+    equals flatport's projection with r = 1 (tests/test_opencv_adapter.py) and needs no compilation."""
 
     camera: RefractiveCamera
     R: np.ndarray
     t: np.ndarray
     params: dict
+    pinhole: bool = False
 
     def project(self, points):
+        if self.pinhole:
+            from . import opencv_adapter
+
+            rvec = np.asarray(rvec_from_rotation(self.R))
+            return opencv_adapter.project_points(points, rvec, self.t, self.camera.K, self.camera.dist)
         return np.asarray(self.camera.project(points @ self.R.T + self.t))
+
+    def public_call(self, points):
+        """The call timed for this model: the public projection of `points` (truth frame) alone, the pose
+        applied beforehand for a refractive model (cv2.projectPoints takes it as rvec, tvec)."""
+        if self.pinhole:
+            return lambda: self.project(points)
+        moved = np.ascontiguousarray(points @ self.R.T + self.t)
+        return lambda: self.camera.project(moved)
 
 
 def _identity(camera, params=None):
@@ -400,8 +441,8 @@ def _identity(camera, params=None):
 
 
 def _pinhole(K, dist):
-    """flatport's pinhole: a camera behind a port of ratio 1 (no refraction). The port's distance only bounds
-    the points it sees (z > d): PINHOLE_PORT_M, 1 mm, far nearer than any scene."""
+    """flatport's pinhole: a camera behind a port of ratio 1 (no refraction), for the rig's triangulation. The
+    port's distance only bounds the points it sees (z > d): PINHOLE_PORT_M, 1 mm, far nearer than any scene."""
     return RefractiveCamera(K, dist, FlatPort(_AXIS, PINHOLE_PORT_M, 1.0))
 
 
@@ -414,7 +455,8 @@ def _water_K(cam):
 
 
 def _pinhole_water(cam):
-    return _identity(_pinhole(_water_K(cam), np.asarray(cam.dist)), {"K": _water_K(cam).tolist()})
+    K = _water_K(cam)
+    return _Model(_pinhole(K, np.asarray(cam.dist)), np.eye(3), np.zeros(3), {"K": K.tolist()}, pinhole=True)
 
 
 def _pinhole_dist(cam, points, pixels, image_size):
@@ -428,7 +470,7 @@ def _pinhole_dist(cam, points, pixels, image_size):
     R = np.asarray(rotation_from_rvec(fit["rvecs"][0]))
     params = {"K": K.tolist(), "dist": dist.tolist(), "rvec": fit["rvecs"][0].tolist()}
     params["tvec"] = fit["tvecs"][0].tolist()
-    return _Model(_pinhole(K, dist), R, fit["tvecs"][0], params)
+    return _Model(_pinhole(K, dist), R, fit["tvecs"][0], params, pinhole=True)
 
 
 def _least_squares(residual, x0):
@@ -668,8 +710,7 @@ def advise(
     grid = _grid(size)
     pixels = grid.reshape(-1, 2)
     scenes = [_scene(c, pixels, depths) for c in cams]
-    fit_points = [s[0][s[1]] for s in scenes]
-    fit_pixels = [np.broadcast_to(pixels, s[1].shape + (2,))[s[1]] for s in scenes]
+    fit_points, fit_pixels = _fit_sample(cams, size, depths)
     models, fit_s = _models(cams, fit_points, fit_pixels, size)
 
     rows = {}
@@ -679,7 +720,7 @@ def advise(
         by_depth = np.max(np.stack([np.nanmax(e, axis=1) for e in errs]), axis=0)
         worst = np.nanmax(errs[0], axis=0).reshape(GRID[1], GRID[0])
         tiled = [_tile(p, time_points) for p in fit_points]
-        t_call = _time_call(lambda per_cam=per_cam, tiled=tiled: per_cam[0].camera.project(tiled[0]))
+        t_call = sum(_time_call(m.public_call(p)) for m, p in zip(per_cam, tiled, strict=True))
         params = (
             per_cam[0].params
             if len(per_cam) == 1
@@ -709,7 +750,7 @@ def advise(
     ordered = [AdviceRow(**rows[k]) for k in rows]
     recommended = _cheapest([r for r in ordered if r.kind == "camera"])
     if triangulation is not None:
-        mid, ref = rows["midpoint"], rows["exact"]
+        mid, ref = rows["midpoint"], rows["refined"]
         fast = mid["time_s"] <= MIN_SPEEDUP * ref["time_s"]
         triangulation = "midpoint" if mid["meets"] and fast else "refined"
     return Advice(
@@ -739,9 +780,45 @@ def _stereo_default():
     return importlib.import_module("flatport.reconstruct").advise_stereo
 
 
+def _pixel_jacobian(cams, R, t, X):
+    """(N, 4, 3): d(left u, v, right u, v) / dX of the exact models at X (N, 3), left frame [px/m], by central
+    differences of the projections (step FD_STEP_REL x the point's distance: truncation ~1e-12 relative)."""
+    h = FD_STEP_REL * np.linalg.norm(X, axis=1)
+    cols = []
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = 1.0
+        step = h[:, None] * e[None, :]
+        hi, lo = X + step, X - step
+        pair = lambda P: np.concatenate(  # noqa: E731
+            [np.asarray(cams[0].project(P)), np.asarray(cams[1].project(P @ R.T + t))], axis=1
+        )
+        cols.append((pair(hi) - pair(lo)) / (2.0 * h[:, None]))
+    return np.stack(cols, axis=-1)
+
+
+def _model_point(model_pair, X, uv, J, R, t):
+    """The point a stereo model triangulates (refined) from the exact pixels uv (N, 4), by CHORD_STEPS chord
+    iterations from the truth X: X <- X - (J^T J)^-1 J^T (model pixels of X - uv), J the exact model's Jacobian
+    at the truth (the model's own differs from it by the model error: the fixed point differs from the model's
+    maximum-likelihood point by (model error) x (residual), second order). Truth's left frame, metres."""
+    ml, mr = model_pair
+    JtJ = np.einsum("nki,nkj->nij", J, J)
+    Xm = X
+    for _ in range(CHORD_STEPS):
+        pred = np.concatenate([ml.project(Xm), mr.project(Xm @ R.T + t)], axis=1)
+        g = np.einsum("nki,nk->ni", J, np.nan_to_num(pred - uv, nan=np.inf))
+        Xm = Xm - np.linalg.solve(JtJ, g[..., None])[..., 0]
+    return Xm
+
+
 def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points):
-    """Fill the 3D columns of every camera row (refined triangulation with that model) and add the midpoint row;
-    times become the triangulation's. Returns True."""
+    """Fill the 3D columns of every camera row and add the triangulation rows (refined, midpoint).
+
+    The exact model and the midpoint: `stereo` (the public triangulation). A simplified model: its refined
+    point by chord iterations (`_model_point`; tests/test_advise.py checks it against the triangulation with
+    the model itself), its covariance the exact model's (the floor; the difference is of higher order). This
+    keeps the triangulation's compilations to two, whatever the number of models."""
     R, t = extr
     pts, valid = scenes[0]
     X, uv_r, idx, segments = _stereo_scene(cams, R, t, pts, valid, size)
@@ -750,38 +827,50 @@ def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points
     pixels = _grid(size).reshape(-1, 2)
     D = valid.shape[0]
     uv_l = np.broadcast_to(pixels, (D,) + pixels.shape).reshape(-1, 2)[idx]
+    uv = np.concatenate([uv_l, uv_r], axis=1)
     L_true = np.linalg.norm(X[segments[:, 0]] - X[segments[:, 1]], axis=1)
     exact = _model_rig(models["exact"], R, t)
     base = stereo(exact, uv_l, uv_r, segments, method="refined", sigma_px=sigma, time_pairs=time_points)
-    floor = np.sqrt(np.trace(np.asarray(base.covariance), axis1=1, axis2=2))
+    cov = np.asarray(base.covariance)
+    floor = np.sqrt(np.trace(cov, axis1=1, axis2=2))
     floor_len = np.asarray(base.sigma_lengths) / L_true
     dist = np.linalg.norm(X, axis=1)
     common = dict(
         floor3d_pct=float(np.median(100 * floor / dist)), len_floor_pct=float(np.median(100 * floor_len))
     )
+    J = _pixel_jacobian(cams, R, t, X)
+    same = _identity(cams[0])
     for key, per_cam in models.items():
-        rig = exact if key == "exact" else _model_rig(per_cam, R, t)
-        out = (
-            base
-            if key == "exact"
-            else stereo(rig, uv_l, uv_r, segments, method="refined", sigma_px=sigma, time_pairs=time_points)
-        )
-        rows[key].update(_stereo_stats(out, per_cam[0], X, floor, segments, L_true, sigma), **common)
-        rows[key]["time_s"] = out.time_s
+        if key == "exact":
+            out = base
+        else:
+            Xm = _model_point(per_cam, X, uv, J, R, t)
+            lengths = np.linalg.norm(Xm[segments[:, 0]] - Xm[segments[:, 1]], axis=1)
+            out = _FirstOrder(Xm, cov, lengths, np.asarray(base.sigma_lengths))
+        rows[key].update(_stereo_stats(out, same, X, floor, segments, L_true, sigma), **common)
     mid = stereo(exact, uv_l, uv_r, segments, method="midpoint", sigma_px=sigma, time_pairs=time_points)
-    rows["midpoint"] = dict(
-        key="midpoint",
-        name=_name("midpoint"),
-        kind="triangulation",
-        fitted=False,
-        median_px=float("nan"),
-        p95_px=float("nan"),
-        max_px=float("nan"),
-        time_s=mid.time_s,
-        **_stereo_stats(mid, models["exact"][0], X, floor, segments, L_true, sigma),
-        **common,
-    )
+    for key, out in (("refined", base), ("midpoint", mid)):
+        rows[key] = dict(
+            key=key,
+            name=_name(key),
+            kind="triangulation",
+            fitted=False,
+            median_px=float("nan"),
+            p95_px=float("nan"),
+            max_px=float("nan"),
+            time_s=out.time_s,
+            **_stereo_stats(out, models["exact"][0], X, floor, segments, L_true, sigma),
+            **common,
+        )
     return True
+
+
+@dataclasses.dataclass(frozen=True)
+class _FirstOrder:
+    points: np.ndarray
+    covariance: np.ndarray
+    lengths: np.ndarray
+    sigma_lengths: np.ndarray
 
 
 def _judge(rows, tol_px, tol_mm, sigma):

@@ -63,22 +63,22 @@ def advise_stereo(rig, uv_left, uv_right, segments, *, method, sigma_px, time_pa
     seg = np.asarray(segments)
     if seg.ndim != 2 or seg.shape[1] != 2 or seg.size and not (0 <= seg.min() and seg.max() < len(uv_l)):
         raise ValueError(f"segments must be (M, 2) row indices into the {len(uv_l)} pixels, got {seg.shape}")
-    if method == "refined":
-        call = lambda a, b: triangulate(rig, a, b, method="refined", sigma_px=sigma_px)  # noqa: E731
-        out = call(uv_l, uv_r)
-        cov = np.asarray(out.covariance)
-    elif method == "midpoint":
-        call = lambda a, b: triangulate(rig, a, b, method="midpoint")  # noqa: E731
-        out = call(uv_l, uv_r)
-        cov = _midpoint_covariance(rig, uv_l, uv_r, sigma_px)
-    else:
+    if method not in ("refined", "midpoint"):
         raise ValueError(f"method must be 'refined' or 'midpoint', got {method!r}")
-    X, ok = np.asarray(out.points), np.asarray(out.valid)
+    kw = dict(sigma_px=sigma_px) if method == "refined" else {}
+    call = lambda a, b: triangulate(rig, a, b, method=method, **kw)  # noqa: E731
+    # The pixels repeated to time_pairs rows: the first call is both the evaluation (its first rows) and the
+    # warm-up of the timed calls, on one compiled shape.
+    n = max(int(time_pairs), len(uv_l))
+    big_l, big_r = (np.ascontiguousarray(np.resize(a, (n, 2))) for a in (uv_l, uv_r))
+    out = call(big_l, big_r)
+    X, ok = np.asarray(out.points)[: len(uv_l)], np.asarray(out.valid)[: len(uv_l)]
+    if method == "refined":
+        cov = np.asarray(out.covariance)[: len(uv_l)]
+    else:
+        cov = _midpoint_covariance(rig, uv_l, uv_r, sigma_px)
     cov = np.where(ok[:, None, None], cov, np.nan)
     L, sL, _ = segment_lengths(X[seg[:, 0]], X[seg[:, 1]], cov[seg[:, 0]], cov[seg[:, 1]])
-    n = max(int(time_pairs), 1)
-    big_l, big_r = (np.ascontiguousarray(np.resize(a, (n, 2))) for a in (uv_l, uv_r))
-    call(big_l, big_r)  # warm (the first call of a structure compiles)
     times = []
     for _ in range(3):
         t0 = time.perf_counter()

@@ -3,8 +3,12 @@
 - The camera centre on the interface (d -> 0, no glass): every ray passes through the centre, the refraction is
   a radial distortion, and the best pinhole with OpenCV distortion fits it to the limit of its polynomial, at
   every depth alike.
-- A 5 cm port at 1-3 m: the pinhole in water errs by tens of pixels (docs/benchmarks.md, section pinhole_cost,
-  computed here by the same function), and advise calls for the refractive model.
+- A 5 cm port at 1-3 m: the pinhole in water errs by tens of pixels, as docs/benchmarks.md's section
+  pinhole_cost reports (its function, run here), and advise calls for the refractive model.
+- The best pinhole: cv2.calibrateCamera on the test's own sample of the depth range (random pixels and depths,
+  not advise's grid) gives the row's errors within 10 %.
+- A stereo rig: the 3D error of a simplified model (chord iterations from the truth) against the public
+  triangulation with that model; the midpoint row against the refined one.
 - Bad input: a ValueError naming the argument.
 """
 
@@ -13,47 +17,127 @@ import pytest
 
 import flatport
 from benchmarks import refrax_bench
+from flatport import _advise, opencv_adapter, reconstruct
+from flatport.data_synth.rig import stereo_rig
 from flatport.data_synth.views import TYPICAL_K
 from tests import tolerances as tol
 
 IMAGE = (1280, 960)
-BENCH_DIST = refrax_bench.DIST
 TIME_POINTS = 1000  # timing is the benchmark's business; the tests check the errors
+
+
+def _camera(distance, dist=None):
+    port = flatport.FlatPort([0.0, 0.0, 1.0], distance, 1.333)
+    return flatport.RefractiveCamera(TYPICAL_K, np.zeros(5) if dist is None else dist, port)
 
 
 @pytest.fixture(scope="module")
 def radial():
-    cam = flatport.RefractiveCamera(TYPICAL_K, np.zeros(5), flatport.FlatPort([0.0, 0.0, 1.0], 1e-6, 1.333))
-    return flatport.advise(cam, (1.0, 3.0), image_size=IMAGE, time_points=TIME_POINTS)
+    # 2^-16 m (15 um): the smallest distance of the fast kernel; (r - 1) d / z ~ 5e-6 of a central camera
+    return flatport.advise(_camera(2.0**-16), (1.0, 3.0), image_size=IMAGE, time_points=TIME_POINTS)
 
 
 @pytest.fixture(scope="module")
 def port5cm():
-    cam = flatport.RefractiveCamera(TYPICAL_K, BENCH_DIST, flatport.FlatPort([0.0, 0.0, 1.0], 0.05, 1.333))
+    cam = _camera(0.05, refrax_bench.DIST)
     return flatport.advise(cam, (1.0, 3.0), image_size=IMAGE, time_points=TIME_POINTS)
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return stereo_rig()
+
+
+@pytest.fixture(scope="module")
+def rig_advice(rig):
+    return flatport.advise(rig, (0.5, 5.0), time_points=TIME_POINTS)
 
 
 def test_radial_case_the_best_pinhole_fits_at_every_depth(radial):
     best = radial.row("pinhole_dist")
     assert best.meets and best.max_px <= radial.tol_px
-    # a central camera: the same error at every depth (the port's 1 um offset leaves ~1e-3 of it)
-    spread = np.ptp(best.by_depth_max_px) / np.max(best.by_depth_max_px)
-    assert spread < tol.ADVISE_CENTRAL_SPREAD
+    # a central camera but for d: the error changes with depth by at most the parallax of the (r - 1) d the
+    # centre is off, f (r - 1) d / z at the nearest depth (times 2: the corner's obliquity)
+    parallax = 2.0 * TYPICAL_K[0, 0] * 0.333 * 2.0**-16 / 1.0
+    assert np.ptp(best.by_depth_max_px) <= parallax
     # the paraxial shortcut is not the best pinhole: its error is the refraction's nonlinearity
     assert radial.row("pinhole_water").max_px > 100 * best.max_px
-    assert "pinhole + distortion stays within" in radial.summary()
+    assert "best pinhole + distortion stays within" in radial.summary()
+    assert "the refractive model is not needed: the best pinhole + distortion" in radial.summary()
 
 
 def test_5cm_port_needs_the_refractive_model(port5cm):
     water = port5cm.row("pinhole_water")
+    bench = {r["depth_m"]: r["max_px"] for r in refrax_bench.pinhole_cost() if "water" in r["model"]}
+    # the depths 1, 2, 3 m are advise's first, middle and last; both grids hold the image corners
+    for depth, got in zip(port5cm.depths[[0, 4, 8]], water.by_depth_max_px[[0, 4, 8]], strict=True):
+        assert got == pytest.approx(bench[depth], rel=tol.ADVISE_SAME_PX_REL)
     assert water.median_px > 5.0 and not water.meets
     assert not port5cm.row("pinhole_dist").meets
-    assert port5cm.recommended in ("exact",) or port5cm.recommended.startswith("steps_")
+    assert port5cm.recommended == "exact" or port5cm.recommended.startswith("steps_")
     assert port5cm.row("exact").max_px < tol.ADVISE_EXACT_PX
+    assert "the refractive model is needed" in port5cm.summary()
 
 
-def test_bad_input_names_the_argument():
-    cam = flatport.RefractiveCamera(TYPICAL_K, np.zeros(5), flatport.FlatPort([0.0, 0.0, 1.0], 0.05, 1.333))
+def test_best_pinhole_row_is_what_calibrate_camera_gives(rig):
+    cam = rig.left
+    advice = flatport.advise(cam, (1.0, 3.0), image_size=rig.image_size, time_points=TIME_POINTS)
+    row = advice.row("pinhole_dist")
+    # the test's own sample: random pixels at random depths over the range, back-projected exactly
+    rng = np.random.default_rng(0)
+    w, h = rig.image_size
+    uv = rng.uniform([0.0, 0.0], [w - 1.0, h - 1.0], (3000, 2))
+    z = rng.uniform(1.0, 3.0, 3000)
+    o, d, ok = (np.asarray(a) for a in cam.backproject_with_mask(uv))
+    X = o + ((z - o[:, 2]) / d[:, 2])[:, None] * d
+    K0 = np.array(cam.K) * np.array([[1.333], [1.333], [1.0]])
+    fit = opencv_adapter.calibrate_camera(
+        [X[ok]],
+        [uv[ok]],
+        rig.image_size,
+        flags=opencv_adapter.cv2.CALIB_USE_INTRINSIC_GUESS,
+        K=K0,
+        dist=cam.dist,
+    )
+    # that model's error on advise's grid and depths
+    grid = _advise._grid(rig.image_size).reshape(-1, 2)
+    pts, valid = _advise._scene(cam, grid, advice.depths)
+    pred = opencv_adapter.project_points(pts[valid], fit["rvecs"][0], fit["tvecs"][0], fit["K"], fit["dist"])
+    err = np.linalg.norm(pred - np.broadcast_to(grid, valid.shape + (2,))[valid], axis=1)
+    for got, ours in ((np.median(err), row.median_px), (np.max(err), row.max_px)):
+        assert abs(got - ours) <= tol.ADVISE_CALIBRATE_CAMERA_REL * ours
+
+
+def test_rig_rows_against_the_public_triangulation(rig, rig_advice):
+    adv = rig_advice
+    assert adv.keys[-2:] == ("refined", "midpoint")
+    ref, mid = adv.row("refined"), adv.row("midpoint")
+    assert ref.err3d_pct == pytest.approx(ref.floor3d_pct, rel=1e-12)  # exact pixels: the error is the floor
+    assert mid.err3d_pct >= ref.err3d_pct
+    # a simplified model's points: chord iterations from the truth against triangulate() with that model
+    # (the normal on the axis: the exact model's compiled kernels)
+    cams, extr = _advise._subject(rig)
+    grid = _advise._grid(rig.image_size).reshape(-1, 2)
+    scene = _advise._scene(cams[0], grid, adv.depths)
+    fit_pts, fit_px = _advise._fit_sample(cams, rig.image_size, adv.depths)
+    model = [_advise._normal_on_axis(c, p, q) for c, p, q in zip(cams, fit_pts, fit_px, strict=True)]
+    X, uv_r, idx, _ = _advise._stereo_scene(cams, *extr, *scene, rig.image_size)
+    uv_l = np.broadcast_to(grid, scene[1].shape + (2,)).reshape(-1, 2)[idx]
+    J = _advise._pixel_jacobian(cams, *extr, X)
+    chord = _advise._model_point(model, X, np.c_[uv_l, uv_r], J, *extr)
+    m_rig = _advise._model_rig(model, *extr)
+    tri = np.asarray(reconstruct.triangulate(m_rig, uv_l, uv_r, method="refined").points)
+    tri = (tri - model[0].t) @ model[0].R  # into the truth's left frame
+    bias = np.linalg.norm(tri - X, axis=1)
+    assert np.max(np.linalg.norm(chord - tri, axis=1) / bias) < tol.ADVISE_CHORD_REL
+    # and the row reports that model's bias: its excess is the largest |bias| (the floor is the same)
+    assert adv.row("normal_on_axis").excess3d_mm == pytest.approx(
+        1e3 * np.max(bias), rel=tol.ADVISE_CHORD_REL
+    )
+
+
+def test_bad_input_names_the_argument(rig):
+    cam = _camera(0.05)
     with pytest.raises(ValueError, match="depth_range"):
         flatport.advise(cam, (3.0, 1.0), image_size=IMAGE)
     with pytest.raises(ValueError, match="depth_range"):
@@ -66,3 +150,5 @@ def test_bad_input_names_the_argument():
         flatport.advise(cam, (1.0, 2.0), image_size=IMAGE, sigma_px=-1.0)
     with pytest.raises(TypeError, match="rig_or_camera"):
         flatport.advise("rig.json", (1.0, 2.0), image_size=IMAGE)
+    with pytest.raises(TypeError, match="stereo"):
+        flatport.advise(rig, (1.0, 2.0), stereo="yes")

@@ -171,6 +171,10 @@ HOST_TWIN_REL = 16 * EPS
 # --- test_advise.py (flatport.advise). The exact model's own reprojection error [px]: the refrax round trip,
 # measured <= 6e-13 px over 1280 x 960 at 1-3 m; 1e-9 as the other round-trip tests.
 ADVISE_EXACT_PX = 1e-9
-# The best pinhole's largest error per depth, a camera centred on the interface (d = 1 um): central but for d,
-# so the error varies with depth by ~(r - 1) d / z relative; measured 0.0085 (1 to 3 m).
-ADVISE_CENTRAL_SPREAD = 0.02
+# The same pixels through the same function (advise's pinhole in water vs the pinhole_cost benchmark): rounding.
+ADVISE_SAME_PX_REL = 1e-9
+# The best pinhole row vs cv2.calibrateCamera on the test's own random sample of the depth range (issue 24: 10 %).
+ADVISE_CALIBRATE_CAMERA_REL = 0.10
+# A simplified model's triangulated point by chord iterations vs triangulate() with the model, relative to the
+# model's bias: the chord's fixed point differs by (model error) x (residual), second order.
+ADVISE_CHORD_REL = 0.05
