@@ -63,7 +63,6 @@ import numpy as np
 from . import _checks as checks
 from ._camera import RefractiveCamera
 from ._port import FlatPort
-from ._transforms import rotation_from_rvec, rvec_from_rotation
 
 GRID = (17, 13)  # pixels across and down the image (corners and borders included): the evaluation
 FIT_GRID = (16, 12)  # cells across and down the image, sampled at their centres: the fits
@@ -423,7 +422,7 @@ class _Model:
         if self.pinhole:
             from . import opencv_adapter
 
-            rvec = np.asarray(rvec_from_rotation(self.R))
+            rvec = opencv_adapter.rodrigues(self.R)
             return opencv_adapter.project_points(points, rvec, self.t, self.camera.K, self.camera.dist)
         return np.asarray(self.camera.project(points @ self.R.T + self.t))
 
@@ -467,7 +466,7 @@ def _pinhole_dist(cam, points, pixels, image_size):
     d0[: min(5, np.asarray(cam.dist).size)] = np.asarray(cam.dist)[:5]
     fit = opencv_adapter.fit_pinhole(points, pixels, image_size, _water_K(cam), d0)
     K, dist = fit["K"], fit["dist"][:5]
-    R = np.asarray(rotation_from_rvec(fit["rvecs"][0]))
+    R = opencv_adapter.rodrigues(fit["rvecs"][0])
     params = {"K": K.tolist(), "dist": dist.tolist(), "rvec": fit["rvecs"][0].tolist()}
     params["tvec"] = fit["tvecs"][0].tolist()
     return _Model(_pinhole(K, dist), R, fit["tvecs"][0], params, pinhole=True)
@@ -481,7 +480,9 @@ def _least_squares(residual, x0):
 
 
 def _pose(x):
-    return np.asarray(rotation_from_rvec(x[:3])), np.asarray(x[3:6])
+    from . import opencv_adapter  # (numpy Rodrigues: the JAX one compiles its eager ops, seconds in all)
+
+    return opencv_adapter.rodrigues(x[:3]), np.asarray(x[3:6])
 
 
 def _tangent_basis(n):

@@ -12,12 +12,15 @@
 - Bad input: a ValueError naming the argument.
 """
 
+import json
+
 import numpy as np
 import pytest
 
 import flatport
 from benchmarks import refrax_bench
 from flatport import _advise, opencv_adapter, reconstruct
+from flatport.cli.main import EXIT_FAILURE, main
 from flatport.data_synth.rig import stereo_rig
 from flatport.data_synth.views import TYPICAL_K
 from tests import tolerances as tol
@@ -38,19 +41,25 @@ def radial():
 
 
 @pytest.fixture(scope="module")
-def port5cm():
-    cam = _camera(0.05, refrax_bench.DIST)
-    return flatport.advise(cam, (1.0, 3.0), image_size=IMAGE, time_points=TIME_POINTS)
+def cam5cm():
+    return _camera(0.05, refrax_bench.DIST)
+
+
+@pytest.fixture(scope="module")
+def port5cm(cam5cm):
+    return flatport.advise(cam5cm, (1.0, 3.0), image_size=IMAGE, time_points=TIME_POINTS)
 
 
 @pytest.fixture(scope="module")
 def rig():
-    return stereo_rig()
+    # lens-free: the triangulation kernels compile in about half the time (the rows do not depend on the lens)
+    return stereo_rig(dist_left=None, dist_right=None)
 
 
 @pytest.fixture(scope="module")
 def rig_advice(rig):
-    return flatport.advise(rig, (0.5, 5.0), time_points=TIME_POINTS)
+    # the default time_points: the CLI test below then runs on the same compiled shapes
+    return flatport.advise(rig, (0.5, 5.0))
 
 
 def test_radial_case_the_best_pinhole_fits_at_every_depth(radial):
@@ -79,13 +88,12 @@ def test_5cm_port_needs_the_refractive_model(port5cm):
     assert "the refractive model is needed" in port5cm.summary()
 
 
-def test_best_pinhole_row_is_what_calibrate_camera_gives(rig):
-    cam = rig.left
-    advice = flatport.advise(cam, (1.0, 3.0), image_size=rig.image_size, time_points=TIME_POINTS)
+def test_best_pinhole_row_is_what_calibrate_camera_gives(cam5cm, port5cm):
+    cam, advice = cam5cm, port5cm
     row = advice.row("pinhole_dist")
     # the test's own sample: random pixels at random depths over the range, back-projected exactly
     rng = np.random.default_rng(0)
-    w, h = rig.image_size
+    w, h = IMAGE
     uv = rng.uniform([0.0, 0.0], [w - 1.0, h - 1.0], (3000, 2))
     z = rng.uniform(1.0, 3.0, 3000)
     o, d, ok = (np.asarray(a) for a in cam.backproject_with_mask(uv))
@@ -94,13 +102,13 @@ def test_best_pinhole_row_is_what_calibrate_camera_gives(rig):
     fit = opencv_adapter.calibrate_camera(
         [X[ok]],
         [uv[ok]],
-        rig.image_size,
+        IMAGE,
         flags=opencv_adapter.cv2.CALIB_USE_INTRINSIC_GUESS,
         K=K0,
         dist=cam.dist,
     )
     # that model's error on advise's grid and depths
-    grid = _advise._grid(rig.image_size).reshape(-1, 2)
+    grid = _advise._grid(IMAGE).reshape(-1, 2)
     pts, valid = _advise._scene(cam, grid, advice.depths)
     pred = opencv_adapter.project_points(pts[valid], fit["rvecs"][0], fit["tvecs"][0], fit["K"], fit["dist"])
     err = np.linalg.norm(pred - np.broadcast_to(grid, valid.shape + (2,))[valid], axis=1)
@@ -126,7 +134,11 @@ def test_rig_rows_against_the_public_triangulation(rig, rig_advice):
     J = _advise._pixel_jacobian(cams, *extr, X)
     chord = _advise._model_point(model, X, np.c_[uv_l, uv_r], J, *extr)
     m_rig = _advise._model_rig(model, *extr)
-    tri = np.asarray(reconstruct.triangulate(m_rig, uv_l, uv_r, method="refined").points)
+    # (through advise_stereo: the pixels repeated to advise's timed rows, the shape compiled for the fixture)
+    seg = np.array([[0, 1]])
+    tri = reconstruct.advise_stereo(
+        m_rig, uv_l, uv_r, seg, method="refined", sigma_px=0.3, time_pairs=_advise.TIME_POINTS
+    ).points
     tri = (tri - model[0].t) @ model[0].R  # into the truth's left frame
     bias = np.linalg.norm(tri - X, axis=1)
     assert np.max(np.linalg.norm(chord - tri, axis=1) / bias) < tol.ADVISE_CHORD_REL
@@ -152,3 +164,36 @@ def test_bad_input_names_the_argument(rig):
         flatport.advise("rig.json", (1.0, 2.0), image_size=IMAGE)
     with pytest.raises(TypeError, match="stereo"):
         flatport.advise(rig, (1.0, 2.0), stereo="yes")
+
+
+def test_cli_prints_the_table_and_writes_plot_and_json(rig, rig_advice, tmp_path, capsys):
+    rig.save(tmp_path / "rig.json")
+    png, js = tmp_path / "advise.png", tmp_path / "advise.json"
+    argv = ["--no-compile-cache", "advise", "--rig", tmp_path / "rig.json", "--depth", "0.5:5"]
+    rc = main([str(a) for a in argv + ["--tol-px", "0.1", "--plot", png, "--json", js]])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "best pinhole + distortion" in out and "midpoint triangulation" in out
+    assert "the refractive model is needed" in out
+    doc = json.loads(js.read_text())
+    row = next(r for r in doc["rows"] if r["key"] == "pinhole_water")
+    assert row["max_px"] == pytest.approx(rig_advice.row("pinhole_water").max_px, rel=1e-12)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(
+    "extra, fragment",
+    [
+        (["--depth", "5:x"], "--depth"),
+        (["--depth", "0.5:5", "--camera", "7"], "--camera"),
+        (["--depth", "0"], "depth"),
+    ],
+)
+def test_cli_failure_is_one_line_and_writes_nothing(rig, tmp_path, capsys, extra, fragment):
+    rig.save(tmp_path / "rig.json")
+    argv = ["--no-compile-cache", "advise", "--rig", tmp_path / "rig.json", "--json", tmp_path / "a.json"]
+    rc = main([str(a) for a in argv + extra])
+    err = capsys.readouterr().err
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert rc == EXIT_FAILURE and len(lines) == 1 and fragment in lines[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rig.json"]
