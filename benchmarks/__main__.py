@@ -220,6 +220,14 @@ def _sections(args):
             "benchmarks/dense_last_pass.py's docstring defines the rows. Errors along the epipolar curve [px, + = "
             "nearer] and of depth [ppm]; means over held-out seeds with their standard error across seeds.",
         ),
+        (
+            "benchmarks.advise_bench",
+            "run_advise_bench",
+            "advise",
+            "Do I need the refractive model? (`flatport.advise` on the README's rigs)",
+            "benchmarks/advise_bench.py's docstring; the page docs/do_i_need_the_refractive_model.md. Target "
+            "(issue 24): warm_s <= 5 s on a stereo rig, the fits included.",
+        ),
         ("benchmarks.plots", "run_plots", "plots", "Pictures", ""),
     ):
         try:

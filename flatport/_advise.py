@@ -15,7 +15,9 @@ each camera and cut at N_DEPTHS depths evenly spaced over depth_range (depth: z 
 the optical axis' coordinate): those points and their exact pixels are the truth. Each simplified model is
 evaluated on the same points: its reprojection error |model pixel - exact pixel| over the image and the depth
 range (median, 95th percentile, maximum, px; for a rig both cameras pooled), per depth, and per pixel (the map,
-worst over depth, of the first camera).
+worst over depth, of the first camera). The fitted models are fitted to another sample, the centres of FIT_GRID
+cells at the same depths (an even sample of the image: the corner grid over-weighs the borders, and a fit to it
+trades the median for the corners).
 
 The rows (those that apply; e.g. no glass row for a port without glass):
   exact          the model itself (the reference: error 0).
@@ -26,32 +28,40 @@ The rows (those that apply; e.g. no glass row for a port without glass):
                  `opencv_adapter`; all points as one non-planar view, so the pose is one rigid motion of the
                  camera, what a calibration in water converges to on perfect data: the rig's extrinsics absorb
                  it). The centre moves to where the pinhole fits best (behind the real one, by about (r-1) d).
+                 tests/test_advise.py: cv2.calibrateCamera on a random sample of the range agrees within 10 %.
   one_interface  the glass absorbed into a single interface (normal, distance, ratio refitted with the pose;
                  K and the lens held, as a housing calibration holds the in-air intrinsics).
   normal_on_axis the port's normal held on the optical axis (distance refitted with the pose; r and the
                  glass kept).
   steps_k        the exact model with k < its solver steps (no fit): the refrax solver stopped early.
-  midpoint       (rig) the exact model, triangulated by the common-normal midpoint instead of the refined
-                 (maximum-likelihood) point.
+  refined, midpoint  (rig) the exact model's two triangulations: maximum likelihood (the floor) and the
+                 common-normal midpoint.
+Pinhole models project through cv2.projectPoints (`opencv_adapter`: the pinhole user's call, equal to
+flatport's projection with r = 1), the refractive ones through `RefractiveCamera.project`.
 
-Errors in 3D (rig, with `stereo`): the left camera's sample points that the right camera sees, triangulated from
-their exact pixels with each model (refined, or the midpoint), give each model's bias b; the pixel noise sigma_px
-gives its covariance C (the refined point's Cramér–Rao bound, or the midpoint's propagated covariance). The error
-at sigma_px is sqrt(|b|^2 + tr C), the floor sqrt(tr C) of the exact model refined, the excess
-sqrt(error^2 - floor^2) (what the simplification adds; it is what tol_mm bounds), in % of the point's distance
-(3D) or of the length (segments between points SEGMENT_COLUMNS grid columns apart at one depth: a quarter of the
-field of view, 0.3 m at 1 m with f = 1000 px).
+Errors in 3D (rig, stereo not False): the left camera's sample points that the right camera sees. The exact
+model's refined triangulation of their exact pixels (through `stereo`) gives the floor: its covariance C at
+sigma_px, the Cramér–Rao bound. A simplified model's refined point from the same pixels, X_m, comes from
+CHORD_STEPS chord iterations started at the truth (Gauss-Newton with the exact model's Jacobian, by central
+differences of the projections): the model's maximum-likelihood point to second order in the model error
+(tests/test_advise.py checks it against `reconstruct.triangulate` with the model itself: within 5 % of the
+bias), at no compilation per model; its bias b = X_m - X, its covariance taken as C (the difference is of higher
+order). The midpoint's points and covariance (propagated to first order by central differences) come from
+`stereo`. The error at sigma_px is sqrt(|b|^2 + tr C), the floor sqrt(tr C), the excess sqrt(error^2 - floor^2)
+(what the simplification adds; it is what tol_mm bounds), in % of the point's distance (3D) or of the length
+(segments between points SEGMENT_COLUMNS grid columns apart at one depth: a quarter of the field of view, 0.3 m
+at 1 m with f = 1000 px).
 
 Tolerance. tol_px bounds the largest reprojection error over the image and the depth range, tol_mm the largest
 3D excess. With neither, tol_px = sigma_px / 3 (DEFAULT_TOL_FRACTION): a systematic error a third of the pixel
 noise adds 5 % to the total error, sqrt(1 + 1/9). The midpoint meets tol_px when its error stays within the
 same factor of the floor, sqrt(1 + (tol_px / sigma_px)^2), at the 95th percentile of the points.
 
-Cost. Each row's time is the public call with that model, measured in this run: `RefractiveCamera.project` of
-TIME_POINTS points for a camera (for the pinhole rows the same call with r = 1, flatport's pinhole), and for a
-rig `reconstruct.triangulate` of TIME_POINTS pairs (refined; the midpoint row: method="midpoint"). The
-recommendation is the cheapest model that meets the tolerance; a simplification counts as cheaper than the exact
-model only when it is at least MIN_SPEEDUP faster (a smaller difference is within the timing noise and buys
+Cost. Each row's time is the public call with that model on TIME_POINTS points (pairs), measured in this run
+(median of TIME_ROUNDS after a warm call): a camera model's projection (both cameras of a rig, summed), and
+for the triangulation rows `reconstruct.triangulate` (method "refined" with sigma_px, or "midpoint"). The
+cheapest model is the fastest that meets the tolerance; a simplification counts as cheaper than the exact model
+only when it is at least MIN_SPEEDUP faster (a smaller difference is within the timing noise and buys
 nothing). Errors come from noise-free data: they are the model's, not a noise draw's.
 """
 
@@ -76,6 +86,7 @@ PINHOLE_PORT_M = 2.0**-10
 _AXIS = np.array([0.0, 0.0, 1.0])
 FD_STEP_REL = 1e-6
 CHORD_STEPS = 3
+CENTRAL_FRACTION = 0.1  # a camera is central when its parallax stays under this fraction of the tolerance
 _TILT_FREE = 1e-12  # |n - axis| below this: the normal is already on the axis (no row)
 
 NAMES = {
@@ -748,6 +759,9 @@ def advise(
         triangulation = _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points)
 
     _judge(rows, tol_px, tol_mm, sigma)
+    central = _central_note(cams, depths, rows["pinhole_dist"], tol_px)
+    if central:
+        notes.append(central)
     ordered = [AdviceRow(**rows[k]) for k in rows]
     recommended = _cheapest([r for r in ordered if r.kind == "camera"])
     if triangulation is not None:
@@ -872,6 +886,29 @@ class _FirstOrder:
     covariance: np.ndarray
     lengths: np.ndarray
     sigma_lengths: np.ndarray
+
+
+def _central_note(cams, depths, best, tol_px):
+    """A note when every camera is central to within the tolerance: no glass and a port so near the centre
+    that the parallax of the (r - 1) d the rays' centre moves by, f (r - 1) d / z at the nearest depth, stays
+    under CENTRAL_FRACTION of the tolerance. Then every ray passes through one point, the refraction is a
+    distortion of a pinhole (radial when the normal is on the axis), and the best pinhole is limited only by
+    its distortion polynomial."""
+    limit = CENTRAL_FRACTION * (tol_px if tol_px is not None else best["max_px"])
+    parallax = [
+        float(np.max(np.asarray(c.K)[[0, 1], [0, 1]]))
+        * abs(float(c.port.ratio) - 1.0)
+        * float(c.port.distance)
+        for c in cams
+    ]
+    if any(c.port.n_layers for c in cams) or max(parallax) / float(depths[0]) > limit:
+        return ""
+    spread = f"{np.min(best['by_depth_max_px']):.3g} to {np.max(best['by_depth_max_px']):.3g} px"
+    return (
+        f"The camera centre is on the interface (d = {max(float(c.port.distance) for c in cams):.3g} m, no "
+        "glass): the refraction is a distortion of a pinhole, radial about the normal, so the best pinhole with "
+        f"distortion is limited only by its polynomial (largest error {spread} at every depth)."
+    )
 
 
 def _judge(rows, tol_px, tol_mm, sigma):

@@ -73,6 +73,7 @@ def test_radial_case_the_best_pinhole_fits_at_every_depth(radial):
     assert radial.row("pinhole_water").max_px > 100 * best.max_px
     assert "best pinhole + distortion stays within" in radial.summary()
     assert "the refractive model is not needed: the best pinhole + distortion" in radial.summary()
+    assert "camera centre is on the interface" in radial.summary()
 
 
 def test_5cm_port_needs_the_refractive_model(port5cm):
@@ -86,6 +87,7 @@ def test_5cm_port_needs_the_refractive_model(port5cm):
     assert port5cm.recommended == "exact" or port5cm.recommended.startswith("steps_")
     assert port5cm.row("exact").max_px < tol.ADVISE_EXACT_PX
     assert "the refractive model is needed" in port5cm.summary()
+    assert "camera centre" not in port5cm.summary()
 
 
 def test_best_pinhole_row_is_what_calibrate_camera_gives(cam5cm, port5cm):
