@@ -229,23 +229,25 @@ class Advice:
                         f"Cramér–Rao floor (95th percentile of the points; refined: 1x)."
                     )
                 continue
+            px = ""
             if self.tol_px is not None and r.by_depth_max_px is not None:
-                within = _spans(self.depths, r.by_depth_max_px <= self.tol_px)
-                if r.meets:
-                    out.append(
-                        f"The {r.name} stays within {self.tol_px:g} px over {span} (max {_g(r.max_px)} px)."
-                    )
+                ok = r.by_depth_max_px <= self.tol_px
+                within = _spans(self.depths, ok)
+                if np.all(ok):
+                    px = f"stays within {self.tol_px:g} px over {span} (max {_g(r.max_px)} px)"
                 elif within:
-                    out.append(
-                        f"The {r.name} stays within {self.tol_px:g} px {within} only (max {_g(r.max_px)} px "
-                        f"over {span})."
-                    )
+                    px = f"stays within {self.tol_px:g} px {within} only (max {_g(r.max_px)} px over {span})"
                 else:
-                    out.append(
-                        f"The {r.name} exceeds {self.tol_px:g} px at every depth of {span} (max {_g(r.max_px)} px)."
-                    )
-            elif r.meets:
-                out.append(f"The {r.name} meets the tolerance over {span}.")
+                    px = f"exceeds {self.tol_px:g} px at every depth of {span} (max {_g(r.max_px)} px)"
+            mm = ""
+            if self.tol_mm is not None and np.isfinite(r.excess3d_mm):
+                verb = (
+                    "adds" if r.excess3d_mm <= self.tol_mm else "but adds" if px and "stays" in px else "adds"
+                )
+                mm = f"{verb} {_g(r.excess3d_mm)} mm in 3D at most (tolerance {self.tol_mm:g} mm)"
+            clause = ", ".join(c for c in (px, mm) if c)
+            if clause:
+                out.append(f"The {r.name} {clause}: {'meets' if r.meets else 'does not meet'} the tolerance.")
         best = self.row(self.recommended)
         pinholes = [r for r in self.rows if r.key.startswith("pinhole") and r.meets]
         if not pinholes:
