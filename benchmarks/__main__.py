@@ -268,6 +268,14 @@ def _sections(args):
             "HTTP round trips to the local server on the rendered fish video (benchmarks/measure_bench.py's "
             "docstring defines the rows); targets (issue 21): curve <= 50 ms, snap <= 200 ms on 2 cores.",
         ),
+        (
+            "benchmarks.advise_bench",
+            "run_advise_bench",
+            "advise",
+            "Do I need the refractive model? (`flatport.advise` on the README's rigs)",
+            "benchmarks/advise_bench.py's docstring; the page docs/do_i_need_the_refractive_model.md. Target "
+            "(issue 24): warm_s <= 5 s on a stereo rig, the fits included.",
+        ),
         ("benchmarks.plots", "run_plots", "plots", "Pictures", ""),
     ):
         try:

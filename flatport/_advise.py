@@ -15,7 +15,9 @@ each camera and cut at N_DEPTHS depths evenly spaced over depth_range (depth: z 
 the optical axis' coordinate): those points and their exact pixels are the truth. Each simplified model is
 evaluated on the same points: its reprojection error |model pixel - exact pixel| over the image and the depth
 range (median, 95th percentile, maximum, px; for a rig both cameras pooled), per depth, and per pixel (the map,
-worst over depth, of the first camera).
+worst over depth, of the first camera). The fitted models are fitted to another sample, the centres of FIT_GRID
+cells at the same depths (an even sample of the image: the corner grid over-weighs the borders, and a fit to it
+trades the median for the corners).
 
 The rows (those that apply; e.g. no glass row for a port without glass):
   exact          the model itself (the reference: error 0).
@@ -26,32 +28,40 @@ The rows (those that apply; e.g. no glass row for a port without glass):
                  `opencv_adapter`; all points as one non-planar view, so the pose is one rigid motion of the
                  camera, what a calibration in water converges to on perfect data: the rig's extrinsics absorb
                  it). The centre moves to where the pinhole fits best (behind the real one, by about (r-1) d).
+                 tests/test_advise.py: cv2.calibrateCamera on a random sample of the range agrees within 10 %.
   one_interface  the glass absorbed into a single interface (normal, distance, ratio refitted with the pose;
                  K and the lens held, as a housing calibration holds the in-air intrinsics).
   normal_on_axis the port's normal held on the optical axis (distance refitted with the pose; r and the
                  glass kept).
   steps_k        the exact model with k < its solver steps (no fit): the refrax solver stopped early.
-  midpoint       (rig) the exact model, triangulated by the common-normal midpoint instead of the refined
-                 (maximum-likelihood) point.
+  refined, midpoint  (rig) the exact model's two triangulations: maximum likelihood (the floor) and the
+                 common-normal midpoint.
+Pinhole models project through cv2.projectPoints (`opencv_adapter`: the pinhole user's call, equal to
+flatport's projection with r = 1), the refractive ones through `RefractiveCamera.project`.
 
-Errors in 3D (rig, with `stereo`): the left camera's sample points that the right camera sees, triangulated from
-their exact pixels with each model (refined, or the midpoint), give each model's bias b; the pixel noise sigma_px
-gives its covariance C (the refined point's Cramér–Rao bound, or the midpoint's propagated covariance). The error
-at sigma_px is sqrt(|b|^2 + tr C), the floor sqrt(tr C) of the exact model refined, the excess
-sqrt(error^2 - floor^2) (what the simplification adds; it is what tol_mm bounds), in % of the point's distance
-(3D) or of the length (segments between points SEGMENT_COLUMNS grid columns apart at one depth: a quarter of the
-field of view, 0.3 m at 1 m with f = 1000 px).
+Errors in 3D (rig, stereo not False): the left camera's sample points that the right camera sees. The exact
+model's refined triangulation of their exact pixels (through `stereo`) gives the floor: its covariance C at
+sigma_px, the Cramér–Rao bound. A simplified model's refined point from the same pixels, X_m, comes from
+CHORD_STEPS chord iterations started at the truth (Gauss-Newton with the exact model's Jacobian, by central
+differences of the projections): the model's maximum-likelihood point to second order in the model error
+(tests/test_advise.py checks it against `reconstruct.triangulate` with the model itself: within 5 % of the
+bias), at no compilation per model; its bias b = X_m - X, its covariance taken as C (the difference is of higher
+order). The midpoint's points and covariance (propagated to first order by central differences) come from
+`stereo`. The error at sigma_px is sqrt(|b|^2 + tr C), the floor sqrt(tr C), the excess sqrt(error^2 - floor^2)
+(what the simplification adds; it is what tol_mm bounds), in % of the point's distance (3D) or of the length
+(segments between points SEGMENT_COLUMNS grid columns apart at one depth: a quarter of the field of view, 0.3 m
+at 1 m with f = 1000 px).
 
 Tolerance. tol_px bounds the largest reprojection error over the image and the depth range, tol_mm the largest
 3D excess. With neither, tol_px = sigma_px / 3 (DEFAULT_TOL_FRACTION): a systematic error a third of the pixel
 noise adds 5 % to the total error, sqrt(1 + 1/9). The midpoint meets tol_px when its error stays within the
 same factor of the floor, sqrt(1 + (tol_px / sigma_px)^2), at the 95th percentile of the points.
 
-Cost. Each row's time is the public call with that model, measured in this run: `RefractiveCamera.project` of
-TIME_POINTS points for a camera (for the pinhole rows the same call with r = 1, flatport's pinhole), and for a
-rig `reconstruct.triangulate` of TIME_POINTS pairs (refined; the midpoint row: method="midpoint"). The
-recommendation is the cheapest model that meets the tolerance; a simplification counts as cheaper than the exact
-model only when it is at least MIN_SPEEDUP faster (a smaller difference is within the timing noise and buys
+Cost. Each row's time is the public call with that model on TIME_POINTS points (pairs), measured in this run
+(median of TIME_ROUNDS after a warm call): a camera model's projection (both cameras of a rig, summed), and
+for the triangulation rows `reconstruct.triangulate` (method "refined" with sigma_px, or "midpoint"). The
+cheapest model is the fastest that meets the tolerance; a simplification counts as cheaper than the exact model
+only when it is at least MIN_SPEEDUP faster (a smaller difference is within the timing noise and buys
 nothing). Errors come from noise-free data: they are the model's, not a noise draw's.
 """
 
@@ -63,17 +73,20 @@ import numpy as np
 from . import _checks as checks
 from ._camera import RefractiveCamera
 from ._port import FlatPort
-from ._transforms import rotation_from_rvec
 
-GRID = (17, 13)  # pixels across and down the image (corners and borders included)
+GRID = (17, 13)  # pixels across and down the image (corners and borders included): the evaluation
+FIT_GRID = (16, 12)  # cells across and down the image, sampled at their centres: the fits
 N_DEPTHS = 9
 SEGMENT_COLUMNS = 4
-TIME_POINTS = 50_000
+TIME_POINTS = 1 << 14  # one block of the refined triangulation (reconstruct.CHUNK): one compiled shape
 TIME_ROUNDS = 3
 DEFAULT_TOL_FRACTION = 1.0 / 3.0
 MIN_SPEEDUP = 0.9  # a simplification is cheaper only if its time <= this x the exact model's
 PINHOLE_PORT_M = 2.0**-10
 _AXIS = np.array([0.0, 0.0, 1.0])
+FD_STEP_REL = 1e-6
+CHORD_STEPS = 3
+CENTRAL_FRACTION = 0.1  # a camera is central when its parallax stays under this fraction of the tolerance
 _TILT_FREE = 1e-12  # |n - axis| below this: the normal is already on the axis (no row)
 
 NAMES = {
@@ -82,6 +95,7 @@ NAMES = {
     "pinhole_dist": "best pinhole + distortion",
     "one_interface": "glass absorbed (one interface)",
     "normal_on_axis": "normal on the optical axis",
+    "refined": "refined triangulation",
     "midpoint": "midpoint triangulation",
 }
 
@@ -208,41 +222,47 @@ class Advice:
             if r.key == "exact":
                 continue
             if r.kind == "triangulation":
-                if np.isfinite(r.ratio3d_p95):
+                if r.key == "midpoint" and np.isfinite(r.ratio3d_p95):
                     verdict = "is enough" if r.meets else "is not enough"
                     out.append(
                         f"The midpoint triangulation {verdict}: its 3D error is {r.ratio3d_p95:.3g}x the "
                         f"Cramér–Rao floor (95th percentile of the points; refined: 1x)."
                     )
                 continue
+            px = ""
             if self.tol_px is not None and r.by_depth_max_px is not None:
-                within = _spans(self.depths, r.by_depth_max_px <= self.tol_px)
-                if r.meets:
-                    out.append(
-                        f"The {r.name} stays within {self.tol_px:g} px over {span} (max {_g(r.max_px)} px)."
-                    )
+                ok = r.by_depth_max_px <= self.tol_px
+                within = _spans(self.depths, ok)
+                if np.all(ok):
+                    px = f"stays within {self.tol_px:g} px over {span} (max {_g(r.max_px)} px)"
                 elif within:
-                    out.append(
-                        f"The {r.name} stays within {self.tol_px:g} px {within} only (max {_g(r.max_px)} px "
-                        f"over {span})."
-                    )
+                    px = f"stays within {self.tol_px:g} px {within} only (max {_g(r.max_px)} px over {span})"
                 else:
-                    out.append(
-                        f"The {r.name} exceeds {self.tol_px:g} px at every depth of {span} (max {_g(r.max_px)} px)."
-                    )
-            elif r.meets:
-                out.append(f"The {r.name} meets the tolerance over {span}.")
+                    px = f"exceeds {self.tol_px:g} px at every depth of {span} (max {_g(r.max_px)} px)"
+            mm = ""
+            if self.tol_mm is not None and np.isfinite(r.excess3d_mm):
+                verb = (
+                    "adds" if r.excess3d_mm <= self.tol_mm else "but adds" if px and "stays" in px else "adds"
+                )
+                mm = f"{verb} {_g(r.excess3d_mm)} mm in 3D at most (tolerance {self.tol_mm:g} mm)"
+            clause = ", ".join(c for c in (px, mm) if c)
+            if clause:
+                out.append(f"The {r.name} {clause}: {'meets' if r.meets else 'does not meet'} the tolerance.")
         best = self.row(self.recommended)
-        if self.recommended == "exact":
-            out.append(
-                f"Over {span} the refractive model is needed (no simplification meets the tolerance more cheaply)."
-            )
+        pinholes = [r for r in self.rows if r.key.startswith("pinhole") and r.meets]
+        if not pinholes:
+            out.append(f"Over {span} the refractive model is needed: no pinhole model meets the tolerance.")
         else:
+            names = " and the ".join(r.name for r in pinholes)
+            out.append(f"Over {span} the refractive model is not needed: the {names} meet(s) the tolerance.")
+        if self.recommended != "exact":
             ex = self.row("exact")
             out.append(
-                f"Recommended: the {best.name}, the cheapest model that meets the tolerance over {span} "
-                f"({1e3 * best.time_s:.3g} ms vs the exact model's {1e3 * ex.time_s:.3g} ms)."
+                f"Cheapest: the {best.name}, the fastest model that meets the tolerance over {span} "
+                f"({1e3 * best.time_s:.3g} ms vs the exact model's {1e3 * ex.time_s:.3g} ms, measured in this run)."
             )
+        else:
+            out.append("Cheapest: the exact model (no model that meets the tolerance is faster in this run).")
         if self.triangulation is not None:
             out.append(f"Triangulation: {self.triangulation}.")
         out += list(self.notes)
@@ -363,6 +383,23 @@ def _grid(image_size):
     return np.stack([u, v], axis=-1)  # (rows, cols, 2)
 
 
+def _cell_grid(image_size):
+    """The centres of FIT_GRID cells over the image (P, 2): an even sample of the image area, which the fits
+    weigh alike (the evaluation grid, corners and borders included, over-weighs the borders ~4x)."""
+    w, h = image_size
+    cu = (np.arange(FIT_GRID[0]) + 0.5) * (w - 1.0) / FIT_GRID[0]
+    cv = (np.arange(FIT_GRID[1]) + 0.5) * (h - 1.0) / FIT_GRID[1]
+    u, v = np.meshgrid(cu, cv)
+    return np.stack([u.ravel(), v.ravel()], axis=-1)
+
+
+def _fit_sample(cams, image_size, depths):
+    """Per camera: the points (M, 3) and their exact pixels (M, 2) that the simplified models are fitted to."""
+    pixels = _cell_grid(image_size)
+    out = [_scene(c, pixels, depths) for c in cams]
+    return [p[ok] for p, ok in out], [np.broadcast_to(pixels, ok.shape + (2,))[ok] for _, ok in out]
+
+
 def _scene(cam, pixels, depths):
     """Points (D, P, 3) in the camera frame at each depth z seen at `pixels` (P, 2), and validity (D, P)."""
     o, d, ok = (np.asarray(a) for a in cam.backproject_with_mask(pixels))
@@ -384,15 +421,31 @@ def _scene(cam, pixels, depths):
 
 @dataclasses.dataclass(frozen=True)
 class _Model:
-    """A camera model and the rigid pose of the truth's camera frame in its own: x_model = R x + t."""
+    """A camera model and the rigid pose of the truth's camera frame in its own: x_model = R x + t. A pinhole
+    (pinhole=True) projects through cv2.projectPoints (`opencv_adapter`), the call a pinhole's user makes: it
+    equals flatport's projection with r = 1 (tests/test_opencv_adapter.py) and needs no compilation."""
 
     camera: RefractiveCamera
     R: np.ndarray
     t: np.ndarray
     params: dict
+    pinhole: bool = False
 
     def project(self, points):
+        if self.pinhole:
+            from . import opencv_adapter
+
+            rvec = opencv_adapter.rodrigues(self.R)
+            return opencv_adapter.project_points(points, rvec, self.t, self.camera.K, self.camera.dist)
         return np.asarray(self.camera.project(points @ self.R.T + self.t))
+
+    def public_call(self, points):
+        """The call timed for this model: the public projection of `points` (truth frame) alone, the pose
+        applied beforehand for a refractive model (cv2.projectPoints takes it as rvec, tvec)."""
+        if self.pinhole:
+            return lambda: self.project(points)
+        moved = np.ascontiguousarray(points @ self.R.T + self.t)
+        return lambda: self.camera.project(moved)
 
 
 def _identity(camera, params=None):
@@ -400,8 +453,8 @@ def _identity(camera, params=None):
 
 
 def _pinhole(K, dist):
-    """flatport's pinhole: a camera behind a port of ratio 1 (no refraction). The port's distance only bounds
-    the points it sees (z > d): PINHOLE_PORT_M, 1 mm, far nearer than any scene."""
+    """flatport's pinhole: a camera behind a port of ratio 1 (no refraction), for the rig's triangulation. The
+    port's distance only bounds the points it sees (z > d): PINHOLE_PORT_M, 1 mm, far nearer than any scene."""
     return RefractiveCamera(K, dist, FlatPort(_AXIS, PINHOLE_PORT_M, 1.0))
 
 
@@ -414,7 +467,8 @@ def _water_K(cam):
 
 
 def _pinhole_water(cam):
-    return _identity(_pinhole(_water_K(cam), np.asarray(cam.dist)), {"K": _water_K(cam).tolist()})
+    K = _water_K(cam)
+    return _Model(_pinhole(K, np.asarray(cam.dist)), np.eye(3), np.zeros(3), {"K": K.tolist()}, pinhole=True)
 
 
 def _pinhole_dist(cam, points, pixels, image_size):
@@ -425,10 +479,10 @@ def _pinhole_dist(cam, points, pixels, image_size):
     d0[: min(5, np.asarray(cam.dist).size)] = np.asarray(cam.dist)[:5]
     fit = opencv_adapter.fit_pinhole(points, pixels, image_size, _water_K(cam), d0)
     K, dist = fit["K"], fit["dist"][:5]
-    R = np.asarray(rotation_from_rvec(fit["rvecs"][0]))
+    R = opencv_adapter.rodrigues(fit["rvecs"][0])
     params = {"K": K.tolist(), "dist": dist.tolist(), "rvec": fit["rvecs"][0].tolist()}
     params["tvec"] = fit["tvecs"][0].tolist()
-    return _Model(_pinhole(K, dist), R, fit["tvecs"][0], params)
+    return _Model(_pinhole(K, dist), R, fit["tvecs"][0], params, pinhole=True)
 
 
 def _least_squares(residual, x0):
@@ -439,7 +493,9 @@ def _least_squares(residual, x0):
 
 
 def _pose(x):
-    return np.asarray(rotation_from_rvec(x[:3])), np.asarray(x[3:6])
+    from . import opencv_adapter  # (numpy Rodrigues: the JAX one compiles its eager ops, seconds in all)
+
+    return opencv_adapter.rodrigues(x[:3]), np.asarray(x[3:6])
 
 
 def _tangent_basis(n):
@@ -668,8 +724,7 @@ def advise(
     grid = _grid(size)
     pixels = grid.reshape(-1, 2)
     scenes = [_scene(c, pixels, depths) for c in cams]
-    fit_points = [s[0][s[1]] for s in scenes]
-    fit_pixels = [np.broadcast_to(pixels, s[1].shape + (2,))[s[1]] for s in scenes]
+    fit_points, fit_pixels = _fit_sample(cams, size, depths)
     models, fit_s = _models(cams, fit_points, fit_pixels, size)
 
     rows = {}
@@ -679,7 +734,7 @@ def advise(
         by_depth = np.max(np.stack([np.nanmax(e, axis=1) for e in errs]), axis=0)
         worst = np.nanmax(errs[0], axis=0).reshape(GRID[1], GRID[0])
         tiled = [_tile(p, time_points) for p in fit_points]
-        t_call = _time_call(lambda per_cam=per_cam, tiled=tiled: per_cam[0].camera.project(tiled[0]))
+        t_call = sum(_time_call(m.public_call(p)) for m, p in zip(per_cam, tiled, strict=True))
         params = (
             per_cam[0].params
             if len(per_cam) == 1
@@ -706,10 +761,13 @@ def advise(
         triangulation = _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points)
 
     _judge(rows, tol_px, tol_mm, sigma)
+    central = _central_note(cams, depths, rows["pinhole_dist"], tol_px)
+    if central:
+        notes.append(central)
     ordered = [AdviceRow(**rows[k]) for k in rows]
     recommended = _cheapest([r for r in ordered if r.kind == "camera"])
     if triangulation is not None:
-        mid, ref = rows["midpoint"], rows["exact"]
+        mid, ref = rows["midpoint"], rows["refined"]
         fast = mid["time_s"] <= MIN_SPEEDUP * ref["time_s"]
         triangulation = "midpoint" if mid["meets"] and fast else "refined"
     return Advice(
@@ -739,9 +797,45 @@ def _stereo_default():
     return importlib.import_module("flatport.reconstruct").advise_stereo
 
 
+def _pixel_jacobian(cams, R, t, X):
+    """(N, 4, 3): d(left u, v, right u, v) / dX of the exact models at X (N, 3), left frame [px/m], by central
+    differences of the projections (step FD_STEP_REL x the point's distance: truncation ~1e-12 relative)."""
+    h = FD_STEP_REL * np.linalg.norm(X, axis=1)
+    cols = []
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = 1.0
+        step = h[:, None] * e[None, :]
+        hi, lo = X + step, X - step
+        pair = lambda P: np.concatenate(  # noqa: E731
+            [np.asarray(cams[0].project(P)), np.asarray(cams[1].project(P @ R.T + t))], axis=1
+        )
+        cols.append((pair(hi) - pair(lo)) / (2.0 * h[:, None]))
+    return np.stack(cols, axis=-1)
+
+
+def _model_point(model_pair, X, uv, J, R, t):
+    """The point a stereo model triangulates (refined) from the exact pixels uv (N, 4), by CHORD_STEPS chord
+    iterations from the truth X: X <- X - (J^T J)^-1 J^T (model pixels of X - uv), J the exact model's Jacobian
+    at the truth (the model's own differs from it by the model error: the fixed point differs from the model's
+    maximum-likelihood point by (model error) x (residual), second order). Truth's left frame, metres."""
+    ml, mr = model_pair
+    JtJ = np.einsum("nki,nkj->nij", J, J)
+    Xm = X
+    for _ in range(CHORD_STEPS):
+        pred = np.concatenate([ml.project(Xm), mr.project(Xm @ R.T + t)], axis=1)
+        g = np.einsum("nki,nk->ni", J, np.nan_to_num(pred - uv, nan=np.inf))
+        Xm = Xm - np.linalg.solve(JtJ, g[..., None])[..., 0]
+    return Xm
+
+
 def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points):
-    """Fill the 3D columns of every camera row (refined triangulation with that model) and add the midpoint row;
-    times become the triangulation's. Returns True."""
+    """Fill the 3D columns of every camera row and add the triangulation rows (refined, midpoint).
+
+    The exact model and the midpoint: `stereo` (the public triangulation). A simplified model: its refined
+    point by chord iterations (`_model_point`; tests/test_advise.py checks it against the triangulation with
+    the model itself), its covariance the exact model's (the floor; the difference is of higher order). This
+    keeps the triangulation's compilations to two, whatever the number of models."""
     R, t = extr
     pts, valid = scenes[0]
     X, uv_r, idx, segments = _stereo_scene(cams, R, t, pts, valid, size)
@@ -750,38 +844,73 @@ def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points
     pixels = _grid(size).reshape(-1, 2)
     D = valid.shape[0]
     uv_l = np.broadcast_to(pixels, (D,) + pixels.shape).reshape(-1, 2)[idx]
+    uv = np.concatenate([uv_l, uv_r], axis=1)
     L_true = np.linalg.norm(X[segments[:, 0]] - X[segments[:, 1]], axis=1)
     exact = _model_rig(models["exact"], R, t)
     base = stereo(exact, uv_l, uv_r, segments, method="refined", sigma_px=sigma, time_pairs=time_points)
-    floor = np.sqrt(np.trace(np.asarray(base.covariance), axis1=1, axis2=2))
+    cov = np.asarray(base.covariance)
+    floor = np.sqrt(np.trace(cov, axis1=1, axis2=2))
     floor_len = np.asarray(base.sigma_lengths) / L_true
     dist = np.linalg.norm(X, axis=1)
     common = dict(
         floor3d_pct=float(np.median(100 * floor / dist)), len_floor_pct=float(np.median(100 * floor_len))
     )
+    J = _pixel_jacobian(cams, R, t, X)
+    same = _identity(cams[0])
     for key, per_cam in models.items():
-        rig = exact if key == "exact" else _model_rig(per_cam, R, t)
-        out = (
-            base
-            if key == "exact"
-            else stereo(rig, uv_l, uv_r, segments, method="refined", sigma_px=sigma, time_pairs=time_points)
-        )
-        rows[key].update(_stereo_stats(out, per_cam[0], X, floor, segments, L_true, sigma), **common)
-        rows[key]["time_s"] = out.time_s
+        if key == "exact":
+            out = base
+        else:
+            Xm = _model_point(per_cam, X, uv, J, R, t)
+            lengths = np.linalg.norm(Xm[segments[:, 0]] - Xm[segments[:, 1]], axis=1)
+            out = _FirstOrder(Xm, cov, lengths, np.asarray(base.sigma_lengths))
+        rows[key].update(_stereo_stats(out, same, X, floor, segments, L_true, sigma), **common)
     mid = stereo(exact, uv_l, uv_r, segments, method="midpoint", sigma_px=sigma, time_pairs=time_points)
-    rows["midpoint"] = dict(
-        key="midpoint",
-        name=_name("midpoint"),
-        kind="triangulation",
-        fitted=False,
-        median_px=float("nan"),
-        p95_px=float("nan"),
-        max_px=float("nan"),
-        time_s=mid.time_s,
-        **_stereo_stats(mid, models["exact"][0], X, floor, segments, L_true, sigma),
-        **common,
-    )
+    for key, out in (("refined", base), ("midpoint", mid)):
+        rows[key] = dict(
+            key=key,
+            name=_name(key),
+            kind="triangulation",
+            fitted=False,
+            median_px=float("nan"),
+            p95_px=float("nan"),
+            max_px=float("nan"),
+            time_s=out.time_s,
+            **_stereo_stats(out, models["exact"][0], X, floor, segments, L_true, sigma),
+            **common,
+        )
     return True
+
+
+@dataclasses.dataclass(frozen=True)
+class _FirstOrder:
+    points: np.ndarray
+    covariance: np.ndarray
+    lengths: np.ndarray
+    sigma_lengths: np.ndarray
+
+
+def _central_note(cams, depths, best, tol_px):
+    """A note when every camera is central to within the tolerance: no glass and a port so near the centre
+    that the parallax of the (r - 1) d the rays' centre moves by, f (r - 1) d / z at the nearest depth, stays
+    under CENTRAL_FRACTION of the tolerance. Then every ray passes through one point, the refraction is a
+    distortion of a pinhole (radial when the normal is on the axis), and the best pinhole is limited only by
+    its distortion polynomial."""
+    limit = CENTRAL_FRACTION * (tol_px if tol_px is not None else best["max_px"])
+    parallax = [
+        float(np.max(np.asarray(c.K)[[0, 1], [0, 1]]))
+        * abs(float(c.port.ratio) - 1.0)
+        * float(c.port.distance)
+        for c in cams
+    ]
+    if any(c.port.n_layers for c in cams) or max(parallax) / float(depths[0]) > limit:
+        return ""
+    spread = f"{np.min(best['by_depth_max_px']):.3g} to {np.max(best['by_depth_max_px']):.3g} px"
+    return (
+        f"The camera centre is on the interface (d = {max(float(c.port.distance) for c in cams):.3g} m, no "
+        "glass): the refraction is a distortion of a pinhole, radial about the normal, so the best pinhole with "
+        f"distortion is limited only by its polynomial (largest error {spread} at every depth)."
+    )
 
 
 def _judge(rows, tol_px, tol_mm, sigma):

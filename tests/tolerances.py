@@ -206,3 +206,10 @@ MEASURE_LENGTH_SIGMAS = 1.0
 # pixel (FishVideo.flank): measured median 0.071 px, at most 0.225 px over the 30 frames (0.054 px in frame
 # 15, the test's; ZNCC scores 0.95-0.99); the bound, 0.5 px, is twice the worst frame's error.
 MEASURE_SNAP_PX = 0.5
+# The same pixels through the same function (advise's pinhole in water vs the pinhole_cost benchmark): rounding.
+ADVISE_SAME_PX_REL = 1e-9
+# The best pinhole row vs cv2.calibrateCamera on the test's own random sample of the depth range (issue 24: 10 %).
+ADVISE_CALIBRATE_CAMERA_REL = 0.10
+# A simplified model's triangulated point by chord iterations vs triangulate() with the model, relative to the
+# model's bias: the chord's fixed point differs by (model error) x (residual), second order.
+ADVISE_CHORD_REL = 0.05
