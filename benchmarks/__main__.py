@@ -187,6 +187,15 @@ def _sections(args):
             "",
         ),
         (
+            "benchmarks.calib_speed",
+            "run_calib_speed",
+            "calib_speed",
+            "Calibration speed: the public call in a new process (empty cache, filled cache, warm)",
+            "benchmarks/calib_speed.py's docstring defines the rows. cpu_seconds beside seconds: on the shared VM "
+            "read ratio_to_baseline (call / a numpy.hypot baseline timed just before, same process) and the CPU "
+            "seconds before the wall seconds.",
+        ),
+        (
             "benchmarks.scaling_bench",
             "run_scaling_bench",
             "scaling",

@@ -90,6 +90,17 @@ def _args_jvp(core, g, poses, args, targs):
 # ------------------------------------------------------------------------- the damped step, frame by frame
 
 
+def compression_basis(n, n_frames):
+    """(G + 6, n) tangents that read a block-arrow Jacobian whole: one per shared column (the first
+    G = n - 6 n_frames), then one per pose component k moving that component of every frame's pose at once
+    (a frame's rows depend on its own pose only, so each row sees its own frame's column)."""
+    G = n - 6 * n_frames
+    basis = np.zeros((G + 6, n))
+    basis[:G, :G] = np.eye(G)
+    basis[G:, G:] = np.tile(np.eye(6), n_frames)  # row k: component k of every frame's pose
+    return basis
+
+
 class FrameSchur(lx.AbstractLinearSolver):
     """Lineax solver for the damped Gauss-Newton step of a frame-structured least squares, by the Schur
     complement over the frames (as in bundle adjustment).
@@ -122,9 +133,7 @@ class FrameSchur(lx.AbstractLinearSolver):
         n = operator.in_structure().shape[0]
         V = self.n_frames
         G = n - 6 * V
-        basis = np.zeros((G + 6, n))
-        basis[:G, :G] = np.eye(G)
-        basis[G:, G:] = np.tile(np.eye(6), V)  # row k: component k of every frame's pose
+        basis = compression_basis(n, V)
         Jb, Db = self._parts(jax.vmap(operator.mv)(jnp.asarray(basis)))
         Jf = self._by_frame(Jb.T)  # (V, C R, G + 6)
         Jg, Jp = Jf[..., :G], Jf[..., G:]

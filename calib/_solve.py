@@ -16,7 +16,9 @@ import numpy as np
 import optimistix as optx
 from jax.flatten_util import ravel_pytree
 
-from ._blockjac import FrameSchur
+from flatport._config import kept_executable
+
+from ._blockjac import FrameSchur, compression_basis
 from ._params import tree_where_numpy
 from ._residuals import ResidualArgs, rig_residuals
 
@@ -80,13 +82,45 @@ CALIB_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 @partial(jax.jit, compiler_options=CALIB_COMPILER_OPTIONS)
 def _solve(args, tol):
-    fn, y0, unravel = _flat_residuals(args)
+    fn, y0, _ = _flat_residuals(args)
     solver = make_solver(tol, args.start.ref_from_board.shape[0], len(args.data.cameras))
     sol = optx.least_squares(fn, solver, y0, args=args, throw=False, max_steps=MAX_STEPS)
     # LM's state holds the residuals and the linearisation at the solution: returning them spares a residual
-    # and a Jacobian program (a compilation each) in every calibration
+    # and a Jacobian program (a compilation each) in every calibration. Flat arrays only (the parameters
+    # flattened, the result as its code), so that the traced program can be kept (`kept_executable`).
     f_info = sol.state.f_info
-    return unravel(sol.value), sol.result, sol.stats["num_steps"], f_info.residual, f_info.jac.as_matrix()
+    n_frames = args.start.ref_from_board.shape[0]
+    compressed = jax.vmap(f_info.jac.mv)(jnp.asarray(compression_basis(y0.shape[0], n_frames))).T
+    return sol.value, sol.result._value, sol.stats["num_steps"], f_info.residual, compressed
+
+
+# A new process loads the compiled solve from the persistent compilation cache without tracing it
+_solve_kept = kept_executable(_solve, CALIB_COMPILER_OPTIONS)
+
+
+def expand_jacobian(compressed, n_frames, n_cameras):
+    """The full (N, G + 6 V) Jacobian from its compressed columns (N, G + 6) (`compression_basis`): the shared
+    columns as they are, pose component k of frame v in the rows of frame v only (rows (C, V, R), camera-major)."""
+    N, width = compressed.shape
+    G = width - 6
+    J = np.zeros((N, G + 6 * n_frames))
+    J[:, :G] = compressed[:, :G]
+    frame = (np.arange(N) // (N // (n_cameras * n_frames))) % n_frames
+    rows = np.arange(N)
+    for k in range(6):
+        J[rows, G + 6 * frame + k] = compressed[:, G + k]
+    return J
+
+
+def _unravel_numpy(template, y):
+    """The flat vector y (numpy) as a tree of template's structure (ravel_pytree's order), numpy leaves."""
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    out, k = [], 0
+    for leaf in leaves:
+        n = int(np.size(leaf))
+        out.append(np.asarray(y[k : k + n], np.float64).reshape(np.shape(leaf)))
+        k += n
+    return jax.tree_util.tree_unflatten(treedef, out)
 
 
 @partial(jax.jit, compiler_options=CALIB_COMPILER_OPTIONS)
@@ -106,11 +140,17 @@ class Fit:
     def __init__(self, params, residuals, success, message, steps, seconds, jacobian=None):
         self.params = params
         self.residuals = residuals
-        self.jacobian = jacobian
+        self._jacobian = jacobian  # a matrix, or a callable that builds it (on first use)
         self.success = success
         self.message = message
         self.steps = steps
         self.seconds = seconds
+
+    @property
+    def jacobian(self):
+        if callable(self._jacobian):
+            self._jacobian = self._jacobian()
+        return self._jacobian
 
     @property
     def code(self):
@@ -133,12 +173,16 @@ def run_lm(args: ResidualArgs, loose=False, tolerances=None):
     args = jax.device_put(args)  # (jnp.asarray per leaf compiles a copy program per new shape)
     tl = LMTolerances() if tolerances is None else tolerances
     tol = np.array([tl.loose_rtol, tl.loose_atol] if loose else [tl.rtol, tl.atol])
-    params, result, steps, r, J = _solve(args, tol)
+    y, code, steps, r, J = _solve_kept(args, tol)
     to_np = lambda t: jax.tree_util.tree_map(np.asarray, t)  # noqa: E731
-    params = tree_where_numpy(to_np(args.free), to_np(params), to_np(args.start))
-    success = bool(result == optx.RESULTS.successful)
-    message = "" if success else optx.RESULTS[result]
-    return Fit(params, np.asarray(r), success, message, int(steps), time.perf_counter() - t0, np.asarray(J))
+    params = _unravel_numpy(args.start, np.asarray(y))
+    params = tree_where_numpy(to_np(args.free), params, to_np(args.start))
+    code = int(code)
+    success = code == int(optx.RESULTS.successful._value)
+    message = "" if success else optx.RESULTS._index_to_message[code]
+    V, C = int(np.shape(args.start.ref_from_board)[0]), len(args.data.cameras)
+    full = lambda: expand_jacobian(np.asarray(J), V, C)  # noqa: E731  (most fits never need it)
+    return Fit(params, np.asarray(r), success, message, int(steps), time.perf_counter() - t0, full)
 
 
 def jacobian(params, args):

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import equinox as eqx
 import jax
+import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
@@ -105,3 +106,122 @@ def cache_from_environment():
     """Enable the cache if FLATPORT_CACHE_DIR names a folder (how a dask worker inherits the CLI's cache)."""
     if os.environ.get(CACHE_ENV) and jax.config.jax_compilation_cache_dir is None:
         enable_compilation_cache()
+
+
+# ---------------------------------------------------------------- compiled programs kept whole
+
+AOT_FOLDER = "flatport-executables"
+_AOT_PACKAGES = ("jax", "jaxlib", "equinox", "lineax", "optimistix", "numpy")
+
+
+@functools.cache
+def _sources_digest(folders):
+    """sha256 of every .py file in `folders` (sorted) and the versions of the packages a trace depends on."""
+    import hashlib
+    from importlib.metadata import PackageNotFoundError, version
+
+    h = hashlib.sha256()
+    for folder in folders:
+        for path in sorted(Path(folder).glob("*.py")):
+            h.update(path.name.encode() + b"\0" + path.read_bytes())
+    for pkg in _AOT_PACKAGES:
+        try:
+            h.update(f"{pkg}={version(pkg)};".encode())
+        except PackageNotFoundError:
+            h.update(f"{pkg}=?;".encode())
+    return h.hexdigest()
+
+
+@functools.cache
+def _machine_digest():
+    """The backend, its devices and (CPU) the instruction set: an executable compiled for one machine must not
+    be loaded on another."""
+    import hashlib
+    import platform
+
+    flags = ""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            flags = next((line for line in fh if line.startswith("flags")), "")
+    except OSError:
+        pass
+    dev = jax.devices()[0]
+    text = f"{jax.default_backend()}|{dev.device_kind}|{len(jax.devices())}|{platform.machine()}|{flags}"
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def kept_executable(jitted, compiler_options=None):
+    """`jitted` (a jax.jit function of array pytrees returning a tuple of arrays), whose program a new process
+    loads instead of tracing it, while the persistent compilation cache is on (`enable_compilation_cache`).
+
+    JAX's persistent cache keeps the XLA executable, but finding it means tracing and lowering the function
+    again in every process, and for a large program (the calibration's Levenberg–Marquardt solve) that costs
+    several times the solve itself. Here the traced program (`jax.export`, StableHLO) is kept in the cache
+    folder (`AOT_FOLDER`) under a key of the call's structure and shapes, the source of the function's
+    package and of the core, the versions of JAX and the solvers, and the machine; a later process reads it
+    back and compiles it, which the persistent cache answers. A changed source or version is a new key (the
+    old file is just not read again; the folder may be deleted at any time). With the cache off, or if
+    anything in this path fails, the call is the plain `jitted` one. compiler_options: `jitted`'s own.
+    """
+    import hashlib
+    import sys
+
+    module = sys.modules[jitted.__wrapped__.__module__]
+    folders = tuple(sorted({str(Path(module.__file__).parent), str(Path(__file__).parent)}))
+    name = f"{jitted.__wrapped__.__module__}.{jitted.__wrapped__.__qualname__}"
+    loaded = {}
+
+    def call(*args):
+        cache = jax.config.jax_compilation_cache_dir
+        if cache is None:
+            return jitted(*args)
+        leaves, treedef = jax.tree_util.tree_flatten(args)
+        avals = tuple((tuple(np.shape(x)), str(np.result_type(x)), _weak(x)) for x in leaves)
+        key = hashlib.sha256(
+            repr((name, str(treedef), avals, _sources_digest(folders), _machine_digest())).encode()
+        ).hexdigest()[:32]
+        program = loaded.get(key)
+        if program is None:
+            path = Path(cache) / AOT_FOLDER / f"{key}.bin"
+            program = _load_or_export(jitted, treedef, leaves, path, compiler_options or {})
+            if program is None:
+                return jitted(*args)
+            loaded[key] = program
+        return program(*leaves)
+
+    return call
+
+
+def _weak(x):
+    return bool(getattr(x, "weak_type", False))
+
+
+def _load_or_export(jitted, treedef, leaves, path, compiler_options):
+    """A jitted function of the flat `leaves` running jitted(*args): its program read from `path`, else traced
+    (`jax.export`) and written there; None when it cannot be exported."""
+    from jax import export
+
+    try:
+        if path.exists():
+            return jax.jit(
+                export.deserialize(bytearray(path.read_bytes())).call, compiler_options=compiler_options
+            )
+    except Exception:  # noqa: BLE001  (a damaged or foreign file: export again)
+        pass
+
+    def flat(*xs):
+        # the plain function: an inner jit may not carry compile options
+        return tuple(jitted.__wrapped__(*jax.tree_util.tree_unflatten(treedef, xs)))
+
+    try:
+        exported = export.export(jax.jit(flat))(*leaves)
+    except Exception:  # noqa: BLE001  (not exportable: the plain call)
+        return None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_bytes(exported.serialize())
+        os.replace(tmp, path)  # atomic: a concurrent process reads the whole file or none
+    except Exception:  # noqa: BLE001  (a read-only folder, no flatbuffers: not kept)
+        pass
+    return jax.jit(exported.call, compiler_options=compiler_options)

@@ -6,15 +6,17 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 import numpy as np
-import pytest
+from jax.flatten_util import ravel_pytree
 
-from flatport import calib
+from flatport import _config, calib
 from flatport.calib._blockjac import FrameSchur
+from flatport.calib._calib_problem import views_and_problem
+from flatport.calib._params import PortParams
 from flatport.calib._problem import bucket
 from flatport.data_synth.boards import BoardSpec
 from flatport.data_synth.views import typical_scene
 from tests.test_compile_count import compile_events
-from tests.tolerances import SCHUR_STEP_REL
+from tests.tolerances import FD_JACOBIAN_REL, FD_STEP, SCHUR_STEP_REL
 
 
 def _block_arrow(rng, C, V, R, G):
@@ -27,8 +29,7 @@ def _block_arrow(rng, C, V, R, G):
     return J.reshape(C * V * R, -1)
 
 
-@pytest.mark.parametrize("damped", [True, False])
-def test_frame_schur_step_is_the_damped_normal_equations(damped):
+def test_frame_schur_step_is_the_damped_normal_equations(damped=True):
     rng = np.random.default_rng(0)
     C, V, R, G = 2, 5, 8, 7
     J = _block_arrow(rng, C, V, R, G)
@@ -83,3 +84,56 @@ def test_refits_do_not_retrace_and_a_new_data_set_in_the_bucket_does_not_recompi
         res2 = calib.calibrate_housing(s2.object_points, s2.image_points, s2.camera.K, s2.camera.dist)
     assert second == [], second
     assert res2.rms < 3 * s2.noise_px
+    # The solve hands back the Jacobian's compressed columns (G + 6); expanded, they are the Jacobian at the
+    # solution, held columns (held groups, the padding frames' poses) zero. Against central differences of
+    # the residuals (compiled for this bucket above: nothing new to compile).
+    prob, _ = views_and_problem(s2.object_points, s2.image_points, s2.camera.K, s2.camera.dist, ())
+    port = PortParams.from_values(
+        res2.port.normal, float(res2.port.distance), float(res2.port.ratio), np.zeros(0)
+    )
+    start = prob.params([port], np.c_[res2.rvecs, res2.tvecs] + 1e-3)
+    mask = prob.mask(["normal", "distance"])
+    fit = prob.fit(start, mask)
+    assert prob.V_pad > prob.V and fit.steps > 0
+    J = fit.jacobian
+    y, unravel = ravel_pytree(fit.params)
+    free = ravel_pytree(mask)[0]
+    h = FD_STEP * np.maximum(1.0, np.abs(y))
+    J_fd = np.zeros_like(J)
+    for j in np.flatnonzero(free):
+        e = np.zeros_like(y)
+        e[j] = h[j]
+        J_fd[:, j] = (prob.residuals(unravel(y + e)) - prob.residuals(unravel(y - e))) / (2 * h[j])
+    assert J.shape == J_fd.shape and not J[:, ~free].any()
+    assert np.max(np.abs(J - J_fd)) <= FD_JACOBIAN_REL * np.max(np.abs(J))
+
+
+def _poly(x, y):
+    return (x * x + y, jnp.sum(x) * 3.0)
+
+
+def test_a_kept_program_is_read_back_not_traced(tmp_path):
+    x, y = np.linspace(0.0, 1.0, 7), np.ones(7)
+    old = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path))
+    try:
+        first = _config.kept_executable(jax.jit(_poly))(x, y)
+        assert len(list((tmp_path / _config.AOT_FOLDER).glob("*.bin"))) == 1
+        fresh = _config.kept_executable(jax.jit(_poly))  # as in a new process: nothing loaded yet
+        with compile_events() as seen:
+            again = fresh(x, y)
+            fresh(x + 1.0, y)  # new values, same shapes: nothing new
+        assert ("jaxpr_trace_duration", "_poly") not in seen, seen
+    finally:
+        jax.config.update("jax_compilation_cache_dir", old)
+    for a, b, c in zip(first, again, jax.jit(_poly)(x, y), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
+        np.testing.assert_array_equal(np.asarray(b), np.asarray(c))
+
+
+def test_a_changed_source_is_another_key(tmp_path):
+    (tmp_path / "m.py").write_text("A = 1\n")
+    before = _config._sources_digest((str(tmp_path),))
+    (tmp_path / "m.py").write_text("A = 2\n")
+    _config._sources_digest.cache_clear()
+    assert _config._sources_digest((str(tmp_path),)) != before

@@ -167,3 +167,9 @@ HOST_TWIN_REL = 16 * EPS
 # damped normal equations of a random block-arrow Jacobian (condition ~1e2): both are Cholesky-based in float64,
 # so they agree to round-off times the condition (measured ~1e-14 of the largest entry).
 SCHUR_STEP_REL = 1e-10
+
+# --- test_engine.py: a fit's Jacobian (the solve's compressed columns, expanded) against central differences
+# of the residuals, step FD_STEP * max(1, |y_j|): truncation ~h^2 and rounding ~1e-16 |r| / h leave ~1e-7 of the
+# largest entry (measured below 1e-7); a wrong column (another frame's pose) is off by the whole entry.
+FD_STEP = 1e-6
+FD_JACOBIAN_REL = 1e-5

@@ -1,0 +1,134 @@
+"""Calibration speed as a user meets it (issue 25, point 6): the public call in a new process.
+
+Every measurement is a fresh child process (`python -c`), so "empty cache" is the very first call on a machine
+(a new, empty persistent compilation cache: everything compiles), "filled cache" the first call of a later
+process with that cache (`flatport.enable_compilation_cache`, the CLI's default: the compiled solve is loaded,
+not rebuilt) and "warm" a later call in the same process. Imports and the scene are timed apart. Each call is
+preceded in the same child by a baseline: a fixed numpy workload (numpy.hypot over 2^22 doubles, one read and
+one write; the public_speed section's baseline) timed just before it, 5 times, median. `ratio_to_baseline` is
+call time / baseline time, which a loaded machine changes far less than the seconds: read it first.
+
+Rows: AquaCal's scenario (2 cameras above one water surface, 10 ChArUco frames; `calibrate_rig(shared_port=True,
+ratio=1.333)`, rig_bench's timed model); the typical 20 views through one
+interface and through a 6 mm glass slab (same views); the typical scene at 20, 40 and 100 views (warm, the
+model selection on: the public call's default).
+"""
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+CASES = {
+    "aquacal": "AquaCal's scenario: calibrate_rig(shared_port=True, ratio=1.333), 2 cameras, 10 frames",
+    "typical20": "typical scene, 20 views, one interface: calibrate_housing",
+    "typical20_slab": "typical scene, the same 20 views through a 6 mm glass slab: calibrate_housing(layers=...)",
+    "typical40": "typical scene, 40 views: calibrate_housing",
+    "typical100": "typical scene, 100 views: calibrate_housing",
+}
+
+
+def _case(name):
+    """(callable) the public call of case `name`, its scene built here (outside the timing)."""
+    from flatport import calib
+    from flatport.data_synth.multicam import aquacal_minimal_scene
+    from flatport.data_synth.views import typical_scene
+
+    if name == "aquacal":
+        s = aquacal_minimal_scene(42)
+        return lambda: calib.calibrate_rig(s.in_air, s.frames, shared_port=True, ratio=1.333)
+    views = {"typical20": 20, "typical20_slab": 20, "typical40": 40, "typical100": 100}[name]
+    s = typical_scene(3, n_views=views)
+    kw = dict(layers=((0.006, 1.49),)) if name == "typical20_slab" else {}
+    return lambda: calib.calibrate_housing(s.object_points, s.image_points, s.K, s.dist, **kw)
+
+
+def _baseline():
+    import time
+
+    x = np.linspace(1.0, 2.0, 1 << 22)
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        np.hypot(x, x)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def _child_main(name, cache_dir, repeats):
+    """In a fresh process: the first call (and `repeats` later ones) of case `name`; prints one JSON line."""
+    import time
+
+    t0 = time.perf_counter()
+    import flatport
+
+    if cache_dir:
+        flatport.enable_compilation_cache(cache_dir)
+    t_import = time.perf_counter() - t0
+    call = _case(name)
+    out = dict(seconds_import=t_import)
+    for k in range(1 + repeats):
+        base = _baseline()
+        c0, t1 = time.process_time(), time.perf_counter()
+        res = call()
+        seconds, cpu = time.perf_counter() - t1, time.process_time() - c0
+        key = "first" if k == 0 else f"later{k}"
+        out[key] = dict(seconds=seconds, cpu_seconds=cpu, baseline_s=base, ratio_to_baseline=seconds / base)
+    out["rms_px"] = float(res.rms)
+    out["lm_steps"] = int(res.num_steps)
+    print(json.dumps(out), flush=True)
+
+
+def _run_child(name, cache_dir, repeats=0):
+    code = f"from benchmarks.calib_speed import _child_main; _child_main({name!r}, {cache_dir!r}, {repeats})"
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {k: v for k, v in os.environ.items() if k != "FLATPORT_CACHE_DIR"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, env=env)
+    if out.returncode != 0:
+        return dict(status=f"failed: {out.stderr[-400:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def run_calib_speed(out_dir=None, quick=False, log=print):
+    """One row per (case, call kind): empty cache, filled cache, warm (median of the later calls)."""
+    del out_dir
+    names = ("aquacal", "typical20", "typical20_slab") if quick else tuple(CASES)
+    repeats = 2 if quick else 3
+    rows = []
+    for name in names:
+        with tempfile.TemporaryDirectory(prefix="calib-speed-cache-") as cache:
+            log(f"[calib_speed] {name}: empty cache")
+            empty = _run_child(name, cache)
+            log(f"[calib_speed] {name}: filled cache, then warm")
+            filled = _run_child(name, cache, repeats)
+        for kind, m, key in (("empty cache", empty, "first"), ("filled cache", filled, "first")):
+            rows.append(_record(name, kind, m, [key]))
+        rows.append(_record(name, "warm", filled, [f"later{k}" for k in range(1, repeats + 1)]))
+    by = {(r.get("case_key"), r["call"]): r for r in rows}
+    for case, ref in (
+        ("typical20_slab", "typical20"),
+        ("typical40", "typical20"),
+        ("typical100", "typical20"),
+    ):
+        for kind in ("filled cache", "warm"):
+            a, b = by.get((case, kind)), by.get((ref, kind))
+            if a and b and "ratio_to_baseline" in a and "ratio_to_baseline" in b:
+                a[f"over_{ref}"] = a["ratio_to_baseline"] / b["ratio_to_baseline"]
+    return rows
+
+
+def _record(name, kind, m, keys):
+    """A table row: the medians over the calls `keys` of the child's measurement `m`."""
+    row = dict(case=CASES[name], call=kind)
+    if "status" in m:
+        return row | dict(status=m["status"])
+    calls = [m[k] for k in keys if k in m]
+    for field in ("seconds", "cpu_seconds", "baseline_s", "ratio_to_baseline"):
+        row[field] = float(np.median([c[field] for c in calls]))
+    row["seconds_import"] = m["seconds_import"]
+    row["lm_steps"], row["rms_px"] = m["lm_steps"], m["rms_px"]
+    row["case_key"] = name
+    return row
