@@ -59,12 +59,13 @@ def with_views(view_counts=(5, 10, 20, 40), log=print):
         t0 = time.perf_counter()
         calib.calibrate_housing(*args, select=False)
         cold = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = calib.calibrate_housing(*args, select=False)
-        warm = time.perf_counter() - t0
+        warm, cpu = time.perf_counter() - t0, time.process_time() - c0
         rows.append(
             {
                 "views": v,
+                "cpu_seconds_warm": cpu,
                 "corners": int(sum(len(o) for o in scene.object_points)),
                 "seconds_first_call": cold,
                 "seconds_warm": warm,
@@ -80,5 +81,5 @@ def run_scaling_bench(out_dir, quick=False):
     sizes = (1_000, 10_000, 100_000, 1_000_000) if quick else (1_000, 10_000, 100_000, 1_000_000, 10_000_000)
     return {
         "with_N": with_n(sizes),
-        "calibration_with_views": with_views((5, 10) if quick else (5, 10, 20, 40)),
+        "calibration_with_views": with_views((5, 10) if quick else (5, 10, 20, 40, 100)),
     }

@@ -176,7 +176,7 @@ def kept_executable(jitted, compiler_options=None):
         if cache is None:
             return jitted(*args)
         leaves, treedef = jax.tree_util.tree_flatten(args)
-        avals = tuple((tuple(np.shape(x)), str(np.result_type(x)), _weak(x)) for x in leaves)
+        avals = tuple((tuple(np.shape(x)), str(_dtype(x)), _weak(x)) for x in leaves)
         key = hashlib.sha256(
             repr((name, str(treedef), avals, _sources_digest(folders), _machine_digest())).encode()
         ).hexdigest()[:32]
@@ -190,6 +190,10 @@ def kept_executable(jitted, compiler_options=None):
         return program(*leaves)
 
     return call
+
+
+def _dtype(x):
+    return x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype
 
 
 def _weak(x):

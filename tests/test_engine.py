@@ -2,6 +2,8 @@
 damped step solved frame by frame (`_blockjac.FrameSchur`, the Schur complement over the board poses), compiled
 once per bucket of shapes and not retraced for other masks, tolerances or data sets of the same bucket."""
 
+import contextlib
+
 import jax
 import jax.numpy as jnp
 import lineax as lx
@@ -70,7 +72,24 @@ def _scene(seed, n_views):
     return typical_scene(seed, n_views=n_views, board=_BOARD)
 
 
+@contextlib.contextmanager
+def _cache_folder(path):
+    """JAX's compilation cache folder set to `path` (None: off) inside the block: the CLI's tests turn it on
+    for the rest of their process, and with it the calibration runs its kept program (`kept_executable`)."""
+    old = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", None if path is None else str(path))
+    try:
+        yield
+    finally:
+        jax.config.update("jax_compilation_cache_dir", old)
+
+
 def test_refits_do_not_retrace_and_a_new_data_set_in_the_bucket_does_not_recompile():
+    with _cache_folder(None):
+        _refits_and_a_new_data_set()
+
+
+def _refits_and_a_new_data_set():
     s1 = _scene(1, 9)
     with compile_events() as first:
         res = calib.calibrate_housing(s1.object_points, s1.image_points, s1.camera.K, s1.camera.dist)
@@ -114,9 +133,10 @@ def _poly(x, y):
 
 def test_a_kept_program_is_read_back_not_traced(tmp_path):
     x, y = np.linspace(0.0, 1.0, 7), np.ones(7)
-    old = jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path))
-    try:
+    # JAX decides once per process, at its first compilation, whether its persistent cache is used: take that
+    # decision before pointing the cache folder here, so that nothing else of this process is cached in it
+    jax.jit(lambda a: a + 1.0)(1.0)
+    with _cache_folder(tmp_path):
         first = _config.kept_executable(jax.jit(_poly))(x, y)
         assert len(list((tmp_path / _config.AOT_FOLDER).glob("*.bin"))) == 1
         fresh = _config.kept_executable(jax.jit(_poly))  # as in a new process: nothing loaded yet
@@ -124,8 +144,6 @@ def test_a_kept_program_is_read_back_not_traced(tmp_path):
             again = fresh(x, y)
             fresh(x + 1.0, y)  # new values, same shapes: nothing new
         assert ("jaxpr_trace_duration", "_poly") not in seen, seen
-    finally:
-        jax.config.update("jax_compilation_cache_dir", old)
     for a, b, c in zip(first, again, jax.jit(_poly)(x, y), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
         np.testing.assert_array_equal(np.asarray(b), np.asarray(c))

@@ -169,7 +169,7 @@ HOST_TWIN_REL = 16 * EPS
 SCHUR_STEP_REL = 1e-10
 
 # --- test_engine.py: a fit's Jacobian (the solve's compressed columns, expanded) against central differences
-# of the residuals, step FD_STEP * max(1, |y_j|): truncation ~h^2 and rounding ~1e-16 |r| / h leave ~1e-7 of the
-# largest entry (measured below 1e-7); a wrong column (another frame's pose) is off by the whole entry.
+# of the residuals, step FD_STEP * max(1, |y_j|): measured 8.9e-11 of the largest entry (5.4e-11 at step 1e-5,
+# 1.0e-9 at 1e-7, where rounding takes over); a wrong column (another frame's pose) is off by a whole entry.
 FD_STEP = 1e-6
-FD_JACOBIAN_REL = 1e-5
+FD_JACOBIAN_REL = 1e-8
