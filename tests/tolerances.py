@@ -213,3 +213,9 @@ ADVISE_CALIBRATE_CAMERA_REL = 0.10
 # A simplified model's triangulated point by chord iterations vs triangulate() with the model, relative to the
 # model's bias: the chord's fixed point differs by (model error) x (residual), second order.
 ADVISE_CHORD_REL = 0.05
+
+# --- test_engine.py: a fit's Jacobian (the solve's compressed columns, expanded) against central differences
+# of the residuals, step FD_STEP * max(1, |y_j|): measured 8.9e-11 of the largest entry (5.4e-11 at step 1e-5,
+# 1.0e-9 at 1e-7, where rounding takes over); a wrong column (another frame's pose) is off by a whole entry.
+FD_STEP = 1e-6
+FD_JACOBIAN_REL = 1e-8
