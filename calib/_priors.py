@@ -31,7 +31,8 @@ PRIOR_GROUPS = ("distance", "ratio", "thickness")
 # added (almost) nothing. A prior the views contradict: |estimate - mean| / sd above this.
 FROM_PRIOR_RTOL = 0.10
 CONTRADICTED_SIGMAS = 3.0
-_KIND = {"distance": 1, "ratio": 2}  # 0 never used; thickness<i>: 2 (stored as logs, like the ratio)
+PRIOR_BUCKET = 8
+_KIND = {"distance": 1, "ratio": 2}  # 0: a padding row; thickness<i>: 2 (stored as logs, like the ratio)
 
 
 class PriorRows(NamedTuple):
@@ -57,6 +58,12 @@ def prior_residuals(params, rows):
 def prior_width(n_priors):
     """Rows each (camera, frame) block gains for n_priors priors: an even count, so a block stays (M', 2)."""
     return 2 * ((int(n_priors) + 1) // 2)
+
+
+def _bucket(n):
+    """The priors' rows are padded (scale 0) to a multiple of PRIOR_BUCKET: one compiled program serves any
+    number of priors up to it."""
+    return PRIOR_BUCKET * max(1, -(-int(n) // PRIOR_BUCKET))
 
 
 def with_prior_rows(r, prior):
@@ -129,12 +136,24 @@ def prior_rows(params, port_cameras, priors, sigma_px):
         else:
             index.append(int(np.ravel(port.log_thickness)[int(g[9:])]))
         kind.append(_KIND.get(g, 2))
+    pad = _bucket(len(priors)) - len(priors)  # rows of scale 0: residual 0, no column moved
     return PriorRows(
-        np.asarray(index, np.int32),
-        np.asarray(kind, np.int32),
-        np.asarray([m for *_, m, _ in priors], np.float64),
-        np.asarray([sigma_px / sd for *_, sd in priors], np.float64),
+        np.asarray(index + [0] * pad, np.int32),
+        np.asarray(kind + [0] * pad, np.int32),
+        np.asarray([m for *_, m, _ in priors] + [0.0] * pad, np.float64),
+        np.asarray([sigma_px / sd for *_, sd in priors] + [0.0] * pad, np.float64),
     )
+
+
+def prior_z(value, mean, sd, std_post):
+    """The standardised residual of a prior term at the fit: (value - mean) / sqrt(sd^2 - std_post^2), the
+    residual over its own standard deviation (std_post: the posterior sigma, priors included). For a linear
+    Gaussian model it equals (views' estimate - mean) / sqrt(sd_views^2 + sd^2), the disagreement of views and
+    prior in their joint sigma; 0 where the views add nothing (std_post >= sd)."""
+    var = sd**2 - min(float(std_post), sd) ** 2
+    if not (np.isfinite(var) and var > 1e-12 * sd**2):
+        return 0.0
+    return float((value - mean) / np.sqrt(var))
 
 
 def parse_prior_args(items):

@@ -39,7 +39,7 @@ from ._rig_select import (
 )
 from ._rig_start import coarse_search, pinhole_views
 from ._stages import HUBER_K, IRLS_PASSES, REJECT_CHI2, REJECT_PASSES, mad_sigma
-from ._start import fit_off_the_floor
+from ._start import MAX_ESCAPES
 from ._threads import single_threaded_blas
 
 # A fit whose d ends on its floor is fitted again from d = 1 mm (kept if lower): there the cost's
@@ -245,26 +245,25 @@ def calibrate_rig(cameras, frames, options=None, *, shared_port=False, ports=Non
 
 
 def _fit_above_floor(prob, start, free, weights, loose):
-    """prob.fit with the groups `free` ({port: groups}); a port whose d ends on its floor is refitted from d =
-    `FLOOR_RESTART_M`, kept if lower (a fit that stepped there from a poor start, not a minimum on the bound:
-    `_start.fit_off_the_floor`, as mono's `_start_fit.fit_floor`)."""
+    """prob.fit with the groups `free` ({port: groups}); the ports whose d ends on its floor are refitted from
+    d = `FLOOR_RESTART_M`, kept if lower (a fit that stepped there from a poor start, not a minimum on the
+    bound), at most `_start.MAX_ESCAPES` times: mono's `_start.fit_off_the_floor` for every port at once (one
+    fit per try, not one per port)."""
     mask = prob.mask(free)
-
-    def fit_fn(p):
-        return prob.fit(p, mask, weights, loose)
-
-    fit = None
-    for k, gs in free.items():
-        if "distance" in gs:
-            fit, _ = fit_off_the_floor(
-                fit_fn,
-                start if fit is None else fit.params,
-                lambda p, k=k: float(get_group(p, "distance", k)),
-                lambda p, d, k=k: with_group(p, "distance", d, k),
-                DISTANCE_FLOOR,
-                FLOOR_RESTART_M,
-            )
-    return fit_fn(start) if fit is None else fit
+    fit = prob.fit(start, mask, weights, loose)
+    ports = [k for k, gs in free.items() if "distance" in gs]
+    for _ in range(MAX_ESCAPES):
+        low = [k for k in ports if float(get_group(fit.params, "distance", k)) <= DISTANCE_FLOOR]
+        if not low:
+            break
+        params = fit.params
+        for k in low:
+            params = with_group(params, "distance", FLOOR_RESTART_M, k)
+        alt = prob.fit(params, mask, weights, loose)
+        if not alt.ssr < fit.ssr:
+            break  # the views' best d is on the bound: from above the fit comes back no lower
+        fit = alt
+    return fit
 
 
 def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts):

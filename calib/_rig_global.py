@@ -23,14 +23,14 @@ import flatport
 
 from ._model_select import AT_BOUND_FLOORS, nearest_corner_depth
 from ._params import DISTANCE_FLOOR, natural_values, with_group
-from ._priors import CONTRADICTED_SIGMAS, FROM_PRIOR_RTOL
+from ._priors import CONTRADICTED_SIGMAS, FROM_PRIOR_RTOL, prior_z
 from ._rig_input import rig_cameras
 from ._rig_select import label_of
 from ._rig_start import feasible
 
 # Multi-start: d at these fractions of the nearest seen target point's depth along the port's normal (less
 # the slabs); a start within START_SKIP_RTOL of the current d with the same normal is the current fit.
-START_FRACTIONS = (0.02, 0.15, 0.4, 0.7, 0.9)
+START_FRACTIONS = (0.05, 0.3, 0.7)
 START_SKIP_RTOL = 0.25
 # A start's fit replaces the best when its chi^2 (SSR / sigma^2, sigma from the best fit) is lower by this
 # (`_start.AGREE_CHI2`: two fits closer than that reached one minimum).
@@ -161,7 +161,9 @@ def settle_floors(prob, fit, free, weights, sigma):
                 ok = [i for i in range(len(fits)) if valid_cameras(prob, fits[i].params)]
                 if ok:
                     fit, raised = fits[ok[0]], profile[ok[0]][0]
-            notes[k] = dict(profile=profile, rises=not lower, raised_to=raised)
+            # rises: somewhere above the floor the cost is higher by more than the margin, and nowhere lower
+            rises = not lower and any(dl > BETTER_CHI2 for _, dl in profile)
+            notes[k] = dict(profile=profile, rises=rises, raised_to=raised)
         if not moved:
             break
     return fit, notes
@@ -182,20 +184,24 @@ def mark_priors(prob, verdicts, priors, unc, fit, floor_notes):
                 f"at d's floor this port's camera is no valid camera (a corner it saw does not project), so d "
                 f"is raised to {note['raised_to'] * 1e3:.3g} mm, the lowest valid point of its profile"
             )
-        else:
+        elif note["rises"]:
             why = f"the cost profiled away from the bound rises (delta chi^2 at {pts})"
+        else:  # no minimum on the bound: the profile is flat (or fell by less than the restart's margin)
+            why = f"the cost profiled away from the bound does not rise (delta chi^2 at {pts})"
+            if v.kind == "at_bound":
+                v = dataclasses.replace(v, kind="not_determined", bound=None, limit=None)
         out[label]["distance"] = dataclasses.replace(v, reason=f"{v.reason}; {why}" if v.reason else why)
     for i, g, mean, sd in priors:
         label, prefix = prob.port_names[i], ("" if prob.shared_port else f"{prob.port_names[i]}_")
         v = out.get(label, {}).get(g)
         value = natural_values(fit.params, prob.port_cameras[i])[g]
-        z = (value - mean) / sd
+        std = float(unc.std.get(prefix + g, np.inf))
+        z = prior_z(value, mean, sd, std)
         if abs(z) > CONTRADICTED_SIGMAS:
             warnings.append(
-                f"{label}: the views contradict the prior on {g} ({mean:.6g} ± {sd:.3g}): the estimate "
-                f"{value:.6g} is {z:+.1f} prior sigmas away; check the prior or the views"
+                f"{label}: the views contradict the prior on {g} ({mean:.6g} ± {sd:.3g}): its normalised "
+                f"residual is {z:+.1f} (the estimate {value:.6g} ± {std:.3g}); check the prior or the views"
             )
-        std = float(unc.std.get(prefix + g, np.inf))
         if v is not None and v.kind == "determined" and abs(std - sd) <= FROM_PRIOR_RTOL * sd:
             out[label][g] = dataclasses.replace(
                 v, source="prior", reason=f"posterior sigma {std:.3g} within 10 % of the prior's {sd:.3g}"
@@ -248,7 +254,7 @@ def fit_warnings(prob, fit, raw, inliers, start_rig, priors, floor_notes, robust
             b0, b1 = float(np.linalg.norm(start_rig[c - 1])), float(np.linalg.norm(now[c - 1]))
             if b0 > 0 and abs(b1 - b0) > BASELINE_RTOL * b0:
                 out.append(
-                    f"{names[c]}: its baseline to {names[0]} moved from {b0 * 1e3:.1f} mm at the start to "
+                    f"{names[c]}: its baseline to {names[0]} moved from {b0 * 1e3:.1f} mm at the coarse start to "
                     f"{b1 * 1e3:.1f} mm ({100 * (b1 - b0) / b0:+.0f} %); check the port grouping and the views"
                 )
     return out

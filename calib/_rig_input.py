@@ -231,15 +231,18 @@ def check_ports(ports, names, shared_port):
     return pnames, members
 
 
-def _check_rig_layers(layers, names, port_names, members):
+def _check_rig_layers(layers, names, port_names, members, shared=False):
     """(thicknesses, ratios) per port; layers: one sequence of slabs for every port, or a dict naming ports
     (or, for a port of one camera, that camera)."""
     if isinstance(layers, Mapping):
+        if shared and set(layers) != {"shared"}:
+            raise ValueError("layers: with shared_port=True give one sequence of (thickness, ratio) slabs")
         alias = {names[m[0]]: p for p, m in zip(port_names, members, strict=True) if len(m) == 1}
         extra = [n for n in layers if n not in port_names and n not in alias]
         if extra:
             raise ValueError(
-                f"layers names {extra[0]!r}, which is no port (ports: {', '.join(map(str, port_names))})"
+                f"layers names camera {extra[0]!r}, which is neither a port nor a camera behind a port of its "
+                f"own (ports: {', '.join(map(str, port_names))})"
             )
         by_port = {alias.get(n, n): v for n, v in layers.items()}
         per = [check_layers(by_port.get(p, ())) for p in port_names]
@@ -255,7 +258,7 @@ def check_rig_inputs(cameras, frames, layers, shared_port, ports=None):
     objs, imgs, seen, rows = _check_frames(frames, names)
     pnames, members = check_ports(ports, names, bool(shared_port))
     shared = len(pnames) == 1 and len(names) > 1 or bool(shared_port)
-    thick, ratios = _check_rig_layers(layers, names, pnames, members)
+    thick, ratios = _check_rig_layers(layers, names, pnames, members, bool(shared_port))
     return RigInputs(names, Ks, dists, objs, imgs, seen, rows, thick, ratios, shared, pnames, members)
 
 

@@ -157,8 +157,10 @@ def start_params(prob, views, distance, ratio, thicknesses):
 def coarse_search(prob, views, ratio, thicknesses, weights=None):
     """Screen candidate distances by the cost of their start (the pinhole poses moved back through that port,
     nothing fitted), then fit the best `COARSE_FITS` with only the distances, board poses and rig free
-    (normals on the axes, r at its start); return the best fit, the LM steps spent and the start's
-    cam_from_ref translations (C - 1, 3) of the candidate that gave it (for `_rig_global.fit_warnings`).
+    (normals on the axes, r at its start); return the best fit, the LM steps spent and that fit's
+    cam_from_ref translations (C - 1, 3), the rig's start (for `_rig_global.fit_warnings`). (The pinhole
+    poses' own rig is no start to compare with: through 6 cm of air and 6 mm of glass into water it put the
+    lab rig's cameras 368 mm apart where they are 450 mm.)
 
     A candidate that puts a camera on the wrong side of an interface (`feasible`) is skipped, and so is a fit
     the solver could not run; the search fails only when no candidate is left (ValueError).
@@ -185,7 +187,7 @@ def coarse_search(prob, views, ratio, thicknesses, weights=None):
             continue
         steps += fit.steps
         if np.isfinite(fit.ssr) and feasible(prob, fit.params) and (best is None or fit.ssr < best.ssr):
-            best, rig = fit, np.asarray(starts[i].cam_from_ref, np.float64)[:, 3:].copy()
+            best, rig = fit, np.asarray(fit.params.cam_from_ref, np.float64)[:, 3:].copy()
     if best is None:
         raise ValueError(
             "frames: no start puts every camera in front of its port (each camera's interface between it and "

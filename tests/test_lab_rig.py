@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import flatport
-from flatport import calib
+from flatport import calib, reconstruct
 from flatport.calib._params import PortParams
 from flatport.calib._rig_input import RigProblem, check_rig_inputs
 from flatport.data_synth import lab_rig_scene
@@ -55,6 +55,15 @@ def per_camera(lab):
     return calib.calibrate_rig(lab.in_air, lab.frames, **FIT)
 
 
+def _triangulated(res, frame, left, right):
+    """The pair's own calibration corners (those both saw) triangulated by the returned rig."""
+    (o_l, p_l), (o_r, p_r) = frame[left], frame[right]
+    common = [(i, j) for i, a in enumerate(o_l) for j, b in enumerate(o_r) if np.array_equal(a, b)]
+    i, j = np.asarray(common).T
+    rig = res.rig.pair(res.names.index(left), res.names.index(right))
+    return reconstruct.triangulate(rig, p_l[i], p_r[j])
+
+
 @pytest.mark.parametrize("which", ["grouped", "per_camera"])
 def test_every_fit_ends_at_or_below_the_truth(lab, grouped, per_camera, which):
     res = grouped if which == "grouped" else per_camera
@@ -62,16 +71,23 @@ def test_every_fit_ends_at_or_below_the_truth(lab, grouped, per_camera, which):
     truth = truth_ssr(lab.in_air, lab.frames, lab.cameras, lab.cam_from_ref, lab.ref_from_board, ports)
     assert res.success
     assert fit_ssr(res) <= truth * (1 + LAB_TRUTH_COST_RTOL)
-    # the returned rig triangulates its own calibration points
-    for name, cam in res.cameras.items():
-        obj, px = lab.frames[0][name]
-        _, dirs, ok = cam.backproject_with_mask(px)
-        assert np.all(np.asarray(ok)) and np.all(np.isfinite(np.asarray(dirs)))
+    # the returned rig triangulates its own calibration points, whatever its ports' verdicts
+    for left, right in (("cam1", "cam2"), ("cam3", "cam4")):
+        tri = _triangulated(res, lab.frames[0], left, right)
+        assert np.all(np.asarray(tri.valid)) and np.all(np.isfinite(np.asarray(tri.points)))
+    if which == "grouped":
+        # a correct fit draws no warning (the baseline moved from the coarse start by less than 20 %)
+        assert res.warnings == []
+        assert {p: v["distance"].kind for p, v in res.verdicts.items()} == {
+            "wall_a": "determined",
+            "wall_b": "determined",
+        }
 
 
 def test_port_groups_are_keyed_by_port_and_survive_the_rig_document(lab, grouped, tmp_path):
     assert set(grouped.verdicts) == {"wall_a", "wall_b"} == set(grouped.determined)
     assert grouped.port_groups == {"wall_a": ("cam1", "cam2"), "wall_b": ("cam3", "cam4")}
+    assert {k.split("_distance")[0] for k in grouped.std if k.endswith("_distance")} == {"wall_a", "wall_b"}
     # cameras of one group look through one plane: cam2's port is cam1's seen from cam2
     R, t = grouped.rig.cam_from_cam(1, 0)
     p1, p2 = grouped.cameras["cam1"].port, grouped.cameras["cam2"].port
@@ -83,23 +99,27 @@ def test_port_groups_are_keyed_by_port_and_survive_the_rig_document(lab, grouped
     back = calib.Rig.load(path)
     assert back.port_groups == {"wall_a": (0, 1), "wall_b": (2, 3)}
     assert back.camera_names == ("cam1", "cam2", "cam3", "cam4")
-    json.dumps(grouped.to_dict())
+    assert json.loads(json.dumps(grouped.to_dict()))["port_groups"] == {
+        "wall_a": ["cam1", "cam2"],
+        "wall_b": ["cam3", "cam4"],
+    }
 
 
 def test_a_prior_pins_what_the_views_leave_open_and_a_wrong_one_is_flagged(lab, grouped):
-    true_d = float(lab.cameras["cam1"].port.distance)
-    pinned = calib.calibrate_rig(
-        lab.in_air, lab.frames, ports=lab.ports, priors={"wall_a": {"distance": (true_d, 1e-4)}}, **FIT
+    """One fit, two priors: the glass of wall_a (6.0 +- 0.1 mm, what a lab measures; one view per camera
+    adds next to nothing to it) and a distance of wall_b that the views contradict (10 of their own sigmas
+    from their estimate)."""
+    d_b, s_b = grouped.verdicts["wall_b"]["distance"].value, grouped.verdicts["wall_b"]["distance"].std
+    priors = {"wall_a": {"thickness0": (0.0060, 1e-4)}, "wall_b": {"distance": (d_b + 10 * s_b, s_b)}}
+    res = calib.calibrate_rig(
+        lab.in_air, lab.frames, ports=lab.ports, priors=priors, ratio=1.333, layers=[GLASS]
     )
-    v = pinned.verdicts["wall_a"]["distance"]
-    assert v.kind == "determined" and v.source == "prior" and "prior" in v.text()
-    assert abs(v.value - true_d) < 5e-4
-    assert not any("prior" in w for w in pinned.warnings)
-    wrong = calib.calibrate_rig(
-        lab.in_air, lab.frames, ports=lab.ports, priors={"wall_a": {"thickness0": (0.012, 1e-4)}},
-        ratio=1.333, layers=[GLASS],
-    )  # fmt: skip
-    assert any(w.startswith("wall_a:") and "contradict the prior on thickness0" in w for w in wrong.warnings)
+    glass = res.verdicts["wall_a"]["thickness0"]
+    assert glass.kind == "determined" and glass.source == "prior" and "from its prior" in glass.text()
+    assert abs(glass.std - 1e-4) <= 0.1 * 1e-4
+    assert res.verdicts["wall_b"]["distance"].source == "views"
+    flagged = [w for w in res.warnings if "contradict the prior" in w]
+    assert len(flagged) == 1 and flagged[0].startswith("wall_b:") and "on distance" in flagged[0]
 
 
 def test_two_photos_through_a_wall_in_either_order():
@@ -111,16 +131,18 @@ def test_two_photos_through_a_wall_in_either_order():
         fits.append((res, truth))
     (a, ta), (b, tb) = fits
     assert abs(fit_ssr(a) - fit_ssr(b)) <= ORDER_COST_RTOL * max(fit_ssr(a), fit_ssr(b))
-    assert fit_ssr(a) <= ta * (1 + LAB_TRUTH_COST_RTOL)
+    assert fit_ssr(a) <= ta * (1 + LAB_TRUTH_COST_RTOL) and fit_ssr(b) <= tb * (1 + LAB_TRUTH_COST_RTOL)
 
 
-def test_a_poor_fit_says_so_and_names_the_worst_views(lab):
-    frames = [{n: (o, p.copy()) for n, (o, p) in lab.frames[0].items()}]
-    o, p = frames[0]["cam3"]
-    p[:10] += 25.0  # ten gross mis-detections in one camera
-    res = calib.calibrate_rig(lab.in_air, frames, ports=lab.ports, **FIT)
+def test_a_poor_fit_says_so_and_names_the_worst_views():
+    in_air, frames, *_ = two_positions_scene(0)
+    frames = [{n: (o, p.copy()) for n, (o, p) in frames[0].items()}]
+    name = list(in_air)[1]
+    frames[0][name][1][:6] += 25.0  # six gross mis-detections in one camera
+    res = calib.calibrate_rig(in_air, frames, shared_port=True, **FIT)
     poor = [w for w in res.warnings if w.startswith("the fit is poor")]
-    assert poor and "cam3 frame 0" in poor[0] and "robust=True" in poor[0]
+    assert poor and f"worst views: {name} frame 0" in poor[0] and "robust=True" in poor[0]
+    assert f"worst corners: {name} frame 0 corner" in poor[0]
 
 
 @pytest.mark.parametrize(

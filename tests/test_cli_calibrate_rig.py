@@ -1,0 +1,77 @@
+"""`flatport calibrate-rig` (issue 25): a rig of N cameras grouped behind ports, from corner files or image
+folders. Failures are one stderr line and exit 1 with nothing written, except the detection report, which is
+written even when no view is found (it says why). The fitting case runs the newcomer's two photos through a
+tank wall (`data_synth.lab_rig.two_positions_scene`) as a corners file, with a prior.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from flatport import opencv_adapter
+from flatport.cli import main as cli
+from flatport.data_synth.lab_rig import two_positions_scene
+
+EXIT_FAILURE = 1
+
+
+def _one_error_line(capsys):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("flatport calibrate-rig: error:")
+    return err[0]
+
+
+@pytest.fixture(scope="module")
+def corners(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rig_cli")
+    in_air, frames, *_ = two_positions_scene(0)
+    doc = dict(
+        cameras={
+            n: dict(K=np.asarray(K).tolist(), dist=np.asarray(dist).tolist())
+            for n, (K, dist) in in_air.items()
+        },
+        frames=[
+            {n: dict(object_points=o.tolist(), image_points=p.tolist()) for n, (o, p) in f.items()}
+            for f in frames
+        ],
+    )
+    (d / "corners.json").write_text(json.dumps(doc))
+    return d
+
+
+def test_no_view_found_still_writes_the_report(tmp_path, capsys):
+    for cam in ("cam1", "cam2"):
+        (tmp_path / "imgs" / cam).mkdir(parents=True)
+        opencv_adapter.write_image(tmp_path / "imgs" / cam / "f0.png", np.full((120, 160), 128, np.uint8))
+    K = [[200.0, 0, 79.5], [0, 200.0, 59.5], [0, 0, 1]]
+    (tmp_path / "intr.json").write_text(json.dumps({c: dict(K=K, dist=[]) for c in ("cam1", "cam2")}))
+    rc = cli.main(
+        ["--no-compile-cache", "calibrate-rig", "--images", str(tmp_path / "imgs"), "--intrinsics",
+         str(tmp_path / "intr.json"), "--board", "9x6", "--square", "0.02", "--out", str(tmp_path / "out.json"),
+         "--report", str(tmp_path / "report.json"), "--quiet"]
+    )  # fmt: skip
+    assert rc == EXIT_FAILURE
+    assert "no frame with the board found" in _one_error_line(capsys)
+    assert not (tmp_path / "out.json").exists()
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["cam1"]["n_found"] == 0 and report["cam2"]["n_views"] == 1 and report["frames"] == []
+
+
+@pytest.mark.parametrize(
+    "extra, match",
+    [
+        (["--ports", "wall=far"], "camera 'near' is behind no port"),
+        (["--ports", "wall"], "give PORT=CAM,CAM"),
+        (["--ports", "wall=far,near", "--shared-port"], "--ports or --shared-port"),
+        (["--prior", "wall.distance=0.1"], "port.group=mean:sd"),
+        (["--ports", "wall=far,near", "--prior", "glass.distance=0.1:0.01"], "priors names port 'glass'"),
+    ],
+)
+def test_bad_ports_and_priors_are_one_line(corners, tmp_path, capsys, extra, match):
+    out = tmp_path / "out.json"
+    rc = cli.main(
+        ["--no-compile-cache", "calibrate-rig", "--corners", str(corners / "corners.json"), "--out", str(out),
+         "--quiet", *extra]
+    )  # fmt: skip
+    assert rc == EXIT_FAILURE and match in _one_error_line(capsys) and not out.exists()
