@@ -11,6 +11,7 @@ on the CPU backend; jax arrays (device-resident, or on a GPU) and traced values 
 """
 
 import collections
+from collections.abc import Callable, Sequence
 
 import jax
 import numpy as np
@@ -44,7 +45,14 @@ def _pad(a, rows, fill):
     return out
 
 
-def map_row_blocks(kernel, arrays, fill=np.nan, block=BLOCK_ROWS, finish=None, fixed=False):
+def map_row_blocks(
+    kernel: Callable[..., tuple],
+    arrays: Sequence[np.ndarray],
+    fill: float = np.nan,
+    block: int = BLOCK_ROWS,
+    finish: Callable[[tuple, tuple], tuple] | None = None,
+    fixed: bool = False,
+) -> tuple | None:
     """kernel(*row_blocks) -> tuple of arrays (rows first, or None entries) on blocks of `arrays` (numpy, equal
     row counts, rows independent of each other); returns the tuple of numpy outputs over all rows.
 

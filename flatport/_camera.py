@@ -21,6 +21,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import Array
 
 from . import _blocks, _config, _native
 from . import _checks as checks
@@ -30,6 +31,7 @@ from ._intrinsics import validate_K
 from ._port import PARAXIAL_SQ, FlatPort, lateral_fractions, port_frame
 from ._raysolve import DEFAULT_ITERATIONS, check_iterations, power_of_two_scale, window_scale
 from ._refrax2d import _halley_yu
+from ._typing import AnyArray, ArrayLike, Bool, Float, Real, RealScalar, Vector3
 
 _EPS = float(jnp.finfo(jnp.float64).eps)
 GRAZING_ULPS = 8.0
@@ -41,7 +43,9 @@ FAST_UNDISTORT_STEPS = 3
 FULL_UNDISTORT_STEPS = 6
 
 
-def refract_direction(v, normal, mu):
+def refract_direction(
+    v: Real[ArrayLike, "N 3"], normal: Vector3, mu: RealScalar
+) -> tuple[Float[Array, "N 3"], Bool[Array, " N"]]:
     """Vector Snell: unit direction v crossing a plane with unit normal `normal` (n . v > 0), index ratio
     mu = n_from / n_to. Returns (direction (N, 3) unit, valid (N,)); invalid = total internal reflection."""
     v = checks.points(v, "v")
@@ -65,13 +69,19 @@ class RefractiveCamera(eqx.Module):
         port: a `FlatPort` in this camera's frame.
     """
 
-    K: jax.Array
-    dist: jax.Array
+    K: Float[Array, "3 3"]
+    dist: Float[Array, "8"]
     port: FlatPort
-    valid_radius_sq: jax.Array
+    valid_radius_sq: Float[Array, ""]
     iterations: int = eqx.field(static=True, default=DEFAULT_ITERATIONS)
 
-    def __init__(self, K, dist, port, iterations=DEFAULT_ITERATIONS):
+    def __init__(
+        self,
+        K: Real[ArrayLike, "3 3"],
+        dist: Real[ArrayLike, "..."] | None,
+        port: FlatPort,
+        iterations: int = DEFAULT_ITERATIONS,
+    ) -> None:
         self.port = checks.instance(port, "port", FlatPort, "flatport.FlatPort")
         self.K = validate_K(K)
         self.dist = validate_dist(dist)
@@ -85,7 +95,9 @@ class RefractiveCamera(eqx.Module):
 
     # ------------------------------------------------------------------ projection
 
-    def refrax(self, points_in_camera):
+    def refrax(
+        self, points_in_camera: Real[ArrayLike, "N 3"]
+    ) -> tuple[Float[Array, "N 3"], Bool[Array, " N"]]:
         """(N, 3) refrax of each point on the first interface, and validity (N,)."""
         # The calibration's residuals run through here (traced cameras): the plain kernel, without the per-point
         # rescaling of `flatport.refrax` (points beyond ~1e150 m come back invalid here, not wrong).
@@ -95,7 +107,9 @@ class RefractiveCamera(eqx.Module):
         first = self.port.distance * self.port.normal[None, :] + frac[0][:, None] * radial
         return first, (h >= 0) & jnp.all(jnp.isfinite(first), axis=-1)
 
-    def project_with_mask(self, points_in_camera, *, structure=None):
+    def project_with_mask(
+        self, points_in_camera: Real[ArrayLike, "N 3"], *, structure: tuple | None = None
+    ) -> tuple[Float[AnyArray, "N 2"], Bool[AnyArray, " N"]]:
         """Pixels (N, 2) of `points_in_camera` (N, 3) seen through the port, NaN rows where invalid; mask.
 
         Exact for coordinates from 1e-300 to 1e300 m, on and near the axis included (within 2^-14 of the
@@ -275,14 +289,16 @@ class RefractiveCamera(eqx.Module):
         v = jnp.where(ok, v, jnp.nan)
         return jnp.stack([u, v], axis=-1), ok
 
-    def project(self, points_in_camera, *, structure=None):
+    def project(
+        self, points_in_camera: Real[ArrayLike, "N 3"], *, structure: tuple | None = None
+    ) -> Float[AnyArray, "N 2"]:
         """(N, 2) pixels; NaN rows where the projection does not exist (see `project_with_mask`; structure: see
         `structure()`)."""
         return self._project(points_in_camera, False, structure)[0]
 
     __call__ = project
 
-    def structure(self):
+    def structure(self) -> tuple[bool, tuple[bool, ...]] | None:
         """What the kernels compile for, read on the host: (r >= 1, zeros), zeros a tuple of 9 bools (which of
         k1, k2, p1, p2, k3, k4, k5, k6 and the skew K[0, 1] are zero); None for a traced camera.
 
@@ -299,14 +315,16 @@ class RefractiveCamera(eqx.Module):
 
     # ------------------------------------------------------------------ back-projection
 
-    def camera_rays(self, pixels):
+    def camera_rays(self, pixels: Real[ArrayLike, "N 2"]) -> tuple[Float[Array, "N 3"], Bool[Array, " N"]]:
         """Unit ray directions (N, 3) in the camera-side medium for `pixels` (N, 2), and validity (N,); invalid
         rows NaN."""
         x, y, ok = self.normalized_coordinates(pixels)
         inv = jax.lax.rsqrt(x * x + y * y + 1.0)
         return jnp.where(ok[:, None], jnp.stack([x * inv, y * inv, inv], axis=-1), jnp.nan), ok
 
-    def normalized_coordinates(self, pixels, *, structure=None):
+    def normalized_coordinates(
+        self, pixels: Real[ArrayLike, "N 2"], *, structure: tuple | None = None
+    ) -> tuple[Float[Array, " N"], Float[Array, " N"], Bool[Array, " N"]]:
         """Undistorted normalised coordinates (x, y) = (X/Z, Y/Z) of the camera-side rays through `pixels`
         (N, 2), each (N,), and validity (N,); invalid rows are 0. structure: see `structure()` (the Newton
         steps leave out the terms of zero coefficients: the same numbers, fewer operations)."""
@@ -339,7 +357,9 @@ class RefractiveCamera(eqx.Module):
         ok = ok & finite
         return jnp.where(ok, x, 0.0), jnp.where(ok, y, 0.0), ok
 
-    def backproject_path(self, pixels):
+    def backproject_path(
+        self, pixels: Real[ArrayLike, "N 2"]
+    ) -> tuple[Float[AnyArray, "N C 3"], Float[AnyArray, "N 3"], Bool[AnyArray, " N"]]:
         """Interface crossings (N, n_layers + 1, 3), final unit directions (N, 3) in the points' medium, valid."""
         crossings, d, ok = self._backproject_call(pixels, True)
         path = jnp.stack(crossings, axis=1) if len(crossings) > 1 else crossings[0][:, None, :]
@@ -411,7 +431,9 @@ class RefractiveCamera(eqx.Module):
         out = _blocks.map_row_blocks(kernel, [host], **blocks)
         return None if out is None else (list(out[:n_out]), out[n_out], out[n_out + 1])
 
-    def backproject_with_mask(self, pixels):
+    def backproject_with_mask(
+        self, pixels: Real[ArrayLike, "N 2"]
+    ) -> tuple[Float[AnyArray, "N 3"], Float[AnyArray, "N 3"], Bool[AnyArray, " N"]]:
         """(origins (N, 3) on the last interface, unit directions (N, 3) in the points' medium, valid (N,))."""
         if is_dask_collection(pixels):  # lazy, one task per row chunk
             outs = [(3,), (3,), ()], [np.float64, np.float64, bool]
@@ -419,7 +441,9 @@ class RefractiveCamera(eqx.Module):
         (o,), d, ok = self._backproject_call(pixels, False)
         return o, d, ok
 
-    def backproject(self, pixels):
+    def backproject(
+        self, pixels: Real[ArrayLike, "N 2"]
+    ) -> tuple[Float[AnyArray, "N 3"], Float[AnyArray, "N 3"]]:
         """(origins, directions): rays in the points' medium that project to `pixels`; NaN rows if invalid."""
         o, d, _ = self.backproject_with_mask(pixels)
         return o, d
@@ -523,7 +547,15 @@ def _native_backproject_params(cam, structure):
 _valid_s_jit = jax.jit(_valid_s)
 
 
-def project_numpy(K, dist, normal, distance, ratio, points_in_camera, iterations=DEFAULT_ITERATIONS):
+def project_numpy(
+    K: Real[ArrayLike, "3 3"],
+    dist: Real[ArrayLike, "..."] | None,
+    normal: Vector3,
+    distance: RealScalar,
+    ratio: RealScalar,
+    points_in_camera: Real[np.ndarray, "N 3"],
+    iterations: int = DEFAULT_ITERATIONS,
+) -> tuple[Float[np.ndarray, "N 2"], Bool[np.ndarray, " N"]]:
     """`RefractiveCamera(K, dist, FlatPort(normal, distance, ratio)).project_with_mask(points_in_camera)` for
     numpy values, without building the modules (their checks and transfers cost ~1 ms a call): for loops that
     project the same rows through many cameras, such as a finite-difference Jacobian. One interface. The

@@ -14,7 +14,9 @@ compiles everything inside it with the outer jit's options.
 
 import functools
 import os
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -49,13 +51,13 @@ def _top_level(fast, plain):
     return call
 
 
-def jit(fun, **jit_kwargs):
+def jit(fun: Callable, **jit_kwargs: Any) -> Callable:
     """jax.jit(fun, **jit_kwargs), compiled with COMPILER_OPTIONS when called at top level."""
     options = {**COMPILER_OPTIONS, **jit_kwargs.pop("compiler_options", {})}
     return _top_level(jax.jit(fun, compiler_options=options, **jit_kwargs), jax.jit(fun, **jit_kwargs))
 
 
-def filter_jit(fun, **jit_kwargs):
+def filter_jit(fun: Callable, **jit_kwargs: Any) -> Callable:
     """eqx.filter_jit(fun, **jit_kwargs), compiled with COMPILER_OPTIONS when called at top level."""
     options = {**COMPILER_OPTIONS, **jit_kwargs.pop("compiler_options", {})}
     fast = eqx.filter_jit(fun, compiler_options=options, **jit_kwargs)
@@ -68,7 +70,7 @@ CACHE_ENV = "FLATPORT_CACHE_DIR"
 _CACHE_OFF = ("", "0", "off", "none", "false")
 
 
-def compilation_cache_dir():
+def compilation_cache_dir() -> Path | None:
     """Where flatport keeps JAX's persistent compilation cache: $FLATPORT_CACHE_DIR if set, else
     $XDG_CACHE_HOME/flatport/jax, else ~/.cache/flatport/jax. None when FLATPORT_CACHE_DIR is "off" (or
     empty, "0", "none", "false")."""
@@ -79,7 +81,7 @@ def compilation_cache_dir():
     return Path(base).expanduser() / "flatport" / "jax"
 
 
-def enable_compilation_cache(path=None):
+def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:
     """Turn on JAX's persistent compilation cache in `path` (default `compilation_cache_dir()`), for every
     compilation of this process, however short: a new process then loads flatport's kernels instead of
     compiling them (the `flatport` command does this by default). Returns the folder, or None if disabled.

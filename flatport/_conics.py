@@ -44,6 +44,7 @@ from jax import Array
 from . import _checks as checks
 from . import _config  # noqa: F401
 from ._quartic import refrax_quartic
+from ._typing import ArrayLike, Bool, Float, Int, Real
 
 ELLIPSE, LINES, HYPERBOLA = 0, 1, 2
 KIND_NAMES = ("ellipse", "lines", "hyperbola")
@@ -77,23 +78,23 @@ class Conic(eqx.Module):
     kind: int8 code ELLIPSE / LINES / HYPERBOLA (names in KIND_NAMES; `kind_name` needs concrete values).
     """
 
-    a: Array
-    b_squared: Array
-    kind: Array
+    a: Float[Array, "*#B"]
+    b_squared: Float[Array, "*#B"]
+    kind: Int[Array, "*#B"]
 
     @property
-    def b_abs(self) -> Array:
+    def b_abs(self) -> Float[Array, "*#B"]:
         """|b|: the real half-length of the y-axis (the imaginary one's modulus for a hyperbola)."""
         return jnp.sqrt(jnp.abs(self.b_squared))
 
     @property
-    def kind_name(self):
+    def kind_name(self) -> str | np.ndarray:
         """ "ellipse" / "lines" / "hyperbola" (a str for a scalar, else an array of str)."""
         names = np.asarray(KIND_NAMES)[np.asarray(self.kind)]
         return str(names) if names.ndim == 0 else names
 
 
-def characteristic_conic(e, r) -> Conic:
+def characteristic_conic(e: Real[ArrayLike, "*#B"], r: Real[ArrayLike, "*#B"]) -> Conic:
     """Characteristic conic (7) x² + (1 - r²) y² = e² r²: a = e r, b² = e² r² / (1 - r²), eq. (8).
 
     r < 1 ellipse, r > 1 hyperbola, r = 1 the lines x = ±e (b² = +inf).
@@ -110,7 +111,9 @@ def _characteristic_conic(e, r) -> Conic:
     return Conic(a=a, b_squared=b2, kind=_kind(r))
 
 
-def characteristic_conic_eval(e, r, x, y) -> Array:
+def characteristic_conic_eval(
+    e: Real[ArrayLike, "*#B"], r: Real[ArrayLike, "*#B"], x: Real[ArrayLike, "*#B"], y: Real[ArrayLike, "*#B"]
+) -> Float[Array, "*#B"]:
     """Implicit value x² + (1 - r²) y² - e² r² of eq. (7) (zero on the conic), shape (...)."""
     return _characteristic_conic_eval(*_f64("e r x y", e, r, x, y))
 
@@ -120,7 +123,7 @@ def _characteristic_conic_eval(e, r, x, y) -> Array:
     return x * x + _one_minus_r2(r) * y * y - (e * r) ** 2
 
 
-def involute_conic(e, r) -> Conic:
+def involute_conic(e: Real[ArrayLike, "*#B"], r: Real[ArrayLike, "*#B"]) -> Conic:
     """Involute conic (9) r²(1 - r²) x² + r² y² = e²(1 - r²): a = e/r, b² = e²(1 - r²)/r².
 
     E is a focus (a² - b² = e²). Its normals are the refracted rays; its evolute is the diacaustic.
@@ -134,7 +137,9 @@ def _involute_conic(e, r) -> Conic:
     return Conic(a=e / r, b_squared=(e / r) ** 2 * _one_minus_r2(r), kind=_kind(r))
 
 
-def involute_conic_eval(e, r, x, y) -> Array:
+def involute_conic_eval(
+    e: Real[ArrayLike, "*#B"], r: Real[ArrayLike, "*#B"], x: Real[ArrayLike, "*#B"], y: Real[ArrayLike, "*#B"]
+) -> Float[Array, "*#B"]:
     """Implicit value r²(1 - r²) x² + r² y² - e²(1 - r²) of eq. (9), shape (...)."""
     return _involute_conic_eval(*_f64("e r x y", e, r, x, y))
 
@@ -154,9 +159,9 @@ class DiacausticPoints(NamedTuple):
     valid: (...) False (and NaN points) where no real point exists (r < 1 and |y| > b; r = 1 in the forms).
     """
 
-    points: Array
-    refrax_y: Array
-    valid: Array
+    points: Float[Array, "*#B 2 2"]
+    refrax_y: Float[Array, "*#B"]
+    valid: Bool[Array, "*#B"]
 
 
 def _branches(x, y, valid):
@@ -166,7 +171,9 @@ def _branches(x, y, valid):
     return jnp.stack([jnp.stack([x, y], -1), jnp.stack([-x, y], -1)], -2)
 
 
-def diacaustic_from_refrax(e, r, y) -> DiacausticPoints:
+def diacaustic_from_refrax(
+    e: Real[ArrayLike, "*#B"], r: Real[ArrayLike, "*#B"], y: Real[ArrayLike, "*#B"]
+) -> DiacausticPoints:
     """Diacaustic by the refrax coordinate y: D(y) = (±X³, (1 - r²) y³) / (e² r²), X² = e²r² + (r²-1)y².
 
     The envelope of the refracted lines through (0, y) and (±X(y), 0): the point of each line where the
@@ -191,7 +198,9 @@ def _diacaustic_from_refrax(e, r, y) -> DiacausticPoints:
     return DiacausticPoints(points=pts, refrax_y=jnp.where(valid, y, jnp.nan), valid=valid)
 
 
-def diacaustic(e, r, u, form: int = 12) -> DiacausticPoints:
+def diacaustic(
+    e: Real[ArrayLike, "*#B"], r: Real[ArrayLike, "*#B"], u: Real[ArrayLike, "*#B"], form: int = 12
+) -> DiacausticPoints:
     """Diacaustic by the paper's parameter u (not s_y - y here), corrected eq. (12) or eq. (13).
 
     form=12: d(u) = (a C³, |b| S³), refrax y = ε|b| S; form=13: d(u) = (a, |b| S³)/C³, refrax y = ε|b| S/C.
@@ -229,7 +238,9 @@ def _diacaustic(e, r, u, form):
     )
 
 
-def diacaustic_cusps(e, r) -> tuple[Array, Array]:
+def diacaustic_cusps(
+    e: Real[ArrayLike, "*#B"], r: Real[ArrayLike, "*#B"]
+) -> tuple[Float[Array, "*#B 4 2"], Bool[Array, "*#B 4"]]:
     """Real finite cusps (a, 0), (-a, 0), (0, |b|), (0, -|b|): the vertices of the characteristic conic.
 
     Returns (points (..., 4, 2), valid (..., 4)). The last two are valid only for r < 1 (imaginary for
@@ -249,7 +260,9 @@ def _diacaustic_cusps(e, r) -> tuple[Array, Array]:
     return pts, jnp.stack([ok, ok, ok & ell, ok & ell], axis=-1)
 
 
-def diacaustic_implicit(e, r, x, y) -> Array:
+def diacaustic_implicit(
+    e: Real[ArrayLike, "*#B"], r: Real[ArrayLike, "*#B"], x: Real[ArrayLike, "*#B"], y: Real[ArrayLike, "*#B"]
+) -> Float[Array, "*#B"]:
     """g(x, y) = (x/a)^(2/3) + (y²/b²)^(1/3) - 1, zero on the diacaustic (dimensionless), shape (...).
 
     (y²/b²)^(1/3) = cbrt(1 - r²) (y/a)^(2/3), the real cube root carrying the sign of b².
@@ -263,7 +276,12 @@ def _diacaustic_implicit(e, r, x, y) -> Array:
     return jnp.cbrt((x / a) ** 2) + jnp.cbrt(_one_minus_r2(r) * (y / a) ** 2) - 1.0
 
 
-def inside_diacaustic(e, r, sx, sy) -> Array:
+def inside_diacaustic(
+    e: Real[ArrayLike, "*#B"],
+    r: Real[ArrayLike, "*#B"],
+    sx: Real[ArrayLike, "*#B"],
+    sy: Real[ArrayLike, "*#B"],
+) -> Bool[Array, "*#B"]:
     """True where S is in the diacaustic's interior (four real tangents, four real roots of (5)).
 
     r < 1: g < 0 (inside the affine astroid); r > 1: g > 0 (beyond the hyperbola evolute's branches, on the
@@ -307,7 +325,14 @@ def _sturm_count(coeffs) -> int:
     return changes(at_neg) - changes(at_pos)
 
 
-def quartic_real_root_count(e, r, sx, sy, method: str = "eig", tol: float = 1e-6) -> np.ndarray:
+def quartic_real_root_count(
+    e: Real[ArrayLike, "*#B"],
+    r: Real[ArrayLike, "*#B"],
+    sx: Real[ArrayLike, "*#B"],
+    sy: Real[ArrayLike, "*#B"],
+    method: str = "eig",
+    tol: float = 1e-6,
+) -> Int[np.ndarray, "*#B"]:
     """Number of real roots of the refrax quartic (5) at S = (sx, sy) (numpy diagnostic, not jittable).
 
     Both count the roots of the quartic in the scaled variable z = y / L, L = max(e, |sx|, |sy|).

@@ -7,13 +7,14 @@ and are sliced back out lazily. Columns of the inputs are merged into one chunk 
 """
 
 import math
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from . import _config
 
 
-def is_dask_collection(a):
+def is_dask_collection(a: object) -> bool:
     """True for a dask array or dask DataFrame (judged by type, without importing dask)."""
     return type(a).__module__.split(".")[0] == "dask"
 
@@ -63,7 +64,9 @@ def _unpack(payload):
     return _PackedRows(*cloudpickle.loads(payload))
 
 
-def map_dask_rows(fn, arrays, out_shapes, out_dtypes):
+def map_dask_rows(
+    fn: Callable[..., tuple], arrays: Sequence, out_shapes: Sequence[tuple], out_dtypes: Sequence
+) -> tuple:
     """Lazily apply fn(*numpy_row_blocks) -> tuple of arrays to row-chunked dask `arrays`.
 
     out_shapes: the trailing shape of each output (() for (N,), (3,) for (N, 3), ...); out_dtypes: its dtype

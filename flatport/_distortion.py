@@ -32,10 +32,11 @@ from functools import lru_cache, partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import lax
+from jax import Array, lax
 
 from . import _checks as checks
 from . import _config  # noqa: F401
+from ._typing import ArrayLike, Bool, Float, Real, RealScalar
 
 _ACCEPTED_LENGTHS = (0, 4, 5, 8)
 # Upper end of the valid-radius search, in s = rho^2; polynomial values may overflow to +-inf
@@ -48,7 +49,7 @@ _STEP_TOL = 1e-12
 MAX_UNDISTORT_STEPS = 1000
 
 
-def validate_dist(dist) -> jax.Array:
+def validate_dist(dist: Real[ArrayLike, "..."] | None) -> Float[Array, "8"]:
     """Check OpenCV distortion coefficients; return them zero-padded to a float64 array (8,).
 
     Accepts None or shapes (n,), (1, n), (n, 1) with n in (0, 4, 5, 8). Finiteness is checked
@@ -114,7 +115,7 @@ def _jacobian_raw(xy, d):
     return j00, j01, j11
 
 
-def distort(xy, dist) -> jax.Array:
+def distort(xy: Real[ArrayLike, "N 2"], dist: Real[ArrayLike, "..."] | None) -> Float[Array, "N 2"]:
     """Undistorted normalised coordinates xy (N, 2) -> distorted normalised (N, 2).
 
     Plain formula, no validity masking (see `distort_with_mask`). Differentiable in xy and dist.
@@ -270,7 +271,7 @@ def _valid_radius_jvp(primals, tangents):
 _valid_radius_jit = jax.jit(_valid_radius)
 
 
-def distortion_valid_radius(dist) -> jax.Array:
+def distortion_valid_radius(dist: Real[ArrayLike, "..."] | None) -> Float[Array, ""]:
     """First critical undistorted normalised radius rho_c of the radial map (scalar; inf if none).
 
     Points with x^2 + y^2 < rho_c^2 are valid. Differentiable in dist (implicit function theorem).
@@ -282,7 +283,9 @@ def distortion_valid_radius(dist) -> jax.Array:
     return _valid_radius_jit(d)
 
 
-def distort_with_mask(xy, dist, valid_radius=None):
+def distort_with_mask(
+    xy: Real[ArrayLike, "N 2"], dist: Real[ArrayLike, "..."] | None, valid_radius: RealScalar | None = None
+) -> tuple[Float[Array, "N 2"], Bool[Array, " N"]]:
     """`distort` plus validity: returns (xy_d (N, 2) with NaN rows where invalid, valid (N,) bool).
 
     valid_radius: optional precomputed `distortion_valid_radius(dist)` (saves the root search).
@@ -382,7 +385,13 @@ def _undistort_core_jvp(radial_steps, steps, primals, tangents):
     return x, jnp.where(ok[..., None], jnp.stack([dx, dy], axis=-1), 0.0)
 
 
-def undistort(xy_d, dist, iterations: int = 10, radial_iterations: int = 12, valid_radius=None):
+def undistort(
+    xy_d: Real[ArrayLike, "N 2"],
+    dist: Real[ArrayLike, "..."] | None,
+    iterations: int = 10,
+    radial_iterations: int = 12,
+    valid_radius: RealScalar | None = None,
+) -> tuple[Float[Array, "N 2"], Bool[Array, " N"]]:
     """Distorted normalised coordinates xy_d (N, 2) -> undistorted (N, 2), and validity (N,) bool.
 
     Bracketed Newton on the radial map (radial_iterations steps) gives the start, then `iterations`

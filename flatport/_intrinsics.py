@@ -6,15 +6,16 @@ pixel coordinates (u, v) with u to the right, v down and the centre of the top-l
 Note that cv2.projectPoints ignores K[0, 1] (skew); opencv_adapter refuses a skewed K for that reason.
 """
 
-import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import Array
 
 from . import _checks as checks
 from . import _config  # noqa: F401
+from ._typing import ArrayLike, Float, Real
 
 
-def validate_K(K) -> jax.Array:
+def validate_K(K: Real[ArrayLike, "3 3"]) -> Float[Array, "3 3"]:
     """Check a 3x3 intrinsic matrix and return it as a float64 jnp array of shape (3, 3).
 
     Structural checks always run; value checks (finite, fx > 0, fy > 0, K[1, 0] = 0, last row
@@ -36,7 +37,7 @@ def validate_K(K) -> jax.Array:
     return K
 
 
-def apply_K(K, xy) -> jax.Array:
+def apply_K(K: Real[ArrayLike, "3 3"], xy: Real[ArrayLike, "N 2"]) -> Float[Array, "N 2"]:
     """Normalised image coordinates xy (N, 2) -> pixels uv (N, 2), OpenCV pixel convention."""
     K = validate_K(K)
     xy = checks.points(xy, "xy", 2)
@@ -46,7 +47,7 @@ def apply_K(K, xy) -> jax.Array:
     return jnp.stack([u, v], axis=-1)
 
 
-def apply_K_inverse(K, uv) -> jax.Array:
+def apply_K_inverse(K: Real[ArrayLike, "3 3"], uv: Real[ArrayLike, "N 2"]) -> Float[Array, "N 2"]:
     """Pixels uv (N, 2) -> normalised image coordinates xy (N, 2); exact inverse of apply_K."""
     K = validate_K(K)
     uv = checks.points(uv, "uv", 2)

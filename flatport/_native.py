@@ -42,7 +42,7 @@ TASK_ROWS = 1 << 17
 _pool = None
 
 
-def native_kernels_enabled():
+def native_kernels_enabled() -> bool:
     """Whether the public calls use the native kernels now (`ENABLED`, read at each call)."""
     return ENABLED
 

@@ -12,15 +12,19 @@ so the 3D problem is the 2D one in that plane: the distance of the point beyond 
 its distance from the axis through the camera along n plays s_y.
 """
 
+from collections.abc import Sequence
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import Array
 
 from . import _checks as checks
 from . import _config
 from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter, window_scale
 from ._refrax2d import _SATURATED, RATIO_RANGE, _halley_yu
+from ._typing import ArrayLike, Bool, Float, Real, RealScalar, Vector3
 
 
 def _length_or_ratio(value, name, hint, limits=None):
@@ -44,13 +48,19 @@ class FlatPort(eqx.Module):
         layers: sequence of (thickness [m] > 0, ratio > 0) slabs between the first interface and that medium.
     """
 
-    normal: jax.Array
-    distance: jax.Array
-    ratio: jax.Array
-    thicknesses: jax.Array
-    layer_ratios: jax.Array
+    normal: Float[Array, "3"]
+    distance: Float[Array, ""]
+    ratio: Float[Array, ""]
+    thicknesses: Float[Array, " L"]
+    layer_ratios: Float[Array, " L"]
 
-    def __init__(self, normal, distance, ratio, layers=()):
+    def __init__(
+        self,
+        normal: Vector3,
+        distance: RealScalar,
+        ratio: RealScalar,
+        layers: Sequence[tuple[RealScalar, RealScalar]] = (),
+    ) -> None:
         normal = checks.vector(normal, "normal", 3, "the port's normal, from the camera into the water")
         v = checks.concrete_values(normal)
         if v is None:
@@ -90,19 +100,19 @@ class FlatPort(eqx.Module):
         return self.thicknesses.shape[0]
 
     @property
-    def layers(self):
+    def layers(self) -> tuple[tuple[Float[Array, ""], Float[Array, ""]], ...]:
         return tuple(zip(self.thicknesses, self.layer_ratios, strict=True))
 
     @property
-    def far_distance(self):
+    def far_distance(self) -> Float[Array, ""]:
         """Distance from the camera centre to the last interface (where the points' medium starts)."""
         return self.distance + jnp.sum(self.thicknesses)
 
-    def interface_distances(self):
+    def interface_distances(self) -> Float[Array, " C"]:
         """(n_layers + 1,) distances of the interfaces from the camera centre along the normal."""
         return self.distance + jnp.concatenate([jnp.zeros(1), jnp.cumsum(self.thicknesses)])
 
-    def media_indices(self):
+    def media_indices(self) -> Float[Array, " M"]:
         """(n_layers + 2,) refractive indices relative to the camera side: camera side, slabs, points."""
         return jnp.concatenate([jnp.ones(1), self.layer_ratios, self.ratio[None]])
 
@@ -222,7 +232,9 @@ def _saturated_offsets(terms, rho, valid, lin_all, reach, iterations, unscale=1.
     return out
 
 
-def refrax(points_in_camera, port, iterations=DEFAULT_ITERATIONS):
+def refrax(
+    points_in_camera: Real[ArrayLike, "N 3"], port: FlatPort, iterations: int = DEFAULT_ITERATIONS
+) -> Float[Array, "N 3"]:
     """(N, 3) points where the camera's rays to `points_in_camera` cross the first interface.
 
     Rows whose point is not beyond the last interface are NaN (see `refrax_with_mask`).
@@ -230,14 +242,18 @@ def refrax(points_in_camera, port, iterations=DEFAULT_ITERATIONS):
     return refrax_path(points_in_camera, port, iterations)[:, 0, :]
 
 
-def refrax_with_mask(points_in_camera, port, iterations=DEFAULT_ITERATIONS):
+def refrax_with_mask(
+    points_in_camera: Real[ArrayLike, "N 3"], port: FlatPort, iterations: int = DEFAULT_ITERATIONS
+) -> tuple[Float[Array, "N 3"], Bool[Array, " N"]]:
     """(refrax points (N, 3), valid (N,) bool)."""
     path = refrax_path(points_in_camera, port, iterations)
     first = path[:, 0, :]
     return first, jnp.all(jnp.isfinite(first), axis=-1)
 
 
-def refrax_path(points_in_camera, port, iterations=DEFAULT_ITERATIONS):
+def refrax_path(
+    points_in_camera: Real[ArrayLike, "N 3"], port: FlatPort, iterations: int = DEFAULT_ITERATIONS
+) -> Float[Array, "N C 3"]:
     """(N, n_layers + 1, 3): the ray's crossing of every interface, nearest first.
 
     For a single interface this is the refrax itself; with slabs, the later rows are where the ray enters each

@@ -5,12 +5,19 @@ point's medium to the eye's (r ≈ 1.333 for an eye in air looking into water). 
 """
 
 import jax.numpy as jnp
+from jax import Array
 
 from . import _checks as checks
 from . import _config  # noqa: F401
+from ._typing import ArrayLike, Float, Real
 
 
-def refrax_quartic(e, r, sx, sy):
+def refrax_quartic(
+    e: Real[ArrayLike, "*#B"],
+    r: Real[ArrayLike, "*#B"],
+    sx: Real[ArrayLike, "*#B"],
+    sy: Real[ArrayLike, "*#B"],
+) -> Float[Array, "*#B 5"]:
     """Coefficients (c4, c3, c2, c1, c0) of eq. (5), highest degree first, stacked on a last axis.
 
     f(y) = N y^4 - 2 N s_y y^3 + (N s_y^2 + s_x^2/r^2 - e^2) y^2 + 2 e^2 s_y y - e^2 s_y^2,

@@ -24,6 +24,7 @@ from . import _blocks, _config, _native
 from . import _checks as checks
 from ._quartic import refrax_quartic
 from ._raysolve import DEFAULT_ITERATIONS, check_iterations, solve_ray_parameter, window_scale
+from ._typing import AnyArray, ArrayLike, Float, Real
 
 METHODS = ("halley", "closed_form", "newton", "numpy_roots", "bisection")
 # Index ratios the solvers take: far beyond any pair of media (air/water 1.333, vacuum/diamond 2.4).
@@ -361,7 +362,14 @@ def _one_port(e, r, sx, sy, iterations, with_u):
     return _one_port_jit(e, r, sx, sy, dense, k, with_u)
 
 
-def refrax_2d_yu(e, r, sx, sy, method="halley", iterations=None):
+def refrax_2d_yu(
+    e: Real[ArrayLike, "*#B"],
+    r: Real[ArrayLike, "*#B"],
+    sx: Real[ArrayLike, "*#B"],
+    sy: Real[ArrayLike, "*#B"],
+    method: str = "halley",
+    iterations: int | None = None,
+) -> tuple[Float[AnyArray, "*#B"], Float[AnyArray, "*#B"]]:
     """(y, u): refrax coordinate y and the offset u = s_y - y, each computed directly.
 
     Args broadcast together (float64). e >= 0 (eye to line), r > 0, any sx, sy. Entries with e < 0, r outside
@@ -408,7 +416,14 @@ def _refrax_2d_impl(e, r, sx, sy, method, iterations):
 _refrax_2d_jit = _config.jit(_refrax_2d_impl, static_argnums=(4, 5))
 
 
-def refrax_2d(e, r, sx, sy, method="halley", iterations=None):
+def refrax_2d(
+    e: Real[ArrayLike, "*#B"],
+    r: Real[ArrayLike, "*#B"],
+    sx: Real[ArrayLike, "*#B"],
+    sy: Real[ArrayLike, "*#B"],
+    method: str = "halley",
+    iterations: int | None = None,
+) -> Float[AnyArray, "*#B"]:
     """Refrax coordinate y (the root of eq. (5) in [0, s_y]); see `refrax_2d_yu` for arguments.
 
     With one port (scalar e and r) and the default method this computes y alone, in one pass over the points.

@@ -46,7 +46,7 @@ def _angle_class(max_angle_deg):
     return int(np.searchsorted(ANGLE_CLASSES_DEG, a - 1e-12))
 
 
-def iteration_error_bound(k, max_angle_deg=90.0):
+def iteration_error_bound(k: int, max_angle_deg: float = 90.0) -> float:
     """Bound on the solver's relative error after k Halley steps for rays up to max_angle_deg (rarer medium)."""
     j = _angle_class(max_angle_deg)
     k = checks.integer(k, "k", 0, 1000, "k is a number of Halley steps")
@@ -58,7 +58,7 @@ def iteration_error_bound(k, max_angle_deg=90.0):
     return max(b, 0.0)
 
 
-def choose_iterations(tol_rel, max_angle_deg=90.0):
+def choose_iterations(tol_rel: float, max_angle_deg: float = 90.0) -> int:
     """Fewest Halley steps whose error bound is <= tol_rel (relative error of the refrax's y and u).
 
     max_angle_deg: the largest ray angle to the port normal in the rarer medium that the scene contains (90:
@@ -108,7 +108,7 @@ def pixel_sensitivity(camera, image_size, rel=1e-7):
     return float(np.max(d) / rel) if d.size else float("nan")
 
 
-def iterations_for_camera(camera, tol_px, image_size):
+def iterations_for_camera(camera: "RefractiveCamera", tol_px: float, image_size: tuple[int, int]) -> int:
     """Fewest Halley steps (the `iterations` of `RefractiveCamera`) whose projection error is <= tol_px for
     points seen anywhere in an image of image_size = (width, height) pixels."""
     checks.instance(camera, "camera", RefractiveCamera, "flatport.RefractiveCamera")

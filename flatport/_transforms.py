@@ -6,9 +6,11 @@ points_in_camera = R(rvec) @ points_in_board + tvec.
 
 import jax.numpy as jnp
 import numpy as np
+from jax import Array
 
 from . import _checks as checks
 from . import _config  # noqa: F401
+from ._typing import ArrayLike, Float, Real, Vector3
 
 # Beyond this angle [rad] float64 keeps no digit of the angle modulo 2 pi (and |rvec|^2 overflows at 1e154).
 MAX_ANGLE = 1e12
@@ -49,7 +51,7 @@ def _rvecs(R, xp):
     return xp.where(near_pi[..., None], th[..., None] * unit_pi, scale[..., None] * w)
 
 
-def rotation_from_rvec(rvec):
+def rotation_from_rvec(rvec: Real[ArrayLike, "3"]) -> Float[Array, "3 3"]:
     """(3, 3) rotation matrix of a Rodrigues vector (3,); smooth (finite derivatives) at rvec = 0."""
     rvec = checks.vector(rvec, "rvec", 3, "a Rodrigues vector: axis times angle in radians")
     angle = checks.concrete_values(jnp.linalg.norm(rvec))
@@ -60,13 +62,13 @@ def rotation_from_rvec(rvec):
     return _rotations(rvec, jnp)
 
 
-def rvec_from_rotation(R):
+def rvec_from_rotation(R: Real[ArrayLike, "3 3"]) -> Float[Array, "3"]:
     """Rodrigues vector (3,) of a rotation matrix (3, 3) (inverse of `rotation_from_rvec`, angle in [0, pi])."""
     R = checks.rotation(R, "R", "a (3, 3) rotation matrix")
     return _rvecs(R, jnp)
 
 
-def rotations_from_rvecs(rvecs):
+def rotations_from_rvecs(rvecs: Real[ArrayLike, "K 3"] | Real[ArrayLike, "3"]) -> Float[np.ndarray, "K 3 3"]:
     """(k, 3, 3) rotations of (k, 3) Rodrigues vectors: `rotation_from_rvec`'s formula on the host (numpy,
     no JAX dispatch or compilation; for start values and one-off conversions)."""
     rvecs = checks.real_numpy(rvecs, "rvecs")
@@ -80,7 +82,7 @@ def rotations_from_rvecs(rvecs):
     return _rotations(rvecs, np)
 
 
-def rvecs_from_rotations(Rs):
+def rvecs_from_rotations(Rs: Real[ArrayLike, "K 3 3"] | Real[ArrayLike, "3 3"]) -> Float[np.ndarray, "K 3"]:
     """(k, 3) Rodrigues vectors of (k, 3, 3) rotations: `rvec_from_rotation`'s formula on the host (numpy)."""
     Rs = checks.real_numpy(Rs, "Rs")
     if Rs.ndim not in (2, 3) or Rs.shape[-2:] != (3, 3):
@@ -88,14 +90,16 @@ def rvecs_from_rotations(Rs):
     return _rvecs(Rs.reshape(-1, 3, 3), np)
 
 
-def transform_points(R, t, points):
+def transform_points(
+    R: Real[ArrayLike, "3 3"], t: Vector3, points: Real[ArrayLike, "N 3"]
+) -> Float[Array, "N 3"]:
     """R @ p + t for each row of points (N, 3); R a rotation (3, 3), t (3,)."""
     R = checks.rotation(R, "R", "a (3, 3) rotation matrix")
     t = checks.vector(t, "t", 3, "the translation, metres")
-    return checks.points(points, "points") @ R.T + t
+    return checks.points(points, "points") @ R.T + t[None, :]  # (rank promotion explicit)
 
 
-def invert_transform(R, t):
+def invert_transform(R: Real[ArrayLike, "3 3"], t: Vector3) -> tuple[Float[Array, "3 3"], Float[Array, "3"]]:
     """(R^T, -R^T t): the inverse of x' = R x + t."""
     R = checks.rotation(R, "R", "a (3, 3) rotation matrix")
     t = checks.vector(t, "t", 3, "the translation, metres")

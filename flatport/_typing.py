@@ -1,0 +1,28 @@
+"""The array types of the public API, written as Equinox and Optimistix write them (jaxtyping):
+`Float[Array, "N 3"]` is a float array of N rows of 3.
+
+Inputs are array-likes of real numbers (numpy or jax arrays, Python or numpy scalars): `Real[ArrayLike, ...]`.
+Outputs are float64 arrays, jax arrays for jax inputs (and inside a jit) and numpy arrays for the numpy fast
+paths (README, "Speed"): `Float[AnyArray, ...]`; dask arrays in give dask arrays out where the README says so
+(not in the annotations). Shape names: N rows (points, pixels), K a few (views, rotations), C the crossings
+of a ray with a port's interfaces (its layers + 1), `*#B` a batch shape that the arguments broadcast to.
+`tests/test_typing.py` checks the core's annotations at run time (jaxtyping + beartype), as optimistix's
+tests do.
+"""
+
+from collections.abc import Sequence
+from typing import TypeAlias
+
+import jax
+import numpy as np
+from jaxtyping import ArrayLike as ArrayLike
+from jaxtyping import Bool as Bool
+from jaxtyping import Float as Float
+from jaxtyping import Int as Int
+from jaxtyping import Real as Real
+
+AnyArray: TypeAlias = jax.Array | np.ndarray
+# A real scalar: a Python number, a numpy scalar or a 0-d array (traced inside jit).
+RealScalar: TypeAlias = Real[ArrayLike, ""]
+# A 3-vector (a port's normal, a translation): an array, or a list or tuple of three numbers.
+Vector3: TypeAlias = Real[ArrayLike, "3"] | Sequence[float | int]
