@@ -10,12 +10,12 @@ CONSTRAINTS := constraints.txt
 # make test-oldest: the lower bounds of those ranges, in a venv of their own
 OLDEST_VENV := .venv-oldest
 
-.PHONY: demo test test-oldest bench lint clean
+.PHONY: demo test test-oldest docs bench lint clean
 
 $(STAMP): pyproject.toml setup.py flatport/_native.cpp $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c $(CONSTRAINTS) -e ".[test]"
+	$(PY) -m pip install -q -c $(CONSTRAINTS) -e ".[test,docs]"
 	touch $(STAMP)
 
 # AquaCal pins another OpenCV, so it lives in its own environment (benchmarks only).
@@ -32,8 +32,15 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
-test: $(STAMP) lint
+test: $(STAMP) lint docs
 	$(PY) -m pytest -q -n 2
+
+# The reference (every public name: .ci/check_reference.py) and the workflow pages (docs/gen_workflows.py runs
+# each command and writes its real output), built by mkdocs in strict mode into build/site/.
+docs: $(STAMP)
+	$(PY) docs/gen_workflows.py docs/workflows
+	$(VENV)/bin/mkdocs build --strict --quiet
+	$(PY) .ci/check_reference.py build/site/objects.inv
 
 # Once before each release: the suite on the lower bounds of every declared range (.ci/lower_bounds.py),
 # installed afresh into .venv-oldest (other packages resolve to their newest compatible versions).

@@ -1,6 +1,5 @@
 """`flatport calibrate-stereo`: a rig of two flat-port housings (its options and inputs: see `calibrate`)."""
 
-
 import numpy as np
 
 from . import _inputs, _io, _outputs
