@@ -304,8 +304,12 @@ def run(args):
         # After every section, atomically: an interrupted run keeps what it measured (and says so).
         tmp_json = out / f".benchmarks{suffix}.json.tmp"
         tmp_md = out / f".benchmarks{suffix}.md.tmp"
-        tmp_json.write_text(json.dumps(report, indent=1, default=float))
-        tmp_md.write_text(render_markdown(report))
+        # JSON has no NaN: a value that is not finite is null (calib.jsonable), in the file and on the page alike
+        from flatport.calib import jsonable
+
+        doc = jsonable(report)
+        tmp_json.write_text(json.dumps(doc, indent=1, default=float, allow_nan=False))
+        tmp_md.write_text(render_markdown(doc))
         tmp_json.replace(out / f"benchmarks{suffix}.json")
         tmp_md.replace(out / f"benchmarks{suffix}.md")
 
