@@ -6,7 +6,7 @@ import numpy as np
 import flatport
 
 
-def jsonable(x):
+def jsonable(x: object) -> object:
     """x with numpy arrays and scalars turned into lists and Python numbers; inf and NaN become None (JSON
     has neither: null means "not determined")."""
     if isinstance(x, dict):
