@@ -136,6 +136,17 @@ def _image_bytes(fmt):
 IMAGES = {fmt: _image_bytes(fmt) for fmt in _FORMATS}
 
 
+def _decoded(fmt):
+    """The grey pixels of the undamaged file, as read_image_gray reads them."""
+    with tempfile.TemporaryDirectory() as tmp:
+        with open(f"{tmp}/i.{fmt}", "wb") as f:
+            f.write(IMAGES[fmt])
+        return opencv_adapter.read_image_gray(f"{tmp}/i.{fmt}")
+
+
+DECODED = {fmt: _decoded(fmt) for fmt in _FORMATS}
+
+
 @contextlib.contextmanager
 def _fd2_captured(sink):
     """The process's stderr (file descriptor 2, where C libraries write) into `sink` (a list of str)."""
@@ -183,8 +194,10 @@ def _damaged_image_body(case):
                 img = None
                 assert path in str(err) and "\n" not in str(err)
     assert said == [""], said
-    if kind == "truncated":
-        assert img is None, f"a truncated {fmt} was read"
+    if kind == "truncated" and img is not None:
+        # read only where nothing was lost (a TIFF whose file ends in its directory, short of the last bytes
+        # of the next-directory offset, still holds every pixel); a JPEG with its missing part grey was read
+        assert np.array_equal(img, DECODED[fmt]), f"a truncated {fmt} was read with wrong pixels"
     if img is not None:
         assert img.dtype == np.uint8 and img.ndim == 2
 
