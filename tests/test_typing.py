@@ -49,6 +49,11 @@ def test_every_public_function_of_the_core_is_annotated():
 
 
 def _checked(fn):
+    """fn with its annotations checked at each call. A class is checked through a subclass of its own:
+    jaxtyped decorates a dataclass's __init__ in place, and FlatPort itself would then raise TypeCheckError
+    instead of its ValueError in every later test of the process (make test-oldest found that)."""
+    if inspect.isclass(fn):
+        fn = type(f"Checked{fn.__name__}", (fn,), {})
     return jaxtyped(typechecker=beartype)(fn)
 
 
@@ -139,3 +144,11 @@ def test_the_run_time_check_catches_a_wrong_shape_or_dtype(fn, args):
     """The annotations are not decoration: with the checker on, a wrong shape fails before the call."""
     with pytest.raises(TypeCheckError):
         _checked(fn)(*args)
+
+
+def test_checking_a_class_leaves_the_class_itself_unchecked():
+    _checked(flatport.FlatPort)([0.0, 0.0, 1.0], 0.05, 1.333)
+    with pytest.raises(TypeCheckError):
+        _checked(flatport.FlatPort)([0.0, 0.0, 1.0], 0.05, 1.333, ((0.01,),))
+    with pytest.raises(ValueError, match=r"layers\[0\] must be a \(thickness, ratio\) pair"):
+        flatport.FlatPort([0.0, 0.0, 1.0], 0.05, 1.333, ((0.01,),))
