@@ -140,6 +140,14 @@ def _sections(args):
             "",
         ),
         (
+            "benchmarks.calib_bound_bench",
+            "run_calib_bound_bench",
+            "calibration_bound",
+            "Calibration spread against its Cramér–Rao bound (Monte Carlo)",
+            "benchmarks/calib_bound_bench.py's docstring defines the scenes and z = error / sigma_CRB; rms_z is 1 "
+            "where the bound describes the spread (standard error ~0.13 at 30 seeds).",
+        ),
+        (
             "benchmarks.capture_bench",
             "run_capture_bench",
             "capture",

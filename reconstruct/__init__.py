@@ -20,7 +20,6 @@ from ._refractor_inverse import refractor_inverse as refractor_inverse
 from ._refractor_inverse import refractor_inverse_error as refractor_inverse_error
 from ._refractor_inverse import refractor_inverse_with_mask as refractor_inverse_with_mask
 from ._sharding import point_mesh as point_mesh
-from ._sharding import replicate as replicate
 from ._sharding import shard_rows as shard_rows
 from ._triangulate import CHUNK as CHUNK
 from ._triangulate import METHODS as METHODS

@@ -57,12 +57,6 @@ def shard_rows(*arrays, devices=None, fill=np.nan):
     return tuple(out), n
 
 
-def replicate(tree, devices=None):
-    """Copy every array leaf of `tree` (cameras, R, t) to all devices of the mesh."""
-    sharding = NamedSharding(point_mesh(devices), PartitionSpec())
-    return jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding), tree)
-
-
 def sharded(fn, mesh, n_replicated):
     """shard_map of fn(*args): the first `n_replicated` arguments (cameras, R, t) copied to every device, the
     rest (pixel arrays) split by rows, and a trailing scalar (sigma) replicated; outputs split by rows."""

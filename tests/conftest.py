@@ -5,8 +5,9 @@ Unexpected warnings are errors too (pyproject.toml: filterwarnings), so a deprec
 fails the test that raised it instead of scrolling by.
 
 Hermetic: the CLI tests switch on JAX's persistent compilation cache (the `flatport` command's default), so the
-suite points FLATPORT_CACHE_DIR at `.test-cache/jax` in the checkout (ignored by git), never the home folder,
-and empties it when a run starts: every run starts from the state of a fresh clone.
+suite points FLATPORT_CACHE_DIR at a new empty folder under `.test-cache/` in the checkout (ignored by git),
+never the home folder, and removes it when the run ends: every run starts from the state of a fresh clone, and
+two runs at once do not share (or delete) each other's cache. xdist workers inherit the folder of their run.
 
 FLATPORT_REQUIRE_NATIVE=1 (`.ci/run` sets it) makes a missing native extension (flatport/_native.cpp, an
 optional build) an error of the run instead of a skip of its tests.
@@ -14,14 +15,18 @@ optional build) an error of the run instead of a skip of its tests.
 
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
 import jax
 import pytest
 from hypothesis import settings
 
-CACHE_DIR = Path(__file__).resolve().parents[1] / ".test-cache" / "jax"
-os.environ["FLATPORT_CACHE_DIR"] = str(CACHE_DIR)
+_CACHE_ROOT = Path(__file__).resolve().parents[1] / ".test-cache"
+if "PYTEST_XDIST_WORKER" not in os.environ:  # the run's own process: a fresh folder, inherited by its workers
+    _CACHE_ROOT.mkdir(exist_ok=True)
+    os.environ["FLATPORT_CACHE_DIR"] = tempfile.mkdtemp(prefix="jax-", dir=_CACHE_ROOT)
+CACHE_DIR = Path(os.environ["FLATPORT_CACHE_DIR"])
 
 jax.config.update("jax_enable_x64", True)
 # (N, 3) + (3,) must be written (N, 3) + (1, 3): an implicit broadcast between ranks hides shape mistakes.
@@ -39,6 +44,8 @@ def pytest_configure(config):
             "FLATPORT_REQUIRE_NATIVE=1 but flatport._native_kernels was not built (no C++ compiler at install "
             "time, or the build failed): install a compiler and reinstall (`pip install -e .` shows the error)"
         )
-    # once per run, before any worker starts (xdist workers carry `workerinput` and leave the folder alone)
-    if not hasattr(config, "workerinput"):
+
+
+def pytest_unconfigure(config):
+    if not hasattr(config, "workerinput"):  # the run's own process, after its workers have stopped
         shutil.rmtree(CACHE_DIR, ignore_errors=True)

@@ -251,7 +251,6 @@ def test_cli_calibrate_from_corners_json(tmp_path, small_scene):
     out2 = tmp_path / "nothing.json"
     assert main(["calibrate", "--corners", str(bad), "--out", str(out2)]) == 1
     assert not out2.exists()
-    assert flatport  # the package is importable alongside (keeps the import honest)
 
 
 def test_stereo_bound_bad_input():

@@ -167,3 +167,12 @@ HOST_FIT_STD_REL = 1e-5
 # The host twins of the Rodrigues formulas and the lens' valid-radius search: same operations, without XLA's
 # fused multiply-adds (an ulp per operation).
 HOST_TWIN_REL = 16 * EPS
+
+# --- test_calib_bound.py: the calibration's Cramér–Rao bound checked independently
+# calib's bound against one from a central-difference Jacobian of the public projection (step 1e-6 relative),
+# relative difference of each port parameter's std: measured <= 9.3e-9 (mono) and 1.5e-9 (shared port), the
+# central differences' truncation and rounding; 1e-7 leaves 10x (the issue's bar was 1e-4).
+BOUND_FD_REL = 1e-7
+# RMS of error / sigma_CRB over 30 noise draws within 1 +- 0.3 (the issue's bar; the RMS of 30 unit Gaussians
+# has a standard error of 1/sqrt(60) = 0.13, so 0.3 is 2.3 standard errors).
+BOUND_SPREAD_TOL = 0.3
