@@ -23,6 +23,11 @@ def add_parser(sub):
     p.add_argument("--out", default="flatport-demo", help="output folder (default: ./flatport-demo)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--views", type=int, default=N_VIEWS, help=f"stereo board views (default {N_VIEWS})")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="half-size images (640x480 boards, a 320x240 dense pair): the same stages in a few seconds",
+    )
     p.set_defaults(func=run)
 
 
@@ -215,7 +220,7 @@ def _triangulation_step(rig, est, res, seed, stage, summary):
 
 
 def run(args):
-    from flatport.data_synth import BoardSpec, stereo_rig, stereo_views
+    from flatport.data_synth import BoardSpec, scaled_rig, stereo_rig, stereo_views
 
     out = _io.check_output_folder(args.out, "--out")
     if args.views < 3:
@@ -224,10 +229,12 @@ def run(args):
     stage.out = out
     # every file is written at the end, together (a failure on the way leaves nothing half written)
     stage.outputs = outputs = _io.Outputs()
-    summary = {"seed": args.seed, "views": args.views}
+    summary = {"seed": args.seed, "views": args.views, "quick": bool(getattr(args, "quick", False))}
 
     with stage("build the scene (stereo rig of two housings, board views)"):
         rig = stereo_rig(baseline=0.2)
+        if summary["quick"]:
+            rig = scaled_rig(rig, 0.5)
         spec = BoardSpec(kind="checkerboard", cols=BOARD[0], rows=BOARD[1], square=BOARD[2])
         views = stereo_views(rig, spec.object_points(), args.views, seed=args.seed, noise_px=0.0)
     found_l, found_r, idx = _render_and_detect(rig, views, spec, stage, args.seed)
@@ -268,7 +275,8 @@ def _dense_step(rig, est, stage, out, seed):
 
     from .dense import save_depth_picture, write_ply_cloud
 
-    with stage("dense stereo of a rendered fish scene (640x480, calibrated rig)"):
+    w, h = (int(round(DENSE_SCALE * n)) for n in rig.image_size)
+    with stage(f"dense stereo of a rendered fish scene ({w}x{h}, calibrated rig)"):
         true_half = scaled_rig(rig, DENSE_SCALE)
         est_half = scaled_rig(est, DENSE_SCALE, image_size=rig.image_size)
         pair = render_stereo_pair(

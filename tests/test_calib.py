@@ -18,7 +18,6 @@ from tests.tolerances import (
     NOISELESS_ABS,
     OUTLIER_RECALL,
     ROBUST_CRB_FACTOR,
-    STD_VS_CRB,
 )
 
 
@@ -44,9 +43,11 @@ def test_noiseless_exact_recovery():
 
 
 def test_noisy_errors_consistent_with_crb():
-    """Reduced version of the issue's >= 30-seed claim: 3 seeds, each error within 4 sigma of the bound."""
+    """One seed of the typical scene (20 views), each error within 4 sigma of the bound. The spread over 30
+    seeds against the bound: tests/test_calib_bound.py (slow) and the benchmark sections calibration and
+    calibration_bound."""
     ratios = []
-    for seed in (1, 2, 3):
+    for seed in (1,):
         scene = typical_scene(seed)
         res = _calibrate(scene, select=False)
         crb = _crb(scene)
@@ -55,8 +56,6 @@ def test_noisy_errors_consistent_with_crb():
         assert abs(err["distance"]) < CRB_SIGMAS * crb.std["distance"]
         assert abs(err["ratio"]) < CRB_SIGMAS * crb.std["ratio"]
         assert err["normal_deg"] < CRB_SIGMAS * crb.normal_deg[""]
-        for name in ("distance", "ratio"):
-            assert 1 / STD_VS_CRB < res.std[name] / crb.std[name] < STD_VS_CRB
         assert abs(res.sigma_px - scene.noise_px) < 0.1 * scene.noise_px
         ratios.append(abs(err["distance"]) / crb.std["distance"])
     print("|err_d| / sigma_CRB per seed:", np.round(ratios, 2))
@@ -155,10 +154,7 @@ def test_stereo_rig_recovered_and_round_trip(tmp_path):
         assert abs(err["distance"]) < CRB_SIGMAS * crb.std[f"{side}_distance"]
         if "normal" in res.determined[side]:
             assert err["normal_deg"] < CRB_SIGMAS * crb.normal_deg[f"{side}_"]
-        sd = res.std[f"{side}_distance"] / crb.std[f"{side}_distance"]
-        assert 1 / STD_VS_CRB < sd < STD_VS_CRB
-    for i in range(3):
-        assert 1 / STD_VS_CRB < res.std[f"rig_t{i}"] / crb.std[f"rig_t{i}"] < STD_VS_CRB
+    # (the reported std against an independent construction: tests/test_calib_bound.py)
     path = tmp_path / "rig.json"
     res.rig.save(path)
     back = calib.StereoRig.load(path)

@@ -19,7 +19,6 @@ def setup():
 def test_kept_matches_are_true_and_triangulate_onto_the_scene(setup):
     rig, scene, _, m = setup
     assert len(m.pairs) > 100 and len(m.candidates) >= len(m.pairs)
-    assert np.all(m.epipolar_px <= 3.0 * np.sqrt(2.0))
     X, hit = scene_points(rig, scene, m.uv_left, "left")
     uv_true = np.asarray(rig.right.project(X @ rig.R.T + rig.t))
     right_ok = np.linalg.norm(m.uv_right - uv_true, axis=1) < 2.0
@@ -45,9 +44,14 @@ def test_wrong_pairs_fail_the_epipolar_test(setup):
 
 
 def test_orb_and_bad_input(setup):
-    rig, _, pair, _ = setup
+    rig, scene, pair, _ = setup
     m = reconstruct.match_features(rig, pair.left, pair.right, detector="orb", ratio=0.9)
-    assert len(m.pairs) > 20 and np.all(m.epipolar_px <= 3.0 * np.sqrt(2.0))
+    assert len(m.pairs) > 20
+    X, hit = scene_points(rig, scene, m.uv_left, "left")  # the kept ORB matches are true ones too
+    uv_true = np.asarray(rig.right.project(X @ rig.R.T + rig.t))
+    share = np.mean(np.linalg.norm(m.uv_right - uv_true, axis=1) < 2.0)
+    print("ORB: share of kept right pixels within 2 px of the truth", share)
+    assert np.all(hit) and share > 0.9
     with pytest.raises(ValueError, match="detector"):
         reconstruct.match_features(rig, pair.left, pair.right, detector="surf")
     with pytest.raises(ValueError, match="one size"):

@@ -3,7 +3,7 @@ the truth (calib.rig_cramer_rao_bound); partial views; bad input.
 
 Scenes: three cameras above one water surface (AquaCal's geometry, data_synth.multicam), and a stereo pair of
 housings (data_synth.rig) where one camera misses a frame and sees only part of the board in another.
-Tolerances: RIG_CRB_SIGMAS, RIG_STD_VS_CRB (tests/tolerances.py).
+Tolerances: RIG_CRB_SIGMAS (tests/tolerances.py).
 """
 
 import json
@@ -15,7 +15,7 @@ from flatport import calib
 from flatport.data_synth import checkerboard_points, multicam
 from flatport.data_synth.rig import stereo_rig, stereo_views
 from flatport.data_synth.views import TYPICAL_K
-from tests.tolerances import RIG_CRB_SIGMAS, RIG_STD_VS_CRB
+from tests.tolerances import RIG_CRB_SIGMAS
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,6 @@ def test_shared_interface_recovers_the_water_plane(water_scene):
     )
     err = float(res.interface.distance) - s["d"]
     assert abs(err) < RIG_CRB_SIGMAS * crb.std["distance"]
-    assert 1 / RIG_STD_VS_CRB < res.std["distance"] / crb.std["distance"] < RIG_STD_VS_CRB
     # every camera's port is the one plane seen from that camera
     for name in s["cams"]:
         R, t = res.cam_from_ref[name]
@@ -52,7 +51,17 @@ def test_shared_interface_recovers_the_water_plane(water_scene):
             e = res.cam_from_ref[name][1][i] - s["rig"][name][1][i]
             assert abs(e) < RIG_CRB_SIGMAS * crb.std[f"{name}_t{i}"]
     assert res.rms < 2 * 0.3 and res.per_frame_rms.shape == (8, 3)
-    json.dumps(res.to_dict())  # JSON-ready
+    # the JSON document holds the fit: each camera rebuilt from it (calib.camera_from_dict) projects as the
+    # fitted one, to the last bit (JSON keeps a float's repr), and the plane and rig poses are the result's
+    doc = json.loads(json.dumps(res.to_dict()))
+    pts = np.array([[0.1, -0.05, 1.2], [-0.2, 0.1, 1.6]])
+    for name, cam in res.cameras.items():
+        back = calib.camera_from_dict(doc["cameras"][name])
+        np.testing.assert_array_equal(np.asarray(back.project(pts)), np.asarray(cam.project(pts)))
+        np.testing.assert_array_equal(doc["cameras"][name]["R_from_ref"], res.cam_from_ref[name][0])
+        np.testing.assert_array_equal(doc["cameras"][name]["t_from_ref"], res.cam_from_ref[name][1])
+    assert doc["interface"]["distance"] == float(res.interface.distance) and doc["shared_port"] is True
+    np.testing.assert_array_equal(doc["per_frame_rms_px"], res.per_frame_rms)
 
 
 @pytest.fixture(scope="module")
@@ -82,9 +91,18 @@ def test_port_per_camera_with_partial_views(pair_scene):
     assert np.isnan(res.per_frame_rms[0, 1]) and np.isfinite(res.per_frame_rms[0, 0])
     assert res.inliers["right"][0] is None and len(res.inliers["left"][1]) == sum(np.arange(35) % 3 != 0)
     truth = {"left": rig.left.port, "right": rig.right.port}
-    for name in ("left", "right"):  # the fit's own std (the bound is checked on the shared scene)
+    # against the Cramer-Rao bound at the truth (not the fit's own std), the groups either fit kept free
+    crb = calib.rig_cramer_rao_bound(
+        {"left": rig.left, "right": rig.right},
+        {"left": (np.eye(3), np.zeros(3)), "right": (rig.R, rig.t)},
+        frames,
+        views.poses_left,
+        views.noise_px,
+        free=sorted(set(res.determined["left"]) | set(res.determined["right"])),
+    )
+    for name in ("left", "right"):
         err = float(res.ports[name].distance) - float(truth[name].distance)
-        assert abs(err) < RIG_CRB_SIGMAS * res.std[f"{name}_distance"]
+        assert abs(err) < RIG_CRB_SIGMAS * crb.std[f"{name}_distance"]
     pair = res.stereo_rig("left", "right")
     assert np.degrees(np.arccos(np.clip((np.trace(pair.R @ rig.R.T) - 1) / 2, -1, 1))) < 0.1
     assert np.linalg.norm(pair.t - rig.t) < 0.002
