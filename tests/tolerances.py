@@ -219,3 +219,11 @@ ADVISE_CHORD_REL = 0.05
 # 1.0e-9 at 1e-7, where rounding takes over); a wrong column (another frame's pose) is off by a whole entry.
 FD_STEP = 1e-6
 FD_JACOBIAN_REL = 1e-8
+# --- test_calib_bound.py: the calibration's Cramér–Rao bound checked independently
+# calib's bound against one from a central-difference Jacobian of the public projection (step 1e-6 relative),
+# relative difference of each port parameter's std: measured <= 9.3e-9 (mono) and 1.5e-9 (shared port), the
+# central differences' truncation and rounding; 1e-7 leaves 10x (the issue's bar was 1e-4).
+BOUND_FD_REL = 1e-7
+# RMS of error / sigma_CRB over 30 noise draws within 1 +- 0.3 (the issue's bar; the RMS of 30 unit Gaussians
+# has a standard error of 1/sqrt(60) = 0.13, so 0.3 is 2.3 standard errors).
+BOUND_SPREAD_TOL = 0.3
