@@ -71,7 +71,7 @@ import time
 import numpy as np
 
 from . import _checks as checks
-from ._camera import RefractiveCamera
+from ._camera import RefractiveCamera, stereo_rig_parts
 from ._port import FlatPort
 
 GRID = (17, 13)  # pixels across and down the image (corners and borders included): the evaluation
@@ -311,7 +311,7 @@ def _subject(rig_or_camera):
     if isinstance(rig_or_camera, RefractiveCamera):
         return (rig_or_camera,), None
     if all(hasattr(rig_or_camera, a) for a in ("left", "right", "R", "t")):
-        R, t = checks.stereo_rig(rig_or_camera.left, rig_or_camera.right, rig_or_camera.R, rig_or_camera.t)
+        R, t = stereo_rig_parts(rig_or_camera.left, rig_or_camera.right, rig_or_camera.R, rig_or_camera.t)
         return (rig_or_camera.left, rig_or_camera.right), (R, t)
     if hasattr(rig_or_camera, "cameras") and hasattr(rig_or_camera, "pair"):
         raise ValueError(
