@@ -141,9 +141,26 @@ def add_parser(subparsers):
         formatter_class=fmt,
     )  # fmt: skip
     _common(q)
+    q.add_argument(
+        "--shared-port",
+        action="store_true",
+        help="both cameras behind one interface (e.g. two photos through one tank wall); its port: 'shared'",
+    )
+    add_prior_argument(q, "left, right (or shared with --shared-port)")
     from . import calibrate_stereo  # it builds on this module's input helpers
 
     q.set_defaults(func=calibrate_stereo.run)
+
+
+def add_prior_argument(p, ports):
+    p.add_argument(
+        "--prior",
+        action="append",
+        default=[],
+        metavar="PORT.GROUP=MEAN:SD|FILE",
+        help=f"a measured value as a Gaussian prior, e.g. wall_a.distance=0.44:0.01 (groups distance [m], "
+        f"ratio, thickness<i> [m]; ports: {ports}), or a JSON file {{port: {{group: [mean, sd]}}}}; repeatable",
+    )
 
 
 def _say(args):
@@ -274,9 +291,9 @@ def _write_outputs(args, res, out, views):
     from flatport import opencv_adapter
 
     outputs = _io.Outputs()
-    outputs.add_text(args.out, json.dumps(out, indent=2))
+    outputs.add_json(args.out, out)
     if args.report and views.detections is not None:
-        outputs.add_text(args.report, json.dumps(views.report(), indent=2))
+        outputs.add_json(args.report, views.report())
     if args.yaml:
         p = res.port
         doc = dict(

@@ -1,7 +1,5 @@
 """`flatport calibrate-stereo`: a rig of two flat-port housings (its options and inputs: see `calibrate`)."""
 
-import json
-
 import numpy as np
 
 from . import _inputs, _io, _outputs
@@ -118,9 +116,9 @@ def _stereo_outputs(args, res, out, report, objs, sides):
     from flatport import opencv_adapter
 
     outputs = _io.Outputs()
-    outputs.add_text(args.out, json.dumps(out, indent=2))
+    outputs.add_json(args.out, out)
     if args.report and report is not None:
-        outputs.add_text(args.report, json.dumps(report, indent=2))
+        outputs.add_json(args.report, report)
     if args.yaml:
         doc = dict(
             K1=np.asarray(res.rig.left.K),
@@ -141,6 +139,13 @@ def _stereo_outputs(args, res, out, report, objs, sides):
     if args.plots:
         _queue_plot(outputs, args.plots, res.per_view_rms, "per-view reprojection RMS (left, right)")
     return outputs
+
+
+def _priors(args):
+    """--prior items as `calibrate_rig`'s priors (None: none given)."""
+    from flatport.calib._priors import parse_prior_args
+
+    return parse_prior_args(args.prior) or None
 
 
 def run(args):
@@ -164,6 +169,8 @@ def run(args):
         fix=tuple(args.fix),
         robust=args.robust,
         progress=say,
+        shared_port=args.shared_port,
+        priors=_priors(args),
     )
     if not res.success:
         raise ValueError(f"the solver did not converge ({res.result}); nothing written")

@@ -17,9 +17,12 @@ _COMMAND_MODULES = (
     "flatport.cli.demo",
     "flatport.cli.calibrate",
     "flatport.cli.calibrate_in_air",
+    "flatport.cli.calibrate_rig",
     "flatport.cli.triangulate",
     "flatport.cli.match",
     "flatport.cli.dense",
+    "flatport.cli.convert",
+    "flatport.cli.advise",
 )
 
 EXIT_FAILURE = 1  # an expected failure (its message says what to change)

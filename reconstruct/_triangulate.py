@@ -284,6 +284,17 @@ _RIG_ATTRS = ("left", "right", "R", "t")
 def _split_args(left, right, R, t, uv_left, uv_right):
     """(left, right, R, t, uv_left, uv_right) from either call form: the six parts, or (rig, uv_left, uv_right)
     with the pixels by position (in `right`, `R`) or by name."""
+    if hasattr(left, "stereo_rig") and hasattr(left, "names"):  # a calib.RigResult
+        names = ", ".join(repr(n) for n in left.names)
+        raise ValueError(
+            f"triangulate takes two cameras; got a calibration result of {len(left.names)} cameras ({names}): "
+            "pass result.stereo_rig(a, b) for the cameras a and b that saw the points"
+        )
+    if hasattr(left, "pair") and not hasattr(left, "left"):  # a calib.Rig of C cameras
+        raise ValueError(
+            f"triangulate takes two cameras; got a Rig of {len(left.cameras)} cameras: pass rig.pair(i, j), "
+            "the StereoRig of cameras i and j (x_j = R x_i + t), for the two that saw the points"
+        )
     if all(hasattr(left, a) for a in _RIG_ATTRS):
         rig, pixels = left, [a for a in (right, R, t) if a is not None]
         if uv_left is not None or uv_right is not None:

@@ -163,10 +163,32 @@ NATIVE_REL = 64 * EPS
 # fused multiply-adds (an ulp per operation).
 HOST_TWIN_REL = 16 * EPS
 
+# --- test_io_*.py (flatport.io: files of other tools)
+# A peer whose model is flatport's projects a point to the same pixel within this [px] (issue 22's bar; the
+# conversions are closed-form, measured at most ~1e-9 px: see the tests).
+PEER_SAME_MODEL_PX = 1e-6
+# Write then read a rig in a peer's format: the same pixels to this [px] (numbers are written to the last
+# bit; what remains is the rounding of the unit and axis conversions, measured below 1e-10 px).
+IO_ROUND_TRIP_PX = 1e-8
+# A fitted lens conversion's stated error (its worst over a 41 x 31 grid of the image) may be exceeded between
+# the grid's nodes: the measured worst on scene points stays within this factor of it.
+IO_STATED_ERROR_MARGIN = 1.25
+# --- test_advise.py (flatport.advise). The exact model's own reprojection error [px]: the refrax round trip,
+# measured <= 6e-13 px over 1280 x 960 at 1-3 m; 1e-9 as the other round-trip tests.
+ADVISE_EXACT_PX = 1e-9
+# The best pinhole's largest error per depth, a camera centred on the interface (d = 1 um): central but for d,
+# so the error varies with depth by ~(r - 1) d / z relative; measured 0.0085 (1 to 3 m).
+ADVISE_CENTRAL_SPREAD = 0.02
 # --- test_engine.py: the frame-by-frame Schur step (calib/_blockjac.FrameSchur) against a dense solve of the
 # damped normal equations of a random block-arrow Jacobian (condition ~1e2): both are Cholesky-based in float64,
 # so they agree to round-off times the condition (measured ~1e-14 of the largest entry).
 SCHUR_STEP_REL = 1e-10
+# --- test_lab_rig.py (issue 25): a fit's cost (SSR [px^2]) against the same model's cost at the truth. A fit
+# in the right basin ends below the truth (it fits the noise: by ~dof x sigma^2, here ~40 of ~700 px^2); the
+# rtol only absorbs LM's stopping test (cost changes < 1e-6 relative). A worse basin was 15-35 % above it.
+LAB_TRUTH_COST_RTOL = 1e-6
+# The two camera orders of one scene: the same minimum up to LM's stopping test (measured below 1e-8).
+ORDER_COST_RTOL = 1e-5
 
 # --- test_engine.py: a fit's Jacobian (the solve's compressed columns, expanded) against central differences
 # of the residuals, step FD_STEP * max(1, |y_j|): measured 8.9e-11 of the largest entry (5.4e-11 at step 1e-5,
