@@ -9,7 +9,8 @@ one write; the public_speed section's baseline) timed just before it, 5 times, m
 call time / baseline time, which a loaded machine changes far less than the seconds: read it first.
 
 Rows: AquaCal's scenario (2 cameras above one water surface, 10 ChArUco frames; `calibrate_rig(shared_port=True,
-ratio=1.333)`, rig_bench's timed model); the typical 20 views through one
+ratio=1.333)`, rig_bench's timed model); the lab's rig (4 cameras, 2 walls with 6 mm glass, port groups, one
+view each; lab_rig_bench's call); the typical 20 views through one
 interface and through a 6 mm glass slab (same views); the typical scene at 20, 40 and 100 views (warm, the
 model selection on: the public call's default).
 """
@@ -24,6 +25,8 @@ import numpy as np
 
 CASES = {
     "aquacal": "AquaCal's scenario: calibrate_rig(shared_port=True, ratio=1.333), 2 cameras, 10 frames",
+    "lab": "the lab's rig (data_synth.lab_rig_scene: 4 cameras, 2 walls of 6 mm glass as port groups, one view "
+    "each of a three-depth dot target): calibrate_rig(ports=..., layers=[GLASS], fix=('thickness',))",
     "typical20": "typical scene, 20 views, one interface: calibrate_housing",
     "typical20_slab": "typical scene, the same 20 views through a 6 mm glass slab: calibrate_housing(layers=...)",
     "typical40": "typical scene, 40 views: calibrate_housing",
@@ -40,6 +43,13 @@ def _case(name):
     if name == "aquacal":
         s = aquacal_minimal_scene(42)
         return lambda: calib.calibrate_rig(s.in_air, s.frames, shared_port=True, ratio=1.333)
+    if name == "lab":
+        from flatport.data_synth import lab_rig_scene
+        from flatport.data_synth.lab_rig import GLASS
+
+        s = lab_rig_scene(0)
+        kw = dict(ports=s.ports, ratio=1.333, layers=[GLASS], fix=("thickness",))
+        return lambda: calib.calibrate_rig(s.in_air, s.frames, **kw)
     views = {"typical20": 20, "typical20_slab": 20, "typical40": 40, "typical100": 100}[name]
     s = typical_scene(3, n_views=views)
     kw = dict(layers=((0.006, 1.49),)) if name == "typical20_slab" else {}
