@@ -53,13 +53,14 @@ class Page:
         done = subprocess.run(
             [sys.executable, "-m", "flatport.cli.main", *argv],
             cwd=self.work,
-            capture_output=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,  # one stream, in the order the user sees it
             text=True,
         )
         seconds = time.perf_counter() - t0
         if done.returncode != 0:
-            raise SystemExit(f"gen_workflows: flatport {' '.join(argv)} failed:\n{done.stderr}")
-        out = (done.stdout + done.stderr).rstrip().splitlines()
+            raise SystemExit(f"gen_workflows: flatport {' '.join(argv)} failed:\n{done.stdout}")
+        out = done.stdout.rstrip().splitlines()
         if show_lines is not None and len(out) > show_lines:
             out = [*out[:show_lines], f"... ({len(out) - show_lines} more lines)"]
         self.lines += ["```", f"$ flatport {shlex.join(argv)}", *out, "```", ""]
