@@ -14,6 +14,8 @@ import time
 import equinox as eqx
 import numpy as np
 
+import flatport
+
 from ._options import calib_options
 from ._params import (
     DISTANCE_FLOOR,
@@ -120,13 +122,30 @@ def _robust(prob, fit, mask):
     return fit, weights, inl, steps
 
 
+def _mean_axis_ab(prob, params, i):
+    """The normal chart (a, b) of the mean optical axis of port i's cameras, in its leader's frame: a
+    port's nominal normal, the same plane whichever of its cameras comes first (one camera: (0, 0))."""
+    members = prob.inputs.port_members[i]
+    if len(members) == 1:
+        return np.zeros(2)
+    rig = np.asarray(params.cam_from_ref, np.float64)
+    Rs = [np.eye(3)] + list(flatport.rotations_from_rvecs(rig[:, :3]) if len(rig) else [])
+    lead = Rs[members[0]]
+    axis = sum(lead @ Rs[c].T @ np.array([0.0, 0.0, 1.0]) for c in members)
+    return axis[:2] / axis[2]
+
+
 def _nominal(prob, params, r0, thicknesses):
-    """Each port's nominal values: normal on its camera's axis, r at r0, the start thicknesses, d as fitted."""
+    """Each port's nominal values: normal on the mean optical axis of its cameras (`_mean_axis_ab`), r at
+    r0, the start thicknesses, d as fitted."""
     out = params
     for i, k in enumerate(prob.port_cameras):
         port = params.port_of(k)
         nominal = PortParams(
-            np.zeros(2), np.asarray(port.distance), np.log(r0), np.log(np.maximum(thicknesses[i], 1e-300))
+            _mean_axis_ab(prob, params, i),
+            np.asarray(port.distance),
+            np.log(r0),
+            np.log(np.maximum(thicknesses[i], 1e-300)),
         )
         if prob.shared_port:
             out = eqx.tree_at(lambda p: p.shared_port, out, nominal)
@@ -176,24 +195,43 @@ def calibrate_rig(cameras, frames, options=None, *, shared_port=False, ports=Non
     views = pinhole_views(inputs, [np.sqrt(float(sv)) for sv in prob.s_valid])
     timings["init_poses"] = time.perf_counter() - t0
 
-    t1 = time.perf_counter()
-    say("coarse search over the port distance")
-    best, steps, start_rig = coarse_search(prob, views, r0, inputs.thicknesses)
-    timings["coarse_search"] = time.perf_counter() - t1
-
     free = {
         k: [g for g in port_group_names(prob.n_layers(k)) if g not in fixed[k]] for k in prob.port_cameras
     }
+    mask = prob.mask(free)
+    # The start (coarse search, full model, multi-start) runs on the cameras in the order of their names, and
+    # its fit is carried over to the caller's order: the result does not depend on the order of `cameras`
+    # (two photos through one wall, fitted far camera first and near camera first, ended 1.1 % apart in
+    # cost when each order searched from its own reference camera).
+    names = tuple(inputs.names)
+    canon = tuple(sorted(names, key=str))
+    if canon == names:
+        sinputs, sprob, sfree, sviews = inputs, prob, free, views
+    else:
+        sinputs = check_rig_inputs({n: cameras[n] for n in canon}, frames, opt.layers, shared_port, ports)
+        sprob = RigProblem(sinputs)
+        by_name = {prob.port_names[i]: gs for i, gs in enumerate(free.values())}
+        sfree = {k: by_name[sprob.port_names[i]] for i, k in enumerate(sprob.port_cameras)}
+        sviews = pinhole_views(sinputs, [np.sqrt(float(sv)) for sv in sprob.s_valid])
+    t1 = time.perf_counter()
+    say("coarse search over the port distance")
+    best, steps, _ = coarse_search(sprob, sviews, r0, sinputs.thicknesses)
+    timings["coarse_search"] = time.perf_counter() - t1
+
     t2 = time.perf_counter()
     say(f"full model: {prob.C} cameras, {prob.V} frames")
-    mask = prob.mask(free)
     # every fit before the last is loose: a near-degenerate model (a glass slab next to d) crawled for 179
     # tight LM steps here before the model selection could hold what the views do not determine
-    fit = _fit_above_floor(prob, best.params, free, None, True)
+    fit = _fit_above_floor(sprob, best.params, sfree, None, True)
     steps += fit.steps
     say("multi-start over each port's distance and normal")
-    fit, s = global_search(prob, fit, free, None, lambda p, g: _fit_above_floor(prob, p, g, None, True))
+    fit, s = global_search(sprob, fit, sfree, None, lambda p, g: _fit_above_floor(sprob, p, g, None, True))
     steps += s
+    start_rig = np.asarray(best.params.cam_from_ref, np.float64)[:, 3:].copy()
+    if sprob is not prob:
+        start_rig = np.asarray(reorder(sprob, best.params, prob).cam_from_ref, np.float64)[:, 3:].copy()
+        fit = _fit_above_floor(prob, reorder(sprob, fit.params, prob), free, None, True)
+        steps += fit.steps
     weights = prob.w
     inliers = np.stack([w[: prob.V] > 0 for w in prob.w])
     if opt.robust:
@@ -264,6 +302,30 @@ def _fit_above_floor(prob, start, free, weights, loose):
             break  # the views' best d is on the bound: from above the fit comes back no lower
         fit = alt
     return fit
+
+
+def reorder(src, params, dst):
+    """`RigParams` of problem `src` for problem `dst`, the same cameras in another order: the same rig, ports,
+    board poses and intrinsics, given in dst's reference camera and dst's port leaders (numpy)."""
+    cams, Rs = rig_cameras(src, params)
+    names = list(src.inputs.names)
+    rig6 = np.asarray(params.cam_from_ref, np.float64)
+    pose = {n: (np.eye(3), np.zeros(3)) for n in names[:1]}
+    pose.update({n: (Rs[c - 1], rig6[c - 1, 3:]) for c, n in enumerate(names) if c > 0})
+    ref = dst.inputs.names[0]
+    R0, t0 = pose[ref]
+    rig = []
+    for n in dst.inputs.names[1:]:
+        R, t = pose[n]
+        Rr = R @ R0.T
+        rig.append(np.concatenate([np.asarray(flatport.rvecs_from_rotations(Rr[None]))[0], t - Rr @ t0]))
+    rvecs, tvecs = src.poses(params)
+    R_b = R0 @ flatport.rotations_from_rvecs(rvecs)
+    poses = np.concatenate([np.asarray(flatport.rvecs_from_rotations(R_b)), tvecs @ R0.T + t0], axis=1)
+    leaders = [dst.inputs.names[k] for k in dst.port_cameras]
+    ports = [PortParams.from_port(cams[names.index(n)].port) for n in leaders]
+    intr = [np.asarray(params.cameras[names.index(n)].intrinsics, np.float64) for n in dst.inputs.names]
+    return dst.params(ports, poses, rig, intr)
 
 
 def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts):

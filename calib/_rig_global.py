@@ -40,6 +40,10 @@ SIGMA_FLOOR_PX = 1e-3
 # BETTER_CHI2 means the floor is not a minimum. At most FLOOR_RESTARTS restarts.
 PROFILE_FRACTIONS = (1e-3, 1e-2, 0.05, 0.2, 0.5)
 FLOOR_RESTARTS = 2
+# No d below this is returned: there every corner projected and every pixel back-projected, but
+# reconstruct.triangulate's reprojection failed on every point (lab scene, per-camera ports: cam2 at d = 1e-6
+# and 1e-5 m gave 0 of 72 valid points, at 1e-4 m all 72). A d on its floor goes to its lowest profile point.
+MIN_RETURNED_DISTANCE_M = 1e-4
 # Warnings: RMS above POOR_FACTOR times the pooled RMS of the best BEST_SHARE of the views (cameras x
 # frames), or above POOR_RMS_PX; a baseline (camera to the reference) that changed by more than
 # BASELINE_RTOL from its start. WORST_LISTED views and corners are named.
@@ -114,8 +118,14 @@ def valid_cameras(prob, params):
                 x = x @ Rs[c - 1].T + rig[c - 1, 3:]
             _, ok = cam.project_with_mask(x)
             px = np.asarray(prob.img[c][v, : len(o)])[seen]
-            _, dirs, ok_b = cam.backproject_with_mask(px)
-            if not (np.all(np.asarray(ok)) and np.all(np.asarray(ok_b)) and np.all(np.isfinite(dirs))):
+            origin, dirs, ok_b = (np.asarray(a) for a in cam.backproject_with_mask(px))
+            if not (np.all(ok) and np.all(ok_b) and np.all(np.isfinite(dirs))):
+                return False
+            # the round trip a triangulation makes: the point of each pixel's ray nearest its corner projects
+            # (at d = 1e-6 m every corner projected and every pixel back-projected, but no ray point projected)
+            s = np.sum((x - origin) * dirs, axis=1, keepdims=True)
+            _, ok_r = cam.project_with_mask(origin + s * dirs)
+            if not np.all(np.asarray(ok_r)):
                 return False
     return True
 
@@ -157,7 +167,8 @@ def settle_floors(prob, fit, free, weights, sigma):
                     notes.pop(k, None)
                     break
             raised = None
-            if not valid_cameras(prob, fit.params):
+            too_close = natural_values(fit.params, k)["distance"] < MIN_RETURNED_DISTANCE_M
+            if too_close or not valid_cameras(prob, fit.params):
                 ok = [i for i in range(len(fits)) if valid_cameras(prob, fits[i].params)]
                 if ok:
                     fit, raised = fits[ok[0]], profile[ok[0]][0]
@@ -181,8 +192,8 @@ def mark_priors(prob, verdicts, priors, unc, fit, floor_notes):
         pts = ", ".join(f"{d * 1e3:.3g} mm: {dl:+.2f}" for d, dl in note["profile"])
         if note["raised_to"] is not None:
             why = (
-                f"at d's floor this port's camera is no valid camera (a corner it saw does not project), so d "
-                f"is raised to {note['raised_to'] * 1e3:.3g} mm, the lowest valid point of its profile"
+                f"at d's floor this port's camera does not triangulate its own points, so d is raised to "
+                f"{note['raised_to'] * 1e3:.3g} mm, the lowest valid point of its profile (delta chi^2 at {pts})"
             )
         elif note["rises"]:
             why = f"the cost profiled away from the bound rises (delta chi^2 at {pts})"
@@ -242,12 +253,12 @@ def fit_warnings(prob, fit, raw, inliers, start_rig, priors, floor_notes, robust
             f"or above {POOR_RMS_PX:g} px; worst views: {views}; worst corners: {corners}{hint}"
         )
     for k, note in floor_notes.items():
-        if note["raised_to"] is None:
-            label, _ = label_of(prob, k)
-            out.append(
-                f"{label}: d is on its floor (0 mm): the views put the camera against the interface; check the "
-                "port grouping and the layers, or give a prior on the distance"
-            )
+        label, _ = label_of(prob, k)
+        where = "0 mm" if note["raised_to"] is None else f"returned at {note['raised_to'] * 1e3:.3g} mm"
+        out.append(
+            f"{label}: d is on its floor ({where}): the views put the camera against the interface; check the "
+            "port grouping and the layers, or give a prior on the distance"
+        )
     if start_rig is not None and len(start_rig):
         now = np.asarray(fit.params.cam_from_ref, np.float64)[:, 3:]
         for c in range(1, prob.C):

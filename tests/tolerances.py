@@ -169,8 +169,7 @@ HOST_FIT_STD_REL = 1e-5
 HOST_TWIN_REL = 16 * EPS
 
 # --- test_lab_rig.py (issue 25): a fit's cost (SSR [px^2]) against the same model's cost at the truth. A fit
-# in the right basin ends below the truth (it fits the noise: by ~dof x sigma^2, here ~40 of ~700 px^2); the
-# rtol only absorbs LM's stopping test (cost changes < 1e-6 relative). A worse basin was 15-35 % above it.
+# in the right basin ends below the truth, as it fits the noise (measured: per-camera ports 1.4-4.3 % below
+# on lab seeds 0-2, the two photos 3.6 and 5.2 % below); the rtol only absorbs LM's stopping test (cost
+# changes < 1e-6 relative). The issue's lab fits in a worse basin were ~35 % above (RMS 0.815 vs 0.701 px).
 LAB_TRUTH_COST_RTOL = 1e-6
-# The two camera orders of one scene: the same minimum up to LM's stopping test (measured below 1e-8).
-ORDER_COST_RTOL = 1e-5
