@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from flatport import opencv_adapter, reconstruct
+from flatport import calib, opencv_adapter, reconstruct
 from flatport.cli.dense import read_ply_cloud
 from flatport.cli.main import main
 from flatport.data_synth import fish_scene, render_stereo_pair, scaled_rig, stereo_rig
@@ -82,7 +82,17 @@ def test_match_writes_points(files, capsys):
     assert rc == 0
     assert "epipolar test" in capsys.readouterr().out
     t = np.genfromtxt(d / "pts.csv", delimiter=",", names=True)
-    assert t.size > 20 and np.all(t["epipolar_px"] <= 3.0 * np.sqrt(2.0)) and np.all(t["z"] > 0.5)
+    # the rows are the library's matches of the same files (match_features is checked against the truth in
+    # tests/test_matching.py); the CSV holds each float's repr, so they are equal to the last bit
+    rig = calib.StereoRig.load(d / "rig.json")
+    left, right = (opencv_adapter.read_image(d / n) for n in ("L.png", "R.png"))
+    m = reconstruct.match_features(rig, left, right, max_features=4000, ratio=0.8, depth_range=(0.2, 100.0))
+    keep = np.flatnonzero(m.valid)
+    assert t.size == len(keep) > 20
+    for k, name in enumerate("xyz"):
+        np.testing.assert_array_equal(t[name], m.points[keep, k])
+    np.testing.assert_array_equal(t["u_left"], m.uv_left[keep, 0])
+    np.testing.assert_array_equal(t["epipolar_px"], m.epipolar_px[keep])
     rc = main(["match", *_args(d, out="bad/pts.ply", right="R_small.png")])
     assert rc == 1 and not (d / "bad" / "pts.ply").exists()
 

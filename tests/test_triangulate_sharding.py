@@ -23,7 +23,8 @@ SCRIPT = textwrap.dedent(
     for method in ("midpoint", "refined"):
         a = rc.triangulate(rig, uv_l, uv_r, method=method, sigma_px=0.2)
         b = rc.triangulate(rig, uv_l, uv_r, method=method, sigma_px=0.2, devices=jax.devices(), chunk=64)
-        assert len(b.points.sharding.device_set) in (1, 2)
+        # devices= honoured: the result lives on the two-device mesh (default placement: one device)
+        assert len(b.points.sharding.device_set) == 2
         for x, y in zip(a, b):
             if x is not None:
                 np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12, atol=1e-9)
