@@ -44,10 +44,16 @@ def mono_scene(seed):
     return typical_scene(seed, n_views=8)
 
 
-def mono_draw(seed):
-    """z per port parameter of one housing calibration of `mono_scene(seed)`."""
+def mono_fit(seed):
+    """(scene, `HousingResult`) of draw `seed`: every port group free."""
     scene = mono_scene(seed)
     res = calib.calibrate_housing(scene.object_points, scene.image_points, scene.K, scene.dist, select=False)
+    return scene, res
+
+
+def mono_draw(seed, fit=None):
+    """z per port parameter of one housing calibration of `mono_scene(seed)` (`fit`: its `mono_fit`)."""
+    scene, res = mono_fit(seed) if fit is None else fit
     crb = scene_bound(scene, free=FREE)
     port, truth = res.port, scene.port
     return _z(

@@ -23,6 +23,7 @@ import flatport
 from benchmarks.calib_bound_bench import (
     SPREAD_SEEDS,
     mono_draw,
+    mono_fit,
     mono_scene,
     rig_draw,
     rig_scene,
@@ -31,7 +32,7 @@ from benchmarks.calib_bound_bench import (
 from flatport import calib
 from flatport.data_synth.calib_scenes import scene_bound
 from tests.helpers import central_difference
-from tests.tolerances import BOUND_FD_REL, BOUND_SPREAD_TOL, CRB_SIGMAS
+from tests.tolerances import BOUND_FD_REL, BOUND_SPREAD_TOL, CRB_SIGMAS, HOST_FIT_STD_REL
 
 PORT_NAMES = ("normal_a", "normal_b", "distance", "ratio")
 
@@ -57,9 +58,13 @@ def _port_std(J, sigma_px, n_port=4):
     return np.sqrt(np.diag(cov)[:n_port])
 
 
-def _mono_residuals(scene):
-    """theta = (a, b, d, r, then rvec, tvec per view) -> all pixels of the views, flattened."""
+def _mono_residuals(scene, port=None, rvecs=None, tvecs=None):
+    """theta = (a, b, d, r, then rvec, tvec per view) -> all pixels of the views, flattened; and theta at the
+    truth (or at the given port and poses)."""
     K, dist = np.asarray(scene.K), np.asarray(scene.dist)
+    port = scene.port if port is None else port
+    rvecs = scene.rvecs if rvecs is None else rvecs
+    tvecs = scene.tvecs if tvecs is None else tvecs
 
     def f(theta):
         port = flatport.FlatPort(_normal(theta[0], theta[1]), theta[2], theta[3])
@@ -70,11 +75,9 @@ def _mono_residuals(scene):
             out.append(np.asarray(cam.project(_transform(pose[:3], pose[3:], X))))
         return np.concatenate(out).ravel()
 
-    a, b = _chart(scene.port.normal)
-    poses = [
-        np.concatenate([np.ravel(r), np.ravel(t)]) for r, t in zip(scene.rvecs, scene.tvecs, strict=True)
-    ]
-    theta = np.concatenate([[a, b, float(scene.port.distance), float(scene.port.ratio)], *poses])
+    a, b = _chart(port.normal)
+    poses = [np.concatenate([np.ravel(r), np.ravel(t)]) for r, t in zip(rvecs, tvecs, strict=True)]
+    theta = np.concatenate([[a, b, float(port.distance), float(port.ratio)], *poses])
     return f, theta
 
 
@@ -122,10 +125,10 @@ def _rig_residuals(scene):
     return f, np.concatenate([port, *rig, *frames])
 
 
-def _assert_close_rel(got, want, what):
+def _assert_close_rel(got, want, what, tol=BOUND_FD_REL):
     rel = np.abs(np.asarray(got) / np.asarray(want) - 1.0)
-    print(what, "relative difference per parameter", dict(zip(PORT_NAMES, np.round(rel, 12), strict=True)))
-    assert np.all(rel < BOUND_FD_REL), (what, rel)
+    print(what, "relative difference per parameter", dict(zip(PORT_NAMES, rel.tolist(), strict=True)))
+    assert np.all(rel < tol), (what, rel)
 
 
 def test_mono_bound_equals_the_central_difference_bound():
@@ -155,10 +158,26 @@ def test_shared_port_bound_equals_the_central_difference_bound():
     _assert_close_rel(_port_std(J, scene.noise_px), [crb.std[n] for n in PORT_NAMES], "shared port")
 
 
+@pytest.fixture(scope="module")
+def mono_seed0():
+    return mono_fit(0)
+
+
+def test_reported_std_equals_the_central_difference_covariance_at_the_estimate(mono_seed0):
+    """The fit's reported std: the same construction at the estimate, with the pixel sigma the fit
+    estimated (res.sigma_px), from the public projection. The host fit reports it from its forward-difference
+    Jacobian (calib/_host_fit.py), hence HOST_FIT_STD_REL rather than BOUND_FD_REL."""
+    scene, res = mono_seed0
+    f, theta = _mono_residuals(scene, res.port, res.rvecs, res.tvecs)
+    J = central_difference(f, theta, h=1e-6, relative=True)
+    std = [res.std[n] for n in PORT_NAMES]
+    _assert_close_rel(_port_std(J, res.sigma_px), std, "reported std", tol=HOST_FIT_STD_REL)
+
+
 @pytest.mark.parametrize("draw", [mono_draw, rig_draw], ids=["mono", "shared_port"])
-def test_one_seed_within_the_bound(draw):
+def test_one_seed_within_the_bound(draw, mono_seed0):
     """The default suite's seed of each sweep: every error within CRB_SIGMAS of the bound."""
-    z = draw(0)
+    z = draw(0, mono_seed0) if draw is mono_draw else draw(0)
     assert np.all(np.abs(list(z.values())) < CRB_SIGMAS), z
 
 
