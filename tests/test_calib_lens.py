@@ -10,7 +10,6 @@ distortion. Tolerance: CRB_SIGMAS (4) of the fit's own std.
 import json
 
 import numpy as np
-import pytest
 
 import flatport
 from flatport.cli.main import main
@@ -20,7 +19,6 @@ from tests.tolerances import CRB_SIGMAS
 K1_TRUE, D_TRUE = -0.1, 0.1
 
 
-@pytest.mark.slow
 def test_refine_intrinsics_frees_determined_distortion(tmp_path, capsys):
     port = flatport.FlatPort(views.tilted_normal(2.0, 30.0), D_TRUE, 1.333)
     cam = flatport.RefractiveCamera(views.TYPICAL_K, np.array([K1_TRUE, 0.0, 0.0, 0.0, 0.0]), port)
