@@ -3,7 +3,7 @@ data_synth/stability.py (full size: `python -m benchmarks --only stability`). No
 
 | quantity                                        | tolerance     | why                                          |
 |-------------------------------------------------|---------------|----------------------------------------------|
-| refrax_2d vs 50-digit reference                 | 8 kappa*eps   | measured <= 1.8 on every family              |
+| refrax_2d vs 50-digit reference                 | REFRAX_KAPPA_EPS (4) kappa*eps | measured <= 1.8 on every family |
 | project->backproject, point-to-ray / range      | 4 x floor     | floor: how far a 2-ulp pixel change moves    |
 |                                                 |               | the ray; measured <= 1.7 x on every family   |
 |                                                 |               | (typical: 1e-15; grazing near the critical   |
@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 from flatport.data_synth import stability as sb
+from tests.tolerances import REFRAX_KAPPA_EPS
 
 # Families where project and backproject are known to disagree (none now: r < 1 points on the port beyond the
 # critical angle have no projection, and rays grazing by rounding leave at c = 0).
@@ -40,7 +41,7 @@ def test_refrax_2d_every_family():
     assert len(rows) == 8
     for r in rows:
         assert r["failures"] == 0 and r["nan_unexpected"] == 0, r
-        assert r["max_error"] <= 8.0, r
+        assert r["max_error"] <= REFRAX_KAPPA_EPS, r
 
 
 @pytest.fixture(scope="module")

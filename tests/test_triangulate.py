@@ -191,11 +191,18 @@ def test_structural_errors_raise(direct):
 
 
 def test_jit_compatible_kernel(direct):
-    """The public function is a thin wrapper; its result pytree goes through jax transformations."""
+    """The public function traces: under jax.jit (the pixels as tracers) it gives the eager result, and its
+    result is a pytree of arrays."""
     left, right, R, t, X, uv_l, uv_r = direct
-    out = rc.triangulate(left, right, R, t, uv_l, uv_r, method="refined")
-    leaves = jax.tree_util.tree_leaves(out)
-    assert len(leaves) == 6 and out.covariance.shape == (len(X), 3, 3)
+    noise = np.random.default_rng(5).normal(0.0, SIGMA, (2, 64, 2))  # residuals well above rounding
+    uv_l, uv_r = jnp.asarray(uv_l[:64] + noise[0]), jnp.asarray(uv_r[:64] + noise[1])
+    eager = rc.triangulate(left, right, R, t, uv_l, uv_r, method="refined")
+    jitted = jax.jit(lambda a, b: rc.triangulate(left, right, R, t, a, b, method="refined"))(uv_l, uv_r)
+    leaves, leaves_jit = jax.tree_util.tree_leaves(eager), jax.tree_util.tree_leaves(jitted)
+    assert len(leaves) == len(leaves_jit) == 6 and jitted.covariance.shape == (64, 3, 3)
+    for a, b in zip(leaves, leaves_jit, strict=True):
+        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+        np.testing.assert_allclose(b, a, rtol=0, atol=TRI_PATHS_REL * np.max(np.abs(a)))
 
 
 def _layered_rig(ratio, layers, distorted=False):
