@@ -191,10 +191,12 @@ def test_gradients_match_finite_differences_forward_and_reverse():
         scale = np.max(np.abs(fd)) + 1.0
         assert np.all(np.isfinite(np.asarray(jf[k])))
         np.testing.assert_allclose(np.asarray(jf[k]), fd, rtol=tol.FD_RTOL, atol=tol.FD_RTOL * scale)
-        np.testing.assert_allclose(np.asarray(jr[k]), np.asarray(jf[k]), rtol=1e-10, atol=1e-10 * scale)
+        np.testing.assert_allclose(
+            np.asarray(jr[k]), np.asarray(jf[k]), rtol=tol.JACREV_REL, atol=tol.JACREV_REL * scale
+        )
     jp = jax.jacfwd(lambda p: _project(params, p))(pts)
     fd = central_difference(lambda p: _project(params, p), pts, 1e-7, relative=True)
-    np.testing.assert_allclose(np.asarray(jp), fd, rtol=1e-5, atol=1e-5 * np.max(np.abs(fd)))
+    np.testing.assert_allclose(np.asarray(jp), fd, rtol=tol.FD_RTOL, atol=tol.FD_RTOL * np.max(np.abs(fd)))
 
 
 @given(

@@ -112,3 +112,18 @@ def test_dense_interpolation_option_reaches_the_sweep(files, capsys):
     with pytest.raises(SystemExit):
         main(["dense", *base, "--interpolation", "nearest"])
     capsys.readouterr()
+
+
+def test_dense_min_confidence_option_reaches_the_sweep(files, capsys):
+    """--min-confidence 0.9 is dense_stereo(..., min_confidence=0.9) on the same pair, and keeps fewer
+    pixels than the default (0.7)."""
+    d, pair = files
+    rig = calibrated_rig(scaled_rig(stereo_rig(baseline=0.2), 0.125))
+    base = _args(d, out="conf.ply", npz="conf.npz", depth_range="0.5 4")
+    assert main(["dense", *base, "--min-confidence", "0.9", "--quiet"]) == 0
+    got = np.load(d / "conf.npz")["depth"]
+    want = reconstruct.dense_stereo(rig, pair.left, pair.right, (0.5, 4.0), min_confidence=0.9).depth
+    np.testing.assert_array_equal(got, want)
+    default = reconstruct.dense_stereo(rig, pair.left, pair.right, (0.5, 4.0)).depth
+    assert np.isfinite(got).sum() < np.isfinite(default).sum()
+    capsys.readouterr()

@@ -49,7 +49,7 @@ def test_gradients_through_the_optioned_jit():
     f = lambda p: cam.project(p).sum()
     g_plain = jax.grad(lambda p: cam._project_with_mask(p)[0].sum())(jnp.asarray(pts))
     for got in (jax.grad(f)(jnp.asarray(pts)), jax.jit(jax.grad(f))(jnp.asarray(pts))):
-        np.testing.assert_allclose(got, g_plain, rtol=tol.FD_RTOL * 1e-3, atol=0)
+        np.testing.assert_allclose(got, g_plain, rtol=tol.COMPILE_OPTIONS_GRAD_REL, atol=0)
 
 
 def test_triangulation_matches_a_plain_jit():

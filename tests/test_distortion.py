@@ -1,13 +1,9 @@
 """OpenCV distortion model, its inverse and valid radius; pinhole intrinsics.
 
-Tolerances (to be merged into tests/tolerances.py):
-| name               | value  | what                                                                |
-|--------------------|--------|---------------------------------------------------------------------|
-| OPENCV_PX          | 1e-9   | distort + apply_K vs cv2.projectPoints, pixels (f ~ 800 px)         |
-| ROUND_TRIP_NORM    | 1e-12  | undistort(distort(x)) - x, normalised units, inside the valid range |
-| K_ROUND_TRIP       | 1e-12  | apply_K_inverse(apply_K(x)) - x, normalised units                   |
-| FD_RTOL / FD_ATOL  | 1e-6 / 1e-9 | AD Jacobians vs central finite differences (step 1e-6)         |
-| RADIUS_RTOL        | 1e-14  | valid radius vs the closed form 1/sqrt(-3 k1)                       |
+Tolerances (tests/tolerances.py, with their reasons): OPENCV_PX (distort + apply_K vs cv2.projectPoints),
+ROUND_TRIP_NORM (undistort(distort(x)) - x inside the valid range), K_ROUND_TRIP, FD_RTOL and
+DISTORTION_FD_ATOL (AD Jacobians vs central differences, step 1e-6), RADIUS_RTOL (valid radius vs
+1/sqrt(-3 k1)).
 """
 
 import jax
@@ -26,9 +22,8 @@ from flatport._distortion import (
 )
 from flatport._intrinsics import apply_K, apply_K_inverse, validate_K
 from tests.helpers import central_difference
-from tests.tolerances import K_ROUND_TRIP, OPENCV_PX, RADIUS_RTOL, ROUND_TRIP_NORM
-
-FD_RTOL, FD_ATOL = 1e-6, 1e-9
+from tests.tolerances import DISTORTION_FD_ATOL as FD_ATOL
+from tests.tolerances import FD_RTOL, K_ROUND_TRIP, OPENCV_PX, RADIUS_RTOL, ROUND_TRIP_NORM
 
 K_TEST = np.array([[800.0, 0.0, 320.0], [0.0, 780.0, 240.0], [0.0, 0.0, 1.0]])
 

@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 import flatport
 from flatport.data_synth.refrax_reference import reference_refrax, refrax_mp
 
-from .tolerances import EXTREME_JAC_REL, EXTREME_PX_REL, REFRAX_KAPPA_EPS
+from .tolerances import EXTREME_INTERFACE_PX, EXTREME_JAC_REL, EXTREME_PX_REL, REFRAX_KAPPA_EPS
 
 K = np.array([[1000.0, 0.0, 640.0], [0.0, 1000.0, 480.0], [0.0, 0.0, 1.0]])
 DIST = np.array([-0.05, 0.01, 1e-4, -2e-4, 0.0])
@@ -273,6 +273,6 @@ def test_points_on_an_interface_follow_one_convention(layers, ratio):
         o, d, okb = camera.backproject_with_mask(uv)
         miss = np.linalg.norm(np.cross(P - np.asarray(o), np.asarray(d)), axis=1)
         assert np.asarray(okb).all() and np.max(miss) < 1e-13
-        # the limit from the water side: a point 1e-9 m deeper projects within ~1e-9 relative
+        # the limit from the water side: a point 1e-9 m deeper moves its pixel by O(f h / d) = 2e-5 px
         uv2 = np.asarray(camera.project(P + [0.0, 0.0, 1e-9]))
-        assert np.allclose(uv2, uv, rtol=0, atol=1e-4)
+        assert np.allclose(uv2, uv, rtol=0, atol=EXTREME_INTERFACE_PX)

@@ -5,8 +5,8 @@ one-sided 95 % profile-likelihood limit, not determined or held at a value) and 
 Scenes (data_synth.multicam): AquaCal's minimal scene (2 cameras above one water surface) and three cameras
 behind one aquarium wall whose glass starts off-nominal (8 mm, truth 10 mm); a stereo pair whose windows
 almost touch the lenses (d = 1 mm, the hard-port draw 6); two cameras above a liquid with r = 1.25.
-Tolerances (tests/tolerances.py): STD_VS_CRB, the reported sigma against `calib.rig_cramer_rao_bound`;
-RIG_CRB_SIGMAS, an estimate's error in its own sigma.
+Tolerances (tests/tolerances.py): RIG_CRB_SIGMAS, an estimate's error against the truth in sigma of the
+Cramér–Rao bound at the truth (`calib.rig_cramer_rao_bound`, `calib.stereo_cramer_rao_bound`).
 """
 
 import json
@@ -21,7 +21,7 @@ from flatport.cli import main as cli
 from flatport.data_synth import checkerboard_points, multicam
 from flatport.data_synth.hard_ports import GLASS_RATIO, hard_port
 from flatport.data_synth.rig import stereo_rig, stereo_views
-from tests.tolerances import RIG_CRB_SIGMAS, STD_VS_CRB
+from tests.tolerances import RIG_CRB_SIGMAS
 
 
 def _crb(scene, free):
@@ -31,8 +31,14 @@ def _crb(scene, free):
     )  # fmt: skip
 
 
-def _within(std, bound):
-    return 1 / STD_VS_CRB < std / bound < STD_VS_CRB
+def _plane_within_the_bound(res, scene, crb, normal=True):
+    """The estimated interface against the truth, within RIG_CRB_SIGMAS of the bound at the truth."""
+    err_d = float(res.interface.distance) - float(scene.interface_distance)
+    assert abs(err_d) < RIG_CRB_SIGMAS * crb.std["distance"], (err_d, crb.std["distance"])
+    if normal:
+        n, n_true = np.asarray(res.interface.normal), np.asarray(scene.interface_normal)
+        angle = np.degrees(np.arccos(np.clip(n @ n_true, -1.0, 1.0)))
+        assert angle < RIG_CRB_SIGMAS * crb.normal_deg[""], (angle, crb.normal_deg[""])
 
 
 def test_aquacal_water_plane_determined_at_the_bound():
@@ -43,7 +49,8 @@ def test_aquacal_water_plane_determined_at_the_bound():
     assert v["distance"].kind == "determined" and v["ratio"].kind == "held"
     assert v["ratio"].value == pytest.approx(1.333) and "fixed by the caller" in v["ratio"].reason
     crb = _crb(scene, res.determined["shared"])
-    assert v["distance"].std == res.std["distance"] and _within(v["distance"].std, crb.std["distance"])
+    assert v["distance"].std == res.std["distance"]
+    _plane_within_the_bound(res, scene, crb, normal="normal" in res.determined["shared"])
     assert "shared distance" in res.verdict_table() and res.warnings == []
     doc = json.loads(json.dumps(res.to_dict()))
     assert doc["verdicts"]["shared"]["distance"]["verdict"] == "determined" and doc["warnings"] == []
@@ -58,8 +65,8 @@ def test_aquarium_wall_glass_not_determined_and_held_at_its_start():
     free = res.determined["shared"]
     assert set(free) == {"normal", "distance"}
     crb = _crb(scene, free)
-    assert v["normal"].kind == "determined" and _within(v["normal"].std, crb.normal_deg[""])
-    assert v["distance"].kind == "determined" and _within(v["distance"].std, crb.std["distance"])
+    assert v["normal"].kind == "determined" and v["distance"].kind == "determined"
+    _plane_within_the_bound(res, scene, crb)
     glass = v["thickness0"]
     assert glass.kind == "not_determined" and glass.value == pytest.approx(0.008)
     assert "layer 0 thickness = 8 mm (not determined" in glass.text()
@@ -101,7 +108,18 @@ def test_windows_touching_the_lenses_are_at_the_bound_in_calibrate_stereo(tmp_pa
     assert d["verdict"] == "at_bound" and d["bound"] == 0.0 and d["text"].startswith("d < ")
     assert hp.distance < d["limit"] < np.inf
     d = out["verdicts"]["left"]["distance"]
-    assert d["verdict"] == "determined" and abs(d["value"] - hp.distance) < RIG_CRB_SIGMAS * d["std"]
+    # against the stereo bound at the truth (the ratio and the glass given, normal and d free in each port)
+    crb = calib.stereo_cramer_rao_bound(
+        views.object_points,
+        rig,
+        np.array([np.ravel(r) for r, _ in views.poses_left]),
+        np.array([np.ravel(t) for _, t in views.poses_left]),
+        views.noise_px,
+        free_left=("normal", "distance"),
+        free_right=("normal", "distance"),
+    )
+    assert d["verdict"] == "determined"
+    assert abs(d["value"] - hp.distance) < RIG_CRB_SIGMAS * crb.std["left_distance"]
     assert all(out["verdicts"][s]["thickness0"]["verdict"] == "held" for s in ("left", "right"))
     err = capsys.readouterr().err
     assert "left distance" in err and "right distance" in err and "at bound" in err

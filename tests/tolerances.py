@@ -16,6 +16,13 @@ ROUND_TRIP_PX = 1e-8
 # Derivatives vs central finite differences (step h ~ 1e-6 relative): truncation ~h^2, rounding ~eps/h.
 FD_RTOL = 1e-6
 FD_ATOL = 1e-8
+# (test_camera.py's projection Jacobians, parameters and points, against central differences: measured 1.8e-9
+# relative to the larger of the entry and the column's scale, so FD_RTOL leaves 500x; the points' Jacobian
+# had 1e-5.)
+# Reverse-mode against forward-mode Jacobians: the same derivative summed in another order; measured 6.3e-14
+# (test_gradients_match_finite_differences_forward_and_reverse, relative to the column's scale); 1e-12 leaves
+# 16x (was 1e-10).
+JACREV_REL = 1e-12
 
 # --- test_refrax_accuracy.py (see that file's header for what each bounds)
 KAPPA_EPS_MAX = 4.0
@@ -37,6 +44,10 @@ OPENCV_PX = 1e-9
 ROUND_TRIP_NORM = 1e-12
 K_ROUND_TRIP = 1e-12
 RADIUS_RTOL = 1e-14
+# Distortion Jacobians vs central differences in normalised coordinates (entries of order 1, step 1e-6):
+# rounding eps / h ~ 2e-16 / 1e-6 = 2e-10, so 1e-9 absolute (with FD_RTOL) leaves 5x (not re-measured; it
+# was a constant of test_distortion.py).
+DISTORTION_FD_ATOL = 1e-9
 
 # --- test_opencv_adapter.py (see that file's header for what each bounds)
 RODRIGUES = 1e-13
@@ -61,6 +72,10 @@ ORDER_WINDOW = 0.05
 # their order per element, so results agree to rounding of reassociated reductions at most.
 COMPILE_OPTIONS_PX = 1e-9
 COMPILE_OPTIONS_M = 1e-12
+# Gradients through the optioned jit against a plain jit of the same function (relative, per entry): measured
+# 2.2e-15 (test_gradients_through_the_optioned_jit); 1e-13 leaves 45x (was FD_RTOL * 1e-3 = 1e-9, a finite-
+# difference tolerance for a comparison of two exact derivatives).
+COMPILE_OPTIONS_GRAD_REL = 1e-13
 
 # --- test_capture.py / test_cli_capture.py (see those files' headers)
 CIRCLES_PX = 0.1
@@ -100,6 +115,10 @@ DENSE_SPLINE_ATOL = 2e-6
 # against the mpmath derivative, relative to the largest entry.
 EXTREME_PX_REL = 1e-13
 EXTREME_JAC_REL = 1e-9
+# A point on the last interface against the same point 1e-9 m deeper (the one-sided limit): the pixel moves to
+# first order, f h / d = 1000 px x 1e-9 m / 0.05 m = 2e-5 px; measured <= 1.9e-5 px over the 6 ports of
+# test_points_on_an_interface_follow_one_convention; 5e-5 leaves 2.6x (was 1e-4, under a comment of 1e-9).
+EXTREME_INTERFACE_PX = 5e-5
 
 # --- test_calib.py / test_calib_stages.py / test_calib_images.py / test_calib_jacobian.py / test_calib_rig.py:
 # housing and rig calibration. CRB_SIGMAS (above) bounds each seed's |error| by 4 sigma of the Cramér–Rao
@@ -114,12 +133,14 @@ TRUTH_RESIDUAL_PX = 1e-9  # residuals of noiseless pixels at the truth: the same
 RIG_ABS = 1e-12  # rig algebra (poses between cameras, rig start from exact poses): a few O(1) products
 # The stages: the start puts each board on its image's pinhole ray, and refraction moves the true board off
 # that ray by about a degree at these view angles; distance x r approximates the refractive depth
-# (paraxially exact) to ~8 %; the coarse fit's d (the multi-start's loose short fits; the bound dates from
-# when it held the normal on the axis, ~10 % off for a 1 deg tilt); the pinhole start's 3 px floor leaves
-# out most outliers of 20-40 px.
+# (paraxially exact) to ~8 %; the pinhole start's 3 px floor leaves out most outliers of 20-40 px.
+# COARSE_D_REL: the coarse fit's d on the noiseless scene (test_calib_stages' chain): measured 7.0e-11 relative
+# (the multi-start frees the normal now; when it held it on the axis, d was ~10 % off for a 1 deg tilt, and
+# the bound was 0.3); 1e-4 leaves room for a looser stopping rule of the coarse fits and still fails a coarse
+# stage that moves d.
 START_DIR_DEG = 2.0
 START_DEPTH_REL = 0.1
-COARSE_D_REL = 0.3
+COARSE_D_REL = 1e-4
 START_OUTLIER_SHARE = 0.9
 # --- test_robust_calib.py (issue 11, items 1-3; see that file's header)
 # The estimate's distance from the many-start ML point, in sigma of the bound (the issue's bar).
