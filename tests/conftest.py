@@ -23,9 +23,25 @@ import pytest
 from hypothesis import settings
 
 _CACHE_ROOT = Path(__file__).resolve().parents[1] / ".test-cache"
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # e.g. another user's process
+        return True
+    return True
+
+
 if "PYTEST_XDIST_WORKER" not in os.environ:  # the run's own process: a fresh folder, inherited by its workers
     _CACHE_ROOT.mkdir(exist_ok=True)
-    os.environ["FLATPORT_CACHE_DIR"] = tempfile.mkdtemp(prefix="jax-", dir=_CACHE_ROOT)
+    for old in _CACHE_ROOT.glob("jax-*-*"):  # left by runs that were killed before they could remove them
+        pid = old.name.split("-")[1]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(old, ignore_errors=True)
+    os.environ["FLATPORT_CACHE_DIR"] = tempfile.mkdtemp(prefix=f"jax-{os.getpid()}-", dir=_CACHE_ROOT)
 CACHE_DIR = Path(os.environ["FLATPORT_CACHE_DIR"])
 
 jax.config.update("jax_enable_x64", True)
