@@ -32,7 +32,7 @@ from benchmarks.calib_bound_bench import (
 from flatport import calib
 from flatport.data_synth.calib_scenes import scene_bound
 from tests.helpers import central_difference
-from tests.tolerances import BOUND_FD_REL, BOUND_SPREAD_TOL, CRB_SIGMAS, HOST_FIT_STD_REL
+from tests.tolerances import BOUND_FD_REL, BOUND_SPREAD_TOL, CRB_SIGMAS
 
 PORT_NAMES = ("normal_a", "normal_b", "distance", "ratio")
 
@@ -165,13 +165,13 @@ def mono_seed0():
 
 def test_reported_std_equals_the_central_difference_covariance_at_the_estimate(mono_seed0):
     """The fit's reported std: the same construction at the estimate, with the pixel sigma the fit
-    estimated (res.sigma_px), from the public projection. The host fit reports it from its forward-difference
-    Jacobian (calib/_host_fit.py), hence HOST_FIT_STD_REL rather than BOUND_FD_REL."""
+    estimated (res.sigma_px), from the public projection. The fit reports it from its exact JAX Jacobian
+    (one engine, calib/_solve.py), so the central differences' own error is the bar: BOUND_FD_REL."""
     scene, res = mono_seed0
     f, theta = _mono_residuals(scene, res.port, res.rvecs, res.tvecs)
     J = central_difference(f, theta, h=1e-6, relative=True)
     std = [res.std[n] for n in PORT_NAMES]
-    _assert_close_rel(_port_std(J, res.sigma_px), std, "reported std", tol=HOST_FIT_STD_REL)
+    _assert_close_rel(_port_std(J, res.sigma_px), std, "reported std", tol=BOUND_FD_REL)
 
 
 @pytest.mark.parametrize("draw", [mono_draw, rig_draw], ids=["mono", "shared_port"])

@@ -64,6 +64,7 @@ def _triangulated(res, frame, left, right):
     return reconstruct.triangulate(rig, p_l[i], p_r[j])
 
 
+@pytest.mark.slow  # minutes of fitting on 2 cores: run by .ci/run (pytest -m slow), not make test
 @pytest.mark.parametrize("which", ["grouped", "per_camera"])
 def test_every_fit_ends_at_or_below_the_truth(lab, grouped, per_camera, which):
     res = grouped if which == "grouped" else per_camera
@@ -84,6 +85,7 @@ def test_every_fit_ends_at_or_below_the_truth(lab, grouped, per_camera, which):
         }
 
 
+@pytest.mark.slow  # minutes of fitting on 2 cores: run by .ci/run (pytest -m slow), not make test
 def test_port_groups_are_keyed_by_port_and_survive_the_rig_document(lab, grouped, tmp_path):
     assert set(grouped.verdicts) == {"wall_a", "wall_b"} == set(grouped.determined)
     assert grouped.port_groups == {"wall_a": ("cam1", "cam2"), "wall_b": ("cam3", "cam4")}
@@ -105,6 +107,7 @@ def test_port_groups_are_keyed_by_port_and_survive_the_rig_document(lab, grouped
     }
 
 
+@pytest.mark.slow  # minutes of fitting on 2 cores: run by .ci/run (pytest -m slow), not make test
 def test_a_prior_pins_what_the_views_leave_open_and_a_wrong_one_is_flagged(lab, grouped):
     """One fit, two priors: the glass of wall_a (6.0 +- 0.1 mm, what a lab measures; one view per camera
     adds next to nothing to it) and a distance of wall_b that the views contradict (10 of their own sigmas
@@ -122,6 +125,7 @@ def test_a_prior_pins_what_the_views_leave_open_and_a_wrong_one_is_flagged(lab, 
     assert len(flagged) == 1 and flagged[0].startswith("wall_b:") and "on distance" in flagged[0]
 
 
+@pytest.mark.slow  # minutes of fitting on 2 cores: run by .ci/run (pytest -m slow), not make test
 def test_two_photos_through_a_wall_in_either_order():
     fits = []
     for far_first in (True, False):
@@ -136,6 +140,7 @@ def test_two_photos_through_a_wall_in_either_order():
         assert fit_ssr(res) <= truth * (1 + LAB_TRUTH_COST_RTOL)
 
 
+@pytest.mark.slow  # minutes of fitting on 2 cores: run by .ci/run (pytest -m slow), not make test
 def test_a_poor_fit_says_so_and_names_the_worst_views():
     in_air, frames, *_ = two_positions_scene(0)
     frames = [{n: (o, p.copy()) for n, (o, p) in frames[0].items()}]
