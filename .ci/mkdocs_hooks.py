@@ -10,10 +10,15 @@ sources, under the names users import.
 import shutil
 from pathlib import Path
 
+from mkdocs.plugins import event_priority
+
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("calib", "reconstruct", "data_synth", "cli")
 
 
+# before mkdocstrings' own on_config, which drops handler paths that do not exist yet (a fresh clone has no
+# build/: the first build then could not collect flatport.calib)
+@event_priority(100)
 def on_config(config, **kwargs):
     tree = ROOT / "build" / "api" / "flatport"
     shutil.rmtree(tree.parent, ignore_errors=True)

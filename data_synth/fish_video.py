@@ -64,7 +64,7 @@ def fish_video(
     supersample=1, seed=0,
 ):  # fmt: skip
     """Render `n_frames` stereo frames of a fish of `length` [m] crossing the view at `depth` [m] from x_range[0]
-    to x_range[1] [m] (left frame); rig with .left, .right, .R, .t and .image_size."""
+    to x_range[1], in metres (left frame); rig with .left, .right, .R, .t and .image_size."""
     n = int(n_frames)
     if n < 1:
         raise ValueError(f"n_frames must be >= 1, got {n_frames!r}")
