@@ -67,6 +67,7 @@ nothing). Errors come from noise-free data: they are the model's, not a noise dr
 
 import dataclasses
 import time
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -157,7 +158,7 @@ class Advice:
     total_time_s: float
     notes: tuple
 
-    def row(self, key):
+    def row(self, key: str) -> AdviceRow:
         for r in self.rows:
             if r.key == key:
                 return r
@@ -167,7 +168,7 @@ class Advice:
     def keys(self):
         return tuple(r.key for r in self.rows)
 
-    def to_dict(self):
+    def to_dict(self) -> dict:
         """JSON-able: every row's numbers (not the maps) and the recommendation."""
         skip = ("map_px",)
         rows = []
@@ -192,7 +193,7 @@ class Advice:
             summary=self.summary(),
         )
 
-    def table(self):
+    def table(self) -> str:
         """The rows as a fixed-width text table."""
         head = ["model", "median px", "p95 px", "max px"]
         if self.is_rig:
@@ -213,7 +214,7 @@ class Advice:
         )
         return "\n".join([fmt(head), fmt(["-" * w for w in widths])] + [fmt(c) for c in lines])
 
-    def summary(self):
+    def summary(self) -> str:
         """The recommendation in words: what meets the tolerance, where each simplification stays within it."""
         lo, hi = float(self.depths[0]), float(self.depths[-1])
         span = f"{lo:g} m" if lo == hi else f"{lo:g} to {hi:g} m"
@@ -675,16 +676,16 @@ def _stereo_stats(out, model, truth_points, floor, segments, L_true, sigma):
 
 
 def advise(
-    rig_or_camera,
-    depth_range,
+    rig_or_camera: object,
+    depth_range: tuple[float, float] | Sequence[float],
     *,
-    tol_px=None,
-    tol_mm=None,
-    image_size=None,
-    sigma_px=0.3,
-    stereo=None,
-    time_points=TIME_POINTS,
-):
+    tol_px: float | None = None,
+    tol_mm: float | None = None,
+    image_size: tuple[int, int] | None = None,
+    sigma_px: float = 0.3,
+    stereo: Callable | bool | None = None,
+    time_points: int = TIME_POINTS,
+) -> Advice:
     """The error and the time each simplification of a camera's or a stereo rig's model costs over a depth
     range, and the cheapest model that meets the tolerance. See the module docstring for what each row is.
 

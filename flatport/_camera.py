@@ -620,7 +620,9 @@ _project_robust_jit = _config.filter_jit(lambda cam, points: cam._project_kernel
 _backproject_jit = _config.filter_jit(RefractiveCamera._backproject)
 
 
-def stereo_rig_parts(left, right, R, t):
+def stereo_rig_parts(
+    left: "RefractiveCamera", right: "RefractiveCamera", R: Real[ArrayLike, "3 3"], t: Vector3
+) -> tuple[np.ndarray, np.ndarray]:
     """The parts of a stereo rig, checked: two `RefractiveCamera`s and right_from_left (x_right = R x_left + t;
     R a rotation, t a finite (3,) [m]). Returns (R, t) as float64 numpy arrays; ValueError/TypeError naming
     the part otherwise."""

@@ -15,7 +15,7 @@ from flatport import calib, reconstruct
 from flatport.data_synth import checkerboard_points, multicam
 from flatport.data_synth.rig import stereo_rig, stereo_views
 from flatport.data_synth.views import TYPICAL_K
-from tests.tolerances import RIG_CRB_SIGMAS
+from tests.tolerances import RIG_CRB_SIGMAS, RIG_DOC_PIXEL_REL
 
 
 @pytest.fixture(scope="module")
@@ -60,12 +60,15 @@ def test_shared_interface_recovers_the_water_plane(water_scene):
         reconstruct.triangulate(res.rig, uv, uv)
     reconstruct.triangulate(res.stereo_rig("cam0", "cam2"), uv, uv)  # the way it names works
     # the JSON document holds the fit: each camera rebuilt from it (calib.camera_from_dict) projects as the
-    # fitted one, to the last bit (JSON keeps a float's repr), and the plane and rig poses are the result's
+    # fitted one (JSON keeps a float's repr; the rebuilt camera renormalises its port normal: one ulp measured,
+    # RIG_DOC_PIXEL_REL), and the plane and rig poses are the result's
     doc = json.loads(json.dumps(res.to_dict(), allow_nan=False))
     pts = np.array([[0.1, -0.05, 1.2], [-0.2, 0.1, 1.6]])
     for name, cam in res.cameras.items():
         back = calib.camera_from_dict(doc["cameras"][name])
-        np.testing.assert_array_equal(np.asarray(back.project(pts)), np.asarray(cam.project(pts)))
+        np.testing.assert_allclose(
+            np.asarray(back.project(pts)), np.asarray(cam.project(pts)), rtol=RIG_DOC_PIXEL_REL, atol=0
+        )
         np.testing.assert_array_equal(doc["cameras"][name]["R_from_ref"], res.cam_from_ref[name][0])
         np.testing.assert_array_equal(doc["cameras"][name]["t_from_ref"], res.cam_from_ref[name][1])
     assert doc["interface"]["distance"] == float(res.interface.distance) and doc["shared_port"] is True

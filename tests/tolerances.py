@@ -249,3 +249,7 @@ BOUND_FD_REL = 1e-7
 # RMS of error / sigma_CRB over 30 noise draws within 1 +- 0.3 (the bar; the RMS of 30 unit Gaussians
 # has a standard error of 1/sqrt(60) = 0.13, so 0.3 is 2.3 standard errors).
 BOUND_SPREAD_TOL = 0.3
+# --- test_rig.py: a camera rebuilt from the rig document (calib.camera_from_dict) projects as the fitted one:
+# the numbers are written to the last bit, the rebuilt port renormalises its normal; measured 1.6e-16
+# (one ulp of one pixel coordinate of four); 8 ulps of margin.
+RIG_DOC_PIXEL_REL = 8 * EPS
