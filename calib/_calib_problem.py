@@ -151,6 +151,10 @@ class CalibProblem:
         r = self.residuals(params)
         return np.linalg.norm(r.reshape(self.C, self.V_pad, -1, 2), axis=-1)[:, : self.V]
 
+    def reported_port_cameras(self, n):
+        """The camera whose port each of the n reported prefixes names: camera c for prefix c."""
+        return range(n)
+
     def uncertainty(self, params, free, sigma, weights=None, prefixes=None, rig_names=None, jac=None):
         """`Uncertainty` of the ports and intrinsics (prefixes per camera: "" for a single camera) and of
         cam_from_ref (rig_names: a list of 6 names per camera 1..). jac: the Jacobian at params with these
@@ -158,7 +162,7 @@ class CalibProblem:
         J = jacobian(params, self.args(params, free, weights)) if jac is None else jac
         prefixes = ("",) if prefixes is None else prefixes
         entries, normals = [], []
-        for c, prefix in enumerate(prefixes):
+        for c, prefix in zip(self.reported_port_cameras(len(prefixes)), prefixes, strict=True):
             e, (ia, ib) = reported_entries(params, prefix, c)
             entries += e
             normals.append((prefix, ia, ib, np.asarray(params.port_of(c).normal_ab, np.float64)))

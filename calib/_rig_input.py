@@ -20,17 +20,13 @@ from ._identify import collinear_views
 from ._params import (
     CameraParams,
     PortParams,
-    column_indices,
     distance_from_chart,
-    flatten,
     held_mask,
     intrinsics_K_numpy,
-    reported_entries,
 )
 from ._priors import pixel_rows
 from ._problem import MIN_CORNERS, check_intrinsics, check_layers
-from ._solve import jacobian, residuals_jit, run_lm
-from ._uncertainty import covariance
+from ._solve import residuals_jit, run_lm
 
 
 @dataclasses.dataclass(frozen=True)
@@ -347,19 +343,9 @@ class RigProblem(CalibProblem):
         """The pixel rows (2 C V_pad M,) of a residual vector (`_priors.pixel_rows`: prior rows dropped)."""
         return pixel_rows(r, self.C, self.V_pad, self.obj.shape[1])
 
-    def uncertainty(self, params, free, sigma, weights=None, prefixes=None, rig_names=None, jac=None):
-        """As `CalibProblem.uncertainty`, prefixes one per port (in `port_cameras` order)."""
-        J = jacobian(params, self.args(params, free, weights)) if jac is None else jac
-        prefixes = ("",) if prefixes is None else prefixes
-        entries, normals = [], []
-        for c, prefix in zip(self.port_cameras, prefixes, strict=True):
-            e, (ia, ib) = reported_entries(params, prefix, c)
-            entries += e
-            normals.append((prefix, ia, ib, np.asarray(params.port_of(c).normal_ab, np.float64)))
-        rig_cols = column_indices(params).cam_from_ref
-        for c, names in enumerate(rig_names or ()):
-            entries += [(name, int(col), 1.0) for name, col in zip(names, rig_cols[c], strict=True)]
-        return covariance(J, flatten(free), sigma, entries, normals)
+    def reported_port_cameras(self, n):
+        """One prefix per port, in `port_cameras` order (`CalibProblem.uncertainty`)."""
+        return self.port_cameras
 
     def camera(self, params, camera=0):
         """Concrete `RefractiveCamera` of a camera (numpy)."""
