@@ -125,6 +125,7 @@ def plot(path, advice):
 
 def run(args):
     import flatport
+    from flatport import reconstruct  # noqa: F401  (registers the triangulation rows with flatport.advise)
     from flatport.calib import Rig
 
     outputs = _io.Outputs()

@@ -9,6 +9,7 @@ from . import _config  # noqa: F401
 from ._advise import Advice as Advice
 from ._advise import AdviceRow as AdviceRow
 from ._advise import advise as advise
+from ._advise import register_advise_stereo as register_advise_stereo
 from ._blocks import BLOCK_ROWS as BLOCK_ROWS
 from ._blocks import map_row_blocks as map_row_blocks
 from ._camera import RefractiveCamera as RefractiveCamera

@@ -2,13 +2,14 @@
 cheapest model that meets a tolerance. `advise(rig_or_camera, depth_range, ...)`.
 
 Layering. `flatport.advise` is a core name, but a rig's 3D rows need the triangulation, which lives in
-`reconstruct`, above the core. So the core does everything it can itself (the sampled scene, every simplified
-model and its fit, reprojection errors, projection times), and the rows that need a triangulation (3D and length
-errors against the Cramér–Rao floor, the midpoint row) come from one function of `reconstruct`,
-`flatport.reconstruct.advise_stereo`, passed as `stereo`. Its default (None) is that function, imported when a
-rig is advised: the core's one run-time import of a layer above it, made inside `_stereo_default` only (no
-module of the core imports reconstruct at import time, so importing flatport stays cycle-free, and
-reconstruct, which imports the core, is loaded by then). stereo=False: no 3D rows.
+`reconstruct`, above the core, and the core imports nothing above it (tests/test_import_graph.py). So the core
+does everything it can itself (the sampled scene, every simplified model and its fit, reprojection errors,
+projection times, the simplified models' 3D points by chord iterations), and the rows that need the public
+triangulation (the exact model's refined points and their Cramér–Rao floor, the midpoint row, both
+triangulations' times) come from one function, passed as `stereo`. Its default is the function registered
+with `register_advise_stereo`: importing `flatport.reconstruct` registers `flatport.reconstruct.advise_stereo`
+(the CLI imports it). A rig advised with nothing registered, or with stereo=False, gets no 3D columns and no
+triangulation rows, and a note saying how to get them.
 
 The scene. A grid of GRID pixels over the image (borders and corners included) is back-projected exactly through
 each camera and cut at N_DEPTHS depths evenly spaced over depth_range (depth: z in the camera's frame, metres,
@@ -697,8 +698,9 @@ def advise(
             add [mm] (a rig with `stereo`). Neither: tol_px = sigma_px / 3.
         image_size: (width, height) [px]; None: the rig's own (`StereoRig.image_size`).
         sigma_px: pixel noise [px] of the Cramér–Rao floor.
-        stereo: for a rig, the function that triangulates with each model; None: `flatport.reconstruct.
-            advise_stereo`, imported at the call (see the module docstring); False: no 3D rows, no midpoint row.
+        stereo: for a rig, the function that triangulates with each model; None: the registered one
+            (`register_advise_stereo`: `flatport.reconstruct.advise_stereo` once flatport.reconstruct is
+            imported; see the module docstring); False: no 3D rows, no triangulation rows.
         time_points: points (pairs) per timed call.
     Returns: `Advice`.
     """
@@ -709,8 +711,10 @@ def advise(
     tol_px, tol_mm, sigma, tol_note = _tolerances(tol_px, tol_mm, sigma_px)
     time_points = checks.integer(time_points, "time_points", 1000, 1 << 24, "points per timed call")
     is_rig = extr is not None
+    registered = stereo is None and is_rig and bool(_STEREO_ROWS)
+    missing = stereo is None and is_rig and not _STEREO_ROWS
     if stereo is None:
-        stereo = _stereo_default() if is_rig else False
+        stereo = _STEREO_ROWS[-1] if registered else False
     if stereo is not False and not callable(stereo):
         raise TypeError(
             f"stereo must be a function (flatport.reconstruct.advise_stereo) or False, got {stereo!r}"
@@ -720,7 +724,8 @@ def advise(
     notes = []
     if tol_mm is not None and not (is_rig and stereo is not None):
         raise ValueError(
-            "tol_mm needs 3D errors: a stereo rig (and stereo not False); for one camera give tol_px"
+            "tol_mm needs 3D errors: a stereo rig and its triangulation (stereo not False; import "
+            "flatport.reconstruct, which registers it); for one camera give tol_px"
         )
     grid = _grid(size)
     pixels = grid.reshape(-1, 2)
@@ -757,7 +762,11 @@ def advise(
 
     triangulation = None
     if is_rig and stereo is None:
-        notes.append("3D and length errors (and the midpoint row) were left out (stereo=False).")
+        notes.append(
+            NO_STEREO_NOTE
+            if missing
+            else "3D and length errors (and the midpoint row) were left out (stereo=False)."
+        )
     if is_rig and stereo is not None:
         triangulation = _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points)
 
@@ -790,12 +799,25 @@ def advise(
     )
 
 
-def _stereo_default():
-    """`flatport.reconstruct.advise_stereo`, imported here at the call: the core's one reach into a layer above
-    it (see the module docstring), kept out of import time so that `import flatport` has no cycle."""
-    import importlib
+_STEREO_ROWS: list = []  # the registered `stereo` default (the last one registered)
 
-    return importlib.import_module("flatport.reconstruct").advise_stereo
+
+def register_advise_stereo(stereo: Callable) -> None:
+    """Make `stereo` advise's default for a rig's triangulation rows: importing `flatport.reconstruct`
+    registers `flatport.reconstruct.advise_stereo` (the core does not import the layers above it). `stereo`
+    takes (rig, uv_left, uv_right, segments, *, method, sigma_px, time_pairs) as advise_stereo does."""
+    if not callable(stereo):
+        raise TypeError(
+            f"stereo must be a function such as flatport.reconstruct.advise_stereo, got {stereo!r}"
+        )
+    _STEREO_ROWS.append(stereo)
+
+
+NO_STEREO_NOTE = (
+    "3D and length errors (and the triangulation rows) were left out: they need the triangulation of "
+    "flatport.reconstruct; import flatport.reconstruct (it registers itself) or pass "
+    "stereo=flatport.reconstruct.advise_stereo."
+)
 
 
 def _pixel_jacobian(cams, R, t, X):

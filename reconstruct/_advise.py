@@ -1,8 +1,13 @@
 """The triangulation rows of `flatport.advise` (issue 24): what a stereo model does with exact pixels.
 
-`flatport.advise` lives in the core, which does not import this layer; it takes this function as its `stereo`
-argument (see flatport/_advise.py's docstring for the choice). Frames: everything in the model rig's left camera
-frame, metres; pixels as `triangulate`.
+`flatport.advise` lives in the core, which imports nothing above it. This layer plugs its triangulation in:
+importing `flatport.reconstruct` registers `advise_stereo` as advise's default `stereo`
+(`flatport.register_advise_stereo`; see flatport/_advise.py's docstring). Frames: everything in the model
+rig's left camera frame, metres; pixels as `triangulate`.
+
+Compilations. Every `triangulate` call here runs on exactly `time_pairs` rows (the pixels, or pieces of them,
+repeated to that length), the shape of the timed calls: one compiled program per method, whatever the number
+of points, and the evaluation's first call is also the timed calls' warm-up.
 """
 
 import time
@@ -10,12 +15,15 @@ from typing import NamedTuple
 
 import numpy as np
 
+import flatport
+
 from ._lengths import segment_lengths
 from ._triangulate import triangulate
 
 # Central differences of the midpoint in the pixels: the midpoint is smooth, and this step leaves the
 # truncation error (~h^2) far below the propagated covariance's own digits.
 MIDPOINT_STEP_PX = 1e-3
+TIME_ROUNDS = 3
 
 
 class StereoAdvice(NamedTuple):
@@ -31,21 +39,42 @@ class StereoAdvice(NamedTuple):
     time_s: float
 
 
-def _midpoint_covariance(rig, uv_l, uv_r, sigma):
-    """sigma^2 J J^T, J (N, 3, 4) the midpoint's derivatives in the four pixel coordinates (central differences)."""
+def _in_pieces(call, uv_l, uv_r, rows):
+    """call(a, b) on `rows`-row pieces of (uv_l, uv_r) (the last one filled up by repeating its rows): one
+    compiled shape. Returns the points (N, 3), valid (N,) and covariances (N, 3, 3) or None, for the N rows."""
+    n = len(uv_l)
+    pts, ok, cov = [], [], []
+    for lo in range(0, n, rows):
+        m = min(rows, n - lo)
+        a, b = (np.ascontiguousarray(np.resize(x[lo : lo + m], (rows, 2))) for x in (uv_l, uv_r))
+        out = call(a, b)
+        pts.append(np.asarray(out.points)[:m])
+        ok.append(np.asarray(out.valid)[:m])
+        if out.covariance is not None:
+            cov.append(np.asarray(out.covariance)[:m])
+    return np.concatenate(pts), np.concatenate(ok), (np.concatenate(cov) if cov else None)
+
+
+def _midpoint_covariance(X_steps, n, sigma):
+    """sigma^2 J J^T, J (N, 3, 4) the midpoint's derivatives in the four pixel coordinates, from the midpoints
+    X_steps (8 N, 3) of the pixels stepped by +-MIDPOINT_STEP_PX in each coordinate (central differences)."""
     h = MIDPOINT_STEP_PX
-    mid = lambda a, b: np.asarray(triangulate(rig, a, b, method="midpoint", reprojection=False).points)  # noqa: E731
-    cols = []
+    steps = X_steps.reshape(4, 2, n, 3)  # coordinate, sign (+, -), point
+    J = np.stack([(steps[k, 0] - steps[k, 1]) / (2 * h) for k in range(4)], axis=-1)
+    return sigma * sigma * np.einsum("nik,njk->nij", J, J)
+
+
+def _stepped(uv_l, uv_r):
+    """The pixel pairs stepped by +-MIDPOINT_STEP_PX in each of the four coordinates: (8 N, 2) twice."""
+    ls, rs = [], []
     for side in range(2):
         for axis in range(2):
-            step = np.zeros(2)
-            step[axis] = h
-            if side == 0:
-                cols.append((mid(uv_l + step, uv_r) - mid(uv_l - step, uv_r)) / (2 * h))
-            else:
-                cols.append((mid(uv_l, uv_r + step) - mid(uv_l, uv_r - step)) / (2 * h))
-    J = np.stack(cols, axis=-1)
-    return sigma * sigma * np.einsum("nik,njk->nij", J, J)
+            for sign in (1.0, -1.0):
+                step = np.zeros(2)
+                step[axis] = sign * MIDPOINT_STEP_PX
+                ls.append(uv_l + step if side == 0 else uv_l)
+                rs.append(uv_r + step if side == 1 else uv_r)
+    return np.concatenate(ls), np.concatenate(rs)
 
 
 def advise_stereo(rig, uv_left, uv_right, segments, *, method, sigma_px, time_pairs):
@@ -55,7 +84,7 @@ def advise_stereo(rig, uv_left, uv_right, segments, *, method, sigma_px, time_pa
         rig: any stereo rig `triangulate` takes (.left, .right, .R, .t).
         uv_left, uv_right: (N, 2) pixels; segments: (M, 2) row indices of point pairs whose lengths are wanted.
         method: "refined" or "midpoint"; sigma_px: pixel noise [px] of the covariance; time_pairs: pairs per timed
-            call (the pixels repeated).
+            call (the pixels repeated), and rows of every call.
     Returns: `StereoAdvice`.
     """
     uv_l = np.ascontiguousarray(uv_left, np.float64)
@@ -65,23 +94,26 @@ def advise_stereo(rig, uv_left, uv_right, segments, *, method, sigma_px, time_pa
         raise ValueError(f"segments must be (M, 2) row indices into the {len(uv_l)} pixels, got {seg.shape}")
     if method not in ("refined", "midpoint"):
         raise ValueError(f"method must be 'refined' or 'midpoint', got {method!r}")
+    rows = flatport.checks.integer(time_pairs, "time_pairs", 1, 1 << 24, "pairs per timed call")
     kw = dict(sigma_px=sigma_px) if method == "refined" else {}
     call = lambda a, b: triangulate(rig, a, b, method=method, **kw)  # noqa: E731
-    # The pixels repeated to time_pairs rows: the first call is both the evaluation (its first rows) and the
-    # warm-up of the timed calls, on one compiled shape.
-    n = max(int(time_pairs), len(uv_l))
-    big_l, big_r = (np.ascontiguousarray(np.resize(a, (n, 2))) for a in (uv_l, uv_r))
-    out = call(big_l, big_r)
-    X, ok = np.asarray(out.points)[: len(uv_l)], np.asarray(out.valid)[: len(uv_l)]
+    n = len(uv_l)
     if method == "refined":
-        cov = np.asarray(out.covariance)[: len(uv_l)]
-    else:
-        cov = _midpoint_covariance(rig, uv_l, uv_r, sigma_px)
+        X, ok, cov = _in_pieces(call, uv_l, uv_r, rows)
+    else:  # the points and the 8 stepped copies in one pass of pieces
+        sl, sr = _stepped(uv_l, uv_r)
+        X_all, ok_all, _ = _in_pieces(call, np.concatenate([uv_l, sl]), np.concatenate([uv_r, sr]), rows)
+        X, ok = X_all[:n], ok_all[:n]
+        cov = _midpoint_covariance(X_all[n:], n, sigma_px)
     cov = np.where(ok[:, None, None], cov, np.nan)
     L, sL, _ = segment_lengths(X[seg[:, 0]], X[seg[:, 1]], cov[seg[:, 0]], cov[seg[:, 1]])
+    big_l, big_r = (np.ascontiguousarray(np.resize(a, (rows, 2))) for a in (uv_l, uv_r))
     times = []
-    for _ in range(3):
+    for _ in range(TIME_ROUNDS):
         t0 = time.perf_counter()
         call(big_l, big_r)
         times.append(time.perf_counter() - t0)
     return StereoAdvice(X, cov, ok, L, sL, float(np.median(times)))
+
+
+flatport.register_advise_stereo(advise_stereo)

@@ -168,6 +168,15 @@ def test_bad_input_names_the_argument(rig):
         flatport.advise(rig, (1.0, 2.0), stereo="yes")
 
 
+def test_the_triangulation_rows_come_from_the_registered_hook(rig, monkeypatch):
+    # the core imports nothing above it (tests/test_import_graph.py): importing flatport.reconstruct registers
+    # its triangulation as advise's default, and without it a rig's 3D tolerance says what to import
+    assert _advise._STEREO_ROWS[-1] is reconstruct.advise_stereo
+    monkeypatch.setattr(_advise, "_STEREO_ROWS", [])
+    with pytest.raises(ValueError, match="import flatport.reconstruct"):
+        flatport.advise(rig, (1.0, 2.0), tol_mm=1.0)
+
+
 def test_cli_prints_the_table_and_writes_plot_and_json(rig, rig_advice, tmp_path, capsys):
     rig.save(tmp_path / "rig.json")
     png, js = tmp_path / "advise.png", tmp_path / "advise.json"

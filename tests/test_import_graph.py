@@ -60,3 +60,59 @@ def test_the_cycle_finder_finds_a_cycle():
 @pytest.mark.parametrize("package", PACKAGES)
 def test_no_import_cycles(package):
     assert _cycle(_edges(package)) is None
+
+
+# ---------------------------------------------------------------- layering: nothing imports a layer above it
+
+# flatport (core) <- {calib, reconstruct} <- data_synth <- cli: the packages each one must not import, in any
+# form (at the top of a module or inside a function, `import`, `from`, importlib.import_module or __import__).
+# The core is flatport's own modules; its folder flatport/io is a layer above calib (flatport/io/__init__.py).
+ABOVE = {
+    "flatport": ("calib", "reconstruct", "data_synth", "cli", "io"),
+    "flatport/io": ("reconstruct", "data_synth", "cli"),
+    "calib": ("data_synth", "cli"),
+    "reconstruct": ("data_synth", "cli"),
+    "data_synth": ("cli",),
+}
+
+
+def _imported(tree):
+    """(line, dotted name) of every module `tree` imports absolutely, including by importlib / __import__."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            out += [(node.lineno, f"{node.module}.{a.name}") for a in node.names]
+        elif isinstance(node, ast.Call):
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
+            if name in ("import_module", "__import__"):
+                out += [
+                    (node.lineno, a.value)
+                    for a in node.args
+                    if isinstance(a, ast.Constant) and isinstance(a.value, str)
+                ]
+    return out
+
+
+def _upward(package):
+    folder = ROOT / package
+    bad = []
+    for path in sorted(folder.glob("*.py")):
+        for line, name in _imported(ast.parse(path.read_text(encoding="utf-8"))):
+            parts = name.split(".")
+            if parts[0] == "flatport" and len(parts) > 1 and parts[1] in ABOVE[package]:
+                bad.append(f"{path.relative_to(ROOT)}:{line} imports {name}")
+    return bad
+
+
+def test_the_layering_check_finds_an_upward_import():
+    src = "def f():\n    import importlib\n    return importlib.import_module('flatport.reconstruct')\n"
+    assert _imported(ast.parse(src))[-1] == (3, "flatport.reconstruct")
+    assert (1, "flatport.cli.main") in _imported(ast.parse("from flatport.cli import main\n"))
+
+
+@pytest.mark.parametrize("package", sorted(ABOVE))
+def test_nothing_imports_a_layer_above_it(package):
+    assert _upward(package) == []
