@@ -17,6 +17,7 @@ parallel to within PARALLEL_SIN, a meeting point behind either port, a point tha
 valid = False and NaN rows, never an exception. Structural mistakes raise ValueError naming the argument.
 """
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -24,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import flatport
+from flatport._config import kept_executable
 
 from ._dask import triangulate_dask
 from ._rays import _lens_free, _midpoint_homogeneous  # noqa: F401  (_lens_free: tests)
@@ -249,6 +251,35 @@ def _batch_call(method, lens_l, lens_r, option, chunk, mesh, *args):
 
 BATCH_STATIC = (0, 1, 2, 3, 4, 5)
 _batch_jit = flatport.jit(_batch_call, static_argnums=BATCH_STATIC)
+
+
+@functools.cache
+def _kept_batch(method, lens_l, lens_r, option, chunk):
+    """The batch of one static configuration as a kept program (`flatport._config.kept_executable`): with the
+    persistent compilation cache on, a new process loads the traced program instead of tracing the kernel
+    again (the refined kernel's trace and lowering: ~1.7 s CPU of a first call whose compilation is cached)."""
+
+    def batch(left, right, R, t, uv_l, uv_r, sigma):
+        return tuple(
+            _batch(method, lens_l, lens_r, option, chunk, None)(left, right, R, t, uv_l, uv_r, sigma)
+        )
+
+    # the static configuration in the name: it is part of the kept program's key
+    batch.__qualname__ = f"_batch[{method!r},{lens_l!r},{lens_r!r},{option!r},{chunk!r}]"
+    options = flatport.COMPILER_OPTIONS
+    return kept_executable(jax.jit(batch, compiler_options=options), options)
+
+
+def _batch_numpy(method, lens_l, lens_r, option, chunk, *args):
+    """`_batch_jit` on concrete arguments (a block of numpy rows): the kept program while the persistent
+    compilation cache is on, else the plain jit (inside a trace too)."""
+    if jax.config.jax_compilation_cache_dir is None or any(
+        isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(args)
+    ):
+        return tuple(_batch_jit(method, lens_l, lens_r, option, chunk, None, *args))
+    return _kept_batch(method, lens_l, lens_r, option, chunk)(*args)
+
+
 _covariance_jit = flatport.jit(_covariance_kernel)
 
 
@@ -384,7 +415,7 @@ def triangulate(
         block = flatport.BLOCK_ROWS if method == "midpoint" else CHUNK
 
         def kernel(a, b):
-            return tuple(_batch_jit(method, *lens, option, block, None, left, right, R, t, a, b, sigma))
+            return _batch_numpy(method, *lens, option, block, left, right, R, t, a, b, sigma)
 
         out = flatport.map_row_blocks(kernel, [uv_l, uv_r], block=block)
         if out is not None:
