@@ -291,7 +291,8 @@ def _sections(args):
             "advise",
             "Do I need the refractive model? (`flatport.advise` on the README's rigs)",
             "benchmarks/advise_bench.py's docstring; the page docs/do_i_need_the_refractive_model.md. Target "
-            "(issue 24): warm_s <= 5 s on a stereo rig, the fits included.",
+            "(issue 24): <= 5 s on a stereo rig, the fits included (warm_s, and new_process_s: a new process "
+            "with a filled compilation cache); each time beside its load average and CPU time.",
         ),
         ("benchmarks.plots", "run_plots", "plots", "Pictures", ""),
     ):

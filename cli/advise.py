@@ -9,8 +9,10 @@ simplification (`flatport.advise`).
   --depth  NEAR:FAR in metres (z in the left camera's frame), or one depth.
   --tol-px, --tol-mm   the largest reprojection error [px], the largest 3D error a simplification may add [mm];
            neither: --tol-px = sigma_px / 3 (a bias a third of the pixel noise adds 5 % to the error).
-  --plot   PNG: the largest reprojection error against depth for each model, and the image map of the worst error
-           (over the depths) of the best pinhole with distortion (needs matplotlib: the plots extra).
+  --plot   PNG: the largest reprojection error against depth for each model; for a stereo rig the median 3D error
+           against depth for each row (the triangulations too) beside the Cramér–Rao floor; and the image map of
+           the worst error (over the depths) of the best pinhole with distortion (needs matplotlib: the plots
+           extra).
   --json   the table, the recommendation and the per-depth errors as JSON.
 
 Prints the table (reprojection error over the image and the depths: median, 95th percentile, max; for a rig the 3D
@@ -91,14 +93,19 @@ def _subject(rig, args):
 
 
 def plot(path, advice):
-    """The PNG: the worst reprojection error against depth per camera model (log scale, the tolerance dashed),
-    and the map over the image of the best pinhole's worst error over the depths."""
+    """The PNG: the worst reprojection error against depth per camera model (log scale, the tolerance dashed);
+    for a rig with 3D rows, the median 3D error against depth per row (every camera model and both
+    triangulations, % of the distance, the exact model's Cramér–Rao floor dashed); and the map over the image
+    of the best pinhole's worst error over the depths."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
+    rows3d = [r for r in advice.rows if r.by_depth_3d_pct is not None]
+    n = 3 if rows3d else 2
+    fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4))
+    ax, bx = axes[0], axes[-1]
     for r in advice.rows:
         if r.kind != "camera" or r.key == "exact" or r.by_depth_max_px is None:
             continue
@@ -111,6 +118,22 @@ def plot(path, advice):
     ax.set_ylabel("largest reprojection error [px]")
     ax.set_title("error against depth (over the image)", fontsize=9)
     ax.legend(fontsize=7)
+    if rows3d:
+        cx = axes[1]
+        for r in rows3d:
+            if r.key == "exact":
+                continue
+            style = dict(ls=":") if r.kind == "triangulation" else {}
+            cx.plot(advice.depths, r.by_depth_3d_pct, marker="o", ms=3, label=r.name, **style)
+        floor = advice.row("exact").by_depth_3d_pct
+        cx.plot(
+            advice.depths, floor, color="k", ls="--", lw=1, label=f"Cramér–Rao floor ({advice.sigma_px:g} px)"
+        )
+        cx.set_yscale("log")
+        cx.set_xlabel("depth z [m]")
+        cx.set_ylabel("median 3D error [% of the distance]")
+        cx.set_title(f"3D error against depth at {advice.sigma_px:g} px noise", fontsize=9)
+        cx.legend(fontsize=7)
     row = advice.row("pinhole_dist")
     w, h = advice.image_size
     im = bx.imshow(row.map_px, extent=(0, w - 1, h - 1, 0), aspect="equal", cmap="viridis")

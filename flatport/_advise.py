@@ -17,8 +17,9 @@ the optical axis' coordinate): those points and their exact pixels are the truth
 evaluated on the same points: its reprojection error |model pixel - exact pixel| over the image and the depth
 range (median, 95th percentile, maximum, px; for a rig both cameras pooled), per depth, and per pixel (the map,
 worst over depth, of the first camera). The fitted models are fitted to another sample, the centres of FIT_GRID
-cells at the same depths (an even sample of the image: the corner grid over-weighs the borders, and a fit to it
-trades the median for the corners).
+cells at the centres of N_DEPTHS cells of the depth range (an even sample of the image and the range: the
+corner grid at the end depths over-weighs the borders and the ends, and a fit to it trades the median for the
+corners and the near end).
 
 The rows (those that apply; e.g. no glass row for a port without glass):
   exact          the model itself (the reference: error 0).
@@ -114,6 +115,7 @@ class AdviceRow:
     """One simplification. Pixel errors [px] over the image and the depth range (a rig: both cameras); for a rig
     with `stereo`, 3D and length errors [%] at sigma_px (see the module docstring), else NaN. time_s: the public
     call with this model on `time_points` points or pairs [s]. by_depth_max_px (D,): worst error per depth;
+    by_depth_3d_pct (D,): a rig's median 3D error per depth [%] (NaN at a depth the right camera misses);
     map_px (rows, cols): worst error over depth per grid pixel, first camera. params: what was fitted."""
 
     key: str
@@ -132,6 +134,7 @@ class AdviceRow:
     time_s: float = float("nan")
     meets: bool = False
     by_depth_max_px: np.ndarray = None
+    by_depth_3d_pct: np.ndarray = None  # (D,) a rig's median 3D error at each depth, % of the distance
     map_px: np.ndarray = None
     params: dict = dataclasses.field(default_factory=dict)
 
@@ -175,7 +178,8 @@ class Advice:
         rows = []
         for r in self.rows:
             d = {f.name: getattr(r, f.name) for f in dataclasses.fields(r) if f.name not in skip}
-            d["by_depth_max_px"] = None if r.by_depth_max_px is None else r.by_depth_max_px.tolist()
+            for k in ("by_depth_max_px", "by_depth_3d_pct"):
+                d[k] = None if d[k] is None else d[k].tolist()
             rows.append({k: _jsonable(v) for k, v in d.items()})
         return dict(
             recommended=self.recommended,
@@ -216,10 +220,43 @@ class Advice:
         return "\n".join([fmt(head), fmt(["-" * w for w in widths])] + [fmt(c) for c in lines])
 
     def summary(self) -> str:
-        """The recommendation in words: what meets the tolerance, where each simplification stays within it."""
+        """The recommendation in words: first the verdict (is the refractive model needed over the depth
+        range, and where the best pinhole stays within the tolerance), the cheapest model and the
+        triangulation; then, per simplification, where it stays within the tolerance."""
         lo, hi = float(self.depths[0]), float(self.depths[-1])
         span = f"{lo:g} m" if lo == hi else f"{lo:g} to {hi:g} m"
         out = [f"Tolerance: {self.tol_note}."]
+        pinholes = [r for r in self.rows if r.key.startswith("pinhole") and r.meets]
+        if pinholes:
+            names = " and the ".join(r.name for r in pinholes)
+            verb = "meet" if len(pinholes) > 1 else "meets"
+            out.append(f"Over {span} the refractive model is not needed: the {names} {verb} the tolerance.")
+        else:
+            best = self.row("pinhole_dist")
+            within = ""
+            if self.tol_px is not None and best.by_depth_max_px is not None:
+                within = _spans(self.depths, best.by_depth_max_px <= self.tol_px)
+            if within:
+                out.append(
+                    f"The {best.name} stays within {self.tol_px:g} px {within} only; beyond that the "
+                    "refractive model is needed."
+                )
+            else:
+                out.append(
+                    f"Over {span} the refractive model is needed: no pinhole model meets the tolerance."
+                )
+        cheapest = self.row(self.recommended)
+        if self.recommended != "exact":
+            ex = self.row("exact")
+            out.append(
+                f"Cheapest: the {_subject_name(cheapest)}, the fastest model that meets the tolerance over {span} "
+                f"({1e3 * cheapest.time_s:.3g} ms vs the exact model's {1e3 * ex.time_s:.3g} ms, measured in this "
+                "run)."
+            )
+        else:
+            out.append("Cheapest: the exact model (no model that meets the tolerance is faster in this run).")
+        if self.triangulation is not None:
+            out.append(f"Triangulation: {self.triangulation}.")
         for r in self.rows:
             if r.key == "exact":
                 continue
@@ -243,32 +280,19 @@ class Advice:
                     px = f"exceeds {self.tol_px:g} px at every depth of {span} (max {_g(r.max_px)} px)"
             mm = ""
             if self.tol_mm is not None and np.isfinite(r.excess3d_mm):
-                verb = (
-                    "adds" if r.excess3d_mm <= self.tol_mm else "but adds" if px and "stays" in px else "adds"
-                )
+                verb = "but adds" if r.excess3d_mm > self.tol_mm and "stays" in px else "adds"
                 mm = f"{verb} {_g(r.excess3d_mm)} mm in 3D at most (tolerance {self.tol_mm:g} mm)"
             clause = ", ".join(c for c in (px, mm) if c)
             if clause:
-                out.append(f"The {r.name} {clause}: {'meets' if r.meets else 'does not meet'} the tolerance.")
-        best = self.row(self.recommended)
-        pinholes = [r for r in self.rows if r.key.startswith("pinhole") and r.meets]
-        if not pinholes:
-            out.append(f"Over {span} the refractive model is needed: no pinhole model meets the tolerance.")
-        else:
-            names = " and the ".join(r.name for r in pinholes)
-            out.append(f"Over {span} the refractive model is not needed: the {names} meet(s) the tolerance.")
-        if self.recommended != "exact":
-            ex = self.row("exact")
-            out.append(
-                f"Cheapest: the {best.name}, the fastest model that meets the tolerance over {span} "
-                f"({1e3 * best.time_s:.3g} ms vs the exact model's {1e3 * ex.time_s:.3g} ms, measured in this run)."
-            )
-        else:
-            out.append("Cheapest: the exact model (no model that meets the tolerance is faster in this run).")
-        if self.triangulation is not None:
-            out.append(f"Triangulation: {self.triangulation}.")
+                meets = "meets" if r.meets else "does not meet"
+                out.append(f"The {_subject_name(r)} {clause}: {meets} the tolerance.")
         out += list(self.notes)
         return "\n".join(out)
+
+
+def _subject_name(row):
+    """A row's name as the subject of a sentence (a solver-steps row is the exact model with fewer steps)."""
+    return f"exact model with {row.name}" if row.key.startswith("steps_") else row.name
 
 
 def _jsonable(v):
@@ -395,10 +419,23 @@ def _cell_grid(image_size):
     return np.stack([u.ravel(), v.ravel()], axis=-1)
 
 
+def _fit_depths(depths):
+    """The centres of len(depths) cells over [depths[0], depths[-1]]: an even sample of the depth range, as
+    the cell grid is of the image. The evaluation depths hold both ends, which a fit to them over-weighs 2x;
+    for the best pinhole, whose error is largest at the near end, that traded the median for the near corners
+    (typical rig at 0.5-5 m: median 0.221 px vs cv2.calibrateCamera's 0.193-0.201 on uniform random samples;
+    at the cell centres 0.193, within the samples' spread in median, p95 and max)."""
+    if len(depths) == 1:
+        return depths
+    lo, hi = float(depths[0]), float(depths[-1])
+    return lo + (np.arange(len(depths)) + 0.5) * (hi - lo) / len(depths)
+
+
 def _fit_sample(cams, image_size, depths):
-    """Per camera: the points (M, 3) and their exact pixels (M, 2) that the simplified models are fitted to."""
+    """Per camera: the points (M, 3) and their exact pixels (M, 2) that the simplified models are fitted to:
+    the image's cell centres at the depth range's cell centres (`_fit_depths` of the evaluation depths)."""
     pixels = _cell_grid(image_size)
-    out = [_scene(c, pixels, depths) for c in cams]
+    out = [_scene(c, pixels, _fit_depths(depths)) for c in cams]
     return [p[ok] for p, ok in out], [np.broadcast_to(pixels, ok.shape + (2,))[ok] for _, ok in out]
 
 
@@ -650,8 +687,9 @@ def _stereo_scene(cams, R, t, points, valid, image_size):
     return flat[idx], uv_r[idx], idx, segments
 
 
-def _stereo_stats(out, model, truth_points, floor, segments, L_true, sigma):
-    """3D and length statistics of one row from `stereo`'s result in the model's left frame."""
+def _stereo_stats(out, model, truth_points, floor, segments, L_true, depth_index, n_depths):
+    """3D and length statistics of one row from `stereo`'s result in the model's left frame; depth_index (N,):
+    each point's depth (0 to n_depths - 1)."""
     Rl, tl = model.R, model.t
     X = (np.asarray(out.points) - tl) @ Rl  # back to the truth's left frame
     C = np.einsum("ji,njk,kl->nil", Rl, np.asarray(out.covariance), Rl)
@@ -665,8 +703,13 @@ def _stereo_stats(out, model, truth_points, floor, segments, L_true, sigma):
     if not np.all(ok):  # a point the model cannot triangulate: the model fails there
         err = np.where(ok, err, np.inf)
         excess = np.where(ok, excess, np.inf)
+    pct = 100 * err / dist
+    by_depth = np.array(
+        [np.median(pct[depth_index == k]) if np.any(depth_index == k) else np.nan for k in range(n_depths)]
+    )
     return dict(
-        err3d_pct=float(np.median(100 * err / dist)),
+        by_depth_3d_pct=by_depth,
+        err3d_pct=float(np.median(pct)),
         excess3d_mm=float(np.max(1e3 * excess)),
         ratio3d_p95=float(np.percentile(err / floor, 95, method="higher")),
         len_err_pct=float(np.median(100 * np.where(np.isfinite(len_err), len_err, np.inf))),
@@ -869,6 +912,7 @@ def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points
     uv_l = np.broadcast_to(pixels, (D,) + pixels.shape).reshape(-1, 2)[idx]
     uv = np.concatenate([uv_l, uv_r], axis=1)
     L_true = np.linalg.norm(X[segments[:, 0]] - X[segments[:, 1]], axis=1)
+    depth_of = (idx // pixels.shape[0], D)
     exact = _model_rig(models["exact"], R, t)
     base = stereo(exact, uv_l, uv_r, segments, method="refined", sigma_px=sigma, time_pairs=time_points)
     cov = np.asarray(base.covariance)
@@ -887,7 +931,7 @@ def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points
             Xm = _model_point(per_cam, X, uv, J, R, t)
             lengths = np.linalg.norm(Xm[segments[:, 0]] - Xm[segments[:, 1]], axis=1)
             out = _FirstOrder(Xm, cov, lengths, np.asarray(base.sigma_lengths))
-        rows[key].update(_stereo_stats(out, same, X, floor, segments, L_true, sigma), **common)
+        rows[key].update(_stereo_stats(out, same, X, floor, segments, L_true, *depth_of), **common)
     mid = stereo(exact, uv_l, uv_r, segments, method="midpoint", sigma_px=sigma, time_pairs=time_points)
     for key, out in (("refined", base), ("midpoint", mid)):
         rows[key] = dict(
@@ -899,7 +943,7 @@ def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points
             p95_px=float("nan"),
             max_px=float("nan"),
             time_s=out.time_s,
-            **_stereo_stats(out, models["exact"][0], X, floor, segments, L_true, sigma),
+            **_stereo_stats(out, models["exact"][0], X, floor, segments, L_true, *depth_of),
             **common,
         )
     return True

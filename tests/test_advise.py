@@ -90,32 +90,40 @@ def test_5cm_port_needs_the_refractive_model(port5cm):
     assert "camera centre" not in port5cm.summary()
 
 
-def test_best_pinhole_row_is_what_calibrate_camera_gives(cam5cm, port5cm):
-    cam, advice = cam5cm, port5cm
-    row = advice.row("pinhole_dist")
-    # the test's own sample: random pixels at random depths over the range, back-projected exactly
-    rng = np.random.default_rng(0)
+def _calibrate_camera_errors(cam, depths, seed):
+    """cv2.calibrateCamera fitted to the test's own sample of the camera over the depth range (random pixels at
+    random depths, back-projected exactly), and that model's errors [px] on advise's grid and depths."""
+    rng = np.random.default_rng(seed)
     w, h = IMAGE
     uv = rng.uniform([0.0, 0.0], [w - 1.0, h - 1.0], (3000, 2))
-    z = rng.uniform(1.0, 3.0, 3000)
+    z = rng.uniform(depths[0], depths[-1], 3000)
     o, d, ok = (np.asarray(a) for a in cam.backproject_with_mask(uv))
     X = o + ((z - o[:, 2]) / d[:, 2])[:, None] * d
-    K0 = np.array(cam.K) * np.array([[1.333], [1.333], [1.0]])
+    r = float(cam.port.ratio)
+    K0 = np.array(cam.K) * np.array([[r], [r], [1.0]])
     fit = opencv_adapter.calibrate_camera(
         [X[ok]],
         [uv[ok]],
         IMAGE,
         flags=opencv_adapter.cv2.CALIB_USE_INTRINSIC_GUESS,
         K=K0,
-        dist=cam.dist,
+        dist=np.r_[np.asarray(cam.dist)[:5], np.zeros(5)][:5],
     )
-    # that model's error on advise's grid and depths
     grid = _advise._grid(IMAGE).reshape(-1, 2)
-    pts, valid = _advise._scene(cam, grid, advice.depths)
+    pts, valid = _advise._scene(cam, grid, depths)
     pred = opencv_adapter.project_points(pts[valid], fit["rvecs"][0], fit["tvecs"][0], fit["K"], fit["dist"])
-    err = np.linalg.norm(pred - np.broadcast_to(grid, valid.shape + (2,))[valid], axis=1)
-    for got, ours in ((np.median(err), row.median_px), (np.max(err), row.max_px)):
-        assert abs(got - ours) <= tol.ADVISE_CALIBRATE_CAMERA_REL * ours
+    return np.linalg.norm(pred - np.broadcast_to(grid, valid.shape + (2,))[valid], axis=1)
+
+
+@pytest.mark.parametrize("subject", ["camera", "rig"])
+def test_best_pinhole_row_is_what_calibrate_camera_gives(subject, cam5cm, port5cm, rig, rig_advice):
+    # the 5 cm port alone, and the stereo rig (its two cameras pooled, as the row pools them)
+    cams, advice = ((cam5cm,), port5cm) if subject == "camera" else ((rig.left, rig.right), rig_advice)
+    row = advice.row("pinhole_dist")
+    err = np.concatenate([_calibrate_camera_errors(c, advice.depths, i) for i, c in enumerate(cams)])
+    got = (np.median(err), np.percentile(err, 95, method="higher"), np.max(err))
+    for g, ours in zip(got, (row.median_px, row.p95_px, row.max_px), strict=True):
+        assert abs(g - ours) <= tol.ADVISE_CALIBRATE_CAMERA_REL * ours, (got, row)
 
 
 def test_rig_rows_against_the_public_triangulation(rig, rig_advice):
