@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 import flatport
+from flatport import reconstruct  # noqa: F401  (registers the triangulation rows with flatport.advise)
 from flatport.data_synth.rig import stereo_rig
 from flatport.data_synth.views import tilted_normal
 

@@ -4,12 +4,12 @@ cheapest model that meets a tolerance. `advise(rig_or_camera, depth_range, ...)`
 Layering. `flatport.advise` is a core name, but a rig's 3D rows need the triangulation, which lives in
 `reconstruct`, above the core, and the core imports nothing above it (tests/test_import_graph.py). So the core
 does everything it can itself (the sampled scene, every simplified model and its fit, reprojection errors,
-projection times, the simplified models' 3D points by chord iterations), and the rows that need the public
-triangulation (the exact model's refined points and their Cramér–Rao floor, the midpoint row, both
-triangulations' times) come from one function, passed as `stereo`. Its default is the function registered
+projection times, the Cramér–Rao floor at the truth, the simplified models' 3D points by chord iterations),
+and the rows that need the public triangulation (the refined and midpoint rows, both triangulations' times) come from one function, passed as `stereo`. Its default is the function registered
 with `register_advise_stereo`: importing `flatport.reconstruct` registers `flatport.reconstruct.advise_stereo`
-(the CLI imports it). A rig advised with nothing registered, or with stereo=False, gets no 3D columns and no
-triangulation rows, and a note saying how to get them.
+(the CLI imports it). A rig advised with nothing registered, or with stereo=False, gets every camera row with
+its 3D and length columns (the core computes them) but no triangulation rows, and a note saying how to get
+them.
 
 The scene. A grid of GRID pixels over the image (borders and corners included) is back-projected exactly through
 each camera and cut at N_DEPTHS depths evenly spaced over depth_range (depth: z in the camera's frame, metres,
@@ -41,9 +41,11 @@ The rows (those that apply; e.g. no glass row for a port without glass):
 Pinhole models project through cv2.projectPoints (`opencv_adapter`: the pinhole user's call, equal to
 flatport's projection with r = 1), the refractive ones through `RefractiveCamera.project`.
 
-Errors in 3D (rig, stereo not False): the left camera's sample points that the right camera sees. The exact
-model's refined triangulation of their exact pixels (through `stereo`) gives the floor: its covariance C at
-sigma_px, the Cramér–Rao bound. A simplified model's refined point from the same pixels, X_m, comes from
+Errors in 3D (rig): the left camera's sample points X that the right camera sees. The floor: the covariance C
+at sigma_px of the exact model's maximum-likelihood point from their exact pixels (which is X), the Cramér–Rao
+bound sigma^2 (J^T J)^-1, J the exact models' pixel Jacobian at X by central differences of the projections
+(the refined row, through `stereo`, checks it: its covariance at its own point agrees to
+ADVISE_FLOOR_REL in tests/tolerances.py). A simplified model's refined point from the same pixels, X_m, comes from
 CHORD_STEPS chord iterations started at the truth (Gauss-Newton with the exact model's Jacobian, by central
 differences of the projections): the model's maximum-likelihood point to second order in the model error
 (tests/test_advise.py checks it against `reconstruct.triangulate` with the model itself: within 5 % of the
@@ -75,6 +77,7 @@ import numpy as np
 
 from . import _checks as checks
 from ._camera import RefractiveCamera, stereo_rig_parts
+from ._lengths import segment_lengths
 from ._port import FlatPort
 
 GRID = (17, 13)  # pixels across and down the image (corners and borders included): the evaluation
@@ -765,11 +768,8 @@ def advise(
     if stereo is False:
         stereo = None
     notes = []
-    if tol_mm is not None and not (is_rig and stereo is not None):
-        raise ValueError(
-            "tol_mm needs 3D errors: a stereo rig and its triangulation (stereo not False; import "
-            "flatport.reconstruct, which registers it); for one camera give tol_px"
-        )
+    if tol_mm is not None and not is_rig:
+        raise ValueError("tol_mm needs 3D errors, which need a stereo rig; for one camera give tol_px")
     grid = _grid(size)
     pixels = grid.reshape(-1, 2)
     scenes = [_scene(c, pixels, depths) for c in cams]
@@ -805,13 +805,9 @@ def advise(
 
     triangulation = None
     if is_rig and stereo is None:
-        notes.append(
-            NO_STEREO_NOTE
-            if missing
-            else "3D and length errors (and the midpoint row) were left out (stereo=False)."
-        )
-    if is_rig and stereo is not None:
-        triangulation = _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points)
+        notes.append(NO_STEREO_NOTE if missing else "The triangulation rows were left out (stereo=False).")
+    if is_rig:
+        triangulation = _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points) or None
 
     _judge(rows, tol_px, tol_mm, sigma)
     central = _central_note(cams, depths, rows["pinhole_dist"], tol_px)
@@ -857,7 +853,7 @@ def register_advise_stereo(stereo: Callable) -> None:
 
 
 NO_STEREO_NOTE = (
-    "3D and length errors (and the triangulation rows) were left out: they need the triangulation of "
+    "The triangulation rows (refined, midpoint) were left out: they time the public triangulation of "
     "flatport.reconstruct; import flatport.reconstruct (it registers itself) or pass "
     "stereo=flatport.reconstruct.advise_stereo."
 )
@@ -896,12 +892,16 @@ def _model_point(model_pair, X, uv, J, R, t):
 
 
 def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points):
-    """Fill the 3D columns of every camera row and add the triangulation rows (refined, midpoint).
+    """Fill the 3D columns of every camera row and, with `stereo`, add the triangulation rows (refined,
+    midpoint).
 
-    The exact model and the midpoint: `stereo` (the public triangulation). A simplified model: its refined
-    point by chord iterations (`_model_point`; tests/test_advise.py checks it against the triangulation with
-    the model itself), its covariance the exact model's (the floor; the difference is of higher order). This
-    keeps the triangulation's compilations to two, whatever the number of models."""
+    The floor: the Cramér–Rao bound at the truth, sigma^2 (J^T J)^-1 with J the exact models' pixel Jacobian
+    (`_pixel_jacobian`), the covariance of the exact model's maximum-likelihood point from exact pixels (which
+    is the truth); the lengths' floor from it (`segment_lengths`). A simplified model: its refined point by
+    chord iterations (`_model_point`; tests/test_advise.py checks it against the triangulation with the model
+    itself), its covariance the floor (the difference is of higher order). The core computes all of these;
+    `stereo` (the public triangulation) gives the refined and midpoint rows and their times, two compiled
+    programs whatever the number of models."""
     R, t = extr
     pts, valid = scenes[0]
     X, uv_r, idx, segments = _stereo_scene(cams, R, t, pts, valid, size)
@@ -911,29 +911,28 @@ def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points
     D = valid.shape[0]
     uv_l = np.broadcast_to(pixels, (D,) + pixels.shape).reshape(-1, 2)[idx]
     uv = np.concatenate([uv_l, uv_r], axis=1)
-    L_true = np.linalg.norm(X[segments[:, 0]] - X[segments[:, 1]], axis=1)
+    a, b = segments[:, 0], segments[:, 1]
+    L_true = np.linalg.norm(X[a] - X[b], axis=1)
     depth_of = (idx // pixels.shape[0], D)
-    exact = _model_rig(models["exact"], R, t)
-    base = stereo(exact, uv_l, uv_r, segments, method="refined", sigma_px=sigma, time_pairs=time_points)
-    cov = np.asarray(base.covariance)
+    J = _pixel_jacobian(cams, R, t, X)
+    cov = sigma * sigma * np.linalg.inv(np.einsum("nki,nkj->nij", J, J))
+    _, sigma_len, _ = segment_lengths(X[a], X[b], cov[a], cov[b])
     floor = np.sqrt(np.trace(cov, axis1=1, axis2=2))
-    floor_len = np.asarray(base.sigma_lengths) / L_true
     dist = np.linalg.norm(X, axis=1)
     common = dict(
-        floor3d_pct=float(np.median(100 * floor / dist)), len_floor_pct=float(np.median(100 * floor_len))
+        floor3d_pct=float(np.median(100 * floor / dist)),
+        len_floor_pct=float(np.median(100 * sigma_len / L_true)),
     )
-    J = _pixel_jacobian(cams, R, t, X)
     same = _identity(cams[0])
     for key, per_cam in models.items():
-        if key == "exact":
-            out = base
-        else:
-            Xm = _model_point(per_cam, X, uv, J, R, t)
-            lengths = np.linalg.norm(Xm[segments[:, 0]] - Xm[segments[:, 1]], axis=1)
-            out = _FirstOrder(Xm, cov, lengths, np.asarray(base.sigma_lengths))
+        Xm = X if key == "exact" else _model_point(per_cam, X, uv, J, R, t)
+        out = _FirstOrder(Xm, cov, np.linalg.norm(Xm[a] - Xm[b], axis=1), sigma_len)
         rows[key].update(_stereo_stats(out, same, X, floor, segments, L_true, *depth_of), **common)
-    mid = stereo(exact, uv_l, uv_r, segments, method="midpoint", sigma_px=sigma, time_pairs=time_points)
-    for key, out in (("refined", base), ("midpoint", mid)):
+    if stereo is None:
+        return False
+    exact = _model_rig(models["exact"], R, t)
+    for key in ("refined", "midpoint"):
+        out = stereo(exact, uv_l, uv_r, segments, method=key, sigma_px=sigma, time_pairs=time_points)
         rows[key] = dict(
             key=key,
             name=_name(key),

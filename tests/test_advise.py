@@ -12,6 +12,7 @@
 - Bad input: a ValueError naming the argument.
 """
 
+import dataclasses
 import json
 
 import numpy as np
@@ -115,6 +116,21 @@ def _calibrate_camera_errors(cam, depths, seed):
     return np.linalg.norm(pred - np.broadcast_to(grid, valid.shape + (2,))[valid], axis=1)
 
 
+def test_the_verdict_names_where_the_best_pinhole_stays_within(port5cm):
+    # the issue's words: "the pinhole with distortion stays within 0.1 px from 1.8 to 2.3 m only; beyond that
+    # the refractive model is needed". A tolerance between the best pinhole's best and worst depth (its rows'
+    # verdicts stay: its largest error still exceeds it)
+    by_depth = port5cm.row("pinhole_dist").by_depth_max_px
+    tol_px = float(np.sqrt(np.min(by_depth) * np.max(by_depth)))
+    ok = by_depth <= tol_px
+    assert ok.any() and not ok.all()
+    verdict = dataclasses.replace(port5cm, tol_px=tol_px).summary().splitlines()[1]
+    assert verdict.startswith(f"The best pinhole + distortion stays within {tol_px:g} px ")
+    assert verdict.endswith(" only; beyond that the refractive model is needed.")
+    first, last = port5cm.depths[ok][[0, -1]]
+    assert f"{first:.3g}" in verdict and f"{last:.3g}" in verdict
+
+
 @pytest.mark.parametrize("subject", ["camera", "rig"])
 def test_best_pinhole_row_is_what_calibrate_camera_gives(subject, cam5cm, port5cm, rig, rig_advice):
     # the 5 cm port alone, and the stereo rig (its two cameras pooled, as the row pools them)
@@ -130,7 +146,9 @@ def test_rig_rows_against_the_public_triangulation(rig, rig_advice):
     adv = rig_advice
     assert adv.keys[-2:] == ("refined", "midpoint")
     ref, mid = adv.row("refined"), adv.row("midpoint")
-    assert ref.err3d_pct == pytest.approx(ref.floor3d_pct, rel=1e-12)  # exact pixels: the error is the floor
+    # exact pixels: the refined triangulation's error is its covariance, the floor the core computes
+    assert ref.err3d_pct == pytest.approx(ref.floor3d_pct, rel=tol.ADVISE_FLOOR_REL)
+    assert ref.len_err_pct == pytest.approx(ref.len_floor_pct, rel=tol.ADVISE_FLOOR_REL)
     assert mid.err3d_pct >= ref.err3d_pct
     # a simplified model's points: chord iterations from the truth against triangulate() with that model
     # (the normal on the axis: the exact model's compiled kernels)
@@ -176,13 +194,20 @@ def test_bad_input_names_the_argument(rig):
         flatport.advise(rig, (1.0, 2.0), stereo="yes")
 
 
-def test_the_triangulation_rows_come_from_the_registered_hook(rig, monkeypatch):
+def test_the_triangulation_rows_come_from_the_registered_hook(rig, rig_advice, monkeypatch):
     # the core imports nothing above it (tests/test_import_graph.py): importing flatport.reconstruct registers
-    # its triangulation as advise's default, and without it a rig's 3D tolerance says what to import
+    # its triangulation as advise's default. Without it the core still gives every camera row's 3D and length
+    # columns (the same numbers), and a note says what to import for the triangulation rows
     assert _advise._STEREO_ROWS[-1] is reconstruct.advise_stereo
     monkeypatch.setattr(_advise, "_STEREO_ROWS", [])
-    with pytest.raises(ValueError, match="import flatport.reconstruct"):
-        flatport.advise(rig, (1.0, 2.0), tol_mm=1.0)
+    alone = flatport.advise(rig, (0.5, 5.0), time_points=TIME_POINTS)
+    assert alone.keys == rig_advice.keys[:-2] and alone.triangulation is None
+    assert any("import flatport.reconstruct" in n for n in alone.notes)
+    for key in alone.keys:
+        for field in ("err3d_pct", "excess3d_mm", "len_err_pct", "floor3d_pct"):
+            assert getattr(alone.row(key), field) == pytest.approx(
+                getattr(rig_advice.row(key), field), rel=1e-9
+            )
 
 
 def test_cli_prints_the_table_and_writes_plot_and_json(rig, rig_advice, tmp_path, capsys):

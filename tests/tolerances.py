@@ -237,6 +237,10 @@ ADVISE_CALIBRATE_CAMERA_REL = 0.10
 # A simplified model's triangulated point by chord iterations vs triangulate() with the model, relative to the
 # model's bias: the chord's fixed point differs by (model error) x (residual), second order.
 ADVISE_CHORD_REL = 0.05
+# The refined triangulation's 3D and length error from exact pixels (its covariance, by forward-mode
+# derivatives at its own point) vs advise's floor (sigma^2 (J^T J)^-1, J by central differences at the truth):
+# measured 1.2e-9 (3D) and 4.1e-10 (lengths), medians over the points of the lens-free rig at 0.5-5 m.
+ADVISE_FLOOR_REL = 1e-7
 
 # --- test_engine.py: a fit's Jacobian (the solve's compressed columns, expanded) against central differences
 # of the residuals, step FD_STEP * max(1, |y_j|): measured 8.9e-11 of the largest entry (5.4e-11 at step 1e-5,
