@@ -625,12 +625,27 @@ def _models(cams, points, pixels, image_size):
 # ------------------------------------------------------------------ errors and times
 
 
-def _pixel_errors(model, points, valid, pixels):
+def _in_rows(project, points, rows):
+    """project(points) (N, 3) -> (N, 2), called on pieces of exactly `rows` points (the last one filled up by
+    repeating its points): the shape of the timed calls, so that a projection the JAX kernels run (a layered
+    port, fewer solver steps) compiles (or, with a filled cache, traces) once per model, not once per shape."""
+    n = len(points)
+    if n == 0:
+        return np.zeros((0, 2))
+    out = []
+    for lo in range(0, n, rows):
+        m = min(rows, n - lo)
+        piece = np.ascontiguousarray(np.resize(points[lo : lo + m], (rows, 3)))
+        out.append(np.asarray(project(piece))[:m])
+    return np.concatenate(out)
+
+
+def _pixel_errors(model, points, valid, pixels, rows=TIME_POINTS):
     """(D, P) reprojection errors [px]; inf where the truth has a point and the model no pixel."""
     D, P = valid.shape
     err = np.full((D, P), np.nan)
     flat = points.reshape(-1, 3)[valid.ravel()]
-    uv = model.project(flat)
+    uv = _in_rows(model.project, flat, rows)
     e = np.linalg.norm(uv - np.broadcast_to(pixels, (D, P, 2))[valid], axis=1)
     err[valid] = np.where(np.isfinite(e), e, np.inf)
     return err
@@ -668,14 +683,14 @@ def _model_rig(models, R, t):
     return _StereoModel(ml.camera, mr.camera, Rm, tm)
 
 
-def _stereo_scene(cams, R, t, points, valid, image_size):
+def _stereo_scene(cams, R, t, points, valid, image_size, rows=TIME_POINTS):
     """The left camera's sample points that the right camera sees: points (N, 3), left and right pixels, their
     flat index into (D, P), and segments (M, 2) of rows SEGMENT_COLUMNS grid columns apart at one depth."""
     D, P = valid.shape
     flat = points.reshape(-1, 3)
     ok = valid.ravel().copy()
     uv_r = np.full((D * P, 2), np.nan)
-    uv_r[ok] = np.asarray(cams[1].project(flat[ok] @ R.T + t))
+    uv_r[ok] = _in_rows(cams[1].project, flat[ok] @ R.T + t, rows)
     w, h = image_size
     ok &= np.all(np.isfinite(uv_r), axis=1) & (uv_r[:, 0] >= 0) & (uv_r[:, 0] <= w - 1)
     ok &= (uv_r[:, 1] >= 0) & (uv_r[:, 1] <= h - 1)
@@ -778,7 +793,7 @@ def advise(
 
     rows = {}
     for key, per_cam in models.items():
-        errs = [_pixel_errors(m, s[0], s[1], pixels) for m, s in zip(per_cam, scenes, strict=True)]
+        errs = [_pixel_errors(m, *s, pixels, time_points) for m, s in zip(per_cam, scenes, strict=True)]
         pooled = np.concatenate([e[np.isfinite(e) | np.isinf(e)] for e in errs])
         by_depth = np.max(np.stack([np.nanmax(e, axis=1) for e in errs]), axis=0)
         worst = np.nanmax(errs[0], axis=0).reshape(GRID[1], GRID[0])
@@ -859,24 +874,21 @@ NO_STEREO_NOTE = (
 )
 
 
-def _pixel_jacobian(cams, R, t, X):
+def _pixel_jacobian(cams, R, t, X, rows=TIME_POINTS):
     """(N, 4, 3): d(left u, v, right u, v) / dX of the exact models at X (N, 3), left frame [px/m], by central
-    differences of the projections (step FD_STEP_REL x the point's distance: truncation ~1e-12 relative)."""
+    differences of the projections (step FD_STEP_REL x the point's distance: truncation ~1e-12 relative). The
+    six stepped copies of X go through each camera in one pass of `rows`-point pieces (`_in_rows`)."""
+    n = X.shape[0]
     h = FD_STEP_REL * np.linalg.norm(X, axis=1)
-    cols = []
-    for i in range(3):
-        e = np.zeros(3)
-        e[i] = 1.0
-        step = h[:, None] * e[None, :]
-        hi, lo = X + step, X - step
-        pair = lambda P: np.concatenate(  # noqa: E731
-            [np.asarray(cams[0].project(P)), np.asarray(cams[1].project(P @ R.T + t))], axis=1
-        )
-        cols.append((pair(hi) - pair(lo)) / (2.0 * h[:, None]))
-    return np.stack(cols, axis=-1)
+    steps = [sign * h[:, None] * np.eye(3)[i][None, :] for i in range(3) for sign in (1.0, -1.0)]
+    P = np.concatenate([X + st for st in steps])
+    uv = np.concatenate(
+        [_in_rows(cams[0].project, P, rows), _in_rows(cams[1].project, P @ R.T + t, rows)], axis=1
+    ).reshape(3, 2, n, 4)
+    return np.stack([(uv[i, 0] - uv[i, 1]) / (2.0 * h[:, None]) for i in range(3)], axis=-1)
 
 
-def _model_point(model_pair, X, uv, J, R, t):
+def _model_point(model_pair, X, uv, J, R, t, rows=TIME_POINTS):
     """The point a stereo model triangulates (refined) from the exact pixels uv (N, 4), by CHORD_STEPS chord
     iterations from the truth X: X <- X - (J^T J)^-1 J^T (model pixels of X - uv), J the exact model's Jacobian
     at the truth (the model's own differs from it by the model error: the fixed point differs from the model's
@@ -885,7 +897,9 @@ def _model_point(model_pair, X, uv, J, R, t):
     JtJ = np.einsum("nki,nkj->nij", J, J)
     Xm = X
     for _ in range(CHORD_STEPS):
-        pred = np.concatenate([ml.project(Xm), mr.project(Xm @ R.T + t)], axis=1)
+        pred = np.concatenate(
+            [_in_rows(ml.project, Xm, rows), _in_rows(mr.project, Xm @ R.T + t, rows)], axis=1
+        )
         g = np.einsum("nki,nk->ni", J, np.nan_to_num(pred - uv, nan=np.inf))
         Xm = Xm - np.linalg.solve(JtJ, g[..., None])[..., 0]
     return Xm
@@ -904,7 +918,7 @@ def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points
     programs whatever the number of models."""
     R, t = extr
     pts, valid = scenes[0]
-    X, uv_r, idx, segments = _stereo_scene(cams, R, t, pts, valid, size)
+    X, uv_r, idx, segments = _stereo_scene(cams, R, t, pts, valid, size, time_points)
     if X.shape[0] < 2 or segments.shape[0] < 1:
         raise ValueError("the right camera sees too few of the left camera's points over depth_range")
     pixels = _grid(size).reshape(-1, 2)
@@ -914,7 +928,7 @@ def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points
     a, b = segments[:, 0], segments[:, 1]
     L_true = np.linalg.norm(X[a] - X[b], axis=1)
     depth_of = (idx // pixels.shape[0], D)
-    J = _pixel_jacobian(cams, R, t, X)
+    J = _pixel_jacobian(cams, R, t, X, time_points)
     cov = sigma * sigma * np.linalg.inv(np.einsum("nki,nkj->nij", J, J))
     _, sigma_len, _ = segment_lengths(X[a], X[b], cov[a], cov[b])
     floor = np.sqrt(np.trace(cov, axis1=1, axis2=2))
@@ -925,7 +939,7 @@ def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points
     )
     same = _identity(cams[0])
     for key, per_cam in models.items():
-        Xm = X if key == "exact" else _model_point(per_cam, X, uv, J, R, t)
+        Xm = X if key == "exact" else _model_point(per_cam, X, uv, J, R, t, time_points)
         out = _FirstOrder(Xm, cov, np.linalg.norm(Xm[a] - Xm[b], axis=1), sigma_len)
         rows[key].update(_stereo_stats(out, same, X, floor, segments, L_true, *depth_of), **common)
     if stereo is None:

@@ -231,11 +231,15 @@ def test_cli_prints_the_table_and_writes_plot_and_json(rig, rig_advice, tmp_path
         (["--depth", "5:x"], "--depth"),
         (["--depth", "0.5:5", "--camera", "7"], "--camera"),
         (["--depth", "0"], "depth"),
+        (["--depth", "0.5:5", "--camera", "0", "--tol-mm", "1"], "tol_mm"),
+        (["--depth", "0.5:5", "--plot", "advise.jpg"], "--plot"),
     ],
 )
 def test_cli_failure_is_one_line_and_writes_nothing(rig, tmp_path, capsys, extra, fragment):
     rig.save(tmp_path / "rig.json")
     argv = ["--no-compile-cache", "advise", "--rig", tmp_path / "rig.json", "--json", tmp_path / "a.json"]
+    if "--plot" not in extra:
+        argv += ["--plot", tmp_path / "a.png"]  # neither output is written when the command fails
     rc = main([str(a) for a in argv + extra])
     err = capsys.readouterr().err
     lines = [x for x in err.splitlines() if x.strip()]
