@@ -31,6 +31,9 @@ import numpy as np
 
 from . import _inputs, _io, _outputs
 
+# With --prior, `calibrate` fits the rig of one camera behind one port (`calib.calibrate_rig`); both are named so.
+MONO_PORT = "camera"
+
 
 def _layer(text):
     try:
@@ -135,6 +138,7 @@ def add_parser(subparsers):
         "image centre, no distortion; needs --refine-intrinsics",
     )
     p.add_argument("--no-select", action="store_true", help="keep every group free (no model selection)")
+    add_prior_argument(p, f"{MONO_PORT} (the one port)")
     p.set_defaults(func=run)
     q = subparsers.add_parser(
         "calibrate-stereo", help="calibrate a rig of two flat-port housings", description=__doc__,
@@ -235,6 +239,12 @@ def run(args):
     say = _say(args)
     _check_sources(args, stereo=False)
     layers = _check_args(args)
+    priors = parse_priors(args)
+    if priors and args.refine_intrinsics:
+        raise ValueError(
+            "--prior and --refine-intrinsics do not go together yet: calibrate the lens in air "
+            "(`flatport calibrate-in-air`) and give it with --intrinsics, or drop --prior"
+        )
     if args.corners is not None:
         doc = _read_json(args.corners, "--corners")
         arrays, names = _views(doc, args.corners, ("object_points", "image_points"))
@@ -250,6 +260,8 @@ def run(args):
         _check_image_size(intr, views)
         K, dist = intr["K"], intr["dist"]
     say(f"{len(views.objs)} views")
+    if priors:
+        return _run_with_priors(args, views, K, dist, layers, priors, say)
     res = calib.calibrate_housing(
         views.objs,
         views.imgs,
@@ -286,8 +298,56 @@ def run(args):
     return 0
 
 
+def parse_priors(args):
+    """--prior items as `calib.calibrate_rig`'s priors {port: {group: (mean, sd)}} (None: none given); the
+    parser `calibrate-rig` uses."""
+    from flatport.calib._priors import parse_prior_args
+
+    return parse_prior_args(args.prior) or None
+
+
+def _run_with_priors(args, views, K, dist, layers, priors, say):
+    """`calibrate --prior`: the rig of one camera (`MONO_PORT`) behind one port, whose fit takes priors. --out:
+    the camera's port, K and dist, rvecs/tvecs, rms_px and per_view_rms_px as without priors, beside the
+    RigResult's to_dict() (verdicts and held keyed by the port), the priors, the views and the detection."""
+    from types import SimpleNamespace
+
+    from flatport import calib
+    from flatport.calib._serial import port_to_dict
+
+    res = calib.calibrate_rig(
+        {MONO_PORT: (K, dist)},
+        [{MONO_PORT: (o, i)} for o, i in zip(views.objs, views.imgs, strict=True)],
+        ratio=args.ratio, layers=layers, fix=tuple(args.fix), robust=args.robust, select=not args.no_select,
+        priors=priors, progress=say,
+    )  # fmt: skip
+    if not res.success:
+        raise ValueError(f"the solver did not converge ({res.result}); nothing written")
+    camera = res.cameras[MONO_PORT]
+    fitted = SimpleNamespace(
+        camera=camera, port=camera.port, K=np.asarray(camera.K), rvecs=np.asarray(res.rvecs),
+        tvecs=np.asarray(res.tvecs), rms=res.rms, per_view_rms=np.asarray(res.per_frame_rms)[:, 0],
+    )  # fmt: skip
+    out = res.to_dict()
+    out.update(
+        port=port_to_dict(camera.port), K=fitted.K, dist=np.asarray(camera.dist), rvecs=fitted.rvecs,
+        tvecs=fitted.tvecs, per_view_rms_px=fitted.per_view_rms, views=views.names,
+        priors={p: {g: list(v) for g, v in gs.items()} for p, gs in priors.items()},
+    )  # fmt: skip
+    if views.detections is not None:
+        out["detection"] = views.report()
+    _write_outputs(args, fitted, out, views)
+    for line in res.verdict_table().splitlines():
+        say(line)
+    p = camera.port
+    say(f"rms {res.rms:.3f} px; port d = {float(p.distance) * 1e3:.2f} mm, r = {float(p.ratio):.4f}; "
+        f"written {args.out}")  # fmt: skip
+    return 0
+
+
 def _write_outputs(args, res, out, views):
-    """All outputs of `calibrate`, written together."""
+    """All outputs of `calibrate`, written together (res: a `HousingResult`, or what `_run_with_priors` made
+    of the rig's: camera, port, K, rvecs, tvecs, rms, per_view_rms)."""
     from flatport import opencv_adapter
 
     outputs = _io.Outputs()

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _inputs, _io
-from .calibrate import _layer, _read_json, _say, add_prior_argument
+from .calibrate import _layer, _read_json, _say, add_prior_argument, parse_priors
 
 
 def add_parser(subparsers):
@@ -135,7 +135,6 @@ def _image_inputs(args, say):
 
 def run(args):
     from flatport import calib
-    from flatport.calib._priors import parse_prior_args
 
     say = _say(args)
     if (args.corners is None) == (args.images is None):
@@ -144,7 +143,7 @@ def run(args):
     ports = parse_ports(args.ports)
     if ports is not None and args.shared_port:
         raise ValueError("give --ports or --shared-port, not both")
-    priors = parse_prior_args(args.prior) or None
+    priors = parse_priors(args)
     out_path = _io.check_output(args.out, "--out")
     report_path = None if args.report is None else _io.check_output(args.report, "--report")
     if args.corners is not None:

@@ -11,6 +11,7 @@ from .calibrate import (
     _read_json,
     _say,
     _views,
+    parse_priors,
 )
 
 
@@ -141,19 +142,13 @@ def _stereo_outputs(args, res, out, report, objs, sides):
     return outputs
 
 
-def _priors(args):
-    """--prior items as `calibrate_rig`'s priors (None: none given)."""
-    from flatport.calib._priors import parse_prior_args
-
-    return parse_prior_args(args.prior) or None
-
-
 def run(args):
     from flatport import calib
 
     say = _say(args)
     _check_sources(args, stereo=True)
     layers = _check_args(args)
+    priors = parse_priors(args)
     objs, il, ir, K1, d1, K2, d2, report, sides = _stereo_inputs(args, say)
     res = calib.calibrate_stereo(
         objs,
@@ -170,7 +165,7 @@ def run(args):
         robust=args.robust,
         progress=say,
         shared_port=args.shared_port,
-        priors=_priors(args),
+        priors=priors,
     )
     if not res.success:
         raise ValueError(f"the solver did not converge ({res.result}); nothing written")
