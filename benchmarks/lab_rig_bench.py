@@ -4,10 +4,15 @@ Cramér–Rao bound at the truth.
 Per seed: one fit with ports={"wall_a": (cam1, cam2), "wall_b": (cam3, cam4)}, r = 1.333 and the 6 mm glass
 held; its cost against the same model's at the truth (`cost_over_truth` <= 1: no worse basin); per port and
 group the fit determined (verdict "determined"), the error against the truth and the CRB sigma at the truth
-(the groups the fit kept free, each camera's own noise level pooled as the fit's sigma). The summary:
-RMSE / CRB over the seeds where the group was determined, against the issue's bar 1.25.
+(the groups the fit kept free, each camera's own noise level pooled as the fit's sigma); the groups: the
+distance d [mm] and the normal's chart n ~ (a, b, 1) (normal_a, normal_b), each port's in its first camera's
+frame. The summary: RMSE / CRB over the seeds where the group was determined, against the issue's bar 1.25.
+Each seed's row also goes to stderr as it ends (a JSON line), so a long run shows its progress.
 """
 
+import json
+import os
+import sys
 import time
 
 import numpy as np
@@ -32,12 +37,18 @@ def _truth_ssr(scene):
     return float(r @ r)
 
 
-def _value(port, group):
-    if group == "distance":
-        return float(port.distance)
-    if group == "normal":
-        return np.asarray(port.normal, np.float64)
-    return None
+def _values(port):
+    """{group: value} of a `FlatPort` in the names of `RigResult.std` (unprefixed): d [m] and the normal's
+    chart n ~ (a, b, 1)."""
+    n = np.asarray(port.normal, np.float64)
+    return {"distance": float(port.distance), "normal_a": n[0] / n[2], "normal_b": n[1] / n[2]}
+
+
+def _seeds(quick):
+    """The seeds: QUICK_SEEDS with --quick, else SEEDS, or the first LAB_RIG_SEEDS (environment) when set
+    (a loaded machine runs fewer; the report's row says how many ran)."""
+    env = os.environ.get("LAB_RIG_SEEDS")
+    return range(int(env) if env else QUICK_SEEDS if quick else SEEDS)
 
 
 def run_lab_rig_bench(out_dir=None, quick=False):
@@ -46,7 +57,8 @@ def run_lab_rig_bench(out_dir=None, quick=False):
     from flatport.data_synth.lab_rig import GLASS
 
     rows, errs = [], {}
-    for seed in range(QUICK_SEEDS if quick else SEEDS):
+    seeds = _seeds(quick)
+    for seed in seeds:
         s = lab_rig_scene(seed)
         t = time.perf_counter()
         res = calib.calibrate_rig(
@@ -56,30 +68,53 @@ def run_lab_rig_bench(out_dir=None, quick=False):
         n = sum(int(m.sum()) for ms in res.inliers.values() for m in ms if m is not None)
         row = dict(seed=seed, seconds=dt, rms_px=res.rms, cost_over_truth=res.rms**2 * n / _truth_ssr(s))
         sigma = float(np.sqrt(np.mean([v**2 for v in s.noise_px.values()])))
+        bounds = {}  # free groups -> the CRB at the truth
         for port, members in s.ports.items():
-            det = [g for g, v in res.verdicts[port].items() if v.kind == "determined" and g == "distance"]
-            free = list(res.determined[port])
+            verdicts = res.verdicts[port]
+            det = [g for g in ("normal", "distance") if verdicts[g].kind == "determined"]
+            for g in ("normal", "distance"):
+                if g not in det:
+                    row[f"{port}_{g}"] = verdicts[g].kind
             if not det:
-                row[f"{port}_distance"] = res.verdicts[port]["distance"].kind
                 continue
-            crb = calib.rig_cramer_rao_bound(
-                s.cameras, s.cam_from_ref, s.frames, s.ref_from_board, sigma, ports=s.ports,
-                free=tuple(g for g in ("normal", "distance", "ratio", "thickness") if any(
-                    f.startswith(g) for f in free)),
-            )  # fmt: skip
+            free = list(res.determined[port])
+            free = tuple(
+                g for g in ("normal", "distance", "ratio", "thickness") if any(f.startswith(g) for f in free)
+            )
+            if free not in bounds:
+                bounds[free] = calib.rig_cramer_rao_bound(
+                    s.cameras, s.cam_from_ref, s.frames, s.ref_from_board, sigma, ports=s.ports, free=free
+                )
+            crb = bounds[free]
             leader = members[0]
-            err = float(res.cameras[leader].port.distance) - float(s.cameras[leader].port.distance)
-            z = err / crb.std[f"{port}_distance"]
-            errs.setdefault(f"{port} distance", []).append(z)
-            row[f"{port}_d_err_mm"] = err * 1e3
-            row[f"{port}_d_crb_mm"] = crb.std[f"{port}_distance"] * 1e3
+            fit, true = _values(res.cameras[leader].port), _values(s.cameras[leader].port)
+            for name in (["normal_a", "normal_b"] if "normal" in det else []) + (
+                ["distance"] if "distance" in det else []
+            ):
+                err, std = fit[name] - true[name], crb.std[f"{port}_{name}"]
+                errs.setdefault(f"{port} {name}", []).append(err / std)
+                scale = 1e3 if name == "distance" else 1.0
+                row[f"{port}_{name}_err"] = err * scale
+                row[f"{port}_{name}_crb"] = std * scale
+        print(json.dumps(dict(lab_rig_seed=row)), file=sys.stderr, flush=True)  # progress of a long run
         rows.append(row)
     summary = [
-        dict(group=g, n_determined=len(z), rmse_over_crb=float(np.sqrt(np.mean(np.square(z)))), bar=1.25)
+        dict(
+            group=g,
+            seeds=len(seeds),
+            n_determined=len(z),
+            rmse_over_crb=float(np.sqrt(np.mean(np.square(z)))),
+            bar=1.25,
+        )  # fmt: skip
         for g, z in errs.items()
     ]
     worst = max(r["cost_over_truth"] for r in rows)
     summary.append(
-        dict(group="every fit: max cost / cost at the truth", n_determined=len(rows), rmse_over_crb=worst)
+        dict(
+            group="every fit: max cost / cost at the truth",
+            seeds=len(seeds),
+            n_determined=len(rows),
+            rmse_over_crb=worst,
+        )  # fmt: skip
     )
     return summary + rows

@@ -40,6 +40,27 @@ def add_board_arguments(p):
     p.add_argument("--square", type=float, help="square size (acircles: row spacing) [m]")
     p.add_argument("--marker", type=float, help="ChArUco marker side [m] (acircles: circle diameter)")
     p.add_argument("--dictionary", help=f"ChArUco's ArUco dictionary (default {DEFAULT_DICTIONARY})")
+    p.add_argument(
+        "--roi",
+        metavar="X,Y,W,H",
+        help="search the board only in this region of every image [px] (e.g. below a tank's water line)",
+    )
+
+
+def roi_from_args(args):
+    """--roi "x,y,w,h" as the detection's roi (None if not given); ValueError naming the form."""
+    from flatport.calib._detect import check_roi
+
+    text = getattr(args, "roi", None)
+    if text is None:
+        return None
+    try:
+        return check_roi([float(v) for v in text.split(",")])
+    except ValueError:
+        raise ValueError(
+            f"--roi {text!r}: give X,Y,W,H in whole pixels (the region's top-left corner and size, W and H "
+            ">= 16), e.g. 0,400,1280,560"
+        ) from None
 
 
 def board_from_args(args):
@@ -102,8 +123,9 @@ def image_files(folder, option="--images"):
     return images, others
 
 
-def detect_folder(folder, board, say, option="--images"):
-    """Detect `board` in every image of `folder`. Returns (detections (one per image file, in name order),
+def detect_folder(folder, board, say, option="--images", roi=None, partial=False):
+    """Detect `board` in every image of `folder` (in the region `roi`; `partial`: chessboards partly in view,
+    for one camera: `calib.detect_views`). Returns (detections (one per image file, in name order),
     {name: path}, names of non-image files). Views whose image size differs from the first are not used."""
     from flatport import calib, opencv_adapter
 
@@ -114,8 +136,9 @@ def detect_folder(folder, board, say, option="--images"):
         )
 
     dets = calib.detect_views(
-        [lambda f=f: opencv_adapter.read_image_gray(f) for f in files], board, [f.name for f in files], say
-    )
+        [lambda f=f: opencv_adapter.read_image_gray(f) for f in files], board, [f.name for f in files], say,
+        roi=roi, partial=partial,
+    )  # fmt: skip
     size0 = dets[0].image_size
     out = []
     for d in dets:

@@ -52,6 +52,9 @@ def _check_args(args):
         if v is not None and not (math.isfinite(v) and v > 0):
             raise ValueError(f"--{option.replace('_', '-')} must be a finite number > 0, got {v}")
     layers = [_layer(s) for s in args.layer]
+    _inputs.roi_from_args(args)  # the form, before any image is read
+    if getattr(args, "partial", False) and args.images is None:
+        raise ValueError("--partial goes with --images (it is how chessboards are detected)")
     for option in ("corners", "intrinsics", "target"):
         if getattr(args, option, None) is not None:
             _io.check_input(getattr(args, option), f"--{option}")
@@ -138,6 +141,12 @@ def add_parser(subparsers):
         "image centre, no distortion; needs --refine-intrinsics",
     )
     p.add_argument("--no-select", action="store_true", help="keep every group free (no model selection)")
+    p.add_argument(
+        "--partial",
+        action="store_true",
+        help="with --images and a chessboard: a board partly out of view (or partly hidden) gives the grid the "
+        "sector-based detector finds; its place on the board is unknown, which one camera's views allow",
+    )
     add_prior_argument(p, f"{MONO_PORT} (the one port)")
     p.set_defaults(func=run)
     q = subparsers.add_parser(
@@ -216,7 +225,8 @@ class _Views:
 def _mono_views(args, say):
     if args.images is not None:
         board = _inputs.board_from_args(args)
-        dets, files, others = _inputs.detect_folder(args.images, board, say)
+        roi = _inputs.roi_from_args(args)
+        dets, files, others = _inputs.detect_folder(args.images, board, say, roi=roi, partial=args.partial)
         objs, imgs, names = _inputs.used(dets)
         n_bad = len(dets) - len(names)
         if n_bad:
@@ -259,6 +269,10 @@ def run(args):
             intr = _inputs.nominal_intrinsics(args, views.image_size)
         _check_image_size(intr, views)
         K, dist = intr["K"], intr["dist"]
+    if views.detections is not None and not views.objs:
+        no_view_found(
+            args, views.report(), f"the board was found in none of the {len(views.detections)} views"
+        )
     say(f"{len(views.objs)} views")
     if priors:
         return _run_with_priors(args, views, K, dist, layers, priors, say)
@@ -296,6 +310,17 @@ def run(args):
         f"held: {', '.join(res.held) or 'none'}; written {args.out}"
     )
     return 0
+
+
+def no_view_found(args, report, what):
+    """Nothing to fit: write the detection report if --report asks for it (it says why each view was not
+    used), then fail with one line."""
+    if args.report is not None and report is not None:
+        outputs = _io.Outputs()
+        outputs.add_json(args.report, report)
+        outputs.commit()
+        what += f"; the detection report (why each view was not used) is in {args.report}"
+    raise ValueError(what)
 
 
 def parse_priors(args):

@@ -61,7 +61,7 @@ def run(args):
     say = (lambda _m: None) if args.quiet else (lambda m: print(f"[calibrate-in-air] {m}", file=sys.stderr))
     _check_outputs(args)
     board = _inputs.board_from_args(args)
-    dets, files, others = _inputs.detect_folder(args.images, board, say)
+    dets, files, others = _inputs.detect_folder(args.images, board, say, roi=_inputs.roi_from_args(args))
     objs, imgs, names = _inputs.used(dets)
     report = _inputs.report_dict(dets, others)
     if len(names) < MIN_VIEWS:

@@ -115,12 +115,13 @@ def _image_inputs(args, say):
     if not isinstance(doc, dict) or not doc:
         raise ValueError(f"{args.intrinsics}: expected a JSON object {{camera: {{K, dist}}}}")
     board = _inputs.board_from_args(args)
+    roi = _inputs.roi_from_args(args)
     cameras, per_camera, report = {}, {}, {}
     for name, c in doc.items():
         if not isinstance(c, dict) or "K" not in c:
             raise ValueError(f"{args.intrinsics}: {name!r} must be an object with K and dist")
         cameras[name] = tuple(_inputs.checked_intrinsics(c["K"], c.get("dist") or [], f"{args.intrinsics}"))
-        dets, _, others = _inputs.detect_folder(args.images / name, board, say, f"--images ({name}/)")
+        dets, _, others = _inputs.detect_folder(args.images / name, board, say, f"--images ({name}/)", roi)
         per_camera[name] = {d.name: d for d in dets if d.found}
         report[name] = _inputs.report_dict(dets, others)
     names = sorted({v for views in per_camera.values() for v in views})

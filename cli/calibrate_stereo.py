@@ -11,6 +11,7 @@ from .calibrate import (
     _read_json,
     _say,
     _views,
+    no_view_found,
     parse_priors,
 )
 
@@ -22,8 +23,9 @@ def _stereo_image_views(args, say):
     import dataclasses
 
     board = _inputs.board_from_args(args)
-    left, f1, o1 = _inputs.detect_folder(args.images / "left", board, say, "--images (left/)")
-    right, f2, o2 = _inputs.detect_folder(args.images / "right", board, say, "--images (right/)")
+    roi = _inputs.roi_from_args(args)
+    left, f1, o1 = _inputs.detect_folder(args.images / "left", board, say, "--images (left/)", roi)
+    right, f2, o2 = _inputs.detect_folder(args.images / "right", board, say, "--images (right/)", roi)
     by_name = {d.name: d for d in right if d.found}
     objs, il, ir, names = [], [], [], []
     cut = {"left": {}, "right": {}}
@@ -150,6 +152,8 @@ def run(args):
     layers = _check_args(args)
     priors = parse_priors(args)
     objs, il, ir, K1, d1, K2, d2, report, sides = _stereo_inputs(args, say)
+    if report is not None and not objs:
+        no_view_found(args, report, "the board was found in no view by both cameras")
     res = calib.calibrate_stereo(
         objs,
         il,

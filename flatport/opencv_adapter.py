@@ -247,6 +247,29 @@ def find_chessboard_corners(gray_image, pattern_size, window=(5, 5)):
     return _out2(corners)
 
 
+def find_chessboard_corners_sb(gray_image, pattern_size, larger=False):
+    """Inner chessboard corners by the sector-based detector (cv2.findChessboardCornersSBWithMeta, sub-pixel by
+    its own radon fit): ((M, 2) pixels row by row, (cols, rows) of the grid found), or None.
+
+    pattern_size: (corners per row, corners per column), OpenCV's order. larger: the grid found may be larger
+    than pattern_size (CALIB_CB_LARGER; pattern_size is then the least accepted), e.g. the part of a board that
+    is in view; its size comes from the detector's meta array.
+    """
+    img = _gray(gray_image)
+    ps = pattern_size_arg(pattern_size)
+    if min(img.shape) < _MIN_BOARD_IMAGE_PX:
+        return None
+    flags = cv2.CALIB_CB_NORMALIZE_IMAGE + cv2.CALIB_CB_EXHAUSTIVE + (cv2.CALIB_CB_LARGER if larger else 0)
+    found, corners, meta = cv2.findChessboardCornersSBWithMeta(img, ps, flags)
+    if not found or corners is None:
+        return None
+    size = (int(meta.shape[1]), int(meta.shape[0])) if larger and meta is not None else ps
+    uv = _out2(corners)
+    if len(uv) != size[0] * size[1]:
+        return None
+    return uv, size
+
+
 def find_circles_grid(gray_image, pattern_size, asymmetric=True, max_area_fraction=0.05):
     """Centres (M, 2) of a circle grid's dark circles, in cv2.findCirclesGrid's order; or None.
 

@@ -253,3 +253,8 @@ BOUND_SPREAD_TOL = 0.3
 # the numbers are written to the last bit, the rebuilt port renormalises its normal; measured 1.6e-16
 # (one ulp of one pixel coordinate of four); 8 ulps of margin.
 RIG_DOC_PIXEL_REL = 8 * EPS
+
+# --- test_detect_boundaries.py (issue 25, point 8: detection across a water line, partial boards, a roi)
+# A corner the detector found in a rendered waterline view (640 x 480, supersample 2, blur 0.8 px) against its
+# true pixel [px]: measured at most 0.21-0.28 px (whole board, partial grid, roi crop); 0.5 px is about 2x.
+DETECT_TRUE_PX = 0.5
