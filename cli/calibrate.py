@@ -14,6 +14,11 @@ Inputs (one of):
 With --images or --target, K and dist come from --intrinsics: a JSON ({K, dist} or {K1, dist1, K2, dist2}) or
 an OpenCV FileStorage YAML/XML (camera_matrix, distortion_coefficients; what `flatport calibrate-in-air` and
 OpenCV's calibration sample write).
+Detection: --roi X,Y,W,H searches one region of every image; a grid that crosses a refraction boundary (the
+water line) is refused with the reason; `calibrate --partial`: a chessboard partly in view gives its visible grid.
+Priors: --prior PORT.GROUP=MEAN:SD (repeatable) or a JSON file {port: {group: [mean, sd]}}, groups distance [m],
+ratio, thickness<i> [m]; calibrate's one port is "camera" (the fit then runs as a rig of that one camera, and
+--out also holds the rig result), calibrate-stereo's "left"/"right", or "shared" with --shared-port.
 Outputs: --out JSON (the result's to_dict(), the view names and the detection report; stereo: {"rig":
 StereoRig.to_dict(), ...}), optional --yaml (OpenCV FileStorage), --report (the per-view detection report:
 found or not, corners, reason), --overlays DIR (per view: detections and residual vectors), --plots DIR.
