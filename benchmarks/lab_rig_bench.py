@@ -45,10 +45,13 @@ def _values(port):
 
 
 def _seeds(quick):
-    """The seeds: QUICK_SEEDS with --quick, else SEEDS, or the first LAB_RIG_SEEDS (environment) when set
-    (a loaded machine runs fewer; the report's row says how many ran)."""
+    """The seeds: QUICK_SEEDS with --quick, else SEEDS; LAB_RIG_SEEDS (environment) "N" runs the first N,
+    "A:B" seeds A to B - 1 (a loaded machine runs the sweep in parts; the summary rows say how many ran)."""
     env = os.environ.get("LAB_RIG_SEEDS")
-    return range(int(env) if env else QUICK_SEEDS if quick else SEEDS)
+    if not env:
+        return range(QUICK_SEEDS if quick else SEEDS)
+    a, _, b = env.partition(":")
+    return range(int(a), int(b)) if b else range(int(a))
 
 
 def run_lab_rig_bench(out_dir=None, quick=False):
