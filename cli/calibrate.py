@@ -14,6 +14,11 @@ Inputs (one of):
 With --images or --target, K and dist come from --intrinsics: a JSON ({K, dist} or {K1, dist1, K2, dist2}) or
 an OpenCV FileStorage YAML/XML (camera_matrix, distortion_coefficients; what `flatport calibrate-in-air` and
 OpenCV's calibration sample write).
+Detection: --roi X,Y,W,H searches one region of every image; a grid that crosses a refraction boundary (the
+water line) is refused with the reason; `calibrate --partial`: a chessboard partly in view gives its visible grid.
+Priors: --prior PORT.GROUP=MEAN:SD (repeatable) or a JSON file {port: {group: [mean, sd]}}, groups distance [m],
+ratio, thickness<i> [m]; calibrate's one port is "camera" (the fit then runs as a rig of that one camera, and
+--out also holds the rig result), calibrate-stereo's "left"/"right", or "shared" with --shared-port.
 Outputs: --out JSON (the result's to_dict(), the view names and the detection report; stereo: {"rig":
 StereoRig.to_dict(), ...}), optional --yaml (OpenCV FileStorage), --report (the per-view detection report:
 found or not, corners, reason), --overlays DIR (per view: detections and residual vectors), --plots DIR.
@@ -30,6 +35,9 @@ from pathlib import Path
 import numpy as np
 
 from . import _inputs, _io, _outputs
+
+# With --prior, `calibrate` fits the rig of one camera behind one port (`calib.calibrate_rig`); both are named so.
+MONO_PORT = "camera"
 
 
 def _layer(text):
@@ -49,6 +57,9 @@ def _check_args(args):
         if v is not None and not (math.isfinite(v) and v > 0):
             raise ValueError(f"--{option.replace('_', '-')} must be a finite number > 0, got {v}")
     layers = [_layer(s) for s in args.layer]
+    _inputs.roi_from_args(args)  # the form, before any image is read
+    if getattr(args, "partial", False) and args.images is None:
+        raise ValueError("--partial goes with --images (it is how chessboards are detected)")
     for option in ("corners", "intrinsics", "target"):
         if getattr(args, option, None) is not None:
             _io.check_input(getattr(args, option), f"--{option}")
@@ -135,6 +146,13 @@ def add_parser(subparsers):
         "image centre, no distortion; needs --refine-intrinsics",
     )
     p.add_argument("--no-select", action="store_true", help="keep every group free (no model selection)")
+    p.add_argument(
+        "--partial",
+        action="store_true",
+        help="with --images and a chessboard: a board partly out of view (or partly hidden) gives the grid the "
+        "sector-based detector finds; its place on the board is unknown, which one camera's views allow",
+    )
+    add_prior_argument(p, f"{MONO_PORT} (the one port)")
     p.set_defaults(func=run)
     q = subparsers.add_parser(
         "calibrate-stereo", help="calibrate a rig of two flat-port housings", description=__doc__,
@@ -212,7 +230,8 @@ class _Views:
 def _mono_views(args, say):
     if args.images is not None:
         board = _inputs.board_from_args(args)
-        dets, files, others = _inputs.detect_folder(args.images, board, say)
+        roi = _inputs.roi_from_args(args)
+        dets, files, others = _inputs.detect_folder(args.images, board, say, roi=roi, partial=args.partial)
         objs, imgs, names = _inputs.used(dets)
         n_bad = len(dets) - len(names)
         if n_bad:
@@ -235,6 +254,12 @@ def run(args):
     say = _say(args)
     _check_sources(args, stereo=False)
     layers = _check_args(args)
+    priors = parse_priors(args)
+    if priors and args.refine_intrinsics:
+        raise ValueError(
+            "--prior and --refine-intrinsics do not go together yet: calibrate the lens in air "
+            "(`flatport calibrate-in-air`) and give it with --intrinsics, or drop --prior"
+        )
     if args.corners is not None:
         doc = _read_json(args.corners, "--corners")
         arrays, names = _views(doc, args.corners, ("object_points", "image_points"))
@@ -249,7 +274,13 @@ def run(args):
             intr = _inputs.nominal_intrinsics(args, views.image_size)
         _check_image_size(intr, views)
         K, dist = intr["K"], intr["dist"]
+    if views.detections is not None and not views.objs:
+        no_view_found(
+            args, views.report(), f"the board was found in none of the {len(views.detections)} views"
+        )
     say(f"{len(views.objs)} views")
+    if priors:
+        return _run_with_priors(args, views, K, dist, layers, priors, say)
     res = calib.calibrate_housing(
         views.objs,
         views.imgs,
@@ -286,8 +317,67 @@ def run(args):
     return 0
 
 
+def no_view_found(args, report, what):
+    """Nothing to fit: write the detection report if --report asks for it (it says why each view was not
+    used), then fail with one line."""
+    if args.report is not None and report is not None:
+        outputs = _io.Outputs()
+        outputs.add_json(args.report, report)
+        outputs.commit()
+        what += f"; the detection report (why each view was not used) is in {args.report}"
+    raise ValueError(what)
+
+
+def parse_priors(args):
+    """--prior items as `calib.calibrate_rig`'s priors {port: {group: (mean, sd)}} (None: none given); the
+    parser `calibrate-rig` uses."""
+    from flatport.calib._priors import parse_prior_args
+
+    return parse_prior_args(args.prior) or None
+
+
+def _run_with_priors(args, views, K, dist, layers, priors, say):
+    """`calibrate --prior`: the rig of one camera (`MONO_PORT`) behind one port, whose fit takes priors. --out:
+    the camera's port, K and dist, rvecs/tvecs, rms_px and per_view_rms_px as without priors, beside the
+    RigResult's to_dict() (verdicts and held keyed by the port), the priors, the views and the detection."""
+    from types import SimpleNamespace
+
+    from flatport import calib
+    from flatport.calib._serial import port_to_dict
+
+    res = calib.calibrate_rig(
+        {MONO_PORT: (K, dist)},
+        [{MONO_PORT: (o, i)} for o, i in zip(views.objs, views.imgs, strict=True)],
+        ratio=args.ratio, layers=layers, fix=tuple(args.fix), robust=args.robust, select=not args.no_select,
+        priors=priors, progress=say,
+    )  # fmt: skip
+    if not res.success:
+        raise ValueError(f"the solver did not converge ({res.result}); nothing written")
+    camera = res.cameras[MONO_PORT]
+    fitted = SimpleNamespace(
+        camera=camera, port=camera.port, K=np.asarray(camera.K), rvecs=np.asarray(res.rvecs),
+        tvecs=np.asarray(res.tvecs), rms=res.rms, per_view_rms=np.asarray(res.per_frame_rms)[:, 0],
+    )  # fmt: skip
+    out = res.to_dict()
+    out.update(
+        port=port_to_dict(camera.port), K=fitted.K, dist=np.asarray(camera.dist), rvecs=fitted.rvecs,
+        tvecs=fitted.tvecs, per_view_rms_px=fitted.per_view_rms, views=views.names,
+        priors={p: {g: list(v) for g, v in gs.items()} for p, gs in priors.items()},
+    )  # fmt: skip
+    if views.detections is not None:
+        out["detection"] = views.report()
+    _write_outputs(args, fitted, out, views)
+    for line in res.verdict_table().splitlines():
+        say(line)
+    p = camera.port
+    say(f"rms {res.rms:.3f} px; port d = {float(p.distance) * 1e3:.2f} mm, r = {float(p.ratio):.4f}; "
+        f"written {args.out}")  # fmt: skip
+    return 0
+
+
 def _write_outputs(args, res, out, views):
-    """All outputs of `calibrate`, written together."""
+    """All outputs of `calibrate`, written together (res: a `HousingResult`, or what `_run_with_priors` made
+    of the rig's: camera, port, K, rvecs, tvecs, rms, per_view_rms)."""
     from flatport import opencv_adapter
 
     outputs = _io.Outputs()

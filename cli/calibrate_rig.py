@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _inputs, _io
-from .calibrate import _layer, _read_json, _say, add_prior_argument
+from .calibrate import _layer, _read_json, _say, add_prior_argument, parse_priors
 
 
 def add_parser(subparsers):
@@ -115,12 +115,13 @@ def _image_inputs(args, say):
     if not isinstance(doc, dict) or not doc:
         raise ValueError(f"{args.intrinsics}: expected a JSON object {{camera: {{K, dist}}}}")
     board = _inputs.board_from_args(args)
+    roi = _inputs.roi_from_args(args)
     cameras, per_camera, report = {}, {}, {}
     for name, c in doc.items():
         if not isinstance(c, dict) or "K" not in c:
             raise ValueError(f"{args.intrinsics}: {name!r} must be an object with K and dist")
         cameras[name] = tuple(_inputs.checked_intrinsics(c["K"], c.get("dist") or [], f"{args.intrinsics}"))
-        dets, _, others = _inputs.detect_folder(args.images / name, board, say, f"--images ({name}/)")
+        dets, _, others = _inputs.detect_folder(args.images / name, board, say, f"--images ({name}/)", roi)
         per_camera[name] = {d.name: d for d in dets if d.found}
         report[name] = _inputs.report_dict(dets, others)
     names = sorted({v for views in per_camera.values() for v in views})
@@ -135,7 +136,6 @@ def _image_inputs(args, say):
 
 def run(args):
     from flatport import calib
-    from flatport.calib._priors import parse_prior_args
 
     say = _say(args)
     if (args.corners is None) == (args.images is None):
@@ -144,7 +144,7 @@ def run(args):
     ports = parse_ports(args.ports)
     if ports is not None and args.shared_port:
         raise ValueError("give --ports or --shared-port, not both")
-    priors = parse_prior_args(args.prior) or None
+    priors = parse_priors(args)
     out_path = _io.check_output(args.out, "--out")
     report_path = None if args.report is None else _io.check_output(args.report, "--report")
     if args.corners is not None:
