@@ -16,6 +16,8 @@ from .hard_ports import hard_port as hard_port
 from .hard_ports import hard_port_scene as hard_port_scene
 from .lab_rig import LabRig as LabRig
 from .lab_rig import lab_rig_scene as lab_rig_scene
+from .moving_rig import MovingRigTracks as MovingRigTracks
+from .moving_rig import moving_rig_tracks as moving_rig_tracks
 from .peers import calibmar_flat_scene as calibmar_flat_scene
 from .peers import tank_two_plane_scene as tank_two_plane_scene
 from .render import Optics as Optics
