@@ -19,6 +19,9 @@ from ._rig import StereoRig as StereoRig
 from ._rig_bounds import rig_cramer_rao_bound as rig_cramer_rao_bound
 from ._rig_fit import calibrate_rig as calibrate_rig
 from ._rig_result import RigResult as RigResult
+from ._scene import SceneOptions as SceneOptions
+from ._scene import SceneResult as SceneResult
+from ._scene import refine_from_scene as refine_from_scene
 from ._scene_obs import SceneObservations as SceneObservations
 from ._serial import camera_from_dict as camera_from_dict
 from ._serial import camera_to_dict as camera_to_dict

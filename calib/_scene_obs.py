@@ -106,9 +106,10 @@ def pack(frame, camera, point, pixels, n_points):
     """`Packed` arrays of checked observations (`check_observations`)."""
     V = int(frame.max()) + 1
     out = dict(frame=[], point=[], pixels=[], weights=[], rows=[])
+    # both cameras padded to one size: their residuals are then computed by one vmapped projection
+    n = bucket(max(np.bincount(camera, minlength=2).max(), 1), OBS_BUCKET)
     for c in (0, 1):
         idx = np.flatnonzero(camera == c)
-        n = bucket(max(idx.size, 1), OBS_BUCKET)
         f = np.zeros(n, np.int32)
         p = np.zeros(n, np.int32)
         uv = np.zeros((n, 2))

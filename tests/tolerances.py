@@ -253,3 +253,12 @@ BOUND_SPREAD_TOL = 0.3
 # the numbers are written to the last bit, the rebuilt port renormalises its normal; measured 1.6e-16
 # (one ulp of one pixel coordinate of four); 8 ulps of margin.
 RIG_DOC_PIXEL_REL = 8 * EPS
+# --- test_scene_refine.py (issue 20): the refractive bundle adjustment over a stereo rig's own video.
+# Recovery of d, the normals and the water's ratio from a start 10 % / fresh water off, in units of the fit's
+# own marginal std (8 frames x 150 tracks, 0.3 px, one seed): measured 1.1 sigma (left d), 1.0 (right d),
+# 0.3 (ratio); 3 sigma is "within a few sigma" (a 1 % chance per parameter for a correct std).
+SCENE_RECOVERY_SIGMAS = 3.0
+# The point-Schur step against numpy's dense solve of the damped normal equations, relative to the step's
+# largest entry: the same linear system in another order of operations (a few hundred eps for a
+# conditioning ~1e3); measured below.
+SCENE_SCHUR_REL = 1e-10

@@ -1,0 +1,258 @@
+"""The refractive bundle adjustment of a stereo rig over its own video: parameters, exact residuals and the
+Levenberg-Marquardt solve (`refine_from_scene` drives it).
+
+Frames: the world is the left camera's frame at frame 0 (that pose is held: the gauge). Frame v's rig pose is
+ref_from_world (rvec, t): x_left = R(rvec) x_world + t; the right camera follows by the rig, x_right =
+R_rig x_left + t_rig (cv2.stereoCalibrate's convention). Lengths in metres.
+
+    SceneParams
+      ports: (PortParams, PortParams)  each camera's port in its own frame (`_params.PortParams`); the water's
+                                       ratio is one unknown, camera 0's log_ratio (camera 1's is unused)
+      rig: (6,)                        right_from_left: rvec (3,), then the baseline's direction as a chart
+                                       (a, b) around the start's direction, and log(baseline / start's)
+      poses: (V, 6)                    ref_from_world per frame
+      points: (P, 3)                   the scene points in the world
+
+Residuals: per camera, each observation's weighted pixel difference (N_c, 2), the exact forward projection
+through the port (`_residuals.view_residuals`), then the prior rows. The solver's step eliminates the points
+(`_scene_schur.PointSchur`).
+"""
+
+from functools import partial
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jax.flatten_util import ravel_pytree
+
+import flatport
+
+from ._params import PortParams, distance_from_chart
+from ._residuals import view_residuals
+from ._scene_schur import PointSchur, normal_system, reduce_points, scene_basis
+from ._solve import CALIB_COMPILER_OPTIONS, GROW_RATIO, MAX_STEPS
+
+# The residuals and the covariance's reduced system run a few times per call: compiled at LLVM's lowest
+# optimisation level, which halves their compilation. The solve keeps the default level: at level 0 it
+# compiled in 14 s instead of 26 s (a loaded 2-core machine) but each solve ran ~5x slower (3 s instead of
+# 0.6 s), no gain over a call's five or six solves.
+SCENE_COMPILER_OPTIONS = dict(CALIB_COMPILER_OPTIONS, xla_backend_optimization_level=0)
+
+
+class SceneParams(eqx.Module):
+    """The unknowns of the bundle adjustment (see the module docstring)."""
+
+    ports: tuple
+    rig: jax.Array
+    poses: jax.Array
+    points: jax.Array
+
+
+class SceneData(NamedTuple):
+    """Fixed inputs: per camera K (3, 3), dist, s_valid (the lens' valid squared radius), layer_ratios (L,),
+    frame / point indices (N_c,), pixels (N_c, 2), weights (N_c,); the rig's start translation's unit vector
+    t_hat and two unit vectors e1, e2 normal to it, the start baseline [m]; prior rows (flat column, mean,
+    scale; scale 0 pads)."""
+
+    K: tuple
+    dist: tuple
+    s_valid: tuple
+    layer_ratios: tuple
+    frame: tuple
+    point: tuple
+    pixels: tuple
+    weights: tuple
+    rig_basis: jax.Array  # (3, 3): rows t_hat, e1, e2
+    baseline: jax.Array
+    prior_col: jax.Array
+    prior_kind: jax.Array  # 1: d (chart), 2: exp (a log-stored ratio or thickness)
+    prior_mean: jax.Array
+    prior_scale: jax.Array
+
+
+def rig_rt_numpy(rig, data):
+    """`rig_rt` on the host (numpy), for the result."""
+    R = flatport.rotations_from_rvecs(np.asarray(rig[:3]))[0]
+    b = np.asarray(data.rig_basis)
+    direction = b[0] + rig[3] * b[1] + rig[4] * b[2]
+    return R, float(data.baseline) * np.exp(float(rig[5])) * direction / np.linalg.norm(direction)
+
+
+def rig_rt(rig, data):
+    """(R, t) of right_from_left from the rig entry (traceable)."""
+    R = flatport.rotation_from_rvec(rig[:3])
+    b = data.rig_basis
+    direction = b[0] + rig[3] * b[1] + rig[4] * b[2]
+    t = data.baseline * jnp.exp(rig[5]) * direction / jnp.linalg.norm(direction)
+    return R, t
+
+
+def camera_of(params, c, data):
+    """`RefractiveCamera` of camera c (traceable), the water's ratio camera 0's."""
+    p = params.ports[c]
+    p = eqx.tree_at(lambda q: q.log_ratio, p, params.ports[0].log_ratio)
+    return flatport.RefractiveCamera(data.K[c], data.dist[c], p.to_port(data.layer_ratios[c]))
+
+
+def _prior_rows(flat, data):
+    x = flat[data.prior_col]
+    nat = jnp.where(
+        data.prior_kind == 1, distance_from_chart(x), jnp.exp(jnp.where(data.prior_kind == 2, x, 0.0))
+    )
+    return (nat - data.prior_mean) * data.prior_scale
+
+
+def _camera_residuals(
+    port, K, dist, s_valid, layer_ratios, R_c, t_c, frame, point, pixels, weights, R_all, params
+):
+    """One camera's weighted pixel residuals (N_c, 2): the world points to the camera by the frame's pose
+    and cam_from_ref (R_c, t_c), then the exact projection through its port."""
+    x = jnp.einsum("nij,nj->ni", R_all[frame], params.points[point]) + params.poses[frame, 3:]
+    x = x @ R_c.T + t_c[None, :]
+    cam = flatport.RefractiveCamera(K, dist, port.to_port(layer_ratios))
+    return view_residuals(cam, x[None], pixels[None], weights[None], s_valid)[0]
+
+
+def _stackable(params, data):
+    """Whether both cameras' inputs have one shape (then one vmapped camera serves both: the projection is
+    traced and compiled once)."""
+    shapes = lambda c: jax.tree_util.tree_map(  # noqa: E731
+        jnp.shape, (params.ports[c], data.dist[c], data.layer_ratios[c], data.frame[c], data.pixels[c])
+    )
+    return shapes(0) == shapes(1)
+
+
+def scene_residuals(params, data):
+    """Flat residuals: camera 0's (N_0, 2), camera 1's (N_1, 2), then the prior rows (traceable)."""
+    R_all = jax.vmap(flatport.rotation_from_rvec)(params.poses[:, :3])
+    R_rig, t_rig = rig_rt(params.rig, data)
+    Rs = (jnp.eye(3, dtype=R_rig.dtype), R_rig)
+    ts = (jnp.zeros(3, t_rig.dtype), t_rig)
+    # the water's ratio: camera 0's entry for both
+    ports = tuple(eqx.tree_at(lambda q: q.log_ratio, p, params.ports[0].log_ratio) for p in params.ports)
+    per_camera = (ports, data.K, data.dist, data.s_valid, data.layer_ratios, Rs, ts, data.frame, data.point,
+                  data.pixels, data.weights)  # fmt: skip
+    if _stackable(params, data):
+        stacked = [jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *x) for x in per_camera]
+        r = jax.vmap(_camera_residuals, in_axes=(0,) * 11 + (None, None))(*stacked, R_all, params)
+        out = [r.reshape(-1)]
+    else:
+        out = [_camera_residuals(*(x[c] for x in per_camera), R_all, params).reshape(-1) for c in (0, 1)]
+    out.append(_prior_rows(jnp.concatenate([jnp.ravel(x) for x in jax.tree_util.tree_leaves(params)]), data))
+    return jnp.concatenate(out)
+
+
+def row_indices(data):
+    """(frame, point) of every residual row (prior rows: 0, 0; their pose and point columns are zero)."""
+    frame = np.concatenate(
+        [np.repeat(np.asarray(f), 2) for f in data.frame] + [np.zeros(len(data.prior_col), int)]
+    )
+    point = np.concatenate(
+        [np.repeat(np.asarray(p), 2) for p in data.point] + [np.zeros(len(data.prior_col), int)]
+    )
+    return frame.astype(np.int32), point.astype(np.int32)
+
+
+class SceneArgs(NamedTuple):
+    start: SceneParams  # also the value of every held entry
+    free: SceneParams  # bool leaves
+    data: SceneData
+    frame: jax.Array  # (rows,) each residual row's frame
+    point: jax.Array  # (rows,) each residual row's point
+
+
+def n_shared(params):
+    """G: the entries before the poses in the flat vector (ports and rig)."""
+    return sum(int(np.size(x)) for x in jax.tree_util.tree_leaves((params.ports, params.rig)))
+
+
+def _flat(args):
+    y0, unravel = ravel_pytree(args.start)
+    free, _ = ravel_pytree(args.free)
+    y0s = y0
+
+    def fn(y, a):
+        return scene_residuals(unravel(jnp.where(free, y, y0s)), a.data)
+
+    return fn, y0
+
+
+@partial(jax.jit, compiler_options=CALIB_COMPILER_OPTIONS)
+def _solve(args, tol):
+    fn, y0 = _flat(args)
+    G, V, P = n_shared(args.start), args.start.poses.shape[0], args.start.points.shape[0]
+    solver = optx.LevenbergMarquardt(
+        rtol=tol[0], atol=tol[1], linear_solver=PointSchur(args.frame, args.point, G, V, P)
+    )
+    solver = eqx.tree_at(lambda s: s.search, solver, optx.ClassicalTrustRegion(high_cutoff=GROW_RATIO))
+    sol = optx.least_squares(fn, solver, y0, args=args, throw=False, max_steps=MAX_STEPS)
+    f_info = sol.state.f_info
+    compressed = jax.vmap(f_info.jac.mv)(jnp.asarray(scene_basis(G, V, P))).T
+    return sol.value, sol.result._value, sol.stats["num_steps"], f_info.residual, compressed
+
+
+@partial(jax.jit, static_argnums=(3, 4, 5), compiler_options=SCENE_COMPILER_OPTIONS)
+def _reduced_information(Jc, frame, point, G, V, P, dg2, dp2, dx2):
+    """S = A - B C^-1 B' of the undamped normal equations (held columns given 1 on the diagonal, where their
+    rows and columns are zero: they decouple), the information on the shared entries and poses marginal over
+    the points."""
+    A, B, C = normal_system(Jc, frame, point, G, V, P, dg2, dp2, dx2)
+    return reduce_points(A, B, C)[0]
+
+
+@partial(jax.jit, compiler_options=SCENE_COMPILER_OPTIONS)
+def _residuals_at(params, data):
+    return scene_residuals(params, data)
+
+
+def residuals(params, data):
+    return np.asarray(_residuals_at(params, data))
+
+
+class SceneFit(NamedTuple):
+    params: SceneParams  # numpy leaves, held entries at their start
+    residuals: np.ndarray
+    compressed: np.ndarray  # (rows, G + 9) Jacobian at params (held columns zero)
+    success: bool
+    message: str
+    steps: int
+
+
+def solve(args, tol):
+    """LM from args.start (held entries at their start value): a `SceneFit`."""
+    args = jax.device_put(args)
+    y, code, steps, r, Jc = _solve(args, np.asarray(tol, np.float64))
+    _, unravel = ravel_pytree(args.start)
+    y = np.where(
+        np.asarray(ravel_pytree(args.free)[0]), np.asarray(y), np.asarray(ravel_pytree(args.start)[0])
+    )
+    params = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(y)))
+    code = int(code)
+    success = code == int(optx.RESULTS.successful._value)
+    message = "" if success else optx.RESULTS._index_to_message[code]
+    return SceneFit(params, np.asarray(r), np.asarray(Jc), success, message, int(steps))
+
+
+def reduced_information(fit, args):
+    """(n_a, n_a) information (J^T J, unscaled) on [shared entries, poses], marginal over the points; held
+    columns (and padding frames) decouple with 1 on the diagonal."""
+    start = args.start
+    G, V, P = n_shared(start), start.poses.shape[0], start.points.shape[0]
+    free = np.asarray(ravel_pytree(args.free)[0])
+    held_g = (~free[:G]).astype(float)
+    held_p = (~free[G : G + 6 * V]).astype(float).reshape(V, 6)
+    # points without two inlier rays (padding, rejected tracks): their columns decouple too
+    Jx = fit.compressed[:, G + 6 :]
+    cx = np.zeros(P)
+    np.add.at(cx, np.asarray(args.point), np.sum(Jx * Jx, axis=1))
+    dead = (cx == 0).astype(float)
+    dx2 = np.repeat(dead[:, None], 3, axis=1)
+    S = _reduced_information(fit.compressed, args.frame, args.point, G, V, P, held_g, held_p, dx2)
+    return np.asarray(S), free[: G + 6 * V]
+
+
+def port_params(port):
+    return PortParams.from_port(port)
