@@ -19,7 +19,7 @@ import numpy as np
 import flatport
 
 from ._model_select import UNDETERMINED
-from ._params import PortParams, column_indices, distance_chart_slope
+from ._params import PortParams, column_indices, distance_chart_slope, distance_from_chart
 from ._report import FitReport
 from ._residuals import lens_valid_s
 from ._rig import Rig, StereoRig
@@ -425,7 +425,14 @@ def refine_from_scene(rig, observations, options=None, *, free=..., priors=None)
         if not und or not opt.hold_undetermined:
             break
         for c, g in und:
-            not_determined[(c, g)] = unc[0].std.get(_std_name(c, g), np.inf)
+            std = (
+                unc[0].normal_deg.get(NAMES[c], np.inf)
+                if g == "normal"
+                else unc[0].std.get(_std_name(c, g), np.inf)
+            )
+            if g == "distance" and distance_chart_slope(current.ports[c].distance) == 0:
+                std = "the estimate ran to the bound d = 0"
+            not_determined[(c, g)] = std
             if g == "ratio":
                 ratio_free = False
             else:
@@ -593,8 +600,12 @@ def _undetermined(unc, params, groups, ratio_free, n_layers):
             if g == "normal":
                 deg = unc.normal_deg.get(NAMES[c], np.inf)
                 bad = not np.isfinite(deg) or deg > UNDETERMINED["normal_deg"]
-            elif g == "distance":
-                bad = unc.std[_std_name(c, g)] > UNDETERMINED["distance"] * float(port.distance)
+            elif g == "distance":  # on its floor (d ran to 0) counts as not determined too
+                d = distance_from_chart(float(port.distance))
+                bad = (
+                    distance_chart_slope(port.distance) == 0
+                    or unc.std[_std_name(c, g)] > UNDETERMINED["distance"] * d
+                )
             else:
                 t = float(np.exp(np.asarray(port.log_thickness)[int(g[9:])]))
                 bad = unc.std[_std_name(c, g)] > UNDETERMINED["thickness"] * t
@@ -660,7 +671,7 @@ def _result(start_rig, params, fit, args, unc, sigma, groups, ratio_free, flags,
     warnings += plausibility_warnings(dict(ratio=r_water), [], float(start_rig.left.port.ratio), estimated)
     for (c, g), std in not_determined.items():
         warnings.append(
-            f"{_label(c, g)}: the sequence does not determine it (std {std:.3g}); held at its start value "
+            f"{_label(c, g)}: the sequence does not determine it ({_why(std)}); held at its start value "
             "(more range spread, rotation or a prior from the board calibration would)"
         )
     share = 1.0 - inl.sum() / max(n_rows, 1)
@@ -681,14 +692,19 @@ def _result(start_rig, params, fit, args, unc, sigma, groups, ratio_free, flags,
     )  # fmt: skip
 
 
+def _why(std):
+    """Why a group is not determined, in words (std: its marginal std, or a reason)."""
+    if isinstance(std, str):
+        return std
+    if not np.isfinite(std):
+        return "a null direction of the information"
+    return f"its std {std:.3g} is above the limit of a useful estimate"
+
+
 def _verdict(group, value, std, free, undetermined_std):
     if undetermined_std is not None:
-        return Verdict(
-            group,
-            "not_determined",
-            value,
-            reason=f"std {undetermined_std:.3g} from the sequence; held at the start",
-        )
+        why = _why(undetermined_std)
+        return Verdict(group, "not_determined", value, reason=f"{why}; held at the start value")
     if not free:
         return Verdict(group, "held", value, reason="held by the caller (not in free)")
     return Verdict(group, "determined", value, std=float(std))

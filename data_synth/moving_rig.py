@@ -13,10 +13,11 @@ import dataclasses
 
 import numpy as np
 
+import flatport
 from flatport.calib import SceneObservations, StereoRig
 
 from .rig import _image_size
-from .views import _backproject, _project, _rotation_from_rvec, in_image
+from .views import _project, _rotation_from_rvec, in_image
 
 __all__ = ["MovingRigTracks", "moving_rig_tracks"]
 
@@ -66,6 +67,18 @@ def _path(n_frames, sweep_m, advance_m, turn_deg, rng):
     return poses
 
 
+def _project_exact(camera, points):
+    """The camera's exact projection of (N, 3) points: on the host (`flatport.project_numpy`, no compilation)
+    for a port of one interface, else `views._project`."""
+    port = camera.port
+    if len(port.thicknesses):
+        return _project(camera, points)
+    uv, ok = flatport.project_numpy(
+        camera.K, camera.dist, np.asarray(port.normal), float(port.distance), float(port.ratio), points
+    )
+    return np.asarray(uv), np.asarray(ok)
+
+
 def _to_ref(poses, points):
     """(V, P, 3): points (P, 3) in every frame's reference (left camera) frame."""
     R = np.stack([_rotation_from_rvec(p[:3]) for p in poses])
@@ -109,18 +122,16 @@ def moving_rig_tracks(
     rng = np.random.default_rng(path_seed)
     poses = _path(int(n_frames), float(sweep_m), float(advance_m), float(turn_deg), rng)
 
-    # features: rays of the left camera at a random frame, at a random depth, taken to the world
+    # features: along the left camera's pinhole rays at a random frame, at a random depth, taken to the
+    # world (where the exact projection puts them is what is observed; the pinhole only spreads them)
     prng = np.random.default_rng(point_seed)
     n_try = 3 * int(n_points)
     spawn = prng.integers(0, n_frames, n_try)
     pix = prng.uniform([margin_px, margin_px], [size[0] - 1 - margin_px, size[1] - 1 - margin_px], (n_try, 2))
-    o, d, ok = _backproject(rig.left, pix)
     z = prng.uniform(depth[0], depth[1], n_try)
-    lam = (z - o[:, 2]) / np.where(ok & (d[:, 2] > 0), d[:, 2], 1.0)
-    in_ref = o + lam[:, None] * d
+    in_ref = z[:, None] * (np.c_[pix, np.ones(n_try)] @ np.linalg.inv(np.asarray(rig.left.K)).T)
     R = np.stack([_rotation_from_rvec(p[:3]) for p in poses])
     world = np.einsum("nji,nj->ni", R[spawn], in_ref - poses[spawn, 3:])  # R^T (x - t)
-    world = world[ok & (lam > 0)]
 
     refs = _to_ref(poses, world)  # (V, P, 3)
     V, P = refs.shape[:2]
@@ -128,7 +139,7 @@ def moving_rig_tracks(
     seen = np.zeros((V, 2, P), bool)
     for c in range(2):
         cams = refs.reshape(-1, 3) if c == 0 else rig.to_right(refs.reshape(-1, 3))
-        u, good = _project(rig.cameras[c], cams)
+        u, good = _project_exact(rig.cameras[c], cams)
         good = good & (refs.reshape(-1, 3)[:, 2] > 0)
         uv[:, c] = u.reshape(V, P, 2)
         seen[:, c] = in_image(u, good, size, margin_px).reshape(V, P)

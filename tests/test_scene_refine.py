@@ -1,8 +1,10 @@
 """calib.refine_from_scene: the refractive bundle adjustment of a stereo rig over its own video (issue 20).
 
-One small synthetic sequence (data_synth.moving_rig_tracks: 8 frames, 150 tracks, 0.3 px noise, a few gross
-outliers), refined from a rig whose ports are 10 % too far and whose water is fresh (1.333) against a sea-water
-truth (1.342). Shared by the tests through a module fixture: one compilation of the solver.
+One small synthetic sequence (data_synth.moving_rig_tracks: 8 frames, 150 tracks, 0.3 px noise, 1 % gross
+outliers) of a rig whose ports are tilted 3 and 2 degrees, in sea water (1.342), refined from what a user
+knows without a board: the housing's nominal specs (normals along the optical axes, d 10 mm too far, fresh
+water 1.333). A second sequence, a far scene passed along the axis, has the same padded shapes (8 frames, 192
+points, 768 observations per camera), so both share one compilation of the solver.
 """
 
 import json
@@ -23,22 +25,34 @@ from .tolerances import SCENE_RECOVERY_SIGMAS, SCENE_SCHUR_REL
 SEA = 1.342
 
 
-def _with_port(rig, distance_factor=1.0, ratio=SEA):
+def _with_ports(rig, normals, distances_m, ratio):
     cams = [
-        flatport.RefractiveCamera(
-            c.K, c.dist, flatport.FlatPort(c.port.normal, float(c.port.distance) * distance_factor, ratio)
-        )
-        for c in rig.cameras
+        flatport.RefractiveCamera(c.K, c.dist, flatport.FlatPort(n, d, ratio))
+        for c, n, d in zip(rig.cameras, normals, distances_m, strict=True)
     ]
     return calib.StereoRig(cams[0], cams[1], rig.R, rig.t, rig.image_size)
 
 
+TRUTH_NORMALS = (ds.tilted_normal(3.0, 30.0), ds.tilted_normal(2.0, 200.0))
+TRUTH_D = (0.050, 0.047)
+AXIS = ((0.0, 0.0, 1.0),) * 2
+NOMINAL_D = tuple(d + 0.010 for d in TRUTH_D)
+
+
 @pytest.fixture(scope="module")
-def sequence():
-    truth_rig = _with_port(ds.stereo_rig())
+def truth_rig():
+    return _with_ports(ds.stereo_rig(), TRUTH_NORMALS, TRUTH_D, SEA)
+
+
+@pytest.fixture(scope="module")
+def nominal_rig(truth_rig):
+    return _with_ports(truth_rig, AXIS, NOMINAL_D, 1.333)
+
+
+@pytest.fixture(scope="module")
+def sequence(truth_rig, nominal_rig):
     tracks = ds.moving_rig_tracks(truth_rig, 8, 150, seed=0, noise_px=0.3, outlier_fraction=0.01)
-    start = _with_port(truth_rig, 1.10, 1.333)
-    return tracks, start, calib.refine_from_scene(start, tracks.observations)
+    return tracks, nominal_rig, calib.refine_from_scene(nominal_rig, tracks.observations)
 
 
 def test_refine_recovers_the_truth_within_its_sigma(sequence):
@@ -50,7 +64,7 @@ def test_refine_recovers_the_truth_within_its_sigma(sequence):
         d0 = float(start.cameras[c].port.distance)
         d = float(res.cameras[name].port.distance)
         assert abs(d - d_true) < SCENE_RECOVERY_SIGMAS * res.std[f"{name}_distance"]
-        assert abs(d - d_true) < 0.5 * abs(d0 - d_true)  # the sequence moved it most of the way
+        assert abs(d - d_true) < 0.3 * abs(d0 - d_true)  # the sequence moved it most of the way
         n_true, n = np.asarray(truth.cameras[c].port.normal), np.asarray(res.cameras[name].port.normal)
         angle = np.degrees(np.arccos(np.clip(n @ n_true / np.linalg.norm(n) / np.linalg.norm(n_true), -1, 1)))
         assert angle < SCENE_RECOVERY_SIGMAS * res.normal_std_deg[name]
@@ -80,6 +94,26 @@ def test_refine_reports_verdicts_and_a_rig_document(sequence, tmp_path):
     )
 
 
+def test_refine_says_what_the_sequence_does_not_determine(truth_rig):
+    """A far scene (15-20 m) passed straight along the axis: the ports' distances barely move a pixel, so
+    the verdict says d is not determined and holds it at the start; the normals and the water still are.
+    (Started from the true normals: at 17 m a 3 degree error bends the rays more than the stereo parallax,
+    and no start triangulation exists.)"""
+    tracks = ds.moving_rig_tracks(
+        truth_rig, 5, 140, seed=1, noise_px=0.3, depth=(15.0, 20.0), sweep_m=0.0, advance_m=0.6, turn_deg=0.0
+    )
+    start = _with_ports(truth_rig, TRUTH_NORMALS, NOMINAL_D, 1.333)
+    res = calib.refine_from_scene(start, tracks.observations)
+    for c, name in enumerate(("left", "right")):
+        v = res.verdicts[name]["distance"]
+        assert v.kind == "not_determined"
+        assert v.value == NOMINAL_D[c] == float(res.cameras[name].port.distance)
+        assert res.verdicts[name]["normal"].kind == "determined"
+        assert any(w.startswith(f"{name} distance: the sequence does not determine it") for w in res.warnings)
+    assert res.verdicts["water"]["ratio"].kind == "determined"
+    assert "not determined" in res.verdict_table()
+
+
 def test_point_schur_step_equals_the_dense_damped_solve():
     """The reduced-system step against numpy's solve of (J^T J + D^2) x = J^T r + D z, on a random
     Jacobian with the bundle adjustment's structure (each row: shared columns, its frame's, its point's)."""
@@ -95,13 +129,16 @@ def test_point_schur_step_equals_the_dense_damped_solve():
     J[:, G] = 0.0  # a held column: the damping keeps the step defined
     D = np.sqrt(0.3) * np.ones(n)
     r, z = rng.normal(size=n_obs), rng.normal(size=n)
-    op = lx.FunctionLinearOperator(
-        lambda y: (jnp.asarray(J) @ y, jnp.asarray(D) * y), jax.ShapeDtypeStruct((n,), jnp.float64)
-    )
-    solver = PointSchur(jnp.asarray(frame), jnp.asarray(point), G, V, P)
-    state = solver.init(op, {})
-    x, result, _ = solver.compute(state, (jnp.asarray(r), jnp.asarray(z)), {})
-    assert result == lx.RESULTS.successful
+
+    @jax.jit
+    def step(J, D, r, z, frame, point):
+        op = lx.FunctionLinearOperator(lambda y: (J @ y, D * y), jax.ShapeDtypeStruct((n,), jnp.float64))
+        solver = PointSchur(frame, point, G, V, P)
+        x, result, _ = solver.compute(solver.init(op, {}), (r, z), {})
+        return x, result == lx.RESULTS.successful
+
+    x, ok = step(*(jnp.asarray(a) for a in (J, D, r, z, frame, point)))
+    assert bool(ok)
     want = np.linalg.solve(J.T @ J + np.diag(D**2), J.T @ r + D * z)
     np.testing.assert_allclose(np.asarray(x), want, rtol=0, atol=SCENE_SCHUR_REL * np.abs(want).max())
 
@@ -118,11 +155,11 @@ def test_point_schur_step_equals_the_dense_damped_solve():
 )
 def test_refine_rejects_bad_observations(obs, message):
     with pytest.raises(ValueError, match=message):
-        calib.refine_from_scene(_with_port(ds.stereo_rig()), obs)
+        calib.refine_from_scene(ds.stereo_rig(), obs)
 
 
 def test_refine_rejects_unknown_groups():
-    rig = _with_port(ds.stereo_rig())
+    rig = ds.stereo_rig()
     obs = calib.SceneObservations(
         np.zeros(12, int), np.tile([0, 1], 6), np.repeat(np.arange(6), 2), np.ones((12, 2))
     )
