@@ -76,7 +76,7 @@ class SceneResult(FitReport):
     verdicts: "left"/"right" -> {group: `Verdict`}, "water" -> {"ratio": Verdict}; warnings; free: the
     groups estimated; poses (V, 6): ref_from_world per frame; points (P, 3) in the world (left camera at
     frame 0), row p the track track_ids[p]; inliers (N,) bool and residuals_px (N, 2) in the caller's row
-    order (NaN where the projection fails); success, result, result_code, num_steps, rounds; timings [s]."""
+    order (NaN where the projection fails), observation_camera (N,) their cameras; success, result, result_code, num_steps, rounds; timings [s]."""
 
     rig: StereoRig
     start_rig: StereoRig
@@ -103,6 +103,7 @@ class SceneResult(FitReport):
     rounds: int
     timings: dict
     uncertainty: object = dataclasses.field(repr=False, default=None)
+    observation_camera: np.ndarray = dataclasses.field(repr=False, default=None)  # (N,) each row's camera
 
     def to_dict(self):
         return jsonable(
@@ -443,7 +444,7 @@ def refine_from_scene(rig, observations, options=None, *, free=..., priors=None)
     t_fit = time.perf_counter()
     return _result(
         start_rig, current, fit, args, uncertainty, sigma, groups, ratio_free, flags, not_determined, n_layers,
-        packed, inlier, ids, len(frame), rounds, total_steps,
+        packed, inlier, ids, camera, rounds, total_steps,
         dict(start=t_start - t0, fit=t_fit - t_start, total=time.perf_counter() - t0),
     )  # fmt: skip
 
@@ -617,7 +618,8 @@ def _undetermined(unc, params, groups, ratio_free, n_layers):
 
 
 def _result(start_rig, params, fit, args, unc, sigma, groups, ratio_free, flags, not_determined, n_layers,
-            packed, inlier, ids, n_rows, rounds, steps, timings):  # fmt: skip
+            packed, inlier, ids, camera_rows, rounds, steps, timings):  # fmt: skip
+    n_rows = len(camera_rows)
     d = args.data
     r_water = float(np.exp(params.ports[0].log_ratio))
     cams = {}
@@ -689,6 +691,7 @@ def _result(start_rig, params, fit, args, unc, sigma, groups, ratio_free, flags,
         points=np.asarray(params.points)[:P], track_ids=ids, inliers=inl, residuals_px=norms_rows,
         success=fit.success, result="successful" if fit.success else f"optimistix: {fit.message}",
         result_code=0 if fit.success else 1, num_steps=steps, rounds=rounds, timings=timings, uncertainty=unc,
+        observation_camera=camera_rows,
     )  # fmt: skip
 
 

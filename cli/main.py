@@ -18,6 +18,7 @@ _COMMAND_MODULES = (
     "flatport.cli.calibrate",
     "flatport.cli.calibrate_in_air",
     "flatport.cli.calibrate_rig",
+    "flatport.cli.refine",
     "flatport.cli.triangulate",
     "flatport.cli.match",
     "flatport.cli.dense",

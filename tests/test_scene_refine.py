@@ -20,7 +20,7 @@ from flatport import calib
 from flatport import data_synth as ds
 from flatport.calib._scene_schur import PointSchur
 
-from .tolerances import SCENE_RECOVERY_SIGMAS, SCENE_SCHUR_REL
+from .tolerances import SCENE_CLI_REL, SCENE_RECOVERY_SIGMAS, SCENE_SCHUR_REL
 
 SEA = 1.342
 
@@ -92,6 +92,34 @@ def test_refine_reports_verdicts_and_a_rig_document(sequence, tmp_path):
     assert calib.StereoRig.load(tmp_path / "refined.json").baseline == pytest.approx(
         start.baseline, rel=1e-12
     )
+
+
+def test_cli_refine_writes_the_refined_rig_and_a_report(sequence, tmp_path, capsys):
+    """`flatport refine` on the same tracks (CSV) and start (JSON): the same refinement, the table printed."""
+    from flatport.cli.main import main
+    from flatport.cli.refine import write_tracks_csv
+
+    tracks, start, res = sequence
+    start.save(tmp_path / "start.json")
+    write_tracks_csv(tmp_path / "tracks.csv", tracks.observations)
+    out, png = tmp_path / "refined.json", tmp_path / "report.png"
+    argv = ["refine", "--rig", str(tmp_path / "start.json"), "--tracks", str(tmp_path / "tracks.csv")]
+    assert main([*argv, "--out", str(out), "--report", str(png), "--quiet"]) == 0
+    doc = json.loads(out.read_text())
+    rig = calib.Rig.from_dict(doc["rig"])
+    for c, name in enumerate(("left", "right")):
+        want = float(res.cameras[name].port.distance)
+        assert float(rig.cameras[c].port.distance) == pytest.approx(want, rel=SCENE_CLI_REL)
+    assert doc["result"]["verdicts"]["water"]["ratio"]["verdict"] == "determined"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a bad tracks file: one line on stderr, exit 1, nothing written
+    (tmp_path / "bad.csv").write_text("frame,camera,track,u\n0,0,1,2\n")
+    capsys.readouterr()
+    bad = ["refine", "--rig", str(tmp_path / "start.json"), "--tracks", str(tmp_path / "bad.csv")]
+    assert main([*bad, "--out", str(tmp_path / "never.json")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "header frame,camera,track,u,v" in err
+    assert not (tmp_path / "never.json").exists()
 
 
 def test_refine_says_what_the_sequence_does_not_determine(truth_rig):

@@ -262,3 +262,7 @@ SCENE_RECOVERY_SIGMAS = 3.0
 # largest entry: the same linear system in another order of operations (a few hundred eps for a
 # conditioning ~1e3); measured below.
 SCENE_SCHUR_REL = 1e-10
+# `flatport refine` against the in-process call on the same tracks (CSV at full precision) and start (rig JSON,
+# whose rebuilt ports renormalise their normals: an ulp at the start): the same LM to its stopping test, rtol
+# 1e-8 on each parameter step, so the estimates agree to ~1e-8 relative; 1e-6 leaves 100x.
+SCENE_CLI_REL = 1e-6

@@ -1,0 +1,198 @@
+"""`flatport refine`: refine a stereo rig's ports from a survey's own video, no board
+(`calib.refine_from_scene`: a refractive bundle adjustment over feature tracks).
+
+Inputs:
+  --rig FILE      the start: a stereo rig JSON (`flatport calibrate-stereo`'s, `StereoRig.save`'s), e.g. the
+                  board calibration or the housing's nominal specs
+  --tracks FILE   the tracks: CSV with the header frame,camera,track,u,v (camera 0 left, 1 right; one row per
+                  observation; pixels with the centre of the top-left pixel at (0, 0)), or JSON {"frame": [..],
+                  "camera": [..], "track": [..], "pixels": [[u, v], ..]}
+Options: --free GROUP (repeatable; default normal, distance, ratio): normal, distance, thickness<i>,
+left:<group>, right:<group>, ratio (the water's), rig (relative rotation and baseline direction), baseline;
+--prior CAMERA.GROUP=MEAN:SD (left/right; distance [m], ratio, thickness<i> [m]) Gaussian terms from the board
+calibration; --no-robust: plain least squares over every observation.
+Outputs (written together, nothing on failure): --out JSON {"rig": the refined rig (StereoRig.to_dict), "result":
+SceneResult.to_dict()}; --report PNG: the before/after table and each camera's residual histogram. The table,
+the verdicts and the warnings are printed; each round's progress goes to stderr.
+"""
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from . import _io
+
+CSV_HEADER = ("frame", "camera", "track", "u", "v")
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "refine",
+        help="refine a stereo rig's ports from feature tracks of its own video (no board)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--rig", type=Path, required=True, help="start stereo rig JSON")
+    p.add_argument("--tracks", type=Path, required=True, help="tracks CSV or JSON (see above)")
+    p.add_argument("--free", action="append", default=None, metavar="GROUP", help="a group to estimate")
+    p.add_argument(
+        "--prior", action="append", default=[], metavar="CAMERA.GROUP=MEAN:SD", help="a Gaussian prior"
+    )
+    p.add_argument("--no-robust", action="store_true", help="no Huber rounds and no outlier rejection")
+    p.add_argument("--out", type=Path, required=True, help="refined rig and result JSON")
+    p.add_argument("--report", type=Path, help="before/after table and residual histograms (PNG)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=run)
+
+
+def read_tracks(path):
+    """`calib.SceneObservations` of a tracks file (CSV or JSON, see the module docstring); ValueError naming
+    the file and what is wrong."""
+    from flatport import calib
+
+    _io.check_input(path, "--tracks")
+    text = Path(path).read_text(encoding="utf-8", errors="replace")
+    if Path(path).suffix.lower() == ".json":
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path}: not valid JSON ({err})") from None
+        if not isinstance(doc, dict) or not all(k in doc for k in calib.SceneObservations._fields):
+            raise ValueError(f"{path}: expected an object with frame, camera, track, pixels")
+        cols = [doc[k] for k in calib.SceneObservations._fields]
+    else:
+        rows = list(csv.reader(text.splitlines()))
+        if not rows or tuple(h.strip() for h in rows[0]) != CSV_HEADER:
+            raise ValueError(f"{path}: the first line must be the header {','.join(CSV_HEADER)}")
+        try:
+            a = np.array([[float(x) for x in r] for r in rows[1:] if r], np.float64).reshape(-1, 5)
+        except ValueError:
+            raise ValueError(f"{path}: every row must hold five numbers {','.join(CSV_HEADER)}") from None
+        if not np.all(a[:, :3] == np.round(a[:, :3])):
+            raise ValueError(f"{path}: frame, camera and track must be integers")
+        cols = [a[:, 0].astype(int), a[:, 1].astype(int), a[:, 2].astype(int), a[:, 3:5]]
+    try:
+        return calib.SceneObservations(*(np.asarray(c) for c in cols))
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{path}: {err}") from None
+
+
+def write_tracks_csv(path, observations):
+    """The CSV `read_tracks` reads (full float64 precision)."""
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(CSV_HEADER)
+        for fr, c, t, (u, v) in zip(*observations, strict=True):
+            w.writerow([int(fr), int(c), int(t), repr(float(u)), repr(float(v))])
+
+
+def parse_priors(items):
+    """--prior CAMERA.GROUP=MEAN:SD items -> {camera: {group: (mean, sd)}}."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        cam, dot, group = key.partition(".")
+        mean, colon, sd = value.partition(":")
+        if not (sep and dot and colon and cam and group):
+            raise ValueError(f"--prior {item!r}: give CAMERA.GROUP=MEAN:SD, e.g. left.distance=0.05:0.002")
+        try:
+            out.setdefault(cam, {})[group] = (float(mean), float(sd))
+        except ValueError:
+            raise ValueError(f"--prior {item!r}: MEAN and SD must be numbers") from None
+    return out or None
+
+
+def before_after(start, res):
+    """Rows (parameter, start, refined, std, verdict) of the ports and the water."""
+    rows = []
+    for c, name in enumerate(("left", "right")):
+        p0, p1 = start.cameras[c].port, res.cameras[name].port
+        tilt = lambda n: float(np.degrees(np.arccos(np.clip(np.asarray(n)[2], -1, 1))))  # noqa: E731
+        v = res.verdicts[name]
+        rows.append((f"{name} tilt [deg]", tilt(p0.normal), tilt(p1.normal), res.normal_std_deg.get(name),
+                     v["normal"].kind))  # fmt: skip
+        rows.append((f"{name} d [mm]", 1e3 * float(p0.distance), 1e3 * float(p1.distance),
+                     _scaled(res.std.get(f"{name}_distance"), 1e3), v["distance"].kind))  # fmt: skip
+        for i, (t0, t1) in enumerate(zip(p0.thicknesses, p1.thicknesses, strict=True)):
+            rows.append((f"{name} layer {i} [mm]", 1e3 * float(t0), 1e3 * float(t1),
+                         _scaled(res.std.get(f"{name}_thickness{i}"), 1e3), v[f"thickness{i}"].kind))  # fmt: skip
+    rows.append(("water ratio", float(start.left.port.ratio), float(res.cameras["left"].port.ratio),
+                 res.std.get("ratio"), res.verdicts["water"]["ratio"].kind))  # fmt: skip
+    return rows
+
+
+def _scaled(x, s):
+    return None if x is None else x * s
+
+
+def table_text(rows):
+    head = f"{'parameter':<18} {'start':>10} {'refined':>10} {'std':>9}  verdict"
+    lines = [head, "-" * len(head)]
+    for name, a, b, sd, kind in rows:
+        sd_text = "-" if sd is None or not np.isfinite(sd) else f"{sd:.3g}"
+        lines.append(f"{name:<18} {a:>10.4f} {b:>10.4f} {sd_text:>9}  {kind.replace('_', ' ')}")
+    return "\n".join(lines)
+
+
+def plot_report(path, rows, res):
+    """The before/after table and a residual histogram per camera (inliers and rejected) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cam = res.observation_camera
+    norms = np.linalg.norm(res.residuals_px, axis=1)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), gridspec_kw=dict(width_ratios=[1.5, 1, 1]))
+    axes[0].axis("off")
+    axes[0].text(0, 1, table_text(rows), family="monospace", fontsize=7, va="top")
+    top = np.nanpercentile(norms, 99.5) if np.isfinite(norms).any() else 1.0
+    bins = np.linspace(0, max(top, 4 * res.sigma_px), 40)
+    for ax, c, name in ((axes[1], 0, "left"), (axes[2], 1, "right")):
+        m = (cam == c) & np.isfinite(norms)
+        ax.hist(np.clip(norms[m & res.inliers], 0, bins[-1]), bins, label="inliers")
+        ax.hist(np.clip(norms[m & ~res.inliers], 0, bins[-1]), bins, label="rejected")
+        ax.set_title(f"{name}: rms {res.rms_per_camera[name]:.3f} px")
+        ax.set_xlabel("residual |r| [px]")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100, format="png")
+    plt.close(fig)
+
+
+def run(args):
+    from flatport import calib
+
+    say = (lambda _m: None) if args.quiet else (lambda m: print(f"[refine] {m}", file=sys.stderr))
+    out_path = _io.check_output(args.out, "--out")
+    report_path = None if args.report is None else _io.check_output(args.report, "--report", (".png",))
+    _io.check_input(args.rig, "--rig")
+    rig = calib.Rig.load(args.rig)
+    if rig.n_cameras != 2:
+        raise ValueError(f"--rig {args.rig}: a stereo rig (2 cameras) is needed, got {rig.n_cameras}")
+    obs = read_tracks(args.tracks)
+    say(
+        f"{len(obs.frame)} observations of {len(np.unique(obs.track))} tracks over {int(obs.frame.max()) + 1} frames"
+    )
+    opts = calib.SceneOptions(robust=not args.no_robust, progress=say)
+    free = ... if args.free is None else tuple(args.free)
+    res = calib.refine_from_scene(rig, obs, opts, free=free, priors=parse_priors(args.prior))
+    if not res.success:
+        raise ValueError(f"the solver did not converge ({res.result}); nothing written")
+    start = rig if isinstance(rig, calib.StereoRig) else rig.pair(0, 1)
+    rows = before_after(start, res)
+    outputs = _io.Outputs()
+    outputs.add_json(out_path, dict(rig=res.rig.to_dict(), result=res.to_dict()))
+    if report_path is not None:
+        outputs.add_file(report_path, lambda tmp: plot_report(tmp, rows, res))
+    outputs.commit()
+    if not args.quiet:
+        print(table_text(rows))
+        print(f"rms {res.rms:.3f} px, sigma {res.sigma_px:.3f} px, {int((~res.inliers).sum())} rejected")
+        for w in res.warnings:
+            print(f"warning: {w}")
+    return 0
