@@ -68,24 +68,28 @@ def speed_row(n_frames, n_tracks):
 def recovery_rows(n_frames, n_tracks, seeds=SEEDS, log=print):
     truth, start = truth_and_start()
     z = {k: [] for k in ("left_d", "right_d", "ratio", "left_normal", "right_normal")}
+    held = dict.fromkeys(z, 0)  # seeds whose verdict was not "determined" (no std, no z)
+    nan = float("nan")
     for seed in seeds:
         res = calib.refine_from_scene(start, _tracks(truth, n_frames, n_tracks, seed).observations)
         for c, name in enumerate(("left", "right")):
             d_true = float(truth.cameras[c].port.distance)
-            z[f"{name}_d"].append(
-                (float(res.cameras[name].port.distance) - d_true) / res.std[f"{name}_distance"]
-            )
+            sd = res.std.get(f"{name}_distance", nan)
+            z[f"{name}_d"].append((float(res.cameras[name].port.distance) - d_true) / sd)
             n, n0 = np.asarray(res.cameras[name].port.normal), np.asarray(truth.cameras[c].port.normal)
             ang = np.degrees(np.arccos(np.clip(n @ n0, -1.0, 1.0)))
-            z[f"{name}_normal"].append(ang / res.normal_std_deg[name])
-        z["ratio"].append((float(res.cameras["left"].port.ratio) - SEA) / res.std["ratio"])
+            z[f"{name}_normal"].append(ang / res.normal_std_deg.get(name, nan))
+        z["ratio"].append((float(res.cameras["left"].port.ratio) - SEA) / res.std.get("ratio", nan))
+        for k, v in z.items():
+            held[k] += int(not np.isfinite(v[-1]))
         log(f"scene recovery seed {seed}: " + ", ".join(f"{k} {v[-1]:+.2f}" for k, v in z.items()))
     rows = []
     for k, v in z.items():
         v = np.asarray(v)
+        v = v[np.isfinite(v)]
         rows.append(
             dict(
-                parameter=k, frames=n_frames, tracks=n_tracks, seeds=len(v),
+                parameter=k, frames=n_frames, tracks=n_tracks, seeds=len(seeds), not_determined=held[k],
                 rms_z=float(np.sqrt(np.mean(v**2))), mean_z=float(v.mean()),
                 mean_z_se=float(v.std(ddof=1) / np.sqrt(len(v))), max_abs_z=float(np.abs(v).max()),
             )

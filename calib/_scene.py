@@ -47,6 +47,9 @@ HUBER_K = 2.0  # Huber's threshold in sigmas for the robust rounds
 MAX_ROUNDS = 3
 OUTLIER_WARN_SHARE = 0.10
 PRIOR_BUCKET = 8
+# The order in which groups the sequence does not determine are held (one kind per refit): a slab's thickness
+# and d trade against each other first; the ratio and the normals are refitted with them held.
+HOLD_ORDER = ("thickness", "distance", "ratio", "normal")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -366,7 +369,7 @@ def refine_from_scene(rig, observations, options=None, *, free=..., priors=None)
             **rows,
         )
 
-    def mask(groups, ratio):
+    def mask(groups, ratio, rig=True):
         m_ports = []
         for c in (0, 1):
             g = groups[c]
@@ -376,7 +379,7 @@ def refine_from_scene(rig, observations, options=None, *, free=..., priors=None)
                     np.full(2, "normal" in g), np.array("distance" in g), np.array(ratio and c == 0), lt
                 )
             )
-        rig_m = np.array([flags["rig"]] * 5 + [flags["baseline"]])
+        rig_m = np.array([flags["rig"]] * 5 + [flags["baseline"]]) & rig
         pose_m = np.zeros((packed.V_pad, 6), bool)
         pose_m[1:V] = True
         pt_m = np.zeros((packed.P_pad, 3), bool)
@@ -394,11 +397,24 @@ def refine_from_scene(rig, observations, options=None, *, free=..., priors=None)
     # them), so a gross outlier never pulls a track's point far and no track is lost before the end
     unit = data([w.astype(float) for w in real], 1.0)
     sigma = 1.0
+    # settle the poses and points on the start rig first (its ports held): freed together from the start's
+    # rough poses, d absorbed their errors and ran to its bound in some sequences (a wrong basin)
+    no_ports = {0: set(), 1: set()}
+    norms = _norms(current, unit)
+    s0 = _robust_sigma(norms, real)
+    w_start = [_huber(n, s0) * m for n, m in zip(norms, real, strict=True)]
+    fit = solve(_args(current, mask(no_ports, False, rig=False), data(w_start, 1.0)), (tol.rtol, tol.atol))
+    total_steps += fit.steps
+    current = fit.params
+    say(f"start: poses and points settled on the start rig ({fit.steps} LM steps)")
     for rounds in range(1, (opt.max_rounds if opt.robust else 0) + 1):  # noqa: B007
         norms = _norms(current, unit)
         sigma = _robust_sigma(norms, real)
         weights = [_huber(n, sigma) * m for n, m in zip(norms, real, strict=True)]
-        fit = solve(_args(current, mask(groups, ratio_free), data(weights, sigma)), (tol.rtol, tol.atol))
+        # round 1 from the start's water: the ratio freed with the ports at once traded against d, which
+        # then ran to its bound in some sequences (d -> 0 with r 1.318 against 1.342, 10 % more cost)
+        r_free = ratio_free and rounds > 1
+        fit = solve(_args(current, mask(groups, r_free), data(weights, sigma)), (tol.rtol, tol.atol))
         total_steps += fit.steps
         current = fit.params
         say(f"round {rounds}: {fit.steps} LM steps (Huber, sigma {sigma:.3f} px)")
@@ -414,7 +430,7 @@ def refine_from_scene(rig, observations, options=None, *, free=..., priors=None)
         inlier = real
     # the final plain fit over the inliers (weights 0/1) gives sigma, covariance and verdicts
     weights = [m.astype(float) for m in inlier]
-    for _ in range(2):
+    for _ in range(len(HOLD_ORDER) + 1):
         d = data(weights, sigma)
         args = _args(current, mask(groups, ratio_free), d)
         fit = solve(args, (tol.rtol, tol.atol))
@@ -425,6 +441,9 @@ def refine_from_scene(rig, observations, options=None, *, free=..., priors=None)
         und = _undetermined(unc[0], current, groups, ratio_free, n_layers)
         if not und or not opt.hold_undetermined:
             break
+        # hold the least determined kind first (a null direction of d also makes the normal's std inf)
+        first = min(HOLD_ORDER.index(g.rstrip("0123456789")) for _, g in und)
+        und = [(c, g) for c, g in und if HOLD_ORDER.index(g.rstrip("0123456789")) == first]
         for c, g in und:
             std = (
                 unc[0].normal_deg.get(NAMES[c], np.inf)
