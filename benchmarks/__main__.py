@@ -293,6 +293,15 @@ def _sections(args):
             "benchmarks/advise_bench.py's docstring; the page docs/do_i_need_the_refractive_model.md. Target "
             "(issue 24): warm_s <= 5 s on a stereo rig, the fits included.",
         ),
+        (
+            "benchmarks.scene_bench",
+            "run_scene_bench",
+            "scene",
+            "Calibration from the scene itself: a stereo rig refined over its own tracks (no board)",
+            "benchmarks/scene_bench.py's docstring defines the rows (issue 20): speed rows cold and warm, LM steps "
+            "and seconds per step against frames x tracks (target: 30 x 1,500 in <= 20 s on 2 cores); recovery "
+            "rows: z = error / the fit's own std over 20 registered seeds, from the housing's nominal specs.",
+        ),
         ("benchmarks.plots", "run_plots", "plots", "Pictures", ""),
     ):
         try:

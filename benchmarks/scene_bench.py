@@ -97,7 +97,8 @@ def recovery_rows(n_frames, n_tracks, seeds=SEEDS, log=print):
     return rows
 
 
-def run_scene_bench(quick=False, log=print):
+def run_scene_bench(out=None, quick=False, log=print):
+    del out  # (the section writes no files)
     sizes = ((10, 300), (30, 300)) if quick else ((10, 1500), (30, 1500), (100, 1500))
     rows = []
     for n_frames, n_tracks in sizes:

@@ -140,6 +140,14 @@ def test_refine_says_what_the_sequence_does_not_determine(truth_rig):
         assert any(w.startswith(f"{name} distance: the sequence does not determine it") for w in res.warnings)
     assert res.verdicts["water"]["ratio"].kind == "determined"
     assert "not determined" in res.verdict_table()
+    # a prior from the board calibration (Gaussian terms) determines what the sequence does not
+    sd = 0.002
+    priors = {name: {"distance": (TRUTH_D[c], sd)} for c, name in enumerate(("left", "right"))}
+    res = calib.refine_from_scene(start, tracks.observations, priors=priors)
+    for c, name in enumerate(("left", "right")):
+        assert res.verdicts[name]["distance"].kind == "determined"
+        assert res.std[f"{name}_distance"] <= sd
+        assert abs(float(res.cameras[name].port.distance) - TRUTH_D[c]) < SCENE_RECOVERY_SIGMAS * sd
 
 
 def test_point_schur_step_equals_the_dense_damped_solve():
