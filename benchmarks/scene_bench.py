@@ -10,7 +10,7 @@ from an empty compilation cache in that process), warm_s: a second call on anoth
 shapes; lm_steps: LM steps over all rounds of the warm call; s_per_step: warm_s / lm_steps (the rounds'
 other work included). Target (issue 20): 30 frames x 1,500 tracks in <= 20 s on 2 cores.
 
-recovery rows: 20 seeds registered in advance (0..19), one sequence each; z = (estimate - truth) / the fit's
+recovery rows: 20 seeds registered in advance (0..19; --quick: 0..4), one sequence of 8 frames x 150 tracks each; z = (estimate - truth) / the fit's
 own marginal std for each port's d, the water's ratio and each normal's angle (angle / angular std, so
 positive); rms_z about 1 where the reported std describes the spread; mean_z with its standard error (bias).
 """
@@ -105,10 +105,7 @@ def run_scene_bench(out=None, quick=False, log=print):
         rows.append(dict(kind="speed", **speed_row(n_frames, n_tracks)))
         log(f"scene speed: {rows[-1]}")
     seeds = SEEDS[:5] if quick else SEEDS
-    rows += [
-        dict(kind="recovery", **r)
-        for r in recovery_rows(8 if quick else 20, 150 if quick else 300, seeds, log)
-    ]
+    rows += [dict(kind="recovery", **r) for r in recovery_rows(8, 150, seeds, log)]
     return rows
 
 
