@@ -23,6 +23,7 @@ from ._scene import SceneOptions as SceneOptions
 from ._scene import SceneResult as SceneResult
 from ._scene import refine_from_scene as refine_from_scene
 from ._scene_obs import SceneObservations as SceneObservations
+from ._scene_tracks import scene_tracks as scene_tracks
 from ._serial import camera_from_dict as camera_from_dict
 from ._serial import camera_to_dict as camera_to_dict
 from ._serial import jsonable as jsonable

@@ -7,6 +7,9 @@ Inputs:
   --tracks FILE   the tracks: CSV with the header frame,camera,track,u,v (camera 0 left, 1 right; one row per
                   observation; pixels with the centre of the top-left pixel at (0, 0)), or JSON {"frame": [..],
                   "camera": [..], "track": [..], "pixels": [[u, v], ..]}
+  or --left GLOB --right GLOB  the synchronised images (frames in sorted file-name order, as many on each
+                  side): tracks built by `calib.scene_tracks` (stereo matches, flow between frames, the exact
+                  geometry's test); --tracks-out FILE.csv keeps them
 Options: --free GROUP (repeatable; default normal, distance, ratio): normal, distance, thickness<i>,
 left:<group>, right:<group>, ratio (the water's), rig (relative rotation and baseline direction), baseline;
 --prior CAMERA.GROUP=MEAN:SD (left/right; distance [m], ratio, thickness<i> [m]) Gaussian terms from the board
@@ -37,7 +40,10 @@ def add_parser(subparsers):
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--rig", type=Path, required=True, help="start stereo rig JSON")
-    p.add_argument("--tracks", type=Path, required=True, help="tracks CSV or JSON (see above)")
+    p.add_argument("--tracks", type=Path, help="tracks CSV or JSON (see above)")
+    p.add_argument("--left", help="left images, a glob pattern (quote it), e.g. 'L/*.png'")
+    p.add_argument("--right", help="right images, a glob pattern")
+    p.add_argument("--tracks-out", type=Path, help="with --left/--right: write the tracks (CSV)")
     p.add_argument("--free", action="append", default=None, metavar="GROUP", help="a group to estimate")
     p.add_argument(
         "--prior", action="append", default=[], metavar="CAMERA.GROUP=MEAN:SD", help="a Gaussian prior"
@@ -164,6 +170,26 @@ def plot_report(path, rows, res):
     plt.close(fig)
 
 
+def _image_tracks(rig, args, say):
+    import glob
+
+    from flatport import calib, opencv_adapter
+
+    if args.left is None or args.right is None:
+        raise ValueError("give both --left GLOB and --right GLOB")
+    files = [sorted(glob.glob(pattern)) for pattern in (args.left, args.right)]
+    for option, pattern, found in (("--left", args.left, files[0]), ("--right", args.right, files[1])):
+        if not found:
+            raise ValueError(f"{option} {pattern!r}: no file matches")
+    if len(files[0]) != len(files[1]):
+        raise ValueError(
+            f"--left has {len(files[0])} images but --right {len(files[1])}; give one pair per frame"
+        )
+    images = [[opencv_adapter.read_image_gray(f) for f in side] for side in files]
+    stereo = rig if isinstance(rig, calib.StereoRig) else rig.pair(0, 1)
+    return calib.scene_tracks(stereo, images[0], images[1], progress=say)
+
+
 def run(args):
     from flatport import calib
 
@@ -174,7 +200,15 @@ def run(args):
     rig = calib.Rig.load(args.rig)
     if rig.n_cameras != 2:
         raise ValueError(f"--rig {args.rig}: a stereo rig (2 cameras) is needed, got {rig.n_cameras}")
-    obs = read_tracks(args.tracks)
+    tracks_out = (
+        None if args.tracks_out is None else _io.check_output(args.tracks_out, "--tracks-out", (".csv",))
+    )
+    if (args.tracks is None) == (args.left is None and args.right is None):
+        raise ValueError("give --tracks FILE or --left GLOB --right GLOB")
+    if args.tracks is not None:
+        obs = read_tracks(args.tracks)
+    else:
+        obs = _image_tracks(rig, args, say)
     say(
         f"{len(obs.frame)} observations of {len(np.unique(obs.track))} tracks over {int(obs.frame.max()) + 1} frames"
     )
@@ -187,6 +221,8 @@ def run(args):
     rows = before_after(start, res)
     outputs = _io.Outputs()
     outputs.add_json(out_path, dict(rig=res.rig.to_dict(), result=res.to_dict()))
+    if tracks_out is not None and args.tracks is None:
+        outputs.add_file(tracks_out, lambda tmp: write_tracks_csv(tmp, obs))
     if report_path is not None:
         outputs.add_file(report_path, lambda tmp: plot_report(tmp, rows, res))
     outputs.commit()

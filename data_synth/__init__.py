@@ -18,6 +18,8 @@ from .lab_rig import LabRig as LabRig
 from .lab_rig import lab_rig_scene as lab_rig_scene
 from .moving_rig import MovingRigTracks as MovingRigTracks
 from .moving_rig import moving_rig_tracks as moving_rig_tracks
+from .moving_rig import render_moving_rig as render_moving_rig
+from .moving_rig import scene_in_frame as scene_in_frame
 from .peers import calibmar_flat_scene as calibmar_flat_scene
 from .peers import tank_two_plane_scene as tank_two_plane_scene
 from .render import Optics as Optics

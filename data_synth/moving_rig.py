@@ -19,7 +19,7 @@ from flatport.calib import SceneObservations, StereoRig
 from .rig import _image_size
 from .views import _project, _rotation_from_rvec, in_image
 
-__all__ = ["MovingRigTracks", "moving_rig_tracks"]
+__all__ = ["MovingRigTracks", "moving_rig_tracks", "render_moving_rig", "scene_in_frame"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,3 +156,53 @@ def moving_rig_tracks(
     noisy[outliers] += (mag[:, None] * np.stack([np.cos(ang), np.sin(ang)], -1))[outliers]
     obs = SceneObservations(frame, camera, track, noisy)
     return MovingRigTracks(rig, poses, world, obs, true_px, outliers, float(noise_px))
+
+
+def scene_in_frame(scene, pose):
+    """A `TexturedScene` given in the world, expressed in the rig's reference (left camera) frame of a frame
+    with ref_from_world pose (rvec, t) (6,): its planes and ellipsoids moved, its solid texture turned with
+    them (so the same surface point keeps its grey level). Height fields are not moved (ValueError)."""
+    import jax.numpy as jnp
+
+    from .scenes import Ellipsoid, Plane, TexturedScene
+
+    R = _rotation_from_rvec(np.asarray(pose[:3], np.float64))
+    t = np.asarray(pose[3:], np.float64)
+    surfaces = []
+    for s in scene.surfaces:
+        if isinstance(s, Plane):
+            n = R @ np.asarray(s.normal)
+            surfaces.append(Plane(jnp.asarray(n), jnp.asarray(float(s.offset) + n @ t)))
+        elif isinstance(s, Ellipsoid):
+            surfaces.append(
+                Ellipsoid(jnp.asarray(R @ np.asarray(s.centre) + t), jnp.asarray(R @ np.asarray(s.rotation)),
+                          s.semi_axes)
+            )  # fmt: skip
+        else:
+            raise ValueError(f"scene_in_frame moves planes and ellipsoids only, got a {type(s).__name__}")
+    tex = scene.texture
+    rot = (
+        np.asarray(tex.rotations) @ R.T
+    )  # (O, 3, 3): q = x_world rot_o^T / cell + off, x_world = R^T (x - t)
+    off = np.asarray(tex.offsets) - np.einsum("oij,j->oi", rot, t) / np.asarray(tex.cells)[:, None]
+    texture = type(tex)(
+        tex.lattices, jnp.asarray(rot), jnp.asarray(off), tex.cells, tex.weights, tex.contrast
+    )
+    return TexturedScene(tuple(surfaces), texture, scene.water_grey)
+
+
+def render_moving_rig(rig, scene, poses, optics=None, *, supersample=2):
+    """Render a world `scene` (a `TexturedScene` of planes / ellipsoids) from a moving rig: one
+    `scenes.StereoPair` per ref_from_world pose (V, 6), each with its exact depth maps. optics: a
+    `render.Optics` (its noise seed advanced per frame)."""
+    import dataclasses as dc
+
+    from .render import Optics
+    from .scenes import render_stereo_pair
+
+    base = Optics() if optics is None else optics
+    out = []
+    for v, pose in enumerate(np.asarray(poses, np.float64)):
+        opt = dc.replace(base, seed=(base.seed, v) if not isinstance(base.seed, tuple) else (*base.seed, v))
+        out.append(render_stereo_pair(rig, scene_in_frame(scene, pose), opt, supersample=supersample))
+    return out

@@ -557,6 +557,20 @@ def detect_features(gray_image, method="sift", max_features=4000):
     return np.array([k.pt for k in kps], np.float64).reshape(-1, 2), np.asarray(desc)
 
 
+def optical_flow(gray_from, gray_to, points, window_px=21, levels=3):
+    """Pyramidal Lucas-Kanade flow of points (N, 2) [px] from one grey image to the next: (points (N, 2) in
+    `gray_to`, found (N,) bool)."""
+    pts = np.ascontiguousarray(np.asarray(points, np.float32).reshape(-1, 1, 2))
+    if len(pts) == 0:
+        return np.zeros((0, 2)), np.zeros(0, bool)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+    out, status, _ = cv2.calcOpticalFlowPyrLK(
+        _gray(gray_from), _gray(gray_to), pts, None, winSize=(int(window_px), int(window_px)),
+        maxLevel=int(levels), criteria=criteria,
+    )  # fmt: skip
+    return np.asarray(out, np.float64).reshape(-1, 2), np.asarray(status).reshape(-1).astype(bool)
+
+
 def match_knn(descriptors_query, descriptors_train, k=2):
     """Brute-force k nearest neighbours (L2 for float descriptors, Hamming for uint8): (indices (N, k) into
     the train set, distances (N, k)); rows with fewer than k neighbours padded with -1 and inf."""

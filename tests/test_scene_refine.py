@@ -120,6 +120,17 @@ def test_cli_refine_writes_the_refined_rig_and_a_report(sequence, tmp_path, caps
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "header frame,camera,track,u,v" in err
     assert not (tmp_path / "never.json").exists()
+    images = [
+        "refine",
+        "--rig",
+        str(tmp_path / "start.json"),
+        "--left",
+        str(tmp_path / "L*.png"),
+        "--right",
+        "R",
+    ]
+    assert main([*images, "--out", str(tmp_path / "never.json")]) == 1
+    assert "no file matches" in capsys.readouterr().err
 
 
 def test_refine_says_what_the_sequence_does_not_determine(truth_rig):

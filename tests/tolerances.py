@@ -254,9 +254,11 @@ BOUND_SPREAD_TOL = 0.3
 # (one ulp of one pixel coordinate of four); 8 ulps of margin.
 RIG_DOC_PIXEL_REL = 8 * EPS
 # --- test_scene_refine.py (issue 20): the refractive bundle adjustment over a stereo rig's own video.
-# Recovery of d, the normals and the water's ratio from a start 10 % / fresh water off, in units of the fit's
-# own marginal std (8 frames x 150 tracks, 0.3 px, one seed): measured 1.1 sigma (left d), 1.0 (right d),
-# 0.3 (ratio); 3 sigma is "within a few sigma" (a 1 % chance per parameter for a correct std).
+# Recovery of d, the normals and the water's ratio from the housing's nominal specs (normals along the axes
+# against 3/2 deg, d +10 mm, r 1.333 against 1.342), in units of the fit's own marginal std (8 frames x 150
+# tracks, 0.3 px): over the 20 registered seeds of benchmarks/scene_bench.py rms z 0.85 / 0.82 (d), 0.89 (r),
+# 1.09 / 1.11 (normal angle / angular std), largest |z| 2.0 (r) and 2.4 (an angle); 3 sigma is "within a few
+# sigma" (a 0.3 % chance per Gaussian parameter, ~1 % for an angle, for a correct std).
 SCENE_RECOVERY_SIGMAS = 3.0
 # The point-Schur step against numpy's dense solve of the damped normal equations, relative to the step's
 # largest entry: the same linear system in another order of operations (a few hundred eps for a
@@ -266,3 +268,9 @@ SCENE_SCHUR_REL = 1e-10
 # whose rebuilt ports renormalise their normals: an ulp at the start): the same LM to its stopping test, rtol
 # 1e-8 on each parameter step, so the estimates agree to ~1e-8 relative; 1e-6 leaves 100x.
 SCENE_CLI_REL = 1e-6
+# test_scene_tracks.py (slow): a track's left observations in 3 rendered frames (384 x 288, 1 grey level of noise,
+# a textured plane at 1.8 m) against the exact surface points they see, in the world: the spread of one track's
+# points. Measured at 512 x 384, 4000 features: median 0.23 mm, 99th percentile 2.5 mm, 1 of 1870 tracks
+# above 1 cm (a wrong link). Bars: 99th percentile below 6 mm, at most 1 % of the tracks above 1 cm.
+SCENE_TRACK_P99_M = 6e-3
+SCENE_TRACK_BAD_SHARE = 0.01
