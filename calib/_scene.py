@@ -567,7 +567,6 @@ def _uncertainty(fit, args, sigma, prior_count):
     S, free_a = reduced_information(fit, args)
     data = args.data
     n_obs = int(2 * sum((w > 0).sum() for w in data.weights))
-    n_pts = int(np.count_nonzero(np.asarray(args.free.points).any(axis=1)))
     # points without inlier rays are free but unobserved: not counted
     obs_points = set()
     for w, p in zip(data.weights, data.point, strict=True):

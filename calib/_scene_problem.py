@@ -30,7 +30,7 @@ from jax.flatten_util import ravel_pytree
 
 import flatport
 
-from ._params import PortParams, distance_from_chart
+from ._params import distance_from_chart
 from ._residuals import view_residuals
 from ._scene_schur import PointSchur, normal_system, reduce_points, scene_basis
 from ._solve import CALIB_COMPILER_OPTIONS, GROW_RATIO, MAX_STEPS
@@ -252,7 +252,3 @@ def reduced_information(fit, args):
     dx2 = np.repeat(dead[:, None], 3, axis=1)
     S = _reduced_information(fit.compressed, args.frame, args.point, G, V, P, held_g, held_p, dx2)
     return np.asarray(S), free[: G + 6 * V]
-
-
-def port_params(port):
-    return PortParams.from_port(port)
