@@ -1,0 +1,216 @@
+"""calib.refine_from_scene: the refractive bundle adjustment of a stereo rig over its own video (issue 20).
+
+One small synthetic sequence (data_synth.moving_rig_tracks: 8 frames, 150 tracks, 0.3 px noise, 1 % gross
+outliers) of a rig whose ports are tilted 3 and 2 degrees, in sea water (1.342), refined from what a user
+knows without a board: the housing's nominal specs (normals along the optical axes, d 10 mm too far, fresh
+water 1.333). A second sequence, a far scene passed along the axis, has the same padded shapes (8 frames, 192
+points, 768 observations per camera), so both share one compilation of the solver.
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import pytest
+
+import flatport
+from flatport import calib
+from flatport import data_synth as ds
+from flatport.calib._scene_schur import PointSchur
+
+from .tolerances import SCENE_CLI_REL, SCENE_RECOVERY_SIGMAS, SCENE_SCHUR_REL
+
+SEA = 1.342
+
+
+def _with_ports(rig, normals, distances_m, ratio):
+    cams = [
+        flatport.RefractiveCamera(c.K, c.dist, flatport.FlatPort(n, d, ratio))
+        for c, n, d in zip(rig.cameras, normals, distances_m, strict=True)
+    ]
+    return calib.StereoRig(cams[0], cams[1], rig.R, rig.t, rig.image_size)
+
+
+TRUTH_NORMALS = (ds.tilted_normal(3.0, 30.0), ds.tilted_normal(2.0, 200.0))
+TRUTH_D = (0.050, 0.047)
+AXIS = ((0.0, 0.0, 1.0),) * 2
+NOMINAL_D = tuple(d + 0.010 for d in TRUTH_D)
+
+
+@pytest.fixture(scope="module")
+def truth_rig():
+    return _with_ports(ds.stereo_rig(), TRUTH_NORMALS, TRUTH_D, SEA)
+
+
+@pytest.fixture(scope="module")
+def nominal_rig(truth_rig):
+    return _with_ports(truth_rig, AXIS, NOMINAL_D, 1.333)
+
+
+@pytest.fixture(scope="module")
+def sequence(truth_rig, nominal_rig):
+    tracks = ds.moving_rig_tracks(truth_rig, 8, 150, seed=0, noise_px=0.3, outlier_fraction=0.01)
+    return tracks, nominal_rig, calib.refine_from_scene(nominal_rig, tracks.observations)
+
+
+def test_refine_recovers_the_truth_within_its_sigma(sequence):
+    tracks, start, res = sequence
+    assert res.success
+    truth = tracks.rig
+    for c, name in enumerate(("left", "right")):
+        d_true = float(truth.cameras[c].port.distance)
+        d0 = float(start.cameras[c].port.distance)
+        d = float(res.cameras[name].port.distance)
+        assert abs(d - d_true) < SCENE_RECOVERY_SIGMAS * res.std[f"{name}_distance"]
+        assert abs(d - d_true) < 0.3 * abs(d0 - d_true)  # the sequence moved it most of the way
+        n_true, n = np.asarray(truth.cameras[c].port.normal), np.asarray(res.cameras[name].port.normal)
+        angle = np.degrees(np.arccos(np.clip(n @ n_true / np.linalg.norm(n) / np.linalg.norm(n_true), -1, 1)))
+        assert angle < SCENE_RECOVERY_SIGMAS * res.normal_std_deg[name]
+    r = float(res.cameras["left"].port.ratio)
+    assert float(res.cameras["right"].port.ratio) == r  # one water
+    assert abs(r - SEA) < SCENE_RECOVERY_SIGMAS * res.std["ratio"]
+    assert res.std["ratio"] < abs(SEA - 1.333)  # the sequence tells fresh from sea water
+    # the gross outliers are the ones rejected, and sigma estimates the noise
+    assert res.inliers[tracks.outliers].sum() == 0
+    assert (~res.inliers[~tracks.outliers]).mean() < 0.01
+    assert 0.8 * tracks.noise_px < res.sigma_px < 1.2 * tracks.noise_px
+
+
+def test_refine_reports_verdicts_and_a_rig_document(sequence, tmp_path):
+    _, start, res = sequence
+    assert {v.kind for vs in res.verdicts.values() for v in vs.values()} == {"determined"}
+    assert res.verdicts["water"]["ratio"].std == res.std["ratio"]
+    assert "water ratio" in res.verdict_table()
+    doc = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    back = calib.Rig.from_dict(doc["rig"])
+    np.testing.assert_array_equal(back.t, res.rig.t)
+    assert float(back.right.port.distance) == float(res.rig.right.port.distance)
+    assert doc["n_outliers"] == int((~res.inliers).sum())
+    res.rig.save(tmp_path / "refined.json")
+    assert calib.StereoRig.load(tmp_path / "refined.json").baseline == pytest.approx(
+        start.baseline, rel=1e-12
+    )
+
+
+def test_cli_refine_writes_the_refined_rig_and_a_report(sequence, tmp_path, capsys):
+    """`flatport refine` on the same tracks (CSV) and start (JSON): the same refinement, the table printed."""
+    from flatport.cli.main import main
+    from flatport.cli.refine import write_tracks_csv
+
+    tracks, start, res = sequence
+    start.save(tmp_path / "start.json")
+    write_tracks_csv(tmp_path / "tracks.csv", tracks.observations)
+    out, png = tmp_path / "refined.json", tmp_path / "report.png"
+    argv = ["refine", "--rig", str(tmp_path / "start.json"), "--tracks", str(tmp_path / "tracks.csv")]
+    assert main([*argv, "--out", str(out), "--report", str(png), "--quiet"]) == 0
+    doc = json.loads(out.read_text())
+    rig = calib.Rig.from_dict(doc["rig"])
+    for c, name in enumerate(("left", "right")):
+        want = float(res.cameras[name].port.distance)
+        assert float(rig.cameras[c].port.distance) == pytest.approx(want, rel=SCENE_CLI_REL)
+    assert doc["result"]["verdicts"]["water"]["ratio"]["verdict"] == "determined"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a bad tracks file: one line on stderr, exit 1, nothing written
+    (tmp_path / "bad.csv").write_text("frame,camera,track,u\n0,0,1,2\n")
+    capsys.readouterr()
+    bad = ["refine", "--rig", str(tmp_path / "start.json"), "--tracks", str(tmp_path / "bad.csv")]
+    assert main([*bad, "--out", str(tmp_path / "never.json")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "header frame,camera,track,u,v" in err
+    assert not (tmp_path / "never.json").exists()
+    images = [
+        "refine",
+        "--rig",
+        str(tmp_path / "start.json"),
+        "--left",
+        str(tmp_path / "L*.png"),
+        "--right",
+        "R",
+    ]
+    assert main([*images, "--out", str(tmp_path / "never.json")]) == 1
+    assert "no file matches" in capsys.readouterr().err
+
+
+def test_refine_says_what_the_sequence_does_not_determine(truth_rig):
+    """A far scene (15-20 m) passed straight along the axis: the ports' distances barely move a pixel, so
+    the verdict says d is not determined and holds it at the start; the normals and the water still are.
+    (Started from the true normals: at 17 m a 3 degree error bends the rays more than the stereo parallax,
+    and no start triangulation exists.)"""
+    tracks = ds.moving_rig_tracks(
+        truth_rig, 5, 140, seed=1, noise_px=0.3, depth=(15.0, 20.0), sweep_m=0.0, advance_m=0.6, turn_deg=0.0
+    )
+    start = _with_ports(truth_rig, TRUTH_NORMALS, NOMINAL_D, 1.333)
+    res = calib.refine_from_scene(start, tracks.observations)
+    for c, name in enumerate(("left", "right")):
+        v = res.verdicts[name]["distance"]
+        assert v.kind == "not_determined"
+        assert v.value == NOMINAL_D[c] == float(res.cameras[name].port.distance)
+        assert res.verdicts[name]["normal"].kind == "determined"
+        assert any(w.startswith(f"{name} distance: the sequence does not determine it") for w in res.warnings)
+    assert res.verdicts["water"]["ratio"].kind == "determined"
+    assert "not determined" in res.verdict_table()
+    # a prior from the board calibration (Gaussian terms) determines what the sequence does not
+    sd = 0.002
+    priors = {name: {"distance": (TRUTH_D[c], sd)} for c, name in enumerate(("left", "right"))}
+    res = calib.refine_from_scene(start, tracks.observations, priors=priors)
+    for c, name in enumerate(("left", "right")):
+        assert res.verdicts[name]["distance"].kind == "determined"
+        assert res.std[f"{name}_distance"] <= sd
+        assert abs(float(res.cameras[name].port.distance) - TRUTH_D[c]) < SCENE_RECOVERY_SIGMAS * sd
+
+
+def test_point_schur_step_equals_the_dense_damped_solve():
+    """The reduced-system step against numpy's solve of (J^T J + D^2) x = J^T r + D z, on a random
+    Jacobian with the bundle adjustment's structure (each row: shared columns, its frame's, its point's)."""
+    rng = np.random.default_rng(3)
+    G, V, P, n_obs = 4, 3, 5, 40
+    frame, point = rng.integers(0, V, n_obs), rng.integers(0, P, n_obs)
+    n = G + 6 * V + 3 * P
+    J = np.zeros((n_obs, n))
+    J[:, :G] = rng.normal(size=(n_obs, G))
+    for i in range(n_obs):
+        J[i, G + 6 * frame[i] : G + 6 * frame[i] + 6] = rng.normal(size=6)
+        J[i, G + 6 * V + 3 * point[i] : G + 6 * V + 3 * point[i] + 3] = rng.normal(size=3)
+    J[:, G] = 0.0  # a held column: the damping keeps the step defined
+    D = np.sqrt(0.3) * np.ones(n)
+    r, z = rng.normal(size=n_obs), rng.normal(size=n)
+
+    @jax.jit
+    def step(J, D, r, z, frame, point):
+        op = lx.FunctionLinearOperator(lambda y: (J @ y, D * y), jax.ShapeDtypeStruct((n,), jnp.float64))
+        solver = PointSchur(frame, point, G, V, P)
+        x, result, _ = solver.compute(solver.init(op, {}), (r, z), {})
+        return x, result == lx.RESULTS.successful
+
+    x, ok = step(*(jnp.asarray(a) for a in (J, D, r, z, frame, point)))
+    assert bool(ok)
+    want = np.linalg.solve(J.T @ J + np.diag(D**2), J.T @ r + D * z)
+    np.testing.assert_allclose(np.asarray(x), want, rtol=0, atol=SCENE_SCHUR_REL * np.abs(want).max())
+
+
+@pytest.mark.parametrize(
+    ("obs", "message"),
+    [
+        (calib.SceneObservations([0, 0], [0, 1], [5, 5], np.zeros((3, 2))), "frame must be"),
+        (calib.SceneObservations([0, 0, 0], [0, 2, 1], [5, 5, 6], np.zeros((3, 2))), "cameras 0"),
+        (calib.SceneObservations([0, 0, 0], [0, 1, 0], [5, 5, 6], np.zeros((3, 2))), "seen once"),
+        (calib.SceneObservations([0, 0], [0, 0], [5, 5], np.zeros((2, 2))), "twice in one image"),
+        (calib.SceneObservations([0, 0], [0, 1], [5, 5], np.full((2, 2), np.nan)), "non-finite"),
+    ],
+)
+def test_refine_rejects_bad_observations(obs, message):
+    with pytest.raises(ValueError, match=message):
+        calib.refine_from_scene(ds.stereo_rig(), obs)
+
+
+def test_refine_rejects_unknown_groups():
+    rig = ds.stereo_rig()
+    obs = calib.SceneObservations(
+        np.zeros(12, int), np.tile([0, 1], 6), np.repeat(np.arange(6), 2), np.ones((12, 2))
+    )
+    with pytest.raises(ValueError, match="unknown group 'focal'"):
+        calib.refine_from_scene(rig, obs, free=("focal",))
+    with pytest.raises(ValueError, match="names camera 'middle'"):
+        calib.refine_from_scene(rig, obs, free=("middle:distance",))
