@@ -20,6 +20,7 @@ nav:
       - Dense depth: workflows/dense.md
       - Rig with port groups: workflows/rig.md
       - Conversion between tools: workflows/conversion.md
+      - Advice and measuring: workflows/advise_measure.md
   - API reference:
       - flatport (the core): reference/flatport.md
       - flatport.calib: reference/calib.md
