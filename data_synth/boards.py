@@ -28,6 +28,7 @@ import dataclasses
 import numpy as np
 
 import flatport
+from flatport._typing import Float
 
 __all__ = ["BoardSpec", "CharucoBoard", "charuco_board", "checkerboard_points"]
 
@@ -35,7 +36,7 @@ _KINDS = ("checkerboard", "charuco", "acircles")
 ACIRCLES_DIAMETER = 0.7  # default circle diameter, in squares
 
 
-def checkerboard_points(cols=9, rows=6, square=0.03):
+def checkerboard_points(cols: int = 9, rows: int = 6, square: float = 0.03) -> Float[np.ndarray, "M 3"]:
     """(cols * rows, 3) inner corners in the board frame [m], row by row (x fastest), z = 0."""
     cols, rows = _check_count("cols", cols, 2), _check_count("rows", rows, 2)
     square = _check_length("square", square)
@@ -102,7 +103,7 @@ class BoardSpec:
             return (self.cols, self.rows)
         return (self.cols - 1, self.rows - 1)
 
-    def object_points(self):
+    def object_points(self) -> Float[np.ndarray, "M 3"]:
         """(M, 3) corner points in the board frame [m] (checkerboard order, or ChArUco id order)."""
         if self.kind == "checkerboard":
             return checkerboard_points(self.cols, self.rows, self.square)
@@ -113,7 +114,7 @@ class BoardSpec:
         pts = checkerboard_points(self.cols - 1, self.rows - 1, self.square)
         return pts + np.array([self.square, self.square, 0.0])
 
-    def extent(self):
+    def extent(self) -> tuple[float, float, float, float]:
         """(x0, y0, x1, y1): the printed squares' area in the board frame [m]."""
         s = self.square
         if self.kind == "checkerboard":
@@ -122,7 +123,7 @@ class BoardSpec:
             return (-s, -s, 2 * self.cols * s, self.rows * s)
         return (0.0, 0.0, self.cols * s, self.rows * s)
 
-    def outline_points(self, border_squares=1.0, per_edge=16):
+    def outline_points(self, border_squares: float = 1.0, per_edge: int = 16) -> Float[np.ndarray, "P 3"]:
         """(4 * per_edge, 3) points along the edge of the physical board (printed area plus a white border of
         `border_squares` squares): pass them to `random_board_poses` to keep the whole board in view."""
         x0, y0, x1, y1 = self.extent()
@@ -138,12 +139,12 @@ class BoardSpec:
         xy = np.concatenate(edges)
         return np.concatenate([xy, np.zeros((xy.shape[0], 1))], axis=-1)
 
-    def to_dict(self):
+    def to_dict(self) -> dict:
         """JSON-able dict (round-trips through `from_dict`)."""
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data):
+    def from_dict(cls, data: dict) -> "BoardSpec":
         """Inverse of `to_dict`; unknown keys are an error (they are usually typos)."""
         if not isinstance(data, dict):
             raise ValueError(f"board spec must be a dict, got {type(data).__name__}")
@@ -164,7 +165,9 @@ class CharucoBoard:
     corner_ids: np.ndarray
 
 
-def charuco_board(cols=5, rows=7, square=0.04, marker=0.03, dictionary="DICT_4X4_50"):
+def charuco_board(
+    cols: int = 5, rows: int = 7, square: float = 0.04, marker: float = 0.03, dictionary: str = "DICT_4X4_50"
+) -> CharucoBoard:
     """A `CharucoBoard` of cols x rows squares, built by the OpenCV adapter (cv2.aruco)."""
     from flatport import opencv_adapter
 

@@ -18,6 +18,8 @@ import dataclasses
 
 import numpy as np
 
+from flatport._typing import ArrayLike, Float, Real, UInt8
+
 __all__ = ["CaptureEffects", "CaptureScene", "Hand", "apply_capture_effects", "window_scene"]
 
 
@@ -32,7 +34,7 @@ class Hand:
     colour: tuple = (196.0, 148.0, 120.0)
     softness_px: float = 2.5
 
-    def coverage(self, width, height):
+    def coverage(self, width: int, height: int) -> Float[np.ndarray, "H W"]:
         """(H, W) float in [0, 1]: how much of each pixel the hand covers (soft edge)."""
         u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
         a = np.radians(self.angle_deg)
@@ -84,7 +86,9 @@ class CaptureEffects:
             raise ValueError(f"hand must be a data_synth.capture.Hand, got {type(self.hand).__name__}")
 
 
-def apply_capture_effects(image, effects, seed=0):
+def apply_capture_effects(
+    image: Real[ArrayLike, "H W"], effects: CaptureEffects, seed: int = 0
+) -> UInt8[np.ndarray, "H W"] | UInt8[np.ndarray, "H W 3"]:
     """uint8 image (H, W) or (H, W, 3) RGB from a float grey image (H, W) [grey levels] and `CaptureEffects`."""
     img = np.asarray(image, np.float64)
     if img.ndim != 2:
@@ -131,7 +135,7 @@ class CaptureScene:
     hand_view: int | None
     blur_px: float = 0.8
 
-    def truth_dict(self):
+    def truth_dict(self) -> dict:
         """JSON-able truth: K, dist, port (normal, distance, ratio, layers), rvecs, tvecs, board, image size."""
         port = self.camera.port
         return dict(
@@ -160,7 +164,13 @@ WATER_TINT = CaptureEffects(
 )
 
 
-def window_scene(n_views=14, glass=(0.005, 1.49), seed=5, hand_view=2, effects=WATER_TINT):
+def window_scene(
+    n_views: int = 14,
+    glass: tuple[float, float] | None = (0.005, 1.49),
+    seed: int = 5,
+    hand_view: int | None = 2,
+    effects: CaptureEffects = WATER_TINT,
+) -> CaptureScene:
     """A 648 x 486 camera behind a window into water, as in public real-image sets: lens WINDOW_K/WINDOW_DIST
     (known from an in-air step), the port 15 mm away tilted 3 degrees, `glass` (thickness [m], ratio) or None,
     a 9 x 6 chessboard of 25 mm squares at 0.35-0.8 m tilted up to 40 degrees, a hand in `hand_view`."""

@@ -19,6 +19,8 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
+from flatport.calib import StereoRig
+
 from .scenes import (
     Ellipsoid,
     Plane,
@@ -60,9 +62,10 @@ class FishVideo:
 
 
 def fish_video(
-    rig, n_frames=30, length=0.4, depth=1.2, x_range=(-0.25, 0.25), yaw_deg=20.0, background_depth=2.6,
-    supersample=1, seed=0,
-):  # fmt: skip
+    rig: StereoRig, n_frames: int = 30, length: float = 0.4, depth: float = 1.2,
+    x_range: tuple[float, float] = (-0.25, 0.25), yaw_deg: float = 20.0, background_depth: float = 2.6,
+    supersample: int = 1, seed: int = 0,
+) -> FishVideo:  # fmt: skip
     """Render `n_frames` stereo frames of a fish of `length` [m] crossing the view at `depth` [m] from x_range[0]
     to x_range[1], in metres (left frame); rig with .left, .right, .R, .t and .image_size."""
     n = int(n_frames)

@@ -12,7 +12,7 @@ import numpy as np
 
 import flatport
 
-from .views import TYPICAL_DIST, TYPICAL_K, WATER_RATIO, tilted_normal, typical_scene
+from .views import TYPICAL_DIST, TYPICAL_K, WATER_RATIO, Scene, tilted_normal, typical_scene
 
 __all__ = ["GLASS_RATIO", "HardPort", "hard_port", "hard_port_scene"]
 
@@ -35,7 +35,7 @@ class HardPort:
     port: flatport.FlatPort
 
 
-def hard_port(seed):
+def hard_port(seed: int) -> HardPort:
     """The port of `hard_port_scene(seed)` (see the module docstring)."""
     rng = np.random.default_rng([int(seed), 7411])
     tilt = float(rng.uniform(*TILT_DEG))
@@ -48,7 +48,7 @@ def hard_port(seed):
     return HardPort(tilt, azimuth, d, glass, port)
 
 
-def hard_port_scene(seed, n_views=20, noise_px=0.2):
+def hard_port_scene(seed: int, n_views: int = 20, noise_px: float = 0.2) -> tuple[HardPort, Scene]:
     """(`HardPort`, `views.Scene`): n_views views of the typical board through `hard_port(seed)`."""
     hp = hard_port(seed)
     camera = flatport.RefractiveCamera(TYPICAL_K, TYPICAL_DIST, hp.port)

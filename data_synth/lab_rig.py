@@ -81,7 +81,14 @@ def _look_at(centre, target, roll):
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R
 
 
-def lab_rig_scene(seed=0, *, target_distance=0.45, wall_gap=0.06, spacing=0.10, noise_px=(0.7, 1.0)):
+def lab_rig_scene(
+    seed: int = 0,
+    *,
+    target_distance: float = 0.45,
+    wall_gap: float = 0.06,
+    spacing: float = 0.10,
+    noise_px: tuple[float, float] = (0.7, 1.0),
+) -> LabRig:
     """The lab's rig (module docstring) with poses jittered and noise drawn from numpy's default_rng(seed)."""
     for name, v in (("target_distance", target_distance), ("wall_gap", wall_gap), ("spacing", spacing)):
         if not (np.isfinite(v) and v > 0):

@@ -116,7 +116,7 @@ def calibmar_camera():
     return flatport.RefractiveCamera(c["K"], np.zeros(5), port)
 
 
-def calibmar_flat_scene(seed=0, noise_px=None):
+def calibmar_flat_scene(seed: int = 0, noise_px: float | None = None) -> Scene:
     """Calibmar's `BasicHousingCalibrationFlat` views as a `Scene` (board points, observed and true pixels,
     truth camera and poses). noise_px: the Gaussian factor of the noise norm (default 0.125, theirs; 0 for
     noiseless views). Each view keeps the corners that project inside the 1280 x 1024 image."""
@@ -170,7 +170,7 @@ def tank_target():
     return target - target.mean(axis=0)
 
 
-def tank_two_plane_scene(seed=0, noise_px=0.2):
+def tank_two_plane_scene(seed: int = 0, noise_px: float = 0.2) -> Scene:
     """One view of `tank_target()` through the tank (see the module docstring) as a `Scene`."""
     t = TANK
     port = flatport.FlatPort(

@@ -18,6 +18,7 @@ the lens' valid radius, is treated as invalid (background). tests/test_data_synt
 """
 
 import dataclasses
+from collections.abc import Sequence
 
 import equinox as eqx
 import jax
@@ -28,9 +29,10 @@ from scipy import ndimage
 import flatport
 from flatport import checks
 from flatport._distortion import _distort_and_jacobian, distortion_valid_radius
+from flatport._typing import ArrayLike, Bool, Float, Pose, Real, UInt8
 
 from .boards import BoardSpec
-from .capture import Hand, apply_capture_effects
+from .capture import CaptureEffects, Hand, apply_capture_effects
 
 __all__ = [
     "Optics",
@@ -92,7 +94,9 @@ def _backproject_fast_jit(camera, pixels, s_c):
     return jnp.where(ok[:, None], o, jnp.nan), jnp.where(ok[:, None], d, jnp.nan), ok
 
 
-def backproject_fast(camera, pixels):
+def backproject_fast(
+    camera: flatport.RefractiveCamera, pixels: Real[ArrayLike, "N 2"]
+) -> tuple[Float[jax.Array, "N 3"], Float[jax.Array, "N 3"], Bool[jax.Array, " N"]]:
     """`camera.backproject_with_mask` by the renderer's tracer: (origins (N, 3), directions (N, 3), valid (N,))
     in the camera frame; NaN rows where invalid. Exposed so that tests can compare the two."""
     pixels = jnp.asarray(pixels, jnp.float64)
@@ -201,7 +205,7 @@ class Optics:
         if not (0 <= self.haze <= 255):
             raise ValueError(f"haze must be a grey level in [0, 255], got {self.haze!r}")
 
-    def finish(self, img, rng):
+    def finish(self, img: Real[ArrayLike, "H W"], rng: np.random.Generator) -> Float[np.ndarray, "H W"]:
         """The blur, then the noise (from `rng`), of a float image (H, W) [grey levels]; not rounded."""
         if self.blur_px > 0:
             img = ndimage.gaussian_filter(img, sigma=float(self.blur_px), mode="nearest")
@@ -211,19 +215,19 @@ class Optics:
 
 
 def render_board_image(
-    camera,
-    board_spec,
-    rvec,
-    tvec,
-    image_size=(1280, 960),
-    supersample=3,
-    optics=None,
+    camera: flatport.RefractiveCamera,
+    board_spec: BoardSpec,
+    rvec: Real[ArrayLike, "3"],
+    tvec: Real[ArrayLike, "3"],
+    image_size: tuple[int, int] = (1280, 960),
+    supersample: int = 3,
+    optics: Optics | None = None,
     *,
-    border_squares=1.0,
-    texture=None,
-    effects=None,
-    **overrides,
-):
+    border_squares: float = 1.0,
+    texture: Real[ArrayLike, "h w"] | None = None,
+    effects: CaptureEffects | None = None,
+    **overrides: object,
+) -> UInt8[np.ndarray, "H W"] | UInt8[np.ndarray, "H W 3"]:
     """uint8 image (H, W) of the board at pose (rvec, tvec) (board-to-camera, OpenCV) seen by `camera`.
 
     image_size: (W, H) pixels. supersample: samples per pixel along each axis. optics: an `Optics` (blur_px,
@@ -280,7 +284,7 @@ def render_board_image(
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
-def charuco_texture(board_spec, pixels_per_square=64):
+def charuco_texture(board_spec: BoardSpec, pixels_per_square: int = 64) -> UInt8[np.ndarray, "H W"]:
     """Grey (rows * pps, cols * pps) uint8 image of a ChArUco board's printed area, from the adapter."""
     from flatport import opencv_adapter
 
@@ -290,7 +294,14 @@ def charuco_texture(board_spec, pixels_per_square=64):
     return np.asarray(opencv_adapter.charuco_board_image(board, size))
 
 
-def hand_over_board(camera, board_spec, rvec, tvec, cover=0.35, angle_deg=-60.0):
+def hand_over_board(
+    camera: flatport.RefractiveCamera,
+    board_spec: BoardSpec,
+    rvec: Real[ArrayLike, "3"],
+    tvec: Real[ArrayLike, "3"],
+    cover: float = 0.35,
+    angle_deg: float = -60.0,
+) -> Hand:
     """A `capture.Hand` over one side of the board as `camera` sees it at (rvec, tvec): the palm on the
     board's projected outline, `cover` of the outline's size long, fingers reaching in."""
     R = np.asarray(flatport.rotation_from_rvec(jnp.asarray(rvec, jnp.float64).reshape(3)))
@@ -310,8 +321,17 @@ CAPTURE_OPTICS = Optics(blur_px=0.8)  # render_capture_views' default: a real le
 
 
 def render_capture_views(
-    camera, board_spec, poses, image_size, effects, *, hand_view=None, supersample=3, optics=None, **overrides
-):
+    camera: flatport.RefractiveCamera,
+    board_spec: BoardSpec,
+    poses: Sequence[Pose],
+    image_size: tuple[int, int],
+    effects: CaptureEffects,
+    *,
+    hand_view: int | None = None,
+    supersample: int = 3,
+    optics: Optics | None = None,
+    **overrides: object,
+) -> list[np.ndarray]:
     """Images (list of uint8 arrays) of the board at each (rvec, tvec) in `poses`, with the same
     `CaptureEffects` in every view (grain drawn per view) and a hand over the board in view `hand_view`.
     optics / **overrides: as `render_board_image`'s, on top of CAPTURE_OPTICS; view k draws its noise and grain

@@ -13,6 +13,7 @@ import numpy as np
 
 import flatport
 from flatport import checks
+from flatport._typing import ArrayLike, Real
 from flatport.calib import StereoRig
 
 from .views import (
@@ -20,6 +21,7 @@ from .views import (
     TYPICAL_IMAGE_SIZE,
     TYPICAL_K,
     WATER_RATIO,
+    ViewSpec,
     _backproject,
     _check_board_points,
     _check_range,
@@ -88,8 +90,14 @@ def _side_camera(side, spec, overrides):
 
 
 def stereo_rig(
-    baseline=0.2, *, left=None, right=None, convergence_deg=4.0, image_size=TYPICAL_IMAGE_SIZE, **overrides
-):
+    baseline: float = 0.2,
+    *,
+    left: CameraSpec | None = None,
+    right: CameraSpec | None = None,
+    convergence_deg: float = 4.0,
+    image_size: tuple[int, int] = TYPICAL_IMAGE_SIZE,
+    **overrides: object,
+) -> StereoRig:
     """A side-by-side rig: the right camera `baseline` [m] along the left's +x, turned towards the left one
     by convergence_deg about the y axis, images of image_size (W, H) [px].
 
@@ -130,7 +138,16 @@ class StereoViews:
     noise_px: float
 
 
-def stereo_views(rig, board_points, n_views, seed, spec=None, *, visibility_points=None, **overrides):
+def stereo_views(
+    rig: StereoRig,
+    board_points: Real[ArrayLike, "M 3"],
+    n_views: int,
+    seed: int,
+    spec: ViewSpec | None = None,
+    *,
+    visibility_points: Real[ArrayLike, "P 3"] | None = None,
+    **overrides: object,
+) -> StereoViews:
     """n_views board poses with every point of `visibility_points` (default: board_points) inside both
     images, and noisy observations of board_points (M, 3) in both cameras, drawn and observed by `spec` (a
     `views.ViewSpec`, distance from the left camera centre; None: its defaults), **overrides its fields by
@@ -210,7 +227,15 @@ class StereoPoints:
     noise_px: float
 
 
-def stereo_scene_points(rig, n, depth=(0.5, 8.0), seed=0, *, noise_px=0.2, margin_px=0):
+def stereo_scene_points(
+    rig: StereoRig,
+    n: int,
+    depth: tuple[float, float] = (0.5, 8.0),
+    seed: int = 0,
+    *,
+    noise_px: float = 0.2,
+    margin_px: float = 0,
+) -> StereoPoints:
     """n points visible in both cameras, depth z (left frame) uniform in `depth` [m], uniform over the left
     image; their noiseless and noisy pixels in both images."""
     depth = _check_range("depth", depth)
@@ -257,8 +282,15 @@ class Fish:
 
 
 def synthetic_fish(
-    n_fish, length=(0.2, 1.5), distance=(1.0, 5.0), seed=0, *, rig=None, max_pitch_deg=30.0, margin_px=0
-):
+    n_fish: int,
+    length: tuple[float, float] = (0.2, 1.5),
+    distance: tuple[float, float] = (1.0, 5.0),
+    seed: int = 0,
+    *,
+    rig: StereoRig | None = None,
+    max_pitch_deg: float = 30.0,
+    margin_px: float = 0,
+) -> Fish:
     """n_fish fish: length uniform in `length` [m], midpoint at a distance uniform in `distance` [m] from the
     left camera centre, heading uniform in azimuth about the camera's vertical (y) axis with pitch up to
     max_pitch_deg. Midpoints lie on rays through uniform pixels of the left image (of `rig`, if given, and

@@ -25,6 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from flatport import checks
+from flatport._typing import ArrayLike, Bool, Float, Real
+from flatport.calib import StereoRig
 
 from .render import Optics, _sample_offsets, _trace, _valid_s
 
@@ -224,7 +226,7 @@ class TexturedScene(eqx.Module):
     texture: SolidTexture
     water_grey: float = eqx.field(static=True, default=60.0)
 
-    def intersect(self, o, d):
+    def intersect(self, o: Real[ArrayLike, "*B 3"], d: Real[ArrayLike, "*B 3"]) -> Float[jax.Array, "*B"]:
         """Nearest ray parameter (...) of rays o + lam d (unit d, left frame) over all surfaces; inf: none."""
         lam = jnp.full(o.shape[:-1], jnp.inf)
         for s in self.surfaces:
@@ -232,7 +234,9 @@ class TexturedScene(eqx.Module):
         return lam
 
 
-def textured_plane(center_depth=2.0, slant_deg=45.0, slant_azimuth_deg=0.0, seed=0):
+def textured_plane(
+    center_depth: float = 2.0, slant_deg: float = 45.0, slant_azimuth_deg: float = 0.0, seed: int = 0
+) -> TexturedScene:
     """A textured plane through (0, 0, center_depth) whose normal leans slant_deg from the optical axis
     towards the image direction slant_azimuth_deg (0: +u, so depth grows across the image columns)."""
     s, a = np.radians(slant_deg), np.radians(slant_azimuth_deg)
@@ -241,7 +245,9 @@ def textured_plane(center_depth=2.0, slant_deg=45.0, slant_azimuth_deg=0.0, seed
     return TexturedScene((plane,), solid_texture(seed))
 
 
-def terrain_scene(mean_depth=2.0, view_tilt_deg=35.0, relief=0.08, seed=0):
+def terrain_scene(
+    mean_depth: float = 2.0, view_tilt_deg: float = 35.0, relief: float = 0.08, seed: int = 0
+) -> TexturedScene:
     """A seafloor-like height field: its mean plane through (0, 0, mean_depth) faces the camera tilted by
     view_tilt_deg about the x axis (the floor falls away towards the top of the image), relief [m] the
     amplitude of its bumps (wavelengths 0.25 - 1.2 m)."""
@@ -265,7 +271,9 @@ def terrain_scene(mean_depth=2.0, view_tilt_deg=35.0, relief=0.08, seed=0):
     return TexturedScene((hf,), solid_texture(rng.integers(1 << 30)))
 
 
-def fish_scene(fish_depth=1.2, background_depth=2.6, length=0.5, seed=0):
+def fish_scene(
+    fish_depth: float = 1.2, background_depth: float = 2.6, length: float = 0.5, seed: int = 0
+) -> TexturedScene:
     """A fish-like body (an ellipsoid length x 0.22 length x 0.32 length, turned a little at random) at
     fish_depth in front of a textured background plane at background_depth, slanted 20 deg."""
     rng = np.random.default_rng(seed)
@@ -339,7 +347,9 @@ def _frames(rig, which):
     return rig.right, (R.T, -R.T @ t), R
 
 
-def scene_points(rig, scene, pixels, camera="left"):
+def scene_points(
+    rig: StereoRig, scene: TexturedScene, pixels: Real[ArrayLike, "N 2"], camera: str = "left"
+) -> tuple[Float[np.ndarray, "N 3"], Bool[np.ndarray, " N"]]:
     """Exact surface points (N, 3) in the LEFT frame seen at `pixels` (N, 2) of the given camera ("left" or
     "right"), and hit (N,) bool; NaN rows where the ray meets no surface or does not exist."""
     cam, left_from_cam, _ = _frames(rig, camera)
@@ -350,7 +360,13 @@ def scene_points(rig, scene, pixels, camera="left"):
     return np.asarray(X), np.asarray(hit)
 
 
-def render_at(rig, scene, pixels, camera="right", supersample=2):
+def render_at(
+    rig: StereoRig,
+    scene: TexturedScene,
+    pixels: Real[ArrayLike, "N 2"],
+    camera: str = "right",
+    supersample: int = 2,
+) -> Float[np.ndarray, " N"]:
     """The grey levels (N,) float64 that `render_stereo_pair` (without `Optics`, before rounding) gives a pixel
     of `camera` ("left" or "right") centred at each of `pixels` (N, 2), anywhere in the image plane: the same
     supersample^2 samples about each centre. What an interpolation of the rendered image estimates. A pixel
@@ -419,7 +435,15 @@ class StereoPair:
     scene: TexturedScene
 
 
-def render_stereo_pair(rig, scene, optics=None, *, image_size=None, supersample=2, **overrides):
+def render_stereo_pair(
+    rig: StereoRig,
+    scene: TexturedScene,
+    optics: Optics | None = None,
+    *,
+    image_size: tuple[int, int] | None = None,
+    supersample: int = 2,
+    **overrides: object,
+) -> StereoPair:
     """Render `scene` through both cameras of `rig` (left, right, R, t; image_size from the rig if it has one).
 
     supersample: samples per pixel along each axis. optics: a `render.Optics` (blur, noise, water attenuation
@@ -449,7 +473,7 @@ def render_stereo_pair(rig, scene, optics=None, *, image_size=None, supersample=
     )
 
 
-def scaled_rig(rig, scale, image_size=None):
+def scaled_rig(rig: StereoRig, scale: float, image_size: tuple[int, int] | None = None) -> StereoRig:
     """The rig with both images resized by `scale` (K scaled about the pixel-centre convention:
     f -> s f, c -> s (c + 0.5) - 0.5); same ports, lens distortion and extrinsics. Any rig with .left, .right,
     .R, .t (a data_synth or a calib StereoRig); image_size (W, H) of the unscaled images when the rig carries

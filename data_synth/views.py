@@ -13,6 +13,7 @@ max_roll_deg]. A candidate is kept iff every board point projects (refractively)
 """
 
 import dataclasses
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import equinox as eqx
@@ -21,6 +22,7 @@ import numpy as np
 
 import flatport
 from flatport import checks
+from flatport._typing import ArrayLike, Float, Pose, Real
 
 from .boards import BoardSpec
 
@@ -186,7 +188,15 @@ def visible(camera, board_points, Rs, ts, image_size, margin_px):
     return np.all(ok, axis=1) & np.all(np.isfinite(ts), axis=1)
 
 
-def random_board_poses(n_views, camera, board_points, seed, spec=None, image_size=(1280, 960), **overrides):
+def random_board_poses(
+    n_views: int,
+    camera: flatport.RefractiveCamera,
+    board_points: Real[ArrayLike, "M 3"],
+    seed: int,
+    spec: ViewSpec | None = None,
+    image_size: tuple[int, int] = (1280, 960),
+    **overrides: object,
+) -> list[tuple[Float[np.ndarray, "3"], Float[np.ndarray, "3"]]]:
     """n_views board-to-camera poses [(rvec (3,), tvec (3,) [m])] with all `board_points` (M, 3) [m] in
     view through the refractive `camera`, drawn by the pose fields of `spec` (a `ViewSpec`; None: its
     defaults), **overrides its fields by name (`distance=(0.6, 1.2)`). Raises ValueError if the constraints
@@ -221,7 +231,9 @@ class Observations(NamedTuple):
     outlier_masks: list
 
 
-def project_board(camera, board_points, poses):
+def project_board(
+    camera: flatport.RefractiveCamera, board_points: Real[ArrayLike, "M 3"], poses: Sequence[Pose]
+) -> list[Float[np.ndarray, "M 2"]]:
     """Noiseless pixels [(M, 2)] of the board at each pose; NaN rows where a point does not project."""
     pts = _check_board_points(board_points)
     if len(poses) == 0:
@@ -234,7 +246,14 @@ def project_board(camera, board_points, poses):
     return np.split(uv, len(poses))
 
 
-def observe(camera, board_points, poses, spec=None, seed=0, **overrides):
+def observe(
+    camera: flatport.RefractiveCamera,
+    board_points: Real[ArrayLike, "M 3"],
+    poses: Sequence[Pose],
+    spec: ViewSpec | None = None,
+    seed: int = 0,
+    **overrides: object,
+) -> Observations:
     """`Observations` of the board at `poses` through `camera`, with the errors of `spec` (a `ViewSpec`; None:
     its defaults), **overrides its fields by name (`noise_px=0.5`).
 
@@ -307,13 +326,15 @@ TYPICAL_PORT_AZIMUTH_DEG = 30.0  # direction of the tilt in the image plane, fro
 WATER_RATIO = 1.333
 
 
-def tilted_normal(tilt_deg, azimuth_deg):
+def tilted_normal(tilt_deg: float, azimuth_deg: float) -> Float[np.ndarray, "3"]:
     """(3,) unit normal tilted from the optical axis by tilt_deg towards azimuth_deg (from +x to +y)."""
     t, a = np.radians(tilt_deg), np.radians(azimuth_deg)
     return np.array([np.sin(t) * np.cos(a), np.sin(t) * np.sin(a), np.cos(t)])
 
 
-def typical_camera(ratio=WATER_RATIO, layers=()):
+def typical_camera(
+    ratio: float = WATER_RATIO, layers: Sequence[tuple[float, float]] = ()
+) -> flatport.RefractiveCamera:
     """The typical truth camera: TYPICAL_K, TYPICAL_DIST, port 50 mm away tilted 1 degree."""
     normal = tilted_normal(TYPICAL_PORT_TILT_DEG, TYPICAL_PORT_AZIMUTH_DEG)
     port = flatport.FlatPort(normal, TYPICAL_PORT_DISTANCE, ratio, layers)
@@ -321,16 +342,16 @@ def typical_camera(ratio=WATER_RATIO, layers=()):
 
 
 def typical_scene(
-    seed=0,
-    n_views=20,
-    spec=None,
+    seed: int = 0,
+    n_views: int = 20,
+    spec: ViewSpec | None = None,
     *,
-    fronto_parallel=False,
-    board=None,
-    camera=None,
-    whole_board_in_view=True,
-    **overrides,
-):
+    fronto_parallel: bool = False,
+    board: Real[ArrayLike, "M 3"] | None = None,
+    camera: flatport.RefractiveCamera | None = None,
+    whole_board_in_view: bool = True,
+    **overrides: object,
+) -> Scene:
     """The issue's typical scene: n_views views of a 9 x 6 board (30 mm squares) drawn and observed by `spec`
     (a `ViewSpec`: 0.5-2 m, tilts up to 40 degrees, 0.2 px noise; **overrides its fields by name), tilts up to
     10 degrees with fronto_parallel=True, the `typical_camera()` (or `camera`).

@@ -10,6 +10,7 @@ of a ray with a port's interfaces (its layers + 1), `*#B` a batch shape that the
 tests do.
 """
 
+import os
 from collections.abc import Sequence
 from typing import TypeAlias
 
@@ -20,9 +21,14 @@ from jaxtyping import Bool as Bool
 from jaxtyping import Float as Float
 from jaxtyping import Int as Int
 from jaxtyping import Real as Real
+from jaxtyping import UInt8 as UInt8
 
 AnyArray: TypeAlias = jax.Array | np.ndarray
 # A real scalar: a Python number, a numpy scalar or a 0-d array (traced inside jit).
 RealScalar: TypeAlias = Real[ArrayLike, ""]
 # A 3-vector (a port's normal, a translation): an array, or a list or tuple of three numbers.
 Vector3: TypeAlias = Real[ArrayLike, "3"] | Sequence[float | int]
+# A file or folder path, as open() and pathlib take it.
+PathLike: TypeAlias = str | os.PathLike
+# A board-to-camera pose as OpenCV gives it: (rvec (3,), tvec (3,) [m]).
+Pose: TypeAlias = tuple[Real[ArrayLike, "3"], Real[ArrayLike, "3"]]

@@ -6,8 +6,10 @@ CLI queues them in its `Outputs` (all or nothing).
 
 import dataclasses
 import json
+from collections.abc import Callable
 from pathlib import Path
 
+from flatport._typing import PathLike
 from flatport.calib import Rig, StereoRig
 
 from . import aquacal, calibmar, colmap, opencv_yaml, openptv
@@ -94,19 +96,21 @@ def _format(name):
     return FORMATS[name]
 
 
-def read_rig(path, format, **options):
+def read_rig(path: PathLike, format: str, **options: object) -> Rig:
     """The `Rig` held at `path` (a file or folder) in `format` (a name of FORMATS); options go to its reader
     (notes=list collects what a conversion states, max_error_px for OpenPTV's lenses)."""
     return _format(format).read(path, **options)
 
 
-def rig_files(rig, format, path, **options):
+def rig_files(
+    rig: Rig, format: str, path: PathLike, **options: object
+) -> dict[Path, str | Callable[[Path], None]]:
     """{path: text | write(temporary_path)} of `rig` in `format` at `path` (nothing written yet); options go
     to its writer (notes=list, every writer: what it states; pixel_size_mm and max_error_px: OpenPTV's; board
     and names: AquaCal's; names: COLMAP's)."""
     return _format(format).files(rig, path, **options)
 
 
-def write_rig(rig, path, format, **options):
+def write_rig(rig: Rig, path: PathLike, format: str, **options: object) -> None:
     """Write `rig` in `format` at `path` (each file through a temporary file renamed into place)."""
     save_files(rig_files(rig, format, path, **options))

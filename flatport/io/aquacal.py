@@ -30,11 +30,13 @@ does not hold: pass it.
 
 import datetime
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 import flatport
+from flatport._typing import Float, PathLike
 from flatport.calib import Rig
 from flatport.calib._rig import _read_json
 
@@ -62,7 +64,7 @@ def _array(value, shape, path, where):
     return a
 
 
-def read_aquacal(path, *, notes=None):
+def read_aquacal(path: PathLike, *, notes: list[str] | None = None) -> Rig:
     """The `Rig` of an AquaCal calibration.json (cameras in the file's order; names in `notes`)."""
     path = Path(path)
     doc = _read_json(path)
@@ -152,7 +154,7 @@ def read_aquacal(path, *, notes=None):
         raise ValueError(f"{path}: {err}") from None
 
 
-def aquacal_world_from_reference(rig):
+def aquacal_world_from_reference(rig: Rig) -> Float[np.ndarray, "3 3"]:
     """Q (3, 3): AquaCal's world frame (+z into the water) from the rig's reference frame, the smallest
     rotation taking camera 0's port normal onto +z (the identity when it is +z already)."""
     return rotation_onto_z(port_in_reference(rig, 0)[0])
@@ -236,7 +238,14 @@ def aquacal_files(rig, path, *, board=None, names=None, notes=None):
     return {Path(path): json.dumps(doc, indent=2, allow_nan=False)}
 
 
-def write_aquacal(rig, path, *, board, names=None, notes=None):
+def write_aquacal(
+    rig: Rig,
+    path: PathLike,
+    *,
+    board: dict,
+    names: Sequence[str] | None = None,
+    notes: list[str] | None = None,
+) -> None:
     """Write `aquacal_files(rig, path, ...)` (atomically)."""
     from ._common import save_files
 

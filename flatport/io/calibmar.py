@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 import flatport
+from flatport._typing import PathLike
 from flatport.calib import Rig
 
 from . import colmap
@@ -38,7 +39,7 @@ def _list(text, path, k, key):
         raise bad(path, f"line {k} ({key})", "numbers separated by commas", text) from None
 
 
-def read_calibmar(path, *, notes=None):
+def read_calibmar(path: PathLike, *, notes: list[str] | None = None) -> Rig:
     """The one-camera `Rig` (camera at the origin) of a calibmar calibration YAML."""
     path = Path(path)
     doc = {}
@@ -108,7 +109,7 @@ def calibmar_text(rig):
     )
 
 
-def write_calibmar(rig, path):
+def write_calibmar(rig: Rig, path: PathLike) -> None:
     """Write `calibmar_text(rig)` to path (atomically)."""
     from ._common import save_files
 

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 import flatport
+from flatport._typing import PathLike
 from flatport.calib import Rig
 
 from ._common import (
@@ -184,7 +185,7 @@ def _data_lines(path):
     ]
 
 
-def read_colmap(folder, *, notes=None):
+def read_colmap(folder: PathLike, *, notes: list[str] | None = None) -> Rig:
     """The `Rig` of a refractive COLMAP text model folder: one rig camera per image of images.txt (its
     camera's lens and port, its cam_from_world pose), in the file's order. Without images.txt, cameras.txt
     must hold one camera (then at the reference frame's origin)."""
@@ -278,7 +279,7 @@ def colmap_files(rig, folder, *, names=None, notes=None):
     }
 
 
-def write_colmap(rig, folder, **options):
+def write_colmap(rig: Rig, folder: PathLike, **options: object) -> None:
     """Write `colmap_files(rig, folder, **options)` (each file atomically)."""
     from ._common import save_files
 

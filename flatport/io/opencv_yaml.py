@@ -16,7 +16,8 @@ import numpy as np
 
 import flatport
 from flatport import opencv_adapter
-from flatport.calib import StereoRig
+from flatport._typing import PathLike
+from flatport.calib import Rig, StereoRig
 
 from ._common import air_port, layers_of
 
@@ -54,7 +55,7 @@ def _port(doc, i, path, notes):
         raise ValueError(f"{path}, port{i}_*: {err}") from None
 
 
-def read_opencv_stereo(path, *, notes=None):
+def read_opencv_stereo(path: PathLike, *, notes: list[str] | None = None) -> StereoRig:
     """The `StereoRig` of a stereoCalibrate-style YAML/XML (see the module docstring)."""
     path = Path(path)
     if not path.is_file():
@@ -125,7 +126,7 @@ def opencv_stereo_writer(rig):
     return lambda path: opencv_adapter.write_yaml(path, doc)
 
 
-def write_opencv_stereo(rig, path):
+def write_opencv_stereo(rig: Rig, path: PathLike) -> None:
     """Write the YAML of a two-camera rig to path (through a temporary file renamed into place)."""
     from ._common import save_files
 

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 import flatport
+from flatport._typing import ArrayLike, Float, Int, PathLike, Real
 from flatport.calib import Rig
 
 from . import _lens
@@ -216,7 +217,9 @@ def _port(ori, par, R, path):
     return flatport.FlatPort(R @ (-g), distance / 1000.0, n3 / n1, layers=layers)
 
 
-def read_openptv(folder, *, max_error_px=_lens.DEFAULT_MAX_ERROR_PX, notes=None):
+def read_openptv(
+    folder: PathLike, *, max_error_px: float = _lens.DEFAULT_MAX_ERROR_PX, notes: list[str] | None = None
+) -> Rig:
     """The `Rig` of an OpenPTV project folder (its parameters/ptv.par and the cameras' cal/*.ori, in natural
     order, each with the .addpar of the same name). See the module docstring for the mapping."""
     folder = Path(folder)
@@ -299,7 +302,7 @@ def _openptv_lens(cam, image_size, p, max_error_px, notes, c):
 WATER_MARGIN_M = 0.1  # where a moved origin goes: at least this far beyond the water side of every glass [m]
 
 
-def openptv_origin(rig):
+def openptv_origin(rig: Rig) -> Float[np.ndarray, "3"]:
     """The origin [m] (3,), in the rig's reference frame, of the frame `openptv_files` writes the rig in:
     X_openptv = 1000 (X - origin) [mm]. Zero where the rig's own origin lies in the water (on the water side of
     every camera's glass, as OpenPTV's glass vector needs); else the rig's origin moved along the cameras' mean
@@ -387,14 +390,14 @@ def openptv_files(
     return files
 
 
-def write_openptv(rig, folder, **options):
+def write_openptv(rig: Rig, folder: PathLike, **options: object) -> None:
     """Write `openptv_files(rig, folder, **options)` (each file atomically)."""
     from ._common import save_files
 
     save_files(openptv_files(rig, folder, **options))
 
 
-def read_openptv_target(path):
+def read_openptv_target(path: PathLike) -> tuple[Int[np.ndarray, " N"], Float[np.ndarray, "N 3"]]:
     """An OpenPTV calibration-target file (lines "id X Y Z" [mm]) as (ids (N,) int, points (N, 3) [m])."""
     tok = Tokens(path, "an OpenPTV calibration target file (id X Y Z per line)")
     ids, pts = [], []
@@ -423,7 +426,9 @@ def openptv_target_text(points, ids=None):
     )
 
 
-def write_openptv_target(path, points, ids=None):
+def write_openptv_target(
+    path: PathLike, points: Real[ArrayLike, "N 3"], ids: Int[ArrayLike, " N"] | None = None
+) -> None:
     """Write `openptv_target_text(points, ids)` to path (atomically)."""
     from ._common import save_files
 
