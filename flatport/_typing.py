@@ -12,7 +12,7 @@ tests do.
 
 import os
 from collections.abc import Sequence
-from typing import TypeAlias
+from typing import TYPE_CHECKING, Protocol, TypeAlias
 
 import jax
 import numpy as np
@@ -23,6 +23,9 @@ from jaxtyping import Int as Int
 from jaxtyping import Real as Real
 from jaxtyping import UInt8 as UInt8
 
+if TYPE_CHECKING:
+    from ._camera import RefractiveCamera
+
 AnyArray: TypeAlias = jax.Array | np.ndarray
 # A real scalar: a Python number, a numpy scalar or a 0-d array (traced inside jit).
 RealScalar: TypeAlias = Real[ArrayLike, ""]
@@ -32,3 +35,13 @@ Vector3: TypeAlias = Real[ArrayLike, "3"] | Sequence[float | int]
 PathLike: TypeAlias = str | os.PathLike
 # A board-to-camera pose as OpenCV gives it: (rvec (3,), tvec (3,) [m]).
 Pose: TypeAlias = tuple[Real[ArrayLike, "3"], Real[ArrayLike, "3"]]
+
+
+class StereoRigLike(Protocol):
+    """Any stereo rig (calib.StereoRig, calib.calibrate_stereo's result, data_synth's rigs): two refractive
+    cameras and right_from_left, x_right = R x_left + t [m]."""
+
+    left: "RefractiveCamera"
+    right: "RefractiveCamera"
+    R: Real[ArrayLike, "3 3"]
+    t: Real[ArrayLike, "3"]

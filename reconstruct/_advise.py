@@ -10,6 +10,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from flatport._typing import ArrayLike, Int, Real, StereoRigLike
+
 from ._lengths import segment_lengths
 from ._triangulate import triangulate
 
@@ -48,7 +50,16 @@ def _midpoint_covariance(rig, uv_l, uv_r, sigma):
     return sigma * sigma * np.einsum("nik,njk->nij", J, J)
 
 
-def advise_stereo(rig, uv_left, uv_right, segments, *, method, sigma_px, time_pairs):
+def advise_stereo(
+    rig: StereoRigLike,
+    uv_left: Real[ArrayLike, "N 2"],
+    uv_right: Real[ArrayLike, "N 2"],
+    segments: Int[ArrayLike, "M 2"],
+    *,
+    method: str,
+    sigma_px: float,
+    time_pairs: int,
+) -> StereoAdvice:
     """Triangulate exact pixel pairs with a (simplified) stereo model, for `flatport.advise`.
 
     Args:

@@ -31,12 +31,14 @@ pixel (u, v) = (column, row) with the centre of the top-left pixel at (0, 0). Th
 """
 
 import time
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 
 from flatport import checks
+from flatport._typing import ArrayLike, Real, StereoRigLike
 
 from ._dense_cost import backproject
 from ._dense_levels import View, coarse_sweep, pyramid, refine, sweep_span
@@ -157,7 +159,16 @@ def check_depth_range_side(camera, image_size, depth_range):
 # ------------------------------------------------------------------ pyramid and rays
 
 
-def dense_stereo(rig, image_left, image_right, depth_range, options=None, *, progress=None, **overrides):
+def dense_stereo(
+    rig: StereoRigLike,
+    image_left: Real[ArrayLike, "H W"] | Real[ArrayLike, "H W 3"],
+    image_right: Real[ArrayLike, "H W"] | Real[ArrayLike, "H W 3"],
+    depth_range: tuple[float, float],
+    options: DenseOptions | None = None,
+    *,
+    progress: Callable[[str], None] | None = None,
+    **overrides: object,
+) -> DenseStereo:
     """Depth of every left pixel from a rectification-free plane sweep in the exact refractive geometry.
 
     Args:

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import flatport
+from flatport._typing import AnyArray, ArrayLike, Float, Real, StereoRigLike
 
 from ._triangulate import _check_pixels
 
@@ -84,7 +85,11 @@ def _curve(left, right, R, t, uv, z):
 _curve_jit = flatport.filter_jit(_curve)
 
 
-def epipolar_curve(rig, uv_left, depths):
+def epipolar_curve(
+    rig: StereoRigLike,
+    uv_left: Real[ArrayLike, "N 2"],
+    depths: Real[ArrayLike, " D"] | Real[ArrayLike, "N D"],
+) -> Float[AnyArray, "N D 2"]:
     """The exact epipolar curve: right-image pixels (N, D, 2) of the points at depths z (left frame) on the
     water rays of `uv_left` (N, 2).
 
@@ -156,7 +161,13 @@ def _residual(left, right, R, t, uv_l, uv_r, w_lo, w_hi, samples):
 _residual_jit = flatport.filter_jit(_residual)
 
 
-def epipolar_distance(rig, uv_left, uv_right, depth_range=DEFAULT_DEPTH_RANGE, samples=DEFAULT_SAMPLES):
+def epipolar_distance(
+    rig: StereoRigLike,
+    uv_left: Real[ArrayLike, "N 2"],
+    uv_right: Real[ArrayLike, "N 2"],
+    depth_range: tuple[float, float] = DEFAULT_DEPTH_RANGE,
+    samples: int = DEFAULT_SAMPLES,
+) -> EpipolarResidual:
     """Distance [px] of each right pixel from the epipolar curve of its left pixel, the curve taken over
     depth_range = (z_near, z_far) [m, left frame]: the residual a matcher tests against k sigma.
 
@@ -189,8 +200,14 @@ def _undistorted_pixels(camera, uv):
 
 
 def epipolar_departure(
-    rig, uv_left, depth_range=(0.3, 100.0), image_size=None, *, undistorted=False, samples=512
-):
+    rig: StereoRigLike,
+    uv_left: Real[ArrayLike, "N 2"],
+    depth_range: tuple[float, float] = (0.3, 100.0),
+    image_size: tuple[int, int] | None = None,
+    *,
+    undistorted: bool = False,
+    samples: int = 512,
+) -> Float[AnyArray, " N"]:
     """How far each left pixel's epipolar curve departs from its best straight line [px]: the largest
     distance of the curve from the total-least-squares line through it, over depth_range and, if
     image_size = (W, H) is given, over the part of the curve inside the right image.

@@ -2,9 +2,17 @@
 DataFrame in and a lazy one out, one task per partition calling the in-memory `triangulate` (results bit for
 bit the in-memory ones; see `_dask` for the scheduler and the memory bound)."""
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 import flatport
+from flatport._typing import StereoRigLike
+
+if TYPE_CHECKING:
+    import dask.dataframe
+    import pandas
 
 from ._triangulate import triangulate
 
@@ -48,7 +56,12 @@ def _frame_block(pdf, rig, columns, kw):
     return out
 
 
-def triangulate_frame(rig, frame, columns=FRAME_COLUMNS, **kw):
+def triangulate_frame(
+    rig: StereoRigLike,
+    frame: "pandas.DataFrame | dask.dataframe.DataFrame",
+    columns: Sequence[str] = FRAME_COLUMNS,
+    **kw: object,
+) -> "pandas.DataFrame | dask.dataframe.DataFrame":
     """Triangulate a table of matched observations, one pair per row.
 
     frame: a pandas or dask DataFrame with the pixel columns `columns` (u_left, v_left, u_right, v_right by

@@ -10,9 +10,15 @@ can apply such a rule, e.g. keep sigma_L / L <= 0.2 %.
 import numpy as np
 
 from flatport import checks
+from flatport._typing import AnyArray, ArrayLike, Bool, Float, Real
 
 
-def segment_lengths(points_a, points_b, cov_a, cov_b):
+def segment_lengths(
+    points_a: Real[ArrayLike, "N 3"],
+    points_b: Real[ArrayLike, "N 3"],
+    cov_a: Real[ArrayLike, "N 3 3"],
+    cov_b: Real[ArrayLike, "N 3 3"],
+) -> tuple[Float[AnyArray, " N"], Float[AnyArray, " N"], Bool[AnyArray, " N"]]:
     """Lengths |P_a - P_b| (N,) [m], their standard deviations (N,) [m], and validity (N,).
 
     Args:

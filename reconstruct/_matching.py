@@ -15,6 +15,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from flatport._typing import ArrayLike, Real, StereoRigLike
+
 from ._dense import _grey, check_images_match_rig
 from ._epipolar import _check_depth_range, _rig_parts, epipolar_distance
 from ._triangulate import triangulate
@@ -68,17 +70,17 @@ def ratio_test(desc_left, desc_right, ratio):
 
 
 def match_features(
-    rig,
-    image_left,
-    image_right,
+    rig: StereoRigLike,
+    image_left: Real[ArrayLike, "H W"] | Real[ArrayLike, "H W 3"],
+    image_right: Real[ArrayLike, "H W"] | Real[ArrayLike, "H W 3"],
     *,
-    detector="sift",
-    max_features=4000,
-    ratio=0.8,
-    k_sigma=3.0,
-    sigma_px=1.0,
-    depth_range=(0.2, 100.0),
-):
+    detector: str = "sift",
+    max_features: int = 4000,
+    ratio: float = 0.8,
+    k_sigma: float = 3.0,
+    sigma_px: float = 1.0,
+    depth_range: tuple[float, float] = (0.2, 100.0),
+) -> Matches:
     """Feature matches between a stereo pair through flat ports, triangulated exactly.
 
     Args:

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import flatport
+from flatport._typing import AnyArray, ArrayLike, Bool, Float, Real
 
 # Rays whose directions differ by less than this angle [rad] are "parallel": their meeting point is further
 # than baseline / PARALLEL_SIN (1e5 km for a 0.1 m baseline), never a measurement.
@@ -110,7 +111,18 @@ def _common_normal(o1, d1, o2, d2):
     return mid, gap, s1, s2, ok & (s1 > 0) & (s2 > 0)
 
 
-def common_normal(o1, d1, o2, d2):
+def common_normal(
+    o1: Real[ArrayLike, "N 3"],
+    d1: Real[ArrayLike, "N 3"],
+    o2: Real[ArrayLike, "N 3"],
+    d2: Real[ArrayLike, "N 3"],
+) -> tuple[
+    Float[AnyArray, "N 3"],
+    Float[AnyArray, " N"],
+    Float[AnyArray, " N"],
+    Float[AnyArray, " N"],
+    Bool[AnyArray, " N"],
+]:
     """Closest points of two ray sets (origins o, unit directions d, (N, 3), one frame).
 
     Returns (midpoint (N, 3), gap (N,), s1 (N,), s2 (N,), valid (N,)): the feet are o_i + s_i d_i, gap their

@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import flatport
+from flatport._typing import AnyArray, ArrayLike, Bool, Float, Real, RealScalar
 
 
 def _check_port(port):
@@ -152,7 +153,9 @@ def _combine(t_t, t_s, bt2, bs2):
     return num / jnp.where(den > 0, den, 1.0)
 
 
-def focal_distances(points_in_camera, port):
+def focal_distances(
+    points_in_camera: Real[ArrayLike, "N 3"], port: flatport.FlatPort
+) -> tuple[Float[AnyArray, " N"], Float[AnyArray, " N"], Float[AnyArray, "N 3"], Bool[AnyArray, " N"]]:
     """(t_T (N,), t_S (N,), v (N, 3), valid (N,)): tangential and sagittal focal distances from the eye along
     the unit eye ray v of each point (module docstring). Invalid rows NaN."""
     _check_port(port)
@@ -176,7 +179,11 @@ def _focal_distances(points, port):
     return t_t, t_s, jnp.where(ok[:, None], v, jnp.nan), ok
 
 
-def refractor_with_mask(points_in_camera, port, baseline=None):
+def refractor_with_mask(
+    points_in_camera: Real[ArrayLike, "N 3"],
+    port: flatport.FlatPort,
+    baseline: Real[ArrayLike, "3"] | Real[ArrayLike, "N 3"] | None = None,
+) -> tuple[Float[AnyArray, "N 3"], Bool[AnyArray, " N"]]:
     """Apparent points (N, 3) and validity (N,) of `points_in_camera` (N, 3, camera frame, metres).
 
     baseline=None: the plane refractor (Definition 4), E + t_T v. baseline=b ((3,) or (N, 3), camera frame;
@@ -199,12 +206,18 @@ def refractor_with_mask(points_in_camera, port, baseline=None):
     return jnp.where(ok[:, None], out, jnp.nan), ok
 
 
-def refractor(points_in_camera, port, baseline=None):
+def refractor(
+    points_in_camera: Real[ArrayLike, "N 3"],
+    port: flatport.FlatPort,
+    baseline: Real[ArrayLike, "3"] | Real[ArrayLike, "N 3"] | None = None,
+) -> Float[AnyArray, "N 3"]:
     """(N, 3) apparent points; NaN rows where invalid. See `refractor_with_mask`."""
     return refractor_with_mask(points_in_camera, port, baseline)[0]
 
 
-def refractor_2d(e, r, sx, sy):
+def refractor_2d(
+    e: RealScalar, r: RealScalar, sx: Real[ArrayLike, "*#B"], sy: Real[ArrayLike, "*#B"]
+) -> tuple[Float[AnyArray, "*B"], Float[AnyArray, "*B"]]:
     """Plane refractor (Definition 4) in the paper's 2D frame: eye (e, 0), line x = 0, S = (sx, sy), ratio r.
 
     Returns (x, y) of S~ (arrays, broadcast), on the side of S: the tangential focus on the ray E -> refrax.

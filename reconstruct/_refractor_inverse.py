@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import flatport
+from flatport._typing import AnyArray, ArrayLike, Bool, Float, Real
 
 from ._refractor import (
     _angles,
@@ -190,7 +191,13 @@ def _check_max_rel_error(max_rel_error):
     return float(max_rel_error)
 
 
-def refractor_inverse_with_mask(apparent_points, port, baseline=None, *, max_rel_error=MAX_INVERSE_REL_ERROR):
+def refractor_inverse_with_mask(
+    apparent_points: Real[ArrayLike, "N 3"],
+    port: flatport.FlatPort,
+    baseline: Real[ArrayLike, "3"] | Real[ArrayLike, "N 3"] | None = None,
+    *,
+    max_rel_error: float = MAX_INVERSE_REL_ERROR,
+) -> tuple[Float[AnyArray, "N 3"], Bool[AnyArray, " N"]]:
     """True points (N, 3) and validity (N,) whose refractor image (same port, baseline) is `apparent_points`.
 
     The apparent point fixes the eye ray v = A / |A|, hence every ray angle; the focal distances are affine in
@@ -207,13 +214,23 @@ def refractor_inverse_with_mask(apparent_points, port, baseline=None, *, max_rel
     return jnp.where(ok[:, None], pts, jnp.nan), ok
 
 
-def refractor_inverse_error(apparent_points, port, baseline=None):
+def refractor_inverse_error(
+    apparent_points: Real[ArrayLike, "N 3"],
+    port: flatport.FlatPort,
+    baseline: Real[ArrayLike, "3"] | Real[ArrayLike, "N 3"] | None = None,
+) -> Float[AnyArray, " N"]:
     """(N,) estimated relative error of `refractor_inverse` from float64 rounding of the apparent points alone
     (first order: how far a relative change of eps in A moves the true point, over its distance): eps times
     the inverse's relative condition number. NaN where the inverse has no depth at all."""
     return _inverse(apparent_points, port, baseline)[2]
 
 
-def refractor_inverse(apparent_points, port, baseline=None, *, max_rel_error=MAX_INVERSE_REL_ERROR):
+def refractor_inverse(
+    apparent_points: Real[ArrayLike, "N 3"],
+    port: flatport.FlatPort,
+    baseline: Real[ArrayLike, "3"] | Real[ArrayLike, "N 3"] | None = None,
+    *,
+    max_rel_error: float = MAX_INVERSE_REL_ERROR,
+) -> Float[AnyArray, "N 3"]:
     """(N, 3) true points; NaN rows where invalid. See `refractor_inverse_with_mask`."""
     return refractor_inverse_with_mask(apparent_points, port, baseline, max_rel_error=max_rel_error)[0]

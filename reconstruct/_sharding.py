@@ -6,15 +6,19 @@ communication: the per-point problems are independent. `shard_rows` pads N up to
 count (padding rows are NaN, hence invalid) so every device gets the same shape.
 """
 
+from collections.abc import Sequence
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from flatport._typing import ArrayLike
+
 AXIS = "points"
 
 
-def point_mesh(devices=None):
+def point_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
     """1-D `Mesh` named "points" over `devices` (default: all of jax.devices())."""
     if devices is None:
         devs = list(jax.devices())
@@ -34,7 +38,9 @@ def point_mesh(devices=None):
     return Mesh(np.array(devs), (AXIS,))
 
 
-def shard_rows(*arrays, devices=None, fill=np.nan):
+def shard_rows(
+    *arrays: ArrayLike, devices: Sequence[jax.Device] | None = None, fill: float = np.nan
+) -> tuple[tuple[jax.Array, ...], int]:
     """Pad each (N, ...) array to a multiple of the device count with `fill` and split its rows over them.
 
     Returns (tuple of sharded arrays, N). Slice results back with [:N].

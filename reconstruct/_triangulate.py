@@ -17,6 +17,7 @@ parallel to within PARALLEL_SIN, a meeting point behind either port, a point tha
 valid = False and NaN rows, never an exception. Structural mistakes raise ValueError naming the argument.
 """
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import jax
@@ -24,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import flatport
+from flatport._typing import AnyArray, ArrayLike, Bool, Float, Real, StereoRigLike, Vector3
 
 from ._dask import triangulate_dask
 from ._rays import _lens_free, _midpoint_homogeneous  # noqa: F401  (_lens_free: tests)
@@ -207,7 +209,7 @@ def _chunked(kernel, chunk):
     return run
 
 
-def padded_size(n, chunk, n_devices=1):
+def padded_size(n: int, chunk: int, n_devices: int = 1) -> int:
     """Rows the batch runs on: per device, one chunk or a power-of-two number of chunks (so that inputs of
     any size share a few compilations; at most 2x the work of n, ~5 % at n = 1M with the default chunk)."""
     m = max(-(-n // n_devices), 1)
@@ -315,20 +317,20 @@ def _split_args(left, right, R, t, uv_left, uv_right):
 
 
 def triangulate(
-    left,
-    right=None,
-    R=None,
-    t=None,
-    uv_left=None,
-    uv_right=None,
+    left: flatport.RefractiveCamera | StereoRigLike,
+    right: flatport.RefractiveCamera | Real[ArrayLike, "N 2"] | None = None,
+    R: Real[ArrayLike, "3 3"] | Real[ArrayLike, "N 2"] | None = None,
+    t: Vector3 | None = None,
+    uv_left: Real[ArrayLike, "N 2"] | None = None,
+    uv_right: Real[ArrayLike, "N 2"] | None = None,
     *,
-    method="midpoint",
-    sigma_px=None,
-    iterations=DEFAULT_ITERATIONS,
-    reprojection=True,
-    devices=None,
-    chunk=CHUNK,
-):
+    method: str = "midpoint",
+    sigma_px: float | None = None,
+    iterations: int = DEFAULT_ITERATIONS,
+    reprojection: bool = True,
+    devices: Sequence[jax.Device] | None = None,
+    chunk: int = CHUNK,
+) -> Triangulation:
     """Triangulate pixel pairs seen by a stereo pair of refractive cameras.
 
     Call as triangulate(left, right, R, t, uv_left, uv_right, ...) or triangulate(rig, uv_left, uv_right, ...)
@@ -409,7 +411,14 @@ def _finish(method, out):
     return out
 
 
-def triangulation_covariance(left, right, R, t, points, sigma_px=1.0):
+def triangulation_covariance(
+    left: flatport.RefractiveCamera,
+    right: flatport.RefractiveCamera,
+    R: Real[ArrayLike, "3 3"],
+    t: Vector3,
+    points: Real[ArrayLike, "N 3"],
+    sigma_px: float = 1.0,
+) -> tuple[Float[AnyArray, "N 3 3"], Bool[AnyArray, " N"]]:
     """Covariance (N, 3, 3) [m^2] sigma^2 (J^T J)^-1 of the maximum-likelihood point at `points` (N, 3, left
     frame), J the Jacobian of the four predicted pixels: at the true points this is the Cramer-Rao bound.
     Returns (covariance, valid (N,)); invalid rows NaN."""
