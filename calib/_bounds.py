@@ -5,15 +5,19 @@ no unbiased estimator beats for Gaussian pixel noise. The board poses (and the r
 ports' bounds are marginal over them.
 """
 
+from collections.abc import Sequence
+
 import numpy as np
 
 import flatport
+from flatport._typing import ArrayLike, Real, StereoRigLike, ViewPoints
 
 from ._calib_problem import CalibProblem
 from ._params import PortParams
 from ._problem import check_intrinsics, check_layers
 from ._stereo import PREFIXES, RIG_NAMES
 from ._threads import single_threaded_blas
+from ._uncertainty import Uncertainty
 
 FREE_DEFAULT = ("normal", "distance", "ratio", "thickness")
 
@@ -57,16 +61,16 @@ def _truth_problem(object_points, cameras):
 
 @single_threaded_blas
 def cramer_rao_bound(
-    object_points,
-    K,
-    dist,
-    port,
-    rvecs,
-    tvecs,
-    sigma_px,
+    object_points: ViewPoints,
+    K: Real[ArrayLike, "3 3"],
+    dist: Real[ArrayLike, " _"],
+    port: flatport.FlatPort,
+    rvecs: Real[ArrayLike, "V 3"] | Sequence[Real[ArrayLike, "3"]],
+    tvecs: Real[ArrayLike, "V 3"] | Sequence[Real[ArrayLike, "3"]],
+    sigma_px: float,
     *,
-    free=FREE_DEFAULT,
-):
+    free: Sequence[str] = FREE_DEFAULT,
+) -> Uncertainty:
     """Cramér–Rao bound of the port parameters of one camera at the truth.
 
     Args:
@@ -89,15 +93,15 @@ def cramer_rao_bound(
 
 @single_threaded_blas
 def stereo_cramer_rao_bound(
-    object_points,
-    rig,
-    rvecs,
-    tvecs,
-    sigma_px,
+    object_points: ViewPoints,
+    rig: StereoRigLike,
+    rvecs: Real[ArrayLike, "V 3"] | Sequence[Real[ArrayLike, "3"]],
+    tvecs: Real[ArrayLike, "V 3"] | Sequence[Real[ArrayLike, "3"]],
+    sigma_px: float,
     *,
-    free_left=FREE_DEFAULT,
-    free_right=FREE_DEFAULT,
-):
+    free_left: Sequence[str] = FREE_DEFAULT,
+    free_right: Sequence[str] = FREE_DEFAULT,
+) -> Uncertainty:
     """Cramér–Rao bound of a stereo calibration at the truth: both ports, right_from_left and the board poses
     (nuisance) estimated jointly from views of one target, Gaussian pixel noise sigma_px on both images.
 

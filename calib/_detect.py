@@ -13,9 +13,12 @@ A view counts as found with at least `min_corners` corners that span the board's
 import dataclasses
 import os
 import threading
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+
+from flatport._typing import ArrayLike, BoardLike, UInt8
 
 from ._problem import MIN_CORNERS
 
@@ -41,7 +44,7 @@ class ViewDetection:
     def n_corners(self):
         return int(len(self.ids))
 
-    def to_dict(self):
+    def to_dict(self) -> dict:
         """JSON-able summary (no point arrays): name, found, corners, reason, note, image_size."""
         return dict(
             name=self.name,
@@ -134,12 +137,20 @@ def _gray(image, name):
     return img
 
 
-def detect_board(gray_image, board, name="", min_corners=MIN_CORNERS):
+def detect_board(
+    gray_image: UInt8[ArrayLike, "H W"], board: BoardLike, name: str = "", min_corners: int = MIN_CORNERS
+) -> ViewDetection:
     """Detect `board` in one 8-bit grey image (H, W); returns a `ViewDetection`."""
     return _Detector(board, min_corners)(_gray(gray_image, "gray_image"), name)
 
 
-def detect_views(images, board, names=None, progress=None, min_corners=MIN_CORNERS):
+def detect_views(
+    images: Iterable[UInt8[ArrayLike, "H W"] | Callable[[], UInt8[ArrayLike, "H W"]]],
+    board: BoardLike,
+    names: Sequence[str] | None = None,
+    progress: Callable[[str], None] | None = None,
+    min_corners: int = MIN_CORNERS,
+) -> list[ViewDetection]:
     """Detect `board` in each of `images` (iterable of 8-bit grey (H, W) arrays, or callables returning one,
     so that a folder is read one image at a time). Returns a list of `ViewDetection`, one per image.
 

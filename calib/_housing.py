@@ -8,10 +8,13 @@ optical axis and tilted normals) -> full -> [robust] -> [select] -> uncertainty 
 import contextlib
 import time
 
+from flatport._typing import ArrayLike, Real, ViewPixels, ViewPoints
+
 from . import _stages as stages
 from ._calib_problem import views_and_problem
-from ._options import calib_options
+from ._options import CalibOptions, calib_options
 from ._problem import check_positive, check_ratios
+from ._result import HousingResult
 from ._threads import single_threaded_blas
 
 
@@ -44,7 +47,14 @@ def _timed(timings, name):
 
 
 @single_threaded_blas
-def calibrate_housing(object_points, image_points, K, dist, options=None, **overrides):
+def calibrate_housing(
+    object_points: ViewPoints,
+    image_points: ViewPixels,
+    K: Real[ArrayLike, "3 3"],
+    dist: Real[ArrayLike, " _"],
+    options: CalibOptions | None = None,
+    **overrides: object,
+) -> HousingResult:
     """Calibrate one flat-port housing from views of a known target.
 
     Args:

@@ -1,14 +1,23 @@
 """In-air intrinsics: a thin wrapper over cv2.calibrateCamera (through flatport.opencv_adapter), from
 corners or from images of a chessboard."""
 
+from collections.abc import Callable, Iterable, Sequence
+
 import numpy as np
 
 import flatport
+from flatport._typing import ArrayLike, UInt8, ViewPixels, ViewPoints
 
 from ._problem import check_views
 
 
-def calibrate_in_air(object_points, image_points, image_size, flags=0, n_dist=None):
+def calibrate_in_air(
+    object_points: ViewPoints,
+    image_points: ViewPixels,
+    image_size: tuple[int, int],
+    flags: int = 0,
+    n_dist: int | None = None,
+) -> dict:
     """Pinhole + distortion calibration in air (no port) from views of a known target.
 
     Args: object_points, image_points: lists of (M_i, 3) / (M_i, 2) per view; image_size: (width, height) px;
@@ -37,7 +46,13 @@ def calibrate_in_air(object_points, image_points, image_size, flags=0, n_dist=No
     return out
 
 
-def detect_chessboard(images, pattern_size, square, names=None, progress=None):
+def detect_chessboard(
+    images: Iterable[UInt8[ArrayLike, "H W"]],
+    pattern_size: tuple[int, int],
+    square: float,
+    names: Sequence[str] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[list[np.ndarray], list[np.ndarray], list[str], list[str]]:
     """Detect inner chessboard corners (sub-pixel) in 8-bit grey images.
 
     Args: images: iterable of (H, W) uint8 arrays; pattern_size: (cols, rows) inner corners; square [m].

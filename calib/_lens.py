@@ -19,6 +19,7 @@ cx = cx0 + fx0 k_cx. Coefficients beyond the fifth (rational, prism, tilt models
 """
 
 import dataclasses
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -27,9 +28,11 @@ import optimistix as optx
 
 import flatport
 from flatport import _config  # noqa: F401
+from flatport._typing import ViewPixels, ViewPoints
 
 from ._blockjac import blockwise
 from ._problem import pad_views
+from ._result import HousingResult
 from ._solve import make_solver
 from ._threads import single_threaded_blas
 
@@ -186,7 +189,12 @@ def _start(result):
 
 
 @single_threaded_blas
-def refine_distortion(result, object_points, image_points, progress=None):
+def refine_distortion(
+    result: HousingResult,
+    object_points: ViewPoints,
+    image_points: ViewPixels,
+    progress: Callable[[str], None] | None = None,
+) -> HousingResult:
     """Free the distortion coefficients the underwater views determine, starting from a housing fit.
 
     Args:

@@ -58,7 +58,7 @@ class HousingResult(FitReport):
     def K(self):
         return np.asarray(self.camera.K)
 
-    def to_dict(self):
+    def to_dict(self) -> dict:
         return jsonable(
             dict(
                 port=port_to_dict(self.port),

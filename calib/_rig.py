@@ -8,12 +8,14 @@ whose reference is the left camera, so x_right = R x_left + t (cv2.stereoCalibra
 
 import dataclasses
 import json
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 
 import flatport
+from flatport._typing import ArrayLike, Float, PathLike, Real, Vector3
 
 from ._serial import camera_from_dict, camera_to_dict
 
@@ -87,8 +89,14 @@ class Rig:
     camera_names: tuple | None = None
 
     def __init__(
-        self, cameras, rotations, translations, image_size=None, port_groups=None, camera_names=None
-    ):
+        self,
+        cameras: Sequence[flatport.RefractiveCamera],
+        rotations: Real[ArrayLike, "C 3 3"] | Sequence[Real[ArrayLike, "3 3"]],
+        translations: Real[ArrayLike, "C 3"] | Sequence[Vector3],
+        image_size: tuple[int, int] | None = None,
+        port_groups: Mapping[str, Sequence[int]] | None = None,
+        camera_names: Sequence[str] | None = None,
+    ) -> None:
         cameras = tuple(cameras)
         if not cameras:
             raise ValueError("cameras must hold at least one flatport.RefractiveCamera")
@@ -123,23 +131,27 @@ class Rig:
     def n_cameras(self):
         return len(self.cameras)
 
-    def cam_from_cam(self, dst, src):
+    def cam_from_cam(self, dst: int, src: int) -> tuple[Float[np.ndarray, "3 3"], Float[np.ndarray, "3"]]:
         """(R, t) with x_dst = R x_src + t between cameras `src` and `dst`."""
         R = self.rotations[dst] @ self.rotations[src].T
         return R, self.translations[dst] - R @ self.translations[src]
 
-    def points_in_camera(self, points_in_ref, camera):
+    def points_in_camera(
+        self, points_in_ref: Real[ArrayLike, "N 3"], camera: int
+    ) -> Float[np.ndarray, "N 3"]:
         """(N, 3) points in the reference frame -> camera `camera`'s frame (numpy)."""
         return np.asarray(points_in_ref, np.float64) @ self.rotations[camera].T + self.translations[camera]
 
-    def board_pose_in_camera(self, rvec, tvec, camera):
+    def board_pose_in_camera(
+        self, rvec: Real[ArrayLike, "3"], tvec: Real[ArrayLike, "3"], camera: int
+    ) -> tuple[Float[np.ndarray, "3"], Float[np.ndarray, "3"]]:
         """A board-to-reference pose (rvec (3,), tvec (3,)) -> the board-to-camera pose (numpy)."""
         R_ref = np.asarray(flatport.rotation_from_rvec(jnp.asarray(rvec, jnp.float64)))
         R = self.rotations[camera] @ R_ref
         t = self.rotations[camera] @ np.asarray(tvec, np.float64) + self.translations[camera]
         return np.asarray(flatport.rvec_from_rotation(jnp.asarray(R))), t
 
-    def pair(self, left, right):
+    def pair(self, left: int, right: int) -> "StereoRig":
         """The `StereoRig` of cameras `left` and `right` (its R, t: right_from_left)."""
         R, t = self.cam_from_cam(right, left)
         return StereoRig(self.cameras[left], self.cameras[right], R, t, self.image_size)
@@ -153,7 +165,7 @@ class Rig:
             translations=self.translations.tolist(),
         )
 
-    def to_dict(self):
+    def to_dict(self) -> dict:
         d = self._layout()
         if self.image_size is not None:
             d["image_size"] = list(self.image_size)
@@ -164,7 +176,7 @@ class Rig:
         return d
 
     @classmethod
-    def from_dict(cls, d):
+    def from_dict(cls, d: Mapping) -> "Rig":
         """A Rig from `Rig.to_dict` or `StereoRig.to_dict` (also nested under "rig", as in the result JSON of
         `flatport calibrate-stereo`): a stereo file gives a `StereoRig`. ValueError for what cannot be a rig."""
         d = _unnest(d, "rig")
@@ -184,12 +196,12 @@ class Rig:
         except (TypeError, ValueError) as err:
             raise ValueError(f"rig: {err}") from None
 
-    def save(self, path):
+    def save(self, path: PathLike) -> None:
         """Write the rig as JSON (atomically: a temporary file renamed, so a failure leaves no half file)."""
         flatport.atomic.write_text(path, json.dumps(self.to_dict(), indent=2, allow_nan=False))
 
     @classmethod
-    def load(cls, path):
+    def load(cls, path: PathLike) -> "Rig":
         """The rig of a JSON file; ValueError (naming the file) if it cannot be a rig."""
         doc = _read_json(path)
         try:
@@ -202,7 +214,14 @@ class Rig:
 class StereoRig(Rig):
     """Two refractive cameras and right_from_left: x_right = R @ x_left + t (the left camera is the reference)."""
 
-    def __init__(self, left, right, R, t, image_size=None):
+    def __init__(
+        self,
+        left: flatport.RefractiveCamera,
+        right: flatport.RefractiveCamera,
+        R: Real[ArrayLike, "3 3"],
+        t: Vector3,
+        image_size: tuple[int, int] | None = None,
+    ) -> None:
         R, t = flatport.stereo_rig_parts(left, right, R, t)
         super().__init__((left, right), (np.eye(3), R), (np.zeros(3), t), image_size)
 
@@ -216,11 +235,13 @@ class StereoRig(Rig):
         """Distance between the camera centres [m]."""
         return float(np.linalg.norm(self.t))
 
-    def to_right(self, points_left):
+    def to_right(self, points_left: Real[ArrayLike, "N 3"]) -> Float[np.ndarray, "N 3"]:
         """(N, 3) points in the left frame -> the right frame."""
         return self.points_in_camera(points_left, 1)
 
-    def right_pose(self, rvec, tvec):
+    def right_pose(
+        self, rvec: Real[ArrayLike, "3"], tvec: Real[ArrayLike, "3"]
+    ) -> tuple[Float[np.ndarray, "3"], Float[np.ndarray, "3"]]:
         """Board-to-left pose -> board-to-right pose (rvec (3,), tvec (3,))."""
         return self.board_pose_in_camera(rvec, tvec, 1)
 
@@ -234,7 +255,7 @@ class StereoRig(Rig):
         )
 
     @classmethod
-    def from_dict(cls, d):
+    def from_dict(cls, d: Mapping) -> "StereoRig":
         """StereoRig from `to_dict`'s dict (or a calibrate-stereo result with the rig under "rig"); ValueError
         for anything that cannot be a rig."""
         d = _unnest(d, "stereo rig")

@@ -2,23 +2,29 @@
 rig's poses and every frame's board pose, J the exact Jacobian of the refractive residuals of the corners each
 camera saw. The ports' bounds are marginal over the poses, which are estimated too."""
 
+from collections.abc import Mapping, Sequence
+
 import numpy as np
 
 import flatport
+from flatport._typing import ArrayLike, Pose
 
 from ._params import PortParams
 from ._rig_input import RigProblem, check_ports, check_rig_inputs
 from ._rig_select import prefixes, rig_names
 from ._threads import single_threaded_blas
+from ._uncertainty import Uncertainty
 
 FREE_DEFAULT = ("normal", "distance", "ratio", "thickness")
 
 
 @single_threaded_blas
 def rig_cramer_rao_bound(
-    cameras, cam_from_ref, frames, ref_from_board, sigma_px, *, shared_port=False, interface=None,
-    free=FREE_DEFAULT, ports=None,
-):  # fmt: skip
+    cameras: Mapping[str, flatport.RefractiveCamera], cam_from_ref: Mapping[str, tuple[ArrayLike, ArrayLike]],
+    frames: Sequence[Mapping[str, tuple[ArrayLike, ArrayLike]]], ref_from_board: Sequence[Pose], sigma_px: float,
+    *, shared_port: bool = False, interface: flatport.FlatPort | None = None, free: Sequence[str] = FREE_DEFAULT,
+    ports: Mapping[str, Sequence[str]] | None = None,
+) -> Uncertainty:  # fmt: skip
     """Cramér–Rao bound of `calibrate_rig`'s estimate at the truth, for Gaussian pixel noise.
 
     Args:

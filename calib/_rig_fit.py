@@ -10,13 +10,15 @@ every port (`_rig_select`) -> uncertainties from the exact Jacobian -> verdicts 
 """
 
 import time
+from collections.abc import Mapping, Sequence
 
 import equinox as eqx
 import numpy as np
 
 import flatport
+from flatport._typing import ArrayLike
 
-from ._options import calib_options
+from ._options import CalibOptions, calib_options
 from ._params import (
     DISTANCE_FLOOR,
     PortParams,
@@ -155,7 +157,16 @@ def _nominal(prob, params, r0, thicknesses):
 
 
 @single_threaded_blas
-def calibrate_rig(cameras, frames, options=None, *, shared_port=False, ports=None, priors=None, **overrides):
+def calibrate_rig(
+    cameras: Mapping[str, tuple[ArrayLike, ArrayLike]],
+    frames: Sequence[Mapping[str, tuple[ArrayLike, ArrayLike]]],
+    options: CalibOptions | None = None,
+    *,
+    shared_port: bool = False,
+    ports: Mapping[str, Sequence[str]] | None = None,
+    priors: Mapping[str, Mapping[str, tuple[float, float]]] | None = None,
+    **overrides: object,
+) -> RigResult:
     """Calibrate a rig of flat-port cameras from synchronised views of one target.
 
     Args:

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 
 from ._report import FitReport
-from ._rig import Rig
+from ._rig import Rig, StereoRig
 from ._serial import camera_to_dict, jsonable, port_to_dict
 
 
@@ -78,7 +78,7 @@ class RigResult(FitReport):
             camera_names=self.names,
         )
 
-    def stereo_rig(self, left, right):
+    def stereo_rig(self, left: str, right: str) -> StereoRig:
         """`StereoRig` of two of the cameras (x_right = R x_left + t), for `reconstruct.triangulate`."""
         for name in (left, right):
             if name not in self.cameras:
@@ -87,7 +87,7 @@ class RigResult(FitReport):
                 )
         return self.rig.pair(self.names.index(left), self.names.index(right))
 
-    def to_dict(self):
+    def to_dict(self) -> dict:
         return jsonable(
             dict(
                 cameras={

@@ -1,6 +1,8 @@
 """JSON-ready dictionaries of ports and cameras, and their inverse: the one serialisation that results, rigs
 and the CLI share. Lengths in metres; K and dist as OpenCV writes them."""
 
+from collections.abc import Mapping
+
 import numpy as np
 
 import flatport
@@ -43,14 +45,14 @@ def port_from_dict(p):
     return flatport.FlatPort(p["normal"], p["distance"], p["ratio"], layers=[tuple(x) for x in layers])
 
 
-def camera_to_dict(camera):
+def camera_to_dict(camera: flatport.RefractiveCamera) -> dict:
     """JSON-ready dict of a RefractiveCamera: K, dist, port (normal, distance, ratio, layers)."""
     return dict(
         K=np.asarray(camera.K).tolist(), dist=np.asarray(camera.dist).tolist(), port=port_to_dict(camera.port)
     )
 
 
-def camera_from_dict(d, name="camera"):
+def camera_from_dict(d: Mapping, name: str = "camera") -> flatport.RefractiveCamera:
     """RefractiveCamera from `camera_to_dict`'s dict; ValueError naming the key for anything that cannot be
     right (missing keys, non-numbers, NaN, a zero normal, a distance or ratio <= 0). dist and port.layers may
     be left out (no distortion, no slabs)."""

@@ -7,11 +7,14 @@ computed when first read: the joint fit no longer needs them.
 
 import dataclasses
 import functools
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from flatport._typing import ArrayLike, Real, ViewPixels, ViewPoints
+
 from ._housing import calibrate_housing
-from ._options import calib_options
+from ._options import CalibOptions, calib_options
 from ._problem import check_intrinsics, check_layers, check_positive, check_views
 from ._report import FitReport
 from ._rig import StereoRig, entry
@@ -89,21 +92,21 @@ class StereoResult(FitReport):
 
 @single_threaded_blas
 def calibrate_stereo(
-    object_points,
-    image_points_left,
-    image_points_right,
-    K1,
-    dist1,
-    K2,
-    dist2,
-    options=None,
+    object_points: ViewPoints,
+    image_points_left: ViewPixels,
+    image_points_right: ViewPixels,
+    K1: Real[ArrayLike, "3 3"],
+    dist1: Real[ArrayLike, " _"],
+    K2: Real[ArrayLike, "3 3"],
+    dist2: Real[ArrayLike, " _"],
+    options: CalibOptions | None = None,
     *,
-    layers_left=(),
-    layers_right=(),
-    shared_port=False,
-    priors=None,
-    **overrides,
-):
+    layers_left: Sequence[tuple[float, float]] = (),
+    layers_right: Sequence[tuple[float, float]] = (),
+    shared_port: bool = False,
+    priors: Mapping[str, Mapping[str, tuple[float, float]]] | None = None,
+    **overrides: object,
+) -> StereoResult:
     """Calibrate a rig of two flat-port housings.
 
     Args:

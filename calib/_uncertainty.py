@@ -33,7 +33,7 @@ class Uncertainty:
     condition: float
     covariance: np.ndarray = dataclasses.field(repr=False, default=None)
 
-    def correlation(self, a, b):
+    def correlation(self, a: str, b: str) -> float:
         return float(self.corr[self.names.index(a), self.names.index(b)])
 
 

@@ -33,6 +33,9 @@ RealScalar: TypeAlias = Real[ArrayLike, ""]
 Vector3: TypeAlias = Real[ArrayLike, "3"] | Sequence[float | int]
 # A file or folder path, as open() and pathlib take it.
 PathLike: TypeAlias = str | os.PathLike
+# Per view of a target: its points (M_i, 3) [m] or pixels (M_i, 2) [px]; M_i differs from view to view.
+ViewPoints: TypeAlias = Sequence[Real[ArrayLike, "_ 3"]]
+ViewPixels: TypeAlias = Sequence[Real[ArrayLike, "_ 2"]]
 # A board-to-camera pose as OpenCV gives it: (rvec (3,), tvec (3,) [m]).
 Pose: TypeAlias = tuple[Real[ArrayLike, "3"], Real[ArrayLike, "3"]]
 
@@ -45,3 +48,15 @@ class StereoRigLike(Protocol):
     right: "RefractiveCamera"
     R: Real[ArrayLike, "3 3"]
     t: Real[ArrayLike, "3"]
+
+
+class BoardLike(Protocol):
+    """A calibration target (data_synth.BoardSpec): kind ("checkerboard", "charuco", "acircles"), cols, rows,
+    square [m] (and marker [m], dictionary for ChArUco), and its points (M, 3) in the board frame [m]."""
+
+    kind: str
+    cols: int
+    rows: int
+    square: float
+
+    def object_points(self) -> Real[ArrayLike, "M 3"]: ...

@@ -1,8 +1,11 @@
-"""The core's annotations (issue 22): every public function and method of `flatport` is annotated, with array
-shapes as jaxtyping writes them, and the annotations hold at run time: each call below runs through
-`jaxtyping.jaxtyped(typechecker=beartype)`, which checks every argument and the result against them (shapes
-bound across arguments: the N of the points is the N of the pixels), as optimistix's tests check theirs."""
+"""The public API's annotations (issue 22): every public function, class and method of `flatport` and of its
+packages (`flatport.calib`, `flatport.reconstruct`, `flatport.data_synth`, `flatport.io`) is annotated, with
+array shapes as jaxtyping writes them. The core's annotations also hold at run time: each call below runs
+through `jaxtyping.jaxtyped(typechecker=beartype)`, which checks every argument and the result against them
+(shapes bound across arguments: the N of the points is the N of the pixels), as optimistix's tests check
+theirs."""
 
+import importlib
 import inspect
 
 import jax.numpy as jnp
@@ -24,28 +27,54 @@ XY = np.array([[0.1, -0.05], [0.0, 0.0], [-0.2, 0.1]])
 SX, SY = np.linspace(0.01, 2.0, 5), np.linspace(0.5, 3.0, 5)
 
 
-def _public_callables():
-    for name in sorted(n for n in dir(flatport) if not n.startswith("_")):
-        obj = getattr(flatport, name)
+# The packages whose public names (those of the package's __init__ without a leading underscore, modules
+# aside: the names .ci/check_reference.py requires in the API reference) must all be annotated.
+PACKAGES = ("flatport", "flatport.calib", "flatport.reconstruct", "flatport.data_synth", "flatport.io")
+
+
+def _public_callables(package):
+    module = importlib.import_module(package)
+    for name in sorted(n for n in vars(module) if not n.startswith("_")):
+        obj = getattr(module, name)
         if inspect.ismodule(obj) or not callable(obj):
             continue
         yield name, obj
         if inspect.isclass(obj):
             for attr, member in vars(obj).items():
+                if isinstance(member, classmethod | staticmethod):
+                    member = member.__func__
                 if not attr.startswith("_") and inspect.isfunction(member):
                     yield f"{name}.{attr}", member
 
 
-def test_every_public_function_of_the_core_is_annotated():
-    missing = []
-    for name, obj in _public_callables():
-        sig = inspect.signature(obj)
-        params = [p for p in sig.parameters.values() if p.name != "self" and p.kind not in (p.VAR_KEYWORD,)]
-        if any(p.annotation is inspect.Parameter.empty for p in params) or (
-            not inspect.isclass(obj) and sig.return_annotation is inspect.Signature.empty
-        ):
-            missing.append(name)
-    assert missing == [], f"public callables of flatport without annotations: {missing}"
+def _unannotated(obj):
+    sig = inspect.signature(obj)
+    params = [p for p in sig.parameters.values() if p.name not in ("self", "cls") and p.kind != p.VAR_KEYWORD]
+    return any(p.annotation is inspect.Parameter.empty for p in params) or (
+        not inspect.isclass(obj) and sig.return_annotation is inspect.Signature.empty
+    )
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_every_public_callable_is_annotated(package):
+    names = dict(_public_callables(package))
+    assert len(names) > 5  # the package's API was found (not an empty namespace)
+    missing = [name for name, obj in names.items() if _unannotated(obj)]
+    assert missing == [], f"public callables of {package} without annotations: {missing}"
+
+
+def test_the_annotation_check_catches_a_missing_annotation():
+    def bare(points, port: int) -> int: ...
+
+    def no_return(points: int): ...
+
+    def full(points: int, *args: int, **kw: object) -> int: ...
+
+    class Bare:
+        def __init__(self, points): ...
+
+    assert _unannotated(bare) and _unannotated(no_return) and _unannotated(Bare)
+    assert not _unannotated(full)
 
 
 def _checked(fn):
