@@ -4,7 +4,9 @@ length (f with r: the paraxial image scale is f r) and k1.
 
 The scene: 12 views at 0.4-2 m through a port 100 mm away (far enough that the refraction's depth dependence
 separates it from a radial distortion), lens k1 = -0.1, the calibration started from the true K and no
-distortion. Tolerance: CRB_SIGMAS (4) of the fit's own std.
+distortion. The estimates are judged against the truth (not the fit's own std): LENS_K1_ABS, LENS_D_ABS and
+LENS_FX_PX in tests/tolerances.py, 1.5x the largest error that this scene gives over the seeds where k1 is
+freed (measured there).
 """
 
 import json
@@ -14,7 +16,7 @@ import numpy as np
 import flatport
 from flatport.cli.main import main
 from flatport.data_synth import typical_scene, views
-from tests.tolerances import CRB_SIGMAS
+from tests.tolerances import LENS_D_ABS, LENS_FX_PX, LENS_K1_ABS
 
 K1_TRUE, D_TRUE = -0.1, 0.1
 
@@ -36,9 +38,9 @@ def test_refine_intrinsics_frees_determined_distortion(tmp_path, capsys):
     res = json.loads(out.read_text())
     lens = res["lens"]
     assert lens["kept"][0] == "k1" and "k1" not in lens["held"]
-    assert abs(res["dist"][0] - K1_TRUE) < CRB_SIGMAS * res["std"]["k1"]
-    assert abs(res["port"]["distance"] - D_TRUE) < CRB_SIGMAS * res["std"]["distance"]
-    assert abs(res["K"][0][0] - views.TYPICAL_K[0, 0]) < CRB_SIGMAS * res["std"]["fx"]
+    assert abs(res["dist"][0] - K1_TRUE) < LENS_K1_ABS
+    assert abs(res["port"]["distance"] - D_TRUE) < LENS_D_ABS
+    assert abs(res["K"][0][0] - views.TYPICAL_K[0, 0]) < LENS_FX_PX
     fx = lens["lens"]["fx"]
     assert fx["limited_by"][0] == "ratio" and fx["corr"]["ratio"] < -0.5
     assert fx["std_port_known"] < fx["std"] / 2  # the coupling, not the views' count, limits f

@@ -84,6 +84,13 @@ CHARUCO_CAPTURE_PX = 0.2
 CRB_SIGMAS = 4.0
 CAPTURE_RMS_PX = 0.2
 INAIR_F_REL = 5e-3
+# test_calib_lens.py: --refine-intrinsics from underwater views only (12 views at 0.4-2 m, port 100 mm, k1 = -0.1,
+# 0.1 px), each estimate against the truth. |error| over seeds 0, 1, 3-7 (seed 2 frees no distortion): k1 at
+# most 0.0128 (seed 7; the test's seed 3: 0.0060), d at most 30.4 mm (seed 0; seed 3: 25.4 mm: with k1 free the
+# views hold d to ~2-3 cm), fx at most 19 px (seed 7; seed 3: 0.35 px); each bound 1.5x that largest error.
+LENS_K1_ABS = 0.02
+LENS_D_ABS = 0.045  # [m]
+LENS_FX_PX = 30.0
 
 # --- test_epipolar.py / test_dense.py / test_scenes.py (issue 14)
 # The curve at a point's true depth against the point's projection [px]: the same float64 projection of a
