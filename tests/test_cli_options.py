@@ -1,6 +1,7 @@
-"""`flatport calibrate`'s --no-select and --robust reach the calibration: --no-select is
+"""`flatport calibrate`'s --no-select, --robust and --focal-px reach the calibration: --no-select is
 calib.calibrate_housing(select=False) on the same corners (the ratio stays free where the selection holds it),
-and --robust rejects the scene's gross outliers and keeps the port within the robust bound of the truth.
+--robust rejects the scene's gross outliers and keeps the port within the robust bound of the truth, and
+--focal-px F starts the fit from K = [[F, 0, (W - 1) / 2], [0, F, (H - 1) / 2], [0, 0, 1]] of the images' size.
 Tolerances: OUTLIER_RECALL, ROBUST_CRB_FACTOR, CRB_SIGMAS (tests/tolerances.py, the calibration block).
 """
 
@@ -8,7 +9,7 @@ import json
 
 import numpy as np
 
-from flatport import calib
+from flatport import calib, opencv_adapter
 from flatport.cli.main import main
 from flatport.data_synth.calib_scenes import port_errors, scene_bound
 from flatport.data_synth.views import typical_scene
@@ -48,3 +49,45 @@ def test_robust_rejects_the_outliers(tmp_path):
     crb = scene_bound(s, free=free)
     err = port_errors(port, s.port)
     assert abs(err["distance"]) < ROBUST_CRB_FACTOR * CRB_SIGMAS * crb.std["distance"]
+
+
+def _chessboards(folder, n=3, square_px=40):
+    """n fronto-parallel 9 x 6 chessboards (10 x 7 squares), shifted from view to view, as 640 x 480 PNGs."""
+    folder.mkdir()
+    for k in range(n):
+        img = np.full((480, 640), 255, np.uint8)
+        x0, y0 = 60 + 40 * k, 80 + 20 * k
+        for i in range(10):
+            for j in range(7):
+                if (i + j) % 2 == 0:
+                    img[
+                        y0 + square_px * j : y0 + square_px * (j + 1),
+                        x0 + square_px * i : x0 + square_px * (i + 1),
+                    ] = 0
+        opencv_adapter.write_image(folder / f"v{k}.png", img)
+    return folder
+
+
+def test_focal_px_starts_from_a_nominal_K_at_the_image_centre(tmp_path, monkeypatch, capsys):
+    """--focal-px F (underwater-only images, no in-air intrinsics): the detected views go to the fit with
+    K = [[F, 0, 319.5], [0, F, 239.5], [0, 0, 1]] for 640 x 480 images, no distortion and the intrinsics
+    refined. The fit itself is replaced by one that records its arguments and stops the command."""
+    images = _chessboards(tmp_path / "imgs")
+    seen = {}
+
+    def fit(objs, imgs, K, dist, **kw):
+        seen.update(objs=objs, imgs=imgs, K=np.asarray(K), dist=np.asarray(dist), kw=kw)
+        raise ValueError("stopped by the test after the fit's call")
+
+    monkeypatch.setattr(calib, "calibrate_housing", fit)
+    argv = ["calibrate", "--images", str(images), "--board", "9x6", "--square", "0.025", "--focal-px", "1234.5",
+            "--out", str(tmp_path / "r.json"), "--quiet"]  # fmt: skip
+    assert main([*argv, "--refine-intrinsics"]) == 1
+    assert "stopped by the test" in capsys.readouterr().err
+    np.testing.assert_array_equal(seen["K"], [[1234.5, 0.0, 319.5], [0.0, 1234.5, 239.5], [0.0, 0.0, 1.0]])
+    assert seen["dist"].shape == (5,) and not seen["dist"].any() and seen["kw"]["refine_intrinsics"] is True
+    assert len(seen["objs"]) == 3 and all(len(uv) == 54 for uv in seen["imgs"])
+    # a nominal K must be refined: without --refine-intrinsics the option is refused before any fit
+    seen.clear()
+    assert main(argv) == 1
+    assert "--focal-px needs --refine-intrinsics" in capsys.readouterr().err and not seen

@@ -79,3 +79,26 @@ def test_bad_many_inputs_fail_in_one_line_and_write_nothing(archive, tmp_path, c
         assert not list(tmp_path.glob("*.tmp"))
     finally:
         (d / "L" / "seg0.csv").unlink()
+
+
+def test_scheduler_runs_the_pairs_on_that_cluster(archive, tmp_path):
+    """--scheduler ADDRESS: the file pairs run on the dask.distributed cluster at ADDRESS (its scheduler
+    records their tasks) and give the points of the truth, as the local run does."""
+    distributed = pytest.importorskip("distributed")
+    d, X = archive
+    cluster = distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None, silence_logs=40
+    )
+    try:
+        before = cluster.scheduler.transition_counter
+        out = tmp_path / "points.csv"
+        assert _run(d, out, extra=["--scheduler", cluster.scheduler_address]) == 0
+        assert cluster.scheduler.transition_counter > before  # the pairs' tasks went through this scheduler
+    finally:
+        cluster.close()
+    table = pd.read_csv(out, dtype={"id": str})
+    assert table["id"].tolist() == [f"p{i}" for i in range(59)]
+    valid = table["valid"].astype(bool).to_numpy()
+    assert valid.sum() == 58
+    err = np.abs(table[["x", "y", "z"]].to_numpy()[valid] - X[:59][valid])
+    assert err.max() < 1e-9

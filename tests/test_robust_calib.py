@@ -5,21 +5,26 @@ Tolerances used here (for tests/tolerances.py):
 | name            | value | why                                                                         |
 |-----------------|-------|-----------------------------------------------------------------------------|
 | CALIBMAR_*      | bar   | Calibmar's own pass bar: normal < 0.04 deg, abs(d - 20 mm) < 10 mm          |
-| ML_SIGMAS       | 0.1   | the estimate within 0.1 sigma (CRB) of the many-start ML point (issue)      |
+| ML_SIGMAS       | 0.1   | the estimate within 0.1 sigma (CRB) of the reference ML point (issue)       |
 | CRB_SIGMAS      | 4.0   | per-seed abs(error) < 4 sigma_CRB (p ~ 6e-5 per Gaussian component)         |
 | SAME_MINIMUM    | 1e-3  | chi^2 by which a fit from the truth may beat the estimate (loose: 1e-6 rel) |
 | PROFILE_REL     | 0.02  | profile limit vs the closed form of a quadratic profile (bisection width)   |
+
+The reference ML point is independent of calib: scipy.optimize.least_squares on the public residuals
+(`flatport.RefractiveCamera.project` of the board points moved by scipy's `Rotation.from_rotvec`, minus the
+observed pixels), port and poses written out here, started at the truth (`_ls_reference`).
 """
 
 import json
 
 import numpy as np
 import pytest
+from scipy import optimize
+from scipy.spatial.transform import Rotation
 
 import flatport
 from flatport import calib
 from flatport.calib._identify import analyse_information
-from flatport.calib._ml_reference import ml_point
 from flatport.calib._profile import ONE_SIDED_95_CHI2, profile_upper_limit
 from flatport.calib._start import angle_deg, axis_from_coplanarity, port_start, start_schedule
 from flatport.calib._verdicts import Verdict, plausibility_warnings, verdict_table
@@ -43,6 +48,62 @@ def _normalised(scene):
     for uv in scene.true_image_points:
         out.append(np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1]], axis=-1))
     return out
+
+
+def _normal(a, b):
+    v = np.array([a, b, 1.0])
+    return v / np.linalg.norm(v)
+
+
+def _ls_reference(scene, layers, ratio=None):
+    """The least-squares point nearest the truth, by scipy (MINPACK's Levenberg-Marquardt) on the public
+    residuals: theta = (a, b, log d[, r], then rvec, tvec per view), n = (a, b, 1) / |(a, b, 1)|; ratio given:
+    held there. The Jacobian by central differences, a view's pose columns perturbed together with the other
+    views' (a view's pixels see only its own pose). Returns dict(normal, distance, ratio, ssr [px^2])."""
+    K, dist = np.asarray(scene.K), np.asarray(scene.dist)
+    objs = [np.asarray(o, np.float64) for o in scene.object_points]
+    obs = np.concatenate([np.asarray(p, np.float64) for p in scene.image_points]).ravel()
+    n_port = 3 if ratio is not None else 4
+    rows = np.repeat(np.arange(len(objs)), [2 * len(X) for X in objs])  # the view of each residual
+
+    def port_of(theta):
+        r = ratio if ratio is not None else theta[3]
+        return flatport.FlatPort(_normal(theta[0], theta[1]), np.exp(theta[2]), r, layers=layers)
+
+    def residuals(theta):
+        cam = flatport.RefractiveCamera(K, dist, port_of(theta))
+        moved = []
+        for v, X in enumerate(objs):
+            pose = theta[n_port + 6 * v : n_port + 6 * v + 6]
+            moved.append(X @ Rotation.from_rotvec(pose[:3]).as_matrix().T + pose[3:])
+        return np.asarray(cam.project(np.concatenate(moved))).ravel() - obs
+
+    def jacobian(theta):
+        J = np.zeros((obs.size, theta.size))
+        for cols in [[c] for c in range(n_port)] + [list(range(n_port + k, theta.size, 6)) for k in range(6)]:
+            h = 1e-6 * np.maximum(1.0, np.abs(theta[cols]))
+            step = np.zeros_like(theta)
+            step[cols] = h
+            diff = residuals(theta + step) - residuals(theta - step)
+            for c, hc in zip(cols, h, strict=True):
+                J[:, c] = (
+                    np.where(rows == (c - n_port) // 6, diff, 0.0) / (2 * hc)
+                    if c >= n_port
+                    else diff / (2 * hc)
+                )
+        return J
+
+    n = np.asarray(scene.port.normal, np.float64)
+    start = [n[0] / n[2], n[1] / n[2], np.log(float(scene.port.distance))]
+    start += [] if ratio is not None else [float(scene.port.ratio)]
+    poses = [
+        np.concatenate([np.ravel(r), np.ravel(t)]) for r, t in zip(scene.rvecs, scene.tvecs, strict=True)
+    ]
+    fit = optimize.least_squares(residuals, np.concatenate([start, *poses]), jac=jacobian, method="lm",
+                                 xtol=1e-12, ftol=1e-12, gtol=1e-12)  # fmt: skip
+    port = port_of(fit.x)
+    return dict(normal=np.asarray(port.normal), distance=float(port.distance), ratio=float(port.ratio),
+                ssr=float(2.0 * fit.cost))  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------ the start
@@ -76,7 +137,8 @@ def test_port_start_stops_when_two_starts_agree():
 
 def test_calibmar_flat_port_meets_their_bar_at_the_ml_point():
     """Calibmar's BasicHousingCalibrationFlat from its parameters: the 8.1 deg port the old coarse search
-    drove to d = 1e-14 m. Their bar holds, and the estimate is the many-start ML point (within 0.1 sigma)."""
+    drove to d = 1e-14 m. Their bar holds, and the estimate is the ML point (within 0.1 sigma) that scipy's
+    least_squares finds from the truth on the public residuals."""
     scene = calibmar_flat_scene(0)
     res = calib.calibrate_housing(
         scene.object_points, scene.image_points, scene.K, scene.dist, **CALIBMAR_HELD
@@ -85,7 +147,7 @@ def test_calibmar_flat_port_meets_their_bar_at_the_ml_point():
     d = float(res.port.distance)
     assert angle_deg(res.port.normal, scene.port.normal) < CALIBMAR_FLAT["bar_normal_deg"]
     assert abs(d - CALIBMAR_FLAT["distance"]) < CALIBMAR_FLAT["bar_distance"]
-    ml = ml_point(scene, CALIBMAR_LAYERS, ["normal", "distance"], CALIBMAR_RATIO, (15.0,), (0.005, 0.08))
+    ml = _ls_reference(scene, CALIBMAR_LAYERS, ratio=CALIBMAR_RATIO)
     assert angle_deg(res.port.normal, ml["normal"]) < ML_SIGMAS * crb.normal_deg[""]
     assert abs(d - ml["distance"]) < ML_SIGMAS * crb.std["distance"]
     assert res.verdicts["distance"].kind == "determined"
@@ -110,9 +172,9 @@ def test_hard_ports_within_the_bound(seed):
     assert angle_deg(res.port.normal, scene.port.normal) < CRB_SIGMAS * crb.normal_deg[""]
     assert abs(float(res.port.distance) - hp.distance) < CRB_SIGMAS * crb.std["distance"]
     assert abs(float(res.port.ratio) - float(scene.port.ratio)) < CRB_SIGMAS * crb.std["ratio"]
-    truth = ml_point(scene, layers, list(FREE), 1.333, distances=())
+    truth = _ls_reference(scene, layers)  # normal, distance and ratio free, as FREE
     n = sum(len(o) for o in scene.object_points)
-    assert (truth["cost"] - res.rms**2 * n) / scene.noise_px**2 > -SAME_MINIMUM
+    assert (truth["ssr"] - res.rms**2 * n) / scene.noise_px**2 > -SAME_MINIMUM
 
 
 # ------------------------------------------------------------------------------------------- verdicts
