@@ -25,9 +25,12 @@ roi: (x, y, w, h) [px], the region of every image that is searched (corners in f
 import dataclasses
 import os
 import threading
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+
+from flatport._typing import ArrayLike, BoardLike, UInt8
 
 from ._problem import MIN_CORNERS
 
@@ -56,7 +59,7 @@ class ViewDetection:
     def n_corners(self):
         return int(len(self.ids))
 
-    def to_dict(self):
+    def to_dict(self) -> dict:
         """JSON-able summary (no point arrays): name, found, corners, reason, note, image_size."""
         return dict(
             name=self.name,
@@ -269,7 +272,15 @@ def _gray(image, name):
     return img
 
 
-def detect_board(gray_image, board, name="", min_corners=MIN_CORNERS, *, partial=False, roi=None):
+def detect_board(
+    gray_image: UInt8[ArrayLike, "H W"],
+    board: BoardLike,
+    name: str = "",
+    min_corners: int = MIN_CORNERS,
+    *,
+    partial: bool = False,
+    roi: tuple[int, int, int, int] | None = None,
+) -> ViewDetection:
     """Detect `board` in one 8-bit grey image (H, W); returns a `ViewDetection`. partial: a chessboard partly
     out of view gives the grid in view (for one camera only: see the module docstring); roi: (x, y, w, h)
     [px], the region searched."""
@@ -277,8 +288,15 @@ def detect_board(gray_image, board, name="", min_corners=MIN_CORNERS, *, partial
 
 
 def detect_views(
-    images, board, names=None, progress=None, min_corners=MIN_CORNERS, *, partial=False, roi=None
-):
+    images: Iterable[UInt8[ArrayLike, "H W"] | Callable[[], UInt8[ArrayLike, "H W"]]],
+    board: BoardLike,
+    names: Sequence[str] | None = None,
+    progress: Callable[[str], None] | None = None,
+    min_corners: int = MIN_CORNERS,
+    *,
+    partial: bool = False,
+    roi: tuple[int, int, int, int] | None = None,
+) -> list[ViewDetection]:
     """Detect `board` in each of `images` (iterable of 8-bit grey (H, W) arrays, or callables returning one,
     so that a folder is read one image at a time). Returns a list of `ViewDetection`, one per image. partial,
     roi: as `detect_board`'s.

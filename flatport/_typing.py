@@ -10,8 +10,9 @@ of a ray with a port's interfaces (its layers + 1), `*#B` a batch shape that the
 tests do.
 """
 
+import os
 from collections.abc import Sequence
-from typing import TypeAlias
+from typing import TYPE_CHECKING, Protocol, TypeAlias
 
 import jax
 import numpy as np
@@ -20,9 +21,42 @@ from jaxtyping import Bool as Bool
 from jaxtyping import Float as Float
 from jaxtyping import Int as Int
 from jaxtyping import Real as Real
+from jaxtyping import UInt8 as UInt8
+
+if TYPE_CHECKING:
+    from ._camera import RefractiveCamera
 
 AnyArray: TypeAlias = jax.Array | np.ndarray
 # A real scalar: a Python number, a numpy scalar or a 0-d array (traced inside jit).
 RealScalar: TypeAlias = Real[ArrayLike, ""]
 # A 3-vector (a port's normal, a translation): an array, or a list or tuple of three numbers.
 Vector3: TypeAlias = Real[ArrayLike, "3"] | Sequence[float | int]
+# A file or folder path, as open() and pathlib take it.
+PathLike: TypeAlias = str | os.PathLike
+# Per view of a target: its points (M_i, 3) [m] or pixels (M_i, 2) [px]; M_i differs from view to view.
+ViewPoints: TypeAlias = Sequence[Real[ArrayLike, "_ 3"]]
+ViewPixels: TypeAlias = Sequence[Real[ArrayLike, "_ 2"]]
+# A board-to-camera pose as OpenCV gives it: (rvec (3,), tvec (3,) [m]).
+Pose: TypeAlias = tuple[Real[ArrayLike, "3"], Real[ArrayLike, "3"]]
+
+
+class StereoRigLike(Protocol):
+    """Any stereo rig (calib.StereoRig, calib.calibrate_stereo's result, data_synth's rigs): two refractive
+    cameras and right_from_left, x_right = R x_left + t [m]."""
+
+    left: "RefractiveCamera"
+    right: "RefractiveCamera"
+    R: Real[ArrayLike, "3 3"]
+    t: Real[ArrayLike, "3"]
+
+
+class BoardLike(Protocol):
+    """A calibration target (data_synth.BoardSpec): kind ("checkerboard", "charuco", "acircles"), cols, rows,
+    square [m] (and marker [m], dictionary for ChArUco), and its points (M, 3) in the board frame [m]."""
+
+    kind: str
+    cols: int
+    rows: int
+    square: float
+
+    def object_points(self) -> Real[ArrayLike, "M 3"]: ...

@@ -16,6 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 import flatport
+from flatport._typing import ArrayLike, Int, Real, StereoRigLike
 
 from ._lengths import segment_lengths
 from ._triangulate import triangulate
@@ -77,7 +78,16 @@ def _stepped(uv_l, uv_r):
     return np.concatenate(ls), np.concatenate(rs)
 
 
-def advise_stereo(rig, uv_left, uv_right, segments, *, method, sigma_px, time_pairs):
+def advise_stereo(
+    rig: StereoRigLike,
+    uv_left: Real[ArrayLike, "N 2"],
+    uv_right: Real[ArrayLike, "N 2"],
+    segments: Int[ArrayLike, "M 2"],
+    *,
+    method: str,
+    sigma_px: float,
+    time_pairs: int,
+) -> StereoAdvice:
     """Triangulate exact pixel pairs with a (simplified) stereo model, for `flatport.advise`.
 
     Args:
