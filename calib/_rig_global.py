@@ -19,14 +19,12 @@ import dataclasses
 
 import numpy as np
 
-import flatport
-
 from ._model_select import AT_BOUND_FLOORS, nearest_corner_depth
 from ._params import DISTANCE_FLOOR, natural_values, with_group
 from ._priors import CONTRADICTED_SIGMAS, FROM_PRIOR_RTOL, prior_z
 from ._rig_input import rig_cameras
 from ._rig_select import label_of
-from ._rig_start import feasible
+from ._rig_start import feasible, seen_corners
 
 # Multi-start: d at these fractions of the nearest seen target point's depth along the port's normal (less
 # the slabs); a start within START_SKIP_RTOL of the current d with the same normal is the current fit.
@@ -103,21 +101,11 @@ def global_search(prob, fit, free, weights, refit):
 def valid_cameras(prob, params):
     """Whether every camera projects every corner it saw and back-projects every pixel it saw (a rig that
     triangulates its own calibration points)."""
-    cams, Rs = rig_cameras(prob, params)
-    rvecs, tvecs = prob.poses(params)
-    R_b = flatport.rotations_from_rvecs(rvecs)
-    rig = np.asarray(params.cam_from_ref, np.float64)
+    cams, _ = rig_cameras(prob, params)
     for c, cam in enumerate(cams):
-        w = np.asarray(prob.w[c])
-        for v, (o, R, t) in enumerate(zip(prob.objs, R_b, tvecs, strict=True)):
-            seen = w[v, : len(o)] > 0
-            if not seen.any():
-                continue
-            x = o[seen] @ R.T + t
-            if c > 0:
-                x = x @ Rs[c - 1].T + rig[c - 1, 3:]
+        for v, seen, x in seen_corners(prob, params, c):
             _, ok = cam.project_with_mask(x)
-            px = np.asarray(prob.img[c][v, : len(o)])[seen]
+            px = np.asarray(prob.img[c][v, : len(seen)])[seen]
             origin, dirs, ok_b = (np.asarray(a) for a in cam.backproject_with_mask(px))
             if not (np.all(ok) and np.all(ok_b) and np.all(np.isfinite(dirs))):
                 return False

@@ -205,27 +205,34 @@ def try_fit(prob, start, mask, weights=None, loose=False):
         return None
 
 
-def feasible(prob, params):
-    """Whether every camera is on the camera side of its port's first interface (d > 0 in its own frame)
-    and every corner it saw lies beyond the port's last interface (a rig the model can be)."""
+def seen_corners(prob, params, camera):
+    """(frame, seen (M_v,) bool, the seen corners (k, 3) in camera `camera`'s frame [m]) for every frame
+    that camera saw, at params (numpy)."""
     rvecs, tvecs = prob.poses(params)
     R_b = flatport.rotations_from_rvecs(rvecs)
     rig = np.asarray(params.cam_from_ref, np.float64)
-    R_c = flatport.rotations_from_rvecs(rig[:, :3]) if len(rig) else np.zeros((0, 3, 3))
+    if camera > 0:  # every camera's rotation at once: one compiled shape
+        R_c, t_c = flatport.rotations_from_rvecs(rig[:, :3])[camera - 1], rig[camera - 1, 3:]
+    w = np.asarray(prob.w[camera])
+    for v, (o, R, t) in enumerate(zip(prob.objs, R_b, tvecs, strict=True)):
+        seen = w[v, : len(o)] > 0
+        if not seen.any():
+            continue
+        x = o[seen] @ R.T + t
+        if camera > 0:
+            x = x @ R_c.T + t_c
+        yield v, seen, x
+
+
+def feasible(prob, params):
+    """Whether every camera is on the camera side of its port's first interface (d > 0 in its own frame)
+    and every corner it saw lies beyond the port's last interface (a rig the model can be)."""
     leaders = getattr(prob, "leaders", tuple(range(prob.C)))
     for c in range(prob.C):
         n, d = camera_plane(params, c, leaders, prob.shared_port)
         if not (np.isfinite(d) and d > 0):
             return False
         stack = d + float(np.sum(np.exp(np.asarray(params.port_of(c).log_thickness, np.float64))))
-        w = np.asarray(prob.w[c])
-        for v, (o, R, t) in enumerate(zip(prob.objs, R_b, tvecs, strict=True)):
-            seen = w[v, : len(o)] > 0
-            if not seen.any():
-                continue
-            x = o[seen] @ R.T + t
-            if c > 0:
-                x = x @ R_c[c - 1].T + rig[c - 1, 3:]
-            if not np.min(x @ n) > stack:
-                return False
+        if any(not np.min(x @ n) > stack for _, _, x in seen_corners(prob, params, c)):
+            return False
     return True

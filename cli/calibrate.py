@@ -136,20 +136,6 @@ def add_parser(subparsers):
     )
     p.add_argument("--no-select", action="store_true", help="keep every group free (no model selection)")
     p.set_defaults(func=run)
-    q = subparsers.add_parser(
-        "calibrate-stereo", help="calibrate a rig of two flat-port housings", description=__doc__,
-        formatter_class=fmt,
-    )  # fmt: skip
-    _common(q)
-    q.add_argument(
-        "--shared-port",
-        action="store_true",
-        help="both cameras behind one interface (e.g. two photos through one tank wall); its port: 'shared'",
-    )
-    add_prior_argument(q, "left, right (or shared with --shared-port)")
-    from . import calibrate_stereo  # it builds on this module's input helpers
-
-    q.set_defaults(func=calibrate_stereo.run)
 
 
 def add_prior_argument(p, ports):

@@ -1,17 +1,40 @@
 """`flatport calibrate-stereo`: a rig of two flat-port housings (its options and inputs: see `calibrate`)."""
 
+import argparse
+
 import numpy as np
 
 from . import _inputs, _io, _outputs
+from . import calibrate as _mono
 from .calibrate import (
     _check_args,
     _check_sources,
+    _common,
     _corners_intrinsics,
     _queue_plot,
     _read_json,
     _say,
     _views,
+    add_prior_argument,
 )
+
+
+def add_parser(subparsers):
+    """`calibrate-stereo`: the options of `calibrate` (its module docstring describes the inputs) and
+    --shared-port and --prior. Registered here, not by `calibrate`: this module builds on that one's input
+    helpers, so that one must not import this one (no import cycle)."""
+    q = subparsers.add_parser(
+        "calibrate-stereo", help="calibrate a rig of two flat-port housings", description=_mono.__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )  # fmt: skip
+    _common(q)
+    q.add_argument(
+        "--shared-port",
+        action="store_true",
+        help="both cameras behind one interface (e.g. two photos through one tank wall); its port: 'shared'",
+    )
+    add_prior_argument(q, "left, right (or shared with --shared-port)")
+    q.set_defaults(func=run)
 
 
 def _stereo_image_views(args, say):

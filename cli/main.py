@@ -16,6 +16,7 @@ import traceback
 _COMMAND_MODULES = (
     "flatport.cli.demo",
     "flatport.cli.calibrate",
+    "flatport.cli.calibrate_stereo",
     "flatport.cli.calibrate_in_air",
     "flatport.cli.calibrate_rig",
     "flatport.cli.triangulate",

@@ -7,8 +7,7 @@ import pathlib
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-# cli's calibrate <-> calibrate_stereo is issue 25's too, in another branch: it joins this list when it goes
-PACKAGES = ("flatport", "calib", "reconstruct", "data_synth")
+PACKAGES = ("flatport", "calib", "reconstruct", "data_synth", "cli")
 
 
 def _edges(package):
