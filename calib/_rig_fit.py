@@ -10,6 +10,7 @@ every port (`_rig_select`) -> uncertainties from the exact Jacobian -> verdicts 
 """
 
 import time
+from typing import NamedTuple
 
 import equinox as eqx
 import numpy as np
@@ -40,6 +41,7 @@ from ._rig_select import (
     uncertainty,
 )
 from ._rig_start import coarse_search, pinhole_views
+from ._solve import Fit, jacobian
 from ._stages import HUBER_K, IRLS_PASSES, REJECT_CHI2, REJECT_PASSES, mad_sigma
 from ._start import MAX_ESCAPES
 from ._threads import single_threaded_blas
@@ -192,46 +194,103 @@ def calibrate_rig(cameras, frames, options=None, *, shared_port=False, ports=Non
     prob = RigProblem(inputs)
     fixed = _parse_fix(opt.fix, prob, ratio)
     checked_priors = check_priors(priors, prob.port_names, [prob.n_layers(k) for k in prob.port_cameras])
+    # Every fit runs on the cameras in the order of their names (`_fitting_problem`), and only the final fit
+    # is carried over to the caller's order: the result does not depend on the order of `cameras` (two photos
+    # through one wall, fitted far camera first and near camera first, ended at 204.9 and 201.5 px^2 when only
+    # the start ran in name order and every later fit in the caller's).
+    fprob = _fitting_problem(prob, cameras, frames, opt.layers, shared_port, ports, checked_priors)
+    fitted = _fit(fprob, opt, ratio, r0, priors, say, timings, t0)
+    if fprob is not prob:
+        fitted = _carry(fitted, fprob, prob, checked_priors)
+    fit, free, sigma, weights, inliers = fitted.fit, fitted.free, fitted.sigma, fitted.weights, fitted.inliers
+    floor_notes = fitted.floor_notes
+    t4 = time.perf_counter()
+    reasons = fitted.reasons
+    held = {key: (group_value(fit.params, *key), why) for key, why in reasons.items()} if opt.select else {}
+    for k, gs in fixed.items():
+        for g in sorted(gs):
+            held[(k, g)] = (group_value(fit.params, k, g), "fixed by the caller")
+
+    unc = uncertainty(prob, fit, free, sigma)
+    timings["final_fit_and_uncertainty"] += time.perf_counter() - t4
+    t5 = time.perf_counter()
+    verdicts = rig_verdicts(prob, fit, free, held, weights, sigma, unc, inputs.thicknesses, r0)
+    verdicts = mark_priors(prob, verdicts, checked_priors, unc, fit, floor_notes)
+    raw = raw_residual_norms(prob, fit.params)
+    start_rig = np.asarray(fitted.start.cam_from_ref, np.float64)[:, 3:].copy()
+    verdicts[1].extend(
+        fit_warnings(prob, fit, raw, inliers, start_rig, checked_priors, floor_notes, opt.robust)
+    )
+    timings["verdicts"] = time.perf_counter() - t5
+    timings["total"] = time.perf_counter() - t0
+    timings["lm_steps_before_selection"] = fitted.steps
+    return _result(prob, fit, unc, sigma, free, held, fitted.tests, inliers, timings, verdicts)
+
+
+class _Fitted(NamedTuple):
+    """What `_fit` decided, in its problem's camera order: the final fit, the free groups {port: groups},
+    why the selection held what it held {(port, group): reason}, the tests, the weights and inliers (C, V, M)
+    of the final fit, the pixel sigma, the floors' notes (`settle_floors`), the coarse start's parameters (for
+    the baseline warning), the LM steps before the selection, and the pixel scale of the prior rows."""
+
+    fit: object
+    free: dict
+    reasons: dict
+    tests: list
+    weights: tuple
+    inliers: np.ndarray
+    sigma: float
+    floor_notes: dict
+    start: object
+    steps: int
+    prior_sigma: float | None
+
+
+def _fitting_problem(prob, cameras, frames, layers, shared_port, ports, checked_priors):
+    """The problem every fit runs on: `prob`'s cameras in the order of their names (prob itself when they are
+    in it already). A port is given in its first camera's frame, so a prior on the distance of a port whose
+    first camera the name order changes would hold another quantity: then the caller's order is kept."""
+    names = tuple(prob.inputs.names)
+    canon = tuple(sorted(names, key=str))
+    if canon == names:
+        return prob
+    fprob = RigProblem(check_rig_inputs({n: cameras[n] for n in canon}, frames, layers, shared_port, ports))
+    lead = {p: names[k] for p, k in zip(prob.port_names, prob.port_cameras, strict=True)}
+    flead = {p: canon[k] for p, k in zip(fprob.port_names, fprob.port_cameras, strict=True)}
+    if any(
+        g == "distance" and lead[prob.port_names[i]] != flead[prob.port_names[i]]
+        for i, g, _, _ in checked_priors
+    ):
+        return prob
+    return fprob
+
+
+def _fit(prob, opt, ratio, r0, priors, say, timings, t0):
+    """Every fit of a rig calibration on `prob` (start, coarse search, full model, multi-start, [robust],
+    [priors], [selection], the tight fit of the selected model, the floors): a `_Fitted`."""
+    inputs = prob.inputs
+    fixed = _parse_fix(opt.fix, prob, ratio)
+    checked_priors = check_priors(priors, prob.port_names, [prob.n_layers(k) for k in prob.port_cameras])
     views = pinhole_views(inputs, [np.sqrt(float(sv)) for sv in prob.s_valid])
     timings["init_poses"] = time.perf_counter() - t0
-
     free = {
         k: [g for g in port_group_names(prob.n_layers(k)) if g not in fixed[k]] for k in prob.port_cameras
     }
     mask = prob.mask(free)
-    # The start (coarse search, full model, multi-start) runs on the cameras in the order of their names, and
-    # its fit is carried over to the caller's order: the result does not depend on the order of `cameras`
-    # (two photos through one wall, fitted far camera first and near camera first, ended 1.1 % apart in
-    # cost when each order searched from its own reference camera).
-    names = tuple(inputs.names)
-    canon = tuple(sorted(names, key=str))
-    if canon == names:
-        sinputs, sprob, sfree, sviews = inputs, prob, free, views
-    else:
-        sinputs = check_rig_inputs({n: cameras[n] for n in canon}, frames, opt.layers, shared_port, ports)
-        sprob = RigProblem(sinputs)
-        by_name = {prob.port_names[i]: gs for i, gs in enumerate(free.values())}
-        sfree = {k: by_name[sprob.port_names[i]] for i, k in enumerate(sprob.port_cameras)}
-        sviews = pinhole_views(sinputs, [np.sqrt(float(sv)) for sv in sprob.s_valid])
     t1 = time.perf_counter()
     say("coarse search over the port distance")
-    best, steps, _ = coarse_search(sprob, sviews, r0, sinputs.thicknesses)
+    best, steps, _ = coarse_search(prob, views, r0, inputs.thicknesses)
     timings["coarse_search"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
     say(f"full model: {prob.C} cameras, {prob.V} frames")
     # every fit before the last is loose: a near-degenerate model (a glass slab next to d) crawled for 179
     # tight LM steps here before the model selection could hold what the views do not determine
-    fit = _fit_above_floor(sprob, best.params, sfree, None, True)
+    fit = _fit_above_floor(prob, best.params, free, None, True)
     steps += fit.steps
     say("multi-start over each port's distance and normal")
-    fit, s = global_search(sprob, fit, sfree, None, lambda p, g: _fit_above_floor(sprob, p, g, None, True))
+    fit, s = global_search(prob, fit, free, None, lambda p, g: _fit_above_floor(prob, p, g, None, True))
     steps += s
-    start_rig = np.asarray(best.params.cam_from_ref, np.float64)[:, 3:].copy()
-    if sprob is not prob:
-        start_rig = np.asarray(reorder(sprob, best.params, prob).cam_from_ref, np.float64)[:, 3:].copy()
-        fit = _fit_above_floor(prob, reorder(sprob, fit.params, prob), free, None, True)
-        steps += fit.steps
     weights = prob.w
     inliers = np.stack([w[: prob.V] > 0 for w in prob.w])
     if opt.robust:
@@ -240,14 +299,16 @@ def calibrate_rig(cameras, frames, options=None, *, shared_port=False, ports=Non
         say(f"robust: {int((~inliers & np.stack([w[: prob.V] > 0 for w in prob.w])).sum())} corners rejected")
     n_used = int(2 * sum((w > 0).sum() for w in weights))
     sigma = float(np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1)))
+    prior_sigma = None
     if checked_priors:
         # the prior rows are scaled by the pixel noise of the fit without them (`_priors`)
+        prior_sigma = sigma
         prob.prior_rows = prior_rows(fit.params, prob.port_cameras, checked_priors, sigma)
         fit = _fit_above_floor(prob, fit.params, free, weights, True)
         steps += fit.steps
     timings["full_model"] = time.perf_counter() - t2
 
-    held, tests, reasons = {}, [], {}
+    tests, reasons = [], {}
     if opt.select:
         t3 = time.perf_counter()
         say("model selection")
@@ -260,26 +321,48 @@ def calibrate_rig(cameras, frames, options=None, *, shared_port=False, ports=Non
     t4 = time.perf_counter()
     fit = _fit_above_floor(prob, fit.params, free, weights, False)  # the selected model, tight
     sigma = float(np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1)))
-    floor_notes = {}
     fit, floor_notes = settle_floors(prob, fit, free, weights, sigma)
-    held = {key: (group_value(fit.params, *key), why) for key, why in reasons.items()} if opt.select else {}
-    for k, gs in fixed.items():
-        for g in sorted(gs):
-            held[(k, g)] = (group_value(fit.params, k, g), "fixed by the caller")
-
-    unc = uncertainty(prob, fit, free, sigma)
     timings["final_fit_and_uncertainty"] = time.perf_counter() - t4
-    t5 = time.perf_counter()
-    verdicts = rig_verdicts(prob, fit, free, held, weights, sigma, unc, inputs.thicknesses, r0)
-    verdicts = mark_priors(prob, verdicts, checked_priors, unc, fit, floor_notes)
-    raw = raw_residual_norms(prob, fit.params)
-    verdicts[1].extend(
-        fit_warnings(prob, fit, raw, inliers, start_rig, checked_priors, floor_notes, opt.robust)
+    return _Fitted(
+        fit, free, reasons, tests, weights, inliers, sigma, floor_notes, best.params, steps, prior_sigma
     )
-    timings["verdicts"] = time.perf_counter() - t5
-    timings["total"] = time.perf_counter() - t0
-    timings["lm_steps_before_selection"] = steps
-    return _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts)
+
+
+def _carry(fitted, src, dst, checked_priors):
+    """`_fit`'s outcome on problem `src` for problem `dst`, the same cameras in another order (`reorder`):
+    the same rig, ports, poses, weights and decisions, keyed by dst's ports and cameras. The final fit is not
+    run again: its parameters are carried and its Jacobian is dst's at them, with the same weights and priors.
+    A port whose first camera differs keeps the floor notes' distances of src's (the note names that camera)."""
+    params = reorder(src, fitted.fit.params, dst)
+    to_dst = {
+        k: dst.port_cameras[dst.port_names.index(p)]
+        for k, p in zip(src.port_cameras, src.port_names, strict=True)
+    }
+    order = [src.inputs.names.index(n) for n in dst.inputs.names]
+    weights = tuple(fitted.weights[c] for c in order)
+    if fitted.prior_sigma is not None:
+        dst.prior_rows = prior_rows(params, dst.port_cameras, checked_priors, fitted.prior_sigma)
+    free = {to_dst[k]: list(gs) for k, gs in fitted.free.items()}
+    free = {k: free[k] for k in dst.port_cameras}
+    mask = dst.mask(free)
+    old = fitted.fit
+    fit = Fit(
+        params, dst.residuals(params, weights), old.success, old.message, old.steps, old.seconds,
+        jacobian=lambda: jacobian(params, dst.args(params, mask, weights)),
+    )  # fmt: skip
+    notes = {}
+    for k, note in fitted.floor_notes.items():
+        lead = src.inputs.names[k]
+        notes[to_dst[k]] = note if dst.inputs.names[to_dst[k]] == lead else dict(note, frame=lead)
+    return fitted._replace(
+        fit=fit,
+        free=free,
+        reasons={(to_dst[k], g): why for (k, g), why in fitted.reasons.items()},
+        weights=weights,
+        inliers=fitted.inliers[order],
+        floor_notes=notes,
+        start=reorder(src, fitted.start, dst),
+    )
 
 
 def _fit_above_floor(prob, start, free, weights, loose):

@@ -168,6 +168,12 @@ def settle_floors(prob, fit, free, weights, sigma):
     return fit, notes
 
 
+def _frame(note):
+    """The camera a floor note's distances are from, where it is not the port's first camera (the fit ran on
+    the cameras in another order: `_rig_fit.calibrate_rig`)."""
+    return f"; d from {note['frame']}'s centre" if "frame" in note else ""
+
+
 def mark_priors(prob, verdicts, priors, unc, fit, floor_notes):
     """Verdicts with `source="prior"` where a value comes from its prior, the floor's profile in the reason of
     a d at its floor, and warnings for contradicted priors; returns (verdicts, warnings)."""
@@ -177,7 +183,7 @@ def mark_priors(prob, verdicts, priors, unc, fit, floor_notes):
         v = out.get(label, {}).get("distance")
         if v is None:
             continue
-        pts = ", ".join(f"{d * 1e3:.3g} mm: {dl:+.2f}" for d, dl in note["profile"])
+        pts = ", ".join(f"{d * 1e3:.3g} mm: {dl:+.2f}" for d, dl in note["profile"]) + _frame(note)
         if note["raised_to"] is not None:
             why = (
                 f"at d's floor this port's camera does not triangulate its own points, so d is raised to "
@@ -243,6 +249,7 @@ def fit_warnings(prob, fit, raw, inliers, start_rig, priors, floor_notes, robust
     for k, note in floor_notes.items():
         label, _ = label_of(prob, k)
         where = "0 mm" if note["raised_to"] is None else f"returned at {note['raised_to'] * 1e3:.3g} mm"
+        where += _frame(note)
         out.append(
             f"{label}: d is on its floor ({where}): the views put the camera against the interface; check the "
             "port grouping and the layers, or give a prior on the distance"

@@ -7,6 +7,7 @@ Tolerances: RIG_CRB_SIGMAS (tests/tolerances.py).
 """
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ from flatport import calib, reconstruct
 from flatport.data_synth import checkerboard_points, multicam
 from flatport.data_synth.rig import stereo_rig, stereo_views
 from flatport.data_synth.views import TYPICAL_K
-from tests.tolerances import RIG_CRB_SIGMAS, RIG_DOC_PIXEL_REL
+from tests.tolerances import RIG_ABS, RIG_CRB_SIGMAS, RIG_DOC_PIXEL_REL, RIG_ORDER_STD_REL
 
 
 @pytest.fixture(scope="module")
@@ -94,10 +95,16 @@ def pair_scene():
     return rig, views, frames
 
 
-def test_port_per_camera_with_partial_views(pair_scene):
-    rig, views, frames = pair_scene
+@pytest.fixture(scope="module")
+def pair_fit(pair_scene):
+    rig, _, frames = pair_scene
     in_air = {"left": (rig.left.K, rig.left.dist), "right": (rig.right.K, rig.right.dist)}
-    res = calib.calibrate_rig(in_air, frames, ratio=1.333)
+    return calib.calibrate_rig(in_air, frames, ratio=1.333)
+
+
+def test_port_per_camera_with_partial_views(pair_scene, pair_fit):
+    rig, views, frames = pair_scene
+    res = pair_fit
     assert res.success and not res.shared_port and res.interface is None
     assert np.isnan(res.per_frame_rms[0, 1]) and np.isfinite(res.per_frame_rms[0, 0])
     assert res.inliers["right"][0] is None and len(res.inliers["left"][1]) == sum(np.arange(35) % 3 != 0)
@@ -117,6 +124,31 @@ def test_port_per_camera_with_partial_views(pair_scene):
     pair = res.stereo_rig("left", "right")
     assert np.degrees(np.arccos(np.clip((np.trace(pair.R @ rig.R.T) - 1) / 2, -1, 1))) < 0.1
     assert np.linalg.norm(pair.t - rig.t) < 0.002
+
+
+def test_the_fit_does_not_depend_on_the_order_of_the_cameras(pair_scene, pair_fit):
+    """The pair given right camera first (the reference): every fit runs in the order of the names, so the
+    same rig, ports and verdicts come back, in the caller's order and reference frame (issue 25 item 7)."""
+    rig, _, frames = pair_scene
+    res = calib.calibrate_rig(
+        {"right": (rig.right.K, rig.right.dist), "left": (rig.left.K, rig.left.dist)}, frames, ratio=1.333
+    )
+    assert res.names == ("right", "left") and res.determined == pair_fit.determined
+    assert abs(res.rms - pair_fit.rms) < RIG_ABS
+    for name in ("left", "right"):
+        a, b = res.ports[name], pair_fit.ports[name]
+        assert abs(float(a.distance) - float(b.distance)) < RIG_ABS
+        assert np.allclose(np.asarray(a.normal), np.asarray(b.normal), atol=RIG_ABS, rtol=0)
+        assert {g: v.kind for g, v in res.verdicts[name].items()} == {
+            g: v.kind for g, v in pair_fit.verdicts[name].items()
+        }
+    # the ports' std (the rig's entries are relative to another reference camera)
+    ports = [k for k in pair_fit.std if not re.search(r"_(rvec|t)\d$", k)]
+    assert ports and all(abs(res.std[k] / pair_fit.std[k] - 1) < RIG_ORDER_STD_REL for k in ports)
+    R, t = res.rig.cam_from_cam(1, 0)  # left_from_right, given right first
+    R0, t0 = pair_fit.rig.cam_from_cam(0, 1)
+    assert np.allclose(R, R0, atol=RIG_ABS, rtol=0) and np.allclose(t, t0, atol=RIG_ABS, rtol=0)
+    assert res.warnings == pair_fit.warnings
 
 
 def _frames_ok():

@@ -152,6 +152,10 @@ ROBUST_PROFILE_REL = 0.02
 # --- test_rig.py: a rig calibration's estimate against the Cramér–Rao bound at the truth
 RIG_CRB_SIGMAS = 4.0  # per-scene |error| < 4 sigma_CRB (p ~ 6e-5 per Gaussian component)
 RIG_STD_VS_CRB = 1.5  # reported std within a factor 1.5 of the bound at the truth
+# The same pair fitted with its cameras in the other order: the same fit carried to another reference camera
+# (the parameters to RIG_ABS: measured 0 for d, 2.8e-17 m for t), its ports' std from the Jacobian in that
+# frame: measured 7.3e-12 relative.
+RIG_ORDER_STD_REL = 1e-9
 
 # --- test_triangulate.py: two-eye triangulation
 TRI_EXACT_REL = 1e-9  # noise-free points recovered to this fraction of their depth (round trip is ~1e-12)
