@@ -34,10 +34,11 @@ class CalibOptions:
     select [h r]: run the model selection (hold what the views do not determine); False keeps every free group.
     nominal_ratio [h r]: the ratio's start and nominal value when `ratio` is None.
     progress [h r s]: optional callable(str) told about each stage.
-    refine_intrinsics [h]: also estimate fx, fy, cx, cy (distortion held).
-    nominal_distance [h]: value [m] at which d is held if the views do not determine it (default: its
-        estimate).
-    lm_tolerances [h]: `LMTolerances` of the solver's stopping test (None: the measured defaults).
+    refine_intrinsics [h r]: also estimate fx, fy, cx, cy (distortion held); calibrate_rig: each camera's,
+        with a port per camera.
+    nominal_distance [h r]: value [m] at which d is held if the views do not determine it (default: its
+        estimate); calibrate_rig: one value for every port, or a dict port name -> value.
+    lm_tolerances [h r]: `LMTolerances` of the solver's stopping test (None: the measured defaults).
     """
 
     ratio: float | None = None
@@ -56,7 +57,7 @@ _FIELDS = tuple(f.name for f in dataclasses.fields(CalibOptions))
 # The fields each call reads (the record's docstring marks them).
 READ_BY = {
     "calibrate_housing": _FIELDS,
-    "calibrate_rig": ("ratio", "layers", "fix", "robust", "select", "nominal_ratio", "progress"),
+    "calibrate_rig": _FIELDS,
     "calibrate_stereo": ("ratio", "fix", "robust", "progress"),
 }
 

@@ -28,7 +28,7 @@ from ._params import (
     with_group,
 )
 from ._priors import check_priors, prior_rows
-from ._problem import check_ratios
+from ._problem import check_positive, check_ratios
 from ._rig_global import fit_warnings, global_search, mark_priors, settle_floors
 from ._rig_input import RigProblem, check_rig_inputs, rig_cameras
 from ._rig_result import RigResult
@@ -40,7 +40,7 @@ from ._rig_select import (
     select_rig_model,
     uncertainty,
 )
-from ._rig_start import coarse_search, pinhole_views
+from ._rig_start import coarse_search, feasible, pinhole_views
 from ._solve import Fit, jacobian
 from ._stages import HUBER_K, IRLS_PASSES, REJECT_CHI2, REJECT_PASSES, mad_sigma
 from ._start import MAX_ESCAPES
@@ -64,7 +64,7 @@ def _parse_fix(fix, prob, ratio):
         i = labels.index(name) if name in labels else alias.get(name)
         ports = [prob.port_cameras[i]] if sep and i is not None else prob.port_cameras
         for k in ports:
-            # intrinsics are never estimated by a rig fit: fixing them is allowed and changes nothing
+            # intrinsics are estimated only with refine_intrinsics: fixing them otherwise changes nothing
             names = set(port_group_names(prob.n_layers(k))) | {"thickness", "intrinsics"}
             if (sep and i is None) or group not in names:
                 raise ValueError(
@@ -137,15 +137,19 @@ def _mean_axis_ab(prob, params, i):
     return axis[:2] / axis[2]
 
 
-def _nominal(prob, params, r0, thicknesses):
+def _nominal(prob, params, r0, thicknesses, distance=None):
     """Each port's nominal values: normal on the mean optical axis of its cameras (`_mean_axis_ab`), r at
-    r0, the start thicknesses, d as fitted."""
-    out = params
+    r0, the start thicknesses, d as fitted or `distance` [m] (`_nominal_distances`: one per port, None: as
+    fitted), every camera's intrinsics at its nominal K (offsets 0), as mono's `_stages.nominal`."""
+    out = eqx.tree_at(
+        lambda p: tuple(c.intrinsics for c in p.cameras), params, tuple(np.zeros(4) for _ in range(prob.C))
+    )
     for i, k in enumerate(prob.port_cameras):
         port = params.port_of(k)
+        d = None if distance is None else distance[i]
         nominal = PortParams(
             _mean_axis_ab(prob, params, i),
-            np.asarray(port.distance),
+            np.asarray(port.distance if d is None else d, np.float64),
             np.log(r0),
             np.log(np.maximum(thicknesses[i], 1e-300)),
         )
@@ -167,8 +171,10 @@ def calibrate_rig(cameras, frames, options=None, *, shared_port=False, ports=Non
             see different corners of one frame (e.g. ChArUco ids).
         options: a `CalibOptions` (None: its defaults); calibrate_rig reads ratio, layers (of every port, or a
             dict port name -> slabs), fix (a group for every port, or "<port>:<group>" for one port), robust
-            (over every camera), select, nominal_ratio and progress, described there; **overrides: those
-            fields by name (`ratio=1.333`), put in on top of `options`.
+            (over every camera), select, nominal_ratio, progress, refine_intrinsics (each camera's; a port
+            per camera), nominal_distance (one value or {port: value}) and lm_tolerances: every field, as for
+            `calibrate_housing`, described there; **overrides: those fields by name (`ratio=1.333`), put in on
+            top of `options`.
         shared_port: one interface (stack) in front of every camera, a plane {n . X = d} in the reference
             frame (cameras above one water surface, behind one aquarium wall), named "shared"; the shortcut
             for ports={"shared": every camera}.
@@ -191,14 +197,16 @@ def calibrate_rig(cameras, frames, options=None, *, shared_port=False, ports=Non
     t0 = time.perf_counter()
     timings = {}
     inputs = check_rig_inputs(cameras, frames, opt.layers, shared_port, ports)
-    prob = RigProblem(inputs)
+    prob = RigProblem(inputs, opt.lm_tolerances)
     fixed = _parse_fix(opt.fix, prob, ratio)
+    _nominal_distances(opt.nominal_distance, prob.port_names)
+    _check_refine_intrinsics(opt, prob)
     checked_priors = check_priors(priors, prob.port_names, [prob.n_layers(k) for k in prob.port_cameras])
     # Every fit runs on the cameras in the order of their names (`_fitting_problem`), and only the final fit
     # is carried over to the caller's order: the result does not depend on the order of `cameras` (two photos
     # through one wall, fitted far camera first and near camera first, ended at 204.9 and 201.5 px^2 when only
     # the start ran in name order and every later fit in the caller's).
-    fprob = _fitting_problem(prob, cameras, frames, opt.layers, shared_port, ports, checked_priors)
+    fprob = _fitting_problem(prob, cameras, frames, opt, shared_port, ports, checked_priors)
     fitted = _fit(fprob, opt, ratio, r0, priors, say, timings, t0)
     if fprob is not prob:
         fitted = _carry(fitted, fprob, prob, checked_priors)
@@ -246,23 +254,40 @@ class _Fitted(NamedTuple):
     prior_sigma: float | None
 
 
-def _fitting_problem(prob, cameras, frames, layers, shared_port, ports, checked_priors):
+def _fitting_problem(prob, cameras, frames, opt, shared_port, ports, checked_priors):
     """The problem every fit runs on: `prob`'s cameras in the order of their names (prob itself when they are
-    in it already). A port is given in its first camera's frame, so a prior on the distance of a port whose
-    first camera the name order changes would hold another quantity: then the caller's order is kept."""
+    in it already). A port is given in its first camera's frame, so a prior on the distance (or a
+    nominal_distance) of a port whose first camera the name order changes would hold another quantity: then
+    the caller's order is kept."""
     names = tuple(prob.inputs.names)
     canon = tuple(sorted(names, key=str))
     if canon == names:
         return prob
-    fprob = RigProblem(check_rig_inputs({n: cameras[n] for n in canon}, frames, layers, shared_port, ports))
+    inputs = check_rig_inputs({n: cameras[n] for n in canon}, frames, opt.layers, shared_port, ports)
+    fprob = RigProblem(inputs, prob.tolerances)
     lead = {p: names[k] for p, k in zip(prob.port_names, prob.port_cameras, strict=True)}
-    flead = {p: canon[k] for p, k in zip(fprob.port_names, fprob.port_cameras, strict=True)}
-    if any(
-        g == "distance" and lead[prob.port_names[i]] != flead[prob.port_names[i]]
-        for i, g, _, _ in checked_priors
-    ):
+    moved = {p for p, k in zip(fprob.port_names, fprob.port_cameras, strict=True) if canon[k] != lead[p]}
+    if opt.nominal_distance is not None and moved:
+        return prob
+    if any(g == "distance" and prob.port_names[i] in moved for i, g, _, _ in checked_priors):
         return prob
     return fprob
+
+
+def _nominal_distances(nominal_distance, port_names):
+    """Per port the d [m] it is held at when the views leave it open: `CalibOptions.nominal_distance`, one
+    value for every port or a dict port name -> value (a port left out: its estimate); None: None."""
+    if nominal_distance is None:
+        return None
+    if not isinstance(nominal_distance, dict):
+        d = check_positive(nominal_distance, "nominal_distance", "metres, or a dict port name -> metres")
+        return [d] * len(port_names)
+    unknown = [p for p in nominal_distance if p not in port_names]
+    if unknown:
+        raise ValueError(
+            f"nominal_distance names port {unknown[0]!r}; the ports are {', '.join(map(str, port_names))}"
+        )
+    return [check_positive(nominal_distance.get(p), f"nominal_distance[{p!r}]", "metres") for p in port_names]
 
 
 def _fit(prob, opt, ratio, r0, priors, say, timings, t0):
@@ -274,7 +299,9 @@ def _fit(prob, opt, ratio, r0, priors, say, timings, t0):
     views = pinhole_views(inputs, [np.sqrt(float(sv)) for sv in prob.s_valid])
     timings["init_poses"] = time.perf_counter() - t0
     free = {
-        k: [g for g in port_group_names(prob.n_layers(k)) if g not in fixed[k]] for k in prob.port_cameras
+        k: [g for g in port_group_names(prob.n_layers(k)) if g not in fixed[k]]
+        + (["intrinsics"] if opt.refine_intrinsics and "intrinsics" not in fixed[k] else [])
+        for k in prob.port_cameras
     }
     mask = prob.mask(free)
     t1 = time.perf_counter()
@@ -312,7 +339,8 @@ def _fit(prob, opt, ratio, r0, priors, say, timings, t0):
     if opt.select:
         t3 = time.perf_counter()
         say("model selection")
-        nominal = _nominal(prob, fit.params, r0, inputs.thicknesses)
+        d0 = _nominal_distances(opt.nominal_distance, prob.port_names)
+        nominal = _nominal(prob, fit.params, r0, inputs.thicknesses, d0)
         # a group with a prior is never held by the selection: the prior determines it
         keep = {(prob.port_cameras[i], g) for i, g, _, _ in checked_priors}
         refit = lambda start, groups: _fit_above_floor(prob, start, groups, weights, True)  # noqa: E731
@@ -365,6 +393,16 @@ def _carry(fitted, src, dst, checked_priors):
     )
 
 
+def _check_refine_intrinsics(opt, prob):
+    """refine_intrinsics estimates each camera's fx, fy, cx, cy, reported under its port's name: a port per
+    camera. ValueError for port groups and a shared port (a port's groups name one camera's intrinsics)."""
+    if opt.refine_intrinsics and (prob.shared_port or prob.grouped or len(prob.port_cameras) != prob.C):
+        raise ValueError(
+            "refine_intrinsics: estimating the intrinsics needs a port per camera (no shared_port, no port "
+            "groups); calibrate each camera's intrinsics in air (calibrate_in_air) or leave it False"
+        )
+
+
 def _fit_above_floor(prob, start, free, weights, loose):
     """prob.fit with the groups `free` ({port: groups}); the ports whose d ends on its floor are refitted from
     d = `FLOOR_RESTART_M`, kept if lower (a fit that stepped there from a poor start, not a minimum on the
@@ -381,8 +419,8 @@ def _fit_above_floor(prob, start, free, weights, loose):
         for k in low:
             params = with_group(params, "distance", FLOOR_RESTART_M, k)
         alt = prob.fit(params, mask, weights, loose)
-        if not alt.ssr < fit.ssr:
-            break  # the views' best d is on the bound: from above the fit comes back no lower
+        if not (alt.ssr < fit.ssr and feasible(prob, alt.params)):
+            break  # the views' best d is on the bound: from above the fit comes back no lower (or infeasible)
         fit = alt
     return fit
 

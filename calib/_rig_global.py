@@ -100,7 +100,10 @@ def global_search(prob, fit, free, weights, refit):
 
 def valid_cameras(prob, params):
     """Whether every camera projects every corner it saw and back-projects every pixel it saw (a rig that
-    triangulates its own calibration points)."""
+    triangulates its own calibration points). A rig with a camera on the wrong side of an interface is not
+    (`feasible`: its port, seen from that camera, would have d <= 0), never an error."""
+    if not feasible(prob, params):
+        return False
     cams, _ = rig_cameras(prob, params)
     for c, cam in enumerate(cams):
         for v, seen, x in seen_corners(prob, params, c):
@@ -150,7 +153,7 @@ def settle_floors(prob, fit, free, weights, sigma):
                     cand = prob.fit(fits[i].params, prob.mask(free), weights)
                 except ValueError:
                     cand = fits[i]
-                if cand.ssr < fit.ssr:
+                if cand.ssr < fit.ssr and feasible(prob, cand.params):
                     fit, moved = cand, True
                     notes.pop(k, None)
                     break

@@ -271,7 +271,7 @@ class RigProblem(CalibProblem):
     (`CameraParams.leader`), given in the leader's frame. Ports are addressed by their leader's index
     (`port_cameras`)."""
 
-    def __init__(self, inputs: RigInputs):
+    def __init__(self, inputs: RigInputs, tolerances=None):
         self.leaders = inputs.leaders
         self.grouped = inputs.grouped
         self.port_names = inputs.port_names
@@ -281,8 +281,9 @@ class RigProblem(CalibProblem):
         else:
             lr = [inputs.layer_ratios[self.port_cameras.index(ld)] for ld in self.leaders]
         super().__init__(
-            inputs.objs, inputs.imgs, inputs.Ks, inputs.dists, lr, shared_port=inputs.shared_port
-        )
+            inputs.objs, inputs.imgs, inputs.Ks, inputs.dists, lr, shared_port=inputs.shared_port,
+            tolerances=tolerances,
+        )  # fmt: skip
         self.inputs = inputs
         self.prior_rows = None  # `_priors.PriorRows`, set by the fit once the pixel scale is known
         # pad_views gave every real row weight 1 and the padding frames weight 0

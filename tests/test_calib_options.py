@@ -73,13 +73,9 @@ def test_unknown_keyword_and_wrong_record_type():
     objs, imgs, K = [np.zeros((6, 3))] * 3, [np.zeros((6, 2))] * 3, np.eye(3)
     with pytest.raises(TypeError, match=r"calibrate_housing\(\) got an unexpected keyword argument 'rati'"):
         calib.calibrate_housing(objs, imgs, K, None, rati=1.333)
-    # a housing-only setting is not a calibrate_rig keyword (as before the record), nor set in its record
-    with pytest.raises(
-        TypeError, match=r"calibrate_rig\(\) got an unexpected keyword argument 'refine_intrinsics'"
-    ):
-        calib.calibrate_rig({"a": (K, None)}, [], refine_intrinsics=True)
-    with pytest.raises(TypeError, match=r"calibrate_rig\(\) does not read CalibOptions.nominal_distance"):
-        calib.calibrate_rig({"a": (K, None)}, [], calib.CalibOptions(nominal_distance=0.05))
+    # calibrate_rig reads every setting of the housing's (issue 25: a mono calibration is a rig of one camera)
+    with pytest.raises(TypeError, match=r"calibrate_rig\(\) got an unexpected keyword argument 'rati'"):
+        calib.calibrate_rig({"a": (K, None)}, [], rati=1.333)
     with pytest.raises(TypeError, match=r"calibrate_stereo\(\) got an unexpected keyword argument 'select'"):
         calib.calibrate_stereo(objs, imgs, imgs, K, None, K, None, select=False)
     with pytest.raises(TypeError, match=r"calibrate_stereo\(\) does not read CalibOptions.layers"):

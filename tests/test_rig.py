@@ -16,7 +16,12 @@ from flatport import calib, reconstruct
 from flatport.data_synth import checkerboard_points, multicam
 from flatport.data_synth.rig import stereo_rig, stereo_views
 from flatport.data_synth.views import TYPICAL_K
-from tests.tolerances import RIG_ABS, RIG_CRB_SIGMAS, RIG_DOC_PIXEL_REL, RIG_ORDER_STD_REL
+from tests.tolerances import (
+    RIG_ABS,
+    RIG_CRB_SIGMAS,
+    RIG_DOC_PIXEL_REL,
+    RIG_ORDER_STD_REL,
+)
 
 
 @pytest.fixture(scope="module")
@@ -204,3 +209,30 @@ def test_bad_options_name_the_argument():
         calib.calibrate_rig(CAMS, frames, shared_port=True, layers={"a": ((0.01, 1.5),)})
     with pytest.raises(ValueError, match="layers names camera 'z'"):
         calib.calibrate_rig(CAMS, frames, layers={"z": ((0.01, 1.5),)})
+    # the housing's settings, checked for a rig as for a housing (every one is read: issue 25)
+    with pytest.raises(
+        ValueError, match="refine_intrinsics: estimating the intrinsics needs a port per camera"
+    ):
+        calib.calibrate_rig(CAMS, frames, shared_port=True, refine_intrinsics=True)
+    with pytest.raises(ValueError, match=r"^nominal_distance must be a finite number > 0"):
+        calib.calibrate_rig(CAMS, frames, nominal_distance=-0.05)
+    with pytest.raises(ValueError, match="nominal_distance names port 'z'"):
+        calib.calibrate_rig(CAMS, frames, nominal_distance={"z": 0.05})
+
+
+@pytest.mark.slow  # a fit with the intrinsics free compiles its own solver: ~30 s on 2 loaded cores
+def test_refine_intrinsics_per_camera(pair_scene):
+    """The right camera's in-air fx and fy 1 % off (10 px): refine_intrinsics estimates each camera's fx, fy,
+    cx, cy with its port; the right camera's fx and fy move towards the truth and end within RIG_CRB_SIGMAS
+    of their reported std (measured: 7.3 px of fy's 10 left, 1.7 std)."""
+    rig, _, frames = pair_scene
+    K = np.asarray(rig.right.K).copy()
+    K[0, 0] *= 1.01
+    K[1, 1] *= 1.01
+    in_air = {"left": (rig.left.K, rig.left.dist), "right": (K, rig.right.dist)}
+    res = calib.calibrate_rig(in_air, frames, ratio=1.333, refine_intrinsics=True)
+    assert all("intrinsics" in res.determined[n] for n in ("left", "right"))
+    for i, name in enumerate(("right_k_fx", "right_k_fy")):
+        err = float(res.cameras["right"].K[i, i] - rig.right.K[i, i])
+        assert abs(err) < K[i, i] - rig.right.K[i, i]
+        assert abs(err) < RIG_CRB_SIGMAS * K[i, i] * res.std[name]
