@@ -11,6 +11,8 @@
    BIC's penalty dof * ln(n_obs). A group whose freedom does not pay for itself is held at its nominal value.
 Held groups are reported with their value; a held parameter is never returned as a noisy estimate.
 3. `assess`: one `_verdicts.Verdict` per group, and the plausibility warnings.
+`select_model` is the one selection of a housing (`_stages.select`) and of a rig (`_rig_select`): the groups
+are keyed by port ({port: [groups]}), a housing's one port by 0.
 """
 
 import numpy as np
@@ -133,75 +135,90 @@ def undetermined(group, unc, nat, profiles=None, prefix=""):
     return any(std[k] > UNDETERMINED["intrinsics"] for k in ("k_fx", "k_fy", "k_cx", "k_cy"))
 
 
-def _hold(prob, params, group, nominal):
-    return prob.hold(params, [group], nominal)
+# The groups the nested tests (BIC) may hold: a name starting with one of these.
+NESTED_TESTS = ("normal", "ratio", "thickness")
 
 
 def select_model(
-    prob, fit, free, nominal_block, weights, sigma, nat, tests=("normal", "ratio", "thickness"), natural=None
+    prob, fit, free, nominal, weights, sigma, *, refit, refit_nested, uncertainty, keep=(), port=None
 ):
-    """Decide which of the `free` groups the views determine.
+    """Decide which of the `free` groups the views determine: the one model selection of every calibration
+    (the module docstring; `_stages.select` for a housing, `_rig_select.select_rig_model` for a rig).
 
     Args:
-        prob: the one-camera `CalibProblem`; fit: the fit of the full model (all `free` groups free);
-        nominal_block: a `RigParams` with the nominal values of the groups; weights: solver weights;
-        sigma: pixel noise estimate of the full fit;
-        nat: dict of natural values of the full fit (distance, thickness_i) for the relative checks;
-        natural: callable params -> such a dict (to refresh it after a refit).
+        prob: the problem; fit: the fit of the full model; free: {port (its camera's index): [groups]};
+        nominal: a `RigParams` with the nominal values of the groups; weights: solver weights; sigma: pixel
+            noise estimate of the full fit.
+        refit(start, free): the fit of a model after a group is held (identifiability) and of the selected
+            model; refit_nested(start, free): the fit of a nested test's restricted model.
+        uncertainty(fit, free): the `Uncertainty` of a fit whose free groups were `free`.
+        keep: {(port, group)} never held (a group with a prior: the prior determines it).
+        port: callable port -> (its name, its prefix in the uncertainty); None: one unnamed port, prefix ""
+            (a housing: the tests' records then name no port).
     Returns:
-        (fit of the selected model, free groups kept, held {group: reason}, tests: list of dicts).
+        (fit of the selected model, free kept {port: [groups]}, held {(port, group): reason}, tests: list of
+        dicts).
     """
-    free = list(free)
+    port = port or (lambda _k: (None, ""))
+
+    def record(k, **fields):
+        label = port(k)[0]
+        return fields if label is None else dict(port=label, **fields)
+
+    free = {k: list(gs) for k, gs in free.items()}
     held, records = {}, []
     # 1. identifiability, one group at a time (the worst first), refitting after each
-    for _ in range(len(free)):
-        unc = prob.uncertainty(fit.params, prob.mask(free), sigma, weights, jac=fit.jacobian)
-        profiles = Profiles(prob, fit, free, weights, sigma)
-        bad = [g for g in free if undetermined(g, unc, nat, profiles)]
+    for _ in range(sum(len(gs) for gs in free.values())):
+        unc = uncertainty(fit, free)
+        profiles = {k: Profiles(prob, fit, free, weights, sigma, k) for k in free}
+        bad = [
+            (k, g)
+            for k, gs in free.items()
+            for g in gs
+            if (k, g) not in keep
+            and undetermined(g, unc, natural_values(fit.params, k), profiles[k], port(k)[1])
+        ]
         if not bad:
             break
-        g = bad[0]
-        free.remove(g)
-        held[g] = "undetermined: the views do not constrain it (std above the limit or infinite)"
-        records.append(dict(group=g, test="identifiability", kept=False))
-        y = _hold(prob, fit.params, g, nominal_block)
-        fit = prob.fit(y, prob.mask(free), weights)
-        nat = natural(fit.params) if natural is not None else nat
+        k, g = bad[0]
+        free = _without(free, k, g)
+        held[(k, g)] = "undetermined: the views do not constrain it (std above the limit or infinite)"
+        nan = {} if port(k)[0] is None else dict(delta_chi2=float("nan"))
+        records.append(record(k, group=g, test="identifiability", **nan, kept=False))
+        fit = refit(prob.hold(fit.params, [g], nominal, k), free)
     # 2. nested tests against the full model that remains
-    penalty_per_dof = np.log(prob.n_obs)
+    penalty = np.log(prob.n_obs)
     drop = []
-    for g in list(free):
-        if not any(g.startswith(t) for t in tests):
-            continue
-        restricted = nominal_block
-        if g.startswith("thickness"):
-            restricted = with_group(nominal_block, g, np.log(ABSENT_THICKNESS))
-        y = _hold(prob, fit.params, g, restricted)
-        others = [h for h in free if h != g]
-        fit_r = prob.fit(y, prob.mask(others), weights, loose=True)
-        dchi2 = (fit_r.ssr - fit.ssr) / sigma**2
-        dof = group_size(g)
-        keep = bool(dchi2 > dof * penalty_per_dof)
-        records.append(
-            dict(
-                group=g,
-                test="BIC",
-                delta_chi2=float(dchi2),
-                threshold=float(dof * penalty_per_dof),
-                kept=keep,
+    for k, gs in free.items():
+        for g in gs:
+            if not g.startswith(NESTED_TESTS) or (k, g) in keep:
+                continue
+            restricted = nominal
+            if g.startswith("thickness"):
+                restricted = with_group(nominal, g, np.log(ABSENT_THICKNESS), k)
+            fit_r = refit_nested(prob.hold(fit.params, [g], restricted, k), _without(free, k, g))
+            dchi2 = (fit_r.ssr - fit.ssr) / sigma**2
+            threshold = group_size(g) * penalty
+            kept = bool(dchi2 > threshold)
+            records.append(
+                record(k, group=g, test="BIC", delta_chi2=float(dchi2), threshold=float(threshold), kept=kept)
             )
-        )
-        if not keep:
-            drop.append(g)
-    for g in drop:
-        free.remove(g)
-        held[g] = "not significant: the restricted model explains the views as well (BIC)"
+            if not kept:
+                drop.append((k, g))
+    for k, g in drop:
+        free = _without(free, k, g)
+        held[(k, g)] = "not significant: the restricted model explains the views as well (BIC)"
     if drop:
-        y = fit.params
-        for g in drop:
-            y = _hold(prob, y, g, nominal_block)
-        fit = prob.fit(y, prob.mask(free), weights)
+        params = fit.params
+        for k, g in drop:
+            params = prob.hold(params, [g], nominal, k)
+        fit = refit(params, free)
     return fit, free, held, records
+
+
+def _without(free, k, g):
+    """free ({port: [groups]}) less group g of port k (a new dict: the profiles keep the one they were given)."""
+    return {c: [h for h in gs if not (c == k and h == g)] for c, gs in free.items()}
 
 
 def _held_kind(reason):

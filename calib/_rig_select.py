@@ -1,21 +1,14 @@
-"""Model selection of a rig calibration: which groups of which port the views determine, as in a mono
-calibration (`_model_select`), over every port of the rig at once.
+"""A rig's port names and prefixes, and its model selection and verdicts: the one model selection of every
+calibration (`_model_select.select_model`) and its verdicts (`_model_select.assess`), over every port of the
+rig at once, each port named by its label.
 
-A port is addressed by the camera whose groups reach it: the shared port by camera 0, else camera k's own.
-1. Identifiability: from the covariance of the full model, a group whose marginal std is infinite or above
-   `_model_select.UNDETERMINED` is held at its nominal value (the worst first, refitting after each); for d
-   on its floor or with a large std, its profile likelihood decides (`_model_select.undetermined`).
-2. Nested models (BIC): the normal (tilted vs on the camera's axis), the ratio (free vs nominal) and each layer
-   (present vs absent) of each port; the restricted model is fitted and kept when the increase of chi^2 is
-   below dof * ln(n_obs).
+A port is addressed by the camera whose groups reach it: the shared port by camera 0, else its first camera.
 """
 
 import numpy as np
 
-from ._model_select import Profiles, assess, undetermined
-from ._params import ABSENT_THICKNESS, group_size, natural_values, with_group
-
-NESTED_TESTS = ("normal", "ratio", "thickness")
+from ._model_select import assess, select_model
+from ._params import natural_values
 
 
 def port_labels(prob):
@@ -48,83 +41,19 @@ def uncertainty(prob, fit, free, sigma):
     return prob.uncertainty(fit.params, mask, sigma, None, prefixes(prob), rig_names(prob), jac=fit.jacobian)
 
 
-def _drop(free, k, g):
-    return {c: [h for h in gs if not (c == k and h == g)] for c, gs in free.items()}
-
-
 def select_rig_model(prob, fit, free, nominal, weights, sigma, refit=None, keep=()):
-    """Decide which groups of `free` ({port index: [groups]}) the views determine.
-
-    nominal: a `RigParams` holding each group's nominal value. refit(start, free): the loose fit of a model
-    (default prob.fit; the rig passes its fit with the distance-floor check, so that a restricted model that
-    steps onto d's floor by mistake does not look worse than it is). keep: {(port index, group)} never held
-    (a group with a prior: the prior determines it). The caller polishes the selected model.
-    Returns (fit of the selected model, free kept, held {(port index, group): reason}, tests: list of dicts).
-    """
+    """`_model_select.select_model` over every port of the rig ({port index: [groups]}), each named by its
+    label. refit(start, free): the loose fit of a model (default prob.fit; the rig passes its fit with the
+    distance-floor check, so that a restricted model that steps onto d's floor by mistake does not look worse
+    than it is), for the held groups and the nested tests alike; the caller polishes the selected model.
+    Returns (fit of the selected model, free kept, held {(port index, group): reason}, tests: list of dicts)."""
     if refit is None:
         refit = lambda start, groups: prob.fit(start, prob.mask(groups), weights, loose=True)  # noqa: E731
-    free = {k: list(gs) for k, gs in free.items()}
-    held, records = {}, []
-    n_free = sum(len(gs) for gs in free.values())
-    for _ in range(n_free):
-        unc = uncertainty(prob, fit, free, sigma)
-        # d's profile decides for a d on its floor or with a large std (as in mono: `_model_select`)
-        bad = [
-            (k, g)
-            for k, gs in free.items()
-            for g in gs
-            if (k, g) not in keep
-            and undetermined(
-                g,
-                unc,
-                natural_values(fit.params, k),
-                Profiles(prob, fit, free, weights, sigma, k),
-                label_of(prob, k)[1],
-            )
-        ]
-        if not bad:
-            break
-        k, g = bad[0]
-        free = _drop(free, k, g)
-        held[(k, g)] = "undetermined: the views do not constrain it (std above the limit or infinite)"
-        records.append(
-            dict(
-                port=label_of(prob, k)[0],
-                group=g,
-                test="identifiability",
-                delta_chi2=float("nan"),
-                kept=False,
-            )
-        )
-        fit = refit(prob.hold(fit.params, [g], nominal, k), free)
-    penalty = np.log(prob.n_obs)
-    drop = []
-    for k, gs in free.items():
-        for g in gs:
-            if not g.startswith(NESTED_TESTS) or (k, g) in keep:
-                continue
-            source = nominal
-            if g.startswith("thickness"):
-                source = with_group(nominal, g, np.log(ABSENT_THICKNESS), k)
-            fit_r = refit(prob.hold(fit.params, [g], source, k), _drop(free, k, g))
-            dchi2 = (fit_r.ssr - fit.ssr) / sigma**2
-            threshold = group_size(g) * penalty
-            kept = bool(dchi2 > threshold)
-            records.append(
-                dict(port=label_of(prob, k)[0], group=g, test="BIC", delta_chi2=float(dchi2), threshold=float(threshold),
-                     kept=kept)
-            )  # fmt: skip
-            if not kept:
-                drop.append((k, g))
-    for k, g in drop:
-        free = _drop(free, k, g)
-        held[(k, g)] = "not significant: the restricted model explains the views as well (BIC)"
-    if drop:
-        params = fit.params
-        for k, g in drop:
-            params = prob.hold(params, [g], nominal, k)
-        fit = refit(params, free)
-    return fit, free, held, records
+    return select_model(
+        prob, fit, free, nominal, weights, sigma, refit=refit, refit_nested=refit,
+        uncertainty=lambda f, groups: uncertainty(prob, f, groups, sigma), keep=keep,
+        port=lambda k: label_of(prob, k),
+    )  # fmt: skip
 
 
 def group_value(params, k, g):

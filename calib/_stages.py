@@ -209,11 +209,17 @@ def nominal(params, ratio, thicknesses, distance=None):
 
 
 def select(prob, fit, free, nominal_params, weights, sigma):
-    """`Selection`: `select_model` on the full fit, against the nominal model."""
-    fit, free, held, tests = select_model(
-        prob, fit, free, nominal_params, weights, sigma, natural_values(fit.params), natural=natural_values
-    )
-    return Selection(fit, free, held, tests)
+    """`Selection`: `select_model` on the full fit, against the nominal model (the held groups refitted tight,
+    a nested test's restricted model loose)."""
+    fit, kept, held, tests = select_model(
+        prob, fit, {0: free}, nominal_params, weights, sigma,
+        refit=lambda start, groups: prob.fit(start, prob.mask(groups), weights),
+        refit_nested=lambda start, groups: prob.fit(start, prob.mask(groups), weights, loose=True),
+        uncertainty=lambda f, groups: prob.uncertainty(
+            f.params, prob.mask(groups), sigma, weights, jac=f.jacobian
+        ),
+    )  # fmt: skip
+    return Selection(fit, kept[0], {g: why for (_, g), why in held.items()}, tests)
 
 
 def uncertainty(prob, fit, free, sigma, weights):
