@@ -29,6 +29,7 @@ from ._params import (
 )
 from ._priors import check_priors, prior_rows
 from ._problem import check_positive, check_ratios
+from ._record import fit_record
 from ._rig_global import fit_warnings, global_search, mark_priors, settle_floors
 from ._rig_input import RigProblem, check_rig_inputs, rig_cameras
 from ._rig_result import RigResult
@@ -232,7 +233,8 @@ def calibrate_rig(cameras, frames, options=None, *, shared_port=False, ports=Non
     timings["verdicts"] = time.perf_counter() - t5
     timings["total"] = time.perf_counter() - t0
     timings["lm_steps_before_selection"] = fitted.steps
-    return _result(prob, fit, unc, sigma, free, held, fitted.tests, inliers, timings, verdicts)
+    rec = fit_record(prob, fit, raw, inliers, sigma, unc, timings, *verdicts)
+    return _result(prob, fit, rec, free, held, fitted.tests, inliers)
 
 
 class _Fitted(NamedTuple):
@@ -449,12 +451,11 @@ def reorder(src, params, dst):
     return dst.params(ports, poses, rig, intr)
 
 
-def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts):
+def _result(prob, fit, rec, free, held, tests, inliers):
+    """The `RigResult`: the record `rec` (`_record.FitRecord`) and the rig's cameras, ports and groups."""
     names, labels = prob.inputs.names, port_labels(prob)
     index = {k: i for i, k in enumerate(prob.port_cameras)}
-    raw = raw_residual_norms(prob, fit.params)
-    with np.errstate(invalid="ignore"):
-        per_frame = np.sqrt(np.sum(raw**2 * inliers, axis=2) / inliers.sum(axis=2)).T  # NaN: frame unseen
+    unc = rec.uncertainty
     cam_list, Rs = rig_cameras(prob, fit.params)
     cams = dict(zip(names, cam_list, strict=True))
     rig = [(np.eye(3), np.zeros(3))] + [
@@ -463,38 +464,23 @@ def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts
     interface = None
     if prob.shared_port:
         interface = fit.params.shared_port.to_port_numpy(prob.shared_layer_ratios)
-    rvecs, tvecs = prob.poses(fit.params)
     return RigResult(
+        **rec.shared_fields(),
         names=names,
         cameras=cams,
         cam_from_ref=dict(zip(names, rig, strict=True)),
         shared_port=prob.shared_port,
         interface=interface,
-        rms=float(np.sqrt(np.sum(raw[inliers] ** 2) / inliers.sum())),
-        rms_per_camera={n: float(np.sqrt(np.mean(raw[c][inliers[c]] ** 2))) for c, n in enumerate(names)},
-        per_frame_rms=per_frame,
-        sigma_px=sigma,
-        std=dict(unc.std),
+        rms_per_camera={n: float(r) for n, r in zip(names, rec.rms_per_camera, strict=True)},
+        per_frame_rms=rec.per_view_rms,
         normal_std_deg={labels[i]: unc.normal_deg.get(p, float("nan")) for i, p in enumerate(prefixes(prob))},
-        corr_names=unc.names,
-        corr=unc.corr,
         held={labels[index[k]]: {g: v for (kk, g), v in held.items() if kk == k} for k in prob.port_cameras},
         determined={labels[index[k]]: tuple(gs) for k, gs in free.items()},
         port_groups={
             p: tuple(names[c] for c in m) for p, m in zip(labels, prob.inputs.port_members, strict=True)
         },
         model_tests=tests,
-        rvecs=rvecs,
-        tvecs=tvecs,
-        success=fit.success,
-        result=fit.result_name,
-        result_code=fit.code,
-        num_steps=fit.steps,
         inliers=_inliers_per_camera(prob, inliers),
-        timings=timings,
-        uncertainty=unc,
-        verdicts=verdicts[0],
-        warnings=verdicts[1],
     )
 
 

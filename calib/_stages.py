@@ -18,7 +18,7 @@ order; `robust` and `select` are optional):
   ValueError naming the rank and the groups involved.
 * `verdicts`: determined / at a bound (with its one-sided 95 % profile-likelihood limit) / not determined /
   held, per group, and the plausibility warnings (`_model_select.assess`, `_verdicts`).
-* `result`: the `HousingResult` record.
+* `result`: the `HousingResult`, from the one record of every calibration (`_record.fit_record`).
 """
 
 from typing import NamedTuple
@@ -32,6 +32,7 @@ from ._identify import check_model_determined, check_poses_determined
 from ._init import initial_poses, plane_frame
 from ._model_select import assess, select_model
 from ._params import CameraParams, PortParams, flatten, natural_values
+from ._record import fit_record
 from ._result import HousingResult
 from ._start_fit import fit_floor, start_port
 
@@ -254,31 +255,16 @@ def result(
     """The `HousingResult` of the final fit; held: {group: reason}, reported with the fit's (held) values;
     port_start: the coarse stage's `_start.PortStart` (its summary is kept); verdicts, warnings: `verdicts`'."""
     nat = natural_values(fit.params)
-    raw = prob.raw_residual_norms(fit.params)[0]
-    per_view = np.array([np.sqrt(np.mean(raw[v][inliers[v]] ** 2)) for v in range(prob.V)])
-    rvecs, tvecs = prob.poses(fit.params)
+    raw = prob.raw_residual_norms(fit.params)
+    rec = fit_record(prob, fit, raw, inliers[None], sigma, unc, timings, verdicts or {}, warnings)
     return HousingResult(
+        **rec.shared_fields(),
         camera=prob.camera(fit.params),
-        rvecs=rvecs,
-        tvecs=tvecs,
-        rms=float(np.sqrt(np.sum(raw[inliers] ** 2) / inliers.sum())),
-        per_view_rms=per_view,
-        sigma_px=float(sigma),
-        std=dict(unc.std),
+        per_view_rms=rec.per_view_rms[:, 0],
         normal_std_deg=unc.normal_deg.get("", float("nan")),
-        corr_names=unc.names,
-        corr=unc.corr,
         held={g: (_group_value(g, nat), why) for g, why in held.items()},
         determined=tuple(free),
         model_tests=tests,
-        success=fit.success,
-        result=fit.result_name,
-        result_code=fit.code,
-        num_steps=fit.steps,
         inliers=[inliers[v][: len(prob.objs[v])] for v in range(prob.V)],
-        timings=timings,
-        uncertainty=unc,
         start=None if port_start is None else port_start.summary(),
-        verdicts=dict(verdicts or {}),
-        warnings=list(warnings),
     )
