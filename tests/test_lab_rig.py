@@ -140,59 +140,52 @@ def test_two_photos_through_a_wall_in_either_order():
         assert fit_ssr(res) <= truth * (1 + LAB_TRUTH_COST_RTOL)
 
 
-def test_a_camera_on_the_wrong_side_of_the_wall_is_infeasible_not_an_error():
-    """The newcomer's two photos, far camera first (the reference): a candidate wall 0.10 m from the far
-    camera puts the near one (0.22 m nearer the wall) behind it. It is infeasible, for the start's checks and
-    for the floor's validity check alike, and neither raises (the coarse search raised "distance must be finite
-    and > 0, got -0.229" from inside, issue 25 item 7)."""
-    from flatport.calib._rig_global import valid_cameras
-    from flatport.calib._rig_start import feasible
-
+@pytest.fixture(scope="module")
+def two_photos():
+    """The newcomer's two photos through one wall, far camera first: (problem, truth, the wall 0.10 m from the
+    far camera, the near camera's true baseline (3,) [m]), the wall shared."""
     in_air, frames, cams, rig, poses = two_positions_scene(0, far_first=True)
     prob = RigProblem(check_rig_inputs(in_air, frames, [GLASS], True))
     rv = flatport.rvecs_from_rotations(rig["near"][0][None])[0]
-    truth = prob.params(
-        [PortParams.from_port(cams["far"].port)],
-        [np.concatenate(p) for p in poses],
-        [np.concatenate([rv, rig["near"][1]])],
-    )
+    far = cams["far"].port
+
+    def params(port):
+        return prob.params([port], [np.concatenate(p) for p in poses], [np.concatenate([rv, rig["near"][1]])])
+
+    wrong = PortParams.from_values(np.asarray(far.normal), 0.10, 1.333, [GLASS[0]])
+    return prob, params(PortParams.from_port(far)), params(wrong), rig["near"][1]
+
+
+def test_a_camera_on_the_wrong_side_of_the_wall_is_infeasible_not_an_error(two_photos):
+    """A candidate wall 0.10 m from the far camera (the reference) puts the near one (0.22 m nearer the wall)
+    behind it. It is infeasible, for the start's checks and for the floor's validity check alike, and neither
+    raises (the coarse search raised "distance must be finite and > 0, got -0.229" from inside, issue 25
+    item 7)."""
+    from flatport.calib._rig_global import valid_cameras
+    from flatport.calib._rig_start import feasible
+
+    prob, truth, wrong, _ = two_photos
     assert feasible(prob, truth) and valid_cameras(prob, truth)
-    wrong = prob.params(
-        [PortParams.from_values(np.asarray(cams["far"].port.normal), 0.10, 1.333, [GLASS[0]])],
-        [np.concatenate(p) for p in poses],
-        [np.concatenate([rv, rig["near"][1]])],
-    )
     assert not feasible(prob, wrong) and not valid_cameras(prob, wrong)
 
 
-def test_a_baseline_that_moved_from_its_start_is_a_warning():
+def test_a_baseline_that_moved_from_its_start_is_a_warning(two_photos):
     """More than 20 % (`_rig_global.BASELINE_RTOL`) between the coarse start's baseline and the fit's is a
-    warning naming the camera; 10 % is not. The fit here is the truth of the two photos (residuals 0)."""
+    warning naming the camera; 11 % is not. The fit here is the truth of the two photos (residuals 0)."""
     from types import SimpleNamespace
 
     from flatport.calib._rig_global import BASELINE_RTOL, fit_warnings
 
-    in_air, frames, cams, rig, poses = two_positions_scene(0)
-    prob = RigProblem(check_rig_inputs(in_air, frames, [GLASS], True))
-    rv = flatport.rvecs_from_rotations(rig["near"][0][None])[0]
-    truth = prob.params(
-        [PortParams.from_port(cams["far"].port)],
-        [np.concatenate(p) for p in poses],
-        [np.concatenate([rv, rig["near"][1]])],
-    )
+    prob, truth, _, t = two_photos
     raw = np.zeros((prob.C, prob.V, prob.w[0].shape[1]))
     inliers = np.stack([w[: prob.V] > 0 for w in prob.w])
-    t = rig["near"][1][None]
     warn = [
-        fit_warnings(prob, SimpleNamespace(params=truth), raw, inliers, f * t, [], {}, False)
+        fit_warnings(prob, SimpleNamespace(params=truth), raw, inliers, f * t[None], [], {}, False)
         for f in (0.7, 0.9)
     ]
     assert BASELINE_RTOL == 0.2 and warn[1] == []
-    assert (
-        len(warn[0]) == 1
-        and warn[0][0].startswith("near: its baseline to far moved")
-        and "+43 %" in warn[0][0]
-    )
+    assert len(warn[0]) == 1 and warn[0][0].startswith("near: its baseline to far moved")
+    assert "+43 %" in warn[0][0]
 
 
 @pytest.mark.slow  # minutes of fitting on 2 cores: run by .ci/run (pytest -m slow), not make test
