@@ -43,7 +43,7 @@ from ._rig_select import (
 )
 from ._rig_start import coarse_search, feasible, pinhole_views
 from ._solve import Fit, jacobian
-from ._stages import HUBER_K, IRLS_PASSES, REJECT_CHI2, REJECT_PASSES, mad_sigma
+from ._stages import robust_fit
 from ._start import MAX_ESCAPES
 from ._threads import single_threaded_blas
 
@@ -85,44 +85,6 @@ def raw_residual_norms(prob, params):
     solver's program with nothing free: one compiled program serves the whole calibration."""
     r = prob.pixel_rows(prob.fit(params, held_mask(params)).residuals)  # (no prior rows)
     return np.linalg.norm(r.reshape(prob.C, prob.V_pad, -1, 2), axis=-1)[:, : prob.V]
-
-
-def _robust_weights(prob, params):
-    """Huber IRLS weights per camera from the unweighted residuals, and the MAD sigma over every camera."""
-    e = raw_residual_norms(prob, params)  # (C, V, M)
-    real = np.stack([w[: prob.V] > 0 for w in prob.w])
-    sigma = mad_sigma(e, real)
-    wt = np.where(e <= HUBER_K * sigma, 1.0, HUBER_K * sigma / np.maximum(e, 1e-300))
-    out = []
-    for c, w in enumerate(prob.w):
-        w = w.copy()
-        w[: prob.V] *= np.sqrt(wt[c])
-        out.append(w)
-    return tuple(out), sigma, e, real
-
-
-def _robust(prob, fit, mask):
-    """Huber IRLS, then chi^2 rejection re-tested against each refit until the inlier set is stable; returns
-    (fit, weights, inliers (C, V, M), LM steps)."""
-    steps = 0
-    for _ in range(IRLS_PASSES):
-        weights, *_ = _robust_weights(prob, fit.params)
-        fit = prob.fit(fit.params, mask, weights, loose=True)
-        steps += fit.steps
-    _, sigma, e, real = _robust_weights(prob, fit.params)
-    inl = (e <= np.sqrt(REJECT_CHI2) * sigma) & real
-    for k in range(REJECT_PASSES):
-        weights = tuple(
-            np.concatenate([m, np.zeros_like(w[prob.V :])]) for m, w in zip(inl, prob.w, strict=True)
-        )
-        fit = prob.fit(fit.params, mask, weights, loose=True)
-        steps += fit.steps
-        e = raw_residual_norms(prob, fit.params)
-        new = (e <= np.sqrt(REJECT_CHI2) * mad_sigma(e, inl)) & real
-        if np.array_equal(new, inl) or k == REJECT_PASSES - 1:
-            break
-        inl = new
-    return fit, weights, inl, steps
 
 
 def _mean_axis_ab(prob, params, i):
@@ -323,7 +285,9 @@ def _fit(prob, opt, ratio, r0, priors, say, timings, t0):
     weights = prob.w
     inliers = np.stack([w[: prob.V] > 0 for w in prob.w])
     if opt.robust:
-        fit, weights, inliers, s = _robust(prob, fit, mask)
+        # every refit loose, as every fit before the selected model's
+        refit = lambda params, w, _loose: prob.fit(params, mask, w, loose=True)  # noqa: E731
+        fit, weights, inliers, s = robust_fit(prob, fit, refit, lambda p: raw_residual_norms(prob, p))
         steps += s
         say(f"robust: {int((~inliers & np.stack([w[: prob.V] > 0 for w in prob.w])).sum())} corners rejected")
     n_used = int(2 * sum((w > 0).sum() for w in weights))

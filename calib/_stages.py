@@ -125,16 +125,54 @@ def mad_sigma(e, mask):
     return max(float(np.median(e[mask])) / RAYLEIGH_MEDIAN, 1e-12)
 
 
-def _robust_weights(prob, fit):
-    """Huber IRLS weights (V, M) from a fit's unweighted residuals (every corner, whatever weights the fit
-    used), and the MAD sigma (weights applied to residuals as sqrt)."""
-    e = prob.raw_residual_norms(fit.params)[0]
-    real = prob.w[0][: prob.V] > 0
+def _huber_weights(prob, params, norms, real):
+    """Huber IRLS weights per camera ((V_pad, M) each, applied to the residuals as sqrt) from the unweighted
+    residual norms (C, V, M) of every corner (whatever weights the fit used), and the MAD sigma over the real
+    corners of every camera."""
+    e = norms(params)
     sigma = mad_sigma(e, real)
     wt = np.where(e <= HUBER_K * sigma, 1.0, HUBER_K * sigma / np.maximum(e, 1e-300))
-    w = prob.w[0].copy()
-    w[: prob.V] *= np.sqrt(wt)
-    return w, sigma, e
+    out = []
+    for c, w in enumerate(prob.w):
+        w = w.copy()
+        w[: prob.V] *= np.sqrt(wt[c])
+        out.append(w)
+    return tuple(out), sigma, e
+
+
+def robust_fit(prob, fit, refit, norms):
+    """Huber IRLS passes, then chi^2 rejection refitted and re-tested until the inlier set stops changing:
+    the robust stage of a housing (`robust`) and of a rig (`_rig_fit`), over every camera's corners.
+
+    Args:
+        prob: the problem; fit: the full model's fit; refit(params, weights, loose): the caller's fit with
+            weights per camera (loose: True for the IRLS passes, False for the rejection's refits);
+        norms(params): (C, V, M) unweighted residual norms [px].
+    Returns:
+        (fit, weights per camera, inliers (C, V, M) bool, LM steps).
+    """
+    real = np.stack([w[: prob.V] > 0 for w in prob.w])
+    steps = 0
+    for _ in range(IRLS_PASSES):
+        weights, _, _ = _huber_weights(prob, fit.params, norms, real)
+        fit = refit(fit.params, weights, True)
+        steps += fit.steps
+    _, sigma, e = _huber_weights(prob, fit.params, norms, real)
+    inliers = (e <= np.sqrt(REJECT_CHI2) * sigma) & real
+    # The Huber fit is still pulled by the outliers, so its threshold also catches clean corners; refit on the
+    # inliers and re-test every corner against the refit until the set stops changing.
+    for k in range(REJECT_PASSES):
+        weights = tuple(
+            np.concatenate([m, np.zeros_like(w[prob.V :])]) for m, w in zip(inliers, prob.w, strict=True)
+        )
+        fit = refit(fit.params, weights, False)
+        steps += fit.steps
+        e = norms(fit.params)
+        new = (e <= np.sqrt(REJECT_CHI2) * mad_sigma(e, inliers)) & real
+        if np.array_equal(new, inliers) or k == REJECT_PASSES - 1:
+            break  # the inliers stay the set the last fit used
+        inliers = new
+    return fit, weights, inliers, steps
 
 
 def robust(prob, fit, free, restart_distance=None):
@@ -149,28 +187,8 @@ def robust(prob, fit, free, restart_distance=None):
             return prob.fit(params, prob.mask(free), weights, loose)
         return fit_floor(prob, params, free, weights, loose, restart_distance)
 
-    steps = 0
-    for _ in range(IRLS_PASSES):
-        weights, _, _ = _robust_weights(prob, fit)
-        fit = refit(fit.params, weights, True)
-        steps += fit.steps
-    _, sigma, e = _robust_weights(prob, fit)
-    real = prob.w[0][: prob.V] > 0
-    inliers = (e <= np.sqrt(REJECT_CHI2) * sigma) & real
-    # The Huber fit is still pulled by the outliers, so its threshold also catches clean corners; refit on the
-    # inliers and re-test every corner against the refit until the set stops changing.
-    for k in range(REJECT_PASSES):
-        weights = prob.w[0].copy()
-        weights[: prob.V] = inliers
-        fit = refit(fit.params, weights, False)
-        steps += fit.steps
-        e = prob.raw_residual_norms(fit.params)[0]
-        sigma = mad_sigma(e, inliers)
-        new = (e <= np.sqrt(REJECT_CHI2) * sigma) & real
-        if np.array_equal(new, inliers) or k == REJECT_PASSES - 1:
-            break  # the inliers stay the set the last fit used
-        inliers = new
-    return RobustFit(fit, weights, inliers, steps)
+    fit, weights, inliers, steps = robust_fit(prob, fit, refit, prob.raw_residual_norms)
+    return RobustFit(fit, weights[0], inliers[0], steps)
 
 
 def check_orientations(prob, params):
