@@ -261,6 +261,30 @@ def assess(
     return out, warnings
 
 
+def port_verdicts(prob, fit, free, held, weights, sigma, unc, ports, nominal_ratio):
+    """The verdicts of every port of a final fit (`assess` per port): the one verdicts of a housing
+    (`_stages.verdicts`) and of a rig (`_rig_select.rig_verdicts`).
+
+    Args:
+        held: {(port, group): (value, reason)}; ports: per port (its label, the index of its camera, its
+            prefix in `unc`, its nominal layers (L,) [m]), a housing's one port labelled None; the others as
+            `assess` takes them.
+    Returns:
+        ({label: {group: `Verdict`}}, [warning]): each warning names its port ("<label>: ..."), a housing's
+        none.
+    """
+    verdicts, warnings = {}, []
+    for label, k, prefix, thicknesses in ports:
+        own = {g: v for (kk, g), v in held.items() if kk == k}
+        nat = natural_values(fit.params, k)
+        out, warn = assess(
+            prob, fit, free, own, weights, sigma, unc, nat, thicknesses, nominal_ratio, k, prefix
+        )
+        verdicts[label] = out
+        warnings += warn if label is None else [f"{label}: {w}" for w in warn]
+    return verdicts, warnings
+
+
 def _free_verdict(g, nat, unc, profiles, prefix=""):
     if g == "normal":
         std = unc.normal_deg.get(prefix, np.inf)

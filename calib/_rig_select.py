@@ -7,7 +7,7 @@ A port is addressed by the camera whose groups reach it: the shared port by came
 
 import numpy as np
 
-from ._model_select import assess, select_model
+from ._model_select import port_verdicts, select_model
 from ._params import natural_values
 
 
@@ -67,12 +67,5 @@ def rig_verdicts(prob, fit, free, held, weights, sigma, unc, thicknesses, ratio)
     (`_model_select.assess`: determined with sigma, at a bound with the one-sided 95 % profile limit, not
     determined or held at a value). held: {(port index, group): (value, reason)}; thicknesses: the start
     layers [m] of each port; ratio: r's nominal. Each warning names its port ("<label>: ...")."""
-    labels, pre = port_labels(prob), prefixes(prob)
-    verdicts, warnings = {}, []
-    for i, (k, label) in enumerate(zip(prob.port_cameras, labels, strict=True)):
-        own = {g: v for (kk, g), v in held.items() if kk == k}
-        nat = natural_values(fit.params, k)
-        out, warn = assess(prob, fit, free, own, weights, sigma, unc, nat, thicknesses[i], ratio, k, pre[i])
-        verdicts[label] = out
-        warnings += [f"{label}: {w}" for w in warn]
-    return verdicts, warnings
+    ports = zip(port_labels(prob), prob.port_cameras, prefixes(prob), thicknesses, strict=True)
+    return port_verdicts(prob, fit, free, held, weights, sigma, unc, list(ports), ratio)

@@ -30,7 +30,7 @@ import flatport
 
 from ._identify import check_model_determined, check_poses_determined
 from ._init import initial_poses, plane_frame
-from ._model_select import assess, select_model
+from ._model_select import port_verdicts, select_model
 from ._params import CameraParams, PortParams, flatten, natural_values
 from ._record import fit_record
 from ._result import HousingResult
@@ -257,9 +257,10 @@ def verdicts(prob, fit, free, held, weights, sigma, unc, thicknesses, ratio, ext
     reason}; thicknesses, ratio: the nominal layers [m] and r for the plausibility warnings; extra_warnings
     (e.g. `check_orientations`') come first."""
     nat = natural_values(fit.params)
-    held_values = {g: (_group_value(g, nat), why) for g, why in held.items()}
-    out, warnings = assess(prob, fit, free, held_values, weights, sigma, unc, nat, thicknesses, ratio)
-    return out, [w for w in extra_warnings if w] + list(warnings)
+    held_values = {(0, g): (_group_value(g, nat), why) for g, why in held.items()}
+    ports = [(None, 0, "", thicknesses)]
+    out, warnings = port_verdicts(prob, fit, free, held_values, weights, sigma, unc, ports, ratio)
+    return out[None], [w for w in extra_warnings if w] + list(warnings)
 
 
 def _group_value(group, nat):
