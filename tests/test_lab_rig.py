@@ -133,9 +133,9 @@ def test_two_photos_through_a_wall_in_either_order():
         res = calib.calibrate_rig(in_air, frames, shared_port=True, **FIT)  # no error from any start
         truth = truth_ssr(in_air, frames, cams, rig, poses, None, shared=True)
         fits.append((res, truth))
-    # both orders start from one fit (the start runs in the order of the names) and end below the truth; they
-    # do not end at one cost (204.9 and 201.5 px^2 against 212.5 at the truth): one view leaves the normal in
-    # a flat valley where LM stops at different points (issue 25 item 7, open)
+    # both orders end below the truth. (far_first draws the scene's random numbers in another order, so these
+    # are two scenes, not one scene permuted; that the fit does not depend on the order of the cameras is
+    # test_rig.test_the_fit_does_not_depend_on_the_order_of_the_cameras: every fit runs in name order.)
     for res, truth in fits:
         assert fit_ssr(res) <= truth * (1 + LAB_TRUTH_COST_RTOL)
 
