@@ -11,6 +11,7 @@ every port (`_rig_select`) -> uncertainties from the exact Jacobian -> verdicts 
 
 import time
 from collections.abc import Mapping, Sequence
+from typing import NamedTuple
 
 import equinox as eqx
 import numpy as np
@@ -29,7 +30,8 @@ from ._params import (
     with_group,
 )
 from ._priors import check_priors, prior_rows
-from ._problem import check_ratios
+from ._problem import check_positive, check_ratios
+from ._record import fit_record
 from ._rig_global import fit_warnings, global_search, mark_priors, settle_floors
 from ._rig_input import RigProblem, check_rig_inputs, rig_cameras
 from ._rig_result import RigResult
@@ -41,8 +43,9 @@ from ._rig_select import (
     select_rig_model,
     uncertainty,
 )
-from ._rig_start import coarse_search, pinhole_views
-from ._stages import HUBER_K, IRLS_PASSES, REJECT_CHI2, REJECT_PASSES, mad_sigma
+from ._rig_start import coarse_search, feasible, pinhole_views
+from ._solve import Fit, jacobian
+from ._stages import robust_fit
 from ._start import MAX_ESCAPES
 from ._threads import single_threaded_blas
 
@@ -64,7 +67,7 @@ def _parse_fix(fix, prob, ratio):
         i = labels.index(name) if name in labels else alias.get(name)
         ports = [prob.port_cameras[i]] if sep and i is not None else prob.port_cameras
         for k in ports:
-            # intrinsics are never estimated by a rig fit: fixing them is allowed and changes nothing
+            # intrinsics are estimated only with refine_intrinsics: fixing them otherwise changes nothing
             names = set(port_group_names(prob.n_layers(k))) | {"thickness", "intrinsics"}
             if (sep and i is None) or group not in names:
                 raise ValueError(
@@ -86,44 +89,6 @@ def raw_residual_norms(prob, params):
     return np.linalg.norm(r.reshape(prob.C, prob.V_pad, -1, 2), axis=-1)[:, : prob.V]
 
 
-def _robust_weights(prob, params):
-    """Huber IRLS weights per camera from the unweighted residuals, and the MAD sigma over every camera."""
-    e = raw_residual_norms(prob, params)  # (C, V, M)
-    real = np.stack([w[: prob.V] > 0 for w in prob.w])
-    sigma = mad_sigma(e, real)
-    wt = np.where(e <= HUBER_K * sigma, 1.0, HUBER_K * sigma / np.maximum(e, 1e-300))
-    out = []
-    for c, w in enumerate(prob.w):
-        w = w.copy()
-        w[: prob.V] *= np.sqrt(wt[c])
-        out.append(w)
-    return tuple(out), sigma, e, real
-
-
-def _robust(prob, fit, mask):
-    """Huber IRLS, then chi^2 rejection re-tested against each refit until the inlier set is stable; returns
-    (fit, weights, inliers (C, V, M), LM steps)."""
-    steps = 0
-    for _ in range(IRLS_PASSES):
-        weights, *_ = _robust_weights(prob, fit.params)
-        fit = prob.fit(fit.params, mask, weights, loose=True)
-        steps += fit.steps
-    _, sigma, e, real = _robust_weights(prob, fit.params)
-    inl = (e <= np.sqrt(REJECT_CHI2) * sigma) & real
-    for k in range(REJECT_PASSES):
-        weights = tuple(
-            np.concatenate([m, np.zeros_like(w[prob.V :])]) for m, w in zip(inl, prob.w, strict=True)
-        )
-        fit = prob.fit(fit.params, mask, weights, loose=True)
-        steps += fit.steps
-        e = raw_residual_norms(prob, fit.params)
-        new = (e <= np.sqrt(REJECT_CHI2) * mad_sigma(e, inl)) & real
-        if np.array_equal(new, inl) or k == REJECT_PASSES - 1:
-            break
-        inl = new
-    return fit, weights, inl, steps
-
-
 def _mean_axis_ab(prob, params, i):
     """The normal chart (a, b) of the mean optical axis of port i's cameras, in its leader's frame: a
     port's nominal normal, the same plane whichever of its cameras comes first (one camera: (0, 0))."""
@@ -137,15 +102,19 @@ def _mean_axis_ab(prob, params, i):
     return axis[:2] / axis[2]
 
 
-def _nominal(prob, params, r0, thicknesses):
+def _nominal(prob, params, r0, thicknesses, distance=None):
     """Each port's nominal values: normal on the mean optical axis of its cameras (`_mean_axis_ab`), r at
-    r0, the start thicknesses, d as fitted."""
-    out = params
+    r0, the start thicknesses, d as fitted or `distance` [m] (`_nominal_distances`: one per port, None: as
+    fitted), every camera's intrinsics at its nominal K (offsets 0), as mono's `_stages.nominal`."""
+    out = eqx.tree_at(
+        lambda p: tuple(c.intrinsics for c in p.cameras), params, tuple(np.zeros(4) for _ in range(prob.C))
+    )
     for i, k in enumerate(prob.port_cameras):
         port = params.port_of(k)
+        d = None if distance is None else distance[i]
         nominal = PortParams(
             _mean_axis_ab(prob, params, i),
-            np.asarray(port.distance),
+            np.asarray(port.distance if d is None else d, np.float64),
             np.log(r0),
             np.log(np.maximum(thicknesses[i], 1e-300)),
         )
@@ -176,8 +145,10 @@ def calibrate_rig(
             see different corners of one frame (e.g. ChArUco ids).
         options: a `CalibOptions` (None: its defaults); calibrate_rig reads ratio, layers (of every port, or a
             dict port name -> slabs), fix (a group for every port, or "<port>:<group>" for one port), robust
-            (over every camera), select, nominal_ratio and progress, described there; **overrides: those
-            fields by name (`ratio=1.333`), put in on top of `options`.
+            (over every camera), select, nominal_ratio, progress, refine_intrinsics (each camera's; a port
+            per camera), nominal_distance (one value or {port: value}) and lm_tolerances: every field, as for
+            `calibrate_housing`, described there; **overrides: those fields by name (`ratio=1.333`), put in on
+            top of `options`.
         shared_port: one interface (stack) in front of every camera, a plane {n . X = d} in the reference
             frame (cameras above one water surface, behind one aquarium wall), named "shared"; the shortcut
             for ports={"shared": every camera}.
@@ -200,69 +171,153 @@ def calibrate_rig(
     t0 = time.perf_counter()
     timings = {}
     inputs = check_rig_inputs(cameras, frames, opt.layers, shared_port, ports)
-    prob = RigProblem(inputs)
+    prob = RigProblem(inputs, opt.lm_tolerances)
+    fixed = _parse_fix(opt.fix, prob, ratio)
+    _nominal_distances(opt.nominal_distance, prob.port_names)
+    _check_refine_intrinsics(opt, prob)
+    checked_priors = check_priors(priors, prob.port_names, [prob.n_layers(k) for k in prob.port_cameras])
+    # Every fit runs on the cameras in the order of their names (`_fitting_problem`), and only the final fit
+    # is carried over to the caller's order: the result does not depend on the order of `cameras` (two photos
+    # through one wall, fitted far camera first and near camera first, ended at 204.9 and 201.5 px^2 when only
+    # the start ran in name order and every later fit in the caller's).
+    fprob = _fitting_problem(prob, cameras, frames, opt, shared_port, ports, checked_priors)
+    fitted = _fit(fprob, opt, ratio, r0, priors, say, timings, t0)
+    if fprob is not prob:
+        fitted = _carry(fitted, fprob, prob, checked_priors)
+    fit, free, sigma, weights, inliers = fitted.fit, fitted.free, fitted.sigma, fitted.weights, fitted.inliers
+    floor_notes = fitted.floor_notes
+    t4 = time.perf_counter()
+    reasons = fitted.reasons
+    held = {key: (group_value(fit.params, *key), why) for key, why in reasons.items()} if opt.select else {}
+    for k, gs in fixed.items():
+        for g in sorted(gs):
+            held[(k, g)] = (group_value(fit.params, k, g), "fixed by the caller")
+
+    unc = uncertainty(prob, fit, free, sigma)
+    timings["final_fit_and_uncertainty"] += time.perf_counter() - t4
+    t5 = time.perf_counter()
+    verdicts = rig_verdicts(prob, fit, free, held, weights, sigma, unc, inputs.thicknesses, r0)
+    verdicts = mark_priors(prob, verdicts, checked_priors, unc, fit, floor_notes)
+    raw = raw_residual_norms(prob, fit.params)
+    start_rig = np.asarray(fitted.start.cam_from_ref, np.float64)[:, 3:].copy()
+    verdicts[1].extend(
+        fit_warnings(prob, fit, raw, inliers, start_rig, checked_priors, floor_notes, opt.robust)
+    )
+    timings["verdicts"] = time.perf_counter() - t5
+    timings["total"] = time.perf_counter() - t0
+    timings["lm_steps_before_selection"] = fitted.steps
+    rec = fit_record(prob, fit, raw, inliers, sigma, unc, timings, *verdicts)
+    return _result(prob, fit, rec, free, held, fitted.tests, inliers)
+
+
+class _Fitted(NamedTuple):
+    """What `_fit` decided, in its problem's camera order: the final fit, the free groups {port: groups},
+    why the selection held what it held {(port, group): reason}, the tests, the weights and inliers (C, V, M)
+    of the final fit, the pixel sigma, the floors' notes (`settle_floors`), the coarse start's parameters (for
+    the baseline warning), the LM steps before the selection, and the pixel scale of the prior rows."""
+
+    fit: object
+    free: dict
+    reasons: dict
+    tests: list
+    weights: tuple
+    inliers: np.ndarray
+    sigma: float
+    floor_notes: dict
+    start: object
+    steps: int
+    prior_sigma: float | None
+
+
+def _fitting_problem(prob, cameras, frames, opt, shared_port, ports, checked_priors):
+    """The problem every fit runs on: `prob`'s cameras in the order of their names (prob itself when they are
+    in it already). A port is given in its first camera's frame, so a prior on the distance (or a
+    nominal_distance) of a port whose first camera the name order changes would hold another quantity: then
+    the caller's order is kept."""
+    names = tuple(prob.inputs.names)
+    canon = tuple(sorted(names, key=str))
+    if canon == names:
+        return prob
+    inputs = check_rig_inputs({n: cameras[n] for n in canon}, frames, opt.layers, shared_port, ports)
+    fprob = RigProblem(inputs, prob.tolerances)
+    lead = {p: names[k] for p, k in zip(prob.port_names, prob.port_cameras, strict=True)}
+    moved = {p for p, k in zip(fprob.port_names, fprob.port_cameras, strict=True) if canon[k] != lead[p]}
+    if opt.nominal_distance is not None and moved:
+        return prob
+    if any(g == "distance" and prob.port_names[i] in moved for i, g, _, _ in checked_priors):
+        return prob
+    return fprob
+
+
+def _nominal_distances(nominal_distance, port_names):
+    """Per port the d [m] it is held at when the views leave it open: `CalibOptions.nominal_distance`, one
+    value for every port or a dict port name -> value (a port left out: its estimate); None: None."""
+    if nominal_distance is None:
+        return None
+    if not isinstance(nominal_distance, dict):
+        d = check_positive(nominal_distance, "nominal_distance", "metres, or a dict port name -> metres")
+        return [d] * len(port_names)
+    unknown = [p for p in nominal_distance if p not in port_names]
+    if unknown:
+        raise ValueError(
+            f"nominal_distance names port {unknown[0]!r}; the ports are {', '.join(map(str, port_names))}"
+        )
+    return [check_positive(nominal_distance.get(p), f"nominal_distance[{p!r}]", "metres") for p in port_names]
+
+
+def _fit(prob, opt, ratio, r0, priors, say, timings, t0):
+    """Every fit of a rig calibration on `prob` (start, coarse search, full model, multi-start, [robust],
+    [priors], [selection], the tight fit of the selected model, the floors): a `_Fitted`."""
+    inputs = prob.inputs
     fixed = _parse_fix(opt.fix, prob, ratio)
     checked_priors = check_priors(priors, prob.port_names, [prob.n_layers(k) for k in prob.port_cameras])
     views = pinhole_views(inputs, [np.sqrt(float(sv)) for sv in prob.s_valid])
     timings["init_poses"] = time.perf_counter() - t0
-
     free = {
-        k: [g for g in port_group_names(prob.n_layers(k)) if g not in fixed[k]] for k in prob.port_cameras
+        k: [g for g in port_group_names(prob.n_layers(k)) if g not in fixed[k]]
+        + (["intrinsics"] if opt.refine_intrinsics and "intrinsics" not in fixed[k] else [])
+        for k in prob.port_cameras
     }
     mask = prob.mask(free)
-    # The start (coarse search, full model, multi-start) runs on the cameras in the order of their names, and
-    # its fit is carried over to the caller's order: the result does not depend on the order of `cameras`
-    # (two photos through one wall, fitted far camera first and near camera first, ended 1.1 % apart in
-    # cost when each order searched from its own reference camera).
-    names = tuple(inputs.names)
-    canon = tuple(sorted(names, key=str))
-    if canon == names:
-        sinputs, sprob, sfree, sviews = inputs, prob, free, views
-    else:
-        sinputs = check_rig_inputs({n: cameras[n] for n in canon}, frames, opt.layers, shared_port, ports)
-        sprob = RigProblem(sinputs)
-        by_name = {prob.port_names[i]: gs for i, gs in enumerate(free.values())}
-        sfree = {k: by_name[sprob.port_names[i]] for i, k in enumerate(sprob.port_cameras)}
-        sviews = pinhole_views(sinputs, [np.sqrt(float(sv)) for sv in sprob.s_valid])
     t1 = time.perf_counter()
     say("coarse search over the port distance")
-    best, steps, _ = coarse_search(sprob, sviews, r0, sinputs.thicknesses)
+    best, steps, _ = coarse_search(prob, views, r0, inputs.thicknesses)
     timings["coarse_search"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
     say(f"full model: {prob.C} cameras, {prob.V} frames")
     # every fit before the last is loose: a near-degenerate model (a glass slab next to d) crawled for 179
     # tight LM steps here before the model selection could hold what the views do not determine
-    fit = _fit_above_floor(sprob, best.params, sfree, None, True)
+    fit = _fit_above_floor(prob, best.params, free, None, True)
     steps += fit.steps
     say("multi-start over each port's distance and normal")
-    fit, s = global_search(sprob, fit, sfree, None, lambda p, g: _fit_above_floor(sprob, p, g, None, True))
+    fit, s = global_search(prob, fit, free, None, lambda p, g: _fit_above_floor(prob, p, g, None, True))
     steps += s
-    start_rig = np.asarray(best.params.cam_from_ref, np.float64)[:, 3:].copy()
-    if sprob is not prob:
-        start_rig = np.asarray(reorder(sprob, best.params, prob).cam_from_ref, np.float64)[:, 3:].copy()
-        fit = _fit_above_floor(prob, reorder(sprob, fit.params, prob), free, None, True)
-        steps += fit.steps
     weights = prob.w
     inliers = np.stack([w[: prob.V] > 0 for w in prob.w])
     if opt.robust:
-        fit, weights, inliers, s = _robust(prob, fit, mask)
+        # every refit loose, as every fit before the selected model's
+        refit = lambda params, w, _loose: prob.fit(params, mask, w, loose=True)  # noqa: E731
+        fit, weights, inliers, s = robust_fit(prob, fit, refit, lambda p: raw_residual_norms(prob, p))
         steps += s
         say(f"robust: {int((~inliers & np.stack([w[: prob.V] > 0 for w in prob.w])).sum())} corners rejected")
     n_used = int(2 * sum((w > 0).sum() for w in weights))
     sigma = float(np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1)))
+    prior_sigma = None
     if checked_priors:
         # the prior rows are scaled by the pixel noise of the fit without them (`_priors`)
+        prior_sigma = sigma
         prob.prior_rows = prior_rows(fit.params, prob.port_cameras, checked_priors, sigma)
         fit = _fit_above_floor(prob, fit.params, free, weights, True)
         steps += fit.steps
     timings["full_model"] = time.perf_counter() - t2
 
-    held, tests, reasons = {}, [], {}
+    tests, reasons = [], {}
     if opt.select:
         t3 = time.perf_counter()
         say("model selection")
-        nominal = _nominal(prob, fit.params, r0, inputs.thicknesses)
+        d0 = _nominal_distances(opt.nominal_distance, prob.port_names)
+        nominal = _nominal(prob, fit.params, r0, inputs.thicknesses, d0)
         # a group with a prior is never held by the selection: the prior determines it
         keep = {(prob.port_cameras[i], g) for i, g, _, _ in checked_priors}
         refit = lambda start, groups: _fit_above_floor(prob, start, groups, weights, True)  # noqa: E731
@@ -271,26 +326,58 @@ def calibrate_rig(
     t4 = time.perf_counter()
     fit = _fit_above_floor(prob, fit.params, free, weights, False)  # the selected model, tight
     sigma = float(np.sqrt(fit.ssr / max(n_used - int(flatten(prob.mask(free)).sum()), 1)))
-    floor_notes = {}
     fit, floor_notes = settle_floors(prob, fit, free, weights, sigma)
-    held = {key: (group_value(fit.params, *key), why) for key, why in reasons.items()} if opt.select else {}
-    for k, gs in fixed.items():
-        for g in sorted(gs):
-            held[(k, g)] = (group_value(fit.params, k, g), "fixed by the caller")
-
-    unc = uncertainty(prob, fit, free, sigma)
     timings["final_fit_and_uncertainty"] = time.perf_counter() - t4
-    t5 = time.perf_counter()
-    verdicts = rig_verdicts(prob, fit, free, held, weights, sigma, unc, inputs.thicknesses, r0)
-    verdicts = mark_priors(prob, verdicts, checked_priors, unc, fit, floor_notes)
-    raw = raw_residual_norms(prob, fit.params)
-    verdicts[1].extend(
-        fit_warnings(prob, fit, raw, inliers, start_rig, checked_priors, floor_notes, opt.robust)
+    return _Fitted(
+        fit, free, reasons, tests, weights, inliers, sigma, floor_notes, best.params, steps, prior_sigma
     )
-    timings["verdicts"] = time.perf_counter() - t5
-    timings["total"] = time.perf_counter() - t0
-    timings["lm_steps_before_selection"] = steps
-    return _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts)
+
+
+def _carry(fitted, src, dst, checked_priors):
+    """`_fit`'s outcome on problem `src` for problem `dst`, the same cameras in another order (`reorder`):
+    the same rig, ports, poses, weights and decisions, keyed by dst's ports and cameras. The final fit is not
+    run again: its parameters are carried and its Jacobian is dst's at them, with the same weights and priors.
+    A port whose first camera differs keeps the floor notes' distances of src's (the note names that camera)."""
+    params = reorder(src, fitted.fit.params, dst)
+    to_dst = {
+        k: dst.port_cameras[dst.port_names.index(p)]
+        for k, p in zip(src.port_cameras, src.port_names, strict=True)
+    }
+    order = [src.inputs.names.index(n) for n in dst.inputs.names]
+    weights = tuple(fitted.weights[c] for c in order)
+    if fitted.prior_sigma is not None:
+        dst.prior_rows = prior_rows(params, dst.port_cameras, checked_priors, fitted.prior_sigma)
+    free = {to_dst[k]: list(gs) for k, gs in fitted.free.items()}
+    free = {k: free[k] for k in dst.port_cameras}
+    mask = dst.mask(free)
+    old = fitted.fit
+    fit = Fit(
+        params, dst.residuals(params, weights), old.success, old.message, old.steps, old.seconds,
+        jacobian=lambda: jacobian(params, dst.args(params, mask, weights)),
+    )  # fmt: skip
+    notes = {}
+    for k, note in fitted.floor_notes.items():
+        lead = src.inputs.names[k]
+        notes[to_dst[k]] = note if dst.inputs.names[to_dst[k]] == lead else dict(note, frame=lead)
+    return fitted._replace(
+        fit=fit,
+        free=free,
+        reasons={(to_dst[k], g): why for (k, g), why in fitted.reasons.items()},
+        weights=weights,
+        inliers=fitted.inliers[order],
+        floor_notes=notes,
+        start=reorder(src, fitted.start, dst),
+    )
+
+
+def _check_refine_intrinsics(opt, prob):
+    """refine_intrinsics estimates each camera's fx, fy, cx, cy, reported under its port's name: a port per
+    camera. ValueError for port groups and a shared port (a port's groups name one camera's intrinsics)."""
+    if opt.refine_intrinsics and (prob.shared_port or prob.grouped or len(prob.port_cameras) != prob.C):
+        raise ValueError(
+            "refine_intrinsics: estimating the intrinsics needs a port per camera (no shared_port, no port "
+            "groups); calibrate each camera's intrinsics in air (calibrate_in_air) or leave it False"
+        )
 
 
 def _fit_above_floor(prob, start, free, weights, loose):
@@ -309,8 +396,8 @@ def _fit_above_floor(prob, start, free, weights, loose):
         for k in low:
             params = with_group(params, "distance", FLOOR_RESTART_M, k)
         alt = prob.fit(params, mask, weights, loose)
-        if not alt.ssr < fit.ssr:
-            break  # the views' best d is on the bound: from above the fit comes back no lower
+        if not (alt.ssr < fit.ssr and feasible(prob, alt.params)):
+            break  # the views' best d is on the bound: from above the fit comes back no lower (or infeasible)
         fit = alt
     return fit
 
@@ -339,12 +426,11 @@ def reorder(src, params, dst):
     return dst.params(ports, poses, rig, intr)
 
 
-def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts):
+def _result(prob, fit, rec, free, held, tests, inliers):
+    """The `RigResult`: the record `rec` (`_record.FitRecord`) and the rig's cameras, ports and groups."""
     names, labels = prob.inputs.names, port_labels(prob)
     index = {k: i for i, k in enumerate(prob.port_cameras)}
-    raw = raw_residual_norms(prob, fit.params)
-    with np.errstate(invalid="ignore"):
-        per_frame = np.sqrt(np.sum(raw**2 * inliers, axis=2) / inliers.sum(axis=2)).T  # NaN: frame unseen
+    unc = rec.uncertainty
     cam_list, Rs = rig_cameras(prob, fit.params)
     cams = dict(zip(names, cam_list, strict=True))
     rig = [(np.eye(3), np.zeros(3))] + [
@@ -353,38 +439,23 @@ def _result(prob, fit, unc, sigma, free, held, tests, inliers, timings, verdicts
     interface = None
     if prob.shared_port:
         interface = fit.params.shared_port.to_port_numpy(prob.shared_layer_ratios)
-    rvecs, tvecs = prob.poses(fit.params)
     return RigResult(
+        **rec.shared_fields(),
         names=names,
         cameras=cams,
         cam_from_ref=dict(zip(names, rig, strict=True)),
         shared_port=prob.shared_port,
         interface=interface,
-        rms=float(np.sqrt(np.sum(raw[inliers] ** 2) / inliers.sum())),
-        rms_per_camera={n: float(np.sqrt(np.mean(raw[c][inliers[c]] ** 2))) for c, n in enumerate(names)},
-        per_frame_rms=per_frame,
-        sigma_px=sigma,
-        std=dict(unc.std),
+        rms_per_camera={n: float(r) for n, r in zip(names, rec.rms_per_camera, strict=True)},
+        per_frame_rms=rec.per_view_rms,
         normal_std_deg={labels[i]: unc.normal_deg.get(p, float("nan")) for i, p in enumerate(prefixes(prob))},
-        corr_names=unc.names,
-        corr=unc.corr,
         held={labels[index[k]]: {g: v for (kk, g), v in held.items() if kk == k} for k in prob.port_cameras},
         determined={labels[index[k]]: tuple(gs) for k, gs in free.items()},
         port_groups={
             p: tuple(names[c] for c in m) for p, m in zip(labels, prob.inputs.port_members, strict=True)
         },
         model_tests=tests,
-        rvecs=rvecs,
-        tvecs=tvecs,
-        success=fit.success,
-        result=fit.result_name,
-        result_code=fit.code,
-        num_steps=fit.steps,
         inliers=_inliers_per_camera(prob, inliers),
-        timings=timings,
-        uncertainty=unc,
-        verdicts=verdicts[0],
-        warnings=verdicts[1],
     )
 
 

@@ -19,14 +19,12 @@ import dataclasses
 
 import numpy as np
 
-import flatport
-
 from ._model_select import AT_BOUND_FLOORS, nearest_corner_depth
 from ._params import DISTANCE_FLOOR, natural_values, with_group
 from ._priors import CONTRADICTED_SIGMAS, FROM_PRIOR_RTOL, prior_z
 from ._rig_input import rig_cameras
 from ._rig_select import label_of
-from ._rig_start import feasible
+from ._rig_start import feasible, seen_corners
 
 # Multi-start: d at these fractions of the nearest seen target point's depth along the port's normal (less
 # the slabs); a start within START_SKIP_RTOL of the current d with the same normal is the current fit.
@@ -102,22 +100,15 @@ def global_search(prob, fit, free, weights, refit):
 
 def valid_cameras(prob, params):
     """Whether every camera projects every corner it saw and back-projects every pixel it saw (a rig that
-    triangulates its own calibration points)."""
-    cams, Rs = rig_cameras(prob, params)
-    rvecs, tvecs = prob.poses(params)
-    R_b = flatport.rotations_from_rvecs(rvecs)
-    rig = np.asarray(params.cam_from_ref, np.float64)
+    triangulates its own calibration points). A rig with a camera on the wrong side of an interface is not
+    (`feasible`: its port, seen from that camera, would have d <= 0), never an error."""
+    if not feasible(prob, params):
+        return False
+    cams, _ = rig_cameras(prob, params)
     for c, cam in enumerate(cams):
-        w = np.asarray(prob.w[c])
-        for v, (o, R, t) in enumerate(zip(prob.objs, R_b, tvecs, strict=True)):
-            seen = w[v, : len(o)] > 0
-            if not seen.any():
-                continue
-            x = o[seen] @ R.T + t
-            if c > 0:
-                x = x @ Rs[c - 1].T + rig[c - 1, 3:]
+        for v, seen, x in seen_corners(prob, params, c):
             _, ok = cam.project_with_mask(x)
-            px = np.asarray(prob.img[c][v, : len(o)])[seen]
+            px = np.asarray(prob.img[c][v, : len(seen)])[seen]
             origin, dirs, ok_b = (np.asarray(a) for a in cam.backproject_with_mask(px))
             if not (np.all(ok) and np.all(ok_b) and np.all(np.isfinite(dirs))):
                 return False
@@ -162,7 +153,7 @@ def settle_floors(prob, fit, free, weights, sigma):
                     cand = prob.fit(fits[i].params, prob.mask(free), weights)
                 except ValueError:
                     cand = fits[i]
-                if cand.ssr < fit.ssr:
+                if cand.ssr < fit.ssr and feasible(prob, cand.params):
                     fit, moved = cand, True
                     notes.pop(k, None)
                     break
@@ -180,6 +171,12 @@ def settle_floors(prob, fit, free, weights, sigma):
     return fit, notes
 
 
+def _frame(note):
+    """The camera a floor note's distances are from, where it is not the port's first camera (the fit ran on
+    the cameras in another order: `_rig_fit.calibrate_rig`)."""
+    return f"; d from {note['frame']}'s centre" if "frame" in note else ""
+
+
 def mark_priors(prob, verdicts, priors, unc, fit, floor_notes):
     """Verdicts with `source="prior"` where a value comes from its prior, the floor's profile in the reason of
     a d at its floor, and warnings for contradicted priors; returns (verdicts, warnings)."""
@@ -189,7 +186,7 @@ def mark_priors(prob, verdicts, priors, unc, fit, floor_notes):
         v = out.get(label, {}).get("distance")
         if v is None:
             continue
-        pts = ", ".join(f"{d * 1e3:.3g} mm: {dl:+.2f}" for d, dl in note["profile"])
+        pts = ", ".join(f"{d * 1e3:.3g} mm: {dl:+.2f}" for d, dl in note["profile"]) + _frame(note)
         if note["raised_to"] is not None:
             why = (
                 f"at d's floor this port's camera does not triangulate its own points, so d is raised to "
@@ -255,6 +252,7 @@ def fit_warnings(prob, fit, raw, inliers, start_rig, priors, floor_notes, robust
     for k, note in floor_notes.items():
         label, _ = label_of(prob, k)
         where = "0 mm" if note["raised_to"] is None else f"returned at {note['raised_to'] * 1e3:.3g} mm"
+        where += _frame(note)
         out.append(
             f"{label}: d is on its floor ({where}): the views put the camera against the interface; check the "
             "port grouping and the layers, or give a prior on the distance"

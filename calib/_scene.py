@@ -13,6 +13,7 @@ and the fit repeated; its verdict says so.
 
 import dataclasses
 import time
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -23,7 +24,7 @@ from ._params import PortParams, column_indices, distance_chart_slope, distance_
 from ._report import FitReport
 from ._residuals import lens_valid_s
 from ._rig import Rig, StereoRig
-from ._scene_obs import check_observations, pack
+from ._scene_obs import SceneObservations, check_observations, pack
 from ._scene_problem import (
     SceneArgs,
     SceneData,
@@ -108,7 +109,7 @@ class SceneResult(FitReport):
     uncertainty: object = dataclasses.field(repr=False, default=None)
     observation_camera: np.ndarray = dataclasses.field(repr=False, default=None)  # (N,) each row's camera
 
-    def to_dict(self):
+    def to_dict(self) -> dict:
         return jsonable(
             dict(
                 rig=self.rig.to_dict(),
@@ -301,7 +302,14 @@ def _start(rig, frame, camera, point, pixels, V, P):
 # ------------------------------------------------------------------------------------------ the call
 
 
-def refine_from_scene(rig, observations, options=None, *, free=..., priors=None):
+def refine_from_scene(
+    rig: StereoRig,
+    observations: SceneObservations,
+    options: SceneOptions | None = None,
+    *,
+    free: Sequence[str] = ...,
+    priors: Mapping[str, Mapping[str, tuple[float, float]]] | None = None,
+) -> SceneResult:
     """Refine a stereo rig's ports (and optionally its relative pose) from tracks of a static scene.
 
     Args:

@@ -11,8 +11,13 @@ deviation (their triangulation covariances) is cut. Tracks with fewer than `min_
 are dropped.
 """
 
+from collections.abc import Callable, Sequence
+
 import numpy as np
 
+from flatport._typing import ArrayLike, Real
+
+from ._rig import StereoRig
 from ._scene_obs import SceneObservations
 
 RANSAC_ITERATIONS = 200
@@ -47,20 +52,20 @@ def rigid_inliers(src, dst, tol, seed=0):
 
 
 def scene_tracks(
-    rig,
-    left_images,
-    right_images,
+    rig: StereoRig,
+    left_images: Sequence[Real[ArrayLike, "H W *C"]],
+    right_images: Sequence[Real[ArrayLike, "H W *C"]],
     *,
-    detector="sift",
-    max_features=4000,
-    sigma_px=1.0,
-    depth_range=(0.2, 100.0),
-    flow_px=1.0,
-    link_px=1.5,
-    geometry_sigmas=4.0,
-    min_observations=3,
-    progress=None,
-):
+    detector: str = "sift",
+    max_features: int = 4000,
+    sigma_px: float = 1.0,
+    depth_range: tuple[float, float] = (0.2, 100.0),
+    flow_px: float = 1.0,
+    link_px: float = 1.5,
+    geometry_sigmas: float = 4.0,
+    min_observations: int = 3,
+    progress: Callable[[str], None] | None = None,
+) -> SceneObservations:
     """Tracks of scene features over a synchronised stereo sequence (see the module docstring).
 
     Args:

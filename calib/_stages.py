@@ -18,7 +18,7 @@ order; `robust` and `select` are optional):
   ValueError naming the rank and the groups involved.
 * `verdicts`: determined / at a bound (with its one-sided 95 % profile-likelihood limit) / not determined /
   held, per group, and the plausibility warnings (`_model_select.assess`, `_verdicts`).
-* `result`: the `HousingResult` record.
+* `result`: the `HousingResult`, from the one record of every calibration (`_record.fit_record`).
 """
 
 from typing import NamedTuple
@@ -30,8 +30,9 @@ import flatport
 
 from ._identify import check_model_determined, check_poses_determined
 from ._init import initial_poses, plane_frame
-from ._model_select import assess, select_model
+from ._model_select import port_verdicts, select_model
 from ._params import CameraParams, PortParams, flatten, natural_values
+from ._record import fit_record
 from ._result import HousingResult
 from ._start_fit import fit_floor, start_port
 
@@ -124,16 +125,54 @@ def mad_sigma(e, mask):
     return max(float(np.median(e[mask])) / RAYLEIGH_MEDIAN, 1e-12)
 
 
-def _robust_weights(prob, fit):
-    """Huber IRLS weights (V, M) from a fit's unweighted residuals (every corner, whatever weights the fit
-    used), and the MAD sigma (weights applied to residuals as sqrt)."""
-    e = prob.raw_residual_norms(fit.params)[0]
-    real = prob.w[0][: prob.V] > 0
+def _huber_weights(prob, params, norms, real):
+    """Huber IRLS weights per camera ((V_pad, M) each, applied to the residuals as sqrt) from the unweighted
+    residual norms (C, V, M) of every corner (whatever weights the fit used), and the MAD sigma over the real
+    corners of every camera."""
+    e = norms(params)
     sigma = mad_sigma(e, real)
     wt = np.where(e <= HUBER_K * sigma, 1.0, HUBER_K * sigma / np.maximum(e, 1e-300))
-    w = prob.w[0].copy()
-    w[: prob.V] *= np.sqrt(wt)
-    return w, sigma, e
+    out = []
+    for c, w in enumerate(prob.w):
+        w = w.copy()
+        w[: prob.V] *= np.sqrt(wt[c])
+        out.append(w)
+    return tuple(out), sigma, e
+
+
+def robust_fit(prob, fit, refit, norms):
+    """Huber IRLS passes, then chi^2 rejection refitted and re-tested until the inlier set stops changing:
+    the robust stage of a housing (`robust`) and of a rig (`_rig_fit`), over every camera's corners.
+
+    Args:
+        prob: the problem; fit: the full model's fit; refit(params, weights, loose): the caller's fit with
+            weights per camera (loose: True for the IRLS passes, False for the rejection's refits);
+        norms(params): (C, V, M) unweighted residual norms [px].
+    Returns:
+        (fit, weights per camera, inliers (C, V, M) bool, LM steps).
+    """
+    real = np.stack([w[: prob.V] > 0 for w in prob.w])
+    steps = 0
+    for _ in range(IRLS_PASSES):
+        weights, _, _ = _huber_weights(prob, fit.params, norms, real)
+        fit = refit(fit.params, weights, True)
+        steps += fit.steps
+    _, sigma, e = _huber_weights(prob, fit.params, norms, real)
+    inliers = (e <= np.sqrt(REJECT_CHI2) * sigma) & real
+    # The Huber fit is still pulled by the outliers, so its threshold also catches clean corners; refit on the
+    # inliers and re-test every corner against the refit until the set stops changing.
+    for k in range(REJECT_PASSES):
+        weights = tuple(
+            np.concatenate([m, np.zeros_like(w[prob.V :])]) for m, w in zip(inliers, prob.w, strict=True)
+        )
+        fit = refit(fit.params, weights, False)
+        steps += fit.steps
+        e = norms(fit.params)
+        new = (e <= np.sqrt(REJECT_CHI2) * mad_sigma(e, inliers)) & real
+        if np.array_equal(new, inliers) or k == REJECT_PASSES - 1:
+            break  # the inliers stay the set the last fit used
+        inliers = new
+    return fit, weights, inliers, steps
 
 
 def robust(prob, fit, free, restart_distance=None):
@@ -148,28 +187,8 @@ def robust(prob, fit, free, restart_distance=None):
             return prob.fit(params, prob.mask(free), weights, loose)
         return fit_floor(prob, params, free, weights, loose, restart_distance)
 
-    steps = 0
-    for _ in range(IRLS_PASSES):
-        weights, _, _ = _robust_weights(prob, fit)
-        fit = refit(fit.params, weights, True)
-        steps += fit.steps
-    _, sigma, e = _robust_weights(prob, fit)
-    real = prob.w[0][: prob.V] > 0
-    inliers = (e <= np.sqrt(REJECT_CHI2) * sigma) & real
-    # The Huber fit is still pulled by the outliers, so its threshold also catches clean corners; refit on the
-    # inliers and re-test every corner against the refit until the set stops changing.
-    for k in range(REJECT_PASSES):
-        weights = prob.w[0].copy()
-        weights[: prob.V] = inliers
-        fit = refit(fit.params, weights, False)
-        steps += fit.steps
-        e = prob.raw_residual_norms(fit.params)[0]
-        sigma = mad_sigma(e, inliers)
-        new = (e <= np.sqrt(REJECT_CHI2) * sigma) & real
-        if np.array_equal(new, inliers) or k == REJECT_PASSES - 1:
-            break  # the inliers stay the set the last fit used
-        inliers = new
-    return RobustFit(fit, weights, inliers, steps)
+    fit, weights, inliers, steps = robust_fit(prob, fit, refit, prob.raw_residual_norms)
+    return RobustFit(fit, weights[0], inliers[0], steps)
 
 
 def check_orientations(prob, params):
@@ -209,11 +228,17 @@ def nominal(params, ratio, thicknesses, distance=None):
 
 
 def select(prob, fit, free, nominal_params, weights, sigma):
-    """`Selection`: `select_model` on the full fit, against the nominal model."""
-    fit, free, held, tests = select_model(
-        prob, fit, free, nominal_params, weights, sigma, natural_values(fit.params), natural=natural_values
-    )
-    return Selection(fit, free, held, tests)
+    """`Selection`: `select_model` on the full fit, against the nominal model (the held groups refitted tight,
+    a nested test's restricted model loose)."""
+    fit, kept, held, tests = select_model(
+        prob, fit, {0: free}, nominal_params, weights, sigma,
+        refit=lambda start, groups: prob.fit(start, prob.mask(groups), weights),
+        refit_nested=lambda start, groups: prob.fit(start, prob.mask(groups), weights, loose=True),
+        uncertainty=lambda f, groups: prob.uncertainty(
+            f.params, prob.mask(groups), sigma, weights, jac=f.jacobian
+        ),
+    )  # fmt: skip
+    return Selection(fit, kept[0], {g: why for (_, g), why in held.items()}, tests)
 
 
 def uncertainty(prob, fit, free, sigma, weights):
@@ -232,9 +257,10 @@ def verdicts(prob, fit, free, held, weights, sigma, unc, thicknesses, ratio, ext
     reason}; thicknesses, ratio: the nominal layers [m] and r for the plausibility warnings; extra_warnings
     (e.g. `check_orientations`') come first."""
     nat = natural_values(fit.params)
-    held_values = {g: (_group_value(g, nat), why) for g, why in held.items()}
-    out, warnings = assess(prob, fit, free, held_values, weights, sigma, unc, nat, thicknesses, ratio)
-    return out, [w for w in extra_warnings if w] + list(warnings)
+    held_values = {(0, g): (_group_value(g, nat), why) for g, why in held.items()}
+    ports = [(None, 0, "", thicknesses)]
+    out, warnings = port_verdicts(prob, fit, free, held_values, weights, sigma, unc, ports, ratio)
+    return out[None], [w for w in extra_warnings if w] + list(warnings)
 
 
 def _group_value(group, nat):
@@ -248,31 +274,16 @@ def result(
     """The `HousingResult` of the final fit; held: {group: reason}, reported with the fit's (held) values;
     port_start: the coarse stage's `_start.PortStart` (its summary is kept); verdicts, warnings: `verdicts`'."""
     nat = natural_values(fit.params)
-    raw = prob.raw_residual_norms(fit.params)[0]
-    per_view = np.array([np.sqrt(np.mean(raw[v][inliers[v]] ** 2)) for v in range(prob.V)])
-    rvecs, tvecs = prob.poses(fit.params)
+    raw = prob.raw_residual_norms(fit.params)
+    rec = fit_record(prob, fit, raw, inliers[None], sigma, unc, timings, verdicts or {}, warnings)
     return HousingResult(
+        **rec.shared_fields(),
         camera=prob.camera(fit.params),
-        rvecs=rvecs,
-        tvecs=tvecs,
-        rms=float(np.sqrt(np.sum(raw[inliers] ** 2) / inliers.sum())),
-        per_view_rms=per_view,
-        sigma_px=float(sigma),
-        std=dict(unc.std),
+        per_view_rms=rec.per_view_rms[:, 0],
         normal_std_deg=unc.normal_deg.get("", float("nan")),
-        corr_names=unc.names,
-        corr=unc.corr,
         held={g: (_group_value(g, nat), why) for g, why in held.items()},
         determined=tuple(free),
         model_tests=tests,
-        success=fit.success,
-        result=fit.result_name,
-        result_code=fit.code,
-        num_steps=fit.steps,
         inliers=[inliers[v][: len(prob.objs[v])] for v in range(prob.V)],
-        timings=timings,
-        uncertainty=unc,
         start=None if port_start is None else port_start.summary(),
-        verdicts=dict(verdicts or {}),
-        warnings=list(warnings),
     )

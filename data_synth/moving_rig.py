@@ -10,10 +10,13 @@ image holds them; tracks seen fewer than `min_observations` times are dropped. D
 """
 
 import dataclasses
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 import flatport
+from flatport._typing import ArrayLike, Real
 from flatport.calib import SceneObservations, StereoRig
 
 from .rig import _image_size
@@ -86,21 +89,21 @@ def _to_ref(poses, points):
 
 
 def moving_rig_tracks(
-    rig,
-    n_frames=8,
-    n_points=150,
-    seed=0,
+    rig: StereoRig,
+    n_frames: int = 8,
+    n_points: int = 150,
+    seed: int = 0,
     *,
-    noise_px=0.3,
-    depth=(1.0, 3.5),
-    sweep_m=0.8,
-    advance_m=0.3,
-    turn_deg=6.0,
-    margin_px=8,
-    min_observations=4,
-    outlier_fraction=0.0,
-    outlier_px=(8.0, 40.0),
-):
+    noise_px: float = 0.3,
+    depth: tuple[float, float] = (1.0, 3.5),
+    sweep_m: float = 0.8,
+    advance_m: float = 0.3,
+    turn_deg: float = 6.0,
+    margin_px: float = 8,
+    min_observations: int = 4,
+    outlier_fraction: float = 0.0,
+    outlier_px: tuple[float, float] = (8.0, 40.0),
+) -> "MovingRigTracks":
     """Tracks of n_points scene features over n_frames synchronised stereo frames of a moving rig.
 
     Args:
@@ -158,7 +161,7 @@ def moving_rig_tracks(
     return MovingRigTracks(rig, poses, world, obs, true_px, outliers, float(noise_px))
 
 
-def scene_in_frame(scene, pose):
+def scene_in_frame(scene: Any, pose: Real[ArrayLike, "6"]) -> Any:
     """A `TexturedScene` given in the world, expressed in the rig's reference (left camera) frame of a frame
     with ref_from_world pose (rvec, t) (6,): its planes and ellipsoids moved, its solid texture turned with
     them (so the same surface point keeps its grey level). Height fields are not moved (ValueError)."""
@@ -191,7 +194,9 @@ def scene_in_frame(scene, pose):
     return TexturedScene(tuple(surfaces), texture, scene.water_grey)
 
 
-def render_moving_rig(rig, scene, poses, optics=None, *, supersample=2):
+def render_moving_rig(
+    rig: StereoRig, scene: Any, poses: Real[ArrayLike, "V 6"], optics: Any = None, *, supersample: int = 2
+) -> Sequence[Any]:
     """Render a world `scene` (a `TexturedScene` of planes / ellipsoids) from a moving rig: one
     `scenes.StereoPair` per ref_from_world pose (V, 6), each with its exact depth maps. optics: a
     `render.Optics` (its noise seed advanced per frame)."""

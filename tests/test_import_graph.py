@@ -7,18 +7,33 @@ import pathlib
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-# cli's calibrate <-> calibrate_stereo is issue 25's too, in another branch: it joins this list when it goes
-PACKAGES = ("flatport", "calib", "reconstruct", "data_synth")
+PACKAGES = ("flatport", "calib", "reconstruct", "data_synth", "cli")
+
+
+def _runtime_nodes(tree):
+    """Every node of `tree` but those under `if TYPE_CHECKING:` (annotations only: never imported at run time)."""
+    stack = [tree]
+    while stack:
+        node = stack.pop()
+        yield node
+        for child in ast.iter_child_nodes(node):
+            if (
+                isinstance(child, ast.If)
+                and getattr(child.test, "id", getattr(child.test, "attr", "")) == "TYPE_CHECKING"
+            ):
+                stack.extend(child.orelse)
+            else:
+                stack.append(child)
 
 
 def _edges(package):
-    """module -> the modules of the same package it imports relatively (anywhere in its source)."""
+    """module -> the modules of the same package it imports relatively (anywhere in its source that runs)."""
     folder = ROOT / package
     names = {p.stem for p in folder.glob("*.py")}
     edges = {}
     for path in folder.glob("*.py"):
         deps = set()
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        for node in _runtime_nodes(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.ImportFrom) and node.level == 1:
                 if node.module:
                     deps.add(node.module.split(".")[0])
@@ -55,6 +70,15 @@ def _cycle(edges):
 def test_the_cycle_finder_finds_a_cycle():
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
     assert _cycle({"a": {"b"}, "b": set()}) is None
+    typed = ast.parse(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from . import a\nfrom . import b\n"
+    )
+    assert [
+        a.name
+        for n in _runtime_nodes(typed)
+        if isinstance(n, ast.ImportFrom) and n.level == 1
+        for a in n.names
+    ] == ["b"]
 
 
 @pytest.mark.parametrize("package", PACKAGES)

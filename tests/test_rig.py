@@ -7,6 +7,7 @@ Tolerances: RIG_CRB_SIGMAS (tests/tolerances.py).
 """
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -15,7 +16,12 @@ from flatport import calib, reconstruct
 from flatport.data_synth import checkerboard_points, multicam
 from flatport.data_synth.rig import stereo_rig, stereo_views
 from flatport.data_synth.views import TYPICAL_K
-from tests.tolerances import RIG_CRB_SIGMAS, RIG_DOC_PIXEL_REL
+from tests.tolerances import (
+    RIG_ABS,
+    RIG_CRB_SIGMAS,
+    RIG_DOC_PIXEL_REL,
+    RIG_ORDER_STD_REL,
+)
 
 
 @pytest.fixture(scope="module")
@@ -94,10 +100,16 @@ def pair_scene():
     return rig, views, frames
 
 
-def test_port_per_camera_with_partial_views(pair_scene):
-    rig, views, frames = pair_scene
+@pytest.fixture(scope="module")
+def pair_fit(pair_scene):
+    rig, _, frames = pair_scene
     in_air = {"left": (rig.left.K, rig.left.dist), "right": (rig.right.K, rig.right.dist)}
-    res = calib.calibrate_rig(in_air, frames, ratio=1.333)
+    return calib.calibrate_rig(in_air, frames, ratio=1.333)
+
+
+def test_port_per_camera_with_partial_views(pair_scene, pair_fit):
+    rig, views, frames = pair_scene
+    res = pair_fit
     assert res.success and not res.shared_port and res.interface is None
     assert np.isnan(res.per_frame_rms[0, 1]) and np.isfinite(res.per_frame_rms[0, 0])
     assert res.inliers["right"][0] is None and len(res.inliers["left"][1]) == sum(np.arange(35) % 3 != 0)
@@ -117,6 +129,31 @@ def test_port_per_camera_with_partial_views(pair_scene):
     pair = res.stereo_rig("left", "right")
     assert np.degrees(np.arccos(np.clip((np.trace(pair.R @ rig.R.T) - 1) / 2, -1, 1))) < 0.1
     assert np.linalg.norm(pair.t - rig.t) < 0.002
+
+
+def test_the_fit_does_not_depend_on_the_order_of_the_cameras(pair_scene, pair_fit):
+    """The pair given right camera first (the reference): every fit runs in the order of the names, so the
+    same rig, ports and verdicts come back, in the caller's order and reference frame (issue 25 item 7)."""
+    rig, _, frames = pair_scene
+    res = calib.calibrate_rig(
+        {"right": (rig.right.K, rig.right.dist), "left": (rig.left.K, rig.left.dist)}, frames, ratio=1.333
+    )
+    assert res.names == ("right", "left") and res.determined == pair_fit.determined
+    assert abs(res.rms - pair_fit.rms) < RIG_ABS
+    for name in ("left", "right"):
+        a, b = res.ports[name], pair_fit.ports[name]
+        assert abs(float(a.distance) - float(b.distance)) < RIG_ABS
+        assert np.allclose(np.asarray(a.normal), np.asarray(b.normal), atol=RIG_ABS, rtol=0)
+        assert {g: v.kind for g, v in res.verdicts[name].items()} == {
+            g: v.kind for g, v in pair_fit.verdicts[name].items()
+        }
+    # the ports' std (the rig's entries are relative to another reference camera)
+    ports = [k for k in pair_fit.std if not re.search(r"_(rvec|t)\d$", k)]
+    assert ports and all(abs(res.std[k] / pair_fit.std[k] - 1) < RIG_ORDER_STD_REL for k in ports)
+    R, t = res.rig.cam_from_cam(1, 0)  # left_from_right, given right first
+    R0, t0 = pair_fit.rig.cam_from_cam(0, 1)
+    assert np.allclose(R, R0, atol=RIG_ABS, rtol=0) and np.allclose(t, t0, atol=RIG_ABS, rtol=0)
+    assert res.warnings == pair_fit.warnings
 
 
 def _frames_ok():
@@ -172,3 +209,30 @@ def test_bad_options_name_the_argument():
         calib.calibrate_rig(CAMS, frames, shared_port=True, layers={"a": ((0.01, 1.5),)})
     with pytest.raises(ValueError, match="layers names camera 'z'"):
         calib.calibrate_rig(CAMS, frames, layers={"z": ((0.01, 1.5),)})
+    # the housing's settings, checked for a rig as for a housing (every one is read: issue 25)
+    with pytest.raises(
+        ValueError, match="refine_intrinsics: estimating the intrinsics needs a port per camera"
+    ):
+        calib.calibrate_rig(CAMS, frames, shared_port=True, refine_intrinsics=True)
+    with pytest.raises(ValueError, match=r"^nominal_distance must be a finite number > 0"):
+        calib.calibrate_rig(CAMS, frames, nominal_distance=-0.05)
+    with pytest.raises(ValueError, match="nominal_distance names port 'z'"):
+        calib.calibrate_rig(CAMS, frames, nominal_distance={"z": 0.05})
+
+
+@pytest.mark.slow  # a fit with the intrinsics free compiles its own solver: ~30 s on 2 loaded cores
+def test_refine_intrinsics_per_camera(pair_scene):
+    """The right camera's in-air fx and fy 1 % off (10 px): refine_intrinsics estimates each camera's fx, fy,
+    cx, cy with its port; the right camera's fx and fy move towards the truth and end within RIG_CRB_SIGMAS
+    of their reported std (measured: 7.3 px of fy's 10 left, 1.7 std)."""
+    rig, _, frames = pair_scene
+    K = np.asarray(rig.right.K).copy()
+    K[0, 0] *= 1.01
+    K[1, 1] *= 1.01
+    in_air = {"left": (rig.left.K, rig.left.dist), "right": (K, rig.right.dist)}
+    res = calib.calibrate_rig(in_air, frames, ratio=1.333, refine_intrinsics=True)
+    assert all("intrinsics" in res.determined[n] for n in ("left", "right"))
+    for i, name in enumerate(("right_k_fx", "right_k_fy")):
+        err = float(res.cameras["right"].K[i, i] - rig.right.K[i, i])
+        assert abs(err) < K[i, i] - rig.right.K[i, i]
+        assert abs(err) < RIG_CRB_SIGMAS * K[i, i] * res.std[name]
