@@ -743,3 +743,13 @@ def rgb_to_gray(image) -> np.ndarray:
     """uint8 RGB (H, W, 3) -> grey (H, W) (cv2.cvtColor); grey passes through."""
     a = np.asarray(image)
     return a if a.ndim == 2 else cv2.cvtColor(a, cv2.COLOR_RGB2GRAY)
+
+
+def rectify_pixels(uv, K, dist, R_rect, P_rect) -> np.ndarray:
+    """cv2.undistortPoints with R = R_rect, P = P_rect: raw pixels (N, 2) -> rectified pixels (N, 2) (the
+    inverse of `rectify_maps`)."""
+    pts = _points(uv, "uv", 2).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 20, 1e-10)
+    R, P = np.asarray(R_rect, np.float64), np.asarray(P_rect, np.float64)
+    out = cv2.undistortPoints(pts, _K(K), _dist(dist), None, R, P, crit)
+    return _out2(out)

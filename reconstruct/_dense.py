@@ -38,6 +38,7 @@ import numpy as np
 
 from flatport import checks
 
+from . import _dense_coarse
 from ._dense_cost import backproject
 from ._dense_levels import View, coarse_sweep, pyramid, refine, sweep_span
 from ._epipolar import _check_depth_range, _rig_parts
@@ -70,6 +71,10 @@ class DenseOptions(NamedTuple):
     prefiltered image) or "bilinear" (the other levels always bilinear). Bilinear sampling biases the match
     along the curve, by up to 2.5e-4 px (1.7 ppm of depth) on clean renders of a 45 deg plane at 2 m
     (benchmark section dense_last_pass); the cubic spline reduces it (same section) at ~1 s more per pair.
+    coarse: the coarse search the exact passes start from, "sweep" (the exact plane sweep above, with SGM) or
+    "sgbm" (OpenCV's StereoSGBM on an approximate pinhole-in-water rectification, its matches put on the
+    exact rays: `_dense_coarse`; lr_check_px is then the tolerance of the left-right check between the two
+    cameras' SGBM matches, in the exact geometry). Either way the depth is the exact last pass's.
     """
 
     window: int = 9
@@ -82,6 +87,7 @@ class DenseOptions(NamedTuple):
     p1: float = 0.1
     p2: float = 0.8
     interpolation: str = "cubic"
+    coarse: str = "sweep"
 
 
 # ------------------------------------------------------------------ input checks
@@ -180,15 +186,21 @@ def dense_stereo(rig, image_left, image_right, depth_range, options=None, *, pro
     opt = _checked(opt)
     levels = opt.levels
     span = sweep_span(parts, (w, h), 1.0 / z1, 1.0 / z0)
+    if levels is None and opt.coarse == "sgbm":
+        levels = _dense_coarse.sgbm_level(span, (w, h), opt.window)
     if levels is None:
         levels = max(0, int(np.ceil(np.log2(span / MAX_SWEEP))))
         while levels > 0 and min(h, w) >> levels < 4 * opt.window:
             levels -= 1
     views = (View(left, right, jnp.asarray(R), jnp.asarray(t)), View(right, left, *_inverse(R, t)))
     pyramids = (pyramid(img_l, levels), pyramid(img_r, levels))
-    info = {"levels": levels, "span_px": span, "seconds": {}}
-    inv, ok, info["coarse_hypotheses"] = coarse_sweep(views, pyramids, (w, h), (z0, z1), span, opt, say)
-    info["seconds"][f"level {levels} sweep"] = time.perf_counter() - t_start
+    info = {"levels": levels, "span_px": span, "coarse": opt.coarse, "seconds": {}}
+    if opt.coarse == "sgbm":
+        inv, ok = _dense_coarse.coarse_sgbm(views, pyramids, (w, h), (z0, z1), opt, say)
+        info["seconds"][f"level {levels} sgbm"] = time.perf_counter() - t_start
+    else:
+        inv, ok, info["coarse_hypotheses"] = coarse_sweep(views, pyramids, (w, h), (z0, z1), span, opt, say)
+        info["seconds"][f"level {levels} sweep"] = time.perf_counter() - t_start
     inv, cost, ok, (o, d, _) = refine(views[0], pyramids, inv, ok, opt, say, info["seconds"])
     conf = np.clip(1.0 - cost, 0.0, 1.0)
     ok &= (conf >= opt.min_confidence) & (inv >= 1.0 / z1) & (inv <= 1.0 / z0)
@@ -231,7 +243,14 @@ def _checked(opt):
         checks.positive_float(opt.p1, "p1", "SGM penalty of a one-step change"),
         checks.positive_float(opt.p2, "p2", "SGM penalty of a larger jump"),
         _interpolation(opt.interpolation),
+        _coarse(opt.coarse),
     )
+
+
+def _coarse(value):
+    if value not in ("sweep", "sgbm"):
+        raise ValueError(f"coarse must be 'sweep' or 'sgbm', got {value!r}")
+    return value
 
 
 def _interpolation(value):

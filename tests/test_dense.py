@@ -50,6 +50,27 @@ def test_depth_against_the_truth(result, pair):
     assert np.mean(np.abs(rel[ok]) > 0.05) < 0.01  # gross errors are rare
 
 
+@pytest.fixture(scope="module")
+def result_sgbm(rig, pair):
+    return reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, coarse="sgbm")
+
+
+def test_sgbm_route_against_the_truth(rig, result_sgbm, pair):
+    """coarse="sgbm": OpenCV's SGBM on an approximate rectification, then the exact last pass: the same
+    accuracy as the sweep (the depth is the last pass's), its points on the exact left rays."""
+    res = result_sgbm
+    rel = res.depth / pair.depth_left - 1
+    assert res.info["coarse"] == "sgbm"
+    assert res.valid.mean() > DENSE_VALID_SHARE_160
+    assert np.median(np.abs(rel[res.valid])) < DENSE_MEDIAN_REL_160
+    assert np.mean(np.abs(rel[res.valid]) > 0.05) < 0.01
+    h, w = res.depth.shape
+    vv, uu = np.mgrid[0:h, 0:w]
+    pix = np.c_[uu[res.valid], vv[res.valid]].astype(float)
+    np.testing.assert_allclose(np.asarray(rig.left.project(res.points)), pix, atol=1e-6)
+    assert np.all(res.confidence[res.valid] >= 0.7) and np.all(res.confidence[~res.valid] == 0)
+
+
 def test_points_are_the_depths_on_the_exact_rays(rig, result):
     h, w = result.depth.shape
     vv, uu = np.mgrid[0:h, 0:w]
@@ -186,6 +207,8 @@ def test_bad_input(rig, pair):
         reconstruct.dense_stereo(rig, np.zeros((120, 160, 2)), pair.right, DEPTHS)
     with pytest.raises(ValueError, match="window"):
         reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, reconstruct.DenseOptions(window=8))
+    with pytest.raises(ValueError, match="coarse must be 'sweep' or 'sgbm'"):
+        reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, coarse="bm")
     with pytest.raises(ValueError, match="interpolation must be 'cubic' or 'bilinear'"):
         reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, interpolation="nearest")
     # an unknown keyword names itself and the options there are, before any work
