@@ -206,6 +206,73 @@ def _zncc_of_samples(Rw, valid, left_img, window):
     return jnp.where(good, 1.0 - zncc, INVALID_COST).astype(jnp.float32)
 
 
+def _last_pass(P, half, offsets, left_img, right_img, right_coef, use, window, cubic):
+    """The last pass's search along the curve, with one sample set for all hypotheses, from three exact
+    positions per pixel.
+
+    P (3, H, W, 2) float64: each pixel's exact right positions [level px] at the offsets -half, 0, +half
+    along the curve (offsets in level px: multiples of the pixel's own inverse-depth step); a hypothesis'
+    position between them is the quadratic through the three (on the typical rig its error is below 1e-6 px
+    over +-1.5 px: test_dense). use (H, W) bool: the pixels that may lend their samples; those with some
+    hypothesis outside the right image lend none (`_dense_levels.one_sample_set`), so the left window
+    statistics are the same for every hypothesis and computed once.
+
+    The hypotheses `offsets` (K,) (evenly spaced, about 0) sample right_coef's cubic B-spline (`cubic`) or
+    right_img bilinearly; the best one's offset is refined by the parabola through it and its neighbours
+    (`winner`'s estimate, computed here on the device).
+
+    Returns (offset (H, W) [level px along the curve], cost (H, W) 1 - ZNCC of the best hypothesis,
+    interior (the best is not an end of `offsets`), inside (H, W): use
+    less the pixels that lent no samples)."""
+    rh, rw = right_img.shape
+    a, p0, b = P[0], P[1], P[2]
+    lin, quad = (b - a) / (2.0 * half), (b - 2.0 * p0 + a) / (2.0 * half * half)
+    pos = lambda s: p0 + s[..., None] * lin + (s * s)[..., None] * quad
+    inside = use
+    for s in (offsets[0], offsets[-1], 0.0):  # along the short curve the positions are monotone: its ends
+        q = pos(jnp.full(use.shape, s))
+        inside = inside & (q[..., 0] >= 0) & (q[..., 0] <= rw - 1) & (q[..., 1] >= 0) & (q[..., 1] <= rh - 1)
+    mf = inside.astype(left_img.dtype)
+    L = left_img * mf
+    n = box_sum(mf, window)
+    SL, SLL = box_sum(L, window), box_sum(L * L, window)
+    inv_n = 1.0 / jnp.maximum(n, 1.0)
+    varL = SLL - SL * SL * inv_n
+    floor = MIN_VARIANCE * n
+    good0 = (n >= MIN_WINDOW_SHARE * window * window) & (varL > floor) & inside
+
+    def cost(s, sample, img):
+        q = pos(s)
+        Rw, _ = sample(img, jnp.where(inside, q[..., 0], 0.0), jnp.where(inside, q[..., 1], 0.0))
+        Rw = Rw * mf
+        SR, SRR, SLR = box_sum(Rw, window), box_sum(Rw * Rw, window), box_sum(L * Rw, window)
+        varR = SRR - SR * SR * inv_n
+        cov = SLR - SL * SR * inv_n
+        good = good0 & (varR > floor)
+        zncc = cov * jax.lax.rsqrt(jnp.where(good, varL * varR, 1.0))
+        return jnp.where(good, 1.0 - zncc, INVALID_COST).astype(jnp.float32)
+
+    def parabola(cm, c0, cp):
+        cm, c0, cp = (x.astype(jnp.float64) for x in (cm, c0, cp))
+        den = cm - 2.0 * c0 + cp
+        return jnp.clip(jnp.where(den > 0, 0.5 * (cm - cp) / jnp.where(den > 0, den, 1.0), 0.0), -0.5, 0.5)
+
+    sample, img = (_bspline3, right_coef) if cubic else (_bilinear, right_img)
+    C = jax.lax.map(lambda s: cost(jnp.full(use.shape, s), sample, img), offsets)
+    D = C.shape[0]
+    k = jnp.argmin(C, axis=0)
+    take = lambda j: jnp.take_along_axis(C, jnp.clip(j, 0, D - 1)[None], 0)[0]
+    interior = (k > 0) & (k < D - 1)
+    c0 = take(k)
+    return (
+        offsets[k] + (offsets[1] - offsets[0]) * parabola(take(k - 1), c0, take(k + 1)),
+        c0,
+        interior,
+        inside,
+    )
+
+
+last_pass = flatport.jit(_last_pass, static_argnums=(7, 8))
 zncc_from_uv = jax.jit(_zncc_from_uv, static_argnums=(4, 5))
 zncc_of_samples = jax.jit(_zncc_of_samples, static_argnums=3)
 

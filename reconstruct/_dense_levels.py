@@ -2,6 +2,8 @@
 check, and the local searches of the finer levels. Arrays are numpy on the host; the kernels in `_dense_cost`
 run in JAX. Frames and pixel conventions as in `_dense`."""
 
+import collections
+import threading
 import time
 from typing import NamedTuple
 
@@ -14,6 +16,7 @@ from ._dense_cost import (
     INVALID_COST,
     backproject,
     hypothesis_uv,
+    last_pass,
     right_pixels,
     sgm,
     spline_coefficients,
@@ -34,15 +37,34 @@ def pyramid(img, levels):
     return out
 
 
+_rays_cache = collections.OrderedDict()
+_rays_lock = threading.Lock()
+RAYS_CACHE_SIZE = 6  # (camera, level) entries kept: the rays depend on neither the images nor the depths
+
+
 def level_rays(camera, shape, scale):
-    """Water rays (H, W, 3) origins and directions of the level's pixels, and valid (H, W)."""
+    """Water rays (H, W, 3) origins and directions of the level's pixels, and valid (H, W); read-only arrays,
+    cached per camera and level (a sequence of pairs backprojects once)."""
+    leaves = jax.tree_util.tree_leaves(camera)
+    key = (tuple(np.asarray(x).tobytes() if hasattr(x, "shape") else repr(x) for x in leaves), shape, scale)
+    with _rays_lock:
+        if key in _rays_cache:
+            _rays_cache.move_to_end(key)
+            return _rays_cache[key]
     h, w = shape
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
     pix = np.stack([uu.ravel(), vv.ravel()], -1) * scale + (scale - 1) / 2.0
     o, d, ok = backproject(camera, pix)
     o = np.where(ok[:, None], o, 0.0).reshape(h, w, 3)
     d = np.where(ok[:, None], d, [0.0, 0.0, 1.0]).reshape(h, w, 3)
-    return o, d, ok.reshape(h, w)
+    out = (o, d, ok.reshape(h, w))
+    for a in out:
+        a.setflags(write=False)
+    with _rays_lock:
+        _rays_cache[key] = out
+        while len(_rays_cache) > RAYS_CACHE_SIZE:
+            _rays_cache.popitem(last=False)
+    return out
 
 
 def sweep_span(rig_parts, image_size, w_lo, w_hi):
@@ -142,11 +164,24 @@ def _fill(inv, ok):
 
 
 def _upsample(a, shape, order):
-    """Level l+1 map (h, w) onto level l (shape): pixel u of level l sits at (u + 0.5) / 2 - 0.5 above."""
-    h, w = shape
-    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
-    coords = np.stack([(vv + 0.5) / 2 - 0.5, (uu + 0.5) / 2 - 0.5])
-    return ndimage.map_coordinates(a.astype(np.float64), coords, order=order, mode="nearest")
+    """Level l+1 map (h, w) onto level l (shape): pixel u of level l sits at (u + 0.5) / 2 - 0.5 above, so
+    its bilinear value (order 1) is 3/4 of the pixel above it and 1/4 of that one's neighbour on its side
+    (the border repeated); order 0: the pixel above it."""
+    a = np.asarray(a, np.float64)
+    for axis, n in enumerate(shape):
+        a = np.moveaxis(a, axis, 0)
+        if order == 0:
+            b = np.repeat(a, 2, axis=0)
+        else:
+            prev = np.concatenate([a[:1], a[:-1]])
+            nxt = np.concatenate([a[1:], a[-1:]])
+            b = np.empty((2 * a.shape[0],) + a.shape[1:])
+            b[0::2] = 0.75 * a + 0.25 * prev
+            b[1::2] = 0.75 * a + 0.25 * nxt
+        if b.shape[0] < n:
+            b = np.concatenate([b, np.repeat(b[-1:], n - b.shape[0], axis=0)])
+        a = np.moveaxis(b[:n], 0, axis)
+    return a
 
 
 def _step_per_px(view, rays, inv, scale):
@@ -176,11 +211,37 @@ def _local(view, rays, imgs, scale, centre, step, offsets, window, use, cubic=Fa
     the pixels matched within 6 px of the border; on a fronto-parallel plane at 2 m, 6 ppm of depth over the
     image: benchmark section dense_last_pass). So with `use` the set is fixed: samples that some hypothesis
     puts outside the right image are left out of every hypothesis (`_costs`)."""
+    if use is not None:
+        return _local_fixed_set(view, rays, imgs, scale, centre, step, offsets, window, use, cubic)
     w = centre[None] + offsets[:, None, None] * step[None]
     C = _costs(view, rays, w, *imgs, scale, window, use, cubic)
     k, frac, _, interior, cost = winner(C)
     dk = offsets[1] - offsets[0]
     return centre + (offsets[k] + dk * frac) * step, cost, interior
+
+
+def _local_fixed_set(view, rays, imgs, scale, centre, step, offsets, window, use, cubic):
+    """`_local` with one sample set (use given), by `_dense_cost.last_pass`: the right positions of every
+    hypothesis from three exact projections per pixel instead of one per hypothesis. imgs: (left image, right
+    image) or, cubic, (left, right, right spline coefficients)."""
+    half = float(np.max(np.abs(offsets)))
+    ends = [centre - half * step, centre, centre + half * step]
+    P = np.stack([right_pixels(view.other, view.R, view.t, rays[0], rays[1], w) for w in ends])
+    use = use & np.all(np.isfinite(P), axis=(0, -1))
+    P = np.where(use[None, ..., None], (P + 0.5) / scale - 0.5, 0.0)
+    coef = imgs[2] if cubic else imgs[1]
+    off, cost, interior, _ = last_pass(
+        jnp.asarray(P),
+        half,
+        jnp.asarray(offsets),
+        imgs[0],
+        imgs[1],
+        coef,
+        jnp.asarray(use),
+        window,
+        bool(cubic),
+    )
+    return centre + np.asarray(off) * step, np.asarray(cost), np.asarray(interior)
 
 
 def right_depth_range(vl, image_size, z0, z1):
@@ -239,12 +300,17 @@ def refine(view, pyramids, inv, ok, opt, say, seconds):
         shape = pyr_l[lev].shape
         centre = ndimage.median_filter(_fill(inv, ok), 3)
         if lev < top:
+            # the inverse-depth step per pixel from the level above (it varies slowly over the image): its
+            # two exact projections on a quarter of the pixels
+            above = level_rays(view.ref, centre.shape, 2.0 * scale)
+            step = _upsample(_step_per_px(view, above[:2], centre, 2.0 * scale) / 2.0, shape, 1)
             centre = _upsample(centre, shape, 1)
             ok = _upsample(ok.astype(np.float64), shape, 0) > 0.5
         rays = level_rays(view.ref, shape, scale)
-        ok &= rays[2]
+        ok = ok & rays[2]
         imgs = (jnp.asarray(pyr_l[lev]), jnp.asarray(pyr_r[lev]))
-        step = _step_per_px(view, rays[:2], centre, scale)
+        if lev == top:
+            step = _step_per_px(view, rays[:2], centre, scale)
         if lev > 0:
             offsets = np.arange(-SEARCH_PX, SEARCH_PX + 1, dtype=np.float64)
         else:  # the last pass: sub-pixel steps
@@ -252,7 +318,7 @@ def refine(view, pyramids, inv, ok, opt, say, seconds):
             offsets = np.arange(-round(opt.final_px * s), round(opt.final_px * s) + 1, dtype=np.float64) / s
         cubic = lev == 0 and opt.interpolation == "cubic"
         if cubic:  # the last pass samples the right image by cubic B-spline (DenseOptions.interpolation)
-            imgs = (imgs[0], spline_coefficients(pyr_r[0]))
+            imgs = (imgs[0], imgs[1], spline_coefficients(pyr_r[0]))
         inv, cost, interior = _local(
             view, rays[:2], imgs, scale, centre, step, offsets, opt.window, ok if lev == 0 else None, cubic
         )

@@ -20,6 +20,8 @@ from tests.tolerances import (
     DENSE_BORDER_BIAS_PX,
     DENSE_MEDIAN_REL_160,
     DENSE_SPLINE_ATOL,
+    DENSE_THREE_POINT_COST,
+    DENSE_THREE_POINT_PX,
     DENSE_VALID_SHARE_160,
 )
 
@@ -162,6 +164,33 @@ def test_last_pass_is_unbiased_where_the_windows_cross_the_right_border():
     assert abs(offset(use)) < DENSE_BORDER_BIAS_PX
     # the mechanism: without `use` (the intermediate levels' search) each hypothesis keeps its own samples
     assert offset(None) < -2 * DENSE_BORDER_BIAS_PX
+
+
+def test_last_pass_from_three_projections_is_the_exact_search():
+    """The last pass places its hypotheses' right positions on the quadratic through three exact projections
+    per pixel (`_dense_cost.last_pass`); the search with one exact projection per hypothesis (`_costs`, then
+    `winner`) must give the same depths, within DENSE_THREE_POINT_PX along the curve (320 x 240, from centres
+    0.07-0.67 px off the truth)."""
+    rig, view, imgs, rays, w_true, use = _exact_inputs(0.25, 45.0)
+    coef = _dense_cost.spline_coefficients(np.asarray(imgs[1]))
+    h, w = w_true.shape
+    vv, uu = np.mgrid[0:h, 0:w]
+    centre = np.where(use, w_true, 0.3)
+    step = _dense_levels._step_per_px(view, rays[:2], centre, 1.0)
+    centre = centre + (0.37 + 0.3 * np.sin(uu / 20.0) * np.cos(vv / 15.0)) * step
+    offsets = np.arange(-6, 7) / 4.0
+    fast, cost, interior = _dense_levels._local(
+        view, rays[:2], (*imgs, coef), 1.0, centre, step, offsets, 9, use, True
+    )
+    hyp = centre[None] + offsets[:, None, None] * step[None]
+    C = _dense_levels._costs(view, rays[:2], hyp, imgs[0], coef, 1.0, 9, use, True)
+    k, frac, _, interior_exact, cost_exact = _dense_cost.winner(C)
+    exact = centre + (offsets[k] + 0.25 * frac) * step
+    ok = use & interior & interior_exact & (cost_exact < 0.3)
+    assert ok.mean() > 0.5
+    assert np.mean(interior[use] != interior_exact[use]) < 1e-3
+    np.testing.assert_allclose(((fast - exact) / step)[ok], 0.0, atol=DENSE_THREE_POINT_PX)
+    np.testing.assert_allclose(cost[ok], cost_exact[ok], atol=DENSE_THREE_POINT_COST)
 
 
 def test_cubic_sampling_is_the_spline_of_the_image():

@@ -110,6 +110,14 @@ DENSE_BORDER_BIAS_PX = 0.015
 # float64, on an image of values in [-1, 1]: 16 float32 products and sums, ~16 eps32 = 2e-6 (measured 2e-7).
 DENSE_SPLINE_ATOL = 2e-6
 
+# The last pass's right positions from the quadratic through three exact projections per pixel against one
+# exact projection per hypothesis (test_dense.py, 320 x 240, 45 deg plane) [px along the curve]: the quadratic's
+# error (~1e-6 px over +-1.5 px) and float32 positions of the per-hypothesis path (~1e-5 px at u ~ 300) move the
+# parabola's vertex; measured 2.1e-5 max, 2.1e-6 median. Their costs (1 - ZNCC, float32 sums of 81 samples):
+# measured 3.2e-6.
+DENSE_THREE_POINT_PX = 1e-4
+DENSE_THREE_POINT_COST = 3e-5
+
 # --- test_extremes.py: projection at 1e-300..1e300 m against 50-digit mpmath, relative to |pixel - c| + fx
 # (a few eps of the ray direction times the magnification, the refrax's kappa included); derivatives
 # against the mpmath derivative, relative to the largest entry.
