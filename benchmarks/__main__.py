@@ -278,6 +278,15 @@ def _sections(args):
             "nearer] and of depth [ppm]; means over held-out seeds with their standard error across seeds.",
         ),
         (
+            "benchmarks.dense_fast",
+            "run_dense_fast",
+            "dense_fast",
+            'Dense depth at the speed of the pinhole practice (dense_stereo coarse="sgbm")',
+            "benchmarks/dense_fast.py's docstring defines the rows. Targets (issue 26): later pairs <= the "
+            "practice's StereoSGBM, a new process's first pair <= 2x, median <= 0.05 % at 1-3 m, no bias beyond "
+            "one standard error, valid share >= SGBM's in air.",
+        ),
+        (
             "benchmarks.measure_bench",
             "run_measure_bench",
             "measure",

@@ -286,15 +286,16 @@ def dense_rows(rig, pairs, pin):
     return rows, speed
 
 
-def bias_seed_rows(rig, n_seeds):
+def bias_seed_rows(rig, n_seeds, **options):
     """flatport's bias on the target plane (1.4-3.6 m) over independent texture and noise seeds: the mean
     signed relative error per seed and band, then their mean and its standard error across seeds (seeds are
-    independent, whatever the spatial correlation of the errors within one image)."""
+    independent, whatever the spatial correlation of the errors within one image). options: dense_stereo's
+    (e.g. coarse="sgbm")."""
     bands = ((1.0, 2.0), (2.0, 3.0), (1.0, 3.0))
     per = {b: [] for b in bands}
     for k in range(n_seeds):
         pair = render_stereo_pair(rig, textured_plane(2.0, 45.0, seed=100 + k), seed=200 + k, **OPTICS)
-        res = reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTH_RANGE)
+        res = reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTH_RANGE, **options)
         rel = res.depth / pair.depth_left - 1
         for b in bands:
             sel = res.valid & (pair.depth_left >= b[0]) & (pair.depth_left < b[1])

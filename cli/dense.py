@@ -1,7 +1,10 @@
-"""`flatport dense`: a depth map and a coloured point cloud from a stereo pair through flat ports.
+"""`flatport dense`: a depth map and a coloured point cloud from a stereo pair through flat ports, or of
+every pair of two videos.
 
     flatport dense --rig rig.json --left L.png --right R.png --out cloud.ply [--depth depth.png]
                    [--depth-range 0.5 8] [--window N] [--min-confidence C] [--npz result.npz] [--quiet]
+    flatport dense --rig rig.json --left L.mp4 --right R.mp4 --out DIR [--format ply png16 preview]
+                   [--keyframe-every 10] [--coarse sgbm]
 
 Inputs
   --rig      the JSON written by `flatport calibrate-stereo` (calib.StereoRig, x_right = R x_left + t).
@@ -13,6 +16,14 @@ Outputs (computed first, then each written to a temporary file and renamed: a fa
                     red green blue (uchar, the left image's colour), confidence (float, ZNCC).
   --depth depth.png the depth map in colour with a colour bar [m] (needs matplotlib: flatport[plots]).
   --npz result.npz  depth (H, W) [m, NaN where no match] and confidence (H, W) as numpy arrays.
+
+Videos: --left and --right a video file each (anything OpenCV's video I/O decodes), folders of images or
+quoted globs, with one number of frames. --out names a new folder; each pair's files stream into a hidden
+folder beside it that is renamed to --out once all pairs are done (a failure leaves no --out): per pair k
+frame_k.ply, depth_k.png (16-bit, z = value x depth_scale_m of depth_scale.json), preview_k.png (colour-coded
+depth), as --format picks (flatport.reconstruct.dense_sequence). Each pair starts from the previous one's
+depth; a full search with its left-right check runs every --keyframe-every pairs and where the warm start
+loses the surface. A progress bar with the pair rate goes to stderr.
 Progress goes to stderr (--quiet: none); one summary line to stdout.
 """
 
@@ -26,7 +37,7 @@ from . import _inputs, _io
 # The sweep's options the command line takes (--window, --min-confidence, --interpolation); one left out
 # keeps dense_stereo's default (flatport.reconstruct.DenseOptions, defined there once; not imported here, so
 # that building the parser of every command does not import the reconstruction).
-OPTIONS = ("window", "min_confidence", "interpolation")
+OPTIONS = ("window", "min_confidence", "interpolation", "coarse")
 
 
 def add_parser(subparsers):
@@ -50,6 +61,15 @@ def add_parser(subparsers):
         choices=("cubic", "bilinear"),
         help=f"how the last pass samples the right image between pixels ({defaults})",
     )
+    p.add_argument("--coarse", choices=("sweep", "sgbm"), help=f"the coarse search ({defaults})")
+    p.add_argument(
+        "--format",
+        nargs="+",
+        choices=("ply", "png16", "preview"),
+        default=["ply"],
+        help="files per pair of a video (default: ply)",
+    )
+    p.add_argument("--keyframe-every", type=int, default=10, help="full search every N pairs of a video")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run)
     return p
@@ -66,38 +86,16 @@ def atomic_outputs(writers):
 
 def write_ply_cloud(path, points, colors, confidence):
     """Binary little-endian PLY: x y z float32, red green blue uchar, confidence float32."""
-    n = len(points)
-    rec = np.zeros(
-        n,
-        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1"), ("c", "<f4")],
-    )
-    for k, name in enumerate("xyz"):
-        rec[name] = points[:, k]
-    for k, name in enumerate("rgb"):
-        rec[name] = colors[:, k]
-    rec["c"] = confidence
-    header = (
-        "ply\nformat binary_little_endian 1.0\ncomment flatport dense, left camera frame, metres\n"
-        f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
-        "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty float confidence\nend_header\n"
-    )
-    with open(path, "wb") as f:
-        f.write(header.encode("ascii"))
-        f.write(rec.tobytes())
+    from flatport.reconstruct import _dense_sequence
+
+    _dense_sequence.write_ply_cloud(path, points, colors, confidence)
 
 
 def read_ply_cloud(path):
     """(points (N, 3), colors (N, 3) uint8, confidence (N,)) of a cloud written by `write_ply_cloud`."""
-    data = Path(path).read_bytes()
-    end = data.index(b"end_header\n") + len(b"end_header\n")
-    n = int(next(x for x in data[:end].decode().splitlines() if x.startswith("element vertex")).split()[2])
-    dt = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1"), ("c", "<f4")]
-    rec = np.frombuffer(data[end:], dtype=dt, count=n)
-    return (
-        np.stack([rec["x"], rec["y"], rec["z"]], -1).astype(np.float64),
-        np.stack([rec["r"], rec["g"], rec["b"]], -1),
-        rec["c"].astype(np.float64),
-    )
+    from flatport.reconstruct import _dense_sequence
+
+    return _dense_sequence.read_ply_cloud(path)
 
 
 def save_depth_picture(path, depth, depth_range=None, title="depth z [m], left camera frame"):
@@ -143,17 +141,19 @@ def load_pair(args):
     return rig, images[0], images[1]
 
 
-def _colors(image):
-    img = np.asarray(image)
-    if img.dtype == np.uint16:
-        img = (img >> 8).astype(np.uint8)
-    img = img.astype(np.uint8) if img.dtype != np.uint8 else img
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
-    return img[..., :3]
+def _is_sequence(args):
+    """True when --left is a video, a folder or a glob (not one image file)."""
+    from flatport import opencv_adapter
+
+    path = Path(args.left)
+    if path.is_dir() or any(c in args.left for c in "*?["):
+        return True
+    return path.is_file() and not opencv_adapter.can_read_image(path)
 
 
 def run(args):
+    if _is_sequence(args):
+        return run_sequence(args)
     out = _io.check_output(args.out, "--out", (".ply",))
     outs = [out]
     if args.depth:
@@ -179,7 +179,9 @@ def run(args):
         progress=progress,
         **{name: getattr(args, name) for name in OPTIONS if getattr(args, name) is not None},
     )
-    colors = _colors(img_l)[res.valid]
+    from flatport.reconstruct._dense_sequence import colors_of
+
+    colors = colors_of(img_l)[res.valid]
     writers = {out: lambda p: write_ply_cloud(p, res.points, colors, res.confidence[res.valid])}
     if args.depth:
         writers[Path(args.depth)] = lambda p: save_depth_picture(p, res.depth, tuple(args.depth_range))
@@ -189,4 +191,69 @@ def run(args):
     finite = res.depth[res.valid]
     span = f", depth {finite.min():.3f}-{finite.max():.3f} m" if finite.size else ""
     print(f"dense: {int(res.valid.sum())}/{res.valid.size} pixels matched{span} -> {out}")
+    return 0
+
+
+def _bar(k, n, rate):
+    done = int(30 * k / max(n, 1))
+    return f"dense: [{'#' * done}{'.' * (30 - done)}] {k}/{n} pairs, {rate:.2f} pairs/s"
+
+
+def run_sequence(args):
+    """--left/--right videos (folders, globs): every pair into the new folder --out."""
+    import os
+    import shutil
+    import time
+
+    from flatport.calib import StereoRig
+
+    from ._measure.frames import FrameSource
+
+    out = Path(args.out)
+    if out.exists():
+        raise ValueError(f"--out {out}: already exists; with videos --out names a new folder")
+    if not out.parent.is_dir():
+        raise ValueError(f"--out {out}: its folder {out.parent} does not exist")
+    if int(args.keyframe_every) < 1:
+        raise ValueError(f"--keyframe-every must be >= 1, got {args.keyframe_every}")
+    rig = StereoRig.load(args.rig)
+    size = getattr(rig, "image_size", None)
+    left, right = FrameSource(args.left, "--left", size), FrameSource(args.right, "--right", size)
+    n = left.frame_count
+    if right.frame_count != n:
+        raise ValueError(
+            f"--left has {n} frames but --right {right.frame_count}; pass the two videos of one take"
+        )
+    from flatport import reconstruct
+
+    options = {name: getattr(args, name) for name in OPTIONS if getattr(args, name) is not None}
+    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
+    tmp.mkdir()
+    say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, end="", flush=True))
+    t0 = time.perf_counter()
+    valid = []
+    try:
+        seq = reconstruct.dense_sequence(
+            rig,
+            (left.read(i) for i in range(n)),
+            (right.read(i) for i in range(n)),
+            tuple(args.depth_range),
+            out_dir=tmp,
+            formats=tuple(args.format),
+            keyframe_every=args.keyframe_every,
+            **options,
+        )
+        for k, res in enumerate(seq, 1):
+            valid.append(float(res.valid.mean()))
+            say("\r" + _bar(k, n, k / (time.perf_counter() - t0)))
+        say("\n")
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    seconds = time.perf_counter() - t0
+    print(
+        f"dense: {n} pairs in {seconds:.1f} s ({n / seconds:.2f} pairs/s), median {np.median(valid):.0%} of "
+        f"pixels valid -> {out}"
+    )
     return 0

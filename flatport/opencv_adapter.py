@@ -753,3 +753,11 @@ def rectify_pixels(uv, K, dist, R_rect, P_rect) -> np.ndarray:
     R, P = np.asarray(R_rect, np.float64), np.asarray(P_rect, np.float64)
     out = cv2.undistortPoints(pts, _K(K), _dist(dist), None, R, P, crit)
     return _out2(out)
+
+
+def color_map(grey) -> np.ndarray:
+    """uint8 (H, W) -> uint8 RGB (H, W, 3) through cv2.applyColorMap's COLORMAP_TURBO (0 blue ... 255 red)."""
+    a = np.asarray(grey)
+    if a.dtype != np.uint8 or a.ndim != 2:
+        raise ValueError(f"grey must be uint8 (H, W); got {a.shape}, {a.dtype}")
+    return cv2.cvtColor(cv2.applyColorMap(a, cv2.COLORMAP_TURBO), cv2.COLOR_BGR2RGB)

@@ -5,6 +5,7 @@ from ._advise import advise_stereo as advise_stereo
 from ._dense import DenseOptions as DenseOptions
 from ._dense import DenseStereo as DenseStereo
 from ._dense import dense_stereo as dense_stereo
+from ._dense_sequence import dense_sequence as dense_sequence
 from ._epipolar import EpipolarResidual as EpipolarResidual
 from ._epipolar import epipolar_curve as epipolar_curve
 from ._epipolar import epipolar_departure as epipolar_departure

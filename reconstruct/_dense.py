@@ -95,6 +95,8 @@ class DenseOptions(NamedTuple):
 
 def _grey(image, name):
     img = np.asarray(image)
+    # the scale of the input's integer type, before a colour image's mean makes it float
+    scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(img.dtype, 1.0)
     if img.ndim == 3 and img.shape[2] in (3, 4):
         img = img[..., :3].mean(axis=2)
     elif img.ndim == 3 and img.shape[2] == 1:
@@ -103,7 +105,6 @@ def _grey(image, name):
         raise ValueError(f"{name} must be a grey (H, W) or colour (H, W, 3) image, got shape {img.shape}")
     if img.dtype.kind not in "uif":
         raise TypeError(f"{name} must hold numbers, got dtype {img.dtype}")
-    scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(img.dtype, 1.0)
     img = img.astype(np.float64) / scale
     if not np.all(np.isfinite(img)):
         raise ValueError(f"{name} has non-finite values")
@@ -163,7 +164,9 @@ def check_depth_range_side(camera, image_size, depth_range):
 # ------------------------------------------------------------------ pyramid and rays
 
 
-def dense_stereo(rig, image_left, image_right, depth_range, options=None, *, progress=None, **overrides):
+def dense_stereo(
+    rig, image_left, image_right, depth_range, options=None, *, progress=None, initial_depth=None, **overrides
+):
     """Depth of every left pixel from a rectification-free plane sweep in the exact refractive geometry.
 
     Args:
@@ -173,6 +176,9 @@ def dense_stereo(rig, image_left, image_right, depth_range, options=None, *, pro
         options: a `DenseOptions` (None: its defaults); **overrides: its fields by name (`window=7`), put in
             on top of `options`.
         progress: None or a callable receiving one line of text per stage.
+        initial_depth: None, or an (H, W) depth map [m, z in the left frame; NaN: unknown], e.g. the previous
+            frame's of a video (`dense_sequence`): the last pass then starts from it at full resolution, with
+            no coarse search and so no left-right check; its pixels without a depth stay invalid.
     Returns: `DenseStereo`.
     """
     opt = checks.options(options, overrides, DenseOptions, "dense_stereo")
@@ -185,6 +191,8 @@ def dense_stereo(rig, image_left, image_right, depth_range, options=None, *, pro
     z0, z1 = check_depth_range_side(left, (w, h), depth_range)
     opt = _checked(opt)
     levels = opt.levels
+    if initial_depth is not None:
+        return _from_depth(parts, img_l, img_r, (z0, z1), opt, initial_depth, say, t_start)
     span = sweep_span(parts, (w, h), 1.0 / z1, 1.0 / z0)
     if levels is None and opt.coarse == "sgbm":
         levels = _dense_coarse.sgbm_level(span, (w, h), opt.window)
@@ -201,7 +209,32 @@ def dense_stereo(rig, image_left, image_right, depth_range, options=None, *, pro
     else:
         inv, ok, info["coarse_hypotheses"] = coarse_sweep(views, pyramids, (w, h), (z0, z1), span, opt, say)
         info["seconds"][f"level {levels} sweep"] = time.perf_counter() - t_start
-    inv, cost, ok, (o, d, _) = refine(views[0], pyramids, inv, ok, opt, say, info["seconds"])
+    return _finish(views[0], pyramids, inv, ok, (z0, z1), opt, say, info, t_start)
+
+
+def _from_depth(parts, img_l, img_r, depth_range, opt, initial_depth, say, t_start):
+    """dense_stereo's last pass from a given depth map (its `initial_depth`)."""
+    left, right, R, t = parts
+    z0, z1 = depth_range
+    z = np.asarray(initial_depth, np.float64)
+    if z.shape != img_l.shape:
+        raise ValueError(
+            f"initial_depth must be an (H, W) = {img_l.shape} depth map [m] (NaN where unknown), got {z.shape}"
+        )
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ok = np.isfinite(z) & (z >= z0) & (z <= z1)
+        inv = np.where(ok, 1.0 / np.where(ok, z, 1.0), 1.0 / z1)
+    info = {"levels": 0, "coarse": "initial_depth", "seconds": {}}
+    view = View(left, right, jnp.asarray(R), jnp.asarray(t))
+    return _finish(
+        view, (pyramid(img_l, 0), pyramid(img_r, 0)), inv, ok, depth_range, opt, say, info, t_start
+    )
+
+
+def _finish(view, pyramids, inv, ok, depth_range, opt, say, info, t_start):
+    """The exact passes below the coarse search and the result."""
+    z0, z1 = depth_range
+    inv, cost, ok, (o, d, _) = refine(view, pyramids, inv, ok, opt, say, info["seconds"])
     conf = np.clip(1.0 - cost, 0.0, 1.0)
     ok &= (conf >= opt.min_confidence) & (inv >= 1.0 / z1) & (inv <= 1.0 / z0)
     depth = np.where(ok, 1.0 / np.where(ok, inv, 1.0), np.nan)

@@ -8,6 +8,7 @@ from flatport.cli.dense import read_ply_cloud
 from flatport.cli.main import main
 from flatport.data_synth import fish_scene, render_stereo_pair, scaled_rig, stereo_rig
 from tests.helpers import calibrated_rig
+from tests.tolerances import DENSE_MEDIAN_REL_160, DENSE_VALID_SHARE_160
 
 
 @pytest.fixture(scope="module")
@@ -127,3 +128,56 @@ def test_dense_min_confidence_option_reaches_the_sweep(files, capsys):
     default = reconstruct.dense_stereo(rig, pair.left, pair.right, (0.5, 4.0)).depth
     assert np.isfinite(got).sum() < np.isfinite(default).sum()
     capsys.readouterr()
+
+
+@pytest.fixture(scope="module")
+def videos(tmp_path_factory):
+    """Two 3-frame lossless (FFV1) videos of a plane moving 5 mm per frame, 160 x 120, and a 2-frame one."""
+    from flatport.data_synth import textured_plane
+
+    d = tmp_path_factory.mktemp("dense_video")
+    syn = scaled_rig(stereo_rig(baseline=0.2), 0.125)
+    calibrated_rig(syn).save(d / "rig.json")
+    pairs = [
+        render_stereo_pair(syn, textured_plane(2.0 + 0.005 * k, 40.0, seed=3), supersample=2, seed=k)
+        for k in range(3)
+    ]
+    opencv_adapter.write_video(d / "L.avi", np.stack([p.left for p in pairs]), fourcc="FFV1")
+    opencv_adapter.write_video(d / "R.avi", np.stack([p.right for p in pairs]), fourcc="FFV1")
+    opencv_adapter.write_video(d / "R2.avi", np.stack([p.right for p in pairs[:2]]), fourcc="FFV1")
+    return d, pairs
+
+
+def test_dense_videos_stream_every_pair(videos, capsys):
+    d, pairs = videos
+    args = ["--rig", str(d / "rig.json"), "--left", str(d / "L.avi"), "--right", str(d / "R.avi")]
+    args += ["--out", str(d / "out"), "--depth-range", "0.5", "4", "--coarse", "sgbm"]
+    assert main(["dense", *args, "--format", "ply", "png16", "preview"]) == 0
+    cap = capsys.readouterr()
+    assert "3 pairs" in cap.out and "pairs/s" in cap.err and "3/3" in cap.err
+    files = sorted(p.name for p in (d / "out").iterdir())
+    assert files == sorted(
+        ["depth_scale.json"] + [f"{kind}_{k:06d}.{ext}" for k in range(3) for kind, ext in
+                                (("frame", "ply"), ("depth", "png"), ("preview", "png"))]
+    )  # fmt: skip
+    import json
+
+    scale = json.loads((d / "out" / "depth_scale.json").read_text())["depth_scale_m"]
+    for k, pair in enumerate(pairs):
+        png = opencv_adapter.read_image(d / "out" / f"depth_{k:06d}.png")
+        assert png.dtype == np.uint16
+        ok = png > 0
+        rel = png[ok] * scale / pair.depth_left[ok] - 1
+        assert ok.mean() > DENSE_VALID_SHARE_160 and np.median(np.abs(rel)) < DENSE_MEDIAN_REL_160
+        pts, _, _ = read_ply_cloud(d / "out" / f"frame_{k:06d}.ply")
+        assert len(pts) == int(ok.sum())
+    assert not [p for p in d.iterdir() if p.name.startswith(".out")]
+
+
+def test_dense_videos_of_unequal_length_write_nothing(videos, capsys):
+    d, _ = videos
+    args = ["--rig", str(d / "rig.json"), "--left", str(d / "L.avi"), "--right", str(d / "R2.avi")]
+    assert main(["dense", *args, "--out", str(d / "bad")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "3 frames but --right 2" in err[0]
+    assert not (d / "bad").exists() and not [p for p in d.iterdir() if p.name.startswith(".bad")]

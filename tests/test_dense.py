@@ -86,8 +86,11 @@ def test_points_are_the_depths_on_the_exact_rays(rig, result):
     assert np.all(conf[result.valid] >= 0.7)
 
 
-def test_colour_and_float_images_give_the_same_depth(rig, pair, result):
+def test_colour_and_float_images_give_the_same_depth(rig, pair, result, result_sgbm):
     colour = np.repeat(pair.left[..., None], 3, axis=2)
+    # coarse="sgbm" hands OpenCV 8-bit images: a uint8 colour image must keep its 0..255 scale
+    res = reconstruct.dense_stereo(rig, colour, np.repeat(pair.right[..., None], 3, 2), DEPTHS, coarse="sgbm")
+    np.testing.assert_array_equal(res.valid, result_sgbm.valid)
     res = reconstruct.dense_stereo(rig, colour, pair.right.astype(np.float64) / 255.0, DEPTHS)
     np.testing.assert_array_equal(res.valid, result.valid)
     np.testing.assert_allclose(res.depth[res.valid], result.depth[result.valid], rtol=1e-6)

@@ -1,0 +1,211 @@
+"""Dense depth at the speed of the pinhole practice (issue 26): `reconstruct.dense_stereo(coarse="sgbm")`
+against OpenCV's StereoSGBM on the same 1280 x 960 pairs.
+
+`run_dense_fast(out_dir=None, quick=False) -> dict` (the `dense_fast` section of python -m benchmarks).
+
+- dense_fast_speed: wall time per pair of the public call `dense_stereo(rig, left, right, (0.5, 4), coarse=
+  "sgbm")` (numpy in, numpy out) and of the pinhole practice (dense_bench.PinholeSGBM: cv2.remap of both
+  images with a pinhole rig calibrated in water on 25 board views, StereoSGBM 3-way over the disparities of
+  the same depth range, points z = f B / d), interleaved pair by pair in one process over `repeats` rounds of
+  the scenes; medians of the later calls (the first call of each is left out), their ratio (the issue's
+  target: <= 1), the load average beside them. first_pair_new_process: each method's first call in a child
+  process whose compilation cache the previous child filled (target: flatport <= 2 x the practice's
+  later-pair median); empty_cache: the child that filled it.
+- dense_fast_accuracy: per scene and method, the median |z - z_true| / z_true of the valid pixels whose truth
+  lies in 1-3 m, and the share of pixels with a truth in 0.5-4 m that have a depth (valid share); the
+  practice's pixels are its rectified ones, looked up at their raw left pixel (as dense_bench does). "sgbm in
+  air": the practice on the same scene rendered through ports of ratio 1 (no refraction), rectified with the
+  rig's exact pinholes: the valid share flatport's should reach (issue 26: SGBM reaches 80 % in air).
+- dense_fast_bias_over_seeds: dense_bench.bias_seed_rows with coarse="sgbm": the bias on the target plane over
+  12 registered seeds (3 with --quick), its standard error from the spread across seeds.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+import flatport
+from flatport import reconstruct
+from flatport.data_synth import (
+    fish_scene,
+    render_stereo_pair,
+    scaled_rig,
+    stereo_rig,
+    terrain_scene,
+    textured_plane,
+)
+
+from .dense_bench import DEPTH_RANGE, OPTICS, PinholeSGBM, bias_seed_rows, pinhole_rig
+
+ROUNDS = 3  # rounds over the scenes in the interleaved timing (2 with --quick)
+
+
+def _scenes():
+    return [
+        ("plane 1.4-3.6 m", textured_plane(2.0, 45.0, seed=2)),
+        ("terrain", terrain_scene(2.0, seed=4)),
+        ("fish + background", fish_scene(1.2, 2.6, seed=5)),
+    ]
+
+
+def _air_rig(full, scale):
+    """The typical rig `full` with both ports of ratio 1 (the same interfaces, no refraction), scaled: its
+    cameras are the pinholes (with distortion) K, dist."""
+    ports = {}
+    for side, cam in (("left", full.left), ("right", full.right)):
+        ports[f"port_{side}"] = flatport.FlatPort(np.asarray(cam.port.normal), float(cam.port.distance), 1.0)
+    air = stereo_rig(0.2, **ports)
+    return air if scale == 1.0 else scaled_rig(air, scale)
+
+
+def _practice(pin, pair):
+    disp = pin.disparity(pair.left, pair.right)
+    return disp, pin.pinhole_points(disp)
+
+
+def _ours(rig, pair):
+    return reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTH_RANGE, coarse="sgbm")
+
+
+def _practice_stats(pin, pair, disp):
+    """(median |rel| at 1-3 m, valid share at 0.5-4 m) of the practice's pinhole points."""
+    Xp, ur, vr, d = pin.pinhole_points(disp)
+    uv_l, _ = pin.raw_pixels(ur, vr, d)
+    gt = pair.depth_left
+    h, w = gt.shape
+    ul, vl = np.rint(uv_l[:, 0]).astype(int), np.rint(uv_l[:, 1]).astype(int)
+    inside = (ul >= 0) & (ul < w) & (vl >= 0) & (vl < h)
+    z_true = np.full(len(ul), np.nan)
+    z_true[inside] = gt[vl[inside], ul[inside]]
+    rel = Xp[:, 2] / z_true - 1
+    band = (z_true >= 1.0) & (z_true < 3.0)
+    in_range = np.isfinite(gt) & (gt >= DEPTH_RANGE[0]) & (gt < DEPTH_RANGE[1])
+    n_valid = np.sum(np.isfinite(z_true) & (z_true >= DEPTH_RANGE[0]) & (z_true < DEPTH_RANGE[1]))
+    return float(np.median(np.abs(rel[band]))) if band.any() else None, min(1.0, n_valid / in_range.sum())
+
+
+def _ours_stats(res, pair):
+    gt = pair.depth_left
+    rel = res.depth / gt - 1
+    band = res.valid & (gt >= 1.0) & (gt < 3.0)
+    in_range = np.isfinite(gt) & (gt >= DEPTH_RANGE[0]) & (gt < DEPTH_RANGE[1])
+    return float(np.median(np.abs(rel[band]))), float(np.sum(res.valid & in_range) / in_range.sum())
+
+
+def _child_main(npz_path, cache_dir):
+    """In a fresh process: the first call of each method on the saved pair; prints one JSON line."""
+    t0 = time.perf_counter()
+    flatport.enable_compilation_cache(cache_dir)
+    data = np.load(npz_path, allow_pickle=True)
+    rig = stereo_rig(0.2)
+    if tuple(data["size"]) != rig.image_size:
+        rig = scaled_rig(rig, float(data["size"][0]) / rig.image_size[0])
+    pin = PinholeSGBM(data["stereo"].item(), rig.image_size)
+
+    class Pair:
+        left, right = data["left"], data["right"]
+
+    out = dict(setup_s=time.perf_counter() - t0)
+    t1 = time.perf_counter()
+    _practice(pin, Pair)
+    out["practice_first_s"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    _ours(rig, Pair)
+    out["flatport_first_s"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    _ours(rig, Pair)
+    out["flatport_second_s"] = time.perf_counter() - t1
+    print(json.dumps(out), flush=True)
+
+
+def _run_child(npz_path, cache_dir):
+    code = (
+        f"from benchmarks.dense_fast import _child_main; _child_main({str(npz_path)!r}, {str(cache_dir)!r})"
+    )
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {k: v for k, v in os.environ.items() if k != "FLATPORT_CACHE_DIR"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, env=env)
+    if out.returncode != 0:
+        return dict(status=f"failed: {out.stderr[-400:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def run_dense_fast(out_dir=None, quick=False) -> dict:
+    del out_dir
+    full = stereo_rig(baseline=0.2)
+    rig = scaled_rig(full, 0.5) if quick else full
+    scenes = _scenes()[:2] if quick else _scenes()
+    pairs = [(name, render_stereo_pair(rig, s, seed=i, **OPTICS)) for i, (name, s) in enumerate(scenes)]
+    stereo = pinhole_rig(rig)
+    pin = PinholeSGBM(stereo, rig.image_size)
+    size = f"{rig.image_size[0]}x{rig.image_size[1]}"
+
+    # the first pair of a new process: one child fills the cache, the next one measures
+    with tempfile.TemporaryDirectory() as tmp:
+        npz = os.path.join(tmp, "pair.npz")
+        st = np.empty((), object)
+        st[()] = stereo
+        np.savez(npz, left=pairs[0][1].left, right=pairs[0][1].right, size=rig.image_size, stereo=st)
+        children = [_run_child(npz, os.path.join(tmp, "cache")) for _ in range(2)]
+
+    # later pairs, interleaved
+    times = {"practice": [], "flatport": []}
+    results = {}
+    load = []
+    for _ in range(ROUNDS - (1 if quick else 0)):
+        for name, pair in pairs:
+            t0 = time.perf_counter()
+            disp, _ = _practice(pin, pair)
+            times["practice"].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            res = _ours(rig, pair)
+            times["flatport"].append(time.perf_counter() - t0)
+            results[name] = (disp, res)
+            load.append(os.getloadavg()[0])
+    later = {k: float(np.median(v[1:])) for k, v in times.items()}
+    speed = []
+    for m in ("practice", "flatport"):
+        row = dict(
+            method=m,
+            image=size,
+            first_call_s=times[m][0],
+            median_later_s=later[m],
+            ratio_to_practice=later[m] / later["practice"],
+            calls=len(times[m]),
+            load_average=f"{min(load):.1f}-{max(load):.1f}",
+        )
+        for label, child in (("empty_cache", children[0]), ("first_pair_new_process", children[1])):
+            key = f"{m}_first_s"
+            row[f"{label}_s"] = child.get(key, child.get("status"))
+        fp = row["first_pair_new_process_s"]
+        row["first_over_practice_later"] = fp / later["practice"] if isinstance(fp, float) else None
+        speed.append(row)
+
+    accuracy = []
+    for name, pair in pairs:
+        disp, res = results[name]
+        med, share = _practice_stats(pin, pair, disp)
+        accuracy.append(
+            dict(scene=name, method="pinhole practice (sgbm)", median_pct_1_3m=100 * med, valid_share=share)
+        )
+        med, share = _ours_stats(res, pair)
+        accuracy.append(
+            dict(scene=name, method='flatport coarse="sgbm"', median_pct_1_3m=100 * med, valid_share=share)
+        )
+    air = _air_rig(full, 0.5 if quick else 1.0)
+    name, scene = scenes[0]
+    pair = render_stereo_pair(air, scene, seed=0, **OPTICS)
+    exact = dict(
+        K1=np.asarray(air.left.K), d1=np.asarray(air.left.dist), K2=np.asarray(air.right.K),
+        d2=np.asarray(air.right.dist), R=np.asarray(air.R), T=np.asarray(air.t),
+    )  # fmt: skip
+    pin_air = PinholeSGBM(exact, air.image_size)
+    med, share = _practice_stats(pin_air, pair, pin_air.disparity(pair.left, pair.right))
+    accuracy.append(dict(scene=name, method="sgbm in air", median_pct_1_3m=100 * med, valid_share=share))
+    bias = bias_seed_rows(rig, 3 if quick else 12, coarse="sgbm")
+    return {"dense_fast_speed": speed, "dense_fast_accuracy": accuracy, "dense_fast_bias_over_seeds": bias}
