@@ -10,10 +10,13 @@ against OpenCV's StereoSGBM on the same 1280 x 960 pairs.
   the scenes; medians of the later calls (the first call of each is left out), their ratio (the issue's
   target: <= 1), the load average beside them. first_pair_new_process: each method's first call in a child
   process whose compilation cache the previous child filled (target: flatport <= 2 x the practice's
-  later-pair median); empty_cache: the child that filled it.
+  later-pair median); empty_cache: the child that filled it. "dense_sequence, warm-started pairs": the plane
+  moving 5 mm a pair, SEQUENCE_PAIRS pairs through `reconstruct.dense_sequence` (coarse="sgbm"), each pair
+  after the keyframe timed against the practice on the same pair, interleaved.
 - dense_fast_accuracy: per scene and method, the median |z - z_true| / z_true of the valid pixels whose truth
   lies in 1-3 m, and the share of pixels with a truth in 0.5-4 m that have a depth (valid share); the
-  practice's pixels are its rectified ones, looked up at their raw left pixel (as dense_bench does). "sgbm in
+  practice's pixels are its rectified ones, looked up at their raw left pixel (as dense_bench does), its valid
+  share the raw left pixels nearest to a rectified pixel with a depth. "sgbm in
   air": the practice on the same scene rendered through ports of ratio 1 (no refraction), rectified with the
   rig's exact pinholes: the valid share flatport's should reach (issue 26: SGBM reaches 80 % in air).
 - dense_fast_bias_over_seeds: dense_bench.bias_seed_rows with coarse="sgbm": the bias on the target plane over
@@ -43,6 +46,7 @@ from flatport.data_synth import (
 from .dense_bench import DEPTH_RANGE, OPTICS, PinholeSGBM, bias_seed_rows, pinhole_rig
 
 ROUNDS = 3  # rounds over the scenes in the interleaved timing (2 with --quick)
+SEQUENCE_PAIRS = 5  # pairs of the moving-plane sequence (the first a keyframe)
 
 
 def _scenes():
@@ -85,8 +89,13 @@ def _practice_stats(pin, pair, disp):
     rel = Xp[:, 2] / z_true - 1
     band = (z_true >= 1.0) & (z_true < 3.0)
     in_range = np.isfinite(gt) & (gt >= DEPTH_RANGE[0]) & (gt < DEPTH_RANGE[1])
-    n_valid = np.sum(np.isfinite(z_true) & (z_true >= DEPTH_RANGE[0]) & (z_true < DEPTH_RANGE[1]))
-    return float(np.median(np.abs(rel[band]))) if band.any() else None, min(1.0, n_valid / in_range.sum())
+    # the raw left pixels that got a depth (a rectified image may hold more pixels than the raw one)
+    got = np.zeros_like(in_range)
+    sel = inside & np.isfinite(z_true)
+    got[vl[sel], ul[sel]] = True
+    return float(np.median(np.abs(rel[band]))) if band.any() else None, float(
+        np.sum(got & in_range) / in_range.sum()
+    )
 
 
 def _ours_stats(res, pair):
@@ -186,6 +195,35 @@ def run_dense_fast(out_dir=None, quick=False) -> dict:
         row["first_over_practice_later"] = fp / later["practice"] if isinstance(fp, float) else None
         speed.append(row)
 
+    # a sequence: the plane moving 5 mm a pair, dense_sequence's warm-started pairs against the practice
+    frames = [render_stereo_pair(rig, textured_plane(2.0 + 0.005 * k, 45.0, seed=2), seed=50 + k, **OPTICS)
+              for k in range(SEQUENCE_PAIRS)]  # fmt: skip
+    seq_times, prac_times, seq_stats = [], [], []
+    gen = reconstruct.dense_sequence(
+        rig, (f.left for f in frames), (f.right for f in frames), DEPTH_RANGE, coarse="sgbm"
+    )
+    for f in frames:
+        t0 = time.perf_counter()
+        _practice(pin, f)
+        prac_times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        res = next(gen)
+        seq_times.append(time.perf_counter() - t0)
+        if not res.info["keyframe"]:
+            seq_stats.append(_ours_stats(res, f))
+    warm = seq_times[1:]
+    speed.append(
+        dict(
+            method="flatport dense_sequence, warm-started pairs",
+            image=size,
+            first_call_s=seq_times[0],
+            median_later_s=float(np.median(warm)),
+            ratio_to_practice=float(np.median(warm) / np.median(prac_times)),
+            calls=len(warm),
+            load_average=f"{os.getloadavg()[0]:.1f}",
+        )
+    )
+
     accuracy = []
     for name, pair in pairs:
         disp, res = results[name]
@@ -196,6 +234,15 @@ def run_dense_fast(out_dir=None, quick=False) -> dict:
         med, share = _ours_stats(res, pair)
         accuracy.append(
             dict(scene=name, method='flatport coarse="sgbm"', median_pct_1_3m=100 * med, valid_share=share)
+        )
+    if seq_stats:
+        accuracy.append(
+            dict(
+                scene="plane 1.4-3.6 m, moving 5 mm a pair",
+                method="flatport dense_sequence, warm-started pairs (median over pairs)",
+                median_pct_1_3m=100 * float(np.median([m for m, _ in seq_stats])),
+                valid_share=float(np.median([v for _, v in seq_stats])),
+            )
         )
     air = _air_rig(full, 0.5 if quick else 1.0)
     name, scene = scenes[0]
