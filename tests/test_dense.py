@@ -73,6 +73,23 @@ def test_sgbm_route_against_the_truth(rig, result_sgbm, pair):
     assert np.all(res.confidence[res.valid] >= 0.7) and np.all(res.confidence[~res.valid] == 0)
 
 
+def test_sequence_warm_start_and_unequal_lengths(rig, pair, result_sgbm):
+    """dense_sequence: the second pair starts from the first's depth (the same images here: the warm start
+    must keep the keyframe's accuracy and nearly all of its pixels); a sequence that ends first is a
+    ValueError naming it, after the pairs both had."""
+    seq = reconstruct.dense_sequence(rig, [pair.left] * 2, [pair.right] * 3, DEPTHS, coarse="sgbm")
+    first, second = next(seq), next(seq)
+    assert first.info["keyframe"] and not second.info["keyframe"] and second.info["frame"] == 1
+    np.testing.assert_array_equal(first.valid, result_sgbm.valid)
+    rel = second.depth / pair.depth_left - 1
+    assert second.valid.sum() >= 0.98 * first.valid.sum()
+    assert np.median(np.abs(rel[second.valid])) < DENSE_MEDIAN_REL_160
+    with pytest.raises(ValueError, match="left_frames ended after 2 frames"):
+        next(seq)
+    with pytest.raises(ValueError, match="formats must be a subset"):
+        next(reconstruct.dense_sequence(rig, [pair.left], [pair.right], DEPTHS, formats=("obj",)))
+
+
 def test_points_are_the_depths_on_the_exact_rays(rig, result):
     h, w = result.depth.shape
     vv, uu = np.mgrid[0:h, 0:w]
