@@ -17,8 +17,8 @@ Outputs (computed first, then each written to a temporary file and renamed: a fa
   --depth depth.png the depth map in colour with a colour bar [m] (needs matplotlib: flatport[plots]).
   --npz result.npz  depth (H, W) [m, NaN where no match] and confidence (H, W) as numpy arrays.
 
-Videos: --left and --right a video file each (anything OpenCV's video I/O decodes), folders of images or
-quoted globs, with one number of frames. --out names a new folder; each pair's files stream into a hidden
+Videos: --left and --right a video file each (anything OpenCV's video I/O decodes, named .mp4, .mov, .avi,
+.mkv, ...), folders of images or quoted globs, with one number of frames. --out names a new folder; each pair's files stream into a hidden
 folder beside it that is renamed to --out once all pairs are done (a failure leaves no --out): per pair k
 frame_k.ply, depth_k.png (16-bit, z = value x depth_scale_m of depth_scale.json), preview_k.png (colour-coded
 depth), as --format picks (flatport.reconstruct.dense_sequence). Each pair starts from the previous one's
@@ -141,14 +141,15 @@ def load_pair(args):
     return rig, images[0], images[1]
 
 
-def _is_sequence(args):
-    """True when --left is a video, a folder or a glob (not one image file)."""
-    from flatport import opencv_adapter
+VIDEO_SUFFIXES = (".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm", ".mpg", ".mpeg", ".ts", ".mts", ".wmv")
 
+
+def _is_sequence(args):
+    """True when --left is a video file (by its suffix), a folder or a glob; anything else is one image."""
     path = Path(args.left)
     if path.is_dir() or any(c in args.left for c in "*?["):
         return True
-    return path.is_file() and not opencv_adapter.can_read_image(path)
+    return path.suffix.lower() in VIDEO_SUFFIXES
 
 
 def run(args):
