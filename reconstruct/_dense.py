@@ -40,6 +40,7 @@ import numpy as np
 from flatport import checks
 from flatport._typing import ArrayLike, Real, StereoRigLike
 
+from . import _dense_coarse
 from ._dense_cost import backproject
 from ._dense_levels import View, coarse_sweep, pyramid, refine, sweep_span
 from ._epipolar import _check_depth_range, _rig_parts
@@ -72,6 +73,10 @@ class DenseOptions(NamedTuple):
     prefiltered image) or "bilinear" (the other levels always bilinear). Bilinear sampling biases the match
     along the curve, by up to 2.5e-4 px (1.7 ppm of depth) on clean renders of a 45 deg plane at 2 m
     (benchmark section dense_last_pass); the cubic spline reduces it (same section) at ~1 s more per pair.
+    coarse: the coarse search the exact passes start from, "sweep" (the exact plane sweep above, with SGM) or
+    "sgbm" (OpenCV's StereoSGBM on an approximate pinhole-in-water rectification, its matches put on the
+    exact rays: `_dense_coarse`; lr_check_px is then the tolerance of the left-right check between the two
+    cameras' SGBM matches, in the exact geometry). Either way the depth is the exact last pass's.
     """
 
     window: int = 9
@@ -84,6 +89,7 @@ class DenseOptions(NamedTuple):
     p1: float = 0.1
     p2: float = 0.8
     interpolation: str = "cubic"
+    coarse: str = "sweep"
 
 
 # ------------------------------------------------------------------ input checks
@@ -91,6 +97,8 @@ class DenseOptions(NamedTuple):
 
 def _grey(image, name):
     img = np.asarray(image)
+    # the scale of the input's integer type, before a colour image's mean makes it float
+    scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(img.dtype, 1.0)
     if img.ndim == 3 and img.shape[2] in (3, 4):
         img = img[..., :3].mean(axis=2)
     elif img.ndim == 3 and img.shape[2] == 1:
@@ -99,7 +107,6 @@ def _grey(image, name):
         raise ValueError(f"{name} must be a grey (H, W) or colour (H, W, 3) image, got shape {img.shape}")
     if img.dtype.kind not in "uif":
         raise TypeError(f"{name} must hold numbers, got dtype {img.dtype}")
-    scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(img.dtype, 1.0)
     img = img.astype(np.float64) / scale
     if not np.all(np.isfinite(img)):
         raise ValueError(f"{name} has non-finite values")
@@ -167,6 +174,7 @@ def dense_stereo(
     options: DenseOptions | None = None,
     *,
     progress: Callable[[str], None] | None = None,
+    initial_depth: Real[ArrayLike, "H W"] | None = None,
     **overrides: object,
 ) -> DenseStereo:
     """Depth of every left pixel from a rectification-free plane sweep in the exact refractive geometry.
@@ -178,6 +186,9 @@ def dense_stereo(
         options: a `DenseOptions` (None: its defaults); **overrides: its fields by name (`window=7`), put in
             on top of `options`.
         progress: None or a callable receiving one line of text per stage.
+        initial_depth: None, or an (H, W) depth map [m, z in the left frame; NaN: unknown], e.g. the previous
+            frame's of a video (`dense_sequence`): the last pass then starts from it at full resolution, with
+            no coarse search and so no left-right check; its pixels without a depth stay invalid.
     Returns: `DenseStereo`.
     """
     opt = checks.options(options, overrides, DenseOptions, "dense_stereo")
@@ -190,17 +201,50 @@ def dense_stereo(
     z0, z1 = check_depth_range_side(left, (w, h), depth_range)
     opt = _checked(opt)
     levels = opt.levels
+    if initial_depth is not None:
+        return _from_depth(parts, img_l, img_r, (z0, z1), opt, initial_depth, say, t_start)
     span = sweep_span(parts, (w, h), 1.0 / z1, 1.0 / z0)
+    if levels is None and opt.coarse == "sgbm":
+        levels = _dense_coarse.sgbm_level(span, (w, h), opt.window)
     if levels is None:
         levels = max(0, int(np.ceil(np.log2(span / MAX_SWEEP))))
         while levels > 0 and min(h, w) >> levels < 4 * opt.window:
             levels -= 1
     views = (View(left, right, jnp.asarray(R), jnp.asarray(t)), View(right, left, *_inverse(R, t)))
     pyramids = (pyramid(img_l, levels), pyramid(img_r, levels))
-    info = {"levels": levels, "span_px": span, "seconds": {}}
-    inv, ok, info["coarse_hypotheses"] = coarse_sweep(views, pyramids, (w, h), (z0, z1), span, opt, say)
-    info["seconds"][f"level {levels} sweep"] = time.perf_counter() - t_start
-    inv, cost, ok, (o, d, _) = refine(views[0], pyramids, inv, ok, opt, say, info["seconds"])
+    info = {"levels": levels, "span_px": span, "coarse": opt.coarse, "seconds": {}}
+    if opt.coarse == "sgbm":
+        inv, ok = _dense_coarse.coarse_sgbm(views, pyramids, (w, h), (z0, z1), opt, say)
+        info["seconds"][f"level {levels} sgbm"] = time.perf_counter() - t_start
+    else:
+        inv, ok, info["coarse_hypotheses"] = coarse_sweep(views, pyramids, (w, h), (z0, z1), span, opt, say)
+        info["seconds"][f"level {levels} sweep"] = time.perf_counter() - t_start
+    return _finish(views[0], pyramids, inv, ok, (z0, z1), opt, say, info, t_start)
+
+
+def _from_depth(parts, img_l, img_r, depth_range, opt, initial_depth, say, t_start):
+    """dense_stereo's last pass from a given depth map (its `initial_depth`)."""
+    left, right, R, t = parts
+    z0, z1 = depth_range
+    z = np.asarray(initial_depth, np.float64)
+    if z.shape != img_l.shape:
+        raise ValueError(
+            f"initial_depth must be an (H, W) = {img_l.shape} depth map [m] (NaN where unknown), got {z.shape}"
+        )
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ok = np.isfinite(z) & (z >= z0) & (z <= z1)
+        inv = np.where(ok, 1.0 / np.where(ok, z, 1.0), 1.0 / z1)
+    info = {"levels": 0, "coarse": "initial_depth", "seconds": {}}
+    view = View(left, right, jnp.asarray(R), jnp.asarray(t))
+    return _finish(
+        view, (pyramid(img_l, 0), pyramid(img_r, 0)), inv, ok, depth_range, opt, say, info, t_start
+    )
+
+
+def _finish(view, pyramids, inv, ok, depth_range, opt, say, info, t_start):
+    """The exact passes below the coarse search and the result."""
+    z0, z1 = depth_range
+    inv, cost, ok, (o, d, _) = refine(view, pyramids, inv, ok, opt, say, info["seconds"])
     conf = np.clip(1.0 - cost, 0.0, 1.0)
     ok &= (conf >= opt.min_confidence) & (inv >= 1.0 / z1) & (inv <= 1.0 / z0)
     depth = np.where(ok, 1.0 / np.where(ok, inv, 1.0), np.nan)
@@ -242,7 +286,14 @@ def _checked(opt):
         checks.positive_float(opt.p1, "p1", "SGM penalty of a one-step change"),
         checks.positive_float(opt.p2, "p2", "SGM penalty of a larger jump"),
         _interpolation(opt.interpolation),
+        _coarse(opt.coarse),
     )
+
+
+def _coarse(value):
+    if value not in ("sweep", "sgbm"):
+        raise ValueError(f"coarse must be 'sweep' or 'sgbm', got {value!r}")
+    return value
 
 
 def _interpolation(value):

@@ -20,6 +20,8 @@ from tests.tolerances import (
     DENSE_BORDER_BIAS_PX,
     DENSE_MEDIAN_REL_160,
     DENSE_SPLINE_ATOL,
+    DENSE_THREE_POINT_COST,
+    DENSE_THREE_POINT_PX,
     DENSE_VALID_SHARE_160,
 )
 
@@ -50,6 +52,44 @@ def test_depth_against_the_truth(result, pair):
     assert np.mean(np.abs(rel[ok]) > 0.05) < 0.01  # gross errors are rare
 
 
+@pytest.fixture(scope="module")
+def result_sgbm(rig, pair):
+    return reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, coarse="sgbm")
+
+
+def test_sgbm_route_against_the_truth(rig, result_sgbm, pair):
+    """coarse="sgbm": OpenCV's SGBM on an approximate rectification, then the exact last pass: the same
+    accuracy as the sweep (the depth is the last pass's), its points on the exact left rays."""
+    res = result_sgbm
+    rel = res.depth / pair.depth_left - 1
+    assert res.info["coarse"] == "sgbm"
+    assert res.valid.mean() > DENSE_VALID_SHARE_160
+    assert np.median(np.abs(rel[res.valid])) < DENSE_MEDIAN_REL_160
+    assert np.mean(np.abs(rel[res.valid]) > 0.05) < 0.01
+    h, w = res.depth.shape
+    vv, uu = np.mgrid[0:h, 0:w]
+    pix = np.c_[uu[res.valid], vv[res.valid]].astype(float)
+    np.testing.assert_allclose(np.asarray(rig.left.project(res.points)), pix, atol=1e-6)
+    assert np.all(res.confidence[res.valid] >= 0.7) and np.all(res.confidence[~res.valid] == 0)
+
+
+def test_sequence_warm_start_and_unequal_lengths(rig, pair, result_sgbm):
+    """dense_sequence: the second pair starts from the first's depth (the same images here: the warm start
+    must keep the keyframe's accuracy and nearly all of its pixels); a sequence that ends first is a
+    ValueError naming it, after the pairs both had."""
+    seq = reconstruct.dense_sequence(rig, [pair.left] * 2, [pair.right] * 3, DEPTHS, coarse="sgbm")
+    first, second = next(seq), next(seq)
+    assert first.info["keyframe"] and not second.info["keyframe"] and second.info["frame"] == 1
+    np.testing.assert_array_equal(first.valid, result_sgbm.valid)
+    rel = second.depth / pair.depth_left - 1
+    assert second.valid.sum() >= 0.98 * first.valid.sum()
+    assert np.median(np.abs(rel[second.valid])) < DENSE_MEDIAN_REL_160
+    with pytest.raises(ValueError, match="left_frames ended after 2 frames"):
+        next(seq)
+    with pytest.raises(ValueError, match="formats must be a subset"):
+        next(reconstruct.dense_sequence(rig, [pair.left], [pair.right], DEPTHS, formats=("obj",)))
+
+
 def test_points_are_the_depths_on_the_exact_rays(rig, result):
     h, w = result.depth.shape
     vv, uu = np.mgrid[0:h, 0:w]
@@ -63,8 +103,11 @@ def test_points_are_the_depths_on_the_exact_rays(rig, result):
     assert np.all(conf[result.valid] >= 0.7)
 
 
-def test_colour_and_float_images_give_the_same_depth(rig, pair, result):
+def test_colour_and_float_images_give_the_same_depth(rig, pair, result, result_sgbm):
     colour = np.repeat(pair.left[..., None], 3, axis=2)
+    # coarse="sgbm" hands OpenCV 8-bit images: a uint8 colour image must keep its 0..255 scale
+    res = reconstruct.dense_stereo(rig, colour, np.repeat(pair.right[..., None], 3, 2), DEPTHS, coarse="sgbm")
+    np.testing.assert_array_equal(res.valid, result_sgbm.valid)
     res = reconstruct.dense_stereo(rig, colour, pair.right.astype(np.float64) / 255.0, DEPTHS)
     np.testing.assert_array_equal(res.valid, result.valid)
     np.testing.assert_allclose(res.depth[res.valid], result.depth[result.valid], rtol=1e-6)
@@ -143,6 +186,33 @@ def test_last_pass_is_unbiased_where_the_windows_cross_the_right_border():
     assert offset(None) < -2 * DENSE_BORDER_BIAS_PX
 
 
+def test_last_pass_from_three_projections_is_the_exact_search():
+    """The last pass places its hypotheses' right positions on the quadratic through three exact projections
+    per pixel (`_dense_cost.last_pass`); the search with one exact projection per hypothesis (`_costs`, then
+    `winner`) must give the same depths, within DENSE_THREE_POINT_PX along the curve (320 x 240, from centres
+    0.07-0.67 px off the truth)."""
+    rig, view, imgs, rays, w_true, use = _exact_inputs(0.25, 45.0)
+    coef = _dense_cost.spline_coefficients(np.asarray(imgs[1]))
+    h, w = w_true.shape
+    vv, uu = np.mgrid[0:h, 0:w]
+    centre = np.where(use, w_true, 0.3)
+    step = _dense_levels._step_per_px(view, rays[:2], centre, 1.0)
+    centre = centre + (0.37 + 0.3 * np.sin(uu / 20.0) * np.cos(vv / 15.0)) * step
+    offsets = np.arange(-6, 7) / 4.0
+    fast, cost, interior = _dense_levels._local(
+        view, rays[:2], (*imgs, coef), 1.0, centre, step, offsets, 9, use, True
+    )
+    hyp = centre[None] + offsets[:, None, None] * step[None]
+    C = _dense_levels._costs(view, rays[:2], hyp, imgs[0], coef, 1.0, 9, use, True)
+    k, frac, _, interior_exact, cost_exact = _dense_cost.winner(C)
+    exact = centre + (offsets[k] + 0.25 * frac) * step
+    ok = use & interior & interior_exact & (cost_exact < 0.3)
+    assert ok.mean() > 0.5
+    assert np.mean(interior[use] != interior_exact[use]) < 1e-3
+    np.testing.assert_allclose(((fast - exact) / step)[ok], 0.0, atol=DENSE_THREE_POINT_PX)
+    np.testing.assert_allclose(cost[ok], cost_exact[ok], atol=DENSE_THREE_POINT_COST)
+
+
 def test_cubic_sampling_is_the_spline_of_the_image():
     """The last pass's cubic B-spline sampling of the right image: scipy's order-3 spline (mirrored border)
     at random points, the image itself at its pixels, a zero with mask False outside."""
@@ -186,6 +256,8 @@ def test_bad_input(rig, pair):
         reconstruct.dense_stereo(rig, np.zeros((120, 160, 2)), pair.right, DEPTHS)
     with pytest.raises(ValueError, match="window"):
         reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, reconstruct.DenseOptions(window=8))
+    with pytest.raises(ValueError, match="coarse must be 'sweep' or 'sgbm'"):
+        reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, coarse="bm")
     with pytest.raises(ValueError, match="interpolation must be 'cubic' or 'bilinear'"):
         reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, interpolation="nearest")
     # an unknown keyword names itself and the options there are, before any work
