@@ -17,6 +17,7 @@ Frames: depth is z in the LEFT camera frame [m]; images (H, W) or (H, W, 3), one
 
 import json
 import os
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +25,9 @@ from scipy import ndimage
 
 from flatport import atomic
 from flatport import opencv_adapter as cvad
+from flatport._typing import ArrayLike, PathLike, Real, StereoRigLike
 
-from ._dense import dense_stereo
+from ._dense import DenseOptions, DenseStereo, dense_stereo
 
 KEYFRAME_SHARE = 0.9  # a warm start keeping fewer valid pixels than this share of the keyframe's: redo it
 FORMATS = ("ply", "png16", "preview")
@@ -163,18 +165,18 @@ def _frames(frames, name):
 
 
 def dense_sequence(
-    rig,
-    left_frames,
-    right_frames,
-    depth_range,
-    options=None,
+    rig: StereoRigLike,
+    left_frames: PathLike | Iterable[Real[ArrayLike, "H W *C"]],
+    right_frames: PathLike | Iterable[Real[ArrayLike, "H W *C"]],
+    depth_range: tuple[float, float],
+    options: DenseOptions | None = None,
     *,
-    out_dir=None,
-    formats=("ply",),
-    keyframe_every=10,
-    progress=None,
-    **overrides,
-):
+    out_dir: PathLike | None = None,
+    formats: Sequence[str] = ("ply",),
+    keyframe_every: int = 10,
+    progress: Callable[[str], None] | None = None,
+    **overrides: object,
+) -> Iterator[DenseStereo]:
     """Dense depth of every pair of a stereo video, each pair starting from the previous one's depth.
 
     Args:
