@@ -182,13 +182,14 @@ def kept_executable(jitted, compiler_options=None):
         key = hashlib.sha256(
             repr((name, str(treedef), avals, _sources_digest(folders), _machine_digest())).encode()
         ).hexdigest()[:32]
-        program = loaded.get(key)
+        # per folder: a program held from another folder must still be kept in this one
+        program = loaded.get((cache, key))
         if program is None:
             path = Path(cache) / AOT_FOLDER / f"{key}.bin"
             program = _load_or_export(jitted, treedef, leaves, path, compiler_options or {})
             if program is None:
                 return jitted(*args)
-            loaded[key] = program
+            loaded[cache, key] = program
         return program(*leaves)
 
     return call

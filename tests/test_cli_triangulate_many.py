@@ -71,14 +71,16 @@ def test_bad_many_inputs_fail_in_one_line_and_write_nothing(archive, tmp_path, c
     assert "no file matches" in capsys.readouterr().err
     assert _run(d, tmp_path / "points.ply") == 1
     assert ".csv or .parquet" in capsys.readouterr().err
-    (d / "L" / "seg0.csv").write_text("id,u,v\np0,1.0,oops\n")
+    seg0 = d / "L" / "seg0.csv"
+    original = seg0.read_text()  # the archive is the module's: restored for the tests after this one
+    seg0.write_text("id,u,v\np0,1.0,oops\n")
     try:
         assert _run(d, out) == 1
         err = capsys.readouterr().err
         assert "seg0.csv" in err and len(err.strip().splitlines()) == 1 and not out.exists()
         assert not list(tmp_path.glob("*.tmp"))
     finally:
-        (d / "L" / "seg0.csv").unlink()
+        seg0.write_text(original)
 
 
 def test_scheduler_runs_the_pairs_on_that_cluster(archive, tmp_path):
