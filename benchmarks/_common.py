@@ -108,3 +108,18 @@ def median_time(fn, repeats=5, warmup=1):
 
 def block(x):
     return jax.block_until_ready(x)
+
+
+def run_child(code):
+    """Run `code` in a new Python process at the repository root, without the caller's FLATPORT_CACHE_DIR (the
+    child picks its own), and return the JSON object its last stdout line holds, or dict(status="failed: ...")."""
+    import json
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {k: v for k, v in os.environ.items() if k != "FLATPORT_CACHE_DIR"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, env=env)
+    if out.returncode != 0:
+        return dict(status=f"failed: {out.stderr[-400:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])

@@ -16,12 +16,11 @@ model selection on: the public call's default).
 """
 
 import json
-import os
-import subprocess
-import sys
 import tempfile
 
 import numpy as np
+
+from ._common import run_child
 
 CASES = {
     "aquacal": "AquaCal's scenario: calibrate_rig(shared_port=True, ratio=1.333), 2 cameras, 10 frames",
@@ -94,12 +93,7 @@ def _child_main(name, cache_dir, repeats):
 
 def _run_child(name, cache_dir, repeats=0):
     code = f"from benchmarks.calib_speed import _child_main; _child_main({name!r}, {cache_dir!r}, {repeats})"
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = {k: v for k, v in os.environ.items() if k != "FLATPORT_CACHE_DIR"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, env=env)
-    if out.returncode != 0:
-        return dict(status=f"failed: {out.stderr[-400:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return run_child(code)
 
 
 def run_calib_speed(out_dir=None, quick=False, log=print):

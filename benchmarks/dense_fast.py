@@ -25,8 +25,6 @@ against OpenCV's StereoSGBM on the same 1280 x 960 pairs.
 
 import json
 import os
-import subprocess
-import sys
 import tempfile
 import time
 
@@ -43,6 +41,7 @@ from flatport.data_synth import (
     textured_plane,
 )
 
+from ._common import run_child
 from .dense_bench import DEPTH_RANGE, OPTICS, PinholeSGBM, bias_seed_rows, pinhole_rig
 
 ROUNDS = 3  # rounds over the scenes in the interleaved timing (2 with --quick)
@@ -136,12 +135,7 @@ def _run_child(npz_path, cache_dir):
     code = (
         f"from benchmarks.dense_fast import _child_main; _child_main({str(npz_path)!r}, {str(cache_dir)!r})"
     )
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = {k: v for k, v in os.environ.items() if k != "FLATPORT_CACHE_DIR"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, env=env)
-    if out.returncode != 0:
-        return dict(status=f"failed: {out.stderr[-400:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return run_child(code)
 
 
 def run_dense_fast(out_dir=None, quick=False) -> dict:

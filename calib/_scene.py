@@ -24,7 +24,7 @@ from ._params import PortParams, column_indices, distance_chart_slope, distance_
 from ._report import FitReport
 from ._residuals import lens_valid_s
 from ._rig import Rig, StereoRig
-from ._scene_obs import SceneObservations, check_observations, pack
+from ._scene_obs import SceneObservations, check_observations, kabsch, pack
 from ._scene_problem import (
     SceneArgs,
     SceneData,
@@ -248,15 +248,6 @@ def _midpoints(o, d, seg, n):
     return X, ok
 
 
-def _kabsch(src, dst):
-    """(R, t) minimising |R src + t - dst|^2 over rows."""
-    cs, cd = src.mean(0), dst.mean(0)
-    U, _, Vt = np.linalg.svd((src - cs).T @ (dst - cd))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return R, cd - R @ cs
-
-
 def _start(rig, frame, camera, point, pixels, V, P):
     """Start poses (V, 6) and points (P, 3): each frame's tracks triangulated in it (both cameras' rays),
     frames chained by absolute orientation on shared tracks, then every track from all its rays."""
@@ -281,12 +272,12 @@ def _start(rig, frame, camera, point, pixels, V, P):
                 "frames before it; at least 3 are needed to place it (track features across frames)"
             )
         src, dst = world[common], local[v, common]
-        R, t = _kabsch(src, dst)
+        R, t = kabsch(src, dst)
         for _ in range(2):  # trim gross mismatches (outliers, bad matches)
             e = np.linalg.norm(src @ R.T + t - dst, axis=1)
             keep = e <= 3.0 * np.median(e) + 1e-12
             if keep.sum() >= 3:
-                R, t = _kabsch(src[keep], dst[keep])
+                R, t = kabsch(src[keep], dst[keep])
         poses[v, :3] = flatport.rvecs_from_rotations(R)[0]
         poses[v, 3:] = t
         new = has[v] & ~np.isfinite(world[:, 0])

@@ -121,3 +121,12 @@ def pack(frame, camera, point, pixels, n_points):
             out[k].append(a)
     V_pad, P_pad = bucket(V, FRAME_BUCKET), bucket(n_points, POINT_BUCKET)
     return Packed(**{k: tuple(v) for k, v in out.items()}, V=V, P=n_points, V_pad=V_pad, P_pad=P_pad)
+
+
+def kabsch(src, dst):
+    """(R, t) minimising |R src + t - dst|^2 over the rows of src, dst (N, 3) (a proper rotation)."""
+    cs, cd = src.mean(0), dst.mean(0)
+    U, _, Vt = np.linalg.svd((src - cs).T @ (dst - cd))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return R, cd - R @ cs

@@ -18,17 +18,9 @@ import numpy as np
 from flatport._typing import ArrayLike, Real
 
 from ._rig import StereoRig
-from ._scene_obs import SceneObservations
+from ._scene_obs import SceneObservations, kabsch
 
 RANSAC_ITERATIONS = 200
-
-
-def _kabsch(src, dst):
-    cs, cd = src.mean(0), dst.mean(0)
-    U, _, Vt = np.linalg.svd((src - cs).T @ (dst - cd))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return R, cd - R @ cs
 
 
 def rigid_inliers(src, dst, tol, seed=0):
@@ -41,12 +33,12 @@ def rigid_inliers(src, dst, tol, seed=0):
     best = np.zeros(n, bool)
     for _ in range(RANSAC_ITERATIONS):
         idx = rng.choice(n, 3, replace=False)
-        R, t = _kabsch(src[idx], dst[idx])
+        R, t = kabsch(src[idx], dst[idx])
         inl = np.linalg.norm(src @ R.T + t - dst, axis=1) <= tol
         if inl.sum() > best.sum():
             best = inl
     if best.sum() >= 3:
-        R, t = _kabsch(src[best], dst[best])
+        R, t = kabsch(src[best], dst[best])
         best = np.linalg.norm(src @ R.T + t - dst, axis=1) <= tol
     return best
 

@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import flatport
 from flatport import calib
@@ -67,6 +68,7 @@ def _calibrate(tmp_path, images, intrinsics, *extra):
     return json.loads(out.read_text())
 
 
+@pytest.mark.slow  # minutes of a loaded 2-core run: .ci/run runs it (make test's 10-minute budget)
 def test_rendered_jpg_and_bmp_end_to_end(tmp_path):
     """One render of the window scene (no glass: the model the calibration fits) saved as JPG and as BMP;
     the CLI on each folder: detection report (the hand's view refused with its reason), overlays, port."""

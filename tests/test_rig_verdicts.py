@@ -82,6 +82,7 @@ def _touching_pair():
     return hp, rig, views
 
 
+@pytest.mark.slow  # minutes of a loaded 2-core run: .ci/run runs it (make test's 10-minute budget)
 def test_windows_touching_the_lenses_are_at_the_bound_in_calibrate_stereo(tmp_path, capsys):
     """Both windows 1 mm from their lenses (sigma_d ~ 1 mm): the right camera's d runs to its bound 0 (a
     minimum on the bound: the fit checks that the cost rises as d does), at_bound with a one-sided 95 %

@@ -133,6 +133,7 @@ def test_cli_refine_writes_the_refined_rig_and_a_report(sequence, tmp_path, caps
     assert "no file matches" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # minutes of a loaded 2-core run: .ci/run runs it (make test's 10-minute budget)
 def test_refine_says_what_the_sequence_does_not_determine(truth_rig):
     """A far scene (15-20 m) passed straight along the axis: the ports' distances barely move a pixel, so
     the verdict says d is not determined and holds it at the start; the normals and the water still are.

@@ -81,6 +81,7 @@ def test_triangulate_truth_and_failures():
     assert rows[-1]["nan_expected"] >= 2  # non-finite and out-of-range pixels give NaN rows, no exception
 
 
+@pytest.mark.slow  # minutes of a loaded 2-core run: .ci/run runs it (make test's 10-minute budget)
 def test_refractor_round_trip():
     rows = sb.check_refractor(n=150, seed=4)
     for r in rows:

@@ -78,6 +78,7 @@ def noisy():
     return rig, sp
 
 
+@pytest.mark.slow  # minutes of a loaded 2-core run: .ci/run runs it (make test's 10-minute budget)
 def test_refined_reaches_the_cramer_rao_bound(noisy):
     rig, sp = noisy
     X = sp.points_left
