@@ -46,7 +46,11 @@ def add_parser(subparsers):
     p.add_argument("--tracks-out", type=Path, help="with --left/--right: write the tracks (CSV)")
     p.add_argument("--free", action="append", default=None, metavar="GROUP", help="a group to estimate")
     p.add_argument(
-        "--prior", action="append", default=[], metavar="CAMERA.GROUP=MEAN:SD", help="a Gaussian prior"
+        "--prior",
+        action="append",
+        default=[],
+        metavar="CAMERA.GROUP=MEAN:SD",
+        help="a Gaussian prior (or a JSON file)",
     )
     p.add_argument("--no-robust", action="store_true", help="no Huber rounds and no outlier rejection")
     p.add_argument("--out", type=Path, required=True, help="refined rig and result JSON")
@@ -94,22 +98,6 @@ def write_tracks_csv(path, observations):
         w.writerow(CSV_HEADER)
         for fr, c, t, (u, v) in zip(*observations, strict=True):
             w.writerow([int(fr), int(c), int(t), repr(float(u)), repr(float(v))])
-
-
-def parse_priors(items):
-    """--prior CAMERA.GROUP=MEAN:SD items -> {camera: {group: (mean, sd)}}."""
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        cam, dot, group = key.partition(".")
-        mean, colon, sd = value.partition(":")
-        if not (sep and dot and colon and cam and group):
-            raise ValueError(f"--prior {item!r}: give CAMERA.GROUP=MEAN:SD, e.g. left.distance=0.05:0.002")
-        try:
-            out.setdefault(cam, {})[group] = (float(mean), float(sd))
-        except ValueError:
-            raise ValueError(f"--prior {item!r}: MEAN and SD must be numbers") from None
-    return out or None
 
 
 def before_after(start, res):
@@ -192,8 +180,10 @@ def _image_tracks(rig, args, say):
 
 def run(args):
     from flatport import calib
+    from flatport.calib._priors import parse_prior_args  # the one --prior parser (calibrate's too)
 
     say = (lambda _m: None) if args.quiet else (lambda m: print(f"[refine] {m}", file=sys.stderr))
+    priors = parse_prior_args(args.prior) or None  # before any input is read
     out_path = _io.check_output(args.out, "--out")
     report_path = None if args.report is None else _io.check_output(args.report, "--report", (".png",))
     _io.check_input(args.rig, "--rig")
@@ -214,7 +204,7 @@ def run(args):
     )
     opts = calib.SceneOptions(robust=not args.no_robust, progress=say)
     free = ... if args.free is None else tuple(args.free)
-    res = calib.refine_from_scene(rig, obs, opts, free=free, priors=parse_priors(args.prior))
+    res = calib.refine_from_scene(rig, obs, opts, free=free, priors=priors)
     if not res.success:
         raise ValueError(f"the solver did not converge ({res.result}); nothing written")
     start = rig if isinstance(rig, calib.StereoRig) else rig.pair(0, 1)
