@@ -90,6 +90,21 @@ def test_sequence_warm_start_and_unequal_lengths(rig, pair, result_sgbm):
         next(reconstruct.dense_sequence(rig, [pair.left], [pair.right], DEPTHS, formats=("obj",)))
 
 
+def test_initial_depth_bad_input(rig, pair, result_sgbm):
+    """initial_depth of the wrong shape is a ValueError naming it; NaN and out-of-range pixels of the map are
+    unknown, so they come back invalid (NaN depth, mask False), and the others keep the keyframe's accuracy."""
+    with pytest.raises(ValueError, match="initial_depth must be an"):
+        reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, initial_depth=np.ones((3, 4)))
+    z = np.where(result_sgbm.valid, result_sgbm.depth, np.nan)
+    h = z.shape[0] // 2
+    z[:h] = np.nan  # unknown
+    z[h : h + 4] = 10 * DEPTHS[1]  # outside the depth range
+    res = reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, coarse="sgbm", initial_depth=z)
+    assert not res.valid[: h + 4].any() and np.all(np.isnan(res.depth[: h + 4]))
+    rel = res.depth / pair.depth_left - 1
+    assert res.valid.any() and np.median(np.abs(rel[res.valid])) < DENSE_MEDIAN_REL_160
+
+
 def test_points_are_the_depths_on_the_exact_rays(rig, result):
     h, w = result.depth.shape
     vv, uu = np.mgrid[0:h, 0:w]
