@@ -56,7 +56,7 @@ class Profiles:
 
     def _delta(self, group, v):
         prob, k = self.prob, self.camera
-        value = float(v) if group == "distance" else np.log(max(v, ABSENT_THICKNESS))
+        value = float(v) if group == "distance" else max(float(v), ABSENT_THICKNESS)
         params = with_group(self.fit.params, group, value, k)
         others = {c: [g for g in gs if not (c == k and g == group)] for c, gs in self.free.items()}
         fit_v = prob.fit(params, prob.mask(others), self.weights, loose=True)
@@ -167,17 +167,25 @@ def select_model(
 
     free = {k: list(gs) for k, gs in free.items()}
     held, records = {}, []
-    # 1. identifiability, one group at a time (the worst first), refitting after each
+    # 1. identifiability, one group at a time (the worst first), refitting after each. A distance is judged
+    # last, when no other group is undetermined: its test may profile the cost (a dozen refits), and an open
+    # slab or ratio widens d's sigma through their shared valley, which holding that group first removes
+    # (typical scene through a 6 mm slab: the thickness held, d then determined by its sigma, no profile).
     for _ in range(sum(len(gs) for gs in free.values())):
         unc = uncertainty(fit, free)
         profiles = {k: Profiles(prob, fit, free, weights, sigma, k) for k in free}
-        bad = [
-            (k, g)
-            for k, gs in free.items()
-            for g in gs
-            if (k, g) not in keep
-            and undetermined(g, unc, natural_values(fit.params, k), profiles[k], port(k)[1])
-        ]
+        bad = []
+        for last in (False, True):
+            bad = [
+                (k, g)
+                for k, gs in free.items()
+                for g in gs
+                if (k, g) not in keep
+                and (g == "distance") == last
+                and undetermined(g, unc, natural_values(fit.params, k), profiles[k], port(k)[1])
+            ]
+            if bad:
+                break
         if not bad:
             break
         k, g = bad[0]
@@ -195,7 +203,7 @@ def select_model(
                 continue
             restricted = nominal
             if g.startswith("thickness"):
-                restricted = with_group(nominal, g, np.log(ABSENT_THICKNESS), k)
+                restricted = with_group(nominal, g, ABSENT_THICKNESS, k)
             fit_r = refit_nested(prob.hold(fit.params, [g], restricted, k), _without(free, k, g))
             dchi2 = (fit_r.ssr - fit.ssr) / sigma**2
             threshold = group_size(g) * penalty

@@ -18,7 +18,8 @@
                          tilts well below 90 degrees
       distance: ()       d [m], used as max(distance, DISTANCE_FLOOR) (see there why not log d)
       log_ratio: ()      log r
-      log_thickness: (L,) log of each layer's thickness [m] (the layers' ratios are data, held)
+      thickness: (L,)    each layer's thickness [m], used as max(thickness, ABSENT_THICKNESS) (the layers'
+                         ratios are data, held); in metres, not log, for the reason d is (see there)
 
 A mono calibration is the case C = 1 (`cam_from_ref` has no rows). Free and held parameters are a mask: a
 pytree of the same structure with bool leaves (`held_mask`, `with_group`). Named groups address it:
@@ -36,6 +37,11 @@ import numpy as np
 import flatport
 
 # Thickness used for a layer "absent" in a nested test: its effect on the pixels is ~1e-9 of one layer's.
+# It is also the floor of the stored thickness, which is in metres like d: paraxially a slab of thickness t
+# and index n_g moves the pixels as d (1 - 1/r) + t (1/n_g - 1/r) does, so (d, t) has a nearly flat valley
+# wherever the views leave the slab open. That valley is a straight line in (d, t) and a curve in (d, log t):
+# in log t LM crawled along it (typical scene, 20 views, one 6 mm slab: 200 steps, MAX_STEPS, in the full
+# fit), in metres it takes 14 (benchmarks/calib_speed.py, typical20_slab).
 ABSENT_THICKNESS = 1e-9
 # d is stored in metres and used clamped: d = max(distance, DISTANCE_FLOOR). In log d the cost flattens as
 # d -> 0: when the views' best d is the bound, LM crawled toward it (200 steps, ending at d ~ 1e-14 m), and a
@@ -61,13 +67,28 @@ def distance_chart_slope(distance):
     return 1.0 if float(distance) > DISTANCE_FLOOR else 0.0
 
 
+def thickness_from_chart(thickness):
+    """Thicknesses [m] of the stored entries: max(thickness, ABSENT_THICKNESS) (traceable; numpy in, numpy
+    out; a float in, a float out)."""
+    if isinstance(thickness, (float, np.floating)):
+        return max(float(thickness), ABSENT_THICKNESS)
+    if isinstance(thickness, np.ndarray):
+        return np.maximum(thickness.astype(np.float64), ABSENT_THICKNESS)
+    return jnp.maximum(thickness, ABSENT_THICKNESS)
+
+
+def thickness_chart_slope(thickness):
+    """d thickness / d (stored entry) (numpy): 1 above the floor, 0 on it."""
+    return 1.0 if float(thickness) > ABSENT_THICKNESS else 0.0
+
+
 class PortParams(eqx.Module):
     """A flat port's stack of interfaces in internal coordinates (see the module docstring)."""
 
     normal_ab: jax.Array
     distance: jax.Array
     log_ratio: jax.Array
-    log_thickness: jax.Array
+    thickness: jax.Array
 
     @classmethod
     def from_values(cls, normal, distance, ratio, thicknesses=()):
@@ -81,7 +102,7 @@ class PortParams(eqx.Module):
             np.array([n[0] / n[2], n[1] / n[2]]),
             np.float64(distance),
             np.log(np.float64(ratio)),
-            np.log(thick),
+            thick,
         )
 
     @classmethod
@@ -93,13 +114,13 @@ class PortParams(eqx.Module):
 
     @property
     def n_layers(self):
-        return self.log_thickness.shape[0]
+        return self.thickness.shape[0]
 
     def to_port(self, layer_ratios):
         """`flatport.FlatPort` (traceable); layer_ratios (L,) are the slabs' held ratios."""
         a, b = self.normal_ab[0], self.normal_ab[1]
         normal = jnp.stack([a, b, jnp.ones_like(a)])
-        thick = jnp.exp(self.log_thickness)
+        thick = thickness_from_chart(self.thickness)
         layers = tuple((thick[i], layer_ratios[i]) for i in range(layer_ratios.shape[0]))
         d = distance_from_chart(self.distance)
         return flatport.FlatPort(normal, d, jnp.exp(self.log_ratio), layers=layers)
@@ -107,13 +128,17 @@ class PortParams(eqx.Module):
     def to_port_numpy(self, layer_ratios):
         """The same `FlatPort` with concrete values computed in numpy (no JAX dispatch for a one-off)."""
         ab = np.asarray(self.normal_ab, np.float64)
-        thick = np.exp(np.asarray(self.log_thickness, np.float64))
+        thick = self.thicknesses_numpy()
         return flatport.FlatPort(
             np.array([ab[0], ab[1], 1.0]),
             distance_from_chart(float(self.distance)),
             float(np.exp(self.log_ratio)),
             layers=[(float(t), float(r)) for t, r in zip(thick, layer_ratios, strict=True)],
         )
+
+    def thicknesses_numpy(self):
+        """The layers' thicknesses [m] (L,) (numpy): the stored entries on their floor."""
+        return thickness_from_chart(np.asarray(self.thickness, np.float64))
 
 
 class CameraParams(eqx.Module):
@@ -308,7 +333,7 @@ def _locate(params, group, camera):
     if group.startswith("thickness") and group[9:].isdigit():
         i = int(group[9:])
         if i < params.port_of(camera).n_layers:
-            return (lambda p: port(p).log_thickness), i
+            return (lambda p: port(p).thickness), i
     raise ValueError(
         f"unknown group {group!r}; use normal, distance, ratio, thickness<i>, intrinsics, cam_from_ref or "
         "ref_from_board"
@@ -346,8 +371,8 @@ def natural_values(params, camera=0):
     out = dict(normal=v / np.linalg.norm(v))
     out["distance"] = distance_from_chart(float(port.distance))
     out["ratio"] = float(np.exp(port.log_ratio))
-    for i, lt in enumerate(np.asarray(port.log_thickness)):
-        out[f"thickness{i}"] = float(np.exp(lt))
+    for i, t in enumerate(port.thicknesses_numpy()):
+        out[f"thickness{i}"] = float(t)
     out["intrinsics"] = np.asarray(params.cameras[camera].intrinsics, np.float64).copy()
     return out
 
@@ -363,10 +388,8 @@ def reported_entries(params, prefix="", camera=0):
     ]
     entries.append((prefix + "distance", int(pcol.distance), distance_chart_slope(port.distance)))
     entries.append((prefix + "ratio", int(pcol.log_ratio), float(np.exp(port.log_ratio))))
-    for i, (c, lt) in enumerate(
-        zip(np.ravel(pcol.log_thickness), np.asarray(port.log_thickness), strict=True)
-    ):
-        entries.append((f"{prefix}thickness{i}", int(c), float(np.exp(lt))))
+    for i, (c, t) in enumerate(zip(np.ravel(pcol.thickness), np.asarray(port.thickness), strict=True)):
+        entries.append((f"{prefix}thickness{i}", int(c), thickness_chart_slope(t)))
     for name, c in zip(INTRINSICS_NAMES, np.ravel(cols.cameras[camera].intrinsics), strict=True):
         entries.append((prefix + name, int(c), 1.0))
     return entries, (int(pcol.normal_ab[0]), int(pcol.normal_ab[1]))

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._params import DISTANCE_FLOOR, column_indices
+from ._params import ABSENT_THICKNESS, DISTANCE_FLOOR, column_indices
 
 PRIOR_GROUPS = ("distance", "ratio", "thickness")
 # A value is "from its prior" when its posterior sigma is within this fraction of the prior's: the views
@@ -32,12 +32,13 @@ PRIOR_GROUPS = ("distance", "ratio", "thickness")
 FROM_PRIOR_RTOL = 0.10
 CONTRADICTED_SIGMAS = 3.0
 PRIOR_BUCKET = 8
-_KIND = {"distance": 1, "ratio": 2}  # 0: a padding row; thickness<i>: 2 (stored as logs, like the ratio)
+_KIND = {"distance": 1, "ratio": 2}  # 0: a padding row; thickness<i>: 3 (in metres on a floor, like d)
 
 
 class PriorRows(NamedTuple):
     """The solver's view of the priors: per row the column in the flattened parameters, how the stored entry
-    maps to the natural value (1: d's chart max(x, floor), 2: exp), the mean and the scale s / sd."""
+    maps to the natural value (1: d's chart max(x, floor), 2: exp, 3: a thickness's max(x, floor)), the mean
+    and the scale s / sd."""
 
     index: jax.Array
     kind: jax.Array
@@ -49,9 +50,8 @@ def prior_residuals(params, rows):
     """(K,) prior rows at params (traceable): scale * (natural value - mean)."""
     flat = jnp.concatenate([jnp.ravel(x) for x in jax.tree_util.tree_leaves(params)])
     x = flat[rows.index]
-    nat = jnp.where(
-        rows.kind == 1, jnp.maximum(x, DISTANCE_FLOOR), jnp.exp(jnp.where(rows.kind == 2, x, 0.0))
-    )
+    floor = jnp.where(rows.kind == 1, DISTANCE_FLOOR, ABSENT_THICKNESS)
+    nat = jnp.where(rows.kind == 2, jnp.exp(jnp.where(rows.kind == 2, x, 0.0)), jnp.maximum(x, floor))
     return (nat - rows.mean) * rows.scale
 
 
@@ -134,8 +134,8 @@ def prior_rows(params, port_cameras, priors, sigma_px):
         elif g == "ratio":
             index.append(int(port.log_ratio))
         else:
-            index.append(int(np.ravel(port.log_thickness)[int(g[9:])]))
-        kind.append(_KIND.get(g, 2))
+            index.append(int(np.ravel(port.thickness)[int(g[9:])]))
+        kind.append(_KIND.get(g, 3))
     pad = _bucket(len(priors)) - len(priors)  # rows of scale 0: residual 0, no column moved
     return PriorRows(
         np.asarray(index + [0] * pad, np.int32),

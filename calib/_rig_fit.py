@@ -116,7 +116,7 @@ def _nominal(prob, params, r0, thicknesses, distance=None):
             _mean_axis_ab(prob, params, i),
             np.asarray(port.distance if d is None else d, np.float64),
             np.log(r0),
-            np.log(np.maximum(thicknesses[i], 1e-300)),
+            np.asarray(thicknesses[i], np.float64),
         )
         if prob.shared_port:
             out = eqx.tree_at(lambda p: p.shared_port, out, nominal)

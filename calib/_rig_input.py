@@ -386,7 +386,7 @@ def camera_port_numpy(params, camera, layer_ratios):
     """`FlatPort` of a group camera's port in its own frame (numpy)."""
     n, d = camera_plane(params, camera, params_leaders(params), False)
     port = params.cameras[params.cameras[camera].leader].port
-    thick = np.exp(np.asarray(port.log_thickness, np.float64))
+    thick = port.thicknesses_numpy()
     layers = [(float(t), float(r)) for t, r in zip(thick, layer_ratios, strict=True)]
     return flatport.FlatPort(n, d, float(np.exp(port.log_ratio)), layers=layers)
 

@@ -232,7 +232,7 @@ def feasible(prob, params):
         n, d = camera_plane(params, c, leaders, prob.shared_port)
         if not (np.isfinite(d) and d > 0):
             return False
-        stack = d + float(np.sum(np.exp(np.asarray(params.port_of(c).log_thickness, np.float64))))
+        stack = d + float(np.sum(params.port_of(c).thicknesses_numpy()))
         if any(not np.min(x @ n) > stack for _, _, x in seen_corners(prob, params, c)):
             return False
     return True

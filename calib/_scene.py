@@ -20,7 +20,13 @@ import numpy as np
 import flatport
 
 from ._model_select import UNDETERMINED
-from ._params import PortParams, column_indices, distance_chart_slope, distance_from_chart
+from ._params import (
+    PortParams,
+    column_indices,
+    distance_chart_slope,
+    distance_from_chart,
+    thickness_chart_slope,
+)
 from ._report import FitReport
 from ._residuals import lens_valid_s
 from ._rig import Rig, StereoRig
@@ -477,7 +483,7 @@ def _reset_groups(current, start, not_determined):
     ports = []
     for c in (0, 1):
         p, s = current.ports[c], start.ports[c]
-        normal, dist, lr, lt = p.normal_ab, p.distance, p.log_ratio, np.array(p.log_thickness, copy=True)
+        normal, dist, lr, lt = p.normal_ab, p.distance, p.log_ratio, np.array(p.thickness, copy=True)
         if (c, "normal") in not_determined:
             normal = s.normal_ab
         if (c, "distance") in not_determined:
@@ -486,7 +492,7 @@ def _reset_groups(current, start, not_determined):
             lr = s.log_ratio
         for i in range(len(lt)):
             if (c, f"thickness{i}") in not_determined:
-                lt[i] = s.log_thickness[i]
+                lt[i] = s.thickness[i]
         ports.append(PortParams(normal, dist, lr, lt))
     return SceneParams(tuple(ports), current.rig, current.poses, current.points)
 
@@ -503,8 +509,8 @@ def _prior_rows(params, prior_list, sigma):
             col.append(int(port.log_ratio))
             kind.append(2)
         else:
-            col.append(int(np.ravel(port.log_thickness)[int(g[9:])]))
-            kind.append(2)
+            col.append(int(np.ravel(port.thickness)[int(g[9:])]))
+            kind.append(3)
         mean.append(m)
         scale.append(sigma / sd)
     pad = PRIOR_BUCKET * max(1, -(-len(col) // PRIOR_BUCKET)) - len(col)
@@ -595,8 +601,8 @@ def _uncertainty(fit, args, sigma, prior_count):
         ]
         normals.append((name, int(pc.normal_ab[0]), int(pc.normal_ab[1]), ab))
         entries.append((f"{name}_distance", int(pc.distance), distance_chart_slope(port.distance)))
-        for i, lt in enumerate(np.asarray(port.log_thickness)):
-            entries.append((f"{name}_thickness{i}", int(np.ravel(pc.log_thickness)[i]), float(np.exp(lt))))
+        for i, t in enumerate(np.asarray(port.thickness)):
+            entries.append((f"{name}_thickness{i}", int(np.ravel(pc.thickness)[i]), thickness_chart_slope(t)))
     entries.append(("ratio", int(cols.ports[0].log_ratio), float(np.exp(fit.params.ports[0].log_ratio))))
     b = float(data.baseline) * float(np.exp(fit.params.rig[5]))
     rc = np.asarray(cols.rig)
@@ -625,7 +631,7 @@ def _undetermined(unc, params, groups, ratio_free, n_layers):
                     or unc.std[_std_name(c, g)] > UNDETERMINED["distance"] * d
                 )
             else:
-                t = float(np.exp(np.asarray(port.log_thickness)[int(g[9:])]))
+                t = float(port.thicknesses_numpy()[int(g[9:])])
                 bad = unc.std[_std_name(c, g)] > UNDETERMINED["thickness"] * t
             if bad:
                 out.append((c, g))
@@ -642,7 +648,7 @@ def _result(start_rig, params, fit, args, unc, sigma, groups, ratio_free, flags,
     cams = {}
     for c, cam in enumerate(start_rig.cameras):  # the water's ratio (camera 0's entry) for both
         p = params.ports[c]
-        p = PortParams(p.normal_ab, p.distance, np.log(r_water), p.log_thickness)
+        p = PortParams(p.normal_ab, p.distance, np.log(r_water), p.thickness)
         cams[NAMES[c]] = flatport.RefractiveCamera(
             cam.K, cam.dist, p.to_port_numpy(np.asarray(d.layer_ratios[c]))
         )

@@ -30,7 +30,7 @@ from jax.flatten_util import ravel_pytree
 
 import flatport
 
-from ._params import distance_from_chart
+from ._params import distance_from_chart, thickness_from_chart
 from ._residuals import view_residuals
 from ._scene_schur import PointSchur, normal_system, reduce_points, scene_basis
 from ._solve import CALIB_COMPILER_OPTIONS, GROW_RATIO, MAX_STEPS
@@ -68,7 +68,7 @@ class SceneData(NamedTuple):
     rig_basis: jax.Array  # (3, 3): rows t_hat, e1, e2
     baseline: jax.Array
     prior_col: jax.Array
-    prior_kind: jax.Array  # 1: d (chart), 2: exp (a log-stored ratio or thickness)
+    prior_kind: jax.Array  # 1: d (chart), 2: exp (the log-stored ratio), 3: a thickness (chart)
     prior_mean: jax.Array
     prior_scale: jax.Array
 
@@ -99,9 +99,8 @@ def camera_of(params, c, data):
 
 def _prior_rows(flat, data):
     x = flat[data.prior_col]
-    nat = jnp.where(
-        data.prior_kind == 1, distance_from_chart(x), jnp.exp(jnp.where(data.prior_kind == 2, x, 0.0))
-    )
+    chart = jnp.where(data.prior_kind == 1, distance_from_chart(x), thickness_from_chart(x))
+    nat = jnp.where(data.prior_kind == 2, jnp.exp(jnp.where(data.prior_kind == 2, x, 0.0)), chart)
     return (nat - data.prior_mean) * data.prior_scale
 
 

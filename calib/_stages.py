@@ -222,7 +222,7 @@ def nominal(params, ratio, thicknesses, distance=None):
     (intrinsics offsets 0), and d [m] as in params unless `distance` is given."""
     d = distance if distance is not None else params.port_of(0).distance
     port = PortParams(
-        np.zeros(2), np.array(d, np.float64), np.log(ratio), np.log(np.maximum(thicknesses, 1e-300))
+        np.zeros(2), np.array(d, np.float64), np.log(ratio), np.asarray(thicknesses, np.float64)
     )
     return eqx.tree_at(lambda p: p.cameras[0], params, CameraParams(port, np.zeros(4)))
 

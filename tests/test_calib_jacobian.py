@@ -102,17 +102,17 @@ def test_stereo_block_jacobian_matches_forward_mode():
 
 
 def test_layout_columns_and_groups():
-    """The flat vector is the tree's leaves in order: [normal a, b, d, log r, log tau_i, intrinsics (4),
+    """The flat vector is the tree's leaves in order: [normal a, b, d, log r, tau_i [m], intrinsics (4),
     cam_from_ref, ref_from_board]; groups address entries, masks are the same tree with bool leaves."""
     prob, params, _ = _mono_setup(((0.01, 1.49), (0.02, 1.4)))
     cols = column_indices(params)
     port = cols.cameras[0].port
     assert list(port.normal_ab) == [0, 1] and port.distance == 2 and port.log_ratio == 3
-    assert list(port.log_thickness) == [4, 5] and list(cols.cameras[0].intrinsics) == [6, 7, 8, 9]
+    assert list(port.thickness) == [4, 5] and list(cols.cameras[0].intrinsics) == [6, 7, 8, 9]
     assert cols.ref_from_board[0, 0] == 10 and cols.cam_from_ref.shape == (0, 6)
     flat = flatten(params)
     assert np.array_equal(flatten(unflatten(params, flat)), flat)
-    assert flat[5] == np.log(0.02) and get_group(params, "thickness1") == np.log(0.02)
+    assert flat[5] == 0.02 and get_group(params, "thickness1") == 0.02
     mask = prob.mask(["thickness1", "ratio"], poses=False)
     assert list(np.flatnonzero(flatten(mask))) == [3, 5]
     moved = with_group(params, "distance", 0.1)
