@@ -14,7 +14,7 @@ import numpy as np
 
 from flatport import _config  # noqa: F401
 
-from ._params import DISTANCE_FLOOR, column_indices, flatten, get_group
+from ._params import ABSENT_THICKNESS, DISTANCE_FLOOR, column_indices, flatten, get_group
 from ._solve import jacobian
 
 NULL_RTOL = 1e-12
@@ -156,10 +156,13 @@ def check_poses_determined(prob, params, weights=None, jac=None):
 
 def check_model_determined(prob, params, groups, weights=None):
     """ValueError if the information of the free groups (and the poses) at params has a null direction;
-    the message names the groups it involves and how to hold them. A d on its floor is left out: there its
-    column is zero by construction (the bound is active; its verdict says so)."""
+    the message names the groups it involves and how to hold them. A d or a thickness on its floor is left
+    out: there its column is zero by construction (the bound is active; its verdict says so)."""
     if float(get_group(params, "distance")) <= DISTANCE_FLOOR:
         groups = [g for g in groups if g != "distance"]
+    groups = [
+        g for g in groups if not (g.startswith("thickness") and get_group(params, g) <= ABSENT_THICKNESS)
+    ]
     ident = _free_report(prob, params, groups, weights)
     if not ident.determined:
         involved = [g for d in ident.null for g in d if not g.startswith("view")] + list(ident.zero)

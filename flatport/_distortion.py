@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
+from jax.custom_derivatives import SymbolicZero
 
 from . import _checks as checks
 from . import _config  # noqa: F401
@@ -86,7 +87,38 @@ def _radial(s, d):
 
 @jax.jit
 def _distort_raw(xy, d):
+    return _distort_formula(xy, d)
+
+
+def _distort_stack(xy, d):
     return jnp.stack(_distort_columns(xy[..., 0], xy[..., 1], d), axis=-1)
+
+
+@jax.custom_jvp
+def _distort_formula(xy, d):
+    """The distortion of xy (..., 2), whose JVP in xy is the analytic 2x2 Jacobian (`_jacobian_raw`) times
+    the tangent: a calibration pushes G + 6 tangents through every corner's distortion, and forward mode
+    through the rational polynomial cost ~10x the flops of the 2x2 product per tangent (it was half of
+    every LM step). The JVP in d (not symbolically zero only where the coefficients are differentiated) is
+    plain forward mode through the formula."""
+    return _distort_stack(xy, d)
+
+
+def _distort_formula_jvp(primals, tangents):
+    xy, d = primals
+    t_xy, t_d = tangents
+    out = _distort_stack(xy, d)
+    t_out = jnp.zeros_like(out)
+    if not isinstance(t_xy, SymbolicZero):
+        j00, j01, j11 = _jacobian_raw(xy, d)
+        tx, ty = t_xy[..., 0], t_xy[..., 1]
+        t_out = t_out + jnp.stack([j00 * tx + j01 * ty, j01 * tx + j11 * ty], axis=-1)
+    if not isinstance(t_d, SymbolicZero):
+        t_out = t_out + jax.jvp(lambda dv: _distort_stack(xy, dv), (d,), (t_d,))[1]
+    return out, t_out
+
+
+_distort_formula.defjvp(_distort_formula_jvp, symbolic_zeros=True)
 
 
 def _distort_columns(x, y, d):
