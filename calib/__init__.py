@@ -4,6 +4,7 @@ Public API (everything else is private).
 """
 
 from ._bounds import cramer_rao_bound as cramer_rao_bound
+from ._bounds import rig_cramer_rao_bound as rig_cramer_rao_bound
 from ._bounds import stereo_cramer_rao_bound as stereo_cramer_rao_bound
 from ._detect import ViewDetection as ViewDetection
 from ._detect import detect_board as detect_board
@@ -16,7 +17,6 @@ from ._options import CalibOptions as CalibOptions
 from ._result import HousingResult as HousingResult
 from ._rig import Rig as Rig
 from ._rig import StereoRig as StereoRig
-from ._rig_bounds import rig_cramer_rao_bound as rig_cramer_rao_bound
 from ._rig_fit import calibrate_rig as calibrate_rig
 from ._rig_result import RigResult as RigResult
 from ._scene import SceneOptions as SceneOptions
