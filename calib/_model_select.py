@@ -11,8 +11,8 @@
    BIC's penalty dof * ln(n_obs). A group whose freedom does not pay for itself is held at its nominal value.
 Held groups are reported with their value; a held parameter is never returned as a noisy estimate.
 3. `assess`: one `_verdicts.Verdict` per group, and the plausibility warnings.
-`select_model` is the one selection of a housing (`_stages.select`) and of a rig (`_rig_select`): the groups
-are keyed by port ({port: [groups]}), a housing's one port by 0.
+`select_model` is the one selection of every calibration (`_rig_select`; a housing is a rig of one camera):
+the groups are keyed by port ({port: [groups]}), a housing's one port by 0.
 """
 
 import numpy as np
@@ -143,7 +143,7 @@ def select_model(
     prob, fit, free, nominal, weights, sigma, *, refit, refit_nested, uncertainty, keep=(), port=None
 ):
     """Decide which of the `free` groups the views determine: the one model selection of every calibration
-    (the module docstring; `_stages.select` for a housing, `_rig_select.select_rig_model` for a rig).
+    (the module docstring; `_rig_select.select_rig_model` calls it).
 
     Args:
         prob: the problem; fit: the fit of the full model; free: {port (its camera's index): [groups]};
@@ -262,8 +262,8 @@ def assess(
 
 
 def port_verdicts(prob, fit, free, held, weights, sigma, unc, ports, nominal_ratio):
-    """The verdicts of every port of a final fit (`assess` per port): the one verdicts of a housing
-    (`_stages.verdicts`) and of a rig (`_rig_select.rig_verdicts`).
+    """The verdicts of every port of a final fit (`assess` per port): the one verdicts of every calibration
+    (`_rig_select.rig_verdicts`; a housing is a rig of one camera).
 
     Args:
         held: {(port, group): (value, reason)}; ports: per port (its label, the index of its camera, its

@@ -46,7 +46,7 @@ class HousingResult(FitReport):
     timings: dict
     uncertainty: object = dataclasses.field(repr=False, default=None)
     lens: dict | None = None  # `refine_distortion`'s report, when it ran
-    start: dict = dataclasses.field(repr=False, default=None)  # `_start.PortStart.summary()`
+    start: dict = dataclasses.field(repr=False, default=None)  # the multi-start (`_rig_global.start_record`)
     verdicts: dict = dataclasses.field(default_factory=dict)  # group -> `_verdicts.Verdict`
     warnings: list = dataclasses.field(default_factory=list)  # physically implausible estimates
 

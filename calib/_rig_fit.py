@@ -1,12 +1,15 @@
-"""`calibrate_rig`: N cameras, each behind its own flat port or all behind one shared interface, and the rig's
-poses, from synchronised views of one target, in one fit.
+"""The one calibration pipeline (`calibrate`) over C cameras and P ports, and `calibrate_rig`, its front door:
+N cameras, each behind its own flat port, in port groups or all behind one shared interface, and the rig's
+poses, from synchronised views of one target, in one fit. `calibrate_housing` is its rig of one camera with
+one port, `calibrate_stereo` its rig of two cameras.
 
 Stages: pinhole poses per camera and frame -> the rig's poses from the frames cameras share -> coarse search
 over the port distance (normals on the axes, r at its start; distances, board poses and rig free) -> the full
-model (every port's normal, distance, ratio and layers, the rig, one board pose per frame) -> [robust: Huber
-IRLS with a MAD scale, then rejection of corners beyond the chi^2(2) 99.99 % quantile] -> model selection over
-every port (`_rig_select`) -> uncertainties from the exact Jacobian -> verdicts per port, as in mono
-(`_rig_select.rig_verdicts`). One compiled solver serves every stage.
+model (every port's normal, distance, ratio and layers, the rig, one board pose per frame) -> the multi-start
+per port over d and the normal (`_rig_global.global_search`, the coplanarity axis among the normals) ->
+[robust: Huber IRLS with a MAD scale, then rejection of corners beyond the chi^2(2) 99.99 % quantile,
+`_stages`] -> model selection over every port (`_rig_select`) -> uncertainties from the exact Jacobian ->
+verdicts per port (`_rig_select.rig_verdicts`). One compiled solver serves every stage.
 """
 
 import time
@@ -19,6 +22,7 @@ import numpy as np
 import flatport
 from flatport._typing import ArrayLike
 
+from ._identify import check_model_determined, check_poses_determined
 from ._options import CalibOptions, calib_options
 from ._params import (
     DISTANCE_FLOOR,
@@ -43,10 +47,9 @@ from ._rig_select import (
     select_rig_model,
     uncertainty,
 )
-from ._rig_start import coarse_search, feasible, pinhole_views
+from ._rig_start import coarse_search, feasible, pinhole_views, port_axes
 from ._solve import Fit, jacobian
 from ._stages import robust_fit
-from ._start import MAX_ESCAPES
 from ._threads import single_threaded_blas
 
 # A fit whose d ends on its floor is fitted again from d = 1 mm (kept if lower): there the cost's
@@ -54,6 +57,10 @@ from ._threads import single_threaded_blas
 # stepped back through the floor, where d's column is zero; from 1 mm both came up (to 1.3 and 47.2 mm, chi^2
 # 942 lower).
 FLOOR_RESTART_M = 1e-3
+# ... at most MAX_ESCAPES times. (The slope of the cost at the floor, the poses held, does not tell: with 5 %
+# outliers in the typical scene the floor was a local minimum, its slope rising, and a fit from 46 mm reached
+# 64 mm with a lower cost; truth 50 mm.)
+MAX_ESCAPES = 2
 
 
 def _parse_fix(fix, prob, ratio):
@@ -105,7 +112,7 @@ def _mean_axis_ab(prob, params, i):
 def _nominal(prob, params, r0, thicknesses, distance=None):
     """Each port's nominal values: normal on the mean optical axis of its cameras (`_mean_axis_ab`), r at
     r0, the start thicknesses, d as fitted or `distance` [m] (`_nominal_distances`: one per port, None: as
-    fitted), every camera's intrinsics at its nominal K (offsets 0), as mono's `_stages.nominal`."""
+    fitted), every camera's intrinsics at its nominal K (offsets 0), as a housing's."""
     out = eqx.tree_at(
         lambda p: tuple(c.intrinsics for c in p.cameras), params, tuple(np.zeros(4) for _ in range(prob.C))
     )
@@ -166,6 +173,29 @@ def calibrate_rig(
             of another type.
     """
     opt = calib_options(options, overrides, "calibrate_rig")
+    return _result(calibrate(cameras, frames, opt, shared_port, ports, priors))
+
+
+class Calibrated(NamedTuple):
+    """The one pipeline's outcome (`calibrate`), in the caller's camera order: the problem, the final fit,
+    its record (`_record.FitRecord`), the free groups {port: groups}, the held ones {(port, group): (value,
+    reason)}, the model tests, the inliers (C, V, M) and the multi-start's record
+    (`_rig_global.start_record`)."""
+
+    prob: object
+    fit: object
+    rec: object
+    free: dict
+    held: dict
+    tests: list
+    inliers: np.ndarray
+    start: dict
+
+
+def calibrate(cameras, frames, opt, shared_port=False, ports=None, priors=None):
+    """The one calibration pipeline over C cameras and P ports (the module docstring): `calibrate_rig`'s,
+    `calibrate_stereo`'s through it, and `calibrate_housing`'s (one camera, one port). opt: a `CalibOptions`;
+    the rest as `calibrate_rig` takes them. Returns `Calibrated`."""
     say = opt.progress or (lambda _msg: None)
     ratio, r0 = check_ratios(opt.ratio, opt.nominal_ratio)
     t0 = time.perf_counter()
@@ -194,6 +224,8 @@ def calibrate_rig(
             held[(k, g)] = (group_value(fit.params, k, g), "fixed by the caller")
 
     unc = uncertainty(prob, fit, free, sigma)
+    if prob.C == 1 and not all(np.isfinite([*unc.std.values(), *unc.normal_deg.values()])):
+        check_model_determined(prob, fit.params, free[0], weights)  # names the null direction
     timings["final_fit_and_uncertainty"] += time.perf_counter() - t4
     t5 = time.perf_counter()
     verdicts = rig_verdicts(prob, fit, free, held, weights, sigma, unc, inputs.thicknesses, r0)
@@ -207,7 +239,7 @@ def calibrate_rig(
     timings["total"] = time.perf_counter() - t0
     timings["lm_steps_before_selection"] = fitted.steps
     rec = fit_record(prob, fit, raw, inliers, sigma, unc, timings, *verdicts)
-    return _result(prob, fit, rec, free, held, fitted.tests, inliers)
+    return Calibrated(prob, fit, rec, free, held, fitted.tests, inliers, fitted.record)
 
 
 class _Fitted(NamedTuple):
@@ -227,6 +259,7 @@ class _Fitted(NamedTuple):
     start: object
     steps: int
     prior_sigma: float | None
+    record: dict
 
 
 def _fitting_problem(prob, cameras, frames, opt, shared_port, ports, checked_priors):
@@ -271,7 +304,13 @@ def _fit(prob, opt, ratio, r0, priors, say, timings, t0):
     inputs = prob.inputs
     fixed = _parse_fix(opt.fix, prob, ratio)
     checked_priors = check_priors(priors, prob.port_names, [prob.n_layers(k) for k in prob.port_cameras])
-    views = pinhole_views(inputs, [np.sqrt(float(sv)) for sv in prob.s_valid])
+    radius = [np.sqrt(float(sv)) for sv in prob.s_valid]
+    kept = []
+    views = pinhole_views(inputs, radius, kept)
+    # robust: the start (coarse search, full model, multi-start) leaves out the pinhole poses' gross outliers;
+    # every corner is tested again against the refractive fit in the robust stage (the typical scene with 5 %
+    # outliers: 567 LM steps with them, 310 without them ... )
+    start_w = _without_outliers(prob, kept) if opt.robust else None
     timings["init_poses"] = time.perf_counter() - t0
     free = {
         k: [g for g in port_group_names(prob.n_layers(k)) if g not in fixed[k]]
@@ -281,17 +320,23 @@ def _fit(prob, opt, ratio, r0, priors, say, timings, t0):
     mask = prob.mask(free)
     t1 = time.perf_counter()
     say("coarse search over the port distance")
-    best, steps, _ = coarse_search(prob, views, r0, inputs.thicknesses)
+    best, steps, _ = coarse_search(prob, views, r0, inputs.thicknesses, start_w)
+    if prob.C == 1:  # the views must fix the board poses (a rig's frames are checked for lines on input)
+        check_poses_determined(prob, best.params, start_w)
     timings["coarse_search"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
     say(f"full model: {prob.C} cameras, {prob.V} frames")
     # every fit before the last is loose: a near-degenerate model (a glass slab next to d) crawled for 179
     # tight LM steps here before the model selection could hold what the views do not determine
-    fit = _fit_above_floor(prob, best.params, free, None, True)
+    fit = _fit_above_floor(prob, best.params, free, start_w, True)
     steps += fit.steps
     say("multi-start over each port's distance and normal")
-    fit, s = global_search(prob, fit, free, None, lambda p, g: _fit_above_floor(prob, p, g, None, True))
+    # a camera alone also tries its coplanarity axis (a port far off the optical axis); a rig does not: on
+    # AquaCal's scene and the lab rig it never won, and cost 57 to 430 more LM steps (the same fits to the bit)
+    axes = port_axes(prob, radius, [k for k, gs in free.items() if "normal" in gs]) if prob.C == 1 else None
+    refit = lambda p, g: _fit_above_floor(prob, p, g, start_w, True)  # noqa: E731
+    fit, s, record = global_search(prob, fit, free, start_w, refit, axes)
     steps += s
     weights = prob.w
     inliers = np.stack([w[: prob.V] > 0 for w in prob.w])
@@ -329,8 +374,30 @@ def _fit(prob, opt, ratio, r0, priors, say, timings, t0):
     fit, floor_notes = settle_floors(prob, fit, free, weights, sigma)
     timings["final_fit_and_uncertainty"] = time.perf_counter() - t4
     return _Fitted(
-        fit, free, reasons, tests, weights, inliers, sigma, floor_notes, best.params, steps, prior_sigma
+        fit,
+        free,
+        reasons,
+        tests,
+        weights,
+        inliers,
+        sigma,
+        floor_notes,
+        best.params,
+        steps,
+        prior_sigma,
+        record,
     )
+
+
+def _without_outliers(prob, kept):
+    """Per camera the problem's weights with the corners the pinhole poses dropped (`pinhole_views`) at 0."""
+    out = []
+    for c, w in enumerate(prob.w):
+        w = w.copy()
+        for v, mask in kept[c].items():
+            w[v, : len(mask)] *= mask
+        out.append(w)
+    return tuple(out)
 
 
 def _carry(fitted, src, dst, checked_priors):
@@ -383,8 +450,7 @@ def _check_refine_intrinsics(opt, prob):
 def _fit_above_floor(prob, start, free, weights, loose):
     """prob.fit with the groups `free` ({port: groups}); the ports whose d ends on its floor are refitted from
     d = `FLOOR_RESTART_M`, kept if lower (a fit that stepped there from a poor start, not a minimum on the
-    bound), at most `_start.MAX_ESCAPES` times: mono's `_start.fit_off_the_floor` for every port at once (one
-    fit per try, not one per port)."""
+    bound), at most `MAX_ESCAPES` times, for every port at once (one fit per try, not one per port)."""
     mask = prob.mask(free)
     fit = prob.fit(start, mask, weights, loose)
     ports = [k for k, gs in free.items() if "distance" in gs]
@@ -426,8 +492,9 @@ def reorder(src, params, dst):
     return dst.params(ports, poses, rig, intr)
 
 
-def _result(prob, fit, rec, free, held, tests, inliers):
-    """The `RigResult`: the record `rec` (`_record.FitRecord`) and the rig's cameras, ports and groups."""
+def _result(out):
+    """The `RigResult` of `calibrate`'s outcome: its record and the rig's cameras, ports and groups."""
+    prob, fit, rec, free, held, tests, inliers = out[:7]
     names, labels = prob.inputs.names, port_labels(prob)
     index = {k: i for i, k in enumerate(prob.port_cameras)}
     unc = rec.uncertainty

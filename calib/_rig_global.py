@@ -25,11 +25,17 @@ from ._priors import CONTRADICTED_SIGMAS, FROM_PRIOR_RTOL, prior_z
 from ._rig_input import rig_cameras
 from ._rig_select import label_of
 from ._rig_start import feasible, seen_corners
+from ._start import MAX_AXIS_TILT_DEG, angle_deg
 
 # Multi-start: d at these fractions of the nearest seen target point's depth along the port's normal (less
 # the slabs); a start within START_SKIP_RTOL of the current d with the same normal is the current fit.
 START_FRACTIONS = (0.05, 0.3, 0.7)
 START_SKIP_RTOL = 0.25
+# The coplanarity axis (`_start`) is tried where it is this far [deg] from the fitted normal (nearer, the
+# current normal's starts are its starts).
+AXIS_SKIP_DEG = 2.0
+# A camera alone stops its multi-start once this many starts (the coarse search's fit among them) agree.
+AGREE_STARTS = 3
 # A start's fit replaces the best when its chi^2 (SSR / sigma^2, sigma from the best fit) is lower by this
 # (`_start.AGREE_CHI2`: two fits closer than that reached one minimum).
 BETTER_CHI2 = 0.1
@@ -63,23 +69,52 @@ def _depth(prob, params, k):
     return nearest_corner_depth(prob, params, k, nat["normal"]) - layers
 
 
-def global_search(prob, fit, free, weights, refit):
+def _unit(ab):
+    n = np.array([ab[0], ab[1], 1.0])
+    return n / np.linalg.norm(n)
+
+
+def global_search(prob, fit, free, weights, refit, axes=None):
     """The best of LM from the multi-start over each port's d and normal (module docstring); returns (fit,
-    LM steps). refit(start, free): the caller's loose fit (with the floor check)."""
-    best, steps = fit, 0
+    LM steps, record). refit(start, free): the caller's loose fit (with the floor check). axes: {port index:
+    `_start.AxisEstimate`} from coplanarity (a normal tried too where it is more than AXIS_SKIP_DEG from the
+    fit's, so that a port far off its camera's axis is found). record: `start_record`'s dict.
+
+    A camera alone (a housing) stops once AGREE_STARTS starts reached the best cost (within BETTER_CHI2): it
+    has no camera order for the result to depend on, and its typical scene reached one minimum from every
+    start (9 starts, 135 LM steps, against 3 and 82 with the stop, parameters within 1e-8 relative). A rig
+    runs every start."""
+    best, steps, tried = fit, 0, []
+    for k in list(free)[:1]:
+        d = float(natural_values(fit.params, k)["distance"])
+        normal = _unit(fit.params.port_of(k).normal_ab).tolist()
+        tried.append(
+            dict(name="coarse search", normal=normal, distance0=np.nan, cost=float(fit.ssr), distance=d)
+        )
+    chosen = tried[0]["name"] if tried else None
     for k, groups in free.items():
         if "distance" not in groups:
             continue
         depth = _depth(prob, best.params, k)
         if not (np.isfinite(depth) and depth > 0):
             continue
-        normals = [np.asarray(best.params.port_of(k).normal_ab, np.float64)]
-        if "normal" in groups and np.any(normals[0] != 0):
-            normals.append(np.zeros(2))
+        label = "" if len(free) == 1 else f"{label_of(prob, k)[0]}: "
+        now = np.asarray(best.params.port_of(k).normal_ab, np.float64)
+        normals = [("current normal", now)]
+        if "normal" in groups and np.any(now != 0):
+            normals.append(("optical axis", np.zeros(2)))
+        axis = (axes or {}).get(k)
+        if "normal" in groups and axis is not None:
+            ab = axis.normal[:2] / axis.normal[2]
+            if (
+                angle_deg(axis.normal, [0.0, 0.0, 1.0]) < MAX_AXIS_TILT_DEG
+                and angle_deg(axis.normal, _unit(now)) > AXIS_SKIP_DEG
+            ):
+                normals.append(("coplanarity axis", ab))
         d_now = natural_values(best.params, k)["distance"]
         for f in START_FRACTIONS:
             d = f * depth
-            for j, ab in enumerate(normals):
+            for j, (name, ab) in enumerate(normals):
                 if j == 0 and abs(d - d_now) < START_SKIP_RTOL * max(d_now, DISTANCE_FLOOR):
                     continue
                 start = with_group(with_group(best.params, "distance", d, k), "normal", ab, k)
@@ -92,10 +127,32 @@ def global_search(prob, fit, free, weights, refit):
                 if cand is None:
                     continue
                 steps += cand.steps
+                tried.append(dict(name=f"{label}{name}, d = {f:g} x depth", normal=_unit(ab).tolist(),
+                                  distance0=float(d), cost=float(cand.ssr),
+                                  distance=float(natural_values(cand.params, k)["distance"])))  # fmt: skip
                 better = (best.ssr - cand.ssr) / _chi2_scale(prob, best) > BETTER_CHI2
                 if np.isfinite(cand.ssr) and better and feasible(prob, cand.params):
-                    best = cand
-    return best, steps
+                    best, chosen = cand, tried[-1]["name"]
+                if prob.C == 1 and _agree(prob, best, tried) >= AGREE_STARTS:
+                    return best, steps, start_record(chosen, tried, axes)
+    return best, steps, start_record(chosen, tried, axes)
+
+
+def _agree(prob, best, tried):
+    """How many of the starts run reached the best cost (within BETTER_CHI2)."""
+    scale = _chi2_scale(prob, best)
+    return sum(np.isfinite(t["cost"]) and (t["cost"] - best.ssr) / scale < BETTER_CHI2 for t in tried)
+
+
+def start_record(chosen, tried, axes):
+    """JSON-ready record of the multi-start: the chosen start's name, every start run (name, normal (3,),
+    distance0 [m] (NaN: the coarse search's fit), cost [px^2], final d [m]) and the coplanarity evidence of
+    the first port (normal, strength, residual; None without it)."""
+    axis = next(iter((axes or {}).values()), None)
+    evidence = None if axis is None else dict(
+        normal=axis.normal.tolist(), strength=axis.strength, residual=axis.residual
+    )  # fmt: skip
+    return dict(chosen=chosen, axis=evidence, starts=tried)
 
 
 def valid_cameras(prob, params):

@@ -15,6 +15,7 @@ import flatport
 from ._init import normalised_coords, robust_pinhole_pose
 from ._params import PortParams, held_mask
 from ._rig_input import camera_plane
+from ._start import axis_from_coplanarity
 
 OUTLIER_FLOOR_PX = 3.0  # as `_init.initial_poses`: the pinhole misfits a view through a port by a few px
 # Candidate port distances for the coarse search, as fractions of the nearest apparent corner depth: a
@@ -46,18 +47,28 @@ def _normalised(pixels, K, dist, valid_radius):
     return np.stack([(pixels[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0], y], axis=-1)
 
 
-def pinhole_views(inputs, valid_radius):
+def _seen_normalised(inputs, c, valid_radius):
+    """(frames camera c saw, their seen board points, their undistorted normalised coordinates)."""
+    K, frames = inputs.Ks[c], inputs.frames_of(c)
+    objs = [inputs.objs[v][inputs.seen[c][v]] for v in frames]
+    imgs = [inputs.imgs[c][v][inputs.seen[c][v]] for v in frames]
+    xy_all = _normalised(np.concatenate(imgs), K, inputs.dists[c], valid_radius[c])
+    return frames, objs, np.split(xy_all, np.cumsum([len(i) for i in imgs])[:-1])
+
+
+def pinhole_views(inputs, valid_radius, kept=None):
     """Per camera, {frame: (R, t, centroid)}: the pinhole board-to-camera pose of each frame it saw (DLT on
     its corners, gross pinhole outliers dropped) and its corners' centroid in the board frame. valid_radius:
-    each lens' valid range (`distortion_valid_radius`)."""
+    each lens' valid range (`distortion_valid_radius`). kept: a list to which, per camera, {frame: (M,) bool}
+    is appended (the corners the pose kept, of every corner of the frame's union)."""
     views = []
     for c in range(inputs.C):
-        K, frames = inputs.Ks[c], inputs.frames_of(c)
-        objs = [inputs.objs[v][inputs.seen[c][v]] for v in frames]
-        imgs = [inputs.imgs[c][v][inputs.seen[c][v]] for v in frames]
-        xy_all = _normalised(np.concatenate(imgs), K, inputs.dists[c], valid_radius[c])
-        xys = np.split(xy_all, np.cumsum([len(i) for i in imgs])[:-1])
+        K = inputs.Ks[c]
+        frames, objs, xys = _seen_normalised(inputs, c, valid_radius)
         out = {}
+        if kept is not None:
+            kept.append({})
+            kept_c = kept[-1]
         for v, obj, xy in zip(frames, objs, xys, strict=True):
             ok = np.all(np.isfinite(xy), axis=1)
             if ok.sum() < 6:
@@ -65,10 +76,20 @@ def pinhole_views(inputs, valid_radius):
                     f"frames[{v}][{inputs.names[c]!r}]: only {int(ok.sum())} corners lie inside the lens "
                     "model's valid range; check that camera's K and dist (in-air intrinsics)"
                 )
-            R, t, _ = robust_pinhole_pose(obj[ok], xy[ok], OUTLIER_FLOOR_PX / float(K[0, 0]))
+            R, t, keep = robust_pinhole_pose(obj[ok], xy[ok], OUTLIER_FLOOR_PX / float(K[0, 0]))
             out[v] = (R, t, obj.mean(axis=0))
+            if kept is not None:
+                mask = np.zeros(len(inputs.objs[v]), bool)
+                mask[np.flatnonzero(inputs.seen[c][v])[ok]] = keep
+                kept_c[v] = mask
         views.append(out)
     return views
+
+
+def port_axes(prob, valid_radius, ports):
+    """{port index: `_start.AxisEstimate` or None}: each of `ports`' axis from Agrawal's coplanarity
+    constraint over the frames its first camera saw, in that camera's frame (`_start`)."""
+    return {k: axis_from_coplanarity(*_seen_normalised(prob.inputs, k, valid_radius)[1:]) for k in ports}
 
 
 def nearest_depth(views):

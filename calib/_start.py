@@ -1,4 +1,4 @@
-"""A port start that does not assume the normal is near the optical axis.
+"""A port normal that does not assume the port is near the optical axis: the axis from coplanarity.
 
 Coplanarity (Agrawal et al., CVPR 2012, "A theory of multi-layer flat refractive geometry"): the camera-side
 ray v of a pixel, the port's axis n through the camera centre and the refracted ray's target point P lie in
@@ -10,30 +10,22 @@ by all views: the left null vector of the views' E stacked side by side.
 
 The axis is only as good as the views' departure from a pinhole camera (seen by a pinhole, v ~ [R | t] X~,
 every [w]x [R | t] fits and the axis is arbitrary; so E's second-smallest singular value, relative to its
-largest, is reported as the strength of the evidence). `port_start` therefore also tries the optical axis
-and a ring of tilted normals, and keeps the candidate whose short fit explains the corners best.
+largest, is reported as the strength of the evidence). The multi-start of every calibration
+(`_rig_global.global_search`) therefore tries it beside the fitted normal and the optical axis, and keeps the
+start whose fit explains the corners best.
 """
 
 import dataclasses
 
 import numpy as np
 
-# Tilted normals tried after the linear axis and the optical axis: a ring at this tilt [deg], this many.
+# Tilted normals (`_ml_reference`'s starts): a ring at this tilt [deg], this many.
 RING_TILT_DEG = 20.0
 RING_SIZE = 4
 # The coplanarity axis is tried only when tilted less than this from the optical axis [deg]: the normal's
 # chart n ~ (a, b, 1) needs n_z > 0, and an axis near the image plane comes from views that do not show it
 # (e.g. a line of corners, whose E is degenerate).
 MAX_AXIS_TILT_DEG = 60.0
-# A fit that ends on the distance floor is fitted again from a raised d, and the lower of the two kept, at most
-# MAX_ESCAPES times. (The slope of the cost at the floor, the poses held, does not tell: with 5 % outliers in
-# the typical scene the floor was a local minimum, its slope rising, and a fit from 46 mm reached 64 mm with a
-# lower cost; truth 50 mm.)
-MAX_ESCAPES = 2
-# Two starts reached the same minimum when their costs differ by less than this chi^2 (cost / sigma^2,
-# sigma estimated from the best cost; floored at SIGMA_FLOOR_PX so that noiseless views agree too).
-AGREE_CHI2 = 0.1
-SIGMA_FLOOR_PX = 1e-3
 
 
 def _hartley2(p):
@@ -122,125 +114,3 @@ def angle_deg(a, b):
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     c = abs(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b))
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
-
-
-@dataclasses.dataclass(frozen=True)
-class StartFit:
-    """One start of `port_start`: where it began (name, normal (3,), distance [m]) and where its short fit
-    ended (cost = sum of squared residuals [px^2], distance [m], and the caller's payload)."""
-
-    name: str
-    normal: np.ndarray
-    distance0: float
-    cost: float
-    distance: float
-    payload: object
-
-
-@dataclasses.dataclass(frozen=True)
-class PortStart:
-    """Outcome of `port_start`: the best start (`StartFit`), every start run (in order), the axis estimate."""
-
-    best: StartFit
-    tried: tuple
-    axis: AxisEstimate | None
-
-    @property
-    def payload(self):
-        return self.best.payload
-
-    def summary(self):
-        """JSON-ready dict: the chosen start, every start's origin and outcome, the axis evidence."""
-        return dict(
-            chosen=self.best.name,
-            axis=None
-            if self.axis is None
-            else dict(
-                normal=self.axis.normal.tolist(), strength=self.axis.strength, residual=self.axis.residual
-            ),
-            starts=[
-                dict(
-                    name=t.name,
-                    normal=t.normal.tolist(),
-                    distance0=t.distance0,
-                    cost=t.cost,
-                    distance=t.distance,
-                )
-                for t in self.tried
-            ],
-        )
-
-
-def start_schedule(axis, distances, free_normal=True):
-    """Ordered (name, normal, distance) starts: the linear axis (if any) and the optical axis at the middle
-    distance, then both at the other distances, then the tilted ring. free_normal=False: the optical axis
-    only (the caller holds the normal there). An axis tilted MAX_AXIS_TILT_DEG or more is left out."""
-    optical = np.array([0.0, 0.0, 1.0])
-    d = list(np.asarray(distances, np.float64))
-    order = [d[len(d) // 2]] + [x for k, x in enumerate(d) if k != len(d) // 2]
-    normals = [("optical axis", optical)]
-    if free_normal and axis is not None and angle_deg(axis.normal, optical) < MAX_AXIS_TILT_DEG:
-        normals.insert(0, ("coplanarity axis", axis.normal))
-    out = [(name, n, x) for x in order for name, n in normals]
-    if free_normal:
-        out += [(f"tilted ring {k}", n, order[0]) for k, n in enumerate(tilted_ring())]
-    return out
-
-
-def port_start(fit_start, schedule, n_obs, axis=None):
-    """Multi-start: run `fit_start(normal, distance) -> (cost, distance, payload)` on the schedule's starts in
-    order and stop once two starts reach the best cost (within AGREE_CHI2). A start that ends at d -> 0
-    counts like any other: with the normal free, two starts that agree there found the bound, not a trap (the
-    trap was a normal held on the optical axis, which the old coarse search did).
-
-    Args:
-        fit_start: short fit from a port normal (3,) and distance [m] (the caller frees what it estimates at
-            this stage, e.g. normal, distance and the poses); returns its cost [px^2], final d [m] and any
-            payload (the fitted parameters).
-        schedule: list of (name, normal, distance), see `start_schedule`.
-        n_obs: number of scalar observations (for the sigma behind AGREE_CHI2). axis: the `AxisEstimate`
-            the schedule used, kept in the result for the report.
-    Returns:
-        `PortStart`; its best is the lowest-cost start.
-    """
-    if not schedule:
-        raise ValueError("schedule: at least one start is needed")
-    tried = []
-    for name, normal, d0 in schedule:
-        cost, d, payload = fit_start(np.asarray(normal, np.float64), float(d0))
-        tried.append(
-            StartFit(name, np.asarray(normal, np.float64), float(d0), float(cost), float(d), payload)
-        )
-        ok = [t for t in tried if np.isfinite(t.cost)]
-        if len(ok) >= 2:
-            best = min(ok, key=lambda t: t.cost)
-            sigma2 = max(best.cost / max(n_obs, 1), SIGMA_FLOOR_PX**2)
-            if sum((t.cost - best.cost) / sigma2 < AGREE_CHI2 for t in ok) >= 2:
-                break
-    pool = [t for t in tried if np.isfinite(t.cost)]
-    if not pool:
-        raise ValueError("no start gave a finite cost: check K, dist and that the corners match the target")
-    return PortStart(min(pool, key=lambda t: t.cost), tuple(tried), axis)
-
-
-def fit_off_the_floor(fit, start, distance_of, with_distance, floor, restart_distance):
-    """`fit(start)`, and if it ends with d on its floor, again from that fit with d = restart_distance; the
-    restart is kept if its cost is lower (the floor was a minimum the fit stepped into from a poor start, not
-    the views' best d), at most MAX_ESCAPES times.
-
-    Args:
-        fit: callable params -> an object with .params (the fitted parameters) and .ssr; start: the start;
-        distance_of: callable params -> the stored d [m]; with_distance: callable (params, d) -> params;
-        floor: d's floor [m]; restart_distance: d [m] to restart from (> floor).
-    Returns:
-        (the last fit, the number of restarts).
-    """
-    out = fit(start)
-    for k in range(MAX_ESCAPES):
-        if distance_of(out.params) > floor:
-            return out, k
-        alt = fit(with_distance(out.params, restart_distance))
-        if not alt.ssr < out.ssr:
-            return out, k  # the views' best d is on the bound: from above the fit comes back no lower
-        out = alt
-    return out, MAX_ESCAPES

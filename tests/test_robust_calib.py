@@ -26,7 +26,7 @@ import flatport
 from flatport import calib
 from flatport.calib._identify import analyse_information
 from flatport.calib._profile import ONE_SIDED_95_CHI2, profile_upper_limit
-from flatport.calib._start import angle_deg, axis_from_coplanarity, port_start, start_schedule
+from flatport.calib._start import angle_deg, axis_from_coplanarity
 from flatport.calib._verdicts import Verdict, plausibility_warnings, verdict_table
 from flatport.data_synth import calibmar_flat_scene, hard_port_scene, tank_two_plane_scene
 from flatport.data_synth.boards import BoardSpec
@@ -116,23 +116,6 @@ def test_coplanarity_axis_exact_on_noiseless_views():
     axis = axis_from_coplanarity(scene.object_points, _normalised(scene))
     assert angle_deg(axis.normal, scene.port.normal) < 1e-6
     assert axis.residual < 1e-9 and axis.strength > 0.1
-
-
-def test_port_start_stops_when_two_starts_agree():
-    """The multi-start runs in schedule order and stops once two starts reach the best cost."""
-    schedule = start_schedule(None, [0.005, 0.05, 0.5])
-    assert [name for name, _, _ in schedule[:3]] == ["optical axis"] * 3
-    assert schedule[0][2] == 0.05  # the middle distance first
-    costs = iter([10.0, 3.0, 3.0 + 1e-4, 1.0])
-    calls = []
-
-    def fit(normal, d):
-        calls.append(d)
-        c = next(costs)
-        return c, d, c
-
-    out = port_start(fit, schedule, n_obs=1000)
-    assert len(calls) == 3 and out.best.cost == 3.0  # 3.0 and 3.0001 agree: chi^2 ~0.03 < 0.1
 
 
 def test_calibmar_flat_port_meets_their_bar_at_the_ml_point():
