@@ -36,7 +36,7 @@ import numpy as np
 
 from . import _inputs, _io, _outputs
 
-# With --prior, `calibrate` fits the rig of one camera behind one port (`calib.calibrate_rig`); both are named so.
+# A housing is the rig of one camera behind one port (`calib.calibrate_housing`): --prior names that port so.
 MONO_PORT = "camera"
 
 
@@ -265,8 +265,6 @@ def run(args):
             args, views.report(), f"the board was found in none of the {len(views.detections)} views"
         )
     say(f"{len(views.objs)} views")
-    if priors:
-        return _run_with_priors(args, views, K, dist, layers, priors, say)
     res = calib.calibrate_housing(
         views.objs,
         views.imgs,
@@ -279,6 +277,7 @@ def run(args):
         refine_intrinsics=args.refine_intrinsics,
         select=not args.no_select,
         progress=say,
+        priors=priors,
     )
     if args.refine_intrinsics:
         # the distortion stage continues a fit that did not converge with the distortion held
@@ -291,6 +290,9 @@ def run(args):
         raise ValueError(f"the solver did not converge ({res.result}); nothing written")
     out = res.to_dict()
     out["views"] = views.names
+    if priors:  # the document of a fit with priors keys verdicts and held by the one port, as a rig's does
+        out.update(verdicts={MONO_PORT: out["verdicts"]}, held={MONO_PORT: out["held"]})
+        out["priors"] = {p: {g: list(v) for g, v in gs.items()} for p, gs in priors.items()}
     if views.detections is not None:
         out["detection"] = views.report()
     _write_outputs(args, res, out, views)
@@ -322,48 +324,8 @@ def parse_priors(args):
     return parse_prior_args(args.prior) or None
 
 
-def _run_with_priors(args, views, K, dist, layers, priors, say):
-    """`calibrate --prior`: the rig of one camera (`MONO_PORT`) behind one port, whose fit takes priors. --out:
-    the camera's port, K and dist, rvecs/tvecs, rms_px and per_view_rms_px as without priors, beside the
-    RigResult's to_dict() (verdicts and held keyed by the port), the priors, the views and the detection."""
-    from types import SimpleNamespace
-
-    from flatport import calib
-    from flatport.calib._serial import port_to_dict
-
-    res = calib.calibrate_rig(
-        {MONO_PORT: (K, dist)},
-        [{MONO_PORT: (o, i)} for o, i in zip(views.objs, views.imgs, strict=True)],
-        ratio=args.ratio, layers=layers, fix=tuple(args.fix), robust=args.robust, select=not args.no_select,
-        priors=priors, progress=say,
-    )  # fmt: skip
-    if not res.success:
-        raise ValueError(f"the solver did not converge ({res.result}); nothing written")
-    camera = res.cameras[MONO_PORT]
-    fitted = SimpleNamespace(
-        camera=camera, port=camera.port, K=np.asarray(camera.K), rvecs=np.asarray(res.rvecs),
-        tvecs=np.asarray(res.tvecs), rms=res.rms, per_view_rms=np.asarray(res.per_frame_rms)[:, 0],
-    )  # fmt: skip
-    out = res.to_dict()
-    out.update(
-        port=port_to_dict(camera.port), K=fitted.K, dist=np.asarray(camera.dist), rvecs=fitted.rvecs,
-        tvecs=fitted.tvecs, per_view_rms_px=fitted.per_view_rms, views=views.names,
-        priors={p: {g: list(v) for g, v in gs.items()} for p, gs in priors.items()},
-    )  # fmt: skip
-    if views.detections is not None:
-        out["detection"] = views.report()
-    _write_outputs(args, fitted, out, views)
-    for line in res.verdict_table().splitlines():
-        say(line)
-    p = camera.port
-    say(f"rms {res.rms:.3f} px; port d = {float(p.distance) * 1e3:.2f} mm, r = {float(p.ratio):.4f}; "
-        f"written {args.out}")  # fmt: skip
-    return 0
-
-
 def _write_outputs(args, res, out, views):
-    """All outputs of `calibrate`, written together (res: a `HousingResult`, or what `_run_with_priors` made
-    of the rig's: camera, port, K, rvecs, tvecs, rms, per_view_rms)."""
+    """All outputs of `calibrate`, written together (res: a `HousingResult`)."""
     from flatport import opencv_adapter
 
     outputs = _io.Outputs()
