@@ -46,6 +46,14 @@ from ._dense_levels import View, coarse_sweep, pyramid, refine, sweep_span
 from ._epipolar import _check_depth_range, _rig_parts
 
 MAX_SWEEP = 128  # hypotheses of the coarsest sweep at most (about one per right pixel)
+# Half-range of the last pass [px] by default: after the sweep's level-1 search, and from a previous frame's
+# depth (dense_sequence: the scene moves between frames), +-1.5 px. After SGBM at level 1 (its matches put
+# on the exact rays), the last pass moved 0.06 % of the valid pixels of the dense_fast bench's 45 deg plane
+# (1280 x 960) by more than 0.875 px (0.0034 % by more than 1.25 px), so +-1 px (9 hypotheses instead of 13,
+# 30 % less time) kept 96.72 % valid against 96.78 %; but at 160 x 120 (SGBM on 80 x 60) it kept 84.8 %
+# against 86.8 % (test_dense), so the default stays +-1.5 px there too.
+FINAL_PX = 1.5
+FINAL_PX_SGBM = 1.5
 
 
 class DenseStereo(NamedTuple):
@@ -68,7 +76,8 @@ class DenseOptions(NamedTuple):
     fish scene most gross errors, at depth edges, score below it, correct matches of clean renders above 0.95).
     uniqueness: margin of the coarse winner over any hypothesis beyond its neighbours. lr_check_px: left-right
     tolerance of the coarse sweep [coarse px] (None: no check). subsample: steps per pixel of the last pass,
-    which searches +-final_px [px] about the upsampled estimate. p1, p2: SGM penalties (cost units: 1 - ZNCC).
+    which searches +-final_px [px] about the upsampled estimate (None: FINAL_PX_SGBM after the "sgbm" coarse
+    search, FINAL_PX otherwise). p1, p2: SGM penalties (cost units: 1 - ZNCC).
     interpolation: how the last pass samples the right image between its pixels, "cubic" (B-spline of the
     prefiltered image) or "bilinear" (the other levels always bilinear). Bilinear sampling biases the match
     along the curve, by up to 2.5e-4 px (1.7 ppm of depth) on clean renders of a 45 deg plane at 2 m
@@ -85,7 +94,7 @@ class DenseOptions(NamedTuple):
     uniqueness: float = 0.02
     lr_check_px: float | None = 1.0
     subsample: int = 4
-    final_px: float = 1.5
+    final_px: float | None = None
     p1: float = 0.1
     p2: float = 0.8
     interpolation: str = "cubic"
@@ -201,6 +210,9 @@ def dense_stereo(
     z0, z1 = check_depth_range_side(left, (w, h), depth_range)
     opt = _checked(opt)
     levels = opt.levels
+    if opt.final_px is None:
+        sgbm = opt.coarse == "sgbm" and initial_depth is None
+        opt = opt._replace(final_px=FINAL_PX_SGBM if sgbm else FINAL_PX)
     if initial_depth is not None:
         return _from_depth(parts, img_l, img_r, (z0, z1), opt, initial_depth, say, t_start)
     span = sweep_span(parts, (w, h), 1.0 / z1, 1.0 / z0)
@@ -282,7 +294,9 @@ def _checked(opt):
         float(opt.uniqueness),
         lr_check_px,
         checks.integer(opt.subsample, "subsample", 1, 16, "steps per pixel of the last pass"),
-        checks.positive_float(opt.final_px, "final_px", "half-range of the last pass [px]"),
+        None
+        if opt.final_px is None
+        else checks.positive_float(opt.final_px, "final_px", "half-range of the last pass [px]"),
         checks.positive_float(opt.p1, "p1", "SGM penalty of a one-step change"),
         checks.positive_float(opt.p2, "p2", "SGM penalty of a larger jump"),
         _interpolation(opt.interpolation),

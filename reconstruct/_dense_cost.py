@@ -52,6 +52,12 @@ def _bilinear(img, u, v):
     return jnp.where(ok, top * (1 - fv) + bottom * fv, 0.0), ok
 
 
+def _spline_weights(t):
+    """The cubic B-spline's four tap weights at fraction t in [0, 1) (taps at -1, 0, 1, 2)."""
+    t2, t3, s = t * t, t * t * t, 1 - t
+    return (s * s * s / 6, (3 * t3 - 6 * t2 + 4) / 6, (-3 * t3 + 3 * t2 + 3 * t + 1) / 6, t3 / 6)
+
+
 def _mirror(i, n):
     """Indices reflected about the first and last sample (scipy.ndimage's "mirror": d c b | a b c d | c b a)."""
     i = jnp.abs(i)
@@ -67,12 +73,7 @@ def _bspline3(coef, u, v):
     u, v = jnp.where(ok, u, 0.0), jnp.where(ok, v, 0.0)
     iu, iv = jnp.floor(u), jnp.floor(v)
 
-    def weights(t):
-        t = t.astype(coef.dtype)
-        t2, t3, s = t * t, t * t * t, 1 - t
-        return (s * s * s / 6, (3 * t3 - 6 * t2 + 4) / 6, (-3 * t3 + 3 * t2 + 3 * t + 1) / 6, t3 / 6)
-
-    wu, wv = weights(u - iu), weights(v - iv)
+    wu, wv = (_spline_weights((x - ix).astype(coef.dtype)) for x, ix in ((u, iu), (v, iv)))
     iu, iv = iu.astype(jnp.int32), iv.astype(jnp.int32)
     cols = [_mirror(iu + k - 1, w) for k in range(4)]
     flat = coef.reshape(-1)
@@ -206,25 +207,54 @@ def _zncc_of_samples(Rw, valid, left_img, window):
     return jnp.where(good, 1.0 - zncc, INVALID_COST).astype(jnp.float32)
 
 
-def _last_pass(P, half, offsets, left_img, right_img, right_coef, use, window, cubic):
+def _taps_sample(flat, width, base, q, cubic):
+    """Samples at base + q of an image mirrored by PAD pixels on every side, as `flat` (its rows of `width`):
+    base (H, W) int32 flat index of the unpadded pixel (iu0, iv0), q (H, W, 2) float32 offsets (u, v) from
+    it [px, |q| of a few px]. cubic: the image holds B-spline coefficients (4 x 4 taps), else bilinear."""
+    iq = jnp.floor(q)
+    f = q - iq
+    i0 = base + iq[..., 1].astype(jnp.int32) * width + iq[..., 0].astype(jnp.int32)
+    if cubic:
+        wu, wv = _spline_weights(f[..., 0]), _spline_weights(f[..., 1])
+        rows = range(-1, 3)
+    else:
+        wu, wv = (1 - f[..., 0], f[..., 0]), (1 - f[..., 1], f[..., 1])
+        rows = range(2)
+    out = 0.0
+    for a, r in enumerate(rows):
+        row = i0 + r * width
+        out = out + wv[a] * sum(wu[b] * flat[row + c] for b, c in enumerate(rows))
+    return out
+
+
+PAD = 2  # mirrored pixels around the right image in the last pass (its cubic taps reach 1 left, 2 right)
+
+
+def _last_pass(P, half, scale, offsets, left_img, right_img, right_coef, use, window, cubic):
     """The last pass's search along the curve, with one sample set for all hypotheses, from three exact
     positions per pixel.
 
-    P (3, H, W, 2) float64: each pixel's exact right positions [level px] at the offsets -half, 0, +half
-    along the curve (offsets in level px: multiples of the pixel's own inverse-depth step); a hypothesis'
-    position between them is the quadratic through the three (on the typical rig its error is below 1e-6 px
-    over +-1.5 px: test_dense). use (H, W) bool: the pixels that may lend their samples; those with some
-    hypothesis outside the right image lend none (`_dense_levels.one_sample_set`), so the left window
+    P (3, H, W, 2) float64: each pixel's exact right positions [full-image px, NaN: none] at the offsets
+    -half, 0, +half along the curve (offsets in level px: multiples of the pixel's own inverse-depth step),
+    in a level with scale x scale full pixels per pixel; a hypothesis' position between them is the
+    quadratic through the three (on the typical rig its error is below 1e-6 px over +-1.5 px: test_dense).
+    use (H, W) bool: the pixels that may lend their samples (those with all three positions); those with
+    some hypothesis outside the right image lend none (`_dense_levels.one_sample_set`), so the left window
     statistics are the same for every hypothesis and computed once.
 
     The hypotheses `offsets` (K,) (evenly spaced, about 0) sample right_coef's cubic B-spline (`cubic`) or
     right_img bilinearly; the best one's offset is refined by the parabola through it and its neighbours
-    (`winner`'s estimate, computed here on the device).
+    (`winner`'s estimate, computed here on the device). The positions are split once into the integer pixel
+    of the centre hypothesis and float32 offsets from it (a few px: float32 resolves them to ~2e-7 px), and
+    the image is mirrored by PAD pixels, so a hypothesis' taps are flat indices without border tests (the
+    same samples as `_bspline3` / `_bilinear`, to float32 rounding; this halved the pass's CPU time).
 
     Returns (offset (H, W) [level px along the curve], cost (H, W) 1 - ZNCC of the best hypothesis,
     interior (the best is not an end of `offsets`), inside (H, W): use
     less the pixels that lent no samples)."""
     rh, rw = right_img.shape
+    use = use & jnp.all(jnp.isfinite(P), axis=(0, -1))
+    P = jnp.where(use[None, ..., None], (P + 0.5) / scale - 0.5, 0.0)
     a, p0, b = P[0], P[1], P[2]
     lin, quad = (b - a) / (2.0 * half), (b - 2.0 * p0 + a) / (2.0 * half * half)
     pos = lambda s: p0 + s[..., None] * lin + (s * s)[..., None] * quad
@@ -232,6 +262,13 @@ def _last_pass(P, half, offsets, left_img, right_img, right_coef, use, window, c
     for s in (offsets[0], offsets[-1], 0.0):  # along the short curve the positions are monotone: its ends
         q = pos(jnp.full(use.shape, s))
         inside = inside & (q[..., 0] >= 0) & (q[..., 0] <= rw - 1) & (q[..., 1] >= 0) & (q[..., 1] <= rh - 1)
+    keep = inside[..., None]
+    cell = jnp.floor(jnp.where(keep, p0, 0.0))
+    width = rw + 2 * PAD
+    base = (cell[..., 1].astype(jnp.int32) + PAD) * width + cell[..., 0].astype(jnp.int32) + PAD
+    q0, q1, q2 = (jnp.where(keep, x, 0.0).astype(jnp.float32) for x in (p0 - cell, lin, quad))
+    img = right_coef if cubic else right_img
+    flat = jnp.pad(img, PAD, mode="reflect").reshape(-1)  # numpy's reflect: scipy's "mirror"
     mf = inside.astype(left_img.dtype)
     L = left_img * mf
     n = box_sum(mf, window)
@@ -241,10 +278,9 @@ def _last_pass(P, half, offsets, left_img, right_img, right_coef, use, window, c
     floor = MIN_VARIANCE * n
     good0 = (n >= MIN_WINDOW_SHARE * window * window) & (varL > floor) & inside
 
-    def cost(s, sample, img):
-        q = pos(s)
-        Rw, _ = sample(img, jnp.where(inside, q[..., 0], 0.0), jnp.where(inside, q[..., 1], 0.0))
-        Rw = Rw * mf
+    def cost(s):
+        s = s.astype(jnp.float32)
+        Rw = _taps_sample(flat, width, base, q0 + s * q1 + (s * s) * q2, cubic) * mf
         SR, SRR, SLR = box_sum(Rw, window), box_sum(Rw * Rw, window), box_sum(L * Rw, window)
         varR = SRR - SR * SR * inv_n
         cov = SLR - SL * SR * inv_n
@@ -257,8 +293,7 @@ def _last_pass(P, half, offsets, left_img, right_img, right_coef, use, window, c
         den = cm - 2.0 * c0 + cp
         return jnp.clip(jnp.where(den > 0, 0.5 * (cm - cp) / jnp.where(den > 0, den, 1.0), 0.0), -0.5, 0.5)
 
-    sample, img = (_bspline3, right_coef) if cubic else (_bilinear, right_img)
-    C = jax.lax.map(lambda s: cost(jnp.full(use.shape, s), sample, img), offsets)
+    C = jax.lax.map(cost, offsets)
     D = C.shape[0]
     k = jnp.argmin(C, axis=0)
     take = lambda j: jnp.take_along_axis(C, jnp.clip(j, 0, D - 1)[None], 0)[0]
@@ -272,7 +307,7 @@ def _last_pass(P, half, offsets, left_img, right_img, right_coef, use, window, c
     )
 
 
-last_pass = flatport.jit(_last_pass, static_argnums=(7, 8))
+last_pass = flatport.jit(_last_pass, static_argnums=(8, 9))
 zncc_from_uv = jax.jit(_zncc_from_uv, static_argnums=(4, 5))
 zncc_of_samples = jax.jit(_zncc_of_samples, static_argnums=3)
 

@@ -225,14 +225,14 @@ def _local_fixed_set(view, rays, imgs, scale, centre, step, offsets, window, use
     hypothesis from three exact projections per pixel instead of one per hypothesis. imgs: (left image, right
     image) or, cubic, (left, right, right spline coefficients)."""
     half = float(np.max(np.abs(offsets)))
-    ends = [centre - half * step, centre, centre + half * step]
-    P = np.stack([right_pixels(view.other, view.R, view.t, rays[0], rays[1], w) for w in ends])
-    use = use & np.all(np.isfinite(P), axis=(0, -1))
-    P = np.where(use[None, ..., None], (P + 0.5) / scale - 0.5, 0.0)
+    P = np.empty((3,) + centre.shape + (2,))
+    for k, w in enumerate((centre - half * step, centre, centre + half * step)):
+        P[k] = right_pixels(view.other, view.R, view.t, rays[0], rays[1], w)
     coef = imgs[2] if cubic else imgs[1]
     off, cost, interior, _ = last_pass(
         jnp.asarray(P),
         half,
+        float(scale),
         jnp.asarray(offsets),
         imgs[0],
         imgs[1],
