@@ -4,7 +4,7 @@ every pair of two videos.
     flatport dense --rig rig.json --left L.png --right R.png --out cloud.ply [--depth depth.png]
                    [--depth-range 0.5 8] [--window N] [--min-confidence C] [--npz result.npz] [--quiet]
     flatport dense --rig rig.json --left L.mp4 --right R.mp4 --out DIR [--format ply png16 preview]
-                   [--keyframe-every 10] [--coarse sgbm]
+                   [--keyframe-every 10] [--coarse sgbm] [--scheduler local|ADDRESS]
 
 Inputs
   --rig      the JSON written by `flatport calibrate-stereo` (calib.StereoRig, x_right = R x_left + t).
@@ -23,12 +23,16 @@ folder beside it that is renamed to --out once all pairs are done (a failure lea
 frame_k.ply, depth_k.png (16-bit, z = value x depth_scale_m of depth_scale.json), preview_k.png (colour-coded
 depth), as --format picks (flatport.reconstruct.dense_sequence). Each pair starts from the previous one's
 depth; a full search with its left-right check runs every --keyframe-every pairs and where the warm start
-loses the surface. A progress bar with the pair rate goes to stderr.
+loses the surface. A progress bar with the pair rate goes to stderr. With --scheduler the sequence is cut into
+runs of --keyframe-every pairs, each a Dask task that starts on a keyframe and warm-starts its own pairs, on a
+LocalCluster ("local") or a dask.distributed scheduler's address (the workers must see the files): every
+pair's files are those of the run without it, and a task retried after a worker died rewrites its files whole.
 Progress goes to stderr (--quiet: none); one summary line to stdout.
 """
 
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -70,6 +74,12 @@ def add_parser(subparsers):
         help="files per pair of a video (default: ply)",
     )
     p.add_argument("--keyframe-every", type=int, default=10, help="full search every N pairs of a video")
+    p.add_argument(
+        "--scheduler",
+        help="videos: run the pairs as Dask tasks, runs of --keyframe-every pairs each, on a dask.distributed "
+        'scheduler ADDRESS (e.g. tcp://10.0.0.5:8786; the workers must see the files) or "local" (a '
+        "LocalCluster on this machine)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run)
     return p
@@ -155,6 +165,8 @@ def _is_sequence(args):
 def run(args):
     if _is_sequence(args):
         return run_sequence(args)
+    if getattr(args, "scheduler", None):
+        raise ValueError("--scheduler runs the pairs of videos (folders, globs); --left is one image")
     out = _io.check_output(args.out, "--out", (".ply",))
     outs = [out]
     if args.depth:
@@ -225,29 +237,29 @@ def run_sequence(args):
         raise ValueError(
             f"--left has {n} frames but --right {right.frame_count}; pass the two videos of one take"
         )
-    from flatport import reconstruct
-
     options = {name: getattr(args, name) for name in OPTIONS if getattr(args, name) is not None}
     tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
     tmp.mkdir()
     say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, end="", flush=True))
     t0 = time.perf_counter()
     valid = []
+    paths = [os.path.abspath(x) for x in (args.rig, args.left, args.right, tmp)]  # (a worker's own cwd)
+    job = SequenceJob(
+        *paths[:3], tuple(args.depth_range), paths[3], tuple(args.format), int(args.keyframe_every), options
+    )
     try:
-        seq = reconstruct.dense_sequence(
-            rig,
-            (left.read(i) for i in range(n)),
-            (right.read(i) for i in range(n)),
-            tuple(args.depth_range),
-            out_dir=tmp,
-            formats=tuple(args.format),
-            keyframe_every=args.keyframe_every,
-            **options,
-        )
-        for k, res in enumerate(seq, 1):
-            valid.append(float(res.valid.mean()))
-            say("\r" + _bar(k, n, k / (time.perf_counter() - t0)))
+        if getattr(args, "scheduler", None):
+            valid = _run_on_dask(
+                job, n, args.scheduler, lambda k: say("\r" + _bar(k, n, k / (time.perf_counter() - t0)))
+            )
+        else:
+            for k, v in enumerate(job.pairs(rig, left, right, 0, n), 1):
+                valid.append(v)
+                say("\r" + _bar(k, n, k / (time.perf_counter() - t0)))
         say("\n")
+        for f in tmp.iterdir():  # temporary files of attempts that died (a retried task's): not results
+            if f.name.startswith(".") and ".tmp" in f.name:
+                f.unlink()
         os.replace(tmp, out)
     finally:
         if tmp.exists():
@@ -258,3 +270,81 @@ def run_sequence(args):
         f"pixels valid -> {out}"
     )
     return 0
+
+
+class SequenceJob(NamedTuple):
+    """What every run of pairs of `flatport dense --left VIDEO` needs: the rig file, the two frame sources,
+    the depth range, the folder the pairs' files go to, formats, keyframe rhythm, dense_stereo options."""
+
+    rig: str
+    left: str
+    right: str
+    depth_range: tuple
+    out_dir: str
+    formats: tuple
+    keyframe_every: int
+    options: dict
+
+    def pairs(self, rig, left, right, start, stop):
+        """Pairs start..stop-1 through reconstruct.dense_sequence (first_frame=start), their files into
+        out_dir; yields each pair's valid share."""
+        from flatport import reconstruct
+
+        seq = reconstruct.dense_sequence(
+            rig,
+            (left.read(i) for i in range(start, stop)),
+            (right.read(i) for i in range(start, stop)),
+            self.depth_range,
+            out_dir=self.out_dir,
+            formats=self.formats,
+            keyframe_every=self.keyframe_every,
+            first_frame=start,
+            **self.options,
+        )
+        for res in seq:
+            yield float(res.valid.mean())
+
+
+def run_pairs(job, start, stop):
+    """One Dask task of `flatport dense --scheduler`: pairs start..stop-1 of the job (start a multiple of
+    keyframe_every, so a keyframe: the files are those of the single-process run), read and written by the
+    worker. Every file is written whole (a temporary file renamed), so a retried task rewrites the same
+    files and a task that died leaves none half-written. Returns the pairs' valid shares."""
+    from flatport.calib import StereoRig
+
+    from ._measure.frames import FrameSource
+
+    rig = StereoRig.load(job.rig)
+    size = getattr(rig, "image_size", None)
+    left, right = FrameSource(job.left, "--left", size), FrameSource(job.right, "--right", size)
+    return list(job.pairs(rig, left, right, start, stop))
+
+
+def runs_of(n, keyframe_every):
+    """(start, stop) of the runs of pairs the sequence is cut into: keyframe_every pairs each, so that each
+    starts on one of the single-process run's keyframes."""
+    return [(a, min(n, a + keyframe_every)) for a in range(0, n, keyframe_every)]
+
+
+RETRIES = 2  # times a run is tried again when it raises (a worker that dies is rescheduled by Dask itself)
+
+
+def _run_on_dask(job, n, scheduler, progress):
+    """The runs of `job` as Dask tasks on `scheduler` (reconstruct._dask.dask_client); the valid shares in
+    pair order. progress(k): k pairs done."""
+    from distributed import as_completed
+
+    from flatport.reconstruct._dask import dask_client
+
+    runs = runs_of(n, job.keyframe_every)
+    done, shares = 0, {}
+    with dask_client(scheduler) as client:
+        futures = {
+            client.submit(run_pairs, job, a, b, key=f"dense-run-{a}-{b}-{id(job)}", retries=RETRIES): a
+            for a, b in runs
+        }
+        for fut in as_completed(futures):
+            shares[futures[fut]] = fut.result()
+            done += len(shares[futures[fut]])
+            progress(done)
+    return [v for a, _ in runs for v in shares[a]]

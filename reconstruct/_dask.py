@@ -7,6 +7,8 @@ chunk at a time: memory stays bounded by the chunk size times the tasks in fligh
 dask uses (threads by default, or a dask.distributed Client: a LocalCluster or a cluster's address).
 """
 
+import contextlib
+
 import numpy as np
 
 import flatport
@@ -36,3 +38,20 @@ def triangulate_dask(triangulate, left, right, R, t, uv_l, uv_r, method, **kw):
     shapes = [(3,), (), (), (), (), (3, 3)]
     dtypes = [np.float64] * 4 + [bool, np.float64 if refined else None]
     return tuple(flatport.map_dask_rows(block, [uv_l, uv_r], shapes, dtypes))
+
+
+@contextlib.contextmanager
+def dask_client(scheduler):
+    """A dask.distributed Client for the length of a `with`: `scheduler` a running scheduler's address
+    (tcp://10.0.0.5:8786; its workers must see the files), or "local": a LocalCluster of worker processes on
+    this machine, closed with the client."""
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(processes=True) if str(scheduler).strip().lower() == "local" else None
+    client = Client(cluster if cluster is not None else scheduler)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

@@ -174,6 +174,7 @@ def dense_sequence(
     out_dir: PathLike | None = None,
     formats: Sequence[str] = ("ply",),
     keyframe_every: int = 10,
+    first_frame: int = 0,
     progress: Callable[[str], None] | None = None,
     **overrides: object,
 ) -> Iterator[DenseStereo]:
@@ -186,6 +187,10 @@ def dense_sequence(
             subset of FORMATS ("ply", "png16", "preview").
         keyframe_every: a full search (coarse search and left-right check) every this many pairs, and
             whenever the warm start loses the surface (module docstring); 1: every pair.
+        first_frame: the number k of the first pair (its files' names, the keyframe rhythm: pair k is a
+            keyframe when k % keyframe_every == 0, and the first pair always is). A run of a longer sequence
+            that starts at a multiple of keyframe_every gives every pair's result and files exactly as the
+            whole sequence does (what `flatport dense --scheduler` runs per task).
         progress: None or a callable receiving one line of text per pair.
     Yields: a `DenseStereo` per pair; its info holds "frame" (k), "keyframe" (bool) and, with out_dir, "files".
     ValueError when one sequence ends before the other (after the pairs both had).
@@ -199,6 +204,9 @@ def dense_sequence(
         raise ValueError(
             f"keyframe_every must be >= 1 (1: a full search on every pair), got {keyframe_every}"
         )
+    first_frame = int(first_frame)
+    if first_frame < 0:
+        raise ValueError(f"first_frame must be >= 0 (the number of the first pair), got {first_frame}")
     if out_dir is not None:
         if not Path(out_dir).is_dir():
             raise ValueError(f"out_dir {out_dir}: not a folder (create it first)")
@@ -214,14 +222,16 @@ def dense_sequence(
     say = progress or (lambda msg: None)
     lefts, rights = _frames(left_frames, "left_frames"), _frames(right_frames, "right_frames")
     prev, key_valid = None, None
-    k = 0
+    k = first_frame
     while True:
         a, b = next(lefts, None), next(rights, None)
         if a is None and b is None:
             return
         if a is None or b is None:
             short = "left_frames" if a is None else "right_frames"
-            raise ValueError(f"{short} ended after {k} frames but the other sequence goes on; pass pairs")
+            raise ValueError(
+                f"{short} ended after {k - first_frame} frames but the other sequence goes on; pass pairs"
+            )
         warm = prev is not None and k % keyframe_every != 0
         res = dense_stereo(
             rig, a, b, depth_range, options, initial_depth=_grown(prev) if warm else None, **overrides

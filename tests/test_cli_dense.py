@@ -148,13 +148,29 @@ def videos(tmp_path_factory):
     return d, pairs
 
 
-def test_dense_videos_stream_every_pair(videos, capsys):
-    d, pairs = videos
+def _video_args(d, out):
     args = ["--rig", str(d / "rig.json"), "--left", str(d / "L.avi"), "--right", str(d / "R.avi")]
-    args += ["--out", str(d / "out"), "--depth-range", "0.5", "4", "--coarse", "sgbm"]
-    assert main(["dense", *args, "--format", "ply", "png16", "preview"]) == 0
-    cap = capsys.readouterr()
-    assert "3 pairs" in cap.out and "pairs/s" in cap.err and "3/3" in cap.err
+    args += ["--out", str(d / out), "--depth-range", "0.5", "4", "--coarse", "sgbm", "--keyframe-every", "2"]
+    return args + ["--format", "ply", "png16", "preview"]
+
+
+@pytest.fixture(scope="module")
+def video_out(videos):
+    """The 3 pairs through `flatport dense` in this process (keyframes 0 and 2, pair 1 warm-started)."""
+    d, _ = videos
+    import contextlib
+    import io
+
+    err = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()) as out, contextlib.redirect_stderr(err):
+        assert main(["dense", *_video_args(d, "out")]) == 0
+    return d / "out", out.getvalue(), err.getvalue()
+
+
+def test_dense_videos_stream_every_pair(videos, video_out):
+    d, pairs = videos
+    _, out, err = video_out
+    assert "3 pairs" in out and "pairs/s" in err and "3/3" in err
     files = sorted(p.name for p in (d / "out").iterdir())
     assert files == sorted(
         ["depth_scale.json"] + [f"{kind}_{k:06d}.{ext}" for k in range(3) for kind, ext in
@@ -181,3 +197,37 @@ def test_dense_videos_of_unequal_length_write_nothing(videos, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "3 frames but --right 2" in err[0]
     assert not (d / "bad").exists() and not [p for p in d.iterdir() if p.name.startswith(".bad")]
+
+
+def test_dense_videos_on_a_scheduler_match_the_single_process_files(videos, video_out, capsys, monkeypatch):
+    """--scheduler: runs of --keyframe-every pairs as Dask tasks (here on an in-process LocalCluster, so the
+    fault below reaches its worker): every file is byte for byte the single-process run's, also after the
+    first run's task fails once after writing pair 1 (Dask retries it) and with a dead attempt's temporary
+    file left in the folder."""
+    distributed = pytest.importorskip("distributed")
+    from flatport.reconstruct import _dense_sequence
+
+    d, _ = videos
+    ref, _, _ = video_out
+    write = _dense_sequence.write_pair_files
+    failed = []
+
+    def dies_once(out_dir, k, *a, **kw):
+        paths = write(out_dir, k, *a, **kw)
+        if k == 1 and not failed:
+            failed.append(k)
+            (paths[0].parent / f".{paths[0].name}.4194303-00ab.tmp.ply").write_bytes(b"half a cloud")
+            raise RuntimeError("the worker died")
+        return paths
+
+    monkeypatch.setattr(_dense_sequence, "write_pair_files", dies_once)
+    with distributed.LocalCluster(
+        processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None
+    ) as c:
+        assert main(["dense", *_video_args(d, "out_dask"), "--scheduler", c.scheduler_address]) == 0
+    cap = capsys.readouterr()
+    assert failed == [1] and "3 pairs" in cap.out and "3/3" in cap.err
+    names = sorted(p.name for p in ref.iterdir())
+    assert sorted(p.name for p in (d / "out_dask").iterdir()) == names and len(names) == 10
+    for name in names:
+        assert (d / "out_dask" / name).read_bytes() == (ref / name).read_bytes(), name
