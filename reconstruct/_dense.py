@@ -47,13 +47,15 @@ from ._epipolar import _check_depth_range, _rig_parts
 
 MAX_SWEEP = 128  # hypotheses of the coarsest sweep at most (about one per right pixel)
 # Half-range of the last pass [px] by default: after the sweep's level-1 search, and from a previous frame's
-# depth (dense_sequence: the scene moves between frames), +-1.5 px. After SGBM at level 1 (its matches put
-# on the exact rays), the last pass moved 0.06 % of the valid pixels of the dense_fast bench's 45 deg plane
-# (1280 x 960) by more than 0.875 px (0.0034 % by more than 1.25 px), so +-1 px (9 hypotheses instead of 13,
-# 30 % less time) kept 96.72 % valid against 96.78 %; but at 160 x 120 (SGBM on 80 x 60) it kept 84.8 %
-# against 86.8 % (test_dense), so the default stays +-1.5 px there too.
+# depth (dense_sequence: the scene moves between frames), +-1.5 px. After SGBM at level 1 (its matches put on
+# the exact rays) +-1 px, 9 hypotheses instead of 13 (30 % less time), widened to +-1.5 px where more than
+# _dense_levels.WIDEN_SHARE of its confident matches fall at its ends. On the dense_fast bench (1280 x 960)
+# +-1 px put 0.07 / 0.68 / 0.33 % of them there (plane / terrain / fish: no widening) and kept 96.72 / 94.18 /
+# 92.32 % of the pixels valid against 96.78 / 94.68 / 92.58 % with +-1.5 px, the median error unchanged
+# (0.0383 / 0.0319 / 0.0256 %); at 160 x 120 (SGBM on 80 x 60, test_dense) more reach the ends, and the widened
+# pass keeps the +-1.5 px result.
 FINAL_PX = 1.5
-FINAL_PX_SGBM = 1.5
+FINAL_PX_SGBM = 1.0
 
 
 class DenseStereo(NamedTuple):
@@ -77,7 +79,7 @@ class DenseOptions(NamedTuple):
     uniqueness: margin of the coarse winner over any hypothesis beyond its neighbours. lr_check_px: left-right
     tolerance of the coarse sweep [coarse px] (None: no check). subsample: steps per pixel of the last pass,
     which searches +-final_px [px] about the upsampled estimate (None: FINAL_PX_SGBM after the "sgbm" coarse
-    search, FINAL_PX otherwise). p1, p2: SGM penalties (cost units: 1 - ZNCC).
+    search, widened to FINAL_PX where its matches reach its ends; FINAL_PX otherwise). p1, p2: SGM penalties (cost units: 1 - ZNCC).
     interpolation: how the last pass samples the right image between its pixels, "cubic" (B-spline of the
     prefiltered image) or "bilinear" (the other levels always bilinear). Bilinear sampling biases the match
     along the curve, by up to 2.5e-4 px (1.7 ppm of depth) on clean renders of a 45 deg plane at 2 m
@@ -210,9 +212,11 @@ def dense_stereo(
     z0, z1 = check_depth_range_side(left, (w, h), depth_range)
     opt = _checked(opt)
     levels = opt.levels
+    widen = None
     if opt.final_px is None:
         sgbm = opt.coarse == "sgbm" and initial_depth is None
         opt = opt._replace(final_px=FINAL_PX_SGBM if sgbm else FINAL_PX)
+        widen = FINAL_PX if sgbm else None
     if initial_depth is not None:
         return _from_depth(parts, img_l, img_r, (z0, z1), opt, initial_depth, say, t_start)
     span = sweep_span(parts, (w, h), 1.0 / z1, 1.0 / z0)
@@ -231,7 +235,7 @@ def dense_stereo(
     else:
         inv, ok, info["coarse_hypotheses"] = coarse_sweep(views, pyramids, (w, h), (z0, z1), span, opt, say)
         info["seconds"][f"level {levels} sweep"] = time.perf_counter() - t_start
-    return _finish(views[0], pyramids, inv, ok, (z0, z1), opt, say, info, t_start)
+    return _finish(views[0], pyramids, inv, ok, (z0, z1), opt, say, info, t_start, widen)
 
 
 def _from_depth(parts, img_l, img_r, depth_range, opt, initial_depth, say, t_start):
@@ -253,10 +257,10 @@ def _from_depth(parts, img_l, img_r, depth_range, opt, initial_depth, say, t_sta
     )
 
 
-def _finish(view, pyramids, inv, ok, depth_range, opt, say, info, t_start):
-    """The exact passes below the coarse search and the result."""
+def _finish(view, pyramids, inv, ok, depth_range, opt, say, info, t_start, widen=None):
+    """The exact passes below the coarse search and the result (widen: `_dense_levels.refine`'s)."""
     z0, z1 = depth_range
-    inv, cost, ok, (o, d, _) = refine(view, pyramids, inv, ok, opt, say, info["seconds"])
+    inv, cost, ok, (o, d, _) = refine(view, pyramids, inv, ok, opt, say, info["seconds"], widen)
     conf = np.clip(1.0 - cost, 0.0, 1.0)
     ok &= (conf >= opt.min_confidence) & (inv >= 1.0 / z1) & (inv <= 1.0 / z0)
     depth = np.where(ok, 1.0 / np.where(ok, inv, 1.0), np.nan)

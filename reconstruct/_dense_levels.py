@@ -285,10 +285,21 @@ def coarse_sweep(views, pyramids, image_size, depth_range, span, opt, say):
     return inv, ok, n_hyp
 
 
-def refine(view, pyramids, inv, ok, opt, say, seconds):
+WIDEN_SHARE = 0.01  # share of the confident last-pass matches at an end of its range that widens it
+
+
+def _last_offsets(final_px, subsample):
+    s = subsample
+    return np.arange(-round(final_px * s), round(final_px * s) + 1, dtype=np.float64) / s
+
+
+def refine(view, pyramids, inv, ok, opt, say, seconds, widen_px=None):
     """Local searches from the level below the sweep down to full resolution (at the sweep's own level only
-    when it is the full one), the last with sub-pixel steps. Returns (inverse depth, ZNCC cost, valid, rays)
-    at full resolution."""
+    when it is the full one), the last with sub-pixel steps over +-opt.final_px. widen_px: None, or a wider
+    half-range [px] the last pass is run again over when more than WIDEN_SHARE of its confident matches
+    (ZNCC >= opt.min_confidence) have their best at an end of the range (the match lies beyond it: the coarse
+    estimate was not as close as the range assumed). Returns (inverse depth, ZNCC cost, valid, rays) at full
+    resolution."""
     pyr_l, pyr_r = pyramids
     top = len(pyr_l) - 1
     rays = None
@@ -314,14 +325,22 @@ def refine(view, pyramids, inv, ok, opt, say, seconds):
         if lev > 0:
             offsets = np.arange(-SEARCH_PX, SEARCH_PX + 1, dtype=np.float64)
         else:  # the last pass: sub-pixel steps
-            s = opt.subsample
-            offsets = np.arange(-round(opt.final_px * s), round(opt.final_px * s) + 1, dtype=np.float64) / s
+            offsets = _last_offsets(opt.final_px, opt.subsample)
         cubic = lev == 0 and opt.interpolation == "cubic"
         if cubic:  # the last pass samples the right image by cubic B-spline (DenseOptions.interpolation)
             imgs = (imgs[0], imgs[1], spline_coefficients(pyr_r[0]))
-        inv, cost, interior = _local(
-            view, rays[:2], imgs, scale, centre, step, offsets, opt.window, ok if lev == 0 else None, cubic
-        )
+        args = (view, rays[:2], imgs, scale, centre, step)
+        use = ok if lev == 0 else None
+        inv_c, cost, interior = _local(*args, offsets, opt.window, use, cubic)
+        if lev == 0 and widen_px is not None and widen_px > opt.final_px:
+            sure = ok & (cost <= 1.0 - opt.min_confidence)
+            if sure.any() and np.mean(~interior[sure]) > WIDEN_SHARE:
+                say(
+                    f"dense: {np.mean(~interior[sure]):.1%} of the last pass's matches at its ends: +-{widen_px} px"
+                )
+                offsets = _last_offsets(widen_px, opt.subsample)
+                inv_c, cost, interior = _local(*args, offsets, opt.window, use, cubic)
+        inv = inv_c
         if lev == 0:
             ok &= interior  # a best at the end of the last range: the match lies beyond it
         say(f"dense: level {lev} ({shape[1]}x{shape[0]}), local search of {len(offsets)} depths")
