@@ -284,7 +284,7 @@ def _sections(args):
             'Dense depth at the speed of the pinhole practice (dense_stereo coarse="sgbm")',
             "benchmarks/dense_fast.py's docstring defines the rows. Targets (issue 26): later pairs <= the "
             "practice's StereoSGBM, a new process's first pair <= 2x, median <= 0.05 % at 1-3 m, no bias beyond "
-            "one standard error, valid share >= SGBM's in air.",
+            "one standard error, valid share >= SGBM's in air; a 4K pair within 4 GB and <= 10x 1280x960's time.",
         ),
         (
             "benchmarks.measure_bench",

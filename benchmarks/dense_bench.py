@@ -18,7 +18,7 @@ practice, on rendered textured scenes with exact depth.
     rectified disparity by the pinhole (z = f B / d, rotated back by R1^T).
   sgbm_exact: that disparity's pixel pairs mapped back to the raw images (the rectification maps) and
     triangulated with flatport's exact refined triangulation.
-  flatport: reconstruct.dense_stereo (depth_range 0.5-4 m, defaults otherwise).
+  flatport: reconstruct.dense_stereo (depth_range 0.5-4 m, coarse="sweep": the plane sweep, defaults otherwise).
   Per depth band of the truth: median and 90th percentile of |z - z_true| / z_true, the bias (mean signed
   relative error) and its standard error (from the means of 32 x 32 pixel blocks, as neighbouring pixels
   share windows), the share of the band's pixels with a valid depth. Time per pair: wall clock in this
@@ -257,7 +257,7 @@ def dense_rows(rig, pairs, pin):
         z_exact = np.where(np.asarray(tri.valid), np.asarray(tri.points)[:, 2], np.nan)
         rows += _rows_for(name, "sgbm_exact", z_exact / z_true - 1, z_true, ul, vl, gt)
         t2, c2 = time.perf_counter(), time.process_time()
-        res = reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTH_RANGE)
+        res = reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTH_RANGE, coarse="sweep")
         t_fp, c_fp = time.perf_counter() - t2, time.process_time() - c2
         vv, uu = np.mgrid[0 : gt.shape[0], 0 : gt.shape[1]]
         rel = (res.depth / gt - 1).ravel()
@@ -326,5 +326,5 @@ def run_dense_bench(out_dir=None, quick=False) -> dict:
     out["matching"] = matching_rows(rig, [p for p in pairs if "haze" not in p[0]][: 3 if not quick else 2])
     pin = PinholeSGBM(pinhole_rig(rig), rig.image_size)
     out["dense"], out["dense_speed"] = dense_rows(rig, pairs, pin)
-    out["dense_bias_over_seeds"] = bias_seed_rows(rig, 3 if quick else 12)
+    out["dense_bias_over_seeds"] = bias_seed_rows(rig, 3 if quick else 12, coarse="sweep")
     return out

@@ -21,6 +21,12 @@ against OpenCV's StereoSGBM on the same 1280 x 960 pairs.
   rig's exact pinholes: the valid share flatport's should reach (issue 26: SGBM reaches 80 % in air).
 - dense_fast_bias_over_seeds: dense_bench.bias_seed_rows with coarse="sgbm": the bias on the target plane over
   12 registered seeds (3 with --quick), its standard error from the spread across seeds.
+- dense_fast_4k (not with --quick): `four_k_rows`: the 45 deg plane rendered at 1280 x 960 and 3840 x 2160
+  (supersample 1), both through dense_stereo(coarse="sgbm") twice in one child process: first and later
+  call (wall and CPU), their ratio to 1280 x 960 (issue 26: <= 10), the child's peak resident memory after
+  each size (VmHWM; issue 26: <= 4 GB) and before the first dense call (imports and the loaded images).
+- *_cpu_s: CPU seconds of this process (all its threads) over the same calls; the wall times wait for the 2
+  shared cores, the CPU seconds do not (the load average beside them says how busy the machine was).
 """
 
 import json
@@ -119,16 +125,105 @@ def _child_main(npz_path, cache_dir):
         left, right = data["left"], data["right"]
 
     out = dict(setup_s=time.perf_counter() - t0)
-    t1 = time.perf_counter()
-    _practice(pin, Pair)
-    out["practice_first_s"] = time.perf_counter() - t1
-    t1 = time.perf_counter()
-    _ours(rig, Pair)
-    out["flatport_first_s"] = time.perf_counter() - t1
-    t1 = time.perf_counter()
-    _ours(rig, Pair)
-    out["flatport_second_s"] = time.perf_counter() - t1
+    for key, call in (("practice_first", lambda: _practice(pin, Pair)), ("flatport_first", lambda: _ours(rig, Pair)),
+                      ("flatport_second", lambda: _ours(rig, Pair))):  # fmt: skip
+        c1, t1 = time.process_time(), time.perf_counter()
+        call()
+        out[f"{key}_s"], out[f"{key}_cpu_s"] = time.perf_counter() - t1, time.process_time() - c1
     print(json.dumps(out), flush=True)
+
+
+def rig_4k():
+    """The typical rig's cameras at 3x (3840 x 2880), their rows cropped to 3840 x 2160 (16:9 about the
+    centre: the principal points move up 360 rows)."""
+    from flatport.data_synth import StereoRig
+
+    big = scaled_rig(stereo_rig(0.2), 3.0)
+
+    def crop(cam):
+        K = np.asarray(cam.K, np.float64).copy()
+        K[1, 2] -= 360.0
+        return flatport.RefractiveCamera(K, cam.dist, cam.port)
+
+    return StereoRig(crop(big.left), crop(big.right), np.asarray(big.R), np.asarray(big.t), (3840, 2160))
+
+
+def _peak_rss_mb():
+    """This process's peak resident memory [MiB]: VmHWM of /proc/self/status (the peak of this program's own
+    memory; getrusage's ru_maxrss would carry the parent's size at the fork over the exec)."""
+    import resource
+
+    try:
+        with open("/proc/self/status") as f:
+            return next(int(x.split()[1]) for x in f if x.startswith("VmHWM:")) / 1024
+    except (OSError, StopIteration):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _child_4k(npz_path, cache_dir):
+    """In a fresh process: dense_stereo(coarse="sgbm") twice on the saved 1280 x 960 pair, then twice on the
+    4K one (the second calls are the later pairs' times), the process's peak RSS read after each size; one JSON
+    line. The images are rendered by the parent: the peak is the dense calls' process (imports, images and
+    compiled programs included), not the render's (`_peak_rss_mb`)."""
+    flatport.enable_compilation_cache(cache_dir)
+    data = np.load(npz_path)
+    out = dict(rss_before_mb=_peak_rss_mb())
+    for label, rig in (("1280x960", stereo_rig(0.2)), ("3840x2160", rig_4k())):
+        left, right = data[f"left_{label}"], data[f"right_{label}"]
+        for k in range(2):
+            c0, t0 = time.process_time(), time.perf_counter()
+            res = reconstruct.dense_stereo(rig, left, right, DEPTH_RANGE, coarse="sgbm")
+            out[f"{label}_call{k + 1}_s"] = time.perf_counter() - t0
+            out[f"{label}_call{k + 1}_cpu_s"] = time.process_time() - c0
+        gt = data[f"depth_{label}"]
+        band = res.valid & (gt >= 1.0) & (gt < 3.0)
+        out[f"{label}_median_pct_1_3m"] = 100 * float(np.median(np.abs(res.depth[band] / gt[band] - 1)))
+        out[f"{label}_valid"] = float(res.valid.mean())
+        out[f"{label}_peak_rss_mb"] = _peak_rss_mb()
+        del res
+    print(json.dumps(out), flush=True)
+
+
+def four_k_rows():
+    """dense_fast_4k: a 3840 x 2160 pair (the 45 deg plane, supersample 1) against 1280 x 960 in one child
+    process (`_child_4k`); targets (issue 26 point 5): peak RSS <= 4 GB, later-pair time <= 10x 1280 x 960's."""
+    scene = textured_plane(2.0, 45.0, seed=2)
+    optics = dict(OPTICS, supersample=1)
+    with tempfile.TemporaryDirectory() as tmp:
+        arrays = {}
+        for label, rig in (("1280x960", stereo_rig(0.2)), ("3840x2160", rig_4k())):
+            pair = render_stereo_pair(rig, scene, seed=0, **optics)
+            arrays.update({f"left_{label}": pair.left, f"right_{label}": pair.right})
+            arrays[f"depth_{label}"] = pair.depth_left
+            del pair
+        npz = os.path.join(tmp, "pairs.npz")
+        np.savez(npz, **arrays)
+        del arrays
+        code = (
+            f"from benchmarks.dense_fast import _child_4k; _child_4k({npz!r}, {os.path.join(tmp, 'cache')!r})"
+        )
+        load0 = os.getloadavg()[0]
+        c = run_child(code)
+    if "status" in c:
+        return [dict(image="3840x2160", status=c["status"])]
+    rows = []
+    for label in ("1280x960", "3840x2160"):
+        rows.append(
+            dict(
+                image=label,
+                first_call_s=c[f"{label}_call1_s"],
+                later_call_s=c[f"{label}_call2_s"],
+                later_call_cpu_s=c[f"{label}_call2_cpu_s"],
+                time_over_1280=c[f"{label}_call2_s"] / c["1280x960_call2_s"],
+                cpu_over_1280=c[f"{label}_call2_cpu_s"] / c["1280x960_call2_cpu_s"],
+                peak_rss_mb=c[f"{label}_peak_rss_mb"],
+                rss_before_dense_mb=c["rss_before_mb"],
+                median_pct_1_3m=c[f"{label}_median_pct_1_3m"],
+                valid_share=c[f"{label}_valid"],
+                load_average=f"{load0:.1f}-{os.getloadavg()[0]:.1f}",
+            )
+        )
+    return rows
 
 
 def _run_child(npz_path, cache_dir):
@@ -158,19 +253,23 @@ def run_dense_fast(out_dir=None, quick=False) -> dict:
 
     # later pairs, interleaved
     times = {"practice": [], "flatport": []}
+    cpu = {"practice": [], "flatport": []}
     results = {}
     load = []
     for _ in range(ROUNDS - (1 if quick else 0)):
         for name, pair in pairs:
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             disp, _ = _practice(pin, pair)
             times["practice"].append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
+            cpu["practice"].append(time.process_time() - c0)
+            c0, t0 = time.process_time(), time.perf_counter()
             res = _ours(rig, pair)
             times["flatport"].append(time.perf_counter() - t0)
+            cpu["flatport"].append(time.process_time() - c0)
             results[name] = (disp, res)
             load.append(os.getloadavg()[0])
     later = {k: float(np.median(v[1:])) for k, v in times.items()}
+    later_cpu = {k: float(np.median(v[1:])) for k, v in cpu.items()}
     speed = []
     for m in ("practice", "flatport"):
         row = dict(
@@ -179,6 +278,8 @@ def run_dense_fast(out_dir=None, quick=False) -> dict:
             first_call_s=times[m][0],
             median_later_s=later[m],
             ratio_to_practice=later[m] / later["practice"],
+            median_later_cpu_s=later_cpu[m],
+            cpu_ratio_to_practice=later_cpu[m] / later_cpu["practice"],
             calls=len(times[m]),
             load_average=f"{min(load):.1f}-{max(load):.1f}",
         )
@@ -187,22 +288,27 @@ def run_dense_fast(out_dir=None, quick=False) -> dict:
             row[f"{label}_s"] = child.get(key, child.get("status"))
         fp = row["first_pair_new_process_s"]
         row["first_over_practice_later"] = fp / later["practice"] if isinstance(fp, float) else None
+        fc = children[1].get(f"{m}_first_cpu_s")
+        row["first_pair_new_process_cpu_s"] = fc
+        row["first_cpu_over_practice_later_cpu"] = fc / later_cpu["practice"] if fc is not None else None
         speed.append(row)
 
     # a sequence: the plane moving 5 mm a pair, dense_sequence's warm-started pairs against the practice
     frames = [render_stereo_pair(rig, textured_plane(2.0 + 0.005 * k, 45.0, seed=2), seed=50 + k, **OPTICS)
               for k in range(SEQUENCE_PAIRS)]  # fmt: skip
-    seq_times, prac_times, seq_stats = [], [], []
+    seq_times, prac_times, seq_stats, seq_cpu, prac_cpu = [], [], [], [], []
     gen = reconstruct.dense_sequence(
         rig, (f.left for f in frames), (f.right for f in frames), DEPTH_RANGE, coarse="sgbm"
     )
     for f in frames:
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         _practice(pin, f)
         prac_times.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
+        prac_cpu.append(time.process_time() - c0)
+        c0, t0 = time.process_time(), time.perf_counter()
         res = next(gen)
         seq_times.append(time.perf_counter() - t0)
+        seq_cpu.append(time.process_time() - c0)
         if not res.info["keyframe"]:
             seq_stats.append(_ours_stats(res, f))
     warm = seq_times[1:]
@@ -213,6 +319,8 @@ def run_dense_fast(out_dir=None, quick=False) -> dict:
             first_call_s=seq_times[0],
             median_later_s=float(np.median(warm)),
             ratio_to_practice=float(np.median(warm) / np.median(prac_times)),
+            median_later_cpu_s=float(np.median(seq_cpu[1:])),
+            cpu_ratio_to_practice=float(np.median(seq_cpu[1:]) / np.median(prac_cpu)),
             calls=len(warm),
             load_average=f"{os.getloadavg()[0]:.1f}",
         )
@@ -249,4 +357,7 @@ def run_dense_fast(out_dir=None, quick=False) -> dict:
     med, share = _practice_stats(pin_air, pair, pin_air.disparity(pair.left, pair.right))
     accuracy.append(dict(scene=name, method="sgbm in air", median_pct_1_3m=100 * med, valid_share=share))
     bias = bias_seed_rows(rig, 3 if quick else 12, coarse="sgbm")
-    return {"dense_fast_speed": speed, "dense_fast_accuracy": accuracy, "dense_fast_bias_over_seeds": bias}
+    out = {"dense_fast_speed": speed, "dense_fast_accuracy": accuracy, "dense_fast_bias_over_seeds": bias}
+    if not quick:
+        out["dense_fast_4k"] = four_k_rows()
+    return out

@@ -1,4 +1,8 @@
-"""Dense stereo through flat ports: a coarse-to-fine plane sweep in the exact refractive geometry.
+"""Dense stereo through flat ports: an exact last pass along each left pixel's true epipolar curve, started
+from a coarse search: by default (DenseOptions.coarse="sgbm", `_dense_coarse`) OpenCV's StereoSGBM on an
+approximate pinhole-in-water rectification at pyramid level 1, its matches put on the exact rays and
+left-right checked in the exact geometry; with coarse="sweep" the coarse-to-fine plane sweep below. The
+depth is the last pass's either way (below: the sweep's design, then the last pass, which both routes share).
 
 No rectification: rectifying assumes pinholes, and behind flat ports the match of a left pixel lies on a curve
 (`epipolar_curve`). Every hypothesis is instead a depth on the left pixel's exact water ray, seen where the
@@ -84,10 +88,11 @@ class DenseOptions(NamedTuple):
     prefiltered image) or "bilinear" (the other levels always bilinear). Bilinear sampling biases the match
     along the curve, by up to 2.5e-4 px (1.7 ppm of depth) on clean renders of a 45 deg plane at 2 m
     (benchmark section dense_last_pass); the cubic spline reduces it (same section) at ~1 s more per pair.
-    coarse: the coarse search the exact passes start from, "sweep" (the exact plane sweep above, with SGM) or
-    "sgbm" (OpenCV's StereoSGBM on an approximate pinhole-in-water rectification, its matches put on the
-    exact rays: `_dense_coarse`; lr_check_px is then the tolerance of the left-right check between the two
-    cameras' SGBM matches, in the exact geometry). Either way the depth is the exact last pass's.
+    coarse: the coarse search the exact passes start from, "sgbm" (the default: OpenCV's StereoSGBM on an
+    approximate pinhole-in-water rectification, its matches put on the exact rays: `_dense_coarse`;
+    lr_check_px is then the tolerance of the left-right check between the two cameras' SGBM matches, in the
+    exact geometry) or "sweep" (the exact plane sweep above, with SGM: no rectification at all, 3-4x slower
+    on the dense_fast bench). Either way the depth is the exact last pass's.
     """
 
     window: int = 9
@@ -100,7 +105,7 @@ class DenseOptions(NamedTuple):
     p1: float = 0.1
     p2: float = 0.8
     interpolation: str = "cubic"
-    coarse: str = "sweep"
+    coarse: str = "sgbm"
 
 
 # ------------------------------------------------------------------ input checks
@@ -264,8 +269,8 @@ def _finish(view, pyramids, inv, ok, depth_range, opt, say, info, t_start, widen
     conf = np.clip(1.0 - cost, 0.0, 1.0)
     ok &= (conf >= opt.min_confidence) & (inv >= 1.0 / z1) & (inv <= 1.0 / z0)
     depth = np.where(ok, 1.0 / np.where(ok, inv, 1.0), np.nan)
-    lam = (depth - o[..., 2]) / d[..., 2]
-    points = (o + lam[..., None] * d)[ok]
+    o, d = o[ok], d[ok]  # (the valid pixels only: at 4K a full (H, W, 3) temporary is 200 MB)
+    points = o + ((depth[ok] - o[:, 2]) / d[:, 2])[:, None] * d
     info["seconds"]["total"] = time.perf_counter() - t_start
     say(f"dense: {ok.mean():.0%} of pixels valid, {info['seconds']['total']:.1f} s")
     return DenseStereo(depth, np.where(ok, conf, 0.0), points, ok, info)

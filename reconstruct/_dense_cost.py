@@ -253,10 +253,9 @@ def _last_pass(P, half, scale, offsets, left_img, right_img, right_coef, use, wi
     interior (the best is not an end of `offsets`), inside (H, W): use
     less the pixels that lent no samples)."""
     rh, rw = right_img.shape
-    use = use & jnp.all(jnp.isfinite(P), axis=(0, -1))
-    P = jnp.where(use[None, ..., None], (P + 0.5) / scale - 0.5, 0.0)
-    a, p0, b = P[0], P[1], P[2]
-    lin, quad = (b - a) / (2.0 * half), (b - 2.0 * p0 + a) / (2.0 * half * half)
+    a, p0, b = P[0], P[1], P[2]  # (a NaN position fails every test of `inside` below)
+    lin, quad = (b - a) / (2.0 * half * scale), (b - 2.0 * p0 + a) / (2.0 * half * half * scale)
+    p0 = (p0 + 0.5) / scale - 0.5
     pos = lambda s: p0 + s[..., None] * lin + (s * s)[..., None] * quad
     inside = use
     for s in (offsets[0], offsets[-1], 0.0):  # along the short curve the positions are monotone: its ends

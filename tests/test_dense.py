@@ -40,7 +40,7 @@ def pair(rig):
 
 @pytest.fixture(scope="module")
 def result(rig, pair):
-    return reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS)
+    return reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, coarse="sweep")
 
 
 def test_depth_against_the_truth(result, pair):
@@ -54,7 +54,7 @@ def test_depth_against_the_truth(result, pair):
 
 @pytest.fixture(scope="module")
 def result_sgbm(rig, pair):
-    return reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS, coarse="sgbm")
+    return reconstruct.dense_stereo(rig, pair.left, pair.right, DEPTHS)  # the default route
 
 
 def test_sgbm_route_against_the_truth(rig, result_sgbm, pair):
@@ -123,7 +123,7 @@ def test_colour_and_float_images_give_the_same_depth(rig, pair, result, result_s
     # coarse="sgbm" hands OpenCV 8-bit images: a uint8 colour image must keep its 0..255 scale
     res = reconstruct.dense_stereo(rig, colour, np.repeat(pair.right[..., None], 3, 2), DEPTHS, coarse="sgbm")
     np.testing.assert_array_equal(res.valid, result_sgbm.valid)
-    res = reconstruct.dense_stereo(rig, colour, pair.right.astype(np.float64) / 255.0, DEPTHS)
+    res = reconstruct.dense_stereo(rig, colour, pair.right.astype(np.float64) / 255.0, DEPTHS, coarse="sweep")
     np.testing.assert_array_equal(res.valid, result.valid)
     np.testing.assert_allclose(res.depth[res.valid], result.depth[result.valid], rtol=1e-6)
 
