@@ -1,4 +1,8 @@
-"""Dense stereo through flat ports: a coarse-to-fine plane sweep in the exact refractive geometry.
+"""Dense stereo through flat ports: an exact last pass along each left pixel's true epipolar curve, started
+from a coarse search: by default (DenseOptions.coarse="sgbm", `_dense_coarse`) OpenCV's StereoSGBM on an
+approximate pinhole-in-water rectification at pyramid level 1, its matches put on the exact rays and
+left-right checked in the exact geometry; with coarse="sweep" the coarse-to-fine plane sweep below. The
+depth is the last pass's either way (below: the sweep's design, then the last pass, which both routes share).
 
 No rectification: rectifying assumes pinholes, and behind flat ports the match of a left pixel lies on a curve
 (`epipolar_curve`). Every hypothesis is instead a depth on the left pixel's exact water ray, seen where the
@@ -46,6 +50,16 @@ from ._dense_levels import View, coarse_sweep, pyramid, refine, sweep_span
 from ._epipolar import _check_depth_range, _rig_parts
 
 MAX_SWEEP = 128  # hypotheses of the coarsest sweep at most (about one per right pixel)
+# Half-range of the last pass [px] by default: after the sweep's level-1 search, and from a previous frame's
+# depth (dense_sequence: the scene moves between frames), +-1.5 px. After SGBM at level 1 (its matches put on
+# the exact rays) +-1 px, 9 hypotheses instead of 13 (30 % less time), widened to +-1.5 px where more than
+# _dense_levels.WIDEN_SHARE of its confident matches fall at its ends. On the dense_fast bench (1280 x 960)
+# +-1 px put 0.07 / 0.68 / 0.33 % of them there (plane / terrain / fish: no widening) and kept 96.72 / 94.18 /
+# 92.32 % of the pixels valid against 96.78 / 94.68 / 92.58 % with +-1.5 px, the median error unchanged
+# (0.0383 / 0.0319 / 0.0256 %); at 160 x 120 (SGBM on 80 x 60, test_dense) more reach the ends, and the widened
+# pass keeps the +-1.5 px result.
+FINAL_PX = 1.5
+FINAL_PX_SGBM = 1.0
 
 
 class DenseStereo(NamedTuple):
@@ -68,15 +82,17 @@ class DenseOptions(NamedTuple):
     fish scene most gross errors, at depth edges, score below it, correct matches of clean renders above 0.95).
     uniqueness: margin of the coarse winner over any hypothesis beyond its neighbours. lr_check_px: left-right
     tolerance of the coarse sweep [coarse px] (None: no check). subsample: steps per pixel of the last pass,
-    which searches +-final_px [px] about the upsampled estimate. p1, p2: SGM penalties (cost units: 1 - ZNCC).
+    which searches +-final_px [px] about the upsampled estimate (None: FINAL_PX_SGBM after the "sgbm" coarse
+    search, widened to FINAL_PX where its matches reach its ends; FINAL_PX otherwise). p1, p2: SGM penalties (cost units: 1 - ZNCC).
     interpolation: how the last pass samples the right image between its pixels, "cubic" (B-spline of the
     prefiltered image) or "bilinear" (the other levels always bilinear). Bilinear sampling biases the match
     along the curve, by up to 2.5e-4 px (1.7 ppm of depth) on clean renders of a 45 deg plane at 2 m
     (benchmark section dense_last_pass); the cubic spline reduces it (same section) at ~1 s more per pair.
-    coarse: the coarse search the exact passes start from, "sweep" (the exact plane sweep above, with SGM) or
-    "sgbm" (OpenCV's StereoSGBM on an approximate pinhole-in-water rectification, its matches put on the
-    exact rays: `_dense_coarse`; lr_check_px is then the tolerance of the left-right check between the two
-    cameras' SGBM matches, in the exact geometry). Either way the depth is the exact last pass's.
+    coarse: the coarse search the exact passes start from, "sgbm" (the default: OpenCV's StereoSGBM on an
+    approximate pinhole-in-water rectification, its matches put on the exact rays: `_dense_coarse`;
+    lr_check_px is then the tolerance of the left-right check between the two cameras' SGBM matches, in the
+    exact geometry) or "sweep" (the exact plane sweep above, with SGM: no rectification at all, 3-4x slower
+    on the dense_fast bench). Either way the depth is the exact last pass's.
     """
 
     window: int = 9
@@ -85,11 +101,11 @@ class DenseOptions(NamedTuple):
     uniqueness: float = 0.02
     lr_check_px: float | None = 1.0
     subsample: int = 4
-    final_px: float = 1.5
+    final_px: float | None = None
     p1: float = 0.1
     p2: float = 0.8
     interpolation: str = "cubic"
-    coarse: str = "sweep"
+    coarse: str = "sgbm"
 
 
 # ------------------------------------------------------------------ input checks
@@ -201,6 +217,11 @@ def dense_stereo(
     z0, z1 = check_depth_range_side(left, (w, h), depth_range)
     opt = _checked(opt)
     levels = opt.levels
+    widen = None
+    if opt.final_px is None:
+        sgbm = opt.coarse == "sgbm" and initial_depth is None
+        opt = opt._replace(final_px=FINAL_PX_SGBM if sgbm else FINAL_PX)
+        widen = FINAL_PX if sgbm else None
     if initial_depth is not None:
         return _from_depth(parts, img_l, img_r, (z0, z1), opt, initial_depth, say, t_start)
     span = sweep_span(parts, (w, h), 1.0 / z1, 1.0 / z0)
@@ -219,7 +240,7 @@ def dense_stereo(
     else:
         inv, ok, info["coarse_hypotheses"] = coarse_sweep(views, pyramids, (w, h), (z0, z1), span, opt, say)
         info["seconds"][f"level {levels} sweep"] = time.perf_counter() - t_start
-    return _finish(views[0], pyramids, inv, ok, (z0, z1), opt, say, info, t_start)
+    return _finish(views[0], pyramids, inv, ok, (z0, z1), opt, say, info, t_start, widen)
 
 
 def _from_depth(parts, img_l, img_r, depth_range, opt, initial_depth, say, t_start):
@@ -241,15 +262,15 @@ def _from_depth(parts, img_l, img_r, depth_range, opt, initial_depth, say, t_sta
     )
 
 
-def _finish(view, pyramids, inv, ok, depth_range, opt, say, info, t_start):
-    """The exact passes below the coarse search and the result."""
+def _finish(view, pyramids, inv, ok, depth_range, opt, say, info, t_start, widen=None):
+    """The exact passes below the coarse search and the result (widen: `_dense_levels.refine`'s)."""
     z0, z1 = depth_range
-    inv, cost, ok, (o, d, _) = refine(view, pyramids, inv, ok, opt, say, info["seconds"])
+    inv, cost, ok, (o, d, _) = refine(view, pyramids, inv, ok, opt, say, info["seconds"], widen)
     conf = np.clip(1.0 - cost, 0.0, 1.0)
     ok &= (conf >= opt.min_confidence) & (inv >= 1.0 / z1) & (inv <= 1.0 / z0)
     depth = np.where(ok, 1.0 / np.where(ok, inv, 1.0), np.nan)
-    lam = (depth - o[..., 2]) / d[..., 2]
-    points = (o + lam[..., None] * d)[ok]
+    o, d = o[ok], d[ok]  # (the valid pixels only: at 4K a full (H, W, 3) temporary is 200 MB)
+    points = o + ((depth[ok] - o[:, 2]) / d[:, 2])[:, None] * d
     info["seconds"]["total"] = time.perf_counter() - t_start
     say(f"dense: {ok.mean():.0%} of pixels valid, {info['seconds']['total']:.1f} s")
     return DenseStereo(depth, np.where(ok, conf, 0.0), points, ok, info)
@@ -282,7 +303,9 @@ def _checked(opt):
         float(opt.uniqueness),
         lr_check_px,
         checks.integer(opt.subsample, "subsample", 1, 16, "steps per pixel of the last pass"),
-        checks.positive_float(opt.final_px, "final_px", "half-range of the last pass [px]"),
+        None
+        if opt.final_px is None
+        else checks.positive_float(opt.final_px, "final_px", "half-range of the last pass [px]"),
         checks.positive_float(opt.p1, "p1", "SGM penalty of a one-step change"),
         checks.positive_float(opt.p2, "p2", "SGM penalty of a larger jump"),
         _interpolation(opt.interpolation),
