@@ -17,6 +17,8 @@ Projection = refrax on the first interface (exact, see `_raysolve`) -> pinhole n
 Back-projection = K^-1 -> undistortion -> ray -> vector Snell at every interface.
 """
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -157,7 +159,11 @@ class RefractiveCamera(eqx.Module):
     def _project_host(self, host, with_mask, dense, lens, finish, fixed_block=None):
         """The JAX kernels on numpy rows, in cache-sized blocks (None where blocks do not apply);
         fixed_block: in blocks of that many rows, however few there are."""
-        kernel = lambda p: _project_jit(self, p, dense, with_mask, lens)
+        kept = _kept_kernel_for(self, "project", dense, with_mask, lens)
+        if kept is None:
+            kernel = lambda p: _project_jit(self, p, dense, with_mask, lens)
+        else:
+            kernel = lambda p: kept(self, p)
         blocks = {} if fixed_block is None else dict(block=fixed_block, fixed=True)
         out = _blocks.map_row_blocks(kernel, [host], finish=lambda blk, res: finish(blk[0], res), **blocks)
         return None if out is None else out[:2]
@@ -423,7 +429,11 @@ class RefractiveCamera(eqx.Module):
         fixed_block: in blocks of that many rows, however few there are."""
         n_out = self.port.n_layers + 1 if all_crossings else 1
 
+        kept = _kept_kernel_for(self, "backproject", all_crossings, structure)
+
         def kernel(uv):
+            if kept is not None:
+                return kept(self, uv)
             crossings, d, ok = _backproject_jit(self, uv, all_crossings, structure)
             return (*crossings, d, ok)
 
@@ -616,6 +626,45 @@ _project_jit = _config.filter_jit(
     lambda cam, points, dense, with_mask, lens: cam._project_kernel(points, False, dense, with_mask, lens),
     compiler_options=_config.PROJECTION_OPTIONS,
 )
+
+
+@functools.cache
+def _kept_kernel(kind, *static):
+    """The host path's JAX kernel of one static configuration (kind "project": dense, with_mask, lens;
+    "backproject": all_crossings, structure) as a kept program (`_config.kept_executable`), a function of
+    (camera, row block): with the persistent compilation cache on, a new process loads the traced program
+    instead of tracing the kernel again (a layered port's projection: ~0.9 s of tracing per configuration,
+    each solver-step count its own, in every process that `flatport.advise`s a rig behind glass). Same program,
+    same compile options as `_project_jit` / `_backproject_jit`: the same results."""
+    if kind == "project":
+        dense, with_mask, lens = static
+
+        def kernel(cam, points):
+            return tuple(cam._project_kernel(points, False, dense, with_mask, lens))
+
+        options = {**_config.COMPILER_OPTIONS, **_config.PROJECTION_OPTIONS}
+    else:
+        all_crossings, structure = static
+
+        def kernel(cam, pixels):
+            crossings, d, ok = cam._backproject(pixels, all_crossings, structure)
+            return (*crossings, d, ok)
+
+        options = dict(_config.COMPILER_OPTIONS)
+    # the static configuration in the name: it is part of the kept program's key (the camera's own static
+    # fields, its solver steps, are in the key's tree structure)
+    kernel.__qualname__ = f"_kept_kernel[{kind!r},{static!r}]"
+    return _config.kept_executable(jax.jit(kernel, compiler_options=options), options)
+
+
+def _kept_kernel_for(cam, kind, *static):
+    """`_kept_kernel(kind, *static)` while the persistent compilation cache is on and `cam` is concrete; else
+    None (the plain jitted kernel runs)."""
+    if jax.config.jax_compilation_cache_dir is None or checks.is_traced(cam):
+        return None
+    return _kept_kernel(kind, *static)
+
+
 _project_robust_jit = _config.filter_jit(lambda cam, points: cam._project_kernel(points, robust=True)[:2])
 _backproject_jit = _config.filter_jit(RefractiveCamera._backproject)
 
