@@ -8,6 +8,7 @@ import contextlib
 import jax
 import numpy as np
 import pytest
+
 import flatport
 from flatport import _camera, _config
 
