@@ -25,7 +25,7 @@ def documented(inventory):
 def public_names():
     for name in PACKAGES:
         pkg = importlib.import_module(name)
-        for attr in sorted(vars(pkg)):
+        for attr in sorted(dir(pkg)):  # dir, not vars: the names a package loads on first use too
             if not attr.startswith("_") and attr not in ("annotations",):
                 yield f"{name}.{attr}"
 

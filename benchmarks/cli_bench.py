@@ -188,3 +188,209 @@ def run_cli_bench(out_dir=None, quick=False, log=print):
                 row["error"] = times["second"][3] or times["first"][3]
             rows.append(row)
         return rows
+
+
+# ---------------------------------------------------------------- small jobs (issue 26 point 6)
+
+SMALL_TARGET_S = 1.5
+SMALL_REPEATS = 3
+
+
+def make_small_inputs(folder):
+    """The small jobs' inputs: the typical rig (rig.json) and 1,000 matched pixels of it; a rendered 160 x 120
+    pair of that rig scaled down (rig_pair.json, L.png, R.png); a 320 x 240 pattern video of 10 frames
+    (rig_video.json, video.mp4); and 8 frames x 150 tracks of a rig whose ports are tilted, with the start rig
+    a user has (its nominal specs: normals on the axes, d 10 mm too far; rig_start.json, tracks.csv)."""
+    from scipy import ndimage
+
+    from flatport import FlatPort, RefractiveCamera, opencv_adapter
+    from flatport import data_synth as ds
+    from flatport.calib import StereoRig
+    from flatport.cli.refine import write_tracks_csv
+    from flatport.data_synth.rig import stereo_scene_points
+
+    folder = Path(folder)
+
+    def save(rig, name):
+        StereoRig(rig.left, rig.right, rig.R, rig.t, rig.image_size).save(folder / name)
+
+    rig = ds.stereo_rig(baseline=0.2)
+    save(rig, "rig.json")
+    n = 1000
+    sp = stereo_scene_points(rig, n, depth=(0.5, 8.0), seed=3, noise_px=0.2)
+    ids = np.char.add("p", np.arange(n).astype(str))
+    for side, uv in (("L", sp.pixels_left), ("R", sp.pixels_right)):
+        np.savetxt(
+            folder / f"{side}.csv", np.c_[ids, uv], fmt="%s", delimiter=",", header="id,u,v", comments=""
+        )
+    small = ds.scaled_rig(rig, 0.125)
+    save(small, "rig_pair.json")
+    pair = ds.render_stereo_pair(small, ds.fish_scene(seed=2), supersample=2, noise_std=1.0)
+    opencv_adapter.write_image(folder / "L.png", pair.left)
+    opencv_adapter.write_image(folder / "R.png", pair.right)
+    video = ds.scaled_rig(rig, 0.25)
+    save(video, "rig_video.json")
+    w, h = video.image_size
+    base = ndimage.gaussian_filter(np.random.default_rng(0).uniform(0, 255, (h, w + 20)), 2.0)
+    base = 255 * (base - base.min()) / np.ptp(base)
+    frames = np.stack([base[:, 2 * i : 2 * i + w] for i in range(10)]).round().astype(np.uint8)
+    opencv_adapter.write_video(folder / "video.mp4", frames, fps=25.0)
+
+    def ports(r, normals, distances, ratio):
+        cams = [
+            RefractiveCamera(c.K, c.dist, FlatPort(nv, d, ratio))
+            for c, nv, d in zip((r.left, r.right), normals, distances, strict=True)
+        ]
+        return StereoRig(cams[0], cams[1], r.R, r.t, r.image_size)
+
+    truth = ports(rig, (ds.tilted_normal(3.0, 30.0), ds.tilted_normal(2.0, 200.0)), (0.050, 0.047), 1.342)
+    start = ports(rig, ((0.0, 0.0, 1.0),) * 2, (0.060, 0.057), 1.333)
+    start.save(folder / "rig_start.json")
+    tracks = ds.moving_rig_tracks(truth, 8, 150, seed=0, noise_px=0.3, outlier_fraction=0.01)
+    write_tracks_csv(folder / "tracks.csv", tracks.observations)
+
+
+def small_commands(d):
+    """(name, argv, wait_for): wait_for, a line the command prints when it is ready (a server), else None."""
+    return [
+        (
+            "triangulate, 1,000 pairs (refined)",
+            ["triangulate", "--rig", f"{d}/rig.json", "--left", f"{d}/L.csv", "--right", f"{d}/R.csv"]
+            + ["--out", f"{d}/o_points.csv", "--quiet"],
+            None,
+        ),
+        ("advise, the typical rig, 0.5-5 m", ["advise", "--rig", f"{d}/rig.json", "--depth", "0.5:5"], None),
+        (
+            "convert, rig.json to COLMAP",
+            ["convert", "--from", f"{d}/rig.json", "--to", "colmap", f"{d}/o_colmap"],
+            None,
+        ),
+        (
+            "match, a 160 x 120 pair",
+            ["match", "--rig", f"{d}/rig_pair.json", "--left", f"{d}/L.png", "--right", f"{d}/R.png"]
+            + ["--out", f"{d}/o_match.csv"],
+            None,
+        ),
+        (
+            "measure, until its server is up",
+            [
+                "measure",
+                "--rig",
+                f"{d}/rig_video.json",
+                "--left",
+                f"{d}/video.mp4",
+                "--right",
+                f"{d}/video.mp4",
+            ]
+            + ["--session", f"{d}/o_session.json", "--no-browser"],
+            "measure: serving",
+        ),
+        (
+            "refine, 8 frames x 150 tracks",
+            [
+                "refine",
+                "--rig",
+                f"{d}/rig_start.json",
+                "--tracks",
+                f"{d}/tracks.csv",
+                "--out",
+                f"{d}/o_ref.json",
+            ]
+            + ["--quiet"],
+            None,
+        ),
+    ]
+
+
+def _run_small(argv, env, wait_for, importtime=False):
+    """One new process of `flatport argv`: (wall s, CPU s, exit code, tail of its output, import s). A server
+    (wait_for) is timed to the line saying it is up, then stopped with SIGINT. import s: the sum of the top-level
+    imports' cumulative times that `python -X importtime` prints (wall), with importtime only, else None."""
+    import signal
+
+    cmd = [sys.executable] + (["-X", "importtime"] if importtime else []) + ["-m", "flatport.cli.main", *argv]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    if wait_for is None:
+        r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)
+        wall, rc, out, err = time.perf_counter() - t0, r.returncode, r.stdout, r.stderr
+    else:
+        p = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT
+        )
+        out = ""
+        for line in p.stdout:
+            out += line
+            if line.startswith(wait_for):
+                break
+        wall = time.perf_counter() - t0
+        p.send_signal(signal.SIGINT)
+        rest, err = p.communicate(timeout=60)
+        out += rest
+        rc = 0 if wait_for in out else (p.returncode or 1)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    imports = None
+    if importtime:
+        imports = 0.0
+        for line in err.splitlines():
+            parts = line.split("|")
+            if line.startswith("import time:") and len(parts) == 3 and not parts[2].startswith("  "):
+                if parts[1].strip().isdigit():
+                    imports += int(parts[1]) / 1e6
+    tail = "\n".join(x for x in err.splitlines() if not x.startswith("import time:"))[-300:]
+    return wall, cpu, rc, tail or out[-300:], imports
+
+
+def run_small_jobs(repeats=SMALL_REPEATS, log=print):
+    """Per small command: one process on an empty cache folder of its own (it fills it), then `repeats` new
+    processes on the filled folder (median wall and CPU s, with the 1-minute load average before each), and
+    one more under -X importtime (the imports' share, wall)."""
+    with tempfile.TemporaryDirectory(prefix="flatport-small-jobs-") as tmp:
+        d = Path(tmp)
+        log("  small jobs: making the inputs")
+        make_small_inputs(d)
+        rows = []
+        for k, (name, argv, wait_for) in enumerate(small_commands(d)):
+            env = dict(os.environ, FLATPORT_CACHE_DIR=str(d / f"jax-cache-{k}"), PYTHONPATH=str(ROOT))
+            first = _run_small(argv, env, wait_for)
+            runs, loads = [], []
+            for _ in range(repeats):
+                loads.append(os.getloadavg()[0])
+                runs.append(_run_small(argv, env, wait_for))
+            imports = _run_small(argv, env, wait_for, importtime=True)[4]
+            med = lambda i, runs=runs: float(np.median([r[i] for r in runs]))  # noqa: E731
+            row = {
+                "command": name,
+                "empty_cache_wall_s": first[0],
+                "empty_cache_cpu_s": first[1],
+                "filled_cache_wall_s": med(0),
+                "filled_cache_cpu_s": med(1),
+                "filled_cache_load": float(np.median(loads)),
+                "imports_wall_s": imports,
+                "repeats": repeats,
+                "exit_codes": [first[2]] + [r[2] for r in runs],
+                "within_target_cpu": bool(med(1) <= SMALL_TARGET_S),
+            }
+            if any(row["exit_codes"]):
+                row["error"] = next(r[3] for r in [first, *runs] if r[2])
+            log(
+                f"  small jobs: {name}: empty cache {first[0]:.1f} s ({first[1]:.1f} s CPU); filled cache "
+                f"{row['filled_cache_wall_s']:.2f} s ({row['filled_cache_cpu_s']:.2f} s CPU, load "
+                f"{row['filled_cache_load']:.1f}), imports {imports:.2f} s; exit {row['exit_codes']}"
+            )
+            rows.append(row)
+        return rows
+
+
+if __name__ == "__main__":
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m benchmarks.cli_bench", description=__doc__.splitlines()[0])
+    p.add_argument("--small", action="store_true", help="the small jobs only (issue 26 point 6)")
+    p.add_argument("--repeats", type=int, default=SMALL_REPEATS)
+    p.add_argument("--out", default=None, help="a JSON file for the rows")
+    a = p.parse_args()
+    result = run_small_jobs(a.repeats) if a.small else run_cli_bench()
+    if a.out:
+        Path(a.out).write_text(json.dumps(result, indent=1))

@@ -1,19 +1,16 @@
 """reconstruct: two-eye triangulation through flat ports and the refractor transform."""
 
+import importlib as _importlib
+from typing import TYPE_CHECKING
+
 from ._advise import StereoAdvice as StereoAdvice
 from ._advise import advise_stereo as advise_stereo
-from ._dense import DenseOptions as DenseOptions
-from ._dense import DenseStereo as DenseStereo
-from ._dense import dense_stereo as dense_stereo
-from ._dense_sequence import dense_sequence as dense_sequence
 from ._epipolar import EpipolarResidual as EpipolarResidual
 from ._epipolar import epipolar_curve as epipolar_curve
 from ._epipolar import epipolar_departure as epipolar_departure
 from ._epipolar import epipolar_distance as epipolar_distance
 from ._frame import triangulate_frame as triangulate_frame
 from ._lengths import segment_lengths as segment_lengths
-from ._matching import Matches as Matches
-from ._matching import match_features as match_features
 from ._refractor import focal_distances as focal_distances
 from ._refractor import refractor as refractor
 from ._refractor import refractor_2d as refractor_2d
@@ -31,3 +28,38 @@ from ._triangulate import common_normal as common_normal
 from ._triangulate import padded_size as padded_size
 from ._triangulate import triangulate as triangulate
 from ._triangulate import triangulation_covariance as triangulation_covariance
+
+# Dense matching and feature matching are loaded on first use (PEP 562): they import scipy.ndimage and
+# OpenCV, which triangulation and advice do not need (issue 26 point 6: small jobs start fast;
+# benchmarks/cli_bench.py --small). _advise stays eager: importing the package registers advise_stereo with
+# flatport.advise.
+_LAZY = {
+    "DenseOptions": "_dense",
+    "DenseStereo": "_dense",
+    "dense_stereo": "_dense",
+    "dense_sequence": "_dense_sequence",
+    "Matches": "_matching",
+    "match_features": "_matching",
+}
+
+
+def __getattr__(name):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(_importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # once: later lookups do not come here
+    return value
+
+
+def __dir__():
+    return sorted({n for n in globals() if not n.startswith("_")} - {"TYPE_CHECKING"} | set(_LAZY))
+
+
+if TYPE_CHECKING:  # the same names, for static readers (the API reference, type checkers)
+    from ._dense import DenseOptions as DenseOptions
+    from ._dense import DenseStereo as DenseStereo
+    from ._dense import dense_stereo as dense_stereo
+    from ._dense_sequence import dense_sequence as dense_sequence
+    from ._matching import Matches as Matches
+    from ._matching import match_features as match_features

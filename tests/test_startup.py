@@ -60,3 +60,34 @@ def test_layered_kernels_are_kept_and_a_new_process_does_not_trace_them(kind, tm
     for p, k, a in zip(plain, kept, again, strict=True):
         np.testing.assert_array_equal(p, k)
         np.testing.assert_array_equal(p, a)
+
+
+def test_packages_load_their_heavy_parts_on_first_use():
+    """Importing calib and reconstruct and reading a rig file's class loads neither the solvers nor scipy's
+    image filters nor OpenCV; the names loaded on first use are the ones the package lists (dir), each the
+    object of its module."""
+    import ast
+    import importlib
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import json, sys; import flatport.reconstruct; from flatport.calib import StereoRig; "
+        "print(json.dumps([m for m in ('scipy.ndimage', 'cv2', 'optimistix', 'lineax', 'flatport.calib._solve')"
+        " if m in sys.modules]))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+    root = Path(__file__).resolve().parents[1]
+    for package in ("calib", "reconstruct"):
+        tree = ast.parse((root / package / "__init__.py").read_text())
+        imports = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.level == 1]
+        listed = {a.asname: n.module for n in imports for a in n.names}
+        module = importlib.import_module(f"flatport.{package}")
+        assert {n for n in dir(module) if not n.startswith("_")} == set(listed) > set()
+        for name, source in listed.items():
+            assert getattr(module, name) is getattr(
+                importlib.import_module(f"flatport.{package}.{source}"), name
+            )

@@ -34,7 +34,7 @@ PACKAGES = ("flatport", "flatport.calib", "flatport.reconstruct", "flatport.data
 
 def _public_callables(package):
     module = importlib.import_module(package)
-    for name in sorted(n for n in vars(module) if not n.startswith("_")):
+    for name in sorted(n for n in dir(module) if not n.startswith("_")):  # dir: lazy names too
         obj = getattr(module, name)
         if inspect.ismodule(obj) or not callable(obj):
             continue
