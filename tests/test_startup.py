@@ -91,3 +91,44 @@ def test_packages_load_their_heavy_parts_on_first_use():
             assert getattr(module, name) is getattr(
                 importlib.import_module(f"flatport.{package}.{source}"), name
             )
+
+
+_KEPT_CHILD = """
+import json, sys
+import jax, jax.numpy as jnp, numpy as np
+import flatport
+from flatport import _config
+flatport.enable_compilation_cache(sys.argv[1])
+
+def solve(a, b):
+    return (jnp.linalg.solve(a, b),)  # LAPACK
+
+def host(x):
+    return (jax.pure_callback(np.cos, jax.ShapeDtypeStruct(x.shape, x.dtype), x) + 1.0,)
+
+a = np.array([[3.0, 1.0], [1.0, 2.0]])
+out = _config.kept_executable(jax.jit(solve))(a, np.array([9.0, 8.0]))[0]
+cb = _config.kept_executable(jax.jit(host))(np.arange(3.0))[0]
+print(json.dumps([np.asarray(out).tolist(), np.asarray(cb).tolist()]))
+"""
+
+
+def test_kept_executables_load_in_a_new_process(tmp_path):
+    """A kept program's compiled executable is kept beside it and a new process loads it, a LAPACK call
+    included (its kernels registered first); a program that calls back into Python keeps none (it could not
+    be loaded by another process)."""
+    import json
+    import subprocess
+    import sys
+
+    (tmp_path / "child.py").write_text(_KEPT_CHILD)  # (a file: the key reads the function's module's folder)
+    cmd = [sys.executable, str(tmp_path / "child.py"), str(tmp_path / "cache")]
+    runs = [subprocess.run(cmd, capture_output=True, text=True) for _ in range(2)]
+    assert [r.returncode for r in runs] == [0, 0], runs[-1].stderr[-500:]
+    first, second = (json.loads(r.stdout.strip().splitlines()[-1]) for r in runs)
+    assert first == second
+    np.testing.assert_allclose(first[0], np.linalg.solve([[3.0, 1.0], [1.0, 2.0]], [9.0, 8.0]), rtol=1e-15)
+    np.testing.assert_allclose(first[1], np.cos(np.arange(3.0)) + 1.0, rtol=1e-15)
+    folder = tmp_path / "cache" / _config.AOT_FOLDER
+    # the callback's program is not even exported (jax.export refuses host callbacks): it runs as plain jit
+    assert [p.stem for p in folder.glob("*.bin")] == [p.stem for p in folder.glob("*.exe")] != []
