@@ -30,7 +30,7 @@ from jax.flatten_util import ravel_pytree
 
 import flatport
 
-from ._params import distance_from_chart
+from ._params import PortParams, column_indices, distance_from_chart
 from ._residuals import view_residuals
 from ._scene_schur import PointSchur, normal_system, reduce_points, scene_basis
 from ._solve import CALIB_COMPILER_OPTIONS, GROW_RATIO, MAX_STEPS
@@ -112,8 +112,60 @@ def _camera_residuals(
     and cam_from_ref (R_c, t_c), then the exact projection through its port."""
     x = jnp.einsum("nij,nj->ni", R_all[frame], params.points[point]) + params.poses[frame, 3:]
     x = x @ R_c.T + t_c[None, :]
+    return _project_residuals(port, K, dist, s_valid, layer_ratios, x, pixels, weights)
+
+
+def _project_residuals(port, K, dist, s_valid, layer_ratios, x, pixels, weights):
+    """Weighted pixel residuals (N, 2) of camera-frame points x (N, 3) through the port (`PortParams`)."""
     cam = flatport.RefractiveCamera(K, dist, port.to_port(layer_ratios))
     return view_residuals(cam, x[None], pixels[None], weights[None], s_valid)[0]
+
+
+def _port_vector(port):
+    """A camera's port entries as one vector (4 + L,): normal_ab, distance (chart), log_ratio, log_thickness."""
+    return jnp.concatenate(
+        [port.normal_ab, port.distance[None], port.log_ratio[None], jnp.ravel(port.log_thickness)]
+    )
+
+
+def _port_of_vector(v):
+    return PortParams(v[:2], v[2], v[3], v[4:])
+
+
+def _camera_blocks(
+    port, K, dist, s_valid, layer_ratios, R_c, t_c, dR_c, dt_c, right, frame, point, pixels, weights, R_all,
+    dR_all, params,
+):  # fmt: skip
+    """One camera's residuals (N, 2) and the Jacobian blocks of each observation: on its port's entries
+    (N, 2, 4 + L) (`_port_vector`'s order), on the rig (N, 2, 6), on its frame's pose (N, 2, 6) and on its
+    point (N, 2, 3). The projection (the costly part) is differentiated once per port entry and camera-frame
+    coordinate (7 + L tangents, column compression over the observations: each row depends on its own point
+    only); the rigid motions before it by the chain rule. dR_c (3, 3, 6), dt_c (3, 6): cam_from_ref's
+    derivatives on the rig entry, scaled by right (0 for the left camera, whose frame is the reference);
+    dR_all (V, 3, 3, 3): each frame's rotation's derivatives on its rvec."""
+    X = params.points[point]
+    x_ref = jnp.einsum("nij,nj->ni", R_all[frame], X) + params.poses[frame, 3:]
+    x = x_ref @ R_c.T + t_c[None, :]
+    pv = _port_vector(port)
+    n_port = pv.shape[0]
+
+    def f(v, xc):
+        return _project_residuals(_port_of_vector(v), K, dist, s_valid, layer_ratios, xc, pixels, weights)
+
+    r, lin = jax.linearize(f, pv, x)
+    eye_p, eye_x = jnp.eye(n_port, dtype=x.dtype), jnp.eye(3, dtype=x.dtype)
+    tp = jnp.concatenate([eye_p, jnp.zeros((3, n_port), x.dtype)])
+    tx = jnp.concatenate([jnp.zeros((n_port, 3), x.dtype), eye_x])
+    tx = jnp.broadcast_to(tx[:, None, :], (n_port + 3, x.shape[0], 3))
+    d = jax.vmap(lin)(tp, tx)  # (n_port + 3, N, 2)
+    J_port = jnp.transpose(d[:n_port], (1, 2, 0))
+    J_x = jnp.transpose(d[n_port:], (1, 2, 0))  # (N, 2, 3) on the camera-frame point
+    JR = J_x @ R_c  # on the point in the reference frame
+    J_point = JR @ R_all[frame]
+    J_rot = jnp.einsum("nai,nijk,nj->nak", JR, dR_all[frame], X)
+    J_pose = jnp.concatenate([J_rot, JR], axis=2)
+    J_rig = right * (jnp.einsum("nai,ijk,nj->nak", J_x, dR_c, x_ref) + J_x @ dt_c)
+    return r, J_port, J_rig, J_pose, J_point
 
 
 def _stackable(params, data):
@@ -125,14 +177,14 @@ def _stackable(params, data):
     return shapes(0) == shapes(1)
 
 
-def scene_residuals(params, data):
+def _plain_residuals(params, data):
     """Flat residuals: camera 0's (N_0, 2), camera 1's (N_1, 2), then the prior rows (traceable)."""
     R_all = jax.vmap(flatport.rotation_from_rvec)(params.poses[:, :3])
     R_rig, t_rig = rig_rt(params.rig, data)
     Rs = (jnp.eye(3, dtype=R_rig.dtype), R_rig)
     ts = (jnp.zeros(3, t_rig.dtype), t_rig)
     # the water's ratio: camera 0's entry for both
-    ports = tuple(eqx.tree_at(lambda q: q.log_ratio, p, params.ports[0].log_ratio) for p in params.ports)
+    ports = _water_ports(params)
     per_camera = (ports, data.K, data.dist, data.s_valid, data.layer_ratios, Rs, ts, data.frame, data.point,
                   data.pixels, data.weights)  # fmt: skip
     if _stackable(params, data):
@@ -141,8 +193,108 @@ def scene_residuals(params, data):
         out = [r.reshape(-1)]
     else:
         out = [_camera_residuals(*(x[c] for x in per_camera), R_all, params).reshape(-1) for c in (0, 1)]
-    out.append(_prior_rows(jnp.concatenate([jnp.ravel(x) for x in jax.tree_util.tree_leaves(params)]), data))
+    out.append(_prior_rows(_flat_params(params), data))
     return jnp.concatenate(out)
+
+
+def _water_ports(params):
+    return tuple(eqx.tree_at(lambda q: q.log_ratio, p, params.ports[0].log_ratio) for p in params.ports)
+
+
+def _flat_params(params):
+    return jnp.concatenate([jnp.ravel(x) for x in jax.tree_util.tree_leaves(params)])
+
+
+def _columns(params):
+    """`column_indices` from the leaves' shapes (params may be traced)."""
+    return column_indices(jax.tree_util.tree_map(lambda x: np.zeros(jnp.shape(x)), params))
+
+
+def _port_columns(params, c):
+    """The flat columns of camera c's `_port_vector` entries (its log_ratio is the water's: camera 0's)."""
+    cols = _columns(params)
+    pc = cols.ports[c]
+    return np.concatenate(
+        [
+            np.ravel(pc.normal_ab),
+            [int(pc.distance)],
+            [int(cols.ports[0].log_ratio)],
+            np.ravel(pc.log_thickness),
+        ]
+    ).astype(np.int32)
+
+
+def residuals_and_jacobian(params, data):
+    """(flat residuals, compressed Jacobian (rows, G + 9)) of `scene_residuals`: per row its derivatives on
+    the G shared entries (ports, rig), on its frame's pose (6) and on its point (3) (traceable)."""
+    G = n_shared(params)
+    R_all = jax.vmap(flatport.rotation_from_rvec)(params.poses[:, :3])
+    dR_all = jax.vmap(jax.jacfwd(flatport.rotation_from_rvec))(params.poses[:, :3])
+    (R_rig, t_rig), (dR_rig, dt_rig) = rig_rt(params.rig, data), jax.jacfwd(rig_rt)(params.rig, data)
+    dtype = R_rig.dtype
+    Rs = (jnp.eye(3, dtype=dtype), R_rig)
+    ts = (jnp.zeros(3, dtype), t_rig)
+    dRs = (jnp.zeros_like(dR_rig), dR_rig)
+    dts = (jnp.zeros_like(dt_rig), dt_rig)
+    right = (jnp.zeros((), dtype), jnp.ones((), dtype))
+    ports = _water_ports(params)
+    per_camera = (ports, data.K, data.dist, data.s_valid, data.layer_ratios, Rs, ts, dRs, dts, right,
+                  data.frame, data.point, data.pixels, data.weights)  # fmt: skip
+    rest = (R_all, dR_all, params)
+    if _stackable(params, data):
+        stacked = [jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *x) for x in per_camera]
+        out = jax.vmap(_camera_blocks, in_axes=(0,) * 14 + (None,) * 3)(*stacked, *rest)
+        blocks = [[b[c] for b in out] for c in (0, 1)]
+    else:
+        blocks = [_camera_blocks(*(x[c] for x in per_camera), *rest) for c in (0, 1)]
+    rig_cols = np.ravel(_columns(params).rig).astype(np.int32)
+    rows_r, rows_J = [], []
+    for c, (r, J_port, J_rig, J_pose, J_point) in enumerate(blocks):
+        n = r.shape[0]
+        Jg = jnp.zeros((n, 2, G), dtype).at[:, :, _port_columns(params, c)].add(J_port)
+        Jg = Jg.at[:, :, rig_cols].add(J_rig)
+        rows_r.append(r.reshape(-1))
+        rows_J.append(jnp.concatenate([Jg, J_pose, J_point], axis=2).reshape(2 * n, G + 9))
+    flat = _flat_params(params)
+    prior = lambda g: _prior_rows(jnp.concatenate([g, flat[G:]]), data)  # noqa: E731
+    J_prior = jax.jacfwd(prior)(flat[:G])
+    rows_r.append(prior(flat[:G]))
+    rows_J.append(jnp.concatenate([J_prior, jnp.zeros((J_prior.shape[0], 9), dtype)], axis=1))
+    return jnp.concatenate(rows_r), jnp.concatenate(rows_J)
+
+
+@jax.custom_jvp
+def scene_residuals(params, data):
+    """Flat residuals: camera 0's (N_0, 2), camera 1's (N_1, 2), then the prior rows (traceable). Its
+    derivative is the compressed Jacobian of `residuals_and_jacobian` applied to the tangent (the same
+    derivative, computed observation by observation)."""
+    return _plain_residuals(params, data)
+
+
+@scene_residuals.defjvp
+def _scene_residuals_jvp(primals, tangents):
+    params, data = primals
+    dparams = tangents[0]
+    r, Jc = residuals_and_jacobian(params, data)
+    G = n_shared(params)
+    frame, point = _row_indices_traced(data)
+    dg = jnp.concatenate([jnp.ravel(x) for x in jax.tree_util.tree_leaves((dparams.ports, dparams.rig))])
+    dr = (
+        Jc[:, :G] @ dg
+        + jnp.sum(Jc[:, G : G + 6] * dparams.poses[frame], axis=1)
+        + jnp.sum(Jc[:, G + 6 :] * dparams.points[point], axis=1)
+    )
+    return r, dr
+
+
+def _row_indices_traced(data):
+    frame = jnp.concatenate(
+        [jnp.repeat(f, 2) for f in data.frame] + [jnp.zeros(data.prior_col.shape[0], jnp.int32)]
+    )
+    point = jnp.concatenate(
+        [jnp.repeat(p, 2) for p in data.point] + [jnp.zeros(data.prior_col.shape[0], jnp.int32)]
+    )
+    return frame, point
 
 
 def row_indices(data):
