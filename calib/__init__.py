@@ -56,6 +56,7 @@ def __dir__():
 
 if TYPE_CHECKING:  # the same names, for static readers (the API reference, type checkers)
     from ._bounds import cramer_rao_bound as cramer_rao_bound
+    from ._bounds import rig_cramer_rao_bound as rig_cramer_rao_bound
     from ._bounds import stereo_cramer_rao_bound as stereo_cramer_rao_bound
     from ._detect import ViewDetection as ViewDetection
     from ._detect import detect_board as detect_board
@@ -68,7 +69,6 @@ if TYPE_CHECKING:  # the same names, for static readers (the API reference, type
     from ._result import HousingResult as HousingResult
     from ._rig import Rig as Rig
     from ._rig import StereoRig as StereoRig
-    from ._bounds import rig_cramer_rao_bound as rig_cramer_rao_bound
     from ._rig_fit import calibrate_rig as calibrate_rig
     from ._rig_result import RigResult as RigResult
     from ._scene import SceneOptions as SceneOptions
