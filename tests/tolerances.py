@@ -149,10 +149,9 @@ RIG_ABS = 1e-12  # rig algebra (poses between cameras, rig start from exact pose
 # The stages: the start puts each board on its image's pinhole ray, and refraction moves the true board off
 # that ray by about a degree at these view angles; distance x r approximates the refractive depth
 # (paraxially exact) to ~8 %; the pinhole start's 3 px floor leaves out most outliers of 20-40 px.
-# COARSE_D_REL: the coarse fit's d on the noiseless scene (test_calib_stages' chain): measured 7.0e-11 relative
-# (the multi-start frees the normal now; when it held it on the axis, d was ~10 % off for a 1 deg tilt, and
-# the bound was 0.3); 1e-4 leaves room for a looser stopping rule of the coarse fits and still fails a coarse
-# stage that moves d.
+# COARSE_D_REL: the multi-start's d on the noiseless scene (test_calib_stages' chain, loose fits): measured
+# 4.8e-10 relative (the mono multi-start it replaced: 7.0e-11; with the normal held on the axis d was ~10 %
+# off for a 1 deg tilt); 1e-4 leaves room for a looser stopping rule and still fails a stage that moves d.
 START_DIR_DEG = 2.0
 START_DEPTH_REL = 0.1
 COARSE_D_REL = 1e-4
