@@ -51,6 +51,62 @@ def with_n(sizes=(1_000, 10_000, 100_000, 1_000_000, 10_000_000), repeats=5, log
     return rows
 
 
+def public_with_n(sizes=(100_000, 1_000_000, 10_000_000), repeats=3, log=print):
+    """Issue 26 point 5: the public calls on numpy rows (numpy in, numpy out: the blocked host path), CPU ns
+    per point (this process, all threads: on a shared machine the comparable figure), the median of `repeats`
+    warm calls, with each size's ratio to the best per-point time of that call and the peak RSS after it
+    (getrusage: the process's high-water mark so far). refrax_2d, project, backproject of the typical camera
+    (1 deg tilt, lens distortion), and both triangulations of the typical rig (points 1-3 m)."""
+    import resource
+
+    from flatport.data_synth.rig import stereo_rig
+
+    tilt = np.radians(1.0)
+    cam = flatport.RefractiveCamera(
+        K, DIST, flatport.FlatPort([np.sin(tilt), 0.0, np.cos(tilt)], 0.05, 1.333)
+    )
+    rig = stereo_rig(baseline=0.2)
+    Rr, tr = np.asarray(rig.R), np.asarray(rig.t)
+    rng = np.random.default_rng(0)
+    rows = []
+    for n in sizes:
+        pts = _points(n, rng)
+        uv = np.asarray(cam.project(pts))
+        sx, sy = pts[:, 2] - 0.05, np.hypot(pts[:, 0], pts[:, 1])
+        uv_l = np.asarray(rig.left.project(pts))
+        uv_r = np.asarray(rig.right.project(pts @ Rr.T + tr))
+        row = {"N": n}
+        calls = _public_calls(cam, rig, pts, uv, sx, sy, uv_l, uv_r)
+        for name, fn in calls:
+            fn()  # warm: compilation is not the call's cost
+            times = []
+            for _ in range(repeats):
+                c0 = time.process_time()
+                fn()
+                times.append(time.process_time() - c0)
+            row[f"{name}_cpu_ns_per_point"] = float(np.median(times)) / n * 1e9
+        row["peak_rss_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+        rows.append(row)
+        log(f"  N = {n:>10,}: " + ", ".join(f"{k} {v:.1f}" for k, v in row.items() if k != "N"))
+    for key in [k for k in rows[0] if k.endswith("_ns_per_point")]:
+        best = min(r[key] for r in rows)
+        for r in rows:
+            r[key.replace("_cpu_ns_per_point", "_over_best")] = r[key] / best
+    return rows
+
+
+def _public_calls(cam, rig, pts, uv, sx, sy, uv_l, uv_r):
+    from flatport import reconstruct
+
+    return (
+        ("refrax_2d", lambda: flatport.refrax_2d(0.05, 1.333, sx, sy)),
+        ("project", lambda: cam.project(pts)),
+        ("backproject", lambda: cam.backproject(uv)),
+        ("triangulate_midpoint", lambda: reconstruct.triangulate(rig, uv_l, uv_r, reprojection=False)),
+        ("triangulate_refined", lambda: reconstruct.triangulate(rig, uv_l, uv_r, method="refined")),
+    )
+
+
 def with_views(view_counts=(5, 10, 20, 40), log=print):
     rows = []
     for v in view_counts:
@@ -83,3 +139,28 @@ def run_scaling_bench(out_dir, quick=False):
         "with_N": with_n(sizes),
         "calibration_with_views": with_views((5, 10) if quick else (5, 10, 20, 40, 100)),
     }
+
+
+if __name__ == "__main__":
+    import argparse
+    import json
+
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.scaling_bench", description=__doc__.splitlines()[0]
+    )
+    p.add_argument(
+        "--public", action="store_true", help="the public calls on numpy rows, 1e5-1e7 (issue 26.5)"
+    )
+    p.add_argument("--out", default=None, help="a JSON file for the rows")
+    a = p.parse_args()
+    result = public_with_n() if a.public else run_scaling_bench(None)
+    if a.public:
+        for r in result:
+            print(
+                "  N = {:>10,}: ".format(r["N"])
+                + ", ".join(f"{k} {v:.2f}" for k, v in r.items() if "over" in k)
+            )
+    if a.out:
+        from pathlib import Path
+
+        Path(a.out).write_text(json.dumps(result, indent=1))
