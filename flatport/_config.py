@@ -14,7 +14,6 @@ compiles everything inside it with the outer jit's options.
 
 import functools
 import os
-import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -205,74 +204,6 @@ def _weak(x):
 
 
 def _load_or_export(jitted, treedef, leaves, path, compiler_options):
-    """A function of the flat `leaves` running jitted(*args): its compiled executable read from `path` with
-    the suffix .exe, else its program read from `path` (or traced, `jax.export`, and written there), compiled
-    and, unless it calls back into Python, its executable written beside it; None when it cannot be
-    exported."""
-    compiled = _load_executable(path.with_suffix(".exe"))
-    if compiled is not None:
-        return compiled
-    program = _load_or_export_program(jitted, treedef, leaves, path, compiler_options)
-    if program is None:
-        return None
-    try:
-        lowered = program.lower(*leaves)
-        # a host callback (equinox's error_if, a debug print) is a pointer into this process: an executable
-        # holding one cannot be loaded by another (it crashes), as JAX's own cache knows; the program then
-        targets = set(re.findall(r"custom_call @(\w+)", lowered.as_text()))
-        compiled = lowered.compile()
-    except Exception:  # noqa: BLE001  (the jitted program then)
-        return program
-    # An executable holds its custom calls as pointers into the process that compiled it. LAPACK's kernels (a
-    # linear solve) are registered by JAX only when something asks for them (deserialising an exported
-    # program does): the file says so, and loading it registers them first. Any other custom call (a host
-    # callback: equinox's error_if, a debug print) is a pointer another process cannot follow (it crashes),
-    # as JAX's own cache knows: such a program is kept as the program only.
-    lapack = {t for t in targets if t.startswith("lapack_")}
-    if targets - lapack - {"Sharding", "SPMDFullToShardShape", "SPMDShardToFullShape"}:
-        return compiled
-    _keep_executable(path.with_suffix(".exe"), compiled, bool(lapack))
-    return compiled
-
-
-def _load_executable(path):
-    """The compiled executable kept in `path` (jax.experimental.serialize_executable), or None. Loading it
-    skips what loading the program costs on top of the persistent cache's executable: deserialising and
-    lowering the program, the cache key's hash of it, and the LAPACK setup that deserialising an exported
-    program runs (it imports scipy.linalg): ~0.25 s CPU of a 1,000-pair triangulation in a new process. Like
-    JAX's own cache, the file is trusted (the user's cache folder): it is unpickled."""
-    if not path.exists():
-        return None
-    try:
-        import pickle
-
-        from jax.experimental.serialize_executable import deserialize_and_load
-
-        payload, in_tree, out_tree, lapack = pickle.loads(path.read_bytes())
-        if lapack:  # (imports scipy.linalg, for its LAPACK)
-            from jax._src.lax import linalg
-
-            linalg.initialize_lapack()
-        return deserialize_and_load(payload, in_tree, out_tree)
-    except Exception:  # noqa: BLE001  (a damaged or foreign file: the program path)
-        return None
-
-
-def _keep_executable(path, compiled, lapack):
-    try:
-        import pickle
-
-        from jax.experimental.serialize_executable import serialize
-
-        data = pickle.dumps((*serialize(compiled), bool(lapack)))
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_bytes(data)
-        os.replace(tmp, path)  # atomic, as the program's file
-    except Exception:  # noqa: BLE001  (not serialisable, a read-only folder: not kept)
-        pass
-
-
-def _load_or_export_program(jitted, treedef, leaves, path, compiler_options):
     """A jitted function of the flat `leaves` running jitted(*args): its program read from `path`, else traced
     (`jax.export`) and written there; None when it cannot be exported."""
     from jax import export
