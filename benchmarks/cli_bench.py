@@ -353,6 +353,10 @@ def run_small_jobs(repeats=SMALL_REPEATS, log=print):
         rows = []
         for k, (name, argv, wait_for) in enumerate(small_commands(d)):
             env = dict(os.environ, FLATPORT_CACHE_DIR=str(d / f"jax-cache-{k}"), PYTHONPATH=str(ROOT))
+            # byte code kept (in a folder of the run), as an installed package has it: with
+            # PYTHONDONTWRITEBYTECODE every process compiles flatport's sources again (~0.3 s CPU)
+            env.pop("PYTHONDONTWRITEBYTECODE", None)
+            env["PYTHONPYCACHEPREFIX"] = str(d / "pycache")
             first = _run_small(argv, env, wait_for)
             runs, loads = [], []
             for _ in range(repeats):
