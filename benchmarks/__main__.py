@@ -89,6 +89,16 @@ def _sections(args):
             ),
         ),
         (
+            "small_jobs",
+            "Small jobs start fast: each small command as a new process on a filled cache (target 1.5 s)",
+            "Each command (triangulate 1,000 pairs, advise, convert, match a 160 x 120 pair, measure until its "
+            "server is up, refine 8 frames x 150 tracks) runs once on an empty cache folder of its own, then "
+            "3 more new processes on the folder it filled (median wall and CPU s, the 1-minute load before "
+            "each), then once under `python -X importtime` for the imports' share (wall). The VM is shared: "
+            "CPU seconds are the comparable figure. `python -m benchmarks.cli_bench --small` alone.",
+            lambda log: __import__("benchmarks.cli_bench", fromlist=["x"]).run_small_jobs(log=log),
+        ),
+        (
             "dask_stream",
             "An archive larger than memory through the CLI on Dask: peak memory",
             "The rows stream file pair by file pair (a window of 2 x cores pairs in flight), so the peak resident "
