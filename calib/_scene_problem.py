@@ -32,7 +32,7 @@ import flatport
 
 from ._params import PortParams, column_indices, distance_from_chart
 from ._residuals import view_residuals
-from ._scene_schur import PointSchur, normal_system, reduce_points, scene_basis
+from ._scene_schur import PointSchur, normal_system, pairs, reduce_points, scene_basis
 from ._solve import CALIB_COMPILER_OPTIONS, GROW_RATIO, MAX_STEPS
 
 # The residuals and the covariance's reduced system run a few times per call: compiled at LLVM's lowest
@@ -132,20 +132,11 @@ def _port_of_vector(v):
     return PortParams(v[:2], v[2], v[3], v[4:])
 
 
-def _camera_blocks(
-    port, K, dist, s_valid, layer_ratios, R_c, t_c, dR_c, dt_c, right, frame, point, pixels, weights, R_all,
-    dR_all, params,
-):  # fmt: skip
-    """One camera's residuals (N, 2) and the Jacobian blocks of each observation: on its port's entries
-    (N, 2, 4 + L) (`_port_vector`'s order), on the rig (N, 2, 6), on its frame's pose (N, 2, 6) and on its
-    point (N, 2, 3). The projection (the costly part) is differentiated once per port entry and camera-frame
-    coordinate (7 + L tangents, column compression over the observations: each row depends on its own point
-    only); the rigid motions before it by the chain rule. dR_c (3, 3, 6), dt_c (3, 6): cam_from_ref's
-    derivatives on the rig entry, scaled by right (0 for the left camera, whose frame is the reference);
-    dR_all (V, 3, 3, 3): each frame's rotation's derivatives on its rvec."""
-    X = params.points[point]
-    x_ref = jnp.einsum("nij,nj->ni", R_all[frame], X) + params.poses[frame, 3:]
-    x = x_ref @ R_c.T + t_c[None, :]
+def _projection_blocks(port, K, dist, s_valid, layer_ratios, x, pixels, weights):
+    """Residuals (N, 2) of camera-frame points x (N, 3) and their Jacobian blocks on the port's entries
+    (N, 2, 4 + L) (`_port_vector`'s order) and on x (N, 2, 3). The projection (the costly part) is
+    differentiated once per port entry and camera-frame coordinate, 7 + L tangents (column compression over
+    the observations: each row depends on its own point only)."""
     pv = _port_vector(port)
     n_port = pv.shape[0]
 
@@ -158,14 +149,7 @@ def _camera_blocks(
     tx = jnp.concatenate([jnp.zeros((n_port, 3), x.dtype), eye_x])
     tx = jnp.broadcast_to(tx[:, None, :], (n_port + 3, x.shape[0], 3))
     d = jax.vmap(lin)(tp, tx)  # (n_port + 3, N, 2)
-    J_port = jnp.transpose(d[:n_port], (1, 2, 0))
-    J_x = jnp.transpose(d[n_port:], (1, 2, 0))  # (N, 2, 3) on the camera-frame point
-    JR = J_x @ R_c  # on the point in the reference frame
-    J_point = JR @ R_all[frame]
-    J_rot = jnp.einsum("nai,nijk,nj->nak", JR, dR_all[frame], X)
-    J_pose = jnp.concatenate([J_rot, JR], axis=2)
-    J_rig = right * (jnp.einsum("nai,ijk,nj->nak", J_x, dR_c, x_ref) + J_x @ dt_c)
-    return r, J_port, J_rig, J_pose, J_point
+    return r, jnp.transpose(d[:n_port], (1, 2, 0)), jnp.transpose(d[n_port:], (1, 2, 0))
 
 
 def _stackable(params, data):
@@ -224,37 +208,47 @@ def _port_columns(params, c):
     ).astype(np.int32)
 
 
+def _selection(cols, G):
+    """(k, G) one-hot rows: entry i of a block goes to flat column cols[i]."""
+    sel = np.zeros((len(cols), G))
+    sel[np.arange(len(cols)), cols] = 1.0
+    return sel
+
+
 def residuals_and_jacobian(params, data):
     """(flat residuals, compressed Jacobian (rows, G + 9)) of `scene_residuals`: per row its derivatives on
-    the G shared entries (ports, rig), on its frame's pose (6) and on its point (3) (traceable)."""
+    the G shared entries (ports, rig), on its frame's pose (6) and on its point (3) (traceable). The
+    projection's blocks come from `_projection_blocks`; the rigid motions before it by the chain rule: x_ref = R_v X + t_v, x_cam = R_c x_ref + t_c
+    (the rig's for the right camera, the identity for the left)."""
     G = n_shared(params)
     R_all = jax.vmap(flatport.rotation_from_rvec)(params.poses[:, :3])
-    dR_all = jax.vmap(jax.jacfwd(flatport.rotation_from_rvec))(params.poses[:, :3])
+    dR_all = jax.vmap(jax.jacfwd(flatport.rotation_from_rvec))(params.poses[:, :3])  # (V, 3, 3, 3)
     (R_rig, t_rig), (dR_rig, dt_rig) = rig_rt(params.rig, data), jax.jacfwd(rig_rt)(params.rig, data)
     dtype = R_rig.dtype
-    Rs = (jnp.eye(3, dtype=dtype), R_rig)
-    ts = (jnp.zeros(3, dtype), t_rig)
-    dRs = (jnp.zeros_like(dR_rig), dR_rig)
-    dts = (jnp.zeros_like(dt_rig), dt_rig)
-    right = (jnp.zeros((), dtype), jnp.ones((), dtype))
     ports = _water_ports(params)
-    per_camera = (ports, data.K, data.dist, data.s_valid, data.layer_ratios, Rs, ts, dRs, dts, right,
-                  data.frame, data.point, data.pixels, data.weights)  # fmt: skip
-    rest = (R_all, dR_all, params)
-    if _stackable(params, data):
-        stacked = [jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *x) for x in per_camera]
-        out = jax.vmap(_camera_blocks, in_axes=(0,) * 14 + (None,) * 3)(*stacked, *rest)
-        blocks = [[b[c] for b in out] for c in (0, 1)]
-    else:
-        blocks = [_camera_blocks(*(x[c] for x in per_camera), *rest) for c in (0, 1)]
-    rig_cols = np.ravel(_columns(params).rig).astype(np.int32)
+    X, x_ref, x = [], [], []
+    for c in (0, 1):
+        X.append(params.points[data.point[c]])
+        x_ref.append(jnp.einsum("nij,nj->ni", R_all[data.frame[c]], X[c]) + params.poses[data.frame[c], 3:])
+    x = [x_ref[0], x_ref[1] @ R_rig.T + t_rig[None, :]]
+    per_camera = (ports, data.K, data.dist, data.s_valid, data.layer_ratios, x, data.pixels, data.weights)
+    # camera by camera: vmapped over the two cameras, the linearised projection ran 7x slower (0.15 against
+    # 0.021 CPU s at 30 frames x 1,500 tracks)
+    blocks = [_projection_blocks(*(a[c] for a in per_camera)) for c in (0, 1)]
+    cols = _columns(params)
+    sel_rig = jnp.asarray(_selection(np.ravel(cols.rig), G), dtype)
     rows_r, rows_J = [], []
-    for c, (r, J_port, J_rig, J_pose, J_point) in enumerate(blocks):
-        n = r.shape[0]
-        Jg = jnp.zeros((n, 2, G), dtype).at[:, :, _port_columns(params, c)].add(J_port)
-        Jg = Jg.at[:, :, rig_cols].add(J_rig)
+    for c, (r, J_port, J_x) in enumerate(blocks):
+        frame = data.frame[c]
+        JR = J_x @ R_rig if c == 1 else J_x  # on the point in the reference frame
+        J_point = JR @ R_all[frame]
+        T = jnp.einsum("nijk,nj->nik", dR_all[frame], X[c])  # d(R_v X)/d rvec_v
+        J_pose = jnp.concatenate([JR @ T, JR], axis=2)
+        Jg = J_port @ jnp.asarray(_selection(_port_columns(params, c), G), dtype)
+        if c == 1:
+            Jg = Jg + (J_x @ (jnp.einsum("ijk,nj->nik", dR_rig, x_ref[c]) + dt_rig[None])) @ sel_rig
         rows_r.append(r.reshape(-1))
-        rows_J.append(jnp.concatenate([Jg, J_pose, J_point], axis=2).reshape(2 * n, G + 9))
+        rows_J.append(jnp.concatenate([Jg, J_pose, J_point], axis=2).reshape(-1, G + 9))
     flat = _flat_params(params)
     prior = lambda g: _prior_rows(jnp.concatenate([g, flat[G:]]), data)  # noqa: E731
     J_prior = jax.jacfwd(prior)(flat[:G])
@@ -277,13 +271,12 @@ def _scene_residuals_jvp(primals, tangents):
     dparams = tangents[0]
     r, Jc = residuals_and_jacobian(params, data)
     G = n_shared(params)
-    frame, point = _row_indices_traced(data)
+    J2, frame, point = pairs(Jc, *_row_indices_traced(data))
     dg = jnp.concatenate([jnp.ravel(x) for x in jax.tree_util.tree_leaves((dparams.ports, dparams.rig))])
-    dr = (
-        Jc[:, :G] @ dg
-        + jnp.sum(Jc[:, G : G + 6] * dparams.poses[frame], axis=1)
-        + jnp.sum(Jc[:, G + 6 :] * dparams.points[point], axis=1)
-    )
+    # one gather per observation (not per row): reading the Jacobian with G + 9 tangents then took 0.064
+    # CPU s instead of 0.145 (30 frames x 1,500 tracks)
+    local = jnp.concatenate([dparams.poses[frame], dparams.points[point]], axis=1)  # (rows / 2, 9)
+    dr = Jc[:, :G] @ dg + jnp.einsum("nrk,nk->nr", J2[..., G:], local).reshape(-1)
     return r, dr
 
 

@@ -33,18 +33,28 @@ def scene_basis(n_shared, n_frames, n_points):
 
 
 def _segment_outer(a, b, seg, n):
-    """sum over rows i in segment s of a_i b_i^T: (n, ka, kb)."""
-    return jax.ops.segment_sum(a[:, :, None] * b[:, None, :], seg, num_segments=n)
+    """sum over observations i in segment s of a_i^T b_i, a (N, 2, ka) and b (N, 2, kb) an observation's two
+    rows: (n, ka, kb)."""
+    return jax.ops.segment_sum(jnp.einsum("nri,nrj->nij", a, b), seg, num_segments=n)
+
+
+def pairs(Jc, frame, point):
+    """The rows grouped by observation: Jc (rows, k) -> (rows / 2, 2, k), and each observation's frame and
+    point (rows / 2,). Every observation (and every pair of prior rows) is two consecutive rows with one
+    frame and one point, so the normal equations' sums run over half as many segments."""
+    return Jc.reshape(-1, 2, Jc.shape[1]), frame[::2], point[::2]
 
 
 def normal_system(Jc, frame, point, G, V, P, dg2, dp2, dx2):
     """The blocks of J^T J + D^2 from the compressed Jacobian Jc (rows, G + 9): A (n_a, n_a), B (n_a, 3 P) and
-    the point blocks C (P, 3, 3); frame, point (rows,) each row's indices; dg2 (G,), dp2 (V, 6), dx2 (P, 3) the
-    squared damping diagonal."""
-    Jg, Jp, Jx = Jc[:, :G], Jc[:, G : G + 6], Jc[:, G + 6 :]
+    the point blocks C (P, 3, 3); frame, point (rows,) each row's indices (in pairs: `pairs`); dg2 (G,),
+    dp2 (V, 6), dx2 (P, 3) the squared damping diagonal."""
+    J2, frame, point = pairs(Jc, frame, point)
+    Jg, Jp, Jx = J2[..., :G], J2[..., G : G + 6], J2[..., G + 6 :]
     n_a = G + 6 * V
     A = jnp.zeros((n_a, n_a), Jc.dtype)
-    A = A.at[:G, :G].set(Jg.T @ Jg + jnp.diag(dg2))
+    Jg_rows = Jc[:, :G]
+    A = A.at[:G, :G].set(Jg_rows.T @ Jg_rows + jnp.diag(dg2))
     Agp = _segment_outer(Jg, Jp, frame, V)  # (V, G, 6)
     Agp = jnp.transpose(Agp, (1, 0, 2)).reshape(G, 6 * V)
     A = A.at[:G, G:].set(Agp).at[G:, :G].set(Agp.T)
@@ -111,10 +121,11 @@ class PointSchur(lx.AbstractLinearSolver):
         Jc, dg, dp, dx, Lc, B, BCi, Ls = state
         G, V, P = self.n_shared, self.n_frames, self.n_points
         res, z = self._parts(vector)
-        Jg, Jp, Jx = Jc[:, :G], Jc[:, G : G + 6], Jc[:, G + 6 :]
-        gg = Jg.T @ res
-        gp = jax.ops.segment_sum(Jp * res[:, None], self.frame, num_segments=V)
-        gx = jax.ops.segment_sum(Jx * res[:, None], self.point, num_segments=P)
+        J2, frame, point = pairs(Jc, self.frame, self.point)
+        r2 = res.reshape(-1, 2)
+        gg = Jc[:, :G].T @ res
+        gp = jax.ops.segment_sum(jnp.einsum("nrk,nr->nk", J2[..., G : G + 6], r2), frame, num_segments=V)
+        gx = jax.ops.segment_sum(jnp.einsum("nrk,nr->nk", J2[..., G + 6 :], r2), point, num_segments=P)
         if z is not None:  # A^T b for b = (residual, z): the damping rows add D z
             gg = gg + dg * z[:G]
             gp = gp + dp * z[G : G + 6 * V].reshape(V, 6)

@@ -164,10 +164,11 @@ def test_refine_says_what_the_sequence_does_not_determine(truth_rig):
 
 def test_point_schur_step_equals_the_dense_damped_solve():
     """The reduced-system step against numpy's solve of (J^T J + D^2) x = J^T r + D z, on a random
-    Jacobian with the bundle adjustment's structure (each row: shared columns, its frame's, its point's)."""
+    Jacobian with the bundle adjustment's structure (each row: shared columns, its frame's, its point's; an
+    observation's two rows share its frame and point)."""
     rng = np.random.default_rng(3)
     G, V, P, n_obs = 4, 3, 5, 40
-    frame, point = rng.integers(0, V, n_obs), rng.integers(0, P, n_obs)
+    frame, point = (np.repeat(rng.integers(0, k, n_obs // 2), 2) for k in (V, P))
     n = G + 6 * V + 3 * P
     J = np.zeros((n_obs, n))
     J[:, :G] = rng.normal(size=(n_obs, G))
