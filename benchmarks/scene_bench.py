@@ -7,14 +7,16 @@ housing's nominal specs: normals along the optical axes, d 10 mm too far, fresh 
 
 speed rows: frames x tracks; cold_s: the first call of a new process (tracing and compilation included,
 from an empty compilation cache in that process), warm_s: a second call on another noise draw of the same
-shapes; lm_steps: LM steps over all rounds of the warm call; s_per_step: warm_s / lm_steps (the rounds'
-other work included). Target (issue 20): 30 frames x 1,500 tracks in <= 20 s on 2 cores.
+shapes; *_cpu_s: the same in CPU seconds (both threads; comparable on a loaded machine, load_avg printed
+beside); lm_steps: LM steps over all rounds of the warm call; s_per_step, cpu_s_per_step: warm time / lm_steps
+(the rounds' other work included). Target (issue 20): 30 frames x 1,500 tracks in <= 20 s on 2 cores.
 
 recovery rows: 20 seeds registered in advance (0..19; --quick: 0..4), one sequence of 8 frames x 150 tracks each; z = (estimate - truth) / the fit's
 own marginal std for each port's d, the water's ratio and each normal's angle (angle / angular std, so
 positive); rms_z about 1 where the reported std describes the spread; mean_z with its standard error (bias).
 """
 
+import os
 import time
 
 import numpy as np
@@ -55,12 +57,15 @@ def speed_row(n_frames, n_tracks):
     row = dict(frames=n_frames, tracks=n_tracks)
     for key, seed in (("cold_s", 0), ("warm_s", 1)):
         tr = _tracks(truth, n_frames, n_tracks, seed)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = calib.refine_from_scene(start, tr.observations)
         row[key] = time.perf_counter() - t0
+        row[key.replace("_s", "_cpu_s")] = time.process_time() - c0
     row.update(
         observations=len(tr.observations.frame), lm_steps=res.num_steps, rounds=res.rounds,
-        s_per_step=row["warm_s"] / max(res.num_steps, 1), sigma_px=res.sigma_px, success=res.success,
+        s_per_step=row["warm_s"] / max(res.num_steps, 1),
+        cpu_s_per_step=row["warm_cpu_s"] / max(res.num_steps, 1), sigma_px=res.sigma_px,
+        success=res.success, load_avg=os.getloadavg()[0],
     )  # fmt: skip
     return row
 
