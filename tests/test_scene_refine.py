@@ -20,7 +20,7 @@ from flatport import calib
 from flatport import data_synth as ds
 from flatport.calib._scene_schur import PointSchur
 
-from .tolerances import SCENE_CLI_REL, SCENE_RECOVERY_SIGMAS, SCENE_SCHUR_REL
+from .tolerances import SCENE_CLI_REL, SCENE_JACOBIAN_REL, SCENE_RECOVERY_SIGMAS, SCENE_SCHUR_REL
 
 SEA = 1.342
 
@@ -216,3 +216,56 @@ def test_refine_rejects_unknown_groups():
         calib.refine_from_scene(rig, obs, free=("focal",))
     with pytest.raises(ValueError, match="names camera 'middle'"):
         calib.refine_from_scene(rig, obs, free=("middle:distance",))
+
+
+@pytest.mark.slow  # two compilations of the projection's derivatives: ~11 CPU s (make test's 10-minute budget)
+def test_observation_jacobian_equals_forward_ad_of_the_residuals(truth_rig):
+    """The solver's Jacobian, built observation by observation (the projection differentiated on its port
+    entries and camera-frame point, the rigid motions by the chain rule), against forward AD through the whole
+    residual function read with the G + 9 compressed tangents; a slab on one camera only (the two cameras
+    then differ in shape), the rig's pose perturbed and a prior row."""
+    from jax.flatten_util import ravel_pytree
+
+    from flatport.calib import _scene_problem as sp
+    from flatport.calib._params import PortParams
+    from flatport.calib._residuals import lens_valid_s
+    from flatport.calib._scene_schur import scene_basis
+
+    rng = np.random.default_rng(5)
+    V, P, n = 3, 8, 16
+    cams = truth_rig.cameras
+    ports = (PortParams.from_values(TRUTH_NORMALS[0], 0.05, SEA, [0.008]), PortParams.from_port(cams[1].port))
+    layer_ratios = (np.array([1.49]), np.zeros(0))
+    poses = np.concatenate([rng.normal(0, 0.05, (V, 3)), rng.normal(0, 0.05, (V, 3))], axis=1)
+    points = np.column_stack([rng.uniform(-0.4, 0.4, (P, 2)), rng.uniform(1.5, 2.5, P)])
+    params = sp.SceneParams(ports, np.array([0.01, -0.02, 0.005, 0.01, -0.01, 0.02]), poses, points)
+    frame = tuple(rng.integers(0, V, n).astype(np.int32) for _ in (0, 1))
+    point = tuple(rng.integers(0, P, n).astype(np.int32) for _ in (0, 1))
+    t_hat = truth_rig.t / np.linalg.norm(truth_rig.t)
+    e1 = np.cross(t_hat, [0.0, 0.0, 1.0])
+    e1 /= np.linalg.norm(e1)
+    data = sp.SceneData(
+        K=tuple(np.asarray(c.K) for c in cams), dist=tuple(np.asarray(c.dist) for c in cams),
+        s_valid=tuple(lens_valid_s(np.asarray(c.dist)) for c in cams), layer_ratios=layer_ratios,
+        frame=frame, point=point, pixels=tuple(rng.uniform(0, 1000, (n, 2)) for _ in (0, 1)),
+        weights=tuple(rng.uniform(0.5, 1.0, n) for _ in (0, 1)),
+        rig_basis=np.stack([t_hat, e1, np.cross(t_hat, e1)]), baseline=np.float64(truth_rig.baseline),
+        prior_col=np.array([2, 0], np.int32), prior_kind=np.array([1, 0], np.int32),
+        prior_mean=np.array([0.05, 0.0]), prior_scale=np.array([100.0, 0.0]),
+    )  # fmt: skip
+    y, unravel = ravel_pytree(jax.tree_util.tree_map(jnp.asarray, params))
+    G = sp.n_shared(params)
+    basis = jnp.asarray(scene_basis(G, V, P))
+
+    @jax.jit
+    def both(y):
+        r, Jc = sp.residuals_and_jacobian(unravel(y), data)
+        r_ad, lin = jax.linearize(lambda x: sp._plain_residuals(unravel(x), data), y)
+        return r, Jc, r_ad, jax.vmap(lin)(basis).T
+
+    r, Jc, r_ad, J_ad = (np.asarray(a) for a in both(y))
+    assert np.all(np.abs(r[: 4 * n]) < 1e3 * 0.99)  # every projection exists (no penalty rows)
+    assert np.abs(J_ad[:, :G]).max(axis=0)[[0, 2, 4, G - 1]].min() > 0  # a normal, d, thickness, the rig
+    scale = np.abs(J_ad).max()
+    np.testing.assert_allclose(r, r_ad, rtol=0, atol=SCENE_JACOBIAN_REL * np.abs(r_ad).max())
+    np.testing.assert_allclose(Jc, J_ad, rtol=0, atol=SCENE_JACOBIAN_REL * scale)

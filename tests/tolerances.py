@@ -294,6 +294,10 @@ SCENE_RECOVERY_SIGMAS = 3.0
 # largest entry: the same linear system in another order of operations (a few hundred eps for a
 # conditioning ~1e3); measured below.
 SCENE_SCHUR_REL = 1e-10
+# The scene's Jacobian built observation by observation against forward AD of the whole residual function,
+# relative to its largest entry: the same derivatives by the chain rule in another order (measured 3e-15 on
+# the 6-frame benchmark scene, entries up to 2171 px per unit); 1e-12 leaves ~300x.
+SCENE_JACOBIAN_REL = 1e-12
 # `flatport refine` against the in-process call on the same tracks (CSV at full precision) and start (rig JSON,
 # whose rebuilt ports renormalise their normals: an ulp at the start): the same LM to its stopping test, rtol
 # 1e-8 on each parameter step, so the estimates agree to ~1e-8 relative; 1e-6 leaves 100x.
