@@ -304,10 +304,8 @@ def small_commands(d):
 
 def _run_small(argv, env, wait_for, importtime=False):
     """One new process of `flatport argv`: (wall s, CPU s, exit code, tail of its output, import s). A server
-    (wait_for) is timed to the line saying it is up, then stopped with SIGINT. import s: the sum of the top-level
+    (wait_for) is timed to the line saying it is up, then killed. import s: the sum of the top-level
     imports' cumulative times that `python -X importtime` prints (wall), with importtime only, else None."""
-    import signal
-
     cmd = [sys.executable] + (["-X", "importtime"] if importtime else []) + ["-m", "flatport.cli.main", *argv]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
@@ -324,8 +322,8 @@ def _run_small(argv, env, wait_for, importtime=False):
             if line.startswith(wait_for):
                 break
         wall = time.perf_counter() - t0
-        p.send_signal(signal.SIGINT)
-        rest, err = p.communicate(timeout=60)
+        p.kill()  # (its shutdown is not the start's cost; SIGINT under load was seen to hang past 60 s)
+        rest, err = p.communicate()
         out += rest
         rc = 0 if wait_for in out else (p.returncode or 1)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -342,16 +340,19 @@ def _run_small(argv, env, wait_for, importtime=False):
     return wall, cpu, rc, tail or out[-300:], imports
 
 
-def run_small_jobs(repeats=SMALL_REPEATS, log=print):
+def run_small_jobs(repeats=SMALL_REPEATS, log=print, only=None):
     """Per small command: one process on an empty cache folder of its own (it fills it), then `repeats` new
     processes on the filled folder (median wall and CPU s, with the 1-minute load average before each), and
-    one more under -X importtime (the imports' share, wall)."""
+    one more under -X importtime (the imports' share, wall). only: the commands whose names start with one of
+    these words (all by default)."""
     with tempfile.TemporaryDirectory(prefix="flatport-small-jobs-") as tmp:
         d = Path(tmp)
         log("  small jobs: making the inputs")
         make_small_inputs(d)
         rows = []
         for k, (name, argv, wait_for) in enumerate(small_commands(d)):
+            if only and not any(name.startswith(w) for w in only):
+                continue
             env = dict(os.environ, FLATPORT_CACHE_DIR=str(d / f"jax-cache-{k}"), PYTHONPATH=str(ROOT))
             # byte code kept (in a folder of the run), as an installed package has it: with
             # PYTHONDONTWRITEBYTECODE every process compiles flatport's sources again (~0.3 s CPU)
@@ -393,8 +394,10 @@ if __name__ == "__main__":
     p = argparse.ArgumentParser(prog="python -m benchmarks.cli_bench", description=__doc__.splitlines()[0])
     p.add_argument("--small", action="store_true", help="the small jobs only (issue 26 point 6)")
     p.add_argument("--repeats", type=int, default=SMALL_REPEATS)
+    p.add_argument("--only", default=None, help="small jobs: comma-separated command names (measure,refine)")
     p.add_argument("--out", default=None, help="a JSON file for the rows")
     a = p.parse_args()
-    result = run_small_jobs(a.repeats) if a.small else run_cli_bench()
+    only = a.only.split(",") if a.only else None
+    result = run_small_jobs(a.repeats, only=only) if a.small else run_cli_bench()
     if a.out:
         Path(a.out).write_text(json.dumps(result, indent=1))
