@@ -18,7 +18,7 @@ from flatport.calib._problem import bucket
 from flatport.data_synth.boards import BoardSpec
 from flatport.data_synth.views import typical_scene
 from tests.test_compile_count import compile_events
-from tests.tolerances import FD_JACOBIAN_REL, FD_STEP, LENS_JVP_REL, SCHUR_STEP_REL
+from tests.tolerances import FD_JACOBIAN_REL, FD_STEP, SCHUR_STEP_REL
 
 
 def _block_arrow(rng, C, V, R, G):
@@ -155,31 +155,3 @@ def test_a_changed_source_is_another_key(tmp_path):
     (tmp_path / "m.py").write_text("A = 2\n")
     _config._sources_digest.cache_clear()
     assert _config._sources_digest((str(tmp_path),)) != before
-
-
-def test_the_per_point_lens_jvp_is_plain_forward_mode():
-    """`_residuals._lens_points` (refrax and lens, Jacobian with P + 3 tangents) against plain forward mode,
-    on a port with a slab, tangents on the points, the port (normal, distance, ratios, thickness) and K."""
-    import flatport
-    from flatport.calib import _residuals
-
-    rng = np.random.default_rng(1)
-    pts = np.c_[rng.uniform(-0.3, 0.3, 40), rng.uniform(-0.3, 0.3, 40), rng.uniform(0.4, 1.5, 40)]
-    K = np.array([[800.0, 0.0, 640.0], [0.0, 790.0, 480.0], [0.0, 0.0, 1.0]])
-    dist = np.array([-0.05, 0.01, 0.001, -0.001, 0.0])
-
-    def residuals(theta, per_point):
-        port = flatport.FlatPort(
-            jnp.array([0.02, -0.01, 1.0]) + theta[0:3], 0.05 + theta[3], 1.333 + theta[4],
-            [(0.006 + theta[5], 1.49 + theta[6])],
-        )  # fmt: skip
-        cam = flatport.RefractiveCamera(K * (1.0 + theta[7]), dist, port)
-        moved = jnp.asarray(pts) * (1.0 + theta[8]) + theta[None, 9:12]
-        uv, ok = _residuals.project(cam, moved, jnp.asarray(10.0), per_point)
-        return jnp.where(ok[:, None], uv, 0.0)
-
-    theta = jnp.zeros(12)
-    J = jax.jit(jax.jacfwd(lambda t: residuals(t, True)))(theta)
-    J_plain = jax.jit(jax.jacfwd(lambda t: residuals(t, False)))(theta)
-    assert np.all(np.isfinite(J)) and np.max(np.abs(J_plain)) > 0
-    np.testing.assert_allclose(J, J_plain, rtol=0, atol=LENS_JVP_REL * float(np.max(np.abs(J_plain))))

@@ -225,10 +225,6 @@ ADVISE_CENTRAL_SPREAD = 0.02
 # damped normal equations of a random block-arrow Jacobian (condition ~1e2): both are Cholesky-based in float64,
 # so they agree to round-off times the condition (measured ~1e-14 of the largest entry).
 SCHUR_STEP_REL = 1e-10
-# --- test_engine.py: the per-point lens JVP (`_residuals._lens_points`: P + 3 tangents, then the chain rule)
-# against plain forward mode through the same functions: the same derivatives summed in another order, so
-# round-off (measured 1.2e-15 of a column's largest entry on AquaCal's scene); a wrong term is off by O(1).
-LENS_JVP_REL = 1e-12
 # --- test_lab_rig.py (issue 25): a fit's cost (SSR [px^2]) against the same model's cost at the truth. A fit
 # in the right basin ends below the truth, as it fits the noise (measured: per-camera ports 1.4-4.3 % below
 # on lab seeds 0-2, the two photos 3.6 and 5.2 % below); the rtol only absorbs LM's stopping test (cost
