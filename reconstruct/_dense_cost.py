@@ -135,13 +135,11 @@ def right_pixels(right, R, t, o, d, w):
 
 
 def backproject(camera, pixels):
-    """camera.backproject_with_mask on (N, 2) numpy pixels in fixed-size chunks (one compilation for all
-    sizes): origins (N, 3), directions (N, 3), valid (N,), numpy."""
+    """camera.backproject_with_mask on (N, 2) numpy pixels, the public call on numpy rows (the camera's native
+    loop where it has one: no JAX trace, which cost a new process's first dense pair ~1.4 CPU-s): origins
+    (N, 3), directions (N, 3), valid (N,), numpy."""
     pixels = np.asarray(pixels, np.float64)
-    return _chunks(lambda p: _backproject_jit(camera, p), pixels.shape[0], pixels)
-
-
-_backproject_jit = flatport.filter_jit(lambda camera, p: camera.backproject_with_mask(p))
+    return [np.asarray(x) for x in camera.backproject_with_mask(pixels)]
 
 
 BLOCK = 1 << 14  # pixels per call of the warp kernel: one compiled shape for every level and image size
