@@ -36,8 +36,13 @@ class CalibOptions:
     progress [h r s]: optional callable(str) told about each stage.
     refine_intrinsics [h r]: also estimate fx, fy, cx, cy (distortion held); calibrate_rig: each camera's,
         with a port per camera.
-    nominal_distance [h r]: value [m] at which d is held if the views do not determine it (default: its
-        estimate); calibrate_rig: one value for every port, or a dict port name -> value.
+    nominal_distance [h r]: the port's distance as a datasheet gives it, a prior on d (`_priors`): a number
+        x [m] is the Gaussian prior (x, NOMINAL_SD_REL * x), NOMINAL_SD_REL = 0.10; a pair is (mean, sd) [m];
+        calibrate_rig: one for every port, or a dict port name -> either (calibrate_housing's port: "camera").
+        Where the views leave d open it ends within its prior, its verdict saying "from its prior"; a d the
+        views determine moves by sigma_views^2 / (sigma_views^2 + sd^2) of its distance from the mean (on the
+        typical scene, sigma_views 9 % of d, that is 0.42: `_priors.NOMINAL_SD_REL`). Together with a
+        `priors=` distance of the same port: a ValueError naming both.
     lm_tolerances [h r]: `LMTolerances` of the solver's stopping test (None: the measured defaults).
     """
 
@@ -49,7 +54,7 @@ class CalibOptions:
     nominal_ratio: float = NOMINAL_RATIO
     progress: object = None
     refine_intrinsics: bool = False
-    nominal_distance: float | None = None
+    nominal_distance: float | tuple | dict | None = None
     lm_tolerances: object = None
 
 

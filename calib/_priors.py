@@ -16,7 +16,7 @@ drops them again.
 """
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import NamedTuple
 
@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._params import DISTANCE_FLOOR, column_indices
+from ._problem import check_positive
 
 PRIOR_GROUPS = ("distance", "ratio", "thickness")
 # A value is "from its prior" when its posterior sigma is within this fraction of the prior's: the views
@@ -32,6 +33,12 @@ PRIOR_GROUPS = ("distance", "ratio", "thickness")
 FROM_PRIOR_RTOL = 0.10
 CONTRADICTED_SIGMAS = 3.0
 PRIOR_BUCKET = 8
+# `CalibOptions.nominal_distance` x [m] alone is the prior (x, NOMINAL_SD_REL * x): a datasheet's port distance
+# is good to a few %. It moves a d the views determine (sigma_views) by w = sigma_views^2 / (sigma_views^2 +
+# sd^2) of its distance from x: negligible only where the views fix d well below 10 %. Typical scene 1 (d 50 mm,
+# 20 views) does not: sigma_views 4.45 mm (8.9 %), and x = 52.5 mm (5 % off the truth) moved d from 50.18 to
+# 51.14 mm, 0.416 of the way (w = 0.418), its sigma 4.45 -> 3.39 mm (verdict still "from the views").
+NOMINAL_SD_REL = 0.10
 _KIND = {"distance": 1, "ratio": 2}  # 0: a padding row; thickness<i>: 2 (stored as logs, like the ratio)
 
 
@@ -120,6 +127,45 @@ def check_priors(priors, port_names, n_layers):
             if mean <= 0:
                 raise ValueError(f"{where}: the mean must be > 0 (a length [m] or a ratio), got {mean!r}")
             out += [(i, g, mean, sd) for g in expanded]
+    return out
+
+
+def _nominal_pair(value, where):
+    """(mean, sd) of one nominal distance: a number x [m] (sd NOMINAL_SD_REL * x) or a (mean, sd) pair."""
+    if isinstance(value, str) or not isinstance(value, (Sequence, np.ndarray)) or np.ndim(value) == 0:
+        x = check_positive(value, where, "metres, a (mean, sd) pair or a dict port name -> either", False)
+        return x, NOMINAL_SD_REL * x
+    mean, sd = _pair(value, where)
+    if mean <= 0:
+        raise ValueError(f"{where}: the mean must be > 0 [m], got {mean!r}")
+    return mean, sd
+
+
+def with_nominal_distance(nominal_distance, priors, port_names):
+    """`priors` ({port: {group: (mean, sd)}}, checked: `check_priors`) with `CalibOptions.nominal_distance`
+    put in as each port's distance prior: a number x [m] is (x, NOMINAL_SD_REL * x), a pair is (mean, sd),
+    either for every port, or a dict port name -> either (a port left out: none). ValueError naming the
+    value at fault, and naming both where `priors` has that port's distance too."""
+    if nominal_distance is None:
+        return priors
+    if isinstance(nominal_distance, Mapping):
+        unknown = [p for p in nominal_distance if p not in port_names]
+        if unknown:
+            raise ValueError(
+                f"nominal_distance names port {unknown[0]!r}; the ports are {', '.join(map(str, port_names))}"
+            )
+        given = {p: _nominal_pair(v, f"nominal_distance[{p!r}]") for p, v in nominal_distance.items()}
+    else:
+        pair = _nominal_pair(nominal_distance, "nominal_distance")
+        given = dict.fromkeys(port_names, pair)
+    out = {p: dict(gs) for p, gs in (priors or {}).items()}
+    for p, pair in given.items():
+        if "distance" in out.get(p, {}):
+            raise ValueError(
+                f"nominal_distance and priors[{p!r}]['distance'] both give port {p!r}'s distance: a "
+                "nominal distance is a prior on it, give one of them"
+            )
+        out.setdefault(p, {})["distance"] = pair
     return out
 
 

@@ -33,8 +33,8 @@ from ._params import (
     port_group_names,
     with_group,
 )
-from ._priors import check_priors, prior_rows
-from ._problem import check_positive, check_ratios
+from ._priors import check_priors, prior_rows, with_nominal_distance
+from ._problem import check_ratios
 from ._record import fit_record
 from ._rig_global import fit_warnings, global_search, mark_priors, settle_floors
 from ._rig_input import RigProblem, check_rig_inputs, rig_cameras
@@ -109,19 +109,18 @@ def _mean_axis_ab(prob, params, i):
     return axis[:2] / axis[2]
 
 
-def _nominal(prob, params, r0, thicknesses, distance=None):
+def _nominal(prob, params, r0, thicknesses):
     """Each port's nominal values: normal on the mean optical axis of its cameras (`_mean_axis_ab`), r at
-    r0, the start thicknesses, d as fitted or `distance` [m] (`_nominal_distances`: one per port, None: as
-    fitted), every camera's intrinsics at its nominal K (offsets 0), as a housing's."""
+    r0, the start thicknesses, d as fitted (a nominal distance is a prior: `_priors.with_nominal_distance`),
+    every camera's intrinsics at its nominal K (offsets 0), as a housing's."""
     out = eqx.tree_at(
         lambda p: tuple(c.intrinsics for c in p.cameras), params, tuple(np.zeros(4) for _ in range(prob.C))
     )
     for i, k in enumerate(prob.port_cameras):
         port = params.port_of(k)
-        d = None if distance is None else distance[i]
         nominal = PortParams(
             _mean_axis_ab(prob, params, i),
-            np.asarray(port.distance if d is None else d, np.float64),
+            np.asarray(port.distance, np.float64),
             np.log(r0),
             np.log(np.maximum(thicknesses[i], 1e-300)),
         )
@@ -153,9 +152,9 @@ def calibrate_rig(
         options: a `CalibOptions` (None: its defaults); calibrate_rig reads ratio, layers (of every port, or a
             dict port name -> slabs), fix (a group for every port, or "<port>:<group>" for one port), robust
             (over every camera), select, nominal_ratio, progress, refine_intrinsics (each camera's; a port
-            per camera), nominal_distance (one value or {port: value}) and lm_tolerances: every field, as for
-            `calibrate_housing`, described there; **overrides: those fields by name (`ratio=1.333`), put in on
-            top of `options`.
+            per camera), nominal_distance (a prior on d: one for every port, or {port: value}) and
+            lm_tolerances: every field, as for `calibrate_housing`, described there; **overrides: those
+            fields by name (`ratio=1.333`), put in on top of `options`.
         shared_port: one interface (stack) in front of every camera, a plane {n . X = d} in the reference
             frame (cameras above one water surface, behind one aquarium wall), named "shared"; the shortcut
             for ports={"shared": every camera}.
@@ -203,9 +202,11 @@ def calibrate(cameras, frames, opt, shared_port=False, ports=None, priors=None):
     inputs = check_rig_inputs(cameras, frames, opt.layers, shared_port, ports)
     prob = RigProblem(inputs, opt.lm_tolerances)
     fixed = _parse_fix(opt.fix, prob, ratio)
-    _nominal_distances(opt.nominal_distance, prob.port_names)
     _check_refine_intrinsics(opt, prob)
-    checked_priors = check_priors(priors, prob.port_names, [prob.n_layers(k) for k in prob.port_cameras])
+    n_layers = [prob.n_layers(k) for k in prob.port_cameras]
+    check_priors(priors, prob.port_names, n_layers)
+    priors = with_nominal_distance(opt.nominal_distance, priors, prob.port_names)
+    checked_priors = check_priors(priors, prob.port_names, n_layers)
     # Every fit runs on the cameras in the order of their names (`_fitting_problem`), and only the final fit
     # is carried over to the caller's order: the result does not depend on the order of `cameras` (two photos
     # through one wall, fitted far camera first and near camera first, ended at 204.9 and 201.5 px^2 when only
@@ -264,9 +265,9 @@ class _Fitted(NamedTuple):
 
 def _fitting_problem(prob, cameras, frames, opt, shared_port, ports, checked_priors):
     """The problem every fit runs on: `prob`'s cameras in the order of their names (prob itself when they are
-    in it already). A port is given in its first camera's frame, so a prior on the distance (or a
-    nominal_distance) of a port whose first camera the name order changes would hold another quantity: then
-    the caller's order is kept."""
+    in it already). A port is given in its first camera's frame, so a prior on the distance (a nominal_distance
+    is one) of a port whose first camera the name order changes would hold another quantity: then the caller's
+    order is kept."""
     names = tuple(prob.inputs.names)
     canon = tuple(sorted(names, key=str))
     if canon == names:
@@ -275,27 +276,9 @@ def _fitting_problem(prob, cameras, frames, opt, shared_port, ports, checked_pri
     fprob = RigProblem(inputs, prob.tolerances)
     lead = {p: names[k] for p, k in zip(prob.port_names, prob.port_cameras, strict=True)}
     moved = {p for p, k in zip(fprob.port_names, fprob.port_cameras, strict=True) if canon[k] != lead[p]}
-    if opt.nominal_distance is not None and moved:
-        return prob
     if any(g == "distance" and prob.port_names[i] in moved for i, g, _, _ in checked_priors):
         return prob
     return fprob
-
-
-def _nominal_distances(nominal_distance, port_names):
-    """Per port the d [m] it is held at when the views leave it open: `CalibOptions.nominal_distance`, one
-    value for every port or a dict port name -> value (a port left out: its estimate); None: None."""
-    if nominal_distance is None:
-        return None
-    if not isinstance(nominal_distance, dict):
-        d = check_positive(nominal_distance, "nominal_distance", "metres, or a dict port name -> metres")
-        return [d] * len(port_names)
-    unknown = [p for p in nominal_distance if p not in port_names]
-    if unknown:
-        raise ValueError(
-            f"nominal_distance names port {unknown[0]!r}; the ports are {', '.join(map(str, port_names))}"
-        )
-    return [check_positive(nominal_distance.get(p), f"nominal_distance[{p!r}]", "metres") for p in port_names]
 
 
 def _fit(prob, opt, ratio, r0, priors, say, timings, t0):
@@ -361,8 +344,7 @@ def _fit(prob, opt, ratio, r0, priors, say, timings, t0):
     if opt.select:
         t3 = time.perf_counter()
         say("model selection")
-        d0 = _nominal_distances(opt.nominal_distance, prob.port_names)
-        nominal = _nominal(prob, fit.params, r0, inputs.thicknesses, d0)
+        nominal = _nominal(prob, fit.params, r0, inputs.thicknesses)
         # a group with a prior is never held by the selection: the prior determines it
         keep = {(prob.port_cameras[i], g) for i, g, _, _ in checked_priors}
         refit = lambda start, groups: _fit_above_floor(prob, start, groups, weights, True)  # noqa: E731

@@ -10,12 +10,14 @@ import pytest
 
 import flatport
 from flatport import calib
+from flatport.calib._priors import FROM_PRIOR_RTOL, NOMINAL_SD_REL
 from flatport.data_synth.calib_scenes import port_errors, scene_bound, stereo_scene, stereo_scene_bound
 from flatport.data_synth.views import typical_camera, typical_scene
 from tests.tolerances import (
     CLEAN_REJECTED_MAX,
     CRB_SIGMAS,
     NOISELESS_ABS,
+    NOMINAL_OPEN_D_SD,
     OUTLIER_RECALL,
     ROBUST_CRB_FACTOR,
 )
@@ -112,6 +114,22 @@ def test_tank_thickness_recovered_distance_held():
     crb = _crb(scene, free=("normal", "thickness"))
     err = float(res.port.thicknesses[0]) - tau
     assert abs(err) < CRB_SIGMAS * crb.std["thickness0"]
+
+
+def test_nominal_distance_is_a_prior_where_the_views_leave_d_open():
+    """The tank of the test above with nominal_distance = 60 mm (truth 50 mm, which the views cannot see): d
+    is not held but ends at 60 mm within its prior (60, 6) mm, and its verdict says it comes from its prior.
+    A priors= distance of the same port beside it is a ValueError naming both."""
+    cam = typical_camera(ratio=1.0, layers=((0.2, 1.333),))
+    scene = typical_scene(6, camera=cam)
+    with pytest.raises(ValueError, match=r"nominal_distance and priors\['camera'\]\['distance'\] both"):
+        _calibrate(scene, nominal_distance=0.06, priors={"camera": {"distance": (0.05, 0.01)}})
+    res = _calibrate(scene, ratio=1.0, layers=((0.15, 1.333),), nominal_distance=0.06)
+    sd = NOMINAL_SD_REL * 0.06
+    v = res.verdicts["distance"]
+    assert "distance" not in res.held and v.source == "prior" and "from its prior" in v.text()
+    assert abs(float(res.port.distance) - 0.06) < NOMINAL_OPEN_D_SD * sd
+    assert abs(res.uncertainty.std["distance"] - sd) <= FROM_PRIOR_RTOL * sd
 
 
 def test_glass_window_thickness():

@@ -150,9 +150,9 @@ def noisy_full():
 
 def test_nominal(noisy_full):
     scene, prob, full = noisy_full
-    nom = pipeline._nominal(prob, full.params, R0, [np.zeros(0)], [0.06])
-    port = nom.port_of(0)
-    assert np.array_equal(port.normal_ab, [0, 0]) and float(port.distance) == pytest.approx(0.06)
+    nom = pipeline._nominal(prob, full.params, R0, [np.zeros(0)])
+    port = nom.port_of(0)  # d as fitted: a nominal distance is a prior (test_calib), not where d is held
+    assert np.array_equal(port.normal_ab, [0, 0]) and port.distance == full.params.port_of(0).distance
     assert np.array_equal(nom.ref_from_board, full.params.ref_from_board)  # only the camera's groups move
 
 

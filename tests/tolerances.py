@@ -303,3 +303,7 @@ SCENE_CLI_REL = 1e-6
 # above 1 cm (a wrong link). Bars: 99th percentile below 6 mm, at most 1 % of the tracks above 1 cm.
 SCENE_TRACK_P99_M = 6e-3
 SCENE_TRACK_BAD_SHARE = 0.01
+# nominal_distance as a prior where the views leave d open (the tank scene seen from air, test_calib): d ends
+# at the prior's mean, measured 2.9e-16 m off (5e-14 of the prior's sd); 1e-3 sd is far below what views that
+# saw d at all would move it.
+NOMINAL_OPEN_D_SD = 1e-3
