@@ -313,18 +313,19 @@ def _run_small(argv, env, wait_for, importtime=False):
         r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)
         wall, rc, out, err = time.perf_counter() - t0, r.returncode, r.stdout, r.stderr
     else:
-        p = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT
-        )
-        out = ""
-        for line in p.stdout:
-            out += line
-            if line.startswith(wait_for):
-                break
-        wall = time.perf_counter() - t0
-        p.kill()  # (its shutdown is not the start's cost; SIGINT under load was seen to hang past 60 s)
-        rest, err = p.communicate()
-        out += rest
+        # stderr to a file: a pipe nobody reads while waiting for stdout fills up (-X importtime) and blocks it
+        with tempfile.TemporaryFile("w+") as errf:
+            p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=errf, text=True, env=env, cwd=ROOT)
+            out = ""
+            for line in p.stdout:
+                out += line
+                if line.startswith(wait_for):
+                    break
+            wall = time.perf_counter() - t0
+            p.kill()  # (its shutdown is not the start's cost; SIGINT under load was seen to hang past 60 s)
+            out += p.communicate()[0]
+            errf.seek(0)
+            err = errf.read()
         rc = 0 if wait_for in out else (p.returncode or 1)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
