@@ -18,7 +18,7 @@ from flatport.calib._problem import bucket
 from flatport.data_synth.boards import BoardSpec
 from flatport.data_synth.views import typical_scene
 from tests.test_compile_count import compile_events
-from tests.tolerances import FD_JACOBIAN_REL, FD_STEP, SCHUR_STEP_REL
+from tests.tolerances import DISTORT_JVP_REL, FD_JACOBIAN_REL, FD_STEP, SCHUR_STEP_REL
 
 
 def _block_arrow(rng, C, V, R, G):
@@ -155,3 +155,22 @@ def test_a_changed_source_is_another_key(tmp_path):
     (tmp_path / "m.py").write_text("A = 2\n")
     _config._sources_digest.cache_clear()
     assert _config._sources_digest((str(tmp_path),)) != before
+
+
+def test_the_distortion_jvp_is_the_formula_s_derivative():
+    """flatport.distort's JVP (the 2x2 Jacobian times the tangent; plain forward mode in the coefficients)
+    against forward and reverse mode through the plain formula, in the points and in all 8 coefficients."""
+    import flatport
+    from flatport import _distortion
+
+    rng = np.random.default_rng(0)
+    xy = jnp.asarray(rng.normal(size=(50, 2)) * 0.3)
+    d = jnp.asarray([-0.2, 0.05, 1e-3, -2e-3, 0.01, 0.02, -0.01, 0.003])
+    for argnum in (0, 1):
+        for mode in (jax.jacfwd, jax.jacrev):
+            J = mode(flatport.distort, argnums=argnum)(xy, d)
+            J_plain = mode(_distortion._distort_stack, argnums=argnum)(xy, d)
+            assert np.max(np.abs(J_plain)) > 0.5
+            np.testing.assert_allclose(
+                J, J_plain, rtol=0, atol=DISTORT_JVP_REL * float(np.max(np.abs(J_plain)))
+            )

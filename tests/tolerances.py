@@ -225,6 +225,10 @@ ADVISE_CENTRAL_SPREAD = 0.02
 # damped normal equations of a random block-arrow Jacobian (condition ~1e2): both are Cholesky-based in float64,
 # so they agree to round-off times the condition (measured ~1e-14 of the largest entry).
 SCHUR_STEP_REL = 1e-10
+# --- test_engine.py: flatport.distort's JVP (the analytic 2x2 Jacobian, `_distortion._distort_formula`) against
+# forward and reverse mode through the plain formula: the same derivative summed in another order (measured
+# 1.5e-16 of the largest entry, 8 coefficients, 50 points); a wrong term is off by O(1).
+DISTORT_JVP_REL = 1e-12
 # --- test_lab_rig.py (issue 25): a fit's cost (SSR [px^2]) against the same model's cost at the truth. A fit
 # in the right basin ends below the truth, as it fits the noise (measured: per-camera ports 1.4-4.3 % below
 # on lab seeds 0-2, the two photos 3.6 and 5.2 % below); the rtol only absorbs LM's stopping test (cost
