@@ -18,7 +18,7 @@ from flatport.calib._problem import bucket
 from flatport.data_synth.boards import BoardSpec
 from flatport.data_synth.views import typical_scene
 from tests.test_compile_count import compile_events
-from tests.tolerances import FD_JACOBIAN_REL, FD_STEP, LENS_JVP_REL, SCHUR_STEP_REL
+from tests.tolerances import DISTORT_JVP_REL, FD_JACOBIAN_REL, FD_STEP, SCHUR_STEP_REL
 
 
 def _block_arrow(rng, C, V, R, G):
@@ -157,29 +157,20 @@ def test_a_changed_source_is_another_key(tmp_path):
     assert _config._sources_digest((str(tmp_path),)) != before
 
 
-def test_the_per_point_lens_jvp_is_plain_forward_mode():
-    """`_residuals._lens_points` (refrax and lens, Jacobian with P + 3 tangents) against plain forward mode,
-    on a port with a slab, tangents on the points, the port (normal, distance, ratios, thickness) and K."""
+def test_the_distortion_jvp_is_the_formula_s_derivative():
+    """flatport.distort's JVP (the 2x2 Jacobian times the tangent; plain forward mode in the coefficients)
+    against forward and reverse mode through the plain formula, in the points and in all 8 coefficients."""
     import flatport
-    from flatport.calib import _residuals
+    from flatport import _distortion
 
-    rng = np.random.default_rng(1)
-    pts = np.c_[rng.uniform(-0.3, 0.3, 40), rng.uniform(-0.3, 0.3, 40), rng.uniform(0.4, 1.5, 40)]
-    K = np.array([[800.0, 0.0, 640.0], [0.0, 790.0, 480.0], [0.0, 0.0, 1.0]])
-    dist = np.array([-0.05, 0.01, 0.001, -0.001, 0.0])
-
-    def residuals(theta, per_point):
-        port = flatport.FlatPort(
-            jnp.array([0.02, -0.01, 1.0]) + theta[0:3], 0.05 + theta[3], 1.333 + theta[4],
-            [(0.006 + theta[5], 1.49 + theta[6])],
-        )  # fmt: skip
-        cam = flatport.RefractiveCamera(K * (1.0 + theta[7]), dist, port)
-        moved = jnp.asarray(pts) * (1.0 + theta[8]) + theta[None, 9:12]
-        uv, ok = _residuals.project(cam, moved, jnp.asarray(10.0), per_point)
-        return jnp.where(ok[:, None], uv, 0.0)
-
-    theta = jnp.zeros(12)
-    J = jax.jit(jax.jacfwd(lambda t: residuals(t, True)))(theta)
-    J_plain = jax.jit(jax.jacfwd(lambda t: residuals(t, False)))(theta)
-    assert np.all(np.isfinite(J)) and np.max(np.abs(J_plain)) > 0
-    np.testing.assert_allclose(J, J_plain, rtol=0, atol=LENS_JVP_REL * float(np.max(np.abs(J_plain))))
+    rng = np.random.default_rng(0)
+    xy = jnp.asarray(rng.normal(size=(50, 2)) * 0.3)
+    d = jnp.asarray([-0.2, 0.05, 1e-3, -2e-3, 0.01, 0.02, -0.01, 0.003])
+    for argnum in (0, 1):
+        for mode in (jax.jacfwd, jax.jacrev):
+            J = mode(flatport.distort, argnums=argnum)(xy, d)
+            J_plain = mode(_distortion._distort_stack, argnums=argnum)(xy, d)
+            assert np.max(np.abs(J_plain)) > 0.5
+            np.testing.assert_allclose(
+                J, J_plain, rtol=0, atol=DISTORT_JVP_REL * float(np.max(np.abs(J_plain)))
+            )
