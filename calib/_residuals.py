@@ -7,15 +7,13 @@ columns vanish and one compiled solver serves every nested model. Residuals are 
 
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.flatten_util import ravel_pytree
 
 import flatport
 
-from ._blockjac import _is_zero, blockwise
+from ._blockjac import blockwise
 from ._params import RigParams, group_port, intrinsics_K, port_in_camera, tree_where
 from ._priors import prior_residuals, with_prior_rows
 
@@ -61,78 +59,20 @@ def pose_points(poses, obj):
     return jnp.einsum("vij,vmj->vmi", R, obj) + poses[:, None, 3:]
 
 
-def project(camera, points, s_valid, per_point=False):
+def project(camera, points, s_valid):
     """Pixels (N, 2) and validity (N,) of camera-frame points (N, 3): `RefractiveCamera.project_with_mask`
     with the lens' valid range s_valid = (valid radius)^2 given, since the distortion is held during a
-    calibration and computing that range inside the residual makes compilation several times slower.
-    per_point: differentiate the refrax and the lens by their own per-point JVP (`_lens_points`), worth it
-    when the refrax is costly (a port with slabs: its solve and implicit derivative per tangent) and the
-    caller carries many more tangents than the port has entries (a rig: `per_point_lens`)."""
-    # The refrax and the lens depend on the port, the distortion and the point only, not on K: only those
-    # enter the per-point kernel (`_lens_points`), so its derivatives take a few tangents whatever K's.
-    if per_point:
-        camera_lens, kernel = eqx.tree_at(lambda c: c.K, camera, jnp.zeros((3, 3))), _lens_points
-    else:
-        camera_lens, kernel = camera, _lens_points_plain
-    xy_d, ok = kernel(camera_lens, points, s_valid)
-    ok = ok > 0.5
-    K = camera.K
-    u = K[0, 0] * xy_d[:, 0] + K[0, 1] * xy_d[:, 1] + K[0, 2]
-    v = K[1, 1] * xy_d[:, 1] + K[1, 2]
-    return jnp.stack([u, v], axis=-1), ok
-
-
-def _lens_points_plain(camera, points, s_valid):
-    """Distorted normalised coordinates (N, 2) of camera-frame points (N, 3), and validity as 0 / 1 (N,)."""
+    calibration and computing that range inside the residual makes compilation several times slower."""
     p1, ok = camera.refrax(points)
     z = p1[:, 2]
     ok = ok & (z > 0)
     xy = p1[:, :2] / jnp.where(ok, z, 1.0)[:, None]
     ok = ok & (jnp.sum(xy * xy, axis=-1) < s_valid)
     xy_d = flatport.distort(jnp.where(ok[:, None], xy, 0.0), camera.dist)
-    return xy_d, ok.astype(xy_d.dtype)
-
-
-@jax.custom_jvp
-def _lens_points(camera, points, s_valid):
-    """`_lens_points_plain`, whose JVP evaluates the per-point Jacobian with P + 3 tangents (P: the camera
-    entries whose tangents are not symbolically zero), however many tangents the caller carries.
-
-    Each output row depends on its own point only, so one tangent moving coordinate k of every point gives
-    every row's derivative in k (column compression, as `_blockjac`); the rest is two einsums with the
-    caller's tangents. Under `jax.jacfwd` of a whole residual (G + 6 tangents) the refrax, the costliest
-    part, runs with P + 3 instead (single interface: normal, distance, ratio and the point)."""
-    return _lens_points_plain(camera, points, s_valid)
-
-
-def _lens_points_jvp(primals, tangents):
-    camera, points, s_valid = primals
-    t_cam, t_pts, _ = tangents  # s_valid enters through comparisons only: no derivative
-    leaves, treedef = jax.tree_util.tree_flatten(camera)
-    t_leaves = jax.tree_util.tree_leaves(t_cam, is_leaf=_is_zero)
-    live = [i for i, t in enumerate(t_leaves) if not _is_zero(t)]
-    theta, unravel = ravel_pytree([leaves[i] for i in live])
-
-    def shifted(theta_, d3):
-        full = list(leaves)
-        for i, v in zip(live, unravel(theta_), strict=True):
-            full[i] = v
-        return _lens_points_plain(jax.tree_util.tree_unflatten(treedef, full), points + d3[None, :], s_valid)
-
-    twice = lambda theta_, d3: (shifted(theta_, d3)[0], shifted(theta_, d3))  # noqa: E731
-    (j_theta, j_pts), (xy_d, okf) = jax.jacfwd(twice, argnums=(0, 1), has_aux=True)(
-        theta, jnp.zeros(3, points.dtype)
-    )
-    t_out = jnp.zeros_like(xy_d)
-    if live:
-        t_theta = ravel_pytree([t_leaves[i] for i in live])[0]
-        t_out = t_out + jnp.einsum("nkp,p->nk", j_theta, t_theta)
-    if not _is_zero(t_pts):
-        t_out = t_out + jnp.einsum("nkj,nj->nk", j_pts, t_pts)
-    return (xy_d, okf), (t_out, jnp.zeros_like(okf))
-
-
-_lens_points.defjvp(_lens_points_jvp, symbolic_zeros=True)
+    K = camera.K
+    u = K[0, 0] * xy_d[:, 0] + K[0, 1] * xy_d[:, 1] + K[0, 2]
+    v = K[1, 1] * xy_d[:, 1] + K[1, 2]
+    return jnp.stack([u, v], axis=-1), ok
 
 
 def lens_valid_s(dist):
@@ -141,19 +81,10 @@ def lens_valid_s(dist):
     return jax.device_put(np.float64(float(flatport.distortion_valid_radius(np.asarray(dist))) ** 2))
 
 
-def per_point_lens(camera, n_cameras):
-    """Whether a rig camera's projection takes the per-point JVP (`project`): with slabs in its port and more
-    than one camera. Measured (CPU-s, same session, load 12-19): the lab rig (4 cameras, 6 mm glass) warm
-    8.0 -> 5.2, its LM step 19 -> 11 ms; through one interface the refrax is cheap and the distortion's own
-    JVP (`flatport._distortion`) already short: AquaCal warm 0.75 plain against 0.82 per point, and its
-    first call 8.6 against 10.8 (more to compile); a single camera's G + 6 tangents are close to P + 3."""
-    return n_cameras > 1 and len(camera.port.layers) > 0
-
-
-def view_residuals(camera, pts_cam, img, w, s_valid, per_point=False):
+def view_residuals(camera, pts_cam, img, w, s_valid):
     """Weighted pixel residuals (V, M, 2) of camera-frame points (V, M, 3) against pixels (V, M, 2)."""
     V, M = img.shape[:2]
-    uv, ok = project(camera, pts_cam.reshape(-1, 3), s_valid, per_point)
+    uv, ok = project(camera, pts_cam.reshape(-1, 3), s_valid)
     uv, ok = uv.reshape(V, M, 2), ok.reshape(V, M)
     r = jnp.where(ok[..., None], uv - img, INVALID_PENALTY_PX)
     return r * w[..., None]
@@ -213,8 +144,7 @@ def _stacked_core(shared, poses, data):
         else:
             fp = port_in_camera(port.to_port(data.shared_layer_ratios), rig)
         cam = flatport.RefractiveCamera(intrinsics_K(intr, cam_data.K0), cam_data.dist, fp)
-        per_point = per_point_lens(cam, len(data.cameras))
-        r = view_residuals(cam, pts, cam_data.image_points, cam_data.weights, cam_data.s_valid, per_point)
+        r = view_residuals(cam, pts, cam_data.image_points, cam_data.weights, cam_data.s_valid)
         return r.reshape(V, -1)
 
     r = jax.vmap(one, in_axes=(0, 0, 0 if own else None, 0))(rigs, intrinsics, ports, cams)  # (C, V, S)
@@ -235,8 +165,7 @@ def _rig_core(shared, poses, data):
             R = flatport.rotation_from_rvec(rig[:3])
             pts = jnp.einsum("ij,vmj->vmi", R, points_in_ref) + rig[None, None, 3:]
         cam = rig_camera(shared, c, data)
-        per_point = per_point_lens(cam, len(data.cameras))
-        r = view_residuals(cam, pts, cam_data.image_points, cam_data.weights, cam_data.s_valid, per_point)
+        r = view_residuals(cam, pts, cam_data.image_points, cam_data.weights, cam_data.s_valid)
         out.append(r.reshape(V, -1))
     return out[0] if len(out) == 1 else jnp.concatenate(out, axis=1)
 
