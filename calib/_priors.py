@@ -162,8 +162,8 @@ def with_nominal_distance(nominal_distance, priors, port_names):
     for p, pair in given.items():
         if "distance" in out.get(p, {}):
             raise ValueError(
-                f"nominal_distance and priors[{p!r}]['distance'] both give port {p!r}'s distance: a "
-                "nominal distance is a prior on it, give one of them"
+                f"nominal_distance and priors[{p!r}]['distance'] both give the distance of port {p!r} (a "
+                "nominal distance is a prior on it): give one of them"
             )
         out.setdefault(p, {})["distance"] = pair
     return out
