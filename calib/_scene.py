@@ -9,6 +9,18 @@ Jacobians (`_scene_problem`). Outliers: Huber-weighted rounds, then a chi^2 reje
 squares over the inliers (from which sigma, covariance and verdicts come). A group the sequence does not
 determine (an infinite or too large marginal std, `_model_select.UNDETERMINED`) is held at its start value
 and the fit repeated; its verdict says so.
+
+The profile rule (SceneOptions.profile, default on), as in the board calibration: each free scalar group
+(distance, thickness<i>, the ratio) that the information matrix calls determined is refitted with it held at
+estimate -/+ PROFILE_SIGMAS (2) sigma, every other unknown free and warm-started from the fit; delta chi^2 =
+(SSR(held) - SSR(fit)) / sigma_px^2 on each side (a quadratic profile gives 4). The group is "determined" only
+where both sides rise by at least PROFILE_RISE (2: the quadratic's 4 within a factor 2). A side that does not
+rise makes it "not_determined" (the reason names the side; held and refitted like the others). A distance whose
+lower point would fall below its floor is profiled one-sided (`_profile.profile_upper_limit` from the floor):
+"at_bound" with its 95 % upper limit where the profile rises above the estimate, else not determined. A group
+the information already calls not determined is profiled about its held value with sigma a quarter of the
+`UNDETERMINED` limit (so both points stay inside the parameter's range), for the record. The points
+[(value, delta chi^2)] are each verdict's `profile` (in `to_dict`).
 """
 
 import dataclasses
@@ -20,7 +32,14 @@ import numpy as np
 import flatport
 
 from ._model_select import UNDETERMINED
-from ._params import PortParams, column_indices, distance_chart_slope, distance_from_chart
+from ._params import (
+    DISTANCE_FLOOR,
+    PortParams,
+    column_indices,
+    distance_chart_slope,
+    distance_from_chart,
+)
+from ._profile import ONE_SIDED_95_CHI2, profile_upper_limit
 from ._report import FitReport
 from ._residuals import lens_valid_s
 from ._rig import Rig, StereoRig
@@ -51,6 +70,22 @@ PRIOR_BUCKET = 8
 # The order in which groups the sequence does not determine are held (one kind per refit): a slab's thickness
 # and d trade against each other first; the ratio and the normals are refitted with them held.
 HOLD_ORDER = ("thickness", "distance", "ratio", "normal")
+# The profile (module docstring): points at estimate -/+ PROFILE_SIGMAS sigma; a side is "rising" where delta
+# chi^2 >= PROFILE_RISE (a quadratic profile gives PROFILE_SIGMAS^2 = 4); a held group's sigma for its profile
+# is HELD_PROFILE_FRACTION of its `UNDETERMINED` limit; the one-sided limit searched up to estimate +
+# FLOOR_PROFILE_MAX_SIGMAS sigma.
+PROFILE_SIGMAS = 2.0
+PROFILE_RISE = 2.0
+HELD_PROFILE_FRACTION = 0.25
+FLOOR_PROFILE_MAX_SIGMAS = 50.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneVerdict(Verdict):
+    """A `Verdict` with its profile: ((value, delta chi^2), ...) in the group's natural units, () where
+    none was computed (the normal, a group held by the caller, SceneOptions.profile off)."""
+
+    profile: tuple = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,13 +93,15 @@ class SceneOptions:
     """Settings of `refine_from_scene`. robust: Huber rounds and the chi^2 rejection (False: plain least
     squares over every observation); max_rounds: of the robust loop; hold_undetermined: hold a group the
     sequence does not determine at its start value and refit; lm_tolerances: `LMTolerances` (rtol, atol
-    used); progress: optional callable(str) told about each round."""
+    used); progress: optional callable(str) told about each round; profile: the verdicts' profile rule
+    (module docstring; False: the information matrix only, 2-4 refits fewer per free scalar group)."""
 
     robust: bool = True
     max_rounds: int = MAX_ROUNDS
     hold_undetermined: bool = True
     lm_tolerances: object = None
     progress: object = None
+    profile: bool = True
 
 
 @dataclasses.dataclass
@@ -385,12 +422,53 @@ def refine_from_scene(
         pt_m[:P] = True
         return SceneParams(tuple(m_ports), rig_m, pose_m, pt_m)
 
+    def profile(key, fit, args, sigma, step, free_now):
+        """The profile of group key = (camera, group) at fit: {kind, reason, points [(value, delta chi^2)]}."""
+        nonlocal total_steps
+        c, g = key
+        est = _value(fit.params, key)
+        g_left = {k: set(v) - ({g} if k == c else set()) for k, v in groups.items()}
+        m = mask(g_left, ratio_free and g != "ratio")
+        ssr0 = float(fit.residuals @ fit.residuals)
+
+        def delta(v):
+            nonlocal total_steps
+            f = solve(_args(_with_value(fit.params, key, v), m, args.data), (tol.loose_rtol, tol.loose_atol))
+            total_steps += f.steps
+            return (float(f.residuals @ f.residuals) - ssr0) / sigma**2
+
+        lo, hi = est - PROFILE_SIGMAS * step, est + PROFILE_SIGMAS * step
+        if g == "distance" and lo <= DISTANCE_FLOOR:
+            top = est + FLOOR_PROFILE_MAX_SIGMAS * step
+            lim = profile_upper_limit(delta, est, DISTANCE_FLOOR, step, top)
+            pts = tuple(sorted(lim.points))
+            if not free_now or np.isfinite(lim.limit):
+                return dict(kind="at_bound", reason="", points=pts, limit=lim.limit)
+            return dict(
+                kind="not_determined",
+                points=pts,
+                reason=f"its profile from the floor is flat above the estimate (delta chi^2 < "
+                f"{ONE_SIDED_95_CHI2:g} up to {top:.3g})",
+            )
+        pts = ((lo, delta(lo)), (hi, delta(hi)))
+        flat = [side for side, (_, dl) in zip(("below", "above"), pts, strict=True) if not dl >= PROFILE_RISE]
+        if not flat:
+            return dict(kind="determined", reason="", points=pts)
+        return dict(
+            kind="not_determined",
+            points=pts,
+            reason=f"its profile is flat {' and '.join(flat)} the estimate (delta chi^2 "
+            + ", ".join(f"{dl:.3g} at {v:.4g}" for v, dl in pts)
+            + f"; a determined group rises by >= {PROFILE_RISE:g} at {PROFILE_SIGMAS:g} sigma)",
+        )
+
     real = [w > 0 for w in packed.weights]
     rounds = 0
     total_steps = 0
     groups = {c: set(g) for c, g in per.items()}
     ratio_free = flags["ratio"]
     not_determined = {}
+    evidence = {}  # the profiles of groups held because their profile was flat
     current = params
     # Huber IRLS: each round's weights from the residuals at the current estimate (sigma robustly from
     # them), so a gross outlier never pulls a track's point far and no track is lost before the end
@@ -438,6 +516,14 @@ def refine_from_scene(
         unc, n_free = _uncertainty(fit, args, sigma=None, prior_count=len(prior_list))
         sigma = unc[1]
         und = _undetermined(unc[0], current, groups, ratio_free, n_layers)
+        profiles = {}
+        if not und and opt.profile:
+            profiles = {
+                k: profile(k, fit, args, sigma, _profile_sigma(unc[0], current, k), True)
+                for k in _scalar_groups(groups, ratio_free)
+            }
+            und = [k for k, p in profiles.items() if p["kind"] == "not_determined"]
+            evidence.update({k: profiles[k] for k in und if opt.hold_undetermined})
         if not und or not opt.hold_undetermined:
             break
         # hold the least determined kind first (a null direction of d also makes the normal's std inf)
@@ -451,6 +537,8 @@ def refine_from_scene(
             )
             if g == "distance" and distance_chart_slope(current.ports[c].distance) == 0:
                 std = "the estimate ran to the bound d = 0"
+            if (c, g) in profiles:
+                std = profiles[(c, g)]["reason"]
             not_determined[(c, g)] = std
             if g == "ratio":
                 ratio_free = False
@@ -459,10 +547,16 @@ def refine_from_scene(
         current = _reset_groups(current, params, not_determined)
         say(f"held (not determined): {', '.join(_label(c, g) for c, g in und)}; refitting")
     uncertainty, sigma = unc
+    profiles.update(evidence)
+    if opt.profile:  # the other held groups' profiles about their held value, for the record
+        for k in not_determined:
+            if k[1] != "normal" and k not in evidence:
+                p = profile(k, fit, args, sigma, _profile_sigma(uncertainty, current, k, held=True), False)
+                profiles[k] = dict(p, kind="not_determined")
     t_fit = time.perf_counter()
     return _result(
         start_rig, current, fit, args, uncertainty, sigma, groups, ratio_free, flags, not_determined, n_layers,
-        packed, inlier, ids, camera, rounds, total_steps,
+        packed, inlier, ids, camera, rounds, total_steps, profiles,
         dict(start=t_start - t0, fit=t_fit - t_start, total=time.perf_counter() - t0),
     )  # fmt: skip
 
@@ -489,6 +583,52 @@ def _reset_groups(current, start, not_determined):
                 lt[i] = s.log_thickness[i]
         ports.append(PortParams(normal, dist, lr, lt))
     return SceneParams(tuple(ports), current.rig, current.poses, current.points)
+
+
+def _scalar_groups(groups, ratio_free):
+    """[(camera, group)] of the free scalar groups (distance, thickness<i>; the ratio as camera 0's)."""
+    out = [(c, g) for c in (0, 1) for g in sorted(groups[c]) if g != "normal"]
+    return out + [(0, "ratio")] * bool(ratio_free)
+
+
+def _value(params, key):
+    """The natural value of scalar group key = (camera, group): d [m], a thickness [m] or the ratio."""
+    c, g = key
+    p = params.ports[c]
+    if g == "distance":
+        return distance_from_chart(float(p.distance))
+    if g == "ratio":
+        return float(np.exp(p.log_ratio))
+    return float(np.exp(np.asarray(p.log_thickness)[int(g[9:])]))
+
+
+def _with_value(params, key, v):
+    """params with scalar group key at natural value v."""
+    c, g = key
+    ports = list(params.ports)
+    p = ports[c]
+    if g == "distance":
+        p = PortParams(p.normal_ab, np.float64(v), p.log_ratio, p.log_thickness)
+    elif g == "ratio":
+        p = PortParams(p.normal_ab, p.distance, np.float64(np.log(v)), p.log_thickness)
+    else:
+        lt = np.array(p.log_thickness, np.float64, copy=True)
+        lt[int(g[9:])] = np.log(v)
+        p = PortParams(p.normal_ab, p.distance, p.log_ratio, lt)
+    ports[c] = p
+    return SceneParams(tuple(ports), params.rig, params.poses, params.points)
+
+
+def _profile_sigma(unc, params, key, held=False):
+    """The step of group key's profile: its marginal std; for a held group (or an infinite std)
+    HELD_PROFILE_FRACTION of its `UNDETERMINED` limit."""
+    c, g = key
+    kind = g.rstrip("0123456789")
+    limit = UNDETERMINED[kind] * (1.0 if kind == "ratio" else _value(params, key))
+    std = unc.std.get(_std_name(c, g), np.inf)
+    if held or not np.isfinite(std):
+        return HELD_PROFILE_FRACTION * limit
+    return float(std)
 
 
 def _prior_rows(params, prior_list, sigma):
@@ -635,7 +775,7 @@ def _undetermined(unc, params, groups, ratio_free, n_layers):
 
 
 def _result(start_rig, params, fit, args, unc, sigma, groups, ratio_free, flags, not_determined, n_layers,
-            packed, inlier, ids, camera_rows, rounds, steps, timings):  # fmt: skip
+            packed, inlier, ids, camera_rows, rounds, steps, profiles, timings):  # fmt: skip
     n_rows = len(camera_rows)
     d = args.data
     r_water = float(np.exp(params.ports[0].log_ratio))
@@ -679,11 +819,18 @@ def _result(start_rig, params, fit, args, unc, sigma, groups, ratio_free, flags,
         values.update({f"thickness{i}": float(x) for i, x in enumerate(np.asarray(port.thicknesses))})
         for g in ["normal", "distance"] + [f"thickness{i}" for i in range(n_layers[c])]:
             std = unc.normal_deg.get(name) if g == "normal" else unc.std.get(f"{name}_{g}")
-            vs[g] = _verdict(g, values[g], std, g in groups[c], not_determined.get((c, g)))
+            vs[g] = _verdict(
+                g, values[g], std, g in groups[c], not_determined.get((c, g)), profiles.get((c, g))
+            )
         verdicts[name] = vs
     verdicts["water"] = {
         "ratio": _verdict(
-            "ratio", r_water, unc.std.get("ratio"), ratio_free, not_determined.get((0, "ratio"))
+            "ratio",
+            r_water,
+            unc.std.get("ratio"),
+            ratio_free,
+            not_determined.get((0, "ratio")),
+            profiles.get((0, "ratio")),
         )
     }
     estimated = {"ratio"} if ratio_free else set()
@@ -721,10 +868,26 @@ def _why(std):
     return f"its std {std:.3g} is above the limit of a useful estimate"
 
 
-def _verdict(group, value, std, free, undetermined_std):
+def _verdict(group, value, std, free, undetermined_std, profile=None):
+    """`SceneVerdict` of one group (profile: its `refine_from_scene` profile dict or None)."""
+    pts = tuple(profile["points"]) if profile else ()
     if undetermined_std is not None:
         why = _why(undetermined_std)
-        return Verdict(group, "not_determined", value, reason=f"{why}; held at the start value")
+        if profile and not isinstance(undetermined_std, str) and pts:
+            why += "; its profile about the held value: delta chi^2 " + ", ".join(
+                f"{dl:.3g} at {v:.4g}" for v, dl in pts
+            )
+        return SceneVerdict(
+            group, "not_determined", value, reason=f"{why}; held at the start value", profile=pts
+        )
     if not free:
-        return Verdict(group, "held", value, reason="held by the caller (not in free)")
-    return Verdict(group, "determined", value, std=float(std))
+        return SceneVerdict(group, "held", value, reason="held by the caller (not in free)")
+    if profile and profile["kind"] == "not_determined":  # hold_undetermined off: the estimate kept
+        reason = profile["reason"] + "; not held (hold_undetermined=False)"
+        return SceneVerdict(group, "not_determined", value, std=float(std), reason=reason, profile=pts)
+    if profile and profile["kind"] == "at_bound":
+        return SceneVerdict(
+            group, "at_bound", value, std=float(std), bound=0.0, limit=float(profile["limit"]),
+            reason="its profile from the floor d = 0", profile=pts,
+        )  # fmt: skip
+    return SceneVerdict(group, "determined", value, std=float(std), profile=pts)

@@ -18,9 +18,16 @@ import pytest
 import flatport
 from flatport import calib
 from flatport import data_synth as ds
+from flatport.calib._scene import PROFILE_RISE
 from flatport.calib._scene_schur import PointSchur
 
-from .tolerances import SCENE_CLI_REL, SCENE_JACOBIAN_REL, SCENE_RECOVERY_SIGMAS, SCENE_SCHUR_REL
+from .tolerances import (
+    SCENE_CLI_REL,
+    SCENE_JACOBIAN_REL,
+    SCENE_PROFILE_QUADRATIC_ABS,
+    SCENE_RECOVERY_SIGMAS,
+    SCENE_SCHUR_REL,
+)
 
 SEA = 1.342
 
@@ -83,7 +90,16 @@ def test_refine_reports_verdicts_and_a_rig_document(sequence, tmp_path):
     assert {v.kind for vs in res.verdicts.values() for v in vs.values()} == {"determined"}
     assert res.verdicts["water"]["ratio"].std == res.std["ratio"]
     assert "water ratio" in res.verdict_table()
+    # each free scalar group's profile at -/+ 2 sigma rises on both sides, as the quadratic's 4
+    for port, g in (("left", "distance"), ("right", "distance"), ("water", "ratio")):
+        v = res.verdicts[port][g]
+        (lo, d_lo), (hi, d_hi) = v.profile
+        assert lo < v.value < hi
+        assert min(d_lo, d_hi) >= PROFILE_RISE
+        assert max(abs(d_lo - 4.0), abs(d_hi - 4.0)) < SCENE_PROFILE_QUADRATIC_ABS
+    assert res.verdicts["left"]["normal"].profile == ()
     doc = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    assert len(doc["verdicts"]["water"]["ratio"]["profile"]) == 2
     back = calib.Rig.from_dict(doc["rig"])
     np.testing.assert_array_equal(back.t, res.rig.t)
     assert float(back.right.port.distance) == float(res.rig.right.port.distance)
@@ -148,6 +164,11 @@ def test_refine_says_what_the_sequence_does_not_determine(truth_rig):
         v = res.verdicts[name]["distance"]
         assert v.kind == "not_determined"
         assert v.value == NOMINAL_D[c] == float(res.cameras[name].port.distance)
+        # its profile about the held value (-/+ a quarter of d) is flat on both sides, and the reason says so
+        (lo, d_lo), (hi, d_hi) = v.profile
+        assert lo < v.value < hi
+        assert max(abs(d_lo), abs(d_hi)) < PROFILE_RISE
+        assert "its profile about the held value" in v.reason
         assert res.verdicts[name]["normal"].kind == "determined"
         assert any(w.startswith(f"{name} distance: the sequence does not determine it") for w in res.warnings)
     assert res.verdicts["water"]["ratio"].kind == "determined"

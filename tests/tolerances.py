@@ -308,3 +308,9 @@ SCENE_CLI_REL = 1e-6
 # above 1 cm (a wrong link). Bars: 99th percentile below 6 mm, at most 1 % of the tracks above 1 cm.
 SCENE_TRACK_P99_M = 6e-3
 SCENE_TRACK_BAD_SHARE = 0.01
+
+# refine_from_scene's profile at -/+ 2 sigma (issue 20 point 4) against the quadratic's delta chi^2 = 4: measured
+# 3.98-4.02 (|delta - 4| <= 0.023) on test_scene_refine's sequence (8 frames x 150 tracks, seed 0) for both
+# ports' d and the ratio; 0.5 leaves room for a less quadratic draw while still telling a profile that matches
+# the information matrix's sigma from one that does not (a flat side gives ~0, PROFILE_RISE is 2)
+SCENE_PROFILE_QUADRATIC_ABS = 0.5
