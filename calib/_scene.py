@@ -18,8 +18,10 @@ where both sides rise by at least PROFILE_RISE (2: the quadratic's 4 within a fa
 rise makes it "not_determined" (the reason names the side; held and refitted like the others). A distance whose
 lower point would fall below its floor is profiled one-sided (`_profile.profile_upper_limit` from the floor):
 "at_bound" with its 95 % upper limit where the profile rises above the estimate, else not determined. A group
-the information already calls not determined is profiled about its held value with sigma a quarter of the
-`UNDETERMINED` limit (so both points stay inside the parameter's range), for the record. The points
+the information already calls not determined is profiled at the fit where it was free (before it is held),
+with sigma a quarter of its `UNDETERMINED` limit (so both points stay inside the parameter's range), for the
+record: a profile holding the other undetermined groups at their values would measure their combination, not
+this group (the two ports' d: their difference is determined where their common shift is not). The points
 [(value, delta chi^2)] are each verdict's `profile` (in `to_dict`).
 """
 
@@ -524,6 +526,11 @@ def refine_from_scene(
             }
             und = [k for k, p in profiles.items() if p["kind"] == "not_determined"]
             evidence.update({k: profiles[k] for k in und if opt.hold_undetermined})
+        elif und and opt.profile:  # the profile of what the information calls not determined, at this fit
+            for k in und:
+                if k[1] != "normal":
+                    step = _profile_sigma(unc[0], current, k, held=True)
+                    evidence[k] = dict(profile(k, fit, args, sigma, step, False), kind="not_determined")
         if not und or not opt.hold_undetermined:
             break
         # hold the least determined kind first (a null direction of d also makes the normal's std inf)
@@ -548,11 +555,6 @@ def refine_from_scene(
         say(f"held (not determined): {', '.join(_label(c, g) for c, g in und)}; refitting")
     uncertainty, sigma = unc
     profiles.update(evidence)
-    if opt.profile:  # the other held groups' profiles about their held value, for the record
-        for k in not_determined:
-            if k[1] != "normal" and k not in evidence:
-                p = profile(k, fit, args, sigma, _profile_sigma(uncertainty, current, k, held=True), False)
-                profiles[k] = dict(p, kind="not_determined")
     t_fit = time.perf_counter()
     return _result(
         start_rig, current, fit, args, uncertainty, sigma, groups, ratio_free, flags, not_determined, n_layers,
@@ -874,7 +876,7 @@ def _verdict(group, value, std, free, undetermined_std, profile=None):
     if undetermined_std is not None:
         why = _why(undetermined_std)
         if profile and not isinstance(undetermined_std, str) and pts:
-            why += "; its profile about the held value: delta chi^2 " + ", ".join(
+            why += "; its profile at the free fit: delta chi^2 " + ", ".join(
                 f"{dl:.3g} at {v:.4g}" for v, dl in pts
             )
         return SceneVerdict(

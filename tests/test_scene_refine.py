@@ -164,11 +164,11 @@ def test_refine_says_what_the_sequence_does_not_determine(truth_rig):
         v = res.verdicts[name]["distance"]
         assert v.kind == "not_determined"
         assert v.value == NOMINAL_D[c] == float(res.cameras[name].port.distance)
-        # its profile about the held value (-/+ a quarter of d) is flat on both sides, and the reason says so
+        # its profile at the fit with d free (-/+ a quarter of d) is flat on both sides, the reason says so
         (lo, d_lo), (hi, d_hi) = v.profile
-        assert lo < v.value < hi
+        assert lo < hi
         assert max(abs(d_lo), abs(d_hi)) < PROFILE_RISE
-        assert "its profile about the held value" in v.reason
+        assert "its profile at the free fit" in v.reason
         assert res.verdicts[name]["normal"].kind == "determined"
         assert any(w.startswith(f"{name} distance: the sequence does not determine it") for w in res.warnings)
     assert res.verdicts["water"]["ratio"].kind == "determined"
