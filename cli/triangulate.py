@@ -25,7 +25,8 @@ Many files (needs the dask extra: pip install 'flatport[dask]')
             pair the i-th left file with the i-th right file by sorted name (one file per video segment,
             say); ids match within a pair. Pairs stream through Dask a few at a time into one --out .csv or
             .parquet (same columns as above), so memory holds a few file pairs, not the archive.
-  --scheduler ADDRESS   run the pairs on a dask.distributed cluster (the workers must see the files).
+  --scheduler ADDRESS   run the pairs on a dask.distributed cluster (the workers must see the files), or
+                        "local": a LocalCluster of worker processes on this machine.
 """
 
 import math
@@ -50,7 +51,7 @@ def add_parser(subparsers):
     p.add_argument("--right", required=True, help="right-image CSV (id,u,v), or a glob pairing with --left's")
     p.add_argument(
         "--scheduler",
-        help="dask.distributed scheduler ADDRESS (e.g. tcp://10.0.0.5:8786) to run the file pairs on",
+        help="dask.distributed scheduler ADDRESS (e.g. tcp://10.0.0.5:8786) to run the file pairs on, or local",
     )
     p.add_argument("--pairs", help="CSV id_a,id_b of point pairs to measure")
     p.add_argument("--out", required=True, help="points.csv or points.ply")

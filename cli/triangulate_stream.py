@@ -7,6 +7,7 @@ memory holds a few file pairs, not the archive. With --scheduler ADDRESS the tas
 cluster (every worker must see the files); otherwise on this machine's threads.
 """
 
+import contextlib
 import glob
 import os
 import sys
@@ -162,12 +163,10 @@ def run_many(args, rig):
         raise ValueError(
             f"--left matches {len(lefts)} files and --right {len(rights)}: they pair by sorted name"
         )
-    client = None
-    if args.scheduler:
-        from distributed import Client
+    from flatport.reconstruct._dask import dask_client
 
-        client = Client(args.scheduler)
-    try:
+    # one client helper for triangulate and dense (an ADDRESS, or "local": a LocalCluster of this machine)
+    with dask_client(args.scheduler) if args.scheduler else contextlib.nullcontext() as client:
         obs = dd.from_map(read_pair, list(zip(lefts, rights, strict=True)), meta=_meta())
         res = reconstruct.triangulate_frame(rig, obs, method=args.method, sigma_px=args.sigma_px)
         res = res[list(OUT_COLUMNS)]
@@ -183,8 +182,5 @@ def run_many(args, rig):
                 print(file=sys.stderr)
 
         n, n_ok = _write_parts(args.out, parts())
-    finally:
-        if client is not None:
-            client.close()
     print(f"triangulate: {n_ok}/{n} valid points from {len(lefts)} file pairs -> {args.out}")
     return 0
