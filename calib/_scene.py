@@ -116,7 +116,8 @@ class SceneResult(FitReport):
     "<camera>_distance" [m], "<camera>_thickness<i>" [m], "ratio", "<camera>_normal_a/b", "rig_rvec0..2"
     [rad], "rig_dir_a/b" [m, the right camera's sideways shift], "baseline" [m]), marginal over the poses and
     points; normal_std_deg: camera -> angular std of its port normal; corr_names, corr: correlations;
-    verdicts: "left"/"right" -> {group: `Verdict`}, "water" -> {"ratio": Verdict}; warnings; free: the
+    verdicts: "left"/"right" -> {group: `SceneVerdict`}, "water" -> {"ratio": SceneVerdict} (a `Verdict` with
+    its profile points, module docstring); warnings; free: the
     groups estimated; poses (V, 6): ref_from_world per frame; points (P, 3) in the world (left camera at
     frame 0), row p the track track_ids[p]; inliers (N,) bool and residuals_px (N, 2) in the caller's row
     order (NaN where the projection fails), observation_camera (N,) their cameras; success, result, result_code, num_steps, rounds; timings [s]."""
@@ -519,18 +520,16 @@ def refine_from_scene(
         sigma = unc[1]
         und = _undetermined(unc[0], current, groups, ratio_free, n_layers)
         profiles = {}
-        if not und and opt.profile:
-            profiles = {
-                k: profile(k, fit, args, sigma, _profile_sigma(unc[0], current, k), True)
-                for k in _scalar_groups(groups, ratio_free)
-            }
-            und = [k for k, p in profiles.items() if p["kind"] == "not_determined"]
-            evidence.update({k: profiles[k] for k in und if opt.hold_undetermined})
-        elif und and opt.profile:  # the profile of what the information calls not determined, at this fit
-            for k in und:
-                if k[1] != "normal":
+        if opt.profile:  # held next: only the groups the information calls not determined, at this fit
+            for k in _scalar_groups(groups, ratio_free):
+                if k in und:
                     step = _profile_sigma(unc[0], current, k, held=True)
                     evidence[k] = dict(profile(k, fit, args, sigma, step, False), kind="not_determined")
+                elif not und or not opt.hold_undetermined:
+                    profiles[k] = profile(k, fit, args, sigma, _profile_sigma(unc[0], current, k), True)
+            if not und:
+                und = [k for k, p in profiles.items() if p["kind"] == "not_determined"]
+                evidence.update({k: profiles[k] for k in und if opt.hold_undetermined})
         if not und or not opt.hold_undetermined:
             break
         # hold the least determined kind first (a null direction of d also makes the normal's std inf)
@@ -551,6 +550,8 @@ def refine_from_scene(
                 ratio_free = False
             else:
                 groups[c].discard(g)
+        # a group profiled as not determined but not held this round (another kind went first) is refitted
+        evidence = {k: v for k, v in evidence.items() if k in not_determined}
         current = _reset_groups(current, params, not_determined)
         say(f"held (not determined): {', '.join(_label(c, g) for c, g in und)}; refitting")
     uncertainty, sigma = unc
