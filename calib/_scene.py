@@ -17,7 +17,8 @@ estimate -/+ PROFILE_SIGMAS (2) sigma, every other unknown free and warm-started
 where both sides rise by at least PROFILE_RISE (2: the quadratic's 4 within a factor 2). A side that does not
 rise makes it "not_determined" (the reason names the side; held and refitted like the others). A distance whose
 lower point would fall below its floor is profiled one-sided (`_profile.profile_upper_limit` from the floor):
-"at_bound" with its 95 % upper limit where the profile rises above the estimate, else not determined. A group
+"determined" where the floor's delta is >= PROFILE_RISE too, else "at_bound" with its 95 % upper limit where
+the profile rises above the estimate, else not determined. A group
 the information already calls not determined is profiled at the fit where it was free (before it is held),
 with sigma a quarter of its `UNDETERMINED` limit (so both points stay inside the parameter's range), for the
 record: a profile holding the other undetermined groups at their values would measure their combination, not
@@ -445,6 +446,8 @@ def refine_from_scene(
             top = est + FLOOR_PROFILE_MAX_SIGMAS * step
             lim = profile_upper_limit(delta, est, DISTANCE_FLOOR, step, top)
             pts = tuple(sorted(lim.points))
+            if free_now and np.isfinite(lim.limit) and lim.delta_at_bound >= PROFILE_RISE:
+                return dict(kind="determined", reason="", points=pts)  # the floor excluded: both sides rise
             if not free_now or np.isfinite(lim.limit):
                 return dict(kind="at_bound", reason="", points=pts, limit=lim.limit)
             return dict(
