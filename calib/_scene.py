@@ -18,12 +18,13 @@ where both sides rise by at least PROFILE_RISE (2: the quadratic's 4 within a fa
 rise makes it "not_determined" (the reason names the side; held and refitted like the others). A distance whose
 lower point would fall below its floor is profiled one-sided (`_profile.profile_upper_limit` from the floor):
 "determined" where the floor's delta is >= PROFILE_RISE too, else "at_bound" with its 95 % upper limit where
-the profile rises above the estimate, else not determined. A group
-the information already calls not determined is profiled at the fit where it was free (before it is held),
-with sigma a quarter of its `UNDETERMINED` limit (so both points stay inside the parameter's range), for the
-record: a profile holding the other undetermined groups at their values would measure their combination, not
-this group (the two ports' d: their difference is determined where their common shift is not). The points
-[(value, delta chi^2)] are each verdict's `profile` (in `to_dict`).
+the profile rises above the estimate, else not determined. A group the information already calls not
+determined is profiled at the fit where it was free (before it is held), with sigma a quarter of its
+`UNDETERMINED` limit (so both points stay inside the parameter's range), for the record: a profile holding the
+other undetermined groups at their values would measure their combination, not this group (the two ports' d:
+their difference is determined where their common shift is not). The refits use the loose LM tolerances
+(`LMTolerances.loose_*`; on the test sequence they gave the same deltas as the tight ones to the digits
+printed). The points [(value, delta chi^2)] are each verdict's `profile` (in `to_dict`).
 """
 
 import dataclasses
