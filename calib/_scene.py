@@ -607,7 +607,7 @@ def _value(params, key):
         return distance_from_chart(float(p.distance))
     if g == "ratio":
         return float(np.exp(p.log_ratio))
-    return float(np.exp(np.asarray(p.log_thickness)[int(g[9:])]))
+    return float(p.thicknesses_numpy()[int(g[9:])])
 
 
 def _with_value(params, key, v):
@@ -616,12 +616,12 @@ def _with_value(params, key, v):
     ports = list(params.ports)
     p = ports[c]
     if g == "distance":
-        p = PortParams(p.normal_ab, np.float64(v), p.log_ratio, p.log_thickness)
+        p = PortParams(p.normal_ab, np.float64(v), p.log_ratio, p.thickness)
     elif g == "ratio":
-        p = PortParams(p.normal_ab, p.distance, np.float64(np.log(v)), p.log_thickness)
+        p = PortParams(p.normal_ab, p.distance, np.float64(np.log(v)), p.thickness)
     else:
-        lt = np.array(p.log_thickness, np.float64, copy=True)
-        lt[int(g[9:])] = np.log(v)
+        lt = np.array(p.thickness, np.float64, copy=True)
+        lt[int(g[9:])] = v  # stored in metres (on its floor), like d
         p = PortParams(p.normal_ab, p.distance, p.log_ratio, lt)
     ports[c] = p
     return SceneParams(tuple(ports), params.rig, params.poses, params.points)

@@ -121,9 +121,9 @@ def _project_residuals(port, K, dist, s_valid, layer_ratios, x, pixels, weights)
 
 
 def _port_vector(port):
-    """A camera's port entries as one vector (4 + L,): normal_ab, distance (chart), log_ratio, log_thickness."""
+    """A camera's port entries as one vector (4 + L,): normal_ab, distance (chart), log_ratio, thickness (chart)."""
     return jnp.concatenate(
-        [port.normal_ab, port.distance[None], port.log_ratio[None], jnp.ravel(port.log_thickness)]
+        [port.normal_ab, port.distance[None], port.log_ratio[None], jnp.ravel(port.thickness)]
     )
 
 
@@ -202,7 +202,7 @@ def _port_columns(params, c):
             np.ravel(pc.normal_ab),
             [int(pc.distance)],
             [int(cols.ports[0].log_ratio)],
-            np.ravel(pc.log_thickness),
+            np.ravel(pc.thickness),
         ]
     ).astype(np.int32)
 
