@@ -3,8 +3,9 @@
 Public API (everything else is private).
 """
 
-import importlib as _importlib
 from typing import TYPE_CHECKING
+
+from flatport._lazy import lazy_exports as _lazy_exports
 
 # Every name is loaded on first use (PEP 562), so that a command that needs one of them (StereoRig, to
 # read a rig file) does not import the whole package: its solvers (optimistix, lineax), the detectors
@@ -41,17 +42,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(_importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value  # once: later lookups do not come here
-    return value
-
-
-def __dir__():
-    return sorted({n for n in globals() if not n.startswith("_")} - {"TYPE_CHECKING"} | set(_LAZY))
+__getattr__, __dir__ = _lazy_exports(__name__, _LAZY, globals())
 
 
 if TYPE_CHECKING:  # the same names, for static readers (the API reference, type checkers)

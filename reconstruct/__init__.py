@@ -1,7 +1,8 @@
 """reconstruct: two-eye triangulation through flat ports and the refractor transform."""
 
-import importlib as _importlib
 from typing import TYPE_CHECKING
+
+from flatport._lazy import lazy_exports as _lazy_exports
 
 from ._advise import StereoAdvice as StereoAdvice
 from ._advise import advise_stereo as advise_stereo
@@ -43,17 +44,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(_importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value  # once: later lookups do not come here
-    return value
-
-
-def __dir__():
-    return sorted({n for n in globals() if not n.startswith("_")} - {"TYPE_CHECKING"} | set(_LAZY))
+__getattr__, __dir__ = _lazy_exports(__name__, _LAZY, globals())
 
 
 if TYPE_CHECKING:  # the same names, for static readers (the API reference, type checkers)
