@@ -132,6 +132,24 @@ def test_nominal_distance_is_a_prior_where_the_views_leave_d_open():
     assert abs(res.uncertainty.std["distance"] - sd) <= FROM_PRIOR_RTOL * sd
 
 
+@pytest.mark.parametrize(
+    "nominal, message",
+    [
+        (-0.05, "nominal_distance"),
+        (float("nan"), "nominal_distance"),
+        ((0.05, -0.01), "nominal_distance"),
+        ((0.05, 0.01, 0.0), "nominal_distance"),
+        ({"nope": 0.05}, "names port 'nope'"),
+    ],
+)
+def test_nominal_distance_bad_input_is_a_value_error(nominal, message):
+    """A negative, NaN, a pair with a negative sd, a triple, or an unknown port: a ValueError naming the option
+    (raised before any fit)."""
+    scene = typical_scene(6)
+    with pytest.raises(ValueError, match=message):
+        _calibrate(scene, nominal_distance=nominal)
+
+
 def test_glass_window_thickness():
     t_glass = 0.012
     cam = typical_camera(ratio=1.333, layers=((t_glass, 1.49),))

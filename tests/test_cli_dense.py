@@ -61,6 +61,7 @@ def test_dense_writes_cloud_depth_and_arrays(files, capsys):
         (dict(depth_range="0.01 4"), "camera side of the left port"),
         (dict(out="cloud.txt"), "must end in .ply"),
         (dict(left="missing.png"), "no such file"),
+        (dict(scheduler="local"), "--scheduler runs the pairs of videos"),  # one image pair: no runs to cut
     ],
 )
 def test_dense_bad_input_writes_nothing(files, capsys, kw, message):
