@@ -4,10 +4,12 @@ compilation cache inside the checkout.
 Unexpected warnings are errors too (pyproject.toml: filterwarnings), so a deprecation or a numerical warning
 fails the test that raised it instead of scrolling by.
 
-Hermetic: the CLI tests switch on JAX's persistent compilation cache (the `flatport` command's default), so the
-suite points FLATPORT_CACHE_DIR at a new empty folder under `.test-cache/` in the checkout (ignored by git),
-never the home folder, and removes it when the run ends: every run starts from the state of a fresh clone, and
-two runs at once do not share (or delete) each other's cache. xdist workers inherit the folder of their run.
+Hermetic: the suite points FLATPORT_CACHE_DIR at a new empty folder under `.test-cache/` in the checkout
+(ignored by git), never the home folder, and removes it when the run ends: every run starts from the state of a
+fresh clone, and two runs at once do not share (or delete) each other's cache. xdist workers inherit the folder
+of their run. JAX's persistent compilation cache (the `flatport` command's default) is on in that folder from
+the first test, so a program that one worker compiled loads in the other (measured on the calibration files:
+-8 % CPU; FLATPORT_TEST_CACHE_ALL=0 leaves it to the CLI tests to switch on, as before).
 
 FLATPORT_REQUIRE_NATIVE=1 (`.ci/run` sets it) makes a missing native extension (flatport/_native.cpp, an
 optional build) an error of the run instead of a skip of its tests.
@@ -44,9 +46,27 @@ if "PYTEST_XDIST_WORKER" not in os.environ:  # the run's own process: a fresh fo
     os.environ["FLATPORT_CACHE_DIR"] = tempfile.mkdtemp(prefix=f"jax-{os.getpid()}-", dir=_CACHE_ROOT)
 CACHE_DIR = Path(os.environ["FLATPORT_CACHE_DIR"])
 
+# One core per xdist worker when there are as many workers as cores (make test: -n 2 on 2 cores): XLA's and
+# the native kernels' thread pools then have one thread each instead of two workers' pools contending for the
+# same cores. Set before JAX starts its CPU client. FLATPORT_TEST_PIN=0 leaves the affinity alone.
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
+if (
+    _WORKER.startswith("gw")
+    and os.environ.get("FLATPORT_TEST_PIN", "1") == "1"
+    and hasattr(os, "sched_setaffinity")
+):
+    _cores = sorted(os.sched_getaffinity(0))
+    if len(_cores) > 1 and int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0")) == len(_cores):
+        os.sched_setaffinity(0, {_cores[int(_WORKER[2:]) % len(_cores)]})
+
 jax.config.update("jax_enable_x64", True)
 # (N, 3) + (3,) must be written (N, 3) + (1, 3): an implicit broadcast between ranks hides shape mistakes.
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+if os.environ.get("FLATPORT_TEST_CACHE_ALL", "1") == "1":
+    from flatport import enable_compilation_cache
+
+    enable_compilation_cache(CACHE_DIR)
 
 settings.register_profile("ci", max_examples=60, deadline=None, derandomize=True, print_blob=True)
 settings.load_profile("ci")

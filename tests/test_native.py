@@ -132,9 +132,17 @@ PORTS = [
 ]
 
 
-@pytest.mark.parametrize("dist", LENSES)
-@pytest.mark.parametrize("port", PORTS)
-@pytest.mark.parametrize("skew", [0.0, 0.7])
+# Every (lens, port) pair once, the skew alternating so that every lens and every port is tested with and
+# without skew: 12 of the full grid's 24 cases and 12 of its 16 compiled structures (the grid took 102 s of a
+# 2-core suite run).
+CASES = [
+    pytest.param(d, p, 0.7 * ((i + j) % 2), id=f"lens{i}-port{j}-skew{0.7 * ((i + j) % 2)}")
+    for i, d in enumerate(LENSES)
+    for j, p in enumerate(PORTS)
+]
+
+
+@pytest.mark.parametrize(("dist", "port", "skew"), CASES)
 def test_camera_native_matches_jax(dist, port, skew):
     Kc = K.copy()
     Kc[0, 1] = skew

@@ -143,14 +143,16 @@ def test_fish_lengths():
 @pytest.mark.parametrize("method", ["midpoint", "refined"])
 def test_bad_rows_are_flagged_not_raised(direct, method):
     left, right, R, t, X, uv_l, uv_r = direct
-    uv_l, uv_r = uv_l[:8].copy(), uv_r[:8].copy()
+    # all of the fixture's rows, so that the call reuses test_noise_free_points_are_recovered's compilation
+    uv_l, uv_r = uv_l.copy(), uv_r.copy()
     uv_l[0] = np.nan  # NaN pixel
     uv_r[1, 1] = np.inf
     # Rays that diverge: the meeting point of their lines lies behind both cameras.
     uv_l[2] = [100.0, 540.0]
     uv_r[2] = [1800.0, 540.0]
-    # Parallel rays: identical cameras, no rotation, same pixel.
-    same = rc.triangulate(left, left, np.eye(3), [-0.2, 0.0, 0.0], uv_l[3:5], uv_l[3:5], method=method)
+    # Parallel rays: identical cameras, no rotation, same pixel (the plain right camera: a (left, left) pair
+    # would compile the layered kernel once more).
+    same = rc.triangulate(right, right, np.eye(3), [-0.2, 0.0, 0.0], uv_r[3:5], uv_r[3:5], method=method)
     assert not bool(np.any(same.valid))
     assert bool(np.all(np.isnan(np.asarray(same.points))))
     # Far outside the lens' valid range / the image.
@@ -193,8 +195,12 @@ def test_structural_errors_raise(direct):
 
 def test_jit_compatible_kernel(direct):
     """The public function traces: under jax.jit (the pixels as tracers) it gives the eager result, and its
-    result is a pytree of arrays."""
-    left, right, R, t, X, uv_l, uv_r = direct
+    result is a pytree of arrays. Both eyes are the plain right camera: what is checked is how the public
+    call's checks and padding trace, not a camera model (test_noise_free_points_are_recovered has the layered
+    one), and a plain camera's kernel compiles in a fraction of the layered one's time."""
+    _, right, R, t, X, _, uv_r = direct
+    left = right
+    uv_l = np.asarray(right.project(jnp.asarray(X)))  # X (left eye's frame) seen by the plain camera there
     noise = np.random.default_rng(5).normal(0.0, SIGMA, (2, 64, 2))  # residuals well above rounding
     uv_l, uv_r = jnp.asarray(uv_l[:64] + noise[0]), jnp.asarray(uv_r[:64] + noise[1])
     eager = rc.triangulate(left, right, R, t, uv_l, uv_r, method="refined")
