@@ -155,15 +155,21 @@ class CalibProblem:
         """The camera whose port each of the n reported prefixes names: camera c for prefix c."""
         return range(n)
 
-    def uncertainty(self, params, free, sigma, weights=None, prefixes=None, rig_names=None, jac=None):
+    def uncertainty(
+        self, params, free, sigma, weights=None, prefixes=None, rig_names=None, jac=None, intrinsics=None
+    ):
         """`Uncertainty` of the ports and intrinsics (prefixes per camera: "" for a single camera) and of
         cam_from_ref (rig_names: a list of 6 names per camera 1..). jac: the Jacobian at params with these
-        weights, if known (a fit's `jacobian`), else computed."""
+        weights, if known (a fit's `jacobian`), else computed. intrinsics: per prefix, the (camera, prefix)
+        pairs whose intrinsics follow its port's entries (`_params.reported_entries`; None: its camera's)."""
         J = jacobian(params, self.args(params, free, weights)) if jac is None else jac
         prefixes = ("",) if prefixes is None else prefixes
         entries, normals = [], []
-        for c, prefix in zip(self.reported_port_cameras(len(prefixes)), prefixes, strict=True):
-            e, (ia, ib) = reported_entries(params, prefix, c)
+        per_port = [None] * len(prefixes) if intrinsics is None else intrinsics
+        for c, prefix, intr in zip(
+            self.reported_port_cameras(len(prefixes)), prefixes, per_port, strict=True
+        ):
+            e, (ia, ib) = reported_entries(params, prefix, c, intr)
             entries += e
             normals.append((prefix, ia, ib, np.asarray(params.port_of(c).normal_ab, np.float64)))
         rig_cols = column_indices(params).cam_from_ref

@@ -132,7 +132,7 @@ def undetermined(group, unc, nat, profiles=None, prefix=""):
         return std["ratio"] > UNDETERMINED["ratio"]
     if group.startswith("thickness"):
         return std[group] > UNDETERMINED["thickness"] * nat[group]
-    return any(std[k] > UNDETERMINED["intrinsics"] for k in ("k_fx", "k_fy", "k_cx", "k_cy"))
+    return any(std[k] > UNDETERMINED["intrinsics"] for k in ("k_fx", "k_fy", "k_cx", "k_cy") if k in std)
 
 
 # The groups the nested tests (BIC) may hold: a name starting with one of these.
@@ -140,8 +140,9 @@ NESTED_TESTS = ("normal", "ratio", "thickness")
 
 
 def select_model(
-    prob, fit, free, nominal, weights, sigma, *, refit, refit_nested, uncertainty, keep=(), port=None
-):
+    prob, fit, free, nominal, weights, sigma, *, refit, refit_nested, uncertainty, keep=(), port=None,
+    camera=None,
+):  # fmt: skip
     """Decide which of the `free` groups the views determine: the one model selection of every calibration
     (the module docstring; `_rig_select.select_rig_model` calls it).
 
@@ -154,12 +155,18 @@ def select_model(
         uncertainty(fit, free): the `Uncertainty` of a fit whose free groups were `free`.
         keep: {(port, group)} never held (a group with a prior: the prior determines it).
         port: callable port -> (its name, its prefix in the uncertainty); None: one unnamed port, prefix ""
-            (a housing: the tests' records then name no port).
+            (a housing: the tests' records then name no port). A key of `free` may also be a camera that
+            leads no port, with ["intrinsics"] alone (its camera's intrinsics; `port` names it).
+        camera: callable camera -> the prefix of its intrinsics in the uncertainty (None: its port's).
     Returns:
         (fit of the selected model, free kept {port: [groups]}, held {(port, group): reason}, tests: list of
         dicts).
     """
     port = port or (lambda _k: (None, ""))
+    camera = camera or (lambda k: port(k)[1])
+
+    def _prefix(g, k):  # a group's prefix in the uncertainty: intrinsics are named by their camera
+        return camera(k) if g == "intrinsics" else port(k)[1]
 
     def record(k, **fields):
         label = port(k)[0]
@@ -182,7 +189,7 @@ def select_model(
                 for g in gs
                 if (k, g) not in keep
                 and (g == "distance") == last
-                and undetermined(g, unc, natural_values(fit.params, k), profiles[k], port(k)[1])
+                and undetermined(g, unc, natural_values(fit.params, k), profiles[k], _prefix(g, k))
             ]
             if bad:
                 break
@@ -229,7 +236,7 @@ def _without(free, k, g):
     return {c: [h for h in gs if not (c == k and h == g)] for c, gs in free.items()}
 
 
-def _held_kind(reason):
+def held_kind(reason):
     return "not_determined" if reason.startswith("undetermined") else "held"
 
 
@@ -261,9 +268,9 @@ def assess(
     for g in order:
         if g in held:
             value, why = held[g]
-            out[g] = Verdict(g, _held_kind(why), value, reason=why)
+            out[g] = Verdict(g, held_kind(why), value, reason=why)
         elif g in own:
-            out[g] = _free_verdict(g, nat, unc, profiles, prefix)
+            out[g] = free_verdict(g, nat, unc, profiles, prefix)
     scalars = {k: v for k, v in nat.items() if isinstance(v, float)}
     warnings = plausibility_warnings(scalars, nominal_thicknesses, nominal_ratio, own)
     return out, warnings
@@ -293,12 +300,16 @@ def port_verdicts(prob, fit, free, held, weights, sigma, unc, ports, nominal_rat
     return verdicts, warnings
 
 
-def _free_verdict(g, nat, unc, profiles, prefix=""):
+def free_verdict(g, nat, unc, profiles, prefix=""):
     if g == "normal":
         std = unc.normal_deg.get(prefix, np.inf)
         return Verdict(g, "determined", nat["normal"].tolist(), std=float(std))
     if g == "intrinsics":
-        std = max(unc.std.get(prefix + k, np.inf) for k in ("k_fx", "k_fy", "k_cx", "k_cy"))
+        # the entries free (refine_intrinsics may free some of the four); none reported: inf
+        std = max(
+            [unc.std[prefix + k] for k in ("k_fx", "k_fy", "k_cx", "k_cy") if prefix + k in unc.std]
+            or [np.inf]
+        )
         return Verdict(g, "determined", nat["intrinsics_values"], std=float(std))
     std = float(unc.std.get(prefix + g, np.inf))
     value = float(nat[g])

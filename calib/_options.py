@@ -34,8 +34,11 @@ class CalibOptions:
     select [h r]: run the model selection (hold what the views do not determine); False keeps every free group.
     nominal_ratio [h r]: the ratio's start and nominal value when `ratio` is None.
     progress [h r s]: optional callable(str) told about each stage.
-    refine_intrinsics [h r]: also estimate fx, fy, cx, cy (distortion held); calibrate_rig: each camera's,
-        with a port per camera.
+    refine_intrinsics [h r]: also estimate fx, fy, cx, cy (distortion held): True (all four), or a tuple of
+        some of "fx", "fy", "cx", "cy"; calibrate_rig: every camera's, or a dict camera name -> either for
+        each camera's own (the others held). Intrinsics belong to cameras, never to ports: behind a port
+        group or a shared port too, each camera's are its own, named by the camera ("<camera>_k_fx" in std,
+        verdicts[camera]["intrinsics"], "<camera>:intrinsics" in fix).
     nominal_distance [h r]: the port's distance as a datasheet gives it, a prior on d (`_priors`): a number
         x [m] is the Gaussian prior (x, NOMINAL_SD_REL * x), NOMINAL_SD_REL = 0.10; a pair is (mean, sd) [m];
         calibrate_rig: one for every port, or a dict port name -> either (calibrate_housing's port: "camera").
@@ -53,7 +56,7 @@ class CalibOptions:
     select: bool = True
     nominal_ratio: float = NOMINAL_RATIO
     progress: object = None
-    refine_intrinsics: bool = False
+    refine_intrinsics: bool | tuple | dict = False
     nominal_distance: float | tuple | dict | None = None
     lm_tolerances: object = None
 

@@ -377,9 +377,11 @@ def natural_values(params, camera=0):
     return out
 
 
-def reported_entries(params, prefix="", camera=0):
+def reported_entries(params, prefix="", camera=0, intrinsics=None):
     """The entries of a camera's port and intrinsics reported in natural units, in parameter order: a list
-    of (name, column, d natural / d internal), and the columns of the normal chart (a, b)."""
+    of (name, column, d natural / d internal), and the columns of the normal chart (a, b). intrinsics: the
+    (camera, prefix) pairs whose intrinsics follow the port's entries (None: this camera's, under `prefix`;
+    a rig names each camera's under the camera's name, whatever port it looks through)."""
     cols = column_indices(params)
     port, pcol = params.port_of(camera), cols.port_of(camera)
     entries = [
@@ -390,6 +392,7 @@ def reported_entries(params, prefix="", camera=0):
     entries.append((prefix + "ratio", int(pcol.log_ratio), float(np.exp(port.log_ratio))))
     for i, (c, t) in enumerate(zip(np.ravel(pcol.thickness), np.asarray(port.thickness), strict=True)):
         entries.append((f"{prefix}thickness{i}", int(c), thickness_chart_slope(t)))
-    for name, c in zip(INTRINSICS_NAMES, np.ravel(cols.cameras[camera].intrinsics), strict=True):
-        entries.append((prefix + name, int(c), 1.0))
+    for cam, pre in ((camera, prefix),) if intrinsics is None else intrinsics:
+        for name, c in zip(INTRINSICS_NAMES, np.ravel(cols.cameras[cam].intrinsics), strict=True):
+            entries.append((pre + name, int(c), 1.0))
     return entries, (int(pcol.normal_ab[0]), int(pcol.normal_ab[1]))

@@ -65,26 +65,39 @@ MAX_ESCAPES = 2
 
 def _parse_fix(fix, prob, ratio):
     """{port (its leader camera's index): set of held groups}: a group name holds it in every port,
-    "<port>:<group>" in one (a port of one camera is also named by its camera)."""
+    "<port>:<group>" in one (a port of one camera is also named by its camera). The intrinsics are a
+    camera's, never a port's: "intrinsics" holds every camera's, "<camera>:intrinsics" one camera's, keyed by
+    that camera's index (a camera that leads no port adds its own key)."""
     labels = port_labels(prob)
-    alias = {prob.inputs.names[k]: i for i, k in enumerate(prob.port_cameras)}
+    cameras = list(prob.inputs.names)
+    alias = {cameras[k]: i for i, k in enumerate(prob.port_cameras)}
     out = {k: set() for k in prob.port_cameras}
     for f in fix:
         name, sep, group = str(f).rpartition(":")
+        if group == "intrinsics":
+            # estimated only with refine_intrinsics: fixing them otherwise changes nothing
+            if sep and name not in cameras:
+                raise ValueError(
+                    f"fix: {f!r}: the intrinsics belong to cameras, not ports; give '<camera>:intrinsics' "
+                    f"(cameras: {', '.join(map(str, cameras))}) or 'intrinsics' for every camera"
+                )
+            for c in [cameras.index(name)] if sep else range(prob.C):
+                out.setdefault(c, set()).add("intrinsics")
+            continue
         i = labels.index(name) if name in labels else alias.get(name)
         ports = [prob.port_cameras[i]] if sep and i is not None else prob.port_cameras
         for k in ports:
-            # intrinsics are estimated only with refine_intrinsics: fixing them otherwise changes nothing
-            names = set(port_group_names(prob.n_layers(k))) | {"thickness", "intrinsics"}
+            names = set(port_group_names(prob.n_layers(k))) | {"thickness"}
             if (sep and i is None) or group not in names:
                 raise ValueError(
                     f"fix: unknown parameter {f!r}; give normal, distance, ratio, thickness or thickness<i> "
-                    f"for every port, or '<port>:<group>' for one port (ports: {', '.join(labels)})"
+                    f"for every port, or '<port>:<group>' for one port (ports: {', '.join(labels)}), or "
+                    "intrinsics"
                 )
             L = prob.n_layers(k)
             out[k] |= {f"thickness{i}" for i in range(L)} if group == "thickness" else {group}
     if ratio is not None:
-        for k in out:
+        for k in prob.port_cameras:
             out[k].add("ratio")
     return out
 
@@ -151,10 +164,12 @@ def calibrate_rig(
             see different corners of one frame (e.g. ChArUco ids).
         options: a `CalibOptions` (None: its defaults); calibrate_rig reads ratio, layers (of every port, or a
             dict port name -> slabs), fix (a group for every port, or "<port>:<group>" for one port), robust
-            (over every camera), select, nominal_ratio, progress, refine_intrinsics (each camera's; a port
-            per camera), nominal_distance (a prior on d: one for every port, or {port: value}) and
-            lm_tolerances: every field, as for `calibrate_housing`, described there; **overrides: those
-            fields by name (`ratio=1.333`), put in on top of `options`.
+            (over every camera), select, nominal_ratio, progress, refine_intrinsics (True, or a tuple of
+            "fx", "fy", "cx", "cy", for every camera, or a dict camera name -> either: each camera's own
+            intrinsics, reported, fixed and judged under the camera's name, whatever port it is behind),
+            nominal_distance (a prior on d: one for every port, or {port: value}) and lm_tolerances: every
+            field, as for `calibrate_housing`, described there; **overrides: those fields by name
+            (`ratio=1.333`), put in on top of `options`.
         shared_port: one interface (stack) in front of every camera, a plane {n . X = d} in the reference
             frame (cameras above one water surface, behind one aquarium wall), named "shared"; the shortcut
             for ports={"shared": every camera}.
@@ -167,7 +182,7 @@ def calibrate_rig(
         `RigResult`; its `warnings` say when the fit is poor (`_rig_global.fit_warnings`).
     Raises:
         ValueError: malformed cameras, frames, ports or priors (naming the entry), a camera no shared frame
-            links to the reference, unknown `fix` names.
+            links to the reference, unknown `fix` names, refine_intrinsics naming unknown cameras.
         TypeError: a keyword, or a setting of the record, calibrate_rig does not read (naming it); `options`
             of another type.
     """
@@ -202,7 +217,7 @@ def calibrate(cameras, frames, opt, shared_port=False, ports=None, priors=None):
     inputs = check_rig_inputs(cameras, frames, opt.layers, shared_port, ports)
     prob = RigProblem(inputs, opt.lm_tolerances)
     fixed = _parse_fix(opt.fix, prob, ratio)
-    _check_refine_intrinsics(opt, prob)
+    prob.intrinsics_entries = refine_intrinsics_entries(opt.refine_intrinsics, prob.inputs.names)
     n_layers = [prob.n_layers(k) for k in prob.port_cameras]
     check_priors(priors, prob.port_names, n_layers)
     priors = with_nominal_distance(opt.nominal_distance, priors, prob.port_names)
@@ -274,6 +289,7 @@ def _fitting_problem(prob, cameras, frames, opt, shared_port, ports, checked_pri
         return prob
     inputs = check_rig_inputs({n: cameras[n] for n in canon}, frames, opt.layers, shared_port, ports)
     fprob = RigProblem(inputs, prob.tolerances)
+    fprob.intrinsics_entries = {canon.index(names[c]): e for c, e in prob.intrinsics_entries.items()}
     lead = {p: names[k] for p, k in zip(prob.port_names, prob.port_cameras, strict=True)}
     moved = {p for p, k in zip(fprob.port_names, fprob.port_cameras, strict=True) if canon[k] != lead[p]}
     if any(g == "distance" and prob.port_names[i] in moved for i, g, _, _ in checked_priors):
@@ -296,10 +312,12 @@ def _fit(prob, opt, ratio, r0, priors, say, timings, t0):
     start_w = _without_outliers(prob, kept) if opt.robust else None
     timings["init_poses"] = time.perf_counter() - t0
     free = {
-        k: [g for g in port_group_names(prob.n_layers(k)) if g not in fixed[k]]
-        + (["intrinsics"] if opt.refine_intrinsics and "intrinsics" not in fixed[k] else [])
-        for k in prob.port_cameras
+        k: [g for g in port_group_names(prob.n_layers(k)) if g not in fixed[k]] for k in prob.port_cameras
     }
+    # each camera's intrinsics under its own key (a port's leader: its port's key), after the port groups
+    for c in sorted(prob.intrinsics_entries):
+        if "intrinsics" not in fixed.get(c, ()):
+            free.setdefault(c, []).append("intrinsics")
     mask = prob.mask(free)
     t1 = time.perf_counter()
     say("coarse search over the port distance")
@@ -392,12 +410,21 @@ def _carry(fitted, src, dst, checked_priors):
         k: dst.port_cameras[dst.port_names.index(p)]
         for k, p in zip(src.port_cameras, src.port_names, strict=True)
     }
+    same_camera = {c: dst.inputs.names.index(n) for c, n in enumerate(src.inputs.names)}
+
+    def key(k, g):  # a port's groups go to dst's key of that port, a camera's intrinsics to that camera's
+        return same_camera[k] if g == "intrinsics" else to_dst[k]
+
     order = [src.inputs.names.index(n) for n in dst.inputs.names]
     weights = tuple(fitted.weights[c] for c in order)
     if fitted.prior_sigma is not None:
         dst.prior_rows = prior_rows(params, dst.port_cameras, checked_priors, fitted.prior_sigma)
-    free = {to_dst[k]: list(gs) for k, gs in fitted.free.items()}
-    free = {k: free[k] for k in dst.port_cameras}
+    moved = {k: [] for k in dst.port_cameras}
+    for k, gs in fitted.free.items():
+        for g in gs:
+            moved.setdefault(key(k, g), []).append(g)
+    keys = list(dst.port_cameras) + sorted(c for c in moved if c not in dst.port_cameras)
+    free = {k: sorted(moved[k], key=lambda g: g == "intrinsics") for k in keys}
     mask = dst.mask(free)
     old = fitted.fit
     fit = Fit(
@@ -411,7 +438,7 @@ def _carry(fitted, src, dst, checked_priors):
     return fitted._replace(
         fit=fit,
         free=free,
-        reasons={(to_dst[k], g): why for (k, g), why in fitted.reasons.items()},
+        reasons={(key(k, g), g): why for (k, g), why in fitted.reasons.items()},
         weights=weights,
         inliers=fitted.inliers[order],
         floor_notes=notes,
@@ -419,14 +446,42 @@ def _carry(fitted, src, dst, checked_priors):
     )
 
 
-def _check_refine_intrinsics(opt, prob):
-    """refine_intrinsics estimates each camera's fx, fy, cx, cy, reported under its port's name: a port per
-    camera. ValueError for port groups and a shared port (a port's groups name one camera's intrinsics)."""
-    if opt.refine_intrinsics and (prob.shared_port or prob.grouped or len(prob.port_cameras) != prob.C):
-        raise ValueError(
-            "refine_intrinsics: estimating the intrinsics needs a port per camera (no shared_port, no port "
-            "groups); calibrate each camera's intrinsics in air (calibrate_in_air) or leave it False"
-        )
+INTRINSICS_ENTRIES = ("fx", "fy", "cx", "cy")  # the order of a camera's intrinsics offsets
+
+
+def refine_intrinsics_entries(value, names):
+    """{camera index: (4,) bool, its fx, fy, cx, cy free} from `CalibOptions.refine_intrinsics`: True (every
+    entry of every camera), False, a tuple of entry names (those of every camera; "intrinsics" is all four),
+    or a dict camera name -> either (the cameras it leaves out keep their intrinsics). The intrinsics belong
+    to cameras, never to ports: each camera's is its own group, whatever port it looks through. ValueError
+    naming unknown cameras or entries."""
+
+    def entries(v, where):
+        if isinstance(v, (bool, np.bool_)):
+            return np.ones(4, bool) if v else None
+        if isinstance(v, str) or not isinstance(v, Sequence) or not v:
+            raise ValueError(
+                f"{where} must be True, False or a tuple of {', '.join(INTRINSICS_ENTRIES)}, got {v!r}"
+            )
+        bad = [e for e in v if e not in (*INTRINSICS_ENTRIES, "intrinsics")]
+        if bad:
+            raise ValueError(
+                f"{where}: unknown intrinsics {bad[0]!r}; give a tuple of {', '.join(INTRINSICS_ENTRIES)}"
+            )
+        return np.array([e in v or "intrinsics" in v for e in INTRINSICS_ENTRIES])
+
+    names = list(names)
+    if isinstance(value, Mapping):
+        unknown = [n for n in value if n not in names]
+        if unknown:
+            raise ValueError(
+                f"refine_intrinsics names {', '.join(map(repr, unknown))}, not in cameras (known: "
+                f"{', '.join(map(str, names))}); key it by camera name: intrinsics belong to cameras, not ports"
+            )
+        per = {names.index(n): entries(v, f"refine_intrinsics[{n!r}]") for n, v in value.items()}
+    else:
+        per = dict.fromkeys(range(len(names)), entries(value, "refine_intrinsics"))
+    return {c: e for c, e in sorted(per.items()) if e is not None}
 
 
 def _fit_above_floor(prob, start, free, weights, loose):
@@ -478,7 +533,6 @@ def _result(out):
     """The `RigResult` of `calibrate`'s outcome: its record and the rig's cameras, ports and groups."""
     prob, fit, rec, free, held, tests, inliers = out[:7]
     names, labels = prob.inputs.names, port_labels(prob)
-    index = {k: i for i, k in enumerate(prob.port_cameras)}
     unc = rec.uncertainty
     cam_list, Rs = rig_cameras(prob, fit.params)
     cams = dict(zip(names, cam_list, strict=True))
@@ -498,14 +552,43 @@ def _result(out):
         rms_per_camera={n: float(r) for n, r in zip(names, rec.rms_per_camera, strict=True)},
         per_frame_rms=rec.per_view_rms,
         normal_std_deg={labels[i]: unc.normal_deg.get(p, float("nan")) for i, p in enumerate(prefixes(prob))},
-        held={labels[index[k]]: {g: v for (kk, g), v in held.items() if kk == k} for k in prob.port_cameras},
-        determined={labels[index[k]]: tuple(gs) for k, gs in free.items()},
+        held=_held_by_name(prob, held),
+        determined=_determined_by_name(prob, free),
         port_groups={
             p: tuple(names[c] for c in m) for p, m in zip(labels, prob.inputs.port_members, strict=True)
         },
         model_tests=tests,
         inliers=_inliers_per_camera(prob, inliers),
     )
+
+
+def _held_by_name(prob, held):
+    """A result's held {name: {group: (value, reason)}} from {(key, group): ...}: a port's groups under its
+    label, a camera's intrinsics under the camera's name (a port of one camera is named as its camera: there
+    they join its port's, after them)."""
+    labels = port_labels(prob)
+    out = {
+        labels[i]: {g: v for (kk, g), v in held.items() if kk == k and g != "intrinsics"}
+        for i, k in enumerate(prob.port_cameras)
+    }
+    for (c, g), v in held.items():
+        if g == "intrinsics":
+            out.setdefault(prob.inputs.names[c], {})[g] = v
+    return out
+
+
+def _determined_by_name(prob, free):
+    """A result's determined {name: groups} from the free {key: groups}, named as `_held_by_name` names."""
+    labels = port_labels(prob)
+    out = {
+        labels[i]: tuple(g for g in free.get(k, ()) if g != "intrinsics")
+        for i, k in enumerate(prob.port_cameras)
+    }
+    for c, gs in free.items():
+        if "intrinsics" in gs:
+            name = prob.inputs.names[c]
+            out[name] = out.get(name, ()) + ("intrinsics",)
+    return out
 
 
 def _inliers_per_camera(prob, inliers):

@@ -23,6 +23,7 @@ from ._params import (
     distance_from_chart,
     held_mask,
     intrinsics_K_numpy,
+    with_group,
 )
 from ._priors import pixel_rows
 from ._problem import MIN_CORNERS, check_intrinsics, check_layers
@@ -286,6 +287,9 @@ class RigProblem(CalibProblem):
         )  # fmt: skip
         self.inputs = inputs
         self.prior_rows = None  # `_priors.PriorRows`, set by the fit once the pixel scale is known
+        # {camera: (4,) bool}: which of fx, fy, cx, cy its group "intrinsics" frees (refine_intrinsics; a
+        # camera not in it frees all four when its group is free)
+        self.intrinsics_entries = {}
         # pad_views gave every real row weight 1 and the padding frames weight 0
         self.w = tuple(w * _pad_seen(s, w.shape) for w, s in zip(self.w, inputs.seen, strict=True))
 
@@ -308,6 +312,15 @@ class RigProblem(CalibProblem):
             else:
                 cams.append(CameraParams(ports[self.port_index(c) if per_port else c], cam.intrinsics))
         return eqx.tree_at(lambda p: p.cameras, out, tuple(cams))
+
+    def mask(self, free, poses=True, rig=True):
+        """As `CalibProblem.mask`; a camera's free "intrinsics" frees only its `intrinsics_entries`."""
+        m = super().mask(free, poses, rig)
+        per_camera = {0: free} if all(isinstance(g, str) for g in free) else dict(free)
+        for c, groups in per_camera.items():
+            if "intrinsics" in groups and c in self.intrinsics_entries:
+                m = with_group(m, "intrinsics", self.intrinsics_entries[c], c)
+        return m
 
     def _like(self):
         ports = [

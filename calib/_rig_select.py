@@ -7,8 +7,9 @@ A port is addressed by the camera whose groups reach it: the shared port by came
 
 import numpy as np
 
-from ._model_select import port_verdicts, select_model
+from ._model_select import free_verdict, held_kind, port_verdicts, select_model
 from ._params import natural_values
+from ._verdicts import Verdict
 
 
 def port_labels(prob):
@@ -23,9 +24,25 @@ def prefixes(prob):
 
 
 def label_of(prob, k):
-    """(name, prefix) of the port addressed by camera k (its leader)."""
+    """(name, prefix) of the port addressed by camera k (its leader); of camera k itself for a camera that
+    leads no port (the key of its intrinsics alone: `camera_prefix`)."""
+    if k not in prob.port_cameras:
+        return prob.inputs.names[k], camera_prefix(prob, k)
     i = prob.port_cameras.index(k)
     return port_labels(prob)[i], prefixes(prob)[i]
+
+
+def camera_prefix(prob, c):
+    """Name prefix of camera c's intrinsics (k_fx, k_fy, k_cx, k_cy) in the reported uncertainty: its own
+    name, whatever port it looks through (intrinsics belong to cameras, never to ports; a port of one camera
+    is named as its camera, so there the two prefixes agree)."""
+    return f"{prob.inputs.names[c]}_"
+
+
+def intrinsics_names(prob):
+    """Per port (in `port_cameras` order) the (camera, prefix) pairs of its cameras' intrinsics, reported
+    after the port's entries (`_params.reported_entries`)."""
+    return [tuple((c, camera_prefix(prob, c)) for c in m) for m in prob.inputs.port_members]
 
 
 def rig_names(prob):
@@ -38,7 +55,10 @@ def rig_names(prob):
 def uncertainty(prob, fit, free, sigma):
     """`Uncertainty` of every port and the rig at a fit whose free groups were `free` (its own Jacobian)."""
     mask = prob.mask(free)
-    return prob.uncertainty(fit.params, mask, sigma, None, prefixes(prob), rig_names(prob), jac=fit.jacobian)
+    return prob.uncertainty(
+        fit.params, mask, sigma, None, prefixes(prob), rig_names(prob), jac=fit.jacobian,
+        intrinsics=intrinsics_names(prob),
+    )  # fmt: skip
 
 
 def select_rig_model(prob, fit, free, nominal, weights, sigma, refit=None, keep=()):
@@ -52,7 +72,7 @@ def select_rig_model(prob, fit, free, nominal, weights, sigma, refit=None, keep=
     return select_model(
         prob, fit, free, nominal, weights, sigma, refit=refit, refit_nested=refit,
         uncertainty=lambda f, groups: uncertainty(prob, f, groups, sigma), keep=keep,
-        port=lambda k: label_of(prob, k),
+        port=lambda k: label_of(prob, k), camera=lambda c: camera_prefix(prob, c),
     )  # fmt: skip
 
 
@@ -68,4 +88,27 @@ def rig_verdicts(prob, fit, free, held, weights, sigma, unc, thicknesses, ratio)
     determined or held at a value). held: {(port index, group): (value, reason)}; thicknesses: the start
     layers [m] of each port; ratio: r's nominal. Each warning names its port ("<label>: ...")."""
     ports = zip(port_labels(prob), prob.port_cameras, prefixes(prob), thicknesses, strict=True)
-    return port_verdicts(prob, fit, free, held, weights, sigma, unc, list(ports), ratio)
+    port_free = {k: [g for g in gs if g != "intrinsics"] for k, gs in free.items() if k in prob.port_cameras}
+    port_held = {key: v for key, v in held.items() if key[1] != "intrinsics"}
+    verdicts, warnings = port_verdicts(
+        prob, fit, port_free, port_held, weights, sigma, unc, list(ports), ratio
+    )
+    for c, name in enumerate(prob.inputs.names):
+        v = intrinsics_verdict(
+            prob, fit, c, "intrinsics" in free.get(c, ()), held.get((c, "intrinsics")), unc
+        )
+        if v is not None:
+            verdicts.setdefault(name, {})["intrinsics"] = v
+    return verdicts, warnings
+
+
+def intrinsics_verdict(prob, fit, c, is_free, held, unc):
+    """The `Verdict` of camera c's intrinsics, keyed by the camera's name (`camera_prefix`): determined with
+    its largest relative sigma where free, held at its values where held ((value, reason)), else None."""
+    if held is not None:
+        return Verdict("intrinsics", held_kind(held[1]), held[0], reason=held[1])
+    if not is_free:
+        return None
+    K = np.asarray(prob.camera(fit.params, c).K)
+    nat = dict(intrinsics_values=[float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])])
+    return free_verdict("intrinsics", nat, unc, None, camera_prefix(prob, c))

@@ -210,10 +210,9 @@ def test_bad_options_name_the_argument():
     with pytest.raises(ValueError, match="layers names camera 'z'"):
         calib.calibrate_rig(CAMS, frames, layers={"z": ((0.01, 1.5),)})
     # the housing's settings, checked for a rig as for a housing (every one is read: issue 25)
-    with pytest.raises(
-        ValueError, match="refine_intrinsics: estimating the intrinsics needs a port per camera"
-    ):
-        calib.calibrate_rig(CAMS, frames, shared_port=True, refine_intrinsics=True)
+    # intrinsics belong to cameras (a shared port too): a camera's name keys them, never a port's
+    with pytest.raises(ValueError, match=r"refine_intrinsics names 'shared', not in cameras \(known: a, b\)"):
+        calib.calibrate_rig(CAMS, frames, shared_port=True, refine_intrinsics={"shared": True})
     with pytest.raises(ValueError, match=r"^nominal_distance must be a finite number > 0"):
         calib.calibrate_rig(CAMS, frames, nominal_distance=-0.05)
     with pytest.raises(ValueError, match="nominal_distance names port 'z'"):

@@ -321,3 +321,8 @@ NOMINAL_OPEN_D_SD = 1e-3
 # ports' d and the ratio; 0.5 leaves room for a less quadratic draw while still telling a profile that matches
 # the information matrix's sigma from one that does not (a flat side gives ~0, PROFILE_RISE is 2)
 SCENE_PROFILE_QUADRATIC_ABS = 0.5
+# test_calib_rig_intrinsics.py: each camera's own fx behind one shared port (issue 25 point 4), AquaCal's minimal
+# scene with fx 1 % (16.6 px) high and cx 5 px off, against the truth. Measured by
+# `python -m benchmarks.rig_intrinsics_bench 10` (noise seeds 42, 0-8): |fx error| at most 1.97 px (seed 3, cam1,
+# 2.2 of its reported sigma 0.88 px; the test's seed 42: 0.17 and 0.11 px). 3 px is 1.5x that largest error.
+RIG_INTRINSICS_FX_PX = 3.0
