@@ -42,9 +42,11 @@ def fit(scene):
 
 
 def truth_ssr(scene):
-    """SSR [px^2] of the true rig (true ports, poses and intrinsics) under the fit's model, weights 1."""
+    """SSR [px^2] of the true rig (true ports, poses and intrinsics) under the fit's model, weights 1 (every
+    corner a camera saw)."""
     import flatport
     from flatport.calib._params import PortParams, intrinsics_offsets
+    from flatport.calib._rig_fit import raw_residual_norms
     from flatport.calib._rig_input import RigProblem, check_rig_inputs
 
     in_air = perturbed_in_air(scene)
@@ -55,8 +57,9 @@ def truth_ssr(scene):
     rig = [np.concatenate([r, scene.cam_from_ref[n][1]]) for r, n in zip(rv, names[1:], strict=True)]
     intr = [intrinsics_offsets(np.asarray(scene.cameras[n].K), in_air[n][0]) for n in names]
     poses = [np.concatenate([np.ravel(r), np.ravel(t)]) for r, t in scene.ref_from_board]
-    r = prob.residuals(prob.params([port], poses, rig, intr))
-    return float(r @ r)
+    # the solver's program with nothing free (`raw_residual_norms`): the fit's compiled program, no other
+    norms = raw_residual_norms(prob, prob.params([port], poses, rig, intr))
+    return float(np.sum(norms**2))
 
 
 def fit_ssr(res):

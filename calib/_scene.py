@@ -4,7 +4,8 @@ adjustment over the rig's own video, with no board.
 Unknowns: the ports' groups (normal, distance, thickness<i> per camera; the water's ratio, one for both), the
 rig's relative pose (held, or its rotation and baseline direction free; its length too on request), every
 frame's rig pose (frame 0 held: the gauge) and the scene points (eliminated in each step: `_scene_schur`).
-Scale comes from the held baseline. Residuals are the exact reprojection through the ports with exact
+Scale comes from the held baseline, or with the baseline free from a known length the user gives (two tracks'
+distance, a Gaussian term in the same least squares: `_scene_problem.length_rows`). Residuals are the exact reprojection through the ports with exact
 Jacobians (`_scene_problem`). Outliers: Huber-weighted rounds, then a chi^2 rejection, then a plain least
 squares over the inliers (from which sigma, covariance and verdicts come). A group the sequence does not
 determine (an infinite or too large marginal std, `_model_select.UNDETERMINED`) is held at its start value
@@ -343,6 +344,7 @@ def refine_from_scene(
     *,
     free: Sequence[str] = ...,
     priors: Mapping[str, Mapping[str, tuple[float, float]]] | None = None,
+    known_length: tuple[int, int, float, float] | None = None,
 ) -> SceneResult:
     """Refine a stereo rig's ports (and optionally its relative pose) from tracks of a static scene.
 
@@ -356,10 +358,17 @@ def refine_from_scene(
         free: the groups estimated (default ("normal", "distance", "ratio")): "normal", "distance",
             "thickness<i>" (or "thickness") for both ports, "left:<group>" / "right:<group>" for one,
             "ratio" the water's (one for both cameras), "rig" the relative rotation and the baseline's
-            direction, "baseline" its length (scale then comes from the ports only: weakly). The rest is held
-            at the start. Frame 0's pose is held (the gauge); the other poses and the points are always free.
+            direction, "baseline" its length (then the scale comes from `known_length`, which it needs). The
+            rest is held at the start. Frame 0's pose is held (the gauge); the other poses and the points are
+            always free.
         priors: Gaussian terms from the board calibration: a `RigResult` (its ports' values and std) or
             {"left"/"right": {"distance"/"ratio"/"thickness<i>": (mean, sd)}} (the ratio is the water's).
+        known_length: (track a, track b, L [m], sd [m]): the distance between two tracked points (their
+            track ids in `observations`), a Gaussian term in the same least squares that fixes the scale.
+
+    Raises:
+        ValueError: bad observations, groups, priors or known_length (naming them); "baseline" free without
+            a known_length (the scale is then undetermined).
 
     Returns:
         `SceneResult`: the refined rig, sigma, correlations, verdicts and warnings.
@@ -374,6 +383,7 @@ def refine_from_scene(
     n_layers = [len(c.port.thicknesses) for c in start_rig.cameras]
     per, flags = _parse_free(free, n_layers)
     prior_list = _prior_list(priors, start_rig)
+    known = _known_length(known_length, ids, flags["baseline"])
     packed = pack(frame, camera, point, pixels, len(ids))
     V, P = packed.V, packed.P
 
@@ -387,7 +397,7 @@ def refine_from_scene(
     points = np.zeros((packed.P_pad, 3))
     points[:P] = points0
     points[P:] = points0[0]
-    params = SceneParams(ports, rig0, poses, points)
+    params = SceneParams(ports, rig0, poses, points, None if known is None else points0[list(known[:2])])
     t_hat = start_rig.t / np.linalg.norm(start_rig.t)
     e1 = np.cross(t_hat, [0.0, 0.0, 1.0] if abs(t_hat[2]) < 0.9 else [1.0, 0.0, 0.0])
     e1 /= np.linalg.norm(e1)
@@ -409,6 +419,7 @@ def refine_from_scene(
             rig_basis=rig_basis,
             baseline=np.float64(start_rig.baseline),
             **rows,
+            **_length_fields(known, sigma),
         )
 
     def mask(groups, ratio, rig=True):
@@ -426,7 +437,9 @@ def refine_from_scene(
         pose_m[1:V] = True
         pt_m = np.zeros((packed.P_pad, 3), bool)
         pt_m[:P] = True
-        return SceneParams(tuple(m_ports), rig_m, pose_m, pt_m)
+        return SceneParams(
+            tuple(m_ports), rig_m, pose_m, pt_m, None if known is None else np.ones((2, 3), bool)
+        )
 
     def profile(key, fit, args, sigma, step, free_now):
         """The profile of group key = (camera, group) at fit: {kind, reason, points [(value, delta chi^2)]}."""
@@ -590,7 +603,7 @@ def _reset_groups(current, start, not_determined):
             if (c, f"thickness{i}") in not_determined:
                 lt[i] = s.thickness[i]
         ports.append(PortParams(normal, dist, lr, lt))
-    return SceneParams(tuple(ports), current.rig, current.poses, current.points)
+    return SceneParams(tuple(ports), current.rig, current.poses, current.points, current.anchors)
 
 
 def _scalar_groups(groups, ratio_free):
@@ -624,7 +637,7 @@ def _with_value(params, key, v):
         lt[int(g[9:])] = v  # stored in metres (on its floor), like d
         p = PortParams(p.normal_ab, p.distance, p.log_ratio, lt)
     ports[c] = p
-    return SceneParams(tuple(ports), params.rig, params.poses, params.points)
+    return SceneParams(tuple(ports), params.rig, params.poses, params.points, params.anchors)
 
 
 def _profile_sigma(unc, params, key, held=False):
@@ -637,6 +650,50 @@ def _profile_sigma(unc, params, key, held=False):
     if held or not np.isfinite(std):
         return HELD_PROFILE_FRACTION * limit
     return float(std)
+
+
+def _known_length(known_length, ids, baseline_free):
+    """(point a, point b, L [m], sd [m]) of `refine_from_scene`'s known_length, its tracks as point indices
+    (None without one). ValueError naming the fault; "baseline" free without one: the scale is undetermined
+    (a flat-port rig scaled as a whole, its ports' distances and the scene with it, gives the same pixels)."""
+    if known_length is None:
+        if baseline_free:
+            raise ValueError(
+                "free: 'baseline' leaves the scale undetermined (the whole rig, its ports and the scene scaled "
+                "together give the same pixels); give known_length=(track_a, track_b, length_m, sd_m), the "
+                "distance between two tracked points, or hold the baseline"
+            )
+        return None
+    try:
+        a, b, length, sd = known_length
+        length, sd = float(length), float(sd)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"known_length must be (track_a, track_b, length_m, sd_m), got {known_length!r}"
+        ) from None
+    points = []
+    for name, t in (("track_a", a), ("track_b", b)):
+        hit = np.flatnonzero(ids == t) if isinstance(t, (int, np.integer)) else []
+        if len(hit) != 1:
+            raise ValueError(f"known_length: {name} = {t!r} is not a track id of the observations")
+        points.append(int(hit[0]))
+    if points[0] == points[1]:
+        raise ValueError(f"known_length: track_a and track_b are both {a!r}; give two different tracks")
+    if not (np.isfinite(length) and length > 0 and np.isfinite(sd) and sd > 0):
+        raise ValueError(f"known_length: length {length} m and sd {sd} m must be finite and > 0")
+    return points[0], points[1], length, sd
+
+
+def _length_fields(known, sigma):
+    """The `SceneData` fields of a known length (none without one): its rows scaled by sigma_px / sd."""
+    if known is None:
+        return {}
+    a, b, length, sd = known
+    return dict(
+        anchor_point=np.array([a, b], np.int32),
+        length=np.float64(length),
+        length_scale=np.float64(sigma / sd),
+    )
 
 
 def _prior_rows(params, prior_list, sigma):
@@ -718,7 +775,7 @@ def _uncertainty(fit, args, sigma, prior_count):
     obs_points = set()
     for w, p in zip(data.weights, data.point, strict=True):
         obs_points.update(np.asarray(p)[np.asarray(w) > 0].tolist())
-    n_pts = len(obs_points)
+    n_pts = len(obs_points - set(np.asarray(data.anchor_point).tolist()))  # anchored: counted in free_a
     n_free = int(free_a.sum()) + 3 * n_pts
     r = fit.residuals
     n_pix = 2 * sum(len(w) for w in data.weights)
@@ -860,11 +917,18 @@ def _result(start_rig, params, fit, args, unc, sigma, groups, ratio_free, flags,
         rig=rig, start_rig=start_rig, cameras=cams, rms=rms, rms_per_camera=rms_cam, sigma_px=float(sigma),
         std=dict(unc.std), normal_std_deg=dict(unc.normal_deg), corr_names=unc.names, corr=unc.corr,
         verdicts=verdicts, warnings=warnings, free=free, poses=np.asarray(params.poses)[:V],
-        points=np.asarray(params.points)[:P], track_ids=ids, inliers=inl, residuals_px=norms_rows,
+        points=_points(params, d)[:P], track_ids=ids, inliers=inl, residuals_px=norms_rows,
         success=fit.success, result="successful" if fit.success else f"optimistix: {fit.message}",
         result_code=0 if fit.success else 1, num_steps=steps, rounds=rounds, timings=timings, uncertainty=unc,
         observation_camera=camera_rows,
     )  # fmt: skip
+
+
+def _points(params, data):
+    """(P_pad, 3) the scene points, a known length's two tracks at their anchors."""
+    out = np.array(params.points, np.float64, copy=True)
+    out[np.asarray(data.anchor_point)] = np.asarray(params.anchors, np.float64)
+    return out
 
 
 def _why(std):

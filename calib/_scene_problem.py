@@ -10,12 +10,20 @@ R_rig x_left + t_rig (cv2.stereoCalibrate's convention). Lengths in metres.
                                        ratio is one unknown, camera 0's log_ratio (camera 1's is unused)
       rig: (6,)                        right_from_left: rvec (3,), then the baseline's direction as a chart
                                        (a, b) around the start's direction, and log(baseline / start's)
+      anchors: (K, 3)                  the world points of a known length's two tracks (K = 2; K = 0 without
+                                       one): shared entries, kept out of the point Schur (`world_points`)
       poses: (V, 6)                    ref_from_world per frame
       points: (P, 3)                   the scene points in the world
 
 Residuals: per camera, each observation's weighted pixel difference (N_c, 2), the exact forward projection
-through the port (`_residuals.view_residuals`), then the prior rows. The solver's step eliminates the points
-(`_scene_schur.PointSchur`).
+through the port (`_residuals.view_residuals`), then the prior rows, then the known length's two rows (none
+without one). The solver's step eliminates the points (`_scene_schur.PointSchur`).
+
+A known length couples two points: its row s (|X_a - X_b| - L) (s = sigma / sd) depends on both, which the
+point Schur (one 3x3 block per point, each row on one point) cannot take. So the two tracks' points are
+shared entries (`SceneParams.anchors`): their observations' rows and the length's rows depend on the shared
+entries and their frame's pose only, the exact Jacobian in the reduced system; their `points` rows have no
+observation and decouple, as padding points do.
 """
 
 from functools import partial
@@ -43,12 +51,21 @@ SCENE_COMPILER_OPTIONS = dict(CALIB_COMPILER_OPTIONS, xla_backend_optimization_l
 
 
 class SceneParams(eqx.Module):
-    """The unknowns of the bundle adjustment (see the module docstring)."""
+    """The unknowns of the bundle adjustment (see the module docstring). anchors: None is (0, 3) of rig's
+    dtype (no known length; a mask's are bool)."""
 
     ports: tuple
     rig: jax.Array
+    anchors: jax.Array
     poses: jax.Array
     points: jax.Array
+
+    def __init__(self, ports, rig, poses, points, anchors=None):
+        self.ports = ports
+        self.rig = rig
+        self.anchors = np.zeros((0, 3), np.asarray(rig).dtype) if anchors is None else anchors
+        self.poses = poses
+        self.points = points
 
 
 class SceneData(NamedTuple):
@@ -71,6 +88,10 @@ class SceneData(NamedTuple):
     prior_kind: jax.Array  # 1: d (chart), 2: exp (the log-stored ratio), 3: a thickness (chart)
     prior_mean: jax.Array
     prior_scale: jax.Array
+    # a known length (`SceneParams.anchors`): the two tracks' point indices (K,), L [m] and sigma_px / sd
+    anchor_point: jax.Array = np.zeros(0, np.int32)
+    length: jax.Array = np.float64(0.0)
+    length_scale: jax.Array = np.float64(0.0)
 
 
 def rig_rt_numpy(rig, data):
@@ -105,11 +126,12 @@ def _prior_rows(flat, data):
 
 
 def _camera_residuals(
-    port, K, dist, s_valid, layer_ratios, R_c, t_c, frame, point, pixels, weights, R_all, params
+    port, K, dist, s_valid, layer_ratios, R_c, t_c, frame, point, pixels, weights, R_all, params, anchor_point
 ):
     """One camera's weighted pixel residuals (N_c, 2): the world points to the camera by the frame's pose
     and cam_from_ref (R_c, t_c), then the exact projection through its port."""
-    x = jnp.einsum("nij,nj->ni", R_all[frame], params.points[point]) + params.poses[frame, 3:]
+    X = world_points(params, point, anchor_point)
+    x = jnp.einsum("nij,nj->ni", R_all[frame], X) + params.poses[frame, 3:]
     x = x @ R_c.T + t_c[None, :]
     return _project_residuals(port, K, dist, s_valid, layer_ratios, x, pixels, weights)
 
@@ -172,12 +194,41 @@ def _plain_residuals(params, data):
                   data.pixels, data.weights)  # fmt: skip
     if _stackable(params, data):
         stacked = [jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *x) for x in per_camera]
-        r = jax.vmap(_camera_residuals, in_axes=(0,) * 11 + (None, None))(*stacked, R_all, params)
+        r = jax.vmap(_camera_residuals, in_axes=(0,) * 11 + (None,) * 3)(
+            *stacked, R_all, params, data.anchor_point
+        )
         out = [r.reshape(-1)]
     else:
-        out = [_camera_residuals(*(x[c] for x in per_camera), R_all, params).reshape(-1) for c in (0, 1)]
+        out = [
+            _camera_residuals(*(x[c] for x in per_camera), R_all, params, data.anchor_point).reshape(-1)
+            for c in (0, 1)
+        ]
     out.append(_prior_rows(_flat_params(params), data))
+    out.append(length_rows(params.anchors, data))
     return jnp.concatenate(out)
+
+
+def world_points(params, point, anchor_point):
+    """The world points (N, 3) of observations of points `point` (N,): a known length's tracks
+    (anchor_point (K,)) read `params.anchors`, every other track its row of `params.points` (traceable)."""
+    X = params.points[point]
+    for k in range(params.anchors.shape[0]):
+        X = jnp.where((point == anchor_point[k])[:, None], params.anchors[k][None], X)
+    return X
+
+
+def length_rows(anchors, data):
+    """The known length's rows: s (|X_a - X_b| - L) and a zero (rows come in pairs: `_scene_schur.pairs`);
+    none without anchors (traceable)."""
+    if anchors.shape[0] == 0:
+        return jnp.zeros(0, anchors.dtype)
+    r = (jnp.linalg.norm(anchors[0] - anchors[1]) - data.length) * data.length_scale
+    return jnp.stack([r, jnp.zeros_like(r)])
+
+
+def n_length_rows(data):
+    """How many rows `length_rows` adds: 2 with a known length, else 0."""
+    return 2 * int(np.shape(data.anchor_point)[0] > 0)
 
 
 def _water_ports(params):
@@ -227,7 +278,7 @@ def residuals_and_jacobian(params, data):
     ports = _water_ports(params)
     X, x_ref, x = [], [], []
     for c in (0, 1):
-        X.append(params.points[data.point[c]])
+        X.append(world_points(params, data.point[c], data.anchor_point))
         x_ref.append(jnp.einsum("nij,nj->ni", R_all[data.frame[c]], X[c]) + params.poses[data.frame[c], 3:])
     x = [x_ref[0], x_ref[1] @ R_rig.T + t_rig[None, :]]
     per_camera = (ports, data.K, data.dist, data.s_valid, data.layer_ratios, x, data.pixels, data.weights)
@@ -246,6 +297,12 @@ def residuals_and_jacobian(params, data):
         Jg = J_port @ jnp.asarray(_selection(_port_columns(params, c), G), dtype)
         if c == 1:
             Jg = Jg + (J_x @ (jnp.einsum("ijk,nj->nik", dR_rig, x_ref[c]) + dt_rig[None])) @ sel_rig
+        # a known length's tracks: their point is a shared entry (its columns in the reduced system)
+        anchor_cols = np.asarray(cols.anchors).reshape(-1, 3)
+        for k in range(anchor_cols.shape[0]):
+            on = (data.point[c] == data.anchor_point[k])[:, None, None]
+            Jg = Jg + jnp.where(on, J_point, 0.0) @ jnp.asarray(_selection(anchor_cols[k], G), dtype)
+            J_point = jnp.where(on, 0.0, J_point)
         rows_r.append(r.reshape(-1))
         rows_J.append(jnp.concatenate([Jg, J_pose, J_point], axis=2).reshape(-1, G + 9))
     flat = _flat_params(params)
@@ -253,6 +310,11 @@ def residuals_and_jacobian(params, data):
     J_prior = jax.jacfwd(prior)(flat[:G])
     rows_r.append(prior(flat[:G]))
     rows_J.append(jnp.concatenate([J_prior, jnp.zeros((J_prior.shape[0], 9), dtype)], axis=1))
+    a_cols = np.ravel(cols.anchors).astype(np.int32)
+    length = lambda g: length_rows(g[a_cols].reshape(-1, 3), data)  # noqa: E731
+    J_length = jax.jacfwd(length)(flat[:G])
+    rows_r.append(length(flat[:G]))
+    rows_J.append(jnp.concatenate([J_length, jnp.zeros((J_length.shape[0], 9), dtype)], axis=1))
     return jnp.concatenate(rows_r), jnp.concatenate(rows_J)
 
 
@@ -271,7 +333,8 @@ def _scene_residuals_jvp(primals, tangents):
     r, Jc = residuals_and_jacobian(params, data)
     G = n_shared(params)
     J2, frame, point = pairs(Jc, *_row_indices_traced(data))
-    dg = jnp.concatenate([jnp.ravel(x) for x in jax.tree_util.tree_leaves((dparams.ports, dparams.rig))])
+    shared = (dparams.ports, dparams.rig, dparams.anchors)
+    dg = jnp.concatenate([jnp.ravel(x) for x in jax.tree_util.tree_leaves(shared)])
     # one gather per observation (not per row): reading the Jacobian with G + 9 tangents then took 0.064
     # CPU s instead of 0.145 (30 frames x 1,500 tracks)
     local = jnp.concatenate([dparams.poses[frame], dparams.points[point]], axis=1)  # (rows / 2, 9)
@@ -280,23 +343,18 @@ def _scene_residuals_jvp(primals, tangents):
 
 
 def _row_indices_traced(data):
-    frame = jnp.concatenate(
-        [jnp.repeat(f, 2) for f in data.frame] + [jnp.zeros(data.prior_col.shape[0], jnp.int32)]
-    )
-    point = jnp.concatenate(
-        [jnp.repeat(p, 2) for p in data.point] + [jnp.zeros(data.prior_col.shape[0], jnp.int32)]
-    )
+    extra = data.prior_col.shape[0] + n_length_rows(data)
+    frame = jnp.concatenate([jnp.repeat(f, 2) for f in data.frame] + [jnp.zeros(extra, jnp.int32)])
+    point = jnp.concatenate([jnp.repeat(p, 2) for p in data.point] + [jnp.zeros(extra, jnp.int32)])
     return frame, point
 
 
 def row_indices(data):
-    """(frame, point) of every residual row (prior rows: 0, 0; their pose and point columns are zero)."""
-    frame = np.concatenate(
-        [np.repeat(np.asarray(f), 2) for f in data.frame] + [np.zeros(len(data.prior_col), int)]
-    )
-    point = np.concatenate(
-        [np.repeat(np.asarray(p), 2) for p in data.point] + [np.zeros(len(data.prior_col), int)]
-    )
+    """(frame, point) of every residual row (prior and length rows: 0, 0; their pose and point columns are
+    zero)."""
+    extra = len(data.prior_col) + n_length_rows(data)
+    frame = np.concatenate([np.repeat(np.asarray(f), 2) for f in data.frame] + [np.zeros(extra, int)])
+    point = np.concatenate([np.repeat(np.asarray(p), 2) for p in data.point] + [np.zeros(extra, int)])
     return frame.astype(np.int32), point.astype(np.int32)
 
 
@@ -309,8 +367,9 @@ class SceneArgs(NamedTuple):
 
 
 def n_shared(params):
-    """G: the entries before the poses in the flat vector (ports and rig)."""
-    return sum(int(np.size(x)) for x in jax.tree_util.tree_leaves((params.ports, params.rig)))
+    """G: the entries before the poses in the flat vector (ports, rig and a known length's anchors)."""
+    shared = (params.ports, params.rig, params.anchors)
+    return sum(int(np.size(x)) for x in jax.tree_util.tree_leaves(shared))
 
 
 def _flat(args):
