@@ -44,6 +44,9 @@ def sequence():
     return tracks, start, (a, b, float(D[a, b]), LENGTH_SD)
 
 
+# Its own compilation of the solve (the anchors add 6 shared columns and 2 rows: no other test's program):
+# 20 CPU s the first call, 0.64 the next (measured at load ~12). The error tests below run in make test.
+@pytest.mark.slow
 def test_a_known_length_fixes_the_scale_with_the_baseline_free(sequence):
     tracks, start, known = sequence
     res = calib.refine_from_scene(
