@@ -29,7 +29,9 @@ class RigResult(FitReport):
     warnings: implausible estimates, each naming its port ("<port>: ..."), and a poor fit (RMS far above
     the noise, a port on its floor, a baseline far from its start, a contradicted prior; `_rig_global`);
     port_groups: port name -> the cameras behind it (ports are keyed by these names in determined, held,
-    verdicts; a port of one camera is named as its camera, the single shared one "shared").
+    verdicts; a port of one camera is named as its camera, the single shared one "shared"). A camera's
+    intrinsics (refine_intrinsics) are the camera's, never a port's: "<camera>_k_fx".. in std,
+    determined[camera], held[camera] and verdicts[camera]["intrinsics"], whatever port it looks through.
     """
 
     names: tuple

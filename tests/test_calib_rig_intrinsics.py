@@ -13,7 +13,16 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks.rig_intrinsics_bench import CX_PX, FX_REL, errors, fit, fit_ssr, perturbed_in_air, truth_ssr
+from benchmarks.rig_intrinsics_bench import (
+    CX_PX,
+    FX_REL,
+    REFINE,
+    errors,
+    fit,
+    fit_ssr,
+    perturbed_in_air,
+    truth_ssr,
+)
 from flatport import calib
 from flatport.data_synth.multicam import aquacal_minimal_scene
 from tests.tolerances import LAB_TRUTH_COST_RTOL, RIG_INTRINSICS_FX_PX
@@ -67,6 +76,23 @@ def test_each_camera_behind_one_port_keeps_its_own_intrinsics(scene, result, tmp
     back = calib.Rig.load(tmp_path / "rig.json")
     for c, name in enumerate(res.names):
         np.testing.assert_array_equal(np.asarray(back.cameras[c].K), np.asarray(res.cameras[name].K))
+
+
+@pytest.mark.slow  # the carried fit's Jacobian compiles its own program: +9 CPU s (make test's budget)
+def test_each_camera_keeps_its_intrinsics_in_either_camera_order(scene, result):
+    """The cameras given in the other order: the fit runs in name order and is carried to the caller's
+    (`_rig_fit._carry`), each camera's intrinsics to that camera, its port's groups to the port (measured:
+    the same K to the bit)."""
+    in_air = perturbed_in_air(scene)
+    rev = {n: in_air[n] for n in reversed(list(in_air))}
+    res = calib.calibrate_rig(
+        rev, scene.frames, ports={"wall": ("cam1", "cam0")}, ratio=1.333, refine_intrinsics=REFINE
+    )
+    assert res.names == ("cam1", "cam0") and res.determined == result.determined
+    for n in ("cam0", "cam1"):
+        np.testing.assert_array_equal(np.asarray(res.cameras[n].K), np.asarray(result.cameras[n].K))
+        assert res.verdicts[n]["intrinsics"].kind == "determined"
+    assert {k for k in res.std if "_k_" in k} == {k for k in result.std if "_k_" in k}
 
 
 def test_intrinsics_are_named_by_camera_before_any_fit(scene):
