@@ -205,10 +205,22 @@ def _zncc_of_samples(Rw, valid, left_img, window):
     return jnp.where(good, 1.0 - zncc, INVALID_COST).astype(jnp.float32)
 
 
-def _taps_sample(flat, width, base, q, cubic):
-    """Samples at base + q of an image mirrored by PAD pixels on every side, as `flat` (its rows of `width`):
-    base (H, W) int32 flat index of the unpadded pixel (iu0, iv0), q (H, W, 2) float32 offsets (u, v) from
-    it [px, |q| of a few px]. cubic: the image holds B-spline coefficients (4 x 4 taps), else bilinear."""
+def _tap_rows(img, cubic):
+    """The image mirrored by PAD pixels on every side, flat, as rows of its horizontal taps: (N, 4) (cubic:
+    entry i holds the flat samples i - 1 .. i + 2) or (N, 2) (bilinear: i, i + 1), so that a hypothesis reads
+    each row of its taps with one gather of a few contiguous values instead of one gather per tap (the
+    gathers were most of the last pass's time: 16 per hypothesis and pixel with the cubic taps)."""
+    flat = jnp.pad(img, PAD, mode="reflect").reshape(-1)  # numpy's reflect: scipy's "mirror"
+    n, lo, taps = flat.shape[0], (-1 if cubic else 0), (4 if cubic else 2)
+    ext = jnp.pad(flat, (-lo, taps - 1 + lo))  # (the zeros are never read: PAD keeps the taps inside)
+    return jnp.stack([ext[c : c + n] for c in range(taps)], -1)
+
+
+def _taps_sample(rows_of_taps, width, base, q, cubic):
+    """Samples at base + q of an image mirrored by PAD pixels on every side, held as `_tap_rows` (its rows
+    of `width` flat samples): base (H, W) int32 flat index of the unpadded pixel (iu0, iv0), q (H, W, 2)
+    float32 offsets (u, v) from it [px, |q| of a few px]. cubic: the image holds B-spline coefficients
+    (4 x 4 taps), else bilinear."""
     iq = jnp.floor(q)
     f = q - iq
     i0 = base + iq[..., 1].astype(jnp.int32) * width + iq[..., 0].astype(jnp.int32)
@@ -220,8 +232,8 @@ def _taps_sample(flat, width, base, q, cubic):
         rows = range(2)
     out = 0.0
     for a, r in enumerate(rows):
-        row = i0 + r * width
-        out = out + wv[a] * sum(wu[b] * flat[row + c] for b, c in enumerate(rows))
+        g = rows_of_taps[i0 + r * width]  # (H, W, taps): this row's taps, left to right
+        out = out + wv[a] * sum(wu[b] * g[..., b] for b in range(len(rows)))
     return out
 
 
@@ -245,7 +257,9 @@ def _last_pass(P, half, scale, offsets, left_img, right_img, right_coef, use, wi
     (`winner`'s estimate, computed here on the device). The positions are split once into the integer pixel
     of the centre hypothesis and float32 offsets from it (a few px: float32 resolves them to ~2e-7 px), and
     the image is mirrored by PAD pixels, so a hypothesis' taps are flat indices without border tests (the
-    same samples as `_bspline3` / `_bilinear`, to float32 rounding; this halved the pass's CPU time).
+    same samples as `_bspline3` / `_bilinear`, to float32 rounding; this halved the pass's CPU time), read
+    a row of taps at a time (`_tap_rows`: the same samples bit for bit, the kernel 0.88 -> 0.67 CPU s at
+    1280 x 960 with 9 cubic hypotheses, medians of 6 interleaved calls at load average 11-13).
 
     Returns (offset (H, W) [level px along the curve], cost (H, W) 1 - ZNCC of the best hypothesis,
     interior (the best is not an end of `offsets`), inside (H, W): use
@@ -265,7 +279,7 @@ def _last_pass(P, half, scale, offsets, left_img, right_img, right_coef, use, wi
     base = (cell[..., 1].astype(jnp.int32) + PAD) * width + cell[..., 0].astype(jnp.int32) + PAD
     q0, q1, q2 = (jnp.where(keep, x, 0.0).astype(jnp.float32) for x in (p0 - cell, lin, quad))
     img = right_coef if cubic else right_img
-    flat = jnp.pad(img, PAD, mode="reflect").reshape(-1)  # numpy's reflect: scipy's "mirror"
+    flat = _tap_rows(img, cubic)
     mf = inside.astype(left_img.dtype)
     L = left_img * mf
     n = box_sum(mf, window)
