@@ -198,10 +198,12 @@ def _right_rays_at(rays, rows, cols):
     interpolation between the two neighbouring columns; the rays vary smoothly)."""
     o, d = rays
     w = o.shape[1]
-    c0 = np.clip(np.floor(cols).astype(int), 0, w - 2)
+    c0 = np.clip(np.floor(cols).astype(np.intp), 0, w - 2)
     f = (cols - c0)[:, None]
-    oi = (1 - f) * o[rows, c0] + f * o[rows, c0 + 1]
-    di = (1 - f) * d[rows, c0] + f * d[rows, c0 + 1]
+    at = rows * w + c0  # (flat rows of the (h * w, 3) arrays: np.take is faster than indexing by two arrays)
+    o, d = o.reshape(-1, 3), d.reshape(-1, 3)
+    oi = (1 - f) * o.take(at, 0) + f * o.take(at + 1, 0)
+    di = (1 - f) * d.take(at, 0) + f * d.take(at + 1, 0)
     return oi, di
 
 
@@ -209,14 +211,16 @@ def _points_of_disparity(disp, rays_ref, rays_other, sign):
     """Points (h, w, 3) in the left frame on the rectified grid of the reference camera from SGBM's disparity
     (NaN: none): the closest point of the reference pixel's exact ray to the matched pixel's exact ray."""
     h, w = disp.shape
-    vv, uu = np.nonzero(np.isfinite(disp))
-    cols = uu - sign * disp[vv, uu]
+    at = np.flatnonzero(np.isfinite(disp))
+    vv, uu = np.divmod(at, w)
+    cols = uu - sign * disp.reshape(-1)[at]
     inside = (cols >= 0) & (cols <= w - 1)
-    vv, uu, cols = vv[inside], uu[inside], cols[inside]
+    at, vv, cols = at[inside], vv[inside], cols[inside]
     o2, d2 = _right_rays_at(rays_other, vv, cols)
-    X = np.full((h, w, 3), np.nan)
-    X[vv, uu] = _ray_point(rays_ref[0][vv, uu], rays_ref[1][vv, uu], o2, d2)
-    return X
+    X = np.full((h * w, 3), np.nan)
+    o1, d1 = (a.reshape(-1, 3).take(at, 0) for a in rays_ref)
+    X[at] = _ray_point(o1, d1, o2, d2)
+    return X.reshape(h, w, 3)
 
 
 def _on_raw_grid(inv_rect, inverse_maps):

@@ -108,30 +108,25 @@ _right_uv_jit = flatport.filter_jit(_right_uv)
 CHUNK = 1 << 16  # rows per call of the geometry helpers below: one compiled shape for every image size
 
 
-def _chunks(fn, n, *arrays):
-    """fn over rows of (N, ...) numpy arrays, CHUNK rows at a time (the last chunk padded by repetition)."""
-    outs = []
-    for k in range(0, max(n, 1), CHUNK):
-        part = [a[k : k + CHUNK] for a in arrays]
-        m = part[0].shape[0]
-        if m < CHUNK:
-            part = [np.concatenate([a, np.repeat(a[-1:], CHUNK - m, 0)]) for a in part]
-        outs.append([np.asarray(x)[:m] for x in fn(*part)])
-    return [np.concatenate(c) for c in zip(*outs, strict=True)]
-
-
 def right_pixels(right, R, t, o, d, w):
     """Full-image right pixels (..., 2) of the points at inverse depth w (...) on rays o, d (..., 3) (left
     frame; broadcast against each other); NaN where the point is not beyond the left port or the right camera
-    cannot see it. numpy in and out."""
+    cannot see it. numpy in and out, CHUNK rows per call (the last chunk padded by repetition), written into
+    one output array."""
     shape = np.broadcast_shapes(np.shape(o)[:-1], np.shape(w))
     flat = lambda a, k: np.broadcast_to(np.asarray(a, np.float64), shape + k).reshape((-1,) + k)
     o, d, w = flat(o, (3,)), flat(d, (3,)), flat(w, ())
-    if o.shape[0] == 0:
-        return np.zeros(shape + (2,))
-    fn = lambda o, d, w: _right_uv_jit(right, R, t, o, d, w)
-    u, v, ok = _chunks(fn, o.shape[0], o, d, w)
-    return np.where(ok[:, None], np.stack([u, v], -1), np.nan).reshape(shape + (2,))
+    n = o.shape[0]
+    out = np.empty((n, 2))
+    for k in range(0, n, CHUNK):
+        part = [a[k : k + CHUNK] for a in (o, d, w)]
+        m = part[0].shape[0]
+        if m < CHUNK:
+            part = [np.concatenate([a, np.repeat(a[-1:], CHUNK - m, 0)]) for a in part]
+        u, v, ok = (np.asarray(x)[:m] for x in _right_uv_jit(right, R, t, *part))
+        out[k : k + m, 0] = np.where(ok, u, np.nan)
+        out[k : k + m, 1] = np.where(ok, v, np.nan)
+    return out.reshape(shape + (2,))
 
 
 def backproject(camera, pixels):
