@@ -253,8 +253,7 @@ def _last_pass(P, half, scale, offsets, left_img, right_img, right_coef, use, wi
     of the centre hypothesis and float32 offsets from it (a few px: float32 resolves them to ~2e-7 px), and
     the image is mirrored by PAD pixels, so a hypothesis' taps are flat indices without border tests (the
     same samples as `_bspline3` / `_bilinear`, to float32 rounding; this halved the pass's CPU time), read
-    a row of taps at a time (`_tap_rows`: the same samples bit for bit, the kernel 0.88 -> 0.67 CPU s at
-    1280 x 960 with 9 cubic hypotheses, medians of 6 interleaved calls at load average 11-13).
+    a row of taps at a time (`_tap_rows`: the same samples bit for bit, with a quarter of the gathers).
 
     Returns (offset (H, W) [level px along the curve], cost (H, W) 1 - ZNCC of the best hypothesis,
     interior (the best is not an end of `offsets`), inside (H, W): use
