@@ -298,25 +298,18 @@ def _last_pass(P, half, scale, offsets, left_img, right_img, right_coef, use, wi
         den = cm - 2.0 * c0 + cp
         return jnp.clip(jnp.where(den > 0, 0.5 * (cm - cp) / jnp.where(den > 0, den, 1.0), 0.0), -0.5, 0.5)
 
-    # the best hypothesis and its two neighbours' costs in one pass over the hypotheses (no (K, H, W) cost
-    # volume): the first of equal minima, as argmin; beyond an end of the range, the end's own cost
-    def best(carry, s_k):
-        prev, c_best, k_best, c_before, c_after, k = carry
-        c = cost(s_k)
-        after = k == k_best + 1
-        c_after = jnp.where(after, c, c_after)
-        new = c < c_best
-        c_before = jnp.where(new, jnp.where(k > 0, prev, c), c_before)
-        c_after = jnp.where(new, c, c_after)  # (replaced by the next cost, unless this is the last)
-        return (c, jnp.where(new, c, c_best), jnp.where(new, k, k_best), c_before, c_after, k + 1), None
-
-    D = offsets.shape[0]
-    inf = jnp.full(use.shape, jnp.inf, jnp.float32)
-    zero = jnp.zeros(use.shape, jnp.int32)
-    init = (inf, inf, zero, inf, inf, jnp.int32(0))
-    _, c0, k, cm, cp, _ = jax.lax.scan(best, init, offsets)[0]
+    C = jax.lax.map(cost, offsets)
+    D = C.shape[0]
+    k = jnp.argmin(C, axis=0)
+    take = lambda j: jnp.take_along_axis(C, jnp.clip(j, 0, D - 1)[None], 0)[0]
     interior = (k > 0) & (k < D - 1)
-    return (offsets[k] + (offsets[1] - offsets[0]) * parabola(cm, c0, cp), c0, interior, inside)
+    c0 = take(k)
+    return (
+        offsets[k] + (offsets[1] - offsets[0]) * parabola(take(k - 1), c0, take(k + 1)),
+        c0,
+        interior,
+        inside,
+    )
 
 
 last_pass = flatport.jit(_last_pass, static_argnums=(8, 9))
