@@ -25,6 +25,8 @@ against OpenCV's StereoSGBM on the same 1280 x 960 pairs.
   (supersample 1), both through dense_stereo(coarse="sgbm") twice in one child process: first and later
   call (wall and CPU), their ratio to 1280 x 960 (issue 26: <= 10), the child's peak resident memory after
   each size (VmHWM; issue 26: <= 4 GB) and before the first dense call (imports and the loaded images).
+- `python -m benchmarks.dense_fast --later-pairs [--rounds N]`: only the later pairs' interleaved loop above
+  (`later_pair_rows`: the two speed rows and flatport's accuracy per scene), for measuring a change of speed.
 - *_cpu_s: CPU seconds of this process (all its threads) over the same calls; the wall times wait for the 2
   shared cores, the CPU seconds do not (the load average beside them says how busy the machine was).
 """
@@ -233,6 +235,57 @@ def _run_child(npz_path, cache_dir):
     return run_child(code)
 
 
+def _interleaved(rig, pin, pairs, rounds):
+    """The later pairs' loop: per round and pair the practice, then dense_stereo; (wall s, CPU s per method,
+    load averages, the last round's (disparity, DenseStereo) per scene)."""
+    times = {"practice": [], "flatport": []}
+    cpu = {"practice": [], "flatport": []}
+    results = {}
+    load = []
+    for _ in range(rounds):
+        for name, pair in pairs:
+            c0, t0 = time.process_time(), time.perf_counter()
+            disp, _ = _practice(pin, pair)
+            times["practice"].append(time.perf_counter() - t0)
+            cpu["practice"].append(time.process_time() - c0)
+            c0, t0 = time.process_time(), time.perf_counter()
+            res = _ours(rig, pair)
+            times["flatport"].append(time.perf_counter() - t0)
+            cpu["flatport"].append(time.process_time() - c0)
+            results[name] = (disp, res)
+            load.append(os.getloadavg()[0])
+    return times, cpu, load, results
+
+
+def later_pair_rows(rounds=ROUNDS):
+    """Only the later pairs of dense_fast_speed (the same loop, scenes and rig; no child processes, no
+    sequence, accuracy or 4K): one row per method with the medians of the later calls and the ratio to the
+    practice. `python -m benchmarks.dense_fast --later-pairs`."""
+    rig = stereo_rig(baseline=0.2)
+    pairs = [(name, render_stereo_pair(rig, s, seed=i, **OPTICS)) for i, (name, s) in enumerate(_scenes())]
+    pin = PinholeSGBM(pinhole_rig(rig), rig.image_size)
+    times, cpu, load, results = _interleaved(rig, pin, pairs, rounds)
+    later = {k: float(np.median(v[1:])) for k, v in times.items()}
+    later_cpu = {k: float(np.median(v[1:])) for k, v in cpu.items()}
+    rows = []
+    for m in ("practice", "flatport"):
+        rows.append(
+            dict(
+                method=m,
+                median_later_s=later[m],
+                ratio_to_practice=later[m] / later["practice"],
+                median_later_cpu_s=later_cpu[m],
+                cpu_ratio_to_practice=later_cpu[m] / later_cpu["practice"],
+                calls=len(times[m]),
+                load_average=f"{min(load):.1f}-{max(load):.1f}",
+            )
+        )
+    for name, pair in pairs:
+        med, share = _ours_stats(results[name][1], pair)
+        rows.append(dict(method="flatport", scene=name, median_pct_1_3m=100 * med, valid_share=share))
+    return rows
+
+
 def run_dense_fast(out_dir=None, quick=False) -> dict:
     del out_dir
     full = stereo_rig(baseline=0.2)
@@ -252,22 +305,7 @@ def run_dense_fast(out_dir=None, quick=False) -> dict:
         children = [_run_child(npz, os.path.join(tmp, "cache")) for _ in range(2)]
 
     # later pairs, interleaved
-    times = {"practice": [], "flatport": []}
-    cpu = {"practice": [], "flatport": []}
-    results = {}
-    load = []
-    for _ in range(ROUNDS - (1 if quick else 0)):
-        for name, pair in pairs:
-            c0, t0 = time.process_time(), time.perf_counter()
-            disp, _ = _practice(pin, pair)
-            times["practice"].append(time.perf_counter() - t0)
-            cpu["practice"].append(time.process_time() - c0)
-            c0, t0 = time.process_time(), time.perf_counter()
-            res = _ours(rig, pair)
-            times["flatport"].append(time.perf_counter() - t0)
-            cpu["flatport"].append(time.process_time() - c0)
-            results[name] = (disp, res)
-            load.append(os.getloadavg()[0])
+    times, cpu, load, results = _interleaved(rig, pin, pairs, ROUNDS - (1 if quick else 0))
     later = {k: float(np.median(v[1:])) for k, v in times.items()}
     later_cpu = {k: float(np.median(v[1:])) for k, v in cpu.items()}
     speed = []
@@ -361,3 +399,14 @@ def run_dense_fast(out_dir=None, quick=False) -> dict:
     if not quick:
         out["dense_fast_4k"] = four_k_rows()
     return out
+
+
+if __name__ == "__main__":
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m benchmarks.dense_fast", description=__doc__.splitlines()[0])
+    p.add_argument("--later-pairs", action="store_true", help="only the later pairs' interleaved rows")
+    p.add_argument("--rounds", type=int, default=ROUNDS)
+    a = p.parse_args()
+    out = later_pair_rows(a.rounds) if a.later_pairs else run_dense_fast()
+    print(json.dumps(out, indent=1))
