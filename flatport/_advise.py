@@ -5,7 +5,8 @@ Layering. `flatport.advise` is a core name, but a rig's 3D rows need the triangu
 `reconstruct`, above the core, and the core imports nothing above it (tests/test_import_graph.py). So the core
 does everything it can itself (the sampled scene, every simplified model and its fit, reprojection errors,
 projection times, the Cramér–Rao floor at the truth, the simplified models' 3D points by chord iterations),
-and the rows that need the public triangulation (the refined and midpoint rows, both triangulations' times) come from one function, passed as `stereo`. Its default is the function registered
+and the rows of the triangulation (the refined and midpoint rows, and with time_triangulation their times)
+come from one function, passed as `stereo`. Its default is the function registered
 with `register_advise_stereo`: importing `flatport.reconstruct` registers `flatport.reconstruct.advise_stereo`
 (the CLI imports it). A rig advised with nothing registered, or with stereo=False, gets every camera row with
 its 3D and length columns (the core computes them) but no triangulation rows, and a note saying how to get
@@ -45,7 +46,8 @@ Errors in 3D (rig): the left camera's sample points X that the right camera sees
 at sigma_px of the exact model's maximum-likelihood point from their exact pixels (which is X), the Cramér–Rao
 bound sigma^2 (J^T J)^-1, J the exact models' pixel Jacobian at X by central differences of the projections
 (the refined row, through `stereo`, checks it: its covariance at its own point agrees to
-ADVISE_FLOOR_REL in tests/tolerances.py). A simplified model's refined point from the same pixels, X_m, comes from
+ADVISE_FLOOR_REL in tests/tolerances.py, and tests/test_advise.py holds `stereo`'s rows to
+`reconstruct.triangulate`'s own results). A simplified model's refined point from the same pixels, X_m, comes from
 CHORD_STEPS chord iterations started at the truth (Gauss-Newton with the exact model's Jacobian, by central
 differences of the projections): the model's maximum-likelihood point to second order in the model error
 (tests/test_advise.py checks it against `reconstruct.triangulate` with the model itself: within 5 % of the
@@ -63,7 +65,12 @@ same factor of the floor, sqrt(1 + (tol_px / sigma_px)^2), at the 95th percentil
 
 Cost. Each row's time is the public call with that model on TIME_POINTS points (pairs), measured in this run
 (median of TIME_ROUNDS after a warm call): a camera model's projection (both cameras of a rig, summed), and
-for the triangulation rows `reconstruct.triangulate` (method "refined" with sigma_px, or "midpoint"). The
+for the triangulation rows `reconstruct.triangulate` (method "refined" with sigma_px, or "midpoint") when
+time_triangulation is on. The camera rows' projections need no compilation for one interface (the native
+kernels); the triangulation's two kernels do (issue 24's first call: ~20 s of CPU on a 2-core VM against ~2 s
+for the rest), so by default they are not timed: their numbers come from `stereo` without compilation, their
+times are NaN, and the triangulation is the midpoint when it meets the tolerance (the refined kernel starts from
+the midpoint and adds a Gauss-Newton step: it is never the faster). The
 cheapest model is the fastest that meets the tolerance; a simplification counts as cheaper than the exact model
 only when it is at least MIN_SPEEDUP faster (a smaller difference is within the timing noise and buys
 nothing). Errors come from noise-free data: they are the model's, not a noise draw's.
@@ -747,6 +754,7 @@ def advise(
     sigma_px: float = 0.3,
     stereo: Callable | bool | None = None,
     time_points: int = TIME_POINTS,
+    time_triangulation: bool = False,
 ) -> Advice:
     """The error and the time each simplification of a camera's or a stereo rig's model costs over a depth
     range, and the cheapest model that meets the tolerance. See the module docstring for what each row is.
@@ -763,6 +771,10 @@ def advise(
             (`register_advise_stereo`: `flatport.reconstruct.advise_stereo` once flatport.reconstruct is
             imported; see the module docstring); False: no 3D rows, no triangulation rows.
         time_points: points (pairs) per timed call.
+        time_triangulation: also time the triangulation rows (`reconstruct.triangulate`, refined and midpoint).
+            Off by default: their two kernels compile on a machine's first call (~20 s of CPU in all on a
+            2-core VM, 4x the rest of advise), while their numbers need no compilation (see the module
+            docstring); off, their times are NaN and the triangulation is chosen by error alone.
     Returns: `Advice`.
     """
     t_start = time.perf_counter()
@@ -822,7 +834,12 @@ def advise(
     if is_rig and stereo is None:
         notes.append(NO_STEREO_NOTE if missing else "The triangulation rows were left out (stereo=False).")
     if is_rig:
-        triangulation = _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points) or None
+        triangulation = (
+            _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points, time_triangulation)
+            or None
+        )
+        if triangulation and not time_triangulation:
+            notes.append(UNTIMED_NOTE)
 
     _judge(rows, tol_px, tol_mm, sigma)
     central = _central_note(cams, depths, rows["pinhole_dist"], tol_px)
@@ -832,7 +849,8 @@ def advise(
     recommended = _cheapest([r for r in ordered if r.kind == "camera"])
     if triangulation is not None:
         mid, ref = rows["midpoint"], rows["refined"]
-        fast = mid["time_s"] <= MIN_SPEEDUP * ref["time_s"]
+        # untimed: the refined kernel starts from the midpoint and adds its Gauss-Newton step, never faster
+        fast = not time_triangulation or mid["time_s"] <= MIN_SPEEDUP * ref["time_s"]
         triangulation = "midpoint" if mid["meets"] and fast else "refined"
     return Advice(
         rows=tuple(ordered),
@@ -859,13 +877,20 @@ _STEREO_ROWS: list = []  # the registered `stereo` default (the last one registe
 def register_advise_stereo(stereo: Callable) -> None:
     """Make `stereo` advise's default for a rig's triangulation rows: importing `flatport.reconstruct`
     registers `flatport.reconstruct.advise_stereo` (the core does not import the layers above it). `stereo`
-    takes (rig, uv_left, uv_right, segments, *, method, sigma_px, time_pairs) as advise_stereo does."""
+    takes (rig, uv_left, uv_right, segments, *, method, sigma_px, time_pairs, timed) as advise_stereo does."""
     if not callable(stereo):
         raise TypeError(
             f"stereo must be a function such as flatport.reconstruct.advise_stereo, got {stereo!r}"
         )
     _STEREO_ROWS.append(stereo)
 
+
+UNTIMED_NOTE = (
+    "The triangulation rows were not timed (time_triangulation=False, the default): timing "
+    "reconstruct.triangulate compiles its two kernels on a machine's first call (~20 s of CPU). Their errors "
+    "are measured; the midpoint is chosen when it meets the tolerance, since the refined triangulation starts "
+    "from it. flatport advise --time-triangulation times them."
+)
 
 NO_STEREO_NOTE = (
     "The triangulation rows (refined, midpoint) were left out: they time the public triangulation of "
@@ -905,7 +930,7 @@ def _model_point(model_pair, X, uv, J, R, t, rows=TIME_POINTS):
     return Xm
 
 
-def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points):
+def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points, timed):
     """Fill the 3D columns of every camera row and, with `stereo`, add the triangulation rows (refined,
     midpoint).
 
@@ -946,7 +971,9 @@ def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points
         return False
     exact = _model_rig(models["exact"], R, t)
     for key in ("refined", "midpoint"):
-        out = stereo(exact, uv_l, uv_r, segments, method=key, sigma_px=sigma, time_pairs=time_points)
+        out = stereo(
+            exact, uv_l, uv_r, segments, method=key, sigma_px=sigma, time_pairs=time_points, timed=timed
+        )
         rows[key] = dict(
             key=key,
             name=_name(key),

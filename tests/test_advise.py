@@ -162,11 +162,7 @@ def test_rig_rows_against_the_public_triangulation(rig, rig_advice):
     J = _advise._pixel_jacobian(cams, *extr, X)
     chord = _advise._model_point(model, X, np.c_[uv_l, uv_r], J, *extr)
     m_rig = _advise._model_rig(model, *extr)
-    # (through advise_stereo: the pixels repeated to advise's timed rows, the shape compiled for the fixture)
-    seg = np.array([[0, 1]])
-    tri = reconstruct.advise_stereo(
-        m_rig, uv_l, uv_r, seg, method="refined", sigma_px=0.3, time_pairs=_advise.TIME_POINTS
-    ).points
+    tri = np.asarray(reconstruct.triangulate(m_rig, uv_l, uv_r, method="refined", sigma_px=0.3).points)
     tri = (tri - model[0].t) @ model[0].R  # into the truth's left frame
     bias = np.linalg.norm(tri - X, axis=1)
     assert np.max(np.linalg.norm(chord - tri, axis=1) / bias) < tol.ADVISE_CHORD_REL
@@ -174,6 +170,65 @@ def test_rig_rows_against_the_public_triangulation(rig, rig_advice):
     assert adv.row("normal_on_axis").excess3d_mm == pytest.approx(
         1e3 * np.max(bias), rel=tol.ADVISE_CHORD_REL
     )
+
+
+def _rig_pixels(rig, adv):
+    cams, extr = _advise._subject(rig)
+    grid = _advise._grid(rig.image_size).reshape(-1, 2)
+    scene = _advise._scene(cams[0], grid, adv.depths)
+    X, uv_r, idx, seg = _advise._stereo_scene(cams, *extr, *scene, rig.image_size)
+    uv_l = np.broadcast_to(grid, scene[1].shape + (2,)).reshape(-1, 2)[idx]
+    return X, uv_l, uv_r, seg
+
+
+def test_triangulation_rows_need_no_compilation_and_match_triangulate(rig, rig_advice):
+    # the rows' numbers come from the public numpy calls (native back-projection and projection) and one
+    # closed-form common normal: nothing of triangulate's kernels compiles
+    from tests.test_compile_count import compile_events
+
+    X, uv_l, uv_r, seg = _rig_pixels(rig, rig_advice)
+    with compile_events() as seen:
+        ref = reconstruct.advise_stereo(
+            rig, uv_l, uv_r, seg, method="refined", sigma_px=0.3, time_pairs=1000, timed=False
+        )
+        mid = reconstruct.advise_stereo(
+            rig, uv_l, uv_r, seg, method="midpoint", sigma_px=0.3, time_pairs=1000, timed=False
+        )
+    assert not any("triangulate" in str(name) or "_batch" in str(name) for _, name in seen), seen
+    assert np.isnan(ref.time_s) and np.isnan(mid.time_s) and ref.valid.all() and mid.valid.all()
+    # against triangulate itself on the same pixels: the refined points and their Cramér–Rao covariance
+    tri = reconstruct.triangulate(rig, uv_l, uv_r, method="refined", sigma_px=0.3)
+    scale = np.linalg.norm(X, axis=1)
+    assert (
+        np.max(np.linalg.norm(ref.points - np.asarray(tri.points), axis=1) / scale)
+        < tol.ADVISE_TRIANGULATE_POINT_REL
+    )
+    tr = lambda c: np.trace(c, axis1=1, axis2=2)  # noqa: E731
+    assert np.max(np.abs(tr(ref.covariance) / tr(np.asarray(tri.covariance)) - 1)) < tol.ADVISE_FLOOR_REL
+    # the midpoint and its covariance from triangulate's midpoints of the stepped pixels
+    from flatport.reconstruct import _advise as radv
+
+    sl, sr = radv._stepped(uv_l, uv_r)
+    n = len(uv_l)
+    pts = np.asarray(reconstruct.triangulate(rig, np.r_[uv_l, sl], np.r_[uv_r, sr], method="midpoint").points)
+    assert np.max(np.linalg.norm(mid.points - pts[:n], axis=1) / scale) < tol.ADVISE_TRIANGULATE_POINT_REL
+    cov = radv._midpoint_covariance(pts[n:], n, 0.3)
+    assert np.max(np.abs(tr(mid.covariance) / tr(cov) - 1)) < tol.ADVISE_MIDPOINT_COV_REL
+
+
+def test_time_triangulation_times_the_public_calls(rig, rig_advice):
+    # opt-in: the same numbers, and the two rows timed with triangulate (its kernels, compiled above)
+    timed = flatport.advise(rig, (0.5, 5.0), time_points=TIME_POINTS, time_triangulation=True)
+    for key in ("refined", "midpoint"):
+        assert np.isnan(rig_advice.row(key).time_s) and timed.row(key).time_s > 0
+        for field in ("err3d_pct", "excess3d_mm", "len_err_pct", "ratio3d_p95"):
+            assert getattr(timed.row(key), field) == pytest.approx(
+                getattr(rig_advice.row(key), field), rel=1e-9
+            )
+    assert any("not timed" in n for n in rig_advice.notes)
+    assert not any("not timed" in n for n in timed.notes)
+    # untimed, the midpoint is chosen when it meets (the refined kernel starts from it)
+    assert rig_advice.triangulation == ("midpoint" if rig_advice.row("midpoint").meets else "refined")
 
 
 def test_bad_input_names_the_argument(rig):
