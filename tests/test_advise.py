@@ -162,7 +162,7 @@ def test_rig_rows_against_the_public_triangulation(rig, rig_advice):
     J = _advise._pixel_jacobian(cams, *extr, X)
     chord = _advise._model_point(model, X, np.c_[uv_l, uv_r], J, *extr)
     m_rig = _advise._model_rig(model, *extr)
-    tri = np.asarray(reconstruct.triangulate(m_rig, uv_l, uv_r, method="refined", sigma_px=0.3).points)
+    tri = _triangulate(m_rig, uv_l, uv_r, method="refined", sigma_px=0.3)[0]
     tri = (tri - model[0].t) @ model[0].R  # into the truth's left frame
     bias = np.linalg.norm(tri - X, axis=1)
     assert np.max(np.linalg.norm(chord - tri, axis=1) / bias) < tol.ADVISE_CHORD_REL
@@ -181,44 +181,56 @@ def _rig_pixels(rig, adv):
     return X, uv_l, uv_r, seg
 
 
-def test_triangulation_rows_need_no_compilation_and_match_triangulate(rig, rig_advice):
-    # the rows' numbers come from the public numpy calls (native back-projection and projection) and one
-    # closed-form common normal: nothing of triangulate's kernels compiles
-    from tests.test_compile_count import compile_events
+def _triangulate(rig, uv_l, uv_r, **kw):
+    """triangulate on the pixels repeated to advise's timed rows (TIME_POINTS of the timed calls): the shapes
+    the timed test below compiles, once in all."""
+    n, rows = len(uv_l), _advise.TIME_POINTS
+    assert n <= rows
+    big = [np.ascontiguousarray(np.resize(a, (rows, 2))) for a in (uv_l, uv_r)]
+    out = reconstruct.triangulate(rig, *big, **kw)
+    return np.asarray(out.points)[:n], None if out.covariance is None else np.asarray(out.covariance)[:n]
 
-    X, uv_l, uv_r, seg = _rig_pixels(rig, rig_advice)
-    with compile_events() as seen:
-        ref = reconstruct.advise_stereo(
-            rig, uv_l, uv_r, seg, method="refined", sigma_px=0.3, time_pairs=1000, timed=False
-        )
-        mid = reconstruct.advise_stereo(
-            rig, uv_l, uv_r, seg, method="midpoint", sigma_px=0.3, time_pairs=1000, timed=False
-        )
-    assert not any("triangulate" in str(name) or "_batch" in str(name) for _, name in seen), seen
-    assert np.isnan(ref.time_s) and np.isnan(mid.time_s) and ref.valid.all() and mid.valid.all()
-    # against triangulate itself on the same pixels: the refined points and their Cramér–Rao covariance
-    tri = reconstruct.triangulate(rig, uv_l, uv_r, method="refined", sigma_px=0.3)
-    scale = np.linalg.norm(X, axis=1)
-    assert (
-        np.max(np.linalg.norm(ref.points - np.asarray(tri.points), axis=1) / scale)
-        < tol.ADVISE_TRIANGULATE_POINT_REL
-    )
-    tr = lambda c: np.trace(c, axis1=1, axis2=2)  # noqa: E731
-    assert np.max(np.abs(tr(ref.covariance) / tr(np.asarray(tri.covariance)) - 1)) < tol.ADVISE_FLOOR_REL
-    # the midpoint and its covariance from triangulate's midpoints of the stepped pixels
+
+def test_triangulation_rows_need_no_compilation_and_match_triangulate(rig, rig_advice, monkeypatch):
+    # the rows' numbers come from the public numpy calls (native back-projection and projection), the common
+    # normal and chord iterations: triangulate (whose kernels compile for seconds) is not called
     from flatport.reconstruct import _advise as radv
 
-    sl, sr = radv._stepped(uv_l, uv_r)
+    def no_triangulate(*args, **kwargs):
+        raise AssertionError("advise_stereo called triangulate with timed=False")
+
+    X, uv_l, uv_r, seg = _rig_pixels(rig, rig_advice)
+    monkeypatch.setattr(radv, "triangulate", no_triangulate)
+    kw = dict(sigma_px=0.3, time_pairs=_advise.TIME_POINTS, timed=False)
+    ref = reconstruct.advise_stereo(rig, uv_l, uv_r, seg, method="refined", **kw)
+    mid = reconstruct.advise_stereo(rig, uv_l, uv_r, seg, method="midpoint", **kw)
+    monkeypatch.undo()
+    assert np.isnan(ref.time_s) and np.isnan(mid.time_s) and ref.valid.all() and mid.valid.all()
+    # against triangulate itself on the same pixels: the refined points and their Cramér–Rao covariance
+    scale = np.linalg.norm(X, axis=1)
+    rel = lambda a, b: np.max(np.linalg.norm(a - b, axis=1) / scale)  # noqa: E731
+    tr = lambda c: np.trace(c, axis1=1, axis2=2)  # noqa: E731
+    pts, cov = _triangulate(rig, uv_l, uv_r, method="refined", sigma_px=0.3)
+    assert rel(ref.points, pts) < tol.ADVISE_TRIANGULATE_POINT_REL
+    assert np.max(np.abs(tr(ref.covariance) / tr(cov) - 1)) < tol.ADVISE_FLOOR_REL
+    # the midpoint, and its covariance from triangulate's midpoints of the stepped pixels
     n = len(uv_l)
-    pts = np.asarray(reconstruct.triangulate(rig, np.r_[uv_l, sl], np.r_[uv_r, sr], method="midpoint").points)
-    assert np.max(np.linalg.norm(mid.points - pts[:n], axis=1) / scale) < tol.ADVISE_TRIANGULATE_POINT_REL
+    sl, sr = radv._stepped(uv_l, uv_r)
+    pts = np.concatenate(
+        [
+            _triangulate(rig, a, b, method="midpoint")[0]
+            for a, b in zip(np.split(np.r_[uv_l, sl], 9), np.split(np.r_[uv_r, sr], 9), strict=True)
+        ]
+    )
+    assert rel(mid.points, pts[:n]) < tol.ADVISE_TRIANGULATE_POINT_REL
     cov = radv._midpoint_covariance(pts[n:], n, 0.3)
     assert np.max(np.abs(tr(mid.covariance) / tr(cov) - 1)) < tol.ADVISE_MIDPOINT_COV_REL
 
 
 def test_time_triangulation_times_the_public_calls(rig, rig_advice):
     # opt-in: the same numbers, and the two rows timed with triangulate (its kernels, compiled above)
-    timed = flatport.advise(rig, (0.5, 5.0), time_points=TIME_POINTS, time_triangulation=True)
+    # (the default time_points: the shapes of the comparisons above)
+    timed = flatport.advise(rig, (0.5, 5.0), time_triangulation=True)
     for key in ("refined", "midpoint"):
         assert np.isnan(rig_advice.row(key).time_s) and timed.row(key).time_s > 0
         for field in ("err3d_pct", "excess3d_mm", "len_err_pct", "ratio3d_p95"):
