@@ -441,17 +441,18 @@ def _fit_depths(depths):
     return lo + (np.arange(len(depths)) + 0.5) * (hi - lo) / len(depths)
 
 
-def _fit_sample(cams, image_size, depths):
+def _fit_sample(cams, image_size, depths, rows=TIME_POINTS):
     """Per camera: the points (M, 3) and their exact pixels (M, 2) that the simplified models are fitted to:
     the image's cell centres at the depth range's cell centres (`_fit_depths` of the evaluation depths)."""
     pixels = _cell_grid(image_size)
-    out = [_scene(c, pixels, _fit_depths(depths)) for c in cams]
+    out = [_scene(c, pixels, _fit_depths(depths), rows) for c in cams]
     return [p[ok] for p, ok in out], [np.broadcast_to(pixels, ok.shape + (2,))[ok] for _, ok in out]
 
 
-def _scene(cam, pixels, depths):
-    """Points (D, P, 3) in the camera frame at each depth z seen at `pixels` (P, 2), and validity (D, P)."""
-    o, d, ok = (np.asarray(a) for a in cam.backproject_with_mask(pixels))
+def _scene(cam, pixels, depths, rows=TIME_POINTS):
+    """Points (D, P, 3) in the camera frame at each depth z seen at `pixels` (P, 2), and validity (D, P); the
+    back-projection on pieces of `rows` pixels (`_pieces`: one compiled shape for a layered port)."""
+    o, d, ok = _pieces(cam.backproject_with_mask, np.asarray(pixels, np.float64), rows)
     far = float(np.max(o[ok, 2])) if np.any(ok) else np.inf
     if not np.isfinite(far):
         raise ValueError("no pixel of the image has a valid ray (check image_size and the lens' dist)")
@@ -554,8 +555,9 @@ def _tangent_basis(n):
     return e1, np.cross(n, e1)
 
 
-def _refit(cam, points, pixels, build, x0):
-    """Least squares of build(x) (a camera) and the pose (last 6 entries of x) on the exact pixels."""
+def _refit(cam, points, pixels, build, x0, rows=None):
+    """Least squares of build(x) (a camera) and the pose (last 6 entries of x) on the exact pixels; rows: the
+    projections on pieces of that many points (`_in_rows`: a layered port's compiled shape), None: as they are."""
 
     def residual(x):
         try:
@@ -563,7 +565,8 @@ def _refit(cam, points, pixels, build, x0):
         except ValueError:  # a trial outside the domain (d <= 0): a large residual
             return np.full(2 * len(points), 1e6)
         R, t = _pose(x[-6:])
-        uv = np.asarray(model.project(points @ R.T + t))
+        moved = points @ R.T + t
+        uv = np.asarray(model.project(moved)) if rows is None else _in_rows(model.project, moved, rows)
         return np.nan_to_num((uv - pixels).ravel(), nan=1e6)
 
     x = _least_squares(residual, np.r_[x0, np.zeros(6)])
@@ -593,19 +596,21 @@ def _one_interface(cam, points, pixels):
     return _Model(model, R, t, params)
 
 
-def _normal_on_axis(cam, points, pixels):
+def _normal_on_axis(cam, points, pixels, rows=None):
     port = cam.port
     layers = [(float(a), float(b)) for a, b in port.layers]
 
     def build(p):
         return RefractiveCamera(cam.K, cam.dist, FlatPort(_AXIS, p[0], port.ratio, layers), cam.iterations)
 
-    model, R, t, x = _refit(cam, points, pixels, build, np.array([float(port.distance)]))
+    # a layered port's projection runs the JAX kernel: on the evaluation's shape, not a second compilation
+    rows = rows if port.n_layers else None
+    model, R, t, x = _refit(cam, points, pixels, build, np.array([float(port.distance)]), rows)
     params = {"distance_m": float(x[0]), "rvec": x[-6:-3].tolist(), "tvec": x[-3:].tolist()}
     return _Model(model, R, t, params)
 
 
-def _models(cams, points, pixels, image_size):
+def _models(cams, points, pixels, image_size, rows=TIME_POINTS):
     """{key: [model per camera]} for every row that applies, in the table's order; and the fit time [s]."""
     out = {"exact": [_identity(c) for c in cams], "pinhole_water": [_pinhole_water(c) for c in cams]}
     t0 = time.perf_counter()
@@ -620,7 +625,7 @@ def _models(cams, points, pixels, image_size):
     tilted = lambda c: float(np.linalg.norm(np.asarray(c.port.normal) - _AXIS)) > _TILT_FREE  # noqa: E731
     if any(tilted(c) for c in cams):
         out["normal_on_axis"] = [
-            _normal_on_axis(c, p, q) if tilted(c) else _identity(c)
+            _normal_on_axis(c, p, q, rows) if tilted(c) else _identity(c)
             for c, p, q in zip(cams, points, pixels, strict=True)
         ]
     fit_s = time.perf_counter() - t0
@@ -632,19 +637,25 @@ def _models(cams, points, pixels, image_size):
 # ------------------------------------------------------------------ errors and times
 
 
+def _pieces(fn, rows_in, rows):
+    """fn(rows_in) for (N, ...) rows_in -> a tuple of (N, ...) arrays, fn called on pieces of exactly `rows` rows
+    (the last one filled up by repeating its rows): the shape of the timed calls, so that a call the JAX kernels
+    run (a layered port's projection and back-projection, fewer solver steps) compiles (or, with a filled cache,
+    loads) once per model, not once per shape. fn returns an array or a tuple of arrays."""
+    outs = []
+    for lo in range(0, len(rows_in), rows):
+        m = min(rows, len(rows_in) - lo)
+        piece = np.ascontiguousarray(np.resize(rows_in[lo : lo + m], (rows,) + rows_in.shape[1:]))
+        out = fn(piece)
+        outs.append([np.asarray(x)[:m] for x in (out if isinstance(out, tuple) else (out,))])
+    return tuple(np.concatenate(column) for column in zip(*outs, strict=True))
+
+
 def _in_rows(project, points, rows):
-    """project(points) (N, 3) -> (N, 2), called on pieces of exactly `rows` points (the last one filled up by
-    repeating its points): the shape of the timed calls, so that a projection the JAX kernels run (a layered
-    port, fewer solver steps) compiles (or, with a filled cache, traces) once per model, not once per shape."""
-    n = len(points)
-    if n == 0:
+    """project(points) (N, 3) -> (N, 2) on pieces of `rows` points (`_pieces`)."""
+    if len(points) == 0:
         return np.zeros((0, 2))
-    out = []
-    for lo in range(0, n, rows):
-        m = min(rows, n - lo)
-        piece = np.ascontiguousarray(np.resize(points[lo : lo + m], (rows, 3)))
-        out.append(np.asarray(project(piece))[:m])
-    return np.concatenate(out)
+    return _pieces(project, points, rows)[0]
 
 
 def _pixel_errors(model, points, valid, pixels, rows=TIME_POINTS):
@@ -799,9 +810,9 @@ def advise(
         raise ValueError("tol_mm needs 3D errors, which need a stereo rig; for one camera give tol_px")
     grid = _grid(size)
     pixels = grid.reshape(-1, 2)
-    scenes = [_scene(c, pixels, depths) for c in cams]
-    fit_points, fit_pixels = _fit_sample(cams, size, depths)
-    models, fit_s = _models(cams, fit_points, fit_pixels, size)
+    scenes = [_scene(c, pixels, depths, time_points) for c in cams]
+    fit_points, fit_pixels = _fit_sample(cams, size, depths, time_points)
+    models, fit_s = _models(cams, fit_points, fit_pixels, size, time_points)
 
     rows = {}
     for key, per_cam in models.items():

@@ -27,7 +27,7 @@ from typing import NamedTuple
 import numpy as np
 
 import flatport
-from flatport._advise import _model_point, _pixel_jacobian
+from flatport._advise import _model_point, _pieces, _pixel_jacobian
 from flatport._typing import ArrayLike, Int, Real, StereoRigLike
 
 from ._lengths import segment_lengths
@@ -38,9 +38,6 @@ from ._triangulate import triangulate
 # truncation error (~h^2) far below the propagated covariance's own digits.
 MIDPOINT_STEP_PX = 1e-3
 TIME_ROUNDS = 3
-# Rows of each compiled common-normal call (the rows padded by repetition): one small program (closed form,
-# well under a second to compile) for every rig, and the persistent cache's from the second run on.
-MIDPOINT_ROWS = 1 << 14
 
 
 class StereoAdvice(NamedTuple):
@@ -60,31 +57,40 @@ class StereoAdvice(NamedTuple):
 _common_normal_jit = flatport.jit(_common_normal)
 
 
-def _water_rays(cam, uv):
+def _water_rays(cam, uv, rows):
     """Origins and unit directions in water (N, 3) of the pixels through the camera's public back-projection
-    (numpy in and out: the native kernel for one interface), zero rows where invalid, and valid (N,)."""
-    o, d, ok = (np.asarray(a) for a in cam.backproject_with_mask(uv))
+    (numpy in and out: the native kernel for one interface; pieces of `rows` pixels, advise's shape, for the
+    JAX kernel of a layered port), zero rows where invalid, and valid (N,)."""
+    o, d, ok = _pieces(cam.backproject_with_mask, uv, rows)
     ok = ok & np.all(np.isfinite(o), axis=1) & np.all(np.isfinite(d), axis=1)
     return np.where(ok[:, None], o, 0.0), np.where(ok[:, None], d, 0.0), ok
 
 
-def _midpoints(rig, uv_l, uv_r):
+def _stack_columns(columns):
+    """(N, k) from k (N,) columns."""
+    return np.stack([np.asarray(c) for c in columns], axis=-1)
+
+
+def _midpoints(rig, uv_l, uv_r, rows):
     """Common-normal midpoints (N, 3) of the pixel pairs' water rays (left frame; NaN rows where invalid) and
-    valid (N,): `_rays._midpoint_rays`' steps, the rays from the public back-projection."""
+    valid (N,): `_rays._midpoint_rays`' steps, the rays from the public back-projection. Every compiled call
+    on pieces of `rows` rows (advise's time_points): the common normal is one small program (closed form)."""
     R, t = (np.asarray(a, np.float64) for a in (rig.R, rig.t))
-    o1, d1, ok1 = _water_rays(rig.left, uv_l)
-    o2, d2, ok2 = _water_rays(rig.right, uv_r)
+    o1, d1, ok1 = _water_rays(rig.left, uv_l, rows)
+    o2, d2, ok2 = _water_rays(rig.right, uv_r, rows)
     o2, d2 = (o2 - t) @ R, d2 @ R  # right rays into the left frame: x_left = R^T (x_right - t)
     n = len(uv_l)
-    mid, ok = [], []
-    for lo in range(0, n, MIDPOINT_ROWS):
-        m = min(MIDPOINT_ROWS, n - lo)
-        rows = [tuple(np.resize(a[lo : lo + m], (MIDPOINT_ROWS, 3)).T) for a in (o1, d1, o2, d2)]
-        X, _, _, _, good = _common_normal_jit(*rows)
-        mid.append(np.stack([np.asarray(x)[:m] for x in X], axis=-1))
-        ok.append(np.asarray(good)[:m])
-    ok = np.concatenate(ok) & ok1 & ok2 if n else np.zeros(0, bool)
-    X = np.concatenate(mid) if n else np.zeros((0, 3))
+    if n == 0:
+        return np.zeros((0, 3)), np.zeros(0, bool)
+
+    def common_normal(rays):  # (rows, 12): o1, d1, o2, d2
+        mid, _, _, _, good = _common_normal_jit(
+            *(tuple(rays[:, 3 * k + i] for i in range(3)) for k in range(4))
+        )
+        return _stack_columns(mid), good
+
+    X, ok = _pieces(common_normal, np.concatenate([o1, d1, o2, d2], axis=1), rows)
+    ok = ok & ok1 & ok2
     return np.where(ok[:, None], X, np.nan), ok
 
 
@@ -116,7 +122,7 @@ def _refined(rig, uv_l, uv_r, sigma, rows):
     projections), and sigma^2 (J^T J)^-1 with J at the point. (X (N, 3), covariance (N, 3, 3), valid (N,))."""
     R, t = (np.asarray(a, np.float64) for a in (rig.R, rig.t))
     cams = (rig.left, rig.right)
-    X0, ok = _midpoints(rig, uv_l, uv_r)
+    X0, ok = _midpoints(rig, uv_l, uv_r, rows)
     X0 = np.where(ok[:, None], X0, 1.0)  # any point that projects; those rows stay invalid
     uv = np.concatenate([uv_l, uv_r], axis=1)
     X = _model_point(cams, X0, uv, _pixel_jacobian(cams, R, t, X0, rows), R, t, rows)
@@ -166,7 +172,7 @@ def advise_stereo(
         X, cov, ok = _refined(rig, uv_l, uv_r, sigma, rows)
     else:  # the points and the 8 stepped copies in one pass
         sl, sr = _stepped(uv_l, uv_r)
-        X_all, ok_all = _midpoints(rig, np.concatenate([uv_l, sl]), np.concatenate([uv_r, sr]))
+        X_all, ok_all = _midpoints(rig, np.concatenate([uv_l, sl]), np.concatenate([uv_r, sr]), rows)
         X, ok = X_all[:n], ok_all[:n]
         cov = _midpoint_covariance(X_all[n:], n, sigma)
     cov = np.where(ok[:, None, None], cov, np.nan)
