@@ -16,7 +16,9 @@ all threads), since on a shared machine the wall time is an upper bound:
   * new process, filled cache: `repeats` more fresh processes on that folder (median): what a user's second
     `flatport advise` costs;
   * warm: the median of `repeats` calls after the first in this process (in-process compilations done).
-The table and the recommendation come from the last warm call.
+The table and the recommendation come from the last warm call. advise's default leaves the triangulation rows
+untimed (their numbers need no compilation; timing `reconstruct.triangulate` compiles its two kernels):
+these are the times of that default, the call `flatport advise` makes.
 """
 
 import argparse
@@ -87,7 +89,7 @@ def _row(label, depth, adv, t):
         midpoint_over_floor_p95=mid.ratio3d_p95,
         **t,
         fits_s=adv.fit_time_s,
-        within_target=bool(t["warm_s"] <= TARGET_S and t["new_process_s"] <= TARGET_S),
+        within_target=bool(max(t["warm_s"], t["new_process_s"], t["empty_cache_s"]) <= TARGET_S),
     )
 
 
@@ -215,7 +217,9 @@ def page(pages, rows, quick):
         f"{m['cores']} cores are shared, so wall times are upper bounds) and the call's CPU time. New process: a "
         "fresh `python` with the persistent compilation cache on (as the CLI has it), first in an empty "
         f"folder, then {rows[0]['repeats']} more on the filled folder (median); warm: the median of "
-        f"{rows[0]['repeats']} calls after the first in one process.\n",
+        f"{rows[0]['repeats']} calls after the first in one process. The default call: the triangulation rows "
+        "untimed (`time_triangulation=False`; with it, the first call also compiles `reconstruct.triangulate`'s "
+        "two kernels).\n",
     ]
     tcols = [
         ("rig", "rig"),
