@@ -805,6 +805,8 @@ def advise(
         )
     if stereo is False:
         stereo = None
+    if not isinstance(time_triangulation, bool | np.bool_):
+        raise TypeError(f"time_triangulation must be True or False, got {time_triangulation!r}")
     notes = []
     if tol_mm is not None and not is_rig:
         raise ValueError("tol_mm needs 3D errors, which need a stereo rig; for one camera give tol_px")

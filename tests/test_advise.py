@@ -259,6 +259,8 @@ def test_bad_input_names_the_argument(rig):
         flatport.advise("rig.json", (1.0, 2.0), image_size=IMAGE)
     with pytest.raises(TypeError, match="stereo"):
         flatport.advise(rig, (1.0, 2.0), stereo="yes")
+    with pytest.raises(TypeError, match="time_triangulation"):
+        flatport.advise(rig, (1.0, 2.0), time_triangulation="no")
 
 
 def test_the_triangulation_rows_come_from_the_registered_hook(rig, rig_advice, monkeypatch):
