@@ -20,7 +20,7 @@ simplification (`flatport.advise`).
 
 Prints the table (reprojection error over the image and the depths: median, 95th percentile, max; for a rig the 3D
 and length errors at sigma_px against the Cramér–Rao floor; the time of the public call with each model, measured
-in this run) and the recommendation in words. Outputs are written together, and only when all are (a failure
+in this run, the triangulations' with --time-triangulation) and the recommendation in words. Outputs are written together, and only when all are (a failure
 writes nothing).
 """
 
