@@ -66,28 +66,22 @@ def _water_rays(cam, uv, rows):
     return np.where(ok[:, None], o, 0.0), np.where(ok[:, None], d, 0.0), ok
 
 
-def _stack_columns(columns):
-    """(N, k) from k (N,) columns."""
-    return np.stack([np.asarray(c) for c in columns], axis=-1)
-
-
 def _midpoints(rig, uv_l, uv_r, rows):
     """Common-normal midpoints (N, 3) of the pixel pairs' water rays (left frame; NaN rows where invalid) and
     valid (N,): `_rays._midpoint_rays`' steps, the rays from the public back-projection. Every compiled call
     on pieces of `rows` rows (advise's time_points): the common normal is one small program (closed form)."""
+    if len(uv_l) == 0:
+        return np.zeros((0, 3)), np.zeros(0, bool)
     R, t = (np.asarray(a, np.float64) for a in (rig.R, rig.t))
     o1, d1, ok1 = _water_rays(rig.left, uv_l, rows)
     o2, d2, ok2 = _water_rays(rig.right, uv_r, rows)
     o2, d2 = (o2 - t) @ R, d2 @ R  # right rays into the left frame: x_left = R^T (x_right - t)
-    n = len(uv_l)
-    if n == 0:
-        return np.zeros((0, 3)), np.zeros(0, bool)
 
     def common_normal(rays):  # (rows, 12): o1, d1, o2, d2
         mid, _, _, _, good = _common_normal_jit(
             *(tuple(rays[:, 3 * k + i] for i in range(3)) for k in range(4))
         )
-        return _stack_columns(mid), good
+        return np.stack([np.asarray(c) for c in mid], axis=-1), good
 
     X, ok = _pieces(common_normal, np.concatenate([o1, d1, o2, d2], axis=1), rows)
     ok = ok & ok1 & ok2
