@@ -5,7 +5,8 @@ Layering. `flatport.advise` is a core name, but a rig's 3D rows need the triangu
 `reconstruct`, above the core, and the core imports nothing above it (tests/test_import_graph.py). So the core
 does everything it can itself (the sampled scene, every simplified model and its fit, reprojection errors,
 projection times, the Cramér–Rao floor at the truth, the simplified models' 3D points by chord iterations),
-and the rows that need the public triangulation (the refined and midpoint rows, both triangulations' times) come from one function, passed as `stereo`. Its default is the function registered
+and the rows of the triangulation (the refined and midpoint rows, and with time_triangulation their times)
+come from one function, passed as `stereo`. Its default is the function registered
 with `register_advise_stereo`: importing `flatport.reconstruct` registers `flatport.reconstruct.advise_stereo`
 (the CLI imports it). A rig advised with nothing registered, or with stereo=False, gets every camera row with
 its 3D and length columns (the core computes them) but no triangulation rows, and a note saying how to get
@@ -45,7 +46,8 @@ Errors in 3D (rig): the left camera's sample points X that the right camera sees
 at sigma_px of the exact model's maximum-likelihood point from their exact pixels (which is X), the Cramér–Rao
 bound sigma^2 (J^T J)^-1, J the exact models' pixel Jacobian at X by central differences of the projections
 (the refined row, through `stereo`, checks it: its covariance at its own point agrees to
-ADVISE_FLOOR_REL in tests/tolerances.py). A simplified model's refined point from the same pixels, X_m, comes from
+ADVISE_FLOOR_REL in tests/tolerances.py, and tests/test_advise.py holds `stereo`'s rows to
+`reconstruct.triangulate`'s own results). A simplified model's refined point from the same pixels, X_m, comes from
 CHORD_STEPS chord iterations started at the truth (Gauss-Newton with the exact model's Jacobian, by central
 differences of the projections): the model's maximum-likelihood point to second order in the model error
 (tests/test_advise.py checks it against `reconstruct.triangulate` with the model itself: within 5 % of the
@@ -63,7 +65,12 @@ same factor of the floor, sqrt(1 + (tol_px / sigma_px)^2), at the 95th percentil
 
 Cost. Each row's time is the public call with that model on TIME_POINTS points (pairs), measured in this run
 (median of TIME_ROUNDS after a warm call): a camera model's projection (both cameras of a rig, summed), and
-for the triangulation rows `reconstruct.triangulate` (method "refined" with sigma_px, or "midpoint"). The
+for the triangulation rows `reconstruct.triangulate` (method "refined" with sigma_px, or "midpoint") when
+time_triangulation is on. The camera rows' projections need no compilation for one interface (the native
+kernels); the triangulation's two kernels do (issue 24's first call: ~20 s of CPU on a 2-core VM against ~2 s
+for the rest), so by default they are not timed: their numbers come from `stereo` without compilation, their
+times are NaN, and the triangulation is the midpoint when it meets the tolerance (the refined kernel starts from
+the midpoint and adds a Gauss-Newton step: it is never the faster). The
 cheapest model is the fastest that meets the tolerance; a simplification counts as cheaper than the exact model
 only when it is at least MIN_SPEEDUP faster (a smaller difference is within the timing noise and buys
 nothing). Errors come from noise-free data: they are the model's, not a noise draw's.
@@ -434,17 +441,18 @@ def _fit_depths(depths):
     return lo + (np.arange(len(depths)) + 0.5) * (hi - lo) / len(depths)
 
 
-def _fit_sample(cams, image_size, depths):
+def _fit_sample(cams, image_size, depths, rows=TIME_POINTS):
     """Per camera: the points (M, 3) and their exact pixels (M, 2) that the simplified models are fitted to:
     the image's cell centres at the depth range's cell centres (`_fit_depths` of the evaluation depths)."""
     pixels = _cell_grid(image_size)
-    out = [_scene(c, pixels, _fit_depths(depths)) for c in cams]
+    out = [_scene(c, pixels, _fit_depths(depths), rows) for c in cams]
     return [p[ok] for p, ok in out], [np.broadcast_to(pixels, ok.shape + (2,))[ok] for _, ok in out]
 
 
-def _scene(cam, pixels, depths):
-    """Points (D, P, 3) in the camera frame at each depth z seen at `pixels` (P, 2), and validity (D, P)."""
-    o, d, ok = (np.asarray(a) for a in cam.backproject_with_mask(pixels))
+def _scene(cam, pixels, depths, rows=TIME_POINTS):
+    """Points (D, P, 3) in the camera frame at each depth z seen at `pixels` (P, 2), and validity (D, P); the
+    back-projection on pieces of `rows` pixels (`_pieces`: one compiled shape for a layered port)."""
+    o, d, ok = _pieces(cam.backproject_with_mask, np.asarray(pixels, np.float64), rows)
     far = float(np.max(o[ok, 2])) if np.any(ok) else np.inf
     if not np.isfinite(far):
         raise ValueError("no pixel of the image has a valid ray (check image_size and the lens' dist)")
@@ -547,8 +555,9 @@ def _tangent_basis(n):
     return e1, np.cross(n, e1)
 
 
-def _refit(cam, points, pixels, build, x0):
-    """Least squares of build(x) (a camera) and the pose (last 6 entries of x) on the exact pixels."""
+def _refit(cam, points, pixels, build, x0, rows=None):
+    """Least squares of build(x) (a camera) and the pose (last 6 entries of x) on the exact pixels; rows: the
+    projections on pieces of that many points (`_in_rows`: a layered port's compiled shape), None: as they are."""
 
     def residual(x):
         try:
@@ -556,7 +565,8 @@ def _refit(cam, points, pixels, build, x0):
         except ValueError:  # a trial outside the domain (d <= 0): a large residual
             return np.full(2 * len(points), 1e6)
         R, t = _pose(x[-6:])
-        uv = np.asarray(model.project(points @ R.T + t))
+        moved = points @ R.T + t
+        uv = np.asarray(model.project(moved)) if rows is None else _in_rows(model.project, moved, rows)
         return np.nan_to_num((uv - pixels).ravel(), nan=1e6)
 
     x = _least_squares(residual, np.r_[x0, np.zeros(6)])
@@ -586,19 +596,21 @@ def _one_interface(cam, points, pixels):
     return _Model(model, R, t, params)
 
 
-def _normal_on_axis(cam, points, pixels):
+def _normal_on_axis(cam, points, pixels, rows=None):
     port = cam.port
     layers = [(float(a), float(b)) for a, b in port.layers]
 
     def build(p):
         return RefractiveCamera(cam.K, cam.dist, FlatPort(_AXIS, p[0], port.ratio, layers), cam.iterations)
 
-    model, R, t, x = _refit(cam, points, pixels, build, np.array([float(port.distance)]))
+    # a layered port's projection runs the JAX kernel: on the evaluation's shape, not a second compilation
+    rows = rows if port.n_layers else None
+    model, R, t, x = _refit(cam, points, pixels, build, np.array([float(port.distance)]), rows)
     params = {"distance_m": float(x[0]), "rvec": x[-6:-3].tolist(), "tvec": x[-3:].tolist()}
     return _Model(model, R, t, params)
 
 
-def _models(cams, points, pixels, image_size):
+def _models(cams, points, pixels, image_size, rows=TIME_POINTS):
     """{key: [model per camera]} for every row that applies, in the table's order; and the fit time [s]."""
     out = {"exact": [_identity(c) for c in cams], "pinhole_water": [_pinhole_water(c) for c in cams]}
     t0 = time.perf_counter()
@@ -613,7 +625,7 @@ def _models(cams, points, pixels, image_size):
     tilted = lambda c: float(np.linalg.norm(np.asarray(c.port.normal) - _AXIS)) > _TILT_FREE  # noqa: E731
     if any(tilted(c) for c in cams):
         out["normal_on_axis"] = [
-            _normal_on_axis(c, p, q) if tilted(c) else _identity(c)
+            _normal_on_axis(c, p, q, rows) if tilted(c) else _identity(c)
             for c, p, q in zip(cams, points, pixels, strict=True)
         ]
     fit_s = time.perf_counter() - t0
@@ -625,19 +637,25 @@ def _models(cams, points, pixels, image_size):
 # ------------------------------------------------------------------ errors and times
 
 
+def _pieces(fn, rows_in, rows):
+    """fn(rows_in) for (N, ...) rows_in -> a tuple of (N, ...) arrays, fn called on pieces of exactly `rows` rows
+    (the last one filled up by repeating its rows): the shape of the timed calls, so that a call the JAX kernels
+    run (a layered port's projection and back-projection, fewer solver steps) compiles (or, with a filled cache,
+    loads) once per model, not once per shape. fn returns an array or a tuple of arrays."""
+    outs = []
+    for lo in range(0, len(rows_in), rows):
+        m = min(rows, len(rows_in) - lo)
+        piece = np.ascontiguousarray(np.resize(rows_in[lo : lo + m], (rows,) + rows_in.shape[1:]))
+        out = fn(piece)
+        outs.append([np.asarray(x)[:m] for x in (out if isinstance(out, tuple) else (out,))])
+    return tuple(np.concatenate(column) for column in zip(*outs, strict=True))
+
+
 def _in_rows(project, points, rows):
-    """project(points) (N, 3) -> (N, 2), called on pieces of exactly `rows` points (the last one filled up by
-    repeating its points): the shape of the timed calls, so that a projection the JAX kernels run (a layered
-    port, fewer solver steps) compiles (or, with a filled cache, traces) once per model, not once per shape."""
-    n = len(points)
-    if n == 0:
+    """project(points) (N, 3) -> (N, 2) on pieces of `rows` points (`_pieces`)."""
+    if len(points) == 0:
         return np.zeros((0, 2))
-    out = []
-    for lo in range(0, n, rows):
-        m = min(rows, n - lo)
-        piece = np.ascontiguousarray(np.resize(points[lo : lo + m], (rows, 3)))
-        out.append(np.asarray(project(piece))[:m])
-    return np.concatenate(out)
+    return _pieces(project, points, rows)[0]
 
 
 def _pixel_errors(model, points, valid, pixels, rows=TIME_POINTS):
@@ -747,6 +765,7 @@ def advise(
     sigma_px: float = 0.3,
     stereo: Callable | bool | None = None,
     time_points: int = TIME_POINTS,
+    time_triangulation: bool = False,
 ) -> Advice:
     """The error and the time each simplification of a camera's or a stereo rig's model costs over a depth
     range, and the cheapest model that meets the tolerance. See the module docstring for what each row is.
@@ -763,6 +782,10 @@ def advise(
             (`register_advise_stereo`: `flatport.reconstruct.advise_stereo` once flatport.reconstruct is
             imported; see the module docstring); False: no 3D rows, no triangulation rows.
         time_points: points (pairs) per timed call.
+        time_triangulation: also time the triangulation rows (`reconstruct.triangulate`, refined and midpoint).
+            Off by default: their two kernels compile on a machine's first call (~20 s of CPU in all on a
+            2-core VM, 4x the rest of advise), while their numbers need no compilation (see the module
+            docstring); off, their times are NaN and the triangulation is chosen by error alone.
     Returns: `Advice`.
     """
     t_start = time.perf_counter()
@@ -782,14 +805,16 @@ def advise(
         )
     if stereo is False:
         stereo = None
+    if not isinstance(time_triangulation, bool | np.bool_):
+        raise TypeError(f"time_triangulation must be True or False, got {time_triangulation!r}")
     notes = []
     if tol_mm is not None and not is_rig:
         raise ValueError("tol_mm needs 3D errors, which need a stereo rig; for one camera give tol_px")
     grid = _grid(size)
     pixels = grid.reshape(-1, 2)
-    scenes = [_scene(c, pixels, depths) for c in cams]
-    fit_points, fit_pixels = _fit_sample(cams, size, depths)
-    models, fit_s = _models(cams, fit_points, fit_pixels, size)
+    scenes = [_scene(c, pixels, depths, time_points) for c in cams]
+    fit_points, fit_pixels = _fit_sample(cams, size, depths, time_points)
+    models, fit_s = _models(cams, fit_points, fit_pixels, size, time_points)
 
     rows = {}
     for key, per_cam in models.items():
@@ -822,7 +847,12 @@ def advise(
     if is_rig and stereo is None:
         notes.append(NO_STEREO_NOTE if missing else "The triangulation rows were left out (stereo=False).")
     if is_rig:
-        triangulation = _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points) or None
+        triangulation = (
+            _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points, time_triangulation)
+            or None
+        )
+        if triangulation and not time_triangulation:
+            notes.append(UNTIMED_NOTE)
 
     _judge(rows, tol_px, tol_mm, sigma)
     central = _central_note(cams, depths, rows["pinhole_dist"], tol_px)
@@ -832,7 +862,8 @@ def advise(
     recommended = _cheapest([r for r in ordered if r.kind == "camera"])
     if triangulation is not None:
         mid, ref = rows["midpoint"], rows["refined"]
-        fast = mid["time_s"] <= MIN_SPEEDUP * ref["time_s"]
+        # untimed: the refined kernel starts from the midpoint and adds its Gauss-Newton step, never faster
+        fast = not time_triangulation or mid["time_s"] <= MIN_SPEEDUP * ref["time_s"]
         triangulation = "midpoint" if mid["meets"] and fast else "refined"
     return Advice(
         rows=tuple(ordered),
@@ -859,13 +890,20 @@ _STEREO_ROWS: list = []  # the registered `stereo` default (the last one registe
 def register_advise_stereo(stereo: Callable) -> None:
     """Make `stereo` advise's default for a rig's triangulation rows: importing `flatport.reconstruct`
     registers `flatport.reconstruct.advise_stereo` (the core does not import the layers above it). `stereo`
-    takes (rig, uv_left, uv_right, segments, *, method, sigma_px, time_pairs) as advise_stereo does."""
+    takes (rig, uv_left, uv_right, segments, *, method, sigma_px, time_pairs, timed) as advise_stereo does."""
     if not callable(stereo):
         raise TypeError(
             f"stereo must be a function such as flatport.reconstruct.advise_stereo, got {stereo!r}"
         )
     _STEREO_ROWS.append(stereo)
 
+
+UNTIMED_NOTE = (
+    "The triangulation rows were not timed (time_triangulation=False, the default): timing "
+    "reconstruct.triangulate compiles its two kernels on a machine's first call (~20 s of CPU). Their errors "
+    "are measured; the midpoint is chosen when it meets the tolerance, since the refined triangulation starts "
+    "from it. flatport advise --time-triangulation times them."
+)
 
 NO_STEREO_NOTE = (
     "The triangulation rows (refined, midpoint) were left out: they time the public triangulation of "
@@ -905,7 +943,7 @@ def _model_point(model_pair, X, uv, J, R, t, rows=TIME_POINTS):
     return Xm
 
 
-def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points):
+def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points, timed):
     """Fill the 3D columns of every camera row and, with `stereo`, add the triangulation rows (refined,
     midpoint).
 
@@ -946,7 +984,9 @@ def _rig_rows(rows, models, cams, extr, scenes, size, sigma, stereo, time_points
         return False
     exact = _model_rig(models["exact"], R, t)
     for key in ("refined", "midpoint"):
-        out = stereo(exact, uv_l, uv_r, segments, method=key, sigma_px=sigma, time_pairs=time_points)
+        out = stereo(
+            exact, uv_l, uv_r, segments, method=key, sigma_px=sigma, time_pairs=time_points, timed=timed
+        )
         rows[key] = dict(
             key=key,
             name=_name(key),
