@@ -119,11 +119,15 @@ def bucket(n, quantum):
 # padded frame costs what a real one costs, no more.
 VIEW_BUCKET = 4
 CORNER_BUCKET = 8
+# Up to this many views are not padded: a rig seen once (the lab's four cameras, one view each) padded to 4
+# views paid 4x per LM step for zero-weight rows (warm call 9.05 -> 3.44 CPU s, same fit), and 1 and 2 add
+# only two shapes.
+UNPADDED_VIEWS = 2
 
 
 def pad_views(objs, imgs):
     """Pad ragged views to (V_pad, M_pad, ...) arrays plus weights (V_pad, M_pad) (1 real, 0 padding)."""
-    V = bucket(len(objs), VIEW_BUCKET)
+    V = len(objs) if len(objs) <= UNPADDED_VIEWS else bucket(len(objs), VIEW_BUCKET)
     M = bucket(max(len(o) for o in objs), CORNER_BUCKET)
     obj = np.zeros((V, M, 3))
     img = np.zeros((V, M, 2))

@@ -7,6 +7,7 @@ columns vanish and one compiled solver serves every nested model. Residuals are 
 
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -43,6 +44,9 @@ class RigData(NamedTuple):
     cameras: tuple
     shared_layer_ratios: jax.Array | None = None
     priors: object = None  # `_priors.PriorRows`: Gaussian prior terms, rows in frame 0's block (issue 25)
+    # every camera's intrinsics offsets (4,) where none is free in a solve (`_solve.run_lm`): the parameters
+    # then hold (0,) leaves in their place, so that the Jacobian has no columns for them
+    held_intrinsics: tuple | None = None
 
 
 class ResidualArgs(NamedTuple):
@@ -102,8 +106,26 @@ def rig_camera(params, camera, data):
         port = params.shared_port.to_port(data.shared_layer_ratios)
         if camera > 0:
             port = port_in_camera(port, params.cam_from_ref[camera - 1])
-    K = intrinsics_K(params.cameras[camera].intrinsics, cam_data.K0)
+    K = intrinsics_K(camera_intrinsics(params, camera, data), cam_data.K0)
     return flatport.RefractiveCamera(K, cam_data.dist, port)
+
+
+def camera_intrinsics(params, camera, data):
+    """Camera `camera`'s intrinsics offsets (4,): its parameters', or the held ones of `data`."""
+    if data.held_intrinsics is not None:
+        return data.held_intrinsics[camera]
+    return params.cameras[camera].intrinsics
+
+
+def with_held_intrinsics(params, data):
+    """params with the held intrinsics of `data` in place of their (0,) leaves (params as they are without)."""
+    if data.held_intrinsics is None:
+        return params
+    cams = tuple(
+        eqx.tree_at(lambda c: c.intrinsics, c, k)
+        for c, k in zip(params.cameras, data.held_intrinsics, strict=True)
+    )
+    return eqx.tree_at(lambda p: p.cameras, params, cams)
 
 
 def _signature(tree):
@@ -131,7 +153,7 @@ def _stacked_core(shared, poses, data):
     V = poses.shape[0]
     stack = lambda *xs: jnp.stack(xs)  # noqa: E731
     rigs = jnp.concatenate([jnp.zeros((1, 6), poses.dtype), shared.cam_from_ref])
-    intrinsics = jnp.stack([c.intrinsics for c in shared.cameras])
+    intrinsics = jnp.stack([camera_intrinsics(shared, c, data) for c in range(len(data.cameras))])
     cams = jax.tree_util.tree_map(stack, *data.cameras)
     own = shared.shared_port is None
     ports = jax.tree_util.tree_map(stack, *[c.port for c in shared.cameras]) if own else shared.shared_port
@@ -180,7 +202,7 @@ def _rig_residuals_with(core, params, args):
     r = core(params.without_board_poses(), poses, args.data)
     r = r.reshape(poses.shape[0], len(args.data.cameras), -1)
     if args.data.priors is not None:
-        r = with_prior_rows(r, prior_residuals(params, args.data.priors))
+        r = with_prior_rows(r, prior_residuals(with_held_intrinsics(params, args.data), args.data.priors))
     return r.transpose(1, 0, 2).reshape(-1)
 
 

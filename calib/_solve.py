@@ -112,6 +112,15 @@ def expand_jacobian(compressed, n_frames, n_cameras):
     return J
 
 
+def _with_columns(J, keep):
+    """J (N, k) as (N, n) with zero columns where keep (n,) is False (None: J as it is)."""
+    if keep is None:
+        return J
+    out = np.zeros((J.shape[0], keep.size))
+    out[:, keep] = J
+    return out
+
+
 def _unravel_numpy(template, y):
     """The flat vector y (numpy) as a tree of template's structure (ravel_pytree's order), numpy leaves."""
     leaves, treedef = jax.tree_util.tree_flatten(template)
@@ -166,6 +175,28 @@ class Fit:
         return "successful" if self.success else f"optimistix: {self.message}"
 
 
+def _without_held_intrinsics(args):
+    """args with the intrinsics moved into the data (`RigData.held_intrinsics`) where no camera's is free
+    (every calibration without refine_intrinsics), and a bool mask (n,) of the full flat vector's entries the
+    solve keeps (None: args as they are). The Jacobian then has no columns for them: the lab rig's 50 went to
+    34 and every LM step's forward pass carries that many tangents."""
+    cams = args.start.cameras
+    if any(np.any(np.asarray(c.intrinsics)) for c in args.free.cameras):
+        return args, None
+    held = tuple(jax.device_put(np.asarray(c.intrinsics, np.float64)) for c in cams)
+    empty = lambda tree, like: tuple(  # noqa: E731
+        eqx.tree_at(lambda c: c.intrinsics, c, like) for c in tree.cameras
+    )
+    start = eqx.tree_at(lambda p: p.cameras, args.start, empty(args.start, jnp.zeros(0)))
+    free = eqx.tree_at(lambda p: p.cameras, args.free, empty(args.free, jnp.zeros(0, bool)))
+    keep = [np.full(np.size(x), True) for x in jax.tree_util.tree_leaves(args.start)]
+    for i, leaf in enumerate(jax.tree_util.tree_leaves(args.start)):
+        if any(leaf is c.intrinsics for c in cams):
+            keep[i][:] = False
+    data = args.data._replace(held_intrinsics=held)
+    return ResidualArgs(start, free, data), np.concatenate(keep)
+
+
 def run_lm(args: ResidualArgs, loose=False, tolerances=None):
     """Solve from args.start, which also holds the value of every held entry (args.free False).
     tolerances: `LMTolerances` (default: LMTolerances())."""
@@ -173,15 +204,20 @@ def run_lm(args: ResidualArgs, loose=False, tolerances=None):
     args = jax.device_put(args)  # (jnp.asarray per leaf compiles a copy program per new shape)
     tl = LMTolerances() if tolerances is None else tolerances
     tol = np.array([tl.loose_rtol, tl.loose_atol] if loose else [tl.rtol, tl.atol])
-    y, code, steps, r, J = _solve_kept(args, tol)
+    solved, keep = _without_held_intrinsics(args)
+    y, code, steps, r, J = _solve_kept(solved, tol)
     to_np = lambda t: jax.tree_util.tree_map(np.asarray, t)  # noqa: E731
+    if keep is not None:  # the held intrinsics back in their place (their start values)
+        full = np.asarray(ravel_pytree(args.start)[0]).copy()
+        full[keep] = np.asarray(y)
+        y = full
     params = _unravel_numpy(args.start, np.asarray(y))
     params = tree_where_numpy(to_np(args.free), params, to_np(args.start))
     code = int(code)
     success = code == int(optx.RESULTS.successful._value)
     message = "" if success else optx.RESULTS._index_to_message[code]
     V, C = int(np.shape(args.start.ref_from_board)[0]), len(args.data.cameras)
-    full = lambda: expand_jacobian(np.asarray(J), V, C)  # noqa: E731  (most fits never need it)
+    full = lambda: _with_columns(expand_jacobian(np.asarray(J), V, C), keep)  # noqa: E731  (most never need it)
     return Fit(params, np.asarray(r), success, message, int(steps), time.perf_counter() - t0, full)
 
 
