@@ -187,8 +187,9 @@ def _without_held_intrinsics(args):
     empty = lambda tree, like: tuple(  # noqa: E731
         eqx.tree_at(lambda c: c.intrinsics, c, like) for c in tree.cameras
     )
-    start = eqx.tree_at(lambda p: p.cameras, args.start, empty(args.start, jnp.zeros(0)))
-    free = eqx.tree_at(lambda p: p.cameras, args.free, empty(args.free, jnp.zeros(0, bool)))
+    # (numpy then device_put: jnp.zeros would compile two programs per dtype in every new process)
+    start = eqx.tree_at(lambda p: p.cameras, args.start, empty(args.start, jax.device_put(np.zeros(0))))
+    free = eqx.tree_at(lambda p: p.cameras, args.free, empty(args.free, jax.device_put(np.zeros(0, bool))))
     keep = [np.full(np.size(x), True) for x in jax.tree_util.tree_leaves(args.start)]
     for i, leaf in enumerate(jax.tree_util.tree_leaves(args.start)):
         if any(leaf is c.intrinsics for c in cams):
@@ -208,7 +209,7 @@ def run_lm(args: ResidualArgs, loose=False, tolerances=None):
     y, code, steps, r, J = _solve_kept(solved, tol)
     to_np = lambda t: jax.tree_util.tree_map(np.asarray, t)  # noqa: E731
     if keep is not None:  # the held intrinsics back in their place (their start values)
-        full = np.asarray(ravel_pytree(args.start)[0]).copy()
+        full = np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(args.start)])
         full[keep] = np.asarray(y)
         y = full
     params = _unravel_numpy(args.start, np.asarray(y))
