@@ -80,10 +80,13 @@ def global_search(prob, fit, free, weights, refit, axes=None):
     `_start.AxisEstimate`} from coplanarity (a normal tried too where it is more than AXIS_SKIP_DEG from the
     fit's, so that a port far off its camera's axis is found). record: `start_record`'s dict.
 
-    A camera alone (a housing) stops once AGREE_STARTS starts reached the best cost (within BETTER_CHI2): it
-    has no camera order for the result to depend on, and its typical scene reached one minimum from every
-    start (9 starts, 135 LM steps, against 3 and 82 with the stop, parameters within 1e-8 relative). A rig
-    runs every start."""
+    A camera alone (a housing) stops once AGREE_STARTS starts reached the best cost (within BETTER_CHI2): its
+    typical scene reached one minimum from every start (9 starts, 135 LM steps, against 3 and 82 with the
+    stop, parameters within 1e-8 relative). A rig moves on to its next port once AGREE_STARTS fits of this
+    port (the fit its starts began from among them) reached the best cost, checked after each distance
+    fraction (so every normal of a fraction runs): the lab rig's 12 starts all reached one minimum but one
+    (258 LM steps; with the stop 4 starts, the same fit). The fits run on the cameras in name order
+    (`_rig_fit._fitting_problem`), so the starts run, and the result, do not depend on the caller's order."""
     best, steps, tried = fit, 0, []
     for k in list(free)[:1]:
         d = float(natural_values(fit.params, k)["distance"])
@@ -112,7 +115,12 @@ def global_search(prob, fit, free, weights, refit, axes=None):
             ):
                 normals.append(("coplanarity axis", ab))
         d_now = natural_values(best.params, k)["distance"]
+        # this port's starts are compared with the fit they start from (`_agree`, rigs)
+        incoming = [dict(cost=float(best.ssr))] if prob.C > 1 else []
+        port_tried = len(tried)
         for f in START_FRACTIONS:
+            if prob.C > 1 and _agree(prob, best, incoming + tried[port_tried:]) >= AGREE_STARTS:
+                break
             d = f * depth
             for j, (name, ab) in enumerate(normals):
                 if j == 0 and abs(d - d_now) < START_SKIP_RTOL * max(d_now, DISTANCE_FLOOR):
