@@ -3,7 +3,8 @@
 Every measurement is a fresh child process (`python -c`), so "empty cache" is the very first call on a machine
 (a new, empty persistent compilation cache: everything compiles), "filled cache" the first call of a later
 process with that cache (`flatport.enable_compilation_cache`, the CLI's default: the compiled solve is loaded,
-not rebuilt) and "warm" a later call in the same process. Imports and the scene are timed apart. Each call is
+not rebuilt) and "warm" a later call in the same process. Imports (calib's lazily loaded modules included)
+and the scene are timed apart. Each call is
 preceded in the same child by a baseline: a fixed numpy workload (numpy.hypot over 2^22 doubles, one read and
 one write; the public_speed section's baseline) timed just before it, 5 times, median. `ratio_to_baseline` is
 call time / baseline time, which a loaded machine changes far less than the seconds: read it first.
@@ -76,6 +77,10 @@ def _child_main(name, cache_dir, repeats):
 
     if cache_dir:
         flatport.enable_compilation_cache(cache_dir)
+    from flatport import calib
+
+    # calib's modules load on first use (`flatport._lazy`): they are imports too, timed here, not in the call
+    calib.calibrate_rig, calib.calibrate_housing  # noqa: B018
     t_import = time.perf_counter() - t0
     call = _case(name)
     out = dict(seconds_import=t_import)

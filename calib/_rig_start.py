@@ -14,7 +14,8 @@ import flatport
 
 from ._init import normalised_coords, robust_pinhole_pose
 from ._params import PortParams, held_mask
-from ._rig_input import camera_plane
+from ._residuals import INVALID_PENALTY_PX
+from ._rig_input import camera_plane, rig_cameras
 from ._start import axis_from_coplanarity
 
 OUTLIER_FLOOR_PX = 3.0  # as `_init.initial_poses`: the pinhole misfits a view through a port by a few px
@@ -195,8 +196,13 @@ def coarse_search(prob, views, ratio, thicknesses, weights=None):
     starts = [start_params(prob, views, f * zmin, ratio, thicknesses) for f in DISTANCE_FRACTIONS]
     costs = []
     for p in starts:
-        ssr = try_fit(prob, p, held_mask(p), weights) if feasible(prob, p) else None
-        ssr = np.inf if ssr is None else ssr.ssr
+        ssr = None
+        if feasible(prob, p):
+            ssr = host_ssr(prob, p, weights)
+            if ssr is None:
+                fit = try_fit(prob, p, held_mask(p), weights)
+                ssr = None if fit is None else fit.ssr
+        ssr = np.inf if ssr is None else ssr
         costs.append(ssr if np.isfinite(ssr) else np.inf)
     mask = prob.mask(free)
     best, steps, rig = None, 0, None
@@ -215,6 +221,30 @@ def coarse_search(prob, views, ratio, thicknesses, weights=None):
             "the target); check that ports= groups cameras that look through one interface"
         )
     return best, steps, rig
+
+
+def host_ssr(prob, params, weights=None):
+    """The solver's SSR [px^2] at params (`_residuals.view_residuals`: a corner that does not project costs
+    INVALID_PENALTY_PX per coordinate), from the cameras' own projection on the host, or None where a port
+    has slabs or priors add rows (there the host projection would compile the JAX kernels, and the solve's
+    program, loaded already, is cheaper). Where every port is one interface the projection is the native
+    loop: the coarse search's screen of AquaCal's 10 starts cost 2 LM steps each through the solve (15 ms
+    apiece, warm) and costs ~1 ms each here."""
+    if getattr(prob, "traced_only", False) or any(prob.n_layers(k) for k in range(prob.C)):
+        return None
+    w = prob.weights(weights)
+    cams, _ = rig_cameras(prob, params)
+    total = 0.0
+    for c, cam in enumerate(cams):
+        for v, seen, x in seen_corners(prob, params, c):
+            uv, ok = cam.project_with_mask(x)
+            wv = np.asarray(w[c])[v, : len(seen)][seen]
+            img = np.asarray(prob.img[c])[v, : len(seen)][seen]
+            e2 = np.where(
+                np.asarray(ok), np.sum((np.asarray(uv) - img) ** 2, axis=1), 2 * INVALID_PENALTY_PX**2
+            )
+            total += float(np.sum(wv**2 * e2))
+    return total
 
 
 def try_fit(prob, start, mask, weights=None, loose=False):
