@@ -94,20 +94,23 @@ def view_residuals(camera, pts_cam, img, w, s_valid):
     return r * w[..., None]
 
 
+def camera_port(params, camera, data):
+    """`FlatPort` (traceable) that camera `camera` looks through, in its own frame: its own port, its group's
+    (`group_port`), or the shared one."""
+    own = params.cameras[camera].port
+    if own is not None:
+        return own.to_port(data.cameras[camera].layer_ratios)
+    if params.cameras[camera].leader >= 0:  # a port group: its leader's port (rigs, issue 25)
+        return group_port(params, camera, data.cameras[params.cameras[camera].leader].layer_ratios)
+    port = params.shared_port.to_port(data.shared_layer_ratios)
+    return port if camera == 0 else port_in_camera(port, params.cam_from_ref[camera - 1])
+
+
 def rig_camera(params, camera, data):
     """`RefractiveCamera` of camera `camera` (traceable), its port in its own frame."""
     cam_data = data.cameras[camera]
-    own = params.cameras[camera].port
-    if own is not None:
-        port = own.to_port(cam_data.layer_ratios)
-    elif params.cameras[camera].leader >= 0:  # a port group: its leader's port (rigs, issue 25)
-        port = group_port(params, camera, data.cameras[params.cameras[camera].leader].layer_ratios)
-    else:
-        port = params.shared_port.to_port(data.shared_layer_ratios)
-        if camera > 0:
-            port = port_in_camera(port, params.cam_from_ref[camera - 1])
     K = intrinsics_K(camera_intrinsics(params, camera, data), cam_data.K0)
-    return flatport.RefractiveCamera(K, cam_data.dist, port)
+    return flatport.RefractiveCamera(K, cam_data.dist, camera_port(params, camera, data))
 
 
 def camera_intrinsics(params, camera, data):
@@ -133,50 +136,39 @@ def _signature(tree):
     return treedef, tuple(jnp.shape(x) for x in leaves)
 
 
-def _stackable(shared, data):
-    """Whether every camera's parameters and data have one shape (then one vmapped camera serves all)."""
-    if len(data.cameras) < 2:
-        return False
-    ports = [c.port for c in shared.cameras]
-    if shared.shared_port is not None:
-        return all(p is None for p in ports)
-    if any(p is None for p in ports):
-        return False
-    return len({_signature((p, d)) for p, d in zip(ports, data.cameras, strict=True)}) == 1
-
-
-def _stacked_core(shared, poses, data):
-    """`_rig_core` with the cameras vmapped: the projection is traced and compiled once, not once per camera
-    (a rig of C cameras compiles about as fast as one camera). Camera 0 gets the identity pose, which
-    rotation_from_rvec and port_in_camera map to exactly the identity."""
+def _stacked_core(shared, poses, data, ports):
+    """`_rig_core` with the projection vmapped over the cameras: traced and compiled once, not once per camera
+    (a rig of C cameras compiles about as fast as one camera). The ports (`camera_port`, each in its camera's
+    frame) are built per camera, a few small operations each, so that own ports, port groups and a shared
+    port all stack (the lab rig's port groups compiled four projections before: its empty-cache call took
+    26.8 CPU s, now 15.4; warm 1.16 -> 0.87 s). Camera 0 gets the identity pose, which rotation_from_rvec
+    maps to exactly the identity."""
     points_in_ref = pose_points(poses, data.object_points)
     V = poses.shape[0]
     stack = lambda *xs: jnp.stack(xs)  # noqa: E731
     rigs = jnp.concatenate([jnp.zeros((1, 6), poses.dtype), shared.cam_from_ref])
     intrinsics = jnp.stack([camera_intrinsics(shared, c, data) for c in range(len(data.cameras))])
     cams = jax.tree_util.tree_map(stack, *data.cameras)
-    own = shared.shared_port is None
-    ports = jax.tree_util.tree_map(stack, *[c.port for c in shared.cameras]) if own else shared.shared_port
+    fps = jax.tree_util.tree_map(stack, *ports)
 
-    def one(rig, intr, port, cam_data):
+    def one(rig, intr, fp, cam_data):
         R = flatport.rotation_from_rvec(rig[:3])
         pts = jnp.einsum("ij,vmj->vmi", R, points_in_ref) + rig[None, None, 3:]
-        if own:
-            fp = port.to_port(cam_data.layer_ratios)
-        else:
-            fp = port_in_camera(port.to_port(data.shared_layer_ratios), rig)
         cam = flatport.RefractiveCamera(intrinsics_K(intr, cam_data.K0), cam_data.dist, fp)
         r = view_residuals(cam, pts, cam_data.image_points, cam_data.weights, cam_data.s_valid)
         return r.reshape(V, -1)
 
-    r = jax.vmap(one, in_axes=(0, 0, 0 if own else None, 0))(rigs, intrinsics, ports, cams)  # (C, V, S)
+    r = jax.vmap(one)(rigs, intrinsics, fps, cams)  # (C, V, S)
     return jnp.transpose(r, (1, 0, 2)).reshape(V, -1)
 
 
 def _rig_core(shared, poses, data):
     """Residuals (V, C S) of all cameras, grouped by view (the block structure `blockwise` uses)."""
-    if _stackable(shared, data):
-        return _stacked_core(shared, poses, data)
+    C = len(data.cameras)
+    ports = [camera_port(shared, c, data) for c in range(C)]
+    # every camera's port and data of one shape: one vmapped camera serves all
+    if C > 1 and len({_signature((p, d)) for p, d in zip(ports, data.cameras, strict=True)}) == 1:
+        return _stacked_core(shared, poses, data, ports)
     points_in_ref = pose_points(poses, data.object_points)
     V = poses.shape[0]
     out = []
@@ -186,7 +178,8 @@ def _rig_core(shared, poses, data):
             rig = shared.cam_from_ref[c - 1]
             R = flatport.rotation_from_rvec(rig[:3])
             pts = jnp.einsum("ij,vmj->vmi", R, points_in_ref) + rig[None, None, 3:]
-        cam = rig_camera(shared, c, data)
+        K = intrinsics_K(camera_intrinsics(shared, c, data), cam_data.K0)
+        cam = flatport.RefractiveCamera(K, cam_data.dist, ports[c])
         r = view_residuals(cam, pts, cam_data.image_points, cam_data.weights, cam_data.s_valid)
         out.append(r.reshape(V, -1))
     return out[0] if len(out) == 1 else jnp.concatenate(out, axis=1)

@@ -198,7 +198,10 @@ def coarse_search(prob, views, ratio, thicknesses, weights=None):
     for p in starts:
         ssr = None
         if feasible(prob, p):
-            ssr = host_ssr(prob, p, weights)
+            try:
+                ssr = host_ssr(prob, p, weights)
+            except ValueError:  # the host kernels refuse it: the solve says (try_fit)
+                ssr = None
             if ssr is None:
                 fit = try_fit(prob, p, held_mask(p), weights)
                 ssr = None if fit is None else fit.ssr

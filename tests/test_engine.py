@@ -13,12 +13,13 @@ from jax.flatten_util import ravel_pytree
 from flatport import _config, calib
 from flatport.calib._blockjac import FrameSchur
 from flatport.calib._calib_problem import views_and_problem
-from flatport.calib._params import PortParams
+from flatport.calib._params import PortParams, held_mask
 from flatport.calib._problem import bucket
+from flatport.calib._rig_start import host_ssr
 from flatport.data_synth.boards import BoardSpec
 from flatport.data_synth.views import typical_scene
 from tests.test_compile_count import compile_events
-from tests.tolerances import DISTORT_JVP_REL, FD_JACOBIAN_REL, FD_STEP, SCHUR_STEP_REL
+from tests.tolerances import DISTORT_JVP_REL, FD_JACOBIAN_REL, FD_STEP, HOST_SSR_REL, SCHUR_STEP_REL
 
 
 def _block_arrow(rng, C, V, R, G):
@@ -125,6 +126,9 @@ def _refits_and_a_new_data_set():
         J_fd[:, j] = (prob.residuals(unravel(y + e)) - prob.residuals(unravel(y - e))) / (2 * h[j])
     assert J.shape == J_fd.shape and not J[:, ~free].any()
     assert np.max(np.abs(J - J_fd)) <= FD_JACOBIAN_REL * np.max(np.abs(J))
+    # the coarse search screens its starts by their SSR on the host (native projection): the solve's SSR
+    held = prob.fit(start, held_mask(start))  # nothing free: the solve's residuals at start
+    assert held.ssr > 0 and abs(host_ssr(prob, start) - held.ssr) <= HOST_SSR_REL * held.ssr
 
 
 def _poly(x, y):

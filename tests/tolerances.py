@@ -224,6 +224,10 @@ ADVISE_CENTRAL_SPREAD = 0.02
 # damped normal equations of a random block-arrow Jacobian (condition ~1e2): both are Cholesky-based in float64,
 # so they agree to round-off times the condition (measured ~1e-14 of the largest entry).
 SCHUR_STEP_REL = 1e-10
+# calib._rig_start.host_ssr (the coarse search's screen, the native projection) against the solve's SSR at the
+# same start, relative: measured <= 5e-15 on AquaCal's and typical20's starts (the same arithmetic in another
+# order); 1e-12 leaves room for other machines' rounding, far below any difference between two starts.
+HOST_SSR_REL = 1e-12
 # --- test_engine.py: flatport.distort's JVP (the analytic 2x2 Jacobian, `_distortion._distort_formula`) against
 # forward and reverse mode through the plain formula: the same derivative summed in another order (measured
 # 1.5e-16 of the largest entry, 8 coefficients, 50 points); a wrong term is off by O(1).
