@@ -231,22 +231,28 @@ def host_ssr(prob, params, weights=None):
     INVALID_PENALTY_PX per coordinate), from the cameras' own projection on the host, or None where a port
     has slabs or priors add rows (there the host projection would compile the JAX kernels, and the solve's
     program, loaded already, is cheaper). Where every port is one interface the projection is the native
-    loop: the coarse search's screen of AquaCal's 10 starts cost 2 LM steps each through the solve (15 ms
-    apiece, warm) and costs ~1 ms each here."""
+    loop, one call per camera: AquaCal's 10 starts cost 21 ms each through a 2-step solve and 10 ms here
+    (CPU, same process, load ~19; one call per view instead was no faster than the solve)."""
     if getattr(prob, "traced_only", False) or any(prob.n_layers(k) for k in range(prob.C)):
         return None
     w = prob.weights(weights)
     cams, _ = rig_cameras(prob, params)
     total = 0.0
     for c, cam in enumerate(cams):
+        xs, ws, imgs = [], [], []
         for v, seen, x in seen_corners(prob, params, c):
-            uv, ok = cam.project_with_mask(x)
-            wv = np.asarray(w[c])[v, : len(seen)][seen]
-            img = np.asarray(prob.img[c])[v, : len(seen)][seen]
-            e2 = np.where(
-                np.asarray(ok), np.sum((np.asarray(uv) - img) ** 2, axis=1), 2 * INVALID_PENALTY_PX**2
-            )
-            total += float(np.sum(wv**2 * e2))
+            xs.append(x)
+            ws.append(np.asarray(w[c])[v, : len(seen)][seen])
+            imgs.append(np.asarray(prob.img[c])[v, : len(seen)][seen])
+        if not xs:
+            continue
+        uv, ok = cam.project_with_mask(np.concatenate(xs))  # one call per camera: its overhead is most of it
+        e2 = np.where(
+            np.asarray(ok),
+            np.sum((np.asarray(uv) - np.concatenate(imgs)) ** 2, axis=1),
+            2 * INVALID_PENALTY_PX**2,
+        )
+        total += float(np.sum(np.concatenate(ws) ** 2 * e2))
     return total
 
 
