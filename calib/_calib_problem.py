@@ -60,6 +60,7 @@ class CalibProblem:
         self.s_valid = tuple(lens_valid_s(d) for d in self.dist)
         self.V = len(objs)  # real frames; the arrays hold V_pad >= V (padding: weight 0, pose held)
         self.V_pad = self.obj.shape[0]
+        self.may_free_intrinsics = False  # True in a calibration with refine_intrinsics (`_solve.run_lm`)
 
     def n_layers(self, camera=0):
         return len(self.shared_layer_ratios if self.shared_port else self.layer_ratios[camera])
@@ -140,7 +141,7 @@ class CalibProblem:
 
     def fit(self, start, free, weights=None, loose=False):
         """LM from `start` with the entries of the bool tree `free` free: a `Fit` (`_solve.run_lm`)."""
-        return run_lm(self.args(start, free, weights), loose, self.tolerances)
+        return run_lm(self.args(start, free, weights), loose, self.tolerances, self.may_free_intrinsics)
 
     def residuals(self, params, weights=None):
         """Flat weighted residuals (`_residuals.rig_residuals`) at params, numpy."""

@@ -201,6 +201,7 @@ def calibrate(cameras, frames, opt, shared_port=False, ports=None, priors=None):
     timings = {}
     inputs = check_rig_inputs(cameras, frames, opt.layers, shared_port, ports)
     prob = RigProblem(inputs, opt.lm_tolerances)
+    prob.may_free_intrinsics = bool(opt.refine_intrinsics)
     fixed = _parse_fix(opt.fix, prob, ratio)
     _check_refine_intrinsics(opt, prob)
     n_layers = [prob.n_layers(k) for k in prob.port_cameras]
@@ -285,6 +286,7 @@ def _fit(prob, opt, ratio, r0, priors, say, timings, t0):
     """Every fit of a rig calibration on `prob` (start, coarse search, full model, multi-start, [robust],
     [priors], [selection], the tight fit of the selected model, the floors): a `_Fitted`."""
     inputs = prob.inputs
+    prob.may_free_intrinsics = bool(opt.refine_intrinsics)
     fixed = _parse_fix(opt.fix, prob, ratio)
     checked_priors = check_priors(priors, prob.port_names, [prob.n_layers(k) for k in prob.port_cameras])
     radius = [np.sqrt(float(sv)) for sv in prob.s_valid]

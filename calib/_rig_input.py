@@ -331,7 +331,7 @@ class RigProblem(CalibProblem):
     def fit(self, start, free, weights=None, loose=False):
         if not self.traced_only:
             return super().fit(start, free, weights, loose)
-        return run_lm(self.args(start, free, weights), loose, self.tolerances)
+        return run_lm(self.args(start, free, weights), loose, self.tolerances, self.may_free_intrinsics)
 
     def residuals(self, params, weights=None):
         """The pixels' weighted residuals (the prior rows, if any, dropped)."""
