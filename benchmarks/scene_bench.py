@@ -14,6 +14,14 @@ beside); lm_steps: LM steps over all rounds of the warm call; s_per_step, cpu_s_
 recovery rows: 20 seeds registered in advance (0..19; --quick: 0..4), one sequence of 8 frames x 150 tracks each; z = (estimate - truth) / the fit's
 own marginal std for each port's d, the water's ratio and each normal's angle (angle / angular std, so
 positive); rms_z about 1 where the reported std describes the spread; mean_z with its standard error (bias).
+
+render rows (`render_validation`, issue 20 point 6): a rig passing over a rendered seafloor and a fish, 24
+frames at 384 x 288 px (blur, noise, 8-bit, JPEG 90, backscatter), tracks from `calib.scene_tracks` on the
+images, refined from the nominal start; 20 seeds registered in advance (RENDER_SEEDS; --quick: 2 seeds of 8
+frames). render_seed rows: per seed the z of d / normal / ratio and the held-out frame's dense depth error
+(median |relative error|, median relative error = bias, share matched) from the refined, true and start rigs;
+render rows: rms_z (target <= 1.25), mean_z against its standard error, and the dense means over the seeds.
+`python -m benchmarks.scene_bench --render [N]` runs only this section (the first N seeds).
 """
 
 import os
@@ -102,6 +110,166 @@ def recovery_rows(n_frames, n_tracks, seeds=SEEDS, log=print):
     return rows
 
 
+# ------------------------------------------------------------------ validation on renders (issue 20, point 6)
+# Registered before any run: the seeds, the scene, the pass and the imaging. The scene (a seafloor height field,
+# a fish before it, a plane behind) and the pass are one fixed draw, rendered once; each seed draws the images'
+# noise (blur, Gaussian noise, 8-bit rounding, JPEG), so the seeds' spread is the one the BA's information
+# matrix predicts for this geometry. The truth: the nominal start perturbed by d +5 mm, normals 1 deg, sea water.
+RENDER_SEEDS = tuple(range(1000, 1020))
+RENDER_FRAMES = 24  # refined; one more (between frames 11 and 12, 3 cm lower) is held out for dense depth
+RENDER_SCALE = 0.3  # of the typical 1280 x 960 images: 384 x 288 px (the rendering's CPU time)
+RENDER_SCENE_SEED = 7
+RENDER_OPTICS = dict(blur_px=0.7, noise_std=2.0, attenuation_per_m=0.25, haze=60.0)
+RENDER_JPEG_QUALITY = 90
+RENDER_DEPTH_RANGE = (0.7, 5.0)  # [m] of dense_stereo
+RENDER_START_D = (0.050, 0.047)
+RENDER_NORMAL_AZIMUTHS = (30.0, 200.0)  # [deg] of the truth's 1 deg tilts
+RENDER_STEP_M = 0.04  # sideways per frame
+
+
+def render_truth_and_start():
+    """(truth, start) `calib.StereoRig`s of the render validation (the typical rig at RENDER_SCALE)."""
+    base = ds.scaled_rig(ds.stereo_rig(), RENDER_SCALE)
+
+    def rig(normals, distances, ratio):
+        cams = [
+            flatport.RefractiveCamera(c.K, c.dist, flatport.FlatPort(n, d, ratio))
+            for c, n, d in zip(base.cameras, normals, distances, strict=True)
+        ]
+        return calib.StereoRig(cams[0], cams[1], base.R, base.t, base.image_size)
+
+    truth = rig(
+        [ds.tilted_normal(1.0, a) for a in RENDER_NORMAL_AZIMUTHS], [d + 0.005 for d in RENDER_START_D], SEA
+    )
+    return truth, rig([(0.0, 0.0, 1.0)] * 2, RENDER_START_D, 1.333)
+
+
+def render_scene_and_poses(n_frames=RENDER_FRAMES):
+    """The world scene (the world: the left camera at frame 0) and (n_frames + 1, 6) ref_from_world poses: a
+    pass sideways over a seafloor (35 deg slant, 2.2 m, 8 cm relief), past a fish (1.3 m) before a plane
+    (4 m); the last pose is the held-out frame."""
+    terrain = ds.terrain_scene(mean_depth=2.2, view_tilt_deg=35.0, relief=0.08, seed=RENDER_SCENE_SEED)
+    mid = 0.5 * RENDER_STEP_M * (n_frames - 1)
+    fish = ds.fish_scene(fish_depth=1.3, background_depth=4.0, length=0.45, seed=RENDER_SCENE_SEED)
+    fish = ds.scene_in_frame(fish, np.array([0.0, 0.0, 0.0, mid, 0.05, 0.0]))  # moved along +x by mid
+    scene = ds.TexturedScene(terrain.surfaces + fish.surfaces, terrain.texture)
+    s = np.r_[np.arange(n_frames), 0.5 * (n_frames - 1)]
+    centres = np.stack([RENDER_STEP_M * s, 0.03 * np.sin(0.3 * s), 0.004 * s], -1)  # world [m]
+    centres[-1, 1] += 0.03
+    angles = np.stack([0.03 * np.sin(0.2 * s), 0.04 * np.sin(0.15 * s + 1.0), np.zeros_like(s)], -1)
+    angles -= angles[:1]
+    R = flatport.rotations_from_rvecs(angles)  # world_from_ref
+    poses = np.c_[-angles, -np.einsum("vji,vj->vi", R, centres)]  # ref_from_world: R^T, -R^T c
+    return scene, poses
+
+
+def _jpeg(img, path):
+    from flatport import opencv_adapter as oa
+
+    oa.write_image(path, img, jpeg_quality=RENDER_JPEG_QUALITY)
+    return oa.read_image_gray(path)
+
+
+def _images(radiance, seed, tmp):
+    """One noise draw of every rendered pair: blur, noise, 8-bit, JPEG; [(left, right)] uint8."""
+    optics = ds.Optics(**RENDER_OPTICS)
+    rngs = np.random.default_rng(seed).spawn(2 * len(radiance))
+    out = []
+    for v, pair in enumerate(radiance):
+        imgs = []
+        for k, img in enumerate((pair.left, pair.right)):
+            u8 = np.clip(np.rint(optics.finish(img, rngs[2 * v + k])), 0, 255).astype(np.uint8)
+            imgs.append(_jpeg(u8, os.path.join(tmp, f"{v}_{k}.jpg")))
+        out.append(tuple(imgs))
+    return out
+
+
+def _dense_errors(rig, left, right, depth_true):
+    """Median |relative depth error| and the median relative error (bias) over pixels valid in both, and the
+    share of the true depth's pixels matched."""
+    from flatport import reconstruct
+
+    z = np.asarray(reconstruct.dense_stereo(rig, left, right, RENDER_DEPTH_RANGE).depth)
+    ok = np.isfinite(z) & np.isfinite(depth_true)
+    rel = (z[ok] - depth_true[ok]) / depth_true[ok]
+    return dict(median=float(np.median(np.abs(rel))), bias=float(np.median(rel)),
+                valid=float(ok.sum() / np.isfinite(depth_true).sum()))  # fmt: skip
+
+
+def _z_scores(res, truth):
+    """(estimate - truth) / the fit's own std per d, ratio and normal angle (angle / angular std)."""
+    nan = float("nan")
+    z = {}
+    for c, name in enumerate(("left", "right")):
+        sd = res.std.get(f"{name}_distance", nan)
+        z[f"{name}_d"] = (float(res.cameras[name].port.distance) - float(truth.cameras[c].port.distance)) / sd
+        n, n0 = np.asarray(res.cameras[name].port.normal), np.asarray(truth.cameras[c].port.normal)
+        ang = np.degrees(np.arccos(np.clip(n @ n0, -1.0, 1.0)))
+        z[f"{name}_normal"] = ang / res.normal_std_deg.get(name, nan)
+    z["ratio"] = (float(res.cameras["left"].port.ratio) - SEA) / res.std.get("ratio", nan)
+    return z
+
+
+def render_validation(seeds=RENDER_SEEDS, n_frames=RENDER_FRAMES, log=print):
+    """Point 6 of issue 20 on renders: per seed, scene_tracks on the noisy JPEGs (with the nominal start rig),
+    refine_from_scene from the start, z of d / normal / ratio against the truth, dense depth of the held-out
+    frame from the refined, true and start rigs. Returns (per-seed rows, summary rows)."""
+    import tempfile
+
+    truth, start = render_truth_and_start()
+    scene, poses = render_scene_and_poses(n_frames)
+    c0 = time.process_time()
+    radiance = ds.render_moving_rig(truth, scene, poses, ds.Optics(**RENDER_OPTICS), radiance=True)
+    log(f"scene render: {n_frames + 1} pairs rendered in {time.process_time() - c0:.1f} CPU s")
+    held = radiance[-1]
+    per_seed = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in seeds:
+            c0 = time.process_time()
+            imgs = _images(radiance, seed, tmp)
+            obs = calib.scene_tracks(
+                start, [a for a, _ in imgs[:-1]], [b for _, b in imgs[:-1]], sigma_px=2.0
+            )
+            c1 = time.process_time()
+            res = calib.refine_from_scene(start, obs)
+            c2 = time.process_time()
+            row = dict(seed=seed, observations=len(obs.frame), tracks=len(res.points), rms_px=res.rms,
+                       sigma_px=res.sigma_px, success=res.success, **_z_scores(res, truth))  # fmt: skip
+            for name, rig in (("refined", res.rig), ("true", truth), ("start", start)):
+                for k, v in _dense_errors(rig, *imgs[-1], held.depth_left).items():
+                    row[f"dense_{name}_{k}"] = v
+            row.update(tracks_cpu_s=c1 - c0, refine_cpu_s=c2 - c1, dense_cpu_s=time.process_time() - c2,
+                       load_avg=os.getloadavg()[0])  # fmt: skip
+            per_seed.append(row)
+            log(f"scene render seed {seed}: {row}")
+    return per_seed, render_summary(per_seed)
+
+
+def render_summary(per_seed):
+    """Summary rows: per parameter rms_z (target <= 1.25), mean_z and its standard error (bias target |mean_z|
+    <= mean_z_se); per dense rig the mean over seeds of the median error and bias, and refined - true with
+    its standard error."""
+    rows = []
+    n = len(per_seed)
+    for k in ("left_d", "right_d", "ratio", "left_normal", "right_normal"):
+        v = np.array([r[k] for r in per_seed], float)
+        v = v[np.isfinite(v)]
+        se = float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("nan")
+        rms = float(np.sqrt(np.mean(v**2))) if len(v) else float("nan")
+        mean = float(v.mean()) if len(v) else float("nan")
+        signed = not k.endswith("normal")  # an angle is >= 0: no bias test on it
+        rows.append(dict(parameter=k, seeds=n, determined=len(v), rms_z=rms, rms_ok=rms <= 1.25,
+                         mean_z=mean, mean_z_se=se, bias_ok=(abs(mean) <= se) if signed else None))  # fmt: skip
+    for k in ("median", "bias"):
+        for name in ("refined", "true", "start"):
+            v = np.array([r[f"dense_{name}_{k}"] for r in per_seed])
+            rows.append(dict(dense=f"{name}_{k}", seeds=n, mean=float(v.mean())))
+        d = np.array([r[f"dense_refined_{k}"] - r[f"dense_true_{k}"] for r in per_seed])
+        se = float(d.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
+        rows.append(dict(dense=f"refined_minus_true_{k}", seeds=n, mean=float(d.mean()), se=se))
+    return rows
+
+
 def run_scene_bench(out=None, quick=False, log=print):
     del out  # (the section writes no files)
     sizes = ((10, 300), (30, 300)) if quick else ((10, 1500), (30, 1500), (100, 1500))
@@ -111,12 +279,23 @@ def run_scene_bench(out=None, quick=False, log=print):
         log(f"scene speed: {rows[-1]}")
     seeds = SEEDS[:5] if quick else SEEDS
     rows += [dict(kind="recovery", **r) for r in recovery_rows(8, 150, seeds, log)]
+    per_seed, summary = render_validation(RENDER_SEEDS[:2] if quick else RENDER_SEEDS,
+                                          8 if quick else RENDER_FRAMES, log)  # fmt: skip
+    rows += [dict(kind="render_seed", **r) for r in per_seed] + [dict(kind="render", **r) for r in summary]
     return rows
 
 
 if __name__ == "__main__":
+    # python -m benchmarks.scene_bench [--quick] [--render [N]]: --render runs only the render validation, on
+    # the first N registered seeds (all 20 without N)
     import sys
 
     quick = "--quick" in sys.argv
-    for r in run_scene_bench(quick=quick):
-        print(r)
+    if "--render" in sys.argv:
+        i = sys.argv.index("--render")
+        n = int(sys.argv[i + 1]) if len(sys.argv) > i + 1 and sys.argv[i + 1].isdigit() else len(RENDER_SEEDS)
+        for r in render_validation(RENDER_SEEDS[:n], 8 if quick else RENDER_FRAMES)[1]:
+            print(r)
+    else:
+        for r in run_scene_bench(quick=quick):
+            print(r)

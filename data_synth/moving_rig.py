@@ -164,10 +164,10 @@ def moving_rig_tracks(
 def scene_in_frame(scene: Any, pose: Real[ArrayLike, "6"]) -> Any:
     """A `TexturedScene` given in the world, expressed in the rig's reference (left camera) frame of a frame
     with ref_from_world pose (rvec, t) (6,): its planes and ellipsoids moved, its solid texture turned with
-    them (so the same surface point keeps its grey level). Height fields are not moved (ValueError)."""
+    them (so the same surface point keeps its grey level). A height field's origin and frame move with it."""
     import jax.numpy as jnp
 
-    from .scenes import Ellipsoid, Plane, TexturedScene
+    from .scenes import Ellipsoid, HeightField, Plane, TexturedScene
 
     R = _rotation_from_rvec(np.asarray(pose[:3], np.float64))
     t = np.asarray(pose[3:], np.float64)
@@ -181,8 +181,15 @@ def scene_in_frame(scene: Any, pose: Real[ArrayLike, "6"]) -> Any:
                 Ellipsoid(jnp.asarray(R @ np.asarray(s.centre) + t), jnp.asarray(R @ np.asarray(s.rotation)),
                           s.semi_axes)
             )  # fmt: skip
+        elif isinstance(s, HeightField):
+            surfaces.append(
+                HeightField(jnp.asarray(R @ np.asarray(s.origin) + t), jnp.asarray(R @ np.asarray(s.frame)),
+                            s.amplitudes, s.wavevectors, s.phases)
+            )  # fmt: skip
         else:
-            raise ValueError(f"scene_in_frame moves planes and ellipsoids only, got a {type(s).__name__}")
+            raise ValueError(
+                f"scene_in_frame moves planes, ellipsoids and height fields, got a {type(s).__name__}"
+            )
     tex = scene.texture
     rot = (
         np.asarray(tex.rotations) @ R.T
@@ -195,11 +202,17 @@ def scene_in_frame(scene: Any, pose: Real[ArrayLike, "6"]) -> Any:
 
 
 def render_moving_rig(
-    rig: StereoRig, scene: Any, poses: Real[ArrayLike, "V 6"], optics: Any = None, *, supersample: int = 2
+    rig: StereoRig,
+    scene: Any,
+    poses: Real[ArrayLike, "V 6"],
+    optics: Any = None,
+    *,
+    supersample: int = 2,
+    radiance: bool = False,
 ) -> Sequence[Any]:
-    """Render a world `scene` (a `TexturedScene` of planes / ellipsoids) from a moving rig: one
+    """Render a world `scene` (a `TexturedScene` of planes, ellipsoids, height fields) from a moving rig: one
     `scenes.StereoPair` per ref_from_world pose (V, 6), each with its exact depth maps. optics: a
-    `render.Optics` (its noise seed advanced per frame)."""
+    `render.Optics` (its noise seed advanced per frame); radiance: as `scenes.render_stereo_pair`."""
     import dataclasses as dc
 
     from .render import Optics
@@ -209,5 +222,9 @@ def render_moving_rig(
     out = []
     for v, pose in enumerate(np.asarray(poses, np.float64)):
         opt = dc.replace(base, seed=(base.seed, v) if not isinstance(base.seed, tuple) else (*base.seed, v))
-        out.append(render_stereo_pair(rig, scene_in_frame(scene, pose), opt, supersample=supersample))
+        out.append(
+            render_stereo_pair(
+                rig, scene_in_frame(scene, pose), opt, supersample=supersample, radiance=radiance
+            )
+        )
     return out

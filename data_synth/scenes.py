@@ -442,12 +442,15 @@ def render_stereo_pair(
     *,
     image_size: tuple[int, int] | None = None,
     supersample: int = 2,
+    radiance: bool = False,
     **overrides: object,
 ) -> StereoPair:
     """Render `scene` through both cameras of `rig` (left, right, R, t; image_size from the rig if it has one).
 
     supersample: samples per pixel along each axis. optics: a `render.Optics` (blur, noise, water attenuation
     and haze; the seed of the noise; None: none), **overrides its fields by name (`noise_std=1.0`).
+    radiance: True: left/right are the float images (H, W) [grey levels] after the water's attenuation and haze
+    but before the blur, the noise and the rounding (`Optics.finish` then makes any number of noise draws).
     """
     optics = checks.options(optics, overrides, Optics, "render_stereo_pair")
     if not isinstance(scene, TexturedScene):
@@ -463,7 +466,7 @@ def render_stereo_pair(
     images = []
     for which, rng in (("left", noise_l), ("right", noise_r)):
         img = _render(rig, scene, which, size, ss, float(optics.attenuation_per_m), float(optics.haze))
-        images.append(np.clip(np.rint(optics.finish(img, rng)), 0, 255).astype(np.uint8))
+        images.append(img if radiance else np.clip(np.rint(optics.finish(img, rng)), 0, 255).astype(np.uint8))
     return StereoPair(
         images[0],
         images[1],

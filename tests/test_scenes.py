@@ -6,12 +6,14 @@ Tolerances (tests/tolerances.py): SCENE_SURFACE_M, a traced point satisfies its 
 import numpy as np
 import pytest
 
+import flatport
 from flatport.data_synth import (
     Optics,
     fish_scene,
     render_at,
     render_stereo_pair,
     scaled_rig,
+    scene_in_frame,
     scene_points,
     stereo_rig,
     terrain_scene,
@@ -70,6 +72,29 @@ def test_terrain_points_satisfy_the_height_field(rig):
     p = (X[hit] - np.asarray(hf.origin)) @ np.asarray(hf.frame)
     h = np.sin(p[:, :2] @ np.asarray(hf.wavevectors).T + np.asarray(hf.phases)) @ np.asarray(hf.amplitudes)
     np.testing.assert_allclose(p[:, 2], h, atol=SCENE_SURFACE_M)
+
+
+def test_moved_terrain_is_the_same_surface(rig):
+    """scene_in_frame moves a height field with its frame: the points seen in the moved scene, taken back to
+    the world, satisfy the world's height field (issue 20's renders of a rig over a terrain)."""
+    scene = terrain_scene(2.0, seed=2)
+    hf = scene.surfaces[0]
+    rvec, t = np.array([0.05, -0.1, 0.02]), np.array([-0.3, 0.05, 0.1])
+    X, hit = scene_points(rig, scene_in_frame(scene, np.r_[rvec, t]), _grid(rig), "left")
+    assert hit.mean() > 0.99
+    R = flatport.rotations_from_rvecs(rvec)[0]
+    p = ((X[hit] - t) @ R - np.asarray(hf.origin)) @ np.asarray(hf.frame)  # world, then the field's frame
+    h = np.sin(p[:, :2] @ np.asarray(hf.wavevectors).T + np.asarray(hf.phases)) @ np.asarray(hf.amplitudes)
+    np.testing.assert_allclose(p[:, 2], h, atol=SCENE_SURFACE_M)
+
+
+def test_radiance_is_the_image_before_rounding(rig):
+    scene = textured_plane(2.0, 40.0)
+    img = render_stereo_pair(rig, scene, supersample=1)
+    rad = render_stereo_pair(rig, scene, supersample=1, radiance=True)
+    assert rad.left.dtype == np.float64 and rad.left.shape == img.left.shape
+    assert np.abs(rad.left - np.rint(rad.left)).max() > 0.1  # not already rounded
+    np.testing.assert_array_equal(np.clip(np.rint(rad.right), 0, 255).astype(np.uint8), img.right)
 
 
 def test_seeded_and_optics(rig):
