@@ -29,6 +29,7 @@ import optimistix as optx
 from jax.flatten_util import ravel_pytree
 
 import flatport
+from flatport._config import kept_executable
 
 from ._params import PortParams, column_indices, distance_from_chart, thickness_from_chart
 from ._residuals import view_residuals
@@ -349,11 +350,34 @@ def _reduced_information(Jc, frame, point, G, V, P, dg2, dp2, dx2):
 
 @partial(jax.jit, compiler_options=SCENE_COMPILER_OPTIONS)
 def _residuals_at(params, data):
-    return scene_residuals(params, data)
+    return (scene_residuals(params, data),)
+
+
+# A new process with the persistent compilation cache on (the `flatport` command turns it on) loads these two
+# programs instead of tracing them (`kept_executable`): tracing the solve costs about what compiling it does
+_solve_kept = kept_executable(_solve, CALIB_COMPILER_OPTIONS)
+_residuals_kept = kept_executable(_residuals_at, SCENE_COMPILER_OPTIONS)
 
 
 def residuals(params, data):
-    return np.asarray(_residuals_at(params, data))
+    return np.asarray(_residuals_kept(params, data)[0])
+
+
+def _ravel_numpy(tree):
+    """`ravel_pytree(tree)[0]` on the host (no op-by-op compilation)."""
+    return np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(tree)])
+
+
+def _unravel_numpy(like, flat):
+    """The pytree of `like`'s structure, shapes and dtypes holding the entries of `flat` (`_ravel_numpy`'s
+    inverse), numpy leaves."""
+    leaves, treedef = jax.tree_util.tree_flatten(like)
+    out, k = [], 0
+    for x in leaves:
+        a = np.asarray(x)
+        out.append(np.asarray(flat[k : k + a.size]).reshape(a.shape).astype(a.dtype))
+        k += a.size
+    return jax.tree_util.tree_unflatten(treedef, out)
 
 
 class SceneFit(NamedTuple):
@@ -367,13 +391,9 @@ class SceneFit(NamedTuple):
 
 def solve(args, tol):
     """LM from args.start (held entries at their start value): a `SceneFit`."""
-    args = jax.device_put(args)
-    y, code, steps, r, Jc = _solve(args, np.asarray(tol, np.float64))
-    _, unravel = ravel_pytree(args.start)
-    y = np.where(
-        np.asarray(ravel_pytree(args.free)[0]), np.asarray(y), np.asarray(ravel_pytree(args.start)[0])
-    )
-    params = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(y)))
+    free, y0 = _ravel_numpy(args.free), _ravel_numpy(args.start)
+    y, code, steps, r, Jc = _solve_kept(jax.device_put(args), np.asarray(tol, np.float64))
+    params = _unravel_numpy(args.start, np.where(free, np.asarray(y), y0))
     code = int(code)
     success = code == int(optx.RESULTS.successful._value)
     message = "" if success else optx.RESULTS._index_to_message[code]
@@ -385,7 +405,7 @@ def reduced_information(fit, args):
     columns (and padding frames) decouple with 1 on the diagonal."""
     start = args.start
     G, V, P = n_shared(start), start.poses.shape[0], start.points.shape[0]
-    free = np.asarray(ravel_pytree(args.free)[0])
+    free = _ravel_numpy(args.free)
     held_g = (~free[:G]).astype(float)
     held_p = (~free[G : G + 6 * V]).astype(float).reshape(V, 6)
     # points without two inlier rays (padding, rejected tracks): their columns decouple too
