@@ -320,7 +320,9 @@ def _sections(args):
             "Calibration from the scene itself: a stereo rig refined over its own tracks (no board)",
             "benchmarks/scene_bench.py's docstring defines the rows (issue 20): speed rows cold and warm, LM steps "
             "and seconds per step against frames x tracks (target: 30 x 1,500 in <= 20 s on 2 cores); recovery "
-            "rows: z = error / the fit's own std over 20 registered seeds, from the housing's nominal specs.",
+            "rows: z = error / the fit's own std over 20 registered seeds, from the housing's nominal specs; "
+            "render rows: the same from scene_tracks on rendered JPEG frames of a seafloor and a fish (20 "
+            "registered seeds), and the held-out frame's dense depth from the refined, true and start rigs.",
         ),
         ("benchmarks.plots", "run_plots", "plots", "Pictures", ""),
     ):

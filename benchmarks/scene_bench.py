@@ -82,18 +82,11 @@ def recovery_rows(n_frames, n_tracks, seeds=SEEDS, log=print):
     truth, start = truth_and_start()
     z = {k: [] for k in ("left_d", "right_d", "ratio", "left_normal", "right_normal")}
     held = dict.fromkeys(z, 0)  # seeds whose verdict was not "determined" (no std, no z)
-    nan = float("nan")
     for seed in seeds:
         res = calib.refine_from_scene(start, _tracks(truth, n_frames, n_tracks, seed).observations)
-        for c, name in enumerate(("left", "right")):
-            d_true = float(truth.cameras[c].port.distance)
-            sd = res.std.get(f"{name}_distance", nan)
-            z[f"{name}_d"].append((float(res.cameras[name].port.distance) - d_true) / sd)
-            n, n0 = np.asarray(res.cameras[name].port.normal), np.asarray(truth.cameras[c].port.normal)
-            ang = np.degrees(np.arccos(np.clip(n @ n0, -1.0, 1.0)))
-            z[f"{name}_normal"].append(ang / res.normal_std_deg.get(name, nan))
-        z["ratio"].append((float(res.cameras["left"].port.ratio) - SEA) / res.std.get("ratio", nan))
+        zs = _z_scores(res, truth)
         for k, v in z.items():
+            v.append(zs[k])
             held[k] += int(not np.isfinite(v[-1]))
         log(f"scene recovery seed {seed}: " + ", ".join(f"{k} {v[-1]:+.2f}" for k, v in z.items()))
     rows = []
@@ -210,6 +203,21 @@ def _z_scores(res, truth):
     return z
 
 
+def _errors(res, truth):
+    """The errors themselves: d [mm], normal angle [deg], ratio, and the fit's std of each."""
+    out = {}
+    for c, name in enumerate(("left", "right")):
+        port, port0 = res.cameras[name].port, truth.cameras[c].port
+        out[f"{name}_d_err_mm"] = 1e3 * (float(port.distance) - float(port0.distance))
+        out[f"{name}_d_std_mm"] = 1e3 * res.std.get(f"{name}_distance", float("nan"))
+        cos = float(np.asarray(port.normal) @ np.asarray(port0.normal))
+        out[f"{name}_normal_err_deg"] = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+        out[f"{name}_normal_std_deg"] = res.normal_std_deg.get(name, float("nan"))
+    out["ratio_err"] = float(res.cameras["left"].port.ratio) - SEA
+    out["ratio_std"] = res.std.get("ratio", float("nan"))
+    return out
+
+
 def render_validation(seeds=RENDER_SEEDS, n_frames=RENDER_FRAMES, log=print):
     """Point 6 of issue 20 on renders: per seed, scene_tracks on the noisy JPEGs (with the nominal start rig),
     refine_from_scene from the start, z of d / normal / ratio against the truth, dense depth of the held-out
@@ -234,7 +242,8 @@ def render_validation(seeds=RENDER_SEEDS, n_frames=RENDER_FRAMES, log=print):
             res = calib.refine_from_scene(start, obs)
             c2 = time.process_time()
             row = dict(seed=seed, observations=len(obs.frame), tracks=len(res.points), rms_px=res.rms,
-                       sigma_px=res.sigma_px, success=res.success, **_z_scores(res, truth))  # fmt: skip
+                       sigma_px=res.sigma_px, success=res.success, **_z_scores(res, truth),
+                       **_errors(res, truth))  # fmt: skip
             for name, rig in (("refined", res.rig), ("true", truth), ("start", start)):
                 for k, v in _dense_errors(rig, *imgs[-1], held.depth_left).items():
                     row[f"dense_{name}_{k}"] = v
