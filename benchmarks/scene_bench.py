@@ -78,6 +78,60 @@ def speed_row(n_frames, n_tracks):
     return row
 
 
+def first_calls(seeds, n_frames=30, n_tracks=1500, log=print):
+    """One refine_from_scene call per seed (speed_row's sequences) in this process, in order: the first pays
+    the tracing and compilation. Per call: CPU s, wall s beside the load average, LM steps, the programs
+    XLA compiled (or loaded from the persistent cache) by name (jax_log_compiles), and the seconds of the
+    tracing, lowering and backend events (wall)."""
+    import collections
+    import logging
+    import re
+
+    import jax
+
+    msgs, events = [], collections.defaultdict(float)
+
+    class _Keep(logging.Handler):
+        def emit(self, record):
+            msgs.append(record.getMessage())
+
+    jax.config.update("jax_log_compiles", True)
+    logger = logging.getLogger("jax")
+    handler = _Keep()
+    logger.addHandler(handler)
+    level, propagate = logger.level, logger.propagate
+    logger.setLevel(logging.DEBUG)
+    logger.propagate = False
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda ev, d, **kw: events.__setitem__(ev, events[ev] + d)
+    )
+    truth, start = truth_and_start()
+    rows = []
+    try:
+        for seed in seeds:
+            tr = _tracks(truth, n_frames, n_tracks, seed)
+            msgs.clear()
+            events.clear()
+            load0 = os.getloadavg()[0]
+            t0, c0 = time.perf_counter(), time.process_time()
+            res = calib.refine_from_scene(start, tr.observations)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            found = (re.search(r"Finished XLA compilation of (\S+)", m) for m in msgs)
+            programs = collections.Counter(m.group(1) for m in found if m)
+            ev = lambda k: events[f"/jax/core/compile/{k}_duration"]  # noqa: E731
+            rows.append(dict(seed=seed, frames=n_frames, tracks=n_tracks, cpu_s=cpu, wall_s=wall,
+                             load_avg=(load0, os.getloadavg()[0]), lm_steps=res.num_steps,
+                             programs=dict(programs), trace_s=ev("jaxpr_trace"),
+                             lower_s=ev("jaxpr_to_mlir_module"), backend_s=ev("backend_compile")))  # fmt: skip
+            log(f"scene first call: {rows[-1]}")
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+        logger.propagate = propagate
+        jax.config.update("jax_log_compiles", False)
+    return rows
+
+
 def recovery_rows(n_frames, n_tracks, seeds=SEEDS, log=print):
     truth, start = truth_and_start()
     z = {k: [] for k in ("left_d", "right_d", "ratio", "left_normal", "right_normal")}
@@ -295,12 +349,21 @@ def run_scene_bench(out=None, quick=False, log=print):
 
 
 if __name__ == "__main__":
-    # python -m benchmarks.scene_bench [--quick] [--render [N]]: --render runs only the render validation, on
-    # the first N registered seeds (all 20 without N)
+    # python -m benchmarks.scene_bench [--quick] [--render [N]] [--first-call SEED ...] [--cache DIR]: --render
+    # runs only the render validation, on the first N registered seeds (all 20 without N)
     import sys
 
     quick = "--quick" in sys.argv
-    if "--render" in sys.argv:
+    if "--cache" in sys.argv:  # --cache DIR: the persistent compilation cache on, in DIR
+        flatport.enable_compilation_cache(sys.argv[sys.argv.index("--cache") + 1])
+    if "--first-call" in sys.argv:  # --first-call SEED [SEED ...]: first_calls(seeds) at 30 x 1,500
+        i = sys.argv.index("--first-call") + 1
+        seeds = []
+        while i < len(sys.argv) and sys.argv[i].isdigit():
+            seeds.append(int(sys.argv[i]))
+            i += 1
+        first_calls(seeds)
+    elif "--render" in sys.argv:
         i = sys.argv.index("--render")
         n = int(sys.argv[i + 1]) if len(sys.argv) > i + 1 and sys.argv[i + 1].isdigit() else len(RENDER_SEEDS)
         for r in render_validation(RENDER_SEEDS[:n], 8 if quick else RENDER_FRAMES)[1]:
