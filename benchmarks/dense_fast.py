@@ -257,6 +257,25 @@ def _interleaved(rig, pin, pairs, rounds):
     return times, cpu, load, results
 
 
+def _later_rows(times, cpu, load):
+    """One row per method of _interleaved's calls: the medians of the later calls (wall and CPU), their ratios
+    to the practice's, the call count and the load."""
+    later = {k: float(np.median(v[1:])) for k, v in times.items()}
+    later_cpu = {k: float(np.median(v[1:])) for k, v in cpu.items()}
+    return [
+        dict(
+            method=m,
+            median_later_s=later[m],
+            ratio_to_practice=later[m] / later["practice"],
+            median_later_cpu_s=later_cpu[m],
+            cpu_ratio_to_practice=later_cpu[m] / later_cpu["practice"],
+            calls=len(times[m]),
+            load_average=f"{min(load):.1f}-{max(load):.1f}",
+        )
+        for m in ("practice", "flatport")
+    ]
+
+
 def later_pair_rows(rounds=ROUNDS):
     """Only the later pairs of dense_fast_speed (the same loop, scenes and rig; no child processes, no
     sequence, accuracy or 4K): one row per method with the medians of the later calls and the ratio to the
@@ -265,21 +284,7 @@ def later_pair_rows(rounds=ROUNDS):
     pairs = [(name, render_stereo_pair(rig, s, seed=i, **OPTICS)) for i, (name, s) in enumerate(_scenes())]
     pin = PinholeSGBM(pinhole_rig(rig), rig.image_size)
     times, cpu, load, results = _interleaved(rig, pin, pairs, rounds)
-    later = {k: float(np.median(v[1:])) for k, v in times.items()}
-    later_cpu = {k: float(np.median(v[1:])) for k, v in cpu.items()}
-    rows = []
-    for m in ("practice", "flatport"):
-        rows.append(
-            dict(
-                method=m,
-                median_later_s=later[m],
-                ratio_to_practice=later[m] / later["practice"],
-                median_later_cpu_s=later_cpu[m],
-                cpu_ratio_to_practice=later_cpu[m] / later_cpu["practice"],
-                calls=len(times[m]),
-                load_average=f"{min(load):.1f}-{max(load):.1f}",
-            )
-        )
+    rows = _later_rows(times, cpu, load)
     for name, pair in pairs:
         med, share = _ours_stats(results[name][1], pair)
         rows.append(dict(method="flatport", scene=name, median_pct_1_3m=100 * med, valid_share=share))
@@ -309,17 +314,10 @@ def run_dense_fast(out_dir=None, quick=False) -> dict:
     later = {k: float(np.median(v[1:])) for k, v in times.items()}
     later_cpu = {k: float(np.median(v[1:])) for k, v in cpu.items()}
     speed = []
-    for m in ("practice", "flatport"):
+    for base in _later_rows(times, cpu, load):
+        m = base["method"]
         row = dict(
-            method=m,
-            image=size,
-            first_call_s=times[m][0],
-            median_later_s=later[m],
-            ratio_to_practice=later[m] / later["practice"],
-            median_later_cpu_s=later_cpu[m],
-            cpu_ratio_to_practice=later_cpu[m] / later_cpu["practice"],
-            calls=len(times[m]),
-            load_average=f"{min(load):.1f}-{max(load):.1f}",
+            method=m, image=size, first_call_s=times[m][0], **{k: v for k, v in base.items() if k != "method"}
         )
         for label, child in (("empty_cache", children[0]), ("first_pair_new_process", children[1])):
             key = f"{m}_first_s"

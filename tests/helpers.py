@@ -53,3 +53,27 @@ def native_and_reference(fn):
     finally:
         _native.ENABLED = saved
     return native, reference
+
+
+def scene_jacobians(params, data, n_views, n_points):
+    """The scene problem's residuals and Jacobian (`residuals_and_jacobian`) at `params`, and the same from forward
+    AD of its plain residuals along the compressed tangents (`scene_basis`): (G, r, J, r_ad, J_ad) in numpy, G
+    the count of shared columns."""
+    import jax
+    import jax.numpy as jnp
+    from jax.flatten_util import ravel_pytree
+
+    from flatport.calib import _scene_problem as sp
+    from flatport.calib._scene_schur import scene_basis
+
+    y, unravel = ravel_pytree(jax.tree_util.tree_map(jnp.asarray, params))
+    G = sp.n_shared(params)
+    basis = jnp.asarray(scene_basis(G, n_views, n_points))
+
+    @jax.jit
+    def both(y):
+        r, Jc = sp.residuals_and_jacobian(unravel(y), data)
+        r_ad, lin = jax.linearize(lambda x: sp._plain_residuals(unravel(x), data), y)
+        return r, Jc, r_ad, jax.vmap(lin)(basis).T
+
+    return (G, *(np.asarray(a) for a in both(y)))

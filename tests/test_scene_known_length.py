@@ -15,6 +15,7 @@ import flatport
 from flatport import calib
 from flatport import data_synth as ds
 
+from .helpers import scene_jacobians
 from .tolerances import SCENE_JACOBIAN_REL, SCENE_RECOVERY_SIGMAS
 
 SEA = 1.342
@@ -93,14 +94,9 @@ def test_anchored_jacobian_equals_forward_ad_of_the_residuals():
     """With a known length the two tracks' observations and the length's rows depend on the anchors (shared
     columns) and not on those points' columns: the compressed Jacobian against forward AD of the whole
     residual function, read with the G + 9 tangents."""
-    import jax
-    import jax.numpy as jnp
-    from jax.flatten_util import ravel_pytree
-
     from flatport.calib import _scene_problem as sp
     from flatport.calib._params import PortParams
     from flatport.calib._residuals import lens_valid_s
-    from flatport.calib._scene_schur import scene_basis
 
     rig = _rig(ds.stereo_rig(), TRUTH_D, ds.stereo_rig().t)
     rng = np.random.default_rng(7)
@@ -127,17 +123,7 @@ def test_anchored_jacobian_equals_forward_ad_of_the_residuals():
         prior_mean=np.array([0.05, 0.0]), prior_scale=np.array([100.0, 0.0]),
         anchor_point=anchor_point, length=np.float64(0.5), length_scale=np.float64(300.0),
     )  # fmt: skip
-    y, unravel = ravel_pytree(jax.tree_util.tree_map(jnp.asarray, params))
-    G = sp.n_shared(params)
-    basis = jnp.asarray(scene_basis(G, V, P))
-
-    @jax.jit
-    def both(y):
-        r, Jc = sp.residuals_and_jacobian(unravel(y), data)
-        r_ad, lin = jax.linearize(lambda x: sp._plain_residuals(unravel(x), data), y)
-        return r, Jc, r_ad, jax.vmap(lin)(basis).T
-
-    r, Jc, r_ad, J_ad = (np.asarray(a) for a in both(y))
+    G, r, Jc, r_ad, J_ad = scene_jacobians(params, data, V, P)
     assert len(r) == 4 * n + 2 + 2  # the pixels, the prior's two rows, the length's two
     cols = np.ravel(sp.column_indices(params).anchors)
     assert np.abs(Jc[:, cols]).max() > 0 and np.abs(Jc[-2, cols]).min() > 0  # the length row: both anchors

@@ -21,6 +21,7 @@ from flatport import data_synth as ds
 from flatport.calib._scene import PROFILE_RISE
 from flatport.calib._scene_schur import PointSchur
 
+from .helpers import scene_jacobians
 from .tolerances import (
     SCENE_CLI_REL,
     SCENE_JACOBIAN_REL,
@@ -245,12 +246,10 @@ def test_observation_jacobian_equals_forward_ad_of_the_residuals(truth_rig):
     entries and camera-frame point, the rigid motions by the chain rule), against forward AD through the whole
     residual function read with the G + 9 compressed tangents; a slab on one camera only (the two cameras
     then differ in shape), the rig's pose perturbed and a prior row."""
-    from jax.flatten_util import ravel_pytree
 
     from flatport.calib import _scene_problem as sp
     from flatport.calib._params import PortParams
     from flatport.calib._residuals import lens_valid_s
-    from flatport.calib._scene_schur import scene_basis
 
     rng = np.random.default_rng(5)
     V, P, n = 3, 8, 16
@@ -274,17 +273,7 @@ def test_observation_jacobian_equals_forward_ad_of_the_residuals(truth_rig):
         prior_col=np.array([2, 0], np.int32), prior_kind=np.array([1, 0], np.int32),
         prior_mean=np.array([0.05, 0.0]), prior_scale=np.array([100.0, 0.0]),
     )  # fmt: skip
-    y, unravel = ravel_pytree(jax.tree_util.tree_map(jnp.asarray, params))
-    G = sp.n_shared(params)
-    basis = jnp.asarray(scene_basis(G, V, P))
-
-    @jax.jit
-    def both(y):
-        r, Jc = sp.residuals_and_jacobian(unravel(y), data)
-        r_ad, lin = jax.linearize(lambda x: sp._plain_residuals(unravel(x), data), y)
-        return r, Jc, r_ad, jax.vmap(lin)(basis).T
-
-    r, Jc, r_ad, J_ad = (np.asarray(a) for a in both(y))
+    G, r, Jc, r_ad, J_ad = scene_jacobians(params, data, V, P)
     assert np.all(np.abs(r[: 4 * n]) < 1e3 * 0.99)  # every projection exists (no penalty rows)
     assert np.abs(J_ad[:, :G]).max(axis=0)[[0, 2, 4, G - 1]].min() > 0  # a normal, d, thickness, the rig
     scale = np.abs(J_ad).max()
