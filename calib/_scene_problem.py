@@ -39,7 +39,7 @@ from jax.flatten_util import ravel_pytree
 import flatport
 from flatport._config import kept_executable
 
-from ._params import PortParams, column_indices, distance_from_chart, thickness_from_chart
+from ._params import PortParams, column_indices, distance_from_chart, flatten, thickness_from_chart, unflatten
 from ._residuals import view_residuals
 from ._scene_schur import PointSchur, normal_system, pairs, reduce_points, scene_basis
 from ._solve import CALIB_COMPILER_OPTIONS, GROW_RATIO, MAX_STEPS
@@ -422,23 +422,6 @@ def residuals(params, data):
     return np.asarray(_residuals_kept(params, data)[0])
 
 
-def _ravel_numpy(tree):
-    """`ravel_pytree(tree)[0]` on the host (no op-by-op compilation)."""
-    return np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(tree)])
-
-
-def _unravel_numpy(like, flat):
-    """The pytree of `like`'s structure, shapes and dtypes holding the entries of `flat` (`_ravel_numpy`'s
-    inverse), numpy leaves."""
-    leaves, treedef = jax.tree_util.tree_flatten(like)
-    out, k = [], 0
-    for x in leaves:
-        a = np.asarray(x)
-        out.append(np.asarray(flat[k : k + a.size]).reshape(a.shape).astype(a.dtype))
-        k += a.size
-    return jax.tree_util.tree_unflatten(treedef, out)
-
-
 class SceneFit(NamedTuple):
     params: SceneParams  # numpy leaves, held entries at their start
     residuals: np.ndarray
@@ -450,9 +433,9 @@ class SceneFit(NamedTuple):
 
 def solve(args, tol):
     """LM from args.start (held entries at their start value): a `SceneFit`."""
-    free, y0 = _ravel_numpy(args.free), _ravel_numpy(args.start)
+    free, y0 = flatten(args.free), flatten(args.start)
     y, code, steps, r, Jc = _solve_kept(jax.device_put(args), np.asarray(tol, np.float64))
-    params = _unravel_numpy(args.start, np.where(free, np.asarray(y), y0))
+    params = unflatten(args.start, np.where(free, np.asarray(y), y0))
     code = int(code)
     success = code == int(optx.RESULTS.successful._value)
     message = "" if success else optx.RESULTS._index_to_message[code]
@@ -464,7 +447,7 @@ def reduced_information(fit, args):
     columns (and padding frames) decouple with 1 on the diagonal."""
     start = args.start
     G, V, P = n_shared(start), start.poses.shape[0], start.points.shape[0]
-    free = _ravel_numpy(args.free)
+    free = flatten(args.free)
     held_g = (~free[:G]).astype(float)
     held_p = (~free[G : G + 6 * V]).astype(float).reshape(V, 6)
     # points without two inlier rays (padding, rejected tracks): their columns decouple too

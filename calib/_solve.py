@@ -19,7 +19,7 @@ from jax.flatten_util import ravel_pytree
 from flatport._config import kept_executable
 
 from ._blockjac import FrameSchur, compression_basis
-from ._params import tree_where_numpy
+from ._params import tree_where_numpy, unflatten
 from ._residuals import ResidualArgs, rig_residuals
 
 # Cauchy termination of optimistix (max-norm): every parameter step below atol + rtol |y_j| and every
@@ -121,17 +121,6 @@ def _with_columns(J, keep):
     return out
 
 
-def _unravel_numpy(template, y):
-    """The flat vector y (numpy) as a tree of template's structure (ravel_pytree's order), numpy leaves."""
-    leaves, treedef = jax.tree_util.tree_flatten(template)
-    out, k = [], 0
-    for leaf in leaves:
-        n = int(np.size(leaf))
-        out.append(np.asarray(y[k : k + n], np.float64).reshape(np.shape(leaf)))
-        k += n
-    return jax.tree_util.tree_unflatten(treedef, out)
-
-
 @partial(jax.jit, compiler_options=CALIB_COMPILER_OPTIONS)
 def _jacobian(params, args):
     fn, _, _ = _flat_residuals(args)
@@ -215,7 +204,7 @@ def run_lm(args: ResidualArgs, loose=False, tolerances=None, may_free_intrinsics
         full = np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(args.start)])
         full[keep] = np.asarray(y)
         y = full
-    params = _unravel_numpy(args.start, np.asarray(y))
+    params = unflatten(args.start, np.asarray(y))
     params = tree_where_numpy(to_np(args.free), params, to_np(args.start))
     code = int(code)
     success = code == int(optx.RESULTS.successful._value)
